@@ -1,0 +1,21 @@
+"""assemblage: breed large-scale assemblages of 3D objects from images (Graça & Machado)."""
+
+from assemblage.canvas import ImageCanvas
+from assemblage.errors import AssemblageError, EvolutionError, GenomeError, InputError, ParseError
+from assemblage.evolution import BreedingSettings, Population
+from assemblage.genome import CHROMOSOMES, Genome
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AssemblageError",
+    "BreedingSettings",
+    "CHROMOSOMES",
+    "EvolutionError",
+    "Genome",
+    "GenomeError",
+    "ImageCanvas",
+    "InputError",
+    "ParseError",
+    "Population",
+]

@@ -1,0 +1,211 @@
+"""An image as canvas: luminance and curvature feature maps, colour lookup at (u, v)."""
+
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+from scipy import ndimage
+
+from assemblage.errors import InputError
+
+#: Largest image accepted, in pixels (a guard against decompression bombs and typos).
+MAX_PIXELS = 120_000_000
+#: Image formats accepted, by Pillow's format name.
+FORMATS = {"PNG", "JPEG", "TIFF", "WEBP", "BMP", "GIF", "MPO"}
+#: File name suffixes accepted.
+SUFFIXES = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".webp", ".bmp", ".gif"}
+
+
+class ImageCanvas:
+    """A source image seen as the canvas of a planar assemblage.
+
+    Canvas coordinates (u, v) span the unit square over the whole image; (0, 0) is the top-left
+    corner and v grows downward.
+
+    Attributes
+    ----------
+    rgb : (H, W, 3) float32 in [0, 1]
+    luminance : (H, W) float32 in [0, 1] — Pillow's `L` conversion / 255 for 8-bit images
+    path : the file it was read from, or None
+    """
+
+    def __init__(self, rgb: np.ndarray, luminance: np.ndarray | None = None, *, path: Path | None = None):
+        rgb = np.asarray(rgb, dtype=np.float32)
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] < 1 or rgb.shape[1] < 1:
+            raise InputError(f"image array must be (H, W, 3) with H, W >= 1, got {rgb.shape}")
+        self.rgb = np.clip(rgb, 0.0, 1.0)
+        if luminance is None:
+            luminance = self.rgb @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+        self.luminance = np.clip(np.asarray(luminance, dtype=np.float32), 0.0, 1.0)
+        self.path = path
+        self._maps: dict[int, dict[str, np.ndarray]] = {}
+
+    # -- reading -----------------------------------------------------------------------------
+    @classmethod
+    def open(cls, path: str | os.PathLike) -> "ImageCanvas":
+        """Read an image file (PNG, JPEG, TIFF, WebP, BMP, GIF) in any mode.
+
+        Raises
+        ------
+        InputError
+            With one line naming the file and what is wrong with it.
+        """
+        path = Path(path)
+        if not path.exists():
+            raise InputError(f"{path}: no such file")
+        if path.is_dir():
+            raise InputError(f"{path}: is a folder, expected an image file")
+        suffix = path.suffix.lower()
+        if suffix not in SUFFIXES:
+            raise InputError(
+                f"{path}: unsupported image type {suffix or '(no extension)'!r} "
+                f"(expected one of {', '.join(sorted(SUFFIXES))})"
+            )
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", Image.DecompressionBombWarning)
+                with Image.open(path) as im:
+                    if im.format not in FORMATS:
+                        raise InputError(f"{path}: {im.format} images are not supported")
+                    w, h = im.size
+                    if w < 1 or h < 1:
+                        raise InputError(f"{path}: image has no pixels ({w}×{h})")
+                    if w * h > MAX_PIXELS:
+                        raise InputError(f"{path}: {w}×{h} pixels is larger than the limit of {MAX_PIXELS:,}")
+                    im.load()
+                    rgb, lum = _to_float_rgb(im)
+        except InputError:
+            raise
+        except (UnidentifiedImageError, Image.DecompressionBombError, Image.DecompressionBombWarning):
+            raise InputError(f"{path}: not a readable image (unknown format or corrupt header)") from None
+        except PermissionError:
+            raise InputError(f"{path}: permission denied") from None
+        except (OSError, ValueError, SyntaxError) as e:
+            reason = str(e).splitlines()[0] if str(e) else type(e).__name__
+            raise InputError(f"{path}: cannot read image ({reason})") from None
+        return cls(rgb, lum, path=path)
+
+    # -- geometry ----------------------------------------------------------------------------
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) in pixels."""
+        return self.rgb.shape[1], self.rgb.shape[0]
+
+    @property
+    def aspect(self) -> float:
+        """Width / height."""
+        w, h = self.size
+        return w / h
+
+    # -- lookups -----------------------------------------------------------------------------
+    def sample(self, channels: np.ndarray, u, v) -> np.ndarray:
+        """Bilinear sample of an (H, W) or (H, W, C) array at canvas points (u, v) in [0, 1].
+
+        Pixel (px, py) has its centre at ((px + 0.5) / W, (py + 0.5) / H); points are clamped to
+        the image.
+        """
+        h, w = channels.shape[:2]
+        u = np.asarray(u, dtype=np.float32)
+        v = np.asarray(v, dtype=np.float32)
+        fx = np.clip(u * w - 0.5, 0, w - 1)
+        fy = np.clip(v * h - 0.5, 0, h - 1)
+        x0 = np.minimum(fx.astype(np.intp), w - 2 if w > 1 else 0)
+        y0 = np.minimum(fy.astype(np.intp), h - 2 if h > 1 else 0)
+        x1 = np.minimum(x0 + 1, w - 1)
+        y1 = np.minimum(y0 + 1, h - 1)
+        tx = fx - x0
+        ty = fy - y0
+        if channels.ndim == 3:
+            tx = tx[..., None]
+            ty = ty[..., None]
+        top = channels[y0, x0] * (1 - tx) + channels[y0, x1] * tx
+        bottom = channels[y1, x0] * (1 - tx) + channels[y1, x1] * tx
+        return (top * (1 - ty) + bottom * ty).astype(np.float32)
+
+    def colour(self, u, v) -> np.ndarray:
+        """RGB in [0, 1] at canvas points: (..., 3) float32."""
+        return self.sample(self.rgb, u, v)
+
+    def grid(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(u, v) of the n×n grid centres, each (n, n) float32."""
+        c = ((np.arange(n, dtype=np.float64) + 0.5) / n).astype(np.float32)
+        return np.meshgrid(c, c)
+
+    def feature_maps(self, n: int) -> dict[str, np.ndarray]:
+        """The terminals' maps at grid size n: `image`, `getElliptical`, `getHyperbolic`, each (n, n) float32.
+
+        `image` is the luminance sampled bilinearly at the grid centres. The curvature maps see the
+        luminance as a height field: the determinant of the Hessian of the smoothed luminance is
+        positive at bumps and dips (elliptical) and negative at saddles (hyperbolic); each part is
+        divided by the 95th percentile of its non-zero values and clipped to [0, 1].
+        """
+        if n not in self._maps:
+            u, v = self.grid(n)
+            image = self.sample(self.luminance, u, v)
+            elliptical, hyperbolic = height_field_curvature(image, sigma=max(1.0, n / 128))
+            maps = {"image": image, "getElliptical": elliptical, "getHyperbolic": hyperbolic}
+            for m in maps.values():
+                m.flags.writeable = False
+            self._maps[n] = maps
+        return self._maps[n]
+
+
+def height_field_curvature(height: np.ndarray, *, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Elliptical and hyperbolic maps of a height field: positive / negative Hessian determinant.
+
+    Returns two (n, n) float32 arrays in [0, 1].
+    """
+    h = height.astype(np.float64)
+    hxx = ndimage.gaussian_filter(h, sigma, order=(0, 2), mode="nearest")
+    hyy = ndimage.gaussian_filter(h, sigma, order=(2, 0), mode="nearest")
+    hxy = ndimage.gaussian_filter(h, sigma, order=(1, 1), mode="nearest")
+    det = hxx * hyy - hxy * hxy
+    return _normalise(np.maximum(det, 0.0)), _normalise(np.maximum(-det, 0.0))
+
+
+def _normalise(part: np.ndarray) -> np.ndarray:
+    """Divide by the 95th percentile of the non-zero values; clip to [0, 1]."""
+    nonzero = part[part > 1e-12]
+    if nonzero.size == 0:
+        return np.zeros(part.shape, dtype=np.float32)
+    scale = np.percentile(nonzero, 95)
+    return np.clip(part / scale, 0.0, 1.0).astype(np.float32)
+
+
+def _to_float_rgb(im: Image.Image) -> tuple[np.ndarray, np.ndarray]:
+    """Any Pillow mode -> (rgb (H, W, 3) float32, luminance (H, W) float32), both in [0, 1].
+
+    8-bit images use Pillow's own L conversion for luminance; 16- and 32-bit greyscale are scaled
+    by their range; transparency is composited over white.
+    """
+    if getattr(im, "is_animated", False):
+        im.seek(0)
+    mode = im.mode
+    if mode in ("I;16", "I;16B", "I;16L", "I;16N", "I", "F"):
+        a = np.asarray(im, dtype=np.float64)
+        if mode == "F":
+            lo, hi = float(np.nanmin(a)), float(np.nanmax(a))
+            a = (a - lo) / (hi - lo) if hi > lo else np.zeros_like(a)
+            a = np.nan_to_num(a)
+        else:
+            a = a / (65535.0 if mode.startswith("I;16") or a.max() <= 65535 else max(a.max(), 1.0))
+        lum = np.clip(a, 0, 1).astype(np.float32)
+        return np.repeat(lum[..., None], 3, axis=2), lum
+    if mode == "P":
+        im = im.convert("RGBA")
+    elif mode in ("1", "L", "CMYK", "YCbCr", "LAB", "HSV", "RGBX"):
+        im = im.convert("RGB")
+    elif mode in ("LA", "La", "PA", "RGBa"):
+        im = im.convert("RGBA")
+    elif mode not in ("RGB", "RGBA"):
+        im = im.convert("RGBA")
+    if im.mode == "RGBA":
+        white = Image.new("RGBA", im.size, (255, 255, 255, 255))
+        im = Image.alpha_composite(white, im).convert("RGB")
+    rgb = np.asarray(im, dtype=np.float32) / 255.0
+    lum = np.asarray(im.convert("L"), dtype=np.float32) / 255.0
+    return rgb, lum

@@ -1,0 +1,256 @@
+"""User-guided breeding (paper §3, §4.2): a population, one breeding step, chromosome replication.
+
+One step takes the person's choices — parents, individuals to keep, chromosomes locked for this
+generation, an optional chromosome to replicate — and a seed, and returns the next generation:
+kept individuals first, unchanged, then offspring. Every offspring records its lineage
+(`parents`: genome ids, `operator`), and no two individuals of a generation are equal.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import secrets
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from assemblage.errors import EvolutionError, GenomeError
+from assemblage.genome import CHROMOSOMES, Genome, check_chromosome
+from assemblage.gp.generate import DEFAULT_CONFIG, GPConfig
+from assemblage.gp.variation import cx_subtree, mut_one, mut_subtree
+
+#: Population size of the paper.
+DEFAULT_SIZE = 9
+_FILE = re.compile(r"^(\d+)\.json$")
+_ATTEMPTS = 200
+
+
+@dataclass(frozen=True)
+class BreedingSettings:
+    """Probabilities of variation (paper's Fig. 10 note) and the tree limits.
+
+    crossover : probability of subtree crossover per homologous chromosome pair.
+    mutation : probability per node that its subtree is replaced by a random one.
+    """
+
+    crossover: float = 0.25
+    mutation: float = 0.01
+    config: GPConfig = DEFAULT_CONFIG
+
+    def __post_init__(self):
+        for name in ("crossover", "mutation"):
+            p = getattr(self, name)
+            if not 0.0 <= p <= 1.0:
+                raise EvolutionError(f"{name} probability must be in [0, 1], got {p}")
+
+
+def new_seed() -> int:
+    """A fresh seed to record when the person gave none."""
+    return secrets.randbits(63)
+
+
+@dataclass(frozen=True)
+class Population:
+    """One generation: an ordered list of distinct genomes.
+
+    generation : 0 for a random population, +1 per breeding step.
+    seed : the seed of the step that made it (replaying it gives the same generation).
+    """
+
+    individuals: tuple[Genome, ...]
+    generation: int = 0
+    seed: int | None = None
+    settings: BreedingSettings = field(default_factory=BreedingSettings, compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "individuals", tuple(self.individuals))
+
+    def __len__(self) -> int:
+        return len(self.individuals)
+
+    def __getitem__(self, i: int) -> Genome:
+        return self.individuals[i]
+
+    def __iter__(self):
+        return iter(self.individuals)
+
+    # -- creation ----------------------------------------------------------------------------
+    @classmethod
+    def random(
+        cls, size: int = DEFAULT_SIZE, *, seed: int | None = None, settings: BreedingSettings | None = None
+    ) -> "Population":
+        """`size` distinct random genomes (ramped half-and-half per chromosome)."""
+        if size < 1:
+            raise EvolutionError(f"population size must be at least 1, got {size}")
+        settings = settings or BreedingSettings()
+        seed = new_seed() if seed is None else int(seed)
+        rng = np.random.default_rng(seed)
+        seen: set[Genome] = set()
+        out: list[Genome] = []
+        while len(out) < size:
+            g = Genome.random(rng, config=settings.config)
+            if g in seen:
+                continue
+            seen.add(g)
+            out.append(g.with_meta(operator="random", parents=[], generation=0, seed=seed))
+        return cls(tuple(out), 0, seed, settings)
+
+    # -- breeding ----------------------------------------------------------------------------
+    def breed(
+        self,
+        select: Sequence[int] = (),
+        *,
+        keep: Sequence[int] = (),
+        lock: Sequence[str] = (),
+        replicate: tuple[int, str] | None = None,
+        seed: int | None = None,
+        size: int | None = None,
+        settings: BreedingSettings | None = None,
+    ) -> "Population":
+        """The next generation from the person's choices.
+
+        Parameters
+        ----------
+        select : indices of the parents (one or more). Offspring come in pairs from subtree
+            crossover of two parents (per chromosome with `settings.crossover`), then per-node
+            mutation; with a single parent, mutation only.
+        keep : indices of individuals copied unchanged into the next generation (first).
+        lock : chromosomes not varied in this step (inherited unchanged from a parent).
+        replicate : (index, chromosome): that individual's chromosome is copied into every
+            offspring and each copy mutated (paper §4.2). Without parents, the offspring are the
+            current individuals (except kept ones) with the replicated chromosome.
+        seed : seed of this step (a fresh one is drawn and recorded when None).
+        size : size of the next generation (default: this one's).
+        """
+        settings = settings or self.settings
+        size = len(self) if size is None else int(size)
+        select = [self._index(i, "parent") for i in select]
+        keep = list(dict.fromkeys(self._index(i, "kept individual") for i in keep))
+        locked = {check_chromosome(c) for c in lock}
+        free = [c for c in CHROMOSOMES if c not in locked]
+        rep = None
+        if replicate is not None:
+            rep = (self._index(replicate[0], "replicated individual"), check_chromosome(replicate[1]))
+            if rep[1] in locked:
+                raise EvolutionError(f"chromosome {rep[1]!r} is both locked and replicated")
+        if not select and rep is None:
+            raise EvolutionError("select at least one parent (or replicate a chromosome)")
+        if len(keep) > size:
+            raise EvolutionError(f"cannot keep {len(keep)} individuals in a generation of {size}")
+        if not free:
+            if len(keep) < size:
+                raise EvolutionError("every chromosome is locked: nothing can vary to make new individuals")
+        seed = new_seed() if seed is None else int(seed)
+        rng = np.random.default_rng(seed)
+        generation = self.generation + 1
+
+        out: list[Genome] = []
+        seen: set[Genome] = set()
+        for i in keep:
+            g = self.individuals[i]
+            if g in seen:
+                continue
+            seen.add(g)
+            out.append(g.with_meta(operator="keep", parents=[g.id], generation=generation, seed=seed))
+
+        bases = [i for i in range(len(self)) if i not in keep]
+        slot = 0
+        pending: list[Genome] = []
+        attempts = 0
+        while len(out) < size:
+            if attempts > _ATTEMPTS * size:
+                raise EvolutionError("could not produce enough distinct individuals with these choices")
+            attempts += 1
+            if not pending:
+                pending = self._offspring(select, bases, slot, free, rep, rng, settings)
+                slot += 1
+            child = pending.pop(0)
+            if child in seen:
+                vary = [rep[1]] if (rep is not None and not select) else free
+                c = vary[int(rng.integers(len(vary)))]
+                child = child.with_tree(c, mut_one(child[c], rng=rng, config=settings.config))
+                if child in seen:
+                    continue
+            seen.add(child)
+            out.append(child.with_meta(generation=generation, seed=seed))
+        return Population(tuple(out), generation, seed, settings)
+
+    def _offspring(self, select, bases, slot, free, rep, rng, settings) -> list[Genome]:
+        """One or two new genomes (a crossover pair), before the duplicate check."""
+        config = settings.config
+        if select:
+            a = self.individuals[select[slot % len(select)]] if len(select) > 1 else self.individuals[select[0]]
+            if len(select) > 1:
+                others = [s for s in select if self.individuals[s] != a] or select
+                b = self.individuals[others[int(rng.integers(len(others)))]]
+            else:
+                b = a
+            t1, t2 = dict(a.trees), dict(b.trees)
+            crossed = False
+            for c in free:
+                if a is not b and rng.random() < settings.crossover:
+                    t1[c], t2[c] = cx_subtree(a[c], b[c], rng=rng, max_depth=config.max_depth)
+                    crossed = True
+            for t in (t1, t2):
+                for c in free:
+                    t[c] = mut_subtree(t[c], rng=rng, probability=settings.mutation, config=config)
+            operator = "crossover+mutation" if crossed else "mutation"
+            parents = list(dict.fromkeys([a.id, b.id]))
+            children = [Genome(t1, {"operator": operator, "parents": parents})]
+            if a is not b:
+                children.append(Genome(t2, {"operator": operator, "parents": list(reversed(parents))}))
+        else:
+            base = self.individuals[bases[slot % len(bases)]] if bases else self.individuals[rep[0]]
+            children = [Genome(base.trees, {"operator": "replication", "parents": [base.id]})]
+        if rep is not None:
+            src = self.individuals[rep[0]]
+            out = []
+            for child in children:
+                tree = mut_one(src[rep[1]], rng=rng, config=config)
+                parents = list(dict.fromkeys(child.meta["parents"] + [src.id]))
+                op = child.meta["operator"]
+                op = op if op == "replication" else f"{op}+replication"
+                out.append(child.with_tree(rep[1], tree, parents=parents, operator=op, replicated=rep[1]))
+            children = out
+        return children
+
+    def _index(self, i, what: str) -> int:
+        try:
+            k = int(i)
+        except (TypeError, ValueError):
+            raise EvolutionError(f"{what} index {i!r} is not a number") from None
+        if not 0 <= k < len(self):
+            raise EvolutionError(f"{what} index {k} is out of range (0–{len(self) - 1})")
+        return k
+
+    # -- folders -----------------------------------------------------------------------------
+    def save(self, folder: str | os.PathLike) -> list[Path]:
+        """Write one genome file per individual, `00.json`, `01.json`, … (0-based index)."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        width = max(2, len(str(len(self) - 1)))
+        for old in folder.glob("*.json"):
+            if _FILE.match(old.name):
+                old.unlink()
+        return [g.save(folder / f"{i:0{width}d}.json") for i, g in enumerate(self.individuals)]
+
+    @classmethod
+    def load(cls, folder: str | os.PathLike, *, settings: BreedingSettings | None = None) -> "Population":
+        """Read a population folder written by `save` (files named by 0-based index)."""
+        folder = Path(folder)
+        if not folder.is_dir():
+            raise GenomeError(f"{folder}: no such population folder")
+        files = sorted(((int(m.group(1)), p) for p in folder.iterdir() if (m := _FILE.match(p.name))))
+        if not files:
+            raise GenomeError(f"{folder}: no genome files (expected 00.json, 01.json, …)")
+        indices = [i for i, _ in files]
+        if indices != list(range(len(files))):
+            missing = sorted(set(range(max(indices) + 1)) - set(indices))
+            raise GenomeError(f"{folder}: genome files are not numbered 0…{len(files) - 1} (missing {missing[0]:02d}.json)")
+        genomes = [Genome.load(p) for _, p in files]
+        generation = max(int(g.meta.get("generation", 0) or 0) for g in genomes)
+        seed = genomes[0].meta.get("seed")
+        return cls(tuple(genomes), generation, seed, settings or BreedingSettings())

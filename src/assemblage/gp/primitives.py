@@ -1,0 +1,187 @@
+"""The closed function and terminal sets of the paper (§4.1), with exact NumPy semantics.
+
+Every primitive maps finite float32 inputs to finite float32 outputs: where a result would be
+non-finite the evaluator replaces it by 0. Each function also knows how to bound its output from
+bounds on its inputs (interval arithmetic), so the evaluator skips the finiteness check wherever
+the bounds prove it cannot fail.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+#: |b| below this makes protected division return 1.
+DIVISION_EPSILON = 1e-6
+#: Largest magnitude treated as safely finite in float32 (a margin below 3.4028235e38).
+FLOAT32_SAFE = 1e38
+
+Interval = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Function:
+    """A primitive of arity >= 1.
+
+    `apply(args, out, domain)` computes the result; `out` is an (n, n) float32 buffer it may write
+    (it may alias an argument) or None when every argument is a scalar.
+    `bounds(intervals)` returns an interval enclosing every possible output.
+    """
+
+    name: str
+    arity: int
+    apply: Callable
+    bounds: Callable[[list[Interval]], Interval]
+
+
+def _ufunc1(ufunc):
+    def apply(args, out, domain):
+        if out is None:
+            return ufunc(np.float32(args[0]))
+        return ufunc(args[0], out=out)
+
+    return apply
+
+
+def _ufunc2(ufunc):
+    def apply(args, out, domain):
+        a, b = args
+        if out is None:
+            return ufunc(np.float32(a), np.float32(b))
+        return ufunc(a, b, out=out)
+
+    return apply
+
+
+def _protected_div(args, out, domain):
+    a, b = args
+    if out is None:
+        b = np.float32(b)
+        return np.float32(1.0) if abs(b) < DIVISION_EPSILON else np.divide(np.float32(a), b)
+    small = np.abs(b) < DIVISION_EPSILON  # computed before `out` may overwrite b
+    np.divide(a, b, out=out)
+    if np.ndim(small) == 0:
+        if small:
+            out.fill(1.0)
+    elif small.any():
+        np.copyto(out, np.float32(1.0), where=small)
+    return out
+
+
+def _pow(args, out, domain):
+    a, b = args
+    if out is None:
+        return np.power(np.abs(np.float32(a)), np.float32(b))
+    # `out` may alias b: take |a| into `out` only when that cannot clobber b.
+    base = np.abs(a) if (out is b or np.ndim(a) == 0) else np.abs(a, out=out)
+    return np.power(base, b, out=out)
+
+
+def _avg(args, out, domain):
+    return domain.window_mean(args[0], args[1], out=out)
+
+
+def _mul_bounds(p: Interval, q: Interval) -> Interval:
+    corners = [_times(x, y) for x in p for y in q]
+    return min(corners), max(corners)
+
+
+def _times(x: float, y: float) -> float:
+    if x == 0.0 or y == 0.0:
+        return 0.0
+    return x * y
+
+
+def _abs_bounds(p: Interval) -> Interval:
+    lo, hi = p
+    if lo >= 0:
+        return lo, hi
+    if hi <= 0:
+        return -hi, -lo
+    return 0.0, max(-lo, hi)
+
+
+def _div_bounds(p: Interval, q: Interval) -> Interval:
+    blo, bhi = q
+    amax = max(abs(p[0]), abs(p[1]))
+    if blo >= DIVISION_EPSILON or bhi <= -DIVISION_EPSILON:
+        bmin = min(abs(blo), abs(bhi))
+        m = amax / bmin
+    else:
+        m = max(amax / DIVISION_EPSILON, 1.0)
+    return -m, m
+
+
+def _pow_bounds(p: Interval, q: Interval) -> Interval:
+    alo, ahi = _abs_bounds(p)
+    blo, bhi = q
+    if alo == 0.0 and blo < 0:
+        return 0.0, math.inf
+    values = []
+    for base in (alo, ahi):
+        for e in (blo, bhi):
+            try:
+                values.append(math.pow(base, e))
+            except (OverflowError, ValueError):
+                values.append(math.inf)
+    if alo <= 1.0 <= ahi:
+        values.append(1.0)
+    if blo <= 0.0 <= bhi:
+        values.append(1.0)
+    return 0.0, max(values)
+
+
+def _exp_bounds(p: Interval) -> Interval:
+    lo, hi = p
+    return (math.exp(lo) if lo < 700 else math.inf), (math.exp(hi) if hi < 700 else math.inf)
+
+
+def _add(p, q):
+    return p[0] + q[0], p[1] + q[1]
+
+
+def _sub(p, q):
+    return p[0] - q[1], p[1] - q[0]
+
+
+FUNCTIONS: dict[str, Function] = {
+    f.name: f
+    for f in (
+        Function("sin", 1, _ufunc1(np.sin), lambda i: (-1.0, 1.0)),
+        Function("cos", 1, _ufunc1(np.cos), lambda i: (-1.0, 1.0)),
+        Function("atan", 1, _ufunc1(np.arctan), lambda i: (-math.pi / 2, math.pi / 2)),
+        Function("max", 2, _ufunc2(np.maximum), lambda i: (max(i[0][0], i[1][0]), max(i[0][1], i[1][1]))),
+        Function("min", 2, _ufunc2(np.minimum), lambda i: (min(i[0][0], i[1][0]), min(i[0][1], i[1][1]))),
+        Function("abs", 1, _ufunc1(np.abs), lambda i: _abs_bounds(i[0])),
+        Function("+", 2, _ufunc2(np.add), lambda i: _add(i[0], i[1])),
+        Function("-", 2, _ufunc2(np.subtract), lambda i: _sub(i[0], i[1])),
+        Function("*", 2, _ufunc2(np.multiply), lambda i: _mul_bounds(i[0], i[1])),
+        Function("%", 2, _protected_div, lambda i: _div_bounds(i[0], i[1])),
+        Function("pow", 2, _pow, lambda i: _pow_bounds(i[0], i[1])),
+        Function("exp", 1, _ufunc1(np.exp), lambda i: _exp_bounds(i[0])),
+        Function("avg", 2, _avg, lambda i: (0.0, 1.0)),
+    )
+}
+
+#: Named terminals: the grid coordinates and the canvas' feature maps, all with values in [0, 1].
+TERMINALS: tuple[str, ...] = ("x", "y", "image", "getelliptical", "gethyperbolic")
+
+#: Alternative spellings accepted on input (the paper's typography), mapped to canonical names.
+ALIASES: dict[str, str] = {"×": "*", "–": "-", "−": "-", "/": "%"}
+
+
+def arity(token: str | float) -> int:
+    """Number of children of a tree token (0 for terminals and constants)."""
+    if isinstance(token, str):
+        f = FUNCTIONS.get(token)
+        return f.arity if f is not None else 0
+    return 0
+
+
+def is_bounded_finite(interval: Interval) -> bool:
+    """True when every value in `interval` is a safely finite float32."""
+    lo, hi = interval
+    return -FLOAT32_SAFE < lo and hi < FLOAT32_SAFE

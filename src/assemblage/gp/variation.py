@@ -1,0 +1,85 @@
+"""Subtree crossover and subtree mutation within depth limits (standard GP, Koza 1992)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from assemblage.gp.generate import DEFAULT_CONFIG, GPConfig, _build
+from assemblage.gp.tree import Tree
+
+#: Probability of choosing an internal node as crossover point when the tree has one (Koza).
+INTERNAL_BIAS = 0.9
+_ATTEMPTS = 20
+
+
+def _pick_node(tree: Tree, rng: np.random.Generator, internal_bias: float) -> int:
+    internal = [i for i, t in enumerate(tree.tokens) if isinstance(t, str) and tree.subtree_end(i) > i + 1]
+    if internal and rng.random() < internal_bias:
+        return internal[rng.integers(len(internal))]
+    leaves = [i for i in range(tree.size) if tree.subtree_end(i) == i + 1]
+    return leaves[rng.integers(len(leaves))]
+
+
+def cx_subtree(
+    a: Tree, b: Tree, *, rng=None, max_depth: int = DEFAULT_CONFIG.max_depth, internal_bias: float = INTERNAL_BIAS
+) -> tuple[Tree, Tree]:
+    """Exchange one random subtree of `a` with one of `b`: two offspring, each within `max_depth`.
+
+    Crossover points are re-drawn (a few times) until both offspring respect the limit; an
+    offspring that still exceeds it is replaced by a copy of its parent.
+    """
+    rng = np.random.default_rng(rng)
+    for _ in range(_ATTEMPTS):
+        i = _pick_node(a, rng, internal_bias)
+        j = _pick_node(b, rng, internal_bias)
+        c1 = a.replace(i, b.subtree(j))
+        c2 = b.replace(j, a.subtree(i))
+        if c1.depth <= max_depth and c2.depth <= max_depth:
+            return c1, c2
+    return (c1 if c1.depth <= max_depth else a), (c2 if c2.depth <= max_depth else b)
+
+
+def mut_subtree(
+    tree: Tree, *, rng=None, probability: float = 0.01, config: GPConfig = DEFAULT_CONFIG
+) -> Tree:
+    """Visit every node; with `probability` replace its subtree by a randomly grown one.
+
+    Replacements are grown up to `config.mutation_depth` and never push the tree past
+    `config.max_depth`. The nodes of a replaced subtree are not visited again.
+    """
+    rng = np.random.default_rng(rng)
+    if probability <= 0:
+        return tree
+    draws = rng.random(tree.size)
+    if not (draws < probability).any():
+        return tree
+    depths = tree.node_depths()
+    tokens: list = []
+    i = 0
+    while i < tree.size:
+        if draws[i] < probability:
+            room = max(0, min(config.mutation_depth, config.max_depth - depths[i]))
+            tokens.extend(_build(rng, config, room, full=False))
+            i = tree.subtree_end(i)
+        else:
+            tokens.append(tree.tokens[i])
+            i += 1
+    return Tree(tokens)
+
+
+def mut_one(tree: Tree, *, rng=None, config: GPConfig = DEFAULT_CONFIG) -> Tree:
+    """Replace one uniformly chosen node's subtree by a new random one that differs from it.
+
+    This is the guaranteed mutation that chromosome replication applies to every copy, and what
+    breeding uses to make a duplicate offspring distinct.
+    """
+    rng = np.random.default_rng(rng)
+    depths = tree.node_depths()
+    for _ in range(_ATTEMPTS * 5):
+        i = int(rng.integers(tree.size))
+        room = max(0, min(config.mutation_depth, config.max_depth - depths[i]))
+        new = Tree(_build(rng, config, room, full=False))
+        if new != tree.subtree(i):
+            return tree.replace(i, new)
+    # Only reachable with a degenerate config (a single terminal and nothing else to draw).
+    raise ValueError("mutation could not produce a different tree with this configuration")
