@@ -159,10 +159,16 @@ def height_field_curvature(height: np.ndarray, *, sigma: float) -> tuple[np.ndar
 
     Returns two (n, n) float32 arrays in [0, 1].
     """
-    h = height.astype(np.float64)
-    hxx = ndimage.gaussian_filter(h, sigma, order=(0, 2), mode="nearest")
-    hyy = ndimage.gaussian_filter(h, sigma, order=(2, 0), mode="nearest")
-    hxy = ndimage.gaussian_filter(h, sigma, order=(1, 1), mode="nearest")
+    if min(height.shape) < 3:  # too small to have a second derivative
+        zero = np.zeros(height.shape, dtype=np.float32)
+        return zero, zero.copy()
+    # Central differences of the smoothed field: exactly zero on flat regions, unlike scipy's
+    # truncated Gaussian-derivative kernels, which do not sum to zero.
+    smooth = ndimage.gaussian_filter(height.astype(np.float64), sigma, mode="nearest")
+    gy, gx = np.gradient(smooth)
+    hxx = np.gradient(gx, axis=1)
+    hxy = np.gradient(gx, axis=0)
+    hyy = np.gradient(gy, axis=0)
     det = hxx * hyy - hxy * hxy
     return _normalise(np.maximum(det, 0.0)), _normalise(np.maximum(-det, 0.0))
 

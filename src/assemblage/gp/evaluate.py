@@ -183,7 +183,8 @@ def _evaluate_dag(trees: list[Tree], domain: Domain, stats: dict | None) -> list
         token = tokens[i]
         kids = children[i]
         if not isinstance(token, str):
-            v = np.float32(token)
+            v = np.float32(token)  # beyond float32's range -> inf -> 0, as any non-finite value
+            v = v if np.isfinite(v) else np.float32(0.0)
             values[i], bounds[i] = v, (float(v), float(v))
             continue
         f = FUNCTIONS.get(token)

@@ -68,15 +68,17 @@ def mut_subtree(
 
 
 def mut_one(tree: Tree, *, rng=None, config: GPConfig = DEFAULT_CONFIG) -> Tree:
-    """Replace one uniformly chosen node's subtree by a new random one that differs from it.
+    """Replace one uniformly chosen non-root node's subtree by a new random one that differs from it.
 
-    This is the guaranteed mutation that chromosome replication applies to every copy, and what
-    breeding uses to make a duplicate offspring distinct.
+    This is the guaranteed mutation that chromosome replication applies to every copy (a small
+    variation of the copied expression, so the root is kept unless the tree is a single node),
+    and what breeding uses to make a duplicate offspring distinct.
     """
     rng = np.random.default_rng(rng)
     depths = tree.node_depths()
+    first = 1 if tree.size > 1 else 0
     for _ in range(_ATTEMPTS * 5):
-        i = int(rng.integers(tree.size))
+        i = int(rng.integers(first, tree.size))
         room = max(0, min(config.mutation_depth, config.max_depth - depths[i]))
         new = Tree(_build(rng, config, room, full=False))
         if new != tree.subtree(i):

@@ -1,0 +1,165 @@
+"""Breeding from the person's choices: homologous crossover, locks, keeps, replication, seeds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from assemblage import CHROMOSOMES, EvolutionError, Genome, Population
+from assemblage.evolution import BreedingSettings
+from assemblage.gp import parse
+from assemblage.gp.generate import GPConfig
+
+
+def marked_population(size=9) -> Population:
+    """Individuals whose constants tell which chromosome (hundreds) and individual (units) they are."""
+    genomes = []
+    for i in range(size):
+        texts = {
+            c: f"+(sin(*({k}0{i}.0, x)), cos(+(y, {k}0{i}.5)))" for k, c in enumerate(CHROMOSOMES, start=1)
+        }
+        genomes.append(Genome.from_texts(texts))
+    return Population(tuple(genomes))
+
+
+# Without mutation the only way a chromosome can change is crossover.
+NO_MUTATION = BreedingSettings(crossover=1.0, mutation=0.0)
+
+
+def test_crossover_only_between_homologous_chromosomes():
+    pop = marked_population()
+    nxt = pop.breed([2, 5], seed=1, settings=NO_MUTATION)
+    assert len(nxt) == 9
+    for g in nxt:
+        for k, c in enumerate(CHROMOSOMES, start=1):
+            marks = {t for t in g[c].tokens if isinstance(t, float) and t > 100}
+            assert marks, c
+            # Every marked constant comes from the same chromosome of parent 2 or parent 5.
+            assert all(int(m) // 100 == k and int(m) % 100 in (2, 5) for m in marks), (c, marks)
+    # And crossover really happened: some chromosome mixes both parents.
+    mixed = [
+        g for g in nxt for c in CHROMOSOMES
+        if {int(t) % 100 for t in g[c].tokens if isinstance(t, float) and t > 100} == {2, 5}
+    ]
+    assert mixed
+
+
+def test_locked_chromosomes_are_unchanged():
+    pop = Population.random(seed=3)
+    nxt = pop.breed([0, 1, 2], lock=["x", "y"], seed=4, settings=BreedingSettings(crossover=1.0, mutation=0.2))
+    parents = [pop[0], pop[1], pop[2]]
+    for g in nxt:
+        for c in ("x", "y"):
+            assert any(g[c] == p[c] for p in parents)
+    assert any(g["rotation"] not in [p["rotation"] for p in parents] for g in nxt)
+
+
+def test_kept_individuals_come_first_unchanged():
+    pop = Population.random(seed=5)
+    nxt = pop.breed([2, 5], keep=[5, 7], seed=6)
+    assert nxt[0] == pop[5] and nxt[1] == pop[7]
+    assert nxt[0].meta["operator"] == "keep" and nxt[0].meta["parents"] == [pop[5].id]
+
+
+def test_no_two_individuals_of_a_generation_are_equal():
+    pop = Population.random(seed=7)
+    # One parent, low mutation: duplicates of the parent are certain without the check.
+    for seed in range(20):
+        nxt = pop.breed([4], seed=seed, settings=BreedingSettings(mutation=0.001))
+        assert len(set(nxt)) == len(nxt) == 9
+    assert len(set(Population.random(seed=8))) == 9
+
+
+def test_same_seed_same_generation():
+    pop = Population.random(seed=9)
+    a = pop.breed([1, 3], keep=[3], lock=["size"], replicate=(2, "rotation"), seed=10)
+    b = pop.breed([1, 3], keep=[3], lock=["size"], replicate=(2, "rotation"), seed=10)
+    assert a.individuals == b.individuals and [g.meta for g in a] == [g.meta for g in b]
+    assert pop.breed([1, 3], seed=11).individuals != a.individuals
+    assert Population.random(seed=12).individuals == Population.random(seed=12).individuals
+
+
+def test_lineage_is_recorded():
+    pop = Population.random(seed=13)
+    nxt = pop.breed([0, 1], seed=14)
+    ids = {pop[0].id, pop[1].id}
+    for g in nxt:
+        assert set(g.meta["parents"]) <= ids and g.meta["parents"]
+        assert g.meta["operator"] in ("crossover+mutation", "mutation")
+        assert g.meta["generation"] == 1 and g.meta["seed"] == 14
+    assert nxt.generation == 1 and nxt.seed == 14
+
+
+def test_replication_copies_then_mutates():
+    pop = Population.random(seed=15)
+    source = pop[3]["rotation"]
+    nxt = pop.breed([], replicate=(3, "rotation"), seed=16)
+    assert len(set(nxt)) == 9
+    for i, g in enumerate(nxt):
+        assert g["rotation"] != source  # every copy is mutated ...
+        assert g.meta["operator"] == "replication" and pop[3].id in g.meta["parents"]
+        for c in CHROMOSOMES:  # ... and nothing else changes
+            if c != "rotation":
+                assert g[c] == pop[i][c]
+    # Each copy differs from the source by exactly one replaced (non-root) subtree.
+    for g in nxt:
+        assert one_subtree_replaced(source, g["rotation"])
+
+
+def one_subtree_replaced(source, copy) -> bool:
+    s, t = source.tokens, copy.tokens
+    for i in range(1, source.size):
+        head, tail = s[:i], s[source.subtree_end(i):]
+        if t[:i] == head and (not tail or t[-len(tail):] == tail) and len(t) >= len(head) + len(tail) + 1:
+            return True
+    return source.size == 1
+
+
+def test_replication_with_parents_reaches_every_offspring():
+    pop = marked_population()
+    nxt = pop.breed([0, 1], keep=[8], replicate=(6, "size"), seed=17, settings=NO_MUTATION)
+    assert nxt[0] == pop[8]  # kept individuals are not touched
+    for g in nxt.individuals[1:]:
+        marks = {t for t in g["size"].tokens if isinstance(t, float) and t > 100}
+        assert marks and all(int(m) % 100 == 6 for m in marks)  # from individual 6's size
+        assert g["size"] != pop[6]["size"]
+
+
+@pytest.mark.parametrize(
+    "kwargs, words",
+    [
+        ({"select": []}, "select at least one parent"),
+        ({"select": [9]}, "parent index 9 is out of range"),
+        ({"select": [0], "keep": [-1]}, "kept individual index -1"),
+        ({"select": [0], "lock": ["colour"]}, "unknown chromosome 'colour'"),
+        ({"select": [0], "lock": list(CHROMOSOMES)}, "every chromosome is locked"),
+        ({"select": [0], "lock": ["x"], "replicate": (1, "x")}, "both locked and replicated"),
+    ],
+)
+def test_bad_choices_are_clear_errors(kwargs, words):
+    pop = Population.random(seed=18)
+    select = kwargs.pop("select")
+    with pytest.raises(Exception) as info:
+        pop.breed(select, **kwargs)
+    assert words in str(info.value)
+    assert isinstance(info.value, (EvolutionError,)) or "chromosome" in str(info.value)
+
+
+def test_population_folder_round_trip(tmp_path):
+    pop = Population.random(seed=19)
+    paths = pop.save(tmp_path / "pop")
+    assert [p.name for p in paths] == [f"{i:02d}.json" for i in range(9)]
+    back = Population.load(tmp_path / "pop")
+    assert back.individuals == pop.individuals and back.seed == 19
+    nxt = back.breed([0], seed=1)
+    nxt.save(tmp_path / "pop2")
+    assert Population.load(tmp_path / "pop2").generation == 1
+
+
+def test_depth_limit_holds_over_many_generations():
+    settings = BreedingSettings(crossover=1.0, mutation=0.05, config=GPConfig(max_depth=8, init_depth=(2, 6)))
+    pop = Population.random(seed=20, settings=settings)
+    rng = np.random.default_rng(0)
+    for k in range(15):
+        pop = pop.breed(list(rng.choice(9, 2, replace=False)), seed=k)
+        assert all(g[c].depth <= 8 for g in pop for c in CHROMOSOMES)
