@@ -151,3 +151,15 @@ def test_terminal_results_are_copies():
     out = evaluate(parse("x"), d)
     out[:] = 7
     assert evaluate(parse("x"), d)[0, 0] == pytest.approx(0.125)
+
+
+def test_window_means_stay_in_range_on_black_areas():
+    # Running sums of a large black-and-white map leave rounding residue in the black windows.
+    n = 1024
+    rng = np.random.default_rng(0)
+    image = np.where(rng.random((n, n)) < 0.5, 0.0, 1.0).astype(np.float32)
+    image[: n // 2] = 0.0
+    d = Domain(n, {"image": image})
+    assert d.window_means.min() >= 0.0 and d.window_means.max() <= 1.0
+    out = evaluate(parse("pow(0, avg(x, y))"), d)  # 0 ** tiny negative would be inf
+    assert np.all(np.isfinite(out))

@@ -80,7 +80,9 @@ class Domain:
             hi = np.clip(idx - m // 2 + m, 0, n)
             total = sat[hi][:, hi] - sat[lo][:, hi] - sat[hi][:, lo] + sat[lo][:, lo]
             count = np.outer(hi - lo, hi - lo)
-            self._window_means = (total / count).astype(np.float32)
+            # Differences of running sums leave tiny negative means on black areas (-6e-12 seen
+            # at n = 1024), which `pow(0, avg)` would turn into inf: clip to the map's range.
+            self._window_means = np.clip(total / count, 0.0, 1.0).astype(np.float32)
             self._window_means.flags.writeable = False
         return self._window_means
 
