@@ -11,6 +11,7 @@ from PIL import Image, UnidentifiedImageError
 from scipy import ndimage
 
 from assemblage.errors import InputError
+from assemblage.sampling import bilinear
 
 #: Largest image accepted, in pixels (a guard against decompression bombs and typos).
 MAX_PIXELS = 120_000_000
@@ -101,30 +102,48 @@ class ImageCanvas:
         w, h = self.size
         return w / h
 
+    @property
+    def extent(self) -> tuple[float, float]:
+        """World (width, height) of the image plane: the longer side is 1, the aspect ratio kept."""
+        w, h = self.size
+        return (1.0, h / w) if w >= h else (w / h, 1.0)
+
+    @property
+    def unit(self) -> float:
+        """World length of the canvas' unit extent (the longer side), against which sizes are measured."""
+        return 1.0
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """World axis-aligned box of the canvas: ((3,) min, (3,) max)."""
+        w, h = self.extent
+        return np.array([-w / 2, -h / 2, 0.0]), np.array([w / 2, h / 2, 0.0])
+
+    def place(self, u: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
+        """World placement of canvas points: the plane z = 0, centred on the origin, upright seen from +z.
+
+        Returns `position` (k, 3), `normal` (k, 3) = +z, `tangent` (k, 3) = +x (the zero-angle
+        direction), `colour` (k, 3) RGB in [0, 1], and `valid` (k,) bool (all true on an image).
+        """
+        u = np.asarray(u, dtype=np.float32).ravel()
+        v = np.asarray(v, dtype=np.float32).ravel()
+        w, h = self.extent
+        k = u.size
+        position = np.zeros((k, 3), dtype=np.float32)
+        position[:, 0] = (u - 0.5) * w
+        position[:, 1] = (0.5 - v) * h
+        normal = np.zeros((k, 3), dtype=np.float32)
+        normal[:, 2] = 1.0
+        tangent = np.zeros((k, 3), dtype=np.float32)
+        tangent[:, 0] = 1.0
+        return {
+            "position": position, "normal": normal, "tangent": tangent,
+            "colour": self.colour(u, v), "valid": np.ones(k, dtype=bool),
+        }
+
     # -- lookups -----------------------------------------------------------------------------
     def sample(self, channels: np.ndarray, u, v) -> np.ndarray:
-        """Bilinear sample of an (H, W) or (H, W, C) array at canvas points (u, v) in [0, 1].
-
-        Pixel (px, py) has its centre at ((px + 0.5) / W, (py + 0.5) / H); points are clamped to
-        the image.
-        """
-        h, w = channels.shape[:2]
-        u = np.asarray(u, dtype=np.float32)
-        v = np.asarray(v, dtype=np.float32)
-        fx = np.clip(u * w - 0.5, 0, w - 1)
-        fy = np.clip(v * h - 0.5, 0, h - 1)
-        x0 = np.minimum(fx.astype(np.intp), w - 2 if w > 1 else 0)
-        y0 = np.minimum(fy.astype(np.intp), h - 2 if h > 1 else 0)
-        x1 = np.minimum(x0 + 1, w - 1)
-        y1 = np.minimum(y0 + 1, h - 1)
-        tx = fx - x0
-        ty = fy - y0
-        if channels.ndim == 3:
-            tx = tx[..., None]
-            ty = ty[..., None]
-        top = channels[y0, x0] * (1 - tx) + channels[y0, x1] * tx
-        bottom = channels[y1, x0] * (1 - tx) + channels[y1, x1] * tx
-        return (top * (1 - ty) + bottom * ty).astype(np.float32)
+        """Bilinear sample of an (H, W) or (H, W, C) pixel array at canvas points (u, v)."""
+        return bilinear(channels, u, v)
 
     def colour(self, u, v) -> np.ndarray:
         """RGB in [0, 1] at canvas points: (..., 3) float32."""

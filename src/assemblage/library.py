@@ -1,0 +1,364 @@
+"""The object library: primitives and user meshes, in type order, each in a unit bounding box.
+
+Every object is a triangle mesh normalised so that its bounding box is centred at the origin and
+its longest side is 1; its up axis (+z) is aligned with the surface normal when placed. Objects
+that POV-Ray has as native shapes say so (`primitive`), so scenes can use them instead of meshes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from assemblage.errors import InputError
+
+#: Primitives by name; the first three are the paper's default library.
+PRIMITIVES = ("cube", "sphere", "pyramid", "cylinder", "cone", "torus", "tetrahedron", "octahedron")
+DEFAULT_NAMES = ("cube", "sphere", "pyramid")
+#: User mesh formats read by trimesh.
+MESH_SUFFIXES = {".obj", ".ply", ".stl", ".glb", ".gltf", ".off"}
+#: Largest user mesh accepted (bytes on disk and triangles).
+MAX_MESH_BYTES = 256 * 1024 * 1024
+MAX_MESH_FACES = 2_000_000
+#: Torus proportions inside its unit box: major radius + minor radius = 0.5.
+TORUS_MAJOR, TORUS_MINOR = 0.35, 0.15
+
+_HEX = re.compile(r"^#?([0-9a-fA-F]{6})$")
+
+
+class LibraryError(InputError):
+    """An object library (file, entry or mesh) that cannot be used."""
+
+
+@dataclass(frozen=True, eq=False)
+class LibraryObject:
+    """One object of the library.
+
+    name : a label for people (never written into scene files unescaped).
+    vertices : (v, 3) float32, bounding box centred at the origin, longest side 1.
+    faces : (f, 3) int32 triangles.
+    primitive : the primitive's name, or None for a user mesh.
+    colour : (3,) float in [0, 1], or None to take colours from the canvas.
+    source : the mesh file a user object came from.
+    """
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    primitive: str | None = None
+    colour: tuple[float, float, float] | None = None
+    source: str | None = None
+    sha256: str | None = None
+
+    @property
+    def footprint(self) -> tuple[float, float, bool]:
+        """Half extents (hx, hy) of the object seen along its up axis, and whether it is round."""
+        lo, hi = self.vertices.min(0), self.vertices.max(0)
+        round_ = self.primitive in ("sphere", "cylinder", "cone", "torus")
+        return float(hi[0] - lo[0]) / 2, float(hi[1] - lo[1]) / 2, round_
+
+    def to_dict(self) -> dict:
+        d: dict[str, Any] = {"name": self.name}
+        if self.primitive:
+            d["primitive"] = self.primitive
+        else:
+            d["mesh"] = self.source
+            d["sha256"] = self.sha256
+        if self.colour is not None:
+            d["colour"] = colour_to_hex(self.colour)
+        return d
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectLibrary:
+    """The objects an assemblage is built from, in type order (type chromosome T picks
+    `min(floor(T·K), K−1)` of K objects)."""
+
+    objects: tuple[LibraryObject, ...] = field(default_factory=tuple)
+
+    def __post_init__(self):
+        object.__setattr__(self, "objects", tuple(self.objects))
+        if not self.objects:
+            raise LibraryError("an object library needs at least one object")
+
+    def __len__(self) -> int:
+        return len(self.objects)
+
+    def __getitem__(self, i: int) -> LibraryObject:
+        return self.objects[i]
+
+    def __iter__(self):
+        return iter(self.objects)
+
+    @property
+    def names(self) -> list[str]:
+        return [o.name for o in self.objects]
+
+    def colours(self) -> np.ndarray:
+        """(K, 3) float32 fixed colours, NaN where an object takes the canvas colour."""
+        out = np.full((len(self), 3), np.nan, dtype=np.float32)
+        for i, o in enumerate(self.objects):
+            if o.colour is not None:
+                out[i] = o.colour
+        return out
+
+    # -- construction ------------------------------------------------------------------------
+    @classmethod
+    def default(cls) -> "ObjectLibrary":
+        """The paper's library: cube, sphere, pyramid."""
+        return cls.from_names(DEFAULT_NAMES)
+
+    @classmethod
+    def from_names(cls, names: Sequence[str]) -> "ObjectLibrary":
+        """Primitives by name, in that type order."""
+        return cls(tuple(primitive(n) for n in names))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "ObjectLibrary":
+        """Read a library file (TOML or JSON): a list `objects` of entries, in type order.
+
+        Each entry has `primitive = "cube"` or `mesh = "file.obj"` (relative to the library file),
+        and optionally `name` and `colour` (`"#rrggbb"` or `[r, g, b]` in [0, 1]).
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise LibraryError(f"{path}: no such library file")
+        text = _read_text(path)
+        suffix = path.suffix.lower()
+        try:
+            if suffix == ".toml":
+                doc = _toml().loads(text)
+            elif suffix == ".json":
+                doc = json.loads(text)
+            else:
+                raise LibraryError(f"{path}: library files are .toml or .json, not {suffix or 'no extension'!r}")
+        except LibraryError:
+            raise
+        except json.JSONDecodeError as e:
+            raise LibraryError(f"{path}: not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})") from None
+        except Exception as e:  # tomllib.TOMLDecodeError
+            raise LibraryError(f"{path}: not valid TOML ({str(e).splitlines()[0]})") from None
+        entries = doc.get("objects") if isinstance(doc, dict) else None
+        if not isinstance(entries, list) or not entries:
+            raise LibraryError(f"{path}: expected a non-empty list 'objects' (e.g. [[objects]] primitive = \"cube\")")
+        objects = []
+        for k, entry in enumerate(entries):
+            try:
+                objects.append(_entry(entry, path.parent))
+            except LibraryError as e:
+                raise LibraryError(f"{path}: object {k + 1}: {e}") from None
+        return cls(tuple(objects))
+
+    def to_dict(self) -> dict:
+        return {"objects": [o.to_dict() for o in self.objects]}
+
+
+def primitive(name: str, *, colour=None) -> LibraryObject:
+    """A primitive by name (see PRIMITIVES), normalised to the unit box."""
+    key = str(name).strip().lower()
+    if key not in PRIMITIVES:
+        raise LibraryError(f"unknown primitive {name!r} (expected one of {', '.join(PRIMITIVES)})")
+    import trimesh
+
+    vertices, faces = _PRIMITIVE_MESHES[key]()
+    mesh = trimesh.Trimesh(vertices, faces, process=True)
+    mesh.fix_normals()  # consistent outward winding
+    vertices, faces = normalise(mesh.vertices, mesh.faces)
+    return LibraryObject(key, vertices, faces, primitive=key, colour=parse_colour(colour) if colour is not None else None)
+
+
+def load_mesh(path: str | os.PathLike, *, name: str | None = None, colour=None) -> LibraryObject:
+    """A user mesh (OBJ, PLY, STL, GLB/glTF, OFF) as a library object."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        raise LibraryError(f"{path}: unsupported mesh type {suffix or '(no extension)'!r} (expected one of {', '.join(sorted(MESH_SUFFIXES))})")
+    if not path.is_file():
+        raise LibraryError(f"{path}: no such mesh file")
+    size = path.stat().st_size
+    if size > MAX_MESH_BYTES:
+        raise LibraryError(f"{path}: {size:,} bytes is larger than the limit of {MAX_MESH_BYTES:,}")
+    data = path.read_bytes()
+    vertices, faces = read_triangles(data, suffix, str(path))
+    vertices, faces = normalise(vertices, faces, source=str(path))
+    return LibraryObject(
+        name or path.stem, vertices, faces, colour=parse_colour(colour) if colour is not None else None,
+        source=str(path), sha256=hashlib.sha256(data).hexdigest(),
+    )
+
+
+def read_triangles(data: bytes, suffix: str, label: str) -> tuple[np.ndarray, np.ndarray]:
+    """Triangles of a mesh file's bytes via trimesh: ((v, 3) float64, (f, 3) int64)."""
+    import io
+    import logging
+
+    import trimesh
+
+    logging.getLogger("trimesh").setLevel(logging.ERROR)
+    try:
+        loaded = trimesh.load(io.BytesIO(data), file_type=suffix.lstrip("."), force="mesh", process=False)
+    except Exception as e:
+        reason = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise LibraryError(f"{label}: cannot read mesh ({reason})") from None
+    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
+    if faces.ndim != 2 or faces.shape[0] == 0 or faces.shape[1] != 3:
+        raise LibraryError(f"{label}: the mesh has no triangles")
+    if faces.shape[0] > MAX_MESH_FACES:
+        raise LibraryError(f"{label}: {faces.shape[0]:,} triangles is more than the limit of {MAX_MESH_FACES:,}")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise LibraryError(f"{label}: faces refer to vertices that do not exist")
+    return vertices, faces
+
+
+def normalise(vertices: np.ndarray, faces: np.ndarray, *, source: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
+    """Centre the bounding box at the origin and scale its longest side to 1; drop degenerate and
+    non-finite triangles and unreferenced vertices."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    finite = np.isfinite(v).all(axis=1)
+    f = f[finite[f].all(axis=1)]
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    if len(f):
+        area = np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+        f = f[area > 0]
+    if not len(f):
+        raise LibraryError(f"{source}: the mesh has no usable triangles (all degenerate or not finite)")
+    used, inverse = np.unique(f, return_inverse=True)
+    v = v[used]
+    f = inverse.reshape(-1, 3)
+    # Merge vertices that share a position (loaders split them along seams and normals).
+    v, merged = np.unique(v, axis=0, return_inverse=True)
+    f = merged.reshape(-1)[f]
+    lo, hi = v.min(0), v.max(0)
+    extent = float((hi - lo).max())
+    if not extent > 0:
+        raise LibraryError(f"{source}: the mesh has no extent")
+    v = (v - (lo + hi) / 2) / extent
+    return v.astype(np.float32), f.astype(np.int32)
+
+
+def parse_colour(value) -> tuple[float, float, float]:
+    """`"#rrggbb"` or `[r, g, b]` in [0, 1] -> (r, g, b) floats."""
+    if isinstance(value, str):
+        m = _HEX.match(value.strip())
+        if not m:
+            raise LibraryError(f"colour {value!r} is not '#rrggbb'")
+        h = m.group(1)
+        return tuple(int(h[i : i + 2], 16) / 255.0 for i in (0, 2, 4))  # type: ignore[return-value]
+    if isinstance(value, (list, tuple)) and len(value) == 3 and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in value):
+        if all(0.0 <= float(c) <= 1.0 for c in value):
+            return tuple(float(c) for c in value)  # type: ignore[return-value]
+    raise LibraryError(f"colour {value!r} must be '#rrggbb' or [r, g, b] with values in [0, 1]")
+
+
+def colour_to_hex(colour) -> str:
+    return "#" + "".join(f"{int(round(float(c) * 255)):02x}" for c in colour)
+
+
+def _entry(entry: Any, base: Path) -> LibraryObject:
+    if not isinstance(entry, dict):
+        raise LibraryError("expected a table with 'primitive' or 'mesh'")
+    unknown = set(entry) - {"primitive", "mesh", "name", "colour", "color"}
+    if unknown:
+        raise LibraryError(f"unknown key {sorted(unknown)[0]!r} (expected primitive, mesh, name, colour)")
+    colour = entry.get("colour", entry.get("color"))
+    name = entry.get("name")
+    if name is not None and not isinstance(name, str):
+        raise LibraryError("'name' must be text")
+    if ("primitive" in entry) == ("mesh" in entry):
+        raise LibraryError("give exactly one of 'primitive' or 'mesh'")
+    if "primitive" in entry:
+        obj = primitive(entry["primitive"], colour=colour)
+        return obj if name is None else LibraryObject(name, obj.vertices, obj.faces, obj.primitive, obj.colour)
+    mesh = entry["mesh"]
+    if not isinstance(mesh, str) or not mesh:
+        raise LibraryError("'mesh' must be a file name")
+    return load_mesh((base / mesh), name=name, colour=colour)
+
+
+def _read_text(path: Path) -> str:
+    if path.stat().st_size > 1024 * 1024:
+        raise LibraryError(f"{path}: too large for a library file")
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise LibraryError(f"{path}: not a text file") from None
+
+
+def _toml():
+    if sys.version_info >= (3, 11):
+        import tomllib
+
+        return tomllib
+    import tomli
+
+    return tomli
+
+
+# -- primitive meshes (before normalisation; +z is up) ----------------------------------------
+def _cube():
+    import trimesh.creation
+
+    m = trimesh.creation.box(extents=(1, 1, 1))
+    return m.vertices, m.faces
+
+
+def _sphere():
+    import trimesh.creation
+
+    m = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
+    return m.vertices, m.faces
+
+
+def _pyramid():
+    v = np.array([[-0.5, -0.5, -0.5], [0.5, -0.5, -0.5], [0.5, 0.5, -0.5], [-0.5, 0.5, -0.5], [0, 0, 0.5]])
+    f = np.array([[0, 2, 1], [0, 3, 2], [0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
+    return v, f
+
+
+def _cylinder():
+    import trimesh.creation
+
+    m = trimesh.creation.cylinder(radius=0.5, height=1.0, sections=32)
+    return m.vertices, m.faces
+
+
+def _cone():
+    import trimesh.creation
+
+    m = trimesh.creation.cone(radius=0.5, height=1.0, sections=32)
+    return m.vertices - [0, 0, 0.5], m.faces
+
+
+def _torus():
+    import trimesh.creation
+
+    m = trimesh.creation.torus(major_radius=TORUS_MAJOR, minor_radius=TORUS_MINOR, major_sections=48, minor_sections=16)
+    return m.vertices, m.faces
+
+
+def _tetrahedron():
+    v = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float)
+    f = np.array([[0, 1, 2], [0, 3, 1], [0, 2, 3], [1, 3, 2]])
+    return v, f
+
+
+def _octahedron():
+    v = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=float)
+    f = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+    return v, f
+
+
+_PRIMITIVE_MESHES = {
+    "cube": _cube, "sphere": _sphere, "pyramid": _pyramid, "cylinder": _cylinder, "cone": _cone,
+    "torus": _torus, "tetrahedron": _tetrahedron, "octahedron": _octahedron,
+}

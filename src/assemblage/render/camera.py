@@ -1,0 +1,158 @@
+"""One camera model for every renderer, so the preview and POV-Ray show the same view.
+
+World coordinates are right-handed. A camera looks from `position` towards `target`; `up`
+fixes its roll. `orthographic` cameras see a rectangle `extent` world units high; `perspective`
+cameras have a vertical field of view `fov` in degrees. The image's aspect ratio (width/height)
+is given when a camera is used, so one camera serves any output size.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64)
+    n = np.linalg.norm(v)
+    if not n > 0:
+        raise ValueError("camera vectors must be non-zero")
+    return v / n
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A view of the world.
+
+    position, target, up : (3,) float — eye, point looked at, roll reference.
+    projection : "orthographic" or "perspective".
+    extent : height of the view in world units (orthographic).
+    fov : vertical field of view in degrees (perspective).
+    """
+
+    position: tuple[float, float, float]
+    target: tuple[float, float, float]
+    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    projection: str = "orthographic"
+    extent: float = 1.0
+    fov: float = 35.0
+
+    def __post_init__(self):
+        if self.projection not in ("orthographic", "perspective"):
+            raise ValueError(f"projection must be 'orthographic' or 'perspective', not {self.projection!r}")
+        for name in ("position", "target", "up"):
+            object.__setattr__(self, name, tuple(float(c) for c in np.asarray(getattr(self, name), float).reshape(3)))
+        if not self.extent > 0 or not 0 < self.fov < 179:
+            raise ValueError("camera extent must be > 0 and fov in (0, 179) degrees")
+        f = _unit(np.subtract(self.target, self.position))
+        if abs(float(np.dot(f, _unit(self.up)))) > 0.999999:
+            raise ValueError("camera 'up' must not be parallel to the viewing direction")
+
+    # -- basis -------------------------------------------------------------------------------
+    def basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Unit (right, up, forward) vectors of the image in world coordinates."""
+        f = _unit(np.subtract(self.target, self.position))
+        r = _unit(np.cross(f, self.up))
+        u = np.cross(r, f)
+        return r, u, f
+
+    def view_size(self, aspect: float, distance: float | None = None) -> tuple[float, float]:
+        """(width, height) of the view in world units: at `distance` for perspective."""
+        if self.projection == "orthographic":
+            return self.extent * aspect, self.extent
+        d = distance if distance is not None else float(np.linalg.norm(np.subtract(self.target, self.position)))
+        h = 2 * d * math.tan(math.radians(self.fov) / 2)
+        return h * aspect, h
+
+    # -- matrices (OpenGL conventions: camera looks down -z, clip space in [-1, 1]) ----------
+    def view_matrix(self) -> np.ndarray:
+        """(4, 4) world → camera."""
+        r, u, f = self.basis()
+        m = np.eye(4)
+        m[0, :3], m[1, :3], m[2, :3] = r, u, -f
+        m[:3, 3] = -m[:3, :3] @ np.asarray(self.position)
+        return m
+
+    def projection_matrix(self, aspect: float, near: float, far: float) -> np.ndarray:
+        """(4, 4) camera → clip space for an image of `aspect` = width / height."""
+        m = np.zeros((4, 4))
+        if self.projection == "orthographic":
+            w, h = self.view_size(aspect)
+            m[0, 0], m[1, 1] = 2 / w, 2 / h
+            m[2, 2] = -2 / (far - near)
+            m[2, 3] = -(far + near) / (far - near)
+            m[3, 3] = 1
+        else:
+            t = 1 / math.tan(math.radians(self.fov) / 2)
+            m[0, 0], m[1, 1] = t / aspect, t
+            m[2, 2] = -(far + near) / (far - near)
+            m[2, 3] = -2 * far * near / (far - near)
+            m[3, 2] = -1
+        return m
+
+    def depth_range(self, lo, hi) -> tuple[float, float]:
+        """Near and far distances that enclose the box (lo, hi) seen from this camera."""
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        _, _, f = self.basis()
+        d = (corners - np.asarray(self.position)) @ f
+        span = max(float(d.max() - d.min()), 1e-6)
+        near = float(d.min()) - 0.05 * span
+        far = float(d.max()) + 0.05 * span
+        if self.projection == "perspective":
+            near = max(near, far * 1e-4)
+        return near, far
+
+    def project(self, points: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+        """(k, 3) world points → (k, 2) pixel coordinates (x right, y down; pixel centres at +0.5)."""
+        w, h = size
+        p = np.c_[np.asarray(points, float), np.ones(len(points))]
+        cam = p @ self.view_matrix().T
+        clip = cam @ self.projection_matrix(w / h, 0.01, 100.0).T
+        ndc = clip[:, :2] / clip[:, 3:4]
+        return np.c_[(ndc[:, 0] + 1) / 2 * w, (1 - ndc[:, 1]) / 2 * h]
+
+    # -- framing -----------------------------------------------------------------------------
+    @classmethod
+    def top_down(cls, lo, hi, aspect: float, *, margin: float = 0.03) -> "Camera":
+        """Orthographic view from +z onto the rectangle (lo, hi) in the plane, +y up, filling the image."""
+        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+        centre = (lo + hi) / 2
+        w, h = max(hi[0] - lo[0], 1e-9), max(hi[1] - lo[1], 1e-9)
+        extent = max(h, w / aspect) * (1 + 2 * margin)
+        height = max(w, h, float(hi[2] - lo[2])) * 2 + 1
+        return cls(tuple(centre + [0, 0, height]), tuple(centre), (0, 1, 0), "orthographic", extent)
+
+    @classmethod
+    def orbit(
+        cls, lo, hi, aspect: float, *, azimuth: float = 30.0, elevation: float = 20.0,
+        distance: float | None = None, fov: float = 35.0, up=(0.0, 1.0, 0.0), margin: float = 0.05,
+    ) -> "Camera":
+        """Perspective view of the box (lo, hi) from `azimuth` degrees about `up` and `elevation`
+        degrees above the plane ⟂ up; by default as close as keeps the whole box in view."""
+        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+        centre = (lo + hi) / 2
+        radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-9)
+        up = _unit(up)
+        ref = _unit(np.cross(up, [1, 0, 0]) if abs(up[0]) < 0.9 else np.cross(up, [0, 0, 1]))
+        ref = np.cross(ref, up)  # a horizontal direction: azimuth 0
+        side = np.cross(up, ref)
+        az, el = math.radians(azimuth), math.radians(elevation)
+        direction = math.cos(el) * (math.cos(az) * ref + math.sin(az) * side) + math.sin(el) * up
+        if distance is None:
+            half = math.radians(fov) / 2
+            half = min(half, math.atan(math.tan(half) * aspect))
+            distance = radius * (1 + margin) / math.sin(half)
+        return cls(tuple(centre + distance * direction), tuple(centre), tuple(up), "perspective", 1.0, fov)
+
+    @classmethod
+    def for_assemblage(cls, assemblage, aspect: float, **kw) -> "Camera":
+        """The default view of an assemblage: top-down on the image plane, an orbit around a mesh."""
+        lo, hi = (np.asarray(b, float) for b in assemblage.meta.get("canvas_bounds", assemblage.bounds()))
+        if assemblage.meta.get("canvas", "ImageCanvas") == "ImageCanvas":
+            return cls.top_down(lo, hi, aspect, **kw)
+        if len(assemblage):
+            alo, ahi = assemblage.bounds()
+            lo, hi = np.minimum(lo, alo), np.maximum(hi, ahi)
+        return cls.orbit(lo, hi, aspect, **kw)
