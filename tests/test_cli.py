@@ -98,6 +98,83 @@ def test_console_script_exit_status(tmp_path):
 
 
 def test_every_command_documents_an_example():
-    for command in ("random", "visualize", "breed", "demo"):
+    for command in ("random", "visualize", "breed", "demo", "assemble", "render"):
         r = run(command, "--help")
         assert r.exit_code == 0 and "Example:" in r.output, command
+
+
+def test_assemble_and_render_commands(tmp_path):
+    g = Genome.from_texts({**FIGURE_2, "size": "0.5", "x": "x", "y": "y"}).save(tmp_path / "g.json")
+    r = run("assemble", g, "--n", 16, "--out", tmp_path / "objects.npz")
+    assert r.exit_code == 0, r.output
+    assert "256 objects, coverage" in r.output
+    from assemblage.assemble import Assemblage
+
+    assert Assemblage.load(tmp_path / "objects.npz").count == 256
+    r = run("render", g, "--n", 16, "--width", 64, "--height", 48, "--quality", "draft",
+            "--scene", tmp_path / "s.pov", "--out", tmp_path / "img.png")
+    assert r.exit_code == 0, r.output
+    from PIL import Image
+
+    assert Image.open(tmp_path / "img.png").size == (64, 48)
+    assert (tmp_path / "s.pov").read_text().count("object{O") == 256
+
+
+def _image_file(tmp_path, kind):
+    from PIL import Image
+
+    if kind == "truncated":
+        p = tmp_path / "t.png"
+        Image.new("RGB", (64, 64), (9, 9, 9)).save(p)
+        p.write_bytes(p.read_bytes()[:60])
+    elif kind == "empty":
+        p = tmp_path / "zero.png"
+        p.write_bytes(b"")
+    elif kind == "huge":
+        import struct
+        import zlib
+
+        def chunk(k, d):
+            return struct.pack(">I", len(d)) + k + d + struct.pack(">I", zlib.crc32(k + d))
+
+        p = tmp_path / "huge.png"
+        p.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 90000, 90000, 8, 2, 0, 0, 0)) + chunk(b"IEND", b""))
+    elif kind == "zero-size":
+        import struct
+        import zlib
+
+        def chunk(k, d):
+            return struct.pack(">I", len(d)) + k + d + struct.pack(">I", zlib.crc32(k + d))
+
+        p = tmp_path / "nothing.png"
+        p.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 0, 0, 8, 2, 0, 0, 0)) + chunk(b"IEND", b""))
+    else:  # wrong extension
+        p = tmp_path / "photo.docx"
+        Image.new("RGB", (4, 4)).save(p, format="PNG")
+    return p
+
+
+@pytest.mark.parametrize("kind", ["truncated", "empty", "huge", "zero-size", "wrong-extension"])
+@pytest.mark.parametrize("command", ["render", "assemble", "visualize"])
+def test_bad_images_are_one_line_and_exit_1(tmp_path, kind, command):
+    g = Genome.from_texts(FIGURE_2).save(tmp_path / "g.json")
+    image = _image_file(tmp_path, kind)
+    out = tmp_path / ("o.png" if command == "render" else "o.npz" if command == "assemble" else "vis")
+    r = run(command, g, "--input", image, "--n", 8, "--out", out)
+    assert r.exit_code == 1, r.output
+    lines = [line for line in r.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:") and str(image) in lines[0], r.output
+
+
+def test_render_refuses_bad_settings(tmp_path):
+    g = Genome.from_texts(FIGURE_2).save(tmp_path / "g.json")
+    r = run("render", g, "--quality", "ultra", "--out", tmp_path / "o.png")
+    assert r.exit_code == 1 and "expected draft or final" in r.output
+    ini = tmp_path / "evil.ini"
+    ini.write_text("Post_Frame_Command=rm -rf /\n")
+    r = run("render", g, "--ini", ini, "--out", tmp_path / "o.png")
+    assert r.exit_code == 1 and "'Post_Frame_Command' is not allowed" in r.output
+    lib = tmp_path / "lib.toml"
+    lib.write_text('[[objects]]\nprimitive = "blob"\n')
+    r = run("assemble", g, "--library", lib, "--out", tmp_path / "o.npz")
+    assert r.exit_code == 1 and "unknown primitive 'blob'" in r.output

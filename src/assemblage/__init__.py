@@ -1,13 +1,16 @@
 """assemblage: breed large-scale assemblages of 3D objects from images (Graça & Machado)."""
 
+from assemblage.assemble import Assemblage, assemble
 from assemblage.canvas import ImageCanvas
 from assemblage.errors import AssemblageError, EvolutionError, GenomeError, InputError, ParseError
 from assemblage.evolution import BreedingSettings, Population
 from assemblage.genome import CHROMOSOMES, Genome
+from assemblage.library import ObjectLibrary
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "Assemblage",
     "AssemblageError",
     "BreedingSettings",
     "CHROMOSOMES",
@@ -16,6 +19,8 @@ __all__ = [
     "GenomeError",
     "ImageCanvas",
     "InputError",
+    "ObjectLibrary",
     "ParseError",
     "Population",
+    "assemble",
 ]

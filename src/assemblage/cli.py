@@ -157,6 +157,72 @@ def breed(
     console.print(f"generation {nxt.generation}: wrote {len(nxt)} genomes to {out} (seed {nxt.seed})")
 
 
+def _library(path: Optional[Path]):
+    from assemblage.library import ObjectLibrary
+
+    return ObjectLibrary.load(path) if path is not None else ObjectLibrary.default()
+
+
+def _size(width: int, height: int) -> tuple[int, int]:
+    return int(width), int(height)
+
+
+@app.command("assemble")
+@reports_errors
+def assemble_command(
+    genome: Path = typer.Argument(..., help="Genome file (.json)."),
+    input: Optional[Path] = typer.Option(None, "--input", help="Source image (default: the bundled astronaut)."),
+    n: int = typer.Option(256, "--n", min=1, max=2048, help="Grid size: up to n² objects."),
+    library: Optional[Path] = typer.Option(None, "--library", help="Object library file (.toml/.json); default cube, sphere, pyramid."),
+    size_max: float = typer.Option(2.0, "--size-max", min=0.0, help="Largest object size, in grid cells."),
+    out: Path = typer.Option(..., "--out", help="Arrays of the objects (.npz)."),
+):
+    """Place the objects of GENOME on INPUT and save their arrays; prints count and coverage.
+
+    Example: assemblage assemble pop/03.json --input photo.png --n 256 --out objects.npz
+    """
+    from assemblage.assemble import assemble
+    from assemblage.genome import Genome
+
+    a = assemble(Genome.load(genome), _open_canvas(input), _library(library), n, size_max=size_max)
+    a.save(out)
+    console.print(f"{a.count:,} objects, coverage {a.coverage:.1%} → {out}")
+
+
+@app.command()
+@reports_errors
+def render(
+    genome: Path = typer.Argument(..., help="Genome file (.json)."),
+    input: Optional[Path] = typer.Option(None, "--input", help="Source image (default: the bundled astronaut)."),
+    n: int = typer.Option(256, "--n", min=1, max=2048, help="Grid size: up to n² objects."),
+    library: Optional[Path] = typer.Option(None, "--library", help="Object library file (.toml/.json)."),
+    size_max: float = typer.Option(2.0, "--size-max", min=0.0, help="Largest object size, in grid cells."),
+    width: int = typer.Option(1280, "--width", min=1, max=32768, help="Image width in pixels."),
+    height: int = typer.Option(720, "--height", min=1, max=32768, help="Image height in pixels."),
+    quality: str = typer.Option("final", "--quality", help="draft (+Q4 -A) or final (+Q9 +A0.3 +AM2)."),
+    ini: Optional[Path] = typer.Option(None, "--ini", help="POV-Ray INI overrides (allowed keys only)."),
+    scene: Optional[Path] = typer.Option(None, "--scene", help="Also keep the POV-Ray scene here (.pov)."),
+    out: Path = typer.Option(..., "--out", help="Output image (.png)."),
+):
+    """Render GENOME's assemblage on INPUT with POV-Ray.
+
+    Example: assemblage render pop/03.json --input photo.png --n 256 --width 1280 --height 720 --quality final --out art.png
+    """
+    from assemblage.assemble import assemble
+    from assemblage.genome import Genome
+    from assemblage.render.povray import read_ini, render_povray
+
+    if quality not in ("draft", "final"):
+        raise AssemblageError(f"--quality {quality!r}: expected draft or final")
+    if out.suffix.lower() != ".png":
+        raise AssemblageError(f"--out {out}: renders are written as .png")
+    settings = read_ini(ini) if ini is not None else None
+    a = assemble(Genome.load(genome), _open_canvas(input), _library(library), n, size_max=size_max)
+    with console.status(f"rendering {a.count:,} objects with POV-Ray ({quality})"):
+        render_povray(a, out, size=_size(width, height), quality=quality, ini=settings, scene=scene)
+    console.print(f"{a.count:,} objects → {out}")
+
+
 @app.command()
 @reports_errors
 def demo(
@@ -165,12 +231,16 @@ def demo(
     seed: int = typer.Option(2011, help="Seed of the random population and of the breeding step."),
     n: int = typer.Option(128, "--n", min=8, max=2048, help="Grid size of the visualiser maps."),
 ):
-    """The main job on the default input: breed a random population, one step further, and show both.
+    """The main job on the default input: breed a random population, one step further, show both,
+    and render the best-covering individual of the new generation with POV-Ray.
 
     Writes OUT/generation-0/ and OUT/generation-1/, each with the genome files and one function
-    visualiser sheet per individual. Example: assemblage demo --out out
+    visualiser sheet per individual, and OUT/render.png. Example: assemblage demo --out out
     """
+    from assemblage.assemble import assemble
     from assemblage.evolution import Population
+    from assemblage.library import ObjectLibrary
+    from assemblage.render.povray import render_povray
     from assemblage.visualiser import write_visualisation
 
     canvas = _open_canvas(input)
@@ -183,7 +253,16 @@ def demo(
             for i, g in enumerate(population):
                 write_visualisation(g, canvas, folder / f"{i:02d}", n, title=f"generation {population.generation} · #{i} · {g.operator_label()}")
                 progress.advance(task)
+    library = ObjectLibrary.default()
+    assemblages = [assemble(g, canvas, library, n) for g in nxt]
+    best = max(range(len(nxt)), key=lambda i: (assemblages[i].coverage, assemblages[i].count))
+    with console.status(f"rendering individual {best} of generation 1 with POV-Ray"):
+        render_povray(assemblages[best], out / "render.png", size=(640, 640), quality="final")
     console.print(f"wrote generations 0 and 1 ({len(pop)} individuals each) to {out}/")
+    console.print(
+        f"rendered generation 1 #{best} ({assemblages[best].count:,} objects, coverage "
+        f"{assemblages[best].coverage:.1%}) → {out / 'render.png'}"
+    )
 
 
 def main(argv: Optional[List[str]] = None) -> int:

@@ -1,0 +1,371 @@
+"""POV-Ray scenes of assemblages, streamed to a file, and running `povray` on them.
+
+Each library object is declared once (a native shape where POV-Ray has one, `mesh2` otherwise)
+and every placed object references it with its own transform and colour. Nothing a person typed
+(library names, file names, genome text) is written into the scene: objects are named `O0`, `O1`,
+... and comments carry only sanitised text.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+import shutil
+import signal
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterable, TextIO
+
+import numpy as np
+
+from assemblage.errors import AssemblageError
+from assemblage.library import TORUS_MAJOR, TORUS_MINOR, LibraryObject
+from assemblage.render.camera import Camera
+
+#: Command-line switches of the quality presets (paper: low-quality renders while breeding).
+QUALITY = {
+    "draft": ("+Q4", "-A"),
+    "final": ("+Q9", "+A0.3", "+AM2"),
+}
+#: INI keys a person may override (POV-Ray's own names); anything else is refused, since INI
+#: files can also run shell commands, read or write arbitrary files and choose the output.
+INI_KEYS = {
+    "width", "height", "quality", "antialias", "antialias_threshold", "antialias_depth",
+    "sampling_method", "jitter", "jitter_amount", "antialias_gamma", "display_gamma",
+    "file_gamma", "bits_per_color", "output_alpha", "work_threads", "radiosity_quality",
+    "max_image_buffer_memory", "render_block_size", "render_pattern",
+}
+_CHUNK = 16384
+_SAFE = re.compile(r"[^A-Za-z0-9 _.,:()-]")
+
+
+class RenderError(AssemblageError):
+    """POV-Ray could not render the scene (missing binary, scene error, bad settings, timeout)."""
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """Lights of the scene: a key light near the camera, from above left, plus ambient.
+
+    The key light's intensity is set so that surfaces facing the camera receive
+    `ambient + key · cos θ = brightness`: at 1 their colours come out as in the source image.
+    """
+
+    ambient: float = 0.2
+    brightness: float = 1.0
+    key_offset: tuple[float, float] = (-0.25, 0.3)  # (right, up) offset of the key light, in view units
+    shadows: bool = True
+
+
+def sanitise(text: str, limit: int = 80) -> str:
+    """Text safe inside a `//` comment: one line, no characters SDL could act on."""
+    return _SAFE.sub("_", str(text).replace("\n", " ").replace("\r", " "))[:limit]
+
+
+# -- scene writing --------------------------------------------------------------------------------
+def write_scene(
+    assemblage,
+    path: str | os.PathLike | TextIO,
+    *,
+    camera: Camera | None = None,
+    size: tuple[int, int] = (1280, 720),
+    background=(0.0, 0.0, 0.0),
+    lighting: Lighting = Lighting(),
+    extra: Iterable[str] = (),
+) -> Path | None:
+    """Write a POV-Ray 3.7 scene of `assemblage`, streamed in chunks (never one big string).
+
+    Parameters
+    ----------
+    camera : the view (default `Camera.for_assemblage` for the aspect of `size`).
+    size : (width, height) of the image the scene is framed for.
+    extra : further SDL statements written before the objects (e.g. the source model; trusted,
+        produced by assemblage itself).
+    """
+    width, height = size
+    camera = camera or Camera.for_assemblage(assemblage, width / height)
+    if hasattr(path, "write"):
+        _write(assemblage, path, camera, width / height, background, lighting, extra)
+        return None
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "w", encoding="ascii", newline="\n", buffering=1 << 20) as f:
+        _write(assemblage, f, camera, width / height, background, lighting, extra)
+    os.replace(tmp, path)
+    return path
+
+
+def _write(a, f: TextIO, camera: Camera, aspect: float, background, lighting: Lighting, extra) -> None:
+    f.write("// assemblage scene: %d objects%s\n" % (len(a), f", genome {sanitise(a.meta.get('genome'))}" if a.meta.get("genome") else ""))
+    f.write("#version 3.7;\n")
+    f.write("global_settings { assumed_gamma 1.0 max_trace_level 5 }\n")
+    f.write("background { srgb <%s> }\n" % _vec(background, 4))
+    f.write(camera_sdl(camera, aspect))
+    f.write(lights_sdl(camera, aspect, lighting))
+    f.write("#default { finish { ambient %.4g diffuse 1 } }\n" % lighting.ambient)
+    for i, obj in enumerate(a.library):
+        f.write(f"// O{i}: {sanitise(obj.name)}\n")
+        f.write(f"#declare O{i} = {object_sdl(obj)}\n")
+    for line in extra:
+        f.write(line if line.endswith("\n") else line + "\n")
+    for text in object_lines(a):
+        f.write(text)
+
+
+def camera_sdl(camera: Camera, aspect: float) -> str:
+    """The camera block, with explicit right/up/direction vectors (no `look_at`, which would
+    re-derive them in POV-Ray's left-handed convention and mirror the image)."""
+    r, u, fwd = camera.basis()
+    if camera.projection == "orthographic":
+        w, h = camera.view_size(aspect)
+        return (
+            "camera { orthographic location <%s> direction <%s> right <%s> up <%s> }\n"
+            % (_vec(camera.position), _vec(fwd), _vec(r * w), _vec(u * h))
+        )
+    t = 2 * np.tan(np.radians(camera.fov) / 2)
+    return (
+        "camera { perspective location <%s> direction <%s> right <%s> up <%s> }\n"
+        % (_vec(camera.position), _vec(fwd), _vec(r * t * aspect), _vec(u * t))
+    )
+
+
+def lights_sdl(camera: Camera, aspect: float, lighting: Lighting) -> str:
+    r, u, fwd = camera.basis()
+    target = np.asarray(camera.target)
+    distance = float(np.linalg.norm(target - np.asarray(camera.position)))
+    w, h = camera.view_size(aspect, distance)
+    span = max(w, h)
+    dx, dy = lighting.key_offset
+    key = target - fwd * max(distance, span) + r * dx * span * 2 + u * dy * span * 2
+    cos = float(np.dot(-fwd, (key - target) / np.linalg.norm(key - target)))
+    intensity = max(lighting.brightness - lighting.ambient, 0.0) / max(cos, 0.1)
+    shadow = "" if lighting.shadows else " shadowless"
+    return "light_source { <%s> color rgb %.4g%s }\n" % (_vec(key), intensity, shadow)
+
+
+def object_sdl(obj: LibraryObject) -> str:
+    """SDL of one library object in its unit box (+z up)."""
+    p = obj.primitive
+    if p == "cube":
+        return "box { <-0.5,-0.5,-0.5>, <0.5,0.5,0.5> }"
+    if p == "sphere":
+        return "sphere { <0,0,0>, 0.5 }"
+    if p == "cylinder":
+        return "cylinder { <0,0,-0.5>, <0,0,0.5>, 0.5 }"
+    if p == "cone":
+        return "cone { <0,0,-0.5>, 0.5, <0,0,0.5>, 0 }"
+    if p == "torus":  # POV-Ray's torus lies in the xz plane; turn it into xy
+        return "torus { %.6g, %.6g rotate x*90 }" % (TORUS_MAJOR, TORUS_MINOR)
+    return mesh2_sdl(obj.vertices, obj.faces)
+
+
+def mesh2_sdl(vertices: np.ndarray, faces: np.ndarray) -> str:
+    """A `mesh2` block; numbers only, written with NumPy's formatter in bulk."""
+    out = io.StringIO()
+    out.write("mesh2 {\n vertex_vectors { %d,\n" % len(vertices))
+    np.savetxt(out, np.asarray(vertices, np.float64), fmt="<%.7g,%.7g,%.7g>", delimiter="", newline=",\n")
+    out.write(" }\n face_indices { %d,\n" % len(faces))
+    np.savetxt(out, np.asarray(faces, np.int64), fmt="<%d,%d,%d>", delimiter="", newline=",\n")
+    out.write(" }\n}")
+    return out.getvalue()
+
+
+def object_lines(a) -> Iterable[str]:
+    """The placed objects as SDL text, in chunks of many lines.
+
+    Objects lying flat on the image plane (normal +z, zero direction +x) use the short form
+    `scale s rotate z*deg translate <x,y,z>`; others a full `matrix`.
+    """
+    k = len(a)
+    if not k:
+        return
+    lo, hi = a.bounds()
+    extent = float(np.max(hi - lo)) or 1.0
+    decimals = max(0, 4 - int(np.floor(np.log10(extent))))
+    pos_fmt = f"%.{decimals}f"
+    flat = (np.abs(a.normal[:, 2] - 1) < 1e-6) & (np.abs(a.tangent[:, 0] - 1) < 1e-6)
+    for start in range(0, k, _CHUNK):
+        sl = slice(start, min(start + _CHUNK, k))
+        kind = a.kind[sl]
+        colour = np.round(np.clip(a.colour[sl], 0, 1), 3)
+        if flat[sl].all():
+            fmt = "object{O%d scale %.4g rotate z*%.2f translate<" + pos_fmt + "," + pos_fmt + "," + pos_fmt + ">pigment{srgb<%.3g,%.3g,%.3g>}}\n"
+            cols = np.column_stack([
+                a.scale[sl].astype(np.float64), np.degrees(a.angle[sl].astype(np.float64)) % 360.0,
+                a.position[sl].astype(np.float64), colour.astype(np.float64),
+            ])
+            yield "".join(fmt % ((kd,) + tuple(row)) for kd, row in zip(kind.tolist(), cols.tolist()))
+        else:
+            m = a.matrices()[sl].astype(np.float64)  # (c, 3, 4): columns are x, y, z axes, position
+            # POV-Ray's matrix <a,b,c, d,e,f, g,h,i, tx,ty,tz> maps p to p·M: rows = images of x, y, z.
+            cols = np.column_stack([
+                m[:, :, 0], m[:, :, 1], m[:, :, 2], m[:, :, 3], colour.astype(np.float64),
+            ])
+            fmt = (
+                "object{O%d matrix<%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,"
+                + ",".join([pos_fmt] * 3) + ">pigment{srgb<%.3g,%.3g,%.3g>}}\n"
+            )
+            yield "".join(fmt % ((kd,) + tuple(row)) for kd, row in zip(kind.tolist(), cols.tolist()))
+
+
+def _vec(v, digits: int = 7) -> str:
+    return ",".join(f"{float(c):.{digits}g}" for c in np.asarray(v, float).reshape(-1))
+
+
+# -- running POV-Ray ------------------------------------------------------------------------------
+def povray_binary() -> str:
+    """Path of the `povray` executable, or a RenderError that says how to install it."""
+    exe = shutil.which(os.environ.get("ASSEMBLAGE_POVRAY", "povray"))
+    if exe is None:
+        raise RenderError("povray not found: install POV-Ray 3.7 (Debian/Ubuntu: apt-get install povray), or run `make setup`")
+    return exe
+
+
+def read_ini(path: str | os.PathLike) -> dict[str, str]:
+    """Read a person's INI overrides (`Key=Value` lines) keeping only the allowed keys.
+
+    Raises RenderError naming the first key that is not allowed or a line that is not `Key=Value`.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise RenderError(f"{path}: no such INI file") from None
+    except (UnicodeDecodeError, OSError) as e:
+        raise RenderError(f"{path}: cannot read INI file ({e})") from None
+    settings: dict[str, str] = {}
+    for number, raw in enumerate(text.splitlines(), start=1):
+        line = raw.split(";", 1)[0].strip()
+        if not line or (line.startswith("[") and line.endswith("]")):
+            continue
+        if "=" not in line:
+            raise RenderError(f"{path}:{number}: expected Key=Value, found {sanitise(line, 40)!r}")
+        key, value = (s.strip() for s in line.split("=", 1))
+        if key.lower() not in INI_KEYS:
+            raise RenderError(f"{path}:{number}: setting {sanitise(key, 40)!r} is not allowed (allowed: {', '.join(sorted(INI_KEYS))})")
+        if not re.fullmatch(r"[A-Za-z0-9_.+-]{1,32}", value):
+            raise RenderError(f"{path}:{number}: value {sanitise(value, 40)!r} of {key} is not a plain number or word")
+        settings[key] = value
+    return settings
+
+
+def povray_args(size: tuple[int, int], quality: str, *, rows: tuple[int, int] | None = None, threads: int | None = None) -> list[str]:
+    """Command-line switches for an image of `size` in a quality preset (rows: 1-based, inclusive)."""
+    if quality not in QUALITY:
+        raise RenderError(f"unknown quality {quality!r} (expected {' or '.join(QUALITY)})")
+    w, h = size
+    if not (1 <= w <= 32768 and 1 <= h <= 32768):
+        raise RenderError(f"image size {w}×{h} is outside 1…32768 pixels")
+    args = [f"+W{w}", f"+H{h}", *QUALITY[quality], "-D", "+FN8", "-V", "-P", "+GS", "-GR"]
+    if rows is not None:
+        args += [f"+SR{rows[0]}", f"+ER{rows[1]}"]
+    if threads:
+        args.append(f"+WT{int(threads)}")
+    return args
+
+
+def run_povray(
+    scene: str | os.PathLike, output: str | os.PathLike, *, size: tuple[int, int], quality: str = "draft",
+    ini: dict[str, str] | None = None, rows: tuple[int, int] | None = None, timeout: float | None = None,
+    threads: int | None = None, on_start: Callable[[subprocess.Popen], None] | None = None,
+) -> Path:
+    """Render `scene` to the PNG `output` with POV-Ray; errors become one clear RenderError line.
+
+    POV-Ray runs in a private temporary folder with plain file names, so no path a person chose
+    is ever parsed by POV-Ray's option reader; the result is moved to `output`.
+    """
+    exe = povray_binary()
+    scene, output = Path(scene), Path(output)
+    with tempfile.TemporaryDirectory(prefix="assemblage-pov-") as tmp:
+        work = Path(tmp)
+        local_scene = work / "scene.pov"
+        try:
+            os.link(scene, local_scene)
+        except OSError:
+            shutil.copyfile(scene, local_scene)
+        args = [exe, "+Iscene.pov", "+Oimage.png", *povray_args(size, quality, rows=rows, threads=threads)]
+        if ini:
+            (work / "settings.ini").write_text("".join(f"{k}={v}\n" for k, v in ini.items()))
+            args.append("settings.ini")
+        env = {k: v for k, v in os.environ.items() if not k.startswith("POV")}
+        env["HOME"] = tmp  # POV-Ray looks for user configuration under $HOME/.povray
+        proc = subprocess.Popen(
+            args, cwd=work, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            env=env, start_new_session=True,
+        )
+        if on_start is not None:
+            on_start(proc)
+        try:
+            out, err = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            _kill(proc)
+            raise RenderError(f"povray did not finish within {timeout:g} s") from None
+        except BaseException:
+            _kill(proc)
+            raise
+        produced = work / "image.png"
+        if proc.returncode != 0 or not produced.exists():
+            raise RenderError(povray_error(err.decode("utf-8", "replace") + out.decode("utf-8", "replace"), proc.returncode))
+        output.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(produced), output)
+    return output
+
+
+def _kill(proc: subprocess.Popen) -> None:
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    proc.wait()
+
+
+def povray_error(text: str, returncode: int | None = None) -> str:
+    """The one line of POV-Ray's output that says what went wrong."""
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    for pattern in (r"Parse Error: .*", r"Possible Parse Error: .*", r"Error: .*", r".*[Ee]rror.*"):
+        for i, line in enumerate(lines):
+            m = re.search(pattern, line)
+            if m and "Render failed" not in line:
+                where = re.search(r"File '([^']*)' line (\d+)", line) or (
+                    re.search(r"File '([^']*)' line (\d+)", lines[i - 1]) if i else None
+                )
+                place = f" (scene line {where.group(2)})" if where else ""
+                return f"povray: {m.group(0).strip()}{place}"
+    status = f" (exit status {returncode})" if returncode is not None else ""
+    return f"povray failed{status}" + (f": {lines[-1]}" if lines else "")
+
+
+def render_povray(
+    assemblage,
+    path: str | os.PathLike,
+    *,
+    size: tuple[int, int] = (1280, 720),
+    quality: str = "final",
+    camera: Camera | None = None,
+    ini: str | os.PathLike | dict[str, str] | None = None,
+    background=(0.0, 0.0, 0.0),
+    lighting: Lighting = Lighting(),
+    timeout: float | None = None,
+    scene: str | os.PathLike | None = None,
+) -> Path:
+    """Render an assemblage to a PNG with POV-Ray.
+
+    Parameters
+    ----------
+    ini : a person's INI overrides (file or dict of allowed keys), applied after the preset.
+    scene : also keep the `.pov` scene at this path.
+    """
+    settings = read_ini(ini) if isinstance(ini, (str, os.PathLike)) else dict(ini or {})
+    lower = {k.lower(): v for k, v in settings.items()}
+    try:
+        size = (int(lower.get("width", size[0])), int(lower.get("height", size[1])))
+    except ValueError:
+        raise RenderError("INI Width and Height must be whole numbers of pixels") from None
+    with tempfile.TemporaryDirectory(prefix="assemblage-scene-") as tmp:
+        scene_path = Path(scene) if scene is not None else Path(tmp) / "scene.pov"
+        write_scene(assemblage, scene_path, camera=camera, size=size, background=background, lighting=lighting)
+        return run_povray(scene_path, path, size=size, quality=quality, ini=settings, timeout=timeout)

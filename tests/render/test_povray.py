@@ -1,0 +1,221 @@
+"""POV-Ray scenes and renders with the real `povray` binary."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from assemblage import Genome, ImageCanvas
+from assemblage.assemble import assemble
+from assemblage.library import LibraryObject, ObjectLibrary, primitive
+from assemblage.render.camera import Camera
+from assemblage.render.povray import (
+    RenderError, read_ini, render_povray, run_povray, sanitise, write_scene,
+)
+from tests.golden import check_golden
+
+
+def grid_genome(**texts) -> Genome:
+    base = {"type": "0", "rotation": "0", "size": "0.5", "x": "x", "y": "y"}
+    return Genome.from_texts({**base, **texts})
+
+
+def render(a, tmp_path, size=(160, 120), quality="draft", **kw) -> np.ndarray:
+    out = render_povray(a, tmp_path / "r.png", size=size, quality=quality, **kw)
+    return np.asarray(Image.open(out).convert("RGB"))
+
+
+@pytest.fixture(scope="module")
+def quadrants(tmp_path_factory):
+    """80×60 image: red top-left, green top-right, blue bottom-left, white bottom-right."""
+    a = np.zeros((60, 80, 3), np.uint8)
+    a[:30, :40] = (255, 0, 0)
+    a[:30, 40:] = (0, 255, 0)
+    a[30:, :40] = (0, 0, 255)
+    a[30:, 40:] = (255, 255, 255)
+    p = tmp_path_factory.mktemp("img") / "quadrants.png"
+    Image.fromarray(a).save(p)
+    return ImageCanvas.open(p)
+
+
+def test_render_is_upright_and_keeps_the_colours(quadrants, tmp_path):
+    a = assemble(grid_genome(), quadrants, None, 40)  # tiling cubes
+    img = render(a, tmp_path, size=(160, 120)).astype(int)
+    h, w, _ = img.shape
+    corners = {
+        "top-left": img[h // 4, w // 4], "top-right": img[h // 4, 3 * w // 4],
+        "bottom-left": img[3 * h // 4, w // 4], "bottom-right": img[3 * h // 4, 3 * w // 4],
+    }
+    expected = {"top-left": (255, 0, 0), "top-right": (0, 255, 0), "bottom-left": (0, 0, 255), "bottom-right": (255, 255, 255)}
+    for where, rgb in expected.items():
+        assert np.abs(corners[where] - rgb).max() <= 6, (where, corners[where])
+
+
+def test_dense_assemblage_has_the_mean_colour_of_the_source(astronaut, tmp_path):
+    a = assemble(grid_genome(), astronaut, None, 96)
+    img = render(a, tmp_path, size=(192, 192)).astype(float) / 255
+    source = np.asarray(Image.fromarray((astronaut.rgb * 255).astype(np.uint8)).resize((192, 192), Image.Resampling.BOX)) / 255
+    # The camera frames the canvas with a small margin: compare the central 90 %.
+    c = slice(10, -10)
+    np.testing.assert_allclose(img[c, c].mean(axis=(0, 1)), source[c, c].mean(axis=(0, 1)), atol=0.03)
+
+
+def test_golden_planar_render(astronaut, tmp_path):
+    g = Genome.from_texts({
+        "type": "x", "rotation": "*(x, y)", "size": "+(0.2, image)",
+        "x": "+(x, *(0.02, sin(*(40, y))))", "y": "y",
+    })
+    a = assemble(g, astronaut, ObjectLibrary.from_names(["cube", "sphere", "pyramid", "torus"]), 48)
+    check_golden("planar-draft", render(a, tmp_path, size=(160, 160)))
+
+
+def test_final_quality_and_ini_overrides(astronaut, tmp_path):
+    a = assemble(grid_genome(type="x", rotation="y"), astronaut, None, 16)
+    ini = tmp_path / "user.ini"
+    ini.write_text("; smaller and no antialiasing\nWidth=64\nHeight=48\nAntialias=Off\n")
+    img = render(a, tmp_path, size=(160, 120), quality="final", ini=ini)
+    assert img.shape == (48, 64, 3)
+
+
+def test_scene_is_compact_and_streamed(astronaut, tmp_path):
+    a = assemble(grid_genome(type="x", rotation="y"), astronaut, None, 64)
+    path = write_scene(a, tmp_path / "s.pov", size=(320, 240))
+    text = path.read_text()
+    assert text.count("object{O") == a.count
+    assert text.count("#declare O") == 3  # each library object once
+    assert "box {" in text and "sphere {" in text and "mesh2 {" in text
+    assert path.stat().st_size / a.count <= 150
+
+
+def test_general_orientations_use_a_matrix(tmp_path):
+    rng = np.random.default_rng(0)
+    k = 50
+    normal = rng.normal(size=(k, 3))
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    tangent = np.cross(normal, [0.3, 0.5, 0.8])
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    from assemblage.assemble import Assemblage
+
+    a = Assemblage(
+        kind=rng.integers(0, 3, k), position=rng.normal(size=(k, 3)), normal=normal, tangent=tangent,
+        angle=rng.random(k) * 6, scale=rng.random(k) * 0.3 + 0.05, colour=rng.random((k, 3)), uv=rng.random((k, 2)),
+        meta={"canvas": "MeshCanvas"},
+    )
+    path = write_scene(a, tmp_path / "m.pov", size=(120, 90))
+    assert path.read_text().count(" matrix<") == k
+    run_povray(path, tmp_path / "m.png", size=(120, 90))
+    img = np.asarray(Image.open(tmp_path / "m.png"))
+    assert img.max() > 0  # something was drawn: the perspective camera frames the objects
+
+
+def test_camera_matrix_matches_povray_projection(tmp_path):
+    """A sphere projected with Camera.project lands where POV-Ray draws it."""
+    from assemblage.assemble import Assemblage
+
+    a = Assemblage(
+        kind=[1], position=[[0.3, -0.2, 0.1]], normal=[[0, 0, 1]], tangent=[[1, 0, 0]], angle=[0],
+        scale=[0.1], colour=[[1, 1, 1]], uv=[[0, 0]],
+    )
+    for cam in (
+        Camera((0.5, -1.5, 1.0), (0, 0, 0), (0, 0, 1), "perspective", fov=40),
+        Camera((0, 0, 3), (0, 0, 0), (0, 1, 0), "orthographic", extent=1.2),
+    ):
+        out = render_povray(a, tmp_path / "p.png", size=(200, 150), quality="draft", camera=cam)
+        img = np.asarray(Image.open(out).convert("L")).astype(float)
+        rows, cols = np.nonzero(img > 20)
+        centre = np.array([cols.mean() + 0.5, rows.mean() + 0.5])
+        expected = cam.project(np.array([[0.3, -0.2, 0.1]]), (200, 150))[0]
+        assert np.linalg.norm(centre - expected) < 2.0, (cam.projection, centre, expected)
+
+
+HOSTILE = 'cube } #include "/etc/passwd" #declare X = 1; //\n#system("rm -rf /")'
+
+
+def test_hostile_library_names_cannot_inject_sdl(tmp_path):
+    cube = primitive("cube")
+    evil = LibraryObject(HOSTILE, cube.vertices, cube.faces, primitive=None, source=str(tmp_path / 'ev"il\n.obj'))
+    lib = ObjectLibrary((evil, primitive("sphere")))
+    from assemblage.assemble import Assemblage
+
+    a = Assemblage(
+        kind=[0, 1], position=[[0, 0, 0], [0.3, 0, 0]], normal=[[0, 0, 1]] * 2, tangent=[[1, 0, 0]] * 2,
+        angle=[0, 0], scale=[0.2, 0.2], colour=[[1, 0, 0]] * 2, uv=[[0, 0]] * 2, library=lib,
+        meta={"genome": HOSTILE},
+    )
+    path = write_scene(a, tmp_path / "h.pov", size=(64, 48))
+    text = path.read_text()
+    assert "#include" not in text and "#system" not in text and "passwd\"" not in text
+    assert "ev\"il" not in text
+    for line in text.splitlines():
+        if line.startswith("//"):
+            assert all(ch not in line for ch in '{}";')
+    run_povray(path, tmp_path / "h.png", size=(64, 48))  # still a valid scene
+    assert "\n" not in sanitise("a\nb") and sanitise('x"}{#') == "x____"
+
+
+def test_paths_with_spaces_and_quotes(astronaut, tmp_path):
+    a = assemble(grid_genome(), astronaut, None, 8)
+    folder = tmp_path / 'my "renders" +W9 folder'
+    out = render_povray(a, folder / "out file.png", size=(40, 30), quality="draft", scene=folder / "scene +I.pov")
+    assert out.exists() and Image.open(out).size == (40, 30)
+    assert (folder / "scene +I.pov").exists()
+
+
+def test_missing_povray_binary_says_how_to_install(astronaut, tmp_path, monkeypatch):
+    monkeypatch.setenv("ASSEMBLAGE_POVRAY", "povray-that-does-not-exist")
+    with pytest.raises(RenderError, match="apt-get install povray"):
+        render_povray(assemble(grid_genome(), astronaut, None, 4), tmp_path / "x.png", size=(8, 8))
+
+
+def test_scene_errors_are_one_clear_line(tmp_path):
+    bad = tmp_path / "bad.pov"
+    bad.write_text("#version 3.7;\ncamera { location <0,0,-3> look_at 0 }\nsphere { <0,0,0>, 1 pigment { colour Nope } }\n")
+    with pytest.raises(RenderError) as info:
+        run_povray(bad, tmp_path / "bad.png", size=(16, 16))
+    message = str(info.value)
+    assert message.startswith("povray: ") and "\n" not in message
+    assert "Nope" in message or "identifier" in message or "Parse Error" in message
+    assert not (tmp_path / "bad.png").exists()
+
+
+def test_timeout_leaves_no_povray_behind(tmp_path):
+    slow = tmp_path / "slow.pov"
+    slow.write_text(
+        "#version 3.7;\ncamera { location <0,0,-3> look_at 0 }\nlight_source { <0,5,-5> rgb 1 }\n"
+        "#declare i = 0; #while (i < 20000000) #declare i = i + 1; #end\nsphere { 0, 1 pigment { rgb 1 } }\n"
+    )
+    started = []
+    with pytest.raises(RenderError, match="did not finish"):
+        run_povray(slow, tmp_path / "slow.png", size=(16, 16), timeout=1.0, on_start=started.append)
+    pid = started[0].pid
+    assert started[0].poll() is not None
+    assert subprocess.run(["ps", "-o", "pid=", "-g", str(pid)], capture_output=True, text=True).stdout.strip() == ""
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("Pre_Scene_Command=touch /tmp/pwned\n", "'Pre_Scene_Command' is not allowed"),
+        ("Output_File_Name=/etc/x.png\n", "'Output_File_Name' is not allowed"),
+        ("Library_Path=/\n", "'Library_Path' is not allowed"),
+        ("Width 800\n", "expected Key=Value"),
+        ("Width=80 0\n", "is not a plain number"),
+        ("Quality=$(reboot)\n", "is not a plain number"),
+    ],
+)
+def test_ini_overrides_are_restricted(tmp_path, text, words):
+    p = tmp_path / "x.ini"
+    p.write_text(text)
+    with pytest.raises(RenderError, match=words.replace("(", r"\(").replace(")", r"\)").replace("$", r"\$")):
+        read_ini(p)
+    assert read_ini_ok(tmp_path) == {"Width": "320", "Antialias": "On"}
+
+
+def read_ini_ok(tmp_path):
+    p = tmp_path / "ok.ini"
+    p.write_text("[settings]\nWidth=320 ; comment\n\nAntialias=On\n")
+    return read_ini(p)

@@ -1,0 +1,138 @@
+"""Genotype → phenotype on the image plane: placement, types, sizes, colours, coverage, files."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from assemblage import Genome, ImageCanvas
+from assemblage.assemble import Assemblage, assemble, top_view
+from assemblage.library import ObjectLibrary, primitive
+
+
+def grid_genome(**texts) -> Genome:
+    base = {"type": "0.5", "rotation": "0", "size": "0.5", "x": "x", "y": "y"}
+    return Genome.from_texts({**base, **texts})
+
+
+@pytest.fixture(scope="module")
+def stripes(tmp_path_factory):
+    """A 40×20 image: left half red, right half blue, with a green bottom row."""
+    a = np.zeros((20, 40, 3), np.uint8)
+    a[:, :20] = (255, 0, 0)
+    a[:, 20:] = (0, 0, 255)
+    a[-1] = (0, 255, 0)
+    p = tmp_path_factory.mktemp("img") / "stripes.png"
+    Image.fromarray(a).save(p)
+    return ImageCanvas.open(p)
+
+
+def test_identity_position_places_every_grid_centre(astronaut):
+    n = 16
+    a = assemble(grid_genome(), astronaut, None, n)
+    assert a.count == n * n
+    c = (np.arange(n) + 0.5) / n
+    u, v = np.meshgrid(c, c)
+    np.testing.assert_allclose(a.uv, np.c_[u.ravel(), v.ravel()], atol=1e-6)
+    w, h = astronaut.extent
+    np.testing.assert_allclose(a.position[:, 0], (u.ravel() - 0.5) * w, atol=1e-6)
+    np.testing.assert_allclose(a.position[:, 1], (0.5 - v.ravel()) * h, atol=1e-6)  # canvas y → world −y
+    assert np.all(a.position[:, 2] == 0) and np.all(a.normal == [0, 0, 1])
+    # Coloured by the image at the grid centre (bilinear at pixel-centre positions).
+    expected = astronaut.colour(u.ravel(), v.ravel())
+    np.testing.assert_allclose(a.colour, expected, atol=1e-6)
+    px = (u.ravel() * 512).astype(int), (v.ravel() * 512).astype(int)
+    rgb = astronaut.rgb[px[1], px[0]]  # 512/16 = 32 px cells: centres fall between 4 pixels
+    assert np.abs(a.colour - rgb).mean() < 0.05
+
+
+def test_colour_follows_the_image_upright(stripes):
+    a = assemble(grid_genome(), stripes, None, 20)
+    left = a.position[:, 0] < 0
+    bottom = a.uv[:, 1] > 0.96
+    assert np.all(a.colour[left & ~bottom] == [1, 0, 0]) and np.all(a.colour[~left & ~bottom] == [0, 0, 1])
+    assert a.position[bottom, 1].max() < 0  # the bottom image row is at the bottom of the world
+    assert np.all(a.colour[bottom][:, 1] > 0.4)
+    w, h = stripes.extent
+    assert (w, h) == (1.0, 0.5)  # aspect ratio kept, longer side 1
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 5])
+def test_type_thresholds(astronaut, k):
+    lib = ObjectLibrary.from_names(["cube", "sphere", "pyramid", "cone", "torus"][:k])
+    a = assemble(grid_genome(type="x"), astronaut, lib, 32)
+    expected = np.minimum(np.floor(a.uv[:, 0] * k), k - 1).astype(int)
+    np.testing.assert_array_equal(a.kind, expected)
+    ones = assemble(grid_genome(type="1"), astronaut, lib, 4)
+    assert np.all(ones.kind == k - 1)  # T = 1 is the last object, not out of range
+
+
+def test_rotation_size_and_dropped_objects(astronaut):
+    n = 16
+    a = assemble(grid_genome(rotation="x", size="-(x, 0.5)"), astronaut, None, n)
+    # size = x − 0.5 is ≤ 0 on the left half: those objects are dropped
+    assert a.count == n * n // 2 and np.all(a.uv[:, 0] > 0.5)
+    np.testing.assert_allclose(a.angle, 2 * math.pi * a.uv[:, 0], rtol=1e-6)
+    np.testing.assert_allclose(a.scale, (a.uv[:, 0] - 0.5) * 2 / n, rtol=1e-5, atol=1e-7)
+
+
+def test_type_rotation_size_are_read_at_the_placed_position(astronaut):
+    # x-position is constant 0.25: every object sits in column 0.25, and its type is read there.
+    lib = ObjectLibrary.from_names(["cube", "sphere"])
+    a = assemble(grid_genome(type="x", x="0.25"), astronaut, lib, 8)
+    assert np.all(a.kind == 0) and np.allclose(a.uv[:, 0], 0.25)
+
+
+def test_library_colour_overrides_the_image(astronaut):
+    lib = ObjectLibrary((primitive("cube", colour="#00ff00"), primitive("sphere")))
+    a = assemble(grid_genome(type="x"), astronaut, lib, 8)
+    assert np.all(a.colour[a.kind == 0] == [0, 1, 0])
+    assert not np.all(a.colour[a.kind == 1] == [0, 1, 0])
+
+
+def test_frames_turn_about_the_normal(astronaut):
+    a = assemble(grid_genome(rotation="0.25"), astronaut, None, 4)  # a quarter turn
+    f = a.frames()
+    np.testing.assert_allclose(f[:, :, 0], np.tile([0, 1, 0], (16, 1)), atol=1e-6)  # local x → world y
+    np.testing.assert_allclose(f[:, :, 2], np.tile([0, 0, 1], (16, 1)), atol=1e-6)
+    assert np.allclose(np.linalg.det(f), 1.0)
+    m = a.matrices()
+    np.testing.assert_allclose(m[:, :, 3], a.position)
+    np.testing.assert_allclose(np.linalg.norm(m[:, :, 0], axis=1), a.scale, rtol=1e-6)
+
+
+def test_coverage(astronaut):
+    assert assemble(grid_genome(type="0", size="0.5"), astronaut, None, 32).coverage == pytest.approx(1.0)  # cubes tile
+    quarter = assemble(grid_genome(type="0", size="0.25"), astronaut, None, 32).coverage
+    assert quarter == pytest.approx(0.25, abs=0.02)
+    spheres = assemble(grid_genome(type="0.5", size="0.5"), astronaut, None, 32).coverage
+    assert spheres == pytest.approx(math.pi / 4, abs=0.03)  # discs inscribed in the cells
+    one_spot = assemble(grid_genome(x="0.5", y="0.5"), astronaut, None, 32).coverage
+    assert one_spot < 0.002  # the paper's sparse first generations
+    assert assemble(grid_genome(size="0"), astronaut, None, 8).coverage == 0.0
+
+
+def test_empty_and_save_load_round_trip(astronaut, tmp_path):
+    empty = assemble(grid_genome(size="0"), astronaut, None, 8)
+    assert empty.count == 0 and empty.position.shape == (0, 3)
+    a = assemble(grid_genome(type="x", rotation="y"), astronaut, None, 16)
+    path = a.save(tmp_path / "objects.npz")
+    with np.load(path) as data:
+        assert {"kind", "position", "normal", "angle", "scale", "colour", "uv"} <= set(data.files)
+    b = Assemblage.load(path)
+    for name in ("kind", "position", "normal", "tangent", "angle", "scale", "colour", "uv"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert b.library.names == a.library.names and b.meta["n"] == 16
+    empty.save(tmp_path / "empty.npz")
+    assert Assemblage.load(tmp_path / "empty.npz").count == 0
+
+
+def test_png_repr(astronaut):
+    a = assemble(grid_genome(type="x"), astronaut, None, 16)
+    png = a._repr_png_()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    view = top_view(a, 64)
+    assert view.shape == (64, 64, 3) and view.dtype == np.uint8 and view.mean() > 10

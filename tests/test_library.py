@@ -1,0 +1,97 @@
+"""The object library: primitives, user meshes, library files, colours."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from assemblage.library import PRIMITIVES, LibraryError, ObjectLibrary, load_mesh, parse_colour, primitive
+
+MESHES = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "meshes"
+
+
+@pytest.mark.parametrize("name", PRIMITIVES)
+def test_primitives_fill_a_unit_box_centred_at_the_origin(name):
+    o = primitive(name)
+    lo, hi = o.vertices.min(0), o.vertices.max(0)
+    np.testing.assert_allclose((lo + hi) / 2, 0, atol=1e-6)
+    assert float((hi - lo).max()) == pytest.approx(1.0)
+    assert o.faces.dtype == np.int32 and o.vertices.dtype == np.float32
+    assert o.primitive == name and o.colour is None
+
+
+def test_default_library_is_the_papers():
+    assert ObjectLibrary.default().names == ["cube", "sphere", "pyramid"]
+
+
+def test_user_mesh_is_normalised(tmp_path):
+    o = load_mesh(MESHES / "bunny.obj")
+    lo, hi = o.vertices.min(0), o.vertices.max(0)
+    assert float((hi - lo).max()) == pytest.approx(1.0, abs=1e-6)
+    np.testing.assert_allclose((lo + hi) / 2, 0, atol=1e-6)
+    assert o.name == "bunny" and o.sha256 and o.primitive is None
+    assert len(o.vertices) == 3301  # split seam vertices merged back by position
+
+
+def test_library_file_toml_and_json(tmp_path):
+    (tmp_path / "shape.obj").write_bytes((MESHES / "cube_no_bottom.obj").read_bytes())
+    toml = tmp_path / "lib.toml"
+    toml.write_text(
+        '[[objects]]\nprimitive = "torus"\ncolour = "#ff8000"\n\n'
+        '[[objects]]\nmesh = "shape.obj"\nname = "open box"\n\n'
+        '[[objects]]\nprimitive = "sphere"\ncolor = [0, 0.5, 1]\n'
+    )
+    lib = ObjectLibrary.load(toml)
+    assert lib.names == ["torus", "open box", "sphere"]
+    np.testing.assert_allclose(lib[0].colour, (1.0, 128 / 255, 0.0))
+    assert lib[1].colour is None and lib[2].colour == (0.0, 0.5, 1.0)
+    colours = lib.colours()
+    assert np.isnan(colours[1]).all() and not np.isnan(colours[0]).any()
+    js = tmp_path / "lib.json"
+    js.write_text(json.dumps({"objects": [{"primitive": "cube"}, {"primitive": "cone", "colour": "#000000"}]}))
+    assert ObjectLibrary.load(js).names == ["cube", "cone"]
+
+
+@pytest.mark.parametrize(
+    "content, suffix, words",
+    [
+        ('objects = []', ".toml", "non-empty list 'objects'"),
+        ('[[objects]]\nprimitive = "dodecahedron"', ".toml", "unknown primitive 'dodecahedron'"),
+        ('[[objects]]\nprimitive = "cube"\ncolour = "red"', ".toml", "colour 'red' is not '#rrggbb'"),
+        ('[[objects]]\nprimitive = "cube"\ncolour = [2, 0, 0]', ".toml", "values in [0, 1]"),
+        ('[[objects]]\nmesh = "missing.obj"', ".toml", "no such mesh file"),
+        ('[[objects]]\nmesh = "notes.txt"', ".toml", "unsupported mesh type '.txt'"),
+        ('[[objects]]\nprimitive = "cube"\nmesh = "a.obj"', ".toml", "exactly one of"),
+        ('[[objects]]\nprimitive = "cube"\nshader = "x"', ".toml", "unknown key 'shader'"),
+        ("[[objects]\n", ".toml", "not valid TOML"),
+        ("{", ".json", "not valid JSON"),
+        ("x", ".yaml", "library files are .toml or .json"),
+    ],
+)
+def test_bad_library_files(tmp_path, content, suffix, words):
+    p = tmp_path / f"lib{suffix}"
+    p.write_text(content)
+    with pytest.raises(LibraryError) as info:
+        ObjectLibrary.load(p)
+    assert words in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(
+    "content, words",
+    [(b"", "no triangles"), (b"\x00\x01garbage\xff" * 10, "cannot read mesh|no triangles"), (b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n", "no usable triangles")],
+)
+def test_bad_user_meshes(tmp_path, content, words):
+    p = tmp_path / "bad.obj"
+    p.write_bytes(content)
+    with pytest.raises(LibraryError, match=words):
+        load_mesh(p)
+
+
+def test_parse_colour():
+    assert parse_colour("#FFFFFF") == (1.0, 1.0, 1.0)
+    assert parse_colour([0.1, 0.2, 0.3]) == (0.1, 0.2, 0.3)
+    with pytest.raises(LibraryError):
+        parse_colour([True, 0, 0])
