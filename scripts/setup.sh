@@ -36,3 +36,25 @@ if [[ ! -f $stamp || "$(cat "$stamp")" != "$want" ]]; then
   .venv/bin/python -m pip install -q -e '.[test,bench]'
   echo "$want" > "$stamp"
 fi
+
+# --- Node.js tools: the Khronos glTF-Validator of the export tests ------------
+# Debian's nodejs + npm only when node or npm is missing: a Node.js already there (NodeSource's
+# bundles npm and conflicts with Debian's npm package) is used as it is.
+if ! command -v node >/dev/null || ! command -v npm >/dev/null; then
+  if [[ $(id -u) -eq 0 ]]; then apt=(apt-get)
+  elif command -v sudo >/dev/null && sudo -n true 2>/dev/null; then apt=(sudo apt-get)
+  else
+    echo "setup: Node.js is missing; install it as root: apt-get install nodejs npm" >&2
+    exit 1
+  fi
+  echo "setup: installing system packages: nodejs npm"
+  DEBIAN_FRONTEND=noninteractive "${apt[@]}" update -qq
+  DEBIAN_FRONTEND=noninteractive "${apt[@]}" install -y -qq --no-install-recommends nodejs npm
+fi
+tools_stamp=tools/node_modules/.assemblage-installed
+tools_want=$(sha256sum tools/package-lock.json | cut -d' ' -f1)
+if [[ ! -f $tools_stamp || "$(cat "$tools_stamp")" != "$tools_want" ]]; then
+  echo "setup: installing Node.js tools into tools/node_modules"
+  npm ci --prefix tools --no-audit --no-fund --loglevel=error
+  echo "$tools_want" > "$tools_stamp"
+fi

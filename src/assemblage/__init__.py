@@ -1,7 +1,7 @@
 """assemblage: breed large-scale assemblages of 3D objects from images (Graça & Machado)."""
 
 from assemblage.assemble import Assemblage, assemble
-from assemblage.canvas import ImageCanvas
+from assemblage.canvas import ImageCanvas, MeshCanvas
 from assemblage.errors import AssemblageError, EvolutionError, GenomeError, InputError, ParseError
 from assemblage.evolution import BreedingSettings, Population
 from assemblage.genome import CHROMOSOMES, Genome
@@ -19,6 +19,7 @@ __all__ = [
     "GenomeError",
     "ImageCanvas",
     "InputError",
+    "MeshCanvas",
     "ObjectLibrary",
     "ParseError",
     "Population",

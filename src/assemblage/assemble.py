@@ -136,10 +136,13 @@ class Assemblage:
         return cls(**arrays, library=library, meta=meta)
 
     def _repr_png_(self) -> bytes:
-        """Jupyter shows an assemblage as a top view of its footprints."""
+        """Jupyter shows an assemblage as a fast preview (480×360, 4× MSAA); as the top view of
+        its footprints where no OpenGL context can be made."""
         from PIL import Image
 
-        image = top_view(self, 480)
+        from assemblage.render.preview import render_preview
+
+        image = render_preview(self, (480, 360), msaa=4, fallback="footprint")
         buffer = io.BytesIO()
         Image.fromarray(image).save(buffer, format="PNG")
         return buffer.getvalue()
@@ -195,6 +198,9 @@ def assemble(
     if has_fixed.any():
         use = has_fixed[kind]
         colour[use] = fixed[kind[use]]
+    missing = np.isnan(colour[:, 0])  # a canvas without colour there (a bare mesh)
+    if missing.any():
+        colour[missing] = kind_palette(k)[kind[missing]]
     a = Assemblage(
         kind=kind,
         position=placed["position"],
@@ -214,11 +220,29 @@ def assemble(
             "genome": getattr(genome, "id", None),
         },
     )
+    describe = getattr(canvas, "describe", None)
+    if describe is not None:
+        a.meta.update(describe())
     return a
 
 
+#: Colours of the per-kind palette (used where neither the library nor the canvas has a colour).
+PALETTE = ((0.90, 0.36, 0.25), (0.20, 0.55, 0.85), (0.95, 0.78, 0.25), (0.35, 0.70, 0.40),
+           (0.60, 0.40, 0.75), (0.95, 0.55, 0.70), (0.45, 0.80, 0.85), (0.75, 0.75, 0.72))
+
+
+def kind_palette(k: int) -> np.ndarray:
+    """(k, 3) float32: the palette colour of each of k kinds (the palette repeats beyond 8)."""
+    return np.asarray([PALETTE[i % len(PALETTE)] for i in range(k)], dtype=np.float32)
+
+
 def coverage(a: Assemblage, resolution: int = 384) -> float:
-    """Fraction of the canvas rectangle covered by the objects' footprints seen from above."""
+    """Fraction of the canvas rectangle covered by the objects' footprints seen from above; on a
+    mesh canvas, the fraction of the surface area covered (`canvas.mesh.surface_coverage`)."""
+    if a.meta.get("canvas") == "MeshCanvas":
+        from assemblage.canvas.mesh import surface_coverage
+
+        return surface_coverage(a, resolution=resolution)
     mask, _ = footprint_raster(a, resolution, colours=False)
     return float(mask.mean()) if mask.size else 0.0
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import sys
 from pathlib import Path
@@ -52,10 +53,15 @@ def _progress() -> Progress:
     )
 
 
-def _open_canvas(path: Optional[Path]):
-    from assemblage.canvas import ImageCanvas
+def _open_canvas(path: Optional[Path], uv: str = "auto"):
+    """The canvas of an input file, by its extension: a mesh canvas for 3D models, else an image."""
+    from assemblage.canvas import ImageCanvas, MeshCanvas
+    from assemblage.canvas.mesh import SUFFIXES as MESH_SUFFIXES
     from assemblage.defaults import bundled_image
 
+    if path is not None and path.suffix.lower() in MESH_SUFFIXES:
+        with console.status(f"preparing {path.name}"):
+            return MeshCanvas.open(path, uv=uv)
     return ImageCanvas.open(path if path is not None else bundled_image())
 
 
@@ -101,7 +107,8 @@ def random(
 @reports_errors
 def visualize(
     genome: Path = typer.Argument(..., help="Genome file (.json)."),
-    input: Optional[Path] = typer.Option(None, "--input", help="Source image (default: the bundled astronaut)."),
+    input: Optional[Path] = typer.Option(None, "--input", help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut)."),
+    uv: str = typer.Option("auto", "--uv", help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas."),
     n: int = typer.Option(256, "--n", min=1, max=4096, help="Grid size: each map is n×n."),
     out: Path = typer.Option(..., "--out", help="Folder for type.png rotation.png size.png x.png y.png sheet.png."),
     avg_window: int = typer.Option(5, "--avg-window", min=1, max=255, help="Window m of avg, in grid cells."),
@@ -114,7 +121,7 @@ def visualize(
     from assemblage.visualiser import write_visualisation
 
     g = Genome.load(genome)
-    canvas = _open_canvas(input)
+    canvas = _open_canvas(input, uv)
     paths = write_visualisation(g, canvas, out, n, title=f"{genome.name} · {g.id}", avg_window=avg_window)
     console.print(f"wrote {len(paths)} images to {out}")
 
@@ -171,7 +178,8 @@ def _size(width: int, height: int) -> tuple[int, int]:
 @reports_errors
 def assemble_command(
     genome: Path = typer.Argument(..., help="Genome file (.json)."),
-    input: Optional[Path] = typer.Option(None, "--input", help="Source image (default: the bundled astronaut)."),
+    input: Optional[Path] = typer.Option(None, "--input", help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut)."),
+    uv: str = typer.Option("auto", "--uv", help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas."),
     n: int = typer.Option(256, "--n", min=1, max=2048, help="Grid size: up to n² objects."),
     library: Optional[Path] = typer.Option(None, "--library", help="Object library file (.toml/.json); default cube, sphere, pyramid."),
     size_max: float = typer.Option(2.0, "--size-max", min=0.0, help="Largest object size, in grid cells."),
@@ -184,7 +192,7 @@ def assemble_command(
     from assemblage.assemble import assemble
     from assemblage.genome import Genome
 
-    a = assemble(Genome.load(genome), _open_canvas(input), _library(library), n, size_max=size_max)
+    a = assemble(Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max)
     a.save(out)
     console.print(f"{a.count:,} objects, coverage {a.coverage:.1%} → {out}")
 
@@ -193,7 +201,8 @@ def assemble_command(
 @reports_errors
 def render(
     genome: Path = typer.Argument(..., help="Genome file (.json)."),
-    input: Optional[Path] = typer.Option(None, "--input", help="Source image (default: the bundled astronaut)."),
+    input: Optional[Path] = typer.Option(None, "--input", help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut)."),
+    uv: str = typer.Option("auto", "--uv", help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas."),
     n: int = typer.Option(256, "--n", min=1, max=2048, help="Grid size: up to n² objects."),
     library: Optional[Path] = typer.Option(None, "--library", help="Object library file (.toml/.json)."),
     size_max: float = typer.Option(2.0, "--size-max", min=0.0, help="Largest object size, in grid cells."),
@@ -202,11 +211,19 @@ def render(
     quality: str = typer.Option("final", "--quality", help="draft (+Q4 -A) or final (+Q9 +A0.3 +AM2)."),
     ini: Optional[Path] = typer.Option(None, "--ini", help="POV-Ray INI overrides (allowed keys only)."),
     scene: Optional[Path] = typer.Option(None, "--scene", help="Also keep the POV-Ray scene here (.pov)."),
+    renderer: Optional[str] = typer.Option(None, "--renderer", help="preview (fast OpenGL; the default for draft) or povray (always for final)."),
+    slices: Optional[int] = typer.Option(None, "--slices", min=1, max=4096, help="POV-Ray: render in K row slices on a render farm (default: adapted to the workers)."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="POV-Ray farm: none (in-process), local (a Dask LocalCluster) or a scheduler address tcp://host:8786."),
+    workers: Optional[int] = typer.Option(None, "--workers", min=1, max=4096, help="POV-Ray farm: workers of --scheduler local (default: one per core) or threads of none."),
+    cluster: Optional[str] = typer.Option(None, "--cluster", help="POV-Ray farm on a batch system: htcondor or slurm (needs --cluster-config)."),
+    cluster_config: Optional[Path] = typer.Option(None, "--cluster-config", help="TOML/YAML settings of the --cluster jobs (cores, memory, jobs, ...)."),
     out: Path = typer.Option(..., "--out", help="Output image (.png)."),
 ):
-    """Render GENOME's assemblage on INPUT with POV-Ray.
+    """Render GENOME's assemblage on INPUT: drafts with the fast preview renderer, final with POV-Ray.
 
     Example: assemblage render pop/03.json --input photo.png --n 256 --width 1280 --height 720 --quality final --out art.png
+
+    On a render farm: assemblage render pop/03.json --renderer povray --slices 8 --scheduler local --out art.png
     """
     from assemblage.assemble import assemble
     from assemblage.genome import Genome
@@ -216,10 +233,166 @@ def render(
         raise AssemblageError(f"--quality {quality!r}: expected draft or final")
     if out.suffix.lower() != ".png":
         raise AssemblageError(f"--out {out}: renders are written as .png")
+    farm = any(v is not None for v in (slices, scheduler, workers, cluster, cluster_config))
+    if farm and renderer == "preview":
+        raise AssemblageError("--slices, --scheduler, --workers and --cluster are POV-Ray farm settings: use them with --renderer povray")
+    renderer = _renderer("povray" if farm and renderer is None else renderer, quality, ini=ini, scene=scene)
     settings = read_ini(ini) if ini is not None else None
-    a = assemble(Genome.load(genome), _open_canvas(input), _library(library), n, size_max=size_max)
+    a = assemble(Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max)
+    if renderer == "preview":
+        from PIL import Image
+
+        with console.status(f"previewing {a.count:,} objects"):
+            image = _preview(a, _size(width, height))
+        out.parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray(image).save(out)
+        console.print(f"{a.count:,} objects → {out}")
+        return
+    if farm:
+        _render_farm(a, out, _size(width, height), quality, settings, scene, slices, scheduler, workers, cluster, cluster_config)
+        console.print(f"{a.count:,} objects → {out}")
+        return
     with console.status(f"rendering {a.count:,} objects with POV-Ray ({quality})"):
         render_povray(a, out, size=_size(width, height), quality=quality, ini=settings, scene=scene)
+    console.print(f"{a.count:,} objects → {out}")
+
+
+def _render_farm(a, out, size, quality, settings, scene, slices, scheduler, workers, cluster, cluster_config) -> None:
+    """POV-Ray in slices on a farm back end, with a progress bar of the rows merged so far."""
+    from assemblage.render.farm import RenderCancelled, ini_size, open_backend, render_sliced
+
+    height = ini_size(settings or {}, size)[1]
+    if scheduler is None and cluster is None and slices == 1:
+        scheduler = "none"  # one slice needs no cluster
+    with console.status("starting the render farm"):
+        backend = open_backend(scheduler, workers=workers, cluster=cluster, cluster_config=cluster_config)
+    try:
+        with _progress() as progress:
+            task = progress.add_task(f"POV-Ray {quality}, {a.count:,} objects (rows)", total=height)
+            render_sliced(
+                a, out, size=size, quality=quality, ini=settings, scene=scene, slices=slices, scheduler=backend,
+                on_slice=lambda index, rows, image: progress.advance(task, rows[1] - rows[0]),
+            )
+    except KeyboardInterrupt:
+        raise RenderCancelled("render cancelled; no POV-Ray process is left running") from None
+    finally:
+        backend.close()
+
+
+def _renderer(name: Optional[str], quality: str, *, ini: Optional[Path] = None, scene: Optional[Path] = None) -> str:
+    """The renderer of `render`: preview for drafts unless told otherwise, POV-Ray for final."""
+    if name is not None and name not in ("preview", "povray"):
+        raise AssemblageError(f"--renderer {name!r}: expected preview or povray")
+    if quality == "final":
+        if name == "preview":
+            raise AssemblageError("--renderer preview: final renders always use POV-Ray (use --quality draft for a preview)")
+        return "povray"
+    if name is None:
+        name = "povray" if (ini is not None or scene is not None) else "preview"
+    if name == "preview" and (ini is not None or scene is not None):
+        raise AssemblageError("--ini and --scene are POV-Ray settings: use them with --renderer povray")
+    return name
+
+
+@contextlib.contextmanager
+def _fallback_notice():
+    """Show the previews' POV-Ray fallback notice once, as one warning line."""
+    import warnings
+
+    from assemblage.render.preview import PreviewFallbackWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", PreviewFallbackWarning)
+        yield
+    shown = False
+    for w in caught:
+        if not issubclass(w.category, PreviewFallbackWarning):
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+        elif not shown:
+            errors.print(f"[bold yellow]warning:[/] {w.message}", highlight=False, soft_wrap=True)
+            shown = True
+
+
+def _preview(a, size: tuple[int, int], **options):
+    from assemblage.render.preview import render_preview
+
+    with _fallback_notice():
+        return render_preview(a, size, **options)
+
+
+@app.command()
+@reports_errors
+def sheet(
+    population: Path = typer.Argument(..., help="Population folder (00.json, 01.json, ...)."),
+    input: Optional[Path] = typer.Option(None, "--input", help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut)."),
+    uv: str = typer.Option("auto", "--uv", help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas."),
+    n: int = typer.Option(256, "--n", min=1, max=2048, help="Grid size: up to n² objects per individual."),
+    library: Optional[Path] = typer.Option(None, "--library", help="Object library file (.toml/.json); default cube, sphere, pyramid."),
+    size_max: float = typer.Option(2.0, "--size-max", min=0.0, help="Largest object size, in grid cells."),
+    width: int = typer.Option(320, "--width", min=16, max=4096, help="Width of each preview in pixels."),
+    height: int = typer.Option(240, "--height", min=16, max=4096, help="Height of each preview in pixels."),
+    out: Path = typer.Option(..., "--out", help="Contact sheet image (.png)."),
+):
+    """Preview every individual of a population folder on INPUT in one labelled 3-column sheet
+    (index, object count, coverage; paper Fig. 10).
+
+    Example: assemblage sheet pop --input photo.png --n 256 --out sheet.png
+    """
+    from assemblage.evolution import Population
+    from assemblage.render.sheet import population_sheet
+
+    if out.suffix.lower() != ".png":
+        raise AssemblageError(f"--out {out}: contact sheets are written as .png")
+    pop = Population.load(population)
+    canvas = _open_canvas(input, uv)
+    with console.status(f"previewing {len(pop)} individuals"), _fallback_notice():
+        image = population_sheet(pop, canvas, _library(library), n, size=_size(width, height), size_max=size_max)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    image.save(out)
+    console.print(f"{len(pop)} previews → {out}")
+
+
+@app.command("export")
+@reports_errors
+def export_command(
+    genome: Path = typer.Argument(..., help="Genome file (.json), or an assemblage saved by `assemble` (.npz)."),
+    input: Optional[Path] = typer.Option(None, "--input", help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut)."),
+    uv: str = typer.Option("auto", "--uv", help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas."),
+    n: int = typer.Option(256, "--n", min=1, max=2048, help="Grid size: up to n² objects."),
+    library: Optional[Path] = typer.Option(None, "--library", help="Object library file (.toml/.json); default cube, sphere, pyramid."),
+    size_max: float = typer.Option(2.0, "--size-max", min=0.0, help="Largest object size, in grid cells."),
+    force: bool = typer.Option(False, "--force", help="Write a merged mesh (.obj/.ply/.stl) above the size limit."),
+    out: Path = typer.Option(..., "--out", help="Output file: .glb .gltf .usdc .usda .usd .obj .ply .stl .pov"),
+):
+    """Export GENOME's assemblage on INPUT to another tool; the extension of OUT picks the format.
+
+    .glb/.gltf: glTF with GPU instancing; .usdc/.usda: USD PointInstancer; .obj/.ply/.stl: one
+    merged mesh for fabrication (warns when large, refuses very large ones without --force);
+    .pov: a POV-Ray scene. Example: assemblage export pop/03.json --input photo.png --n 256 --out art.glb
+    """
+    import warnings
+
+    from assemblage.export import ExportSizeWarning, export, writer_for
+
+    writer_for(out)  # an unsupported extension fails before the work
+    if genome.suffix.lower() == ".npz":
+        from assemblage.assemble import Assemblage
+
+        a = Assemblage.load(genome, library=_library(library) if library is not None else None)
+    else:
+        from assemblage.assemble import assemble
+        from assemblage.genome import Genome
+
+        a = assemble(Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max)
+    options = {"force": force} if out.suffix.lower() in (".obj", ".ply", ".stl") else {}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ExportSizeWarning)
+        export(a, out, **options)
+    for w in caught:
+        if issubclass(w.category, ExportSizeWarning):
+            errors.print(f"[bold yellow]warning:[/] {w.message}", highlight=False, soft_wrap=True)
+        else:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     console.print(f"{a.count:,} objects → {out}")
 
 
@@ -227,7 +400,8 @@ def render(
 @reports_errors
 def demo(
     out: Path = typer.Option(Path("out"), "--out", help="Folder for the results."),
-    input: Optional[Path] = typer.Option(None, "--input", help="Source image (default: the bundled astronaut)."),
+    input: Optional[Path] = typer.Option(None, "--input", help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut)."),
+    uv: str = typer.Option("auto", "--uv", help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas."),
     seed: int = typer.Option(2011, help="Seed of the random population and of the breeding step."),
     n: int = typer.Option(128, "--n", min=8, max=2048, help="Grid size of the visualiser maps."),
 ):
@@ -243,7 +417,7 @@ def demo(
     from assemblage.render.povray import render_povray
     from assemblage.visualiser import write_visualisation
 
-    canvas = _open_canvas(input)
+    canvas = _open_canvas(input, uv)
     pop = Population.random(seed=seed)
     nxt = pop.breed([0, 1], keep=[0], seed=seed + 1)
     with _progress() as progress:
@@ -263,6 +437,94 @@ def demo(
         f"rendered generation 1 #{best} ({assemblages[best].count:,} objects, coverage "
         f"{assemblages[best].coverage:.1%}) → {out / 'render.png'}"
     )
+
+
+@app.command()
+@reports_errors
+def studio(
+    input: Optional[Path] = typer.Option(None, "--input", help="Image or mesh to start a new session on (default: the bundled astronaut)."),
+    session: str = typer.Option("default", "--session", help="Session name: resumed when it exists, created otherwise."),
+    port: int = typer.Option(8080, "--port", min=1, max=65535, help="Port of the web studio."),
+    host: str = typer.Option("127.0.0.1", "--host", help="Address to listen on (default: this machine only)."),
+    data: Optional[Path] = typer.Option(None, "--data", help="Folder of the session store (default: $ASSEMBLAGE_DATA or ~/.local/share/assemblage)."),
+):
+    """Start the breeding studio in the browser on http://HOST:PORT.
+
+    Example: assemblage studio --input photo.jpg --session portrait --port 8080
+    """
+    from assemblage.store import default_folder
+    from assemblage.studio.app import serve
+
+    folder = data or default_folder()
+    console.print(f"assemblage studio: http://{host}:{port}  (session {session!r}, data in {folder})")
+    serve(folder, session, input_path=input, host=host, port=port)
+
+
+sessions_app = typer.Typer(help="List, export and import studio sessions.", no_args_is_help=True)
+app.add_typer(sessions_app, name="sessions")
+
+
+def _store(data: Optional[Path]):
+    from assemblage.store import Store, default_folder
+
+    return Store(data or default_folder())
+
+
+@sessions_app.command("list")
+@reports_errors
+def sessions_list(data: Optional[Path] = typer.Option(None, "--data", help="Folder of the session store.")):
+    """List the sessions of the store, most recent first.
+
+    Example: assemblage sessions list
+    """
+    rows = _store(data).sessions()
+    if not rows:
+        console.print("no sessions")
+    for r in rows:
+        console.print(f"{r['name']}\tgeneration {r['current']}\t{r['generations']} generations\tinput {r['input']}", highlight=False)
+
+
+@sessions_app.command("export")
+@reports_errors
+def sessions_export(
+    name: str = typer.Argument(..., help="Session name."),
+    out: Path = typer.Option(..., "--out", help="JSON file to write (the input file is embedded)."),
+    data: Optional[Path] = typer.Option(None, "--data", help="Folder of the session store."),
+):
+    """Export a session to one JSON file.
+
+    Example: assemblage sessions export portrait --out portrait.json
+    """
+    import json
+
+    doc = _store(data).export_session(name)
+    out.write_text(json.dumps(doc, indent=1))
+    console.print(f"exported {name!r} ({len(doc['generations'])} generations) → {out}")
+
+
+@sessions_app.command("import")
+@reports_errors
+def sessions_import(
+    file: Path = typer.Argument(..., help="A file written by `sessions export`."),
+    name: Optional[str] = typer.Option(None, "--name", help="Import under another name."),
+    data: Optional[Path] = typer.Option(None, "--data", help="Folder of the session store."),
+):
+    """Import an exported session.
+
+    Example: assemblage sessions import portrait.json --name portrait-copy
+    """
+    import json
+
+    from assemblage.store import StoreError
+
+    try:
+        doc = json.loads(file.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise StoreError(f"{file}: no such file") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise StoreError(f"{file}: not an exported session ({type(e).__name__})") from None
+    imported = _store(data).import_session(doc, name=name)
+    console.print(f"imported session {imported!r}")
 
 
 def main(argv: Optional[List[str]] = None) -> int:

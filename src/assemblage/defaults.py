@@ -1,4 +1,5 @@
-"""The bundled default inputs (images from scikit-image's data, public domain / CC0)."""
+"""The bundled default inputs: images from scikit-image's data (public domain / CC0) and Keenan
+Crane's Spot mesh (public domain); see data/SOURCES.md."""
 
 from __future__ import annotations
 
@@ -15,3 +16,15 @@ def bundled_image(name: str = DEFAULT_IMAGE) -> Path:
     if name not in IMAGES:
         raise KeyError(f"no bundled image {name!r} (have {', '.join(IMAGES)})")
     return Path(str(resources.files("assemblage") / "data" / "images" / IMAGES[name]))
+
+
+#: Name -> file of the bundled meshes.
+MESHES = {"spot": "spot.obj"}
+DEFAULT_MESH = "spot"
+
+
+def bundled_mesh(name: str = DEFAULT_MESH) -> Path:
+    """Path of a bundled mesh by name."""
+    if name not in MESHES:
+        raise KeyError(f"no bundled mesh {name!r} (have {', '.join(MESHES)})")
+    return Path(str(resources.files("assemblage") / "data" / "meshes" / MESHES[name]))

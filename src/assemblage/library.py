@@ -12,6 +12,7 @@ import json
 import os
 import re
 import sys
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -362,3 +363,70 @@ _PRIMITIVE_MESHES = {
     "cube": _cube, "sphere": _sphere, "pyramid": _pyramid, "cylinder": _cylinder, "cone": _cone,
     "torus": _torus, "tetrahedron": _tetrahedron, "octahedron": _octahedron,
 }
+
+
+# -- low-polygon proxies (previews) ------------------------------------------------------------
+#: Triangle budget of a user mesh's proxy, unless a caller asks for fewer.
+PROXY_FACES = 256
+_PROXIES: "weakref.WeakKeyDictionary[LibraryObject, dict[int, tuple[np.ndarray, np.ndarray]]]" = weakref.WeakKeyDictionary()
+
+
+def proxy_mesh(obj: LibraryObject, faces: int = PROXY_FACES) -> tuple[np.ndarray, np.ndarray]:
+    """A low-polygon stand-in of `obj` for previews: ((v, 3) float32, (f, 3) int32).
+
+    Primitives have hand-made proxies (sphere: an icosahedron of 20 triangles, or an octahedron
+    of 8 when `faces` < 20, sized to the sphere's mean silhouette area; cylinder, cone and torus
+    with few sections, fewer for small budgets); a user mesh with more than `faces` triangles is
+    decimated (quadric error, `fast-simplification`) to about `faces`. Objects already within the
+    budget are their own proxy. Results are cached per object and budget (the cache forgets
+    objects that are no longer used).
+    """
+    faces = max(4, int(faces))
+    cache = _PROXIES.setdefault(obj, {})
+    if faces not in cache:
+        cache[faces] = _make_proxy(obj, faces)
+    return cache[faces]
+
+
+def _make_proxy(obj: LibraryObject, faces: int) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh.creation
+
+    p = obj.primitive
+    if p == "sphere":
+        if faces >= 20:
+            m = trimesh.creation.icosahedron()
+            v, f = m.vertices, m.faces
+        else:
+            v, f = _octahedron()
+        v = v / np.linalg.norm(v, axis=1, keepdims=True)
+        # Equal mean silhouette (Cauchy: mean projected area = surface area / 4) to the r = 0.5 sphere.
+        v = v * np.sqrt(np.pi * 0.25 / (_area(v, f) / 4))
+        return v.astype(np.float32), np.asarray(f, np.int32)
+    if p in ("cylinder", "cone"):
+        sections = 12 if faces >= 48 else 6
+        m = trimesh.creation.cylinder(radius=0.5, height=1.0, sections=sections) if p == "cylinder" else (
+            trimesh.creation.cone(radius=0.5, height=1.0, sections=sections)
+        )
+        v = m.vertices - ([0, 0, 0.5] if p == "cone" else [0, 0, 0])
+        return v.astype(np.float32), m.faces.astype(np.int32)
+    if p == "torus":
+        major, minor = (16, 6) if faces >= 192 else (8, 4)
+        m = trimesh.creation.torus(major_radius=TORUS_MAJOR, minor_radius=TORUS_MINOR, major_sections=major, minor_sections=minor)
+        return m.vertices.astype(np.float32), m.faces.astype(np.int32)
+    if len(obj.faces) <= faces:
+        return obj.vertices, obj.faces
+    try:
+        import fast_simplification
+    except ImportError:  # proxies are an optimisation: without the decimator, use the full mesh
+        return obj.vertices, obj.faces
+    v, f = fast_simplification.simplify(
+        np.asarray(obj.vertices, np.float64), np.asarray(obj.faces, np.int32), target_count=faces
+    )
+    if len(f) == 0 or len(f) >= len(obj.faces):
+        return obj.vertices, obj.faces
+    return np.asarray(v, np.float32), np.asarray(f, np.int32)
+
+
+def _area(vertices: np.ndarray, faces: np.ndarray) -> float:
+    t = vertices[faces]
+    return float(np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum() / 2)

@@ -1,6 +1,11 @@
-"""Renderers of assemblages: one shared camera, POV-Ray scenes and renders."""
+"""Renderers of assemblages: one shared camera, fast previews, POV-Ray scenes and renders."""
 
 from assemblage.render.camera import Camera
 from assemblage.render.povray import RenderError, render_povray, write_scene
+from assemblage.render.preview import PreviewRenderer, PreviewUnavailable, render_preview
+from assemblage.render.sheet import contact_sheet, population_sheet
 
-__all__ = ["Camera", "RenderError", "render_povray", "write_scene"]
+__all__ = [
+    "Camera", "PreviewRenderer", "PreviewUnavailable", "RenderError", "contact_sheet",
+    "population_sheet", "render_povray", "render_preview", "write_scene",
+]

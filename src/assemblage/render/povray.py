@@ -8,12 +8,15 @@ and every placed object references it with its own transform and colour. Nothing
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import io
 import os
 import re
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -133,7 +136,8 @@ def camera_sdl(camera: Camera, aspect: float) -> str:
     )
 
 
-def lights_sdl(camera: Camera, aspect: float, lighting: Lighting) -> str:
+def key_light(camera: Camera, aspect: float, lighting: Lighting) -> tuple[np.ndarray, float]:
+    """(position (3,), intensity) of the key light; shared with the preview renderer."""
     r, u, fwd = camera.basis()
     target = np.asarray(camera.target)
     distance = float(np.linalg.norm(target - np.asarray(camera.position)))
@@ -143,6 +147,11 @@ def lights_sdl(camera: Camera, aspect: float, lighting: Lighting) -> str:
     key = target - fwd * max(distance, span) + r * dx * span * 2 + u * dy * span * 2
     cos = float(np.dot(-fwd, (key - target) / np.linalg.norm(key - target)))
     intensity = max(lighting.brightness - lighting.ambient, 0.0) / max(cos, 0.1)
+    return key, intensity
+
+
+def lights_sdl(camera: Camera, aspect: float, lighting: Lighting) -> str:
+    key, intensity = key_light(camera, aspect, lighting)
     shadow = "" if lighting.shadows else " shadowless"
     return "light_source { <%s> color rgb %.4g%s }\n" % (_vec(key), intensity, shadow)
 
@@ -272,15 +281,18 @@ def run_povray(
     scene: str | os.PathLike, output: str | os.PathLike, *, size: tuple[int, int], quality: str = "draft",
     ini: dict[str, str] | None = None, rows: tuple[int, int] | None = None, timeout: float | None = None,
     threads: int | None = None, on_start: Callable[[subprocess.Popen], None] | None = None,
+    tmpdir: str | os.PathLike | None = None,
 ) -> Path:
     """Render `scene` to the PNG `output` with POV-Ray; errors become one clear RenderError line.
 
-    POV-Ray runs in a private temporary folder with plain file names, so no path a person chose
-    is ever parsed by POV-Ray's option reader; the result is moved to `output`.
+    POV-Ray runs in a private temporary folder (under `tmpdir` when given) with plain file names,
+    so no path a person chose is ever parsed by POV-Ray's option reader; the result is moved to
+    `output`. On Linux POV-Ray is killed when the calling thread's process dies (no orphans).
+    Note POV-Ray reads `rows` values of 0…1 as fractions of the height: `rows=(1, 1)` renders all.
     """
     exe = povray_binary()
     scene, output = Path(scene), Path(output)
-    with tempfile.TemporaryDirectory(prefix="assemblage-pov-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="assemblage-pov-", dir=tmpdir) as tmp:
         work = Path(tmp)
         local_scene = work / "scene.pov"
         try:
@@ -295,7 +307,7 @@ def run_povray(
         env["HOME"] = tmp  # POV-Ray looks for user configuration under $HOME/.povray
         proc = subprocess.Popen(
             args, cwd=work, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-            env=env, start_new_session=True,
+            env=env, start_new_session=True, preexec_fn=_preexec(),
         )
         if on_start is not None:
             on_start(proc)
@@ -313,6 +325,30 @@ def run_povray(
         output.parent.mkdir(parents=True, exist_ok=True)
         shutil.move(str(produced), output)
     return output
+
+
+def _pdeathsig():
+    """prctl(2) of the C library on Linux (to kill POV-Ray when its parent dies), else None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+_PRCTL = _pdeathsig()
+
+
+def _die_with_parent(parent: int, _prctl=_PRCTL, _ppid=os.getppid, _exit=os._exit) -> None:
+    # Runs in the child between fork and exec: no imports, nothing but these two calls.
+    _prctl(1, 9, 0, 0, 0)  # PR_SET_PDEATHSIG, SIGKILL
+    if _ppid() != parent:  # the parent died before the request took effect
+        _exit(1)
+
+
+def _preexec():
+    return functools.partial(_die_with_parent, os.getpid()) if _PRCTL is not None else None
 
 
 def _kill(proc: subprocess.Popen) -> None:
@@ -351,14 +387,32 @@ def render_povray(
     lighting: Lighting = Lighting(),
     timeout: float | None = None,
     scene: str | os.PathLike | None = None,
+    slices: int | None = None,
+    scheduler=None,
+    on_slice: Callable[[int, tuple[int, int], np.ndarray], None] | None = None,
+    **farm_options,
 ) -> Path:
-    """Render an assemblage to a PNG with POV-Ray.
+    """Render an assemblage to a PNG with POV-Ray, in one run or in slices on a render farm.
 
     Parameters
     ----------
     ini : a person's INI overrides (file or dict of allowed keys), applied after the preset.
     scene : also keep the `.pov` scene at this path.
+    slices, scheduler : render in row slices (`render/farm.py`), bit-identical to one run:
+        `slices` per image (None: adapted to the workers) on `scheduler` "none" (in-process),
+        "local" (a LocalCluster; the default once slices are asked for), "tcp://host:8786" or a
+        farm Backend. Leaving both None renders in one POV-Ray run.
+    on_slice : with slices, called as `on_slice(index, (start, stop), image_so_far)`.
+    farm_options : further options of `farm.render_sliced` (workers, cancel, cluster, ...).
     """
+    if slices is not None or scheduler is not None or on_slice is not None or farm_options:
+        from assemblage.render.farm import render_sliced
+
+        return render_sliced(
+            assemblage, path, size=size, quality=quality, camera=camera, ini=ini, background=background,
+            lighting=lighting, timeout=timeout, scene=scene, slices=slices, scheduler=scheduler,
+            on_slice=on_slice, **farm_options,
+        )
     settings = read_ini(ini) if isinstance(ini, (str, os.PathLike)) else dict(ini or {})
     lower = {k.lower(): v for k, v in settings.items()}
     try:

@@ -1,0 +1,416 @@
+"""A 3D model as canvas: its parametrisation, curvature maps and the surface lookup (u, v) → point.
+
+`MeshCanvas.open(path, uv=...)` reads the mesh (`meshio`), lays it out in the unit square
+(`uvlayout`), computes per-vertex Gaussian curvature (`curvature`) and builds the point locator
+(`locate`); all of that is the *preparation*, kept on disk keyed by the content hash of the file
+and the options, so a second open is a file read. Canvas (u, v) is the layout's coordinate: for a
+file's own texture coordinates exactly u and v as stored (OBJ `vt`), no flip, mapped uniformly
+into the unit square only when they leave it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+
+from assemblage.canvas import curvature as _curvature
+from assemblage.canvas.locate import TriangleLocator
+from assemblage.canvas.meshio import SUFFIXES, content_hash, read_mesh, topology
+from assemblage.canvas.uvlayout import METHODS, parametrise, signed_areas
+from assemblage.errors import InputError
+from assemblage.sampling import bilinear
+
+#: Version of the prepared arrays; bump it when their meaning changes (old cache files are ignored).
+PREPARATION_VERSION = 1
+#: Prepared meshes kept in memory per process (re-opening one of them costs a hash of the file).
+MEMORY_CACHE = 4
+#: Luminance weights of Pillow's "L" conversion.
+LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
+
+_memory: "OrderedDict[str, dict]" = OrderedDict()
+
+
+def cache_dir() -> Path:
+    """Folder of the preparation cache: `$ASSEMBLAGE_CACHE`, else `$XDG_CACHE_HOME/assemblage`,
+    else `~/.cache/assemblage`."""
+    if os.environ.get("ASSEMBLAGE_CACHE"):
+        return Path(os.environ["ASSEMBLAGE_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "assemblage"
+
+
+class MeshCanvas:
+    """A triangle mesh seen as the canvas of a 3D assemblage (paper §4.3, Fig. 4, 7).
+
+    Attributes
+    ----------
+    vertices : (v, 3) float64 — the mesh merged by position, in the file's frame and units
+    faces : (f, 3) int64
+    layout : (f, 3, 2) float64 — each face corner's (u, v) in the unit square
+    face_normal : (f, 3) float64 unit;  vertex_normal : (v, 3) float64 unit (area weighted)
+    face_tangent : (f, 3) float64 unit ⟂ face normal — ∂p/∂u projected onto the face
+    curvature : (v,) float64 Gaussian curvature (0 on the boundary);  boundary : (v,) bool
+    report : how the mesh was prepared: uv method, used fraction, charts, topology, notes, seconds
+    smooth_normals : place() returns interpolated vertex normals instead of face normals
+    """
+
+    def __init__(self, prepared: dict, *, path: Path | None = None, uv: str = "auto", smooth_normals: bool = False):
+        self._p = prepared
+        self.path = path
+        self.uv = uv
+        self.smooth_normals = bool(smooth_normals)
+        self.report = json.loads(str(prepared["report"]))
+        self.vertices = prepared["vertices"]
+        self.faces = prepared["faces"]
+        self.layout = prepared["layout"]
+        self.face_normal = prepared["face_normal"]
+        self.vertex_normal = prepared["vertex_normal"]
+        self.face_tangent = prepared["face_tangent"]
+        self.curvature = prepared["curvature"]
+        self.boundary = prepared["boundary"]
+        self.locator = TriangleLocator.from_arrays(prepared)
+        self._maps: dict[int, dict[str, np.ndarray]] = {}
+        tex = prepared.get("texture")
+        self._texture = None if tex is None or tex.size == 0 else tex.astype(np.float32) / 255.0
+        lum = prepared.get("texture_luminance")
+        self._texture_luminance = None if lum is None or lum.size == 0 else lum.astype(np.float32) / 255.0
+
+    # -- opening -----------------------------------------------------------------------------
+    @classmethod
+    def open(
+        cls, path: str | os.PathLike, uv: str = "auto", *, smooth_normals: bool = False,
+        cache: bool = True, atlas_timeout: float | None = None,
+    ) -> "MeshCanvas":
+        """Read and prepare a mesh file (OBJ, PLY, STL, OFF, GLB, glTF).
+
+        Parameters
+        ----------
+        uv : "auto" — the file's own UVs, else LSCM for a disk, else an atlas; or one of
+            "mesh", "lscm", "atlas" to require that method.
+        smooth_normals : orient objects by the interpolated vertex normal, not the face normal.
+        cache : read and write the preparation cache (see `cache_dir`).
+        atlas_timeout : seconds xatlas may run (default 120, env ASSEMBLAGE_ATLAS_TIMEOUT).
+
+        Raises
+        ------
+        InputError
+            One line naming the file and what is wrong with it.
+        """
+        path = Path(path)
+        if uv not in METHODS:
+            raise InputError(f"uv must be one of {', '.join(METHODS)}, not {uv!r}")
+        from assemblage.canvas.meshio import check_file
+
+        check_file(path)
+        try:
+            key = f"{content_hash(path)[:40]}-{uv}-v{PREPARATION_VERSION}"
+        except PermissionError:
+            raise InputError(f"{path}: permission denied") from None
+        prepared = _memory.get(key) if cache else None
+        if prepared is None and cache:
+            prepared = _read_cache(cache_dir() / "meshes" / f"{key}.npz")
+        if prepared is None:
+            prepared = prepare(path, uv=uv, atlas_timeout=atlas_timeout)
+            if cache:
+                _write_cache(cache_dir() / "meshes" / f"{key}.npz", prepared)
+        if cache:
+            _memory[key] = prepared
+            _memory.move_to_end(key)
+            while len(_memory) > MEMORY_CACHE:
+                _memory.popitem(last=False)
+        return cls(prepared, path=path, uv=uv, smooth_normals=smooth_normals)
+
+    # -- geometry ----------------------------------------------------------------------------
+    @property
+    def used_fraction(self) -> float:
+        """Fraction of the unit square that the layout covers (objects elsewhere are discarded)."""
+        return float(self.report["used_fraction"])
+
+    @property
+    def area(self) -> float:
+        """Surface area of the mesh, in the file's units squared."""
+        return float(self.report["area"])
+
+    @property
+    def unit(self) -> float:
+        """World length of the canvas' unit extent: sqrt(surface area / used fraction).
+
+        One unit square of (u, v) then holds, on average, as much world area as a square of this
+        side, so a grid cell at size n is about `unit / n` across on the surface — the same
+        relation as on the image plane, where the unit is the image's longer side.
+        """
+        return float(np.sqrt(self.area / max(self.used_fraction, 1e-12)))
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """World axis-aligned box of the mesh: ((3,) min, (3,) max)."""
+        return self.vertices.min(0).astype(float), self.vertices.max(0).astype(float)
+
+    def describe(self) -> dict:
+        """What an assemblage's metadata records about this canvas (enough to open it again)."""
+        return {
+            "canvas_source": str(self.path) if self.path is not None else None,
+            "canvas_uv": self.uv,
+            "uv_method": self.report["method"],
+            "uv_used_fraction": self.used_fraction,
+            "smooth_normals": self.smooth_normals,
+        }
+
+    def locate(self, u, v) -> tuple[np.ndarray, np.ndarray]:
+        """Face (k,) int64 (-1 outside the layout) and barycentrics (k, 3) of canvas points."""
+        u = np.asarray(u, dtype=np.float64).ravel()
+        v = np.asarray(v, dtype=np.float64).ravel()
+        return self.locator.locate(np.stack([u, v], axis=1))
+
+    def place(self, u: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
+        """Surface placement of canvas points (u, v), each (k,) in [0, 1].
+
+        Returns `position` (k, 3) — the barycentric point on the face, in the model's frame;
+        `normal` (k, 3) unit — the face normal (or the interpolated vertex normal);
+        `tangent` (k, 3) unit ⟂ normal — ∂p/∂u of the face projected onto the tangent plane;
+        `colour` (k, 3) — the texture or vertex colour, NaN where the mesh has neither (then
+        `assemble` uses a palette colour per kind); `valid` (k,) bool — False outside the layout.
+        """
+        face, bary = self.locate(u, v)
+        valid = face >= 0
+        at = np.flatnonzero(valid)
+        f, bary = face[at], bary[at]
+        corners = self.faces[f]
+        position = np.einsum("kc,kcd->kd", bary, self.vertices[corners])
+        if self.smooth_normals:
+            normal = _unit_rows(np.einsum("kc,kcd->kd", bary, self.vertex_normal[corners]), self.face_normal[f])
+            t = self.face_tangent[f]
+            tangent = _unit_rows(t - (t * normal).sum(1, keepdims=True) * normal, _any_perpendicular(normal))
+        else:
+            normal = self.face_normal[f]
+            tangent = self.face_tangent[f]
+        k = len(face)
+        out = {
+            "position": np.zeros((k, 3), np.float32), "normal": np.tile(np.float32([0, 0, 1]), (k, 1)),
+            "tangent": np.tile(np.float32([1, 0, 0]), (k, 1)), "colour": np.full((k, 3), np.nan, np.float32),
+        }
+        for name, values in (("position", position), ("normal", normal), ("tangent", tangent), ("colour", self._colour(f, bary))):
+            out[name][at] = values
+        out["valid"] = valid
+        return out
+
+    # -- maps --------------------------------------------------------------------------------
+    def feature_maps(self, n: int) -> dict[str, np.ndarray]:
+        """The terminals' maps at grid size n, each (n, n) float32 in [0, 1]; entry [i, j] is at
+        u = (j + 0.5)/n, v = (i + 0.5)/n.
+
+        `getElliptical` / `getHyperbolic`: the positive / negative part of the per-vertex Gaussian
+        curvature, each divided by the 95th percentile of its non-zero values and clipped, then
+        interpolated barycentrically over the layout; 0 outside it. `image`: the luminance of the
+        texture or vertex colours, 0.5 where the mesh has neither; outside the layout each cell
+        takes the value of the nearest cell inside it (so window averages see no false edge).
+        """
+        if n not in self._maps:
+            c = (np.arange(n, dtype=np.float64) + 0.5) / n
+            u, v = np.meshgrid(c, c)
+            face, bary = self.locate(u, v)
+            inside = face >= 0
+            f = np.where(inside, face, 0)
+            corners = self.faces[f]
+
+            def vertex_map(values: np.ndarray) -> np.ndarray:
+                out = np.einsum("kc,kc->k", bary, values[corners].astype(np.float64))
+                return np.where(inside, np.clip(out, 0.0, 1.0), 0.0).astype(np.float32).reshape(n, n)
+
+            image = self._luminance(f, bary)
+            if inside.any() and not inside.all():
+                from scipy import ndimage
+
+                _, (ri, ci) = ndimage.distance_transform_edt(~inside.reshape(n, n), return_indices=True)
+                image = image.reshape(n, n)[ri, ci].reshape(-1)
+            maps = {
+                "image": np.clip(image, 0.0, 1.0).astype(np.float32).reshape(n, n),
+                "getElliptical": vertex_map(self._p["elliptical"]),
+                "getHyperbolic": vertex_map(self._p["hyperbolic"]),
+            }
+            for m in maps.values():
+                m.flags.writeable = False
+            self._maps[n] = maps
+        return self._maps[n]
+
+    def layout_mask(self, n: int) -> np.ndarray:
+        """(n, n) bool: grid cells whose centre lies in the layout (row i at v = (i + 0.5)/n)."""
+        c = (np.arange(n, dtype=np.float64) + 0.5) / n
+        u, v = np.meshgrid(c, c)
+        return (self.locate(u, v)[0] >= 0).reshape(n, n)
+
+    # -- colour ------------------------------------------------------------------------------
+    def _texture_uv(self, f, bary):
+        tex = np.einsum("kc,kcd->kd", bary, self._p["tex_uv"][f])
+        return np.mod(tex[:, 0], 1.0), 1.0 - np.mod(tex[:, 1], 1.0)
+
+    def _colour(self, f, bary) -> np.ndarray:
+        if self._texture is not None:
+            tu, tv = self._texture_uv(f, bary)
+            return bilinear(self._texture, tu, tv).astype(np.float32)
+        colours = self._p.get("corner_colour")
+        if colours is not None and colours.size:
+            return np.einsum("kc,kcd->kd", bary, colours[f].astype(np.float64)).astype(np.float32)
+        return np.full((len(f), 3), np.nan, dtype=np.float32)
+
+    def _luminance(self, f, bary) -> np.ndarray:
+        if self._texture_luminance is not None:
+            tu, tv = self._texture_uv(f, bary)
+            return bilinear(self._texture_luminance, tu, tv)
+        colours = self._p.get("corner_colour")
+        if colours is not None and colours.size:
+            return np.einsum("kc,kcd->kd", bary, colours[f].astype(np.float64)) @ LUMA.astype(np.float64)
+        return np.full(len(f), 0.5)
+
+    def __repr__(self) -> str:
+        r = self.report
+        return (f"<MeshCanvas {self.path.name if self.path else ''}: {len(self.faces):,} triangles, "
+                f"uv={r['method']}, {r['used_fraction']:.0%} of the square used, {r['charts']} chart(s)>")
+
+
+# -- preparation -----------------------------------------------------------------------------
+def prepare(path: Path, *, uv: str = "auto", atlas_timeout: float | None = None) -> dict:
+    """Everything a MeshCanvas needs, as a dict of arrays (what the cache stores)."""
+    start = time.perf_counter()
+    mesh = read_mesh(path)
+    v, f = mesh.vertices, mesh.faces
+    topo = topology(f, len(v))
+    layout = parametrise(v, f, tex_uv=mesh.tex_uv, topology=topo, uv=uv, atlas_timeout=atlas_timeout, label=str(path))
+    tri = layout.uv
+    p = v[f]
+    cross = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    world_area = 0.5 * np.linalg.norm(cross, axis=1)
+    face_normal = cross / (2 * world_area)[:, None]
+    vertex_normal = np.zeros_like(v)
+    for c in range(3):
+        np.add.at(vertex_normal, f[:, c], cross)
+    vertex_normal = _unit_rows(vertex_normal, np.tile([0.0, 0.0, 1.0], (len(v), 1)))
+    tangent = _face_tangents(p, tri, face_normal)
+    k, boundary = _curvature.gaussian_curvature(v, f)
+    elliptical, hyperbolic = _curvature.curvature_parts(k)
+    locator = TriangleLocator(tri)
+    report = {
+        "method": layout.method, "used_fraction": layout.used_fraction, "charts": layout.charts,
+        "notes": mesh.notes + layout.notes, "faces": int(len(f)), "vertices": int(len(v)),
+        "components": topo.components, "boundary_loops": topo.boundary_loops, "euler": topo.euler,
+        "area": float(world_area.sum()), "texture": mesh.texture is not None,
+        "vertex_colours": mesh.corner_colour is not None, "own_uvs": mesh.tex_uv is not None,
+        "seconds": round(time.perf_counter() - start, 3),
+    }
+    texture = mesh.texture if mesh.texture is not None else np.zeros((0, 0, 3), np.uint8)
+    luminance = np.zeros((0, 0), np.uint8)
+    if mesh.texture is not None:
+        from PIL import Image
+
+        luminance = np.asarray(Image.fromarray(mesh.texture).convert("L"), dtype=np.uint8)
+    uv_area = np.abs(signed_areas(tri))
+    return {
+        "vertices": v, "faces": f, "layout": tri, "face_normal": face_normal, "vertex_normal": vertex_normal,
+        "face_tangent": tangent, "curvature": k, "boundary": boundary,
+        "elliptical": elliptical, "hyperbolic": hyperbolic, "world_area": world_area, "uv_area": uv_area,
+        "tex_uv": mesh.tex_uv if mesh.tex_uv is not None else np.zeros((0, 3, 2)),
+        "corner_colour": mesh.corner_colour if mesh.corner_colour is not None else np.zeros((0, 3, 3), np.float32),
+        "texture": texture, "texture_luminance": luminance,
+        "report": np.array(json.dumps(report)), **locator.to_arrays(),
+    }
+
+
+def _face_tangents(p: np.ndarray, tri: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """∂p/∂u of each face (from its corner positions p (f, 3, 3) and UVs tri (f, 3, 2)), projected
+    onto the face plane and normalised: (f, 3); any perpendicular where the UVs are degenerate."""
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    d1, d2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    det = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+    ok = np.abs(det) > 1e-300
+    safe = np.where(ok, det, 1.0)
+    dp_du = (e1 * d2[:, 1:2] - e2 * d1[:, 1:2]) / safe[:, None]
+    dp_du = dp_du - (dp_du * normal).sum(1, keepdims=True) * normal
+    return _unit_rows(np.where(ok[:, None], dp_du, 0.0), _any_perpendicular(normal))
+
+
+def _any_perpendicular(normal: np.ndarray) -> np.ndarray:
+    """A unit vector ⟂ each unit normal: (k, 3)."""
+    helper = np.where((np.abs(normal[:, 0]) < 0.9)[:, None], [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    t = np.cross(normal, helper)
+    return t / np.linalg.norm(t, axis=1, keepdims=True)
+
+
+def _unit_rows(a: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Rows of `a` normalised; `fallback` rows where a row has (almost) no length."""
+    length = np.linalg.norm(a, axis=1, keepdims=True)
+    ok = length > 1e-12
+    return np.where(ok, a / np.where(ok, length, 1.0), fallback)
+
+
+def _read_cache(file: Path) -> dict | None:
+    try:
+        with np.load(file, allow_pickle=False) as data:
+            return {name: data[name] for name in data.files}
+    except (OSError, ValueError, KeyError, EOFError):
+        return None  # missing or damaged: prepare again
+
+
+def _write_cache(file: Path, prepared: dict) -> None:
+    tmp = file.with_name(f".{file.name}.tmp-{os.getpid()}")
+    try:
+        file.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "wb") as out:
+            np.savez(out, **prepared)
+        os.replace(tmp, file)
+    except OSError:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass  # a read-only or full cache only costs the next open its preparation time
+
+
+# -- coverage --------------------------------------------------------------------------------
+def surface_coverage(assemblage, canvas: MeshCanvas | None = None, resolution: int = 384) -> float:
+    """Fraction of the mesh's surface area covered by the objects' footprints.
+
+    Computed in UV space: each footprint (the library object's box or disc, turned by `angle`)
+    is scaled by the UV-per-world stretch sqrt(uv area / world area) of the face it sits on and
+    rasterised over the unit square at `resolution`²; each raster cell inside the layout is then
+    weighted by the world area per UV area of its face, so the result is a fraction of the surface,
+    not of the layout. NaN when the assemblage's mesh is not given, not recorded in its `meta`
+    (`canvas_source`, written by `assemble`) or no longer readable.
+    """
+    from assemblage.assemble import Assemblage, footprint_raster
+
+    a = assemblage
+    if canvas is None:
+        source = a.meta.get("canvas_source")
+        try:
+            canvas = MeshCanvas.open(source, uv=a.meta.get("canvas_uv", "auto")) if source else None
+        except InputError:
+            canvas = None
+        if canvas is None:
+            return float("nan")  # the mesh is not recorded or no longer readable: unknown
+    world, uvarea = canvas._p["world_area"], canvas._p["uv_area"]
+    density = np.where(uvarea > 0, world / np.where(uvarea > 0, uvarea, 1.0), 0.0)  # world per uv area
+    c = (np.arange(resolution, dtype=np.float64) + 0.5) / resolution
+    u, v = np.meshgrid(c, 1.0 - c)  # raster row 0 is the top of the square, v = 1
+    cell_face, _ = canvas.locate(u, v)
+    inside = cell_face >= 0
+    weight = np.where(inside, density[np.where(inside, cell_face, 0)], 0.0)
+    if not weight.sum() > 0:
+        return 0.0
+    if not len(a):
+        return 0.0
+    obj_face, _ = canvas.locate(a.uv[:, 0], a.uv[:, 1])
+    at = np.maximum(obj_face, 0)
+    stretch = np.where(obj_face >= 0, np.sqrt(uvarea[at] / world[at]), 0.0)  # world > 0 on every face
+    flat = Assemblage(
+        kind=a.kind, position=np.c_[a.uv, np.zeros(len(a))], normal=a.normal, tangent=a.tangent,
+        angle=a.angle, scale=a.scale * stretch, colour=a.colour, uv=a.uv, library=a.library,
+        meta={"canvas_bounds": [[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]]},
+    )
+    mask, _ = footprint_raster(flat, resolution, colours=False)
+    return float((mask.reshape(-1) * weight).sum() / weight.sum())
+
+
+__all__ = ["MeshCanvas", "SUFFIXES", "cache_dir", "prepare", "surface_coverage"]

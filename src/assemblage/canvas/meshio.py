@@ -1,0 +1,293 @@
+"""Reading a mesh file for a mesh canvas: triangles merged by position, with the file's own UVs,
+texture and vertex colours carried per face corner.
+
+The loader trap (DESIGN.md): trimesh splits vertices along UV seams and per-face normals (the
+bunny's 3,301 vertices load as 19,794), so a loaded mesh is never watertight. Here the file's
+per-vertex attributes are first moved onto face corners, and the vertices are then merged by
+exact position; topology, curvature and parametrisation all work on that merged copy, whose faces
+are in the same order as the corner arrays.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from assemblage.errors import InputError
+
+#: Mesh file types read by trimesh.
+SUFFIXES = {".obj", ".ply", ".stl", ".off", ".glb", ".gltf"}
+#: Largest mesh file accepted, bytes, and largest triangle count.
+MAX_BYTES = 512 * 1024 * 1024
+MAX_FACES = 2_000_000
+#: Fewest usable triangles a canvas accepts (a tetrahedron's worth).
+MIN_FACES = 4
+
+
+@dataclass(eq=False)
+class SurfaceMesh:
+    """A mesh merged by position, with per-corner attributes in face order.
+
+    vertices : (v, 3) float64 — positions in the file's own frame and units
+    faces : (f, 3) int64 — triangles of the merged mesh, every vertex referenced
+    tex_uv : (f, 3, 2) float64 or None — the file's own texture coordinates at each corner
+    corner_colour : (f, 3, 3) float32 in [0, 1] or None — vertex (or face) colours at each corner
+    texture : (H, W, 3) uint8 or None — the base colour image, row 0 at the top (v = 1)
+    notes : what cleaning did, for the preparation report
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    tex_uv: np.ndarray | None = None
+    corner_colour: np.ndarray | None = None
+    texture: np.ndarray | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Topology:
+    """Counts of a merged mesh: connected components, boundary loops, edges used by more than two
+    triangles, and the Euler characteristic V − E + F."""
+
+    components: int
+    boundary_loops: int
+    nonmanifold_edges: int
+    euler: int
+
+    @property
+    def is_disk(self) -> bool:
+        """One component, edge-manifold, one boundary loop, χ = 1: what free-boundary LSCM needs."""
+        return self.components == 1 and self.nonmanifold_edges == 0 and self.boundary_loops == 1 and self.euler == 1
+
+    @property
+    def is_closed(self) -> bool:
+        return self.boundary_loops == 0
+
+    def describe(self) -> str:
+        kind = "disk" if self.is_disk else ("closed" if self.is_closed else f"{self.boundary_loops} boundary loops")
+        return f"{kind}, {self.components} component(s), Euler characteristic {self.euler}"
+
+
+def content_hash(path: Path) -> str:
+    """sha256 of the mesh file and of the files it names (OBJ mtllib and texture maps, glTF URIs)."""
+    data = path.read_bytes()
+    digest = hashlib.sha256(data)
+    for side in _sidecars(path, data):
+        digest.update(side.name.encode())
+        try:
+            digest.update(side.read_bytes())
+        except OSError:
+            digest.update(b"(missing)")
+    return digest.hexdigest()
+
+
+def check_file(path: Path) -> None:
+    """Raise InputError unless `path` is an existing mesh file of a supported type and size."""
+    suffix = path.suffix.lower()
+    if suffix not in SUFFIXES:
+        raise InputError(
+            f"{path}: unsupported mesh type {suffix or '(no extension)'!r} "
+            f"(expected one of {', '.join(sorted(SUFFIXES))})"
+        )
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, expected a mesh file")
+    size = path.stat().st_size
+    if size == 0:
+        raise InputError(f"{path}: the file is empty")
+    if size > MAX_BYTES:
+        raise InputError(f"{path}: {size:,} bytes is larger than the limit of {MAX_BYTES:,}")
+
+
+def read_mesh(path: str | os.PathLike) -> SurfaceMesh:
+    """Read a mesh file (OBJ, PLY, STL, OFF, GLB, glTF) into a `SurfaceMesh`.
+
+    Polygons are triangulated by trimesh; faces with a repeated vertex, zero area, or the same
+    three vertices as an earlier face are dropped, as are unreferenced vertices (noted in
+    `notes`). Vertices that faces use must be finite.
+
+    Raises
+    ------
+    InputError
+        One line naming the file and what is wrong with it.
+    """
+    path = Path(path)
+    check_file(path)
+    loaded = _load(path)
+    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
+    if faces.ndim != 2 or faces.shape[0] == 0 or faces.shape[1] != 3:
+        raise InputError(f"{path}: the file has no triangles")
+    if faces.shape[0] > MAX_FACES:
+        raise InputError(f"{path}: {faces.shape[0]:,} triangles is more than the limit of {MAX_FACES:,}")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise InputError(f"{path}: faces refer to vertices that do not exist")
+    bad = ~np.isfinite(vertices).all(axis=1)
+    used_bad = np.flatnonzero(bad & (np.bincount(faces.ravel(), minlength=len(vertices)) > 0))
+    if used_bad.size:
+        raise InputError(
+            f"{path}: vertex {used_bad[0] + 1} has a non-finite coordinate "
+            f"({', '.join(str(c) for c in vertices[used_bad[0]])}); {used_bad.size} such vertices in all"
+        )
+    notes: list[str] = []
+    tex_uv, texture = _texture(loaded, len(vertices), faces, notes)
+    colour = _colours(loaded, len(vertices), faces)
+    return clean(vertices, faces, tex_uv=tex_uv, corner_colour=colour, texture=texture, label=str(path), notes=notes)
+
+
+def clean(
+    vertices: np.ndarray, faces: np.ndarray, *, tex_uv=None, corner_colour=None, texture=None,
+    label: str = "mesh", notes: list[str] | None = None,
+) -> SurfaceMesh:
+    """Merge vertices by exact position and drop degenerate, duplicate and unused elements.
+
+    `tex_uv` (f, 3, 2) and `corner_colour` (f, 3, 3) are per corner of `faces` and are kept in
+    step with the faces that remain.
+    """
+    notes = [] if notes is None else notes
+    v = np.asarray(vertices, dtype=np.float64) + 0.0  # -0.0 → 0.0, so equal positions merge
+    f = np.asarray(faces, dtype=np.int64)
+    merged_v, inverse = np.unique(v, axis=0, return_inverse=True)
+    f = inverse.reshape(-1)[f]
+    keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+    p = merged_v[f]
+    area = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    keep &= area > 0
+    degenerate = int((~keep).sum())
+    _, first = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+    unique = np.zeros(len(f), dtype=bool)
+    unique[first] = True
+    duplicate = int((keep & ~unique).sum())
+    keep &= unique
+    if degenerate:
+        notes.append(f"dropped {degenerate:,} degenerate triangle(s)")
+    if duplicate:
+        notes.append(f"dropped {duplicate:,} duplicate triangle(s)")
+    f = f[keep]
+    if tex_uv is not None:
+        tex_uv = tex_uv[keep]
+    if corner_colour is not None:
+        corner_colour = corner_colour[keep]
+    if len(f) < MIN_FACES:
+        have = f"{len(f)} usable triangle" + ("" if len(f) == 1 else "s")
+        raise InputError(f"{label}: the mesh has {have}; a mesh canvas needs at least {MIN_FACES}")
+    used, reindex = np.unique(f, return_inverse=True)
+    unused = len(merged_v) - len(used)
+    if unused:
+        notes.append(f"dropped {unused:,} unreferenced vertex(es) after merging by position")
+    merged_v = merged_v[used]
+    f = reindex.reshape(-1, 3)
+    extent = merged_v.max(0) - merged_v.min(0)
+    if not float(extent.max()) > 0:
+        raise InputError(f"{label}: the mesh has no extent")
+    return SurfaceMesh(merged_v, f, tex_uv, corner_colour, texture, notes)
+
+
+def topology(faces: np.ndarray, n_vertices: int) -> Topology:
+    """Components, boundary loops, non-manifold edges and Euler characteristic of a merged mesh."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    key = edges[:, 0] * n_vertices + edges[:, 1]
+    unique, counts = np.unique(key, return_counts=True)
+    a, b = unique // n_vertices, unique % n_vertices
+    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(n_vertices, n_vertices))
+    components = connected_components(graph, directed=False)[0]
+    single = counts == 1
+    loops = 0
+    if single.any():
+        ba, bb = a[single], b[single]
+        nodes, idx = np.unique(np.concatenate([ba, bb]), return_inverse=True)
+        m = len(nodes)
+        bgraph = coo_matrix((np.ones(len(ba)), (idx[: len(ba)], idx[len(ba) :])), shape=(m, m))
+        loops = connected_components(bgraph, directed=False)[0]
+    return Topology(int(components), int(loops), int((counts > 2).sum()), int(n_vertices - len(unique) + len(faces)))
+
+
+# -- trimesh ---------------------------------------------------------------------------------
+def _load(path: Path):
+    import trimesh
+
+    logging.getLogger("trimesh").setLevel(logging.ERROR)
+    try:
+        return trimesh.load(str(path), file_type=path.suffix.lower().lstrip("."), force="mesh", process=False)
+    except (ImportError, UnicodeError):  # trimesh's text decoding of binary garbage
+        raise InputError(f"{path}: cannot read mesh (not a valid {path.suffix.lower()} file: its bytes are not text)") from None
+    except Exception as e:  # trimesh raises many kinds on malformed files
+        reason = str(e).splitlines()[0].strip() if str(e).strip() else type(e).__name__
+        if len(reason) > 120:
+            reason = reason[:117] + "..."
+        raise InputError(f"{path}: cannot read mesh ({reason})") from None
+
+
+def _texture(loaded, n_vertices: int, faces: np.ndarray, notes: list[str]):
+    """(tex_uv (f, 3, 2) or None, texture (H, W, 3) uint8 or None) from trimesh's TextureVisuals."""
+    visual = getattr(loaded, "visual", None)
+    if getattr(visual, "kind", None) != "texture":
+        return None, None
+    uv = getattr(visual, "uv", None)
+    if uv is None or len(uv) != n_vertices:
+        return None, None
+    uv = np.asarray(uv, dtype=np.float64)[:, :2]
+    corner = uv[faces]
+    if not np.isfinite(corner).all():
+        notes.append("ignored the file's texture coordinates (some are not finite)")
+        return None, None
+    texture = None
+    material = getattr(visual, "material", None)
+    image = getattr(material, "image", None) or getattr(material, "baseColorTexture", None)
+    if image is not None:
+        try:
+            rgb = np.asarray(image.convert("RGB"), dtype=np.uint8)
+        except Exception:
+            rgb = None
+        # trimesh gives a material without a texture a 2×2 image of one colour: not a texture
+        if rgb is not None and not (rgb.shape[0] <= 2 and rgb.shape[1] <= 2 and (rgb == rgb[0, 0]).all()):
+            texture = np.ascontiguousarray(rgb)
+    return corner, texture
+
+
+def _colours(loaded, n_vertices: int, faces: np.ndarray):
+    """(f, 3, 3) float32 corner colours from vertex or face colours, or None."""
+    visual = getattr(loaded, "visual", None)
+    kind = getattr(visual, "kind", None)
+    if kind == "vertex":
+        c = np.asarray(visual.vertex_colors, dtype=np.float32)[:, :3] / 255.0
+        if len(c) == n_vertices:
+            return c[faces]
+    if kind == "face":
+        c = np.asarray(visual.face_colors, dtype=np.float32)[:, :3] / 255.0
+        if len(c) == len(faces):
+            return np.repeat(c[:, None, :], 3, axis=1)
+    return None
+
+
+_MTLLIB = re.compile(rb"^\s*mtllib\s+(.+?)\s*$", re.M)
+_MAP = re.compile(rb"^\s*map_\w+\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", re.M)
+_URI = re.compile(rb'"uri"\s*:\s*"([^"]+)"')
+
+
+def _sidecars(path: Path, data: bytes) -> list[Path]:
+    """Files a mesh file refers to by name (their content is part of the cache key)."""
+    out: list[Path] = []
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        for m in _MTLLIB.finditer(data):
+            mtl = path.parent / m.group(1).decode("utf-8", "replace")
+            out.append(mtl)
+            try:
+                text = mtl.read_bytes()
+            except OSError:
+                continue
+            out += [mtl.parent / t.group(1).decode("utf-8", "replace") for t in _MAP.finditer(text)]
+    elif suffix == ".gltf":
+        out += [path.parent / u.group(1).decode("utf-8", "replace") for u in _URI.finditer(data) if not u.group(1).startswith(b"data:")]
+    return out

@@ -1,0 +1,182 @@
+"""glTF 2.0 (.glb, .gltf): one mesh per library object, instanced with EXT_mesh_gpu_instancing.
+
+Layout of the file:
+
+- one node per library object that has instances, under a root node "assemblage"; the node's
+  `EXT_mesh_gpu_instancing` attributes are TRANSLATION (VEC3 float), ROTATION (VEC4 float unit
+  quaternion x, y, z, w), SCALE (VEC3 float, uniform) and `_COLOR_0` (VEC3 float, linear RGB);
+- one mesh per used library object, split along sharp edges with vertex normals
+  (`common.shading_geometry`), all with one white, rough, non-metallic material.
+
+three.js' GLTFLoader (and so NiceGUI's `ui.scene`) reads `_COLOR_0` as `InstancedMesh.instanceColor`,
+which multiplies the material's (white) base colour: the objects show their own colours. Viewers
+that ignore the custom attribute show white objects. Colours are stored linear (glTF's colour
+space), converted from the assemblage's sRGB values. Coordinates are the assemblage's world
+coordinates as they are (metres in glTF's terms): an image assemblage lies in the plane z = 0
+facing +z, which a Y-up viewer shows upright, facing its default camera.
+
+The file is written directly with NumPy (no glTF library): 120k instances take a few tens of ms.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from assemblage.export.common import (
+    ExportError, atomic_path, check_assemblage, instance_order, quaternions, shading_geometry,
+    srgb_to_linear,
+)
+
+EXTENSION = "EXT_mesh_gpu_instancing"
+FLOAT, UNSIGNED_SHORT, UNSIGNED_INT = 5126, 5123, 5125
+ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
+TRIANGLES = 4
+
+
+def write_gltf(assemblage, path: str | os.PathLike, *, binary: bool | None = None) -> Path:
+    """Write `assemblage` as glTF 2.0 with GPU instancing.
+
+    Parameters
+    ----------
+    path : `.glb` (one binary file) or `.gltf` (JSON with its buffer in `<stem>.bin` beside it).
+    binary : force GLB (True) or JSON + .bin (False); by default the suffix decides.
+
+    Returns
+    -------
+    The path written.
+    """
+    path = Path(path)
+    if binary is None:
+        suffix = path.suffix.lower()
+        if suffix not in (".glb", ".gltf"):
+            raise ExportError(f"{path}: a glTF file name ends in .glb or .gltf")
+        binary = suffix == ".glb"
+    doc, chunks = gltf_document(assemblage)
+    blob = b"".join(chunks)
+    if blob:
+        doc["buffers"] = [{"byteLength": len(blob)}]
+    if binary:
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(glb_bytes(doc, blob))
+        return path
+    if blob:
+        bin_path = path.with_suffix(".bin")
+        doc["buffers"][0]["uri"] = bin_path.name
+        with atomic_path(bin_path) as tmp:
+            tmp.write_bytes(blob)
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    return path
+
+
+def gltf_document(assemblage) -> tuple[dict, list[bytes]]:
+    """The glTF JSON (without `buffers`) and the binary buffer's pieces, each 4-byte aligned."""
+    from assemblage import __version__
+
+    a = assemblage
+    library = a.library
+    k = len(library)
+    check_assemblage(a)
+    builder = _Buffer()
+    order, starts = instance_order(a.kind, k)
+    translation = a.position[order]
+    rotation = quaternions(a.frames()[order])
+    scale = np.repeat(a.scale[order, None], 3, axis=1)
+    colour = srgb_to_linear(a.colour[order])
+
+    doc: dict = {
+        "asset": {"version": "2.0", "generator": f"assemblage {__version__}"},
+        "scene": 0,
+        "scenes": [{"name": "assemblage", "nodes": [0]}],
+        "nodes": [{"name": "assemblage", "children": []}],
+    }
+    meshes, nodes = [], doc["nodes"]
+    for j, obj in enumerate(library):
+        lo, hi = int(starts[j]), int(starts[j + 1])
+        if hi == lo:
+            continue
+        vertices, normals, faces = shading_geometry(obj.vertices, obj.faces)
+        index_type = UNSIGNED_SHORT if len(vertices) < 65536 else UNSIGNED_INT
+        indices = faces.astype(np.uint16 if index_type == UNSIGNED_SHORT else np.uint32)
+        primitive = {
+            "attributes": {
+                "POSITION": builder.accessor(vertices, "VEC3", ARRAY_BUFFER, bounds=True),
+                "NORMAL": builder.accessor(normals, "VEC3", ARRAY_BUFFER),
+            },
+            "indices": builder.accessor(indices.reshape(-1), "SCALAR", ELEMENT_ARRAY_BUFFER, component=index_type),
+            "material": 0,
+            "mode": TRIANGLES,
+        }
+        meshes.append({"name": obj.name, "primitives": [primitive]})
+        attributes = {
+            "TRANSLATION": builder.accessor(translation[lo:hi], "VEC3"),
+            "ROTATION": builder.accessor(rotation[lo:hi], "VEC4"),
+            "SCALE": builder.accessor(scale[lo:hi], "VEC3"),
+            "_COLOR_0": builder.accessor(colour[lo:hi], "VEC3"),
+        }
+        nodes[0]["children"].append(len(nodes))
+        nodes.append({"name": obj.name, "mesh": len(meshes) - 1, "extensions": {EXTENSION: {"attributes": attributes}}})
+    if not nodes[0]["children"]:
+        del nodes[0]["children"]
+    if meshes:
+        doc["extensionsUsed"] = [EXTENSION]
+        doc["extensionsRequired"] = [EXTENSION]
+        doc["meshes"] = meshes
+        doc["materials"] = [{
+            "name": "instance colour",
+            "pbrMetallicRoughness": {"baseColorFactor": [1.0, 1.0, 1.0, 1.0], "metallicFactor": 0.0, "roughnessFactor": 0.7},
+        }]
+        doc["bufferViews"] = builder.views
+        doc["accessors"] = builder.accessors
+    doc["asset"]["extras"] = {"objects": len(a), "library": library.names, "meta": _plain(a.meta)}
+    return doc, builder.chunks
+
+
+def glb_bytes(doc: dict, blob: bytes) -> bytes:
+    """A GLB container: 12-byte header, JSON chunk (space-padded), BIN chunk (zero-padded)."""
+    text = json.dumps(doc, separators=(",", ":")).encode("utf-8")
+    text += b" " * (-len(text) % 4)
+    parts = [struct.pack("<II", len(text), 0x4E4F534A), text]
+    if blob:
+        blob += b"\0" * (-len(blob) % 4)
+        parts += [struct.pack("<II", len(blob), 0x004E4942), blob]
+    body = b"".join(parts)
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
+
+
+class _Buffer:
+    """Collects arrays into one binary buffer: one bufferView and one accessor per array."""
+
+    def __init__(self):
+        self.chunks: list[bytes] = []
+        self.views: list[dict] = []
+        self.accessors: list[dict] = []
+        self.offset = 0
+
+    def accessor(self, array: np.ndarray, type_: str, target: int | None = None, *, component: int = FLOAT, bounds: bool = False) -> int:
+        dtype = {FLOAT: "<f4", UNSIGNED_SHORT: "<u2", UNSIGNED_INT: "<u4"}[component]
+        data = np.ascontiguousarray(array, dtype=dtype)
+        raw = data.tobytes()
+        view = {"buffer": 0, "byteOffset": self.offset, "byteLength": len(raw)}
+        if target is not None:
+            view["target"] = target
+        self.views.append(view)
+        pad = -len(raw) % 4
+        self.chunks.append(raw + b"\0" * pad if pad else raw)
+        self.offset += len(raw) + pad
+        acc = {"bufferView": len(self.views) - 1, "componentType": component, "count": len(data), "type": type_}
+        if bounds:
+            acc["min"] = data.min(axis=0).astype(float).tolist()
+            acc["max"] = data.max(axis=0).astype(float).tolist()
+        self.accessors.append(acc)
+        return len(self.accessors) - 1
+
+
+def _plain(value):
+    """`meta` as JSON-safe values (NumPy scalars and arrays to Python; anything else to text)."""
+    return json.loads(json.dumps(value, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v)))

@@ -1,0 +1,477 @@
+"""Fast previews of assemblages: an instanced rasteriser on a headless OpenGL context (EGL).
+
+One draw call per library object: its (proxy) triangles are uploaded once and cached, and every
+placed object is an instance with its own 3×4 transform and colour, sent as one NumPy buffer.
+Depth test, Lambert + ambient shading with the same key light as the POV-Ray scenes (so a preview
+and a POV-Ray draft of one assemblage look alike), optional MSAA, readback to (H, W, 3) uint8.
+
+The OpenGL context is made once per process on Mesa llvmpipe (CPU) or the GPU's EGL driver and
+is used only from one worker thread owned by the renderer: EGL binds a context to one thread at a
+time, so calls from any thread (the studio renders from a background thread) are queued to it.
+Where no context can be made, `render_preview` renders a POV-Ray draft instead and says so once.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import threading
+import warnings
+import weakref
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from assemblage.render.camera import Camera
+from assemblage.render.povray import Lighting, RenderError, key_light
+
+#: Largest number of triangles one library object's instances may add to a preview; user
+#: meshes with many instances get coarser proxies (budgets are powers of two, 16 … PROXY_FACES).
+SCENE_TRIANGLES = 4_000_000
+#: Objects of a kind whose median size on screen is below these many pixels get coarser proxies
+#: (16, then 64 triangles at most; a sphere smaller than the first is an octahedron).
+TINY_PIXELS, SMALL_PIXELS = 4.0, 12.0
+#: Normals are smoothed across edges whose faces meet at less than this angle (degrees).
+CREASE_DEGREES = 50.0
+#: Environment variable that disables the OpenGL path (forces the POV-Ray fallback).
+NO_GL_ENV = "ASSEMBLAGE_NO_GL"
+_FLOATS_PER_INSTANCE = 15  # three rows of the 3×4 transform, then linear RGB
+
+_VERTEX = """
+uniform mat4 u_view_proj;
+in vec3 in_pos;
+in vec3 in_normal;
+in vec4 i_r0;
+in vec4 i_r1;
+in vec4 i_r2;
+in vec3 i_colour;
+uniform vec3 u_light;
+uniform float u_key;
+uniform float u_ambient;
+out vec3 v_front;
+#ifdef TWO_SIDED
+out vec3 v_back;
+#endif
+void main() {
+    vec4 p = vec4(in_pos, 1.0);
+    vec3 world = vec3(dot(i_r0, p), dot(i_r1, p), dot(i_r2, p));
+    vec3 n = normalize(vec3(dot(i_r0.xyz, in_normal), dot(i_r1.xyz, in_normal), dot(i_r2.xyz, in_normal)));
+    float lambert = dot(n, normalize(u_light - world));
+    // Lit linear colour of the outside and (for open user meshes) of the inside of the surface.
+    v_front = i_colour * (u_ambient + u_key * max(lambert, 0.0));
+#ifdef TWO_SIDED
+    v_back = i_colour * (u_ambient + u_key * max(-lambert, 0.0));
+#endif
+    gl_Position = u_view_proj * vec4(world, 1.0);
+}
+"""
+
+_FRAGMENT = """
+in vec3 v_front;
+#ifdef TWO_SIDED
+in vec3 v_back;
+#endif
+out vec4 f_colour;
+void main() {
+#ifdef TWO_SIDED
+    vec3 c = clamp(gl_FrontFacing ? v_front : v_back, 0.0, 1.0);
+#else
+    vec3 c = clamp(v_front, 0.0, 1.0);
+#endif
+    vec3 srgb = mix(c * 12.92, 1.055 * pow(c, vec3(1.0 / 2.4)) - 0.055, step(0.0031308, c));
+    f_colour = vec4(srgb, 1.0);
+}
+"""
+
+
+_levels = np.arange(256) / 255.0
+#: 8-bit sRGB level → linear intensity (POV-Ray's `srgb` colours; its scenes round to 3 decimals).
+_SRGB_TO_LINEAR = np.where(_levels <= 0.04045, _levels / 12.92, ((_levels + 0.055) / 1.055) ** 2.4).astype(np.float32)
+del _levels
+
+
+class PreviewUnavailable(RenderError):
+    """No OpenGL context could be made for previews (no EGL, no driver, or disabled)."""
+
+
+class PreviewFallbackWarning(UserWarning):
+    """Previews are rendered with POV-Ray because no OpenGL context could be made."""
+
+
+def create_context():
+    """A standalone OpenGL 3.3 context on EGL (headless; Mesa llvmpipe where there is no GPU)."""
+    if os.environ.get(NO_GL_ENV, "").strip() not in ("", "0"):
+        raise PreviewUnavailable(f"OpenGL previews are disabled ({NO_GL_ENV} is set)")
+    try:
+        import moderngl
+    except ImportError as e:
+        raise PreviewUnavailable(f"moderngl is not installed ({e}); pip install moderngl") from None
+    try:
+        return moderngl.create_standalone_context(require=330, backend="egl")
+    except Exception as e:  # glcontext raises plain Exceptions for a missing libEGL or driver
+        reason = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise PreviewUnavailable(
+            f"no EGL OpenGL context ({reason}); install libegl1 libegl-mesa0 libgl1-mesa-dri"
+        ) from None
+
+
+# -- geometry ---------------------------------------------------------------------------------
+def corner_normals(vertices: np.ndarray, faces: np.ndarray, *, crease: float = CREASE_DEGREES, round_: bool = False) -> np.ndarray:
+    """(f, 3, 3) float32 unit normals at each triangle corner.
+
+    A corner's normal averages (by area) the normals of the faces around its vertex that meet its
+    own face at less than `crease` degrees, so cubes stay flat and spheres look round. `round_`:
+    the object is a sphere about the origin, whose exact normal is the position.
+    """
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    if round_:
+        p = v[f]
+        return (p / np.maximum(np.linalg.norm(p, axis=2, keepdims=True), 1e-12)).astype(np.float32)
+    import scipy.sparse as sp
+
+    t = v[f]
+    cross = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])  # length = 2 · area
+    unit = cross / np.maximum(np.linalg.norm(cross, axis=1, keepdims=True), 1e-30)
+    nf, nv = len(f), len(v)
+    corner_vertex = f.reshape(-1)
+    corner_face = np.repeat(np.arange(nf), 3)
+    incidence = sp.csr_matrix((np.ones(3 * nf), (corner_vertex, corner_face)), shape=(nv, nf))
+    pairs = incidence[corner_vertex].tocoo()  # (corner, face sharing the corner's vertex)
+    cos = np.einsum("ij,ij->i", unit[corner_face[pairs.row]], unit[pairs.col])
+    use = cos >= np.cos(np.radians(crease))
+    rows, cols = pairs.row[use], pairs.col[use]
+    out = np.zeros((3 * nf, 3))
+    np.add.at(out, rows, cross[cols])
+    norm = np.linalg.norm(out, axis=1, keepdims=True)
+    out = np.where(norm > 1e-30, out / np.maximum(norm, 1e-30), unit[corner_face])
+    return out.reshape(nf, 3, 3).astype(np.float32)
+
+
+def vertex_arrays(vertices: np.ndarray, faces: np.ndarray, *, round_: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Indexed vertex data for drawing: ((u, 6) float32 position and normal, (f, 3) int32).
+
+    Corners that share a position and a normal share a vertex (a cube has 24, a round proxy
+    sphere 12), so the rasteriser shades each once.
+    """
+    p = np.asarray(vertices, np.float32)[np.asarray(faces)]
+    n = corner_normals(vertices, faces, round_=round_)
+    corners = np.concatenate([p, n], axis=2).reshape(-1, 6)
+    unique, index = np.unique(corners, axis=0, return_inverse=True)
+    return np.ascontiguousarray(unique, np.float32), index.reshape(-1, 3).astype(np.int32)
+
+
+def proxy_budget(count: int, pixels: float) -> int:
+    """Triangle budget of a proxy for `count` instances of median size `pixels` on screen: a
+    power of two (so the proxy cache stays small), smaller for many or tiny objects."""
+    from assemblage.library import PROXY_FACES
+
+    by_size = 16 if pixels < TINY_PIXELS else 64 if pixels < SMALL_PIXELS else PROXY_FACES
+    budget = max(16, min(by_size, SCENE_TRIANGLES // max(count, 1)))
+    return 1 << (budget.bit_length() - 1)
+
+
+def instance_data(assemblage) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Instances sorted by kind: ((k, 15) float32 [3×4 transform rows, linear RGB], (K,) counts,
+    (K,) median scale of each kind (0 where it has none))."""
+    a = assemblage
+    order = np.argsort(a.kind, kind="stable")
+    data = np.zeros((len(a), _FLOATS_PER_INSTANCE), np.float32)
+    data[:, :12] = a.matrices()[order].reshape(-1, 12)
+    c = np.clip(a.colour[order], 0.0, 1.0)
+    # Colours are sRGB (as POV-Ray's `srgb`); light them in linear space.
+    data[:, 12:] = _SRGB_TO_LINEAR[np.rint(c * 255).astype(np.uint8)]
+    counts = np.bincount(a.kind, minlength=len(a.library))
+    scale = a.scale[order]
+    ends = np.cumsum(counts)
+    medians = np.array([np.median(scale[e - k : e]) if k else 0.0 for k, e in zip(counts.tolist(), ends.tolist())])
+    return data, counts, medians
+
+
+def pixels_per_unit(camera: Camera, height: int) -> float:
+    """Image pixels per world unit at the camera's target."""
+    if camera.projection == "orthographic":
+        return height / camera.extent
+    return height / camera.view_size(1.0)[1]
+
+
+# -- the renderer -----------------------------------------------------------------------------
+class PreviewRenderer:
+    """Holds one OpenGL context, its shader, framebuffers and the library objects' triangles.
+
+    All OpenGL work runs on one worker thread, so `render` may be called from any thread; calls
+    are served one at a time. `context_factory` makes the context (default `create_context`).
+    """
+
+    def __init__(self, context_factory: Callable[[], object] | None = None):
+        self._factory = context_factory or create_context
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="assemblage-preview")
+        self.ctx = None
+        self._programs: dict[bool, object] = {}  # two_sided -> program
+        self._framebuffers: dict[tuple[int, int, int], tuple] = {}
+        self._meshes: dict[tuple[int, bool, int], tuple[weakref.ref, object, object, int]] = {}
+        self.renders = 0
+        self.contexts_created = 0
+
+    # The public methods hand their work to the worker thread and wait for it.
+    def render(
+        self, assemblage, size: tuple[int, int] = (320, 240), *, camera: Camera | None = None,
+        background=(0.0, 0.0, 0.0), msaa: int = 0, proxy: bool = True, lighting: Lighting = Lighting(),
+    ) -> np.ndarray:
+        """(H, W, 3) uint8 image of `assemblage`; see `render_preview`."""
+        width, height = (int(s) for s in size)
+        if not (1 <= width <= 8192 and 1 <= height <= 8192):
+            raise RenderError(f"preview size {width}×{height} is outside 1…8192 pixels")
+        camera = camera or Camera.for_assemblage(assemblage, width / height)
+        return self._executor.submit(
+            self._render, assemblage, (width, height), camera, background, int(msaa), bool(proxy), lighting
+        ).result()
+
+    def ensure_context(self) -> None:
+        """Make the OpenGL context now (raises PreviewUnavailable where it cannot be made)."""
+        self._executor.submit(self._ensure).result()
+
+    def close(self) -> None:
+        """Release every OpenGL object and the context; the renderer can not be used afterwards."""
+        try:
+            self._executor.submit(self._release).result()
+        finally:
+            self._executor.shutdown(wait=True)
+
+    @property
+    def info(self) -> dict:
+        """The OpenGL driver's vendor, renderer and version strings."""
+        return self._executor.submit(self._info).result()
+
+    # -- on the worker thread ------------------------------------------------------------------
+    def _ensure(self) -> None:
+        if self.ctx is not None:
+            return
+        ctx = self._factory()
+        self.contexts_created += 1
+        for two_sided in (False, True):
+            head = "#version 330\n" + ("#define TWO_SIDED\n" if two_sided else "")
+            self._programs[two_sided] = ctx.program(vertex_shader=head + _VERTEX, fragment_shader=head + _FRAGMENT)
+        self.ctx = ctx
+
+    def _info(self) -> dict:
+        self._ensure()
+        return {k: self.ctx.info[k] for k in ("GL_VENDOR", "GL_RENDERER", "GL_VERSION")}
+
+    def _release(self) -> None:
+        for fbos in self._framebuffers.values():
+            for obj in fbos:
+                obj.release()
+        for _, vbo, ibo, _ in self._meshes.values():
+            vbo.release()
+            ibo.release()
+        for program in self._programs.values():
+            program.release()
+        self._framebuffers.clear()
+        self._meshes.clear()
+        self._programs.clear()
+        if self.ctx is not None:
+            self.ctx.release()
+            self.ctx = None
+
+    def _framebuffer(self, size: tuple[int, int], samples: int):
+        """(draw framebuffer, framebuffer to read, objects to release) for size and MSAA samples."""
+        key = (*size, samples)
+        if key not in self._framebuffers:
+            ctx = self.ctx
+            colour = ctx.renderbuffer(size, 4)
+            read = ctx.framebuffer([colour])
+            objects = [read, colour]
+            if samples:
+                ms_colour = ctx.renderbuffer(size, 4, samples=samples)
+                ms_depth = ctx.depth_renderbuffer(size, samples=samples)
+                draw = ctx.framebuffer([ms_colour], ms_depth)
+                objects += [draw, ms_colour, ms_depth]
+            else:
+                depth = ctx.depth_renderbuffer(size)
+                draw = ctx.framebuffer([colour], depth)
+                objects += [draw, depth]
+            self._framebuffers[key] = (draw, read, *objects)
+        draw, read, *_ = self._framebuffers[key]
+        return draw, read
+
+    def _mesh(self, obj, proxy: bool, budget: int):
+        """(vertex buffer, index buffer, index count) of a library object, cached while it lives."""
+        for key in [k for k, (ref, *_) in self._meshes.items() if ref() is None]:
+            _, vbo, ibo, _ = self._meshes.pop(key)
+            vbo.release()
+            ibo.release()
+        key = (id(obj), proxy, budget if proxy else 0)
+        hit = self._meshes.get(key)
+        if hit is not None and hit[0]() is obj:
+            return hit[1:]
+        if proxy:
+            from assemblage.library import proxy_mesh
+
+            vertices, faces = proxy_mesh(obj, budget)
+        else:
+            vertices, faces = obj.vertices, obj.faces
+        data, index = vertex_arrays(vertices, faces, round_=obj.primitive == "sphere")
+        vbo, ibo = self.ctx.buffer(data.tobytes()), self.ctx.buffer(index.tobytes())
+        self._meshes[key] = (weakref.ref(obj), vbo, ibo, index.size)
+        return vbo, ibo, index.size
+
+    def _render(self, a, size, camera: Camera, background, msaa: int, proxy: bool, lighting: Lighting) -> np.ndarray:
+        import moderngl
+
+        self._ensure()
+        ctx = self.ctx
+        width, height = size
+        samples = 0
+        if msaa > 1 and ctx.max_samples > 1:
+            samples = min(1 << (msaa.bit_length() - 1), ctx.max_samples)
+        draw, read = self._framebuffer(size, samples)
+        draw.use()
+        ctx.viewport = (0, 0, width, height)
+        bg = [float(c) for c in np.clip(np.asarray(background, float).reshape(-1)[:3], 0, 1)]
+        draw.clear(*bg, 1.0, depth=1.0)
+        if len(a):
+            lo, hi = a.bounds()
+            if "canvas_bounds" in a.meta:
+                clo, chi = (np.asarray(b, float) for b in a.meta["canvas_bounds"])
+                lo, hi = np.minimum(lo, clo), np.maximum(hi, chi)
+            near, far = camera.depth_range(lo, hi)
+            view_proj = camera.projection_matrix(width / height, near, far) @ camera.view_matrix()
+            light, key = key_light(camera, width / height, lighting)
+            for prog in self._programs.values():
+                prog["u_view_proj"].write(view_proj.T.astype(np.float32).tobytes())  # column-major
+                prog["u_light"].value = tuple(float(c) for c in light)
+                prog["u_key"].value = float(key)
+                prog["u_ambient"].value = float(lighting.ambient)
+            data, counts, medians = instance_data(a)
+            scale_px = pixels_per_unit(camera, height)
+            instances = ctx.buffer(data.tobytes())
+            stride = 4 * _FLOATS_PER_INSTANCE
+            ctx.enable(moderngl.DEPTH_TEST)
+            start = 0
+            try:
+                for kind, count in enumerate(counts.tolist()):
+                    if not count:
+                        continue
+                    obj = a.library[kind]
+                    budget = proxy_budget(count, float(medians[kind]) * scale_px)
+                    vbo, ibo, n_indices = self._mesh(obj, proxy, budget)
+                    # Primitives are closed and wound outward: skip their back faces. User
+                    # meshes may be open: draw both sides, each lit from its own side.
+                    closed = obj.primitive is not None
+                    prog = self._programs[not closed]
+                    vao = ctx.vertex_array(prog, [(vbo, "3f 3f", "in_pos", "in_normal")], index_buffer=ibo, index_element_size=4)
+                    for row, name in enumerate(("i_r0", "i_r1", "i_r2")):
+                        vao.bind(prog[name].location, "f", instances, "4f", offset=start * stride + 16 * row, stride=stride, divisor=1)
+                    vao.bind(prog["i_colour"].location, "f", instances, "3f", offset=start * stride + 48, stride=stride, divisor=1)
+                    if closed:
+                        ctx.enable(moderngl.CULL_FACE)
+                    else:
+                        ctx.disable(moderngl.CULL_FACE)
+                    vao.render(moderngl.TRIANGLES, vertices=n_indices, instances=count)
+                    vao.release()
+                    start += count
+            finally:
+                instances.release()
+                ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+        if samples:
+            ctx.copy_framebuffer(read, draw)
+        pixels = read.read(components=3, alignment=1)
+        self.renders += 1
+        return np.frombuffer(pixels, np.uint8).reshape(height, width, 3)[::-1].copy()
+
+
+# -- the module-level renderer ----------------------------------------------------------------
+_default: PreviewRenderer | None = None
+_default_error: PreviewUnavailable | None = None
+_default_lock = threading.Lock()
+
+
+def default_renderer() -> PreviewRenderer:
+    """The process' shared renderer (one OpenGL context); PreviewUnavailable where none can be made.
+
+    A failure is remembered, so later previews fall back at once instead of retrying.
+    """
+    global _default, _default_error
+    with _default_lock:
+        if _default_error is not None:
+            raise _default_error
+        if _default is None:
+            renderer = PreviewRenderer(lambda: _context_factory())
+            try:
+                renderer.ensure_context()
+            except PreviewUnavailable as e:
+                renderer.close()
+                _default_error = e
+                raise
+            _default = renderer
+        return _default
+
+
+def _context_factory():
+    return create_context()
+
+
+def reset_default_renderer() -> None:
+    """Close the shared renderer and forget a remembered failure (tests; after installing EGL)."""
+    global _default, _default_error
+    with _default_lock:
+        if _default is not None:
+            _default.close()
+        _default, _default_error = None, None
+
+
+def render_preview(
+    assemblage,
+    size: tuple[int, int] = (320, 240),
+    camera: Camera | None = None,
+    *,
+    background=(0.0, 0.0, 0.0),
+    msaa: int = 0,
+    proxy: bool = True,
+    lighting: Lighting = Lighting(),
+    fallback: str = "povray",
+) -> np.ndarray:
+    """A fast preview of an assemblage: (H, W, 3) uint8.
+
+    Parameters
+    ----------
+    size : (width, height) in pixels.
+    camera : the view; by default `Camera.for_assemblage`, the same as `render_povray` uses.
+    background : RGB in [0, 1] (sRGB, as POV-Ray's `background`).
+    msaa : multisample antialiasing samples (0 or 1: none; capped by the driver).
+    proxy : draw low-polygon proxies (`library.proxy_mesh`) instead of the full meshes.
+    fallback : where no OpenGL context can be made: "povray" renders a POV-Ray draft (with a
+        one-line PreviewFallbackWarning), "footprint" the top view of the footprints, "raise"
+        raises PreviewUnavailable.
+    """
+    if fallback not in ("povray", "footprint", "raise"):
+        raise ValueError(f"fallback must be 'povray', 'footprint' or 'raise', not {fallback!r}")
+    try:
+        renderer = default_renderer()
+    except PreviewUnavailable as e:
+        if fallback == "raise":
+            raise
+        if fallback == "footprint":
+            from assemblage.assemble import top_view
+
+            return top_view(assemblage, max(size), background=tuple(int(round(255 * float(c))) for c in background))
+        warnings.warn(f"preview: {e}; rendering a POV-Ray draft instead", PreviewFallbackWarning, stacklevel=2)
+        return _povray_draft(assemblage, size, camera, background, lighting)
+    return renderer.render(assemblage, size, camera=camera, background=background, msaa=msaa, proxy=proxy, lighting=lighting)
+
+
+def _povray_draft(assemblage, size, camera, background, lighting) -> np.ndarray:
+    from PIL import Image
+
+    from assemblage.render.povray import render_povray
+
+    with tempfile.TemporaryDirectory(prefix="assemblage-preview-") as tmp:
+        out = render_povray(
+            assemblage, Path(tmp) / "preview.png", size=tuple(size), quality="draft", camera=camera,
+            background=background, lighting=lighting,
+        )
+        with Image.open(out) as image:
+            return np.asarray(image.convert("RGB")).copy()

@@ -1,0 +1,433 @@
+"""SQLite persistence of studio sessions: inputs, settings, generations, individuals, selections, renders.
+
+One database file (WAL mode) plus a folder of content-addressed files (inputs, renders). Schema
+changes are named, ordered migrations recorded in `schema_migrations`. Every change happens inside
+`Store.atomic()`, a single-writer transaction, so each user action is on disk before the studio
+shows its result; killing the process at any moment leaves the last committed state.
+"""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import hashlib
+import json
+import os
+import re
+import sqlite3
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+from assemblage.errors import AssemblageError
+from assemblage.evolution import BreedingSettings, Population
+from assemblage.genome import Genome
+
+EXPORT_FORMAT = "assemblage-session/1"
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9 _.-]{0,63}$")
+
+MIGRATIONS: list[tuple[str, str]] = [
+    ("0001-initial", """
+        CREATE TABLE inputs (
+            id INTEGER PRIMARY KEY,
+            sha256 TEXT NOT NULL UNIQUE,
+            filename TEXT NOT NULL,          -- the name the person gave (display only)
+            suffix TEXT NOT NULL,            -- validated extension, e.g. '.png'
+            bytes INTEGER NOT NULL,
+            created REAL NOT NULL
+        );
+        CREATE TABLE sessions (
+            id INTEGER PRIMARY KEY,
+            name TEXT NOT NULL UNIQUE,
+            input_id INTEGER REFERENCES inputs(id),
+            settings TEXT NOT NULL,          -- JSON: n, size_max, crossover, mutation, avg_window, ...
+            library TEXT NOT NULL,           -- JSON: ObjectLibrary.to_dict()
+            current_generation INTEGER,      -- generations.id
+            created REAL NOT NULL,
+            updated REAL NOT NULL
+        );
+        CREATE TABLE generations (
+            id INTEGER PRIMARY KEY,
+            session_id INTEGER NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+            number INTEGER NOT NULL,         -- 0 for a random population, parent's + 1 after breeding
+            parent_id INTEGER REFERENCES generations(id),
+            seed INTEGER,
+            choices TEXT NOT NULL,           -- JSON: what the person chose to make it
+            created REAL NOT NULL
+        );
+        CREATE TABLE individuals (
+            id INTEGER PRIMARY KEY,
+            generation_id INTEGER NOT NULL REFERENCES generations(id) ON DELETE CASCADE,
+            idx INTEGER NOT NULL,
+            genome_id TEXT NOT NULL,
+            genome TEXT NOT NULL,            -- JSON genome document
+            operator TEXT NOT NULL,
+            parents TEXT NOT NULL,           -- JSON list of genome ids
+            UNIQUE (generation_id, idx)
+        );
+        CREATE TABLE selections (
+            generation_id INTEGER PRIMARY KEY REFERENCES generations(id) ON DELETE CASCADE,
+            parents TEXT NOT NULL,           -- JSON list of indices
+            keep TEXT NOT NULL,              -- JSON list of indices
+            locked TEXT NOT NULL,            -- JSON list of chromosome names
+            replicate TEXT,                  -- JSON [index, chromosome] or null
+            updated REAL NOT NULL
+        );
+        CREATE TABLE renders (
+            id INTEGER PRIMARY KEY,
+            session_id INTEGER NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+            generation_id INTEGER NOT NULL REFERENCES generations(id) ON DELETE CASCADE,
+            idx INTEGER NOT NULL,
+            genome_id TEXT NOT NULL,
+            width INTEGER NOT NULL,
+            height INTEGER NOT NULL,
+            quality TEXT NOT NULL,
+            status TEXT NOT NULL,            -- running | done | failed | cancelled
+            file TEXT,                       -- relative to the store's files folder
+            message TEXT,
+            created REAL NOT NULL
+        );
+        CREATE INDEX generations_by_session ON generations(session_id, number);
+    """),
+]
+
+
+class StoreError(AssemblageError):
+    """A session store problem: unknown session, bad name, bad import file."""
+
+
+def check_name(name: str) -> str:
+    """A session name: letters, digits, space, `_ . -`, at most 64 characters."""
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise StoreError(f"session name {name!r} must be 1–64 letters, digits, spaces or _ . - (starting with a letter or digit)")
+    return name
+
+
+@dataclass(frozen=True)
+class Selection:
+    """The person's pending choices on a generation."""
+
+    parents: tuple[int, ...] = ()
+    keep: tuple[int, ...] = ()
+    locked: tuple[str, ...] = ()
+    replicate: tuple[int, str] | None = None
+
+
+@dataclass(frozen=True)
+class GenerationInfo:
+    id: int
+    number: int
+    parent_id: int | None
+    seed: int | None
+    choices: dict
+    created: float
+
+
+class Store:
+    """The studio's database and files.
+
+    Parameters
+    ----------
+    folder : where `studio.sqlite3` and `files/` live (created if missing).
+    """
+
+    def __init__(self, folder: str | os.PathLike):
+        self.folder = Path(folder)
+        self.files = self.folder / "files"
+        self.files.mkdir(parents=True, exist_ok=True)
+        self.path = self.folder / "studio.sqlite3"
+        self._lock = threading.RLock()
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=30)
+        self._db.row_factory = sqlite3.Row
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=NORMAL")
+        self._db.execute("PRAGMA foreign_keys=ON")
+        self._migrate()
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    # -- transactions ------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def atomic(self) -> Iterator[sqlite3.Connection]:
+        """One write transaction (nested calls join the outer one)."""
+        with self._lock:
+            if self._db.in_transaction:
+                yield self._db
+                return
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                yield self._db
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+            self._db.execute("COMMIT")
+
+    def _query(self, sql: str, args: Sequence[Any] = ()) -> list[sqlite3.Row]:
+        with self._lock:
+            return self._db.execute(sql, args).fetchall()
+
+    def _migrate(self) -> None:
+        with self.atomic() as db:
+            db.execute("CREATE TABLE IF NOT EXISTS schema_migrations (name TEXT PRIMARY KEY, applied REAL NOT NULL)")
+            done = {r["name"] for r in db.execute("SELECT name FROM schema_migrations")}
+            for name, sql in MIGRATIONS:
+                if name not in done:
+                    for statement in (s.strip() for s in sql.split(";")):
+                        if statement:
+                            db.execute(statement)
+                    db.execute("INSERT INTO schema_migrations VALUES (?, ?)", (name, time.time()))
+
+    def migrations(self) -> list[str]:
+        return [r["name"] for r in self._query("SELECT name FROM schema_migrations ORDER BY name")]
+
+    # -- inputs ------------------------------------------------------------------------------
+    def add_input(self, data: bytes, filename: str, suffix: str) -> int:
+        """Keep an input file (content-addressed); returns its id. `suffix` must be validated."""
+        if not re.fullmatch(r"\.[a-z0-9]{1,6}", suffix):
+            raise StoreError(f"bad file suffix {suffix!r}")
+        digest = hashlib.sha256(data).hexdigest()
+        target = self.files / "inputs" / f"{digest}{suffix}"
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if not target.exists():
+            tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}-{threading.get_ident()}")
+            tmp.write_bytes(data)
+            os.replace(tmp, target)
+        display = re.sub(r"[\x00-\x1f/\\]", "_", str(filename))[-120:] or "input"
+        with self.atomic() as db:
+            row = db.execute("SELECT id FROM inputs WHERE sha256 = ?", (digest,)).fetchone()
+            if row:
+                return int(row["id"])
+            cur = db.execute(
+                "INSERT INTO inputs (sha256, filename, suffix, bytes, created) VALUES (?, ?, ?, ?, ?)",
+                (digest, display, suffix, len(data), time.time()),
+            )
+            return int(cur.lastrowid)
+
+    def input_path(self, input_id: int) -> Path:
+        row = self._one("SELECT sha256, suffix FROM inputs WHERE id = ?", (input_id,), f"no input {input_id}")
+        return self.files / "inputs" / f"{row['sha256']}{row['suffix']}"
+
+    def input_info(self, input_id: int) -> dict:
+        return dict(self._one("SELECT * FROM inputs WHERE id = ?", (input_id,), f"no input {input_id}"))
+
+    # -- sessions ----------------------------------------------------------------------------
+    def create_session(self, name: str, *, input_id: int, settings: dict, library: dict, population: Population) -> int:
+        """A new session whose generation 0 is `population`."""
+        check_name(name)
+        now = time.time()
+        with self.atomic() as db:
+            if db.execute("SELECT 1 FROM sessions WHERE name = ?", (name,)).fetchone():
+                raise StoreError(f"a session named {name!r} exists already")
+            cur = db.execute(
+                "INSERT INTO sessions (name, input_id, settings, library, created, updated) VALUES (?, ?, ?, ?, ?, ?)",
+                (name, input_id, json.dumps(settings), json.dumps(library), now, now),
+            )
+            sid = int(cur.lastrowid)
+            gid = self.add_generation(sid, population, parent_id=None, choices={"operator": "random"})
+            db.execute("UPDATE sessions SET current_generation = ? WHERE id = ?", (gid, sid))
+        return sid
+
+    def session(self, name: str) -> dict:
+        row = self._one("SELECT * FROM sessions WHERE name = ?", (name,), f"no session named {name!r}")
+        d = dict(row)
+        d["settings"] = json.loads(d["settings"])
+        d["library"] = json.loads(d["library"])
+        return d
+
+    def has_session(self, name: str) -> bool:
+        return bool(self._query("SELECT 1 FROM sessions WHERE name = ?", (name,)))
+
+    def sessions(self) -> list[dict]:
+        rows = self._query(
+            "SELECT s.name, s.created, s.updated, i.filename AS input, "
+            "(SELECT COUNT(*) FROM generations g WHERE g.session_id = s.id) AS generations, "
+            "(SELECT number FROM generations g WHERE g.id = s.current_generation) AS current "
+            "FROM sessions s LEFT JOIN inputs i ON i.id = s.input_id ORDER BY s.updated DESC"
+        )
+        return [dict(r) for r in rows]
+
+    def update_session(self, name: str, **fields) -> None:
+        """Set `input_id`, `settings` (dict), `library` (dict) or `current_generation`."""
+        allowed = {"input_id", "settings", "library", "current_generation"}
+        if set(fields) - allowed:
+            raise StoreError(f"cannot update {sorted(set(fields) - allowed)}")
+        sets, args = [], []
+        for k, v in fields.items():
+            sets.append(f"{k} = ?")
+            args.append(json.dumps(v) if k in ("settings", "library") else v)
+        with self.atomic() as db:
+            db.execute(f"UPDATE sessions SET {', '.join(sets)}, updated = ? WHERE name = ?", (*args, time.time(), name))
+
+    def delete_session(self, name: str) -> None:
+        with self.atomic() as db:
+            db.execute("DELETE FROM sessions WHERE name = ?", (name,))
+
+    # -- generations -------------------------------------------------------------------------
+    def add_generation(self, session_id: int, population: Population, *, parent_id: int | None, choices: dict) -> int:
+        """Record a generation and its individuals; returns the generation id."""
+        with self.atomic() as db:
+            cur = db.execute(
+                "INSERT INTO generations (session_id, number, parent_id, seed, choices, created) VALUES (?, ?, ?, ?, ?, ?)",
+                (session_id, population.generation, parent_id, population.seed, json.dumps(choices), time.time()),
+            )
+            gid = int(cur.lastrowid)
+            db.executemany(
+                "INSERT INTO individuals (generation_id, idx, genome_id, genome, operator, parents) VALUES (?, ?, ?, ?, ?, ?)",
+                [
+                    (gid, i, g.id, json.dumps(g.to_dict()), str(g.meta.get("operator", "")), json.dumps(g.meta.get("parents", [])))
+                    for i, g in enumerate(population)
+                ],
+            )
+            db.execute(
+                "INSERT INTO selections (generation_id, parents, keep, locked, replicate, updated) VALUES (?, '[]', '[]', '[]', NULL, ?)",
+                (gid, time.time()),
+            )
+            db.execute("UPDATE sessions SET updated = ? WHERE id = ?", (time.time(), session_id))
+        return gid
+
+    def generation(self, generation_id: int) -> GenerationInfo:
+        r = self._one("SELECT * FROM generations WHERE id = ?", (generation_id,), f"no generation {generation_id}")
+        return GenerationInfo(r["id"], r["number"], r["parent_id"], r["seed"], json.loads(r["choices"]), r["created"])
+
+    def generations(self, session_id: int) -> list[GenerationInfo]:
+        rows = self._query("SELECT * FROM generations WHERE session_id = ? ORDER BY id", (session_id,))
+        return [GenerationInfo(r["id"], r["number"], r["parent_id"], r["seed"], json.loads(r["choices"]), r["created"]) for r in rows]
+
+    def population(self, generation_id: int, settings: BreedingSettings | None = None) -> Population:
+        info = self.generation(generation_id)
+        rows = self._query("SELECT genome FROM individuals WHERE generation_id = ? ORDER BY idx", (generation_id,))
+        genomes = tuple(Genome.from_dict(json.loads(r["genome"]), source=f"generation {info.number}") for r in rows)
+        return Population(genomes, info.number, info.seed, settings or BreedingSettings())
+
+    def find_individual(self, session_id: int, genome_id: str) -> tuple[int, int] | None:
+        """(generation id, index) of the first individual with this genome id in the session."""
+        rows = self._query(
+            "SELECT i.generation_id, i.idx FROM individuals i JOIN generations g ON g.id = i.generation_id "
+            "WHERE g.session_id = ? AND i.genome_id = ? ORDER BY g.id LIMIT 1",
+            (session_id, genome_id),
+        )
+        return (rows[0]["generation_id"], rows[0]["idx"]) if rows else None
+
+    # -- selections --------------------------------------------------------------------------
+    def selection(self, generation_id: int) -> Selection:
+        r = self._one("SELECT * FROM selections WHERE generation_id = ?", (generation_id,), f"no generation {generation_id}")
+        rep = json.loads(r["replicate"]) if r["replicate"] else None
+        return Selection(tuple(json.loads(r["parents"])), tuple(json.loads(r["keep"])), tuple(json.loads(r["locked"])), tuple(rep) if rep else None)
+
+    def set_selection(self, generation_id: int, selection: Selection) -> None:
+        with self.atomic() as db:
+            db.execute(
+                "UPDATE selections SET parents = ?, keep = ?, locked = ?, replicate = ?, updated = ? WHERE generation_id = ?",
+                (
+                    json.dumps(list(selection.parents)), json.dumps(list(selection.keep)), json.dumps(list(selection.locked)),
+                    json.dumps(list(selection.replicate)) if selection.replicate else None, time.time(), generation_id,
+                ),
+            )
+
+    # -- renders -----------------------------------------------------------------------------
+    def add_render(self, session_id: int, generation_id: int, idx: int, genome_id: str, width: int, height: int, quality: str) -> int:
+        with self.atomic() as db:
+            cur = db.execute(
+                "INSERT INTO renders (session_id, generation_id, idx, genome_id, width, height, quality, status, created) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, 'running', ?)",
+                (session_id, generation_id, idx, genome_id, width, height, quality, time.time()),
+            )
+            return int(cur.lastrowid)
+
+    def finish_render(self, render_id: int, status: str, file: str | None = None, message: str | None = None) -> None:
+        if status not in ("done", "failed", "cancelled"):
+            raise StoreError(f"bad render status {status!r}")
+        with self.atomic() as db:
+            db.execute("UPDATE renders SET status = ?, file = ?, message = ? WHERE id = ?", (status, file, message, render_id))
+
+    def renders(self, session_id: int) -> list[dict]:
+        return [dict(r) for r in self._query("SELECT * FROM renders WHERE session_id = ? ORDER BY id DESC", (session_id,))]
+
+    def recover_renders(self) -> int:
+        """Mark renders left 'running' by a killed server as failed; returns how many."""
+        with self.atomic() as db:
+            return db.execute("UPDATE renders SET status = 'failed', message = 'interrupted' WHERE status = 'running'").rowcount
+
+    # -- export / import ---------------------------------------------------------------------
+    def export_session(self, name: str) -> dict:
+        """A self-contained JSON document of a session (the input file embedded)."""
+        s = self.session(name)
+        inputs = {}
+        if s["input_id"] is not None:
+            info = self.input_info(s["input_id"])
+            inputs = {
+                "filename": info["filename"], "suffix": info["suffix"], "sha256": info["sha256"],
+                "data": base64.b64encode(self.input_path(s["input_id"]).read_bytes()).decode(),
+            }
+        generations = []
+        for g in self.generations(s["id"]):
+            pop = self.population(g.id)
+            sel = self.selection(g.id)
+            generations.append({
+                "id": g.id, "number": g.number, "parent_id": g.parent_id, "seed": g.seed, "choices": g.choices,
+                "individuals": [ind.to_dict() for ind in pop],
+                "selection": {"parents": list(sel.parents), "keep": list(sel.keep), "locked": list(sel.locked),
+                              "replicate": list(sel.replicate) if sel.replicate else None},
+            })
+        return {
+            "format": EXPORT_FORMAT, "name": s["name"], "settings": s["settings"], "library": s["library"],
+            "input": inputs, "current_generation": s["current_generation"], "generations": generations,
+        }
+
+    def import_session(self, doc: Any, *, name: str | None = None) -> str:
+        """Recreate an exported session (under `name`, default its own); returns the name."""
+        if not isinstance(doc, dict) or doc.get("format") != EXPORT_FORMAT:
+            raise StoreError(f"not an exported session (expected format {EXPORT_FORMAT!r})")
+        name = check_name(name or doc.get("name", ""))
+        try:
+            inp = doc["input"]
+            data = base64.b64decode(inp["data"], validate=True)
+            if hashlib.sha256(data).hexdigest() != inp["sha256"]:
+                raise StoreError("the embedded input file does not match its checksum")
+            suffix = str(inp["suffix"]).lower()
+            with self.atomic() as db:
+                if db.execute("SELECT 1 FROM sessions WHERE name = ?", (name,)).fetchone():
+                    raise StoreError(f"a session named {name!r} exists already")
+                input_id = self.add_input(data, inp["filename"], suffix)
+                now = time.time()
+                cur = db.execute(
+                    "INSERT INTO sessions (name, input_id, settings, library, created, updated) VALUES (?, ?, ?, ?, ?, ?)",
+                    (name, input_id, json.dumps(doc["settings"]), json.dumps(doc["library"]), now, now),
+                )
+                sid = int(cur.lastrowid)
+                ids: dict[int, int] = {}
+                for g in doc["generations"]:
+                    genomes = tuple(Genome.from_dict(d, source="imported session") for d in g["individuals"])
+                    pop = Population(genomes, int(g["number"]), g.get("seed"))
+                    gid = self.add_generation(sid, pop, parent_id=ids.get(g.get("parent_id")), choices=g.get("choices", {}))
+                    ids[int(g["id"])] = gid
+                    sel = g.get("selection") or {}
+                    self.set_selection(gid, Selection(
+                        tuple(sel.get("parents", [])), tuple(sel.get("keep", [])), tuple(sel.get("locked", [])),
+                        tuple(sel["replicate"]) if sel.get("replicate") else None,
+                    ))
+                current = ids.get(doc.get("current_generation")) or max(ids.values())
+                db.execute("UPDATE sessions SET current_generation = ? WHERE id = ?", (current, sid))
+        except (KeyError, TypeError, ValueError) as e:
+            if isinstance(e, AssemblageError):
+                raise
+            raise StoreError(f"the exported session is incomplete or damaged ({type(e).__name__}: {e})") from None
+        return name
+
+    def _one(self, sql: str, args: Sequence[Any], missing: str) -> sqlite3.Row:
+        rows = self._query(sql, args)
+        if not rows:
+            raise StoreError(missing)
+        return rows[0]
+
+
+def default_folder() -> Path:
+    """`$ASSEMBLAGE_DATA`, else `$XDG_DATA_HOME/assemblage`, else `~/.local/share/assemblage`."""
+    if os.environ.get("ASSEMBLAGE_DATA"):
+        return Path(os.environ["ASSEMBLAGE_DATA"])
+    base = Path(os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share")
+    return base / "assemblage"

@@ -1,0 +1,1 @@
+"""The interactive breeding studio: session logic (`session`) and the web UI (`app`)."""

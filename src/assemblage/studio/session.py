@@ -1,0 +1,485 @@
+"""The studio's logic, without any UI: one breeding session backed by the store.
+
+Every method that changes something commits it to the store before returning, so the UI can
+show the result knowing it is on disk. Heavy work (assembling, previews, final renders) is
+done by methods that are safe to call from a worker thread.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import secrets
+import tempfile
+import threading
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from PIL import Image
+
+from assemblage.assemble import Assemblage, assemble, top_view
+from assemblage.canvas.image import SUFFIXES as IMAGE_SUFFIXES
+from assemblage.errors import AssemblageError, InputError
+from assemblage.evolution import BreedingSettings, Population
+from assemblage.genome import CHROMOSOMES, Genome, check_chromosome
+from assemblage.library import MESH_SUFFIXES, ObjectLibrary
+from assemblage.store import GenerationInfo, Selection, Store, StoreError
+
+#: Largest upload accepted, in bytes.
+MAX_UPLOAD = 64 * 1024 * 1024
+
+
+@dataclass(frozen=True)
+class StudioSettings:
+    """What a person can set for a session (paper: population size 9, crossover 0.25, mutation 0.01)."""
+
+    population: int = 9
+    n: int = 128
+    size_max: float = 2.0
+    crossover: float = 0.25
+    mutation: float = 0.01
+    avg_window: int = 5
+    seed: int | None = None
+    preview: tuple[int, int] = (320, 240)
+
+    def __post_init__(self):
+        checks = [
+            (1 <= self.population <= 64, "population size must be 1–64"),
+            (4 <= self.n <= 1024, "grid n must be 4–1024"),
+            (0 < self.size_max <= 64, "size max must be in (0, 64] grid cells"),
+            (0 <= self.crossover <= 1, "crossover probability must be in [0, 1]"),
+            (0 <= self.mutation <= 1, "mutation probability must be in [0, 1]"),
+            (1 <= self.avg_window <= 255, "avg window must be 1–255 cells"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise AssemblageError(message)
+        object.__setattr__(self, "preview", tuple(int(v) for v in self.preview))
+
+    def breeding(self) -> BreedingSettings:
+        return BreedingSettings(crossover=self.crossover, mutation=self.mutation)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "StudioSettings":
+        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
+        if "preview" in known:
+            known["preview"] = tuple(known["preview"])
+        return cls(**known)
+
+
+def open_canvas(path: Path):
+    """An image or mesh canvas by file extension."""
+    suffix = path.suffix.lower()
+    if suffix in MESH_SUFFIXES:
+        from assemblage.canvas import mesh as mesh_module  # noqa: F401  (present once meshes are supported)
+
+        return mesh_module.MeshCanvas.open(path)
+    from assemblage.canvas.image import ImageCanvas
+
+    return ImageCanvas.open(path)
+
+
+def validated_suffix(filename: str) -> str:
+    """The lower-case extension of an uploaded file name if it is an accepted input type."""
+    name = str(filename).replace("\\", "/").rsplit("/", 1)[-1]
+    suffix = Path(name).suffix.lower()
+    if suffix not in IMAGE_SUFFIXES | MESH_SUFFIXES:
+        raise InputError(f"{name!r}: not an image or mesh (accepted: {', '.join(sorted(IMAGE_SUFFIXES | MESH_SUFFIXES))})")
+    return suffix
+
+
+class StudioSession:
+    """One named session: its input, library, settings, generations and the person's choices."""
+
+    def __init__(self, store: Store, name: str):
+        self.store = store
+        self.name = name
+        self._lock = threading.RLock()
+        self._canvas = None
+        self._canvas_input: int | None = None
+        self._assemblages: dict[tuple, Assemblage] = {}
+        self.reload()
+
+    # -- opening -----------------------------------------------------------------------------
+    @classmethod
+    def open(
+        cls, store: Store, name: str, *, input_path: Path | None = None, settings: StudioSettings | None = None,
+        library: ObjectLibrary | None = None,
+    ) -> "StudioSession":
+        """Resume session `name`, or create it on `input_path` (default: the bundled image)."""
+        if store.has_session(name):
+            session = cls(store, name)
+            if input_path is not None:
+                session.set_input(Path(input_path).read_bytes(), Path(input_path).name)
+            return session
+        from assemblage.defaults import bundled_image
+
+        path = Path(input_path) if input_path is not None else bundled_image()
+        settings = settings or StudioSettings()
+        data = _read_upload(path)
+        suffix = validated_suffix(path.name)
+        _validate_input(store, data, suffix)
+        input_id = store.add_input(data, path.name, suffix)
+        seed = settings.seed if settings.seed is not None else secrets.randbits(63)
+        population = Population.random(settings.population, seed=seed, settings=settings.breeding())
+        store.create_session(
+            name, input_id=input_id, settings=replace(settings, seed=seed).to_dict(),
+            library=(library or ObjectLibrary.default()).to_dict(), population=population,
+        )
+        return cls(store, name)
+
+    def reload(self) -> None:
+        """Read the session's state from the store (after another process changed it)."""
+        with self._lock:
+            row = self.store.session(self.name)
+            self.id = row["id"]
+            self.settings = StudioSettings.from_dict(row["settings"])
+            self.library_doc = row["library"]
+            self.input_id = row["input_id"]
+            self.generation_id = row["current_generation"]
+            self.population = self.store.population(self.generation_id, self.settings.breeding())
+            self.selection = self.store.selection(self.generation_id)
+
+    # -- inputs and settings -----------------------------------------------------------------
+    @property
+    def input_path(self) -> Path:
+        return self.store.input_path(self.input_id)
+
+    @property
+    def input_name(self) -> str:
+        return self.store.input_info(self.input_id)["filename"]
+
+    def canvas(self):
+        with self._lock:
+            if self._canvas is None or self._canvas_input != self.input_id:
+                self._canvas = open_canvas(self.input_path)
+                self._canvas_input = self.input_id
+            return self._canvas
+
+    def library(self) -> ObjectLibrary:
+        from assemblage.assemble import _library_from_doc
+
+        return _library_from_doc(self.library_doc)
+
+    def set_input(self, data: bytes, filename: str) -> None:
+        """Switch the session to another input, keeping the population (paper: generalisation)."""
+        if len(data) > MAX_UPLOAD:
+            raise InputError(f"{filename!r}: {len(data):,} bytes is larger than the upload limit of {MAX_UPLOAD:,}")
+        suffix = validated_suffix(filename)
+        _validate_input(self.store, data, suffix)
+        input_id = self.store.add_input(data, filename, suffix)
+        self.store.update_session(self.name, input_id=input_id)
+        self.reload()
+
+    def update_settings(self, **changes) -> None:
+        settings = replace(self.settings, **changes)
+        self.store.update_session(self.name, settings=settings.to_dict())
+        self.reload()
+
+    def set_library(self, library: ObjectLibrary) -> None:
+        self.store.update_session(self.name, library=library.to_dict())
+        self.reload()
+
+    # -- choices -----------------------------------------------------------------------------
+    def _save_selection(self, selection: Selection) -> None:
+        self.store.set_selection(self.generation_id, selection)
+        self.selection = selection
+
+    def toggle_parent(self, index: int) -> Selection:
+        self._check_index(index)
+        parents = set(self.selection.parents) ^ {index}
+        self._save_selection(replace(self.selection, parents=tuple(sorted(parents))))
+        return self.selection
+
+    def toggle_keep(self, index: int) -> Selection:
+        self._check_index(index)
+        keep = set(self.selection.keep) ^ {index}
+        self._save_selection(replace(self.selection, keep=tuple(sorted(keep))))
+        return self.selection
+
+    def set_evolving(self, chromosomes) -> Selection:
+        """The chromosomes that evolve this generation (the others are locked)."""
+        evolving = {check_chromosome(c) for c in chromosomes}
+        locked = tuple(c for c in CHROMOSOMES if c not in evolving)
+        self._save_selection(replace(self.selection, locked=locked))
+        return self.selection
+
+    def set_replicate(self, index: int | None, chromosome: str | None = None) -> Selection:
+        if index is None:
+            rep = None
+        else:
+            self._check_index(index)
+            rep = (int(index), check_chromosome(chromosome or "rotation"))
+        self._save_selection(replace(self.selection, replicate=rep))
+        return self.selection
+
+    def clear_selection(self) -> Selection:
+        self._save_selection(Selection(locked=self.selection.locked))
+        return self.selection
+
+    def _check_index(self, index: int) -> None:
+        if not 0 <= int(index) < len(self.population):
+            raise AssemblageError(f"individual {index} is out of range (0–{len(self.population) - 1})")
+
+    # -- breeding and history ----------------------------------------------------------------
+    def breed(self, seed: int | None = None) -> int:
+        """Make the next generation from the current choices; it becomes the current one."""
+        with self._lock:
+            sel = self.selection
+            seed = secrets.randbits(63) if seed is None else seed
+            nxt = self.population.breed(
+                sel.parents, keep=sel.keep, lock=sel.locked, replicate=sel.replicate, seed=seed,
+                size=self.settings.population, settings=self.settings.breeding(),
+            )
+            choices = {
+                "parents": list(sel.parents), "keep": list(sel.keep), "locked": list(sel.locked),
+                "replicate": list(sel.replicate) if sel.replicate else None, "seed": seed,
+                "from_generation": self.population.generation,
+            }
+            with self.store.atomic() as db:
+                gid = self.store.add_generation(self.id, nxt, parent_id=self.generation_id, choices=choices)
+                # The locks carry over: the person keeps evolving the same chromosomes.
+                self.store.set_selection(gid, Selection(locked=sel.locked))
+                db.execute("UPDATE sessions SET current_generation = ? WHERE id = ?", (gid, self.id))
+            self.reload()
+            return gid
+
+    def goto(self, generation_id: int) -> None:
+        """Go back (or forward) to any generation; breeding from it starts a branch."""
+        info = self.store.generation(generation_id)
+        if info.id not in {g.id for g in self.history()}:
+            raise StoreError(f"generation {generation_id} is not part of session {self.name!r}")
+        self.store.update_session(self.name, current_generation=generation_id)
+        self.reload()
+
+    def history(self) -> list[GenerationInfo]:
+        return self.store.generations(self.id)
+
+    def lineage(self, index: int, depth: int = 12) -> list[dict]:
+        """The ancestry of an individual: each step's generation, index, operator and parents."""
+        out = []
+        frontier = [(self.generation_id, index)]
+        seen = set()
+        for _ in range(depth):
+            nxt = []
+            for gid, idx in frontier:
+                if (gid, idx) in seen:
+                    continue
+                seen.add((gid, idx))
+                g = self.store.population(gid)[idx]
+                info = self.store.generation(gid)
+                parents = []
+                for pid in g.meta.get("parents", []):
+                    where = self.store.find_individual(self.id, pid)
+                    if where is not None and where[0] != gid:
+                        parents.append({"genome": pid, "generation": self.store.generation(where[0]).number, "index": where[1]})
+                        nxt.append(where)
+                out.append({
+                    "generation": info.number, "index": idx, "genome": g.id,
+                    "operator": g.meta.get("operator", "?"), "parents": parents,
+                })
+            if not nxt:
+                break
+            frontier = nxt
+        return out
+
+    def import_genome(self, data: bytes, filename: str = "genome.json", slot: int | None = None) -> int:
+        """Bring a saved genome into the session: a new generation with it in `slot` (default last)."""
+        try:
+            doc = json.loads(data.decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise InputError(f"{filename!r}: not a genome file ({type(e).__name__})") from None
+        genome = Genome.from_dict(doc, source=repr(filename))
+        individuals = list(self.population)
+        slot = len(individuals) - 1 if slot is None else slot
+        self._check_index(slot)
+        if genome in individuals:
+            raise AssemblageError("that genome is already in this generation")
+        individuals[slot] = genome.with_meta(operator="import", parents=[genome.id], generation=self.population.generation + 1)
+        pop = Population(tuple(individuals), self.population.generation + 1, None, self.settings.breeding())
+        with self.store.atomic() as db:
+            gid = self.store.add_generation(self.id, pop, parent_id=self.generation_id, choices={"import": genome.id, "slot": slot})
+            db.execute("UPDATE sessions SET current_generation = ? WHERE id = ?", (gid, self.id))
+        self.reload()
+        return gid
+
+    # -- phenotypes and previews (thread-safe) -----------------------------------------------
+    def _key(self, genome: Genome, *extra) -> str:
+        s = self.settings
+        blob = json.dumps([genome.id, self.store.input_info(self.input_id)["sha256"], s.n, s.size_max, s.avg_window, self.library_doc, *extra])
+        return hashlib.sha256(blob.encode()).hexdigest()[:24]
+
+    def assemblage(self, index: int, population: Population | None = None) -> Assemblage:
+        population = population or self.population
+        genome = population[index]
+        key = self._key(genome)
+        with self._lock:
+            if key in self._assemblages:
+                return self._assemblages[key]
+        a = assemble(genome, self.canvas(), self.library(), self.settings.n, size_max=self.settings.size_max, avg_window=self.settings.avg_window)
+        _ = a.coverage
+        with self._lock:
+            if len(self._assemblages) > 64:
+                self._assemblages.clear()
+            self._assemblages[key] = a
+        return a
+
+    def preview_path(self, index: int, population: Population | None = None) -> tuple[Path, dict]:
+        """A PNG preview of individual `index` (cached on disk) and its stats (count, coverage)."""
+        population = population or self.population
+        genome = population[index]
+        key = self._key(genome, list(self.settings.preview))
+        folder = self.store.files / "previews"
+        png, meta = folder / f"{key}.png", folder / f"{key}.json"
+        if png.exists() and meta.exists():
+            return png, json.loads(meta.read_text())
+        a = self.assemblage(index, population)
+        image = preview_image(a, self.settings.preview)
+        folder.mkdir(parents=True, exist_ok=True)
+        _atomic_write(png, _png_bytes(image))
+        stats = {"count": a.count, "coverage": a.coverage}
+        _atomic_write(meta, json.dumps(stats).encode())
+        return png, stats
+
+    def visualiser_sheet(self, index: int) -> Path:
+        from assemblage.visualiser import sheet
+
+        genome = self.population[index]
+        key = self._key(genome, "sheet")
+        path = self.store.files / "sheets" / f"{key}.png"
+        if not path.exists():
+            image = sheet(genome, self.canvas(), 128, panel=160, title=f"generation {self.population.generation} · #{index} · {genome.id}", avg_window=self.settings.avg_window)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            buffer = io.BytesIO()
+            image.save(buffer, format="PNG")
+            _atomic_write(path, buffer.getvalue())
+        return path
+
+    def export(self, index: int, suffix: str) -> Path:
+        """A download of individual `index`: `.json` genome, `.png` preview, `.pov`, `.glb`, `.usdc`."""
+        genome = self.population[index]
+        folder = self.store.files / "exports"
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / f"{self.name.replace(' ', '_')}-g{self.population.generation}-{index:02d}-{genome.id}{suffix}"
+        if suffix == ".json":
+            genome.save(path)
+        elif suffix == ".png":
+            src, _ = self.preview_path(index)
+            path.write_bytes(src.read_bytes())
+        elif suffix == ".pov":
+            from assemblage.render.povray import write_scene
+
+            write_scene(self.assemblage(index), path, size=(1280, 720))
+        elif suffix in (".glb", ".usdc", ".usda", ".obj", ".ply", ".stl"):
+            from assemblage.export import export
+
+            export(self.assemblage(index), path)
+        else:
+            raise AssemblageError(f"no download of type {suffix!r}")
+        return path
+
+    def view_model(self, index: int) -> Path:
+        """A light `.glb` of individual `index` for the browser's 3D view: each library object
+        replaced by its low-polygon proxy (the downloads keep the full meshes)."""
+        from dataclasses import replace as replace_fields
+
+        from assemblage.export import export
+        from assemblage.library import LibraryObject, ObjectLibrary, proxy_mesh
+
+        genome = self.population[index]
+        path = self.store.files / "views" / f"{self._key(genome, 'view')}.glb"
+        if not path.exists():
+            a = self.assemblage(index)
+            proxies = []
+            for obj in a.library:
+                v, f = proxy_mesh(obj, 80)
+                proxies.append(LibraryObject(obj.name, v, f, obj.primitive, obj.colour, obj.source, obj.sha256))
+            path.parent.mkdir(parents=True, exist_ok=True)
+            export(replace_fields(a, library=ObjectLibrary(tuple(proxies))), path)
+        return path
+
+    def final_render(
+        self, index: int, *, size: tuple[int, int] = (1280, 720), quality: str = "final", slices: int | None = None,
+        scheduler: str | None = None, on_slice: Callable | None = None, cancel: threading.Event | None = None,
+    ) -> Path:
+        """Render individual `index` with POV-Ray (through the farm when available); recorded in the store."""
+        from assemblage.render.povray import render_povray
+
+        genome = self.population[index]
+        rid = self.store.add_render(self.id, self.generation_id, index, genome.id, size[0], size[1], quality)
+        relative = f"renders/{rid:05d}-{genome.id}-{size[0]}x{size[1]}-{quality}.png"
+        target = self.store.files / relative
+        kwargs = {}
+        if slices or scheduler or on_slice or cancel:
+            import inspect
+
+            params = inspect.signature(render_povray).parameters
+            for k, v in (("slices", slices), ("scheduler", scheduler), ("on_slice", on_slice), ("cancel", cancel)):
+                if v is not None and k in params:
+                    kwargs[k] = v
+        try:
+            render_povray(self.assemblage(index), target, size=size, quality=quality, **kwargs)
+        except BaseException as e:
+            cancelled = cancel is not None and cancel.is_set()
+            self.store.finish_render(rid, "cancelled" if cancelled else "failed", message=str(e)[:500])
+            raise
+        self.store.finish_render(rid, "done", file=relative)
+        return target
+
+    def renders(self) -> list[dict]:
+        return self.store.renders(self.id)
+
+
+def preview_image(a: Assemblage, size: tuple[int, int]) -> np.ndarray:
+    """(H, W, 3) uint8 preview: the instanced rasteriser where available, else a footprint top view."""
+    try:
+        from assemblage.render.preview import render_preview
+    except ImportError:
+        render_preview = None
+    if render_preview is not None:
+        return render_preview(a, size=size)
+    w, h = size
+    view = top_view(a, max(w, h))
+    return np.asarray(Image.fromarray(view).resize((w, h), Image.Resampling.BOX)) if view.shape[:2] != (h, w) else view
+
+
+def _png_bytes(image: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    Image.fromarray(image).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    import os
+
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{threading.get_ident()}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _read_upload(path: Path) -> bytes:
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    size = path.stat().st_size
+    if size > MAX_UPLOAD:
+        raise InputError(f"{path}: {size:,} bytes is larger than the upload limit of {MAX_UPLOAD:,}")
+    return path.read_bytes()
+
+
+def _validate_input(store: Store, data: bytes, suffix: str) -> None:
+    """Open the bytes as an input of that type (in a private temporary folder) or raise InputError."""
+    with tempfile.TemporaryDirectory(dir=store.files) as tmp:
+        p = Path(tmp) / f"upload{suffix}"
+        p.write_bytes(data)
+        try:
+            open_canvas(p)
+        except InputError as e:
+            raise InputError(str(e).replace(str(p), "the uploaded file")) from None
+        except ImportError:
+            raise InputError("meshes are not supported by this installation") from None

@@ -1,0 +1,191 @@
+"""glTF export: valid for the Khronos glTF-Validator, instance transforms and colours read back."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import struct
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from assemblage.assemble import Assemblage
+from assemblage.export import export
+from assemblage.export.common import quaternions, srgb_to_linear
+from assemblage.library import ObjectLibrary
+
+ROOT = Path(__file__).resolve().parents[2]
+VALIDATOR = ROOT / "tools" / "validate-gltf.mjs"
+COMPONENTS = {5126: "<f4", 5123: "<u2", 5125: "<u4"}
+WIDTH = {"SCALAR": 1, "VEC3": 3, "VEC4": 4}
+
+
+def validate(path: Path) -> dict:
+    """The Khronos glTF-Validator's report of a file (tools/validate-gltf.mjs, run with node)."""
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("Node.js is not installed (scripts/setup.sh installs it)")
+    if not (ROOT / "tools" / "node_modules" / "gltf-validator").is_dir():
+        pytest.fail("gltf-validator is not installed: run scripts/setup.sh (npm ci --prefix tools)")
+    run = subprocess.run([node, str(VALIDATOR), str(path)], capture_output=True, text=True, timeout=120)
+    assert run.returncode in (0, 1), run.stderr
+    return json.loads(run.stdout)
+
+
+def read_glb(path: Path) -> tuple[dict, bytes]:
+    data = path.read_bytes()
+    magic, version, length = struct.unpack_from("<4sII", data)
+    assert (magic, version, length) == (b"glTF", 2, len(data))
+    json_len, json_type = struct.unpack_from("<II", data, 12)
+    assert json_type == 0x4E4F534A
+    doc = json.loads(data[20 : 20 + json_len])
+    bin_len, bin_type = struct.unpack_from("<II", data, 20 + json_len)
+    assert bin_type == 0x004E4942
+    return doc, data[28 + json_len : 28 + json_len + bin_len]
+
+
+def accessor(doc: dict, blob: bytes, index: int) -> np.ndarray:
+    acc = doc["accessors"][index]
+    view = doc["bufferViews"][acc["bufferView"]]
+    start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+    width = WIDTH[acc["type"]]
+    a = np.frombuffer(blob, COMPONENTS[acc["componentType"]], acc["count"] * width, start)
+    return a.reshape(acc["count"], width) if width > 1 else a
+
+
+def instances(doc: dict, blob: bytes) -> dict[str, dict[str, np.ndarray]]:
+    """Per node name: its EXT_mesh_gpu_instancing attributes as arrays."""
+    out = {}
+    for node in doc["nodes"]:
+        ext = node.get("extensions", {}).get("EXT_mesh_gpu_instancing")
+        if ext:
+            out[node["name"]] = {k: accessor(doc, blob, i) for k, i in ext["attributes"].items()}
+    return out
+
+
+def trs_matrices(t: np.ndarray, q: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """(k, 3, 4) from glTF TRS (quaternion x, y, z, w), written out independently of the exporter."""
+    x, y, z, w = q.T.astype(np.float64)
+    r = np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+    ], 1)
+    return np.concatenate([r * s[:, None, :], t[:, :, None]], axis=2)
+
+
+def check_instancing(doc: dict) -> None:
+    """What EXT_mesh_gpu_instancing requires and the validator (which does not know it) can't see."""
+    assert doc["extensionsUsed"] == ["EXT_mesh_gpu_instancing"]
+    for node in doc["nodes"]:
+        ext = node.get("extensions", {}).get("EXT_mesh_gpu_instancing")
+        if not ext:
+            continue
+        attrs = ext["attributes"]
+        assert {"TRANSLATION", "ROTATION", "SCALE"} <= set(attrs)
+        assert all(name in ("TRANSLATION", "ROTATION", "SCALE") or name.startswith("_") for name in attrs)
+        counts = {doc["accessors"][i]["count"] for i in attrs.values()}
+        assert len(counts) == 1 and counts.pop() > 0
+        for name, i in attrs.items():
+            acc = doc["accessors"][i]
+            assert acc["componentType"] == 5126 and "sparse" not in acc
+            assert acc["type"] == {"ROTATION": "VEC4"}.get(name, "VEC3")
+            assert "target" not in doc["bufferViews"][acc["bufferView"]]
+
+
+@pytest.mark.parametrize("which", ["planar", "general"])
+def test_glb_is_valid_and_holds_every_instance(which, request, tmp_path):
+    a: Assemblage = request.getfixturevalue(which)
+    path = export(a, tmp_path / "a.glb")
+    report = validate(path)
+    assert report["issues"]["numErrors"] == 0, report["issues"]["messages"]
+    assert report["issues"]["numWarnings"] == 0, report["issues"]["messages"]
+    doc, blob = read_glb(path)
+    check_instancing(doc)
+    got = instances(doc, blob)
+    for j, obj in enumerate(a.library):
+        mine = np.flatnonzero(a.kind == j)
+        if not len(mine):
+            assert obj.name not in got
+            continue
+        attrs = got[obj.name]
+        q = attrs["ROTATION"]
+        np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1, atol=1e-6)
+        np.testing.assert_allclose(attrs["SCALE"], np.repeat(a.scale[mine, None], 3, 1), rtol=1e-6)
+        m = trs_matrices(attrs["TRANSLATION"], q, attrs["SCALE"])
+        np.testing.assert_allclose(m, a.matrices()[mine], atol=2e-6)
+        np.testing.assert_allclose(attrs["_COLOR_0"], srgb_to_linear(a.colour[mine]), atol=1e-6)
+
+
+def test_meshes_are_the_library_objects_with_unit_normals(general, tmp_path):
+    doc, blob = read_glb(export(general, tmp_path / "a.glb"))
+    for mesh in doc["meshes"]:
+        obj = next(o for o in general.library if o.name == mesh["name"])
+        prim = mesh["primitives"][0]
+        position = accessor(doc, blob, prim["attributes"]["POSITION"])
+        normal = accessor(doc, blob, prim["attributes"]["NORMAL"])
+        faces = accessor(doc, blob, prim["indices"]).reshape(-1, 3)
+        assert len(faces) == len(obj.faces)
+        assert {tuple(p) for p in position} == {tuple(p) for p in obj.vertices}
+        np.testing.assert_allclose(np.linalg.norm(normal, axis=1), 1, atol=1e-5)
+        # Normals point the same way as the faces they shade (outward winding kept).
+        face_normal = np.cross(position[faces[:, 1]] - position[faces[:, 0]], position[faces[:, 2]] - position[faces[:, 0]])
+        assert (np.einsum("ij,ij->i", normal[faces[:, 0]], face_normal) > 0).mean() > 0.99
+
+
+def test_gltf_json_with_bin_beside_it_is_valid(planar, tmp_path):
+    path = export(planar, tmp_path / "a.gltf")
+    assert (tmp_path / "a.bin").is_file()
+    doc = json.loads(path.read_text())
+    assert doc["buffers"][0]["uri"] == "a.bin"
+    report = validate(path)
+    assert report["issues"]["numErrors"] == 0, report["issues"]["messages"]
+
+
+def test_empty_assemblage_is_a_valid_file(tmp_path):
+    z = np.zeros((0, 3))
+    a = Assemblage(kind=np.zeros(0), position=z, normal=z, tangent=z, angle=np.zeros(0), scale=np.zeros(0),
+                   colour=z, uv=np.zeros((0, 2)), library=ObjectLibrary.default())
+    report = validate(export(a, tmp_path / "empty.glb"))
+    assert report["issues"]["numErrors"] == 0, report["issues"]["messages"]
+
+
+def test_quaternions_match_the_frames(general):
+    q = quaternions(general.frames()).astype(np.float64)
+    m = trs_matrices(np.zeros((len(q), 3)), q, np.ones((len(q), 3)))[:, :, :3]
+    np.testing.assert_allclose(m, general.frames(), atol=2e-6)
+    assert (q[:, 3] >= 0).all()
+
+
+def three_bundle() -> Path:
+    """NiceGUI's bundle of three.js (THREE, GLTFLoader): the three.js the studio's 3D view uses."""
+    try:
+        from importlib.resources import files
+
+        path = Path(str(files("nicegui") / "elements" / "scene" / "dist" / "index.js"))
+    except ModuleNotFoundError:
+        pytest.skip("NiceGUI is not installed")
+    if not path.is_file():
+        pytest.skip(f"NiceGUI has no three.js bundle at {path}")
+    return path
+
+
+def test_three_js_gltfloader_builds_coloured_instanced_meshes(general, tmp_path):
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("Node.js is not installed (scripts/setup.sh installs it)")
+    path = export(general, tmp_path / "a.glb")
+    run = subprocess.run([node, str(ROOT / "tools" / "load-gltf-three.mjs"), str(three_bundle()), str(path)],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    loaded = {m["name"]: m for m in json.loads(run.stdout)["meshes"]}
+    for j, obj in enumerate(general.library):
+        mine = np.flatnonzero(general.kind == j)
+        mesh = loaded[obj.name]
+        assert mesh["count"] == len(mine) and mesh["triangles"] == len(obj.faces)
+        assert mesh["normals"] and mesh["materialColour"] == [1, 1, 1]
+        m = np.array(mesh["matrices"]).reshape(-1, 4, 4).transpose(0, 2, 1)[:, :3, :]  # column-major
+        np.testing.assert_allclose(m, general.matrices()[mine], atol=1e-5)
+        np.testing.assert_allclose(mesh["colours"], srgb_to_linear(general.colour[mine]), atol=1e-6)

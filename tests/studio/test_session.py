@@ -1,0 +1,141 @@
+"""The studio's logic without the UI: choices, breeding, history, branches, previews, renders."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from assemblage.errors import AssemblageError, InputError
+from assemblage.store import Store
+from assemblage.studio.session import StudioSession, StudioSettings
+
+
+@pytest.fixture
+def session(tmp_path):
+    store = Store(tmp_path / "data")
+    s = StudioSession.open(store, "test", settings=StudioSettings(n=24, seed=3, preview=(80, 60)))
+    yield s
+    store.close()
+
+
+def test_choices_are_committed_and_survive_a_reopen(session, tmp_path):
+    session.toggle_parent(2)
+    session.toggle_parent(5)
+    session.toggle_keep(5)
+    session.set_evolving(["type", "size"])
+    session.set_replicate(3, "rotation")
+    again = StudioSession(Store(tmp_path / "data"), "test")  # a new process would see this
+    sel = again.selection
+    assert sel.parents == (2, 5) and sel.keep == (5,) and sel.locked == ("rotation", "x", "y") and sel.replicate == (3, "rotation")
+
+
+def test_breeding_follows_the_choices(session):
+    before = session.population
+    session.toggle_parent(1)
+    session.toggle_parent(4)
+    session.toggle_keep(4)
+    session.set_evolving(["type", "rotation", "size"])
+    session.breed(seed=9)
+    after = session.population
+    assert after.generation == 1 and after[0] == before[4]
+    expected = before.breed([1, 4], keep=[4], lock=["x", "y"], seed=9, settings=session.settings.breeding())
+    assert after.individuals == expected.individuals
+    assert session.selection.parents == () and session.selection.locked == ("x", "y")  # locks carry over
+
+
+def test_history_go_back_and_branch(session):
+    first = session.generation_id
+    session.toggle_parent(0)
+    session.breed(seed=1)
+    second = session.generation_id
+    session.goto(first)
+    assert session.population.generation == 0
+    assert session.selection.parents == (0,)  # the choice made there is still recorded
+    session.toggle_parent(0)
+    session.toggle_parent(7)
+    session.breed(seed=2)
+    gens = session.history()
+    assert len(gens) == 3
+    assert [g.parent_id for g in gens] == [None, first, first]  # a branch from generation 0
+    assert session.store.population(second).individuals != session.population.individuals
+    lineage = session.lineage(0)
+    assert lineage[0]["generation"] == 1 and lineage[0]["parents"][0]["index"] == 7
+
+
+def test_breeding_errors_are_clear(session):
+    with pytest.raises(AssemblageError, match="select at least one parent"):
+        session.breed()
+    with pytest.raises(AssemblageError, match="out of range"):
+        session.toggle_parent(12)
+
+
+def test_previews_are_cached_with_their_stats(session):
+    path, stats = session.preview_path(0)
+    assert Image.open(path).size == (80, 60)
+    assert set(stats) == {"count", "coverage"} and stats["count"] == session.assemblage(0).count
+    mtime = path.stat().st_mtime_ns
+    assert session.preview_path(0)[0].stat().st_mtime_ns == mtime
+
+
+def test_generalisation_keeps_the_population_on_a_new_input(session, tmp_path):
+    genomes = session.population.individuals
+    a = np.zeros((30, 30, 3), np.uint8)
+    a[:, :15] = 255
+    p = tmp_path / "other.png"
+    Image.fromarray(a).save(p)
+    session.set_input(p.read_bytes(), "other.png")
+    assert session.input_name == "other.png" and session.population.individuals == genomes
+    assert session.assemblage(0).meta["canvas_extent"] == [1.0, 1.0]
+
+
+@pytest.mark.parametrize(
+    "data, name, words",
+    [
+        (b"not an image", "photo.png", "not a readable image"),
+        (b"x", "../../etc/cron.d/evil.sh", "not an image or mesh"),
+        (b"x", "notes.txt", "not an image or mesh"),
+        (b"\x89PNG\r\n\x1a\n" + b"\x00" * 20, "trunc.png", "the uploaded file"),
+    ],
+)
+def test_bad_uploads_leave_the_session_intact(session, data, name, words):
+    before = (session.input_id, session.population.individuals)
+    with pytest.raises(InputError, match=words):
+        session.set_input(data, name)
+    assert (session.input_id, session.population.individuals) == before
+    leftovers = [p for p in session.store.files.rglob("*") if p.is_file() and "inputs" not in p.parts]
+    assert not [p for p in leftovers if "upload" in p.name]
+
+
+def test_oversized_upload_is_refused(session, monkeypatch):
+    import assemblage.studio.session as module
+
+    monkeypatch.setattr(module, "MAX_UPLOAD", 100)
+    with pytest.raises(InputError, match="larger than the upload limit"):
+        session.set_input(b"x" * 101, "big.png")
+
+
+def test_import_genome_and_downloads(session, tmp_path):
+    g = session.population[2]
+    doc = json.dumps(g.to_dict()).encode()
+    with pytest.raises(AssemblageError, match="already in this generation"):
+        session.import_genome(doc)
+    other = StudioSession.open(session.store, "other", settings=StudioSettings(n=24, seed=99))
+    other.import_genome(doc)
+    assert other.population[8] == g and other.population.generation == 1
+    with pytest.raises(InputError, match="not a genome file"):
+        other.import_genome(b"\xff\xfe")
+    for suffix in (".json", ".png", ".pov"):
+        path = session.export(0, suffix)
+        assert path.exists() and path.suffix == suffix
+    assert "object{O" in session.export(0, ".pov").read_text() or session.assemblage(0).count == 0
+
+
+def test_final_render_is_recorded(session):
+    session.toggle_parent(0)
+    path = session.final_render(0, size=(48, 36), quality="draft")
+    assert Image.open(path).size == (48, 36)
+    r = session.renders()[0]
+    assert r["status"] == "done" and (session.store.files / r["file"]) == path
