@@ -3,6 +3,7 @@ the POV-Ray fallback, one context per process, contact sheets and the CLI."""
 
 from __future__ import annotations
 
+import os
 import threading
 import warnings
 from pathlib import Path
@@ -225,6 +226,31 @@ def test_a_private_renderer_has_its_own_context(wavy):
         renderer.close()
     assert len(made) == 1 and renderer.renders == 2
     np.testing.assert_array_equal(a, b)
+
+
+def test_framebuffers_of_a_few_sizes_are_kept(wavy):
+    renderer = default_renderer()
+    for w in range(40, 100, 10):
+        assert render_preview(wavy, (w, 30)).shape == (30, w, 3)
+    assert len(renderer._framebuffers) <= preview_module._FRAMEBUFFERS
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork()")
+def test_a_forked_child_falls_back_instead_of_hanging(wavy):
+    parent = render_preview(wavy, (64, 48))  # OpenGL is set up in this process
+    pid = os.fork()
+    if pid == 0:  # the child: Mesa's threads are gone, so a context would hang
+        code = 1
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                child = render_preview(wavy, (64, 48))
+            fell_back = any(issubclass(w.category, PreviewFallbackWarning) for w in caught)
+            code = 0 if fell_back and iou(foreground(child), foreground(parent)) >= 0.9 else 3
+        finally:
+            os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
 
 
 @pytest.fixture

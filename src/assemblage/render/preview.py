@@ -2,8 +2,9 @@
 
 One draw call per library object: its (proxy) triangles are uploaded once and cached, and every
 placed object is an instance with its own 3×4 transform and colour, sent as one NumPy buffer.
-Depth test, Lambert + ambient shading with the same key light as the POV-Ray scenes (so a preview
-and a POV-Ray draft of one assemblage look alike), optional MSAA, readback to (H, W, 3) uint8.
+Depth test, Lambert + ambient shading (per vertex, in linear light, written as sRGB) with the
+same key light as the POV-Ray scenes, so a preview and a POV-Ray draft of one assemblage look
+alike (POV-Ray adds shadows); optional MSAA; readback to (H, W, 3) uint8.
 
 The OpenGL context is made once per process on Mesa llvmpipe (CPU) or the GPU's EGL driver and
 is used only from one worker thread owned by the renderer: EGL binds a context to one thread at a
@@ -27,8 +28,8 @@ import numpy as np
 from assemblage.render.camera import Camera
 from assemblage.render.povray import Lighting, RenderError, key_light
 
-#: Largest number of triangles one library object's instances may add to a preview; user
-#: meshes with many instances get coarser proxies (budgets are powers of two, 16 … PROXY_FACES).
+#: Largest number of triangles one library object's instances may add to a preview: objects
+#: with many instances get coarser proxies (budgets are powers of two, 16 … PROXY_FACES).
 SCENE_TRIANGLES = 4_000_000
 #: Objects of a kind whose median size on screen is below these many pixels get coarser proxies
 #: (16, then 64 triangles at most; a sphere smaller than the first is an octahedron).
@@ -38,6 +39,8 @@ CREASE_DEGREES = 50.0
 #: Environment variable that disables the OpenGL path (forces the POV-Ray fallback).
 NO_GL_ENV = "ASSEMBLAGE_NO_GL"
 _FLOATS_PER_INSTANCE = 15  # three rows of the 3×4 transform, then linear RGB
+_CREASE_FACES = 200_000  # meshes with more triangles are shaded flat
+_FRAMEBUFFERS = 4  # sizes whose framebuffers are kept
 
 _VERTEX = """
 uniform mat4 u_view_proj;
@@ -92,6 +95,9 @@ _SRGB_TO_LINEAR = np.where(_levels <= 0.04045, _levels / 12.92, ((_levels + 0.05
 del _levels
 
 
+_gl_pid: int | None = None  # the process that set up OpenGL
+
+
 class PreviewUnavailable(RenderError):
     """No OpenGL context could be made for previews (no EGL, no driver, or disabled)."""
 
@@ -102,14 +108,20 @@ class PreviewFallbackWarning(UserWarning):
 
 def create_context():
     """A standalone OpenGL 3.3 context on EGL (headless; Mesa llvmpipe where there is no GPU)."""
+    global _gl_pid
     if os.environ.get(NO_GL_ENV, "").strip() not in ("", "0"):
         raise PreviewUnavailable(f"OpenGL previews are disabled ({NO_GL_ENV} is set)")
+    if _gl_pid is not None and _gl_pid != os.getpid():
+        # Mesa's state (its rasteriser threads) does not survive fork(): a context would hang.
+        raise PreviewUnavailable("OpenGL was set up before this process was forked (start workers with 'spawn')")
     try:
         import moderngl
     except ImportError as e:
         raise PreviewUnavailable(f"moderngl is not installed ({e}); pip install moderngl") from None
     try:
-        return moderngl.create_standalone_context(require=330, backend="egl")
+        ctx = moderngl.create_standalone_context(require=330, backend="egl")
+        _gl_pid = os.getpid()
+        return ctx
     except Exception as e:  # glcontext raises plain Exceptions for a missing libEGL or driver
         reason = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise PreviewUnavailable(
@@ -135,6 +147,8 @@ def corner_normals(vertices: np.ndarray, faces: np.ndarray, *, crease: float = C
     t = v[f]
     cross = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])  # length = 2 · area
     unit = cross / np.maximum(np.linalg.norm(cross, axis=1, keepdims=True), 1e-30)
+    if len(f) > _CREASE_FACES:  # very large full meshes: flat faces (the smoothing would cost GBs)
+        return np.repeat(unit[:, None, :], 3, axis=1).astype(np.float32)
     nf, nv = len(f), len(v)
     corner_vertex = f.reshape(-1)
     corner_face = np.repeat(np.arange(nf), 3)
@@ -225,8 +239,9 @@ class PreviewRenderer:
         if not (1 <= width <= 8192 and 1 <= height <= 8192):
             raise RenderError(f"preview size {width}×{height} is outside 1…8192 pixels")
         camera = camera or Camera.for_assemblage(assemblage, width / height)
+        instances = instance_data(assemblage) if len(assemblage) else None  # in the caller's thread
         return self._executor.submit(
-            self._render, assemblage, (width, height), camera, background, int(msaa), bool(proxy), lighting
+            self._render, assemblage, instances, (width, height), camera, background, int(msaa), bool(proxy), lighting
         ).result()
 
     def ensure_context(self) -> None:
@@ -262,7 +277,7 @@ class PreviewRenderer:
 
     def _release(self) -> None:
         for fbos in self._framebuffers.values():
-            for obj in fbos:
+            for obj in fbos[2:]:
                 obj.release()
         for _, vbo, ibo, _ in self._meshes.values():
             vbo.release()
@@ -279,7 +294,12 @@ class PreviewRenderer:
     def _framebuffer(self, size: tuple[int, int], samples: int):
         """(draw framebuffer, framebuffer to read, objects to release) for size and MSAA samples."""
         key = (*size, samples)
-        if key not in self._framebuffers:
+        if key in self._framebuffers:
+            self._framebuffers[key] = self._framebuffers.pop(key)  # most recently used last
+        else:
+            while len(self._framebuffers) >= _FRAMEBUFFERS:
+                for obj in self._framebuffers.pop(next(iter(self._framebuffers)))[2:]:
+                    obj.release()
             ctx = self.ctx
             colour = ctx.renderbuffer(size, 4)
             read = ctx.framebuffer([colour])
@@ -318,7 +338,7 @@ class PreviewRenderer:
         self._meshes[key] = (weakref.ref(obj), vbo, ibo, index.size)
         return vbo, ibo, index.size
 
-    def _render(self, a, size, camera: Camera, background, msaa: int, proxy: bool, lighting: Lighting) -> np.ndarray:
+    def _render(self, a, instance_arrays, size, camera: Camera, background, msaa: int, proxy: bool, lighting: Lighting) -> np.ndarray:
         import moderngl
 
         self._ensure()
@@ -345,7 +365,7 @@ class PreviewRenderer:
                 prog["u_light"].value = tuple(float(c) for c in light)
                 prog["u_key"].value = float(key)
                 prog["u_ambient"].value = float(lighting.ambient)
-            data, counts, medians = instance_data(a)
+            data, counts, medians = instance_arrays
             scale_px = pixels_per_unit(camera, height)
             instances = ctx.buffer(data.tobytes())
             stride = 4 * _FLOATS_PER_INSTANCE
@@ -387,15 +407,19 @@ class PreviewRenderer:
 _default: PreviewRenderer | None = None
 _default_error: PreviewUnavailable | None = None
 _default_lock = threading.Lock()
+_default_pid = os.getpid()
 
 
 def default_renderer() -> PreviewRenderer:
     """The process' shared renderer (one OpenGL context); PreviewUnavailable where none can be made.
 
-    A failure is remembered, so later previews fall back at once instead of retrying.
+    A failure is remembered, so later previews fall back at once instead of retrying. A forked
+    child process (whose copy of the worker thread does not run) makes its own.
     """
-    global _default, _default_error
+    global _default, _default_error, _default_pid
     with _default_lock:
+        if _default_pid != os.getpid():
+            _default, _default_error, _default_pid = None, None, os.getpid()
         if _default_error is not None:
             raise _default_error
         if _default is None:
