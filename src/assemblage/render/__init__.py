@@ -1,11 +1,12 @@
 """Renderers of assemblages: one shared camera, fast previews, POV-Ray scenes and renders."""
 
 from assemblage.render.camera import Camera
+from assemblage.render.farm import RenderCancelled, open_backend, render_population
 from assemblage.render.povray import RenderError, render_povray, write_scene
 from assemblage.render.preview import PreviewRenderer, PreviewUnavailable, render_preview
 from assemblage.render.sheet import contact_sheet, population_sheet
 
 __all__ = [
-    "Camera", "PreviewRenderer", "PreviewUnavailable", "RenderError", "contact_sheet",
-    "population_sheet", "render_povray", "render_preview", "write_scene",
+    "Camera", "PreviewRenderer", "PreviewUnavailable", "RenderCancelled", "RenderError", "contact_sheet",
+    "open_backend", "population_sheet", "render_population", "render_povray", "render_preview", "write_scene",
 ]

@@ -8,7 +8,7 @@ renders one slice of the POV-Ray scene, and the master merges the slices as they
     render_sliced(assemblage, path, …)  one image (what `render_povray(slices=…)` calls)
     render_scenes(scene_files, …)       the same for scenes already written
 
-Back ends share one small interface, `Backend.run(scenes, jobs, cancelled)`, which runs slice
+Back ends share one small interface, `Backend.run(scenes, jobs, token, cancelled)`, which runs slice
 jobs and yields their results in completion order (cf. httpx's transports):
 
     Backend
@@ -501,6 +501,8 @@ def _result(future) -> SliceResult:
         return future.result()
     if status == "cancelled":
         raise RenderCancelled("render cancelled (its slices were cancelled on the scheduler)")
+    if status == "lost":
+        raise RenderError("a slice's scene was lost with every worker that held it; render again")
     error = future.exception()
     if isinstance(error, RenderError):
         raise error
