@@ -178,3 +178,14 @@ def test_render_refuses_bad_settings(tmp_path):
     lib.write_text('[[objects]]\nprimitive = "blob"\n')
     r = run("assemble", g, "--library", lib, "--out", tmp_path / "o.npz")
     assert r.exit_code == 1 and "unknown primitive 'blob'" in r.output
+
+
+def test_render_camera_and_model_options(tmp_path):
+    g = Genome.from_texts({**FIGURE_2, "size": "0.5", "x": "x", "y": "y"}).save(tmp_path / "g.json")
+    r = run("render", g, "--n", 8, "--quality", "draft", "--elevation", 45, "--azimuth", -60,
+            "--width", 64, "--height", 48, "--out", tmp_path / "tilted.png")
+    assert r.exit_code == 0, r.output
+    r = run("render", g, "--n", 8, "--quality", "final", "--with-model", "--out", tmp_path / "x.png")
+    assert r.exit_code == 1 and "--with-model needs a 3D model" in r.output
+    r = run("render", g, "--n", 8, "--quality", "draft", "--renderer", "preview", "--with-model", "--out", tmp_path / "x.png")
+    assert r.exit_code == 1 and "POV-Ray setting" in r.output

@@ -217,6 +217,10 @@ def render(
     workers: Optional[int] = typer.Option(None, "--workers", min=1, max=4096, help="POV-Ray farm: workers of --scheduler local (default: one per core) or threads of none."),
     cluster: Optional[str] = typer.Option(None, "--cluster", help="POV-Ray farm on a batch system: htcondor or slurm (needs --cluster-config)."),
     cluster_config: Optional[Path] = typer.Option(None, "--cluster-config", help="TOML/YAML settings of the --cluster jobs (cores, memory, jobs, ...)."),
+    azimuth: Optional[float] = typer.Option(None, "--azimuth", help="Camera: degrees around the model (default 30; an image is seen top-down unless given)."),
+    elevation: Optional[float] = typer.Option(None, "--elevation", min=-90.0, max=90.0, help="Camera: degrees above the model's horizontal plane (default 20)."),
+    distance: Optional[float] = typer.Option(None, "--distance", min=0.0, help="Camera: distance from the centre, in the model's units (default: just fits)."),
+    with_model: bool = typer.Option(False, "--with-model", help="POV-Ray: also render the source 3D model, in grey, under the objects (paper Fig. 11 a)."),
     out: Path = typer.Option(..., "--out", help="Output image (.png)."),
 ):
     """Render GENOME's assemblage on INPUT: drafts with the fast preview renderer, final with POV-Ray.
@@ -237,29 +241,42 @@ def render(
     if farm and renderer == "preview":
         raise AssemblageError("--slices, --scheduler, --workers and --cluster are POV-Ray farm settings: use them with --renderer povray")
     renderer = _renderer("povray" if farm and renderer is None else renderer, quality, ini=ini, scene=scene)
+    if with_model and renderer == "preview":
+        raise AssemblageError("--with-model is a POV-Ray setting: use it with --renderer povray or --quality final")
     settings = read_ini(ini) if ini is not None else None
     a = assemble(Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max)
+    if with_model and a.meta.get("canvas") != "MeshCanvas":
+        raise AssemblageError("--with-model needs a 3D model as --input")
+    size = _size(width, height)
+    camera = None
+    if azimuth is not None or elevation is not None or distance is not None:
+        from assemblage.render.camera import Camera
+        from assemblage.render.povray import ini_size
+
+        w, h = ini_size(settings or {}, size)
+        camera = Camera.for_assemblage(a, w / h, azimuth=azimuth, elevation=elevation, distance=distance)
     if renderer == "preview":
         from PIL import Image
 
         with console.status(f"previewing {a.count:,} objects"):
-            image = _preview(a, _size(width, height))
+            image = _preview(a, size, camera=camera)
         out.parent.mkdir(parents=True, exist_ok=True)
         Image.fromarray(image).save(out)
         console.print(f"{a.count:,} objects → {out}")
         return
     if farm:
-        _render_farm(a, out, _size(width, height), quality, settings, scene, slices, scheduler, workers, cluster, cluster_config)
+        _render_farm(a, out, size, quality, settings, scene, slices, scheduler, workers, cluster, cluster_config, camera=camera, model=with_model)
         console.print(f"{a.count:,} objects → {out}")
         return
     with console.status(f"rendering {a.count:,} objects with POV-Ray ({quality})"):
-        render_povray(a, out, size=_size(width, height), quality=quality, ini=settings, scene=scene)
+        render_povray(a, out, size=size, quality=quality, ini=settings, scene=scene, camera=camera, model=with_model)
     console.print(f"{a.count:,} objects → {out}")
 
 
-def _render_farm(a, out, size, quality, settings, scene, slices, scheduler, workers, cluster, cluster_config) -> None:
+def _render_farm(a, out, size, quality, settings, scene, slices, scheduler, workers, cluster, cluster_config, *, camera=None, model=False) -> None:
     """POV-Ray in slices on a farm back end, with a progress bar of the rows merged so far."""
-    from assemblage.render.farm import RenderCancelled, ini_size, open_backend, render_sliced
+    from assemblage.render.farm import RenderCancelled, open_backend, render_sliced
+    from assemblage.render.povray import ini_size
 
     height = ini_size(settings or {}, size)[1]
     if scheduler is None and cluster is None and slices == 1:
@@ -271,7 +288,7 @@ def _render_farm(a, out, size, quality, settings, scene, slices, scheduler, work
             task = progress.add_task(f"POV-Ray {quality}, {a.count:,} objects (rows)", total=height)
             render_sliced(
                 a, out, size=size, quality=quality, ini=settings, scene=scene, slices=slices, scheduler=backend,
-                on_slice=lambda index, rows, image: progress.advance(task, rows[1] - rows[0]),
+                camera=camera, model=model, on_slice=lambda index, rows, image: progress.advance(task, rows[1] - rows[0]),
             )
     except KeyboardInterrupt:
         raise RenderCancelled("render cancelled; no POV-Ray process is left running") from None
@@ -447,6 +464,7 @@ def studio(
     port: int = typer.Option(8080, "--port", min=1, max=65535, help="Port of the web studio."),
     host: str = typer.Option("127.0.0.1", "--host", help="Address to listen on (default: this machine only)."),
     data: Optional[Path] = typer.Option(None, "--data", help="Folder of the session store (default: $ASSEMBLAGE_DATA or ~/.local/share/assemblage)."),
+    scheduler: str = typer.Option("none", "--scheduler", help="Where final renders run: none (threads of the studio), local (a Dask LocalCluster) or tcp://host:8786."),
 ):
     """Start the breeding studio in the browser on http://HOST:PORT.
 
@@ -457,7 +475,9 @@ def studio(
 
     folder = data or default_folder()
     console.print(f"assemblage studio: http://{host}:{port}  (session {session!r}, data in {folder})")
-    serve(folder, session, input_path=input, host=host, port=port)
+    if scheduler not in ("none", "local") and not scheduler.startswith("tcp://"):
+        raise AssemblageError(f"--scheduler {scheduler!r}: expected none, local or tcp://host:port")
+    serve(folder, session, input_path=input, host=host, port=port, scheduler=scheduler)
 
 
 sessions_app = typer.Typer(help="List, export and import studio sessions.", no_args_is_help=True)

@@ -219,3 +219,41 @@ def read_ini_ok(tmp_path):
     p = tmp_path / "ok.ini"
     p.write_text("[settings]\nWidth=320 ; comment\n\nAntialias=On\n")
     return read_ini(p)
+
+
+MESHES = __import__("pathlib").Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "meshes"
+
+
+def test_source_model_rendered_underneath(tmp_path, monkeypatch):
+    from assemblage.canvas.mesh import MeshCanvas
+
+    monkeypatch.setenv("ASSEMBLAGE_CACHE", str(tmp_path / "cache"))
+    canvas = MeshCanvas.open(MESHES / "spot_triangulated.obj")
+    g = Genome.from_texts({"type": "0", "rotation": "0", "size": "0.4", "x": "x", "y": "y"})
+    a = assemble(g, canvas, None, 24)
+    text_path = write_scene(a, tmp_path / "m.pov", size=(120, 90), model=True)
+    text = text_path.read_text()
+    assert text.count("mesh2 {") == 2 and "srgb <0.62,0.62,0.62>" in text  # pyramid + the model
+    bare = np.asarray(Image.open(render_povray(a, tmp_path / "bare.png", size=(120, 90), quality="draft")).convert("RGB"))
+    shown = np.asarray(Image.open(render_povray(a, tmp_path / "model.png", size=(120, 90), quality="draft", model=True)).convert("RGB"))
+    grey = lambda img: ((np.ptp(img.astype(int), axis=2) < 8) & (img.mean(axis=2) > 40)).mean()  # noqa: E731
+    assert grey(shown) > grey(bare) + 0.05 and (shown.sum(axis=2) > 0).mean() > (bare.sum(axis=2) > 0).mean()
+    planar = assemble(grid_genome(), ImageCanvas.open(__import__("assemblage.defaults", fromlist=["x"]).bundled_image()), None, 8)
+    with pytest.raises(RenderError, match="built on a mesh"):
+        write_scene(planar, tmp_path / "p.pov", model=True)
+
+
+def test_camera_options_frame_the_view(astronaut):
+    a = assemble(grid_genome(), astronaut, None, 8)
+    top = Camera.for_assemblage(a, 4 / 3)
+    assert top.projection == "orthographic"
+    tilted = Camera.for_assemblage(a, 4 / 3, elevation=40)
+    assert tilted.projection == "perspective"
+    r, u, f = tilted.basis()
+    assert f[2] < -0.5 and abs(np.degrees(np.arcsin(-f[2])) - 40) < 1e-6
+    # The fitted distance keeps every corner of the canvas inside the image.
+    lo, hi = a.bounds()
+    corners = np.array([[x, y, 0.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
+    px = tilted.project(corners, (400, 300))
+    assert px[:, 0].min() >= 0 and px[:, 0].max() <= 400 and px[:, 1].min() >= 0 and px[:, 1].max() <= 300
+    assert px[:, 0].min() < 40 or px[:, 1].min() < 30  # and it is not needlessly far

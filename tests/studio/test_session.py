@@ -139,3 +139,25 @@ def test_final_render_is_recorded(session):
     assert Image.open(path).size == (48, 36)
     r = session.renders()[0]
     assert r["status"] == "done" and (session.store.files / r["file"]) == path
+
+
+def test_final_render_reports_each_slice(session):
+    seen = []
+    path = session.final_render(0, size=(40, 100), quality="draft", slices=3, on_slice=lambda i, rows, image: seen.append(rows))
+    assert sorted(seen)[0][0] == 0 and sum(b - a for a, b in seen) == 100  # every row, once
+    assert Image.open(path).size == (40, 100)
+
+
+def test_a_cancelled_final_render_is_recorded(session):
+    import threading
+
+    from assemblage.render.farm import RenderCancelled
+
+    cancel = threading.Event()
+    cancel.set()
+    with pytest.raises(RenderCancelled):
+        session.final_render(1, size=(40, 100), quality="draft", slices=3, cancel=cancel)
+    assert session.renders()[0]["status"] == "cancelled"
+    assert not list((session.store.files / "renders").glob("*.png")) or all(
+        r["status"] == "done" for r in session.renders() if r["file"]
+    )

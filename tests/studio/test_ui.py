@@ -134,3 +134,24 @@ def test_a_good_upload_switches_the_input(tmp_path, monkeypatch):
     store = Store(tmp_path)
     assert StudioSession(store, "ui").input_name == "red.png"
     store.close()
+
+
+def test_final_render_from_the_individual_view(tmp_path, monkeypatch):
+    async def scenario(user):
+        await user.open("/individual/1")
+        await user.should_see("final render (POV-Ray)")
+        user.find(marker="render-width").type  # the fields exist
+        for marker, value in (("render-width", 48), ("render-height", 64), ("render-slices", 2)):
+            (element,) = user.find(marker=marker).elements
+            element.set_value(value)
+        (quality,) = user.find(marker="render-quality").elements
+        quality.set_value("draft")
+        user.find(marker="render").click()
+        await user.should_see("done:", retries=200)
+
+    simulate(tmp_path, monkeypatch, scenario)
+    store = Store(tmp_path)
+    s = StudioSession(store, "ui")
+    (render,) = s.renders()
+    assert render["status"] == "done" and (render["width"], render["height"]) == (48, 64)
+    store.close()

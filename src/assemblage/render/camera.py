@@ -140,19 +140,42 @@ class Camera:
         side = np.cross(up, ref)
         az, el = math.radians(azimuth), math.radians(elevation)
         direction = math.cos(el) * (math.cos(az) * ref + math.sin(az) * side) + math.sin(el) * up
+        if abs(float(np.dot(direction, up))) > 0.9999:  # straight above or below: roll about `ref`
+            up = ref
         if distance is None:
-            half = math.radians(fov) / 2
-            half = min(half, math.atan(math.tan(half) * aspect))
-            distance = radius * (1 + margin) / math.sin(half)
+            distance = _fitting_distance(lo, hi, centre, direction, up, fov, aspect, margin)
         return cls(tuple(centre + distance * direction), tuple(centre), tuple(up), "perspective", 1.0, fov)
 
     @classmethod
-    def for_assemblage(cls, assemblage, aspect: float, **kw) -> "Camera":
-        """The default view of an assemblage: top-down on the image plane, an orbit around a mesh."""
+    def for_assemblage(
+        cls, assemblage, aspect: float, *, azimuth: float | None = None, elevation: float | None = None,
+        distance: float | None = None, fov: float = 35.0,
+    ) -> "Camera":
+        """The default view of an assemblage: top-down on the image plane, an orbit around a mesh
+        (azimuth 30°, elevation 20°, about +y). With `azimuth` or `elevation` an image assemblage is
+        seen in perspective too, orbiting about +z (azimuth −90° looks from below the image)."""
         lo, hi = (np.asarray(b, float) for b in assemblage.meta.get("canvas_bounds", assemblage.bounds()))
-        if assemblage.meta.get("canvas", "ImageCanvas") == "ImageCanvas":
-            return cls.top_down(lo, hi, aspect, **kw)
         if len(assemblage):
             alo, ahi = assemblage.bounds()
             lo, hi = np.minimum(lo, alo), np.maximum(hi, ahi)
-        return cls.orbit(lo, hi, aspect, **kw)
+        if assemblage.meta.get("canvas", "ImageCanvas") == "ImageCanvas":
+            if azimuth is None and elevation is None and distance is None:
+                return cls.top_down(*(np.asarray(b, float) for b in assemblage.meta.get("canvas_bounds", (lo, hi))), aspect)
+            return cls.orbit(lo, hi, aspect, azimuth=-90.0 if azimuth is None else azimuth,
+                             elevation=50.0 if elevation is None else elevation, distance=distance, fov=fov, up=(0, 0, 1))
+        return cls.orbit(lo, hi, aspect, azimuth=30.0 if azimuth is None else azimuth,
+                         elevation=20.0 if elevation is None else elevation, distance=distance, fov=fov)
+
+
+def _fitting_distance(lo, hi, centre, direction, up, fov: float, aspect: float, margin: float) -> float:
+    """Smallest distance from `centre` along `direction` at which the box (lo, hi) fills the view
+    without leaving it (its 8 corners checked against both half-angles), plus `margin`."""
+    forward = -np.asarray(direction, float)
+    right = _unit(np.cross(forward, up))
+    true_up = np.cross(right, forward)
+    tan_y = math.tan(math.radians(fov) / 2) / (1 + margin)
+    tan_x = tan_y * aspect
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]) - centre
+    towards = corners @ -forward  # how far each corner stands out towards the camera
+    need = np.maximum(towards + np.abs(corners @ right) / tan_x, towards + np.abs(corners @ true_up) / tan_y)
+    return max(float(need.max()), 1e-6)

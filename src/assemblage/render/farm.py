@@ -49,7 +49,7 @@ from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
-from assemblage.render.povray import Lighting, RenderError, read_ini, run_povray, write_scene
+from assemblage.render.povray import Lighting, RenderError, ini_size, read_ini, run_povray, write_scene
 
 #: POV-Ray's render block (rows and columns); slice starts on its multiples merge bit-exactly.
 BLOCK = 32
@@ -825,6 +825,7 @@ def render_population(
     background=(0.0, 0.0, 0.0),
     lighting: Lighting = Lighting(),
     scenes: Sequence[str | os.PathLike] | None = None,
+    model: bool = False,
     **options,
 ) -> list[Path]:
     """Render every individual of a population with all their slices submitted at once (paper
@@ -836,6 +837,7 @@ def render_population(
     cameras : one Camera per individual (default: each framed on its own assemblage).
     ini : INI overrides (file or dict); Width/Height there override `size`.
     scenes : also keep each individual's `.pov` scene at these paths.
+    model : also render each mesh assemblage's source model underneath (see `write_scene`).
     **options : slices, scheduler, workers, cluster, cluster_config, on_slice, cancel, timeout,
         threads, results — as in `render_scenes` (`on_slice(individual, slice, rows, image)`).
     """
@@ -847,7 +849,7 @@ def render_population(
     with tempfile.TemporaryDirectory(prefix="assemblage-farm-") as tmp:
         files = [Path(s) for s in scenes] if scenes is not None else [Path(tmp) / f"scene-{i}.pov" for i in range(len(assemblages))]
         for a, camera, f in zip(assemblages, cameras, files):
-            write_scene(a, f, camera=camera, size=size, background=background, lighting=lighting)
+            write_scene(a, f, camera=camera, size=size, background=background, lighting=lighting, model=model)
         return render_scenes(files, paths, size=size, quality=quality, ini=settings, **options)
 
 
@@ -867,9 +869,3 @@ def render_sliced(
     )[0]
 
 
-def ini_size(settings: dict, size: tuple[int, int]) -> tuple[int, int]:
-    lower = {k.lower(): v for k, v in settings.items()}
-    try:
-        return int(lower.get("width", size[0])), int(lower.get("height", size[1]))
-    except ValueError:
-        raise RenderError("INI Width and Height must be whole numbers of pixels") from None

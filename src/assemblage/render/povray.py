@@ -78,6 +78,7 @@ def write_scene(
     background=(0.0, 0.0, 0.0),
     lighting: Lighting = Lighting(),
     extra: Iterable[str] = (),
+    model: bool | tuple[np.ndarray, np.ndarray] = False,
 ) -> Path | None:
     """Write a POV-Ray 3.7 scene of `assemblage`, streamed in chunks (never one big string).
 
@@ -85,11 +86,15 @@ def write_scene(
     ----------
     camera : the view (default `Camera.for_assemblage` for the aspect of `size`).
     size : (width, height) of the image the scene is framed for.
-    extra : further SDL statements written before the objects (e.g. the source model; trusted,
-        produced by assemblage itself).
+    extra : further SDL statements written before the objects (trusted, produced by assemblage).
+    model : also draw the source mesh (True: re-opened from the assemblage's metadata; or
+        (vertices (v, 3), faces (f, 3)) in the assemblage's world frame), in grey.
     """
     width, height = size
     camera = camera or Camera.for_assemblage(assemblage, width / height)
+    if model is not False and model is not None:
+        vertices, faces = source_model(assemblage) if model is True else model
+        extra = [*extra, model_sdl(vertices, faces)]
     if hasattr(path, "write"):
         _write(assemblage, path, camera, width / height, background, lighting, extra)
         return None
@@ -170,6 +175,22 @@ def object_sdl(obj: LibraryObject) -> str:
     if p == "torus":  # POV-Ray's torus lies in the xz plane; turn it into xy
         return "torus { %.6g, %.6g rotate x*90 }" % (TORUS_MAJOR, TORUS_MINOR)
     return mesh2_sdl(obj.vertices, obj.faces)
+
+
+def source_model(assemblage) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh a mesh assemblage was built on, from its metadata: ((v, 3), (f, 3))."""
+    source = assemblage.meta.get("canvas_source")
+    if assemblage.meta.get("canvas") != "MeshCanvas" or not source:
+        raise RenderError("only an assemblage built on a mesh can show its source model")
+    from assemblage.canvas.mesh import MeshCanvas
+
+    canvas = MeshCanvas.open(source, uv=assemblage.meta.get("canvas_uv", "auto"))
+    return canvas.vertices, canvas.faces
+
+
+def model_sdl(vertices: np.ndarray, faces: np.ndarray, colour=(0.62, 0.62, 0.62)) -> str:
+    """The source model as a grey `mesh2` object."""
+    return "object { %s pigment { srgb <%s> } }" % (mesh2_sdl(vertices, faces), _vec(colour, 4))
 
 
 def mesh2_sdl(vertices: np.ndarray, faces: np.ndarray) -> str:
@@ -260,6 +281,15 @@ def read_ini(path: str | os.PathLike) -> dict[str, str]:
             raise RenderError(f"{path}:{number}: value {sanitise(value, 40)!r} of {key} is not a plain number or word")
         settings[key] = value
     return settings
+
+
+def ini_size(settings: dict, size: tuple[int, int]) -> tuple[int, int]:
+    """The image size after INI overrides (`Width`, `Height`, any case)."""
+    lower = {k.lower(): v for k, v in settings.items()}
+    try:
+        return int(lower.get("width", size[0])), int(lower.get("height", size[1]))
+    except ValueError:
+        raise RenderError("INI Width and Height must be whole numbers of pixels") from None
 
 
 def povray_args(size: tuple[int, int], quality: str, *, rows: tuple[int, int] | None = None, threads: int | None = None) -> list[str]:
@@ -390,6 +420,7 @@ def render_povray(
     slices: int | None = None,
     scheduler=None,
     on_slice: Callable[[int, tuple[int, int], np.ndarray], None] | None = None,
+    model: bool = False,
     **farm_options,
 ) -> Path:
     """Render an assemblage to a PNG with POV-Ray, in one run or in slices on a render farm.
@@ -403,6 +434,7 @@ def render_povray(
         "local" (a LocalCluster; the default once slices are asked for), "tcp://host:8786" or a
         farm Backend. Leaving both None renders in one POV-Ray run.
     on_slice : with slices, called as `on_slice(index, (start, stop), image_so_far)`.
+    model : also render the source mesh itself, in grey, under the objects (paper Fig. 11 a).
     farm_options : further options of `farm.render_sliced` (workers, cancel, cluster, ...).
     """
     if slices is not None or scheduler is not None or on_slice is not None or farm_options:
@@ -411,15 +443,11 @@ def render_povray(
         return render_sliced(
             assemblage, path, size=size, quality=quality, camera=camera, ini=ini, background=background,
             lighting=lighting, timeout=timeout, scene=scene, slices=slices, scheduler=scheduler,
-            on_slice=on_slice, **farm_options,
+            on_slice=on_slice, model=model, **farm_options,
         )
     settings = read_ini(ini) if isinstance(ini, (str, os.PathLike)) else dict(ini or {})
-    lower = {k.lower(): v for k, v in settings.items()}
-    try:
-        size = (int(lower.get("width", size[0])), int(lower.get("height", size[1])))
-    except ValueError:
-        raise RenderError("INI Width and Height must be whole numbers of pixels") from None
+    size = ini_size(settings, size)
     with tempfile.TemporaryDirectory(prefix="assemblage-scene-") as tmp:
         scene_path = Path(scene) if scene is not None else Path(tmp) / "scene.pov"
-        write_scene(assemblage, scene_path, camera=camera, size=size, background=background, lighting=lighting)
+        write_scene(assemblage, scene_path, camera=camera, size=size, background=background, lighting=lighting, model=model)
         return run_povray(scene_path, path, size=size, quality=quality, ini=settings, timeout=timeout)

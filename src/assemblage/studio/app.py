@@ -32,7 +32,8 @@ LABELS = {"type": "type", "rotation": "rotation", "size": "size", "x": "x-positi
 class Studio:
     """The running studio: one store, one current session."""
 
-    def __init__(self, folder: Path, session: str, input_path: Path | None = None):
+    def __init__(self, folder: Path, session: str, input_path: Path | None = None, *, scheduler: str = "none"):
+        self.scheduler = scheduler  # where final renders run: "none" (threads here), "local", "tcp://…"
         self.store = Store(folder)
         self.store.recover_renders()
         self.session = StudioSession.open(self.store, session, input_path=input_path)
@@ -235,41 +236,53 @@ async def download(s: StudioSession, index: int, suffix: str):
 
 def render_panel(s: StudioSession, index: int) -> None:
     ui.label("final render (POV-Ray)").classes("font-bold")
-    width = ui.number("width", value=1280, min=16, max=16384, step=16, format="%d").classes("w-full")
-    height = ui.number("height", value=720, min=16, max=16384, step=16, format="%d").classes("w-full")
-    quality = ui.select({"final": "final (+Q9 +A0.3 +AM2)", "draft": "draft (+Q4 -A)"}, value="final", label="quality").classes("w-full")
-    slices = ui.number("slices (0 = automatic)", value=0, min=0, max=512, format="%d").classes("w-full")
+    width = ui.number("width", value=1280, min=16, max=16384, step=16, format="%d").classes("w-full").mark("render-width")
+    height = ui.number("height", value=720, min=16, max=16384, step=16, format="%d").classes("w-full").mark("render-height")
+    quality = ui.select({"final": "final (+Q9 +A0.3 +AM2)", "draft": "draft (+Q4 -A)"}, value="final", label="quality").classes("w-full").mark("render-quality")
+    slices = ui.number("slices (0 = automatic)", value=0, min=0, max=512, format="%d").classes("w-full").mark("render-slices")
+    ui.label(f"farm: {STUDIO.scheduler}").classes("text-xs text-slate-500")
     progress = ui.linear_progress(value=0, show_value=False).props("data-testid=render-progress")
-    status = ui.label("").classes("text-sm").props("data-testid=render-status")
-    result = ui.image(PLACEHOLDER).classes("w-80").props("data-testid=render-image")
+    status = ui.label("").classes("text-sm").props("data-testid=render-status").mark("render-status")
+    result = ui.image(PLACEHOLDER).classes("w-80").props("data-testid=render-image no-transition")
     result.set_visibility(False)
     cancel = threading.Event()
-    state = {"done": 0, "total": 1, "partial": None}
+    state = {"rows": 0, "height": 1, "partial": None, "shown": None}
+    partial_path = s.store.files / "renders" / f".partial-{s.population[index].id}.png"
 
-    def on_slice(*args):
-        state["done"] += 1
-        if len(args) >= 3:
-            state["partial"] = args[2]
+    def on_slice(_index, rows, image):  # called from the render thread as each slice merges
+        state["rows"] += rows[1] - rows[0]
+        state["partial"] = image
 
     async def poll():
-        progress.set_value(min(state["done"] / max(state["total"], 1), 1.0))
+        progress.set_value(min(state["rows"] / max(state["height"], 1), 1.0))
+        image = state["partial"]
+        if image is not None and image is not state["shown"]:
+            state["shown"] = image
+            await run.io_bound(_save_png, image, partial_path)
+            result.set_source(STUDIO.file_url(partial_path))
+            result.set_visibility(True)
 
     timer = ui.timer(0.5, poll, active=False)
 
     @notify_errors
     async def start():
+        from assemblage.render.farm import RenderCancelled
+
         cancel.clear()
-        state.update(done=0, total=int(slices.value or 0) or 8)
+        size = (int(width.value), int(height.value))
+        state.update(rows=0, height=size[1], partial=None, shown=None)
         go.disable()
         stop.enable()
         timer.activate()
         status.set_text("rendering…")
-        size = (int(width.value), int(height.value))
         try:
             path = await run.io_bound(
-                s.final_render, index, size=size, quality=quality.value,
-                slices=int(slices.value) or None, on_slice=on_slice, cancel=cancel,
+                s.final_render, index, size=size, quality=quality.value, slices=int(slices.value or 0) or None,
+                scheduler=STUDIO.scheduler, on_slice=on_slice, cancel=cancel,
             )
+        except RenderCancelled:
+            status.set_text("cancelled")
+            return
         except AssemblageError as e:
             status.set_text("cancelled" if cancel.is_set() else f"failed: {e}")
             if not cancel.is_set():
@@ -279,6 +292,7 @@ def render_panel(s: StudioSession, index: int) -> None:
             timer.deactivate()
             go.enable()
             stop.disable()
+            partial_path.unlink(missing_ok=True)
         if path is None:
             status.set_text("cancelled")
             return
@@ -288,8 +302,8 @@ def render_panel(s: StudioSession, index: int) -> None:
         result.set_visibility(True)
 
     with ui.row():
-        go = ui.button("render", on_click=start).props("data-testid=render")
-        stop = ui.button("cancel", on_click=lambda: (cancel.set(), status.set_text("cancelling…"))).props("flat data-testid=cancel")
+        go = ui.button("render", on_click=start).props("data-testid=render").mark("render")
+        stop = ui.button("cancel", on_click=lambda: (cancel.set(), status.set_text("cancelling…"))).props("flat data-testid=cancel").mark("cancel")
         stop.disable()
     done = [r for r in s.renders() if r["genome_id"] == s.population[index].id and r["status"] == "done"]
     if done:
@@ -297,6 +311,15 @@ def render_panel(s: StudioSession, index: int) -> None:
         result.set_source(STUDIO.file_url(s.store.files / last["file"]))
         result.set_visibility(True)
         status.set_text(f"last render: {last['width']}×{last['height']} {last['quality']}")
+
+
+def _save_png(image, path: Path) -> None:
+    from PIL import Image
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    Image.fromarray(image).save(tmp, format="PNG")
+    tmp.replace(path)
 
 
 # -- history -----------------------------------------------------------------------------------------
@@ -518,9 +541,12 @@ def register_pages(studio: Studio) -> None:
     ui.page("/setup")(setup_page)
 
 
-def serve(folder: Path, session: str, *, input_path: Path | None = None, host: str = "127.0.0.1", port: int = 8080, show: bool = False) -> None:
+def serve(
+    folder: Path, session: str, *, input_path: Path | None = None, host: str = "127.0.0.1", port: int = 8080,
+    show: bool = False, scheduler: str = "none",
+) -> None:
     """Start the studio (blocks until the server stops)."""
-    register_pages(Studio(Path(folder), session, input_path))
+    register_pages(Studio(Path(folder), session, input_path, scheduler=scheduler))
     ui.run(host=host, port=port, title="assemblage studio", reload=False, show=show, favicon="🧩", uvicorn_logging_level="warning")
 
 

@@ -408,23 +408,23 @@ class StudioSession:
         self, index: int, *, size: tuple[int, int] = (1280, 720), quality: str = "final", slices: int | None = None,
         scheduler: str | None = None, on_slice: Callable | None = None, cancel: threading.Event | None = None,
     ) -> Path:
-        """Render individual `index` with POV-Ray (through the farm when available); recorded in the store."""
+        """Render individual `index` with POV-Ray in slices on the farm (`scheduler`: "none" —
+        threads of this process —, "local", "tcp://…"); recorded in the store.
+
+        `on_slice(index, (start, stop), image_so_far)` reports each merged slice; setting
+        `cancel` stops the render (RenderCancelled) and leaves no POV-Ray process behind.
+        """
         from assemblage.render.povray import render_povray
 
         genome = self.population[index]
         rid = self.store.add_render(self.id, self.generation_id, index, genome.id, size[0], size[1], quality)
         relative = f"renders/{rid:05d}-{genome.id}-{size[0]}x{size[1]}-{quality}.png"
         target = self.store.files / relative
-        kwargs = {}
-        if slices or scheduler or on_slice or cancel:
-            import inspect
-
-            params = inspect.signature(render_povray).parameters
-            for k, v in (("slices", slices), ("scheduler", scheduler), ("on_slice", on_slice), ("cancel", cancel)):
-                if v is not None and k in params:
-                    kwargs[k] = v
         try:
-            render_povray(self.assemblage(index), target, size=size, quality=quality, **kwargs)
+            render_povray(
+                self.assemblage(index), target, size=size, quality=quality, slices=slices,
+                scheduler=scheduler or "none", on_slice=on_slice, cancel=cancel,
+            )
         except BaseException as e:
             cancelled = cancel is not None and cancel.is_set()
             self.store.finish_render(rid, "cancelled" if cancelled else "failed", message=str(e)[:500])
