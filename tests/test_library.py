@@ -62,7 +62,7 @@ def test_library_file_toml_and_json(tmp_path):
         ('[[objects]]\nprimitive = "dodecahedron"', ".toml", "unknown primitive 'dodecahedron'"),
         ('[[objects]]\nprimitive = "cube"\ncolour = "red"', ".toml", "colour 'red' is not '#rrggbb'"),
         ('[[objects]]\nprimitive = "cube"\ncolour = [2, 0, 0]', ".toml", "values in [0, 1]"),
-        ('[[objects]]\nmesh = "missing.obj"', ".toml", "no such mesh file"),
+        ('[[objects]]\nmesh = "missing.obj"', ".toml", "missing.obj: no such file"),
         ('[[objects]]\nmesh = "notes.txt"', ".toml", "unsupported mesh type '.txt'"),
         ('[[objects]]\nprimitive = "cube"\nmesh = "a.obj"', ".toml", "exactly one of"),
         ('[[objects]]\nprimitive = "cube"\nshader = "x"', ".toml", "unknown key 'shader'"),
@@ -81,7 +81,7 @@ def test_bad_library_files(tmp_path, content, suffix, words):
 
 @pytest.mark.parametrize(
     "content, words",
-    [(b"", "no triangles"), (b"\x00\x01garbage\xff" * 10, "cannot read mesh|no triangles"), (b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n", "no usable triangles")],
+    [(b"", "the file is empty"), (b"\x00\x01garbage\xff" * 10, "cannot read mesh|no triangles"), (b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n", "no usable triangles")],
 )
 def test_bad_user_meshes(tmp_path, content, words):
     p = tmp_path / "bad.obj"

@@ -6,7 +6,7 @@ import contextlib
 import functools
 import sys
 from pathlib import Path
-from typing import List, Optional
+from typing import Annotated, List, Optional
 
 import typer
 from rich.console import Console
@@ -22,6 +22,16 @@ app = typer.Typer(
 )
 console = Console(stderr=False)
 errors = Console(stderr=True)
+
+
+#: Options shared by every command that builds assemblages.
+InputOption = Annotated[Optional[Path], typer.Option(
+    "--input", help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut).")]
+UvOption = Annotated[str, typer.Option(
+    "--uv", help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas.")]
+LibraryOption = Annotated[Optional[Path], typer.Option(
+    "--library", help="Object library file (.toml/.json); default cube, sphere, pyramid.")]
+SizeMaxOption = Annotated[float, typer.Option("--size-max", min=0.0, help="Largest object size, in grid cells.")]
 
 
 def _fail(message: str, code: int = 1):
@@ -107,8 +117,8 @@ def random(
 @reports_errors
 def visualize(
     genome: Path = typer.Argument(..., help="Genome file (.json)."),
-    input: Optional[Path] = typer.Option(None, "--input", help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut)."),
-    uv: str = typer.Option("auto", "--uv", help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas."),
+    input: InputOption = None,
+    uv: UvOption = "auto",
     n: int = typer.Option(256, "--n", min=1, max=4096, help="Grid size: each map is n×n."),
     out: Path = typer.Option(..., "--out", help="Folder for type.png rotation.png size.png x.png y.png sheet.png."),
     avg_window: int = typer.Option(5, "--avg-window", min=1, max=255, help="Window m of avg, in grid cells."),
@@ -178,11 +188,11 @@ def _size(width: int, height: int) -> tuple[int, int]:
 @reports_errors
 def assemble_command(
     genome: Path = typer.Argument(..., help="Genome file (.json)."),
-    input: Optional[Path] = typer.Option(None, "--input", help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut)."),
-    uv: str = typer.Option("auto", "--uv", help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas."),
+    input: InputOption = None,
+    uv: UvOption = "auto",
     n: int = typer.Option(256, "--n", min=1, max=2048, help="Grid size: up to n² objects."),
-    library: Optional[Path] = typer.Option(None, "--library", help="Object library file (.toml/.json); default cube, sphere, pyramid."),
-    size_max: float = typer.Option(2.0, "--size-max", min=0.0, help="Largest object size, in grid cells."),
+    library: LibraryOption = None,
+    size_max: SizeMaxOption = 2.0,
     out: Path = typer.Option(..., "--out", help="Arrays of the objects (.npz)."),
 ):
     """Place the objects of GENOME on INPUT and save their arrays; prints count and coverage.
@@ -201,11 +211,11 @@ def assemble_command(
 @reports_errors
 def render(
     genome: Path = typer.Argument(..., help="Genome file (.json)."),
-    input: Optional[Path] = typer.Option(None, "--input", help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut)."),
-    uv: str = typer.Option("auto", "--uv", help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas."),
+    input: InputOption = None,
+    uv: UvOption = "auto",
     n: int = typer.Option(256, "--n", min=1, max=2048, help="Grid size: up to n² objects."),
-    library: Optional[Path] = typer.Option(None, "--library", help="Object library file (.toml/.json)."),
-    size_max: float = typer.Option(2.0, "--size-max", min=0.0, help="Largest object size, in grid cells."),
+    library: LibraryOption = None,
+    size_max: SizeMaxOption = 2.0,
     width: int = typer.Option(1280, "--width", min=1, max=32768, help="Image width in pixels."),
     height: int = typer.Option(720, "--height", min=1, max=32768, help="Image height in pixels."),
     quality: str = typer.Option("final", "--quality", help="draft (+Q4 -A) or final (+Q9 +A0.3 +AM2)."),
@@ -341,11 +351,11 @@ def _preview(a, size: tuple[int, int], **options):
 @reports_errors
 def sheet(
     population: Path = typer.Argument(..., help="Population folder (00.json, 01.json, ...)."),
-    input: Optional[Path] = typer.Option(None, "--input", help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut)."),
-    uv: str = typer.Option("auto", "--uv", help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas."),
+    input: InputOption = None,
+    uv: UvOption = "auto",
     n: int = typer.Option(256, "--n", min=1, max=2048, help="Grid size: up to n² objects per individual."),
-    library: Optional[Path] = typer.Option(None, "--library", help="Object library file (.toml/.json); default cube, sphere, pyramid."),
-    size_max: float = typer.Option(2.0, "--size-max", min=0.0, help="Largest object size, in grid cells."),
+    library: LibraryOption = None,
+    size_max: SizeMaxOption = 2.0,
     width: int = typer.Option(320, "--width", min=16, max=4096, help="Width of each preview in pixels."),
     height: int = typer.Option(240, "--height", min=16, max=4096, help="Height of each preview in pixels."),
     out: Path = typer.Option(..., "--out", help="Contact sheet image (.png)."),
@@ -373,11 +383,11 @@ def sheet(
 @reports_errors
 def export_command(
     genome: Path = typer.Argument(..., help="Genome file (.json), or an assemblage saved by `assemble` (.npz)."),
-    input: Optional[Path] = typer.Option(None, "--input", help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut)."),
-    uv: str = typer.Option("auto", "--uv", help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas."),
+    input: InputOption = None,
+    uv: UvOption = "auto",
     n: int = typer.Option(256, "--n", min=1, max=2048, help="Grid size: up to n² objects."),
-    library: Optional[Path] = typer.Option(None, "--library", help="Object library file (.toml/.json); default cube, sphere, pyramid."),
-    size_max: float = typer.Option(2.0, "--size-max", min=0.0, help="Largest object size, in grid cells."),
+    library: LibraryOption = None,
+    size_max: SizeMaxOption = 2.0,
     force: bool = typer.Option(False, "--force", help="Write a merged mesh (.obj/.ply/.stl) above the size limit."),
     out: Path = typer.Option(..., "--out", help="Output file: .glb .gltf .usdc .usda .usd .obj .ply .stl .pov"),
 ):
@@ -417,8 +427,8 @@ def export_command(
 @reports_errors
 def demo(
     out: Path = typer.Option(Path("out"), "--out", help="Folder for the results."),
-    input: Optional[Path] = typer.Option(None, "--input", help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut)."),
-    uv: str = typer.Option("auto", "--uv", help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas."),
+    input: InputOption = None,
+    uv: UvOption = "auto",
     seed: int = typer.Option(2011, help="Seed of the random population and of the breeding step."),
     n: int = typer.Option(128, "--n", min=8, max=2048, help="Grid size of the visualiser maps."),
 ):

@@ -19,16 +19,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES  # user mesh formats, read by trimesh
 from assemblage.errors import InputError
 
 #: Primitives by name; the first three are the paper's default library.
 PRIMITIVES = ("cube", "sphere", "pyramid", "cylinder", "cone", "torus", "tetrahedron", "octahedron")
 DEFAULT_NAMES = ("cube", "sphere", "pyramid")
-#: User mesh formats read by trimesh.
-MESH_SUFFIXES = {".obj", ".ply", ".stl", ".glb", ".gltf", ".off"}
-#: Largest user mesh accepted (bytes on disk and triangles).
-MAX_MESH_BYTES = 256 * 1024 * 1024
-MAX_MESH_FACES = 2_000_000
 #: Torus proportions inside its unit box: major radius + minor radius = 0.5.
 TORUS_MAJOR, TORUS_MINOR = 0.35, 0.15
 
@@ -177,47 +173,19 @@ def primitive(name: str, *, colour=None) -> LibraryObject:
 
 
 def load_mesh(path: str | os.PathLike, *, name: str | None = None, colour=None) -> LibraryObject:
-    """A user mesh (OBJ, PLY, STL, GLB/glTF, OFF) as a library object."""
+    """A user mesh (OBJ, PLY, STL, GLB/glTF, OFF) as a library object, scaled into the unit box."""
+    from assemblage.canvas.meshio import read_triangles
+
     path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in MESH_SUFFIXES:
-        raise LibraryError(f"{path}: unsupported mesh type {suffix or '(no extension)'!r} (expected one of {', '.join(sorted(MESH_SUFFIXES))})")
-    if not path.is_file():
-        raise LibraryError(f"{path}: no such mesh file")
-    size = path.stat().st_size
-    if size > MAX_MESH_BYTES:
-        raise LibraryError(f"{path}: {size:,} bytes is larger than the limit of {MAX_MESH_BYTES:,}")
-    data = path.read_bytes()
-    vertices, faces = read_triangles(data, suffix, str(path))
+    try:
+        _, vertices, faces = read_triangles(path)
+    except InputError as e:
+        raise LibraryError(str(e)) from None
     vertices, faces = normalise(vertices, faces, source=str(path))
     return LibraryObject(
         name or path.stem, vertices, faces, colour=parse_colour(colour) if colour is not None else None,
-        source=str(path), sha256=hashlib.sha256(data).hexdigest(),
+        source=str(path), sha256=hashlib.sha256(path.read_bytes()).hexdigest(),
     )
-
-
-def read_triangles(data: bytes, suffix: str, label: str) -> tuple[np.ndarray, np.ndarray]:
-    """Triangles of a mesh file's bytes via trimesh: ((v, 3) float64, (f, 3) int64)."""
-    import io
-    import logging
-
-    import trimesh
-
-    logging.getLogger("trimesh").setLevel(logging.ERROR)
-    try:
-        loaded = trimesh.load(io.BytesIO(data), file_type=suffix.lstrip("."), force="mesh", process=False)
-    except Exception as e:
-        reason = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise LibraryError(f"{label}: cannot read mesh ({reason})") from None
-    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
-    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
-    if faces.ndim != 2 or faces.shape[0] == 0 or faces.shape[1] != 3:
-        raise LibraryError(f"{label}: the mesh has no triangles")
-    if faces.shape[0] > MAX_MESH_FACES:
-        raise LibraryError(f"{label}: {faces.shape[0]:,} triangles is more than the limit of {MAX_MESH_FACES:,}")
-    if faces.min() < 0 or faces.max() >= len(vertices):
-        raise LibraryError(f"{label}: faces refer to vertices that do not exist")
-    return vertices, faces
 
 
 def normalise(vertices: np.ndarray, faces: np.ndarray, *, source: str = "mesh") -> tuple[np.ndarray, np.ndarray]:

@@ -106,6 +106,23 @@ def check_file(path: Path) -> None:
         raise InputError(f"{path}: {size:,} bytes is larger than the limit of {MAX_BYTES:,}")
 
 
+def read_triangles(path: str | os.PathLike):
+    """The triangles of a mesh file as trimesh reads them, checked for size and consistency:
+    (the loaded trimesh object, vertices (v, 3) float64, faces (f, 3) int64)."""
+    path = Path(path)
+    check_file(path)
+    loaded = _load(path)
+    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
+    if faces.ndim != 2 or faces.shape[0] == 0 or faces.shape[1] != 3:
+        raise InputError(f"{path}: the file has no triangles")
+    if faces.shape[0] > MAX_FACES:
+        raise InputError(f"{path}: {faces.shape[0]:,} triangles is more than the limit of {MAX_FACES:,}")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise InputError(f"{path}: faces refer to vertices that do not exist")
+    return loaded, vertices, faces
+
+
 def read_mesh(path: str | os.PathLike) -> SurfaceMesh:
     """Read a mesh file (OBJ, PLY, STL, OFF, GLB, glTF) into a `SurfaceMesh`.
 
@@ -119,16 +136,7 @@ def read_mesh(path: str | os.PathLike) -> SurfaceMesh:
         One line naming the file and what is wrong with it.
     """
     path = Path(path)
-    check_file(path)
-    loaded = _load(path)
-    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
-    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
-    if faces.ndim != 2 or faces.shape[0] == 0 or faces.shape[1] != 3:
-        raise InputError(f"{path}: the file has no triangles")
-    if faces.shape[0] > MAX_FACES:
-        raise InputError(f"{path}: {faces.shape[0]:,} triangles is more than the limit of {MAX_FACES:,}")
-    if faces.min() < 0 or faces.max() >= len(vertices):
-        raise InputError(f"{path}: faces refer to vertices that do not exist")
+    loaded, vertices, faces = read_triangles(path)
     bad = ~np.isfinite(vertices).all(axis=1)
     used_bad = np.flatnonzero(bad & (np.bincount(faces.ravel(), minlength=len(vertices)) > 0))
     if used_bad.size:
