@@ -189,3 +189,13 @@ def test_render_camera_and_model_options(tmp_path):
     assert r.exit_code == 1 and "--with-model needs a 3D model" in r.output
     r = run("render", g, "--n", 8, "--quality", "draft", "--renderer", "preview", "--with-model", "--out", tmp_path / "x.png")
     assert r.exit_code == 1 and "POV-Ray setting" in r.output
+
+
+@pytest.mark.parametrize("suffix, command", [(".npz", "assemble"), (".pov", "export"), (".glb", "export")])
+def test_a_folder_as_output_is_refused_and_leaves_nothing(tmp_path, suffix, command):
+    g = Genome.from_texts(FIGURE_2).save(tmp_path / "g.json")
+    folder = tmp_path / f"out{suffix}"
+    folder.mkdir()
+    r = run(command, g, "--n", 4, "--out", folder)
+    assert r.exit_code == 1 and "is a folder, expected a file name" in r.output
+    assert [p.name for p in tmp_path.iterdir() if ".tmp-" in p.name] == []

@@ -163,3 +163,17 @@ def test_depth_limit_holds_over_many_generations():
     for k in range(15):
         pop = pop.breed(list(rng.choice(9, 2, replace=False)), seed=k)
         assert all(g[c].depth <= 8 for g in pop for c in CHROMOSOMES)
+
+
+@pytest.mark.parametrize("value", ["abc", [1], -2, 1.5])
+def test_bad_generation_metadata_is_a_clear_error(tmp_path, value):
+    import json
+
+    from assemblage.errors import GenomeError
+
+    Population.random(seed=1).save(tmp_path)
+    doc = json.loads((tmp_path / "00.json").read_text())
+    doc["meta"]["generation"] = value
+    (tmp_path / "00.json").write_text(json.dumps(doc))
+    with pytest.raises(GenomeError, match="00.json: meta.generation must be"):
+        Population.load(tmp_path)

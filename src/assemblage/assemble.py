@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from assemblage.errors import InputError
+from assemblage.fileio import write_atomic
 from assemblage.library import ObjectLibrary
 from assemblage.sampling import Bilinear
 
@@ -112,10 +113,7 @@ class Assemblage:
         }
         buffer = io.BytesIO()
         np.savez_compressed(buffer, **{name: getattr(self, name) for name in ARRAYS}, **extra)
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        tmp.write_bytes(buffer.getvalue())
-        os.replace(tmp, path)
-        return path
+        return write_atomic(path, buffer.getvalue())
 
     @classmethod
     def load(cls, path: str | os.PathLike, library: ObjectLibrary | None = None) -> "Assemblage":

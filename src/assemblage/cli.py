@@ -527,8 +527,10 @@ def sessions_export(
     """
     import json
 
+    from assemblage.fileio import write_atomic
+
     doc = _store(data).export_session(name)
-    out.write_text(json.dumps(doc, indent=1))
+    write_atomic(out, json.dumps(doc, indent=1))
     console.print(f"exported {name!r} ({len(doc['generations'])} generations) → {out}")
 
 
@@ -553,7 +555,9 @@ def sessions_import(
         raise StoreError(f"{file}: no such file") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise StoreError(f"{file}: not an exported session ({type(e).__name__})") from None
-    imported = _store(data).import_session(doc, name=name)
+    from assemblage.studio.session import import_session
+
+    imported = import_session(_store(data), doc, name=name)
     console.print(f"imported session {imported!r}")
 
 

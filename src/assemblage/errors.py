@@ -4,7 +4,8 @@
     ├── ParseError                  genome text that is not an expression of the function set
     ├── GenomeError                 a genome file or genome value that is not valid
     ├── InputError                  an input image or mesh that cannot be used
-    └── EvolutionError              a breeding request that cannot be carried out
+    ├── EvolutionError              a breeding request that cannot be carried out
+    └── OutputError                 an output path that cannot be written (e.g. a folder)
 """
 
 from __future__ import annotations
@@ -35,3 +36,7 @@ class InputError(AssemblageError, ValueError):
 
 class EvolutionError(AssemblageError, ValueError):
     """A breeding request that cannot be carried out (bad index, nothing to vary, ...)."""
+
+
+class OutputError(AssemblageError, ValueError):
+    """An output path that cannot be written (a folder where a file is expected, ...)."""

@@ -251,6 +251,22 @@ class Population:
             missing = sorted(set(range(max(indices) + 1)) - set(indices))
             raise GenomeError(f"{folder}: genome files are not numbered 0…{len(files) - 1} (missing {missing[0]:02d}.json)")
         genomes = [Genome.load(p) for _, p in files]
-        generation = max(int(g.meta.get("generation", 0) or 0) for g in genomes)
+        generation = max(_whole(g.meta.get("generation"), p, "generation") for g, (_, p) in zip(genomes, files))
         seed = genomes[0].meta.get("seed")
+        seed = None if seed is None else _whole(seed, files[0][1], "seed")
         return cls(tuple(genomes), generation, seed, settings or BreedingSettings())
+
+
+def _whole(value, path, key: str) -> int:
+    """A metadata number of a genome file, or a GenomeError naming the file and the key."""
+    if value is None:
+        return 0
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise GenomeError(f"{path}: meta.{key} must be a whole number, not {type(value).__name__}")
+    try:
+        number = int(value)
+    except (TypeError, ValueError):
+        raise GenomeError(f"{path}: meta.{key} must be a whole number, not {value!r}") from None
+    if number != float(value) or number < 0:
+        raise GenomeError(f"{path}: meta.{key} must be a non-negative whole number, not {value!r}")
+    return number

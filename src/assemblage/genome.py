@@ -180,12 +180,9 @@ class Genome:
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the genome file atomically (a crash never leaves half a file)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        tmp.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
-        os.replace(tmp, path)
-        return path
+        from assemblage.fileio import write_atomic
+
+        return write_atomic(path, json.dumps(self.to_dict(), indent=2) + "\n")
 
     # -- evaluation --------------------------------------------------------------------------
     def evaluate(self, canvas, n: int, *, avg_window: int = 5) -> dict[str, np.ndarray]:

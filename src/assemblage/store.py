@@ -26,7 +26,7 @@ from assemblage.evolution import BreedingSettings, Population
 from assemblage.genome import Genome
 
 EXPORT_FORMAT = "assemblage-session/1"
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9 _.-]{0,63}$")
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9 _.-]{0,63}")
 
 MIGRATIONS: list[tuple[str, str]] = [
     ("0001-initial", """
@@ -100,7 +100,7 @@ class StoreError(AssemblageError):
 
 def check_name(name: str) -> str:
     """A session name: letters, digits, space, `_ . -`, at most 64 characters."""
-    if not isinstance(name, str) or not _NAME.match(name):
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
         raise StoreError(f"session name {name!r} must be 1–64 letters, digits, spaces or _ . - (starting with a letter or digit)")
     return name
 
@@ -373,17 +373,29 @@ class Store:
                 "selection": {"parents": list(sel.parents), "keep": list(sel.keep), "locked": list(sel.locked),
                               "replicate": list(sel.replicate) if sel.replicate else None},
             })
+        library = {"objects": []}
+        for entry in s["library"].get("objects", []):
+            entry = dict(entry)
+            if "mesh" in entry:  # embed user meshes too, so the export is complete on its own
+                data = Path(entry["mesh"]).read_bytes()
+                entry.update(mesh=Path(entry["mesh"]).name, data=base64.b64encode(data).decode(), sha256=hashlib.sha256(data).hexdigest())
+            library["objects"].append(entry)
         return {
-            "format": EXPORT_FORMAT, "name": s["name"], "settings": s["settings"], "library": s["library"],
+            "format": EXPORT_FORMAT, "name": s["name"], "settings": s["settings"], "library": library,
             "input": inputs, "current_generation": s["current_generation"], "generations": generations,
         }
 
     def import_session(self, doc: Any, *, name: str | None = None) -> str:
-        """Recreate an exported session (under `name`, default its own); returns the name."""
+        """Recreate an exported session (under `name`, default its own); returns the name.
+
+        Embedded library meshes are written into the store's files and the library made to point
+        there; the studio's `import_session` checks settings and selections first.
+        """
         if not isinstance(doc, dict) or doc.get("format") != EXPORT_FORMAT:
             raise StoreError(f"not an exported session (expected format {EXPORT_FORMAT!r})")
         name = check_name(name or doc.get("name", ""))
         try:
+            doc = {**doc, "library": {"objects": [self._import_library_entry(e) for e in doc["library"]["objects"]]}}
             inp = doc["input"]
             data = base64.b64decode(inp["data"], validate=True)
             if hashlib.sha256(data).hexdigest() != inp["sha256"]:
@@ -417,6 +429,32 @@ class Store:
                 raise
             raise StoreError(f"the exported session is incomplete or damaged ({type(e).__name__}: {e})") from None
         return name
+
+    def library_file(self, data: bytes, suffix: str) -> Path:
+        """Keep a library mesh in the store (content-addressed); returns its path."""
+        if not re.fullmatch(r"\.[a-z0-9]{1,6}", suffix):
+            raise StoreError(f"bad file suffix {suffix!r}")
+        target = self.files / "library" / f"{hashlib.sha256(data).hexdigest()}{suffix}"
+        if not target.exists():
+            from assemblage.fileio import write_atomic
+
+            write_atomic(target, data)
+        return target
+
+    def _import_library_entry(self, entry: Any) -> dict:
+        if not isinstance(entry, dict):
+            raise StoreError("a library entry of the exported session is not an object")
+        if "mesh" not in entry:
+            return dict(entry)
+        if "data" not in entry or "sha256" not in entry:
+            raise StoreError(f"library mesh {str(entry.get('mesh'))[:60]!r} is not embedded in the exported session")
+        data = base64.b64decode(entry["data"], validate=True)
+        if hashlib.sha256(data).hexdigest() != entry["sha256"]:
+            raise StoreError(f"library mesh {str(entry.get('mesh'))[:60]!r} does not match its checksum")
+        suffix = Path(str(entry["mesh"])).suffix.lower()
+        out = {k: v for k, v in entry.items() if k not in ("data", "sha256")}
+        out["mesh"] = str(self.library_file(data, suffix))
+        return out
 
     def _one(self, sql: str, args: Sequence[Any], missing: str) -> sqlite3.Row:
         rows = self._query(sql, args)

@@ -125,3 +125,56 @@ def test_export_import(store, tmp_path):
     with pytest.raises(StoreError, match="checksum"):
         other.import_session(doc, name="damaged")
     other.close()
+
+
+def test_imports_are_checked_and_library_meshes_travel_with_the_session(tmp_path):
+    import base64
+    import copy
+    from pathlib import Path
+
+    from assemblage.library import ObjectLibrary, load_mesh, primitive
+    from assemblage.studio.session import StudioSession, StudioSettings, import_session
+
+    store = Store(tmp_path / "a")
+    s = StudioSession.open(store, "meshy", settings=StudioSettings(n=16, seed=1))
+    mesh = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "meshes" / "cube_no_bottom.obj"
+    kept = store.library_file(mesh.read_bytes(), ".obj")
+    s.set_library(ObjectLibrary((primitive("cube"), load_mesh(kept, name="box"))))
+    doc = store.export_session("meshy")
+    assert doc["library"]["objects"][1]["mesh"] == kept.name and base64.b64decode(doc["library"]["objects"][1]["data"])
+
+    other = Store(tmp_path / "b")
+    import_session(other, doc)
+    moved = StudioSession(other, "meshy").library()
+    assert moved.names == ["cube", "box"] and (tmp_path / "b" / "files") in Path(moved[1].source).parents
+
+    evil = copy.deepcopy(doc)
+    evil["library"]["objects"][1] = {"mesh": "/etc/passwd.obj"}
+    with pytest.raises(StoreError, match="not embedded"):
+        import_session(other, evil, name="evil")
+    bad = copy.deepcopy(doc)
+    bad["settings"]["n"] = "abc"
+    with pytest.raises(StoreError, match="wrong type"):
+        import_session(other, bad, name="bad")
+    bad = copy.deepcopy(doc)
+    bad["generations"][0]["selection"]["parents"] = [99]
+    with pytest.raises(StoreError, match="indices"):
+        import_session(other, bad, name="bad")
+    assert [r["name"] for r in other.sessions()] == ["meshy"]
+    store.close()
+    other.close()
+
+
+def test_a_library_mesh_outside_the_store_is_refused(tmp_path):
+    from pathlib import Path
+
+    from assemblage.studio.session import StudioSession, StudioSettings
+
+    store = Store(tmp_path / "a")
+    s = StudioSession.open(store, "x", settings=StudioSettings(n=16, seed=1))
+    outside = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "meshes" / "cube_no_bottom.obj"
+    store.update_session("x", library={"objects": [{"name": "box", "mesh": str(outside)}]})
+    s.reload()
+    with pytest.raises(StoreError, match="not kept in the session store"):
+        s.library()
+    store.close()

@@ -65,7 +65,7 @@ def test_individual_and_history_pages(tmp_path, monkeypatch):
         await user.open("/individual/42")
         await user.should_see("has no individual 42")
         await user.open("/setup")
-        await user.should_see("object library (type order)")
+        await user.should_see("object library (type order, saved as you edit)")
         await user.should_see("now: astronaut.png")
 
     simulate(tmp_path, monkeypatch, scenario)
@@ -154,4 +154,18 @@ def test_final_render_from_the_individual_view(tmp_path, monkeypatch):
     s = StudioSession(store, "ui")
     (render,) = s.renders()
     assert render["status"] == "done" and (render["width"], render["height"]) == (48, 64)
+    store.close()
+
+
+def test_library_edits_are_saved_at_once(tmp_path, monkeypatch):
+    async def scenario(user):
+        await user.open("/setup")
+        (select,) = user.find(marker="library-add").elements
+        select.set_value("torus")
+        user.find(marker="library-add-button").click()
+        await user.should_see(marker="library-3")
+
+    simulate(tmp_path, monkeypatch, scenario)
+    store = Store(tmp_path)
+    assert StudioSession(store, "ui").library().names == ["cube", "sphere", "pyramid", "torus"]
     store.close()

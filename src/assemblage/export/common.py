@@ -7,6 +7,8 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+
+from assemblage import fileio
 from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
@@ -163,17 +165,6 @@ def instance_order(kind: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     return order, starts
 
 
-@contextmanager
 def atomic_path(path: str | os.PathLike):
     """Yield a temporary path beside `path` (same suffix) that replaces `path` on success."""
-    path = Path(path)
-    if path.is_dir():
-        raise ExportError(f"{path}: is a folder, expected a file name")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    return fileio.atomic_path(path, error=ExportError)

@@ -88,8 +88,8 @@ class Domain:
 
     def cell_index(self, v):
         """Grid cell index of coordinate(s) `v`, clamped into the unit square: floor(v·n) in [0, n−1]."""
-        if np.ndim(v) == 0:
-            return int(min(max(float(v) * self.n, 0.0), self.n - 1))
+        if np.ndim(v) == 0:  # the same float32 arithmetic as the array path below
+            return int(min(max(float(np.float32(v) * np.float32(self.n)), 0.0), self.n - 1))
         return np.clip(np.multiply(v, np.float32(self.n)), 0, self.n - 1).astype(np.intp)
 
     def window_mean(self, a, b, out=None):

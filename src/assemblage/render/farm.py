@@ -49,7 +49,7 @@ from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
-from assemblage.render.povray import Lighting, RenderError, ini_size, read_ini, run_povray, write_scene
+from assemblage.render.povray import Lighting, RenderError, ini_settings, ini_size, run_povray, write_scene
 
 #: POV-Ray's render block (rows and columns); slice starts on its multiples merge bit-exactly.
 BLOCK = 32
@@ -748,7 +748,7 @@ def render_scenes(
     if not scenes:
         return []
     width, height = int(size[0]), int(size[1])
-    settings = dict(ini or {})
+    settings = ini_settings(ini)
     lower = {k.lower(): v for k, v in settings.items()}
     bits = lower.get("bits_per_color")
     if bits is not None and str(bits) != "8":
@@ -841,7 +841,7 @@ def render_population(
     **options : slices, scheduler, workers, cluster, cluster_config, on_slice, cancel, timeout,
         threads, results — as in `render_scenes` (`on_slice(individual, slice, rows, image)`).
     """
-    settings = read_ini(ini) if isinstance(ini, (str, os.PathLike)) else dict(ini or {})
+    settings = ini_settings(ini)
     size = ini_size(settings, size)
     if len(assemblages) != len(paths):
         raise RenderError(f"{len(assemblages)} assemblages but {len(paths)} output paths")

@@ -25,6 +25,7 @@ from typing import Callable, Iterable, TextIO
 import numpy as np
 
 from assemblage.errors import AssemblageError
+from assemblage.fileio import atomic_path
 from assemblage.library import TORUS_MAJOR, TORUS_MINOR, LibraryObject
 from assemblage.render.camera import Camera
 
@@ -99,11 +100,8 @@ def write_scene(
         _write(assemblage, path, camera, width / height, background, lighting, extra)
         return None
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w", encoding="ascii", newline="\n", buffering=1 << 20) as f:
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="ascii", newline="\n", buffering=1 << 20) as f:
         _write(assemblage, f, camera, width / height, background, lighting, extra)
-    os.replace(tmp, path)
     return path
 
 
@@ -275,11 +273,29 @@ def read_ini(path: str | os.PathLike) -> dict[str, str]:
         if "=" not in line:
             raise RenderError(f"{path}:{number}: expected Key=Value, found {sanitise(line, 40)!r}")
         key, value = (s.strip() for s in line.split("=", 1))
-        if key.lower() not in INI_KEYS:
-            raise RenderError(f"{path}:{number}: setting {sanitise(key, 40)!r} is not allowed (allowed: {', '.join(sorted(INI_KEYS))})")
-        if not re.fullmatch(r"[A-Za-z0-9_.+-]{1,32}", value):
-            raise RenderError(f"{path}:{number}: value {sanitise(value, 40)!r} of {key} is not a plain number or word")
+        check_setting(key, value, f"{path}:{number}")
         settings[key] = value
+    return settings
+
+
+def check_setting(key, value, where: str = "INI") -> None:
+    """Refuse an INI override that is not an allowed rendering setting with a plain value."""
+    key, value = str(key), str(value)
+    if key.lower() not in INI_KEYS:
+        raise RenderError(f"{where}: setting {sanitise(key, 40)!r} is not allowed (allowed: {', '.join(sorted(INI_KEYS))})")
+    if not re.fullmatch(r"[A-Za-z0-9_.+-]{1,32}", value):
+        raise RenderError(f"{where}: value {sanitise(value, 40)!r} of {sanitise(key, 40)} is not a plain number or word")
+
+
+def ini_settings(ini) -> dict[str, str]:
+    """INI overrides from a file path or a dict, checked either way."""
+    if ini is None:
+        return {}
+    if isinstance(ini, (str, os.PathLike)):
+        return read_ini(ini)
+    settings = {str(k): str(v) for k, v in dict(ini).items()}
+    for k, v in settings.items():
+        check_setting(k, v)
     return settings
 
 
@@ -445,7 +461,7 @@ def render_povray(
             lighting=lighting, timeout=timeout, scene=scene, slices=slices, scheduler=scheduler,
             on_slice=on_slice, model=model, **farm_options,
         )
-    settings = read_ini(ini) if isinstance(ini, (str, os.PathLike)) else dict(ini or {})
+    settings = ini_settings(ini)
     size = ini_size(settings, size)
     with tempfile.TemporaryDirectory(prefix="assemblage-scene-") as tmp:
         scene_path = Path(scene) if scene is not None else Path(tmp) / "scene.pov"

@@ -421,77 +421,75 @@ async def upload_genome(e):
 
 
 def library_editor(s: StudioSession) -> None:
-    ui.label("object library (type order)").classes("font-bold")
+    """Objects in type order; every change is saved to the session at once."""
+    from assemblage.library import LibraryObject, MESH_SUFFIXES, parse_colour
+
+    ui.label("object library (type order, saved as you edit)").classes("font-bold")
     items = list(s.library())
     box = ui.column().classes("gap-1 w-full")
+
+    def commit():
+        s.set_library(ObjectLibrary(tuple(items)))  # on disk before the editor shows the change
+        draw()
 
     def draw():
         box.clear()
         with box:
             for k, obj in enumerate(items):
                 with ui.row().classes("items-center gap-2 w-full"):
-                    ui.label(f"{k}. {obj.name}").classes("w-36 truncate")
+                    ui.label(f"{k}. {obj.name}").classes("w-36 truncate").mark(f"library-{k}")
                     ui.color_input(value=colour_to_hex(obj.colour) if obj.colour else "", on_change=lambda e, k=k: set_colour(k, e.value)).props("dense clearable").classes("w-32")
                     ui.button(icon="arrow_upward", on_click=lambda _, k=k: move(k, -1)).props("flat dense")
                     ui.button(icon="delete", on_click=lambda _, k=k: remove(k)).props("flat dense")
 
     @notify_errors
     def set_colour(k, value):
-        from assemblage.library import LibraryObject, parse_colour
-
         o = items[k]
-        items[k] = LibraryObject(o.name, o.vertices, o.faces, o.primitive, parse_colour(value) if value else None, o.source, o.sha256)
+        colour = parse_colour(value) if value else None
+        if colour != o.colour:
+            items[k] = LibraryObject(o.name, o.vertices, o.faces, o.primitive, colour, o.source, o.sha256)
+            commit()
 
+    @notify_errors
     def move(k, d):
         if 0 <= k + d < len(items):
             items[k], items[k + d] = items[k + d], items[k]
-            draw()
+            commit()
 
+    @notify_errors
     def remove(k):
-        if len(items) > 1:
-            items.pop(k)
-            draw()
-        else:
-            ui.notify("a library needs at least one object", type="warning")
+        if len(items) < 2:
+            raise AssemblageError("a library needs at least one object")
+        items.pop(k)
+        commit()
 
     draw()
-    add = ui.select(list(PRIMITIVES), label="add a primitive").classes("w-full")
+    add = ui.select(list(PRIMITIVES), label="add a primitive").classes("w-full").mark("library-add")
 
+    @notify_errors
     def add_primitive():
         if add.value:
             items.append(primitive(add.value))
-            draw()
+            commit()
 
-    ui.button("add", on_click=add_primitive).props("flat")
+    ui.button("add", on_click=add_primitive).props("flat").mark("library-add-button")
 
     async def upload_mesh(e):
         _check_upload(e)
         name = e.file.name.replace("\\", "/").rsplit("/", 1)[-1]
         suffix = Path(name).suffix.lower()
-        if suffix not in {".obj", ".ply", ".stl", ".glb", ".gltf", ".off"}:
-            raise LibraryError(f"{name!r}: not a mesh file (.obj .ply .stl .glb .gltf .off)")
+        if suffix not in MESH_SUFFIXES:
+            raise LibraryError(f"{name!r}: not a mesh file ({' '.join(sorted(MESH_SUFFIXES))})")
         data = await e.file.read()
-        folder = s.store.files / "library"
-        folder.mkdir(parents=True, exist_ok=True)
-        import hashlib
-
-        path = folder / f"{hashlib.sha256(data).hexdigest()}{suffix}"
-        path.write_bytes(data)
+        path = s.store.library_file(data, suffix)
         try:
             items.append(load_mesh(path, name=Path(name).stem[:40]))
         except LibraryError as err:
             path.unlink(missing_ok=True)
             raise LibraryError(str(err).replace(str(path), repr(name))) from None
-        draw()
+        commit()
 
     ui.upload(label="add a mesh", on_upload=notify_errors(upload_mesh), on_rejected=rejected, max_file_size=MAX_UPLOAD, auto_upload=True).classes("w-full").mark("upload-mesh")
-
-    @notify_errors
-    def save():
-        s.set_library(ObjectLibrary(tuple(items)))
-        ui.notify("library saved", type="positive")
-
-    ui.button("save library", on_click=save).props("color=primary")
 
 
 def settings_editor(s: StudioSession) -> None:

@@ -67,9 +67,26 @@ class StudioSettings:
 
     @classmethod
     def from_dict(cls, d: dict) -> "StudioSettings":
-        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
-        if "preview" in known:
-            known["preview"] = tuple(known["preview"])
+        """Settings from stored JSON, each value converted to its type (AssemblageError if not)."""
+        if not isinstance(d, dict):
+            raise AssemblageError("settings must be an object")
+        types = {"population": int, "n": int, "size_max": float, "crossover": float, "mutation": float, "avg_window": int}
+        known = {}
+        try:
+            for key, value in d.items():
+                if key in types:
+                    if isinstance(value, bool) or not isinstance(value, (int, float)):
+                        raise TypeError(key)
+                    known[key] = types[key](value)
+                elif key == "seed":
+                    known[key] = None if value is None else int(value)
+                elif key == "preview":
+                    w, h = (int(v) for v in value)
+                    if not (16 <= w <= 4096 and 16 <= h <= 4096):
+                        raise ValueError(key)
+                    known[key] = (w, h)
+        except (TypeError, ValueError) as e:
+            raise AssemblageError(f"setting {e.args[0] if e.args else ''!s} has a value of the wrong type") from None
         return cls(**known)
 
 
@@ -163,8 +180,13 @@ class StudioSession:
             return self._canvas
 
     def library(self) -> ObjectLibrary:
+        """The session's object library; its meshes must live in the store's files."""
         from assemblage.assemble import _library_from_doc
 
+        root = self.store.files.resolve()
+        for entry in self.library_doc.get("objects", []):
+            if "mesh" in entry and root not in Path(entry["mesh"]).resolve().parents:
+                raise StoreError(f"library mesh {Path(entry['mesh']).name!r} is not kept in the session store")
         return _library_from_doc(self.library_doc)
 
     def set_input(self, data: bytes, filename: str) -> None:
@@ -456,11 +478,9 @@ def _png_bytes(image: np.ndarray) -> bytes:
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    import os
+    from assemblage.fileio import write_atomic
 
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{threading.get_ident()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    write_atomic(path, data)
 
 
 def _read_upload(path: Path) -> bytes:
@@ -483,3 +503,32 @@ def _validate_input(store: Store, data: bytes, suffix: str) -> None:
             raise InputError(str(e).replace(str(p), "the uploaded file")) from None
         except ImportError:
             raise InputError("meshes are not supported by this installation") from None
+
+
+def import_session(store: Store, doc, *, name: str | None = None) -> str:
+    """Check an exported session (settings, selections) and import it into `store`."""
+    from assemblage.store import EXPORT_FORMAT
+
+    if not isinstance(doc, dict) or doc.get("format") != EXPORT_FORMAT:
+        raise StoreError(f"not an exported session (expected format {EXPORT_FORMAT!r})")
+    try:
+        StudioSettings.from_dict(doc.get("settings"))
+        for g in doc["generations"]:
+            size = len(g["individuals"])
+            sel = g.get("selection") or {}
+            for key in ("parents", "keep"):
+                values = sel.get(key, [])
+                if not isinstance(values, list) or not all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i < size for i in values):
+                    raise StoreError(f"generation {g.get('number')}: {key} must be indices 0–{size - 1}")
+            for c in sel.get("locked", []):
+                check_chromosome(c)
+            rep = sel.get("replicate")
+            if rep is not None:
+                if not (isinstance(rep, list) and len(rep) == 2 and isinstance(rep[0], int) and 0 <= rep[0] < size):
+                    raise StoreError(f"generation {g.get('number')}: replicate must be [index, chromosome]")
+                check_chromosome(rep[1])
+    except (KeyError, TypeError) as e:
+        raise StoreError(f"the exported session is incomplete or damaged ({type(e).__name__}: {e})") from None
+    except AssemblageError as e:
+        raise StoreError(f"the exported session is not valid: {e}") from None
+    return store.import_session(doc, name=name)
