@@ -110,9 +110,8 @@ def test_bad_uploads_leave_the_session_intact(session, data, name, words):
 
 
 def test_oversized_upload_is_refused(session, monkeypatch):
-    import assemblage.studio.session as module
-
-    monkeypatch.setattr(module, "MAX_UPLOAD", 100)
+    # The module the class was defined in (NiceGUI's user simulation may re-import modules).
+    monkeypatch.setitem(StudioSession.set_input.__globals__, "MAX_UPLOAD", 100)
     with pytest.raises(InputError, match="larger than the upload limit"):
         session.set_input(b"x" * 101, "big.png")
 

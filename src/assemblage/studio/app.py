@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import secrets
 import threading
 import time
 from pathlib import Path
@@ -247,7 +248,7 @@ def render_panel(s: StudioSession, index: int) -> None:
     result.set_visibility(False)
     cancel = threading.Event()
     state = {"rows": 0, "height": 1, "partial": None, "shown": None}
-    partial_path = s.store.files / "renders" / f".partial-{s.population[index].id}.png"
+    partial_path = s.store.files / "renders" / f".partial-{s.population[index].id}-{secrets.token_hex(4)}.png"  # one per page
 
     def on_slice(_index, rows, image):  # called from the render thread as each slice merges
         state["rows"] += rows[1] - rows[0]

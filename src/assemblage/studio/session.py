@@ -214,16 +214,18 @@ class StudioSession:
         self.selection = selection
 
     def toggle_parent(self, index: int) -> Selection:
-        self._check_index(index)
-        parents = set(self.selection.parents) ^ {index}
-        self._save_selection(replace(self.selection, parents=tuple(sorted(parents))))
-        return self.selection
+        with self._lock:
+            self._check_index(index)
+            parents = set(self.selection.parents) ^ {index}
+            self._save_selection(replace(self.selection, parents=tuple(sorted(parents))))
+            return self.selection
 
     def toggle_keep(self, index: int) -> Selection:
-        self._check_index(index)
-        keep = set(self.selection.keep) ^ {index}
-        self._save_selection(replace(self.selection, keep=tuple(sorted(keep))))
-        return self.selection
+        with self._lock:
+            self._check_index(index)
+            keep = set(self.selection.keep) ^ {index}
+            self._save_selection(replace(self.selection, keep=tuple(sorted(keep))))
+            return self.selection
 
     def set_evolving(self, chromosomes) -> Selection:
         """The chromosomes that evolve this generation (the others are locked)."""
