@@ -36,3 +36,35 @@ def write_atomic(path: str | os.PathLike, data: bytes | str) -> Path:
         else:
             tmp.write_bytes(data)
     return Path(path)
+
+
+#: Largest settings file (library, INI, cluster configuration) read.
+MAX_TEXT_BYTES = 1024 * 1024
+
+
+def read_text(path: str | os.PathLike, what: str, *, error: type[Exception] = OutputError, limit: int = MAX_TEXT_BYTES) -> str:
+    """A small UTF-8 settings file, or `error` with one line naming `path` and `what` it should
+    be (a noun without article: "INI file")."""
+    path = Path(path)
+    a_what = ("an " if what[:1].lower() in "aeiou" or what.startswith("INI") else "a ") + what
+    try:
+        if path.is_dir():
+            raise error(f"{path}: is a folder, expected {a_what}")
+        if path.stat().st_size > limit:
+            raise error(f"{path}: too large for {a_what} (more than {limit:,} bytes)")
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise error(f"{path}: no such {what}") from None
+    except UnicodeDecodeError:
+        raise error(f"{path}: not a text file (expected {a_what})") from None
+    except OSError as e:
+        raise error(f"{path}: cannot read {a_what} ({e.strerror or e})") from None
+
+
+def toml():
+    """The TOML reader: `tomllib` (Python ≥ 3.11) or `tomli`."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
+    return tomllib

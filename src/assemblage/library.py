@@ -21,6 +21,7 @@ import numpy as np
 
 from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES  # user mesh formats, read by trimesh
 from assemblage.errors import InputError
+from assemblage.fileio import read_text, toml
 
 #: Primitives by name; the first three are the paper's default library.
 PRIMITIVES = ("cube", "sphere", "pyramid", "cylinder", "cone", "torus", "tetrahedron", "octahedron")
@@ -128,11 +129,11 @@ class ObjectLibrary:
         path = Path(path)
         if not path.is_file():
             raise LibraryError(f"{path}: no such library file")
-        text = _read_text(path)
+        text = read_text(path, "library file", error=LibraryError)
         suffix = path.suffix.lower()
         try:
             if suffix == ".toml":
-                doc = _toml().loads(text)
+                doc = toml().loads(text)
             elif suffix == ".json":
                 doc = json.loads(text)
             else:
@@ -252,25 +253,6 @@ def _entry(entry: Any, base: Path) -> LibraryObject:
     if not isinstance(mesh, str) or not mesh:
         raise LibraryError("'mesh' must be a file name")
     return load_mesh((base / mesh), name=name, colour=colour)
-
-
-def _read_text(path: Path) -> str:
-    if path.stat().st_size > 1024 * 1024:
-        raise LibraryError(f"{path}: too large for a library file")
-    try:
-        return path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise LibraryError(f"{path}: not a text file") from None
-
-
-def _toml():
-    if sys.version_info >= (3, 11):
-        import tomllib
-
-        return tomllib
-    import tomli
-
-    return tomli
 
 
 # -- primitive meshes (before normalisation; +z is up) ----------------------------------------

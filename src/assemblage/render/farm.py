@@ -49,6 +49,7 @@ from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
+from assemblage.fileio import read_text, toml
 from assemblage.render.povray import Lighting, RenderError, ini_settings, ini_size, run_povray, write_scene
 
 #: POV-Ray's render block (rows and columns); slice starts on its multiples merge bit-exactly.
@@ -599,20 +600,11 @@ def read_cluster_config(kind: str, path: str | os.PathLike) -> dict:
     named after the kind (`[htcondor]`), plus `jobs` (how many batch jobs to submit).
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise RenderError(f"{path}: no such cluster configuration file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise RenderError(f"{path}: cannot read the cluster configuration ({e})") from None
+    text = read_text(path, "cluster configuration file", error=RenderError)
     suffix = path.suffix.lower()
     try:
         if suffix == ".toml":
-            try:
-                import tomllib
-            except ModuleNotFoundError:  # Python 3.10
-                import tomli as tomllib
-            data = tomllib.loads(text)
+            data = toml().loads(text)
         elif suffix in (".yaml", ".yml"):
             import yaml
 

@@ -25,7 +25,7 @@ from typing import Callable, Iterable, TextIO
 import numpy as np
 
 from assemblage.errors import AssemblageError
-from assemblage.fileio import atomic_path
+from assemblage.fileio import atomic_path, read_text
 from assemblage.library import TORUS_MAJOR, TORUS_MINOR, LibraryObject
 from assemblage.render.camera import Camera
 
@@ -259,12 +259,7 @@ def read_ini(path: str | os.PathLike) -> dict[str, str]:
     Raises RenderError naming the first key that is not allowed or a line that is not `Key=Value`.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise RenderError(f"{path}: no such INI file") from None
-    except (UnicodeDecodeError, OSError) as e:
-        raise RenderError(f"{path}: cannot read INI file ({e})") from None
+    text = read_text(path, "INI file", error=RenderError)
     settings: dict[str, str] = {}
     for number, raw in enumerate(text.splitlines(), start=1):
         line = raw.split(";", 1)[0].strip()

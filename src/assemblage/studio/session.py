@@ -23,6 +23,7 @@ from PIL import Image
 from assemblage.assemble import Assemblage, assemble, top_view
 from assemblage.canvas.image import SUFFIXES as IMAGE_SUFFIXES
 from assemblage.errors import AssemblageError, InputError
+from assemblage.fileio import write_atomic
 from assemblage.evolution import BreedingSettings, Population
 from assemblage.genome import CHROMOSOMES, Genome, check_chromosome
 from assemblage.library import MESH_SUFFIXES, ObjectLibrary
@@ -366,9 +367,9 @@ class StudioSession:
         a = self.assemblage(index, population)
         image = preview_image(a, self.settings.preview)
         folder.mkdir(parents=True, exist_ok=True)
-        _atomic_write(png, _png_bytes(image))
+        write_atomic(png, _png_bytes(image))
         stats = {"count": a.count, "coverage": a.coverage}
-        _atomic_write(meta, json.dumps(stats).encode())
+        write_atomic(meta, json.dumps(stats).encode())
         return png, stats
 
     def visualiser_sheet(self, index: int) -> Path:
@@ -382,7 +383,7 @@ class StudioSession:
             path.parent.mkdir(parents=True, exist_ok=True)
             buffer = io.BytesIO()
             image.save(buffer, format="PNG")
-            _atomic_write(path, buffer.getvalue())
+            write_atomic(path, buffer.getvalue())
         return path
 
     def export(self, index: int, suffix: str) -> Path:
@@ -477,12 +478,6 @@ def _png_bytes(image: np.ndarray) -> bytes:
     buffer = io.BytesIO()
     Image.fromarray(image).save(buffer, format="PNG")
     return buffer.getvalue()
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    from assemblage.fileio import write_atomic
-
-    write_atomic(path, data)
 
 
 def _read_upload(path: Path) -> bytes:
