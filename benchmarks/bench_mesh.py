@@ -1,8 +1,8 @@
 """Mesh canvas benchmark: preparing a large closed mesh (atlas) and a large disk (LSCM), re-opening
 a prepared mesh from the cache, and assemble() on a prepared mesh at n = 512.
 
-Inputs are made from the shared test meshes by midpoint subdivision (every triangle into four,
-twice): the bunny (6,598 → 105,568 faces, closed: the xatlas path) and the Demosthenes bust
+Inputs are made from the test meshes (tests/data/meshes) by midpoint subdivision (every triangle into four,
+twice): the faceted hand (6,400 → 102,400 faces, closed: the xatlas path) and the Demosthenes bust
 (16,719 → 267,504 faces, one boundary loop: the LSCM path; more than the 200k of the target).
 Preparation is everything `MeshCanvas.open` does on a cold cache: reading, merging, topology,
 parametrisation, the overlap check of the layout, curvature and the point locator. The cache
@@ -20,7 +20,7 @@ from pathlib import Path
 
 from harness import Check, median, seconds, table, timed
 
-MESHES = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "meshes"
+MESHES = Path(__file__).resolve().parents[1] / "tests" / "data" / "meshes"
 TARGET_ATLAS_S, TARGET_LSCM_S, TARGET_REOPEN_S, TARGET_ASSEMBLE_MS = 20.0, 10.0, 0.3, 200.0
 #: One object on every grid centre, full size: all 262,144 candidates reach the surface lookup.
 EVERY_CELL = {"type": "x", "rotation": "y", "size": "1", "x": "x", "y": "y"}
@@ -28,7 +28,7 @@ REPEATS = 5
 
 
 def subdivided(name: str, folder: Path, times: int = 2) -> Path:
-    """The shared mesh `name`, merged by position and subdivided `times`, written as PLY."""
+    """The test mesh `name`, merged by position and subdivided `times`, written as PLY."""
     import trimesh
 
     from assemblage.canvas.meshio import read_mesh
@@ -52,7 +52,7 @@ def main() -> list[Check]:
         previous = os.environ.get("ASSEMBLAGE_CACHE")
         os.environ["ASSEMBLAGE_CACHE"] = str(tmp / "cache")
         try:
-            closed = subdivided("bunny.obj", tmp)
+            closed = subdivided("hand_faceted.obj", tmp)
             disk = subdivided("demosthenes-low-res.obj", tmp)
             print(f"Mesh preparation on a cold cache ({closed.name}, {disk.name}), re-open from the "
                   f"cache, assemble() at n = 512 with the genome {EVERY_CELL}")

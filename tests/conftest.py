@@ -1,4 +1,4 @@
-"""Shared fixtures; floating-point errors raise in tests so that silent NaNs are bugs."""
+"""Shared fixtures; invalid operations, overflow and division by zero raise in tests, so that silent NaNs are bugs."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from assemblage.defaults import bundled_image
 from assemblage.gp.primitives import FUNCTIONS, TERMINALS
 from assemblage.gp.tree import Tree
 
-np.seterr(all="raise")
+np.seterr(all="raise", under="ignore")  # underflow to zero is not a bug; NaN and overflow are
 
 FIGURE_2 = {
     "type": "Max(1.79, +(image, x))",

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from assemblage.library import PRIMITIVES, LibraryError, ObjectLibrary, load_mesh, parse_colour, primitive
+from tests.paths import MESHES
 
-MESHES = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "meshes"
 
 
 @pytest.mark.parametrize("name", PRIMITIVES)
@@ -28,12 +28,12 @@ def test_default_library_is_the_papers():
 
 
 def test_user_mesh_is_normalised(tmp_path):
-    o = load_mesh(MESHES / "bunny.obj")
+    o = load_mesh(MESHES / "hand_faceted.obj")
     lo, hi = o.vertices.min(0), o.vertices.max(0)
     assert float((hi - lo).max()) == pytest.approx(1.0, abs=1e-6)
     np.testing.assert_allclose((lo + hi) / 2, 0, atol=1e-6)
-    assert o.name == "bunny" and o.sha256 and o.primitive is None
-    assert len(o.vertices) == 3301  # split seam vertices merged back by position
+    assert o.name == "hand_faceted" and o.sha256 and o.primitive is None
+    assert len(o.vertices) == 3202  # split seam vertices merged back by position
 
 
 def test_library_file_toml_and_json(tmp_path):

@@ -13,8 +13,8 @@ from assemblage.canvas import mesh as mesh_module
 from assemblage.canvas.curvature import angle_deficit, boundary_vertices, gaussian_curvature, vertex_areas
 from assemblage.canvas.meshio import read_mesh, topology
 from assemblage.canvas.uvlayout import chart_layout, normalise, overlapping_pairs, signed_areas
+from tests.paths import MESHES
 
-MESHES = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "meshes"
 
 #: A genome that puts one object at every grid centre, at full size.
 EVERY_CELL = {"type": "x", "rotation": "y", "size": "1", "x": "x", "y": "y"}
@@ -64,7 +64,7 @@ def _uniform_points(k, seed=0):
 
 
 # -- placement -------------------------------------------------------------------------------
-@pytest.mark.parametrize("name", ["cube_no_bottom.obj", "spot_triangulated.obj", "hand_lowres.obj", "bunny.obj"])
+@pytest.mark.parametrize("name", ["cube_no_bottom.obj", "spot_triangulated.obj", "hand_lowres.obj", "hand_faceted.obj"])
 def test_placed_points_lie_on_the_surface_with_their_face_normal(canvas, name):
     c = canvas(name)
     u, v = _uniform_points(20000)
@@ -99,8 +99,8 @@ def test_tangent_follows_the_u_direction(canvas):
 
 
 def test_smooth_normals_are_unit_and_differ_from_face_normals(canvas):
-    flat = canvas("bunny.obj")
-    smooth = MeshCanvas.open(MESHES / "bunny.obj", smooth_normals=True)
+    flat = canvas("hand_faceted.obj")
+    smooth = MeshCanvas.open(MESHES / "hand_faceted.obj", smooth_normals=True)
     u, v = _uniform_points(5000, seed=2)
     a, b = flat.place(u, v), smooth.place(u, v)
     ok = a["valid"]
@@ -111,7 +111,7 @@ def test_smooth_normals_are_unit_and_differ_from_face_normals(canvas):
 
 
 def test_assemble_places_nothing_outside_the_layout(canvas):
-    c = canvas("bunny.obj")
+    c = canvas("hand_faceted.obj")
     a = assemble(Genome.from_texts(EVERY_CELL), c, ObjectLibrary.default(), n=64)
     assert 0 < len(a) < 64 * 64
     # brute force over every layout triangle, independent of the locator
@@ -170,7 +170,7 @@ def test_spot_kept_grid_points_equal_a_point_in_triangle_count_over_the_files_uv
 def test_objects_without_any_colour_get_the_palette_colour_of_their_kind(canvas):
     from assemblage.assemble import kind_palette
 
-    c = canvas("bunny.obj")
+    c = canvas("hand_faceted.obj")
     assert np.isnan(c.place([0.5], [0.5])["colour"]).all() or not c.place([0.5], [0.5])["valid"][0]
     a = assemble(Genome.from_texts(EVERY_CELL), c, ObjectLibrary.default(), n=48)
     assert np.isfinite(a.colour).all()
@@ -178,7 +178,7 @@ def test_objects_without_any_colour_get_the_palette_colour_of_their_kind(canvas)
 
 
 def test_coverage_is_a_fraction_of_the_surface_that_grows_with_size(canvas):
-    c = canvas("bunny.obj")
+    c = canvas("hand_faceted.obj")
     small = assemble(Genome.from_texts({**EVERY_CELL, "size": "0.2"}), c, ObjectLibrary.default(), n=64)
     large = assemble(Genome.from_texts(EVERY_CELL), c, ObjectLibrary.default(), n=64)
     assert 0 < small.coverage < large.coverage <= 1
@@ -195,7 +195,7 @@ def _assert_valid_layout(c: MeshCanvas):
 
 
 @pytest.mark.parametrize("name, method", [
-    ("bunny.obj", "atlas"), ("hand_closed.obj", "atlas"), ("plane_holes.obj", "atlas"),
+    ("hand_faceted.obj", "atlas"), ("hand_closed.obj", "atlas"), ("plane_holes.obj", "atlas"),
     ("hand_lowres.obj", "lscm"), ("cube_no_bottom.obj", "mesh"), ("spot_triangulated.obj", "mesh"),
 ])
 def test_auto_parametrisation_gives_a_valid_layout(canvas, name, method):
@@ -212,7 +212,7 @@ def test_the_fallback_atlas_is_valid_when_xatlas_cannot_finish(tmp_path):
 
 
 def test_the_fallback_atlas_on_its_own_has_no_overlaps():
-    m = read_mesh(MESHES / "bunny.obj")
+    m = read_mesh(MESHES / "hand_faceted.obj")
     layout = normalise(chart_layout(m.vertices, m.faces))
     assert len(overlapping_pairs(layout)) == 0
     assert layout.min() >= 0 and layout.max() <= 1
@@ -231,11 +231,11 @@ def test_overlap_check_finds_overlaps_and_accepts_touching_triangles():
 
 def test_requested_methods_that_do_not_fit_the_mesh_are_refused(canvas):
     with pytest.raises(InputError, match="no texture coordinates"):
-        MeshCanvas.open(MESHES / "bunny.obj", uv="mesh")
+        MeshCanvas.open(MESHES / "hand_faceted.obj", uv="mesh")
     with pytest.raises(InputError, match="LSCM needs a disk"):
         MeshCanvas.open(MESHES / "plane_holes.obj", uv="lscm")
     with pytest.raises(InputError, match="uv must be one of"):
-        MeshCanvas.open(MESHES / "bunny.obj", uv="planar")
+        MeshCanvas.open(MESHES / "hand_faceted.obj", uv="planar")
     assert canvas("cube_no_bottom.obj", "lscm").report["method"] == "lscm"
 
 
@@ -243,9 +243,9 @@ def test_quads_are_triangulated_and_seams_merged():
     m = read_mesh(MESHES / "spot_control_mesh.obj")
     assert len(m.faces) == 372 and len(m.vertices) == 188
     assert topology(m.faces, len(m.vertices)).is_closed
-    bunny = read_mesh(MESHES / "bunny.obj")  # one normal per face: 19,794 vertices as loaded
-    t = topology(bunny.faces, len(bunny.vertices))
-    assert len(bunny.vertices) == 3301 and t.is_closed and t.components == 1 and t.euler == 2
+    faceted = read_mesh(MESHES / "hand_faceted.obj")  # one normal per face: 19,200 vertices as loaded
+    t = topology(faceted.faces, len(faceted.vertices))
+    assert len(faceted.vertices) == 3202 and t.is_closed and t.components == 1 and t.euler == 2
 
 
 def test_other_formats_and_several_components(tmp_path):
@@ -342,7 +342,7 @@ def test_cube_corners_carry_a_quarter_turn(canvas):
 
 
 def test_curvature_maps_are_in_range_and_zero_outside_the_layout(canvas):
-    c = canvas("bunny.obj")
+    c = canvas("hand_faceted.obj")
     maps = c.feature_maps(64)
     outside = ~c.layout_mask(64)
     assert outside.any()
@@ -430,5 +430,5 @@ def test_cli_takes_a_mesh_input(tmp_path):
     assert r.exit_code == 1
     lines = [line for line in r.output.splitlines() if line.strip()]
     assert len(lines) == 1 and "bad.stl" in r.output and "Traceback" not in r.output
-    r = runner.invoke(app, ["visualize", str(g), "--input", str(MESHES / "bunny.obj"), "--uv", "lscm", "--n", "32", "--out", str(tmp_path / "v3")])
+    r = runner.invoke(app, ["visualize", str(g), "--input", str(MESHES / "hand_faceted.obj"), "--uv", "lscm", "--n", "32", "--out", str(tmp_path / "v3")])
     assert r.exit_code == 1 and "LSCM needs a disk" in r.output

@@ -11,8 +11,8 @@ from assemblage import Genome, ImageCanvas
 from assemblage.assemble import Assemblage, assemble
 from assemblage.defaults import bundled_image
 from assemblage.library import ObjectLibrary, load_mesh, primitive
+from tests.paths import MESHES
 
-MESHES = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "meshes"
 #: Type spread over the whole library, rotation and size varying over the image.
 GENOME = {"type": "x", "rotation": "*(x, y)", "size": "max(0.3, image)", "x": "x", "y": "y"}
 

@@ -17,6 +17,7 @@ from assemblage.render.povray import (
     RenderError, read_ini, render_povray, run_povray, sanitise, write_scene,
 )
 from tests.golden import check_golden
+from tests.paths import MESHES
 
 
 def grid_genome(**texts) -> Genome:
@@ -221,7 +222,6 @@ def read_ini_ok(tmp_path):
     return read_ini(p)
 
 
-MESHES = __import__("pathlib").Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "meshes"
 
 
 def test_source_model_rendered_underneath(tmp_path, monkeypatch):

@@ -23,8 +23,8 @@ from assemblage.render.preview import (
     reset_default_renderer,
 )
 from tests.golden import check_golden
+from tests.paths import MESHES
 
-MESHES = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "meshes"
 SIZE = (320, 240)
 
 
@@ -74,8 +74,8 @@ def wavy(astronaut):
 
 
 @pytest.fixture(scope="module")
-def bunny_library():
-    return ObjectLibrary((primitive("cube"), load_mesh(MESHES / "bunny.obj"), primitive("sphere")))
+def user_mesh_library():
+    return ObjectLibrary((primitive("cube"), load_mesh(MESHES / "hand_faceted.obj"), primitive("sphere")))
 
 
 # -- agreement with POV-Ray -------------------------------------------------------------------
@@ -96,12 +96,12 @@ def test_3d_preview_matches_povray_draft(tmp_path):
     assert iou(foreground(fast), foreground(slow)) >= 0.9
 
 
-def test_library_mixing_primitives_and_a_user_mesh_matches_povray(bunny_library, tmp_path):
-    a = sphere_shell(400, library=bunny_library, seed=3)
+def test_library_mixing_primitives_and_a_user_mesh_matches_povray(user_mesh_library, tmp_path):
+    a = sphere_shell(400, library=user_mesh_library, seed=3)
     assert set(np.unique(a.kind)) == {0, 1, 2}
     fast, slow = render_preview(a, SIZE), povray(a, tmp_path)
     assert iou(foreground(fast), foreground(slow)) >= 0.9
-    full = render_preview(a, SIZE, proxy=False)  # the whole bunny: nearly the same picture
+    full = render_preview(a, SIZE, proxy=False)  # the whole hand: nearly the same picture
     assert iou(foreground(full), foreground(fast)) >= 0.9
 
 
@@ -139,8 +139,8 @@ def test_golden_planar_preview(wavy):
     check_golden("preview-planar", render_preview(wavy, SIZE, msaa=4))
 
 
-def test_golden_3d_preview(bunny_library):
-    check_golden("preview-sphere", render_preview(sphere_shell(400, library=bunny_library, seed=3), SIZE, msaa=4))
+def test_golden_3d_preview(user_mesh_library):
+    check_golden("preview-sphere", render_preview(sphere_shell(400, library=user_mesh_library, seed=3), SIZE, msaa=4))
 
 
 # -- edge cases -------------------------------------------------------------------------------
@@ -173,17 +173,17 @@ def test_msaa_smooths_edges(wavy):
 
 
 # -- proxies ----------------------------------------------------------------------------------
-def test_proxies_are_low_polygon_and_cached(bunny_library):
-    cube, bunny, sphere = bunny_library
+def test_proxies_are_low_polygon_and_cached(user_mesh_library):
+    cube, hand, sphere = user_mesh_library
     v, f = proxy_mesh(sphere)
     assert len(f) == 20 and len(sphere.faces) > 1000
     # Same mean silhouette as the sphere of radius 0.5 (Cauchy: surface area / 4 = π r²).
     t = v[f].astype(float)
     area = np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum() / 2
     assert area / 4 == pytest.approx(np.pi * 0.25, rel=1e-4)
-    v, f = proxy_mesh(bunny)
-    assert 0.5 * PROXY_FACES <= len(f) <= PROXY_FACES < len(bunny.faces)
-    assert proxy_mesh(bunny) is proxy_mesh(bunny)  # cached
+    v, f = proxy_mesh(hand)
+    assert 0.5 * PROXY_FACES <= len(f) <= PROXY_FACES < len(hand.faces)
+    assert proxy_mesh(hand) is proxy_mesh(hand)  # cached
     assert proxy_mesh(cube)[1] is cube.faces  # already small enough
 
 

@@ -9,6 +9,7 @@ from hypothesis import given, settings, strategies as st
 
 from assemblage import Population
 from assemblage.store import Selection, Store, StoreError
+from tests.paths import MESHES
 
 
 @pytest.fixture
@@ -137,7 +138,7 @@ def test_imports_are_checked_and_library_meshes_travel_with_the_session(tmp_path
 
     store = Store(tmp_path / "a")
     s = StudioSession.open(store, "meshy", settings=StudioSettings(n=16, seed=1))
-    mesh = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "meshes" / "cube_no_bottom.obj"
+    mesh = MESHES / "cube_no_bottom.obj"
     kept = store.library_file(mesh.read_bytes(), ".obj")
     s.set_library(ObjectLibrary((primitive("cube"), load_mesh(kept, name="box"))))
     doc = store.export_session("meshy")
@@ -172,7 +173,7 @@ def test_a_library_mesh_outside_the_store_is_refused(tmp_path):
 
     store = Store(tmp_path / "a")
     s = StudioSession.open(store, "x", settings=StudioSettings(n=16, seed=1))
-    outside = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "meshes" / "cube_no_bottom.obj"
+    outside = MESHES / "cube_no_bottom.obj"
     store.update_session("x", library={"objects": [{"name": "box", "mesh": str(outside)}]})
     s.reload()
     with pytest.raises(StoreError, match="not kept in the session store"):
