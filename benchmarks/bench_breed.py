@@ -11,9 +11,9 @@ Target (from the issue): a step takes < 50 ms (median).
 
 from __future__ import annotations
 
-from assemblage import Population
-
 from harness import Check, median, percentile, seconds, table, timed
+
+from assemblage import Population
 
 REPEATS = 50
 SIZE = 9
@@ -35,8 +35,10 @@ def time_step(populations: list[Population], options: dict) -> list[float]:
 
 
 def main() -> list[Check]:
-    print(f"Breeding: one step of Population.random({SIZE}, seed=s).breed(...) -> {SIZE} "
-          f"individuals, no rendering ({REPEATS} repeats, a fresh population each)")
+    print(
+        f"Breeding: one step of Population.random({SIZE}, seed=s).breed(...) -> {SIZE} "
+        f"individuals, no rendering ({REPEATS} repeats, a fresh population each)"
+    )
     made = [timed(lambda: Population.random(SIZE, seed=s)) for s in range(REPEATS)]
     populations = [pop for pop, _ in made]
     random_ms = median([t for _, t in made]) * 1e3
@@ -49,8 +51,10 @@ def main() -> list[Check]:
         rows.append((call, f"{mid:.2f}", f"{p90:.2f}", f"{min(ms):.2f}"))
         checks.append(Check(f"{call}: median {mid:.2f} ms < {TARGET_MS:.0f} ms", mid < TARGET_MS))
     print(table(("step", "median ms", "p90 ms", "min ms"), rows, left=1))
-    print(f"  (for scale: Population.random({SIZE}) itself takes {random_ms:.2f} ms, median; "
-          "not part of the step)")
+    print(
+        f"  (for scale: Population.random({SIZE}) itself takes {random_ms:.2f} ms, median; "
+        "not part of the step)"
+    )
     for c in checks:
         print(c.line())
     return checks

@@ -17,14 +17,14 @@ import tempfile
 import warnings
 from pathlib import Path
 
+from harness import Check, median, seconds, table, timed
+
 from assemblage import Genome, ImageCanvas
 from assemblage.assemble import assemble
 from assemblage.defaults import bundled_image
 from assemblage.export import MeshTooLargeError, export
 from assemblage.export.merged import triangle_count
 from assemblage.library import ObjectLibrary
-
-from harness import Check, median, seconds, table, timed
 
 N = 347
 REPEATS = 5
@@ -39,8 +39,10 @@ def main() -> list[Check]:
     genome = Genome.from_texts(GENOME)
     a, t_assemble = timed(lambda: assemble(genome, canvas, ObjectLibrary.default(), N))
     low = assemble(genome, canvas, ObjectLibrary.from_names(("cube", "pyramid")), N)
-    print(f"Exports of {len(a):,} objects (astronaut, n = {N}; assemble() took {t_assemble:.2f} s), "
-          f"median of {REPEATS} after one cold call")
+    print(
+        f"Exports of {len(a):,} objects (astronaut, n = {N}; assemble() took {t_assemble:.2f} s), "
+        f"median of {REPEATS} after one cold call"
+    )
     rows, checks = [], []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -48,10 +50,26 @@ def main() -> list[Check]:
             path = tmp / f"a{suffix}"
             cold = seconds(lambda: export(a, path))
             warm = median([seconds(lambda: export(a, path)) for _ in range(REPEATS)])
-            size = path.stat().st_size + (path.with_suffix(".bin").stat().st_size if suffix == ".gltf" else 0)
-            rows.append((f"{suffix} instanced", f"{len(a):,}", f"{cold * 1e3:.0f}", f"{warm * 1e3:.0f}", f"{size / 1e6:.1f}", ""))
+            size = path.stat().st_size + (
+                path.with_suffix(".bin").stat().st_size if suffix == ".gltf" else 0
+            )
+            rows.append(
+                (
+                    f"{suffix} instanced",
+                    f"{len(a):,}",
+                    f"{cold * 1e3:.0f}",
+                    f"{warm * 1e3:.0f}",
+                    f"{size / 1e6:.1f}",
+                    "",
+                )
+            )
             if suffix in (".glb", ".usdc"):
-                checks.append(Check(f"{suffix} export of {len(a):,} instances: median {warm * 1e3:.0f} ms < {TARGET_S * 1e3:.0f} ms", warm < TARGET_S))
+                checks.append(
+                    Check(
+                        f"{suffix} export of {len(a):,} instances: median {warm * 1e3:.0f} ms < {TARGET_S * 1e3:.0f} ms",
+                        warm < TARGET_S,
+                    )
+                )
 
         triangles = triangle_count(low)
         for suffix in (".ply", ".stl", ".obj"):
@@ -61,11 +79,24 @@ def main() -> list[Check]:
                 warnings.simplefilter("ignore")
                 times = [seconds(lambda: export(low, path)) for _ in range(repeats)]
             t = median(times)
-            rows.append((f"{suffix} merged (cube, pyramid)", f"{len(low):,}", "", f"{t * 1e3:.0f}",
-                         f"{path.stat().st_size / 1e6:.1f}", f"{triangles / t / 1e6:.1f}"))
+            rows.append(
+                (
+                    f"{suffix} merged (cube, pyramid)",
+                    f"{len(low):,}",
+                    "",
+                    f"{t * 1e3:.0f}",
+                    f"{path.stat().st_size / 1e6:.1f}",
+                    f"{triangles / t / 1e6:.1f}",
+                )
+            )
             if suffix != ".obj":  # text OBJ is reported, not targeted
-                checks.append(Check(f"{suffix} merged mesh of {triangles:,} triangles: {t * 1e3:.0f} ms "
-                                    f"< {MERGED_TARGET_S * 1e3:.0f} ms", t < MERGED_TARGET_S))
+                checks.append(
+                    Check(
+                        f"{suffix} merged mesh of {triangles:,} triangles: {t * 1e3:.0f} ms "
+                        f"< {MERGED_TARGET_S * 1e3:.0f} ms",
+                        t < MERGED_TARGET_S,
+                    )
+                )
 
         def refuse():
             try:
@@ -75,10 +106,17 @@ def main() -> list[Check]:
             return False
 
         refused, t_refuse = timed(refuse)
-        checks.append(Check(f"merged export of {triangle_count(a):,} triangles refused without --force "
-                            f"in {t_refuse * 1e3:.1f} ms (< 50 ms)", refused and t_refuse < 0.05))
+        checks.append(
+            Check(
+                f"merged export of {triangle_count(a):,} triangles refused without --force "
+                f"in {t_refuse * 1e3:.1f} ms (< 50 ms)",
+                refused and t_refuse < 0.05,
+            )
+        )
     print(table(("export", "objects", "cold ms", "median ms", "MB", "Mtri/s"), rows, left=1))
-    print(f"  (merged meshes: {triangles:,} triangles; the default library's would be {triangle_count(a):,})")
+    print(
+        f"  (merged meshes: {triangles:,} triangles; the default library's would be {triangle_count(a):,})"
+    )
     for c in checks:
         print(c.line())
     return checks

@@ -25,14 +25,12 @@ import time
 
 import numpy as np
 from deap import gp as deap_gp
+from harness import Check, median, seconds, table
 
 import assemblage
 import assemblage.defaults
-from assemblage import CHROMOSOMES, Population
-from assemblage import gp
+from assemblage import CHROMOSOMES, Population, gp
 from assemblage.gp.primitives import DIVISION_EPSILON
-
-from harness import Check, median, seconds, table
 
 SIZES = (128, 256, 512, 1024)
 #: Timed repeats per grid size (each repeat times our engine and DEAP back to back).
@@ -177,8 +175,16 @@ def measure(trees: list[gp.Tree], n: int) -> dict:
     work = stats["nodes"] * n * n
     ours, deap = median(ours_s), median(deap_s)
     return {
-        "n": n, "ours_s": ours, "deap_s": deap, "ours_rate": work / ours, "deap_rate": work / deap,
-        "compile_s": compile_s, "agree": agree, "worst": worst, "non_finite": non_finite, **stats,
+        "n": n,
+        "ours_s": ours,
+        "deap_s": deap,
+        "ours_rate": work / ours,
+        "deap_rate": work / deap,
+        "compile_s": compile_s,
+        "agree": agree,
+        "worst": worst,
+        "non_finite": non_finite,
+        **stats,
     }
 
 
@@ -187,50 +193,83 @@ def report(name: str, description: str, trees: list[gp.Tree]) -> list[Check]:
     results = [measure(trees, n) for n in SIZES]
     rows = [
         (
-            r["n"], f"{r['ours_s'] * 1e3:.1f}", f"{r['deap_s'] * 1e3:.1f}",
-            f"{r['ours_rate']:.2e}", f"{r['deap_rate']:.2e}", f"{r['deap_s'] / r['ours_s']:.2f}x",
-            r["nodes"], r["unique"], r["computed"], f"{r['agree']}/{len(trees)}",
+            r["n"],
+            f"{r['ours_s'] * 1e3:.1f}",
+            f"{r['deap_s'] * 1e3:.1f}",
+            f"{r['ours_rate']:.2e}",
+            f"{r['deap_rate']:.2e}",
+            f"{r['deap_s'] / r['ours_s']:.2f}x",
+            r["nodes"],
+            r["unique"],
+            r["computed"],
+            f"{r['agree']}/{len(trees)}",
         )
         for r in results
     ]
-    headers = ("n", "ours ms", "DEAP ms", "ours evals/s", "DEAP evals/s", "ours/DEAP",
-               "nodes", "unique", "computed", "agree")
+    headers = (
+        "n",
+        "ours ms",
+        "DEAP ms",
+        "ours evals/s",
+        "DEAP evals/s",
+        "ours/DEAP",
+        "nodes",
+        "unique",
+        "computed",
+        "agree",
+    )
     print(table(headers, rows))
     worst = max(r["worst"] for r in results)
     compile_ms = median([r["compile_s"] for r in results]) * 1e3
-    print(f"  (median of {'/'.join(str(REPEATS[n]) for n in SIZES)} repeats; ours/DEAP = speed-up; "
-          f"DEAP compile of the 45 trees, not timed above: {compile_ms:.0f} ms)")
+    print(
+        f"  (median of {'/'.join(str(REPEATS[n]) for n in SIZES)} repeats; ours/DEAP = speed-up; "
+        f"DEAP compile of the 45 trees, not timed above: {compile_ms:.0f} ms)"
+    )
 
     non_finite = {r["n"]: r["non_finite"] for r in results if r["non_finite"]}
     if non_finite:
         where = ", ".join(f"{count} values at n={n}" for n, count in non_finite.items())
-        print(f"  note: our engine returned non-finite results ({where}), which DEAP's baseline "
-              "zeroes; evaluate() promises every value finite")
+        print(
+            f"  note: our engine returned non-finite results ({where}), which DEAP's baseline "
+            "zeroes; evaluate() promises every value finite"
+        )
     checks = [
-        Check(f"{name}: DEAP baseline agrees with our engine at every n "
-              f"(np.allclose rtol={RTOL:g} atol={ATOL:g}; max |diff| {worst:.2g})",
-              all(r["agree"] == len(trees) for r in results)),
+        Check(
+            f"{name}: DEAP baseline agrees with our engine at every n "
+            f"(np.allclose rtol={RTOL:g} atol={ATOL:g}; max |diff| {worst:.2g})",
+            all(r["agree"] == len(trees) for r in results),
+        ),
     ]
     for r in results:
         n, speedup, rate = r["n"], r["deap_s"] / r["ours_s"], r["ours_rate"]
         checks.append(Check(f"{name} n={n}: not slower than DEAP ({speedup:.2f}x)", speedup >= 1.0))
         if name == "ramped" and n == TARGET_N:
-            checks.append(Check(f"{name} n={n}: {rate:.2e} node-evals/s >= {TARGET_RATE:.1e}",
-                                rate >= TARGET_RATE))
+            checks.append(
+                Check(
+                    f"{name} n={n}: {rate:.2e} node-evals/s >= {TARGET_RATE:.1e}",
+                    rate >= TARGET_RATE,
+                )
+            )
     for c in checks:
         print(c.line())
     return checks
 
 
 def main() -> list[Check]:
-    print("GP evaluation: node-evals/s = total nodes x n^2 / s "
-          "(45 trees, bundled image's feature maps)")
-    print("Baseline: the same trees through deap.gp.compile (Python eval of a code string: "
-          "benchmark only)\n  over naive NumPy float32 primitives that zero non-finite values "
-          "after every call.")
+    print(
+        "GP evaluation: node-evals/s = total nodes x n^2 / s "
+        "(45 trees, bundled image's feature maps)"
+    )
+    print(
+        "Baseline: the same trees through deap.gp.compile (Python eval of a code string: "
+        "benchmark only)\n  over naive NumPy float32 primitives that zero non-finite values "
+        "after every call."
+    )
     ramped = f"gen_ramped(45, rng={RAMPED_SEED}, depth={RAMPED_DEPTH})"
-    bred = (f"Population.random(9, seed={BRED_SEED}), then {BRED_GENERATIONS} generations of "
-            "breed([0, 1], seed=k); its 45 trees")
+    bred = (
+        f"Population.random(9, seed={BRED_SEED}), then {BRED_GENERATIONS} generations of "
+        "breed([0, 1], seed=k); its 45 trees"
+    )
     return report("ramped", ramped, ramped_trees()) + report("bred", bred, bred_trees())
 
 

@@ -54,11 +54,16 @@ def main() -> list[Check]:
         try:
             closed = subdivided("hand_faceted.obj", tmp)
             disk = subdivided("demosthenes-low-res.obj", tmp)
-            print(f"Mesh preparation on a cold cache ({closed.name}, {disk.name}), re-open from the "
-                  f"cache, assemble() at n = 512 with the genome {EVERY_CELL}")
+            print(
+                f"Mesh preparation on a cold cache ({closed.name}, {disk.name}), re-open from the "
+                f"cache, assemble() at n = 512 with the genome {EVERY_CELL}"
+            )
             rows = []
             prepared = {}
-            for path, target, label in ((closed, TARGET_ATLAS_S, "closed"), (disk, TARGET_LSCM_S, "disk")):
+            for path, target, label in (
+                (closed, TARGET_ATLAS_S, "closed"),
+                (disk, TARGET_LSCM_S, "disk"),
+            ):
                 mesh_module._memory.clear()
                 canvas, cold = timed(lambda: MeshCanvas.open(path))
                 prepared[label] = canvas
@@ -68,12 +73,30 @@ def main() -> list[Check]:
                     reopen.append(seconds(lambda: MeshCanvas.open(path)))
                 warm = median(reopen)
                 r = canvas.report
-                rows.append((f"{label} {len(canvas.faces):,} faces", r["method"], f"{r['charts']}",
-                             f"{r['used_fraction']:.0%}", f"{cold:.2f}", f"{warm * 1e3:.0f}"))
-                checks.append(Check(f"prepare {label} mesh of {len(canvas.faces):,} faces ({r['method']}): "
-                                    f"{cold:.2f} s < {target:.0f} s", cold < target))
-                checks.append(Check(f"re-open {label} mesh from the cache: {warm * 1e3:.0f} ms < "
-                                    f"{TARGET_REOPEN_S * 1e3:.0f} ms", warm < TARGET_REOPEN_S))
+                rows.append(
+                    (
+                        f"{label} {len(canvas.faces):,} faces",
+                        r["method"],
+                        f"{r['charts']}",
+                        f"{r['used_fraction']:.0%}",
+                        f"{cold:.2f}",
+                        f"{warm * 1e3:.0f}",
+                    )
+                )
+                checks.append(
+                    Check(
+                        f"prepare {label} mesh of {len(canvas.faces):,} faces ({r['method']}): "
+                        f"{cold:.2f} s < {target:.0f} s",
+                        cold < target,
+                    )
+                )
+                checks.append(
+                    Check(
+                        f"re-open {label} mesh from the cache: {warm * 1e3:.0f} ms < "
+                        f"{TARGET_REOPEN_S * 1e3:.0f} ms",
+                        warm < TARGET_REOPEN_S,
+                    )
+                )
             print(table(("mesh", "uv", "charts", "used", "prepare s", "re-open ms"), rows, left=2))
 
             canvas = prepared["closed"]
@@ -82,18 +105,42 @@ def main() -> list[Check]:
             maps, evaluate_s = timed(lambda: genome.evaluate(canvas, 512))
             canvas.feature_maps(512)  # computed once per n (part of evaluate above)
             a = assemble(genome, canvas, library, 512, maps=maps)
-            ms = [seconds(lambda: assemble(genome, canvas, library, 512, maps=maps)) * 1e3 for _ in range(REPEATS)]
-            place_ms = median([seconds(lambda: canvas.place(maps["x"].ravel(), maps["y"].ravel())) * 1e3 for _ in range(REPEATS)])
+            ms = [
+                seconds(lambda: assemble(genome, canvas, library, 512, maps=maps)) * 1e3
+                for _ in range(REPEATS)
+            ]
+            place_ms = median(
+                [
+                    seconds(lambda: canvas.place(maps["x"].ravel(), maps["y"].ravel())) * 1e3
+                    for _ in range(REPEATS)
+                ]
+            )
             mid = median(ms)
-            print(table(("step at n = 512", "median ms"), [
-                ("assemble(genome, canvas, library, 512, maps=maps)", f"{mid:.1f}"),
-                ("  of which canvas.place() of 262,144 points", f"{place_ms:.1f}"),
-                ("genome.evaluate(canvas, 512), first call (feature maps included)", f"{evaluate_s * 1e3:.0f}"),
-            ], left=1))
-            print(f"  {len(a):,} objects placed of 262,144 candidates ({len(a) / 512**2:.0%}: the layout "
-                  f"uses {canvas.used_fraction:.0%} of the square)")
-            checks.append(Check(f"assemble() on a prepared mesh at n = 512: median {mid:.0f} ms < "
-                                f"{TARGET_ASSEMBLE_MS:.0f} ms", mid < TARGET_ASSEMBLE_MS))
+            print(
+                table(
+                    ("step at n = 512", "median ms"),
+                    [
+                        ("assemble(genome, canvas, library, 512, maps=maps)", f"{mid:.1f}"),
+                        ("  of which canvas.place() of 262,144 points", f"{place_ms:.1f}"),
+                        (
+                            "genome.evaluate(canvas, 512), first call (feature maps included)",
+                            f"{evaluate_s * 1e3:.0f}",
+                        ),
+                    ],
+                    left=1,
+                )
+            )
+            print(
+                f"  {len(a):,} objects placed of 262,144 candidates ({len(a) / 512**2:.0%}: the layout "
+                f"uses {canvas.used_fraction:.0%} of the square)"
+            )
+            checks.append(
+                Check(
+                    f"assemble() on a prepared mesh at n = 512: median {mid:.0f} ms < "
+                    f"{TARGET_ASSEMBLE_MS:.0f} ms",
+                    mid < TARGET_ASSEMBLE_MS,
+                )
+            )
         finally:
             mesh_module._memory.clear()
             if previous is None:

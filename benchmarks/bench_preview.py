@@ -11,26 +11,31 @@ import textwrap
 import time
 from pathlib import Path
 
+from harness import Check, median, seconds, table
+
 from assemblage import Genome, ImageCanvas
 from assemblage.assemble import assemble
 from assemblage.defaults import bundled_image
 from assemblage.genome import evaluate_genomes
 from assemblage.render.povray import render_povray
 from assemblage.render.preview import PreviewUnavailable, default_renderer, render_preview
-from harness import Check, median, seconds, table
 
 SIZE = (320, 240)
 #: Every grid point kept (size > 0 everywhere); type from the image: a cube/sphere/pyramid mix.
 DENSE = {
-    "type": "image", "size": "+(0.3, *(0.7, image))",
-    "x": "+(x, *(0.01, sin(*(30, y))))", "y": "+(y, *(0.01, cos(*(30, x))))",
+    "type": "image",
+    "size": "+(0.3, *(0.7, image))",
+    "x": "+(x, *(0.01, sin(*(30, y))))",
+    "y": "+(y, *(0.01, cos(*(30, x))))",
 }
 N_120K, N_30K = 347, 174  # 347² = 120,409 and 174² = 30,276 objects
 
 
 def population() -> list[Genome]:
     """Nine individuals that differ in their rotation chromosome (so nine different scenes)."""
-    return [Genome.from_texts({**DENSE, "rotation": f"*({(i + 1) / 9:.3f}, +(x, y))"}) for i in range(9)]
+    return [
+        Genome.from_texts({**DENSE, "rotation": f"*({(i + 1) / 9:.3f}, +(x, y))"}) for i in range(9)
+    ]
 
 
 def assemblages(canvas, n: int):
@@ -92,26 +97,79 @@ def main() -> list[Check]:
 
     # POV-Ray draft of the same 120k scene (scene writing + parse + render), same run.
     with tempfile.TemporaryDirectory() as tmp:
-        pov = [seconds(lambda: render_povray(big[0], Path(tmp) / "p.png", size=SIZE, quality="draft")) for _ in range(2)]
+        pov = [
+            seconds(lambda: render_povray(big[0], Path(tmp) / "p.png", size=SIZE, quality="draft"))
+            for _ in range(2)
+        ]
     ratio = median(pov) / per_preview
 
     child = child_run()
     kinds = [int((big[0].kind == k).sum()) for k in range(3)]
-    print(f"nine previews at {SIZE[0]}×{SIZE[1]} (cube/sphere/pyramid: {kinds[0]:,}/{kinds[1]:,}/{kinds[2]:,} in #0)")
-    print(table(("what", "objects each", "median s", "runs"), [
-        ("9 previews, no MSAA", f"{len(big[0]):,}", f"{median(runs_big):.2f}", " ".join(f"{t:.2f}" for t in runs_big)),
-        ("9 previews, no MSAA", f"{len(small[0]):,}", f"{median(runs_small):.2f}", " ".join(f"{t:.2f}" for t in runs_small)),
-        ("9 previews, 4× MSAA (info)", f"{len(big[0]):,}", f"{msaa_big:.2f}", "1 run"),
-        ("1 preview", f"{len(big[0]):,}", f"{per_preview:.3f}", "median / 9"),
-        ("1 POV-Ray draft (scene + render)", f"{len(big[0]):,}", f"{median(pov):.2f}", " ".join(f"{t:.2f}" for t in pov)),
-        ("child: 9 previews, fresh process", f"{len(big[0]):,}", f"{child['seconds']:.2f}", "incl. first-use setup"),
-    ], left=1))
-    print(f"  POV-Ray draft / preview: {ratio:.1f}x;  peak RSS of the nine-preview child: {child['peak_mb']:.0f} MB")
+    print(
+        f"nine previews at {SIZE[0]}×{SIZE[1]} (cube/sphere/pyramid: {kinds[0]:,}/{kinds[1]:,}/{kinds[2]:,} in #0)"
+    )
+    print(
+        table(
+            ("what", "objects each", "median s", "runs"),
+            [
+                (
+                    "9 previews, no MSAA",
+                    f"{len(big[0]):,}",
+                    f"{median(runs_big):.2f}",
+                    " ".join(f"{t:.2f}" for t in runs_big),
+                ),
+                (
+                    "9 previews, no MSAA",
+                    f"{len(small[0]):,}",
+                    f"{median(runs_small):.2f}",
+                    " ".join(f"{t:.2f}" for t in runs_small),
+                ),
+                ("9 previews, 4× MSAA (info)", f"{len(big[0]):,}", f"{msaa_big:.2f}", "1 run"),
+                ("1 preview", f"{len(big[0]):,}", f"{per_preview:.3f}", "median / 9"),
+                (
+                    "1 POV-Ray draft (scene + render)",
+                    f"{len(big[0]):,}",
+                    f"{median(pov):.2f}",
+                    " ".join(f"{t:.2f}" for t in pov),
+                ),
+                (
+                    "child: 9 previews, fresh process",
+                    f"{len(big[0]):,}",
+                    f"{child['seconds']:.2f}",
+                    "incl. first-use setup",
+                ),
+            ],
+            left=1,
+        )
+    )
+    print(
+        f"  POV-Ray draft / preview: {ratio:.1f}x;  peak RSS of the nine-preview child: {child['peak_mb']:.0f} MB"
+    )
 
-    checks.append(Check(f"9 previews of {len(big[0]):,} objects at 320×240: {median(runs_big):.2f} s <= 3 s", median(runs_big) <= 3.0))
-    checks.append(Check(f"9 previews of {len(small[0]):,} objects at 320×240: {median(runs_small):.2f} s <= 1 s", median(runs_small) <= 1.0))
-    checks.append(Check(f"preview vs POV-Ray draft at {len(big[0]):,} objects: {ratio:.1f}x faster >= 5x", ratio >= 5.0))
-    checks.append(Check(f"peak memory of the nine-preview run: {child['peak_mb']:.0f} MB <= 500 MB", child["peak_mb"] <= 500))
+    checks.append(
+        Check(
+            f"9 previews of {len(big[0]):,} objects at 320×240: {median(runs_big):.2f} s <= 3 s",
+            median(runs_big) <= 3.0,
+        )
+    )
+    checks.append(
+        Check(
+            f"9 previews of {len(small[0]):,} objects at 320×240: {median(runs_small):.2f} s <= 1 s",
+            median(runs_small) <= 1.0,
+        )
+    )
+    checks.append(
+        Check(
+            f"preview vs POV-Ray draft at {len(big[0]):,} objects: {ratio:.1f}x faster >= 5x",
+            ratio >= 5.0,
+        )
+    )
+    checks.append(
+        Check(
+            f"peak memory of the nine-preview run: {child['peak_mb']:.0f} MB <= 500 MB",
+            child["peak_mb"] <= 500,
+        )
+    )
     print(f"  [bench_preview body: {time.perf_counter() - start:.1f} s]")
     for c in checks:
         print(c.line())

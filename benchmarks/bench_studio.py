@@ -12,14 +12,23 @@ import tempfile
 import time
 from pathlib import Path
 
+from harness import Check, median, table
+
 from assemblage import Genome, Population
 from assemblage.store import Store
 from assemblage.studio.session import StudioSession, StudioSettings
-from harness import Check, median, table
 
 CHROMIUM = "/usr/bin/chromium"
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 TARGETS = {30_000: 2.0, 120_000: 5.0}
 
 
@@ -27,10 +36,18 @@ def dense_population() -> Population:
     """Nine genomes that place an object at (nearly) every grid point, with varied looks."""
     genomes = []
     for k in range(9):
-        genomes.append(Genome.from_texts({
-            "type": f"+(image, {k / 9:.3f})", "rotation": f"*(x, {1 + k})", "size": f"+({0.3 + k / 30:.3f}, *(0.5, image))",
-            "x": f"+(x, *(0.01, sin(*({10 + k}, y))))", "y": f"+(y, *(0.01, cos(*({10 + k}, x))))",
-        }, {"operator": "random", "parents": []}))
+        genomes.append(
+            Genome.from_texts(
+                {
+                    "type": f"+(image, {k / 9:.3f})",
+                    "rotation": f"*(x, {1 + k})",
+                    "size": f"+({0.3 + k / 30:.3f}, *(0.5, image))",
+                    "x": f"+(x, *(0.01, sin(*({10 + k}, y))))",
+                    "y": f"+(y, *(0.01, cos(*({10 + k}, x))))",
+                },
+                {"operator": "random", "parents": []},
+            )
+        )
     return Population(tuple(genomes), 0, 1)
 
 
@@ -38,7 +55,9 @@ def make_session(folder: Path, n: int) -> StudioSession:
     store = Store(folder)
     s = StudioSession.open(store, "bench", settings=StudioSettings(n=n, seed=1))
     with store.atomic() as db:
-        gid = store.add_generation(s.id, dense_population(), parent_id=None, choices={"operator": "bench"})
+        gid = store.add_generation(
+            s.id, dense_population(), parent_id=None, choices={"operator": "bench"}
+        )
         db.execute("UPDATE sessions SET current_generation = ? WHERE id = ?", (gid, s.id))
     s.reload()
     return s
@@ -67,8 +86,23 @@ def browser_seconds(folder: Path) -> tuple[float, float]:
         port = sock.getsockname()[1]
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTEST", "NICEGUI"))}
     log = open(folder / "server.log", "w")
-    proc = subprocess.Popen([sys.executable, "-m", "assemblage", "studio", "--data", str(folder), "--session", "bench", "--port", str(port)],
-                            stdout=log, stderr=subprocess.STDOUT, env=env)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "assemblage",
+            "studio",
+            "--data",
+            str(folder),
+            "--session",
+            "bench",
+            "--port",
+            str(port),
+        ],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        env=env,
+    )
     try:
         for _ in range(300):
             try:
@@ -106,7 +140,7 @@ def main() -> list[Check]:
     checks: list[Check] = []
     rows = []
     for target, limit in TARGETS.items():
-        n = int(round(target ** 0.5))
+        n = int(round(target**0.5))
         folder = Path(tempfile.mkdtemp(prefix="assemblage-bench-studio-"))
         try:
             s = make_session(folder, n)
@@ -115,15 +149,43 @@ def main() -> list[Check]:
             runs = [logic_seconds(s, seed) for seed in range(3)]
             logic = median([t for t, _ in runs])
             count = runs[0][1]
-            shown, interaction = browser_seconds(folder) if Path(CHROMIUM).exists() else (float("nan"), float("nan"))
+            shown, interaction = (
+                browser_seconds(folder) if Path(CHROMIUM).exists() else (float("nan"), float("nan"))
+            )
             s.store.close()
         finally:
             shutil.rmtree(folder, ignore_errors=True)
-        rows.append((f"~{target // 1000}k (n={n}, mean {count:,} objects)", f"{logic:.2f}", f"{shown:.2f}", f"{interaction:.2f}", f"{limit:.0f}"))
-        checks.append(Check(f"next generation → 9 previews shown in the browser, ~{target // 1000}k objects each: {shown:.2f} s <= {limit:.0f} s", shown <= limit))
-        checks.append(Check(f"a click while previews render shows in {interaction:.2f} s (< 0.5 s: never blocked)", interaction < 0.5))
-    print("Studio: from 'next generation' to all nine previews shown (breeding + assembling + previews)")
-    print(table(("population", "logic median s", "browser s", "click during render s", "target s"), rows, left=1))
+        rows.append(
+            (
+                f"~{target // 1000}k (n={n}, mean {count:,} objects)",
+                f"{logic:.2f}",
+                f"{shown:.2f}",
+                f"{interaction:.2f}",
+                f"{limit:.0f}",
+            )
+        )
+        checks.append(
+            Check(
+                f"next generation → 9 previews shown in the browser, ~{target // 1000}k objects each: {shown:.2f} s <= {limit:.0f} s",
+                shown <= limit,
+            )
+        )
+        checks.append(
+            Check(
+                f"a click while previews render shows in {interaction:.2f} s (< 0.5 s: never blocked)",
+                interaction < 0.5,
+            )
+        )
+    print(
+        "Studio: from 'next generation' to all nine previews shown (breeding + assembling + previews)"
+    )
+    print(
+        table(
+            ("population", "logic median s", "browser s", "click during render s", "target s"),
+            rows,
+            left=1,
+        )
+    )
     for c in checks:
         print(c.line())
     return checks

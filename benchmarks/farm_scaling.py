@@ -57,13 +57,17 @@ def children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def single(scene: Path, size, quality: str, threads: int | None = 1, output: Path | None = None) -> tuple[float, float]:
+def single(
+    scene: Path, size, quality: str, threads: int | None = 1, output: Path | None = None
+) -> tuple[float, float]:
     """(wall s, CPU s of POV-Ray) of one ordinary render, no slices (kept at `output` if given)."""
     from assemblage.render.povray import run_povray
 
     with tempfile.TemporaryDirectory() as tmp:
         cpu, start = children_cpu(), time.perf_counter()
-        run_povray(scene, output or Path(tmp) / "o.png", size=size, quality=quality, threads=threads)
+        run_povray(
+            scene, output or Path(tmp) / "o.png", size=size, quality=quality, threads=threads
+        )
         return time.perf_counter() - start, children_cpu() - cpu
 
 
@@ -77,8 +81,14 @@ class FarmRun:
     results: list
 
 
-def farm(scene: Path, size, quality: str, workers: int, slices: int | None = None,
-         output: Path | None = None) -> FarmRun:
+def farm(
+    scene: Path,
+    size,
+    quality: str,
+    workers: int,
+    slices: int | None = None,
+    output: Path | None = None,
+) -> FarmRun:
     """A sliced render on a fresh LocalCluster of `workers` one-thread workers (kept at `output`)."""
     from assemblage.render import farm as farm_module
     from assemblage.render.farm import DaskBackend, render_scenes
@@ -92,8 +102,15 @@ def farm(scene: Path, size, quality: str, workers: int, slices: int | None = Non
         results: list = []
         with tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()
-            render_scenes([scene], [output or Path(tmp) / "o.png"], size=size, quality=quality, slices=slices,
-                          scheduler=backend, results=results)
+            render_scenes(
+                [scene],
+                [output or Path(tmp) / "o.png"],
+                size=size,
+                quality=quality,
+                slices=slices,
+                scheduler=backend,
+                results=results,
+            )
             wall = time.perf_counter() - start
         cpu1 = backend.client.run(farm_module._dask_children_cpu)
     finally:
@@ -132,8 +149,13 @@ def predict(costs: Costs, workers: int, slices: int | None = None) -> tuple[floa
     from assemblage.render.farm import BLOCK, plan_slices
 
     plan = plan_slices(costs.height, workers, slices=slices)
-    cost = [costs.fixed + sum(costs.blocks[s.start // BLOCK: -(-s.stop // BLOCK)]) + LATENCY for s in plan]
-    free = [0.0] * min(workers, len(plan))  # FIFO list scheduling: next slice to the first free worker
+    cost = [
+        costs.fixed + sum(costs.blocks[s.start // BLOCK : -(-s.stop // BLOCK)]) + LATENCY
+        for s in plan
+    ]
+    free = [0.0] * min(
+        workers, len(plan)
+    )  # FIFO list scheduling: next slice to the first free worker
     heapq.heapify(free)
     for c in cost:
         heapq.heappush(free, heapq.heappop(free) + c)
@@ -144,7 +166,15 @@ def model_rows(costs: Costs, counts=(1, 2, 4, 8, 16, 32, 64)) -> list[tuple]:
     rows = []
     for n in counts:
         wall, k = predict(costs, n)
-        rows.append((n, k, f"{wall:.2f}", f"{costs.single / wall:.2f}x", f"{(costs.single + (k - 1) * costs.fixed) / costs.single:.2f}x"))
+        rows.append(
+            (
+                n,
+                k,
+                f"{wall:.2f}",
+                f"{costs.single / wall:.2f}x",
+                f"{(costs.single + (k - 1) * costs.fixed) / costs.single:.2f}x",
+            )
+        )
     return rows
 
 
@@ -157,31 +187,68 @@ def parse_size(text: str) -> tuple[int, int]:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="most workers to measure (default: cores)")
-    parser.add_argument("--size", type=parse_size, default=(1280, 720), help="image WIDTHxHEIGHT (default 1280x720)")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="most workers to measure (default: cores)",
+    )
+    parser.add_argument(
+        "--size", type=parse_size, default=(1280, 720), help="image WIDTHxHEIGHT (default 1280x720)"
+    )
     parser.add_argument("--quality", choices=("draft", "final"), default="final")
-    parser.add_argument("--n", type=int, default=347, help="grid size of the scene (347: ~120k objects)")
+    parser.add_argument(
+        "--n", type=int, default=347, help="grid size of the scene (347: ~120k objects)"
+    )
     args = parser.parse_args(argv)
-    counts = sorted({1, args.workers} | {2 ** i for i in range(1, 12) if 2 ** i < args.workers})
+    counts = sorted({1, args.workers} | {2**i for i in range(1, 12) if 2**i < args.workers})
     with tempfile.TemporaryDirectory() as tmp:
         scene, count = dense_scene(Path(tmp), args.size, args.n)
-        print(f"scene: {count:,} objects, {scene.stat().st_size / 1e6:.1f} MB; {args.size[0]}×{args.size[1]} "
-              f"{args.quality}; {os.cpu_count()} cores")
+        print(
+            f"scene: {count:,} objects, {scene.stat().st_size / 1e6:.1f} MB; {args.size[0]}×{args.size[1]} "
+            f"{args.quality}; {os.cpu_count()} cores"
+        )
         wall1, cpu1 = single(scene, args.size, args.quality)
         print(f"single POV-Ray run (+WT1): {wall1:.2f} s wall, {cpu1:.2f} s CPU")
         from assemblage.render.farm import BLOCK
 
-        profile = farm(scene, args.size, args.quality, args.workers, slices=-(-args.size[1] // BLOCK))
+        profile = farm(
+            scene, args.size, args.quality, args.workers, slices=-(-args.size[1] // BLOCK)
+        )
         costs = measure_costs(profile, cpu1, scene, args.size[1])
-        print(f"per-slice fixed cost P = {costs.fixed:.2f} s; trace {sum(costs.blocks):.2f} s over "
-              f"{len(costs.blocks)} blocks (max block {max(costs.blocks):.2f} s)")
+        print(
+            f"per-slice fixed cost P = {costs.fixed:.2f} s; trace {sum(costs.blocks):.2f} s over "
+            f"{len(costs.blocks)} blocks (max block {max(costs.blocks):.2f} s)"
+        )
         rows = []
         for n in counts:
             run = farm(scene, args.size, args.quality, n)
             predicted, _ = predict(costs, n)
-            rows.append((n, run.slices, f"{run.wall:.2f}", f"{wall1 / run.wall:.2f}x", f"{predicted:.2f}",
-                         f"{costs.single / predicted:.2f}x", f"{run.cpu / cpu1:.2f}x"))
-        print(table(("workers", "slices", "wall s", "speed-up", "model s", "model speed-up", "CPU / single"), rows))
+            rows.append(
+                (
+                    n,
+                    run.slices,
+                    f"{run.wall:.2f}",
+                    f"{wall1 / run.wall:.2f}x",
+                    f"{predicted:.2f}",
+                    f"{costs.single / predicted:.2f}x",
+                    f"{run.cpu / cpu1:.2f}x",
+                )
+            )
+        print(
+            table(
+                (
+                    "workers",
+                    "slices",
+                    "wall s",
+                    "speed-up",
+                    "model s",
+                    "model speed-up",
+                    "CPU / single",
+                ),
+                rows,
+            )
+        )
     return 0
 
 

@@ -19,7 +19,6 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))  # the benchmarks import `harness` and each other by name
 
 import numpy as np  # noqa: E402
-
 from harness import Check  # noqa: E402
 
 
@@ -32,13 +31,15 @@ def header() -> str:
         deap = "not installed"
     import assemblage
 
-    return "\n".join([
-        "assemblage benchmarks",
-        f"  machine: {platform.machine()} {platform.processor() or ''}".rstrip()
-        + f", {os.cpu_count()} cores (os.cpu_count()), {platform.system()} {platform.release()}",
-        f"  python {platform.python_version()}, numpy {np.__version__}, deap {deap}, "
-        f"assemblage {assemblage.__version__}",
-    ])
+    return "\n".join(
+        [
+            "assemblage benchmarks",
+            f"  machine: {platform.machine()} {platform.processor() or ''}".rstrip()
+            + f", {os.cpu_count()} cores (os.cpu_count()), {platform.system()} {platform.release()}",
+            f"  python {platform.python_version()}, numpy {np.__version__}, deap {deap}, "
+            f"assemblage {assemblage.__version__}",
+        ]
+    )
 
 
 def load(path: Path):

@@ -14,7 +14,11 @@ import numpy as np
 from PIL import Image
 
 GOLDEN = Path(__file__).parent / "golden"
-FAILED = Path(os.environ.get("ASSEMBLAGE_GOLDEN_FAILURES", Path(__file__).parent.parent / "out" / "golden-failures"))
+FAILED = Path(
+    os.environ.get(
+        "ASSEMBLAGE_GOLDEN_FAILURES", Path(__file__).parent.parent / "out" / "golden-failures"
+    )
+)
 
 
 def check_golden(
@@ -40,14 +44,18 @@ def check_golden(
     if not reference.exists():
         raise AssertionError(f"golden image {reference} is missing (make it with `make golden`)")
     expected = np.asarray(Image.open(reference).convert("RGB"))
-    assert expected.shape == image.shape, f"{name}: size {image.shape} differs from the golden {expected.shape}"
+    assert expected.shape == image.shape, (
+        f"{name}: size {image.shape} differs from the golden {expected.shape}"
+    )
     diff = np.abs(image.astype(np.int16) - expected.astype(np.int16))
     mean = float(diff.mean())
     fraction = float((diff.max(axis=2) > pixel_tolerance).mean())
     if mean > mean_tolerance or fraction > max_fraction:
         FAILED.mkdir(parents=True, exist_ok=True)
         Image.fromarray(image).save(FAILED / f"{name}.actual.png")
-        Image.fromarray(np.clip(diff * 4, 0, 255).astype(np.uint8)).save(FAILED / f"{name}.diff.png")
+        Image.fromarray(np.clip(diff * 4, 0, 255).astype(np.uint8)).save(
+            FAILED / f"{name}.diff.png"
+        )
         raise AssertionError(
             f"{name}: differs from the golden image (mean |diff| {mean:.2f} > {mean_tolerance} or "
             f"{fraction:.2%} pixels > {pixel_tolerance} levels); see {FAILED}"

@@ -39,7 +39,9 @@ def test_identity_position_places_every_grid_centre(astronaut):
     np.testing.assert_allclose(a.uv, np.c_[u.ravel(), v.ravel()], atol=1e-6)
     w, h = astronaut.extent
     np.testing.assert_allclose(a.position[:, 0], (u.ravel() - 0.5) * w, atol=1e-6)
-    np.testing.assert_allclose(a.position[:, 1], (0.5 - v.ravel()) * h, atol=1e-6)  # canvas y → world −y
+    np.testing.assert_allclose(
+        a.position[:, 1], (0.5 - v.ravel()) * h, atol=1e-6
+    )  # canvas y → world −y
     assert np.all(a.position[:, 2] == 0) and np.all(a.normal == [0, 0, 1])
     # Coloured by the image at the grid centre (bilinear at pixel-centre positions).
     expected = astronaut.colour(u.ravel(), v.ravel())
@@ -53,7 +55,9 @@ def test_colour_follows_the_image_upright(stripes):
     a = assemble(grid_genome(), stripes, None, 20)
     left = a.position[:, 0] < 0
     bottom = a.uv[:, 1] > 0.96
-    assert np.all(a.colour[left & ~bottom] == [1, 0, 0]) and np.all(a.colour[~left & ~bottom] == [0, 0, 1])
+    assert np.all(a.colour[left & ~bottom] == [1, 0, 0]) and np.all(
+        a.colour[~left & ~bottom] == [0, 0, 1]
+    )
     assert a.position[bottom, 1].max() < 0  # the bottom image row is at the bottom of the world
     assert np.all(a.colour[bottom][:, 1] > 0.4)
     w, h = stripes.extent
@@ -96,7 +100,9 @@ def test_library_colour_overrides_the_image(astronaut):
 def test_frames_turn_about_the_normal(astronaut):
     a = assemble(grid_genome(rotation="0.25"), astronaut, None, 4)  # a quarter turn
     f = a.frames()
-    np.testing.assert_allclose(f[:, :, 0], np.tile([0, 1, 0], (16, 1)), atol=1e-6)  # local x → world y
+    np.testing.assert_allclose(
+        f[:, :, 0], np.tile([0, 1, 0], (16, 1)), atol=1e-6
+    )  # local x → world y
     np.testing.assert_allclose(f[:, :, 2], np.tile([0, 0, 1], (16, 1)), atol=1e-6)
     assert np.allclose(np.linalg.det(f), 1.0)
     m = a.matrices()
@@ -105,7 +111,9 @@ def test_frames_turn_about_the_normal(astronaut):
 
 
 def test_coverage(astronaut):
-    assert assemble(grid_genome(type="0", size="0.5"), astronaut, None, 32).coverage == pytest.approx(1.0)  # cubes tile
+    assert assemble(
+        grid_genome(type="0", size="0.5"), astronaut, None, 32
+    ).coverage == pytest.approx(1.0)  # cubes tile
     quarter = assemble(grid_genome(type="0", size="0.25"), astronaut, None, 32).coverage
     assert quarter == pytest.approx(0.25, abs=0.02)
     spheres = assemble(grid_genome(type="0.5", size="0.5"), astronaut, None, 32).coverage

@@ -39,8 +39,22 @@ def test_visualize_writes_the_five_maps_and_the_sheet(tmp_path):
 
 def test_breed_scripted_choices(tmp_path):
     run("random", "--seed", 4, "--out", tmp_path / "g0")
-    r = run("breed", tmp_path / "g0", "--select", "2,5", "--keep", "5", "--lock", "x,y",
-            "--replicate", "3:rotation", "--seed", 8, "--out", tmp_path / "g1")
+    r = run(
+        "breed",
+        tmp_path / "g0",
+        "--select",
+        "2,5",
+        "--keep",
+        "5",
+        "--lock",
+        "x,y",
+        "--replicate",
+        "3:rotation",
+        "--seed",
+        8,
+        "--out",
+        tmp_path / "g1",
+    )
     assert r.exit_code == 0, r.output
     g0, g1 = Population.load(tmp_path / "g0"), Population.load(tmp_path / "g1")
     expected = g0.breed([2, 5], keep=[5], lock=["x", "y"], replicate=(3, "rotation"), seed=8)
@@ -67,15 +81,104 @@ def _bad_genome(tmp_path, text):
     [
         (lambda t: ["visualize", t / "missing.json", "--out", t / "v"], "no such genome file"),
         (lambda t: ["visualize", _bad_genome(t, "{oops"), "--out", t / "v"], "not valid JSON"),
-        (lambda t: ["visualize", _bad_genome(t, json.dumps({"format": "assemblage-genome/1", "chromosomes": {**FIGURE_2, "x": "max(x"}})), "--out", t / "v"], "chromosome 'x': expected ','"),
-        (lambda t: ["visualize", _bad_genome(t, json.dumps({"format": "assemblage-genome/1", "chromosomes": {**FIGURE_2, "hue": "x"}})), "--out", t / "v"], "unknown chromosome 'hue'"),
-        (lambda t: ["visualize", Genome.from_texts(FIGURE_2).save(t / "g.json"), "--input", _bad_genome(t, "x"), "--out", t / "v"], "unsupported image type '.json'"),
-        (lambda t: ["breed", t / "nowhere", "--select", "1", "--out", t / "o"], "no such population folder"),
-        (lambda t: ["breed", Population.random(seed=1).save(t / "p")[0].parent, "--select", "1,x", "--out", t / "o"], "'x' is not an individual index"),
-        (lambda t: ["breed", Population.random(seed=1).save(t / "p")[0].parent, "--select", "12", "--out", t / "o"], "parent index 12 is out of range"),
-        (lambda t: ["breed", Population.random(seed=1).save(t / "p")[0].parent, "--select", "1", "--lock", "hue", "--out", t / "o"], "unknown chromosome 'hue'"),
-        (lambda t: ["breed", Population.random(seed=1).save(t / "p")[0].parent, "--replicate", "3-rotation", "--out", t / "o"], "expected INDEX:CHROMOSOME"),
-        (lambda t: ["breed", Population.random(seed=1).save(t / "p")[0].parent, "--out", t / "o"], "select at least one parent"),
+        (
+            lambda t: [
+                "visualize",
+                _bad_genome(
+                    t,
+                    json.dumps(
+                        {"format": "assemblage-genome/1", "chromosomes": {**FIGURE_2, "x": "max(x"}}
+                    ),
+                ),
+                "--out",
+                t / "v",
+            ],
+            "chromosome 'x': expected ','",
+        ),
+        (
+            lambda t: [
+                "visualize",
+                _bad_genome(
+                    t,
+                    json.dumps(
+                        {"format": "assemblage-genome/1", "chromosomes": {**FIGURE_2, "hue": "x"}}
+                    ),
+                ),
+                "--out",
+                t / "v",
+            ],
+            "unknown chromosome 'hue'",
+        ),
+        (
+            lambda t: [
+                "visualize",
+                Genome.from_texts(FIGURE_2).save(t / "g.json"),
+                "--input",
+                _bad_genome(t, "x"),
+                "--out",
+                t / "v",
+            ],
+            "unsupported image type '.json'",
+        ),
+        (
+            lambda t: ["breed", t / "nowhere", "--select", "1", "--out", t / "o"],
+            "no such population folder",
+        ),
+        (
+            lambda t: [
+                "breed",
+                Population.random(seed=1).save(t / "p")[0].parent,
+                "--select",
+                "1,x",
+                "--out",
+                t / "o",
+            ],
+            "'x' is not an individual index",
+        ),
+        (
+            lambda t: [
+                "breed",
+                Population.random(seed=1).save(t / "p")[0].parent,
+                "--select",
+                "12",
+                "--out",
+                t / "o",
+            ],
+            "parent index 12 is out of range",
+        ),
+        (
+            lambda t: [
+                "breed",
+                Population.random(seed=1).save(t / "p")[0].parent,
+                "--select",
+                "1",
+                "--lock",
+                "hue",
+                "--out",
+                t / "o",
+            ],
+            "unknown chromosome 'hue'",
+        ),
+        (
+            lambda t: [
+                "breed",
+                Population.random(seed=1).save(t / "p")[0].parent,
+                "--replicate",
+                "3-rotation",
+                "--out",
+                t / "o",
+            ],
+            "expected INDEX:CHROMOSOME",
+        ),
+        (
+            lambda t: [
+                "breed",
+                Population.random(seed=1).save(t / "p")[0].parent,
+                "--out",
+                t / "o",
+            ],
+            "select at least one parent",
+        ),
     ],
 )
 def test_bad_input_is_one_clear_line(tmp_path, args, words):
@@ -89,9 +192,15 @@ def test_bad_input_is_one_clear_line(tmp_path, args, words):
 
 def test_console_script_exit_status(tmp_path):
     exe = Path(sys.executable).with_name("assemblage")
-    ok = subprocess.run([exe, "random", "--seed", "1", "--out", tmp_path / "p"], capture_output=True, text=True)
+    ok = subprocess.run(
+        [exe, "random", "--seed", "1", "--out", tmp_path / "p"], capture_output=True, text=True
+    )
     assert ok.returncode == 0, ok.stderr
-    bad = subprocess.run([exe, "visualize", tmp_path / "nope.json", "--out", tmp_path / "v"], capture_output=True, text=True)
+    bad = subprocess.run(
+        [exe, "visualize", tmp_path / "nope.json", "--out", tmp_path / "v"],
+        capture_output=True,
+        text=True,
+    )
     assert bad.returncode == 1
     assert bad.stderr.strip().count("\n") == 0 and "no such genome file" in bad.stderr
     assert "Traceback" not in bad.stderr
@@ -111,8 +220,22 @@ def test_assemble_and_render_commands(tmp_path):
     from assemblage.assemble import Assemblage
 
     assert Assemblage.load(tmp_path / "objects.npz").count == 256
-    r = run("render", g, "--n", 16, "--width", 64, "--height", 48, "--quality", "draft",
-            "--scene", tmp_path / "s.pov", "--out", tmp_path / "img.png")
+    r = run(
+        "render",
+        g,
+        "--n",
+        16,
+        "--width",
+        64,
+        "--height",
+        48,
+        "--quality",
+        "draft",
+        "--scene",
+        tmp_path / "s.pov",
+        "--out",
+        tmp_path / "img.png",
+    )
     assert r.exit_code == 0, r.output
     from PIL import Image
 
@@ -138,7 +261,11 @@ def _image_file(tmp_path, kind):
             return struct.pack(">I", len(d)) + k + d + struct.pack(">I", zlib.crc32(k + d))
 
         p = tmp_path / "huge.png"
-        p.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 90000, 90000, 8, 2, 0, 0, 0)) + chunk(b"IEND", b""))
+        p.write_bytes(
+            b"\x89PNG\r\n\x1a\n"
+            + chunk(b"IHDR", struct.pack(">IIBBBBB", 90000, 90000, 8, 2, 0, 0, 0))
+            + chunk(b"IEND", b"")
+        )
     elif kind == "zero-size":
         import struct
         import zlib
@@ -147,7 +274,11 @@ def _image_file(tmp_path, kind):
             return struct.pack(">I", len(d)) + k + d + struct.pack(">I", zlib.crc32(k + d))
 
         p = tmp_path / "nothing.png"
-        p.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 0, 0, 8, 2, 0, 0, 0)) + chunk(b"IEND", b""))
+        p.write_bytes(
+            b"\x89PNG\r\n\x1a\n"
+            + chunk(b"IHDR", struct.pack(">IIBBBBB", 0, 0, 8, 2, 0, 0, 0))
+            + chunk(b"IEND", b"")
+        )
     else:  # wrong extension
         p = tmp_path / "photo.docx"
         Image.new("RGB", (4, 4)).save(p, format="PNG")
@@ -159,7 +290,9 @@ def _image_file(tmp_path, kind):
 def test_bad_images_are_one_line_and_exit_1(tmp_path, kind, command):
     g = Genome.from_texts(FIGURE_2).save(tmp_path / "g.json")
     image = _image_file(tmp_path, kind)
-    out = tmp_path / ("o.png" if command == "render" else "o.npz" if command == "assemble" else "vis")
+    out = tmp_path / (
+        "o.png" if command == "render" else "o.npz" if command == "assemble" else "vis"
+    )
     r = run(command, g, "--input", image, "--n", 8, "--out", out)
     assert r.exit_code == 1, r.output
     lines = [line for line in r.output.splitlines() if line.strip()]
@@ -182,16 +315,48 @@ def test_render_refuses_bad_settings(tmp_path):
 
 def test_render_camera_and_model_options(tmp_path):
     g = Genome.from_texts({**FIGURE_2, "size": "0.5", "x": "x", "y": "y"}).save(tmp_path / "g.json")
-    r = run("render", g, "--n", 8, "--quality", "draft", "--elevation", 45, "--azimuth", -60,
-            "--width", 64, "--height", 48, "--out", tmp_path / "tilted.png")
+    r = run(
+        "render",
+        g,
+        "--n",
+        8,
+        "--quality",
+        "draft",
+        "--elevation",
+        45,
+        "--azimuth",
+        -60,
+        "--width",
+        64,
+        "--height",
+        48,
+        "--out",
+        tmp_path / "tilted.png",
+    )
     assert r.exit_code == 0, r.output
-    r = run("render", g, "--n", 8, "--quality", "final", "--with-model", "--out", tmp_path / "x.png")
+    r = run(
+        "render", g, "--n", 8, "--quality", "final", "--with-model", "--out", tmp_path / "x.png"
+    )
     assert r.exit_code == 1 and "--with-model needs a 3D model" in r.output
-    r = run("render", g, "--n", 8, "--quality", "draft", "--renderer", "preview", "--with-model", "--out", tmp_path / "x.png")
+    r = run(
+        "render",
+        g,
+        "--n",
+        8,
+        "--quality",
+        "draft",
+        "--renderer",
+        "preview",
+        "--with-model",
+        "--out",
+        tmp_path / "x.png",
+    )
     assert r.exit_code == 1 and "POV-Ray setting" in r.output
 
 
-@pytest.mark.parametrize("suffix, command", [(".npz", "assemble"), (".pov", "export"), (".glb", "export")])
+@pytest.mark.parametrize(
+    "suffix, command", [(".npz", "assemble"), (".pov", "export"), (".glb", "export")]
+)
 def test_a_folder_as_output_is_refused_and_leaves_nothing(tmp_path, suffix, command):
     g = Genome.from_texts(FIGURE_2).save(tmp_path / "g.json")
     folder = tmp_path / f"out{suffix}"

@@ -7,7 +7,6 @@ import pytest
 
 from assemblage import CHROMOSOMES, EvolutionError, Genome, Population
 from assemblage.evolution import BreedingSettings
-from assemblage.gp import parse
 from assemblage.gp.generate import GPConfig
 
 
@@ -16,7 +15,8 @@ def marked_population(size=9) -> Population:
     genomes = []
     for i in range(size):
         texts = {
-            c: f"+(sin(*({k}0{i}.0, x)), cos(+(y, {k}0{i}.5)))" for k, c in enumerate(CHROMOSOMES, start=1)
+            c: f"+(sin(*({k}0{i}.0, x)), cos(+(y, {k}0{i}.5)))"
+            for k, c in enumerate(CHROMOSOMES, start=1)
         }
         genomes.append(Genome.from_texts(texts))
     return Population(tuple(genomes))
@@ -38,7 +38,9 @@ def test_crossover_only_between_homologous_chromosomes():
             assert all(int(m) // 100 == k and int(m) % 100 in (2, 5) for m in marks), (c, marks)
     # And crossover really happened: some chromosome mixes both parents.
     mixed = [
-        g for g in nxt for c in CHROMOSOMES
+        g
+        for g in nxt
+        for c in CHROMOSOMES
         if {int(t) % 100 for t in g[c].tokens if isinstance(t, float) and t > 100} == {2, 5}
     ]
     assert mixed
@@ -46,7 +48,9 @@ def test_crossover_only_between_homologous_chromosomes():
 
 def test_locked_chromosomes_are_unchanged():
     pop = Population.random(seed=3)
-    nxt = pop.breed([0, 1, 2], lock=["x", "y"], seed=4, settings=BreedingSettings(crossover=1.0, mutation=0.2))
+    nxt = pop.breed(
+        [0, 1, 2], lock=["x", "y"], seed=4, settings=BreedingSettings(crossover=1.0, mutation=0.2)
+    )
     parents = [pop[0], pop[1], pop[2]]
     for g in nxt:
         for c in ("x", "y"):
@@ -109,8 +113,12 @@ def test_replication_copies_then_mutates():
 def one_subtree_replaced(source, copy) -> bool:
     s, t = source.tokens, copy.tokens
     for i in range(1, source.size):
-        head, tail = s[:i], s[source.subtree_end(i):]
-        if t[:i] == head and (not tail or t[-len(tail):] == tail) and len(t) >= len(head) + len(tail) + 1:
+        head, tail = s[:i], s[source.subtree_end(i) :]
+        if (
+            t[:i] == head
+            and (not tail or t[-len(tail) :] == tail)
+            and len(t) >= len(head) + len(tail) + 1
+        ):
             return True
     return source.size == 1
 
@@ -157,7 +165,9 @@ def test_population_folder_round_trip(tmp_path):
 
 
 def test_depth_limit_holds_over_many_generations():
-    settings = BreedingSettings(crossover=1.0, mutation=0.05, config=GPConfig(max_depth=8, init_depth=(2, 6)))
+    settings = BreedingSettings(
+        crossover=1.0, mutation=0.05, config=GPConfig(max_depth=8, init_depth=(2, 6))
+    )
     pop = Population.random(seed=20, settings=settings)
     rng = np.random.default_rng(0)
     for k in range(15):

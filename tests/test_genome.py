@@ -43,10 +43,31 @@ def test_id_depends_on_the_expressions_only():
         ("[]", "expected a JSON object"),
         (json.dumps({"format": "other/2", "chromosomes": {}}), "unknown format 'other/2'"),
         (json.dumps({"format": "assemblage-genome/1"}), "'chromosomes' must be an object"),
-        (json.dumps({"format": "assemblage-genome/1", "chromosomes": {**FIGURE_2, "colour": "x"}}), "unknown chromosome 'colour'"),
-        (json.dumps({"format": "assemblage-genome/1", "chromosomes": {k: v for k, v in FIGURE_2.items() if k != "size"}}), "missing chromosome 'size'"),
-        (json.dumps({"format": "assemblage-genome/1", "chromosomes": {**FIGURE_2, "x": "foo(x)"}}), "chromosome 'x': unknown name 'foo' at position 0"),
-        (json.dumps({"format": "assemblage-genome/1", "chromosomes": {**FIGURE_2, "y": 3}}), "chromosome 'y' must be expression text"),
+        (
+            json.dumps(
+                {"format": "assemblage-genome/1", "chromosomes": {**FIGURE_2, "colour": "x"}}
+            ),
+            "unknown chromosome 'colour'",
+        ),
+        (
+            json.dumps(
+                {
+                    "format": "assemblage-genome/1",
+                    "chromosomes": {k: v for k, v in FIGURE_2.items() if k != "size"},
+                }
+            ),
+            "missing chromosome 'size'",
+        ),
+        (
+            json.dumps(
+                {"format": "assemblage-genome/1", "chromosomes": {**FIGURE_2, "x": "foo(x)"}}
+            ),
+            "chromosome 'x': unknown name 'foo' at position 0",
+        ),
+        (
+            json.dumps({"format": "assemblage-genome/1", "chromosomes": {**FIGURE_2, "y": 3}}),
+            "chromosome 'y' must be expression text",
+        ),
     ],
 )
 def test_bad_files_give_one_clear_line(tmp_path, content, words):

@@ -31,7 +31,9 @@ def test_npz_opens_and_the_genome_still_makes_it():
     assert a.count == want["count"] and int(a.kind.sum()) == want["kind_sum"]
     assert float(np.float64(a.position.sum())) == pytest.approx(want["position_sum"], rel=1e-6)
     genome = next(g for g in Population.load(ROUND1 / "population-1") if g.id == want["genome"])
-    again = assemble(genome, ImageCanvas.open(ROUND1 / "input.png"), ObjectLibrary.default(), n=want["n"])
+    again = assemble(
+        genome, ImageCanvas.open(ROUND1 / "input.png"), ObjectLibrary.default(), n=want["n"]
+    )
     for name in ("kind", "position", "normal", "angle", "scale", "colour", "uv"):
         np.testing.assert_allclose(getattr(again, name), getattr(a, name), atol=1e-6, err_msg=name)
 

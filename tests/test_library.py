@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from assemblage.library import PRIMITIVES, LibraryError, ObjectLibrary, load_mesh, parse_colour, primitive
+from assemblage.library import (
+    PRIMITIVES,
+    LibraryError,
+    ObjectLibrary,
+    load_mesh,
+    parse_colour,
+    primitive,
+)
 from tests.paths import MESHES
-
 
 
 @pytest.mark.parametrize("name", PRIMITIVES)
@@ -51,16 +56,22 @@ def test_library_file_toml_and_json(tmp_path):
     colours = lib.colours()
     assert np.isnan(colours[1]).all() and not np.isnan(colours[0]).any()
     js = tmp_path / "lib.json"
-    js.write_text(json.dumps({"objects": [{"primitive": "cube"}, {"primitive": "cone", "colour": "#000000"}]}))
+    js.write_text(
+        json.dumps({"objects": [{"primitive": "cube"}, {"primitive": "cone", "colour": "#000000"}]})
+    )
     assert ObjectLibrary.load(js).names == ["cube", "cone"]
 
 
 @pytest.mark.parametrize(
     "content, suffix, words",
     [
-        ('objects = []', ".toml", "non-empty list 'objects'"),
+        ("objects = []", ".toml", "non-empty list 'objects'"),
         ('[[objects]]\nprimitive = "dodecahedron"', ".toml", "unknown primitive 'dodecahedron'"),
-        ('[[objects]]\nprimitive = "cube"\ncolour = "red"', ".toml", "colour 'red' is not '#rrggbb'"),
+        (
+            '[[objects]]\nprimitive = "cube"\ncolour = "red"',
+            ".toml",
+            "colour 'red' is not '#rrggbb'",
+        ),
         ('[[objects]]\nprimitive = "cube"\ncolour = [2, 0, 0]', ".toml", "values in [0, 1]"),
         ('[[objects]]\nmesh = "missing.obj"', ".toml", "missing.obj: no such file"),
         ('[[objects]]\nmesh = "notes.txt"', ".toml", "unsupported mesh type '.txt'"),
@@ -81,7 +92,11 @@ def test_bad_library_files(tmp_path, content, suffix, words):
 
 @pytest.mark.parametrize(
     "content, words",
-    [(b"", "the file is empty"), (b"\x00\x01garbage\xff" * 10, "cannot read mesh|no triangles"), (b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n", "no usable triangles")],
+    [
+        (b"", "the file is empty"),
+        (b"\x00\x01garbage\xff" * 10, "cannot read mesh|no triangles"),
+        (b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n", "no usable triangles"),
+    ],
 )
 def test_bad_user_meshes(tmp_path, content, words):
     p = tmp_path / "bad.obj"

@@ -30,5 +30,12 @@ def test_sheet_has_five_panels_and_the_texts(astronaut, tmp_path):
     im = sheet(g, astronaut, 32, panel=100, title="figure 2")
     assert im.mode == "RGB" and im.width >= 5 * 100
     paths = write_visualisation(g, astronaut, tmp_path, 32)
-    assert [p.name for p in paths] == ["type.png", "rotation.png", "size.png", "x.png", "y.png", "sheet.png"]
+    assert [p.name for p in paths] == [
+        "type.png",
+        "rotation.png",
+        "size.png",
+        "x.png",
+        "y.png",
+        "sheet.png",
+    ]
     assert Image.open(paths[0]).size == (32, 32) and Image.open(paths[0]).mode == "L"

@@ -116,7 +116,7 @@ class Assemblage:
         return write_atomic(path, buffer.getvalue())
 
     @classmethod
-    def load(cls, path: str | os.PathLike, library: ObjectLibrary | None = None) -> "Assemblage":
+    def load(cls, path: str | os.PathLike, library: ObjectLibrary | None = None) -> Assemblage:
         """Read an `.npz` file written by `save` (the library is rebuilt from its description
         unless given)."""
         path = Path(path)
@@ -225,8 +225,16 @@ def assemble(
 
 
 #: Colours of the per-kind palette (used where neither the library nor the canvas has a colour).
-PALETTE = ((0.90, 0.36, 0.25), (0.20, 0.55, 0.85), (0.95, 0.78, 0.25), (0.35, 0.70, 0.40),
-           (0.60, 0.40, 0.75), (0.95, 0.55, 0.70), (0.45, 0.80, 0.85), (0.75, 0.75, 0.72))
+PALETTE = (
+    (0.90, 0.36, 0.25),
+    (0.20, 0.55, 0.85),
+    (0.95, 0.78, 0.25),
+    (0.35, 0.70, 0.40),
+    (0.60, 0.40, 0.75),
+    (0.95, 0.55, 0.70),
+    (0.45, 0.80, 0.85),
+    (0.75, 0.75, 0.72),
+)
 
 
 def kind_palette(k: int) -> np.ndarray:
@@ -262,7 +270,9 @@ def footprint_raster(a: Assemblage, resolution: int, *, colours: bool, chunk: in
     Returns (mask (H, W) bool, colour (H, W, 3) float32 or None); with colours, larger objects
     are drawn first so small ones stay visible.
     """
-    (x0, y0, _), (x1, y1, _) = (np.asarray(b, float) for b in a.meta.get("canvas_bounds", ([-0.5, -0.5, 0], [0.5, 0.5, 0])))
+    (x0, y0, _), (x1, y1, _) = (
+        np.asarray(b, float) for b in a.meta.get("canvas_bounds", ([-0.5, -0.5, 0], [0.5, 0.5, 0]))
+    )
     w, h = max(x1 - x0, 1e-9), max(y1 - y0, 1e-9)
     cell = max(w, h) / resolution
     cols, rows = max(1, int(round(w / cell))), max(1, int(round(h / cell)))
@@ -312,7 +322,9 @@ def _library_from_doc(doc: dict[str, Any]) -> ObjectLibrary:
             objects.append(primitive(entry["primitive"], colour=entry.get("colour")))
         else:
             try:
-                objects.append(load_mesh(entry["mesh"], name=entry.get("name"), colour=entry.get("colour")))
+                objects.append(
+                    load_mesh(entry["mesh"], name=entry.get("name"), colour=entry.get("colour"))
+                )
             except LibraryError as e:
                 raise InputError(f"the assemblage's library mesh is not available: {e}") from None
     return ObjectLibrary(tuple(objects))

@@ -6,7 +6,7 @@ import contextlib
 import functools
 import sys
 from pathlib import Path
-from typing import Annotated, List, Optional
+from typing import Annotated
 
 import typer
 from rich.console import Console
@@ -25,13 +25,29 @@ errors = Console(stderr=True)
 
 
 #: Options shared by every command that builds assemblages.
-InputOption = Annotated[Optional[Path], typer.Option(
-    "--input", help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut).")]
-UvOption = Annotated[str, typer.Option(
-    "--uv", help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas.")]
-LibraryOption = Annotated[Optional[Path], typer.Option(
-    "--library", help="Object library file (.toml/.json); default cube, sphere, pyramid.")]
-SizeMaxOption = Annotated[float, typer.Option("--size-max", min=0.0, help="Largest object size, in grid cells.")]
+InputOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--input",
+        help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut).",
+    ),
+]
+UvOption = Annotated[
+    str,
+    typer.Option(
+        "--uv",
+        help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas.",
+    ),
+]
+LibraryOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--library", help="Object library file (.toml/.json); default cube, sphere, pyramid."
+    ),
+]
+SizeMaxOption = Annotated[
+    float, typer.Option("--size-max", min=0.0, help="Largest object size, in grid cells.")
+]
 
 
 def _fail(message: str, code: int = 1):
@@ -58,12 +74,17 @@ def reports_errors(command):
 
 def _progress() -> Progress:
     return Progress(
-        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-        console=console, transient=True, disable=not console.is_terminal,
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+        disable=not console.is_terminal,
     )
 
 
-def _open_canvas(path: Optional[Path], uv: str = "auto"):
+def _open_canvas(path: Path | None, uv: str = "auto"):
     """The canvas of an input file, by its extension: a mesh canvas for 3D models, else an image."""
     from assemblage.canvas import ImageCanvas, MeshCanvas
     from assemblage.canvas.mesh import SUFFIXES as MESH_SUFFIXES
@@ -75,7 +96,7 @@ def _open_canvas(path: Optional[Path], uv: str = "auto"):
     return ImageCanvas.open(path if path is not None else bundled_image())
 
 
-def _indices(text: Optional[str], what: str) -> list[int]:
+def _indices(text: str | None, what: str) -> list[int]:
     if not text:
         return []
     out = []
@@ -89,7 +110,7 @@ def _indices(text: Optional[str], what: str) -> list[int]:
     return out
 
 
-def _names(text: Optional[str]) -> list[str]:
+def _names(text: str | None) -> list[str]:
     from assemblage.genome import check_chromosome
 
     return [check_chromosome(p) for p in (text or "").split(",") if p.strip()]
@@ -99,7 +120,9 @@ def _names(text: Optional[str]) -> list[str]:
 @reports_errors
 def random(
     out: Path = typer.Option(..., "--out", help="Folder to write the genome files to."),
-    seed: Optional[int] = typer.Option(None, help="Seed (random when omitted; recorded in the files)."),
+    seed: int | None = typer.Option(
+        None, help="Seed (random when omitted; recorded in the files)."
+    ),
     count: int = typer.Option(9, "--count", min=1, max=10000, help="Number of genomes."),
 ):
     """Write COUNT random genomes (a generation-0 population) to OUT as 00.json, 01.json, ...
@@ -120,8 +143,12 @@ def visualize(
     input: InputOption = None,
     uv: UvOption = "auto",
     n: int = typer.Option(256, "--n", min=1, max=4096, help="Grid size: each map is n×n."),
-    out: Path = typer.Option(..., "--out", help="Folder for type.png rotation.png size.png x.png y.png sheet.png."),
-    avg_window: int = typer.Option(5, "--avg-window", min=1, max=255, help="Window m of avg, in grid cells."),
+    out: Path = typer.Option(
+        ..., "--out", help="Folder for type.png rotation.png size.png x.png y.png sheet.png."
+    ),
+    avg_window: int = typer.Option(
+        5, "--avg-window", min=1, max=255, help="Window m of avg, in grid cells."
+    ),
 ):
     """Write the function visualiser's maps of GENOME (paper Fig. 2) and a labelled sheet.
 
@@ -132,7 +159,9 @@ def visualize(
 
     g = Genome.load(genome)
     canvas = _open_canvas(input, uv)
-    paths = write_visualisation(g, canvas, out, n, title=f"{genome.name} · {g.id}", avg_window=avg_window)
+    paths = write_visualisation(
+        g, canvas, out, n, title=f"{genome.name} · {g.id}", avg_window=avg_window
+    )
     console.print(f"wrote {len(paths)} images to {out}")
 
 
@@ -140,14 +169,22 @@ def visualize(
 @reports_errors
 def breed(
     population: Path = typer.Argument(..., help="Population folder (00.json, 01.json, ...)."),
-    select: Optional[str] = typer.Option(None, "--select", help="Parents, 0-based indices: 2,5"),
-    keep: Optional[str] = typer.Option(None, "--keep", help="Individuals kept unchanged: 5"),
-    lock: Optional[str] = typer.Option(None, "--lock", help="Chromosomes not varied: x,y"),
-    replicate: Optional[str] = typer.Option(None, "--replicate", help="INDEX:CHROMOSOME copied into all and mutated: 3:rotation"),
-    seed: Optional[int] = typer.Option(None, help="Seed of this step (random when omitted; recorded)."),
-    crossover: float = typer.Option(0.25, min=0.0, max=1.0, help="Crossover probability per chromosome pair."),
+    select: str | None = typer.Option(None, "--select", help="Parents, 0-based indices: 2,5"),
+    keep: str | None = typer.Option(None, "--keep", help="Individuals kept unchanged: 5"),
+    lock: str | None = typer.Option(None, "--lock", help="Chromosomes not varied: x,y"),
+    replicate: str | None = typer.Option(
+        None, "--replicate", help="INDEX:CHROMOSOME copied into all and mutated: 3:rotation"
+    ),
+    seed: int | None = typer.Option(
+        None, help="Seed of this step (random when omitted; recorded)."
+    ),
+    crossover: float = typer.Option(
+        0.25, min=0.0, max=1.0, help="Crossover probability per chromosome pair."
+    ),
     mutation: float = typer.Option(0.01, min=0.0, max=1.0, help="Mutation probability per node."),
-    size: Optional[int] = typer.Option(None, min=1, max=10000, help="Size of the next generation (default: same)."),
+    size: int | None = typer.Option(
+        None, min=1, max=10000, help="Size of the next generation (default: same)."
+    ),
     out: Path = typer.Option(..., "--out", help="Folder for the next generation."),
 ):
     """Breed the next generation of a population folder from scripted choices.
@@ -162,19 +199,29 @@ def breed(
     if replicate:
         index, sep, chromosome = replicate.partition(":")
         if not sep or not index.strip().isdigit() or not chromosome.strip():
-            raise AssemblageError(f"--replicate {replicate!r}: expected INDEX:CHROMOSOME, e.g. 3:rotation")
+            raise AssemblageError(
+                f"--replicate {replicate!r}: expected INDEX:CHROMOSOME, e.g. 3:rotation"
+            )
         rep = (int(index), chromosome.strip())
     nxt = pop.breed(
-        _indices(select, "--select"), keep=_indices(keep, "--keep"), lock=_names(lock),
-        replicate=rep, seed=seed, size=size,
+        _indices(select, "--select"),
+        keep=_indices(keep, "--keep"),
+        lock=_names(lock),
+        replicate=rep,
+        seed=seed,
+        size=size,
     )
     if Path(out).resolve() == Path(population).resolve():
-        raise AssemblageError("--out must differ from the population folder (the parents would be lost)")
+        raise AssemblageError(
+            "--out must differ from the population folder (the parents would be lost)"
+        )
     nxt.save(out)
-    console.print(f"generation {nxt.generation}: wrote {len(nxt)} genomes to {out} (seed {nxt.seed})")
+    console.print(
+        f"generation {nxt.generation}: wrote {len(nxt)} genomes to {out} (seed {nxt.seed})"
+    )
 
 
-def _library(path: Optional[Path]):
+def _library(path: Path | None):
     from assemblage.library import ObjectLibrary
 
     return ObjectLibrary.load(path) if path is not None else ObjectLibrary.default()
@@ -202,7 +249,9 @@ def assemble_command(
     from assemblage.assemble import assemble
     from assemblage.genome import Genome
 
-    a = assemble(Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max)
+    a = assemble(
+        Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max
+    )
     a.save(out)
     console.print(f"{a.count:,} objects, coverage {a.coverage:.1%} → {out}")
 
@@ -218,19 +267,72 @@ def render(
     size_max: SizeMaxOption = 2.0,
     width: int = typer.Option(1280, "--width", min=1, max=32768, help="Image width in pixels."),
     height: int = typer.Option(720, "--height", min=1, max=32768, help="Image height in pixels."),
-    quality: str = typer.Option("final", "--quality", help="draft (+Q4 -A) or final (+Q9 +A0.3 +AM2)."),
-    ini: Optional[Path] = typer.Option(None, "--ini", help="POV-Ray INI overrides (allowed keys only)."),
-    scene: Optional[Path] = typer.Option(None, "--scene", help="Also keep the POV-Ray scene here (.pov)."),
-    renderer: Optional[str] = typer.Option(None, "--renderer", help="preview (fast OpenGL; the default for draft) or povray (always for final)."),
-    slices: Optional[int] = typer.Option(None, "--slices", min=1, max=4096, help="POV-Ray: render in K row slices on a render farm (default: adapted to the workers)."),
-    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="POV-Ray farm: none (in-process), local (a Dask LocalCluster) or a scheduler address tcp://host:8786."),
-    workers: Optional[int] = typer.Option(None, "--workers", min=1, max=4096, help="POV-Ray farm: workers of --scheduler local (default: one per core) or threads of none."),
-    cluster: Optional[str] = typer.Option(None, "--cluster", help="POV-Ray farm on a batch system: htcondor or slurm (needs --cluster-config)."),
-    cluster_config: Optional[Path] = typer.Option(None, "--cluster-config", help="TOML/YAML settings of the --cluster jobs (cores, memory, jobs, ...)."),
-    azimuth: Optional[float] = typer.Option(None, "--azimuth", help="Camera: degrees around the model (default 30; an image is seen top-down unless given)."),
-    elevation: Optional[float] = typer.Option(None, "--elevation", min=-90.0, max=90.0, help="Camera: degrees above the model's horizontal plane (default 20)."),
-    distance: Optional[float] = typer.Option(None, "--distance", min=0.0, help="Camera: distance from the centre, in the model's units (default: just fits)."),
-    with_model: bool = typer.Option(False, "--with-model", help="POV-Ray: also render the source 3D model, in grey, under the objects (paper Fig. 11 a)."),
+    quality: str = typer.Option(
+        "final", "--quality", help="draft (+Q4 -A) or final (+Q9 +A0.3 +AM2)."
+    ),
+    ini: Path | None = typer.Option(
+        None, "--ini", help="POV-Ray INI overrides (allowed keys only)."
+    ),
+    scene: Path | None = typer.Option(
+        None, "--scene", help="Also keep the POV-Ray scene here (.pov)."
+    ),
+    renderer: str | None = typer.Option(
+        None,
+        "--renderer",
+        help="preview (fast OpenGL; the default for draft) or povray (always for final).",
+    ),
+    slices: int | None = typer.Option(
+        None,
+        "--slices",
+        min=1,
+        max=4096,
+        help="POV-Ray: render in K row slices on a render farm (default: adapted to the workers).",
+    ),
+    scheduler: str | None = typer.Option(
+        None,
+        "--scheduler",
+        help="POV-Ray farm: none (in-process), local (a Dask LocalCluster) or a scheduler address tcp://host:8786.",
+    ),
+    workers: int | None = typer.Option(
+        None,
+        "--workers",
+        min=1,
+        max=4096,
+        help="POV-Ray farm: workers of --scheduler local (default: one per core) or threads of none.",
+    ),
+    cluster: str | None = typer.Option(
+        None,
+        "--cluster",
+        help="POV-Ray farm on a batch system: htcondor or slurm (needs --cluster-config).",
+    ),
+    cluster_config: Path | None = typer.Option(
+        None,
+        "--cluster-config",
+        help="TOML/YAML settings of the --cluster jobs (cores, memory, jobs, ...).",
+    ),
+    azimuth: float | None = typer.Option(
+        None,
+        "--azimuth",
+        help="Camera: degrees around the model (default 30; an image is seen top-down unless given).",
+    ),
+    elevation: float | None = typer.Option(
+        None,
+        "--elevation",
+        min=-90.0,
+        max=90.0,
+        help="Camera: degrees above the model's horizontal plane (default 20).",
+    ),
+    distance: float | None = typer.Option(
+        None,
+        "--distance",
+        min=0.0,
+        help="Camera: distance from the centre, in the model's units (default: just fits).",
+    ),
+    with_model: bool = typer.Option(
+        False,
+        "--with-model",
+        help="POV-Ray: also render the source 3D model, in grey, under the objects (paper Fig. 11 a).",
+    ),
     out: Path = typer.Option(..., "--out", help="Output image (.png)."),
 ):
     """Render GENOME's assemblage on INPUT: drafts with the fast preview renderer, final with POV-Ray.
@@ -249,12 +351,20 @@ def render(
         raise AssemblageError(f"--out {out}: renders are written as .png")
     farm = any(v is not None for v in (slices, scheduler, workers, cluster, cluster_config))
     if farm and renderer == "preview":
-        raise AssemblageError("--slices, --scheduler, --workers and --cluster are POV-Ray farm settings: use them with --renderer povray")
-    renderer = _renderer("povray" if farm and renderer is None else renderer, quality, ini=ini, scene=scene)
+        raise AssemblageError(
+            "--slices, --scheduler, --workers and --cluster are POV-Ray farm settings: use them with --renderer povray"
+        )
+    renderer = _renderer(
+        "povray" if farm and renderer is None else renderer, quality, ini=ini, scene=scene
+    )
     if with_model and renderer == "preview":
-        raise AssemblageError("--with-model is a POV-Ray setting: use it with --renderer povray or --quality final")
+        raise AssemblageError(
+            "--with-model is a POV-Ray setting: use it with --renderer povray or --quality final"
+        )
     settings = read_ini(ini) if ini is not None else None
-    a = assemble(Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max)
+    a = assemble(
+        Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max
+    )
     if with_model and a.meta.get("canvas") != "MeshCanvas":
         raise AssemblageError("--with-model needs a 3D model as --input")
     size = _size(width, height)
@@ -264,7 +374,9 @@ def render(
         from assemblage.render.povray import ini_size
 
         w, h = ini_size(settings or {}, size)
-        camera = Camera.for_assemblage(a, w / h, azimuth=azimuth, elevation=elevation, distance=distance)
+        camera = Camera.for_assemblage(
+            a, w / h, azimuth=azimuth, elevation=elevation, distance=distance
+        )
     if renderer == "preview":
         from PIL import Image
 
@@ -275,15 +387,53 @@ def render(
         console.print(f"{a.count:,} objects → {out}")
         return
     if farm:
-        _render_farm(a, out, size, quality, settings, scene, slices, scheduler, workers, cluster, cluster_config, camera=camera, model=with_model)
+        _render_farm(
+            a,
+            out,
+            size,
+            quality,
+            settings,
+            scene,
+            slices,
+            scheduler,
+            workers,
+            cluster,
+            cluster_config,
+            camera=camera,
+            model=with_model,
+        )
         console.print(f"{a.count:,} objects → {out}")
         return
     with console.status(f"rendering {a.count:,} objects with POV-Ray ({quality})"):
-        render_povray(a, out, size=size, quality=quality, ini=settings, scene=scene, camera=camera, model=with_model)
+        render_povray(
+            a,
+            out,
+            size=size,
+            quality=quality,
+            ini=settings,
+            scene=scene,
+            camera=camera,
+            model=with_model,
+        )
     console.print(f"{a.count:,} objects → {out}")
 
 
-def _render_farm(a, out, size, quality, settings, scene, slices, scheduler, workers, cluster, cluster_config, *, camera=None, model=False) -> None:
+def _render_farm(
+    a,
+    out,
+    size,
+    quality,
+    settings,
+    scene,
+    slices,
+    scheduler,
+    workers,
+    cluster,
+    cluster_config,
+    *,
+    camera=None,
+    model=False,
+) -> None:
     """POV-Ray in slices on a farm back end, with a progress bar of the rows merged so far."""
     from assemblage.render.farm import RenderCancelled, open_backend, render_sliced
     from assemblage.render.povray import ini_size
@@ -292,13 +442,24 @@ def _render_farm(a, out, size, quality, settings, scene, slices, scheduler, work
     if scheduler is None and cluster is None and slices == 1:
         scheduler = "none"  # one slice needs no cluster
     with console.status("starting the render farm"):
-        backend = open_backend(scheduler, workers=workers, cluster=cluster, cluster_config=cluster_config)
+        backend = open_backend(
+            scheduler, workers=workers, cluster=cluster, cluster_config=cluster_config
+        )
     try:
         with _progress() as progress:
             task = progress.add_task(f"POV-Ray {quality}, {a.count:,} objects (rows)", total=height)
             render_sliced(
-                a, out, size=size, quality=quality, ini=settings, scene=scene, slices=slices, scheduler=backend,
-                camera=camera, model=model, on_slice=lambda index, rows, image: progress.advance(task, rows[1] - rows[0]),
+                a,
+                out,
+                size=size,
+                quality=quality,
+                ini=settings,
+                scene=scene,
+                slices=slices,
+                scheduler=backend,
+                camera=camera,
+                model=model,
+                on_slice=lambda index, rows, image: progress.advance(task, rows[1] - rows[0]),
             )
     except KeyboardInterrupt:
         raise RenderCancelled("render cancelled; no POV-Ray process is left running") from None
@@ -306,18 +467,24 @@ def _render_farm(a, out, size, quality, settings, scene, slices, scheduler, work
         backend.close()
 
 
-def _renderer(name: Optional[str], quality: str, *, ini: Optional[Path] = None, scene: Optional[Path] = None) -> str:
+def _renderer(
+    name: str | None, quality: str, *, ini: Path | None = None, scene: Path | None = None
+) -> str:
     """The renderer of `render`: preview for drafts unless told otherwise, POV-Ray for final."""
     if name is not None and name not in ("preview", "povray"):
         raise AssemblageError(f"--renderer {name!r}: expected preview or povray")
     if quality == "final":
         if name == "preview":
-            raise AssemblageError("--renderer preview: final renders always use POV-Ray (use --quality draft for a preview)")
+            raise AssemblageError(
+                "--renderer preview: final renders always use POV-Ray (use --quality draft for a preview)"
+            )
         return "povray"
     if name is None:
         name = "povray" if (ini is not None or scene is not None) else "preview"
     if name == "preview" and (ini is not None or scene is not None):
-        raise AssemblageError("--ini and --scene are POV-Ray settings: use them with --renderer povray")
+        raise AssemblageError(
+            "--ini and --scene are POV-Ray settings: use them with --renderer povray"
+        )
     return name
 
 
@@ -353,11 +520,17 @@ def sheet(
     population: Path = typer.Argument(..., help="Population folder (00.json, 01.json, ...)."),
     input: InputOption = None,
     uv: UvOption = "auto",
-    n: int = typer.Option(256, "--n", min=1, max=2048, help="Grid size: up to n² objects per individual."),
+    n: int = typer.Option(
+        256, "--n", min=1, max=2048, help="Grid size: up to n² objects per individual."
+    ),
     library: LibraryOption = None,
     size_max: SizeMaxOption = 2.0,
-    width: int = typer.Option(320, "--width", min=16, max=4096, help="Width of each preview in pixels."),
-    height: int = typer.Option(240, "--height", min=16, max=4096, help="Height of each preview in pixels."),
+    width: int = typer.Option(
+        320, "--width", min=16, max=4096, help="Width of each preview in pixels."
+    ),
+    height: int = typer.Option(
+        240, "--height", min=16, max=4096, help="Height of each preview in pixels."
+    ),
     out: Path = typer.Option(..., "--out", help="Contact sheet image (.png)."),
 ):
     """Preview every individual of a population folder on INPUT in one labelled 3-column sheet
@@ -373,7 +546,9 @@ def sheet(
     pop = Population.load(population)
     canvas = _open_canvas(input, uv)
     with console.status(f"previewing {len(pop)} individuals"), _fallback_notice():
-        image = population_sheet(pop, canvas, _library(library), n, size=_size(width, height), size_max=size_max)
+        image = population_sheet(
+            pop, canvas, _library(library), n, size=_size(width, height), size_max=size_max
+        )
     out.parent.mkdir(parents=True, exist_ok=True)
     image.save(out)
     console.print(f"{len(pop)} previews → {out}")
@@ -382,14 +557,20 @@ def sheet(
 @app.command("export")
 @reports_errors
 def export_command(
-    genome: Path = typer.Argument(..., help="Genome file (.json), or an assemblage saved by `assemble` (.npz)."),
+    genome: Path = typer.Argument(
+        ..., help="Genome file (.json), or an assemblage saved by `assemble` (.npz)."
+    ),
     input: InputOption = None,
     uv: UvOption = "auto",
     n: int = typer.Option(256, "--n", min=1, max=2048, help="Grid size: up to n² objects."),
     library: LibraryOption = None,
     size_max: SizeMaxOption = 2.0,
-    force: bool = typer.Option(False, "--force", help="Write a merged mesh (.obj/.ply/.stl) above the size limit."),
-    out: Path = typer.Option(..., "--out", help="Output file: .glb .gltf .usdc .usda .usd .obj .ply .stl .pov"),
+    force: bool = typer.Option(
+        False, "--force", help="Write a merged mesh (.obj/.ply/.stl) above the size limit."
+    ),
+    out: Path = typer.Option(
+        ..., "--out", help="Output file: .glb .gltf .usdc .usda .usd .obj .ply .stl .pov"
+    ),
 ):
     """Export GENOME's assemblage on INPUT to another tool; the extension of OUT picks the format.
 
@@ -410,7 +591,9 @@ def export_command(
         from assemblage.assemble import assemble
         from assemblage.genome import Genome
 
-        a = assemble(Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max)
+        a = assemble(
+            Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max
+        )
     options = {"force": force} if out.suffix.lower() in (".obj", ".ply", ".stl") else {}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ExportSizeWarning)
@@ -452,7 +635,13 @@ def demo(
         for folder, population in ((out / "generation-0", pop), (out / "generation-1", nxt)):
             population.save(folder)
             for i, g in enumerate(population):
-                write_visualisation(g, canvas, folder / f"{i:02d}", n, title=f"generation {population.generation} · #{i} · {g.operator_label()}")
+                write_visualisation(
+                    g,
+                    canvas,
+                    folder / f"{i:02d}",
+                    n,
+                    title=f"generation {population.generation} · #{i} · {g.operator_label()}",
+                )
                 progress.advance(task)
     library = ObjectLibrary.default()
     assemblages = [assemble(g, canvas, library, n) for g in nxt]
@@ -469,12 +658,28 @@ def demo(
 @app.command()
 @reports_errors
 def studio(
-    input: Optional[Path] = typer.Option(None, "--input", help="Image or mesh to start a new session on (default: the bundled astronaut)."),
-    session: str = typer.Option("default", "--session", help="Session name: resumed when it exists, created otherwise."),
+    input: Path | None = typer.Option(
+        None,
+        "--input",
+        help="Image or mesh to start a new session on (default: the bundled astronaut).",
+    ),
+    session: str = typer.Option(
+        "default", "--session", help="Session name: resumed when it exists, created otherwise."
+    ),
     port: int = typer.Option(8080, "--port", min=1, max=65535, help="Port of the web studio."),
-    host: str = typer.Option("127.0.0.1", "--host", help="Address to listen on (default: this machine only)."),
-    data: Optional[Path] = typer.Option(None, "--data", help="Folder of the session store (default: $ASSEMBLAGE_DATA or ~/.local/share/assemblage)."),
-    scheduler: str = typer.Option("none", "--scheduler", help="Where final renders run: none (threads of the studio), local (a Dask LocalCluster) or tcp://host:8786."),
+    host: str = typer.Option(
+        "127.0.0.1", "--host", help="Address to listen on (default: this machine only)."
+    ),
+    data: Path | None = typer.Option(
+        None,
+        "--data",
+        help="Folder of the session store (default: $ASSEMBLAGE_DATA or ~/.local/share/assemblage).",
+    ),
+    scheduler: str = typer.Option(
+        "none",
+        "--scheduler",
+        help="Where final renders run: none (threads of the studio), local (a Dask LocalCluster) or tcp://host:8786.",
+    ),
 ):
     """Start the breeding studio in the browser on http://HOST:PORT.
 
@@ -484,7 +689,9 @@ def studio(
     from assemblage.studio.app import serve
 
     folder = data or default_folder()
-    console.print(f"assemblage studio: http://{host}:{port}  (session {session!r}, data in {folder})")
+    console.print(
+        f"assemblage studio: http://{host}:{port}  (session {session!r}, data in {folder})"
+    )
     if scheduler not in ("none", "local") and not scheduler.startswith("tcp://"):
         raise AssemblageError(f"--scheduler {scheduler!r}: expected none, local or tcp://host:port")
     serve(folder, session, input_path=input, host=host, port=port, scheduler=scheduler)
@@ -494,7 +701,7 @@ sessions_app = typer.Typer(help="List, export and import studio sessions.", no_a
 app.add_typer(sessions_app, name="sessions")
 
 
-def _store(data: Optional[Path]):
+def _store(data: Path | None):
     from assemblage.store import Store, default_folder
 
     return Store(data or default_folder())
@@ -502,7 +709,9 @@ def _store(data: Optional[Path]):
 
 @sessions_app.command("list")
 @reports_errors
-def sessions_list(data: Optional[Path] = typer.Option(None, "--data", help="Folder of the session store.")):
+def sessions_list(
+    data: Path | None = typer.Option(None, "--data", help="Folder of the session store."),
+):
     """List the sessions of the store, most recent first.
 
     Example: assemblage sessions list
@@ -511,7 +720,10 @@ def sessions_list(data: Optional[Path] = typer.Option(None, "--data", help="Fold
     if not rows:
         console.print("no sessions")
     for r in rows:
-        console.print(f"{r['name']}\tgeneration {r['current']}\t{r['generations']} generations\tinput {r['input']}", highlight=False)
+        console.print(
+            f"{r['name']}\tgeneration {r['current']}\t{r['generations']} generations\tinput {r['input']}",
+            highlight=False,
+        )
 
 
 @sessions_app.command("export")
@@ -519,7 +731,7 @@ def sessions_list(data: Optional[Path] = typer.Option(None, "--data", help="Fold
 def sessions_export(
     name: str = typer.Argument(..., help="Session name."),
     out: Path = typer.Option(..., "--out", help="JSON file to write (the input file is embedded)."),
-    data: Optional[Path] = typer.Option(None, "--data", help="Folder of the session store."),
+    data: Path | None = typer.Option(None, "--data", help="Folder of the session store."),
 ):
     """Export a session to one JSON file.
 
@@ -538,8 +750,8 @@ def sessions_export(
 @reports_errors
 def sessions_import(
     file: Path = typer.Argument(..., help="A file written by `sessions export`."),
-    name: Optional[str] = typer.Option(None, "--name", help="Import under another name."),
-    data: Optional[Path] = typer.Option(None, "--data", help="Folder of the session store."),
+    name: str | None = typer.Option(None, "--name", help="Import under another name."),
+    data: Path | None = typer.Option(None, "--data", help="Folder of the session store."),
 ):
     """Import an exported session.
 
@@ -561,7 +773,7 @@ def sessions_import(
     console.print(f"imported session {imported!r}")
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     """Console-script entry point."""
     try:
         app(args=argv, standalone_mode=True)

@@ -1,11 +1,11 @@
 """Exceptions raised by assemblage; each message is one line naming what is wrong.
 
-    AssemblageError                 base: the CLI and the studio show str(error) as one line
-    ├── ParseError                  genome text that is not an expression of the function set
-    ├── GenomeError                 a genome file or genome value that is not valid
-    ├── InputError                  an input image or mesh that cannot be used
-    ├── EvolutionError              a breeding request that cannot be carried out
-    └── OutputError                 an output path that cannot be written (e.g. a folder)
+AssemblageError                 base: the CLI and the studio show str(error) as one line
+├── ParseError                  genome text that is not an expression of the function set
+├── GenomeError                 a genome file or genome value that is not valid
+├── InputError                  an input image or mesh that cannot be used
+├── EvolutionError              a breeding request that cannot be carried out
+└── OutputError                 an output path that cannot be written (e.g. a folder)
 """
 
 from __future__ import annotations

@@ -11,9 +11,9 @@ from __future__ import annotations
 import os
 import re
 import secrets
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -80,8 +80,12 @@ class Population:
     # -- creation ----------------------------------------------------------------------------
     @classmethod
     def random(
-        cls, size: int = DEFAULT_SIZE, *, seed: int | None = None, settings: BreedingSettings | None = None
-    ) -> "Population":
+        cls,
+        size: int = DEFAULT_SIZE,
+        *,
+        seed: int | None = None,
+        settings: BreedingSettings | None = None,
+    ) -> Population:
         """`size` distinct random genomes (ramped half-and-half per chromosome)."""
         if size < 1:
             raise EvolutionError(f"population size must be at least 1, got {size}")
@@ -109,7 +113,7 @@ class Population:
         seed: int | None = None,
         size: int | None = None,
         settings: BreedingSettings | None = None,
-    ) -> "Population":
+    ) -> Population:
         """The next generation from the person's choices.
 
         Parameters
@@ -133,7 +137,10 @@ class Population:
         free = [c for c in CHROMOSOMES if c not in locked]
         rep = None
         if replicate is not None:
-            rep = (self._index(replicate[0], "replicated individual"), check_chromosome(replicate[1]))
+            rep = (
+                self._index(replicate[0], "replicated individual"),
+                check_chromosome(replicate[1]),
+            )
             if rep[1] in locked:
                 raise EvolutionError(f"chromosome {rep[1]!r} is both locked and replicated")
         if not select and rep is None:
@@ -142,7 +149,9 @@ class Population:
             raise EvolutionError(f"cannot keep {len(keep)} individuals in a generation of {size}")
         if not free:
             if len(keep) < size:
-                raise EvolutionError("every chromosome is locked: nothing can vary to make new individuals")
+                raise EvolutionError(
+                    "every chromosome is locked: nothing can vary to make new individuals"
+                )
         seed = new_seed() if seed is None else int(seed)
         rng = np.random.default_rng(seed)
         generation = self.generation + 1
@@ -154,7 +163,9 @@ class Population:
             if g in seen:
                 continue
             seen.add(g)
-            out.append(g.with_meta(operator="keep", parents=[g.id], generation=generation, seed=seed))
+            out.append(
+                g.with_meta(operator="keep", parents=[g.id], generation=generation, seed=seed)
+            )
 
         bases = [i for i in range(len(self)) if i not in keep]
         slot = 0
@@ -162,7 +173,9 @@ class Population:
         attempts = 0
         while len(out) < size:
             if attempts > _ATTEMPTS * size:
-                raise EvolutionError("could not produce enough distinct individuals with these choices")
+                raise EvolutionError(
+                    "could not produce enough distinct individuals with these choices"
+                )
             attempts += 1
             if not pending:
                 pending = self._offspring(select, bases, slot, free, rep, rng, settings)
@@ -182,7 +195,11 @@ class Population:
         """One or two new genomes (a crossover pair), before the duplicate check."""
         config = settings.config
         if select:
-            a = self.individuals[select[slot % len(select)]] if len(select) > 1 else self.individuals[select[0]]
+            a = (
+                self.individuals[select[slot % len(select)]]
+                if len(select) > 1
+                else self.individuals[select[0]]
+            )
             if len(select) > 1:
                 others = [s for s in select if self.individuals[s] != a] or select
                 b = self.individuals[others[int(rng.integers(len(others)))]]
@@ -201,7 +218,9 @@ class Population:
             parents = list(dict.fromkeys([a.id, b.id]))
             children = [Genome(t1, {"operator": operator, "parents": parents})]
             if a is not b:
-                children.append(Genome(t2, {"operator": operator, "parents": list(reversed(parents))}))
+                children.append(
+                    Genome(t2, {"operator": operator, "parents": list(reversed(parents))})
+                )
         else:
             base = self.individuals[bases[slot % len(bases)]] if bases else self.individuals[rep[0]]
             children = [Genome(base.trees, {"operator": "replication", "parents": [base.id]})]
@@ -213,7 +232,9 @@ class Population:
                 parents = list(dict.fromkeys(child.meta["parents"] + [src.id]))
                 op = child.meta["operator"]
                 op = op if op == "replication" else f"{op}+replication"
-                out.append(child.with_tree(rep[1], tree, parents=parents, operator=op, replicated=rep[1]))
+                out.append(
+                    child.with_tree(rep[1], tree, parents=parents, operator=op, replicated=rep[1])
+                )
             children = out
         return children
 
@@ -238,20 +259,28 @@ class Population:
         return [g.save(folder / f"{i:0{width}d}.json") for i, g in enumerate(self.individuals)]
 
     @classmethod
-    def load(cls, folder: str | os.PathLike, *, settings: BreedingSettings | None = None) -> "Population":
+    def load(
+        cls, folder: str | os.PathLike, *, settings: BreedingSettings | None = None
+    ) -> Population:
         """Read a population folder written by `save` (files named by 0-based index)."""
         folder = Path(folder)
         if not folder.is_dir():
             raise GenomeError(f"{folder}: no such population folder")
-        files = sorted(((int(m.group(1)), p) for p in folder.iterdir() if (m := _FILE.match(p.name))))
+        files = sorted(
+            (int(m.group(1)), p) for p in folder.iterdir() if (m := _FILE.match(p.name))
+        )
         if not files:
             raise GenomeError(f"{folder}: no genome files (expected 00.json, 01.json, …)")
         indices = [i for i, _ in files]
         if indices != list(range(len(files))):
             missing = sorted(set(range(max(indices) + 1)) - set(indices))
-            raise GenomeError(f"{folder}: genome files are not numbered 0…{len(files) - 1} (missing {missing[0]:02d}.json)")
+            raise GenomeError(
+                f"{folder}: genome files are not numbered 0…{len(files) - 1} (missing {missing[0]:02d}.json)"
+            )
         genomes = [Genome.load(p) for _, p in files]
-        generation = max(_whole(g.meta.get("generation"), p, "generation") for g, (_, p) in zip(genomes, files))
+        generation = max(
+            _whole(g.meta.get("generation"), p, "generation") for g, (_, p) in zip(genomes, files)
+        )
         seed = genomes[0].meta.get("seed")
         seed = None if seed is None else _whole(seed, files[0][1], "seed")
         return cls(tuple(genomes), generation, seed, settings or BreedingSettings())

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import os
 import threading
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
 
 from assemblage.errors import OutputError
 
@@ -42,7 +42,13 @@ def write_atomic(path: str | os.PathLike, data: bytes | str) -> Path:
 MAX_TEXT_BYTES = 1024 * 1024
 
 
-def read_text(path: str | os.PathLike, what: str, *, error: type[Exception] = OutputError, limit: int = MAX_TEXT_BYTES) -> str:
+def read_text(
+    path: str | os.PathLike,
+    what: str,
+    *,
+    error: type[Exception] = OutputError,
+    limit: int = MAX_TEXT_BYTES,
+) -> str:
     """A small UTF-8 settings file, or `error` with one line naming `path` and `what` it should
     be (a noun without article: "INI file")."""
     path = Path(path)

@@ -5,9 +5,10 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -56,7 +57,9 @@ class Genome:
         missing = [c for c in CHROMOSOMES if c not in trees]
         extra = [c for c in trees if c not in CHROMOSOMES]
         if extra:
-            raise GenomeError(f"unknown chromosome {extra[0]!r} (expected one of {', '.join(CHROMOSOMES)})")
+            raise GenomeError(
+                f"unknown chromosome {extra[0]!r} (expected one of {', '.join(CHROMOSOMES)})"
+            )
         if missing:
             raise GenomeError(f"missing chromosome {missing[0]!r}")
         for c in CHROMOSOMES:
@@ -67,7 +70,9 @@ class Genome:
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
-    def from_texts(cls, texts: Mapping[str, str], meta: Mapping[str, Any] | None = None) -> "Genome":
+    def from_texts(
+        cls, texts: Mapping[str, str], meta: Mapping[str, Any] | None = None
+    ) -> Genome:
         """Parse one expression per chromosome; errors name the chromosome."""
         trees = {}
         for name, text in texts.items():
@@ -79,12 +84,12 @@ class Genome:
         return cls(trees, meta or {})
 
     @classmethod
-    def random(cls, rng=None, *, config: GPConfig = DEFAULT_CONFIG) -> "Genome":
+    def random(cls, rng=None, *, config: GPConfig = DEFAULT_CONFIG) -> Genome:
         """Five random trees by half-and-half (the paper's initial population)."""
         rng = np.random.default_rng(rng)
         return cls({c: random_tree(rng, config) for c in CHROMOSOMES}, {"operator": "random"})
 
-    def with_tree(self, name: str, tree: Tree, **meta) -> "Genome":
+    def with_tree(self, name: str, tree: Tree, **meta) -> Genome:
         """A copy with chromosome `name` replaced and metadata updated."""
         trees = dict(self.trees)
         trees[check_chromosome(name)] = tree
@@ -94,7 +99,7 @@ class Genome:
         """How this genome came about, for captions: `random`, `keep`, `crossover+mutation`, ..."""
         return str(self.meta.get("operator", "unknown"))
 
-    def with_meta(self, **meta) -> "Genome":
+    def with_meta(self, **meta) -> Genome:
         """A copy with metadata entries set (None removes an entry)."""
         merged = {**self.meta, **meta}
         return Genome(self.trees, {k: v for k, v in merged.items() if v is not None})
@@ -114,7 +119,9 @@ class Genome:
         return self.trees[check_chromosome(name)]
 
     def __eq__(self, other: object) -> bool:
-        return isinstance(other, Genome) and all(self.trees[c] == other.trees[c] for c in CHROMOSOMES)
+        return isinstance(other, Genome) and all(
+            self.trees[c] == other.trees[c] for c in CHROMOSOMES
+        )
 
     def __hash__(self) -> int:
         return hash(tuple(self.trees[c] for c in CHROMOSOMES))
@@ -132,7 +139,7 @@ class Genome:
         return doc
 
     @classmethod
-    def from_dict(cls, doc: Any, *, source: str = "genome") -> "Genome":
+    def from_dict(cls, doc: Any, *, source: str = "genome") -> Genome:
         """Read the genome file format; errors start with `source`."""
         if not isinstance(doc, dict):
             raise GenomeError(f"{source}: expected a JSON object with 'format' and 'chromosomes'")
@@ -154,7 +161,7 @@ class Genome:
             raise GenomeError(f"{source}: {e}") from None
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "Genome":
+    def load(cls, path: str | os.PathLike) -> Genome:
         """Read a genome file (`.json`)."""
         path = Path(path)
         try:
@@ -175,7 +182,9 @@ class Genome:
         except UnicodeDecodeError:
             raise GenomeError(f"{path}: not a text file (expected genome JSON)") from None
         except json.JSONDecodeError as e:
-            raise GenomeError(f"{path}: not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})") from None
+            raise GenomeError(
+                f"{path}: not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})"
+            ) from None
         return cls.from_dict(doc, source=str(path))
 
     def save(self, path: str | os.PathLike) -> Path:

@@ -11,15 +11,14 @@ import hashlib
 import json
 import os
 import re
-import sys
 import weakref
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
-from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES  # user mesh formats, read by trimesh
 from assemblage.errors import InputError
 from assemblage.fileio import read_text, toml
 
@@ -110,17 +109,17 @@ class ObjectLibrary:
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
-    def default(cls) -> "ObjectLibrary":
+    def default(cls) -> ObjectLibrary:
         """The paper's library: cube, sphere, pyramid."""
         return cls.from_names(DEFAULT_NAMES)
 
     @classmethod
-    def from_names(cls, names: Sequence[str]) -> "ObjectLibrary":
+    def from_names(cls, names: Sequence[str]) -> ObjectLibrary:
         """Primitives by name, in that type order."""
         return cls(tuple(primitive(n) for n in names))
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "ObjectLibrary":
+    def load(cls, path: str | os.PathLike) -> ObjectLibrary:
         """Read a library file (TOML or JSON): a list `objects` of entries, in type order.
 
         Each entry has `primitive = "cube"` or `mesh = "file.obj"` (relative to the library file),
@@ -137,16 +136,22 @@ class ObjectLibrary:
             elif suffix == ".json":
                 doc = json.loads(text)
             else:
-                raise LibraryError(f"{path}: library files are .toml or .json, not {suffix or 'no extension'!r}")
+                raise LibraryError(
+                    f"{path}: library files are .toml or .json, not {suffix or 'no extension'!r}"
+                )
         except LibraryError:
             raise
         except json.JSONDecodeError as e:
-            raise LibraryError(f"{path}: not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})") from None
+            raise LibraryError(
+                f"{path}: not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})"
+            ) from None
         except Exception as e:  # tomllib.TOMLDecodeError
             raise LibraryError(f"{path}: not valid TOML ({str(e).splitlines()[0]})") from None
         entries = doc.get("objects") if isinstance(doc, dict) else None
         if not isinstance(entries, list) or not entries:
-            raise LibraryError(f"{path}: expected a non-empty list 'objects' (e.g. [[objects]] primitive = \"cube\")")
+            raise LibraryError(
+                f"{path}: expected a non-empty list 'objects' (e.g. [[objects]] primitive = \"cube\")"
+            )
         objects = []
         for k, entry in enumerate(entries):
             try:
@@ -170,7 +175,13 @@ def primitive(name: str, *, colour=None) -> LibraryObject:
     mesh = trimesh.Trimesh(vertices, faces, process=True)
     mesh.fix_normals()  # consistent outward winding
     vertices, faces = normalise(mesh.vertices, mesh.faces)
-    return LibraryObject(key, vertices, faces, primitive=key, colour=parse_colour(colour) if colour is not None else None)
+    return LibraryObject(
+        key,
+        vertices,
+        faces,
+        primitive=key,
+        colour=parse_colour(colour) if colour is not None else None,
+    )
 
 
 def load_mesh(path: str | os.PathLike, *, name: str | None = None, colour=None) -> LibraryObject:
@@ -184,12 +195,18 @@ def load_mesh(path: str | os.PathLike, *, name: str | None = None, colour=None) 
         raise LibraryError(str(e)) from None
     vertices, faces = normalise(vertices, faces, source=str(path))
     return LibraryObject(
-        name or path.stem, vertices, faces, colour=parse_colour(colour) if colour is not None else None,
-        source=str(path), sha256=hashlib.sha256(path.read_bytes()).hexdigest(),
+        name or path.stem,
+        vertices,
+        faces,
+        colour=parse_colour(colour) if colour is not None else None,
+        source=str(path),
+        sha256=hashlib.sha256(path.read_bytes()).hexdigest(),
     )
 
 
-def normalise(vertices: np.ndarray, faces: np.ndarray, *, source: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
+def normalise(
+    vertices: np.ndarray, faces: np.ndarray, *, source: str = "mesh"
+) -> tuple[np.ndarray, np.ndarray]:
     """Centre the bounding box at the origin and scale its longest side to 1; drop degenerate and
     non-finite triangles and unreferenced vertices."""
     v = np.asarray(vertices, dtype=np.float64)
@@ -201,7 +218,9 @@ def normalise(vertices: np.ndarray, faces: np.ndarray, *, source: str = "mesh") 
         area = np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
         f = f[area > 0]
     if not len(f):
-        raise LibraryError(f"{source}: the mesh has no usable triangles (all degenerate or not finite)")
+        raise LibraryError(
+            f"{source}: the mesh has no usable triangles (all degenerate or not finite)"
+        )
     used, inverse = np.unique(f, return_inverse=True)
     v = v[used]
     f = inverse.reshape(-1, 3)
@@ -224,7 +243,11 @@ def parse_colour(value) -> tuple[float, float, float]:
             raise LibraryError(f"colour {value!r} is not '#rrggbb'")
         h = m.group(1)
         return tuple(int(h[i : i + 2], 16) / 255.0 for i in (0, 2, 4))  # type: ignore[return-value]
-    if isinstance(value, (list, tuple)) and len(value) == 3 and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in value):
+    if (
+        isinstance(value, (list, tuple))
+        and len(value) == 3
+        and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in value)
+    ):
         if all(0.0 <= float(c) <= 1.0 for c in value):
             return tuple(float(c) for c in value)  # type: ignore[return-value]
     raise LibraryError(f"colour {value!r} must be '#rrggbb' or [r, g, b] with values in [0, 1]")
@@ -239,7 +262,9 @@ def _entry(entry: Any, base: Path) -> LibraryObject:
         raise LibraryError("expected a table with 'primitive' or 'mesh'")
     unknown = set(entry) - {"primitive", "mesh", "name", "colour", "color"}
     if unknown:
-        raise LibraryError(f"unknown key {sorted(unknown)[0]!r} (expected primitive, mesh, name, colour)")
+        raise LibraryError(
+            f"unknown key {sorted(unknown)[0]!r} (expected primitive, mesh, name, colour)"
+        )
     colour = entry.get("colour", entry.get("color"))
     name = entry.get("name")
     if name is not None and not isinstance(name, str):
@@ -248,7 +273,11 @@ def _entry(entry: Any, base: Path) -> LibraryObject:
         raise LibraryError("give exactly one of 'primitive' or 'mesh'")
     if "primitive" in entry:
         obj = primitive(entry["primitive"], colour=colour)
-        return obj if name is None else LibraryObject(name, obj.vertices, obj.faces, obj.primitive, obj.colour)
+        return (
+            obj
+            if name is None
+            else LibraryObject(name, obj.vertices, obj.faces, obj.primitive, obj.colour)
+        )
     mesh = entry["mesh"]
     if not isinstance(mesh, str) or not mesh:
         raise LibraryError("'mesh' must be a file name")
@@ -271,7 +300,9 @@ def _sphere():
 
 
 def _pyramid():
-    v = np.array([[-0.5, -0.5, -0.5], [0.5, -0.5, -0.5], [0.5, 0.5, -0.5], [-0.5, 0.5, -0.5], [0, 0, 0.5]])
+    v = np.array(
+        [[-0.5, -0.5, -0.5], [0.5, -0.5, -0.5], [0.5, 0.5, -0.5], [-0.5, 0.5, -0.5], [0, 0, 0.5]]
+    )
     f = np.array([[0, 2, 1], [0, 3, 2], [0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
     return v, f
 
@@ -293,7 +324,9 @@ def _cone():
 def _torus():
     import trimesh.creation
 
-    m = trimesh.creation.torus(major_radius=TORUS_MAJOR, minor_radius=TORUS_MINOR, major_sections=48, minor_sections=16)
+    m = trimesh.creation.torus(
+        major_radius=TORUS_MAJOR, minor_radius=TORUS_MINOR, major_sections=48, minor_sections=16
+    )
     return m.vertices, m.faces
 
 
@@ -305,20 +338,30 @@ def _tetrahedron():
 
 def _octahedron():
     v = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=float)
-    f = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+    f = np.array(
+        [[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]]
+    )
     return v, f
 
 
 _PRIMITIVE_MESHES = {
-    "cube": _cube, "sphere": _sphere, "pyramid": _pyramid, "cylinder": _cylinder, "cone": _cone,
-    "torus": _torus, "tetrahedron": _tetrahedron, "octahedron": _octahedron,
+    "cube": _cube,
+    "sphere": _sphere,
+    "pyramid": _pyramid,
+    "cylinder": _cylinder,
+    "cone": _cone,
+    "torus": _torus,
+    "tetrahedron": _tetrahedron,
+    "octahedron": _octahedron,
 }
 
 
 # -- low-polygon proxies (previews) ------------------------------------------------------------
 #: Triangle budget of a user mesh's proxy, unless a caller asks for fewer.
 PROXY_FACES = 256
-_PROXIES: "weakref.WeakKeyDictionary[LibraryObject, dict[int, tuple[np.ndarray, np.ndarray]]]" = weakref.WeakKeyDictionary()
+_PROXIES: weakref.WeakKeyDictionary[LibraryObject, dict[int, tuple[np.ndarray, np.ndarray]]] = (
+    weakref.WeakKeyDictionary()
+)
 
 
 def proxy_mesh(obj: LibraryObject, faces: int = PROXY_FACES) -> tuple[np.ndarray, np.ndarray]:
@@ -354,14 +397,21 @@ def _make_proxy(obj: LibraryObject, faces: int) -> tuple[np.ndarray, np.ndarray]
         return v.astype(np.float32), np.asarray(f, np.int32)
     if p in ("cylinder", "cone"):
         sections = 12 if faces >= 48 else 6
-        m = trimesh.creation.cylinder(radius=0.5, height=1.0, sections=sections) if p == "cylinder" else (
-            trimesh.creation.cone(radius=0.5, height=1.0, sections=sections)
+        m = (
+            trimesh.creation.cylinder(radius=0.5, height=1.0, sections=sections)
+            if p == "cylinder"
+            else (trimesh.creation.cone(radius=0.5, height=1.0, sections=sections))
         )
         v = m.vertices - ([0, 0, 0.5] if p == "cone" else [0, 0, 0])
         return v.astype(np.float32), m.faces.astype(np.int32)
     if p == "torus":
         major, minor = (16, 6) if faces >= 192 else (8, 4)
-        m = trimesh.creation.torus(major_radius=TORUS_MAJOR, minor_radius=TORUS_MINOR, major_sections=major, minor_sections=minor)
+        m = trimesh.creation.torus(
+            major_radius=TORUS_MAJOR,
+            minor_radius=TORUS_MINOR,
+            major_sections=major,
+            minor_sections=minor,
+        )
         return m.vertices.astype(np.float32), m.faces.astype(np.int32)
     if len(obj.faces) <= faces:
         return obj.vertices, obj.faces

@@ -23,8 +23,8 @@ class Bilinear:
         fy = np.clip(v.reshape(-1) * np.float32(h) - np.float32(0.5), 0, h - 1)
         x0 = np.minimum(fx.astype(np.int32), max(w - 2, 0))
         y0 = np.minimum(fy.astype(np.int32), max(h - 2, 0))
-        self.tx = (fx - x0.astype(np.float32))
-        self.ty = (fy - y0.astype(np.float32))
+        self.tx = fx - x0.astype(np.float32)
+        self.ty = fy - y0.astype(np.float32)
         dx = 1 if w > 1 else 0
         dy = w if h > 1 else 0
         i00 = y0.astype(np.intp) * w + x0
@@ -35,7 +35,9 @@ class Bilinear:
         if values.shape[:2] != self.shape:
             raise ValueError(f"array of shape {values.shape} does not match the grid {self.shape}")
         channels = values.shape[2:]
-        flat = values.reshape(self.shape[0] * self.shape[1], *channels).astype(np.float32, copy=False)
+        flat = values.reshape(self.shape[0] * self.shape[1], *channels).astype(
+            np.float32, copy=False
+        )
         tx, ty = self.tx, self.ty
         if channels:
             tx, ty = tx[:, None], ty[:, None]

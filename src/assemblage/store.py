@@ -17,9 +17,10 @@ import re
 import sqlite3
 import threading
 import time
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any
 
 from assemblage.errors import AssemblageError
 from assemblage.evolution import BreedingSettings, Population
@@ -29,7 +30,9 @@ EXPORT_FORMAT = "assemblage-session/1"
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9 _.-]{0,63}")
 
 MIGRATIONS: list[tuple[str, str]] = [
-    ("0001-initial", """
+    (
+        "0001-initial",
+        """
         CREATE TABLE inputs (
             id INTEGER PRIMARY KEY,
             sha256 TEXT NOT NULL UNIQUE,
@@ -90,7 +93,8 @@ MIGRATIONS: list[tuple[str, str]] = [
             created REAL NOT NULL
         );
         CREATE INDEX generations_by_session ON generations(session_id, number);
-    """),
+    """,
+    ),
 ]
 
 
@@ -101,7 +105,9 @@ class StoreError(AssemblageError):
 def check_name(name: str) -> str:
     """A session name: letters, digits, space, `_ . -`, at most 64 characters."""
     if not isinstance(name, str) or not _NAME.fullmatch(name):
-        raise StoreError(f"session name {name!r} must be 1–64 letters, digits, spaces or _ . - (starting with a letter or digit)")
+        raise StoreError(
+            f"session name {name!r} must be 1–64 letters, digits, spaces or _ . - (starting with a letter or digit)"
+        )
     return name
 
 
@@ -139,7 +145,9 @@ class Store:
         self.files.mkdir(parents=True, exist_ok=True)
         self.path = self.folder / "studio.sqlite3"
         self._lock = threading.RLock()
-        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=30)
+        self._db = sqlite3.connect(
+            self.path, check_same_thread=False, isolation_level=None, timeout=30
+        )
         self._db.row_factory = sqlite3.Row
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")
@@ -172,7 +180,9 @@ class Store:
 
     def _migrate(self) -> None:
         with self.atomic() as db:
-            db.execute("CREATE TABLE IF NOT EXISTS schema_migrations (name TEXT PRIMARY KEY, applied REAL NOT NULL)")
+            db.execute(
+                "CREATE TABLE IF NOT EXISTS schema_migrations (name TEXT PRIMARY KEY, applied REAL NOT NULL)"
+            )
             done = {r["name"] for r in db.execute("SELECT name FROM schema_migrations")}
             for name, sql in MIGRATIONS:
                 if name not in done:
@@ -208,14 +218,20 @@ class Store:
             return int(cur.lastrowid)
 
     def input_path(self, input_id: int) -> Path:
-        row = self._one("SELECT sha256, suffix FROM inputs WHERE id = ?", (input_id,), f"no input {input_id}")
+        row = self._one(
+            "SELECT sha256, suffix FROM inputs WHERE id = ?", (input_id,), f"no input {input_id}"
+        )
         return self.files / "inputs" / f"{row['sha256']}{row['suffix']}"
 
     def input_info(self, input_id: int) -> dict:
-        return dict(self._one("SELECT * FROM inputs WHERE id = ?", (input_id,), f"no input {input_id}"))
+        return dict(
+            self._one("SELECT * FROM inputs WHERE id = ?", (input_id,), f"no input {input_id}")
+        )
 
     # -- sessions ----------------------------------------------------------------------------
-    def create_session(self, name: str, *, input_id: int, settings: dict, library: dict, population: Population) -> int:
+    def create_session(
+        self, name: str, *, input_id: int, settings: dict, library: dict, population: Population
+    ) -> int:
         """A new session whose generation 0 is `population`."""
         check_name(name)
         now = time.time()
@@ -227,12 +243,16 @@ class Store:
                 (name, input_id, json.dumps(settings), json.dumps(library), now, now),
             )
             sid = int(cur.lastrowid)
-            gid = self.add_generation(sid, population, parent_id=None, choices={"operator": "random"})
+            gid = self.add_generation(
+                sid, population, parent_id=None, choices={"operator": "random"}
+            )
             db.execute("UPDATE sessions SET current_generation = ? WHERE id = ?", (gid, sid))
         return sid
 
     def session(self, name: str) -> dict:
-        row = self._one("SELECT * FROM sessions WHERE name = ?", (name,), f"no session named {name!r}")
+        row = self._one(
+            "SELECT * FROM sessions WHERE name = ?", (name,), f"no session named {name!r}"
+        )
         d = dict(row)
         d["settings"] = json.loads(d["settings"])
         d["library"] = json.loads(d["library"])
@@ -260,25 +280,44 @@ class Store:
             sets.append(f"{k} = ?")
             args.append(json.dumps(v) if k in ("settings", "library") else v)
         with self.atomic() as db:
-            db.execute(f"UPDATE sessions SET {', '.join(sets)}, updated = ? WHERE name = ?", (*args, time.time(), name))
+            db.execute(
+                f"UPDATE sessions SET {', '.join(sets)}, updated = ? WHERE name = ?",
+                (*args, time.time(), name),
+            )
 
     def delete_session(self, name: str) -> None:
         with self.atomic() as db:
             db.execute("DELETE FROM sessions WHERE name = ?", (name,))
 
     # -- generations -------------------------------------------------------------------------
-    def add_generation(self, session_id: int, population: Population, *, parent_id: int | None, choices: dict) -> int:
+    def add_generation(
+        self, session_id: int, population: Population, *, parent_id: int | None, choices: dict
+    ) -> int:
         """Record a generation and its individuals; returns the generation id."""
         with self.atomic() as db:
             cur = db.execute(
                 "INSERT INTO generations (session_id, number, parent_id, seed, choices, created) VALUES (?, ?, ?, ?, ?, ?)",
-                (session_id, population.generation, parent_id, population.seed, json.dumps(choices), time.time()),
+                (
+                    session_id,
+                    population.generation,
+                    parent_id,
+                    population.seed,
+                    json.dumps(choices),
+                    time.time(),
+                ),
             )
             gid = int(cur.lastrowid)
             db.executemany(
                 "INSERT INTO individuals (generation_id, idx, genome_id, genome, operator, parents) VALUES (?, ?, ?, ?, ?, ?)",
                 [
-                    (gid, i, g.id, json.dumps(g.to_dict()), str(g.meta.get("operator", "")), json.dumps(g.meta.get("parents", [])))
+                    (
+                        gid,
+                        i,
+                        g.id,
+                        json.dumps(g.to_dict()),
+                        str(g.meta.get("operator", "")),
+                        json.dumps(g.meta.get("parents", [])),
+                    )
                     for i, g in enumerate(population)
                 ],
             )
@@ -290,17 +329,42 @@ class Store:
         return gid
 
     def generation(self, generation_id: int) -> GenerationInfo:
-        r = self._one("SELECT * FROM generations WHERE id = ?", (generation_id,), f"no generation {generation_id}")
-        return GenerationInfo(r["id"], r["number"], r["parent_id"], r["seed"], json.loads(r["choices"]), r["created"])
+        r = self._one(
+            "SELECT * FROM generations WHERE id = ?",
+            (generation_id,),
+            f"no generation {generation_id}",
+        )
+        return GenerationInfo(
+            r["id"], r["number"], r["parent_id"], r["seed"], json.loads(r["choices"]), r["created"]
+        )
 
     def generations(self, session_id: int) -> list[GenerationInfo]:
-        rows = self._query("SELECT * FROM generations WHERE session_id = ? ORDER BY id", (session_id,))
-        return [GenerationInfo(r["id"], r["number"], r["parent_id"], r["seed"], json.loads(r["choices"]), r["created"]) for r in rows]
+        rows = self._query(
+            "SELECT * FROM generations WHERE session_id = ? ORDER BY id", (session_id,)
+        )
+        return [
+            GenerationInfo(
+                r["id"],
+                r["number"],
+                r["parent_id"],
+                r["seed"],
+                json.loads(r["choices"]),
+                r["created"],
+            )
+            for r in rows
+        ]
 
-    def population(self, generation_id: int, settings: BreedingSettings | None = None) -> Population:
+    def population(
+        self, generation_id: int, settings: BreedingSettings | None = None
+    ) -> Population:
         info = self.generation(generation_id)
-        rows = self._query("SELECT genome FROM individuals WHERE generation_id = ? ORDER BY idx", (generation_id,))
-        genomes = tuple(Genome.from_dict(json.loads(r["genome"]), source=f"generation {info.number}") for r in rows)
+        rows = self._query(
+            "SELECT genome FROM individuals WHERE generation_id = ? ORDER BY idx", (generation_id,)
+        )
+        genomes = tuple(
+            Genome.from_dict(json.loads(r["genome"]), source=f"generation {info.number}")
+            for r in rows
+        )
         return Population(genomes, info.number, info.seed, settings or BreedingSettings())
 
     def find_individual(self, session_id: int, genome_id: str) -> tuple[int, int] | None:
@@ -314,22 +378,44 @@ class Store:
 
     # -- selections --------------------------------------------------------------------------
     def selection(self, generation_id: int) -> Selection:
-        r = self._one("SELECT * FROM selections WHERE generation_id = ?", (generation_id,), f"no generation {generation_id}")
+        r = self._one(
+            "SELECT * FROM selections WHERE generation_id = ?",
+            (generation_id,),
+            f"no generation {generation_id}",
+        )
         rep = json.loads(r["replicate"]) if r["replicate"] else None
-        return Selection(tuple(json.loads(r["parents"])), tuple(json.loads(r["keep"])), tuple(json.loads(r["locked"])), tuple(rep) if rep else None)
+        return Selection(
+            tuple(json.loads(r["parents"])),
+            tuple(json.loads(r["keep"])),
+            tuple(json.loads(r["locked"])),
+            tuple(rep) if rep else None,
+        )
 
     def set_selection(self, generation_id: int, selection: Selection) -> None:
         with self.atomic() as db:
             db.execute(
                 "UPDATE selections SET parents = ?, keep = ?, locked = ?, replicate = ?, updated = ? WHERE generation_id = ?",
                 (
-                    json.dumps(list(selection.parents)), json.dumps(list(selection.keep)), json.dumps(list(selection.locked)),
-                    json.dumps(list(selection.replicate)) if selection.replicate else None, time.time(), generation_id,
+                    json.dumps(list(selection.parents)),
+                    json.dumps(list(selection.keep)),
+                    json.dumps(list(selection.locked)),
+                    json.dumps(list(selection.replicate)) if selection.replicate else None,
+                    time.time(),
+                    generation_id,
                 ),
             )
 
     # -- renders -----------------------------------------------------------------------------
-    def add_render(self, session_id: int, generation_id: int, idx: int, genome_id: str, width: int, height: int, quality: str) -> int:
+    def add_render(
+        self,
+        session_id: int,
+        generation_id: int,
+        idx: int,
+        genome_id: str,
+        width: int,
+        height: int,
+        quality: str,
+    ) -> int:
         with self.atomic() as db:
             cur = db.execute(
                 "INSERT INTO renders (session_id, generation_id, idx, genome_id, width, height, quality, status, created) "
@@ -338,19 +424,31 @@ class Store:
             )
             return int(cur.lastrowid)
 
-    def finish_render(self, render_id: int, status: str, file: str | None = None, message: str | None = None) -> None:
+    def finish_render(
+        self, render_id: int, status: str, file: str | None = None, message: str | None = None
+    ) -> None:
         if status not in ("done", "failed", "cancelled"):
             raise StoreError(f"bad render status {status!r}")
         with self.atomic() as db:
-            db.execute("UPDATE renders SET status = ?, file = ?, message = ? WHERE id = ?", (status, file, message, render_id))
+            db.execute(
+                "UPDATE renders SET status = ?, file = ?, message = ? WHERE id = ?",
+                (status, file, message, render_id),
+            )
 
     def renders(self, session_id: int) -> list[dict]:
-        return [dict(r) for r in self._query("SELECT * FROM renders WHERE session_id = ? ORDER BY id DESC", (session_id,))]
+        return [
+            dict(r)
+            for r in self._query(
+                "SELECT * FROM renders WHERE session_id = ? ORDER BY id DESC", (session_id,)
+            )
+        ]
 
     def recover_renders(self) -> int:
         """Mark renders left 'running' by a killed server as failed; returns how many."""
         with self.atomic() as db:
-            return db.execute("UPDATE renders SET status = 'failed', message = 'interrupted' WHERE status = 'running'").rowcount
+            return db.execute(
+                "UPDATE renders SET status = 'failed', message = 'interrupted' WHERE status = 'running'"
+            ).rowcount
 
     # -- export / import ---------------------------------------------------------------------
     def export_session(self, name: str) -> dict:
@@ -360,29 +458,50 @@ class Store:
         if s["input_id"] is not None:
             info = self.input_info(s["input_id"])
             inputs = {
-                "filename": info["filename"], "suffix": info["suffix"], "sha256": info["sha256"],
+                "filename": info["filename"],
+                "suffix": info["suffix"],
+                "sha256": info["sha256"],
                 "data": base64.b64encode(self.input_path(s["input_id"]).read_bytes()).decode(),
             }
         generations = []
         for g in self.generations(s["id"]):
             pop = self.population(g.id)
             sel = self.selection(g.id)
-            generations.append({
-                "id": g.id, "number": g.number, "parent_id": g.parent_id, "seed": g.seed, "choices": g.choices,
-                "individuals": [ind.to_dict() for ind in pop],
-                "selection": {"parents": list(sel.parents), "keep": list(sel.keep), "locked": list(sel.locked),
-                              "replicate": list(sel.replicate) if sel.replicate else None},
-            })
+            generations.append(
+                {
+                    "id": g.id,
+                    "number": g.number,
+                    "parent_id": g.parent_id,
+                    "seed": g.seed,
+                    "choices": g.choices,
+                    "individuals": [ind.to_dict() for ind in pop],
+                    "selection": {
+                        "parents": list(sel.parents),
+                        "keep": list(sel.keep),
+                        "locked": list(sel.locked),
+                        "replicate": list(sel.replicate) if sel.replicate else None,
+                    },
+                }
+            )
         library = {"objects": []}
         for entry in s["library"].get("objects", []):
             entry = dict(entry)
             if "mesh" in entry:  # embed user meshes too, so the export is complete on its own
                 data = Path(entry["mesh"]).read_bytes()
-                entry.update(mesh=Path(entry["mesh"]).name, data=base64.b64encode(data).decode(), sha256=hashlib.sha256(data).hexdigest())
+                entry.update(
+                    mesh=Path(entry["mesh"]).name,
+                    data=base64.b64encode(data).decode(),
+                    sha256=hashlib.sha256(data).hexdigest(),
+                )
             library["objects"].append(entry)
         return {
-            "format": EXPORT_FORMAT, "name": s["name"], "settings": s["settings"], "library": library,
-            "input": inputs, "current_generation": s["current_generation"], "generations": generations,
+            "format": EXPORT_FORMAT,
+            "name": s["name"],
+            "settings": s["settings"],
+            "library": library,
+            "input": inputs,
+            "current_generation": s["current_generation"],
+            "generations": generations,
         }
 
     def import_session(self, doc: Any, *, name: str | None = None) -> str:
@@ -395,7 +514,12 @@ class Store:
             raise StoreError(f"not an exported session (expected format {EXPORT_FORMAT!r})")
         name = check_name(name or doc.get("name", ""))
         try:
-            doc = {**doc, "library": {"objects": [self._import_library_entry(e) for e in doc["library"]["objects"]]}}
+            doc = {
+                **doc,
+                "library": {
+                    "objects": [self._import_library_entry(e) for e in doc["library"]["objects"]]
+                },
+            }
             inp = doc["input"]
             data = base64.b64decode(inp["data"], validate=True)
             if hashlib.sha256(data).hexdigest() != inp["sha256"]:
@@ -408,26 +532,49 @@ class Store:
                 now = time.time()
                 cur = db.execute(
                     "INSERT INTO sessions (name, input_id, settings, library, created, updated) VALUES (?, ?, ?, ?, ?, ?)",
-                    (name, input_id, json.dumps(doc["settings"]), json.dumps(doc["library"]), now, now),
+                    (
+                        name,
+                        input_id,
+                        json.dumps(doc["settings"]),
+                        json.dumps(doc["library"]),
+                        now,
+                        now,
+                    ),
                 )
                 sid = int(cur.lastrowid)
                 ids: dict[int, int] = {}
                 for g in doc["generations"]:
-                    genomes = tuple(Genome.from_dict(d, source="imported session") for d in g["individuals"])
+                    genomes = tuple(
+                        Genome.from_dict(d, source="imported session") for d in g["individuals"]
+                    )
                     pop = Population(genomes, int(g["number"]), g.get("seed"))
-                    gid = self.add_generation(sid, pop, parent_id=ids.get(g.get("parent_id")), choices=g.get("choices", {}))
+                    gid = self.add_generation(
+                        sid,
+                        pop,
+                        parent_id=ids.get(g.get("parent_id")),
+                        choices=g.get("choices", {}),
+                    )
                     ids[int(g["id"])] = gid
                     sel = g.get("selection") or {}
-                    self.set_selection(gid, Selection(
-                        tuple(sel.get("parents", [])), tuple(sel.get("keep", [])), tuple(sel.get("locked", [])),
-                        tuple(sel["replicate"]) if sel.get("replicate") else None,
-                    ))
+                    self.set_selection(
+                        gid,
+                        Selection(
+                            tuple(sel.get("parents", [])),
+                            tuple(sel.get("keep", [])),
+                            tuple(sel.get("locked", [])),
+                            tuple(sel["replicate"]) if sel.get("replicate") else None,
+                        ),
+                    )
                 current = ids.get(doc.get("current_generation")) or max(ids.values())
-                db.execute("UPDATE sessions SET current_generation = ? WHERE id = ?", (current, sid))
+                db.execute(
+                    "UPDATE sessions SET current_generation = ? WHERE id = ?", (current, sid)
+                )
         except (KeyError, TypeError, ValueError) as e:
             if isinstance(e, AssemblageError):
                 raise
-            raise StoreError(f"the exported session is incomplete or damaged ({type(e).__name__}: {e})") from None
+            raise StoreError(
+                f"the exported session is incomplete or damaged ({type(e).__name__}: {e})"
+            ) from None
         return name
 
     def library_file(self, data: bytes, suffix: str) -> Path:
@@ -447,10 +594,14 @@ class Store:
         if "mesh" not in entry:
             return dict(entry)
         if "data" not in entry or "sha256" not in entry:
-            raise StoreError(f"library mesh {str(entry.get('mesh'))[:60]!r} is not embedded in the exported session")
+            raise StoreError(
+                f"library mesh {str(entry.get('mesh'))[:60]!r} is not embedded in the exported session"
+            )
         data = base64.b64decode(entry["data"], validate=True)
         if hashlib.sha256(data).hexdigest() != entry["sha256"]:
-            raise StoreError(f"library mesh {str(entry.get('mesh'))[:60]!r} does not match its checksum")
+            raise StoreError(
+                f"library mesh {str(entry.get('mesh'))[:60]!r} does not match its checksum"
+            )
         suffix = Path(str(entry["mesh"])).suffix.lower()
         out = {k: v for k, v in entry.items() if k not in ("data", "sha256")}
         out["mesh"] = str(self.library_file(data, suffix))

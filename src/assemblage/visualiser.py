@@ -11,7 +11,13 @@ from PIL import Image, ImageDraw, ImageFont
 
 from assemblage.genome import CHROMOSOMES, Genome, evaluate_genomes
 
-LABELS = {"type": "type", "rotation": "rotation", "size": "size", "x": "x-position", "y": "y-position"}
+LABELS = {
+    "type": "type",
+    "rotation": "rotation",
+    "size": "size",
+    "x": "x-position",
+    "y": "y-position",
+}
 
 
 def to_grey(values: np.ndarray) -> Image.Image:
@@ -20,7 +26,9 @@ def to_grey(values: np.ndarray) -> Image.Image:
     return Image.fromarray(np.round(a * 255.0).astype(np.uint8), mode="L")
 
 
-def chromosome_images(genome: Genome, canvas, n: int = 256, *, avg_window: int = 5) -> dict[str, Image.Image]:
+def chromosome_images(
+    genome: Genome, canvas, n: int = 256, *, avg_window: int = 5
+) -> dict[str, Image.Image]:
     """Chromosome name -> (n×n) greyscale image of its values."""
     maps = evaluate_genomes([genome], canvas, n, avg_window=avg_window)[0]
     return {c: to_grey(maps[c]) for c in CHROMOSOMES}
@@ -34,8 +42,14 @@ def _font(size: int) -> ImageFont.ImageFont:
 
 
 def sheet(
-    genome: Genome, canvas, n: int = 256, *, panel: int = 200, title: str | None = None,
-    images: dict[str, Image.Image] | None = None, avg_window: int = 5,
+    genome: Genome,
+    canvas,
+    n: int = 256,
+    *,
+    panel: int = 200,
+    title: str | None = None,
+    images: dict[str, Image.Image] | None = None,
+    avg_window: int = 5,
 ) -> Image.Image:
     """A labelled sheet: the five chromosome images side by side, each with its expression text."""
     images = images or chromosome_images(genome, canvas, n, avg_window=avg_window)
@@ -44,7 +58,9 @@ def sheet(
     big = _font(16)
     chars = max(12, int(panel / 7.2))
     texts = genome.texts()
-    wrapped = {c: textwrap.wrap(texts[c], chars, break_on_hyphens=False)[:14] or [""] for c in CHROMOSOMES}
+    wrapped = {
+        c: textwrap.wrap(texts[c], chars, break_on_hyphens=False)[:14] or [""] for c in CHROMOSOMES
+    }
     for c, lines in wrapped.items():
         if len(textwrap.wrap(texts[c], chars, break_on_hyphens=False)) > 14:
             lines[-1] = lines[-1][: max(0, chars - 1)] + "…"
@@ -60,16 +76,27 @@ def sheet(
         x0 = pad + k * (panel + pad)
         y0 = pad + title_h
         draw.text((x0, y0), LABELS[c], fill=(0, 0, 0), font=big)
-        tile = images[c].resize((panel, panel), Image.Resampling.NEAREST if images[c].width < panel else Image.Resampling.BOX)
+        tile = images[c].resize(
+            (panel, panel),
+            Image.Resampling.NEAREST if images[c].width < panel else Image.Resampling.BOX,
+        )
         out.paste(tile.convert("RGB"), (x0, y0 + label_h))
-        draw.rectangle([x0 - 1, y0 + label_h - 1, x0 + panel, y0 + label_h + panel], outline=(120, 120, 120))
+        draw.rectangle(
+            [x0 - 1, y0 + label_h - 1, x0 + panel, y0 + label_h + panel], outline=(120, 120, 120)
+        )
         for j, line in enumerate(wrapped[c]):
             draw.text((x0, y0 + label_h + panel + 6 + 16 * j), line, fill=(40, 40, 40), font=small)
     return out
 
 
 def write_visualisation(
-    genome: Genome, canvas, out_dir: str | os.PathLike, n: int = 256, *, title: str | None = None, avg_window: int = 5
+    genome: Genome,
+    canvas,
+    out_dir: str | os.PathLike,
+    n: int = 256,
+    *,
+    title: str | None = None,
+    avg_window: int = 5,
 ) -> list[Path]:
     """Write `type.png rotation.png size.png x.png y.png` and `sheet.png` into `out_dir`."""
     out_dir = Path(out_dir)

@@ -21,8 +21,19 @@ RGB = np.random.default_rng(0).integers(0, 256, (12, 20, 3), dtype=np.uint8)
 
 @pytest.mark.parametrize(
     "mode, suffix",
-    [("RGB", ".png"), ("L", ".png"), ("RGBA", ".png"), ("LA", ".png"), ("P", ".png"), ("CMYK", ".jpg"),
-     ("RGB", ".jpg"), ("RGB", ".tiff"), ("RGB", ".webp"), ("RGB", ".bmp"), ("1", ".png")],
+    [
+        ("RGB", ".png"),
+        ("L", ".png"),
+        ("RGBA", ".png"),
+        ("LA", ".png"),
+        ("P", ".png"),
+        ("CMYK", ".jpg"),
+        ("RGB", ".jpg"),
+        ("RGB", ".tiff"),
+        ("RGB", ".webp"),
+        ("RGB", ".bmp"),
+        ("1", ".png"),
+    ],
 )
 def test_every_mode_opens_as_rgb_and_luminance(tmp_path, mode, suffix):
     im = Image.fromarray(RGB, "RGB").convert(mode)
@@ -60,7 +71,9 @@ def test_image_map_samples_bilinearly_at_grid_centres(tmp_path):
     image = c.feature_maps(4)["image"]
     assert image.shape == (4, 4) and image.dtype == np.float32
     assert image[0, 0] == 0.0  # clamped to the top-left pixel
-    assert image[1, 1] == pytest.approx(1 - 0.75 * 0.75)  # weights 0.75/0.25 each way; one dark corner
+    assert image[1, 1] == pytest.approx(
+        1 - 0.75 * 0.75
+    )  # weights 0.75/0.25 each way; one dark corner
     assert np.all(image[3] == 1.0)
 
 
@@ -122,7 +135,9 @@ def test_unreadable_files(tmp_path, make, words):
 
 
 def test_truncated_image(tmp_path):
-    p = _save(tmp_path, Image.fromarray(np.zeros((300, 300, 3), np.uint8) + 77), "t.jpg", quality=95)
+    p = _save(
+        tmp_path, Image.fromarray(np.zeros((300, 300, 3), np.uint8) + 77), "t.jpg", quality=95
+    )
     p.write_bytes(p.read_bytes()[:200])
     with pytest.raises(InputError, match="cannot read image|not a readable image"):
         ImageCanvas.open(p)
@@ -145,10 +160,14 @@ def test_huge_dimensions_are_refused_before_decoding(tmp_path):
     import zlib
 
     def chunk(kind, data):
-        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+        return (
+            struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+        )
 
     header = struct.pack(">IIBBBBB", 100_000, 100_000, 8, 2, 0, 0, 0)
     p = tmp_path / "bomb.png"
     p.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IEND", b""))
-    with pytest.raises(InputError, match="100000×100000 pixels is larger than the limit|not a readable image"):
+    with pytest.raises(
+        InputError, match="100000×100000 pixels is larger than the limit|not a readable image"
+    ):
         ImageCanvas.open(p)

@@ -3,18 +3,21 @@
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from assemblage import Genome, InputError, MeshCanvas, ObjectLibrary, assemble
 from assemblage.canvas import mesh as mesh_module
-from assemblage.canvas.curvature import angle_deficit, boundary_vertices, gaussian_curvature, vertex_areas
+from assemblage.canvas.curvature import (
+    angle_deficit,
+    boundary_vertices,
+    gaussian_curvature,
+    vertex_areas,
+)
 from assemblage.canvas.meshio import read_mesh, topology
 from assemblage.canvas.uvlayout import chart_layout, normalise, overlapping_pairs, signed_areas
 from tests.paths import MESHES
-
 
 #: A genome that puts one object at every grid centre, at full size.
 EVERY_CELL = {"type": "x", "rotation": "y", "size": "1", "x": "x", "y": "y"}
@@ -64,7 +67,9 @@ def _uniform_points(k, seed=0):
 
 
 # -- placement -------------------------------------------------------------------------------
-@pytest.mark.parametrize("name", ["cube_no_bottom.obj", "spot_triangulated.obj", "hand_lowres.obj", "hand_faceted.obj"])
+@pytest.mark.parametrize(
+    "name", ["cube_no_bottom.obj", "spot_triangulated.obj", "hand_lowres.obj", "hand_faceted.obj"]
+)
 def test_placed_points_lie_on_the_surface_with_their_face_normal(canvas, name):
     c = canvas(name)
     u, v = _uniform_points(20000)
@@ -75,7 +80,9 @@ def test_placed_points_lie_on_the_surface_with_their_face_normal(canvas, name):
     assert np.array_equal(ok, face >= 0)
     tri = c.vertices[c.faces[face[ok]]]
     lo, hi = c.bounds()
-    distance = _point_triangle_distance(placed["position"][ok].astype(np.float64), tri[:, 0], tri[:, 1], tri[:, 2])
+    distance = _point_triangle_distance(
+        placed["position"][ok].astype(np.float64), tri[:, 0], tri[:, 1], tri[:, 2]
+    )
     assert distance.max() < 1e-5 * np.linalg.norm(hi - lo)
     normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
@@ -160,7 +167,10 @@ def test_spot_kept_grid_points_equal_a_point_in_triangle_count_over_the_files_uv
         if not len(cols) or not len(rows):
             continue
         px, py = np.meshgrid(centres[cols], centres[rows])
-        sides = [(b[0] - a_[0]) * (py - a_[1]) - (b[1] - a_[1]) * (px - a_[0]) for a_, b in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0]))]
+        sides = [
+            (b[0] - a_[0]) * (py - a_[1]) - (b[1] - a_[1]) * (px - a_[0])
+            for a_, b in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0]))
+        ]
         inside = np.all([s >= 0 for s in sides], axis=0) | np.all([s <= 0 for s in sides], axis=0)
         expected[np.ix_(rows, cols)] |= inside
     assert expected.sum() > 0.3 * n * n
@@ -179,7 +189,9 @@ def test_objects_without_any_colour_get_the_palette_colour_of_their_kind(canvas)
 
 def test_coverage_is_a_fraction_of_the_surface_that_grows_with_size(canvas):
     c = canvas("hand_faceted.obj")
-    small = assemble(Genome.from_texts({**EVERY_CELL, "size": "0.2"}), c, ObjectLibrary.default(), n=64)
+    small = assemble(
+        Genome.from_texts({**EVERY_CELL, "size": "0.2"}), c, ObjectLibrary.default(), n=64
+    )
     large = assemble(Genome.from_texts(EVERY_CELL), c, ObjectLibrary.default(), n=64)
     assert 0 < small.coverage < large.coverage <= 1
     assert large.coverage > 0.5  # objects two cells wide on every cell cover most of the surface
@@ -194,10 +206,17 @@ def _assert_valid_layout(c: MeshCanvas):
     assert np.isclose(c.used_fraction, np.abs(signed_areas(c.layout)).sum())
 
 
-@pytest.mark.parametrize("name, method", [
-    ("hand_faceted.obj", "atlas"), ("hand_closed.obj", "atlas"), ("plane_holes.obj", "atlas"),
-    ("hand_lowres.obj", "lscm"), ("cube_no_bottom.obj", "mesh"), ("spot_triangulated.obj", "mesh"),
-])
+@pytest.mark.parametrize(
+    "name, method",
+    [
+        ("hand_faceted.obj", "atlas"),
+        ("hand_closed.obj", "atlas"),
+        ("plane_holes.obj", "atlas"),
+        ("hand_lowres.obj", "lscm"),
+        ("cube_no_bottom.obj", "mesh"),
+        ("spot_triangulated.obj", "mesh"),
+    ],
+)
 def test_auto_parametrisation_gives_a_valid_layout(canvas, name, method):
     c = canvas(name)
     assert c.report["method"] == method
@@ -243,7 +262,9 @@ def test_quads_are_triangulated_and_seams_merged():
     m = read_mesh(MESHES / "spot_control_mesh.obj")
     assert len(m.faces) == 372 and len(m.vertices) == 188
     assert topology(m.faces, len(m.vertices)).is_closed
-    faceted = read_mesh(MESHES / "hand_faceted.obj")  # one normal per face: 19,200 vertices as loaded
+    faceted = read_mesh(
+        MESHES / "hand_faceted.obj"
+    )  # one normal per face: 19,200 vertices as loaded
     t = topology(faceted.faces, len(faceted.vertices))
     assert len(faceted.vertices) == 3202 and t.is_closed and t.components == 1 and t.euler == 2
 
@@ -297,13 +318,17 @@ def test_vertex_colours_and_textures_colour_the_objects(tmp_path):
     for y in range(k):
         for x in range(k):
             i = y * (k + 1) + x + 1
-            lines.append(f"f {i}/{i} {i + 1}/{i + 1} {i + k + 2}/{i + k + 2} {i + k + 1}/{i + k + 1}")
+            lines.append(
+                f"f {i}/{i} {i + 1}/{i + 1} {i + k + 2}/{i + k + 2} {i + k + 1}/{i + k + 1}"
+            )
     (tmp_path / "sq.obj").write_text("\n".join(lines) + "\n")
     c = MeshCanvas.open(tmp_path / "sq.obj", cache=False)
     assert c.report["texture"] and c.report["method"] == "mesh"
     placed = c.place([0.5, 0.5], [0.9, 0.1])
     assert np.allclose(placed["colour"], [[1, 1, 1], [0, 0, 0]], atol=0.05)
-    assert np.allclose(placed["position"][:, :2], [[0.5, 0.9], [0.5, 0.1]], atol=1e-6)  # u, v as stored
+    assert np.allclose(
+        placed["position"][:, :2], [[0.5, 0.9], [0.5, 0.1]], atol=1e-6
+    )  # u, v as stored
     img = c.feature_maps(16)["image"]
     assert img[14, 8] > 0.95 and img[1, 8] < 0.05  # row i is v = (i + 0.5)/n
 
@@ -316,13 +341,17 @@ def test_gaussian_curvature_of_a_sphere_integrates_to_4_pi():
     k, boundary = gaussian_curvature(s.vertices, s.faces)
     assert not boundary.any()
     assert np.isclose((k * vertex_areas(s.vertices, s.faces)).sum(), 4 * np.pi)
-    assert np.isclose(np.median(k), 1 / 4, rtol=0.02) and np.allclose(k, 1 / 4, rtol=0.2)  # K = 1/r²
+    assert np.isclose(np.median(k), 1 / 4, rtol=0.02) and np.allclose(
+        k, 1 / 4, rtol=0.2
+    )  # K = 1/r²
 
 
 def test_a_torus_has_both_signs_of_curvature():
     import trimesh
 
-    t = trimesh.creation.torus(major_radius=1.0, minor_radius=0.3, major_sections=48, minor_sections=24)
+    t = trimesh.creation.torus(
+        major_radius=1.0, minor_radius=0.3, major_sections=48, minor_sections=24
+    )
     k, _ = gaussian_curvature(t.vertices, t.faces)
     assert 0.3 < (k < 0).mean() < 0.7 and (k > 0).any()
     assert abs(angle_deficit(t.vertices, t.faces).sum()) < 1e-8  # χ = 0
@@ -355,16 +384,23 @@ def test_curvature_maps_are_in_range_and_zero_outside_the_layout(canvas):
 
 
 # -- bad input -------------------------------------------------------------------------------
-@pytest.mark.parametrize("name, content, message", [
-    ("empty.obj", b"", "empty"),
-    ("one.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "1 usable triangle"),
-    ("nan.obj", b"v 0 0 0\nv 1 0 0\nv nan 1 0\nv 0 0 1\nf 1 2 3\nf 1 3 4\nf 1 2 4\nf 2 3 4\n", "non-finite"),
-    ("garbage.ply", bytes(range(256)) * 8, ""),
-    ("garbage.obj", bytes(range(256)) * 8, ""),
-    ("points.obj", b"v 0 0 0\nv 1 0 0\n", "no triangles"),
-    ("model.xyz", b"0 0 0\n", "unsupported mesh type"),
-    ("missing.obj", None, "no such file"),
-])
+@pytest.mark.parametrize(
+    "name, content, message",
+    [
+        ("empty.obj", b"", "empty"),
+        ("one.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "1 usable triangle"),
+        (
+            "nan.obj",
+            b"v 0 0 0\nv 1 0 0\nv nan 1 0\nv 0 0 1\nf 1 2 3\nf 1 3 4\nf 1 2 4\nf 2 3 4\n",
+            "non-finite",
+        ),
+        ("garbage.ply", bytes(range(256)) * 8, ""),
+        ("garbage.obj", bytes(range(256)) * 8, ""),
+        ("points.obj", b"v 0 0 0\nv 1 0 0\n", "no triangles"),
+        ("model.xyz", b"0 0 0\n", "unsupported mesh type"),
+        ("missing.obj", None, "no such file"),
+    ],
+)
 def test_bad_meshes_give_one_clear_line(tmp_path, name, content, message):
     path = tmp_path / name
     if content is not None:
@@ -421,14 +457,44 @@ def test_cli_takes_a_mesh_input(tmp_path):
 
     g = Genome.from_texts(EVERY_CELL).save(tmp_path / "g.json")
     runner = CliRunner()
-    r = runner.invoke(app, ["visualize", str(g), "--input", str(MESHES / "hand_lowres.obj"), "--uv", "lscm", "--n", "32", "--out", str(tmp_path / "vis")])
+    r = runner.invoke(
+        app,
+        [
+            "visualize",
+            str(g),
+            "--input",
+            str(MESHES / "hand_lowres.obj"),
+            "--uv",
+            "lscm",
+            "--n",
+            "32",
+            "--out",
+            str(tmp_path / "vis"),
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert (tmp_path / "vis" / "sheet.png").exists()
     bad = tmp_path / "bad.stl"
     bad.write_bytes(b"solid x\nendsolid x\n")
-    r = runner.invoke(app, ["visualize", str(g), "--input", str(bad), "--n", "32", "--out", str(tmp_path / "v2")])
+    r = runner.invoke(
+        app, ["visualize", str(g), "--input", str(bad), "--n", "32", "--out", str(tmp_path / "v2")]
+    )
     assert r.exit_code == 1
     lines = [line for line in r.output.splitlines() if line.strip()]
     assert len(lines) == 1 and "bad.stl" in r.output and "Traceback" not in r.output
-    r = runner.invoke(app, ["visualize", str(g), "--input", str(MESHES / "hand_faceted.obj"), "--uv", "lscm", "--n", "32", "--out", str(tmp_path / "v3")])
+    r = runner.invoke(
+        app,
+        [
+            "visualize",
+            str(g),
+            "--input",
+            str(MESHES / "hand_faceted.obj"),
+            "--uv",
+            "lscm",
+            "--n",
+            "32",
+            "--out",
+            str(tmp_path / "v3"),
+        ],
+    )
     assert r.exit_code == 1 and "LSCM needs a disk" in r.output

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -20,7 +18,9 @@ GENOME = {"type": "x", "rotation": "*(x, y)", "size": "max(0.3, image)", "x": "x
 @pytest.fixture(scope="session")
 def planar() -> Assemblage:
     """Assembled at n = 32 on the bundled astronaut with the default library (all three kinds)."""
-    a = assemble(Genome.from_texts(GENOME), ImageCanvas.open(bundled_image()), ObjectLibrary.default(), n=32)
+    a = assemble(
+        Genome.from_texts(GENOME), ImageCanvas.open(bundled_image()), ObjectLibrary.default(), n=32
+    )
     assert set(np.unique(a.kind)) == {0, 1, 2}
     return a
 

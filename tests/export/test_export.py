@@ -59,7 +59,9 @@ def test_cli_exports_every_format(suffix, genome_file, tmp_path):
 def test_cli_exports_a_saved_assemblage_with_a_library(planar, tmp_path):
     saved = planar.save(tmp_path / "objects.npz")
     library = tmp_path / "lib.toml"
-    library.write_text('[[objects]]\nprimitive = "cube"\n[[objects]]\nprimitive = "sphere"\n[[objects]]\nprimitive = "cone"\n')
+    library.write_text(
+        '[[objects]]\nprimitive = "cube"\n[[objects]]\nprimitive = "sphere"\n[[objects]]\nprimitive = "cone"\n'
+    )
     r = run("export", saved, "--library", library, "--out", tmp_path / "a.usda")
     assert r.exit_code == 0, r.output
     assert "k2_cone" in (tmp_path / "a.usda").read_text()
@@ -97,6 +99,9 @@ def test_non_finite_values_are_refused_before_writing(planar, tmp_path, suffix, 
     values = getattr(planar, name).copy()
     values[3, 1] = np.nan
     bad = replace(planar, **{name: values})
-    with pytest.raises(ExportError, match=f"1 of {len(planar):,} objects have a non-finite {name} .first: object 3."):
+    with pytest.raises(
+        ExportError,
+        match=f"1 of {len(planar):,} objects have a non-finite {name} .first: object 3.",
+    ):
         export(bad, tmp_path / f"a{suffix}")
     assert not (tmp_path / f"a{suffix}").exists()

@@ -29,7 +29,9 @@ def validate(path: Path) -> dict:
         pytest.skip("Node.js is not installed (scripts/setup.sh installs it)")
     if not (ROOT / "tools" / "node_modules" / "gltf-validator").is_dir():
         pytest.fail("gltf-validator is not installed: run scripts/setup.sh (npm ci --prefix tools)")
-    run = subprocess.run([node, str(VALIDATOR), str(path)], capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [node, str(VALIDATOR), str(path)], capture_output=True, text=True, timeout=120
+    )
     assert run.returncode in (0, 1), run.stderr
     return json.loads(run.stdout)
 
@@ -68,11 +70,14 @@ def instances(doc: dict, blob: bytes) -> dict[str, dict[str, np.ndarray]]:
 def trs_matrices(t: np.ndarray, q: np.ndarray, s: np.ndarray) -> np.ndarray:
     """(k, 3, 4) from glTF TRS (quaternion x, y, z, w), written out independently of the exporter."""
     x, y, z, w = q.T.astype(np.float64)
-    r = np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], 1)
+    r = np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        1,
+    )
     return np.concatenate([r * s[:, None, :], t[:, :, None]], axis=2)
 
 
@@ -85,7 +90,9 @@ def check_instancing(doc: dict) -> None:
             continue
         attrs = ext["attributes"]
         assert {"TRANSLATION", "ROTATION", "SCALE"} <= set(attrs)
-        assert all(name in ("TRANSLATION", "ROTATION", "SCALE") or name.startswith("_") for name in attrs)
+        assert all(
+            name in ("TRANSLATION", "ROTATION", "SCALE") or name.startswith("_") for name in attrs
+        )
         counts = {doc["accessors"][i]["count"] for i in attrs.values()}
         assert len(counts) == 1 and counts.pop() > 0
         for name, i in attrs.items():
@@ -131,7 +138,10 @@ def test_meshes_are_the_library_objects_with_unit_normals(general, tmp_path):
         assert {tuple(p) for p in position} == {tuple(p) for p in obj.vertices}
         np.testing.assert_allclose(np.linalg.norm(normal, axis=1), 1, atol=1e-5)
         # Normals point the same way as the faces they shade (outward winding kept).
-        face_normal = np.cross(position[faces[:, 1]] - position[faces[:, 0]], position[faces[:, 2]] - position[faces[:, 0]])
+        face_normal = np.cross(
+            position[faces[:, 1]] - position[faces[:, 0]],
+            position[faces[:, 2]] - position[faces[:, 0]],
+        )
         assert (np.einsum("ij,ij->i", normal[faces[:, 0]], face_normal) > 0).mean() > 0.99
 
 
@@ -146,8 +156,17 @@ def test_gltf_json_with_bin_beside_it_is_valid(planar, tmp_path):
 
 def test_empty_assemblage_is_a_valid_file(tmp_path):
     z = np.zeros((0, 3))
-    a = Assemblage(kind=np.zeros(0), position=z, normal=z, tangent=z, angle=np.zeros(0), scale=np.zeros(0),
-                   colour=z, uv=np.zeros((0, 2)), library=ObjectLibrary.default())
+    a = Assemblage(
+        kind=np.zeros(0),
+        position=z,
+        normal=z,
+        tangent=z,
+        angle=np.zeros(0),
+        scale=np.zeros(0),
+        colour=z,
+        uv=np.zeros((0, 2)),
+        library=ObjectLibrary.default(),
+    )
     report = validate(export(a, tmp_path / "empty.glb"))
     assert report["issues"]["numErrors"] == 0, report["issues"]["messages"]
 
@@ -177,8 +196,12 @@ def test_three_js_gltfloader_builds_coloured_instanced_meshes(general, tmp_path)
     if node is None:
         pytest.skip("Node.js is not installed (scripts/setup.sh installs it)")
     path = export(general, tmp_path / "a.glb")
-    run = subprocess.run([node, str(ROOT / "tools" / "load-gltf-three.mjs"), str(three_bundle()), str(path)],
-                         capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [node, str(ROOT / "tools" / "load-gltf-three.mjs"), str(three_bundle()), str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode == 0, run.stderr
     loaded = {m["name"]: m for m in json.loads(run.stdout)["meshes"]}
     for j, obj in enumerate(general.library):
@@ -186,6 +209,8 @@ def test_three_js_gltfloader_builds_coloured_instanced_meshes(general, tmp_path)
         mesh = loaded[obj.name]
         assert mesh["count"] == len(mine) and mesh["triangles"] == len(obj.faces)
         assert mesh["normals"] and mesh["materialColour"] == [1, 1, 1]
-        m = np.array(mesh["matrices"]).reshape(-1, 4, 4).transpose(0, 2, 1)[:, :3, :]  # column-major
+        m = (
+            np.array(mesh["matrices"]).reshape(-1, 4, 4).transpose(0, 2, 1)[:, :3, :]
+        )  # column-major
         np.testing.assert_allclose(m, general.matrices()[mine], atol=1e-5)
         np.testing.assert_allclose(mesh["colours"], srgb_to_linear(general.colour[mine]), atol=1e-6)

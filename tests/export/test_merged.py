@@ -11,8 +11,7 @@ import trimesh
 from assemblage import Genome, ImageCanvas
 from assemblage.assemble import assemble
 from assemblage.defaults import bundled_image
-from assemblage.export import ExportSizeWarning, MeshTooLargeError, export
-from assemblage.export import merged
+from assemblage.export import ExportSizeWarning, MeshTooLargeError, export, merged
 from assemblage.library import ObjectLibrary
 from tests.export.conftest import GENOME, general_assemblage
 
@@ -27,7 +26,9 @@ def small(spot_library):
 
 @pytest.fixture(scope="module")
 def small_planar():
-    return assemble(Genome.from_texts(GENOME), ImageCanvas.open(bundled_image()), ObjectLibrary.default(), n=12)
+    return assemble(
+        Genome.from_texts(GENOME), ImageCanvas.open(bundled_image()), ObjectLibrary.default(), n=12
+    )
 
 
 def expected_counts(a) -> tuple[int, int]:
@@ -70,7 +71,9 @@ def test_stl_reloads_with_every_triangle(small_planar, tmp_path):
     assert len(mesh.faces) == len(faces) == expected_counts(small_planar)[1]
     np.testing.assert_allclose(mesh.triangles, vertices[faces], atol=1e-6)
     # The facet normals follow the winding.
-    np.testing.assert_allclose(mesh.face_normals, trimesh.triangles.normals(vertices[faces])[0], atol=1e-5)
+    np.testing.assert_allclose(
+        mesh.face_normals, trimesh.triangles.normals(vertices[faces])[0], atol=1e-5
+    )
 
 
 def test_warns_above_the_size_limit_and_refuses_far_above(small_planar, tmp_path, monkeypatch):

@@ -38,9 +38,17 @@ def test_instance_transforms_match(which, suffix, request, tmp_path):
     np.testing.assert_allclose(instance_matrices(instancer), a.matrices(), atol=2e-6)
     np.testing.assert_array_equal(np.array(instancer.GetProtoIndicesAttr().Get()), a.kind)
     # The half-precision `orientations` (for readers that predate orientationsf) agree too.
-    half = np.array([(q.GetImaginary()[0], q.GetImaginary()[1], q.GetImaginary()[2], q.GetReal())
-                     for q in instancer.GetOrientationsAttr().Get()])
-    full = np.array(instancer.GetOrientationsfAttr().Get()) if hasattr(instancer, "GetOrientationsfAttr") else half
+    half = np.array(
+        [
+            (q.GetImaginary()[0], q.GetImaginary()[1], q.GetImaginary()[2], q.GetReal())
+            for q in instancer.GetOrientationsAttr().Get()
+        ]
+    )
+    full = (
+        np.array(instancer.GetOrientationsfAttr().Get())
+        if hasattr(instancer, "GetOrientationsfAttr")
+        else half
+    )
     np.testing.assert_allclose(half, full, atol=2e-3)
     colour = UsdGeom.PrimvarsAPI(instancer).GetPrimvar("displayColor")
     assert colour.GetInterpolation() == UsdGeom.Tokens.vertex

@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from assemblage.gp import Domain, evaluate, gen_ramped, parse
 from tests.conftest import FIGURE_2, trees
@@ -74,15 +75,21 @@ def test_pow_exp_and_overflow_become_finite():
     big = evaluate(parse("*(exp(*(x, 100)), exp(80))"), d)  # overflows only where x > 0.08
     assert np.all(np.isfinite(big))
     assert big[0, 0] > 1e30 and np.all(big[:, 1:] == 0.0)
-    inf_minus_inf = evaluate(parse("-(exp(*(x, 2000)), exp(*(y, 2000)))"), d)  # each exp overflows -> 0
+    inf_minus_inf = evaluate(
+        parse("-(exp(*(x, 2000)), exp(*(y, 2000)))"), d
+    )  # each exp overflows -> 0
     assert np.all(inf_minus_inf == 0.0)
 
 
 def test_trigonometry_in_radians():
     d = Domain(8)
     x, _ = grid(8)
-    np.testing.assert_allclose(evaluate(parse("cos(*(x, 3.14159265))"), d), np.cos(x * np.pi), atol=1e-6)
-    np.testing.assert_allclose(evaluate(parse("atan(%(x, 0.01))"), d), np.arctan(x / 0.01), atol=1e-6)
+    np.testing.assert_allclose(
+        evaluate(parse("cos(*(x, 3.14159265))"), d), np.cos(x * np.pi), atol=1e-6
+    )
+    np.testing.assert_allclose(
+        evaluate(parse("atan(%(x, 0.01))"), d), np.arctan(x / 0.01), atol=1e-6
+    )
 
 
 @pytest.mark.parametrize("m", [1, 3, 4, 5])

@@ -4,9 +4,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from assemblage.gp import GPConfig, cx_subtree, gen_full, gen_grow, gen_ramped, mut_one, mut_subtree, parse
+from assemblage.gp import (
+    GPConfig,
+    cx_subtree,
+    gen_full,
+    gen_grow,
+    gen_ramped,
+    mut_one,
+    mut_subtree,
+    parse,
+)
 from assemblage.gp.primitives import FUNCTIONS, TERMINALS
 from assemblage.gp.tree import Tree
 
@@ -40,7 +50,12 @@ def test_ramped_half_and_half_covers_the_depths():
 
 def test_constants_are_uniform_in_the_configured_range():
     config = GPConfig(terminals=(), constant_range=(0.0, 1.0), constant_decimals=6)
-    values = [t for tree in gen_ramped(200, rng=2, config=config) for t in tree.tokens if isinstance(t, float)]
+    values = [
+        t
+        for tree in gen_ramped(200, rng=2, config=config)
+        for t in tree.tokens
+        if isinstance(t, float)
+    ]
     assert len(values) > 500
     assert 0.0 <= min(values) and max(values) < 1.0
     assert 0.4 < float(np.mean(values)) < 0.6
@@ -68,7 +83,11 @@ def test_crossover_exchanges_one_subtree_each_way():
     # With internal points only, a gives sin(x) or its root, b its root or cos(image).
     a_parts = {a.subtree(i) for i in range(a.size)}
     b_parts = {b.subtree(i) for i in range(b.size)}
-    swapped_in_1 = [b.subtree(j) for j in range(b.size) if any(c1 == a.replace(i, b.subtree(j)) for i in range(a.size))]
+    swapped_in_1 = [
+        b.subtree(j)
+        for j in range(b.size)
+        if any(c1 == a.replace(i, b.subtree(j)) for i in range(a.size))
+    ]
     assert swapped_in_1 and all(p in b_parts for p in swapped_in_1)
     assert any(c2 == b.replace(j, p) for j in range(b.size) for p in a_parts)
 
@@ -89,7 +108,7 @@ def test_mutation_probability_is_per_node():
     assert mut_subtree(tree, rng=1, probability=0.0) is tree
     changed = sum(mut_subtree(tree, rng=s, probability=0.01) != tree for s in range(300))
     # P(no node chosen) = 0.99 ** size; the number of changed trees follows that closely.
-    expected = 300 * (1 - 0.99 ** tree.size)
+    expected = 300 * (1 - 0.99**tree.size)
     assert abs(changed - expected) < 5 * np.sqrt(expected) + 5
 
 

@@ -29,8 +29,16 @@ from assemblage.defaults import bundled_image
 from assemblage.library import ObjectLibrary
 from assemblage.render import farm
 from assemblage.render.farm import (
-    BLOCK, DaskBackend, InProcessBackend, RenderCancelled, Slice, SliceJob, open_backend,
-    plan_slices, read_cluster_config, render_scenes,
+    BLOCK,
+    DaskBackend,
+    InProcessBackend,
+    RenderCancelled,
+    Slice,
+    SliceJob,
+    open_backend,
+    plan_slices,
+    read_cluster_config,
+    render_scenes,
 )
 from assemblage.render.povray import RenderError, render_povray, run_povray, write_scene
 
@@ -48,10 +56,15 @@ def pixels(path) -> np.ndarray:
 # -- scenes and single-process references -----------------------------------------------------
 @pytest.fixture(scope="module")
 def assemblage_small():
-    g = Genome.from_texts({
-        "type": "x", "rotation": "*(x, y)", "size": "+(0.2, image)",
-        "x": "+(x, *(0.02, sin(*(40, y))))", "y": "y",
-    })
+    g = Genome.from_texts(
+        {
+            "type": "x",
+            "rotation": "*(x, y)",
+            "size": "+(0.2, image)",
+            "x": "+(x, *(0.02, sin(*(40, y))))",
+            "y": "y",
+        }
+    )
     canvas = ImageCanvas.open(bundled_image())
     return assemble(g, canvas, ObjectLibrary.from_names(["cube", "sphere", "pyramid", "torus"]), 40)
 
@@ -84,7 +97,11 @@ def reference(scenes):
 
 # -- the slice plan ---------------------------------------------------------------------------
 @settings(max_examples=200, deadline=None)
-@given(height=st.integers(1, 5000), workers=st.integers(1, 128), slices=st.one_of(st.none(), st.integers(1, 300)))
+@given(
+    height=st.integers(1, 5000),
+    workers=st.integers(1, 128),
+    slices=st.one_of(st.none(), st.integers(1, 300)),
+)
 def test_slice_plan_covers_every_row_once_from_block_starts(height, workers, slices):
     plan = plan_slices(height, workers, slices=slices)
     assert [s.index for s in plan] == list(range(len(plan)))
@@ -105,19 +122,37 @@ def test_slice_count_adapts_to_the_workers():
     assert len(plan_slices(720, 8)) == 16
     assert len(plan_slices(720, 64)) == 23  # capped: 720 rows hold 23 blocks
     assert len(plan_slices(720, 64, slices=5)) == 5
-    assert plan_slices(130, 1, slices=4) == [Slice(0, 0, 32), Slice(1, 32, 64), Slice(2, 64, 96), Slice(3, 96, 130)]
+    assert plan_slices(130, 1, slices=4) == [
+        Slice(0, 0, 32),
+        Slice(1, 32, 64),
+        Slice(2, 64, 96),
+        Slice(3, 96, 130),
+    ]
     assert [s.rows for s in plan_slices(64, 1, slices=2)] == [(1, 32), (33, 64)]
     with pytest.raises(RenderError, match="slices must be at least 1"):
         plan_slices(720, 2, slices=0)
 
 
 # -- POV-Ray's slice facts, in-process back end ----------------------------------------------
-@pytest.mark.parametrize("quality, ini", [
-    ("draft", None), ("final", None), ("final", {"Sampling_Method": "1"}),
-], ids=["draft", "final-AM2", "final-AM1"])
+@pytest.mark.parametrize(
+    "quality, ini",
+    [
+        ("draft", None),
+        ("final", None),
+        ("final", {"Sampling_Method": "1"}),
+    ],
+    ids=["draft", "final-AM2", "final-AM1"],
+)
 def test_in_process_slices_merge_bit_identical(scenes, reference, tmp_path, quality, ini):
-    out = render_scenes([scenes["good"]], [tmp_path / "m.png"], size=SIZE, quality=quality, ini=ini,
-                        slices=4, scheduler=InProcessBackend(workers=2))[0]
+    out = render_scenes(
+        [scenes["good"]],
+        [tmp_path / "m.png"],
+        size=SIZE,
+        quality=quality,
+        ini=ini,
+        slices=4,
+        scheduler=InProcessBackend(workers=2),
+    )[0]
     np.testing.assert_array_equal(pixels(out), reference("good", quality, ini))
 
 
@@ -133,7 +168,9 @@ def test_slices_off_the_blocks_differ_with_am1(scenes, reference, tmp_path):
 
 
 def test_partial_render_writes_full_height_with_black_rows(scenes, tmp_path):
-    img = pixels(run_povray(scenes["other"], tmp_path / "p.png", size=SIZE, quality="draft", rows=(33, 64)))
+    img = pixels(
+        run_povray(scenes["other"], tmp_path / "p.png", size=SIZE, quality="draft", rows=(33, 64))
+    )
     assert img.shape[:2] == (SIZE[1], SIZE[0])
     assert not img[:32].any() and not img[64:].any() and img[32:64].any()
 
@@ -144,19 +181,33 @@ def test_progress_callback_sees_each_slice_once_as_it_merges(scenes, reference, 
     def on_slice(individual, index, rows, image):
         seen.append((individual, index, rows))
         assert image.shape == (SIZE[1], SIZE[0], 3)
-        assert image[rows[0]:rows[1]].any()
+        assert image[rows[0] : rows[1]].any()
 
-    render_scenes([scenes["good"]], [tmp_path / "m.png"], size=SIZE, quality="draft", slices=3,
-                  scheduler="none", on_slice=on_slice)
+    render_scenes(
+        [scenes["good"]],
+        [tmp_path / "m.png"],
+        size=SIZE,
+        quality="draft",
+        slices=3,
+        scheduler="none",
+        on_slice=on_slice,
+    )
     assert sorted(seen) == [(0, 0, (0, 32)), (0, 1, (32, 96)), (0, 2, (96, 130))]
 
 
 def test_render_povray_with_slices_in_process(assemblage_small, tmp_path):
     whole = render_povray(assemblage_small, tmp_path / "a.png", size=SIZE, quality="draft")
     rows = []
-    sliced = render_povray(assemblage_small, tmp_path / "b.png", size=SIZE, quality="draft", slices=3,
-                           scheduler="none", on_slice=lambda i, r, image: rows.append(r),
-                           scene=tmp_path / "kept.pov")
+    sliced = render_povray(
+        assemblage_small,
+        tmp_path / "b.png",
+        size=SIZE,
+        quality="draft",
+        slices=3,
+        scheduler="none",
+        on_slice=lambda i, r, image: rows.append(r),
+        scene=tmp_path / "kept.pov",
+    )
     np.testing.assert_array_equal(pixels(sliced), pixels(whole))
     assert len(rows) == 3 and (tmp_path / "kept.pov").exists()
     with Image.open(sliced) as image:  # POV-Ray's gamma and sRGB chunks are kept
@@ -165,8 +216,14 @@ def test_render_povray_with_slices_in_process(assemblage_small, tmp_path):
 
 def test_in_process_scene_error_is_one_clear_line(scenes, tmp_path):
     with pytest.raises(RenderError) as caught:
-        render_scenes([scenes["bad"]], [tmp_path / "m.png"], size=SIZE, quality="draft", slices=4,
-                      scheduler=InProcessBackend(workers=2))
+        render_scenes(
+            [scenes["bad"]],
+            [tmp_path / "m.png"],
+            size=SIZE,
+            quality="draft",
+            slices=4,
+            scheduler=InProcessBackend(workers=2),
+        )
     message = str(caught.value)
     assert "\n" not in message and message.startswith("povray: ") and "Parse Error" in message
     assert not (tmp_path / "m.png").exists()
@@ -193,8 +250,15 @@ def test_in_process_cancel_leaves_no_process_or_file(scenes, tmp_path, monkeypat
     began = time.monotonic()
     try:
         with pytest.raises(RenderCancelled):
-            render_scenes([scenes["slow"]], [tmp_path / "m.png"], size=SIZE, quality="draft", slices=4,
-                          scheduler=InProcessBackend(workers=2), cancel=cancel)
+            render_scenes(
+                [scenes["slow"]],
+                [tmp_path / "m.png"],
+                size=SIZE,
+                quality="draft",
+                slices=4,
+                scheduler=InProcessBackend(workers=2),
+                cancel=cancel,
+            )
     finally:
         cancel.set()
         watcher.join(30)
@@ -245,8 +309,13 @@ def dask_cluster(tmp_path_factory, request):
     def start(*args, name):
         log = open(root / f"{name}.log", "wb")
         logs.append(log)
-        proc = subprocess.Popen([str(VENV_BIN / "dask"), *args], stdout=log, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, cwd=root)
+        proc = subprocess.Popen(
+            [str(VENV_BIN / "dask"), *args],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            cwd=root,
+        )
         started.append(psutil.Process(proc.pid))
         return proc
 
@@ -261,7 +330,13 @@ def dask_cluster(tmp_path_factory, request):
 
     request.addfinalizer(finish)
     info = root / "scheduler.json"
-    loopback = ["--host", "127.0.0.1", "--no-dashboard", "--dashboard-address", "127.0.0.1:0"]  # nothing on 0.0.0.0
+    loopback = [
+        "--host",
+        "127.0.0.1",
+        "--no-dashboard",
+        "--dashboard-address",
+        "127.0.0.1:0",
+    ]  # nothing on 0.0.0.0
     start("scheduler", *loopback, "--port", "0", "--scheduler-file", str(info), name="scheduler")
     deadline = time.monotonic() + 60
     while not (info.exists() and info.stat().st_size) and time.monotonic() < deadline:
@@ -271,9 +346,22 @@ def dask_cluster(tmp_path_factory, request):
     for i in range(2):
         d = root / f"worker-{i}"
         dirs.append(d)
-        start("worker", "--scheduler-file", str(info), "--nworkers", "1", "--nthreads", "1", "--nanny",
-              *loopback, "--local-directory", str(d), "--death-timeout", "60",
-              name=f"worker-{i}")
+        start(
+            "worker",
+            "--scheduler-file",
+            str(info),
+            "--nworkers",
+            "1",
+            "--nthreads",
+            "1",
+            "--nanny",
+            *loopback,
+            "--local-directory",
+            str(d),
+            "--death-timeout",
+            "60",
+            name=f"worker-{i}",
+        )
         nannies.append(started[-1])
     client = Client(scheduler_file=str(info), timeout=30)
     client.wait_for_workers(2, timeout=90)
@@ -316,7 +404,11 @@ def leftovers(dirs) -> list[Path]:
     """Files the farm left in the workers' local directories (scene caches, slice folders)."""
     found = []
     for d in dirs:
-        found += [p for p in d.rglob("*") if p.name.startswith(("assemblage-", ".assemblage")) or p.suffix == ".pov"]
+        found += [
+            p
+            for p in d.rglob("*")
+            if p.name.startswith(("assemblage-", ".assemblage")) or p.suffix == ".pov"
+        ]
     return [p for p in found if p.name != farm._SCENE_DIR]
 
 
@@ -335,29 +427,48 @@ def render_in_thread(**kwargs):
     return thread, box
 
 
-def test_dask_workers_merge_bit_identical_and_get_each_scene_once(dask_cluster, scenes, reference, tmp_path):
+def test_dask_workers_merge_bit_identical_and_get_each_scene_once(
+    dask_cluster, scenes, reference, tmp_path
+):
     client, dirs = dask_cluster.client, dask_cluster.dirs
     backend = DaskBackend(client)
     assert backend.workers == 2
     writes_before = sum(client.run(farm._dask_scene_writes).values())
     results: list = []
-    out = render_scenes([scenes["good"]], [tmp_path / "m.png"], size=SIZE, quality="final", slices=5,
-                        scheduler=backend, results=results)[0]
+    out = render_scenes(
+        [scenes["good"]],
+        [tmp_path / "m.png"],
+        size=SIZE,
+        quality="final",
+        slices=5,
+        scheduler=backend,
+        results=results,
+    )[0]
     np.testing.assert_array_equal(pixels(out), reference("good", "final"))
     assert sorted(r.job.slice.index for r in results) == [0, 1, 2, 3, 4]
-    assert all(r.pixels.shape == (len(r.job.slice), SIZE[0], 3) for r in results)  # only the rows travel
+    assert all(
+        r.pixels.shape == (len(r.job.slice), SIZE[0], 3) for r in results
+    )  # only the rows travel
     used = {r.worker for r in results}
     writes = sum(client.run(farm._dask_scene_writes).values()) - writes_before
     assert writes == len(used)  # shipped and written once per worker, not once per slice
     assert leftovers(dirs) == []
 
 
-def test_population_render_submits_every_individual_at_once(dask_cluster, scenes, reference, tmp_path):
+def test_population_render_submits_every_individual_at_once(
+    dask_cluster, scenes, reference, tmp_path
+):
     client = dask_cluster.client
     seen = []
-    paths = render_scenes([scenes["good"], scenes["other"]], [tmp_path / "a.png", tmp_path / "b.png"],
-                          size=SIZE, quality="draft", slices=3, scheduler=DaskBackend(client),
-                          on_slice=lambda i, k, rows, image: seen.append((i, k)))
+    paths = render_scenes(
+        [scenes["good"], scenes["other"]],
+        [tmp_path / "a.png", tmp_path / "b.png"],
+        size=SIZE,
+        quality="draft",
+        slices=3,
+        scheduler=DaskBackend(client),
+        on_slice=lambda i, k, rows, image: seen.append((i, k)),
+    )
     np.testing.assert_array_equal(pixels(paths[0]), reference("good", "draft"))
     np.testing.assert_array_equal(pixels(paths[1]), reference("other", "draft"))
     assert sorted(seen) == [(i, k) for i in range(2) for k in range(3)]
@@ -366,13 +477,19 @@ def test_population_render_submits_every_individual_at_once(dask_cluster, scenes
 def test_killed_worker_loses_nothing(dask_cluster, scenes, reference, tmp_path):
     client, dirs = dask_cluster.client, dask_cluster.dirs
     thread, box = render_in_thread(
-        scenes=[scenes["slow"]], paths=[tmp_path / "m.png"], size=SIZE, quality="final", slices=4,
+        scenes=[scenes["slow"]],
+        paths=[tmp_path / "m.png"],
+        size=SIZE,
+        quality="final",
+        slices=4,
         scheduler=DaskBackend(client),
     )
     try:
         assert wait_until(lambda: any(dask_cluster.povrays()), 60), "no slice started"
         victim_povray = dask_cluster.povrays()[0]
-        victim_pid = victim_povray.ppid()  # the worker process running that slice (its nanny's child)
+        victim_pid = (
+            victim_povray.ppid()
+        )  # the worker process running that slice (its nanny's child)
         assert psutil.Process(victim_pid).ppid() in {n.pid for n in dask_cluster.nannies}
         os.kill(victim_pid, signal.SIGKILL)  # the worker process itself; its nanny restarts it
         thread.join(120)
@@ -385,21 +502,36 @@ def test_killed_worker_loses_nothing(dask_cluster, scenes, reference, tmp_path):
     client.wait_for_workers(2, timeout=90)  # the nanny brought the worker back
 
 
-def test_scene_error_is_one_line_and_workers_stay_healthy(dask_cluster, scenes, reference, tmp_path):
+def test_scene_error_is_one_line_and_workers_stay_healthy(
+    dask_cluster, scenes, reference, tmp_path
+):
     client, dirs = dask_cluster.client, dask_cluster.dirs
     thread, box = render_in_thread(
-        scenes=[scenes["bad"]], paths=[tmp_path / "m.png"], size=SIZE, quality="draft", slices=4,
-        scheduler=DaskBackend(client), timeout=60,
+        scenes=[scenes["bad"]],
+        paths=[tmp_path / "m.png"],
+        size=SIZE,
+        quality="draft",
+        slices=4,
+        scheduler=DaskBackend(client),
+        timeout=60,
     )
     thread.join(90)
     assert not thread.is_alive(), "a failing scene hung the render"
     error = box.get("error")
     assert isinstance(error, RenderError) and not isinstance(error, RenderCancelled), error
-    assert "\n" not in str(error) and str(error).startswith("povray: ") and "Parse Error" in str(error)
+    assert (
+        "\n" not in str(error) and str(error).startswith("povray: ") and "Parse Error" in str(error)
+    )
     assert wait_until(lambda: dask_cluster.povrays() == [], 5)
     assert not (tmp_path / "m.png").exists()
-    out = render_scenes([scenes["good"]], [tmp_path / "ok.png"], size=SIZE, quality="draft", slices=4,
-                        scheduler=DaskBackend(client))[0]
+    out = render_scenes(
+        [scenes["good"]],
+        [tmp_path / "ok.png"],
+        size=SIZE,
+        quality="draft",
+        slices=4,
+        scheduler=DaskBackend(client),
+    )[0]
     np.testing.assert_array_equal(pixels(out), reference("good", "draft"))
     assert leftovers(dirs) == []
 
@@ -409,11 +541,18 @@ def test_cancel_kills_every_povray_on_the_workers(dask_cluster, scenes, tmp_path
     client.wait_for_workers(2, timeout=90)
     cancel = threading.Event()
     thread, box = render_in_thread(
-        scenes=[scenes["slow"]], paths=[tmp_path / "m.png"], size=SIZE, quality="final", slices=4,
-        scheduler=DaskBackend(client), cancel=cancel,
+        scenes=[scenes["slow"]],
+        paths=[tmp_path / "m.png"],
+        size=SIZE,
+        quality="final",
+        slices=4,
+        scheduler=DaskBackend(client),
+        cancel=cancel,
     )
     try:
-        assert wait_until(lambda: len(dask_cluster.povrays()) == 2, 60), "slices did not start on both workers"
+        assert wait_until(lambda: len(dask_cluster.povrays()) == 2, 60), (
+            "slices did not start on both workers"
+        )
         running = dask_cluster.povrays()
         cancel.set()
         thread.join(30)
@@ -433,8 +572,15 @@ def test_local_cluster_backend(assemblage_small, tmp_path):
     before = {p.pid for p in me.children(recursive=True)}
     try:
         whole = render_povray(assemblage_small, tmp_path / "a.png", size=SIZE, quality="final")
-        sliced = render_povray(assemblage_small, tmp_path / "b.png", size=SIZE, quality="final",
-                               slices=4, scheduler="local", workers=2)
+        sliced = render_povray(
+            assemblage_small,
+            tmp_path / "b.png",
+            size=SIZE,
+            quality="final",
+            slices=4,
+            scheduler="local",
+            workers=2,
+        )
         np.testing.assert_array_equal(pixels(sliced), pixels(whole))
     finally:
         _end([p for p in me.children(recursive=True) if p.pid not in before])
@@ -459,7 +605,9 @@ def test_htcondor_config_builds_the_job_script(tmp_path):
         'jobs = 4\ncores = 2\nmemory = "4GB"\ndisk = "2GB"\n'
         'job_extra_directives = ["+AssemblageJob = True"]\n'
     )
-    with pytest.raises(RenderError, match="job_extra_directives .* is not a table of submit-file attributes"):
+    with pytest.raises(
+        RenderError, match="job_extra_directives .* is not a table of submit-file attributes"
+    ):
         read_cluster_config("htcondor", path)  # HTCondor takes a table; SLURM takes a list
     path.write_text(
         'jobs = 4\ncores = 2\nmemory = "4GB"\ndisk = "2GB"\n'
@@ -490,17 +638,24 @@ def test_slurm_config_from_yaml_section(tmp_path):
     finally:
         cluster.close()
     assert "#SBATCH --exclusive" in script
-    assert "#SBATCH -p render" in script and "#SBATCH --cpus-per-task=8" in script and "#SBATCH -t 01:00:00" in script
+    assert (
+        "#SBATCH -p render" in script
+        and "#SBATCH --cpus-per-task=8" in script
+        and "#SBATCH -t 01:00:00" in script
+    )
 
 
-@pytest.mark.parametrize("text, message", [
-    ('cores = 2\nmemory = "4GB"\nqueue_name = "x"\n', "unknown htcondor setting 'queue_name'"),
-    ('cores = 0\nmemory = "4GB"\n', "cores = 0 is not a whole number"),
-    ('cores = 2\nmemory = "lots"\n', "memory = 'lots' is not a size"),
-    ('memory = "4GB"\n', "htcondor needs 'cores'"),
-    ('cores = 2\nmemory = "4GB"\njobs = "many"\n', "jobs = 'many' is not a whole number"),
-    ('cores = [2\n', "not valid TOML"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ('cores = 2\nmemory = "4GB"\nqueue_name = "x"\n', "unknown htcondor setting 'queue_name'"),
+        ('cores = 0\nmemory = "4GB"\n', "cores = 0 is not a whole number"),
+        ('cores = 2\nmemory = "lots"\n', "memory = 'lots' is not a size"),
+        ('memory = "4GB"\n', "htcondor needs 'cores'"),
+        ('cores = 2\nmemory = "4GB"\njobs = "many"\n', "jobs = 'many' is not a whole number"),
+        ("cores = [2\n", "not valid TOML"),
+    ],
+)
 def test_cluster_config_errors_name_the_key(tmp_path, text, message):
     pytest.importorskip("dask_jobqueue")
     path = tmp_path / "c.toml"
@@ -523,7 +678,9 @@ def test_missing_dask_jobqueue_fails_at_first_use_with_a_hint(monkeypatch, tmp_p
     monkeypatch.setitem(sys.modules, "dask_jobqueue", None)  # import fails as if not installed
     path = tmp_path / "c.toml"
     path.write_text('cores = 2\nmemory = "4GB"\n')
-    with pytest.raises(RenderError, match=r"needs dask-jobqueue: pip install 'assemblage\[cluster\]'"):
+    with pytest.raises(
+        RenderError, match=r"needs dask-jobqueue: pip install 'assemblage\[cluster\]'"
+    ):
         read_cluster_config("htcondor", path)
 
 
@@ -534,16 +691,45 @@ def test_cli_render_with_slices_in_process(tmp_path):
     from assemblage.cli import app
 
     genome = tmp_path / "g.json"
-    Genome.from_texts({"type": "x", "rotation": "y", "size": "0.6", "x": "x", "y": "y"}).save(genome)
+    Genome.from_texts({"type": "x", "rotation": "y", "size": "0.6", "x": "x", "y": "y"}).save(
+        genome
+    )
     runner = CliRunner()
-    common = ["render", str(genome), "--n", "24", "--width", "96", "--height", "80", "--quality", "draft"]
+    common = [
+        "render",
+        str(genome),
+        "--n",
+        "24",
+        "--width",
+        "96",
+        "--height",
+        "80",
+        "--quality",
+        "draft",
+    ]
     whole = runner.invoke(app, [*common, "--renderer", "povray", "--out", str(tmp_path / "a.png")])
     assert whole.exit_code == 0, whole.output
-    sliced = runner.invoke(app, [*common, "--renderer", "povray", "--slices", "3", "--scheduler", "none",
-                                 "--out", str(tmp_path / "b.png")])
+    sliced = runner.invoke(
+        app,
+        [
+            *common,
+            "--renderer",
+            "povray",
+            "--slices",
+            "3",
+            "--scheduler",
+            "none",
+            "--out",
+            str(tmp_path / "b.png"),
+        ],
+    )
     assert sliced.exit_code == 0, sliced.output
     np.testing.assert_array_equal(pixels(tmp_path / "b.png"), pixels(tmp_path / "a.png"))
-    bad = runner.invoke(app, [*common, "--slices", "3", "--scheduler", "nowhere", "--out", str(tmp_path / "c.png")])
+    bad = runner.invoke(
+        app, [*common, "--slices", "3", "--scheduler", "nowhere", "--out", str(tmp_path / "c.png")]
+    )
     assert bad.exit_code == 1 and "expected none, local or an address" in bad.output
-    preview = runner.invoke(app, [*common, "--renderer", "preview", "--slices", "2", "--out", str(tmp_path / "d.png")])
+    preview = runner.invoke(
+        app, [*common, "--renderer", "preview", "--slices", "2", "--out", str(tmp_path / "d.png")]
+    )
     assert preview.exit_code == 1 and "farm settings" in preview.output

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import subprocess
 
 import numpy as np
@@ -14,7 +13,12 @@ from assemblage.assemble import assemble
 from assemblage.library import LibraryObject, ObjectLibrary, primitive
 from assemblage.render.camera import Camera
 from assemblage.render.povray import (
-    RenderError, read_ini, render_povray, run_povray, sanitise, write_scene,
+    RenderError,
+    read_ini,
+    render_povray,
+    run_povray,
+    sanitise,
+    write_scene,
 )
 from tests.golden import check_golden
 from tests.paths import MESHES
@@ -48,10 +52,17 @@ def test_render_is_upright_and_keeps_the_colours(quadrants, tmp_path):
     img = render(a, tmp_path, size=(160, 120)).astype(int)
     h, w, _ = img.shape
     corners = {
-        "top-left": img[h // 4, w // 4], "top-right": img[h // 4, 3 * w // 4],
-        "bottom-left": img[3 * h // 4, w // 4], "bottom-right": img[3 * h // 4, 3 * w // 4],
+        "top-left": img[h // 4, w // 4],
+        "top-right": img[h // 4, 3 * w // 4],
+        "bottom-left": img[3 * h // 4, w // 4],
+        "bottom-right": img[3 * h // 4, 3 * w // 4],
     }
-    expected = {"top-left": (255, 0, 0), "top-right": (0, 255, 0), "bottom-left": (0, 0, 255), "bottom-right": (255, 255, 255)}
+    expected = {
+        "top-left": (255, 0, 0),
+        "top-right": (0, 255, 0),
+        "bottom-left": (0, 0, 255),
+        "bottom-right": (255, 255, 255),
+    }
     for where, rgb in expected.items():
         assert np.abs(corners[where] - rgb).max() <= 6, (where, corners[where])
 
@@ -59,17 +70,31 @@ def test_render_is_upright_and_keeps_the_colours(quadrants, tmp_path):
 def test_dense_assemblage_has_the_mean_colour_of_the_source(astronaut, tmp_path):
     a = assemble(grid_genome(), astronaut, None, 96)
     img = render(a, tmp_path, size=(192, 192)).astype(float) / 255
-    source = np.asarray(Image.fromarray((astronaut.rgb * 255).astype(np.uint8)).resize((192, 192), Image.Resampling.BOX)) / 255
+    source = (
+        np.asarray(
+            Image.fromarray((astronaut.rgb * 255).astype(np.uint8)).resize(
+                (192, 192), Image.Resampling.BOX
+            )
+        )
+        / 255
+    )
     # The camera frames the canvas with a small margin: compare the central 90 %.
     c = slice(10, -10)
-    np.testing.assert_allclose(img[c, c].mean(axis=(0, 1)), source[c, c].mean(axis=(0, 1)), atol=0.03)
+    np.testing.assert_allclose(
+        img[c, c].mean(axis=(0, 1)), source[c, c].mean(axis=(0, 1)), atol=0.03
+    )
 
 
 def test_golden_planar_render(astronaut, tmp_path):
-    g = Genome.from_texts({
-        "type": "x", "rotation": "*(x, y)", "size": "+(0.2, image)",
-        "x": "+(x, *(0.02, sin(*(40, y))))", "y": "y",
-    })
+    g = Genome.from_texts(
+        {
+            "type": "x",
+            "rotation": "*(x, y)",
+            "size": "+(0.2, image)",
+            "x": "+(x, *(0.02, sin(*(40, y))))",
+            "y": "y",
+        }
+    )
     a = assemble(g, astronaut, ObjectLibrary.from_names(["cube", "sphere", "pyramid", "torus"]), 48)
     check_golden("planar-draft", render(a, tmp_path, size=(160, 160)))
 
@@ -102,8 +127,14 @@ def test_general_orientations_use_a_matrix(tmp_path):
     from assemblage.assemble import Assemblage
 
     a = Assemblage(
-        kind=rng.integers(0, 3, k), position=rng.normal(size=(k, 3)), normal=normal, tangent=tangent,
-        angle=rng.random(k) * 6, scale=rng.random(k) * 0.3 + 0.05, colour=rng.random((k, 3)), uv=rng.random((k, 2)),
+        kind=rng.integers(0, 3, k),
+        position=rng.normal(size=(k, 3)),
+        normal=normal,
+        tangent=tangent,
+        angle=rng.random(k) * 6,
+        scale=rng.random(k) * 0.3 + 0.05,
+        colour=rng.random((k, 3)),
+        uv=rng.random((k, 2)),
         meta={"canvas": "MeshCanvas"},
     )
     path = write_scene(a, tmp_path / "m.pov", size=(120, 90))
@@ -118,8 +149,14 @@ def test_camera_matrix_matches_povray_projection(tmp_path):
     from assemblage.assemble import Assemblage
 
     a = Assemblage(
-        kind=[1], position=[[0.3, -0.2, 0.1]], normal=[[0, 0, 1]], tangent=[[1, 0, 0]], angle=[0],
-        scale=[0.1], colour=[[1, 1, 1]], uv=[[0, 0]],
+        kind=[1],
+        position=[[0.3, -0.2, 0.1]],
+        normal=[[0, 0, 1]],
+        tangent=[[1, 0, 0]],
+        angle=[0],
+        scale=[0.1],
+        colour=[[1, 1, 1]],
+        uv=[[0, 0]],
     )
     for cam in (
         Camera((0.5, -1.5, 1.0), (0, 0, 0), (0, 0, 1), "perspective", fov=40),
@@ -138,19 +175,28 @@ HOSTILE = 'cube } #include "/etc/passwd" #declare X = 1; //\n#system("rm -rf /")
 
 def test_hostile_library_names_cannot_inject_sdl(tmp_path):
     cube = primitive("cube")
-    evil = LibraryObject(HOSTILE, cube.vertices, cube.faces, primitive=None, source=str(tmp_path / 'ev"il\n.obj'))
+    evil = LibraryObject(
+        HOSTILE, cube.vertices, cube.faces, primitive=None, source=str(tmp_path / 'ev"il\n.obj')
+    )
     lib = ObjectLibrary((evil, primitive("sphere")))
     from assemblage.assemble import Assemblage
 
     a = Assemblage(
-        kind=[0, 1], position=[[0, 0, 0], [0.3, 0, 0]], normal=[[0, 0, 1]] * 2, tangent=[[1, 0, 0]] * 2,
-        angle=[0, 0], scale=[0.2, 0.2], colour=[[1, 0, 0]] * 2, uv=[[0, 0]] * 2, library=lib,
+        kind=[0, 1],
+        position=[[0, 0, 0], [0.3, 0, 0]],
+        normal=[[0, 0, 1]] * 2,
+        tangent=[[1, 0, 0]] * 2,
+        angle=[0, 0],
+        scale=[0.2, 0.2],
+        colour=[[1, 0, 0]] * 2,
+        uv=[[0, 0]] * 2,
+        library=lib,
         meta={"genome": HOSTILE},
     )
     path = write_scene(a, tmp_path / "h.pov", size=(64, 48))
     text = path.read_text()
-    assert "#include" not in text and "#system" not in text and "passwd\"" not in text
-    assert "ev\"il" not in text
+    assert "#include" not in text and "#system" not in text and 'passwd"' not in text
+    assert 'ev"il' not in text
     for line in text.splitlines():
         if line.startswith("//"):
             assert all(ch not in line for ch in '{}";')
@@ -161,7 +207,9 @@ def test_hostile_library_names_cannot_inject_sdl(tmp_path):
 def test_paths_with_spaces_and_quotes(astronaut, tmp_path):
     a = assemble(grid_genome(), astronaut, None, 8)
     folder = tmp_path / 'my "renders" +W9 folder'
-    out = render_povray(a, folder / "out file.png", size=(40, 30), quality="draft", scene=folder / "scene +I.pov")
+    out = render_povray(
+        a, folder / "out file.png", size=(40, 30), quality="draft", scene=folder / "scene +I.pov"
+    )
     assert out.exists() and Image.open(out).size == (40, 30)
     assert (folder / "scene +I.pov").exists()
 
@@ -174,7 +222,9 @@ def test_missing_povray_binary_says_how_to_install(astronaut, tmp_path, monkeypa
 
 def test_scene_errors_are_one_clear_line(tmp_path):
     bad = tmp_path / "bad.pov"
-    bad.write_text("#version 3.7;\ncamera { location <0,0,-3> look_at 0 }\nsphere { <0,0,0>, 1 pigment { colour Nope } }\n")
+    bad.write_text(
+        "#version 3.7;\ncamera { location <0,0,-3> look_at 0 }\nsphere { <0,0,0>, 1 pigment { colour Nope } }\n"
+    )
     with pytest.raises(RenderError) as info:
         run_povray(bad, tmp_path / "bad.png", size=(16, 16))
     message = str(info.value)
@@ -194,7 +244,12 @@ def test_timeout_leaves_no_povray_behind(tmp_path):
         run_povray(slow, tmp_path / "slow.png", size=(16, 16), timeout=1.0, on_start=started.append)
     pid = started[0].pid
     assert started[0].poll() is not None
-    assert subprocess.run(["ps", "-o", "pid=", "-g", str(pid)], capture_output=True, text=True).stdout.strip() == ""
+    assert (
+        subprocess.run(
+            ["ps", "-o", "pid=", "-g", str(pid)], capture_output=True, text=True
+        ).stdout.strip()
+        == ""
+    )
 
 
 @pytest.mark.parametrize(
@@ -211,7 +266,9 @@ def test_timeout_leaves_no_povray_behind(tmp_path):
 def test_ini_overrides_are_restricted(tmp_path, text, words):
     p = tmp_path / "x.ini"
     p.write_text(text)
-    with pytest.raises(RenderError, match=words.replace("(", r"\(").replace(")", r"\)").replace("$", r"\$")):
+    with pytest.raises(
+        RenderError, match=words.replace("(", r"\(").replace(")", r"\)").replace("$", r"\$")
+    ):
         read_ini(p)
     assert read_ini_ok(tmp_path) == {"Width": "320", "Antialias": "On"}
 
@@ -220,8 +277,6 @@ def read_ini_ok(tmp_path):
     p = tmp_path / "ok.ini"
     p.write_text("[settings]\nWidth=320 ; comment\n\nAntialias=On\n")
     return read_ini(p)
-
-
 
 
 def test_source_model_rendered_underneath(tmp_path, monkeypatch):
@@ -234,11 +289,27 @@ def test_source_model_rendered_underneath(tmp_path, monkeypatch):
     text_path = write_scene(a, tmp_path / "m.pov", size=(120, 90), model=True)
     text = text_path.read_text()
     assert text.count("mesh2 {") == 2 and "srgb <0.62,0.62,0.62>" in text  # pyramid + the model
-    bare = np.asarray(Image.open(render_povray(a, tmp_path / "bare.png", size=(120, 90), quality="draft")).convert("RGB"))
-    shown = np.asarray(Image.open(render_povray(a, tmp_path / "model.png", size=(120, 90), quality="draft", model=True)).convert("RGB"))
+    bare = np.asarray(
+        Image.open(
+            render_povray(a, tmp_path / "bare.png", size=(120, 90), quality="draft")
+        ).convert("RGB")
+    )
+    shown = np.asarray(
+        Image.open(
+            render_povray(a, tmp_path / "model.png", size=(120, 90), quality="draft", model=True)
+        ).convert("RGB")
+    )
     grey = lambda img: ((np.ptp(img.astype(int), axis=2) < 8) & (img.mean(axis=2) > 40)).mean()  # noqa: E731
-    assert grey(shown) > grey(bare) + 0.05 and (shown.sum(axis=2) > 0).mean() > (bare.sum(axis=2) > 0).mean()
-    planar = assemble(grid_genome(), ImageCanvas.open(__import__("assemblage.defaults", fromlist=["x"]).bundled_image()), None, 8)
+    assert (
+        grey(shown) > grey(bare) + 0.05
+        and (shown.sum(axis=2) > 0).mean() > (bare.sum(axis=2) > 0).mean()
+    )
+    planar = assemble(
+        grid_genome(),
+        ImageCanvas.open(__import__("assemblage.defaults", fromlist=["x"]).bundled_image()),
+        None,
+        8,
+    )
     with pytest.raises(RenderError, match="built on a mesh"):
         write_scene(planar, tmp_path / "p.pov", model=True)
 
@@ -255,5 +326,10 @@ def test_camera_options_frame_the_view(astronaut):
     lo, hi = a.bounds()
     corners = np.array([[x, y, 0.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
     px = tilted.project(corners, (400, 300))
-    assert px[:, 0].min() >= 0 and px[:, 0].max() <= 400 and px[:, 1].min() >= 0 and px[:, 1].max() <= 300
+    assert (
+        px[:, 0].min() >= 0
+        and px[:, 0].max() <= 400
+        and px[:, 1].min() >= 0
+        and px[:, 1].max() <= 300
+    )
     assert px[:, 0].min() < 40 or px[:, 1].min() < 30  # and it is not needlessly far

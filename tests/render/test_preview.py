@@ -6,7 +6,6 @@ from __future__ import annotations
 import os
 import threading
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,7 +18,11 @@ from assemblage.library import PROXY_FACES, ObjectLibrary, load_mesh, primitive,
 from assemblage.render import Camera, contact_sheet, population_sheet, render_povray, render_preview
 from assemblage.render import preview as preview_module
 from assemblage.render.preview import (
-    PreviewFallbackWarning, PreviewRenderer, PreviewUnavailable, corner_normals, default_renderer,
+    PreviewFallbackWarning,
+    PreviewRenderer,
+    PreviewUnavailable,
+    corner_normals,
+    default_renderer,
     reset_default_renderer,
 )
 from tests.golden import check_golden
@@ -33,7 +36,13 @@ def grid_genome(**texts) -> Genome:
     return Genome.from_texts({**base, **texts})
 
 
-WAVY = {"type": "x", "rotation": "*(x, y)", "size": "+(0.2, image)", "x": "+(x, *(0.02, sin(*(40, y))))", "y": "y"}
+WAVY = {
+    "type": "x",
+    "rotation": "*(x, y)",
+    "size": "+(0.2, image)",
+    "x": "+(x, *(0.02, sin(*(40, y))))",
+    "y": "y",
+}
 
 
 def povray(a, tmp_path, size=SIZE, **kw) -> np.ndarray:
@@ -49,7 +58,9 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
     return float((a & b).sum() / max((a | b).sum(), 1))
 
 
-def sphere_shell(k: int = 600, radius: float = 1.0, library: ObjectLibrary | None = None, seed: int = 0) -> Assemblage:
+def sphere_shell(
+    k: int = 600, radius: float = 1.0, library: ObjectLibrary | None = None, seed: int = 0
+) -> Assemblage:
     """Objects on a sphere's surface, normals outward, zero direction along the parallels."""
     rng = np.random.default_rng(seed)
     i = np.arange(k) + 0.5
@@ -61,21 +72,34 @@ def sphere_shell(k: int = 600, radius: float = 1.0, library: ObjectLibrary | Non
     tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
     library = library or ObjectLibrary.default()
     return Assemblage(
-        kind=rng.integers(0, len(library), k), position=radius * normal, normal=normal, tangent=tangent,
-        angle=rng.random(k) * 2 * np.pi, scale=rng.uniform(0.08, 0.16, k) * radius,
-        colour=rng.uniform(0.35, 1.0, (k, 3)), uv=rng.random((k, 2)), library=library,
+        kind=rng.integers(0, len(library), k),
+        position=radius * normal,
+        normal=normal,
+        tangent=tangent,
+        angle=rng.random(k) * 2 * np.pi,
+        scale=rng.uniform(0.08, 0.16, k) * radius,
+        colour=rng.uniform(0.35, 1.0, (k, 3)),
+        uv=rng.random((k, 2)),
+        library=library,
         meta={"canvas": "MeshCanvas", "canvas_bounds": [[-radius] * 3, [radius] * 3]},
     )
 
 
 @pytest.fixture(scope="module")
 def wavy(astronaut):
-    return assemble(Genome.from_texts(WAVY), astronaut, ObjectLibrary.from_names(["cube", "sphere", "pyramid", "torus"]), 48)
+    return assemble(
+        Genome.from_texts(WAVY),
+        astronaut,
+        ObjectLibrary.from_names(["cube", "sphere", "pyramid", "torus"]),
+        48,
+    )
 
 
 @pytest.fixture(scope="module")
 def user_mesh_library():
-    return ObjectLibrary((primitive("cube"), load_mesh(MESHES / "hand_faceted.obj"), primitive("sphere")))
+    return ObjectLibrary(
+        (primitive("cube"), load_mesh(MESHES / "hand_faceted.obj"), primitive("sphere"))
+    )
 
 
 # -- agreement with POV-Ray -------------------------------------------------------------------
@@ -116,8 +140,14 @@ def test_preview_on_a_real_mesh_canvas_matches_povray(tmp_path):
 
 def test_one_object_lands_where_the_camera_projects_it():
     a = Assemblage(
-        kind=[0], position=[[0.3, -0.2, 0.1]], normal=[[0, 0, 1]], tangent=[[1, 0, 0]], angle=[0.3],
-        scale=[0.1], colour=[[1.0, 0.5, 0.25]], uv=[[0, 0]],
+        kind=[0],
+        position=[[0.3, -0.2, 0.1]],
+        normal=[[0, 0, 1]],
+        tangent=[[1, 0, 0]],
+        angle=[0.3],
+        scale=[0.1],
+        colour=[[1.0, 0.5, 0.25]],
+        uv=[[0, 0]],
     )
     for cam in (
         Camera((0.5, -1.5, 1.0), (0, 0, 0), (0, 0, 1), "perspective", fov=40),
@@ -129,7 +159,9 @@ def test_one_object_lands_where_the_camera_projects_it():
         expected = cam.project(np.array([[0.3, -0.2, 0.1]]), (200, 150))[0]
         assert np.linalg.norm(centre - expected) < 1.5, (cam.projection, centre, expected)
     # Seen from above, the top face shows the object's own colour (ambient + key = 1).
-    top = render_preview(a, (200, 150), Camera((0, 0, 3), (0, 0, 0), (0, 1, 0), "orthographic", extent=1.2))
+    top = render_preview(
+        a, (200, 150), Camera((0, 0, 3), (0, 0, 0), (0, 1, 0), "orthographic", extent=1.2)
+    )
     y, x = cam.project(np.array([[0.3, -0.2, 0.1]]), (200, 150))[0][::-1].astype(int)
     assert np.abs(top[y, x].astype(int) - (255, 128, 64)).max() <= 6
 
@@ -140,14 +172,29 @@ def test_golden_planar_preview(wavy):
 
 
 def test_golden_3d_preview(user_mesh_library):
-    check_golden("preview-sphere", render_preview(sphere_shell(400, library=user_mesh_library, seed=3), SIZE, msaa=4))
+    check_golden(
+        "preview-sphere",
+        render_preview(sphere_shell(400, library=user_mesh_library, seed=3), SIZE, msaa=4),
+    )
 
 
 # -- edge cases -------------------------------------------------------------------------------
 def test_empty_assemblage_is_the_background():
-    empty = Assemblage(**{k: np.zeros((0, d)) if d else np.zeros(0) for k, d in
-                          (("kind", 0), ("position", 3), ("normal", 3), ("tangent", 3), ("angle", 0),
-                           ("scale", 0), ("colour", 3), ("uv", 2))})
+    empty = Assemblage(
+        **{
+            k: np.zeros((0, d)) if d else np.zeros(0)
+            for k, d in (
+                ("kind", 0),
+                ("position", 3),
+                ("normal", 3),
+                ("tangent", 3),
+                ("angle", 0),
+                ("scale", 0),
+                ("colour", 3),
+                ("uv", 2),
+            )
+        }
+    )
     img = render_preview(empty, (64, 48), background=(0.2, 0.4, 1.0))
     assert img.shape == (48, 64, 3)
     assert (img == (51, 102, 255)).all()
@@ -161,7 +208,11 @@ def test_250k_objects(astronaut):
     # Tiling cubes cover the canvas (no background shows through); the source's colours stay.
     covered = (img == on_white).all(axis=2)
     assert covered[10:230, 50:270].mean() > 0.99 and covered[:, :30].mean() == 0
-    src = np.asarray(Image.fromarray((astronaut.rgb * 255).astype(np.uint8)).resize((232, 232), Image.Resampling.BOX))
+    src = np.asarray(
+        Image.fromarray((astronaut.rgb * 255).astype(np.uint8)).resize(
+            (232, 232), Image.Resampling.BOX
+        )
+    )
     centre = img[4:236, 44:276].astype(float)
     np.testing.assert_allclose(centre.mean((0, 1)), src.mean((0, 1)), atol=8)
 
@@ -169,7 +220,9 @@ def test_250k_objects(astronaut):
 def test_msaa_smooths_edges(wavy):
     plain, smooth = render_preview(wavy, SIZE, msaa=0), render_preview(wavy, SIZE, msaa=4)
     assert iou(foreground(plain), foreground(smooth)) >= 0.9
-    assert len(np.unique(smooth.reshape(-1, 3), axis=0)) > len(np.unique(plain.reshape(-1, 3), axis=0))
+    assert len(np.unique(smooth.reshape(-1, 3), axis=0)) > len(
+        np.unique(plain.reshape(-1, 3), axis=0)
+    )
 
 
 # -- proxies ----------------------------------------------------------------------------------
@@ -203,7 +256,9 @@ def test_one_context_serves_every_render_and_any_thread(wavy):
     first = render_preview(wavy, (80, 60))
     second = render_preview(wavy, (80, 60))
     out = {}
-    worker = threading.Thread(target=lambda: out.setdefault("image", render_preview(wavy, (80, 60))))
+    worker = threading.Thread(
+        target=lambda: out.setdefault("image", render_preview(wavy, (80, 60)))
+    )
     worker.start()
     worker.join()
     assert default_renderer() is renderer and renderer.contexts_created == 1
@@ -256,6 +311,7 @@ def test_a_forked_child_falls_back_instead_of_hanging(wavy):
 @pytest.fixture
 def no_gl(monkeypatch):
     """Context creation fails, as on a machine without EGL."""
+
     def fail():
         raise PreviewUnavailable("no EGL OpenGL context (test)")
 
@@ -327,21 +383,52 @@ def test_cli_draft_renders_use_the_preview(tmp_path, monkeypatch):
         raise AssertionError("POV-Ray was called for a preview")
 
     monkeypatch.setattr(pov, "render_povray", no_povray)
-    r = cli("render", g, "--n", 24, "--quality", "draft", "--width", 160, "--height", 120, "--out", tmp_path / "p.png")
+    r = cli(
+        "render",
+        g,
+        "--n",
+        24,
+        "--quality",
+        "draft",
+        "--width",
+        160,
+        "--height",
+        120,
+        "--out",
+        tmp_path / "p.png",
+    )
     assert r.exit_code == 0, r.output
     assert Image.open(tmp_path / "p.png").size == (160, 120)
     monkeypatch.undo()
-    r = cli("render", g, "--n", 24, "--quality", "draft", "--renderer", "povray", "--width", 160, "--height", 120, "--out", tmp_path / "q.png")
+    r = cli(
+        "render",
+        g,
+        "--n",
+        24,
+        "--quality",
+        "draft",
+        "--renderer",
+        "povray",
+        "--width",
+        160,
+        "--height",
+        120,
+        "--out",
+        tmp_path / "q.png",
+    )
     assert r.exit_code == 0, r.output
     a, b = (np.asarray(Image.open(tmp_path / f).convert("RGB")) for f in ("p.png", "q.png"))
     assert iou(foreground(a), foreground(b)) >= 0.9
 
 
-@pytest.mark.parametrize("args, message", [
-    (("--quality", "final", "--renderer", "preview"), "final renders always use POV-Ray"),
-    (("--quality", "draft", "--renderer", "opengl"), "expected preview or povray"),
-    (("--quality", "draft", "--renderer", "preview", "--scene", "s.pov"), "--renderer povray"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("--quality", "final", "--renderer", "preview"), "final renders always use POV-Ray"),
+        (("--quality", "draft", "--renderer", "opengl"), "expected preview or povray"),
+        (("--quality", "draft", "--renderer", "preview", "--scene", "s.pov"), "--renderer povray"),
+    ],
+)
 def test_cli_renderer_choices_are_checked(tmp_path, args, message):
     g = grid_genome().save(tmp_path / "g.json")
     r = cli("render", g, "--n", 8, *args, "--out", tmp_path / "p.png")
@@ -350,7 +437,18 @@ def test_cli_renderer_choices_are_checked(tmp_path, args, message):
 
 def test_cli_sheet(tmp_path):
     Population.random(9, seed=2).save(tmp_path / "pop")
-    r = cli("sheet", tmp_path / "pop", "--n", 24, "--width", 96, "--height", 72, "--out", tmp_path / "sheet.png")
+    r = cli(
+        "sheet",
+        tmp_path / "pop",
+        "--n",
+        24,
+        "--width",
+        96,
+        "--height",
+        72,
+        "--out",
+        tmp_path / "sheet.png",
+    )
     assert r.exit_code == 0, r.output
     assert Image.open(tmp_path / "sheet.png").size == (10 + 3 * 106, 10 + 28 + 3 * (72 + 22 + 10))
     r = cli("sheet", tmp_path / "missing", "--out", tmp_path / "s.png")

@@ -18,11 +18,19 @@ from assemblage.studio.session import StudioSession, StudioSettings
 
 CHROMIUM = "/usr/bin/chromium"
 FLAGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
 ]
 
-pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian chromium is installed by scripts/setup.sh")
+pytestmark = pytest.mark.skipif(
+    not Path(CHROMIUM).exists(), reason="Debian chromium is installed by scripts/setup.sh"
+)
 
 
 def free_port() -> int:
@@ -39,12 +47,25 @@ class Server:
         self.port = free_port()
         self.proc: subprocess.Popen | None = None
 
-    def start(self) -> "Server":
-        exe = [sys.executable, "-m", "assemblage", "studio", "--data", str(self.data), "--session", self.session, "--port", str(self.port)]
+    def start(self) -> Server:
+        exe = [
+            sys.executable,
+            "-m",
+            "assemblage",
+            "studio",
+            "--data",
+            str(self.data),
+            "--session",
+            self.session,
+            "--port",
+            str(self.port),
+        ]
         self.log = open(self.data / f"server-{time.time_ns()}.log", "w")
         # NiceGUI treats a process with PYTEST_* variables as its own screen test: drop them.
         env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTEST", "NICEGUI"))}
-        self.proc = subprocess.Popen(exe, stdout=self.log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+        self.proc = subprocess.Popen(
+            exe, stdout=self.log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env
+        )
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
@@ -91,11 +112,16 @@ def wait_for_previews(page, timeout=60_000):
             f"() => {{ const el = document.querySelector('[data-testid=preview-{i}] img'); return el && el.src.includes('/files/'); }}",
             timeout=timeout,
         )
-        page.wait_for_function(f"() => document.querySelector('[data-testid=stats-{i}]').textContent.includes('objects')", timeout=timeout)
+        page.wait_for_function(
+            f"() => document.querySelector('[data-testid=stats-{i}]').textContent.includes('objects')",
+            timeout=timeout,
+        )
 
 
 def preview_sources(page) -> list[str]:
-    return [page.locator(f"[data-testid=preview-{i}] img").first.get_attribute("src") for i in range(9)]
+    return [
+        page.locator(f"[data-testid=preview-{i}] img").first.get_attribute("src") for i in range(9)
+    ]
 
 
 def test_breed_open_reload(studio_data, browser):
@@ -119,8 +145,13 @@ def test_breed_open_reload(studio_data, browser):
         page.locator("[data-testid=open-4]").click()
         page.wait_for_url("**/individual/4")
         page.get_by_text("function visualiser").wait_for()
-        page.wait_for_function("() => document.querySelector('[data-testid=sheet] img').src.includes('/files/')", timeout=60_000)
-        assert "crossover" in page.content() or "mutation" in page.content()  # the lineage shows the operator
+        page.wait_for_function(
+            "() => document.querySelector('[data-testid=sheet] img').src.includes('/files/')",
+            timeout=60_000,
+        )
+        assert (
+            "crossover" in page.content() or "mutation" in page.content()
+        )  # the lineage shows the operator
 
         page.goto(server.url)
         page.get_by_text("generation 1").first.wait_for()

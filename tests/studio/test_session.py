@@ -29,7 +29,12 @@ def test_choices_are_committed_and_survive_a_reopen(session, tmp_path):
     session.set_replicate(3, "rotation")
     again = StudioSession(Store(tmp_path / "data"), "test")  # a new process would see this
     sel = again.selection
-    assert sel.parents == (2, 5) and sel.keep == (5,) and sel.locked == ("rotation", "x", "y") and sel.replicate == (3, "rotation")
+    assert (
+        sel.parents == (2, 5)
+        and sel.keep == (5,)
+        and sel.locked == ("rotation", "x", "y")
+        and sel.replicate == (3, "rotation")
+    )
 
 
 def test_breeding_follows_the_choices(session):
@@ -41,9 +46,14 @@ def test_breeding_follows_the_choices(session):
     session.breed(seed=9)
     after = session.population
     assert after.generation == 1 and after[0] == before[4]
-    expected = before.breed([1, 4], keep=[4], lock=["x", "y"], seed=9, settings=session.settings.breeding())
+    expected = before.breed(
+        [1, 4], keep=[4], lock=["x", "y"], seed=9, settings=session.settings.breeding()
+    )
     assert after.individuals == expected.individuals
-    assert session.selection.parents == () and session.selection.locked == ("x", "y")  # locks carry over
+    assert session.selection.parents == () and session.selection.locked == (
+        "x",
+        "y",
+    )  # locks carry over
 
 
 def test_history_go_back_and_branch(session):
@@ -105,7 +115,9 @@ def test_bad_uploads_leave_the_session_intact(session, data, name, words):
     with pytest.raises(InputError, match=words):
         session.set_input(data, name)
     assert (session.input_id, session.population.individuals) == before
-    leftovers = [p for p in session.store.files.rglob("*") if p.is_file() and "inputs" not in p.parts]
+    leftovers = [
+        p for p in session.store.files.rglob("*") if p.is_file() and "inputs" not in p.parts
+    ]
     assert not [p for p in leftovers if "upload" in p.name]
 
 
@@ -142,7 +154,13 @@ def test_final_render_is_recorded(session):
 
 def test_final_render_reports_each_slice(session):
     seen = []
-    path = session.final_render(0, size=(40, 100), quality="draft", slices=3, on_slice=lambda i, rows, image: seen.append(rows))
+    path = session.final_render(
+        0,
+        size=(40, 100),
+        quality="draft",
+        slices=3,
+        on_slice=lambda i, rows, image: seen.append(rows),
+    )
     assert sorted(seen)[0][0] == 0 and sum(b - a for a, b in seen) == 100  # every row, once
     assert Image.open(path).size == (40, 100)
 

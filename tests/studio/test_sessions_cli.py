@@ -22,10 +22,14 @@ def test_list_export_import(tmp_path):
     r = runner.invoke(app, ["sessions", "list", "--data", str(tmp_path / "a")])
     assert r.exit_code == 0 and "portrait" in r.output and "generation 1" in r.output
     out = tmp_path / "portrait.json"
-    r = runner.invoke(app, ["sessions", "export", "portrait", "--out", str(out), "--data", str(tmp_path / "a")])
+    r = runner.invoke(
+        app, ["sessions", "export", "portrait", "--out", str(out), "--data", str(tmp_path / "a")]
+    )
     assert r.exit_code == 0, r.output
     assert json.loads(out.read_text())["format"] == "assemblage-session/1"
-    r = runner.invoke(app, ["sessions", "import", str(out), "--name", "copy", "--data", str(tmp_path / "b")])
+    r = runner.invoke(
+        app, ["sessions", "import", str(out), "--name", "copy", "--data", str(tmp_path / "b")]
+    )
     assert r.exit_code == 0, r.output
     other = Store(tmp_path / "b")
     assert StudioSession(other, "copy").population.generation == 1
@@ -34,11 +38,16 @@ def test_list_export_import(tmp_path):
 
 def test_errors_are_one_line(tmp_path):
     for args, words in (
-        (["sessions", "export", "nope", "--out", str(tmp_path / "x.json")], "no session named 'nope'"),
+        (
+            ["sessions", "export", "nope", "--out", str(tmp_path / "x.json")],
+            "no session named 'nope'",
+        ),
         (["sessions", "import", str(tmp_path / "missing.json")], "no such file"),
     ):
         r = runner.invoke(app, [*args, "--data", str(tmp_path)])
-        assert r.exit_code == 1 and words in r.output and len(r.output.strip().splitlines()) == 1, r.output
+        assert r.exit_code == 1 and words in r.output and len(r.output.strip().splitlines()) == 1, (
+            r.output
+        )
     bad = tmp_path / "bad.json"
     bad.write_text('{"format": "something-else"}')
     r = runner.invoke(app, ["sessions", "import", str(bad), "--data", str(tmp_path)])

@@ -5,7 +5,8 @@ from __future__ import annotations
 import sqlite3
 
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from assemblage import Population
 from assemblage.store import Selection, Store, StoreError
@@ -21,7 +22,13 @@ def store(tmp_path):
 
 def make_session(store, name="s", seed=1):
     iid = store.add_input(b"pixels", "photo.png", ".png")
-    return store.create_session(name, input_id=iid, settings={"n": 32}, library={"objects": [{"name": "cube", "primitive": "cube"}]}, population=Population.random(seed=seed))
+    return store.create_session(
+        name,
+        input_id=iid,
+        settings={"n": 32},
+        library={"objects": [{"name": "cube", "primitive": "cube"}]},
+        population=Population.random(seed=seed),
+    )
 
 
 def test_wal_and_migrations_are_recorded(store, tmp_path):
@@ -47,7 +54,8 @@ def test_generations_round_trip(store):
 
 
 @given(
-    st.lists(st.integers(0, 8), max_size=9, unique=True), st.lists(st.integers(0, 8), max_size=9, unique=True),
+    st.lists(st.integers(0, 8), max_size=9, unique=True),
+    st.lists(st.integers(0, 8), max_size=9, unique=True),
     st.lists(st.sampled_from(["type", "rotation", "size", "x", "y"]), unique=True),
     st.one_of(st.none(), st.tuples(st.integers(0, 8), st.sampled_from(["type", "x"]))),
 )
@@ -107,7 +115,9 @@ def test_renders_and_recovery(store):
 def test_export_import(store, tmp_path):
     sid = make_session(store)
     g0 = store.session("s")["current_generation"]
-    g1 = store.add_generation(sid, store.population(g0).breed([1], seed=2), parent_id=g0, choices={"parents": [1]})
+    g1 = store.add_generation(
+        sid, store.population(g0).breed([1], seed=2), parent_id=g0, choices={"parents": [1]}
+    )
     store.set_selection(g1, Selection((0, 4), (4,), ("x",), (2, "size")))
     store.update_session("s", current_generation=g1)
     doc = store.export_session("s")
@@ -115,7 +125,9 @@ def test_export_import(store, tmp_path):
     name = other.import_session(doc)
     assert name == "s"
     s2 = other.session("s")
-    assert other.population(s2["current_generation"]).individuals == store.population(g1).individuals
+    assert (
+        other.population(s2["current_generation"]).individuals == store.population(g1).individuals
+    )
     assert other.selection(s2["current_generation"]) == Selection((0, 4), (4,), ("x",), (2, "size"))
     assert other.input_path(s2["input_id"]).read_bytes() == b"pixels"
     with pytest.raises(StoreError, match="exists already"):
@@ -142,12 +154,17 @@ def test_imports_are_checked_and_library_meshes_travel_with_the_session(tmp_path
     kept = store.library_file(mesh.read_bytes(), ".obj")
     s.set_library(ObjectLibrary((primitive("cube"), load_mesh(kept, name="box"))))
     doc = store.export_session("meshy")
-    assert doc["library"]["objects"][1]["mesh"] == kept.name and base64.b64decode(doc["library"]["objects"][1]["data"])
+    assert doc["library"]["objects"][1]["mesh"] == kept.name and base64.b64decode(
+        doc["library"]["objects"][1]["data"]
+    )
 
     other = Store(tmp_path / "b")
     import_session(other, doc)
     moved = StudioSession(other, "meshy").library()
-    assert moved.names == ["cube", "box"] and (tmp_path / "b" / "files") in Path(moved[1].source).parents
+    assert (
+        moved.names == ["cube", "box"]
+        and (tmp_path / "b" / "files") in Path(moved[1].source).parents
+    )
 
     evil = copy.deepcopy(doc)
     evil["library"]["objects"][1] = {"mesh": "/etc/passwd.obj"}
@@ -167,7 +184,6 @@ def test_imports_are_checked_and_library_meshes_travel_with_the_session(tmp_path
 
 
 def test_a_library_mesh_outside_the_store_is_refused(tmp_path):
-    from pathlib import Path
 
     from assemblage.studio.session import StudioSession, StudioSettings
 

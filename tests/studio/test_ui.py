@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 from pathlib import Path
 
-from nicegui import ui
 from nicegui.testing.user_simulation import user_simulation
 
 from assemblage.store import Store
@@ -84,7 +83,9 @@ def _upload(user, marker, name, data):
     from nicegui.elements.upload_files import SmallFileUpload
 
     (element,) = user.find(marker=marker).elements
-    return element.handle_uploads([SmallFileUpload(name=name, content_type="application/octet-stream", _data=data)])
+    return element.handle_uploads(
+        [SmallFileUpload(name=name, content_type="application/octet-stream", _data=data)]
+    )
 
 
 def test_bad_uploads_notify_and_write_nothing_outside_the_store(tmp_path, monkeypatch):

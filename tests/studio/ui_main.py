@@ -6,7 +6,6 @@ from pathlib import Path
 from nicegui import ui
 
 from assemblage.studio.app import Studio, register_pages
-from assemblage.studio.session import StudioSession, StudioSettings
 
 folder = Path(os.environ["ASSEMBLAGE_TEST_DATA"])
 studio = Studio(folder, "ui")

@@ -30,7 +30,9 @@ def main(argv: list[str]) -> int:
         return 3
     vmapping, indices, uvs = atlas.get_mesh(0)
     with open(target, "wb") as out:
-        np.savez(out, vmapping=vmapping, indices=indices, uvs=uvs, charts=np.int64(atlas.chart_count))
+        np.savez(
+            out, vmapping=vmapping, indices=indices, uvs=uvs, charts=np.int64(atlas.chart_count)
+        )
     return 0
 
 

@@ -34,7 +34,9 @@ class ImageCanvas:
     path : the file it was read from, or None
     """
 
-    def __init__(self, rgb: np.ndarray, luminance: np.ndarray | None = None, *, path: Path | None = None):
+    def __init__(
+        self, rgb: np.ndarray, luminance: np.ndarray | None = None, *, path: Path | None = None
+    ):
         rgb = np.asarray(rgb, dtype=np.float32)
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] < 1 or rgb.shape[1] < 1:
             raise InputError(f"image array must be (H, W, 3) with H, W >= 1, got {rgb.shape}")
@@ -47,7 +49,7 @@ class ImageCanvas:
 
     # -- reading -----------------------------------------------------------------------------
     @classmethod
-    def open(cls, path: str | os.PathLike) -> "ImageCanvas":
+    def open(cls, path: str | os.PathLike) -> ImageCanvas:
         """Read an image file (PNG, JPEG, TIFF, WebP, BMP, GIF) in any mode.
 
         Raises
@@ -76,13 +78,21 @@ class ImageCanvas:
                     if w < 1 or h < 1:
                         raise InputError(f"{path}: image has no pixels ({w}×{h})")
                     if w * h > MAX_PIXELS:
-                        raise InputError(f"{path}: {w}×{h} pixels is larger than the limit of {MAX_PIXELS:,}")
+                        raise InputError(
+                            f"{path}: {w}×{h} pixels is larger than the limit of {MAX_PIXELS:,}"
+                        )
                     im.load()
                     rgb, lum = _to_float_rgb(im)
         except InputError:
             raise
-        except (UnidentifiedImageError, Image.DecompressionBombError, Image.DecompressionBombWarning):
-            raise InputError(f"{path}: not a readable image (unknown format or corrupt header)") from None
+        except (
+            UnidentifiedImageError,
+            Image.DecompressionBombError,
+            Image.DecompressionBombWarning,
+        ):
+            raise InputError(
+                f"{path}: not a readable image (unknown format or corrupt header)"
+            ) from None
         except PermissionError:
             raise InputError(f"{path}: permission denied") from None
         except (OSError, ValueError, SyntaxError) as e:
@@ -136,8 +146,11 @@ class ImageCanvas:
         tangent = np.zeros((k, 3), dtype=np.float32)
         tangent[:, 0] = 1.0
         return {
-            "position": position, "normal": normal, "tangent": tangent,
-            "colour": self.colour(u, v), "valid": np.ones(k, dtype=bool),
+            "position": position,
+            "normal": normal,
+            "tangent": tangent,
+            "colour": self.colour(u, v),
+            "valid": np.ones(k, dtype=bool),
         }
 
     # -- lookups -----------------------------------------------------------------------------

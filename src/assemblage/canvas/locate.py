@@ -38,7 +38,11 @@ class TriangleLocator:
         origin = lo[good].min(0) if good.any() else np.zeros(2)
         extent = float((hi[good].max(0) - origin).max()) if good.any() else 1.0
         extent = extent if extent > 0 else 1.0
-        g = cells if cells is not None else int(np.clip(np.sqrt(max(good.sum(), 1) * CELLS_PER_TRIANGLE), 1, 2048))
+        g = (
+            cells
+            if cells is not None
+            else int(np.clip(np.sqrt(max(good.sum(), 1) * CELLS_PER_TRIANGLE), 1, 2048))
+        )
         # inverse of [e1 e2] per triangle: bary (l1, l2) = inv @ (p - a)
         inv = np.zeros((f, 2, 2))
         d = np.where(good, det, 1.0)
@@ -56,14 +60,17 @@ class TriangleLocator:
     # -- persistence -------------------------------------------------------------------------
     def to_arrays(self, prefix: str = "locator_") -> dict[str, np.ndarray]:
         return {
-            f"{prefix}origin": self.origin, f"{prefix}extent": np.float64(self.extent),
-            f"{prefix}cells": np.int64(self.cells), f"{prefix}anchor": self.anchor,
-            f"{prefix}inv": self.inv, f"{prefix}cell_start": self.cell_start,
+            f"{prefix}origin": self.origin,
+            f"{prefix}extent": np.float64(self.extent),
+            f"{prefix}cells": np.int64(self.cells),
+            f"{prefix}anchor": self.anchor,
+            f"{prefix}inv": self.inv,
+            f"{prefix}cell_start": self.cell_start,
             f"{prefix}cell_tri": self.cell_tri,
         }
 
     @classmethod
-    def from_arrays(cls, arrays, prefix: str = "locator_") -> "TriangleLocator":
+    def from_arrays(cls, arrays, prefix: str = "locator_") -> TriangleLocator:
         self = cls.__new__(cls)
         self.origin = np.asarray(arrays[f"{prefix}origin"])
         self.extent = float(arrays[f"{prefix}extent"])
@@ -95,7 +102,9 @@ class TriangleLocator:
         bary = np.zeros((k, 3), dtype=np.float64)
         hits = np.zeros(k, dtype=np.int64)
         for s in range(0, k, BATCH):
-            self._locate(points[s : s + BATCH], face[s : s + BATCH], bary[s : s + BATCH], hits[s : s + BATCH])
+            self._locate(
+                points[s : s + BATCH], face[s : s + BATCH], bary[s : s + BATCH], hits[s : s + BATCH]
+            )
         return (face, bary, hits) if count else (face, bary)
 
     def _coefficients(self) -> np.ndarray:

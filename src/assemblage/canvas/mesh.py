@@ -32,7 +32,7 @@ MEMORY_CACHE = 4
 #: Luminance weights of Pillow's "L" conversion.
 LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
-_memory: "OrderedDict[str, dict]" = OrderedDict()
+_memory: OrderedDict[str, dict] = OrderedDict()
 
 
 def cache_dir() -> Path:
@@ -59,7 +59,14 @@ class MeshCanvas:
     smooth_normals : place() returns interpolated vertex normals instead of face normals
     """
 
-    def __init__(self, prepared: dict, *, path: Path | None = None, uv: str = "auto", smooth_normals: bool = False):
+    def __init__(
+        self,
+        prepared: dict,
+        *,
+        path: Path | None = None,
+        uv: str = "auto",
+        smooth_normals: bool = False,
+    ):
         self._p = prepared
         self.path = path
         self.uv = uv
@@ -78,14 +85,21 @@ class MeshCanvas:
         tex = prepared.get("texture")
         self._texture = None if tex is None or tex.size == 0 else tex.astype(np.float32) / 255.0
         lum = prepared.get("texture_luminance")
-        self._texture_luminance = None if lum is None or lum.size == 0 else lum.astype(np.float32) / 255.0
+        self._texture_luminance = (
+            None if lum is None or lum.size == 0 else lum.astype(np.float32) / 255.0
+        )
 
     # -- opening -----------------------------------------------------------------------------
     @classmethod
     def open(
-        cls, path: str | os.PathLike, uv: str = "auto", *, smooth_normals: bool = False,
-        cache: bool = True, atlas_timeout: float | None = None,
-    ) -> "MeshCanvas":
+        cls,
+        path: str | os.PathLike,
+        uv: str = "auto",
+        *,
+        smooth_normals: bool = False,
+        cache: bool = True,
+        atlas_timeout: float | None = None,
+    ) -> MeshCanvas:
         """Read and prepare a mesh file (OBJ, PLY, STL, OFF, GLB, glTF).
 
         Parameters
@@ -182,18 +196,29 @@ class MeshCanvas:
         corners = self.faces[f]
         position = np.einsum("kc,kcd->kd", bary, self.vertices[corners])
         if self.smooth_normals:
-            normal = _unit_rows(np.einsum("kc,kcd->kd", bary, self.vertex_normal[corners]), self.face_normal[f])
+            normal = _unit_rows(
+                np.einsum("kc,kcd->kd", bary, self.vertex_normal[corners]), self.face_normal[f]
+            )
             t = self.face_tangent[f]
-            tangent = _unit_rows(t - (t * normal).sum(1, keepdims=True) * normal, _any_perpendicular(normal))
+            tangent = _unit_rows(
+                t - (t * normal).sum(1, keepdims=True) * normal, _any_perpendicular(normal)
+            )
         else:
             normal = self.face_normal[f]
             tangent = self.face_tangent[f]
         k = len(face)
         out = {
-            "position": np.zeros((k, 3), np.float32), "normal": np.tile(np.float32([0, 0, 1]), (k, 1)),
-            "tangent": np.tile(np.float32([1, 0, 0]), (k, 1)), "colour": np.full((k, 3), np.nan, np.float32),
+            "position": np.zeros((k, 3), np.float32),
+            "normal": np.tile(np.float32([0, 0, 1]), (k, 1)),
+            "tangent": np.tile(np.float32([1, 0, 0]), (k, 1)),
+            "colour": np.full((k, 3), np.nan, np.float32),
         }
-        for name, values in (("position", position), ("normal", normal), ("tangent", tangent), ("colour", self._colour(f, bary))):
+        for name, values in (
+            ("position", position),
+            ("normal", normal),
+            ("tangent", tangent),
+            ("colour", self._colour(f, bary)),
+        ):
             out[name][at] = values
         out["valid"] = valid
         return out
@@ -219,13 +244,17 @@ class MeshCanvas:
 
             def vertex_map(values: np.ndarray) -> np.ndarray:
                 out = np.einsum("kc,kc->k", bary, values[corners].astype(np.float64))
-                return np.where(inside, np.clip(out, 0.0, 1.0), 0.0).astype(np.float32).reshape(n, n)
+                return (
+                    np.where(inside, np.clip(out, 0.0, 1.0), 0.0).astype(np.float32).reshape(n, n)
+                )
 
             image = self._luminance(f, bary)
             if inside.any() and not inside.all():
                 from scipy import ndimage
 
-                _, (ri, ci) = ndimage.distance_transform_edt(~inside.reshape(n, n), return_indices=True)
+                _, (ri, ci) = ndimage.distance_transform_edt(
+                    ~inside.reshape(n, n), return_indices=True
+                )
                 image = image.reshape(n, n)[ri, ci].reshape(-1)
             maps = {
                 "image": np.clip(image, 0.0, 1.0).astype(np.float32).reshape(n, n),
@@ -263,13 +292,17 @@ class MeshCanvas:
             return bilinear(self._texture_luminance, tu, tv)
         colours = self._p.get("corner_colour")
         if colours is not None and colours.size:
-            return np.einsum("kc,kcd->kd", bary, colours[f].astype(np.float64)) @ LUMA.astype(np.float64)
+            return np.einsum("kc,kcd->kd", bary, colours[f].astype(np.float64)) @ LUMA.astype(
+                np.float64
+            )
         return np.full(len(f), 0.5)
 
     def __repr__(self) -> str:
         r = self.report
-        return (f"<MeshCanvas {self.path.name if self.path else ''}: {len(self.faces):,} triangles, "
-                f"uv={r['method']}, {r['used_fraction']:.0%} of the square used, {r['charts']} chart(s)>")
+        return (
+            f"<MeshCanvas {self.path.name if self.path else ''}: {len(self.faces):,} triangles, "
+            f"uv={r['method']}, {r['used_fraction']:.0%} of the square used, {r['charts']} chart(s)>"
+        )
 
 
 # -- preparation -----------------------------------------------------------------------------
@@ -279,7 +312,9 @@ def prepare(path: Path, *, uv: str = "auto", atlas_timeout: float | None = None)
     mesh = read_mesh(path)
     v, f = mesh.vertices, mesh.faces
     topo = topology(f, len(v))
-    layout = parametrise(v, f, tex_uv=mesh.tex_uv, topology=topo, uv=uv, atlas_timeout=atlas_timeout, label=str(path))
+    layout = parametrise(
+        v, f, tex_uv=mesh.tex_uv, topology=topo, uv=uv, atlas_timeout=atlas_timeout, label=str(path)
+    )
     tri = layout.uv
     p = v[f]
     cross = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
@@ -294,11 +329,19 @@ def prepare(path: Path, *, uv: str = "auto", atlas_timeout: float | None = None)
     elliptical, hyperbolic = _curvature.curvature_parts(k)
     locator = TriangleLocator(tri)
     report = {
-        "method": layout.method, "used_fraction": layout.used_fraction, "charts": layout.charts,
-        "notes": mesh.notes + layout.notes, "faces": int(len(f)), "vertices": int(len(v)),
-        "components": topo.components, "boundary_loops": topo.boundary_loops, "euler": topo.euler,
-        "area": float(world_area.sum()), "texture": mesh.texture is not None,
-        "vertex_colours": mesh.corner_colour is not None, "own_uvs": mesh.tex_uv is not None,
+        "method": layout.method,
+        "used_fraction": layout.used_fraction,
+        "charts": layout.charts,
+        "notes": mesh.notes + layout.notes,
+        "faces": int(len(f)),
+        "vertices": int(len(v)),
+        "components": topo.components,
+        "boundary_loops": topo.boundary_loops,
+        "euler": topo.euler,
+        "area": float(world_area.sum()),
+        "texture": mesh.texture is not None,
+        "vertex_colours": mesh.corner_colour is not None,
+        "own_uvs": mesh.tex_uv is not None,
         "seconds": round(time.perf_counter() - start, 3),
     }
     texture = mesh.texture if mesh.texture is not None else np.zeros((0, 0, 3), np.uint8)
@@ -309,13 +352,26 @@ def prepare(path: Path, *, uv: str = "auto", atlas_timeout: float | None = None)
         luminance = np.asarray(Image.fromarray(mesh.texture).convert("L"), dtype=np.uint8)
     uv_area = np.abs(signed_areas(tri))
     return {
-        "vertices": v, "faces": f, "layout": tri, "face_normal": face_normal, "vertex_normal": vertex_normal,
-        "face_tangent": tangent, "curvature": k, "boundary": boundary,
-        "elliptical": elliptical, "hyperbolic": hyperbolic, "world_area": world_area, "uv_area": uv_area,
+        "vertices": v,
+        "faces": f,
+        "layout": tri,
+        "face_normal": face_normal,
+        "vertex_normal": vertex_normal,
+        "face_tangent": tangent,
+        "curvature": k,
+        "boundary": boundary,
+        "elliptical": elliptical,
+        "hyperbolic": hyperbolic,
+        "world_area": world_area,
+        "uv_area": uv_area,
         "tex_uv": mesh.tex_uv if mesh.tex_uv is not None else np.zeros((0, 3, 2)),
-        "corner_colour": mesh.corner_colour if mesh.corner_colour is not None else np.zeros((0, 3, 3), np.float32),
-        "texture": texture, "texture_luminance": luminance,
-        "report": np.array(json.dumps(report)), **locator.to_arrays(),
+        "corner_colour": mesh.corner_colour
+        if mesh.corner_colour is not None
+        else np.zeros((0, 3, 3), np.float32),
+        "texture": texture,
+        "texture_luminance": luminance,
+        "report": np.array(json.dumps(report)),
+        **locator.to_arrays(),
     }
 
 
@@ -391,7 +447,9 @@ def surface_coverage(assemblage, canvas: MeshCanvas | None = None, resolution: i
         if canvas is None:
             return float("nan")  # the mesh is not recorded or no longer readable: unknown
     world, uvarea = canvas._p["world_area"], canvas._p["uv_area"]
-    density = np.where(uvarea > 0, world / np.where(uvarea > 0, uvarea, 1.0), 0.0)  # world per uv area
+    density = np.where(
+        uvarea > 0, world / np.where(uvarea > 0, uvarea, 1.0), 0.0
+    )  # world per uv area
     c = (np.arange(resolution, dtype=np.float64) + 0.5) / resolution
     u, v = np.meshgrid(c, 1.0 - c)  # raster row 0 is the top of the square, v = 1
     cell_face, _ = canvas.locate(u, v)
@@ -403,10 +461,19 @@ def surface_coverage(assemblage, canvas: MeshCanvas | None = None, resolution: i
         return 0.0
     obj_face, _ = canvas.locate(a.uv[:, 0], a.uv[:, 1])
     at = np.maximum(obj_face, 0)
-    stretch = np.where(obj_face >= 0, np.sqrt(uvarea[at] / world[at]), 0.0)  # world > 0 on every face
+    stretch = np.where(
+        obj_face >= 0, np.sqrt(uvarea[at] / world[at]), 0.0
+    )  # world > 0 on every face
     flat = Assemblage(
-        kind=a.kind, position=np.c_[a.uv, np.zeros(len(a))], normal=a.normal, tangent=a.tangent,
-        angle=a.angle, scale=a.scale * stretch, colour=a.colour, uv=a.uv, library=a.library,
+        kind=a.kind,
+        position=np.c_[a.uv, np.zeros(len(a))],
+        normal=a.normal,
+        tangent=a.tangent,
+        angle=a.angle,
+        scale=a.scale * stretch,
+        colour=a.colour,
+        uv=a.uv,
+        library=a.library,
         meta={"canvas_bounds": [[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]]},
     )
     mask, _ = footprint_raster(flat, resolution, colours=False)

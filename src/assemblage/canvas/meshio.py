@@ -63,14 +63,23 @@ class Topology:
     @property
     def is_disk(self) -> bool:
         """One component, edge-manifold, one boundary loop, χ = 1: what free-boundary LSCM needs."""
-        return self.components == 1 and self.nonmanifold_edges == 0 and self.boundary_loops == 1 and self.euler == 1
+        return (
+            self.components == 1
+            and self.nonmanifold_edges == 0
+            and self.boundary_loops == 1
+            and self.euler == 1
+        )
 
     @property
     def is_closed(self) -> bool:
         return self.boundary_loops == 0
 
     def describe(self) -> str:
-        kind = "disk" if self.is_disk else ("closed" if self.is_closed else f"{self.boundary_loops} boundary loops")
+        kind = (
+            "disk"
+            if self.is_disk
+            else ("closed" if self.is_closed else f"{self.boundary_loops} boundary loops")
+        )
         return f"{kind}, {self.components} component(s), Euler characteristic {self.euler}"
 
 
@@ -117,7 +126,9 @@ def read_triangles(path: str | os.PathLike):
     if faces.ndim != 2 or faces.shape[0] == 0 or faces.shape[1] != 3:
         raise InputError(f"{path}: the file has no triangles")
     if faces.shape[0] > MAX_FACES:
-        raise InputError(f"{path}: {faces.shape[0]:,} triangles is more than the limit of {MAX_FACES:,}")
+        raise InputError(
+            f"{path}: {faces.shape[0]:,} triangles is more than the limit of {MAX_FACES:,}"
+        )
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise InputError(f"{path}: faces refer to vertices that do not exist")
     return loaded, vertices, faces
@@ -147,12 +158,26 @@ def read_mesh(path: str | os.PathLike) -> SurfaceMesh:
     notes: list[str] = []
     tex_uv, texture = _texture(loaded, len(vertices), faces, notes)
     colour = _colours(loaded, len(vertices), faces)
-    return clean(vertices, faces, tex_uv=tex_uv, corner_colour=colour, texture=texture, label=str(path), notes=notes)
+    return clean(
+        vertices,
+        faces,
+        tex_uv=tex_uv,
+        corner_colour=colour,
+        texture=texture,
+        label=str(path),
+        notes=notes,
+    )
 
 
 def clean(
-    vertices: np.ndarray, faces: np.ndarray, *, tex_uv=None, corner_colour=None, texture=None,
-    label: str = "mesh", notes: list[str] | None = None,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    *,
+    tex_uv=None,
+    corner_colour=None,
+    texture=None,
+    label: str = "mesh",
+    notes: list[str] | None = None,
 ) -> SurfaceMesh:
     """Merge vertices by exact position and drop degenerate, duplicate and unused elements.
 
@@ -217,7 +242,12 @@ def topology(faces: np.ndarray, n_vertices: int) -> Topology:
         m = len(nodes)
         bgraph = coo_matrix((np.ones(len(ba)), (idx[: len(ba)], idx[len(ba) :])), shape=(m, m))
         loops = connected_components(bgraph, directed=False)[0]
-    return Topology(int(components), int(loops), int((counts > 2).sum()), int(n_vertices - len(unique) + len(faces)))
+    return Topology(
+        int(components),
+        int(loops),
+        int((counts > 2).sum()),
+        int(n_vertices - len(unique) + len(faces)),
+    )
 
 
 # -- trimesh ---------------------------------------------------------------------------------
@@ -226,9 +256,13 @@ def _load(path: Path):
 
     logging.getLogger("trimesh").setLevel(logging.ERROR)
     try:
-        return trimesh.load(str(path), file_type=path.suffix.lower().lstrip("."), force="mesh", process=False)
+        return trimesh.load(
+            str(path), file_type=path.suffix.lower().lstrip("."), force="mesh", process=False
+        )
     except (ImportError, UnicodeError):  # trimesh's text decoding of binary garbage
-        raise InputError(f"{path}: cannot read mesh (not a valid {path.suffix.lower()} file: its bytes are not text)") from None
+        raise InputError(
+            f"{path}: cannot read mesh (not a valid {path.suffix.lower()} file: its bytes are not text)"
+        ) from None
     except Exception as e:  # trimesh raises many kinds on malformed files
         reason = str(e).splitlines()[0].strip() if str(e).strip() else type(e).__name__
         if len(reason) > 120:
@@ -258,7 +292,9 @@ def _texture(loaded, n_vertices: int, faces: np.ndarray, notes: list[str]):
         except Exception:
             rgb = None
         # trimesh gives a material without a texture a 2×2 image of one colour: not a texture
-        if rgb is not None and not (rgb.shape[0] <= 2 and rgb.shape[1] <= 2 and (rgb == rgb[0, 0]).all()):
+        if rgb is not None and not (
+            rgb.shape[0] <= 2 and rgb.shape[1] <= 2 and (rgb == rgb[0, 0]).all()
+        ):
             texture = np.ascontiguousarray(rgb)
     return corner, texture
 
@@ -297,5 +333,9 @@ def _sidecars(path: Path, data: bytes) -> list[Path]:
                 continue
             out += [mtl.parent / t.group(1).decode("utf-8", "replace") for t in _MAP.finditer(text)]
     elif suffix == ".gltf":
-        out += [path.parent / u.group(1).decode("utf-8", "replace") for u in _URI.finditer(data) if not u.group(1).startswith(b"data:")]
+        out += [
+            path.parent / u.group(1).decode("utf-8", "replace")
+            for u in _URI.finditer(data)
+            if not u.group(1).startswith(b"data:")
+        ]
     return out

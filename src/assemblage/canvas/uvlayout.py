@@ -53,8 +53,16 @@ class Layout:
     notes: list[str] = field(default_factory=list)
 
 
-def parametrise(vertices, faces, *, tex_uv=None, topology=None, uv: str = "auto",
-                atlas_timeout: float | None = None, label: str = "mesh") -> Layout:
+def parametrise(
+    vertices,
+    faces,
+    *,
+    tex_uv=None,
+    topology=None,
+    uv: str = "auto",
+    atlas_timeout: float | None = None,
+    label: str = "mesh",
+) -> Layout:
     """The layout of a merged mesh by the method `uv` (see module docstring).
 
     Raises
@@ -64,7 +72,11 @@ def parametrise(vertices, faces, *, tex_uv=None, topology=None, uv: str = "auto"
     """
     if uv not in METHODS:
         raise InputError(f"uv must be one of {', '.join(METHODS)}, not {uv!r}")
-    timeout = atlas_timeout if atlas_timeout is not None else float(os.environ.get("ASSEMBLAGE_ATLAS_TIMEOUT", ATLAS_TIMEOUT))
+    timeout = (
+        atlas_timeout
+        if atlas_timeout is not None
+        else float(os.environ.get("ASSEMBLAGE_ATLAS_TIMEOUT", ATLAS_TIMEOUT))
+    )
     notes: list[str] = []
 
     def checked(tri: np.ndarray, method: str) -> Layout:
@@ -84,19 +96,25 @@ def parametrise(vertices, faces, *, tex_uv=None, topology=None, uv: str = "auto"
     if uv in ("auto", "mesh"):
         if tex_uv is None:
             if uv == "mesh":
-                raise InputError(f"{label}: the mesh has no texture coordinates of its own (use uv='auto')")
+                raise InputError(
+                    f"{label}: the mesh has no texture coordinates of its own (use uv='auto')"
+                )
             notes.append("no texture coordinates in the file")
         else:
             try:
                 return checked(tex_uv, "mesh")
             except LayoutError as e:
                 if uv == "mesh":
-                    raise InputError(f"{e} (the file's own UVs; use uv='lscm' or 'atlas')") from None
+                    raise InputError(
+                        f"{e} (the file's own UVs; use uv='lscm' or 'atlas')"
+                    ) from None
                 notes.append(str(e).split(": ", 1)[1])
     if uv in ("auto", "lscm"):
         if topology is not None and not topology.is_disk:
             if uv == "lscm":
-                raise InputError(f"{label}: LSCM needs a disk (one boundary loop, one component); this mesh is {topology.describe()}")
+                raise InputError(
+                    f"{label}: LSCM needs a disk (one boundary loop, one component); this mesh is {topology.describe()}"
+                )
             notes.append(f"not a disk ({topology.describe()}): no LSCM")
         else:
             try:
@@ -106,7 +124,9 @@ def parametrise(vertices, faces, *, tex_uv=None, topology=None, uv: str = "auto"
                     raise InputError(f"{e} (use uv='atlas')") from None
                 notes.append(str(e).split(": ", 1)[1])
     if len(faces) > ATLAS_MAX_FACES:
-        notes.append(f"{len(faces):,} triangles: more than xatlas handles in time ({ATLAS_MAX_FACES:,})")
+        notes.append(
+            f"{len(faces):,} triangles: more than xatlas handles in time ({ATLAS_MAX_FACES:,})"
+        )
     else:
         try:
             return checked(xatlas_layout(vertices, faces, timeout=timeout), "atlas")
@@ -141,7 +161,9 @@ def lscm(vertices, faces) -> np.ndarray:
     return tri
 
 
-def xatlas_layout(vertices, faces, *, timeout: float, resolution: int = ATLAS_RESOLUTION) -> np.ndarray:
+def xatlas_layout(
+    vertices, faces, *, timeout: float, resolution: int = ATLAS_RESOLUTION
+) -> np.ndarray:
     """xatlas charts and packing, run in a child process: (f, 3, 2) corner UVs.
 
     Raises LayoutError when the child crashes, runs past `timeout` seconds or gives a layout that
@@ -154,15 +176,25 @@ def xatlas_layout(vertices, faces, *, timeout: float, resolution: int = ATLAS_RE
         try:
             done = subprocess.run(
                 [sys.executable, str(WORKER), str(source), str(target), str(int(resolution))],
-                timeout=timeout, capture_output=True, stdin=subprocess.DEVNULL,
+                timeout=timeout,
+                capture_output=True,
+                stdin=subprocess.DEVNULL,
             )
         except subprocess.TimeoutExpired:
             raise LayoutError(f"mesh: xatlas ran past its timeout of {timeout:g} s") from None
         if done.returncode != 0 or not target.exists():
-            why = f"signal {-done.returncode}" if done.returncode < 0 else f"exit status {done.returncode}"
+            why = (
+                f"signal {-done.returncode}"
+                if done.returncode < 0
+                else f"exit status {done.returncode}"
+            )
             raise LayoutError(f"mesh: xatlas failed ({why})")
         with np.load(target) as out:
-            vmapping, indices, uvs = out["vmapping"].astype(np.int64), out["indices"].astype(np.int64), out["uvs"]
+            vmapping, indices, uvs = (
+                out["vmapping"].astype(np.int64),
+                out["indices"].astype(np.int64),
+                out["uvs"],
+            )
     if indices.shape != f.shape or not np.array_equal(vmapping[indices], f):
         raise LayoutError("mesh: xatlas changed the faces")
     return np.asarray(uvs, dtype=np.float64)[indices]
@@ -257,7 +289,9 @@ def count_charts(tri: np.ndarray) -> int:
     points = np.ascontiguousarray(tri.reshape(-1, 2) + 0.0).view(np.complex128).ravel()
     pts, ids = np.unique(points, return_inverse=True)
     corner = ids.reshape(f, 3)
-    edges = np.sort(np.concatenate([corner[:, [0, 1]], corner[:, [1, 2]], corner[:, [2, 0]]]), axis=1)
+    edges = np.sort(
+        np.concatenate([corner[:, [0, 1]], corner[:, [1, 2]], corner[:, [2, 0]]]), axis=1
+    )
     key = edges[:, 0] * len(pts) + edges[:, 1]
     face = np.tile(np.arange(f), 3)
     order = np.argsort(key, kind="stable")
@@ -267,7 +301,9 @@ def count_charts(tri: np.ndarray) -> int:
     return int(connected_components(graph, directed=False)[0])
 
 
-def overlapping_pairs(tri: np.ndarray, *, eps: float | None = None, chunk: int = 1 << 21) -> np.ndarray:
+def overlapping_pairs(
+    tri: np.ndarray, *, eps: float | None = None, chunk: int = 1 << 21
+) -> np.ndarray:
     """Pairs of layout triangles whose interiors overlap: (p, 2) int64, i < j.
 
     Exact separating-axis tests (touching along an edge or at a corner is not an overlap) on the
@@ -287,7 +323,9 @@ def overlapping_pairs(tri: np.ndarray, *, eps: float | None = None, chunk: int =
     good = np.flatnonzero(area > 1e-24 * extent * extent)
     if len(good) < 2:
         return np.zeros((0, 2), dtype=np.int64)
-    level = np.clip(np.floor(np.log2(extent / np.maximum(size[good], extent * 2.0**-20))), 0, 20).astype(np.int64)
+    level = np.clip(
+        np.floor(np.log2(extent / np.maximum(size[good], extent * 2.0**-20))), 0, 20
+    ).astype(np.int64)
     level_of = np.full(len(tri), -1, dtype=np.int64)
     level_of[good] = level
     found = []
@@ -318,7 +356,9 @@ def overlapping_pairs(tri: np.ndarray, *, eps: float | None = None, chunk: int =
             if len(a):
                 hit = _overlap(tri[a], tri[b], eps)
                 if hit.any():
-                    found.append(np.stack([np.minimum(a[hit], b[hit]), np.maximum(a[hit], b[hit])], 1))
+                    found.append(
+                        np.stack([np.minimum(a[hit], b[hit]), np.maximum(a[hit], b[hit])], 1)
+                    )
     if not found:
         return np.zeros((0, 2), dtype=np.int64)
     return np.unique(np.concatenate(found), axis=0)
@@ -407,8 +447,14 @@ def _overlap(a: np.ndarray, b: np.ndarray, eps: float) -> np.ndarray:
             nx, ny = nx / length, ny / length
             pa = [ax[k] * nx + ay[k] * ny for k in range(3)]
             pb = [bx[k] * nx + by[k] * ny for k in range(3)]
-            amax, amin = np.maximum(np.maximum(pa[0], pa[1]), pa[2]), np.minimum(np.minimum(pa[0], pa[1]), pa[2])
-            bmax, bmin = np.maximum(np.maximum(pb[0], pb[1]), pb[2]), np.minimum(np.minimum(pb[0], pb[1]), pb[2])
+            amax, amin = (
+                np.maximum(np.maximum(pa[0], pa[1]), pa[2]),
+                np.minimum(np.minimum(pa[0], pa[1]), pa[2]),
+            )
+            bmax, bmin = (
+                np.maximum(np.maximum(pb[0], pb[1]), pb[2]),
+                np.minimum(np.minimum(pb[0], pb[1]), pb[2]),
+            )
             separated |= (amax <= bmin + eps) | (bmax <= amin + eps)
     return ~separated
 
@@ -419,7 +465,9 @@ def _smoothed_face_normals(v, f, normal, rounds: int = 2) -> np.ndarray:
     from scipy.sparse import coo_matrix
 
     nf = len(f)
-    incidence = coo_matrix((np.ones(3 * nf), (np.repeat(np.arange(nf), 3), f.ravel())), shape=(nf, len(v))).tocsr()
+    incidence = coo_matrix(
+        (np.ones(3 * nf), (np.repeat(np.arange(nf), 3), f.ravel())), shape=(nf, len(v))
+    ).tocsr()
     out = normal
     for _ in range(rounds):
         at_vertex = incidence.T @ out

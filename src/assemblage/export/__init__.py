@@ -15,8 +15,8 @@ from __future__ import annotations
 import importlib
 import inspect
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from assemblage.export.common import ExportError, ExportSizeWarning, MeshTooLargeError
 
@@ -33,7 +33,14 @@ FORMATS: dict[str, tuple[str, str, str]] = {
     ".pov": ("assemblage.render.povray", "write_scene", "POV-Ray scene"),
 }
 
-__all__ = ["FORMATS", "ExportError", "ExportSizeWarning", "MeshTooLargeError", "export", "writer_for"]
+__all__ = [
+    "FORMATS",
+    "ExportError",
+    "ExportSizeWarning",
+    "MeshTooLargeError",
+    "export",
+    "writer_for",
+]
 
 
 def writer_for(path: str | os.PathLike) -> Callable:
@@ -66,7 +73,8 @@ def export(assemblage, path: str | os.PathLike, **options) -> Path:
     """
     write = writer_for(path)
     accepted = [
-        p.name for p in list(inspect.signature(write).parameters.values())[2:]
+        p.name
+        for p in list(inspect.signature(write).parameters.values())[2:]
         if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)
     ]
     unknown = sorted(set(options) - set(accepted))

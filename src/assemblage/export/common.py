@@ -3,15 +3,12 @@
 from __future__ import annotations
 
 import os
-from contextlib import contextmanager
-from pathlib import Path
 
 import numpy as np
-
-from assemblage import fileio
 from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
+from assemblage import fileio
 from assemblage.errors import AssemblageError
 
 #: Faces whose normals differ by more than this are shaded with a sharp edge between them.
@@ -41,7 +38,9 @@ def check_assemblage(assemblage) -> None:
     a = assemblage
     k = len(a.library)
     if len(a) and (a.kind.min() < 0 or a.kind.max() >= k):
-        raise ExportError(f"the assemblage refers to object kinds outside its library of {k} objects")
+        raise ExportError(
+            f"the assemblage refers to object kinds outside its library of {k} objects"
+        )
     for name in ("position", "normal", "tangent", "angle", "scale", "colour"):
         values = getattr(a, name)
         bad = ~np.isfinite(values).all(axis=tuple(range(1, values.ndim)))
@@ -66,7 +65,9 @@ def quaternions(frames: np.ndarray) -> np.ndarray:
     m = np.asarray(frames, dtype=np.float64)
     m00, m11, m22 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
     # Four candidates 4·q_i², one per component; take the largest for numerical stability.
-    cand = np.stack([1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22, 1 + m00 + m11 + m22], axis=1)
+    cand = np.stack(
+        [1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22, 1 + m00 + m11 + m22], axis=1
+    )
     best = np.argmax(cand, axis=1)
     big = cand[np.arange(len(m)), best]  # 4·q_best²; each row below is 4·q_best·q, normalised after
     zy, yz = m[:, 2, 1], m[:, 1, 2]
@@ -96,7 +97,9 @@ def srgb_to_linear(rgb: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, low, high).astype(np.float32)
 
 
-def shading_geometry(vertices: np.ndarray, faces: np.ndarray, crease_degrees: float = CREASE_DEGREES):
+def shading_geometry(
+    vertices: np.ndarray, faces: np.ndarray, crease_degrees: float = CREASE_DEGREES
+):
     """A mesh split along its sharp edges, with vertex normals that shade it as it is meant to look.
 
     Corners of one vertex share a normal when their faces are joined, around that vertex, by edges

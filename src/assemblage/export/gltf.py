@@ -28,7 +28,12 @@ from pathlib import Path
 import numpy as np
 
 from assemblage.export.common import (
-    ExportError, atomic_path, check_assemblage, instance_order, quaternions, shading_geometry,
+    ExportError,
+    atomic_path,
+    check_assemblage,
+    instance_order,
+    quaternions,
+    shading_geometry,
     srgb_to_linear,
 )
 
@@ -108,7 +113,9 @@ def gltf_document(assemblage) -> tuple[dict, list[bytes]]:
                 "POSITION": builder.accessor(vertices, "VEC3", ARRAY_BUFFER, bounds=True),
                 "NORMAL": builder.accessor(normals, "VEC3", ARRAY_BUFFER),
             },
-            "indices": builder.accessor(indices.reshape(-1), "SCALAR", ELEMENT_ARRAY_BUFFER, component=index_type),
+            "indices": builder.accessor(
+                indices.reshape(-1), "SCALAR", ELEMENT_ARRAY_BUFFER, component=index_type
+            ),
             "material": 0,
             "mode": TRIANGLES,
         }
@@ -120,17 +127,29 @@ def gltf_document(assemblage) -> tuple[dict, list[bytes]]:
             "_COLOR_0": builder.accessor(colour[lo:hi], "VEC3"),
         }
         nodes[0]["children"].append(len(nodes))
-        nodes.append({"name": obj.name, "mesh": len(meshes) - 1, "extensions": {EXTENSION: {"attributes": attributes}}})
+        nodes.append(
+            {
+                "name": obj.name,
+                "mesh": len(meshes) - 1,
+                "extensions": {EXTENSION: {"attributes": attributes}},
+            }
+        )
     if not nodes[0]["children"]:
         del nodes[0]["children"]
     if meshes:
         doc["extensionsUsed"] = [EXTENSION]
         doc["extensionsRequired"] = [EXTENSION]
         doc["meshes"] = meshes
-        doc["materials"] = [{
-            "name": "instance colour",
-            "pbrMetallicRoughness": {"baseColorFactor": [1.0, 1.0, 1.0, 1.0], "metallicFactor": 0.0, "roughnessFactor": 0.7},
-        }]
+        doc["materials"] = [
+            {
+                "name": "instance colour",
+                "pbrMetallicRoughness": {
+                    "baseColorFactor": [1.0, 1.0, 1.0, 1.0],
+                    "metallicFactor": 0.0,
+                    "roughnessFactor": 0.7,
+                },
+            }
+        ]
         doc["bufferViews"] = builder.views
         doc["accessors"] = builder.accessors
     doc["asset"]["extras"] = {"objects": len(a), "library": library.names, "meta": _plain(a.meta)}
@@ -158,7 +177,15 @@ class _Buffer:
         self.accessors: list[dict] = []
         self.offset = 0
 
-    def accessor(self, array: np.ndarray, type_: str, target: int | None = None, *, component: int = FLOAT, bounds: bool = False) -> int:
+    def accessor(
+        self,
+        array: np.ndarray,
+        type_: str,
+        target: int | None = None,
+        *,
+        component: int = FLOAT,
+        bounds: bool = False,
+    ) -> int:
         dtype = {FLOAT: "<f4", UNSIGNED_SHORT: "<u2", UNSIGNED_INT: "<u4"}[component]
         data = np.ascontiguousarray(array, dtype=dtype)
         raw = data.tobytes()
@@ -169,7 +196,12 @@ class _Buffer:
         pad = -len(raw) % 4
         self.chunks.append(raw + b"\0" * pad if pad else raw)
         self.offset += len(raw) + pad
-        acc = {"bufferView": len(self.views) - 1, "componentType": component, "count": len(data), "type": type_}
+        acc = {
+            "bufferView": len(self.views) - 1,
+            "componentType": component,
+            "count": len(data),
+            "type": type_,
+        }
         if bounds:
             acc["min"] = data.min(axis=0).astype(float).tolist()
             acc["max"] = data.max(axis=0).astype(float).tolist()
@@ -179,4 +211,6 @@ class _Buffer:
 
 def _plain(value):
     """`meta` as JSON-safe values (NumPy scalars and arrays to Python; anything else to text)."""
-    return json.loads(json.dumps(value, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v)))
+    return json.loads(
+        json.dumps(value, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v))
+    )

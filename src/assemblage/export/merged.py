@@ -20,7 +20,11 @@ from pathlib import Path
 import numpy as np
 
 from assemblage.export.common import (
-    ExportError, ExportSizeWarning, MeshTooLargeError, atomic_path, check_assemblage,
+    ExportError,
+    ExportSizeWarning,
+    MeshTooLargeError,
+    atomic_path,
+    check_assemblage,
 )
 
 #: Above this many triangles a merged export warns (writing and opening the file gets slow).
@@ -53,8 +57,10 @@ def size_message(assemblage, *, force: bool = False) -> str | None:
             f"{MAX_TRIANGLES:,} (use .glb or .usdc, fewer or simpler objects, or force it with --force)"
         )
     if triangles > WARN_TRIANGLES:
-        return (f"the merged mesh has {triangles:,} triangles (over {WARN_TRIANGLES:,}): "
-                "the file will be large and slow to open")
+        return (
+            f"the merged mesh has {triangles:,} triangles (over {WARN_TRIANGLES:,}): "
+            "the file will be large and slow to open"
+        )
     return None
 
 
@@ -145,12 +151,24 @@ def write_stl(assemblage, path: str | os.PathLike, *, force: bool = False) -> Pa
     return path
 
 
-def write_obj(assemblage, path: str | os.PathLike, *, force: bool = False, colours: bool = True, chunk: int = 200_000) -> Path:
+def write_obj(
+    assemblage,
+    path: str | os.PathLike,
+    *,
+    force: bool = False,
+    colours: bool = True,
+    chunk: int = 200_000,
+) -> Path:
     """Wavefront OBJ, `v x y z r g b` (vertex colours, floats) unless `colours=False`."""
     vertices, faces, rgb = merged_mesh(assemblage, force=force)
     path = Path(path)
-    with atomic_path(path) as tmp, open(tmp, "w", encoding="ascii", newline="\n", buffering=1 << 20) as f:
-        f.write(f"# assemblage merged mesh: {len(assemblage)} objects, {len(vertices)} vertices, {len(faces)} faces\n")
+    with (
+        atomic_path(path) as tmp,
+        open(tmp, "w", encoding="ascii", newline="\n", buffering=1 << 20) as f,
+    ):
+        f.write(
+            f"# assemblage merged mesh: {len(assemblage)} objects, {len(vertices)} vertices, {len(faces)} faces\n"
+        )
         if colours:
             data = np.concatenate([vertices.astype(np.float64), rgb / 255.0], axis=1)
             line = "v %.7g %.7g %.7g %.4g %.4g %.4g\n"

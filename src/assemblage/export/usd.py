@@ -32,7 +32,12 @@ from pathlib import Path
 import numpy as np
 
 from assemblage.export.common import (
-    ExportError, atomic_path, check_assemblage, quaternions, shading_geometry, srgb_to_linear,
+    ExportError,
+    atomic_path,
+    check_assemblage,
+    quaternions,
+    shading_geometry,
+    srgb_to_linear,
 )
 
 SUFFIXES = (".usdc", ".usda", ".usd")
@@ -68,7 +73,9 @@ def write_usd(
         raise ExportError(f"up_axis must be 'Y' or 'Z', not {up_axis!r}")
     if not (np.isfinite(meters_per_unit) and meters_per_unit > 0):
         raise ExportError(f"meters_per_unit must be a positive number, not {meters_per_unit!r}")
-    stage = build_stage(assemblage, up_axis=str(up_axis).upper(), meters_per_unit=float(meters_per_unit))
+    stage = build_stage(
+        assemblage, up_axis=str(up_axis).upper(), meters_per_unit=float(meters_per_unit)
+    )
     with atomic_path(path) as tmp:
         if not stage.GetRootLayer().Export(str(tmp)):
             raise ExportError(f"{path}: USD could not write the file")
@@ -97,7 +104,9 @@ def build_stage(assemblage, *, up_axis: str = "Y", meters_per_unit: float = 1.0)
         mesh = UsdGeom.Mesh.Define(stage, prototypes.GetPath().AppendChild(name))
         vertices, normals, faces = shading_geometry(obj.vertices, obj.faces)
         mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(vertices))
-        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, dtype=np.int32)))
+        mesh.CreateFaceVertexCountsAttr(
+            Vt.IntArray.FromNumpy(np.full(len(faces), 3, dtype=np.int32))
+        )
         mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.reshape(-1).astype(np.int32)))
         mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(normals))
         mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
@@ -113,7 +122,9 @@ def build_stage(assemblage, *, up_axis: str = "Y", meters_per_unit: float = 1.0)
     if hasattr(instancer, "CreateOrientationsfAttr"):  # USD releases before orientationsf lack it
         instancer.CreateOrientationsfAttr(Vt.QuatfArray.FromNumpy(quat))
     instancer.CreateOrientationsAttr(Vt.QuathArray.FromNumpy(quat.astype(np.float16)))
-    instancer.CreateScalesAttr(Vt.Vec3fArray.FromNumpy(np.repeat(a.scale[:, None], 3, axis=1).astype(np.float32)))
+    instancer.CreateScalesAttr(
+        Vt.Vec3fArray.FromNumpy(np.repeat(a.scale[:, None], 3, axis=1).astype(np.float32))
+    )
     colour = UsdGeom.PrimvarsAPI(instancer).CreatePrimvar(
         "displayColor", Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.vertex
     )

@@ -1,7 +1,14 @@
 """Expression-based genetic programming: trees, text form, generation, variation, evaluation."""
 
 from assemblage.gp.evaluate import Domain, evaluate
-from assemblage.gp.generate import DEFAULT_CONFIG, GPConfig, gen_full, gen_grow, gen_ramped, random_tree
+from assemblage.gp.generate import (
+    DEFAULT_CONFIG,
+    GPConfig,
+    gen_full,
+    gen_grow,
+    gen_ramped,
+    random_tree,
+)
 from assemblage.gp.primitives import FUNCTIONS, TERMINALS
 from assemblage.gp.text import format_tree, parse
 from assemblage.gp.tree import Tree

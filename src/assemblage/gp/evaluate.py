@@ -9,7 +9,7 @@ prove most nodes finite, so the non-finite check runs only where an overflow is 
 from __future__ import annotations
 
 import threading
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -34,7 +34,9 @@ class Domain:
     avg_window : side `m` of the square window, in grid cells, that `avg` averages `image` over.
     """
 
-    def __init__(self, n: int, maps: Mapping[str, np.ndarray] | None = None, *, avg_window: int = 5):
+    def __init__(
+        self, n: int, maps: Mapping[str, np.ndarray] | None = None, *, avg_window: int = 5
+    ):
         if int(n) != n or n < 1:
             raise ValueError(f"grid size n must be a positive integer, got {n!r}")
         if int(avg_window) != avg_window or avg_window < 1:
@@ -74,7 +76,9 @@ class Domain:
         if self._window_means is None:
             n, m = self.n, self.avg_window
             sat = np.zeros((n + 1, n + 1), dtype=np.float64)
-            np.cumsum(np.cumsum(self._arrays["image"], axis=0, dtype=np.float64), axis=1, out=sat[1:, 1:])
+            np.cumsum(
+                np.cumsum(self._arrays["image"], axis=0, dtype=np.float64), axis=1, out=sat[1:, 1:]
+            )
             idx = np.arange(n)
             lo = np.clip(idx - m // 2, 0, n)
             hi = np.clip(idx - m // 2 + m, 0, n)

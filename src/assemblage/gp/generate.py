@@ -50,7 +50,9 @@ class GPConfig:
             raise ValueError("GPConfig needs at least one terminal or constants=True")
         lo, hi = self.init_depth
         if not 0 <= lo <= hi <= self.max_depth:
-            raise ValueError(f"init_depth {self.init_depth} must satisfy 0 <= min <= max <= max_depth")
+            raise ValueError(
+                f"init_depth {self.init_depth} must satisfy 0 <= min <= max <= max_depth"
+            )
         object.__setattr__(self, "_leaves", leaves)
 
     def random_leaf(self, rng: np.random.Generator) -> Token:
@@ -94,7 +96,9 @@ def gen_ramped(
     return trees
 
 
-def random_tree(rng: np.random.Generator, config: GPConfig = DEFAULT_CONFIG, depth: int | None = None) -> Tree:
+def random_tree(
+    rng: np.random.Generator, config: GPConfig = DEFAULT_CONFIG, depth: int | None = None
+) -> Tree:
     """One tree by half-and-half at a depth drawn uniformly from `config.init_depth` (or `depth`)."""
     lo, hi = config.init_depth
     d = int(rng.integers(lo, hi + 1)) if depth is None else depth

@@ -9,8 +9,8 @@ the bounds prove it cannot fail.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -153,8 +153,12 @@ FUNCTIONS: dict[str, Function] = {
         Function("sin", 1, _ufunc1(np.sin), lambda i: (-1.0, 1.0)),
         Function("cos", 1, _ufunc1(np.cos), lambda i: (-1.0, 1.0)),
         Function("atan", 1, _ufunc1(np.arctan), lambda i: (-math.pi / 2, math.pi / 2)),
-        Function("max", 2, _ufunc2(np.maximum), lambda i: (max(i[0][0], i[1][0]), max(i[0][1], i[1][1]))),
-        Function("min", 2, _ufunc2(np.minimum), lambda i: (min(i[0][0], i[1][0]), min(i[0][1], i[1][1]))),
+        Function(
+            "max", 2, _ufunc2(np.maximum), lambda i: (max(i[0][0], i[1][0]), max(i[0][1], i[1][1]))
+        ),
+        Function(
+            "min", 2, _ufunc2(np.minimum), lambda i: (min(i[0][0], i[1][0]), min(i[0][1], i[1][1]))
+        ),
         Function("abs", 1, _ufunc1(np.abs), lambda i: _abs_bounds(i[0])),
         Function("+", 2, _ufunc2(np.add), lambda i: _add(i[0], i[1])),
         Function("-", 2, _ufunc2(np.subtract), lambda i: _sub(i[0], i[1])),

@@ -7,7 +7,7 @@ Depth counts edges: a lone terminal has depth 0.
 
 from __future__ import annotations
 
-from typing import Iterator, Sequence
+from collections.abc import Iterator, Sequence
 
 from assemblage.gp.primitives import FUNCTIONS, TERMINALS, arity
 
@@ -77,11 +77,11 @@ class Tree:
         """Index one past the last token of the subtree rooted at node `i`."""
         return self._subtree_ends()[i]
 
-    def subtree(self, i: int) -> "Tree":
+    def subtree(self, i: int) -> Tree:
         """The subtree rooted at node `i`."""
         return Tree(self.tokens[i : self.subtree_end(i)])
 
-    def replace(self, i: int, other: "Tree") -> "Tree":
+    def replace(self, i: int, other: Tree) -> Tree:
         """A new tree with the subtree at node `i` replaced by `other`."""
         return Tree(self.tokens[:i] + other.tokens + self.tokens[self.subtree_end(i) :])
 

@@ -13,7 +13,9 @@ _ATTEMPTS = 20
 
 
 def _pick_node(tree: Tree, rng: np.random.Generator, internal_bias: float) -> int:
-    internal = [i for i, t in enumerate(tree.tokens) if isinstance(t, str) and tree.subtree_end(i) > i + 1]
+    internal = [
+        i for i, t in enumerate(tree.tokens) if isinstance(t, str) and tree.subtree_end(i) > i + 1
+    ]
     if internal and rng.random() < internal_bias:
         return internal[rng.integers(len(internal))]
     leaves = [i for i in range(tree.size) if tree.subtree_end(i) == i + 1]
@@ -21,7 +23,12 @@ def _pick_node(tree: Tree, rng: np.random.Generator, internal_bias: float) -> in
 
 
 def cx_subtree(
-    a: Tree, b: Tree, *, rng=None, max_depth: int = DEFAULT_CONFIG.max_depth, internal_bias: float = INTERNAL_BIAS
+    a: Tree,
+    b: Tree,
+    *,
+    rng=None,
+    max_depth: int = DEFAULT_CONFIG.max_depth,
+    internal_bias: float = INTERNAL_BIAS,
 ) -> tuple[Tree, Tree]:
     """Exchange one random subtree of `a` with one of `b`: two offspring, each within `max_depth`.
 

@@ -7,6 +7,16 @@ from assemblage.render.preview import PreviewRenderer, PreviewUnavailable, rende
 from assemblage.render.sheet import contact_sheet, population_sheet
 
 __all__ = [
-    "Camera", "PreviewRenderer", "PreviewUnavailable", "RenderCancelled", "RenderError", "contact_sheet",
-    "open_backend", "population_sheet", "render_population", "render_povray", "render_preview", "write_scene",
+    "Camera",
+    "PreviewRenderer",
+    "PreviewUnavailable",
+    "RenderCancelled",
+    "RenderError",
+    "contact_sheet",
+    "open_backend",
+    "population_sheet",
+    "render_population",
+    "render_povray",
+    "render_preview",
+    "write_scene",
 ]

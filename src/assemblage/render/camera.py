@@ -41,9 +41,15 @@ class Camera:
 
     def __post_init__(self):
         if self.projection not in ("orthographic", "perspective"):
-            raise ValueError(f"projection must be 'orthographic' or 'perspective', not {self.projection!r}")
+            raise ValueError(
+                f"projection must be 'orthographic' or 'perspective', not {self.projection!r}"
+            )
         for name in ("position", "target", "up"):
-            object.__setattr__(self, name, tuple(float(c) for c in np.asarray(getattr(self, name), float).reshape(3)))
+            object.__setattr__(
+                self,
+                name,
+                tuple(float(c) for c in np.asarray(getattr(self, name), float).reshape(3)),
+            )
         if not self.extent > 0 or not 0 < self.fov < 179:
             raise ValueError("camera extent must be > 0 and fov in (0, 179) degrees")
         f = _unit(np.subtract(self.target, self.position))
@@ -62,7 +68,11 @@ class Camera:
         """(width, height) of the view in world units: at `distance` for perspective."""
         if self.projection == "orthographic":
             return self.extent * aspect, self.extent
-        d = distance if distance is not None else float(np.linalg.norm(np.subtract(self.target, self.position)))
+        d = (
+            distance
+            if distance is not None
+            else float(np.linalg.norm(np.subtract(self.target, self.position)))
+        )
         h = 2 * d * math.tan(math.radians(self.fov) / 2)
         return h * aspect, h
 
@@ -94,7 +104,9 @@ class Camera:
 
     def depth_range(self, lo, hi) -> tuple[float, float]:
         """Near and far distances that enclose the box (lo, hi) seen from this camera."""
-        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        corners = np.array(
+            [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+        )
         _, _, f = self.basis()
         d = (corners - np.asarray(self.position)) @ f
         span = max(float(d.max() - d.min()), 1e-6)
@@ -115,7 +127,7 @@ class Camera:
 
     # -- framing -----------------------------------------------------------------------------
     @classmethod
-    def top_down(cls, lo, hi, aspect: float, *, margin: float = 0.03) -> "Camera":
+    def top_down(cls, lo, hi, aspect: float, *, margin: float = 0.03) -> Camera:
         """Orthographic view from +z onto the rectangle (lo, hi) in the plane, +y up, filling the image."""
         lo, hi = np.asarray(lo, float), np.asarray(hi, float)
         centre = (lo + hi) / 2
@@ -126,9 +138,18 @@ class Camera:
 
     @classmethod
     def orbit(
-        cls, lo, hi, aspect: float, *, azimuth: float = 30.0, elevation: float = 20.0,
-        distance: float | None = None, fov: float = 35.0, up=(0.0, 1.0, 0.0), margin: float = 0.05,
-    ) -> "Camera":
+        cls,
+        lo,
+        hi,
+        aspect: float,
+        *,
+        azimuth: float = 30.0,
+        elevation: float = 20.0,
+        distance: float | None = None,
+        fov: float = 35.0,
+        up=(0.0, 1.0, 0.0),
+        margin: float = 0.05,
+    ) -> Camera:
         """Perspective view of the box (lo, hi) from `azimuth` degrees about `up` and `elevation`
         degrees above the plane ⟂ up; by default as close as keeps the whole box in view."""
         lo, hi = np.asarray(lo, float), np.asarray(hi, float)
@@ -144,30 +165,60 @@ class Camera:
             up = ref
         if distance is None:
             distance = _fitting_distance(lo, hi, centre, direction, up, fov, aspect, margin)
-        return cls(tuple(centre + distance * direction), tuple(centre), tuple(up), "perspective", 1.0, fov)
+        return cls(
+            tuple(centre + distance * direction), tuple(centre), tuple(up), "perspective", 1.0, fov
+        )
 
     @classmethod
     def for_assemblage(
-        cls, assemblage, aspect: float, *, azimuth: float | None = None, elevation: float | None = None,
-        distance: float | None = None, fov: float = 35.0,
-    ) -> "Camera":
+        cls,
+        assemblage,
+        aspect: float,
+        *,
+        azimuth: float | None = None,
+        elevation: float | None = None,
+        distance: float | None = None,
+        fov: float = 35.0,
+    ) -> Camera:
         """The default view of an assemblage: top-down on the image plane, an orbit around a mesh
         (azimuth 30°, elevation 20°, about +y). With `azimuth` or `elevation` an image assemblage is
         seen in perspective too, orbiting about +z (azimuth −90° looks from below the image)."""
-        lo, hi = (np.asarray(b, float) for b in assemblage.meta.get("canvas_bounds", assemblage.bounds()))
+        lo, hi = (
+            np.asarray(b, float) for b in assemblage.meta.get("canvas_bounds", assemblage.bounds())
+        )
         if len(assemblage):
             alo, ahi = assemblage.bounds()
             lo, hi = np.minimum(lo, alo), np.maximum(hi, ahi)
         if assemblage.meta.get("canvas", "ImageCanvas") == "ImageCanvas":
             if azimuth is None and elevation is None and distance is None:
-                return cls.top_down(*(np.asarray(b, float) for b in assemblage.meta.get("canvas_bounds", (lo, hi))), aspect)
-            return cls.orbit(lo, hi, aspect, azimuth=-90.0 if azimuth is None else azimuth,
-                             elevation=50.0 if elevation is None else elevation, distance=distance, fov=fov, up=(0, 0, 1))
-        return cls.orbit(lo, hi, aspect, azimuth=30.0 if azimuth is None else azimuth,
-                         elevation=20.0 if elevation is None else elevation, distance=distance, fov=fov)
+                return cls.top_down(
+                    *(np.asarray(b, float) for b in assemblage.meta.get("canvas_bounds", (lo, hi))),
+                    aspect,
+                )
+            return cls.orbit(
+                lo,
+                hi,
+                aspect,
+                azimuth=-90.0 if azimuth is None else azimuth,
+                elevation=50.0 if elevation is None else elevation,
+                distance=distance,
+                fov=fov,
+                up=(0, 0, 1),
+            )
+        return cls.orbit(
+            lo,
+            hi,
+            aspect,
+            azimuth=30.0 if azimuth is None else azimuth,
+            elevation=20.0 if elevation is None else elevation,
+            distance=distance,
+            fov=fov,
+        )
 
 
-def _fitting_distance(lo, hi, centre, direction, up, fov: float, aspect: float, margin: float) -> float:
+def _fitting_distance(
+    lo, hi, centre, direction, up, fov: float, aspect: float, margin: float
+) -> float:
     """Smallest distance from `centre` along `direction` at which the box (lo, hi) fills the view
     without leaving it (its 8 corners checked against both half-angles), plus `margin`."""
     forward = -np.asarray(direction, float)
@@ -175,7 +226,14 @@ def _fitting_distance(lo, hi, centre, direction, up, fov: float, aspect: float, 
     true_up = np.cross(right, forward)
     tan_y = math.tan(math.radians(fov) / 2) / (1 + margin)
     tan_x = tan_y * aspect
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]) - centre
+    corners = (
+        np.array(
+            [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+        )
+        - centre
+    )
     towards = corners @ -forward  # how far each corner stands out towards the camera
-    need = np.maximum(towards + np.abs(corners @ right) / tan_x, towards + np.abs(corners @ true_up) / tan_y)
+    need = np.maximum(
+        towards + np.abs(corners @ right) / tan_x, towards + np.abs(corners @ true_up) / tan_y
+    )
     return max(float(need.max()), 1e-6)

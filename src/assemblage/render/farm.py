@@ -40,17 +40,24 @@ import threading
 import time
 import uuid
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor
 from concurrent.futures import wait as wait_futures
 from contextlib import closing, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
 from assemblage.fileio import read_text, toml
-from assemblage.render.povray import Lighting, RenderError, ini_settings, ini_size, run_povray, write_scene
+from assemblage.render.povray import (
+    Lighting,
+    RenderError,
+    ini_settings,
+    ini_size,
+    run_povray,
+    write_scene,
+)
 
 #: POV-Ray's render block (rows and columns); slice starts on its multiples merge bit-exactly.
 BLOCK = 32
@@ -90,7 +97,9 @@ class Slice:
         return self.stop - self.start
 
 
-def slice_count(height: int, workers: int = 1, *, per_worker: int = PER_WORKER, block: int = BLOCK) -> int:
+def slice_count(
+    height: int, workers: int = 1, *, per_worker: int = PER_WORKER, block: int = BLOCK
+) -> int:
     """Slices of an image of `height` rows for `workers` parallel workers: one for a single
     worker, else `per_worker` per worker, never more than there are `block`-row blocks."""
     blocks = -(-int(height) // block)
@@ -99,7 +108,11 @@ def slice_count(height: int, workers: int = 1, *, per_worker: int = PER_WORKER, 
 
 
 def plan_slices(
-    height: int, workers: int = 1, *, slices: int | None = None, per_worker: int = PER_WORKER,
+    height: int,
+    workers: int = 1,
+    *,
+    slices: int | None = None,
+    per_worker: int = PER_WORKER,
     block: int = BLOCK,
 ) -> list[Slice]:
     """Cut `height` rows into contiguous slices whose starts are multiples of `block`.
@@ -240,7 +253,9 @@ def _cached_scene(data: bytes, token: str, scene: int, workdir: str) -> Path:
     return path
 
 
-def render_slice(scene: str | os.PathLike, token: str, job: SliceJob, workdir: str | None = None) -> SliceResult:
+def render_slice(
+    scene: str | os.PathLike, token: str, job: SliceJob, workdir: str | None = None
+) -> SliceResult:
     """Render one slice job of render `token` from a scene file; returns only the slice's rows."""
     from PIL import Image
 
@@ -259,8 +274,16 @@ def render_slice(scene: str | os.PathLike, token: str, job: SliceJob, workdir: s
         out = Path(tmp) / "slice.png"
         try:
             run_povray(
-                scene, out, size=job.size, quality=job.quality, ini=dict(job.ini), rows=job.slice.rows,
-                timeout=job.timeout, threads=job.threads, on_start=on_start, tmpdir=workdir,
+                scene,
+                out,
+                size=job.size,
+                quality=job.quality,
+                ini=dict(job.ini),
+                rows=job.slice.rows,
+                timeout=job.timeout,
+                threads=job.threads,
+                on_start=on_start,
+                tmpdir=workdir,
             )
         except RenderError:
             with _LOCK:
@@ -279,8 +302,10 @@ def render_slice(scene: str | os.PathLike, token: str, job: SliceJob, workdir: s
             f"povray wrote a {full.shape[1]}×{full.shape[0]} {full.dtype} image for a "
             f"{job.size[0]}×{job.size[1]} 8-bit slice"
         )
-    rows = np.ascontiguousarray(full[job.slice.start:job.slice.stop])
-    return SliceResult(job, rows, info, time.perf_counter() - started, _children_cpu() - before, str(os.getpid()))
+    rows = np.ascontiguousarray(full[job.slice.start : job.slice.stop])
+    return SliceResult(
+        job, rows, info, time.perf_counter() - started, _children_cpu() - before, str(os.getpid())
+    )
 
 
 def _children_cpu() -> float:
@@ -320,7 +345,10 @@ class Backend(ABC):
 
     @abstractmethod
     def run(
-        self, scenes: Sequence[Path], jobs: Sequence[SliceJob], token: str,
+        self,
+        scenes: Sequence[Path],
+        jobs: Sequence[SliceJob],
+        token: str,
         cancelled: Callable[[], bool],
     ) -> Iterator[SliceResult]:
         """Run every job on its scene and yield the results in the order they complete.
@@ -372,8 +400,14 @@ class InProcessBackend(Backend):
 class DaskBackend(Backend):
     """Slices as Dask tasks on a `distributed.Client`'s workers (one task per worker thread)."""
 
-    def __init__(self, client, *, owned: Sequence = (), expected_workers: int | None = None,
-                 worker_timeout: float | None = None):
+    def __init__(
+        self,
+        client,
+        *,
+        owned: Sequence = (),
+        expected_workers: int | None = None,
+        worker_timeout: float | None = None,
+    ):
         self.client = client
         self._owned = list(owned)
         self._expected = expected_workers
@@ -390,7 +424,7 @@ class DaskBackend(Backend):
 
     # constructors ------------------------------------------------------------------------------
     @classmethod
-    def local(cls, workers: int | None = None) -> "DaskBackend":
+    def local(cls, workers: int | None = None) -> DaskBackend:
         """A LocalCluster on this machine: `workers` one-thread worker processes (default: one
         per CPU core), on 127.0.0.1 only, without a dashboard."""
         Client, LocalCluster = _distributed("Client", "LocalCluster")
@@ -398,9 +432,15 @@ class DaskBackend(Backend):
         if n < 1:
             raise RenderError(f"workers must be at least 1, not {workers}")
         cluster = LocalCluster(
-            n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-            dashboard_address=None, silence_logs=logging.ERROR,
-            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},  # its HTTP server on loopback too
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+            scheduler_kwargs={
+                "dashboard_address": "127.0.0.1:0"
+            },  # its HTTP server on loopback too
         )
         try:
             client = Client(cluster)
@@ -410,7 +450,7 @@ class DaskBackend(Backend):
         return cls(client, owned=[client, cluster])
 
     @classmethod
-    def connect(cls, address: str, *, timeout: float = 30) -> "DaskBackend":
+    def connect(cls, address: str, *, timeout: float = 30) -> DaskBackend:
         """A running Dask scheduler, e.g. `tcp://host:8786` (its workers need assemblage and povray)."""
         (Client,) = _distributed("Client")
         try:
@@ -420,11 +460,15 @@ class DaskBackend(Backend):
         return cls(client, owned=[client])
 
     @classmethod
-    def jobqueue(cls, kind: str, config: str | os.PathLike | dict) -> "DaskBackend":
+    def jobqueue(cls, kind: str, config: str | os.PathLike | dict) -> DaskBackend:
         """A dask-jobqueue cluster (`kind` htcondor or slurm) from a configuration file or dict;
         submits `jobs` batch jobs (see `read_cluster_config`)."""
         (Client,) = _distributed("Client")
-        settings = read_cluster_config(kind, config) if not isinstance(config, dict) else validate_cluster_config(kind, config)
+        settings = (
+            read_cluster_config(kind, config)
+            if not isinstance(config, dict)
+            else validate_cluster_config(kind, config)
+        )
         own = {k: settings.pop(k) for k in list(settings) if k in OWN_KEYS}
         cluster = jobqueue_cluster(kind, settings)
         try:
@@ -435,8 +479,12 @@ class DaskBackend(Backend):
             cluster.close()
             raise
         cores = int(settings.get("cores") or _jobqueue_default(kind, "cores") or 1)
-        return cls(client, owned=[client, cluster], expected_workers=jobs * cores,  # worker threads
-                   worker_timeout=float(own.get("worker_timeout", 600)))
+        return cls(
+            client,
+            owned=[client, cluster],
+            expected_workers=jobs * cores,  # worker threads
+            worker_timeout=float(own.get("worker_timeout", 600)),
+        )
 
     def close(self) -> None:
         for thing in self._owned:
@@ -464,10 +512,16 @@ class DaskBackend(Backend):
             for i, scene in enumerate(scenes):
                 shipped.append(client.scatter(Path(scene).read_bytes(), broadcast=True, hash=False))
             for job in jobs:
-                futures.append(client.submit(
-                    _dask_slice, shipped[job.scene], token, job, pure=False,
-                    key=f"assemblage-slice-{token}-{job.scene}-{job.slice.index}",
-                ))
+                futures.append(
+                    client.submit(
+                        _dask_slice,
+                        shipped[job.scene],
+                        token,
+                        job,
+                        pure=False,
+                        key=f"assemblage-slice-{token}-{job.scene}-{job.slice.index}",
+                    )
+                )
             ready = as_completed(futures)
             left = len(futures)
             while left:
@@ -523,7 +577,10 @@ def _distributed(*names: str):
 
 
 def open_backend(
-    scheduler=None, *, workers: int | None = None, cluster: str | None = None,
+    scheduler=None,
+    *,
+    workers: int | None = None,
+    cluster: str | None = None,
     cluster_config: str | os.PathLike | dict | None = None,
 ) -> Backend:
     """The back end named by `scheduler`: "none" (in-process), "local" (LocalCluster, the
@@ -533,12 +590,18 @@ def open_backend(
         return scheduler
     if cluster is not None:
         if scheduler not in (None, "local"):
-            raise RenderError(f"give either a scheduler ({scheduler}) or a cluster ({cluster}), not both")
+            raise RenderError(
+                f"give either a scheduler ({scheduler}) or a cluster ({cluster}), not both"
+            )
         if cluster_config is None:
-            raise RenderError(f"cluster {cluster!r} needs a configuration file (--cluster-config FILE)")
+            raise RenderError(
+                f"cluster {cluster!r} needs a configuration file (--cluster-config FILE)"
+            )
         return DaskBackend.jobqueue(cluster, cluster_config)
     if cluster_config is not None:
-        raise RenderError("a cluster configuration needs a cluster kind (--cluster htcondor or slurm)")
+        raise RenderError(
+            "a cluster configuration needs a cluster kind (--cluster htcondor or slurm)"
+        )
     name = "local" if scheduler is None else str(scheduler).strip()
     if name.lower() == "none":
         return InProcessBackend(workers or 1)
@@ -546,7 +609,9 @@ def open_backend(
         return DaskBackend.local(workers)
     if "://" in name:
         return DaskBackend.connect(name)
-    raise RenderError(f"scheduler {name!r}: expected none, local or an address like tcp://host:8786")
+    raise RenderError(
+        f"scheduler {name!r}: expected none, local or an address like tcp://host:8786"
+    )
 
 
 @contextmanager
@@ -555,7 +620,9 @@ def _backend(scheduler, slices, workers, cluster, cluster_config):
     if scheduler is None and cluster is None and (slices is None or int(slices) <= 1):
         backend: Backend = InProcessBackend()
     else:
-        backend = open_backend(scheduler, workers=workers, cluster=cluster, cluster_config=cluster_config)
+        backend = open_backend(
+            scheduler, workers=workers, cluster=cluster, cluster_config=cluster_config
+        )
     try:
         yield backend
     finally:
@@ -585,11 +652,25 @@ def cluster_keys(kind: str) -> set[str]:
     names: set[str] = set()
     for fn in (JobQueueCluster.__init__, cls.job_cls.__init__, Job.__init__):
         names |= {
-            p.name for p in inspect.signature(fn).parameters.values()
+            p.name
+            for p in inspect.signature(fn).parameters.values()
             if p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)
         }
-    return (names - {"self", "job_cls", "loop", "asynchronous", "scheduler_cls", "scheduler", "n_workers",
-                     "security", "config_name", "name"}) | set(OWN_KEYS)
+    return (
+        names
+        - {
+            "self",
+            "job_cls",
+            "loop",
+            "asynchronous",
+            "scheduler_cls",
+            "scheduler",
+            "n_workers",
+            "security",
+            "config_name",
+            "name",
+        }
+    ) | set(OWN_KEYS)
 
 
 def read_cluster_config(kind: str, path: str | os.PathLike) -> dict:
@@ -614,7 +695,9 @@ def read_cluster_config(kind: str, path: str | os.PathLike) -> dict:
     except RenderError:
         raise
     except Exception as e:  # the parsers' own errors name the line
-        raise RenderError(f"{path}: not valid {suffix[1:].upper()}: {str(e).splitlines()[0]}") from None
+        raise RenderError(
+            f"{path}: not valid {suffix[1:].upper()}: {str(e).splitlines()[0]}"
+        ) from None
     return validate_cluster_config(kind, data, where=str(path))
 
 
@@ -638,7 +721,7 @@ def validate_cluster_config(kind: str, data, *, where: str = "cluster configurat
         out[key] = _check_value(where, kind, key, value)
     for key in ("cores", "memory"):
         if key not in out and _jobqueue_default(kind, key) is None:
-            raise RenderError(f"{where}: {kind} needs {key!r} (e.g. cores = 4, memory = \"8GB\")")
+            raise RenderError(f'{where}: {kind} needs {key!r} (e.g. cores = 4, memory = "8GB")')
     return out
 
 
@@ -651,7 +734,10 @@ def _check_value(where: str, kind: str, key: str, value):
         return RenderError(f"{where}: {key} = {value!r} is not {expected}")
 
     if (kind, key) in _TABLES:
-        if not (isinstance(value, dict) and all(isinstance(v, (str, int, float, bool)) for v in value.values())):
+        if not (
+            isinstance(value, dict)
+            and all(isinstance(v, (str, int, float, bool)) for v in value.values())
+        ):
             raise bad('a table of submit-file attributes, e.g. { "+MyGroup" = "render" }')
         return value
     if key in ("cores", "processes", "jobs"):
@@ -671,7 +757,9 @@ def _check_value(where: str, kind: str, key: str, value):
     elif key in ("scheduler_options", "worker_extra_args_dict"):
         if not isinstance(value, dict):
             raise bad("a table")
-    elif key.endswith(("_directives", "_args", "_prologue", "_epilogue")) or key in ("job_script_prologue",):
+    elif key.endswith(("_directives", "_args", "_prologue", "_epilogue")) or key in (
+        "job_script_prologue",
+    ):
         if not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
             raise bad("a list of strings")
     elif not isinstance(value, (str, int, float, bool, list, dict)) and value is not None:
@@ -744,7 +832,9 @@ def render_scenes(
     lower = {k.lower(): v for k, v in settings.items()}
     bits = lower.get("bits_per_color")
     if bits is not None and str(bits) != "8":
-        raise RenderError(f"sliced renders are 8 bits per colour (the INI asks for {bits}); render with slices=1")
+        raise RenderError(
+            f"sliced renders are 8 bits per colour (the INI asks for {bits}); render with slices=1"
+        )
     try:
         block = int(lower.get("render_block_size", BLOCK))
     except ValueError:
@@ -763,7 +853,8 @@ def render_scenes(
         plan = plan_slices(height, backend.workers, slices=slices, block=block)
         jobs = [
             SliceJob(i, s, (width, height), quality, tuple(settings.items()), timeout, threads)
-            for s in plan for i in range(len(scenes))
+            for s in plan
+            for i in range(len(scenes))
         ]  # slice-major: every individual's first slice first, so the studio sees all start
         images: list[np.ndarray | None] = [None] * len(scenes)
         infos: list[dict] = [{} for _ in scenes]
@@ -774,7 +865,7 @@ def render_scenes(
                 rows = result.pixels
                 if images[i] is None:
                     images[i] = np.zeros((height,) + rows.shape[1:], np.uint8)
-                images[i][s.start:s.stop] = rows
+                images[i][s.start : s.stop] = rows
                 infos[i] = infos[i] or result.info
                 left[i] -= 1
                 if results is not None:
@@ -839,25 +930,46 @@ def render_population(
         raise RenderError(f"{len(assemblages)} assemblages but {len(paths)} output paths")
     cameras = list(cameras) if cameras is not None else [None] * len(assemblages)
     with tempfile.TemporaryDirectory(prefix="assemblage-farm-") as tmp:
-        files = [Path(s) for s in scenes] if scenes is not None else [Path(tmp) / f"scene-{i}.pov" for i in range(len(assemblages))]
+        files = (
+            [Path(s) for s in scenes]
+            if scenes is not None
+            else [Path(tmp) / f"scene-{i}.pov" for i in range(len(assemblages))]
+        )
         for a, camera, f in zip(assemblages, cameras, files):
-            write_scene(a, f, camera=camera, size=size, background=background, lighting=lighting, model=model)
+            write_scene(
+                a,
+                f,
+                camera=camera,
+                size=size,
+                background=background,
+                lighting=lighting,
+                model=model,
+            )
         return render_scenes(files, paths, size=size, quality=quality, ini=settings, **options)
 
 
 def render_sliced(
-    assemblage, path: str | os.PathLike, *, camera=None, scene: str | os.PathLike | None = None,
-    on_slice: Callable[[int, tuple[int, int], np.ndarray], None] | None = None, **options,
+    assemblage,
+    path: str | os.PathLike,
+    *,
+    camera=None,
+    scene: str | os.PathLike | None = None,
+    on_slice: Callable[[int, tuple[int, int], np.ndarray], None] | None = None,
+    **options,
 ) -> Path:
     """Render one assemblage in slices (what `render_povray(..., slices=, scheduler=)` calls).
 
     `on_slice(slice_index, (start, stop), image)` is called as each slice is merged; the other
     options are those of `render_population`.
     """
-    callback = None if on_slice is None else (lambda _i, index, rows, image: on_slice(index, rows, image))
+    callback = (
+        None if on_slice is None else (lambda _i, index, rows, image: on_slice(index, rows, image))
+    )
     return render_population(
-        [assemblage], [path], cameras=[camera], scenes=None if scene is None else [scene],
-        on_slice=callback, **options,
+        [assemblage],
+        [path],
+        cameras=[camera],
+        scenes=None if scene is None else [scene],
+        on_slice=callback,
+        **options,
     )[0]
-
-

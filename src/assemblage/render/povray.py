@@ -18,9 +18,10 @@ import signal
 import subprocess
 import sys
 import tempfile
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable, TextIO
+from typing import TextIO
 
 import numpy as np
 
@@ -37,10 +38,25 @@ QUALITY = {
 #: INI keys a person may override (POV-Ray's own names); anything else is refused, since INI
 #: files can also run shell commands, read or write arbitrary files and choose the output.
 INI_KEYS = {
-    "width", "height", "quality", "antialias", "antialias_threshold", "antialias_depth",
-    "sampling_method", "jitter", "jitter_amount", "antialias_gamma", "display_gamma",
-    "file_gamma", "bits_per_color", "output_alpha", "work_threads", "radiosity_quality",
-    "max_image_buffer_memory", "render_block_size", "render_pattern",
+    "width",
+    "height",
+    "quality",
+    "antialias",
+    "antialias_threshold",
+    "antialias_depth",
+    "sampling_method",
+    "jitter",
+    "jitter_amount",
+    "antialias_gamma",
+    "display_gamma",
+    "file_gamma",
+    "bits_per_color",
+    "output_alpha",
+    "work_threads",
+    "radiosity_quality",
+    "max_image_buffer_memory",
+    "render_block_size",
+    "render_pattern",
 }
 _CHUNK = 16384
 _SAFE = re.compile(r"[^A-Za-z0-9 _.,:()-]")
@@ -60,7 +76,10 @@ class Lighting:
 
     ambient: float = 0.2
     brightness: float = 1.0
-    key_offset: tuple[float, float] = (-0.25, 0.3)  # (right, up) offset of the key light, in view units
+    key_offset: tuple[float, float] = (
+        -0.25,
+        0.3,
+    )  # (right, up) offset of the key light, in view units
     shadows: bool = True
 
 
@@ -100,13 +119,21 @@ def write_scene(
         _write(assemblage, path, camera, width / height, background, lighting, extra)
         return None
     path = Path(path)
-    with atomic_path(path) as tmp, open(tmp, "w", encoding="ascii", newline="\n", buffering=1 << 20) as f:
+    with (
+        atomic_path(path) as tmp,
+        open(tmp, "w", encoding="ascii", newline="\n", buffering=1 << 20) as f,
+    ):
         _write(assemblage, f, camera, width / height, background, lighting, extra)
     return path
 
 
-def _write(a, f: TextIO, camera: Camera, aspect: float, background, lighting: Lighting, extra) -> None:
-    f.write("// assemblage scene: %d objects%s\n" % (len(a), f", genome {sanitise(a.meta.get('genome'))}" if a.meta.get("genome") else ""))
+def _write(
+    a, f: TextIO, camera: Camera, aspect: float, background, lighting: Lighting, extra
+) -> None:
+    f.write(
+        "// assemblage scene: %d objects%s\n"
+        % (len(a), f", genome {sanitise(a.meta.get('genome'))}" if a.meta.get("genome") else "")
+    )
     f.write("#version 3.7;\n")
     f.write("global_settings { assumed_gamma 1.0 max_trace_level 5 }\n")
     f.write("background { srgb <%s> }\n" % _vec(background, 4))
@@ -128,14 +155,18 @@ def camera_sdl(camera: Camera, aspect: float) -> str:
     r, u, fwd = camera.basis()
     if camera.projection == "orthographic":
         w, h = camera.view_size(aspect)
-        return (
-            "camera { orthographic location <%s> direction <%s> right <%s> up <%s> }\n"
-            % (_vec(camera.position), _vec(fwd), _vec(r * w), _vec(u * h))
+        return "camera { orthographic location <%s> direction <%s> right <%s> up <%s> }\n" % (
+            _vec(camera.position),
+            _vec(fwd),
+            _vec(r * w),
+            _vec(u * h),
         )
     t = 2 * np.tan(np.radians(camera.fov) / 2)
-    return (
-        "camera { perspective location <%s> direction <%s> right <%s> up <%s> }\n"
-        % (_vec(camera.position), _vec(fwd), _vec(r * t * aspect), _vec(u * t))
+    return "camera { perspective location <%s> direction <%s> right <%s> up <%s> }\n" % (
+        _vec(camera.position),
+        _vec(fwd),
+        _vec(r * t * aspect),
+        _vec(u * t),
     )
 
 
@@ -195,7 +226,9 @@ def mesh2_sdl(vertices: np.ndarray, faces: np.ndarray) -> str:
     """A `mesh2` block; numbers only, written with NumPy's formatter in bulk."""
     out = io.StringIO()
     out.write("mesh2 {\n vertex_vectors { %d,\n" % len(vertices))
-    np.savetxt(out, np.asarray(vertices, np.float64), fmt="<%.7g,%.7g,%.7g>", delimiter="", newline=",\n")
+    np.savetxt(
+        out, np.asarray(vertices, np.float64), fmt="<%.7g,%.7g,%.7g>", delimiter="", newline=",\n"
+    )
     out.write(" }\n face_indices { %d,\n" % len(faces))
     np.savetxt(out, np.asarray(faces, np.int64), fmt="<%d,%d,%d>", delimiter="", newline=",\n")
     out.write(" }\n}")
@@ -221,23 +254,46 @@ def object_lines(a) -> Iterable[str]:
         kind = a.kind[sl]
         colour = np.round(np.clip(a.colour[sl], 0, 1), 3)
         if flat[sl].all():
-            fmt = "object{O%d scale %.4g rotate z*%.2f translate<" + pos_fmt + "," + pos_fmt + "," + pos_fmt + ">pigment{srgb<%.3g,%.3g,%.3g>}}\n"
-            cols = np.column_stack([
-                a.scale[sl].astype(np.float64), np.degrees(a.angle[sl].astype(np.float64)) % 360.0,
-                a.position[sl].astype(np.float64), colour.astype(np.float64),
-            ])
-            yield "".join(fmt % ((kd,) + tuple(row)) for kd, row in zip(kind.tolist(), cols.tolist()))
+            fmt = (
+                "object{O%d scale %.4g rotate z*%.2f translate<"
+                + pos_fmt
+                + ","
+                + pos_fmt
+                + ","
+                + pos_fmt
+                + ">pigment{srgb<%.3g,%.3g,%.3g>}}\n"
+            )
+            cols = np.column_stack(
+                [
+                    a.scale[sl].astype(np.float64),
+                    np.degrees(a.angle[sl].astype(np.float64)) % 360.0,
+                    a.position[sl].astype(np.float64),
+                    colour.astype(np.float64),
+                ]
+            )
+            yield "".join(
+                fmt % ((kd,) + tuple(row)) for kd, row in zip(kind.tolist(), cols.tolist())
+            )
         else:
             m = a.matrices()[sl].astype(np.float64)  # (c, 3, 4): columns are x, y, z axes, position
             # POV-Ray's matrix <a,b,c, d,e,f, g,h,i, tx,ty,tz> maps p to p·M: rows = images of x, y, z.
-            cols = np.column_stack([
-                m[:, :, 0], m[:, :, 1], m[:, :, 2], m[:, :, 3], colour.astype(np.float64),
-            ])
+            cols = np.column_stack(
+                [
+                    m[:, :, 0],
+                    m[:, :, 1],
+                    m[:, :, 2],
+                    m[:, :, 3],
+                    colour.astype(np.float64),
+                ]
+            )
             fmt = (
                 "object{O%d matrix<%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,"
-                + ",".join([pos_fmt] * 3) + ">pigment{srgb<%.3g,%.3g,%.3g>}}\n"
+                + ",".join([pos_fmt] * 3)
+                + ">pigment{srgb<%.3g,%.3g,%.3g>}}\n"
             )
-            yield "".join(fmt % ((kd,) + tuple(row)) for kd, row in zip(kind.tolist(), cols.tolist()))
+            yield "".join(
+                fmt % ((kd,) + tuple(row)) for kd, row in zip(kind.tolist(), cols.tolist())
+            )
 
 
 def _vec(v, digits: int = 7) -> str:
@@ -249,7 +305,9 @@ def povray_binary() -> str:
     """Path of the `povray` executable, or a RenderError that says how to install it."""
     exe = shutil.which(os.environ.get("ASSEMBLAGE_POVRAY", "povray"))
     if exe is None:
-        raise RenderError("povray not found: install POV-Ray 3.7 (Debian/Ubuntu: apt-get install povray), or run `make setup`")
+        raise RenderError(
+            "povray not found: install POV-Ray 3.7 (Debian/Ubuntu: apt-get install povray), or run `make setup`"
+        )
     return exe
 
 
@@ -277,9 +335,13 @@ def check_setting(key, value, where: str = "INI") -> None:
     """Refuse an INI override that is not an allowed rendering setting with a plain value."""
     key, value = str(key), str(value)
     if key.lower() not in INI_KEYS:
-        raise RenderError(f"{where}: setting {sanitise(key, 40)!r} is not allowed (allowed: {', '.join(sorted(INI_KEYS))})")
+        raise RenderError(
+            f"{where}: setting {sanitise(key, 40)!r} is not allowed (allowed: {', '.join(sorted(INI_KEYS))})"
+        )
     if not re.fullmatch(r"[A-Za-z0-9_.+-]{1,32}", value):
-        raise RenderError(f"{where}: value {sanitise(value, 40)!r} of {sanitise(key, 40)} is not a plain number or word")
+        raise RenderError(
+            f"{where}: value {sanitise(value, 40)!r} of {sanitise(key, 40)} is not a plain number or word"
+        )
 
 
 def ini_settings(ini) -> dict[str, str]:
@@ -303,7 +365,13 @@ def ini_size(settings: dict, size: tuple[int, int]) -> tuple[int, int]:
         raise RenderError("INI Width and Height must be whole numbers of pixels") from None
 
 
-def povray_args(size: tuple[int, int], quality: str, *, rows: tuple[int, int] | None = None, threads: int | None = None) -> list[str]:
+def povray_args(
+    size: tuple[int, int],
+    quality: str,
+    *,
+    rows: tuple[int, int] | None = None,
+    threads: int | None = None,
+) -> list[str]:
     """Command-line switches for an image of `size` in a quality preset (rows: 1-based, inclusive)."""
     if quality not in QUALITY:
         raise RenderError(f"unknown quality {quality!r} (expected {' or '.join(QUALITY)})")
@@ -319,9 +387,16 @@ def povray_args(size: tuple[int, int], quality: str, *, rows: tuple[int, int] | 
 
 
 def run_povray(
-    scene: str | os.PathLike, output: str | os.PathLike, *, size: tuple[int, int], quality: str = "draft",
-    ini: dict[str, str] | None = None, rows: tuple[int, int] | None = None, timeout: float | None = None,
-    threads: int | None = None, on_start: Callable[[subprocess.Popen], None] | None = None,
+    scene: str | os.PathLike,
+    output: str | os.PathLike,
+    *,
+    size: tuple[int, int],
+    quality: str = "draft",
+    ini: dict[str, str] | None = None,
+    rows: tuple[int, int] | None = None,
+    timeout: float | None = None,
+    threads: int | None = None,
+    on_start: Callable[[subprocess.Popen], None] | None = None,
     tmpdir: str | os.PathLike | None = None,
 ) -> Path:
     """Render `scene` to the PNG `output` with POV-Ray; errors become one clear RenderError line.
@@ -340,15 +415,26 @@ def run_povray(
             os.link(scene, local_scene)
         except OSError:
             shutil.copyfile(scene, local_scene)
-        args = [exe, "+Iscene.pov", "+Oimage.png", *povray_args(size, quality, rows=rows, threads=threads)]
+        args = [
+            exe,
+            "+Iscene.pov",
+            "+Oimage.png",
+            *povray_args(size, quality, rows=rows, threads=threads),
+        ]
         if ini:
             (work / "settings.ini").write_text("".join(f"{k}={v}\n" for k, v in ini.items()))
             args.append("settings.ini")
         env = {k: v for k, v in os.environ.items() if not k.startswith("POV")}
         env["HOME"] = tmp  # POV-Ray looks for user configuration under $HOME/.povray
         proc = subprocess.Popen(
-            args, cwd=work, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-            env=env, start_new_session=True, preexec_fn=_preexec(),
+            args,
+            cwd=work,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            env=env,
+            start_new_session=True,
+            preexec_fn=_preexec(),
         )
         if on_start is not None:
             on_start(proc)
@@ -362,7 +448,11 @@ def run_povray(
             raise
         produced = work / "image.png"
         if proc.returncode != 0 or not produced.exists():
-            raise RenderError(povray_error(err.decode("utf-8", "replace") + out.decode("utf-8", "replace"), proc.returncode))
+            raise RenderError(
+                povray_error(
+                    err.decode("utf-8", "replace") + out.decode("utf-8", "replace"), proc.returncode
+                )
+            )
         output.parent.mkdir(parents=True, exist_ok=True)
         shutil.move(str(produced), output)
     return output
@@ -452,13 +542,35 @@ def render_povray(
         from assemblage.render.farm import render_sliced
 
         return render_sliced(
-            assemblage, path, size=size, quality=quality, camera=camera, ini=ini, background=background,
-            lighting=lighting, timeout=timeout, scene=scene, slices=slices, scheduler=scheduler,
-            on_slice=on_slice, model=model, **farm_options,
+            assemblage,
+            path,
+            size=size,
+            quality=quality,
+            camera=camera,
+            ini=ini,
+            background=background,
+            lighting=lighting,
+            timeout=timeout,
+            scene=scene,
+            slices=slices,
+            scheduler=scheduler,
+            on_slice=on_slice,
+            model=model,
+            **farm_options,
         )
     settings = ini_settings(ini)
     size = ini_size(settings, size)
     with tempfile.TemporaryDirectory(prefix="assemblage-scene-") as tmp:
         scene_path = Path(scene) if scene is not None else Path(tmp) / "scene.pov"
-        write_scene(assemblage, scene_path, camera=camera, size=size, background=background, lighting=lighting, model=model)
-        return run_povray(scene_path, path, size=size, quality=quality, ini=settings, timeout=timeout)
+        write_scene(
+            assemblage,
+            scene_path,
+            camera=camera,
+            size=size,
+            background=background,
+            lighting=lighting,
+            model=model,
+        )
+        return run_povray(
+            scene_path, path, size=size, quality=quality, ini=settings, timeout=timeout
+        )

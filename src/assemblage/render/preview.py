@@ -19,9 +19,9 @@ import tempfile
 import threading
 import warnings
 import weakref
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -91,7 +91,9 @@ void main() {
 
 _levels = np.arange(256) / 255.0
 #: 8-bit sRGB level → linear intensity (POV-Ray's `srgb` colours; its scenes round to 3 decimals).
-_SRGB_TO_LINEAR = np.where(_levels <= 0.04045, _levels / 12.92, ((_levels + 0.055) / 1.055) ** 2.4).astype(np.float32)
+_SRGB_TO_LINEAR = np.where(
+    _levels <= 0.04045, _levels / 12.92, ((_levels + 0.055) / 1.055) ** 2.4
+).astype(np.float32)
 del _levels
 
 
@@ -113,7 +115,9 @@ def create_context():
         raise PreviewUnavailable(f"OpenGL previews are disabled ({NO_GL_ENV} is set)")
     if _gl_pid is not None and _gl_pid != os.getpid():
         # Mesa's state (its rasteriser threads) does not survive fork(): a context would hang.
-        raise PreviewUnavailable("OpenGL was set up before this process was forked (start workers with 'spawn')")
+        raise PreviewUnavailable(
+            "OpenGL was set up before this process was forked (start workers with 'spawn')"
+        )
     try:
         import moderngl
     except ImportError as e:
@@ -130,7 +134,9 @@ def create_context():
 
 
 # -- geometry ---------------------------------------------------------------------------------
-def corner_normals(vertices: np.ndarray, faces: np.ndarray, *, crease: float = CREASE_DEGREES, round_: bool = False) -> np.ndarray:
+def corner_normals(
+    vertices: np.ndarray, faces: np.ndarray, *, crease: float = CREASE_DEGREES, round_: bool = False
+) -> np.ndarray:
     """(f, 3, 3) float32 unit normals at each triangle corner.
 
     A corner's normal averages (by area) the normals of the faces around its vertex that meet its
@@ -164,7 +170,9 @@ def corner_normals(vertices: np.ndarray, faces: np.ndarray, *, crease: float = C
     return out.reshape(nf, 3, 3).astype(np.float32)
 
 
-def vertex_arrays(vertices: np.ndarray, faces: np.ndarray, *, round_: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def vertex_arrays(
+    vertices: np.ndarray, faces: np.ndarray, *, round_: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """Indexed vertex data for drawing: ((u, 6) float32 position and normal, (f, 3) int32).
 
     Corners that share a position and a normal share a vertex (a cube has 24, a round proxy
@@ -200,7 +208,9 @@ def instance_data(assemblage) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     counts = np.bincount(a.kind, minlength=len(a.library))
     scale = a.scale[order]
     ends = np.cumsum(counts)
-    medians = np.array([np.median(scale[e - k : e]) if k else 0.0 for k, e in zip(counts.tolist(), ends.tolist())])
+    medians = np.array(
+        [np.median(scale[e - k : e]) if k else 0.0 for k, e in zip(counts.tolist(), ends.tolist())]
+    )
     return data, counts, medians
 
 
@@ -231,8 +241,15 @@ class PreviewRenderer:
 
     # The public methods hand their work to the worker thread and wait for it.
     def render(
-        self, assemblage, size: tuple[int, int] = (320, 240), *, camera: Camera | None = None,
-        background=(0.0, 0.0, 0.0), msaa: int = 0, proxy: bool = True, lighting: Lighting = Lighting(),
+        self,
+        assemblage,
+        size: tuple[int, int] = (320, 240),
+        *,
+        camera: Camera | None = None,
+        background=(0.0, 0.0, 0.0),
+        msaa: int = 0,
+        proxy: bool = True,
+        lighting: Lighting = Lighting(),
     ) -> np.ndarray:
         """(H, W, 3) uint8 image of `assemblage`; see `render_preview`."""
         width, height = (int(s) for s in size)
@@ -241,7 +258,15 @@ class PreviewRenderer:
         camera = camera or Camera.for_assemblage(assemblage, width / height)
         instances = instance_data(assemblage) if len(assemblage) else None  # in the caller's thread
         return self._executor.submit(
-            self._render, assemblage, instances, (width, height), camera, background, int(msaa), bool(proxy), lighting
+            self._render,
+            assemblage,
+            instances,
+            (width, height),
+            camera,
+            background,
+            int(msaa),
+            bool(proxy),
+            lighting,
         ).result()
 
     def ensure_context(self) -> None:
@@ -268,7 +293,9 @@ class PreviewRenderer:
         self.contexts_created += 1
         for two_sided in (False, True):
             head = "#version 330\n" + ("#define TWO_SIDED\n" if two_sided else "")
-            self._programs[two_sided] = ctx.program(vertex_shader=head + _VERTEX, fragment_shader=head + _FRAGMENT)
+            self._programs[two_sided] = ctx.program(
+                vertex_shader=head + _VERTEX, fragment_shader=head + _FRAGMENT
+            )
         self.ctx = ctx
 
     def _info(self) -> dict:
@@ -338,7 +365,17 @@ class PreviewRenderer:
         self._meshes[key] = (weakref.ref(obj), vbo, ibo, index.size)
         return vbo, ibo, index.size
 
-    def _render(self, a, instance_arrays, size, camera: Camera, background, msaa: int, proxy: bool, lighting: Lighting) -> np.ndarray:
+    def _render(
+        self,
+        a,
+        instance_arrays,
+        size,
+        camera: Camera,
+        background,
+        msaa: int,
+        proxy: bool,
+        lighting: Lighting,
+    ) -> np.ndarray:
         import moderngl
 
         self._ensure()
@@ -382,10 +419,31 @@ class PreviewRenderer:
                     # meshes may be open: draw both sides, each lit from its own side.
                     closed = obj.primitive is not None
                     prog = self._programs[not closed]
-                    vao = ctx.vertex_array(prog, [(vbo, "3f 3f", "in_pos", "in_normal")], index_buffer=ibo, index_element_size=4)
+                    vao = ctx.vertex_array(
+                        prog,
+                        [(vbo, "3f 3f", "in_pos", "in_normal")],
+                        index_buffer=ibo,
+                        index_element_size=4,
+                    )
                     for row, name in enumerate(("i_r0", "i_r1", "i_r2")):
-                        vao.bind(prog[name].location, "f", instances, "4f", offset=start * stride + 16 * row, stride=stride, divisor=1)
-                    vao.bind(prog["i_colour"].location, "f", instances, "3f", offset=start * stride + 48, stride=stride, divisor=1)
+                        vao.bind(
+                            prog[name].location,
+                            "f",
+                            instances,
+                            "4f",
+                            offset=start * stride + 16 * row,
+                            stride=stride,
+                            divisor=1,
+                        )
+                    vao.bind(
+                        prog["i_colour"].location,
+                        "f",
+                        instances,
+                        "3f",
+                        offset=start * stride + 48,
+                        stride=stride,
+                        divisor=1,
+                    )
                     if closed:
                         ctx.enable(moderngl.CULL_FACE)
                     else:
@@ -481,10 +539,24 @@ def render_preview(
         if fallback == "footprint":
             from assemblage.assemble import top_view
 
-            return top_view(assemblage, max(size), background=tuple(int(round(255 * float(c))) for c in background))
-        warnings.warn(f"preview: {e}; rendering a POV-Ray draft instead", PreviewFallbackWarning, stacklevel=2)
+            return top_view(
+                assemblage,
+                max(size),
+                background=tuple(int(round(255 * float(c))) for c in background),
+            )
+        warnings.warn(
+            f"preview: {e}; rendering a POV-Ray draft instead", PreviewFallbackWarning, stacklevel=2
+        )
         return _povray_draft(assemblage, size, camera, background, lighting)
-    return renderer.render(assemblage, size, camera=camera, background=background, msaa=msaa, proxy=proxy, lighting=lighting)
+    return renderer.render(
+        assemblage,
+        size,
+        camera=camera,
+        background=background,
+        msaa=msaa,
+        proxy=proxy,
+        lighting=lighting,
+    )
 
 
 def _povray_draft(assemblage, size, camera, background, lighting) -> np.ndarray:
@@ -494,8 +566,13 @@ def _povray_draft(assemblage, size, camera, background, lighting) -> np.ndarray:
 
     with tempfile.TemporaryDirectory(prefix="assemblage-preview-") as tmp:
         out = render_povray(
-            assemblage, Path(tmp) / "preview.png", size=tuple(size), quality="draft", camera=camera,
-            background=background, lighting=lighting,
+            assemblage,
+            Path(tmp) / "preview.png",
+            size=tuple(size),
+            quality="draft",
+            camera=camera,
+            background=background,
+            lighting=lighting,
         )
         with Image.open(out) as image:
             return np.asarray(image.convert("RGB")).copy()

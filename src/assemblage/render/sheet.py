@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from PIL import Image, ImageDraw
@@ -11,8 +11,13 @@ from assemblage.visualiser import _font
 
 
 def contact_sheet(
-    images: Sequence[np.ndarray | Image.Image], labels: Sequence[str], *, columns: int = 3,
-    title: str | None = None, pad: int = 10, background=(255, 255, 255),
+    images: Sequence[np.ndarray | Image.Image],
+    labels: Sequence[str],
+    *,
+    columns: int = 3,
+    title: str | None = None,
+    pad: int = 10,
+    background=(255, 255, 255),
 ) -> Image.Image:
     """Images in a grid of `columns`, each with its label underneath.
 
@@ -21,7 +26,10 @@ def contact_sheet(
     """
     if len(images) != len(labels):
         raise ValueError(f"{len(images)} images but {len(labels)} labels")
-    tiles = [im if isinstance(im, Image.Image) else Image.fromarray(np.asarray(im, np.uint8)) for im in images]
+    tiles = [
+        im if isinstance(im, Image.Image) else Image.fromarray(np.asarray(im, np.uint8))
+        for im in images
+    ]
     tiles = [t.convert("RGB") for t in tiles]
     tw = max((t.width for t in tiles), default=1)
     th = max((t.height for t in tiles), default=1)
@@ -46,8 +54,16 @@ def contact_sheet(
 
 
 def population_sheet(
-    population, canvas, library=None, n: int = 256, *, size: tuple[int, int] = (320, 240),
-    title: str | None = None, avg_window: int = 5, size_max: float | None = None, **preview,
+    population,
+    canvas,
+    library=None,
+    n: int = 256,
+    *,
+    size: tuple[int, int] = (320, 240),
+    title: str | None = None,
+    avg_window: int = 5,
+    size_max: float | None = None,
+    **preview,
 ) -> Image.Image:
     """The previews of a population's individuals on `canvas`, 3 per row, each labelled with its
     index, object count and coverage (paper Fig. 10).

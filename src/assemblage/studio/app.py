@@ -11,36 +11,56 @@ import asyncio
 import functools
 import secrets
 import threading
-import time
 from pathlib import Path
 
 from nicegui import app, run, ui
 
 from assemblage.errors import AssemblageError, InputError
 from assemblage.genome import CHROMOSOMES
-from assemblage.library import PRIMITIVES, LibraryError, ObjectLibrary, colour_to_hex, load_mesh, primitive
+from assemblage.library import (
+    PRIMITIVES,
+    LibraryError,
+    ObjectLibrary,
+    colour_to_hex,
+    load_mesh,
+    primitive,
+)
 from assemblage.store import Store
-from assemblage.studio.session import MAX_UPLOAD, StudioSession, StudioSettings, validated_suffix
+from assemblage.studio.session import MAX_UPLOAD, StudioSession, validated_suffix
 
 PLACEHOLDER = "data:image/svg+xml;utf8," + (
     "<svg xmlns='http://www.w3.org/2000/svg' width='320' height='240'>"
     "<rect width='100%' height='100%' fill='%23222'/>"
     "<text x='50%' y='50%' fill='%23888' font-family='sans-serif' font-size='16' text-anchor='middle'>rendering…</text></svg>"
 )
-LABELS = {"type": "type", "rotation": "rotation", "size": "size", "x": "x-position", "y": "y-position"}
+LABELS = {
+    "type": "type",
+    "rotation": "rotation",
+    "size": "size",
+    "x": "x-position",
+    "y": "y-position",
+}
 
 
 class Studio:
     """The running studio: one store, one current session."""
 
-    def __init__(self, folder: Path, session: str, input_path: Path | None = None, *, scheduler: str = "none"):
-        self.scheduler = scheduler  # where final renders run: "none" (threads here), "local", "tcp://…"
+    def __init__(
+        self, folder: Path, session: str, input_path: Path | None = None, *, scheduler: str = "none"
+    ):
+        self.scheduler = (
+            scheduler  # where final renders run: "none" (threads here), "local", "tcp://…"
+        )
         self.store = Store(folder)
         self.store.recover_renders()
         self.session = StudioSession.open(self.store, session, input_path=input_path)
 
     def file_url(self, path: Path) -> str:
-        return "/files/" + Path(path).resolve().relative_to(self.store.files.resolve()).as_posix() + f"?v={int(path.stat().st_mtime_ns)}"
+        return (
+            "/files/"
+            + Path(path).resolve().relative_to(self.store.files.resolve()).as_posix()
+            + f"?v={int(path.stat().st_mtime_ns)}"
+        )
 
 
 STUDIO: Studio | None = None
@@ -68,7 +88,9 @@ def header(title: str) -> None:
         ui.link("assemblage", "/").classes("text-white text-xl font-bold no-underline")
         ui.label(title).classes("text-white")
         ui.space()
-        ui.label(f"session {s.name} · input {s.input_name}").classes("text-slate-300 text-sm").props('data-testid=session-label')
+        ui.label(f"session {s.name} · input {s.input_name}").classes(
+            "text-slate-300 text-sm"
+        ).props("data-testid=session-label")
         ui.link("history", "/history").classes("text-white")
         ui.link("input & library", "/setup").classes("text-white")
 
@@ -108,14 +130,45 @@ async def breeding_page():
         with ui.column().classes("gap-2"):
             with ui.grid(columns=3).classes("gap-3"):
                 for i in range(len(s.population)):
-                    with ui.card().classes("p-2 gap-1 cursor-pointer").props(f"data-testid=card-{i}") as card:
-                        image = ui.image(PLACEHOLDER).classes("w-[320px] h-[240px]").props(f"data-testid=preview-{i} fit=contain no-transition no-spinner").mark(f"preview-{i}")
+                    with (
+                        ui.card()
+                        .classes("p-2 gap-1 cursor-pointer")
+                        .props(f"data-testid=card-{i}") as card
+                    ):
+                        image = (
+                            ui.image(PLACEHOLDER)
+                            .classes("w-[320px] h-[240px]")
+                            .props(f"data-testid=preview-{i} fit=contain no-transition no-spinner")
+                            .mark(f"preview-{i}")
+                        )
                         image.on("click", lambda _, i=i: toggle_parent(i))
-                        stats = ui.label(f"#{i} · rendering…").classes("text-sm").props(f"data-testid=stats-{i}").mark(f"stats-{i}")
+                        stats = (
+                            ui.label(f"#{i} · rendering…")
+                            .classes("text-sm")
+                            .props(f"data-testid=stats-{i}")
+                            .mark(f"stats-{i}")
+                        )
                         with ui.row().classes("items-center gap-2"):
-                            parent_box = ui.checkbox("parent", on_change=lambda e, i=i: (toggle_parent(i) if e.value != (i in s.selection.parents) else None)).props(f"dense data-testid=parent-{i}").mark(f"parent-{i}")
-                            keep_box = ui.checkbox("keep", on_change=lambda e, i=i: set_keep(i, e.value)).props(f"dense data-testid=keep-{i}").mark(f"keep-{i}")
-                            ui.button("open", on_click=lambda _, i=i: ui.navigate.to(f"/individual/{i}")).props(f"flat dense data-testid=open-{i}").mark(f"open-{i}")
+                            parent_box = (
+                                ui.checkbox(
+                                    "parent",
+                                    on_change=lambda e, i=i: (
+                                        toggle_parent(i)
+                                        if e.value != (i in s.selection.parents)
+                                        else None
+                                    ),
+                                )
+                                .props(f"dense data-testid=parent-{i}")
+                                .mark(f"parent-{i}")
+                            )
+                            keep_box = (
+                                ui.checkbox("keep", on_change=lambda e, i=i: set_keep(i, e.value))
+                                .props(f"dense data-testid=keep-{i}")
+                                .mark(f"keep-{i}")
+                            )
+                            ui.button(
+                                "open", on_click=lambda _, i=i: ui.navigate.to(f"/individual/{i}")
+                            ).props(f"flat dense data-testid=open-{i}").mark(f"open-{i}")
                     cards[i] = (card, parent_box, keep_box)
                     asyncio.create_task(load_preview(s, i, image, stats, s.population))
         with ui.column().classes("gap-3 w-72"):
@@ -127,16 +180,31 @@ async def breeding_page():
             def set_evolving(_=None):
                 s.set_evolving([c for c, box in boxes.items() if box.value])
 
-            boxes = {c: ui.checkbox(LABELS[c], value=c in evolving, on_change=set_evolving).props(f"dense data-testid=evolve-{c}").mark(f"evolve-{c}") for c in CHROMOSOMES}
+            boxes = {
+                c: ui.checkbox(LABELS[c], value=c in evolving, on_change=set_evolving)
+                .props(f"dense data-testid=evolve-{c}")
+                .mark(f"evolve-{c}")
+                for c in CHROMOSOMES
+            }
             ui.label("chromosome replication").classes("font-bold")
             options = {-1: "off", **{i: f"from #{i}" for i in range(len(s.population))}}
             rep = s.selection.replicate
-            rep_from = ui.select(options, value=rep[0] if rep else -1, label="individual").classes("w-full").props("data-testid=replicate-from")
-            rep_chrom = ui.select({c: LABELS[c] for c in CHROMOSOMES}, value=rep[1] if rep else "rotation", label="chromosome").classes("w-full")
+            rep_from = (
+                ui.select(options, value=rep[0] if rep else -1, label="individual")
+                .classes("w-full")
+                .props("data-testid=replicate-from")
+            )
+            rep_chrom = ui.select(
+                {c: LABELS[c] for c in CHROMOSOMES},
+                value=rep[1] if rep else "rotation",
+                label="chromosome",
+            ).classes("w-full")
 
             @notify_errors
             def set_replicate(_=None):
-                s.set_replicate(None if rep_from.value in (-1, None) else int(rep_from.value), rep_chrom.value)
+                s.set_replicate(
+                    None if rep_from.value in (-1, None) else int(rep_from.value), rep_chrom.value
+                )
                 refresh_marks()
 
             rep_from.on_value_change(set_replicate)
@@ -151,10 +219,19 @@ async def breeding_page():
                     breed_button.enable()
                 ui.navigate.to("/")
 
-            breed_button = ui.button("next generation", on_click=next_generation).props("color=primary data-testid=breed").mark("breed")
-            ui.button("clear choices", on_click=notify_errors(lambda: (s.clear_selection(), refresh_marks()))).props("flat")
+            breed_button = (
+                ui.button("next generation", on_click=next_generation)
+                .props("color=primary data-testid=breed")
+                .mark("breed")
+            )
+            ui.button(
+                "clear choices",
+                on_click=notify_errors(lambda: (s.clear_selection(), refresh_marks())),
+            ).props("flat")
             ui.separator()
-            ui.label(f"{len(s.history())} generations in this session").classes("text-sm text-slate-500")
+            ui.label(f"{len(s.history())} generations in this session").classes(
+                "text-sm text-slate-500"
+            )
     refresh_marks()
 
 
@@ -199,12 +276,19 @@ async def individual_page(index: int):
             scene_box = ui.column()
             with ui.row():
                 for suffix in (".json", ".png", ".pov", ".glb", ".usdc"):
-                    ui.button(f"download {suffix}", on_click=lambda _, x=suffix: download(s, index, x)).props(f"outline dense data-testid=download{suffix.replace('.', '-')}")
+                    ui.button(
+                        f"download {suffix}", on_click=lambda _, x=suffix: download(s, index, x)
+                    ).props(f"outline dense data-testid=download{suffix.replace('.', '-')}")
         with ui.column().classes("gap-2 w-80"):
             ui.label("lineage").classes("font-bold")
             for step in s.lineage(index):
-                parents = ", ".join(f"gen {p['generation']} #{p['index']}" for p in step["parents"]) or "—"
-                ui.label(f"gen {step['generation']} #{step['index']} · {step['operator']} · from {parents}").classes("text-sm")
+                parents = (
+                    ", ".join(f"gen {p['generation']} #{p['index']}" for p in step["parents"])
+                    or "—"
+                )
+                ui.label(
+                    f"gen {step['generation']} #{step['index']} · {step['operator']} · from {parents}"
+                ).classes("text-sm")
             ui.separator()
             render_panel(s, index)
     path = await run.io_bound(s.visualiser_sheet, index)
@@ -222,10 +306,19 @@ async def individual_page(index: int):
         centre = (lo + hi) / 2
         radius = float(max((hi - lo).max(), 1e-3))
         with scene_box:
-            with ui.scene(width=880, height=480, grid=False, background_color="#111").props("data-testid=scene") as scene:
+            with ui.scene(width=880, height=480, grid=False, background_color="#111").props(
+                "data-testid=scene"
+            ) as scene:
                 scene.gltf(STUDIO.file_url(glb))
-                scene.move_camera(x=float(centre[0]), y=float(centre[1]) - radius * 0.8, z=float(centre[2]) + radius * 1.2,
-                                  look_at_x=float(centre[0]), look_at_y=float(centre[1]), look_at_z=float(centre[2]), duration=0)
+                scene.move_camera(
+                    x=float(centre[0]),
+                    y=float(centre[1]) - radius * 0.8,
+                    z=float(centre[2]) + radius * 1.2,
+                    look_at_x=float(centre[0]),
+                    look_at_y=float(centre[1]),
+                    look_at_z=float(centre[2]),
+                    duration=0,
+                )
 
 
 @notify_errors
@@ -237,18 +330,42 @@ async def download(s: StudioSession, index: int, suffix: str):
 
 def render_panel(s: StudioSession, index: int) -> None:
     ui.label("final render (POV-Ray)").classes("font-bold")
-    width = ui.number("width", value=1280, min=16, max=16384, step=16, format="%d").classes("w-full").mark("render-width")
-    height = ui.number("height", value=720, min=16, max=16384, step=16, format="%d").classes("w-full").mark("render-height")
-    quality = ui.select({"final": "final (+Q9 +A0.3 +AM2)", "draft": "draft (+Q4 -A)"}, value="final", label="quality").classes("w-full").mark("render-quality")
-    slices = ui.number("slices (0 = automatic)", value=0, min=0, max=512, format="%d").classes("w-full").mark("render-slices")
+    width = (
+        ui.number("width", value=1280, min=16, max=16384, step=16, format="%d")
+        .classes("w-full")
+        .mark("render-width")
+    )
+    height = (
+        ui.number("height", value=720, min=16, max=16384, step=16, format="%d")
+        .classes("w-full")
+        .mark("render-height")
+    )
+    quality = (
+        ui.select(
+            {"final": "final (+Q9 +A0.3 +AM2)", "draft": "draft (+Q4 -A)"},
+            value="final",
+            label="quality",
+        )
+        .classes("w-full")
+        .mark("render-quality")
+    )
+    slices = (
+        ui.number("slices (0 = automatic)", value=0, min=0, max=512, format="%d")
+        .classes("w-full")
+        .mark("render-slices")
+    )
     ui.label(f"farm: {STUDIO.scheduler}").classes("text-xs text-slate-500")
     progress = ui.linear_progress(value=0, show_value=False).props("data-testid=render-progress")
-    status = ui.label("").classes("text-sm").props("data-testid=render-status").mark("render-status")
+    status = (
+        ui.label("").classes("text-sm").props("data-testid=render-status").mark("render-status")
+    )
     result = ui.image(PLACEHOLDER).classes("w-80").props("data-testid=render-image no-transition")
     result.set_visibility(False)
     cancel = threading.Event()
     state = {"rows": 0, "height": 1, "partial": None, "shown": None}
-    partial_path = s.store.files / "renders" / f".partial-{s.population[index].id}-{secrets.token_hex(4)}.png"  # one per page
+    partial_path = (
+        s.store.files / "renders" / f".partial-{s.population[index].id}-{secrets.token_hex(4)}.png"
+    )  # one per page
 
     def on_slice(_index, rows, image):  # called from the render thread as each slice merges
         state["rows"] += rows[1] - rows[0]
@@ -278,8 +395,14 @@ def render_panel(s: StudioSession, index: int) -> None:
         status.set_text("rendering…")
         try:
             path = await run.io_bound(
-                s.final_render, index, size=size, quality=quality.value, slices=int(slices.value or 0) or None,
-                scheduler=STUDIO.scheduler, on_slice=on_slice, cancel=cancel,
+                s.final_render,
+                index,
+                size=size,
+                quality=quality.value,
+                slices=int(slices.value or 0) or None,
+                scheduler=STUDIO.scheduler,
+                on_slice=on_slice,
+                cancel=cancel,
             )
         except RenderCancelled:
             status.set_text("cancelled")
@@ -304,9 +427,15 @@ def render_panel(s: StudioSession, index: int) -> None:
 
     with ui.row():
         go = ui.button("render", on_click=start).props("data-testid=render").mark("render")
-        stop = ui.button("cancel", on_click=lambda: (cancel.set(), status.set_text("cancelling…"))).props("flat data-testid=cancel").mark("cancel")
+        stop = (
+            ui.button("cancel", on_click=lambda: (cancel.set(), status.set_text("cancelling…")))
+            .props("flat data-testid=cancel")
+            .mark("cancel")
+        )
         stop.disable()
-    done = [r for r in s.renders() if r["genome_id"] == s.population[index].id and r["status"] == "done"]
+    done = [
+        r for r in s.renders() if r["genome_id"] == s.population[index].id and r["status"] == "done"
+    ]
     if done:
         last = done[0]
         result.set_source(STUDIO.file_url(s.store.files / last["file"]))
@@ -331,19 +460,34 @@ async def history_page():
     gens = s.history()
     by_id = {g.id: g for g in gens}
     with ui.column().classes("p-4 gap-1"):
-        ui.label("Every generation is kept. Go back to any of them; breeding from it starts a branch.").classes("text-sm")
+        ui.label(
+            "Every generation is kept. Go back to any of them; breeding from it starts a branch."
+        ).classes("text-sm")
         for g in gens:
             parent = by_id.get(g.parent_id)
-            what = "random population" if parent is None else (
-                f"from gen {parent.number}: parents {g.choices.get('parents')}, keep {g.choices.get('keep')}, "
-                f"locked {g.choices.get('locked')}" + (f", replicate {g.choices['replicate']}" if g.choices.get("replicate") else "")
-                + (f", imported {g.choices['import']}" if g.choices.get("import") else "")
+            what = (
+                "random population"
+                if parent is None
+                else (
+                    f"from gen {parent.number}: parents {g.choices.get('parents')}, keep {g.choices.get('keep')}, "
+                    f"locked {g.choices.get('locked')}"
+                    + (
+                        f", replicate {g.choices['replicate']}"
+                        if g.choices.get("replicate")
+                        else ""
+                    )
+                    + (f", imported {g.choices['import']}" if g.choices.get("import") else "")
+                )
             )
             current = g.id == s.generation_id
             with ui.row().classes("items-center gap-3"):
-                ui.label(f"{'▶' if current else ' '} generation {g.number}").classes("font-mono w-40")
+                ui.label(f"{'▶' if current else ' '} generation {g.number}").classes(
+                    "font-mono w-40"
+                )
                 ui.label(what).classes("text-sm w-[640px]")
-                ui.button("go here", on_click=lambda _, gid=g.id: goto(gid)).props(f"dense flat data-testid=goto-{g.id}")
+                ui.button("go here", on_click=lambda _, gid=g.id: goto(gid)).props(
+                    f"dense flat data-testid=goto-{g.id}"
+                )
 
 
 @notify_errors
@@ -383,9 +527,25 @@ async def setup_page():
                 ui.navigate.to("/setup")
 
             ui.button("use it", on_click=use_bundled)
-            ui.upload(label="or upload an image or mesh", on_upload=notify_errors(upload_input), on_rejected=rejected, max_file_size=MAX_UPLOAD, auto_upload=True).props("accept='.png,.jpg,.jpeg,.tif,.tiff,.webp,.bmp,.gif,.obj,.ply,.stl,.glb,.gltf,.off' data-testid=upload-input").classes("w-full").mark("upload-input")
-            ui.label("genome from a file (replaces the last individual in a new generation)").classes("text-sm")
-            ui.upload(label="import genome .json", on_upload=notify_errors(upload_genome), on_rejected=rejected, max_file_size=4 * 1024 * 1024, auto_upload=True).classes("w-full").mark("upload-genome")
+            ui.upload(
+                label="or upload an image or mesh",
+                on_upload=notify_errors(upload_input),
+                on_rejected=rejected,
+                max_file_size=MAX_UPLOAD,
+                auto_upload=True,
+            ).props(
+                "accept='.png,.jpg,.jpeg,.tif,.tiff,.webp,.bmp,.gif,.obj,.ply,.stl,.glb,.gltf,.off' data-testid=upload-input"
+            ).classes("w-full").mark("upload-input")
+            ui.label(
+                "genome from a file (replaces the last individual in a new generation)"
+            ).classes("text-sm")
+            ui.upload(
+                label="import genome .json",
+                on_upload=notify_errors(upload_genome),
+                on_rejected=rejected,
+                max_file_size=4 * 1024 * 1024,
+                auto_upload=True,
+            ).classes("w-full").mark("upload-genome")
         with ui.column().classes("gap-2 w-96"):
             library_editor(s)
         with ui.column().classes("gap-2 w-72"):
@@ -393,7 +553,10 @@ async def setup_page():
 
 
 def rejected(_=None):
-    ui.notify(f"file refused: larger than {MAX_UPLOAD // (1024 * 1024)} MB or of a type that is not accepted", type="negative")
+    ui.notify(
+        f"file refused: larger than {MAX_UPLOAD // (1024 * 1024)} MB or of a type that is not accepted",
+        type="negative",
+    )
 
 
 def _check_upload(e, limit: int | None = None) -> None:
@@ -401,7 +564,9 @@ def _check_upload(e, limit: int | None = None) -> None:
     limit = MAX_UPLOAD if limit is None else limit
     size = e.file.size()
     if size > limit:
-        raise InputError(f"{e.file.name!r}: {size:,} bytes is larger than the upload limit of {limit:,}")
+        raise InputError(
+            f"{e.file.name!r}: {size:,} bytes is larger than the upload limit of {limit:,}"
+        )
 
 
 async def upload_input(e):
@@ -423,7 +588,7 @@ async def upload_genome(e):
 
 def library_editor(s: StudioSession) -> None:
     """Objects in type order; every change is saved to the session at once."""
-    from assemblage.library import LibraryObject, MESH_SUFFIXES, parse_colour
+    from assemblage.library import MESH_SUFFIXES, LibraryObject, parse_colour
 
     ui.label("object library (type order, saved as you edit)").classes("font-bold")
     items = list(s.library())
@@ -439,8 +604,13 @@ def library_editor(s: StudioSession) -> None:
             for k, obj in enumerate(items):
                 with ui.row().classes("items-center gap-2 w-full"):
                     ui.label(f"{k}. {obj.name}").classes("w-36 truncate").mark(f"library-{k}")
-                    ui.color_input(value=colour_to_hex(obj.colour) if obj.colour else "", on_change=lambda e, k=k: set_colour(k, e.value)).props("dense clearable").classes("w-32")
-                    ui.button(icon="arrow_upward", on_click=lambda _, k=k: move(k, -1)).props("flat dense")
+                    ui.color_input(
+                        value=colour_to_hex(obj.colour) if obj.colour else "",
+                        on_change=lambda e, k=k: set_colour(k, e.value),
+                    ).props("dense clearable").classes("w-32")
+                    ui.button(icon="arrow_upward", on_click=lambda _, k=k: move(k, -1)).props(
+                        "flat dense"
+                    )
                     ui.button(icon="delete", on_click=lambda _, k=k: remove(k)).props("flat dense")
 
     @notify_errors
@@ -448,7 +618,9 @@ def library_editor(s: StudioSession) -> None:
         o = items[k]
         colour = parse_colour(value) if value else None
         if colour != o.colour:
-            items[k] = LibraryObject(o.name, o.vertices, o.faces, o.primitive, colour, o.source, o.sha256)
+            items[k] = LibraryObject(
+                o.name, o.vertices, o.faces, o.primitive, colour, o.source, o.sha256
+            )
             commit()
 
     @notify_errors
@@ -490,7 +662,13 @@ def library_editor(s: StudioSession) -> None:
             raise LibraryError(str(err).replace(str(path), repr(name))) from None
         commit()
 
-    ui.upload(label="add a mesh", on_upload=notify_errors(upload_mesh), on_rejected=rejected, max_file_size=MAX_UPLOAD, auto_upload=True).classes("w-full").mark("upload-mesh")
+    ui.upload(
+        label="add a mesh",
+        on_upload=notify_errors(upload_mesh),
+        on_rejected=rejected,
+        max_file_size=MAX_UPLOAD,
+        auto_upload=True,
+    ).classes("w-full").mark("upload-mesh")
 
 
 def settings_editor(s: StudioSession) -> None:
@@ -498,16 +676,27 @@ def settings_editor(s: StudioSession) -> None:
     ui.label("settings").classes("font-bold")
     fields = {
         "n": ui.number("grid n (up to n² objects)", value=st.n, min=4, max=1024, format="%d"),
-        "size_max": ui.number("largest object (grid cells)", value=st.size_max, min=0.1, max=64, step=0.1),
-        "crossover": ui.number("crossover probability", value=st.crossover, min=0, max=1, step=0.05),
-        "mutation": ui.number("mutation probability per node", value=st.mutation, min=0, max=1, step=0.005),
-        "avg_window": ui.number("avg window m (cells)", value=st.avg_window, min=1, max=255, format="%d"),
+        "size_max": ui.number(
+            "largest object (grid cells)", value=st.size_max, min=0.1, max=64, step=0.1
+        ),
+        "crossover": ui.number(
+            "crossover probability", value=st.crossover, min=0, max=1, step=0.05
+        ),
+        "mutation": ui.number(
+            "mutation probability per node", value=st.mutation, min=0, max=1, step=0.005
+        ),
+        "avg_window": ui.number(
+            "avg window m (cells)", value=st.avg_window, min=1, max=255, format="%d"
+        ),
         "population": ui.number("population size", value=st.population, min=1, max=64, format="%d"),
     }
 
     @notify_errors
     def save():
-        values = {k: (int(f.value) if k in ("n", "avg_window", "population") else float(f.value)) for k, f in fields.items()}
+        values = {
+            k: (int(f.value) if k in ("n", "avg_window", "population") else float(f.value))
+            for k, f in fields.items()
+        }
         s.update_settings(**values)
         ui.notify("settings saved", type="positive")
 
@@ -521,7 +710,9 @@ def settings_editor(s: StudioSession) -> None:
         value = int(seed.value) if seed.value is not None else None
         pop = Population.random(s.settings.population, seed=value, settings=s.settings.breeding())
         with s.store.atomic() as db:
-            gid = s.store.add_generation(s.id, pop, parent_id=None, choices={"operator": "random", "seed": pop.seed})
+            gid = s.store.add_generation(
+                s.id, pop, parent_id=None, choices={"operator": "random", "seed": pop.seed}
+            )
             db.execute("UPDATE sessions SET current_generation = ? WHERE id = ?", (gid, s.id))
         s.reload()
         ui.navigate.to("/")
@@ -541,11 +732,23 @@ def register_pages(studio: Studio) -> None:
 
 
 def serve(
-    folder: Path, session: str, *, input_path: Path | None = None, host: str = "127.0.0.1", port: int = 8080,
-    show: bool = False, scheduler: str = "none",
+    folder: Path,
+    session: str,
+    *,
+    input_path: Path | None = None,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    show: bool = False,
+    scheduler: str = "none",
 ) -> None:
     """Start the studio (blocks until the server stops)."""
     register_pages(Studio(Path(folder), session, input_path, scheduler=scheduler))
-    ui.run(host=host, port=port, title="assemblage studio", reload=False, show=show, favicon="🧩", uvicorn_logging_level="warning")
-
-
+    ui.run(
+        host=host,
+        port=port,
+        title="assemblage studio",
+        reload=False,
+        show=show,
+        favicon="🧩",
+        uvicorn_logging_level="warning",
+    )

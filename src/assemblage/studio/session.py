@@ -13,9 +13,9 @@ import json
 import secrets
 import tempfile
 import threading
-from dataclasses import asdict, dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 from PIL import Image
@@ -23,8 +23,8 @@ from PIL import Image
 from assemblage.assemble import Assemblage, assemble, top_view
 from assemblage.canvas.image import SUFFIXES as IMAGE_SUFFIXES
 from assemblage.errors import AssemblageError, InputError
-from assemblage.fileio import write_atomic
 from assemblage.evolution import BreedingSettings, Population
+from assemblage.fileio import write_atomic
 from assemblage.genome import CHROMOSOMES, Genome, check_chromosome
 from assemblage.library import MESH_SUFFIXES, ObjectLibrary
 from assemblage.store import GenerationInfo, Selection, Store, StoreError
@@ -67,11 +67,18 @@ class StudioSettings:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "StudioSettings":
+    def from_dict(cls, d: dict) -> StudioSettings:
         """Settings from stored JSON, each value converted to its type (AssemblageError if not)."""
         if not isinstance(d, dict):
             raise AssemblageError("settings must be an object")
-        types = {"population": int, "n": int, "size_max": float, "crossover": float, "mutation": float, "avg_window": int}
+        types = {
+            "population": int,
+            "n": int,
+            "size_max": float,
+            "crossover": float,
+            "mutation": float,
+            "avg_window": int,
+        }
         known = {}
         try:
             for key, value in d.items():
@@ -87,7 +94,9 @@ class StudioSettings:
                         raise ValueError(key)
                     known[key] = (w, h)
         except (TypeError, ValueError) as e:
-            raise AssemblageError(f"setting {e.args[0] if e.args else ''!s} has a value of the wrong type") from None
+            raise AssemblageError(
+                f"setting {e.args[0] if e.args else ''!s} has a value of the wrong type"
+            ) from None
         return cls(**known)
 
 
@@ -108,7 +117,9 @@ def validated_suffix(filename: str) -> str:
     name = str(filename).replace("\\", "/").rsplit("/", 1)[-1]
     suffix = Path(name).suffix.lower()
     if suffix not in IMAGE_SUFFIXES | MESH_SUFFIXES:
-        raise InputError(f"{name!r}: not an image or mesh (accepted: {', '.join(sorted(IMAGE_SUFFIXES | MESH_SUFFIXES))})")
+        raise InputError(
+            f"{name!r}: not an image or mesh (accepted: {', '.join(sorted(IMAGE_SUFFIXES | MESH_SUFFIXES))})"
+        )
     return suffix
 
 
@@ -127,9 +138,14 @@ class StudioSession:
     # -- opening -----------------------------------------------------------------------------
     @classmethod
     def open(
-        cls, store: Store, name: str, *, input_path: Path | None = None, settings: StudioSettings | None = None,
+        cls,
+        store: Store,
+        name: str,
+        *,
+        input_path: Path | None = None,
+        settings: StudioSettings | None = None,
         library: ObjectLibrary | None = None,
-    ) -> "StudioSession":
+    ) -> StudioSession:
         """Resume session `name`, or create it on `input_path` (default: the bundled image)."""
         if store.has_session(name):
             session = cls(store, name)
@@ -147,8 +163,11 @@ class StudioSession:
         seed = settings.seed if settings.seed is not None else secrets.randbits(63)
         population = Population.random(settings.population, seed=seed, settings=settings.breeding())
         store.create_session(
-            name, input_id=input_id, settings=replace(settings, seed=seed).to_dict(),
-            library=(library or ObjectLibrary.default()).to_dict(), population=population,
+            name,
+            input_id=input_id,
+            settings=replace(settings, seed=seed).to_dict(),
+            library=(library or ObjectLibrary.default()).to_dict(),
+            population=population,
         )
         return cls(store, name)
 
@@ -187,13 +206,17 @@ class StudioSession:
         root = self.store.files.resolve()
         for entry in self.library_doc.get("objects", []):
             if "mesh" in entry and root not in Path(entry["mesh"]).resolve().parents:
-                raise StoreError(f"library mesh {Path(entry['mesh']).name!r} is not kept in the session store")
+                raise StoreError(
+                    f"library mesh {Path(entry['mesh']).name!r} is not kept in the session store"
+                )
         return _library_from_doc(self.library_doc)
 
     def set_input(self, data: bytes, filename: str) -> None:
         """Switch the session to another input, keeping the population (paper: generalisation)."""
         if len(data) > MAX_UPLOAD:
-            raise InputError(f"{filename!r}: {len(data):,} bytes is larger than the upload limit of {MAX_UPLOAD:,}")
+            raise InputError(
+                f"{filename!r}: {len(data):,} bytes is larger than the upload limit of {MAX_UPLOAD:,}"
+            )
         suffix = validated_suffix(filename)
         _validate_input(self.store, data, suffix)
         input_id = self.store.add_input(data, filename, suffix)
@@ -250,7 +273,9 @@ class StudioSession:
 
     def _check_index(self, index: int) -> None:
         if not 0 <= int(index) < len(self.population):
-            raise AssemblageError(f"individual {index} is out of range (0–{len(self.population) - 1})")
+            raise AssemblageError(
+                f"individual {index} is out of range (0–{len(self.population) - 1})"
+            )
 
     # -- breeding and history ----------------------------------------------------------------
     def breed(self, seed: int | None = None) -> int:
@@ -259,19 +284,31 @@ class StudioSession:
             sel = self.selection
             seed = secrets.randbits(63) if seed is None else seed
             nxt = self.population.breed(
-                sel.parents, keep=sel.keep, lock=sel.locked, replicate=sel.replicate, seed=seed,
-                size=self.settings.population, settings=self.settings.breeding(),
+                sel.parents,
+                keep=sel.keep,
+                lock=sel.locked,
+                replicate=sel.replicate,
+                seed=seed,
+                size=self.settings.population,
+                settings=self.settings.breeding(),
             )
             choices = {
-                "parents": list(sel.parents), "keep": list(sel.keep), "locked": list(sel.locked),
-                "replicate": list(sel.replicate) if sel.replicate else None, "seed": seed,
+                "parents": list(sel.parents),
+                "keep": list(sel.keep),
+                "locked": list(sel.locked),
+                "replicate": list(sel.replicate) if sel.replicate else None,
+                "seed": seed,
                 "from_generation": self.population.generation,
             }
             with self.store.atomic() as db:
-                gid = self.store.add_generation(self.id, nxt, parent_id=self.generation_id, choices=choices)
+                gid = self.store.add_generation(
+                    self.id, nxt, parent_id=self.generation_id, choices=choices
+                )
                 # The locks carry over: the person keeps evolving the same chromosomes.
                 self.store.set_selection(gid, Selection(locked=sel.locked))
-                db.execute("UPDATE sessions SET current_generation = ? WHERE id = ?", (gid, self.id))
+                db.execute(
+                    "UPDATE sessions SET current_generation = ? WHERE id = ?", (gid, self.id)
+                )
             self.reload()
             return gid
 
@@ -303,18 +340,31 @@ class StudioSession:
                 for pid in g.meta.get("parents", []):
                     where = self.store.find_individual(self.id, pid)
                     if where is not None and where[0] != gid:
-                        parents.append({"genome": pid, "generation": self.store.generation(where[0]).number, "index": where[1]})
+                        parents.append(
+                            {
+                                "genome": pid,
+                                "generation": self.store.generation(where[0]).number,
+                                "index": where[1],
+                            }
+                        )
                         nxt.append(where)
-                out.append({
-                    "generation": info.number, "index": idx, "genome": g.id,
-                    "operator": g.meta.get("operator", "?"), "parents": parents,
-                })
+                out.append(
+                    {
+                        "generation": info.number,
+                        "index": idx,
+                        "genome": g.id,
+                        "operator": g.meta.get("operator", "?"),
+                        "parents": parents,
+                    }
+                )
             if not nxt:
                 break
             frontier = nxt
         return out
 
-    def import_genome(self, data: bytes, filename: str = "genome.json", slot: int | None = None) -> int:
+    def import_genome(
+        self, data: bytes, filename: str = "genome.json", slot: int | None = None
+    ) -> int:
         """Bring a saved genome into the session: a new generation with it in `slot` (default last)."""
         try:
             doc = json.loads(data.decode("utf-8"))
@@ -326,10 +376,19 @@ class StudioSession:
         self._check_index(slot)
         if genome in individuals:
             raise AssemblageError("that genome is already in this generation")
-        individuals[slot] = genome.with_meta(operator="import", parents=[genome.id], generation=self.population.generation + 1)
-        pop = Population(tuple(individuals), self.population.generation + 1, None, self.settings.breeding())
+        individuals[slot] = genome.with_meta(
+            operator="import", parents=[genome.id], generation=self.population.generation + 1
+        )
+        pop = Population(
+            tuple(individuals), self.population.generation + 1, None, self.settings.breeding()
+        )
         with self.store.atomic() as db:
-            gid = self.store.add_generation(self.id, pop, parent_id=self.generation_id, choices={"import": genome.id, "slot": slot})
+            gid = self.store.add_generation(
+                self.id,
+                pop,
+                parent_id=self.generation_id,
+                choices={"import": genome.id, "slot": slot},
+            )
             db.execute("UPDATE sessions SET current_generation = ? WHERE id = ?", (gid, self.id))
         self.reload()
         return gid
@@ -337,7 +396,17 @@ class StudioSession:
     # -- phenotypes and previews (thread-safe) -----------------------------------------------
     def _key(self, genome: Genome, *extra) -> str:
         s = self.settings
-        blob = json.dumps([genome.id, self.store.input_info(self.input_id)["sha256"], s.n, s.size_max, s.avg_window, self.library_doc, *extra])
+        blob = json.dumps(
+            [
+                genome.id,
+                self.store.input_info(self.input_id)["sha256"],
+                s.n,
+                s.size_max,
+                s.avg_window,
+                self.library_doc,
+                *extra,
+            ]
+        )
         return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
     def assemblage(self, index: int, population: Population | None = None) -> Assemblage:
@@ -347,7 +416,14 @@ class StudioSession:
         with self._lock:
             if key in self._assemblages:
                 return self._assemblages[key]
-        a = assemble(genome, self.canvas(), self.library(), self.settings.n, size_max=self.settings.size_max, avg_window=self.settings.avg_window)
+        a = assemble(
+            genome,
+            self.canvas(),
+            self.library(),
+            self.settings.n,
+            size_max=self.settings.size_max,
+            avg_window=self.settings.avg_window,
+        )
         _ = a.coverage
         with self._lock:
             if len(self._assemblages) > 64:
@@ -379,7 +455,14 @@ class StudioSession:
         key = self._key(genome, "sheet")
         path = self.store.files / "sheets" / f"{key}.png"
         if not path.exists():
-            image = sheet(genome, self.canvas(), 128, panel=160, title=f"generation {self.population.generation} · #{index} · {genome.id}", avg_window=self.settings.avg_window)
+            image = sheet(
+                genome,
+                self.canvas(),
+                128,
+                panel=160,
+                title=f"generation {self.population.generation} · #{index} · {genome.id}",
+                avg_window=self.settings.avg_window,
+            )
             path.parent.mkdir(parents=True, exist_ok=True)
             buffer = io.BytesIO()
             image.save(buffer, format="PNG")
@@ -391,7 +474,10 @@ class StudioSession:
         genome = self.population[index]
         folder = self.store.files / "exports"
         folder.mkdir(parents=True, exist_ok=True)
-        path = folder / f"{self.name.replace(' ', '_')}-g{self.population.generation}-{index:02d}-{genome.id}{suffix}"
+        path = (
+            folder
+            / f"{self.name.replace(' ', '_')}-g{self.population.generation}-{index:02d}-{genome.id}{suffix}"
+        )
         if suffix == ".json":
             genome.save(path)
         elif suffix == ".png":
@@ -424,14 +510,23 @@ class StudioSession:
             proxies = []
             for obj in a.library:
                 v, f = proxy_mesh(obj, 80)
-                proxies.append(LibraryObject(obj.name, v, f, obj.primitive, obj.colour, obj.source, obj.sha256))
+                proxies.append(
+                    LibraryObject(obj.name, v, f, obj.primitive, obj.colour, obj.source, obj.sha256)
+                )
             path.parent.mkdir(parents=True, exist_ok=True)
             export(replace_fields(a, library=ObjectLibrary(tuple(proxies))), path)
         return path
 
     def final_render(
-        self, index: int, *, size: tuple[int, int] = (1280, 720), quality: str = "final", slices: int | None = None,
-        scheduler: str | None = None, on_slice: Callable | None = None, cancel: threading.Event | None = None,
+        self,
+        index: int,
+        *,
+        size: tuple[int, int] = (1280, 720),
+        quality: str = "final",
+        slices: int | None = None,
+        scheduler: str | None = None,
+        on_slice: Callable | None = None,
+        cancel: threading.Event | None = None,
     ) -> Path:
         """Render individual `index` with POV-Ray in slices on the farm (`scheduler`: "none" —
         threads of this process —, "local", "tcp://…"); recorded in the store.
@@ -442,17 +537,27 @@ class StudioSession:
         from assemblage.render.povray import render_povray
 
         genome = self.population[index]
-        rid = self.store.add_render(self.id, self.generation_id, index, genome.id, size[0], size[1], quality)
+        rid = self.store.add_render(
+            self.id, self.generation_id, index, genome.id, size[0], size[1], quality
+        )
         relative = f"renders/{rid:05d}-{genome.id}-{size[0]}x{size[1]}-{quality}.png"
         target = self.store.files / relative
         try:
             render_povray(
-                self.assemblage(index), target, size=size, quality=quality, slices=slices,
-                scheduler=scheduler or "none", on_slice=on_slice, cancel=cancel,
+                self.assemblage(index),
+                target,
+                size=size,
+                quality=quality,
+                slices=slices,
+                scheduler=scheduler or "none",
+                on_slice=on_slice,
+                cancel=cancel,
             )
         except BaseException as e:
             cancelled = cancel is not None and cancel.is_set()
-            self.store.finish_render(rid, "cancelled" if cancelled else "failed", message=str(e)[:500])
+            self.store.finish_render(
+                rid, "cancelled" if cancelled else "failed", message=str(e)[:500]
+            )
             raise
         self.store.finish_render(rid, "done", file=relative)
         return target
@@ -471,7 +576,11 @@ def preview_image(a: Assemblage, size: tuple[int, int]) -> np.ndarray:
         return render_preview(a, size=size)
     w, h = size
     view = top_view(a, max(w, h))
-    return np.asarray(Image.fromarray(view).resize((w, h), Image.Resampling.BOX)) if view.shape[:2] != (h, w) else view
+    return (
+        np.asarray(Image.fromarray(view).resize((w, h), Image.Resampling.BOX))
+        if view.shape[:2] != (h, w)
+        else view
+    )
 
 
 def _png_bytes(image: np.ndarray) -> bytes:
@@ -485,7 +594,9 @@ def _read_upload(path: Path) -> bytes:
         raise InputError(f"{path}: no such file")
     size = path.stat().st_size
     if size > MAX_UPLOAD:
-        raise InputError(f"{path}: {size:,} bytes is larger than the upload limit of {MAX_UPLOAD:,}")
+        raise InputError(
+            f"{path}: {size:,} bytes is larger than the upload limit of {MAX_UPLOAD:,}"
+        )
     return path.read_bytes()
 
 
@@ -515,17 +626,30 @@ def import_session(store: Store, doc, *, name: str | None = None) -> str:
             sel = g.get("selection") or {}
             for key in ("parents", "keep"):
                 values = sel.get(key, [])
-                if not isinstance(values, list) or not all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i < size for i in values):
-                    raise StoreError(f"generation {g.get('number')}: {key} must be indices 0–{size - 1}")
+                if not isinstance(values, list) or not all(
+                    isinstance(i, int) and not isinstance(i, bool) and 0 <= i < size for i in values
+                ):
+                    raise StoreError(
+                        f"generation {g.get('number')}: {key} must be indices 0–{size - 1}"
+                    )
             for c in sel.get("locked", []):
                 check_chromosome(c)
             rep = sel.get("replicate")
             if rep is not None:
-                if not (isinstance(rep, list) and len(rep) == 2 and isinstance(rep[0], int) and 0 <= rep[0] < size):
-                    raise StoreError(f"generation {g.get('number')}: replicate must be [index, chromosome]")
+                if not (
+                    isinstance(rep, list)
+                    and len(rep) == 2
+                    and isinstance(rep[0], int)
+                    and 0 <= rep[0] < size
+                ):
+                    raise StoreError(
+                        f"generation {g.get('number')}: replicate must be [index, chromosome]"
+                    )
                 check_chromosome(rep[1])
     except (KeyError, TypeError) as e:
-        raise StoreError(f"the exported session is incomplete or damaged ({type(e).__name__}: {e})") from None
+        raise StoreError(
+            f"the exported session is incomplete or damaged ({type(e).__name__}: {e})"
+        ) from None
     except AssemblageError as e:
         raise StoreError(f"the exported session is not valid: {e}") from None
     return store.import_session(doc, name=name)
