@@ -266,9 +266,7 @@ class Population:
         folder = Path(folder)
         if not folder.is_dir():
             raise GenomeError(f"{folder}: no such population folder")
-        files = sorted(
-            (int(m.group(1)), p) for p in folder.iterdir() if (m := _FILE.match(p.name))
-        )
+        files = sorted((int(m.group(1)), p) for p in folder.iterdir() if (m := _FILE.match(p.name)))
         if not files:
             raise GenomeError(f"{folder}: no genome files (expected 00.json, 01.json, …)")
         indices = [i for i, _ in files]

@@ -70,9 +70,7 @@ class Genome:
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
-    def from_texts(
-        cls, texts: Mapping[str, str], meta: Mapping[str, Any] | None = None
-    ) -> Genome:
+    def from_texts(cls, texts: Mapping[str, str], meta: Mapping[str, Any] | None = None) -> Genome:
         """Parse one expression per chromosome; errors name the chromosome."""
         trees = {}
         for name, text in texts.items():

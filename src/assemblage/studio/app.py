@@ -588,7 +588,8 @@ async def upload_genome(e):
 
 def library_editor(s: StudioSession) -> None:
     """Objects in type order; every change is saved to the session at once."""
-    from assemblage.library import MESH_SUFFIXES, LibraryObject, parse_colour
+    from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES
+    from assemblage.library import LibraryObject, parse_colour
 
     ui.label("object library (type order, saved as you edit)").classes("font-bold")
     items = list(s.library())

@@ -22,11 +22,12 @@ from PIL import Image
 
 from assemblage.assemble import Assemblage, assemble, top_view
 from assemblage.canvas.image import SUFFIXES as IMAGE_SUFFIXES
+from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES
 from assemblage.errors import AssemblageError, InputError
 from assemblage.evolution import BreedingSettings, Population
 from assemblage.fileio import write_atomic
 from assemblage.genome import CHROMOSOMES, Genome, check_chromosome
-from assemblage.library import MESH_SUFFIXES, ObjectLibrary
+from assemblage.library import ObjectLibrary
 from assemblage.store import GenerationInfo, Selection, Store, StoreError
 
 #: Largest upload accepted, in bytes.
