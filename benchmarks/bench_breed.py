@@ -29,7 +29,7 @@ VARIANTS = {
 def time_step(populations: list[Population], options: dict) -> list[float]:
     """Milliseconds of one step on each population (seed of step i: 1000 + i)."""
     return [
-        seconds(lambda: pop.breed([2, 5], keep=[5], seed=1000 + i, **options)) * 1e3
+        seconds(lambda pop=pop, i=i: pop.breed([2, 5], keep=[5], seed=1000 + i, **options)) * 1e3
         for i, pop in enumerate(populations)
     ]
 
@@ -39,7 +39,7 @@ def main() -> list[Check]:
         f"Breeding: one step of Population.random({SIZE}, seed=s).breed(...) -> {SIZE} "
         f"individuals, no rendering ({REPEATS} repeats, a fresh population each)"
     )
-    made = [timed(lambda: Population.random(SIZE, seed=s)) for s in range(REPEATS)]
+    made = [timed(lambda s=s: Population.random(SIZE, seed=s)) for s in range(REPEATS)]
     populations = [pop for pop, _ in made]
     random_ms = median([t for _, t in made]) * 1e3
 

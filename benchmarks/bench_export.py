@@ -48,8 +48,8 @@ def main() -> list[Check]:
         tmp = Path(tmp)
         for suffix in (".glb", ".usdc", ".usda", ".gltf"):
             path = tmp / f"a{suffix}"
-            cold = seconds(lambda: export(a, path))
-            warm = median([seconds(lambda: export(a, path)) for _ in range(REPEATS)])
+            cold = seconds(lambda path=path: export(a, path))
+            warm = median([seconds(lambda path=path: export(a, path)) for _ in range(REPEATS)])
             size = path.stat().st_size + (
                 path.with_suffix(".bin").stat().st_size if suffix == ".gltf" else 0
             )
@@ -66,7 +66,8 @@ def main() -> list[Check]:
             if suffix in (".glb", ".usdc"):
                 checks.append(
                     Check(
-                        f"{suffix} export of {len(a):,} instances: median {warm * 1e3:.0f} ms < {TARGET_S * 1e3:.0f} ms",
+                        f"{suffix} export of {len(a):,} instances: median {warm * 1e3:.0f} ms"
+                        f" < {TARGET_S * 1e3:.0f} ms",
                         warm < TARGET_S,
                     )
                 )
@@ -77,7 +78,7 @@ def main() -> list[Check]:
             repeats = 1 if suffix == ".obj" else 3
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                times = [seconds(lambda: export(low, path)) for _ in range(repeats)]
+                times = [seconds(lambda path=path: export(low, path)) for _ in range(repeats)]
             t = median(times)
             rows.append(
                 (
@@ -115,7 +116,8 @@ def main() -> list[Check]:
         )
     print(table(("export", "objects", "cold ms", "median ms", "MB", "Mtri/s"), rows, left=1))
     print(
-        f"  (merged meshes: {triangles:,} triangles; the default library's would be {triangle_count(a):,})"
+        f"  (merged meshes: {triangles:,} triangles; "
+        f"the default library's would be {triangle_count(a):,})"
     )
     for c in checks:
         print(c.line())

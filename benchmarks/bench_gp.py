@@ -147,7 +147,7 @@ def _agreement(ours: list[np.ndarray], theirs: list, n: int) -> tuple[int, float
     """(trees whose values agree within RTOL/ATOL, largest absolute difference, non-finite
     values in our results: the engine promises none)."""
     agree, worst, non_finite = 0, 0.0, 0
-    for a, b in zip(ours, theirs):
+    for a, b in zip(ours, theirs, strict=True):
         b = np.broadcast_to(np.asarray(b, dtype=np.float32), (n, n))
         agree += bool(np.allclose(a, b, rtol=RTOL, atol=ATOL))
         worst = max(worst, float(np.max(np.abs(a.astype(np.float64) - b))))

@@ -1,9 +1,10 @@
 """Mesh canvas benchmark: preparing a large closed mesh (atlas) and a large disk (LSCM), re-opening
 a prepared mesh from the cache, and assemble() on a prepared mesh at n = 512.
 
-Inputs are made from the test meshes (tests/data/meshes) by midpoint subdivision (every triangle into four,
-twice): the faceted hand (6,400 → 102,400 faces, closed: the xatlas path) and the Demosthenes bust
-(16,719 → 267,504 faces, one boundary loop: the LSCM path; more than the 200k of the target).
+Inputs are made from the test meshes (tests/data/meshes) by midpoint subdivision (every triangle
+into four, twice): the faceted hand (6,400 → 102,400 faces, closed: the xatlas path) and the
+Demosthenes bust (16,719 → 267,504 faces, one boundary loop: the LSCM path; more than the
+200k of the target).
 Preparation is everything `MeshCanvas.open` does on a cold cache: reading, merging, topology,
 parametrisation, the overlap check of the layout, curvature and the point locator. The cache
 lives in a temporary folder.
@@ -65,12 +66,12 @@ def main() -> list[Check]:
                 (disk, TARGET_LSCM_S, "disk"),
             ):
                 mesh_module._memory.clear()
-                canvas, cold = timed(lambda: MeshCanvas.open(path))
+                canvas, cold = timed(lambda path=path: MeshCanvas.open(path))
                 prepared[label] = canvas
                 reopen = []
                 for _ in range(3):
                     mesh_module._memory.clear()  # as a new process would
-                    reopen.append(seconds(lambda: MeshCanvas.open(path)))
+                    reopen.append(seconds(lambda path=path: MeshCanvas.open(path)))
                 warm = median(reopen)
                 r = canvas.report
                 rows.append(
@@ -131,7 +132,8 @@ def main() -> list[Check]:
                 )
             )
             print(
-                f"  {len(a):,} objects placed of 262,144 candidates ({len(a) / 512**2:.0%}: the layout "
+                f"  {len(a):,} objects placed of 262,144 candidates "
+                f"({len(a) / 512**2:.0%}: the layout "
                 f"uses {canvas.used_fraction:.0%} of the square)"
             )
             checks.append(

@@ -1,4 +1,4 @@
-"""Planar pipeline benchmarks: assemble(), POV-Ray scene writing and parsing, the paper's preview anchor."""
+"""Planar pipeline benchmarks: assemble(), POV-Ray scene writing and parsing, the paper's anchor."""
 
 from __future__ import annotations
 

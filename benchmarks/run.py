@@ -35,7 +35,8 @@ def header() -> str:
         [
             "assemblage benchmarks",
             f"  machine: {platform.machine()} {platform.processor() or ''}".rstrip()
-            + f", {os.cpu_count()} cores (os.cpu_count()), {platform.system()} {platform.release()}",
+            + f", {os.cpu_count()} cores (os.cpu_count()), "
+            + f"{platform.system()} {platform.release()}",
             f"  python {platform.python_version()}, numpy {np.__version__}, deap {deap}, "
             f"assemblage {assemblage.__version__}",
         ]

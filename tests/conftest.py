@@ -1,4 +1,4 @@
-"""Shared fixtures; invalid operations, overflow and division by zero raise in tests, so that silent NaNs are bugs."""
+"""Shared fixtures; invalid operations, overflow, division by zero raise: silent NaNs are bugs."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Where the tests' data lives: inside the repository only (a user's clone has nothing beside it)."""
+"""Where the tests' data lives: inside the repository only (a clone has nothing beside it)."""
 
 from pathlib import Path
 

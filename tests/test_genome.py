@@ -91,8 +91,8 @@ def test_evaluate_gives_five_clipped_float32_maps(astronaut):
     maps = g.evaluate(astronaut, n=64)
     assert list(maps) == list(CHROMOSOMES)
     for name, m in maps.items():
-        assert m.shape == (64, 64) and m.dtype == np.float32
-        assert m.min() >= 0.0 and m.max() <= 1.0
+        assert m.shape == (64, 64) and m.dtype == np.float32, name
+        assert m.min() >= 0.0 and m.max() <= 1.0, name
     assert np.all(maps["type"] == 1.0)  # max(1.79, ...) clipped
     c = (np.arange(64) + 0.5) / 64
     x, y = np.meshgrid(c, c)

@@ -1,4 +1,4 @@
-"""The golden-image helper itself: a missing or different reference fails, regeneration is explicit."""
+"""The golden-image helper: a missing or different reference fails; regenerating is explicit."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Old work keeps opening: stores, session exports, genome files and `.npz` files of earlier versions."""
+"""Old work keeps opening: stores, session exports, genome files, `.npz` files of old versions."""
 
 from __future__ import annotations
 

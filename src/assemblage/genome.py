@@ -1,4 +1,4 @@
-"""A genome: five named expression trees (type, rotation, size, x, y), its file format and lineage."""
+"""A genome: five named expression trees (type, rotation, size, x, y), its file format, lineage."""
 
 from __future__ import annotations
 

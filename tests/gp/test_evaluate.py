@@ -133,7 +133,7 @@ def test_population_evaluation_equals_separate_evaluation():
     ts = gen_ramped(30, rng=4, depth=(2, 6))
     ts += [ts[0], ts[3].replace(1, ts[5])]  # repeats and shared subtrees
     together = evaluate(ts, d)
-    for t, got in zip(ts, together):
+    for t, got in zip(ts, together, strict=True):
         np.testing.assert_array_equal(got, evaluate(t, d))
     # Each result is the caller's own array even when trees repeat.
     together[0][:] = -1

@@ -71,7 +71,8 @@ def test_crossover_yields_valid_trees_within_the_limit(s1, s2, max_depth):
     c1, c2 = cx_subtree(a, b, rng=s2, max_depth=max_depth)
     assert _valid(c1) and _valid(c2)
     assert c1.depth <= max_depth and c2.depth <= max_depth
-    # When both offspring are new, nothing was created or lost: they hold exactly the parents' nodes.
+    # When both offspring are new, nothing was created or lost: they hold exactly the parents'
+    # nodes.
     if c1 != a and c2 != b:
         assert sorted(map(repr, c1.tokens + c2.tokens)) == sorted(map(repr, a.tokens + b.tokens))
 

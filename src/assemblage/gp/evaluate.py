@@ -16,7 +16,7 @@ import numpy as np
 from assemblage.gp.primitives import FUNCTIONS, TERMINALS, is_bounded_finite
 from assemblage.gp.tree import Tree
 
-#: Values of the feature maps on a domain that was given none (a canvas without texture or curvature).
+#: Values of the feature maps on a domain that was given none (no texture or curvature).
 DEFAULT_MAP_VALUES = {"image": 0.5, "getelliptical": 0.0, "gethyperbolic": 0.0}
 
 
@@ -72,7 +72,7 @@ class Domain:
 
     @property
     def window_means(self) -> np.ndarray:
-        """(n, n) float32: mean of `image` over the m×m window centred on each cell, clipped to the grid."""
+        """(n, n) float32: mean of `image` over the m×m window centred on each cell, clipped."""
         if self._window_means is None:
             n, m = self.n, self.avg_window
             sat = np.zeros((n + 1, n + 1), dtype=np.float64)
@@ -91,7 +91,7 @@ class Domain:
         return self._window_means
 
     def cell_index(self, v):
-        """Grid cell index of coordinate(s) `v`, clamped into the unit square: floor(v·n) in [0, n−1]."""
+        """Grid cell index of coordinate(s) `v`, clamped into the square: floor(v·n) in [0, n−1]."""
         if np.ndim(v) == 0:  # the same float32 arithmetic as the array path below
             return int(min(max(float(np.float32(v) * np.float32(self.n)), 0.0), self.n - 1))
         return np.clip(np.multiply(v, np.float32(self.n)), 0, self.n - 1).astype(np.intp)

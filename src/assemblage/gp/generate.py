@@ -76,7 +76,7 @@ def gen_full(depth: int, *, rng=None, config: GPConfig = DEFAULT_CONFIG) -> Tree
 
 
 def gen_grow(depth: int, *, rng=None, config: GPConfig = DEFAULT_CONFIG) -> Tree:
-    """A tree of depth at most `depth`, each node a function or a leaf in proportion to their counts."""
+    """A tree of depth at most `depth`; each node a function or a leaf by their counts."""
     return Tree(_build(np.random.default_rng(rng), config, depth, full=False))
 
 
@@ -99,7 +99,7 @@ def gen_ramped(
 def random_tree(
     rng: np.random.Generator, config: GPConfig = DEFAULT_CONFIG, depth: int | None = None
 ) -> Tree:
-    """One tree by half-and-half at a depth drawn uniformly from `config.init_depth` (or `depth`)."""
+    """One tree by half-and-half, at a depth drawn uniformly from `config.init_depth` or `depth`."""
     lo, hi = config.init_depth
     d = int(rng.integers(lo, hi + 1)) if depth is None else depth
     return Tree(_build(rng, config, d, full=bool(rng.integers(2))))

@@ -75,7 +75,7 @@ def mut_subtree(
 
 
 def mut_one(tree: Tree, *, rng=None, config: GPConfig = DEFAULT_CONFIG) -> Tree:
-    """Replace one uniformly chosen non-root node's subtree by a new random one that differs from it.
+    """Replace a uniformly chosen non-root node's subtree by a new random one that differs from it.
 
     This is the guaranteed mutation that chromosome replication applies to every copy (a small
     variation of the copied expression, so the root is kept unless the tree is a single node),
