@@ -206,10 +206,49 @@ def test_console_script_exit_status(tmp_path):
     assert "Traceback" not in bad.stderr
 
 
-def test_every_command_documents_an_example():
-    for command in ("random", "visualize", "breed", "demo", "assemble", "render"):
-        r = run(command, "--help")
-        assert r.exit_code == 0 and "Example:" in r.output, command
+def _commands(group=None, prefix=()):
+    """Every leaf command of the CLI as its word path, e.g. ("sessions", "export")."""
+    import typer
+
+    group = group or typer.main.get_command(app)
+    for name, command in sorted(group.commands.items()):
+        if hasattr(command, "commands"):  # a group of subcommands
+            yield from _commands(command, (*prefix, name))
+        else:
+            yield (*prefix, name)
+
+
+def test_every_command_has_help_with_an_example():
+    commands = list(_commands())
+    assert len(commands) >= 12 and ("sessions", "import") in commands
+    for words in commands:
+        r = run(*words, "--help")
+        assert r.exit_code == 0, words
+        assert "Example:" in r.output and f"assemblage {' '.join(words)}" in r.output, words
+
+
+def test_readme_commands_exist_with_the_options_they_show():
+    """The README's command lines and `--help` stay in sync: each command and option exists."""
+    import re
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    commands = set(_commands())
+    seen, fenced = 0, False
+    for line in readme.splitlines():
+        fenced ^= line.startswith("```")
+        if not (fenced and line.startswith("assemblage ")):
+            continue
+        words = line.split("#")[0].split()[1:]
+        path = next(
+            (c for c in sorted(commands, key=len, reverse=True) if tuple(words[: len(c)]) == c),
+            None,
+        )
+        assert path is not None, f"README shows an unknown command: {line}"
+        help_text = re.sub(r"\s+", " ", run(*path, "--help").output)
+        for option in (w for w in words if w.startswith("--")):
+            assert option in help_text, f"{option} of `{line.strip()}` is not in --help"
+        seen += 1
+    assert seen >= 10
 
 
 def test_assemble_and_render_commands(tmp_path):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from assemblage import CHROMOSOMES, EvolutionError, Genome, Population
+from assemblage import CHROMOSOMES, EvolutionError, Genome, GenomeError, Population
 from assemblage.evolution import BreedingSettings
 from assemblage.gp.generate import GPConfig
 
@@ -134,23 +134,26 @@ def test_replication_with_parents_reaches_every_offspring():
 
 
 @pytest.mark.parametrize(
-    "kwargs, words",
+    "kwargs, error, words",
     [
-        ({"select": []}, "select at least one parent"),
-        ({"select": [9]}, "parent index 9 is out of range"),
-        ({"select": [0], "keep": [-1]}, "kept individual index -1"),
-        ({"select": [0], "lock": ["colour"]}, "unknown chromosome 'colour'"),
-        ({"select": [0], "lock": list(CHROMOSOMES)}, "every chromosome is locked"),
-        ({"select": [0], "lock": ["x"], "replicate": (1, "x")}, "both locked and replicated"),
+        ({"select": []}, EvolutionError, "select at least one parent"),
+        ({"select": [9]}, EvolutionError, "parent index 9 is out of range"),
+        ({"select": [0], "keep": [-1]}, EvolutionError, "kept individual index -1"),
+        ({"select": [0], "lock": ["colour"]}, GenomeError, "unknown chromosome 'colour'"),
+        ({"select": [0], "lock": list(CHROMOSOMES)}, EvolutionError, "every chromosome is locked"),
+        (
+            {"select": [0], "lock": ["x"], "replicate": (1, "x")},
+            EvolutionError,
+            "both locked and replicated",
+        ),
     ],
 )
-def test_bad_choices_are_clear_errors(kwargs, words):
+def test_bad_choices_are_clear_errors(kwargs, error, words):
     pop = Population.random(seed=18)
     select = kwargs.pop("select")
-    with pytest.raises(Exception) as info:
+    with pytest.raises(error, match=words) as info:
         pop.breed(select, **kwargs)
-    assert words in str(info.value)
-    assert isinstance(info.value, (EvolutionError,)) or "chromosome" in str(info.value)
+    assert "\n" not in str(info.value)  # one line, as the CLI and the studio show it
 
 
 def test_population_folder_round_trip(tmp_path):

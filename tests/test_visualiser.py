@@ -25,11 +25,29 @@ def test_maps_show_the_values_with_row_zero_on_top(astronaut):
     assert np.all(np.asarray(images["type"]) == 255)
 
 
-def test_sheet_has_five_panels_and_the_texts(astronaut, tmp_path):
+def test_sheet_shows_each_map_in_its_panel_with_text_below(astronaut, tmp_path):
     g = Genome.from_texts(FIGURE_2)
-    im = sheet(g, astronaut, 32, panel=100, title="figure 2")
-    assert im.mode == "RGB" and im.width >= 5 * 100
+    images = chromosome_images(g, astronaut, 32)
+    im = sheet(g, astronaut, 32, panel=96, title="figure 2")
+    assert im.mode == "RGB" and im.width == 12 + 5 * (96 + 12)
+    pixels = np.asarray(im, dtype=np.int16)
+    top = 12 + 26 + 22  # padding, title, label
+    for k, c in enumerate(images):
+        x0 = 12 + k * (96 + 12)
+        # Inside the frame line, the panel is the 32×32 map scaled 3× (nearest), grey as RGB.
+        panel = pixels[top + 3 : top + 93, x0 + 3 : x0 + 93]
+        want = np.asarray(images[c].resize((96, 96), Image.Resampling.NEAREST), dtype=np.int16)
+        want = want[3:93, 3:93]
+        assert np.array_equal(panel[..., 0], want), c
+        assert np.array_equal(panel[..., 0], panel[..., 2]), c
+        # The expression text is drawn (dark pixels) under the panel and its label above it.
+        below = pixels[top + 96 + 6 : top + 96 + 6 + 16, x0 : x0 + 96]
+        above = pixels[12 + 26 : top, x0 : x0 + 96]
+        assert (below < 128).any() and (above < 128).any(), c
+    title = pixels[12 : 12 + 20, 12 : 12 + 100]
+    assert (title < 128).any()
     paths = write_visualisation(g, astronaut, tmp_path, 32)
+    images = chromosome_images(g, astronaut, 32)
     assert [p.name for p in paths] == [
         "type.png",
         "rotation.png",
@@ -38,4 +56,7 @@ def test_sheet_has_five_panels_and_the_texts(astronaut, tmp_path):
         "y.png",
         "sheet.png",
     ]
-    assert Image.open(paths[0]).size == (32, 32) and Image.open(paths[0]).mode == "L"
+    for path, c in zip(paths[:5], images, strict=True):
+        written = Image.open(path)
+        assert written.size == (32, 32) and written.mode == "L"
+        assert np.array_equal(np.asarray(written), np.asarray(images[c])), c
