@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from assemblage import geometry
 from assemblage.errors import InputError
 from assemblage.fileio import read_text, toml
 
@@ -150,7 +151,8 @@ class ObjectLibrary:
         entries = doc.get("objects") if isinstance(doc, dict) else None
         if not isinstance(entries, list) or not entries:
             raise LibraryError(
-                f"{path}: expected a non-empty list 'objects' (e.g. [[objects]] primitive = \"cube\")"
+                f"{path}: expected a non-empty list 'objects' "
+                '(e.g. [[objects]] primitive = "cube")'
             )
         objects = []
         for k, entry in enumerate(entries):
@@ -215,8 +217,7 @@ def normalise(
     f = f[finite[f].all(axis=1)]
     f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
     if len(f):
-        area = np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
-        f = f[area > 0]
+        f = f[geometry.areas(geometry.triangles(v, f)) > 0]
     if not len(f):
         raise LibraryError(
             f"{source}: the mesh has no usable triangles (all degenerate or not finite)"
@@ -392,8 +393,8 @@ def _make_proxy(obj: LibraryObject, faces: int) -> tuple[np.ndarray, np.ndarray]
         else:
             v, f = _octahedron()
         v = v / np.linalg.norm(v, axis=1, keepdims=True)
-        # Equal mean silhouette (Cauchy: mean projected area = surface area / 4) to the r = 0.5 sphere.
-        v = v * np.sqrt(np.pi * 0.25 / (_area(v, f) / 4))
+        # Equal mean silhouette to the r = 0.5 sphere (Cauchy: mean projected area = area / 4).
+        v = v * np.sqrt(np.pi * 0.25 / (geometry.areas(geometry.triangles(v, f)).sum() / 4))
         return v.astype(np.float32), np.asarray(f, np.int32)
     if p in ("cylinder", "cone"):
         sections = 12 if faces >= 48 else 6
@@ -425,8 +426,3 @@ def _make_proxy(obj: LibraryObject, faces: int) -> tuple[np.ndarray, np.ndarray]
     if len(f) == 0 or len(f) >= len(obj.faces):
         return obj.vertices, obj.faces
     return np.asarray(v, np.float32), np.asarray(f, np.int32)
-
-
-def _area(vertices: np.ndarray, faces: np.ndarray) -> float:
-    t = vertices[faces]
-    return float(np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum() / 2)

@@ -8,6 +8,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from assemblage.geometry import boundary_vertices, vertex_areas
+
+__all__ = [
+    "angle_deficit",
+    "boundary_vertices",
+    "corner_angles",
+    "curvature_parts",
+    "gaussian_curvature",
+    "vertex_areas",
+]
+
 #: Angle deficits below this (radians) are rounding noise of flat regions and count as 0.
 DEFICIT_NOISE = 1e-10
 
@@ -24,36 +35,12 @@ def corner_angles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return out
 
 
-def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area of each triangle: (f,) float64."""
-    p = np.asarray(vertices, dtype=np.float64)[faces]
-    return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
-
-
-def boundary_vertices(faces: np.ndarray, n_vertices: int) -> np.ndarray:
-    """(v,) bool: vertices on an edge used by exactly one triangle."""
-    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    key = edges[:, 0].astype(np.int64) * n_vertices + edges[:, 1]
-    unique, counts = np.unique(key, return_counts=True)
-    single = unique[counts == 1]
-    out = np.zeros(n_vertices, dtype=bool)
-    out[single // n_vertices] = True
-    out[single % n_vertices] = True
-    return out
-
-
 def angle_deficit(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """2π minus the sum of corner angles at each vertex: (v,) float64 — the integrated Gaussian
     curvature of an interior vertex (meaningless on the boundary; see `gaussian_curvature`)."""
     angles = corner_angles(vertices, faces)
     total = np.bincount(faces.reshape(-1), weights=angles.reshape(-1), minlength=len(vertices))
     return 2 * np.pi - total
-
-
-def vertex_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Barycentric area of each vertex (a third of each adjacent triangle): (v,) float64."""
-    third = np.repeat(face_areas(vertices, faces) / 3.0, 3)
-    return np.bincount(faces.reshape(-1), weights=third, minlength=len(vertices))
 
 
 def gaussian_curvature(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

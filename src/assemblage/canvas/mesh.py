@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from assemblage import geometry
 from assemblage.canvas import curvature as _curvature
 from assemblage.canvas.locate import TriangleLocator
 from assemblage.canvas.meshio import SUFFIXES, content_hash, read_mesh, topology
@@ -196,11 +197,11 @@ class MeshCanvas:
         corners = self.faces[f]
         position = np.einsum("kc,kcd->kd", bary, self.vertices[corners])
         if self.smooth_normals:
-            normal = _unit_rows(
+            normal = geometry.unit(
                 np.einsum("kc,kcd->kd", bary, self.vertex_normal[corners]), self.face_normal[f]
             )
             t = self.face_tangent[f]
-            tangent = _unit_rows(
+            tangent = geometry.unit(
                 t - (t * normal).sum(1, keepdims=True) * normal, _any_perpendicular(normal)
             )
         else:
@@ -301,7 +302,8 @@ class MeshCanvas:
         r = self.report
         return (
             f"<MeshCanvas {self.path.name if self.path else ''}: {len(self.faces):,} triangles, "
-            f"uv={r['method']}, {r['used_fraction']:.0%} of the square used, {r['charts']} chart(s)>"
+            f"uv={r['method']}, {r['used_fraction']:.0%} of the square used, "
+            f"{r['charts']} chart(s)>"
         )
 
 
@@ -316,14 +318,10 @@ def prepare(path: Path, *, uv: str = "auto", atlas_timeout: float | None = None)
         v, f, tex_uv=mesh.tex_uv, topology=topo, uv=uv, atlas_timeout=atlas_timeout, label=str(path)
     )
     tri = layout.uv
-    p = v[f]
-    cross = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    world_area = 0.5 * np.linalg.norm(cross, axis=1)
-    face_normal = cross / (2 * world_area)[:, None]
-    vertex_normal = np.zeros_like(v)
-    for c in range(3):
-        np.add.at(vertex_normal, f[:, c], cross)
-    vertex_normal = _unit_rows(vertex_normal, np.tile([0.0, 0.0, 1.0], (len(v), 1)))
+    p = geometry.triangles(v, f)
+    world_area = geometry.areas(p)
+    face_normal = geometry.normals(p)
+    vertex_normal = geometry.vertex_normals(v, f)
     tangent = _face_tangents(p, tri, face_normal)
     k, boundary = _curvature.gaussian_curvature(v, f)
     elliptical, hyperbolic = _curvature.curvature_parts(k)
@@ -385,7 +383,7 @@ def _face_tangents(p: np.ndarray, tri: np.ndarray, normal: np.ndarray) -> np.nda
     safe = np.where(ok, det, 1.0)
     dp_du = (e1 * d2[:, 1:2] - e2 * d1[:, 1:2]) / safe[:, None]
     dp_du = dp_du - (dp_du * normal).sum(1, keepdims=True) * normal
-    return _unit_rows(np.where(ok[:, None], dp_du, 0.0), _any_perpendicular(normal))
+    return geometry.unit(np.where(ok[:, None], dp_du, 0.0), _any_perpendicular(normal))
 
 
 def _any_perpendicular(normal: np.ndarray) -> np.ndarray:
@@ -393,13 +391,6 @@ def _any_perpendicular(normal: np.ndarray) -> np.ndarray:
     helper = np.where((np.abs(normal[:, 0]) < 0.9)[:, None], [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
     t = np.cross(normal, helper)
     return t / np.linalg.norm(t, axis=1, keepdims=True)
-
-
-def _unit_rows(a: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    """Rows of `a` normalised; `fallback` rows where a row has (almost) no length."""
-    length = np.linalg.norm(a, axis=1, keepdims=True)
-    ok = length > 1e-12
-    return np.where(ok, a / np.where(ok, length, 1.0), fallback)
 
 
 def _read_cache(file: Path) -> dict | None:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from assemblage import geometry
 from assemblage.errors import InputError
 
 #: Mesh file types read by trimesh.
@@ -84,7 +85,7 @@ class Topology:
 
 
 def content_hash(path: Path) -> str:
-    """sha256 of the mesh file and of the files it names (OBJ mtllib and texture maps, glTF URIs)."""
+    """sha256 of the mesh file and of the files it names (OBJ mtllib, texture maps, glTF URIs)."""
     data = path.read_bytes()
     digest = hashlib.sha256(data)
     for side in _sidecars(path, data):
@@ -153,7 +154,8 @@ def read_mesh(path: str | os.PathLike) -> SurfaceMesh:
     if used_bad.size:
         raise InputError(
             f"{path}: vertex {used_bad[0] + 1} has a non-finite coordinate "
-            f"({', '.join(str(c) for c in vertices[used_bad[0]])}); {used_bad.size} such vertices in all"
+            f"({', '.join(str(c) for c in vertices[used_bad[0]])}); "
+            f"{used_bad.size} such vertices in all"
         )
     notes: list[str] = []
     tex_uv, texture = _texture(loaded, len(vertices), faces, notes)
@@ -190,9 +192,7 @@ def clean(
     merged_v, inverse = np.unique(v, axis=0, return_inverse=True)
     f = inverse.reshape(-1)[f]
     keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
-    p = merged_v[f]
-    area = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
-    keep &= area > 0
+    keep &= geometry.areas(geometry.triangles(merged_v, f)) > 0
     degenerate = int((~keep).sum())
     _, first = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
     unique = np.zeros(len(f), dtype=bool)
@@ -228,25 +228,15 @@ def topology(faces: np.ndarray, n_vertices: int) -> Topology:
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    key = edges[:, 0] * n_vertices + edges[:, 1]
-    unique, counts = np.unique(key, return_counts=True)
-    a, b = unique // n_vertices, unique % n_vertices
+    g = geometry.edge_graph(faces, n_vertices)
+    a, b = g.edges[:, 0], g.edges[:, 1]
     graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(n_vertices, n_vertices))
     components = connected_components(graph, directed=False)[0]
-    single = counts == 1
-    loops = 0
-    if single.any():
-        ba, bb = a[single], b[single]
-        nodes, idx = np.unique(np.concatenate([ba, bb]), return_inverse=True)
-        m = len(nodes)
-        bgraph = coo_matrix((np.ones(len(ba)), (idx[: len(ba)], idx[len(ba) :])), shape=(m, m))
-        loops = connected_components(bgraph, directed=False)[0]
     return Topology(
         int(components),
-        int(loops),
-        int((counts > 2).sum()),
-        int(n_vertices - len(unique) + len(faces)),
+        g.boundary_loop_count(),
+        int(g.nonmanifold.sum()),
+        int(n_vertices - len(g.edges) + len(faces)),
     )
 
 
@@ -261,7 +251,8 @@ def _load(path: Path):
         )
     except (ImportError, UnicodeError):  # trimesh's text decoding of binary garbage
         raise InputError(
-            f"{path}: cannot read mesh (not a valid {path.suffix.lower()} file: its bytes are not text)"
+            f"{path}: cannot read mesh (not a valid {path.suffix.lower()} file: "
+            "its bytes are not text)"
         ) from None
     except Exception as e:  # trimesh raises many kinds on malformed files
         reason = str(e).splitlines()[0].strip() if str(e).strip() else type(e).__name__

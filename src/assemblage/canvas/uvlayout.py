@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from assemblage import geometry
 from assemblage.errors import InputError
 
 METHODS = ("auto", "mesh", "lscm", "atlas")
@@ -113,7 +114,8 @@ def parametrise(
         if topology is not None and not topology.is_disk:
             if uv == "lscm":
                 raise InputError(
-                    f"{label}: LSCM needs a disk (one boundary loop, one component); this mesh is {topology.describe()}"
+                    f"{label}: LSCM needs a disk (one boundary loop, one component); "
+                    f"this mesh is {topology.describe()}"
                 )
             notes.append(f"not a disk ({topology.describe()}): no LSCM")
         else:
@@ -207,14 +209,13 @@ def chart_layout(vertices, faces) -> np.ndarray:
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     p = v[f]
-    normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    normal = geometry.normals(p)
     axes = np.concatenate([np.eye(3), -np.eye(3)])
     own = normal @ axes.T
     smooth = _smoothed_face_normals(v, f, normal) @ axes.T
     smooth[own < 0.2] = -np.inf  # projection must keep every triangle's orientation
     label = np.argmax(smooth, axis=1)
-    charts = _face_components(f, label)
+    charts = geometry.face_components(f, label)
     tri = np.zeros((len(f), 3, 2))
     for k in range(6):
         a = axes[k]
@@ -282,23 +283,11 @@ def signed_areas(tri: np.ndarray) -> np.ndarray:
 
 def count_charts(tri: np.ndarray) -> int:
     """Connected pieces of the layout: faces joined where they share two corner positions."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    f = len(tri)
+    if not len(tri):
+        return 0
     points = np.ascontiguousarray(tri.reshape(-1, 2) + 0.0).view(np.complex128).ravel()
-    pts, ids = np.unique(points, return_inverse=True)
-    corner = ids.reshape(f, 3)
-    edges = np.sort(
-        np.concatenate([corner[:, [0, 1]], corner[:, [1, 2]], corner[:, [2, 0]]]), axis=1
-    )
-    key = edges[:, 0] * len(pts) + edges[:, 1]
-    face = np.tile(np.arange(f), 3)
-    order = np.argsort(key, kind="stable")
-    same = key[order][1:] == key[order][:-1]
-    a, b = face[order][:-1][same], face[order][1:][same]
-    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(f, f))
-    return int(connected_components(graph, directed=False)[0])
+    _, ids = np.unique(points, return_inverse=True)
+    return int(geometry.face_components(ids.reshape(len(tri), 3)).max()) + 1
 
 
 def overlapping_pairs(
@@ -475,24 +464,6 @@ def _smoothed_face_normals(v, f, normal, rounds: int = 2) -> np.ndarray:
         length = np.linalg.norm(out, axis=1, keepdims=True)
         out = np.where(length > 0, out / np.where(length > 0, length, 1.0), normal)
     return out
-
-
-def _face_components(f: np.ndarray, label: np.ndarray) -> np.ndarray:
-    """Chart id per face: connected components of faces that share an edge and a label."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    nf = len(f)
-    nv = int(f.max()) + 1
-    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    key = edges[:, 0] * nv + edges[:, 1]
-    face = np.tile(np.arange(nf), 3)
-    order = np.argsort(key, kind="stable")
-    same = key[order][1:] == key[order][:-1]
-    a, b = face[order][:-1][same], face[order][1:][same]
-    joined = label[a] == label[b]
-    graph = coo_matrix((np.ones(int(joined.sum())), (a[joined], b[joined])), shape=(nf, nf))
-    return connected_components(graph, directed=False)[1]
 
 
 def _flat_triangles(p: np.ndarray) -> np.ndarray:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from assemblage import geometry
 from assemblage.export.common import (
     ExportError,
     ExportSizeWarning,
@@ -54,7 +55,8 @@ def size_message(assemblage, *, force: bool = False) -> str | None:
     if triangles > MAX_TRIANGLES and not force:
         raise MeshTooLargeError(
             f"the merged mesh would have {triangles:,} triangles, more than the limit of "
-            f"{MAX_TRIANGLES:,} (use .glb or .usdc, fewer or simpler objects, or force it with --force)"
+            f"{MAX_TRIANGLES:,} (use .glb or .usdc, fewer or simpler objects, "
+            "or force it with --force)"
         )
     if triangles > WARN_TRIANGLES:
         return (
@@ -137,10 +139,8 @@ def write_stl(assemblage, path: str | os.PathLike, *, force: bool = False) -> Pa
     """Binary STL (facet normals from the winding; no colours)."""
     vertices, faces, _ = merged_mesh(assemblage, force=force)
     tri = np.zeros(len(faces), dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
-    corners = vertices[faces]
-    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    length = np.linalg.norm(normal, axis=1, keepdims=True)
-    tri["n"] = np.divide(normal, length, out=np.zeros_like(normal), where=length > 0)
+    corners = geometry.triangles(vertices, faces)
+    tri["n"] = geometry.normals(corners)
     tri["v"] = corners
     header = b"assemblage merged mesh".ljust(80, b" ")
     path = Path(path)
@@ -167,7 +167,8 @@ def write_obj(
         open(tmp, "w", encoding="ascii", newline="\n", buffering=1 << 20) as f,
     ):
         f.write(
-            f"# assemblage merged mesh: {len(assemblage)} objects, {len(vertices)} vertices, {len(faces)} faces\n"
+            f"# assemblage merged mesh: {len(assemblage)} objects, "
+            f"{len(vertices)} vertices, {len(faces)} faces\n"
         )
         if colours:
             data = np.concatenate([vertices.astype(np.float64), rgb / 255.0], axis=1)
