@@ -13,8 +13,9 @@ import pytest
 
 from assemblage.assemble import Assemblage
 from assemblage.export import export
-from assemblage.export.common import quaternions, srgb_to_linear
+from assemblage.export.common import quaternions
 from assemblage.library import ObjectLibrary
+from assemblage.render.shading import srgb_to_linear
 
 ROOT = Path(__file__).resolve().parents[2]
 VALIDATOR = ROOT / "tools" / "validate-gltf.mjs"
@@ -68,7 +69,7 @@ def instances(doc: dict, blob: bytes) -> dict[str, dict[str, np.ndarray]]:
 
 
 def trs_matrices(t: np.ndarray, q: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """(k, 3, 4) from glTF TRS (quaternion x, y, z, w), written out independently of the exporter."""
+    """(k, 3, 4) from glTF TRS (quaternion x, y, z, w), written independently of the exporter."""
     x, y, z, w = q.T.astype(np.float64)
     r = np.stack(
         [
@@ -82,7 +83,7 @@ def trs_matrices(t: np.ndarray, q: np.ndarray, s: np.ndarray) -> np.ndarray:
 
 
 def check_instancing(doc: dict) -> None:
-    """What EXT_mesh_gpu_instancing requires and the validator (which does not know it) can't see."""
+    """What EXT_mesh_gpu_instancing requires and the validator (which doesn't know it) can't see."""
     assert doc["extensionsUsed"] == ["EXT_mesh_gpu_instancing"]
     for node in doc["nodes"]:
         ext = node.get("extensions", {}).get("EXT_mesh_gpu_instancing")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from assemblage.export import ExportError, export
-from assemblage.export.common import srgb_to_linear
+from assemblage.render.shading import srgb_to_linear
 
 pxr = pytest.importorskip("pxr")
 from pxr import Usd, UsdGeom  # noqa: E402
@@ -21,7 +21,8 @@ def reopen(path):
 
 
 def instance_matrices(instancer) -> np.ndarray:
-    """(k, 3, 4) local → world from USD's own computation (Gf matrices are row-vector: transpose)."""
+    """(k, 3, 4) local → world from USD's own computation (Gf matrices are row-vector:
+    transpose)."""
     t = Usd.TimeCode.Default()
     m = np.array(instancer.ComputeInstanceTransformsAtTime(t, t), dtype=np.float64)
     return np.concatenate([m[:, :3, :3].transpose(0, 2, 1), m[:, 3, :3, None]], axis=2)
@@ -59,7 +60,7 @@ def test_prototypes_are_the_library_meshes(general, tmp_path):
     stage, instancer = reopen(export(general, tmp_path / "a.usdc"))
     targets = instancer.GetPrototypesRel().GetTargets()
     assert len(targets) == len(general.library)
-    for path, obj in zip(targets, general.library):
+    for path, obj in zip(targets, general.library, strict=True):
         mesh = UsdGeom.Mesh(stage.GetPrimAtPath(path))
         assert mesh, path
         points = np.array(mesh.GetPointsAttr().Get())

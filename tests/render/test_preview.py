@@ -21,7 +21,6 @@ from assemblage.render.preview import (
     PreviewFallbackWarning,
     PreviewRenderer,
     PreviewUnavailable,
-    corner_normals,
     default_renderer,
     reset_default_renderer,
 )
@@ -238,16 +237,6 @@ def test_proxies_are_low_polygon_and_cached(user_mesh_library):
     assert 0.5 * PROXY_FACES <= len(f) <= PROXY_FACES < len(hand.faces)
     assert proxy_mesh(hand) is proxy_mesh(hand)  # cached
     assert proxy_mesh(cube)[1] is cube.faces  # already small enough
-
-
-def test_corner_normals_are_flat_on_a_cube_and_radial_on_a_sphere():
-    cube, sphere = primitive("cube"), primitive("sphere")
-    n = corner_normals(cube.vertices, cube.faces)
-    np.testing.assert_allclose(np.abs(n).max(axis=2), 1, atol=1e-6)  # axis-aligned: not smoothed
-    n = corner_normals(sphere.vertices, sphere.faces)
-    p = sphere.vertices[sphere.faces]
-    radial = p / np.linalg.norm(p, axis=2, keepdims=True)
-    assert np.einsum("fci,fci->fc", n, radial).min() > 0.98
 
 
 # -- one context, threads, fallback -----------------------------------------------------------

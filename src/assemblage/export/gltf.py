@@ -6,14 +6,16 @@ Layout of the file:
   `EXT_mesh_gpu_instancing` attributes are TRANSLATION (VEC3 float), ROTATION (VEC4 float unit
   quaternion x, y, z, w), SCALE (VEC3 float, uniform) and `_COLOR_0` (VEC3 float, linear RGB);
 - one mesh per used library object, split along sharp edges with vertex normals
-  (`common.shading_geometry`), all with one white, rough, non-metallic material.
+  (`render.shading.shading_mesh`, as the preview shades it), all with one white, rough,
+  non-metallic material.
 
-three.js' GLTFLoader (and so NiceGUI's `ui.scene`) reads `_COLOR_0` as `InstancedMesh.instanceColor`,
-which multiplies the material's (white) base colour: the objects show their own colours. Viewers
-that ignore the custom attribute show white objects. Colours are stored linear (glTF's colour
-space), converted from the assemblage's sRGB values. Coordinates are the assemblage's world
-coordinates as they are (metres in glTF's terms): an image assemblage lies in the plane z = 0
-facing +z, which a Y-up viewer shows upright, facing its default camera.
+three.js' GLTFLoader (and so NiceGUI's `ui.scene`) reads `_COLOR_0` as
+`InstancedMesh.instanceColor`, which multiplies the material's (white) base colour: the
+objects show their own colours. Viewers that ignore the custom attribute show white objects.
+Colours are stored linear (glTF's colour space), converted from the assemblage's sRGB values.
+Coordinates are the assemblage's world coordinates as they are (metres in glTF's terms): an
+image assemblage lies in the plane z = 0 facing +z, which a Y-up viewer shows upright, facing
+its default camera.
 
 The file is written directly with NumPy (no glTF library): 120k instances take a few tens of ms.
 """
@@ -33,9 +35,8 @@ from assemblage.export.common import (
     check_assemblage,
     instance_order,
     quaternions,
-    shading_geometry,
-    srgb_to_linear,
 )
+from assemblage.render.shading import shading_mesh, srgb_to_linear
 
 EXTENSION = "EXT_mesh_gpu_instancing"
 FLOAT, UNSIGNED_SHORT, UNSIGNED_INT = 5126, 5123, 5125
@@ -105,7 +106,7 @@ def gltf_document(assemblage) -> tuple[dict, list[bytes]]:
         lo, hi = int(starts[j]), int(starts[j + 1])
         if hi == lo:
             continue
-        vertices, normals, faces = shading_geometry(obj.vertices, obj.faces)
+        vertices, normals, faces = shading_mesh(obj.vertices, obj.faces)
         index_type = UNSIGNED_SHORT if len(vertices) < 65536 else UNSIGNED_INT
         indices = faces.astype(np.uint16 if index_type == UNSIGNED_SHORT else np.uint32)
         primitive = {

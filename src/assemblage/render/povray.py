@@ -6,6 +6,9 @@ and every placed object references it with its own transform and colour. Nothing
 ... and comments carry only sanitised text.
 """
 
+# SDL is made of braces: %-formatting writes it as it reads, where format() would double them.
+# ruff: noqa: UP031
+
 from __future__ import annotations
 
 import ctypes
@@ -19,7 +22,6 @@ import subprocess
 import sys
 import tempfile
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
@@ -29,6 +31,7 @@ from assemblage.errors import AssemblageError
 from assemblage.fileio import atomic_path, read_text
 from assemblage.library import TORUS_MAJOR, TORUS_MINOR, LibraryObject
 from assemblage.render.camera import Camera
+from assemblage.render.shading import Lighting, key_light, shading_mesh  # Lighting: also here
 
 #: Command-line switches of the quality presets (paper: low-quality renders while breeding).
 QUALITY = {
@@ -64,23 +67,6 @@ _SAFE = re.compile(r"[^A-Za-z0-9 _.,:()-]")
 
 class RenderError(AssemblageError):
     """POV-Ray could not render the scene (missing binary, scene error, bad settings, timeout)."""
-
-
-@dataclass(frozen=True)
-class Lighting:
-    """Lights of the scene: a key light near the camera, from above left, plus ambient.
-
-    The key light's intensity is set so that surfaces facing the camera receive
-    `ambient + key · cos θ = brightness`: at 1 their colours come out as in the source image.
-    """
-
-    ambient: float = 0.2
-    brightness: float = 1.0
-    key_offset: tuple[float, float] = (
-        -0.25,
-        0.3,
-    )  # (right, up) offset of the key light, in view units
-    shadows: bool = True
 
 
 def sanitise(text: str, limit: int = 80) -> str:
@@ -170,21 +156,8 @@ def camera_sdl(camera: Camera, aspect: float) -> str:
     )
 
 
-def key_light(camera: Camera, aspect: float, lighting: Lighting) -> tuple[np.ndarray, float]:
-    """(position (3,), intensity) of the key light; shared with the preview renderer."""
-    r, u, fwd = camera.basis()
-    target = np.asarray(camera.target)
-    distance = float(np.linalg.norm(target - np.asarray(camera.position)))
-    w, h = camera.view_size(aspect, distance)
-    span = max(w, h)
-    dx, dy = lighting.key_offset
-    key = target - fwd * max(distance, span) + r * dx * span * 2 + u * dy * span * 2
-    cos = float(np.dot(-fwd, (key - target) / np.linalg.norm(key - target)))
-    intensity = max(lighting.brightness - lighting.ambient, 0.0) / max(cos, 0.1)
-    return key, intensity
-
-
 def lights_sdl(camera: Camera, aspect: float, lighting: Lighting) -> str:
+    """The key light (`shading.key_light`, as the preview lights its scene)."""
     key, intensity = key_light(camera, aspect, lighting)
     shadow = "" if lighting.shadows else " shadowless"
     return "light_source { <%s> color rgb %.4g%s }\n" % (_vec(key), intensity, shadow)
@@ -203,7 +176,8 @@ def object_sdl(obj: LibraryObject) -> str:
         return "cone { <0,0,-0.5>, 0.5, <0,0,0.5>, 0 }"
     if p == "torus":  # POV-Ray's torus lies in the xz plane; turn it into xy
         return "torus { %.6g, %.6g rotate x*90 }" % (TORUS_MAJOR, TORUS_MINOR)
-    return mesh2_sdl(obj.vertices, obj.faces)
+    vertices, normals, faces = shading_mesh(obj.vertices, obj.faces)
+    return mesh2_sdl(vertices, faces, normals)
 
 
 def source_model(assemblage) -> tuple[np.ndarray, np.ndarray]:
@@ -222,13 +196,26 @@ def model_sdl(vertices: np.ndarray, faces: np.ndarray, colour=(0.62, 0.62, 0.62)
     return "object { %s pigment { srgb <%s> } }" % (mesh2_sdl(vertices, faces), _vec(colour, 4))
 
 
-def mesh2_sdl(vertices: np.ndarray, faces: np.ndarray) -> str:
-    """A `mesh2` block; numbers only, written with NumPy's formatter in bulk."""
+def mesh2_sdl(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None = None) -> str:
+    """A `mesh2` block; numbers only, written with NumPy's formatter in bulk.
+
+    normals : (v, 3) unit vertex normals (smooth shading, indexed as the vertices); without them
+        POV-Ray shades each triangle flat.
+    """
     out = io.StringIO()
     out.write("mesh2 {\n vertex_vectors { %d,\n" % len(vertices))
     np.savetxt(
         out, np.asarray(vertices, np.float64), fmt="<%.7g,%.7g,%.7g>", delimiter="", newline=",\n"
     )
+    if normals is not None:
+        out.write(" }\n normal_vectors { %d,\n" % len(normals))
+        np.savetxt(
+            out,
+            np.asarray(normals, np.float64),
+            fmt="<%.6g,%.6g,%.6g>",
+            delimiter="",
+            newline=",\n",
+        )
     out.write(" }\n face_indices { %d,\n" % len(faces))
     np.savetxt(out, np.asarray(faces, np.int64), fmt="<%d,%d,%d>", delimiter="", newline=",\n")
     out.write(" }\n}")
@@ -272,11 +259,13 @@ def object_lines(a) -> Iterable[str]:
                 ]
             )
             yield "".join(
-                fmt % ((kd,) + tuple(row)) for kd, row in zip(kind.tolist(), cols.tolist())
+                fmt % ((kd,) + tuple(row))
+                for kd, row in zip(kind.tolist(), cols.tolist(), strict=True)
             )
         else:
             m = a.matrices()[sl].astype(np.float64)  # (c, 3, 4): columns are x, y, z axes, position
-            # POV-Ray's matrix <a,b,c, d,e,f, g,h,i, tx,ty,tz> maps p to p·M: rows = images of x, y, z.
+            # POV-Ray's matrix <a,b,c, d,e,f, g,h,i, tx,ty,tz> maps p to p·M: rows = images of
+            # x, y, z.
             cols = np.column_stack(
                 [
                     m[:, :, 0],
@@ -292,7 +281,8 @@ def object_lines(a) -> Iterable[str]:
                 + ">pigment{srgb<%.3g,%.3g,%.3g>}}\n"
             )
             yield "".join(
-                fmt % ((kd,) + tuple(row)) for kd, row in zip(kind.tolist(), cols.tolist())
+                fmt % ((kd,) + tuple(row))
+                for kd, row in zip(kind.tolist(), cols.tolist(), strict=True)
             )
 
 
@@ -306,7 +296,8 @@ def povray_binary() -> str:
     exe = shutil.which(os.environ.get("ASSEMBLAGE_POVRAY", "povray"))
     if exe is None:
         raise RenderError(
-            "povray not found: install POV-Ray 3.7 (Debian/Ubuntu: apt-get install povray), or run `make setup`"
+            "povray not found: install POV-Ray 3.7 (Debian/Ubuntu: apt-get install povray), "
+            "or run `make setup`"
         )
     return exe
 
@@ -336,11 +327,13 @@ def check_setting(key, value, where: str = "INI") -> None:
     key, value = str(key), str(value)
     if key.lower() not in INI_KEYS:
         raise RenderError(
-            f"{where}: setting {sanitise(key, 40)!r} is not allowed (allowed: {', '.join(sorted(INI_KEYS))})"
+            f"{where}: setting {sanitise(key, 40)!r} is not allowed "
+            f"(allowed: {', '.join(sorted(INI_KEYS))})"
         )
     if not re.fullmatch(r"[A-Za-z0-9_.+-]{1,32}", value):
         raise RenderError(
-            f"{where}: value {sanitise(value, 40)!r} of {sanitise(key, 40)} is not a plain number or word"
+            f"{where}: value {sanitise(value, 40)!r} of {sanitise(key, 40)} "
+            "is not a plain number or word"
         )
 
 
@@ -372,7 +365,8 @@ def povray_args(
     rows: tuple[int, int] | None = None,
     threads: int | None = None,
 ) -> list[str]:
-    """Command-line switches for an image of `size` in a quality preset (rows: 1-based, inclusive)."""
+    """Command-line switches for an image of `size` in a quality preset (rows: 1-based,
+    inclusive)."""
     if quality not in QUALITY:
         raise RenderError(f"unknown quality {quality!r} (expected {' or '.join(QUALITY)})")
     w, h = size

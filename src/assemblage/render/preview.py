@@ -3,8 +3,9 @@
 One draw call per library object: its (proxy) triangles are uploaded once and cached, and every
 placed object is an instance with its own 3×4 transform and colour, sent as one NumPy buffer.
 Depth test, Lambert + ambient shading (per vertex, in linear light, written as sRGB) with the
-same key light as the POV-Ray scenes, so a preview and a POV-Ray draft of one assemblage look
-alike (POV-Ray adds shadows); optional MSAA; readback to (H, W, 3) uint8.
+normals, colour conversion and key light of `render.shading`, which the POV-Ray scenes and the
+exports use too, so a preview, a POV-Ray draft and a glTF of one assemblage look alike (POV-Ray
+adds shadows); optional MSAA; readback to (H, W, 3) uint8.
 
 The OpenGL context is made once per process on Mesa llvmpipe (CPU) or the GPU's EGL driver and
 is used only from one worker thread owned by the renderer: EGL binds a context to one thread at a
@@ -25,8 +26,16 @@ from pathlib import Path
 
 import numpy as np
 
+from assemblage import geometry
 from assemblage.render.camera import Camera
-from assemblage.render.povray import Lighting, RenderError, key_light
+from assemblage.render.povray import RenderError
+from assemblage.render.shading import (
+    LINEAR_TO_SRGB_GLSL,
+    Lighting,
+    key_light,
+    shading_mesh,
+    srgb_to_linear,
+)
 
 #: Largest number of triangles one library object's instances may add to a preview: objects
 #: with many instances get coarser proxies (budgets are powers of two, 16 … PROXY_FACES).
@@ -34,12 +43,9 @@ SCENE_TRIANGLES = 4_000_000
 #: Objects of a kind whose median size on screen is below these many pixels get coarser proxies
 #: (16, then 64 triangles at most; a sphere smaller than the first is an octahedron).
 TINY_PIXELS, SMALL_PIXELS = 4.0, 12.0
-#: Normals are smoothed across edges whose faces meet at less than this angle (degrees).
-CREASE_DEGREES = 50.0
 #: Environment variable that disables the OpenGL path (forces the POV-Ray fallback).
 NO_GL_ENV = "ASSEMBLAGE_NO_GL"
 _FLOATS_PER_INSTANCE = 15  # three rows of the 3×4 transform, then linear RGB
-_CREASE_FACES = 200_000  # meshes with more triangles are shaded flat
 _FRAMEBUFFERS = 4  # sizes whose framebuffers are kept
 
 _VERTEX = """
@@ -60,7 +66,8 @@ out vec3 v_back;
 void main() {
     vec4 p = vec4(in_pos, 1.0);
     vec3 world = vec3(dot(i_r0, p), dot(i_r1, p), dot(i_r2, p));
-    vec3 n = normalize(vec3(dot(i_r0.xyz, in_normal), dot(i_r1.xyz, in_normal), dot(i_r2.xyz, in_normal)));
+    vec3 n = normalize(vec3(
+        dot(i_r0.xyz, in_normal), dot(i_r1.xyz, in_normal), dot(i_r2.xyz, in_normal)));
     float lambert = dot(n, normalize(u_light - world));
     // Lit linear colour of the outside and (for open user meshes) of the inside of the surface.
     v_front = i_colour * (u_ambient + u_key * max(lambert, 0.0));
@@ -83,18 +90,9 @@ void main() {
 #else
     vec3 c = clamp(v_front, 0.0, 1.0);
 #endif
-    vec3 srgb = mix(c * 12.92, 1.055 * pow(c, vec3(1.0 / 2.4)) - 0.055, step(0.0031308, c));
-    f_colour = vec4(srgb, 1.0);
+    f_colour = vec4(LINEAR_TO_SRGB, 1.0);
 }
-"""
-
-
-_levels = np.arange(256) / 255.0
-#: 8-bit sRGB level → linear intensity (POV-Ray's `srgb` colours; its scenes round to 3 decimals).
-_SRGB_TO_LINEAR = np.where(
-    _levels <= 0.04045, _levels / 12.92, ((_levels + 0.055) / 1.055) ** 2.4
-).astype(np.float32)
-del _levels
+""".replace("LINEAR_TO_SRGB", LINEAR_TO_SRGB_GLSL)
 
 
 _gl_pid: int | None = None  # the process that set up OpenGL
@@ -134,55 +132,18 @@ def create_context():
 
 
 # -- geometry ---------------------------------------------------------------------------------
-def corner_normals(
-    vertices: np.ndarray, faces: np.ndarray, *, crease: float = CREASE_DEGREES, round_: bool = False
-) -> np.ndarray:
-    """(f, 3, 3) float32 unit normals at each triangle corner.
-
-    A corner's normal averages (by area) the normals of the faces around its vertex that meet its
-    own face at less than `crease` degrees, so cubes stay flat and spheres look round. `round_`:
-    the object is a sphere about the origin, whose exact normal is the position.
-    """
-    v = np.asarray(vertices, np.float64)
-    f = np.asarray(faces, np.int64)
-    if round_:
-        p = v[f]
-        return (p / np.maximum(np.linalg.norm(p, axis=2, keepdims=True), 1e-12)).astype(np.float32)
-    import scipy.sparse as sp
-
-    t = v[f]
-    cross = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])  # length = 2 · area
-    unit = cross / np.maximum(np.linalg.norm(cross, axis=1, keepdims=True), 1e-30)
-    if len(f) > _CREASE_FACES:  # very large full meshes: flat faces (the smoothing would cost GBs)
-        return np.repeat(unit[:, None, :], 3, axis=1).astype(np.float32)
-    nf, nv = len(f), len(v)
-    corner_vertex = f.reshape(-1)
-    corner_face = np.repeat(np.arange(nf), 3)
-    incidence = sp.csr_matrix((np.ones(3 * nf), (corner_vertex, corner_face)), shape=(nv, nf))
-    pairs = incidence[corner_vertex].tocoo()  # (corner, face sharing the corner's vertex)
-    cos = np.einsum("ij,ij->i", unit[corner_face[pairs.row]], unit[pairs.col])
-    use = cos >= np.cos(np.radians(crease))
-    rows, cols = pairs.row[use], pairs.col[use]
-    out = np.zeros((3 * nf, 3))
-    np.add.at(out, rows, cross[cols])
-    norm = np.linalg.norm(out, axis=1, keepdims=True)
-    out = np.where(norm > 1e-30, out / np.maximum(norm, 1e-30), unit[corner_face])
-    return out.reshape(nf, 3, 3).astype(np.float32)
-
-
 def vertex_arrays(
     vertices: np.ndarray, faces: np.ndarray, *, round_: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Indexed vertex data for drawing: ((u, 6) float32 position and normal, (f, 3) int32).
+    """Indexed vertex data for drawing: ((W, 6) float32 position and normal, (F, 3) int32).
 
-    Corners that share a position and a normal share a vertex (a cube has 24, a round proxy
-    sphere 12), so the rasteriser shades each once.
+    The mesh is split along its sharp edges with `shading.shading_mesh`, as the exports are, so
+    a preview shades an object as a glTF or USD viewer does (a cube has 24 vertices). `round_`:
+    the object is a sphere about the origin, whose exact normal is the position.
     """
-    p = np.asarray(vertices, np.float32)[np.asarray(faces)]
-    n = corner_normals(vertices, faces, round_=round_)
-    corners = np.concatenate([p, n], axis=2).reshape(-1, 6)
-    unique, index = np.unique(corners, axis=0, return_inverse=True)
-    return np.ascontiguousarray(unique, np.float32), index.reshape(-1, 3).astype(np.int32)
+    exact = geometry.unit(np.asarray(vertices, np.float64)) if round_ else None
+    v, n, f = shading_mesh(vertices, faces, normals=exact)
+    return np.ascontiguousarray(np.concatenate([v, n], axis=1)), f.astype(np.int32)
 
 
 def proxy_budget(count: int, pixels: float) -> int:
@@ -202,14 +163,16 @@ def instance_data(assemblage) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     order = np.argsort(a.kind, kind="stable")
     data = np.zeros((len(a), _FLOATS_PER_INSTANCE), np.float32)
     data[:, :12] = a.matrices()[order].reshape(-1, 12)
-    c = np.clip(a.colour[order], 0.0, 1.0)
-    # Colours are sRGB (as POV-Ray's `srgb`); light them in linear space.
-    data[:, 12:] = _SRGB_TO_LINEAR[np.rint(c * 255).astype(np.uint8)]
+    # Colours are sRGB (as POV-Ray's `srgb` and the exports'); light them in linear space.
+    data[:, 12:] = srgb_to_linear(a.colour[order])
     counts = np.bincount(a.kind, minlength=len(a.library))
     scale = a.scale[order]
     ends = np.cumsum(counts)
     medians = np.array(
-        [np.median(scale[e - k : e]) if k else 0.0 for k, e in zip(counts.tolist(), ends.tolist())]
+        [
+            np.median(scale[e - k : e]) if k else 0.0
+            for k, e in zip(counts.tolist(), ends.tolist(), strict=True)
+        ]
     )
     return data, counts, medians
 
