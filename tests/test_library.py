@@ -110,3 +110,37 @@ def test_parse_colour():
     assert parse_colour([0.1, 0.2, 0.3]) == (0.1, 0.2, 0.3)
     with pytest.raises(LibraryError):
         parse_colour([True, 0, 0])
+
+
+# -- the primitive registry ----------------------------------------------------------------------
+def test_every_primitive_is_one_registry_entry():
+    from assemblage.library import SHAPES
+    from assemblage.render.povray import object_sdl
+
+    assert PRIMITIVES == tuple(SHAPES)
+    for name, shape in SHAPES.items():
+        obj = primitive(name)
+        assert obj.shape is shape
+        sdl = object_sdl(obj)
+        assert sdl == shape.sdl if shape.sdl else sdl.startswith("mesh2 {")
+        assert obj.footprint[2] == shape.round
+
+
+def test_adding_a_primitive_is_one_entry(monkeypatch):
+    from assemblage import library
+    from assemblage.render.povray import object_sdl
+    from assemblage.render.preview import vertex_arrays
+
+    def prism():
+        v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [0, 1, 1]], float)
+        f = [[0, 2, 1], [3, 4, 5], [0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4], [2, 0, 3], [2, 3, 5]]
+        return v, np.array(f)
+
+    shapes = {**library.SHAPES, "prism": library.Primitive(prism)}
+    monkeypatch.setattr(library, "SHAPES", shapes)
+    obj = primitive("prism")
+    assert obj.primitive == "prism" and np.ptp(obj.vertices, axis=0).max() == pytest.approx(1)
+    assert object_sdl(obj).startswith("mesh2 {")
+    assert library.proxy_mesh(obj)[1] is obj.faces
+    data, index = vertex_arrays(obj)
+    assert len(data) == 18 and index.shape == (8, 3)  # 3 + 3 + 4 vertices per flat side

@@ -12,7 +12,7 @@ import json
 import os
 import re
 import weakref
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,8 +23,7 @@ from assemblage import geometry
 from assemblage.errors import InputError
 from assemblage.fileio import read_text, toml
 
-#: Primitives by name; the first three are the paper's default library.
-PRIMITIVES = ("cube", "sphere", "pyramid", "cylinder", "cone", "torus", "tetrahedron", "octahedron")
+#: The paper's default library.
 DEFAULT_NAMES = ("cube", "sphere", "pyramid")
 #: Torus proportions inside its unit box: major radius + minor radius = 0.5.
 TORUS_MAJOR, TORUS_MINOR = 0.35, 0.15
@@ -57,10 +56,15 @@ class LibraryObject:
     sha256: str | None = None
 
     @property
+    def shape(self) -> Primitive | None:
+        """The primitive's entry in `SHAPES` (None for a user mesh)."""
+        return SHAPES.get(self.primitive) if self.primitive else None
+
+    @property
     def footprint(self) -> tuple[float, float, bool]:
         """Half extents (hx, hy) of the object seen along its up axis, and whether it is round."""
         lo, hi = self.vertices.min(0), self.vertices.max(0)
-        round_ = self.primitive in ("sphere", "cylinder", "cone", "torus")
+        round_ = self.shape is not None and self.shape.round
         return float(hi[0] - lo[0]) / 2, float(hi[1] - lo[1]) / 2, round_
 
     def to_dict(self) -> dict:
@@ -167,13 +171,13 @@ class ObjectLibrary:
 
 
 def primitive(name: str, *, colour=None) -> LibraryObject:
-    """A primitive by name (see PRIMITIVES), normalised to the unit box."""
+    """A primitive by name (see SHAPES), normalised to the unit box."""
     key = str(name).strip().lower()
-    if key not in PRIMITIVES:
-        raise LibraryError(f"unknown primitive {name!r} (expected one of {', '.join(PRIMITIVES)})")
+    if key not in SHAPES:
+        raise LibraryError(f"unknown primitive {name!r} (expected one of {', '.join(SHAPES)})")
     import trimesh
 
-    vertices, faces = _PRIMITIVE_MESHES[key]()
+    vertices, faces = SHAPES[key].mesh()
     mesh = trimesh.Trimesh(vertices, faces, process=True)
     mesh.fix_normals()  # consistent outward winding
     vertices, faces = normalise(mesh.vertices, mesh.faces)
@@ -345,16 +349,100 @@ def _octahedron():
     return v, f
 
 
-_PRIMITIVE_MESHES = {
-    "cube": _cube,
-    "sphere": _sphere,
-    "pyramid": _pyramid,
-    "cylinder": _cylinder,
-    "cone": _cone,
-    "torus": _torus,
-    "tetrahedron": _tetrahedron,
-    "octahedron": _octahedron,
+# Low-polygon proxies of the round primitives (previews), for a triangle budget.
+def _sphere_proxy(faces: int):
+    """An icosahedron of 20 triangles, or an octahedron of 8 below that budget, sized to the
+    sphere's mean silhouette."""
+    import trimesh.creation
+
+    if faces >= 20:
+        m = trimesh.creation.icosahedron()
+        v, f = m.vertices, m.faces
+    else:
+        v, f = _octahedron()
+    v = v / np.linalg.norm(v, axis=1, keepdims=True)
+    # Equal mean silhouette to the r = 0.5 sphere (Cauchy: mean projected area = area / 4).
+    v = v * np.sqrt(np.pi * 0.25 / (geometry.areas(geometry.triangles(v, f)).sum() / 4))
+    return v, f
+
+
+def _cylinder_proxy(faces: int):
+    import trimesh.creation
+
+    m = trimesh.creation.cylinder(radius=0.5, height=1.0, sections=12 if faces >= 48 else 6)
+    return m.vertices, m.faces
+
+
+def _cone_proxy(faces: int):
+    import trimesh.creation
+
+    m = trimesh.creation.cone(radius=0.5, height=1.0, sections=12 if faces >= 48 else 6)
+    return m.vertices - [0, 0, 0.5], m.faces
+
+
+def _torus_proxy(faces: int):
+    import trimesh.creation
+
+    major, minor = (16, 6) if faces >= 192 else (8, 4)
+    m = trimesh.creation.torus(
+        major_radius=TORUS_MAJOR,
+        minor_radius=TORUS_MINOR,
+        major_sections=major,
+        minor_sections=minor,
+    )
+    return m.vertices, m.faces
+
+
+def _radial(vertices: np.ndarray) -> np.ndarray:
+    """Normals of a sphere about the origin at `vertices` (v, 3): the directions of the points."""
+    return geometry.unit(np.asarray(vertices, np.float64))
+
+
+@dataclass(frozen=True)
+class Primitive:
+    """Everything that makes one primitive what it is; adding a primitive is one `SHAPES` entry.
+
+    mesh : () -> ((v, 3) float, (f, 3) int) its triangle mesh, +z up (normalised to the unit box
+        by `primitive`).
+    sdl : its POV-Ray shape in the unit box, or None to write the mesh as `mesh2`.
+    proxy : (budget) -> ((v, 3), (f, 3)) a low-polygon stand-in for previews, or None to use the
+        mesh itself.
+    round : its footprint seen along +z is a disc (else a rectangle).
+    normals : (vertices (v, 3)) -> (v, 3) the exact unit normals of the surface the mesh stands
+        for (shading uses them instead of creasing), or None.
+    """
+
+    mesh: Callable[[], tuple[np.ndarray, np.ndarray]]
+    sdl: str | None = None
+    proxy: Callable[[int], tuple[np.ndarray, np.ndarray]] | None = None
+    round: bool = False
+    normals: Callable[[np.ndarray], np.ndarray] | None = None
+
+
+#: The primitives by name, in the order the studio offers them.
+SHAPES: dict[str, Primitive] = {
+    "cube": Primitive(_cube, sdl="box { <-0.5,-0.5,-0.5>, <0.5,0.5,0.5> }"),
+    "sphere": Primitive(
+        _sphere, sdl="sphere { <0,0,0>, 0.5 }", proxy=_sphere_proxy, round=True, normals=_radial
+    ),
+    "pyramid": Primitive(_pyramid),
+    "cylinder": Primitive(
+        _cylinder, sdl="cylinder { <0,0,-0.5>, <0,0,0.5>, 0.5 }", proxy=_cylinder_proxy, round=True
+    ),
+    "cone": Primitive(
+        _cone, sdl="cone { <0,0,-0.5>, 0.5, <0,0,0.5>, 0 }", proxy=_cone_proxy, round=True
+    ),
+    "torus": Primitive(  # POV-Ray's torus lies in the xz plane; turn it into xy
+        _torus,
+        sdl=f"torus {{ {TORUS_MAJOR:.6g}, {TORUS_MINOR:.6g} rotate x*90 }}",
+        proxy=_torus_proxy,
+        round=True,
+    ),
+    "tetrahedron": Primitive(_tetrahedron),
+    "octahedron": Primitive(_octahedron),
 }
+#: Primitive names; the first three are the paper's default library.
+PRIMITIVES = tuple(SHAPES)
 
 
 # -- low-polygon proxies (previews) ------------------------------------------------------------
@@ -383,37 +471,10 @@ def proxy_mesh(obj: LibraryObject, faces: int = PROXY_FACES) -> tuple[np.ndarray
 
 
 def _make_proxy(obj: LibraryObject, faces: int) -> tuple[np.ndarray, np.ndarray]:
-    import trimesh.creation
-
-    p = obj.primitive
-    if p == "sphere":
-        if faces >= 20:
-            m = trimesh.creation.icosahedron()
-            v, f = m.vertices, m.faces
-        else:
-            v, f = _octahedron()
-        v = v / np.linalg.norm(v, axis=1, keepdims=True)
-        # Equal mean silhouette to the r = 0.5 sphere (Cauchy: mean projected area = area / 4).
-        v = v * np.sqrt(np.pi * 0.25 / (geometry.areas(geometry.triangles(v, f)).sum() / 4))
-        return v.astype(np.float32), np.asarray(f, np.int32)
-    if p in ("cylinder", "cone"):
-        sections = 12 if faces >= 48 else 6
-        m = (
-            trimesh.creation.cylinder(radius=0.5, height=1.0, sections=sections)
-            if p == "cylinder"
-            else (trimesh.creation.cone(radius=0.5, height=1.0, sections=sections))
-        )
-        v = m.vertices - ([0, 0, 0.5] if p == "cone" else [0, 0, 0])
-        return v.astype(np.float32), m.faces.astype(np.int32)
-    if p == "torus":
-        major, minor = (16, 6) if faces >= 192 else (8, 4)
-        m = trimesh.creation.torus(
-            major_radius=TORUS_MAJOR,
-            minor_radius=TORUS_MINOR,
-            major_sections=major,
-            minor_sections=minor,
-        )
-        return m.vertices.astype(np.float32), m.faces.astype(np.int32)
+    shape = obj.shape
+    if shape is not None and shape.proxy is not None:
+        v, f = shape.proxy(faces)
+        return np.asarray(v, np.float32), np.asarray(f, np.int32)
     if len(obj.faces) <= faces:
         return obj.vertices, obj.faces
     try:

@@ -6,7 +6,7 @@ Layout of the file:
   `EXT_mesh_gpu_instancing` attributes are TRANSLATION (VEC3 float), ROTATION (VEC4 float unit
   quaternion x, y, z, w), SCALE (VEC3 float, uniform) and `_COLOR_0` (VEC3 float, linear RGB);
 - one mesh per used library object, split along sharp edges with vertex normals
-  (`render.shading.shading_mesh`, as the preview shades it), all with one white, rough,
+  (`render.shading.object_mesh`, as the preview shades it), all with one white, rough,
   non-metallic material.
 
 three.js' GLTFLoader (and so NiceGUI's `ui.scene`) reads `_COLOR_0` as
@@ -36,7 +36,7 @@ from assemblage.export.common import (
     instance_order,
     quaternions,
 )
-from assemblage.render.shading import shading_mesh, srgb_to_linear
+from assemblage.render.shading import object_mesh, srgb_to_linear
 
 EXTENSION = "EXT_mesh_gpu_instancing"
 FLOAT, UNSIGNED_SHORT, UNSIGNED_INT = 5126, 5123, 5125
@@ -106,7 +106,7 @@ def gltf_document(assemblage) -> tuple[dict, list[bytes]]:
         lo, hi = int(starts[j]), int(starts[j + 1])
         if hi == lo:
             continue
-        vertices, normals, faces = shading_mesh(obj.vertices, obj.faces)
+        vertices, normals, faces = object_mesh(obj)
         index_type = UNSIGNED_SHORT if len(vertices) < 65536 else UNSIGNED_INT
         indices = faces.astype(np.uint16 if index_type == UNSIGNED_SHORT else np.uint32)
         primitive = {

@@ -37,7 +37,7 @@ from assemblage.export.common import (
     check_assemblage,
     quaternions,
 )
-from assemblage.render.shading import shading_mesh, srgb_to_linear
+from assemblage.render.shading import object_mesh, srgb_to_linear
 
 SUFFIXES = (".usdc", ".usda", ".usd")
 
@@ -101,7 +101,7 @@ def build_stage(assemblage, *, up_axis: str = "Y", meters_per_unit: float = 1.0)
     for j, obj in enumerate(a.library):
         name = f"k{j}_{_identifier(obj.name)}"
         mesh = UsdGeom.Mesh.Define(stage, prototypes.GetPath().AppendChild(name))
-        vertices, normals, faces = shading_mesh(obj.vertices, obj.faces)
+        vertices, normals, faces = object_mesh(obj)
         mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(vertices))
         mesh.CreateFaceVertexCountsAttr(
             Vt.IntArray.FromNumpy(np.full(len(faces), 3, dtype=np.int32))

@@ -29,9 +29,9 @@ import numpy as np
 
 from assemblage.errors import AssemblageError
 from assemblage.fileio import atomic_path, read_text
-from assemblage.library import TORUS_MAJOR, TORUS_MINOR, LibraryObject
+from assemblage.library import LibraryObject
 from assemblage.render.camera import Camera
-from assemblage.render.shading import Lighting, key_light, shading_mesh  # Lighting: also here
+from assemblage.render.shading import Lighting, key_light, object_mesh  # Lighting: also here
 
 #: Command-line switches of the quality presets (paper: low-quality renders while breeding).
 QUALITY = {
@@ -164,19 +164,11 @@ def lights_sdl(camera: Camera, aspect: float, lighting: Lighting) -> str:
 
 
 def object_sdl(obj: LibraryObject) -> str:
-    """SDL of one library object in its unit box (+z up)."""
-    p = obj.primitive
-    if p == "cube":
-        return "box { <-0.5,-0.5,-0.5>, <0.5,0.5,0.5> }"
-    if p == "sphere":
-        return "sphere { <0,0,0>, 0.5 }"
-    if p == "cylinder":
-        return "cylinder { <0,0,-0.5>, <0,0,0.5>, 0.5 }"
-    if p == "cone":
-        return "cone { <0,0,-0.5>, 0.5, <0,0,0.5>, 0 }"
-    if p == "torus":  # POV-Ray's torus lies in the xz plane; turn it into xy
-        return "torus { %.6g, %.6g rotate x*90 }" % (TORUS_MAJOR, TORUS_MINOR)
-    vertices, normals, faces = shading_mesh(obj.vertices, obj.faces)
+    """SDL of one library object in its unit box (+z up): the primitive's own shape where POV-Ray
+    has one, else its mesh with the shading normals."""
+    if obj.shape is not None and obj.shape.sdl is not None:
+        return obj.shape.sdl  # a native shape (library.SHAPES)
+    vertices, normals, faces = object_mesh(obj)
     return mesh2_sdl(vertices, faces, normals)
 
 

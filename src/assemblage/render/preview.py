@@ -26,14 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
-from assemblage import geometry
 from assemblage.render.camera import Camera
 from assemblage.render.povray import RenderError
 from assemblage.render.shading import (
     LINEAR_TO_SRGB_GLSL,
     Lighting,
     key_light,
-    shading_mesh,
+    object_mesh,
     srgb_to_linear,
 )
 
@@ -132,17 +131,15 @@ def create_context():
 
 
 # -- geometry ---------------------------------------------------------------------------------
-def vertex_arrays(
-    vertices: np.ndarray, faces: np.ndarray, *, round_: bool = False
-) -> tuple[np.ndarray, np.ndarray]:
-    """Indexed vertex data for drawing: ((W, 6) float32 position and normal, (F, 3) int32).
+def vertex_arrays(obj, vertices=None, faces=None) -> tuple[np.ndarray, np.ndarray]:
+    """Indexed vertex data for drawing a library object, or its proxy (`vertices` (v, 3), `faces`
+    (f, 3)): ((W, 6) float32 position and normal, (F, 3) int32).
 
-    The mesh is split along its sharp edges with `shading.shading_mesh`, as the exports are, so
-    a preview shades an object as a glTF or USD viewer does (a cube has 24 vertices). `round_`:
-    the object is a sphere about the origin, whose exact normal is the position.
+    The mesh is shaded by `shading.object_mesh`, as the exports and POV-Ray meshes are, so a
+    preview shades an object as a glTF or USD viewer does (a cube has 24 vertices; a sphere
+    takes its exact normals).
     """
-    exact = geometry.unit(np.asarray(vertices, np.float64)) if round_ else None
-    v, n, f = shading_mesh(vertices, faces, normals=exact)
+    v, n, f = object_mesh(obj, vertices, faces)
     return np.ascontiguousarray(np.concatenate([v, n], axis=1)), f.astype(np.int32)
 
 
@@ -323,7 +320,7 @@ class PreviewRenderer:
             vertices, faces = proxy_mesh(obj, budget)
         else:
             vertices, faces = obj.vertices, obj.faces
-        data, index = vertex_arrays(vertices, faces, round_=obj.primitive == "sphere")
+        data, index = vertex_arrays(obj, vertices, faces)
         vbo, ibo = self.ctx.buffer(data.tobytes()), self.ctx.buffer(index.tobytes())
         self._meshes[key] = (weakref.ref(obj), vbo, ibo, index.size)
         return vbo, ibo, index.size

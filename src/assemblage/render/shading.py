@@ -137,6 +137,16 @@ def shading_mesh(
     )
 
 
+def object_mesh(obj, vertices=None, faces=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The shading mesh (`shading_mesh`) of a library object, or of its proxy (`vertices`,
+    `faces`): with the exact normals of a primitive that has them (a sphere), else creased."""
+    v = obj.vertices if vertices is None else vertices
+    f = obj.faces if faces is None else faces
+    shape = obj.shape
+    exact = shape.normals(v) if shape is not None and shape.normals is not None else None
+    return shading_mesh(v, f, normals=exact)
+
+
 def crease_normals(
     vertices: np.ndarray, faces: np.ndarray, *, crease_degrees: float = CREASE_DEGREES
 ) -> np.ndarray:
