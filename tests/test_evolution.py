@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from assemblage import CHROMOSOMES, EvolutionError, Genome, Population
+from assemblage import CHROMOSOMES, EvolutionError, Genome, GenomeError, Population, Selection
 from assemblage.evolution import BreedingSettings
 from assemblage.gp.generate import GPConfig
 
 
 def marked_population(size=9) -> Population:
-    """Individuals whose constants tell which chromosome (hundreds) and individual (units) they are."""
+    """Individuals whose constants tell their chromosome (hundreds) and individual (units)."""
     genomes = []
     for i in range(size):
         texts = {
@@ -187,3 +191,87 @@ def test_bad_generation_metadata_is_a_clear_error(tmp_path, value):
     (tmp_path / "00.json").write_text(json.dumps(doc))
     with pytest.raises(GenomeError, match="00.json: meta.generation must be"):
         Population.load(tmp_path)
+
+
+# -- Selection: the person's choices as one value ------------------------------------------------
+selections = st.builds(
+    Selection,
+    st.lists(st.integers(0, 8), max_size=9),
+    st.lists(st.integers(0, 8), max_size=9, unique=True),
+    st.lists(st.sampled_from(CHROMOSOMES), unique=True).map(tuple),
+    st.one_of(st.none(), st.tuples(st.integers(0, 8), st.sampled_from(CHROMOSOMES))),
+)
+
+
+@given(selections)
+@settings(max_examples=200, deadline=None)
+def test_a_selection_round_trips_through_its_dict_and_json(sel):
+    d = sel.to_dict()
+    assert Selection.from_dict(d) == sel
+    assert Selection.from_dict(json.loads(json.dumps(d))) == sel
+    assert sel.validate(9) is sel
+
+
+@pytest.mark.parametrize(
+    "choices",
+    [
+        {"parents": (2, 5), "keep": (5,), "locked": ("x", "y")},
+        {"parents": (0, 3, 6, 7), "replicate": (6, "size")},
+        {"parents": (4,), "keep": (1, 4)},
+        {"replicate": (2, "rotation"), "keep": (0,)},
+    ],
+)
+def test_a_selection_breeds_exactly_like_the_arguments(choices):
+    pop = Population.random(seed=21)
+    sel = Selection(**choices)
+    by_arguments = pop.breed(
+        list(sel.parents),
+        keep=list(sel.keep),
+        lock=list(sel.locked),
+        replicate=sel.replicate,
+        seed=8,
+    )
+    by_selection = pop.breed(sel, seed=8)
+    assert by_selection.individuals == by_arguments.individuals
+    assert [g.meta for g in by_selection] == [g.meta for g in by_arguments]
+    assert [g.to_dict() for g in by_selection] == [g.to_dict() for g in by_arguments]
+
+
+def test_the_readme_call_is_unchanged_by_selections():
+    pop = Population.random(9, seed=1)
+    old = pop.breed([2, 5], keep=[5], lock=["x", "y"], seed=2)
+    new = pop.breed(Selection(parents=(2, 5), keep=(5,), locked=("x", "y")), seed=2)
+    assert [g.id for g in new] == [g.id for g in old]
+
+
+def test_a_selection_is_checked():
+    assert Selection(locked=["X-position", "Type"]).locked == ("x", "type")
+    assert Selection(replicate=[3, "size"]).replicate == (3, "size")
+    with pytest.raises(EvolutionError, match="parents must be indices 0 or more"):
+        Selection(parents=(-1,))
+    with pytest.raises(EvolutionError, match="keep must be indices"):
+        Selection(keep=(True,))
+    with pytest.raises(EvolutionError, match="parents must be a list"):
+        Selection(parents="12")
+    with pytest.raises(GenomeError, match="unknown chromosome 'colour'"):
+        Selection(locked=("colour",))
+    with pytest.raises(EvolutionError, match="replicate must be"):
+        Selection(replicate=(1,))
+    with pytest.raises(EvolutionError, match=r"parents must be indices 0–8, got 9"):
+        Selection(parents=(1, 9)).validate(9)
+    with pytest.raises(EvolutionError, match="replicate must be"):
+        Selection(replicate=(9, "x")).validate(9)
+    with pytest.raises(EvolutionError, match="no field 'colour'"):
+        Selection.from_dict({"colour": [1]})
+    with pytest.raises(EvolutionError, match="must be an object"):
+        Selection.from_dict([1, 2])
+    with pytest.raises(EvolutionError, match="either a Selection"):
+        Population.random(seed=1).breed(Selection(parents=(1,)), keep=[2])
+    assert Selection.from_dict({}) == Selection()
+
+
+def test_selection_is_exported_where_it_always_was():
+    import assemblage
+    import assemblage.store
+
+    assert assemblage.Selection is Selection is assemblage.store.Selection

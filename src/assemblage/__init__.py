@@ -3,7 +3,7 @@
 from assemblage.assemble import Assemblage, assemble
 from assemblage.canvas import ImageCanvas, MeshCanvas
 from assemblage.errors import AssemblageError, EvolutionError, GenomeError, InputError, ParseError
-from assemblage.evolution import BreedingSettings, Population
+from assemblage.evolution import BreedingSettings, Population, Selection
 from assemblage.genome import CHROMOSOMES, Genome
 from assemblage.library import ObjectLibrary
 
@@ -23,5 +23,6 @@ __all__ = [
     "ObjectLibrary",
     "ParseError",
     "Population",
+    "Selection",
     "assemble",
 ]

@@ -53,6 +53,89 @@ def new_seed() -> int:
 
 
 @dataclass(frozen=True)
+class Selection:
+    """The person's choices on a generation, from which the next one is bred.
+
+    parents : indices of the parents (one or more, in the order chosen).
+    keep : indices of individuals copied unchanged into the next generation.
+    locked : chromosomes not varied in the step (canonical names).
+    replicate : (index, chromosome) whose chromosome is copied into every offspring, or None.
+
+    Construction checks the types and chromosome names; `validate(size)` checks the indices
+    against a population. `to_dict` / `from_dict` is the one serialisation (store, session
+    exports, studio).
+    """
+
+    parents: tuple[int, ...] = ()
+    keep: tuple[int, ...] = ()
+    locked: tuple[str, ...] = ()
+    replicate: tuple[int, str] | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "parents", _indices(self.parents, "parents"))
+        object.__setattr__(self, "keep", _indices(self.keep, "keep"))
+        if isinstance(self.locked, str) or not isinstance(self.locked, (list, tuple)):
+            raise EvolutionError(f"locked must be a list of chromosomes, not {self.locked!r}")
+        object.__setattr__(self, "locked", tuple(check_chromosome(c) for c in self.locked))
+        rep = self.replicate
+        if rep is not None:
+            if not isinstance(rep, (list, tuple)) or len(rep) != 2:
+                raise EvolutionError(f"replicate must be [index, chromosome], not {rep!r}")
+            (index,) = _indices([rep[0]], "replicate")
+            object.__setattr__(self, "replicate", (index, check_chromosome(rep[1])))
+
+    def validate(self, size: int) -> Selection:
+        """This selection if every index lies in a population of `size`, else EvolutionError."""
+        for key in ("parents", "keep"):
+            bad = [i for i in getattr(self, key) if not 0 <= i < size]
+            if bad:
+                raise EvolutionError(f"{key} must be indices 0–{size - 1}, got {bad[0]}")
+        if self.replicate is not None and not 0 <= self.replicate[0] < size:
+            raise EvolutionError(
+                f"replicate must be [index, chromosome] with an index 0–{size - 1}, "
+                f"got {self.replicate[0]}"
+            )
+        return self
+
+    def to_dict(self) -> dict:
+        """JSON-ready: `{"parents": [i, …], "keep": [i, …], "locked": [c, …], "replicate": [i, c]}`
+        (`replicate` None when unset)."""
+        return {
+            "parents": list(self.parents),
+            "keep": list(self.keep),
+            "locked": list(self.locked),
+            "replicate": list(self.replicate) if self.replicate is not None else None,
+        }
+
+    @classmethod
+    def from_dict(cls, d) -> Selection:
+        """A selection from `to_dict`'s form (missing keys: empty); EvolutionError if malformed."""
+        if not isinstance(d, dict):
+            raise EvolutionError(f"a selection must be an object, not {type(d).__name__}")
+        unknown = set(d) - {"parents", "keep", "locked", "replicate"}
+        if unknown:
+            raise EvolutionError(f"a selection has no field {sorted(unknown)[0]!r}")
+        return cls(
+            d.get("parents") or (),
+            d.get("keep") or (),
+            d.get("locked") or (),
+            d.get("replicate") or None,
+        )
+
+
+def _indices(values, key: str) -> tuple[int, ...]:
+    """A tuple of individual indices (whole numbers ≥ 0), or EvolutionError naming `key`."""
+    if isinstance(values, (str, bytes)) or not isinstance(values, (list, tuple)):
+        raise EvolutionError(f"{key} must be a list of indices, not {values!r}")
+    out = []
+    for i in values:
+        if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or i < 0:
+            raise EvolutionError(f"{key} must be indices 0 or more, not {i!r}")
+        out.append(int(i))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
 class Population:
     """One generation: an ordered list of distinct genomes.
 
@@ -105,7 +188,7 @@ class Population:
     # -- breeding ----------------------------------------------------------------------------
     def breed(
         self,
-        select: Sequence[int] = (),
+        select: Selection | Sequence[int] = (),
         *,
         keep: Sequence[int] = (),
         lock: Sequence[str] = (),
@@ -118,7 +201,8 @@ class Population:
 
         Parameters
         ----------
-        select : indices of the parents (one or more). Offspring come in pairs from subtree
+        select : a `Selection` (then `keep`, `lock` and `replicate` stay unset), or the indices
+            of the parents (one or more). Offspring come in pairs from subtree
             crossover of two parents (per chromosome with `settings.crossover`), then per-node
             mutation; with a single parent, mutation only.
         keep : indices of individuals copied unchanged into the next generation (first).
@@ -129,6 +213,17 @@ class Population:
         seed : seed of this step (a fresh one is drawn and recorded when None).
         size : size of the next generation (default: this one's).
         """
+        if isinstance(select, Selection):
+            if keep or lock or replicate is not None:
+                raise EvolutionError(
+                    "give either a Selection or parents with keep/lock/replicate, not both"
+                )
+            select, keep, lock, replicate = (
+                select.parents,
+                select.keep,
+                select.locked,
+                select.replicate,
+            )
         settings = settings or self.settings
         size = len(self) if size is None else int(size)
         select = [self._index(i, "parent") for i in select]
@@ -238,6 +333,23 @@ class Population:
             children = out
         return children
 
+    def with_genome(
+        self, genome: Genome, slot: int | None = None, *, settings: BreedingSettings | None = None
+    ) -> Population:
+        """The next generation: this one with `genome` put in `slot` (default: the last).
+
+        The newcomer records `operator="import"` and itself as parent; the generation has no seed.
+        """
+        slot = len(self) - 1 if slot is None else self._index(slot, "slot")
+        if genome in self.individuals:
+            raise EvolutionError("that genome is already in this generation")
+        generation = self.generation + 1
+        individuals = list(self.individuals)
+        individuals[slot] = genome.with_meta(
+            operator="import", parents=[genome.id], generation=generation
+        )
+        return Population(tuple(individuals), generation, None, settings or self.settings)
+
     def _index(self, i, what: str) -> int:
         try:
             k = int(i)
@@ -273,11 +385,13 @@ class Population:
         if indices != list(range(len(files))):
             missing = sorted(set(range(max(indices) + 1)) - set(indices))
             raise GenomeError(
-                f"{folder}: genome files are not numbered 0…{len(files) - 1} (missing {missing[0]:02d}.json)"
+                f"{folder}: genome files are not numbered 0…{len(files) - 1} "
+                f"(missing {missing[0]:02d}.json)"
             )
         genomes = [Genome.load(p) for _, p in files]
         generation = max(
-            _whole(g.meta.get("generation"), p, "generation") for g, (_, p) in zip(genomes, files)
+            _whole(g.meta.get("generation"), p, "generation")
+            for g, (_, p) in zip(genomes, files, strict=True)
         )
         seed = genomes[0].meta.get("seed")
         seed = None if seed is None else _whole(seed, files[0][1], "seed")

@@ -1,4 +1,4 @@
-"""SQLite persistence of studio sessions: inputs, settings, generations, individuals, selections, renders.
+"""SQLite persistence of studio sessions: inputs, settings, generations, selections, renders.
 
 One database file (WAL mode) plus a folder of content-addressed files (inputs, renders). Schema
 changes are named, ordered migrations recorded in `schema_migrations`. Every change happens inside
@@ -23,10 +23,16 @@ from pathlib import Path
 from typing import Any
 
 from assemblage.errors import AssemblageError
-from assemblage.evolution import BreedingSettings, Population
+from assemblage.evolution import BreedingSettings, Population, Selection
 from assemblage.genome import Genome
 
+__all__ = ["EXPORT_FORMAT", "GenerationInfo", "Selection", "Store", "StoreError", "default_folder"]
+
 EXPORT_FORMAT = "assemblage-session/1"
+_INSERT_SESSION = (
+    "INSERT INTO sessions (name, input_id, settings, library, created, updated) "
+    "VALUES (?, ?, ?, ?, ?, ?)"
+)
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9 _.-]{0,63}")
 
 MIGRATIONS: list[tuple[str, str]] = [
@@ -45,7 +51,7 @@ MIGRATIONS: list[tuple[str, str]] = [
             id INTEGER PRIMARY KEY,
             name TEXT NOT NULL UNIQUE,
             input_id INTEGER REFERENCES inputs(id),
-            settings TEXT NOT NULL,          -- JSON: n, size_max, crossover, mutation, avg_window, ...
+            settings TEXT NOT NULL,          -- JSON: n, size_max, crossover, mutation, ...
             library TEXT NOT NULL,           -- JSON: ObjectLibrary.to_dict()
             current_generation INTEGER,      -- generations.id
             created REAL NOT NULL,
@@ -54,7 +60,7 @@ MIGRATIONS: list[tuple[str, str]] = [
         CREATE TABLE generations (
             id INTEGER PRIMARY KEY,
             session_id INTEGER NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
-            number INTEGER NOT NULL,         -- 0 for a random population, parent's + 1 after breeding
+            number INTEGER NOT NULL,         -- 0 if random, else parent's + 1
             parent_id INTEGER REFERENCES generations(id),
             seed INTEGER,
             choices TEXT NOT NULL,           -- JSON: what the person chose to make it
@@ -106,19 +112,10 @@ def check_name(name: str) -> str:
     """A session name: letters, digits, space, `_ . -`, at most 64 characters."""
     if not isinstance(name, str) or not _NAME.fullmatch(name):
         raise StoreError(
-            f"session name {name!r} must be 1–64 letters, digits, spaces or _ . - (starting with a letter or digit)"
+            f"session name {name!r} must be 1–64 letters, digits, spaces or _ . - "
+            "(starting with a letter or digit)"
         )
     return name
-
-
-@dataclass(frozen=True)
-class Selection:
-    """The person's pending choices on a generation."""
-
-    parents: tuple[int, ...] = ()
-    keep: tuple[int, ...] = ()
-    locked: tuple[str, ...] = ()
-    replicate: tuple[int, str] | None = None
 
 
 @dataclass(frozen=True)
@@ -181,7 +178,8 @@ class Store:
     def _migrate(self) -> None:
         with self.atomic() as db:
             db.execute(
-                "CREATE TABLE IF NOT EXISTS schema_migrations (name TEXT PRIMARY KEY, applied REAL NOT NULL)"
+                "CREATE TABLE IF NOT EXISTS schema_migrations "
+                "(name TEXT PRIMARY KEY, applied REAL NOT NULL)"
             )
             done = {r["name"] for r in db.execute("SELECT name FROM schema_migrations")}
             for name, sql in MIGRATIONS:
@@ -212,7 +210,8 @@ class Store:
             if row:
                 return int(row["id"])
             cur = db.execute(
-                "INSERT INTO inputs (sha256, filename, suffix, bytes, created) VALUES (?, ?, ?, ?, ?)",
+                "INSERT INTO inputs (sha256, filename, suffix, bytes, created) "
+                "VALUES (?, ?, ?, ?, ?)",
                 (digest, display, suffix, len(data), time.time()),
             )
             return int(cur.lastrowid)
@@ -239,7 +238,7 @@ class Store:
             if db.execute("SELECT 1 FROM sessions WHERE name = ?", (name,)).fetchone():
                 raise StoreError(f"a session named {name!r} exists already")
             cur = db.execute(
-                "INSERT INTO sessions (name, input_id, settings, library, created, updated) VALUES (?, ?, ?, ?, ?, ?)",
+                _INSERT_SESSION,
                 (name, input_id, json.dumps(settings), json.dumps(library), now, now),
             )
             sid = int(cur.lastrowid)
@@ -296,7 +295,8 @@ class Store:
         """Record a generation and its individuals; returns the generation id."""
         with self.atomic() as db:
             cur = db.execute(
-                "INSERT INTO generations (session_id, number, parent_id, seed, choices, created) VALUES (?, ?, ?, ?, ?, ?)",
+                "INSERT INTO generations (session_id, number, parent_id, seed, choices, created) "
+                "VALUES (?, ?, ?, ?, ?, ?)",
                 (
                     session_id,
                     population.generation,
@@ -308,7 +308,8 @@ class Store:
             )
             gid = int(cur.lastrowid)
             db.executemany(
-                "INSERT INTO individuals (generation_id, idx, genome_id, genome, operator, parents) VALUES (?, ?, ?, ?, ?, ?)",
+                "INSERT INTO individuals (generation_id, idx, genome_id, genome, operator, "
+                "parents) VALUES (?, ?, ?, ?, ?, ?)",
                 [
                     (
                         gid,
@@ -322,8 +323,9 @@ class Store:
                 ],
             )
             db.execute(
-                "INSERT INTO selections (generation_id, parents, keep, locked, replicate, updated) VALUES (?, '[]', '[]', '[]', NULL, ?)",
-                (gid, time.time()),
+                "INSERT INTO selections (generation_id, parents, keep, locked, replicate, updated) "
+                "VALUES (?, ?, ?, ?, ?, ?)",
+                (gid, *_selection_columns(Selection()), time.time()),
             )
             db.execute("UPDATE sessions SET updated = ? WHERE id = ?", (time.time(), session_id))
         return gid
@@ -370,7 +372,8 @@ class Store:
     def find_individual(self, session_id: int, genome_id: str) -> tuple[int, int] | None:
         """(generation id, index) of the first individual with this genome id in the session."""
         rows = self._query(
-            "SELECT i.generation_id, i.idx FROM individuals i JOIN generations g ON g.id = i.generation_id "
+            "SELECT i.generation_id, i.idx FROM individuals i "
+            "JOIN generations g ON g.id = i.generation_id "
             "WHERE g.session_id = ? AND i.genome_id = ? ORDER BY g.id LIMIT 1",
             (session_id, genome_id),
         )
@@ -383,27 +386,19 @@ class Store:
             (generation_id,),
             f"no generation {generation_id}",
         )
-        rep = json.loads(r["replicate"]) if r["replicate"] else None
-        return Selection(
-            tuple(json.loads(r["parents"])),
-            tuple(json.loads(r["keep"])),
-            tuple(json.loads(r["locked"])),
-            tuple(rep) if rep else None,
-        )
+        fields = ("parents", "keep", "locked", "replicate")
+        return Selection.from_dict({k: json.loads(r[k]) for k in fields if r[k] is not None})
 
     def set_selection(self, generation_id: int, selection: Selection) -> None:
+        """Record the person's pending choices on a generation (one column per field, JSON)."""
         with self.atomic() as db:
-            db.execute(
-                "UPDATE selections SET parents = ?, keep = ?, locked = ?, replicate = ?, updated = ? WHERE generation_id = ?",
-                (
-                    json.dumps(list(selection.parents)),
-                    json.dumps(list(selection.keep)),
-                    json.dumps(list(selection.locked)),
-                    json.dumps(list(selection.replicate)) if selection.replicate else None,
-                    time.time(),
-                    generation_id,
-                ),
+            cur = db.execute(
+                "UPDATE selections SET parents = ?, keep = ?, locked = ?, replicate = ?, "
+                "updated = ? WHERE generation_id = ?",
+                (*_selection_columns(selection), time.time(), generation_id),
             )
+            if cur.rowcount != 1:
+                raise StoreError(f"no generation {generation_id}")
 
     # -- renders -----------------------------------------------------------------------------
     def add_render(
@@ -418,8 +413,8 @@ class Store:
     ) -> int:
         with self.atomic() as db:
             cur = db.execute(
-                "INSERT INTO renders (session_id, generation_id, idx, genome_id, width, height, quality, status, created) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, 'running', ?)",
+                "INSERT INTO renders (session_id, generation_id, idx, genome_id, width, height, "
+                "quality, status, created) VALUES (?, ?, ?, ?, ?, ?, ?, 'running', ?)",
                 (session_id, generation_id, idx, genome_id, width, height, quality, time.time()),
             )
             return int(cur.lastrowid)
@@ -447,7 +442,8 @@ class Store:
         """Mark renders left 'running' by a killed server as failed; returns how many."""
         with self.atomic() as db:
             return db.execute(
-                "UPDATE renders SET status = 'failed', message = 'interrupted' WHERE status = 'running'"
+                "UPDATE renders SET status = 'failed', message = 'interrupted' "
+                "WHERE status = 'running'"
             ).rowcount
 
     # -- export / import ---------------------------------------------------------------------
@@ -475,12 +471,7 @@ class Store:
                     "seed": g.seed,
                     "choices": g.choices,
                     "individuals": [ind.to_dict() for ind in pop],
-                    "selection": {
-                        "parents": list(sel.parents),
-                        "keep": list(sel.keep),
-                        "locked": list(sel.locked),
-                        "replicate": list(sel.replicate) if sel.replicate else None,
-                    },
+                    "selection": sel.to_dict(),
                 }
             )
         library = {"objects": []}
@@ -531,7 +522,7 @@ class Store:
                 input_id = self.add_input(data, inp["filename"], suffix)
                 now = time.time()
                 cur = db.execute(
-                    "INSERT INTO sessions (name, input_id, settings, library, created, updated) VALUES (?, ?, ?, ?, ?, ?)",
+                    _INSERT_SESSION,
                     (
                         name,
                         input_id,
@@ -555,16 +546,7 @@ class Store:
                         choices=g.get("choices", {}),
                     )
                     ids[int(g["id"])] = gid
-                    sel = g.get("selection") or {}
-                    self.set_selection(
-                        gid,
-                        Selection(
-                            tuple(sel.get("parents", [])),
-                            tuple(sel.get("keep", [])),
-                            tuple(sel.get("locked", [])),
-                            tuple(sel["replicate"]) if sel.get("replicate") else None,
-                        ),
-                    )
+                    self.set_selection(gid, _imported_selection(g, len(genomes)))
                 current = ids.get(doc.get("current_generation")) or max(ids.values())
                 db.execute(
                     "UPDATE sessions SET current_generation = ? WHERE id = ?", (current, sid)
@@ -595,7 +577,8 @@ class Store:
             return dict(entry)
         if "data" not in entry or "sha256" not in entry:
             raise StoreError(
-                f"library mesh {str(entry.get('mesh'))[:60]!r} is not embedded in the exported session"
+                f"library mesh {str(entry.get('mesh'))[:60]!r} "
+                "is not embedded in the exported session"
             )
         data = base64.b64decode(entry["data"], validate=True)
         if hashlib.sha256(data).hexdigest() != entry["sha256"]:
@@ -612,6 +595,25 @@ class Store:
         if not rows:
             raise StoreError(missing)
         return rows[0]
+
+
+def _imported_selection(generation: dict, size: int) -> Selection:
+    """The checked selection of an exported generation, or a StoreError naming the generation."""
+    try:
+        return Selection.from_dict(generation.get("selection") or {}).validate(size)
+    except AssemblageError as e:
+        raise StoreError(f"generation {generation.get('number')}: {e}") from None
+
+
+def _selection_columns(selection: Selection) -> tuple[str, str, str, str | None]:
+    """A selection's `selections` columns: its `to_dict()` fields as JSON (NULL: no replicate)."""
+    d = selection.to_dict()
+    return (
+        json.dumps(d["parents"]),
+        json.dumps(d["keep"]),
+        json.dumps(d["locked"]),
+        None if d["replicate"] is None else json.dumps(d["replicate"]),
+    )
 
 
 def default_folder() -> Path:

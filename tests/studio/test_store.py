@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from assemblage import Population
+from assemblage import CHROMOSOMES, Population
 from assemblage.store import Selection, Store, StoreError
 from tests.paths import MESHES
 
@@ -56,8 +56,8 @@ def test_generations_round_trip(store):
 @given(
     st.lists(st.integers(0, 8), max_size=9, unique=True),
     st.lists(st.integers(0, 8), max_size=9, unique=True),
-    st.lists(st.sampled_from(["type", "rotation", "size", "x", "y"]), unique=True),
-    st.one_of(st.none(), st.tuples(st.integers(0, 8), st.sampled_from(["type", "x"]))),
+    st.lists(st.sampled_from(CHROMOSOMES), unique=True),
+    st.one_of(st.none(), st.tuples(st.integers(0, 8), st.sampled_from(CHROMOSOMES))),
 )
 @settings(max_examples=40, deadline=None)
 def test_selections_round_trip(tmp_path_factory, parents, keep, locked, replicate):
@@ -67,7 +67,13 @@ def test_selections_round_trip(tmp_path_factory, parents, keep, locked, replicat
     sel = Selection(tuple(parents), tuple(keep), tuple(locked), replicate)
     store.set_selection(gid, sel)
     assert store.selection(gid) == sel
+    exported = store.export_session("s")["generations"][0]["selection"]
+    assert exported == sel.to_dict() and Selection.from_dict(exported) == sel
+    other = Store(tmp_path_factory.mktemp("imported"))
+    other.import_session(store.export_session("s"))
+    assert other.selection(other.session("s")["current_generation"]) == sel
     store.close()
+    other.close()
 
 
 def test_atomic_rolls_back_on_error(store):

@@ -24,11 +24,11 @@ from assemblage.assemble import Assemblage, assemble, top_view
 from assemblage.canvas.image import SUFFIXES as IMAGE_SUFFIXES
 from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES
 from assemblage.errors import AssemblageError, InputError
-from assemblage.evolution import BreedingSettings, Population
+from assemblage.evolution import BreedingSettings, Population, Selection
 from assemblage.fileio import write_atomic
 from assemblage.genome import CHROMOSOMES, Genome, check_chromosome
 from assemblage.library import ObjectLibrary
-from assemblage.store import GenerationInfo, Selection, Store, StoreError
+from assemblage.store import GenerationInfo, Store, StoreError
 
 #: Largest upload accepted, in bytes.
 MAX_UPLOAD = 64 * 1024 * 1024
@@ -36,7 +36,7 @@ MAX_UPLOAD = 64 * 1024 * 1024
 
 @dataclass(frozen=True)
 class StudioSettings:
-    """What a person can set for a session (paper: population size 9, crossover 0.25, mutation 0.01)."""
+    """What a person can set for a session (paper: population 9, crossover 0.25, mutation 0.01)."""
 
     population: int = 9
     n: int = 128
@@ -118,9 +118,8 @@ def validated_suffix(filename: str) -> str:
     name = str(filename).replace("\\", "/").rsplit("/", 1)[-1]
     suffix = Path(name).suffix.lower()
     if suffix not in IMAGE_SUFFIXES | MESH_SUFFIXES:
-        raise InputError(
-            f"{name!r}: not an image or mesh (accepted: {', '.join(sorted(IMAGE_SUFFIXES | MESH_SUFFIXES))})"
-        )
+        accepted = ", ".join(sorted(IMAGE_SUFFIXES | MESH_SUFFIXES))
+        raise InputError(f"{name!r}: not an image or mesh (accepted: {accepted})")
     return suffix
 
 
@@ -216,7 +215,8 @@ class StudioSession:
         """Switch the session to another input, keeping the population (paper: generalisation)."""
         if len(data) > MAX_UPLOAD:
             raise InputError(
-                f"{filename!r}: {len(data):,} bytes is larger than the upload limit of {MAX_UPLOAD:,}"
+                f"{filename!r}: {len(data):,} bytes is larger than the upload limit "
+                f"of {MAX_UPLOAD:,}"
             )
         suffix = validated_suffix(filename)
         _validate_input(self.store, data, suffix)
@@ -285,22 +285,9 @@ class StudioSession:
             sel = self.selection
             seed = secrets.randbits(63) if seed is None else seed
             nxt = self.population.breed(
-                sel.parents,
-                keep=sel.keep,
-                lock=sel.locked,
-                replicate=sel.replicate,
-                seed=seed,
-                size=self.settings.population,
-                settings=self.settings.breeding(),
+                sel, seed=seed, size=self.settings.population, settings=self.settings.breeding()
             )
-            choices = {
-                "parents": list(sel.parents),
-                "keep": list(sel.keep),
-                "locked": list(sel.locked),
-                "replicate": list(sel.replicate) if sel.replicate else None,
-                "seed": seed,
-                "from_generation": self.population.generation,
-            }
+            choices = {**sel.to_dict(), "seed": seed, "from_generation": self.population.generation}
             with self.store.atomic() as db:
                 gid = self.store.add_generation(
                     self.id, nxt, parent_id=self.generation_id, choices=choices
@@ -366,7 +353,8 @@ class StudioSession:
     def import_genome(
         self, data: bytes, filename: str = "genome.json", slot: int | None = None
     ) -> int:
-        """Bring a saved genome into the session: a new generation with it in `slot` (default last)."""
+        """Bring a saved genome into the session: a new generation with it in `slot` (default:
+        the last)."""
         try:
             doc = json.loads(data.decode("utf-8"))
         except (UnicodeDecodeError, json.JSONDecodeError) as e:
@@ -471,14 +459,13 @@ class StudioSession:
         return path
 
     def export(self, index: int, suffix: str) -> Path:
-        """A download of individual `index`: `.json` genome, `.png` preview, `.pov`, `.glb`, `.usdc`."""
+        """A download of individual `index`: `.json` genome, `.png` preview, `.pov`, `.glb`,
+        `.usdc`, …"""
         genome = self.population[index]
         folder = self.store.files / "exports"
         folder.mkdir(parents=True, exist_ok=True)
-        path = (
-            folder
-            / f"{self.name.replace(' ', '_')}-g{self.population.generation}-{index:02d}-{genome.id}{suffix}"
-        )
+        stem = f"{self.name.replace(' ', '_')}-g{self.population.generation}-{index:02d}"
+        path = folder / f"{stem}-{genome.id}{suffix}"
         if suffix == ".json":
             genome.save(path)
         elif suffix == ".png":
@@ -568,7 +555,7 @@ class StudioSession:
 
 
 def preview_image(a: Assemblage, size: tuple[int, int]) -> np.ndarray:
-    """(H, W, 3) uint8 preview: the instanced rasteriser where available, else a footprint top view."""
+    """(H, W, 3) uint8 preview: the instanced rasteriser where available, else a top view."""
     try:
         from assemblage.render.preview import render_preview
     except ImportError:
@@ -602,7 +589,7 @@ def _read_upload(path: Path) -> bytes:
 
 
 def _validate_input(store: Store, data: bytes, suffix: str) -> None:
-    """Open the bytes as an input of that type (in a private temporary folder) or raise InputError."""
+    """Open the bytes as an input of that type (in a private temporary folder), else InputError."""
     with tempfile.TemporaryDirectory(dir=store.files) as tmp:
         p = Path(tmp) / f"upload{suffix}"
         p.write_bytes(data)
@@ -624,33 +611,16 @@ def import_session(store: Store, doc, *, name: str | None = None) -> str:
         StudioSettings.from_dict(doc.get("settings"))
         for g in doc["generations"]:
             size = len(g["individuals"])
-            sel = g.get("selection") or {}
-            for key in ("parents", "keep"):
-                values = sel.get(key, [])
-                if not isinstance(values, list) or not all(
-                    isinstance(i, int) and not isinstance(i, bool) and 0 <= i < size for i in values
-                ):
-                    raise StoreError(
-                        f"generation {g.get('number')}: {key} must be indices 0–{size - 1}"
-                    )
-            for c in sel.get("locked", []):
-                check_chromosome(c)
-            rep = sel.get("replicate")
-            if rep is not None:
-                if not (
-                    isinstance(rep, list)
-                    and len(rep) == 2
-                    and isinstance(rep[0], int)
-                    and 0 <= rep[0] < size
-                ):
-                    raise StoreError(
-                        f"generation {g.get('number')}: replicate must be [index, chromosome]"
-                    )
-                check_chromosome(rep[1])
+            try:
+                Selection.from_dict(g.get("selection") or {}).validate(size)
+            except AssemblageError as e:
+                raise StoreError(f"generation {g.get('number')}: {e}") from None
     except (KeyError, TypeError) as e:
         raise StoreError(
             f"the exported session is incomplete or damaged ({type(e).__name__}: {e})"
         ) from None
+    except StoreError:
+        raise
     except AssemblageError as e:
         raise StoreError(f"the exported session is not valid: {e}") from None
     return store.import_session(doc, name=name)
