@@ -271,7 +271,8 @@ def test_a_selection_is_checked():
 
 
 def test_selection_is_exported_where_it_always_was():
-    import assemblage
-    import assemblage.store
+    from assemblage import Selection as FromPackage
+    from assemblage.evolution import Selection as FromEvolution
+    from assemblage.store import Selection as FromStore
 
-    assert assemblage.Selection is Selection is assemblage.store.Selection
+    assert FromPackage is FromEvolution is FromStore
