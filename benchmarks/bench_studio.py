@@ -1,4 +1,4 @@
-"""Studio benchmarks: from "next generation" to nine previews shown, in the logic layer and in a real browser."""
+"""Studio benchmarks: "next generation" to nine previews shown, in the logic and in a browser."""
 
 from __future__ import annotations
 
@@ -54,17 +54,15 @@ def dense_population() -> Population:
 def make_session(folder: Path, n: int) -> StudioSession:
     store = Store(folder)
     s = StudioSession.open(store, "bench", settings=StudioSettings(n=n, seed=1))
-    with store.atomic() as db:
-        gid = store.add_generation(
-            s.id, dense_population(), parent_id=None, choices={"operator": "bench"}
-        )
-        db.execute("UPDATE sessions SET current_generation = ? WHERE id = ?", (gid, s.id))
+    store.add_generation(
+        s.id, dense_population(), parent_id=None, choices={"operator": "bench"}, make_current=True
+    )
     s.reload()
     return s
 
 
 def logic_seconds(s: StudioSession, seed: int) -> tuple[float, int]:
-    """Breed from parents 0 and 1, then make all previews (none cached): seconds, mean object count."""
+    """Breed from parents 0 and 1, then make all (uncached) previews: seconds, mean object count."""
     start = time.perf_counter()
     s.toggle_parent(0)
     s.toggle_parent(1)
@@ -114,7 +112,11 @@ def browser_seconds(folder: Path) -> tuple[float, float]:
             b = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
             page = b.new_page(viewport={"width": 1400, "height": 1000})
             page.goto(f"http://127.0.0.1:{port}")
-            loaded = "() => [...Array(9).keys()].every(i => { const el = document.querySelector(`[data-testid=preview-${i}] img`); return el && el.src.includes('/files/') && el.complete && el.naturalWidth > 0; })"
+            loaded = (
+                "() => [...Array(9).keys()].every(i => { "
+                "const el = document.querySelector(`[data-testid=preview-${i}] img`); "
+                "return el && el.src.includes('/files/') && el.complete && el.naturalWidth > 0; })"
+            )
             page.wait_for_function(loaded, timeout=120_000)
             page.locator("[data-testid=preview-0]").click()
             page.locator("[data-testid=preview-1]").click()
@@ -166,18 +168,21 @@ def main() -> list[Check]:
         )
         checks.append(
             Check(
-                f"next generation → 9 previews shown in the browser, ~{target // 1000}k objects each: {shown:.2f} s <= {limit:.0f} s",
+                f"next generation → 9 previews shown in the browser, ~{target // 1000}k objects "
+                f"each: {shown:.2f} s <= {limit:.0f} s",
                 shown <= limit,
             )
         )
         checks.append(
             Check(
-                f"a click while previews render shows in {interaction:.2f} s (< 0.5 s: never blocked)",
+                f"a click while previews render shows in {interaction:.2f} s "
+                "(< 0.5 s: never blocked)",
                 interaction < 0.5,
             )
         )
     print(
-        "Studio: from 'next generation' to all nine previews shown (breeding + assembling + previews)"
+        "Studio: from 'next generation' to all nine previews shown "
+        "(breeding + assembling + previews)"
     )
     print(
         table(

@@ -242,10 +242,9 @@ class Store:
                 (name, input_id, json.dumps(settings), json.dumps(library), now, now),
             )
             sid = int(cur.lastrowid)
-            gid = self.add_generation(
-                sid, population, parent_id=None, choices={"operator": "random"}
+            self.add_generation(
+                sid, population, parent_id=None, choices={"operator": "random"}, make_current=True
             )
-            db.execute("UPDATE sessions SET current_generation = ? WHERE id = ?", (gid, sid))
         return sid
 
     def session(self, name: str) -> dict:
@@ -270,19 +269,54 @@ class Store:
         return [dict(r) for r in rows]
 
     def update_session(self, name: str, **fields) -> None:
-        """Set `input_id`, `settings` (dict), `library` (dict) or `current_generation`."""
+        """Set `input_id`, `settings` (dict), `library` (dict) or `current_generation`, in one
+        transaction."""
         allowed = {"input_id", "settings", "library", "current_generation"}
         if set(fields) - allowed:
             raise StoreError(f"cannot update {sorted(set(fields) - allowed)}")
+        current = fields.pop("current_generation", None)
         sets, args = [], []
         for k, v in fields.items():
             sets.append(f"{k} = ?")
             args.append(json.dumps(v) if k in ("settings", "library") else v)
         with self.atomic() as db:
+            sid = self._session_id(name)
+            if current is not None:
+                self.set_current_generation(sid, current)
             db.execute(
-                f"UPDATE sessions SET {', '.join(sets)}, updated = ? WHERE name = ?",
-                (*args, time.time(), name),
+                f"UPDATE sessions SET {', '.join([*sets, 'updated = ?'])} WHERE id = ?",
+                (*args, time.time(), sid),
             )
+
+    def set_input(self, name: str, input_id: int) -> None:
+        """Switch session `name` to the input `input_id` (its generations stay)."""
+        self.update_session(name, input_id=input_id)
+
+    def set_settings(self, name: str, settings: dict) -> None:
+        """Replace the settings of session `name`."""
+        self.update_session(name, settings=settings)
+
+    def set_library(self, name: str, library: dict) -> None:
+        """Replace the object library (`ObjectLibrary.to_dict()`) of session `name`."""
+        self.update_session(name, library=library)
+
+    def set_current_generation(self, session_id: int, generation_id: int) -> None:
+        """Make `generation_id` (one of the session's) the one the session shows and breeds from."""
+        with self.atomic() as db:
+            cur = db.execute(
+                "UPDATE sessions SET current_generation = ?, updated = ? WHERE id = ? "
+                "AND EXISTS (SELECT 1 FROM generations WHERE id = ? AND session_id = ?)",
+                (generation_id, time.time(), session_id, generation_id, session_id),
+            )
+            if cur.rowcount != 1:
+                raise StoreError(f"generation {generation_id} is not part of session {session_id}")
+
+    def _session_id(self, name: str) -> int:
+        return int(
+            self._one(
+                "SELECT id FROM sessions WHERE name = ?", (name,), f"no session named {name!r}"
+            )["id"]
+        )
 
     def delete_session(self, name: str) -> None:
         with self.atomic() as db:
@@ -290,9 +324,18 @@ class Store:
 
     # -- generations -------------------------------------------------------------------------
     def add_generation(
-        self, session_id: int, population: Population, *, parent_id: int | None, choices: dict
+        self,
+        session_id: int,
+        population: Population,
+        *,
+        parent_id: int | None,
+        choices: dict,
+        selection: Selection | None = None,
+        make_current: bool = False,
     ) -> int:
-        """Record a generation and its individuals; returns the generation id."""
+        """Record a generation, its individuals and its pending `selection` (default: none), and
+        with `make_current` make it the session's current one, all in one transaction; returns
+        the generation id."""
         with self.atomic() as db:
             cur = db.execute(
                 "INSERT INTO generations (session_id, number, parent_id, seed, choices, created) "
@@ -325,9 +368,11 @@ class Store:
             db.execute(
                 "INSERT INTO selections (generation_id, parents, keep, locked, replicate, updated) "
                 "VALUES (?, ?, ?, ?, ?, ?)",
-                (gid, *_selection_columns(Selection()), time.time()),
+                (gid, *_selection_columns(selection or Selection()), time.time()),
             )
             db.execute("UPDATE sessions SET updated = ? WHERE id = ?", (time.time(), session_id))
+            if make_current:
+                self.set_current_generation(session_id, gid)
         return gid
 
     def generation(self, generation_id: int) -> GenerationInfo:
@@ -544,13 +589,11 @@ class Store:
                         pop,
                         parent_id=ids.get(g.get("parent_id")),
                         choices=g.get("choices", {}),
+                        selection=_imported_selection(g, len(genomes)),
                     )
                     ids[int(g["id"])] = gid
-                    self.set_selection(gid, _imported_selection(g, len(genomes)))
                 current = ids.get(doc.get("current_generation")) or max(ids.values())
-                db.execute(
-                    "UPDATE sessions SET current_generation = ? WHERE id = ?", (current, sid)
-                )
+                self.set_current_generation(sid, current)
         except (KeyError, TypeError, ValueError) as e:
             if isinstance(e, AssemblageError):
                 raise

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import ast
+import re
 import sqlite3
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -201,3 +204,113 @@ def test_a_library_mesh_outside_the_store_is_refused(tmp_path):
     with pytest.raises(StoreError, match="not kept in the session store"):
         s.library()
     store.close()
+
+
+def test_a_new_generation_with_its_selection_becomes_current_in_one_step(store, monkeypatch):
+    sid = make_session(store)
+    g0 = store.session("s")["current_generation"]
+    nxt = store.population(g0).breed([0], seed=3)
+    g1 = store.add_generation(
+        sid,
+        nxt,
+        parent_id=g0,
+        choices={"parents": [0]},
+        selection=Selection(locked=("x",)),
+        make_current=True,
+    )
+    assert store.session("s")["current_generation"] == g1
+    assert store.selection(g1) == Selection(locked=("x",))
+
+    def fail(*_):
+        raise StoreError("disk full")
+
+    monkeypatch.setattr(store, "set_current_generation", fail)
+    with pytest.raises(StoreError, match="disk full"):
+        store.add_generation(sid, nxt, parent_id=g1, choices={}, make_current=True)
+    assert [g.id for g in store.generations(sid)] == [g0, g1]  # nothing half-written
+
+
+def test_the_current_generation_must_belong_to_the_session(store):
+    sid = make_session(store, "a")
+    make_session(store, "b", seed=2)
+    g_b = store.session("b")["current_generation"]
+    with pytest.raises(StoreError, match="not part of session"):
+        store.set_current_generation(sid, g_b)
+    with pytest.raises(StoreError, match="not part of session"):
+        store.update_session("a", current_generation=g_b)
+    assert store.session("a")["current_generation"] != g_b
+    g0 = store.session("a")["current_generation"]
+    g1 = store.add_generation(
+        sid, store.population(g0).breed([1], seed=4), parent_id=g0, choices={}
+    )
+    store.update_session("a", current_generation=g1, settings={"n": 48})
+    assert store.session("a")["current_generation"] == g1
+    assert store.session("a")["settings"] == {"n": 48}
+    with pytest.raises(StoreError, match="no generation"):
+        store.set_selection(10_000, Selection())
+
+
+def test_settings_library_and_input_updates(store):
+    make_session(store)
+    iid = store.add_input(b"other pixels", "other.png", ".png")
+    store.set_input("s", iid)
+    store.set_settings("s", {"n": 64})
+    store.set_library("s", {"objects": [{"name": "sphere", "primitive": "sphere"}]})
+    s = store.session("s")
+    assert s["input_id"] == iid and s["settings"] == {"n": 64}
+    assert s["library"]["objects"][0]["primitive"] == "sphere"
+    with pytest.raises(StoreError, match="no session named"):
+        store.set_settings("missing", {})
+
+
+SQL_CALLS = {"execute", "executemany", "executescript", "atomic"}
+SQL_STATEMENT = re.compile(
+    r"^\s*(SELECT\b.*\bFROM|INSERT\s+INTO|UPDATE\s+\w+\s+SET|DELETE\s+FROM|"
+    r"(CREATE|DROP|ALTER)\s+(TABLE|INDEX)|PRAGMA\s+\w+|(BEGIN|COMMIT|ROLLBACK)\b\W*$)",
+    re.S,  # upper case, as every statement of store.py is written; English text is not SQL
+)
+
+
+def sql_outside_the_store(path: Path, source: str) -> list[str]:
+    """Statement runs, transactions and SQL text passed to any call in one module's source."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if not isinstance(node, ast.Call):
+            continue
+        name = node.func.attr if isinstance(node.func, ast.Attribute) else None
+        if name in SQL_CALLS:
+            found.append(f"{path}:{node.lineno} .{name}(")
+        texts = [
+            c.value
+            for arg in node.args
+            for c in ast.walk(arg)
+            if isinstance(c, ast.Constant) and isinstance(c.value, str)
+        ]
+        found += [f"{path}:{node.lineno} {t[:40]!r}" for t in texts if SQL_STATEMENT.match(t)]
+    if re.search(r"^\s*(import|from) sqlite3\b", source, re.M):
+        found.append(f"{path} imports sqlite3")
+    return found
+
+
+def test_sql_lives_only_in_the_store():
+    """No module but store.py runs statements or opens transactions (sqlite-utils' rule)."""
+    import assemblage
+
+    root = Path(assemblage.__file__).parent
+    modules = {p.relative_to(root): p.read_text(encoding="utf-8") for p in root.rglob("*.py")}
+    store_text = modules.pop(Path("store.py"))
+    found = [f for path, source in modules.items() for f in sql_outside_the_store(path, source)]
+    assert found == []
+    assert "SET current_generation" not in "".join(modules.values())
+    assert store_text.count("SET current_generation") == 1  # one place moves a session
+
+
+def test_the_sql_check_sees_what_the_ui_used_to_do():
+    ui = (
+        "with s.store.atomic() as db:\n"
+        "    db.execute('UPDATE sessions SET current_generation = ? WHERE id = ?', (1, 2))\n"
+    )
+    assert len(sql_outside_the_store(Path("app.py"), ui)) == 3
+    harmless = "t.replace('a', 'b')\nerror('select at least one parent from the list')"
+    assert sql_outside_the_store(Path("ok.py"), harmless) == []
+    assert len(sql_outside_the_store(Path("x.py"), "q('SELECT 1 FROM sessions')")) == 1

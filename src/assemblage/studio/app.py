@@ -706,16 +706,7 @@ def settings_editor(s: StudioSession) -> None:
 
     @notify_errors
     def restart():
-        from assemblage.evolution import Population
-
-        value = int(seed.value) if seed.value is not None else None
-        pop = Population.random(s.settings.population, seed=value, settings=s.settings.breeding())
-        with s.store.atomic() as db:
-            gid = s.store.add_generation(
-                s.id, pop, parent_id=None, choices={"operator": "random", "seed": pop.seed}
-            )
-            db.execute("UPDATE sessions SET current_generation = ? WHERE id = ?", (gid, s.id))
-        s.reload()
+        s.restart(int(seed.value) if seed.value is not None else None)
         ui.navigate.to("/")
 
     ui.button("new random population", on_click=restart).props("outline")

@@ -221,16 +221,16 @@ class StudioSession:
         suffix = validated_suffix(filename)
         _validate_input(self.store, data, suffix)
         input_id = self.store.add_input(data, filename, suffix)
-        self.store.update_session(self.name, input_id=input_id)
+        self.store.set_input(self.name, input_id)
         self.reload()
 
     def update_settings(self, **changes) -> None:
         settings = replace(self.settings, **changes)
-        self.store.update_session(self.name, settings=settings.to_dict())
+        self.store.set_settings(self.name, settings.to_dict())
         self.reload()
 
     def set_library(self, library: ObjectLibrary) -> None:
-        self.store.update_session(self.name, library=library.to_dict())
+        self.store.set_library(self.name, library.to_dict())
         self.reload()
 
     # -- choices -----------------------------------------------------------------------------
@@ -288,15 +288,31 @@ class StudioSession:
                 sel, seed=seed, size=self.settings.population, settings=self.settings.breeding()
             )
             choices = {**sel.to_dict(), "seed": seed, "from_generation": self.population.generation}
-            with self.store.atomic() as db:
-                gid = self.store.add_generation(
-                    self.id, nxt, parent_id=self.generation_id, choices=choices
-                )
+            gid = self.store.add_generation(
+                self.id,
+                nxt,
+                parent_id=self.generation_id,
+                choices=choices,
                 # The locks carry over: the person keeps evolving the same chromosomes.
-                self.store.set_selection(gid, Selection(locked=sel.locked))
-                db.execute(
-                    "UPDATE sessions SET current_generation = ? WHERE id = ?", (gid, self.id)
-                )
+                selection=Selection(locked=sel.locked),
+                make_current=True,
+            )
+            self.reload()
+            return gid
+
+    def restart(self, seed: int | None = None) -> int:
+        """A new random population (a new root of the history); it becomes the current one."""
+        with self._lock:
+            pop = Population.random(
+                self.settings.population, seed=seed, settings=self.settings.breeding()
+            )
+            gid = self.store.add_generation(
+                self.id,
+                pop,
+                parent_id=None,
+                choices={"operator": "random", "seed": pop.seed},
+                make_current=True,
+            )
             self.reload()
             return gid
 
@@ -305,7 +321,7 @@ class StudioSession:
         info = self.store.generation(generation_id)
         if info.id not in {g.id for g in self.history()}:
             raise StoreError(f"generation {generation_id} is not part of session {self.name!r}")
-        self.store.update_session(self.name, current_generation=generation_id)
+        self.store.set_current_generation(self.id, generation_id)
         self.reload()
 
     def history(self) -> list[GenerationInfo]:
@@ -360,27 +376,19 @@ class StudioSession:
         except (UnicodeDecodeError, json.JSONDecodeError) as e:
             raise InputError(f"{filename!r}: not a genome file ({type(e).__name__})") from None
         genome = Genome.from_dict(doc, source=repr(filename))
-        individuals = list(self.population)
-        slot = len(individuals) - 1 if slot is None else slot
-        self._check_index(slot)
-        if genome in individuals:
-            raise AssemblageError("that genome is already in this generation")
-        individuals[slot] = genome.with_meta(
-            operator="import", parents=[genome.id], generation=self.population.generation + 1
-        )
-        pop = Population(
-            tuple(individuals), self.population.generation + 1, None, self.settings.breeding()
-        )
-        with self.store.atomic() as db:
+        with self._lock:
+            slot = len(self.population) - 1 if slot is None else slot
+            self._check_index(slot)
+            pop = self.population.with_genome(genome, slot, settings=self.settings.breeding())
             gid = self.store.add_generation(
                 self.id,
                 pop,
                 parent_id=self.generation_id,
                 choices={"import": genome.id, "slot": slot},
+                make_current=True,
             )
-            db.execute("UPDATE sessions SET current_generation = ? WHERE id = ?", (gid, self.id))
-        self.reload()
-        return gid
+            self.reload()
+            return gid
 
     # -- phenotypes and previews (thread-safe) -----------------------------------------------
     def _key(self, genome: Genome, *extra) -> str:
