@@ -276,3 +276,17 @@ def test_selection_is_exported_where_it_always_was():
     from assemblage.store import Selection as FromStore
 
     assert FromPackage is FromEvolution is FromStore
+
+
+def test_a_genome_put_into_a_population_makes_the_next_generation():
+    pop = Population.random(seed=23)
+    newcomer = Population.random(seed=24)[0]
+    nxt = pop.with_genome(newcomer, 4)
+    assert nxt.generation == 1 and nxt.seed is None and nxt[4] == newcomer
+    assert nxt[4].meta["operator"] == "import" and nxt[4].meta["parents"] == [newcomer.id]
+    assert [g for i, g in enumerate(nxt) if i != 4] == [g for i, g in enumerate(pop) if i != 4]
+    assert pop.with_genome(newcomer)[8] == newcomer  # the last slot by default
+    with pytest.raises(EvolutionError, match="already in this generation"):
+        pop.with_genome(pop[2])
+    with pytest.raises(EvolutionError, match="slot index 9 is out of range"):
+        pop.with_genome(newcomer, 9)

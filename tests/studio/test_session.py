@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 from PIL import Image
 
+from assemblage import Population
 from assemblage.errors import AssemblageError, InputError
+from assemblage.library import LibraryError
 from assemblage.store import Store
 from assemblage.studio.session import StudioSession, StudioSettings
+from tests.paths import MESHES
 
 
 @pytest.fixture
@@ -178,3 +182,47 @@ def test_a_cancelled_final_render_is_recorded(session):
     assert not list((session.store.files / "renders").glob("*.png")) or all(
         r["status"] == "done" for r in session.renders() if r["file"]
     )
+
+
+def test_checkbox_choices_are_idempotent(session):
+    session.set_parent(3, True)
+    session.set_parent(3, True)
+    session.set_keep(3, True)
+    assert session.selection.parents == (3,) and session.selection.keep == (3,)
+    session.set_parent(3, False)
+    session.set_keep(3, False)
+    session.set_keep(3, False)
+    assert session.selection.parents == () and session.selection.keep == ()
+    with pytest.raises(AssemblageError, match="out of range"):
+        session.set_keep(9, True)
+
+
+def test_a_new_random_population_is_a_new_root(session):
+    first = session.generation_id
+    session.toggle_parent(0)
+    session.breed(seed=1)
+    gid = session.restart(seed=42)
+    assert session.generation_id == gid and session.population.generation == 0
+    assert session.population.individuals == Population.random(9, seed=42).individuals
+    info = session.store.generation(gid)
+    assert info.parent_id is None and info.choices == {"operator": "random", "seed": 42}
+    assert [g.id for g in session.history()][0] == first and len(session.history()) == 3
+
+
+def test_a_library_mesh_upload_is_kept_in_the_store(session):
+    obj = session.library_mesh((MESHES / "cube_no_bottom.obj").read_bytes(), "C:\\\\up\\box.obj")
+    assert obj.name == "box" and session.store.files in Path(obj.source).parents
+    with pytest.raises(LibraryError, match="not a mesh file"):
+        session.library_mesh(b"x", "notes.txt")
+    with pytest.raises(LibraryError, match="'broken.obj'"):
+        session.library_mesh(b"this is not a mesh", "broken.obj")
+    assert not list((session.store.files / "library").glob("*.obj"))[1:]  # the bad one is gone
+
+
+def test_the_last_render_of_an_individual(session):
+    assert session.last_render(0) is None
+    path = session.final_render(0, size=(32, 24), quality="draft")
+    last = session.last_render(0)
+    assert last["path"] == path and last["status"] == "done" and session.last_render(1) is None
+    partial = session.partial_render_path(0)
+    assert partial.parent == path.parent and partial != session.partial_render_path(0)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import functools
-import secrets
 import threading
 from pathlib import Path
 
@@ -19,19 +18,18 @@ from assemblage.errors import AssemblageError, InputError
 from assemblage.genome import CHROMOSOMES
 from assemblage.library import (
     PRIMITIVES,
-    LibraryError,
     ObjectLibrary,
     colour_to_hex,
-    load_mesh,
     primitive,
 )
 from assemblage.store import Store
-from assemblage.studio.session import MAX_UPLOAD, StudioSession, validated_suffix
+from assemblage.studio.session import MAX_UPLOAD, StudioSession, mesh_suffix, validated_suffix
 
 PLACEHOLDER = "data:image/svg+xml;utf8," + (
     "<svg xmlns='http://www.w3.org/2000/svg' width='320' height='240'>"
     "<rect width='100%' height='100%' fill='%23222'/>"
-    "<text x='50%' y='50%' fill='%23888' font-family='sans-serif' font-size='16' text-anchor='middle'>rendering…</text></svg>"
+    "<text x='50%' y='50%' fill='%23888' font-family='sans-serif' font-size='16' "
+    "text-anchor='middle'>rendering…</text></svg>"
 )
 LABELS = {
     "type": "type",
@@ -111,7 +109,8 @@ async def breeding_page():
             parent_box.set_value(i in sel.parents)
             keep_box.set_value(i in sel.keep)
         chosen.set_text(
-            f"parents: {', '.join(map(str, sel.parents)) or '—'} · keep: {', '.join(map(str, sel.keep)) or '—'}"
+            f"parents: {', '.join(map(str, sel.parents)) or '—'} · "
+            f"keep: {', '.join(map(str, sel.keep)) or '—'}"
             + (f" · replicate {sel.replicate[1]} of #{sel.replicate[0]}" if sel.replicate else "")
         )
 
@@ -121,9 +120,13 @@ async def breeding_page():
         refresh_marks()
 
     @notify_errors
+    def set_parent(i, value):
+        s.set_parent(i, value)
+        refresh_marks()
+
+    @notify_errors
     def set_keep(i, value):
-        if (i in s.selection.keep) != bool(value):
-            s.toggle_keep(i)
+        s.set_keep(i, value)
         refresh_marks()
 
     with ui.row().classes("w-full items-start no-wrap gap-6 p-4"):
@@ -151,12 +154,7 @@ async def breeding_page():
                         with ui.row().classes("items-center gap-2"):
                             parent_box = (
                                 ui.checkbox(
-                                    "parent",
-                                    on_change=lambda e, i=i: (
-                                        toggle_parent(i)
-                                        if e.value != (i in s.selection.parents)
-                                        else None
-                                    ),
+                                    "parent", on_change=lambda e, i=i: set_parent(i, e.value)
                                 )
                                 .props(f"dense data-testid=parent-{i}")
                                 .mark(f"parent-{i}")
@@ -287,7 +285,8 @@ async def individual_page(index: int):
                     or "—"
                 )
                 ui.label(
-                    f"gen {step['generation']} #{step['index']} · {step['operator']} · from {parents}"
+                    f"gen {step['generation']} #{step['index']} · {step['operator']} "
+                    f"· from {parents}"
                 ).classes("text-sm")
             ui.separator()
             render_panel(s, index)
@@ -363,9 +362,7 @@ def render_panel(s: StudioSession, index: int) -> None:
     result.set_visibility(False)
     cancel = threading.Event()
     state = {"rows": 0, "height": 1, "partial": None, "shown": None}
-    partial_path = (
-        s.store.files / "renders" / f".partial-{s.population[index].id}-{secrets.token_hex(4)}.png"
-    )  # one per page
+    partial_path = s.partial_render_path(index)  # one per page
 
     def on_slice(_index, rows, image):  # called from the render thread as each slice merges
         state["rows"] += rows[1] - rows[0]
@@ -433,12 +430,9 @@ def render_panel(s: StudioSession, index: int) -> None:
             .mark("cancel")
         )
         stop.disable()
-    done = [
-        r for r in s.renders() if r["genome_id"] == s.population[index].id and r["status"] == "done"
-    ]
-    if done:
-        last = done[0]
-        result.set_source(STUDIO.file_url(s.store.files / last["file"]))
+    last = s.last_render(index)
+    if last is not None:
+        result.set_source(STUDIO.file_url(last["path"]))
         result.set_visibility(True)
         status.set_text(f"last render: {last['width']}×{last['height']} {last['quality']}")
 
@@ -452,7 +446,7 @@ def _save_png(image, path: Path) -> None:
     tmp.replace(path)
 
 
-# -- history -----------------------------------------------------------------------------------------
+# -- history ---------------------------------------------------------------------------------------
 async def history_page():
     s = STUDIO.session
     s.reload()
@@ -469,7 +463,8 @@ async def history_page():
                 "random population"
                 if parent is None
                 else (
-                    f"from gen {parent.number}: parents {g.choices.get('parents')}, keep {g.choices.get('keep')}, "
+                    f"from gen {parent.number}: parents {g.choices.get('parents')}, "
+                    f"keep {g.choices.get('keep')}, "
                     f"locked {g.choices.get('locked')}"
                     + (
                         f", replicate {g.choices['replicate']}"
@@ -496,7 +491,7 @@ def goto(generation_id: int):
     ui.navigate.to("/")
 
 
-# -- input, library, settings ------------------------------------------------------------------------
+# -- input, library, settings ----------------------------------------------------------------------
 async def setup_page():
     from assemblage.defaults import IMAGES, MESHES, bundled_image, bundled_mesh
 
@@ -534,7 +529,8 @@ async def setup_page():
                 max_file_size=MAX_UPLOAD,
                 auto_upload=True,
             ).props(
-                "accept='.png,.jpg,.jpeg,.tif,.tiff,.webp,.bmp,.gif,.obj,.ply,.stl,.glb,.gltf,.off' data-testid=upload-input"
+                "accept='.png,.jpg,.jpeg,.tif,.tiff,.webp,.bmp,.gif,"
+                ".obj,.ply,.stl,.glb,.gltf,.off' data-testid=upload-input"
             ).classes("w-full").mark("upload-input")
             ui.label(
                 "genome from a file (replaces the last individual in a new generation)"
@@ -554,7 +550,8 @@ async def setup_page():
 
 def rejected(_=None):
     ui.notify(
-        f"file refused: larger than {MAX_UPLOAD // (1024 * 1024)} MB or of a type that is not accepted",
+        f"file refused: larger than {MAX_UPLOAD // (1024 * 1024)} MB "
+        "or of a type that is not accepted",
         type="negative",
     )
 
@@ -588,7 +585,6 @@ async def upload_genome(e):
 
 def library_editor(s: StudioSession) -> None:
     """Objects in type order; every change is saved to the session at once."""
-    from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES
     from assemblage.library import LibraryObject, parse_colour
 
     ui.label("object library (type order, saved as you edit)").classes("font-bold")
@@ -650,17 +646,9 @@ def library_editor(s: StudioSession) -> None:
 
     async def upload_mesh(e):
         _check_upload(e)
-        name = e.file.name.replace("\\", "/").rsplit("/", 1)[-1]
-        suffix = Path(name).suffix.lower()
-        if suffix not in MESH_SUFFIXES:
-            raise LibraryError(f"{name!r}: not a mesh file ({' '.join(sorted(MESH_SUFFIXES))})")
+        mesh_suffix(e.file.name)  # refused before it is read
         data = await e.file.read()
-        path = s.store.library_file(data, suffix)
-        try:
-            items.append(load_mesh(path, name=Path(name).stem[:40]))
-        except LibraryError as err:
-            path.unlink(missing_ok=True)
-            raise LibraryError(str(err).replace(str(path), repr(name))) from None
+        items.append(s.library_mesh(data, e.file.name))
         commit()
 
     ui.upload(

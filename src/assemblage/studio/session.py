@@ -27,7 +27,7 @@ from assemblage.errors import AssemblageError, InputError
 from assemblage.evolution import BreedingSettings, Population, Selection
 from assemblage.fileio import write_atomic
 from assemblage.genome import CHROMOSOMES, Genome, check_chromosome
-from assemblage.library import ObjectLibrary
+from assemblage.library import LibraryError, LibraryObject, ObjectLibrary, load_mesh
 from assemblage.store import GenerationInfo, Store, StoreError
 
 #: Largest upload accepted, in bytes.
@@ -111,6 +111,15 @@ def open_canvas(path: Path):
     from assemblage.canvas.image import ImageCanvas
 
     return ImageCanvas.open(path)
+
+
+def mesh_suffix(filename: str) -> str:
+    """The lower-case extension of an uploaded library mesh's name, if it is a mesh format."""
+    name = str(filename).replace("\\", "/").rsplit("/", 1)[-1]
+    suffix = Path(name).suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        raise LibraryError(f"{name!r}: not a mesh file ({' '.join(sorted(MESH_SUFFIXES))})")
+    return suffix
 
 
 def validated_suffix(filename: str) -> str:
@@ -233,6 +242,22 @@ class StudioSession:
         self.store.set_library(self.name, library.to_dict())
         self.reload()
 
+    def library_mesh(self, data: bytes, filename: str) -> LibraryObject:
+        """An uploaded mesh as a library object, its file kept in the store (not yet added to
+        the library: `set_library` does that); LibraryError naming the upload if it is not one."""
+        name = str(filename).replace("\\", "/").rsplit("/", 1)[-1]
+        suffix = mesh_suffix(name)
+        if len(data) > MAX_UPLOAD:
+            raise InputError(
+                f"{name!r}: {len(data):,} bytes is larger than the upload limit of {MAX_UPLOAD:,}"
+            )
+        path = self.store.library_file(data, suffix)
+        try:
+            return load_mesh(path, name=Path(name).stem[:40])
+        except LibraryError as err:
+            path.unlink(missing_ok=True)
+            raise LibraryError(str(err).replace(str(path), repr(name))) from None
+
     # -- choices -----------------------------------------------------------------------------
     def _save_selection(self, selection: Selection) -> None:
         self.store.set_selection(self.generation_id, selection)
@@ -250,6 +275,22 @@ class StudioSession:
             self._check_index(index)
             keep = set(self.selection.keep) ^ {index}
             self._save_selection(replace(self.selection, keep=tuple(sorted(keep))))
+            return self.selection
+
+    def set_parent(self, index: int, chosen: bool = True) -> Selection:
+        """Make individual `index` a parent, or not (a checkbox); unchanged if it already is."""
+        with self._lock:
+            self._check_index(index)
+            if (int(index) in self.selection.parents) != bool(chosen):
+                self.toggle_parent(int(index))
+            return self.selection
+
+    def set_keep(self, index: int, keep: bool = True) -> Selection:
+        """Keep individual `index` unchanged into the next generation, or not."""
+        with self._lock:
+            self._check_index(index)
+            if (int(index) in self.selection.keep) != bool(keep):
+                self.toggle_keep(int(index))
             return self.selection
 
     def set_evolving(self, chromosomes) -> Selection:
@@ -559,7 +600,21 @@ class StudioSession:
         return target
 
     def renders(self) -> list[dict]:
+        """The session's final renders, newest first."""
         return self.store.renders(self.id)
+
+    def last_render(self, index: int) -> dict | None:
+        """The newest finished final render of individual `index` (its row and `path`), or None."""
+        genome_id = self.population[index].id
+        for r in self.renders():
+            if r["genome_id"] == genome_id and r["status"] == "done":
+                return {**r, "path": self.store.files / r["file"]}
+        return None
+
+    def partial_render_path(self, index: int) -> Path:
+        """A fresh file for the image of a final render of `index` while it is in progress."""
+        token = secrets.token_hex(4)
+        return self.store.files / "renders" / f".partial-{self.population[index].id}-{token}.png"
 
 
 def preview_image(a: Assemblage, size: tuple[int, int]) -> np.ndarray:
