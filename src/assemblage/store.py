@@ -4,6 +4,11 @@ One database file (WAL mode) plus a folder of content-addressed files (inputs, r
 changes are named, ordered migrations recorded in `schema_migrations`. Every change happens inside
 `Store.atomic()`, a single-writer transaction, so each user action is on disk before the studio
 shows its result; killing the process at any moment leaves the last committed state.
+
+All SQL lives in this module: the studio and the CLI change a session only through `Store`'s
+methods (`add_generation(..., selection=, make_current=True)`, `set_current_generation`,
+`set_selection`, `set_input` / `set_settings` / `set_library`, `add_render` / `finish_render`),
+each one transaction; nested calls join the caller's.
 """
 
 from __future__ import annotations

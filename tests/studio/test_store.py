@@ -314,3 +314,31 @@ def test_the_sql_check_sees_what_the_ui_used_to_do():
     harmless = "t.replace('a', 'b')\nerror('select at least one parent from the list')"
     assert sql_outside_the_store(Path("ok.py"), harmless) == []
     assert len(sql_outside_the_store(Path("x.py"), "q('SELECT 1 FROM sessions')")) == 1
+
+
+def test_round1_exports_and_stores_keep_their_selections(tmp_path):
+    import json
+    import shutil
+
+    from tests.paths import LEGACY
+
+    doc = json.loads((LEGACY / "round1" / "session.json").read_text())
+    store = Store(tmp_path / "fresh")
+    store.import_session(doc, name="again")
+    again = store.export_session("again")
+    assert [g["selection"] for g in again["generations"]] == [
+        g["selection"] for g in doc["generations"]
+    ]
+    assert [g["choices"] for g in again["generations"]] == [
+        g["choices"] for g in doc["generations"]
+    ]
+    store.close()
+    shutil.copytree(LEGACY / "round1" / "store", tmp_path / "old")
+    old = Store(tmp_path / "old")
+    assert old.migrations() == ["0001-initial"]  # the schema is unchanged: nothing to migrate
+    for s in old.sessions():
+        sid = old.session(s["name"])["id"]
+        for g in old.generations(sid):
+            sel = old.selection(g.id)
+            assert Selection.from_dict(sel.to_dict()) == sel.validate(len(old.population(g.id)))
+    old.close()
