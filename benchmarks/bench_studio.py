@@ -1,4 +1,4 @@
-"""Studio benchmarks: "next generation" to nine previews shown, in the logic layer and a browser."""
+"""Studio benchmarks: "next generation" to nine previews shown, in the logic and in a browser."""
 
 from __future__ import annotations
 
@@ -54,17 +54,15 @@ def dense_population() -> Population:
 def make_session(folder: Path, n: int) -> StudioSession:
     store = Store(folder)
     s = StudioSession.open(store, "bench", settings=StudioSettings(n=n, seed=1))
-    with store.atomic() as db:
-        gid = store.add_generation(
-            s.id, dense_population(), parent_id=None, choices={"operator": "bench"}
-        )
-        db.execute("UPDATE sessions SET current_generation = ? WHERE id = ?", (gid, s.id))
+    store.add_generation(
+        s.id, dense_population(), parent_id=None, choices={"operator": "bench"}, make_current=True
+    )
     s.reload()
     return s
 
 
 def logic_seconds(s: StudioSession, seed: int) -> tuple[float, int]:
-    """Breed from parents 0 and 1, then make all previews (none cached): seconds, mean objects."""
+    """Breed from parents 0 and 1, then make all (uncached) previews: seconds, mean object count."""
     start = time.perf_counter()
     s.toggle_parent(0)
     s.toggle_parent(1)
@@ -115,9 +113,9 @@ def browser_seconds(folder: Path) -> tuple[float, float]:
             page = b.new_page(viewport={"width": 1400, "height": 1000})
             page.goto(f"http://127.0.0.1:{port}")
             loaded = (
-                "() => [...Array(9).keys()].every(i => {"
-                " const el = document.querySelector(`[data-testid=preview-${i}] img`);"
-                " return el && el.src.includes('/files/') && el.complete && el.naturalWidth > 0; })"
+                "() => [...Array(9).keys()].every(i => { "
+                "const el = document.querySelector(`[data-testid=preview-${i}] img`); "
+                "return el && el.src.includes('/files/') && el.complete && el.naturalWidth > 0; })"
             )
             page.wait_for_function(loaded, timeout=120_000)
             page.locator("[data-testid=preview-0]").click()

@@ -24,11 +24,11 @@ from assemblage.assemble import Assemblage, assemble, top_view
 from assemblage.canvas.image import SUFFIXES as IMAGE_SUFFIXES
 from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES
 from assemblage.errors import AssemblageError, InputError
-from assemblage.evolution import BreedingSettings, Population
+from assemblage.evolution import BreedingSettings, Population, Selection
 from assemblage.fileio import write_atomic
 from assemblage.genome import CHROMOSOMES, Genome, check_chromosome
-from assemblage.library import ObjectLibrary
-from assemblage.store import GenerationInfo, Selection, Store, StoreError
+from assemblage.library import LibraryError, LibraryObject, ObjectLibrary, load_mesh
+from assemblage.store import GenerationInfo, Store, StoreError
 
 #: Largest upload accepted, in bytes.
 MAX_UPLOAD = 64 * 1024 * 1024
@@ -36,7 +36,7 @@ MAX_UPLOAD = 64 * 1024 * 1024
 
 @dataclass(frozen=True)
 class StudioSettings:
-    """What a person can set for a session (paper: population size 9, crossover 0.25, mutation 0.01)."""
+    """What a person can set for a session (paper: population 9, crossover 0.25, mutation 0.01)."""
 
     population: int = 9
     n: int = 128
@@ -113,14 +113,22 @@ def open_canvas(path: Path):
     return ImageCanvas.open(path)
 
 
+def mesh_suffix(filename: str) -> str:
+    """The lower-case extension of an uploaded library mesh's name, if it is a mesh format."""
+    name = str(filename).replace("\\", "/").rsplit("/", 1)[-1]
+    suffix = Path(name).suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        raise LibraryError(f"{name!r}: not a mesh file ({' '.join(sorted(MESH_SUFFIXES))})")
+    return suffix
+
+
 def validated_suffix(filename: str) -> str:
     """The lower-case extension of an uploaded file name if it is an accepted input type."""
     name = str(filename).replace("\\", "/").rsplit("/", 1)[-1]
     suffix = Path(name).suffix.lower()
     if suffix not in IMAGE_SUFFIXES | MESH_SUFFIXES:
-        raise InputError(
-            f"{name!r}: not an image or mesh (accepted: {', '.join(sorted(IMAGE_SUFFIXES | MESH_SUFFIXES))})"
-        )
+        accepted = ", ".join(sorted(IMAGE_SUFFIXES | MESH_SUFFIXES))
+        raise InputError(f"{name!r}: not an image or mesh (accepted: {accepted})")
     return suffix
 
 
@@ -216,22 +224,39 @@ class StudioSession:
         """Switch the session to another input, keeping the population (paper: generalisation)."""
         if len(data) > MAX_UPLOAD:
             raise InputError(
-                f"{filename!r}: {len(data):,} bytes is larger than the upload limit of {MAX_UPLOAD:,}"
+                f"{filename!r}: {len(data):,} bytes is larger than the upload limit "
+                f"of {MAX_UPLOAD:,}"
             )
         suffix = validated_suffix(filename)
         _validate_input(self.store, data, suffix)
         input_id = self.store.add_input(data, filename, suffix)
-        self.store.update_session(self.name, input_id=input_id)
+        self.store.set_input(self.name, input_id)
         self.reload()
 
     def update_settings(self, **changes) -> None:
         settings = replace(self.settings, **changes)
-        self.store.update_session(self.name, settings=settings.to_dict())
+        self.store.set_settings(self.name, settings.to_dict())
         self.reload()
 
     def set_library(self, library: ObjectLibrary) -> None:
-        self.store.update_session(self.name, library=library.to_dict())
+        self.store.set_library(self.name, library.to_dict())
         self.reload()
+
+    def library_mesh(self, data: bytes, filename: str) -> LibraryObject:
+        """An uploaded mesh as a library object, its file kept in the store (not yet added to
+        the library: `set_library` does that); LibraryError naming the upload if it is not one."""
+        name = str(filename).replace("\\", "/").rsplit("/", 1)[-1]
+        suffix = mesh_suffix(name)
+        if len(data) > MAX_UPLOAD:
+            raise InputError(
+                f"{name!r}: {len(data):,} bytes is larger than the upload limit of {MAX_UPLOAD:,}"
+            )
+        path = self.store.library_file(data, suffix)
+        try:
+            return load_mesh(path, name=Path(name).stem[:40])
+        except LibraryError as err:
+            path.unlink(missing_ok=True)
+            raise LibraryError(str(err).replace(str(path), repr(name))) from None
 
     # -- choices -----------------------------------------------------------------------------
     def _save_selection(self, selection: Selection) -> None:
@@ -250,6 +275,22 @@ class StudioSession:
             self._check_index(index)
             keep = set(self.selection.keep) ^ {index}
             self._save_selection(replace(self.selection, keep=tuple(sorted(keep))))
+            return self.selection
+
+    def set_parent(self, index: int, chosen: bool = True) -> Selection:
+        """Make individual `index` a parent, or not (a checkbox); unchanged if it already is."""
+        with self._lock:
+            self._check_index(index)
+            if (int(index) in self.selection.parents) != bool(chosen):
+                self.toggle_parent(int(index))
+            return self.selection
+
+    def set_keep(self, index: int, keep: bool = True) -> Selection:
+        """Keep individual `index` unchanged into the next generation, or not."""
+        with self._lock:
+            self._check_index(index)
+            if (int(index) in self.selection.keep) != bool(keep):
+                self.toggle_keep(int(index))
             return self.selection
 
     def set_evolving(self, chromosomes) -> Selection:
@@ -285,31 +326,34 @@ class StudioSession:
             sel = self.selection
             seed = secrets.randbits(63) if seed is None else seed
             nxt = self.population.breed(
-                sel.parents,
-                keep=sel.keep,
-                lock=sel.locked,
-                replicate=sel.replicate,
-                seed=seed,
-                size=self.settings.population,
-                settings=self.settings.breeding(),
+                sel, seed=seed, size=self.settings.population, settings=self.settings.breeding()
             )
-            choices = {
-                "parents": list(sel.parents),
-                "keep": list(sel.keep),
-                "locked": list(sel.locked),
-                "replicate": list(sel.replicate) if sel.replicate else None,
-                "seed": seed,
-                "from_generation": self.population.generation,
-            }
-            with self.store.atomic() as db:
-                gid = self.store.add_generation(
-                    self.id, nxt, parent_id=self.generation_id, choices=choices
-                )
+            choices = {**sel.to_dict(), "seed": seed, "from_generation": self.population.generation}
+            gid = self.store.add_generation(
+                self.id,
+                nxt,
+                parent_id=self.generation_id,
+                choices=choices,
                 # The locks carry over: the person keeps evolving the same chromosomes.
-                self.store.set_selection(gid, Selection(locked=sel.locked))
-                db.execute(
-                    "UPDATE sessions SET current_generation = ? WHERE id = ?", (gid, self.id)
-                )
+                selection=Selection(locked=sel.locked),
+                make_current=True,
+            )
+            self.reload()
+            return gid
+
+    def restart(self, seed: int | None = None) -> int:
+        """A new random population (a new root of the history); it becomes the current one."""
+        with self._lock:
+            pop = Population.random(
+                self.settings.population, seed=seed, settings=self.settings.breeding()
+            )
+            gid = self.store.add_generation(
+                self.id,
+                pop,
+                parent_id=None,
+                choices={"operator": "random", "seed": pop.seed},
+                make_current=True,
+            )
             self.reload()
             return gid
 
@@ -318,7 +362,7 @@ class StudioSession:
         info = self.store.generation(generation_id)
         if info.id not in {g.id for g in self.history()}:
             raise StoreError(f"generation {generation_id} is not part of session {self.name!r}")
-        self.store.update_session(self.name, current_generation=generation_id)
+        self.store.set_current_generation(self.id, generation_id)
         self.reload()
 
     def history(self) -> list[GenerationInfo]:
@@ -366,33 +410,26 @@ class StudioSession:
     def import_genome(
         self, data: bytes, filename: str = "genome.json", slot: int | None = None
     ) -> int:
-        """Bring a saved genome into the session: a new generation with it in `slot` (default last)."""
+        """Bring a saved genome into the session: a new generation with it in `slot` (default:
+        the last)."""
         try:
             doc = json.loads(data.decode("utf-8"))
         except (UnicodeDecodeError, json.JSONDecodeError) as e:
             raise InputError(f"{filename!r}: not a genome file ({type(e).__name__})") from None
         genome = Genome.from_dict(doc, source=repr(filename))
-        individuals = list(self.population)
-        slot = len(individuals) - 1 if slot is None else slot
-        self._check_index(slot)
-        if genome in individuals:
-            raise AssemblageError("that genome is already in this generation")
-        individuals[slot] = genome.with_meta(
-            operator="import", parents=[genome.id], generation=self.population.generation + 1
-        )
-        pop = Population(
-            tuple(individuals), self.population.generation + 1, None, self.settings.breeding()
-        )
-        with self.store.atomic() as db:
+        with self._lock:
+            slot = len(self.population) - 1 if slot is None else slot
+            self._check_index(slot)
+            pop = self.population.with_genome(genome, slot, settings=self.settings.breeding())
             gid = self.store.add_generation(
                 self.id,
                 pop,
                 parent_id=self.generation_id,
                 choices={"import": genome.id, "slot": slot},
+                make_current=True,
             )
-            db.execute("UPDATE sessions SET current_generation = ? WHERE id = ?", (gid, self.id))
-        self.reload()
-        return gid
+            self.reload()
+            return gid
 
     # -- phenotypes and previews (thread-safe) -----------------------------------------------
     def _key(self, genome: Genome, *extra) -> str:
@@ -471,14 +508,13 @@ class StudioSession:
         return path
 
     def export(self, index: int, suffix: str) -> Path:
-        """A download of individual `index`: `.json` genome, `.png` preview, `.pov`, `.glb`, `.usdc`."""
+        """A download of individual `index`: `.json` genome, `.png` preview, `.pov`, `.glb`,
+        `.usdc`, …"""
         genome = self.population[index]
         folder = self.store.files / "exports"
         folder.mkdir(parents=True, exist_ok=True)
-        path = (
-            folder
-            / f"{self.name.replace(' ', '_')}-g{self.population.generation}-{index:02d}-{genome.id}{suffix}"
-        )
+        stem = f"{self.name.replace(' ', '_')}-g{self.population.generation}-{index:02d}"
+        path = folder / f"{stem}-{genome.id}{suffix}"
         if suffix == ".json":
             genome.save(path)
         elif suffix == ".png":
@@ -564,11 +600,25 @@ class StudioSession:
         return target
 
     def renders(self) -> list[dict]:
+        """The session's final renders, newest first."""
         return self.store.renders(self.id)
+
+    def last_render(self, index: int) -> dict | None:
+        """The newest finished final render of individual `index` (its row and `path`), or None."""
+        genome_id = self.population[index].id
+        for r in self.renders():
+            if r["genome_id"] == genome_id and r["status"] == "done":
+                return {**r, "path": self.store.files / r["file"]}
+        return None
+
+    def partial_render_path(self, index: int) -> Path:
+        """A fresh file for the image of a final render of `index` while it is in progress."""
+        token = secrets.token_hex(4)
+        return self.store.files / "renders" / f".partial-{self.population[index].id}-{token}.png"
 
 
 def preview_image(a: Assemblage, size: tuple[int, int]) -> np.ndarray:
-    """(H, W, 3) uint8 preview: the instanced rasteriser where available, else a footprint top view."""
+    """(H, W, 3) uint8 preview: the instanced rasteriser where available, else a top view."""
     try:
         from assemblage.render.preview import render_preview
     except ImportError:
@@ -602,7 +652,7 @@ def _read_upload(path: Path) -> bytes:
 
 
 def _validate_input(store: Store, data: bytes, suffix: str) -> None:
-    """Open the bytes as an input of that type (in a private temporary folder) or raise InputError."""
+    """Open the bytes as an input of that type (in a private temporary folder), else InputError."""
     with tempfile.TemporaryDirectory(dir=store.files) as tmp:
         p = Path(tmp) / f"upload{suffix}"
         p.write_bytes(data)
@@ -624,33 +674,16 @@ def import_session(store: Store, doc, *, name: str | None = None) -> str:
         StudioSettings.from_dict(doc.get("settings"))
         for g in doc["generations"]:
             size = len(g["individuals"])
-            sel = g.get("selection") or {}
-            for key in ("parents", "keep"):
-                values = sel.get(key, [])
-                if not isinstance(values, list) or not all(
-                    isinstance(i, int) and not isinstance(i, bool) and 0 <= i < size for i in values
-                ):
-                    raise StoreError(
-                        f"generation {g.get('number')}: {key} must be indices 0–{size - 1}"
-                    )
-            for c in sel.get("locked", []):
-                check_chromosome(c)
-            rep = sel.get("replicate")
-            if rep is not None:
-                if not (
-                    isinstance(rep, list)
-                    and len(rep) == 2
-                    and isinstance(rep[0], int)
-                    and 0 <= rep[0] < size
-                ):
-                    raise StoreError(
-                        f"generation {g.get('number')}: replicate must be [index, chromosome]"
-                    )
-                check_chromosome(rep[1])
+            try:
+                Selection.from_dict(g.get("selection") or {}).validate(size)
+            except AssemblageError as e:
+                raise StoreError(f"generation {g.get('number')}: {e}") from None
     except (KeyError, TypeError) as e:
         raise StoreError(
             f"the exported session is incomplete or damaged ({type(e).__name__}: {e})"
         ) from None
+    except StoreError:
+        raise
     except AssemblageError as e:
         raise StoreError(f"the exported session is not valid: {e}") from None
     return store.import_session(doc, name=name)
