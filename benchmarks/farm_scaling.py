@@ -98,7 +98,7 @@ def farm(
     try:
         backend.client.wait_for_workers(workers, timeout=120)
         startup = time.perf_counter() - began
-        cpu0 = backend.client.run(farm_module._dask_children_cpu)
+        cpu0 = backend.client.run(farm_module.worker.dask_children_cpu)
         results: list = []
         with tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()
@@ -112,7 +112,7 @@ def farm(
                 results=results,
             )
             wall = time.perf_counter() - start
-        cpu1 = backend.client.run(farm_module._dask_children_cpu)
+        cpu1 = backend.client.run(farm_module.worker.dask_children_cpu)
     finally:
         backend.close()
     cpu = sum(cpu1.get(w, 0.0) - cpu0.get(w, 0.0) for w in cpu1)

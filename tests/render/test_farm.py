@@ -409,7 +409,7 @@ def leftovers(dirs) -> list[Path]:
             for p in d.rglob("*")
             if p.name.startswith(("assemblage-", ".assemblage")) or p.suffix == ".pov"
         ]
-    return [p for p in found if p.name != farm._SCENE_DIR]
+    return [p for p in found if p.name != farm.worker.SCENE_DIR]
 
 
 def render_in_thread(**kwargs):
@@ -433,7 +433,7 @@ def test_dask_workers_merge_bit_identical_and_get_each_scene_once(
     client, dirs = dask_cluster.client, dask_cluster.dirs
     backend = DaskBackend(client)
     assert backend.workers == 2
-    writes_before = sum(client.run(farm._dask_scene_writes).values())
+    writes_before = sum(client.run(farm.worker.dask_scene_writes).values())
     results: list = []
     out = render_scenes(
         [scenes["good"]],
@@ -450,7 +450,7 @@ def test_dask_workers_merge_bit_identical_and_get_each_scene_once(
         r.pixels.shape == (len(r.job.slice), SIZE[0], 3) for r in results
     )  # only the rows travel
     used = {r.worker for r in results}
-    writes = sum(client.run(farm._dask_scene_writes).values()) - writes_before
+    writes = sum(client.run(farm.worker.dask_scene_writes).values()) - writes_before
     assert writes == len(used)  # shipped and written once per worker, not once per slice
     assert leftovers(dirs) == []
 

@@ -1,0 +1,313 @@
+"""Back ends of the render farm: where slice jobs run, behind one small interface.
+
+    Backend                `run(scenes, jobs, token, cancelled)` yields results as they complete
+    ├── InProcessBackend   threads of this process, no Dask (tests, fallback)
+    └── DaskBackend        any `distributed.Client`:
+                           .local(n)            a LocalCluster of n one-thread workers
+                           .connect(address)    a running scheduler, e.g. tcp://host:8786
+                           .jobqueue(kind, f)   dask-jobqueue HTCondor (the paper's Condor) / SLURM
+
+Each scene is shipped to Dask workers once (scattered by broadcast, written to each worker's disk
+once) and each task returns only its rows. Leaving `run` early kills the render's POV-Ray
+processes wherever they run (see `worker.ProcessRegistry`).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor
+from concurrent.futures import wait as wait_futures
+from pathlib import Path
+
+from assemblage.render.farm import cluster as clusters
+from assemblage.render.farm.plan import SliceJob, SliceResult
+from assemblage.render.farm.worker import (
+    ProcessRegistry,
+    RenderCancelled,
+    dask_reap,
+    dask_slice,
+    render_slice,
+)
+from assemblage.render.povray import RenderError
+
+log = logging.getLogger(__name__)
+
+
+class Backend(ABC):
+    """Where slice jobs run. Subclasses implement `run`; `workers` sizes the slice plan."""
+
+    #: Parallel slots (worker threads) the slice plan is made for.
+    workers: int = 1
+
+    @abstractmethod
+    def run(
+        self,
+        scenes: Sequence[Path],
+        jobs: Sequence[SliceJob],
+        token: str,
+        cancelled: Callable[[], bool],
+    ) -> Iterator[SliceResult]:
+        """Run every job on its scene and yield the results in the order they complete.
+
+        Raises the first job's error (a RenderError as POV-Ray put it), or RenderCancelled once
+        `cancelled()` is true. Leaving the iterator early (an error, a close, an interrupt)
+        cancels the remaining jobs and kills their POV-Ray processes before it returns.
+        """
+
+    def close(self) -> None:  # noqa: B027 (optional: most back ends hold nothing)
+        """Release what the back end started (clusters, threads)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class InProcessBackend(Backend):
+    """Slices run by `workers` threads of this process, each one POV-Ray at a time; no Dask."""
+
+    def __init__(self, workers: int = 1):
+        if int(workers) < 1:
+            raise RenderError(f"workers must be at least 1, not {workers}")
+        self.workers = int(workers)
+        #: The POV-Ray processes of this back end's renders.
+        self.registry = ProcessRegistry()
+
+    def __repr__(self) -> str:
+        return f"InProcessBackend(workers={self.workers})"
+
+    def run(self, scenes, jobs, token, cancelled):
+        pool = ThreadPoolExecutor(self.workers, thread_name_prefix="assemblage-slice")
+        pending = set()
+        try:
+            pending = {
+                pool.submit(render_slice, scenes[job.scene], token, job, registry=self.registry)
+                for job in jobs
+            }
+            while pending:
+                if cancelled():
+                    raise RenderCancelled("render cancelled")
+                done, pending = wait_futures(pending, timeout=0.05, return_when=FIRST_COMPLETED)
+                for future in done:
+                    yield future.result()
+        finally:
+            for future in pending:
+                future.cancel()
+            self.registry.reap(token)
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+class DaskBackend(Backend):
+    """Slices as Dask tasks on a `distributed.Client`'s workers (one task per worker thread)."""
+
+    def __init__(
+        self,
+        client,
+        *,
+        owned: Sequence = (),
+        expected_workers: int | None = None,
+        worker_timeout: float | None = None,
+    ):
+        self.client = client
+        self._owned = list(owned)
+        self._expected = expected_workers
+        self._worker_timeout = worker_timeout
+
+    def __repr__(self) -> str:
+        return f"DaskBackend({self.client.scheduler.address!r}, workers={self.workers})"
+
+    @property
+    def workers(self) -> int:
+        infos = self.client.scheduler_info().get("workers", {}).values()
+        threads = sum(int(w.get("nthreads", 1)) for w in infos)
+        return max(threads, self._expected or 0, 1)
+
+    # constructors ------------------------------------------------------------------------------
+    @classmethod
+    def local(cls, workers: int | None = None) -> DaskBackend:
+        """A LocalCluster on this machine: `workers` one-thread worker processes (default: one
+        per CPU core), on 127.0.0.1 only, without a dashboard."""
+        Client, LocalCluster = _distributed("Client", "LocalCluster")
+        n = int(workers) if workers else (os.cpu_count() or 1)
+        if n < 1:
+            raise RenderError(f"workers must be at least 1, not {workers}")
+        cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+            scheduler_kwargs={
+                "dashboard_address": "127.0.0.1:0"
+            },  # its HTTP server on loopback too
+        )
+        try:
+            client = Client(cluster)
+        except BaseException:
+            cluster.close()
+            raise
+        return cls(client, owned=[client, cluster])
+
+    @classmethod
+    def connect(cls, address: str, *, timeout: float = 30) -> DaskBackend:
+        """A running Dask scheduler, e.g. `tcp://host:8786`; its workers need assemblage and
+        povray."""
+        (Client,) = _distributed("Client")
+        try:
+            client = Client(address, timeout=timeout)
+        except (OSError, TimeoutError) as e:
+            raise RenderError(f"cannot reach the Dask scheduler at {address}: {e}") from None
+        return cls(client, owned=[client])
+
+    @classmethod
+    def jobqueue(cls, kind: str, config: str | os.PathLike | dict) -> DaskBackend:
+        """A dask-jobqueue cluster (`kind` htcondor or slurm) from a configuration file or dict;
+        submits `jobs` batch jobs (see `read_cluster_config`)."""
+        (Client,) = _distributed("Client")
+        settings = clusters.cluster_settings(kind, config)
+        cluster = clusters.jobqueue_cluster(kind, settings)
+        try:
+            cluster.scale(jobs=int(settings.get("jobs", 1)))
+            client = Client(cluster)
+        except BaseException:
+            cluster.close()
+            raise
+        return cls(
+            client,
+            owned=[client, cluster],
+            expected_workers=clusters.worker_threads(kind, settings),
+            worker_timeout=float(settings.get("worker_timeout", 600)),
+        )
+
+    def close(self) -> None:
+        for thing in self._owned:
+            try:
+                thing.close()
+            except Exception as e:  # closing is best effort; say what failed
+                log.warning("closing %r failed: %s", thing, e)
+        self._owned.clear()
+
+    # the interface ----------------------------------------------------------------------------
+    def run(self, scenes, jobs, token, cancelled):
+        (as_completed,) = _distributed("as_completed")
+        client = self.client
+        if self._worker_timeout is not None and not client.scheduler_info().get("workers"):
+            try:
+                client.wait_for_workers(1, timeout=self._worker_timeout)
+            except TimeoutError:
+                raise RenderError(
+                    f"no Dask worker joined within {self._worker_timeout:g} s "
+                    "(are the batch jobs queued? check condor_q / squeue)"
+                ) from None
+        shipped: list = []
+        futures: list = []
+        try:
+            for scene in scenes:
+                shipped.append(client.scatter(Path(scene).read_bytes(), broadcast=True, hash=False))
+            for job in jobs:
+                futures.append(
+                    client.submit(
+                        dask_slice,
+                        shipped[job.scene],
+                        token,
+                        job,
+                        pure=False,
+                        key=f"assemblage-slice-{token}-{job.scene}-{job.slice.index}",
+                    )
+                )
+            ready = as_completed(futures)
+            left = len(futures)
+            while left:
+                if cancelled():
+                    raise RenderCancelled("render cancelled")
+                batch = ready.next_batch(block=False) if ready.has_ready() else []
+                if not batch:
+                    time.sleep(0.02)
+                    continue
+                for future in batch:
+                    left -= 1
+                    yield _result(future)
+        finally:
+            if futures or shipped:
+                self._cancel(futures + shipped, token)
+
+    def _cancel(self, futures: list, token: str) -> None:
+        client = self.client
+        try:
+            client.cancel([f for f in futures if not f.done()], force=True)
+        except Exception as e:
+            log.warning("cancelling slices failed: %s", e)
+        try:  # kill this render's POV-Ray processes on every worker and drop its scene files
+            client.run(dask_reap, token, on_error="return")
+        except Exception as e:
+            log.warning("stopping slices on the workers failed: %s", e)
+
+
+def _result(future) -> SliceResult:
+    status = future.status
+    if status == "finished":
+        return future.result()
+    if status == "cancelled":
+        raise RenderCancelled("render cancelled (its slices were cancelled on the scheduler)")
+    if status == "lost":
+        raise RenderError("a slice's scene was lost with every worker that held it; render again")
+    error = future.exception()
+    if isinstance(error, RenderError):
+        raise error
+    if type(error).__name__ == "KilledWorker":
+        raise RenderError(f"a slice failed because its workers kept dying ({error})") from None
+    raise RenderError(f"a slice failed on its worker: {type(error).__name__}: {error}") from None
+
+
+def _distributed(*names: str):
+    try:
+        import distributed
+    except ImportError:
+        raise RenderError(
+            "the render farm needs Dask: pip install 'dask[distributed]' (or use scheduler='none')"
+        ) from None
+    return tuple(getattr(distributed, n) for n in names)
+
+
+def open_backend(
+    scheduler=None,
+    *,
+    workers: int | None = None,
+    cluster: str | None = None,
+    cluster_config: str | os.PathLike | dict | None = None,
+) -> Backend:
+    """The back end named by `scheduler`: "none" (in-process), "local" (LocalCluster, the
+    default), a scheduler address ("tcp://host:8786"), or a Backend (returned as it is); or a
+    dask-jobqueue cluster when `cluster` ("htcondor" or "slurm") and `cluster_config` are given."""
+    if isinstance(scheduler, Backend):
+        return scheduler
+    if cluster is not None:
+        if scheduler not in (None, "local"):
+            raise RenderError(
+                f"give either a scheduler ({scheduler}) or a cluster ({cluster}), not both"
+            )
+        if cluster_config is None:
+            raise RenderError(
+                f"cluster {cluster!r} needs a configuration file (--cluster-config FILE)"
+            )
+        return DaskBackend.jobqueue(cluster, cluster_config)
+    if cluster_config is not None:
+        raise RenderError(
+            "a cluster configuration needs a cluster kind (--cluster htcondor or slurm)"
+        )
+    name = "local" if scheduler is None else str(scheduler).strip()
+    if name.lower() == "none":
+        return InProcessBackend(workers or 1)
+    if name.lower() == "local":
+        return DaskBackend.local(workers)
+    if "://" in name:
+        return DaskBackend.connect(name)
+    raise RenderError(
+        f"scheduler {name!r}: expected none, local or an address like tcp://host:8786"
+    )

@@ -1,0 +1,193 @@
+"""Cluster files of the render farm: reading, validating (errors name the key), dask-jobqueue.
+
+A file holds dask-jobqueue's keyword arguments for HTCondor (the paper's Condor) or SLURM, at the
+top level or in a table named after the kind, plus assemblage's own keys (`OWN_KEYS`). dask and
+dask-jobqueue are imported at first use; a missing one fails with a hint.
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+from pathlib import Path
+
+from assemblage.fileio import read_text, toml
+from assemblage.render.povray import RenderError
+
+#: Cluster kinds of dask-jobqueue and their classes.
+JOBQUEUE = {"htcondor": "HTCondorCluster", "slurm": "SLURMCluster"}
+#: Keys of a cluster configuration file read by assemblage itself (the rest go to dask-jobqueue).
+OWN_KEYS = {
+    "jobs": "number of batch jobs to submit (default 1)",
+    "worker_timeout": "seconds to wait for the first worker (default 600)",
+}
+
+
+def _jobqueue_class(kind: str):
+    name = JOBQUEUE.get(str(kind).lower())
+    if name is None:
+        raise RenderError(f"cluster {kind!r}: expected {' or '.join(JOBQUEUE)}")
+    try:
+        import dask_jobqueue
+    except ImportError:
+        raise RenderError(
+            f"--cluster {kind} needs dask-jobqueue: pip install 'assemblage[cluster]' "
+            "(or pip install dask-jobqueue)"
+        ) from None
+    return getattr(dask_jobqueue, name)
+
+
+def cluster_keys(kind: str) -> set[str]:
+    """Keys a `kind` configuration may hold: the jobqueue class's and its job's parameters."""
+    cls = _jobqueue_class(kind)
+    from dask_jobqueue.core import Job, JobQueueCluster
+
+    names: set[str] = set()
+    for fn in (JobQueueCluster.__init__, cls.job_cls.__init__, Job.__init__):
+        names |= {
+            p.name
+            for p in inspect.signature(fn).parameters.values()
+            if p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)
+        }
+    return (
+        names
+        - {
+            "self",
+            "job_cls",
+            "loop",
+            "asynchronous",
+            "scheduler_cls",
+            "scheduler",
+            "n_workers",
+            "security",
+            "config_name",
+            "name",
+        }
+    ) | set(OWN_KEYS)
+
+
+def read_cluster_config(kind: str, path: str | os.PathLike) -> dict:
+    """Read and validate a cluster configuration file (.toml, .yaml or .yml).
+
+    The file holds dask-jobqueue's keyword arguments (`cores`, `memory`, `processes`, `queue`,
+    `walltime`, `job_extra_directives`, `scheduler_options`, ...) at the top level or in a table
+    named after the kind (`[htcondor]`), plus `jobs` (how many batch jobs to submit).
+    """
+    path = Path(path)
+    text = read_text(path, "cluster configuration file", error=RenderError)
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".toml":
+            data = toml().loads(text)
+        elif suffix in (".yaml", ".yml"):
+            import yaml
+
+            data = yaml.safe_load(text)
+        else:
+            raise RenderError(f"{path}: a cluster configuration is a .toml, .yaml or .yml file")
+    except RenderError:
+        raise
+    except Exception as e:  # the parsers' own errors name the line
+        raise RenderError(
+            f"{path}: not valid {suffix[1:].upper()}: {str(e).splitlines()[0]}"
+        ) from None
+    return validate_cluster_config(kind, data, where=str(path))
+
+
+def validate_cluster_config(kind: str, data, *, where: str = "cluster configuration") -> dict:
+    """Check a configuration mapping's keys and values; returns the kind's settings (a new dict)."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise RenderError(f"{where}: expected a table of settings, found {type(data).__name__}")
+    kind = str(kind).lower()
+    section = data.get(kind)
+    if isinstance(section, dict):
+        data = section
+    allowed = cluster_keys(kind)
+    out = {}
+    for key, value in data.items():
+        if key not in allowed:
+            raise RenderError(
+                f"{where}: unknown {kind} setting {key!r} (allowed: {', '.join(sorted(allowed))})"
+            )
+        out[key] = _check_value(where, kind, key, value)
+    for key in ("cores", "memory"):
+        if key not in out and jobqueue_default(kind, key) is None:
+            raise RenderError(f'{where}: {kind} needs {key!r} (e.g. cores = 4, memory = "8GB")')
+    return out
+
+
+#: Settings that dask-jobqueue takes as a table (HTCondor submit-file attributes).
+_TABLES = {("htcondor", "job_extra_directives"), ("htcondor", "job_extra")}
+
+
+def _check_value(where: str, kind: str, key: str, value):
+    def bad(expected: str):
+        return RenderError(f"{where}: {key} = {value!r} is not {expected}")
+
+    if (kind, key) in _TABLES:
+        if not (
+            isinstance(value, dict)
+            and all(isinstance(v, (str, int, float, bool)) for v in value.values())
+        ):
+            raise bad('a table of submit-file attributes, e.g. { "+MyGroup" = "render" }')
+        return value
+    if key in ("cores", "processes", "jobs"):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise bad("a whole number ≥ 1")
+    elif key in ("memory", "disk"):
+        from dask.utils import parse_bytes
+
+        try:
+            if isinstance(value, bool) or parse_bytes(value) <= 0:
+                raise ValueError
+        except (ValueError, TypeError):
+            raise bad('a size such as "8GB"') from None
+    elif key in ("worker_timeout", "death_timeout"):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
+            raise bad("a number of seconds > 0")
+    elif key in ("scheduler_options", "worker_extra_args_dict"):
+        if not isinstance(value, dict):
+            raise bad("a table")
+    elif key.endswith(("_directives", "_args", "_prologue", "_epilogue")) or key in (
+        "job_script_prologue",
+    ):
+        if not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
+            raise bad("a list of strings")
+    elif not isinstance(value, (str, int, float, bool, list, dict)) and value is not None:
+        raise bad("a string, number, list or table")
+    return value
+
+
+def jobqueue_default(kind: str, key: str):
+    """dask-jobqueue's configured default of `key` for `kind` (None when there is none)."""
+    import dask.config
+
+    return dask.config.get(f"jobqueue.{kind}.{key}", None)
+
+
+def jobqueue_cluster(kind: str, settings: dict):
+    """The dask-jobqueue cluster object for `settings` (validated), without submitting any job.
+
+    Its `job_script()` shows the batch script each job will run.
+    """
+    cls = _jobqueue_class(kind)
+    settings = {k: v for k, v in settings.items() if k not in OWN_KEYS}
+    try:
+        return cls(**settings)
+    except (ValueError, TypeError, KeyError) as e:
+        raise RenderError(f"{kind} cluster: {e}") from None
+
+
+def cluster_settings(kind: str, config: str | os.PathLike | dict) -> dict:
+    """Validated settings of a `kind` cluster from a configuration file or a mapping."""
+    if isinstance(config, dict):
+        return validate_cluster_config(kind, config)
+    return read_cluster_config(kind, config)
+
+
+def worker_threads(kind: str, settings: dict) -> int:
+    """Worker threads the batch jobs of `settings` give: jobs × cores."""
+    cores = int(settings.get("cores") or jobqueue_default(kind, "cores") or 1)
+    return int(settings.get("jobs", 1)) * cores
