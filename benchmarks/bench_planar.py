@@ -13,7 +13,8 @@ from PIL import Image
 from assemblage import Genome, ImageCanvas
 from assemblage.assemble import assemble
 from assemblage.defaults import bundled_image
-from assemblage.render.povray import povray_args, povray_binary, render_povray, write_scene
+from assemblage.render.final import render_povray
+from assemblage.render.povray import povray_args, povray_binary, write_scene
 
 #: A genome that keeps every grid point (the most objects), with varied type, size and rotation.
 DENSE = {

@@ -17,7 +17,7 @@ from assemblage import Genome, ImageCanvas
 from assemblage.assemble import assemble
 from assemblage.defaults import bundled_image
 from assemblage.genome import evaluate_genomes
-from assemblage.render.povray import render_povray
+from assemblage.render.final import render_povray
 from assemblage.render.preview import PreviewUnavailable, default_renderer, render_preview
 
 SIZE = (320, 240)

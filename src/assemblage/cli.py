@@ -343,7 +343,8 @@ def render(
     """
     from assemblage.assemble import assemble
     from assemblage.genome import Genome
-    from assemblage.render.povray import read_ini, render_povray
+    from assemblage.render.final import render_povray
+    from assemblage.render.povray import read_ini
 
     if quality not in ("draft", "final"):
         raise AssemblageError(f"--quality {quality!r}: expected draft or final")
@@ -624,7 +625,7 @@ def demo(
     from assemblage.assemble import assemble
     from assemblage.evolution import Population
     from assemblage.library import ObjectLibrary
-    from assemblage.render.povray import render_povray
+    from assemblage.render.final import render_povray
     from assemblage.visualiser import write_visualisation
 
     canvas = _open_canvas(input, uv)

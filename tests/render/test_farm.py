@@ -40,7 +40,8 @@ from assemblage.render.farm import (
     read_cluster_config,
     render_scenes,
 )
-from assemblage.render.povray import RenderError, render_povray, run_povray, write_scene
+from assemblage.render.final import render_povray
+from assemblage.render.povray import RenderError, run_povray, write_scene
 
 SIZE = (160, 130)  # 130 rows: four full 32-row blocks and a short one
 VENV_BIN = Path(sys.executable).parent

@@ -12,10 +12,10 @@ from assemblage import Genome, ImageCanvas
 from assemblage.assemble import assemble
 from assemblage.library import LibraryObject, ObjectLibrary, primitive
 from assemblage.render.camera import Camera
+from assemblage.render.final import render_povray
 from assemblage.render.povray import (
     RenderError,
     read_ini,
-    render_povray,
     run_povray,
     sanitise,
     write_scene,

@@ -375,7 +375,7 @@ def cli(*args):
 
 
 def test_cli_draft_renders_use_the_preview(tmp_path, monkeypatch):
-    import assemblage.render.povray as pov
+    import assemblage.render.final as pov
 
     g = grid_genome(type="x").save(tmp_path / "g.json")
 

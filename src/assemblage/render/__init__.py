@@ -2,7 +2,8 @@
 
 from assemblage.render.camera import Camera
 from assemblage.render.farm import RenderCancelled, open_backend, render_population
-from assemblage.render.povray import RenderError, render_povray, write_scene
+from assemblage.render.final import render_povray
+from assemblage.render.povray import RenderError, write_scene
 from assemblage.render.preview import PreviewRenderer, PreviewUnavailable, render_preview
 from assemblage.render.sheet import contact_sheet, population_sheet
 

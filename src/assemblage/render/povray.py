@@ -6,6 +6,9 @@ and every placed object references it with its own transform and colour. Nothing
 ... and comments carry only sanitised text.
 """
 
+# SDL is full of braces: %-formatting keeps the templates readable (str.format would double them).
+# ruff: noqa: UP031
+
 from __future__ import annotations
 
 import ctypes
@@ -272,11 +275,13 @@ def object_lines(a) -> Iterable[str]:
                 ]
             )
             yield "".join(
-                fmt % ((kd,) + tuple(row)) for kd, row in zip(kind.tolist(), cols.tolist())
+                fmt % ((kd,) + tuple(row))
+                for kd, row in zip(kind.tolist(), cols.tolist(), strict=True)
             )
         else:
             m = a.matrices()[sl].astype(np.float64)  # (c, 3, 4): columns are x, y, z axes, position
-            # POV-Ray's matrix <a,b,c, d,e,f, g,h,i, tx,ty,tz> maps p to p·M: rows = images of x, y, z.
+            # POV-Ray's matrix <a,b,c, d,e,f, g,h,i, tx,ty,tz> maps p to p·M:
+            # its rows are the images of x, y, z.
             cols = np.column_stack(
                 [
                     m[:, :, 0],
@@ -292,7 +297,8 @@ def object_lines(a) -> Iterable[str]:
                 + ">pigment{srgb<%.3g,%.3g,%.3g>}}\n"
             )
             yield "".join(
-                fmt % ((kd,) + tuple(row)) for kd, row in zip(kind.tolist(), cols.tolist())
+                fmt % ((kd,) + tuple(row))
+                for kd, row in zip(kind.tolist(), cols.tolist(), strict=True)
             )
 
 
@@ -306,7 +312,8 @@ def povray_binary() -> str:
     exe = shutil.which(os.environ.get("ASSEMBLAGE_POVRAY", "povray"))
     if exe is None:
         raise RenderError(
-            "povray not found: install POV-Ray 3.7 (Debian/Ubuntu: apt-get install povray), or run `make setup`"
+            "povray not found: install POV-Ray 3.7 (Debian/Ubuntu: apt-get install povray), "
+            "or run `make setup`"
         )
     return exe
 
@@ -336,11 +343,13 @@ def check_setting(key, value, where: str = "INI") -> None:
     key, value = str(key), str(value)
     if key.lower() not in INI_KEYS:
         raise RenderError(
-            f"{where}: setting {sanitise(key, 40)!r} is not allowed (allowed: {', '.join(sorted(INI_KEYS))})"
+            f"{where}: setting {sanitise(key, 40)!r} is not allowed "
+            f"(allowed: {', '.join(sorted(INI_KEYS))})"
         )
     if not re.fullmatch(r"[A-Za-z0-9_.+-]{1,32}", value):
         raise RenderError(
-            f"{where}: value {sanitise(value, 40)!r} of {sanitise(key, 40)} is not a plain number or word"
+            f"{where}: value {sanitise(value, 40)!r} of {sanitise(key, 40)} "
+            "is not a plain number or word"
         )
 
 
@@ -372,7 +381,10 @@ def povray_args(
     rows: tuple[int, int] | None = None,
     threads: int | None = None,
 ) -> list[str]:
-    """Command-line switches for an image of `size` in a quality preset (rows: 1-based, inclusive)."""
+    """Command-line switches for an image of `size` in a quality preset.
+
+    rows : POV-Ray's +SR/+ER, 1-based and inclusive.
+    """
     if quality not in QUALITY:
         raise RenderError(f"unknown quality {quality!r} (expected {' or '.join(QUALITY)})")
     w, h = size
@@ -504,73 +516,3 @@ def povray_error(text: str, returncode: int | None = None) -> str:
                 return f"povray: {m.group(0).strip()}{place}"
     status = f" (exit status {returncode})" if returncode is not None else ""
     return f"povray failed{status}" + (f": {lines[-1]}" if lines else "")
-
-
-def render_povray(
-    assemblage,
-    path: str | os.PathLike,
-    *,
-    size: tuple[int, int] = (1280, 720),
-    quality: str = "final",
-    camera: Camera | None = None,
-    ini: str | os.PathLike | dict[str, str] | None = None,
-    background=(0.0, 0.0, 0.0),
-    lighting: Lighting = Lighting(),
-    timeout: float | None = None,
-    scene: str | os.PathLike | None = None,
-    slices: int | None = None,
-    scheduler=None,
-    on_slice: Callable[[int, tuple[int, int], np.ndarray], None] | None = None,
-    model: bool = False,
-    **farm_options,
-) -> Path:
-    """Render an assemblage to a PNG with POV-Ray, in one run or in slices on a render farm.
-
-    Parameters
-    ----------
-    ini : a person's INI overrides (file or dict of allowed keys), applied after the preset.
-    scene : also keep the `.pov` scene at this path.
-    slices, scheduler : render in row slices (`render/farm.py`), bit-identical to one run:
-        `slices` per image (None: adapted to the workers) on `scheduler` "none" (in-process),
-        "local" (a LocalCluster; the default once slices are asked for), "tcp://host:8786" or a
-        farm Backend. Leaving both None renders in one POV-Ray run.
-    on_slice : with slices, called as `on_slice(index, (start, stop), image_so_far)`.
-    model : also render the source mesh itself, in grey, under the objects (paper Fig. 11 a).
-    farm_options : further options of `farm.render_sliced` (workers, cancel, cluster, ...).
-    """
-    if slices is not None or scheduler is not None or on_slice is not None or farm_options:
-        from assemblage.render.farm import render_sliced
-
-        return render_sliced(
-            assemblage,
-            path,
-            size=size,
-            quality=quality,
-            camera=camera,
-            ini=ini,
-            background=background,
-            lighting=lighting,
-            timeout=timeout,
-            scene=scene,
-            slices=slices,
-            scheduler=scheduler,
-            on_slice=on_slice,
-            model=model,
-            **farm_options,
-        )
-    settings = ini_settings(ini)
-    size = ini_size(settings, size)
-    with tempfile.TemporaryDirectory(prefix="assemblage-scene-") as tmp:
-        scene_path = Path(scene) if scene is not None else Path(tmp) / "scene.pov"
-        write_scene(
-            assemblage,
-            scene_path,
-            camera=camera,
-            size=size,
-            background=background,
-            lighting=lighting,
-            model=model,
-        )
-        return run_povray(
-            scene_path, path, size=size, quality=quality, ini=settings, timeout=timeout
-        )

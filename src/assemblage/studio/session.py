@@ -535,7 +535,7 @@ class StudioSession:
         `on_slice(index, (start, stop), image_so_far)` reports each merged slice; setting
         `cancel` stops the render (RenderCancelled) and leaves no POV-Ray process behind.
         """
-        from assemblage.render.povray import render_povray
+        from assemblage.render.final import render_povray
 
         genome = self.population[index]
         rid = self.store.add_render(
