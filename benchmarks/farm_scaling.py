@@ -92,6 +92,7 @@ def farm(
     """A sliced render on a fresh LocalCluster of `workers` one-thread workers (kept at `output`)."""
     from assemblage.render import farm as farm_module
     from assemblage.render.farm import DaskBackend, render_scenes
+    from assemblage.render.request import RenderRequest
 
     began = time.perf_counter()
     backend = DaskBackend.local(workers)
@@ -105,10 +106,8 @@ def farm(
             render_scenes(
                 [scene],
                 [output or Path(tmp) / "o.png"],
-                size=size,
-                quality=quality,
-                slices=slices,
-                scheduler=backend,
+                RenderRequest(size=size, quality=quality, slices=slices),
+                backend=backend,
                 results=results,
             )
             wall = time.perf_counter() - start

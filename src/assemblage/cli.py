@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
@@ -343,8 +344,9 @@ def render(
     """
     from assemblage.assemble import assemble
     from assemblage.genome import Genome
-    from assemblage.render.final import render_povray
-    from assemblage.render.povray import read_ini
+    from assemblage.render.final import render_final
+    from assemblage.render.povray import read_ini, source_model
+    from assemblage.render.request import RenderRequest
 
     if quality not in ("draft", "final"):
         raise AssemblageError(f"--quality {quality!r}: expected draft or final")
@@ -362,104 +364,63 @@ def render(
         raise AssemblageError(
             "--with-model is a POV-Ray setting: use it with --renderer povray or --quality final"
         )
-    settings = read_ini(ini) if ini is not None else None
+    settings = read_ini(ini) if ini is not None else {}
     a = assemble(
         Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max
     )
     if with_model and a.meta.get("canvas") != "MeshCanvas":
         raise AssemblageError("--with-model needs a 3D model as --input")
     size = _size(width, height)
-    camera = None
+    request = RenderRequest(size=size, quality=quality, ini=settings, slices=slices)
     if azimuth is not None or elevation is not None or distance is not None:
         from assemblage.render.camera import Camera
-        from assemblage.render.povray import ini_size
 
-        w, h = ini_size(settings or {}, size)
         camera = Camera.for_assemblage(
-            a, w / h, azimuth=azimuth, elevation=elevation, distance=distance
+            a, request.aspect, azimuth=azimuth, elevation=elevation, distance=distance
         )
+        request = replace(request, camera=camera)
     if renderer == "preview":
         from PIL import Image
 
         with console.status(f"previewing {a.count:,} objects"):
-            image = _preview(a, size, camera=camera)
+            image = _preview(a, size, camera=request.camera)
         out.parent.mkdir(parents=True, exist_ok=True)
         Image.fromarray(image).save(out)
         console.print(f"{a.count:,} objects → {out}")
         return
+    if with_model:
+        request = replace(request, model=source_model(a))
     if farm:
-        _render_farm(
-            a,
-            out,
-            size,
-            quality,
-            settings,
-            scene,
-            slices,
-            scheduler,
-            workers,
-            cluster,
-            cluster_config,
-            camera=camera,
-            model=with_model,
-        )
+        from assemblage.render.farm import BackendSpec
+
+        spec = BackendSpec(scheduler, workers, cluster, cluster_config)
+        _render_farm(a, out, request, spec, scene=scene)
         console.print(f"{a.count:,} objects → {out}")
         return
     with console.status(f"rendering {a.count:,} objects with POV-Ray ({quality})"):
-        render_povray(
-            a,
-            out,
-            size=size,
-            quality=quality,
-            ini=settings,
-            scene=scene,
-            camera=camera,
-            model=with_model,
-        )
+        render_final(a, out, request, scene=scene)
     console.print(f"{a.count:,} objects → {out}")
 
 
-def _render_farm(
-    a,
-    out,
-    size,
-    quality,
-    settings,
-    scene,
-    slices,
-    scheduler,
-    workers,
-    cluster,
-    cluster_config,
-    *,
-    camera=None,
-    model=False,
-) -> None:
-    """POV-Ray in slices on a farm back end, with a progress bar of the rows merged so far."""
-    from assemblage.render.farm import RenderCancelled, open_backend, render_sliced
-    from assemblage.render.povray import ini_size
+def _render_farm(a, out, request, spec, *, scene=None) -> None:
+    """POV-Ray in slices on the farm back end `spec`, with a progress bar of the rows merged."""
+    from assemblage.render.farm import RenderCancelled, render_sliced
 
-    height = ini_size(settings or {}, size)[1]
-    if scheduler is None and cluster is None and slices == 1:
-        scheduler = "none"  # one slice needs no cluster
+    if spec.scheduler is None and spec.cluster is None and request.slices == 1:
+        spec = replace(spec, scheduler="none")  # one slice needs no cluster
     with console.status("starting the render farm"):
-        backend = open_backend(
-            scheduler, workers=workers, cluster=cluster, cluster_config=cluster_config
-        )
+        backend = spec.open()
     try:
         with _progress() as progress:
-            task = progress.add_task(f"POV-Ray {quality}, {a.count:,} objects (rows)", total=height)
+            task = progress.add_task(
+                f"POV-Ray {request.quality}, {a.count:,} objects (rows)", total=request.size[1]
+            )
             render_sliced(
                 a,
                 out,
-                size=size,
-                quality=quality,
-                ini=settings,
+                request,
+                backend=backend,
                 scene=scene,
-                slices=slices,
-                scheduler=backend,
-                camera=camera,
-                model=model,
                 on_slice=lambda index, rows, image: progress.advance(task, rows[1] - rows[0]),
             )
     except KeyboardInterrupt:

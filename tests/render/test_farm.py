@@ -42,6 +42,7 @@ from assemblage.render.farm import (
 )
 from assemblage.render.final import render_povray
 from assemblage.render.povray import RenderError, run_povray, write_scene
+from assemblage.render.request import RenderRequest
 
 SIZE = (160, 130)  # 130 rows: four full 32-row blocks and a short one
 VENV_BIN = Path(sys.executable).parent
@@ -148,11 +149,8 @@ def test_in_process_slices_merge_bit_identical(scenes, reference, tmp_path, qual
     out = render_scenes(
         [scenes["good"]],
         [tmp_path / "m.png"],
-        size=SIZE,
-        quality=quality,
-        ini=ini,
-        slices=4,
-        scheduler=InProcessBackend(workers=2),
+        RenderRequest(size=SIZE, quality=quality, ini=ini, slices=4),
+        backend=InProcessBackend(workers=2),
     )[0]
     np.testing.assert_array_equal(pixels(out), reference("good", quality, ini))
 
@@ -187,10 +185,8 @@ def test_progress_callback_sees_each_slice_once_as_it_merges(scenes, reference, 
     render_scenes(
         [scenes["good"]],
         [tmp_path / "m.png"],
-        size=SIZE,
-        quality="draft",
-        slices=3,
-        scheduler="none",
+        RenderRequest(size=SIZE, quality="draft", slices=3),
+        backend="none",
         on_slice=on_slice,
     )
     assert sorted(seen) == [(0, 0, (0, 32)), (0, 1, (32, 96)), (0, 2, (96, 130))]
@@ -220,10 +216,8 @@ def test_in_process_scene_error_is_one_clear_line(scenes, tmp_path):
         render_scenes(
             [scenes["bad"]],
             [tmp_path / "m.png"],
-            size=SIZE,
-            quality="draft",
-            slices=4,
-            scheduler=InProcessBackend(workers=2),
+            RenderRequest(size=SIZE, quality="draft", slices=4),
+            backend=InProcessBackend(workers=2),
         )
     message = str(caught.value)
     assert "\n" not in message and message.startswith("povray: ") and "Parse Error" in message
@@ -254,10 +248,8 @@ def test_in_process_cancel_leaves_no_process_or_file(scenes, tmp_path, monkeypat
             render_scenes(
                 [scenes["slow"]],
                 [tmp_path / "m.png"],
-                size=SIZE,
-                quality="draft",
-                slices=4,
-                scheduler=InProcessBackend(workers=2),
+                RenderRequest(size=SIZE, quality="draft", slices=4),
+                backend=InProcessBackend(workers=2),
                 cancel=cancel,
             )
     finally:
@@ -439,10 +431,8 @@ def test_dask_workers_merge_bit_identical_and_get_each_scene_once(
     out = render_scenes(
         [scenes["good"]],
         [tmp_path / "m.png"],
-        size=SIZE,
-        quality="final",
-        slices=5,
-        scheduler=backend,
+        RenderRequest(size=SIZE, quality="final", slices=5),
+        backend=backend,
         results=results,
     )[0]
     np.testing.assert_array_equal(pixels(out), reference("good", "final"))
@@ -464,10 +454,8 @@ def test_population_render_submits_every_individual_at_once(
     paths = render_scenes(
         [scenes["good"], scenes["other"]],
         [tmp_path / "a.png", tmp_path / "b.png"],
-        size=SIZE,
-        quality="draft",
-        slices=3,
-        scheduler=DaskBackend(client),
+        RenderRequest(size=SIZE, quality="draft", slices=3),
+        backend=DaskBackend(client),
         on_slice=lambda i, k, rows, image: seen.append((i, k)),
     )
     np.testing.assert_array_equal(pixels(paths[0]), reference("good", "draft"))
@@ -480,10 +468,8 @@ def test_killed_worker_loses_nothing(dask_cluster, scenes, reference, tmp_path):
     thread, box = render_in_thread(
         scenes=[scenes["slow"]],
         paths=[tmp_path / "m.png"],
-        size=SIZE,
-        quality="final",
-        slices=4,
-        scheduler=DaskBackend(client),
+        request=RenderRequest(size=SIZE, quality="final", slices=4),
+        backend=DaskBackend(client),
     )
     try:
         assert wait_until(lambda: any(dask_cluster.povrays()), 60), "no slice started"
@@ -510,11 +496,8 @@ def test_scene_error_is_one_line_and_workers_stay_healthy(
     thread, box = render_in_thread(
         scenes=[scenes["bad"]],
         paths=[tmp_path / "m.png"],
-        size=SIZE,
-        quality="draft",
-        slices=4,
-        scheduler=DaskBackend(client),
-        timeout=60,
+        request=RenderRequest(size=SIZE, quality="draft", slices=4, timeout=60),
+        backend=DaskBackend(client),
     )
     thread.join(90)
     assert not thread.is_alive(), "a failing scene hung the render"
@@ -528,10 +511,8 @@ def test_scene_error_is_one_line_and_workers_stay_healthy(
     out = render_scenes(
         [scenes["good"]],
         [tmp_path / "ok.png"],
-        size=SIZE,
-        quality="draft",
-        slices=4,
-        scheduler=DaskBackend(client),
+        RenderRequest(size=SIZE, quality="draft", slices=4),
+        backend=DaskBackend(client),
     )[0]
     np.testing.assert_array_equal(pixels(out), reference("good", "draft"))
     assert leftovers(dirs) == []
@@ -544,10 +525,8 @@ def test_cancel_kills_every_povray_on_the_workers(dask_cluster, scenes, tmp_path
     thread, box = render_in_thread(
         scenes=[scenes["slow"]],
         paths=[tmp_path / "m.png"],
-        size=SIZE,
-        quality="final",
-        slices=4,
-        scheduler=DaskBackend(client),
+        request=RenderRequest(size=SIZE, quality="final", slices=4),
+        backend=DaskBackend(client),
         cancel=cancel,
     )
     try:

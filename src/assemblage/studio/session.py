@@ -535,7 +535,9 @@ class StudioSession:
         `on_slice(index, (start, stop), image_so_far)` reports each merged slice; setting
         `cancel` stops the render (RenderCancelled) and leaves no POV-Ray process behind.
         """
-        from assemblage.render.final import render_povray
+        from assemblage.render.farm import BackendSpec
+        from assemblage.render.final import render_final
+        from assemblage.render.request import RenderRequest
 
         genome = self.population[index]
         rid = self.store.add_render(
@@ -544,13 +546,11 @@ class StudioSession:
         relative = f"renders/{rid:05d}-{genome.id}-{size[0]}x{size[1]}-{quality}.png"
         target = self.store.files / relative
         try:
-            render_povray(
+            render_final(
                 self.assemblage(index),
                 target,
-                size=size,
-                quality=quality,
-                slices=slices,
-                scheduler=scheduler or "none",
+                RenderRequest(size=size, quality=quality, slices=slices),
+                backend=BackendSpec(scheduler or "none"),
                 on_slice=on_slice,
                 cancel=cancel,
             )

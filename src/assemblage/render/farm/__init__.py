@@ -5,6 +5,10 @@
     render_sliced(assemblage, path, …)  one image (what `render_povray(slices=…)` calls)
     render_scenes(scene_files, …)       the same for scenes already written
 
+Each takes a `RenderRequest` (render/request.py: size, quality, INI settings, camera, lighting,
+model, slices, ...) and a `backend`: a `Backend`, or a `BackendSpec` (scheduler, workers,
+cluster, cluster_config) that the render opens and closes.
+
 Modules, one concept each:
 
     plan       the slice plan, slice jobs and results, the merge (pure, no I/O)
@@ -24,6 +28,7 @@ Exceptions: `RenderError` (render/povray.py) ← `RenderCancelled`.
 from assemblage.render.farm import backends, cluster, master, plan, worker
 from assemblage.render.farm.backends import (
     Backend,
+    BackendSpec,
     DaskBackend,
     InProcessBackend,
     open_backend,
@@ -62,6 +67,7 @@ __all__ = [
     "OWN_KEYS",
     "PER_WORKER",
     "Backend",
+    "BackendSpec",
     "DaskBackend",
     "InProcessBackend",
     "LostSlice",

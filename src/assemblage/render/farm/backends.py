@@ -21,6 +21,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor
 from concurrent.futures import wait as wait_futures
+from dataclasses import dataclass
 from pathlib import Path
 
 from assemblage.render.farm import cluster as clusters
@@ -275,8 +276,56 @@ def _distributed(*names: str):
     return tuple(getattr(distributed, n) for n in names)
 
 
+@dataclass(frozen=True)
+class BackendSpec:
+    """Where a farm render runs, as a value (what `--scheduler`, `--workers`, `--cluster` and
+    `--cluster-config` say); `open()` starts that back end.
+
+    Attributes
+    ----------
+    scheduler : "none" (threads of this process), "local" (a LocalCluster; the default), or a
+        Dask scheduler address such as "tcp://host:8786".
+    workers : workers of a LocalCluster (default: one per core) or threads of "none".
+    cluster : "htcondor" or "slurm": a dask-jobqueue cluster instead of a scheduler.
+    cluster_config : that cluster's configuration file (.toml, .yaml) or a mapping.
+    """
+
+    scheduler: str | None = None
+    workers: int | None = None
+    cluster: str | None = None
+    cluster_config: str | os.PathLike | dict | None = None
+
+    def open(self) -> Backend:
+        """Start the back end (the caller closes it: `with spec.open() as backend:`)."""
+        scheduler, cluster, config = self.scheduler, self.cluster, self.cluster_config
+        if cluster is not None:
+            if scheduler not in (None, "local"):
+                raise RenderError(
+                    f"give either a scheduler ({scheduler}) or a cluster ({cluster}), not both"
+                )
+            if config is None:
+                raise RenderError(
+                    f"cluster {cluster!r} needs a configuration file (--cluster-config FILE)"
+                )
+            return DaskBackend.jobqueue(cluster, config)
+        if config is not None:
+            raise RenderError(
+                "a cluster configuration needs a cluster kind (--cluster htcondor or slurm)"
+            )
+        name = "local" if scheduler is None else str(scheduler).strip()
+        if name.lower() == "none":
+            return InProcessBackend(self.workers or 1)
+        if name.lower() == "local":
+            return DaskBackend.local(self.workers)
+        if "://" in name:
+            return DaskBackend.connect(name)
+        raise RenderError(
+            f"scheduler {name!r}: expected none, local or an address like tcp://host:8786"
+        )
+
+
 def open_backend(
-    scheduler=None,
+    scheduler: str | Backend | None = None,
     *,
     workers: int | None = None,
     cluster: str | None = None,
@@ -284,30 +333,8 @@ def open_backend(
 ) -> Backend:
     """The back end named by `scheduler`: "none" (in-process), "local" (LocalCluster, the
     default), a scheduler address ("tcp://host:8786"), or a Backend (returned as it is); or a
-    dask-jobqueue cluster when `cluster` ("htcondor" or "slurm") and `cluster_config` are given."""
+    dask-jobqueue cluster when `cluster` ("htcondor" or "slurm") and `cluster_config` are given
+    (see `BackendSpec`)."""
     if isinstance(scheduler, Backend):
         return scheduler
-    if cluster is not None:
-        if scheduler not in (None, "local"):
-            raise RenderError(
-                f"give either a scheduler ({scheduler}) or a cluster ({cluster}), not both"
-            )
-        if cluster_config is None:
-            raise RenderError(
-                f"cluster {cluster!r} needs a configuration file (--cluster-config FILE)"
-            )
-        return DaskBackend.jobqueue(cluster, cluster_config)
-    if cluster_config is not None:
-        raise RenderError(
-            "a cluster configuration needs a cluster kind (--cluster htcondor or slurm)"
-        )
-    name = "local" if scheduler is None else str(scheduler).strip()
-    if name.lower() == "none":
-        return InProcessBackend(workers or 1)
-    if name.lower() == "local":
-        return DaskBackend.local(workers)
-    if "://" in name:
-        return DaskBackend.connect(name)
-    raise RenderError(
-        f"scheduler {name!r}: expected none, local or an address like tcp://host:8786"
-    )
+    return BackendSpec(scheduler, workers, cluster, cluster_config).open()

@@ -19,50 +19,49 @@ from pathlib import Path
 
 import numpy as np
 
-from assemblage.render.farm.backends import Backend, InProcessBackend, open_backend
+from assemblage.render.farm.backends import Backend, BackendSpec, InProcessBackend
 from assemblage.render.farm.plan import Merge, plan_slices, render_block, slice_jobs
-from assemblage.render.povray import (
-    Lighting,
-    RenderError,
-    ini_settings,
-    ini_size,
-    write_scene,
-)
+from assemblage.render.povray import RenderError, write_scene
+from assemblage.render.request import RenderRequest
+
+#: Where a render runs: a Backend (left open), its spec or a scheduler name (opened and closed
+#: by the render), or None (in-process for one slice, else a LocalCluster for this render).
+BackendLike = Backend | BackendSpec | str | None
+#: Called as `on_slice(image_index, slice_index, (start, stop), image)` after each merge.
+OnSlice = Callable[[int, int, tuple[int, int], np.ndarray], None]
 
 
 @contextmanager
-def _backend(scheduler, slices, workers, cluster, cluster_config):
-    given = isinstance(scheduler, Backend)
-    if scheduler is None and cluster is None and (slices is None or int(slices) <= 1):
-        backend: Backend = InProcessBackend()
-    else:
-        backend = open_backend(
-            scheduler, workers=workers, cluster=cluster, cluster_config=cluster_config
-        )
-    try:
+def _opened(backend: BackendLike, slices: int | None):
+    """The back end a render runs on; one it opened itself is closed after the render."""
+    if isinstance(backend, Backend):
         yield backend
+        return
+    spec = BackendSpec(backend) if isinstance(backend, str) else backend or BackendSpec()
+    unnamed = spec.scheduler is None and spec.cluster is None
+    opened = InProcessBackend() if unnamed and (slices or 1) <= 1 else spec.open()
+    try:
+        yield opened
     finally:
-        if not given:
-            backend.close()
+        opened.close()
 
 
-# -- the master: submit, merge as slices arrive -----------------------------------------------
+def _cancelled(cancel: threading.Event | Callable[[], bool] | None) -> Callable[[], bool]:
+    if cancel is None:
+        return lambda: False
+    if isinstance(cancel, threading.Event):
+        return cancel.is_set
+    return cancel
+
+
 def render_scenes(
     scenes: Sequence[str | os.PathLike],
     paths: Sequence[str | os.PathLike],
+    request: RenderRequest,
     *,
-    size: tuple[int, int],
-    quality: str = "final",
-    ini: dict[str, str] | None = None,
-    slices: int | None = None,
-    scheduler=None,
-    workers: int | None = None,
-    cluster: str | None = None,
-    cluster_config: str | os.PathLike | dict | None = None,
-    on_slice: Callable[[int, int, tuple[int, int], np.ndarray], None] | None = None,
+    backend: BackendLike = None,
+    on_slice: OnSlice | None = None,
     cancel: threading.Event | Callable[[], bool] | None = None,
-    timeout: float | None = None,
-    threads: int | None = 1,
     results: list | None = None,
 ) -> list[Path]:
     """Render POV-Ray scene files to PNGs in slices, all scenes' slices submitted at once.
@@ -70,14 +69,12 @@ def render_scenes(
     Parameters
     ----------
     scenes, paths : one scene file and one output PNG per image.
-    size : (width, height) of every image; ini : POV-Ray INI overrides (allowed keys only).
-    slices : slices per image (default: adapted to the back end's workers, `plan_slices`).
-    scheduler, workers, cluster, cluster_config : the back end (`open_backend`); by default
-        in-process for one slice, else a LocalCluster for this render.
+    request : size, quality, ini, slices, timeout and threads of the render (the scenes already
+        hold the camera, lighting and model).
+    backend : where the slices run (see `BackendLike`).
     on_slice : called as `on_slice(image_index, slice_index, (start, stop), image)` whenever a
         slice has been merged; `image` (height, width, channels) uint8 is the image so far.
     cancel : an Event or callable; once set/true the render stops with RenderCancelled.
-    timeout : seconds one slice may take; threads : POV-Ray threads per slice (+WT).
     results : if a list, the SliceResult of every slice is appended (timings, benchmarks).
 
     The merged images are bit-identical to single renders (slices start on POV-Ray's 32-row
@@ -87,26 +84,26 @@ def render_scenes(
         raise RenderError(f"{len(scenes)} scenes but {len(paths)} output paths")
     if not scenes:
         return []
-    width, height = int(size[0]), int(size[1])
-    settings = ini_settings(ini)
-    block = render_block(settings)
+    height = request.size[1]
+    block = render_block(request.settings)
     paths = [Path(p) for p in paths]
     for p in paths:
         p.parent.mkdir(parents=True, exist_ok=True)
-    if cancel is None:
-        cancelled = lambda: False  # noqa: E731
-    elif isinstance(cancel, threading.Event):
-        cancelled = cancel.is_set
-    else:
-        cancelled = cancel
+    cancelled = _cancelled(cancel)
     token = uuid.uuid4().hex[:16]
-    with _backend(scheduler, slices, workers, cluster, cluster_config) as backend:
-        plan = plan_slices(height, backend.workers, slices=slices, block=block)
+    with _opened(backend, request.slices) as farm:
+        plan = plan_slices(height, farm.workers, slices=request.slices, block=block)
         jobs = slice_jobs(
-            len(scenes), plan, (width, height), quality, tuple(settings.items()), timeout, threads
+            len(scenes),
+            plan,
+            request.size,
+            request.quality,
+            request.ini,
+            request.timeout,
+            request.threads,
         )
         merge = Merge(len(scenes), height, len(plan))
-        with closing(backend.run([Path(s) for s in scenes], jobs, token, cancelled)) as stream:
+        with closing(farm.run([Path(s) for s in scenes], jobs, token, cancelled)) as stream:
             for result in stream:
                 i, s = result.job.scene, result.job.slice
                 complete = merge.add(result)
@@ -142,16 +139,14 @@ def _save_png(image: np.ndarray, path: Path, info: dict) -> None:
 def render_population(
     assemblages: Sequence,
     paths: Sequence[str | os.PathLike],
+    request: RenderRequest | None = None,
     *,
-    size: tuple[int, int] = (1280, 720),
-    quality: str = "final",
+    backend: BackendLike = None,
     cameras: Sequence | None = None,
-    ini: str | os.PathLike | dict[str, str] | None = None,
-    background=(0.0, 0.0, 0.0),
-    lighting: Lighting = Lighting(),
     scenes: Sequence[str | os.PathLike] | None = None,
-    model: bool = False,
-    **options,
+    on_slice: OnSlice | None = None,
+    cancel: threading.Event | Callable[[], bool] | None = None,
+    results: list | None = None,
 ) -> list[Path]:
     """Render every individual of a population with all their slices submitted at once (paper
     §3: "several jobs for each individual of the population").
@@ -159,18 +154,17 @@ def render_population(
     Parameters
     ----------
     assemblages, paths : one Assemblage and one output PNG per individual.
-    cameras : one Camera per individual (default: each framed on its own assemblage).
-    ini : INI overrides (file or dict); Width/Height there override `size`.
+    request : the render's settings (default `RenderRequest()`).
+    cameras : one Camera per individual (default: `request.camera`, or each framed on its own
+        assemblage).
     scenes : also keep each individual's `.pov` scene at these paths.
-    model : also render each mesh assemblage's source model underneath (see `write_scene`).
-    **options : slices, scheduler, workers, cluster, cluster_config, on_slice, cancel, timeout,
-        threads, results — as in `render_scenes` (`on_slice(individual, slice, rows, image)`).
+    backend, on_slice, cancel, results : as in `render_scenes`
+        (`on_slice(individual, slice, rows, image)`).
     """
-    settings = ini_settings(ini)
-    size = ini_size(settings, size)
+    request = request if request is not None else RenderRequest()
     if len(assemblages) != len(paths):
         raise RenderError(f"{len(assemblages)} assemblages but {len(paths)} output paths")
-    cameras = list(cameras) if cameras is not None else [None] * len(assemblages)
+    cameras = list(cameras) if cameras is not None else [request.camera] * len(assemblages)
     with tempfile.TemporaryDirectory(prefix="assemblage-farm-") as tmp:
         files = (
             [Path(s) for s in scenes]
@@ -182,27 +176,37 @@ def render_population(
                 a,
                 f,
                 camera=camera,
-                size=size,
-                background=background,
-                lighting=lighting,
-                model=model,
+                size=request.size,
+                background=request.background,
+                lighting=request.lighting,
+                model=request.model,
             )
-        return render_scenes(files, paths, size=size, quality=quality, ini=settings, **options)
+        return render_scenes(
+            files,
+            paths,
+            request,
+            backend=backend,
+            on_slice=on_slice,
+            cancel=cancel,
+            results=results,
+        )
 
 
 def render_sliced(
     assemblage,
     path: str | os.PathLike,
+    request: RenderRequest | None = None,
     *,
-    camera=None,
+    backend: BackendLike = None,
     scene: str | os.PathLike | None = None,
     on_slice: Callable[[int, tuple[int, int], np.ndarray], None] | None = None,
-    **options,
+    cancel: threading.Event | Callable[[], bool] | None = None,
+    results: list | None = None,
 ) -> Path:
     """Render one assemblage in slices (what `render_povray(..., slices=, scheduler=)` calls).
 
-    `on_slice(slice_index, (start, stop), image)` is called as each slice is merged; the other
-    options are those of `render_population`.
+    `on_slice(slice_index, (start, stop), image)` is called as each slice is merged; `scene`
+    keeps the `.pov` file; the rest is as in `render_scenes`.
     """
     callback = (
         None if on_slice is None else (lambda _i, index, rows, image: on_slice(index, rows, image))
@@ -210,8 +214,10 @@ def render_sliced(
     return render_population(
         [assemblage],
         [path],
-        cameras=[camera],
+        request,
+        backend=backend,
         scenes=None if scene is None else [scene],
         on_slice=callback,
-        **options,
+        cancel=cancel,
+        results=results,
     )[0]
