@@ -13,14 +13,15 @@ Modules, one concept each:
 
     plan       the slice plan, slice jobs and results, the merge (pure, no I/O)
     worker     one slice rendered by POV-Ray; the registry of a render's POV-Ray processes
-    backends   Backend: InProcessBackend, DaskBackend (LocalCluster, address, dask-jobqueue)
+    backends   Backend: InProcessBackend, DaskBackend (LocalCluster, address, dask-jobqueue),
+               FakeBackend (synthetic rows for tests); BackendSpec names one as a value
     cluster    cluster configuration files and dask-jobqueue clusters
-    master     submit, merge as slices arrive, cancel
+    master     submit, merge as slices arrive, rerun lost slices, cancel
 
-A worker that dies loses nothing (Dask reruns its slices and the merge is still bit-exact); a
-failing slice raises its POV-Ray error once and cancels the rest; cancelling (a `cancel` event or
-callable, KeyboardInterrupt) kills every POV-Ray process of the render on every worker and
-removes its files.
+A worker that dies loses nothing (Dask reruns its slices, the master reruns slices whose scene
+was lost with every worker, and the merge is still bit-exact); a failing slice raises its POV-Ray
+error once and cancels the rest; cancelling (a `cancel` event or callable, KeyboardInterrupt)
+kills every POV-Ray process of the render on every worker and removes its files.
 
 Exceptions: `RenderError` (render/povray.py) ← `RenderCancelled`.
 """
@@ -30,8 +31,10 @@ from assemblage.render.farm.backends import (
     Backend,
     BackendSpec,
     DaskBackend,
+    FakeBackend,
     InProcessBackend,
     open_backend,
+    synthetic_image,
 )
 from assemblage.render.farm.cluster import (
     JOBQUEUE,
@@ -69,6 +72,7 @@ __all__ = [
     "Backend",
     "BackendSpec",
     "DaskBackend",
+    "FakeBackend",
     "InProcessBackend",
     "LostSlice",
     "Merge",
@@ -93,6 +97,7 @@ __all__ = [
     "render_slice",
     "render_sliced",
     "slice_count",
+    "synthetic_image",
     "validate_cluster_config",
     "worker",
 ]

@@ -2,10 +2,13 @@
 
     Backend                `run(scenes, jobs, token, cancelled)` yields results as they complete
     ├── InProcessBackend   threads of this process, no Dask (tests, fallback)
-    └── DaskBackend        any `distributed.Client`:
-                           .local(n)            a LocalCluster of n one-thread workers
-                           .connect(address)    a running scheduler, e.g. tcp://host:8786
-                           .jobqueue(kind, f)   dask-jobqueue HTCondor (the paper's Condor) / SLURM
+    ├── DaskBackend        any `distributed.Client`:
+    │                      .local(n)            a LocalCluster of n one-thread workers
+    │                      .connect(address)    a running scheduler, e.g. tcp://host:8786
+    │                      .jobqueue(kind, f)   dask-jobqueue HTCondor (the paper's Condor) / SLURM
+    └── FakeBackend        synthetic rows, no POV-Ray: failures, lost slices, delays (tests)
+
+`BackendSpec` names a back end as a value (scheduler, workers, cluster, cluster_config).
 
 Each scene is shipped to Dask workers once (scattered by broadcast, written to each worker's disk
 once) and each task returns only its rows. Leaving `run` early kills the render's POV-Ray
@@ -24,8 +27,10 @@ from concurrent.futures import wait as wait_futures
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from assemblage.render.farm import cluster as clusters
-from assemblage.render.farm.plan import SliceJob, SliceResult
+from assemblage.render.farm.plan import LostSlice, SliceJob, SliceResult
 from assemblage.render.farm.worker import (
     ProcessRegistry,
     RenderCancelled,
@@ -52,11 +57,13 @@ class Backend(ABC):
         token: str,
         cancelled: Callable[[], bool],
     ) -> Iterator[SliceResult]:
-        """Run every job on its scene and yield the results in the order they complete.
+        """Run every job on its scene and yield the outcomes in the order they complete: a
+        SliceResult, or a LostSlice for a job whose result was lost (the master runs it again).
 
         Raises the first job's error (a RenderError as POV-Ray put it), or RenderCancelled once
         `cancelled()` is true. Leaving the iterator early (an error, a close, an interrupt)
-        cancels the remaining jobs and kills their POV-Ray processes before it returns.
+        cancels the remaining jobs and kills their POV-Ray processes before it returns; every
+        run ends by forgetting `token` (its processes and files) wherever the jobs ran.
         """
 
     def close(self) -> None:  # noqa: B027 (optional: most back ends hold nothing)
@@ -222,6 +229,7 @@ class DaskBackend(Backend):
                         key=f"assemblage-slice-{token}-{job.scene}-{job.slice.index}",
                     )
                 )
+            job_of = {f.key: job for f, job in zip(futures, jobs, strict=True)}
             ready = as_completed(futures)
             left = len(futures)
             while left:
@@ -233,7 +241,7 @@ class DaskBackend(Backend):
                     continue
                 for future in batch:
                     left -= 1
-                    yield _result(future)
+                    yield _result(future, job_of[future.key])
         finally:
             if futures or shipped:
                 self._cancel(futures + shipped, token)
@@ -250,14 +258,14 @@ class DaskBackend(Backend):
             log.warning("stopping slices on the workers failed: %s", e)
 
 
-def _result(future) -> SliceResult:
+def _result(future, job: SliceJob) -> SliceResult | LostSlice:
     status = future.status
     if status == "finished":
         return future.result()
     if status == "cancelled":
         raise RenderCancelled("render cancelled (its slices were cancelled on the scheduler)")
     if status == "lost":
-        raise RenderError("a slice's scene was lost with every worker that held it; render again")
+        return LostSlice(job, "its scene was lost with every worker that held it")
     error = future.exception()
     if isinstance(error, RenderError):
         raise error
@@ -274,6 +282,135 @@ def _distributed(*names: str):
             "the render farm needs Dask: pip install 'dask[distributed]' (or use scheduler='none')"
         ) from None
     return tuple(getattr(distributed, n) for n in names)
+
+
+def synthetic_image(scene: int, size: tuple[int, int]) -> np.ndarray:
+    """The image `FakeBackend` renders for scene number `scene`: (height, width, 3) uint8, every
+    row different from its neighbours and no row all black (so a missing row shows)."""
+    width, height = int(size[0]), int(size[1])
+    r = np.arange(height, dtype=np.int64)[:, None]
+    c = np.arange(width, dtype=np.int64)[None, :]
+    channels = [(r * 7 + scene * 31 + 1) % 256, (c * 3 + scene * 17) % 256, (r + 2 * c) % 256]
+    return np.stack([np.broadcast_to(x, (height, width)) for x in channels], axis=-1).astype(
+        np.uint8
+    )
+
+
+def _slice_keys(spec) -> dict[tuple[int, int] | int, int]:
+    """{(scene, slice index) or slice index: count} from a set, sequence or mapping."""
+    if spec is None:
+        return {}
+    if isinstance(spec, dict):
+        return dict(spec)
+    return {key: 1 for key in spec}
+
+
+class FakeBackend(Backend):
+    """A back end without POV-Ray or Dask, for tests (cf. httpx's `MockTransport`).
+
+    Jobs run one after another in the calling thread and return synthetic rows.
+
+    Parameters
+    ----------
+    results : what scene `i` renders to: a callable `(scene, size) -> (height, width, channels)
+        uint8` image, or a sequence of such images by scene (default `synthetic_image`).
+    fail : slices that fail with a POV-Ray-like RenderError: slice indices or (scene, slice)
+        pairs, or a mapping from those to the exception to raise.
+    lose : slices whose result is lost (a LostSlice) instead: slice indices or (scene, slice)
+        pairs (lost once), or a mapping from those to how many times.
+    delay : seconds each slice takes (the cancel is checked while it waits).
+    shuffle : a seed: results come back in a random order instead of the submitted one.
+    workers : parallel slots the slice plan is made for.
+
+    Records what happened: `started` and `finished` (SliceJobs), `abandoned` (jobs left unrun
+    when a run was left early), `tokens` (one per run) and `reaped` (tokens cleaned up).
+    """
+
+    def __init__(
+        self,
+        results=None,
+        *,
+        fail=None,
+        lose=None,
+        delay: float = 0.0,
+        shuffle: int | None = None,
+        workers: int = 2,
+    ):
+        self.results = results
+        self.fail = dict(fail) if isinstance(fail, dict) else {k: None for k in (fail or ())}
+        self.lose = _slice_keys(lose)
+        self.delay = float(delay)
+        self.shuffle = shuffle
+        self.workers = int(workers)
+        self.started: list[SliceJob] = []
+        self.finished: list[SliceJob] = []
+        self.abandoned: list[SliceJob] = []
+        self.tokens: list[str] = []
+        self.reaped: list[str] = []
+        self.closed = False
+
+    def __repr__(self) -> str:
+        return f"FakeBackend(workers={self.workers}, fail={set(self.fail)}, lose={self.lose})"
+
+    def image(self, scene: int, size: tuple[int, int]) -> np.ndarray:
+        """The whole image scene number `scene` renders to."""
+        if self.results is None:
+            return synthetic_image(scene, size)
+        if callable(self.results):
+            return np.asarray(self.results(scene, size))
+        return np.asarray(self.results[scene])
+
+    def _match(self, table: dict, job: SliceJob):
+        for key in ((job.scene, job.slice.index), job.slice.index):
+            if key in table:
+                return key
+        return None
+
+    def run(self, scenes, jobs, token, cancelled):
+        self.tokens.append(token)
+        order = list(jobs)
+        if self.shuffle is not None:
+            order = [order[i] for i in np.random.default_rng(self.shuffle).permutation(len(order))]
+        left = list(order)
+        try:
+            for job in order:
+                if cancelled():
+                    raise RenderCancelled("render cancelled")
+                self.started.append(job)
+                end = time.monotonic() + self.delay
+                while time.monotonic() < end:
+                    if cancelled():
+                        raise RenderCancelled("render cancelled")
+                    time.sleep(min(0.005, max(end - time.monotonic(), 0)))
+                left.remove(job)
+                failing = self._match(self.fail, job)
+                if failing is not None:
+                    error = self.fail[failing]
+                    raise error or RenderError(
+                        f"povray: Parse Error: fake failure in slice {job.slice.index} "
+                        f"of scene {job.scene}"
+                    )
+                lost = self._match(self.lose, job)
+                if lost is not None and self.lose[lost] > 0:
+                    self.lose[lost] -= 1
+                    yield LostSlice(job, "lost with its fake worker")
+                    continue
+                rows = self.image(job.scene, job.size)[job.slice.start : job.slice.stop]
+                self.finished.append(job)
+                yield SliceResult(
+                    job,
+                    np.ascontiguousarray(rows, dtype=np.uint8),
+                    {"gamma": 0.45455, "Software": "FakeBackend"},
+                    self.delay,
+                    0.0,
+                    "fake",
+                )
+        finally:
+            self.abandoned.extend(left)
+            self.reaped.append(token)
+
+    def close(self) -> None:
+        self.closed = True
 
 
 @dataclass(frozen=True)

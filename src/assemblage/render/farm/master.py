@@ -3,12 +3,15 @@
 The paper (§3) renders on a Condor farm: the master submits several jobs per individual, each
 renders one slice of the POV-Ray scene, and the master merges the slices as they arrive. Scenes
 are written here (`povray.write_scene`), planned (`plan`), run on a back end (`backends`) and
-merged (`plan.Merge`); finished images are written as PNGs with POV-Ray's gamma chunks.
+merged (`plan.Merge`); finished images are written as PNGs with POV-Ray's gamma chunks. Slices
+lost with their workers are run again; the first failing slice ends the render with its error;
+a cancel stops it (RenderCancelled). Each progress callback gets its own copy of the image.
 """
 
 from __future__ import annotations
 
 import io
+import logging
 import os
 import tempfile
 import threading
@@ -20,15 +23,20 @@ from pathlib import Path
 import numpy as np
 
 from assemblage.render.farm.backends import Backend, BackendSpec, InProcessBackend
-from assemblage.render.farm.plan import Merge, plan_slices, render_block, slice_jobs
+from assemblage.render.farm.plan import LostSlice, Merge, plan_slices, render_block, slice_jobs
+from assemblage.render.farm.worker import RenderCancelled
 from assemblage.render.povray import RenderError, write_scene
 from assemblage.render.request import RenderRequest
 
+#: Passes over slices lost with their workers before a render gives up.
+RETRIES = 2
 #: Where a render runs: a Backend (left open), its spec or a scheduler name (opened and closed
 #: by the render), or None (in-process for one slice, else a LocalCluster for this render).
 BackendLike = Backend | BackendSpec | str | None
 #: Called as `on_slice(image_index, slice_index, (start, stop), image)` after each merge.
 OnSlice = Callable[[int, int, tuple[int, int], np.ndarray], None]
+
+log = logging.getLogger(__name__)
 
 
 @contextmanager
@@ -78,7 +86,9 @@ def render_scenes(
     results : if a list, the SliceResult of every slice is appended (timings, benchmarks).
 
     The merged images are bit-identical to single renders (slices start on POV-Ray's 32-row
-    blocks, or `Render_Block_Size` when the INI sets it).
+    blocks, or `Render_Block_Size` when the INI sets it). A slice lost with its worker(s) is run
+    again (up to `RETRIES` more passes); a failing slice raises its error once and cancels the
+    rest.
     """
     if len(scenes) != len(paths):
         raise RenderError(f"{len(scenes)} scenes but {len(paths)} output paths")
@@ -90,7 +100,8 @@ def render_scenes(
     for p in paths:
         p.parent.mkdir(parents=True, exist_ok=True)
     cancelled = _cancelled(cancel)
-    token = uuid.uuid4().hex[:16]
+    render = uuid.uuid4().hex[:16]
+    files = [Path(s) for s in scenes]
     with _opened(backend, request.slices) as farm:
         plan = plan_slices(height, farm.workers, slices=request.slices, block=block)
         jobs = slice_jobs(
@@ -103,17 +114,36 @@ def render_scenes(
             request.threads,
         )
         merge = Merge(len(scenes), height, len(plan))
-        with closing(farm.run([Path(s) for s in scenes], jobs, token, cancelled)) as stream:
-            for result in stream:
-                i, s = result.job.scene, result.job.slice
-                complete = merge.add(result)
-                if results is not None:
-                    results.append(result)
-                if complete:
-                    _save_png(merge.images[i], paths[i], merge.infos[i])
-                if on_slice is not None:
-                    on_slice(i, s.index, (s.start, s.stop), merge.images[i])
-    return paths
+        for attempt in range(RETRIES + 1):
+            lost: list[LostSlice] = []
+            # A fresh token per pass: the end of a pass forgets its token on the workers.
+            token = render if attempt == 0 else f"{render}-{attempt}"
+            with closing(farm.run(files, jobs, token, cancelled)) as stream:
+                for outcome in stream:
+                    if isinstance(outcome, LostSlice):
+                        lost.append(outcome)
+                        continue
+                    i, s = outcome.job.scene, outcome.job.slice
+                    complete = merge.add(outcome)
+                    if results is not None:
+                        results.append(outcome)
+                    if complete:
+                        _save_png(merge.images[i], paths[i], merge.infos[i])
+                    if on_slice is not None:  # a copy: the caller may keep it
+                        on_slice(i, s.index, (s.start, s.stop), merge.images[i].copy())
+            if not lost:
+                return paths
+            if cancelled():
+                raise RenderCancelled("render cancelled")
+            if attempt == RETRIES:
+                break
+            jobs = [x.job for x in lost]
+            log.warning("rendering %d lost slice(s) again: %s", len(lost), lost[0].reason)
+    first = lost[0]
+    raise RenderError(
+        f"slice {first.job.slice.index} of image {first.job.scene} was lost "
+        f"{RETRIES + 1} times ({first.reason}); render again"
+    )
 
 
 def _save_png(image: np.ndarray, path: Path, info: dict) -> None:
