@@ -1,4 +1,5 @@
-"""Planar pipeline benchmarks: assemble(), POV-Ray scene writing and parsing, the paper's preview anchor."""
+"""Planar pipeline benchmarks: assemble(), POV-Ray scene writing and parsing, the paper's preview
+anchor."""
 
 from __future__ import annotations
 

@@ -41,7 +41,7 @@ def population() -> list[Genome]:
 def assemblages(canvas, n: int):
     genomes = population()
     maps = evaluate_genomes(genomes, canvas, n)
-    return [assemble(g, canvas, None, n, maps=m) for g, m in zip(genomes, maps)]
+    return [assemble(g, canvas, None, n, maps=m) for g, m in zip(genomes, maps, strict=True)]
 
 
 def nine_previews(items, **options) -> float:
@@ -106,7 +106,8 @@ def main() -> list[Check]:
     child = child_run()
     kinds = [int((big[0].kind == k).sum()) for k in range(3)]
     print(
-        f"nine previews at {SIZE[0]}×{SIZE[1]} (cube/sphere/pyramid: {kinds[0]:,}/{kinds[1]:,}/{kinds[2]:,} in #0)"
+        f"nine previews at {SIZE[0]}×{SIZE[1]} (cube/sphere/pyramid: "
+        f"{kinds[0]:,}/{kinds[1]:,}/{kinds[2]:,} in #0)"
     )
     print(
         table(
@@ -143,7 +144,8 @@ def main() -> list[Check]:
         )
     )
     print(
-        f"  POV-Ray draft / preview: {ratio:.1f}x;  peak RSS of the nine-preview child: {child['peak_mb']:.0f} MB"
+        f"  POV-Ray draft / preview: {ratio:.1f}x;  peak RSS of the nine-preview child: "
+        f"{child['peak_mb']:.0f} MB"
     )
 
     checks.append(
@@ -154,7 +156,8 @@ def main() -> list[Check]:
     )
     checks.append(
         Check(
-            f"9 previews of {len(small[0]):,} objects at 320×240: {median(runs_small):.2f} s <= 1 s",
+            f"9 previews of {len(small[0]):,} objects at 320×240: {median(runs_small):.2f} s "
+            "<= 1 s",
             median(runs_small) <= 1.0,
         )
     )

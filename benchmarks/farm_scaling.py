@@ -3,7 +3,7 @@
 `bench_farm.py` runs this with 1 and 2 workers on the 2-vCPU box; on a many-core machine run it
 alone to check the model against real runs (nothing else depends on such a machine):
 
-    .venv/bin/python benchmarks/farm_scaling.py --workers 16            # 1280×720 final, 120k objects
+    .venv/bin/python benchmarks/farm_scaling.py --workers 16       # 1280×720 final, 120k objects
     .venv/bin/python benchmarks/farm_scaling.py --workers 64 --size 3840x2160
 
 The model (also in the README): one POV-Ray run of a slice costs `P + Σ b_j` CPU seconds, where
@@ -89,7 +89,8 @@ def farm(
     slices: int | None = None,
     output: Path | None = None,
 ) -> FarmRun:
-    """A sliced render on a fresh LocalCluster of `workers` one-thread workers (kept at `output`)."""
+    """A sliced render on a fresh LocalCluster of `workers` one-thread workers (the image is kept
+    at `output`)."""
     from assemblage.render import farm as farm_module
     from assemblage.render.farm import DaskBackend, render_scenes
     from assemblage.render.request import RenderRequest
@@ -120,7 +121,8 @@ def farm(
 
 @dataclass
 class Costs:
-    """Per-slice costs: `fixed` CPU s of every POV-Ray run, `blocks` trace CPU s per 32-row block."""
+    """Per-slice costs: `fixed` CPU s of every POV-Ray run, `blocks` trace CPU s per 32-row
+    block."""
 
     fixed: float
     blocks: list[float]
@@ -204,7 +206,8 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         scene, count = dense_scene(Path(tmp), args.size, args.n)
         print(
-            f"scene: {count:,} objects, {scene.stat().st_size / 1e6:.1f} MB; {args.size[0]}×{args.size[1]} "
+            f"scene: {count:,} objects, {scene.stat().st_size / 1e6:.1f} MB; "
+            f"{args.size[0]}×{args.size[1]} "
             f"{args.quality}; {os.cpu_count()} cores"
         )
         wall1, cpu1 = single(scene, args.size, args.quality)

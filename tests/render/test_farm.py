@@ -108,7 +108,7 @@ def test_slice_plan_covers_every_row_once_from_block_starts(height, workers, sli
     plan = plan_slices(height, workers, slices=slices)
     assert [s.index for s in plan] == list(range(len(plan)))
     assert plan[0].start == 0 and plan[-1].stop == height
-    for a, b in zip(plan, plan[1:]):
+    for a, b in zip(plan, plan[1:], strict=False):
         assert a.stop == b.start  # contiguous: every row exactly once
     assert all(s.start % BLOCK == 0 and len(s) > 0 for s in plan)
     blocks = -(-height // BLOCK)
@@ -160,7 +160,7 @@ def test_slices_off_the_blocks_differ_with_am1(scenes, reference, tmp_path):
     ini = {"Sampling_Method": "1"}
     merged = np.zeros_like(reference("good", "final", ini))
     edges = [0, 20, 50, 77, 111, 130]
-    for i, (a, b) in enumerate(zip(edges, edges[1:])):
+    for i, (a, b) in enumerate(zip(edges, edges[1:], strict=False)):
         job = SliceJob(0, Slice(i, a, b), SIZE, "final", tuple(ini.items()))
         merged[a:b] = farm.render_slice(scenes["good"], "facts", job).pixels
     assert not np.array_equal(merged, reference("good", "final", ini))
@@ -464,7 +464,7 @@ def test_population_render_submits_every_individual_at_once(
 
 
 def test_killed_worker_loses_nothing(dask_cluster, scenes, reference, tmp_path):
-    client, dirs = dask_cluster.client, dask_cluster.dirs
+    client = dask_cluster.client
     thread, box = render_in_thread(
         scenes=[scenes["slow"]],
         paths=[tmp_path / "m.png"],
@@ -610,7 +610,8 @@ def test_slurm_config_from_yaml_section(tmp_path):
     path = tmp_path / "slurm.yaml"
     path.write_text(
         "slurm:\n  cores: 8\n  memory: 16GB\n  queue: render\n  walltime: '01:00:00'\n"
-        "  scheduler_options: {host: 127.0.0.1, dashboard_address: '127.0.0.1:0'}\n  job_extra_directives: ['--exclusive']\n"
+        "  scheduler_options: {host: 127.0.0.1, dashboard_address: '127.0.0.1:0'}\n  "
+        "job_extra_directives: ['--exclusive']\n"
     )
     cluster = farm.jobqueue_cluster("slurm", read_cluster_config("slurm", path))
     try:

@@ -36,7 +36,8 @@ MAX_UPLOAD = 64 * 1024 * 1024
 
 @dataclass(frozen=True)
 class StudioSettings:
-    """What a person can set for a session (paper: population size 9, crossover 0.25, mutation 0.01)."""
+    """What a person can set for a session (paper: population size 9, crossover 0.25, mutation
+    0.01)."""
 
     population: int = 9
     n: int = 128
@@ -119,7 +120,8 @@ def validated_suffix(filename: str) -> str:
     suffix = Path(name).suffix.lower()
     if suffix not in IMAGE_SUFFIXES | MESH_SUFFIXES:
         raise InputError(
-            f"{name!r}: not an image or mesh (accepted: {', '.join(sorted(IMAGE_SUFFIXES | MESH_SUFFIXES))})"
+            f"{name!r}: not an image or mesh "
+            f"(accepted: {', '.join(sorted(IMAGE_SUFFIXES | MESH_SUFFIXES))})"
         )
     return suffix
 
@@ -216,7 +218,8 @@ class StudioSession:
         """Switch the session to another input, keeping the population (paper: generalisation)."""
         if len(data) > MAX_UPLOAD:
             raise InputError(
-                f"{filename!r}: {len(data):,} bytes is larger than the upload limit of {MAX_UPLOAD:,}"
+                f"{filename!r}: {len(data):,} bytes is larger than the upload limit "
+                f"of {MAX_UPLOAD:,}"
             )
         suffix = validated_suffix(filename)
         _validate_input(self.store, data, suffix)
@@ -366,7 +369,8 @@ class StudioSession:
     def import_genome(
         self, data: bytes, filename: str = "genome.json", slot: int | None = None
     ) -> int:
-        """Bring a saved genome into the session: a new generation with it in `slot` (default last)."""
+        """Bring a saved genome into the session: a new generation with it in `slot` (default
+        last)."""
         try:
             doc = json.loads(data.decode("utf-8"))
         except (UnicodeDecodeError, json.JSONDecodeError) as e:
@@ -471,13 +475,14 @@ class StudioSession:
         return path
 
     def export(self, index: int, suffix: str) -> Path:
-        """A download of individual `index`: `.json` genome, `.png` preview, `.pov`, `.glb`, `.usdc`."""
+        """A download of individual `index`: `.json` genome, `.png` preview, `.pov`, `.glb`,
+        `.usdc`."""
         genome = self.population[index]
         folder = self.store.files / "exports"
         folder.mkdir(parents=True, exist_ok=True)
         path = (
-            folder
-            / f"{self.name.replace(' ', '_')}-g{self.population.generation}-{index:02d}-{genome.id}{suffix}"
+            folder / f"{self.name.replace(' ', '_')}-g{self.population.generation}-"
+            f"{index:02d}-{genome.id}{suffix}"
         )
         if suffix == ".json":
             genome.save(path)
@@ -568,7 +573,8 @@ class StudioSession:
 
 
 def preview_image(a: Assemblage, size: tuple[int, int]) -> np.ndarray:
-    """(H, W, 3) uint8 preview: the instanced rasteriser where available, else a footprint top view."""
+    """(H, W, 3) uint8 preview: the instanced rasteriser where available, else a footprint top
+    view."""
     try:
         from assemblage.render.preview import render_preview
     except ImportError:
@@ -602,7 +608,8 @@ def _read_upload(path: Path) -> bytes:
 
 
 def _validate_input(store: Store, data: bytes, suffix: str) -> None:
-    """Open the bytes as an input of that type (in a private temporary folder) or raise InputError."""
+    """Open the bytes as an input of that type (in a private temporary folder) or raise
+    InputError."""
     with tempfile.TemporaryDirectory(dir=store.files) as tmp:
         p = Path(tmp) / f"upload{suffix}"
         p.write_bytes(data)
