@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
@@ -29,14 +30,16 @@ InputOption = Annotated[
     Path | None,
     typer.Option(
         "--input",
-        help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut).",
+        help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: "
+        "the bundled astronaut).",
     ),
 ]
 UvOption = Annotated[
     str,
     typer.Option(
         "--uv",
-        help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas.",
+        help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an "
+        "atlas), mesh, lscm or atlas.",
     ),
 ]
 LibraryOption = Annotated[
@@ -190,7 +193,7 @@ def breed(
     """Breed the next generation of a population folder from scripted choices.
 
     Example: assemblage breed pop --select 2,5 --keep 5 --lock x,y --replicate 3:rotation --seed 1 --out pop2
-    """
+    """  # noqa: E501 (examples stay one command line)
     from assemblage.evolution import BreedingSettings, Population
 
     settings = BreedingSettings(crossover=crossover, mutation=mutation)
@@ -298,7 +301,8 @@ def render(
         "--workers",
         min=1,
         max=4096,
-        help="POV-Ray farm: workers of --scheduler local (default: one per core) or threads of none.",
+        help="POV-Ray farm: workers of --scheduler local (default: one per core) or threads "
+        "of none.",
     ),
     cluster: str | None = typer.Option(
         None,
@@ -313,7 +317,8 @@ def render(
     azimuth: float | None = typer.Option(
         None,
         "--azimuth",
-        help="Camera: degrees around the model (default 30; an image is seen top-down unless given).",
+        help="Camera: degrees around the model (default 30; an image is seen top-down unless "
+        "given).",
     ),
     elevation: float | None = typer.Option(
         None,
@@ -331,19 +336,22 @@ def render(
     with_model: bool = typer.Option(
         False,
         "--with-model",
-        help="POV-Ray: also render the source 3D model, in grey, under the objects (paper Fig. 11 a).",
+        help="POV-Ray: also render the source 3D model, in grey, under the objects (paper "
+        "Fig. 11 a).",
     ),
     out: Path = typer.Option(..., "--out", help="Output image (.png)."),
 ):
-    """Render GENOME's assemblage on INPUT: drafts with the fast preview renderer, final with POV-Ray.
+    """Render GENOME's assemblage on INPUT: drafts with the fast preview, final with POV-Ray.
 
     Example: assemblage render pop/03.json --input photo.png --n 256 --width 1280 --height 720 --quality final --out art.png
 
     On a render farm: assemblage render pop/03.json --renderer povray --slices 8 --scheduler local --out art.png
-    """
+    """  # noqa: E501 (examples stay one command line)
     from assemblage.assemble import assemble
     from assemblage.genome import Genome
-    from assemblage.render.povray import read_ini, render_povray
+    from assemblage.render.final import render_final
+    from assemblage.render.povray import read_ini, source_model
+    from assemblage.render.request import RenderRequest
 
     if quality not in ("draft", "final"):
         raise AssemblageError(f"--quality {quality!r}: expected draft or final")
@@ -352,7 +360,8 @@ def render(
     farm = any(v is not None for v in (slices, scheduler, workers, cluster, cluster_config))
     if farm and renderer == "preview":
         raise AssemblageError(
-            "--slices, --scheduler, --workers and --cluster are POV-Ray farm settings: use them with --renderer povray"
+            "--slices, --scheduler, --workers and --cluster are POV-Ray farm settings: use "
+            "them with --renderer povray"
         )
     renderer = _renderer(
         "povray" if farm and renderer is None else renderer, quality, ini=ini, scene=scene
@@ -361,104 +370,63 @@ def render(
         raise AssemblageError(
             "--with-model is a POV-Ray setting: use it with --renderer povray or --quality final"
         )
-    settings = read_ini(ini) if ini is not None else None
+    settings = read_ini(ini) if ini is not None else {}
     a = assemble(
         Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max
     )
     if with_model and a.meta.get("canvas") != "MeshCanvas":
         raise AssemblageError("--with-model needs a 3D model as --input")
     size = _size(width, height)
-    camera = None
+    request = RenderRequest(size=size, quality=quality, ini=settings, slices=slices)
     if azimuth is not None or elevation is not None or distance is not None:
         from assemblage.render.camera import Camera
-        from assemblage.render.povray import ini_size
 
-        w, h = ini_size(settings or {}, size)
         camera = Camera.for_assemblage(
-            a, w / h, azimuth=azimuth, elevation=elevation, distance=distance
+            a, request.aspect, azimuth=azimuth, elevation=elevation, distance=distance
         )
+        request = replace(request, camera=camera)
     if renderer == "preview":
         from PIL import Image
 
         with console.status(f"previewing {a.count:,} objects"):
-            image = _preview(a, size, camera=camera)
+            image = _preview(a, size, camera=request.camera)
         out.parent.mkdir(parents=True, exist_ok=True)
         Image.fromarray(image).save(out)
         console.print(f"{a.count:,} objects → {out}")
         return
+    if with_model:
+        request = replace(request, model=source_model(a))
     if farm:
-        _render_farm(
-            a,
-            out,
-            size,
-            quality,
-            settings,
-            scene,
-            slices,
-            scheduler,
-            workers,
-            cluster,
-            cluster_config,
-            camera=camera,
-            model=with_model,
-        )
+        from assemblage.render.farm import BackendSpec
+
+        spec = BackendSpec(scheduler, workers, cluster, cluster_config)
+        _render_farm(a, out, request, spec, scene=scene)
         console.print(f"{a.count:,} objects → {out}")
         return
     with console.status(f"rendering {a.count:,} objects with POV-Ray ({quality})"):
-        render_povray(
-            a,
-            out,
-            size=size,
-            quality=quality,
-            ini=settings,
-            scene=scene,
-            camera=camera,
-            model=with_model,
-        )
+        render_final(a, out, request, scene=scene)
     console.print(f"{a.count:,} objects → {out}")
 
 
-def _render_farm(
-    a,
-    out,
-    size,
-    quality,
-    settings,
-    scene,
-    slices,
-    scheduler,
-    workers,
-    cluster,
-    cluster_config,
-    *,
-    camera=None,
-    model=False,
-) -> None:
-    """POV-Ray in slices on a farm back end, with a progress bar of the rows merged so far."""
-    from assemblage.render.farm import RenderCancelled, open_backend, render_sliced
-    from assemblage.render.povray import ini_size
+def _render_farm(a, out, request, spec, *, scene=None) -> None:
+    """POV-Ray in slices on the farm back end `spec`, with a progress bar of the rows merged."""
+    from assemblage.render.farm import RenderCancelled, render_sliced
 
-    height = ini_size(settings or {}, size)[1]
-    if scheduler is None and cluster is None and slices == 1:
-        scheduler = "none"  # one slice needs no cluster
+    if spec.scheduler is None and spec.cluster is None and request.slices == 1:
+        spec = replace(spec, scheduler="none")  # one slice needs no cluster
     with console.status("starting the render farm"):
-        backend = open_backend(
-            scheduler, workers=workers, cluster=cluster, cluster_config=cluster_config
-        )
+        backend = spec.open()
     try:
         with _progress() as progress:
-            task = progress.add_task(f"POV-Ray {quality}, {a.count:,} objects (rows)", total=height)
+            task = progress.add_task(
+                f"POV-Ray {request.quality}, {a.count:,} objects (rows)", total=request.size[1]
+            )
             render_sliced(
                 a,
                 out,
-                size=size,
-                quality=quality,
-                ini=settings,
+                request,
+                backend=backend,
                 scene=scene,
-                slices=slices,
-                scheduler=backend,
-                camera=camera,
-                model=model,
                 on_slice=lambda index, rows, image: progress.advance(task, rows[1] - rows[0]),
             )
     except KeyboardInterrupt:
@@ -476,7 +444,8 @@ def _renderer(
     if quality == "final":
         if name == "preview":
             raise AssemblageError(
-                "--renderer preview: final renders always use POV-Ray (use --quality draft for a preview)"
+                "--renderer preview: final renders always use POV-Ray (use --quality draft "
+                "for a preview)"
             )
         return "povray"
     if name is None:
@@ -576,7 +545,9 @@ def export_command(
 
     .glb/.gltf: glTF with GPU instancing; .usdc/.usda: USD PointInstancer; .obj/.ply/.stl: one
     merged mesh for fabrication (warns when large, refuses very large ones without --force);
-    .pov: a POV-Ray scene. Example: assemblage export pop/03.json --input photo.png --n 256 --out art.glb
+    .pov: a POV-Ray scene.
+
+    Example: assemblage export pop/03.json --input photo.png --n 256 --out art.glb
     """
     import warnings
 
@@ -624,7 +595,7 @@ def demo(
     from assemblage.assemble import assemble
     from assemblage.evolution import Population
     from assemblage.library import ObjectLibrary
-    from assemblage.render.povray import render_povray
+    from assemblage.render.final import render_povray
     from assemblage.visualiser import write_visualisation
 
     canvas = _open_canvas(input, uv)
@@ -673,7 +644,8 @@ def studio(
     data: Path | None = typer.Option(
         None,
         "--data",
-        help="Folder of the session store (default: $ASSEMBLAGE_DATA or ~/.local/share/assemblage).",
+        help="Folder of the session store (default: $ASSEMBLAGE_DATA or "
+        "~/.local/share/assemblage).",
     ),
     scheduler: str = typer.Option(
         "none",
@@ -721,7 +693,8 @@ def sessions_list(
         console.print("no sessions")
     for r in rows:
         console.print(
-            f"{r['name']}\tgeneration {r['current']}\t{r['generations']} generations\tinput {r['input']}",
+            f"{r['name']}\tgeneration {r['current']}\t{r['generations']} generations\tinput "
+            f"{r['input']}",
             highlight=False,
         )
 

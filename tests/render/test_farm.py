@@ -40,7 +40,9 @@ from assemblage.render.farm import (
     read_cluster_config,
     render_scenes,
 )
-from assemblage.render.povray import RenderError, render_povray, run_povray, write_scene
+from assemblage.render.final import render_povray
+from assemblage.render.povray import RenderError, run_povray, write_scene
+from assemblage.render.request import RenderRequest
 
 SIZE = (160, 130)  # 130 rows: four full 32-row blocks and a short one
 VENV_BIN = Path(sys.executable).parent
@@ -106,7 +108,7 @@ def test_slice_plan_covers_every_row_once_from_block_starts(height, workers, sli
     plan = plan_slices(height, workers, slices=slices)
     assert [s.index for s in plan] == list(range(len(plan)))
     assert plan[0].start == 0 and plan[-1].stop == height
-    for a, b in zip(plan, plan[1:]):
+    for a, b in zip(plan, plan[1:], strict=False):
         assert a.stop == b.start  # contiguous: every row exactly once
     assert all(s.start % BLOCK == 0 and len(s) > 0 for s in plan)
     blocks = -(-height // BLOCK)
@@ -147,11 +149,8 @@ def test_in_process_slices_merge_bit_identical(scenes, reference, tmp_path, qual
     out = render_scenes(
         [scenes["good"]],
         [tmp_path / "m.png"],
-        size=SIZE,
-        quality=quality,
-        ini=ini,
-        slices=4,
-        scheduler=InProcessBackend(workers=2),
+        RenderRequest(size=SIZE, quality=quality, ini=ini, slices=4),
+        backend=InProcessBackend(workers=2),
     )[0]
     np.testing.assert_array_equal(pixels(out), reference("good", quality, ini))
 
@@ -161,7 +160,7 @@ def test_slices_off_the_blocks_differ_with_am1(scenes, reference, tmp_path):
     ini = {"Sampling_Method": "1"}
     merged = np.zeros_like(reference("good", "final", ini))
     edges = [0, 20, 50, 77, 111, 130]
-    for i, (a, b) in enumerate(zip(edges, edges[1:])):
+    for i, (a, b) in enumerate(zip(edges, edges[1:], strict=False)):
         job = SliceJob(0, Slice(i, a, b), SIZE, "final", tuple(ini.items()))
         merged[a:b] = farm.render_slice(scenes["good"], "facts", job).pixels
     assert not np.array_equal(merged, reference("good", "final", ini))
@@ -186,10 +185,8 @@ def test_progress_callback_sees_each_slice_once_as_it_merges(scenes, reference, 
     render_scenes(
         [scenes["good"]],
         [tmp_path / "m.png"],
-        size=SIZE,
-        quality="draft",
-        slices=3,
-        scheduler="none",
+        RenderRequest(size=SIZE, quality="draft", slices=3),
+        backend="none",
         on_slice=on_slice,
     )
     assert sorted(seen) == [(0, 0, (0, 32)), (0, 1, (32, 96)), (0, 2, (96, 130))]
@@ -219,10 +216,8 @@ def test_in_process_scene_error_is_one_clear_line(scenes, tmp_path):
         render_scenes(
             [scenes["bad"]],
             [tmp_path / "m.png"],
-            size=SIZE,
-            quality="draft",
-            slices=4,
-            scheduler=InProcessBackend(workers=2),
+            RenderRequest(size=SIZE, quality="draft", slices=4),
+            backend=InProcessBackend(workers=2),
         )
     message = str(caught.value)
     assert "\n" not in message and message.startswith("povray: ") and "Parse Error" in message
@@ -253,10 +248,8 @@ def test_in_process_cancel_leaves_no_process_or_file(scenes, tmp_path, monkeypat
             render_scenes(
                 [scenes["slow"]],
                 [tmp_path / "m.png"],
-                size=SIZE,
-                quality="draft",
-                slices=4,
-                scheduler=InProcessBackend(workers=2),
+                RenderRequest(size=SIZE, quality="draft", slices=4),
+                backend=InProcessBackend(workers=2),
                 cancel=cancel,
             )
     finally:
@@ -409,7 +402,7 @@ def leftovers(dirs) -> list[Path]:
             for p in d.rglob("*")
             if p.name.startswith(("assemblage-", ".assemblage")) or p.suffix == ".pov"
         ]
-    return [p for p in found if p.name != farm._SCENE_DIR]
+    return [p for p in found if p.name != farm.worker.SCENE_DIR]
 
 
 def render_in_thread(**kwargs):
@@ -433,15 +426,13 @@ def test_dask_workers_merge_bit_identical_and_get_each_scene_once(
     client, dirs = dask_cluster.client, dask_cluster.dirs
     backend = DaskBackend(client)
     assert backend.workers == 2
-    writes_before = sum(client.run(farm._dask_scene_writes).values())
+    writes_before = sum(client.run(farm.worker.dask_scene_writes).values())
     results: list = []
     out = render_scenes(
         [scenes["good"]],
         [tmp_path / "m.png"],
-        size=SIZE,
-        quality="final",
-        slices=5,
-        scheduler=backend,
+        RenderRequest(size=SIZE, quality="final", slices=5),
+        backend=backend,
         results=results,
     )[0]
     np.testing.assert_array_equal(pixels(out), reference("good", "final"))
@@ -450,7 +441,7 @@ def test_dask_workers_merge_bit_identical_and_get_each_scene_once(
         r.pixels.shape == (len(r.job.slice), SIZE[0], 3) for r in results
     )  # only the rows travel
     used = {r.worker for r in results}
-    writes = sum(client.run(farm._dask_scene_writes).values()) - writes_before
+    writes = sum(client.run(farm.worker.dask_scene_writes).values()) - writes_before
     assert writes == len(used)  # shipped and written once per worker, not once per slice
     assert leftovers(dirs) == []
 
@@ -463,10 +454,8 @@ def test_population_render_submits_every_individual_at_once(
     paths = render_scenes(
         [scenes["good"], scenes["other"]],
         [tmp_path / "a.png", tmp_path / "b.png"],
-        size=SIZE,
-        quality="draft",
-        slices=3,
-        scheduler=DaskBackend(client),
+        RenderRequest(size=SIZE, quality="draft", slices=3),
+        backend=DaskBackend(client),
         on_slice=lambda i, k, rows, image: seen.append((i, k)),
     )
     np.testing.assert_array_equal(pixels(paths[0]), reference("good", "draft"))
@@ -475,14 +464,12 @@ def test_population_render_submits_every_individual_at_once(
 
 
 def test_killed_worker_loses_nothing(dask_cluster, scenes, reference, tmp_path):
-    client, dirs = dask_cluster.client, dask_cluster.dirs
+    client = dask_cluster.client
     thread, box = render_in_thread(
         scenes=[scenes["slow"]],
         paths=[tmp_path / "m.png"],
-        size=SIZE,
-        quality="final",
-        slices=4,
-        scheduler=DaskBackend(client),
+        request=RenderRequest(size=SIZE, quality="final", slices=4),
+        backend=DaskBackend(client),
     )
     try:
         assert wait_until(lambda: any(dask_cluster.povrays()), 60), "no slice started"
@@ -509,11 +496,8 @@ def test_scene_error_is_one_line_and_workers_stay_healthy(
     thread, box = render_in_thread(
         scenes=[scenes["bad"]],
         paths=[tmp_path / "m.png"],
-        size=SIZE,
-        quality="draft",
-        slices=4,
-        scheduler=DaskBackend(client),
-        timeout=60,
+        request=RenderRequest(size=SIZE, quality="draft", slices=4, timeout=60),
+        backend=DaskBackend(client),
     )
     thread.join(90)
     assert not thread.is_alive(), "a failing scene hung the render"
@@ -527,10 +511,8 @@ def test_scene_error_is_one_line_and_workers_stay_healthy(
     out = render_scenes(
         [scenes["good"]],
         [tmp_path / "ok.png"],
-        size=SIZE,
-        quality="draft",
-        slices=4,
-        scheduler=DaskBackend(client),
+        RenderRequest(size=SIZE, quality="draft", slices=4),
+        backend=DaskBackend(client),
     )[0]
     np.testing.assert_array_equal(pixels(out), reference("good", "draft"))
     assert leftovers(dirs) == []
@@ -543,10 +525,8 @@ def test_cancel_kills_every_povray_on_the_workers(dask_cluster, scenes, tmp_path
     thread, box = render_in_thread(
         scenes=[scenes["slow"]],
         paths=[tmp_path / "m.png"],
-        size=SIZE,
-        quality="final",
-        slices=4,
-        scheduler=DaskBackend(client),
+        request=RenderRequest(size=SIZE, quality="final", slices=4),
+        backend=DaskBackend(client),
         cancel=cancel,
     )
     try:
@@ -630,7 +610,8 @@ def test_slurm_config_from_yaml_section(tmp_path):
     path = tmp_path / "slurm.yaml"
     path.write_text(
         "slurm:\n  cores: 8\n  memory: 16GB\n  queue: render\n  walltime: '01:00:00'\n"
-        "  scheduler_options: {host: 127.0.0.1, dashboard_address: '127.0.0.1:0'}\n  job_extra_directives: ['--exclusive']\n"
+        "  scheduler_options: {host: 127.0.0.1, dashboard_address: '127.0.0.1:0'}\n  "
+        "job_extra_directives: ['--exclusive']\n"
     )
     cluster = farm.jobqueue_cluster("slurm", read_cluster_config("slurm", path))
     try:

@@ -522,7 +522,7 @@ def render_preview(
 def _povray_draft(assemblage, size, camera, background, lighting) -> np.ndarray:
     from PIL import Image
 
-    from assemblage.render.povray import render_povray
+    from assemblage.render.final import render_povray
 
     with tempfile.TemporaryDirectory(prefix="assemblage-preview-") as tmp:
         out = render_povray(

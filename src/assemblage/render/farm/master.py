@@ -1,0 +1,253 @@
+"""The farm's master: submit every slice, merge the rows as they arrive, cancel on error or request.
+
+The paper (§3) renders on a Condor farm: the master submits several jobs per individual, each
+renders one slice of the POV-Ray scene, and the master merges the slices as they arrive. Scenes
+are written here (`povray.write_scene`), planned (`plan`), run on a back end (`backends`) and
+merged (`plan.Merge`); finished images are written as PNGs with POV-Ray's gamma chunks. Slices
+lost with their workers are run again; the first failing slice ends the render with its error;
+a cancel stops it (RenderCancelled). Each progress callback gets its own copy of the image.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import os
+import tempfile
+import threading
+import uuid
+from collections.abc import Callable, Sequence
+from contextlib import closing, contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from assemblage.render.farm.backends import Backend, BackendSpec, InProcessBackend
+from assemblage.render.farm.plan import LostSlice, Merge, plan_slices, render_block, slice_jobs
+from assemblage.render.farm.worker import RenderCancelled
+from assemblage.render.povray import RenderError, write_scene
+from assemblage.render.request import RenderRequest
+
+#: Passes over slices lost with their workers before a render gives up.
+RETRIES = 2
+#: Where a render runs: a Backend (left open), its spec or a scheduler name (opened and closed
+#: by the render), or None (in-process for one slice, else a LocalCluster for this render).
+BackendLike = Backend | BackendSpec | str | None
+#: Called as `on_slice(image_index, slice_index, (start, stop), image)` after each merge.
+OnSlice = Callable[[int, int, tuple[int, int], np.ndarray], None]
+
+log = logging.getLogger(__name__)
+
+
+@contextmanager
+def _opened(backend: BackendLike, slices: int | None):
+    """The back end a render runs on; one it opened itself is closed after the render."""
+    if isinstance(backend, Backend):
+        yield backend
+        return
+    spec = BackendSpec(backend) if isinstance(backend, str) else backend or BackendSpec()
+    unnamed = spec.scheduler is None and spec.cluster is None
+    opened = InProcessBackend() if unnamed and (slices or 1) <= 1 else spec.open()
+    try:
+        yield opened
+    finally:
+        opened.close()
+
+
+def _cancelled(cancel: threading.Event | Callable[[], bool] | None) -> Callable[[], bool]:
+    if cancel is None:
+        return lambda: False
+    if isinstance(cancel, threading.Event):
+        return cancel.is_set
+    return cancel
+
+
+def render_scenes(
+    scenes: Sequence[str | os.PathLike],
+    paths: Sequence[str | os.PathLike],
+    request: RenderRequest,
+    *,
+    backend: BackendLike = None,
+    on_slice: OnSlice | None = None,
+    cancel: threading.Event | Callable[[], bool] | None = None,
+    results: list | None = None,
+) -> list[Path]:
+    """Render POV-Ray scene files to PNGs in slices, all scenes' slices submitted at once.
+
+    Parameters
+    ----------
+    scenes, paths : one scene file and one output PNG per image.
+    request : size, quality, ini, slices, timeout and threads of the render (the scenes already
+        hold the camera, lighting and model).
+    backend : where the slices run (see `BackendLike`).
+    on_slice : called as `on_slice(image_index, slice_index, (start, stop), image)` whenever a
+        slice has been merged; `image` (height, width, channels) uint8 is the image so far.
+    cancel : an Event or callable; once set/true the render stops with RenderCancelled.
+    results : if a list, the SliceResult of every slice is appended (timings, benchmarks).
+
+    The merged images are bit-identical to single renders (slices start on POV-Ray's 32-row
+    blocks, or `Render_Block_Size` when the INI sets it). A slice lost with its worker(s) is run
+    again (up to `RETRIES` more passes); a failing slice raises its error once and cancels the
+    rest.
+    """
+    if len(scenes) != len(paths):
+        raise RenderError(f"{len(scenes)} scenes but {len(paths)} output paths")
+    if not scenes:
+        return []
+    height = request.size[1]
+    block = render_block(request.settings)
+    paths = [Path(p) for p in paths]
+    for p in paths:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    cancelled = _cancelled(cancel)
+    render = uuid.uuid4().hex[:16]
+    files = [Path(s) for s in scenes]
+    with _opened(backend, request.slices) as farm:
+        plan = plan_slices(height, farm.workers, slices=request.slices, block=block)
+        jobs = slice_jobs(
+            len(scenes),
+            plan,
+            request.size,
+            request.quality,
+            request.ini,
+            request.timeout,
+            request.threads,
+        )
+        merge = Merge(len(scenes), height, len(plan))
+        for attempt in range(RETRIES + 1):
+            lost: list[LostSlice] = []
+            # A fresh token per pass: the end of a pass forgets its token on the workers.
+            token = render if attempt == 0 else f"{render}-{attempt}"
+            with closing(farm.run(files, jobs, token, cancelled)) as stream:
+                for outcome in stream:
+                    if isinstance(outcome, LostSlice):
+                        lost.append(outcome)
+                        continue
+                    i, s = outcome.job.scene, outcome.job.slice
+                    complete = merge.add(outcome)
+                    if results is not None:
+                        results.append(outcome)
+                    if complete:
+                        _save_png(merge.images[i], paths[i], merge.infos[i])
+                    if on_slice is not None:  # a copy: the caller may keep it
+                        on_slice(i, s.index, (s.start, s.stop), merge.images[i].copy())
+            if not lost:
+                return paths
+            if cancelled():
+                raise RenderCancelled("render cancelled")
+            if attempt == RETRIES:
+                break
+            jobs = [x.job for x in lost]
+            log.warning("rendering %d lost slice(s) again: %s", len(lost), lost[0].reason)
+    first = lost[0]
+    raise RenderError(
+        f"slice {first.job.slice.index} of image {first.job.scene} was lost "
+        f"{RETRIES + 1} times ({first.reason}); render again"
+    )
+
+
+def _save_png(image: np.ndarray, path: Path, info: dict) -> None:
+    """Write the merged image, with POV-Ray's gamma and sRGB chunks, atomically."""
+    import struct
+
+    from PIL import Image, PngImagePlugin
+
+    meta = PngImagePlugin.PngInfo()
+    if "gamma" in info:
+        meta.add(b"gAMA", struct.pack(">I", int(round(float(info["gamma"]) * 100000))))
+    if "srgb" in info:
+        meta.add(b"sRGB", struct.pack("B", int(info["srgb"])))
+    if "Software" in info:
+        meta.add_text("Software", str(info["Software"]))
+    buffer = io.BytesIO()
+    Image.fromarray(image).save(buffer, format="PNG", pnginfo=meta)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_bytes(buffer.getvalue())
+    os.replace(tmp, path)
+
+
+def render_population(
+    assemblages: Sequence,
+    paths: Sequence[str | os.PathLike],
+    request: RenderRequest | None = None,
+    *,
+    backend: BackendLike = None,
+    cameras: Sequence | None = None,
+    scenes: Sequence[str | os.PathLike] | None = None,
+    on_slice: OnSlice | None = None,
+    cancel: threading.Event | Callable[[], bool] | None = None,
+    results: list | None = None,
+) -> list[Path]:
+    """Render every individual of a population with all their slices submitted at once (paper
+    §3: "several jobs for each individual of the population").
+
+    Parameters
+    ----------
+    assemblages, paths : one Assemblage and one output PNG per individual.
+    request : the render's settings (default `RenderRequest()`).
+    cameras : one Camera per individual (default: `request.camera`, or each framed on its own
+        assemblage).
+    scenes : also keep each individual's `.pov` scene at these paths.
+    backend, on_slice, cancel, results : as in `render_scenes`
+        (`on_slice(individual, slice, rows, image)`).
+    """
+    request = request if request is not None else RenderRequest()
+    if len(assemblages) != len(paths):
+        raise RenderError(f"{len(assemblages)} assemblages but {len(paths)} output paths")
+    cameras = list(cameras) if cameras is not None else [request.camera] * len(assemblages)
+    with tempfile.TemporaryDirectory(prefix="assemblage-farm-") as tmp:
+        files = (
+            [Path(s) for s in scenes]
+            if scenes is not None
+            else [Path(tmp) / f"scene-{i}.pov" for i in range(len(assemblages))]
+        )
+        for a, camera, f in zip(assemblages, cameras, files, strict=True):
+            write_scene(
+                a,
+                f,
+                camera=camera,
+                size=request.size,
+                background=request.background,
+                lighting=request.lighting,
+                model=request.model,
+            )
+        return render_scenes(
+            files,
+            paths,
+            request,
+            backend=backend,
+            on_slice=on_slice,
+            cancel=cancel,
+            results=results,
+        )
+
+
+def render_sliced(
+    assemblage,
+    path: str | os.PathLike,
+    request: RenderRequest | None = None,
+    *,
+    backend: BackendLike = None,
+    scene: str | os.PathLike | None = None,
+    on_slice: Callable[[int, tuple[int, int], np.ndarray], None] | None = None,
+    cancel: threading.Event | Callable[[], bool] | None = None,
+    results: list | None = None,
+) -> Path:
+    """Render one assemblage in slices (what `render_povray(..., slices=, scheduler=)` calls).
+
+    `on_slice(slice_index, (start, stop), image)` is called as each slice is merged; `scene`
+    keeps the `.pov` file; the rest is as in `render_scenes`.
+    """
+    callback = (
+        None if on_slice is None else (lambda _i, index, rows, image: on_slice(index, rows, image))
+    )
+    return render_population(
+        [assemblage],
+        [path],
+        request,
+        backend=backend,
+        scenes=None if scene is None else [scene],
+        on_slice=callback,
+        cancel=cancel,
+        results=results,
+    )[0]
