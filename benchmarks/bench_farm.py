@@ -1,4 +1,4 @@
-"""Render farm: merge overhead of sliced POV-Ray renders, 1 and 2 workers measured, scaling modelled.
+"""Render farm: merge overhead of sliced POV-Ray renders, 1 and 2 workers measured, scaling model.
 
 A 1280×720 final render of ~120k objects, once as one POV-Ray run (+WT1, the reference), then on
 LocalClusters of 1 and 2 one-thread workers with the default slice plan, then with one slice per
@@ -29,7 +29,8 @@ def main() -> list[Check]:
         tmp = Path(tmp)
         scene, count = dense_scene(tmp, SIZE)
         print(
-            f"scene: {count:,} objects, {scene.stat().st_size / 1e6:.1f} MB, {SIZE[0]}×{SIZE[1]} {QUALITY} (+Q9 +A0.3 +AM2)"
+            f"scene: {count:,} objects, {scene.stat().st_size / 1e6:.1f} MB, "
+            f"{SIZE[0]}×{SIZE[1]} {QUALITY} (+Q9 +A0.3 +AM2)"
         )
         wall1, cpu1 = single(scene, SIZE, QUALITY, output=tmp / "single.png")
         runs = [farm(scene, SIZE, QUALITY, n, output=tmp / f"farm-{n}.png") for n in (1, 2)]
@@ -71,16 +72,19 @@ def main() -> list[Check]:
     )
     two = runs[1]
     print(
-        f"  measured speed-up, 2 workers vs 1: {runs[0].wall / two.wall:.2f}x (this box: 2 vCPUs ≈ 1.15 cores)"
+        f"  measured speed-up, 2 workers vs 1: {runs[0].wall / two.wall:.2f}x "
+        "(this box: 2 vCPUs ≈ 1.15 cores)"
     )
 
     print(
-        f"\nper-slice costs: fixed P = {costs.fixed:.2f} s per POV-Ray run (start, parse, bounding, PNG); "
+        f"\nper-slice costs: fixed P = {costs.fixed:.2f} s per POV-Ray run "
+        "(start, parse, bounding, PNG); "
         f"trace {sum(costs.blocks):.2f} s over {len(costs.blocks)} blocks of 32 rows "
         f"(min {min(costs.blocks):.2f}, max {max(costs.blocks):.2f} s)"
     )
     print(
-        "model: FIFO list schedule of the default plan on N dedicated cores, + scene transfer at 1 Gbit/s"
+        "model: FIFO list schedule of the default plan on N dedicated cores, "
+        "+ scene transfer at 1 Gbit/s"
     )
     print(
         table(
@@ -90,14 +94,16 @@ def main() -> list[Check]:
         )
     )
     print(
-        f"  720 rows hold {len(costs.blocks)} blocks: beyond ~{len(costs.blocks)} workers a 1280×720 image cannot go faster "
+        f"  720 rows hold {len(costs.blocks)} blocks: beyond ~{len(costs.blocks)} workers "
+        "a 1280×720 image cannot go faster "
         f"than P + the dearest block = {costs.fixed + max(costs.blocks):.2f} s"
     )
 
     ratio = two.cpu / cpu1
     checks.append(
         Check(
-            f"merge overhead: CPU of a {two.slices}-slice render on 2 workers {ratio:.2f}x the single run's <= 1.25x",
+            f"merge overhead: CPU of a {two.slices}-slice render on 2 workers {ratio:.2f}x "
+            "the single run's <= 1.25x",
             ratio <= 1.25,
         )
     )
