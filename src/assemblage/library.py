@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from assemblage.errors import InputError
+from assemblage.errors import InputError, LibraryError
 from assemblage.fileio import read_text, toml
 
 #: Primitives by name; the first three are the paper's default library.
@@ -29,10 +29,6 @@ DEFAULT_NAMES = ("cube", "sphere", "pyramid")
 TORUS_MAJOR, TORUS_MINOR = 0.35, 0.15
 
 _HEX = re.compile(r"^#?([0-9a-fA-F]{6})$")
-
-
-class LibraryError(InputError):
-    """An object library (file, entry or mesh) that cannot be used."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from assemblage.errors import AssemblageError
+from assemblage.errors import AssemblageError, StoreError
 from assemblage.evolution import BreedingSettings, Population
 from assemblage.genome import Genome
 
@@ -96,10 +96,6 @@ MIGRATIONS: list[tuple[str, str]] = [
     """,
     ),
 ]
-
-
-class StoreError(AssemblageError):
-    """A session store problem: unknown session, bad name, bad import file."""
 
 
 def check_name(name: str) -> str:

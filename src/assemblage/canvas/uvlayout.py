@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from assemblage.errors import InputError
+from assemblage.errors import InputError, LayoutError
 
 METHODS = ("auto", "mesh", "lscm", "atlas")
 #: Seconds xatlas may run before the fallback atlas is used (env ASSEMBLAGE_ATLAS_TIMEOUT).
@@ -35,10 +35,6 @@ OVERLAP_AREA_TOLERANCE = 1e-4
 #: Overlapping pairs beyond which a layout is refused without measuring the overlapped area.
 OVERLAP_PAIRS_LIMIT = 20_000
 WORKER = Path(__file__).with_name("_xatlas_worker.py")
-
-
-class LayoutError(InputError):
-    """A parametrisation method that failed on this mesh (the next method is tried)."""
 
 
 @dataclass

@@ -9,22 +9,12 @@ from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
 from assemblage import fileio
-from assemblage.errors import AssemblageError
+from assemblage.errors import ExportError
+from assemblage.errors import ExportSizeWarning as ExportSizeWarning  # re-exported
+from assemblage.errors import MeshTooLargeError as MeshTooLargeError  # re-exported
 
 #: Faces whose normals differ by more than this are shaded with a sharp edge between them.
 CREASE_DEGREES = 35.0
-
-
-class ExportError(AssemblageError, ValueError):
-    """An export that cannot be written (unknown format, bad option, too large, missing tool)."""
-
-
-class MeshTooLargeError(ExportError):
-    """A merged mesh above the hard size limit (pass `force=True` / `--force` to write it)."""
-
-
-class ExportSizeWarning(UserWarning):
-    """A merged mesh large enough that writing and opening it will be slow."""
 
 
 def check_assemblage(assemblage) -> None:

@@ -49,6 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
+from assemblage.errors import RenderCancelled
 from assemblage.fileio import read_text, toml
 from assemblage.render.povray import (
     Lighting,
@@ -73,10 +74,6 @@ OWN_KEYS = {
 }
 
 log = logging.getLogger(__name__)
-
-
-class RenderCancelled(RenderError):
-    """The render was cancelled (by its `cancel` event or callable, or by an interrupt)."""
 
 
 # -- slice plan -----------------------------------------------------------------------------------

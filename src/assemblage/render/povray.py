@@ -25,7 +25,7 @@ from typing import TextIO
 
 import numpy as np
 
-from assemblage.errors import AssemblageError
+from assemblage.errors import RenderError
 from assemblage.fileio import atomic_path, read_text
 from assemblage.library import TORUS_MAJOR, TORUS_MINOR, LibraryObject
 from assemblage.render.camera import Camera
@@ -60,10 +60,6 @@ INI_KEYS = {
 }
 _CHUNK = 16384
 _SAFE = re.compile(r"[^A-Za-z0-9 _.,:()-]")
-
-
-class RenderError(AssemblageError):
-    """POV-Ray could not render the scene (missing binary, scene error, bad settings, timeout)."""
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from assemblage.errors import PreviewFallbackWarning, PreviewUnavailable
 from assemblage.render.camera import Camera
 from assemblage.render.povray import Lighting, RenderError, key_light
 
@@ -98,14 +99,6 @@ del _levels
 
 
 _gl_pid: int | None = None  # the process that set up OpenGL
-
-
-class PreviewUnavailable(RenderError):
-    """No OpenGL context could be made for previews (no EGL, no driver, or disabled)."""
-
-
-class PreviewFallbackWarning(UserWarning):
-    """Previews are rendered with POV-Ray because no OpenGL context could be made."""
 
 
 def create_context():
