@@ -2,7 +2,8 @@
 
 Names are case-insensitive on input; `format_tree` writes the canonical lower-case names and the
 shortest decimal that reads back to the same constant, so `parse(format_tree(t)) == t`.
-Parsing is a small recursive-descent reader: no text is ever evaluated as code.
+Parsing is a small recursive-descent reader: no text is ever evaluated as code. Formatting lives
+beside the tree (`gp/tree.py`, which prints itself with it) and is re-exported here.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import re
 from assemblage.errors import ParseError
 from assemblage.gp.primitives import ALIASES, FUNCTIONS, TERMINALS
 from assemblage.gp.tree import Token, Tree
+from assemblage.gp.tree import format_constant as format_constant  # re-exported: the text form
+from assemblage.gp.tree import format_tree as format_tree  # re-exported: the text form
 
 #: Deepest nesting the parser accepts (far above any depth limit used in evolution).
 MAX_NESTING = 200
@@ -45,38 +48,6 @@ def parse(text: str) -> Tree:
     if reader.pos != len(text):
         raise ParseError(f"unexpected {text[reader.pos]!r} after the expression", text, reader.pos)
     return Tree(tokens)
-
-
-def format_tree(tree: Tree) -> str:
-    """Write a tree in the paper's notation with canonical names."""
-    out: list[str] = []
-    _format(tree.tokens, 0, out)
-    return "".join(out)
-
-
-def format_constant(value: float) -> str:
-    """Shortest decimal text that parses back to `value`."""
-    text = repr(float(value))
-    return "0.0" if text == "-0.0" else text
-
-
-def _format(tokens, i: int, out: list[str]) -> int:
-    token = tokens[i]
-    if not isinstance(token, str):
-        out.append(format_constant(token))
-        return i + 1
-    f = FUNCTIONS.get(token)
-    out.append(token)
-    if f is None:
-        return i + 1
-    out.append("(")
-    j = i + 1
-    for k in range(f.arity):
-        if k:
-            out.append(", ")
-        j = _format(tokens, j, out)
-    out.append(")")
-    return j
 
 
 class _Reader:

@@ -125,11 +125,40 @@ class Tree:
         return self._hash
 
     def __repr__(self) -> str:
-        from assemblage.gp.text import format_tree
-
         return f"Tree({format_tree(self)!r})"
 
     def __str__(self) -> str:
-        from assemblage.gp.text import format_tree
-
         return format_tree(self)
+
+
+# -- text form (parsing is in gp/text.py) -------------------------------------------------------
+def format_tree(tree: Tree) -> str:
+    """Write a tree in the paper's notation with canonical names."""
+    out: list[str] = []
+    _format(tree.tokens, 0, out)
+    return "".join(out)
+
+
+def format_constant(value: float) -> str:
+    """Shortest decimal text that parses back to `value`."""
+    text = repr(float(value))
+    return "0.0" if text == "-0.0" else text
+
+
+def _format(tokens, i: int, out: list[str]) -> int:
+    token = tokens[i]
+    if not isinstance(token, str):
+        out.append(format_constant(token))
+        return i + 1
+    f = FUNCTIONS.get(token)
+    out.append(token)
+    if f is None:
+        return i + 1
+    out.append("(")
+    j = i + 1
+    for k in range(f.arity):
+        if k:
+            out.append(", ")
+        j = _format(tokens, j, out)
+    out.append(")")
+    return j
