@@ -13,8 +13,11 @@ import numpy as np
 
 from assemblage.errors import InputError
 from assemblage.fileio import write_atomic
+from assemblage.footprint import footprint_raster, planar_coverage, top_view
 from assemblage.library import ObjectLibrary
 from assemblage.sampling import Bilinear
+
+__all__ = ["Assemblage", "assemble", "coverage", "footprint_raster", "kind_palette", "top_view"]
 
 #: Default largest object size, in grid cells (scale = S · size_max).
 SIZE_MAX_CELLS = 2.0
@@ -249,68 +252,7 @@ def coverage(a: Assemblage, resolution: int = 384) -> float:
         from assemblage.canvas.mesh import surface_coverage
 
         return surface_coverage(a, resolution=resolution)
-    mask, _ = footprint_raster(a, resolution, colours=False)
-    return float(mask.mean()) if mask.size else 0.0
-
-
-def top_view(a: Assemblage, resolution: int = 480, background=(0, 0, 0)) -> np.ndarray:
-    """(H, W, 3) uint8: each object's footprint in its colour, larger objects drawn first."""
-    mask, colour = footprint_raster(a, resolution, colours=True)
-    out = np.zeros((*mask.shape, 3), dtype=np.uint8)
-    out[:] = np.asarray(background, dtype=np.uint8)
-    out[mask] = np.round(np.clip(colour[mask], 0, 1) * 255).astype(np.uint8)
-    return out
-
-
-def footprint_raster(a: Assemblage, resolution: int, *, colours: bool, chunk: int = 65536):
-    """Rasterise footprints on the canvas rectangle (world x/y, seen from +z).
-
-    The raster's longer side has `resolution` cells; a cell is covered when its centre lies in a
-    footprint: the library object's box (or disc, for round objects) scaled and turned by `angle`.
-    Returns (mask (H, W) bool, colour (H, W, 3) float32 or None); with colours, larger objects
-    are drawn first so small ones stay visible.
-    """
-    (x0, y0, _), (x1, y1, _) = (
-        np.asarray(b, float) for b in a.meta.get("canvas_bounds", ([-0.5, -0.5, 0], [0.5, 0.5, 0]))
-    )
-    w, h = max(x1 - x0, 1e-9), max(y1 - y0, 1e-9)
-    cell = max(w, h) / resolution
-    cols, rows = max(1, int(round(w / cell))), max(1, int(round(h / cell)))
-    mask = np.zeros(rows * cols, dtype=bool)
-    colour = np.zeros((rows * cols, 3), dtype=np.float32) if colours else None
-    if len(a):
-        prints = np.array([o.footprint for o in a.library], dtype=np.float32)
-        order = np.argsort(-a.scale, kind="stable") if colours else np.arange(len(a))
-        # Work in raster-cell units, float32: footprint half sizes, centres, turned offsets.
-        hx_all = prints[a.kind, 0] * a.scale / np.float32(cell)
-        hy_all = prints[a.kind, 1] * a.scale / np.float32(cell)
-        reach = int(np.ceil(float(np.hypot(hx_all, hy_all).max()) + 0.5))
-        offsets = np.arange(-reach, reach + 1, dtype=np.int32)
-        oy, ox = (g.ravel() for g in np.meshgrid(offsets, offsets, indexing="ij"))
-        for start in range(0, len(order), chunk):
-            idx = order[start : start + chunk]
-            px = ((a.position[idx, 0] - x0) / cell).astype(np.float32)
-            py = ((y1 - a.position[idx, 1]) / cell).astype(np.float32)
-            fx, fy = np.floor(px), np.floor(py)
-            ci = fx.astype(np.int32)[:, None] + ox
-            ri = fy.astype(np.int32)[:, None] + oy
-            dx = (fx - px + np.float32(0.5))[:, None] + ox.astype(np.float32)
-            dy = (py - fy - np.float32(0.5))[:, None] - oy.astype(np.float32)  # world y is up
-            c = np.cos(a.angle[idx])[:, None]
-            s = np.sin(a.angle[idx])[:, None]
-            lx = np.abs(c * dx + s * dy) / hx_all[idx, None]
-            ly = np.abs(c * dy - s * dx) / hy_all[idx, None]
-            round_ = prints[a.kind[idx], 2] > 0
-            inside = np.maximum(lx, ly) <= 1.0
-            if round_.any():
-                inside[round_] = (lx[round_] ** 2 + ly[round_] ** 2) <= 1.0
-            inside &= (ci >= 0) & (ci < cols) & (ri >= 0) & (ri < rows)
-            flat = (ri * cols + ci)[inside]
-            mask[flat] = True
-            if colours:
-                which = np.broadcast_to(idx[:, None], inside.shape)[inside]
-                colour[flat] = a.colour[which]
-    return mask.reshape(rows, cols), (colour.reshape(rows, cols, 3) if colours else None)
+    return planar_coverage(a, resolution)
 
 
 def _library_from_doc(doc: dict[str, Any]) -> ObjectLibrary:

@@ -23,6 +23,7 @@ from assemblage.canvas.locate import TriangleLocator
 from assemblage.canvas.meshio import SUFFIXES, content_hash, read_mesh, topology
 from assemblage.canvas.uvlayout import METHODS, parametrise, signed_areas
 from assemblage.errors import InputError
+from assemblage.footprint import footprints, rasterise
 from assemblage.sampling import bilinear
 
 #: Version of the prepared arrays; bump it when their meaning changes (old cache files are ignored).
@@ -301,7 +302,8 @@ class MeshCanvas:
         r = self.report
         return (
             f"<MeshCanvas {self.path.name if self.path else ''}: {len(self.faces):,} triangles, "
-            f"uv={r['method']}, {r['used_fraction']:.0%} of the square used, {r['charts']} chart(s)>"
+            f"uv={r['method']}, {r['used_fraction']:.0%} of the square used, "
+            f"{r['charts']} chart(s)>"
         )
 
 
@@ -435,8 +437,6 @@ def surface_coverage(assemblage, canvas: MeshCanvas | None = None, resolution: i
     not of the layout. NaN when the assemblage's mesh is not given, not recorded in its `meta`
     (`canvas_source`, written by `assemble`) or no longer readable.
     """
-    from assemblage.assemble import Assemblage, footprint_raster
-
     a = assemblage
     if canvas is None:
         source = a.meta.get("canvas_source")
@@ -464,19 +464,10 @@ def surface_coverage(assemblage, canvas: MeshCanvas | None = None, resolution: i
     stretch = np.where(
         obj_face >= 0, np.sqrt(uvarea[at] / world[at]), 0.0
     )  # world > 0 on every face
-    flat = Assemblage(
-        kind=a.kind,
-        position=np.c_[a.uv, np.zeros(len(a))],
-        normal=a.normal,
-        tangent=a.tangent,
-        angle=a.angle,
-        scale=a.scale * stretch,
-        colour=a.colour,
-        uv=a.uv,
-        library=a.library,
-        meta={"canvas_bounds": [[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]]},
+    half, round_ = footprints(a)
+    mask, _ = rasterise(
+        a.uv, half * stretch[:, None], round_, a.angle, ((0.0, 0.0), (1.0, 1.0)), resolution
     )
-    mask, _ = footprint_raster(flat, resolution, colours=False)
     return float((mask.reshape(-1) * weight).sum() / weight.sum())
 
 

@@ -530,7 +530,7 @@ def render_preview(
         if fallback == "raise":
             raise
         if fallback == "footprint":
-            from assemblage.assemble import top_view
+            from assemblage.footprint import top_view
 
             return top_view(
                 assemblage,

@@ -1,0 +1,157 @@
+"""Footprints: placed objects seen from above as turned boxes or discs, rasterised.
+
+The footprint of an object is its library object's box (or disc, for round objects) scaled by
+the object's `scale` and turned by its `angle`. `rasterise` draws footprints on a rectangle of
+the plane; `footprint_raster`, `top_view` and `planar_coverage` apply it to an assemblage on an
+image canvas (world x/y, seen from +z). A mesh canvas rasterises footprints in its (u, v)
+layout instead (`MeshCanvas.coverage`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: World box of the canvas rectangle when an assemblage records none: ((x0, y0), (x1, y1)).
+DEFAULT_RECTANGLE = ((-0.5, -0.5), (0.5, 0.5))
+
+
+def rasterise(
+    xy: np.ndarray,
+    half: np.ndarray,
+    round_: np.ndarray,
+    angle: np.ndarray,
+    rectangle,
+    resolution: int,
+    *,
+    colour: np.ndarray | None = None,
+    chunk: int = 65536,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Rasterise footprints over a rectangle of the plane (y up; raster row 0 at the top).
+
+    Parameters
+    ----------
+    xy : (k, 2) float — footprint centres.
+    half : (k, 2) float — half sizes along the footprint's own x and y axes.
+    round_ : (k,) bool — an ellipse inscribed in the box instead of the box.
+    angle : (k,) float radians — turn of each footprint, counter-clockwise.
+    rectangle : ((x0, y0), (x1, y1)) — the area rasterised; its longer side has `resolution` cells.
+    colour : (k, 3) float — also paint each footprint in its colour, later ones over earlier ones.
+
+    Returns
+    -------
+    mask : (H, W) bool — cells whose centre lies in some footprint.
+    painted : (H, W, 3) float32, or None without `colour`.
+    """
+    (x0, y0), (x1, y1) = ((float(p[0]), float(p[1])) for p in rectangle)
+    w, h = max(x1 - x0, 1e-9), max(y1 - y0, 1e-9)
+    cell = max(w, h) / resolution
+    cols, rows = max(1, int(round(w / cell))), max(1, int(round(h / cell)))
+    mask = np.zeros(rows * cols, dtype=bool)
+    painted = np.zeros((rows * cols, 3), dtype=np.float32) if colour is not None else None
+    k = len(xy)
+    if k:
+        xy = np.asarray(xy, dtype=np.float32)
+        angle = np.asarray(angle, dtype=np.float32)
+        round_ = np.asarray(round_, dtype=bool)
+        # Work in raster-cell units, float32: footprint half sizes, centres, turned offsets.
+        hx_all = (np.asarray(half[:, 0], np.float32) / np.float32(cell)).astype(np.float32)
+        hy_all = (np.asarray(half[:, 1], np.float32) / np.float32(cell)).astype(np.float32)
+        reach = int(np.ceil(float(np.hypot(hx_all, hy_all).max()) + 0.5))
+        offsets = np.arange(-reach, reach + 1, dtype=np.int32)
+        oy, ox = (g.ravel() for g in np.meshgrid(offsets, offsets, indexing="ij"))
+        for start in range(0, k, chunk):
+            idx = slice(start, start + chunk)
+            # Float64 scalars, as coverage has always been computed (NumPy 2 promotes with them).
+            px = ((xy[idx, 0] - np.float64(x0)) / cell).astype(np.float32)
+            py = ((np.float64(y1) - xy[idx, 1]) / cell).astype(np.float32)
+            fx, fy = np.floor(px), np.floor(py)
+            ci = fx.astype(np.int32)[:, None] + ox
+            ri = fy.astype(np.int32)[:, None] + oy
+            dx = (fx - px + np.float32(0.5))[:, None] + ox.astype(np.float32)
+            dy = (py - fy - np.float32(0.5))[:, None] - oy.astype(np.float32)  # world y is up
+            c = np.cos(angle[idx])[:, None]
+            s = np.sin(angle[idx])[:, None]
+            lx = np.abs(c * dx + s * dy) / hx_all[idx, None]
+            ly = np.abs(c * dy - s * dx) / hy_all[idx, None]
+            r = round_[idx]
+            inside = np.maximum(lx, ly) <= 1.0
+            if r.any():
+                inside[r] = (lx[r] ** 2 + ly[r] ** 2) <= 1.0
+            inside &= (ci >= 0) & (ci < cols) & (ri >= 0) & (ri < rows)
+            flat = (ri * cols + ci)[inside]
+            mask[flat] = True
+            if painted is not None:
+                which = np.broadcast_to(np.arange(start, start + len(px))[:, None], inside.shape)
+                painted[flat] = colour[which[inside]]
+    return mask.reshape(rows, cols), (
+        painted.reshape(rows, cols, 3) if painted is not None else None
+    )
+
+
+def footprints(a) -> tuple[np.ndarray, np.ndarray]:
+    """Half sizes (k, 2) float32 and roundness (k,) bool of an assemblage's objects."""
+    prints = np.array([o.footprint for o in a.library], dtype=np.float32).reshape(-1, 3)
+    if not len(a):
+        return np.zeros((0, 2), np.float32), np.zeros(0, bool)
+    return prints[a.kind, :2] * a.scale[:, None], prints[a.kind, 2] > 0
+
+
+def canvas_rectangle(a) -> tuple[tuple[float, float], tuple[float, float]]:
+    """World x/y rectangle of an assemblage's canvas, ((x0, y0), (x1, y1))."""
+    bounds = canvas_bounds(a)
+    if bounds is None:
+        return DEFAULT_RECTANGLE
+    (x0, y0, _), (x1, y1, _) = bounds
+    return (x0, y0), (x1, y1)
+
+
+def canvas_bounds(a):
+    """The canvas' world box recorded with an assemblage: ((3,), (3,)) floats, or None."""
+    bounds = a.meta.get("canvas_bounds")
+    return None if bounds is None else tuple(tuple(float(x) for x in b) for b in bounds)
+
+
+def footprint_raster(a, resolution: int, *, colours: bool, chunk: int = 65536):
+    """Rasterise an assemblage's footprints on its canvas rectangle (world x/y, seen from +z).
+
+    The raster's longer side has `resolution` cells; a cell is covered when its centre lies in a
+    footprint. Returns (mask (H, W) bool, colour (H, W, 3) float32 or None); with colours, larger
+    objects are drawn first so small ones stay visible.
+    """
+    half, round_ = footprints(a)
+    xy, angle = a.position[:, :2], a.angle
+    colour = None
+    if colours and len(a):
+        order = np.argsort(-a.scale, kind="stable")
+        xy, half, round_, angle = xy[order], half[order], round_[order], angle[order]
+        colour = a.colour[order]
+    elif colours:
+        colour = np.zeros((0, 3), np.float32)
+    return rasterise(
+        xy, half, round_, angle, canvas_rectangle(a), resolution, colour=colour, chunk=chunk
+    )
+
+
+def top_view(a, resolution: int = 480, background=(0, 0, 0)) -> np.ndarray:
+    """(H, W, 3) uint8: each object's footprint in its colour, larger objects drawn first."""
+    mask, colour = footprint_raster(a, resolution, colours=True)
+    out = np.zeros((*mask.shape, 3), dtype=np.uint8)
+    out[:] = np.asarray(background, dtype=np.uint8)
+    out[mask] = np.round(np.clip(colour[mask], 0, 1) * 255).astype(np.uint8)
+    return out
+
+
+def planar_coverage(a, resolution: int = 384) -> float:
+    """Fraction of the canvas rectangle covered by the objects' footprints seen from above."""
+    mask, _ = footprint_raster(a, resolution, colours=False)
+    return float(mask.mean()) if mask.size else 0.0
+
+
+__all__ = [
+    "canvas_rectangle",
+    "footprint_raster",
+    "footprints",
+    "planar_coverage",
+    "rasterise",
+    "top_view",
+]
