@@ -84,16 +84,14 @@ def _progress() -> Progress:
     )
 
 
-def _open_canvas(path: Path | None, uv: str = "auto"):
-    """The canvas of an input file, by its extension: a mesh canvas for 3D models, else an image."""
-    from assemblage.canvas import ImageCanvas, MeshCanvas
-    from assemblage.canvas.mesh import SUFFIXES as MESH_SUFFIXES
+def _input_canvas(path: Path | None, uv: str = "auto"):
+    """`open_canvas` on --input (default: the bundled image), with a spinner while it prepares."""
+    from assemblage.canvas import open_canvas
     from assemblage.defaults import bundled_image
 
-    if path is not None and path.suffix.lower() in MESH_SUFFIXES:
-        with console.status(f"preparing {path.name}"):
-            return MeshCanvas.open(path, uv=uv)
-    return ImageCanvas.open(path if path is not None else bundled_image())
+    path = Path(path) if path is not None else bundled_image()
+    with console.status(f"preparing {path.name}"):
+        return open_canvas(path, uv=uv)
 
 
 def _indices(text: str | None, what: str) -> list[int]:
@@ -158,7 +156,7 @@ def visualize(
     from assemblage.visualiser import write_visualisation
 
     g = Genome.load(genome)
-    canvas = _open_canvas(input, uv)
+    canvas = _input_canvas(input, uv)
     paths = write_visualisation(
         g, canvas, out, n, title=f"{genome.name} · {g.id}", avg_window=avg_window
     )
@@ -250,7 +248,7 @@ def assemble_command(
     from assemblage.genome import Genome
 
     a = assemble(
-        Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max
+        Genome.load(genome), _input_canvas(input, uv), _library(library), n, size_max=size_max
     )
     a.save(out)
     console.print(f"{a.count:,} objects, coverage {a.coverage:.1%} → {out}")
@@ -363,7 +361,7 @@ def render(
         )
     settings = read_ini(ini) if ini is not None else None
     a = assemble(
-        Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max
+        Genome.load(genome), _input_canvas(input, uv), _library(library), n, size_max=size_max
     )
     if with_model and a.meta.get("canvas") != "MeshCanvas":
         raise AssemblageError("--with-model needs a 3D model as --input")
@@ -544,7 +542,7 @@ def sheet(
     if out.suffix.lower() != ".png":
         raise AssemblageError(f"--out {out}: contact sheets are written as .png")
     pop = Population.load(population)
-    canvas = _open_canvas(input, uv)
+    canvas = _input_canvas(input, uv)
     with console.status(f"previewing {len(pop)} individuals"), _fallback_notice():
         image = population_sheet(
             pop, canvas, _library(library), n, size=_size(width, height), size_max=size_max
@@ -592,7 +590,7 @@ def export_command(
         from assemblage.genome import Genome
 
         a = assemble(
-            Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max
+            Genome.load(genome), _input_canvas(input, uv), _library(library), n, size_max=size_max
         )
     options = {"force": force} if out.suffix.lower() in (".obj", ".ply", ".stl") else {}
     with warnings.catch_warnings(record=True) as caught:
@@ -627,7 +625,7 @@ def demo(
     from assemblage.render.povray import render_povray
     from assemblage.visualiser import write_visualisation
 
-    canvas = _open_canvas(input, uv)
+    canvas = _input_canvas(input, uv)
     pop = Population.random(seed=seed)
     nxt = pop.breed([0, 1], keep=[0], seed=seed + 1)
     with _progress() as progress:

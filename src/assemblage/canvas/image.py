@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 import warnings
 from pathlib import Path
@@ -10,7 +11,9 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 from scipy import ndimage
 
+from assemblage.canvas.base import CanvasInfo
 from assemblage.errors import InputError
+from assemblage.footprint import planar_coverage
 from assemblage.sampling import bilinear
 
 #: Largest image accepted, in pixels (a guard against decompression bombs and typos).
@@ -46,6 +49,7 @@ class ImageCanvas:
         self.luminance = np.clip(np.asarray(luminance, dtype=np.float32), 0.0, 1.0)
         self.path = path
         self._maps: dict[int, dict[str, np.ndarray]] = {}
+        self._info: CanvasInfo | None = None
 
     # -- reading -----------------------------------------------------------------------------
     @classmethod
@@ -120,7 +124,7 @@ class ImageCanvas:
 
     @property
     def unit(self) -> float:
-        """World length of the canvas' unit extent (the longer side), against which sizes are measured."""
+        """World length of the canvas' unit extent (the longer side); sizes are relative to it."""
         return 1.0
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -128,8 +132,34 @@ class ImageCanvas:
         w, h = self.extent
         return np.array([-w / 2, -h / 2, 0.0]), np.array([w / 2, h / 2, 0.0])
 
+    @property
+    def info(self) -> CanvasInfo:
+        """This canvas as data: kind "image", bounds, extent, unit, source file and its sha256."""
+        if self._info is None:
+            sha = None
+            if self.path is not None:
+                try:
+                    sha = hashlib.sha256(Path(self.path).read_bytes()).hexdigest()
+                except OSError:
+                    sha = None  # the file went away since it was read: the pixels are still here
+            lo, hi = self.bounds()
+            self._info = CanvasInfo(
+                kind="image",
+                bounds=(tuple(lo), tuple(hi)),
+                extent=self.extent,
+                unit=self.unit,
+                source=str(self.path) if self.path is not None else None,
+                sha256=sha,
+            )
+        return self._info
+
+    def coverage(self, assemblage, resolution: int = 384) -> float:
+        """Fraction of the image rectangle covered by the footprints seen from above
+        (`footprint.planar_coverage`, a raster whose longer side has `resolution` cells)."""
+        return planar_coverage(assemblage, resolution)
+
     def place(self, u: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
-        """World placement of canvas points: the plane z = 0, centred on the origin, upright seen from +z.
+        """World placement of canvas points: the plane z = 0, centred, upright seen from +z.
 
         Returns `position` (k, 3), `normal` (k, 3) = +z, `tangent` (k, 3) = +x (the zero-angle
         direction), `colour` (k, 3) RGB in [0, 1], and `valid` (k,) bool (all true on an image).
@@ -168,7 +198,8 @@ class ImageCanvas:
         return np.meshgrid(c, c)
 
     def feature_maps(self, n: int) -> dict[str, np.ndarray]:
-        """The terminals' maps at grid size n: `image`, `getElliptical`, `getHyperbolic`, each (n, n) float32.
+        """The terminals' maps at grid size n: `image`, `getElliptical`, `getHyperbolic`, each
+        (n, n) float32.
 
         `image` is the luminance sampled bilinearly at the grid centres. The curvature maps see the
         luminance as a height field: the determinant of the Hessian of the smoothed luminance is

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from assemblage.canvas import curvature as _curvature
+from assemblage.canvas.base import CanvasInfo
 from assemblage.canvas.locate import TriangleLocator
 from assemblage.canvas.meshio import SUFFIXES, content_hash, read_mesh, topology
 from assemblage.canvas.uvlayout import METHODS, parametrise, signed_areas
@@ -67,10 +68,12 @@ class MeshCanvas:
         path: Path | None = None,
         uv: str = "auto",
         smooth_normals: bool = False,
+        sha256: str | None = None,
     ):
         self._p = prepared
         self.path = path
         self.uv = uv
+        self.sha256 = sha256
         self.smooth_normals = bool(smooth_normals)
         self.report = json.loads(str(prepared["report"]))
         self.vertices = prepared["vertices"]
@@ -123,9 +126,10 @@ class MeshCanvas:
 
         check_file(path)
         try:
-            key = f"{content_hash(path)[:40]}-{uv}-v{PREPARATION_VERSION}"
+            sha256 = content_hash(path)
         except PermissionError:
             raise InputError(f"{path}: permission denied") from None
+        key = f"{sha256[:40]}-{uv}-v{PREPARATION_VERSION}"
         prepared = _memory.get(key) if cache else None
         if prepared is None and cache:
             prepared = _read_cache(cache_dir() / "meshes" / f"{key}.npz")
@@ -138,7 +142,7 @@ class MeshCanvas:
             _memory.move_to_end(key)
             while len(_memory) > MEMORY_CACHE:
                 _memory.popitem(last=False)
-        return cls(prepared, path=path, uv=uv, smooth_normals=smooth_normals)
+        return cls(prepared, path=path, uv=uv, smooth_normals=smooth_normals, sha256=sha256)
 
     # -- geometry ----------------------------------------------------------------------------
     @property
@@ -165,6 +169,24 @@ class MeshCanvas:
         """World axis-aligned box of the mesh: ((3,) min, (3,) max)."""
         return self.vertices.min(0).astype(float), self.vertices.max(0).astype(float)
 
+    @property
+    def info(self) -> CanvasInfo:
+        """This canvas as data: kind "mesh", bounds, unit, source file and its sha256, uv option
+        and method, used fraction, normals."""
+        lo, hi = self.bounds()
+        return CanvasInfo(
+            kind="mesh",
+            bounds=(tuple(lo), tuple(hi)),
+            extent=(1.0, 1.0),
+            unit=self.unit,
+            source=str(self.path) if self.path is not None else None,
+            sha256=self.sha256,
+            uv=self.uv,
+            uv_method=self.report["method"],
+            uv_used_fraction=self.used_fraction,
+            smooth_normals=self.smooth_normals,
+        )
+
     def describe(self) -> dict:
         """What an assemblage's metadata records about this canvas (enough to open it again)."""
         return {
@@ -174,6 +196,16 @@ class MeshCanvas:
             "uv_used_fraction": self.used_fraction,
             "smooth_normals": self.smooth_normals,
         }
+
+    def model(self) -> tuple[np.ndarray, np.ndarray]:
+        """The source model in its own frame and units: vertices (v, 3) float64, faces (f, 3)
+        int64 (merged by position) — what a renderer draws under the objects."""
+        return self.vertices, self.faces
+
+    def coverage(self, assemblage, resolution: int = 384) -> float:
+        """Fraction of the surface area covered by the assemblage's footprints
+        (`surface_coverage`)."""
+        return surface_coverage(assemblage, self, resolution)
 
     def locate(self, u, v) -> tuple[np.ndarray, np.ndarray]:
         """Face (k,) int64 (-1 outside the layout) and barycentrics (k, 3) of canvas points."""

@@ -109,7 +109,8 @@ def parametrise(
         if topology is not None and not topology.is_disk:
             if uv == "lscm":
                 raise InputError(
-                    f"{label}: LSCM needs a disk (one boundary loop, one component); this mesh is {topology.describe()}"
+                    f"{label}: LSCM needs a disk (one boundary loop, one component); "
+                    f"this mesh is {topology.describe()}"
                 )
             notes.append(f"not a disk ({topology.describe()}): no LSCM")
         else:

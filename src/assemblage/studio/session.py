@@ -21,6 +21,7 @@ import numpy as np
 from PIL import Image
 
 from assemblage.assemble import Assemblage, assemble, top_view
+from assemblage.canvas import open_canvas
 from assemblage.canvas.image import SUFFIXES as IMAGE_SUFFIXES
 from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES
 from assemblage.errors import AssemblageError, InputError
@@ -99,18 +100,6 @@ class StudioSettings:
                 f"setting {e.args[0] if e.args else ''!s} has a value of the wrong type"
             ) from None
         return cls(**known)
-
-
-def open_canvas(path: Path):
-    """An image or mesh canvas by file extension."""
-    suffix = path.suffix.lower()
-    if suffix in MESH_SUFFIXES:
-        from assemblage.canvas import mesh as mesh_module  # noqa: F401  (present once meshes are supported)
-
-        return mesh_module.MeshCanvas.open(path)
-    from assemblage.canvas.image import ImageCanvas
-
-    return ImageCanvas.open(path)
 
 
 def validated_suffix(filename: str) -> str:
