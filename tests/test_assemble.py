@@ -9,7 +9,7 @@ import pytest
 from PIL import Image
 
 from assemblage import Genome, ImageCanvas
-from assemblage.assemble import Assemblage, assemble, top_view
+from assemblage.assemble import ARRAYS, Assemblage, assemble, top_view
 from assemblage.library import ObjectLibrary, primitive
 
 
@@ -144,3 +144,33 @@ def test_png_repr(astronaut):
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     view = top_view(a, 64)
     assert view.shape == (64, 64, 3) and view.dtype == np.uint8 and view.mean() > 10
+
+
+def test_assemblage_is_data_with_its_canvas_and_coverage(astronaut, tmp_path):
+    a = assemble(grid_genome(type="0", size="0.5"), astronaut, None, 16)
+    assert a.canvas == astronaut.info and a.canvas.kind == "image"
+    assert a.coverage == pytest.approx(1.0) and set(a.meta) == {"n", "size_max_cells", "genome"}
+    quick = assemble(grid_genome(type="0", size="0.5"), astronaut, None, 16, coverage=False)
+    assert quick.coverage is None and quick.canvas == a.canvas
+    b = Assemblage.load(a.save(tmp_path / "a.npz"))
+    assert b.canvas == a.canvas and b.coverage == a.coverage and b.meta == a.meta
+    assert "coverage" in repr(a) and "unknown" in repr(quick)
+
+
+def test_old_meta_becomes_canvas_info(astronaut):
+    a = assemble(grid_genome(), astronaut, None, 4)
+    old_meta = {
+        "n": 4,
+        "canvas": "MeshCanvas",
+        "canvas_bounds": [[-1, -2, -3], [1, 2, 3]],
+        "canvas_source": "hand.obj",
+        "canvas_uv": "lscm",
+        "uv_method": "lscm",
+        "coverage": 0.25,
+    }
+    arrays = {name: getattr(a, name) for name in ARRAYS}
+    b = Assemblage(**arrays, meta=old_meta)
+    assert b.meta == {"n": 4} and b.coverage == 0.25
+    assert b.canvas.kind == "mesh" and b.canvas.source == "hand.obj" and b.canvas.uv == "lscm"
+    assert b.canvas.bounds == ((-1.0, -2.0, -3.0), (1.0, 2.0, 3.0))
+    assert Assemblage(**arrays).canvas is None  # nothing recorded: unknown, not guessed

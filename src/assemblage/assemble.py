@@ -11,13 +11,14 @@ from typing import Any
 
 import numpy as np
 
+from assemblage.canvas.base import CanvasInfo
 from assemblage.errors import InputError
 from assemblage.fileio import write_atomic
 from assemblage.footprint import footprint_raster, planar_coverage, top_view
 from assemblage.library import ObjectLibrary
 from assemblage.sampling import Bilinear
 
-__all__ = ["Assemblage", "assemble", "coverage", "footprint_raster", "kind_palette", "top_view"]
+__all__ = ["Assemblage", "CanvasInfo", "assemble", "footprint_raster", "kind_palette", "top_view"]
 
 #: Default largest object size, in grid cells (scale = S · size_max).
 SIZE_MAX_CELLS = 2.0
@@ -26,7 +27,7 @@ ARRAYS = ("kind", "position", "normal", "tangent", "angle", "scale", "colour", "
 
 @dataclass(eq=False)
 class Assemblage:
-    """k placed objects as a struct of arrays.
+    """k placed objects as a struct of arrays, with what they were built on (plain data).
 
     kind : (k,) int32 — index into the library.
     position : (k, 3) float32 — centre of the object, world coordinates.
@@ -37,7 +38,13 @@ class Assemblage:
     colour : (k, 3) float32 RGB in [0, 1].
     uv : (k, 2) float32 — the (x-position, y-position) values that placed the object.
     library : the objects `kind` refers to.
-    meta : what made it: grid size n, canvas kind and bounds, genome id, ...
+    meta : free-form record of what made it: grid size n, size_max_cells, genome id, ...
+    canvas : the canvas it was built on, as data (`CanvasInfo`); None when not known.
+    coverage : fraction of the canvas covered by the footprints (computed by `assemble`,
+        through the canvas); None when not computed.
+
+    Older forms are read too: a `meta` with the canvas' class name and `canvas_bounds`,
+    `canvas_source`, ... (and `coverage`) fills `canvas` (and `coverage`) instead.
     """
 
     kind: np.ndarray
@@ -50,6 +57,8 @@ class Assemblage:
     uv: np.ndarray
     library: ObjectLibrary = field(default_factory=ObjectLibrary.default)
     meta: dict = field(default_factory=dict)
+    canvas: CanvasInfo | None = None
+    coverage: float | None = None
 
     def __post_init__(self):
         k = len(self.kind)
@@ -59,6 +68,16 @@ class Assemblage:
             setattr(self, name, np.ascontiguousarray(a, dtype=dtype))
             if len(getattr(self, name)) != k:
                 raise ValueError(f"array {name!r} has {len(a)} entries, expected {k}")
+        meta = dict(self.meta)
+        if self.canvas is None:
+            self.canvas, meta = CanvasInfo.from_legacy_meta(meta)
+        if "coverage" in meta:  # kept in meta by earlier versions
+            legacy = meta.pop("coverage")
+            if self.coverage is None and legacy is not None:
+                self.coverage = float(legacy)
+        self.meta = meta
+        if self.coverage is not None:
+            self.coverage = float(self.coverage)
 
     def __len__(self) -> int:
         return len(self.kind)
@@ -68,19 +87,12 @@ class Assemblage:
         """Number of objects."""
         return len(self.kind)
 
-    @property
-    def coverage(self) -> float:
-        """Fraction of the canvas area covered by object footprints seen from above (computed on
-        first use, then kept in `meta`)."""
-        if "coverage" not in self.meta:
-            self.meta["coverage"] = coverage(self)
-        return float(self.meta["coverage"])
-
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """World axis-aligned box around every object: ((3,), (3,)); the canvas' box when empty."""
         if not len(self):
-            lo, hi = self.meta.get("canvas_bounds", ([-0.5, -0.5, 0], [0.5, 0.5, 0]))
-            return np.asarray(lo, float), np.asarray(hi, float)
+            if self.canvas is not None:
+                return self.canvas.box
+            return np.array([-0.5, -0.5, 0.0]), np.array([0.5, 0.5, 0.0])
         r = self.scale[:, None] * (np.sqrt(3) / 2)
         return (self.position - r).min(0).astype(float), (self.position + r).max(0).astype(float)
 
@@ -107,34 +119,45 @@ class Assemblage:
 
     # -- files -------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> Path:
-        """Write the arrays (and the library and metadata as JSON) to an `.npz` file."""
+        """Write the arrays (and the library, canvas, coverage and metadata as JSON) to an `.npz`
+        file."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         extra = {
             "library": np.array(json.dumps(self.library.to_dict())),
             "meta": np.array(json.dumps(self.meta, default=_json_default)),
         }
+        if self.canvas is not None:
+            extra["canvas"] = np.array(json.dumps(self.canvas.to_dict()))
+        if self.coverage is not None:
+            extra["coverage"] = np.array(self.coverage, dtype=np.float64)
         buffer = io.BytesIO()
         np.savez_compressed(buffer, **{name: getattr(self, name) for name in ARRAYS}, **extra)
         return write_atomic(path, buffer.getvalue())
 
     @classmethod
     def load(cls, path: str | os.PathLike, library: ObjectLibrary | None = None) -> Assemblage:
-        """Read an `.npz` file written by `save` (the library is rebuilt from its description
-        unless given)."""
+        """Read an `.npz` file written by `save`, or by earlier versions (their canvas description
+        in `meta` becomes `canvas`); the library is rebuilt from its description unless given."""
         path = Path(path)
         try:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {name: data[name] for name in ARRAYS}
                 meta = json.loads(str(data["meta"])) if "meta" in data else {}
                 lib_doc = json.loads(str(data["library"])) if "library" in data else None
+                canvas_doc = json.loads(str(data["canvas"])) if "canvas" in data else None
+                covered = float(data["coverage"]) if "coverage" in data else None
+            canvas = CanvasInfo.from_dict(canvas_doc) if canvas_doc is not None else None
         except FileNotFoundError:
             raise InputError(f"{path}: no such file") from None
-        except (OSError, ValueError, KeyError) as e:
+        except (OSError, ValueError, KeyError, TypeError) as e:
             raise InputError(f"{path}: not an assemblage file ({e})") from None
         if library is None:
             library = _library_from_doc(lib_doc) if lib_doc else ObjectLibrary.default()
-        return cls(**arrays, library=library, meta=meta)
+        a = cls(**arrays, library=library, meta=meta, canvas=canvas, coverage=covered)
+        if a.coverage is None and a.canvas is not None and a.canvas.kind == "image":
+            a.coverage = planar_coverage(a)  # older files: the image rectangle is all it takes
+        return a
 
     def _repr_png_(self) -> bytes:
         """Jupyter shows an assemblage as a fast preview (480×360, 4× MSAA); as the top view of
@@ -149,7 +172,9 @@ class Assemblage:
         return buffer.getvalue()
 
     def __repr__(self) -> str:
-        return f"<Assemblage of {self.count:,} objects, coverage {self.coverage:.1%}>"
+        covered = "unknown" if self.coverage is None else f"{self.coverage:.1%}"
+        on = f" on {self.canvas.kind}" if self.canvas is not None else ""
+        return f"<Assemblage of {self.count:,} objects{on}, coverage {covered}>"
 
 
 def assemble(
@@ -161,6 +186,7 @@ def assemble(
     size_max: float = SIZE_MAX_CELLS,
     avg_window: int = 5,
     maps: dict[str, np.ndarray] | None = None,
+    coverage: bool = True,
 ) -> Assemblage:
     """Place one object per grid entry where the genome says (vectorised; no per-object loop).
 
@@ -171,7 +197,10 @@ def assemble(
 
     Parameters
     ----------
+    canvas : any `Canvas` (`ImageCanvas`, `MeshCanvas`); its `info` is kept in the result.
     maps : the genome's evaluated matrices at this n, if already computed (e.g. for a population).
+    coverage : also compute `Assemblage.coverage` through `canvas.coverage` (False leaves it
+        None, for hot loops that do not show it).
     """
     library = library if library is not None else ObjectLibrary.default()
     if maps is None:
@@ -212,18 +241,11 @@ def assemble(
         colour=colour,
         uv=np.stack([u, v], axis=1),
         library=library,
-        meta={
-            "n": n,
-            "size_max_cells": size_max,
-            "canvas": type(canvas).__name__,
-            "canvas_bounds": [b.tolist() for b in canvas.bounds()],
-            "canvas_extent": list(getattr(canvas, "extent", (1.0, 1.0))),
-            "genome": getattr(genome, "id", None),
-        },
+        meta={"n": n, "size_max_cells": size_max, "genome": getattr(genome, "id", None)},
+        canvas=canvas.info,
     )
-    describe = getattr(canvas, "describe", None)
-    if describe is not None:
-        a.meta.update(describe())
+    if coverage:
+        a.coverage = float(canvas.coverage(a))
     return a
 
 
@@ -243,16 +265,6 @@ PALETTE = (
 def kind_palette(k: int) -> np.ndarray:
     """(k, 3) float32: the palette colour of each of k kinds (the palette repeats beyond 8)."""
     return np.asarray([PALETTE[i % len(PALETTE)] for i in range(k)], dtype=np.float32)
-
-
-def coverage(a: Assemblage, resolution: int = 384) -> float:
-    """Fraction of the canvas rectangle covered by the objects' footprints seen from above; on a
-    mesh canvas, the fraction of the surface area covered (`canvas.mesh.surface_coverage`)."""
-    if a.meta.get("canvas") == "MeshCanvas":
-        from assemblage.canvas.mesh import surface_coverage
-
-        return surface_coverage(a, resolution=resolution)
-    return planar_coverage(a, resolution)
 
 
 def _library_from_doc(doc: dict[str, Any]) -> ObjectLibrary:

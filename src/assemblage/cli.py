@@ -363,7 +363,7 @@ def render(
     a = assemble(
         Genome.load(genome), _input_canvas(input, uv), _library(library), n, size_max=size_max
     )
-    if with_model and a.meta.get("canvas") != "MeshCanvas":
+    if with_model and a.canvas.kind != "mesh":
         raise AssemblageError("--with-model needs a 3D model as --input")
     size = _size(width, height)
     camera = None

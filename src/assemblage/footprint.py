@@ -107,8 +107,7 @@ def canvas_rectangle(a) -> tuple[tuple[float, float], tuple[float, float]]:
 
 def canvas_bounds(a):
     """The canvas' world box recorded with an assemblage: ((3,), (3,)) floats, or None."""
-    bounds = a.meta.get("canvas_bounds")
-    return None if bounds is None else tuple(tuple(float(x) for x in b) for b in bounds)
+    return a.canvas.bounds if a.canvas is not None else None
 
 
 def footprint_raster(a, resolution: int, *, colours: bool, chunk: int = 65536):

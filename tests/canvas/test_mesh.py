@@ -136,7 +136,7 @@ def test_assemble_places_nothing_outside_the_layout(canvas):
         l2 = (e1[:, 0] * d[..., 1] - e1[:, 1] * d[..., 0]) / det
         inside_any |= ((l1 >= -1e-9) & (l2 >= -1e-9) & (l1 + l2 <= 1 + 1e-9)).any(1)
     assert inside_any.all()
-    assert a.meta["canvas"] == "MeshCanvas" and a.meta["uv_method"] == "atlas"
+    assert a.canvas.kind == "mesh" and a.canvas.uv_method == "atlas"
 
 
 def test_spot_kept_grid_points_equal_a_point_in_triangle_count_over_the_files_uvs(canvas):

@@ -98,7 +98,7 @@ def test_generalisation_keeps_the_population_on_a_new_input(session, tmp_path):
     Image.fromarray(a).save(p)
     session.set_input(p.read_bytes(), "other.png")
     assert session.input_name == "other.png" and session.population.individuals == genomes
-    assert session.assemblage(0).meta["canvas_extent"] == [1.0, 1.0]
+    assert session.assemblage(0).canvas.extent == (1.0, 1.0)
 
 
 @pytest.mark.parametrize(

@@ -187,16 +187,6 @@ class MeshCanvas:
             smooth_normals=self.smooth_normals,
         )
 
-    def describe(self) -> dict:
-        """What an assemblage's metadata records about this canvas (enough to open it again)."""
-        return {
-            "canvas_source": str(self.path) if self.path is not None else None,
-            "canvas_uv": self.uv,
-            "uv_method": self.report["method"],
-            "uv_used_fraction": self.used_fraction,
-            "smooth_normals": self.smooth_normals,
-        }
-
     def model(self) -> tuple[np.ndarray, np.ndarray]:
         """The source model in its own frame and units: vertices (v, 3) float64, faces (f, 3)
         int64 (merged by position) — what a renderer draws under the objects."""
@@ -459,25 +449,16 @@ def _write_cache(file: Path, prepared: dict) -> None:
 
 
 # -- coverage --------------------------------------------------------------------------------
-def surface_coverage(assemblage, canvas: MeshCanvas | None = None, resolution: int = 384) -> float:
+def surface_coverage(assemblage, canvas: MeshCanvas, resolution: int = 384) -> float:
     """Fraction of the mesh's surface area covered by the objects' footprints.
 
     Computed in UV space: each footprint (the library object's box or disc, turned by `angle`)
     is scaled by the UV-per-world stretch sqrt(uv area / world area) of the face it sits on and
     rasterised over the unit square at `resolution`²; each raster cell inside the layout is then
     weighted by the world area per UV area of its face, so the result is a fraction of the surface,
-    not of the layout. NaN when the assemblage's mesh is not given, not recorded in its `meta`
-    (`canvas_source`, written by `assemble`) or no longer readable.
+    not of the layout. `canvas` is the mesh the assemblage was built on.
     """
     a = assemblage
-    if canvas is None:
-        source = a.meta.get("canvas_source")
-        try:
-            canvas = MeshCanvas.open(source, uv=a.meta.get("canvas_uv", "auto")) if source else None
-        except InputError:
-            canvas = None
-        if canvas is None:
-            return float("nan")  # the mesh is not recorded or no longer readable: unknown
     world, uvarea = canvas._p["world_area"], canvas._p["uv_area"]
     density = np.where(
         uvarea > 0, world / np.where(uvarea > 0, uvarea, 1.0), 0.0

@@ -183,18 +183,14 @@ class Camera:
         """The default view of an assemblage: top-down on the image plane, an orbit around a mesh
         (azimuth 30°, elevation 20°, about +y). With `azimuth` or `elevation` an image assemblage is
         seen in perspective too, orbiting about +z (azimuth −90° looks from below the image)."""
-        lo, hi = (
-            np.asarray(b, float) for b in assemblage.meta.get("canvas_bounds", assemblage.bounds())
-        )
+        info = assemblage.canvas
+        lo, hi = info.box if info is not None else assemblage.bounds()
         if len(assemblage):
             alo, ahi = assemblage.bounds()
             lo, hi = np.minimum(lo, alo), np.maximum(hi, ahi)
-        if assemblage.meta.get("canvas", "ImageCanvas") == "ImageCanvas":
+        if info is None or info.kind == "image":
             if azimuth is None and elevation is None and distance is None:
-                return cls.top_down(
-                    *(np.asarray(b, float) for b in assemblage.meta.get("canvas_bounds", (lo, hi))),
-                    aspect,
-                )
+                return cls.top_down(*(info.box if info is not None else (lo, hi)), aspect)
             return cls.orbit(
                 lo,
                 hi,

@@ -204,12 +204,12 @@ def object_sdl(obj: LibraryObject) -> str:
 
 def source_model(assemblage) -> tuple[np.ndarray, np.ndarray]:
     """The mesh a mesh assemblage was built on, from its metadata: ((v, 3), (f, 3))."""
-    source = assemblage.meta.get("canvas_source")
-    if assemblage.meta.get("canvas") != "MeshCanvas" or not source:
+    info = assemblage.canvas
+    if info is None or info.kind != "mesh" or not info.source:
         raise RenderError("only an assemblage built on a mesh can show its source model")
     from assemblage.canvas.mesh import MeshCanvas
 
-    canvas = MeshCanvas.open(source, uv=assemblage.meta.get("canvas_uv", "auto"))
+    canvas = MeshCanvas.open(info.source, uv=info.uv or "auto")
     return canvas.vertices, canvas.faces
 
 

@@ -384,8 +384,8 @@ class PreviewRenderer:
         draw.clear(*bg, 1.0, depth=1.0)
         if len(a):
             lo, hi = a.bounds()
-            if "canvas_bounds" in a.meta:
-                clo, chi = (np.asarray(b, float) for b in a.meta["canvas_bounds"])
+            if a.canvas is not None:
+                clo, chi = a.canvas.box
                 lo, hi = np.minimum(lo, clo), np.maximum(hi, chi)
             near, far = camera.depth_range(lo, hi)
             view_proj = camera.projection_matrix(width / height, near, far) @ camera.view_matrix()
