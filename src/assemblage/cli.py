@@ -360,11 +360,11 @@ def render(
             "--with-model is a POV-Ray setting: use it with --renderer povray or --quality final"
         )
     settings = read_ini(ini) if ini is not None else None
-    a = assemble(
-        Genome.load(genome), _input_canvas(input, uv), _library(library), n, size_max=size_max
-    )
+    canvas = _input_canvas(input, uv)
+    a = assemble(Genome.load(genome), canvas, _library(library), n, size_max=size_max)
     if with_model and a.canvas.kind != "mesh":
         raise AssemblageError("--with-model needs a 3D model as --input")
+    model = canvas.model() if with_model else False
     size = _size(width, height)
     camera = None
     if azimuth is not None or elevation is not None or distance is not None:
@@ -398,7 +398,7 @@ def render(
             cluster,
             cluster_config,
             camera=camera,
-            model=with_model,
+            model=model,
         )
         console.print(f"{a.count:,} objects → {out}")
         return
@@ -411,7 +411,7 @@ def render(
             ini=settings,
             scene=scene,
             camera=camera,
-            model=with_model,
+            model=model,
         )
     console.print(f"{a.count:,} objects → {out}")
 

@@ -286,7 +286,7 @@ def test_source_model_rendered_underneath(tmp_path, monkeypatch):
     canvas = MeshCanvas.open(MESHES / "spot_triangulated.obj")
     g = Genome.from_texts({"type": "0", "rotation": "0", "size": "0.4", "x": "x", "y": "y"})
     a = assemble(g, canvas, None, 24)
-    text_path = write_scene(a, tmp_path / "m.pov", size=(120, 90), model=True)
+    text_path = write_scene(a, tmp_path / "m.pov", size=(120, 90), model=canvas.model())
     text = text_path.read_text()
     assert text.count("mesh2 {") == 2 and "srgb <0.62,0.62,0.62>" in text  # pyramid + the model
     bare = np.asarray(
@@ -296,7 +296,7 @@ def test_source_model_rendered_underneath(tmp_path, monkeypatch):
     )
     shown = np.asarray(
         Image.open(
-            render_povray(a, tmp_path / "model.png", size=(120, 90), quality="draft", model=True)
+            render_povray(a, tmp_path / "model.png", size=(120, 90), quality="draft", model=canvas)
         ).convert("RGB")
     )
     grey = lambda img: ((np.ptp(img.astype(int), axis=2) < 8) & (img.mean(axis=2) > 40)).mean()  # noqa: E731
@@ -312,6 +312,8 @@ def test_source_model_rendered_underneath(tmp_path, monkeypatch):
     )
     with pytest.raises(RenderError, match="built on a mesh"):
         write_scene(planar, tmp_path / "p.pov", model=True)
+    with pytest.raises(RenderError, match="give the source model"):
+        write_scene(a, tmp_path / "m.pov", model=True)  # nothing re-opens the mesh from a path
 
 
 def test_camera_options_frame_the_view(astronaut):

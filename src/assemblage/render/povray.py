@@ -103,13 +103,13 @@ def write_scene(
     camera : the view (default `Camera.for_assemblage` for the aspect of `size`).
     size : (width, height) of the image the scene is framed for.
     extra : further SDL statements written before the objects (trusted, produced by assemblage).
-    model : also draw the source mesh (True: re-opened from the assemblage's metadata; or
-        (vertices (v, 3), faces (f, 3)) in the assemblage's world frame), in grey.
+    model : also draw the source mesh, in grey: (vertices (v, 3), faces (f, 3)) in the
+        assemblage's world frame, or the mesh canvas it was built on (`MeshCanvas.model()`).
     """
     width, height = size
     camera = camera or Camera.for_assemblage(assemblage, width / height)
     if model is not False and model is not None:
-        vertices, faces = source_model(assemblage) if model is True else model
+        vertices, faces = source_model(assemblage, model)
         extra = [*extra, model_sdl(vertices, faces)]
     if hasattr(path, "write"):
         _write(assemblage, path, camera, width / height, background, lighting, extra)
@@ -202,15 +202,21 @@ def object_sdl(obj: LibraryObject) -> str:
     return mesh2_sdl(obj.vertices, obj.faces)
 
 
-def source_model(assemblage) -> tuple[np.ndarray, np.ndarray]:
-    """The mesh a mesh assemblage was built on, from its metadata: ((v, 3), (f, 3))."""
-    info = assemblage.canvas
-    if info is None or info.kind != "mesh" or not info.source:
+def source_model(assemblage, model) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh to draw under a mesh assemblage's objects, as given by the caller (who has the
+    canvas): a (vertices (v, 3), faces (f, 3)) pair, or the canvas itself (its `model()`)."""
+    if isinstance(model, tuple | list):
+        vertices, faces = model
+        return vertices, faces
+    info = getattr(assemblage, "canvas", None)
+    if info is None or info.kind != "mesh":
         raise RenderError("only an assemblage built on a mesh can show its source model")
-    from assemblage.canvas.mesh import MeshCanvas
-
-    canvas = MeshCanvas.open(info.source, uv=info.uv or "auto")
-    return canvas.vertices, canvas.faces
+    if not callable(getattr(model, "model", None)):
+        raise RenderError(
+            "give the source model to draw: model=canvas.model() (vertices, faces) or the canvas"
+        )
+    vertices, faces = model.model()
+    return vertices, faces
 
 
 def model_sdl(vertices: np.ndarray, faces: np.ndarray, colour=(0.62, 0.62, 0.62)) -> str:
