@@ -1,4 +1,4 @@
-"""Planar pipeline benchmarks: assemble(), POV-Ray scene writing and parsing, the paper's preview anchor."""
+"""Planar pipeline benchmarks: assemble(), POV-Ray scene writing and parsing, the preview anchor."""
 
 from __future__ import annotations
 
@@ -70,15 +70,18 @@ def main() -> list[Check]:
     a = assemble(genome, big, None, 512, maps=maps)
     times = [seconds(lambda: assemble(genome, big, None, 512, maps=maps)) for _ in range(7)]
     with_eval = [seconds(lambda: assemble(genome, big, None, 512)) for _ in range(5)]
-    cov = [seconds(lambda: assemble(genome, big, None, 512, maps=maps).coverage) for _ in range(3)]
+    bare = [
+        seconds(lambda: assemble(genome, big, None, 512, maps=maps, coverage=False))
+        for _ in range(7)
+    ]
     print("assemble(): 1024×1024 image, n = 512 (262,144 grid points), every point kept")
     print(
         table(
             ("what", "median ms"),
             [
-                ("assemble (maps given)", f"{median(times) * 1e3:.1f}"),
+                ("assemble (maps given; coverage included)", f"{median(times) * 1e3:.1f}"),
                 ("assemble incl. genome evaluation", f"{median(with_eval) * 1e3:.1f}"),
-                ("assemble + coverage statistic", f"{median(cov) * 1e3:.1f}"),
+                ("assemble, coverage=False", f"{median(bare) * 1e3:.1f}"),
             ],
             left=1,
         )

@@ -174,3 +174,30 @@ def test_old_meta_becomes_canvas_info(astronaut):
     assert b.canvas.kind == "mesh" and b.canvas.source == "hand.obj" and b.canvas.uv == "lscm"
     assert b.canvas.bounds == ((-1.0, -2.0, -3.0), (1.0, 2.0, 3.0))
     assert Assemblage(**arrays).canvas is None  # nothing recorded: unknown, not guessed
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_rasterise_marks_exactly_the_cells_whose_centre_is_in_a_footprint(seed):
+    from assemblage.footprint import rasterise
+
+    rng = np.random.default_rng(seed)
+    k, resolution = 40, 48
+    xy = rng.uniform(-0.6, 0.6, (k, 2))
+    half = rng.uniform(0.0, 0.12, (k, 2))
+    round_ = rng.random(k) < 0.5
+    angle = rng.uniform(-4, 4, k)
+    rect = ((-0.5, -0.3), (0.5, 0.3))
+    mask, _ = rasterise(xy, half, round_, angle, rect, resolution)
+    cell = 1.0 / resolution
+    assert mask.shape == (29, 48)
+    cx = -0.5 + (np.arange(48) + 0.5) * cell
+    cy = 0.3 - (np.arange(29) + 0.5) * cell  # row 0 at the top
+    X, Y = np.meshgrid(cx, cy)
+    want = np.zeros_like(mask)
+    for (x, y), (hx, hy), r, t in zip(xy, half, round_, angle, strict=True):
+        dx, dy = X - x, Y - y
+        lx = np.abs(np.cos(t) * dx + np.sin(t) * dy) / max(hx, 1e-12)
+        ly = np.abs(np.cos(t) * dy - np.sin(t) * dx) / max(hy, 1e-12)
+        want |= (lx**2 + ly**2 <= 1) if r else (np.maximum(lx, ly) <= 1)
+    # float32 in the raster: a centre within a hair of an edge may fall either way
+    assert (mask != want).sum() <= 2

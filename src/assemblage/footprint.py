@@ -48,31 +48,58 @@ def rasterise(
     cols, rows = max(1, int(round(w / cell))), max(1, int(round(h / cell)))
     mask = np.zeros(rows * cols, dtype=bool)
     painted = np.zeros((rows * cols, 3), dtype=np.float32) if colour is not None else None
-    k = len(xy)
-    if k:
-        xy = np.asarray(xy, dtype=np.float32)
-        angle = np.asarray(angle, dtype=np.float32)
-        round_ = np.asarray(round_, dtype=bool)
-        # Work in raster-cell units, float32: footprint half sizes, centres, turned offsets.
-        hx_all = (np.asarray(half[:, 0], np.float32) / np.float32(cell)).astype(np.float32)
-        hy_all = (np.asarray(half[:, 1], np.float32) / np.float32(cell)).astype(np.float32)
-        reach = int(np.ceil(float(np.hypot(hx_all, hy_all).max()) + 0.5))
-        offsets = np.arange(-reach, reach + 1, dtype=np.int32)
-        oy, ox = (g.ravel() for g in np.meshgrid(offsets, offsets, indexing="ij"))
-        for start in range(0, k, chunk):
-            idx = slice(start, start + chunk)
-            # Float64 scalars, as coverage has always been computed (NumPy 2 promotes with them).
-            px = ((xy[idx, 0] - np.float64(x0)) / cell).astype(np.float32)
-            py = ((np.float64(y1) - xy[idx, 1]) / cell).astype(np.float32)
-            fx, fy = np.floor(px), np.floor(py)
-            ci = fx.astype(np.int32)[:, None] + ox
-            ri = fy.astype(np.int32)[:, None] + oy
-            dx = (fx - px + np.float32(0.5))[:, None] + ox.astype(np.float32)
-            dy = (py - fy - np.float32(0.5))[:, None] - oy.astype(np.float32)  # world y is up
-            c = np.cos(angle[idx])[:, None]
-            s = np.sin(angle[idx])[:, None]
-            lx = np.abs(c * dx + s * dy) / hx_all[idx, None]
-            ly = np.abs(c * dy - s * dx) / hy_all[idx, None]
+    if not len(xy):
+        return mask.reshape(rows, cols), (
+            painted.reshape(rows, cols, 3) if painted is not None else None
+        )
+    xy = np.asarray(xy, dtype=np.float32)
+    angle = np.asarray(angle, dtype=np.float32)
+    # Raster-cell units, float32: centres (float64 scalars, as coverage has always been computed:
+    # NumPy 2 promotes with them), half sizes, and the half extents of each turned footprint's
+    # axis-aligned box, a hair wider so that rounding can never drop a cell.
+    px = ((xy[:, 0] - np.float64(x0)) / cell).astype(np.float32)
+    py = ((np.float64(y1) - xy[:, 1]) / cell).astype(np.float32)
+    hx = (np.asarray(half[:, 0], np.float32) / np.float32(cell)).astype(np.float32)
+    hy = (np.asarray(half[:, 1], np.float32) / np.float32(cell)).astype(np.float32)
+    cos, sin = np.cos(angle), np.sin(angle)
+    ex = np.abs(cos) * hx + np.abs(sin) * hy + np.float32(1e-3)
+    ey = np.abs(sin) * hx + np.abs(cos) * hy + np.float32(1e-3)
+    # Only the cells whose centres fall in that box are tested: at most floor(2·extent) + 1
+    # columns (rows). Without colours the order does not matter, so objects are grouped by
+    # their box's size and each group tests only as many cells as it needs.
+    span_x = np.floor(2 * ex).astype(np.int64) + 1
+    span_y = np.floor(2 * ey).astype(np.int64) + 1
+    if painted is None:
+        key = span_x * (int(span_y.max()) + 1) + span_y
+        order = np.argsort(key, kind="stable")
+        bounds = np.flatnonzero(np.diff(key[order])) + 1
+        groups = np.split(order, bounds)
+    else:
+        groups = [np.arange(len(xy))]  # in the given order: later footprints paint over earlier
+    round_ = np.asarray(round_, dtype=bool)
+    for group in groups:
+        sx, sy = int(span_x[group].max()), int(span_y[group].max())
+        oy, ox = (
+            g.ravel()
+            for g in np.meshgrid(
+                np.arange(sy, dtype=np.int32), np.arange(sx, dtype=np.int32), indexing="ij"
+            )
+        )
+        for start in range(0, len(group), chunk):
+            idx = group[start : start + chunk]
+            gx, gy = px[idx], py[idx]
+            fx, fy = np.floor(gx), np.floor(gy)
+            # Offsets of the tested cells from the centre's own cell.
+            rx = (np.ceil(gx - ex[idx] - np.float32(0.5)) - fx).astype(np.int32)[:, None] + ox
+            ry = (np.ceil(gy - ey[idx] - np.float32(0.5)) - fy).astype(np.int32)[:, None] + oy
+            ci = fx.astype(np.int32)[:, None] + rx
+            ri = fy.astype(np.int32)[:, None] + ry
+            dx = (fx - gx + np.float32(0.5))[:, None] + rx.astype(np.float32)
+            dy = (gy - fy - np.float32(0.5))[:, None] - ry.astype(np.float32)  # world y is up
+            c = cos[idx, None]
+            s = sin[idx, None]
+            lx = np.abs(c * dx + s * dy) / hx[idx, None]
+            ly = np.abs(c * dy - s * dx) / hy[idx, None]
             r = round_[idx]
             inside = np.maximum(lx, ly) <= 1.0
             if r.any():
@@ -81,8 +108,8 @@ def rasterise(
             flat = (ri * cols + ci)[inside]
             mask[flat] = True
             if painted is not None:
-                which = np.broadcast_to(np.arange(start, start + len(px))[:, None], inside.shape)
-                painted[flat] = colour[which[inside]]
+                which = np.broadcast_to(idx[:, None], inside.shape)[inside]
+                painted[flat] = colour[which]
     return mask.reshape(rows, cols), (
         painted.reshape(rows, cols, 3) if painted is not None else None
     )
