@@ -411,10 +411,8 @@ def _make_proxy(obj: LibraryObject, faces: int) -> tuple[np.ndarray, np.ndarray]
         return m.vertices.astype(np.float32), m.faces.astype(np.int32)
     if len(obj.faces) <= faces:
         return obj.vertices, obj.faces
-    try:
-        import fast_simplification
-    except ImportError:  # proxies are an optimisation: without the decimator, use the full mesh
-        return obj.vertices, obj.faces
+    import fast_simplification
+
     v, f = fast_simplification.simplify(
         np.asarray(obj.vertices, np.float64), np.asarray(obj.faces, np.int32), target_count=faces
     )

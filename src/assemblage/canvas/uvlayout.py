@@ -136,10 +136,8 @@ def parametrise(
 def lscm(vertices, faces) -> np.ndarray:
     """Free-boundary least-squares conformal map of a disk (libigl), two far boundary vertices
     pinned: (f, 3, 2) corner UVs, oriented like the faces."""
-    try:
-        import igl
-    except ImportError:  # pragma: no cover - a dependency; the hint is for broken installs
-        raise LayoutError("mesh: LSCM needs libigl (pip install libigl)") from None
+    import igl
+
     v = np.ascontiguousarray(vertices, dtype=np.float64)
     f = np.ascontiguousarray(faces, dtype=np.int64)
     loop = np.asarray(igl.boundary_loop(f), dtype=np.int64)

@@ -43,14 +43,6 @@ from assemblage.export.common import (
 SUFFIXES = (".usdc", ".usda", ".usd")
 
 
-def _pxr():
-    try:
-        from pxr import Sdf, Usd, UsdGeom, Vt
-    except ImportError:
-        raise ExportError("USD export needs the usd-core package (pip install usd-core)") from None
-    return Sdf, Usd, UsdGeom, Vt
-
-
 def write_usd(
     assemblage,
     path: str | os.PathLike,
@@ -84,7 +76,7 @@ def write_usd(
 
 def build_stage(assemblage, *, up_axis: str = "Y", meters_per_unit: float = 1.0):
     """The in-memory `Usd.Stage` of `assemblage` (see the module docstring for its layout)."""
-    Sdf, Usd, UsdGeom, Vt = _pxr()
+    from pxr import Sdf, Usd, UsdGeom, Vt  # usd-core: imported on first use (it is large)
     from assemblage import __version__
 
     a = assemblage

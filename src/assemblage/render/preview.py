@@ -111,10 +111,8 @@ def create_context():
         raise PreviewUnavailable(
             "OpenGL was set up before this process was forked (start workers with 'spawn')"
         )
-    try:
-        import moderngl
-    except ImportError as e:
-        raise PreviewUnavailable(f"moderngl is not installed ({e}); pip install moderngl") from None
+    import moderngl
+
     try:
         ctx = moderngl.create_standalone_context(require=330, backend="egl")
         _gl_pid = os.getpid()

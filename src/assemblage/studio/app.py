@@ -508,12 +508,7 @@ async def setup_page():
             ui.label("input").classes("font-bold")
             ui.label(f"now: {s.input_name}").classes("text-sm").props("data-testid=input-name")
             bundled = {f"image:{k}": f"{k} (image)" for k in IMAGES}
-            try:
-                from assemblage.canvas import mesh as _mesh  # noqa: F401
-
-                bundled.update({f"mesh:{k}": f"{k} (mesh)" for k in MESHES})
-            except ImportError:
-                pass
+            bundled.update({f"mesh:{k}": f"{k} (mesh)" for k in MESHES})
             choice = ui.select(bundled, label="bundled input").classes("w-full")
 
             @notify_errors

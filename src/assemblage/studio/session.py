@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from assemblage.assemble import Assemblage, assemble, top_view
+from assemblage.assemble import Assemblage, assemble
 from assemblage.canvas import open_canvas
 from assemblage.canvas.image import SUFFIXES as IMAGE_SUFFIXES
 from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES
@@ -557,20 +557,10 @@ class StudioSession:
 
 
 def preview_image(a: Assemblage, size: tuple[int, int]) -> np.ndarray:
-    """(H, W, 3) uint8 preview: the instanced rasteriser where available, else a footprint top view."""
-    try:
-        from assemblage.render.preview import render_preview
-    except ImportError:
-        render_preview = None
-    if render_preview is not None:
-        return render_preview(a, size=size)
-    w, h = size
-    view = top_view(a, max(w, h))
-    return (
-        np.asarray(Image.fromarray(view).resize((w, h), Image.Resampling.BOX))
-        if view.shape[:2] != (h, w)
-        else view
-    )
+    """(H, W, 3) uint8 preview: the instanced rasteriser (POV-Ray drafts where no OpenGL)."""
+    from assemblage.render.preview import render_preview
+
+    return render_preview(a, size=size)
 
 
 def _png_bytes(image: np.ndarray) -> bytes:
@@ -599,8 +589,6 @@ def _validate_input(store: Store, data: bytes, suffix: str) -> None:
             open_canvas(p)
         except InputError as e:
             raise InputError(str(e).replace(str(p), "the uploaded file")) from None
-        except ImportError:
-            raise InputError("meshes are not supported by this installation") from None
 
 
 def import_session(store: Store, doc, *, name: str | None = None) -> str:
