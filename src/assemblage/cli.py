@@ -29,14 +29,20 @@ InputOption = Annotated[
     Path | None,
     typer.Option(
         "--input",
-        help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut).",
+        help=(
+            "Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the "
+            "bundled astronaut)."
+        ),
     ),
 ]
 UvOption = Annotated[
     str,
     typer.Option(
         "--uv",
-        help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas.",
+        help=(
+            "Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an "
+            "atlas), mesh, lscm or atlas."
+        ),
     ),
 ]
 LibraryOption = Annotated[
@@ -188,7 +194,7 @@ def breed(
     """Breed the next generation of a population folder from scripted choices.
 
     Example: assemblage breed pop --select 2,5 --keep 5 --lock x,y --replicate 3:rotation --seed 1 --out pop2
-    """
+    """  # noqa: E501 (examples stay whole lines in --help)
     from assemblage.evolution import BreedingSettings, Population
 
     settings = BreedingSettings(crossover=crossover, mutation=mutation)
@@ -296,7 +302,9 @@ def render(
         "--workers",
         min=1,
         max=4096,
-        help="POV-Ray farm: workers of --scheduler local (default: one per core) or threads of none.",
+        help=(
+            "POV-Ray farm: workers of --scheduler local (default: one per core) or threads of none."
+        ),
     ),
     cluster: str | None = typer.Option(
         None,
@@ -311,7 +319,9 @@ def render(
     azimuth: float | None = typer.Option(
         None,
         "--azimuth",
-        help="Camera: degrees around the model (default 30; an image is seen top-down unless given).",
+        help=(
+            "Camera: degrees around the model (default 30; an image is seen top-down unless given)."
+        ),
     ),
     elevation: float | None = typer.Option(
         None,
@@ -329,7 +339,10 @@ def render(
     with_model: bool = typer.Option(
         False,
         "--with-model",
-        help="POV-Ray: also render the source 3D model, in grey, under the objects (paper Fig. 11 a).",
+        help=(
+            "POV-Ray: also render the source 3D model, in grey, under the objects "
+            "(paper Fig. 11 a)."
+        ),
     ),
     out: Path = typer.Option(..., "--out", help="Output image (.png)."),
 ):
@@ -338,7 +351,7 @@ def render(
     Example: assemblage render pop/03.json --input photo.png --n 256 --width 1280 --height 720 --quality final --out art.png
 
     On a render farm: assemblage render pop/03.json --renderer povray --slices 8 --scheduler local --out art.png
-    """
+    """  # noqa: E501 (examples stay whole lines in --help)
     from assemblage.assemble import assemble
     from assemblage.genome import Genome
     from assemblage.render.povray import read_ini, render_povray
@@ -350,7 +363,8 @@ def render(
     farm = any(v is not None for v in (slices, scheduler, workers, cluster, cluster_config))
     if farm and renderer == "preview":
         raise AssemblageError(
-            "--slices, --scheduler, --workers and --cluster are POV-Ray farm settings: use them with --renderer povray"
+            "--slices, --scheduler, --workers and --cluster are POV-Ray farm settings: use them "
+            "with --renderer povray"
         )
     renderer = _renderer(
         "povray" if farm and renderer is None else renderer, quality, ini=ini, scene=scene
@@ -474,7 +488,8 @@ def _renderer(
     if quality == "final":
         if name == "preview":
             raise AssemblageError(
-                "--renderer preview: final renders always use POV-Ray (use --quality draft for a preview)"
+                "--renderer preview: final renders always use POV-Ray (use --quality draft for a "
+                "preview)"
             )
         return "povray"
     if name is None:
@@ -575,7 +590,7 @@ def export_command(
     .glb/.gltf: glTF with GPU instancing; .usdc/.usda: USD PointInstancer; .obj/.ply/.stl: one
     merged mesh for fabrication (warns when large, refuses very large ones without --force);
     .pov: a POV-Ray scene. Example: assemblage export pop/03.json --input photo.png --n 256 --out art.glb
-    """
+    """  # noqa: E501 (examples stay whole lines in --help)
     import warnings
 
     from assemblage.export import ExportSizeWarning, export, writer_for
@@ -671,7 +686,9 @@ def studio(
     data: Path | None = typer.Option(
         None,
         "--data",
-        help="Folder of the session store (default: $ASSEMBLAGE_DATA or ~/.local/share/assemblage).",
+        help=(
+            "Folder of the session store (default: $ASSEMBLAGE_DATA or ~/.local/share/assemblage)."
+        ),
     ),
     scheduler: str = typer.Option(
         "none",
@@ -719,7 +736,8 @@ def sessions_list(
         console.print("no sessions")
     for r in rows:
         console.print(
-            f"{r['name']}\tgeneration {r['current']}\t{r['generations']} generations\tinput {r['input']}",
+            f"{r['name']}\tgeneration {r['current']}\t{r['generations']} generations\tinput "
+            f"{r['input']}",
             highlight=False,
         )
 

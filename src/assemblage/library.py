@@ -146,7 +146,8 @@ class ObjectLibrary:
         entries = doc.get("objects") if isinstance(doc, dict) else None
         if not isinstance(entries, list) or not entries:
             raise LibraryError(
-                f"{path}: expected a non-empty list 'objects' (e.g. [[objects]] primitive = \"cube\")"
+                f"{path}: expected a non-empty list 'objects' "
+                '(e.g. [[objects]] primitive = "cube")'
             )
         objects = []
         for k, entry in enumerate(entries):
@@ -388,7 +389,8 @@ def _make_proxy(obj: LibraryObject, faces: int) -> tuple[np.ndarray, np.ndarray]
         else:
             v, f = _octahedron()
         v = v / np.linalg.norm(v, axis=1, keepdims=True)
-        # Equal mean silhouette (Cauchy: mean projected area = surface area / 4) to the r = 0.5 sphere.
+        # Equal mean silhouette (Cauchy: mean projected area = surface area / 4) to the r = 0.5
+        # sphere.
         v = v * np.sqrt(np.pi * 0.25 / (_area(v, f) / 4))
         return v.astype(np.float32), np.asarray(f, np.int32)
     if p in ("cylinder", "cone"):

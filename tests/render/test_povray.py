@@ -223,7 +223,8 @@ def test_missing_povray_binary_says_how_to_install(astronaut, tmp_path, monkeypa
 def test_scene_errors_are_one_clear_line(tmp_path):
     bad = tmp_path / "bad.pov"
     bad.write_text(
-        "#version 3.7;\ncamera { location <0,0,-3> look_at 0 }\nsphere { <0,0,0>, 1 pigment { colour Nope } }\n"
+        "#version 3.7;\ncamera { location <0,0,-3> look_at 0 }\n"
+        "sphere { <0,0,0>, 1 pigment { colour Nope } }\n"
     )
     with pytest.raises(RenderError) as info:
         run_povray(bad, tmp_path / "bad.png", size=(16, 16))
@@ -237,7 +238,8 @@ def test_timeout_leaves_no_povray_behind(tmp_path):
     slow = tmp_path / "slow.pov"
     slow.write_text(
         "#version 3.7;\ncamera { location <0,0,-3> look_at 0 }\nlight_source { <0,5,-5> rgb 1 }\n"
-        "#declare i = 0; #while (i < 20000000) #declare i = i + 1; #end\nsphere { 0, 1 pigment { rgb 1 } }\n"
+        "#declare i = 0; #while (i < 20000000) #declare i = i + 1; #end\n"
+        "sphere { 0, 1 pigment { rgb 1 } }\n"
     )
     started = []
     with pytest.raises(RenderError, match="did not finish"):

@@ -77,6 +77,7 @@ def write_usd(
 def build_stage(assemblage, *, up_axis: str = "Y", meters_per_unit: float = 1.0):
     """The in-memory `Usd.Stage` of `assemblage` (see the module docstring for its layout)."""
     from pxr import Sdf, Usd, UsdGeom, Vt  # usd-core: imported on first use (it is large)
+
     from assemblage import __version__
 
     a = assemblage

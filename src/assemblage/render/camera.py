@@ -117,7 +117,8 @@ class Camera:
         return near, far
 
     def project(self, points: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-        """(k, 3) world points → (k, 2) pixel coordinates (x right, y down; pixel centres at +0.5)."""
+        """(k, 3) world points → (k, 2) pixel coordinates (x right, y down; pixel centres at
+        +0.5)."""
         w, h = size
         p = np.c_[np.asarray(points, float), np.ones(len(points))]
         cam = p @ self.view_matrix().T
@@ -128,7 +129,8 @@ class Camera:
     # -- framing -----------------------------------------------------------------------------
     @classmethod
     def top_down(cls, lo, hi, aspect: float, *, margin: float = 0.03) -> Camera:
-        """Orthographic view from +z onto the rectangle (lo, hi) in the plane, +y up, filling the image."""
+        """Orthographic view from +z onto the rectangle (lo, hi) in the plane, +y up, filling the
+        image."""
         lo, hi = np.asarray(lo, float), np.asarray(hi, float)
         centre = (lo + hi) / 2
         w, h = max(hi[0] - lo[0], 1e-9), max(hi[1] - lo[1], 1e-9)
@@ -154,7 +156,6 @@ class Camera:
         degrees above the plane ⟂ up; by default as close as keeps the whole box in view."""
         lo, hi = np.asarray(lo, float), np.asarray(hi, float)
         centre = (lo + hi) / 2
-        radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-9)
         up = _unit(up)
         ref = _unit(np.cross(up, [1, 0, 0]) if abs(up[0]) < 0.9 else np.cross(up, [0, 0, 1]))
         ref = np.cross(ref, up)  # a horizontal direction: azimuth 0

@@ -61,7 +61,8 @@ out vec3 v_back;
 void main() {
     vec4 p = vec4(in_pos, 1.0);
     vec3 world = vec3(dot(i_r0, p), dot(i_r1, p), dot(i_r2, p));
-    vec3 n = normalize(vec3(dot(i_r0.xyz, in_normal), dot(i_r1.xyz, in_normal), dot(i_r2.xyz, in_normal)));
+    vec3 n = normalize(vec3(dot(i_r0.xyz, in_normal), dot(i_r1.xyz, in_normal),
+                            dot(i_r2.xyz, in_normal)));
     float lambert = dot(n, normalize(u_light - world));
     // Lit linear colour of the outside and (for open user meshes) of the inside of the surface.
     v_front = i_colour * (u_ambient + u_key * max(lambert, 0.0));
@@ -200,7 +201,10 @@ def instance_data(assemblage) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     scale = a.scale[order]
     ends = np.cumsum(counts)
     medians = np.array(
-        [np.median(scale[e - k : e]) if k else 0.0 for k, e in zip(counts.tolist(), ends.tolist())]
+        [
+            np.median(scale[e - k : e]) if k else 0.0
+            for k, e in zip(counts.tolist(), ends.tolist(), strict=True)
+        ]
     )
     return data, counts, medians
 
