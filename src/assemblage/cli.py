@@ -375,7 +375,9 @@ def render(
         )
     settings = read_ini(ini) if ini is not None else None
     canvas = _input_canvas(input, uv)
-    a = assemble(Genome.load(genome), canvas, _library(library), n, size_max=size_max)
+    a = assemble(
+        Genome.load(genome), canvas, _library(library), n, size_max=size_max, coverage=False
+    )
     if with_model and a.canvas.kind != "mesh":
         raise AssemblageError("--with-model needs a 3D model as --input")
     model = canvas.model() if with_model else False
@@ -604,8 +606,9 @@ def export_command(
         from assemblage.assemble import assemble
         from assemblage.genome import Genome
 
+        canvas = _input_canvas(input, uv)
         a = assemble(
-            Genome.load(genome), _input_canvas(input, uv), _library(library), n, size_max=size_max
+            Genome.load(genome), canvas, _library(library), n, size_max=size_max, coverage=False
         )
     options = {"force": force} if out.suffix.lower() in (".obj", ".ply", ".stl") else {}
     with warnings.catch_warnings(record=True) as caught:

@@ -8,12 +8,13 @@ Layout of the file:
 - one mesh per used library object, split along sharp edges with vertex normals
   (`common.shading_geometry`), all with one white, rough, non-metallic material.
 
-three.js' GLTFLoader (and so NiceGUI's `ui.scene`) reads `_COLOR_0` as `InstancedMesh.instanceColor`,
-which multiplies the material's (white) base colour: the objects show their own colours. Viewers
-that ignore the custom attribute show white objects. Colours are stored linear (glTF's colour
-space), converted from the assemblage's sRGB values. Coordinates are the assemblage's world
-coordinates as they are (metres in glTF's terms): an image assemblage lies in the plane z = 0
-facing +z, which a Y-up viewer shows upright, facing its default camera.
+three.js' GLTFLoader (and so NiceGUI's `ui.scene`) reads `_COLOR_0` as
+`InstancedMesh.instanceColor`, which multiplies the material's (white) base colour: the objects
+show their own colours. Viewers that ignore the custom attribute show white objects. Colours
+are stored linear (glTF's colour space), converted from the assemblage's sRGB values.
+Coordinates are the assemblage's world coordinates as they are (metres in glTF's terms): an
+image assemblage lies in the plane z = 0 facing +z, which a Y-up viewer shows upright, facing
+its default camera.
 
 The file is written directly with NumPy (no glTF library): 120k instances take a few tens of ms.
 """
@@ -153,6 +154,10 @@ def gltf_document(assemblage) -> tuple[dict, list[bytes]]:
         doc["bufferViews"] = builder.views
         doc["accessors"] = builder.accessors
     doc["asset"]["extras"] = {"objects": len(a), "library": library.names, "meta": _plain(a.meta)}
+    if getattr(a, "canvas", None) is not None:  # what the meta held before CanvasInfo
+        doc["asset"]["extras"]["canvas"] = _plain(a.canvas.to_dict())
+    if getattr(a, "coverage", None) is not None:
+        doc["asset"]["extras"]["coverage"] = float(a.coverage)
     return doc, builder.chunks
 
 
