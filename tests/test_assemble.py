@@ -174,6 +174,8 @@ def test_old_meta_becomes_canvas_info(astronaut):
     assert b.canvas.kind == "mesh" and b.canvas.source == "hand.obj" and b.canvas.uv == "lscm"
     assert b.canvas.bounds == ((-1.0, -2.0, -3.0), (1.0, 2.0, 3.0))
     assert Assemblage(**arrays).canvas is None  # nothing recorded: unknown, not guessed
+    bare = Assemblage(**arrays, meta={"canvas": "MeshCanvas"}).canvas
+    assert bare.kind == "mesh" and bare.bounds is None and bare.box is None
 
 
 @pytest.mark.parametrize("seed", range(6))

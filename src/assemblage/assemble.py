@@ -90,7 +90,7 @@ class Assemblage:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """World axis-aligned box around every object: ((3,), (3,)); the canvas' box when empty."""
         if not len(self):
-            if self.canvas is not None:
+            if self.canvas is not None and self.canvas.bounds is not None:
                 return self.canvas.box
             return np.array([-0.5, -0.5, 0.0]), np.array([0.5, 0.5, 0.0])
         r = self.scale[:, None] * (np.sqrt(3) / 2)

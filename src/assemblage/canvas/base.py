@@ -28,7 +28,8 @@ class CanvasInfo:
     """What an assemblage records about the canvas it was built on (plain, frozen data).
 
     kind : "image" (the plane z = 0) or "mesh" (the surface of a 3D model).
-    bounds : ((3,), (3,)) world axis-aligned box of the canvas.
+    bounds : ((3,), (3,)) world axis-aligned box of the canvas (None: not recorded, in files of
+        older versions that did not write it).
     extent : world (width, height) of an image plane; (1, 1) for a mesh.
     unit : world length that sizes are relative to (scale = S · size_max · unit / n).
     source : the input file it was read from, if any; sha256 : that file's content hash
@@ -39,7 +40,7 @@ class CanvasInfo:
     """
 
     kind: Literal["image", "mesh"]
-    bounds: Box = ((-0.5, -0.5, 0.0), (0.5, 0.5, 0.0))
+    bounds: Box | None = None
     extent: tuple[float, float] = (1.0, 1.0)
     unit: float = 1.0
     source: str | None = None
@@ -52,22 +53,25 @@ class CanvasInfo:
     def __post_init__(self):
         if self.kind not in ("image", "mesh"):
             raise ValueError(f"canvas kind must be 'image' or 'mesh', not {self.kind!r}")
-        lo, hi = self.bounds
-        object.__setattr__(
-            self, "bounds", (tuple(float(x) for x in lo), tuple(float(x) for x in hi))
-        )
+        if self.bounds is not None:
+            lo, hi = self.bounds
+            object.__setattr__(
+                self, "bounds", (tuple(float(x) for x in lo), tuple(float(x) for x in hi))
+            )
         object.__setattr__(self, "extent", tuple(float(x) for x in self.extent))
         object.__setattr__(self, "unit", float(self.unit))
 
     @property
-    def box(self) -> tuple[np.ndarray, np.ndarray]:
-        """`bounds` as two (3,) float arrays."""
+    def box(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """`bounds` as two (3,) float arrays (None where not recorded)."""
+        if self.bounds is None:
+            return None
         return np.asarray(self.bounds[0], float), np.asarray(self.bounds[1], float)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-compatible form (what `Assemblage.save` writes)."""
         d = asdict(self)
-        d["bounds"] = [list(b) for b in self.bounds]
+        d["bounds"] = [list(b) for b in self.bounds] if self.bounds is not None else None
         d["extent"] = list(self.extent)
         return d
 
@@ -88,8 +92,6 @@ class CanvasInfo:
         values = {field: rest.pop(key) for key, field in LEGACY_META.items() if key in rest}
         values = {k: v for k, v in values.items() if v is not None}
         kind = KIND_OF_CLASS.get(name, "mesh" if values.get("source") else "image")
-        if "bounds" not in values:
-            values["bounds"] = cls.__dataclass_fields__["bounds"].default
         return cls(kind=kind, **values), rest
 
 

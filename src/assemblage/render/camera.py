@@ -185,13 +185,14 @@ class Camera:
         (azimuth 30°, elevation 20°, about +y). With `azimuth` or `elevation` an image assemblage is
         seen in perspective too, orbiting about +z (azimuth −90° looks from below the image)."""
         info = assemblage.canvas
-        lo, hi = info.box if info is not None else assemblage.bounds()
+        box = info.box if info is not None else None  # None: the canvas' box is not recorded
+        lo, hi = box if box is not None else assemblage.bounds()
         if len(assemblage):
             alo, ahi = assemblage.bounds()
             lo, hi = np.minimum(lo, alo), np.maximum(hi, ahi)
         if info is None or info.kind == "image":
             if azimuth is None and elevation is None and distance is None:
-                return cls.top_down(*(info.box if info is not None else (lo, hi)), aspect)
+                return cls.top_down(*(box if box is not None else (lo, hi)), aspect)
             return cls.orbit(
                 lo,
                 hi,

@@ -386,7 +386,7 @@ class PreviewRenderer:
         draw.clear(*bg, 1.0, depth=1.0)
         if len(a):
             lo, hi = a.bounds()
-            if a.canvas is not None:
+            if a.canvas is not None and a.canvas.bounds is not None:
                 clo, chi = a.canvas.box
                 lo, hi = np.minimum(lo, clo), np.maximum(hi, chi)
             near, far = camera.depth_range(lo, hi)
