@@ -46,14 +46,24 @@ def rasterise(
     w, h = max(x1 - x0, 1e-9), max(y1 - y0, 1e-9)
     cell = max(w, h) / resolution
     cols, rows = max(1, int(round(w / cell))), max(1, int(round(h / cell)))
-    mask = np.zeros(rows * cols, dtype=bool)
-    painted = np.zeros((rows * cols, 3), dtype=np.float32) if colour is not None else None
-    if not len(xy):
-        return mask.reshape(rows, cols), (
-            painted.reshape(rows, cols, 3) if painted is not None else None
-        )
+    # One cell of border all round: cells outside the rectangle are clipped into it, then cut off.
+    width = cols + 2
+    mask = np.zeros((rows + 2) * width, dtype=bool)
+    painted = None if colour is None else np.zeros(((rows + 2) * width, 3), np.float32)
+    if len(xy):
+        _draw(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted, colour, chunk)
+    mask = np.ascontiguousarray(mask.reshape(rows + 2, width)[1:-1, 1:-1])
+    if painted is None:
+        return mask, None
+    return mask, np.ascontiguousarray(painted.reshape(rows + 2, width, 3)[1:-1, 1:-1])
+
+
+def _draw(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted, colour, chunk):
+    """Mark (and paint) the bordered raster's cells of each footprint; see `rasterise`."""
+    width = cols + 2
     xy = np.asarray(xy, dtype=np.float32)
     angle = np.asarray(angle, dtype=np.float32)
+    round_ = np.asarray(round_, dtype=bool)
     # Raster-cell units, float32: centres (float64 scalars, as coverage has always been computed:
     # NumPy 2 promotes with them), half sizes, and the half extents of each turned footprint's
     # axis-aligned box, a hair wider so that rounding can never drop a cell.
@@ -66,17 +76,15 @@ def rasterise(
     ey = np.abs(sin) * hx + np.abs(cos) * hy + np.float32(1e-3)
     # Only the cells whose centres fall in that box are tested: at most floor(2·extent) + 1
     # columns (rows). Without colours the order does not matter, so objects are grouped by
-    # their box's size and each group tests only as many cells as it needs.
+    # their box's size and shape and each group tests only as many cells as it needs.
     span_x = np.floor(2 * ex).astype(np.int64) + 1
     span_y = np.floor(2 * ey).astype(np.int64) + 1
     if painted is None:
-        key = span_x * (int(span_y.max()) + 1) + span_y
+        key = (span_x * (int(span_y.max()) + 1) + span_y) * 2 + round_
         order = np.argsort(key, kind="stable")
-        bounds = np.flatnonzero(np.diff(key[order])) + 1
-        groups = np.split(order, bounds)
+        groups = np.split(order, np.flatnonzero(np.diff(key[order])) + 1)
     else:
         groups = [np.arange(len(xy))]  # in the given order: later footprints paint over earlier
-    round_ = np.asarray(round_, dtype=bool)
     for group in groups:
         sx, sy = int(span_x[group].max()), int(span_y[group].max())
         oy, ox = (
@@ -92,8 +100,6 @@ def rasterise(
             # Offsets of the tested cells from the centre's own cell.
             rx = (np.ceil(gx - ex[idx] - np.float32(0.5)) - fx).astype(np.int32)[:, None] + ox
             ry = (np.ceil(gy - ey[idx] - np.float32(0.5)) - fy).astype(np.int32)[:, None] + oy
-            ci = fx.astype(np.int32)[:, None] + rx
-            ri = fy.astype(np.int32)[:, None] + ry
             dx = (fx - gx + np.float32(0.5))[:, None] + rx.astype(np.float32)
             dy = (gy - fy - np.float32(0.5))[:, None] - ry.astype(np.float32)  # world y is up
             c = cos[idx, None]
@@ -101,18 +107,18 @@ def rasterise(
             lx = np.abs(c * dx + s * dy) / hx[idx, None]
             ly = np.abs(c * dy - s * dx) / hy[idx, None]
             r = round_[idx]
-            inside = np.maximum(lx, ly) <= 1.0
-            if r.any():
-                inside[r] = (lx[r] ** 2 + ly[r] ** 2) <= 1.0
-            inside &= (ci >= 0) & (ci < cols) & (ri >= 0) & (ri < rows)
-            flat = (ri * cols + ci)[inside]
+            if r.all():
+                inside = (lx**2 + ly**2) <= 1.0
+            else:
+                inside = np.maximum(lx, ly) <= 1.0
+                if r.any():
+                    inside[r] = (lx[r] ** 2 + ly[r] ** 2) <= 1.0
+            ci = np.clip(fx.astype(np.int32)[:, None] + rx, -1, cols)
+            ri = np.clip(fy.astype(np.int32)[:, None] + ry, -1, rows)
+            flat = ((ri + 1) * width + (ci + 1))[inside]
             mask[flat] = True
             if painted is not None:
-                which = np.broadcast_to(idx[:, None], inside.shape)[inside]
-                painted[flat] = colour[which]
-    return mask.reshape(rows, cols), (
-        painted.reshape(rows, cols, 3) if painted is not None else None
-    )
+                painted[flat] = colour[np.broadcast_to(idx[:, None], inside.shape)[inside]]
 
 
 def footprints(a) -> tuple[np.ndarray, np.ndarray]:
