@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from assemblage import geometry
-from assemblage.errors import InputError
+from assemblage.errors import InputError, LibraryError
 from assemblage.fileio import read_text, toml
 
 #: The paper's default library.
@@ -29,10 +29,6 @@ DEFAULT_NAMES = ("cube", "sphere", "pyramid")
 TORUS_MAJOR, TORUS_MINOR = 0.35, 0.15
 
 _HEX = re.compile(r"^#?([0-9a-fA-F]{6})$")
-
-
-class LibraryError(InputError):
-    """An object library (file, entry or mesh) that cannot be used."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -477,10 +473,8 @@ def _make_proxy(obj: LibraryObject, faces: int) -> tuple[np.ndarray, np.ndarray]
         return np.asarray(v, np.float32), np.asarray(f, np.int32)
     if len(obj.faces) <= faces:
         return obj.vertices, obj.faces
-    try:
-        import fast_simplification
-    except ImportError:  # proxies are an optimisation: without the decimator, use the full mesh
-        return obj.vertices, obj.faces
+    import fast_simplification
+
     v, f = fast_simplification.simplify(
         np.asarray(obj.vertices, np.float64), np.asarray(obj.faces, np.int32), target_count=faces
     )

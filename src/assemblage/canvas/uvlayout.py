@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from assemblage import geometry
-from assemblage.errors import InputError
+from assemblage.errors import InputError, LayoutError
 
 METHODS = ("auto", "mesh", "lscm", "atlas")
 #: Seconds xatlas may run before the fallback atlas is used (env ASSEMBLAGE_ATLAS_TIMEOUT).
@@ -36,10 +36,6 @@ OVERLAP_AREA_TOLERANCE = 1e-4
 #: Overlapping pairs beyond which a layout is refused without measuring the overlapped area.
 OVERLAP_PAIRS_LIMIT = 20_000
 WORKER = Path(__file__).with_name("_xatlas_worker.py")
-
-
-class LayoutError(InputError):
-    """A parametrisation method that failed on this mesh (the next method is tried)."""
 
 
 @dataclass
@@ -141,10 +137,8 @@ def parametrise(
 def lscm(vertices, faces) -> np.ndarray:
     """Free-boundary least-squares conformal map of a disk (libigl), two far boundary vertices
     pinned: (f, 3, 2) corner UVs, oriented like the faces."""
-    try:
-        import igl
-    except ImportError:  # pragma: no cover - a dependency; the hint is for broken installs
-        raise LayoutError("mesh: LSCM needs libigl (pip install libigl)") from None
+    import igl
+
     v = np.ascontiguousarray(vertices, dtype=np.float64)
     f = np.ascontiguousarray(faces, dtype=np.int64)
     loop = np.asarray(igl.boundary_loop(f), dtype=np.int64)

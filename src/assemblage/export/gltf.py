@@ -154,6 +154,10 @@ def gltf_document(assemblage) -> tuple[dict, list[bytes]]:
         doc["bufferViews"] = builder.views
         doc["accessors"] = builder.accessors
     doc["asset"]["extras"] = {"objects": len(a), "library": library.names, "meta": _plain(a.meta)}
+    if getattr(a, "canvas", None) is not None:  # what the meta held before CanvasInfo
+        doc["asset"]["extras"]["canvas"] = _plain(a.canvas.to_dict())
+    if getattr(a, "coverage", None) is not None:
+        doc["asset"]["extras"]["coverage"] = float(a.coverage)
     return doc, builder.chunks
 
 

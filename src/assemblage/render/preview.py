@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from assemblage.errors import PreviewFallbackWarning, PreviewUnavailable
 from assemblage.render.camera import Camera
 from assemblage.render.povray import RenderError
 from assemblage.render.shading import (
@@ -97,14 +98,6 @@ void main() {
 _gl_pid: int | None = None  # the process that set up OpenGL
 
 
-class PreviewUnavailable(RenderError):
-    """No OpenGL context could be made for previews (no EGL, no driver, or disabled)."""
-
-
-class PreviewFallbackWarning(UserWarning):
-    """Previews are rendered with POV-Ray because no OpenGL context could be made."""
-
-
 def create_context():
     """A standalone OpenGL 3.3 context on EGL (headless; Mesa llvmpipe where there is no GPU)."""
     global _gl_pid
@@ -115,10 +108,8 @@ def create_context():
         raise PreviewUnavailable(
             "OpenGL was set up before this process was forked (start workers with 'spawn')"
         )
-    try:
-        import moderngl
-    except ImportError as e:
-        raise PreviewUnavailable(f"moderngl is not installed ({e}); pip install moderngl") from None
+    import moderngl
+
     try:
         ctx = moderngl.create_standalone_context(require=330, backend="egl")
         _gl_pid = os.getpid()
@@ -351,8 +342,8 @@ class PreviewRenderer:
         draw.clear(*bg, 1.0, depth=1.0)
         if len(a):
             lo, hi = a.bounds()
-            if "canvas_bounds" in a.meta:
-                clo, chi = (np.asarray(b, float) for b in a.meta["canvas_bounds"])
+            if a.canvas is not None and a.canvas.bounds is not None:
+                clo, chi = a.canvas.box
                 lo, hi = np.minimum(lo, clo), np.maximum(hi, chi)
             near, far = camera.depth_range(lo, hi)
             view_proj = camera.projection_matrix(width / height, near, far) @ camera.view_matrix()
@@ -497,7 +488,7 @@ def render_preview(
         if fallback == "raise":
             raise
         if fallback == "footprint":
-            from assemblage.assemble import top_view
+            from assemblage.footprint import top_view
 
             return top_view(
                 assemblage,
