@@ -58,17 +58,33 @@ def accessor(doc: dict, blob: bytes, index: int) -> np.ndarray:
 
 
 def instances(doc: dict, blob: bytes) -> dict[str, dict[str, np.ndarray]]:
-    """Per node name: its EXT_mesh_gpu_instancing attributes as arrays."""
+    """Per library object (a child of the root node): the EXT_mesh_gpu_instancing attributes of
+    its nodes as arrays, concatenated, plus "colour": material base colour × `_COLOR_0`."""
     out = {}
-    for node in doc["nodes"]:
-        ext = node.get("extensions", {}).get("EXT_mesh_gpu_instancing")
-        if ext:
-            out[node["name"]] = {k: accessor(doc, blob, i) for k, i in ext["attributes"].items()}
+    for top in doc["nodes"][0].get("children", []):
+        node = doc["nodes"][top]
+        parts = [doc["nodes"][c] for c in node.get("children", [])] or [node]
+        attrs = {}
+        for part in parts:
+            ext = part["extensions"]["EXT_mesh_gpu_instancing"]
+            mesh = doc["meshes"][part["mesh"]]
+            base = doc["materials"][mesh["primitives"][0]["material"]]
+            base = np.array(base["pbrMetallicRoughness"]["baseColorFactor"][:3])
+            got = {k: accessor(doc, blob, i) for k, i in ext["attributes"].items()}
+            got["colour"] = got["_COLOR_0"] * base
+            for k, v in got.items():
+                attrs.setdefault(k, []).append(v)
+        out[node["name"]] = {k: np.concatenate(v) for k, v in attrs.items()}
     return out
 
 
+def by_position(position: np.ndarray) -> np.ndarray:
+    """An order of instances that does not depend on how the file grouped them."""
+    return np.lexsort(np.asarray(position, np.float64).T[::-1])
+
+
 def trs_matrices(t: np.ndarray, q: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """(k, 3, 4) from glTF TRS (quaternion x, y, z, w), written out independently of the exporter."""
+    """(k, 3, 4) from glTF TRS (quaternion x, y, z, w), written independently of the exporter."""
     x, y, z, w = q.T.astype(np.float64)
     r = np.stack(
         [
@@ -82,7 +98,7 @@ def trs_matrices(t: np.ndarray, q: np.ndarray, s: np.ndarray) -> np.ndarray:
 
 
 def check_instancing(doc: dict) -> None:
-    """What EXT_mesh_gpu_instancing requires and the validator (which does not know it) can't see."""
+    """What EXT_mesh_gpu_instancing requires and the validator (not knowing it) can't see."""
     assert doc["extensionsUsed"] == ["EXT_mesh_gpu_instancing"]
     for node in doc["nodes"]:
         ext = node.get("extensions", {}).get("EXT_mesh_gpu_instancing")
@@ -118,12 +134,15 @@ def test_glb_is_valid_and_holds_every_instance(which, request, tmp_path):
             assert obj.name not in got
             continue
         attrs = got[obj.name]
+        attrs = {k: v[by_position(attrs["TRANSLATION"])] for k, v in attrs.items()}
+        mine = mine[by_position(a.position[mine])]
         q = attrs["ROTATION"]
         np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1, atol=1e-6)
         np.testing.assert_allclose(attrs["SCALE"], np.repeat(a.scale[mine, None], 3, 1), rtol=1e-6)
         m = trs_matrices(attrs["TRANSLATION"], q, attrs["SCALE"])
         np.testing.assert_allclose(m, a.matrices()[mine], atol=2e-6)
-        np.testing.assert_allclose(attrs["_COLOR_0"], srgb_to_linear(a.colour[mine]), atol=1e-6)
+        # Material × _COLOR_0 is the exact colour; the material alone the palette's.
+        np.testing.assert_allclose(attrs["colour"], srgb_to_linear(a.colour[mine]), atol=1e-6)
 
 
 def test_meshes_are_the_library_objects_with_unit_normals(general, tmp_path):
@@ -191,11 +210,14 @@ def three_bundle() -> Path:
     return path
 
 
-def test_three_js_gltfloader_builds_coloured_instanced_meshes(general, tmp_path):
+@pytest.mark.parametrize("palette", [256, None])
+def test_three_js_gltfloader_builds_coloured_instanced_meshes(general, palette, tmp_path):
+    """three.js multiplies the material's colour by `_COLOR_0`: every object in its exact colour,
+    with palette materials (the default) as with one white material."""
     node = shutil.which("node")
     if node is None:
         pytest.skip("Node.js is not installed (scripts/setup.sh installs it)")
-    path = export(general, tmp_path / "a.glb")
+    path = export(general, tmp_path / "a.glb", palette=palette)
     run = subprocess.run(
         [node, str(ROOT / "tools" / "load-gltf-three.mjs"), str(three_bundle()), str(path)],
         capture_output=True,
@@ -203,14 +225,46 @@ def test_three_js_gltfloader_builds_coloured_instanced_meshes(general, tmp_path)
         timeout=120,
     )
     assert run.returncode == 0, run.stderr
-    loaded = {m["name"]: m for m in json.loads(run.stdout)["meshes"]}
+    loaded = json.loads(run.stdout)["meshes"]
     for j, obj in enumerate(general.library):
         mine = np.flatnonzero(general.kind == j)
-        mesh = loaded[obj.name]
-        assert mesh["count"] == len(mine) and mesh["triangles"] == len(obj.faces)
-        assert mesh["normals"] and mesh["materialColour"] == [1, 1, 1]
-        m = (
-            np.array(mesh["matrices"]).reshape(-1, 4, 4).transpose(0, 2, 1)[:, :3, :]
+        # three.js writes a node's spaces as underscores: "cube #a0b1c2" is "cube_#a0b1c2".
+        parts = [m for m in loaded if m["name"].split("_#")[0] == obj.name]
+        assert sum(m["count"] for m in parts) == len(mine)
+        assert all(m["triangles"] == len(obj.faces) and m["normals"] for m in parts)
+        if palette is None:
+            assert len(parts) == 1 and parts[0]["materialColour"] == [1, 1, 1]
+        m = np.concatenate(
+            [np.array(m["matrices"]).reshape(-1, 4, 4).transpose(0, 2, 1)[:, :3, :] for m in parts]
         )  # column-major
-        np.testing.assert_allclose(m, general.matrices()[mine], atol=1e-5)
-        np.testing.assert_allclose(mesh["colours"], srgb_to_linear(general.colour[mine]), atol=1e-6)
+        colours = np.concatenate(
+            [np.array(m["colours"]) * np.array(m["materialColour"]) for m in parts]
+        )
+        got = by_position(m[:, :, 3])
+        mine = mine[by_position(general.position[mine])]
+        np.testing.assert_allclose(m[got], general.matrices()[mine], atol=1e-5)
+        np.testing.assert_allclose(colours[got], srgb_to_linear(general.colour[mine]), atol=1e-6)
+
+
+def test_palette_materials_stand_for_the_colours(planar, tmp_path):
+    """One material per palette colour, at most `palette` of them, named by it; each instance's
+    palette colour within a few ΔE of its exact colour (material × `_COLOR_0`)."""
+    from assemblage.export.palette import delta_e
+
+    doc, blob = read_glb(export(planar, tmp_path / "a.glb", palette=16))
+    assert 1 < len(doc["materials"]) <= 16
+    exact, base = [], []
+    for top in doc["nodes"][0]["children"]:
+        for c in doc["nodes"][top]["children"]:
+            part = doc["nodes"][c]
+            material = doc["materials"][doc["meshes"][part["mesh"]]["primitives"][0]["material"]]
+            assert part["name"].endswith(material["name"].split()[-1])  # "#rrggbb"
+            colour = np.array(material["pbrMetallicRoughness"]["baseColorFactor"][:3])
+            tint = accessor(
+                doc, blob, part["extensions"]["EXT_mesh_gpu_instancing"]["attributes"]["_COLOR_0"]
+            )
+            exact.append(tint * colour)
+            base.append(np.broadcast_to(colour, tint.shape))
+    exact, base = np.concatenate(exact), np.concatenate(base)
+    assert len(exact) == len(planar)
+    assert delta_e(exact, base).mean() < 6

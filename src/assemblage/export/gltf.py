@@ -1,21 +1,29 @@
 """glTF 2.0 (.glb, .gltf): one mesh per library object, instanced with EXT_mesh_gpu_instancing.
 
-Layout of the file:
+Layout of the file (with a palette, the default):
 
-- one node per library object that has instances, under a root node "assemblage"; the node's
-  `EXT_mesh_gpu_instancing` attributes are TRANSLATION (VEC3 float), ROTATION (VEC4 float unit
-  quaternion x, y, z, w), SCALE (VEC3 float, uniform) and `_COLOR_0` (VEC3 float, linear RGB);
-- one mesh per used library object, split along sharp edges with vertex normals
-  (`common.shading_geometry`), all with one white, rough, non-metallic material.
+- under a root node "assemblage", one node per library object that has instances (named after
+  it), and under that one node per palette colour its instances use, named "<object> #rrggbb":
+  its `EXT_mesh_gpu_instancing` attributes are TRANSLATION (VEC3 float), ROTATION (VEC4 float
+  unit quaternion x, y, z, w), SCALE (VEC3 float, uniform) and `_COLOR_0` (VEC3 float);
+- one material per palette colour (`palette.palette`, at most 256 colours chosen from the
+  objects' colours), rough and non-metallic, its base colour the palette colour (linear);
+- one mesh per (library object, palette colour), split along sharp edges with vertex normals
+  (`common.shading_geometry`); the meshes of one object share their vertex and index data.
 
-three.js' GLTFLoader (and so NiceGUI's `ui.scene`) reads `_COLOR_0` as `InstancedMesh.instanceColor`,
-which multiplies the material's (white) base colour: the objects show their own colours. Viewers
-that ignore the custom attribute show white objects. Colours are stored linear (glTF's colour
-space), converted from the assemblage's sRGB values. Coordinates are the assemblage's world
-coordinates as they are (metres in glTF's terms): an image assemblage lies in the plane z = 0
-facing +z, which a Y-up viewer shows upright, facing its default camera.
+An instance's colour is the material's base colour times its `_COLOR_0`, exactly its own colour
+(linear, glTF's colour space, converted from the assemblage's sRGB values): `_COLOR_0` is the
+object's colour divided by its palette colour, close to white. three.js' GLTFLoader (and so
+NiceGUI's `ui.scene`) reads `_COLOR_0` as `InstancedMesh.instanceColor`, which multiplies the
+material's colour: it shows every object in its exact colour. Viewers that ignore the custom
+attribute (Blender's importer among them) show the palette colour, within the palette's error.
+With `palette=None` the file has one white material and `_COLOR_0` is the colour itself: three.js
+shows the same, other viewers white objects.
 
-The file is written directly with NumPy (no glTF library): 120k instances take a few tens of ms.
+Coordinates are the assemblage's world coordinates as they are (metres in glTF's terms): an image
+assemblage lies in the plane z = 0 facing +z, which a Y-up viewer shows upright, facing its
+default camera. The file is written directly with NumPy (no glTF library): 120k instances take a
+few tens of ms, the palette about 0.1 s more.
 """
 
 from __future__ import annotations
@@ -36,6 +44,8 @@ from assemblage.export.common import (
     shading_geometry,
     srgb_to_linear,
 )
+from assemblage.export.palette import DEFAULT_SIZE
+from assemblage.export.palette import palette as choose_palette
 
 EXTENSION = "EXT_mesh_gpu_instancing"
 FLOAT, UNSIGNED_SHORT, UNSIGNED_INT = 5126, 5123, 5125
@@ -43,13 +53,21 @@ ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
 TRIANGLES = 4
 
 
-def write_gltf(assemblage, path: str | os.PathLike, *, binary: bool | None = None) -> Path:
+def write_gltf(
+    assemblage,
+    path: str | os.PathLike,
+    *,
+    binary: bool | None = None,
+    palette: int | None = DEFAULT_SIZE,
+) -> Path:
     """Write `assemblage` as glTF 2.0 with GPU instancing.
 
     Parameters
     ----------
     path : `.glb` (one binary file) or `.gltf` (JSON with its buffer in `<stem>.bin` beside it).
     binary : force GLB (True) or JSON + .bin (False); by default the suffix decides.
+    palette : the most materials (palette colours) instances are grouped by; None or 0: one
+        white material (only viewers that read `_COLOR_0` show colours).
 
     Returns
     -------
@@ -61,7 +79,7 @@ def write_gltf(assemblage, path: str | os.PathLike, *, binary: bool | None = Non
         if suffix not in (".glb", ".gltf"):
             raise ExportError(f"{path}: a glTF file name ends in .glb or .gltf")
         binary = suffix == ".glb"
-    doc, chunks = gltf_document(assemblage)
+    doc, chunks = gltf_document(assemblage, palette=palette)
     blob = b"".join(chunks)
     if blob:
         doc["buffers"] = [{"byteLength": len(blob)}]
@@ -79,7 +97,7 @@ def write_gltf(assemblage, path: str | os.PathLike, *, binary: bool | None = Non
     return path
 
 
-def gltf_document(assemblage) -> tuple[dict, list[bytes]]:
+def gltf_document(assemblage, *, palette: int | None = DEFAULT_SIZE) -> tuple[dict, list[bytes]]:
     """The glTF JSON (without `buffers`) and the binary buffer's pieces, each 4-byte aligned."""
     from assemblage import __version__
 
@@ -87,12 +105,22 @@ def gltf_document(assemblage) -> tuple[dict, list[bytes]]:
     library = a.library
     k = len(library)
     check_assemblage(a)
+    if palette is not None and (int(palette) != palette or palette < 0):
+        raise ExportError(f"palette must be a number of colours >= 0, not {palette!r}")
     builder = _Buffer()
-    order, starts = instance_order(a.kind, k)
+    exact = srgb_to_linear(a.colour)
+    if palette:
+        colours, group = choose_palette(exact, int(palette))
+    else:
+        colours, group = np.ones((1, 3), np.float32), np.zeros(len(a), np.int64)
+    p = len(colours)
+    group = group.astype(np.int64)
+    order, starts = instance_order(a.kind.astype(np.int64) * p + group, k * p)
     translation = a.position[order]
     rotation = quaternions(a.frames()[order])
     scale = np.repeat(a.scale[order, None], 3, axis=1)
-    colour = srgb_to_linear(a.colour[order])
+    base = colours[group[order]]
+    tint = np.where(base > 0, exact[order] / np.maximum(base, 1e-30), 1.0).astype(np.float32)
 
     doc: dict = {
         "asset": {"version": "2.0", "generator": f"assemblage {__version__}"},
@@ -100,15 +128,15 @@ def gltf_document(assemblage) -> tuple[dict, list[bytes]]:
         "scenes": [{"name": "assemblage", "nodes": [0]}],
         "nodes": [{"name": "assemblage", "children": []}],
     }
-    meshes, nodes = [], doc["nodes"]
+    meshes, nodes, materials = [], doc["nodes"], {}
     for j, obj in enumerate(library):
-        lo, hi = int(starts[j]), int(starts[j + 1])
-        if hi == lo:
+        used = [c for c in range(p) if starts[j * p + c + 1] > starts[j * p + c]]
+        if not used:
             continue
         vertices, normals, faces = shading_geometry(obj.vertices, obj.faces)
         index_type = UNSIGNED_SHORT if len(vertices) < 65536 else UNSIGNED_INT
         indices = faces.astype(np.uint16 if index_type == UNSIGNED_SHORT else np.uint32)
-        primitive = {
+        geometry = {
             "attributes": {
                 "POSITION": builder.accessor(vertices, "VEC3", ARRAY_BUFFER, bounds=True),
                 "NORMAL": builder.accessor(normals, "VEC3", ARRAY_BUFFER),
@@ -116,24 +144,33 @@ def gltf_document(assemblage) -> tuple[dict, list[bytes]]:
             "indices": builder.accessor(
                 indices.reshape(-1), "SCALAR", ELEMENT_ARRAY_BUFFER, component=index_type
             ),
-            "material": 0,
             "mode": TRIANGLES,
         }
-        meshes.append({"name": obj.name, "primitives": [primitive]})
-        attributes = {
-            "TRANSLATION": builder.accessor(translation[lo:hi], "VEC3"),
-            "ROTATION": builder.accessor(rotation[lo:hi], "VEC4"),
-            "SCALE": builder.accessor(scale[lo:hi], "VEC3"),
-            "_COLOR_0": builder.accessor(colour[lo:hi], "VEC3"),
-        }
-        nodes[0]["children"].append(len(nodes))
-        nodes.append(
-            {
-                "name": obj.name,
-                "mesh": len(meshes) - 1,
-                "extensions": {EXTENSION: {"attributes": attributes}},
+        parent = nodes[0]
+        if palette:
+            nodes[0]["children"].append(len(nodes))
+            parent = {"name": obj.name, "children": []}
+            nodes.append(parent)
+        for c in used:
+            lo, hi = int(starts[j * p + c]), int(starts[j * p + c + 1])
+            material = materials.setdefault(c, len(materials))
+            meshes.append({"name": obj.name, "primitives": [{**geometry, "material": material}]})
+            attributes = {
+                "TRANSLATION": builder.accessor(translation[lo:hi], "VEC3"),
+                "ROTATION": builder.accessor(rotation[lo:hi], "VEC4"),
+                "SCALE": builder.accessor(scale[lo:hi], "VEC3"),
+                "_COLOR_0": builder.accessor(
+                    tint[lo:hi] if palette else exact[order][lo:hi], "VEC3"
+                ),
             }
-        )
+            parent["children"].append(len(nodes))
+            nodes.append(
+                {
+                    "name": f"{obj.name} {_hex(colours[c])}" if palette else obj.name,
+                    "mesh": len(meshes) - 1,
+                    "extensions": {EXTENSION: {"attributes": attributes}},
+                }
+            )
     if not nodes[0]["children"]:
         del nodes[0]["children"]
     if meshes:
@@ -142,18 +179,26 @@ def gltf_document(assemblage) -> tuple[dict, list[bytes]]:
         doc["meshes"] = meshes
         doc["materials"] = [
             {
-                "name": "instance colour",
+                "name": f"palette {_hex(colours[c])}" if palette else "instance colour",
                 "pbrMetallicRoughness": {
-                    "baseColorFactor": [1.0, 1.0, 1.0, 1.0],
+                    "baseColorFactor": [*colours[c].astype(float).tolist(), 1.0],
                     "metallicFactor": 0.0,
                     "roughnessFactor": 0.7,
                 },
             }
+            for c in sorted(materials, key=materials.get)
         ]
         doc["bufferViews"] = builder.views
         doc["accessors"] = builder.accessors
     doc["asset"]["extras"] = {"objects": len(a), "library": library.names, "meta": _plain(a.meta)}
     return doc, builder.chunks
+
+
+def _hex(linear: np.ndarray) -> str:
+    """A linear colour as sRGB `#rrggbb` (for names people read)."""
+    c = np.clip(np.asarray(linear, np.float64), 0, 1)
+    srgb = np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
+    return "#" + "".join(f"{round(float(v) * 255):02x}" for v in srgb)
 
 
 def glb_bytes(doc: dict, blob: bytes) -> bytes:

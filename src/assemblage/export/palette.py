@@ -1,0 +1,128 @@
+"""A bounded palette of an assemblage's colours, for viewers that colour objects by material.
+
+Exports keep every object's exact colour, and also group objects per (kind, palette colour) with
+one material per palette colour, so viewers that ignore per-instance colours (Blender's glTF
+importer, Blender's USD importer) still show the picture. The palette is chosen by median cut and
+refined by a few k-means (Lloyd) steps. Both run in CIELAB, where distance is what the eye sees
+(CIE76 ΔE), over cells 1 ΔE wide (colours in one cell go together, so 120k colours cluster in
+~0.1 s); a palette colour is the mean of its members in linear RGB, the space that exports store
+colours in. Linear RGB itself would spend the palette on light colours and band the shadows.
+"""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+#: Palette size of the exports unless told otherwise.
+DEFAULT_SIZE = 256
+#: k-means refinement steps after the median cut.
+REFINE_STEPS = 4
+#: Width in ΔE of the CIELAB cells whose colours are clustered as one.
+BIN = 1.0
+
+# Linear sRGB (D65) → CIE XYZ, and the D65 white point.
+_RGB_TO_XYZ = np.array(
+    [
+        [0.4124564, 0.3575761, 0.1804375],
+        [0.2126729, 0.7151522, 0.0721750],
+        [0.0193339, 0.1191920, 0.9503041],
+    ]
+)
+_WHITE = _RGB_TO_XYZ.sum(axis=1)
+
+
+def linear_to_lab(rgb: np.ndarray) -> np.ndarray:
+    """(…, 3) linear RGB in [0, 1] → (…, 3) float64 CIELAB (D65)."""
+    xyz = np.clip(np.asarray(rgb, np.float64), 0.0, 1.0) @ _RGB_TO_XYZ.T / _WHITE
+    eps = (6 / 29) ** 3
+    f = np.where(xyz > eps, np.cbrt(xyz), xyz / (3 * (6 / 29) ** 2) + 4 / 29)
+    return np.stack(
+        [116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])],
+        axis=-1,
+    )
+
+
+def delta_e(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """CIE76 colour difference of (…, 3) linear RGB colours: Euclidean distance in CIELAB."""
+    return np.linalg.norm(linear_to_lab(a) - linear_to_lab(b), axis=-1)
+
+
+def palette(colours: np.ndarray, size: int = DEFAULT_SIZE) -> tuple[np.ndarray, np.ndarray]:
+    """At most `size` colours that stand for `colours`, and which one stands for each.
+
+    Parameters
+    ----------
+    colours : (k, 3) float — linear RGB in [0, 1].
+    size : the largest number of palette colours (>= 1).
+
+    Returns
+    -------
+    palette : (p, 3) float32 linear RGB, p <= size, each the mean of its members (none unused).
+    index : (k,) int32 — the palette colour of each input colour.
+    """
+    if size < 1:
+        raise ValueError(f"a palette has at least one colour, not {size}")
+    rgb = np.clip(np.asarray(colours, np.float64).reshape(-1, 3), 0.0, 1.0)
+    if not len(rgb):
+        return np.zeros((0, 3), np.float32), np.zeros(0, np.int32)
+    # Colours that fall into one small CIELAB cell (BIN ΔE wide) are clustered as one, weighted.
+    lab = linear_to_lab(rgb)
+    cell = np.floor(lab / BIN).astype(np.int64) + [0, 1 << 10, 1 << 10]
+    key = (cell[:, 0] << 22) | (cell[:, 1] << 11) | cell[:, 2]
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    if len(counts) <= size:
+        label = inverse
+    else:
+        cells = _means(lab, np.ones(len(lab)), inverse)
+        label = _median_cut(cells, counts, size)
+        for _ in range(REFINE_STEPS):
+            _, label = np.unique(label, return_inverse=True)  # drop emptied clusters
+            _, label = cKDTree(_means(cells, counts, label.reshape(-1))).query(cells)
+        label = label[inverse]
+    _, label = np.unique(label, return_inverse=True)
+    label = label.reshape(-1)
+    return _means(rgb, np.ones(len(rgb)), label).astype(np.float32), label.astype(np.int32)
+
+
+def _means(values: np.ndarray, weights: np.ndarray, label: np.ndarray) -> np.ndarray:
+    """(p, 3) weighted mean of `values` per label 0 … p−1 (every label used)."""
+    total = np.bincount(label, weights=weights)
+    return np.stack(
+        [np.bincount(label, weights=weights * values[:, c]) / total for c in range(3)], axis=1
+    )
+
+
+def _median_cut(points: np.ndarray, weights: np.ndarray, size: int) -> np.ndarray:
+    """(n,) label of each point: boxes split at the weighted median of their widest axis, the box
+    with the largest weighted squared spread first, until there are `size` boxes."""
+    label = np.zeros(len(points), np.int64)
+
+    def entry(members: np.ndarray) -> tuple:
+        w = weights[members]
+        p = points[members]
+        mean = (p * w[:, None]).sum(0) / w.sum()
+        spread = (w[:, None] * (p - mean) ** 2).sum(0)
+        return (-float(spread.max()), int(members[0]), members)
+
+    heap = [entry(np.arange(len(points)))]
+    boxes = 1
+    while boxes < size and heap:
+        score, _, members = heapq.heappop(heap)
+        if score == 0 or len(members) < 2:
+            continue
+        p = points[members]
+        axis = int(np.argmax(p.max(0) - p.min(0)))
+        order = members[np.argsort(p[:, axis], kind="stable")]
+        cumulative = np.cumsum(weights[order])
+        cut = int(np.searchsorted(cumulative, cumulative[-1] / 2))
+        cut = min(max(cut, 1), len(order) - 1)
+        low, high = order[:cut], order[cut:]
+        label[high] = boxes
+        boxes += 1
+        heapq.heappush(heap, entry(low))
+        heapq.heappush(heap, entry(high))
+    return label
