@@ -21,10 +21,19 @@ def reopen(path):
 
 
 def instance_matrices(instancer) -> np.ndarray:
-    """(k, 3, 4) local → world from USD's own computation (Gf matrices are row-vector: transpose)."""
+    """(k, 3, 4) local → world from USD's own computation (Gf matrices are row-vector)."""
     t = Usd.TimeCode.Default()
     m = np.array(instancer.ComputeInstanceTransformsAtTime(t, t), dtype=np.float64)
     return np.concatenate([m[:, :3, :3].transpose(0, 2, 1), m[:, 3, :3, None]], axis=2)
+
+
+def instance_kinds(stage, instancer) -> np.ndarray:
+    """(k,) the library object of each instance, from its prototype's customData."""
+    kinds = [
+        stage.GetPrimAtPath(t).GetCustomDataByKey("assemblage:kind")
+        for t in instancer.GetPrototypesRel().GetTargets()
+    ]
+    return np.array(kinds)[np.array(instancer.GetProtoIndicesAttr().Get())]
 
 
 @pytest.mark.parametrize("suffix", [".usdc", ".usda"])
@@ -36,7 +45,7 @@ def test_instance_transforms_match(which, suffix, request, tmp_path):
     assert UsdGeom.GetStageMetersPerUnit(stage) == 1.0
     assert stage.GetDefaultPrim().GetPath() == "/Assemblage"
     np.testing.assert_allclose(instance_matrices(instancer), a.matrices(), atol=2e-6)
-    np.testing.assert_array_equal(np.array(instancer.GetProtoIndicesAttr().Get()), a.kind)
+    np.testing.assert_array_equal(instance_kinds(stage, instancer), a.kind)
     # The half-precision `orientations` (for readers that predate orientationsf) agree too.
     half = np.array(
         [
@@ -55,19 +64,43 @@ def test_instance_transforms_match(which, suffix, request, tmp_path):
     np.testing.assert_allclose(np.array(colour.Get()), srgb_to_linear(a.colour), atol=1e-6)
 
 
-def test_prototypes_are_the_library_meshes(general, tmp_path):
-    stage, instancer = reopen(export(general, tmp_path / "a.usdc"))
+@pytest.mark.parametrize("palette", [256, None])
+def test_prototypes_are_the_library_meshes(general, palette, tmp_path):
+    """One prototype per (library object, palette colour) used, the library mesh with the palette
+    colour's material; without a palette one per library object, no materials."""
+    from pxr import UsdShade
+
+    from assemblage.export.palette import delta_e
+
+    stage, instancer = reopen(export(general, tmp_path / "a.usdc", palette=palette))
     targets = instancer.GetPrototypesRel().GetTargets()
-    assert len(targets) == len(general.library)
-    for path, obj in zip(targets, general.library):
-        mesh = UsdGeom.Mesh(stage.GetPrimAtPath(path))
+    if palette is None:
+        assert len(targets) == len(general.library)
+        np.testing.assert_array_equal(np.array(instancer.GetProtoIndicesAttr().Get()), general.kind)
+    else:
+        assert len(general.library) < len(targets) <= palette * len(general.library)
+    index = np.array(instancer.GetProtoIndicesAttr().Get())
+    exact = srgb_to_linear(general.colour)
+    for t, path in enumerate(targets):
+        prim = stage.GetPrimAtPath(path)
+        obj = general.library[prim.GetCustomDataByKey("assemblage:kind")]
+        mesh = UsdGeom.Mesh(prim)
         assert mesh, path
         points = np.array(mesh.GetPointsAttr().Get())
         counts = np.array(mesh.GetFaceVertexCountsAttr().Get())
         assert (counts == 3).all() and len(counts) == len(obj.faces)
         assert {tuple(p) for p in points} == {tuple(p) for p in obj.vertices}
-        assert mesh.GetPrim().GetCustomDataByKey("assemblage:name") == obj.name
+        assert prim.GetCustomDataByKey("assemblage:name") == obj.name
         assert len(mesh.GetNormalsAttr().Get()) == len(points)
+        material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+        if palette is None:
+            assert not material
+            continue
+        shader = UsdShade.Shader(material.GetPrim().GetChild("surface"))
+        colour = np.array(shader.GetInput("diffuseColor").Get())
+        members = exact[index == t]
+        # 200 random colours, fewer than the palette's 256: each is its own, up to 1 ΔE cells.
+        assert len(members) and delta_e(members, colour).max() < 2
 
 
 def test_options_and_bad_values(planar, tmp_path):
