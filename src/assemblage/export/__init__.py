@@ -4,10 +4,13 @@
     .usdc / .usda / .usd  USD stage with a UsdGeom.PointInstancer                        (usd.py)
     .obj / .ply / .stl  one merged mesh of every instance, for fabrication               (merged.py)
     .pov                POV-Ray 3.7 scene (assemblage.render.povray.write_scene)
+    .blend              Blender scene: point cloud + geometry-nodes instancing (blender.py;
+                        needs the optional extra `blender`, run in a child process)
 
 `export(assemblage, path, **options)` passes the options on to the format's writer (e.g.
-`force=True` for a large merged mesh, `up_axis="Z"` for USD) and rejects options the format does
-not take. Errors are `ExportError` (an `AssemblageError`) with one line naming the problem.
+`force=True` for a large merged mesh, `up_axis="Z"` for USD, `palette=64` for glTF and USD) and
+rejects options the format does not take. Errors are `ExportError` (an `AssemblageError`) with
+one line naming the problem.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ FORMATS: dict[str, tuple[str, str, str]] = {
     ".ply": ("assemblage.export.merged", "write_ply", "merged mesh with vertex colours"),
     ".stl": ("assemblage.export.merged", "write_stl", "merged mesh"),
     ".pov": ("assemblage.render.povray", "write_scene", "POV-Ray scene"),
+    ".blend": ("assemblage.export.blender", "write_blend", "Blender scene, instanced by kind"),
 }
 
 __all__ = [
