@@ -29,14 +29,20 @@ InputOption = Annotated[
     Path | None,
     typer.Option(
         "--input",
-        help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut).",
+        help=(
+            "Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the "
+            "bundled astronaut)."
+        ),
     ),
 ]
 UvOption = Annotated[
     str,
     typer.Option(
         "--uv",
-        help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas.",
+        help=(
+            "Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an "
+            "atlas), mesh, lscm or atlas."
+        ),
     ),
 ]
 LibraryOption = Annotated[
@@ -189,7 +195,8 @@ def breed(
 ):
     """Breed the next generation of a population folder from scripted choices.
 
-    Example: assemblage breed pop --select 2,5 --keep 5 --lock x,y --replicate 3:rotation --seed 1 --out pop2
+    Example: assemblage breed pop --select 2,5 --keep 5 --lock x,y --replicate 3:rotation
+    --seed 1 --out pop2
     """
     from assemblage.evolution import BreedingSettings, Population
 
@@ -279,7 +286,17 @@ def render(
     renderer: str | None = typer.Option(
         None,
         "--renderer",
-        help="preview (fast OpenGL; the default for draft) or povray (always for final).",
+        help=(
+            "preview (fast OpenGL; the default for draft), povray (the default for final) or "
+            "cycles (Blender's ray tracer, needs the extra assemblage[blender])."
+        ),
+    ),
+    samples: int | None = typer.Option(
+        None,
+        "--samples",
+        min=1,
+        max=65536,
+        help="Cycles: samples per pixel (default 16 for draft, 128 for final).",
     ),
     slices: int | None = typer.Option(
         None,
@@ -291,14 +308,19 @@ def render(
     scheduler: str | None = typer.Option(
         None,
         "--scheduler",
-        help="POV-Ray farm: none (in-process), local (a Dask LocalCluster) or a scheduler address tcp://host:8786.",
+        help=(
+            "POV-Ray farm: none (in-process), local (a Dask LocalCluster) or a scheduler address "
+            "tcp://host:8786."
+        ),
     ),
     workers: int | None = typer.Option(
         None,
         "--workers",
         min=1,
         max=4096,
-        help="POV-Ray farm: workers of --scheduler local (default: one per core) or threads of none.",
+        help=(
+            "POV-Ray farm: workers of --scheduler local (default: one per core) or threads of none."
+        ),
     ),
     cluster: str | None = typer.Option(
         None,
@@ -313,7 +335,9 @@ def render(
     azimuth: float | None = typer.Option(
         None,
         "--azimuth",
-        help="Camera: degrees around the model (default 30; an image is seen top-down unless given).",
+        help=(
+            "Camera: degrees around the model (default 30; an image is seen top-down unless given)."
+        ),
     ),
     elevation: float | None = typer.Option(
         None,
@@ -331,15 +355,24 @@ def render(
     with_model: bool = typer.Option(
         False,
         "--with-model",
-        help="POV-Ray: also render the source 3D model, in grey, under the objects (paper Fig. 11 a).",
+        help=(
+            "POV-Ray: also render the source 3D model, in grey, under the objects (paper Fig. 11 "
+            "a)."
+        ),
     ),
     out: Path = typer.Option(..., "--out", help="Output image (.png)."),
 ):
-    """Render GENOME's assemblage on INPUT: drafts with the fast preview renderer, final with POV-Ray.
+    """Render GENOME's assemblage on INPUT: drafts with the fast preview renderer, final with
+    POV-Ray (or Blender's Cycles).
 
-    Example: assemblage render pop/03.json --input photo.png --n 256 --width 1280 --height 720 --quality final --out art.png
+    Example: assemblage render pop/03.json --input photo.png --n 256 --width 1280 --height 720
+    --quality final --out art.png
 
-    On a render farm: assemblage render pop/03.json --renderer povray --slices 8 --scheduler local --out art.png
+    On a render farm: assemblage render pop/03.json --renderer povray --slices 8
+    --scheduler local --out art.png
+
+    With Blender's Cycles: assemblage render pop/03.json --renderer cycles --samples 64
+    --out art.png
     """
     from assemblage.assemble import assemble
     from assemblage.genome import Genome
@@ -350,9 +383,17 @@ def render(
     if out.suffix.lower() != ".png":
         raise AssemblageError(f"--out {out}: renders are written as .png")
     farm = any(v is not None for v in (slices, scheduler, workers, cluster, cluster_config))
+    if farm and renderer == "cycles":
+        raise AssemblageError(
+            "--slices, --scheduler, --workers and --cluster: POV-Ray is the render farm's "
+            "renderer; Cycles renders on this machine (use --renderer povray on a farm)"
+        )
+    if samples is not None and renderer != "cycles":
+        raise AssemblageError("--samples is a Cycles setting: use it with --renderer cycles")
     if farm and renderer == "preview":
         raise AssemblageError(
-            "--slices, --scheduler, --workers and --cluster are POV-Ray farm settings: use them with --renderer povray"
+            "--slices, --scheduler, --workers and --cluster are POV-Ray farm settings: use them "
+            "with --renderer povray"
         )
     renderer = _renderer(
         "povray" if farm and renderer is None else renderer, quality, ini=ini, scene=scene
@@ -377,6 +418,15 @@ def render(
         camera = Camera.for_assemblage(
             a, w / h, azimuth=azimuth, elevation=elevation, distance=distance
         )
+    if renderer == "cycles":
+        from assemblage.render.cycles import render_cycles
+
+        with console.status(f"rendering {a.count:,} objects with Cycles ({quality})"):
+            render_cycles(
+                a, out, size=size, quality=quality, samples=samples, camera=camera, model=with_model
+            )
+        console.print(f"{a.count:,} objects → {out}")
+        return
     if renderer == "preview":
         from PIL import Image
 
@@ -471,12 +521,19 @@ def _renderer(
     name: str | None, quality: str, *, ini: Path | None = None, scene: Path | None = None
 ) -> str:
     """The renderer of `render`: preview for drafts unless told otherwise, POV-Ray for final."""
-    if name is not None and name not in ("preview", "povray"):
-        raise AssemblageError(f"--renderer {name!r}: expected preview or povray")
+    if name is not None and name not in ("preview", "povray", "cycles"):
+        raise AssemblageError(f"--renderer {name!r}: expected preview, povray or cycles")
+    if name == "cycles":
+        if ini is not None or scene is not None:
+            raise AssemblageError(
+                "--ini and --scene are POV-Ray settings: use them with --renderer povray"
+            )
+        return name
     if quality == "final":
         if name == "preview":
             raise AssemblageError(
-                "--renderer preview: final renders always use POV-Ray (use --quality draft for a preview)"
+                "--renderer preview: final renders always use POV-Ray (use --quality draft for "
+                "a preview)"
             )
         return "povray"
     if name is None:
@@ -568,15 +625,26 @@ def export_command(
     force: bool = typer.Option(
         False, "--force", help="Write a merged mesh (.obj/.ply/.stl) above the size limit."
     ),
+    palette: int = typer.Option(
+        256,
+        "--palette",
+        min=0,
+        max=65536,
+        help=(
+            "glTF/USD: group objects into materials of at most this many colours, for viewers that "
+            "ignore per-object colours (0: one white material)."
+        ),
+    ),
     out: Path = typer.Option(
-        ..., "--out", help="Output file: .glb .gltf .usdc .usda .usd .obj .ply .stl .pov"
+        ..., "--out", help="Output file: .glb .gltf .usdc .usda .usd .obj .ply .stl .pov .blend"
     ),
 ):
     """Export GENOME's assemblage on INPUT to another tool; the extension of OUT picks the format.
 
     .glb/.gltf: glTF with GPU instancing; .usdc/.usda: USD PointInstancer; .obj/.ply/.stl: one
     merged mesh for fabrication (warns when large, refuses very large ones without --force);
-    .pov: a POV-Ray scene. Example: assemblage export pop/03.json --input photo.png --n 256 --out art.glb
+    .pov: a POV-Ray scene; .blend: a Blender scene ready to render (needs assemblage[blender]).
+    Example: assemblage export pop/03.json --input photo.png --n 256 --out art.glb
     """
     import warnings
 
@@ -594,7 +662,10 @@ def export_command(
         a = assemble(
             Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max
         )
-    options = {"force": force} if out.suffix.lower() in (".obj", ".ply", ".stl") else {}
+    suffix = out.suffix.lower()
+    options = {"force": force} if suffix in (".obj", ".ply", ".stl") else {}
+    if suffix in (".glb", ".gltf", ".usdc", ".usda", ".usd"):
+        options["palette"] = palette
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ExportSizeWarning)
         export(a, out, **options)
@@ -673,12 +744,17 @@ def studio(
     data: Path | None = typer.Option(
         None,
         "--data",
-        help="Folder of the session store (default: $ASSEMBLAGE_DATA or ~/.local/share/assemblage).",
+        help=(
+            "Folder of the session store (default: $ASSEMBLAGE_DATA or ~/.local/share/assemblage)."
+        ),
     ),
     scheduler: str = typer.Option(
         "none",
         "--scheduler",
-        help="Where final renders run: none (threads of the studio), local (a Dask LocalCluster) or tcp://host:8786.",
+        help=(
+            "Where final renders run: none (threads of the studio), local (a Dask LocalCluster) or "
+            "tcp://host:8786."
+        ),
     ),
 ):
     """Start the breeding studio in the browser on http://HOST:PORT.
@@ -721,7 +797,8 @@ def sessions_list(
         console.print("no sessions")
     for r in rows:
         console.print(
-            f"{r['name']}\tgeneration {r['current']}\t{r['generations']} generations\tinput {r['input']}",
+            f"{r['name']}\tgeneration {r['current']}\t{r['generations']} generations"
+            f"\tinput {r['input']}",
             highlight=False,
         )
 
