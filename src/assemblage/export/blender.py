@@ -25,7 +25,11 @@ The scene of a `.blend` file (`write_blend`):
   a sun from the key light's direction), the world giving POV-Ray's ambient light but black to the
   camera, the Standard view transform (sRGB out, as POV-Ray's), Cycles as the render engine;
 - for an assemblage on a 3D model, "Source model": the model itself in grey, in its own
-  collection, hidden in renders unless `model=True` (the viewport shows it).
+  collection, hidden in renders unless `model=True` (the viewport shows it);
+- the empty "Y up", parent of the point cloud, camera, light and model: the assemblage's
+  coordinates are Y-up (as glTF, USD and OBJ), Blender is Z-up, and this root turns one into the
+  other as Blender's importers do, so a .blend, an imported .glb or .usdc and an imported source
+  model line up: a point (x, y, z) of the assemblage is at (x, −z, y) in Blender.
 """
 
 from __future__ import annotations

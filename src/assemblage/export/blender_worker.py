@@ -76,8 +76,14 @@ def build(bpy, job: dict, arrays: dict[str, np.ndarray]) -> None:
         library.objects.link(bpy.data.objects.new(mesh.name, mesh))
     scene.view_layers[0].layer_collection.children[LIBRARY].exclude = True
 
+    # The assemblage's frame is Y-up (as glTF, USD and OBJ files): one root turns it to Blender's
+    # Z-up, as Blender's importers do, so .blend, .glb, .usdc and the source model line up.
+    root = bpy.data.objects.new("Y up", None)
+    root.rotation_euler = (math.pi / 2, 0.0, 0.0)
+    scene.collection.objects.link(root)
     points = point_cloud(bpy, scene, arrays)
     points.modifiers.new(INSTANCES, "NODES").node_group = instancer_nodes(bpy, library)
+    points.parent = root
 
     if job["model"]["present"]:
         model_collection = bpy.data.collections.new("Source model")
@@ -91,10 +97,11 @@ def build(bpy, job: dict, arrays: dict[str, np.ndarray]) -> None:
         mesh.materials.append(grey)
         obj = bpy.data.objects.new("Source model", mesh)
         obj.hide_render = not job["model"]["render"]
+        obj.parent = root
         model_collection.objects.link(obj)
 
-    camera_object(bpy, scene, job["camera"], width / height)
-    lights(bpy, scene, job["light"])
+    camera_object(bpy, scene, job["camera"], width / height).parent = root
+    lights(bpy, scene, job["light"]).parent = root
 
 
 def triangle_mesh(bpy, name: str, vertices: np.ndarray, faces: np.ndarray):
@@ -191,7 +198,7 @@ def diffuse(bsdf) -> None:
     bsdf.inputs["Specular IOR Level"].default_value = 0.0
 
 
-def camera_object(bpy, scene, cam: dict, aspect: float) -> None:
+def camera_object(bpy, scene, cam: dict, aspect: float):
     """The POV-Ray scene's camera: local −z looks along `forward`, +y is `up`."""
     from mathutils import Matrix
 
@@ -217,11 +224,12 @@ def camera_object(bpy, scene, cam: dict, aspect: float) -> None:
     )
     scene.collection.objects.link(obj)
     scene.camera = obj
+    return obj
 
 
-def lights(bpy, scene, light: dict) -> None:
-    """The key light as a sun from its direction, and POV-Ray's ambient light from the world
-    (black to the camera, as POV-Ray's background)."""
+def lights(bpy, scene, light: dict):
+    """The key light as a sun from its direction (returned), and POV-Ray's ambient light from
+    the world (black to the camera, as POV-Ray's background)."""
     from mathutils import Vector
 
     data = bpy.data.lights.new("Key light", "SUN")
@@ -232,6 +240,7 @@ def lights(bpy, scene, light: dict) -> None:
     obj.rotation_mode = "QUATERNION"
     obj.rotation_quaternion = Vector(light["direction"]).to_track_quat("-Z", "Y")
     scene.collection.objects.link(obj)
+    key = obj
 
     world = bpy.data.worlds.new("Ambient")
     world.use_nodes = True
@@ -248,6 +257,7 @@ def lights(bpy, scene, light: dict) -> None:
     links.new(black.outputs["Background"], mix.inputs[2])
     links.new(mix.outputs["Shader"], nodes["World Output"].inputs["Surface"])
     scene.world = world
+    return key
 
 
 if __name__ == "__main__":
