@@ -33,7 +33,16 @@ want=$(sha256sum pyproject.toml | cut -d' ' -f1)
 if [[ ! -f $stamp || "$(cat "$stamp")" != "$want" ]]; then
   echo "setup: installing Python packages into .venv"
   .venv/bin/python -m pip install -q --upgrade pip
-  .venv/bin/python -m pip install -q -e '.[test,bench]'
+  # Blender (bpy 4.5, the extra `blender`: .blend export, Cycles and their tests) has wheels for
+  # Python 3.11 only; elsewhere the rest is installed and its tests are skipped with the reason.
+  extras=test,bench
+  if .venv/bin/python -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))'; then
+    extras=$extras,blender
+  else
+    echo "setup: Blender's bpy 4.5 needs Python 3.11, not $(.venv/bin/python -c 'import platform; print(platform.python_version())'):" \
+      "the extra 'blender' (.blend export, --renderer cycles) is left out; use PYTHON=python3.11 make setup" >&2
+  fi
+  .venv/bin/python -m pip install -q -e ".[$extras]"
   echo "$want" > "$stamp"
 fi
 
