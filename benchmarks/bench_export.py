@@ -9,21 +9,37 @@ hard limit: the refusal itself is timed (it must come before any work).
 
 Targets (issue 4): .glb and .usdc export of 120k instances < 0.5 s each (median). Ours: a binary
 merged mesh (PLY, STL) of ~1M triangles in < 1 s; the refusal of a too-large one in < 50 ms.
+
+Blender (issue 15; needs the extra `blender`, each Blender step in its own child process, timed
+there without the ~1 s import of bpy): the .blend of 120k objects written <= 5 s (the whole
+export, child process included); opened in Blender <= 3 s (open + evaluation of the
+geometry-nodes instancing); the .usdc imported into Blender <= 3 s with colours (its materials
+counted); the .glb palette grouping adds <= 0.3 s (median of palette=256 minus palette=None).
+Palette error: mean CIE76 ΔE between exact and palette colours <= 3 at 256 colours on each
+bundled image.
 """
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import tempfile
+import time
 import warnings
 from pathlib import Path
 
+import numpy as np
 from harness import Check, median, seconds, table, timed
 
 from assemblage import Genome, ImageCanvas
 from assemblage.assemble import assemble
-from assemblage.defaults import bundled_image
+from assemblage.defaults import IMAGES, bundled_image
 from assemblage.export import MeshTooLargeError, export
+from assemblage.export.blender import bpy_missing
+from assemblage.export.common import srgb_to_linear
 from assemblage.export.merged import triangle_count
+from assemblage.export.palette import delta_e, palette
 from assemblage.library import ObjectLibrary
 
 N = 347
@@ -32,6 +48,11 @@ TARGET_S = 0.5
 #: Binary merged meshes (PLY, STL) of ~1M triangles (ours, not the issue's).
 MERGED_TARGET_S = 1.0
 GENOME = {"type": "image", "rotation": "*(x, y)", "size": "max(0.3, image)", "x": "x", "y": "y"}
+PALETTE_ADDED_S = 0.3
+BLEND_WRITE_S = 5.0
+BLEND_OPEN_S = 3.0
+USD_IMPORT_S = 3.0
+PALETTE_DELTA_E = 3.0
 
 
 def main() -> list[Check]:
@@ -114,6 +135,8 @@ def main() -> list[Check]:
                 refused and t_refuse < 0.05,
             )
         )
+        checks += palette_checks(a, tmp)
+        checks += blender_checks(a, tmp)
     print(table(("export", "objects", "cold ms", "median ms", "MB", "Mtri/s"), rows, left=1))
     print(
         f"  (merged meshes: {triangles:,} triangles; "
@@ -124,5 +147,113 @@ def main() -> list[Check]:
     return checks
 
 
+def palette_checks(a, tmp: Path) -> list[Check]:
+    """What the glTF palette grouping costs, and the palette's colour error per bundled image."""
+    path = tmp / "p.glb"
+    export(a, path, palette=None)
+    white = median([seconds(lambda: export(a, path, palette=None)) for _ in range(REPEATS)])
+    grouped = median([seconds(lambda: export(a, path)) for _ in range(REPEATS)])
+    print(
+        f"glTF palette grouping (256 colours): {white * 1e3:.0f} ms without, "
+        f"{grouped * 1e3:.0f} ms with"
+    )
+    checks = [
+        Check(
+            f".glb palette grouping adds {(grouped - white) * 1e3:.0f} ms to the export "
+            f"(<= {PALETTE_ADDED_S * 1e3:.0f} ms)",
+            grouped - white <= PALETTE_ADDED_S,
+        )
+    ]
+    genome = Genome.from_texts(GENOME)
+    for name in IMAGES:
+        image = bundled_image(name)
+        b = assemble(genome, ImageCanvas.open(image), ObjectLibrary.default(), N)
+        exact = srgb_to_linear(b.colour)
+        colours, index = palette(exact, 256)
+        error = delta_e(exact, colours[index])
+        checks.append(
+            Check(
+                f"palette of {len(b):,} colours of {image.name}: mean ΔE {error.mean():.2f} "
+                f"(95th percentile {np.percentile(error, 95):.2f}) <= {PALETTE_DELTA_E:g}",
+                error.mean() <= PALETTE_DELTA_E,
+            )
+        )
+    return checks
+
+
+def blender_checks(a, tmp: Path) -> list[Check]:
+    """The .blend written, opened; the .usdc imported — each Blender step in a child process."""
+    missing = bpy_missing()
+    if missing is not None:
+        print(f"Blender targets not measured: {missing}")
+        return []
+    blend = tmp / "a.blend"
+    t_write = seconds(lambda: export(a, blend))
+    opened = in_blender("open", blend)
+    usdc = tmp / "a.usdc"
+    export(a, usdc)
+    imported = in_blender("import", usdc)
+    print(
+        f"Blender 4.5 ({len(a):,} objects): .blend written in {t_write:.2f} s "
+        f"({blend.stat().st_size / 1e6:.1f} MB), opened in {opened['seconds']:.2f} s "
+        f"({opened['instances']:,} instances); .usdc imported in {imported['seconds']:.2f} s "
+        f"({imported['instances']:,} instances, {imported['materials']} materials)"
+    )
+    return [
+        Check(
+            f".blend of {len(a):,} objects written in {t_write:.2f} s (<= {BLEND_WRITE_S:g} s)",
+            t_write <= BLEND_WRITE_S,
+        ),
+        Check(
+            f".blend opened in Blender in {opened['seconds']:.2f} s with "
+            f"{opened['instances']:,} instances (<= {BLEND_OPEN_S:g} s)",
+            opened["seconds"] <= BLEND_OPEN_S and opened["instances"] == len(a),
+        ),
+        Check(
+            f".usdc imported into Blender in {imported['seconds']:.2f} s with "
+            f"{imported['materials']} palette materials (<= {USD_IMPORT_S:g} s)",
+            imported["seconds"] <= USD_IMPORT_S
+            and imported["instances"] == len(a)
+            and imported["materials"] > 1,
+        ),
+    ]
+
+
+def in_blender(mode: str, path: Path) -> dict:
+    """Open (`open`) or import (`import`) `path` in a child Blender: seconds, instances."""
+    run = subprocess.run(
+        [sys.executable, __file__, "--blender", mode, str(path)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    if run.returncode != 0:
+        raise RuntimeError(run.stderr[-2000:])
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
+def _blender_child(mode: str, path: str) -> None:
+    """The child of `in_blender`: times the open or import and the scene's evaluation."""
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    start = time.perf_counter()
+    if mode == "open":
+        bpy.ops.wm.open_mainfile(filepath=path)
+    else:
+        bpy.ops.wm.usd_import(filepath=path)
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    elapsed = time.perf_counter() - start
+    instances = sum(1 for i in depsgraph.object_instances if i.is_instance)
+    print(
+        json.dumps(
+            {"seconds": elapsed, "instances": instances, "materials": len(bpy.data.materials)}
+        )
+    )
+
+
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:2] == ["--blender"]:
+        _blender_child(*sys.argv[2:4])
+    else:
+        main()
