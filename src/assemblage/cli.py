@@ -635,6 +635,12 @@ def export_command(
             "ignore per-object colours (0: one white material)."
         ),
     ),
+    width: int | None = typer.Option(
+        None, "--width", min=1, max=32768, help=".blend/.pov: width the camera is framed for."
+    ),
+    height: int | None = typer.Option(
+        None, "--height", min=1, max=32768, help=".blend/.pov: height the camera is framed for."
+    ),
     out: Path = typer.Option(
         ..., "--out", help="Output file: .glb .gltf .usdc .usda .usd .obj .ply .stl .pov .blend"
     ),
@@ -650,7 +656,17 @@ def export_command(
 
     from assemblage.export import ExportSizeWarning, export, writer_for
 
-    writer_for(out)  # an unsupported extension fails before the work
+    writer_for(out)  # an unsupported extension (or option) fails before the work
+    suffix = out.suffix.lower()
+    options = {"force": force} if suffix in (".obj", ".ply", ".stl") else {}
+    if suffix in (".glb", ".gltf", ".usdc", ".usda", ".usd"):
+        options["palette"] = palette
+    if width is not None or height is not None:
+        if suffix not in (".blend", ".pov"):
+            raise AssemblageError(
+                f"--width and --height frame the camera of .blend and .pov files, not {suffix}"
+            )
+        options["size"] = _size(width or 1280, height or 720)
     if genome.suffix.lower() == ".npz":
         from assemblage.assemble import Assemblage
 
@@ -662,10 +678,6 @@ def export_command(
         a = assemble(
             Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max
         )
-    suffix = out.suffix.lower()
-    options = {"force": force} if suffix in (".obj", ".ply", ".stl") else {}
-    if suffix in (".glb", ".gltf", ".usdc", ".usda", ".usd"):
-        options["palette"] = palette
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ExportSizeWarning)
         export(a, out, **options)

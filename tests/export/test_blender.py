@@ -143,3 +143,18 @@ def test_cycles_is_not_the_farm_renderer(tmp_path):
             app, ["render", str(g), "--renderer", "cycles", *farm, "--out", str(tmp_path / "o.png")]
         )
         assert r.exit_code == 1 and "POV-Ray is the render farm's renderer" in r.output, r.output
+
+
+@needs_bpy
+def test_export_command_writes_a_blend_framed_for_its_size(tmp_path):
+    from typer.testing import CliRunner
+
+    from assemblage.cli import app
+
+    g = Genome.from_texts(GENOME).save(tmp_path / "g.json")
+    out = tmp_path / "art.blend"
+    args = ["export", str(g), "--n", "8", "--width", "64", "--height", "48", "--out", str(out)]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0 and out.stat().st_size > 0, r.output
+    r = CliRunner().invoke(app, [*args[:-1], str(tmp_path / "a.glb")])
+    assert r.exit_code == 1 and "--width and --height" in r.output
