@@ -532,7 +532,7 @@ def _renderer(
     if quality == "final":
         if name == "preview":
             raise AssemblageError(
-                "--renderer preview: final renders always use POV-Ray (use --quality draft for "
+                "--renderer preview: final renders use POV-Ray or Cycles (use --quality draft for "
                 "a preview)"
             )
         return "povray"

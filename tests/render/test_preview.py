@@ -424,8 +424,8 @@ def test_cli_draft_renders_use_the_preview(tmp_path, monkeypatch):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (("--quality", "final", "--renderer", "preview"), "final renders always use POV-Ray"),
-        (("--quality", "draft", "--renderer", "opengl"), "expected preview or povray"),
+        (("--quality", "final", "--renderer", "preview"), "final renders use POV-Ray or Cycles"),
+        (("--quality", "draft", "--renderer", "opengl"), "expected preview, povray or cycles"),
         (("--quality", "draft", "--renderer", "preview", "--scene", "s.pov"), "--renderer povray"),
     ],
 )
