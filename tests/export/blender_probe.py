@@ -6,7 +6,8 @@ Imports a .glb or .usdc (or opens a .blend) in an empty Blender, evaluates the s
 every object instance it draws: world translation `position` (k, 3), `colour` (k, 3) — the base
 colour of its material (.glb, .usdc) — and `seconds` (import or open, and evaluation). For a
 .blend, `colour` is the point cloud's `colour` attribute, which its material reads (checked),
-and `points` the point cloud's positions, both in point order.
+`points` the point cloud's positions, both in point order, and `model` the source model's
+triangle count (negative when hidden in renders; -1 when there is none).
 """
 
 from __future__ import annotations
@@ -49,6 +50,10 @@ def main(path: str, out: str) -> None:
         points = np.zeros(3 * n, np.float32)
         cloud.attributes["position"].data.foreach_get("vector", points)
         colours, extra["points"] = exact.reshape(-1, 4)[:, :3], points.reshape(-1, 3)
+        model = bpy.data.objects.get("Source model")
+        extra["model"] = np.array(
+            -1 if model is None else len(model.data.polygons) * (-1 if model.hide_render else 1)
+        )
         _, node = base_colour(bpy.data.materials["instance colour"])
         assert node.bl_idname == "ShaderNodeAttribute", node
         assert (node.attribute_type, node.attribute_name) == ("INSTANCER", "colour")

@@ -25,6 +25,7 @@ from assemblage.export.common import srgb_to_linear
 from assemblage.export.palette import delta_e
 from assemblage.library import ObjectLibrary
 from tests.export.conftest import GENOME
+from tests.paths import MESHES
 
 ROOT = Path(__file__).resolve().parents[2]
 MISSING = bpy_missing()
@@ -89,6 +90,19 @@ def test_blend_has_the_exact_colours_and_every_instance(small, tmp_path):
     matched(small, seen["position"])
     np.testing.assert_array_equal(seen["colour"], srgb_to_linear(small.colour))
     np.testing.assert_allclose(seen["points"], small.position, atol=1e-7)
+    assert seen["model"] == -1  # an image has no source model
+
+
+@needs_bpy
+def test_blend_of_a_mesh_assemblage_holds_the_source_model(tmp_path):
+    """The model is its own object, in the assemblage's frame, hidden in renders by default."""
+    from assemblage import MeshCanvas
+
+    canvas = MeshCanvas.open(MESHES / "hand_lowres.obj")
+    a = assemble(Genome.from_texts(GENOME), canvas, ObjectLibrary.default(), n=12)
+    seen = probe(export(a, tmp_path / "hand.blend"), tmp_path)
+    matched(a, seen["position"])
+    assert seen["model"] == -len(canvas.faces)
 
 
 def luminance(path: Path) -> np.ndarray:
@@ -97,8 +111,9 @@ def luminance(path: Path) -> np.ndarray:
 
 @needs_bpy
 def test_cycles_render_looks_like_the_povray_render(small, tmp_path):
-    """Same camera, light and colours: luminance correlation with POV-Ray's render > 0.8."""
-    from assemblage.render import render_povray
+    """Same camera, light and colours: luminance correlation with POV-Ray's render and with the
+    preview of the same view > 0.8."""
+    from assemblage.render import render_povray, render_preview
     from assemblage.render.cycles import render_cycles
 
     a = assemble(
@@ -110,6 +125,9 @@ def test_cycles_render_looks_like_the_povray_render(small, tmp_path):
     povray = render_povray(a, tmp_path / "p.png", size=(160, 120), quality="draft")
     assert Image.open(cycles).size == (160, 120) and (tmp_path / "c.blend").is_file()
     r = np.corrcoef(luminance(cycles), luminance(povray))[0, 1]
+    assert r > 0.8, r
+    Image.fromarray(render_preview(a, (160, 120))).save(tmp_path / "v.png")
+    r = np.corrcoef(luminance(cycles), luminance(tmp_path / "v.png"))[0, 1]
     assert r > 0.8, r
 
 
