@@ -280,7 +280,17 @@ def render(
     renderer: str | None = typer.Option(
         None,
         "--renderer",
-        help="preview (fast OpenGL; the default for draft) or povray (always for final).",
+        help=(
+            "preview (fast OpenGL; the default for draft), povray (the default for final) or "
+            "cycles (Blender's ray tracer, needs the extra assemblage[blender])."
+        ),
+    ),
+    samples: int | None = typer.Option(
+        None,
+        "--samples",
+        min=1,
+        max=65536,
+        help="Cycles: samples per pixel (default 16 for draft, 128 for final).",
     ),
     slices: int | None = typer.Option(
         None,
@@ -292,7 +302,10 @@ def render(
     scheduler: str | None = typer.Option(
         None,
         "--scheduler",
-        help="POV-Ray farm: none (in-process), local (a Dask LocalCluster) or a scheduler address tcp://host:8786.",
+        help=(
+            "POV-Ray farm: none (in-process), local (a Dask LocalCluster) or a scheduler address "
+            "tcp://host:8786."
+        ),
     ),
     workers: int | None = typer.Option(
         None,
@@ -334,17 +347,25 @@ def render(
     with_model: bool = typer.Option(
         False,
         "--with-model",
-        help="POV-Ray: also render the source 3D model, in grey, under the objects (paper "
-        "Fig. 11 a).",
+        help=(
+            "POV-Ray: also render the source 3D model, in grey, under the objects (paper Fig. 11 "
+            "a)."
+        ),
     ),
     out: Path = typer.Option(..., "--out", help="Output image (.png)."),
 ):
-    """Render GENOME's assemblage on INPUT: drafts with the fast preview, final with POV-Ray.
+    """Render GENOME's assemblage on INPUT: drafts with the fast preview renderer, final with
+    POV-Ray (or Blender's Cycles).
 
-    Example: assemblage render pop/03.json --input photo.png --n 256 --width 1280 --height 720 --quality final --out art.png
+    Example: assemblage render pop/03.json --input photo.png --n 256 --width 1280 --height 720
+    --quality final --out art.png
 
-    On a render farm: assemblage render pop/03.json --renderer povray --slices 8 --scheduler local --out art.png
-    """  # noqa: E501 (examples stay one command line)
+    On a render farm: assemblage render pop/03.json --renderer povray --slices 8
+    --scheduler local --out art.png
+
+    With Blender's Cycles: assemblage render pop/03.json --renderer cycles --samples 64
+    --out art.png
+    """
     from assemblage.assemble import assemble
     from assemblage.genome import Genome
     from assemblage.render.final import render_final
@@ -356,6 +377,13 @@ def render(
     if out.suffix.lower() != ".png":
         raise AssemblageError(f"--out {out}: renders are written as .png")
     farm = any(v is not None for v in (slices, scheduler, workers, cluster, cluster_config))
+    if farm and renderer == "cycles":
+        raise AssemblageError(
+            "--slices, --scheduler, --workers and --cluster: POV-Ray is the render farm's "
+            "renderer; Cycles renders on this machine (use --renderer povray on a farm)"
+        )
+    if samples is not None and renderer != "cycles":
+        raise AssemblageError("--samples is a Cycles setting: use it with --renderer cycles")
     if farm and renderer == "preview":
         raise AssemblageError(
             "--slices, --scheduler, --workers and --cluster are POV-Ray farm settings: use "
@@ -384,6 +412,22 @@ def render(
             a, request.aspect, azimuth=azimuth, elevation=elevation, distance=distance
         )
         request = replace(request, camera=camera)
+    if renderer == "cycles":
+        from assemblage.render.cycles import render_cycles
+
+        with console.status(f"rendering {a.count:,} objects with Cycles ({quality})"):
+            render_cycles(
+                a,
+                out,
+                size=size,
+                quality=quality,
+                samples=samples,
+                camera=request.camera,
+                model=with_model,
+                source=canvas if a.canvas.kind == "mesh" else None,
+            )
+        console.print(f"{a.count:,} objects → {out}")
+        return
     if renderer == "preview":
         from PIL import Image
 
@@ -438,13 +482,19 @@ def _renderer(
     name: str | None, quality: str, *, ini: Path | None = None, scene: Path | None = None
 ) -> str:
     """The renderer of `render`: preview for drafts unless told otherwise, POV-Ray for final."""
-    if name is not None and name not in ("preview", "povray"):
-        raise AssemblageError(f"--renderer {name!r}: expected preview or povray")
+    if name is not None and name not in ("preview", "povray", "cycles"):
+        raise AssemblageError(f"--renderer {name!r}: expected preview, povray or cycles")
+    if name == "cycles":
+        if ini is not None or scene is not None:
+            raise AssemblageError(
+                "--ini and --scene are POV-Ray settings: use them with --renderer povray"
+            )
+        return name
     if quality == "final":
         if name == "preview":
             raise AssemblageError(
-                "--renderer preview: final renders always use POV-Ray (use --quality draft "
-                "for a preview)"
+                "--renderer preview: final renders use POV-Ray or Cycles (use --quality draft for "
+                "a preview)"
             )
         return "povray"
     if name is None:
@@ -536,23 +586,48 @@ def export_command(
     force: bool = typer.Option(
         False, "--force", help="Write a merged mesh (.obj/.ply/.stl) above the size limit."
     ),
+    palette: int = typer.Option(
+        256,
+        "--palette",
+        min=0,
+        max=65536,
+        help=(
+            "glTF/USD: group objects into materials of at most this many colours, for viewers that "
+            "ignore per-object colours (0: one white material)."
+        ),
+    ),
+    width: int | None = typer.Option(
+        None, "--width", min=1, max=32768, help=".blend/.pov: width the camera is framed for."
+    ),
+    height: int | None = typer.Option(
+        None, "--height", min=1, max=32768, help=".blend/.pov: height the camera is framed for."
+    ),
     out: Path = typer.Option(
-        ..., "--out", help="Output file: .glb .gltf .usdc .usda .usd .obj .ply .stl .pov"
+        ..., "--out", help="Output file: .glb .gltf .usdc .usda .usd .obj .ply .stl .pov .blend"
     ),
 ):
     """Export GENOME's assemblage on INPUT to another tool; the extension of OUT picks the format.
 
     .glb/.gltf: glTF with GPU instancing; .usdc/.usda: USD PointInstancer; .obj/.ply/.stl: one
     merged mesh for fabrication (warns when large, refuses very large ones without --force);
-    .pov: a POV-Ray scene.
-
+    .pov: a POV-Ray scene; .blend: a Blender scene ready to render (needs assemblage[blender]).
     Example: assemblage export pop/03.json --input photo.png --n 256 --out art.glb
     """
     import warnings
 
     from assemblage.export import ExportSizeWarning, export, writer_for
 
-    writer_for(out)  # an unsupported extension fails before the work
+    writer_for(out)  # an unsupported extension (or option) fails before the work
+    suffix = out.suffix.lower()
+    options = {"force": force} if suffix in (".obj", ".ply", ".stl") else {}
+    if suffix in (".glb", ".gltf", ".usdc", ".usda", ".usd"):
+        options["palette"] = palette
+    if width is not None or height is not None:
+        if suffix not in (".blend", ".pov"):
+            raise AssemblageError(
+                f"--width and --height frame the camera of .blend and .pov files, not {suffix}"
+            )
+        options["size"] = _size(width or 1280, height or 720)
     if genome.suffix.lower() == ".npz":
         from assemblage.assemble import Assemblage
 
@@ -565,7 +640,8 @@ def export_command(
         a = assemble(
             Genome.load(genome), canvas, _library(library), n, size_max=size_max, coverage=False
         )
-    options = {"force": force} if out.suffix.lower() in (".obj", ".ply", ".stl") else {}
+    if suffix == ".blend" and genome.suffix.lower() != ".npz" and a.canvas.kind == "mesh":
+        options["source"] = canvas  # the source model goes into the scene as its own object
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ExportSizeWarning)
         export(a, out, **options)
@@ -650,7 +726,10 @@ def studio(
     scheduler: str = typer.Option(
         "none",
         "--scheduler",
-        help="Where final renders run: none (threads of the studio), local (a Dask LocalCluster) or tcp://host:8786.",
+        help=(
+            "Where final renders run: none (threads of the studio), local (a Dask LocalCluster) or "
+            "tcp://host:8786."
+        ),
     ),
 ):
     """Start the breeding studio in the browser on http://HOST:PORT.

@@ -1,4 +1,4 @@
-"""Assemblages to export: one assembled on the bundled image, one made by hand with general frames."""
+"""Assemblages to export: one assembled on the bundled image, one by hand with general frames."""
 
 from __future__ import annotations
 

@@ -60,7 +60,8 @@ def test_cli_exports_a_saved_assemblage_with_a_library(planar, tmp_path):
     saved = planar.save(tmp_path / "objects.npz")
     library = tmp_path / "lib.toml"
     library.write_text(
-        '[[objects]]\nprimitive = "cube"\n[[objects]]\nprimitive = "sphere"\n[[objects]]\nprimitive = "cone"\n'
+        '[[objects]]\nprimitive = "cube"\n[[objects]]\nprimitive = "sphere"\n'
+        '[[objects]]\nprimitive = "cone"\n'
     )
     r = run("export", saved, "--library", library, "--out", tmp_path / "a.usda")
     assert r.exit_code == 0, r.output
