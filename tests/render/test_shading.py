@@ -144,7 +144,7 @@ def test_preview_and_gltf_of_a_user_mesh_get_identical_normals(mesh, monkeypatch
     finally:
         renderer.close()
     ((data, index),) = uploaded
-    doc, chunks = gltf_document(a)
+    doc, chunks = gltf_document(a, palette=None)  # one node per object, _COLOR_0 exact
     blob = b"".join(chunks)
     prim = doc["meshes"][0]["primitives"][0]
     position = accessor(doc, blob, prim["attributes"]["POSITION"])
