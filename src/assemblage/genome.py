@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from assemblage.errors import GenomeError, ParseError
-from assemblage.gp.evaluate import Domain, evaluate
+from assemblage.gp.evaluate import Domain, evaluate, shared_domain
 from assemblage.gp.generate import DEFAULT_CONFIG, GPConfig, random_tree
 from assemblage.gp.text import format_tree, parse
 from assemblage.gp.tree import Tree
@@ -192,24 +192,40 @@ class Genome:
         return write_atomic(path, json.dumps(self.to_dict(), indent=2) + "\n")
 
     # -- evaluation --------------------------------------------------------------------------
-    def evaluate(self, canvas, n: int, *, avg_window: int = 5) -> dict[str, np.ndarray]:
+    def evaluate(
+        self, canvas, n: int, *, avg_window: int = 5, memory_budget: int | None = None
+    ) -> dict[str, np.ndarray]:
         """Evaluate the five chromosomes over an n×n grid on `canvas`.
+
+        `memory_budget` (bytes; default `gp.evaluate`'s, 1 GiB or `$ASSEMBLAGE_GP_MEMORY_MB`)
+        bounds what evaluation allocates: a genome that needs more raises a GenomeError.
 
         Returns
         -------
         dict of chromosome name -> (n, n) float32 array clipped to [0, 1].
         """
-        return evaluate_genomes([self], canvas, n, avg_window=avg_window)[0]
+        return evaluate_genomes(
+            [self], canvas, n, avg_window=avg_window, memory_budget=memory_budget
+        )[0]
 
 
 def domain_for(canvas, n: int, *, avg_window: int = 5) -> Domain:
-    """The evaluation domain of `canvas` at grid size n (a canvas of None gives default maps)."""
+    """The evaluation domain of `canvas` at grid size n (a canvas of None gives default maps).
+
+    Built once per canvas, n and window and then reused (`gp.evaluate.shared_domain`).
+    """
     maps = canvas.feature_maps(n) if canvas is not None else None
-    return Domain(n, maps, avg_window=avg_window)
+    return shared_domain(n, maps, avg_window=avg_window)
 
 
 def evaluate_genomes(
-    genomes: Sequence[Genome], canvas, n: int, *, avg_window: int = 5, domain: Domain | None = None
+    genomes: Sequence[Genome],
+    canvas,
+    n: int,
+    *,
+    avg_window: int = 5,
+    domain: Domain | None = None,
+    memory_budget: int | None = None,
 ) -> list[dict[str, np.ndarray]]:
     """Evaluate many genomes at once; identical subtrees anywhere in them are computed once.
 
@@ -217,12 +233,9 @@ def evaluate_genomes(
     """
     domain = domain if domain is not None else domain_for(canvas, n, avg_window=avg_window)
     trees = [g.trees[c] for g in genomes for c in CHROMOSOMES]
-    arrays = evaluate(trees, domain)
-    out = []
-    for k in range(len(genomes)):
-        maps = {}
-        for j, c in enumerate(CHROMOSOMES):
-            a = arrays[k * len(CHROMOSOMES) + j]
-            maps[c] = np.clip(a, 0.0, 1.0, out=a)
-        out.append(maps)
-    return out
+    arrays = evaluate(trees, domain, memory_budget=memory_budget, clip=(0.0, 1.0))
+    k = len(CHROMOSOMES)
+    return [
+        dict(zip(CHROMOSOMES, arrays[i * k : (i + 1) * k], strict=True))
+        for i in range(len(genomes))
+    ]

@@ -1,23 +1,57 @@
-"""Vectorised float32 evaluation of expression trees over an n×n grid, sharing identical subtrees.
+"""Vectorised float32 evaluation of expression trees over an n×n grid, in bounded memory.
 
 All trees given to one `evaluate` call are merged into one DAG by hash-consing, so a subtree that
 occurs many times across a population (crossover makes many) is computed once. Constant subtrees
-fold to scalars; buffers are recycled as soon as their last reader has run; and interval bounds
-prove most nodes finite, so the non-finite check runs only where an overflow is possible.
+fold to scalars, and interval bounds prove most nodes finite, so the non-finite check runs only
+where an overflow is possible. The DAG is compiled into a `Program`: its array operations in
+order, each writing into a buffer that is reused once its value has been read for the last time.
+The program runs over blocks of grid rows: a block's buffers stay in the processor's cache, and
+the peak memory, estimated before evaluating, stays within a budget (`default_memory_budget()`,
+or `$ASSEMBLAGE_GP_MEMORY_MB`): a genome that would need more is refused with a `GenomeError`.
 """
 
 from __future__ import annotations
 
+import os
 import threading
+from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from assemblage.errors import GenomeError
 from assemblage.gp.primitives import FUNCTIONS, TERMINALS, is_bounded_finite
 from assemblage.gp.tree import Tree
 
 #: Values of the feature maps on a domain that was given none (no texture or curvature).
 DEFAULT_MAP_VALUES = {"image": 0.5, "getelliptical": 0.0, "gethyperbolic": 0.0}
+
+#: Memory one evaluation may allocate (results included) unless told otherwise, in bytes.
+DEFAULT_MEMORY_BUDGET = 1024 * 2**20
+#: Environment variable that overrides `DEFAULT_MEMORY_BUDGET`, in MiB.
+BUDGET_VARIABLE = "ASSEMBLAGE_GP_MEMORY_MB"
+#: Row blocks aim at buffers of about this many bytes in all (a processor cache)...
+BLOCK_BYTES = 1 * 2**20
+#: ...but at least this many cells per operation, so that a NumPy call's overhead stays small...
+MIN_BLOCK_CELLS = 16384
+#: ...and never more than this many bytes of buffers, however many values are live at once.
+MAX_BLOCK_BYTES = 128 * 2**20
+#: Domains kept by `shared_domain` (each holds a few n×n maps and the window-mean table).
+DOMAIN_CACHE_SIZE = 4
+
+
+def default_memory_budget() -> int:
+    """Bytes one evaluation may allocate: `$ASSEMBLAGE_GP_MEMORY_MB` MiB, else 1 GiB."""
+    value = os.environ.get(BUDGET_VARIABLE, "").strip()
+    if not value:
+        return DEFAULT_MEMORY_BUDGET
+    try:
+        mib = float(value)
+    except ValueError:
+        mib = -1.0
+    if not mib > 0:
+        raise GenomeError(f"${BUDGET_VARIABLE} must be a positive number of MiB, got {value!r}")
+    return int(mib * 2**20)
 
 
 class Domain:
@@ -57,14 +91,16 @@ class Domain:
                 m = np.asarray(given[name], dtype=np.float32)
                 if m.shape != (n, n):
                     raise ValueError(f"feature map {name!r} has shape {m.shape}, expected {(n, n)}")
-                arrays[name] = np.clip(np.nan_to_num(m, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+                if m.flags.writeable or not (m.min() >= 0.0 and m.max() <= 1.0):  # else: as is
+                    m = np.clip(np.nan_to_num(m, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+                arrays[name] = m
             else:
                 arrays[name] = np.full((n, n), default, dtype=np.float32)
         for a in arrays.values():
-            a.flags.writeable = False
+            if a.flags.writeable:
+                a.flags.writeable = False
         self._arrays = arrays
         self._window_means: np.ndarray | None = None
-        self._scratch = threading.local()
 
     def terminal(self, name: str) -> np.ndarray:
         """The (n, n) float32 array of a named terminal (read-only)."""
@@ -99,56 +135,310 @@ class Domain:
     def window_mean(self, a, b, out=None):
         """`avg(a, b)`: the window mean of `image` around the point (x = a, y = b).
 
-        With `out` (an (n, n) float32 buffer that may alias `a` or `b`) the result is written there.
+        Scalars give a float32 scalar, arrays an array of their shape (written into `out`, which
+        may alias `a` or `b`, when given). The evaluator's own kernel does the same in its blocks.
         """
-        means = self.window_means
+        value = self.window_means[self.cell_index(b), self.cell_index(a)]
         if out is None:
-            return np.float32(means[self.cell_index(b), self.cell_index(a)])
-        if np.ndim(a) == 0 and np.ndim(b) == 0:
-            out.fill(means[self.cell_index(b), self.cell_index(a)])
-            return out
-        # Persistent per-thread scratch: fresh multi-megabyte temporaries cost more in page
-        # faults than the arithmetic itself.
-        scratch = getattr(self._scratch, "buffers", None)
-        if scratch is None:
-            scratch = self._scratch.buffers = (
-                np.zeros(out.shape, np.float32),
-                np.zeros(out.shape, np.intp),
-                np.zeros(out.shape, np.intp),
-            )
-        f, flat, col = scratch
-        top = np.float32(self.n - 1)
-        for v, idx in ((a, col), (b, flat)):
-            np.multiply(v, np.float32(self.n), out=f)
-            np.maximum(f, 0, out=f)
-            np.minimum(f, top, out=f)
-            np.copyto(idx, f, casting="unsafe")  # truncation = floor for non-negative values
-        flat *= self.n
-        flat += col
-        np.take(means.ravel(), flat, out=out, mode="wrap")
+            return np.float32(value) if np.ndim(value) == 0 else value
+        out[...] = value
         return out
 
 
-def evaluate(trees: Tree | Sequence[Tree], domain: Domain, *, stats: dict | None = None):
+_domains: OrderedDict[tuple, tuple[tuple, Domain]] = OrderedDict()
+_domains_lock = threading.Lock()
+
+
+def shared_domain(
+    n: int, maps: Mapping[str, np.ndarray] | None = None, *, avg_window: int = 5
+) -> Domain:
+    """`Domain(n, maps, avg_window=...)`, reused while the same map arrays are given again.
+
+    A canvas hands out the same arrays for the same n, so the domain and its window-mean table are
+    built once per canvas, grid size and window, not once per genome. The last
+    `DOMAIN_CACHE_SIZE` domains are kept (they hold references to their maps).
+    """
+    given = tuple(sorted((k.lower(), v) for k, v in (maps or {}).items()))
+    key = (int(n), int(avg_window), tuple((k, id(v)) for k, v in given))
+    with _domains_lock:
+        hit = _domains.get(key)
+        if hit is not None and all(a is b for (_, a), (_, b) in zip(hit[0], given, strict=True)):
+            _domains.move_to_end(key)
+            return hit[1]
+    domain = Domain(n, maps, avg_window=avg_window)
+    domain.window_means  # noqa: B018 - build the table once, outside the lock
+    with _domains_lock:
+        _domains[key] = (given, domain)
+        _domains.move_to_end(key)
+        while len(_domains) > DOMAIN_CACHE_SIZE:
+            _domains.popitem(last=False)
+    return domain
+
+
+def evaluate(
+    trees: Tree | Sequence[Tree],
+    domain: Domain,
+    *,
+    memory_budget: int | None = None,
+    clip: tuple[float, float] | None = None,
+    stats: dict | None = None,
+):
     """Evaluate one tree or many over `domain`.
+
+    The trees are compiled into one program (shared subtrees once, constants folded, a buffer
+    plan), whose peak memory is estimated before anything is computed; the program then runs
+    over row blocks of the grid small enough to stay in the processor's cache and to keep that
+    peak within `memory_budget`.
+
+    Parameters
+    ----------
+    trees : one Tree, or a sequence of them.
+    domain : the grid and its feature maps.
+    memory_budget : bytes this call may allocate (results included); default
+        `default_memory_budget()`. A genome that would need more even one grid row at a time
+        raises a `GenomeError` naming the estimate and the budget, before any work is done.
+    clip : (low, high) to clip every result into, or None.
+    stats : if a dict, it receives `nodes` (total nodes of all trees), `unique` (distinct
+        subtrees after merging), `computed` (array operations per grid cell), `buffers` (row-block
+        buffers live at once), `block_rows` (rows per block) and `estimate` (bytes).
 
     Returns
     -------
     (n, n) float32 array for one tree, or a list of them (one per tree, each a fresh array the
     caller owns). Every value is finite.
-
-    If `stats` is a dict it receives `nodes` (total nodes of all trees), `unique` (distinct
-    subtrees after merging) and `computed` (array operations actually run).
     """
     single = isinstance(trees, Tree)
     tree_list = [trees] if single else list(trees)
     with np.errstate(all="ignore"):
-        results = _evaluate_dag(tree_list, domain, stats)
+        program = Program(tree_list, domain)
+        budget = default_memory_budget() if memory_budget is None else int(memory_budget)
+        rows = program.block_rows(budget)
+        results = program.run(rows, clip)
+    if stats is not None:
+        stats["nodes"] = sum(t.size for t in tree_list)
+        stats["unique"] = program.unique
+        stats["computed"] = len(program.steps)
+        stats["buffers"] = program.buffers
+        stats["block_rows"] = rows
+        stats["estimate"] = program.estimate(rows)
     return results[0] if single else results
 
 
-def _evaluate_dag(trees: list[Tree], domain: Domain, stats: dict | None) -> list[np.ndarray]:
-    # 1. Merge all trees into one DAG of unique subtrees; ids are in topological order.
+class Work:
+    """Scratch of one row block, lent to the primitives' kernels.
+
+    Attributes: `domain`; `n`; `means` — the domain's window means, flat (n², ) float32;
+    `exact_index` — whether flat cell indices are exact in float32; and (h, n) buffers `mask`
+    (bool), `index`, `column` (intp) and `tmp` (float32).
+    """
+
+    __slots__ = ("domain", "n", "means", "exact_index", "mask", "index", "column", "tmp")
+
+    def __init__(self, domain: Domain, rows: int):
+        n = domain.n
+        self.domain = domain
+        self.n = n
+        self.means = domain.window_means.ravel()
+        self.exact_index = n * n <= 1 << 24
+        self.mask = np.zeros((rows, n), dtype=bool)
+        self.index = np.zeros((rows, n), dtype=np.intp)
+        self.column = np.zeros((rows if not self.exact_index else 0, n), dtype=np.intp)
+        self.tmp = np.zeros((rows, n), dtype=np.float32)
+
+    def head(self, h: int) -> Work:
+        """The same scratch cut to the first `h` rows."""
+        w = object.__new__(Work)
+        w.domain, w.n, w.means, w.exact_index = self.domain, self.n, self.means, self.exact_index
+        w.mask, w.index, w.column, w.tmp = (
+            self.mask[:h],
+            self.index[:h],
+            self.column[:h],
+            self.tmp[:h],
+        )
+        return w
+
+    @staticmethod
+    def bytes_per_row(n: int) -> int:
+        """Bytes of scratch per grid row."""
+        per_cell = 1 + 8 + 4 + (8 if n * n > 1 << 24 else 0)
+        return per_cell * n
+
+
+class Program:
+    """Trees compiled for one domain: the array operations in order, and where each value lives.
+
+    Every value has a location: a float32 constant, a terminal map of the domain, a result array
+    (for the trees' roots) or one of `buffers` row-block buffers, which is reused as soon as the
+    value in it has been read for the last time. A location is an index into the list that
+    `locations` builds for each row block: buffers, then results, then terminals, then constants.
+    """
+
+    def __init__(self, trees: list[Tree], domain: Domain):
+        self.domain = domain
+        self.n = domain.n
+        tokens, children, roots = _merge(trees)
+        self.unique = len(tokens)
+        self.roots = roots
+        count = len(tokens)
+        constant: list = [None] * count  # float32 value of a folded node
+        bounds: list = [None] * count
+        uses = [0] * count
+        array_nodes = []
+        for i, (token, kids) in enumerate(zip(tokens, children, strict=True)):
+            if not isinstance(token, str):
+                v = np.float32(token)  # beyond float32's range -> inf -> 0, as any non-finite
+                constant[i] = v if np.isfinite(v) else np.float32(0.0)
+            elif token not in FUNCTIONS:
+                bounds[i] = (0.0, 1.0)  # a terminal map
+                continue
+            elif all(constant[k] is not None for k in kids):
+                v = np.float32(FUNCTIONS[token].apply([constant[k] for k in kids], domain))
+                constant[i] = v if np.isfinite(v) else np.float32(0.0)
+            else:
+                bounds[i] = FUNCTIONS[token].bounds([bounds[k] for k in kids])
+                array_nodes.append(i)
+                for k in kids:
+                    uses[k] += 1
+                continue
+            bounds[i] = (float(constant[i]), float(constant[i]))
+        self.constant = constant
+
+        # Buffer plan, in evaluation order: a value's buffer is free after its last reader.
+        buffer_of: dict[int, int] = {}
+        computed = set(array_nodes)
+        results = {r: None for r in roots if r in computed}  # distinct, in order
+        self.result_nodes = list(results)
+        free: list[int] = []
+        buffers = 0
+        plan = []
+        for i in array_nodes:
+            f = FUNCTIONS[tokens[i]]
+            kids = children[i]
+            if i not in results:
+                reuse = None
+                if f.in_place:
+                    for k in kids:
+                        if k in buffer_of and uses[k] == kids.count(k):
+                            reuse = buffer_of[k]
+                            break
+                if reuse is None:
+                    if free:
+                        reuse = free.pop()
+                    else:
+                        reuse, buffers = buffers, buffers + 1
+                buffer_of[i] = reuse
+            plan.append((f.kernel, kids, i, not is_bounded_finite(bounds[i])))
+            for k in set(kids):
+                uses[k] -= kids.count(k)
+                if uses[k] == 0 and k in buffer_of and buffer_of[k] != buffer_of.get(i):
+                    free.append(buffer_of[k])
+        self.buffers = buffers
+
+        # Locations: buffers, results, terminals, constants.
+        location: dict[int, int] = dict(buffer_of)
+        for j, r in enumerate(self.result_nodes):
+            location[r] = buffers + j
+        self.constants: list[np.float32] = []
+        for i in range(count):
+            if i in location:
+                continue
+            if constant[i] is not None:
+                location[i] = buffers + len(results) + len(TERMINALS) + len(self.constants)
+                self.constants.append(constant[i])
+            elif tokens[i] in TERMINALS:
+                location[i] = buffers + len(results) + TERMINALS.index(tokens[i])
+        self.tokens = tokens
+        self.steps = [
+            (kernel, tuple(location[k] for k in kids), location[i], check)
+            for kernel, kids, i, check in plan
+        ]
+
+    def locations(self, blocks, results, r0: int, r1: int) -> list:
+        """The values of every location for rows r0:r1 (views; constants as scalars)."""
+        terminals = [self.domain.terminal(t)[r0:r1] for t in TERMINALS]
+        return [*blocks, *(res[r0:r1] for res in results), *terminals, *self.constants]
+
+    # -- memory --------------------------------------------------------------------------------
+    def estimate(self, rows: int) -> int:
+        """Peak bytes a run in blocks of `rows` rows allocates: results and block buffers."""
+        n = self.n
+        results = len(self.roots) * n * n * 4
+        return results + rows * (self.buffers * n * 4 + Work.bytes_per_row(n))
+
+    def block_rows(self, budget: int) -> int:
+        """Rows per block: enough cells per operation to amortise its call, buffers about the
+        size of a cache, and the peak within `budget`.
+
+        Raises GenomeError when even one row at a time would exceed `budget`.
+        """
+        n = self.n
+        per_row = self.buffers * n * 4 + Work.bytes_per_row(n)
+        rows = max(BLOCK_BYTES // per_row, -(-MIN_BLOCK_CELLS // n))
+        rows = min(rows, max(1, MAX_BLOCK_BYTES // per_row), n)
+        if self.estimate(rows) > budget:
+            rows = max(1, (budget - self.estimate(0)) // per_row)
+            if self.estimate(rows) > budget:
+                raise GenomeError(
+                    f"evaluating {len(self.roots)} tree(s) at n = {n} needs about "
+                    f"{_mib(self.estimate(1))} ({self.buffers} intermediate values live at "
+                    f"once), over the memory budget of {_mib(budget)} "
+                    f"(memory_budget, or ${BUDGET_VARIABLE} in MiB)"
+                )
+        return int(rows)
+
+    # -- running -------------------------------------------------------------------------------
+    def run(self, rows: int, clip: tuple[float, float] | None = None) -> list[np.ndarray]:
+        """Evaluate in blocks of `rows` rows; one fresh (n, n) float32 array per tree."""
+        n, domain = self.n, self.domain
+        results = [np.zeros((n, n), dtype=np.float32) for _ in self.result_nodes]
+        if self.steps:
+            blocks = [np.zeros((rows, n), dtype=np.float32) for _ in range(self.buffers)]
+            work = Work(domain, rows)
+            for r0 in range(0, n, rows):
+                r1 = min(n, r0 + rows)
+                if r1 - r0 == rows:
+                    loc = self.locations(blocks, results, r0, r1)
+                    tile = work
+                else:
+                    loc = self.locations([b[: r1 - r0] for b in blocks], results, r0, r1)
+                    tile = work.head(r1 - r0)
+                for kernel, args, out, check in self.steps:
+                    target = loc[out]
+                    kernel([loc[a] for a in args], target, tile)
+                    if check:
+                        _zero_non_finite(target, tile.mask)
+                if clip is not None:
+                    for res in results:
+                        np.clip(res[r0:r1], clip[0], clip[1], out=res[r0:r1])
+
+        out = []
+        claimed: set[int] = set()
+        for r in self.roots:
+            if r in claimed:
+                a = results[self.result_nodes.index(r)].copy()
+            elif r in self.result_nodes:
+                claimed.add(r)
+                out.append(results[self.result_nodes.index(r)])
+                continue
+            elif self.constant[r] is not None:
+                a = np.full((n, n), self.constant[r], dtype=np.float32)
+            else:
+                a = np.array(domain.terminal(self.tokens[r]), dtype=np.float32, copy=True)
+            if clip is not None and r not in self.result_nodes:
+                np.clip(a, clip[0], clip[1], out=a)
+            out.append(a)
+        return out
+
+
+def _zero_non_finite(values: np.ndarray, mask: np.ndarray) -> None:
+    np.isfinite(values, out=mask)
+    if not mask.all():
+        np.logical_not(mask, out=mask)
+        np.copyto(values, np.float32(0.0), where=mask)
+
+
+def _merge(trees: list[Tree]) -> tuple[list, list[tuple[int, ...]], list[int]]:
+    """All trees as one DAG of unique subtrees: (tokens, children, roots); ids are topological."""
     index: dict[tuple, int] = {}
     tokens: list = []
     children: list[tuple[int, ...]] = []
@@ -169,83 +459,11 @@ def _evaluate_dag(trees: list[Tree], domain: Domain, stats: dict | None) -> list
                 children.append(key[1])
             stack.append(node)
         roots.append(stack.pop())
-
-    count = len(tokens)
-    refs = [0] * count
-    for kids in children:
-        for k in kids:
-            refs[k] += 1
-    for r in roots:
-        refs[r] += 1 << 30  # roots are never released
-
-    # 2. Compute each node once, folding constants and recycling buffers.
-    n = domain.n
-    values: list = [None] * count
-    bounds: list = [None] * count
-    owned = [False] * count  # whether values[i] is a buffer this call may recycle
-    pool: list[np.ndarray] = []
-    computed = 0
-    for i in range(count):
-        token = tokens[i]
-        kids = children[i]
-        if not isinstance(token, str):
-            v = np.float32(token)  # beyond float32's range -> inf -> 0, as any non-finite value
-            v = v if np.isfinite(v) else np.float32(0.0)
-            values[i], bounds[i] = v, (float(v), float(v))
-            continue
-        f = FUNCTIONS.get(token)
-        if f is None:
-            values[i], bounds[i] = domain.terminal(token), (0.0, 1.0)
-            continue
-        args = [values[k] for k in kids]
-        interval = f.bounds([bounds[k] for k in kids])
-        if all(np.ndim(a) == 0 for a in args):
-            v = np.float32(f.apply(args, None, domain))
-            if not np.isfinite(v):
-                v = np.float32(0.0)
-            values[i], bounds[i] = v, (float(v), float(v))
-        else:
-            out = None
-            for k in kids:
-                if owned[k] and refs[k] == kids.count(k):
-                    out = values[k]
-                    owned[k] = False
-                    break
-            if out is None:
-                out = pool.pop() if pool else np.zeros((n, n), dtype=np.float32)
-            v = f.apply(args, out, domain)
-            computed += 1
-            if not is_bounded_finite(interval):
-                finite = np.isfinite(v)
-                if not finite.all():
-                    v[~finite] = 0.0
-                interval = (-np.inf, np.inf)
-            values[i], bounds[i], owned[i] = v, interval, True
-        for k in kids:
-            refs[k] -= 1
-            if refs[k] == 0:
-                if owned[k]:
-                    pool.append(values[k])
-                    owned[k] = False
-                values[k] = None
-
-    # 3. Hand each tree its own array.
-    results = []
-    claimed: set[int] = set()
-    for r in roots:
-        v = values[r]
-        if np.ndim(v) == 0:
-            results.append(np.full((n, n), v, dtype=np.float32))
-        elif owned[r] and r not in claimed:
-            claimed.add(r)
-            results.append(v)
-        else:
-            results.append(np.array(v, dtype=np.float32, copy=True))
-    if stats is not None:
-        stats["nodes"] = sum(t.size for t in trees)
-        stats["unique"] = count
-        stats["computed"] = computed
-    return results
+    return tokens, children, roots
 
 
-__all__ = ["Domain", "evaluate", "TERMINALS"]
+def _mib(nbytes: int) -> str:
+    return f"{nbytes / 2**20:,.0f} MiB"
+
+
+__all__ = ["Domain", "Program", "evaluate", "TERMINALS"]

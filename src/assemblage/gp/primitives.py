@@ -26,62 +26,111 @@ Interval = tuple[float, float]
 class Function:
     """A primitive of arity >= 1.
 
-    `apply(args, out, domain)` computes the result; `out` is an (n, n) float32 buffer it may write
-    (it may alias an argument) or None when every argument is a scalar.
+    `apply(args, domain)` computes the result for scalar arguments (constant folding) as a
+    float32 scalar. `kernel(args, out, work)` writes the result for one tile of the grid into
+    `out`, an (h, n) float32 buffer; at least one argument is an (h, n) float32 array, the others
+    are float32 scalars, and `work` (the evaluator's `Work`) lends scratch buffers of the tile's
+    shape and the domain's window-mean table. `out` may alias an argument only when `in_place`.
     `bounds(intervals)` returns an interval enclosing every possible output.
     """
 
     name: str
     arity: int
     apply: Callable
+    kernel: Callable
     bounds: Callable[[list[Interval]], Interval]
+    in_place: bool = True
 
 
 def _ufunc1(ufunc):
-    def apply(args, out, domain):
-        if out is None:
-            return ufunc(np.float32(args[0]))
-        return ufunc(args[0], out=out)
+    def apply(args, domain):
+        return ufunc(np.float32(args[0]))
 
-    return apply
+    def kernel(args, out, work):
+        ufunc(args[0], out=out)
+
+    return apply, kernel
 
 
 def _ufunc2(ufunc):
-    def apply(args, out, domain):
-        a, b = args
-        if out is None:
-            return ufunc(np.float32(a), np.float32(b))
-        return ufunc(a, b, out=out)
+    def apply(args, domain):
+        return ufunc(np.float32(args[0]), np.float32(args[1]))
 
-    return apply
+    def kernel(args, out, work):
+        ufunc(args[0], args[1], out=out)
+
+    return apply, kernel
 
 
-def _protected_div(args, out, domain):
+def _protected_div(args, domain):
+    a, b = np.float32(args[0]), np.float32(args[1])
+    return np.float32(1.0) if abs(b) < DIVISION_EPSILON else np.divide(a, b)
+
+
+def _protected_div_kernel(args, out, work):
     a, b = args
-    if out is None:
-        b = np.float32(b)
-        return np.float32(1.0) if abs(b) < DIVISION_EPSILON else np.divide(np.float32(a), b)
-    small = np.abs(b) < DIVISION_EPSILON  # computed before `out` may overwrite b
-    np.divide(a, b, out=out)
-    if np.ndim(small) == 0:
-        if small:
+    if np.ndim(b) == 0:
+        if abs(b) < DIVISION_EPSILON:
             out.fill(1.0)
-    elif small.any():
+        else:
+            np.divide(a, b, out=out)
+        return
+    small = work.mask
+    np.less(np.abs(b, out=out), DIVISION_EPSILON, out=small)
+    np.divide(a, b, out=out)
+    if small.any():
         np.copyto(out, np.float32(1.0), where=small)
-    return out
 
 
-def _pow(args, out, domain):
+def _pow(args, domain):
+    return np.power(np.abs(np.float32(args[0])), np.float32(args[1]))
+
+
+def _pow_kernel(args, out, work):
     a, b = args
-    if out is None:
-        return np.power(np.abs(np.float32(a)), np.float32(b))
-    # `out` may alias b: take |a| into `out` only when that cannot clobber b.
-    base = np.abs(a) if (out is b or np.ndim(a) == 0) else np.abs(a, out=out)
-    return np.power(base, b, out=out)
+    base = np.abs(a) if np.ndim(a) == 0 else np.abs(a, out=out)
+    np.power(base, b, out=out)
 
 
-def _avg(args, out, domain):
-    return domain.window_mean(args[0], args[1], out=out)
+def _avg(args, domain):
+    return domain.window_mean(args[0], args[1])
+
+
+def _avg_kernel(args, out, work):
+    # Window means are looked up at flat cell index row * n + col, with
+    # cell(v) = floor(clip(v * n, 0, n - 1)) in float32, as `Domain.cell_index`.
+    a, b = args
+    n = np.float32(work.n)
+    index = work.index
+    if work.exact_index:  # row * n + col < 2**24: the index is exact in float32
+        if np.ndim(b) == 0:
+            out.fill(work.domain.cell_index(b) * work.n)
+        else:
+            _cells(b, n, out)
+            np.multiply(out, n, out=out)
+        if np.ndim(a) == 0:
+            np.add(out, np.float32(work.domain.cell_index(a)), out=out)
+        else:
+            np.add(out, _cells(a, n, work.tmp), out=out)
+        np.copyto(index, out, casting="unsafe")
+    else:
+        column = work.column
+        for v, idx in ((b, index), (a, column)):
+            if np.ndim(v) == 0:
+                idx.fill(work.domain.cell_index(v))
+            else:
+                np.copyto(idx, _cells(v, n, work.tmp), casting="unsafe")
+        index *= work.n
+        index += column
+    np.take(work.means, index, out=out, mode="wrap")
+
+
+def _cells(v, n, out):
+    """floor(clip(v * n, 0, n - 1)) into `out` (float32)."""
+    np.multiply(v, n, out=out)
+    np.maximum(out, 0, out=out)
+    np.minimum(out, n - 1, out=out)
+    return np.floor(out, out=out)
 
 
 def _mul_bounds(p: Interval, q: Interval) -> Interval:
@@ -150,23 +199,23 @@ def _sub(p, q):
 FUNCTIONS: dict[str, Function] = {
     f.name: f
     for f in (
-        Function("sin", 1, _ufunc1(np.sin), lambda i: (-1.0, 1.0)),
-        Function("cos", 1, _ufunc1(np.cos), lambda i: (-1.0, 1.0)),
-        Function("atan", 1, _ufunc1(np.arctan), lambda i: (-math.pi / 2, math.pi / 2)),
+        Function("sin", 1, *_ufunc1(np.sin), lambda i: (-1.0, 1.0)),
+        Function("cos", 1, *_ufunc1(np.cos), lambda i: (-1.0, 1.0)),
+        Function("atan", 1, *_ufunc1(np.arctan), lambda i: (-math.pi / 2, math.pi / 2)),
         Function(
-            "max", 2, _ufunc2(np.maximum), lambda i: (max(i[0][0], i[1][0]), max(i[0][1], i[1][1]))
+            "max", 2, *_ufunc2(np.maximum), lambda i: (max(i[0][0], i[1][0]), max(i[0][1], i[1][1]))
         ),
         Function(
-            "min", 2, _ufunc2(np.minimum), lambda i: (min(i[0][0], i[1][0]), min(i[0][1], i[1][1]))
+            "min", 2, *_ufunc2(np.minimum), lambda i: (min(i[0][0], i[1][0]), min(i[0][1], i[1][1]))
         ),
-        Function("abs", 1, _ufunc1(np.abs), lambda i: _abs_bounds(i[0])),
-        Function("+", 2, _ufunc2(np.add), lambda i: _add(i[0], i[1])),
-        Function("-", 2, _ufunc2(np.subtract), lambda i: _sub(i[0], i[1])),
-        Function("*", 2, _ufunc2(np.multiply), lambda i: _mul_bounds(i[0], i[1])),
-        Function("%", 2, _protected_div, lambda i: _div_bounds(i[0], i[1])),
-        Function("pow", 2, _pow, lambda i: _pow_bounds(i[0], i[1])),
-        Function("exp", 1, _ufunc1(np.exp), lambda i: _exp_bounds(i[0])),
-        Function("avg", 2, _avg, lambda i: (0.0, 1.0)),
+        Function("abs", 1, *_ufunc1(np.abs), lambda i: _abs_bounds(i[0])),
+        Function("+", 2, *_ufunc2(np.add), lambda i: _add(i[0], i[1])),
+        Function("-", 2, *_ufunc2(np.subtract), lambda i: _sub(i[0], i[1])),
+        Function("*", 2, *_ufunc2(np.multiply), lambda i: _mul_bounds(i[0], i[1])),
+        Function("%", 2, _protected_div, _protected_div_kernel, lambda i: _div_bounds(*i), False),
+        Function("pow", 2, _pow, _pow_kernel, lambda i: _pow_bounds(*i), False),
+        Function("exp", 1, *_ufunc1(np.exp), lambda i: _exp_bounds(i[0])),
+        Function("avg", 2, _avg, _avg_kernel, lambda i: (0.0, 1.0), False),
     )
 }
 
