@@ -36,6 +36,8 @@ BLOCK_BYTES = 1 * 2**20
 MIN_BLOCK_CELLS = 16384
 #: ...and never more than this many bytes of buffers, however many values are live at once.
 MAX_BLOCK_BYTES = 128 * 2**20
+#: With more buffers than this live at once, shared one-operation values are recomputed instead.
+REMATERIALISE_ABOVE = 64
 #: Domains kept by `shared_domain` (each holds a few n×n maps and the window-mean table).
 DOMAIN_CACHE_SIZE = 4
 
@@ -301,38 +303,50 @@ class Program:
                     uses[k] += 1
                 continue
             bounds[i] = (float(constant[i]), float(constant[i]))
-        self.constant = constant
 
         # Buffer plan, in evaluation order: a value's buffer is free after its last reader.
-        buffer_of: dict[int, int] = {}
         computed = set(array_nodes)
         results = {r: None for r in roots if r in computed}  # distinct, in order
         self.result_nodes = list(results)
-        free: list[int] = []
-        buffers = 0
-        plan = []
-        for i in array_nodes:
-            f = FUNCTIONS[tokens[i]]
-            kids = children[i]
-            if i not in results:
-                reuse = None
-                if f.in_place:
-                    for k in kids:
-                        if k in buffer_of and uses[k] == kids.count(k):
-                            reuse = buffer_of[k]
-                            break
-                if reuse is None:
-                    if free:
-                        reuse = free.pop()
-                    else:
-                        reuse, buffers = buffers, buffers + 1
-                buffer_of[i] = reuse
-            plan.append((f.kernel, kids, i, not is_bounded_finite(bounds[i])))
-            for k in set(kids):
-                uses[k] -= kids.count(k)
-                if uses[k] == 0 and k in buffer_of and buffer_of[k] != buffer_of.get(i):
-                    free.append(buffer_of[k])
+        children = list(children)
+        order = array_nodes
+        buffer_of, buffers = _plan_buffers(order, tokens, children, results)
+        if buffers > REMATERIALISE_ABOVE:
+            # Many values live at once: recompute each shared one-operation value (its arguments
+            # are terminals and constants) at every use rather than keep it, if that helps.
+            cheap = {
+                i
+                for i in array_nodes
+                if uses[i] > 1 and i not in results and not any(k in computed for k in children[i])
+            }
+            if cheap:
+                tokens, children = list(tokens), list(children)
+                order = []
+                for i in array_nodes:
+                    if i in cheap:
+                        continue
+                    kids = list(children[i])
+                    for p, k in enumerate(kids):
+                        if k in cheap:
+                            kids[p] = len(tokens)
+                            tokens.append(tokens[k])
+                            children.append(children[k])
+                            bounds.append(bounds[k])
+                            order.append(kids[p])
+                    children[i] = tuple(kids)
+                    order.append(i)
+                again, fewer = _plan_buffers(order, tokens, children, results)
+                if fewer < buffers:
+                    buffer_of, buffers = again, fewer
+                else:
+                    order = array_nodes
         self.buffers = buffers
+        plan = [
+            (FUNCTIONS[tokens[i]].kernel, children[i], i, not is_bounded_finite(bounds[i]))
+            for i in order
+        ]
+        count = len(tokens)
+        constant += [None] * (count - len(constant))
 
         # Locations: buffers, results, terminals, constants.
         location: dict[int, int] = dict(buffer_of)
@@ -348,6 +362,7 @@ class Program:
             elif tokens[i] in TERMINALS:
                 location[i] = buffers + len(results) + TERMINALS.index(tokens[i])
         self.tokens = tokens
+        self.constant = constant
         self.steps = [
             (kernel, tuple(location[k] for k in kids), location[i], check)
             for kernel, kids, i, check in plan
@@ -428,6 +443,47 @@ class Program:
                 np.clip(a, clip[0], clip[1], out=a)
             out.append(a)
         return out
+
+
+def _plan_buffers(
+    order: list[int], tokens: list, children: list, results
+) -> tuple[dict[int, int], int]:
+    """Buffers for the array operations `order` (node ids, each after its arguments): a value
+    not in `results` gets a buffer, reused once every reader of the value has run; a kernel that
+    works in place may write over an argument read for the last time.
+
+    Returns (buffer_of: node -> buffer, number of buffers).
+    """
+    computed = set(order)
+    uses = dict.fromkeys(order, 0)
+    for i in order:
+        for k in children[i]:
+            if k in computed:
+                uses[k] += 1
+    buffer_of: dict[int, int] = {}
+    free: list[int] = []
+    buffers = 0
+    for i in order:
+        kids = children[i]
+        if i not in results:
+            reuse = None
+            if FUNCTIONS[tokens[i]].in_place:
+                for k in kids:
+                    if k in buffer_of and uses[k] == kids.count(k):
+                        reuse = buffer_of[k]
+                        break
+            if reuse is None:
+                if free:
+                    reuse = free.pop()
+                else:
+                    reuse, buffers = buffers, buffers + 1
+            buffer_of[i] = reuse
+        for k in set(kids):
+            if k in computed:
+                uses[k] -= kids.count(k)
+                if uses[k] == 0 and k in buffer_of and buffer_of[k] != buffer_of.get(i):
+                    free.append(buffer_of[k])
+    return buffer_of, buffers
 
 
 def _zero_non_finite(values: np.ndarray, mask: np.ndarray) -> None:
