@@ -12,6 +12,7 @@ or `$ASSEMBLAGE_GP_MEMORY_MB`): a genome that would need more is refused with a 
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 from collections import OrderedDict
@@ -280,13 +281,25 @@ class Program:
         self.n = domain.n
         tokens, children, roots = _merge(trees)
         self.unique = len(tokens)
-        self.roots = roots
         count = len(tokens)
         constant: list = [None] * count  # float32 value of a folded node
         bounds: list = [None] * count
         uses = [0] * count
         array_nodes = []
-        for i, (token, kids) in enumerate(zip(tokens, children, strict=True)):
+        checked: set[int] = set()  # nodes whose non-finite values must be zeroed
+        kernels: dict[int, tuple] = {}  # node -> (kernel, in_place) where specialised
+        children = list(children)
+        alias: dict[int, int] = {}  # node -> the argument node it always equals
+        for i, token in enumerate(tokens):
+            kids = children[i] = tuple(alias.get(k, k) for k in children[i])
+            f = FUNCTIONS.get(token) if isinstance(token, str) else None
+            same = None
+            if f is not None and f.identity is not None:
+                same = f.identity([bounds[k] for k in kids])
+            if same is not None:
+                alias[i] = kids[same]
+                constant[i], bounds[i] = constant[kids[same]], bounds[kids[same]]
+                continue
             if not isinstance(token, str):
                 v = np.float32(token)  # beyond float32's range -> inf -> 0, as any non-finite
                 constant[i] = v if np.isfinite(v) else np.float32(0.0)
@@ -297,7 +310,13 @@ class Program:
                 v = np.float32(FUNCTIONS[token].apply([constant[k] for k in kids], domain))
                 constant[i] = v if np.isfinite(v) else np.float32(0.0)
             else:
-                bounds[i] = FUNCTIONS[token].bounds([bounds[k] for k in kids])
+                intervals = [bounds[k] for k in kids]
+                bounds[i] = f.bounds(intervals)
+                if not is_bounded_finite(bounds[i]):
+                    checked.add(i)  # non-finite values become 0, which may lie outside
+                    bounds[i] = (-math.inf, math.inf)
+                special = f.specialise(intervals) if f.specialise is not None else None
+                kernels[i] = special or (f.kernel, f.in_place)
                 array_nodes.append(i)
                 for k in kids:
                     uses[k] += 1
@@ -305,12 +324,12 @@ class Program:
             bounds[i] = (float(constant[i]), float(constant[i]))
 
         # Buffer plan, in evaluation order: a value's buffer is free after its last reader.
+        self.roots = roots = [alias.get(r, r) for r in roots]
         computed = set(array_nodes)
         results = {r: None for r in roots if r in computed}  # distinct, in order
         self.result_nodes = list(results)
-        children = list(children)
         order = array_nodes
-        buffer_of, buffers = _plan_buffers(order, tokens, children, results)
+        buffer_of, buffers = _plan_buffers(order, children, kernels, results)
         if buffers > REMATERIALISE_ABOVE:
             # Many values live at once: recompute each shared one-operation value (its arguments
             # are terminals and constants) at every use rather than keep it, if that helps.
@@ -332,19 +351,21 @@ class Program:
                             tokens.append(tokens[k])
                             children.append(children[k])
                             bounds.append(bounds[k])
+                            kernels[kids[p]] = kernels[k]
+                            if k in checked:
+                                checked.add(kids[p])
                             order.append(kids[p])
                     children[i] = tuple(kids)
                     order.append(i)
-                again, fewer = _plan_buffers(order, tokens, children, results)
+                again, fewer = _plan_buffers(order, children, kernels, results)
                 if fewer < buffers:
                     buffer_of, buffers = again, fewer
                 else:
                     order = array_nodes
         self.buffers = buffers
-        plan = [
-            (FUNCTIONS[tokens[i]].kernel, children[i], i, not is_bounded_finite(bounds[i]))
-            for i in order
-        ]
+        plan = [(kernels[i][0], children[i], i, i in checked) for i in order]
+        # Clipping of results: only the sides their bounds do not already satisfy.
+        self.result_bounds = [bounds[r] for r in self.result_nodes]
         count = len(tokens)
         constant += [None] * (count - len(constant))
 
@@ -423,8 +444,11 @@ class Program:
                     if check:
                         _zero_non_finite(target, tile.mask)
                 if clip is not None:
-                    for res in results:
-                        np.clip(res[r0:r1], clip[0], clip[1], out=res[r0:r1])
+                    for res, (lo, hi) in zip(results, self.result_bounds, strict=True):
+                        if lo < clip[0]:
+                            np.maximum(res[r0:r1], clip[0], out=res[r0:r1])
+                        if hi > clip[1]:
+                            np.minimum(res[r0:r1], clip[1], out=res[r0:r1])
 
         out = []
         claimed: set[int] = set()
@@ -446,7 +470,7 @@ class Program:
 
 
 def _plan_buffers(
-    order: list[int], tokens: list, children: list, results
+    order: list[int], children: list, kernels: dict, results
 ) -> tuple[dict[int, int], int]:
     """Buffers for the array operations `order` (node ids, each after its arguments): a value
     not in `results` gets a buffer, reused once every reader of the value has run; a kernel that
@@ -467,7 +491,7 @@ def _plan_buffers(
         kids = children[i]
         if i not in results:
             reuse = None
-            if FUNCTIONS[tokens[i]].in_place:
+            if kernels[i][1]:  # (kernel, in_place)
                 for k in kids:
                     if k in buffer_of and uses[k] == kids.count(k):
                         reuse = buffer_of[k]

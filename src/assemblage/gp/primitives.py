@@ -32,6 +32,9 @@ class Function:
     are float32 scalars, and `work` (the evaluator's `Work`) lends scratch buffers of the tile's
     shape and the domain's window-mean table. `out` may alias an argument only when `in_place`.
     `bounds(intervals)` returns an interval enclosing every possible output.
+    Two optional rules let the evaluator do less where the arguments' intervals allow it, with
+    the same results: `identity(intervals)` is the index of an argument the result always equals
+    (None if none), and `specialise(intervals)` a cheaper `(kernel, in_place)` (or None).
     """
 
     name: str
@@ -40,6 +43,8 @@ class Function:
     kernel: Callable
     bounds: Callable[[list[Interval]], Interval]
     in_place: bool = True
+    identity: Callable[[list[Interval]], int | None] | None = None
+    specialise: Callable[[list[Interval]], tuple[Callable, bool] | None] | None = None
 
 
 def _ufunc1(ufunc):
@@ -82,6 +87,16 @@ def _protected_div_kernel(args, out, work):
         np.copyto(out, np.float32(1.0), where=small)
 
 
+def _divide_kernel(args, out, work):
+    np.divide(args[0], args[1], out=out)
+
+
+def _div_specialise(intervals):
+    """No |b| < DIVISION_EPSILON possible: a plain division."""
+    lo, hi = intervals[1]
+    return (_divide_kernel, True) if lo >= DIVISION_EPSILON or hi <= -DIVISION_EPSILON else None
+
+
 def _pow(args, domain):
     return np.power(np.abs(np.float32(args[0])), np.float32(args[1]))
 
@@ -90,6 +105,29 @@ def _pow_kernel(args, out, work):
     a, b = args
     base = np.abs(a) if np.ndim(a) == 0 else np.abs(a, out=out)
     np.power(base, b, out=out)
+
+
+def _power_kernel(args, out, work):
+    np.power(args[0], args[1], out=out)
+
+
+def _pow_specialise(intervals):
+    """A base that is never negative needs no abs."""
+    return (_power_kernel, True) if intervals[0][0] >= 0.0 else None
+
+
+def _abs_identity(intervals):
+    return 0 if intervals[0][0] >= 0.0 else None
+
+
+def _max_identity(intervals):
+    (alo, ahi), (blo, bhi) = intervals
+    return 0 if alo >= bhi else 1 if blo >= ahi else None
+
+
+def _min_identity(intervals):
+    (alo, ahi), (blo, bhi) = intervals
+    return 0 if ahi <= blo else 1 if bhi <= alo else None
 
 
 def _avg(args, domain):
@@ -203,17 +241,41 @@ FUNCTIONS: dict[str, Function] = {
         Function("cos", 1, *_ufunc1(np.cos), lambda i: (-1.0, 1.0)),
         Function("atan", 1, *_ufunc1(np.arctan), lambda i: (-math.pi / 2, math.pi / 2)),
         Function(
-            "max", 2, *_ufunc2(np.maximum), lambda i: (max(i[0][0], i[1][0]), max(i[0][1], i[1][1]))
+            "max",
+            2,
+            *_ufunc2(np.maximum),
+            lambda i: (max(i[0][0], i[1][0]), max(i[0][1], i[1][1])),
+            identity=_max_identity,
         ),
         Function(
-            "min", 2, *_ufunc2(np.minimum), lambda i: (min(i[0][0], i[1][0]), min(i[0][1], i[1][1]))
+            "min",
+            2,
+            *_ufunc2(np.minimum),
+            lambda i: (min(i[0][0], i[1][0]), min(i[0][1], i[1][1])),
+            identity=_min_identity,
         ),
-        Function("abs", 1, *_ufunc1(np.abs), lambda i: _abs_bounds(i[0])),
+        Function("abs", 1, *_ufunc1(np.abs), lambda i: _abs_bounds(i[0]), identity=_abs_identity),
         Function("+", 2, *_ufunc2(np.add), lambda i: _add(i[0], i[1])),
         Function("-", 2, *_ufunc2(np.subtract), lambda i: _sub(i[0], i[1])),
         Function("*", 2, *_ufunc2(np.multiply), lambda i: _mul_bounds(i[0], i[1])),
-        Function("%", 2, _protected_div, _protected_div_kernel, lambda i: _div_bounds(*i), False),
-        Function("pow", 2, _pow, _pow_kernel, lambda i: _pow_bounds(*i), False),
+        Function(
+            "%",
+            2,
+            _protected_div,
+            _protected_div_kernel,
+            lambda i: _div_bounds(*i),
+            False,
+            specialise=_div_specialise,
+        ),
+        Function(
+            "pow",
+            2,
+            _pow,
+            _pow_kernel,
+            lambda i: _pow_bounds(*i),
+            False,
+            specialise=_pow_specialise,
+        ),
         Function("exp", 1, *_ufunc1(np.exp), lambda i: _exp_bounds(i[0])),
         Function("avg", 2, _avg, _avg_kernel, lambda i: (0.0, 1.0), False),
     )
