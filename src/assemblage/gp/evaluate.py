@@ -39,6 +39,8 @@ MIN_BLOCK_CELLS = 16384
 MAX_BLOCK_BYTES = 128 * 2**20
 #: With more buffers than this live at once, shared one-operation values are recomputed instead.
 REMATERIALISE_ABOVE = 64
+#: avg computes flat table indices in float32 while they stay below this (exact integers).
+EXACT_INDEX_LIMIT = 1 << 24
 #: Domains kept by `shared_domain` (each holds a few n×n maps and the window-mean table).
 DOMAIN_CACHE_SIZE = 4
 
@@ -104,6 +106,7 @@ class Domain:
                 a.flags.writeable = False
         self._arrays = arrays
         self._window_means: np.ndarray | None = None
+        self._padded_means: np.ndarray | None = None
 
     def terminal(self, name: str) -> np.ndarray:
         """The (n, n) float32 array of a named terminal (read-only)."""
@@ -128,6 +131,14 @@ class Domain:
             self._window_means = np.clip(total / count, 0.0, 1.0).astype(np.float32)
             self._window_means.flags.writeable = False
         return self._window_means
+
+    @property
+    def padded_window_means(self) -> np.ndarray:
+        """(n + 1, n + 1) float32: `window_means` with its last row and column repeated once."""
+        if self._padded_means is None:
+            self._padded_means = np.pad(self.window_means, ((0, 1), (0, 1)), mode="edge")
+            self._padded_means.flags.writeable = False
+        return self._padded_means
 
     def cell_index(self, v):
         """Grid cell index of coordinate(s) `v`, clamped into the square: floor(v·n) in [0, n−1]."""
@@ -231,27 +242,40 @@ class Work:
     """Scratch of one row block, lent to the primitives' kernels.
 
     Attributes: `domain`; `n`; `means` — the domain's window means, flat (n², ) float32;
+    `padded_means` — the same padded by a copy of the last row and column, flat ((n + 1)², );
     `exact_index` — whether flat cell indices are exact in float32; and (h, n) buffers `mask`
     (bool), `index`, `column` (intp) and `tmp` (float32).
     """
 
-    __slots__ = ("domain", "n", "means", "exact_index", "mask", "index", "column", "tmp")
+    __slots__ = (
+        "domain",
+        "n",
+        "means",
+        "padded_means",
+        "exact_index",
+        "mask",
+        "index",
+        "column",
+        "tmp",
+    )
 
     def __init__(self, domain: Domain, rows: int):
         n = domain.n
         self.domain = domain
         self.n = n
         self.means = domain.window_means.ravel()
-        self.exact_index = n * n <= 1 << 24
+        self.exact_index = (n + 1) ** 2 <= EXACT_INDEX_LIMIT
+        self.padded_means = domain.padded_window_means.ravel() if self.exact_index else None
         self.mask = np.zeros((rows, n), dtype=bool)
         self.index = np.zeros((rows, n), dtype=np.intp)
-        self.column = np.zeros((rows if not self.exact_index else 0, n), dtype=np.intp)
+        self.column = np.zeros((0 if self.exact_index else rows, n), dtype=np.intp)
         self.tmp = np.zeros((rows, n), dtype=np.float32)
 
     def head(self, h: int) -> Work:
         """The same scratch cut to the first `h` rows."""
         w = object.__new__(Work)
         w.domain, w.n, w.means, w.exact_index = self.domain, self.n, self.means, self.exact_index
+        w.padded_means = self.padded_means
         w.mask, w.index, w.column, w.tmp = (
             self.mask[:h],
             self.index[:h],
@@ -263,7 +287,7 @@ class Work:
     @staticmethod
     def bytes_per_row(n: int) -> int:
         """Bytes of scratch per grid row."""
-        per_cell = 1 + 8 + 4 + (8 if n * n > 1 << 24 else 0)
+        per_cell = 1 + 8 + 4 + (8 if (n + 1) ** 2 > EXACT_INDEX_LIMIT else 0)
         return per_cell * n
 
 

@@ -134,40 +134,62 @@ def _avg(args, domain):
     return domain.window_mean(args[0], args[1])
 
 
-def _avg_kernel(args, out, work):
-    # Window means are looked up at flat cell index row * n + col, with
-    # cell(v) = floor(clip(v * n, 0, n - 1)) in float32, as `Domain.cell_index`.
-    a, b = args
-    n = np.float32(work.n)
-    index = work.index
-    if work.exact_index:  # row * n + col < 2**24: the index is exact in float32
-        if np.ndim(b) == 0:
-            out.fill(work.domain.cell_index(b) * work.n)
-        else:
-            _cells(b, n, out)
-            np.multiply(out, n, out=out)
-        if np.ndim(a) == 0:
-            np.add(out, np.float32(work.domain.cell_index(a)), out=out)
-        else:
-            np.add(out, _cells(a, n, work.tmp), out=out)
-        np.copyto(index, out, casting="unsafe")
-    else:
+def _avg_kernel_for(clamp_a: tuple[bool, bool], clamp_b: tuple[bool, bool]):
+    """The `avg` kernel, clamping each coordinate only on the sides (low, high) where it needs.
+
+    The window means are looked up at cell(b) · (n + 1) + cell(a) in the domain's table padded
+    by a copy of its last row and column, with cell(v) = floor(clip(v · n, 0, n − 1)) in float32
+    as `Domain.cell_index`; a coordinate that never exceeds 1 may skip the upper clamp, since
+    floor(v · n) = n then reads the padding, equal to cell n − 1.
+    """
+
+    def kernel(args, out, work):
+        a, b = args
+        n = np.float32(work.n)
+        index = work.index
+        if work.exact_index:  # the flat index is an exact float32 integer
+            if np.ndim(b) == 0:
+                out.fill(work.domain.cell_index(b) * (work.n + 1))
+            else:
+                _cells(b, n, out, clamp_b)
+                np.multiply(out, n + 1, out=out)
+            if np.ndim(a) == 0:
+                np.add(out, np.float32(work.domain.cell_index(a)), out=out)
+            else:
+                np.add(out, _cells(a, n, work.tmp, clamp_a), out=out)
+            np.copyto(index, out, casting="unsafe")
+            np.take(work.padded_means, index, out=out, mode="wrap")
+            return
         column = work.column
         for v, idx in ((b, index), (a, column)):
             if np.ndim(v) == 0:
                 idx.fill(work.domain.cell_index(v))
             else:
-                np.copyto(idx, _cells(v, n, work.tmp), casting="unsafe")
+                np.copyto(idx, _cells(v, n, work.tmp, (True, True)), casting="unsafe")
         index *= work.n
         index += column
-    np.take(work.means, index, out=out, mode="wrap")
+        np.take(work.means, index, out=out, mode="wrap")
+
+    return kernel
 
 
-def _cells(v, n, out):
-    """floor(clip(v * n, 0, n - 1)) into `out` (float32)."""
+_avg_kernel = _avg_kernel_for((True, True), (True, True))
+
+
+def _avg_specialise(intervals):
+    """Clamp a coordinate below only if it can be negative, above only if it can exceed 1."""
+    (alo, ahi), (blo, bhi) = intervals
+    clamps = (alo < 0.0, ahi > 1.0), (blo < 0.0, bhi > 1.0)
+    return None if clamps == ((True, True), (True, True)) else (_avg_kernel_for(*clamps), False)
+
+
+def _cells(v, n, out, clamp):
+    """floor(clip(v * n, 0, n - 1)) into `out` (float32), clamping the sides `clamp` names."""
     np.multiply(v, n, out=out)
-    np.maximum(out, 0, out=out)
-    np.minimum(out, n - 1, out=out)
+    if clamp[0]:
+        np.maximum(out, 0, out=out)
+    if clamp[1]:
+        np.minimum(out, n - 1, out=out)
     return np.floor(out, out=out)
 
 
@@ -277,7 +299,9 @@ FUNCTIONS: dict[str, Function] = {
             specialise=_pow_specialise,
         ),
         Function("exp", 1, *_ufunc1(np.exp), lambda i: _exp_bounds(i[0])),
-        Function("avg", 2, _avg, _avg_kernel, lambda i: (0.0, 1.0), False),
+        Function(
+            "avg", 2, _avg, _avg_kernel, lambda i: (0.0, 1.0), False, specialise=_avg_specialise
+        ),
     )
 }
 
