@@ -39,6 +39,8 @@ MIN_BLOCK_CELLS = 16384
 MAX_BLOCK_BYTES = 128 * 2**20
 #: With more buffers than this live at once, shared one-operation values are recomputed instead.
 REMATERIALISE_ABOVE = 64
+#: Python objects per node of the compiled program and per buffer, in bytes (measured: ~600).
+BOOKKEEPING_BYTES = 1024
 #: avg computes flat table indices in float32 while they stay below this (exact integers).
 EXACT_INDEX_LIMIT = 1 << 24
 #: Domains kept by `shared_domain` (each holds a few n×n maps and the window-mean table).
@@ -420,10 +422,12 @@ class Program:
 
     # -- memory --------------------------------------------------------------------------------
     def estimate(self, rows: int) -> int:
-        """Peak bytes a run in blocks of `rows` rows allocates: results and block buffers."""
+        """Peak bytes of a run in blocks of `rows` rows: results, block buffers and scratch, and
+        the program's own bookkeeping (about `BOOKKEEPING_BYTES` per node and buffer)."""
         n = self.n
         results = len(self.roots) * n * n * 4
-        return results + rows * (self.buffers * n * 4 + Work.bytes_per_row(n))
+        bookkeeping = BOOKKEEPING_BYTES * (len(self.tokens) + self.buffers)
+        return results + bookkeeping + rows * (self.buffers * n * 4 + Work.bytes_per_row(n))
 
     def block_rows(self, budget: int) -> int:
         """Rows per block: enough cells per operation to amortise its call, buffers about the
@@ -567,7 +571,8 @@ def _merge(trees: list[Tree]) -> tuple[list, list[tuple[int, ...]], list[int]]:
 
 
 def _mib(nbytes: int) -> str:
-    return f"{nbytes / 2**20:,.0f} MiB"
+    mib = nbytes / 2**20
+    return f"{mib:.1f} MiB" if mib < 10 else f"{mib:,.0f} MiB"
 
 
 __all__ = ["Domain", "Program", "evaluate", "TERMINALS"]
