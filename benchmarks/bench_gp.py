@@ -1,8 +1,14 @@
-"""GP evaluation benchmark: node-evaluations per second of our engine against a DEAP baseline.
+"""GP evaluation benchmark: our engine against a plain tree walker (DEAP), side by side.
 
 Throughput is counted as (total nodes of all trees) × n² / seconds: the work a naive evaluator
-does, whatever our engine saves by sharing subtrees or folding constants. Two populations of 45
-trees are measured at n = 128, 256, 512 and 1024 on the bundled image's feature maps:
+does, whatever our engine saves by sharing subtrees or folding constants. Three workloads are
+measured on the bundled image's feature maps:
+
+* studio — nine `Genome.random` genomes evaluated one by one through `Genome.evaluate(canvas, n)`,
+  as the studio does (results clipped to [0, 1]; the canvas' domain and `avg`'s window-mean
+  table are built once per canvas and n, by the first, untimed call);
+
+and two populations of 45 trees, each evaluated in one call, at n = 128, 256, 512 and 1024:
 
 * ramped — `gen_ramped(45, depth=(2, 8))`, ramped half-and-half, sharing little beyond leaves;
 * bred — a random 9-genome population bred for a few generations, whose 45 trees share many
@@ -15,8 +21,9 @@ Its primitives are naive NumPy float32 functions with the engine's semantics (`a
 `domain.window_means` directly), each replacing non-finite results by 0 on every call.
 Compilation is done once, outside the timings.
 
-Targets (from the issue): >= 1.0e9 node-evals/s at n = 512 on the ramped population, and never
-slower than DEAP.
+Targets (issues 1 and 14): >= 1.0e9 node-evals/s at n = 512 on the ramped population, never
+slower than DEAP, and at n = 512 >= 2x DEAP on the studio's random genomes and >= 4x on the bred
+population (ratios of medians, both engines timed alternately in one run).
 """
 
 from __future__ import annotations
@@ -29,7 +36,7 @@ from harness import Check, median, seconds, table
 
 import assemblage
 import assemblage.defaults
-from assemblage import CHROMOSOMES, Population, gp
+from assemblage import CHROMOSOMES, Genome, Population, gp
 from assemblage.gp.primitives import DIVISION_EPSILON
 
 SIZES = (128, 256, 512, 1024)
@@ -41,6 +48,12 @@ BRED_SEED = 1
 BRED_GENERATIONS = 5
 TARGET_N = 512
 TARGET_RATE = 1.0e9
+#: Speed-up over DEAP required at TARGET_N: nine random genomes one by one, and the bred population.
+TARGET_STUDIO_SPEEDUP = 2.0
+TARGET_BRED_SPEEDUP = 4.0
+STUDIO_SEED = 0
+STUDIO_SIZES = (128, 256, 512)
+STUDIO_REPEATS = {128: 11, 256: 7, 512: 7}
 #: Agreement of the baseline with our engine, per value.
 RTOL, ATOL = 1e-5, 1e-6
 
@@ -60,9 +73,16 @@ def bred_trees() -> list[gp.Tree]:
     return [g.trees[c] for g in pop for c in CHROMOSOMES]
 
 
+def studio_genomes() -> list[Genome]:
+    return [Genome.random(rng=STUDIO_SEED + k) for k in range(9)]
+
+
+def bundled_canvas() -> assemblage.ImageCanvas:
+    return assemblage.ImageCanvas.open(assemblage.defaults.bundled_image())
+
+
 def make_domain(n: int) -> gp.Domain:
-    canvas = assemblage.ImageCanvas.open(assemblage.defaults.bundled_image())
-    return gp.Domain(n, canvas.feature_maps(n), avg_window=5)
+    return gp.Domain(n, bundled_canvas().feature_maps(n), avg_window=5)
 
 
 # -- the DEAP baseline -----------------------------------------------------------------------
@@ -243,6 +263,13 @@ def report(name: str, description: str, trees: list[gp.Tree]) -> list[Check]:
     for r in results:
         n, speedup, rate = r["n"], r["deap_s"] / r["ours_s"], r["ours_rate"]
         checks.append(Check(f"{name} n={n}: not slower than DEAP ({speedup:.2f}x)", speedup >= 1.0))
+        if name == "bred" and n == TARGET_N:
+            checks.append(
+                Check(
+                    f"{name} n={n}: {speedup:.2f}x DEAP >= {TARGET_BRED_SPEEDUP:.0f}x",
+                    speedup >= TARGET_BRED_SPEEDUP,
+                )
+            )
         if name == "ramped" and n == TARGET_N:
             checks.append(
                 Check(
@@ -250,6 +277,79 @@ def report(name: str, description: str, trees: list[gp.Tree]) -> list[Check]:
                     rate >= TARGET_RATE,
                 )
             )
+    for c in checks:
+        print(c.line())
+    return checks
+
+
+def measure_studio(genomes: list[Genome], n: int) -> dict:
+    """Nine genomes one by one: `Genome.evaluate` on the canvas against DEAP over their trees."""
+    canvas = bundled_canvas()
+    baseline = DeapBaseline(make_domain(n))  # its window-mean table, too, built once
+    functions = [baseline.compile([g.trees[c] for c in CHROMOSOMES]) for g in genomes]
+
+    def ours():
+        return [g.evaluate(canvas, n) for g in genomes]
+
+    def theirs():
+        return [baseline.evaluate(f) for f in functions]
+
+    mine = [m[c] for m in ours() for c in CHROMOSOMES]  # also builds the canvas' domain, once
+    deap = [np.clip(v, 0.0, 1.0) for vs in theirs() for v in vs]  # Genome.evaluate clips
+    agree, worst, non_finite = _agreement(mine, deap, n)
+    del mine, deap
+    ours_s, deap_s = [], []
+    for _ in range(STUDIO_REPEATS[n]):
+        ours_s.append(seconds(ours))
+        deap_s.append(seconds(theirs))
+    nodes = sum(g.trees[c].size for g in genomes for c in CHROMOSOMES)
+    return {
+        "n": n,
+        "ours_s": median(ours_s),
+        "deap_s": median(deap_s),
+        "nodes": nodes,
+        "agree": agree,
+        "trees": len(genomes) * len(CHROMOSOMES),
+        "worst": worst,
+        "non_finite": non_finite,
+    }
+
+
+def report_studio() -> list[Check]:
+    genomes = studio_genomes()
+    print(
+        f"\nstudio: Genome.random(rng={STUDIO_SEED}..{STUDIO_SEED + 8}), evaluated one by one "
+        "(Genome.evaluate(canvas, n), clipped) against DEAP over each genome's five trees"
+    )
+    results = [measure_studio(genomes, n) for n in STUDIO_SIZES]
+    rows = [
+        (
+            r["n"],
+            f"{r['ours_s'] * 1e3:.1f}",
+            f"{r['deap_s'] * 1e3:.1f}",
+            f"{r['nodes'] * r['n'] ** 2 / r['ours_s']:.2e}",
+            f"{r['deap_s'] / r['ours_s']:.2f}x",
+            r["nodes"],
+            f"{r['agree']}/{r['trees']}",
+        )
+        for r in results
+    ]
+    headers = ("n", "ours ms", "DEAP ms", "ours evals/s", "ours/DEAP", "nodes", "agree")
+    print(table(headers, rows))
+    print(f"  (median of {'/'.join(str(STUDIO_REPEATS[n]) for n in STUDIO_SIZES)} repeats)")
+    worst = max(r["worst"] for r in results)
+    checks = [
+        Check(
+            f"studio: DEAP agrees with Genome.evaluate at every n (max |diff| {worst:.2g})",
+            all(r["agree"] == r["trees"] and not r["non_finite"] for r in results),
+        )
+    ]
+    for r in results:
+        speedup = r["deap_s"] / r["ours_s"]
+        target = TARGET_STUDIO_SPEEDUP if r["n"] == TARGET_N else 1.0
+        checks.append(
+            Check(f"studio n={r['n']}: {speedup:.2f}x DEAP >= {target:.0f}x", speedup >= target)
+        )
     for c in checks:
         print(c.line())
     return checks
@@ -270,7 +370,11 @@ def main() -> list[Check]:
         f"Population.random(9, seed={BRED_SEED}), then {BRED_GENERATIONS} generations of "
         "breed([0, 1], seed=k); its 45 trees"
     )
-    return report("ramped", ramped, ramped_trees()) + report("bred", bred, bred_trees())
+    return (
+        report_studio()
+        + report("ramped", ramped, ramped_trees())
+        + report("bred", bred, bred_trees())
+    )
 
 
 if __name__ == "__main__":
