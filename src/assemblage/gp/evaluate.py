@@ -215,8 +215,9 @@ def evaluate(
         raises a `GenomeError` naming the estimate and the budget, before any work is done.
     clip : (low, high) to clip every result into, or None.
     stats : if a dict, it receives `nodes` (total nodes of all trees), `unique` (distinct
-        subtrees after merging), `computed` (array operations per grid cell), `buffers` (row-block
-        buffers live at once), `block_rows` (rows per block) and `estimate` (bytes).
+        subtrees after merging), `computed` (array operations, each over the whole grid),
+        `buffers` (row-block buffers live at once), `block_rows` (rows per block) and
+        `estimate` (bytes).
 
     Returns
     -------
@@ -261,13 +262,16 @@ class Work:
         "tmp",
     )
 
-    def __init__(self, domain: Domain, rows: int):
+    def __init__(self, domain: Domain, rows: int, *, means: bool = True):
         n = domain.n
         self.domain = domain
         self.n = n
-        self.means = domain.window_means.ravel()
         self.exact_index = (n + 1) ** 2 <= EXACT_INDEX_LIMIT
-        self.padded_means = domain.padded_window_means.ravel() if self.exact_index else None
+        self.means = self.padded_means = None  # built only for programs that use avg
+        if means:
+            self.means = domain.window_means.ravel()
+            if self.exact_index:
+                self.padded_means = domain.padded_window_means.ravel()
         self.mask = np.zeros((rows, n), dtype=bool)
         self.index = np.zeros((rows, n), dtype=np.intp)
         self.column = np.zeros((0 if self.exact_index else rows, n), dtype=np.intp)
@@ -410,6 +414,7 @@ class Program:
                 location[i] = buffers + len(results) + TERMINALS.index(tokens[i])
         self.tokens = tokens
         self.constant = constant
+        self.uses_avg = any(tokens[i] == "avg" for i in order)
         self.steps = [
             (kernel, tuple(location[k] for k in kids), location[i], check)
             for kernel, kids, i, check in plan
@@ -457,7 +462,7 @@ class Program:
         results = [np.zeros((n, n), dtype=np.float32) for _ in self.result_nodes]
         if self.steps:
             blocks = [np.zeros((rows, n), dtype=np.float32) for _ in range(self.buffers)]
-            work = Work(domain, rows)
+            work = Work(domain, rows, means=self.uses_avg)
             for r0 in range(0, n, rows):
                 r1 = min(n, r0 + rows)
                 if r1 - r0 == rows:
