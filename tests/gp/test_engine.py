@@ -212,6 +212,16 @@ def test_many_live_values_stay_within_the_budget():
     assert_same(got[:1], walk(tree, d, {"x": d.terminal("x")[:1]}))
 
 
+def test_recomputing_is_dropped_where_it_does_not_help(photo_domain):
+    # Many live two-operation values, and one shared one-operation value that recomputing
+    # would not make fewer.
+    tree = parse(f"+({shared_subtree_bomb(80, 'sin(+(x, {c}))')}, +(*(y, 0.5), *(y, 0.5)))")
+    stats = {}
+    got = evaluate(tree, photo_domain, stats=stats)
+    assert stats["buffers"] > ENGINE.REMATERIALISE_ABOVE
+    assert_same(got, walk(tree, photo_domain))
+
+
 def test_a_genome_over_the_budget_is_refused_before_evaluating():
     tree = parse(shared_subtree_bomb(500, "sin(+(x, {c}))"))
     with pytest.raises(GenomeError) as e:

@@ -369,6 +369,7 @@ class Program:
                 if uses[i] > 1 and i not in results and not any(k in computed for k in children[i])
             }
             if cheap:
+                kept = tokens, children, len(bounds)
                 tokens, children = list(tokens), list(children)
                 order = []
                 for i in array_nodes:
@@ -390,7 +391,9 @@ class Program:
                 again, fewer = _plan_buffers(order, children, kernels, results)
                 if fewer < buffers:
                     buffer_of, buffers = again, fewer
-                else:
+                else:  # back to the plan without copies
+                    tokens, children, _ = kept
+                    del bounds[kept[2] :]
                     order = array_nodes
         self.buffers = buffers
         plan = [(kernels[i][0], children[i], i, i in checked) for i in order]
