@@ -192,30 +192,53 @@ def test_shared_subtree_bomb_evaluates_in_bounded_memory():
     stats = {}
     got, peak = _peak(lambda: evaluate(tree, d, stats=stats))
     assert peak < 48 * 2**20, f"peak {peak / 2**20:.0f} MiB"
-    assert stats["buffers"] < 64  # its one-operation leaves are recomputed, not kept
+    assert stats["buffers"] == 0  # a function of x alone: computed on one row
     row = {"x": d.terminal("x")[:1]}  # the value depends on x only: check one row
     np.testing.assert_array_equal(got, np.broadcast_to(got[:1], got.shape))
     assert_same(got[:1], walk(tree, d, row))
 
 
 def test_many_live_values_stay_within_the_budget():
-    # sin(+(x, c)) leaves are two operations deep: all 500 stay live until the second half.
-    tree = parse(shared_subtree_bomb(500, "sin(+(x, {c}))"))
+    # sin(+(image, c)) leaves are two operations deep: all 500 stay live until the second half.
+    tree = parse(shared_subtree_bomb(500, "sin(+(image, {c}))"))
     n, budget = 256, 8 * 2**20
-    d = Domain(n)
+    d = Domain(n, {"image": np.random.default_rng(0).random((n, n))})
     d.window_means, d.padded_window_means  # noqa: B018 - the domain's tables, built once
     stats = {}
     got, peak = _peak(lambda: evaluate(tree, d, memory_budget=budget, stats=stats))
     assert stats["buffers"] >= 500 and stats["block_rows"] < n
     assert stats["estimate"] <= budget
     assert peak <= stats["estimate"], f"peak {peak} > estimate {stats['estimate']}"
-    assert_same(got[:1], walk(tree, d, {"x": d.terminal("x")[:1]}))
+    assert_same(got, walk(tree, d))
+
+
+def test_the_image_bomb_recomputes_its_one_operation_leaves():
+    tree = parse(shared_subtree_bomb(2000, "+(image, {c})"))
+    d = Domain(64, {"image": np.random.default_rng(1).random((64, 64))})
+    stats = {}
+    got = evaluate(tree, d, stats=stats)
+    assert stats["buffers"] < ENGINE.REMATERIALISE_ABOVE
+    assert_same(got, walk(tree, d))
+
+
+def test_values_of_x_or_y_alone_are_computed_once_per_column_or_row(photo_domain):
+    ts = [
+        parse(t) for t in ("sin(*(x, 7))", "avg(0.3, exp(y))", "+(sin(*(x, 7)), avg(0.3, exp(y)))")
+    ]
+    stats = {}
+    got = evaluate(ts, photo_domain, stats=stats)
+    assert stats["buffers"] == 0 and stats["computed"] == 5
+    for t, value in zip(ts, got, strict=True):
+        assert_same(value, walk(t, photo_domain), str(t))
+    assert np.all(got[0] == got[0][:1]) and np.all(got[1] == got[1][:, :1])
 
 
 def test_recomputing_is_dropped_where_it_does_not_help(photo_domain):
     # Many live two-operation values, and one shared one-operation value that recomputing
     # would not make fewer.
-    tree = parse(f"+({shared_subtree_bomb(80, 'sin(+(x, {c}))')}, +(*(y, 0.5), *(y, 0.5)))")
+    tree = parse(
+        f"+({shared_subtree_bomb(80, 'sin(+(image, {c}))')}, +(*(image, 0.5), *(image, 0.5)))"
+    )
     stats = {}
     got = evaluate(tree, photo_domain, stats=stats)
     assert stats["buffers"] > ENGINE.REMATERIALISE_ABOVE
@@ -223,7 +246,7 @@ def test_recomputing_is_dropped_where_it_does_not_help(photo_domain):
 
 
 def test_a_genome_over_the_budget_is_refused_before_evaluating():
-    tree = parse(shared_subtree_bomb(500, "sin(+(x, {c}))"))
+    tree = parse(shared_subtree_bomb(500, "sin(+(image, {c}))"))
     with pytest.raises(GenomeError) as e:
         evaluate(tree, Domain(256), memory_budget=2**21)
     message = str(e.value)

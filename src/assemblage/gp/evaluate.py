@@ -24,6 +24,9 @@ from assemblage.errors import GenomeError
 from assemblage.gp.primitives import FUNCTIONS, TERMINALS, is_bounded_finite
 from assemblage.gp.tree import Tree
 
+#: What a value varies with: nothing (a constant), x alone, y alone, or both (the whole grid).
+CONSTANT, COLUMN, ROW, FULL = range(4)
+
 #: Values of the feature maps on a domain that was given none (no texture or curvature).
 DEFAULT_MAP_VALUES = {"image": 0.5, "getelliptical": 0.0, "gethyperbolic": 0.0}
 
@@ -234,7 +237,7 @@ def evaluate(
     if stats is not None:
         stats["nodes"] = sum(t.size for t in tree_list)
         stats["unique"] = program.unique
-        stats["computed"] = len(program.steps)
+        stats["computed"] = len(program.steps) + len(program.vector_steps)
         stats["buffers"] = program.buffers
         stats["block_rows"] = rows
         stats["estimate"] = program.estimate(rows)
@@ -262,7 +265,7 @@ class Work:
         "tmp",
     )
 
-    def __init__(self, domain: Domain, rows: int, *, means: bool = True):
+    def __init__(self, domain: Domain, shape: tuple[int, int], *, means: bool = True):
         n = domain.n
         self.domain = domain
         self.n = n
@@ -272,10 +275,10 @@ class Work:
             self.means = domain.window_means.ravel()
             if self.exact_index:
                 self.padded_means = domain.padded_window_means.ravel()
-        self.mask = np.zeros((rows, n), dtype=bool)
-        self.index = np.zeros((rows, n), dtype=np.intp)
-        self.column = np.zeros((0 if self.exact_index else rows, n), dtype=np.intp)
-        self.tmp = np.zeros((rows, n), dtype=np.float32)
+        self.mask = np.zeros(shape, dtype=bool)
+        self.index = np.zeros(shape, dtype=np.intp)
+        self.column = np.zeros(shape if not self.exact_index else (0, shape[1]), dtype=np.intp)
+        self.tmp = np.zeros(shape, dtype=np.float32)
 
     def head(self, h: int) -> Work:
         """The same scratch cut to the first `h` rows."""
@@ -320,6 +323,7 @@ class Program:
         kernels: dict[int, tuple] = {}  # node -> (kernel, in_place) where specialised
         children = list(children)
         alias: dict[int, int] = {}  # node -> the argument node it always equals
+        kind = [FULL] * count  # CONSTANT, COLUMN (of x alone), ROW (of y alone) or FULL
         for i, token in enumerate(tokens):
             kids = children[i] = tuple(alias.get(k, k) for k in children[i])
             f = FUNCTIONS.get(token) if isinstance(token, str) else None
@@ -329,12 +333,14 @@ class Program:
             if same is not None:
                 alias[i] = kids[same]
                 constant[i], bounds[i] = constant[kids[same]], bounds[kids[same]]
+                kind[i] = kind[kids[same]]
                 continue
             if not isinstance(token, str):
                 v = np.float32(token)  # beyond float32's range -> inf -> 0, as any non-finite
                 constant[i] = v if np.isfinite(v) else np.float32(0.0)
             elif token not in FUNCTIONS:
                 bounds[i] = (0.0, 1.0)  # a terminal map
+                kind[i] = {"x": COLUMN, "y": ROW}.get(token, FULL)
                 continue
             elif all(constant[k] is not None for k in kids):
                 v = np.float32(FUNCTIONS[token].apply([constant[k] for k in kids], domain))
@@ -347,11 +353,18 @@ class Program:
                     bounds[i] = (-math.inf, math.inf)
                 special = f.specialise(intervals) if f.specialise is not None else None
                 kernels[i] = special or (f.kernel, f.in_place)
+                kinds = {kind[k] for k in kids} - {CONSTANT}
+                kind[i] = kinds.pop() if len(kinds) == 1 else FULL
                 array_nodes.append(i)
                 for k in kids:
                     uses[k] += 1
                 continue
             bounds[i] = (float(constant[i]), float(constant[i]))
+            kind[i] = CONSTANT
+
+        # Values of x alone or y alone are one row or column, computed once before the blocks.
+        vector_nodes = [i for i in array_nodes if kind[i] != FULL]
+        array_nodes = [i for i in array_nodes if kind[i] == FULL]
 
         # Buffer plan, in evaluation order: a value's buffer is free after its last reader.
         self.roots = roots = [alias.get(r, r) for r in roots]
@@ -382,6 +395,7 @@ class Program:
                             tokens.append(tokens[k])
                             children.append(children[k])
                             bounds.append(bounds[k])
+                            kind.append(kind[k])
                             kernels[kids[p]] = kernels[k]
                             if k in checked:
                                 checked.add(kids[p])
@@ -402,7 +416,17 @@ class Program:
         count = len(tokens)
         constant += [None] * (count - len(constant))
 
-        # Locations: buffers, results, terminals, constants.
+        # Locations: buffers, results, terminals, constants, then the vectors that blocks read.
+        computed_vectors = set(vector_nodes)
+        vectors = [
+            i
+            for i in range(count)
+            if i not in alias and (i in computed_vectors or tokens[i] in ("x", "y"))
+        ]
+        self.vectors = [(i, kind[i], tokens[i]) for i in vectors]
+        read = {k for i in order for k in children[i]}
+        frontier = [j for j, i in enumerate(vectors) if i in read]
+        self.frontier = [(j, kind[vectors[j]]) for j in frontier]
         location: dict[int, int] = dict(buffer_of)
         for j, r in enumerate(self.result_nodes):
             location[r] = buffers + j
@@ -415,18 +439,31 @@ class Program:
                 self.constants.append(constant[i])
             elif tokens[i] in TERMINALS:
                 location[i] = buffers + len(results) + TERMINALS.index(tokens[i])
+        start = buffers + len(results) + len(TERMINALS) + len(self.constants)
+        for f, j in enumerate(frontier):
+            location[vectors[j]] = start + f
         self.tokens = tokens
         self.constant = constant
-        self.uses_avg = any(tokens[i] == "avg" for i in order)
+        self.kind = kind
+        self.uses_avg = any(tokens[i] == "avg" for i in order + vector_nodes)
         self.steps = [
             (kernel, tuple(location[k] for k in kids), location[i], check)
             for kernel, kids, i, check in plan
         ]
+        # The vector pass: its locations are the constants, then the vectors.
+        at = {i: location[i] - (buffers + len(results) + len(TERMINALS)) for i in location}
+        at = {i: v for i, v in at.items() if constant[i] is not None}
+        at |= {i: len(self.constants) + j for j, i in enumerate(vectors)}
+        self.vector_steps = [
+            (kernels[i][0], tuple(at[k] for k in children[i]), at[i], i in checked, kind[i])
+            for i in vector_nodes
+        ]
 
-    def locations(self, blocks, results, r0: int, r1: int) -> list:
+    def locations(self, blocks, results, vectors, r0: int, r1: int) -> list:
         """The values of every location for rows r0:r1 (views; constants as scalars)."""
         terminals = [self.domain.terminal(t)[r0:r1] for t in TERMINALS]
-        return [*blocks, *(res[r0:r1] for res in results), *terminals, *self.constants]
+        read = [vectors[j] if k == COLUMN else vectors[j][r0:r1] for j, k in self.frontier]
+        return [*blocks, *(r[r0:r1] for r in results), *terminals, *self.constants, *read]
 
     # -- memory --------------------------------------------------------------------------------
     def estimate(self, rows: int) -> int:
@@ -435,7 +472,9 @@ class Program:
         n = self.n
         results = len(self.roots) * n * n * 4
         bookkeeping = BOOKKEEPING_BYTES * (len(self.tokens) + self.buffers)
-        return results + bookkeeping + rows * (self.buffers * n * 4 + Work.bytes_per_row(n))
+        vectors = len(self.vectors) * n * 4 + 2 * Work.bytes_per_row(n)
+        blocks = rows * (self.buffers * n * 4 + Work.bytes_per_row(n))
+        return results + bookkeeping + vectors + blocks
 
     def block_rows(self, budget: int) -> int:
         """Rows per block: enough cells per operation to amortise its call, buffers about the
@@ -463,16 +502,17 @@ class Program:
         """Evaluate in blocks of `rows` rows; one fresh (n, n) float32 array per tree."""
         n, domain = self.n, self.domain
         results = [np.zeros((n, n), dtype=np.float32) for _ in self.result_nodes]
+        vectors = self.run_vectors()
         if self.steps:
             blocks = [np.zeros((rows, n), dtype=np.float32) for _ in range(self.buffers)]
-            work = Work(domain, rows, means=self.uses_avg)
+            work = Work(domain, (rows, n), means=self.uses_avg)
             for r0 in range(0, n, rows):
                 r1 = min(n, r0 + rows)
                 if r1 - r0 == rows:
-                    loc = self.locations(blocks, results, r0, r1)
+                    loc = self.locations(blocks, results, vectors, r0, r1)
                     tile = work
                 else:
-                    loc = self.locations([b[: r1 - r0] for b in blocks], results, r0, r1)
+                    loc = self.locations([b[: r1 - r0] for b in blocks], results, vectors, r0, r1)
                     tile = work.head(r1 - r0)
                 for kernel, args, out, check in self.steps:
                     target = loc[out]
@@ -497,12 +537,38 @@ class Program:
                 continue
             elif self.constant[r] is not None:
                 a = np.full((n, n), self.constant[r], dtype=np.float32)
-            else:
+            elif self.tokens[r] in TERMINALS:
                 a = np.array(domain.terminal(self.tokens[r]), dtype=np.float32, copy=True)
+            else:
+                j = next(j for j, (i, _, _) in enumerate(self.vectors) if i == r)
+                a = np.array(np.broadcast_to(vectors[j], (n, n)), dtype=np.float32)
             if clip is not None and r not in self.result_nodes:
                 np.clip(a, clip[0], clip[1], out=a)
             out.append(a)
         return out
+
+    def run_vectors(self) -> list[np.ndarray]:
+        """The values of x alone ((1, n) float32) or y alone ((n, 1) float32), once."""
+        n, domain = self.n, self.domain
+        vectors = []
+        for _, k, token in self.vectors:
+            if token in TERMINALS:
+                grid = domain.terminal(token)
+                vectors.append(grid[:1] if k == COLUMN else grid[:, :1])
+            else:
+                vectors.append(np.zeros((1, n) if k == COLUMN else (n, 1), dtype=np.float32))
+        if self.vector_steps:
+            loc = [*self.constants, *vectors]
+            work = {
+                COLUMN: Work(domain, (1, n), means=self.uses_avg),
+                ROW: Work(domain, (n, 1), means=self.uses_avg),
+            }
+            for kernel, args, out, check, k in self.vector_steps:
+                target = loc[out]
+                kernel([loc[a] for a in args], target, work[k])
+                if check:
+                    _zero_non_finite(target, work[k].mask)
+        return vectors
 
 
 def _plan_buffers(
