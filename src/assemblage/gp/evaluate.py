@@ -3,11 +3,15 @@
 All trees given to one `evaluate` call are merged into one DAG by hash-consing, so a subtree that
 occurs many times across a population (crossover makes many) is computed once. Constant subtrees
 fold to scalars, and interval bounds prove most nodes finite, so the non-finite check runs only
-where an overflow is possible. The DAG is compiled into a `Program`: its array operations in
+where an overflow is possible (they also let `abs`, `max`, `min`, `%`, `pow` and `avg` skip
+work that cannot change a value). The DAG is compiled into a `Program`: its array operations in
 order, each writing into a buffer that is reused once its value has been read for the last time.
-The program runs over blocks of grid rows: a block's buffers stay in the processor's cache, and
-the peak memory, estimated before evaluating, stays within a budget (`default_memory_budget()`,
-or `$ASSEMBLAGE_GP_MEMORY_MB`): a genome that would need more is refused with a `GenomeError`.
+Values of x alone or y alone are computed once on one row or column; the rest runs over blocks
+of grid rows: a block's buffers stay in the processor's cache, and the peak memory, estimated
+before evaluating, stays within a budget (`default_memory_budget()`, or
+`$ASSEMBLAGE_GP_MEMORY_MB`): a genome that would need more is refused with a `GenomeError`.
+Results are those of a plain walker (one NumPy call per node, non-finite values zeroed after
+each), bit for bit.
 """
 
 from __future__ import annotations
@@ -303,10 +307,12 @@ class Work:
 class Program:
     """Trees compiled for one domain: the array operations in order, and where each value lives.
 
-    Every value has a location: a float32 constant, a terminal map of the domain, a result array
-    (for the trees' roots) or one of `buffers` row-block buffers, which is reused as soon as the
-    value in it has been read for the last time. A location is an index into the list that
-    `locations` builds for each row block: buffers, then results, then terminals, then constants.
+    Every value has a location: a float32 constant, a terminal map of the domain, a vector (a
+    value of x alone, (1, n), or of y alone, (n, 1), computed by `vector_steps` before the
+    blocks), a result array (for the trees' roots) or one of `buffers` row-block buffers, which
+    is reused as soon as the value in it has been read for the last time. A location of `steps`
+    is an index into the list that `locations` builds for each row block: buffers, results,
+    terminals, constants, then the vectors the blocks read.
     """
 
     def __init__(self, trees: list[Tree], domain: Domain):
