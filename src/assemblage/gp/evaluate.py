@@ -11,7 +11,7 @@ of grid rows: a block's buffers stay in the processor's cache, and the peak memo
 before evaluating, stays within a budget (`default_memory_budget()`, or
 `$ASSEMBLAGE_GP_MEMORY_MB`): a genome that would need more is refused with a `GenomeError`.
 Results are those of a plain walker (one NumPy call per node, non-finite values zeroed after
-each), bit for bit.
+each): bit for bit on the tests' corpus of random, bred and edge-value trees.
 """
 
 from __future__ import annotations
