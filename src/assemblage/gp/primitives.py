@@ -26,62 +26,171 @@ Interval = tuple[float, float]
 class Function:
     """A primitive of arity >= 1.
 
-    `apply(args, out, domain)` computes the result; `out` is an (n, n) float32 buffer it may write
-    (it may alias an argument) or None when every argument is a scalar.
+    `apply(args, domain)` computes the result for scalar arguments (constant folding) as a
+    float32 scalar. `kernel(args, out, work)` writes the result for one tile of the grid into
+    `out`, an (h, n) float32 buffer; at least one argument is an (h, n) float32 array, the others
+    are float32 scalars, and `work` (the evaluator's `Work`) lends scratch buffers of the tile's
+    shape and the domain's window-mean table. `out` may alias an argument only when `in_place`.
     `bounds(intervals)` returns an interval enclosing every possible output.
+    Two optional rules let the evaluator do less where the arguments' intervals allow it, with
+    the same results: `identity(intervals)` is the index of an argument the result always equals
+    (None if none), and `specialise(intervals)` a cheaper `(kernel, in_place)` (or None).
     """
 
     name: str
     arity: int
     apply: Callable
+    kernel: Callable
     bounds: Callable[[list[Interval]], Interval]
+    in_place: bool = True
+    identity: Callable[[list[Interval]], int | None] | None = None
+    specialise: Callable[[list[Interval]], tuple[Callable, bool] | None] | None = None
 
 
 def _ufunc1(ufunc):
-    def apply(args, out, domain):
-        if out is None:
-            return ufunc(np.float32(args[0]))
-        return ufunc(args[0], out=out)
+    def apply(args, domain):
+        return ufunc(np.float32(args[0]))
 
-    return apply
+    def kernel(args, out, work):
+        ufunc(args[0], out=out)
+
+    return apply, kernel
 
 
 def _ufunc2(ufunc):
-    def apply(args, out, domain):
-        a, b = args
-        if out is None:
-            return ufunc(np.float32(a), np.float32(b))
-        return ufunc(a, b, out=out)
+    def apply(args, domain):
+        return ufunc(np.float32(args[0]), np.float32(args[1]))
 
-    return apply
+    def kernel(args, out, work):
+        ufunc(args[0], args[1], out=out)
+
+    return apply, kernel
 
 
-def _protected_div(args, out, domain):
+def _protected_div(args, domain):
+    a, b = np.float32(args[0]), np.float32(args[1])
+    return np.float32(1.0) if abs(b) < DIVISION_EPSILON else np.divide(a, b)
+
+
+def _protected_div_kernel(args, out, work):
     a, b = args
-    if out is None:
-        b = np.float32(b)
-        return np.float32(1.0) if abs(b) < DIVISION_EPSILON else np.divide(np.float32(a), b)
-    small = np.abs(b) < DIVISION_EPSILON  # computed before `out` may overwrite b
-    np.divide(a, b, out=out)
-    if np.ndim(small) == 0:
-        if small:
+    if np.ndim(b) == 0:
+        if abs(b) < DIVISION_EPSILON:
             out.fill(1.0)
-    elif small.any():
+        else:
+            np.divide(a, b, out=out)
+        return
+    small = work.mask
+    np.less(np.abs(b, out=out), DIVISION_EPSILON, out=small)
+    np.divide(a, b, out=out)
+    if small.any():
         np.copyto(out, np.float32(1.0), where=small)
-    return out
 
 
-def _pow(args, out, domain):
+def _divide_kernel(args, out, work):
+    np.divide(args[0], args[1], out=out)
+
+
+def _div_specialise(intervals):
+    """No |b| < DIVISION_EPSILON possible: a plain division."""
+    lo, hi = intervals[1]
+    return (_divide_kernel, True) if lo >= DIVISION_EPSILON or hi <= -DIVISION_EPSILON else None
+
+
+def _pow(args, domain):
+    return np.power(np.abs(np.float32(args[0])), np.float32(args[1]))
+
+
+def _pow_kernel(args, out, work):
     a, b = args
-    if out is None:
-        return np.power(np.abs(np.float32(a)), np.float32(b))
-    # `out` may alias b: take |a| into `out` only when that cannot clobber b.
-    base = np.abs(a) if (out is b or np.ndim(a) == 0) else np.abs(a, out=out)
-    return np.power(base, b, out=out)
+    base = np.abs(a) if np.ndim(a) == 0 else np.abs(a, out=out)
+    np.power(base, b, out=out)
 
 
-def _avg(args, out, domain):
-    return domain.window_mean(args[0], args[1], out=out)
+def _power_kernel(args, out, work):
+    np.power(args[0], args[1], out=out)
+
+
+def _pow_specialise(intervals):
+    """A base that is never negative needs no abs."""
+    return (_power_kernel, True) if intervals[0][0] >= 0.0 else None
+
+
+def _abs_identity(intervals):
+    return 0 if intervals[0][0] >= 0.0 else None
+
+
+def _max_identity(intervals):
+    (alo, ahi), (blo, bhi) = intervals
+    return 0 if alo >= bhi else 1 if blo >= ahi else None
+
+
+def _min_identity(intervals):
+    (alo, ahi), (blo, bhi) = intervals
+    return 0 if ahi <= blo else 1 if bhi <= alo else None
+
+
+def _avg(args, domain):
+    return domain.window_mean(args[0], args[1])
+
+
+def _avg_kernel_for(clamp_a: tuple[bool, bool], clamp_b: tuple[bool, bool]):
+    """The `avg` kernel, clamping each coordinate only on the sides (low, high) where it needs.
+
+    The window means are looked up at cell(b) · (n + 1) + cell(a) in the domain's table padded
+    by a copy of its last row and column, with cell(v) = floor(clip(v · n, 0, n − 1)) in float32
+    as `Domain.cell_index`; a coordinate that never exceeds 1 may skip the upper clamp, since
+    floor(v · n) = n then reads the padding, equal to cell n − 1.
+    """
+
+    def kernel(args, out, work):
+        a, b = args
+        n = np.float32(work.n)
+        index = work.index
+        if work.exact_index:  # the flat index is an exact float32 integer
+            if np.ndim(b) == 0:
+                out.fill(work.domain.cell_index(b) * (work.n + 1))
+            else:
+                _cells(b, n, out, clamp_b)
+                np.multiply(out, n + 1, out=out)
+            if np.ndim(a) == 0:
+                np.add(out, np.float32(work.domain.cell_index(a)), out=out)
+            else:
+                np.add(out, _cells(a, n, work.tmp, clamp_a), out=out)
+            np.copyto(index, out, casting="unsafe")
+            np.take(work.padded_means, index, out=out, mode="wrap")
+            return
+        column = work.column
+        for v, idx in ((b, index), (a, column)):
+            if np.ndim(v) == 0:
+                idx.fill(work.domain.cell_index(v))
+            else:
+                np.copyto(idx, _cells(v, n, work.tmp, (True, True)), casting="unsafe")
+        index *= work.n
+        index += column
+        np.take(work.means, index, out=out, mode="wrap")
+
+    return kernel
+
+
+_avg_kernel = _avg_kernel_for((True, True), (True, True))
+
+
+def _avg_specialise(intervals):
+    """Clamp a coordinate below only if it can be negative, above only if it can exceed 1."""
+    (alo, ahi), (blo, bhi) = intervals
+    clamps = (alo < 0.0, ahi > 1.0), (blo < 0.0, bhi > 1.0)
+    return None if clamps == ((True, True), (True, True)) else (_avg_kernel_for(*clamps), False)
+
+
+def _cells(v, n, out, clamp):
+    """floor(clip(v * n, 0, n - 1)) into `out` (float32), clamping the sides `clamp` names."""
+    np.multiply(v, n, out=out)
+    if clamp[0]:
+        np.maximum(out, 0, out=out)
+    if clamp[1]:
+        np.minimum(out, n - 1, out=out)
+    return np.floor(out, out=out)
 
 
 def _mul_bounds(p: Interval, q: Interval) -> Interval:
@@ -150,23 +259,49 @@ def _sub(p, q):
 FUNCTIONS: dict[str, Function] = {
     f.name: f
     for f in (
-        Function("sin", 1, _ufunc1(np.sin), lambda i: (-1.0, 1.0)),
-        Function("cos", 1, _ufunc1(np.cos), lambda i: (-1.0, 1.0)),
-        Function("atan", 1, _ufunc1(np.arctan), lambda i: (-math.pi / 2, math.pi / 2)),
+        Function("sin", 1, *_ufunc1(np.sin), lambda i: (-1.0, 1.0)),
+        Function("cos", 1, *_ufunc1(np.cos), lambda i: (-1.0, 1.0)),
+        Function("atan", 1, *_ufunc1(np.arctan), lambda i: (-math.pi / 2, math.pi / 2)),
         Function(
-            "max", 2, _ufunc2(np.maximum), lambda i: (max(i[0][0], i[1][0]), max(i[0][1], i[1][1]))
+            "max",
+            2,
+            *_ufunc2(np.maximum),
+            lambda i: (max(i[0][0], i[1][0]), max(i[0][1], i[1][1])),
+            identity=_max_identity,
         ),
         Function(
-            "min", 2, _ufunc2(np.minimum), lambda i: (min(i[0][0], i[1][0]), min(i[0][1], i[1][1]))
+            "min",
+            2,
+            *_ufunc2(np.minimum),
+            lambda i: (min(i[0][0], i[1][0]), min(i[0][1], i[1][1])),
+            identity=_min_identity,
         ),
-        Function("abs", 1, _ufunc1(np.abs), lambda i: _abs_bounds(i[0])),
-        Function("+", 2, _ufunc2(np.add), lambda i: _add(i[0], i[1])),
-        Function("-", 2, _ufunc2(np.subtract), lambda i: _sub(i[0], i[1])),
-        Function("*", 2, _ufunc2(np.multiply), lambda i: _mul_bounds(i[0], i[1])),
-        Function("%", 2, _protected_div, lambda i: _div_bounds(i[0], i[1])),
-        Function("pow", 2, _pow, lambda i: _pow_bounds(i[0], i[1])),
-        Function("exp", 1, _ufunc1(np.exp), lambda i: _exp_bounds(i[0])),
-        Function("avg", 2, _avg, lambda i: (0.0, 1.0)),
+        Function("abs", 1, *_ufunc1(np.abs), lambda i: _abs_bounds(i[0]), identity=_abs_identity),
+        Function("+", 2, *_ufunc2(np.add), lambda i: _add(i[0], i[1])),
+        Function("-", 2, *_ufunc2(np.subtract), lambda i: _sub(i[0], i[1])),
+        Function("*", 2, *_ufunc2(np.multiply), lambda i: _mul_bounds(i[0], i[1])),
+        Function(
+            "%",
+            2,
+            _protected_div,
+            _protected_div_kernel,
+            lambda i: _div_bounds(*i),
+            False,
+            specialise=_div_specialise,
+        ),
+        Function(
+            "pow",
+            2,
+            _pow,
+            _pow_kernel,
+            lambda i: _pow_bounds(*i),
+            False,
+            specialise=_pow_specialise,
+        ),
+        Function("exp", 1, *_ufunc1(np.exp), lambda i: _exp_bounds(i[0])),
+        Function(
+            "avg", 2, _avg, _avg_kernel, lambda i: (0.0, 1.0), False, specialise=_avg_specialise
+        ),
     )
 }
 
