@@ -12,7 +12,7 @@ import os
 import re
 import secrets
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -30,21 +30,118 @@ _ATTEMPTS = 200
 
 @dataclass(frozen=True)
 class BreedingSettings:
-    """Probabilities of variation (paper's Fig. 10 note) and the tree limits.
+    """Probabilities of variation (paper's Fig. 10 note), the tree limits and the breeder's fields.
 
     crossover : probability of subtree crossover per homologous chromosome pair.
     mutation : probability per node that its subtree is replaced by a random one.
+    config : the primitives and tree limits.
+
+    The remaining fields steer a `Breeder` (breeder.py) only; `Population` ignores them, so its
+    results never change. `BreedingSettings.paper()` turns them all off (the paper's scheme).
+
+    strength : gentle (0) ↔ wild (1) variation, mapped to crossover, mutation and mutation
+        subtree depth by `Breeder`; None uses `crossover` and `mutation` as they are.
+    screen : screen candidates for viability on a cheap low-resolution assembly.
+    screen_n : grid size of that assembly (up to screen_n² objects).
+    min_coverage : least share of the canvas (or surface) a viable candidate covers.
+    min_objects : least number of objects a viable candidate places at `screen_n`.
+    distinct : least share of differing footprint-raster cells between a candidate and each
+        parent, kept individual and other candidate (below it they are near-duplicates).
+    pool : number of viable candidates the shown offspring are chosen from, for diversity
+        (farthest-point on their footprints); 0 takes the first ones.
+    candidates : most candidates screened per generation (a count, never a time: the same seed
+        gives the same generation on any machine).
+    learning : rank the pool by a preference model fitted to the person's picks ("suggest").
+    learn_after : generations with picks needed before the model ranks the pool.
+    explore : slots of every generation left to exploration while the model ranks the pool.
     """
 
     crossover: float = 0.25
     mutation: float = 0.01
     config: GPConfig = DEFAULT_CONFIG
+    strength: float | None = 0.5
+    screen: bool = True
+    screen_n: int = 48
+    min_coverage: float = 0.05
+    min_objects: int = 20
+    distinct: float = 0.03
+    pool: int = 36
+    candidates: int = 144
+    learning: bool = True
+    learn_after: int = 2
+    explore: int = 2
 
     def __post_init__(self):
-        for name in ("crossover", "mutation"):
+        for name in ("crossover", "mutation", "min_coverage", "distinct"):
             p = getattr(self, name)
             if not 0.0 <= p <= 1.0:
                 raise EvolutionError(f"{name} probability must be in [0, 1], got {p}")
+        if self.strength is not None and not 0.0 <= self.strength <= 1.0:
+            raise EvolutionError(
+                f"strength must be in [0, 1] (gentle to wild), got {self.strength}"
+            )
+        for name, least in (
+            ("screen_n", 4),
+            ("min_objects", 0),
+            ("pool", 0),
+            ("candidates", 1),
+            ("learn_after", 1),
+            ("explore", 0),
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                raise EvolutionError(f"{name} must be a whole number ≥ {least}, got {value!r}")
+
+    @classmethod
+    def paper(cls, config: GPConfig = DEFAULT_CONFIG) -> BreedingSettings:
+        """The paper's exact scheme (pm 0.01, pc 0.25): no screening, pool, strength or learning."""
+        return cls(
+            crossover=0.25,
+            mutation=0.01,
+            config=config,
+            strength=None,
+            screen=False,
+            pool=0,
+            learning=False,
+        )
+
+    @property
+    def is_paper(self) -> bool:
+        """Whether a `Breeder` with these settings is the paper's scheme (a plain `Population`)."""
+        return self.strength is None and not self.screen and not self.pool and not self.learning
+
+    def to_dict(self) -> dict:
+        """JSON-compatible fields (the tree limits too), read back by `from_dict`."""
+        doc = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "config"}
+        doc["config"] = {
+            f.name: list(v) if isinstance(v := getattr(self.config, f.name), tuple) else v
+            for f in fields(self.config)
+            if f.init
+        }
+        return doc
+
+    @classmethod
+    def from_dict(cls, doc: dict) -> BreedingSettings:
+        """Settings from `to_dict`'s document; unknown keys are an EvolutionError naming them."""
+        if not isinstance(doc, dict):
+            raise EvolutionError("breeding settings must be a JSON object")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(doc) - known)
+        if unknown:
+            raise EvolutionError(f"unknown breeding setting {unknown[0]!r}")
+        values = dict(doc)
+        if "config" in values:
+            try:
+                config = {
+                    k: tuple(v) if isinstance(v, list) else v for k, v in values["config"].items()
+                }
+                values["config"] = GPConfig(**config)
+            except (TypeError, ValueError, AttributeError) as e:
+                raise EvolutionError(f"breeding settings: bad tree limits ({e})") from None
+        try:
+            return cls(**values)
+        except TypeError as e:
+            raise EvolutionError(f"breeding settings: {e}") from None
 
 
 def new_seed() -> int:
@@ -273,11 +370,13 @@ class Population:
         if indices != list(range(len(files))):
             missing = sorted(set(range(max(indices) + 1)) - set(indices))
             raise GenomeError(
-                f"{folder}: genome files are not numbered 0…{len(files) - 1} (missing {missing[0]:02d}.json)"
+                f"{folder}: genome files are not numbered 0…{len(files) - 1} "
+                f"(missing {missing[0]:02d}.json)"
             )
         genomes = [Genome.load(p) for _, p in files]
         generation = max(
-            _whole(g.meta.get("generation"), p, "generation") for g, (_, p) in zip(genomes, files)
+            _whole(g.meta.get("generation"), p, "generation")
+            for g, (_, p) in zip(genomes, files, strict=True)
         )
         seed = genomes[0].meta.get("seed")
         seed = None if seed is None else _whole(seed, files[0][1], "seed")

@@ -1,0 +1,680 @@
+"""A breeding run over one canvas and library: viable, diverse generations and a learnt taste.
+
+A `Breeder` owns the tree of generations of one run. Each step breeds many candidates from the
+person's choices (the paper's operators, `Population.breed`), screens them on a cheap
+low-resolution assembly (enough coverage and objects, no near-duplicate of a parent, a kept
+individual or another candidate), and shows the nine that spread out most over the pool
+(farthest-point on their footprint rasters). Once the person has picked in a few generations, a
+small preference model fitted to the picks (chosen vs shown-but-not-chosen) ranks the pool, and
+the best-ranked are shown beside at least `explore` exploration slots ("suggest").
+
+Everything is driven by seeded generators and bounded by candidate counts, never by time, so the
+same seed gives the same generation on any machine. With `BreedingSettings.paper()` a Breeder is
+exactly the paper's scheme: `start()` is `Population.random(size, seed=s)` and `next(...,
+seed=t)` is `population.breed(..., seed=t)`, bit for bit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from assemblage.assemble import assemble, footprint_raster
+from assemblage.errors import EvolutionError
+from assemblage.evolution import DEFAULT_SIZE, BreedingSettings, Population
+from assemblage.genome import Genome, evaluate_genomes
+from assemblage.library import ObjectLibrary
+
+FORMAT = "assemblage-breeder/1"
+#: Side of the footprint raster that screening, diversity and features use (cells).
+RASTER = 64
+#: Screening asks this multiple of `min_coverage` of the low-resolution assembly: thin
+#: structures (lines, points) cover more at low resolution than at the previews' n.
+MARGIN = 1.6
+#: Largest number of library kinds the type-mix features distinguish.
+KINDS = 8
+#: Names of the phenotype features, in the order of `Screened.features`.
+FEATURES: tuple[str, ...] = (
+    "coverage",
+    "objects",
+    "unevenness",
+    "row_spread",
+    "column_spread",
+    "edges",
+    *(f"block_{i}{j}" for i in range(3) for j in range(3)),
+    *(f"kind_{k}" for k in range(KINDS)),
+    "kind_entropy",
+    "rotation_order",
+    "size_mean",
+    "size_spread",
+    "red",
+    "green",
+    "blue",
+    "brightness_spread",
+)
+
+
+def strength_settings(settings: BreedingSettings) -> BreedingSettings:
+    """The variation settings a step uses: `strength` mapped to crossover, mutation and the
+    depth of mutation subtrees (gentle 0: pc 0.1, pm 0.005, depth 2; 0.5: pc 0.4, pm ≈ 0.032,
+    depth 4; wild 1: pc 0.7, pm 0.2, depth 6); unchanged when `strength` is None."""
+    s = settings.strength
+    if s is None:
+        return settings
+    depth = min(2 + int(round(4 * s)), settings.config.max_depth)
+    return replace(
+        settings,
+        crossover=0.1 + 0.6 * s,
+        mutation=0.005 * 40.0**s,
+        config=replace(settings.config, mutation_depth=depth),
+    )
+
+
+@dataclass(frozen=True)
+class Screened:
+    """A candidate seen on the low-resolution assembly.
+
+    raster : (RASTER², ) bool — its footprint cells (UV space on a mesh).
+    features : (len(FEATURES),) float64 — its phenotype features.
+    """
+
+    genome: Genome
+    coverage: float
+    objects: int
+    raster: np.ndarray = field(repr=False)
+    features: np.ndarray = field(repr=False)
+
+
+@dataclass
+class Node:
+    """One generation of the history tree.
+
+    parent : index of the generation it was bred from (None for a generation 0).
+    picks : the choices that made it from the parent: select, keep, lock, replicate.
+    features : (size, len(FEATURES)) float64 of its individuals, or None (paper mode).
+    report : screening's account: screened, viable, shown_viable, short (fewer viable than
+        shown), learnt (whether the preference model ranked the pool).
+    """
+
+    population: Population
+    parent: int | None = None
+    picks: dict | None = None
+    features: np.ndarray | None = None
+    report: dict = field(default_factory=dict)
+    children: list[int] = field(default_factory=list)
+
+
+class Breeder:
+    """A breeding run over one canvas and library.
+
+    Parameters
+    ----------
+    canvas : the input the genomes are assembled on (image or mesh canvas).
+    library : the object library (default cube, sphere, pyramid).
+    n : grid size of the full assembly (the previews); screening uses `settings.screen_n`.
+    settings : variation, screening, pool and learning (`BreedingSettings.paper()`: the paper).
+    seed : seed of the run: generation 0, and every step given no seed of its own.
+    size : individuals per generation (the paper's nine).
+    """
+
+    def __init__(
+        self,
+        canvas,
+        library: ObjectLibrary | None = None,
+        n: int = 128,
+        settings: BreedingSettings | None = None,
+        seed: int | None = 1,
+        *,
+        size: int = DEFAULT_SIZE,
+    ):
+        from assemblage.evolution import new_seed
+
+        self.canvas = canvas
+        self.library = library if library is not None else ObjectLibrary.default()
+        self.n = int(n)
+        self.settings = settings if settings is not None else BreedingSettings()
+        self.seed = new_seed() if seed is None else int(seed)
+        self.size = int(size)
+        if self.size < 1:
+            raise EvolutionError(f"population size must be at least 1, got {size}")
+        self.nodes: list[Node] = []
+        self.current: int | None = None
+        self._weights: np.ndarray | None = None
+
+    # -- the tree ----------------------------------------------------------------------------
+    @property
+    def history(self) -> list[Node]:
+        """The tree of generations, in the order they were made (`Node.parent` links them)."""
+        return list(self.nodes)
+
+    @property
+    def population(self) -> Population:
+        """The current generation."""
+        if self.current is None:
+            raise EvolutionError("the breeding run has not started (call start())")
+        return self.nodes[self.current].population
+
+    @property
+    def report(self) -> dict:
+        """Screening's account of the current generation (see `Node.report`)."""
+        return dict(self.nodes[self.current].report) if self.current is not None else {}
+
+    def branch(self, generation: int) -> Population:
+        """Continue from an earlier generation (an index into `history`); returns it."""
+        k = int(generation)
+        if not 0 <= k < len(self.nodes):
+            raise EvolutionError(f"no generation {k} in the history (0–{len(self.nodes) - 1})")
+        self.current = k
+        return self.nodes[k].population
+
+    def adopt(self, population: Population, *, parent: int | None = None, picks=None) -> int:
+        """Add an existing generation (an old session's, a population folder) to the history and
+        make it current; its features are computed when screening is on. Returns its index."""
+        features = None
+        if self._screening:
+            features = np.stack([s.features for s in self._screen(list(population))])
+        return self._add(Node(population, parent, _picks_doc(picks), features))
+
+    # -- steps -------------------------------------------------------------------------------
+    def start(self) -> Population:
+        """Generation 0: random genomes, screened and spread out (paper: `Population.random`)."""
+        s = self.settings
+        if s.is_paper:
+            pop = Population.random(self.size, seed=self.seed, settings=s)
+            return self.nodes[self._add(Node(pop))].population
+        rng = np.random.default_rng(self.seed)
+        seen: set[Genome] = set()
+
+        def batch(count: int) -> list[Genome]:
+            out = []
+            for _ in range(count * 20):
+                if len(out) == count:
+                    break
+                g = Genome.random(rng, config=s.config)
+                if g not in seen:
+                    seen.add(g)
+                    out.append(g)
+            return out
+
+        shown, report, features = self._choose(batch, [], [], ranked=False)
+        genomes = [
+            g.with_meta(operator="random", parents=[], generation=0, seed=self.seed) for g in shown
+        ]
+        pop = Population(tuple(genomes), 0, self.seed, s)
+        node = Node(pop, None, None, np.stack(features) if features else None, report)
+        return self.nodes[self._add(node)].population
+
+    def next(
+        self,
+        select: Sequence[int] | object = (),
+        *,
+        keep: Sequence[int] = (),
+        lock: Sequence[str] = (),
+        replicate: tuple[int, str] | None = None,
+        seed: int | None = None,
+    ) -> Population:
+        """The next generation from the person's choices (as `Population.breed`).
+
+        `select` may also be a Selection-like object with `.parents`, `.keep`, `.locked` and
+        `.replicate`. Without a seed, one is derived from the run's seed and the history, so a
+        run replays exactly.
+        """
+        if hasattr(select, "parents"):
+            sel = select
+            select = list(sel.parents)
+            keep = list(getattr(sel, "keep", keep) or ())
+            lock = list(getattr(sel, "locked", lock) or ())
+            replicate = getattr(sel, "replicate", replicate)
+        parent = self.population
+        if seed is None:
+            seed = int(np.random.default_rng([self.seed, len(self.nodes)]).integers(2**63))
+        seed = int(seed)
+        picks = {
+            "select": [int(i) for i in select],
+            "keep": [int(i) for i in keep],
+            "lock": list(lock),
+            "replicate": None if replicate is None else [int(replicate[0]), str(replicate[1])],
+        }
+        s = self.settings
+        if s.is_paper:
+            pop = parent.breed(
+                select, keep=keep, lock=lock, replicate=replicate, seed=seed, settings=s
+            )
+            return self.nodes[self._add(Node(pop, self.current, picks))].population
+
+        vary = strength_settings(s)
+        # The first call checks the choices (and raises their errors) before any screening.
+        first = parent.breed(
+            select, keep=keep, lock=lock, replicate=replicate, seed=seed, settings=vary
+        )
+        kept = [g for g in first if g.meta.get("operator") == "keep"]
+        room = self.size - len(kept)
+        rng = np.random.default_rng(seed)
+        seen = set(parent.individuals)
+        pending = [g for g in first if g.meta.get("operator") != "keep"]
+
+        def batch(count: int) -> list[Genome]:
+            out = []
+            nonlocal pending
+            for _ in range(20):
+                while pending and len(out) < count:
+                    g = pending.pop(0)
+                    if g not in seen:
+                        seen.add(g)
+                        out.append(g)
+                if len(out) == count:
+                    break
+                try:
+                    more = parent.breed(
+                        select,
+                        keep=keep,
+                        lock=lock,
+                        replicate=replicate,
+                        seed=int(rng.integers(2**63)),
+                        size=len(kept) + max(count, 1),
+                        settings=vary,
+                    )
+                except EvolutionError:
+                    break
+                pending = [g for g in more if g.meta.get("operator") != "keep"]
+            return out
+
+        parents = [parent.individuals[i] for i in dict.fromkeys(picks["select"])]
+        kept_seen = self._screen(kept)
+        shown, report, features = self._choose(
+            batch, self._screen(parents) + kept_seen, kept_seen, ranked=True, room=room
+        )
+        genomes = [g.with_meta(generation=parent.generation + 1, seed=seed) for g in kept + shown]
+        pop = Population(tuple(genomes), parent.generation + 1, seed, s)
+        all_features = np.stack([c.features for c in kept_seen] + list(features))
+        node = Node(pop, self.current, picks, all_features, report)
+        return self.nodes[self._add(node)].population
+
+    # -- screening, pool, choice -------------------------------------------------------------
+    @property
+    def _screening(self) -> bool:
+        s = self.settings
+        return s.screen or s.pool > 0 or s.learning
+
+    def _choose(self, batch, reference, shown_already, *, ranked: bool, room: int | None = None):
+        """Screen candidates from `batch(count)` until the pool is full or the candidate budget
+        is spent; choose `room` of them. Returns (genomes, report, features of the chosen)."""
+        s = self.settings
+        room = self.size if room is None else room
+        want = max(s.pool, room)
+        pool: list[Screened] = []
+        rejected: list[Screened] = []
+        screened = 0
+        ref_rasters = [r.raster for r in reference]
+        while len(pool) < want and screened < s.candidates:
+            genomes = batch(min(max(want - len(pool), room, 9), s.candidates - screened))
+            if not genomes:
+                break
+            screened += len(genomes)
+            for c in self._screen(genomes):
+                if s.screen and not self._viable(c, ref_rasters + [p.raster for p in pool]):
+                    rejected.append(c)
+                else:
+                    pool.append(c)
+        viable = len(pool)
+        if viable < room:  # too few pass: the best of the rest, most covering first
+            rejected.sort(
+                key=lambda c: (
+                    -min(c.coverage / max(s.min_coverage * MARGIN, 1e-9), 1.0),
+                    -c.objects,
+                )
+            )
+            pool += rejected[: room - viable]
+        model = self._model() if (ranked and s.learning) else None
+        chosen = self._spread(pool, room, shown_already, model)
+        report = {
+            "screened": screened,
+            "viable": viable,
+            "shown_viable": sum(1 for i in chosen if i < viable) if s.screen else len(chosen),
+            "short": bool(s.screen and viable < room),
+            "learnt": model is not None,
+        }
+        picked = [pool[i] for i in chosen]
+        return [c.genome for c in picked], report, [c.features for c in picked]
+
+    def _viable(self, c: Screened, others: list[np.ndarray]) -> bool:
+        s = self.settings
+        if c.coverage < s.min_coverage * MARGIN or c.objects < s.min_objects:
+            return False
+        if others:
+            d = _distances(c.raster[None], np.stack(others))[0]
+            if (d < s.distinct).any():
+                return False
+        return True
+
+    def _spread(self, pool: list[Screened], room: int, shown: list[Screened], model):
+        """Indices of `room` pool members: the model's best first (all but `explore` slots),
+        then farthest-point over the footprints from everything shown so far."""
+        if room <= 0 or not pool:
+            return []
+        if self.settings.pool == 0:
+            return list(range(min(room, len(pool))))
+        rasters = np.stack([c.raster for c in pool])
+        d = _distances(rasters, rasters)
+        chosen: list[int] = []
+        if shown:
+            near = _distances(rasters, np.stack([c.raster for c in shown])).min(1)
+        else:
+            near = np.full(len(pool), np.inf)
+        if model is not None:
+            exploit = max(0, room - self.settings.explore)
+            scores = model(np.stack([c.features for c in pool]))
+            for i in np.argsort(-scores, kind="stable"):
+                if len(chosen) >= exploit:
+                    break
+                if chosen and d[i, chosen].min() < 2 * self.settings.distinct:
+                    continue
+                chosen.append(int(i))
+                near = np.minimum(near, d[i])
+        elif not shown:
+            chosen.append(0)  # the first viable candidate: the plainest offspring
+            near = np.minimum(near, d[0])
+        while len(chosen) < min(room, len(pool)):
+            score = near.copy()
+            score[chosen] = -1.0
+            i = int(np.argmax(score))
+            chosen.append(i)
+            near = np.minimum(near, d[i])
+        return chosen
+
+    def _screen(self, genomes: list[Genome]) -> list[Screened]:
+        """Assemble each genome at `screen_n` and measure it (one merged evaluation)."""
+        if not genomes:
+            return []
+        n = self.settings.screen_n
+        maps = evaluate_genomes(genomes, self.canvas, n)
+        return [
+            self._measure(g, assemble(g, self.canvas, self.library, n, maps=m))
+            for g, m in zip(genomes, maps, strict=True)
+        ]
+
+    def _measure(self, genome: Genome, a) -> Screened:
+        mask, weight = self._raster(a)
+        total = float(weight.sum())
+        cov = float((mask * weight).sum() / total) if total > 0 else 0.0
+        feats = phenotype_features(a, mask, weight, cov, self.settings.screen_n)
+        return Screened(genome, cov, len(a), mask.reshape(-1), feats)
+
+    def _raster(self, a) -> tuple[np.ndarray, np.ndarray]:
+        """(RASTER, RASTER) footprint mask and cell weights (surface area per cell on a mesh)."""
+        if a.meta.get("canvas") != "MeshCanvas":
+            mask, _ = footprint_raster(a, RASTER, colours=False)
+            mask = _square(mask)
+            if self._weights is None:
+                self._weights = _square(
+                    np.ones(footprint_raster(a, RASTER, colours=False)[0].shape)
+                )
+            return mask, self._weights
+        return _uv_raster(a, self.canvas, self)
+
+    # -- learning ----------------------------------------------------------------------------
+    def picks(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(chosen (c, F), not chosen (u, F)) features of every generation the person picked in."""
+        out = []
+        for node in self.nodes:
+            if node.parent is None or not node.picks:
+                continue
+            parent = self.nodes[node.parent]
+            if parent.features is None:
+                continue
+            liked = set(node.picks.get("select", [])) | set(node.picks.get("keep", []))
+            liked = {i for i in liked if 0 <= i < len(parent.features)}
+            others = [i for i in range(len(parent.features)) if i not in liked]
+            if liked and others:
+                out.append((parent.features[sorted(liked)], parent.features[others]))
+        return out
+
+    def _model(self):
+        """The preference model fitted to the picks, or None before `learn_after` generations."""
+        picks = self.picks()
+        if len(picks) < self.settings.learn_after:
+            return None
+        return fit_preference(picks)
+
+    # -- state -------------------------------------------------------------------------------
+    def _add(self, node: Node) -> int:
+        self.nodes.append(node)
+        k = len(self.nodes) - 1
+        if node.parent is not None:
+            self.nodes[node.parent].children.append(k)
+        self.current = k
+        return k
+
+    def to_dict(self) -> dict:
+        """The run as JSON: settings, seed and every generation with its picks and features."""
+        return {
+            "format": FORMAT,
+            "n": self.n,
+            "size": self.size,
+            "seed": self.seed,
+            "settings": self.settings.to_dict(),
+            "current": self.current,
+            "generations": [
+                {
+                    "parent": node.parent,
+                    "generation": node.population.generation,
+                    "seed": node.population.seed,
+                    "picks": node.picks,
+                    "report": node.report,
+                    "genomes": [g.to_dict() for g in node.population],
+                    "features": None
+                    if node.features is None
+                    else [[round(float(v), 6) for v in row] for row in node.features],
+                }
+                for node in self.nodes
+            ],
+        }
+
+    @classmethod
+    def from_dict(cls, doc: dict, canvas, library: ObjectLibrary | None = None) -> Breeder:
+        """A run from `to_dict`'s document, on `canvas` (features are read, not recomputed)."""
+        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+            raise EvolutionError(f"not a breeding run (expected format {FORMAT!r})")
+        settings = BreedingSettings.from_dict(doc.get("settings", {}))
+        b = cls(
+            canvas,
+            library,
+            doc.get("n", 128),
+            settings,
+            doc.get("seed"),
+            size=doc.get("size", DEFAULT_SIZE),
+        )
+        for entry in doc.get("generations", []):
+            genomes = tuple(Genome.from_dict(g, source="breeding run") for g in entry["genomes"])
+            pop = Population(genomes, int(entry.get("generation", 0)), entry.get("seed"), settings)
+            features = entry.get("features")
+            features = None if features is None else np.asarray(features, dtype=np.float64)
+            b._add(
+                Node(
+                    pop,
+                    entry.get("parent"),
+                    entry.get("picks"),
+                    features,
+                    dict(entry.get("report") or {}),
+                )
+            )
+        current = doc.get("current")
+        b.current = None if current is None else int(current)
+        return b
+
+
+# -- phenotype features and the preference model ---------------------------------------------
+def phenotype_features(a, mask: np.ndarray, weight: np.ndarray, coverage: float, n: int):
+    """(len(FEATURES),) float64 features of an assemblage and its footprint raster.
+
+    mask, weight : (R, R) footprint cells and their weights (0 outside a mesh's layout).
+    """
+    m = mask.astype(np.float64) * (weight > 0)
+    inside = weight > 0
+    r = mask.shape[0]
+    blocks = _block_means(m, inside, 4)
+    unevenness = float(blocks.std() / (blocks.mean() + 1e-6))
+    rows = _profile(m, inside, 1)
+    cols = _profile(m, inside, 0)
+    edges = float(
+        (np.abs(np.diff(m, axis=0)).sum() + np.abs(np.diff(m, axis=1)).sum()) / (2 * r * r)
+    )
+    thirds = _block_means(m, inside, 3).reshape(-1)
+    k = len(a)
+    if k:
+        kinds = np.bincount(np.minimum(a.kind, KINDS - 1), minlength=KINDS)[:KINDS] / k
+        p = kinds[kinds > 0]
+        entropy = float(-(p * np.log(p)).sum() / np.log(KINDS))
+        order = float(np.hypot(np.cos(a.angle).mean(), np.sin(a.angle).mean()))
+        rel = a.scale / max(float(a.scale.max()), 1e-12)
+        size_mean, size_spread = float(rel.mean()), float(rel.std())
+        w = a.scale.astype(np.float64) ** 2
+        w = w / w.sum() if w.sum() > 0 else np.full(k, 1.0 / k)
+        rgb = (a.colour * w[:, None]).sum(0)
+        lum = a.colour @ np.float32([0.299, 0.587, 0.114])
+        bright = float(np.sqrt((w * (lum - (w * lum).sum()) ** 2).sum()))
+    else:
+        kinds = np.zeros(KINDS)
+        entropy = order = size_mean = size_spread = bright = 0.0
+        rgb = np.zeros(3)
+    objects = np.log1p(k) / np.log1p(n * n)
+    return np.array(
+        [
+            coverage,
+            objects,
+            unevenness,
+            rows,
+            cols,
+            edges,
+            *thirds,
+            *kinds,
+            entropy,
+            order,
+            size_mean,
+            size_spread,
+            *rgb,
+            bright,
+        ],
+        dtype=np.float64,
+    )
+
+
+def fit_preference(picks, *, ridge: float = 1.0, iterations: int = 25):
+    """A linear preference model fitted to picks (Bradley–Terry, logistic on differences).
+
+    picks : list of (chosen (c, F), not chosen (u, F)) feature arrays, one per generation.
+    Returns a function of (k, F) features → (k,) scores (higher: more to the person's taste).
+    Refit from the stored features each time (no state to pickle).
+    """
+    everything = np.concatenate([np.concatenate([c, u]) for c, u in picks])
+    mean = everything.mean(0)
+    std = everything.std(0)
+    std = np.where(std > 1e-9, std, 1.0)
+    diffs = [((c[:, None, :] - u[None, :, :]) / std).reshape(-1, c.shape[1]) for c, u in picks]
+    x = np.concatenate(diffs + [-d for d in diffs])
+    y = np.concatenate([np.ones(sum(len(d) for d in diffs)), np.zeros(sum(len(d) for d in diffs))])
+    # later generations weigh more: the person's taste sharpens as the run goes on
+    ages = np.concatenate([np.full(len(d), i + 1.0) for i, d in enumerate(diffs)])
+    sw = np.concatenate([ages, ages])
+    sw = sw / sw.mean()
+    w = np.zeros(x.shape[1])
+    for _ in range(iterations):
+        p = 1.0 / (1.0 + np.exp(-np.clip(x @ w, -30, 30)))
+        grad = x.T @ (sw * (p - y)) + ridge * w
+        hess = (x * (sw * p * (1 - p))[:, None]).T @ x + ridge * np.eye(len(w))
+        step = np.linalg.solve(hess, grad)
+        w -= step
+        if np.abs(step).max() < 1e-6:
+            break
+
+    def score(features: np.ndarray) -> np.ndarray:
+        return ((np.asarray(features, dtype=np.float64) - mean) / std) @ w
+
+    score.weights = w
+    return score
+
+
+# -- rasters ---------------------------------------------------------------------------------
+def _distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(len(a), len(b)) share of differing cells between boolean rasters (rows of a and b)."""
+    fa, fb = a.astype(np.float32), b.astype(np.float32)
+    both = fa @ fb.T
+    return (fa.sum(1)[:, None] + fb.sum(1)[None, :] - 2 * both) / a.shape[1]
+
+
+def _square(mask: np.ndarray) -> np.ndarray:
+    """Pad or crop a raster to RASTER × RASTER (images of other aspect ratios)."""
+    out = np.zeros((RASTER, RASTER), dtype=mask.dtype)
+    h, w = min(mask.shape[0], RASTER), min(mask.shape[1], RASTER)
+    out[:h, :w] = mask[:h, :w]
+    return out
+
+
+def _block_means(m: np.ndarray, inside: np.ndarray, k: int) -> np.ndarray:
+    r = m.shape[0] - m.shape[0] % k
+    s = r // k
+    mm = m[:r, :r].reshape(k, s, k, s).sum((1, 3))
+    ii = inside[:r, :r].reshape(k, s, k, s).sum((1, 3))
+    return np.where(ii > 0, mm / np.maximum(ii, 1), 0.0)
+
+
+def _profile(m: np.ndarray, inside: np.ndarray, axis: int) -> float:
+    """Spread of the row (axis 1) or column (axis 0) coverage profile."""
+    counts = inside.sum(axis)
+    prof = np.where(counts > 0, m.sum(axis) / np.maximum(counts, 1), 0.0)
+    return float(prof[counts > 0].std()) if (counts > 0).any() else 0.0
+
+
+def _uv_raster(a, canvas, cache) -> tuple[np.ndarray, np.ndarray]:
+    """Footprints of a mesh assemblage in UV space, each scaled by its face's UV-per-world
+    stretch, and each cell's weight (world area per UV area, 0 outside the layout)."""
+    from assemblage.assemble import Assemblage
+
+    world, uvarea = canvas._p["world_area"], canvas._p["uv_area"]
+    if cache._weights is None:
+        density = np.where(uvarea > 0, world / np.where(uvarea > 0, uvarea, 1.0), 0.0)
+        c = (np.arange(RASTER, dtype=np.float64) + 0.5) / RASTER
+        u, v = np.meshgrid(c, 1.0 - c)
+        face, _ = canvas.locate(u, v)
+        inside = face >= 0
+        cache._weights = np.where(inside, density[np.where(inside, face, 0)], 0.0).reshape(
+            RASTER, RASTER
+        )
+    if not len(a):
+        return np.zeros((RASTER, RASTER), bool), cache._weights
+    face, _ = canvas.locate(a.uv[:, 0], a.uv[:, 1])
+    at = np.maximum(face, 0)
+    stretch = np.where(face >= 0, np.sqrt(uvarea[at] / np.maximum(world[at], 1e-300)), 0.0)
+    ok = (stretch > 0) & (a.scale > 0)  # a zero footprint would divide by zero
+    flat = Assemblage(
+        kind=a.kind[ok],
+        position=np.c_[a.uv[ok], np.zeros(int(ok.sum()))],
+        normal=a.normal[ok],
+        tangent=a.tangent[ok],
+        angle=a.angle[ok],
+        scale=a.scale[ok] * stretch[ok],
+        colour=a.colour[ok],
+        uv=a.uv[ok],
+        library=a.library,
+        meta={"canvas_bounds": [[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]]},
+    )
+    mask, _ = footprint_raster(flat, RASTER, colours=False)
+    return _square(mask), cache._weights
+
+
+def _picks_doc(picks) -> dict | None:
+    if picks is None:
+        return None
+    if hasattr(picks, "parents"):
+        return {
+            "select": list(picks.parents),
+            "keep": list(getattr(picks, "keep", ()) or ()),
+            "lock": list(getattr(picks, "locked", ()) or ()),
+            "replicate": getattr(picks, "replicate", None),
+        }
+    return dict(picks)
+
+
+__all__ = ["Breeder", "FEATURES", "Node", "Screened", "fit_preference", "strength_settings"]

@@ -1,0 +1,155 @@
+"""The Breeder: paper mode is the paper's scheme bit for bit; screening, pool and learning."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from assemblage import BreedingSettings, ImageCanvas, ObjectLibrary, Population, assemble
+from assemblage.breeder import FEATURES, Breeder, fit_preference
+from assemblage.defaults import bundled_image
+from assemblage.errors import EvolutionError
+
+FAST = BreedingSettings(pool=18, candidates=60, screen_n=32)
+
+
+@pytest.fixture(scope="module")
+def canvas():
+    return ImageCanvas.open(bundled_image())
+
+
+def _docs(pop):
+    return [json.dumps(g.to_dict(), sort_keys=True) for g in pop]
+
+
+@pytest.mark.parametrize("seed", [1, 7, 2011])
+def test_paper_mode_is_population_bit_for_bit(canvas, seed):
+    b = Breeder(canvas, settings=BreedingSettings.paper(), seed=seed)
+    start = b.start()
+    pop = Population.random(9, seed=seed)
+    assert start == pop and _docs(start) == _docs(pop)
+    got = b.next([2, 5], keep=[5], lock=["x"], replicate=(3, "rotation"), seed=seed + 1)
+    want = pop.breed([2, 5], keep=[5], lock=["x"], replicate=(3, "rotation"), seed=seed + 1)
+    assert got == want and _docs(got) == _docs(want)
+    assert b.next([0, 1], seed=4) == want.breed([0, 1], seed=4)
+
+
+def test_population_ignores_the_breeders_fields():
+    wild = BreedingSettings(strength=1.0, pool=50, min_coverage=0.5)
+    pop = Population.random(9, seed=3, settings=wild)
+    assert pop == Population.random(9, seed=3)
+    assert pop.breed([1, 2], seed=5) == Population.random(9, seed=3).breed([1, 2], seed=5)
+
+
+def test_same_seed_same_generation(canvas):
+    runs = []
+    for _ in range(2):
+        b = Breeder(canvas, settings=FAST, seed=5)
+        b.start()
+        runs.append((b.population, b.next([0, 3], keep=[3]), b.next([1, 2])))
+    for one, two in zip(*runs, strict=True):
+        assert _docs(one) == _docs(two)
+
+
+def test_generation_zero_is_viable_and_diverse(canvas):
+    lib = ObjectLibrary.default()
+    b = Breeder(canvas, lib, settings=FAST, seed=2)
+    pop = b.start()
+    paper = Population.random(9, seed=2)
+    covered = [assemble(g, canvas, lib, 64).coverage for g in pop]
+    assert sum(c >= 0.05 for c in covered) >= 8, covered
+    assert b.report["viable"] >= 9 and not b.report["short"]
+    assert len(set(pop)) == 9
+    paper_covered = [assemble(g, canvas, lib, 64).coverage for g in paper]
+    assert np.median(covered) > np.median(paper_covered)
+
+
+class _Nowhere(ImageCanvas):
+    """An image on which nothing can be placed."""
+
+    def place(self, u, v):
+        out = super().place(u, v)
+        out["valid"][:] = False
+        return out
+
+
+def test_screening_never_fails_when_nothing_passes(canvas):
+    nowhere = _Nowhere(canvas.rgb, canvas.luminance)
+    b = Breeder(nowhere, settings=BreedingSettings(pool=9, candidates=20, screen_n=16), seed=1)
+    pop = b.start()
+    assert len(pop) == 9 and b.report["short"] and b.report["viable"] == 0
+    assert b.report["screened"] <= 20
+    nxt = b.next([0, 1], keep=[0])
+    assert len(nxt) == 9 and b.report["short"] and nxt[0] == pop[0]
+
+
+def test_strength_and_errors(canvas):
+    b = Breeder(canvas, settings=FAST, seed=1)
+    with pytest.raises(EvolutionError, match="not started"):
+        b.next([0])
+    b.start()
+    with pytest.raises(EvolutionError, match="out of range"):
+        b.next([12])
+    with pytest.raises(EvolutionError, match="strength"):
+        BreedingSettings(strength=2.0)
+
+
+def test_history_branch_and_json_round_trip(canvas):
+    b = Breeder(canvas, settings=FAST, seed=3)
+    g0 = b.start()
+    g1 = b.next([0, 1], keep=[1])
+    b.branch(0)
+    g1b = b.next([4])
+    assert [n.parent for n in b.history] == [None, 0, 0]
+    assert b.history[0].children == [1, 2] and g1b != g1
+    doc = json.loads(json.dumps(b.to_dict()))
+    again = Breeder.from_dict(doc, canvas)
+    assert [n.population for n in again.history] == [g0, g1, g1b]
+    assert again.current == 2 and again.picks()[0][0].shape[1] == len(FEATURES)
+    assert again.next([0], seed=9) == b.next([0], seed=9)
+
+
+def test_selection_like_objects_are_accepted(canvas):
+    class Selection:
+        parents = (0, 2)
+        keep = (2,)
+        locked = ("x",)
+        replicate = None
+
+    b = Breeder(canvas, settings=BreedingSettings.paper(), seed=4)
+    pop = b.start()
+    assert b.next(Selection(), seed=3) == pop.breed([0, 2], keep=[2], lock=["x"], seed=3)
+
+
+def test_preference_model_learns_a_linear_taste():
+    rng = np.random.default_rng(0)
+    w = rng.normal(size=6)
+    picks = []
+    for _ in range(4):
+        shown = rng.normal(size=(9, 6))
+        order = np.argsort(-(shown @ w))
+        picks.append((shown[order[:2]], shown[order[2:]]))
+    model = fit_preference(picks)
+    test = rng.normal(size=(200, 6))
+    agree = np.corrcoef(model(test), test @ w)[0, 1]
+    assert agree > 0.8
+
+
+def test_learnt_ranking_prefers_what_the_person_picks(canvas):
+    """A taste that always picks the most covered: the learnt model ranks coverage up."""
+    b = Breeder(canvas, settings=FAST, seed=11)
+    b.start()
+    for _ in range(3):
+        cov = b.history[b.current].features[:, FEATURES.index("coverage")]
+        best = [int(i) for i in np.argsort(-cov)[:2]]
+        b.next(best, keep=best[:1])
+    assert b.report["learnt"]
+    model = b._model()
+    features = np.concatenate([n.features for n in b.history])
+    cov = features[:, FEATURES.index("coverage")]
+    assert np.corrcoef(model(features), cov)[0, 1] > 0.5
+    shown = b.history[b.current].features[:, FEATURES.index("coverage")]
+    first = b.history[0].features[:, FEATURES.index("coverage")]
+    assert np.median(shown) > np.median(first)
