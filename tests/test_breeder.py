@@ -153,3 +153,36 @@ def test_learnt_ranking_prefers_what_the_person_picks(canvas):
     shown = b.history[b.current].features[:, FEATURES.index("coverage")]
     first = b.history[0].features[:, FEATURES.index("coverage")]
     assert np.median(shown) > np.median(first)
+
+
+def test_cli_breeds_with_the_breeder_and_records_the_picks(tmp_path):
+    from typer.testing import CliRunner
+
+    from assemblage.cli import app
+
+    def run(*args):
+        r = CliRunner().invoke(app, [str(a) for a in args])
+        assert r.exit_code == 0, r.output
+        return r.output
+
+    run("random", "--out", tmp_path / "pop")  # a drawn 63-bit seed must load again
+    image = bundled_image()
+    out = run("breed", tmp_path / "pop", "--select", "2,5", "--input", image, "--pool", 12)
+    assert "viable" in out
+    for k in (1, 2):
+        run("breed", tmp_path / f"pop-{k:02d}", "--select", "0,1", "--keep", "1", "--seed", k)
+    doc = json.loads((tmp_path / "pop-03" / "breeder.json").read_text())
+    run_doc = doc["run"]
+    assert doc["input"] == str(image.resolve()) and run_doc["settings"]["pool"] == 12
+    assert [g["picks"] and g["picks"]["select"] for g in run_doc["generations"]] == [
+        None,
+        [2, 5],
+        [0, 1],
+        [0, 1],
+    ]
+    assert run_doc["generations"][-1]["report"]["learnt"]
+    assert Population.load(tmp_path / "pop-03").generation == 3
+    paper = tmp_path / "paper"
+    run("breed", tmp_path / "pop-01", "--select", "1", "--paper", "--seed", 3, "--out", paper)
+    want = Population.load(tmp_path / "pop-01").breed([1], seed=3)
+    assert Population.load(paper) == want and not (paper / "breeder.json").exists()

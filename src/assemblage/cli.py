@@ -29,14 +29,16 @@ InputOption = Annotated[
     Path | None,
     typer.Option(
         "--input",
-        help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover (default: the bundled astronaut).",
+        help="Source image, or a 3D model (.obj .ply .stl .off .glb .gltf) to cover "
+        "(default: the bundled astronaut).",
     ),
 ]
 UvOption = Annotated[
     str,
     typer.Option(
         "--uv",
-        help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an atlas), mesh, lscm or atlas.",
+        help="Parametrisation of a 3D model: auto (its own UVs, else LSCM for a disk, else an "
+        "atlas), mesh, lscm or atlas.",
     ),
 ]
 LibraryOption = Annotated[
@@ -69,7 +71,18 @@ def reports_errors(command):
             reason = getattr(e, "strerror", None) or str(e) or type(e).__name__
             _fail(f"{name}: {reason}" if name else reason)
 
+    wrapper.__doc__ = _paragraphs(command.__doc__)
     return wrapper
+
+
+def _paragraphs(doc: str | None) -> str | None:
+    """A command's docstring with each paragraph on one line, so that `--help` wraps it to the
+    terminal (Typer keeps single line breaks after the first paragraph)."""
+    if doc is None:
+        return None
+    import inspect
+
+    return "\n\n".join(" ".join(p.split()) for p in inspect.cleandoc(doc).split("\n\n"))
 
 
 def _progress() -> Progress:
@@ -178,23 +191,79 @@ def breed(
     seed: int | None = typer.Option(
         None, help="Seed of this step (random when omitted; recorded)."
     ),
-    crossover: float = typer.Option(
-        0.25, min=0.0, max=1.0, help="Crossover probability per chromosome pair."
+    crossover: float | None = typer.Option(
+        None,
+        min=0.0,
+        max=1.0,
+        help="Crossover probability per chromosome pair (default 0.25; given, it replaces "
+        "--strength).",
     ),
-    mutation: float = typer.Option(0.01, min=0.0, max=1.0, help="Mutation probability per node."),
+    mutation: float | None = typer.Option(
+        None,
+        min=0.0,
+        max=1.0,
+        help="Mutation probability per node (default 0.01; given, it replaces --strength).",
+    ),
     size: int | None = typer.Option(
         None, min=1, max=10000, help="Size of the next generation (default: same)."
     ),
-    out: Path = typer.Option(..., "--out", help="Folder for the next generation."),
+    input: Path | None = typer.Option(
+        None,
+        "--input",
+        help="Image or 3D model to screen the offspring on: turns on the breeder (screening, "
+        "pool, strength, learning from the picks). Remembered in the folder's breeder.json.",
+    ),
+    uv: UvOption = "auto",
+    n: int | None = typer.Option(
+        None,
+        "--n",
+        min=8,
+        max=2048,
+        help="Grid size of the previews the picks are made on (default 128).",
+    ),
+    library: LibraryOption = None,
+    pool: int | None = typer.Option(
+        None,
+        "--pool",
+        min=0,
+        max=1000,
+        help="Breeder: viable candidates the offspring are chosen from, spread out (default 36).",
+    ),
+    strength: float | None = typer.Option(
+        None,
+        "--strength",
+        min=0.0,
+        max=1.0,
+        help="Breeder: variation from gentle (0) to wild (1) (default 0.5).",
+    ),
+    paper: bool = typer.Option(
+        False,
+        "--paper",
+        help="The paper's exact scheme (pc 0.25, pm 0.01; no screening, pool or learning), as "
+        "without --input.",
+    ),
+    out: Path | None = typer.Option(
+        None,
+        "--out",
+        help="Folder for the next generation (default: beside the population, named after the "
+        "generation: pop -> pop-01).",
+    ),
 ):
     """Breed the next generation of a population folder from scripted choices.
 
-    Example: assemblage breed pop --select 2,5 --keep 5 --lock x,y --replicate 3:rotation --seed 1 --out pop2
-    """
-    from assemblage.evolution import BreedingSettings, Population
+    Without --input this is the paper's scheme (as `Population.breed`). With --input (or in a
+    folder written by such a call) a breeder screens the offspring on that input for coverage
+    and near-duplicates, shows the ones that spread out most over a pool of candidates, and
+    learns from the picks recorded in the folder's breeder.json which offspring to suggest.
 
-    settings = BreedingSettings(crossover=crossover, mutation=mutation)
-    pop = Population.load(population, settings=settings)
+    Example: assemblage breed pop --select 2,5 --keep 5 --lock x,y --replicate 3:rotation
+    --seed 1 --out pop2
+
+    With the breeder: assemblage breed pop --select 2,5 --input photo.jpg --n 128 --pool 36
+    --strength 0.5 (writes pop-01/ with its breeder.json; breed pop-01 next, without --input)
+    """
+    from assemblage.evolution import BreedingSettings, Population, new_seed
+
     rep = None
     if replicate:
         index, sep, chromosome = replicate.partition(":")
@@ -203,15 +272,37 @@ def breed(
                 f"--replicate {replicate!r}: expected INDEX:CHROMOSOME, e.g. 3:rotation"
             )
         rep = (int(index), chromosome.strip())
-    nxt = pop.breed(
-        _indices(select, "--select"),
-        keep=_indices(keep, "--keep"),
-        lock=_names(lock),
-        replicate=rep,
-        seed=seed,
-        size=size,
-    )
-    if Path(out).resolve() == Path(population).resolve():
+    choices = {
+        "keep": _indices(keep, "--keep"),
+        "lock": _names(lock),
+        "replicate": rep,
+        "seed": new_seed() if seed is None else seed,
+    }
+    parents = _indices(select, "--select")
+    state_file = Path(population) / BREEDER_FILE
+    breeder_asked = input is not None or pool is not None or strength is not None
+    if paper and breeder_asked:
+        raise AssemblageError(
+            "--paper is the paper's scheme: leave out --input, --pool and --strength"
+        )
+    if paper or not (breeder_asked or state_file.is_file()):
+        settings = BreedingSettings(
+            crossover=0.25 if crossover is None else crossover,
+            mutation=0.01 if mutation is None else mutation,
+        )
+        pop = Population.load(population, settings=settings)
+        nxt = pop.breed(parents, size=size, **choices)
+        state = None
+    else:
+        pop = Population.load(population)
+        b, state = _breeder(
+            pop, state_file, input, uv, n, library, pool, strength, crossover, mutation
+        )
+        if size is not None:
+            b.size = size
+        nxt = b.next(parents, **choices)
+    out = Path(out) if out is not None else _next_folder(Path(population), nxt.generation)
+    if out.resolve() == Path(population).resolve():
         raise AssemblageError(
             "--out must differ from the population folder (the parents would be lost)"
         )
@@ -219,6 +310,90 @@ def breed(
     console.print(
         f"generation {nxt.generation}: wrote {len(nxt)} genomes to {out} (seed {nxt.seed})"
     )
+    if state is not None:
+        import json
+
+        from assemblage.fileio import write_atomic
+
+        state["run"] = b.to_dict()
+        write_atomic(out / BREEDER_FILE, json.dumps(state) + "\n")
+        r = b.report
+        line = f"screened {r['screened']} candidates, {r['viable']} viable"
+        line += "; offspring ranked by the picks so far" if r.get("learnt") else ""
+        console.print(line)
+        if r.get("short"):
+            errors.print(
+                f"[bold yellow]warning:[/] only {r['viable']} candidates passed screening: the "
+                "best available are shown",
+                highlight=False,
+                soft_wrap=True,
+            )
+
+
+#: The breeder's state in a population folder: input, library and the run with its picks.
+BREEDER_FILE = "breeder.json"
+
+
+def _breeder(pop, state_file, input, uv, n, library, pool, strength, crossover, mutation):
+    """The Breeder of a population folder: its recorded run, or a new one adopting the folder's
+    population; command-line options override the recorded ones. Returns (breeder, state)."""
+    import json
+
+    from assemblage.breeder import Breeder
+    from assemblage.evolution import BreedingSettings
+
+    state = {}
+    if state_file.is_file():
+        try:
+            state = json.loads(state_file.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise AssemblageError(
+                f"{state_file}: not a breeder file ({type(e).__name__})"
+            ) from None
+        if not isinstance(state, dict):
+            raise AssemblageError(f"{state_file}: not a breeder file")
+    if input is not None:
+        state["input"], state["uv"] = str(Path(input).resolve()), uv
+    if library is not None:
+        state["library"] = str(Path(library).resolve())
+    source = state.get("input")
+    canvas = _open_canvas(Path(source) if source else None, state.get("uv", "auto"))
+    lib = _library(Path(state["library"]) if state.get("library") else None)
+    if "run" in state:
+        b = Breeder.from_dict(state["run"], canvas, lib)
+    else:
+        b = Breeder(canvas, lib, settings=BreedingSettings(), seed=pop.seed or 1, size=len(pop))
+    changes = {}
+    if pool is not None:
+        changes["pool"] = pool
+    if strength is not None:
+        changes["strength"] = strength
+    if crossover is not None or mutation is not None:
+        changes.update(
+            strength=None,
+            crossover=b.settings.crossover if crossover is None else crossover,
+            mutation=b.settings.mutation if mutation is None else mutation,
+        )
+    if changes:
+        from dataclasses import replace
+
+        b.settings = replace(b.settings, **changes)
+    if n is not None:
+        b.n = n
+    at = next((i for i, node in enumerate(b.history) if node.population == pop), None)
+    if at is None:
+        b.adopt(pop)
+    else:
+        b.branch(at)
+    return b, state
+
+
+def _next_folder(population: Path, generation: int) -> Path:
+    """The default folder of the next generation: pop -> pop-01, pop-01 -> pop-02."""
+    import re
+
+    stem = re.sub(r"-\d+$", "", population.name) or "population"
+    return population.with_name(f"{stem}-{generation:02d}")
 
 
 def _library(path: Path | None):
@@ -298,7 +473,8 @@ def render(
         "--workers",
         min=1,
         max=4096,
-        help="POV-Ray farm: workers of --scheduler local (default: one per core) or threads of none.",
+        help="POV-Ray farm: workers of --scheduler local (default: one per core) or threads "
+        "of none.",
     ),
     cluster: str | None = typer.Option(
         None,
@@ -313,7 +489,8 @@ def render(
     azimuth: float | None = typer.Option(
         None,
         "--azimuth",
-        help="Camera: degrees around the model (default 30; an image is seen top-down unless given).",
+        help="Camera: degrees around the model (default 30; an image is seen top-down unless "
+        "given).",
     ),
     elevation: float | None = typer.Option(
         None,
@@ -331,15 +508,19 @@ def render(
     with_model: bool = typer.Option(
         False,
         "--with-model",
-        help="POV-Ray: also render the source 3D model, in grey, under the objects (paper Fig. 11 a).",
+        help="POV-Ray: also render the source 3D model, in grey, under the objects "
+        "(paper Fig. 11 a).",
     ),
     out: Path = typer.Option(..., "--out", help="Output image (.png)."),
 ):
-    """Render GENOME's assemblage on INPUT: drafts with the fast preview renderer, final with POV-Ray.
+    """Render GENOME's assemblage on INPUT: drafts with the fast preview renderer, final with
+    POV-Ray.
 
-    Example: assemblage render pop/03.json --input photo.png --n 256 --width 1280 --height 720 --quality final --out art.png
+    Example: assemblage render pop/03.json --input photo.png --n 256 --width 1280 --height 720
+    --quality final --out art.png
 
-    On a render farm: assemblage render pop/03.json --renderer povray --slices 8 --scheduler local --out art.png
+    On a render farm: assemblage render pop/03.json --renderer povray --slices 8
+    --scheduler local --out art.png
     """
     from assemblage.assemble import assemble
     from assemblage.genome import Genome
@@ -352,7 +533,8 @@ def render(
     farm = any(v is not None for v in (slices, scheduler, workers, cluster, cluster_config))
     if farm and renderer == "preview":
         raise AssemblageError(
-            "--slices, --scheduler, --workers and --cluster are POV-Ray farm settings: use them with --renderer povray"
+            "--slices, --scheduler, --workers and --cluster are POV-Ray farm settings: "
+            "use them with --renderer povray"
         )
     renderer = _renderer(
         "povray" if farm and renderer is None else renderer, quality, ini=ini, scene=scene
@@ -476,7 +658,8 @@ def _renderer(
     if quality == "final":
         if name == "preview":
             raise AssemblageError(
-                "--renderer preview: final renders always use POV-Ray (use --quality draft for a preview)"
+                "--renderer preview: final renders always use POV-Ray "
+                "(use --quality draft for a preview)"
             )
         return "povray"
     if name is None:
@@ -576,7 +759,10 @@ def export_command(
 
     .glb/.gltf: glTF with GPU instancing; .usdc/.usda: USD PointInstancer; .obj/.ply/.stl: one
     merged mesh for fabrication (warns when large, refuses very large ones without --force);
-    .pov: a POV-Ray scene. Example: assemblage export pop/03.json --input photo.png --n 256 --out art.glb
+    .pov: a POV-Ray scene.
+
+    Example: assemblage export pop/03.json --input photo.png --n 256
+    --out art.glb
     """
     import warnings
 
@@ -619,7 +805,9 @@ def demo(
     and render the best-covering individual of the new generation with POV-Ray.
 
     Writes OUT/generation-0/ and OUT/generation-1/, each with the genome files and one function
-    visualiser sheet per individual, and OUT/render.png. Example: assemblage demo --out out
+    visualiser sheet per individual, and OUT/render.png.
+
+    Example: assemblage demo --out out
     """
     from assemblage.assemble import assemble
     from assemblage.evolution import Population
@@ -673,7 +861,8 @@ def studio(
     data: Path | None = typer.Option(
         None,
         "--data",
-        help="Folder of the session store (default: $ASSEMBLAGE_DATA or ~/.local/share/assemblage).",
+        help="Folder of the session store (default: $ASSEMBLAGE_DATA or "
+        "~/.local/share/assemblage).",
     ),
     scheduler: str = typer.Option(
         "none",
@@ -721,7 +910,8 @@ def sessions_list(
         console.print("no sessions")
     for r in rows:
         console.print(
-            f"{r['name']}\tgeneration {r['current']}\t{r['generations']} generations\tinput {r['input']}",
+            f"{r['name']}\tgeneration {r['current']}\t{r['generations']} generations"
+            f"\tinput {r['input']}",
             highlight=False,
         )
 

@@ -393,6 +393,6 @@ def _whole(value, path, key: str) -> int:
         number = int(value)
     except (TypeError, ValueError):
         raise GenomeError(f"{path}: meta.{key} must be a whole number, not {value!r}") from None
-    if number != float(value) or number < 0:
+    if (isinstance(value, float) and number != value) or number < 0:  # exact for 63-bit ints
         raise GenomeError(f"{path}: meta.{key} must be a non-negative whole number, not {value!r}")
     return number
