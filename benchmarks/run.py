@@ -1,7 +1,8 @@
 """Benchmark runner of `make bench`: runs every `benchmarks/bench_*.py` and sums up their targets.
 
-Each benchmark module exposes `main()`, which prints its tables and returns its `Check`s. The
-runner prints a header describing the machine, each benchmark in turn, and a PASS/FAIL summary.
+Each benchmark module exposes `main()`, which prints its tables and returns its `Check`s (those
+listed in ARGUMENTS are run at a reduced size: `main(arguments)`). The runner prints a header
+describing the machine, each benchmark in turn, and a PASS/FAIL summary.
 Missed targets do not fail the run (exit code 0); a benchmark that crashes does (exit code 1).
 """
 
@@ -43,6 +44,10 @@ def header() -> str:
     )
 
 
+#: Arguments of benchmarks that take a size (the whole size is too slow for `make bench` here).
+ARGUMENTS = {"bench_search": ["--seeds", "3", "--cap", "20"]}
+
+
 def load(path: Path):
     spec = importlib.util.spec_from_file_location(path.stem, path)
     module = importlib.util.module_from_spec(spec)
@@ -60,7 +65,9 @@ def main() -> int:
         print(f"\n=== {path.stem} " + "=" * max(0, 70 - len(path.stem)))
         began = time.perf_counter()
         try:
-            checks += list(load(path).main() or [])
+            module = load(path)
+            args = ARGUMENTS.get(path.stem)
+            checks += list((module.main(args) if args is not None else module.main()) or [])
         except Exception:
             traceback.print_exc()
             errors.append(path.stem)

@@ -403,16 +403,8 @@ class Breeder:
         return Screened(genome, cov, len(a), mask.reshape(-1), feats)
 
     def _raster(self, a) -> tuple[np.ndarray, np.ndarray]:
-        """(RASTER, RASTER) footprint mask and cell weights (surface area per cell on a mesh)."""
-        if a.meta.get("canvas") != "MeshCanvas":
-            mask, _ = footprint_raster(a, RASTER, colours=False)
-            mask = _square(mask)
-            if self._weights is None:
-                self._weights = _square(
-                    np.ones(footprint_raster(a, RASTER, colours=False)[0].shape)
-                )
-            return mask, self._weights
-        return _uv_raster(a, self.canvas, self)
+        mask, self._weights = footprint_cells(a, self.canvas, weights=self._weights, exact=False)
+        return mask, self._weights
 
     # -- learning ----------------------------------------------------------------------------
     def picks(self) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -627,27 +619,82 @@ def _profile(m: np.ndarray, inside: np.ndarray, axis: int) -> float:
     return float(prof[counts > 0].std()) if (counts > 0).any() else 0.0
 
 
-def _uv_raster(a, canvas, cache) -> tuple[np.ndarray, np.ndarray]:
-    """Footprints of a mesh assemblage in UV space, each scaled by its face's UV-per-world
-    stretch, and each cell's weight (world area per UV area, 0 outside the layout)."""
+def footprint_cells(a, canvas, *, weights: np.ndarray | None = None, exact: bool = True):
+    """The footprint raster that screening, diversity and the features see.
+
+    Returns (mask (RASTER, RASTER) bool, weights (RASTER, RASTER) float64): on an image the
+    top view of the footprints (padded to a square) and weight 1 on the image; on a mesh the
+    footprints in UV space, each scaled by its face's UV-per-world stretch, and each cell's
+    world area per UV area (0 outside the layout). `weights` from an earlier call on the same
+    canvas are reused. `exact=False` draws each footprint as the axis-aligned square of the
+    same area (what screening uses: ~10× faster).
+    """
+    if a.meta.get("canvas") != "MeshCanvas":
+        if exact:
+            mask, _ = footprint_raster(a, RASTER, colours=False)
+        else:
+            (x0, y0, _), (x1, y1, _) = (np.asarray(b, float) for b in a.meta["canvas_bounds"])
+            cell = max(x1 - x0, y1 - y0, 1e-9) / RASTER
+            cols = max(1, int(round((x1 - x0) / cell)))
+            rows = max(1, int(round((y1 - y0) / cell)))
+            px = (a.position[:, 0] - x0) / cell
+            py = (y1 - a.position[:, 1]) / cell
+            mask = _box_cells(px, py, _half_sides(a) / cell, rows, cols)
+        if weights is None:
+            weights = _square(np.ones(mask.shape))
+        return _square(mask), weights
+    return _uv_raster(a, canvas, weights, exact)
+
+
+def _half_sides(a) -> np.ndarray:
+    """(k,) half side of the axis-aligned square with each footprint's area (world units)."""
+    prints = np.array([o.footprint for o in a.library], dtype=np.float64)
+    hx, hy, round_ = prints[:, 0], prints[:, 1], prints[:, 2] > 0
+    half = np.where(round_, np.sqrt(np.pi * hx * hy) / 2, np.sqrt(hx * hy))
+    return half[a.kind] * a.scale
+
+
+def _box_cells(px, py, half, rows: int, cols: int) -> np.ndarray:
+    """(rows, cols) bool: cells whose centre lies in an axis-aligned square of half side `half`
+    around (px, py), all in cell units (a summed difference image: no per-object loop)."""
+    i0 = np.clip(np.ceil(py - half - 0.5), 0, rows).astype(np.int64)
+    i1 = np.clip(np.floor(py + half - 0.5) + 1, 0, rows).astype(np.int64)
+    j0 = np.clip(np.ceil(px - half - 0.5), 0, cols).astype(np.int64)
+    j1 = np.clip(np.floor(px + half - 0.5) + 1, 0, cols).astype(np.int64)
+    ok = (i1 > i0) & (j1 > j0)
+    i0, i1, j0, j1 = i0[ok], i1[ok], j0[ok], j1[ok]
+    w = cols + 1
+    size = (rows + 1) * w
+    diff = (
+        np.bincount(i0 * w + j0, minlength=size)
+        - np.bincount(i0 * w + j1, minlength=size)
+        - np.bincount(i1 * w + j0, minlength=size)
+        + np.bincount(i1 * w + j1, minlength=size)
+    ).reshape(rows + 1, w)
+    return diff.cumsum(0).cumsum(1)[:rows, :cols] > 0
+
+
+def _uv_raster(a, canvas, weights, exact: bool = True) -> tuple[np.ndarray, np.ndarray]:
     from assemblage.assemble import Assemblage
 
     world, uvarea = canvas._p["world_area"], canvas._p["uv_area"]
-    if cache._weights is None:
+    if weights is None:
         density = np.where(uvarea > 0, world / np.where(uvarea > 0, uvarea, 1.0), 0.0)
         c = (np.arange(RASTER, dtype=np.float64) + 0.5) / RASTER
         u, v = np.meshgrid(c, 1.0 - c)
         face, _ = canvas.locate(u, v)
         inside = face >= 0
-        cache._weights = np.where(inside, density[np.where(inside, face, 0)], 0.0).reshape(
-            RASTER, RASTER
-        )
+        weights = np.where(inside, density[np.where(inside, face, 0)], 0.0).reshape(RASTER, RASTER)
     if not len(a):
-        return np.zeros((RASTER, RASTER), bool), cache._weights
+        return np.zeros((RASTER, RASTER), bool), weights
     face, _ = canvas.locate(a.uv[:, 0], a.uv[:, 1])
     at = np.maximum(face, 0)
     stretch = np.where(face >= 0, np.sqrt(uvarea[at] / np.maximum(world[at], 1e-300)), 0.0)
     ok = (stretch > 0) & (a.scale > 0)  # a zero footprint would divide by zero
+    if not exact:
+        half = _half_sides(a)[ok] * stretch[ok] * RASTER
+        u, v = a.uv[ok, 0] * RASTER, (1.0 - a.uv[ok, 1]) * RASTER
+        return _box_cells(u, v, half, RASTER, RASTER), weights
     flat = Assemblage(
         kind=a.kind[ok],
         position=np.c_[a.uv[ok], np.zeros(int(ok.sum()))],
@@ -661,7 +708,7 @@ def _uv_raster(a, canvas, cache) -> tuple[np.ndarray, np.ndarray]:
         meta={"canvas_bounds": [[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]]},
     )
     mask, _ = footprint_raster(flat, RASTER, colours=False)
-    return _square(mask), cache._weights
+    return _square(mask), weights
 
 
 def _picks_doc(picks) -> dict | None:
@@ -677,4 +724,13 @@ def _picks_doc(picks) -> dict | None:
     return dict(picks)
 
 
-__all__ = ["Breeder", "FEATURES", "Node", "Screened", "fit_preference", "strength_settings"]
+__all__ = [
+    "Breeder",
+    "FEATURES",
+    "Node",
+    "Screened",
+    "fit_preference",
+    "footprint_cells",
+    "phenotype_features",
+    "strength_settings",
+]
