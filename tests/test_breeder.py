@@ -186,3 +186,17 @@ def test_cli_breeds_with_the_breeder_and_records_the_picks(tmp_path):
     run("breed", tmp_path / "pop-01", "--select", "1", "--paper", "--seed", 3, "--out", paper)
     want = Population.load(tmp_path / "pop-01").breed([1], seed=3)
     assert Population.load(paper) == want and not (paper / "breeder.json").exists()
+
+
+def test_old_generations_become_the_history(canvas):
+    """An old session's generations (plain populations and their choices) continue as a run."""
+    g0 = Population.random(9, seed=6)
+    g1 = g0.breed([1, 2], keep=[2], seed=7)
+    b = Breeder(canvas, settings=FAST, seed=6)
+    b.adopt(g0)
+    b.adopt(g1, parent=0, picks={"select": [1, 2], "keep": [2]})
+    assert [n.population for n in b.history] == [g0, g1] and b.population == g1
+    chosen, passed_over = b.picks()[0]
+    assert chosen.shape == (2, len(FEATURES)) and passed_over.shape == (7, len(FEATURES))
+    nxt = b.next([0, 4], keep=[0])
+    assert nxt.generation == 2 and nxt[0] == g1[0] and b.history[-1].parent == 1
