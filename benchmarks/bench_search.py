@@ -173,6 +173,7 @@ def main(argv: list[str] | None = None) -> list[Check]:
     checks: list[Check] = []
     rows, summary = [], []
     for name in inputs:
+        began = time.perf_counter()
         canvas = INPUTS[name]()
         _, weights = footprint_cells(assemble_empty(canvas, library), canvas)
         results = {m: {t: [] for t in tastes} for m in MODES}
@@ -218,6 +219,7 @@ def main(argv: list[str] | None = None) -> list[Check]:
                 f"{median(ms):.0f}" if ms else "–",
             ]
         summary.append(line)
+        print(f"  [{name}: {time.perf_counter() - began:.0f} s]", flush=True)
         v0 = float(line[4].split("/")[0])
         checks.append(Check(f"{name}: gen-0 viable {v0:g}/9 ≥ 8/9 (median)", v0 >= 8))
         if line[2] != "–" and line[5] != "–":

@@ -33,6 +33,8 @@ RASTER = 64
 #: Screening asks this multiple of `min_coverage` of the low-resolution assembly: thin
 #: structures (lines, points) cover more at low resolution than at the previews' n.
 MARGIN = 1.6
+#: Side of the map of UV stretch that mesh screening looks objects up in (cells).
+STRETCH = 256
 #: Largest number of library kinds the type-mix features distinguish.
 KINDS = 8
 #: Names of the phenotype features, in the order of `Screened.features`.
@@ -142,6 +144,7 @@ class Breeder:
         self.nodes: list[Node] = []
         self.current: int | None = None
         self._weights: np.ndarray | None = None
+        self._stretch: np.ndarray | None = None
 
     # -- the tree ----------------------------------------------------------------------------
     @property
@@ -403,8 +406,23 @@ class Breeder:
         return Screened(genome, cov, len(a), mask.reshape(-1), feats)
 
     def _raster(self, a) -> tuple[np.ndarray, np.ndarray]:
-        mask, self._weights = footprint_cells(a, self.canvas, weights=self._weights, exact=False)
-        return mask, self._weights
+        if a.meta.get("canvas") != "MeshCanvas":
+            mask, self._weights = footprint_cells(
+                a, self.canvas, weights=self._weights, exact=False
+            )
+            return mask, self._weights
+        if self._weights is None:
+            self._weights = _uv_raster(_empty(a), self.canvas, None)[1]
+            self._stretch = _stretch_map(self.canvas, STRETCH)
+        # the UV-per-world stretch looked up in a map of the layout: no point location per object
+        g = self._stretch.shape[0]
+        row = np.clip(((1.0 - a.uv[:, 1]) * g).astype(np.int64), 0, g - 1)
+        col = np.clip((a.uv[:, 0] * g).astype(np.int64), 0, g - 1)
+        stretch = self._stretch[row, col]
+        ok = (stretch > 0) & (a.scale > 0)
+        half = _half_sides(a)[ok] * stretch[ok] * RASTER
+        u, v = a.uv[ok, 0] * RASTER, (1.0 - a.uv[ok, 1]) * RASTER
+        return _box_cells(u, v, half, RASTER, RASTER), self._weights
 
     # -- learning ----------------------------------------------------------------------------
     def picks(self) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -672,6 +690,24 @@ def _box_cells(px, py, half, rows: int, cols: int) -> np.ndarray:
         + np.bincount(i1 * w + j1, minlength=size)
     ).reshape(rows + 1, w)
     return diff.cumsum(0).cumsum(1)[:rows, :cols] > 0
+
+
+def _stretch_map(canvas, g: int) -> np.ndarray:
+    """(g, g) float64: sqrt(UV area / world area) of the face under each cell (0 outside)."""
+    world, uvarea = canvas._p["world_area"], canvas._p["uv_area"]
+    c = (np.arange(g, dtype=np.float64) + 0.5) / g
+    u, v = np.meshgrid(c, 1.0 - c)
+    face, _ = canvas.locate(u, v)
+    at = np.maximum(face, 0)
+    ratio = np.sqrt(uvarea[at] / np.maximum(world[at], 1e-300))
+    return np.where(face >= 0, ratio, 0.0).reshape(g, g)
+
+
+def _empty(a):
+    """An assemblage like `a` without objects."""
+    from assemblage.assemble import ARRAYS, Assemblage
+
+    return Assemblage(**{k: getattr(a, k)[:0] for k in ARRAYS}, library=a.library, meta=a.meta)
 
 
 def _uv_raster(a, canvas, weights, exact: bool = True) -> tuple[np.ndarray, np.ndarray]:
