@@ -306,7 +306,7 @@ class Breeder:
         is spent; choose `room` of them. Returns (genomes, report, features of the chosen)."""
         s = self.settings
         room = self.size if room is None else room
-        want = max(s.pool, room)
+        want = max(s.pool, room) if room > 0 else 0  # everything kept: nothing to screen
         pool: list[Screened] = []
         rejected: list[Screened] = []
         screened = 0
