@@ -66,7 +66,7 @@ class BreedingSettings:
     min_objects: int = 20
     distinct: float = 0.03
     pool: int = 36
-    candidates: int = 108
+    candidates: int = 144
     learning: bool = True
     learn_after: int = 2
     explore: int = 2
