@@ -21,9 +21,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from assemblage.assemble import assemble, footprint_raster
+from assemblage.assemble import assemble
+from assemblage.canvas.base import CanvasInfo
 from assemblage.errors import EvolutionError
 from assemblage.evolution import DEFAULT_SIZE, BreedingSettings, Population
+from assemblage.footprint import canvas_rectangle, footprint_raster
 from assemblage.genome import Genome, evaluate_genomes
 from assemblage.library import ObjectLibrary
 
@@ -394,7 +396,7 @@ class Breeder:
         n = self.settings.screen_n
         maps = evaluate_genomes(genomes, self.canvas, n)
         return [
-            self._measure(g, assemble(g, self.canvas, self.library, n, maps=m))
+            self._measure(g, assemble(g, self.canvas, self.library, n, maps=m, coverage=False))
             for g, m in zip(genomes, maps, strict=True)
         ]
 
@@ -406,7 +408,7 @@ class Breeder:
         return Screened(genome, cov, len(a), mask.reshape(-1), feats)
 
     def _raster(self, a) -> tuple[np.ndarray, np.ndarray]:
-        if a.meta.get("canvas") != "MeshCanvas":
+        if a.canvas.kind != "mesh":
             mask, self._weights = footprint_cells(
                 a, self.canvas, weights=self._weights, exact=False
             )
@@ -647,11 +649,11 @@ def footprint_cells(a, canvas, *, weights: np.ndarray | None = None, exact: bool
     canvas are reused. `exact=False` draws each footprint as the axis-aligned square of the
     same area (what screening uses: ~10× faster).
     """
-    if a.meta.get("canvas") != "MeshCanvas":
+    if a.canvas.kind != "mesh":
         if exact:
             mask, _ = footprint_raster(a, RASTER, colours=False)
         else:
-            (x0, y0, _), (x1, y1, _) = (np.asarray(b, float) for b in a.meta["canvas_bounds"])
+            (x0, y0), (x1, y1) = canvas_rectangle(a)
             cell = max(x1 - x0, y1 - y0, 1e-9) / RASTER
             cols = max(1, int(round((x1 - x0) / cell)))
             rows = max(1, int(round((y1 - y0) / cell)))
@@ -707,7 +709,9 @@ def _empty(a):
     """An assemblage like `a` without objects."""
     from assemblage.assemble import ARRAYS, Assemblage
 
-    return Assemblage(**{k: getattr(a, k)[:0] for k in ARRAYS}, library=a.library, meta=a.meta)
+    return Assemblage(
+        **{k: getattr(a, k)[:0] for k in ARRAYS}, library=a.library, canvas=a.canvas, meta=a.meta
+    )
 
 
 def _uv_raster(a, canvas, weights, exact: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -741,7 +745,7 @@ def _uv_raster(a, canvas, weights, exact: bool = True) -> tuple[np.ndarray, np.n
         colour=a.colour[ok],
         uv=a.uv[ok],
         library=a.library,
-        meta={"canvas_bounds": [[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]]},
+        canvas=CanvasInfo("image", bounds=((0.0, 0.0, 0.0), (1.0, 1.0, 0.0))),
     )
     mask, _ = footprint_raster(flat, RASTER, colours=False)
     return _square(mask), weights

@@ -356,7 +356,7 @@ def _breeder(pop, state_file, input, uv, n, library, pool, strength, crossover, 
     if library is not None:
         state["library"] = str(Path(library).resolve())
     source = state.get("input")
-    canvas = _open_canvas(Path(source) if source else None, state.get("uv", "auto"))
+    canvas = _input_canvas(Path(source) if source else None, state.get("uv", "auto"))
     lib = _library(Path(state["library"]) if state.get("library") else None)
     if "run" in state:
         b = Breeder.from_dict(state["run"], canvas, lib)
