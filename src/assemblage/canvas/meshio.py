@@ -14,6 +14,7 @@ import hashlib
 import logging
 import os
 import re
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,6 +28,8 @@ SUFFIXES = {".obj", ".ply", ".stl", ".off", ".glb", ".gltf"}
 #: Largest mesh file accepted, bytes, and largest triangle count.
 MAX_BYTES = 512 * 1024 * 1024
 MAX_FACES = 2_000_000
+#: Largest side file (material library, texture, glTF buffer) a mesh may name, bytes.
+MAX_SIDE_BYTES = 256 * 1024 * 1024
 #: Fewest usable triangles a canvas accepts (a tetrahedron's worth).
 MIN_FACES = 4
 
@@ -85,16 +88,109 @@ class Topology:
 
 
 def content_hash(path: Path) -> str:
-    """sha256 of the mesh file and of the files it names (OBJ mtllib, texture maps, glTF URIs)."""
+    """sha256 of the mesh file and of the files it names (OBJ mtllib, texture maps, glTF URIs).
+
+    Side files are read through `SideFiles`: only regular files inside the mesh's folder, each at
+    most `MAX_SIDE_BYTES`; a missing one counts as missing, a refused one is an InputError.
+    """
     data = path.read_bytes()
     digest = hashlib.sha256(data)
-    for side in _sidecars(path, data):
-        digest.update(side.name.encode())
-        try:
-            digest.update(side.read_bytes())
-        except OSError:
-            digest.update(b"(missing)")
+    side = SideFiles(path)
+    for name in _sidecars(path, data, side):
+        digest.update(Path(name.replace("\\", "/")).name.encode())
+        content = side.read(name)
+        digest.update(b"(missing)" if content is None else content)
+    side.raise_refused()
     return digest.hexdigest()
+
+
+class SideFiles:
+    """The files a mesh file names beside itself, read safely and at most once each.
+
+    A name is looked up inside the mesh's folder (after resolving links); a name that leads
+    outside it is tried by its last component inside the folder, as trimesh does. Only regular
+    files of at most `MAX_SIDE_BYTES` are read: a named pipe, a device (`/dev/zero`), a folder or
+    a larger file is refused, and `raise_refused` reports the first refusal as one line.
+    """
+
+    def __init__(self, mesh_path: Path):
+        self.mesh_path = Path(mesh_path)
+        self.folder = self.mesh_path.resolve().parent
+        self._read: dict[str, bytes | None] = {}
+        self.refused: list[str] = []
+
+    def read(self, name: str) -> bytes | None:
+        """The bytes of side file `name`, or None where it is missing or refused."""
+        name = name.strip()
+        if name not in self._read:
+            self._read[name] = self._read_once(name)
+        return self._read[name]
+
+    def _read_once(self, name: str) -> bytes | None:
+        for candidate in (name, name.replace("\\", "/").rsplit("/", 1)[-1]):
+            if not candidate or "\0" in candidate:
+                continue
+            try:
+                target = (self.folder / candidate).resolve()
+            except (OSError, RuntimeError, ValueError):
+                continue
+            if not target.is_relative_to(self.folder):
+                continue
+            try:
+                info = os.stat(target)
+            except (OSError, ValueError):
+                continue
+            if not stat.S_ISREG(info.st_mode):
+                self.refused.append(f"{name!r} is not a regular file")
+                return None
+            if info.st_size > MAX_SIDE_BYTES:
+                self.refused.append(
+                    f"{name!r} has {info.st_size:,} bytes, more than the limit of "
+                    f"{MAX_SIDE_BYTES:,}"
+                )
+                return None
+            try:
+                with open(target, "rb") as f:
+                    data = f.read(MAX_SIDE_BYTES + 1)
+            except OSError:
+                return None
+            if len(data) > MAX_SIDE_BYTES:
+                self.refused.append(f"{name!r} is larger than the limit of {MAX_SIDE_BYTES:,}")
+                return None
+            return data
+        return None
+
+    def raise_refused(self) -> None:
+        if self.refused:
+            raise InputError(f"{self.mesh_path}: side file {self.refused[0]}")
+
+    def resolver(self):
+        """This reader as a trimesh resolver (missing and refused files raise FileNotFoundError)."""
+        from trimesh.resolvers import Resolver
+
+        side = self
+
+        class _Resolver(Resolver):
+            def __init__(self):
+                self.file_name = side.mesh_path.name
+                self.file_path = str(side.mesh_path)
+
+            def get(self, key):
+                data = side.read(str(key))
+                if data is None:
+                    raise FileNotFoundError(key)
+                return data
+
+            def write(self, name, data):
+                raise PermissionError("reading a mesh writes no files")
+
+            def namespaced(self, namespace):
+                return self
+
+            def keys(self):
+                return iter(())
+
+        return _Resolver()
 
 
 def check_file(path: Path) -> None:
@@ -109,6 +205,8 @@ def check_file(path: Path) -> None:
         raise InputError(f"{path}: no such file")
     if path.is_dir():
         raise InputError(f"{path}: is a folder, expected a mesh file")
+    if not path.is_file():
+        raise InputError(f"{path}: not a regular file")
     size = path.stat().st_size
     if size == 0:
         raise InputError(f"{path}: the file is empty")
@@ -245,9 +343,14 @@ def _load(path: Path):
     import trimesh
 
     logging.getLogger("trimesh").setLevel(logging.ERROR)
+    side = SideFiles(path)
     try:
-        return trimesh.load(
-            str(path), file_type=path.suffix.lower().lstrip("."), force="mesh", process=False
+        loaded = trimesh.load(
+            str(path),
+            file_type=path.suffix.lower().lstrip("."),
+            force="mesh",
+            process=False,
+            resolver=side.resolver(),
         )
     except (ImportError, UnicodeError):  # trimesh's text decoding of binary garbage
         raise InputError(
@@ -259,6 +362,8 @@ def _load(path: Path):
         if len(reason) > 120:
             reason = reason[:117] + "..."
         raise InputError(f"{path}: cannot read mesh ({reason})") from None
+    side.raise_refused()
+    return loaded
 
 
 def _texture(loaded, n_vertices: int, faces: np.ndarray, notes: list[str]):
@@ -310,22 +415,23 @@ _MAP = re.compile(rb"^\s*map_\w+\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", re.M)
 _URI = re.compile(rb'"uri"\s*:\s*"([^"]+)"')
 
 
-def _sidecars(path: Path, data: bytes) -> list[Path]:
-    """Files a mesh file refers to by name (their content is part of the cache key)."""
-    out: list[Path] = []
+def _sidecars(path: Path, data: bytes, side: SideFiles) -> list[str]:
+    """Names of the files a mesh file refers to (their content is part of the cache key)."""
+    out: list[str] = []
     suffix = path.suffix.lower()
     if suffix == ".obj":
         for m in _MTLLIB.finditer(data):
-            mtl = path.parent / m.group(1).decode("utf-8", "replace")
+            mtl = m.group(1).decode("utf-8", "replace")
             out.append(mtl)
-            try:
-                text = mtl.read_bytes()
-            except OSError:
+            text = side.read(mtl)
+            if text is None:
                 continue
-            out += [mtl.parent / t.group(1).decode("utf-8", "replace") for t in _MAP.finditer(text)]
+            folder = mtl.replace("\\", "/").rpartition("/")[0]
+            base = folder + "/" if folder else ""
+            out += [base + t.group(1).decode("utf-8", "replace") for t in _MAP.finditer(text)]
     elif suffix == ".gltf":
         out += [
-            path.parent / u.group(1).decode("utf-8", "replace")
+            u.group(1).decode("utf-8", "replace")
             for u in _URI.finditer(data)
             if not u.group(1).startswith(b"data:")
         ]
