@@ -85,3 +85,109 @@ def test_side_file_inside_the_folder_still_counts(tmp_path):
     before = meshio.content_hash(path)
     (tmp_path / "a.mtl").write_text("newmtl a\nKd 0 1 0\n")
     assert meshio.content_hash(path) != before
+
+
+# -- 2. session import ---------------------------------------------------------------------
+@pytest.fixture
+def exported(tmp_path):
+    """(an exported session document, a second store holding one session already)."""
+    from assemblage.store import Store
+    from assemblage.studio.session import StudioSession, StudioSettings
+
+    source = Store(tmp_path / "source")
+    StudioSession.open(source, "s", settings=StudioSettings(n=16, seed=1))
+    doc = source.export_session("s")
+    source.close()
+    target = Store(tmp_path / "target")
+    StudioSession.open(target, "mine", settings=StudioSettings(n=16, seed=2))
+    yield doc, target
+    target.close()
+
+
+def _embed(doc, data: bytes, suffix: str):
+    import base64
+    import hashlib
+
+    doc["input"].update(
+        data=base64.b64encode(data).decode(), sha256=hashlib.sha256(data).hexdigest(), suffix=suffix
+    )
+
+
+def _refused(target, doc, match: str):
+    from assemblage.store import StoreError
+    from assemblage.studio.session import import_session
+
+    before = sorted((target.files / "inputs").iterdir())
+    with pytest.raises(StoreError, match=match) as e:
+        import_session(target, doc, name="imported")
+    assert "\n" not in str(e.value)
+    assert [r["name"] for r in target.sessions()] == ["mine"]
+    assert sorted((target.files / "inputs").iterdir()) == before
+    return e.value
+
+
+def test_import_refuses_an_html_input(exported):
+    doc, target = exported
+    _embed(doc, b"<html><script>alert(1)</script></html>", ".html")
+    _refused(target, doc, "not an image or mesh")
+    from assemblage.store import StoreError
+
+    with pytest.raises(StoreError, match="not an image or mesh"):  # the store itself too
+        target.import_session(doc, name="imported")
+
+
+def test_import_checks_the_input_by_content(exported):
+    doc, target = exported
+    _embed(doc, b"<html><script>alert(1)</script></html>", ".png")
+    _refused(target, doc, "not a readable image")
+
+
+def test_import_refuses_a_library_entry_without_primitive_or_mesh(exported):
+    doc, target = exported
+    doc["library"]["objects"].append({"name": "nothing"})
+    _refused(target, doc, "exactly one of 'primitive' or 'mesh'")
+    doc["library"]["objects"][-1] = {"primitive": "dodecahedron"}
+    _refused(target, doc, "unknown primitive")
+
+
+def test_import_refuses_a_huge_seed(exported):
+    doc, target = exported
+    doc["generations"][0]["seed"] = 2**70
+    _refused(target, doc, r"seed 1180591620717411303424 is not a whole number in \[0, 2\*\*63\)")
+    doc["generations"][0]["seed"] = 1
+    doc["settings"]["seed"] = 2**70
+    _refused(target, doc, "seed must be a whole number")
+
+
+def test_import_caps_generations_and_individuals(exported):
+    import copy
+
+    doc, target = exported
+    many = copy.deepcopy(doc)
+    many["generations"][0]["individuals"] *= 20
+    _refused(target, many, "180 individuals, more than the limit of 64")
+    many = copy.deepcopy(doc)
+    many["generations"] = many["generations"] * 10_001
+    _refused(target, many, "10,001 generations, more than the limit of 10,000")
+
+
+# -- 6. SQLite errors ------------------------------------------------------------------------
+def test_a_failed_transaction_reports_the_real_error(tmp_path):
+    from assemblage.store import Store, StoreError
+
+    store = Store(tmp_path)
+    pages = store._db.execute("PRAGMA page_count").fetchone()[0]
+    store._db.execute(f"PRAGMA max_page_count = {pages}")
+    with pytest.raises(StoreError, match="database or disk is full"):
+        with store.atomic() as db:
+            db.execute("INSERT INTO schema_migrations VALUES (?, ?)", ("x" * 1_000_000, 1.0))
+    assert store.migrations()  # the store still works
+    store.close()
+
+
+def test_a_damaged_database_is_a_store_error(tmp_path):
+    from assemblage.store import Store, StoreError
+
+    (tmp_path / "studio.sqlite3").write_bytes(b"this is not a database" * 100)
+    with pytest.raises(StoreError, match="database error"):
+        Store(tmp_path)

@@ -34,6 +34,11 @@ from assemblage.genome import Genome
 __all__ = ["EXPORT_FORMAT", "GenerationInfo", "Selection", "Store", "StoreError", "default_folder"]
 
 EXPORT_FORMAT = "assemblage-session/1"
+#: Most generations, and most individuals in one generation, that an imported session may hold.
+MAX_IMPORT_GENERATIONS = 10_000
+MAX_IMPORT_INDIVIDUALS = 64
+#: Seeds are stored as SQLite integers: 0 ≤ seed < 2**63.
+MAX_SEED = 2**63 - 1
 _INSERT_SESSION = (
     "INSERT INTO sessions (name, input_id, settings, library, created, updated) "
     "VALUES (?, ?, ?, ?, ?, ?)"
@@ -143,13 +148,14 @@ class Store:
         self.files.mkdir(parents=True, exist_ok=True)
         self.path = self.folder / "studio.sqlite3"
         self._lock = threading.RLock()
-        self._db = sqlite3.connect(
-            self.path, check_same_thread=False, isolation_level=None, timeout=30
-        )
-        self._db.row_factory = sqlite3.Row
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=NORMAL")
-        self._db.execute("PRAGMA foreign_keys=ON")
+        with _database_errors(self.path):
+            self._db = sqlite3.connect(
+                self.path, check_same_thread=False, isolation_level=None, timeout=30
+            )
+            self._db.row_factory = sqlite3.Row
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=NORMAL")
+            self._db.execute("PRAGMA foreign_keys=ON")
         self._migrate()
 
     def close(self) -> None:
@@ -159,21 +165,28 @@ class Store:
     # -- transactions ------------------------------------------------------------------------
     @contextlib.contextmanager
     def atomic(self) -> Iterator[sqlite3.Connection]:
-        """One write transaction (nested calls join the outer one)."""
+        """One write transaction (nested calls join the outer one).
+
+        An error inside it rolls it back and is raised as it was (SQLite's own errors as a
+        StoreError), also where SQLite has already rolled the transaction back itself.
+        """
         with self._lock:
             if self._db.in_transaction:
                 yield self._db
                 return
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                yield self._db
-            except BaseException:
-                self._db.execute("ROLLBACK")
-                raise
-            self._db.execute("COMMIT")
+            with _database_errors(self.path):
+                self._db.execute("BEGIN IMMEDIATE")
+                try:
+                    yield self._db
+                except BaseException:
+                    if self._db.in_transaction:  # SQLite may have rolled back already (disk full)
+                        with contextlib.suppress(sqlite3.Error):
+                            self._db.execute("ROLLBACK")
+                    raise
+                self._db.execute("COMMIT")
 
     def _query(self, sql: str, args: Sequence[Any] = ()) -> list[sqlite3.Row]:
-        with self._lock:
+        with self._lock, _database_errors(self.path):
             return self._db.execute(sql, args).fetchall()
 
     def _migrate(self) -> None:
@@ -550,6 +563,7 @@ class Store:
         if not isinstance(doc, dict) or doc.get("format") != EXPORT_FORMAT:
             raise StoreError(f"not an exported session (expected format {EXPORT_FORMAT!r})")
         name = check_name(name or doc.get("name", ""))
+        check_import_counts(doc)
         try:
             doc = {
                 **doc,
@@ -562,6 +576,11 @@ class Store:
             if hashlib.sha256(data).hexdigest() != inp["sha256"]:
                 raise StoreError("the embedded input file does not match its checksum")
             suffix = str(inp["suffix"]).lower()
+            if suffix not in input_suffixes():
+                raise StoreError(
+                    f"the embedded input has type {suffix[:12]!r}, not an image or mesh "
+                    f"({' '.join(sorted(input_suffixes()))})"
+                )
             with self.atomic() as db:
                 if db.execute("SELECT 1 FROM sessions WHERE name = ?", (name,)).fetchone():
                     raise StoreError(f"a session named {name!r} exists already")
@@ -615,8 +634,7 @@ class Store:
         return target
 
     def _import_library_entry(self, entry: Any) -> dict:
-        if not isinstance(entry, dict):
-            raise StoreError("a library entry of the exported session is not an object")
+        _check_library_entry(entry)
         if "mesh" not in entry:
             return dict(entry)
         if "data" not in entry or "sha256" not in entry:
@@ -639,6 +657,106 @@ class Store:
         if not rows:
             raise StoreError(missing)
         return rows[0]
+
+
+def input_suffixes() -> frozenset[str]:
+    """The file types an input may have: those the image and mesh canvases open."""
+    from assemblage.canvas.image import SUFFIXES as IMAGE_SUFFIXES
+    from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES
+
+    return frozenset(IMAGE_SUFFIXES) | frozenset(MESH_SUFFIXES)
+
+
+def check_seed(seed: Any, what: str = "seed") -> int | None:
+    """`seed` if it is None or a whole number in [0, 2**63), else a StoreError naming it."""
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        raise StoreError(f"{what} {str(seed)[:40]} is not a whole number in [0, 2**63)")
+    return seed
+
+
+def check_import_counts(doc: dict) -> None:
+    """Generations and individuals of an exported session: lists of bounded length, seeds and
+    numbers in range (before anything is written)."""
+    generations = doc.get("generations")
+    if not isinstance(generations, list) or not generations:
+        raise StoreError("the exported session has no list of generations")
+    if len(generations) > MAX_IMPORT_GENERATIONS:
+        raise StoreError(
+            f"the exported session has {len(generations):,} generations, more than the limit "
+            f"of {MAX_IMPORT_GENERATIONS:,}"
+        )
+    for k, g in enumerate(generations):
+        if not isinstance(g, dict):
+            raise StoreError(f"generation {k + 1} of the exported session is not an object")
+        individuals = g.get("individuals")
+        if not isinstance(individuals, list) or not individuals:
+            raise StoreError(f"generation {k + 1} has no list of individuals")
+        if len(individuals) > MAX_IMPORT_INDIVIDUALS:
+            raise StoreError(
+                f"generation {k + 1} has {len(individuals):,} individuals, more than the "
+                f"limit of {MAX_IMPORT_INDIVIDUALS}"
+            )
+        check_seed(g.get("seed"), f"generation {k + 1}: seed")
+        for key in ("id", "number"):
+            value = g.get(key)
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_SEED:
+                raise StoreError(f"generation {k + 1}: {key} must be a whole number ≥ 0")
+        parent = g.get("parent_id")
+        if parent is not None and (isinstance(parent, bool) or not isinstance(parent, int)):
+            raise StoreError(f"generation {k + 1}: parent_id must be a whole number or null")
+        if not isinstance(g.get("choices", {}), dict):
+            raise StoreError(f"generation {k + 1}: choices must be an object")
+    library = doc.get("library")
+    objects = library.get("objects") if isinstance(library, dict) else None
+    if not isinstance(objects, list) or not objects:
+        raise StoreError("the exported session's library has no list of objects")
+
+
+def _check_library_entry(entry: Any) -> None:
+    """A library entry of an exported session: exactly one of a known primitive or an embedded
+    mesh of a mesh type, an optional text name and a valid colour."""
+    from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES
+    from assemblage.library import SHAPES, LibraryError, parse_colour
+
+    if not isinstance(entry, dict):
+        raise StoreError("a library entry of the exported session is not an object")
+    unknown = set(entry) - {"primitive", "mesh", "name", "colour", "color", "data", "sha256"}
+    if unknown:
+        raise StoreError(f"a library entry has an unknown key {sorted(unknown)[0][:40]!r}")
+    if ("primitive" in entry) == ("mesh" in entry):
+        raise StoreError("a library entry must have exactly one of 'primitive' or 'mesh'")
+    if "primitive" in entry and str(entry["primitive"]).strip().lower() not in SHAPES:
+        raise StoreError(
+            f"a library entry names an unknown primitive {str(entry['primitive'])[:40]!r}"
+        )
+    if "mesh" in entry:
+        mesh = entry["mesh"]
+        if not isinstance(mesh, str) or Path(mesh).suffix.lower() not in MESH_SUFFIXES:
+            raise StoreError(
+                f"library mesh {str(mesh)[:60]!r} is not a mesh file "
+                f"({' '.join(sorted(MESH_SUFFIXES))})"
+            )
+    name = entry.get("name")
+    if name is not None and (not isinstance(name, str) or len(name) > 200):
+        raise StoreError("a library entry's name must be text of at most 200 characters")
+    colour = entry.get("colour", entry.get("color"))
+    if colour is not None:
+        try:
+            parse_colour(colour)
+        except LibraryError as e:
+            raise StoreError(f"a library entry's {e}") from None
+
+
+@contextlib.contextmanager
+def _database_errors(path: Path) -> Iterator[None]:
+    """SQLite's own errors as a StoreError naming the database (one line, no traceback)."""
+    try:
+        yield
+    except sqlite3.Error as e:
+        reason = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise StoreError(f"{path}: database error ({reason})") from e
 
 
 def _imported_selection(generation: dict, size: int) -> Selection:

@@ -7,6 +7,8 @@ done by methods that are safe to call from a worker thread.
 
 from __future__ import annotations
 
+import base64
+import binascii
 import hashlib
 import io
 import json
@@ -56,6 +58,10 @@ class StudioSettings:
             (0 <= self.crossover <= 1, "crossover probability must be in [0, 1]"),
             (0 <= self.mutation <= 1, "mutation probability must be in [0, 1]"),
             (1 <= self.avg_window <= 255, "avg window must be 1–255 cells"),
+            (
+                self.seed is None or 0 <= self.seed < 2**63,
+                "seed must be a whole number in [0, 2**63)",
+            ),
         ]
         for ok, message in checks:
             if not ok:
@@ -643,12 +649,20 @@ def _validate_input(store: Store, data: bytes, suffix: str) -> None:
 
 def import_session(store: Store, doc, *, name: str | None = None) -> str:
     """Check an exported session (settings, selections) and import it into `store`."""
-    from assemblage.store import EXPORT_FORMAT
+    from assemblage.store import EXPORT_FORMAT, check_import_counts
 
     if not isinstance(doc, dict) or doc.get("format") != EXPORT_FORMAT:
         raise StoreError(f"not an exported session (expected format {EXPORT_FORMAT!r})")
+    check_import_counts(doc)
     try:
         StudioSettings.from_dict(doc.get("settings"))
+        inp = doc["input"]
+        suffix = validated_suffix(f"input{str(inp['suffix'])[:12]}")
+        try:
+            data = base64.b64decode(inp["data"], validate=True)
+        except (binascii.Error, ValueError):
+            raise StoreError("the embedded input file is not valid base64") from None
+        _validate_input(store, data, suffix)  # the same openers as an upload
         for g in doc["generations"]:
             size = len(g["individuals"])
             try:
