@@ -191,3 +191,66 @@ def test_a_damaged_database_is_a_store_error(tmp_path):
     (tmp_path / "studio.sqlite3").write_bytes(b"this is not a database" * 100)
     with pytest.raises(StoreError, match="database error"):
         Store(tmp_path)
+
+
+# -- 7. atomic writes --------------------------------------------------------------------------
+def _half_then_fail(monkeypatch, target_module, name):
+    """Make `target_module.name(src, dst)` write half a file at dst, then fail (a full disk)."""
+
+    def broken(src, dst, *args, **kwargs):
+        with open(dst, "wb") as f:
+            f.write(b"\x89PNG half")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(target_module, name, broken)
+
+
+def test_povray_result_replaces_the_output_atomically(tmp_path, monkeypatch):
+    import errno
+    import shutil
+
+    from assemblage.render import povray
+
+    if shutil.which("povray") is None:
+        pytest.skip("povray is installed by scripts/setup.sh")
+    scene = tmp_path / "s.pov"
+    scene.write_text("camera { location <0, 0, -3> look_at 0 }\nsphere { 0, 1 pigment { rgb 1 } }")
+    out = tmp_path / "out.png"
+    out.write_bytes(b"the previous image")
+
+    def cross_device(*args):
+        raise OSError(errno.EXDEV, "Invalid cross-device link")
+
+    monkeypatch.setattr(os, "rename", cross_device)  # the temporary folder on another disk
+    _half_then_fail(monkeypatch, shutil, "copyfile")
+    _half_then_fail(monkeypatch, shutil, "copy2")
+    with pytest.raises(OSError):
+        povray.run_povray(scene, out, size=(16, 16))
+    assert out.read_bytes() == b"the previous image"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.png", "s.pov"]
+
+
+def test_cli_png_writes_are_atomic(tmp_path, monkeypatch):
+    from PIL import Image
+    from typer.testing import CliRunner
+
+    from assemblage import Genome
+    from assemblage.cli import app
+
+    g = Genome.from_texts({"type": "x", "rotation": "y", "size": "0.5", "x": "x", "y": "y"})
+    g.save(tmp_path / "g.json")
+    out = tmp_path / "quick.png"
+    out.write_bytes(b"the previous image")
+
+    def broken_save(self, fp, *args, **kwargs):
+        with open(fp, "wb") as f:
+            f.write(b"\x89PNG half")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(Image.Image, "save", broken_save)
+    monkeypatch.setenv("ASSEMBLAGE_NO_GL", "1")
+    args = ["render", tmp_path / "g.json", "--n", 8, "--width", 32, "--height", 24]
+    r = CliRunner().invoke(app, [str(a) for a in [*args, "--quality", "draft", "--out", out]])
+    assert r.exit_code != 0
+    assert out.read_bytes() == b"the previous image"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["g.json", "quick.png"]

@@ -58,6 +58,14 @@ def _fail(message: str, code: int = 1):
     raise typer.Exit(code)
 
 
+def _save_image(image, out: Path) -> None:
+    """Save a PIL image atomically: a failed or interrupted write leaves `out` as it was."""
+    from assemblage.fileio import atomic_path
+
+    with atomic_path(out) as part:
+        image.save(part)  # the temporary name keeps the suffix, which picks the format
+
+
 def reports_errors(command):
     """Turn library errors (and unreadable files) into one line on stderr and exit status 1."""
 
@@ -389,8 +397,7 @@ def render(
 
         with console.status(f"previewing {a.count:,} objects"):
             image = _preview(a, size, camera=request.camera)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        Image.fromarray(image).save(out)
+        _save_image(Image.fromarray(image), out)
         console.print(f"{a.count:,} objects → {out}")
         return
     if with_model:
@@ -517,8 +524,7 @@ def sheet(
         image = population_sheet(
             pop, canvas, _library(library), n, size=_size(width, height), size_max=size_max
         )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    image.save(out)
+    _save_image(image, out)
     console.print(f"{len(pop)} previews → {out}")
 
 

@@ -441,8 +441,10 @@ def run_povray(
                     err.decode("utf-8", "replace") + out.decode("utf-8", "replace"), proc.returncode
                 )
             )
-        output.parent.mkdir(parents=True, exist_ok=True)
-        shutil.move(str(produced), output)
+        # copied beside `output` and renamed over it: never half an image at `output`, also when
+        # the temporary folder is on another file system (where a move copies in place)
+        with atomic_path(output, error=RenderError) as part:
+            shutil.copyfile(produced, part)
     return output
 
 

@@ -514,7 +514,7 @@ class StudioSession:
             genome.save(path)
         elif suffix == ".png":
             src, _ = self.preview_path(index)
-            path.write_bytes(src.read_bytes())
+            write_atomic(path, src.read_bytes())
         elif suffix == ".pov":
             from assemblage.render.povray import write_scene
 
