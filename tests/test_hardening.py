@@ -254,3 +254,39 @@ def test_cli_png_writes_are_atomic(tmp_path, monkeypatch):
     assert r.exit_code != 0
     assert out.read_bytes() == b"the previous image"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g.json", "quick.png"]
+
+
+# -- 8. the image size limit -------------------------------------------------------------------
+def png_header(width: int, height: int) -> bytes:
+    """A PNG that declares width × height RGB pixels (its pixel data is one empty IDAT)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (
+            struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+        )
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", b"") + chunk(b"IEND", b"")
+
+
+@pytest.mark.parametrize("side", [11_000, 20_000])  # Pillow warns (121M) and errs (400M)
+def test_a_large_image_meets_our_pixel_limit(tmp_path, side):
+    from assemblage import ImageCanvas
+
+    path = tmp_path / "large.png"
+    path.write_bytes(png_header(side, side))
+    with pytest.raises(InputError, match="pixels is larger than the limit of 120,000,000"):
+        ImageCanvas.open(path)
+
+
+def test_an_image_below_our_limit_opens_whatever_pillow_thinks(tmp_path, monkeypatch):
+    from PIL import Image
+
+    from assemblage import ImageCanvas
+
+    path = tmp_path / "small.png"
+    Image.new("RGB", (40, 40), (200, 10, 10)).save(path)
+    monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 1000)  # 1,600 pixels: Pillow warns
+    assert ImageCanvas.open(path).size == (40, 40)

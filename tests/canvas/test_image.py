@@ -167,7 +167,5 @@ def test_huge_dimensions_are_refused_before_decoding(tmp_path):
     header = struct.pack(">IIBBBBB", 100_000, 100_000, 8, 2, 0, 0, 0)
     p = tmp_path / "bomb.png"
     p.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IEND", b""))
-    with pytest.raises(
-        InputError, match="100000×100000 pixels is larger than the limit|not a readable image"
-    ):
+    with pytest.raises(InputError, match="10,000,000,000 pixels is larger than the limit"):
         ImageCanvas.open(p)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import warnings
 from pathlib import Path
 
@@ -74,7 +75,9 @@ class ImageCanvas:
             )
         try:
             with warnings.catch_warnings():
-                warnings.simplefilter("error", Image.DecompressionBombWarning)
+                # Pillow's own bomb check warns from ~89M pixels, before ours (MAX_PIXELS) can
+                # apply: the size is checked below; its error (twice its limit) is ours too.
+                warnings.simplefilter("ignore", Image.DecompressionBombWarning)
                 with Image.open(path) as im:
                     if im.format not in FORMATS:
                         raise InputError(f"{path}: {im.format} images are not supported")
@@ -89,11 +92,13 @@ class ImageCanvas:
                     rgb, lum = _to_float_rgb(im)
         except InputError:
             raise
-        except (
-            UnidentifiedImageError,
-            Image.DecompressionBombError,
-            Image.DecompressionBombWarning,
-        ):
+        except Image.DecompressionBombError as e:
+            pixels = re.search(r"\((\d+) pixels\)", str(e))
+            count = f"{int(pixels.group(1)):,} pixels" if pixels else "the image"
+            raise InputError(
+                f"{path}: {count} is larger than the limit of {MAX_PIXELS:,}"
+            ) from None
+        except UnidentifiedImageError:
             raise InputError(
                 f"{path}: not a readable image (unknown format or corrupt header)"
             ) from None
