@@ -290,3 +290,115 @@ def test_an_image_below_our_limit_opens_whatever_pillow_thinks(tmp_path, monkeyp
     Image.new("RGB", (40, 40), (200, 10, 10)).save(path)
     monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 1000)  # 1,600 pixels: Pillow warns
     assert ImageCanvas.open(path).size == (40, 40)
+
+
+# -- 9. child processes ------------------------------------------------------------------------
+HANGING = "import time\ntime.sleep(600)\n"
+
+PARENT = """
+import sys
+from pathlib import Path
+import numpy as np
+from assemblage.canvas import uvlayout
+uvlayout.WORKER = Path(sys.argv[1])
+v = np.eye(3, dtype=np.float32)
+print("started", flush=True)
+uvlayout.xatlas_layout(v, np.array([[0, 1, 2]]), timeout=600)
+"""
+
+
+def _children_of(pid: int) -> list[int]:
+    from pathlib import Path
+
+    found = []
+    for status in Path("/proc").glob("[0-9]*/status"):
+        try:
+            fields = dict(
+                line.split(":\t", 1) for line in status.read_text().splitlines() if ":\t" in line
+            )
+        except OSError:
+            continue
+        if fields.get("PPid", "").strip() == str(pid):
+            found.append(int(status.parent.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    from pathlib import Path
+
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads /proc (Linux)")
+def test_xatlas_child_dies_with_a_killed_parent_and_has_its_own_session(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    hang = tmp_path / "hang.py"
+    hang.write_text(HANGING)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    parent = subprocess.Popen(
+        [sys.executable, "-c", PARENT, str(hang)], stdout=subprocess.PIPE, env=env
+    )
+    try:
+        assert parent.stdout.readline().strip() == b"started"
+        deadline = time.monotonic() + 30
+        while not (children := _children_of(parent.pid)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert children, "the xatlas child did not start"
+        child = children[0]
+        while "hang.py" not in open(f"/proc/{child}/cmdline").read():  # setpriv has exec'd
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        assert os.getsid(child) == child != os.getsid(parent.pid)  # a session of its own
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(timeout=10)
+        deadline = time.monotonic() + 10
+        while _alive(child) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(child), "the xatlas child outlived its killed parent"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+        for pid in _children_of(parent.pid):
+            os.kill(pid, signal.SIGKILL)
+        parent.wait()
+        parent.stdout.close()
+
+
+def test_no_preexec_fn_in_child_processes():
+    """preexec_fn runs Python between fork and exec: unsafe in a process with threads."""
+    import ast
+    from pathlib import Path
+
+    import assemblage
+
+    for path in Path(assemblage.__file__).parent.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.keyword):
+                assert node.arg != "preexec_fn", f"{path.name}: preexec_fn"
+
+
+def test_the_no_opengl_preview_fallback_has_a_timeout(tmp_path, monkeypatch):
+    from assemblage import Genome, ImageCanvas, ObjectLibrary, assemble
+    from assemblage.defaults import bundled_image
+    from assemblage.errors import RenderError
+    from assemblage.render import preview
+
+    slow = tmp_path / "povray"
+    slow.write_text("#!/bin/sh\nsleep 600\n")
+    slow.chmod(0o755)
+    monkeypatch.setenv("ASSEMBLAGE_POVRAY", str(slow))
+    monkeypatch.setenv("ASSEMBLAGE_NO_GL", "1")
+    monkeypatch.setattr(preview, "FALLBACK_TIMEOUT", 1.0)
+    g = Genome.from_texts({"type": "x", "rotation": "y", "size": "0.5", "x": "x", "y": "y"})
+    a = assemble(g, ImageCanvas.open(bundled_image("astronaut")), ObjectLibrary.default(), 8)
+    with pytest.warns(UserWarning):
+        result = _in_thread(lambda: preview.render_preview(a, size=(32, 24)), timeout=60)
+    assert isinstance(result, RenderError) and "did not finish within 1 s" in str(result)

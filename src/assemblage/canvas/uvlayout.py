@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from assemblage import geometry
+from assemblage import geometry, process
 from assemblage.errors import InputError, LayoutError
 
 METHODS = ("auto", "mesh", "lscm", "atlas")
@@ -170,10 +170,9 @@ def xatlas_layout(
         source, target = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
         np.savez(source, vertices=np.asarray(vertices, dtype=np.float32), faces=f.astype(np.uint32))
         try:
-            done = subprocess.run(
+            done = process.run(
                 [sys.executable, str(WORKER), str(source), str(target), str(int(resolution))],
                 timeout=timeout,
-                capture_output=True,
                 stdin=subprocess.DEVNULL,
             )
         except subprocess.TimeoutExpired:

@@ -11,15 +11,11 @@ and every placed object references it with its own transform and colour. Nothing
 
 from __future__ import annotations
 
-import ctypes
-import functools
 import io
 import os
 import re
 import shutil
-import signal
 import subprocess
-import sys
 import tempfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -27,6 +23,7 @@ from typing import TextIO
 
 import numpy as np
 
+from assemblage import process
 from assemblage.errors import RenderError
 from assemblage.fileio import atomic_path, read_text
 from assemblage.library import LibraryObject
@@ -414,15 +411,13 @@ def run_povray(
             args.append("settings.ini")
         env = {k: v for k, v in os.environ.items() if not k.startswith("POV")}
         env["HOME"] = tmp  # POV-Ray looks for user configuration under $HOME/.povray
-        proc = subprocess.Popen(
+        proc = process.start(  # own session, killed with this process: no orphans
             args,
             cwd=work,
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             env=env,
-            start_new_session=True,
-            preexec_fn=_preexec(),
         )
         if on_start is not None:
             on_start(proc)
@@ -448,36 +443,8 @@ def run_povray(
     return output
 
 
-def _pdeathsig():
-    """prctl(2) of the C library on Linux (to kill POV-Ray when its parent dies), else None."""
-    if not sys.platform.startswith("linux"):
-        return None
-    try:
-        return ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        return None
-
-
-_PRCTL = _pdeathsig()
-
-
-def _die_with_parent(parent: int, _prctl=_PRCTL, _ppid=os.getppid, _exit=os._exit) -> None:
-    # Runs in the child between fork and exec: no imports, nothing but these two calls.
-    _prctl(1, 9, 0, 0, 0)  # PR_SET_PDEATHSIG, SIGKILL
-    if _ppid() != parent:  # the parent died before the request took effect
-        _exit(1)
-
-
-def _preexec():
-    return functools.partial(_die_with_parent, os.getpid()) if _PRCTL is not None else None
-
-
 def _kill(proc: subprocess.Popen) -> None:
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except (ProcessLookupError, PermissionError):
-        pass
-    proc.wait()
+    process.kill_group(proc)
 
 
 def povray_error(text: str, returncode: int | None = None) -> str:

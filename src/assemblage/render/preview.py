@@ -43,6 +43,8 @@ SCENE_TRIANGLES = 4_000_000
 #: Objects of a kind whose median size on screen is below these many pixels get coarser proxies
 #: (16, then 64 triangles at most; a sphere smaller than the first is an octahedron).
 TINY_PIXELS, SMALL_PIXELS = 4.0, 12.0
+#: Seconds a POV-Ray draft standing in for a preview may take (where no OpenGL context exists).
+FALLBACK_TIMEOUT = 120.0
 #: Environment variable that disables the OpenGL path (forces the POV-Ray fallback).
 NO_GL_ENV = "ASSEMBLAGE_NO_GL"
 _FLOATS_PER_INSTANCE = 15  # three rows of the 3×4 transform, then linear RGB
@@ -524,6 +526,7 @@ def _povray_draft(assemblage, size, camera, background, lighting) -> np.ndarray:
             camera=camera,
             background=background,
             lighting=lighting,
+            timeout=FALLBACK_TIMEOUT,
         )
         with Image.open(out) as image:
             return np.asarray(image.convert("RGB")).copy()
