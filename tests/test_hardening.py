@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import os
 import threading
+import warnings
 
+import numpy as np
 import pytest
 
 from assemblage.canvas import meshio
@@ -395,10 +397,52 @@ def test_the_no_opengl_preview_fallback_has_a_timeout(tmp_path, monkeypatch):
     slow.write_text("#!/bin/sh\nsleep 600\n")
     slow.chmod(0o755)
     monkeypatch.setenv("ASSEMBLAGE_POVRAY", str(slow))
-    monkeypatch.setenv("ASSEMBLAGE_NO_GL", "1")
+
+    def no_gl():
+        raise preview.PreviewUnavailable("no OpenGL here")
+
+    monkeypatch.setattr(preview, "default_renderer", no_gl)
     monkeypatch.setattr(preview, "FALLBACK_TIMEOUT", 1.0)
     g = Genome.from_texts({"type": "x", "rotation": "y", "size": "0.5", "x": "x", "y": "y"})
     a = assemble(g, ImageCanvas.open(bundled_image("astronaut")), ObjectLibrary.default(), 8)
-    with pytest.warns(UserWarning):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the fallback's one-line notice (once per process)
         result = _in_thread(lambda: preview.render_preview(a, size=(32, 24)), timeout=60)
     assert isinstance(result, RenderError) and "did not finish within 1 s" in str(result)
+
+
+# -- 10. the preview cache key -----------------------------------------------------------------
+def test_a_preview_is_stored_under_the_key_of_the_settings_it_was_made_with(tmp_path, monkeypatch):
+    import json
+
+    from assemblage.store import Store
+    from assemblage.studio import session as session_module
+    from assemblage.studio.session import StudioSession, StudioSettings
+
+    store = Store(tmp_path)
+    s = StudioSession.open(store, "k", settings=StudioSettings(n=16, seed=1, preview=(32, 24)))
+    used = []
+    real_assemble, real_canvas = session_module.assemble, s.canvas
+
+    def assemble(genome, canvas, library, n, **options):
+        used.append(n)
+        return real_assemble(genome, canvas, library, n, **options)
+
+    def canvas(*args):  # the person changes the grid while the preview is being made
+        if not used:
+            StudioSession(store, "k").update_settings(n=24)
+            s.reload()
+        return real_canvas(*args)
+
+    monkeypatch.setattr(session_module, "assemble", assemble)
+    monkeypatch.setattr(
+        session_module, "preview_image", lambda a, size: np.zeros((24, 32, 3), "u1")
+    )
+    monkeypatch.setattr(s, "canvas", canvas)
+    png, stats = s.preview_path(0)
+    assert used == [16]
+    old = StudioSettings(n=16, seed=1, preview=(32, 24))
+    state = session_module._State(old, s.library_doc, s.input_id)
+    assert png.stem == s._key(s.population[0], [32, 24], state=state)
+    assert json.loads(png.with_suffix(".json").read_text())["count"] == stats["count"]
+    store.close()

@@ -127,6 +127,15 @@ def validated_suffix(filename: str) -> str:
     return suffix
 
 
+@dataclass(frozen=True)
+class _State:
+    """What a session's phenotypes depend on, read at one moment."""
+
+    settings: StudioSettings
+    library_doc: dict
+    input_id: int
+
+
 class StudioSession:
     """One named session: its input, library, settings, generations and the person's choices."""
 
@@ -196,24 +205,28 @@ class StudioSession:
     def input_name(self) -> str:
         return self.store.input_info(self.input_id)["filename"]
 
-    def canvas(self):
+    def canvas(self, input_id: int | None = None):
+        """The canvas of the session's input (or of input `input_id`), opened once."""
         with self._lock:
-            if self._canvas is None or self._canvas_input != self.input_id:
-                self._canvas = open_canvas(self.input_path)
-                self._canvas_input = self.input_id
+            input_id = self.input_id if input_id is None else input_id
+            if self._canvas is None or self._canvas_input != input_id:
+                self._canvas = open_canvas(self.store.input_path(input_id))
+                self._canvas_input = input_id
             return self._canvas
 
-    def library(self) -> ObjectLibrary:
-        """The session's object library; its meshes must live in the store's files."""
+    def library(self, doc: dict | None = None) -> ObjectLibrary:
+        """The session's object library (or the one `doc` describes); its meshes must live in
+        the store's files."""
         from assemblage.assemble import _library_from_doc
 
+        doc = self.library_doc if doc is None else doc
         root = self.store.files.resolve()
-        for entry in self.library_doc.get("objects", []):
+        for entry in doc.get("objects", []):
             if "mesh" in entry and root not in Path(entry["mesh"]).resolve().parents:
                 raise StoreError(
                     f"library mesh {Path(entry['mesh']).name!r} is not kept in the session store"
                 )
-        return _library_from_doc(self.library_doc)
+        return _library_from_doc(doc)
 
     def set_input(self, data: bytes, filename: str) -> None:
         """Switch the session to another input, keeping the population (paper: generalisation)."""
@@ -427,35 +440,46 @@ class StudioSession:
             return gid
 
     # -- phenotypes and previews (thread-safe) -----------------------------------------------
-    def _key(self, genome: Genome, *extra) -> str:
-        s = self.settings
+    def _state(self) -> _State:
+        """One consistent snapshot of what a phenotype depends on (settings may change at any
+        moment from the UI thread: a cache key and the work it names must come from one)."""
+        with self._lock:
+            return _State(self.settings, self.library_doc, self.input_id)
+
+    def _key(self, genome: Genome, *extra, state: _State | None = None) -> str:
+        state = state or self._state()
+        s = state.settings
         blob = json.dumps(
             [
                 genome.id,
-                self.store.input_info(self.input_id)["sha256"],
+                self.store.input_info(state.input_id)["sha256"],
                 s.n,
                 s.size_max,
                 s.avg_window,
-                self.library_doc,
+                state.library_doc,
                 *extra,
             ]
         )
         return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
-    def assemblage(self, index: int, population: Population | None = None) -> Assemblage:
+    def assemblage(
+        self, index: int, population: Population | None = None, *, state: _State | None = None
+    ) -> Assemblage:
         population = population or self.population
         genome = population[index]
-        key = self._key(genome)
+        state = state or self._state()
+        key = self._key(genome, state=state)
         with self._lock:
             if key in self._assemblages:
                 return self._assemblages[key]
+        s = state.settings
         a = assemble(
             genome,
-            self.canvas(),
-            self.library(),
-            self.settings.n,
-            size_max=self.settings.size_max,
-            avg_window=self.settings.avg_window,
+            self.canvas(state.input_id),
+            self.library(state.library_doc),
+            s.n,
+            size_max=s.size_max,
+            avg_window=s.avg_window,
         )
         _ = a.coverage
         with self._lock:
@@ -468,13 +492,14 @@ class StudioSession:
         """A PNG preview of individual `index` (cached on disk) and its stats (count, coverage)."""
         population = population or self.population
         genome = population[index]
-        key = self._key(genome, list(self.settings.preview))
+        state = self._state()
+        key = self._key(genome, list(state.settings.preview), state=state)
         folder = self.store.files / "previews"
         png, meta = folder / f"{key}.png", folder / f"{key}.json"
         if png.exists() and meta.exists():
             return png, json.loads(meta.read_text())
-        a = self.assemblage(index, population)
-        image = preview_image(a, self.settings.preview)
+        a = self.assemblage(index, population, state=state)
+        image = preview_image(a, state.settings.preview)
         folder.mkdir(parents=True, exist_ok=True)
         write_atomic(png, _png_bytes(image))
         stats = {"count": a.count, "coverage": a.coverage}
