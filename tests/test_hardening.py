@@ -446,3 +446,45 @@ def test_a_preview_is_stored_under_the_key_of_the_settings_it_was_made_with(tmp_
     assert png.stem == s._key(s.population[0], [32, 24], state=state)
     assert json.loads(png.with_suffix(".json").read_text())["count"] == stats["count"]
     store.close()
+
+
+# -- 11. library mesh paths and recorded checksums ---------------------------------------------
+@pytest.mark.parametrize("where", ["../outside.obj", "ABSOLUTE", "link.obj"])
+def test_a_library_file_cannot_name_a_mesh_outside_its_folder(tmp_path, where):
+    from assemblage.library import LibraryError, ObjectLibrary
+
+    (tmp_path / "outside.obj").write_text(TETRA)
+    folder = tmp_path / "library"
+    folder.mkdir()
+    (folder / "link.obj").symlink_to(tmp_path / "outside.obj")
+    name = str(tmp_path / "outside.obj") if where == "ABSOLUTE" else where
+    (folder / "lib.toml").write_text(f'[[objects]]\nmesh = "{name}"\n')
+    with pytest.raises(LibraryError, match="object 1: mesh .*(relative to|outside) the library"):
+        ObjectLibrary.load(folder / "lib.toml")
+
+
+def test_a_library_mesh_inside_the_folder_still_loads(tmp_path):
+    from assemblage.library import ObjectLibrary
+
+    (tmp_path / "meshes").mkdir()
+    (tmp_path / "meshes" / "t.obj").write_text(TETRA)
+    (tmp_path / "lib.toml").write_text('[[objects]]\nmesh = "meshes/../meshes/t.obj"\n')
+    assert ObjectLibrary.load(tmp_path / "lib.toml").names == ["t"]
+
+
+def test_an_npz_library_mesh_is_checked_against_its_recorded_sha256(tmp_path):
+    from assemblage import Genome, ImageCanvas, assemble
+    from assemblage.assemble import Assemblage
+    from assemblage.defaults import bundled_image
+    from assemblage.library import ObjectLibrary, load_mesh, primitive
+
+    mesh = tmp_path / "t.obj"
+    mesh.write_text(TETRA)
+    library = ObjectLibrary((primitive("cube"), load_mesh(mesh)))
+    g = Genome.from_texts({"type": "x", "rotation": "y", "size": "0.5", "x": "x", "y": "y"})
+    a = assemble(g, ImageCanvas.open(bundled_image("astronaut")), library, 8)
+    a.save(tmp_path / "a.npz")
+    assert Assemblage.load(tmp_path / "a.npz").library.names == ["cube", "t"]
+    mesh.write_text(TETRA.replace("v 0 0 1", "v 0 0 2"))  # another file at the recorded path
+    with pytest.raises(InputError, match="'t.obj' has changed since the assemblage was made"):
+        Assemblage.load(tmp_path / "a.npz")

@@ -272,15 +272,22 @@ def _library_from_doc(doc: dict[str, Any]) -> ObjectLibrary:
 
     objects = []
     for entry in doc.get("objects", []):
-        if "primitive" in entry:
-            objects.append(primitive(entry["primitive"], colour=entry.get("colour")))
-        else:
-            try:
-                objects.append(
-                    load_mesh(entry["mesh"], name=entry.get("name"), colour=entry.get("colour"))
-                )
-            except LibraryError as e:
-                raise InputError(f"the assemblage's library mesh is not available: {e}") from None
+        if not isinstance(entry, dict) or ("primitive" in entry) == ("mesh" in entry):
+            raise InputError("the assemblage's library has an entry without primitive or mesh")
+        try:
+            if "primitive" in entry:
+                objects.append(primitive(entry["primitive"], colour=entry.get("colour")))
+                continue
+            obj = load_mesh(str(entry["mesh"]), name=entry.get("name"), colour=entry.get("colour"))
+        except LibraryError as e:
+            raise InputError(f"the assemblage's library mesh is not available: {e}") from None
+        recorded = entry.get("sha256")
+        if recorded is not None and recorded != obj.sha256:
+            raise InputError(
+                f"the assemblage's library mesh {Path(str(entry['mesh'])).name!r} has changed "
+                "since the assemblage was made (its sha256 differs from the recorded one)"
+            )
+        objects.append(obj)
     return ObjectLibrary(tuple(objects))
 
 

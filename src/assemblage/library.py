@@ -282,7 +282,19 @@ def _entry(entry: Any, base: Path) -> LibraryObject:
     mesh = entry["mesh"]
     if not isinstance(mesh, str) or not mesh:
         raise LibraryError("'mesh' must be a file name")
-    return load_mesh((base / mesh), name=name, colour=colour)
+    return load_mesh(mesh_path(base, mesh), name=name, colour=colour)
+
+
+def mesh_path(base: Path, name: str) -> Path:
+    """The file a library entry's `mesh = name` means: a path relative to the library file's
+    folder `base` that stays inside it (after resolving links), else a LibraryError."""
+    if Path(name).is_absolute() or "\0" in name:
+        raise LibraryError(f"mesh {name[:80]!r} must be relative to the library file's folder")
+    root = Path(base).resolve()
+    path = (root / name).resolve()
+    if not path.is_relative_to(root):
+        raise LibraryError(f"mesh {name[:80]!r} leads outside the library file's folder")
+    return base / name
 
 
 # -- primitive meshes (before normalisation; +z is up) ----------------------------------------
