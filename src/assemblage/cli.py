@@ -300,7 +300,8 @@ def render(
     scheduler: str | None = typer.Option(
         None,
         "--scheduler",
-        help="POV-Ray farm: none (in-process), local (a Dask LocalCluster) or a scheduler address tcp://host:8786.",
+        help="POV-Ray farm: none (in-process), local (a Dask LocalCluster) or a scheduler address "
+        "tcp://host:8786 (tls://host:8786 with --security).",
     ),
     workers: int | None = typer.Option(
         None,
@@ -319,6 +320,12 @@ def render(
         None,
         "--cluster-config",
         help="TOML/YAML settings of the --cluster jobs (cores, memory, jobs, ...).",
+    ),
+    security: Path | None = typer.Option(
+        None,
+        "--security",
+        help="POV-Ray farm over TLS: a TOML file naming the PEM files ca, cert and key "
+        "(for --scheduler tls://host:8786 or --cluster).",
     ),
     azimuth: float | None = typer.Option(
         None,
@@ -363,7 +370,9 @@ def render(
         raise AssemblageError(f"--quality {quality!r}: expected draft or final")
     if out.suffix.lower() != ".png":
         raise AssemblageError(f"--out {out}: renders are written as .png")
-    farm = any(v is not None for v in (slices, scheduler, workers, cluster, cluster_config))
+    farm = any(
+        v is not None for v in (slices, scheduler, workers, cluster, cluster_config, security)
+    )
     if farm and renderer == "preview":
         raise AssemblageError(
             "--slices, --scheduler, --workers and --cluster are POV-Ray farm settings: use "
@@ -405,7 +414,7 @@ def render(
     if farm:
         from assemblage.render.farm import BackendSpec
 
-        spec = BackendSpec(scheduler, workers, cluster, cluster_config)
+        spec = BackendSpec(scheduler, workers, cluster, cluster_config, security)
         _render_farm(a, out, request, spec, scene=scene)
         console.print(f"{a.count:,} objects → {out}")
         return

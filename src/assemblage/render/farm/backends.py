@@ -26,6 +26,7 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor
 from concurrent.futures import wait as wait_futures
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -163,22 +164,36 @@ class DaskBackend(Backend):
         return cls(client, owned=[client, cluster])
 
     @classmethod
-    def connect(cls, address: str, *, timeout: float = 30) -> DaskBackend:
-        """A running Dask scheduler, e.g. `tcp://host:8786`; its workers need assemblage and
-        povray."""
+    def connect(cls, address: str, *, timeout: float = 30, security=None) -> DaskBackend:
+        """A running Dask scheduler, e.g. `tcp://host:8786`, or `tls://host:8786` with
+        `security` (a security file, see `cluster.read_security`, or Dask's `Security`); its
+        workers need assemblage and povray."""
         (Client,) = _distributed("Client")
+        security = _security(security)
+        tls = address.lower().startswith("tls://")
+        if tls and security is None:
+            raise RenderError(
+                f"scheduler {address}: a tls:// farm needs its certificates "
+                "(--security FILE: a TOML file of ca, cert and key)"
+            )
+        if security is not None and not tls:
+            raise RenderError(f"scheduler {address}: --security is for tls:// schedulers")
         try:
-            client = Client(address, timeout=timeout)
-        except (OSError, TimeoutError) as e:
-            raise RenderError(f"cannot reach the Dask scheduler at {address}: {e}") from None
+            client = Client(address, timeout=timeout, security=security)
+        except (OSError, TimeoutError, ValueError) as e:
+            reason = str(e).splitlines()[0] if str(e) else type(e).__name__
+            raise RenderError(f"cannot reach the Dask scheduler at {address}: {reason}") from None
         return cls(client, owned=[client])
 
     @classmethod
-    def jobqueue(cls, kind: str, config: str | os.PathLike | dict) -> DaskBackend:
+    def jobqueue(cls, kind: str, config: str | os.PathLike | dict, *, security=None) -> DaskBackend:
         """A dask-jobqueue cluster (`kind` htcondor or slurm) from a configuration file or dict;
-        submits `jobs` batch jobs (see `read_cluster_config`)."""
+        submits `jobs` batch jobs (see `read_cluster_config`). `security` (or the file's own
+        `security` key) makes the whole cluster speak TLS."""
         (Client,) = _distributed("Client")
         settings = clusters.cluster_settings(kind, config)
+        if security is not None:
+            settings["security"] = _security(security)
         cluster = clusters.jobqueue_cluster(kind, settings)
         try:
             cluster.scale(jobs=int(settings.get("jobs", 1)))
@@ -272,6 +287,13 @@ def _result(future, job: SliceJob) -> SliceResult | LostSlice:
     if type(error).__name__ == "KilledWorker":
         raise RenderError(f"a slice failed because its workers kept dying ({error})") from None
     raise RenderError(f"a slice failed on its worker: {type(error).__name__}: {error}") from None
+
+
+def _security(value):
+    """Dask's `Security` from a security file's path, or `value` itself (None: no TLS)."""
+    if value is None or not isinstance(value, (str, os.PathLike)):
+        return value
+    return clusters.read_security(value)
 
 
 def _distributed(*names: str):
@@ -425,12 +447,15 @@ class BackendSpec:
     workers : workers of a LocalCluster (default: one per core) or threads of "none".
     cluster : "htcondor" or "slurm": a dask-jobqueue cluster instead of a scheduler.
     cluster_config : that cluster's configuration file (.toml, .yaml) or a mapping.
+    security : TLS certificates for a `tls://` scheduler or a jobqueue cluster: a security file
+        (TOML of ca, cert, key; `cluster.read_security`) or Dask's `Security`.
     """
 
     scheduler: str | None = None
     workers: int | None = None
     cluster: str | None = None
     cluster_config: str | os.PathLike | dict | None = None
+    security: str | os.PathLike | Any | None = None
 
     def open(self) -> Backend:
         """Start the back end (the caller closes it: `with spec.open() as backend:`)."""
@@ -444,7 +469,7 @@ class BackendSpec:
                 raise RenderError(
                     f"cluster {cluster!r} needs a configuration file (--cluster-config FILE)"
                 )
-            return DaskBackend.jobqueue(cluster, config)
+            return DaskBackend.jobqueue(cluster, config, security=self.security)
         if config is not None:
             raise RenderError(
                 "a cluster configuration needs a cluster kind (--cluster htcondor or slurm)"
@@ -455,7 +480,7 @@ class BackendSpec:
         if name.lower() == "local":
             return DaskBackend.local(self.workers)
         if "://" in name:
-            return DaskBackend.connect(name)
+            return DaskBackend.connect(name, security=self.security)
         raise RenderError(
             f"scheduler {name!r}: expected none, local or an address like tcp://host:8786"
         )

@@ -1,8 +1,17 @@
-"""Cluster files of the render farm: reading, validating (errors name the key), dask-jobqueue.
+"""Cluster files of the render farm: reading, validating (errors name the key), dask-jobqueue,
+and the farm's TLS settings.
 
 A file holds dask-jobqueue's keyword arguments for HTCondor (the paper's Condor) or SLURM, at the
 top level or in a table named after the kind, plus assemblage's own keys (`OWN_KEYS`). dask and
 dask-jobqueue are imported at first use; a missing one fails with a hint.
+
+A security file (TOML) names the PEM files of a TLS farm, relative to the file: `ca` (the
+certificate authority that signed every certificate of the farm), `cert` (the certificate this
+side presents) and `key` (its private key; may be left out when `cert` holds it). It is read
+into Dask's `Security` (`read_security`) for a `tls://` scheduler, and a cluster file's
+`security` key (such a file's name, or the same keys as a table) makes a jobqueue cluster speak
+TLS between its scheduler, its workers and this client. Dask unpickles results, so a farm that
+is reachable by others must use TLS.
 """
 
 from __future__ import annotations
@@ -20,6 +29,13 @@ JOBQUEUE = {"htcondor": "HTCondorCluster", "slurm": "SLURMCluster"}
 OWN_KEYS = {
     "jobs": "number of batch jobs to submit (default 1)",
     "worker_timeout": "seconds to wait for the first worker (default 600)",
+    "security": "TLS of the farm: a security file's name or a table of ca, cert, key",
+}
+#: Keys of a security file, each the name of a PEM file relative to it.
+SECURITY_KEYS = {
+    "ca": "certificate authority that signed the farm's certificates",
+    "cert": "certificate this side presents",
+    "key": "private key of that certificate (optional when cert holds it)",
 }
 
 
@@ -91,10 +107,12 @@ def read_cluster_config(kind: str, path: str | os.PathLike) -> dict:
         raise RenderError(
             f"{path}: not valid {suffix[1:].upper()}: {str(e).splitlines()[0]}"
         ) from None
-    return validate_cluster_config(kind, data, where=str(path))
+    return validate_cluster_config(kind, data, where=str(path), base=path.parent)
 
 
-def validate_cluster_config(kind: str, data, *, where: str = "cluster configuration") -> dict:
+def validate_cluster_config(
+    kind: str, data, *, where: str = "cluster configuration", base: Path | None = None
+) -> dict:
     """Check a configuration mapping's keys and values; returns the kind's settings (a new dict)."""
     if data is None:
         data = {}
@@ -111,6 +129,9 @@ def validate_cluster_config(kind: str, data, *, where: str = "cluster configurat
             raise RenderError(
                 f"{where}: unknown {kind} setting {key!r} (allowed: {', '.join(sorted(allowed))})"
             )
+        if key == "security":
+            out[key] = _security_setting(where, value, Path.cwd() if base is None else base)
+            continue
         out[key] = _check_value(where, kind, key, value)
     for key in ("cores", "memory"):
         if key not in out and jobqueue_default(kind, key) is None:
@@ -173,7 +194,10 @@ def jobqueue_cluster(kind: str, settings: dict):
     Its `job_script()` shows the batch script each job will run.
     """
     cls = _jobqueue_class(kind)
+    security = settings.get("security")
     settings = {k: v for k, v in settings.items() if k not in OWN_KEYS}
+    if security is not None:
+        settings["security"] = security  # dask-jobqueue then speaks tls:// throughout
     try:
         return cls(**settings)
     except (ValueError, TypeError, KeyError) as e:
@@ -191,3 +215,64 @@ def worker_threads(kind: str, settings: dict) -> int:
     """Worker threads the batch jobs of `settings` give: jobs × cores."""
     cores = int(settings.get("cores") or jobqueue_default(kind, "cores") or 1)
     return int(settings.get("jobs", 1)) * cores
+
+
+# -- TLS ------------------------------------------------------------------------------------
+def read_security(path: str | os.PathLike):
+    """Dask's `Security` from a security file (TOML: `ca`, `cert`, `key`), or a RenderError
+    naming the file and the key that is wrong."""
+    path = Path(path)
+    text = read_text(path, "security file", error=RenderError)
+    if path.suffix.lower() != ".toml":
+        raise RenderError(f"{path}: a security file is a .toml file")
+    try:
+        data = toml().loads(text)
+    except Exception as e:  # tomllib.TOMLDecodeError names the line
+        raise RenderError(f"{path}: not valid TOML: {str(e).splitlines()[0]}") from None
+    return security_from(data, base=path.parent, where=str(path))
+
+
+def security_from(data, *, base: Path, where: str = "security settings"):
+    """Dask's `Security` (TLS required) from a mapping of `SECURITY_KEYS` to PEM file names
+    relative to `base`; every file must exist and hold PEM text."""
+    if not isinstance(data, dict):
+        raise RenderError(f"{where}: expected a table of ca, cert and key")
+    unknown = set(data) - set(SECURITY_KEYS)
+    if unknown:
+        raise RenderError(
+            f"{where}: unknown security setting {sorted(unknown)[0]!r} "
+            f"(allowed: {', '.join(SECURITY_KEYS)})"
+        )
+    for key in ("ca", "cert"):
+        if key not in data:
+            raise RenderError(f"{where}: security needs {key!r} ({SECURITY_KEYS[key]})")
+    files = {}
+    for key, value in data.items():
+        if not isinstance(value, str) or not value:
+            raise RenderError(f"{where}: {key} must be the name of a PEM file")
+        file = Path(base) / value
+        try:
+            head = file.read_bytes()[:1_000_000] if file.is_file() else None
+        except OSError:
+            head = None
+        if head is None:
+            raise RenderError(f"{where}: {key} = {value!r}: no such file")
+        if b"-----BEGIN " not in head:
+            raise RenderError(f"{where}: {key} = {value!r} is not a PEM file")
+        files[key] = str(file)
+    try:
+        from distributed import Security
+    except ImportError:
+        raise RenderError("the render farm needs Dask: pip install 'dask[distributed]'") from None
+    cert, key = files["cert"], files.get("key")
+    roles = {f"tls_{role}_cert": cert for role in ("client", "scheduler", "worker")}
+    if key is not None:
+        roles |= {f"tls_{role}_key": key for role in ("client", "scheduler", "worker")}
+    return Security(tls_ca_file=files["ca"], require_encryption=True, **roles)
+
+
+def _security_setting(where: str, value, base: Path):
+    """A cluster file's `security`: a security file's name (relative to `base`) or a table."""
+    if isinstance(value, str):
+        return read_security(Path(base) / value)
+    return security_from(value, base=base, where=f"{where}: security")
