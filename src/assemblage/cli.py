@@ -667,6 +667,16 @@ def studio(
         "--scheduler",
         help="Where final renders run: none (threads of the studio), local (a Dask LocalCluster) or tcp://host:8786.",
     ),
+    allow_host: list[str] = typer.Option(
+        [],
+        "--allow-host",
+        help="Another host name the studio answers to (repeatable; loopback names always).",
+    ),
+    require_token: bool = typer.Option(
+        False,
+        "--require-token",
+        help="Require the printed token also on loopback (always beyond loopback).",
+    ),
 ):
     """Start the breeding studio in the browser on http://HOST:PORT.
 
@@ -674,14 +684,21 @@ def studio(
     """
     from assemblage.store import default_folder
     from assemblage.studio.app import serve
+    from assemblage.studio.security import StudioAccess
 
     folder = data or default_folder()
-    console.print(
-        f"assemblage studio: http://{host}:{port}  (session {session!r}, data in {folder})"
-    )
     if scheduler not in ("none", "local") and not scheduler.startswith("tcp://"):
         raise AssemblageError(f"--scheduler {scheduler!r}: expected none, local or tcp://host:port")
-    serve(folder, session, input_path=input, host=host, port=port, scheduler=scheduler)
+    access = StudioAccess.for_listening(host, allow_hosts=allow_host, require_token=require_token)
+    console.print(
+        f"assemblage studio: {access.url(host, port)}  (session {session!r}, data in {folder})",
+        soft_wrap=True,
+    )
+    if access.token is not None:
+        console.print("open the address above once: the studio needs its token", soft_wrap=True)
+    serve(
+        folder, session, input_path=input, host=host, port=port, scheduler=scheduler, access=access
+    )
 
 
 sessions_app = typer.Typer(help="List, export and import studio sessions.", no_args_is_help=True)

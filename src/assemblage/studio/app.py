@@ -715,9 +715,14 @@ def serve(
     port: int = 8080,
     show: bool = False,
     scheduler: str = "none",
+    access=None,
 ) -> None:
-    """Start the studio (blocks until the server stops)."""
+    """Start the studio (blocks until the server stops); `access` (a `security.StudioAccess`,
+    default: the rules for `host`) says who may drive it."""
+    from assemblage.studio.security import StudioAccess, StudioGuard
+
     register_pages(Studio(Path(folder), session, input_path, scheduler=scheduler))
+    app.add_middleware(StudioGuard, access=access or StudioAccess.for_listening(host))
     ui.run(
         host=host,
         port=port,
