@@ -764,14 +764,16 @@ def sessions_import(
     """
     import json
 
-    from assemblage.store import StoreError
+    from assemblage.fileio import read_text
+    from assemblage.store import MAX_EXPORT_BYTES, StoreError
 
+    text = read_text(file, "exported session", error=StoreError, limit=MAX_EXPORT_BYTES)
     try:
-        doc = json.loads(file.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise StoreError(f"{file}: no such file") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise StoreError(f"{file}: not an exported session ({type(e).__name__})") from None
+        doc = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise StoreError(
+            f"{file}: not an exported session (not JSON: {e.msg} at line {e.lineno})"
+        ) from None
     from assemblage.studio.session import import_session
 
     imported = import_session(_store(data), doc, name=name)

@@ -56,9 +56,15 @@ def read_text(
     try:
         if path.is_dir():
             raise error(f"{path}: is a folder, expected {a_what}")
+        if path.exists() and not path.is_file():  # a named pipe or a device never ends
+            raise error(f"{path}: not a regular file, expected {a_what}")
         if path.stat().st_size > limit:
             raise error(f"{path}: too large for {a_what} (more than {limit:,} bytes)")
-        return path.read_text(encoding="utf-8")
+        with open(path, "rb") as f:
+            data = f.read(limit + 1)
+        if len(data) > limit:
+            raise error(f"{path}: too large for {a_what} (more than {limit:,} bytes)")
+        return data.decode("utf-8")
     except FileNotFoundError:
         raise error(f"{path}: no such {what}") from None
     except UnicodeDecodeError:

@@ -37,6 +37,8 @@ EXPORT_FORMAT = "assemblage-session/1"
 #: Most generations, and most individuals in one generation, that an imported session may hold.
 MAX_IMPORT_GENERATIONS = 10_000
 MAX_IMPORT_INDIVIDUALS = 64
+#: Largest exported-session file read (its input and library meshes are embedded), bytes.
+MAX_EXPORT_BYTES = 1024 * 1024 * 1024
 #: Seeds are stored as SQLite integers: 0 ≤ seed < 2**63.
 MAX_SEED = 2**63 - 1
 _INSERT_SESSION = (
@@ -565,12 +567,8 @@ class Store:
         name = check_name(name or doc.get("name", ""))
         check_import_counts(doc)
         try:
-            doc = {
-                **doc,
-                "library": {
-                    "objects": [self._import_library_entry(e) for e in doc["library"]["objects"]]
-                },
-            }
+            for entry in doc["library"]["objects"]:
+                _check_library_entry(entry)
             inp = doc["input"]
             data = base64.b64decode(inp["data"], validate=True)
             if hashlib.sha256(data).hexdigest() != inp["sha256"]:
@@ -581,6 +579,18 @@ class Store:
                     f"the embedded input has type {suffix[:12]!r}, not an image or mesh "
                     f"({' '.join(sorted(input_suffixes()))})"
                 )
+            generations = []  # every genome and selection checked before anything is written
+            for g in doc["generations"]:
+                genomes = tuple(
+                    Genome.from_dict(d, source="imported session") for d in g["individuals"]
+                )
+                generations.append((g, genomes, _imported_selection(g, len(genomes))))
+            doc = {
+                **doc,
+                "library": {
+                    "objects": [self._import_library_entry(e) for e in doc["library"]["objects"]]
+                },
+            }
             with self.atomic() as db:
                 if db.execute("SELECT 1 FROM sessions WHERE name = ?", (name,)).fetchone():
                     raise StoreError(f"a session named {name!r} exists already")
@@ -599,17 +609,14 @@ class Store:
                 )
                 sid = int(cur.lastrowid)
                 ids: dict[int, int] = {}
-                for g in doc["generations"]:
-                    genomes = tuple(
-                        Genome.from_dict(d, source="imported session") for d in g["individuals"]
-                    )
+                for g, genomes, selection in generations:
                     pop = Population(genomes, int(g["number"]), g.get("seed"))
                     gid = self.add_generation(
                         sid,
                         pop,
                         parent_id=ids.get(g.get("parent_id")),
                         choices=g.get("choices", {}),
-                        selection=_imported_selection(g, len(genomes)),
+                        selection=selection,
                     )
                     ids[int(g["id"])] = gid
                 current = ids.get(doc.get("current_generation")) or max(ids.values())

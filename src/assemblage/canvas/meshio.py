@@ -178,7 +178,9 @@ class SideFiles:
             def get(self, key):
                 data = side.read(str(key))
                 if data is None:
-                    raise FileNotFoundError(key)
+                    raise FileNotFoundError(
+                        f"side file {str(key)[:80]!r} is missing or outside the mesh's folder"
+                    )
                 return data
 
             def write(self, name, data):
@@ -224,6 +226,8 @@ def read_triangles(path: str | os.PathLike):
     faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
     if faces.ndim != 2 or faces.shape[0] == 0 or faces.shape[1] != 3:
         raise InputError(f"{path}: the file has no triangles")
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise InputError(f"{path}: the vertices are not points of three coordinates")
     if faces.shape[0] > MAX_FACES:
         raise InputError(
             f"{path}: {faces.shape[0]:,} triangles is more than the limit of {MAX_FACES:,}"

@@ -674,7 +674,7 @@ def _validate_input(store: Store, data: bytes, suffix: str) -> None:
 
 def import_session(store: Store, doc, *, name: str | None = None) -> str:
     """Check an exported session (settings, selections) and import it into `store`."""
-    from assemblage.store import EXPORT_FORMAT, check_import_counts
+    from assemblage.store import EXPORT_FORMAT, check_import_counts, input_suffixes
 
     if not isinstance(doc, dict) or doc.get("format") != EXPORT_FORMAT:
         raise StoreError(f"not an exported session (expected format {EXPORT_FORMAT!r})")
@@ -682,7 +682,12 @@ def import_session(store: Store, doc, *, name: str | None = None) -> str:
     try:
         StudioSettings.from_dict(doc.get("settings"))
         inp = doc["input"]
-        suffix = validated_suffix(f"input{str(inp['suffix'])[:12]}")
+        suffix = str(inp["suffix"]).lower()
+        if suffix not in input_suffixes():
+            raise StoreError(
+                f"the embedded input has type {suffix[:12]!r}, not an image or mesh "
+                f"({' '.join(sorted(input_suffixes()))})"
+            )
         try:
             data = base64.b64decode(inp["data"], validate=True)
         except (binascii.Error, ValueError):
