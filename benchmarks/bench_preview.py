@@ -49,19 +49,30 @@ def nine_previews(items, **options) -> float:
 
 
 _CHILD = textwrap.dedent(f"""
-    import json, resource, sys, time
+    import json, re, sys, time
+    def peak():
+        # VmHWM: this process's own high-water mark. Not getrusage's ru_maxrss, which Linux
+        # keeps across execve: it starts at the parent's resident size when the child is forked
+        with open("/proc/self/status") as f:
+            return int(re.search(r"VmHWM:\\s+(\\d+) kB", f.read()).group(1)) / 1024
+    phases = {{"interpreter": peak()}}
     sys.path.insert(0, {str(Path(__file__).resolve().parent)!r})
     from bench_preview import assemblages, N_120K, SIZE
     from assemblage import ImageCanvas
     from assemblage.defaults import bundled_image
-    from assemblage.render.preview import render_preview
+    from assemblage.render.preview import default_renderer, render_preview
+    phases["imports"] = peak()
     items = assemblages(ImageCanvas.open(bundled_image()), N_120K)
+    phases["evaluate + assemble 9"] = peak()
+    default_renderer().ensure_context()
+    phases["OpenGL context"] = peak()
     start = time.perf_counter()
     for a in items:
         render_preview(a, SIZE)
     elapsed = time.perf_counter() - start
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(json.dumps({{"peak_mb": peak, "seconds": elapsed, "objects": [len(a) for a in items]}}))
+    phases["9 previews"] = peak()
+    print(json.dumps({{"peak_mb": peak(), "seconds": elapsed, "phases": phases,
+                      "objects": [len(a) for a in items]}}))
 """)
 
 
@@ -146,6 +157,10 @@ def main() -> list[Check]:
     print(
         f"  POV-Ray draft / preview: {ratio:.1f}x;  "
         f"peak RSS of the nine-preview child: {child['peak_mb']:.0f} MB"
+    )
+    print(
+        "  peak RSS of the child after each phase (MB): "
+        + ", ".join(f"{k} {v:.0f}" for k, v in child["phases"].items())
     )
 
     checks.append(
