@@ -767,6 +767,8 @@ def sessions_import(
     from assemblage.fileio import read_text
     from assemblage.store import MAX_EXPORT_BYTES, StoreError
 
+    if not file.exists():
+        raise StoreError(f"{file}: no such file")
     text = read_text(file, "exported session", error=StoreError, limit=MAX_EXPORT_BYTES)
     try:
         doc = json.loads(text)
