@@ -58,6 +58,14 @@ def _fail(message: str, code: int = 1):
     raise typer.Exit(code)
 
 
+def _save_image(image, out: Path) -> None:
+    """Save a PIL image atomically: a failed or interrupted write leaves `out` as it was."""
+    from assemblage.fileio import atomic_path
+
+    with atomic_path(out) as part:
+        image.save(part)  # the temporary name keeps the suffix, which picks the format
+
+
 def reports_errors(command):
     """Turn library errors (and unreadable files) into one line on stderr and exit status 1."""
 
@@ -475,10 +483,8 @@ def render(
     scheduler: str | None = typer.Option(
         None,
         "--scheduler",
-        help=(
-            "POV-Ray farm: none (in-process), local (a Dask LocalCluster) or a scheduler address "
-            "tcp://host:8786."
-        ),
+        help="POV-Ray farm: none (in-process), local (a Dask LocalCluster) or a scheduler address "
+        "tcp://host:8786 (tls://host:8786 with --security).",
     ),
     workers: int | None = typer.Option(
         None,
@@ -497,6 +503,12 @@ def render(
         None,
         "--cluster-config",
         help="TOML/YAML settings of the --cluster jobs (cores, memory, jobs, ...).",
+    ),
+    security: Path | None = typer.Option(
+        None,
+        "--security",
+        help="POV-Ray farm over TLS: a TOML file naming the PEM files ca, cert and key "
+        "(for --scheduler tls://host:8786 or --cluster).",
     ),
     azimuth: float | None = typer.Option(
         None,
@@ -549,7 +561,9 @@ def render(
         raise AssemblageError(f"--quality {quality!r}: expected draft or final")
     if out.suffix.lower() != ".png":
         raise AssemblageError(f"--out {out}: renders are written as .png")
-    farm = any(v is not None for v in (slices, scheduler, workers, cluster, cluster_config))
+    farm = any(
+        v is not None for v in (slices, scheduler, workers, cluster, cluster_config, security)
+    )
     if farm and renderer == "cycles":
         raise AssemblageError(
             "--slices, --scheduler, --workers and --cluster: POV-Ray is the render farm's "
@@ -606,8 +620,7 @@ def render(
 
         with console.status(f"previewing {a.count:,} objects"):
             image = _preview(a, size, camera=request.camera)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        Image.fromarray(image).save(out)
+        _save_image(Image.fromarray(image), out)
         console.print(f"{a.count:,} objects → {out}")
         return
     if with_model:
@@ -615,7 +628,7 @@ def render(
     if farm:
         from assemblage.render.farm import BackendSpec
 
-        spec = BackendSpec(scheduler, workers, cluster, cluster_config)
+        spec = BackendSpec(scheduler, workers, cluster, cluster_config, security)
         _render_farm(a, out, request, spec, scene=scene)
         console.print(f"{a.count:,} objects → {out}")
         return
@@ -740,8 +753,7 @@ def sheet(
         image = population_sheet(
             pop, canvas, _library(library), n, size=_size(width, height), size_max=size_max
         )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    image.save(out)
+    _save_image(image, out)
     console.print(f"{len(pop)} previews → {out}")
 
 
@@ -907,6 +919,16 @@ def studio(
             "tcp://host:8786."
         ),
     ),
+    allow_host: list[str] = typer.Option(
+        [],
+        "--allow-host",
+        help="Another host name the studio answers to (repeatable; loopback names always).",
+    ),
+    require_token: bool = typer.Option(
+        False,
+        "--require-token",
+        help="Require the printed token also on loopback (always beyond loopback).",
+    ),
 ):
     """Start the breeding studio in the browser on http://HOST:PORT.
 
@@ -914,14 +936,21 @@ def studio(
     """
     from assemblage.store import default_folder
     from assemblage.studio.app import serve
+    from assemblage.studio.security import StudioAccess
 
     folder = data or default_folder()
-    console.print(
-        f"assemblage studio: http://{host}:{port}  (session {session!r}, data in {folder})"
-    )
     if scheduler not in ("none", "local") and not scheduler.startswith("tcp://"):
         raise AssemblageError(f"--scheduler {scheduler!r}: expected none, local or tcp://host:port")
-    serve(folder, session, input_path=input, host=host, port=port, scheduler=scheduler)
+    access = StudioAccess.for_listening(host, allow_hosts=allow_host, require_token=require_token)
+    console.print(
+        f"assemblage studio: {access.url(host, port)}  (session {session!r}, data in {folder})",
+        soft_wrap=True,
+    )
+    if access.token is not None:
+        console.print("open the address above once: the studio needs its token", soft_wrap=True)
+    serve(
+        folder, session, input_path=input, host=host, port=port, scheduler=scheduler, access=access
+    )
 
 
 sessions_app = typer.Typer(help="List, export and import studio sessions.", no_args_is_help=True)
@@ -987,14 +1016,18 @@ def sessions_import(
     """
     import json
 
-    from assemblage.store import StoreError
+    from assemblage.fileio import read_text
+    from assemblage.store import MAX_EXPORT_BYTES, StoreError
 
+    if not file.exists():
+        raise StoreError(f"{file}: no such file")
+    text = read_text(file, "exported session", error=StoreError, limit=MAX_EXPORT_BYTES)
     try:
-        doc = json.loads(file.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise StoreError(f"{file}: no such file") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise StoreError(f"{file}: not an exported session ({type(e).__name__})") from None
+        doc = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise StoreError(
+            f"{file}: not an exported session (not JSON: {e.msg} at line {e.lineno})"
+        ) from None
     from assemblage.studio.session import import_session
 
     imported = import_session(_store(data), doc, name=name)
