@@ -104,3 +104,15 @@ def test_evaluate_gives_five_clipped_float32_maps(astronaut):
 def test_random_genomes_are_reproducible():
     assert Genome.random(3) == Genome.random(3)
     assert Genome.random(3) != Genome.random(4)
+
+
+def test_a_named_pipe_is_refused_without_blocking(tmp_path):
+    """Reading a FIFO would wait for a writer for ever: it is refused as not a regular file."""
+    import os
+
+    from assemblage.errors import GenomeError
+
+    fifo = tmp_path / "g.json"
+    os.mkfifo(fifo)
+    with pytest.raises(GenomeError, match="not a regular file"):
+        Genome.load(fifo)

@@ -165,6 +165,8 @@ class Genome:
         try:
             if path.is_dir():
                 raise GenomeError(f"{path}: is a folder, expected a genome file")
+            if path.exists() and not path.is_file():  # a named pipe or a device never ends
+                raise GenomeError(f"{path}: not a regular file, expected a genome file")
             size = path.stat().st_size
             if size > MAX_FILE_BYTES:
                 raise GenomeError(f"{path}: {size} bytes is too large for a genome file")
