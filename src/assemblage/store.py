@@ -7,8 +7,9 @@ shows its result; killing the process at any moment leaves the last committed st
 
 All SQL lives in this module: the studio and the CLI change a session only through `Store`'s
 methods (`add_generation(..., selection=, make_current=True)`, `set_current_generation`,
-`set_selection`, `set_input` / `set_settings` / `set_library`, `add_render` / `finish_render`),
-each one transaction; nested calls join the caller's.
+`set_selection`, `set_input` / `set_settings` / `set_library`, `add_render` /
+`render_progress` / `finish_render`, `push_undo` / `drop_undo`, `delete_generations`), each one
+transaction; nested calls join the caller's.
 """
 
 from __future__ import annotations
@@ -106,7 +107,29 @@ MIGRATIONS: list[tuple[str, str]] = [
         CREATE INDEX generations_by_session ON generations(session_id, number);
     """,
     ),
+    (
+        "0002-render-progress-and-undo",
+        """
+        ALTER TABLE renders ADD COLUMN plan TEXT;        -- JSON [[start, stop], ...] row slices
+        ALTER TABLE renders ADD COLUMN done TEXT;        -- JSON list of finished slice indices
+        ALTER TABLE renders ADD COLUMN partial TEXT;     -- the image so far, relative file
+        ALTER TABLE renders ADD COLUMN options TEXT;     -- JSON: background, scheduler, ...
+        ALTER TABLE renders ADD COLUMN updated REAL;
+        CREATE TABLE undo_log (
+            id INTEGER PRIMARY KEY,
+            session_id INTEGER NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+            kind TEXT NOT NULL,              -- selection | breed | goto
+            generation_id INTEGER,           -- where the change happened
+            before TEXT NOT NULL,            -- JSON: what undo restores
+            created REAL NOT NULL
+        );
+        CREATE INDEX undo_by_session ON undo_log(session_id, id);
+    """,
+    ),
 ]
+
+#: Statuses of a final render; "interrupted" ones (cut off by a restart) can be resumed.
+RENDER_STATUSES = ("running", "done", "failed", "cancelled", "interrupted")
 
 
 class StoreError(AssemblageError):
@@ -337,10 +360,11 @@ class Store:
         choices: dict,
         selection: Selection | None = None,
         make_current: bool = False,
+        undoable: bool = False,
     ) -> int:
         """Record a generation, its individuals and its pending `selection` (default: none), and
         with `make_current` make it the session's current one, all in one transaction; returns
-        the generation id."""
+        the generation id. `undoable` remembers the breed for undo (back to `parent_id`)."""
         with self.atomic() as db:
             cur = db.execute(
                 "INSERT INTO generations (session_id, number, parent_id, seed, choices, created) "
@@ -378,6 +402,8 @@ class Store:
             db.execute("UPDATE sessions SET updated = ? WHERE id = ?", (time.time(), session_id))
             if make_current:
                 self.set_current_generation(session_id, gid)
+            if undoable:
+                self.push_undo(session_id, "breed", gid, {"generation": parent_id})
         return gid
 
     def generation(self, generation_id: int) -> GenerationInfo:
@@ -439,9 +465,19 @@ class Store:
         fields = ("parents", "keep", "locked", "replicate")
         return Selection.from_dict({k: json.loads(r[k]) for k in fields if r[k] is not None})
 
-    def set_selection(self, generation_id: int, selection: Selection) -> None:
-        """Record the person's pending choices on a generation (one column per field, JSON)."""
+    def set_selection(
+        self, generation_id: int, selection: Selection, *, undo_session: int | None = None
+    ) -> None:
+        """Record the person's pending choices on a generation (one column per field, JSON);
+        with `undo_session`, the previous choices are remembered for that session's undo."""
         with self.atomic() as db:
+            if undo_session is not None:
+                before = self.selection(generation_id)
+                if before == selection:
+                    return
+                self.push_undo(
+                    undo_session, "selection", generation_id, {"selection": before.to_dict()}
+                )
             cur = db.execute(
                 "UPDATE selections SET parents = ?, keep = ?, locked = ?, replicate = ?, "
                 "updated = ? WHERE generation_id = ?",
@@ -450,7 +486,7 @@ class Store:
             if cur.rowcount != 1:
                 raise StoreError(f"no generation {generation_id}")
 
-    # -- renders -----------------------------------------------------------------------------
+    # -- renders ---------------------------------------------------------------------------
     def add_render(
         self,
         session_id: int,
@@ -460,41 +496,187 @@ class Store:
         width: int,
         height: int,
         quality: str,
+        *,
+        plan: Sequence[tuple[int, int]] = (),
+        options: dict | None = None,
     ) -> int:
+        """Record a running final render and its row slices `plan` ((start, stop) each)."""
+        now = time.time()
         with self.atomic() as db:
             cur = db.execute(
                 "INSERT INTO renders (session_id, generation_id, idx, genome_id, width, height, "
-                "quality, status, created) VALUES (?, ?, ?, ?, ?, ?, ?, 'running', ?)",
-                (session_id, generation_id, idx, genome_id, width, height, quality, time.time()),
+                "quality, status, created, plan, done, options, updated) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, 'running', ?, ?, '[]', ?, ?)",
+                (
+                    session_id,
+                    generation_id,
+                    idx,
+                    genome_id,
+                    width,
+                    height,
+                    quality,
+                    now,
+                    json.dumps([[int(a), int(b)] for a, b in plan]),
+                    json.dumps(options or {}),
+                    now,
+                ),
             )
             return int(cur.lastrowid)
+
+    def render_progress(self, render_id: int, done: Sequence[int], partial: str | None) -> None:
+        """Record the finished slices of a render and the file of its image so far."""
+        with self.atomic() as db:
+            db.execute(
+                "UPDATE renders SET done = ?, partial = ?, updated = ? WHERE id = ?",
+                (json.dumps(sorted(int(i) for i in done)), partial, time.time(), render_id),
+            )
+
+    def restart_render(self, render_id: int) -> None:
+        """Mark an interrupted render as running again (it is being resumed)."""
+        with self.atomic() as db:
+            cur = db.execute(
+                "UPDATE renders SET status = 'running', message = NULL, updated = ? "
+                "WHERE id = ? AND status = 'interrupted'",
+                (time.time(), render_id),
+            )
+            if cur.rowcount != 1:
+                raise StoreError(f"render {render_id} is not an interrupted render")
 
     def finish_render(
         self, render_id: int, status: str, file: str | None = None, message: str | None = None
     ) -> None:
-        if status not in ("done", "failed", "cancelled"):
+        if status not in RENDER_STATUSES[1:]:
             raise StoreError(f"bad render status {status!r}")
         with self.atomic() as db:
             db.execute(
-                "UPDATE renders SET status = ?, file = ?, message = ? WHERE id = ?",
-                (status, file, message, render_id),
+                "UPDATE renders SET status = ?, file = ?, message = ?, updated = ? WHERE id = ?",
+                (status, file, message, time.time(), render_id),
             )
+
+    def render(self, render_id: int) -> dict:
+        """One render's row, `plan`, `done` and `options` decoded."""
+        row = self._one(
+            "SELECT * FROM renders WHERE id = ?", (render_id,), f"no render {render_id}"
+        )
+        return _render_row(row)
 
     def renders(self, session_id: int) -> list[dict]:
         return [
-            dict(r)
+            _render_row(r)
             for r in self._query(
                 "SELECT * FROM renders WHERE session_id = ? ORDER BY id DESC", (session_id,)
             )
         ]
 
     def recover_renders(self) -> int:
-        """Mark renders left 'running' by a killed server as failed; returns how many."""
+        """Mark renders left 'running' by a stopped server as interrupted (they can be resumed
+        from their finished slices); returns how many."""
         with self.atomic() as db:
             return db.execute(
-                "UPDATE renders SET status = 'failed', message = 'interrupted' "
+                "UPDATE renders SET status = 'interrupted', message = 'interrupted' "
                 "WHERE status = 'running'"
             ).rowcount
+
+    # -- undo --------------------------------------------------------------------------------
+    def push_undo(self, session_id: int, kind: str, generation_id: int, before: dict) -> None:
+        """Remember how to undo a change (`kind` selection, breed or goto) of a session."""
+        with self.atomic() as db:
+            db.execute(
+                "INSERT INTO undo_log (session_id, kind, generation_id, before, created) "
+                "VALUES (?, ?, ?, ?, ?)",
+                (session_id, kind, generation_id, json.dumps(before), time.time()),
+            )
+
+    def last_undo(self, session_id: int) -> dict | None:
+        """The newest undoable change of a session, or None."""
+        rows = self._query(
+            "SELECT * FROM undo_log WHERE session_id = ? ORDER BY id DESC LIMIT 1", (session_id,)
+        )
+        if not rows:
+            return None
+        d = dict(rows[0])
+        d["before"] = json.loads(d["before"])
+        return d
+
+    def drop_undo(self, undo_id: int) -> None:
+        with self.atomic() as db:
+            db.execute("DELETE FROM undo_log WHERE id = ?", (undo_id,))
+
+    def open_generation(self, session_id: int, generation_id: int) -> None:
+        """Make `generation_id` current with an empty selection (a fresh start there), the jump
+        and the selection it had remembered for undo; one transaction."""
+        with self.atomic() as db:
+            row = db.execute(
+                "SELECT current_generation FROM sessions WHERE id = ?", (session_id,)
+            ).fetchone()
+            previous = None if row is None else row["current_generation"]
+            if previous != generation_id:
+                before = self.selection(generation_id).to_dict()
+                self.push_undo(
+                    session_id,
+                    "goto",
+                    generation_id,
+                    {"generation": previous, "selection": before},
+                )
+            self.set_selection(generation_id, Selection())
+            self.set_current_generation(session_id, generation_id)
+
+    def undo(self, session_id: int) -> str | None:
+        """Undo a session's newest undoable change in one transaction: a selection change (the
+        old choices back, on their generation), a breed (back to the generation it was bred from,
+        whose choices are still there; the bred one stays) or a jump in the history. Entries
+        whose generations are gone are skipped. Returns the kind undone, or None."""
+        with self.atomic() as db:
+            known = {
+                r["id"]
+                for r in db.execute(
+                    "SELECT id FROM generations WHERE session_id = ?", (session_id,)
+                )
+            }
+            while True:
+                last = self.last_undo(session_id)
+                if last is None:
+                    return None
+                self.drop_undo(last["id"])
+                before, gid = last["before"], last["generation_id"]
+                if last["kind"] == "selection":
+                    if gid not in known:
+                        continue
+                    self.set_current_generation(session_id, gid)
+                    self.set_selection(gid, Selection.from_dict(before["selection"]))
+                    return "selection"
+                if before.get("generation") not in known:
+                    continue
+                if last["kind"] == "goto" and gid in known:
+                    self.set_selection(gid, Selection.from_dict(before["selection"]))
+                self.set_current_generation(session_id, before["generation"])
+                return last["kind"]
+
+    def delete_generations(self, session_id: int, generation_ids: Sequence[int]) -> None:
+        """Delete generations of a session (a branch), their renders and undo entries."""
+        ids = [int(g) for g in generation_ids]
+        if not ids:
+            return
+        marks = ", ".join("?" * len(ids))
+        with self.atomic() as db:
+            current = db.execute(
+                "SELECT current_generation FROM sessions WHERE id = ?", (session_id,)
+            ).fetchone()
+            if current is not None and current["current_generation"] in ids:
+                raise StoreError("the current generation cannot be deleted; go elsewhere first")
+            db.execute(
+                f"DELETE FROM undo_log WHERE session_id = ? AND generation_id IN ({marks})",
+                (session_id, *ids),
+            )
+            db.execute(
+                f"UPDATE generations SET parent_id = NULL WHERE parent_id IN ({marks}) "
+                f"AND id NOT IN ({marks})",
+                (*ids, *ids),
+            )
+            db.execute(
+                f"DELETE FROM generations WHERE session_id = ? AND id IN ({marks})",
+                (session_id, *ids),
+            )
 
     # -- export / import ---------------------------------------------------------------------
     def export_session(self, name: str) -> dict:
@@ -643,6 +825,14 @@ class Store:
         if not rows:
             raise StoreError(missing)
         return rows[0]
+
+
+def _render_row(row: sqlite3.Row) -> dict:
+    d = dict(row)
+    d["plan"] = [tuple(p) for p in json.loads(d.get("plan") or "[]")]
+    d["done"] = json.loads(d.get("done") or "[]")
+    d["options"] = json.loads(d.get("options") or "{}")
+    return d
 
 
 def _imported_selection(generation: dict, size: int) -> Selection:

@@ -11,6 +11,7 @@ from PIL import Image
 
 from assemblage import Population
 from assemblage.errors import AssemblageError, InputError
+from assemblage.evolution import Selection
 from assemblage.library import LibraryError
 from assemblage.store import Store
 from assemblage.studio.session import StudioSession, StudioSettings
@@ -54,10 +55,8 @@ def test_breeding_follows_the_choices(session):
         [1, 4], keep=[4], lock=["x", "y"], seed=9, settings=session.settings.breeding()
     )
     assert after.individuals == expected.individuals
-    assert session.selection.parents == () and session.selection.locked == (
-        "x",
-        "y",
-    )  # locks carry over
+    # Locks hold for "this generation" only (README): the next one starts with nothing chosen.
+    assert session.selection == Selection()
 
 
 def test_history_go_back_and_branch(session):
@@ -67,8 +66,8 @@ def test_history_go_back_and_branch(session):
     second = session.generation_id
     session.goto(first)
     assert session.population.generation == 0
-    assert session.selection.parents == (0,)  # the choice made there is still recorded
-    session.toggle_parent(0)
+    assert session.selection == Selection()  # a fresh start on the old generation
+    assert session.chosen_then()["parents"] == (0,)  # what was chosen there is still recorded
     session.toggle_parent(7)
     session.breed(seed=2)
     gens = session.history()
@@ -226,3 +225,139 @@ def test_the_last_render_of_an_individual(session):
     assert last["path"] == path and last["status"] == "done" and session.last_render(1) is None
     partial = session.partial_render_path(0)
     assert partial.parent == path.parent and partial != session.partial_render_path(0)
+
+
+def test_undo_the_last_selection_change_and_the_last_breed(session):
+    first = session.generation_id
+    session.set_parent(1)
+    session.set_parent(4)
+    session.set_keep(4)
+    assert session.undo() == "selection"
+    assert session.selection.parents == (1, 4) and session.selection.keep == ()
+    session.breed(seed=5)
+    bred = session.generation_id
+    assert session.can_undo() == "breed"
+    assert session.undo() == "breed"
+    # Back to the previous generation with its selection; the undone one stays as a branch.
+    assert session.generation_id == first and session.selection.parents == (1, 4)
+    assert bred in {g.id for g in session.history()}
+    assert session.undo() == "selection" and session.selection.parents == (1,)
+
+
+def test_going_back_and_undoing_it(session):
+    first = session.generation_id
+    session.set_parent(2)
+    session.breed(seed=1)
+    second = session.generation_id
+    session.set_parent(3)
+    session.goto(first)
+    assert session.selection == Selection() and session.chosen_then() == {
+        "parents": (2,),
+        "keep": (),
+    }
+    assert session.undo() == "goto"
+    assert session.generation_id == second and session.selection.parents == (3,)
+
+
+def test_deleting_a_branch(session):
+    first = session.generation_id
+    session.set_parent(0)
+    session.breed(seed=1)
+    branch = session.generation_id
+    session.set_parent(1)
+    session.breed(seed=2)
+    with pytest.raises(AssemblageError, match="open another one first"):
+        session.delete_branch(branch)
+    session.goto(first)
+    assert session.delete_branch(branch) == 2
+    assert [g.id for g in session.history()] == [first]
+    while session.undo():  # undo entries of the deleted branch are skipped, never a crash
+        pass
+    assert session.generation_id == first
+
+
+def test_locks_hold_for_this_generation_only(session):
+    session.set_parent(0)
+    session.set_evolving(["type"])
+    session.breed(seed=4)
+    assert session.selection.locked == ()
+
+
+def test_backgrounds_and_the_large_view(session):
+    black, _ = session.preview_path(0)
+    session.update_settings(background="white")
+    white, stats = session.preview_path(0)
+    assert white != black and stats["count"] == session.assemblage(0).count
+    corner = np.asarray(Image.open(white))[0, 0]
+    assert corner.tolist() == [255, 255, 255]
+    session.update_settings(background="source")
+    source, _ = session.preview_path(0)
+    assert not np.all(np.asarray(Image.open(source)) == [255, 0, 255], axis=-1).any()
+    with pytest.raises(AssemblageError, match="background must be one of"):
+        session.update_settings(background="plaid")
+    large, _ = session.large_view(0)
+    assert Image.open(large).size == (1280, 960)
+
+
+def test_renders_record_their_progress_and_resume_only_missing_slices(session, monkeypatch):
+    import assemblage.studio.session as module
+
+    rid = session.begin_render(0, size=(40, 128), quality="draft", slices=4)
+    row = session.store.render(rid)
+    assert len(row["plan"]) == 4 and row["status"] == "running"
+    seen = []
+    session.run_render(rid, on_slice=lambda k, rows, image: seen.append((k, image)))
+    assert len(seen) == 4 and len({id(image) for _, image in seen}) == 4  # a fresh array each
+    whole = np.asarray(Image.open(session.renders_of(0)[0]["path"]))
+
+    again = session.begin_render(0, size=(40, 128), quality="draft", slices=4)
+    calls = []
+
+    def stop_after_two(k, rows, image):
+        calls.append(k)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # the studio stops mid-render
+
+    with pytest.raises(KeyboardInterrupt):
+        session.run_render(again, on_slice=stop_after_two)
+    session.store.finish_render(again, "failed")
+    session.store.recover_renders()  # nothing running now; mark it as a restart would
+    session.store.finish_render(again, "interrupted", message="interrupted")
+    assert session.renders_of(0)[0]["progress"] == 0.5
+    rendered = []
+    real = module._render_missing
+
+    def spy(a, target, image, row, done, *rest):
+        rendered.extend(k for k in range(len(row["plan"])) if k not in done)
+        return real(a, target, image, row, done, *rest)
+
+    monkeypatch.setattr(module, "_render_missing", spy)
+    path = session.resume_render(again)
+    assert len(rendered) == 2 and session.store.render(again)["status"] == "done"
+    assert np.array_equal(np.asarray(Image.open(path)), whole)  # identical to one full render
+
+
+def test_render_sizes_follow_the_input(session):
+    assert session.default_render_size(1280) == (1280, 1280)  # the astronaut is square
+    assert module_render_size(16 / 9, 1920) == (1920, 1080)
+    assert module_render_size(0.5, (4961, 3508)) == (3508, 4961)
+
+
+def module_render_size(aspect, preset):
+    from assemblage.studio.session import render_size
+
+    return render_size(aspect, preset)
+
+
+def test_downloads_are_stable_and_the_png_is_large(session):
+    first = session.export(0, ".png")
+    assert Image.open(first).size == (1280, 960)
+    assert session.export(0, ".png") == first and first.exists()
+    assert "large preview" in session.png_label(0)
+
+
+def test_a_turntable(session):
+    path = session.turntable(0, frames=6, size=(64, 48))
+    with Image.open(path) as gif:
+        assert gif.n_frames == 6 and gif.size == (64, 48)
+    assert session.turntable(0, frames=6, size=(64, 48)) == path  # cached

@@ -35,11 +35,11 @@ def make_session(store, name="s", seed=1):
 
 
 def test_wal_and_migrations_are_recorded(store, tmp_path):
-    assert store.migrations() == ["0001-initial"]
+    assert store.migrations() == ["0001-initial", "0002-render-progress-and-undo"]
     mode = sqlite3.connect(store.path).execute("PRAGMA journal_mode").fetchone()[0]
     assert mode == "wal"
     Store(tmp_path / "data").close()  # reopening applies nothing twice
-    assert store.migrations() == ["0001-initial"]
+    assert store.migrations() == ["0001-initial", "0002-render-progress-and-undo"]
 
 
 def test_generations_round_trip(store):
@@ -116,7 +116,7 @@ def test_renders_and_recovery(store):
     r = store.add_render(sid, gid, 2, "abc", 64, 48, "draft")
     assert store.renders(sid)[0]["status"] == "running"
     assert store.recover_renders() == 1  # a server killed mid-render
-    assert store.renders(sid)[0]["status"] == "failed"
+    assert store.renders(sid)[0]["status"] == "interrupted"  # shown with "resume"
     store.finish_render(r, "done", file="renders/x.png")
     assert store.renders(sid)[0]["file"] == "renders/x.png"
 
@@ -335,7 +335,9 @@ def test_round1_exports_and_stores_keep_their_selections(tmp_path):
     store.close()
     shutil.copytree(LEGACY / "round1" / "store", tmp_path / "old")
     old = Store(tmp_path / "old")
-    assert old.migrations() == ["0001-initial"]  # the schema is unchanged: nothing to migrate
+    # The round-1 store takes the named migration that adds render progress and undo.
+    assert old.migrations() == ["0001-initial", "0002-render-progress-and-undo"]
+    assert all(r["plan"] == [] and r["done"] == [] for r in old.renders(1))
     for s in old.sessions():
         sid = old.session(s["name"])["id"]
         for g in old.generations(sid):

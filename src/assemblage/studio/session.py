@@ -32,6 +32,18 @@ from assemblage.store import GenerationInfo, Store, StoreError
 
 #: Largest upload accepted, in bytes.
 MAX_UPLOAD = 64 * 1024 * 1024
+#: Backgrounds of previews and renders: name -> sRGB in [0, 1] ("source": the input, dimmed,
+#: behind the objects of an image; black behind a mesh's objects).
+BACKGROUNDS = {
+    "black": (0.0, 0.0, 0.0),
+    "white": (1.0, 1.0, 1.0),
+    "grey": (0.5, 0.5, 0.5),
+    "source": (0.0, 0.0, 0.0),
+}
+#: Size of the lightbox's large view, (width, height) pixels.
+LARGE_VIEW = (1280, 960)
+#: Slices of a studio render when the person leaves it automatic: enough for progress to move.
+AUTO_SLICES = 8
 
 
 @dataclass(frozen=True)
@@ -46,6 +58,7 @@ class StudioSettings:
     avg_window: int = 5
     seed: int | None = None
     preview: tuple[int, int] = (320, 240)
+    background: str = "black"
 
     def __post_init__(self):
         checks = [
@@ -55,6 +68,10 @@ class StudioSettings:
             (0 <= self.crossover <= 1, "crossover probability must be in [0, 1]"),
             (0 <= self.mutation <= 1, "mutation probability must be in [0, 1]"),
             (1 <= self.avg_window <= 255, "avg window must be 1–255 cells"),
+            (
+                self.background in BACKGROUNDS,
+                f"background must be one of {', '.join(BACKGROUNDS)}",
+            ),
         ]
         for ok, message in checks:
             if not ok:
@@ -89,6 +106,10 @@ class StudioSettings:
                     known[key] = types[key](value)
                 elif key == "seed":
                     known[key] = None if value is None else int(value)
+                elif key == "background":
+                    if not isinstance(value, str):
+                        raise TypeError(key)
+                    known[key] = value
                 elif key == "preview":
                     w, h = (int(v) for v in value)
                     if not (16 <= w <= 4096 and 16 <= h <= 4096):
@@ -260,7 +281,9 @@ class StudioSession:
 
     # -- choices -----------------------------------------------------------------------------
     def _save_selection(self, selection: Selection) -> None:
-        self.store.set_selection(self.generation_id, selection)
+        if selection == self.selection:
+            return
+        self.store.set_selection(self.generation_id, selection, undo_session=self.id)
         self.selection = selection
 
     def toggle_parent(self, index: int) -> Selection:
@@ -329,14 +352,16 @@ class StudioSession:
                 sel, seed=seed, size=self.settings.population, settings=self.settings.breeding()
             )
             choices = {**sel.to_dict(), "seed": seed, "from_generation": self.population.generation}
+            # Locks hold for the generation they were set on (README): the new one starts with
+            # an empty selection, every chromosome evolving.
             gid = self.store.add_generation(
                 self.id,
                 nxt,
                 parent_id=self.generation_id,
                 choices=choices,
-                # The locks carry over: the person keeps evolving the same chromosomes.
-                selection=Selection(locked=sel.locked),
+                selection=Selection(),
                 make_current=True,
+                undoable=True,
             )
             self.reload()
             return gid
@@ -358,12 +383,68 @@ class StudioSession:
             return gid
 
     def goto(self, generation_id: int) -> None:
-        """Go back (or forward) to any generation; breeding from it starts a branch."""
+        """Go back (or forward) to any generation; breeding from it starts a branch.
+
+        The generation opens with an empty selection (what was chosen there before stays in its
+        children's records: `chosen_then`); undo returns to where the person was."""
         info = self.store.generation(generation_id)
         if info.id not in {g.id for g in self.history()}:
             raise StoreError(f"generation {generation_id} is not part of session {self.name!r}")
-        self.store.set_current_generation(self.id, generation_id)
+        with self._lock:
+            self.store.open_generation(self.id, generation_id)
         self.reload()
+
+    def chosen_then(self, generation_id: int | None = None) -> dict[str, tuple[int, ...]]:
+        """What was chosen on a generation when its children were bred: parents and keep."""
+        gid = self.generation_id if generation_id is None else generation_id
+        parents: set[int] = set()
+        keep: set[int] = set()
+        for g in self.history():
+            if g.parent_id == gid and "parents" in g.choices:
+                parents.update(int(i) for i in g.choices.get("parents") or ())
+                keep.update(int(i) for i in g.choices.get("keep") or ())
+        return {"parents": tuple(sorted(parents)), "keep": tuple(sorted(keep))}
+
+    def can_undo(self) -> str | None:
+        """What `undo` would undo ("breed", "selection", "goto"), or None."""
+        last = self.store.last_undo(self.id)
+        return None if last is None else last["kind"]
+
+    def undo(self) -> str | None:
+        """Undo the last breed (back to the previous generation and its selection; the undone
+        generation stays in the history as a branch), selection change or history jump.
+        Returns what was undone, or None when there is nothing to undo."""
+        with self._lock:
+            kind = self.store.undo(self.id)
+            self.reload()
+            return kind
+
+    def branch(self, generation_id: int) -> list[int]:
+        """A generation and all its descendants (ids)."""
+        children: dict[int | None, list[int]] = {}
+        for g in self.history():
+            children.setdefault(g.parent_id, []).append(g.id)
+        out, todo = [], [int(generation_id)]
+        while todo:
+            gid = todo.pop()
+            out.append(gid)
+            todo.extend(children.get(gid, ()))
+        return out
+
+    def delete_branch(self, generation_id: int) -> int:
+        """Delete a generation and its descendants (never the current one's ancestors or the
+        last root); returns how many generations went."""
+        with self._lock:
+            ids = self.branch(generation_id)
+            if self.generation_id in ids:
+                raise AssemblageError(
+                    "this branch holds the generation on screen; open another one first"
+                )
+            if generation_id not in {g.id for g in self.history()}:
+                raise StoreError(f"generation {generation_id} is not part of session {self.name!r}")
+            self.store.delete_generations(self.id, ids)
+            self.reload()
+            return len(ids)
 
     def history(self) -> list[GenerationInfo]:
         return self.store.generations(self.id)
@@ -471,15 +552,27 @@ class StudioSession:
 
     def preview_path(self, index: int, population: Population | None = None) -> tuple[Path, dict]:
         """A PNG preview of individual `index` (cached on disk) and its stats (count, coverage)."""
+        return self._view(index, population, self.settings.preview, "previews")
+
+    def large_view(self, index: int, population: Population | None = None) -> tuple[Path, dict]:
+        """The lightbox's large view of `index` (LARGE_VIEW pixels, the preview renderer with
+        antialiasing, cached on disk) and its stats."""
+        return self._view(index, population, LARGE_VIEW, "large", msaa=4)
+
+    def _view(
+        self, index: int, population: Population | None, size, folder: str, msaa: int = 0
+    ) -> tuple[Path, dict]:
         population = population or self.population
         genome = population[index]
-        key = self._key(genome, list(self.settings.preview))
-        folder = self.store.files / "previews"
+        key = self._key(genome, list(size), self.settings.background, msaa)
+        folder = self.store.files / folder
         png, meta = folder / f"{key}.png", folder / f"{key}.json"
         if png.exists() and meta.exists():
             return png, json.loads(meta.read_text())
         a = self.assemblage(index, population)
-        image = preview_image(a, self.settings.preview)
+        image = preview_image(a, tuple(size), background=self.settings.background, msaa=msaa)
+        if self.settings.background == "source":
+            image = behind_source(a, image, self.input_path)
         folder.mkdir(parents=True, exist_ok=True)
         write_atomic(png, _png_bytes(image))
         stats = {"count": a.count, "coverage": a.coverage}
@@ -507,29 +600,93 @@ class StudioSession:
             write_atomic(path, buffer.getvalue())
         return path
 
-    def export(self, index: int, suffix: str) -> Path:
-        """A download of individual `index`: `.json` genome, `.png` preview, `.pov`, `.glb`,
-        `.usdc`, …"""
-        genome = self.population[index]
+    def export(self, index: int, suffix: str, population: Population | None = None) -> Path:
+        """A download of individual `index`: `.json` genome, `.png` (the newest full-size
+        render, else the large view), `.gif` turntable, `.pov`, `.glb`, `.usdc`, …
+
+        The file is kept in the store's `exports/` under a name that depends only on the
+        individual, so its download URL can be fetched any number of times."""
+        population = population or self.population
+        genome = population[index]
         folder = self.store.files / "exports"
         folder.mkdir(parents=True, exist_ok=True)
-        stem = f"{self.name.replace(' ', '_')}-g{self.population.generation}-{index:02d}"
+        stem = f"{self.name.replace(' ', '_')}-g{population.generation}-{index:02d}"
         path = folder / f"{stem}-{genome.id}{suffix}"
         if suffix == ".json":
             genome.save(path)
         elif suffix == ".png":
-            src, _ = self.preview_path(index)
-            path.write_bytes(src.read_bytes())
+            last = self.last_render(index, population)
+            src = last["path"] if last is not None else self.large_view(index, population)[0]
+            write_atomic(path, src.read_bytes())
+        elif suffix == ".gif":
+            return self.turntable(index, population)
         elif suffix == ".pov":
             from assemblage.render.povray import write_scene
 
-            write_scene(self.assemblage(index), path, size=(1280, 720))
+            write_scene(self.assemblage(index, population), path, size=(1280, 720))
         elif suffix in (".glb", ".usdc", ".usda", ".obj", ".ply", ".stl"):
             from assemblage.export import export
 
-            export(self.assemblage(index), path)
+            export(self.assemblage(index, population), path)
         else:
             raise AssemblageError(f"no download of type {suffix!r}")
+        return path
+
+    def png_label(self, index: int, population: Population | None = None) -> str:
+        """What "download .png" gives for `index`: the full-size render or the large view."""
+        last = self.last_render(index, population)
+        if last is not None:
+            return f"download .png (render {last['width']}×{last['height']})"
+        return f"download .png (large preview {LARGE_VIEW[0]}×{LARGE_VIEW[1]})"
+
+    def turntable(
+        self,
+        index: int,
+        population: Population | None = None,
+        *,
+        frames: int = 60,
+        size: tuple[int, int] = (640, 480),
+        elevation: float | None = None,
+    ) -> Path:
+        """A looping orbit animation of `index` from the preview renderer (GIF, cached): a full
+        turn about the model for a mesh input, about the image's normal for an image."""
+        from assemblage.render.camera import Camera
+
+        population = population or self.population
+        genome = population[index]
+        key = self._key(
+            genome, "turntable", frames, list(size), elevation, self.settings.background
+        )
+        path = self.store.files / "turntables" / f"{key}.gif"
+        if path.exists():
+            return path
+        a = self.assemblage(index, population)
+        aspect = size[0] / size[1]
+        mesh = a.meta.get("canvas", "ImageCanvas") != "ImageCanvas"
+        base = 30.0 if mesh else -90.0
+        images = []
+        for k in range(int(frames)):
+            camera = Camera.for_assemblage(
+                a,
+                aspect,
+                azimuth=base + 360.0 * k / frames,
+                elevation=(20.0 if mesh else 50.0) if elevation is None else elevation,
+            )
+            frame = preview_image(a, size, background=self.settings.background, camera=camera)
+            images.append(
+                Image.fromarray(frame).quantize(colors=255, method=Image.Quantize.FASTOCTREE)
+            )
+        buffer = io.BytesIO()
+        images[0].save(
+            buffer,
+            format="GIF",
+            save_all=True,
+            append_images=images[1:],
+            duration=max(20, int(4000 / frames)),
+            loop=0,
+        )
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic(path, buffer.getvalue())
         return path
 
     def view_model(self, index: int) -> Path:
@@ -566,49 +723,162 @@ class StudioSession:
         cancel: threading.Event | None = None,
     ) -> Path:
         """Render individual `index` with POV-Ray in slices on the farm (`scheduler`: "none" —
-        threads of this process —, "local", "tcp://…"); recorded in the store.
+        threads of this process —, "local", "tcp://…"); recorded in the store, with its
+        progress slice by slice (`begin_render` + `run_render`).
 
-        `on_slice(index, (start, stop), image_so_far)` reports each merged slice; setting
-        `cancel` stops the render (RenderCancelled) and leaves no POV-Ray process behind.
+        `on_slice(index, (start, stop), image_so_far)` reports each merged slice (a fresh array
+        each time); setting `cancel` stops the render (RenderCancelled) and leaves no POV-Ray
+        process behind.
         """
-        from assemblage.render.povray import render_povray
-
-        genome = self.population[index]
-        rid = self.store.add_render(
-            self.id, self.generation_id, index, genome.id, size[0], size[1], quality
+        rid = self.begin_render(
+            index, size=size, quality=quality, slices=slices, scheduler=scheduler
         )
-        relative = f"renders/{rid:05d}-{genome.id}-{size[0]}x{size[1]}-{quality}.png"
-        target = self.store.files / relative
+        return self.run_render(rid, on_slice=on_slice, cancel=cancel)
+
+    def begin_render(
+        self,
+        index: int,
+        *,
+        size: tuple[int, int] = (1280, 720),
+        quality: str = "final",
+        slices: int | None = None,
+        scheduler: str | None = None,
+    ) -> int:
+        """Record a final render of `index` as running, with its slice plan; returns its id.
+        Automatic slices (None) are AUTO_SLICES, so the progress moves slice by slice."""
+        from assemblage.render.farm import plan_slices
+
+        self._check_index(index)
+        width, height = int(size[0]), int(size[1])
+        if not (16 <= width <= 16384 and 16 <= height <= 16384):
+            raise AssemblageError(f"render size {width}×{height} must be 16–16384 pixels a side")
+        if quality not in ("final", "draft"):
+            raise AssemblageError(f"render quality must be 'final' or 'draft', not {quality!r}")
+        genome = self.population[index]
+        plan = plan_slices(height, slices=int(slices or AUTO_SLICES))
+        return self.store.add_render(
+            self.id,
+            self.generation_id,
+            int(index),
+            genome.id,
+            width,
+            height,
+            quality,
+            plan=[(sl.start, sl.stop) for sl in plan],
+            options={
+                "background": self.settings.background,
+                "scheduler": scheduler or "none",
+                "key": self._key(genome),
+            },
+        )
+
+    def resume_render(
+        self,
+        render_id: int,
+        *,
+        on_slice: Callable | None = None,
+        cancel: threading.Event | None = None,
+    ) -> Path:
+        """Finish an interrupted render: only its missing slices are rendered."""
+        self.store.restart_render(render_id)
+        return self.run_render(render_id, on_slice=on_slice, cancel=cancel)
+
+    def run_render(
+        self,
+        render_id: int,
+        *,
+        on_slice: Callable | None = None,
+        cancel: threading.Event | None = None,
+    ) -> Path:
+        """Render the slices of render `render_id` that are not done yet; each merged slice is
+        recorded in the store with the image so far (`partial`), so any page can show it."""
+        row = self.store.render(render_id)
+        population = self.store.population(row["generation_id"], self.settings.breeding())
+        genome = population[row["idx"]]
+        options = row["options"]
+        size = (row["width"], row["height"])
         try:
-            render_povray(
-                self.assemblage(index),
-                target,
-                size=size,
-                quality=quality,
-                slices=slices,
-                scheduler=scheduler or "none",
-                on_slice=on_slice,
-                cancel=cancel,
-            )
+            if genome.id != row["genome_id"] or options.get("key", self._key(genome)) != (
+                self._key(genome)
+            ):
+                raise AssemblageError(
+                    "the input, library or settings changed since this render began; "
+                    "start a new render"
+                )
+            relative = f"renders/{render_id:05d}-{genome.id}-{size[0]}x{size[1]}-{row['quality']}"
+            partial = f"{relative}.partial.png"
+            target = self.store.files / f"{relative}.png"
+            done = set(row["done"])
+            image = None
+            if done and (self.store.files / partial).exists():
+                image = np.array(Image.open(self.store.files / partial).convert("RGB"))
+            else:
+                done = set()
+
+            def merged(slice_index: int, rows: tuple[int, int], so_far: np.ndarray) -> None:
+                done.add(int(slice_index))
+                fresh = np.array(so_far)  # a new array every time: pages compare by identity
+                write_atomic(self.store.files / partial, _png_bytes(fresh))
+                self.store.render_progress(render_id, done, partial)
+                if on_slice is not None:
+                    on_slice(slice_index, rows, fresh)
+
+            background = BACKGROUNDS[options.get("background", "black")]
+            assemblage = self.assemblage(row["idx"], population)
+            if not done:
+                from assemblage.render.povray import render_povray
+
+                render_povray(
+                    assemblage,
+                    target,
+                    size=size,
+                    quality=row["quality"],
+                    background=background,
+                    slices=len(row["plan"]),
+                    scheduler=options.get("scheduler", "none"),
+                    on_slice=merged,
+                    cancel=cancel,
+                )
+            else:
+                _render_missing(assemblage, target, image, row, done, background, merged, cancel)
         except BaseException as e:
             cancelled = cancel is not None and cancel.is_set()
             self.store.finish_render(
-                rid, "cancelled" if cancelled else "failed", message=str(e)[:500]
+                render_id, "cancelled" if cancelled else "failed", message=str(e)[:500]
             )
             raise
-        self.store.finish_render(rid, "done", file=relative)
+        self.store.finish_render(render_id, "done", file=f"{relative}.png")
+        (self.store.files / partial).unlink(missing_ok=True)
         return target
 
     def renders(self) -> list[dict]:
         """The session's final renders, newest first."""
         return self.store.renders(self.id)
 
-    def last_render(self, index: int) -> dict | None:
-        """The newest finished final render of individual `index` (its row and `path`), or None."""
-        genome_id = self.population[index].id
+    def renders_of(self, index: int, population: Population | None = None) -> list[dict]:
+        """The final renders of individual `index` (any status), newest first, each with its
+        `progress` (fraction of rows done) and `path` / `partial_path` where there are files."""
+        genome_id = (population or self.population)[index].id
+        out = []
         for r in self.renders():
-            if r["genome_id"] == genome_id and r["status"] == "done":
-                return {**r, "path": self.store.files / r["file"]}
+            if r["genome_id"] != genome_id:
+                continue
+            rows = sum(r["plan"][i][1] - r["plan"][i][0] for i in r["done"] if i < len(r["plan"]))
+            out.append(
+                {
+                    **r,
+                    "progress": 1.0 if r["status"] == "done" else rows / max(r["height"], 1),
+                    "path": self.store.files / r["file"] if r["file"] else None,
+                    "partial_path": self.store.files / r["partial"] if r["partial"] else None,
+                }
+            )
+        return out
+
+    def last_render(self, index: int, population: Population | None = None) -> dict | None:
+        """The newest finished final render of individual `index` (its row and `path`), or None."""
+        for r in self.renders_of(index, population):
+            if r["status"] == "done" and r["path"] is not None and r["path"].exists():
+                return r
         return None
 
     def partial_render_path(self, index: int) -> Path:
@@ -616,15 +886,90 @@ class StudioSession:
         token = secrets.token_hex(4)
         return self.store.files / "renders" / f".partial-{self.population[index].id}-{token}.png"
 
+    def default_render_size(self, long_side: int = 1280) -> tuple[int, int]:
+        """A render size with the input's aspect ratio, `long_side` pixels on the longer side."""
+        return render_size(self.input_aspect(), long_side)
 
-def preview_image(a: Assemblage, size: tuple[int, int]) -> np.ndarray:
-    """(H, W, 3) uint8 preview: the instanced rasteriser where available, else a top view."""
+    def input_aspect(self) -> float:
+        """Width / height of the input (images) or of the default view (meshes: 4:3)."""
+        canvas = self.canvas()
+        extent = getattr(canvas, "extent", None)
+        if extent is not None and not hasattr(canvas, "faces"):
+            return float(extent[0]) / float(extent[1])
+        return 4 / 3
+
+
+#: Render size presets: name -> (long side in pixels, or a print's (long, short) at 300 dpi).
+RENDER_PRESETS = {
+    "screen (1920)": 1920,
+    "preview (1280)": 1280,
+    "4K (3840)": 3840,
+    "A3 at 300 dpi": (4961, 3508),
+    "A2 at 300 dpi": (7016, 4961),
+}
+
+
+def render_size(aspect: float, preset) -> tuple[int, int]:
+    """(width, height) for a preset: a long side (the aspect kept), or a print sheet turned to
+    the aspect's orientation."""
+    if isinstance(preset, tuple):
+        long, short = preset
+        return (long, short) if aspect >= 1 else (short, long)
+    long = int(preset)
+    if aspect >= 1:
+        return long, max(16, int(round(long / aspect)))
+    return max(16, int(round(long * aspect))), long
+
+
+def _render_missing(assemblage, target, image, row, done, background, merged, cancel) -> None:
+    """Render only the slices of `row["plan"]` not in `done` (in this process, one POV-Ray run
+    each, the same rows as the farm's slices so the result is identical), merging into `image`."""
+    from assemblage.render.farm import RenderCancelled, Slice
+    from assemblage.render.povray import run_povray, write_scene
+
+    size = (row["width"], row["height"])
+    with tempfile.TemporaryDirectory(prefix="assemblage-resume-") as tmp:
+        scene = Path(tmp) / "scene.pov"
+        write_scene(assemblage, scene, size=size, background=background)
+        for k, (start, stop) in enumerate(row["plan"]):
+            if k in done:
+                continue
+            if cancel is not None and cancel.is_set():
+                raise RenderCancelled("render cancelled")
+            out = Path(tmp) / f"slice-{k}.png"
+            run_povray(
+                scene, out, size=size, quality=row["quality"], rows=Slice(k, start, stop).rows
+            )
+            with Image.open(out) as part:
+                rows = np.asarray(part.convert("RGB"))[start:stop]
+            image[start:stop] = rows
+            merged(k, (start, stop), image)
+    write_atomic(target, _png_bytes(image))
+
+
+def preview_image(
+    a: Assemblage,
+    size: tuple[int, int],
+    *,
+    background: str = "black",
+    msaa: int = 0,
+    camera=None,
+) -> np.ndarray:
+    """(H, W, 3) uint8 preview: the instanced rasteriser where available, else a top view.
+    With background "source" the empty pixels are the key colour SOURCE_KEY (`behind_source`)."""
     try:
         from assemblage.render.preview import render_preview
     except ImportError:
         render_preview = None
+    colour = SOURCE_KEY if background == "source" else BACKGROUNDS[background]
     if render_preview is not None:
-        return render_preview(a, size=size)
+        return render_preview(
+            a,
+            size=size,
+            camera=camera,
+            background=colour,
+            msaa=0 if background == "source" else msaa,
+        )
     w, h = size
     view = top_view(a, max(w, h))
     return (
@@ -632,6 +977,33 @@ def preview_image(a: Assemblage, size: tuple[int, int]) -> np.ndarray:
         if view.shape[:2] != (h, w)
         else view
     )
+
+
+#: The key colour behind the objects while the source is put in (exact pure magenta).
+SOURCE_KEY = (1.0, 0.0, 1.0)
+
+
+def behind_source(a: Assemblage, image: np.ndarray, source: Path, dim: float = 0.35) -> np.ndarray:
+    """The preview `image` (H, W, 3) uint8 with its key-coloured empty pixels replaced by the
+    source image, dimmed, where the top-down view shows the canvas (black elsewhere)."""
+    h, w = image.shape[:2]
+    empty = np.all(image == np.array([255, 0, 255], np.uint8), axis=-1)
+    behind = np.zeros_like(image)
+    if a.meta.get("canvas", "ImageCanvas") == "ImageCanvas":
+        from assemblage.render.camera import Camera
+
+        ex, ey = (float(v) for v in a.meta.get("canvas_extent", (1.0, 1.0)))
+        camera = Camera.for_assemblage(a, w / h)
+        (x0, y0), (x1, y1) = camera.project(np.array([[0, 0, 0], [ex, -ey, 0]], float), (w, h))
+        x0, x1 = sorted((int(round(x0)), int(round(x1))))
+        y0, y1 = sorted((int(round(y0)), int(round(y1))))
+        cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+        if cx1 > cx0 and cy1 > cy0:
+            with Image.open(source) as src:
+                fitted = np.asarray(src.convert("RGB").resize((x1 - x0, y1 - y0)), np.float32)
+            part = fitted[cy0 - y0 : cy1 - y0, cx0 - x0 : cx1 - x0] * dim
+            behind[cy0:cy1, cx0:cx1] = part.astype(np.uint8)
+    return np.where(empty[..., None], behind, image)
 
 
 def _png_bytes(image: np.ndarray) -> bytes:
