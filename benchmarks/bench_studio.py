@@ -122,7 +122,7 @@ def browser_seconds(folder: Path) -> tuple[float, float]:
             page.locator("[data-testid=preview-1]").click()
             page.get_by_text("parents: 0, 1").wait_for()
             start = time.perf_counter()
-            page.locator("[data-testid=breed]").click()
+            page.locator("[data-testid=next-generation]").click()
             page.get_by_text("generation 1").first.wait_for()
             click = time.perf_counter()
             page.locator("[data-testid=keep-4]").click()  # while the previews are still rendering

@@ -36,7 +36,7 @@ def test_select_breed_and_see_the_next_generation(tmp_path, monkeypatch):
         for i in range(9):  # previews appear one by one, in the background
             await user.should_see(marker=f"stats-{i}", retries=200)
         await asyncio.sleep(0.5)
-        user.find(marker="breed").click()
+        user.find(marker="next-generation").click()
         await user.should_see("generation 1", retries=100)
 
     simulate(tmp_path, monkeypatch, scenario)
@@ -73,7 +73,7 @@ def test_individual_and_history_pages(tmp_path, monkeypatch):
 def test_breeding_without_parents_notifies(tmp_path, monkeypatch):
     async def scenario(user):
         await user.open("/")
-        user.find(marker="breed").click()
+        user.find(marker="next-generation").click()
         await user.should_see("select at least one parent")
 
     simulate(tmp_path, monkeypatch, scenario)
@@ -141,7 +141,6 @@ def test_final_render_from_the_individual_view(tmp_path, monkeypatch):
     async def scenario(user):
         await user.open("/individual/1")
         await user.should_see("final render (POV-Ray)")
-        user.find(marker="render-width").type  # the fields exist
         for marker, value in (("render-width", 48), ("render-height", 64), ("render-slices", 2)):
             (element,) = user.find(marker=marker).elements
             element.set_value(value)

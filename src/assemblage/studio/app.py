@@ -41,7 +41,7 @@ LABELS = {
 
 
 class Studio:
-    """The running studio: one store, one current session."""
+    """The running studio: one store, one current session, the final renders it runs."""
 
     def __init__(
         self, folder: Path, session: str, input_path: Path | None = None, *, scheduler: str = "none"
@@ -50,18 +50,78 @@ class Studio:
             scheduler  # where final renders run: "none" (threads here), "local", "tcp://…"
         )
         self.store = Store(folder)
-        self.store.recover_renders()
+        self.store.recover_renders()  # renders cut off by a restart become "interrupted"
         self.session = StudioSession.open(self.store, session, input_path=input_path)
+        self.cancels: dict[int, threading.Event] = {}
 
     def file_url(self, path: Path) -> str:
+        """The URL of a file in the store, with its modification time: a fresh URL whenever
+        the file changes (progressive renders), the same one while it does not."""
         return (
             "/files/"
             + Path(path).resolve().relative_to(self.store.files.resolve()).as_posix()
             + f"?v={int(path.stat().st_mtime_ns)}"
         )
 
+    def start_render(self, render_id: int, *, resume: bool = False) -> None:
+        """Run (or resume) a recorded render in a thread of its own: it goes on when the page
+        that started it is closed, and every page follows it through the store."""
+        cancel = self.cancels[render_id] = threading.Event()
+        s = self.session
+
+        def work():
+            try:
+                if resume:
+                    s.resume_render(render_id, cancel=cancel)
+                else:
+                    s.run_render(render_id, cancel=cancel)
+            except BaseException:  # recorded in the store as failed or cancelled
+                pass
+            finally:
+                self.cancels.pop(render_id, None)
+
+        threading.Thread(target=work, name=f"render-{render_id}", daemon=True).start()
+
 
 STUDIO: Studio | None = None
+
+ZOOM_JS = """
+<script>
+window.asmZoom = function (box) {
+  if (!box || box._z) return;
+  box._z = {s: 1, x: 0, y: 0};
+  const apply = () => {
+    const img = box.querySelector('img');
+    if (img) img.style.transform =
+      `translate(${box._z.x}px, ${box._z.y}px) scale(${box._z.s})`;
+    box.dataset.zoom = box._z.s.toFixed(2);
+  };
+  box.asmZoomBy = (f) => {
+    box._z.s = Math.min(16, Math.max(1, box._z.s * f));
+    if (box._z.s === 1) { box._z.x = 0; box._z.y = 0; }
+    apply();
+  };
+  box.addEventListener('wheel', (e) => {
+    e.preventDefault(); box.asmZoomBy(e.deltaY < 0 ? 1.25 : 0.8);
+  }, {passive: false});
+  let drag = null;
+  box.addEventListener('pointerdown', (e) => {
+    drag = [e.clientX - box._z.x, e.clientY - box._z.y]; box.setPointerCapture(e.pointerId);
+  });
+  box.addEventListener('pointermove', (e) => {
+    if (drag) { box._z.x = e.clientX - drag[0]; box._z.y = e.clientY - drag[1]; apply(); }
+  });
+  box.addEventListener('pointerup', () => { drag = null; });
+  box.addEventListener('dblclick', () => { box._z = {s: 1, x: 0, y: 0}; apply(); });
+  apply();
+};
+</script>
+<style>
+  .asm-zoom { overflow: hidden; cursor: grab; touch-action: none; background: #111; }
+  .asm-zoom img { transform-origin: center; user-select: none; -webkit-user-drag: none;
+                  width: 100%; height: 100%; object-fit: contain; }
+</style>
+"""
 
 
 def notify_errors(fn):
@@ -82,30 +142,62 @@ def notify_errors(fn):
 
 def header(title: str) -> None:
     s = STUDIO.session
-    with ui.header().classes("items-center gap-4 bg-slate-800"):
+    ui.add_head_html(ZOOM_JS)
+    with ui.header().classes("items-center gap-4 bg-slate-800 py-2 px-4"):
         ui.link("assemblage", "/").classes("text-white text-xl font-bold no-underline")
-        ui.label(title).classes("text-white")
+        ui.label(title).classes("text-white text-lg").props("data-testid=title")
         ui.space()
         ui.label(f"session {s.name} · input {s.input_name}").classes(
             "text-slate-300 text-sm"
         ).props("data-testid=session-label")
-        ui.link("history", "/history").classes("text-white")
+        ui.link("history", "/history").classes("text-white").props("data-testid=history-link")
         ui.link("input & library", "/setup").classes("text-white")
 
 
+def zoom_box(classes: str, testid: str):
+    """A box whose image zooms (wheel, + / − buttons) and pans (drag); double-click resets."""
+    box = ui.element("div").classes(f"asm-zoom {classes}").props(f"data-testid={testid}")
+    with box:
+        img = ui.element("img").props("draggable=false")
+    box.on("mouseenter", js_handler=f"() => window.asmZoom(getElement({box.id}).$el)")
+    return box, img
+
+
+def set_img(img, url: str) -> None:
+    img._props["src"] = url
+    img.update()
+
+
+def zoom_by(box, factor: float) -> None:
+    ui.run_javascript(
+        f"(() => {{ const b = getElement({box.id}).$el; window.asmZoom(b); "
+        f"b.asmZoomBy({factor}); }})()"
+    )
+
+
 # -- breeding view ---------------------------------------------------------------------------------
+def preview_style(s: StudioSession) -> str:
+    """Preview size so that three rows fit the window (1400×950 and up); more rows scroll."""
+    w, h = s.settings.preview
+    return f"height: max(120px, calc(33.3vh - 74px)); aspect-ratio: {w} / {h}; width: auto;"
+
+
 async def breeding_page():
     s = STUDIO.session
     s.reload()
     header(f"generation {s.population.generation}")
     cards = {}
+    then = s.chosen_then()
+    population = s.population
 
     def refresh_marks():
         sel = s.selection
         for i, (card, parent_box, keep_box) in cards.items():
-            card.classes(remove="ring-4 ring-amber-400")
+            card.classes(remove="ring-4 ring-amber-400 ring-sky-400")
             if i in sel.parents:
                 card.classes(add="ring-4 ring-amber-400")
+            elif i in sel.keep:
+                card.classes(add="ring-4 ring-sky-400")
             parent_box.set_value(i in sel.parents)
             keep_box.set_value(i in sel.keep)
         chosen.set_text(
@@ -113,11 +205,18 @@ async def breeding_page():
             f"keep: {', '.join(map(str, sel.keep)) or '—'}"
             + (f" · replicate {sel.replicate[1]} of #{sel.replicate[0]}" if sel.replicate else "")
         )
-
-    @notify_errors
-    def toggle_parent(i):
-        s.toggle_parent(i)
-        refresh_marks()
+        locked = [LABELS[c] for c in sel.locked]
+        locks.set_text(
+            "locked this generation: " + ", ".join(locked) if locked else "all chromosomes evolve"
+        )
+        locks.props(
+            f"icon={'lock' if locked else 'lock_open'} color={'amber-3' if locked else 'grey-3'}"
+        )
+        kind = s.can_undo()
+        undo_button.set_text(f"undo {UNDO_NAMES.get(kind, '')}".strip())
+        undo_button.set_enabled(kind is not None)
+        compare_button.set_enabled(2 <= len(sel.parents) <= 4)
+        lightbox.sync()
 
     @notify_errors
     def set_parent(i, value):
@@ -129,74 +228,156 @@ async def breeding_page():
         s.set_keep(i, value)
         refresh_marks()
 
-    with ui.row().classes("w-full items-start no-wrap gap-6 p-4"):
-        with ui.column().classes("gap-2"):
-            with ui.grid(columns=3).classes("gap-3"):
-                for i in range(len(s.population)):
+    @notify_errors
+    def toggle(i, keep=False):
+        if i < len(population):
+            (s.toggle_keep if keep else s.toggle_parent)(i)
+            refresh_marks()
+
+    def on_key(e):
+        if not e.action.keydown or e.action.repeat:
+            return
+        code = getattr(e.key, "code", "") or ""
+        if code.startswith("Digit") and code[5:].isdigit() and code[5:] != "0":
+            toggle(int(code[5:]) - 1, keep=bool(e.modifiers.shift))
+        elif e.key.name in ("u", "U") and not e.modifiers.ctrl:
+            undo()
+
+    ui.keyboard(on_key=on_key, ignore=["input", "select", "textarea"])
+    lightbox = Lightbox(s, population, on_change=lambda: refresh_marks())
+    style = preview_style(s)
+
+    with ui.row().classes("w-full items-start no-wrap gap-4"):
+        with ui.grid(columns=3).classes("gap-2"):
+            for i in range(len(population)):
+                with (
+                    ui.card()
+                    .classes("p-1 gap-0")
+                    .props(f"data-testid=card-{i}")
+                    .style("background: #1e293b") as card
+                ):
+                    image = (
+                        ui.image(PLACEHOLDER)
+                        .style(style)
+                        .classes("cursor-zoom-in")
+                        .props(f"data-testid=preview-{i} fit=contain no-transition no-spinner")
+                        .mark(f"preview-{i}")
+                    )
+                    image.on("click", lambda _, i=i: lightbox.open(i))
                     with (
-                        ui.card()
-                        .classes("p-2 gap-1 cursor-pointer")
-                        .props(f"data-testid=card-{i}") as card
+                        ui.row()
+                        .classes("items-center gap-1 no-wrap px-1")
+                        .style("width: 0; min-width: 100%")  # as wide as the preview, no wider
                     ):
-                        image = (
-                            ui.image(PLACEHOLDER)
-                            .classes("w-[320px] h-[240px]")
-                            .props(f"data-testid=preview-{i} fit=contain no-transition no-spinner")
-                            .mark(f"preview-{i}")
-                        )
-                        image.on("click", lambda _, i=i: toggle_parent(i))
+                        ui.label(f"{i + 1}").classes(
+                            "text-xs font-bold text-slate-900 bg-slate-200 rounded px-1"
+                        ).tooltip(f"key {i + 1}: parent · shift+{i + 1}: keep")
                         stats = (
                             ui.label(f"#{i} · rendering…")
-                            .classes("text-sm")
+                            .classes("text-xs text-slate-200 truncate")
                             .props(f"data-testid=stats-{i}")
                             .mark(f"stats-{i}")
                         )
-                        with ui.row().classes("items-center gap-2"):
-                            parent_box = (
-                                ui.checkbox(
-                                    "parent", on_change=lambda e, i=i: set_parent(i, e.value)
-                                )
-                                .props(f"dense data-testid=parent-{i}")
-                                .mark(f"parent-{i}")
+                        ui.space()
+                        if i in then["parents"] or i in then["keep"]:
+                            ui.badge(
+                                "chosen then" if i in then["parents"] else "kept then",
+                                color="grey-7",
+                            ).props(f"data-testid=chosen-then-{i}").tooltip(
+                                "chosen when this generation was bred from before"
                             )
-                            keep_box = (
-                                ui.checkbox("keep", on_change=lambda e, i=i: set_keep(i, e.value))
-                                .props(f"dense data-testid=keep-{i}")
-                                .mark(f"keep-{i}")
-                            )
-                            ui.button(
-                                "open", on_click=lambda _, i=i: ui.navigate.to(f"/individual/{i}")
-                            ).props(f"flat dense data-testid=open-{i}").mark(f"open-{i}")
-                    cards[i] = (card, parent_box, keep_box)
-                    asyncio.create_task(load_preview(s, i, image, stats, s.population))
-        with ui.column().classes("gap-3 w-72"):
+                        parent_box = (
+                            ui.checkbox("parent", on_change=lambda e, i=i: set_parent(i, e.value))
+                            .props(f"dense dark size=sm color=amber data-testid=parent-{i}")
+                            .classes("text-sm text-slate-100")
+                            .mark(f"parent-{i}")
+                        )
+                        keep_box = (
+                            ui.checkbox("keep", on_change=lambda e, i=i: set_keep(i, e.value))
+                            .props(f"dense dark size=sm color=light-blue data-testid=keep-{i}")
+                            .classes("text-sm text-slate-100")
+                            .mark(f"keep-{i}")
+                        )
+                        ui.button(
+                            icon="open_in_new",
+                            on_click=lambda _, i=i: ui.navigate.to(f"/individual/{i}"),
+                        ).props(f"flat dense round size=sm color=white data-testid=open-{i}").mark(
+                            f"open-{i}"
+                        ).tooltip("open: visualiser, 3D view, downloads, final render")
+                cards[i] = (card, parent_box, keep_box)
+                asyncio.create_task(load_preview(s, i, image, stats, population))
+        with ui.column().classes("gap-2 w-72 shrink-0"):
             chosen = ui.label().classes("text-sm").props("data-testid=chosen").mark("chosen")
-            ui.label("chromosomes that evolve").classes("font-bold")
+            locks = ui.chip("", icon="lock_open").props("data-testid=locks dense square")
+
+            @notify_errors
+            async def next_generation():
+                breed_button.disable()
+                try:
+                    s.breed()  # committed before the page changes
+                finally:
+                    breed_button.enable()
+                ui.navigate.to("/")
+
+            @notify_errors
+            def undo():
+                kind = s.undo()
+                if kind == "selection":
+                    refresh_marks()
+                    ui.notify("selection change undone")
+                elif kind is not None:
+                    ui.navigate.to("/")
+
+            with ui.row().classes("gap-2 items-center"):
+                breed_button = (
+                    ui.button("next generation", on_click=next_generation)
+                    .props("color=primary data-testid=next-generation")
+                    .mark("next-generation")
+                )
+                undo_button = (
+                    ui.button("undo", icon="undo", on_click=undo)
+                    .props("outline dense data-testid=undo")
+                    .mark("undo")
+                    .tooltip("undo the last breed, choice or jump (key u)")
+                )
+            compare_button = (
+                ui.button("compare parents", icon="compare", on_click=lambda: lightbox.compare())
+                .props("outline dense data-testid=compare")
+                .tooltip("2–4 parents side by side with the input")
+            )
+            ui.label("chromosomes that evolve (this generation)").classes("font-bold text-sm")
             evolving = [c for c in CHROMOSOMES if c not in s.selection.locked]
 
             @notify_errors
             def set_evolving(_=None):
                 s.set_evolving([c for c, box in boxes.items() if box.value])
+                refresh_marks()
 
-            boxes = {
-                c: ui.checkbox(LABELS[c], value=c in evolving, on_change=set_evolving)
-                .props(f"dense data-testid=evolve-{c}")
-                .mark(f"evolve-{c}")
-                for c in CHROMOSOMES
-            }
-            ui.label("chromosome replication").classes("font-bold")
-            options = {-1: "off", **{i: f"from #{i}" for i in range(len(s.population))}}
+            with ui.grid(columns=2).classes("gap-0"):
+                boxes = {
+                    c: ui.checkbox(LABELS[c], value=c in evolving, on_change=set_evolving)
+                    .props(f"dense data-testid=evolve-{c}")
+                    .mark(f"evolve-{c}")
+                    for c in CHROMOSOMES
+                }
+            ui.label("chromosome replication").classes("font-bold text-sm")
+            options = {-1: "off", **{i: f"from #{i}" for i in range(len(population))}}
             rep = s.selection.replicate
-            rep_from = (
-                ui.select(options, value=rep[0] if rep else -1, label="individual")
-                .classes("w-full")
-                .props("data-testid=replicate-from")
-            )
-            rep_chrom = ui.select(
-                {c: LABELS[c] for c in CHROMOSOMES},
-                value=rep[1] if rep else "rotation",
-                label="chromosome",
-            ).classes("w-full")
+            with ui.row().classes("gap-2 no-wrap w-full"):
+                rep_from = (
+                    ui.select(options, value=rep[0] if rep else -1, label="individual")
+                    .classes("w-1/2")
+                    .props("dense data-testid=replicate-from")
+                )
+                rep_chrom = (
+                    ui.select(
+                        {c: LABELS[c] for c in CHROMOSOMES},
+                        value=rep[1] if rep else "rotation",
+                        label="chromosome",
+                    )
+                    .classes("w-1/2")
+                    .props("dense")
+                )
 
             @notify_errors
             def set_replicate(_=None):
@@ -209,28 +390,191 @@ async def breeding_page():
             rep_chrom.on_value_change(set_replicate)
 
             @notify_errors
-            async def next_generation():
-                breed_button.disable()
-                try:
-                    s.breed()  # committed before the page changes
-                finally:
-                    breed_button.enable()
-                ui.navigate.to("/")
+            def set_background(e):
+                if e.value != s.settings.background:
+                    s.update_settings(background=e.value)
+                    ui.navigate.to("/")
 
-            breed_button = (
-                ui.button("next generation", on_click=next_generation)
-                .props("color=primary data-testid=breed")
-                .mark("breed")
-            )
+            ui.select(
+                BACKGROUND_NAMES,
+                value=s.settings.background,
+                label="background",
+                on_change=set_background,
+            ).classes("w-full").props("dense data-testid=background").mark("background")
             ui.button(
                 "clear choices",
                 on_click=notify_errors(lambda: (s.clear_selection(), refresh_marks())),
-            ).props("flat")
-            ui.separator()
-            ui.label(f"{len(s.history())} generations in this session").classes(
-                "text-sm text-slate-500"
+            ).props("flat dense")
+            ui.label("input").classes("font-bold text-sm")
+            ui.image(source_url(s)).classes("w-40").props(
+                "fit=contain no-transition data-testid=source"
             )
+            ui.label(
+                f"{len(s.history())} generations · keys 1–9 parent, shift+1–9 keep, u undo"
+            ).classes("text-xs text-slate-500")
     refresh_marks()
+
+
+#: The swatch of a library object without a colour of its own (it takes the input's).
+NO_COLOUR = "repeating-linear-gradient(45deg, #ddd 0 4px, #fff 4px 8px)"
+UNDO_NAMES = {"breed": "breed", "selection": "choice", "goto": "jump"}
+BACKGROUND_NAMES = {
+    "black": "black",
+    "white": "white",
+    "grey": "grey",
+    "source": "the input, dimmed",
+}
+
+
+def source_url(s: StudioSession) -> str:
+    """The input as an image for the page: the image itself, or a view of a mesh input."""
+    path = s.input_path
+    if path.suffix.lower() in (".png", ".jpg", ".jpeg", ".gif", ".webp", ".bmp"):
+        return STUDIO.file_url(path)
+    return PLACEHOLDER
+
+
+class Lightbox:
+    """A large view of one individual (zoom, pan, Escape closes) and the comparison of 2–4."""
+
+    def __init__(self, s: StudioSession, population, on_change=None):
+        self.s, self.population = s, population
+        self.on_change = on_change or (lambda: None)
+        self.index = 0
+        with (
+            ui.dialog().props("maximized transition-duration=0") as self.dialog,
+            ui.card()
+            .classes("w-full h-full p-2 gap-2 bg-slate-900 text-white")
+            .props("data-testid=lightbox"),
+        ):
+            with ui.row().classes("w-full items-center gap-3"):
+                self.title = (
+                    ui.label().classes("text-lg font-bold").props("data-testid=lightbox-title")
+                )
+                self.status = (
+                    ui.label()
+                    .classes("text-sm text-slate-300")
+                    .props("data-testid=lightbox-status")
+                )
+                ui.space()
+                self.parent = ui.checkbox("parent", on_change=self._parent).props(
+                    "dark color=amber data-testid=lightbox-parent"
+                )
+                self.keep = ui.checkbox("keep", on_change=self._keep).props(
+                    "dark color=light-blue data-testid=lightbox-keep"
+                )
+                self.with_source = ui.checkbox("input beside", on_change=self._layout).props(
+                    "dark data-testid=lightbox-source"
+                )
+                ui.button(icon="zoom_in", on_click=lambda: zoom_by(self.box, 1.5)).props(
+                    "flat round color=white data-testid=zoom-in"
+                )
+                ui.button(icon="zoom_out", on_click=lambda: zoom_by(self.box, 1 / 1.5)).props(
+                    "flat round color=white data-testid=zoom-out"
+                )
+                ui.button(icon="chevron_left", on_click=lambda: self.show(self.index - 1)).props(
+                    "flat round color=white"
+                )
+                ui.button(icon="chevron_right", on_click=lambda: self.show(self.index + 1)).props(
+                    "flat round color=white"
+                )
+                ui.button(icon="close", on_click=self.dialog.close).props(
+                    "flat round color=white data-testid=lightbox-close"
+                )
+            with ui.row().classes("w-full grow no-wrap gap-2").style("height: calc(100vh - 80px)"):
+                self.box, self.img = zoom_box("grow h-full", "lightbox-image")
+                self.source = (
+                    ui.image(source_url(s))
+                    .classes("w-1/3 h-full")
+                    .props("fit=contain no-transition data-testid=lightbox-input")
+                )
+                self.source.set_visibility(False)
+        with (
+            ui.dialog().props("maximized transition-duration=0") as self.comparison,
+            ui.card()
+            .classes("w-full h-full p-2 gap-2 bg-slate-900 text-white")
+            .props("data-testid=comparison"),
+        ):
+            with ui.row().classes("w-full items-center"):
+                ui.label("comparison (scroll to zoom, drag to pan)").classes("font-bold")
+                ui.space()
+                ui.button(icon="close", on_click=self.comparison.close).props(
+                    "flat round color=white"
+                )
+            self.panels = ui.row().classes("w-full grow no-wrap gap-2")
+
+    def open(self, index: int) -> None:
+        self.dialog.open()
+        self.show(index)
+
+    def show(self, index: int) -> None:
+        self.index = index % len(self.population)
+        i, s = self.index, self.s
+        self.title.set_text(f"#{i}")
+        self.status.set_text("rendering the large view…")
+        self.parent.set_value(i in s.selection.parents)
+        self.keep.set_value(i in s.selection.keep)
+        small = s.cached_preview(i, self.population)
+        if small is not None:
+            set_img(self.img, STUDIO.file_url(small))
+        asyncio.create_task(self._load(i))
+
+    async def _load(self, i: int) -> None:
+        try:
+            path, stats = await run.io_bound(self.s.large_view, i, self.population)
+        except AssemblageError as e:
+            self.status.set_text(str(e))
+            return
+        if i != self.index:
+            return
+        set_img(self.img, STUDIO.file_url(path))
+        self.img.props("data-large=1")
+        self.status.set_text(
+            f"{stats['count']:,} objects · coverage {stats['coverage']:.0%} · "
+            "scroll to zoom, drag to pan, Esc closes"
+        )
+
+    def _parent(self, e) -> None:
+        if (self.index in self.s.selection.parents) != bool(e.value):
+            self.s.set_parent(self.index, e.value)
+            self.on_change()
+
+    def _keep(self, e) -> None:
+        if (self.index in self.s.selection.keep) != bool(e.value):
+            self.s.set_keep(self.index, e.value)
+            self.on_change()
+
+    def sync(self) -> None:
+        """Show the current choices of the open individual (after a key or a card's toggle)."""
+        self.parent.set_value(self.index in self.s.selection.parents)
+        self.keep.set_value(self.index in self.s.selection.keep)
+
+    def _layout(self, e) -> None:
+        self.source.set_visibility(bool(e.value))
+
+    @notify_errors
+    async def compare(self) -> None:
+        chosen = list(self.s.selection.parents)[:4]
+        if len(chosen) < 2:
+            raise AssemblageError("choose 2–4 parents to compare them")
+        self.panels.clear()
+        imgs = []
+        with self.panels:
+            for i in chosen:
+                with ui.column().classes("grow h-full gap-1").style("flex-basis: 0"):
+                    ui.label(f"#{i}").classes("text-sm")
+                    box, img = zoom_box("w-full grow", f"compare-{i}")
+                    box.style("height: calc(100vh - 120px)")
+                    imgs.append((i, img))
+            with ui.column().classes("grow h-full gap-1").style("flex-basis: 0"):
+                ui.label("input").classes("text-sm")
+                ui.image(source_url(self.s)).classes("w-full").style(
+                    "height: calc(100vh - 120px)"
+                ).props("fit=contain no-transition data-testid=compare-input")
+        self.comparison.open()
+        for i, img in imgs:
+            path, _ = await run.io_bound(self.s.large_view, i, self.population)
+            set_img(img, STUDIO.file_url(path))
 
 
 async def load_preview(s: StudioSession, i: int, image, stats, population) -> None:
@@ -248,36 +592,54 @@ async def load_preview(s: StudioSession, i: int, image, stats, population) -> No
     path, info = result
     try:
         image.set_source(STUDIO.file_url(path))
-        stats.set_text(f"#{i} · {info['count']:,} objects · coverage {info['coverage']:.0%}")
+        stats.set_text(f"#{i} · {info['count']:,} objects · {info['coverage']:.0%}")
     except Exception:  # the page was closed or reloaded meanwhile
         pass
 
 
 # -- individual view -------------------------------------------------------------------------------
-async def individual_page(index: int):
+DOWNLOADS = (".json", ".png", ".gif", ".pov", ".glb", ".usdc")
+
+
+async def individual_page(index: str):
     s = STUDIO.session
     s.reload()
-    if not 0 <= index < len(s.population):
+    if not index.isdigit() or not 0 <= int(index) < len(s.population):
         header("no such individual")
-        ui.label(f"generation {s.population.generation} has no individual {index}")
+        with ui.column().classes("p-4 gap-2").props("data-testid=not-found"):
+            ui.label(
+                f"generation {s.population.generation} has no individual {index[:40]}: "
+                f"individuals are numbered 0–{len(s.population) - 1}."
+            ).classes("text-lg")
+            ui.link("back to the breeding view", "/")
         return
+    index = int(index)
     genome = s.population[index]
+    gid = s.generation_id
     header(f"generation {s.population.generation} · individual #{index}")
-    with ui.row().classes("w-full p-4 gap-6 items-start"):
-        with ui.column().classes("gap-2"):
+    with ui.row().classes("w-full gap-6 items-start no-wrap"):
+        with ui.column().classes("gap-2 grow").style("max-width: 880px"):
             ui.label("function visualiser").classes("font-bold")
-            sheet = ui.image(PLACEHOLDER).classes("w-[880px]").props("data-testid=sheet")
-            with ui.expansion("expressions", value=False).classes("w-[880px]"):
+            sheet = ui.image(PLACEHOLDER).classes("w-full").props("data-testid=sheet")
+            with ui.expansion("expressions", value=False).classes("w-full"):
                 for c, text in genome.texts().items():
                     ui.label(f"{LABELS[c]}: {text}").classes("font-mono text-xs break-all")
             ui.label("3D view (drag to orbit, scroll to zoom)").classes("font-bold")
             scene_box = ui.column()
-            with ui.row():
-                for suffix in (".json", ".png", ".pov", ".glb", ".usdc"):
-                    ui.button(
-                        f"download {suffix}", on_click=lambda _, x=suffix: download(s, index, x)
-                    ).props(f"outline dense data-testid=download{suffix.replace('.', '-')}")
-        with ui.column().classes("gap-2 w-80"):
+        with ui.column().classes("gap-2 w-96 shrink-0"):
+            ui.label("downloads").classes("font-bold")
+            with ui.column().classes("gap-1"):
+                for suffix in DOWNLOADS:
+                    label = {
+                        ".png": s.png_label(index),
+                        ".gif": "download turntable .gif (60 frames, 640×480)",
+                    }.get(suffix, f"download {suffix}")
+                    ui.link(label, f"/download/{gid}/{index}{suffix}").props(
+                        f"download data-testid=download{suffix.replace('.', '-')}"
+                    ).classes("text-sm")
+            ui.separator()
+            render_panel(s, index)
+            ui.separator()
             ui.label("lineage").classes("font-bold")
             for step in s.lineage(index):
                 parents = (
@@ -288,8 +650,7 @@ async def individual_page(index: int):
                     f"gen {step['generation']} #{step['index']} · {step['operator']} "
                     f"· from {parents}"
                 ).classes("text-sm")
-            ui.separator()
-            render_panel(s, index)
+    await ui.context.client.connected()  # the page is shown; the heavy parts follow
     path = await run.io_bound(s.visualiser_sheet, index)
     if path is not None:
         sheet.set_source(STUDIO.file_url(path))
@@ -320,130 +681,161 @@ async def individual_page(index: int):
                 )
 
 
-@notify_errors
-async def download(s: StudioSession, index: int, suffix: str):
-    path = await run.io_bound(s.export, index, suffix)
-    if path is not None:
-        ui.download.file(path)
-
-
 def render_panel(s: StudioSession, index: int) -> None:
+    """The final render of `index`: its state and progress come from the store, so a reload or
+    another tab shows a running render; an interrupted one can be resumed."""
+    from assemblage.studio.session import RENDER_PRESETS, render_size
+
+    aspect = s.input_aspect()
     ui.label("final render (POV-Ray)").classes("font-bold")
-    width = (
-        ui.number("width", value=1280, min=16, max=16384, step=16, format="%d")
-        .classes("w-full")
-        .mark("render-width")
-    )
-    height = (
-        ui.number("height", value=720, min=16, max=16384, step=16, format="%d")
-        .classes("w-full")
-        .mark("render-height")
-    )
-    quality = (
-        ui.select(
-            {"final": "final (+Q9 +A0.3 +AM2)", "draft": "draft (+Q4 -A)"},
-            value="final",
-            label="quality",
+    w0, h0 = s.default_render_size(1280)
+
+    def apply_preset(e):
+        if e.value in RENDER_PRESETS:
+            w, h = render_size(aspect, RENDER_PRESETS[e.value])
+            width.set_value(w)
+            height.set_value(h)
+
+    ui.select(
+        list(RENDER_PRESETS), value="preview (1280)", label="size preset", on_change=apply_preset
+    ).classes("w-full").props("dense data-testid=render-preset").mark("render-preset")
+    with ui.row().classes("w-full no-wrap gap-2"):
+        width = (
+            ui.number("width", value=w0, min=16, max=16384, step=16, format="%d")
+            .classes("w-1/2")
+            .props("dense data-testid=render-width")
+            .mark("render-width")
         )
-        .classes("w-full")
-        .mark("render-quality")
+        height = (
+            ui.number("height", value=h0, min=16, max=16384, step=16, format="%d")
+            .classes("w-1/2")
+            .props("dense data-testid=render-height")
+            .mark("render-height")
+        )
+    with ui.row().classes("w-full no-wrap gap-2"):
+        quality = (
+            ui.select(
+                {"final": "final (+Q9 +A0.3)", "draft": "draft (+Q4 -A)"},
+                value="final",
+                label="quality",
+            )
+            .classes("w-1/2")
+            .props("dense")
+            .mark("render-quality")
+        )
+        slices = (
+            ui.number("slices (0 = automatic)", value=0, min=0, max=512, format="%d")
+            .classes("w-1/2")
+            .props("dense")
+            .mark("render-slices")
+        )
+    ui.label(
+        f"farm: {STUDIO.scheduler} · background: {BACKGROUND_NAMES[s.settings.background]}"
+    ).classes("text-xs text-slate-500")
+    buttons = ui.row()
+    progress = ui.linear_progress(value=0, show_value=False).props(
+        "data-testid=render-progress instant-feedback"
     )
-    slices = (
-        ui.number("slices (0 = automatic)", value=0, min=0, max=512, format="%d")
-        .classes("w-full")
-        .mark("render-slices")
-    )
-    ui.label(f"farm: {STUDIO.scheduler}").classes("text-xs text-slate-500")
-    progress = ui.linear_progress(value=0, show_value=False).props("data-testid=render-progress")
     status = (
         ui.label("").classes("text-sm").props("data-testid=render-status").mark("render-status")
     )
-    result = ui.image(PLACEHOLDER).classes("w-80").props("data-testid=render-image no-transition")
+    result = (
+        ui.image(PLACEHOLDER)
+        .classes("w-full")
+        .props("data-testid=render-image no-transition no-spinner fit=contain")
+    )
     result.set_visibility(False)
-    cancel = threading.Event()
-    state = {"rows": 0, "height": 1, "partial": None, "shown": None}
-    partial_path = s.partial_render_path(index)  # one per page
-
-    def on_slice(_index, rows, image):  # called from the render thread as each slice merges
-        state["rows"] += rows[1] - rows[0]
-        state["partial"] = image
-
-    async def poll():
-        progress.set_value(min(state["rows"] / max(state["height"], 1), 1.0))
-        image = state["partial"]
-        if image is not None and image is not state["shown"]:
-            state["shown"] = image
-            await run.io_bound(_save_png, image, partial_path)
-            result.set_source(STUDIO.file_url(partial_path))
-            result.set_visibility(True)
-
-    timer = ui.timer(0.5, poll, active=False)
+    links = ui.row().classes("gap-3")
+    state = {"id": None, "shown": None, "finished": None}
 
     @notify_errors
     async def start():
-        from assemblage.render.farm import RenderCancelled
-
-        cancel.clear()
         size = (int(width.value), int(height.value))
-        state.update(rows=0, height=size[1], partial=None, shown=None)
-        go.disable()
-        stop.enable()
-        timer.activate()
-        status.set_text("rendering…")
-        try:
-            path = await run.io_bound(
-                s.final_render,
-                index,
-                size=size,
-                quality=quality.value,
-                slices=int(slices.value or 0) or None,
-                scheduler=STUDIO.scheduler,
-                on_slice=on_slice,
-                cancel=cancel,
-            )
-        except RenderCancelled:
-            status.set_text("cancelled")
-            return
-        except AssemblageError as e:
-            status.set_text("cancelled" if cancel.is_set() else f"failed: {e}")
-            if not cancel.is_set():
-                raise
-            return
-        finally:
-            timer.deactivate()
-            go.enable()
-            stop.disable()
-            partial_path.unlink(missing_ok=True)
-        if path is None:
-            status.set_text("cancelled")
-            return
-        progress.set_value(1.0)
-        status.set_text(f"done: {path.name}")
-        result.set_source(STUDIO.file_url(path))
-        result.set_visibility(True)
-
-    with ui.row():
-        go = ui.button("render", on_click=start).props("data-testid=render").mark("render")
-        stop = (
-            ui.button("cancel", on_click=lambda: (cancel.set(), status.set_text("cancelling…")))
-            .props("flat data-testid=cancel")
-            .mark("cancel")
+        rid = s.begin_render(
+            index,
+            size=size,
+            quality=quality.value,
+            slices=int(slices.value or 0) or None,
+            scheduler=STUDIO.scheduler,
         )
-        stop.disable()
-    last = s.last_render(index)
-    if last is not None:
-        result.set_source(STUDIO.file_url(last["path"]))
-        result.set_visibility(True)
-        status.set_text(f"last render: {last['width']}×{last['height']} {last['quality']}")
+        STUDIO.start_render(rid)
+        state["id"] = rid
+        status.set_text("rendering…")
+        poll()
 
+    @notify_errors
+    def resume():
+        rid = state["id"]
+        if rid is not None:
+            STUDIO.start_render(rid, resume=True)
+            status.set_text("resuming…")
 
-def _save_png(image, path: Path) -> None:
-    from PIL import Image
+    def stop():
+        event = STUDIO.cancels.get(state["id"])
+        if event is not None:
+            event.set()
+            status.set_text("cancelling…")
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    Image.fromarray(image).save(tmp, format="PNG")
-    tmp.replace(path)
+    def poll():
+        renders = s.renders_of(index)
+        if state["id"] is None and renders:
+            state["id"] = renders[0]["id"]
+        r = next((r for r in renders if r["id"] == state["id"]), None)
+        if r is None:
+            return
+        running = r["status"] == "running"
+        go.set_enabled(not running)
+        cancel.set_enabled(running and r["id"] in STUDIO.cancels)
+        again.set_visibility(r["status"] == "interrupted")
+        progress.set_value(r["progress"])
+        done = len(r["done"])
+        total = max(len(r["plan"]), 1)
+        text = {
+            "running": f"rendering {r['width']}×{r['height']}: slice {done} of {total}",
+            "interrupted": f"interrupted at {r['progress']:.0%} ({done} of {total} slices)",
+            "done": f"done: {r['width']}×{r['height']} {r['quality']}",
+            "failed": f"failed: {r['message'] or ''}",
+            "cancelled": "cancelled",
+        }[r["status"]]
+        status.set_text(text)
+        shown = r["path"] if r["status"] == "done" else r["partial_path"]
+        if shown is not None and shown.exists():
+            url = STUDIO.file_url(shown)
+            if url != state["shown"]:
+                state["shown"] = url
+                result.set_source(url)
+                result.set_visibility(True)
+        if r["status"] == "done" and state["finished"] != r["id"]:
+            state["finished"] = r["id"]
+            draw_links(renders)
+
+    def draw_links(renders):
+        links.clear()
+        with links:
+            for k, r in enumerate(x for x in renders if x["status"] == "done" and x["path"]):
+                if not r["path"].exists():
+                    continue
+                url = STUDIO.file_url(r["path"])
+                tag = f"{r['width']}×{r['height']} {r['quality']}"
+                ui.link(f"full size {tag}", url, new_tab=True).props(
+                    "data-testid=render-full" if k == 0 else ""
+                ).classes("text-sm")
+                ui.link("download", url.split("?")[0]).props(
+                    f"download={r['path'].name}"
+                    + (" data-testid=render-download" if k == 0 else "")
+                ).classes("text-sm")
+
+    with buttons:
+        go = ui.button("render", on_click=start).props("data-testid=render").mark("render")
+        cancel = ui.button("cancel", on_click=stop).props("flat data-testid=cancel").mark("cancel")
+        cancel.disable()
+        again = (
+            ui.button("resume", on_click=resume).props("outline data-testid=resume").mark("resume")
+        )
+        again.set_visibility(False)
+    draw_links(s.renders_of(index))
+    poll()
+    ui.timer(0.5, poll)
 
 
 # -- history ---------------------------------------------------------------------------------------
@@ -452,43 +844,113 @@ async def history_page():
     s.reload()
     header("history")
     gens = s.history()
-    by_id = {g.id: g for g in gens}
-    with ui.column().classes("p-4 gap-1"):
-        ui.label(
-            "Every generation is kept. Go back to any of them; breeding from it starts a branch."
-        ).classes("text-sm")
-        for g in gens:
-            parent = by_id.get(g.parent_id)
-            what = (
-                "random population"
-                if parent is None
-                else (
-                    f"from gen {parent.number}: parents {g.choices.get('parents')}, "
-                    f"keep {g.choices.get('keep')}, "
-                    f"locked {g.choices.get('locked')}"
-                    + (
-                        f", replicate {g.choices['replicate']}"
-                        if g.choices.get("replicate")
-                        else ""
-                    )
-                    + (f", imported {g.choices['import']}" if g.choices.get("import") else "")
-                )
+    children: dict[int | None, list] = {}
+    for g in gens:
+        children.setdefault(g.parent_id, []).append(g)
+    thumbs = []
+
+    def node(g):
+        parent = next((p for p in gens if p.id == g.parent_id), None)
+        kids = children.get(g.id, [])
+        current = g.id == s.generation_id
+        what = (
+            "random population"
+            if parent is None and "import" not in g.choices
+            else (
+                f"imported {g.choices['import']}"
+                if g.choices.get("import")
+                else f"parents {g.choices.get('parents')}"
+                + (f" · keep {g.choices.get('keep')}" if g.choices.get("keep") else "")
+                + (f" · locked {g.choices.get('locked')}" if g.choices.get("locked") else "")
+                + (f" · replicate {g.choices['replicate']}" if g.choices.get("replicate") else "")
             )
-            current = g.id == s.generation_id
-            with ui.row().classes("items-center gap-3"):
-                ui.label(f"{'▶' if current else ' '} generation {g.number}").classes(
-                    "font-mono w-40"
-                )
-                ui.label(what).classes("text-sm w-[640px]")
-                ui.button("go here", on_click=lambda _, gid=g.id: goto(gid)).props(
-                    f"dense flat data-testid=goto-{g.id}"
-                )
+        )
+        with (
+            ui.card()
+            .classes(
+                "p-1 gap-0 cursor-pointer flex-row items-center no-wrap "
+                + ("ring-4 ring-amber-400" if current else "")
+            )
+            .props(f"data-testid=history-node data-generation={g.id}")
+            .on("click", lambda _, gid=g.id: goto(gid))
+        ):
+            thumb = (
+                ui.image(PLACEHOLDER)
+                .style("width: 96px; height: 72px")
+                .props("fit=contain no-transition no-spinner")
+            )
+            thumbs.append((g.id, thumb))
+            with ui.column().classes("gap-0 px-2 w-56"):
+                ui.label(f"{'▶ ' if current else ''}generation {g.number}").classes("font-bold")
+                ui.label(what).classes("text-xs text-slate-600 break-all")
+                if len(kids) > 1:
+                    ui.badge(f"branch point · {len(kids)} branches", color="amber-8").props(
+                        "data-testid=branch-point"
+                    )
+            if parent is not None and s.generation_id not in s.branch(g.id):
+                ui.button(icon="delete", on_click=lambda _, gid=g.id: delete(gid)).props(
+                    f"flat dense round size=sm data-testid=delete-branch-{g.id}"
+                ).on("click.stop", lambda: None).tooltip("delete this branch")
+
+    def chain(g):
+        while True:
+            node(g)
+            kids = children.get(g.id, [])
+            if not kids:
+                return
+            if len(kids) == 1:
+                g = kids[0]
+                continue
+            with ui.row().classes("gap-4 items-start no-wrap"):
+                for k in kids:
+                    with ui.column().classes("gap-1 border-l-4 border-amber-400 pl-2"):
+                        chain(k)
+            return
+
+    with ui.column().classes("gap-1"):
+        ui.label(
+            "Every generation is kept. Open any of them (it starts with nothing chosen); "
+            "breeding from it starts a branch. Undo on the breeding view goes back."
+        ).classes("text-sm")
+        with ui.row().classes("gap-6 items-start no-wrap").props("data-testid=history-tree"):
+            for root in children.get(None, []):
+                with ui.column().classes("gap-1"):
+                    chain(root)
+
+    async def load_thumbnails():
+        for gid, thumb in thumbs:
+            try:
+                path = await run.io_bound(s.generation_thumbnail, gid)
+                thumb.set_source(STUDIO.file_url(path))
+            except Exception:  # the page was left, or a preview failed: the node keeps its text
+                pass
+
+    asyncio.create_task(load_thumbnails())
 
 
 @notify_errors
 def goto(generation_id: int):
     STUDIO.session.goto(generation_id)
     ui.navigate.to("/")
+
+
+@notify_errors
+async def delete(generation_id: int):
+    s = STUDIO.session
+    count = len(s.branch(generation_id))
+    with ui.dialog() as dialog, ui.card():
+        ui.label(f"Delete this branch ({count} generation{'s' if count != 1 else ''})?")
+        ui.label("Its choices no longer count for breeding. This cannot be undone.").classes(
+            "text-sm"
+        )
+        with ui.row():
+            ui.button("delete", on_click=lambda: dialog.submit(True)).props(
+                "color=negative data-testid=confirm-delete"
+            )
+            ui.button("keep it", on_click=lambda: dialog.submit(False)).props("flat")
+    if await dialog:
+        s.delete_branch(generation_id)
+        ui.navigate.to("/history")
 
 
 # -- input, library, settings ----------------------------------------------------------------------
@@ -524,7 +986,7 @@ async def setup_page():
             ui.button("use it", on_click=use_bundled)
             ui.upload(
                 label="or upload an image or mesh",
-                on_upload=notify_errors(upload_input),
+                on_upload=upload_handler(upload_input),
                 on_rejected=rejected,
                 max_file_size=MAX_UPLOAD,
                 auto_upload=True,
@@ -537,23 +999,44 @@ async def setup_page():
             ).classes("text-sm")
             ui.upload(
                 label="import genome .json",
-                on_upload=notify_errors(upload_genome),
+                on_upload=upload_handler(upload_genome),
                 on_rejected=rejected,
                 max_file_size=4 * 1024 * 1024,
                 auto_upload=True,
             ).classes("w-full").mark("upload-genome")
         with ui.column().classes("gap-2 w-96"):
             library_editor(s)
-        with ui.column().classes("gap-2 w-72"):
+        with ui.column().classes("gap-2 w-80"):
             settings_editor(s)
 
 
-def rejected(_=None):
+def rejected(e=None):
     ui.notify(
         f"file refused: larger than {MAX_UPLOAD // (1024 * 1024)} MB "
         "or of a type that is not accepted",
         type="negative",
     )
+    if e is not None and hasattr(e.sender, "reset"):
+        e.sender.reset()  # the widget must not go on showing the refused file as uploaded
+
+
+def upload_handler(fn):
+    """An upload handler whose refusal is one red line naming the file, after which the upload
+    widget is reset (it would otherwise show the refused file as uploaded)."""
+
+    @functools.wraps(fn)
+    async def wrapper(e):
+        try:
+            await fn(e)
+        except AssemblageError as err:
+            name = str(getattr(e.file, "name", "the file"))
+            message = str(err)
+            if name not in message:
+                message = f"{name!r} refused: {message}"
+            ui.notify(message, type="negative", multi_line=True)
+            e.sender.reset()
+
+    return wrapper
 
 
 def _check_upload(e, limit: int | None = None) -> None:
@@ -578,7 +1061,7 @@ async def upload_input(e):
 async def upload_genome(e):
     _check_upload(e, 4 * 1024 * 1024)
     data = await e.file.read()
-    STUDIO.session.import_genome(data, e.file.name)
+    await run.io_bound(STUDIO.session.import_genome, data, e.file.name)
     ui.notify("genome imported into a new generation", type="positive")
     ui.navigate.to("/")
 
@@ -599,12 +1082,20 @@ def library_editor(s: StudioSession) -> None:
         box.clear()
         with box:
             for k, obj in enumerate(items):
-                with ui.row().classes("items-center gap-2 w-full"):
-                    ui.label(f"{k}. {obj.name}").classes("w-36 truncate").mark(f"library-{k}")
+                with ui.row().classes("items-center gap-2 w-full no-wrap"):
+                    ui.label(f"{k}. {obj.name}").classes("w-28 truncate").mark(f"library-{k}")
+                    hex_colour = colour_to_hex(obj.colour) if obj.colour else ""
+                    ui.element("div").classes("w-6 h-6 rounded border border-slate-400").style(
+                        f"background: {hex_colour or NO_COLOUR}"
+                    ).props(f"data-testid=swatch-{k}").tooltip(
+                        hex_colour or "no colour of its own: takes the input's colour"
+                    )
                     ui.color_input(
-                        value=colour_to_hex(obj.colour) if obj.colour else "",
+                        label="colour",
+                        value=hex_colour,
                         on_change=lambda e, k=k: set_colour(k, e.value),
-                    ).props("dense clearable").classes("w-32")
+                        preview=True,
+                    ).props("dense clearable").classes("w-36")
                     ui.button(icon="arrow_upward", on_click=lambda _, k=k: move(k, -1)).props(
                         "flat dense"
                     )
@@ -653,7 +1144,7 @@ def library_editor(s: StudioSession) -> None:
 
     ui.upload(
         label="add a mesh",
-        on_upload=notify_errors(upload_mesh),
+        on_upload=upload_handler(upload_mesh),
         on_rejected=rejected,
         max_file_size=MAX_UPLOAD,
         auto_upload=True,
@@ -679,6 +1170,8 @@ def settings_editor(s: StudioSession) -> None:
         ),
         "population": ui.number("population size", value=st.population, min=1, max=64, format="%d"),
     }
+    for key, field in fields.items():
+        field.classes("w-full").props(f"data-testid=setting-{key}")
 
     @notify_errors
     def save():
@@ -707,8 +1200,31 @@ def register_pages(studio: Studio) -> None:
     app.add_media_files("/files", studio.store.files)
     ui.page("/")(breeding_page)
     ui.page("/individual/{index}")(individual_page)
+    app.get("/download/{generation_id}/{name}")(download)
     ui.page("/history")(history_page)
     ui.page("/setup")(setup_page)
+
+
+async def download(generation_id: int, name: str):
+    """A download that can be fetched any number of times: `/download/<generation>/<i><suffix>`
+    (the file is made on first request and kept in the store)."""
+    from fastapi import HTTPException
+    from fastapi.responses import FileResponse
+
+    s = STUDIO.session
+    stem, dot, ext = name.partition(".")
+    if not stem.isdigit() or not dot or f".{ext}" not in DOWNLOADS:
+        raise HTTPException(404, f"no download {name!r} (try {', '.join(DOWNLOADS)})")
+    if generation_id not in {g.id for g in s.history()}:
+        raise HTTPException(404, f"no generation {generation_id} in session {s.name!r}")
+    population = s.store.population(generation_id, s.settings.breeding())
+    if not 0 <= int(stem) < len(population):
+        raise HTTPException(404, f"generation {generation_id} has no individual {stem}")
+    try:
+        path = await run.io_bound(s.export, int(stem), f".{ext}", population)
+    except AssemblageError as e:
+        raise HTTPException(422, str(e)) from None
+    return FileResponse(path, filename=path.name)
 
 
 def serve(

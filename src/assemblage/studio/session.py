@@ -554,6 +554,41 @@ class StudioSession:
         """A PNG preview of individual `index` (cached on disk) and its stats (count, coverage)."""
         return self._view(index, population, self.settings.preview, "previews")
 
+    def cached_preview(self, index: int, population: Population | None = None) -> Path | None:
+        """The preview of `index` if it is on disk already (never renders), else None."""
+        genome = (population or self.population)[index]
+        key = self._key(genome, list(self.settings.preview), self.settings.background, 0)
+        path = self.store.files / "previews" / f"{key}.png"
+        return path if path.exists() else None
+
+    def generation_thumbnail(self, generation_id: int, cell: tuple[int, int] = (64, 48)) -> Path:
+        """A small sheet of a generation's previews (3 per row, cached), for the history tree;
+        previews not yet on disk are rendered."""
+        population = self.store.population(generation_id, self.settings.breeding())
+        key = self._key(
+            population[0],
+            "thumbs",
+            [g.id for g in population],
+            list(self.settings.preview),
+            list(cell),
+            self.settings.background,
+        )
+        path = self.store.files / "thumbs" / f"{key}.png"
+        if path.exists():
+            return path
+        cols = 3
+        rows = -(-len(population) // cols)
+        sheet = Image.new("RGB", (cols * cell[0] + cols - 1, rows * cell[1] + rows - 1), "#334155")
+        for i in range(len(population)):
+            png, _ = self.preview_path(i, population)
+            with Image.open(png) as im:
+                small = im.convert("RGB").resize(cell, Image.Resampling.BOX)
+            sheet.paste(small, ((i % cols) * (cell[0] + 1), (i // cols) * (cell[1] + 1)))
+        buffer = io.BytesIO()
+        sheet.save(buffer, format="PNG")
+        write_atomic(path, buffer.getvalue())
+        return path
+
     def large_view(self, index: int, population: Population | None = None) -> tuple[Path, dict]:
         """The lightbox's large view of `index` (LARGE_VIEW pixels, the preview renderer with
         antialiasing, cached on disk) and its stats."""
