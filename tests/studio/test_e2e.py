@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from assemblage.store import Store
-from assemblage.studio.session import StudioSession, StudioSettings
+from assemblage.studio.session import StudioSession
 
 CHROMIUM = "/usr/bin/chromium"
 FLAGS = [
@@ -88,32 +88,16 @@ class Server:
         self.log.close()
 
 
-@pytest.fixture
-def studio_data(tmp_path):
-    store = Store(tmp_path)
-    StudioSession.open(store, "e2e", settings=StudioSettings(n=32, seed=11, preview=(160, 120)))
-    store.close()
-    return tmp_path
-
-
-@pytest.fixture
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
-        yield b
-        b.close()
-
-
 def wait_for_previews(page, timeout=60_000):
     for i in range(9):
         page.wait_for_function(
-            f"() => {{ const el = document.querySelector('[data-testid=preview-{i}] img'); return el && el.src.includes('/files/'); }}",
+            f"() => {{ const el = document.querySelector('[data-testid=preview-{i}] img');"
+            " return el && el.src.includes('/files/'); }",
             timeout=timeout,
         )
         page.wait_for_function(
-            f"() => document.querySelector('[data-testid=stats-{i}]').textContent.includes('objects')",
+            f"() => document.querySelector('[data-testid=stats-{i}]')"
+            ".textContent.includes('objects')",
             timeout=timeout,
         )
 

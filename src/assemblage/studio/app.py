@@ -115,6 +115,10 @@ window.asmZoom = function (box) {
   box.addEventListener('dblclick', () => { box._z = {s: 1, x: 0, y: 0}; apply(); });
   apply();
 };
+document.addEventListener('pointerover', (e) => {
+  const box = e.target.closest && e.target.closest('.asm-zoom');
+  if (box) window.asmZoom(box);
+}, true);
 </script>
 <style>
   .asm-zoom { overflow: hidden; cursor: grab; touch-action: none; background: #111; }
@@ -159,7 +163,6 @@ def zoom_box(classes: str, testid: str):
     box = ui.element("div").classes(f"asm-zoom {classes}").props(f"data-testid={testid}")
     with box:
         img = ui.element("img").props("draggable=false")
-    box.on("mouseenter", js_handler=f"() => window.asmZoom(getElement({box.id}).$el)")
     return box, img
 
 
@@ -170,7 +173,7 @@ def set_img(img, url: str) -> None:
 
 def zoom_by(box, factor: float) -> None:
     ui.run_javascript(
-        f"(() => {{ const b = getElement({box.id}).$el; window.asmZoom(b); "
+        f"(() => {{ const b = document.getElementById('c{box.id}'); window.asmZoom(b); "
         f"b.asmZoomBy({factor}); }})()"
     )
 
@@ -234,14 +237,14 @@ async def breeding_page():
             (s.toggle_keep if keep else s.toggle_parent)(i)
             refresh_marks()
 
-    def on_key(e):
+    async def on_key(e):
         if not e.action.keydown or e.action.repeat:
             return
         code = getattr(e.key, "code", "") or ""
         if code.startswith("Digit") and code[5:].isdigit() and code[5:] != "0":
-            toggle(int(code[5:]) - 1, keep=bool(e.modifiers.shift))
+            await toggle(int(code[5:]) - 1, keep=bool(e.modifiers.shift))
         elif e.key.name in ("u", "U") and not e.modifiers.ctrl:
-            undo()
+            await undo()
 
     ui.keyboard(on_key=on_key, ignore=["input", "select", "textarea"])
     lightbox = Lightbox(s, population, on_change=lambda: refresh_marks())
