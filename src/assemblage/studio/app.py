@@ -517,6 +517,7 @@ class Lightbox:
         self.status.set_text("rendering the large view…")
         self.parent.set_value(i in s.selection.parents)
         self.keep.set_value(i in s.selection.keep)
+        self.img.props(remove="data-large")
         small = s.cached_preview(i, self.population)
         if small is not None:
             set_img(self.img, STUDIO.file_url(small))
@@ -883,7 +884,7 @@ async def history_page():
                 .props("fit=contain no-transition no-spinner")
             )
             thumbs.append((g.id, thumb))
-            with ui.column().classes("gap-0 px-2 w-56"):
+            with ui.column().classes("gap-0 px-2 w-44"):
                 ui.label(f"{'▶ ' if current else ''}generation {g.number}").classes("font-bold")
                 ui.label(what).classes("text-xs text-slate-600 break-all")
                 if len(kids) > 1:
@@ -896,28 +897,31 @@ async def history_page():
                 ).on("click.stop", lambda: None).tooltip("delete this branch")
 
     def chain(g):
-        while True:
-            node(g)
-            kids = children.get(g.id, [])
-            if not kids:
-                return
-            if len(kids) == 1:
+        """A line of descent, left to right (wrapping), then its branches below, indented."""
+        with ui.row().classes("gap-1 items-center"):
+            while True:
+                node(g)
+                kids = children.get(g.id, [])
+                if len(kids) != 1:
+                    break
                 g = kids[0]
-                continue
-            with ui.row().classes("gap-4 items-start no-wrap"):
-                for k in kids:
-                    with ui.column().classes("gap-1 border-l-4 border-amber-400 pl-2"):
-                        chain(k)
-            return
+                ui.icon("arrow_forward", size="xs").classes("text-slate-400")
+        if len(kids) > 1:
+            with ui.column().classes("gap-2 ml-8 border-l-4 border-amber-400 pl-3"):
+                for k, kid in enumerate(kids):
+                    ui.label(f"branch {k + 1} of {len(kids)} from generation {g.number}").classes(
+                        "text-xs text-amber-800"
+                    )
+                    chain(kid)
 
     with ui.column().classes("gap-1"):
         ui.label(
             "Every generation is kept. Open any of them (it starts with nothing chosen); "
             "breeding from it starts a branch. Undo on the breeding view goes back."
         ).classes("text-sm")
-        with ui.row().classes("gap-6 items-start no-wrap").props("data-testid=history-tree"):
+        with ui.column().classes("gap-4 w-full").props("data-testid=history-tree"):
             for root in children.get(None, []):
-                with ui.column().classes("gap-1"):
+                with ui.column().classes("gap-1 w-full"):
                     chain(root)
 
     async def load_thumbnails():
