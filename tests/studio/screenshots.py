@@ -57,7 +57,11 @@ def main(out: Path, docs: bool = False) -> None:
                     page.screenshot(path=str(out / "lightbox.png"))
                     page.keyboard.press("Escape")
                     page.goto(server.url + "/history")
-                    page.wait_for_timeout(3000)
+                    page.wait_for_function(
+                        "() => [...document.querySelectorAll('[data-testid=history-node] img')]"
+                        ".every(i => i.src.includes('/files/thumbs/') && i.naturalWidth > 0)",
+                        timeout=180_000,
+                    )
                     page.screenshot(path=str(out / "history.png"))
                     page.goto(server.url + "/individual/4")
                     page.locator("[data-testid=render-preset]").click()

@@ -852,9 +852,15 @@ async def history_page():
     for g in gens:
         children.setdefault(g.parent_id, []).append(g)
     thumbs = []
+    by_id = {g.id: g for g in gens}
+    on_screen = set()  # the current generation and its ancestors: their branches stay
+    gid = s.generation_id
+    while gid is not None and gid not in on_screen:
+        on_screen.add(gid)
+        gid = by_id[gid].parent_id if gid in by_id else None
 
     def node(g):
-        parent = next((p for p in gens if p.id == g.parent_id), None)
+        parent = by_id.get(g.parent_id)
         kids = children.get(g.id, [])
         current = g.id == s.generation_id
         what = (
@@ -891,7 +897,7 @@ async def history_page():
                     ui.badge(f"branch point · {len(kids)} branches", color="amber-8").props(
                         "data-testid=branch-point"
                     )
-            if parent is not None and s.generation_id not in s.branch(g.id):
+            if parent is not None and g.id not in on_screen:
                 ui.button(icon="delete", on_click=lambda _, gid=g.id: delete(gid)).props(
                     f"flat dense round size=sm data-testid=delete-branch-{g.id}"
                 ).on("click.stop", lambda: None).tooltip("delete this branch")

@@ -561,21 +561,34 @@ class StudioSession:
         path = self.store.files / "previews" / f"{key}.png"
         return path if path.exists() else None
 
+    def thumbnail_path(self, generation_id: int, cell: tuple[int, int] = (64, 48)) -> Path:
+        """Where the history's thumbnail sheet of a generation is kept (a generation's
+        individuals never change, so its id and the look settings name it; no query needed)."""
+        s = self.settings
+        blob = json.dumps(
+            [
+                "thumbs",
+                generation_id,
+                self.store.input_info(self.input_id)["sha256"],
+                s.n,
+                s.size_max,
+                s.avg_window,
+                self.library_doc,
+                list(s.preview),
+                list(cell),
+                s.background,
+            ]
+        )
+        key = hashlib.sha256(blob.encode()).hexdigest()[:24]
+        return self.store.files / "thumbs" / f"{key}.png"
+
     def generation_thumbnail(self, generation_id: int, cell: tuple[int, int] = (64, 48)) -> Path:
         """A small sheet of a generation's previews (3 per row, cached), for the history tree;
         previews not yet on disk are rendered."""
-        population = self.store.population(generation_id, self.settings.breeding())
-        key = self._key(
-            population[0],
-            "thumbs",
-            [g.id for g in population],
-            list(self.settings.preview),
-            list(cell),
-            self.settings.background,
-        )
-        path = self.store.files / "thumbs" / f"{key}.png"
+        path = self.thumbnail_path(generation_id, cell)
         if path.exists():
             return path
+        population = self.store.population(generation_id, self.settings.breeding())
         cols = 3
         rows = -(-len(population) // cols)
         sheet = Image.new("RGB", (cols * cell[0] + cols - 1, rows * cell[1] + rows - 1), "#334155")
