@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from assemblage.store import Store
-from assemblage.studio.session import StudioSession, StudioSettings
+from assemblage.studio.session import StudioSession
 
 CHROMIUM = "/usr/bin/chromium"
 FLAGS = [
@@ -88,32 +88,16 @@ class Server:
         self.log.close()
 
 
-@pytest.fixture
-def studio_data(tmp_path):
-    store = Store(tmp_path)
-    StudioSession.open(store, "e2e", settings=StudioSettings(n=32, seed=11, preview=(160, 120)))
-    store.close()
-    return tmp_path
-
-
-@pytest.fixture
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
-        yield b
-        b.close()
-
-
 def wait_for_previews(page, timeout=60_000):
     for i in range(9):
         page.wait_for_function(
-            f"() => {{ const el = document.querySelector('[data-testid=preview-{i}] img'); return el && el.src.includes('/files/'); }}",
+            f"() => {{ const el = document.querySelector('[data-testid=preview-{i}] img');"
+            " return el && el.src.includes('/files/'); }",
             timeout=timeout,
         )
         page.wait_for_function(
-            f"() => document.querySelector('[data-testid=stats-{i}]').textContent.includes('objects')",
+            f"() => document.querySelector('[data-testid=stats-{i}]')"
+            ".textContent.includes('objects')",
             timeout=timeout,
         )
 
@@ -132,10 +116,10 @@ def test_breed_open_reload(studio_data, browser):
         page.get_by_text("generation 0").first.wait_for()
         wait_for_previews(page)
         first = preview_sources(page)
-        page.locator("[data-testid=preview-2]").click()
-        page.locator("[data-testid=preview-5]").click()
+        page.locator("[data-testid=parent-2]").click()
+        page.locator("[data-testid=parent-5]").click()
         page.get_by_text("parents: 2, 5").wait_for()
-        page.locator("[data-testid=breed]").click()
+        page.locator("[data-testid=next-generation]").click()
         page.get_by_text("generation 1").first.wait_for()
         wait_for_previews(page)
         second = preview_sources(page)
@@ -172,13 +156,13 @@ def test_sigkill_right_after_breeding_loses_nothing(studio_data, browser):
         page = browser.new_page()
         page.goto(server.url)
         page.get_by_text("generation 0").first.wait_for()
-        page.locator("[data-testid=preview-1]").click()
-        page.locator("[data-testid=preview-3]").click()
+        page.locator("[data-testid=parent-1]").click()
+        page.locator("[data-testid=parent-3]").click()
         page.locator("[data-testid=keep-3]").click()
         page.get_by_text("parents: 1, 3 · keep: 3").wait_for()
-        page.locator("[data-testid=breed]").click()
+        page.locator("[data-testid=next-generation]").click()
         page.get_by_text("generation 1").first.wait_for()
-        page.locator("[data-testid=preview-6]").click()
+        page.locator("[data-testid=parent-6]").click()
         page.get_by_text("parents: 6").wait_for()
     finally:
         server.kill(signal.SIGKILL)  # no chance to flush anything
