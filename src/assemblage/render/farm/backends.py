@@ -181,6 +181,8 @@ class DaskBackend(Backend):
         settings = clusters.cluster_settings(kind, config)
         cluster = clusters.jobqueue_cluster(kind, settings)
         try:
+            where = "cluster configuration" if isinstance(config, dict) else str(config)
+            clusters.check_submission(kind, cluster, where=where)  # refused before any job
             cluster.scale(jobs=int(settings.get("jobs", 1)))
             client = Client(cluster)
         except BaseException:
@@ -205,14 +207,8 @@ class DaskBackend(Backend):
     def run(self, scenes, jobs, token, cancelled):
         (as_completed,) = _distributed("as_completed")
         client = self.client
-        if self._worker_timeout is not None and not client.scheduler_info().get("workers"):
-            try:
-                client.wait_for_workers(1, timeout=self._worker_timeout)
-            except TimeoutError:
-                raise RenderError(
-                    f"no Dask worker joined within {self._worker_timeout:g} s "
-                    "(are the batch jobs queued? check condor_q / squeue)"
-                ) from None
+        if self._worker_timeout is not None:
+            self._wait_for_a_worker(cancelled)
         shipped: list = []
         futures: list = []
         try:
@@ -245,6 +241,23 @@ class DaskBackend(Backend):
         finally:
             if futures or shipped:
                 self._cancel(futures + shipped, token)
+
+    def _wait_for_a_worker(self, cancelled: Callable[[], bool]) -> None:
+        """Wait up to the worker timeout for a first worker (batch jobs may queue a while),
+        honouring a cancel meanwhile."""
+        deadline = time.monotonic() + self._worker_timeout
+        while True:
+            if cancelled():
+                raise RenderCancelled("render cancelled (before any worker joined)")
+            try:
+                self.client.wait_for_workers(1, timeout=0.25)
+                return
+            except TimeoutError:
+                if time.monotonic() >= deadline:
+                    raise RenderError(
+                        f"no Dask worker joined within {self._worker_timeout:g} s "
+                        "(are the batch jobs queued? check condor_q / squeue)"
+                    ) from None
 
     def _cancel(self, futures: list, token: str) -> None:
         client = self.client
@@ -431,6 +444,14 @@ class BackendSpec:
     workers: int | None = None
     cluster: str | None = None
     cluster_config: str | os.PathLike | dict | None = None
+
+    def __str__(self) -> str:
+        if self.cluster is not None:
+            config = self.cluster_config
+            return f"{self.cluster} ({'settings' if isinstance(config, dict) else config})"
+        if self.scheduler in (None, "local"):
+            return "local" + (f", {self.workers} workers" if self.workers else "")
+        return str(self.scheduler)
 
     def open(self) -> Backend:
         """Start the back end (the caller closes it: `with spec.open() as backend:`)."""

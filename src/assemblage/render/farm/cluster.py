@@ -9,6 +9,13 @@ from __future__ import annotations
 
 import inspect
 import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
 from pathlib import Path
 
 from assemblage.fileio import read_text, toml
@@ -28,13 +35,37 @@ def _jobqueue_class(kind: str):
     if name is None:
         raise RenderError(f"cluster {kind!r}: expected {' or '.join(JOBQUEUE)}")
     try:
-        import dask_jobqueue
+        dask_jobqueue = _import_jobqueue()
     except ImportError:
         raise RenderError(
             f"--cluster {kind} needs dask-jobqueue: pip install 'assemblage[cluster]' "
             "(or pip install dask-jobqueue)"
         ) from None
     return getattr(dask_jobqueue, name)
+
+
+def _import_jobqueue():
+    """Import dask_jobqueue, keeping this process's Ctrl-C: its `runner` module replaces the
+    SIGINT handler with a silent `sys.exit()` when imported (exit status 0, no cleanup message),
+    and cannot be imported off the main thread the first time."""
+    if "dask_jobqueue" in sys.modules and sys.modules["dask_jobqueue"] is not None:
+        return sys.modules["dask_jobqueue"]
+    if threading.current_thread() is not threading.main_thread():
+        try:
+            import dask_jobqueue
+        except ValueError:  # signal.signal off the main thread
+            raise RenderError(
+                "dask-jobqueue must be imported on the main thread first: read the cluster "
+                "file there (read_cluster_config) before rendering from a thread"
+            ) from None
+        return dask_jobqueue
+    previous = signal.getsignal(signal.SIGINT)
+    try:
+        import dask_jobqueue
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+    return dask_jobqueue
 
 
 def cluster_keys(kind: str) -> set[str]:
@@ -118,6 +149,8 @@ def validate_cluster_config(kind: str, data, *, where: str = "cluster configurat
     return out
 
 
+#: SLURM's time limit formats: minutes, MM:SS, HH:MM:SS, D-HH, D-HH:MM, D-HH:MM:SS.
+_SLURM_TIME = re.compile(r"^(\d+(:\d{1,2}){0,2}|\d+-\d{1,2}(:\d{1,2}){0,2})$")
 #: Settings that dask-jobqueue takes as a table (HTCondor submit-file attributes).
 _TABLES = {("htcondor", "job_extra_directives"), ("htcondor", "job_extra")}
 
@@ -147,6 +180,9 @@ def _check_value(where: str, kind: str, key: str, value):
     elif key in ("worker_timeout", "death_timeout"):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
             raise bad("a number of seconds > 0")
+    elif key == "walltime" and kind == "slurm":
+        if not (isinstance(value, str) and _SLURM_TIME.match(value.strip())):
+            raise bad('a SLURM time limit such as "01:00:00", "90" (minutes) or "1-12:00:00"')
     elif key in ("scheduler_options", "worker_extra_args_dict"):
         if not isinstance(value, dict):
             raise bad("a table")
@@ -178,6 +214,54 @@ def jobqueue_cluster(kind: str, settings: dict):
         return cls(**settings)
     except (ValueError, TypeError, KeyError) as e:
         raise RenderError(f"{kind} cluster: {e}") from None
+
+
+#: What SLURM's refusals of a job script are about: (words of sbatch's message, the key).
+_REFUSALS = (
+    ("partition", "queue"),
+    ("account", "account"),
+    ("time limit", "walltime"),
+    ("memory", "memory"),
+    ("node configuration", "cores, processes and memory"),
+    ("qos", "job_extra_directives"),
+)
+
+
+def check_submission(kind: str, cluster, *, where: str = "cluster configuration") -> None:
+    """Ask the batch system whether it would run `cluster`'s job, submitting nothing.
+
+    SLURM: `sbatch --test-only` on the job script (partition, account, time limit, cores and
+    memory checked against the cluster's limits); a refusal is one line that names the
+    setting it concerns. HTCondor has no such test: its jobs are checked when submitted.
+    """
+    if str(kind).lower() != "slurm":
+        return
+    sbatch = shutil.which("sbatch")
+    if sbatch is None:
+        raise RenderError(
+            "--cluster slurm needs SLURM's sbatch on PATH (run on a machine of the cluster, "
+            "e.g. its login node)"
+        )
+    with tempfile.TemporaryDirectory(prefix="assemblage-sbatch-") as tmp:
+        script = Path(tmp) / "job.sh"
+        script.write_text(cluster.job_script())
+        try:
+            done = subprocess.run(
+                [sbatch, "--test-only", str(script)],
+                capture_output=True,
+                text=True,
+                timeout=60,
+                stdin=subprocess.DEVNULL,
+            )
+        except subprocess.TimeoutExpired:
+            raise RenderError("sbatch --test-only did not answer within 60 s") from None
+    if done.returncode == 0:
+        return
+    lines = (done.stderr.strip() or done.stdout.strip() or "no reason given").splitlines()
+    message = lines[-1].removeprefix("sbatch: error: ").strip()
+    about = next((key for words, key in _REFUSALS if words in message.lower()), None)
+    hint = f" (check {about})" if about else ""
+    raise RenderError(f"{where}: SLURM refuses the job{hint}: {message}")
 
 
 def cluster_settings(kind: str, config: str | os.PathLike | dict) -> dict:
