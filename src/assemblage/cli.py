@@ -652,21 +652,53 @@ def studio(
         "--scheduler",
         help="Where final renders run: none (threads of the studio), local (a Dask LocalCluster) or tcp://host:8786.",
     ),
+    cluster: str | None = typer.Option(
+        None,
+        "--cluster",
+        help="Final renders on a batch system instead: htcondor or slurm (needs --cluster-config).",
+    ),
+    cluster_config: Path | None = typer.Option(
+        None,
+        "--cluster-config",
+        help="TOML/YAML settings of the --cluster jobs (cores, memory, jobs, ...).",
+    ),
 ):
     """Start the breeding studio in the browser on http://HOST:PORT.
 
     Example: assemblage studio --input photo.jpg --session portrait --port 8080
+
+    Final renders on SLURM: assemblage studio --cluster slurm --cluster-config slurm.yaml
     """
     from assemblage.store import default_folder
     from assemblage.studio.app import serve
 
     folder = data or default_folder()
+    if scheduler not in ("none", "local") and not scheduler.startswith("tcp://"):
+        raise AssemblageError(f"--scheduler {scheduler!r}: expected none, local or tcp://host:port")
+    farm = _studio_farm(scheduler, cluster, cluster_config)
     console.print(
         f"assemblage studio: http://{host}:{port}  (session {session!r}, data in {folder})"
     )
-    if scheduler not in ("none", "local") and not scheduler.startswith("tcp://"):
-        raise AssemblageError(f"--scheduler {scheduler!r}: expected none, local or tcp://host:port")
-    serve(folder, session, input_path=input, host=host, port=port, scheduler=scheduler)
+    serve(folder, session, input_path=input, host=host, port=port, scheduler=farm)
+
+
+def _studio_farm(scheduler: str, cluster: str | None, cluster_config: Path | None):
+    """Where the studio's final renders run: the scheduler's name, or a cluster's BackendSpec
+    (its configuration file checked now, so that a bad key fails before the studio starts)."""
+    if cluster is None and cluster_config is None:
+        return scheduler
+    from assemblage.render.farm import BackendSpec, read_cluster_config
+
+    if cluster is None:
+        raise AssemblageError("--cluster-config needs --cluster htcondor or slurm")
+    if cluster_config is None:
+        raise AssemblageError(f"--cluster {cluster} needs --cluster-config FILE")
+    if scheduler != "none":
+        raise AssemblageError(
+            f"give either --scheduler ({scheduler}) or --cluster ({cluster}), not both"
+        )
+    read_cluster_config(cluster, cluster_config)
+    return BackendSpec(cluster=cluster.lower(), cluster_config=cluster_config)
 
 
 sessions_app = typer.Typer(help="List, export and import studio sessions.", no_args_is_help=True)

@@ -16,6 +16,7 @@ import threading
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from PIL import Image
@@ -30,6 +31,9 @@ from assemblage.fileio import write_atomic
 from assemblage.genome import CHROMOSOMES, Genome, check_chromosome
 from assemblage.library import LibraryError, LibraryObject, ObjectLibrary, load_mesh
 from assemblage.store import GenerationInfo, Store, StoreError
+
+if TYPE_CHECKING:
+    from assemblage.render.farm import BackendSpec
 
 #: Largest upload accepted, in bytes.
 MAX_UPLOAD = 64 * 1024 * 1024
@@ -550,12 +554,13 @@ class StudioSession:
         size: tuple[int, int] = (1280, 720),
         quality: str = "final",
         slices: int | None = None,
-        scheduler: str | None = None,
+        scheduler: str | BackendSpec | None = None,
         on_slice: Callable | None = None,
         cancel: threading.Event | None = None,
     ) -> Path:
         """Render individual `index` with POV-Ray in slices on the farm (`scheduler`: "none" —
-        threads of this process —, "local", "tcp://…"); recorded in the store.
+        threads of this process —, "local", "tcp://…", or a BackendSpec such as a SLURM
+        cluster's); recorded in the store.
 
         `on_slice(index, (start, stop), image_so_far)` reports each merged slice; setting
         `cancel` stops the render (RenderCancelled) and leaves no POV-Ray process behind.
@@ -575,7 +580,11 @@ class StudioSession:
                 self.assemblage(index),
                 target,
                 RenderRequest(size=size, quality=quality, slices=slices),
-                backend=BackendSpec(scheduler or "none"),
+                backend=(
+                    scheduler
+                    if isinstance(scheduler, BackendSpec)
+                    else BackendSpec(scheduler or "none")
+                ),
                 on_slice=on_slice,
                 cancel=cancel,
             )
