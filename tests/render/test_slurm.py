@@ -32,6 +32,7 @@ from assemblage.render.farm import (
     RenderCancelled,
     render_population,
     render_scenes,
+    validate_cluster_config,
 )
 from assemblage.render.farm.worker import SCENE_DIR
 from assemblage.render.povray import RenderError, run_povray, write_scene
@@ -402,3 +403,38 @@ def test_cli_studio_refuses_a_bad_cluster_file_before_it_starts(tmp_path):
     assert result.exit_code == 1 and "unknown slurm setting 'partition'" in result.output
     result = runner.invoke(app, ["studio", "--data", str(tmp_path), "--cluster", "slurm"])
     assert result.exit_code == 1 and "needs --cluster-config" in result.output
+
+
+# -- without a running cluster ----------------------------------------------------------------
+def test_importing_dask_jobqueue_keeps_ctrl_c():
+    """dask_jobqueue's runner replaces SIGINT with a silent sys.exit() when imported."""
+    pytest.importorskip("dask_jobqueue")
+    code = (
+        "import signal\n"
+        "from assemblage.render.farm import cluster\n"
+        "cluster.cluster_keys('slurm')\n"
+        "assert signal.getsignal(signal.SIGINT) is signal.default_int_handler\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+
+
+@pytest.mark.parametrize("walltime", ["90", "30:00", "01:00:00", "2-12", "2-12:30", "1-00:00:00"])
+def test_slurm_walltime_formats(walltime):
+    pytest.importorskip("dask_jobqueue")
+    settings = {"cores": 1, "memory": "1GB", "walltime": walltime}
+    assert validate_cluster_config("slurm", settings)["walltime"] == walltime
+    with pytest.raises(RenderError, match="walltime = '1h' is not a SLURM time limit"):
+        validate_cluster_config("slurm", {**settings, "walltime": "1h"})
+
+
+def test_slurm_without_sbatch_is_refused_with_a_hint(tmp_path, monkeypatch):
+    pytest.importorskip("dask_jobqueue")
+    monkeypatch.setenv("PATH", str(tmp_path))  # no sbatch here
+    settings = {
+        "cores": 1,
+        "memory": "1GB",
+        "scheduler_options": {"host": "127.0.0.1", "dashboard_address": "127.0.0.1:0"},
+    }
+    with pytest.raises(RenderError, match="needs SLURM's sbatch on PATH"):
+        DaskBackend.jobqueue("slurm", settings)
