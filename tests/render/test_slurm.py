@@ -196,27 +196,32 @@ def test_population_of_nine_final_renders_bit_identical(slurm, population, tmp_p
 
 
 def test_scancel_of_a_job_mid_render_reruns_its_slices_elsewhere(slurm, slow_scenes, tmp_path):
+    """The first job holds the only copy of the scenes (the second joins after they were
+    shipped, as batch jobs do); `scancel` it mid-slice: every slice still renders, in the
+    other job, and the images are those of single runs."""
     scenes, references = slow_scenes
-    spec = BackendSpec(cluster="slurm", cluster_config=write_config(slurm, tmp_path / "c.yaml"))
+    config = write_config(slurm, tmp_path / "c.yaml", jobs=1)
     results: list = []
-    with spec.open() as backend:
+    with BackendSpec(cluster="slurm", cluster_config=config).open() as backend:
         thread, box = render_in_thread(
             render_scenes,
             scenes=scenes,
             paths=[tmp_path / "a.png", tmp_path / "b.png"],
-            request=RenderRequest(size=SIZE, quality="final"),
+            request=RenderRequest(size=SIZE, quality="final", slices=3),
             backend=backend,
             results=results,
         )
         try:
             assert wait_until(lambda: povrays(slurm), 90), f"no slice started\n{slurm.logs()}"
-            victim = povrays(slurm)[0]
-            job = victim.environ()["SLURM_JOB_ID"]
+            (first,) = [j["id"] for j in slurm.jobs()]
+            backend.client.cluster.scale(jobs=2)  # a second job joins late
+            assert wait_until(lambda: len(backend.client.scheduler_info()["workers"]) == 2, 90)
+            (victim,) = [p for p in povrays(slurm) if p.environ()["SLURM_JOB_ID"] == first]
             start = int(next(a for a in victim.cmdline() if a.startswith("+SR"))[3:]) - 1
             scene = scene_of(victim, slurm)
-            slurm.command("scancel", job)
+            slurm.command("scancel", first)
             assert wait_until(lambda: not victim.is_running(), 15), "POV-Ray outlived its job"
-            assert wait_until(lambda: all(j["id"] != job for j in slurm.jobs()), 30)
+            assert wait_until(lambda: all(j["id"] != first for j in slurm.jobs()), 30)
             thread.join(180)
             assert not thread.is_alive(), "the render did not finish after scancel"
             assert "error" not in box, box.get("error")

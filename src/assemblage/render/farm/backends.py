@@ -237,7 +237,13 @@ class DaskBackend(Backend):
                     continue
                 for future in batch:
                     left -= 1
-                    yield _result(future, job_of[future.key])
+                    job = job_of[future.key]
+                    if future.status == "cancelled" and not cancelled():
+                        # The scheduler drops the slices of a scene lost with every worker that
+                        # held it (a batch job ended before the others joined): run them again.
+                        yield LostSlice(job, "its scene was lost with the workers that held it")
+                        continue
+                    yield _result(future, job)
         finally:
             if futures or shipped:
                 self._cancel(futures + shipped, token)
