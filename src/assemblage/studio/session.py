@@ -18,6 +18,7 @@ import threading
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from PIL import Image
@@ -32,6 +33,9 @@ from assemblage.fileio import write_atomic
 from assemblage.genome import CHROMOSOMES, Genome, check_chromosome
 from assemblage.library import LibraryError, LibraryObject, ObjectLibrary, load_mesh
 from assemblage.store import GenerationInfo, Store, StoreError
+
+if TYPE_CHECKING:
+    from assemblage.render.farm import BackendSpec
 
 #: Largest upload accepted, in bytes.
 MAX_UPLOAD = 64 * 1024 * 1024
@@ -785,13 +789,14 @@ class StudioSession:
         size: tuple[int, int] = (1280, 720),
         quality: str = "final",
         slices: int | None = None,
-        scheduler: str | None = None,
+        scheduler: str | BackendSpec | None = None,
         on_slice: Callable | None = None,
         cancel: threading.Event | None = None,
     ) -> Path:
         """Render individual `index` with POV-Ray in slices on the farm (`scheduler`: "none" —
-        threads of this process —, "local", "tcp://…"); recorded in the store, with its
-        progress slice by slice (`begin_render` + `run_render`).
+        threads of this process —, "local", "tcp://…", or a BackendSpec such as a SLURM
+        cluster's); recorded in the store, with its progress slice by slice (`begin_render` +
+        `run_render`).
 
         `on_slice(index, (start, stop), image_so_far)` reports each merged slice (a fresh array
         each time); setting `cancel` stops the render (RenderCancelled) and leaves no POV-Ray
@@ -809,7 +814,7 @@ class StudioSession:
         size: tuple[int, int] = (1280, 720),
         quality: str = "final",
         slices: int | None = None,
-        scheduler: str | None = None,
+        scheduler=None,
     ) -> int:
         """Record a final render of `index` as running, with its slice plan; returns its id.
         Automatic slices (None) are AUTO_SLICES, so the progress moves slice by slice."""
@@ -834,7 +839,7 @@ class StudioSession:
             plan=[(sl.start, sl.stop) for sl in plan],
             options={
                 "background": self.settings.background,
-                "scheduler": scheduler or "none",
+                **_farm_options(scheduler),
                 "key": self._key(genome),
             },
         )
@@ -903,6 +908,8 @@ class StudioSession:
                     background=background,
                     slices=len(row["plan"]),
                     scheduler=options.get("scheduler", "none"),
+                    cluster=options.get("cluster"),
+                    cluster_config=options.get("cluster_config"),
                     on_slice=merged,
                     cancel=cancel,
                 )
@@ -986,6 +993,23 @@ def render_size(aspect: float, preset) -> tuple[int, int]:
     if aspect >= 1:
         return long, max(16, int(round(long / aspect)))
     return max(16, int(round(long * aspect))), long
+
+
+def _farm_options(scheduler) -> dict:
+    """Where a final render runs, as JSON for the store: a scheduler's name, or a cluster's
+    BackendSpec (its kind and configuration file)."""
+    from assemblage.render.farm import BackendSpec
+
+    if isinstance(scheduler, BackendSpec) and scheduler.cluster is not None:
+        config = scheduler.cluster_config
+        return {
+            "scheduler": None,
+            "cluster": scheduler.cluster,
+            "cluster_config": config if isinstance(config, dict) else str(config),
+        }
+    if isinstance(scheduler, BackendSpec):
+        return {"scheduler": scheduler.scheduler or "local"}
+    return {"scheduler": scheduler or "none"}
 
 
 def _render_missing(assemblage, target, image, row, done, background, merged, cancel) -> None:
