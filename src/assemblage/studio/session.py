@@ -78,6 +78,8 @@ class StudioSettings:
             (
                 self.seed is None or 0 <= self.seed < 2**63,
                 "seed must be a whole number in [0, 2**63)",
+            ),
+            (
                 self.background in BACKGROUNDS,
                 f"background must be one of {', '.join(BACKGROUNDS)}",
             ),
