@@ -5,7 +5,8 @@ AssemblageError                 base: the CLI and the studio show str(error) as 
 ├── GenomeError                 a genome file or genome value that is not valid
 ├── InputError                  an input image or mesh that cannot be used
 │   ├── LibraryError            an object library (file, entry or mesh) that cannot be used
-│   └── LayoutError             a parametrisation method that failed on a mesh (the next is tried)
+│   ├── LayoutError             a parametrisation method that failed on a mesh (the next is tried)
+│   └── PreparationCancelled    a mesh preparation cancelled by its hook or an interrupt
 ├── EvolutionError              a breeding request that cannot be carried out
 ├── OutputError                 an output path that cannot be written (e.g. a folder)
 ├── ExportError                 an export that cannot be written (format, option, size, tool)
@@ -55,6 +56,10 @@ class LibraryError(InputError):
 
 class LayoutError(InputError):
     """A parametrisation method that failed on this mesh (the next method is tried)."""
+
+
+class PreparationCancelled(InputError):
+    """A mesh preparation stopped by its `cancel` hook (or Ctrl-C); nothing is cached."""
 
 
 class EvolutionError(AssemblageError, ValueError):

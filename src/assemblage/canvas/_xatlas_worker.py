@@ -22,9 +22,12 @@ def main(argv: list[str]) -> int:
     atlas = xatlas.Atlas()
     atlas.add_mesh(vertices, faces)
     charts = xatlas.ChartOptions()
+    charts.max_iterations = 1  # one pass of chart growing: the layout only places points
     pack = xatlas.PackOptions()
     pack.resolution = resolution
-    pack.padding = 2
+    pack.padding = 1
+    pack.bruteForce = False
+    pack.blockAlign = True  # faster packing, on 4×4 texel blocks
     atlas.generate(charts, pack)
     if atlas.atlas_count != 1:
         return 3

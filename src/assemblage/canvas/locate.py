@@ -88,7 +88,8 @@ class TriangleLocator:
         Parameters
         ----------
         points : (k, 2) float
-        count : also return how many triangles contain each point (> 1 only where triangles overlap).
+        count : also return how many triangles contain each point (> 1 only where triangles
+            overlap).
 
         Returns
         -------

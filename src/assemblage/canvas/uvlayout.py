@@ -1,10 +1,13 @@
-"""Parametrisation of a mesh into the unit square: own UVs, LSCM, xatlas, and a fallback atlas.
+"""Parametrisation of a mesh into the unit square: own UVs, LSCM, xatlas, and the project's charts.
 
 Every layout is per face corner, `(f, 3, 2)` float64, in the merged mesh's face order, mapped into
 the unit square by one uniform scale with its bounding-box minimum at (0, 0), and checked for
-overlapping triangles (`overlapping_pairs`). `parametrise` tries, for `uv="auto"`: the file's own
-UVs; free-boundary LSCM (libigl) on a disk; xatlas in a child process with a timeout; and last
-`chart_layout`, which always succeeds.
+overlapping triangles (`overlapping_pairs`). A layout whose overlaps cover at most
+`OVERLAP_AREA_LIMIT` of its area (real scans through xatlas have a few) is kept, one triangle of
+each overlapping pair dropped from it (those faces are then reached by no (u, v)); more is refused.
+`parametrise` tries, for `uv="auto"`: the file's own UVs; free-boundary LSCM (libigl) on a disk;
+xatlas in a child process with a timeout for meshes up to `ATLAS_MAX_FACES`; and last the
+charts of `canvas.charts` (region growing, LSCM per chart, packing), which always succeed.
 """
 
 from __future__ import annotations
@@ -19,20 +22,31 @@ from pathlib import Path
 import numpy as np
 
 from assemblage import geometry
+from assemblage.canvas.charts import flat_triangles, pack_charts
+from assemblage.canvas.planar import (
+    OVERLAP_EPS,
+    count_charts,
+    normalise,
+    overlap_area,
+    overlapping_pairs,
+    signed_areas,
+)
 from assemblage.errors import InputError, LayoutError
 
 METHODS = ("auto", "mesh", "lscm", "atlas")
-#: Seconds xatlas may run before the fallback atlas is used (env ASSEMBLAGE_ATLAS_TIMEOUT).
-ATLAS_TIMEOUT = 120.0
-#: Meshes with more triangles than this skip xatlas (measured: > 300 s at 327k faces).
-ATLAS_MAX_FACES = 250_000
-#: xatlas packing resolution (texels on a side).
-ATLAS_RESOLUTION = 1024
-#: Overlap tolerance, as a fraction of the layout's extent.
-OVERLAP_EPS = 1e-9
+#: Seconds xatlas may run before the project's charts are used (env ASSEMBLAGE_ATLAS_TIMEOUT).
+ATLAS_TIMEOUT = 60.0
+#: Meshes with more triangles than this skip xatlas for the project's charts (measured here:
+#: xatlas 118 s and 1,767 charts on a 98k-face scan, the charts 3 s and 166).
+ATLAS_MAX_FACES = 30_000
+#: xatlas packing resolution (texels on a side): lower packs faster.
+ATLAS_RESOLUTION = 512
 #: Overlapping area a layout may have, as a fraction of its used area: real files have a few
 #: flipped slivers (spot's own UVs: 5 pairs, 3e-8 of the square) that matter to no placement.
 OVERLAP_AREA_TOLERANCE = 1e-4
+#: Overlapping area beyond which a layout is refused; up to it, one triangle of each overlapping
+#: pair is dropped from the layout (the issue's "clear limit": 0.5 %).
+OVERLAP_AREA_LIMIT = 5e-3
 #: Overlapping pairs beyond which a layout is refused without measuring the overlapped area.
 OVERLAP_PAIRS_LIMIT = 20_000
 WORKER = Path(__file__).with_name("_xatlas_worker.py")
@@ -59,8 +73,13 @@ def parametrise(
     uv: str = "auto",
     atlas_timeout: float | None = None,
     label: str = "mesh",
+    progress=None,
+    cancelled=None,
 ) -> Layout:
     """The layout of a merged mesh by the method `uv` (see module docstring).
+
+    progress : called with (fraction, what) while charts are made; cancelled : a callable polled
+    while xatlas runs and between charts (True: `PreparationCancelled`).
 
     Raises
     ------
@@ -76,19 +95,30 @@ def parametrise(
     )
     notes: list[str] = []
 
-    def checked(tri: np.ndarray, method: str) -> Layout:
+    def checked(tri: np.ndarray, method: str, charts: int | None = None) -> Layout:
         tri = normalise(tri)
         used = float(np.abs(signed_areas(tri)).sum())
-        bad = overlapping_pairs(tri)
+        bad = overlapping_pairs(tri) if charts is None else np.zeros((0, 2), np.int64)
         if len(bad):
             what = f"the {method} layout has {len(bad):,} overlapping triangle pair(s)"
             if len(bad) > OVERLAP_PAIRS_LIMIT:
                 raise LayoutError(f"{label}: {what}")
             overlap = overlap_area(tri, bad)
-            if overlap > OVERLAP_AREA_TOLERANCE * used:
-                raise LayoutError(f"{label}: {what}, {overlap / used:.2%} of its area")
-            notes.append(f"{what} ({overlap / used:.1e} of its area; accepted)")
-        return Layout(tri, method, used, count_charts(tri), notes)
+            if overlap > OVERLAP_AREA_LIMIT * used:
+                raise LayoutError(
+                    f"{label}: {what}, {overlap / used:.2%} of its area "
+                    f"(more than {OVERLAP_AREA_LIMIT:.1%})"
+                )
+            if overlap <= OVERLAP_AREA_TOLERANCE * used:
+                notes.append(f"{what} ({overlap / used:.1e} of its area; accepted)")
+            else:
+                tri, dropped = drop_overlaps(tri, bad)
+                used = float(np.abs(signed_areas(tri)).sum())
+                notes.append(
+                    f"{what} ({overlap / used:.2%} of its area): dropped {dropped:,} "
+                    "triangle(s) from the layout"
+                )
+        return Layout(tri, method, used, count_charts(tri) if charts is None else charts, notes)
 
     if uv in ("auto", "mesh"):
         if tex_uv is None:
@@ -126,11 +156,18 @@ def parametrise(
             f"{len(faces):,} triangles: more than xatlas handles in time ({ATLAS_MAX_FACES:,})"
         )
     else:
+        if progress is not None:
+            progress(0.0, "xatlas")
         try:
-            return checked(xatlas_layout(vertices, faces, timeout=timeout), "atlas")
+            return checked(
+                xatlas_layout(vertices, faces, timeout=timeout, cancelled=cancelled), "atlas"
+            )
         except LayoutError as e:
             notes.append(str(e).split(": ", 1)[-1])
-    return checked(chart_layout(vertices, faces), "charts")
+    from assemblage.canvas.charts import chart_atlas
+
+    tri, charts = chart_atlas(vertices, faces, progress=progress, cancelled=cancelled)
+    return checked(tri, "charts", charts=len(np.unique(charts)))
 
 
 # -- methods ---------------------------------------------------------------------------------
@@ -158,32 +195,25 @@ def lscm(vertices, faces) -> np.ndarray:
 
 
 def xatlas_layout(
-    vertices, faces, *, timeout: float, resolution: int = ATLAS_RESOLUTION
+    vertices, faces, *, timeout: float, resolution: int = ATLAS_RESOLUTION, cancelled=None
 ) -> np.ndarray:
     """xatlas charts and packing, run in a child process: (f, 3, 2) corner UVs.
 
     Raises LayoutError when the child crashes, runs past `timeout` seconds or gives a layout that
-    does not match the faces.
+    does not match the faces; PreparationCancelled (the child killed) when `cancelled()` turns
+    True or on Ctrl-C.
     """
     f = np.asarray(faces, dtype=np.int64)
     with tempfile.TemporaryDirectory(prefix="assemblage-xatlas-") as tmp:
         source, target = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
         np.savez(source, vertices=np.asarray(vertices, dtype=np.float32), faces=f.astype(np.uint32))
-        try:
-            done = subprocess.run(
-                [sys.executable, str(WORKER), str(source), str(target), str(int(resolution))],
-                timeout=timeout,
-                capture_output=True,
-                stdin=subprocess.DEVNULL,
-            )
-        except subprocess.TimeoutExpired:
-            raise LayoutError(f"mesh: xatlas ran past its timeout of {timeout:g} s") from None
-        if done.returncode != 0 or not target.exists():
-            why = (
-                f"signal {-done.returncode}"
-                if done.returncode < 0
-                else f"exit status {done.returncode}"
-            )
+        returncode = _run_child(
+            [sys.executable, str(WORKER), str(source), str(target), str(int(resolution))],
+            timeout,
+            cancelled,
+        )
+        if returncode != 0 or not target.exists():
+            why = f"signal {-returncode}" if returncode < 0 else f"exit status {returncode}"
             raise LayoutError(f"mesh: xatlas failed ({why})")
         with np.load(target) as out:
             vmapping, indices, uvs = (
@@ -196,10 +226,62 @@ def xatlas_layout(
     return np.asarray(uvs, dtype=np.float64)[indices]
 
 
+def _run_child(command: list[str], timeout: float, cancelled) -> int:
+    """Run a child process to its end, killed past `timeout` seconds (LayoutError), when
+    `cancelled()` turns True or on Ctrl-C (PreparationCancelled): its exit status."""
+    import time
+
+    from assemblage.errors import PreparationCancelled
+
+    child = subprocess.Popen(
+        command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    deadline = time.monotonic() + timeout
+    try:
+        while True:
+            try:
+                return child.wait(timeout=0.1)
+            except subprocess.TimeoutExpired:
+                pass
+            if cancelled is not None and cancelled():
+                raise PreparationCancelled("mesh preparation cancelled")
+            if time.monotonic() > deadline:
+                raise LayoutError(f"mesh: xatlas ran past its timeout of {timeout:g} s")
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+
+
+def drop_overlaps(tri: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, int]:
+    """The layout without one triangle of each overlapping pair (the one in more pairs, else the
+    smaller), each collapsed onto its centroid so that no point finds it: ((f, 3, 2), count)."""
+    tri = tri.copy()
+    area = np.abs(signed_areas(tri))
+    degree = np.bincount(pairs.ravel(), minlength=len(tri))
+    dropped = np.zeros(len(tri), dtype=bool)
+    # the pairs in order of the triangles' degree: drop the busier (or smaller) side once
+    for i, j in pairs.tolist():
+        if dropped[i] or dropped[j]:
+            continue
+        pick = i if (degree[i], -area[i]) >= (degree[j], -area[j]) else j
+        dropped[pick] = True
+    tri[dropped] = tri[dropped].mean(1, keepdims=True)
+    return tri, int(dropped.sum())
+
+
 def chart_layout(vertices, faces) -> np.ndarray:
-    """A layout that always exists: charts of faces facing one of the six axis directions,
-    projected along it, packed on shelves; a chart that overlaps itself is split into single
-    triangles, which cannot. (f, 3, 2) corner UVs in world units."""
+    """The project's own atlas (`canvas.charts.chart_atlas`): charts grown on normals, flattened
+    by LSCM, packed; always valid. (f, 3, 2) corner UVs in world units."""
+    from assemblage.canvas.charts import chart_atlas
+
+    return chart_atlas(vertices, faces)[0]
+
+
+def _axis_chart_layout(vertices, faces) -> np.ndarray:
+    """The former fallback (kept for comparison in the benchmark): charts of faces facing one of
+    the six axis directions, projected along it, packed; a chart that overlaps itself is split
+    into single triangles. (f, 3, 2) corner UVs in world units."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     p = v[f]
@@ -222,224 +304,11 @@ def chart_layout(vertices, faces) -> np.ndarray:
     bad = overlapping_pairs(normalise(packed))
     if len(bad):
         split = np.isin(charts, np.unique(charts[bad.ravel()]))
-        tri[split] = _flat_triangles(p[split])
+        tri[split] = flat_triangles(p[split])
         charts = charts.copy()
         charts[split] = charts.max() + 1 + np.arange(int(split.sum()))
         packed = pack_charts(tri, charts)
     return packed
-
-
-def pack_charts(tri: np.ndarray, charts: np.ndarray, *, padding: float | None = None) -> np.ndarray:
-    """Translate each chart (faces with one chart id) onto shelves without overlap: (f, 3, 2)."""
-    ids, inverse = np.unique(charts, return_inverse=True)
-    m = len(ids)
-    lo = np.full((m, 2), np.inf)
-    hi = np.full((m, 2), -np.inf)
-    np.minimum.at(lo, inverse, tri.min(1))
-    np.maximum.at(hi, inverse, tri.max(1))
-    size = hi - lo
-    if padding is None:
-        padding = 0.004 * float(np.sqrt((size[:, 0] * size[:, 1]).sum() + 1e-300))
-    w, h = size[:, 0] + padding, size[:, 1] + padding
-    width = max(float(w.max()), float(np.sqrt((w * h).sum())) * 1.05)
-    order = np.argsort(-h, kind="stable")
-    x = y = shelf = 0.0
-    offset = np.zeros((m, 2))
-    for i in order.tolist():
-        if x + w[i] > width and x > 0:
-            x, y, shelf = 0.0, y + shelf, 0.0
-        offset[i] = (x, y)
-        x += w[i]
-        shelf = max(shelf, h[i])
-    return tri - lo[inverse][:, None, :] + offset[inverse][:, None, :]
-
-
-# -- checks ----------------------------------------------------------------------------------
-def normalise(tri: np.ndarray) -> np.ndarray:
-    """Map corner UVs into the unit square: kept as they are when inside it, otherwise
-    `(uv − min) / max(extent)` (one uniform scale, bounding-box minimum at (0, 0))."""
-    tri = np.asarray(tri, dtype=np.float64)
-    lo, hi = tri.reshape(-1, 2).min(0), tri.reshape(-1, 2).max(0)
-    if (lo >= 0).all() and (hi <= 1).all():
-        return tri.copy()
-    extent = float((hi - lo).max())
-    if not extent > 0:
-        raise LayoutError("mesh: the layout has no extent")
-    return (tri - lo) / extent
-
-
-def signed_areas(tri: np.ndarray) -> np.ndarray:
-    """Signed area of each layout triangle: (f,) float64 (> 0 counter-clockwise)."""
-    e1 = tri[:, 1] - tri[:, 0]
-    e2 = tri[:, 2] - tri[:, 0]
-    return 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-
-
-def count_charts(tri: np.ndarray) -> int:
-    """Connected pieces of the layout: faces joined where they share two corner positions."""
-    if not len(tri):
-        return 0
-    points = np.ascontiguousarray(tri.reshape(-1, 2) + 0.0).view(np.complex128).ravel()
-    _, ids = np.unique(points, return_inverse=True)
-    return int(geometry.face_components(ids.reshape(len(tri), 3)).max()) + 1
-
-
-def overlapping_pairs(
-    tri: np.ndarray, *, eps: float | None = None, chunk: int = 1 << 21
-) -> np.ndarray:
-    """Pairs of layout triangles whose interiors overlap: (p, 2) int64, i < j.
-
-    Exact separating-axis tests (touching along an edge or at a corner is not an overlap) on the
-    candidate pairs of a hierarchical grid: each triangle belongs to the level whose cells are as
-    large as it is, and meets the triangles of its level and the smaller ones in its cells, so the
-    number of candidates stays near linear however uneven the triangle sizes are. Zero-area
-    triangles are skipped (they hold no points).
-    """
-    tri = np.asarray(tri, dtype=np.float64)
-    lo = np.minimum(np.minimum(tri[:, 0], tri[:, 1]), tri[:, 2])
-    hi = np.maximum(np.maximum(tri[:, 0], tri[:, 1]), tri[:, 2])
-    area = np.abs(signed_areas(tri))
-    origin = lo.min(0)
-    extent = max(float((hi.max(0) - origin).max()), 1e-300)
-    eps = OVERLAP_EPS * extent if eps is None else eps
-    size = (hi - lo).max(1)
-    good = np.flatnonzero(area > 1e-24 * extent * extent)
-    if len(good) < 2:
-        return np.zeros((0, 2), dtype=np.int64)
-    level = np.clip(
-        np.floor(np.log2(extent / np.maximum(size[good], extent * 2.0**-20))), 0, 20
-    ).astype(np.int64)
-    level_of = np.full(len(tri), -1, dtype=np.int64)
-    level_of[good] = level
-    found = []
-    for lvl in np.unique(level):
-        cell = extent / 2.0**lvl
-        g = int(2**lvl) + 2
-        owners = good[level == lvl]
-        visitors = good[level >= lvl]
-        okey, otri = _cells(lo[owners], hi[owners], owners, origin, cell, g)
-        vkey, vtri = _cells(lo[visitors], hi[visitors], visitors, origin, cell, g)
-        order = np.argsort(vkey, kind="stable")
-        vkey, vtri = vkey[order], vtri[order]
-        left = np.searchsorted(vkey, okey, "left")
-        count = np.searchsorted(vkey, okey, "right") - left
-        for s in _chunks(count, chunk):
-            n = count[s]
-            total = int(n.sum())
-            if not total:
-                continue
-            a = np.repeat(otri[s], n)
-            pos = np.repeat(left[s] - (np.cumsum(n) - n), n) + np.arange(total)
-            b = vtri[pos]
-            same_level = level_of[b] == lvl
-            keep = (a != b) & (~same_level | (a < b))
-            a, b = a[keep], b[keep]
-            keep = (lo[a] < hi[b] - eps).all(1) & (lo[b] < hi[a] - eps).all(1)
-            a, b = a[keep], b[keep]
-            if len(a):
-                hit = _overlap(tri[a], tri[b], eps)
-                if hit.any():
-                    found.append(
-                        np.stack([np.minimum(a[hit], b[hit]), np.maximum(a[hit], b[hit])], 1)
-                    )
-    if not found:
-        return np.zeros((0, 2), dtype=np.int64)
-    return np.unique(np.concatenate(found), axis=0)
-
-
-def overlap_area(tri: np.ndarray, pairs: np.ndarray) -> float:
-    """Total area of the intersections of triangle pairs (p, 2) of a layout (f, 3, 2)."""
-    total = 0.0
-    for i, j in pairs.tolist():
-        total += _polygon_area(_clip(list(tri[i]), tri[j]))
-    return total
-
-
-def _clip(polygon: list, triangle: np.ndarray) -> list:
-    """Sutherland–Hodgman: the part of a convex polygon inside a triangle."""
-    if signed_areas(triangle[None])[0] < 0:
-        triangle = triangle[::-1]
-    for k in range(3):
-        a, b = triangle[k], triangle[(k + 1) % 3]
-        d = b - a
-        side = [d[0] * (p[1] - a[1]) - d[1] * (p[0] - a[0]) for p in polygon]
-        out = []
-        for m in range(len(polygon)):
-            p, q = polygon[m - 1], polygon[m]
-            sp, sq = side[m - 1], side[m]
-            if sq >= 0:
-                if sp < 0:
-                    out.append(p + (q - p) * (sp / (sp - sq)))
-                out.append(q)
-            elif sp >= 0:
-                out.append(p + (q - p) * (sp / (sp - sq)))
-        polygon = out
-        if len(polygon) < 3:
-            return []
-    return polygon
-
-
-def _polygon_area(polygon: list) -> float:
-    if len(polygon) < 3:
-        return 0.0
-    p = np.asarray(polygon)
-    return 0.5 * abs(float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])))
-
-
-def _chunks(count: np.ndarray, limit: int):
-    """Slices of `count` whose sums stay near `limit`."""
-    if count.sum() <= limit:
-        yield slice(0, len(count))
-        return
-    csum = np.cumsum(count)
-    start = 0
-    while start < len(count):
-        base = csum[start - 1] if start else 0
-        stop = int(np.searchsorted(csum, base + limit, "right"))
-        stop = max(stop, start + 1)
-        yield slice(start, stop)
-        start = stop
-
-
-def _cells(lo, hi, ids, origin, cell, g):
-    """Grid cells touched by each bounding box: (keys (e,) int64, triangle ids (e,))."""
-    c0 = np.floor((lo - origin) / cell).astype(np.int64)
-    c1 = np.floor((hi - origin) / cell).astype(np.int64)
-    nx = c1[:, 0] - c0[:, 0] + 1
-    ny = c1[:, 1] - c0[:, 1] + 1
-    per = nx * ny
-    owner = np.repeat(np.arange(len(ids)), per)
-    local = np.arange(int(per.sum())) - np.repeat(np.cumsum(per) - per, per)
-    cx = c0[owner, 0] + local % nx[owner]
-    cy = c0[owner, 1] + local // nx[owner]
-    return cy * g + cx, ids[owner]
-
-
-def _overlap(a: np.ndarray, b: np.ndarray, eps: float) -> np.ndarray:
-    """Separating-axis test of triangle pairs (p, 3, 2): True where no edge normal of either
-    triangle separates them by more than -eps (their interiors overlap)."""
-    ax, ay = [a[:, i, 0] for i in range(3)], [a[:, i, 1] for i in range(3)]
-    bx, by = [b[:, i, 0] for i in range(3)], [b[:, i, 1] for i in range(3)]
-    separated = np.zeros(len(a), dtype=bool)
-    for tx, ty in ((ax, ay), (bx, by)):
-        for i in range(3):
-            j = (i + 1) % 3
-            nx, ny = ty[i] - ty[j], tx[j] - tx[i]
-            length = np.hypot(nx, ny)
-            length[length == 0] = 1.0
-            nx, ny = nx / length, ny / length
-            pa = [ax[k] * nx + ay[k] * ny for k in range(3)]
-            pb = [bx[k] * nx + by[k] * ny for k in range(3)]
-            amax, amin = (
-                np.maximum(np.maximum(pa[0], pa[1]), pa[2]),
-                np.minimum(np.minimum(pa[0], pa[1]), pa[2]),
-            )
-            bmax, bmin = (
-                np.maximum(np.maximum(pb[0], pb[1]), pb[2]),
-                np.minimum(np.minimum(pb[0], pb[1]), pb[2]),
-            )
-            separated |= (amax <= bmin + eps) | (bmax <= amin + eps)
-    return ~separated
 
 
 # -- helpers of the fallback atlas -----------------------------------------------------------
@@ -460,13 +329,19 @@ def _smoothed_face_normals(v, f, normal, rounds: int = 2) -> np.ndarray:
     return out
 
 
-def _flat_triangles(p: np.ndarray) -> np.ndarray:
-    """Each triangle (t, 3, 3) laid flat on its own with its first edge along +u: (t, 3, 2)."""
-    e0 = p[:, 1] - p[:, 0]
-    e2 = p[:, 2] - p[:, 0]
-    l0 = np.linalg.norm(e0, axis=1)
-    out = np.zeros((len(p), 3, 2))
-    out[:, 1, 0] = l0
-    out[:, 2, 0] = (e0 * e2).sum(1) / l0
-    out[:, 2, 1] = np.linalg.norm(np.cross(e0, e2), axis=1) / l0
-    return out
+__all__ = [
+    "METHODS",
+    "OVERLAP_EPS",
+    "Layout",
+    "chart_layout",
+    "count_charts",
+    "drop_overlaps",
+    "lscm",
+    "normalise",
+    "overlap_area",
+    "overlapping_pairs",
+    "pack_charts",
+    "parametrise",
+    "signed_areas",
+    "xatlas_layout",
+]
