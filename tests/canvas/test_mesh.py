@@ -36,10 +36,11 @@ def cache_folder(tmp_path_factory):
 def canvas():
     opened: dict[str, MeshCanvas] = {}
 
-    def open_(name: str, uv: str = "auto") -> MeshCanvas:
-        if (name, uv) not in opened:
-            opened[name, uv] = MeshCanvas.open(MESHES / name, uv=uv)
-        return opened[name, uv]
+    def open_(name: str, uv: str = "auto", placement: str = "uv") -> MeshCanvas:
+        """The paper's placement unless told: these tests are about the layout."""
+        if (name, uv, placement) not in opened:
+            opened[name, uv, placement] = MeshCanvas.open(MESHES / name, uv=uv, placement=placement)
+        return opened[name, uv, placement]
 
     return open_
 

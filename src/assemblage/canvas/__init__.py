@@ -20,8 +20,8 @@ palette colour `assemblage.assemble.kind_palette(K)[kind]`.
     MeshCanvas      canvas/mesh.py    the surface of a 3D model, through its parametrisation;
                                       `model()` gives the source model to draw under the objects
 
-`open_canvas(path, uv="auto", **options)` opens either, by the file's extension; the command
-line, the library and the studio all open their inputs with it.
+`open_canvas(path, uv="auto", placement="auto", **options)` opens either, by the file's
+extension; the command line, the library and the studio all open their inputs with it.
 """
 
 from __future__ import annotations
@@ -35,24 +35,31 @@ from assemblage.canvas.mesh import MeshCanvas
 from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES
 
 
-def open_canvas(path: str | os.PathLike, uv: str = "auto", **options) -> Canvas:
+def open_canvas(
+    path: str | os.PathLike, uv: str = "auto", *, placement: str = "auto", **options
+) -> Canvas:
     """The canvas of an input file, by its extension: a `MeshCanvas` for 3D models
     (.obj .ply .stl .off .glb .gltf), else an `ImageCanvas`.
 
     Parameters
     ----------
     uv : a mesh's parametrisation ("auto", "mesh", "lscm", "atlas"); an image has none.
-    options : further `MeshCanvas.open` options (`smooth_normals`, `cache`, `atlas_timeout`);
-        an image takes none and ignores them.
+    placement : where a mesh's grid points land ("auto", "uv", "surface", "cylindrical",
+        "spherical"; see `assemblage.canvas.placement`); an image ignores it.
+    options : further `MeshCanvas.open` options (`up`, `smooth_normals`, `cache`,
+        `atlas_timeout`, `progress`, `cancel`); an image takes none and ignores them.
 
     Raises
     ------
     InputError
         One line naming the file and what is wrong with it.
     """
+    from assemblage.canvas.placement import check
+
+    check(placement, options.get("up", "auto"))
     path = Path(path)
     if path.suffix.lower() in MESH_SUFFIXES:
-        return MeshCanvas.open(path, uv=uv, **options)
+        return MeshCanvas.open(path, uv=uv, placement=placement, **options)
     return ImageCanvas.open(path)
 
 

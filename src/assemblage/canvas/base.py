@@ -37,6 +37,9 @@ class CanvasInfo:
     uv : the parametrisation asked for ("auto", "mesh", "lscm", "atlas"); uv_method : the one
         used; uv_used_fraction : the fraction of the unit square the layout covers.
     smooth_normals : objects stand on interpolated vertex normals rather than face normals.
+    placement : where a mesh's grid points landed ("uv", "surface", "cylindrical",
+        "spherical"); up : the mesh's up axis ("y" or "z"; the camera orbits about it).
+        None in files of older versions: "uv" and "y".
     """
 
     kind: Literal["image", "mesh"]
@@ -49,6 +52,8 @@ class CanvasInfo:
     uv_method: str | None = None
     uv_used_fraction: float | None = None
     smooth_normals: bool = False
+    placement: str | None = None
+    up: str | None = None
 
     def __post_init__(self):
         if self.kind not in ("image", "mesh"):

@@ -1,11 +1,13 @@
 """A 3D model as canvas: its parametrisation, curvature maps and the surface lookup (u, v) → point.
 
-`MeshCanvas.open(path, uv=...)` reads the mesh (`meshio`), lays it out in the unit square
-(`uvlayout`), computes per-vertex Gaussian curvature (`curvature`) and builds the point locator
-(`locate`); all of that is the *preparation*, kept on disk keyed by the content hash of the file
-and the options, so a second open is a file read. Canvas (u, v) is the layout's coordinate: for a
-file's own texture coordinates exactly u and v as stored (OBJ `vt`), no flip, mapped uniformly
-into the unit square only when they leave it.
+`MeshCanvas.open(path, uv=..., placement=..., up=...)` reads the mesh (`meshio`), lays it out in
+the unit square (`uvlayout`), computes per-vertex Gaussian curvature (`curvature`), builds the
+point locator (`locate`) and the lookup tables of the placement mode (`placement`); all of that
+is the *preparation*, kept on disk keyed by the content hash of the file and the options, so a
+second open is a file read. Under `placement="uv"` canvas (u, v) is the layout's coordinate: for
+a file's own texture coordinates exactly u and v as stored (OBJ `vt`), no flip, mapped uniformly
+into the unit square only when they leave it; the other modes map (u, v) onto the surface
+without dropping points (see `placement`). The terminals are sampled where each grid point lands.
 """
 
 from __future__ import annotations
@@ -20,18 +22,19 @@ import numpy as np
 
 from assemblage import geometry
 from assemblage.canvas import curvature as _curvature
+from assemblage.canvas import placement as _placement
 from assemblage.canvas.base import CanvasInfo
 from assemblage.canvas.locate import TriangleLocator
 from assemblage.canvas.meshio import SUFFIXES, content_hash, read_mesh, topology
 from assemblage.canvas.uvlayout import METHODS, parametrise, signed_areas
-from assemblage.errors import InputError
+from assemblage.errors import InputError, PreparationCancelled
 from assemblage.footprint import footprints, rasterise
 from assemblage.sampling import bilinear
 
 #: Version of the prepared arrays; bump it when their meaning changes (old cache files are ignored).
-PREPARATION_VERSION = 1
+PREPARATION_VERSION = 2
 #: Prepared meshes kept in memory per process (re-opening one of them costs a hash of the file).
-MEMORY_CACHE = 4
+MEMORY_CACHE = 8
 #: Luminance weights of Pillow's "L" conversion.
 LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
@@ -60,6 +63,9 @@ class MeshCanvas:
     curvature : (v,) float64 Gaussian curvature (0 on the boundary);  boundary : (v,) bool
     report : how the mesh was prepared: uv method, used fraction, charts, topology, notes, seconds
     smooth_normals : place() returns interpolated vertex normals instead of face normals
+    placement : where grid points land: "uv", "surface", "cylindrical" or "spherical" (resolved
+        from "auto": the file's own UVs → "uv", else "surface")
+    up : the model's up axis, "y" or "z" (cylindrical and spherical modes, the camera's orbit)
     """
 
     def __init__(
@@ -70,6 +76,9 @@ class MeshCanvas:
         uv: str = "auto",
         smooth_normals: bool = False,
         sha256: str | None = None,
+        placement: str = "auto",
+        up: str = "auto",
+        tables: dict | None = None,
     ):
         self._p = prepared
         self.path = path
@@ -77,6 +86,18 @@ class MeshCanvas:
         self.sha256 = sha256
         self.smooth_normals = bool(smooth_normals)
         self.report = json.loads(str(prepared["report"]))
+        self.placement = _placement.resolve_placement(placement, self.report["method"] == "mesh")
+        self.up = _placement.resolve_up(up, path)
+        self.report["placement"] = self.placement
+        self.report["up"] = self.up
+        if tables is None:
+            tables = _placement.build(self.placement, self.up, **_table_inputs(prepared))
+        self._tables = tables
+        if "ray_missed" in tables and float(tables["ray_missed"]) > 0:
+            self.report["notes"] = list(self.report["notes"]) + [
+                f"{float(tables['ray_missed']):.1%} of the {self.placement} rays miss the model "
+                "(they take the nearest surface that a ray meets)"
+            ]
         self.vertices = prepared["vertices"]
         self.faces = prepared["faces"]
         self.layout = prepared["layout"]
@@ -101,28 +122,46 @@ class MeshCanvas:
         path: str | os.PathLike,
         uv: str = "auto",
         *,
+        placement: str = "auto",
+        up: str = "auto",
         smooth_normals: bool = False,
         cache: bool = True,
         atlas_timeout: float | None = None,
+        progress=None,
+        cancel=None,
     ) -> MeshCanvas:
         """Read and prepare a mesh file (OBJ, PLY, STL, OFF, GLB, glTF).
 
         Parameters
         ----------
-        uv : "auto" — the file's own UVs, else LSCM for a disk, else an atlas; or one of
-            "mesh", "lscm", "atlas" to require that method.
+        uv : "auto" — the file's own UVs, else LSCM for a disk, else an atlas (xatlas up to
+            30k triangles, else the project's charts); or one of "mesh", "lscm", "atlas" to
+            require that method.
+        placement : where grid points land (`canvas.placement`): "uv" (the paper's: points
+            outside the layout are dropped), "surface" (area-uniform over the layout, none
+            dropped), "cylindrical" / "spherical" (angle and height / elevation around the up
+            axis, independent of the layout), or "auto": "uv" where the file's own UVs are used,
+            else "surface".
+        up : the model's up axis: "y", "z" or "auto" (z for STL, else y).
         smooth_normals : orient objects by the interpolated vertex normal, not the face normal.
         cache : read and write the preparation cache (see `cache_dir`).
-        atlas_timeout : seconds xatlas may run (default 120, env ASSEMBLAGE_ATLAS_TIMEOUT).
+        atlas_timeout : seconds xatlas may run (default 60, env ASSEMBLAGE_ATLAS_TIMEOUT).
+        progress : called as `progress(fraction, what)` while a preparation runs (fraction in
+            [0, 1]); not called when the cache has it.
+        cancel : a `threading.Event` (or a callable returning True) that stops a running
+            preparation with `PreparationCancelled`; xatlas's child process is killed.
 
         Raises
         ------
         InputError
             One line naming the file and what is wrong with it.
+        PreparationCancelled
+            When `cancel` was set (nothing is cached).
         """
         path = Path(path)
         if uv not in METHODS:
             raise InputError(f"uv must be one of {', '.join(METHODS)}, not {uv!r}")
+        _placement.check(placement, up)
         from assemblage.canvas.meshio import check_file
 
         check_file(path)
@@ -130,20 +169,44 @@ class MeshCanvas:
             sha256 = content_hash(path)
         except PermissionError:
             raise InputError(f"{path}: permission denied") from None
+        cancelled = _cancel_hook(cancel)
         key = f"{sha256[:40]}-{uv}-v{PREPARATION_VERSION}"
-        prepared = _memory.get(key) if cache else None
-        if prepared is None and cache:
-            prepared = _read_cache(cache_dir() / "meshes" / f"{key}.npz")
+        prepared = _cached(key, cache)
         if prepared is None:
-            prepared = prepare(path, uv=uv, atlas_timeout=atlas_timeout)
+            prepared = prepare(
+                path, uv=uv, atlas_timeout=atlas_timeout, progress=progress, cancelled=cancelled
+            )
             if cache:
                 _write_cache(cache_dir() / "meshes" / f"{key}.npz", prepared)
-        if cache:
-            _memory[key] = prepared
-            _memory.move_to_end(key)
-            while len(_memory) > MEMORY_CACHE:
-                _memory.popitem(last=False)
-        return cls(prepared, path=path, uv=uv, smooth_normals=smooth_normals, sha256=sha256)
+        _remember(key, prepared, cache)
+        report = json.loads(str(prepared["report"]))
+        kind = _placement.resolve_placement(placement, report["method"] == "mesh")
+        axis = _placement.resolve_up(up, path)
+        tables = {}
+        if kind != "uv":
+            table_key = f"{key}-{kind}" + (f"-{axis}" if kind != "surface" else "")
+            tables = _cached(table_key, cache, folder="placements")
+            if tables is None:
+                if cancelled is not None and cancelled():
+                    raise PreparationCancelled("mesh preparation cancelled")
+                if progress is not None:
+                    progress(0.95, f"{kind} placement")
+                tables = _placement.build(kind, axis, **_table_inputs(prepared))
+                if cache:
+                    _write_cache(cache_dir() / "placements" / f"{table_key}.npz", tables)
+            _remember(table_key, tables, cache)
+            if progress is not None:
+                progress(1.0, "ready")
+        return cls(
+            prepared,
+            path=path,
+            uv=uv,
+            smooth_normals=smooth_normals,
+            sha256=sha256,
+            placement=kind,
+            up=axis,
+            tables=tables,
+        )
 
     # -- geometry ----------------------------------------------------------------------------
     @property
@@ -158,13 +221,15 @@ class MeshCanvas:
 
     @property
     def unit(self) -> float:
-        """World length of the canvas' unit extent: sqrt(surface area / used fraction).
+        """World length of the canvas' unit extent: sqrt(surface area / used fraction) under
+        "uv" placement, sqrt(surface area) under the others (where every point lands).
 
         One unit square of (u, v) then holds, on average, as much world area as a square of this
         side, so a grid cell at size n is about `unit / n` across on the surface — the same
         relation as on the image plane, where the unit is the image's longer side.
         """
-        return float(np.sqrt(self.area / max(self.used_fraction, 1e-12)))
+        used = self.used_fraction if self.placement == "uv" else 1.0
+        return float(np.sqrt(self.area / max(used, 1e-12)))
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """World axis-aligned box of the mesh: ((3,) min, (3,) max)."""
@@ -186,6 +251,8 @@ class MeshCanvas:
             uv_method=self.report["method"],
             uv_used_fraction=self.used_fraction,
             smooth_normals=self.smooth_normals,
+            placement=self.placement,
+            up=self.up,
         )
 
     def model(self) -> tuple[np.ndarray, np.ndarray]:
@@ -193,16 +260,49 @@ class MeshCanvas:
         int64 (merged by position) — what a renderer draws under the objects."""
         return self.vertices, self.faces
 
+    def model_colours(self) -> np.ndarray | None:
+        """The source model's own colour at each face corner, (f, 3, 3) float32 sRGB in [0, 1]
+        (its texture sampled at the corners, or its vertex colours); None where it has neither
+        (renderers then draw it light grey)."""
+        if getattr(self, "_model_colours", None) is None:
+            f = np.repeat(np.arange(len(self.faces)), 3)
+            bary = np.tile(np.eye(3), (len(self.faces), 1))
+            colour = self._colour(f, bary).reshape(-1, 3, 3)
+            self._model_colours = (
+                None if np.isnan(colour).any() else np.ascontiguousarray(colour, np.float32)
+            )
+        return self._model_colours
+
     def coverage(self, assemblage, resolution: int = 384) -> float:
         """Fraction of the surface area covered by the assemblage's footprints
         (`surface_coverage`)."""
         return surface_coverage(assemblage, self, resolution)
 
     def locate(self, u, v) -> tuple[np.ndarray, np.ndarray]:
-        """Face (k,) int64 (-1 outside the layout) and barycentrics (k, 3) of canvas points."""
+        """Face (k,) int64 (-1 outside the layout) and barycentrics (k, 3) of layout points."""
         u = np.asarray(u, dtype=np.float64).ravel()
         v = np.asarray(v, dtype=np.float64).ravel()
         return self.locator.locate(np.stack([u, v], axis=1))
+
+    def lookup(self, u, v) -> tuple[np.ndarray, np.ndarray]:
+        """Face (k,) int64 and barycentrics (k, 3) where canvas points land under this canvas'
+        placement (face -1: dropped, which only "uv" placement does, outside the layout)."""
+        u = np.asarray(u, dtype=np.float64).ravel()
+        v = np.asarray(v, dtype=np.float64).ravel()
+        if self.placement == "uv":
+            return self.locate(u, v)
+        if self.placement == "surface":
+            return _placement.locate_surface(self._tables, self.layout, u, v)
+        if getattr(self, "_planes", None) is None:
+            self._planes = _placement.face_planes(self.vertices, self.faces)
+        return _placement.locate_rays(self.placement, self._tables, self._planes, u, v)
+
+    def layout_point(self, u, v) -> tuple[np.ndarray, np.ndarray]:
+        """Where canvas points land, in the layout: ((k, 2) float64 layout (u, v), (k,) face,
+        -1 where dropped)."""
+        face, bary = self.lookup(u, v)
+        at = np.maximum(face, 0)
+        return np.einsum("kc,kcd->kd", bary, self.layout[at]), face
 
     def place(self, u: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
         """Surface placement of canvas points (u, v), each (k,) in [0, 1].
@@ -213,7 +313,7 @@ class MeshCanvas:
         `colour` (k, 3) — the texture or vertex colour, NaN where the mesh has neither (then
         `assemble` uses a palette colour per kind); `valid` (k,) bool — False outside the layout.
         """
-        face, bary = self.locate(u, v)
+        face, bary = self.lookup(u, v)
         valid = face >= 0
         at = np.flatnonzero(valid)
         f, bary = face[at], bary[at]
@@ -230,6 +330,12 @@ class MeshCanvas:
         else:
             normal = self.face_normal[f]
             tangent = self.face_tangent[f]
+        if self.placement in ("cylindrical", "spherical"):
+            # the zero-angle direction follows x: growing angle around the up axis
+            around, ok = _placement.azimuthal_tangent(
+                position, normal, self._tables["ray_centre"], self._tables["ray_basis"]
+            )
+            tangent = np.where(ok[:, None], around, tangent)
         k = len(face)
         out = {
             "position": np.zeros((k, 3), np.float32),
@@ -250,7 +356,8 @@ class MeshCanvas:
     # -- maps --------------------------------------------------------------------------------
     def feature_maps(self, n: int) -> dict[str, np.ndarray]:
         """The terminals' maps at grid size n, each (n, n) float32 in [0, 1]; entry [i, j] is at
-        u = (j + 0.5)/n, v = (i + 0.5)/n.
+        u = (j + 0.5)/n, v = (i + 0.5)/n and samples the surface point that canvas point lands
+        on under this canvas' placement.
 
         `getElliptical` / `getHyperbolic`: the positive / negative part of the per-vertex Gaussian
         curvature, each divided by the 95th percentile of its non-zero values and clipped, then
@@ -261,7 +368,7 @@ class MeshCanvas:
         if n not in self._maps:
             c = (np.arange(n, dtype=np.float64) + 0.5) / n
             u, v = np.meshgrid(c, c)
-            face, bary = self.locate(u, v)
+            face, bary = self.lookup(u, v)
             inside = face >= 0
             f = np.where(inside, face, 0)
             corners = self.faces[f]
@@ -291,10 +398,11 @@ class MeshCanvas:
         return self._maps[n]
 
     def layout_mask(self, n: int) -> np.ndarray:
-        """(n, n) bool: grid cells whose centre lies in the layout (row i at v = (i + 0.5)/n)."""
+        """(n, n) bool: grid cells whose centre lands on the surface (row i at v = (i + 0.5)/n):
+        those inside the layout under "uv" placement, every cell under the others."""
         c = (np.arange(n, dtype=np.float64) + 0.5) / n
         u, v = np.meshgrid(c, c)
-        return (self.locate(u, v)[0] >= 0).reshape(n, n)
+        return (self.lookup(u, v)[0] >= 0).reshape(n, n)
 
     # -- colour ------------------------------------------------------------------------------
     def _texture_uv(self, f, bary):
@@ -326,20 +434,55 @@ class MeshCanvas:
         return (
             f"<MeshCanvas {self.path.name if self.path else ''}: {len(self.faces):,} triangles, "
             f"uv={r['method']}, {r['used_fraction']:.0%} of the square used, "
-            f"{r['charts']} chart(s)>"
+            f"{r['charts']} chart(s), placement={self.placement}>"
         )
 
 
 # -- preparation -----------------------------------------------------------------------------
-def prepare(path: Path, *, uv: str = "auto", atlas_timeout: float | None = None) -> dict:
-    """Everything a MeshCanvas needs, as a dict of arrays (what the cache stores)."""
+def prepare(
+    path: Path,
+    *,
+    uv: str = "auto",
+    atlas_timeout: float | None = None,
+    progress=None,
+    cancelled=None,
+) -> dict:
+    """Everything a MeshCanvas needs but the placement tables, as a dict of arrays (what the
+    cache stores). `progress(fraction, what)` is told how far it is; `cancelled()` is polled
+    between steps (True: PreparationCancelled)."""
     start = time.perf_counter()
+
+    def step(fraction: float, what: str) -> None:
+        if cancelled is not None and cancelled():
+            raise PreparationCancelled(f"{path}: preparation cancelled")
+        if progress is not None:
+            progress(fraction, what)
+
+    step(0.0, "reading")
     mesh = read_mesh(path)
     v, f = mesh.vertices, mesh.faces
+    step(0.1, "topology")
     topo = topology(f, len(v))
+    notes = list(mesh.notes)
+    if topo.components > 1:
+        notes.append(f"{topo.components:,} connected components (each laid out on its own)")
+    if topo.nonmanifold_edges:
+        notes.append(
+            f"{topo.nonmanifold_edges:,} non-manifold edge(s) (edges of more than two triangles)"
+        )
+    step(0.15, "laying out")
     layout = parametrise(
-        v, f, tex_uv=mesh.tex_uv, topology=topo, uv=uv, atlas_timeout=atlas_timeout, label=str(path)
+        v,
+        f,
+        tex_uv=mesh.tex_uv,
+        topology=topo,
+        uv=uv,
+        atlas_timeout=atlas_timeout,
+        label=str(path),
+        progress=None if progress is None else lambda x, what: progress(0.15 + 0.7 * x, what),
+        cancelled=cancelled,
     )
+    step(0.85, "curvature and lookup")
     tri = layout.uv
     p = geometry.triangles(v, f)
     world_area = geometry.areas(p)
@@ -353,7 +496,7 @@ def prepare(path: Path, *, uv: str = "auto", atlas_timeout: float | None = None)
         "method": layout.method,
         "used_fraction": layout.used_fraction,
         "charts": layout.charts,
-        "notes": mesh.notes + layout.notes,
+        "notes": notes + layout.notes,
         "faces": int(len(f)),
         "vertices": int(len(v)),
         "components": topo.components,
@@ -394,6 +537,48 @@ def prepare(path: Path, *, uv: str = "auto", atlas_timeout: float | None = None)
         "report": np.array(json.dumps(report)),
         **locator.to_arrays(),
     }
+
+
+def _table_inputs(prepared: dict) -> dict:
+    """The prepared arrays that `placement.build` needs."""
+    return {
+        "vertices": prepared["vertices"],
+        "faces": prepared["faces"],
+        "layout": prepared["layout"],
+        "locator": TriangleLocator.from_arrays(prepared),
+        "world_area": prepared["world_area"],
+        "uv_area": prepared["uv_area"],
+    }
+
+
+def _cancel_hook(cancel):
+    """`cancel` (an Event, a callable or None) as a callable returning True once cancelled."""
+    if cancel is None:
+        return None
+    if hasattr(cancel, "is_set"):
+        return cancel.is_set
+    if callable(cancel):
+        return cancel
+    raise TypeError("cancel must be a threading.Event or a callable")
+
+
+def _cached(key: str, cache: bool, folder: str = "meshes") -> dict | None:
+    """Prepared arrays from memory or the disk cache (`folder` of it), or None."""
+    if not cache:
+        return None
+    hit = _memory.get(key)
+    if hit is None:
+        hit = _read_cache(cache_dir() / folder / f"{key}.npz")
+    return hit
+
+
+def _remember(key: str, arrays: dict, cache: bool) -> None:
+    if not cache:
+        return
+    _memory[key] = arrays
+    _memory.move_to_end(key)
+    while len(_memory) > MEMORY_CACHE:
+        _memory.popitem(last=False)
 
 
 def _face_tangents(p: np.ndarray, tri: np.ndarray, normal: np.ndarray) -> np.ndarray:
@@ -462,14 +647,14 @@ def surface_coverage(assemblage, canvas: MeshCanvas, resolution: int = 384) -> f
         return 0.0
     if not len(a):
         return 0.0
-    obj_face, _ = canvas.locate(a.uv[:, 0], a.uv[:, 1])
+    where, obj_face = canvas.layout_point(a.uv[:, 0], a.uv[:, 1])
     at = np.maximum(obj_face, 0)
     stretch = np.where(
         obj_face >= 0, np.sqrt(uvarea[at] / world[at]), 0.0
     )  # world > 0 on every face
     half, round_ = footprints(a)
     mask, _ = rasterise(
-        a.uv, half * stretch[:, None], round_, a.angle, ((0.0, 0.0), (1.0, 1.0)), resolution
+        where, half * stretch[:, None], round_, a.angle, ((0.0, 0.0), (1.0, 1.0)), resolution
     )
     return float((mask.reshape(-1) * weight).sum() / weight.sum())
 

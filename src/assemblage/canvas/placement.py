@@ -1,0 +1,348 @@
+"""Placement on a mesh: where the grid's (x, y) position values land on the surface.
+
+Four modes (`PLACEMENTS`; "auto" picks "uv" where the file has its own texture coordinates, else
+"surface"):
+
+- ``uv`` — the paper's: (x, y) is a point (u, v) of the layout; a point outside every layout
+  triangle places nothing.
+- ``surface`` — every point lands: the unit square is mapped onto the layout area-uniformly (by
+  surface area) with the inverse cumulative distribution of the layout's area, column by column
+  (x picks a column of the layout in proportion to the surface area in it, y a point of that
+  column in proportion to the area below it), so a random genome covers the whole model and
+  neighbouring grid points stay neighbours within a chart.
+- ``cylindrical`` — x is the angle around the up axis (0 … 2π, right-handed about up, 0 along +x),
+  y the height (0 at the bottom of the model, 1 at the top); the point is where a ray from the
+  axis at that height, in that direction, leaves the model for the last time (its outer
+  surface). Independent of any unfolding, so one genome looks alike on different models.
+- ``spherical`` — x the same angle, y the elevation seen from the centre of the model's box
+  (0 straight down, 1 straight up); the point is where a ray from the centre leaves the model.
+
+Rays are cast once, at preparation, onto a `HIT_RESOLUTION`² map of (angle, height/elevation)
+cells: each cell keeps the face its centre's ray leaves through last (cells whose ray misses the
+model take the face of the nearest cell that hits, looking first along the same angle). A query
+then intersects its own ray with the plane of its cell's face, and keeps the point on that
+triangle (clamped to it where it falls just outside), so placing 262,144 points costs a few
+array operations.
+
+The up axis (`UPS`) is "y" or "z"; "auto" is z for STL files (CAD and 3D printing are Z-up) and y
+otherwise (glTF is Y-up by definition; OBJ, PLY and OFF are in practice mostly Y-up).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from assemblage.errors import InputError
+
+PLACEMENTS = ("auto", "uv", "surface", "cylindrical", "spherical")
+UPS = ("auto", "y", "z")
+#: Cells on a side of the area table of `surface` and of the ray-cast hit map.
+SURFACE_RESOLUTION = 512
+HIT_RESOLUTION = 512
+#: Cost of a step in angle against one in height or elevation, when a missed ray takes the face
+#: of the nearest ray that hits: its angle stays nearly exact.
+MISS_ANGLE_COST = 4.0
+#: Triangles whose candidate cells are tested per batch while casting rays.
+RAY_BATCH = 1 << 21
+
+
+def check(placement: str, up: str) -> None:
+    """Raise InputError unless `placement` and `up` are known names."""
+    if placement not in PLACEMENTS:
+        raise InputError(f"placement must be one of {', '.join(PLACEMENTS)}, not {placement!r}")
+    if up not in UPS:
+        raise InputError(f"up must be one of {', '.join(UPS)}, not {up!r}")
+
+
+def resolve_placement(placement: str, own_uvs: bool) -> str:
+    """The mode "auto" stands for: "uv" where the file has its own texture coordinates, else
+    "surface"; any other mode is itself."""
+    if placement == "auto":
+        return "uv" if own_uvs else "surface"
+    return placement
+
+
+def resolve_up(up: str, path: Path | None) -> str:
+    """The up axis "auto" stands for: "z" for STL files, else "y"."""
+    if up != "auto":
+        return up
+    return "z" if path is not None and path.suffix.lower() == ".stl" else "y"
+
+
+def frame(up: str) -> np.ndarray:
+    """(3, 3) rows e1, e2, up: angle 0 along e1, a quarter turn (right-handed about up) along e2."""
+    u = np.array([0.0, 1.0, 0.0]) if up == "y" else np.array([0.0, 0.0, 1.0])
+    e1 = np.array([1.0, 0.0, 0.0])
+    return np.stack([e1, np.cross(u, e1), u])
+
+
+# -- building the tables (at preparation) ----------------------------------------------------
+def build(kind: str, up: str, vertices, faces, layout, locator, world_area, uv_area) -> dict:
+    """The lookup tables of placement `kind` ("surface", "cylindrical", "spherical") as a dict of
+    arrays (what the cache stores); {} for "uv", which uses the layout's locator."""
+    if kind == "uv":
+        return {}
+    if kind == "surface":
+        return _build_surface(locator, world_area, uv_area)
+    return _build_rays(kind, up, np.asarray(vertices, np.float64), np.asarray(faces, np.int64))
+
+
+def _build_surface(locator, world_area, uv_area, resolution: int = SURFACE_RESOLUTION) -> dict:
+    r = resolution
+    c = (np.arange(r, dtype=np.float64) + 0.5) / r
+    u, v = np.meshgrid(c, c)  # [i, j]: row i at v, column j at u
+    face, _ = locator.locate(np.stack([u.ravel(), v.ravel()], axis=1))
+    face = face.reshape(r, r)
+    inside = face >= 0
+    if not inside.any():
+        raise InputError("mesh: the layout covers no cell of the surface table")
+    density = np.where(uv_area > 0, world_area / np.where(uv_area > 0, uv_area, 1.0), 0.0)
+    weight = np.where(inside, density[np.where(inside, face, 0)], 0.0)
+    column = weight.sum(0)
+    column_cdf = np.r_[0.0, np.cumsum(column)] / column.sum()
+    rows = np.cumsum(weight, axis=0) / np.where(column > 0, column, 1.0)
+    row_cdf = np.concatenate([np.zeros((1, r)), rows], axis=0).T  # (columns, r + 1)
+    return {
+        "surface_face": face.astype(np.int32),
+        "surface_column_cdf": column_cdf,
+        "surface_row_cdf": row_cdf,
+    }
+
+
+def _build_rays(kind, up, v, f, resolution: int = HIT_RESOLUTION) -> dict:
+    basis = frame(up)
+    lo, hi = v.min(0), v.max(0)
+    centre = (lo + hi) / 2
+    height = (float(lo @ basis[2]), float(hi @ basis[2]))
+    r = resolution
+    coords = _coordinates(kind, v - centre, basis, height)  # (v, 2) in [0, 1]
+    cu, cv = coords[f][..., 0], coords[f][..., 1]  # (f, 3) each
+    du = (cu - cu[:, :1] + 0.5) % 1.0 - 0.5  # unwrap the angle around corner 0
+    umin, umax = cu[:, 0] + du.min(1), cu[:, 0] + du.max(1)
+    around = (du.max(1) - du.min(1)) > 0.5  # encloses the axis: every angle
+    umin, umax = np.where(around, 0.0, umin), np.where(around, 1.0, umax)
+    vmin, vmax = cv.min(1), cv.max(1)
+    if kind == "spherical":  # a triangle over a pole spans every angle above/below it
+        pole = around
+        vmin = np.where(pole & (cv.mean(1) < 0.5), 0.0, vmin)
+        vmax = np.where(pole & (cv.mean(1) >= 0.5), 1.0, vmax)
+    i0 = np.floor(umin * r - 0.5).astype(np.int64)
+    i1 = np.floor(umax * r - 0.5).astype(np.int64) + 1
+    j0 = np.clip(np.floor(vmin * r - 0.5).astype(np.int64), 0, r - 1)
+    j1 = np.clip(np.floor(vmax * r - 0.5).astype(np.int64) + 1, 0, r - 1)
+    nu = np.minimum(i1 - i0 + 1, r)
+    nv = j1 - j0 + 1
+    per = nu * nv
+    best_t = np.full(r * r, -np.inf)
+    best_face = np.full(r * r, -1, dtype=np.int64)
+    best_bary = np.zeros((r * r, 3))
+    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    cum = np.cumsum(per)
+    start = 0
+    while start < len(f):
+        base = cum[start - 1] if start else 0
+        stop = max(int(np.searchsorted(cum, base + RAY_BATCH, "right")), start + 1)
+        tri = np.arange(start, stop)
+        count = per[tri]
+        owner = np.repeat(tri, count)
+        local = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+        iu = (i0[owner] + local % nu[owner]) % r
+        jv = j0[owner] + local // nu[owner]
+        origin, direction = _rays(kind, (iu + 0.5) / r, (jv + 0.5) / r, centre, basis, height)
+        t, bary, hit = _intersect(origin, direction, p0[owner], p1[owner], p2[owner])
+        cell = jv * r + iu
+        t = np.where(hit, t, -np.inf)
+        better = t > best_t[cell]
+        # several candidates of one cell in a batch: keep the farthest (sort, take the last)
+        cand = np.flatnonzero(better)
+        order = cand[np.lexsort((t[cand], cell[cand]))]
+        last = np.r_[cell[order][1:] != cell[order][:-1], True]
+        pick = order[last]
+        best_t[cell[pick]] = t[pick]
+        best_face[cell[pick]] = owner[pick]
+        best_bary[cell[pick]] = bary[pick]
+        start = stop
+    hit_map = best_face.reshape(r, r)  # [j (height/elevation), i (angle)]
+    hit_bary = best_bary.reshape(r, r, 3)
+    missed = hit_map < 0
+    if missed.all():
+        raise InputError("mesh: no ray from the model's axis meets its surface")
+    if missed.any():
+        from scipy import ndimage
+
+        # periodic in the angle; a step in angle costs MISS_ANGLE_COST steps in height
+        wide = np.concatenate([missed, missed, missed], axis=1)
+        _, (ri, ci) = ndimage.distance_transform_edt(
+            wide, sampling=(1.0, MISS_ANGLE_COST), return_indices=True
+        )
+        ri, ci = ri[:, r : 2 * r], ci[:, r : 2 * r] % r
+        hit_map = hit_map[ri, ci]
+        hit_bary = hit_bary[ri, ci]
+    return {
+        "ray_face": hit_map.astype(np.int32),
+        "ray_bary": _clamped(hit_bary.reshape(-1, 3)).reshape(r, r, 3).astype(np.float32),
+        "ray_hit": ~missed,
+        "ray_missed": np.float64(missed.mean()),
+        "ray_centre": centre,
+        "ray_basis": basis,
+        "ray_height": np.array(height, dtype=np.float64),
+    }
+
+
+def _coordinates(kind, d, basis, height) -> np.ndarray:
+    """(u, v) of points d (k, 3) relative to the centre: angle / 2π and height or elevation."""
+    x, y, z = d @ basis[0], d @ basis[1], d @ basis[2]
+    u = (np.arctan2(y, x) / (2 * np.pi)) % 1.0
+    if kind == "cylindrical":
+        lo, hi = height
+        centre_h = (lo + hi) / 2
+        v = (z + centre_h - lo) / max(hi - lo, 1e-300)
+    else:
+        v = (np.arctan2(z, np.hypot(x, y)) / np.pi) + 0.5
+    return np.stack([u, np.clip(v, 0.0, 1.0)], axis=1)
+
+
+def _rays(kind, u, v, centre, basis, height):
+    """Origins and unit directions (k, 3) of the rays of canvas points (u, v)."""
+    theta = 2 * np.pi * np.asarray(u, np.float64)
+    radial = np.cos(theta)[:, None] * basis[0] + np.sin(theta)[:, None] * basis[1]
+    v = np.asarray(v, np.float64)
+    if kind == "cylindrical":
+        lo, hi = height
+        h = lo + v * (hi - lo)
+        origin = centre + (h - float(centre @ basis[2]))[:, None] * basis[2]
+        return origin, radial
+    el = (v - 0.5) * np.pi
+    direction = np.cos(el)[:, None] * radial + np.sin(el)[:, None] * basis[2]
+    return np.broadcast_to(centre, direction.shape), direction
+
+
+def _intersect(o, d, a, b, c, eps: float = 1e-9):
+    """Möller–Trumbore: ray parameter t (k,), barycentrics (k, 3), and whether the ray meets the
+    triangle at t > 0 (k,) bool."""
+    e1, e2 = b - a, c - a
+    pvec = np.cross(d, e2)
+    det = (e1 * pvec).sum(1)
+    ok = np.abs(det) > 1e-300
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = o - a
+    l1 = (s * pvec).sum(1) * inv
+    q = np.cross(s, e1)
+    l2 = (d * q).sum(1) * inv
+    t = (e2 * q).sum(1) * inv
+    hit = ok & (l1 >= -eps) & (l2 >= -eps) & (l1 + l2 <= 1 + eps) & (t > 0)
+    return t, np.stack([1 - l1 - l2, l1, l2], axis=1), hit
+
+
+# -- queries ---------------------------------------------------------------------------------
+def locate_surface(tables, layout, u, v) -> tuple[np.ndarray, np.ndarray]:
+    """Face (k,) and barycentrics (k, 3) of canvas points under `surface` placement."""
+    face_map = tables["surface_face"]
+    col_cdf = tables["surface_column_cdf"]
+    row_cdf = tables["surface_row_cdf"]
+    r = face_map.shape[0]
+    u = np.clip(np.asarray(u, np.float64), 0.0, 1.0)
+    v = np.clip(np.asarray(v, np.float64), 0.0, 1.0)
+    column = col_cdf[1:] - col_cdf[:-1]
+    j = np.searchsorted(col_cdf, u, "right") - 1
+    j = np.minimum(j, int(np.flatnonzero(column > 0)[-1]))
+    tu = _fraction(u, col_cdf[j], col_cdf[j + 1])
+    flat = (row_cdf + np.arange(r)[:, None]).ravel()  # column j's table, shifted by j
+    i = np.searchsorted(flat, j + v, "right") - 1 - j * (r + 1)
+    cells = row_cdf[:, 1:] - row_cdf[:, :-1]
+    last = r - 1 - np.argmax(cells[:, ::-1] > 0, axis=1)  # last cell with area, per column
+    i = np.clip(i, 0, last[j])
+    tv = _fraction(v, row_cdf[j, i], row_cdf[j, i + 1])
+    lu, lv = (j + tu) / r, (i + tv) / r
+    # the face at the cell's centre; a point of the cell that lies in a neighbouring triangle
+    # is kept on this one's edge (less than a cell away)
+    face = face_map[i, j].astype(np.int64)
+    bary = _clamped(_planar_bary(layout[face], np.stack([lu, lv], 1)))
+    return face, bary
+
+
+def _fraction(q, lo, hi) -> np.ndarray:
+    """Where q lies between lo and hi, in [0, 1]."""
+    return np.clip((q - lo) / np.where(hi > lo, hi - lo, 1.0), 0.0, 1.0)
+
+
+def face_planes(vertices, faces) -> np.ndarray:
+    """Per face, what a ray query needs in one row: (f, 12) float64 — corner a, the unit normal
+    n, and the dual vectors m1, m2 of the edges (b − a, c − a), so that a point p of the plane
+    has barycentrics (1 − l1 − l2, l1, l2) with l1 = m1·(p − a), l2 = m2·(p − a)."""
+    p = np.asarray(vertices, np.float64)[faces]
+    a, e1, e2 = p[:, 0], p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    n = np.cross(e1, e2)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    n = n / np.where(length > 0, length, 1.0)
+    d00, d01, d11 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
+    det = d00 * d11 - d01 * d01
+    det = np.where(det > 1e-300, det, 1e-300)[:, None]
+    m1 = (d11[:, None] * e1 - d01[:, None] * e2) / det
+    m2 = (d00[:, None] * e2 - d01[:, None] * e1) / det
+    return np.ascontiguousarray(np.concatenate([a, n, m1, m2], axis=1))
+
+
+def locate_rays(kind, tables, planes, u, v) -> tuple[np.ndarray, np.ndarray]:
+    """Face (k,) and barycentrics (k, 3) of canvas points under a ray-cast placement; `planes`
+    is `face_planes` of the mesh."""
+    face_map = tables["ray_face"]
+    r = face_map.shape[0]
+    u = np.asarray(u, np.float64) % 1.0
+    v = np.clip(np.asarray(v, np.float64), 0.0, 1.0)
+    i = np.minimum((u * r).astype(np.int64), r - 1)
+    j = np.minimum((v * r).astype(np.int64), r - 1)
+    cell = j * r + i
+    face = face_map.reshape(-1)[cell].astype(np.int64)
+    origin, direction = _rays(
+        kind, u, v, tables["ray_centre"], tables["ray_basis"], tuple(tables["ray_height"])
+    )
+    q = planes[face]  # (k, 12): a, n, m1, m2
+    ox, oy, oz = origin[:, 0], origin[:, 1], origin[:, 2]
+    dx, dy, dz = direction[:, 0], direction[:, 1], direction[:, 2]
+    ax, ay, az = q[:, 0], q[:, 1], q[:, 2]
+    denom = q[:, 3] * dx + q[:, 4] * dy + q[:, 5] * dz
+    ok = np.abs(denom) > 1e-9
+    t = (q[:, 3] * (ax - ox) + q[:, 4] * (ay - oy) + q[:, 5] * (az - oz)) / np.where(ok, denom, 1.0)
+    px, py, pz = ox + t * dx - ax, oy + t * dy - ay, oz + t * dz - az
+    l1 = q[:, 6] * px + q[:, 7] * py + q[:, 8] * pz
+    l2 = q[:, 9] * px + q[:, 10] * py + q[:, 11] * pz
+    bary = np.stack([1.0 - l1 - l2, l1, l2], axis=1)
+    # a ray that met this face at its cell's centre meets it (or comes close) itself; a ray that
+    # missed the model, or runs along the plane, takes the point its cell's ray met
+    own = ok & (t > 0) & (bary.min(1) > -0.5) & tables["ray_hit"].reshape(-1)[cell]
+    bary = np.where(own[:, None], _clamped(bary), tables["ray_bary"].reshape(-1, 3)[cell])
+    return face, bary
+
+
+def _planar_bary(tri, p) -> np.ndarray:
+    """Barycentrics (k, 3) of 2D points p (k, 2) in triangles tri (k, 3, 2)."""
+    a, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    d = p - a
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    det = np.where(np.abs(det) > 1e-300, det, 1e-300)
+    l1 = (d[:, 0] * e2[:, 1] - d[:, 1] * e2[:, 0]) / det
+    l2 = (e1[:, 0] * d[:, 1] - e1[:, 1] * d[:, 0]) / det
+    return np.stack([1 - l1 - l2, l1, l2], axis=1)
+
+
+def _clamped(bary) -> np.ndarray:
+    """Barycentrics moved into their triangle (negative weights to 0, renormalised)."""
+    b = np.clip(bary, 0.0, None)
+    s = b.sum(1, keepdims=True)
+    return np.where(s > 0, b / np.where(s > 0, s, 1.0), 1.0 / 3.0)
+
+
+def azimuthal_tangent(position, normal, centre, basis) -> tuple[np.ndarray, np.ndarray]:
+    """The direction of growing angle around the up axis at each point, in the tangent plane:
+    ((k, 3) unit, (k,) bool where it is defined — not on the axis, not where the surface faces
+    along it)."""
+    up = basis[2]
+    radial = position - centre
+    t = np.cross(up, radial)  # ⟂ up already: the up part of radial drops out
+    t = t - np.einsum("kd,kd->k", t, normal)[:, None] * normal
+    length = np.sqrt(np.einsum("kd,kd->k", t, t))
+    ok = length > 1e-12
+    return t / np.where(ok, length, 1.0)[:, None], ok
