@@ -180,8 +180,9 @@ class Camera:
         fov: float = 35.0,
     ) -> Camera:
         """The default view of an assemblage: top-down on the image plane, an orbit around a mesh
-        (azimuth 30°, elevation 20°, about +y). With `azimuth` or `elevation` an image assemblage is
-        seen in perspective too, orbiting about +z (azimuth −90° looks from below the image)."""
+        (azimuth 30°, elevation 20°, about the mesh's up axis: +y, or +z where its canvas says
+        so). With `azimuth` or `elevation` an image assemblage is seen in perspective too,
+        orbiting about +z (azimuth −90° looks from below the image)."""
         info = assemblage.canvas
         box = info.box if info is not None else None  # None: the canvas' box is not recorded
         lo, hi = box if box is not None else assemblage.bounds()
@@ -209,6 +210,7 @@ class Camera:
             elevation=20.0 if elevation is None else elevation,
             distance=distance,
             fov=fov,
+            up=(0, 0, 1) if getattr(info, "up", None) == "z" else (0, 1, 0),
         )
 
 

@@ -11,6 +11,11 @@ The OpenGL context is made once per process on Mesa llvmpipe (CPU) or the GPU's 
 is used only from one worker thread owned by the renderer: EGL binds a context to one thread at a
 time, so calls from any thread (the studio renders from a background thread) are queued to it.
 Where no context can be made, `render_preview` renders a POV-Ray draft instead and says so once.
+
+`model=` draws the source 3D model under the objects of a mesh assemblage, in its own colours
+(texture or vertex colours at the face corners) or light grey (`MODEL_GREY`), smooth-shaded and
+lit from both sides (scans are often open): a mesh canvas (`model()`, `model_colours()`) or a
+`(vertices, faces)` / `(vertices, faces, corner colours)` tuple.
 """
 
 from __future__ import annotations
@@ -45,6 +50,8 @@ SCENE_TRIANGLES = 4_000_000
 TINY_PIXELS, SMALL_PIXELS = 4.0, 12.0
 #: Environment variable that disables the OpenGL path (forces the POV-Ray fallback).
 NO_GL_ENV = "ASSEMBLAGE_NO_GL"
+#: sRGB colour of a source model without colours of its own.
+MODEL_GREY = (0.8, 0.8, 0.8)
 _FLOATS_PER_INSTANCE = 15  # three rows of the 3×4 transform, then linear RGB
 _FRAMEBUFFERS = 4  # sizes whose framebuffers are kept
 
@@ -75,6 +82,24 @@ void main() {
     v_back = i_colour * (u_ambient + u_key * max(-lambert, 0.0));
 #endif
     gl_Position = u_view_proj * vec4(world, 1.0);
+}
+"""
+
+_MODEL_VERTEX = """
+uniform mat4 u_view_proj;
+uniform vec3 u_light;
+uniform float u_key;
+uniform float u_ambient;
+in vec3 in_pos;
+in vec3 in_normal;
+in vec3 in_colour;
+out vec3 v_front;
+out vec3 v_back;
+void main() {
+    float lambert = dot(normalize(in_normal), normalize(u_light - in_pos));
+    v_front = in_colour * (u_ambient + u_key * max(lambert, 0.0));
+    v_back = in_colour * (u_ambient + u_key * max(-lambert, 0.0));
+    gl_Position = u_view_proj * vec4(in_pos, 1.0);
 }
 """
 
@@ -134,6 +159,30 @@ def vertex_arrays(obj, vertices=None, faces=None) -> tuple[np.ndarray, np.ndarra
     return np.ascontiguousarray(np.concatenate([v, n], axis=1)), f.astype(np.int32)
 
 
+def model_arrays(model) -> np.ndarray:
+    """The source model as unindexed triangles: (3F, 9) float32 rows of position, vertex normal
+    and linear RGB per corner. `model`: a mesh canvas or a (vertices, faces[, colours]) tuple."""
+    from assemblage import geometry
+
+    if isinstance(model, tuple | list):
+        vertices, faces = model[0], model[1]
+        colours = model[2] if len(model) > 2 else None
+    else:
+        vertices, faces = model.model()
+        colours = model.model_colours() if hasattr(model, "model_colours") else None
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    normals = geometry.vertex_normals(v, f)
+    out = np.zeros((len(f) * 3, 9), np.float32)
+    out[:, :3] = v[f].reshape(-1, 3)
+    out[:, 3:6] = normals[f].reshape(-1, 3)
+    if colours is None:
+        out[:, 6:] = srgb_to_linear(np.asarray(MODEL_GREY, np.float32))
+    else:
+        out[:, 6:] = srgb_to_linear(np.asarray(colours, np.float32).reshape(-1, 3))
+    return out
+
+
 def proxy_budget(count: int, pixels: float) -> int:
     """Triangle budget of a proxy for `count` instances of median size `pixels` on screen: a
     power of two (so the proxy cache stays small), smaller for many or tiny objects."""
@@ -187,6 +236,7 @@ class PreviewRenderer:
         self._programs: dict[bool, object] = {}  # two_sided -> program
         self._framebuffers: dict[tuple[int, int, int], tuple] = {}
         self._meshes: dict[tuple[int, bool, int], tuple[weakref.ref, object, object, int]] = {}
+        self._model: tuple | None = None  # (the model object, its vertex buffer, vertex count)
         self.renders = 0
         self.contexts_created = 0
 
@@ -201,6 +251,7 @@ class PreviewRenderer:
         msaa: int = 0,
         proxy: bool = True,
         lighting: Lighting = Lighting(),
+        model=None,
     ) -> np.ndarray:
         """(H, W, 3) uint8 image of `assemblage`; see `render_preview`."""
         width, height = (int(s) for s in size)
@@ -208,6 +259,12 @@ class PreviewRenderer:
             raise RenderError(f"preview size {width}×{height} is outside 1…8192 pixels")
         camera = camera or Camera.for_assemblage(assemblage, width / height)
         instances = instance_data(assemblage) if len(assemblage) else None  # in the caller's thread
+        source = None
+        if model is not None:
+            key = model if not isinstance(model, tuple | list) else tuple(map(id, model))
+            cached = self._model
+            same = cached is not None and (cached[0] is key or cached[0] == key)
+            source = (key, None if same else model_arrays(model))
         return self._executor.submit(
             self._render,
             assemblage,
@@ -218,6 +275,7 @@ class PreviewRenderer:
             int(msaa),
             bool(proxy),
             lighting,
+            source,
         ).result()
 
     def ensure_context(self) -> None:
@@ -247,6 +305,10 @@ class PreviewRenderer:
             self._programs[two_sided] = ctx.program(
                 vertex_shader=head + _VERTEX, fragment_shader=head + _FRAGMENT
             )
+        head = "#version 330\n#define TWO_SIDED\n"
+        self._programs["model"] = ctx.program(
+            vertex_shader=head + _MODEL_VERTEX, fragment_shader=head + _FRAGMENT
+        )
         self.ctx = ctx
 
     def _info(self) -> dict:
@@ -260,6 +322,9 @@ class PreviewRenderer:
         for _, vbo, ibo, _ in self._meshes.values():
             vbo.release()
             ibo.release()
+        if self._model is not None:
+            self._model[1].release()
+            self._model = None
         for program in self._programs.values():
             program.release()
         self._framebuffers.clear()
@@ -326,6 +391,7 @@ class PreviewRenderer:
         msaa: int,
         proxy: bool,
         lighting: Lighting,
+        source=None,
     ) -> np.ndarray:
         import moderngl
 
@@ -340,7 +406,7 @@ class PreviewRenderer:
         ctx.viewport = (0, 0, width, height)
         bg = [float(c) for c in np.clip(np.asarray(background, float).reshape(-1)[:3], 0, 1)]
         draw.clear(*bg, 1.0, depth=1.0)
-        if len(a):
+        if len(a) or source is not None:
             lo, hi = a.bounds()
             if a.canvas is not None and a.canvas.bounds is not None:
                 clo, chi = a.canvas.box
@@ -353,11 +419,20 @@ class PreviewRenderer:
                 prog["u_light"].value = tuple(float(c) for c in light)
                 prog["u_key"].value = float(key)
                 prog["u_ambient"].value = float(lighting.ambient)
+            ctx.enable(moderngl.DEPTH_TEST)
+            if source is not None:
+                self._draw_model(source)
+            if instance_arrays is None:
+                ctx.disable(moderngl.DEPTH_TEST)
+                instance_arrays = (
+                    np.zeros((0, _FLOATS_PER_INSTANCE), np.float32),
+                    np.zeros(0, int),
+                    np.zeros(0),
+                )
             data, counts, medians = instance_arrays
             scale_px = pixels_per_unit(camera, height)
-            instances = ctx.buffer(data.tobytes())
+            instances = ctx.buffer(data.tobytes() or bytes(4 * _FLOATS_PER_INSTANCE))
             stride = 4 * _FLOATS_PER_INSTANCE
-            ctx.enable(moderngl.DEPTH_TEST)
             start = 0
             try:
                 for kind, count in enumerate(counts.tolist()):
@@ -410,6 +485,22 @@ class PreviewRenderer:
         pixels = read.read(components=3, alignment=1)
         self.renders += 1
         return np.frombuffer(pixels, np.uint8).reshape(height, width, 3)[::-1].copy()
+
+    def _draw_model(self, source) -> None:
+        """Draw the source model (key, arrays or None when the cached buffer is it) two-sided."""
+        import moderngl
+
+        key, arrays = source
+        if arrays is not None:
+            if self._model is not None:
+                self._model[1].release()
+            self._model = (key, self.ctx.buffer(arrays.tobytes()), len(arrays))
+        _, vbo, count = self._model
+        prog = self._programs["model"]
+        vao = self.ctx.vertex_array(prog, [(vbo, "3f 3f 3f", "in_pos", "in_normal", "in_colour")])
+        self.ctx.disable(moderngl.CULL_FACE)
+        vao.render(moderngl.TRIANGLES, vertices=count)
+        vao.release()
 
 
 # -- the module-level renderer ----------------------------------------------------------------
@@ -466,6 +557,7 @@ def render_preview(
     proxy: bool = True,
     lighting: Lighting = Lighting(),
     fallback: str = "povray",
+    model=None,
 ) -> np.ndarray:
     """A fast preview of an assemblage: (H, W, 3) uint8.
 
@@ -476,6 +568,9 @@ def render_preview(
     background : RGB in [0, 1] (sRGB, as POV-Ray's `background`).
     msaa : multisample antialiasing samples (0 or 1: none; capped by the driver).
     proxy : draw low-polygon proxies (`library.proxy_mesh`) instead of the full meshes.
+    model : the source 3D model to draw under the objects (a mesh canvas, or a (vertices, faces)
+        or (vertices, faces, (f, 3, 3) sRGB corner colours) tuple); None draws none. The POV-Ray
+        fallback draws it grey.
     fallback : where no OpenGL context can be made: "povray" renders a POV-Ray draft (with a
         one-line PreviewFallbackWarning), "footprint" the top view of the footprints, "raise"
         raises PreviewUnavailable.
@@ -498,7 +593,7 @@ def render_preview(
         warnings.warn(
             f"preview: {e}; rendering a POV-Ray draft instead", PreviewFallbackWarning, stacklevel=2
         )
-        return _povray_draft(assemblage, size, camera, background, lighting)
+        return _povray_draft(assemblage, size, camera, background, lighting, model)
     return renderer.render(
         assemblage,
         size,
@@ -507,10 +602,11 @@ def render_preview(
         msaa=msaa,
         proxy=proxy,
         lighting=lighting,
+        model=model,
     )
 
 
-def _povray_draft(assemblage, size, camera, background, lighting) -> np.ndarray:
+def _povray_draft(assemblage, size, camera, background, lighting, model=None) -> np.ndarray:
     from PIL import Image
 
     from assemblage.render.final import render_povray
@@ -524,6 +620,11 @@ def _povray_draft(assemblage, size, camera, background, lighting) -> np.ndarray:
             camera=camera,
             background=background,
             lighting=lighting,
+            **(
+                {"model": tuple(model[:2]) if isinstance(model, tuple | list) else model}
+                if model is not None
+                else {}
+            ),
         )
         with Image.open(out) as image:
             return np.asarray(image.convert("RGB")).copy()

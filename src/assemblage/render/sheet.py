@@ -43,7 +43,7 @@ def contact_sheet(
     draw = ImageDraw.Draw(out)
     if title:
         draw.text((pad, pad), title, fill=(0, 0, 0), font=big)
-    for i, (tile, label) in enumerate(zip(tiles, labels)):
+    for i, (tile, label) in enumerate(zip(tiles, labels, strict=True)):
         r, c = divmod(i, columns)
         x0 = pad + c * (tw + pad)
         y0 = pad + title_h + r * (th + label_h + pad)
@@ -63,12 +63,14 @@ def population_sheet(
     title: str | None = None,
     avg_window: int = 5,
     size_max: float | None = None,
+    model: bool = True,
     **preview,
 ) -> Image.Image:
     """The previews of a population's individuals on `canvas`, 3 per row, each labelled with its
     index, object count and coverage (paper Fig. 10).
 
     population : a `Population` or a sequence of genomes. `preview` options go to `render_preview`.
+    model : draw a mesh canvas' source model under the objects (its own colours, else grey).
     """
     from assemblage.assemble import SIZE_MAX_CELLS, assemble
     from assemblage.genome import evaluate_genomes
@@ -80,9 +82,10 @@ def population_sheet(
     size_max = SIZE_MAX_CELLS if size_max is None else size_max
     maps = evaluate_genomes(genomes, canvas, n, avg_window=avg_window) if genomes else []
     images, labels = [], []
-    for i, (g, m) in enumerate(zip(genomes, maps)):
+    for i, (g, m) in enumerate(zip(genomes, maps, strict=True)):
         a = assemble(g, canvas, library, n, size_max=size_max, maps=m)
-        images.append(render_preview(a, size, **preview))
+        source = canvas if model and callable(getattr(canvas, "model", None)) else None
+        images.append(render_preview(a, size, model=source, **preview))
         labels.append(f"#{i} · {a.count:,} objects · coverage {a.coverage:.1%}")
     if title is None and hasattr(population, "generation"):
         title = f"generation {population.generation}"
