@@ -38,12 +38,16 @@ from assemblage.errors import InputError
 
 PLACEMENTS = ("auto", "uv", "surface", "cylindrical", "spherical")
 UPS = ("auto", "y", "z")
+#: Largest spread of a layout's scale (`_stretch`) that `surface` placement addresses directly;
+#: beyond it the surface table is built over the project's charts instead.
+SURFACE_MAX_STRETCH = 12.0
 #: Cells on a side of the area table of `surface` and of the ray-cast hit map.
 SURFACE_RESOLUTION = 512
 HIT_RESOLUTION = 512
 #: Cost of a step in angle against one in height or elevation, when a missed ray takes the face
-#: of the nearest ray that hits: its angle stays nearly exact.
-MISS_ANGLE_COST = 4.0
+#: of the nearest ray that hits (cylindrical: the angle stays nearly exact; measured on the test
+#: meshes for the best rank correlation of both coordinates).
+MISS_ANGLE_COST = {"cylindrical": 4.0, "spherical": 1.0}
 #: Triangles whose candidate cells are tested per batch while casting rays.
 RAY_BATCH = 1 << 21
 
@@ -85,21 +89,60 @@ def build(kind: str, up: str, vertices, faces, layout, locator, world_area, uv_a
     if kind == "uv":
         return {}
     if kind == "surface":
-        return _build_surface(locator, world_area, uv_area)
+        layout = np.asarray(layout)
+        if _stretch(world_area, uv_area) > SURFACE_MAX_STRETCH:
+            # a layout whose scale varies too much (LSCM of a hand: fingers shrunk to specks)
+            # addresses the surface unevenly; the project's charts keep every face's area
+            from assemblage.canvas.charts import chart_atlas
+            from assemblage.canvas.locate import TriangleLocator
+            from assemblage.canvas.planar import normalise, signed_areas
+
+            layout = normalise(chart_atlas(vertices, faces)[0])
+            uv_area = np.abs(signed_areas(layout))
+            tables = _build_surface(TriangleLocator(layout), layout, world_area, uv_area)
+            return {**tables, "surface_layout": layout}
+        return _build_surface(locator, layout, world_area, uv_area)
     return _build_rays(kind, up, np.asarray(vertices, np.float64), np.asarray(faces, np.int64))
 
 
-def _build_surface(locator, world_area, uv_area, resolution: int = SURFACE_RESOLUTION) -> dict:
+def _stretch(world_area, uv_area) -> float:
+    """Spread of a layout's scale: the ratio of the 95th to the 5th percentile (by surface area)
+    of the surface area per layout area of its faces."""
+    ok = uv_area > 0
+    if not ok.any():
+        return np.inf
+    density = world_area[ok] / uv_area[ok]
+    order = np.argsort(density)
+    cdf = np.cumsum(world_area[ok][order]) / world_area[ok].sum()
+    lo, hi = density[order][np.searchsorted(cdf, [0.05, 0.95]).clip(0, len(order) - 1)]
+    return float(hi / max(lo, 1e-300))
+
+
+def _build_surface(
+    locator, layout, world_area, uv_area, resolution: int = SURFACE_RESOLUTION
+) -> dict:
     r = resolution
     c = (np.arange(r, dtype=np.float64) + 0.5) / r
     u, v = np.meshgrid(c, c)  # [i, j]: row i at v, column j at u
     face, _ = locator.locate(np.stack([u.ravel(), v.ravel()], axis=1))
     face = face.reshape(r, r)
     inside = face >= 0
-    if not inside.any():
+    if not inside.any() and not (uv_area > 0).any():
         raise InputError("mesh: the layout covers no cell of the surface table")
     density = np.where(uv_area > 0, world_area / np.where(uv_area > 0, uv_area, 1.0), 0.0)
-    weight = np.where(inside, density[np.where(inside, face, 0)], 0.0)
+    weight = np.where(inside, density[np.where(inside, face, 0)], 0.0) / (r * r)
+    # a face too small to hold a cell centre adds its area to the cell of its centroid (the
+    # cell's points land on the cell's face, or on the largest such face where no face holds
+    # the centre): every face's area counts
+    held = np.zeros(len(world_area), dtype=bool)
+    held[face[inside]] = True
+    small = np.flatnonzero(~held & (uv_area > 0))
+    if len(small):
+        cell = np.clip(np.floor(layout[small].mean(1) * r).astype(np.int64), 0, r - 1)
+        np.add.at(weight, (cell[:, 1], cell[:, 0]), world_area[small])
+        empty = face[cell[:, 1], cell[:, 0]] < 0
+        order = np.argsort(world_area[small][empty], kind="stable")  # the largest written last
+        face[cell[empty][order, 1], cell[empty][order, 0]] = small[empty][order]
     column = weight.sum(0)
     column_cdf = np.r_[0.0, np.cumsum(column)] / column.sum()
     rows = np.cumsum(weight, axis=0) / np.where(column > 0, column, 1.0)
@@ -175,7 +218,7 @@ def _build_rays(kind, up, v, f, resolution: int = HIT_RESOLUTION) -> dict:
         # periodic in the angle; a step in angle costs MISS_ANGLE_COST steps in height
         wide = np.concatenate([missed, missed, missed], axis=1)
         _, (ri, ci) = ndimage.distance_transform_edt(
-            wide, sampling=(1.0, MISS_ANGLE_COST), return_indices=True
+            wide, sampling=(1.0, MISS_ANGLE_COST[kind]), return_indices=True
         )
         ri, ci = ri[:, r : 2 * r], ci[:, r : 2 * r] % r
         hit_map = hit_map[ri, ci]
@@ -259,6 +302,7 @@ def locate_surface(tables, layout, u, v) -> tuple[np.ndarray, np.ndarray]:
     # the face at the cell's centre; a point of the cell that lies in a neighbouring triangle
     # is kept on this one's edge (less than a cell away)
     face = face_map[i, j].astype(np.int64)
+    layout = tables.get("surface_layout", layout)
     bary = _clamped(_planar_bary(layout[face], np.stack([lu, lv], 1)))
     return face, bary
 
