@@ -139,8 +139,8 @@ def read_mesh(path: str | os.PathLike) -> SurfaceMesh:
     """Read a mesh file (OBJ, PLY, STL, OFF, GLB, glTF) into a `SurfaceMesh`.
 
     Polygons are triangulated by trimesh; faces with a repeated vertex, zero area, or the same
-    three vertices as an earlier face are dropped, as are unreferenced vertices (noted in
-    `notes`). Vertices that faces use must be finite.
+    three vertices as an earlier face are dropped, as are unreferenced vertices and triangles on
+    vertices with a NaN or infinite coordinate (all noted in `notes`).
 
     Raises
     ------
@@ -151,15 +151,25 @@ def read_mesh(path: str | os.PathLike) -> SurfaceMesh:
     loaded, vertices, faces = read_triangles(path)
     bad = ~np.isfinite(vertices).all(axis=1)
     used_bad = np.flatnonzero(bad & (np.bincount(faces.ravel(), minlength=len(vertices)) > 0))
+    notes: list[str] = []
+    keep = None
     if used_bad.size:
-        raise InputError(
-            f"{path}: vertex {used_bad[0] + 1} has a non-finite coordinate "
+        keep = ~bad[faces].any(axis=1)
+        what = (
+            f"vertex {used_bad[0] + 1} has a non-finite coordinate "
             f"({', '.join(str(c) for c in vertices[used_bad[0]])}); "
             f"{used_bad.size} such vertices in all"
         )
-    notes: list[str] = []
+        if keep.sum() < MIN_FACES:
+            raise InputError(f"{path}: {what}")
+        notes.append(f"dropped {int((~keep).sum()):,} triangle(s) on non-finite vertices ({what})")
+        vertices = np.where(bad[:, None], 0.0, vertices)
     tex_uv, texture = _texture(loaded, len(vertices), faces, notes)
     colour = _colours(loaded, len(vertices), faces)
+    if keep is not None:
+        faces = faces[keep]
+        tex_uv = tex_uv[keep] if tex_uv is not None else None
+        colour = colour[keep] if colour is not None else None
     return clean(
         vertices,
         faces,
