@@ -42,6 +42,31 @@ UvOption = Annotated[
         "atlas), mesh, lscm or atlas.",
     ),
 ]
+PlacementOption = Annotated[
+    str,
+    typer.Option(
+        "--placement",
+        help="Where a 3D model's grid points land: auto (uv where the file has its own UVs, else "
+        "surface), uv (the paper's: points off the layout are dropped), surface (area-uniform, "
+        "none dropped), cylindrical or spherical (angle and height / elevation around --up: the "
+        "same genome looks alike on different models).",
+    ),
+]
+UpOption = Annotated[
+    str,
+    typer.Option(
+        "--up",
+        help="A 3D model's up axis, for cylindrical/spherical placement and the camera: auto "
+        "(z for STL, else y), y or z.",
+    ),
+]
+ModelOption = Annotated[
+    bool,
+    typer.Option(
+        "--model/--no-model",
+        help="Previews: draw the source 3D model under the objects (its own colours, else grey).",
+    ),
+]
 LibraryOption = Annotated[
     Path | None,
     typer.Option(
@@ -87,14 +112,39 @@ def _progress() -> Progress:
     )
 
 
-def _input_canvas(path: Path | None, uv: str = "auto"):
-    """`open_canvas` on --input (default: the bundled image), with a spinner while it prepares."""
-    from assemblage.canvas import open_canvas
-    from assemblage.defaults import bundled_image
+def _input_canvas(path: Path | None, uv: str = "auto", placement: str = "auto", up: str = "auto"):
+    """`open_canvas` on --input (default: the bundled image), with a progress bar while a mesh is
+    prepared; Ctrl-C cancels the preparation (xatlas's child process is killed, nothing cached)."""
+    from rich.progress import TaskProgressColumn
 
+    from assemblage.canvas import open_canvas
+    from assemblage.canvas.placement import check
+    from assemblage.defaults import bundled_image
+    from assemblage.errors import PreparationCancelled
+
+    check(placement, up)
     path = Path(path) if path is not None else bundled_image()
-    with console.status(f"preparing {path.name}"):
-        return open_canvas(path, uv=uv)
+    bar = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TaskProgressColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+        disable=not console.is_terminal,
+    )
+    try:
+        with bar:
+            task = bar.add_task(f"preparing {path.name}", total=1.0)
+
+            def report(fraction: float, what: str) -> None:
+                bar.update(task, completed=fraction, description=f"preparing {path.name}: {what}")
+
+            return open_canvas(path, uv=uv, placement=placement, up=up, progress=report)
+    except KeyboardInterrupt:
+        raise PreparationCancelled(
+            f"{path}: preparation cancelled (Ctrl-C); nothing was cached"
+        ) from None
 
 
 def _indices(text: str | None, what: str) -> list[int]:
@@ -143,6 +193,8 @@ def visualize(
     genome: Path = typer.Argument(..., help="Genome file (.json)."),
     input: InputOption = None,
     uv: UvOption = "auto",
+    placement: PlacementOption = "auto",
+    up: UpOption = "auto",
     n: int = typer.Option(256, "--n", min=1, max=4096, help="Grid size: each map is n×n."),
     out: Path = typer.Option(
         ..., "--out", help="Folder for type.png rotation.png size.png x.png y.png sheet.png."
@@ -159,7 +211,7 @@ def visualize(
     from assemblage.visualiser import write_visualisation
 
     g = Genome.load(genome)
-    canvas = _input_canvas(input, uv)
+    canvas = _input_canvas(input, uv, placement, up)
     paths = write_visualisation(
         g, canvas, out, n, title=f"{genome.name} · {g.id}", avg_window=avg_window
     )
@@ -238,6 +290,8 @@ def assemble_command(
     genome: Path = typer.Argument(..., help="Genome file (.json)."),
     input: InputOption = None,
     uv: UvOption = "auto",
+    placement: PlacementOption = "auto",
+    up: UpOption = "auto",
     n: int = typer.Option(256, "--n", min=1, max=2048, help="Grid size: up to n² objects."),
     library: LibraryOption = None,
     size_max: SizeMaxOption = 2.0,
@@ -251,7 +305,11 @@ def assemble_command(
     from assemblage.genome import Genome
 
     a = assemble(
-        Genome.load(genome), _input_canvas(input, uv), _library(library), n, size_max=size_max
+        Genome.load(genome),
+        _input_canvas(input, uv, placement, up),
+        _library(library),
+        n,
+        size_max=size_max,
     )
     a.save(out)
     console.print(f"{a.count:,} objects, coverage {a.coverage:.1%} → {out}")
@@ -263,6 +321,8 @@ def render(
     genome: Path = typer.Argument(..., help="Genome file (.json)."),
     input: InputOption = None,
     uv: UvOption = "auto",
+    placement: PlacementOption = "auto",
+    up: UpOption = "auto",
     n: int = typer.Option(256, "--n", min=1, max=2048, help="Grid size: up to n² objects."),
     library: LibraryOption = None,
     size_max: SizeMaxOption = 2.0,
@@ -337,6 +397,7 @@ def render(
         help="POV-Ray: also render the source 3D model, in grey, under the objects (paper "
         "Fig. 11 a).",
     ),
+    model: ModelOption = True,
     out: Path = typer.Option(..., "--out", help="Output image (.png)."),
 ):
     """Render GENOME's assemblage on INPUT: drafts with the fast preview, final with POV-Ray.
@@ -369,7 +430,7 @@ def render(
             "--with-model is a POV-Ray setting: use it with --renderer povray or --quality final"
         )
     settings = read_ini(ini) if ini is not None else {}
-    canvas = _input_canvas(input, uv)
+    canvas = _input_canvas(input, uv, placement, up)
     a = assemble(
         Genome.load(genome), canvas, _library(library), n, size_max=size_max, coverage=False
     )
@@ -388,7 +449,8 @@ def render(
         from PIL import Image
 
         with console.status(f"previewing {a.count:,} objects"):
-            image = _preview(a, size, camera=request.camera)
+            source = canvas if model and a.canvas.kind == "mesh" else None
+            image = _preview(a, size, camera=request.camera, model=source)
         out.parent.mkdir(parents=True, exist_ok=True)
         Image.fromarray(image).save(out)
         console.print(f"{a.count:,} objects → {out}")
@@ -488,6 +550,8 @@ def sheet(
     population: Path = typer.Argument(..., help="Population folder (00.json, 01.json, ...)."),
     input: InputOption = None,
     uv: UvOption = "auto",
+    placement: PlacementOption = "auto",
+    up: UpOption = "auto",
     n: int = typer.Option(
         256, "--n", min=1, max=2048, help="Grid size: up to n² objects per individual."
     ),
@@ -499,6 +563,7 @@ def sheet(
     height: int = typer.Option(
         240, "--height", min=16, max=4096, help="Height of each preview in pixels."
     ),
+    model: ModelOption = True,
     out: Path = typer.Option(..., "--out", help="Contact sheet image (.png)."),
 ):
     """Preview every individual of a population folder on INPUT in one labelled 3-column sheet
@@ -512,10 +577,16 @@ def sheet(
     if out.suffix.lower() != ".png":
         raise AssemblageError(f"--out {out}: contact sheets are written as .png")
     pop = Population.load(population)
-    canvas = _input_canvas(input, uv)
+    canvas = _input_canvas(input, uv, placement, up)
     with console.status(f"previewing {len(pop)} individuals"), _fallback_notice():
         image = population_sheet(
-            pop, canvas, _library(library), n, size=_size(width, height), size_max=size_max
+            pop,
+            canvas,
+            _library(library),
+            n,
+            size=_size(width, height),
+            size_max=size_max,
+            model=model,
         )
     out.parent.mkdir(parents=True, exist_ok=True)
     image.save(out)
@@ -530,6 +601,8 @@ def export_command(
     ),
     input: InputOption = None,
     uv: UvOption = "auto",
+    placement: PlacementOption = "auto",
+    up: UpOption = "auto",
     n: int = typer.Option(256, "--n", min=1, max=2048, help="Grid size: up to n² objects."),
     library: LibraryOption = None,
     size_max: SizeMaxOption = 2.0,
@@ -561,7 +634,7 @@ def export_command(
         from assemblage.assemble import assemble
         from assemblage.genome import Genome
 
-        canvas = _input_canvas(input, uv)
+        canvas = _input_canvas(input, uv, placement, up)
         a = assemble(
             Genome.load(genome), canvas, _library(library), n, size_max=size_max, coverage=False
         )
@@ -583,6 +656,8 @@ def demo(
     out: Path = typer.Option(Path("out"), "--out", help="Folder for the results."),
     input: InputOption = None,
     uv: UvOption = "auto",
+    placement: PlacementOption = "auto",
+    up: UpOption = "auto",
     seed: int = typer.Option(2011, help="Seed of the random population and of the breeding step."),
     n: int = typer.Option(128, "--n", min=8, max=2048, help="Grid size of the visualiser maps."),
 ):
@@ -598,7 +673,7 @@ def demo(
     from assemblage.render.final import render_povray
     from assemblage.visualiser import write_visualisation
 
-    canvas = _input_canvas(input, uv)
+    canvas = _input_canvas(input, uv, placement, up)
     pop = Population.random(seed=seed)
     nxt = pop.breed([0, 1], keep=[0], seed=seed + 1)
     with _progress() as progress:
