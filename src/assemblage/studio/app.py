@@ -299,6 +299,7 @@ async def individual_page(index: int):
         with scene_box:
             ui.label(f"3D view unavailable: {e}").classes("text-sm text-slate-500")
         return
+    source = await run.io_bound(s.view_source_model)
     if glb is not None:
         a = s.assemblage(index)
         lo, hi = a.bounds()
@@ -308,6 +309,8 @@ async def individual_page(index: int):
             with ui.scene(width=880, height=480, grid=False, background_color="#111").props(
                 "data-testid=scene"
             ) as scene:
+                if source is not None:  # the source model under the objects
+                    scene.gltf(STUDIO.file_url(source))
                 scene.gltf(STUDIO.file_url(glb))
                 scene.move_camera(
                     x=float(centre[0]),

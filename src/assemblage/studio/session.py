@@ -24,6 +24,7 @@ from assemblage.assemble import Assemblage, assemble
 from assemblage.canvas import open_canvas
 from assemblage.canvas.image import SUFFIXES as IMAGE_SUFFIXES
 from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES
+from assemblage.canvas.placement import PLACEMENTS, UPS
 from assemblage.errors import AssemblageError, InputError
 from assemblage.evolution import BreedingSettings, Population, Selection
 from assemblage.fileio import write_atomic
@@ -47,6 +48,10 @@ class StudioSettings:
     avg_window: int = 5
     seed: int | None = None
     preview: tuple[int, int] = (320, 240)
+    #: where a mesh input's grid points land, its up axis, and whether previews draw the model
+    placement: str = "auto"
+    up: str = "auto"
+    show_model: bool = True
 
     def __post_init__(self):
         checks = [
@@ -56,6 +61,8 @@ class StudioSettings:
             (0 <= self.crossover <= 1, "crossover probability must be in [0, 1]"),
             (0 <= self.mutation <= 1, "mutation probability must be in [0, 1]"),
             (1 <= self.avg_window <= 255, "avg window must be 1–255 cells"),
+            (self.placement in PLACEMENTS, f"placement must be one of {', '.join(PLACEMENTS)}"),
+            (self.up in UPS, f"up axis must be one of {', '.join(UPS)}"),
         ]
         for ok, message in checks:
             if not ok:
@@ -88,6 +95,14 @@ class StudioSettings:
                     if isinstance(value, bool) or not isinstance(value, (int, float)):
                         raise TypeError(key)
                     known[key] = types[key](value)
+                elif key in ("placement", "up"):
+                    if not isinstance(value, str):
+                        raise TypeError(key)
+                    known[key] = value
+                elif key == "show_model":
+                    if not isinstance(value, bool):
+                        raise TypeError(key)
+                    known[key] = value
                 elif key == "seed":
                     known[key] = None if value is None else int(value)
                 elif key == "preview":
@@ -129,7 +144,11 @@ class StudioSession:
         self.name = name
         self._lock = threading.RLock()
         self._canvas = None
-        self._canvas_input: int | None = None
+        self._canvas_input: tuple | None = None
+        #: hooks of a mesh preparation, for the UI: `progress(fraction, what)` and an Event
+        #: that cancels it (PreparationCancelled in the caller of `canvas()`)
+        self.preparation_progress = None
+        self.cancel_preparation = threading.Event()
         self._assemblages: dict[tuple, Assemblage] = {}
         self.reload()
 
@@ -192,9 +211,17 @@ class StudioSession:
 
     def canvas(self):
         with self._lock:
-            if self._canvas is None or self._canvas_input != self.input_id:
-                self._canvas = open_canvas(self.input_path)
-                self._canvas_input = self.input_id
+            wanted = (self.input_id, self.settings.placement, self.settings.up)
+            if self._canvas is None or self._canvas_input != wanted:
+                self.cancel_preparation.clear()
+                self._canvas = open_canvas(
+                    self.input_path,
+                    placement=self.settings.placement,
+                    up=self.settings.up,
+                    progress=self.preparation_progress,
+                    cancel=self.cancel_preparation,
+                )
+                self._canvas_input = wanted
             return self._canvas
 
     def library(self) -> ObjectLibrary:
@@ -430,6 +457,8 @@ class StudioSession:
                 s.n,
                 s.size_max,
                 s.avg_window,
+                s.placement,
+                s.up,
                 self.library_doc,
                 *extra,
             ]
@@ -462,13 +491,15 @@ class StudioSession:
         """A PNG preview of individual `index` (cached on disk) and its stats (count, coverage)."""
         population = population or self.population
         genome = population[index]
-        key = self._key(genome, list(self.settings.preview))
+        key = self._key(genome, list(self.settings.preview), self.settings.show_model)
         folder = self.store.files / "previews"
         png, meta = folder / f"{key}.png", folder / f"{key}.json"
         if png.exists() and meta.exists():
             return png, json.loads(meta.read_text())
         a = self.assemblage(index, population)
-        image = preview_image(a, self.settings.preview)
+        canvas = self.canvas()
+        model = canvas if self.settings.show_model and a.canvas.kind == "mesh" else None
+        image = preview_image(a, self.settings.preview, model=model)
         folder.mkdir(parents=True, exist_ok=True)
         write_atomic(png, _png_bytes(image))
         stats = {"count": a.count, "coverage": a.coverage}
@@ -519,6 +550,40 @@ class StudioSession:
             export(self.assemblage(index), path)
         else:
             raise AssemblageError(f"no download of type {suffix!r}")
+        return path
+
+    def view_source_model(self) -> Path | None:
+        """A `.glb` of the input's source 3D model (its own colours per vertex, else light grey)
+        for the 3D view to draw under the objects; None for an image input or when the
+        `show_model` setting is off."""
+        if not self.settings.show_model:
+            return None
+        canvas = self.canvas()
+        if not callable(getattr(canvas, "model", None)):
+            return None
+        key = self.store.input_info(self.input_id)["sha256"][:24]
+        path = self.store.files / "views" / f"model-{key}.glb"
+        if not path.exists():
+            import trimesh
+
+            vertices, faces = canvas.model()
+            colours = canvas.model_colours()
+            rgb = np.full((len(vertices), 3), 0.8)
+            if colours is not None:
+                total = np.zeros((len(vertices), 3))
+                np.add.at(total, faces.reshape(-1), colours.reshape(-1, 3))
+                count = np.bincount(faces.reshape(-1), minlength=len(vertices))[:, None]
+                rgb = total / np.maximum(count, 1)
+            mesh = trimesh.Trimesh(
+                vertices,
+                faces,
+                vertex_colors=np.c_[np.round(rgb * 255), np.full(len(vertices), 255)].astype(
+                    np.uint8
+                ),
+                process=False,
+            )
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_atomic(path, mesh.export(file_type="glb"))
         return path
 
     def view_model(self, index: int) -> Path:
@@ -606,11 +671,12 @@ class StudioSession:
         return self.store.files / "renders" / f".partial-{self.population[index].id}-{token}.png"
 
 
-def preview_image(a: Assemblage, size: tuple[int, int]) -> np.ndarray:
-    """(H, W, 3) uint8 preview: the instanced rasteriser (POV-Ray drafts where no OpenGL)."""
+def preview_image(a: Assemblage, size: tuple[int, int], model=None) -> np.ndarray:
+    """(H, W, 3) uint8 preview: the instanced rasteriser (POV-Ray drafts where no OpenGL), with
+    the source model `model` (a mesh canvas) drawn under the objects where given."""
     from assemblage.render.preview import render_preview
 
-    return render_preview(a, size=size)
+    return render_preview(a, size=size, model=model)
 
 
 def _png_bytes(image: np.ndarray) -> bytes:
