@@ -1,50 +1,238 @@
-"""Mesh canvas benchmark: preparing a large closed mesh (atlas) and a large disk (LSCM), re-opening
-a prepared mesh from the cache, and assemble() on a prepared mesh at n = 512.
+"""Mesh canvas benchmark (issue 12): atlases of scan-like meshes, placement modes, re-opening
+from the cache and assemble() at n = 512 in every mode.
 
-Inputs are made from the test meshes (tests/data/meshes) by midpoint subdivision (every triangle
-into four, twice): the faceted hand (6,400 → 102,400 faces, closed: the xatlas path) and the
-Demosthenes bust (16,719 → 267,504 faces, one boundary loop: the LSCM path; more than the
-200k of the target).
-Preparation is everything `MeshCanvas.open` does on a cold cache: reading, merging, topology,
-parametrisation, the overlap check of the layout, curvature and the point locator. The cache
-lives in a temporary folder.
+Inputs, built from the test meshes (tests/data/meshes) by `tests/canvas/scans.py`:
+- *scan*: the faceted hand subdivided twice (102,400 faces) with 70 holes punched and its
+  vertices jittered (~98k faces, ~64 boundary loops): the issue's range scan;
+- *sheet*: an open bumpy height field with 12 holes (~99k faces): a single range image;
+- *scan 500k*: the hand subdivided three times with 70 holes (~390k faces; the 500k target's
+  size class).
+Preparation is everything `MeshCanvas.open` does on a cold cache (reading, merging, topology,
+layout with its overlap check, curvature, locator, placement tables), in a temporary cache.
 
-Targets (from the issue): 100k-face closed mesh < 20 s; 200k-face disk < 10 s; cached re-open
-< 0.3 s; assemble() at n = 512 (262,144 candidate positions) < 200 ms.
+Targets (issue 12): the scan ≤ 500 charts, ≥ 50 % of the square used, overlap ≤ 0.5 %,
+prepared ≤ 20 s (≤ 60 s at 500k faces); cached re-open ≤ 0.3 s; `surface`: ≥ 95 % of the grid
+points land on every test mesh for random genomes; `cylindrical` / `spherical` with the 8
+primitives: Spearman ≥ 0.9 between kind and height / elevation (type = y) and angle (type = x);
+assemble() at n = 512 ≤ 200 ms in every mode. The former per-face fallback and plain xatlas
+are timed beside the new charts on the same scan for comparison.
 """
 
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
 from harness import Check, median, seconds, table, timed
 
-MESHES = Path(__file__).resolve().parents[1] / "tests" / "data" / "meshes"
-TARGET_ATLAS_S, TARGET_LSCM_S, TARGET_REOPEN_S, TARGET_ASSEMBLE_MS = 20.0, 10.0, 0.3, 200.0
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+MESHES = ROOT / "tests" / "data" / "meshes"
+TARGET_CHARTS, TARGET_USED, TARGET_OVERLAP = 500, 0.50, 0.005
+TARGET_SCAN_S, TARGET_BIG_S, TARGET_REOPEN_S, TARGET_ASSEMBLE_MS = 20.0, 60.0, 0.3, 200.0
+TARGET_LANDED, TARGET_RHO = 0.95, 0.9
 #: One object on every grid centre, full size: all 262,144 candidates reach the surface lookup.
 EVERY_CELL = {"type": "x", "rotation": "y", "size": "1", "x": "x", "y": "y"}
+MODES = ("uv", "surface", "cylindrical", "spherical")
+TEST_MESHES = (
+    "spot_triangulated.obj",
+    "hand_closed.obj",
+    "hand_faceted.obj",
+    "demosthenes-low-res.obj",
+    "plane_holes.obj",
+)
 REPEATS = 5
 
 
-def subdivided(name: str, folder: Path, times: int = 2) -> Path:
-    """The test mesh `name`, merged by position and subdivided `times`, written as PLY."""
-    import trimesh
+def _prepare_rows(checks, tmp):
+    from tests.canvas.scans import open_sheet, punched_scan
 
-    from assemblage.canvas.meshio import read_mesh
+    from assemblage import MeshCanvas
+    from assemblage.canvas import mesh as mesh_module
+    from assemblage.canvas.planar import overlap_area, overlapping_pairs
 
-    m = read_mesh(MESHES / name)
-    v, f = m.vertices, m.faces
-    for _ in range(times):
-        v, f = trimesh.remesh.subdivide(v, f)
-    path = folder / f"{Path(name).stem}-{len(f)}.ply"
-    trimesh.Trimesh(v, f, process=False).export(path)
-    return path
+    inputs = [
+        ("scan", punched_scan(tmp), TARGET_SCAN_S),
+        ("sheet", open_sheet(tmp), TARGET_SCAN_S),
+        ("scan 500k", punched_scan(tmp, subdivisions=3), TARGET_BIG_S),
+    ]
+    rows, prepared = [], {}
+    for label, path, target in inputs:
+        mesh_module._memory.clear()
+        canvas, cold = timed(lambda path=path: MeshCanvas.open(path, placement="surface"))
+        prepared[label] = canvas
+        reopen = []
+        for _ in range(3):
+            mesh_module._memory.clear()  # as a new process would
+            reopen.append(seconds(lambda path=path: MeshCanvas.open(path, placement="surface")))
+        warm = median(reopen)
+        r = canvas.report
+        pairs = overlapping_pairs(canvas.layout)
+        overlap = overlap_area(canvas.layout, pairs) / max(canvas.used_fraction, 1e-12)
+        rows.append(
+            (
+                f"{label} {len(canvas.faces):,} faces, {r['boundary_loops']} holes",
+                r["method"],
+                f"{r['charts']}",
+                f"{r['used_fraction']:.1%}",
+                f"{overlap:.2%}",
+                f"{cold:.1f}",
+                f"{warm * 1e3:.0f}",
+            )
+        )
+        checks += [
+            Check(f"{label}: {r['charts']} charts ≤ {TARGET_CHARTS}", r["charts"] <= TARGET_CHARTS),
+            Check(
+                f"{label}: layout uses {r['used_fraction']:.1%} ≥ {TARGET_USED:.0%} of the square",
+                r["used_fraction"] >= TARGET_USED,
+            ),
+            Check(
+                f"{label}: overlapping area {overlap:.2%} ≤ {TARGET_OVERLAP:.1%}",
+                overlap <= TARGET_OVERLAP,
+            ),
+            Check(f"{label}: prepared in {cold:.1f} s ≤ {target:.0f} s", cold <= target),
+            Check(
+                f"{label}: re-open from the cache {warm * 1e3:.0f} ms ≤ "
+                f"{TARGET_REOPEN_S * 1e3:.0f} ms",
+                warm <= TARGET_REOPEN_S,
+            ),
+        ]
+    print(
+        table(("mesh", "uv", "charts", "used", "overlap", "prepare s", "re-open ms"), rows, left=1)
+    )
+    return prepared
+
+
+def _compare_fallbacks(scan) -> None:
+    """The former per-face fallback and xatlas beside the new charts, on the same scan."""
+    from assemblage.canvas import uvlayout
+    from assemblage.canvas.charts import chart_atlas
+    from assemblage.canvas.planar import count_charts, normalise, signed_areas
+
+    v, f = scan.vertices, scan.faces
+    rows = []
+    (tri, charts), s = timed(lambda: chart_atlas(v, f))
+    used = float(np.abs(signed_areas(normalise(tri))).sum())
+    rows.append(("project's charts (now)", f"{len(np.unique(charts))}", f"{used:.1%}", f"{s:.1f}"))
+    old, s = timed(lambda: uvlayout._axis_chart_layout(v, f))
+    old = normalise(old)
+    used = float(np.abs(signed_areas(old)).sum())
+    rows.append(("six-axis fallback (before)", f"{count_charts(old)}", f"{used:.1%}", f"{s:.1f}"))
+    try:
+        xa, s = timed(lambda: uvlayout.xatlas_layout(v, f, timeout=120))
+        xa = normalise(xa)
+        used = float(np.abs(signed_areas(xa)).sum())
+        rows.append(("xatlas, tuned", f"{count_charts(xa)}", f"{used:.1%}", f"{s:.1f}"))
+    except Exception as e:  # a timeout or crash is a result too
+        rows.append(("xatlas, tuned", "—", "—", str(e).split(": ", 1)[-1]))
+    print(table(("atlas of the scan", "charts", "used", "seconds"), rows, left=1))
+
+
+def _placement_rows(checks, scan) -> None:
+    from scipy.stats import spearmanr
+
+    from assemblage import Genome, MeshCanvas, ObjectLibrary, assemble
+    from assemblage.canvas.placement import frame
+    from assemblage.library import primitive
+    from assemblage.sampling import Bilinear
+
+    eight = ObjectLibrary(
+        tuple(
+            primitive(p)
+            for p in "cube sphere pyramid cylinder cone torus tetrahedron octahedron".split()
+        )
+    )
+    rows = []
+    worst_landed, worst_rho = 1.0, 1.0
+    for name in (*TEST_MESHES, "scan"):
+        path = scan.path if name == "scan" else MESHES / name
+        up = "z" if name == "plane_holes.obj" else "y"
+        c = MeshCanvas.open(path, placement="surface")
+        landed = []
+        for seed in range(9):
+            g = Genome.random(rng=seed)
+            maps = g.evaluate(c, 64)
+            a = assemble(g, c, ObjectLibrary.default(), 64, maps=maps, coverage=False)
+            size = Bilinear((64, 64), maps["x"].ravel(), maps["y"].ravel())(maps["size"])
+            if (size > 0).sum():
+                landed.append(len(a) / (size > 0).sum())
+        rhos = []
+        for mode in ("cylindrical", "spherical"):
+            c = MeshCanvas.open(path, placement=mode, up=up)
+            basis = frame(up)
+            lo, hi = c.bounds()
+            for chromosome in ("y", "x"):
+                g = Genome.from_texts(
+                    {"type": chromosome, "rotation": "0", "size": "1", "x": "x", "y": "y"}
+                )
+                a = assemble(g, c, eight, 128, coverage=False)
+                d = a.position.astype(np.float64) - (lo + hi) / 2
+                x, y, z = d @ basis[0], d @ basis[1], d @ basis[2]
+                if chromosome == "x":
+                    along = np.arctan2(y, x) % (2 * np.pi)
+                else:
+                    along = z if mode == "cylindrical" else np.arctan2(z, np.hypot(x, y))
+                rhos.append(float(spearmanr(a.kind, along)[0]))
+        worst_landed = min(worst_landed, min(landed))
+        worst_rho = min(worst_rho, min(rhos))
+        rows.append((name, f"{min(landed):.1%}", *(f"{r:.3f}" for r in rhos)))
+    print(
+        table(
+            (
+                "mesh",
+                "surface: least landed (9 genomes)",
+                "cyl ρ height",
+                "cyl ρ angle",
+                "sph ρ elevation",
+                "sph ρ angle",
+            ),
+            rows,
+            left=1,
+        )
+    )
+    checks += [
+        Check(
+            f"surface: ≥ {TARGET_LANDED:.0%} of the sized grid points land on every mesh "
+            f"(least {worst_landed:.1%})",
+            worst_landed >= TARGET_LANDED,
+        ),
+        Check(
+            f"cylindrical/spherical: Spearman ≥ {TARGET_RHO} on every mesh (least {worst_rho:.3f})",
+            worst_rho >= TARGET_RHO,
+        ),
+    ]
+
+
+def _assemble_rows(checks, scan) -> None:
+    from assemblage import Genome, MeshCanvas, ObjectLibrary, assemble
+
+    genome = Genome.from_texts(EVERY_CELL)
+    library = ObjectLibrary.default()
+    rows = []
+    for mode in MODES:
+        c = MeshCanvas.open(scan.path, placement=mode)
+        maps = genome.evaluate(c, 512)
+        a = assemble(genome, c, library, 512, maps=maps, coverage=False)
+        ms = median(
+            [
+                seconds(lambda c=c, maps=maps: assemble(genome, c, library, 512, maps=maps)) * 1e3
+                for _ in range(REPEATS)
+            ]
+        )
+        rows.append((mode, f"{len(a):,}", f"{ms:.0f}"))
+        checks.append(
+            Check(
+                f"assemble() at n = 512, {mode}: median {ms:.0f} ms ≤ {TARGET_ASSEMBLE_MS:.0f} ms",
+                ms <= TARGET_ASSEMBLE_MS,
+            )
+        )
+    print(table(("placement on the scan", "objects of 262,144", "assemble ms"), rows, left=1))
 
 
 def main() -> list[Check]:
-    from assemblage import Genome, MeshCanvas, ObjectLibrary, assemble
     from assemblage.canvas import mesh as mesh_module
 
     checks: list[Check] = []
@@ -53,96 +241,11 @@ def main() -> list[Check]:
         previous = os.environ.get("ASSEMBLAGE_CACHE")
         os.environ["ASSEMBLAGE_CACHE"] = str(tmp / "cache")
         try:
-            closed = subdivided("hand_faceted.obj", tmp)
-            disk = subdivided("demosthenes-low-res.obj", tmp)
-            print(
-                f"Mesh preparation on a cold cache ({closed.name}, {disk.name}), re-open from the "
-                f"cache, assemble() at n = 512 with the genome {EVERY_CELL}"
-            )
-            rows = []
-            prepared = {}
-            for path, target, label in (
-                (closed, TARGET_ATLAS_S, "closed"),
-                (disk, TARGET_LSCM_S, "disk"),
-            ):
-                mesh_module._memory.clear()
-                canvas, cold = timed(lambda path=path: MeshCanvas.open(path))
-                prepared[label] = canvas
-                reopen = []
-                for _ in range(3):
-                    mesh_module._memory.clear()  # as a new process would
-                    reopen.append(seconds(lambda path=path: MeshCanvas.open(path)))
-                warm = median(reopen)
-                r = canvas.report
-                rows.append(
-                    (
-                        f"{label} {len(canvas.faces):,} faces",
-                        r["method"],
-                        f"{r['charts']}",
-                        f"{r['used_fraction']:.0%}",
-                        f"{cold:.2f}",
-                        f"{warm * 1e3:.0f}",
-                    )
-                )
-                checks.append(
-                    Check(
-                        f"prepare {label} mesh of {len(canvas.faces):,} faces ({r['method']}): "
-                        f"{cold:.2f} s < {target:.0f} s",
-                        cold < target,
-                    )
-                )
-                checks.append(
-                    Check(
-                        f"re-open {label} mesh from the cache: {warm * 1e3:.0f} ms < "
-                        f"{TARGET_REOPEN_S * 1e3:.0f} ms",
-                        warm < TARGET_REOPEN_S,
-                    )
-                )
-            print(table(("mesh", "uv", "charts", "used", "prepare s", "re-open ms"), rows, left=2))
-
-            canvas = prepared["closed"]
-            genome = Genome.from_texts(EVERY_CELL)
-            library = ObjectLibrary.default()
-            maps, evaluate_s = timed(lambda: genome.evaluate(canvas, 512))
-            canvas.feature_maps(512)  # computed once per n (part of evaluate above)
-            a = assemble(genome, canvas, library, 512, maps=maps)
-            ms = [
-                seconds(lambda: assemble(genome, canvas, library, 512, maps=maps)) * 1e3
-                for _ in range(REPEATS)
-            ]
-            place_ms = median(
-                [
-                    seconds(lambda: canvas.place(maps["x"].ravel(), maps["y"].ravel())) * 1e3
-                    for _ in range(REPEATS)
-                ]
-            )
-            mid = median(ms)
-            print(
-                table(
-                    ("step at n = 512", "median ms"),
-                    [
-                        ("assemble(genome, canvas, library, 512, maps=maps)", f"{mid:.1f}"),
-                        ("  of which canvas.place() of 262,144 points", f"{place_ms:.1f}"),
-                        (
-                            "genome.evaluate(canvas, 512), first call (feature maps included)",
-                            f"{evaluate_s * 1e3:.0f}",
-                        ),
-                    ],
-                    left=1,
-                )
-            )
-            print(
-                f"  {len(a):,} objects placed of 262,144 candidates "
-                f"({len(a) / 512**2:.0%}: the layout "
-                f"uses {canvas.used_fraction:.0%} of the square)"
-            )
-            checks.append(
-                Check(
-                    f"assemble() on a prepared mesh at n = 512: median {mid:.0f} ms < "
-                    f"{TARGET_ASSEMBLE_MS:.0f} ms",
-                    mid < TARGET_ASSEMBLE_MS,
-                )
-            )
+            print("Mesh preparation on a cold cache and re-open from the cache (surface placement)")
+            prepared = _prepare_rows(checks, tmp)
+            _compare_fallbacks(prepared["scan"])
+            _placement_rows(checks, prepared["scan"])
+            _assemble_rows(checks, prepared["scan"])
         finally:
             mesh_module._memory.clear()
             if previous is None:
