@@ -241,10 +241,8 @@ def test_preparation_reports_progress_and_can_be_cancelled(tmp_path, monkeypatch
     stop.set()
     with pytest.raises(PreparationCancelled):
         MeshCanvas.open(MESHES / "hand_closed.obj", cancel=stop)
-    assert (
-        not any("hand" in p.name for p in (tmp_path / "cache").rglob("*.npz"))
-        or len(list((tmp_path / "cache" / "meshes").glob("*.npz"))) == 1
-    )  # only the faceted hand's preparation was cached
+    # only the faceted hand's preparation was cached, not the cancelled one
+    assert len(list((tmp_path / "cache" / "meshes").glob("*.npz"))) == 1
 
 
 def test_a_cancelled_xatlas_child_is_killed(tmp_path):
