@@ -443,7 +443,7 @@ def test_a_preview_is_stored_under_the_key_of_the_settings_it_was_made_with(tmp_
     assert used == [16]
     old = StudioSettings(n=16, seed=1, preview=(32, 24))
     state = session_module._State(old, s.library_doc, s.input_id)
-    assert png.stem == s._key(s.population[0], [32, 24], old.background, 0, state=state)
+    assert png.stem == s._view_key(s.population[0], [32, 24], 0, state=state)
     assert json.loads(png.with_suffix(".json").read_text())["count"] == stats["count"]
     store.close()
 

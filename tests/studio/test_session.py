@@ -361,3 +361,27 @@ def test_a_turntable(session):
     with Image.open(path) as gif:
         assert gif.n_frames == 6 and gif.size == (64, 48)
     assert session.turntable(0, frames=6, size=(64, 48)) == path  # cached
+
+
+def test_the_source_behind_the_objects_lines_up_with_the_canvas(session):
+    """With the 'source' background, empty pixels show the input, dimmed, where the canvas is."""
+    from assemblage import Genome, assemble
+    from assemblage.studio.session import behind_source
+
+    empty = Genome.from_texts({"type": "x", "rotation": "y", "size": "0", "x": "x", "y": "y"})
+    a = assemble(empty, session.canvas(), session.library(), 16)
+    assert a.count == 0
+    w, h = 320, 240
+    keyed = np.zeros((h, w, 3), np.uint8)
+    keyed[:] = (255, 0, 255)
+    out = behind_source(a, keyed, session.input_path).astype(float)
+    shown = out.sum(-1) > 0
+    rows, cols = np.nonzero(shown)
+    # The astronaut is square: a centred square of the image's height (top-down framing).
+    assert abs((rows.max() - rows.min()) - (cols.max() - cols.min())) <= 2
+    assert abs((cols.min() + cols.max()) / 2 - w / 2) <= 2
+    with Image.open(session.input_path) as src:
+        size = (cols.max() - cols.min() + 1, rows.max() - rows.min() + 1)
+        want = np.asarray(src.convert("L").resize(size), float)
+    got = out[rows.min() : rows.max() + 1, cols.min() : cols.max() + 1].mean(-1)
+    assert np.corrcoef(got.ravel(), want.ravel())[0, 1] > 0.95

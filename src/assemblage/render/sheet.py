@@ -63,12 +63,14 @@ def population_sheet(
     title: str | None = None,
     avg_window: int = 5,
     size_max: float | None = None,
+    model: bool = True,
     **preview,
 ) -> Image.Image:
     """The previews of a population's individuals on `canvas`, 3 per row, each labelled with its
     index, object count and coverage (paper Fig. 10).
 
     population : a `Population` or a sequence of genomes. `preview` options go to `render_preview`.
+    model : draw a mesh canvas' source model under the objects (its own colours, else grey).
     """
     from assemblage.assemble import SIZE_MAX_CELLS, assemble
     from assemblage.genome import evaluate_genomes
@@ -82,7 +84,8 @@ def population_sheet(
     images, labels = [], []
     for i, (g, m) in enumerate(zip(genomes, maps, strict=True)):
         a = assemble(g, canvas, library, n, size_max=size_max, maps=m)
-        images.append(render_preview(a, size, **preview))
+        source = canvas if model and callable(getattr(canvas, "model", None)) else None
+        images.append(render_preview(a, size, model=source, **preview))
         labels.append(f"#{i} · {a.count:,} objects · coverage {a.coverage:.1%}")
     if title is None and hasattr(population, "generation"):
         title = f"generation {population.generation}"

@@ -664,6 +664,7 @@ async def individual_page(index: str):
         with scene_box:
             ui.label(f"3D view unavailable: {e}").classes("text-sm text-slate-500")
         return
+    source = await run.io_bound(s.view_source_model)
     if glb is not None:
         a = s.assemblage(index)
         lo, hi = a.bounds()
@@ -673,6 +674,8 @@ async def individual_page(index: str):
             with ui.scene(width=880, height=480, grid=False, background_color="#111").props(
                 "data-testid=scene"
             ) as scene:
+                if source is not None:  # the source model under the objects
+                    scene.gltf(STUDIO.file_url(source))
                 scene.gltf(STUDIO.file_url(glb))
                 scene.move_camera(
                     x=float(centre[0]),

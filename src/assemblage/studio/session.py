@@ -27,6 +27,7 @@ from assemblage.assemble import Assemblage, assemble
 from assemblage.canvas import open_canvas
 from assemblage.canvas.image import SUFFIXES as IMAGE_SUFFIXES
 from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES
+from assemblage.canvas.placement import PLACEMENTS, UPS
 from assemblage.errors import AssemblageError, InputError
 from assemblage.evolution import BreedingSettings, Population, Selection
 from assemblage.fileio import write_atomic
@@ -66,6 +67,10 @@ class StudioSettings:
     seed: int | None = None
     preview: tuple[int, int] = (320, 240)
     background: str = "black"
+    #: where a mesh input's grid points land, its up axis, and whether previews draw the model
+    placement: str = "auto"
+    up: str = "auto"
+    show_model: bool = True
 
     def __post_init__(self):
         checks = [
@@ -83,6 +88,8 @@ class StudioSettings:
                 self.background in BACKGROUNDS,
                 f"background must be one of {', '.join(BACKGROUNDS)}",
             ),
+            (self.placement in PLACEMENTS, f"placement must be one of {', '.join(PLACEMENTS)}"),
+            (self.up in UPS, f"up axis must be one of {', '.join(UPS)}"),
         ]
         for ok, message in checks:
             if not ok:
@@ -115,6 +122,14 @@ class StudioSettings:
                     if isinstance(value, bool) or not isinstance(value, (int, float)):
                         raise TypeError(key)
                     known[key] = types[key](value)
+                elif key in ("placement", "up"):
+                    if not isinstance(value, str):
+                        raise TypeError(key)
+                    known[key] = value
+                elif key == "show_model":
+                    if not isinstance(value, bool):
+                        raise TypeError(key)
+                    known[key] = value
                 elif key == "seed":
                     known[key] = None if value is None else int(value)
                 elif key == "background":
@@ -169,7 +184,11 @@ class StudioSession:
         self.name = name
         self._lock = threading.RLock()
         self._canvas = None
-        self._canvas_input: int | None = None
+        self._canvas_input: tuple | None = None
+        #: hooks of a mesh preparation, for the UI: `progress(fraction, what)` and an Event
+        #: that cancels it (PreparationCancelled in the caller of `canvas()`)
+        self.preparation_progress = None
+        self.cancel_preparation = threading.Event()
         self._assemblages: dict[tuple, Assemblage] = {}
         self.reload()
 
@@ -234,9 +253,17 @@ class StudioSession:
         """The canvas of the session's input (or of input `input_id`), opened once."""
         with self._lock:
             input_id = self.input_id if input_id is None else input_id
-            if self._canvas is None or self._canvas_input != input_id:
-                self._canvas = open_canvas(self.store.input_path(input_id))
-                self._canvas_input = input_id
+            wanted = (input_id, self.settings.placement, self.settings.up)
+            if self._canvas is None or self._canvas_input != wanted:
+                self.cancel_preparation.clear()
+                self._canvas = open_canvas(
+                    self.store.input_path(input_id),
+                    placement=self.settings.placement,
+                    up=self.settings.up,
+                    progress=self.preparation_progress,
+                    cancel=self.cancel_preparation,
+                )
+                self._canvas_input = wanted
             return self._canvas
 
     def library(self, doc: dict | None = None) -> ObjectLibrary:
@@ -541,6 +568,8 @@ class StudioSession:
                 s.n,
                 s.size_max,
                 s.avg_window,
+                s.placement,
+                s.up,
                 state.library_doc,
                 *extra,
             ]
@@ -580,7 +609,7 @@ class StudioSession:
     def cached_preview(self, index: int, population: Population | None = None) -> Path | None:
         """The preview of `index` if it is on disk already (never renders), else None."""
         genome = (population or self.population)[index]
-        key = self._key(genome, list(self.settings.preview), self.settings.background, 0)
+        key = self._view_key(genome, self.settings.preview, 0)
         path = self.store.files / "previews" / f"{key}.png"
         return path if path.exists() else None
 
@@ -630,6 +659,12 @@ class StudioSession:
         antialiasing, cached on disk) and its stats."""
         return self._view(index, population, LARGE_VIEW, "large", msaa=4)
 
+    def _view_key(self, genome: Genome, size, msaa: int, state: _State | None = None) -> str:
+        """The cache key of a view of `genome`: its phenotype's key and the view's look."""
+        state = state or self._state()
+        s = state.settings
+        return self._key(genome, list(size), s.background, msaa, s.show_model, state=state)
+
     def _view(
         self, index: int, population: Population | None, size, folder: str, msaa: int = 0
     ) -> tuple[Path, dict]:
@@ -637,13 +672,16 @@ class StudioSession:
         genome = population[index]
         state = self._state()  # the key and the work it names come from one snapshot
         background = state.settings.background
-        key = self._key(genome, list(size), background, msaa, state=state)
+        key = self._view_key(genome, size, msaa, state)
         folder = self.store.files / folder
         png, meta = folder / f"{key}.png", folder / f"{key}.json"
         if png.exists() and meta.exists():
             return png, json.loads(meta.read_text())
         a = self.assemblage(index, population, state=state)
-        image = preview_image(a, tuple(size), background=background, msaa=msaa)
+        model = None
+        if state.settings.show_model and a.canvas.kind == "mesh":
+            model = self.canvas(state.input_id)  # the source model drawn under the objects
+        image = preview_image(a, tuple(size), background=background, msaa=msaa, model=model)
         if background == "source":
             image = behind_source(a, image, self.store.input_path(state.input_id))
         folder.mkdir(parents=True, exist_ok=True)
@@ -728,14 +766,21 @@ class StudioSession:
         population = population or self.population
         genome = population[index]
         key = self._key(
-            genome, "turntable", frames, list(size), elevation, self.settings.background
+            genome,
+            "turntable",
+            frames,
+            list(size),
+            elevation,
+            self.settings.background,
+            self.settings.show_model,
         )
         path = self.store.files / "turntables" / f"{key}.gif"
         if path.exists():
             return path
         a = self.assemblage(index, population)
         aspect = size[0] / size[1]
-        mesh = a.meta.get("canvas", "ImageCanvas") != "ImageCanvas"
+        mesh = a.canvas.kind == "mesh"
+        model = self.canvas() if mesh and self.settings.show_model else None
         base = 30.0 if mesh else -90.0
         images = []
         for k in range(int(frames)):
@@ -745,7 +790,9 @@ class StudioSession:
                 azimuth=base + 360.0 * k / frames,
                 elevation=(20.0 if mesh else 50.0) if elevation is None else elevation,
             )
-            frame = preview_image(a, size, background=self.settings.background, camera=camera)
+            frame = preview_image(
+                a, size, background=self.settings.background, camera=camera, model=model
+            )
             images.append(
                 Image.fromarray(frame).quantize(colors=255, method=Image.Quantize.FASTOCTREE)
             )
@@ -760,6 +807,39 @@ class StudioSession:
         )
         path.parent.mkdir(parents=True, exist_ok=True)
         write_atomic(path, buffer.getvalue())
+
+    def view_source_model(self) -> Path | None:
+        """A `.glb` of the input's source 3D model (its own colours per vertex, else light grey)
+        for the 3D view to draw under the objects; None for an image input or when the
+        `show_model` setting is off."""
+        if not self.settings.show_model:
+            return None
+        canvas = self.canvas()
+        if not callable(getattr(canvas, "model", None)):
+            return None
+        key = self.store.input_info(self.input_id)["sha256"][:24]
+        path = self.store.files / "views" / f"model-{key}.glb"
+        if not path.exists():
+            import trimesh
+
+            vertices, faces = canvas.model()
+            colours = canvas.model_colours()
+            rgb = np.full((len(vertices), 3), 0.8)
+            if colours is not None:
+                total = np.zeros((len(vertices), 3))
+                np.add.at(total, faces.reshape(-1), colours.reshape(-1, 3))
+                count = np.bincount(faces.reshape(-1), minlength=len(vertices))[:, None]
+                rgb = total / np.maximum(count, 1)
+            mesh = trimesh.Trimesh(
+                vertices,
+                faces,
+                vertex_colors=np.c_[np.round(rgb * 255), np.full(len(vertices), 255)].astype(
+                    np.uint8
+                ),
+                process=False,
+            )
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_atomic(path, mesh.export(file_type="glb"))
         return path
 
     def view_model(self, index: int) -> Path:
@@ -1047,15 +1127,16 @@ def preview_image(
     background: str = "black",
     msaa: int = 0,
     camera=None,
+    model=None,
 ) -> np.ndarray:
-    """(H, W, 3) uint8 preview: the instanced rasteriser (POV-Ray drafts where no OpenGL).
-    With background "source" the empty pixels are the key colour SOURCE_KEY (`behind_source`)."""
+    """(H, W, 3) uint8 preview: the instanced rasteriser (POV-Ray drafts where no OpenGL), with
+    the source model `model` (a mesh canvas) drawn under the objects where given. With
+    background "source" the empty pixels are the key colour SOURCE_KEY (`behind_source`)."""
     from assemblage.render.preview import render_preview
 
     colour = SOURCE_KEY if background == "source" else BACKGROUNDS[background]
-    return render_preview(
-        a, size=size, camera=camera, background=colour, msaa=0 if background == "source" else msaa
-    )
+    msaa = 0 if background == "source" else msaa
+    return render_preview(a, size=size, camera=camera, background=colour, msaa=msaa, model=model)
 
 
 #: The key colour behind the objects while the source is put in (exact pure magenta).
@@ -1068,12 +1149,13 @@ def behind_source(a: Assemblage, image: np.ndarray, source: Path, dim: float = 0
     h, w = image.shape[:2]
     empty = np.all(image == np.array([255, 0, 255], np.uint8), axis=-1)
     behind = np.zeros_like(image)
-    if a.meta.get("canvas", "ImageCanvas") == "ImageCanvas":
+    if a.canvas.kind == "image" and a.canvas.bounds is not None:
         from assemblage.render.camera import Camera
 
-        ex, ey = (float(v) for v in a.meta.get("canvas_extent", (1.0, 1.0)))
+        (left, bottom, _), (right, top, _) = a.canvas.bounds  # image top-left at (left, top)
         camera = Camera.for_assemblage(a, w / h)
-        (x0, y0), (x1, y1) = camera.project(np.array([[0, 0, 0], [ex, -ey, 0]], float), (w, h))
+        corners = np.array([[left, top, 0], [right, bottom, 0]], float)
+        (x0, y0), (x1, y1) = camera.project(corners, (w, h))
         x0, x1 = sorted((int(round(x0)), int(round(x1))))
         y0, y1 = sorted((int(round(y0)), int(round(y1))))
         cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
