@@ -807,6 +807,7 @@ class StudioSession:
         )
         path.parent.mkdir(parents=True, exist_ok=True)
         write_atomic(path, buffer.getvalue())
+        return path
 
     def view_source_model(self) -> Path | None:
         """A `.glb` of the input's source 3D model (its own colours per vertex, else light grey)
