@@ -24,6 +24,7 @@ from assemblage.library import (
 )
 from assemblage.store import Store
 from assemblage.studio.session import MAX_UPLOAD, StudioSession, mesh_suffix, validated_suffix
+from assemblage.visualiser import LABELS  # the paper's chromosome names
 
 PLACEHOLDER = "data:image/svg+xml;utf8," + (
     "<svg xmlns='http://www.w3.org/2000/svg' width='320' height='240'>"
@@ -31,13 +32,6 @@ PLACEHOLDER = "data:image/svg+xml;utf8," + (
     "<text x='50%' y='50%' fill='%23888' font-family='sans-serif' font-size='16' "
     "text-anchor='middle'>rendering…</text></svg>"
 )
-LABELS = {
-    "type": "type",
-    "rotation": "rotation",
-    "size": "size",
-    "x": "x-position",
-    "y": "y-position",
-}
 
 
 class Studio:
