@@ -18,7 +18,14 @@ import numpy as np
 
 from assemblage.render.camera import Camera
 from assemblage.render.farm import Backend, BackendSpec, render_sliced
-from assemblage.render.povray import Lighting, ini_settings, run_povray, source_model, write_scene
+from assemblage.render.povray import (
+    Lighting,
+    bounding_switches,
+    ini_settings,
+    run_povray,
+    source_model,
+    write_scene,
+)
 from assemblage.render.request import RenderRequest
 
 
@@ -70,6 +77,7 @@ def render_final(
             quality=request.quality,
             ini=request.settings,
             timeout=request.timeout,
+            switches=bounding_switches(len(assemblage)),
         )
 
 

@@ -11,9 +11,11 @@ and every placed object references it with its own transform and colour. Nothing
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
 import io
+import operator
 import os
 import re
 import shutil
@@ -62,6 +64,23 @@ INI_KEYS = {
     "render_pattern",
 }
 _CHUNK = 16384
+#: The largest depth shift that breaks ties between coincident surfaces, in scene extents (see
+#: `object_line_chunks`).
+TIE_STEP = 1e-6
+#: Scenes with at least this many objects are bounded with POV-Ray's BSP tree (+BM2) and sliced
+#: renders give each slice a scene of its own objects only (`render.farm.cull`). The BSP tree
+#: finds the same nearest surface in a culled scene as in the whole one, where the default
+#: bounding hierarchy's single-precision boxes let near-coincident surfaces resolve in the order
+#: the hierarchy visits them (measured: hundreds of pixels differ). Below it, one whole scene
+#: per render, as before.
+BSP_FROM = 20_000
+
+
+def bounding_switches(count: int) -> tuple[str, ...]:
+    """POV-Ray switches for the bounding of a scene of `count` objects (see `BSP_FROM`)."""
+    return ("+BM2",) if count >= BSP_FROM else ()
+
+
 _SAFE = re.compile(r"[^A-Za-z0-9 _.,:()-]")
 
 
@@ -113,7 +132,57 @@ def write_scene(
     return path
 
 
+def write_slice_scenes(
+    assemblage,
+    paths: list[str | os.PathLike],
+    members: list[np.ndarray],
+    *,
+    camera: Camera,
+    size: tuple[int, int],
+    background=(0.0, 0.0, 0.0),
+    lighting: Lighting = Lighting(),
+    model: tuple[np.ndarray, np.ndarray] | None = None,
+) -> list[Path]:
+    """Write one scene per slice, each holding only the objects `members[i]` (indices, in
+    order) besides everything `write_scene` writes (camera, lights, library, source model).
+
+    Every object's SDL is formatted once and copied into the scenes that need it, so writing
+    the slices of a render costs about as much as writing its whole scene once.
+    """
+    width, height = size
+    extra = [] if model is None else [model_sdl(*model)]
+    paths = [Path(p) for p in paths]
+    masks = np.zeros((len(paths), len(assemblage)), bool)
+    for mask, index in zip(masks, members, strict=True):
+        mask[np.asarray(index, np.int64)] = True
+    with contextlib.ExitStack() as stack:
+        files = []
+        for path in paths:
+            tmp = stack.enter_context(atomic_path(path))
+            f = stack.enter_context(
+                open(tmp, "w", encoding="ascii", newline="\n", buffering=1 << 20)
+            )
+            _header(assemblage, f, camera, width / height, background, lighting, extra)
+            files.append(f)
+        for start, lines in object_line_chunks(assemblage, camera.basis()[2]):
+            for f, mask in zip(files, masks, strict=True):
+                index = np.flatnonzero(mask[start : start + len(lines)])
+                if len(index) == len(lines):
+                    f.write("".join(lines))
+                elif len(index):
+                    f.write("".join(operator.itemgetter(*index.tolist())(lines)))
+    return paths
+
+
 def _write(
+    a, f: TextIO, camera: Camera, aspect: float, background, lighting: Lighting, extra
+) -> None:
+    _header(a, f, camera, aspect, background, lighting, extra)
+    for text in object_lines(a, camera.basis()[2]):
+        f.write(text)
+
+
+def _header(
     a, f: TextIO, camera: Camera, aspect: float, background, lighting: Lighting, extra
 ) -> None:
     f.write(
@@ -131,8 +200,6 @@ def _write(
         f.write(f"#declare O{i} = {object_sdl(obj)}\n")
     for line in extra:
         f.write(line if line.endswith("\n") else line + "\n")
-    for text in object_lines(a):
-        f.write(text)
 
 
 def camera_sdl(camera: Camera, aspect: float) -> str:
@@ -214,11 +281,25 @@ def mesh2_sdl(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | Non
     return out.getvalue()
 
 
-def object_lines(a) -> Iterable[str]:
-    """The placed objects as SDL text, in chunks of many lines.
+def object_lines(a, forward=None) -> Iterable[str]:
+    """The placed objects as SDL text, in chunks of many lines (see `object_line_chunks`)."""
+    for _, lines in object_line_chunks(a, forward):
+        yield "".join(lines)
+
+
+def object_line_chunks(a, forward=None) -> Iterable[tuple[int, list[str]]]:
+    """The placed objects as SDL lines, one per object: (first index, lines) per chunk.
 
     Objects lying flat on the image plane (normal +z, zero direction +x) use the short form
     `scale s rotate z*deg translate <x,y,z>`; others a full `matrix`.
+
+    forward : (3,) the camera's viewing direction, or None. When given, object `i` is moved
+        `(i + 1) / k · TIE_STEP · extent` away from the camera (k objects), so that no two
+        objects' surfaces are ever at exactly the same depth and POV-Ray never has to break a
+        tie between coincident surfaces by the order it happens to test them in (which differs
+        between a whole scene and a slice's share of it). All shifts together stay below a
+        millionth of the scene; the coordinates along `forward` are written precisely enough
+        to keep them.
     """
     k = len(a)
     if not k:
@@ -226,19 +307,22 @@ def object_lines(a) -> Iterable[str]:
     lo, hi = a.bounds()
     extent = float(np.max(hi - lo)) or 1.0
     decimals = max(0, 4 - int(np.floor(np.log10(extent))))
-    pos_fmt = f"%.{decimals}f"
+    step = TIE_STEP * extent / k
+    fine = max(decimals, int(np.ceil(-np.log10(step))) + 1)
+    axis = np.zeros(3) if forward is None else np.asarray(forward, float).reshape(3)
+    fmts = [f"%.{fine}f" if abs(c) > 1e-12 else f"%.{decimals}f" for c in axis]
+    pos_fmt = ",".join(fmts)
     flat = (np.abs(a.normal[:, 2] - 1) < 1e-6) & (np.abs(a.tangent[:, 0] - 1) < 1e-6)
+    matrices = None
     for start in range(0, k, _CHUNK):
         sl = slice(start, min(start + _CHUNK, k))
         kind = a.kind[sl]
         colour = np.round(np.clip(a.colour[sl], 0, 1), 3)
+        shift = np.arange(start + 1, sl.stop + 1, dtype=np.float64)[:, None] * (step * axis)
+        position = a.position[sl].astype(np.float64) + shift
         if flat[sl].all():
             fmt = (
                 "object{O%d scale %.4g rotate z*%.2f translate<"
-                + pos_fmt
-                + ","
-                + pos_fmt
-                + ","
                 + pos_fmt
                 + ">pigment{srgb<%.3g,%.3g,%.3g>}}\n"
             )
@@ -246,36 +330,31 @@ def object_lines(a) -> Iterable[str]:
                 [
                     a.scale[sl].astype(np.float64),
                     np.degrees(a.angle[sl].astype(np.float64)) % 360.0,
-                    a.position[sl].astype(np.float64),
+                    position,
                     colour.astype(np.float64),
                 ]
             )
-            yield "".join(
-                fmt % ((kd,) + tuple(row))
-                for kd, row in zip(kind.tolist(), cols.tolist(), strict=True)
-            )
         else:
-            m = a.matrices()[sl].astype(np.float64)  # (c, 3, 4): columns are x, y, z axes, position
+            if matrices is None:
+                matrices = a.matrices()
+            m = matrices[sl].astype(np.float64)  # (c, 3, 4): columns are x, y, z axes, position
             # POV-Ray's matrix <a,b,c, d,e,f, g,h,i, tx,ty,tz> maps p to p·M: rows = images of
             # x, y, z.
             cols = np.column_stack(
-                [
-                    m[:, :, 0],
-                    m[:, :, 1],
-                    m[:, :, 2],
-                    m[:, :, 3],
-                    colour.astype(np.float64),
-                ]
+                [m[:, :, 0], m[:, :, 1], m[:, :, 2], position, colour.astype(np.float64)]
             )
             fmt = (
                 "object{O%d matrix<%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,"
-                + ",".join([pos_fmt] * 3)
+                + pos_fmt
                 + ">pigment{srgb<%.3g,%.3g,%.3g>}}\n"
             )
-            yield "".join(
+        yield (
+            start,
+            [
                 fmt % ((kd,) + tuple(row))
                 for kd, row in zip(kind.tolist(), cols.tolist(), strict=True)
-            )
+            ],
+        )
 
 
 def _vec(v, digits: int = 7) -> str:
@@ -384,6 +463,7 @@ def run_povray(
     threads: int | None = None,
     on_start: Callable[[subprocess.Popen], None] | None = None,
     tmpdir: str | os.PathLike | None = None,
+    switches: Iterable[str] = (),
 ) -> Path:
     """Render `scene` to the PNG `output` with POV-Ray; errors become one clear RenderError line.
 
@@ -391,6 +471,7 @@ def run_povray(
     so no path a person chose is ever parsed by POV-Ray's option reader; the result is moved to
     `output`. On Linux POV-Ray is killed when the calling thread's process dies (no orphans).
     Note POV-Ray reads `rows` values of 0…1 as fractions of the height: `rows=(1, 1)` renders all.
+    `switches` are further command-line switches chosen by assemblage (`bounding_switches`).
     """
     exe = povray_binary()
     scene, output = Path(scene), Path(output)
@@ -406,6 +487,7 @@ def run_povray(
             "+Iscene.pov",
             "+Oimage.png",
             *povray_args(size, quality, rows=rows, threads=threads),
+            *switches,
         ]
         if ini:
             (work / "settings.ini").write_text("".join(f"{k}={v}\n" for k, v in ini.items()))

@@ -21,6 +21,7 @@ import logging
 import os
 import time
 from abc import ABC, abstractmethod
+from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor
 from concurrent.futures import wait as wait_futures
@@ -94,7 +95,7 @@ class InProcessBackend(Backend):
         pending = set()
         try:
             pending = {
-                pool.submit(render_slice, scenes[job.scene], token, job, registry=self.registry)
+                pool.submit(render_slice, scenes[job.source], token, job, registry=self.registry)
                 for job in jobs
             }
             while pending:
@@ -216,13 +217,17 @@ class DaskBackend(Backend):
         shipped: list = []
         futures: list = []
         try:
-            for scene in scenes:
-                shipped.append(client.scatter(Path(scene).read_bytes(), broadcast=True, hash=False))
+            uses = Counter(job.source for job in jobs)
+            for i, scene in enumerate(scenes):
+                # A scene several slices render goes to every worker once; a slice's own scene
+                # goes to one worker (its task fetches it from there).
+                data = Path(scene).read_bytes() if uses[i] else b""
+                shipped.append(client.scatter(data, broadcast=uses[i] > 1, hash=False))
             for job in jobs:
                 futures.append(
                     client.submit(
                         dask_slice,
-                        shipped[job.scene],
+                        shipped[job.source],
                         token,
                         job,
                         pure=False,

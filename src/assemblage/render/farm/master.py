@@ -10,6 +10,7 @@ a cancel stops it (RenderCancelled). Each progress callback gets its own copy of
 
 from __future__ import annotations
 
+import functools
 import io
 import logging
 import os
@@ -22,10 +23,24 @@ from pathlib import Path
 
 import numpy as np
 
+from assemblage.render.camera import Camera
 from assemblage.render.farm.backends import Backend, BackendSpec, InProcessBackend
-from assemblage.render.farm.plan import LostSlice, Merge, plan_slices, render_block, slice_jobs
+from assemblage.render.farm.cull import object_rows, slice_members
+from assemblage.render.farm.plan import (
+    LostSlice,
+    Merge,
+    SliceJob,
+    plan_slices,
+    render_block,
+    slice_jobs,
+)
 from assemblage.render.farm.worker import RenderCancelled
-from assemblage.render.povray import RenderError, write_scene
+from assemblage.render.povray import (
+    RenderError,
+    bounding_switches,
+    write_scene,
+    write_slice_scenes,
+)
 from assemblage.render.request import RenderRequest
 
 #: Passes over slices lost with their workers before a render gives up.
@@ -94,16 +109,9 @@ def render_scenes(
         raise RenderError(f"{len(scenes)} scenes but {len(paths)} output paths")
     if not scenes:
         return []
-    height = request.size[1]
     block = render_block(request.settings)
-    paths = [Path(p) for p in paths]
-    for p in paths:
-        p.parent.mkdir(parents=True, exist_ok=True)
-    cancelled = _cancelled(cancel)
-    render = uuid.uuid4().hex[:16]
-    files = [Path(s) for s in scenes]
     with _opened(backend, request.slices) as farm:
-        plan = plan_slices(height, farm.workers, slices=request.slices, block=block)
+        plan = plan_slices(request.size[1], farm.workers, slices=request.slices, block=block)
         jobs = slice_jobs(
             len(scenes),
             plan,
@@ -113,32 +121,63 @@ def render_scenes(
             request.timeout,
             request.threads,
         )
-        merge = Merge(len(scenes), height, len(plan))
-        for attempt in range(RETRIES + 1):
-            lost: list[LostSlice] = []
-            # A fresh token per pass: the end of a pass forgets its token on the workers.
-            token = render if attempt == 0 else f"{render}-{attempt}"
-            with closing(farm.run(files, jobs, token, cancelled)) as stream:
-                for outcome in stream:
-                    if isinstance(outcome, LostSlice):
-                        lost.append(outcome)
-                        continue
-                    i, s = outcome.job.scene, outcome.job.slice
-                    complete = merge.add(outcome)
-                    if results is not None:
-                        results.append(outcome)
-                    if complete:
-                        _save_png(merge.images[i], paths[i], merge.infos[i])
-                    if on_slice is not None:  # a copy: the caller may keep it
-                        on_slice(i, s.index, (s.start, s.stop), merge.images[i].copy())
-            if not lost:
-                return paths
-            if cancelled():
-                raise RenderCancelled("render cancelled")
-            if attempt == RETRIES:
-                break
-            jobs = [x.job for x in lost]
-            log.warning("rendering %d lost slice(s) again: %s", len(lost), lost[0].reason)
+        return _render(
+            farm,
+            [Path(s) for s in scenes],
+            jobs,
+            len(plan),
+            paths,
+            request,
+            cancel,
+            on_slice,
+            results,
+        )
+
+
+def _render(
+    farm: Backend,
+    files: list[Path],
+    jobs: list[SliceJob],
+    slices: int,
+    paths: Sequence[str | os.PathLike],
+    request: RenderRequest,
+    cancel,
+    on_slice: OnSlice | None,
+    results: list | None,
+) -> list[Path]:
+    """Run `jobs` (`slices` per image) on `farm`, merge, save each image to its path."""
+    height = request.size[1]
+    paths = [Path(p) for p in paths]
+    for p in paths:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    cancelled = _cancelled(cancel)
+    render = uuid.uuid4().hex[:16]
+    merge = Merge(len(paths), height, slices)
+    for attempt in range(RETRIES + 1):
+        lost: list[LostSlice] = []
+        # A fresh token per pass: the end of a pass forgets its token on the workers.
+        token = render if attempt == 0 else f"{render}-{attempt}"
+        with closing(farm.run(files, jobs, token, cancelled)) as stream:
+            for outcome in stream:
+                if isinstance(outcome, LostSlice):
+                    lost.append(outcome)
+                    continue
+                i, s = outcome.job.scene, outcome.job.slice
+                complete = merge.add(outcome)
+                if results is not None:
+                    results.append(outcome)
+                if complete:
+                    _save_png(merge.images[i], paths[i], merge.infos[i])
+                if on_slice is not None:  # a copy: the caller may keep it
+                    on_slice(i, s.index, (s.start, s.stop), merge.images[i].copy())
+        if not lost:
+            return paths
+        if cancelled():
+            raise RenderCancelled("render cancelled")
+        if attempt == RETRIES:
+            break
+        jobs = [x.job for x in lost]
+        log.warning("rendering %d lost slice(s) again: %s", len(lost), lost[0].reason)
     first = lost[0]
     raise RenderError(
         f"slice {first.job.slice.index} of image {first.job.scene} was lost "
@@ -195,31 +234,88 @@ def render_population(
     if len(assemblages) != len(paths):
         raise RenderError(f"{len(assemblages)} assemblages but {len(paths)} output paths")
     cameras = list(cameras) if cameras is not None else [request.camera] * len(assemblages)
-    with tempfile.TemporaryDirectory(prefix="assemblage-farm-") as tmp:
-        files = (
-            [Path(s) for s in scenes]
-            if scenes is not None
-            else [Path(tmp) / f"scene-{i}.pov" for i in range(len(assemblages))]
+    if scenes is not None and len(scenes) != len(assemblages):
+        raise RenderError(f"{len(assemblages)} assemblages but {len(scenes)} scene paths")
+    if not assemblages:
+        return []
+    block = render_block(request.settings)
+    with (
+        tempfile.TemporaryDirectory(prefix="assemblage-farm-") as tmp,
+        _opened(backend, request.slices) as farm,
+    ):
+        plan = plan_slices(request.size[1], farm.workers, slices=request.slices, block=block)
+        files: list[Path] = []
+        jobs: list[SliceJob] = []
+        for i, (a, camera) in enumerate(zip(assemblages, cameras, strict=True)):
+            camera = camera or Camera.for_assemblage(a, request.aspect)
+            kept = None if scenes is None else Path(scenes[i])
+            jobs += _write_scenes(a, i, camera, plan, request, Path(tmp), files, kept)
+        jobs.sort(key=lambda job: (job.slice.index, job.scene))  # every image's first slice first
+        return _render(farm, files, jobs, len(plan), paths, request, cancel, on_slice, results)
+
+
+def _write_scenes(
+    a,
+    index: int,
+    camera: Camera,
+    plan: Sequence,
+    request: RenderRequest,
+    folder: Path,
+    files: list[Path],
+    kept: Path | None,
+) -> list[SliceJob]:
+    """Write image `index`'s scene(s), append them to `files`, return the image's jobs.
+
+    One scene per slice, holding only the objects that can touch its rows (`cull`), when the
+    plan has several slices and the assemblage is large (`povray.BSP_FROM`); else one whole
+    scene that every slice renders. `kept` also keeps the whole scene there.
+    """
+    common = dict(
+        camera=camera, size=request.size, background=request.background, lighting=request.lighting
+    )
+    switches = bounding_switches(len(a))
+    job = functools.partial(
+        SliceJob,
+        index,
+        size=request.size,
+        quality=request.quality,
+        ini=request.ini,
+        timeout=request.timeout,
+        threads=request.threads,
+        switches=switches,
+    )
+    if kept is not None:
+        write_scene(a, kept, model=request.model if request.model is not None else False, **common)
+    if len(plan) > 1 and switches:
+        rows = object_rows(
+            a.position,
+            a.scale,
+            camera,
+            request.size,
+            lighting=request.lighting,
+            scene_box=_scene_box(a, request.model),
         )
-        for a, camera, f in zip(assemblages, cameras, files, strict=True):
-            write_scene(
-                a,
-                f,
-                camera=camera,
-                size=request.size,
-                background=request.background,
-                lighting=request.lighting,
-                model=request.model,
-            )
-        return render_scenes(
-            files,
-            paths,
-            request,
-            backend=backend,
-            on_slice=on_slice,
-            cancel=cancel,
-            results=results,
-        )
+        parts = [folder / f"scene-{index}-{s.index}.pov" for s in plan]
+        write_slice_scenes(a, parts, slice_members(rows, plan), model=request.model, **common)
+        first = len(files)
+        files += parts
+        return [job(s, file=first + k) for k, s in enumerate(plan)]
+    if kept is not None:
+        whole = kept
+    else:
+        whole = folder / f"scene-{index}.pov"
+        write_scene(a, whole, model=request.model if request.model is not None else False, **common)
+    files.append(whole)
+    return [job(s, file=len(files) - 1) for s in plan]
+
+
+def _scene_box(a, model) -> tuple[np.ndarray, np.ndarray]:
+    """The box around everything that can receive a shadow: the objects and the source model."""
+    lo, hi = a.bounds()
+    if model is not None and len(model[0]):
+        vertices = np.asarray(model[0], float)
+        lo, hi = np.minimum(lo, vertices.min(0)), np.maximum(hi, vertices.max(0))
+    return lo, hi
 
 
 def render_sliced(

@@ -101,7 +101,12 @@ def render_block(settings: dict[str, str]) -> int:
 # -- jobs and their results -------------------------------------------------------------------
 @dataclass(frozen=True)
 class SliceJob:
-    """One task: render `slice` of scene number `scene` of the current render."""
+    """One task: render `slice` of image number `scene` of the current render.
+
+    file : the scene file it renders, by index into the render's files: the image's own slice
+        scene (`farm.cull`), or None for the image's whole scene (file number `scene`).
+    switches : further POV-Ray switches (`povray.bounding_switches`).
+    """
 
     scene: int
     slice: Slice
@@ -110,6 +115,13 @@ class SliceJob:
     ini: tuple[tuple[str, str], ...] = ()
     timeout: float | None = None
     threads: int | None = 1
+    file: int | None = None
+    switches: tuple[str, ...] = ()
+
+    @property
+    def source(self) -> int:
+        """Index of the scene file this job renders."""
+        return self.scene if self.file is None else self.file
 
 
 def slice_jobs(

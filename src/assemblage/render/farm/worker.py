@@ -166,6 +166,7 @@ def render_slice(
                 threads=job.threads,
                 on_start=on_start,
                 tmpdir=workdir,
+                switches=job.switches,
             )
         except RenderError:
             if registry.cancelled(token):
@@ -207,7 +208,7 @@ def dask_slice(scene_bytes: bytes, token: str, job: SliceJob) -> SliceResult:
 
     worker = get_worker()
     registry = worker_registry(worker)
-    path = registry.cached_scene(scene_bytes, token, job.scene, worker.local_directory)
+    path = registry.cached_scene(scene_bytes, token, job.source, worker.local_directory)
     result = render_slice(path, token, job, worker.local_directory, registry=registry)
     result.worker = worker.address
     return result
