@@ -41,6 +41,9 @@ def check_assemblage(assemblage) -> None:
         )
     for name in ("position", "normal", "tangent", "angle", "scale", "colour"):
         values = getattr(a, name)
+        with np.errstate(over="ignore", invalid="ignore"):
+            if np.isfinite(np.sum(values, dtype=np.float64)):  # one pass; exact search below
+                continue
         bad = ~np.isfinite(values).all(axis=tuple(range(1, values.ndim)))
         if bad.any():
             raise ExportError(
@@ -87,10 +90,35 @@ def quaternions(frames: np.ndarray) -> np.ndarray:
     return q.astype(np.float32)
 
 
+def instance_quaternions(assemblage) -> np.ndarray:
+    """`quaternions(assemblage.frames())`, straight from the angles when every object lies flat
+    on the image plane (normal +z, zero direction +x: a turn about z), which is 10× faster.
+
+    Returns
+    -------
+    (k, 4) float32 unit quaternions (x, y, z, w), w >= 0.
+    """
+    a = assemblage
+    flat = len(a) and (
+        np.abs(a.normal - np.float32([0, 0, 1])).max() < 1e-6
+        and np.abs(a.tangent - np.float32([1, 0, 0])).max() < 1e-6
+    )
+    if not flat:
+        return quaternions(a.frames())
+    half = np.asarray(a.angle, np.float32) * np.float32(0.5)
+    cos, sin = np.cos(half), np.sin(half)
+    q = np.zeros((len(a), 4), np.float32)
+    q[:, 2] = np.copysign(sin, cos)  # w = |cos| >= 0: (z, w) negated together where cos < 0
+    q[:, 3] = np.abs(cos)
+    return q
+
+
 def instance_order(kind: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Instances grouped by kind: (order (n,) int, starts (k + 1,) int) with kind[order] sorted and
     kind j's instances at order[starts[j]:starts[j + 1]]."""
-    order = np.argsort(kind, kind="stable")
+    small = np.uint8 if k <= 256 else np.uint16 if k <= 65536 else None
+    # A stable sort of small integers is a radix sort in NumPy (linear time).
+    order = np.argsort(kind.astype(small) if small else kind, kind="stable")
     starts = np.zeros(k + 1, dtype=np.int64)
     np.cumsum(np.bincount(kind, minlength=k), out=starts[1:])
     return order, starts

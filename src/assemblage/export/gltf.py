@@ -34,7 +34,7 @@ from assemblage.export.common import (
     atomic_path,
     check_assemblage,
     instance_order,
-    quaternions,
+    instance_quaternions,
 )
 from assemblage.render.shading import object_mesh, srgb_to_linear
 
@@ -63,13 +63,14 @@ def write_gltf(assemblage, path: str | os.PathLike, *, binary: bool | None = Non
             raise ExportError(f"{path}: a glTF file name ends in .glb or .gltf")
         binary = suffix == ".glb"
     doc, chunks = gltf_document(assemblage)
-    blob = b"".join(chunks)
-    if blob:
-        doc["buffers"] = [{"byteLength": len(blob)}]
+    length = sum(len(c) for c in chunks)
+    if length:
+        doc["buffers"] = [{"byteLength": length}]
     if binary:
-        with atomic_path(path) as tmp:
-            tmp.write_bytes(glb_bytes(doc, blob))
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
+            _write_glb(f, doc, chunks, length)
         return path
+    blob = b"".join(chunks)
     if blob:
         bin_path = path.with_suffix(".bin")
         doc["buffers"][0]["uri"] = bin_path.name
@@ -91,7 +92,7 @@ def gltf_document(assemblage) -> tuple[dict, list[bytes]]:
     builder = _Buffer()
     order, starts = instance_order(a.kind, k)
     translation = a.position[order]
-    rotation = quaternions(a.frames()[order])
+    rotation = instance_quaternions(a)[order]
     scale = np.repeat(a.scale[order, None], 3, axis=1)
     colour = srgb_to_linear(a.colour[order])
 
@@ -167,6 +168,22 @@ def glb_bytes(doc: dict, blob: bytes) -> bytes:
         parts += [struct.pack("<II", len(blob), 0x004E4942), blob]
     body = b"".join(parts)
     return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
+
+
+def _write_glb(f, doc: dict, chunks: list[bytes], length: int) -> None:
+    """Write what `glb_bytes(doc, b"".join(chunks))` returns, chunk by chunk (no copies)."""
+    text = json.dumps(doc, separators=(",", ":")).encode("utf-8")
+    text += b" " * (-len(text) % 4)
+    pad = -length % 4
+    total = 12 + 8 + len(text) + (8 + length + pad if length else 0)
+    f.write(struct.pack("<4sII", b"glTF", 2, total))
+    f.write(struct.pack("<II", len(text), 0x4E4F534A))
+    f.write(text)
+    if length:
+        f.write(struct.pack("<II", length + pad, 0x004E4942))
+        for chunk in chunks:
+            f.write(chunk)
+        f.write(b"\0" * pad)
 
 
 class _Buffer:

@@ -35,7 +35,7 @@ from assemblage.export.common import (
     ExportError,
     atomic_path,
     check_assemblage,
-    quaternions,
+    instance_quaternions,
 )
 from assemblage.render.shading import object_mesh, srgb_to_linear
 
@@ -115,7 +115,7 @@ def build_stage(assemblage, *, up_axis: str = "Y", meters_per_unit: float = 1.0)
         targets.append(mesh.GetPath())
     instancer.CreatePrototypesRel().SetTargets(targets)
 
-    quat = quaternions(a.frames())  # (k, 4) x, y, z, w
+    quat = instance_quaternions(a)  # (k, 4) x, y, z, w
     instancer.CreateProtoIndicesAttr(Vt.IntArray.FromNumpy(a.kind.astype(np.int32)))
     instancer.CreatePositionsAttr(Vt.Vec3fArray.FromNumpy(a.position.astype(np.float32)))
     if hasattr(instancer, "CreateOrientationsfAttr"):  # USD releases before orientationsf lack it

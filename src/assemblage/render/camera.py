@@ -182,12 +182,10 @@ class Camera:
         """The default view of an assemblage: top-down on the image plane, an orbit around a mesh
         (azimuth 30°, elevation 20°, about +y). With `azimuth` or `elevation` an image assemblage is
         seen in perspective too, orbiting about +z (azimuth −90° looks from below the image)."""
-        lo, hi = (
-            np.asarray(b, float) for b in assemblage.meta.get("canvas_bounds", assemblage.bounds())
-        )
+        own = assemblage.bounds()  # once: it reads every object
+        lo, hi = (np.asarray(b, float) for b in assemblage.meta.get("canvas_bounds", own))
         if len(assemblage):
-            alo, ahi = assemblage.bounds()
-            lo, hi = np.minimum(lo, alo), np.maximum(hi, ahi)
+            lo, hi = np.minimum(lo, own[0]), np.maximum(hi, own[1])
         if assemblage.meta.get("canvas", "ImageCanvas") == "ImageCanvas":
             if azimuth is None and elevation is None and distance is None:
                 return cls.top_down(

@@ -32,6 +32,7 @@ from assemblage.render.shading import (
     LINEAR_TO_SRGB_GLSL,
     Lighting,
     key_light,
+    linear_to_srgb,
     object_mesh,
     srgb_to_linear,
 )
@@ -42,6 +43,10 @@ SCENE_TRIANGLES = 4_000_000
 #: Objects of a kind whose median size on screen is below these many pixels get coarser proxies
 #: (16, then 64 triangles at most; a sphere smaller than the first is an octahedron).
 TINY_PIXELS, SMALL_PIXELS = 4.0, 12.0
+#: Objects smaller than this many pixels on screen (their unit box's edge) are drawn as points:
+#: one vertex each instead of a proxy's triangles, so a preview of a million objects costs about
+#: what its pixels cost (level of detail; `lod=False` draws every object's proxy).
+POINT_PIXELS = 1.0
 #: Environment variable that disables the OpenGL path (forces the POV-Ray fallback).
 NO_GL_ENV = "ASSEMBLAGE_NO_GL"
 _FLOATS_PER_INSTANCE = 15  # three rows of the 3×4 transform, then linear RGB
@@ -74,6 +79,30 @@ void main() {
     v_back = i_colour * (u_ambient + u_key * max(-lambert, 0.0));
 #endif
     gl_Position = u_view_proj * vec4(world, 1.0);
+}
+"""
+
+# An object below a pixel as one point at the top of its box, lit as its top face would be;
+# the instance arrays are the assemblage's own (sRGB colours decoded here, as `srgb_to_linear`).
+_POINT_VERTEX = """
+uniform mat4 u_view_proj;
+in vec3 p_centre;
+in float p_scale;
+in vec3 p_normal;
+in vec3 p_colour;
+uniform vec3 u_light;
+uniform float u_key;
+uniform float u_ambient;
+uniform float u_point_scale;
+out vec3 v_front;
+void main() {
+    vec3 top = p_centre + 0.5 * p_scale * p_normal;
+    vec3 c = clamp(p_colour, 0.0, 1.0);
+    vec3 linear = mix(c / 12.92, pow((c + 0.055) / 1.055, vec3(2.4)), step(0.04045, c));
+    float lambert = dot(p_normal, normalize(u_light - top));
+    v_front = linear * (u_ambient + u_key * max(lambert, 0.0));
+    gl_Position = u_view_proj * vec4(top, 1.0);
+    gl_PointSize = max(1.0, u_point_scale * p_scale / gl_Position.w);
 }
 """
 
@@ -153,16 +182,26 @@ def proxy_budget(count: int, pixels: float) -> int:
     return 1 << (budget.bit_length() - 1)
 
 
-def instance_data(assemblage) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def instance_data(
+    assemblage, keep: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Instances sorted by kind: ((k, 15) float32 [3×4 transform rows, linear RGB], (K,) counts,
-    (K,) median scale of each kind (0 where it has none))."""
+    (K,) median scale of each kind (0 where it has none)).
+
+    keep : (m,) int, only these objects (in this order before sorting by kind); default all.
+    """
     a = assemblage
-    order = np.argsort(a.kind, kind="stable")
-    data = np.zeros((len(a), _FLOATS_PER_INSTANCE), np.float32)
-    data[:, :12] = a.matrices()[order].reshape(-1, 12)
+    kinds = len(a.library)
+    kind = a.kind if keep is None else a.kind[keep]
+    small = np.uint8 if kinds <= 256 else np.uint16 if kinds <= 65536 else None
+    order = np.argsort(kind.astype(small) if small else kind, kind="stable")  # radix: linear
+    if keep is not None:
+        order = keep[order]
+    data = np.zeros((len(order), _FLOATS_PER_INSTANCE), np.float32)
+    data[:, :12] = _matrices(a, order)
     # Colours are sRGB (as POV-Ray's `srgb` and the exports'); light them in linear space.
     data[:, 12:] = srgb_to_linear(a.colour[order])
-    counts = np.bincount(a.kind, minlength=len(a.library))
+    counts = np.bincount(kind, minlength=kinds)
     scale = a.scale[order]
     ends = np.cumsum(counts)
     medians = np.array(
@@ -172,6 +211,138 @@ def instance_data(assemblage) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         ]
     )
     return data, counts, medians
+
+
+def _matrices(a, order: np.ndarray) -> np.ndarray:
+    """(k, 12) float32 rows of the objects' 3×4 transforms in `order` (`Assemblage.matrices`),
+    built straight from angle, scale and position where every object lies flat on the image."""
+    flat = len(a) and (
+        np.abs(a.normal - np.float32([0, 0, 1])).max() < 1e-6
+        and np.abs(a.tangent - np.float32([1, 0, 0])).max() < 1e-6
+    )
+    if not flat:
+        return a.matrices()[order].reshape(-1, 12)
+    angle, scale = a.angle[order], a.scale[order].astype(np.float32)
+    cos, sin = np.cos(angle) * scale, np.sin(angle) * scale
+    m = np.zeros((len(order), 12), np.float32)
+    m[:, 0], m[:, 1], m[:, 3] = cos, -sin, a.position[order, 0]
+    m[:, 4], m[:, 5], m[:, 7] = sin, cos, a.position[order, 1]
+    m[:, 10], m[:, 11] = scale, a.position[order, 2]
+    return m
+
+
+def point_instances(assemblage, camera: Camera, size: tuple[int, int]) -> np.ndarray:
+    """(k,) bool: the objects smaller than `POINT_PIXELS` on screen, drawn as points."""
+    a = assemblage
+    width, height = size
+    if camera.projection == "orthographic":
+        pixels = a.scale * np.float32(pixels_per_unit(camera, height))
+    else:
+        _, _, forward = camera.basis()
+        depth = (a.position - np.asarray(camera.position, np.float32)) @ forward.astype(np.float32)
+        focal = height / (2 * np.tan(np.radians(camera.fov) / 2))
+        pixels = a.scale * np.float32(focal) / np.maximum(depth, 1e-9)
+    return pixels < POINT_PIXELS
+
+
+def point_data(assemblage, where: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+    """The arrays a point is drawn from: centre (m, 3), scale (m,), normal (m, 3), sRGB colour
+    (m, 3), float32; the assemblage's own arrays where no copy is needed."""
+    a = assemblage
+    arrays = (a.position, a.scale, a.normal, a.colour)
+    if where is not None:
+        arrays = tuple(x[where] for x in arrays)
+    return tuple(np.ascontiguousarray(x, np.float32) for x in arrays)
+
+
+def splat_points(
+    assemblage,
+    camera: Camera,
+    size: tuple[int, int],
+    background=(0.0, 0.0, 0.0),
+    lighting: Lighting = Lighting(),
+) -> np.ndarray:
+    """The preview of an assemblage whose objects are all below a pixel, without OpenGL: each
+    object lights its share of the pixel its top falls in, lit as its top face (an impostor).
+
+    Returns (H, W, 3) uint8, in a few NumPy passes over the objects (no triangles, no per-object
+    Python); the background shows where the objects leave a pixel uncovered.
+    """
+    a = assemblage
+    width, height = size
+    top = a.position + (np.float32(0.5) * a.scale)[:, None] * a.normal
+    r, u, f = (v.astype(np.float32) for v in camera.basis())
+    rel = top - np.asarray(camera.position, np.float32)
+    depth = rel @ f
+    if camera.projection == "orthographic":
+        w, h = camera.view_size(width / height)
+        x = (0.5 + (rel @ r) / np.float32(w)) * width
+        y = (0.5 - (rel @ u) / np.float32(h)) * height
+        ok = np.ones(len(a), bool)
+    else:
+        t = np.float32(2 * np.tan(np.radians(camera.fov) / 2))
+        ok = depth > 0
+        safe = np.where(ok, depth, 1)
+        x = (0.5 + (rel @ r) / (safe * t * np.float32(width / height))) * width
+        y = (0.5 - (rel @ u) / (safe * t)) * height
+    ok &= (x >= 0) & (x < width) & (y >= 0) & (y < height)
+    index = np.flatnonzero(ok) if not ok.all() else slice(None)
+    pixel = y[index].astype(np.int64) * width + x[index].astype(np.int64)
+    # Each object covers its share of its pixel (its footprint in pixels², `impostors`); a pixel
+    # shows the objects in it blended by their shares, and the background where they leave it
+    # uncovered, as a full render looks when scaled down.
+    px = (
+        np.float32(pixels_per_unit(camera, height))
+        if camera.projection == "orthographic"
+        else (
+            np.float32(height / (2 * np.tan(np.radians(camera.fov) / 2)))
+            / np.maximum(depth[index], 1e-9)
+        )
+    )
+    kinds = impostors(a.library)[a.kind[index]]  # (m, 2): footprint, mean cosine
+    share = (a.scale[index] * px) ** 2 * kinds[:, 0]
+    light, key = key_light(camera, width / height, lighting)
+    to_light = np.asarray(light, np.float32) - top[index]
+    to_light /= np.linalg.norm(to_light, axis=1, keepdims=True)
+    lambert = np.maximum(np.einsum("ij,ij->i", a.normal[index], to_light), 0) * kinds[:, 1]
+    lit = _lut(_TO_LINEAR, a.colour[index]) * (lighting.ambient + key * lambert)[:, None]
+    shown = _lut(_TO_SRGB, lit) * share[:, None]  # blended as encoded, as a pixel's samples are
+    cells = width * height
+    cover = np.bincount(pixel, share, cells)
+    total = np.stack([np.bincount(pixel, shown[:, c], cells) for c in range(3)], axis=1)
+    total /= np.maximum(cover, 1)[:, None]
+    bg = np.clip(np.asarray(background, float).reshape(-1)[:3], 0, 1)
+    total += np.clip(1 - cover, 0, 1)[:, None] * bg
+    image = np.round(np.clip(total, 0, 1) * 255).astype(np.uint8)
+    return image.reshape(height, width, 3)
+
+
+_STEPS = np.linspace(0, 1, 4097, dtype=np.float32)
+_TO_LINEAR, _TO_SRGB = srgb_to_linear(_STEPS), linear_to_srgb(_STEPS)
+
+
+def _lut(table: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """`table` (4097,) of [0, 1] looked up at `values` clipped to [0, 1] (nearest of 4096 steps:
+    within 1/8 of an 8-bit level of the exact transfer functions, for impostors)."""
+    return table[(np.clip(values, 0, 1) * np.float32(4096) + np.float32(0.5)).astype(np.intp)]
+
+
+def impostors(library) -> np.ndarray:
+    """(K, 2) float32 per library object, seen along its +z: the fraction of its unit square it
+    covers, and the mean cosine of its visible surface to +z (1 for a cube's top, about 2/3
+    for a sphere): how much of a pixel an object lights, and how brightly (`splat_points`)."""
+    from assemblage import geometry
+
+    rows = []
+    for obj in library:
+        tri = geometry.triangles(obj.vertices, obj.faces)
+        an = geometry.area_normals(tri)  # (f, 3) normals times areas
+        seen = np.maximum(an[:, 2], 0)  # projected areas of the faces facing +z
+        area = np.linalg.norm(an, axis=1)
+        cosine = seen / np.maximum(area, 1e-30)
+        cover = float(seen.sum())
+        rows.append((min(cover, 1.0), float((seen * cosine).sum() / max(cover, 1e-30))))
+    return np.asarray(rows, np.float32)
 
 
 def pixels_per_unit(camera: Camera, height: int) -> float:
@@ -193,7 +364,7 @@ class PreviewRenderer:
         self._factory = context_factory or create_context
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="assemblage-preview")
         self.ctx = None
-        self._programs: dict[bool, object] = {}  # two_sided -> program
+        self._programs: dict[bool | str, object] = {}  # two_sided (or "points") -> program
         self._framebuffers: dict[tuple[int, int, int], tuple] = {}
         self._meshes: dict[tuple[int, bool, int], tuple[weakref.ref, object, object, int]] = {}
         self.renders = 0
@@ -210,13 +381,25 @@ class PreviewRenderer:
         msaa: int = 0,
         proxy: bool = True,
         lighting: Lighting = Lighting(),
+        lod: bool = True,
     ) -> np.ndarray:
         """(H, W, 3) uint8 image of `assemblage`; see `render_preview`."""
         width, height = (int(s) for s in size)
         if not (1 <= width <= 8192 and 1 <= height <= 8192):
             raise RenderError(f"preview size {width}×{height} is outside 1…8192 pixels")
         camera = camera or Camera.for_assemblage(assemblage, width / height)
-        instances = instance_data(assemblage) if len(assemblage) else None  # in the caller's thread
+        instances = None
+        if len(assemblage):  # in the caller's thread
+            points = point_instances(assemblage, camera, (width, height)) if lod else None
+            if points is None or not points.any():
+                instances = (*instance_data(assemblage), None)
+            elif points.all():  # every object below a pixel: no triangles to draw at all
+                return splat_points(assemblage, camera, (width, height), background, lighting)
+            else:
+                instances = (
+                    *instance_data(assemblage, np.flatnonzero(~points)),
+                    point_data(assemblage, points),
+                )
         return self._executor.submit(
             self._render,
             assemblage,
@@ -256,6 +439,10 @@ class PreviewRenderer:
             self._programs[two_sided] = ctx.program(
                 vertex_shader=head + _VERTEX, fragment_shader=head + _FRAGMENT
             )
+        head = "#version 330\n"
+        self._programs["points"] = ctx.program(
+            vertex_shader=head + _POINT_VERTEX, fragment_shader=head + _FRAGMENT
+        )
         self.ctx = ctx
 
     def _info(self) -> dict:
@@ -277,6 +464,27 @@ class PreviewRenderer:
         if self.ctx is not None:
             self.ctx.release()
             self.ctx = None
+
+    def _draw_points(self, arrays: tuple[np.ndarray, ...]) -> None:
+        """Draw objects below a pixel as points (`point_data`'s arrays), depth-tested."""
+        import moderngl
+
+        ctx = self.ctx
+        prog = self._programs["points"]
+        buffers = [ctx.buffer(x) for x in arrays]
+        names = ("p_centre", "p_scale", "p_normal", "p_colour")
+        vao = ctx.vertex_array(
+            prog,
+            [(b, f, n) for b, f, n in zip(buffers, ("3f", "f", "3f", "3f"), names, strict=True)],
+        )
+        ctx.enable(moderngl.PROGRAM_POINT_SIZE)
+        try:
+            vao.render(moderngl.POINTS, vertices=len(arrays[0]))
+        finally:
+            ctx.disable(moderngl.PROGRAM_POINT_SIZE)
+            vao.release()
+            for b in buffers:
+                b.release()
 
     def _framebuffer(self, size: tuple[int, int], samples: int):
         """(draw framebuffer, framebuffer to read, objects to release) for size and MSAA samples."""
@@ -362,9 +570,14 @@ class PreviewRenderer:
                 prog["u_light"].value = tuple(float(c) for c in light)
                 prog["u_key"].value = float(key)
                 prog["u_ambient"].value = float(lighting.ambient)
-            data, counts, medians = instance_arrays
+            data, counts, medians, points = instance_arrays
+            self._programs["points"]["u_point_scale"].value = float(
+                height * camera.projection_matrix(width / height, near, far)[1, 1] / 2
+            )
             scale_px = pixels_per_unit(camera, height)
-            instances = ctx.buffer(data.tobytes())
+            if data is None:
+                data, counts = np.zeros((1, _FLOATS_PER_INSTANCE), np.float32), np.zeros(0, int)
+            instances = ctx.buffer(data)
             stride = 4 * _FLOATS_PER_INSTANCE
             ctx.enable(moderngl.DEPTH_TEST)
             start = 0
@@ -411,6 +624,8 @@ class PreviewRenderer:
                     vao.render(moderngl.TRIANGLES, vertices=n_indices, instances=count)
                     vao.release()
                     start += count
+                if points is not None:
+                    self._draw_points(points)
             finally:
                 instances.release()
                 ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
@@ -475,6 +690,7 @@ def render_preview(
     proxy: bool = True,
     lighting: Lighting = Lighting(),
     fallback: str = "povray",
+    lod: bool = True,
 ) -> np.ndarray:
     """A fast preview of an assemblage: (H, W, 3) uint8.
 
@@ -485,6 +701,7 @@ def render_preview(
     background : RGB in [0, 1] (sRGB, as POV-Ray's `background`).
     msaa : multisample antialiasing samples (0 or 1: none; capped by the driver).
     proxy : draw low-polygon proxies (`library.proxy_mesh`) instead of the full meshes.
+    lod : draw objects smaller than `POINT_PIXELS` on screen as points (level of detail).
     fallback : where no OpenGL context can be made: "povray" renders a POV-Ray draft (with a
         one-line PreviewFallbackWarning), "footprint" the top view of the footprints, "raise"
         raises PreviewUnavailable.
@@ -516,6 +733,7 @@ def render_preview(
         msaa=msaa,
         proxy=proxy,
         lighting=lighting,
+        lod=lod,
     )
 
 
