@@ -266,7 +266,7 @@ def splat_points(
     object lights its share of the pixel its top falls in, lit as its top face (an impostor).
 
     Returns (H, W, 3) uint8, in a few NumPy passes over the objects (no triangles, no per-object
-    Python); the background shows where the objects leave a pixel uncovered.
+    Python); the background shows in the pixels no object falls in.
     """
     a = assemblage
     width, height = size
@@ -289,8 +289,8 @@ def splat_points(
     index = np.flatnonzero(ok) if not ok.all() else slice(None)
     pixel = y[index].astype(np.int64) * width + x[index].astype(np.int64)
     # Each object covers its share of its pixel (its footprint in pixels², `impostors`); a pixel
-    # shows the objects in it blended by their shares, and the background where they leave it
-    # uncovered, as a full render looks when scaled down.
+    # shows the objects in it blended by their shares (opaque: objects that tile the canvas
+    # leave no gaps), the background where none falls.
     px = (
         np.float32(pixels_per_unit(camera, height))
         if camera.projection == "orthographic"
@@ -310,9 +310,9 @@ def splat_points(
     cells = width * height
     cover = np.bincount(pixel, share, cells)
     total = np.stack([np.bincount(pixel, shown[:, c], cells) for c in range(3)], axis=1)
-    total /= np.maximum(cover, 1)[:, None]
-    bg = np.clip(np.asarray(background, float).reshape(-1)[:3], 0, 1)
-    total += np.clip(1 - cover, 0, 1)[:, None] * bg
+    empty = cover == 0
+    total /= np.where(empty, 1, cover)[:, None]
+    total[empty] = np.clip(np.asarray(background, float).reshape(-1)[:3], 0, 1)
     image = np.round(np.clip(total, 0, 1) * 255).astype(np.uint8)
     return image.reshape(height, width, 3)
 
