@@ -87,16 +87,14 @@ def _progress() -> Progress:
     )
 
 
-def _open_canvas(path: Path | None, uv: str = "auto"):
-    """The canvas of an input file, by its extension: a mesh canvas for 3D models, else an image."""
-    from assemblage.canvas import ImageCanvas, MeshCanvas
-    from assemblage.canvas.mesh import SUFFIXES as MESH_SUFFIXES
+def _input_canvas(path: Path | None, uv: str = "auto"):
+    """`open_canvas` on --input (default: the bundled image), with a spinner while it prepares."""
+    from assemblage.canvas import open_canvas
     from assemblage.defaults import bundled_image
 
-    if path is not None and path.suffix.lower() in MESH_SUFFIXES:
-        with console.status(f"preparing {path.name}"):
-            return MeshCanvas.open(path, uv=uv)
-    return ImageCanvas.open(path if path is not None else bundled_image())
+    path = Path(path) if path is not None else bundled_image()
+    with console.status(f"preparing {path.name}"):
+        return open_canvas(path, uv=uv)
 
 
 def _indices(text: str | None, what: str) -> list[int]:
@@ -161,7 +159,7 @@ def visualize(
     from assemblage.visualiser import write_visualisation
 
     g = Genome.load(genome)
-    canvas = _open_canvas(input, uv)
+    canvas = _input_canvas(input, uv)
     paths = write_visualisation(
         g, canvas, out, n, title=f"{genome.name} · {g.id}", avg_window=avg_window
     )
@@ -253,7 +251,7 @@ def assemble_command(
     from assemblage.genome import Genome
 
     a = assemble(
-        Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max
+        Genome.load(genome), _input_canvas(input, uv), _library(library), n, size_max=size_max
     )
     a.save(out)
     console.print(f"{a.count:,} objects, coverage {a.coverage:.1%} → {out}")
@@ -282,7 +280,17 @@ def render(
     renderer: str | None = typer.Option(
         None,
         "--renderer",
-        help="preview (fast OpenGL; the default for draft) or povray (always for final).",
+        help=(
+            "preview (fast OpenGL; the default for draft), povray (the default for final) or "
+            "cycles (Blender's ray tracer, needs the extra assemblage[blender])."
+        ),
+    ),
+    samples: int | None = typer.Option(
+        None,
+        "--samples",
+        min=1,
+        max=65536,
+        help="Cycles: samples per pixel (default 16 for draft, 128 for final).",
     ),
     slices: int | None = typer.Option(
         None,
@@ -294,7 +302,10 @@ def render(
     scheduler: str | None = typer.Option(
         None,
         "--scheduler",
-        help="POV-Ray farm: none (in-process), local (a Dask LocalCluster) or a scheduler address tcp://host:8786.",
+        help=(
+            "POV-Ray farm: none (in-process), local (a Dask LocalCluster) or a scheduler address "
+            "tcp://host:8786."
+        ),
     ),
     workers: int | None = typer.Option(
         None,
@@ -336,17 +347,25 @@ def render(
     with_model: bool = typer.Option(
         False,
         "--with-model",
-        help="POV-Ray: also render the source 3D model, in grey, under the objects (paper "
-        "Fig. 11 a).",
+        help=(
+            "POV-Ray: also render the source 3D model, in grey, under the objects (paper Fig. 11 "
+            "a)."
+        ),
     ),
     out: Path = typer.Option(..., "--out", help="Output image (.png)."),
 ):
-    """Render GENOME's assemblage on INPUT: drafts with the fast preview, final with POV-Ray.
+    """Render GENOME's assemblage on INPUT: drafts with the fast preview renderer, final with
+    POV-Ray (or Blender's Cycles).
 
-    Example: assemblage render pop/03.json --input photo.png --n 256 --width 1280 --height 720 --quality final --out art.png
+    Example: assemblage render pop/03.json --input photo.png --n 256 --width 1280 --height 720
+    --quality final --out art.png
 
-    On a render farm: assemblage render pop/03.json --renderer povray --slices 8 --scheduler local --out art.png
-    """  # noqa: E501 (examples stay one command line)
+    On a render farm: assemblage render pop/03.json --renderer povray --slices 8
+    --scheduler local --out art.png
+
+    With Blender's Cycles: assemblage render pop/03.json --renderer cycles --samples 64
+    --out art.png
+    """
     from assemblage.assemble import assemble
     from assemblage.genome import Genome
     from assemblage.render.final import render_final
@@ -358,6 +377,13 @@ def render(
     if out.suffix.lower() != ".png":
         raise AssemblageError(f"--out {out}: renders are written as .png")
     farm = any(v is not None for v in (slices, scheduler, workers, cluster, cluster_config))
+    if farm and renderer == "cycles":
+        raise AssemblageError(
+            "--slices, --scheduler, --workers and --cluster: POV-Ray is the render farm's "
+            "renderer; Cycles renders on this machine (use --renderer povray on a farm)"
+        )
+    if samples is not None and renderer != "cycles":
+        raise AssemblageError("--samples is a Cycles setting: use it with --renderer cycles")
     if farm and renderer == "preview":
         raise AssemblageError(
             "--slices, --scheduler, --workers and --cluster are POV-Ray farm settings: use "
@@ -371,10 +397,11 @@ def render(
             "--with-model is a POV-Ray setting: use it with --renderer povray or --quality final"
         )
     settings = read_ini(ini) if ini is not None else {}
+    canvas = _input_canvas(input, uv)
     a = assemble(
-        Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max
+        Genome.load(genome), canvas, _library(library), n, size_max=size_max, coverage=False
     )
-    if with_model and a.meta.get("canvas") != "MeshCanvas":
+    if with_model and a.canvas.kind != "mesh":
         raise AssemblageError("--with-model needs a 3D model as --input")
     size = _size(width, height)
     request = RenderRequest(size=size, quality=quality, ini=settings, slices=slices)
@@ -385,6 +412,22 @@ def render(
             a, request.aspect, azimuth=azimuth, elevation=elevation, distance=distance
         )
         request = replace(request, camera=camera)
+    if renderer == "cycles":
+        from assemblage.render.cycles import render_cycles
+
+        with console.status(f"rendering {a.count:,} objects with Cycles ({quality})"):
+            render_cycles(
+                a,
+                out,
+                size=size,
+                quality=quality,
+                samples=samples,
+                camera=request.camera,
+                model=with_model,
+                source=canvas if a.canvas.kind == "mesh" else None,
+            )
+        console.print(f"{a.count:,} objects → {out}")
+        return
     if renderer == "preview":
         from PIL import Image
 
@@ -395,7 +438,7 @@ def render(
         console.print(f"{a.count:,} objects → {out}")
         return
     if with_model:
-        request = replace(request, model=source_model(a))
+        request = replace(request, model=source_model(a, canvas))
     if farm:
         from assemblage.render.farm import BackendSpec
 
@@ -439,13 +482,19 @@ def _renderer(
     name: str | None, quality: str, *, ini: Path | None = None, scene: Path | None = None
 ) -> str:
     """The renderer of `render`: preview for drafts unless told otherwise, POV-Ray for final."""
-    if name is not None and name not in ("preview", "povray"):
-        raise AssemblageError(f"--renderer {name!r}: expected preview or povray")
+    if name is not None and name not in ("preview", "povray", "cycles"):
+        raise AssemblageError(f"--renderer {name!r}: expected preview, povray or cycles")
+    if name == "cycles":
+        if ini is not None or scene is not None:
+            raise AssemblageError(
+                "--ini and --scene are POV-Ray settings: use them with --renderer povray"
+            )
+        return name
     if quality == "final":
         if name == "preview":
             raise AssemblageError(
-                "--renderer preview: final renders always use POV-Ray (use --quality draft "
-                "for a preview)"
+                "--renderer preview: final renders use POV-Ray or Cycles (use --quality draft for "
+                "a preview)"
             )
         return "povray"
     if name is None:
@@ -513,7 +562,7 @@ def sheet(
     if out.suffix.lower() != ".png":
         raise AssemblageError(f"--out {out}: contact sheets are written as .png")
     pop = Population.load(population)
-    canvas = _open_canvas(input, uv)
+    canvas = _input_canvas(input, uv)
     with console.status(f"previewing {len(pop)} individuals"), _fallback_notice():
         image = population_sheet(
             pop, canvas, _library(library), n, size=_size(width, height), size_max=size_max
@@ -537,23 +586,48 @@ def export_command(
     force: bool = typer.Option(
         False, "--force", help="Write a merged mesh (.obj/.ply/.stl) above the size limit."
     ),
+    palette: int = typer.Option(
+        256,
+        "--palette",
+        min=0,
+        max=65536,
+        help=(
+            "glTF/USD: group objects into materials of at most this many colours, for viewers that "
+            "ignore per-object colours (0: one white material)."
+        ),
+    ),
+    width: int | None = typer.Option(
+        None, "--width", min=1, max=32768, help=".blend/.pov: width the camera is framed for."
+    ),
+    height: int | None = typer.Option(
+        None, "--height", min=1, max=32768, help=".blend/.pov: height the camera is framed for."
+    ),
     out: Path = typer.Option(
-        ..., "--out", help="Output file: .glb .gltf .usdc .usda .usd .obj .ply .stl .pov"
+        ..., "--out", help="Output file: .glb .gltf .usdc .usda .usd .obj .ply .stl .pov .blend"
     ),
 ):
     """Export GENOME's assemblage on INPUT to another tool; the extension of OUT picks the format.
 
     .glb/.gltf: glTF with GPU instancing; .usdc/.usda: USD PointInstancer; .obj/.ply/.stl: one
     merged mesh for fabrication (warns when large, refuses very large ones without --force);
-    .pov: a POV-Ray scene.
-
+    .pov: a POV-Ray scene; .blend: a Blender scene ready to render (needs assemblage[blender]).
     Example: assemblage export pop/03.json --input photo.png --n 256 --out art.glb
     """
     import warnings
 
     from assemblage.export import ExportSizeWarning, export, writer_for
 
-    writer_for(out)  # an unsupported extension fails before the work
+    writer_for(out)  # an unsupported extension (or option) fails before the work
+    suffix = out.suffix.lower()
+    options = {"force": force} if suffix in (".obj", ".ply", ".stl") else {}
+    if suffix in (".glb", ".gltf", ".usdc", ".usda", ".usd"):
+        options["palette"] = palette
+    if width is not None or height is not None:
+        if suffix not in (".blend", ".pov"):
+            raise AssemblageError(
+                f"--width and --height frame the camera of .blend and .pov files, not {suffix}"
+            )
+        options["size"] = _size(width or 1280, height or 720)
     if genome.suffix.lower() == ".npz":
         from assemblage.assemble import Assemblage
 
@@ -562,10 +636,12 @@ def export_command(
         from assemblage.assemble import assemble
         from assemblage.genome import Genome
 
+        canvas = _input_canvas(input, uv)
         a = assemble(
-            Genome.load(genome), _open_canvas(input, uv), _library(library), n, size_max=size_max
+            Genome.load(genome), canvas, _library(library), n, size_max=size_max, coverage=False
         )
-    options = {"force": force} if out.suffix.lower() in (".obj", ".ply", ".stl") else {}
+    if suffix == ".blend" and genome.suffix.lower() != ".npz" and a.canvas.kind == "mesh":
+        options["source"] = canvas  # the source model goes into the scene as its own object
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ExportSizeWarning)
         export(a, out, **options)
@@ -598,7 +674,7 @@ def demo(
     from assemblage.render.final import render_povray
     from assemblage.visualiser import write_visualisation
 
-    canvas = _open_canvas(input, uv)
+    canvas = _input_canvas(input, uv)
     pop = Population.random(seed=seed)
     nxt = pop.breed([0, 1], keep=[0], seed=seed + 1)
     with _progress() as progress:
@@ -650,7 +726,10 @@ def studio(
     scheduler: str = typer.Option(
         "none",
         "--scheduler",
-        help="Where final renders run: none (threads of the studio), local (a Dask LocalCluster) or tcp://host:8786.",
+        help=(
+            "Where final renders run: none (threads of the studio), local (a Dask LocalCluster) or "
+            "tcp://host:8786."
+        ),
     ),
 ):
     """Start the breeding studio in the browser on http://HOST:PORT.

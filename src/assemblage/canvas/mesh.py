@@ -20,10 +20,12 @@ import numpy as np
 
 from assemblage import geometry
 from assemblage.canvas import curvature as _curvature
+from assemblage.canvas.base import CanvasInfo
 from assemblage.canvas.locate import TriangleLocator
 from assemblage.canvas.meshio import SUFFIXES, content_hash, read_mesh, topology
 from assemblage.canvas.uvlayout import METHODS, parametrise, signed_areas
 from assemblage.errors import InputError
+from assemblage.footprint import footprints, rasterise
 from assemblage.sampling import bilinear
 
 #: Version of the prepared arrays; bump it when their meaning changes (old cache files are ignored).
@@ -67,10 +69,12 @@ class MeshCanvas:
         path: Path | None = None,
         uv: str = "auto",
         smooth_normals: bool = False,
+        sha256: str | None = None,
     ):
         self._p = prepared
         self.path = path
         self.uv = uv
+        self.sha256 = sha256
         self.smooth_normals = bool(smooth_normals)
         self.report = json.loads(str(prepared["report"]))
         self.vertices = prepared["vertices"]
@@ -123,9 +127,10 @@ class MeshCanvas:
 
         check_file(path)
         try:
-            key = f"{content_hash(path)[:40]}-{uv}-v{PREPARATION_VERSION}"
+            sha256 = content_hash(path)
         except PermissionError:
             raise InputError(f"{path}: permission denied") from None
+        key = f"{sha256[:40]}-{uv}-v{PREPARATION_VERSION}"
         prepared = _memory.get(key) if cache else None
         if prepared is None and cache:
             prepared = _read_cache(cache_dir() / "meshes" / f"{key}.npz")
@@ -138,7 +143,7 @@ class MeshCanvas:
             _memory.move_to_end(key)
             while len(_memory) > MEMORY_CACHE:
                 _memory.popitem(last=False)
-        return cls(prepared, path=path, uv=uv, smooth_normals=smooth_normals)
+        return cls(prepared, path=path, uv=uv, smooth_normals=smooth_normals, sha256=sha256)
 
     # -- geometry ----------------------------------------------------------------------------
     @property
@@ -165,15 +170,33 @@ class MeshCanvas:
         """World axis-aligned box of the mesh: ((3,) min, (3,) max)."""
         return self.vertices.min(0).astype(float), self.vertices.max(0).astype(float)
 
-    def describe(self) -> dict:
-        """What an assemblage's metadata records about this canvas (enough to open it again)."""
-        return {
-            "canvas_source": str(self.path) if self.path is not None else None,
-            "canvas_uv": self.uv,
-            "uv_method": self.report["method"],
-            "uv_used_fraction": self.used_fraction,
-            "smooth_normals": self.smooth_normals,
-        }
+    @property
+    def info(self) -> CanvasInfo:
+        """This canvas as data: kind "mesh", bounds, unit, source file and its sha256, uv option
+        and method, used fraction, normals."""
+        lo, hi = self.bounds()
+        return CanvasInfo(
+            kind="mesh",
+            bounds=(tuple(lo), tuple(hi)),
+            extent=(1.0, 1.0),
+            unit=self.unit,
+            source=str(self.path) if self.path is not None else None,
+            sha256=self.sha256,
+            uv=self.uv,
+            uv_method=self.report["method"],
+            uv_used_fraction=self.used_fraction,
+            smooth_normals=self.smooth_normals,
+        )
+
+    def model(self) -> tuple[np.ndarray, np.ndarray]:
+        """The source model in its own frame and units: vertices (v, 3) float64, faces (f, 3)
+        int64 (merged by position) — what a renderer draws under the objects."""
+        return self.vertices, self.faces
+
+    def coverage(self, assemblage, resolution: int = 384) -> float:
+        """Fraction of the surface area covered by the assemblage's footprints
+        (`surface_coverage`)."""
+        return surface_coverage(assemblage, self, resolution)
 
     def locate(self, u, v) -> tuple[np.ndarray, np.ndarray]:
         """Face (k,) int64 (-1 outside the layout) and barycentrics (k, 3) of canvas points."""
@@ -416,27 +439,16 @@ def _write_cache(file: Path, prepared: dict) -> None:
 
 
 # -- coverage --------------------------------------------------------------------------------
-def surface_coverage(assemblage, canvas: MeshCanvas | None = None, resolution: int = 384) -> float:
+def surface_coverage(assemblage, canvas: MeshCanvas, resolution: int = 384) -> float:
     """Fraction of the mesh's surface area covered by the objects' footprints.
 
     Computed in UV space: each footprint (the library object's box or disc, turned by `angle`)
     is scaled by the UV-per-world stretch sqrt(uv area / world area) of the face it sits on and
     rasterised over the unit square at `resolution`²; each raster cell inside the layout is then
     weighted by the world area per UV area of its face, so the result is a fraction of the surface,
-    not of the layout. NaN when the assemblage's mesh is not given, not recorded in its `meta`
-    (`canvas_source`, written by `assemble`) or no longer readable.
+    not of the layout. `canvas` is the mesh the assemblage was built on.
     """
-    from assemblage.assemble import Assemblage, footprint_raster
-
     a = assemblage
-    if canvas is None:
-        source = a.meta.get("canvas_source")
-        try:
-            canvas = MeshCanvas.open(source, uv=a.meta.get("canvas_uv", "auto")) if source else None
-        except InputError:
-            canvas = None
-        if canvas is None:
-            return float("nan")  # the mesh is not recorded or no longer readable: unknown
     world, uvarea = canvas._p["world_area"], canvas._p["uv_area"]
     density = np.where(
         uvarea > 0, world / np.where(uvarea > 0, uvarea, 1.0), 0.0
@@ -455,19 +467,10 @@ def surface_coverage(assemblage, canvas: MeshCanvas | None = None, resolution: i
     stretch = np.where(
         obj_face >= 0, np.sqrt(uvarea[at] / world[at]), 0.0
     )  # world > 0 on every face
-    flat = Assemblage(
-        kind=a.kind,
-        position=np.c_[a.uv, np.zeros(len(a))],
-        normal=a.normal,
-        tangent=a.tangent,
-        angle=a.angle,
-        scale=a.scale * stretch,
-        colour=a.colour,
-        uv=a.uv,
-        library=a.library,
-        meta={"canvas_bounds": [[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]]},
+    half, round_ = footprints(a)
+    mask, _ = rasterise(
+        a.uv, half * stretch[:, None], round_, a.angle, ((0.0, 0.0), (1.0, 1.0)), resolution
     )
-    mask, _ = footprint_raster(flat, resolution, colours=False)
     return float((mask.reshape(-1) * weight).sum() / weight.sum())
 
 

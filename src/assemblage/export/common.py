@@ -10,19 +10,9 @@ import os
 import numpy as np
 
 from assemblage import fileio
-from assemblage.errors import AssemblageError
-
-
-class ExportError(AssemblageError, ValueError):
-    """An export that cannot be written (unknown format, bad option, too large, missing tool)."""
-
-
-class MeshTooLargeError(ExportError):
-    """A merged mesh above the hard size limit (pass `force=True` / `--force` to write it)."""
-
-
-class ExportSizeWarning(UserWarning):
-    """A merged mesh large enough that writing and opening it will be slow."""
+from assemblage.errors import ExportError
+from assemblage.errors import ExportSizeWarning as ExportSizeWarning  # re-exported
+from assemblage.errors import MeshTooLargeError as MeshTooLargeError  # re-exported
 
 
 def check_assemblage(assemblage) -> None:

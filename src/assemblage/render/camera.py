@@ -182,16 +182,15 @@ class Camera:
         """The default view of an assemblage: top-down on the image plane, an orbit around a mesh
         (azimuth 30°, elevation 20°, about +y). With `azimuth` or `elevation` an image assemblage is
         seen in perspective too, orbiting about +z (azimuth −90° looks from below the image)."""
+        info = assemblage.canvas
+        box = info.box if info is not None else None  # None: the canvas' box is not recorded
         own = assemblage.bounds()  # once: it reads every object
-        lo, hi = (np.asarray(b, float) for b in assemblage.meta.get("canvas_bounds", own))
+        lo, hi = box if box is not None else own
         if len(assemblage):
             lo, hi = np.minimum(lo, own[0]), np.maximum(hi, own[1])
-        if assemblage.meta.get("canvas", "ImageCanvas") == "ImageCanvas":
+        if info is None or info.kind == "image":
             if azimuth is None and elevation is None and distance is None:
-                return cls.top_down(
-                    *(np.asarray(b, float) for b in assemblage.meta.get("canvas_bounds", (lo, hi))),
-                    aspect,
-                )
+                return cls.top_down(*(box if box is not None else (lo, hi)), aspect)
             return cls.orbit(
                 lo,
                 hi,

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from assemblage.errors import RenderError
 from assemblage.render.camera import Camera
 from assemblage.render.farm import Backend, BackendSpec, render_sliced
 from assemblage.render.povray import (
@@ -96,7 +97,7 @@ def render_povray(
     slices: int | None = None,
     scheduler: str | Backend | None = None,
     on_slice: Callable[[int, tuple[int, int], np.ndarray], None] | None = None,
-    model: bool | tuple[np.ndarray, np.ndarray] = False,
+    model: bool | tuple[np.ndarray, np.ndarray] | object = False,
     workers: int | None = None,
     cluster: str | None = None,
     cluster_config: str | os.PathLike | dict | None = None,
@@ -116,12 +117,17 @@ def render_povray(
         farm Backend. Leaving both None renders in one POV-Ray run.
     on_slice : with slices, called as `on_slice(index, (start, stop), image_so_far)`.
     model : also render the source mesh itself, in grey, under the objects (paper Fig. 11 a):
-        True re-opens it from the assemblage's metadata, or (vertices (m, 3), faces (f, 3)).
+        (vertices (m, 3), faces (f, 3)) in the assemblage's world frame, or the mesh canvas it
+        was built on (its `model()`).
     workers, cluster, cluster_config : the rest of the farm's back end (`farm.BackendSpec`).
     cancel, threads, results : as in `farm.render_scenes` and `RenderRequest.threads`.
     """
     if model is True:
-        model = source_model(assemblage)
+        raise RenderError(
+            "give the source model to draw: model=canvas.model() (vertices, faces) or the canvas"
+        )
+    if model is not False and model is not None:
+        model = source_model(assemblage, model)
     request = RenderRequest(
         size=size,
         quality=quality,

@@ -43,7 +43,7 @@ def contact_sheet(
     draw = ImageDraw.Draw(out)
     if title:
         draw.text((pad, pad), title, fill=(0, 0, 0), font=big)
-    for i, (tile, label) in enumerate(zip(tiles, labels)):
+    for i, (tile, label) in enumerate(zip(tiles, labels, strict=True)):
         r, c = divmod(i, columns)
         x0 = pad + c * (tw + pad)
         y0 = pad + title_h + r * (th + label_h + pad)
@@ -80,7 +80,7 @@ def population_sheet(
     size_max = SIZE_MAX_CELLS if size_max is None else size_max
     maps = evaluate_genomes(genomes, canvas, n, avg_window=avg_window) if genomes else []
     images, labels = [], []
-    for i, (g, m) in enumerate(zip(genomes, maps)):
+    for i, (g, m) in enumerate(zip(genomes, maps, strict=True)):
         a = assemble(g, canvas, library, n, size_max=size_max, maps=m)
         images.append(render_preview(a, size, **preview))
         labels.append(f"#{i} · {a.count:,} objects · coverage {a.coverage:.1%}")

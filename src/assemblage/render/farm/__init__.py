@@ -23,7 +23,7 @@ was lost with every worker, and the merge is still bit-exact); a failing slice r
 error once and cancels the rest; cancelling (a `cancel` event or callable, KeyboardInterrupt)
 kills every POV-Ray process of the render on every worker and removes its files.
 
-Exceptions: `RenderError` (render/povray.py) ← `RenderCancelled`.
+Exceptions (defined in errors.py): `RenderError` ← `RenderCancelled`.
 """
 
 from assemblage.render.farm import backends, cluster, master, plan, worker

@@ -19,17 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
+from assemblage.errors import RenderCancelled, RenderError
 from assemblage.render.farm.plan import SliceJob, SliceResult
-from assemblage.render.povray import RenderError, run_povray
+from assemblage.render.povray import run_povray
 
 #: Folder of a worker's scene cache, under its local directory.
 SCENE_DIR = "assemblage-scenes"
 #: Name of the registry in a Dask worker's `extensions`.
 EXTENSION = "assemblage-farm"
-
-
-class RenderCancelled(RenderError):
-    """The render was cancelled (by its `cancel` event or callable, or by an interrupt)."""
 
 
 class ProcessRegistry:

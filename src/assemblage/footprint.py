@@ -1,0 +1,189 @@
+"""Footprints: placed objects seen from above as turned boxes or discs, rasterised.
+
+The footprint of an object is its library object's box (or disc, for round objects) scaled by
+the object's `scale` and turned by its `angle`. `rasterise` draws footprints on a rectangle of
+the plane; `footprint_raster`, `top_view` and `planar_coverage` apply it to an assemblage on an
+image canvas (world x/y, seen from +z). A mesh canvas rasterises footprints in its (u, v)
+layout instead (`MeshCanvas.coverage`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: World box of the canvas rectangle when an assemblage records none: ((x0, y0), (x1, y1)).
+DEFAULT_RECTANGLE = ((-0.5, -0.5), (0.5, 0.5))
+
+
+def rasterise(
+    xy: np.ndarray,
+    half: np.ndarray,
+    round_: np.ndarray,
+    angle: np.ndarray,
+    rectangle,
+    resolution: int,
+    *,
+    colour: np.ndarray | None = None,
+    chunk: int = 65536,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Rasterise footprints over a rectangle of the plane (y up; raster row 0 at the top).
+
+    Parameters
+    ----------
+    xy : (k, 2) float — footprint centres.
+    half : (k, 2) float — half sizes along the footprint's own x and y axes.
+    round_ : (k,) bool — an ellipse inscribed in the box instead of the box.
+    angle : (k,) float radians — turn of each footprint, counter-clockwise.
+    rectangle : ((x0, y0), (x1, y1)) — the area rasterised; its longer side has `resolution` cells.
+    colour : (k, 3) float — also paint each footprint in its colour, later ones over earlier ones.
+
+    Returns
+    -------
+    mask : (H, W) bool — cells whose centre lies in some footprint.
+    painted : (H, W, 3) float32, or None without `colour`.
+    """
+    (x0, y0), (x1, y1) = ((float(p[0]), float(p[1])) for p in rectangle)
+    w, h = max(x1 - x0, 1e-9), max(y1 - y0, 1e-9)
+    cell = max(w, h) / resolution
+    cols, rows = max(1, int(round(w / cell))), max(1, int(round(h / cell)))
+    # One cell of border all round: cells outside the rectangle are clipped into it, then cut off.
+    width = cols + 2
+    mask = np.zeros((rows + 2) * width, dtype=bool)
+    painted = None if colour is None else np.zeros(((rows + 2) * width, 3), np.float32)
+    if len(xy):
+        _draw(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted, colour, chunk)
+    mask = np.ascontiguousarray(mask.reshape(rows + 2, width)[1:-1, 1:-1])
+    if painted is None:
+        return mask, None
+    return mask, np.ascontiguousarray(painted.reshape(rows + 2, width, 3)[1:-1, 1:-1])
+
+
+def _draw(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted, colour, chunk):
+    """Mark (and paint) the bordered raster's cells of each footprint; see `rasterise`."""
+    width = cols + 2
+    xy = np.asarray(xy, dtype=np.float32)
+    angle = np.asarray(angle, dtype=np.float32)
+    round_ = np.asarray(round_, dtype=bool)
+    # Raster-cell units, float32: centres (float64 scalars, as coverage has always been computed:
+    # NumPy 2 promotes with them), half sizes, and the half extents of each turned footprint's
+    # axis-aligned box, a hair wider so that rounding can never drop a cell.
+    px = ((xy[:, 0] - np.float64(x0)) / cell).astype(np.float32)
+    py = ((np.float64(y1) - xy[:, 1]) / cell).astype(np.float32)
+    hx = (np.asarray(half[:, 0], np.float32) / np.float32(cell)).astype(np.float32)
+    hy = (np.asarray(half[:, 1], np.float32) / np.float32(cell)).astype(np.float32)
+    cos, sin = np.cos(angle), np.sin(angle)
+    ex = np.abs(cos) * hx + np.abs(sin) * hy + np.float32(1e-3)
+    ey = np.abs(sin) * hx + np.abs(cos) * hy + np.float32(1e-3)
+    # Only the cells whose centres fall in that box are tested: at most floor(2·extent) + 1
+    # columns (rows). Without colours the order does not matter, so objects are grouped by
+    # their box's size and shape and each group tests only as many cells as it needs.
+    span_x = np.floor(2 * ex).astype(np.int64) + 1
+    span_y = np.floor(2 * ey).astype(np.int64) + 1
+    if painted is None:
+        key = (span_x * (int(span_y.max()) + 1) + span_y) * 2 + round_
+        order = np.argsort(key, kind="stable")
+        groups = np.split(order, np.flatnonzero(np.diff(key[order])) + 1)
+    else:
+        groups = [np.arange(len(xy))]  # in the given order: later footprints paint over earlier
+    for group in groups:
+        sx, sy = int(span_x[group].max()), int(span_y[group].max())
+        oy, ox = (
+            g.ravel()
+            for g in np.meshgrid(
+                np.arange(sy, dtype=np.int32), np.arange(sx, dtype=np.int32), indexing="ij"
+            )
+        )
+        for start in range(0, len(group), chunk):
+            idx = group[start : start + chunk]
+            gx, gy = px[idx], py[idx]
+            fx, fy = np.floor(gx), np.floor(gy)
+            # Offsets of the tested cells from the centre's own cell.
+            rx = (np.ceil(gx - ex[idx] - np.float32(0.5)) - fx).astype(np.int32)[:, None] + ox
+            ry = (np.ceil(gy - ey[idx] - np.float32(0.5)) - fy).astype(np.int32)[:, None] + oy
+            dx = (fx - gx + np.float32(0.5))[:, None] + rx.astype(np.float32)
+            dy = (gy - fy - np.float32(0.5))[:, None] - ry.astype(np.float32)  # world y is up
+            c = cos[idx, None]
+            s = sin[idx, None]
+            lx = np.abs(c * dx + s * dy) / hx[idx, None]
+            ly = np.abs(c * dy - s * dx) / hy[idx, None]
+            r = round_[idx]
+            if r.all():
+                inside = (lx**2 + ly**2) <= 1.0
+            else:
+                inside = np.maximum(lx, ly) <= 1.0
+                if r.any():
+                    inside[r] = (lx[r] ** 2 + ly[r] ** 2) <= 1.0
+            ci = np.clip(fx.astype(np.int32)[:, None] + rx, -1, cols)
+            ri = np.clip(fy.astype(np.int32)[:, None] + ry, -1, rows)
+            flat = ((ri + 1) * width + (ci + 1))[inside]
+            mask[flat] = True
+            if painted is not None:
+                painted[flat] = colour[np.broadcast_to(idx[:, None], inside.shape)[inside]]
+
+
+def footprints(a) -> tuple[np.ndarray, np.ndarray]:
+    """Half sizes (k, 2) float32 and roundness (k,) bool of an assemblage's objects."""
+    prints = np.array([o.footprint for o in a.library], dtype=np.float32).reshape(-1, 3)
+    if not len(a):
+        return np.zeros((0, 2), np.float32), np.zeros(0, bool)
+    return prints[a.kind, :2] * a.scale[:, None], prints[a.kind, 2] > 0
+
+
+def canvas_rectangle(a) -> tuple[tuple[float, float], tuple[float, float]]:
+    """World x/y rectangle of an assemblage's canvas, ((x0, y0), (x1, y1))."""
+    bounds = canvas_bounds(a)
+    if bounds is None:
+        return DEFAULT_RECTANGLE
+    (x0, y0, _), (x1, y1, _) = bounds
+    return (x0, y0), (x1, y1)
+
+
+def canvas_bounds(a):
+    """The canvas' world box recorded with an assemblage: ((3,), (3,)) floats, or None."""
+    return a.canvas.bounds if a.canvas is not None else None
+
+
+def footprint_raster(a, resolution: int, *, colours: bool, chunk: int = 65536):
+    """Rasterise an assemblage's footprints on its canvas rectangle (world x/y, seen from +z).
+
+    The raster's longer side has `resolution` cells; a cell is covered when its centre lies in a
+    footprint. Returns (mask (H, W) bool, colour (H, W, 3) float32 or None); with colours, larger
+    objects are drawn first so small ones stay visible.
+    """
+    half, round_ = footprints(a)
+    xy, angle = a.position[:, :2], a.angle
+    colour = None
+    if colours and len(a):
+        order = np.argsort(-a.scale, kind="stable")
+        xy, half, round_, angle = xy[order], half[order], round_[order], angle[order]
+        colour = a.colour[order]
+    elif colours:
+        colour = np.zeros((0, 3), np.float32)
+    return rasterise(
+        xy, half, round_, angle, canvas_rectangle(a), resolution, colour=colour, chunk=chunk
+    )
+
+
+def top_view(a, resolution: int = 480, background=(0, 0, 0)) -> np.ndarray:
+    """(H, W, 3) uint8: each object's footprint in its colour, larger objects drawn first."""
+    mask, colour = footprint_raster(a, resolution, colours=True)
+    out = np.zeros((*mask.shape, 3), dtype=np.uint8)
+    out[:] = np.asarray(background, dtype=np.uint8)
+    out[mask] = np.round(np.clip(colour[mask], 0, 1) * 255).astype(np.uint8)
+    return out
+
+
+def planar_coverage(a, resolution: int = 384) -> float:
+    """Fraction of the canvas rectangle covered by the objects' footprints seen from above."""
+    mask, _ = footprint_raster(a, resolution, colours=False)
+    return float(mask.mean()) if mask.size else 0.0
+
+
+__all__ = [
+    "canvas_rectangle",
+    "footprint_raster",
+    "footprints",
+    "planar_coverage",
+    "rasterise",
+    "top_view",
+]
