@@ -14,7 +14,7 @@ from scipy import ndimage
 from assemblage.canvas.base import CanvasInfo
 from assemblage.errors import InputError
 from assemblage.footprint import planar_coverage
-from assemblage.sampling import bilinear
+from assemblage.sampling import Bilinear, bilinear, corner_table
 
 #: Largest image accepted, in pixels (a guard against decompression bombs and typos).
 MAX_PIXELS = 120_000_000
@@ -189,8 +189,11 @@ class ImageCanvas:
         return bilinear(channels, u, v)
 
     def colour(self, u, v) -> np.ndarray:
-        """RGB in [0, 1] at canvas points: (..., 3) float32."""
-        return self.sample(self.rgb, u, v)
+        """RGB in [0, 1] at canvas points: (..., 3) float32 (bilinear, from a table of each
+        pixel's four corners built on first use: one gather per point)."""
+        if getattr(self, "_rgb_corners", None) is None:
+            self._rgb_corners = corner_table(self.rgb)
+        return Bilinear(self.rgb.shape[:2], u, v).from_table(self._rgb_corners)
 
     def grid(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """(u, v) of the n×n grid centres, each (n, n) float32."""
