@@ -1,7 +1,8 @@
 """Benchmark runner of `make bench`: runs every `benchmarks/bench_*.py` and sums up their targets.
 
-Each benchmark module exposes `main()`, which prints its tables and returns its `Check`s. The
-runner prints a header describing the machine, each benchmark in turn, and a PASS/FAIL summary.
+Each benchmark module exposes `main()`, which prints its tables and returns its `Check`s (among
+them `bench_scale.py`: a million objects from preview to print, issue 17). The runner prints a
+header describing the machine, each benchmark in turn, and a PASS/FAIL summary.
 Missed targets do not fail the run (exit code 0); a benchmark that crashes does (exit code 1).
 """
 

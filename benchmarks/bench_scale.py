@@ -1,0 +1,193 @@
+"""A million objects, from preview to print (issue 17): every step at n = 256, 512, 1024 (and 2048).
+
+Prints, side by side in one run, for an image canvas at each grid size: the first `assemble` at a
+new n (the canvas opened fresh), a warm one, a 320×240 preview, the `.pov` write and the `.glb`
+export, with the ratio of each row to the one before (the cost per object should stay flat:
+1M/262k ≤ 4.5). Then POV-Ray renders single vs sliced: the total CPU of 4 slices on 2 workers
+(per-slice scenes, `render.farm.cull`) against one single run of the same scene and settings,
+at 120k and 1M objects, and whether the merged image is bit-identical.
+
+    .venv/bin/python benchmarks/bench_scale.py                   # 65k, 262k, 1M; renders 1280×720
+    .venv/bin/python benchmarks/bench_scale.py --big             # also 4M objects (~8 GB free)
+    .venv/bin/python benchmarks/bench_scale.py --render-size 3840x2160 --render-n 1024  # 4K of 1M
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from harness import Check, median, seconds, table  # noqa: E402
+
+#: The dense genome of the planar benchmark: every grid point places an object.
+DENSE = {
+    "type": "image",
+    "rotation": "*(x, y)",
+    "size": "+(0.3, *(0.7, image))",
+    "x": "+(x, *(0.01, sin(*(30, y))))",
+    "y": "+(y, *(0.01, cos(*(30, x))))",
+}
+TARGETS = {"first": 0.300, "warm": 0.150, "preview": 0.300, "glb": 0.500}
+
+
+def children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def available_bytes() -> int:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
+def steps(n: int, folder: Path) -> dict:
+    """Seconds of each step at grid size n (a fresh canvas: the first call pays its tables)."""
+    from assemblage import Genome, ImageCanvas
+    from assemblage.assemble import assemble
+    from assemblage.defaults import bundled_image
+    from assemblage.export.gltf import write_gltf
+    from assemblage.render.povray import write_scene
+    from assemblage.render.preview import PreviewUnavailable, render_preview
+
+    genome = Genome.from_texts(DENSE)
+    canvas = ImageCanvas.open(bundled_image())
+    genome.evaluate(canvas, 64)  # the GP's own first-use costs are not the grid size's
+    first = seconds(lambda: assemble(genome, canvas, None, n))
+    warm = median([seconds(lambda: assemble(genome, canvas, None, n)) for _ in range(3)])
+    a = assemble(genome, canvas, None, n)
+    try:
+        render_preview(a, (320, 240), fallback="raise")
+        preview = median([seconds(lambda: render_preview(a, (320, 240))) for _ in range(3)])
+    except PreviewUnavailable:
+        preview = float("nan")
+    pov = seconds(lambda: write_scene(a, folder / "s.pov", size=(1280, 720)))
+    glb = median([seconds(lambda: write_gltf(a, folder / "a.glb")) for _ in range(3)])
+    (folder / "s.pov").unlink(missing_ok=True)
+    return {
+        "objects": len(a),
+        "first": first,
+        "warm": warm,
+        "preview": preview,
+        "pov": pov,
+        "glb": glb,
+    }
+
+
+def sliced_vs_single(n: int, size: tuple[int, int], quality: str, folder: Path) -> dict:
+    """POV-Ray CPU of one single run against 4 slices on 2 workers, and the images' identity."""
+    import numpy as np
+    from PIL import Image
+
+    from assemblage import Genome, ImageCanvas
+    from assemblage.assemble import assemble
+    from assemblage.defaults import bundled_image
+    from assemblage.render.farm import InProcessBackend
+    from assemblage.render.final import render_final
+    from assemblage.render.request import RenderRequest
+
+    a = assemble(Genome.from_texts(DENSE), ImageCanvas.open(bundled_image()), None, n)
+    out = {}
+    for name, slices, workers in (("single", 1, 1), ("sliced", 4, 2)):
+        request = RenderRequest(size=size, quality=quality, slices=slices)
+        cpu, start = children_cpu(), time.perf_counter()
+        render_final(a, folder / f"{name}.png", request, backend=InProcessBackend(workers))
+        out[name] = (time.perf_counter() - start, children_cpu() - cpu)
+    with Image.open(folder / "single.png") as x, Image.open(folder / "sliced.png") as y:
+        out["identical"] = bool(np.array_equal(np.asarray(x), np.asarray(y)))
+    out["objects"] = len(a)
+    return out
+
+
+def main(argv: list[str] | None = None) -> list[Check]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--big", action="store_true", help="also n = 2048 (4M objects)")
+    parser.add_argument("--render-size", default="1280x720", help="sliced render size, WxH")
+    parser.add_argument("--render-quality", default="final", choices=("draft", "final"))
+    parser.add_argument(
+        "--render-n", default="347,1024", help="grid sizes of the sliced renders (347: 120k)"
+    )
+    parser.add_argument("--no-render", action="store_true", help="skip the POV-Ray renders")
+    args = parser.parse_args(argv if argv is not None else [])
+    sizes = [256, 512, 1024]
+    if args.big or os.environ.get("ASSEMBLAGE_BENCH_4M") == "1":
+        if available_bytes() >= 8 << 30:
+            sizes.append(2048)
+        else:
+            print(f"  n = 2048 left out: {available_bytes() / 2**30:.1f} GB available, needs 8")
+    checks: list[Check] = []
+    with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
+        folder = Path(tmp)
+        rows = [steps(n, folder) for n in sizes]
+        keys = ("first", "warm", "preview", "pov", "glb")
+        lines = []
+        for i, (n, row) in enumerate(zip(sizes, rows, strict=True)):
+            cells = [n, f"{row['objects']:,}"]
+            for key in keys:
+                ratio = "" if i == 0 else f" ({row[key] / rows[i - 1][key]:.2f}×)"
+                cells.append(f"{row[key] * 1000:.0f} ms{ratio}")
+            lines.append(cells)
+        print("  image canvas, dense genome; (×) = this row / the row before (objects ×4)")
+        print(
+            table(
+                ["n", "objects", "first assemble", "warm", "preview 320×240", ".pov", ".glb"],
+                lines,
+            )
+        )
+        at = {n: row for n, row in zip(sizes, rows, strict=True)}
+        if 1024 in at:
+            big = at[1024]
+            for key, limit in TARGETS.items():
+                checks.append(
+                    Check(
+                        f"1M objects: {key} {big[key] * 1000:.0f} ms ≤ {limit * 1000:.0f} ms",
+                        big[key] <= limit,
+                    )
+                )
+            for key in keys:
+                ratio = big[key] / at[512][key]
+                checks.append(Check(f"1M/262k {key} ratio {ratio:.2f} ≤ 4.5", ratio <= 4.5))
+        if args.no_render:
+            return checks
+        width, height = (int(x) for x in args.render_size.lower().split("x"))
+        lines = []
+        for n in (int(x) for x in args.render_n.split(",")):
+            r = sliced_vs_single(n, (width, height), args.render_quality, folder)
+            ratio = r["sliced"][1] / r["single"][1]
+            lines.append(
+                [
+                    f"{r['objects']:,}",
+                    f"{r['single'][0]:.1f} s / {r['single'][1]:.1f} s",
+                    f"{r['sliced'][0]:.1f} s / {r['sliced'][1]:.1f} s",
+                    f"{ratio:.2f}",
+                    "yes" if r["identical"] else "NO",
+                ]
+            )
+            label = f"{r['objects']:,} objects"
+            checks.append(
+                Check(f"{label}: 4 slices' CPU {ratio:.2f}× one run's ≤ 1.10", ratio <= 1.1)
+            )
+            checks.append(Check(f"{label}: merged slices bit-identical", r["identical"]))
+        print(
+            f"\n  POV-Ray {width}×{height} {args.render_quality}: one run (1 thread) vs 4 slices "
+            "on 2 in-process workers, per-slice scenes (wall / CPU)"
+        )
+        print(table(["objects", "single", "4 slices, 2 workers", "CPU ratio", "identical"], lines))
+    return checks
+
+
+if __name__ == "__main__":
+    for check in main(sys.argv[1:]):
+        print(check.line())
