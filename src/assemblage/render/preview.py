@@ -48,6 +48,8 @@ TINY_PIXELS, SMALL_PIXELS = 4.0, 12.0
 #: one vertex each instead of a proxy's triangles, so a preview of a million objects costs about
 #: what its pixels cost (level of detail; `lod=False` draws every object's proxy).
 POINT_PIXELS = 1.0
+#: Seconds a POV-Ray draft standing in for a preview may take (where no OpenGL context exists).
+FALLBACK_TIMEOUT = 120.0
 #: Environment variable that disables the OpenGL path (forces the POV-Ray fallback).
 NO_GL_ENV = "ASSEMBLAGE_NO_GL"
 _FLOATS_PER_INSTANCE = 15  # three rows of the 3×4 transform, then linear RGB
@@ -742,6 +744,7 @@ def _povray_draft(assemblage, size, camera, background, lighting) -> np.ndarray:
             camera=camera,
             background=background,
             lighting=lighting,
+            timeout=FALLBACK_TIMEOUT,
         )
         with Image.open(out) as image:
             return np.asarray(image.convert("RGB")).copy()

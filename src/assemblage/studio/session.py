@@ -7,6 +7,8 @@ done by methods that are safe to call from a worker thread.
 
 from __future__ import annotations
 
+import base64
+import binascii
 import hashlib
 import io
 import json
@@ -56,6 +58,10 @@ class StudioSettings:
             (0 <= self.crossover <= 1, "crossover probability must be in [0, 1]"),
             (0 <= self.mutation <= 1, "mutation probability must be in [0, 1]"),
             (1 <= self.avg_window <= 255, "avg window must be 1–255 cells"),
+            (
+                self.seed is None or 0 <= self.seed < 2**63,
+                "seed must be a whole number in [0, 2**63)",
+            ),
         ]
         for ok, message in checks:
             if not ok:
@@ -119,6 +125,15 @@ def validated_suffix(filename: str) -> str:
         accepted = ", ".join(sorted(IMAGE_SUFFIXES | MESH_SUFFIXES))
         raise InputError(f"{name!r}: not an image or mesh (accepted: {accepted})")
     return suffix
+
+
+@dataclass(frozen=True)
+class _State:
+    """What a session's phenotypes depend on, read at one moment."""
+
+    settings: StudioSettings
+    library_doc: dict
+    input_id: int
 
 
 class StudioSession:
@@ -190,24 +205,28 @@ class StudioSession:
     def input_name(self) -> str:
         return self.store.input_info(self.input_id)["filename"]
 
-    def canvas(self):
+    def canvas(self, input_id: int | None = None):
+        """The canvas of the session's input (or of input `input_id`), opened once."""
         with self._lock:
-            if self._canvas is None or self._canvas_input != self.input_id:
-                self._canvas = open_canvas(self.input_path)
-                self._canvas_input = self.input_id
+            input_id = self.input_id if input_id is None else input_id
+            if self._canvas is None or self._canvas_input != input_id:
+                self._canvas = open_canvas(self.store.input_path(input_id))
+                self._canvas_input = input_id
             return self._canvas
 
-    def library(self) -> ObjectLibrary:
-        """The session's object library; its meshes must live in the store's files."""
+    def library(self, doc: dict | None = None) -> ObjectLibrary:
+        """The session's object library (or the one `doc` describes); its meshes must live in
+        the store's files."""
         from assemblage.assemble import _library_from_doc
 
+        doc = self.library_doc if doc is None else doc
         root = self.store.files.resolve()
-        for entry in self.library_doc.get("objects", []):
+        for entry in doc.get("objects", []):
             if "mesh" in entry and root not in Path(entry["mesh"]).resolve().parents:
                 raise StoreError(
                     f"library mesh {Path(entry['mesh']).name!r} is not kept in the session store"
                 )
-        return _library_from_doc(self.library_doc)
+        return _library_from_doc(doc)
 
     def set_input(self, data: bytes, filename: str) -> None:
         """Switch the session to another input, keeping the population (paper: generalisation)."""
@@ -421,35 +440,46 @@ class StudioSession:
             return gid
 
     # -- phenotypes and previews (thread-safe) -----------------------------------------------
-    def _key(self, genome: Genome, *extra) -> str:
-        s = self.settings
+    def _state(self) -> _State:
+        """One consistent snapshot of what a phenotype depends on (settings may change at any
+        moment from the UI thread: a cache key and the work it names must come from one)."""
+        with self._lock:
+            return _State(self.settings, self.library_doc, self.input_id)
+
+    def _key(self, genome: Genome, *extra, state: _State | None = None) -> str:
+        state = state or self._state()
+        s = state.settings
         blob = json.dumps(
             [
                 genome.id,
-                self.store.input_info(self.input_id)["sha256"],
+                self.store.input_info(state.input_id)["sha256"],
                 s.n,
                 s.size_max,
                 s.avg_window,
-                self.library_doc,
+                state.library_doc,
                 *extra,
             ]
         )
         return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
-    def assemblage(self, index: int, population: Population | None = None) -> Assemblage:
+    def assemblage(
+        self, index: int, population: Population | None = None, *, state: _State | None = None
+    ) -> Assemblage:
         population = population or self.population
         genome = population[index]
-        key = self._key(genome)
+        state = state or self._state()
+        key = self._key(genome, state=state)
         with self._lock:
             if key in self._assemblages:
                 return self._assemblages[key]
+        s = state.settings
         a = assemble(
             genome,
-            self.canvas(),
-            self.library(),
-            self.settings.n,
-            size_max=self.settings.size_max,
-            avg_window=self.settings.avg_window,
+            self.canvas(state.input_id),
+            self.library(state.library_doc),
+            s.n,
+            size_max=s.size_max,
+            avg_window=s.avg_window,
         )
         _ = a.coverage
         with self._lock:
@@ -462,13 +492,14 @@ class StudioSession:
         """A PNG preview of individual `index` (cached on disk) and its stats (count, coverage)."""
         population = population or self.population
         genome = population[index]
-        key = self._key(genome, list(self.settings.preview))
+        state = self._state()
+        key = self._key(genome, list(state.settings.preview), state=state)
         folder = self.store.files / "previews"
         png, meta = folder / f"{key}.png", folder / f"{key}.json"
         if png.exists() and meta.exists():
             return png, json.loads(meta.read_text())
-        a = self.assemblage(index, population)
-        image = preview_image(a, self.settings.preview)
+        a = self.assemblage(index, population, state=state)
+        image = preview_image(a, state.settings.preview)
         folder.mkdir(parents=True, exist_ok=True)
         write_atomic(png, _png_bytes(image))
         stats = {"count": a.count, "coverage": a.coverage}
@@ -508,7 +539,7 @@ class StudioSession:
             genome.save(path)
         elif suffix == ".png":
             src, _ = self.preview_path(index)
-            path.write_bytes(src.read_bytes())
+            write_atomic(path, src.read_bytes())
         elif suffix == ".pov":
             from assemblage.render.povray import write_scene
 
@@ -643,12 +674,25 @@ def _validate_input(store: Store, data: bytes, suffix: str) -> None:
 
 def import_session(store: Store, doc, *, name: str | None = None) -> str:
     """Check an exported session (settings, selections) and import it into `store`."""
-    from assemblage.store import EXPORT_FORMAT
+    from assemblage.store import EXPORT_FORMAT, check_import_counts, input_suffixes
 
     if not isinstance(doc, dict) or doc.get("format") != EXPORT_FORMAT:
         raise StoreError(f"not an exported session (expected format {EXPORT_FORMAT!r})")
+    check_import_counts(doc)
     try:
         StudioSettings.from_dict(doc.get("settings"))
+        inp = doc["input"]
+        suffix = str(inp["suffix"]).lower()
+        if suffix not in input_suffixes():
+            raise StoreError(
+                f"the embedded input has type {suffix[:12]!r}, not an image or mesh "
+                f"({' '.join(sorted(input_suffixes()))})"
+            )
+        try:
+            data = base64.b64decode(inp["data"], validate=True)
+        except (binascii.Error, ValueError):
+            raise StoreError("the embedded input file is not valid base64") from None
+        _validate_input(store, data, suffix)  # the same openers as an upload
         for g in doc["generations"]:
             size = len(g["individuals"])
             try:
