@@ -1,8 +1,9 @@
 """Benchmark runner of `make bench`: runs every `benchmarks/bench_*.py` and sums up their targets.
 
 Each benchmark module exposes `main()`, which prints its tables and returns its `Check`s (those
-listed in ARGUMENTS are run at a reduced size: `main(arguments)`). The runner prints a header
-describing the machine, each benchmark in turn, and a PASS/FAIL summary.
+listed in ARGUMENTS are run at a reduced size: `main(arguments)`; among them `bench_scale.py`, a
+million objects from preview to print, issue 17). The runner prints a header describing the
+machine, each benchmark in turn, and a PASS/FAIL summary.
 Missed targets do not fail the run (exit code 0); a benchmark that crashes does (exit code 1).
 """
 
@@ -45,7 +46,10 @@ def header() -> str:
 
 
 #: Arguments of benchmarks that take a size (the whole size is too slow for `make bench` here).
-ARGUMENTS = {"bench_search": ["--seeds", "3", "--cap", "20"]}
+ARGUMENTS = {
+    "bench_search": ["--seeds", "3", "--cap", "20"],
+    "bench_scale": ["--render-n", "347,1024", "--render-size", "1280x720"],
+}
 
 
 def load(path: Path):

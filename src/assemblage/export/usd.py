@@ -45,7 +45,7 @@ from assemblage.export.common import (
     ExportError,
     atomic_path,
     check_assemblage,
-    quaternions,
+    instance_quaternions,
 )
 from assemblage.export.palette import DEFAULT_SIZE
 from assemblage.export.palette import palette as choose_palette
@@ -188,7 +188,7 @@ def build_stage(
         proto_index = a.kind.astype(np.int32)
     instancer.CreatePrototypesRel().SetTargets(targets)
 
-    quat = quaternions(a.frames())  # (k, 4) x, y, z, w
+    quat = instance_quaternions(a)  # (k, 4) x, y, z, w
     instancer.CreateProtoIndicesAttr(Vt.IntArray.FromNumpy(proto_index))
     instancer.CreatePositionsAttr(Vt.Vec3fArray.FromNumpy(a.position.astype(np.float32)))
     if hasattr(instancer, "CreateOrientationsfAttr"):  # USD releases before orientationsf lack it

@@ -185,10 +185,10 @@ class Camera:
         orbiting about +z (azimuth −90° looks from below the image)."""
         info = assemblage.canvas
         box = info.box if info is not None else None  # None: the canvas' box is not recorded
-        lo, hi = box if box is not None else assemblage.bounds()
+        own = assemblage.bounds()  # once: it reads every object
+        lo, hi = box if box is not None else own
         if len(assemblage):
-            alo, ahi = assemblage.bounds()
-            lo, hi = np.minimum(lo, alo), np.maximum(hi, ahi)
+            lo, hi = np.minimum(lo, own[0]), np.maximum(hi, own[1])
         if info is None or info.kind == "image":
             if azimuth is None and elevation is None and distance is None:
                 return cls.top_down(*(box if box is not None else (lo, hi)), aspect)
