@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from assemblage import BreedingSettings, ImageCanvas, ObjectLibrary, Population, assemble
-from assemblage.breeder import FEATURES, Breeder, fit_preference
+from assemblage.breeder import FEATURES, START, Breeder, fit_preference, predict_coverage
 from assemblage.defaults import bundled_image
 from assemblage.errors import EvolutionError
 
@@ -80,9 +81,10 @@ def test_screening_never_fails_when_nothing_passes(canvas):
     b = Breeder(nowhere, settings=BreedingSettings(pool=9, candidates=20, screen_n=16), seed=1)
     pop = b.start()
     assert len(pop) == 9 and b.report["short"] and b.report["viable"] == 0
-    assert b.report["screened"] <= 20
+    assert b.report["screened"] <= START * 20  # generation 0's larger budget, still a count
     nxt = b.next([0, 1], keep=[0])
     assert len(nxt) == 9 and b.report["short"] and nxt[0] == pop[0]
+    assert b.report["screened"] <= 20
 
 
 def test_strength_and_errors(canvas):
@@ -200,3 +202,30 @@ def test_old_generations_become_the_history(canvas):
     assert chosen.shape == (2, len(FEATURES)) and passed_over.shape == (7, len(FEATURES))
     nxt = b.next([0, 4], keep=[0])
     assert nxt.generation == 2 and nxt[0] == g1[0] and b.history[-1].parent == 1
+
+
+def test_coverage_prediction_follows_area_line_and_point():
+    """An area keeps its coverage, a line keeps n/N of it, a point (1/n²) is predicted gone."""
+    assert predict_coverage(0.4, 0.4, 48, 128) == pytest.approx(0.4)
+    line = 0.3 * 48 / 128
+    assert predict_coverage(0.3, 0.6, 48, 128) == pytest.approx(line)
+    assert predict_coverage(0.1, 0.4, 48, 128) == 0.0
+    assert predict_coverage(0.3, 0.9, 48, 32) == 0.3  # the previews no finer than screening
+    assert predict_coverage(0.5, 0.2, 48, 128) == 0.5  # coarser covers less: nothing thin
+
+
+def test_screened_coverage_predicts_the_previews_on_a_thin_mesh():
+    """On the hand (fingers: thin UV islands) the predicted coverage is close to the one at n."""
+    from assemblage import Genome, MeshCanvas
+    from assemblage.canvas.mesh import surface_coverage
+
+    hand = MeshCanvas.open(Path(__file__).parent / "data" / "meshes" / "hand_lowres.obj")
+    lib = ObjectLibrary.default()
+    b = Breeder(hand, lib, n=128, seed=1)
+    rng = np.random.default_rng(5)
+    genomes = [Genome.random(rng) for _ in range(30)]
+    predicted = np.array([c.coverage for c in b._screen(genomes)])
+    true = np.array([surface_coverage(assemble(g, hand, lib, 128), hand) for g in genomes])
+    coarse = Breeder(hand, lib, n=48, seed=1)  # no prediction: the screening assembly itself
+    measured = np.array([c.coverage for c in coarse._screen(genomes)])
+    assert np.abs(predicted - true).mean() < 0.6 * np.abs(measured - true).mean()

@@ -32,9 +32,14 @@ from assemblage.library import ObjectLibrary
 FORMAT = "assemblage-breeder/1"
 #: Side of the footprint raster that screening, diversity and features use (cells).
 RASTER = 64
-#: Screening asks this multiple of `min_coverage` of the low-resolution assembly: thin
-#: structures (lines, points) cover more at low resolution than at the previews' n.
-MARGIN = 1.6
+#: Screening asks this multiple of `min_coverage` of the coverage it predicts at the previews'
+#: n (`predict_coverage`): the box raster it measures on errs by about a fifth either way.
+MARGIN = 1.25
+#: Screening stops once the pool holds this many viable candidates per shown slot (or the
+#: pool is full, or the candidate budget is spent): a count, so a seed replays exactly.
+ENOUGH = 2
+#: Generation 0 may screen this multiple of `BreedingSettings.candidates`.
+START = 4
 #: Side of the map of UV stretch that mesh screening looks objects up in (cells).
 STRETCH = 256
 #: Largest number of library kinds the type-mix features distinguish.
@@ -203,7 +208,11 @@ class Breeder:
                     out.append(g)
             return out
 
-        shown, report, features = self._choose(batch, [], [], ranked=False)
+        # random genomes pass far more rarely than offspring (on a thin mesh a few in a hundred):
+        # generation 0, made once per run, may screen START times the candidates
+        shown, report, features = self._choose(
+            batch, [], [], ranked=False, budget=START * s.candidates
+        )
         genomes = [
             g.with_meta(operator="random", parents=[], generation=0, seed=self.seed) for g in shown
         ]
@@ -303,18 +312,29 @@ class Breeder:
         s = self.settings
         return s.screen or s.pool > 0 or s.learning
 
-    def _choose(self, batch, reference, shown_already, *, ranked: bool, room: int | None = None):
+    def _choose(
+        self,
+        batch,
+        reference,
+        shown_already,
+        *,
+        ranked: bool,
+        room: int | None = None,
+        budget: int | None = None,
+    ):
         """Screen candidates from `batch(count)` until the pool is full or the candidate budget
         is spent; choose `room` of them. Returns (genomes, report, features of the chosen)."""
         s = self.settings
         room = self.size if room is None else room
-        want = max(s.pool, room) if room > 0 else 0  # everything kept: nothing to screen
+        budget = s.candidates if budget is None else budget
+        # everything kept: nothing to screen; else stop early once enough passed (adaptive)
+        want = max(min(s.pool, ENOUGH * room), room) if room > 0 else 0
         pool: list[Screened] = []
         rejected: list[Screened] = []
         screened = 0
         ref_rasters = [r.raster for r in reference]
-        while len(pool) < want and screened < s.candidates:
-            genomes = batch(min(max(want - len(pool), room, 9), s.candidates - screened))
+        while len(pool) < want and screened < budget:
+            genomes = batch(min(max(want - len(pool), room, 9), budget - screened))
             if not genomes:
                 break
             screened += len(genomes)
@@ -365,9 +385,10 @@ class Breeder:
         d = _distances(rasters, rasters)
         chosen: list[int] = []
         if shown:
-            near = _distances(rasters, np.stack([c.raster for c in shown])).min(1)
+            to_shown = _distances(rasters, np.stack([c.raster for c in shown]))
+            near, total = to_shown.min(1), to_shown.sum(1)
         else:
-            near = np.full(len(pool), np.inf)
+            near, total = np.full(len(pool), np.inf), np.zeros(len(pool))
         if model is not None:
             exploit = max(0, room - self.settings.explore)
             scores = model(np.stack([c.features for c in pool]))
@@ -377,16 +398,19 @@ class Breeder:
                 if chosen and d[i, chosen].min() < 2 * self.settings.distinct:
                     continue
                 chosen.append(int(i))
-                near = np.minimum(near, d[i])
+                near, total = np.minimum(near, d[i]), total + d[i]
         elif not shown:
-            chosen.append(0)  # the first viable candidate: the plainest offspring
-            near = np.minimum(near, d[0])
+            total = d.mean(1)  # the first: the one farthest from the pool as a whole
+        # farthest-point on the rasters for the mean pairwise distance the previews are judged
+        # by (sum of distances to all shown), near-duplicates of a shown one last; coverage
+        # breaks ties (a black preview is far from the covered ones only by its coverage)
+        cover = np.array([c.coverage for c in pool])
         while len(chosen) < min(room, len(pool)):
-            score = near.copy()
-            score[chosen] = -1.0
+            score = total + 1e-3 * cover - 10.0 * (near < 2 * self.settings.distinct)
+            score[chosen] = -np.inf
             i = int(np.argmax(score))
             chosen.append(i)
-            near = np.minimum(near, d[i])
+            near, total = np.minimum(near, d[i]), total + d[i]
         return chosen
 
     def _screen(self, genomes: list[Genome]) -> list[Screened]:
@@ -395,15 +419,26 @@ class Breeder:
             return []
         n = self.settings.screen_n
         maps = evaluate_genomes(genomes, self.canvas, n)
-        return [
-            self._measure(g, assemble(g, self.canvas, self.library, n, maps=m, coverage=False))
-            for g, m in zip(genomes, maps, strict=True)
-        ]
+        out = []
+        for g, m in zip(genomes, maps, strict=True):
+            a = assemble(g, self.canvas, self.library, n, maps=m, coverage=False)
+            coarse = None
+            if self.n > n >= 8:  # the same maps every other entry: the assembly at n / 2
+                half = {k: v[::2, ::2] for k, v in m.items()}
+                coarse = assemble(g, self.canvas, self.library, n // 2, maps=half, coverage=False)
+            out.append(self._measure(g, a, coarse))
+        return out
 
-    def _measure(self, genome: Genome, a) -> Screened:
+    def _measure(self, genome: Genome, a, coarse=None) -> Screened:
+        """Measure a screening assembly; with `coarse` (the same genome at half its n) the
+        coverage is the prediction at the previews' n (see `predict_coverage`)."""
         mask, weight = self._raster(a)
         total = float(weight.sum())
         cov = float((mask * weight).sum() / total) if total > 0 else 0.0
+        if coarse is not None and total > 0:
+            coarse_mask, _ = self._raster(coarse)
+            cov_half = float((coarse_mask * weight).sum() / total)
+            cov = predict_coverage(cov, cov_half, self.settings.screen_n, self.n)
         feats = phenotype_features(a, mask, weight, cov, self.settings.screen_n)
         return Screened(genome, cov, len(a), mask.reshape(-1), feats)
 
@@ -515,6 +550,21 @@ class Breeder:
         current = doc.get("current")
         b.current = None if current is None else int(current)
         return b
+
+
+def predict_coverage(at_n: float, at_half: float, n: int, display_n: int) -> float:
+    """The coverage an assembly will have at `display_n`, from its coverage at `n` and `n / 2`.
+
+    Objects are 2 grid cells wide, so where the positions fill an area the coverage does not
+    depend on n, while along a line it falls as 1/n (and on a point as 1/n²). Fitting
+    `c(n) = a + b / n` through the two measurements (b ≥ 0: a thin part only shrinks) and
+    reading it at `display_n` predicts what the previews show; an area stays as it is, a line
+    measured at n = 48 keeps 48/128 of its coverage at 128, a point (falls faster) goes to 0.
+    """
+    if display_n <= n:
+        return float(at_n)
+    thin = max(at_half - at_n, 0.0) * n  # b of the fit: (c(n/2) - c(n)) = b / n
+    return float(max(at_n - thin * (1.0 / n - 1.0 / display_n), 0.0))
 
 
 # -- phenotype features and the preference model ---------------------------------------------
@@ -772,5 +822,6 @@ __all__ = [
     "fit_preference",
     "footprint_cells",
     "phenotype_features",
+    "predict_coverage",
     "strength_settings",
 ]
