@@ -229,3 +229,31 @@ def test_screened_coverage_predicts_the_previews_on_a_thin_mesh():
     coarse = Breeder(hand, lib, n=48, seed=1)  # no prediction: the screening assembly itself
     measured = np.array([c.coverage for c in coarse._screen(genomes)])
     assert np.abs(predicted - true).mean() < 0.6 * np.abs(measured - true).mean()
+
+
+def test_cli_random_screens_generation_zero_and_breed_continues_it(tmp_path):
+    from typer.testing import CliRunner
+
+    from assemblage.cli import app
+
+    def run(*args):
+        r = CliRunner().invoke(app, [str(a) for a in args])
+        assert r.exit_code == 0, r.output
+        return r.output
+
+    image = bundled_image()
+    out = run("random", "--input", image, "--n", 64, "--seed", 4, "--out", tmp_path / "pop")
+    assert "viable" in out
+    pop = Population.load(tmp_path / "pop")
+    doc = json.loads((tmp_path / "pop" / "breeder.json").read_text())
+    assert doc["input"] == str(image.resolve()) and doc["run"]["n"] == 64
+    assert pop == Breeder(ImageCanvas.open(image), n=64, seed=4).start()
+    lib = ObjectLibrary.default()
+    covered = [assemble(g, ImageCanvas.open(image), lib, 64).coverage for g in pop]
+    assert sum(c >= 0.05 for c in covered) >= 8
+    run("breed", tmp_path / "pop", "--select", "0,1", "--keep", "0", "--seed", 2)
+    run_doc = json.loads((tmp_path / "pop-01" / "breeder.json").read_text())["run"]
+    assert [g["picks"] and g["picks"]["select"] for g in run_doc["generations"]] == [None, [0, 1]]
+    run("random", "--input", image, "--paper", "--seed", 4, "--out", tmp_path / "paper")
+    assert Population.load(tmp_path / "paper") == Population.random(9, seed=4)
+    assert not (tmp_path / "paper" / "breeder.json").exists()

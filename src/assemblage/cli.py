@@ -136,16 +136,61 @@ def random(
         None, help="Seed (random when omitted; recorded in the files)."
     ),
     count: int = typer.Option(9, "--count", min=1, max=10000, help="Number of genomes."),
+    input: Path | None = typer.Option(
+        None,
+        "--input",
+        help="Image or 3D model to screen generation 0 on: the breeder shows random genomes "
+        "that cover it, spread out (writes breeder.json, so `breed OUT` continues the run).",
+    ),
+    uv: UvOption = "auto",
+    n: int = typer.Option(
+        128, "--n", min=8, max=2048, help="Breeder: grid size of the previews (default 128)."
+    ),
+    library: LibraryOption = None,
+    paper: bool = typer.Option(
+        False, "--paper", help="The paper's plain random genomes, unscreened (ignores --input)."
+    ),
 ):
     """Write COUNT random genomes (a generation-0 population) to OUT as 00.json, 01.json, ...
 
     Example: assemblage random --seed 7 --count 9 --out pop
+
+    Screened through the breeder: assemblage random --input photo.jpg --n 128 --out pop
+    (then: assemblage breed pop --select 2,5)
     """
     from assemblage.evolution import Population
 
-    pop = Population.random(count, seed=seed)
+    if paper or input is None:
+        pop = Population.random(count, seed=seed)
+        paths = pop.save(out)
+        console.print(f"wrote {len(paths)} genomes to {out} (seed {pop.seed})")
+        return
+    import json
+
+    from assemblage.breeder import Breeder
+    from assemblage.fileio import write_atomic
+
+    state = {"input": str(Path(input).resolve()), "uv": uv}
+    if library is not None:
+        state["library"] = str(Path(library).resolve())
+    canvas = _input_canvas(Path(input), uv)
+    b = Breeder(canvas, _library(library), n=n, seed=seed, size=count)
+    pop = b.start()
     paths = pop.save(out)
-    console.print(f"wrote {len(paths)} genomes to {out} (seed {pop.seed})")
+    state["run"] = b.to_dict()
+    write_atomic(Path(out) / BREEDER_FILE, json.dumps(state) + "\n")
+    r = b.report
+    console.print(
+        f"wrote {len(paths)} genomes to {out} (seed {pop.seed}); screened {r['screened']} "
+        f"candidates, {r['viable']} viable"
+    )
+    if r.get("short"):
+        errors.print(
+            f"[bold yellow]warning:[/] only {r['viable']} candidates passed screening: the best "
+            "available are shown",
+            highlight=False,
+            soft_wrap=True,
+        )
 
 
 @app.command()
