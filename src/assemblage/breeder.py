@@ -21,13 +21,14 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from assemblage.assemble import assemble
+from assemblage.assemble import SIZE_MAX_CELLS, assemble
 from assemblage.canvas.base import CanvasInfo
 from assemblage.errors import EvolutionError
 from assemblage.evolution import DEFAULT_SIZE, BreedingSettings, Population
 from assemblage.footprint import canvas_rectangle, footprint_raster
 from assemblage.genome import Genome, evaluate_genomes
 from assemblage.library import ObjectLibrary
+from assemblage.sampling import Bilinear
 
 FORMAT = "assemblage-breeder/1"
 #: Side of the footprint raster that screening, diversity and features use (cells).
@@ -368,8 +369,8 @@ class Breeder:
         s = self.settings
         if c.coverage < s.min_coverage * MARGIN or c.objects < s.min_objects:
             return False
-        if others:
-            d = _distances(c.raster[None], np.stack(others))[0]
+        if others:  # share of differing cells, counted on the booleans (no float matmul)
+            d = np.count_nonzero(np.stack(others) != c.raster, axis=1) / c.raster.size
             if (d < s.distinct).any():
                 return False
         return True
@@ -422,25 +423,46 @@ class Breeder:
         out = []
         for g, m in zip(genomes, maps, strict=True):
             a = assemble(g, self.canvas, self.library, n, maps=m, coverage=False)
-            coarse = None
-            if self.n > n >= 8:  # the same maps every other entry: the assembly at n / 2
-                half = {k: v[::2, ::2] for k, v in m.items()}
-                coarse = assemble(g, self.canvas, self.library, n // 2, maps=half, coverage=False)
-            out.append(self._measure(g, a, coarse))
+            # the same maps every other entry: the assembly at n / 2, for the prediction
+            half = {k: v[::2, ::2] for k, v in m.items()} if self.n > n >= 8 else None
+            out.append(self._measure(g, a, half))
         return out
 
-    def _measure(self, genome: Genome, a, coarse=None) -> Screened:
-        """Measure a screening assembly; with `coarse` (the same genome at half its n) the
-        coverage is the prediction at the previews' n (see `predict_coverage`)."""
+    def _measure(self, genome: Genome, a, half: dict | None = None) -> Screened:
+        """Measure a screening assembly; with `half` (its maps every other entry) the coverage
+        is the prediction at the previews' n (see `predict_coverage`)."""
         mask, weight = self._raster(a)
         total = float(weight.sum())
         cov = float((mask * weight).sum() / total) if total > 0 else 0.0
-        if coarse is not None and total > 0:
-            coarse_mask, _ = self._raster(coarse)
+        if half is not None and total > 0:
+            if a.canvas.kind == "mesh":
+                coarse_mask = self._mesh_cells(half)
+            else:
+                coarse = assemble(genome, self.canvas, self.library, maps=half, coverage=False)
+                coarse_mask = self._raster(coarse)[0]
             cov_half = float((coarse_mask * weight).sum() / total)
             cov = predict_coverage(cov, cov_half, self.settings.screen_n, self.n)
         feats = phenotype_features(a, mask, weight, cov, self.settings.screen_n)
         return Screened(genome, cov, len(a), mask.reshape(-1), feats)
+
+    def _mesh_cells(self, maps: dict) -> np.ndarray:
+        """(RASTER, RASTER) bool footprint cells of a mesh assembly straight from its maps: the
+        layout and its stretch looked up in the stretch map instead of placing each object
+        (what `_raster` draws of an assemblage, without `canvas.place`)."""
+        n = maps["x"].shape[0]
+        u, v = maps["x"].reshape(-1), maps["y"].reshape(-1)
+        at = Bilinear((n, n), u, v)
+        s, t = at(maps["size"]), at(maps["type"])
+        g = self._stretch.shape[0]
+        row = np.clip(((1.0 - v) * g).astype(np.int64), 0, g - 1)
+        col = np.clip((u * g).astype(np.int64), 0, g - 1)
+        stretch = self._stretch[row, col]
+        ok = (s > 0) & (stretch > 0)
+        k = len(self.library)
+        kind = np.minimum((t[ok] * np.float32(k)).astype(np.int32), k - 1)
+        scale = s[ok].astype(np.float64) * (SIZE_MAX_CELLS * self.canvas.unit / n)
+        half = _print_halves(self.library)[kind] * scale * stretch[ok] * RASTER
+        return _box_cells(u[ok] * RASTER, (1.0 - v[ok]) * RASTER, half, RASTER, RASTER)
 
     def _raster(self, a) -> tuple[np.ndarray, np.ndarray]:
         if a.canvas.kind != "mesh":
@@ -718,10 +740,14 @@ def footprint_cells(a, canvas, *, weights: np.ndarray | None = None, exact: bool
 
 def _half_sides(a) -> np.ndarray:
     """(k,) half side of the axis-aligned square with each footprint's area (world units)."""
-    prints = np.array([o.footprint for o in a.library], dtype=np.float64)
+    return _print_halves(a.library)[a.kind] * a.scale
+
+
+def _print_halves(library) -> np.ndarray:
+    """(K,) half side of the square with each library kind's footprint area, at scale 1."""
+    prints = np.array([o.footprint for o in library], dtype=np.float64)
     hx, hy, round_ = prints[:, 0], prints[:, 1], prints[:, 2] > 0
-    half = np.where(round_, np.sqrt(np.pi * hx * hy) / 2, np.sqrt(hx * hy))
-    return half[a.kind] * a.scale
+    return np.where(round_, np.sqrt(np.pi * hx * hy) / 2, np.sqrt(hx * hy))
 
 
 def _box_cells(px, py, half, rows: int, cols: int) -> np.ndarray:
