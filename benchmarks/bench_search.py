@@ -20,11 +20,15 @@ the cap. Per mode (`BreedingSettings.paper()` vs `BreedingSettings()`):
 
 - gen-0 viable: individuals of generation 0 with coverage ≥ 5 % at `--n`, of nine;
 - diversity after 5 generations: mean pairwise share of differing cells between the 64×64
-  footprint rasters of the nine (cells inside the layout on a mesh);
+  footprint rasters of the nine (cells inside the layout on a mesh). It cannot exceed
+  20/36 ≈ 0.556 (a cell set in k of the nine differs in k·(9 − k) ≤ 20 of the 36 pairs), so
+  "≥ 2× paper mode's" is out of reach wherever paper mode scores above 0.278 — as on the image,
+  where its black previews differ from its covered ones by their whole coverage;
 - median generations to each taste's target, and the share of runs that reached it;
 - time of `Breeder.next` per generation (the artist's own assemblies not counted); the
   default's extra over paper mode is the cost of screening + pool + learning, which does not
-  depend on `--n` (screening assembles at `screen_n`).
+  depend on `--n` (screening assembles at `screen_n` and `screen_n / 2` and predicts the
+  coverage at `--n` from the two).
 
 Targets (issue 11): gen-0 viable ≥ 8 of 9 (median over seeds); median generations ≤ 1/3 of
 paper mode's for every taste and input, reached in ≥ 90 % of seeds; diversity ≥ 2× paper mode's;
@@ -257,6 +261,7 @@ def main(argv: list[str] | None = None) -> list[Check]:
             left=1,
         )
     )
+    print(f"  (diversity of nine binary rasters is at most 20/36 = {20 / 36:.3f})")
     for c in checks:
         print(c.line())
     return checks
