@@ -21,20 +21,26 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from assemblage.assemble import assemble
+from assemblage.assemble import SIZE_MAX_CELLS, assemble
 from assemblage.canvas.base import CanvasInfo
 from assemblage.errors import EvolutionError
 from assemblage.evolution import DEFAULT_SIZE, BreedingSettings, Population
 from assemblage.footprint import canvas_rectangle, footprint_raster
 from assemblage.genome import Genome, evaluate_genomes
 from assemblage.library import ObjectLibrary
+from assemblage.sampling import Bilinear
 
 FORMAT = "assemblage-breeder/1"
 #: Side of the footprint raster that screening, diversity and features use (cells).
 RASTER = 64
-#: Screening asks this multiple of `min_coverage` of the low-resolution assembly: thin
-#: structures (lines, points) cover more at low resolution than at the previews' n.
-MARGIN = 1.6
+#: Screening asks this multiple of `min_coverage` of the coverage it predicts at the previews'
+#: n (`predict_coverage`): the box raster it measures on errs by about a fifth either way.
+MARGIN = 1.25
+#: Screening stops once the pool holds this many viable candidates per shown slot (or the
+#: pool is full, or the candidate budget is spent): a count, so a seed replays exactly.
+ENOUGH = 2
+#: Generation 0 may screen this multiple of `BreedingSettings.candidates`.
+START = 4
 #: Side of the map of UV stretch that mesh screening looks objects up in (cells).
 STRETCH = 256
 #: Largest number of library kinds the type-mix features distinguish.
@@ -203,7 +209,11 @@ class Breeder:
                     out.append(g)
             return out
 
-        shown, report, features = self._choose(batch, [], [], ranked=False)
+        # random genomes pass far more rarely than offspring (on a thin mesh a few in a hundred):
+        # generation 0, made once per run, may screen START times the candidates
+        shown, report, features = self._choose(
+            batch, [], [], ranked=False, budget=START * s.candidates
+        )
         genomes = [
             g.with_meta(operator="random", parents=[], generation=0, seed=self.seed) for g in shown
         ]
@@ -303,18 +313,29 @@ class Breeder:
         s = self.settings
         return s.screen or s.pool > 0 or s.learning
 
-    def _choose(self, batch, reference, shown_already, *, ranked: bool, room: int | None = None):
+    def _choose(
+        self,
+        batch,
+        reference,
+        shown_already,
+        *,
+        ranked: bool,
+        room: int | None = None,
+        budget: int | None = None,
+    ):
         """Screen candidates from `batch(count)` until the pool is full or the candidate budget
         is spent; choose `room` of them. Returns (genomes, report, features of the chosen)."""
         s = self.settings
         room = self.size if room is None else room
-        want = max(s.pool, room) if room > 0 else 0  # everything kept: nothing to screen
+        budget = s.candidates if budget is None else budget
+        # everything kept: nothing to screen; else stop early once enough passed (adaptive)
+        want = max(min(s.pool, ENOUGH * room), room) if room > 0 else 0
         pool: list[Screened] = []
         rejected: list[Screened] = []
         screened = 0
         ref_rasters = [r.raster for r in reference]
-        while len(pool) < want and screened < s.candidates:
-            genomes = batch(min(max(want - len(pool), room, 9), s.candidates - screened))
+        while len(pool) < want and screened < budget:
+            genomes = batch(min(max(want - len(pool), room, 9), budget - screened))
             if not genomes:
                 break
             screened += len(genomes)
@@ -348,8 +369,8 @@ class Breeder:
         s = self.settings
         if c.coverage < s.min_coverage * MARGIN or c.objects < s.min_objects:
             return False
-        if others:
-            d = _distances(c.raster[None], np.stack(others))[0]
+        if others:  # share of differing cells, counted on the booleans (no float matmul)
+            d = np.count_nonzero(np.stack(others) != c.raster, axis=1) / c.raster.size
             if (d < s.distinct).any():
                 return False
         return True
@@ -365,9 +386,10 @@ class Breeder:
         d = _distances(rasters, rasters)
         chosen: list[int] = []
         if shown:
-            near = _distances(rasters, np.stack([c.raster for c in shown])).min(1)
+            to_shown = _distances(rasters, np.stack([c.raster for c in shown]))
+            near, total = to_shown.min(1), to_shown.sum(1)
         else:
-            near = np.full(len(pool), np.inf)
+            near, total = np.full(len(pool), np.inf), np.zeros(len(pool))
         if model is not None:
             exploit = max(0, room - self.settings.explore)
             scores = model(np.stack([c.features for c in pool]))
@@ -377,16 +399,19 @@ class Breeder:
                 if chosen and d[i, chosen].min() < 2 * self.settings.distinct:
                     continue
                 chosen.append(int(i))
-                near = np.minimum(near, d[i])
+                near, total = np.minimum(near, d[i]), total + d[i]
         elif not shown:
-            chosen.append(0)  # the first viable candidate: the plainest offspring
-            near = np.minimum(near, d[0])
+            total = d.mean(1)  # the first: the one farthest from the pool as a whole
+        # farthest-point on the rasters for the mean pairwise distance the previews are judged
+        # by (sum of distances to all shown), near-duplicates of a shown one last; coverage
+        # breaks ties (a black preview is far from the covered ones only by its coverage)
+        cover = np.array([c.coverage for c in pool])
         while len(chosen) < min(room, len(pool)):
-            score = near.copy()
-            score[chosen] = -1.0
+            score = total + 1e-3 * cover - 10.0 * (near < 2 * self.settings.distinct)
+            score[chosen] = -np.inf
             i = int(np.argmax(score))
             chosen.append(i)
-            near = np.minimum(near, d[i])
+            near, total = np.minimum(near, d[i]), total + d[i]
         return chosen
 
     def _screen(self, genomes: list[Genome]) -> list[Screened]:
@@ -395,17 +420,49 @@ class Breeder:
             return []
         n = self.settings.screen_n
         maps = evaluate_genomes(genomes, self.canvas, n)
-        return [
-            self._measure(g, assemble(g, self.canvas, self.library, n, maps=m, coverage=False))
-            for g, m in zip(genomes, maps, strict=True)
-        ]
+        out = []
+        for g, m in zip(genomes, maps, strict=True):
+            a = assemble(g, self.canvas, self.library, n, maps=m, coverage=False)
+            # the same maps every other entry: the assembly at n / 2, for the prediction
+            half = {k: v[::2, ::2] for k, v in m.items()} if self.n > n >= 8 else None
+            out.append(self._measure(g, a, half))
+        return out
 
-    def _measure(self, genome: Genome, a) -> Screened:
+    def _measure(self, genome: Genome, a, half: dict | None = None) -> Screened:
+        """Measure a screening assembly; with `half` (its maps every other entry) the coverage
+        is the prediction at the previews' n (see `predict_coverage`)."""
         mask, weight = self._raster(a)
         total = float(weight.sum())
         cov = float((mask * weight).sum() / total) if total > 0 else 0.0
+        if half is not None and total > 0:
+            if a.canvas.kind == "mesh":
+                coarse_mask = self._mesh_cells(half)
+            else:
+                coarse = assemble(genome, self.canvas, self.library, maps=half, coverage=False)
+                coarse_mask = self._raster(coarse)[0]
+            cov_half = float((coarse_mask * weight).sum() / total)
+            cov = predict_coverage(cov, cov_half, self.settings.screen_n, self.n)
         feats = phenotype_features(a, mask, weight, cov, self.settings.screen_n)
         return Screened(genome, cov, len(a), mask.reshape(-1), feats)
+
+    def _mesh_cells(self, maps: dict) -> np.ndarray:
+        """(RASTER, RASTER) bool footprint cells of a mesh assembly straight from its maps: the
+        layout and its stretch looked up in the stretch map instead of placing each object
+        (what `_raster` draws of an assemblage, without `canvas.place`)."""
+        n = maps["x"].shape[0]
+        u, v = maps["x"].reshape(-1), maps["y"].reshape(-1)
+        at = Bilinear((n, n), u, v)
+        s, t = at(maps["size"]), at(maps["type"])
+        g = self._stretch.shape[0]
+        row = np.clip(((1.0 - v) * g).astype(np.int64), 0, g - 1)
+        col = np.clip((u * g).astype(np.int64), 0, g - 1)
+        stretch = self._stretch[row, col]
+        ok = (s > 0) & (stretch > 0)
+        k = len(self.library)
+        kind = np.minimum((t[ok] * np.float32(k)).astype(np.int32), k - 1)
+        scale = s[ok].astype(np.float64) * (SIZE_MAX_CELLS * self.canvas.unit / n)
+        half = _print_halves(self.library)[kind] * scale * stretch[ok] * RASTER
+        return _box_cells(u[ok] * RASTER, (1.0 - v[ok]) * RASTER, half, RASTER, RASTER)
 
     def _raster(self, a) -> tuple[np.ndarray, np.ndarray]:
         if a.canvas.kind != "mesh":
@@ -515,6 +572,21 @@ class Breeder:
         current = doc.get("current")
         b.current = None if current is None else int(current)
         return b
+
+
+def predict_coverage(at_n: float, at_half: float, n: int, display_n: int) -> float:
+    """The coverage an assembly will have at `display_n`, from its coverage at `n` and `n / 2`.
+
+    Objects are 2 grid cells wide, so where the positions fill an area the coverage does not
+    depend on n, while along a line it falls as 1/n (and on a point as 1/n²). Fitting
+    `c(n) = a + b / n` through the two measurements (b ≥ 0: a thin part only shrinks) and
+    reading it at `display_n` predicts what the previews show; an area stays as it is, a line
+    measured at n = 48 keeps 48/128 of its coverage at 128, a point (falls faster) goes to 0.
+    """
+    if display_n <= n:
+        return float(at_n)
+    thin = max(at_half - at_n, 0.0) * n  # b of the fit: (c(n/2) - c(n)) = b / n
+    return float(max(at_n - thin * (1.0 / n - 1.0 / display_n), 0.0))
 
 
 # -- phenotype features and the preference model ---------------------------------------------
@@ -668,10 +740,14 @@ def footprint_cells(a, canvas, *, weights: np.ndarray | None = None, exact: bool
 
 def _half_sides(a) -> np.ndarray:
     """(k,) half side of the axis-aligned square with each footprint's area (world units)."""
-    prints = np.array([o.footprint for o in a.library], dtype=np.float64)
+    return _print_halves(a.library)[a.kind] * a.scale
+
+
+def _print_halves(library) -> np.ndarray:
+    """(K,) half side of the square with each library kind's footprint area, at scale 1."""
+    prints = np.array([o.footprint for o in library], dtype=np.float64)
     hx, hy, round_ = prints[:, 0], prints[:, 1], prints[:, 2] > 0
-    half = np.where(round_, np.sqrt(np.pi * hx * hy) / 2, np.sqrt(hx * hy))
-    return half[a.kind] * a.scale
+    return np.where(round_, np.sqrt(np.pi * hx * hy) / 2, np.sqrt(hx * hy))
 
 
 def _box_cells(px, py, half, rows: int, cols: int) -> np.ndarray:
@@ -772,5 +848,6 @@ __all__ = [
     "fit_preference",
     "footprint_cells",
     "phenotype_features",
+    "predict_coverage",
     "strength_settings",
 ]
