@@ -219,7 +219,9 @@ def test_screened_coverage_predicts_the_previews_on_a_thin_mesh():
     from assemblage import Genome, MeshCanvas
     from assemblage.canvas.mesh import surface_coverage
 
-    hand = MeshCanvas.open(Path(__file__).parent / "data" / "meshes" / "hand_lowres.obj")
+    hand = MeshCanvas.open(
+        Path(__file__).parent / "data" / "meshes" / "hand_lowres.obj", placement="uv"
+    )
     lib = ObjectLibrary.default()
     b = Breeder(hand, lib, n=128, seed=1)
     rng = np.random.default_rng(5)

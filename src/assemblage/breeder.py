@@ -471,8 +471,12 @@ class Breeder:
             )
             return mask, self._weights
         if self._weights is None:
-            self._weights = _uv_raster(_empty(a), self.canvas, None)[1]
-            self._stretch = _stretch_map(self.canvas, STRETCH)
+            if addresses_layout(self.canvas):
+                self._weights = _uv_raster(_empty(a), self.canvas, None)[1]
+                self._stretch = _stretch_map(self.canvas, STRETCH)
+            else:  # x, y address the surface itself: grid space, grid units per world unit
+                self._weights = np.ones((RASTER, RASTER))
+                self._stretch = np.full((STRETCH, STRETCH), 1.0 / self.canvas.unit)
         # the UV-per-world stretch looked up in a map of the layout: no point location per object
         g = self._stretch.shape[0]
         row = np.clip(((1.0 - a.uv[:, 1]) * g).astype(np.int64), 0, g - 1)
@@ -735,7 +739,19 @@ def footprint_cells(a, canvas, *, weights: np.ndarray | None = None, exact: bool
         if weights is None:
             weights = _square(np.ones(mask.shape))
         return _square(mask), weights
+    if not addresses_layout(canvas):  # x, y address the surface: its raster in grid space
+        half = _half_sides(a) / canvas.unit * RASTER
+        mask = _box_cells(a.uv[:, 0] * RASTER, (1.0 - a.uv[:, 1]) * RASTER, half, RASTER, RASTER)
+        return mask, weights if weights is not None else np.ones((RASTER, RASTER))
     return _uv_raster(a, canvas, weights, exact)
+
+
+def addresses_layout(canvas) -> bool:
+    """Whether a mesh canvas's grid values are (u, v) in its layout (`uv` placement, the paper's),
+    so footprints are drawn in the layout; with `surface`, `cylindrical` or `spherical` placement
+    they address the surface itself and the raster is drawn in grid space."""
+    info = getattr(canvas, "info", None)
+    return getattr(info, "placement", None) in (None, "uv")
 
 
 def _half_sides(a) -> np.ndarray:
