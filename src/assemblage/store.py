@@ -8,7 +8,8 @@ shows its result; killing the process at any moment leaves the last committed st
 All SQL lives in this module: the studio and the CLI change a session only through `Store`'s
 methods (`add_generation(..., selection=, make_current=True)`, `set_current_generation`,
 `set_selection`, `set_input` / `set_settings` / `set_library`, `add_render` /
-`render_progress` / `finish_render`, `push_undo` / `drop_undo`, `delete_generations`), each one
+`render_progress` / `finish_render`, `push_undo` / `drop_undo`, `delete_generations`,
+`set_breeder_state`), each one
 transaction; nested calls join the caller's.
 """
 
@@ -131,6 +132,13 @@ MIGRATIONS: list[tuple[str, str]] = [
             created REAL NOT NULL
         );
         CREATE INDEX undo_by_session ON undo_log(session_id, id);
+    """,
+    ),
+    (
+        "0003-breeder-state",
+        """
+        ALTER TABLE generations ADD COLUMN features TEXT;  -- JSON (size, F) phenotype features
+        ALTER TABLE generations ADD COLUMN report TEXT;    -- JSON: the breeder's screening report
     """,
     ),
 ]
@@ -372,14 +380,17 @@ class Store:
         selection: Selection | None = None,
         make_current: bool = False,
         undoable: bool = False,
+        features: Sequence[Sequence[float]] | None = None,
+        report: dict | None = None,
     ) -> int:
         """Record a generation, its individuals and its pending `selection` (default: none), and
         with `make_current` make it the session's current one, all in one transaction; returns
-        the generation id. `undoable` remembers the breed for undo (back to `parent_id`)."""
+        the generation id. `undoable` remembers the breed for undo (back to `parent_id`).
+        `features` (size, F) and `report` are the Breeder's account of it (`breeder_state`)."""
         with self.atomic() as db:
             cur = db.execute(
-                "INSERT INTO generations (session_id, number, parent_id, seed, choices, created) "
-                "VALUES (?, ?, ?, ?, ?, ?)",
+                "INSERT INTO generations (session_id, number, parent_id, seed, choices, created, "
+                "features, report) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     session_id,
                     population.generation,
@@ -387,6 +398,8 @@ class Store:
                     population.seed,
                     json.dumps(choices),
                     time.time(),
+                    _features_json(features),
+                    None if report is None else json.dumps(report),
                 ),
             )
             gid = int(cur.lastrowid)
@@ -455,6 +468,40 @@ class Store:
             for r in rows
         )
         return Population(genomes, info.number, info.seed, settings or BreedingSettings())
+
+    def breeder_state(self, session_id: int) -> dict[int, dict]:
+        """The Breeder's state of each generation of a session: generation id -> {"features":
+        (size, F) list of lists or None (not yet computed: an old store's), "report": dict}."""
+        rows = self._query(
+            "SELECT id, features, report FROM generations WHERE session_id = ? ORDER BY id",
+            (session_id,),
+        )
+        return {
+            r["id"]: {
+                "features": None if r["features"] is None else json.loads(r["features"]),
+                "report": {} if r["report"] is None else json.loads(r["report"]),
+            }
+            for r in rows
+        }
+
+    def set_breeder_state(
+        self,
+        generation_id: int,
+        features: Sequence[Sequence[float]] | None,
+        report: dict | None = None,
+    ) -> None:
+        """Record the Breeder's phenotype features (size, F) of a generation (one bred before the
+        Breeder, or generation 0 of a new session) and, when given, its screening report."""
+        with self.atomic() as db:
+            db.execute(
+                "UPDATE generations SET features = ? WHERE id = ?",
+                (_features_json(features), generation_id),
+            )
+            if report is not None:
+                db.execute(
+                    "UPDATE generations SET report = ? WHERE id = ?",
+                    (json.dumps(report), generation_id),
+                )
 
     def find_individual(self, session_id: int, genome_id: str) -> tuple[int, int] | None:
         """(generation id, index) of the first individual with this genome id in the session."""
@@ -946,6 +993,12 @@ def _database_errors(path: Path) -> Iterator[None]:
     except sqlite3.Error as e:
         reason = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise StoreError(f"{path}: database error ({reason})") from e
+
+
+def _features_json(features) -> str | None:
+    if features is None:
+        return None
+    return json.dumps([[round(float(v), 6) for v in row] for row in features])
 
 
 def _render_row(row: sqlite3.Row) -> dict:

@@ -11,7 +11,7 @@ from PIL import Image
 
 from assemblage import Population
 from assemblage.errors import AssemblageError, InputError
-from assemblage.evolution import Selection
+from assemblage.evolution import BreedingSettings, Selection
 from assemblage.library import LibraryError
 from assemblage.store import Store
 from assemblage.studio.session import StudioSession, StudioSettings
@@ -42,19 +42,36 @@ def test_choices_are_committed_and_survive_a_reopen(session, tmp_path):
     )
 
 
-def test_breeding_follows_the_choices(session):
-    before = session.population
+def choose(session):
     session.toggle_parent(1)
     session.toggle_parent(4)
     session.toggle_keep(4)
     session.set_evolving(["type", "rotation", "size"])
+
+
+def test_breeding_follows_the_choices(session):
+    before = session.population
+    choose(session)
     session.breed(seed=9)
     after = session.population
     assert after.generation == 1 and after[0] == before[4]
-    expected = before.breed(
-        [1, 4], keep=[4], lock=["x", "y"], seed=9, settings=session.settings.breeding()
-    )
+    for g in after[1:]:  # locked: x and y come unchanged from a parent
+        assert (g["x"], g["y"]) in {(p["x"], p["y"]) for p in (before[1], before[4])}
+    assert session.report()["screened"] > 0
+    assert session.selection == Selection()
+
+
+def test_paper_mode_is_population_breed(session):
+    session.update_settings(paper=True)
+    assert session.settings.breeding() == BreedingSettings.paper()
+    before = session.population
+    choose(session)
+    session.breed(seed=9)
+    after = session.population
+    expected = before.breed([1, 4], keep=[4], lock=["x", "y"], seed=9)
     assert after.individuals == expected.individuals
+    session.restart(seed=42)
+    assert session.population.individuals == Population.random(9, seed=42).individuals
     # Locks hold for "this generation" only (README): the next one starts with nothing chosen.
     assert session.selection == Selection()
 
@@ -202,7 +219,8 @@ def test_a_new_random_population_is_a_new_root(session):
     session.breed(seed=1)
     gid = session.restart(seed=42)
     assert session.generation_id == gid and session.population.generation == 0
-    assert session.population.individuals == Population.random(9, seed=42).individuals
+    assert session.population.individuals != Population.random(9, seed=42).individuals
+    assert session.report()["shown_viable"] == 9  # the Breeder's screened generation 0
     info = session.store.generation(gid)
     assert info.parent_id is None and info.choices == {"operator": "random", "seed": 42}
     assert [g.id for g in session.history()][0] == first and len(session.history()) == 3

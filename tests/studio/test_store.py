@@ -35,11 +35,19 @@ def make_session(store, name="s", seed=1):
 
 
 def test_wal_and_migrations_are_recorded(store, tmp_path):
-    assert store.migrations() == ["0001-initial", "0002-render-progress-and-undo"]
+    assert store.migrations() == [
+        "0001-initial",
+        "0002-render-progress-and-undo",
+        "0003-breeder-state",
+    ]
     mode = sqlite3.connect(store.path).execute("PRAGMA journal_mode").fetchone()[0]
     assert mode == "wal"
     Store(tmp_path / "data").close()  # reopening applies nothing twice
-    assert store.migrations() == ["0001-initial", "0002-render-progress-and-undo"]
+    assert store.migrations() == [
+        "0001-initial",
+        "0002-render-progress-and-undo",
+        "0003-breeder-state",
+    ]
 
 
 def test_generations_round_trip(store):
@@ -335,8 +343,12 @@ def test_round1_exports_and_stores_keep_their_selections(tmp_path):
     store.close()
     shutil.copytree(LEGACY / "round1" / "store", tmp_path / "old")
     old = Store(tmp_path / "old")
-    # The round-1 store takes the named migration that adds render progress and undo.
-    assert old.migrations() == ["0001-initial", "0002-render-progress-and-undo"]
+    # The round-1 store takes the named migrations: render progress and undo, breeder state.
+    assert old.migrations() == [
+        "0001-initial",
+        "0002-render-progress-and-undo",
+        "0003-breeder-state",
+    ]
     assert all(r["plan"] == [] and r["done"] == [] for r in old.renders(1))
     for s in old.sessions():
         sid = old.session(s["name"])["id"]

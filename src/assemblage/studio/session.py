@@ -23,6 +23,8 @@ import numpy as np
 from PIL import Image
 
 from assemblage.assemble import Assemblage, assemble
+from assemblage.breeder import FORMAT as BREEDER_FORMAT
+from assemblage.breeder import Breeder
 from assemblage.canvas import open_canvas
 from assemblage.canvas.image import SUFFIXES as IMAGE_SUFFIXES
 from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES
@@ -47,11 +49,26 @@ BACKGROUNDS = {
 LARGE_VIEW = (1280, 960)
 #: Slices of a studio render when the person leaves it automatic: enough for progress to move.
 AUTO_SLICES = 8
+#: Largest pool of candidates a person may ask the Breeder for.
+MAX_POOL = 512
+#: Generations of picks after which "suggest" ranks the pool by the learnt taste.
+SUGGEST_AFTER = 2
 
 
 @dataclass(frozen=True)
 class StudioSettings:
-    """What a person can set for a session (paper: population 9, crossover 0.25, mutation 0.01)."""
+    """What a person can set for a session (paper: population 9, crossover 0.25, mutation 0.01).
+
+    paper : breed with the paper's exact scheme (`BreedingSettings.paper()` with this
+        crossover and mutation), no screening, pool, strength or learning.
+    strength : gentle (0) ↔ wild (1) variation of the Breeder (it sets crossover, mutation and
+        the size of mutated subtrees; `crossover` and `mutation` apply in paper mode).
+    pool : viable offspring the shown ones are chosen from, for diversity (0: the first ones).
+    suggest : rank the pool by the taste learnt from the person's picks (it starts once there
+        are `SUGGEST_AFTER` generations of picks), keeping two exploration slots.
+    min_coverage : least share of the canvas (or surface) a candidate must cover to pass
+        screening.
+    """
 
     population: int = 9
     n: int = 128
@@ -62,6 +79,11 @@ class StudioSettings:
     seed: int | None = None
     preview: tuple[int, int] = (320, 240)
     background: str = "black"
+    paper: bool = False
+    strength: float = 0.5
+    pool: int = 36
+    suggest: bool = True
+    min_coverage: float = 0.05
 
     def __post_init__(self):
         checks = [
@@ -74,9 +96,14 @@ class StudioSettings:
             (
                 self.seed is None or 0 <= self.seed < 2**63,
                 "seed must be a whole number in [0, 2**63)",
+            ),
+            (
                 self.background in BACKGROUNDS,
                 f"background must be one of {', '.join(BACKGROUNDS)}",
             ),
+            (0 <= self.strength <= 1, "strength must be in [0, 1] (gentle to wild)"),
+            (0 <= self.pool <= MAX_POOL, f"pool size must be 0–{MAX_POOL}"),
+            (0 <= self.min_coverage <= 1, "least coverage must be in [0, 1]"),
         ]
         for ok, message in checks:
             if not ok:
@@ -84,14 +111,30 @@ class StudioSettings:
         object.__setattr__(self, "preview", tuple(int(v) for v in self.preview))
 
     def breeding(self) -> BreedingSettings:
-        return BreedingSettings(crossover=self.crossover, mutation=self.mutation)
+        """The Breeder's settings: the paper's exact scheme in paper mode, else screening, the
+        pool, the strength and (with `suggest`) the learnt taste."""
+        if self.paper:
+            return replace(
+                BreedingSettings.paper(), crossover=self.crossover, mutation=self.mutation
+            )
+        return BreedingSettings(
+            crossover=self.crossover,
+            mutation=self.mutation,
+            strength=self.strength,
+            pool=self.pool,
+            candidates=max(144, 4 * self.pool),
+            learning=self.suggest,
+            learn_after=SUGGEST_AFTER,
+            min_coverage=self.min_coverage,
+        )
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> StudioSettings:
-        """Settings from stored JSON, each value converted to its type (AssemblageError if not)."""
+        """Settings from stored JSON, each value converted to its type (AssemblageError if not);
+        an old session's settings lack the Breeder's fields and get their defaults."""
         if not isinstance(d, dict):
             raise AssemblageError("settings must be an object")
         types = {
@@ -101,6 +144,9 @@ class StudioSettings:
             "crossover": float,
             "mutation": float,
             "avg_window": int,
+            "strength": float,
+            "pool": int,
+            "min_coverage": float,
         }
         known = {}
         try:
@@ -109,6 +155,10 @@ class StudioSettings:
                     if isinstance(value, bool) or not isinstance(value, (int, float)):
                         raise TypeError(key)
                     known[key] = types[key](value)
+                elif key in ("paper", "suggest"):
+                    if not isinstance(value, bool):
+                        raise TypeError(key)
+                    known[key] = value
                 elif key == "seed":
                     known[key] = None if value is None else int(value)
                 elif key == "background":
@@ -165,6 +215,7 @@ class StudioSession:
         self._canvas = None
         self._canvas_input: int | None = None
         self._assemblages: dict[tuple, Assemblage] = {}
+        self._breeder: tuple[tuple, Breeder] | None = None  # (what it was built from, the run)
         self.reload()
 
     # -- opening -----------------------------------------------------------------------------
@@ -193,15 +244,27 @@ class StudioSession:
         _validate_input(store, data, suffix)
         input_id = store.add_input(data, path.name, suffix)
         seed = settings.seed if settings.seed is not None else secrets.randbits(63)
-        population = Population.random(settings.population, seed=seed, settings=settings.breeding())
+        library = library or ObjectLibrary.default()
+        breeder = Breeder(
+            open_canvas(store.input_path(input_id)),
+            library,
+            settings.n,
+            settings.breeding(),
+            seed,
+            size=settings.population,
+        )
+        population = breeder.start()
         store.create_session(
             name,
             input_id=input_id,
             settings=replace(settings, seed=seed).to_dict(),
-            library=(library or ObjectLibrary.default()).to_dict(),
+            library=library.to_dict(),
             population=population,
         )
-        return cls(store, name)
+        session = cls(store, name)
+        node = breeder.history[-1]
+        session.store.set_breeder_state(session.generation_id, node.features, node.report)
+        return session
 
     def reload(self) -> None:
         """Read the session's state from the store (after another process changed it)."""
@@ -349,14 +412,79 @@ class StudioSession:
             )
 
     # -- breeding and history ----------------------------------------------------------------
+    def breeder(self) -> Breeder:
+        """The session's Breeder, its current generation the session's: its history is the
+        store's tree of generations (undone branches included, deleted ones gone), each with the
+        picks that bred its children and its phenotype features, so the taste it learns is
+        refit from the store. Generations of an old store, which have no features yet, are
+        adopted (features computed once and recorded)."""
+        with self._lock:
+            settings = self.settings.breeding()
+            gens = self.history()
+            index = {g.id: k for k, g in enumerate(gens)}
+            key = (tuple(index), settings, self.input_id, json.dumps(self.library_doc))
+            if self._breeder is not None and self._breeder[0] == key:
+                breeder = self._breeder[1]
+                breeder.branch(index[self.generation_id])
+                return breeder
+            self._breeder = None
+            state = self.store.breeder_state(self.id)
+            populations = {g.id: self.store.population(g.id, settings) for g in gens}
+            canvas, library = self.canvas(), self.library()
+            if not settings.is_paper:
+                missing = [g for g in gens if state[g.id]["features"] is None]
+                if missing:
+                    scratch = Breeder(canvas, library, self.settings.n, settings, 0)
+                    for g in missing:
+                        k = scratch.adopt(populations[g.id])
+                        features = scratch.history[k].features
+                        self.store.set_breeder_state(g.id, features)
+                        state[g.id]["features"] = features.tolist()
+            doc = {
+                "format": BREEDER_FORMAT,
+                "n": self.settings.n,
+                "size": self.settings.population,
+                "seed": self.settings.seed,
+                "settings": settings.to_dict(),
+                "current": index.get(self.generation_id),
+                "generations": [
+                    {
+                        "parent": index.get(g.parent_id),
+                        "generation": g.number,
+                        "seed": g.seed,
+                        "picks": _picks(g.choices),
+                        "report": state[g.id]["report"],
+                        "genomes": [x.to_dict() for x in populations[g.id]],
+                        "features": state[g.id]["features"],
+                    }
+                    for g in gens
+                ],
+            }
+            breeder = Breeder.from_dict(doc, canvas, library)
+            self._breeder = (key, breeder)
+            return breeder
+
+    def report(self) -> dict:
+        """The Breeder's account of the current generation: screened, viable, short (fewer
+        viable candidates than shown), learnt (ranked by the learnt taste); {} when unknown."""
+        return dict(self.store.breeder_state(self.id)[self.generation_id]["report"])
+
+    def picked_generations(self) -> int:
+        """How many generations the person has picked in (what "suggest" learns from)."""
+        return sum(1 for g in self.history() if g.parent_id is not None and _picks(g.choices))
+
     def breed(self, seed: int | None = None) -> int:
-        """Make the next generation from the current choices; it becomes the current one."""
+        """Make the next generation from the current choices with the Breeder (the paper's
+        exact scheme in paper mode); it becomes the current one."""
         with self._lock:
             sel = self.selection
             seed = secrets.randbits(63) if seed is None else seed
-            nxt = self.population.breed(
-                sel, seed=seed, size=self.settings.population, settings=self.settings.breeding()
-            )
+            sel.validate(len(self.population))
+            breeder = self.breeder()
+            key = self._breeder[0]
+            self._breeder = None  # until the new generation is in the store too
+            nxt = breeder.next(sel, seed=seed)
+            node = breeder.history[-1]
             choices = {**sel.to_dict(), "seed": seed, "from_generation": self.population.generation}
             # Locks hold for the generation they were set on (README): the new one starts with
             # an empty selection, every chromosome evolving.
@@ -368,22 +496,37 @@ class StudioSession:
                 selection=Selection(),
                 make_current=True,
                 undoable=True,
+                features=node.features,
+                report=node.report,
             )
+            ids = (*(g.id for g in self.history()),)
+            if ids[:-1] == key[0] and ids[-1] == gid:  # the cached run is the store's again
+                self._breeder = ((ids, *key[1:]), breeder)
             self.reload()
             return gid
 
     def restart(self, seed: int | None = None) -> int:
         """A new random population (a new root of the history); it becomes the current one."""
         with self._lock:
-            pop = Population.random(
-                self.settings.population, seed=seed, settings=self.settings.breeding()
+            seed = secrets.randbits(63) if seed is None else int(seed)
+            breeder = Breeder(
+                self.canvas(),
+                self.library(),
+                self.settings.n,
+                self.settings.breeding(),
+                seed,
+                size=self.settings.population,
             )
+            pop = breeder.start()
+            node = breeder.history[-1]
             gid = self.store.add_generation(
                 self.id,
                 pop,
                 parent_id=None,
                 choices={"operator": "random", "seed": pop.seed},
                 make_current=True,
+                features=node.features,
+                report=node.report,
             )
             self.reload()
             return gid
@@ -1057,6 +1200,19 @@ def behind_source(a: Assemblage, image: np.ndarray, source: Path, dim: float = 0
             part = fitted[cy0 - y0 : cy1 - y0, cx0 - x0 : cx1 - x0] * dim
             behind[cy0:cy1, cx0:cx1] = part.astype(np.uint8)
     return np.where(empty[..., None], behind, image)
+
+
+def _picks(choices: dict) -> dict | None:
+    """The Breeder's picks from a stored generation's choices (None: not bred from picks)."""
+    if "parents" not in choices:
+        return None
+    rep = choices.get("replicate")
+    return {
+        "select": [int(i) for i in choices.get("parents") or ()],
+        "keep": [int(i) for i in choices.get("keep") or ()],
+        "lock": list(choices.get("locked") or ()),
+        "replicate": None if rep is None else [int(rep[0]), str(rep[1])],
+    }
 
 
 def _png_bytes(image: np.ndarray) -> bytes:
