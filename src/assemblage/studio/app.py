@@ -23,7 +23,13 @@ from assemblage.library import (
     primitive,
 )
 from assemblage.store import Store
-from assemblage.studio.session import MAX_UPLOAD, StudioSession, mesh_suffix, validated_suffix
+from assemblage.studio.session import (
+    MAX_POOL,
+    MAX_UPLOAD,
+    StudioSession,
+    mesh_suffix,
+    validated_suffix,
+)
 
 PLACEHOLDER = "data:image/svg+xml;utf8," + (
     "<svg xmlns='http://www.w3.org/2000/svg' width='320' height='240'>"
@@ -144,18 +150,20 @@ def notify_errors(fn):
     return wrapper
 
 
-def header(title: str) -> None:
+def header(title: str):
+    """The page's header bar; returns its title label."""
     s = STUDIO.session
     ui.add_head_html(ZOOM_JS)
     with ui.header().classes("items-center gap-4 bg-slate-800 py-2 px-4"):
         ui.link("assemblage", "/").classes("text-white text-xl font-bold no-underline")
-        ui.label(title).classes("text-white text-lg").props("data-testid=title")
+        label = ui.label(title).classes("text-white text-lg").props("data-testid=title")
         ui.space()
         ui.label(f"session {s.name} · input {s.input_name}").classes(
             "text-slate-300 text-sm"
         ).props("data-testid=session-label")
         ui.link("history", "/history").classes("text-white").props("data-testid=history-link")
         ui.link("input & library", "/setup").classes("text-white")
+    return label
 
 
 def zoom_box(classes: str, testid: str):
@@ -188,10 +196,34 @@ def preview_style(s: StudioSession) -> str:
 async def breeding_page():
     s = STUDIO.session
     s.reload()
-    header(f"generation {s.population.generation}")
+    title = header(f"generation {s.population.generation}")
+    keys = {}  # the body's key handlers, replaced whenever the body is drawn again
+
+    async def on_key(e):
+        if not e.action.keydown or e.action.repeat:
+            return
+        code = getattr(e.key, "code", "") or ""
+        if code.startswith("Digit") and code[5:].isdigit() and code[5:] != "0":
+            await keys["toggle"](int(code[5:]) - 1, keep=bool(e.modifiers.shift))
+        elif e.key.name in ("u", "U") and not e.modifiers.ctrl:
+            await keys["undo"]()
+
+    ui.keyboard(on_key=on_key, ignore=["input", "select", "textarea"])
+
+    @ui.refreshable
+    def body() -> None:
+        breeding_body(s, keys, title, body.refresh)
+
+    body()
+
+
+def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
+    """The nine previews with their toggles and the controls beside them; `redraw` draws them
+    again in place (no page load) when undo changes the generation on screen."""
     cards = {}
     then = s.chosen_then()
     population = s.population
+    title.set_text(f"generation {population.generation}")
 
     def refresh_marks():
         sel = s.selection
@@ -237,16 +269,6 @@ async def breeding_page():
             (s.toggle_keep if keep else s.toggle_parent)(i)
             refresh_marks()
 
-    async def on_key(e):
-        if not e.action.keydown or e.action.repeat:
-            return
-        code = getattr(e.key, "code", "") or ""
-        if code.startswith("Digit") and code[5:].isdigit() and code[5:] != "0":
-            await toggle(int(code[5:]) - 1, keep=bool(e.modifiers.shift))
-        elif e.key.name in ("u", "U") and not e.modifiers.ctrl:
-            await undo()
-
-    ui.keyboard(on_key=on_key, ignore=["input", "select", "textarea"])
     lightbox = Lightbox(s, population, on_change=lambda: refresh_marks())
     style = preview_style(s)
 
@@ -329,7 +351,7 @@ async def breeding_page():
                     refresh_marks()
                     ui.notify("selection change undone")
                 elif kind is not None:
-                    ui.navigate.to("/")
+                    redraw()  # the previous generation, its previews cached
 
             with ui.row().classes("gap-2 items-center"):
                 breed_button = (
@@ -348,6 +370,7 @@ async def breeding_page():
                 .props("outline dense data-testid=compare")
                 .tooltip("2–4 parents side by side with the input")
             )
+            breeding_controls(s, population)
             ui.label("chromosomes that evolve (this generation)").classes("font-bold text-sm")
             evolving = [c for c in CHROMOSOMES if c not in s.selection.locked]
 
@@ -408,14 +431,85 @@ async def breeding_page():
                 "clear choices",
                 on_click=notify_errors(lambda: (s.clear_selection(), refresh_marks())),
             ).props("flat dense")
-            ui.label("input").classes("font-bold text-sm")
-            ui.image(source_url(s)).classes("w-40").props(
-                "fit=contain no-transition data-testid=source"
-            )
-            ui.label(
-                f"{len(s.history())} generations · keys 1–9 parent, shift+1–9 keep, u undo"
-            ).classes("text-xs text-slate-500")
+            with ui.row().classes("items-end gap-2 no-wrap"):
+                ui.image(source_url(s)).classes("w-24").props(
+                    "fit=contain no-transition data-testid=source"
+                ).tooltip("the input")
+                ui.label(
+                    f"input · {len(s.history())} generations · keys 1–9 parent, "
+                    "shift+1–9 keep, u undo"
+                ).classes("text-xs text-slate-500")
+    keys.update(toggle=toggle, undo=undo)
     refresh_marks()
+
+
+def short_notice(report: dict, room: int) -> str:
+    """What to tell the person when screening found fewer viable candidates than it shows."""
+    viable = int(report.get("viable", 0))
+    return (
+        f"Only {viable} of {report.get('screened', 0)} candidates passed screening "
+        f"(enough coverage and objects, unlike the others): {max(room - viable, 0)} of these "
+        "previews are the best of the rest. Try other parents, a wilder strength or a lower "
+        "least coverage in settings."
+    )
+
+
+def breeding_controls(s: StudioSession, population) -> None:
+    """The Breeder's controls: strength (gentle ↔ wild), "suggest" (the learnt taste), and the
+    notice when screening found too few viable candidates."""
+    st = s.settings
+    report = s.report()
+    if report.get("short"):
+        kept = sum(1 for g in population if g.meta.get("operator") == "keep")
+        ui.label(short_notice(report, len(population) - kept)).classes(
+            "text-xs text-amber-200 bg-amber-900 rounded p-1"
+        ).props("data-testid=short-notice")
+    if st.paper:
+        ui.label("paper mode: the paper's exact scheme (settings)").classes(
+            "text-xs text-slate-500"
+        ).props("data-testid=paper-mode")
+        return
+
+    @notify_errors
+    def set_strength(e):
+        value = round(float(e.value), 2)
+        if value != s.settings.strength:
+            s.update_settings(strength=value)
+
+    @notify_errors
+    def set_suggest(e):
+        if bool(e.value) != s.settings.suggest:
+            s.update_settings(suggest=bool(e.value))
+        suggest_status.set_text(suggest_text(s))
+
+    with ui.row().classes("items-center no-wrap gap-2 w-full"):
+        ui.label("gentle").classes("text-xs")
+        ui.slider(min=0, max=1, step=0.05, value=st.strength, on_change=set_strength).props(
+            "dense label data-testid=strength"
+        ).classes("grow").tooltip(
+            "mutation strength: gentle (offspring close to their parents) to wild"
+        )
+        ui.label("wild").classes("text-xs")
+    with ui.row().classes("items-center no-wrap gap-1 w-full"):
+        ui.switch("suggest", value=st.suggest, on_change=set_suggest).props(
+            "dense data-testid=suggest"
+        ).tooltip("show the offspring the breeder expects you to like (two slots explore)")
+        suggest_status = (
+            ui.label(suggest_text(s))
+            .classes("text-xs text-slate-500")
+            .props("data-testid=suggest-status")
+        )
+
+
+def suggest_text(s: StudioSession) -> str:
+    from assemblage.studio.session import SUGGEST_AFTER
+
+    if not s.settings.suggest:
+        return "off: the nine spread out"
+    picked = s.picked_generations()
+    if picked < SUGGEST_AFTER:
+        return f"learns your taste from {SUGGEST_AFTER} generations of picks ({picked} so far)"
+    return f"on: learnt from {picked} generations of picks, 2 slots explore"
 
 
 #: The swatch of a library object without a colour of its own (it takes the input's).
@@ -1177,17 +1271,33 @@ def settings_editor(s: StudioSession) -> None:
             "avg window m (cells)", value=st.avg_window, min=1, max=255, format="%d"
         ),
         "population": ui.number("population size", value=st.population, min=1, max=64, format="%d"),
+        "pool": ui.number(
+            "pool (viable offspring the nine are chosen from)",
+            value=st.pool,
+            min=0,
+            max=MAX_POOL,
+            format="%d",
+        ),
+        "min_coverage": ui.number(
+            "least coverage to pass screening", value=st.min_coverage, min=0, max=1, step=0.01
+        ),
     }
     for key, field in fields.items():
         field.classes("w-full").props(f"data-testid=setting-{key}")
+    paper = (
+        ui.switch("paper mode: the paper's exact scheme (crossover, mutation above)")
+        .props("data-testid=setting-paper")
+        .tooltip("no screening, pool, strength or suggest: as Graça & Machado bred")
+    )
+    paper.value = st.paper
 
     @notify_errors
     def save():
         values = {
-            k: (int(f.value) if k in ("n", "avg_window", "population") else float(f.value))
+            k: (int(f.value) if k in ("n", "avg_window", "population", "pool") else float(f.value))
             for k, f in fields.items()
         }
-        s.update_settings(**values)
+        s.update_settings(**values, paper=bool(paper.value))
         ui.notify("settings saved", type="positive")
 
     ui.button("save settings", on_click=save).props("color=primary")
