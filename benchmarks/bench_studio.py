@@ -1,6 +1,7 @@
 """Studio benchmarks in Debian's chromium against the real server: "next generation" to nine
-previews shown, the lightbox's large view, undo to the previous generation, the history tree of
-50 generations with thumbnails, and a 60-frame turntable."""
+previews shown (the Breeder, and the paper's scheme beside it), the lightbox's large view, undo
+to the previous generation (drawn in place), the history tree of 50 generations with thumbnails,
+and a 60-frame turntable."""
 
 from __future__ import annotations
 
@@ -69,7 +70,8 @@ def make_session(folder: Path, n: int) -> StudioSession:
 
 
 def logic_seconds(s: StudioSession, seed: int) -> tuple[float, int]:
-    """Breed from parents 0 and 1, then make all (uncached) previews: seconds, mean object count."""
+    """Breed from parents 0 and 1 (with the session's breeding settings: the Breeder, or the
+    paper's scheme), then make all (uncached) previews: seconds, mean object count."""
     start = time.perf_counter()
     s.toggle_parent(0)
     s.toggle_parent(1)
@@ -289,6 +291,9 @@ def main() -> list[Check]:
             runs = [logic_seconds(s, seed) for seed in range(3)]
             logic = median([t for t, _ in runs])
             count = runs[0][1]
+            s.update_settings(paper=True)  # the paper's scheme, side by side with the Breeder
+            paper = median([logic_seconds(s, 10 + seed)[0] for seed in range(3)])
+            s.update_settings(paper=False)
             shown, interaction = browser_seconds(folder) if browser else (math.nan, math.nan)
             if target == TURNTABLE[2]:
                 extra["turntable"], extra["turntable objects"] = turntable_seconds(s)
@@ -302,6 +307,7 @@ def main() -> list[Check]:
             (
                 f"~{target // 1000}k (n={n}, mean {count:,} objects)",
                 f"{logic:.2f}",
+                f"{paper:.2f}",
                 f"{shown:.2f}",
                 f"{interaction:.2f}",
                 f"{limit:.0f}",
@@ -323,11 +329,19 @@ def main() -> list[Check]:
         )
     print(
         "Studio: from 'next generation' to all nine previews shown "
-        "(breeding + assembling + previews)"
+        "(breeding with the Breeder — screening, pool — or the paper's scheme, + assembling + "
+        "previews)"
     )
     print(
         table(
-            ("population", "logic median s", "browser s", "click during render s", "target s"),
+            (
+                "population",
+                "Breeder logic median s",
+                "paper mode logic s",
+                "browser s (Breeder)",
+                "click during render s",
+                "target s",
+            ),
             rows,
             left=1,
         )

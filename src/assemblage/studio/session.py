@@ -24,7 +24,7 @@ from PIL import Image
 
 from assemblage.assemble import Assemblage, assemble
 from assemblage.breeder import FORMAT as BREEDER_FORMAT
-from assemblage.breeder import Breeder
+from assemblage.breeder import Breeder, Node
 from assemblage.canvas import open_canvas
 from assemblage.canvas.image import SUFFIXES as IMAGE_SUFFIXES
 from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES
@@ -480,11 +480,18 @@ class StudioSession:
             sel = self.selection
             seed = secrets.randbits(63) if seed is None else seed
             sel.validate(len(self.population))
-            breeder = self.breeder()
-            key = self._breeder[0]
-            self._breeder = None  # until the new generation is in the store too
-            nxt = breeder.next(sel, seed=seed)
-            node = breeder.history[-1]
+            settings = self.settings.breeding()
+            if settings.is_paper:  # what Breeder.next is in paper mode, at the session's size
+                nxt = self.population.breed(
+                    sel, seed=seed, size=self.settings.population, settings=settings
+                )
+                breeder, key, node = None, None, Node(nxt)
+            else:
+                breeder = self.breeder()
+                key = self._breeder[0]
+                self._breeder = None  # until the new generation is in the store too
+                nxt = breeder.next(sel, seed=seed)
+                node = breeder.history[-1]
             choices = {**sel.to_dict(), "seed": seed, "from_generation": self.population.generation}
             # Locks hold for the generation they were set on (README): the new one starts with
             # an empty selection, every chromosome evolving.
@@ -500,7 +507,7 @@ class StudioSession:
                 report=node.report,
             )
             ids = (*(g.id for g in self.history()),)
-            if ids[:-1] == key[0] and ids[-1] == gid:  # the cached run is the store's again
+            if key is not None and ids[:-1] == key[0]:  # the cached run is the store's again
                 self._breeder = ((ids, *key[1:]), breeder)
             self.reload()
             return gid
