@@ -484,6 +484,15 @@ class Store:
             for r in rows
         }
 
+    def generation_report(self, generation_id: int) -> dict:
+        """The Breeder's screening report of one generation ({} when it has none)."""
+        r = self._one(
+            "SELECT report FROM generations WHERE id = ?",
+            (generation_id,),
+            f"no generation {generation_id}",
+        )
+        return {} if r["report"] is None else json.loads(r["report"])
+
     def set_breeder_state(
         self,
         generation_id: int,

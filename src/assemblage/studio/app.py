@@ -281,8 +281,9 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
                     .props(f"data-testid=card-{i}")
                     .style("background: #1e293b") as card
                 ):
+                    cached = s.cached_preview(i, population)  # undo, reload: shown at once
                     image = (
-                        ui.image(PLACEHOLDER)
+                        ui.image(STUDIO.file_url(cached) if cached else PLACEHOLDER)
                         .style(style)
                         .classes("cursor-zoom-in")
                         .props(f"data-testid=preview-{i} fit=contain no-transition no-spinner")

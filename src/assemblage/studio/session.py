@@ -467,7 +467,7 @@ class StudioSession:
     def report(self) -> dict:
         """The Breeder's account of the current generation: screened, viable, short (fewer
         viable candidates than shown), learnt (ranked by the learnt taste); {} when unknown."""
-        return dict(self.store.breeder_state(self.id)[self.generation_id]["report"])
+        return self.store.generation_report(self.generation_id)
 
     def picked_generations(self) -> int:
         """How many generations the person has picked in (what "suggest" learns from)."""
