@@ -154,6 +154,11 @@ def instrument_seconds(folder: Path) -> dict[str, float]:
             page.get_by_text("generation 0").first.wait_for()
             page.wait_for_function(LOADED, timeout=60_000)
             out["undo"] = time.perf_counter() - start
+            start = time.perf_counter()  # the same nine by a page load, as undo did before
+            page.reload()
+            page.get_by_text("generation 0").first.wait_for()
+            page.wait_for_function(LOADED, timeout=60_000)
+            out["reload"] = time.perf_counter() - start
             b.close()
     finally:
         server.stop()
@@ -366,9 +371,14 @@ def main() -> list[Check]:
                     f"{limit_cached}",
                 ),
                 (
-                    "undo → previous generation's 9 previews",
+                    "undo → previous generation's 9 previews (drawn in place)",
                     f"{extra.get('undo', nan):.2f}",
                     f"{UNDO}",
+                ),
+                (
+                    "the same 9 by a page load (how undo showed them before)",
+                    f"{extra.get('reload', nan):.2f}",
+                    "—",
                 ),
                 (
                     f"history tree, {HISTORY[0]} generations, first visit",
