@@ -436,14 +436,14 @@ def test_a_preview_is_stored_under_the_key_of_the_settings_it_was_made_with(tmp_
 
     monkeypatch.setattr(session_module, "assemble", assemble)
     monkeypatch.setattr(
-        session_module, "preview_image", lambda a, size: np.zeros((24, 32, 3), "u1")
+        session_module, "preview_image", lambda a, size, **_: np.zeros((24, 32, 3), "u1")
     )
     monkeypatch.setattr(s, "canvas", canvas)
     png, stats = s.preview_path(0)
     assert used == [16]
     old = StudioSettings(n=16, seed=1, preview=(32, 24))
     state = session_module._State(old, s.library_doc, s.input_id)
-    assert png.stem == s._key(s.population[0], [32, 24], state=state)
+    assert png.stem == s._key(s.population[0], [32, 24], "black", 0, state=state)
     assert json.loads(png.with_suffix(".json").read_text())["count"] == stats["count"]
     store.close()
 
