@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import importlib
 import threading
 from pathlib import Path
 
@@ -55,6 +56,10 @@ class Studio:
         self.scheduler = (
             scheduler  # where final renders run: "none" (threads here), "local", "tcp://…"
         )
+        # The renderers are imported here, once: worker threads importing them for the first
+        # time at once (the individual page's views) race on the render package's import cycle.
+        for module in ("assemblage.render.povray", "assemblage.render.preview"):
+            importlib.import_module(module)
         self.store = Store(folder)
         self.store.recover_renders()  # renders cut off by a restart become "interrupted"
         self.session = StudioSession.open(self.store, session, input_path=input_path)
