@@ -1,6 +1,7 @@
 """Studio benchmarks in Debian's chromium against the real server: "next generation" to nine
-previews shown, the lightbox's large view, undo to the previous generation, the history tree of
-50 generations with thumbnails, and a 60-frame turntable."""
+previews shown (the Breeder, and the paper's scheme beside it), the lightbox's large view, undo
+to the previous generation (drawn in place), the history tree of 50 generations with thumbnails,
+and a 60-frame turntable."""
 
 from __future__ import annotations
 
@@ -69,7 +70,8 @@ def make_session(folder: Path, n: int) -> StudioSession:
 
 
 def logic_seconds(s: StudioSession, seed: int) -> tuple[float, int]:
-    """Breed from parents 0 and 1, then make all (uncached) previews: seconds, mean object count."""
+    """Breed from parents 0 and 1 (with the session's breeding settings: the Breeder, or the
+    paper's scheme), then make all (uncached) previews: seconds, mean object count."""
     start = time.perf_counter()
     s.toggle_parent(0)
     s.toggle_parent(1)
@@ -152,6 +154,11 @@ def instrument_seconds(folder: Path) -> dict[str, float]:
             page.get_by_text("generation 0").first.wait_for()
             page.wait_for_function(LOADED, timeout=60_000)
             out["undo"] = time.perf_counter() - start
+            start = time.perf_counter()  # the same nine by a page load, as undo did before
+            page.reload()
+            page.get_by_text("generation 0").first.wait_for()
+            page.wait_for_function(LOADED, timeout=60_000)
+            out["reload"] = time.perf_counter() - start
             b.close()
     finally:
         server.stop()
@@ -289,6 +296,9 @@ def main() -> list[Check]:
             runs = [logic_seconds(s, seed) for seed in range(3)]
             logic = median([t for t, _ in runs])
             count = runs[0][1]
+            s.update_settings(paper=True)  # the paper's scheme, side by side with the Breeder
+            paper = median([logic_seconds(s, 10 + seed)[0] for seed in range(3)])
+            s.update_settings(paper=False)
             shown, interaction = browser_seconds(folder) if browser else (math.nan, math.nan)
             if target == TURNTABLE[2]:
                 extra["turntable"], extra["turntable objects"] = turntable_seconds(s)
@@ -302,6 +312,7 @@ def main() -> list[Check]:
             (
                 f"~{target // 1000}k (n={n}, mean {count:,} objects)",
                 f"{logic:.2f}",
+                f"{paper:.2f}",
                 f"{shown:.2f}",
                 f"{interaction:.2f}",
                 f"{limit:.0f}",
@@ -323,11 +334,19 @@ def main() -> list[Check]:
         )
     print(
         "Studio: from 'next generation' to all nine previews shown "
-        "(breeding + assembling + previews)"
+        "(breeding with the Breeder — screening, pool — or the paper's scheme, + assembling + "
+        "previews)"
     )
     print(
         table(
-            ("population", "logic median s", "browser s", "click during render s", "target s"),
+            (
+                "population",
+                "Breeder logic median s",
+                "paper mode logic s",
+                "browser s (Breeder)",
+                "click during render s",
+                "target s",
+            ),
             rows,
             left=1,
         )
@@ -352,9 +371,14 @@ def main() -> list[Check]:
                     f"{limit_cached}",
                 ),
                 (
-                    "undo → previous generation's 9 previews",
+                    "undo → previous generation's 9 previews (drawn in place)",
                     f"{extra.get('undo', nan):.2f}",
                     f"{UNDO}",
+                ),
+                (
+                    "the same 9 by a page load (how undo showed them before)",
+                    f"{extra.get('reload', nan):.2f}",
+                    "—",
                 ),
                 (
                     f"history tree, {HISTORY[0]} generations, first visit",
