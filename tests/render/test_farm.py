@@ -43,6 +43,7 @@ from assemblage.render.farm import (
 from assemblage.render.final import render_povray
 from assemblage.render.povray import RenderError, run_povray, write_scene
 from assemblage.render.request import RenderRequest
+from tests.render.threads import render_in_thread
 
 SIZE = (160, 130)  # 130 rows: four full 32-row blocks and a short one
 VENV_BIN = Path(sys.executable).parent
@@ -405,21 +406,6 @@ def leftovers(dirs) -> list[Path]:
     return [p for p in found if p.name != farm.worker.SCENE_DIR]
 
 
-def render_in_thread(**kwargs):
-    """Run render_scenes in a thread; returns (thread, box) where box gets 'paths' or 'error'."""
-    box: dict = {}
-
-    def target():
-        try:
-            box["paths"] = render_scenes(**kwargs)
-        except BaseException as e:  # handed to the test
-            box["error"] = e
-
-    thread = threading.Thread(target=target, daemon=True)
-    thread.start()
-    return thread, box
-
-
 def test_dask_workers_merge_bit_identical_and_get_each_scene_once(
     dask_cluster, scenes, reference, tmp_path
 ):
@@ -466,6 +452,7 @@ def test_population_render_submits_every_individual_at_once(
 def test_killed_worker_loses_nothing(dask_cluster, scenes, reference, tmp_path):
     client = dask_cluster.client
     thread, box = render_in_thread(
+        render_scenes,
         scenes=[scenes["slow"]],
         paths=[tmp_path / "m.png"],
         request=RenderRequest(size=SIZE, quality="final", slices=4),
@@ -482,7 +469,7 @@ def test_killed_worker_loses_nothing(dask_cluster, scenes, reference, tmp_path):
         thread.join(120)
         assert not thread.is_alive(), "the render did not finish after a worker was killed"
         assert "error" not in box, box.get("error")
-        np.testing.assert_array_equal(pixels(box["paths"][0]), reference("good", "final"))
+        np.testing.assert_array_equal(pixels(box["value"][0]), reference("good", "final"))
         assert wait_until(lambda: not _alive(victim_povray), 5)  # died with its worker
     finally:
         thread.join(60)
@@ -494,6 +481,7 @@ def test_scene_error_is_one_line_and_workers_stay_healthy(
 ):
     client, dirs = dask_cluster.client, dask_cluster.dirs
     thread, box = render_in_thread(
+        render_scenes,
         scenes=[scenes["bad"]],
         paths=[tmp_path / "m.png"],
         request=RenderRequest(size=SIZE, quality="draft", slices=4, timeout=60),
@@ -523,6 +511,7 @@ def test_cancel_kills_every_povray_on_the_workers(dask_cluster, scenes, tmp_path
     client.wait_for_workers(2, timeout=90)
     cancel = threading.Event()
     thread, box = render_in_thread(
+        render_scenes,
         scenes=[scenes["slow"]],
         paths=[tmp_path / "m.png"],
         request=RenderRequest(size=SIZE, quality="final", slices=4),

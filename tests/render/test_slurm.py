@@ -38,6 +38,7 @@ from assemblage.render.farm.worker import SCENE_DIR
 from assemblage.render.povray import RenderError, run_povray, write_scene
 from assemblage.render.request import RenderRequest
 from tests.render.slurm_cluster import PARTITION, LocalSlurm, unavailable
+from tests.render.threads import render_in_thread
 
 SIZE = (96, 80)  # three 32-row blocks (the last one short)
 N = 20
@@ -121,21 +122,6 @@ def scene_of(povray: psutil.Process, slurm: LocalSlurm) -> int:
     cache = (slurm.root / "workers").rglob(f"{SCENE_DIR}/*.pov")
     (cached,) = [p for p in cache if p.stat().st_ino == inode]
     return int(cached.stem.rsplit("-", 1)[1])
-
-
-def render_in_thread(fn, **kwargs):
-    """Run fn(**kwargs) in a thread; returns (thread, box) where box gets 'value' or 'error'."""
-    box: dict = {}
-
-    def target():
-        try:
-            box["value"] = fn(**kwargs)
-        except BaseException as e:  # handed to the test
-            box["error"] = e
-
-    thread = threading.Thread(target=target, daemon=True)
-    thread.start()
-    return thread, box
 
 
 @pytest.fixture(scope="module")
