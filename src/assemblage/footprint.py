@@ -74,6 +74,21 @@ def _draw(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted, colo
     cos, sin = np.cos(angle), np.sin(angle)
     ex = np.abs(cos) * hx + np.abs(sin) * hy + np.float32(1e-3)
     ey = np.abs(sin) * hx + np.abs(cos) * hy + np.float32(1e-3)
+    # A footprint whose box holds no cell centre in x or in y marks nothing (objects smaller
+    # than a cell mostly fall between centres at large n): leave it out before any cell test.
+    # The box is a hair wider than the footprint, so this never drops a cell that is marked.
+    half_cell = np.float32(0.5)
+    holds = (np.ceil(px - ex - half_cell) + half_cell <= px + ex) & (
+        np.ceil(py - ey - half_cell) + half_cell <= py + ey
+    )
+    if not holds.all():
+        keep = np.flatnonzero(holds)
+        px, py, hx, hy, ex, ey = px[keep], py[keep], hx[keep], hy[keep], ex[keep], ey[keep]
+        cos, sin, round_ = cos[keep], sin[keep], round_[keep]
+        if colour is not None:
+            colour = colour[keep]
+        if not len(keep):
+            return
     # Only the cells whose centres fall in that box are tested: at most floor(2·extent) + 1
     # columns (rows). Without colours the order does not matter, so objects are grouped by
     # their box's size and shape and each group tests only as many cells as it needs.
@@ -84,7 +99,7 @@ def _draw(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted, colo
         order = np.argsort(key, kind="stable")
         groups = np.split(order, np.flatnonzero(np.diff(key[order])) + 1)
     else:
-        groups = [np.arange(len(xy))]  # in the given order: later footprints paint over earlier
+        groups = [np.arange(len(px))]  # in the given order: later footprints paint over earlier
     for group in groups:
         sx, sy = int(span_x[group].max()), int(span_y[group].max())
         oy, ox = (

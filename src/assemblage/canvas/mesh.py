@@ -35,6 +35,9 @@ from assemblage.sampling import bilinear
 PREPARATION_VERSION = 2
 #: Prepared meshes kept in memory per process (re-opening one of them costs a hash of the file).
 MEMORY_CACHE = 8
+#: Raster side of `coverage` whose cell weights are part of the preparation (other sides are
+#: built on first use and kept with the canvas).
+COVERAGE_RESOLUTION = 384
 #: Luminance weights of Pillow's "L" conversion.
 LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
@@ -108,6 +111,9 @@ class MeshCanvas:
         self.boundary = prepared["boundary"]
         self.locator = TriangleLocator.from_arrays(prepared)
         self._maps: dict[int, dict[str, np.ndarray]] = {}
+        # coverage's raster cell weights by raster side; where the last placed points landed
+        self._weights: dict[int, np.ndarray] = {}
+        self._placed: tuple | None = None
         tex = prepared.get("texture")
         self._texture = None if tex is None or tex.size == 0 else tex.astype(np.float32) / 255.0
         lum = prepared.get("texture_luminance")
@@ -273,10 +279,47 @@ class MeshCanvas:
             )
         return self._model_colours
 
-    def coverage(self, assemblage, resolution: int = 384) -> float:
+    def coverage(self, assemblage, resolution: int = COVERAGE_RESOLUTION) -> float:
         """Fraction of the surface area covered by the assemblage's footprints
         (`surface_coverage`)."""
         return surface_coverage(assemblage, self, resolution)
+
+    def coverage_weights(self, resolution: int = COVERAGE_RESOLUTION) -> np.ndarray:
+        """(resolution², ) float64, read-only: the surface area per layout area of the face under
+        each cell centre of coverage's raster over the unit square (row 0 at v = 1), 0 outside
+        the layout. Part of the preparation at `COVERAGE_RESOLUTION` (a cache file written
+        before it had them computes them on first use); other sides are built on first use."""
+        resolution = int(resolution)
+        w = self._weights.get(resolution)
+        if w is None:
+            if resolution == COVERAGE_RESOLUTION:
+                w = self._p.get("coverage_weight")
+            if w is None or w.size != resolution * resolution:
+                w = coverage_weights(
+                    self.locator, self._p["world_area"], self._p["uv_area"], resolution
+                )
+                if resolution == COVERAGE_RESOLUTION:
+                    self._p["coverage_weight"] = w  # kept with the prepared arrays in memory
+            w = np.asarray(w, dtype=np.float64)
+            w.flags.writeable = False
+            self._weights[resolution] = w
+        return w
+
+    def landed(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Face (k,) and barycentrics (k, 3) where canvas points uv (k, 2) land, as `lookup`,
+        taken from the last `place` call when it placed exactly these float32 points (as
+        `assemble` does just before it computes the coverage); else looked up."""
+        uv = np.asarray(uv)
+        last = self._placed
+        if (
+            last is not None
+            and uv.dtype == np.float32
+            and uv.shape == (len(last[0]), 2)
+            and np.array_equal(uv[:, 0], last[0])
+            and np.array_equal(uv[:, 1], last[1])
+        ):
+            return last[2], last[3]
+        return self.lookup(uv[:, 0], uv[:, 1])
 
     def locate(self, u, v) -> tuple[np.ndarray, np.ndarray]:
         """Face (k,) int64 (-1 outside the layout) and barycentrics (k, 3) of layout points."""
@@ -317,6 +360,9 @@ class MeshCanvas:
         valid = face >= 0
         at = np.flatnonzero(valid)
         f, bary = face[at], bary[at]
+        u, v = np.asarray(u), np.asarray(v)
+        if u.dtype == np.float32 and v.dtype == np.float32 and u.shape == v.shape == face.shape:
+            self._placed = (u[at], v[at], f, bary)  # one assignment: safe beside other threads
         corners = self.faces[f]
         position = np.einsum("kc,kcd->kd", bary, self.vertices[corners])
         if self.smooth_normals:
@@ -492,6 +538,9 @@ def prepare(
     k, boundary = _curvature.gaussian_curvature(v, f)
     elliptical, hyperbolic = _curvature.curvature_parts(k)
     locator = TriangleLocator(tri)
+    step(0.9, "coverage table")
+    uv_area = np.abs(signed_areas(tri))
+    weight = coverage_weights(locator, world_area, uv_area, COVERAGE_RESOLUTION)
     report = {
         "method": layout.method,
         "used_fraction": layout.used_fraction,
@@ -514,7 +563,6 @@ def prepare(
         from PIL import Image
 
         luminance = np.asarray(Image.fromarray(mesh.texture).convert("L"), dtype=np.uint8)
-    uv_area = np.abs(signed_areas(tri))
     return {
         "vertices": v,
         "faces": f,
@@ -528,6 +576,7 @@ def prepare(
         "hyperbolic": hyperbolic,
         "world_area": world_area,
         "uv_area": uv_area,
+        "coverage_weight": weight,
         "tex_uv": mesh.tex_uv if mesh.tex_uv is not None else np.zeros((0, 3, 2)),
         "corner_colour": mesh.corner_colour
         if mesh.corner_colour is not None
@@ -624,7 +673,21 @@ def _write_cache(file: Path, prepared: dict) -> None:
 
 
 # -- coverage --------------------------------------------------------------------------------
-def surface_coverage(assemblage, canvas: MeshCanvas, resolution: int = 384) -> float:
+def coverage_weights(locator, world_area, uv_area, resolution: int) -> np.ndarray:
+    """(resolution², ) float64: the surface area per layout area of the face whose layout
+    triangle holds each cell centre of a raster over the unit square (row 0 at v = 1), 0 where
+    no triangle does; `locator` is the layout's `TriangleLocator`."""
+    density = np.where(uv_area > 0, world_area / np.where(uv_area > 0, uv_area, 1.0), 0.0)
+    c = (np.arange(resolution, dtype=np.float64) + 0.5) / resolution
+    u, v = np.meshgrid(c, 1.0 - c)  # raster row 0 is the top of the square, v = 1
+    cell_face, _ = locator.locate(np.stack([u.ravel(), v.ravel()], axis=1))
+    inside = cell_face >= 0
+    return np.where(inside, density[np.where(inside, cell_face, 0)], 0.0)
+
+
+def surface_coverage(
+    assemblage, canvas: MeshCanvas, resolution: int = COVERAGE_RESOLUTION
+) -> float:
     """Fraction of the mesh's surface area covered by the objects' footprints.
 
     Computed in UV space: each footprint (the library object's box or disc, turned by `angle`)
@@ -632,23 +695,22 @@ def surface_coverage(assemblage, canvas: MeshCanvas, resolution: int = 384) -> f
     rasterised over the unit square at `resolution`²; each raster cell inside the layout is then
     weighted by the world area per UV area of its face, so the result is a fraction of the surface,
     not of the layout. `canvas` is the mesh the assemblage was built on.
+
+    The cell weights are a table of the canvas (`MeshCanvas.coverage_weights`, prepared with
+    the mesh), and where the objects landed is what `place` found for them, so a call costs
+    the rasterisation of the footprints.
     """
     a = assemblage
     world, uvarea = canvas._p["world_area"], canvas._p["uv_area"]
-    density = np.where(
-        uvarea > 0, world / np.where(uvarea > 0, uvarea, 1.0), 0.0
-    )  # world per uv area
-    c = (np.arange(resolution, dtype=np.float64) + 0.5) / resolution
-    u, v = np.meshgrid(c, 1.0 - c)  # raster row 0 is the top of the square, v = 1
-    cell_face, _ = canvas.locate(u, v)
-    inside = cell_face >= 0
-    weight = np.where(inside, density[np.where(inside, cell_face, 0)], 0.0)
-    if not weight.sum() > 0:
+    weight = canvas.coverage_weights(resolution)
+    total = weight.sum()
+    if not total > 0:
         return 0.0
     if not len(a):
         return 0.0
-    where, obj_face = canvas.layout_point(a.uv[:, 0], a.uv[:, 1])
+    obj_face, bary = canvas.landed(a.uv)
     at = np.maximum(obj_face, 0)
+    where = np.einsum("kc,kcd->kd", bary, canvas.layout[at])
     stretch = np.where(
         obj_face >= 0, np.sqrt(uvarea[at] / world[at]), 0.0
     )  # world > 0 on every face
@@ -656,7 +718,14 @@ def surface_coverage(assemblage, canvas: MeshCanvas, resolution: int = 384) -> f
     mask, _ = rasterise(
         where, half * stretch[:, None], round_, a.angle, ((0.0, 0.0), (1.0, 1.0)), resolution
     )
-    return float((mask.reshape(-1) * weight).sum() / weight.sum())
+    return float((mask.reshape(-1) * weight).sum() / total)
 
 
-__all__ = ["MeshCanvas", "SUFFIXES", "cache_dir", "prepare", "surface_coverage"]
+__all__ = [
+    "MeshCanvas",
+    "SUFFIXES",
+    "cache_dir",
+    "coverage_weights",
+    "prepare",
+    "surface_coverage",
+]
