@@ -12,8 +12,11 @@ import numpy as np
 
 #: Barycentric slack: points this far outside a triangle (in barycentric units) still count as in.
 TOLERANCE = 1e-9
-#: Grid cells per (non-degenerate) triangle: finer grids test fewer candidates per query.
-CELLS_PER_TRIANGLE = 2.0
+#: Grid cells per (non-degenerate) triangle: finer grids test fewer candidates per query (8:
+#: about 2.3 candidates per cell on a 98k-face scan's atlas, against 3.5 at 2, and a query
+#: 45 % faster for 3× the grid's memory, 13 MB there). A locator keeps the grid it was built
+#: with (`to_arrays`), so preparations cached before this changed keep their coarser grid.
+CELLS_PER_TRIANGLE = 8.0
 #: Queries handled per batch (bounds the memory of the candidate expansion).
 BATCH = 1 << 17
 

@@ -335,7 +335,9 @@ class MeshCanvas:
         if self.placement == "uv":
             return self.locate(u, v)
         if self.placement == "surface":
-            return _placement.locate_surface(self._tables, self.layout, u, v)
+            if getattr(self, "_surface_queries", None) is None:
+                self._surface_queries = _placement.surface_queries(self._tables, self.layout)
+            return _placement.locate_surface(self._tables, self.layout, u, v, self._surface_queries)
         if getattr(self, "_planes", None) is None:
             self._planes = _placement.face_planes(self.vertices, self.faces)
         return _placement.locate_rays(self.placement, self._tables, self._planes, u, v)
@@ -358,14 +360,18 @@ class MeshCanvas:
         """
         face, bary = self.lookup(u, v)
         valid = face >= 0
-        at = np.flatnonzero(valid)
-        f, bary = face[at], bary[at]
+        everywhere = bool(valid.all())  # every mode but "uv" places every point
+        at = None if everywhere else np.flatnonzero(valid)
+        f, bary = (face, bary) if everywhere else (face[at], bary[at])
         u, v = np.asarray(u), np.asarray(v)
         if u.dtype == np.float32 and v.dtype == np.float32 and u.shape == v.shape == face.shape:
-            self._placed = (u[at], v[at], f, bary)  # one assignment: safe beside other threads
-        corners = self.faces[f]
-        position = np.einsum("kc,kcd->kd", bary, self.vertices[corners])
+            kept = (u, v) if everywhere else (u[at], v[at])
+            self._placed = (*kept, f, bary)  # one assignment: safe beside other threads
+        tables = self._face_tables()
+        position = np.einsum("kc,kcd->kd", bary, tables["corners"][f])
+        around_axis = self.placement in ("cylindrical", "spherical")
         if self.smooth_normals:
+            corners = self.faces[f]
             normal = geometry.unit(
                 np.einsum("kc,kcd->kd", bary, self.vertex_normal[corners]), self.face_normal[f]
             )
@@ -373,15 +379,27 @@ class MeshCanvas:
             tangent = geometry.unit(
                 t - (t * normal).sum(1, keepdims=True) * normal, _any_perpendicular(normal)
             )
-        else:
-            normal = self.face_normal[f]
-            tangent = self.face_tangent[f]
-        if self.placement in ("cylindrical", "spherical"):
+        elif around_axis:
+            normal = self.face_normal[f]  # float64: the azimuthal tangent is projected with it
+            tangent = tables["tangent32"][f]
+        else:  # float32 copies of the face tables: the same values as a cast of the gather
+            normal = tables["normal32"][f]
+            tangent = tables["tangent32"][f]
+        if around_axis:
             # the zero-angle direction follows x: growing angle around the up axis
             around, ok = _placement.azimuthal_tangent(
                 position, normal, self._tables["ray_centre"], self._tables["ray_basis"]
             )
-            tangent = np.where(ok[:, None], around, tangent)
+            tangent = np.where(ok[:, None], around.astype(np.float32), tangent)
+        colour = self._colour(f, bary)
+        if everywhere:
+            return {
+                "position": position.astype(np.float32),
+                "normal": normal.astype(np.float32, copy=False),
+                "tangent": tangent.astype(np.float32, copy=False),
+                "colour": colour.astype(np.float32, copy=False),
+                "valid": valid,
+            }
         k = len(face)
         out = {
             "position": np.zeros((k, 3), np.float32),
@@ -393,11 +411,24 @@ class MeshCanvas:
             ("position", position),
             ("normal", normal),
             ("tangent", tangent),
-            ("colour", self._colour(f, bary)),
+            ("colour", colour),
         ):
             out[name][at] = values
         out["valid"] = valid
         return out
+
+    def _face_tables(self) -> dict[str, np.ndarray]:
+        """Per-face rows that `place` gathers, built on first use: "corners" (f, 3, 3)
+        corner positions, "normal32" and "tangent32" (f, 3) float32 face normal and tangent."""
+        tables = getattr(self, "_per_face", None)
+        if tables is None:
+            tables = {
+                "corners": np.ascontiguousarray(self.vertices[self.faces]),
+                "normal32": self.face_normal.astype(np.float32),
+                "tangent32": self.face_tangent.astype(np.float32),
+            }
+            self._per_face = tables
+        return tables
 
     # -- maps --------------------------------------------------------------------------------
     def feature_maps(self, n: int) -> dict[str, np.ndarray]:

@@ -280,31 +280,69 @@ def _intersect(o, d, a, b, c, eps: float = 1e-9):
 
 
 # -- queries ---------------------------------------------------------------------------------
-def locate_surface(tables, layout, u, v) -> tuple[np.ndarray, np.ndarray]:
-    """Face (k,) and barycentrics (k, 3) of canvas points under `surface` placement."""
+def locate_surface(tables, layout, u, v, derived=None) -> tuple[np.ndarray, np.ndarray]:
+    """Face (k,) and barycentrics (k, 3) of canvas points under `surface` placement; `derived`
+    is `surface_queries(tables, layout)`, built once per canvas (built here when not given)."""
+    d = derived if derived is not None else surface_queries(tables, layout)
     face_map = tables["surface_face"]
     col_cdf = tables["surface_column_cdf"]
     row_cdf = tables["surface_row_cdf"]
     r = face_map.shape[0]
     u = np.clip(np.asarray(u, np.float64), 0.0, 1.0)
     v = np.clip(np.asarray(v, np.float64), 0.0, 1.0)
-    column = col_cdf[1:] - col_cdf[:-1]
     j = np.searchsorted(col_cdf, u, "right") - 1
-    j = np.minimum(j, int(np.flatnonzero(column > 0)[-1]))
+    j = np.minimum(j, d["last_column"])
     tu = _fraction(u, col_cdf[j], col_cdf[j + 1])
-    flat = (row_cdf + np.arange(r)[:, None]).ravel()  # column j's table, shifted by j
-    i = np.searchsorted(flat, j + v, "right") - 1 - j * (r + 1)
-    cells = row_cdf[:, 1:] - row_cdf[:, :-1]
-    last = r - 1 - np.argmax(cells[:, ::-1] > 0, axis=1)  # last cell with area, per column
-    i = np.clip(i, 0, last[j])
+    i = np.searchsorted(d["flat"], j + v, "right") - 1 - j * (r + 1)
+    i = np.clip(i, 0, d["last_row"][j])
     tv = _fraction(v, row_cdf[j, i], row_cdf[j, i + 1])
     lu, lv = (j + tu) / r, (i + tv) / r
     # the face at the cell's centre; a point of the cell that lies in a neighbouring triangle
     # is kept on this one's edge (less than a cell away)
     face = face_map[i, j].astype(np.int64)
-    layout = tables.get("surface_layout", layout)
-    bary = _clamped(_planar_bary(layout[face], np.stack([lu, lv], 1)))
-    return face, bary
+    return face, _clamped_planar(d["faces"][face], lu, lv)
+
+
+def surface_queries(tables, layout) -> dict[str, np.ndarray]:
+    """What `locate_surface` reads besides the tables, derived from them once: "flat" (every
+    column's row table shifted by its column, end to end), "last_row" (per column, the last
+    cell with area), "last_column" (the last column with area) and "faces" (f, 7) float64 —
+    each layout triangle's corner a, edges b − a and c − a, and their determinant."""
+    col_cdf = tables["surface_column_cdf"]
+    row_cdf = tables["surface_row_cdf"]
+    r = tables["surface_face"].shape[0]
+    column = col_cdf[1:] - col_cdf[:-1]
+    cells = row_cdf[:, 1:] - row_cdf[:, :-1]
+    tri = np.asarray(tables.get("surface_layout", layout), np.float64)
+    a, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    det = np.where(np.abs(det) > 1e-300, det, 1e-300)
+    return {
+        "flat": (row_cdf + np.arange(r)[:, None]).ravel(),  # column j's table, shifted by j
+        "last_row": r - 1 - np.argmax(cells[:, ::-1] > 0, axis=1),
+        "last_column": np.int64(np.flatnonzero(column > 0)[-1]),
+        "faces": np.ascontiguousarray(np.concatenate([a, e1, e2, det[:, None]], axis=1)),
+    }
+
+
+def _clamped_planar(rows, px, py) -> np.ndarray:
+    """`_clamped(_planar_bary(tri, p))` from the gathered rows of `surface_queries`' "faces"
+    (a, e1, e2, det) and the points' coordinates px, py: the same operations, without (k, 3, 2)
+    gathers and (k, 3) temporaries."""
+    dx, dy = px - rows[:, 0], py - rows[:, 1]
+    e1x, e1y, e2x, e2y, det = rows[:, 2], rows[:, 3], rows[:, 4], rows[:, 5], rows[:, 6]
+    l1 = (dx * e2y - dy * e2x) / det
+    l2 = (e1x * dy - e1y * dx) / det
+    b0 = np.clip(1 - l1 - l2, 0.0, None)
+    b1 = np.clip(l1, 0.0, None)
+    b2 = np.clip(l2, 0.0, None)
+    total = b0 + b1 + b2
+    ok = total > 0
+    safe = np.where(ok, total, 1.0)
+    out = np.empty((len(total), 3))
+    for c, b in enumerate((b0, b1, b2)):
+        out[:, c] = np.where(ok, b / safe, 1.0 / 3.0)
+    return out
 
 
 def _fraction(q, lo, hi) -> np.ndarray:
@@ -340,12 +378,10 @@ def locate_rays(kind, tables, planes, u, v) -> tuple[np.ndarray, np.ndarray]:
     j = np.minimum((v * r).astype(np.int64), r - 1)
     cell = j * r + i
     face = face_map.reshape(-1)[cell].astype(np.int64)
-    origin, direction = _rays(
+    (ox, oy, oz), (dx, dy, dz) = _ray_components(
         kind, u, v, tables["ray_centre"], tables["ray_basis"], tuple(tables["ray_height"])
     )
     q = planes[face]  # (k, 12): a, n, m1, m2
-    ox, oy, oz = origin[:, 0], origin[:, 1], origin[:, 2]
-    dx, dy, dz = direction[:, 0], direction[:, 1], direction[:, 2]
     ax, ay, az = q[:, 0], q[:, 1], q[:, 2]
     denom = q[:, 3] * dx + q[:, 4] * dy + q[:, 5] * dz
     ok = np.abs(denom) > 1e-9
@@ -353,12 +389,35 @@ def locate_rays(kind, tables, planes, u, v) -> tuple[np.ndarray, np.ndarray]:
     px, py, pz = ox + t * dx - ax, oy + t * dy - ay, oz + t * dz - az
     l1 = q[:, 6] * px + q[:, 7] * py + q[:, 8] * pz
     l2 = q[:, 9] * px + q[:, 10] * py + q[:, 11] * pz
-    bary = np.stack([1.0 - l1 - l2, l1, l2], axis=1)
+    l0 = 1.0 - l1 - l2
     # a ray that met this face at its cell's centre meets it (or comes close) itself; a ray that
     # missed the model, or runs along the plane, takes the point its cell's ray met
-    own = ok & (t > 0) & (bary.min(1) > -0.5) & tables["ray_hit"].reshape(-1)[cell]
-    bary = np.where(own[:, None], _clamped(bary), tables["ray_bary"].reshape(-1, 3)[cell])
+    own = ok & (t > 0) & (np.minimum(np.minimum(l0, l1), l2) > -0.5)
+    own &= tables["ray_hit"].reshape(-1)[cell]
+    bary = tables["ray_bary"].reshape(-1, 3)[cell].astype(np.float64)
+    mine = np.flatnonzero(own)
+    bary[mine] = _clamped(np.stack([l0[mine], l1[mine], l2[mine]], axis=1))
     return face, bary
+
+
+def _ray_components(kind, u, v, centre, basis, height):
+    """`_rays` of canvas points (u, v) as components: ((ox, oy, oz), (dx, dy, dz)), each (k,)
+    float64 (an origin's component may be a scalar, where every ray starts at the centre) —
+    the same values, without (k, 3) temporaries."""
+    theta = 2 * np.pi * np.asarray(u, np.float64)
+    cos, sin = np.cos(theta), np.sin(theta)
+    e1, e2, up = basis
+    radial = [cos * e1[d] + sin * e2[d] for d in range(3)]
+    v = np.asarray(v, np.float64)
+    if kind == "cylindrical":
+        lo, hi = height
+        h = lo + v * (hi - lo)
+        lift = h - float(centre @ up)
+        return tuple(centre[d] + lift * up[d] for d in range(3)), tuple(radial)
+    el = (v - 0.5) * np.pi
+    ce, se = np.cos(el), np.sin(el)
+    direction = tuple(ce * radial[d] + se * up[d] for d in range(3))
+    return tuple(np.float64(centre[d]) for d in range(3)), direction
 
 
 def _planar_bary(tri, p) -> np.ndarray:
