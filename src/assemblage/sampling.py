@@ -76,3 +76,42 @@ def corner_table(values: np.ndarray) -> np.ndarray:
 def bilinear(values: np.ndarray, u, v) -> np.ndarray:
     """Sample an (H, W) or (H, W, C) array at canvas points (u, v) in [0, 1]² (see `Bilinear`)."""
     return Bilinear(values.shape[:2], u, v)(values)
+
+
+def bilinear_grid(values: np.ndarray, u, v) -> np.ndarray:
+    """`bilinear(values, *np.meshgrid(u, v))` of an (H, W) or (H, W, C) array, computed
+    separably: (len(v), len(u)) (+ (C,)) float32.
+
+    Bilinear weights on a grid of points depend on the column (x) or the row (y) alone, so each
+    source row is interpolated along x once per column and the rows are then interpolated
+    along y: the same float32 operations as `Bilinear` in the same order (bit for bit), in
+    H·len(u) + len(v)·len(u) operations instead of gathers of four corners per point.
+    """
+    values = np.asarray(values)
+    h, w = values.shape[:2]
+    channels = values.shape[2:]
+    u = np.asarray(u, dtype=np.float32).reshape(-1)
+    v = np.asarray(v, dtype=np.float32).reshape(-1)
+    fx = np.clip(u * np.float32(w) - np.float32(0.5), 0, w - 1)
+    fy = np.clip(v * np.float32(h) - np.float32(0.5), 0, h - 1)
+    x0 = np.minimum(fx.astype(np.int32), max(w - 2, 0))
+    y0 = np.minimum(fy.astype(np.int32), max(h - 2, 0))
+    tx = fx - x0.astype(np.float32)
+    ty = fy - y0.astype(np.float32)
+    x1 = x0 + (1 if w > 1 else 0)
+    y1 = y0 + (1 if h > 1 else 0)
+    flat = values.astype(np.float32, copy=False)
+    # only the source rows some point reads, each interpolated along x at every column
+    rows = np.unique(np.concatenate([y0, y1]))
+    at = np.full(h, -1, dtype=np.intp)
+    at[rows] = np.arange(len(rows))
+    src = flat[rows]
+    if channels:
+        txc = tx.reshape(1, -1, *([1] * len(channels)))
+    else:
+        txc = tx[None, :]
+    a, b = src[:, x0], src[:, x1]
+    across = a + (b - a) * txc  # (rows, len(u)) (+ C): "top" and "bottom" of every point
+    top, bottom = across[at[y0]], across[at[y1]]
+    tyc = ty.reshape(-1, 1, *([1] * len(channels)))
+    return top + (bottom - top) * tyc

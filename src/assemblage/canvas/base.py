@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal, Protocol, runtime_checkable
 
@@ -100,6 +102,46 @@ class CanvasInfo:
         return cls(kind=kind, **values), rest
 
 
+class FeatureMaps(Mapping):
+    """A canvas' feature maps at one grid size, each made on first use: name → (n, n) float32
+    array (read-only), from name → a function of no arguments that makes it.
+
+    A genome that reads no curvature terminal then never pays for the curvature maps; what is
+    made once is kept (one maker runs at a time, so threads sharing the maps make each once).
+    `deferred` names the maps not made yet (evaluation domains read them only when a tree does).
+    """
+
+    def __init__(self, makers: Mapping[str, Callable[[], np.ndarray]]):
+        self._makers = dict(makers)
+        self._made: dict[str, np.ndarray] = {}
+        self._lock = threading.RLock()  # a maker may read another map
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        made = self._made.get(name)
+        if made is not None:
+            return made
+        if name not in self._makers:
+            raise KeyError(name)
+        with self._lock:
+            made = self._made.get(name)
+            if made is None:
+                made = np.asarray(self._makers[name](), dtype=np.float32)
+                made.flags.writeable = False
+                self._made[name] = made
+        return made
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._makers)
+
+    def __len__(self) -> int:
+        return len(self._makers)
+
+    @property
+    def deferred(self) -> tuple[str, ...]:
+        """Names of the maps not made yet."""
+        return tuple(k for k in self._makers if k not in self._made)
+
+
 @runtime_checkable
 class Canvas(Protocol):
     """An input that assemblages are built on: an image (`ImageCanvas`) or a mesh (`MeshCanvas`).
@@ -120,9 +162,10 @@ class Canvas(Protocol):
         """This canvas as data, recorded in every assemblage built on it."""
         ...
 
-    def feature_maps(self, n: int) -> dict[str, np.ndarray]:
+    def feature_maps(self, n: int) -> Mapping[str, np.ndarray]:
         """{"image", "getElliptical", "getHyperbolic": (n, n) float32 in [0, 1]}; entry [i, j]
-        at u = (j + 0.5)/n, v = (i + 0.5)/n."""
+        at u = (j + 0.5)/n, v = (i + 0.5)/n (a dict, or a `FeatureMaps` that makes each map
+        on first use)."""
         ...
 
     def place(self, u: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
@@ -140,4 +183,4 @@ class Canvas(Protocol):
         ...
 
 
-__all__ = ["Canvas", "CanvasInfo"]
+__all__ = ["Canvas", "CanvasInfo", "FeatureMaps"]

@@ -12,10 +12,10 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 from scipy import ndimage
 
-from assemblage.canvas.base import CanvasInfo
+from assemblage.canvas.base import CanvasInfo, FeatureMaps
 from assemblage.errors import InputError
 from assemblage.footprint import planar_coverage
-from assemblage.sampling import Bilinear, bilinear, corner_table
+from assemblage.sampling import Bilinear, bilinear, bilinear_grid, corner_table
 
 #: Largest image accepted, in pixels (a guard against decompression bombs and typos).
 MAX_PIXELS = 120_000_000
@@ -49,7 +49,7 @@ class ImageCanvas:
             luminance = self.rgb @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
         self.luminance = np.clip(np.asarray(luminance, dtype=np.float32), 0.0, 1.0)
         self.path = path
-        self._maps: dict[int, dict[str, np.ndarray]] = {}
+        self._maps: dict[int, FeatureMaps] = {}
         self._info: CanvasInfo | None = None
 
     # -- reading -----------------------------------------------------------------------------
@@ -205,24 +205,38 @@ class ImageCanvas:
         c = ((np.arange(n, dtype=np.float64) + 0.5) / n).astype(np.float32)
         return np.meshgrid(c, c)
 
-    def feature_maps(self, n: int) -> dict[str, np.ndarray]:
+    def feature_maps(self, n: int) -> FeatureMaps:
         """The terminals' maps at grid size n: `image`, `getElliptical`, `getHyperbolic`, each
-        (n, n) float32.
+        (n, n) float32, made on first use (a genome that reads no curvature never pays for it).
 
         `image` is the luminance sampled bilinearly at the grid centres. The curvature maps see the
         luminance as a height field: the determinant of the Hessian of the smoothed luminance is
         positive at bumps and dips (elliptical) and negative at saddles (hyperbolic); each part is
         divided by the 95th percentile of its non-zero values and clipped to [0, 1].
         """
-        if n not in self._maps:
-            u, v = self.grid(n)
-            image = self.sample(self.luminance, u, v)
-            elliptical, hyperbolic = height_field_curvature(image, sigma=max(1.0, n / 128))
-            maps = {"image": image, "getElliptical": elliptical, "getHyperbolic": hyperbolic}
-            for m in maps.values():
-                m.flags.writeable = False
-            self._maps[n] = maps
-        return self._maps[n]
+        maps = self._maps.get(n)
+        if maps is None:
+            c = ((np.arange(n, dtype=np.float64) + 0.5) / n).astype(np.float32)
+            parts: list = []
+
+            def curvature(i: int):
+                def make() -> np.ndarray:
+                    if not parts:  # both parts at once, the first time either is read
+                        sigma = max(1.0, n / 128)
+                        parts.extend(height_field_curvature(maps["image"], sigma=sigma))
+                    return parts[i]
+
+                return make
+
+            maps = FeatureMaps(
+                {
+                    "image": lambda: bilinear_grid(self.luminance, c, c),
+                    "getElliptical": curvature(0),
+                    "getHyperbolic": curvature(1),
+                }
+            )
+            maps = self._maps.setdefault(n, maps)  # another thread's, where it came first
+        return maps
 
 
 def height_field_curvature(height: np.ndarray, *, sigma: float) -> tuple[np.ndarray, np.ndarray]:

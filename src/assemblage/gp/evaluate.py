@@ -96,18 +96,21 @@ class Domain:
             "x": np.ascontiguousarray(np.broadcast_to(centres[None, :], (n, n))),
             "y": np.ascontiguousarray(np.broadcast_to(centres[:, None], (n, n))),
         }
-        given = {k.lower(): v for k, v in (maps or {}).items()}
-        unknown = set(given) - set(DEFAULT_MAP_VALUES)
+        maps = maps if maps is not None else {}
+        keys = {k.lower(): k for k in maps}
+        unknown = set(keys) - set(DEFAULT_MAP_VALUES)
         if unknown:
             raise ValueError(f"unknown feature maps: {', '.join(sorted(unknown))}")
+        # maps a lazy mapping has not made yet (`canvas.base.FeatureMaps.deferred`) are read
+        # when a tree first reads their terminal; the others are checked now
+        deferred = {k.lower() for k in getattr(maps, "deferred", ())}
+        self._pending = {name: (maps, keys[name]) for name in deferred if name in keys}
+        self._lock = threading.Lock()
         for name, default in DEFAULT_MAP_VALUES.items():
-            if name in given:
-                m = np.asarray(given[name], dtype=np.float32)
-                if m.shape != (n, n):
-                    raise ValueError(f"feature map {name!r} has shape {m.shape}, expected {(n, n)}")
-                if m.flags.writeable or not (m.min() >= 0.0 and m.max() <= 1.0):  # else: as is
-                    m = np.clip(np.nan_to_num(m, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
-                arrays[name] = m
+            if name in self._pending:
+                continue
+            if name in keys:
+                arrays[name] = self._checked(name, maps[keys[name]])
             else:
                 arrays[name] = np.full((n, n), default, dtype=np.float32)
         for a in arrays.values():
@@ -117,9 +120,31 @@ class Domain:
         self._window_means: np.ndarray | None = None
         self._padded_means: np.ndarray | None = None
 
+    def _checked(self, name: str, value) -> np.ndarray:
+        """A given map as the domain keeps it: (n, n) float32 in [0, 1], read-only."""
+        n = self.n
+        m = np.asarray(value, dtype=np.float32)
+        if m.shape != (n, n):
+            raise ValueError(f"feature map {name!r} has shape {m.shape}, expected {(n, n)}")
+        if m.flags.writeable or not (m.min() >= 0.0 and m.max() <= 1.0):  # else: as is
+            m = np.clip(np.nan_to_num(m, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+        if m.flags.writeable:
+            m.flags.writeable = False
+        return m
+
     def terminal(self, name: str) -> np.ndarray:
-        """The (n, n) float32 array of a named terminal (read-only)."""
-        return self._arrays[name]
+        """The (n, n) float32 array of a named terminal (read-only; a map the canvas makes on
+        first use is made now)."""
+        a = self._arrays.get(name)
+        if a is None and name in self._pending:
+            with self._lock:
+                a = self._arrays.get(name)
+                if a is None:
+                    maps, key = self._pending[name]
+                    a = self._arrays[name] = self._checked(name, maps[key])
+        if a is None:
+            raise KeyError(name)
+        return a
 
     @property
     def window_means(self) -> np.ndarray:
@@ -128,7 +153,7 @@ class Domain:
             n, m = self.n, self.avg_window
             sat = np.zeros((n + 1, n + 1), dtype=np.float64)
             np.cumsum(
-                np.cumsum(self._arrays["image"], axis=0, dtype=np.float64), axis=1, out=sat[1:, 1:]
+                np.cumsum(self.terminal("image"), axis=0, dtype=np.float64), axis=1, out=sat[1:, 1:]
             )
             idx = np.arange(n)
             lo = np.clip(idx - m // 2, 0, n)
@@ -181,15 +206,17 @@ def shared_domain(
     built once per canvas, grid size and window, not once per genome. The last
     `DOMAIN_CACHE_SIZE` domains are kept (they hold references to their maps).
     """
-    given = tuple(sorted((k.lower(), v) for k, v in (maps or {}).items()))
+    if getattr(maps, "deferred", None) is not None:
+        given = (("", maps),)  # a lazy mapping (`FeatureMaps`) is its own identity
+    else:
+        given = tuple(sorted((k.lower(), v) for k, v in (maps or {}).items()))
     key = (int(n), int(avg_window), tuple((k, id(v)) for k, v in given))
     with _domains_lock:
         hit = _domains.get(key)
         if hit is not None and all(a is b for (_, a), (_, b) in zip(hit[0], given, strict=True)):
             _domains.move_to_end(key)
             return hit[1]
-    domain = Domain(n, maps, avg_window=avg_window)
-    domain.window_means  # noqa: B018 - build the table once, outside the lock
+    domain = Domain(n, maps, avg_window=avg_window)  # its window means: when avg first runs
     with _domains_lock:
         _domains[key] = (given, domain)
         _domains.move_to_end(key)
@@ -431,6 +458,10 @@ class Program:
         ]
         self.vectors = [(i, kind[i], tokens[i]) for i in vectors]
         read = {k for i in order for k in children[i]}
+        #: terminal maps the row blocks read (the others are not fetched, nor made)
+        self.terminals_read = {
+            tokens[k] for k in read if isinstance(tokens[k], str) and tokens[k] in TERMINALS
+        }
         frontier = [j for j, i in enumerate(vectors) if i in read]
         self.frontier = [(j, kind[vectors[j]]) for j in frontier]
         location: dict[int, int] = dict(buffer_of)
@@ -467,7 +498,9 @@ class Program:
 
     def locations(self, blocks, results, vectors, r0: int, r1: int) -> list:
         """The values of every location for rows r0:r1 (views; constants as scalars)."""
-        terminals = [self.domain.terminal(t)[r0:r1] for t in TERMINALS]
+        terminals = [
+            self.domain.terminal(t)[r0:r1] if t in self.terminals_read else None for t in TERMINALS
+        ]
         read = [vectors[j] if k == COLUMN else vectors[j][r0:r1] for j, k in self.frontier]
         return [*blocks, *(r[r0:r1] for r in results), *terminals, *self.constants, *read]
 
