@@ -169,3 +169,27 @@ def test_huge_dimensions_are_refused_before_decoding(tmp_path):
     p.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IEND", b""))
     with pytest.raises(InputError, match="10,000,000,000 pixels is larger than the limit"):
         ImageCanvas.open(p)
+
+
+def test_feature_maps_are_made_on_first_use_and_kept(astronaut):
+    from assemblage import Genome
+    from assemblage.canvas.image import ImageCanvas
+    from assemblage.sampling import bilinear
+
+    fresh = ImageCanvas(astronaut.rgb, astronaut.luminance)
+    maps = fresh.feature_maps(48)
+    assert set(maps.deferred) == {"image", "getElliptical", "getHyperbolic"}
+    # a genome without curvature terminals leaves the curvature maps unmade
+    Genome.from_texts(
+        {"type": "image", "rotation": "x", "size": "0.5", "x": "x", "y": "y"}
+    ).evaluate(fresh, 48)
+    assert set(maps.deferred) == {"getElliptical", "getHyperbolic"}
+    c = ((np.arange(48, dtype=np.float64) + 0.5) / 48).astype(np.float32)
+    np.testing.assert_array_equal(maps["image"], bilinear(fresh.luminance, *np.meshgrid(c, c)))
+    elliptical = maps["getElliptical"]
+    assert maps.deferred == ("getHyperbolic",) and maps["getElliptical"] is elliptical  # once
+    want = height_field_curvature(maps["image"], sigma=1.0)
+    np.testing.assert_array_equal(elliptical, want[0])
+    np.testing.assert_array_equal(maps["getHyperbolic"], want[1])
+    assert not elliptical.flags.writeable
+    assert fresh.feature_maps(48) is maps and fresh.feature_maps(49) is not maps

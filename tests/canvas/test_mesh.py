@@ -499,3 +499,77 @@ def test_cli_takes_a_mesh_input(tmp_path):
         ],
     )
     assert r.exit_code == 1 and "LSCM needs a disk" in r.output
+
+
+# -- coverage tables -------------------------------------------------------------------------
+def _coverage_from_scratch(a, c, resolution=mesh_module.COVERAGE_RESOLUTION) -> float:
+    """Surface coverage computed without any of the canvas' tables (the definition)."""
+    from assemblage.footprint import footprints, rasterise
+
+    world, uv_area = c._p["world_area"], c._p["uv_area"]
+    density = np.where(uv_area > 0, world / np.where(uv_area > 0, uv_area, 1.0), 0.0)
+    g = (np.arange(resolution) + 0.5) / resolution
+    u, v = np.meshgrid(g, 1.0 - g)
+    face, _ = c.locate(u, v)
+    weight = np.where(face >= 0, density[np.maximum(face, 0)], 0.0)
+    where, obj = c.layout_point(a.uv[:, 0], a.uv[:, 1])
+    stretch = np.sqrt(uv_area[np.maximum(obj, 0)] / world[np.maximum(obj, 0)])
+    half, round_ = footprints(a)
+    mask, _ = rasterise(
+        where, half * stretch[:, None], round_, a.angle, ((0, 0), (1, 1)), resolution
+    )
+    return float((mask.reshape(-1) * weight).sum() / weight.sum())
+
+
+@pytest.mark.parametrize("placement", ["uv", "surface"])
+def test_coverage_tables_are_prepared_and_give_the_coverage_of_the_definition(
+    tmp_path, monkeypatch, placement
+):
+    monkeypatch.setenv("ASSEMBLAGE_CACHE", str(tmp_path / "cache"))
+    mesh_module._memory.clear()
+    c = MeshCanvas.open(MESHES / "hand_closed.obj", placement=placement)
+    assert "coverage_weight" in c._p  # part of the preparation, in the cache file too
+    (cached,) = (tmp_path / "cache" / "meshes").glob("*.npz")
+    with np.load(cached) as data:
+        np.testing.assert_array_equal(data["coverage_weight"], c.coverage_weights())
+    g = Genome.from_texts({**EVERY_CELL, "size": "+(0.2, *(0.6, x))", "x": "*(x, 0.9)"})
+    a = assemble(g, c, ObjectLibrary.default(), n=40)
+    b = assemble(Genome.from_texts(EVERY_CELL), c, ObjectLibrary.default(), n=24)
+    assert a.coverage == pytest.approx(_coverage_from_scratch(a, c), abs=1e-12)
+    # `a` was placed before `b`: its points are looked up again, to the same coverage
+    assert c.coverage(a) == a.coverage and c.coverage(b) == b.coverage
+    moved = assemble(g, c, ObjectLibrary.default(), n=40)
+    moved.uv[:, 0] *= 0.5  # what `place` found no longer applies
+    assert c.coverage(moved) == pytest.approx(_coverage_from_scratch(moved, c), abs=1e-12)
+    assert c.coverage(a, 100) == pytest.approx(_coverage_from_scratch(a, c, 100), abs=1e-12)
+    assert c.coverage_weights(100) is c.coverage_weights(100)
+
+
+def test_a_cache_file_without_coverage_weights_still_gives_the_same_coverage(tmp_path, monkeypatch):
+    monkeypatch.setenv("ASSEMBLAGE_CACHE", str(tmp_path / "cache"))
+    mesh_module._memory.clear()
+    c = MeshCanvas.open(MESHES / "hand_closed.obj", placement="uv")
+    a = assemble(Genome.from_texts(EVERY_CELL), c, ObjectLibrary.default(), n=32)
+    (cached,) = (tmp_path / "cache" / "meshes").glob("*.npz")
+    with np.load(cached) as data:
+        older = {k: data[k] for k in data.files if k != "coverage_weight"}
+    np.savez(cached, **older)  # as written before the weights were prepared
+    mesh_module._memory.clear()
+    again = MeshCanvas.open(MESHES / "hand_closed.obj", placement="uv")
+    assert "coverage_weight" not in again._p or again._p is not c._p
+    b = assemble(Genome.from_texts(EVERY_CELL), again, ObjectLibrary.default(), n=32)
+    assert b.coverage == a.coverage
+    np.testing.assert_array_equal(again.coverage_weights(), c.coverage_weights())
+
+
+def test_locator_grids_of_any_fineness_locate_alike():
+    from assemblage.canvas.locate import TriangleLocator
+
+    c = MeshCanvas.open(MESHES / "spot_triangulated.obj", placement="uv")
+    rng = np.random.default_rng(5)
+    points = np.concatenate([rng.random((20000, 2)), c.layout[:500].mean(1), c.layout[:500, 0]])
+    want = c.locator.locate(points)
+    for cells in (1, 7, 64, 900):
+        got = TriangleLocator(c.layout, cells=cells).locate(points)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])

@@ -288,3 +288,31 @@ def test_shared_domains_follow_the_arrays_not_their_values():
     for k in range(ENGINE.DOMAIN_CACHE_SIZE + 1):
         shared_domain(8, {"image": image}, avg_window=k + 1)
     assert len(ENGINE._domains) <= ENGINE.DOMAIN_CACHE_SIZE
+
+
+def test_a_domain_reads_lazy_maps_only_for_the_terminals_its_trees_read():
+    from assemblage.canvas.base import FeatureMaps
+
+    rng = np.random.default_rng(3)
+    arrays = {name: rng.random((16, 16)).astype(np.float32) for name in ("image", "getHyperbolic")}
+    made: list[str] = []
+
+    def maker(name):
+        def make():
+            made.append(name)
+            return arrays[name]
+
+        return make
+
+    lazy = FeatureMaps({name: maker(name) for name in arrays})
+    d = shared_domain(16, lazy)
+    assert shared_domain(16, lazy) is d and made == []
+    eager = Domain(16, {name: a.copy() for name, a in arrays.items()})
+    first = parse("+(x, *(y, 2))")
+    assert np.array_equal(evaluate(first, d), evaluate(first, eager)) and made == []
+    second = parse("+(getHyperbolic, avg(x, y))")
+    assert np.array_equal(evaluate(second, d), evaluate(second, eager))
+    assert made == ["image", "getHyperbolic"]  # avg's window means read the image
+    evaluate(second, d)
+    assert made == ["image", "getHyperbolic"]  # made once
+    assert np.array_equal(d.terminal("getelliptical"), eager.terminal("getelliptical"))
