@@ -3,9 +3,12 @@
 Prints, side by side in one run, for an image canvas at each grid size: the first `assemble` at a
 new n (the canvas opened fresh), a warm one, a 320×240 preview, the `.pov` write and the `.glb`
 export, with the ratio of each row to the one before (the cost per object should stay flat:
-1M/262k ≤ 4.5). Then POV-Ray renders single vs sliced: the total CPU of 4 slices on 2 workers
-(per-slice scenes, `render.farm.cull`) against one single run of the same scene and settings,
-at 120k and 1M objects, and whether the merged image is bit-identical.
+1M/262k ≤ 4.5); the first and warm `assemble` on a prepared mesh (Spot, surface placement: every
+grid point lands; prepared once into a temporary cache, re-opened fresh for the first call) and
+its ratio to the image's (target ≤ 2×); and the peak memory of one process that assembles and
+previews at n = 1024 (target ≤ 1 GB). Then POV-Ray renders single vs sliced: the total CPU of
+4 slices on 2 workers (per-slice scenes, `render.farm.cull`) against one single run of the same
+scene and settings, at 120k and 1M objects, and whether the merged image is bit-identical.
 
     .venv/bin/python benchmarks/bench_scale.py                   # 65k, 262k, 1M; renders 1280×720
     .venv/bin/python benchmarks/bench_scale.py --big             # also 4M objects (~8 GB free)
@@ -36,6 +39,23 @@ DENSE = {
     "y": "+(y, *(0.01, cos(*(30, x))))",
 }
 TARGETS = {"first": 0.300, "warm": 0.150, "preview": 0.300, "glb": 0.500}
+#: A prepared mesh of the test data: the mesh rows' canvas.
+MESH = HERE.parent / "tests" / "data" / "meshes" / "spot_triangulated.obj"
+TARGET_MESH_RATIO, TARGET_PEAK_BYTES = 2.0, 1 << 30
+#: One process: open, assemble and preview at n = 1024; prints its peak resident memory in bytes.
+PEAK_SCRIPT = """
+import resource, sys
+from assemblage import Genome, ImageCanvas
+from assemblage.assemble import assemble
+from assemblage.defaults import bundled_image
+from assemblage.render.preview import render_preview
+a = assemble(Genome.from_texts(DENSE), ImageCanvas.open(bundled_image()), None, 1024)
+try:
+    render_preview(a, (320, 240))
+except Exception as e:  # no OpenGL here: the assembly's peak alone
+    print("preview unavailable:", e, file=sys.stderr)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+"""
 
 
 def children_cpu() -> float:
@@ -76,6 +96,7 @@ def steps(n: int, folder: Path) -> dict:
     pov = seconds(lambda: write_scene(a, folder / "s.pov", size=(1280, 720)))
     glb = median([seconds(lambda: write_gltf(a, folder / "a.glb")) for _ in range(3)])
     (folder / "s.pov").unlink(missing_ok=True)
+    mesh_first, mesh_warm = mesh_steps(n, genome)
     return {
         "objects": len(a),
         "first": first,
@@ -83,7 +104,33 @@ def steps(n: int, folder: Path) -> dict:
         "preview": preview,
         "pov": pov,
         "glb": glb,
+        "mesh first": mesh_first,
+        "mesh warm": mesh_warm,
     }
+
+
+def mesh_steps(n: int, genome) -> tuple[float, float]:
+    """Seconds of the first and a warm `assemble` at n on a prepared mesh (opened fresh: the
+    first call pays its feature maps at n; the preparation is cached before)."""
+    from assemblage import MeshCanvas
+    from assemblage.assemble import assemble
+
+    canvas = MeshCanvas.open(MESH, placement="surface")  # from the cache `main` set up
+    genome.evaluate(canvas, 64)
+    first = seconds(lambda: assemble(genome, canvas, None, n))
+    warm = median([seconds(lambda: assemble(genome, canvas, None, n)) for _ in range(3)])
+    return first, warm
+
+
+def peak_memory() -> int:
+    """Peak resident bytes of a fresh process that assembles and previews 1M objects."""
+    import subprocess
+
+    code = f"DENSE = {DENSE!r}\n{PEAK_SCRIPT}"
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=600
+    )
+    return int(out.stdout.split()[-1])
 
 
 def sliced_vs_single(n: int, size: tuple[int, int], quality: str, folder: Path) -> dict:
@@ -130,7 +177,18 @@ def main(argv: list[str] | None = None) -> list[Check]:
     checks: list[Check] = []
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
         folder = Path(tmp)
-        rows = [steps(n, folder) for n in sizes]
+        previous = os.environ.get("ASSEMBLAGE_CACHE")
+        os.environ["ASSEMBLAGE_CACHE"] = str(folder / "cache")
+        try:
+            from assemblage import MeshCanvas
+
+            MeshCanvas.open(MESH, placement="surface")  # prepared once, before any timing
+            rows = [steps(n, folder) for n in sizes]
+        finally:
+            if previous is None:
+                os.environ.pop("ASSEMBLAGE_CACHE", None)
+            else:
+                os.environ["ASSEMBLAGE_CACHE"] = previous
         keys = ("first", "warm", "preview", "pov", "glb")
         lines = []
         for i, (n, row) in enumerate(zip(sizes, rows, strict=True)):
@@ -146,9 +204,37 @@ def main(argv: list[str] | None = None) -> list[Check]:
                 lines,
             )
         )
+        lines = []
+        for n, row in zip(sizes, rows, strict=True):
+            ratio = row["mesh warm"] / row["warm"]
+            lines.append(
+                [n, f"{row['mesh first'] * 1000:.0f} ms", f"{row['mesh warm'] * 1000:.0f} ms"]
+                + [f"{ratio:.2f}×"]
+            )
+        print(f"\n  prepared mesh ({MESH.name}, surface placement), the same genome")
+        print(table(["n", "first assemble", "warm", "warm / image's"], lines))
         at = {n: row for n, row in zip(sizes, rows, strict=True)}
         if 1024 in at:
             big = at[1024]
+            for key in ("first", "warm"):
+                ratio = big[f"mesh {key}"] / big[key]
+                checks.append(
+                    Check(
+                        f"1M objects on a prepared mesh: {key} assemble "
+                        f"{big[f'mesh {key}'] * 1000:.0f} ms, {ratio:.2f}× the image's ≤ "
+                        f"{TARGET_MESH_RATIO:.0f}×",
+                        ratio <= TARGET_MESH_RATIO,
+                    )
+                )
+            peak = peak_memory()
+            print(f"\n  peak memory of assemble + preview at n = 1024: {peak / 2**20:.0f} MiB")
+            checks.append(
+                Check(
+                    f"1M objects: peak memory of assemble + preview {peak / 2**20:.0f} MiB ≤ "
+                    f"{TARGET_PEAK_BYTES / 2**20:.0f} MiB",
+                    peak <= TARGET_PEAK_BYTES,
+                )
+            )
             for key, limit in TARGETS.items():
                 checks.append(
                     Check(
