@@ -3,6 +3,7 @@
 Every canvas implements `Canvas` (canvas/base.py), which `assemble` and the renderers rely on:
 
     feature_maps(n) -> {"image", "getElliptical", "getHyperbolic": (n, n) float32 in [0, 1]}
+                       (a mapping; an image's `FeatureMaps` makes each map on first use)
     place(u, v)     -> {"position" (k, 3), "normal" (k, 3) unit, "tangent" (k, 3) unit ⟂ normal
                         (the zero-angle direction), "colour" (k, 3) in [0, 1] or NaN,
                         "valid" (k,) bool}
