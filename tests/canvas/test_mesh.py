@@ -573,3 +573,18 @@ def test_locator_grids_of_any_fineness_locate_alike():
         got = TriangleLocator(c.layout, cells=cells).locate(points)
         np.testing.assert_array_equal(got[0], want[0])
         np.testing.assert_array_equal(got[1], want[1])
+
+
+def test_mesh_feature_maps_are_made_on_first_use_and_once(canvas):
+    c = canvas("plane_holes.obj")
+    maps = c.feature_maps(24)
+    assert set(maps.deferred) == {"image", "getElliptical", "getHyperbolic"}
+    image = maps["image"]
+    assert set(maps.deferred) == {"getElliptical", "getHyperbolic"} and maps["image"] is image
+    face, bary = c.lookup(*np.meshgrid((np.arange(24) + 0.5) / 24, (np.arange(24) + 0.5) / 24))
+    inside = face >= 0
+    want = np.einsum("kc,kc->k", bary, c._p["elliptical"][c.faces[np.maximum(face, 0)]])
+    want = np.where(inside, np.clip(want, 0, 1), 0).astype(np.float32).reshape(24, 24)
+    np.testing.assert_array_equal(maps["getElliptical"], want)
+    assert maps["getHyperbolic"].shape == (24, 24) and maps.deferred == ()
+    assert c.feature_maps(24) is maps

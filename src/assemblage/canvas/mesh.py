@@ -23,7 +23,7 @@ import numpy as np
 from assemblage import geometry
 from assemblage.canvas import curvature as _curvature
 from assemblage.canvas import placement as _placement
-from assemblage.canvas.base import CanvasInfo
+from assemblage.canvas.base import CanvasInfo, FeatureMaps
 from assemblage.canvas.locate import TriangleLocator
 from assemblage.canvas.meshio import SUFFIXES, content_hash, read_mesh, topology
 from assemblage.canvas.uvlayout import METHODS, parametrise, signed_areas
@@ -110,7 +110,7 @@ class MeshCanvas:
         self.curvature = prepared["curvature"]
         self.boundary = prepared["boundary"]
         self.locator = TriangleLocator.from_arrays(prepared)
-        self._maps: dict[int, dict[str, np.ndarray]] = {}
+        self._maps: dict[int, FeatureMaps] = {}
         # coverage's raster cell weights by raster side; where the last placed points landed
         self._weights: dict[int, np.ndarray] = {}
         self._placed: tuple | None = None
@@ -431,7 +431,7 @@ class MeshCanvas:
         return tables
 
     # -- maps --------------------------------------------------------------------------------
-    def feature_maps(self, n: int) -> dict[str, np.ndarray]:
+    def feature_maps(self, n: int) -> FeatureMaps:
         """The terminals' maps at grid size n, each (n, n) float32 in [0, 1]; entry [i, j] is at
         u = (j + 0.5)/n, v = (i + 0.5)/n and samples the surface point that canvas point lands
         on under this canvas' placement.
@@ -442,37 +442,55 @@ class MeshCanvas:
         texture or vertex colours, 0.5 where the mesh has neither; outside the layout each cell
         takes the value of the nearest cell inside it (so window averages see no false edge).
         """
-        if n not in self._maps:
-            c = (np.arange(n, dtype=np.float64) + 0.5) / n
-            u, v = np.meshgrid(c, c)
-            face, bary = self.lookup(u, v)
-            inside = face >= 0
-            f = np.where(inside, face, 0)
-            corners = self.faces[f]
+        maps = self._maps.get(n)
+        if maps is None:
+            grid: list = []  # where the grid centres land, found once for all three maps
 
-            def vertex_map(values: np.ndarray) -> np.ndarray:
-                out = np.einsum("kc,kc->k", bary, values[corners].astype(np.float64))
-                return (
-                    np.where(inside, np.clip(out, 0.0, 1.0), 0.0).astype(np.float32).reshape(n, n)
-                )
+            def landing():
+                if not grid:
+                    c = (np.arange(n, dtype=np.float64) + 0.5) / n
+                    face, bary = self.lookup(*np.meshgrid(c, c))
+                    inside = face >= 0
+                    f = np.where(inside, face, 0)
+                    grid.extend((inside, f, bary))
+                return grid
 
-            image = self._luminance(f, bary)
-            if inside.any() and not inside.all():
-                from scipy import ndimage
+            def made(value: np.ndarray) -> np.ndarray:
+                if len(maps.deferred) <= 1:  # the last of the three: the landing is not needed
+                    grid.clear()
+                return value
 
-                _, (ri, ci) = ndimage.distance_transform_edt(
-                    ~inside.reshape(n, n), return_indices=True
-                )
-                image = image.reshape(n, n)[ri, ci].reshape(-1)
-            maps = {
-                "image": np.clip(image, 0.0, 1.0).astype(np.float32).reshape(n, n),
-                "getElliptical": vertex_map(self._p["elliptical"]),
-                "getHyperbolic": vertex_map(self._p["hyperbolic"]),
-            }
-            for m in maps.values():
-                m.flags.writeable = False
-            self._maps[n] = maps
-        return self._maps[n]
+            def vertex_map(name: str):
+                def make() -> np.ndarray:
+                    inside, f, bary = landing()
+                    values = self._p[name][self.faces[f]].astype(np.float64)
+                    out = np.einsum("kc,kc->k", bary, values)
+                    clipped = np.where(inside, np.clip(out, 0.0, 1.0), 0.0)
+                    return made(clipped.astype(np.float32).reshape(n, n))
+
+                return make
+
+            def image() -> np.ndarray:
+                inside, f, bary = landing()
+                lum = self._luminance(f, bary)
+                if inside.any() and not inside.all():
+                    from scipy import ndimage
+
+                    _, (ri, ci) = ndimage.distance_transform_edt(
+                        ~inside.reshape(n, n), return_indices=True
+                    )
+                    lum = lum.reshape(n, n)[ri, ci].reshape(-1)
+                return made(np.clip(lum, 0.0, 1.0).astype(np.float32).reshape(n, n))
+
+            maps = FeatureMaps(
+                {
+                    "image": image,
+                    "getElliptical": vertex_map("elliptical"),
+                    "getHyperbolic": vertex_map("hyperbolic"),
+                }
+            )
+            maps = self._maps.setdefault(n, maps)  # another thread's, where it came first
+        return maps
 
     def layout_mask(self, n: int) -> np.ndarray:
         """(n, n) bool: grid cells whose centre lands on the surface (row i at v = (i + 0.5)/n):
