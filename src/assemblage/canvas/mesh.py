@@ -23,7 +23,7 @@ import numpy as np
 from assemblage import geometry
 from assemblage.canvas import curvature as _curvature
 from assemblage.canvas import placement as _placement
-from assemblage.canvas.base import CanvasInfo
+from assemblage.canvas.base import CanvasInfo, FeatureMaps
 from assemblage.canvas.locate import TriangleLocator
 from assemblage.canvas.meshio import SUFFIXES, content_hash, read_mesh, topology
 from assemblage.canvas.uvlayout import METHODS, parametrise, signed_areas
@@ -35,6 +35,9 @@ from assemblage.sampling import bilinear
 PREPARATION_VERSION = 2
 #: Prepared meshes kept in memory per process (re-opening one of them costs a hash of the file).
 MEMORY_CACHE = 8
+#: Raster side of `coverage` whose cell weights are part of the preparation (other sides are
+#: built on first use and kept with the canvas).
+COVERAGE_RESOLUTION = 384
 #: Luminance weights of Pillow's "L" conversion.
 LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
@@ -107,7 +110,10 @@ class MeshCanvas:
         self.curvature = prepared["curvature"]
         self.boundary = prepared["boundary"]
         self.locator = TriangleLocator.from_arrays(prepared)
-        self._maps: dict[int, dict[str, np.ndarray]] = {}
+        self._maps: dict[int, FeatureMaps] = {}
+        # coverage's raster cell weights by raster side; where the last placed points landed
+        self._weights: dict[int, np.ndarray] = {}
+        self._placed: tuple | None = None
         tex = prepared.get("texture")
         self._texture = None if tex is None or tex.size == 0 else tex.astype(np.float32) / 255.0
         lum = prepared.get("texture_luminance")
@@ -273,10 +279,47 @@ class MeshCanvas:
             )
         return self._model_colours
 
-    def coverage(self, assemblage, resolution: int = 384) -> float:
+    def coverage(self, assemblage, resolution: int = COVERAGE_RESOLUTION) -> float:
         """Fraction of the surface area covered by the assemblage's footprints
         (`surface_coverage`)."""
         return surface_coverage(assemblage, self, resolution)
+
+    def coverage_weights(self, resolution: int = COVERAGE_RESOLUTION) -> np.ndarray:
+        """(resolution², ) float64, read-only: the surface area per layout area of the face under
+        each cell centre of coverage's raster over the unit square (row 0 at v = 1), 0 outside
+        the layout. Part of the preparation at `COVERAGE_RESOLUTION` (a cache file written
+        before it had them computes them on first use); other sides are built on first use."""
+        resolution = int(resolution)
+        w = self._weights.get(resolution)
+        if w is None:
+            if resolution == COVERAGE_RESOLUTION:
+                w = self._p.get("coverage_weight")
+            if w is None or w.size != resolution * resolution:
+                w = coverage_weights(
+                    self.locator, self._p["world_area"], self._p["uv_area"], resolution
+                )
+                if resolution == COVERAGE_RESOLUTION:
+                    self._p["coverage_weight"] = w  # kept with the prepared arrays in memory
+            w = np.asarray(w, dtype=np.float64)
+            w.flags.writeable = False
+            self._weights[resolution] = w
+        return w
+
+    def landed(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Face (k,) and barycentrics (k, 3) where canvas points uv (k, 2) land, as `lookup`,
+        taken from the last `place` call when it placed exactly these float32 points (as
+        `assemble` does just before it computes the coverage); else looked up."""
+        uv = np.asarray(uv)
+        last = self._placed
+        if (
+            last is not None
+            and uv.dtype == np.float32
+            and uv.shape == (len(last[0]), 2)
+            and np.array_equal(uv[:, 0], last[0])
+            and np.array_equal(uv[:, 1], last[1])
+        ):
+            return last[2], last[3]
+        return self.lookup(uv[:, 0], uv[:, 1])
 
     def locate(self, u, v) -> tuple[np.ndarray, np.ndarray]:
         """Face (k,) int64 (-1 outside the layout) and barycentrics (k, 3) of layout points."""
@@ -292,7 +335,9 @@ class MeshCanvas:
         if self.placement == "uv":
             return self.locate(u, v)
         if self.placement == "surface":
-            return _placement.locate_surface(self._tables, self.layout, u, v)
+            if getattr(self, "_surface_queries", None) is None:
+                self._surface_queries = _placement.surface_queries(self._tables, self.layout)
+            return _placement.locate_surface(self._tables, self.layout, u, v, self._surface_queries)
         if getattr(self, "_planes", None) is None:
             self._planes = _placement.face_planes(self.vertices, self.faces)
         return _placement.locate_rays(self.placement, self._tables, self._planes, u, v)
@@ -315,11 +360,18 @@ class MeshCanvas:
         """
         face, bary = self.lookup(u, v)
         valid = face >= 0
-        at = np.flatnonzero(valid)
-        f, bary = face[at], bary[at]
-        corners = self.faces[f]
-        position = np.einsum("kc,kcd->kd", bary, self.vertices[corners])
+        everywhere = bool(valid.all())  # every mode but "uv" places every point
+        at = None if everywhere else np.flatnonzero(valid)
+        f, bary = (face, bary) if everywhere else (face[at], bary[at])
+        u, v = np.asarray(u), np.asarray(v)
+        if u.dtype == np.float32 and v.dtype == np.float32 and u.shape == v.shape == face.shape:
+            kept = (u, v) if everywhere else (u[at], v[at])
+            self._placed = (*kept, f, bary)  # one assignment: safe beside other threads
+        tables = self._face_tables()
+        position = np.einsum("kc,kcd->kd", bary, tables["corners"][f])
+        around_axis = self.placement in ("cylindrical", "spherical")
         if self.smooth_normals:
+            corners = self.faces[f]
             normal = geometry.unit(
                 np.einsum("kc,kcd->kd", bary, self.vertex_normal[corners]), self.face_normal[f]
             )
@@ -327,15 +379,27 @@ class MeshCanvas:
             tangent = geometry.unit(
                 t - (t * normal).sum(1, keepdims=True) * normal, _any_perpendicular(normal)
             )
-        else:
-            normal = self.face_normal[f]
-            tangent = self.face_tangent[f]
-        if self.placement in ("cylindrical", "spherical"):
+        elif around_axis:
+            normal = self.face_normal[f]  # float64: the azimuthal tangent is projected with it
+            tangent = tables["tangent32"][f]
+        else:  # float32 copies of the face tables: the same values as a cast of the gather
+            normal = tables["normal32"][f]
+            tangent = tables["tangent32"][f]
+        if around_axis:
             # the zero-angle direction follows x: growing angle around the up axis
             around, ok = _placement.azimuthal_tangent(
                 position, normal, self._tables["ray_centre"], self._tables["ray_basis"]
             )
-            tangent = np.where(ok[:, None], around, tangent)
+            tangent = np.where(ok[:, None], around.astype(np.float32), tangent)
+        colour = self._colour(f, bary)
+        if everywhere:
+            return {
+                "position": position.astype(np.float32),
+                "normal": normal.astype(np.float32, copy=False),
+                "tangent": tangent.astype(np.float32, copy=False),
+                "colour": colour.astype(np.float32, copy=False),
+                "valid": valid,
+            }
         k = len(face)
         out = {
             "position": np.zeros((k, 3), np.float32),
@@ -347,14 +411,27 @@ class MeshCanvas:
             ("position", position),
             ("normal", normal),
             ("tangent", tangent),
-            ("colour", self._colour(f, bary)),
+            ("colour", colour),
         ):
             out[name][at] = values
         out["valid"] = valid
         return out
 
+    def _face_tables(self) -> dict[str, np.ndarray]:
+        """Per-face rows that `place` gathers, built on first use: "corners" (f, 3, 3)
+        corner positions, "normal32" and "tangent32" (f, 3) float32 face normal and tangent."""
+        tables = getattr(self, "_per_face", None)
+        if tables is None:
+            tables = {
+                "corners": np.ascontiguousarray(self.vertices[self.faces]),
+                "normal32": self.face_normal.astype(np.float32),
+                "tangent32": self.face_tangent.astype(np.float32),
+            }
+            self._per_face = tables
+        return tables
+
     # -- maps --------------------------------------------------------------------------------
-    def feature_maps(self, n: int) -> dict[str, np.ndarray]:
+    def feature_maps(self, n: int) -> FeatureMaps:
         """The terminals' maps at grid size n, each (n, n) float32 in [0, 1]; entry [i, j] is at
         u = (j + 0.5)/n, v = (i + 0.5)/n and samples the surface point that canvas point lands
         on under this canvas' placement.
@@ -365,37 +442,55 @@ class MeshCanvas:
         texture or vertex colours, 0.5 where the mesh has neither; outside the layout each cell
         takes the value of the nearest cell inside it (so window averages see no false edge).
         """
-        if n not in self._maps:
-            c = (np.arange(n, dtype=np.float64) + 0.5) / n
-            u, v = np.meshgrid(c, c)
-            face, bary = self.lookup(u, v)
-            inside = face >= 0
-            f = np.where(inside, face, 0)
-            corners = self.faces[f]
+        maps = self._maps.get(n)
+        if maps is None:
+            grid: list = []  # where the grid centres land, found once for all three maps
 
-            def vertex_map(values: np.ndarray) -> np.ndarray:
-                out = np.einsum("kc,kc->k", bary, values[corners].astype(np.float64))
-                return (
-                    np.where(inside, np.clip(out, 0.0, 1.0), 0.0).astype(np.float32).reshape(n, n)
-                )
+            def landing():
+                if not grid:
+                    c = (np.arange(n, dtype=np.float64) + 0.5) / n
+                    face, bary = self.lookup(*np.meshgrid(c, c))
+                    inside = face >= 0
+                    f = np.where(inside, face, 0)
+                    grid.extend((inside, f, bary))
+                return grid
 
-            image = self._luminance(f, bary)
-            if inside.any() and not inside.all():
-                from scipy import ndimage
+            def made(value: np.ndarray) -> np.ndarray:
+                if len(maps.deferred) <= 1:  # the last of the three: the landing is not needed
+                    grid.clear()
+                return value
 
-                _, (ri, ci) = ndimage.distance_transform_edt(
-                    ~inside.reshape(n, n), return_indices=True
-                )
-                image = image.reshape(n, n)[ri, ci].reshape(-1)
-            maps = {
-                "image": np.clip(image, 0.0, 1.0).astype(np.float32).reshape(n, n),
-                "getElliptical": vertex_map(self._p["elliptical"]),
-                "getHyperbolic": vertex_map(self._p["hyperbolic"]),
-            }
-            for m in maps.values():
-                m.flags.writeable = False
-            self._maps[n] = maps
-        return self._maps[n]
+            def vertex_map(name: str):
+                def make() -> np.ndarray:
+                    inside, f, bary = landing()
+                    values = self._p[name][self.faces[f]].astype(np.float64)
+                    out = np.einsum("kc,kc->k", bary, values)
+                    clipped = np.where(inside, np.clip(out, 0.0, 1.0), 0.0)
+                    return made(clipped.astype(np.float32).reshape(n, n))
+
+                return make
+
+            def image() -> np.ndarray:
+                inside, f, bary = landing()
+                lum = self._luminance(f, bary)
+                if inside.any() and not inside.all():
+                    from scipy import ndimage
+
+                    _, (ri, ci) = ndimage.distance_transform_edt(
+                        ~inside.reshape(n, n), return_indices=True
+                    )
+                    lum = lum.reshape(n, n)[ri, ci].reshape(-1)
+                return made(np.clip(lum, 0.0, 1.0).astype(np.float32).reshape(n, n))
+
+            maps = FeatureMaps(
+                {
+                    "image": image,
+                    "getElliptical": vertex_map("elliptical"),
+                    "getHyperbolic": vertex_map("hyperbolic"),
+                }
+            )
+            maps = self._maps.setdefault(n, maps)  # another thread's, where it came first
+        return maps
 
     def layout_mask(self, n: int) -> np.ndarray:
         """(n, n) bool: grid cells whose centre lands on the surface (row i at v = (i + 0.5)/n):
@@ -492,6 +587,9 @@ def prepare(
     k, boundary = _curvature.gaussian_curvature(v, f)
     elliptical, hyperbolic = _curvature.curvature_parts(k)
     locator = TriangleLocator(tri)
+    step(0.9, "coverage table")
+    uv_area = np.abs(signed_areas(tri))
+    weight = coverage_weights(locator, world_area, uv_area, COVERAGE_RESOLUTION)
     report = {
         "method": layout.method,
         "used_fraction": layout.used_fraction,
@@ -514,7 +612,6 @@ def prepare(
         from PIL import Image
 
         luminance = np.asarray(Image.fromarray(mesh.texture).convert("L"), dtype=np.uint8)
-    uv_area = np.abs(signed_areas(tri))
     return {
         "vertices": v,
         "faces": f,
@@ -528,6 +625,7 @@ def prepare(
         "hyperbolic": hyperbolic,
         "world_area": world_area,
         "uv_area": uv_area,
+        "coverage_weight": weight,
         "tex_uv": mesh.tex_uv if mesh.tex_uv is not None else np.zeros((0, 3, 2)),
         "corner_colour": mesh.corner_colour
         if mesh.corner_colour is not None
@@ -624,7 +722,21 @@ def _write_cache(file: Path, prepared: dict) -> None:
 
 
 # -- coverage --------------------------------------------------------------------------------
-def surface_coverage(assemblage, canvas: MeshCanvas, resolution: int = 384) -> float:
+def coverage_weights(locator, world_area, uv_area, resolution: int) -> np.ndarray:
+    """(resolution², ) float64: the surface area per layout area of the face whose layout
+    triangle holds each cell centre of a raster over the unit square (row 0 at v = 1), 0 where
+    no triangle does; `locator` is the layout's `TriangleLocator`."""
+    density = np.where(uv_area > 0, world_area / np.where(uv_area > 0, uv_area, 1.0), 0.0)
+    c = (np.arange(resolution, dtype=np.float64) + 0.5) / resolution
+    u, v = np.meshgrid(c, 1.0 - c)  # raster row 0 is the top of the square, v = 1
+    cell_face, _ = locator.locate(np.stack([u.ravel(), v.ravel()], axis=1))
+    inside = cell_face >= 0
+    return np.where(inside, density[np.where(inside, cell_face, 0)], 0.0)
+
+
+def surface_coverage(
+    assemblage, canvas: MeshCanvas, resolution: int = COVERAGE_RESOLUTION
+) -> float:
     """Fraction of the mesh's surface area covered by the objects' footprints.
 
     Computed in UV space: each footprint (the library object's box or disc, turned by `angle`)
@@ -632,23 +744,22 @@ def surface_coverage(assemblage, canvas: MeshCanvas, resolution: int = 384) -> f
     rasterised over the unit square at `resolution`²; each raster cell inside the layout is then
     weighted by the world area per UV area of its face, so the result is a fraction of the surface,
     not of the layout. `canvas` is the mesh the assemblage was built on.
+
+    The cell weights are a table of the canvas (`MeshCanvas.coverage_weights`, prepared with
+    the mesh), and where the objects landed is what `place` found for them, so a call costs
+    the rasterisation of the footprints.
     """
     a = assemblage
     world, uvarea = canvas._p["world_area"], canvas._p["uv_area"]
-    density = np.where(
-        uvarea > 0, world / np.where(uvarea > 0, uvarea, 1.0), 0.0
-    )  # world per uv area
-    c = (np.arange(resolution, dtype=np.float64) + 0.5) / resolution
-    u, v = np.meshgrid(c, 1.0 - c)  # raster row 0 is the top of the square, v = 1
-    cell_face, _ = canvas.locate(u, v)
-    inside = cell_face >= 0
-    weight = np.where(inside, density[np.where(inside, cell_face, 0)], 0.0)
-    if not weight.sum() > 0:
+    weight = canvas.coverage_weights(resolution)
+    total = weight.sum()
+    if not total > 0:
         return 0.0
     if not len(a):
         return 0.0
-    where, obj_face = canvas.layout_point(a.uv[:, 0], a.uv[:, 1])
+    obj_face, bary = canvas.landed(a.uv)
     at = np.maximum(obj_face, 0)
+    where = np.einsum("kc,kcd->kd", bary, canvas.layout[at])
     stretch = np.where(
         obj_face >= 0, np.sqrt(uvarea[at] / world[at]), 0.0
     )  # world > 0 on every face
@@ -656,7 +767,14 @@ def surface_coverage(assemblage, canvas: MeshCanvas, resolution: int = 384) -> f
     mask, _ = rasterise(
         where, half * stretch[:, None], round_, a.angle, ((0.0, 0.0), (1.0, 1.0)), resolution
     )
-    return float((mask.reshape(-1) * weight).sum() / weight.sum())
+    return float((mask.reshape(-1) * weight).sum() / total)
 
 
-__all__ = ["MeshCanvas", "SUFFIXES", "cache_dir", "prepare", "surface_coverage"]
+__all__ = [
+    "MeshCanvas",
+    "SUFFIXES",
+    "cache_dir",
+    "coverage_weights",
+    "prepare",
+    "surface_coverage",
+]
