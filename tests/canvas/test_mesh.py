@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -416,15 +414,15 @@ def test_bad_meshes_give_one_clear_line(tmp_path, name, content, message):
 def test_second_open_reads_the_cache_and_gives_identical_maps(tmp_path, monkeypatch):
     monkeypatch.setenv("ASSEMBLAGE_CACHE", str(tmp_path / "cache"))
     mesh_module._memory.clear()
-    start = time.perf_counter()
     first = MeshCanvas.open(MESHES / "plane_holes.obj")
-    cold = time.perf_counter() - start
     assert list((tmp_path / "cache" / "meshes").glob("*.npz"))
     mesh_module._memory.clear()  # as in a new process
-    start = time.perf_counter()
+
+    def no_preparation(*args, **kwargs):
+        raise AssertionError("the second open prepared the mesh again instead of reading the cache")
+
+    monkeypatch.setattr(mesh_module, "prepare", no_preparation)
     second = MeshCanvas.open(MESHES / "plane_holes.obj")
-    warm = time.perf_counter() - start
-    assert warm < 0.3 and warm < cold / 5
     for name, m in first.feature_maps(64).items():
         assert np.array_equal(m, second.feature_maps(64)[name])
     assert np.array_equal(first.layout, second.layout)
