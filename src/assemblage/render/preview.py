@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from assemblage.errors import PreviewFallbackWarning, PreviewUnavailable
-from assemblage.render.camera import Camera
+from assemblage.render.camera import Camera, object_bounds
 from assemblage.render.povray import RenderError
 from assemblage.render.shading import (
     LINEAR_TO_SRGB_GLSL,
@@ -308,55 +308,122 @@ def splat_points(
     object lights its share of the pixel its top falls in, lit as its top face (an impostor).
 
     Returns (H, W, 3) uint8, in a few NumPy passes over the objects (no triangles, no per-object
-    Python); the background shows in the pixels no object falls in.
+    Python); the background shows in the pixels no object falls in. The arithmetic runs on the
+    arrays' columns and skips the terms that are zero for every object (an axis-aligned view's
+    vectors, the normals of objects lying flat on an image), which leaves every sum as it was:
+    a million objects cost a few passes over their positions and colours.
     """
     a = assemblage
     width, height = size
-    top = a.position + (np.float32(0.5) * a.scale)[:, None] * a.normal
-    r, u, f = (v.astype(np.float32) for v in camera.basis())
-    rel = top - np.asarray(camera.position, np.float32)
-    depth = rel @ f
-    if camera.projection == "orthographic":
+    position, normal = _columns(a.position), _columns(a.normal)
+    tilted = [bool(n.any()) for n in normal]  # normal components that are not 0 everywhere
+    half = np.float32(0.5) * a.scale
+    top = tuple(p + half * n if t else p for p, n, t in zip(position, normal, tilted, strict=True))
+    r, u, f = camera.basis()
+    perspective = camera.projection != "orthographic"
+    needed = [bool(r[i] or u[i] or (perspective and f[i])) for i in range(3)]
+    rel = tuple(
+        t - np.float32(c) if n else None
+        for t, c, n in zip(top, camera.position, needed, strict=True)
+    )
+    if not perspective:
         w, h = camera.view_size(width / height)
-        x = (0.5 + (rel @ r) / np.float32(w)) * width
-        y = (0.5 - (rel @ u) / np.float32(h)) * height
-        ok = np.ones(len(a), bool)
+        x = (0.5 + _dot(rel, r) / np.float32(w)) * width
+        y = (0.5 - _dot(rel, u) / np.float32(h)) * height
+        ok, px = None, np.float32(pixels_per_unit(camera, height))
     else:
         t = np.float32(2 * np.tan(np.radians(camera.fov) / 2))
+        depth = _dot(rel, f)
         ok = depth > 0
-        safe = np.where(ok, depth, 1)
-        x = (0.5 + (rel @ r) / (safe * t * np.float32(width / height))) * width
-        y = (0.5 - (rel @ u) / (safe * t)) * height
-    ok &= (x >= 0) & (x < width) & (y >= 0) & (y < height)
-    index = np.flatnonzero(ok) if not ok.all() else slice(None)
-    pixel = y[index].astype(np.int64) * width + x[index].astype(np.int64)
+        safe = np.where(ok, depth, np.float32(1))
+        x = (0.5 + _dot(rel, r) / (safe * t * np.float32(width / height))) * width
+        y = (0.5 - _dot(rel, u) / (safe * t)) * height
+        px = np.float32(height / (2 * np.tan(np.radians(camera.fov) / 2))) / np.maximum(
+            depth, np.float32(1e-9)
+        )
+    inside = not len(a) or (x.min() >= 0 and x.max() < width and y.min() >= 0 and y.max() < height)
+    if not inside:
+        ok = (x >= 0) & (x < width) & (y >= 0) & (y < height) & (True if ok is None else ok)
+    kind, colour = a.kind, a.colour
+    if ok is not None and not ok.all():  # only the objects in the picture
+        keep = np.flatnonzero(ok)
+        x, y, half, kind, colour = x[keep], y[keep], half[keep], kind[keep], colour[keep]
+        top, normal = tuple(c[keep] for c in top), tuple(c[keep] for c in normal)
+        px = px if not perspective else px[keep]
+    pixel = y.astype(np.intp)
+    pixel *= width
+    pixel += x.astype(np.intp)
     # Each object covers its share of its pixel (its footprint in pixels², `impostors`); a pixel
     # shows the objects in it blended by their shares (opaque: objects that tile the canvas
     # leave no gaps), the background where none falls.
-    px = (
-        np.float32(pixels_per_unit(camera, height))
-        if camera.projection == "orthographic"
-        else (
-            np.float32(height / (2 * np.tan(np.radians(camera.fov) / 2)))
-            / np.maximum(depth[index], 1e-9)
-        )
-    )
-    kinds = impostors(a.library)[a.kind[index]]  # (m, 2): footprint, mean cosine
-    share = (a.scale[index] * px) ** 2 * kinds[:, 0]
+    footprint, cosine = _per_kind(impostors(a.library), kind)
+    share = half * (np.float32(2) * px)
+    share *= share
+    share *= footprint
     light, key = key_light(camera, width / height, lighting)
-    to_light = np.asarray(light, np.float32) - top[index]
-    to_light /= np.linalg.norm(to_light, axis=1, keepdims=True)
-    lambert = np.maximum(np.einsum("ij,ij->i", a.normal[index], to_light), 0) * kinds[:, 1]
-    lit = _lut(_TO_LINEAR, a.colour[index]) * (lighting.ambient + key * lambert)[:, None]
-    shown = _lut(_TO_SRGB, lit) * share[:, None]  # blended as encoded, as a pixel's samples are
+    to_light = tuple(np.float32(c) - t for c, t in zip(light, top, strict=True))
+    facing = _sum(n * d for n, d, t in zip(normal, to_light, tilted, strict=True) if t)
+    if facing is None:
+        facing = np.zeros(len(kind), np.float32)
+    np.maximum(facing, 0, out=facing)
+    facing /= np.sqrt(_sum(d * d for d in to_light))  # the cosine to the light
+    facing *= cosine
+    facing *= np.float32(key)
+    facing += np.float32(lighting.ambient)
+    # Colours by channel (rows of a transposed copy): the passes below run on contiguous rows.
+    lit = _lut(_TO_LINEAR, np.ascontiguousarray(colour.T))
+    lit *= facing
+    shown = _lut(_TO_SRGB, lit)  # blended as encoded, as a pixel's samples are
+    shown *= share
     cells = width * height
     cover = np.bincount(pixel, share, cells)
-    total = np.stack([np.bincount(pixel, shown[:, c], cells) for c in range(3)], axis=1)
+    total = np.stack([np.bincount(pixel, channel, cells) for channel in shown], axis=1)
     empty = cover == 0
     total /= np.where(empty, 1, cover)[:, None]
     total[empty] = np.clip(np.asarray(background, float).reshape(-1)[:3], 0, 1)
     image = np.round(np.clip(total, 0, 1) * 255).astype(np.uint8)
     return image.reshape(height, width, 3)
+
+
+def _columns(array: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The columns of a (k, 3) array as float32 (views where it is float32 already)."""
+    array = np.asarray(array, np.float32)
+    return tuple(array[:, i] for i in range(array.shape[1]))
+
+
+def _sum(terms) -> np.ndarray | None:
+    """The sum of float32 arrays, in their order (a new array; None for no terms)."""
+    out = None
+    for term in terms:
+        out = term.copy() if out is None else out.__iadd__(term)
+    return out
+
+
+def _dot(columns: tuple[np.ndarray | None, ...], v) -> np.ndarray:
+    """Σ columns[i] · v[i] (float32) over the components of `v` that are not 0 (an axis-aligned
+    camera's right, up or forward vector has two); `columns[i]` may be None where v[i] is 0."""
+    terms = (
+        c if x == 1 else -c if x == -1 else c * np.float32(x)
+        for c, x in zip(columns, v, strict=True)
+        if x != 0
+    )
+    out = _sum(terms)
+    return out if out is not None else np.zeros(len(next(c for c in columns if c is not None)))
+
+
+def _per_kind(table: np.ndarray, kind: np.ndarray) -> tuple:
+    """The columns of `table` (K, c) looked up at each object's kind: a (m,) array per column,
+    or a float32 scalar where every kind has the same value."""
+    index = None
+    out = []
+    for column in table.T:
+        if not len(column) or (column == column[0]).all():
+            out.append(np.float32(column[0] if len(column) else 0))
+            continue
+        if index is None:
+            index = kind.astype(np.intp)
+        out.append(column[index])
+    return tuple(out)
 
 
 _STEPS = np.linspace(0, 1, 4097, dtype=np.float32)
@@ -617,7 +684,7 @@ class PreviewRenderer:
         bg = [float(c) for c in np.clip(np.asarray(background, float).reshape(-1)[:3], 0, 1)]
         draw.clear(*bg, 1.0, depth=1.0)
         if len(a) or source is not None:
-            lo, hi = a.bounds()
+            lo, hi = object_bounds(a)
             if a.canvas is not None and a.canvas.bounds is not None:
                 clo, chi = a.canvas.box
                 lo, hi = np.minimum(lo, clo), np.maximum(hi, chi)
