@@ -127,7 +127,7 @@ def shell(k=40_000):
 def test_splat_points_is_the_plain_sum_over_objects(tiny, case):
     """The column-wise splat (zero terms skipped, axis-aligned views) equals the plain formula."""
     size = (160, 120)
-    a = shell() if case.startswith("sphere") else tiny
+    a = shell() if case in ("sphere", "tilted") else tiny
     camera = {
         "image from above": Camera.for_assemblage(tiny, 4 / 3),
         "image in perspective": Camera.for_assemblage(tiny, 4 / 3, azimuth=-60, elevation=50),
