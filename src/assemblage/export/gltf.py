@@ -98,8 +98,11 @@ def write_gltf(
     return path
 
 
-def gltf_document(assemblage, *, palette: int | None = DEFAULT_SIZE) -> tuple[dict, list[bytes]]:
-    """The glTF JSON (without `buffers`) and the binary buffer's pieces, each 4-byte aligned."""
+def gltf_document(
+    assemblage, *, palette: int | None = DEFAULT_SIZE
+) -> tuple[dict, list[bytes | memoryview]]:
+    """The glTF JSON (without `buffers`) and the binary buffer's pieces (bytes-like), each 4-byte
+    aligned."""
     from assemblage import __version__
 
     a = assemblage
@@ -115,13 +118,8 @@ def gltf_document(assemblage, *, palette: int | None = DEFAULT_SIZE) -> tuple[di
     else:
         colours, group = np.ones((1, 3), np.float32), np.zeros(len(a), np.int64)
     p = len(colours)
-    group = group.astype(np.int64)
     order, starts = instance_order(a.kind.astype(np.int64) * p + group, k * p)
-    translation = a.position[order]
-    rotation = instance_quaternions(a)[order]
-    scale = np.repeat(a.scale[order, None], 3, axis=1)
-    base = colours[group[order]]
-    tint = np.where(base > 0, exact[order] / np.maximum(base, 1e-30), 1.0).astype(np.float32)
+    rotation = instance_quaternions(a)
 
     doc: dict = {
         "asset": {"version": "2.0", "generator": f"assemblage {__version__}"},
@@ -153,16 +151,20 @@ def gltf_document(assemblage, *, palette: int | None = DEFAULT_SIZE) -> tuple[di
             parent = {"name": obj.name, "children": []}
             nodes.append(parent)
         for c in used:
-            lo, hi = int(starts[j * p + c]), int(starts[j * p + c + 1])
+            # This node's instances, gathered once per attribute straight into the buffer.
+            these = order[int(starts[j * p + c]) : int(starts[j * p + c + 1])]
             material = materials.setdefault(c, len(materials))
             meshes.append({"name": obj.name, "primitives": [{**geometry, "material": material}]})
+            colour = exact[these]
+            if palette:  # the instance's colour over its material's: close to white
+                base = colours[c]
+                colour /= np.where(base > 0, np.maximum(base, np.float32(1e-30)), 1)
+                colour[:, base <= 0] = 1.0
             attributes = {
-                "TRANSLATION": builder.accessor(translation[lo:hi], "VEC3"),
-                "ROTATION": builder.accessor(rotation[lo:hi], "VEC4"),
-                "SCALE": builder.accessor(scale[lo:hi], "VEC3"),
-                "_COLOR_0": builder.accessor(
-                    tint[lo:hi] if palette else exact[order][lo:hi], "VEC3"
-                ),
+                "TRANSLATION": builder.accessor(a.position[these], "VEC3"),
+                "ROTATION": builder.accessor(rotation[these], "VEC4"),
+                "SCALE": builder.accessor(np.repeat(a.scale[these, None], 3, axis=1), "VEC3"),
+                "_COLOR_0": builder.accessor(colour, "VEC3"),
             }
             parent["children"].append(len(nodes))
             nodes.append(
@@ -238,7 +240,7 @@ class _Buffer:
     """Collects arrays into one binary buffer: one bufferView and one accessor per array."""
 
     def __init__(self):
-        self.chunks: list[bytes] = []
+        self.chunks: list[bytes | memoryview] = []
         self.views: list[dict] = []
         self.accessors: list[dict] = []
         self.offset = 0
@@ -254,13 +256,13 @@ class _Buffer:
     ) -> int:
         dtype = {FLOAT: "<f4", UNSIGNED_SHORT: "<u2", UNSIGNED_INT: "<u4"}[component]
         data = np.ascontiguousarray(array, dtype=dtype)
-        raw = data.tobytes()
+        raw = memoryview(data).cast("B")  # the array's own bytes (no copy)
         view = {"buffer": 0, "byteOffset": self.offset, "byteLength": len(raw)}
         if target is not None:
             view["target"] = target
         self.views.append(view)
         pad = -len(raw) % 4
-        self.chunks.append(raw + b"\0" * pad if pad else raw)
+        self.chunks.append(raw.tobytes() + b"\0" * pad if pad else raw)
         self.offset += len(raw) + pad
         acc = {
             "bufferView": len(self.views) - 1,
