@@ -70,22 +70,48 @@ def palette(colours: np.ndarray, size: int = DEFAULT_SIZE) -> tuple[np.ndarray, 
         return np.zeros((0, 3), np.float32), np.zeros(0, np.int32)
     # Colours that fall into one small CIELAB cell (BIN ΔE wide) are clustered as one, weighted.
     lab = linear_to_lab(rgb)
-    cell = np.floor(lab / BIN).astype(np.int64) + [0, 1 << 10, 1 << 10]
-    key = (cell[:, 0] << 22) | (cell[:, 1] << 11) | cell[:, 2]
-    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
+    inverse, counts = _cells(lab)
     if len(counts) <= size:
         label = inverse
     else:
         cells = _means(lab, np.ones(len(lab)), inverse)
         label = _median_cut(cells, counts, size)
         for _ in range(REFINE_STEPS):
-            _, label = np.unique(label, return_inverse=True)  # drop emptied clusters
-            _, label = cKDTree(_means(cells, counts, label.reshape(-1))).query(cells)
+            label = _relabel(label)  # drop emptied clusters
+            _, label = cKDTree(_means(cells, counts, label)).query(cells)
         label = label[inverse]
-    _, label = np.unique(label, return_inverse=True)
-    label = label.reshape(-1)
+    label = _relabel(label)
     return _means(rgb, np.ones(len(rgb)), label).astype(np.float32), label.astype(np.int32)
+
+
+def _cells(lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(inverse (k,), counts (c,)) of the CIELAB cells BIN wide that the colours fall into: what
+    `np.unique(cell key, return_inverse=True, return_counts=True)` returns, cells in (L, a, b)
+    order, counted in one pass over a table of the cells' range (no sort of k keys)."""
+    cell = [np.floor(lab[:, i] / BIN).astype(np.int64) for i in range(3)]
+    lo = [int(c.min()) for c in cell]
+    span = [int(c.max()) - o + 1 for c, o in zip(cell, lo, strict=True)]
+    key = (cell[0] - lo[0]) * span[1]
+    key += cell[1] - lo[1]
+    key *= span[2]
+    key += cell[2] - lo[2]
+    cells = span[0] * span[1] * span[2]
+    if cells > max(4 * len(key), 1 << 16):  # a sparse range: sort instead
+        _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+        return inverse.reshape(-1), counts
+    table = np.bincount(key, minlength=cells)
+    used = table > 0
+    rank = np.cumsum(used) - 1
+    return rank[key], table[used]
+
+
+def _relabel(label: np.ndarray) -> np.ndarray:
+    """Labels renumbered 0 … p−1 in their order, the unused dropped (`np.unique`'s inverse)."""
+    label = np.asarray(label).reshape(-1)
+    if not len(label):
+        return label.astype(np.int64)
+    used = np.bincount(label) > 0
+    return (np.cumsum(used) - 1)[label]
 
 
 def _means(values: np.ndarray, weights: np.ndarray, label: np.ndarray) -> np.ndarray:
@@ -100,12 +126,15 @@ def _median_cut(points: np.ndarray, weights: np.ndarray, size: int) -> np.ndarra
     """(n,) label of each point: boxes split at the weighted median of their widest axis, the box
     with the largest weighted squared spread first, until there are `size` boxes."""
     label = np.zeros(len(points), np.int64)
+    rows = np.ascontiguousarray(np.asarray(points, np.float64).T)  # (3, n): reductions on rows
 
     def entry(members: np.ndarray) -> tuple:
         w = weights[members]
-        p = points[members]
-        mean = (p * w[:, None]).sum(0) / w.sum()
-        spread = (w[:, None] * (p - mean) ** 2).sum(0)
+        p = rows[:, members]
+        mean = p @ w / w.sum()
+        p -= mean[:, None]
+        p *= p
+        spread = p @ w
         return (-float(spread.max()), int(members[0]), members)
 
     heap = [entry(np.arange(len(points)))]
@@ -114,9 +143,9 @@ def _median_cut(points: np.ndarray, weights: np.ndarray, size: int) -> np.ndarra
         score, _, members = heapq.heappop(heap)
         if score == 0 or len(members) < 2:
             continue
-        p = points[members]
-        axis = int(np.argmax(p.max(0) - p.min(0)))
-        order = members[np.argsort(p[:, axis], kind="stable")]
+        p = rows[:, members]
+        axis = int(np.argmax(p.max(1) - p.min(1)))
+        order = members[np.argsort(p[axis], kind="stable")]
         cumulative = np.cumsum(weights[order])
         cut = int(np.searchsorted(cumulative, cumulative[-1] / 2))
         cut = min(max(cut, 1), len(order) - 1)
