@@ -35,3 +35,41 @@ def test_lab_of_white_and_black():
     np.testing.assert_allclose(linear_to_lab([1.0, 1.0, 1.0]), [100, 0, 0], atol=1e-4)
     np.testing.assert_allclose(linear_to_lab([0.0, 0.0, 0.0]), [0, 0, 0], atol=1e-9)
     assert palette(np.zeros((0, 3)), 4)[0].shape == (0, 3)
+
+
+def test_many_cells_start_from_coarse_cells_at_about_the_same_error(monkeypatch):
+    """Colours filling many cells: the median cut on COARSE cells, then a step on the fine ones,
+    comes within a few per cent of running everything on the fine cells."""
+    from assemblage.export import palette as module
+
+    colours = np.random.default_rng(3).uniform(0, 1, (60000, 3)) ** 2
+    p, index = palette(colours, 64)
+    coarse = delta_e(colours, p[index]).mean()
+    monkeypatch.setattr(module, "COARSE", module.BIN)  # every step on the fine cells
+    q, fine_index = palette(colours, 64)
+    fine = delta_e(colours, q[fine_index]).mean()
+    assert not np.array_equal(index, fine_index)  # the coarse path was taken
+    assert coarse <= fine * 1.03
+    for c in range(len(p)):
+        np.testing.assert_allclose(p[c], colours[index == c].mean(0), atol=1e-5)
+
+
+@pytest.mark.parametrize("spread", [3.0, 1e6])  # a dense table of cells, and a sparse range
+def test_cells_are_the_unique_keys(spread):
+    from assemblage.export.palette import _cells
+
+    lab = np.random.default_rng(0).normal(0, spread, (20000, 3))
+    inverse, counts = _cells(lab, 1.0)
+    key = [tuple(k) for k in np.floor(lab).astype(np.int64)]
+    _, expected, expected_counts = np.unique(
+        np.array(key), axis=0, return_inverse=True, return_counts=True
+    )
+    np.testing.assert_array_equal(inverse, expected.reshape(-1))
+    np.testing.assert_array_equal(counts, expected_counts)
+
+
+def test_fast_lab_agrees_with_linear_to_lab():
+    from assemblage.export.palette import _lab_columns
+
+    colours = np.random.default_rng(2).uniform(0, 1, (5000, 3)) ** 3  # many dark colours
+    np.testing.assert_allclose(_lab_columns(colours), linear_to_lab(colours), atol=2e-3)

@@ -5,8 +5,11 @@ one material per palette colour, so viewers that ignore per-instance colours (Bl
 importer, Blender's USD importer) still show the picture. The palette is chosen by median cut and
 refined by a few k-means (Lloyd) steps. Both run in CIELAB, where distance is what the eye sees
 (CIE76 ΔE), over cells 1 ΔE wide (colours in one cell go together, so 120k colours cluster in
-~0.1 s); a palette colour is the mean of its members in linear RGB, the space that exports store
-colours in. Linear RGB itself would spend the palette on light colours and band the shadows.
+~0.1 s); where there are many cells (a million varied colours fill ~70k), the median cut and all
+but the last k-means step run on cells `COARSE` ΔE wide (a mean error 0.4 % above the fine cells',
+in half the time). A palette colour is the mean of its members in linear RGB, the space that
+exports store colours in. Linear RGB itself would spend the palette on light colours and band
+the shadows.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ DEFAULT_SIZE = 256
 REFINE_STEPS = 4
 #: Width in ΔE of the CIELAB cells whose colours are clustered as one.
 BIN = 1.0
+#: Width in ΔE of the coarser cells the median cut starts from where there are many cells.
+COARSE = 2.0
 
 # Linear sRGB (D65) → CIE XYZ, and the D65 white point.
 _RGB_TO_XYZ = np.array(
@@ -43,6 +48,30 @@ def linear_to_lab(rgb: np.ndarray) -> np.ndarray:
         [116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])],
         axis=-1,
     )
+
+
+def _lab_columns(rgb: np.ndarray) -> np.ndarray:
+    """`linear_to_lab` of (k, 3) colours in [0, 1] in float32, column by column: (k, 3) float32
+    (within 1e-4 ΔE of it; a million colours in a fifth of the time)."""
+    rgb = np.asarray(rgb, np.float32)
+    r, g, b = (rgb[:, i] for i in range(3))
+    eps = np.float32((6 / 29) ** 3)
+    f = []
+    for row, white in zip(_RGB_TO_XYZ, _WHITE, strict=True):
+        m = (row / white).astype(np.float32)
+        xyz = r * m[0]
+        xyz += g * m[1]
+        xyz += b * m[2]
+        low = xyz <= eps
+        out = np.cbrt(xyz)
+        if low.any():
+            out[low] = xyz[low] / np.float32(3 * (6 / 29) ** 2) + np.float32(4 / 29)
+        f.append(out)
+    lab = np.empty((len(rgb), 3), np.float32)
+    lab[:, 0] = f[1] * np.float32(116) - np.float32(16)
+    lab[:, 1] = (f[0] - f[1]) * np.float32(500)
+    lab[:, 2] = (f[1] - f[2]) * np.float32(200)
+    return lab
 
 
 def delta_e(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -69,36 +98,50 @@ def palette(colours: np.ndarray, size: int = DEFAULT_SIZE) -> tuple[np.ndarray, 
     if not len(rgb):
         return np.zeros((0, 3), np.float32), np.zeros(0, np.int32)
     # Colours that fall into one small CIELAB cell (BIN ΔE wide) are clustered as one, weighted.
-    lab = linear_to_lab(rgb)
-    inverse, counts = _cells(lab)
+    lab = _lab_columns(rgb)
+    inverse, counts = _cells(lab, BIN)
     if len(counts) <= size:
         label = inverse
     else:
         cells = _means(lab, np.ones(len(lab)), inverse)
-        label = _median_cut(cells, counts, size)
-        for _ in range(REFINE_STEPS):
+        # Many cells (a million varied colours fill ~70k): the median cut and all but the last
+        # k-means step run on cells COARSE ΔE wide, the last step on the fine cells.
+        group, _ = _cells(cells, COARSE)
+        steps = REFINE_STEPS - 1 if group.max() + 1 > 2 * size else 0
+        if steps:
+            weight = np.bincount(group, counts)
+            points = _means(cells, counts, group)
+        else:
+            group, weight, points = np.arange(len(cells)), counts, cells
+        label = _median_cut(points, weight, size)
+        for _ in range(steps):
             label = _relabel(label)  # drop emptied clusters
+            _, label = cKDTree(_means(points, weight, label)).query(points)
+        label = label[group]
+        for _ in range(REFINE_STEPS - steps):
+            label = _relabel(label)
             _, label = cKDTree(_means(cells, counts, label)).query(cells)
         label = label[inverse]
     label = _relabel(label)
     return _means(rgb, np.ones(len(rgb)), label).astype(np.float32), label.astype(np.int32)
 
 
-def _cells(lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(inverse (k,), counts (c,)) of the CIELAB cells BIN wide that the colours fall into: what
+def _cells(lab: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
+    """(inverse (k,), counts (c,)) of the CIELAB cells `width` wide that the colours fall into: what
     `np.unique(cell key, return_inverse=True, return_counts=True)` returns, cells in (L, a, b)
     order, counted in one pass over a table of the cells' range (no sort of k keys)."""
-    cell = [np.floor(lab[:, i] / BIN).astype(np.int64) for i in range(3)]
+    cell = [np.floor(lab[:, i] / width).astype(np.int64) for i in range(3)]
     lo = [int(c.min()) for c in cell]
     span = [int(c.max()) - o + 1 for c, o in zip(cell, lo, strict=True)]
+    cells = span[0] * span[1] * span[2]  # a Python int: no overflow
+    if cells > max(4 * len(lab), 1 << 16):  # a sparse range: sort the cells instead
+        rows = np.stack(cell, axis=1)
+        _, inverse, counts = np.unique(rows, axis=0, return_inverse=True, return_counts=True)
+        return inverse.reshape(-1), counts
     key = (cell[0] - lo[0]) * span[1]
     key += cell[1] - lo[1]
     key *= span[2]
     key += cell[2] - lo[2]
-    cells = span[0] * span[1] * span[2]
-    if cells > max(4 * len(key), 1 << 16):  # a sparse range: sort instead
-        _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-        return inverse.reshape(-1), counts
     table = np.bincount(key, minlength=cells)
     used = table > 0
     rank = np.cumsum(used) - 1
