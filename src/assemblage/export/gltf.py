@@ -118,6 +118,7 @@ def gltf_document(
     else:
         colours, group = np.ones((1, 3), np.float32), np.zeros(len(a), np.int64)
     p = len(colours)
+    names = _hexes(colours) if palette else []
     order, starts = instance_order(a.kind.astype(np.int64) * p + group, k * p)
     rotation = instance_quaternions(a)
 
@@ -169,7 +170,7 @@ def gltf_document(
             parent["children"].append(len(nodes))
             nodes.append(
                 {
-                    "name": f"{obj.name} {_hex(colours[c])}" if palette else obj.name,
+                    "name": f"{obj.name} {names[c]}" if palette else obj.name,
                     "mesh": len(meshes) - 1,
                     "extensions": {EXTENSION: {"attributes": attributes}},
                 }
@@ -182,7 +183,7 @@ def gltf_document(
         doc["meshes"] = meshes
         doc["materials"] = [
             {
-                "name": f"palette {_hex(colours[c])}" if palette else "instance colour",
+                "name": f"palette {names[c]}" if palette else "instance colour",
                 "pbrMetallicRoughness": {
                     "baseColorFactor": [*colours[c].astype(float).tolist(), 1.0],
                     "metallicFactor": 0.0,
@@ -201,11 +202,12 @@ def gltf_document(
     return doc, builder.chunks
 
 
-def _hex(linear: np.ndarray) -> str:
-    """A linear colour as sRGB `#rrggbb` (for names people read)."""
+def _hexes(linear: np.ndarray) -> list[str]:
+    """(p, 3) linear colours as sRGB `#rrggbb` (names people read), in one pass."""
     c = np.clip(np.asarray(linear, np.float64), 0, 1)
     srgb = np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
-    return "#" + "".join(f"{round(float(v) * 255):02x}" for v in srgb)
+    # Python's round (half to even) on each value, as the names have always been written.
+    return ["#" + "".join(f"{round(v * 255):02x}" for v in row) for row in srgb.tolist()]
 
 
 def glb_bytes(doc: dict, blob: bytes) -> bytes:
