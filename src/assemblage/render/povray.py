@@ -29,7 +29,7 @@ from assemblage import process
 from assemblage.errors import RenderError
 from assemblage.fileio import atomic_path, read_text
 from assemblage.library import LibraryObject
-from assemblage.render.camera import Camera
+from assemblage.render.camera import Camera, object_bounds
 from assemblage.render.shading import Lighting, key_light, object_mesh  # Lighting: also here
 
 #: Command-line switches of the quality presets (paper: low-quality renders while breeding).
@@ -303,7 +303,7 @@ def object_line_chunks(a, forward=None) -> Iterable[tuple[int, list[str]]]:
     k = len(a)
     if not k:
         return
-    lo, hi = a.bounds()
+    lo, hi = object_bounds(a)
     extent = float(np.max(hi - lo)) or 1.0
     decimals = max(0, 4 - int(np.floor(np.log10(extent))))
     step = TIE_STEP * extent / k

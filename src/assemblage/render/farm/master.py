@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from assemblage.render.camera import Camera
+from assemblage.render.camera import Camera, object_bounds
 from assemblage.render.farm.backends import Backend, BackendSpec, InProcessBackend
 from assemblage.render.farm.cull import object_rows, slice_members
 from assemblage.render.farm.plan import (
@@ -311,7 +311,7 @@ def _write_scenes(
 
 def _scene_box(a, model) -> tuple[np.ndarray, np.ndarray]:
     """The box around everything that can receive a shadow: the objects and the source model."""
-    lo, hi = a.bounds()
+    lo, hi = object_bounds(a)
     if model is not None and len(model[0]):
         vertices = np.asarray(model[0], float)
         lo, hi = np.minimum(lo, vertices.min(0)), np.maximum(hi, vertices.max(0))
