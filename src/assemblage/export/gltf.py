@@ -120,7 +120,15 @@ def gltf_document(
     p = len(colours)
     names = _hexes(colours) if palette else []
     order, starts = instance_order(a.kind.astype(np.int64) * p + group, k * p)
-    rotation = instance_quaternions(a)
+    # Every instance's attributes side by side in one row (translation, rotation, scale, colour),
+    # sorted into the nodes' order by one gather of rows: each instance costs one cache line
+    # rather than one per attribute (a million instances lie scattered over ~600 nodes).
+    rows = np.empty((len(a), 11), np.float32)
+    rows[:, 0:3] = a.position
+    rows[:, 3:7] = instance_quaternions(a)
+    rows[:, 7] = a.scale
+    rows[:, 8:11] = exact
+    rows = rows[order]
 
     doc: dict = {
         "asset": {"version": "2.0", "generator": f"assemblage {__version__}"},
@@ -153,18 +161,18 @@ def gltf_document(
             nodes.append(parent)
         for c in used:
             # This node's instances, gathered once per attribute straight into the buffer.
-            these = order[int(starts[j * p + c]) : int(starts[j * p + c + 1])]
+            these = rows[int(starts[j * p + c]) : int(starts[j * p + c + 1])]
             material = materials.setdefault(c, len(materials))
             meshes.append({"name": obj.name, "primitives": [{**geometry, "material": material}]})
-            colour = exact[these]
+            colour = np.ascontiguousarray(these[:, 8:11])
             if palette:  # the instance's colour over its material's: close to white
                 base = colours[c]
                 colour /= np.where(base > 0, np.maximum(base, np.float32(1e-30)), 1)
                 colour[:, base <= 0] = 1.0
             attributes = {
-                "TRANSLATION": builder.accessor(a.position[these], "VEC3"),
-                "ROTATION": builder.accessor(rotation[these], "VEC4"),
-                "SCALE": builder.accessor(np.repeat(a.scale[these, None], 3, axis=1), "VEC3"),
+                "TRANSLATION": builder.accessor(these[:, 0:3], "VEC3"),
+                "ROTATION": builder.accessor(these[:, 3:7], "VEC4"),
+                "SCALE": builder.accessor(np.repeat(these[:, 7:8], 3, axis=1), "VEC3"),
                 "_COLOR_0": builder.accessor(colour, "VEC3"),
             }
             parent["children"].append(len(nodes))
