@@ -160,7 +160,7 @@ def gltf_document(
             parent = {"name": obj.name, "children": []}
             nodes.append(parent)
         for c in used:
-            # This node's instances, gathered once per attribute straight into the buffer.
+            # This node's instances: a run of the sorted rows, each attribute copied out once.
             these = rows[int(starts[j * p + c]) : int(starts[j * p + c + 1])]
             material = materials.setdefault(c, len(materials))
             meshes.append({"name": obj.name, "primitives": [{**geometry, "material": material}]})
