@@ -152,3 +152,20 @@ def test_object_bounds_are_the_assemblages(tiny):
     np.testing.assert_array_equal(hi, expected[1])
     empty = shell(0)
     np.testing.assert_array_equal(np.array(object_bounds(empty)), np.array(empty.bounds()))
+
+
+def test_splat_in_batches_is_the_same_picture(tiny, monkeypatch):
+    """Objects splatted a batch at a time (uneven last batch, one cut off by the frame) add up
+    to the picture of all of them at once."""
+    from assemblage.render import preview
+
+    for camera in (
+        Camera.for_assemblage(tiny, 4 / 3),
+        Camera((0.3, 0.2, 2), (0.3, 0.2, 0), (0, 1, 0), extent=0.4),
+    ):
+        whole = splat_points(tiny, camera, (160, 120)).astype(int)
+        monkeypatch.setattr(preview, "SPLAT_BATCH", 10_007)
+        batched = splat_points(tiny, camera, (160, 120)).astype(int)
+        monkeypatch.undo()
+        assert np.abs(whole - batched).max() <= 1
+        assert (whole != batched).any(-1).mean() < 0.001

@@ -53,6 +53,8 @@ TINY_PIXELS, SMALL_PIXELS = 4.0, 12.0
 #: one vertex each instead of a proxy's triangles, so a preview of a million objects costs about
 #: what its pixels cost (level of detail; `lod=False` draws every object's proxy).
 POINT_PIXELS = 1.0
+#: Objects splatted at a time (`splat_points`).
+SPLAT_BATCH = 1 << 18
 #: Seconds a POV-Ray draft standing in for a preview may take (where no OpenGL context exists).
 FALLBACK_TIMEOUT = 120.0
 #: Environment variable that disables the OpenGL path (forces the POV-Ray fallback).
@@ -308,16 +310,45 @@ def splat_points(
     object lights its share of the pixel its top falls in, lit as its top face (an impostor).
 
     Returns (H, W, 3) uint8, in a few NumPy passes over the objects (no triangles, no per-object
-    Python); the background shows in the pixels no object falls in. The arithmetic runs on the
-    arrays' columns and skips the terms that are zero for every object (an axis-aligned view's
-    vectors, the normals of objects lying flat on an image), which leaves every sum as it was:
-    a million objects cost a few passes over their positions and colours.
+    Python); the background shows in the pixels no object falls in. The objects are taken
+    `SPLAT_BATCH` at a time, so the arrays of a batch stay small and an object costs the same at
+    4M objects as at 65k (whole-size temporaries of 4M objects cost 8× those of 1M).
     """
     a = assemblage
     width, height = size
-    position, normal = _columns(a.position), _columns(a.normal)
+    cells = width * height
+    cover, total = np.zeros(cells), np.zeros((3, cells))
+    kinds = impostors(a.library)  # (K, 2): footprint, mean cosine
+    light, key = key_light(camera, width / height, lighting)
+    for start in range(0, len(a), SPLAT_BATCH):
+        batch = slice(start, start + SPLAT_BATCH)
+        pixel, share, shown = _splat_batch(
+            *(x[batch] for x in (a.position, a.normal, a.scale, a.kind, a.colour)),
+            kinds,
+            camera,
+            size,
+            (light, key, lighting.ambient),
+        )
+        cover += np.bincount(pixel, share, cells)
+        for c in range(3):
+            total[c] += np.bincount(pixel, shown[c], cells)
+    empty = cover == 0
+    total = total.T / np.where(empty, 1, cover)[:, None]
+    total[empty] = np.clip(np.asarray(background, float).reshape(-1)[:3], 0, 1)
+    image = np.round(np.clip(total, 0, 1) * 255).astype(np.uint8)
+    return image.reshape(height, width, 3)
+
+
+def _splat_batch(position, normal, scale, kind, colour, kinds, camera, size, light):
+    """One batch of `splat_points`: (pixel (m,) intp, share (m,), shown (3, m)) of the objects
+    in the picture. The arithmetic runs on the arrays' columns and skips the terms that are zero
+    for every object (an axis-aligned view's vectors, the normals of objects lying flat on an
+    image), which leaves every sum as it was."""
+    width, height = size
+    light, key, ambient = light
+    position, normal = _columns(position), _columns(normal)
     tilted = [bool(n.any()) for n in normal]  # normal components that are not 0 everywhere
-    half = np.float32(0.5) * a.scale
+    half = np.float32(0.5) * scale
     top = tuple(p + half * n if t else p for p, n, t in zip(position, normal, tilted, strict=True))
     r, u, f = camera.basis()
     perspective = camera.projection != "orthographic"
@@ -341,10 +372,9 @@ def splat_points(
         px = np.float32(height / (2 * np.tan(np.radians(camera.fov) / 2))) / np.maximum(
             depth, np.float32(1e-9)
         )
-    inside = not len(a) or (x.min() >= 0 and x.max() < width and y.min() >= 0 and y.max() < height)
+    inside = not len(x) or (x.min() >= 0 and x.max() < width and y.min() >= 0 and y.max() < height)
     if not inside:
         ok = (x >= 0) & (x < width) & (y >= 0) & (y < height) & (True if ok is None else ok)
-    kind, colour = a.kind, a.colour
     if ok is not None and not ok.all():  # only the objects in the picture
         keep = np.flatnonzero(ok)
         x, y, half, kind, colour = x[keep], y[keep], half[keep], kind[keep], colour[keep]
@@ -356,11 +386,10 @@ def splat_points(
     # Each object covers its share of its pixel (its footprint in pixels², `impostors`); a pixel
     # shows the objects in it blended by their shares (opaque: objects that tile the canvas
     # leave no gaps), the background where none falls.
-    footprint, cosine = _per_kind(impostors(a.library), kind)
+    footprint, cosine = _per_kind(kinds, kind)
     share = half * (np.float32(2) * px)
     share *= share
     share *= footprint
-    light, key = key_light(camera, width / height, lighting)
     to_light = tuple(np.float32(c) - t for c, t in zip(light, top, strict=True))
     facing = _sum(n * d for n, d, t in zip(normal, to_light, tilted, strict=True) if t)
     if facing is None:
@@ -369,20 +398,13 @@ def splat_points(
     facing /= np.sqrt(_sum(d * d for d in to_light))  # the cosine to the light
     facing *= cosine
     facing *= np.float32(key)
-    facing += np.float32(lighting.ambient)
+    facing += np.float32(ambient)
     # Colours by channel (rows of a transposed copy): the passes below run on contiguous rows.
     lit = _lut(_TO_LINEAR, np.ascontiguousarray(colour.T))
     lit *= facing
     shown = _lut(_TO_SRGB, lit)  # blended as encoded, as a pixel's samples are
     shown *= share
-    cells = width * height
-    cover = np.bincount(pixel, share, cells)
-    total = np.stack([np.bincount(pixel, channel, cells) for channel in shown], axis=1)
-    empty = cover == 0
-    total /= np.where(empty, 1, cover)[:, None]
-    total[empty] = np.clip(np.asarray(background, float).reshape(-1)[:3], 0, 1)
-    image = np.round(np.clip(total, 0, 1) * 255).astype(np.uint8)
-    return image.reshape(height, width, 3)
+    return pixel, share, shown
 
 
 def _columns(array: np.ndarray) -> tuple[np.ndarray, ...]:
