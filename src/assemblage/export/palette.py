@@ -94,7 +94,10 @@ def palette(colours: np.ndarray, size: int = DEFAULT_SIZE) -> tuple[np.ndarray, 
     """
     if size < 1:
         raise ValueError(f"a palette has at least one colour, not {size}")
-    rgb = np.clip(np.asarray(colours, np.float64).reshape(-1, 3), 0.0, 1.0)
+    rgb = np.asarray(colours)
+    if rgb.dtype not in (np.float32, np.float64):
+        rgb = rgb.astype(np.float64)
+    rgb = np.clip(rgb.reshape(-1, 3), 0.0, 1.0)  # float32 stays float32: the sums are float64
     if not len(rgb):
         return np.zeros((0, 3), np.float32), np.zeros(0, np.int32)
     # Colours that fall into one small CIELAB cell (BIN ΔE wide) are clustered as one, weighted.
@@ -103,7 +106,7 @@ def palette(colours: np.ndarray, size: int = DEFAULT_SIZE) -> tuple[np.ndarray, 
     if len(counts) <= size:
         label = inverse
     else:
-        cells = _means(lab, np.ones(len(lab)), inverse)
+        cells = _means(lab, None, inverse)
         # Many cells (a million varied colours fill ~70k): the median cut and all but the last
         # k-means step run on cells COARSE ΔE wide, the last step on the fine cells.
         group, _ = _cells(cells, COARSE)
@@ -123,7 +126,7 @@ def palette(colours: np.ndarray, size: int = DEFAULT_SIZE) -> tuple[np.ndarray, 
             _, label = cKDTree(_means(cells, counts, label)).query(cells)
         label = label[inverse]
     label = _relabel(label)
-    return _means(rgb, np.ones(len(rgb)), label).astype(np.float32), label.astype(np.int32)
+    return _means(rgb, None, label).astype(np.float32), label.astype(np.int32)
 
 
 def _cells(lab: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
@@ -157,8 +160,12 @@ def _relabel(label: np.ndarray) -> np.ndarray:
     return (np.cumsum(used) - 1)[label]
 
 
-def _means(values: np.ndarray, weights: np.ndarray, label: np.ndarray) -> np.ndarray:
-    """(p, 3) weighted mean of `values` per label 0 … p−1 (every label used)."""
+def _means(values: np.ndarray, weights: np.ndarray | None, label: np.ndarray) -> np.ndarray:
+    """(p, 3) float64 weighted mean of `values` per label 0 … p−1 (every label used); weights
+    None: each value counts once."""
+    if weights is None:
+        total = np.bincount(label)
+        return np.stack([np.bincount(label, values[:, c]) / total for c in range(3)], axis=1)
     total = np.bincount(label, weights=weights)
     return np.stack(
         [np.bincount(label, weights=weights * values[:, c]) / total for c in range(3)], axis=1
