@@ -98,8 +98,11 @@ def write_gltf(
     return path
 
 
-def gltf_document(assemblage, *, palette: int | None = DEFAULT_SIZE) -> tuple[dict, list[bytes]]:
-    """The glTF JSON (without `buffers`) and the binary buffer's pieces, each 4-byte aligned."""
+def gltf_document(
+    assemblage, *, palette: int | None = DEFAULT_SIZE
+) -> tuple[dict, list[bytes | memoryview]]:
+    """The glTF JSON (without `buffers`) and the binary buffer's pieces (bytes-like), each 4-byte
+    aligned."""
     from assemblage import __version__
 
     a = assemblage
@@ -115,13 +118,17 @@ def gltf_document(assemblage, *, palette: int | None = DEFAULT_SIZE) -> tuple[di
     else:
         colours, group = np.ones((1, 3), np.float32), np.zeros(len(a), np.int64)
     p = len(colours)
-    group = group.astype(np.int64)
+    names = _hexes(colours) if palette else []
     order, starts = instance_order(a.kind.astype(np.int64) * p + group, k * p)
-    translation = a.position[order]
-    rotation = instance_quaternions(a)[order]
-    scale = np.repeat(a.scale[order, None], 3, axis=1)
-    base = colours[group[order]]
-    tint = np.where(base > 0, exact[order] / np.maximum(base, 1e-30), 1.0).astype(np.float32)
+    # Every instance's attributes side by side in one row (translation, rotation, scale, colour),
+    # sorted into the nodes' order by one gather of rows: each instance costs one cache line
+    # rather than one per attribute (a million instances lie scattered over ~600 nodes).
+    rows = np.empty((len(a), 11), np.float32)
+    rows[:, 0:3] = a.position
+    rows[:, 3:7] = instance_quaternions(a)
+    rows[:, 7] = a.scale
+    rows[:, 8:11] = exact
+    rows = rows[order]
 
     doc: dict = {
         "asset": {"version": "2.0", "generator": f"assemblage {__version__}"},
@@ -153,21 +160,25 @@ def gltf_document(assemblage, *, palette: int | None = DEFAULT_SIZE) -> tuple[di
             parent = {"name": obj.name, "children": []}
             nodes.append(parent)
         for c in used:
-            lo, hi = int(starts[j * p + c]), int(starts[j * p + c + 1])
+            # This node's instances: a run of the sorted rows, each attribute copied out once.
+            these = rows[int(starts[j * p + c]) : int(starts[j * p + c + 1])]
             material = materials.setdefault(c, len(materials))
             meshes.append({"name": obj.name, "primitives": [{**geometry, "material": material}]})
+            colour = np.ascontiguousarray(these[:, 8:11])
+            if palette:  # the instance's colour over its material's: close to white
+                base = colours[c]
+                colour /= np.where(base > 0, np.maximum(base, np.float32(1e-30)), 1)
+                colour[:, base <= 0] = 1.0
             attributes = {
-                "TRANSLATION": builder.accessor(translation[lo:hi], "VEC3"),
-                "ROTATION": builder.accessor(rotation[lo:hi], "VEC4"),
-                "SCALE": builder.accessor(scale[lo:hi], "VEC3"),
-                "_COLOR_0": builder.accessor(
-                    tint[lo:hi] if palette else exact[order][lo:hi], "VEC3"
-                ),
+                "TRANSLATION": builder.accessor(these[:, 0:3], "VEC3"),
+                "ROTATION": builder.accessor(these[:, 3:7], "VEC4"),
+                "SCALE": builder.accessor(np.repeat(these[:, 7:8], 3, axis=1), "VEC3"),
+                "_COLOR_0": builder.accessor(colour, "VEC3"),
             }
             parent["children"].append(len(nodes))
             nodes.append(
                 {
-                    "name": f"{obj.name} {_hex(colours[c])}" if palette else obj.name,
+                    "name": f"{obj.name} {names[c]}" if palette else obj.name,
                     "mesh": len(meshes) - 1,
                     "extensions": {EXTENSION: {"attributes": attributes}},
                 }
@@ -180,7 +191,7 @@ def gltf_document(assemblage, *, palette: int | None = DEFAULT_SIZE) -> tuple[di
         doc["meshes"] = meshes
         doc["materials"] = [
             {
-                "name": f"palette {_hex(colours[c])}" if palette else "instance colour",
+                "name": f"palette {names[c]}" if palette else "instance colour",
                 "pbrMetallicRoughness": {
                     "baseColorFactor": [*colours[c].astype(float).tolist(), 1.0],
                     "metallicFactor": 0.0,
@@ -199,11 +210,12 @@ def gltf_document(assemblage, *, palette: int | None = DEFAULT_SIZE) -> tuple[di
     return doc, builder.chunks
 
 
-def _hex(linear: np.ndarray) -> str:
-    """A linear colour as sRGB `#rrggbb` (for names people read)."""
+def _hexes(linear: np.ndarray) -> list[str]:
+    """(p, 3) linear colours as sRGB `#rrggbb` (names people read), in one pass."""
     c = np.clip(np.asarray(linear, np.float64), 0, 1)
     srgb = np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
-    return "#" + "".join(f"{round(float(v) * 255):02x}" for v in srgb)
+    # Python's round (half to even) on each value, as the names have always been written.
+    return ["#" + "".join(f"{round(v * 255):02x}" for v in row) for row in srgb.tolist()]
 
 
 def glb_bytes(doc: dict, blob: bytes) -> bytes:
@@ -238,7 +250,7 @@ class _Buffer:
     """Collects arrays into one binary buffer: one bufferView and one accessor per array."""
 
     def __init__(self):
-        self.chunks: list[bytes] = []
+        self.chunks: list[bytes | memoryview] = []
         self.views: list[dict] = []
         self.accessors: list[dict] = []
         self.offset = 0
@@ -254,13 +266,13 @@ class _Buffer:
     ) -> int:
         dtype = {FLOAT: "<f4", UNSIGNED_SHORT: "<u2", UNSIGNED_INT: "<u4"}[component]
         data = np.ascontiguousarray(array, dtype=dtype)
-        raw = data.tobytes()
+        raw = memoryview(data).cast("B")  # the array's own bytes (no copy)
         view = {"buffer": 0, "byteOffset": self.offset, "byteLength": len(raw)}
         if target is not None:
             view["target"] = target
         self.views.append(view)
         pad = -len(raw) % 4
-        self.chunks.append(raw + b"\0" * pad if pad else raw)
+        self.chunks.append(raw.tobytes() + b"\0" * pad if pad else raw)
         self.offset += len(raw) + pad
         acc = {
             "bufferView": len(self.views) - 1,
