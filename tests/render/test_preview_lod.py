@@ -145,11 +145,13 @@ def test_splat_points_is_the_plain_sum_over_objects(tiny, case):
     assert (fast.max(-1) > 0).mean() > 0.05  # something is drawn
 
 
-def test_object_bounds_are_the_assemblages(tiny):
+def test_object_bounds_are_the_whole_array_box(tiny):
+    """The box reduced axis by axis is the box of the whole (k, 3) arrays: every object's centre
+    plus and minus its reach (half the diagonal of its unit cube, scaled)."""
     lo, hi = object_bounds(tiny)
-    expected = tiny.bounds()
-    np.testing.assert_array_equal(lo, expected[0])
-    np.testing.assert_array_equal(hi, expected[1])
+    reach = tiny.scale[:, None] * np.float32(np.sqrt(3) / 2)
+    np.testing.assert_array_equal(lo, (tiny.position - reach).min(0).astype(float))
+    np.testing.assert_array_equal(hi, (tiny.position + reach).max(0).astype(float))
     empty = shell(0)
     np.testing.assert_array_equal(np.array(object_bounds(empty)), np.array(empty.bounds()))
 

@@ -15,19 +15,8 @@ import numpy as np
 
 
 def object_bounds(assemblage) -> tuple[np.ndarray, np.ndarray]:
-    """`Assemblage.bounds()` (the world box around every object: ((3,), (3,)) float), one axis
-    at a time: a reduction over a (k, 3) array's first axis runs about 9× slower in NumPy than
-    three over its columns (445 against 50 ms at a million objects), and every preview needs it.
-    """
-    a = assemblage
-    if not len(a):
-        return a.bounds()
-    reach = a.scale * np.float32(np.sqrt(3) / 2)
-    lo, hi = np.empty(3), np.empty(3)
-    for axis in range(3):
-        column = a.position[:, axis]
-        lo[axis], hi[axis] = (column - reach).min(), (column + reach).max()
-    return lo, hi
+    """`Assemblage.bounds()`: the world box around every object, ((3,), (3,)) float."""
+    return assemblage.bounds()
 
 
 def _unit(v) -> np.ndarray:
