@@ -39,6 +39,7 @@ reduced size (see its ARGUMENTS), since this 2-vCPU machine is slow and shared.
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -105,9 +106,15 @@ TASTES = {"even": even, "bands": bands, "spheres": spheres}
 
 
 # -- one run ---------------------------------------------------------------------------------
-def views(pop, canvas, library, n, weights):
+def views(pop, canvas, library, n, weights, *, coverage: bool = False):
+    """The nine previews at `n` and what the artist sees of them. The exact coverage
+    (`canvas.coverage`, the costliest part) is computed only with `coverage` (generation 0's
+    viable share); the artist's own coverage is measured on the raster."""
     maps = evaluate_genomes(list(pop), canvas, n)
-    shown = [assemble(g, canvas, library, n, maps=m) for g, m in zip(pop, maps, strict=True)]
+    shown = [
+        assemble(g, canvas, library, n, maps=m, coverage=coverage and not _is_mesh(canvas))
+        for g, m in zip(pop, maps, strict=True)
+    ]
     return shown, [View(a, canvas, weights) for a in shown]
 
 
@@ -126,7 +133,7 @@ def run(canvas, library, mode, taste, seed, cap, n, weights) -> dict:
     pop = b.start()
     reached, div, times, viable0 = None, None, [], None
     for generation in range(cap + 1):
-        shown, seen = views(pop, canvas, library, n, weights)
+        shown, seen = views(pop, canvas, library, n, weights, coverage=generation == 0)
         if generation == 0:
             viable0 = sum(_coverage(a, canvas) >= VIABLE for a in shown)
         if generation == DIVERSITY_AT:
@@ -149,8 +156,12 @@ def run(canvas, library, mode, taste, seed, cap, n, weights) -> dict:
     }
 
 
+def _is_mesh(canvas) -> bool:
+    return isinstance(canvas, MeshCanvas)
+
+
 def _coverage(a, canvas) -> float:
-    if isinstance(canvas, MeshCanvas):
+    if _is_mesh(canvas):
         from assemblage.canvas.mesh import surface_coverage
 
         return surface_coverage(a, canvas)
@@ -164,103 +175,149 @@ def main(argv: list[str] | None = None) -> list[Check]:
     parser.add_argument("--cap", type=int, default=40, help="most generations of a run")
     parser.add_argument("--inputs", default=",".join(INPUTS), help="image,spot,hand")
     parser.add_argument("--tastes", default=",".join(TASTES), help="even,bands,spheres")
+    parser.add_argument("--modes", default=",".join(MODES), help="paper,default")
     parser.add_argument("--n", type=int, default=128, help="grid size of the previews")
+    parser.add_argument(
+        "--save", type=Path, help="also write every run's result to this JSON file (for --load)"
+    )
+    parser.add_argument(
+        "--load",
+        default="",
+        help="comma-separated JSON files of --save (e.g. one process per input or mode): "
+        "report on their runs instead of running",
+    )
     args = parser.parse_args([] if argv is None else argv)
     inputs = [s for s in args.inputs.split(",") if s]
     tastes = [s for s in args.tastes.split(",") if s]
+    modes = [s for s in args.modes.split(",") if s]
+    for kind, names, known in (("input", inputs, INPUTS), ("taste", tastes, TASTES)):
+        for x in names:
+            if x not in known:
+                parser.error(f"unknown {kind} {x!r} (known: {', '.join(known)})")
+    for x in modes:
+        if x not in MODES:
+            parser.error(f"unknown mode {x!r} (known: {', '.join(MODES)})")
+    if args.load:
+        results: dict = {}
+        for path in args.load.split(","):
+            doc = json.loads(Path(path).read_text())
+            for name, by_mode in doc["results"].items():
+                for mode, by_taste in by_mode.items():
+                    for taste, runs in by_taste.items():
+                        slot = results.setdefault(name, {}).setdefault(mode, {})
+                        slot.setdefault(taste, []).extend(runs)
+        inputs = [x for x in INPUTS if x in results]
+        modes = [m for m in MODES if any(m in results[x] for x in inputs)]
+        tastes = [t for t in TASTES if any(t in r.get(m, {}) for r in results.values() for m in r)]
+        print(f"Search: {args.load} (inputs {', '.join(inputs)}; modes {', '.join(modes)})")
+        return report(results, inputs, tastes, modes)
     print(
         f"Search: simulated artists (tastes {', '.join(tastes)}) pick 2 and keep 1 of 9; "
         f"{args.seeds} seeds, cap {args.cap} generations, previews at n = {args.n}; "
-        f"inputs {', '.join(inputs)}"
+        f"inputs {', '.join(inputs)}; modes {', '.join(modes)}"
     )
     library = ObjectLibrary.default()
-    checks: list[Check] = []
-    rows, summary = [], []
+    results = {}
     for name in inputs:
         began = time.perf_counter()
         canvas = INPUTS[name]()
         _, weights = footprint_cells(assemble_empty(canvas, library), canvas)
-        results = {m: {t: [] for t in tastes} for m in MODES}
-        for mode in MODES:
+        results[name] = {m: {t: [] for t in tastes} for m in modes}
+        for mode in modes:
             for taste in tastes:
                 for seed in range(1, args.seeds + 1):
-                    results[mode][taste].append(
+                    results[name][mode][taste].append(
                         run(canvas, library, mode, taste, seed, args.cap, args.n, weights)
                     )
+                    if args.save:  # after every run: a partial table survives an interruption
+                        doc = {"seeds": args.seeds, "cap": args.cap, "n": args.n}
+                        args.save.write_text(json.dumps({**doc, "results": results}))
+        print(f"  [{name}: {time.perf_counter() - began:.0f} s]", flush=True)
+    return report(results, inputs, tastes, modes)
+
+
+def report(results: dict, inputs, tastes, modes) -> list[Check]:
+    """Print the tables (paper vs default where both ran) and return the checks."""
+    both = "paper" in modes and "default" in modes
+    checks: list[Check] = []
+    rows, summary = [], []
+    for name in inputs:
+        res = results[name]
         for taste in tastes:
-            gp = median([r["generations"] for r in results["paper"][taste]])
-            gd = median([r["generations"] for r in results["default"][taste]])
-            share = np.mean([r["reached"] for r in results["default"][taste]])
-            share_p = np.mean([r["reached"] for r in results["paper"][taste]])
-            rows.append(
-                (
-                    name,
-                    taste,
-                    f"{gp:g}",
-                    f"{share_p:.0%}",
-                    f"{gd:g}",
-                    f"{share:.0%}",
-                    f"{gd / max(gp, 1e-9):.2f}",
+            row = [name, taste]
+            gens, shares = {}, {}
+            for mode in modes:
+                runs = res.get(mode, {}).get(taste, [])
+                gens[mode] = median([r["generations"] for r in runs]) if runs else None
+                shares[mode] = float(np.mean([r["reached"] for r in runs])) if runs else None
+                row += [
+                    "–" if gens[mode] is None else f"{gens[mode]:g}",
+                    "–" if shares[mode] is None else f"{shares[mode]:.0%} of {len(runs)}",
+                ]
+            if both and gens["paper"] is not None and gens["default"] is not None:
+                gp, gd = gens["paper"], gens["default"]
+                row.append(f"{gd / max(gp, 1e-9):.2f}")
+                checks.append(
+                    Check(
+                        f"{name}/{taste}: median generations {gd:g} ≤ ⅓ of paper's {gp:g}",
+                        gd <= gp / 3,
+                    )
                 )
-            )
-            checks.append(
-                Check(
-                    f"{name}/{taste}: median generations {gd:g} ≤ ⅓ of paper's {gp:g}", gd <= gp / 3
+            elif both:
+                row.append("–")
+            if "default" in modes and shares["default"] is not None:
+                share = shares["default"]
+                checks.append(
+                    Check(f"{name}/{taste}: reached in {share:.0%} of seeds ≥ 90 %", share >= 0.9)
                 )
-            )
-            checks.append(
-                Check(f"{name}/{taste}: reached in {share:.0%} of seeds ≥ 90 %", share >= 0.9)
-            )
-        line = [name]
-        for mode in MODES:
-            every = [r for t in tastes for r in results[mode][t]]
-            v0 = median([r["viable0"] for r in every])
+            rows.append(tuple(row))
+        line, stats = [name], {}
+        for mode in modes:
+            every = [r for t in tastes for r in res.get(mode, {}).get(t, [])]
+            v0 = median([r["viable0"] for r in every]) if every else None
             divs = [r["diversity"] for r in every if r["diversity"] is not None]
             ms = [1e3 * x for r in every for x in r["times"]]
+            stats[mode] = (
+                v0,
+                float(np.mean(divs)) if divs else None,
+                median(ms) if ms else None,
+            )
+            v0, dv, t = stats[mode]
             line += [
-                f"{v0:g}/9",
-                f"{np.mean(divs):.3f}" if divs else "–",
-                f"{median(ms):.0f}" if ms else "–",
+                "–" if v0 is None else f"{v0:g}/9",
+                "–" if dv is None else f"{dv:.3f}",
+                "–" if t is None else f"{t:.0f}",
             ]
         summary.append(line)
-        print(f"  [{name}: {time.perf_counter() - began:.0f} s]", flush=True)
-        v0 = float(line[4].split("/")[0])
-        checks.append(Check(f"{name}: gen-0 viable {v0:g}/9 ≥ 8/9 (median)", v0 >= 8))
-        if line[2] != "–" and line[5] != "–":
-            dp, dd = float(line[2]), float(line[5])
-            checks.append(
-                Check(
-                    f"{name}: diversity after 5 generations {dd:.3f} ≥ 2× paper's {dp:.3f}",
-                    dd >= 2 * dp,
+        if "default" in modes and stats["default"][0] is not None:
+            v0 = stats["default"][0]
+            checks.append(Check(f"{name}: gen-0 viable {v0:g}/9 ≥ 8/9 (median)", v0 >= 8))
+        if both:
+            (_, dp, tp), (_, dd, td) = stats["paper"], stats["default"]
+            if dp is not None and dd is not None:
+                checks.append(
+                    Check(
+                        f"{name}: diversity after 5 generations {dd:.3f} ≥ 2× paper's {dp:.3f}",
+                        dd >= 2 * dp,
+                    )
                 )
-            )
-        if line[3] != "–" and line[6] != "–":
-            extra = float(line[6]) - float(line[3])
-            checks.append(
-                Check(f"{name}: extra time per generation {extra:.0f} ms ≤ 250 ms", extra <= 250)
-            )
-    print(
-        table(
-            ("input", "taste", "paper gens", "reached", "default gens", "reached", "ratio"),
-            rows,
-            left=2,
-        )
-    )
-    print(
-        table(
-            (
-                "input",
-                "paper gen-0 viable",
-                "paper diversity",
-                "paper ms/gen",
-                "default gen-0 viable",
-                "default diversity",
-                "default ms/gen",
-            ),
-            summary,
-            left=1,
-        )
-    )
+            if tp is not None and td is not None:
+                extra = td - tp
+                checks.append(
+                    Check(
+                        f"{name}: extra time per generation {extra:.0f} ms ≤ 250 ms", extra <= 250
+                    )
+                )
+    head = ["input", "taste"]
+    for mode in modes:
+        head += [f"{mode} gens", "reached"]
+    if both:
+        head.append("ratio")
+    print(table(tuple(head), rows, left=2))
+    head = ["input"]
+    for mode in modes:
+        head += [f"{mode} gen-0 viable", f"{mode} diversity", f"{mode} ms/gen"]
+    print(table(tuple(head), summary, left=1))
     print(f"  (diversity of nine binary rasters is at most 20/36 = {20 / 36:.3f})")
     for c in checks:
         print(c.line())
