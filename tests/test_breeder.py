@@ -67,18 +67,10 @@ def test_generation_zero_is_viable_and_diverse(canvas):
     assert np.median(covered) > np.median(paper_covered)
 
 
-class _Nowhere(ImageCanvas):
-    """An image on which nothing can be placed."""
-
-    def place(self, u, v):
-        out = super().place(u, v)
-        out["valid"][:] = False
-        return out
-
-
 def test_screening_never_fails_when_nothing_passes(canvas):
-    nowhere = _Nowhere(canvas.rgb, canvas.luminance)
-    b = Breeder(nowhere, settings=BreedingSettings(pool=9, candidates=20, screen_n=16), seed=1)
+    # coverage can never reach the screening's ask (1.25 × 100 %): no candidate is viable
+    settings = BreedingSettings(pool=9, candidates=20, screen_n=16, min_coverage=1.0)
+    b = Breeder(canvas, settings=settings, seed=1)
     pop = b.start()
     assert len(pop) == 9 and b.report["short"] and b.report["viable"] == 0
     assert b.report["screened"] <= START * 20  # generation 0's larger budget, still a count

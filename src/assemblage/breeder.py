@@ -16,12 +16,15 @@ seed=t)` is `population.breed(..., seed=t)`, bit for bit.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import weakref
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
+from scipy.linalg import cho_factor, cho_solve
 
-from assemblage.assemble import SIZE_MAX_CELLS, assemble
+from assemblage.assemble import SIZE_MAX_CELLS
 from assemblage.canvas.base import CanvasInfo
 from assemblage.errors import EvolutionError
 from assemblage.evolution import DEFAULT_SIZE, BreedingSettings, Population
@@ -87,14 +90,21 @@ class Screened:
     """A candidate seen on the low-resolution assembly.
 
     raster : (RASTER², ) bool — its footprint cells (UV space on a mesh).
-    features : (len(FEATURES),) float64 — its phenotype features.
+    features : (len(FEATURES),) float64 — its phenotype features, computed on first use (most
+        rejected candidates never need them).
     """
 
     genome: Genome
     coverage: float
     objects: int
     raster: np.ndarray = field(repr=False)
-    features: np.ndarray = field(repr=False)
+    measure: Callable[[], np.ndarray] | None = field(default=None, repr=False, compare=False)
+
+    @cached_property
+    def features(self) -> np.ndarray:
+        f = self.measure()
+        object.__setattr__(self, "measure", None)  # let the assembly go
+        return f
 
 
 @dataclass
@@ -127,6 +137,9 @@ class Breeder:
     settings : variation, screening, pool and learning (`BreedingSettings.paper()`: the paper).
     seed : seed of the run: generation 0, and every step given no seed of its own.
     size : individuals per generation (the paper's nine).
+    size_max, avg_window : the assembly settings the previews use (`assemble`'s largest object
+        in grid cells, `Genome.evaluate`'s `avg` window in grid cells at `n`); screening
+        assembles with them (the window scaled to `screen_n`), so it judges what is shown.
     """
 
     def __init__(
@@ -138,6 +151,8 @@ class Breeder:
         seed: int | None = 1,
         *,
         size: int = DEFAULT_SIZE,
+        size_max: float = SIZE_MAX_CELLS,
+        avg_window: int = 5,
     ):
         from assemblage.evolution import new_seed
 
@@ -149,10 +164,16 @@ class Breeder:
         self.size = int(size)
         if self.size < 1:
             raise EvolutionError(f"population size must be at least 1, got {size}")
+        if not (isinstance(size_max, (int, float)) and 0 < size_max < float("inf")):
+            raise EvolutionError(
+                f"size_max must be a positive number of grid cells, got {size_max!r}"
+            )
+        if isinstance(avg_window, bool) or int(avg_window) != avg_window or avg_window < 1:
+            raise EvolutionError(f"avg_window must be a whole number ≥ 1, got {avg_window!r}")
+        self.size_max = float(size_max)
+        self.avg_window = int(avg_window)
         self.nodes: list[Node] = []
         self.current: int | None = None
-        self._weights: np.ndarray | None = None
-        self._stretch: np.ndarray | None = None
 
     # -- the tree ----------------------------------------------------------------------------
     @property
@@ -415,77 +436,130 @@ class Breeder:
         return chosen
 
     def _screen(self, genomes: list[Genome]) -> list[Screened]:
-        """Assemble each genome at `screen_n` and measure it (one merged evaluation)."""
+        """Measure each genome's objects at `screen_n` (one merged evaluation), read straight
+        from its maps: no `assemble`, no `canvas.place` (on a mesh the layout's stretch, inside
+        and colour are looked up in maps of the canvas made once, see `_lookups`)."""
         if not genomes:
             return []
         n = self.settings.screen_n
-        maps = evaluate_genomes(genomes, self.canvas, n)
+        maps = evaluate_genomes(genomes, self.canvas, n, avg_window=self.screen_window)
         out = []
         for g, m in zip(genomes, maps, strict=True):
-            a = assemble(g, self.canvas, self.library, n, maps=m, coverage=False)
             # the same maps every other entry: the assembly at n / 2, for the prediction
             half = {k: v[::2, ::2] for k, v in m.items()} if self.n > n >= 8 else None
-            out.append(self._measure(g, a, half))
+            out.append(self._measure(g, m, half))
         return out
 
-    def _measure(self, genome: Genome, a, half: dict | None = None) -> Screened:
-        """Measure a screening assembly; with `half` (its maps every other entry) the coverage
-        is the prediction at the previews' n (see `predict_coverage`)."""
-        mask, weight = self._raster(a)
+    @property
+    def screen_window(self) -> int:
+        """`avg_window` at `screen_n`: the same share of the canvas as at the previews' n."""
+        n = self.settings.screen_n
+        return max(1, int(round(self.avg_window * n / max(self.n, n))))
+
+    def _measure(self, genome: Genome, maps: dict, half: dict | None = None) -> Screened:
+        """Measure a genome on its screening maps; with `half` (the maps every other entry) the
+        coverage is the prediction at the previews' n (see `predict_coverage`)."""
+        objects = self._objects(maps, colour=True)
+        mask = self._cells(objects)
+        weight = self._lookups()["weights"]
         total = float(weight.sum())
         cov = float((mask * weight).sum() / total) if total > 0 else 0.0
         if half is not None and total > 0:
-            if a.canvas.kind == "mesh":
-                coarse_mask = self._mesh_cells(half)
-            else:
-                coarse = assemble(genome, self.canvas, self.library, maps=half, coverage=False)
-                coarse_mask = self._raster(coarse)[0]
+            coarse_mask = self._cells(self._objects(half, colour=False))
             cov_half = float((coarse_mask * weight).sum() / total)
             cov = predict_coverage(cov, cov_half, self.settings.screen_n, self.n)
-        feats = phenotype_features(a, mask, weight, cov, self.settings.screen_n)
-        return Screened(genome, cov, len(a), mask.reshape(-1), feats)
+        n = self.settings.screen_n
+        return Screened(
+            genome,
+            cov,
+            len(objects),
+            mask.reshape(-1),
+            lambda: phenotype_features(objects, mask, weight, cov, n),
+        )
 
-    def _mesh_cells(self, maps: dict) -> np.ndarray:
-        """(RASTER, RASTER) bool footprint cells of a mesh assembly straight from its maps: the
-        layout and its stretch looked up in the stretch map instead of placing each object
-        (what `_raster` draws of an assemblage, without `canvas.place`)."""
+    def _objects(self, maps: dict, *, colour: bool) -> _Objects:
+        """The objects `assemble` would place from these maps (kind, angle, scale in world
+        units, colour, canvas (u, v)), without placing them; on a mesh those the layout map
+        says fall outside it are dropped, as `canvas.place` drops them."""
         n = maps["x"].shape[0]
         u, v = maps["x"].reshape(-1), maps["y"].reshape(-1)
         at = Bilinear((n, n), u, v)
-        s, t = at(maps["size"]), at(maps["type"])
-        g = self._stretch.shape[0]
-        row = np.clip(((1.0 - v) * g).astype(np.int64), 0, g - 1)
-        col = np.clip((u * g).astype(np.int64), 0, g - 1)
-        stretch = self._stretch[row, col]
-        ok = (s > 0) & (stretch > 0)
+        s = at(maps["size"])
+        ok = s > 0
+        u, v, s = u[ok], v[ok], s[ok]
+        t = at(maps["type"])[ok]
+        r = at(maps["rotation"])[ok] if colour else None
+        stretch = None
+        look = self._lookups()
+        if "stretch" in look:
+            g = look["stretch"].shape[0]
+            row = np.clip(((1.0 - v) * g).astype(np.int64), 0, g - 1)
+            col = np.clip((u * g).astype(np.int64), 0, g - 1)
+            stretch = look["stretch"][row, col]
+            inside = stretch > 0
+            u, v, s, t, stretch, row, col = (x[inside] for x in (u, v, s, t, stretch, row, col))
+            if r is not None:
+                r = r[inside]
         k = len(self.library)
-        kind = np.minimum((t[ok] * np.float32(k)).astype(np.int32), k - 1)
-        scale = s[ok].astype(np.float64) * (SIZE_MAX_CELLS * self.canvas.unit / n)
-        half = _print_halves(self.library)[kind] * scale * stretch[ok] * RASTER
-        return _box_cells(u[ok] * RASTER, (1.0 - v[ok]) * RASTER, half, RASTER, RASTER)
+        kind = np.minimum((t * np.float32(k)).astype(np.int32), k - 1)
+        scale = s.astype(np.float64) * (self.size_max * self.canvas.unit / n)
+        rgb = None
+        if colour:
+            if stretch is None:
+                rgb = np.asarray(self.canvas.colour(u, v), dtype=np.float32).reshape(-1, 3)
+            else:
+                rgb = look["colour"][row, col]
+            rgb = _object_colours(self.library, kind, rgb)
+        angle = None if r is None else np.float32(2 * np.pi) * r
+        return _Objects(kind, angle, scale, rgb, u, v, stretch)
 
-    def _raster(self, a) -> tuple[np.ndarray, np.ndarray]:
-        if a.canvas.kind != "mesh":
-            mask, self._weights = footprint_cells(
-                a, self.canvas, weights=self._weights, exact=False
-            )
-            return mask, self._weights
-        if self._weights is None:
+    def _cells(self, o: _Objects) -> np.ndarray:
+        """(RASTER, RASTER) bool footprint cells of the objects: on an image the top view of
+        axis-aligned squares of each footprint's area; on a mesh the same in UV space, each
+        scaled by the layout's UV-per-world stretch where it lies."""
+        halves = _print_halves(self.library)[o.kind] * o.scale
+        if o.stretch is None:  # an image: u across, v down its rectangle
+            w, h = self.canvas.extent
+            cell = max(w, h, 1e-9) / RASTER
+            cols, rows = max(1, int(round(w / cell))), max(1, int(round(h / cell)))
+            px, py = o.u * (w / cell), o.v * (h / cell)
+            return _square(_box_cells(px, py, halves / cell, rows, cols))
+        half = halves * o.stretch * RASTER
+        return _box_cells(o.u * RASTER, (1.0 - o.v) * RASTER, half, RASTER, RASTER)
+
+    def _lookups(self) -> dict:
+        """Maps of this canvas that screening looks objects up in (made once per canvas):
+        `weights` (RASTER, RASTER) of the raster's cells; on a mesh also `stretch` (STRETCH,
+        STRETCH) UV per world unit (0 outside the layout) and `colour` (STRETCH, STRETCH, 3)
+        (NaN where the mesh has none)."""
+        look = _LOOKUPS.get(self.canvas)
+        if look is not None:
+            return look
+        if getattr(self.canvas.info, "kind", "image") != "mesh":
+            look = {"weights": _square(np.ones(self._image_shape()))}
+        else:
+            c = (np.arange(STRETCH, dtype=np.float64) + 0.5) / STRETCH
+            u, v = np.meshgrid(c, 1.0 - c)
+            placed = self.canvas.place(u.ravel(), v.ravel())
+            colour = placed["colour"].reshape(STRETCH, STRETCH, 3).astype(np.float32)
             if addresses_layout(self.canvas):
-                self._weights = _uv_raster(_empty(a), self.canvas, None)[1]
-                self._stretch = _stretch_map(self.canvas, STRETCH)
+                weights = _uv_raster(_empty_on(self.canvas, self.library), self.canvas, None)[1]
+                stretch = _stretch_map(self.canvas, STRETCH)
             else:  # x, y address the surface itself: grid space, grid units per world unit
-                self._weights = np.ones((RASTER, RASTER))
-                self._stretch = np.full((STRETCH, STRETCH), 1.0 / self.canvas.unit)
-        # the UV-per-world stretch looked up in a map of the layout: no point location per object
-        g = self._stretch.shape[0]
-        row = np.clip(((1.0 - a.uv[:, 1]) * g).astype(np.int64), 0, g - 1)
-        col = np.clip((a.uv[:, 0] * g).astype(np.int64), 0, g - 1)
-        stretch = self._stretch[row, col]
-        ok = (stretch > 0) & (a.scale > 0)
-        half = _half_sides(a)[ok] * stretch[ok] * RASTER
-        u, v = a.uv[ok, 0] * RASTER, (1.0 - a.uv[ok, 1]) * RASTER
-        return _box_cells(u, v, half, RASTER, RASTER), self._weights
+                weights = np.ones((RASTER, RASTER))
+                inside = placed["valid"].reshape(STRETCH, STRETCH)
+                stretch = np.where(inside, 1.0 / self.canvas.unit, 0.0)
+            look = {"weights": weights, "stretch": stretch, "colour": colour}
+        try:
+            _LOOKUPS[self.canvas] = look
+        except TypeError:  # a canvas that takes no weak reference: made again next time
+            pass
+        return look
+
+    def _image_shape(self) -> tuple[int, int]:
+        w, h = self.canvas.extent
+        cell = max(w, h, 1e-9) / RASTER
+        return max(1, int(round(h / cell))), max(1, int(round(w / cell)))
 
     # -- learning ----------------------------------------------------------------------------
     def picks(self) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -526,6 +600,8 @@ class Breeder:
             "format": FORMAT,
             "n": self.n,
             "size": self.size,
+            "size_max": self.size_max,
+            "avg_window": self.avg_window,
             "seed": self.seed,
             "settings": self.settings.to_dict(),
             "current": self.current,
@@ -558,6 +634,8 @@ class Breeder:
             settings,
             doc.get("seed"),
             size=doc.get("size", DEFAULT_SIZE),
+            size_max=doc.get("size_max", SIZE_MAX_CELLS),
+            avg_window=doc.get("avg_window", 5),
         )
         for entry in doc.get("generations", []):
             genomes = tuple(Genome.from_dict(g, source="breeding run") for g in entry["genomes"])
@@ -672,7 +750,9 @@ def fit_preference(picks, *, ridge: float = 1.0, iterations: int = 25):
         p = 1.0 / (1.0 + np.exp(-np.clip(x @ w, -30, 30)))
         grad = x.T @ (sw * (p - y)) + ridge * w
         hess = (x * (sw * p * (1 - p))[:, None]).T @ x + ridge * np.eye(len(w))
-        step = np.linalg.solve(hess, grad)
+        # Cholesky (the Hessian is positive definite): LAPACK's general solver threads even at
+        # this size, and on a busy machine its threads' wait costs 100× the solve itself
+        step = cho_solve(cho_factor(hess), grad)
         w -= step
         if np.abs(step).max() < 1e-6:
             break
@@ -797,15 +877,6 @@ def _stretch_map(canvas, g: int) -> np.ndarray:
     return np.where(face >= 0, ratio, 0.0).reshape(g, g)
 
 
-def _empty(a):
-    """An assemblage like `a` without objects."""
-    from assemblage.assemble import ARRAYS, Assemblage
-
-    return Assemblage(
-        **{k: getattr(a, k)[:0] for k in ARRAYS}, library=a.library, canvas=a.canvas, meta=a.meta
-    )
-
-
 def _uv_raster(a, canvas, weights, exact: bool = True) -> tuple[np.ndarray, np.ndarray]:
     from assemblage.assemble import Assemblage
 
@@ -841,6 +912,60 @@ def _uv_raster(a, canvas, weights, exact: bool = True) -> tuple[np.ndarray, np.n
     )
     mask, _ = footprint_raster(flat, RASTER, colours=False)
     return _square(mask), weights
+
+
+@dataclass(frozen=True)
+class _Objects:
+    """What screening knows of an assembly's objects (see `Breeder._objects`): the arrays
+    `phenotype_features` reads (kind, angle, scale, colour) and where they lie."""
+
+    kind: np.ndarray
+    angle: np.ndarray | None
+    scale: np.ndarray
+    colour: np.ndarray | None
+    u: np.ndarray
+    v: np.ndarray
+    stretch: np.ndarray | None
+
+    def __len__(self) -> int:
+        return len(self.kind)
+
+
+#: Lookup maps of each canvas that screening uses (`Breeder._lookups`), while it lives.
+_LOOKUPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _object_colours(library, kind: np.ndarray, rgb: np.ndarray) -> np.ndarray:
+    """Colours as `assemble` gives them: the library's fixed colour of a kind where it has one,
+    the kind's palette colour where the canvas has none (NaN)."""
+    from assemblage.assemble import kind_palette
+
+    rgb = np.array(rgb, dtype=np.float32)
+    fixed = library.colours()
+    has_fixed = ~np.isnan(fixed[:, 0])
+    if has_fixed.any():
+        use = has_fixed[kind]
+        rgb[use] = fixed[kind[use]]
+    missing = np.isnan(rgb[:, 0])
+    if missing.any():
+        rgb[missing] = kind_palette(len(library))[kind[missing]]
+    return rgb
+
+
+def _empty_on(canvas, library):
+    """An assemblage without objects on `canvas`."""
+    from assemblage.assemble import Assemblage
+
+    z = {k: np.zeros((0, 3), np.float32) for k in ("position", "normal", "tangent", "colour")}
+    return Assemblage(
+        kind=np.zeros(0, np.int32),
+        angle=np.zeros(0, np.float32),
+        scale=np.zeros(0, np.float32),
+        uv=np.zeros((0, 2), np.float32),
+        **z,
+        library=library,
+        canvas=canvas.info,
+    )
 
 
 def _picks_doc(picks) -> dict | None:
