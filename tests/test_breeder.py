@@ -251,3 +251,63 @@ def test_cli_random_screens_generation_zero_and_breed_continues_it(tmp_path):
     run("random", "--input", image, "--paper", "--seed", 4, "--out", tmp_path / "paper")
     assert Population.load(tmp_path / "paper") == Population.random(9, seed=4)
     assert not (tmp_path / "paper" / "breeder.json").exists()
+
+
+def _grid_genome(size: str, image_term: str = "0.5"):
+    from assemblage import Genome
+
+    return Genome.from_texts(
+        {"type": image_term, "rotation": "0", "size": size, "x": "x", "y": "y"}
+    )
+
+
+@pytest.mark.parametrize("size_max", [1.0, 5.0])
+def test_screening_uses_the_previews_size_max(canvas, size_max):
+    # screening must predict the coverage of previews assembled with the session's size_max;
+    # judged with the default size (2 cells) it is far off on the same genomes
+    from assemblage import Genome
+
+    lib = ObjectLibrary.default()
+    rng = np.random.default_rng(5)
+    genomes = [Genome.random(rng) for _ in range(16)]
+    shown = np.array([assemble(g, canvas, lib, 96, size_max=size_max).coverage for g in genomes])
+    b = Breeder(canvas, lib, n=96, settings=FAST, seed=1, size_max=size_max)
+    seen = np.array([c.coverage for c in b._screen(genomes)])
+    default = Breeder(canvas, lib, n=96, settings=FAST, seed=1)
+    other = np.array([c.coverage for c in default._screen(genomes)])
+    err, err_default = np.abs(seen - shown).mean(), np.abs(other - shown).mean()
+    assert err < 0.1 and err < 0.5 * err_default, (err, err_default)
+
+
+def test_screening_uses_the_previews_avg_window(canvas):
+    from assemblage.genome import evaluate_genomes
+
+    g = _grid_genome("avg(x, y)")
+    b = Breeder(canvas, n=128, settings=FAST, seed=1, avg_window=24)
+    assert b.screen_window == 6  # the same share of the canvas at screen_n 32 as 24 at 128
+    want = evaluate_genomes([g], canvas, 32, avg_window=6)[0]["size"]
+    other = evaluate_genomes([g], canvas, 32, avg_window=5)[0]["size"]
+    assert not np.allclose(want, other)
+    feats = b._screen([g])[0].features
+    again = Breeder(canvas, n=128, settings=FAST, seed=1)._screen([g])[0].features
+    assert not np.allclose(feats, again)
+    doc = json.loads(json.dumps(b.to_dict()))
+    back = Breeder.from_dict(doc, canvas)
+    assert (back.size_max, back.avg_window) == (b.size_max, 24)
+    with pytest.raises(EvolutionError, match="size_max"):
+        Breeder(canvas, size_max=0)
+    with pytest.raises(EvolutionError, match="avg_window"):
+        Breeder(canvas, avg_window=0)
+
+
+def test_strength_grows_while_nothing_new_pleases(canvas):
+    b = Breeder(canvas, n=64, settings=FAST, seed=3)
+    b.start()
+    b.next([0, 1], keep=[0])  # an offspring liked: not stalled
+    assert b.report["stalled"] == 0 and b.report["strength"] == 0.5
+    b.next([0, 3], keep=[0])  # the kept one liked again, nothing new
+    assert b.report["stalled"] == 1 and b.report["strength"] == pytest.approx(0.6)
+    b.next([0], keep=[0])
+    assert b.report["stalled"] == 2 and b.report["strength"] == pytest.approx(0.7)
+    b.next([4, 0], keep=[4])  # something new liked: back to the setting
+    assert b.report["stalled"] == 0 and b.report["strength"] == 0.5

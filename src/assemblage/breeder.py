@@ -46,6 +46,13 @@ ENOUGH = 2
 START = 4
 #: Side of the map of UV stretch that mesh screening looks objects up in (cells).
 STRETCH = 256
+#: Weight of the spread among the model's best (rank 0–1 plus SPREAD × distance to the nearest
+#: shown one, counted in full from SPREAD_AT share of differing cells).
+SPREAD = 0.3
+SPREAD_AT = 0.25
+#: Strength added per consecutive generation in which the person liked only individuals kept
+#: from before (nothing new pleased: vary more), up to wild.
+STALL_STEP = 0.1
 #: Largest number of library kinds the type-mix features distinguish.
 KINDS = 8
 #: Names of the phenotype features, in the order of `Screened.features`.
@@ -280,7 +287,13 @@ class Breeder:
             )
             return self.nodes[self._add(Node(pop, self.current, picks))].population
 
-        vary = strength_settings(s)
+        stalled = self._stalled(picks)
+        if s.strength is not None and stalled:
+            vary = strength_settings(
+                replace(s, strength=min(1.0, s.strength + STALL_STEP * stalled))
+            )
+        else:
+            vary = strength_settings(s)
         # The first call checks the choices (and raises their errors) before any screening.
         first = parent.breed(
             select, keep=keep, lock=lock, replicate=replicate, seed=seed, settings=vary
@@ -322,11 +335,28 @@ class Breeder:
         shown, report, features = self._choose(
             batch, self._screen(parents) + kept_seen, kept_seen, ranked=True, room=room
         )
+        report["stalled"] = stalled
+        if s.strength is not None:
+            report["strength"] = round(float(min(1.0, s.strength + STALL_STEP * stalled)), 6)
         genomes = [g.with_meta(generation=parent.generation + 1, seed=seed) for g in kept + shown]
         pop = Population(tuple(genomes), parent.generation + 1, seed, s)
         all_features = np.stack([c.features for c in kept_seen] + list(features))
         node = Node(pop, self.current, picks, all_features, report)
         return self.nodes[self._add(node)].population
+
+    def _stalled(self, picks: dict) -> int:
+        """Consecutive steps, ending with this one (`picks` on the current generation), in which
+        every individual the person liked (kept, else selected) was one kept from before."""
+        count, node, step = 0, self.current, picks
+        while node is not None and step:
+            pop = self.nodes[node].population
+            liked = step.get("keep") or step.get("select") or []
+            liked = [i for i in liked if 0 <= i < len(pop)]
+            if not liked or any(pop[i].meta.get("operator") != "keep" for i in liked):
+                break
+            count += 1
+            step, node = self.nodes[node].picks, self.nodes[node].parent
+        return count
 
     # -- screening, pool, choice -------------------------------------------------------------
     @property
@@ -412,14 +442,19 @@ class Breeder:
         else:
             near, total = np.full(len(pool), np.inf), np.zeros(len(pool))
         if model is not None:
-            exploit = max(0, room - self.settings.explore)
+            # the model's best, spread: its rank in the pool (0 worst, 1 best) plus a bonus for
+            # the distance to the nearest one shown (maximal marginal relevance), so that the
+            # exploited slots are not nine variations of one raster
+            exploit = min(max(0, room - self.settings.explore), len(pool))
             scores = model(np.stack([c.features for c in pool]))
-            for i in np.argsort(-scores, kind="stable"):
-                if len(chosen) >= exploit:
-                    break
-                if chosen and d[i, chosen].min() < 2 * self.settings.distinct:
-                    continue
-                chosen.append(int(i))
+            rank = np.empty(len(pool))
+            rank[np.argsort(scores, kind="stable")] = np.arange(len(pool)) / max(len(pool) - 1, 1)
+            while len(chosen) < exploit:
+                value = rank + SPREAD * np.minimum(near / SPREAD_AT, 1.0)
+                value -= 10.0 * (near < 2 * self.settings.distinct)
+                value[chosen] = -np.inf
+                i = int(np.argmax(value))
+                chosen.append(i)
                 near, total = np.minimum(near, d[i]), total + d[i]
         elif not shown:
             total = d.mean(1)  # the first: the one farthest from the pool as a whole
