@@ -311,3 +311,15 @@ def test_strength_grows_while_nothing_new_pleases(canvas):
     assert b.report["stalled"] == 2 and b.report["strength"] == pytest.approx(0.7)
     b.next([4, 0], keep=[4])  # something new liked: back to the setting
     assert b.report["stalled"] == 0 and b.report["strength"] == 0.5
+
+
+def test_raster_distances_in_single_thread_slices():
+    from assemblage.breeder import SINGLE_THREAD_MACS, _distances, _gram
+
+    rng = np.random.default_rng(3)
+    a, b = rng.random((36, 4096)) > 0.6, rng.random((5, 4096)) > 0.3
+    want = (a[:, None, :] != b[None, :, :]).mean(2)
+    assert np.array_equal(_distances(a, b), want.astype(np.float32))
+    x = rng.random((40, 900))
+    assert 40 * 40 * 900 > SINGLE_THREAD_MACS  # sliced
+    assert np.allclose(_gram(x, x), x @ x.T, rtol=1e-12, atol=1e-9)

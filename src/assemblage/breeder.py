@@ -783,8 +783,8 @@ def fit_preference(picks, *, ridge: float = 1.0, iterations: int = 25):
     w = np.zeros(x.shape[1])
     for _ in range(iterations):
         p = 1.0 / (1.0 + np.exp(-np.clip(x @ w, -30, 30)))
-        grad = x.T @ (sw * (p - y)) + ridge * w
-        hess = (x * (sw * p * (1 - p))[:, None]).T @ x + ridge * np.eye(len(w))
+        grad = _gram(x.T, (sw * (p - y))[None, :])[:, 0] + ridge * w
+        hess = _gram((x * (sw * p * (1 - p))[:, None]).T, x.T) + ridge * np.eye(len(w))
         # Cholesky (the Hessian is positive definite): LAPACK's general solver threads even at
         # this size, and on a busy machine its threads' wait costs 100× the solve itself
         step = cho_solve(cho_factor(hess), grad)
@@ -803,8 +803,28 @@ def fit_preference(picks, *, ridge: float = 1.0, iterations: int = 25):
 def _distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(len(a), len(b)) share of differing cells between boolean rasters (rows of a and b)."""
     fa, fb = a.astype(np.float32), b.astype(np.float32)
-    both = fa @ fb.T
+    both = _gram(fa, fb)
     return (fa.sum(1)[:, None] + fb.sum(1)[None, :] - 2 * both) / a.shape[1]
+
+
+#: Most multiply-adds of one matrix product `_gram` hands to BLAS (OpenBLAS runs smaller ones
+#: on the calling thread: 65536 × its multithread threshold of 4).
+SINGLE_THREAD_MACS = 1 << 18
+
+
+def _gram(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a @ b.T, as a sum of products over slices of the shared axis small enough that BLAS
+    computes each on the calling thread. Screening's products are small (36 × 36 × 4096);
+    a threaded BLAS on a busy machine spends ~100× the product itself waking its threads
+    (0.4 ms → 25–200 ms measured with four processes on two cores)."""
+    k = a.shape[1]
+    step = max(1, SINGLE_THREAD_MACS // max(a.shape[0] * b.shape[0], 1))
+    if step >= k:
+        return a @ b.T
+    out = np.zeros((a.shape[0], b.shape[0]), dtype=np.result_type(a, b))
+    for s in range(0, k, step):
+        out += a[:, s : s + step] @ b[:, s : s + step].T
+    return out
 
 
 def _square(mask: np.ndarray) -> np.ndarray:
