@@ -447,7 +447,7 @@ class Breeder:
             # exploited slots are not nine variations of one raster
             exploit = min(max(0, room - self.settings.explore), len(pool))
             scores = model(np.stack([c.features for c in pool]))
-            rank = np.empty(len(pool))
+            rank = np.zeros(len(pool))
             rank[np.argsort(scores, kind="stable")] = np.arange(len(pool)) / max(len(pool) - 1, 1)
             while len(chosen) < exploit:
                 value = rank + SPREAD * np.minimum(near / SPREAD_AT, 1.0)
