@@ -323,3 +323,19 @@ def test_raster_distances_in_single_thread_slices():
     x = rng.random((40, 900))
     assert 40 * 40 * 900 > SINGLE_THREAD_MACS  # sliced
     assert np.allclose(_gram(x, x), x @ x.T, rtol=1e-12, atol=1e-9)
+
+
+class _Unhashable(ImageCanvas):
+    """A canvas that compares by value (so it is not hashable)."""
+
+    def __eq__(self, other):
+        return isinstance(other, ImageCanvas) and other.path == self.path
+
+    __hash__ = None
+
+
+def test_screening_on_an_unhashable_canvas(canvas):
+    odd = _Unhashable(canvas.rgb, canvas.luminance)
+    b = Breeder(odd, n=64, settings=FAST, seed=2)
+    want = Breeder(canvas, n=64, settings=FAST, seed=2)
+    assert b.start() == want.start()

@@ -180,6 +180,7 @@ class Breeder:
         self.size_max = float(size_max)
         self.avg_window = int(avg_window)
         self.nodes: list[Node] = []
+        self._look: dict | None = None
         self.current: int | None = None
 
     # -- the tree ----------------------------------------------------------------------------
@@ -567,8 +568,14 @@ class Breeder:
         `weights` (RASTER, RASTER) of the raster's cells; on a mesh also `stretch` (STRETCH,
         STRETCH) UV per world unit (0 outside the layout) and `colour` (STRETCH, STRETCH, 3)
         (NaN where the mesh has none)."""
-        look = _LOOKUPS.get(self.canvas)
+        if self._look is not None:
+            return self._look
+        try:
+            look = _LOOKUPS.get(self.canvas)
+        except TypeError:  # a canvas that is not hashable or takes no weak reference
+            look = None
         if look is not None:
+            self._look = look
             return look
         if getattr(self.canvas.info, "kind", "image") != "mesh":
             look = {"weights": _square(np.ones(self._image_shape()))}
@@ -587,8 +594,9 @@ class Breeder:
             look = {"weights": weights, "stretch": stretch, "colour": colour}
         try:
             _LOOKUPS[self.canvas] = look
-        except TypeError:  # a canvas that takes no weak reference: made again next time
+        except TypeError:  # kept by this Breeder only
             pass
+        self._look = look
         return look
 
     def _image_shape(self) -> tuple[int, int]:
