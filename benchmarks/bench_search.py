@@ -27,8 +27,9 @@ the cap. Per mode (`BreedingSettings.paper()` vs `BreedingSettings()`):
 - median generations to each taste's target, and the share of runs that reached it;
 - time of `Breeder.next` per generation (the artist's own assemblies not counted); the
   default's extra over paper mode is the cost of screening + pool + learning, which does not
-  depend on `--n` (screening assembles at `screen_n` and `screen_n / 2` and predicts the
-  coverage at `--n` from the two).
+  depend on `--n` (screening reads each candidate from its maps at `screen_n` and `screen_n / 2`
+  and predicts the coverage at `--n` from the two). On a busy machine the wall-clock times of
+  both modes grow several-fold: compare them only within one run.
 
 Targets (issue 11): gen-0 viable ≥ 8 of 9 (median over seeds); median generations ≤ 1/3 of
 paper mode's for every taste and input, reached in ≥ 90 % of seeds; diversity ≥ 2× paper mode's;
