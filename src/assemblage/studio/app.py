@@ -58,6 +58,9 @@ class Studio:
         self.store.recover_renders()  # renders cut off by a restart become "interrupted"
         self.session = StudioSession.open(self.store, session, input_path=input_path)
         self.cancels: dict[int, threading.Event] = {}
+        # the first breed would otherwise build the Breeder and the OpenGL context while the
+        # person waits
+        threading.Thread(target=self.session.warm, name="studio-warm", daemon=True).start()
 
     def file_url(self, path: Path) -> str:
         """The URL of a file in the store, with its modification time: a fresh URL whenever
@@ -338,11 +341,13 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
             @notify_errors
             async def next_generation():
                 breed_button.disable()
-                try:
-                    s.breed()  # committed before the page changes
+                breed_button.props("loading")
+                try:  # in a worker thread: the page stays live while the Breeder screens
+                    await run.io_bound(breed_and_start, s)  # committed before the page changes
                 finally:
+                    breed_button.props(remove="loading")
                     breed_button.enable()
-                ui.navigate.to("/")
+                redraw()  # in place: no page load; the new previews are already being made
 
             @notify_errors
             def undo():
@@ -441,6 +446,13 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
                 ).classes("text-xs text-slate-500")
     keys.update(toggle=toggle, undo=undo)
     refresh_marks()
+
+
+def breed_and_start(s: StudioSession) -> None:
+    """Breed the next generation and start making its previews at once (before the page has
+    drawn its cards)."""
+    s.breed()
+    s.start_previews()
 
 
 def short_notice(report: dict, room: int) -> str:
@@ -676,23 +688,22 @@ class Lightbox:
 
 
 async def load_preview(s: StudioSession, i: int, image, stats, population) -> None:
-    """Render (or fetch from the cache) one preview in a worker thread, then show it."""
+    """Make (or fetch from the cache) one preview in the session's preview pool; show the
+    image as soon as it is written, its stats when they are measured."""
     try:
-        result = await run.io_bound(s.preview_path, i, population)
+        job = s.preview_job(i, population)
+        path = await asyncio.wrap_future(job.image)
+        url = STUDIO.file_url(path)
+        if image._props.get("src") != url:
+            image.set_source(url)
+        path, info = await asyncio.wrap_future(job.done)
+        stats.set_text(f"#{i} · {info['count']:,} objects · {info['coverage']:.0%}")
     except AssemblageError as e:
         stats.set_text(f"#{i} · {e}")
-        return
+    except RuntimeError:  # the page was closed or reloaded meanwhile
+        pass
     except Exception as e:  # a failure of one preview must not break the page
         stats.set_text(f"#{i} · preview failed ({type(e).__name__})")
-        return
-    if result is None:
-        return
-    path, info = result
-    try:
-        image.set_source(STUDIO.file_url(path))
-        stats.set_text(f"#{i} · {info['count']:,} objects · {info['coverage']:.0%}")
-    except Exception:  # the page was closed or reloaded meanwhile
-        pass
 
 
 # -- individual view -------------------------------------------------------------------------------

@@ -16,6 +16,7 @@ import secrets
 import tempfile
 import threading
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -58,6 +59,33 @@ AUTO_SLICES = 8
 MAX_POOL = 512
 #: Generations of picks after which "suggest" ranks the pool by the learnt taste.
 SUGGEST_AFTER = 2
+#: Worker threads that make a session's previews: one assembles while another's image is drawn
+#: (the drawing itself is served one at a time by the preview renderer's OpenGL thread); few
+#: enough that the page's own thread stays responsive while nine previews are made.
+PREVIEW_WORKERS = 2
+
+
+class ViewJob:
+    """A view (preview or large view) being made: `image` resolves to its PNG's path as soon as
+    the file is written, `done` to (path, stats) once its stats (count, coverage) are measured;
+    both raise the error that stopped it."""
+
+    def __init__(self):
+        self.image: Future = Future()
+        self.done: Future = Future()
+
+    @classmethod
+    def finished(cls, png: Path, stats: dict) -> ViewJob:
+        job = cls()
+        job.image.set_result(png)
+        job.done.set_result((png, stats))
+        return job
+
+    def fail(self, error: BaseException) -> None:
+        if not self.image.done():
+            self.image.set_exception(error)
+        if not self.done.done():
+            self.done.set_exception(error)
 
 
 @dataclass(frozen=True)
@@ -234,6 +262,10 @@ class StudioSession:
         self.preparation_progress = None
         self.cancel_preparation = threading.Event()
         self._assemblages: dict[tuple, Assemblage] = {}
+        self._libraries: dict[str, ObjectLibrary] = {}  # library doc (JSON) -> its objects
+        self._sha: dict[int, str] = {}  # input id -> the input file's sha256
+        self._jobs: dict[Path, ViewJob] = {}  # views being made, by their PNG's path
+        self._pool: ThreadPoolExecutor | None = None
         self._breeder: tuple[tuple, Breeder] | None = None  # (what it was built from, the run)
         self.reload()
 
@@ -329,13 +361,28 @@ class StudioSession:
         from assemblage.assemble import _library_from_doc
 
         doc = self.library_doc if doc is None else doc
+        text = json.dumps(doc, sort_keys=True)
+        with self._lock:  # built once per library: making primitives and loading meshes is slow
+            if text in self._libraries:
+                return self._libraries[text]
         root = self.store.files.resolve()
         for entry in doc.get("objects", []):
             if "mesh" in entry and root not in Path(entry["mesh"]).resolve().parents:
                 raise StoreError(
                     f"library mesh {Path(entry['mesh']).name!r} is not kept in the session store"
                 )
-        return _library_from_doc(doc)
+        library = _library_from_doc(doc)
+        with self._lock:
+            if len(self._libraries) > 8:
+                self._libraries.clear()
+            return self._libraries.setdefault(text, library)
+
+    def _input_sha(self, input_id: int) -> str:
+        """The sha256 of input `input_id` (an input's file never changes: asked once)."""
+        sha = self._sha.get(input_id)
+        if sha is None:
+            sha = self._sha[input_id] = self.store.input_info(input_id)["sha256"]
+        return sha
 
     def set_input(self, data: bytes, filename: str) -> None:
         """Switch the session to another input, keeping the population (paper: generalisation)."""
@@ -490,6 +537,25 @@ class StudioSession:
             breeder = Breeder.from_dict(doc, canvas, library)
             self._breeder = (key, breeder)
             return breeder
+
+    def warm(self) -> None:
+        """Do now what the first "next generation" would otherwise wait for: open the canvas
+        and the library, make the OpenGL context, and build the Breeder from the store (its
+        generations' features, for an old store). Safe to run in a background thread; errors
+        are left for the person's first action to show."""
+        try:
+            self.canvas()
+            self.library()
+            from assemblage.render.preview import default_renderer
+
+            try:
+                default_renderer()
+            except AssemblageError:  # no OpenGL: previews fall back to POV-Ray drafts
+                pass
+            if not self.settings.breeding().is_paper:
+                self.breeder()
+        except Exception:  # noqa: BLE001 (shown by the action that needs it)
+            pass
 
     def report(self) -> dict:
         """The Breeder's account of the current generation: screened, viable, short (fewer
@@ -708,7 +774,7 @@ class StudioSession:
         blob = json.dumps(
             [
                 genome.id,
-                self.store.input_info(state.input_id)["sha256"],
+                self._input_sha(state.input_id),
                 s.n,
                 s.size_max,
                 s.avg_window,
@@ -721,29 +787,45 @@ class StudioSession:
         return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
     def assemblage(
-        self, index: int, population: Population | None = None, *, state: _State | None = None
+        self,
+        index: int,
+        population: Population | None = None,
+        *,
+        state: _State | None = None,
+        coverage: bool = True,
     ) -> Assemblage:
+        """The assemblage of individual `index` (cached); `coverage=False` may leave its
+        coverage unmeasured (None) for a caller that measures it later (`_covered`)."""
         population = population or self.population
         genome = population[index]
         state = state or self._state()
         key = self._key(genome, state=state)
         with self._lock:
-            if key in self._assemblages:
-                return self._assemblages[key]
+            cached = self._assemblages.get(key)
+        if cached is not None:
+            return self._covered(cached, state) if coverage else cached
         s = state.settings
+        canvas = self.canvas(state.input_id)
         a = assemble(
             genome,
-            self.canvas(state.input_id),
+            canvas,
             self.library(state.library_doc),
             s.n,
             size_max=s.size_max,
             avg_window=s.avg_window,
+            coverage=coverage,
         )
-        _ = a.coverage
         with self._lock:
             if len(self._assemblages) > 64:
                 self._assemblages.clear()
             self._assemblages[key] = a
+        return a
+
+    def _covered(self, a: Assemblage, state: _State | None = None) -> Assemblage:
+        """`a` with its coverage measured (once)."""
+        if a.coverage is None:
+            state = state or self._state()
+            a.coverage = float(self.canvas(state.input_id).coverage(a))
         return a
 
     def preview_path(self, index: int, population: Population | None = None) -> tuple[Path, dict]:
@@ -765,7 +847,7 @@ class StudioSession:
             [
                 "thumbs",
                 generation_id,
-                self.store.input_info(self.input_id)["sha256"],
+                self._input_sha(self.input_id),
                 s.n,
                 s.size_max,
                 s.avg_window,
@@ -809,30 +891,78 @@ class StudioSession:
         s = state.settings
         return self._key(genome, list(size), s.background, msaa, s.show_model, state=state)
 
+    def preview_job(self, index: int, population: Population | None = None) -> ViewJob:
+        """The preview of `index` as a job of the session's preview pool (started now unless it
+        is on disk or being made already): the page shows `job.image` as soon as it is written
+        and the stats when `job.done` resolves."""
+        return self._view_job(index, population, self.settings.preview, "previews", 0, pool=True)
+
+    def start_previews(self, population: Population | None = None) -> list[ViewJob]:
+        """Start making every preview of `population` (default: the current generation) in the
+        preview pool, in index order, without waiting for them."""
+        population = population or self.population
+        return [self.preview_job(i, population) for i in range(len(population))]
+
     def _view(
         self, index: int, population: Population | None, size, folder: str, msaa: int = 0
     ) -> tuple[Path, dict]:
+        """A view made in the calling thread (or waited for where it is being made already)."""
+        return self._view_job(index, population, size, folder, msaa, pool=False).done.result()
+
+    def _view_job(
+        self, index: int, population: Population | None, size, folder: str, msaa: int, pool: bool
+    ) -> ViewJob:
         population = population or self.population
         genome = population[index]
         state = self._state()  # the key and the work it names come from one snapshot
-        background = state.settings.background
         key = self._view_key(genome, size, msaa, state)
         folder = self.store.files / folder
         png, meta = folder / f"{key}.png", folder / f"{key}.json"
-        if png.exists() and meta.exists():
-            return png, json.loads(meta.read_text())
-        a = self.assemblage(index, population, state=state)
-        model = None
-        if state.settings.show_model and a.canvas.kind == "mesh":
-            model = self.canvas(state.input_id)  # the source model drawn under the objects
-        image = preview_image(a, tuple(size), background=background, msaa=msaa, model=model)
-        if background == "source":
-            image = behind_source(a, image, self.store.input_path(state.input_id))
-        folder.mkdir(parents=True, exist_ok=True)
-        write_atomic(png, _png_bytes(image))
-        stats = {"count": a.count, "coverage": a.coverage}
-        write_atomic(meta, json.dumps(stats).encode())
-        return png, stats
+        with self._lock:
+            job = self._jobs.get(png)
+            if job is not None:
+                return job
+            if png.exists() and meta.exists():
+                try:
+                    return ViewJob.finished(png, json.loads(meta.read_text()))
+                except (OSError, ValueError):
+                    pass  # a damaged stats file: made again
+            job = self._jobs[png] = ViewJob()
+        work = (job, index, population, tuple(size), msaa, state, png, meta)
+        if pool:
+            self._preview_pool().submit(self._make_view, *work)
+        else:
+            self._make_view(*work)
+        return job
+
+    def _preview_pool(self) -> ThreadPoolExecutor:
+        with self._lock:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(PREVIEW_WORKERS, thread_name_prefix="studio-view")
+            return self._pool
+
+    def _make_view(self, job: ViewJob, index, population, size, msaa, state, png, meta) -> None:
+        """Render a view to `png`, then measure its stats into `meta`; resolves `job`."""
+        try:
+            a = self.assemblage(index, population, state=state, coverage=False)
+            background = state.settings.background
+            model = None
+            if state.settings.show_model and a.canvas.kind == "mesh":
+                model = self.canvas(state.input_id)  # the source model drawn under the objects
+            image = preview_image(a, size, background=background, msaa=msaa, model=model)
+            if background == "source":
+                image = behind_source(a, image, self.store.input_path(state.input_id))
+            png.parent.mkdir(parents=True, exist_ok=True)
+            write_atomic(png, _png_bytes(image, fast=True))
+            job.image.set_result(png)  # shown now; the coverage follows
+            stats = {"count": a.count, "coverage": self._covered(a, state).coverage}
+            write_atomic(meta, json.dumps(stats).encode())
+            job.done.set_result((png, stats))
+        except BaseException as e:
+            job.fail(e)
+        finally:
+            with self._lock:
+                self._jobs.pop(png, None)
 
     def visualiser_sheet(self, index: int) -> Path:
         from assemblage.visualiser import sheet
@@ -1325,9 +1455,11 @@ def _picks(choices: dict) -> dict | None:
     }
 
 
-def _png_bytes(image: np.ndarray) -> bytes:
+def _png_bytes(image: np.ndarray, *, fast: bool = False) -> bytes:
+    """PNG bytes of an (H, W, 3) uint8 image; `fast` (previews, made while a person waits)
+    compresses at zlib level 1, about five times faster for files a third larger."""
     buffer = io.BytesIO()
-    Image.fromarray(image).save(buffer, format="PNG")
+    Image.fromarray(image).save(buffer, format="PNG", compress_level=1 if fast else 6)
     return buffer.getvalue()
 
 
