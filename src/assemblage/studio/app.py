@@ -452,7 +452,7 @@ def breed_and_start(s: StudioSession) -> None:
     """Breed the next generation and start making its previews at once (before the page has
     drawn its cards)."""
     s.breed()
-    s.start_previews()
+    s.start_generation()
 
 
 def short_notice(report: dict, room: int) -> str:
@@ -992,12 +992,14 @@ async def history_page():
             .props(f"data-testid=history-node data-generation={g.id}")
             .on("click", lambda _, gid=g.id: goto(gid))
         ):
+            cached = s.thumbnail_path(g.id)  # on disk: in the page at once, fetched in parallel
             thumb = (
-                ui.image(PLACEHOLDER)
-                .style("width: 96px; height: 72px")
-                .props("fit=contain no-transition no-spinner")
+                ui.element("img")
+                .style("width: 96px; height: 72px; object-fit: contain")
+                .props(f"src={STUDIO.file_url(cached) if cached.exists() else PLACEHOLDER}")
             )
-            thumbs.append((g.id, thumb))
+            if not cached.exists():
+                thumbs.append((g.id, thumb))
             with ui.column().classes("gap-0 px-2 w-44"):
                 ui.label(f"{'▶ ' if current else ''}generation {g.number}").classes("font-bold")
                 ui.label(what).classes("text-xs text-slate-600 break-all")
@@ -1038,15 +1040,15 @@ async def history_page():
                 with ui.column().classes("gap-1 w-full"):
                     chain(root)
 
-    async def load_thumbnails():
-        for gid, thumb in thumbs:
-            try:
-                path = await run.io_bound(s.generation_thumbnail, gid)
-                thumb.set_source(STUDIO.file_url(path))
-            except Exception:  # the page was left, or a preview failed: the node keeps its text
-                pass
+    async def load_thumbnail(gid, thumb):
+        try:
+            path = await asyncio.wrap_future(s.thumbnail_job(gid))
+            set_img(thumb, STUDIO.file_url(path))
+        except Exception:  # the page was left, or a preview failed: the node keeps its text
+            pass
 
-    asyncio.create_task(load_thumbnails())
+    for gid, thumb in thumbs:  # the missing ones, composed in the preview pool
+        asyncio.create_task(load_thumbnail(gid, thumb))
 
 
 @notify_errors

@@ -860,6 +860,16 @@ class StudioSession:
         key = hashlib.sha256(blob.encode()).hexdigest()[:24]
         return self.store.files / "thumbs" / f"{key}.png"
 
+    def thumbnail_job(self, generation_id: int) -> Future:
+        """The history thumbnail of a generation, composed in the preview pool: a Future of its
+        path (done at once when it is on disk)."""
+        path = self.thumbnail_path(generation_id)
+        if path.exists():
+            done: Future = Future()
+            done.set_result(path)
+            return done
+        return self._preview_pool().submit(self.generation_thumbnail, generation_id)
+
     def generation_thumbnail(self, generation_id: int, cell: tuple[int, int] = (64, 48)) -> Path:
         """A small sheet of a generation's previews (3 per row, cached), for the history tree;
         previews not yet on disk are rendered."""
@@ -873,10 +883,10 @@ class StudioSession:
         for i in range(len(population)):
             png, _ = self.preview_path(i, population)
             with Image.open(png) as im:
-                small = im.convert("RGB").resize(cell, Image.Resampling.BOX)
+                small = im.convert("RGB").resize(cell, Image.Resampling.BOX, reducing_gap=2.0)
             sheet.paste(small, ((i % cols) * (cell[0] + 1), (i // cols) * (cell[1] + 1)))
         buffer = io.BytesIO()
-        sheet.save(buffer, format="PNG")
+        sheet.save(buffer, format="PNG", compress_level=1)
         write_atomic(path, buffer.getvalue())
         return path
 
@@ -902,6 +912,25 @@ class StudioSession:
         preview pool, in index order, without waiting for them."""
         population = population or self.population
         return [self.preview_job(i, population) for i in range(len(population))]
+
+    def start_generation(self) -> list[ViewJob]:
+        """Start the current generation's previews, then its history thumbnail once they are
+        all made (so the history tree has it on disk)."""
+        gid = self.generation_id
+        jobs = self.start_previews()
+        left = [len(jobs)]
+        lock = threading.Lock()
+
+        def one_done(_):
+            with lock:
+                left[0] -= 1
+                last = left[0] == 0
+            if last and all(j.done.exception() is None for j in jobs):
+                self._preview_pool().submit(self.generation_thumbnail, gid)
+
+        for job in jobs:
+            job.done.add_done_callback(one_done)
+        return jobs
 
     def _view(
         self, index: int, population: Population | None, size, folder: str, msaa: int = 0
