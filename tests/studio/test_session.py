@@ -13,6 +13,7 @@ from assemblage import Population
 from assemblage.errors import AssemblageError, InputError
 from assemblage.evolution import BreedingSettings, Selection
 from assemblage.library import LibraryError
+from assemblage.render.farm import InProcessBackend
 from assemblage.store import Store
 from assemblage.studio.session import StudioSession, StudioSettings
 from tests.paths import MESHES
@@ -318,7 +319,6 @@ def test_backgrounds_and_the_large_view(session):
 
 
 def test_renders_record_their_progress_and_resume_only_missing_slices(session, monkeypatch):
-    import assemblage.studio.session as module
 
     rid = session.begin_render(0, size=(40, 128), quality="draft", slices=4)
     row = session.store.render(rid)
@@ -343,16 +343,37 @@ def test_renders_record_their_progress_and_resume_only_missing_slices(session, m
     session.store.finish_render(again, "interrupted", message="interrupted")
     assert session.renders_of(0)[0]["progress"] == 0.5
     rendered = []
-    real = module._render_missing
+    real = InProcessBackend.run
 
-    def spy(a, target, image, row, done, *rest):
-        rendered.extend(k for k in range(len(row["plan"])) if k not in done)
-        return real(a, target, image, row, done, *rest)
+    def spy(self, scenes, jobs, token, cancelled):  # the farm back end the render began on
+        rendered.extend(job.slice.index for job in jobs)
+        return real(self, scenes, jobs, token, cancelled)
 
-    monkeypatch.setattr(module, "_render_missing", spy)
+    monkeypatch.setattr(InProcessBackend, "run", spy)
     path = session.resume_render(again)
-    assert len(rendered) == 2 and session.store.render(again)["status"] == "done"
+    assert sorted(rendered) == [2, 3] and session.store.render(again)["status"] == "done"
     assert np.array_equal(np.asarray(Image.open(path)), whole)  # identical to one full render
+
+
+def test_final_renders_have_the_previews_background(session):
+    """White, grey and black are behind the objects of a final render as of a preview; "the
+    source dimmed" puts the input, dimmed, where the canvas is (as the preview does)."""
+    from assemblage.studio.session import source_backdrop
+
+    corners = {}
+    for name in ("white", "grey", "source"):
+        session.update_settings(background=name)
+        path = session.final_render(0, size=(96, 64), quality="draft", slices=2)
+        image = np.asarray(Image.open(path))
+        assert image.shape == (64, 96, 3)
+        corners[name] = image[0, 0].tolist()
+    assert corners["white"] == [255, 255, 255] and abs(corners["grey"][0] - 128) <= 2
+    assert corners["source"] == [0, 0, 0]  # outside the (square) image: black
+    backdrop = source_backdrop(session.assemblage(0), (96, 64), session.input_path)
+    inside = backdrop.sum(-1) > 0
+    # where the render has no object (alpha 0) it is the dimmed source exactly; objects differ
+    diff = np.abs(image.astype(int) - backdrop.astype(int)).max(-1)
+    assert inside.any() and (diff[inside] == 0).mean() > 0.05 and (diff[inside] > 8).any()
 
 
 def test_render_sizes_follow_the_input(session):

@@ -184,7 +184,10 @@ def _header(
     )
     f.write("#version 3.7;\n")
     f.write("global_settings { assumed_gamma 1.0 max_trace_level 5 }\n")
-    f.write("background { srgb <%s> }\n" % _vec(background, 4))
+    # (r, g, b) or (r, g, b, transmit): transmit 1 leaves the background transparent where an
+    # image is written with alpha (Output_Alpha), for compositing behind the render
+    keyword = "srgbt" if len(background) == 4 else "srgb"
+    f.write("background { %s <%s> }\n" % (keyword, _vec(background, 4)))
     f.write(camera_sdl(camera, aspect))
     f.write(lights_sdl(camera, aspect, lighting))
     f.write("#default { finish { ambient %.4g diffuse 1 } }\n" % lighting.ambient)

@@ -1225,6 +1225,7 @@ class StudioSession:
             plan=[(sl.start, sl.stop) for sl in plan],
             options={
                 "background": self.settings.background,
+                "model": bool(self.settings.show_model),  # a mesh input's model under the objects
                 **_farm_options(scheduler),
                 "key": self._key(genome),
             },
@@ -1248,8 +1249,17 @@ class StudioSession:
         on_slice: Callable | None = None,
         cancel: threading.Event | None = None,
     ) -> Path:
-        """Render the slices of render `render_id` that are not done yet; each merged slice is
-        recorded in the store with the image so far (`partial`), so any page can show it."""
+        """Render the slices of render `render_id` that are not done yet, on the farm back end
+        it was begun with (a resumed render too); each merged slice is recorded in the store
+        with the image so far (`partial`), so any page can show it.
+
+        Behind the objects is the render's background: black, white, grey, or the source image
+        dimmed ("source": POV-Ray renders with a transparent background, which is composited
+        over the dimmed source as the previews show it)."""
+        from assemblage.render.farm import BackendSpec, plan_slices, render_sliced
+        from assemblage.render.povray import source_model
+        from assemblage.render.request import RenderRequest
+
         row = self.store.render(render_id)
         population = self.store.population(row["generation_id"], self.settings.breeding())
         genome = population[row["idx"]]
@@ -1265,42 +1275,64 @@ class StudioSession:
                 )
             relative = f"renders/{render_id:05d}-{genome.id}-{size[0]}x{size[1]}-{row['quality']}"
             partial = f"{relative}.partial.png"
+            raw = self.store.files / f"{relative}.raw.png"  # the merged rows (RGBA: "source")
             target = self.store.files / f"{relative}.png"
+            plan = [(s.start, s.stop) for s in plan_slices(size[1], slices=len(row["plan"]))]
+            if plan != [tuple(p) for p in row["plan"]]:
+                raise AssemblageError("this render's slice plan is not the farm's; render again")
+            assemblage = self.assemblage(row["idx"], population)
+            source = options.get("background", "black") == "source"
+            backdrop = None
+            if source:
+                backdrop = source_backdrop(assemblage, size, self.store.input_path(self.input_id))
             done = set(row["done"])
-            image = None
-            if done and (self.store.files / partial).exists():
-                image = np.array(Image.open(self.store.files / partial).convert("RGB"))
+            resume = None
+            if done and raw.exists():
+                with Image.open(raw) as im:
+                    resume = (np.array(im), sorted(done))
             else:
                 done = set()
 
             def merged(slice_index: int, rows: tuple[int, int], so_far: np.ndarray) -> None:
                 done.add(int(slice_index))
-                fresh = np.array(so_far)  # a new array every time: pages compare by identity
-                write_atomic(self.store.files / partial, _png_bytes(fresh))
+                write_atomic(raw, _png_bytes(so_far, fast=True))
+                shown = over(so_far, backdrop)  # a new array every time: pages compare by identity
+                write_atomic(self.store.files / partial, _png_bytes(shown, fast=True))
                 self.store.render_progress(render_id, done, partial)
                 if on_slice is not None:
-                    on_slice(slice_index, rows, fresh)
+                    on_slice(slice_index, rows, shown)
 
-            background = BACKGROUNDS[options.get("background", "black")]
-            assemblage = self.assemblage(row["idx"], population)
-            if not done:
-                from assemblage.render.final import render_povray
-
-                render_povray(
-                    assemblage,
-                    target,
-                    size=size,
-                    quality=row["quality"],
-                    background=background,
-                    slices=len(row["plan"]),
-                    scheduler=options.get("scheduler", "none"),
-                    cluster=options.get("cluster"),
-                    cluster_config=options.get("cluster_config"),
-                    on_slice=merged,
-                    cancel=cancel,
-                )
-            else:
-                _render_missing(assemblage, target, image, row, done, background, merged, cancel)
+            model = None
+            if options.get("model") and assemblage.canvas.kind == "mesh":
+                model = source_model(assemblage, self.canvas())
+            request = RenderRequest(
+                size=size,
+                quality=row["quality"],
+                ini={"Output_Alpha": "on"} if source else {},
+                background=(0.0, 0.0, 0.0, 1.0)
+                if source
+                else BACKGROUNDS[options.get("background", "black")],
+                model=model,
+                slices=len(row["plan"]),
+            )
+            backend = BackendSpec(
+                options.get("scheduler", "none"),
+                None,
+                options.get("cluster"),
+                options.get("cluster_config"),
+            )
+            render_sliced(
+                assemblage,
+                raw,
+                request,
+                backend=backend,
+                on_slice=merged,
+                cancel=cancel,
+                resume=resume,
+            )
+            with Image.open(raw) as im:
+                final = over(np.array(im), backdrop)
+            write_atomic(target, _png_bytes(final))
         except BaseException as e:
             cancelled = cancel is not None and cancel.is_set()
             self.store.finish_render(
@@ -1309,6 +1341,7 @@ class StudioSession:
             raise
         self.store.finish_render(render_id, "done", file=f"{relative}.png")
         (self.store.files / partial).unlink(missing_ok=True)
+        raw.unlink(missing_ok=True)
         return target
 
     def renders(self) -> list[dict]:
@@ -1398,32 +1431,6 @@ def _farm_options(scheduler) -> dict:
     return {"scheduler": scheduler or "none"}
 
 
-def _render_missing(assemblage, target, image, row, done, background, merged, cancel) -> None:
-    """Render only the slices of `row["plan"]` not in `done` (in this process, one POV-Ray run
-    each, the same rows as the farm's slices so the result is identical), merging into `image`."""
-    from assemblage.render.farm import RenderCancelled, Slice
-    from assemblage.render.povray import run_povray, write_scene
-
-    size = (row["width"], row["height"])
-    with tempfile.TemporaryDirectory(prefix="assemblage-resume-") as tmp:
-        scene = Path(tmp) / "scene.pov"
-        write_scene(assemblage, scene, size=size, background=background)
-        for k, (start, stop) in enumerate(row["plan"]):
-            if k in done:
-                continue
-            if cancel is not None and cancel.is_set():
-                raise RenderCancelled("render cancelled")
-            out = Path(tmp) / f"slice-{k}.png"
-            run_povray(
-                scene, out, size=size, quality=row["quality"], rows=Slice(k, start, stop).rows
-            )
-            with Image.open(out) as part:
-                rows = np.asarray(part.convert("RGB"))[start:stop]
-            image[start:stop] = rows
-            merged(k, (start, stop), image)
-    write_atomic(target, _png_bytes(image))
-
-
 def preview_image(
     a: Assemblage,
     size: tuple[int, int],
@@ -1447,13 +1454,13 @@ def preview_image(
 SOURCE_KEY = (1.0, 0.0, 1.0)
 
 
-def behind_source(a: Assemblage, image: np.ndarray, source: Path, dim: float = 0.35) -> np.ndarray:
-    """The preview `image` (H, W, 3) uint8 with its key-coloured empty pixels replaced by the
-    source image, dimmed, where the top-down view shows the canvas (black elsewhere)."""
-    h, w = image.shape[:2]
-    empty = np.all(image == np.array([255, 0, 255], np.uint8), axis=-1)
-    behind = np.zeros_like(image)
-    if a.canvas.kind == "image" and a.canvas.bounds is not None:
+def source_backdrop(a: Assemblage, size: tuple[int, int], source: Path, dim: float = 0.35):
+    """(H, W, 3) uint8: the source image, dimmed, where the default top-down view of `a` (the
+    previews' and the final render's camera) shows the canvas, black elsewhere; all black for
+    an assemblage that is not on an image."""
+    w, h = int(size[0]), int(size[1])
+    behind = np.zeros((h, w, 3), np.uint8)
+    if a.canvas is not None and a.canvas.kind == "image" and a.canvas.bounds is not None:
         from assemblage.render.camera import Camera
 
         (left, bottom, _), (right, top, _) = a.canvas.bounds  # image top-left at (left, top)
@@ -1468,7 +1475,28 @@ def behind_source(a: Assemblage, image: np.ndarray, source: Path, dim: float = 0
                 fitted = np.asarray(src.convert("RGB").resize((x1 - x0, y1 - y0)), np.float32)
             part = fitted[cy0 - y0 : cy1 - y0, cx0 - x0 : cx1 - x0] * dim
             behind[cy0:cy1, cx0:cx1] = part.astype(np.uint8)
+    return behind
+
+
+def behind_source(a: Assemblage, image: np.ndarray, source: Path, dim: float = 0.35) -> np.ndarray:
+    """The preview `image` (H, W, 3) uint8 with its key-coloured empty pixels replaced by the
+    source image, dimmed, where the top-down view shows the canvas (black elsewhere)."""
+    h, w = image.shape[:2]
+    empty = np.all(image == np.array([255, 0, 255], np.uint8), axis=-1)
+    behind = source_backdrop(a, (w, h), source, dim)
     return np.where(empty[..., None], behind, image)
+
+
+def over(image: np.ndarray, backdrop: np.ndarray | None) -> np.ndarray:
+    """An (H, W, 3) uint8 copy of a render: an RGBA one (straight alpha, as POV-Ray writes it)
+    composited over `backdrop` (H, W, 3) uint8 (black where None), an RGB one as it is."""
+    image = np.asarray(image)
+    if image.shape[-1] != 4:
+        return np.array(image[..., :3])
+    alpha = image[..., 3:].astype(np.float32) / 255.0
+    behind = 0.0 if backdrop is None else backdrop.astype(np.float32)
+    out = image[..., :3].astype(np.float32) * alpha + behind * (1.0 - alpha)
+    return np.clip(np.round(out), 0, 255).astype(np.uint8)
 
 
 def _picks(choices: dict) -> dict | None:

@@ -144,8 +144,11 @@ def _render(
     cancel,
     on_slice: OnSlice | None,
     results: list | None,
+    resume: dict | None = None,
 ) -> list[Path]:
-    """Run `jobs` (`slices` per image) on `farm`, merge, save each image to its path."""
+    """Run `jobs` (`slices` per image) on `farm`, merge, save each image to its path;
+    `resume` maps an image's index to (its image so far, the slices already in it), whose jobs
+    the caller has left out."""
     height = request.size[1]
     paths = [Path(p) for p in paths]
     for p in paths:
@@ -153,7 +156,12 @@ def _render(
     cancelled = _cancelled(cancel)
     render = uuid.uuid4().hex[:16]
     merge = Merge(len(paths), height, slices)
+    for i, (image, done) in (resume or {}).items():
+        if merge.preset(i, image, done):
+            _save_png(merge.images[i], paths[i], merge.infos[i])
     for attempt in range(RETRIES + 1):
+        if not jobs:
+            return paths
         lost: list[LostSlice] = []
         # A fresh token per pass: the end of a pass forgets its token on the workers.
         token = render if attempt == 0 else f"{render}-{attempt}"
@@ -216,6 +224,7 @@ def render_population(
     on_slice: OnSlice | None = None,
     cancel: threading.Event | Callable[[], bool] | None = None,
     results: list | None = None,
+    resume: Sequence | None = None,
 ) -> list[Path]:
     """Render every individual of a population with all their slices submitted at once (paper
     §3: "several jobs for each individual of the population").
@@ -229,6 +238,10 @@ def render_population(
     scenes : also keep each individual's `.pov` scene at these paths.
     backend, on_slice, cancel, results : as in `render_scenes`
         (`on_slice(individual, slice, rows, image)`).
+    resume : per individual, None or (its image so far (height, width, channels) uint8, the
+        indices of the slices of the plan already in it): a render cut off and resumed on the
+        same back end, whose done slices are not rendered again (the plan must be the one the
+        first run used: the same size, `request.slices` and back end).
     """
     request = request if request is not None else RenderRequest()
     if len(assemblages) != len(paths):
@@ -250,8 +263,23 @@ def render_population(
             camera = camera or Camera.for_assemblage(a, request.aspect)
             kept = None if scenes is None else Path(scenes[i])
             jobs += _write_scenes(a, i, camera, plan, request, Path(tmp), files, kept)
+        done, skip = {}, set()
+        for i, r in enumerate(resume or ()):
+            if r is None:
+                continue
+            image, indices = r
+            indices = {int(k) for k in indices}
+            if not indices <= {s.index for s in plan}:
+                raise RenderError(
+                    f"image {i} resumes slices {sorted(indices)} of a plan of {len(plan)}"
+                )
+            done[i] = (image, [s for s in plan if s.index in indices])
+            skip |= {(i, k) for k in indices}
+        jobs = [j for j in jobs if (j.scene, j.slice.index) not in skip]
         jobs.sort(key=lambda job: (job.slice.index, job.scene))  # every image's first slice first
-        return _render(farm, files, jobs, len(plan), paths, request, cancel, on_slice, results)
+        return _render(
+            farm, files, jobs, len(plan), paths, request, cancel, on_slice, results, done
+        )
 
 
 def _write_scenes(
@@ -328,11 +356,13 @@ def render_sliced(
     on_slice: Callable[[int, tuple[int, int], np.ndarray], None] | None = None,
     cancel: threading.Event | Callable[[], bool] | None = None,
     results: list | None = None,
+    resume: tuple[np.ndarray, Sequence[int]] | None = None,
 ) -> Path:
     """Render one assemblage in slices (what `render_povray(..., slices=, scheduler=)` calls).
 
     `on_slice(slice_index, (start, stop), image)` is called as each slice is merged; `scene`
-    keeps the `.pov` file; the rest is as in `render_scenes`.
+    keeps the `.pov` file; `resume` = (image so far, indices of its done slices) renders only
+    the other slices (see `render_population`); the rest is as in `render_scenes`.
     """
     callback = (
         None if on_slice is None else (lambda _i, index, rows, image: on_slice(index, rows, image))
@@ -346,4 +376,5 @@ def render_sliced(
         on_slice=callback,
         cancel=cancel,
         results=results,
+        resume=None if resume is None else [resume],
     )[0]

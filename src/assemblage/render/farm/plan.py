@@ -210,6 +210,22 @@ class Merge:
         """Whether image `index` has all its slices."""
         return self._left[index] == 0
 
+    def preset(self, index: int, image: np.ndarray, slices: Sequence[Slice]) -> bool:
+        """Start image `index` from `image` (height, width, channels) uint8 with `slices`
+        already in it (a render resumed); True when that leaves nothing to render."""
+        image = np.array(image, np.uint8)  # a copy: the merge pastes into it
+        if image.ndim != 3 or image.shape[0] != self.height:
+            raise RenderError(
+                f"an image to resume must be (height {self.height}, width, channels), "
+                f"not {image.shape}"
+            )
+        self.images[index] = image
+        for s in slices:
+            if s.index not in self._seen[index]:
+                self._seen[index].add(s.index)
+                self._left[index] -= 1
+        return self._left[index] == 0
+
 
 def merge_slices(results: Sequence[SliceResult], height: int) -> np.ndarray:
     """One image (height, width, channels) uint8 from the results of its slices (one scene)."""
