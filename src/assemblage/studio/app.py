@@ -15,7 +15,7 @@ from pathlib import Path
 
 from nicegui import app, run, ui
 
-from assemblage.errors import AssemblageError, InputError
+from assemblage.errors import AssemblageError, InputError, PreparationCancelled
 from assemblage.genome import CHROMOSOMES
 from assemblage.library import (
     PRIMITIVES,
@@ -536,11 +536,15 @@ BACKGROUND_NAMES = {
 
 
 def source_url(s: StudioSession) -> str:
-    """The input as an image for the page: the image itself, or a view of a mesh input."""
+    """The input as an image for the page: the image itself (as a browser shows it), or a
+    rendered view of a mesh input's model."""
     path = s.input_path
     if path.suffix.lower() in (".png", ".jpg", ".jpeg", ".gif", ".webp", ".bmp"):
         return STUDIO.file_url(path)
-    return PLACEHOLDER
+    try:
+        return STUDIO.file_url(s.source_view())
+    except AssemblageError:
+        return PLACEHOLDER
 
 
 class Lightbox:
@@ -1087,24 +1091,26 @@ async def setup_page():
         with ui.column().classes("gap-2 w-80"):
             ui.label("input").classes("font-bold")
             ui.label(f"now: {s.input_name}").classes("text-sm").props("data-testid=input-name")
+            prep = Preparation()
             bundled = {f"image:{k}": f"{k} (image)" for k in IMAGES}
             bundled.update({f"mesh:{k}": f"{k} (mesh)" for k in MESHES})
             choice = ui.select(bundled, label="bundled input").classes("w-full")
 
             @notify_errors
-            def use_bundled():
+            async def use_bundled():
                 if not choice.value:
                     raise AssemblageError("pick a bundled input first")
                 kind, name = choice.value.split(":", 1)
                 path = bundled_image(name) if kind == "image" else bundled_mesh(name)
-                s.set_input(path.read_bytes(), path.name)
-                ui.notify(f"input: {path.name}", type="positive")
-                ui.navigate.to("/setup")
+                data = path.read_bytes()
+                if await prep.run(f"preparing {path.name}", s.set_input, data, path.name):
+                    ui.notify(f"input: {path.name}", type="positive")
+                    ui.navigate.to("/setup")
 
             ui.button("use it", on_click=use_bundled)
             ui.upload(
                 label="or upload an image or mesh",
-                on_upload=upload_handler(upload_input),
+                on_upload=upload_handler(lambda e: upload_input(e, prep)),
                 on_rejected=rejected,
                 max_file_size=MAX_UPLOAD,
                 auto_upload=True,
@@ -1112,6 +1118,8 @@ async def setup_page():
                 "accept='.png,.jpg,.jpeg,.tif,.tiff,.webp,.bmp,.gif,"
                 ".obj,.ply,.stl,.glb,.gltf,.off' data-testid=upload-input"
             ).classes("w-full").mark("upload-input")
+            placement_editor(s, prep)
+            prep.draw()
             ui.label(
                 "genome from a file (replaces the last individual in a new generation)"
             ).classes("text-sm")
@@ -1167,13 +1175,121 @@ def _check_upload(e, limit: int | None = None) -> None:
         )
 
 
-async def upload_input(e):
+async def upload_input(e, prep):
     _check_upload(e)
     validated_suffix(e.file.name)
     data = await e.file.read()
-    await run.io_bound(STUDIO.session.set_input, data, e.file.name)
-    ui.notify(f"input: {e.file.name}", type="positive")
-    ui.navigate.to("/setup")
+    name = e.file.name
+    if await prep.run(f"preparing {name}", STUDIO.session.set_input, data, name):
+        ui.notify(f"input: {name}", type="positive")
+        ui.navigate.to("/setup")
+    else:
+        e.sender.reset()
+
+
+#: What each placement of a mesh input does, for the person choosing one.
+PLACEMENT_NAMES = {
+    "auto": "auto (the file's own UVs, else surface)",
+    "uv": "uv: the paper's, through the layout",
+    "surface": "surface: every grid point on the model",
+    "cylindrical": "cylindrical: angle × height",
+    "spherical": "spherical: angle × elevation",
+}
+UP_NAMES = {"auto": "auto (z for STL, else y)", "y": "y (glTF)", "z": "z (scans, CAD)"}
+
+
+def placement_editor(s: StudioSession, prep) -> None:
+    """Placement and up axis of a mesh input; the mesh is prepared for them (progress, cancel)
+    before they become the session's."""
+    mesh = s.input_path.suffix.lower() in mesh_suffixes()
+    ui.label("mesh placement" + ("" if mesh else " (for mesh inputs)")).classes("font-bold")
+    placement = (
+        ui.select(PLACEMENT_NAMES, value=s.settings.placement, label="where objects land")
+        .classes("w-full")
+        .props("dense data-testid=setting-placement")
+    )
+    up = (
+        ui.select(UP_NAMES, value=s.settings.up, label="up axis")
+        .classes("w-full")
+        .props("dense data-testid=setting-up")
+    )
+
+    @notify_errors
+    async def apply(_=None):
+        chosen = (placement.value, up.value)
+        if chosen == (s.settings.placement, s.settings.up):
+            return
+        if not await prep.run(f"preparing {chosen[0]} placement", s.set_placement, *chosen):
+            placement.value, up.value = s.settings.placement, s.settings.up  # kept as it was
+
+    placement.on_value_change(apply)
+    up.on_value_change(apply)
+
+
+def mesh_suffixes() -> set[str]:
+    from assemblage.canvas.meshio import SUFFIXES
+
+    return set(SUFFIXES)
+
+
+class Preparation:
+    """A mesh preparation run from the page: its progress bar and what it is doing, and a
+    cancel button (the session keeps its input and placement when it is cancelled)."""
+
+    def __init__(self):
+        self.state = {"fraction": 0.0, "what": ""}
+        self.cancel = threading.Event()
+        self.running = False
+
+    def draw(self) -> None:
+        with ui.column().classes("w-full gap-1") as self.box:
+            self.status = ui.label("").classes("text-sm").props("data-testid=prepare-status")
+            with ui.row().classes("w-full items-center no-wrap gap-2"):
+                self.bar = (
+                    ui.linear_progress(value=0, show_value=False)
+                    .classes("grow")
+                    .props("data-testid=prepare-progress instant-feedback")
+                )
+                self.stop = ui.button("cancel", icon="close", on_click=self.cancel.set).props(
+                    "flat dense data-testid=prepare-cancel"
+                )
+        self.box.set_visibility(False)
+        ui.timer(0.25, self._show)
+
+    def _show(self) -> None:
+        if self.running:
+            self.bar.set_value(self.state["fraction"])
+            self.status.set_text(
+                f"{self.title}: {self.state['what'] or 'starting'} ({self.state['fraction']:.0%})"
+            )
+
+    def _progress(self, fraction: float, what: str) -> None:  # in the worker thread
+        self.state.update(fraction=float(fraction), what=str(what))
+
+    async def run(self, title: str, fn, *args) -> bool:
+        """Run `fn(*args, progress=, cancel=)` in a worker thread, showing its progress; True
+        when it finished, False when the person cancelled it (errors are raised)."""
+        if self.running:
+            raise AssemblageError("a mesh is being prepared; wait for it or cancel it")
+        self.title, self.running = title, True
+        self.state.update(fraction=0.0, what="")
+        self.cancel.clear()
+        self.box.set_visibility(True)
+        self.stop.enable()
+        try:
+            await run.io_bound(fn, *args, progress=self._progress, cancel=self.cancel)
+        except PreparationCancelled:
+            self.status.set_text(f"{title}: cancelled; nothing changed")
+            return False
+        except AssemblageError as e:
+            self.status.set_text(f"{title}: {e}")
+            raise
+        finally:
+            self.running = False
+            self.stop.disable()
+        self.bar.set_value(1.0)
+        self.status.set_text(f"{title}: ready")
+        return True
 
 
 async def upload_genome(e):

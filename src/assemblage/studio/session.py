@@ -31,7 +31,7 @@ from assemblage.canvas import open_canvas
 from assemblage.canvas.image import SUFFIXES as IMAGE_SUFFIXES
 from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES
 from assemblage.canvas.placement import PLACEMENTS, UPS
-from assemblage.errors import AssemblageError, InputError
+from assemblage.errors import AssemblageError, InputError, PreparationCancelled
 from assemblage.evolution import BreedingSettings, Population, Selection
 from assemblage.fileio import write_atomic
 from assemblage.genome import CHROMOSOMES, Genome, check_chromosome
@@ -384,18 +384,52 @@ class StudioSession:
             sha = self._sha[input_id] = self.store.input_info(input_id)["sha256"]
         return sha
 
-    def set_input(self, data: bytes, filename: str) -> None:
-        """Switch the session to another input, keeping the population (paper: generalisation)."""
+    def set_input(self, data: bytes, filename: str, *, progress=None, cancel=None) -> None:
+        """Switch the session to another input, keeping the population (paper: generalisation).
+
+        A mesh is prepared first (with the session's placement and up axis), told to
+        `progress(fraction, what)`; setting `cancel` (an Event) stops it with
+        PreparationCancelled, and the session keeps its input."""
         if len(data) > MAX_UPLOAD:
             raise InputError(
                 f"{filename!r}: {len(data):,} bytes is larger than the upload limit "
                 f"of {MAX_UPLOAD:,}"
             )
         suffix = validated_suffix(filename)
-        _validate_input(self.store, data, suffix)
+        _validate_input(
+            self.store,
+            data,
+            suffix,
+            placement=self.settings.placement,
+            up=self.settings.up,
+            progress=progress,
+            cancel=cancel,
+        )
         input_id = self.store.add_input(data, filename, suffix)
         self.store.set_input(self.name, input_id)
         self.reload()
+
+    def set_placement(
+        self, placement: str, up: str = "auto", *, progress=None, cancel=None
+    ) -> dict | None:
+        """Where a mesh input's grid points land ("auto", "uv", "surface", "cylindrical",
+        "spherical") and its up axis ("auto", "y", "z"): the mesh is prepared for them first
+        (`progress`, `cancel` as in `set_input`; a cancelled preparation leaves the session's
+        placement as it was), then they become the session's. Returns the mesh's canvas
+        report (None for an image input, which has no placement)."""
+        from assemblage.canvas.placement import check
+
+        check(placement, up)
+        canvas = None
+        if Path(self.input_path).suffix.lower() in MESH_SUFFIXES:
+            canvas = open_canvas(
+                self.input_path, placement=placement, up=up, progress=progress, cancel=cancel
+            )
+        with self._lock:
+            self.update_settings(placement=placement, up=up)
+            if canvas is not None:
+                self._canvas, self._canvas_input = canvas, (self.input_id, placement, up)
+        return None if canvas is None else dict(getattr(canvas, "report", {}) or {})
 
     def update_settings(self, **changes) -> None:
         settings = replace(self.settings, **changes)
@@ -1112,6 +1146,26 @@ class StudioSession:
         write_atomic(path, buffer.getvalue())
         return path
 
+    def source_view(self, size: tuple[int, int] = (640, 480)) -> Path:
+        """The input as a picture for the page (beside the previews, in the comparison): the
+        image file itself, or a mesh input's model rendered by the preview renderer from the
+        previews' default view (cached)."""
+        if self.input_path.suffix.lower() not in MESH_SUFFIXES:
+            return self.input_path
+        s = self.settings
+        background = "black" if s.background == "source" else s.background
+        blob = json.dumps(["source", self._input_sha(self.input_id), s.up, list(size), background])
+        path = self.store.files / "views" / f"{hashlib.sha256(blob.encode()).hexdigest()[:24]}.png"
+        if not path.exists():
+            nothing = Genome.from_texts(
+                {"type": "0", "rotation": "0", "size": "0", "x": "x", "y": "y"}
+            )
+            a = assemble(nothing, self.canvas(), self.library(), 8, coverage=False)
+            image = preview_image(a, size, background=background, msaa=4, model=self.canvas())
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_atomic(path, _png_bytes(image, fast=True))
+        return path
+
     def view_source_model(self) -> Path | None:
         """A `.glb` of the input's source 3D model (its own colours per vertex, else light grey)
         for the 3D view to draw under the objects; None for an image input or when the
@@ -1531,13 +1585,17 @@ def _read_upload(path: Path) -> bytes:
     return path.read_bytes()
 
 
-def _validate_input(store: Store, data: bytes, suffix: str) -> None:
-    """Open the bytes as an input of that type (in a private temporary folder), else InputError."""
+def _validate_input(store: Store, data: bytes, suffix: str, **options) -> None:
+    """Open the bytes as an input of that type (in a private temporary folder), else InputError;
+    `options` go to `open_canvas` (placement, up, progress, cancel): a mesh's preparation is
+    cached by its content, so opening the stored input later is quick."""
     with tempfile.TemporaryDirectory(dir=store.files) as tmp:
         p = Path(tmp) / f"upload{suffix}"
         p.write_bytes(data)
         try:
-            open_canvas(p)
+            open_canvas(p, **options)
+        except PreparationCancelled:
+            raise
         except InputError as e:
             raise InputError(str(e).replace(str(p), "the uploaded file")) from None
 
