@@ -424,3 +424,52 @@ def test_the_source_behind_the_objects_lines_up_with_the_canvas(session):
         want = np.asarray(src.convert("L").resize(size), float)
     got = out[rows.min() : rows.max() + 1, cols.min() : cols.max() + 1].mean(-1)
     assert np.corrcoef(got.ravel(), want.ravel())[0, 1] > 0.95
+
+
+def test_previews_are_made_once_in_the_pool_image_first(session):
+    """Previews asked for twice while being made are made once; the image is there before its
+    stats, and a view asked for in the caller's thread waits for the pool's."""
+    jobs = session.start_previews()
+    again = [session.preview_job(i) for i in range(len(jobs))]
+    assert all(a is b or a.done.done() for a, b in zip(again, jobs, strict=True))
+    for i, job in enumerate(jobs):
+        path, stats = job.done.result(timeout=120)
+        assert job.image.result() == path and path.exists()
+        assert session.preview_path(i) == (path, stats)  # from disk now
+        assert stats["count"] == session.assemblage(i).count
+        assert stats["coverage"] == pytest.approx(session.assemblage(i).coverage)
+
+
+def test_placement_is_prepared_before_it_is_the_sessions(tmp_path, monkeypatch):
+    import threading
+
+    from assemblage.errors import PreparationCancelled
+
+    monkeypatch.setenv("ASSEMBLAGE_CACHE", str(tmp_path / "cache"))
+    store = Store(tmp_path / "data")
+    s = StudioSession.open(
+        store,
+        "mesh",
+        input_path=MESHES / "spot_control_mesh.obj",
+        settings=StudioSettings(n=16, seed=2, preview=(80, 60)),
+    )
+    stop = threading.Event()
+    stop.set()
+    with pytest.raises(PreparationCancelled):  # the person cancelled: nothing changes
+        s.set_placement("spherical", "z", cancel=stop)
+    assert (s.settings.placement, s.settings.up) == ("auto", "auto")
+    seen = []
+    report = s.set_placement("cylindrical", "z", progress=lambda f, what: seen.append(f))
+    assert report["placement"] == "cylindrical" and report["up"] == "z"
+    assert seen and seen[-1] == 1.0
+    assert (s.settings.placement, s.settings.up) == ("cylindrical", "z")
+    assert s.canvas().placement == "cylindrical"
+    with pytest.raises(InputError, match="placement must be one of"):
+        s.set_placement("planar")
+    view = s.source_view((64, 48))  # the model, rendered, for the page
+    image = np.asarray(Image.open(view))
+    assert image.shape == (48, 64, 3) and (image.sum(-1) > 0).mean() > 0.05
+    with pytest.raises(PreparationCancelled):  # an upload cancelled keeps the input
+        s.set_input((MESHES / "hand_lowres.obj").read_bytes(), "hand.obj", cancel=stop)
+    assert s.input_name == "spot_control_mesh.obj"
+    store.close()
