@@ -167,6 +167,38 @@ def test_render_povray_routes_slices_to_the_farm_backend(tmp_path):
     assert "#version 3.7;" in (tmp_path / "kept.pov").read_text()
 
 
+def test_a_resumed_render_runs_only_its_missing_slices_and_merges_bit_exact(tmp_path):
+    from assemblage.render.farm import render_sliced
+
+    g = Genome.from_texts({"type": "x", "rotation": "y", "size": "0.6", "x": "x", "y": "y"})
+    a = assemble(g, ImageCanvas.open(bundled_image()), None, 8)
+    request = RenderRequest(size=SIZE, quality="draft", slices=4)
+    whole = synthetic_image(0, SIZE)
+    plan = plan_slices(SIZE[1], slices=4)
+    so_far = np.zeros_like(whole)
+    for s in plan[:2]:  # slices 0 and 1 were done before the studio stopped
+        so_far[s.start : s.stop] = whole[s.start : s.stop]
+    fake = FakeBackend()
+    seen = []
+    out = render_sliced(
+        a,
+        tmp_path / "resumed.png",
+        request,
+        backend=fake,
+        resume=(so_far, [0, 1]),
+        on_slice=lambda k, rows, image: seen.append(k),
+    )
+    assert sorted(j.slice.index for j in fake.started) == [2, 3] and sorted(seen) == [2, 3]
+    np.testing.assert_array_equal(pixels(out), whole)
+    nothing_left = FakeBackend()
+    out = render_sliced(
+        a, tmp_path / "all.png", request, backend=nothing_left, resume=(whole, range(4))
+    )
+    assert nothing_left.started == [] and np.array_equal(pixels(out), whole)
+    with pytest.raises(RenderError, match="resumes slices"):
+        render_sliced(a, tmp_path / "x.png", request, backend=FakeBackend(), resume=(whole, [7]))
+
+
 # -- lost slices, failures, cancel ------------------------------------------------------------
 def test_a_lost_slice_is_rendered_again(scene_files, tmp_path):
     fake = FakeBackend(lose={(1, 2)})

@@ -1384,9 +1384,11 @@ class StudioSession:
                 cancel=cancel,
                 resume=resume,
             )
-            with Image.open(raw) as im:
-                final = over(np.array(im), backdrop)
-            write_atomic(target, _png_bytes(final))
+            if source:
+                with Image.open(raw) as im:
+                    write_atomic(target, _png_bytes(over(np.array(im), backdrop)))
+            else:  # the farm's file as it is, with POV-Ray's gamma chunks
+                raw.replace(target)
         except BaseException as e:
             cancelled = cancel is not None and cancel.is_set()
             self.store.finish_render(
