@@ -267,6 +267,9 @@ class StudioSession:
         self._jobs: dict[Path, ViewJob] = {}  # views being made, by their PNG's path
         self._pool: ThreadPoolExecutor | None = None
         self._breeder: tuple[tuple, Breeder] | None = None  # (what it was built from, the run)
+        # Held while the Breeder is built or breeds, taken before `_lock` (never while holding
+        # it): building it (`warm`) must not block the person's choices, which take `_lock`.
+        self._breeder_lock = threading.RLock()
         self.reload()
 
     # -- opening -----------------------------------------------------------------------------
@@ -526,14 +529,22 @@ class StudioSession:
         picks that bred its children and its phenotype features, so the taste it learns is
         refit from the store. Generations of an old store, which have no features yet, are
         adopted (features computed once and recorded)."""
-        with self._lock:
-            settings = self.settings.breeding()
-            gens = self.history()
+        with self._breeder_lock:
+            with self._lock:  # one snapshot of what it is built from
+                st = self.settings
+                settings = st.breeding()
+                gens = self.history()
+                current = self.generation_id
+                key = (
+                    tuple(g.id for g in gens),
+                    settings,
+                    self.input_id,
+                    json.dumps(self.library_doc),
+                )
             index = {g.id: k for k, g in enumerate(gens)}
-            key = (tuple(index), settings, self.input_id, json.dumps(self.library_doc))
             if self._breeder is not None and self._breeder[0] == key:
                 breeder = self._breeder[1]
-                breeder.branch(index[self.generation_id])
+                breeder.branch(index[current])
                 return breeder
             self._breeder = None
             state = self.store.breeder_state(self.id)
@@ -542,7 +553,7 @@ class StudioSession:
             if not settings.is_paper:
                 missing = [g for g in gens if state[g.id]["features"] is None]
                 if missing:
-                    scratch = Breeder(canvas, library, self.settings.n, settings, 0)
+                    scratch = Breeder(canvas, library, st.n, settings, 0)
                     for g in missing:
                         k = scratch.adopt(populations[g.id])
                         features = scratch.history[k].features
@@ -550,11 +561,11 @@ class StudioSession:
                         state[g.id]["features"] = features.tolist()
             doc = {
                 "format": BREEDER_FORMAT,
-                "n": self.settings.n,
-                "size": self.settings.population,
-                "seed": self.settings.seed,
+                "n": st.n,
+                "size": st.population,
+                "seed": st.seed,
                 "settings": settings.to_dict(),
-                "current": index.get(self.generation_id),
+                "current": index.get(current),
                 "generations": [
                     {
                         "parent": index.get(g.parent_id),
@@ -603,7 +614,7 @@ class StudioSession:
     def breed(self, seed: int | None = None) -> int:
         """Make the next generation from the current choices with the Breeder (the paper's
         exact scheme in paper mode); it becomes the current one."""
-        with self._lock:
+        with self._breeder_lock, self._lock:
             sel = self.selection
             seed = secrets.randbits(63) if seed is None else seed
             sel.validate(len(self.population))
