@@ -1281,8 +1281,9 @@ class Preparation:
         except PreparationCancelled:
             self.status.set_text(f"{title}: cancelled; nothing changed")
             return False
-        except AssemblageError as e:
-            self.status.set_text(f"{title}: {e}")
+        except AssemblageError:  # shown as the one red line of the handler that ran it
+            self.status.set_text("")
+            self.box.set_visibility(False)
             raise
         finally:
             self.running = False
