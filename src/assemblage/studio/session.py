@@ -16,6 +16,7 @@ import secrets
 import tempfile
 import threading
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -30,7 +31,7 @@ from assemblage.canvas import open_canvas
 from assemblage.canvas.image import SUFFIXES as IMAGE_SUFFIXES
 from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES
 from assemblage.canvas.placement import PLACEMENTS, UPS
-from assemblage.errors import AssemblageError, InputError
+from assemblage.errors import AssemblageError, InputError, PreparationCancelled
 from assemblage.evolution import BreedingSettings, Population, Selection
 from assemblage.fileio import write_atomic
 from assemblage.genome import CHROMOSOMES, Genome, check_chromosome
@@ -58,6 +59,33 @@ AUTO_SLICES = 8
 MAX_POOL = 512
 #: Generations of picks after which "suggest" ranks the pool by the learnt taste.
 SUGGEST_AFTER = 2
+#: Worker threads that make a session's previews: one assembles while another's image is drawn
+#: (the drawing itself is served one at a time by the preview renderer's OpenGL thread); few
+#: enough that the page's own thread stays responsive while nine previews are made.
+PREVIEW_WORKERS = 2
+
+
+class ViewJob:
+    """A view (preview or large view) being made: `image` resolves to its PNG's path as soon as
+    the file is written, `done` to (path, stats) once its stats (count, coverage) are measured;
+    both raise the error that stopped it."""
+
+    def __init__(self):
+        self.image: Future = Future()
+        self.done: Future = Future()
+
+    @classmethod
+    def finished(cls, png: Path, stats: dict) -> ViewJob:
+        job = cls()
+        job.image.set_result(png)
+        job.done.set_result((png, stats))
+        return job
+
+    def fail(self, error: BaseException) -> None:
+        if not self.image.done():
+            self.image.set_exception(error)
+        if not self.done.done():
+            self.done.set_exception(error)
 
 
 @dataclass(frozen=True)
@@ -234,7 +262,14 @@ class StudioSession:
         self.preparation_progress = None
         self.cancel_preparation = threading.Event()
         self._assemblages: dict[tuple, Assemblage] = {}
+        self._libraries: dict[str, ObjectLibrary] = {}  # library doc (JSON) -> its objects
+        self._sha: dict[int, str] = {}  # input id -> the input file's sha256
+        self._jobs: dict[Path, ViewJob] = {}  # views being made, by their PNG's path
+        self._pool: ThreadPoolExecutor | None = None
         self._breeder: tuple[tuple, Breeder] | None = None  # (what it was built from, the run)
+        # Held while the Breeder is built or breeds, taken before `_lock` (never while holding
+        # it): building it (`warm`) must not block the person's choices, which take `_lock`.
+        self._breeder_lock = threading.RLock()
         self.reload()
 
     # -- opening -----------------------------------------------------------------------------
@@ -329,26 +364,75 @@ class StudioSession:
         from assemblage.assemble import _library_from_doc
 
         doc = self.library_doc if doc is None else doc
+        text = json.dumps(doc, sort_keys=True)
+        with self._lock:  # built once per library: making primitives and loading meshes is slow
+            if text in self._libraries:
+                return self._libraries[text]
         root = self.store.files.resolve()
         for entry in doc.get("objects", []):
             if "mesh" in entry and root not in Path(entry["mesh"]).resolve().parents:
                 raise StoreError(
                     f"library mesh {Path(entry['mesh']).name!r} is not kept in the session store"
                 )
-        return _library_from_doc(doc)
+        library = _library_from_doc(doc)
+        with self._lock:
+            if len(self._libraries) > 8:
+                self._libraries.clear()
+            return self._libraries.setdefault(text, library)
 
-    def set_input(self, data: bytes, filename: str) -> None:
-        """Switch the session to another input, keeping the population (paper: generalisation)."""
+    def _input_sha(self, input_id: int) -> str:
+        """The sha256 of input `input_id` (an input's file never changes: asked once)."""
+        sha = self._sha.get(input_id)
+        if sha is None:
+            sha = self._sha[input_id] = self.store.input_info(input_id)["sha256"]
+        return sha
+
+    def set_input(self, data: bytes, filename: str, *, progress=None, cancel=None) -> None:
+        """Switch the session to another input, keeping the population (paper: generalisation).
+
+        A mesh is prepared first (with the session's placement and up axis), told to
+        `progress(fraction, what)`; setting `cancel` (an Event) stops it with
+        PreparationCancelled, and the session keeps its input."""
         if len(data) > MAX_UPLOAD:
             raise InputError(
                 f"{filename!r}: {len(data):,} bytes is larger than the upload limit "
                 f"of {MAX_UPLOAD:,}"
             )
         suffix = validated_suffix(filename)
-        _validate_input(self.store, data, suffix)
+        _validate_input(
+            self.store,
+            data,
+            suffix,
+            placement=self.settings.placement,
+            up=self.settings.up,
+            progress=progress,
+            cancel=cancel,
+        )
         input_id = self.store.add_input(data, filename, suffix)
         self.store.set_input(self.name, input_id)
         self.reload()
+
+    def set_placement(
+        self, placement: str, up: str = "auto", *, progress=None, cancel=None
+    ) -> dict | None:
+        """Where a mesh input's grid points land ("auto", "uv", "surface", "cylindrical",
+        "spherical") and its up axis ("auto", "y", "z"): the mesh is prepared for them first
+        (`progress`, `cancel` as in `set_input`; a cancelled preparation leaves the session's
+        placement as it was), then they become the session's. Returns the mesh's canvas
+        report (None for an image input, which has no placement)."""
+        from assemblage.canvas.placement import check
+
+        check(placement, up)
+        canvas = None
+        if Path(self.input_path).suffix.lower() in MESH_SUFFIXES:
+            canvas = open_canvas(
+                self.input_path, placement=placement, up=up, progress=progress, cancel=cancel
+            )
+        with self._lock:
+            self.update_settings(placement=placement, up=up)
+            if canvas is not None:
+                self._canvas, self._canvas_input = canvas, (self.input_id, placement, up)
+        return None if canvas is None else dict(getattr(canvas, "report", {}) or {})
 
     def update_settings(self, **changes) -> None:
         settings = replace(self.settings, **changes)
@@ -445,14 +529,22 @@ class StudioSession:
         picks that bred its children and its phenotype features, so the taste it learns is
         refit from the store. Generations of an old store, which have no features yet, are
         adopted (features computed once and recorded)."""
-        with self._lock:
-            settings = self.settings.breeding()
-            gens = self.history()
+        with self._breeder_lock:
+            with self._lock:  # one snapshot of what it is built from
+                st = self.settings
+                settings = st.breeding()
+                gens = self.history()
+                current = self.generation_id
+                key = (
+                    tuple(g.id for g in gens),
+                    settings,
+                    self.input_id,
+                    json.dumps(self.library_doc),
+                )
             index = {g.id: k for k, g in enumerate(gens)}
-            key = (tuple(index), settings, self.input_id, json.dumps(self.library_doc))
             if self._breeder is not None and self._breeder[0] == key:
                 breeder = self._breeder[1]
-                breeder.branch(index[self.generation_id])
+                breeder.branch(index[current])
                 return breeder
             self._breeder = None
             state = self.store.breeder_state(self.id)
@@ -461,7 +553,7 @@ class StudioSession:
             if not settings.is_paper:
                 missing = [g for g in gens if state[g.id]["features"] is None]
                 if missing:
-                    scratch = Breeder(canvas, library, self.settings.n, settings, 0)
+                    scratch = Breeder(canvas, library, st.n, settings, 0)
                     for g in missing:
                         k = scratch.adopt(populations[g.id])
                         features = scratch.history[k].features
@@ -469,11 +561,11 @@ class StudioSession:
                         state[g.id]["features"] = features.tolist()
             doc = {
                 "format": BREEDER_FORMAT,
-                "n": self.settings.n,
-                "size": self.settings.population,
-                "seed": self.settings.seed,
+                "n": st.n,
+                "size": st.population,
+                "seed": st.seed,
                 "settings": settings.to_dict(),
-                "current": index.get(self.generation_id),
+                "current": index.get(current),
                 "generations": [
                     {
                         "parent": index.get(g.parent_id),
@@ -491,6 +583,25 @@ class StudioSession:
             self._breeder = (key, breeder)
             return breeder
 
+    def warm(self) -> None:
+        """Do now what the first "next generation" would otherwise wait for: open the canvas
+        and the library, make the OpenGL context, and build the Breeder from the store (its
+        generations' features, for an old store). Safe to run in a background thread; errors
+        are left for the person's first action to show."""
+        try:
+            self.canvas()
+            self.library()
+            from assemblage.render.preview import default_renderer
+
+            try:
+                default_renderer()
+            except AssemblageError:  # no OpenGL: previews fall back to POV-Ray drafts
+                pass
+            if not self.settings.breeding().is_paper:
+                self.breeder()
+        except Exception:  # noqa: BLE001 (shown by the action that needs it)
+            pass
+
     def report(self) -> dict:
         """The Breeder's account of the current generation: screened, viable, short (fewer
         viable candidates than shown), learnt (ranked by the learnt taste); {} when unknown."""
@@ -503,7 +614,7 @@ class StudioSession:
     def breed(self, seed: int | None = None) -> int:
         """Make the next generation from the current choices with the Breeder (the paper's
         exact scheme in paper mode); it becomes the current one."""
-        with self._lock:
+        with self._breeder_lock, self._lock:
             sel = self.selection
             seed = secrets.randbits(63) if seed is None else seed
             sel.validate(len(self.population))
@@ -708,7 +819,7 @@ class StudioSession:
         blob = json.dumps(
             [
                 genome.id,
-                self.store.input_info(state.input_id)["sha256"],
+                self._input_sha(state.input_id),
                 s.n,
                 s.size_max,
                 s.avg_window,
@@ -721,29 +832,45 @@ class StudioSession:
         return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
     def assemblage(
-        self, index: int, population: Population | None = None, *, state: _State | None = None
+        self,
+        index: int,
+        population: Population | None = None,
+        *,
+        state: _State | None = None,
+        coverage: bool = True,
     ) -> Assemblage:
+        """The assemblage of individual `index` (cached); `coverage=False` may leave its
+        coverage unmeasured (None) for a caller that measures it later (`_covered`)."""
         population = population or self.population
         genome = population[index]
         state = state or self._state()
         key = self._key(genome, state=state)
         with self._lock:
-            if key in self._assemblages:
-                return self._assemblages[key]
+            cached = self._assemblages.get(key)
+        if cached is not None:
+            return self._covered(cached, state) if coverage else cached
         s = state.settings
+        canvas = self.canvas(state.input_id)
         a = assemble(
             genome,
-            self.canvas(state.input_id),
+            canvas,
             self.library(state.library_doc),
             s.n,
             size_max=s.size_max,
             avg_window=s.avg_window,
+            coverage=coverage,
         )
-        _ = a.coverage
         with self._lock:
             if len(self._assemblages) > 64:
                 self._assemblages.clear()
             self._assemblages[key] = a
+        return a
+
+    def _covered(self, a: Assemblage, state: _State | None = None) -> Assemblage:
+        """`a` with its coverage measured (once)."""
+        if a.coverage is None:
+            state = state or self._state()
+            a.coverage = float(self.canvas(state.input_id).coverage(a))
         return a
 
     def preview_path(self, index: int, population: Population | None = None) -> tuple[Path, dict]:
@@ -765,7 +892,7 @@ class StudioSession:
             [
                 "thumbs",
                 generation_id,
-                self.store.input_info(self.input_id)["sha256"],
+                self._input_sha(self.input_id),
                 s.n,
                 s.size_max,
                 s.avg_window,
@@ -777,6 +904,16 @@ class StudioSession:
         )
         key = hashlib.sha256(blob.encode()).hexdigest()[:24]
         return self.store.files / "thumbs" / f"{key}.png"
+
+    def thumbnail_job(self, generation_id: int) -> Future:
+        """The history thumbnail of a generation, composed in the preview pool: a Future of its
+        path (done at once when it is on disk)."""
+        path = self.thumbnail_path(generation_id)
+        if path.exists():
+            done: Future = Future()
+            done.set_result(path)
+            return done
+        return self._preview_pool().submit(self.generation_thumbnail, generation_id)
 
     def generation_thumbnail(self, generation_id: int, cell: tuple[int, int] = (64, 48)) -> Path:
         """A small sheet of a generation's previews (3 per row, cached), for the history tree;
@@ -791,10 +928,10 @@ class StudioSession:
         for i in range(len(population)):
             png, _ = self.preview_path(i, population)
             with Image.open(png) as im:
-                small = im.convert("RGB").resize(cell, Image.Resampling.BOX)
+                small = im.convert("RGB").resize(cell, Image.Resampling.BOX, reducing_gap=2.0)
             sheet.paste(small, ((i % cols) * (cell[0] + 1), (i // cols) * (cell[1] + 1)))
         buffer = io.BytesIO()
-        sheet.save(buffer, format="PNG")
+        sheet.save(buffer, format="PNG", compress_level=1)
         write_atomic(path, buffer.getvalue())
         return path
 
@@ -809,30 +946,97 @@ class StudioSession:
         s = state.settings
         return self._key(genome, list(size), s.background, msaa, s.show_model, state=state)
 
+    def preview_job(self, index: int, population: Population | None = None) -> ViewJob:
+        """The preview of `index` as a job of the session's preview pool (started now unless it
+        is on disk or being made already): the page shows `job.image` as soon as it is written
+        and the stats when `job.done` resolves."""
+        return self._view_job(index, population, self.settings.preview, "previews", 0, pool=True)
+
+    def start_previews(self, population: Population | None = None) -> list[ViewJob]:
+        """Start making every preview of `population` (default: the current generation) in the
+        preview pool, in index order, without waiting for them."""
+        population = population or self.population
+        return [self.preview_job(i, population) for i in range(len(population))]
+
+    def start_generation(self) -> list[ViewJob]:
+        """Start the current generation's previews, then its history thumbnail once they are
+        all made (so the history tree has it on disk)."""
+        gid = self.generation_id
+        jobs = self.start_previews()
+        left = [len(jobs)]
+        lock = threading.Lock()
+
+        def one_done(_):
+            with lock:
+                left[0] -= 1
+                last = left[0] == 0
+            if last and all(j.done.exception() is None for j in jobs):
+                self._preview_pool().submit(self.generation_thumbnail, gid)
+
+        for job in jobs:
+            job.done.add_done_callback(one_done)
+        return jobs
+
     def _view(
         self, index: int, population: Population | None, size, folder: str, msaa: int = 0
     ) -> tuple[Path, dict]:
+        """A view made in the calling thread (or waited for where it is being made already)."""
+        return self._view_job(index, population, size, folder, msaa, pool=False).done.result()
+
+    def _view_job(
+        self, index: int, population: Population | None, size, folder: str, msaa: int, pool: bool
+    ) -> ViewJob:
         population = population or self.population
         genome = population[index]
         state = self._state()  # the key and the work it names come from one snapshot
-        background = state.settings.background
         key = self._view_key(genome, size, msaa, state)
         folder = self.store.files / folder
         png, meta = folder / f"{key}.png", folder / f"{key}.json"
-        if png.exists() and meta.exists():
-            return png, json.loads(meta.read_text())
-        a = self.assemblage(index, population, state=state)
-        model = None
-        if state.settings.show_model and a.canvas.kind == "mesh":
-            model = self.canvas(state.input_id)  # the source model drawn under the objects
-        image = preview_image(a, tuple(size), background=background, msaa=msaa, model=model)
-        if background == "source":
-            image = behind_source(a, image, self.store.input_path(state.input_id))
-        folder.mkdir(parents=True, exist_ok=True)
-        write_atomic(png, _png_bytes(image))
-        stats = {"count": a.count, "coverage": a.coverage}
-        write_atomic(meta, json.dumps(stats).encode())
-        return png, stats
+        with self._lock:
+            job = self._jobs.get(png)
+            if job is not None:
+                return job
+            if png.exists() and meta.exists():
+                try:
+                    return ViewJob.finished(png, json.loads(meta.read_text()))
+                except (OSError, ValueError):
+                    pass  # a damaged stats file: made again
+            job = self._jobs[png] = ViewJob()
+        work = (job, index, population, tuple(size), msaa, state, png, meta)
+        if pool:
+            self._preview_pool().submit(self._make_view, *work)
+        else:
+            self._make_view(*work)
+        return job
+
+    def _preview_pool(self) -> ThreadPoolExecutor:
+        with self._lock:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(PREVIEW_WORKERS, thread_name_prefix="studio-view")
+            return self._pool
+
+    def _make_view(self, job: ViewJob, index, population, size, msaa, state, png, meta) -> None:
+        """Render a view to `png`, then measure its stats into `meta`; resolves `job`."""
+        try:
+            a = self.assemblage(index, population, state=state, coverage=False)
+            background = state.settings.background
+            model = None
+            if state.settings.show_model and a.canvas.kind == "mesh":
+                model = self.canvas(state.input_id)  # the source model drawn under the objects
+            image = preview_image(a, size, background=background, msaa=msaa, model=model)
+            if background == "source":
+                image = behind_source(a, image, self.store.input_path(state.input_id))
+            png.parent.mkdir(parents=True, exist_ok=True)
+            write_atomic(png, _png_bytes(image, fast=True))
+            job.image.set_result(png)  # shown now; the coverage follows
+            stats = {"count": a.count, "coverage": self._covered(a, state).coverage}
+            write_atomic(meta, json.dumps(stats).encode())
+            job.done.set_result((png, stats))
+        except BaseException as e:
+            job.fail(e)
+        finally:
+            with self._lock:
+                self._jobs.pop(png, None)
 
     def visualiser_sheet(self, index: int) -> Path:
         from assemblage.visualiser import sheet
@@ -953,6 +1157,26 @@ class StudioSession:
         write_atomic(path, buffer.getvalue())
         return path
 
+    def source_view(self, size: tuple[int, int] = (640, 480)) -> Path:
+        """The input as a picture for the page (beside the previews, in the comparison): the
+        image file itself, or a mesh input's model rendered by the preview renderer from the
+        previews' default view (cached)."""
+        if self.input_path.suffix.lower() not in MESH_SUFFIXES:
+            return self.input_path
+        s = self.settings
+        background = "black" if s.background == "source" else s.background
+        blob = json.dumps(["source", self._input_sha(self.input_id), s.up, list(size), background])
+        path = self.store.files / "views" / f"{hashlib.sha256(blob.encode()).hexdigest()[:24]}.png"
+        if not path.exists():
+            nothing = Genome.from_texts(
+                {"type": "0", "rotation": "0", "size": "0", "x": "x", "y": "y"}
+            )
+            a = assemble(nothing, self.canvas(), self.library(), 8, coverage=False)
+            image = preview_image(a, size, background=background, msaa=4, model=self.canvas())
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_atomic(path, _png_bytes(image, fast=True))
+        return path
+
     def view_source_model(self) -> Path | None:
         """A `.glb` of the input's source 3D model (its own colours per vertex, else light grey)
         for the 3D view to draw under the objects; None for an image input or when the
@@ -1066,6 +1290,7 @@ class StudioSession:
             plan=[(sl.start, sl.stop) for sl in plan],
             options={
                 "background": self.settings.background,
+                "model": bool(self.settings.show_model),  # a mesh input's model under the objects
                 **_farm_options(scheduler),
                 "key": self._key(genome),
             },
@@ -1089,8 +1314,17 @@ class StudioSession:
         on_slice: Callable | None = None,
         cancel: threading.Event | None = None,
     ) -> Path:
-        """Render the slices of render `render_id` that are not done yet; each merged slice is
-        recorded in the store with the image so far (`partial`), so any page can show it."""
+        """Render the slices of render `render_id` that are not done yet, on the farm back end
+        it was begun with (a resumed render too); each merged slice is recorded in the store
+        with the image so far (`partial`), so any page can show it.
+
+        Behind the objects is the render's background: black, white, grey, or the source image
+        dimmed ("source": POV-Ray renders with a transparent background, which is composited
+        over the dimmed source as the previews show it)."""
+        from assemblage.render.farm import BackendSpec, plan_slices, render_sliced
+        from assemblage.render.povray import source_model
+        from assemblage.render.request import RenderRequest
+
         row = self.store.render(render_id)
         population = self.store.population(row["generation_id"], self.settings.breeding())
         genome = population[row["idx"]]
@@ -1106,42 +1340,66 @@ class StudioSession:
                 )
             relative = f"renders/{render_id:05d}-{genome.id}-{size[0]}x{size[1]}-{row['quality']}"
             partial = f"{relative}.partial.png"
+            raw = self.store.files / f"{relative}.raw.png"  # the merged rows (RGBA: "source")
             target = self.store.files / f"{relative}.png"
+            plan = [(s.start, s.stop) for s in plan_slices(size[1], slices=len(row["plan"]))]
+            if plan != [tuple(p) for p in row["plan"]]:
+                raise AssemblageError("this render's slice plan is not the farm's; render again")
+            assemblage = self.assemblage(row["idx"], population)
+            source = options.get("background", "black") == "source"
+            backdrop = None
+            if source:
+                backdrop = source_backdrop(assemblage, size, self.store.input_path(self.input_id))
             done = set(row["done"])
-            image = None
-            if done and (self.store.files / partial).exists():
-                image = np.array(Image.open(self.store.files / partial).convert("RGB"))
+            resume = None
+            if done and raw.exists():
+                with Image.open(raw) as im:
+                    resume = (np.array(im), sorted(done))
             else:
                 done = set()
 
             def merged(slice_index: int, rows: tuple[int, int], so_far: np.ndarray) -> None:
                 done.add(int(slice_index))
-                fresh = np.array(so_far)  # a new array every time: pages compare by identity
-                write_atomic(self.store.files / partial, _png_bytes(fresh))
+                write_atomic(raw, _png_bytes(so_far, fast=True))
+                shown = over(so_far, backdrop)  # a new array every time: pages compare by identity
+                write_atomic(self.store.files / partial, _png_bytes(shown, fast=True))
                 self.store.render_progress(render_id, done, partial)
                 if on_slice is not None:
-                    on_slice(slice_index, rows, fresh)
+                    on_slice(slice_index, rows, shown)
 
-            background = BACKGROUNDS[options.get("background", "black")]
-            assemblage = self.assemblage(row["idx"], population)
-            if not done:
-                from assemblage.render.final import render_povray
-
-                render_povray(
-                    assemblage,
-                    target,
-                    size=size,
-                    quality=row["quality"],
-                    background=background,
-                    slices=len(row["plan"]),
-                    scheduler=options.get("scheduler", "none"),
-                    cluster=options.get("cluster"),
-                    cluster_config=options.get("cluster_config"),
-                    on_slice=merged,
-                    cancel=cancel,
-                )
-            else:
-                _render_missing(assemblage, target, image, row, done, background, merged, cancel)
+            model = None
+            if options.get("model") and assemblage.canvas.kind == "mesh":
+                model = source_model(assemblage, self.canvas())
+            request = RenderRequest(
+                size=size,
+                quality=row["quality"],
+                ini={"Output_Alpha": "on"} if source else {},
+                background=(0.0, 0.0, 0.0, 1.0)
+                if source
+                else BACKGROUNDS[options.get("background", "black")],
+                model=model,
+                slices=len(row["plan"]),
+            )
+            backend = BackendSpec(
+                options.get("scheduler", "none"),
+                None,
+                options.get("cluster"),
+                options.get("cluster_config"),
+            )
+            render_sliced(
+                assemblage,
+                raw,
+                request,
+                backend=backend,
+                on_slice=merged,
+                cancel=cancel,
+                resume=resume,
+            )
+            if source:
+                with Image.open(raw) as im:
+                    write_atomic(target, _png_bytes(over(np.array(im), backdrop)))
+            else:  # the farm's file as it is, with POV-Ray's gamma chunks
+                raw.replace(target)
         except BaseException as e:
             cancelled = cancel is not None and cancel.is_set()
             self.store.finish_render(
@@ -1150,6 +1408,7 @@ class StudioSession:
             raise
         self.store.finish_render(render_id, "done", file=f"{relative}.png")
         (self.store.files / partial).unlink(missing_ok=True)
+        raw.unlink(missing_ok=True)
         return target
 
     def renders(self) -> list[dict]:
@@ -1239,32 +1498,6 @@ def _farm_options(scheduler) -> dict:
     return {"scheduler": scheduler or "none"}
 
 
-def _render_missing(assemblage, target, image, row, done, background, merged, cancel) -> None:
-    """Render only the slices of `row["plan"]` not in `done` (in this process, one POV-Ray run
-    each, the same rows as the farm's slices so the result is identical), merging into `image`."""
-    from assemblage.render.farm import RenderCancelled, Slice
-    from assemblage.render.povray import run_povray, write_scene
-
-    size = (row["width"], row["height"])
-    with tempfile.TemporaryDirectory(prefix="assemblage-resume-") as tmp:
-        scene = Path(tmp) / "scene.pov"
-        write_scene(assemblage, scene, size=size, background=background)
-        for k, (start, stop) in enumerate(row["plan"]):
-            if k in done:
-                continue
-            if cancel is not None and cancel.is_set():
-                raise RenderCancelled("render cancelled")
-            out = Path(tmp) / f"slice-{k}.png"
-            run_povray(
-                scene, out, size=size, quality=row["quality"], rows=Slice(k, start, stop).rows
-            )
-            with Image.open(out) as part:
-                rows = np.asarray(part.convert("RGB"))[start:stop]
-            image[start:stop] = rows
-            merged(k, (start, stop), image)
-    write_atomic(target, _png_bytes(image))
-
-
 def preview_image(
     a: Assemblage,
     size: tuple[int, int],
@@ -1288,13 +1521,13 @@ def preview_image(
 SOURCE_KEY = (1.0, 0.0, 1.0)
 
 
-def behind_source(a: Assemblage, image: np.ndarray, source: Path, dim: float = 0.35) -> np.ndarray:
-    """The preview `image` (H, W, 3) uint8 with its key-coloured empty pixels replaced by the
-    source image, dimmed, where the top-down view shows the canvas (black elsewhere)."""
-    h, w = image.shape[:2]
-    empty = np.all(image == np.array([255, 0, 255], np.uint8), axis=-1)
-    behind = np.zeros_like(image)
-    if a.canvas.kind == "image" and a.canvas.bounds is not None:
+def source_backdrop(a: Assemblage, size: tuple[int, int], source: Path, dim: float = 0.35):
+    """(H, W, 3) uint8: the source image, dimmed, where the default top-down view of `a` (the
+    previews' and the final render's camera) shows the canvas, black elsewhere; all black for
+    an assemblage that is not on an image."""
+    w, h = int(size[0]), int(size[1])
+    behind = np.zeros((h, w, 3), np.uint8)
+    if a.canvas is not None and a.canvas.kind == "image" and a.canvas.bounds is not None:
         from assemblage.render.camera import Camera
 
         (left, bottom, _), (right, top, _) = a.canvas.bounds  # image top-left at (left, top)
@@ -1309,7 +1542,28 @@ def behind_source(a: Assemblage, image: np.ndarray, source: Path, dim: float = 0
                 fitted = np.asarray(src.convert("RGB").resize((x1 - x0, y1 - y0)), np.float32)
             part = fitted[cy0 - y0 : cy1 - y0, cx0 - x0 : cx1 - x0] * dim
             behind[cy0:cy1, cx0:cx1] = part.astype(np.uint8)
+    return behind
+
+
+def behind_source(a: Assemblage, image: np.ndarray, source: Path, dim: float = 0.35) -> np.ndarray:
+    """The preview `image` (H, W, 3) uint8 with its key-coloured empty pixels replaced by the
+    source image, dimmed, where the top-down view shows the canvas (black elsewhere)."""
+    h, w = image.shape[:2]
+    empty = np.all(image == np.array([255, 0, 255], np.uint8), axis=-1)
+    behind = source_backdrop(a, (w, h), source, dim)
     return np.where(empty[..., None], behind, image)
+
+
+def over(image: np.ndarray, backdrop: np.ndarray | None) -> np.ndarray:
+    """An (H, W, 3) uint8 copy of a render: an RGBA one (straight alpha, as POV-Ray writes it)
+    composited over `backdrop` (H, W, 3) uint8 (black where None), an RGB one as it is."""
+    image = np.asarray(image)
+    if image.shape[-1] != 4:
+        return np.array(image[..., :3])
+    alpha = image[..., 3:].astype(np.float32) / 255.0
+    behind = 0.0 if backdrop is None else backdrop.astype(np.float32)
+    out = image[..., :3].astype(np.float32) * alpha + behind * (1.0 - alpha)
+    return np.clip(np.round(out), 0, 255).astype(np.uint8)
 
 
 def _picks(choices: dict) -> dict | None:
@@ -1325,9 +1579,11 @@ def _picks(choices: dict) -> dict | None:
     }
 
 
-def _png_bytes(image: np.ndarray) -> bytes:
+def _png_bytes(image: np.ndarray, *, fast: bool = False) -> bytes:
+    """PNG bytes of an (H, W, 3) uint8 image; `fast` (previews, made while a person waits)
+    compresses at zlib level 1, about five times faster for files a third larger."""
     buffer = io.BytesIO()
-    Image.fromarray(image).save(buffer, format="PNG")
+    Image.fromarray(image).save(buffer, format="PNG", compress_level=1 if fast else 6)
     return buffer.getvalue()
 
 
@@ -1342,13 +1598,17 @@ def _read_upload(path: Path) -> bytes:
     return path.read_bytes()
 
 
-def _validate_input(store: Store, data: bytes, suffix: str) -> None:
-    """Open the bytes as an input of that type (in a private temporary folder), else InputError."""
+def _validate_input(store: Store, data: bytes, suffix: str, **options) -> None:
+    """Open the bytes as an input of that type (in a private temporary folder), else InputError;
+    `options` go to `open_canvas` (placement, up, progress, cancel): a mesh's preparation is
+    cached by its content, so opening the stored input later is quick."""
     with tempfile.TemporaryDirectory(dir=store.files) as tmp:
         p = Path(tmp) / f"upload{suffix}"
         p.write_bytes(data)
         try:
-            open_canvas(p)
+            open_canvas(p, **options)
+        except PreparationCancelled:
+            raise
         except InputError as e:
             raise InputError(str(e).replace(str(p), "the uploaded file")) from None
 
