@@ -121,3 +121,27 @@ def test_too_few_viable_candidates_is_reported_never_a_failure(tmp_path):
     pick(s, 0, seed=1)
     assert s.report()["short"] is True and len(s.population) == 9
     s.store.close()
+
+
+def test_the_breeder_screens_with_the_sessions_size_and_window(tmp_path):
+    s = open_session(tmp_path, size_max=4.0, avg_window=9)
+    b = s.breeder()
+    assert (b.size_max, b.avg_window) == (4.0, 9)
+    pick(s, 1, 2, seed=4)
+    again = StudioSession(Store(tmp_path / "breed"), "breed").breeder()  # rebuilt from the store
+    assert (again.size_max, again.avg_window) == (4.0, 9)
+    s.store.close()
+
+
+def test_features_of_another_feature_set_are_computed_again(tmp_path):
+    from assemblage.breeder import FEATURES
+
+    s = open_session(tmp_path)
+    pick(s, 1, 2, seed=4)
+    first = s.history()[0].id
+    s.store.set_breeder_state(first, [[0.5] * (len(FEATURES) - 1)] * 9)  # an older, narrower set
+    again = StudioSession(Store(tmp_path / "breed"), "breed")
+    again.breeder()
+    features = again.store.breeder_state(again.id)[first]["features"]
+    assert len(features) == 9 and all(len(row) == len(FEATURES) for row in features)
+    s.store.close()

@@ -25,8 +25,8 @@ import numpy as np
 from PIL import Image
 
 from assemblage.assemble import Assemblage, assemble
+from assemblage.breeder import FEATURES, Breeder, Node
 from assemblage.breeder import FORMAT as BREEDER_FORMAT
-from assemblage.breeder import Breeder, Node
 from assemblage.canvas import open_canvas
 from assemblage.canvas.image import SUFFIXES as IMAGE_SUFFIXES
 from assemblage.canvas.meshio import SUFFIXES as MESH_SUFFIXES
@@ -306,6 +306,8 @@ class StudioSession:
             settings.breeding(),
             seed,
             size=settings.population,
+            size_max=settings.size_max,
+            avg_window=settings.avg_window,
         )
         population = breeder.start()
         store.create_session(
@@ -538,6 +540,9 @@ class StudioSession:
                 key = (
                     tuple(g.id for g in gens),
                     settings,
+                    st.n,
+                    st.size_max,
+                    st.avg_window,
                     self.input_id,
                     json.dumps(self.library_doc),
                 )
@@ -551,9 +556,23 @@ class StudioSession:
             populations = {g.id: self.store.population(g.id, settings) for g in gens}
             canvas, library = self.canvas(), self.library()
             if not settings.is_paper:
-                missing = [g for g in gens if state[g.id]["features"] is None]
+                # None: an old store's; another width: features of an earlier feature set.
+                missing = [
+                    g
+                    for g in gens
+                    if state[g.id]["features"] is None
+                    or any(len(row) != len(FEATURES) for row in state[g.id]["features"])
+                ]
                 if missing:
-                    scratch = Breeder(canvas, library, st.n, settings, 0)
+                    scratch = Breeder(
+                        canvas,
+                        library,
+                        st.n,
+                        settings,
+                        0,
+                        size_max=st.size_max,
+                        avg_window=st.avg_window,
+                    )
                     for g in missing:
                         k = scratch.adopt(populations[g.id])
                         features = scratch.history[k].features
@@ -564,6 +583,8 @@ class StudioSession:
                 "n": st.n,
                 "size": st.population,
                 "seed": st.seed,
+                "size_max": st.size_max,
+                "avg_window": st.avg_window,
                 "settings": settings.to_dict(),
                 "current": index.get(current),
                 "generations": [
@@ -661,6 +682,8 @@ class StudioSession:
                 self.settings.breeding(),
                 seed,
                 size=self.settings.population,
+                size_max=self.settings.size_max,
+                avg_window=self.settings.avg_window,
             )
             pop = breeder.start()
             node = breeder.history[-1]
