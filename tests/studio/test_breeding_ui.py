@@ -66,15 +66,12 @@ def test_strength_and_suggest_steer_the_next_generation_and_undo_stays_on_the_pa
     store.close()
 
     page.evaluate("window.notReloaded = true")
-    start = time.perf_counter()
     page.locator("[data-testid=undo]").click()
     page.get_by_text("generation 0").first.wait_for()
     wait_for_previews(page)
-    elapsed = time.perf_counter() - start
     assert page.evaluate("window.notReloaded === true")  # drawn again in place, no page load
     assert page.locator("[data-testid=preview-0] img").first.get_attribute("src") == first
     page.get_by_text("parents: 2 ").wait_for()  # with its selection
-    assert elapsed < 5.0  # the target (0.5 s) is measured by benchmarks/bench_studio.py
     page.close()
 
 
