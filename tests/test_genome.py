@@ -116,3 +116,16 @@ def test_a_named_pipe_is_refused_without_blocking(tmp_path):
     os.mkfifo(fifo)
     with pytest.raises(GenomeError, match="not a regular file"):
         Genome.load(fifo)
+
+
+def test_the_id_is_computed_once_and_follows_the_trees():
+    import hashlib
+    import json
+
+    g = Genome.random(3)
+    expected = hashlib.sha256(json.dumps(g.texts(), sort_keys=True).encode()).hexdigest()[:12]
+    assert g.id == expected and g.id is g.id
+    changed = g.with_tree("size", Genome.from_texts(dict(g.texts(), size="0.5")).trees["size"])
+    assert changed.id != g.id
+    assert changed.with_meta(operator="keep").id == changed.id
+    assert Genome.from_dict(changed.to_dict()).id == changed.id

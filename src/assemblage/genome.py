@@ -109,9 +109,16 @@ class Genome:
 
     @property
     def id(self) -> str:
-        """Content hash of the five expressions (12 hex digits): equal genomes share an id."""
-        blob = json.dumps(self.texts(), sort_keys=True).encode()
-        return hashlib.sha256(blob).hexdigest()[:12]
+        """Content hash of the five expressions (12 hex digits): equal genomes share an id.
+
+        Computed once per genome (its trees never change): printing five trees on every call was
+        ~1.2 ms, ~200 calls per breed with the studio's previews."""
+        cached = self.__dict__.get("_id")
+        if cached is None:
+            blob = json.dumps(self.texts(), sort_keys=True).encode()
+            cached = hashlib.sha256(blob).hexdigest()[:12]
+            object.__setattr__(self, "_id", cached)
+        return cached
 
     def __getitem__(self, name: str) -> Tree:
         return self.trees[check_chromosome(name)]
