@@ -144,3 +144,14 @@ def test_adding_a_primitive_is_one_entry(monkeypatch):
     assert library.proxy_mesh(obj)[1] is obj.faces
     data, index = vertex_arrays(obj)
     assert len(data) == 18 and index.shape == (8, 3)  # 3 + 3 + 4 vertices per flat side
+
+
+def test_primitives_are_made_once_and_cannot_be_changed_through_a_library():
+    from assemblage.library import _primitive_mesh, primitive
+
+    a, b = primitive("cube"), primitive("cube", colour="#ff0000")
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    vertices, faces = _primitive_mesh("cube")
+    assert not vertices.flags.writeable and not faces.flags.writeable
+    with pytest.raises(ValueError):
+        vertices[0, 0] = 5.0

@@ -7,6 +7,7 @@ that POV-Ray has as native shapes say so (`primitive`), so scenes can use them i
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -171,12 +172,7 @@ def primitive(name: str, *, colour=None) -> LibraryObject:
     key = str(name).strip().lower()
     if key not in SHAPES:
         raise LibraryError(f"unknown primitive {name!r} (expected one of {', '.join(SHAPES)})")
-    import trimesh
-
-    vertices, faces = SHAPES[key].mesh()
-    mesh = trimesh.Trimesh(vertices, faces, process=True)
-    mesh.fix_normals()  # consistent outward winding
-    vertices, faces = normalise(mesh.vertices, mesh.faces)
+    vertices, faces = _primitive_mesh(key)
     return LibraryObject(
         key,
         vertices,
@@ -184,6 +180,22 @@ def primitive(name: str, *, colour=None) -> LibraryObject:
         primitive=key,
         colour=parse_colour(colour) if colour is not None else None,
     )
+
+
+@functools.cache
+def _primitive_mesh(key: str) -> tuple[np.ndarray, np.ndarray]:
+    """A primitive's normalised (vertices, faces), made once per process (read-only arrays):
+    trimesh's processing and winding fix cost 35–100 ms per shape, paid by every library."""
+    import trimesh
+
+    vertices, faces = SHAPES[key].mesh()
+    mesh = trimesh.Trimesh(vertices, faces, process=True)
+    mesh.fix_normals()  # consistent outward winding
+    vertices, faces = normalise(mesh.vertices, mesh.faces)
+    vertices, faces = np.array(vertices), np.array(faces)
+    vertices.setflags(write=False)
+    faces.setflags(write=False)
+    return vertices, faces
 
 
 def load_mesh(path: str | os.PathLike, *, name: str | None = None, colour=None) -> LibraryObject:
