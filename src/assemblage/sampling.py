@@ -49,28 +49,36 @@ class Bilinear:
 
     def from_table(self, table: np.ndarray) -> np.ndarray:
         """Sample the array a `corner_table` was made of: the same values as `self(values)`,
-        with one gather of each point's four corners instead of four (3× faster for RGB)."""
+        with one gather of each point's four corners per channel instead of four.
+
+        The table is channel-planar, so each channel's arithmetic runs on long 1-D arrays (on
+        (k, 3) rows NumPy's inner loop is 3 long: ~4x slower at a million points)."""
         h, w = self.shape
-        if table.shape[0] != h * w:
-            raise ValueError(f"corner table of {table.shape[0]} cells does not match {self.shape}")
-        corners = np.take(table, self.corners[0], axis=0)  # (k, 4, C)
-        tx, ty = self.tx[:, None], self.ty[:, None]
-        a, b, c, d = corners[:, 0], corners[:, 1], corners[:, 2], corners[:, 3]
-        top = a + (b - a) * tx
-        bottom = c + (d - c) * tx
-        out = top + (bottom - top) * ty
-        return out.reshape(*self.out_shape, *table.shape[2:])
+        channels, cells = table.shape[0], table.shape[1]
+        if cells != h * w:
+            raise ValueError(f"corner table of {cells} cells does not match {self.shape}")
+        tx, ty = self.tx, self.ty
+        out = np.zeros((tx.size, channels), np.float32)
+        for ch in range(channels):
+            corners = np.take(table[ch], self.corners[0], axis=0)  # (k, 4)
+            a, b, c, d = corners[:, 0], corners[:, 1], corners[:, 2], corners[:, 3]
+            top = a + (b - a) * tx
+            bottom = c + (d - c) * tx
+            out[:, ch] = top + (bottom - top) * ty
+        return out.reshape(*self.out_shape, channels)
 
 
 def corner_table(values: np.ndarray) -> np.ndarray:
-    """(H·W, 4, C) float32: for each cell of an (H, W, C) array, its value and those of its
-    right, lower and lower-right neighbours (clamped at the border), as `Bilinear` reads them."""
+    """(C, H·W, 4) float32: for each channel of an (H, W, C) array and each cell, its value and
+    those of its right, lower and lower-right neighbours (clamped at the border), as `Bilinear`
+    reads them."""
     h, w = values.shape[:2]
     grid = np.asarray(values, np.float32).reshape(h, w, -1)
     right = np.concatenate([grid[:, 1:], grid[:, -1:]], axis=1) if w > 1 else grid
     down = np.concatenate([grid[1:], grid[-1:]], axis=0) if h > 1 else grid
     both = np.concatenate([right[1:], right[-1:]], axis=0) if h > 1 else right
-    return np.stack([grid, right, down, both], axis=2).reshape(h * w, 4, grid.shape[2])
+    stacked = np.stack([grid, right, down, both], axis=-1)  # (H, W, C, 4)
+    return np.ascontiguousarray(stacked.reshape(h * w, grid.shape[2], 4).transpose(1, 0, 2))
 
 
 def bilinear(values: np.ndarray, u, v) -> np.ndarray:
