@@ -141,7 +141,12 @@ def footprints(a) -> tuple[np.ndarray, np.ndarray]:
     prints = np.array([o.footprint for o in a.library], dtype=np.float32).reshape(-1, 3)
     if not len(a):
         return np.zeros((0, 2), np.float32), np.zeros(0, bool)
-    return prints[a.kind, :2] * a.scale[:, None], prints[a.kind, 2] > 0
+    # Column by column: a (k, 2) product broadcast from (k, 1) runs NumPy's inner loop 2 long
+    # (~50 ms at a million objects, against ~10 for two 1-D products).
+    half = np.zeros((len(a), 2), np.float32)
+    for axis in range(2):
+        np.multiply(prints[:, axis][a.kind], a.scale, out=half[:, axis])
+    return half, prints[:, 2][a.kind] > 0
 
 
 def canvas_rectangle(a) -> tuple[tuple[float, float], tuple[float, float]]:
