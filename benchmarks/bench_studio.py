@@ -1,5 +1,6 @@
 """Studio benchmarks in Debian's chromium against the real server: "next generation" to nine
-previews shown (the Breeder, and the paper's scheme beside it), the lightbox's large view, undo
+previews shown at ~30k, ~120k and a million objects each (the Breeder, and the paper's scheme
+beside it), the lightbox's large view, undo
 to the previous generation (drawn in place), the history tree of 50 generations with thumbnails,
 and a 60-frame turntable."""
 
@@ -33,7 +34,8 @@ FLAGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
-TARGETS = {30_000: 2.0, 120_000: 5.0}
+#: objects per preview -> seconds: issue 13 (30k, 120k) and issue 17 (n = 1024, a million).
+TARGETS = {30_000: 2.0, 120_000: 5.0, 1_048_576: 5.0}
 LIGHTBOX = (1.5, 0.3)  # seconds: a large view of 120k objects rendered, and cached
 UNDO = 0.5  # seconds: undo to the previous generation's nine (cached) previews
 HISTORY = (50, 1.5)  # generations, seconds for the tree with thumbnails
