@@ -12,6 +12,8 @@ import numpy as np
 
 #: Barycentric slack: points this far outside a triangle (in barycentric units) still count as in.
 TOLERANCE = 1e-9
+#: Most (point, triangle) pairs one query step tests (~100 MB of temporaries).
+MAX_CANDIDATES = 1 << 21
 #: Grid cells per (non-degenerate) triangle: finer grids test fewer candidates per query (8:
 #: about 2.3 candidates per cell on a 98k-face scan's atlas, against 3.5 at 2, and a query
 #: 45 % faster for 3× the grid's memory, 13 MB there). A locator keeps the grid it was built
@@ -132,6 +134,15 @@ class TriangleLocator:
         n = np.where(inside, self.cell_start[cell + 1] - start, 0)
         total = int(n.sum())
         if total == 0:
+            return
+        if total > MAX_CANDIDATES and len(p) > 1:
+            # Many triangles per cell (a coarse grid, a dense knot of faces): split the points
+            # so that each part tests at most MAX_CANDIDATES pairs and memory stays bounded.
+            ends = np.cumsum(n)
+            cuts = np.searchsorted(ends, np.arange(MAX_CANDIDATES, total, MAX_CANDIDATES))
+            bounds = np.unique(np.r_[0, np.clip(cuts, 1, len(p) - 1), len(p)])
+            for s, e in zip(bounds[:-1], bounds[1:], strict=True):
+                self._locate(p[s:e], face[s:e], bary[s:e], hits[s:e])
             return
         query = np.repeat(np.arange(len(p)), n)
         tri = self.cell_tri[np.repeat(start - (np.cumsum(n) - n), n) + np.arange(total)]
