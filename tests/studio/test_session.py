@@ -443,6 +443,7 @@ def test_previews_are_made_once_in_the_pool_image_first(session):
 def test_placement_is_prepared_before_it_is_the_sessions(tmp_path, monkeypatch):
     import threading
 
+    from assemblage.canvas import mesh as mesh_module
     from assemblage.errors import PreparationCancelled
 
     monkeypatch.setenv("ASSEMBLAGE_CACHE", str(tmp_path / "cache"))
@@ -455,6 +456,7 @@ def test_placement_is_prepared_before_it_is_the_sessions(tmp_path, monkeypatch):
     )
     stop = threading.Event()
     stop.set()
+    mesh_module._memory.clear()
     with pytest.raises(PreparationCancelled):  # the person cancelled: nothing changes
         s.set_placement("spherical", "z", cancel=stop)
     assert (s.settings.placement, s.settings.up) == ("auto", "auto")
@@ -469,6 +471,7 @@ def test_placement_is_prepared_before_it_is_the_sessions(tmp_path, monkeypatch):
     view = s.source_view((64, 48))  # the model, rendered, for the page
     image = np.asarray(Image.open(view))
     assert image.shape == (48, 64, 3) and (image.sum(-1) > 0).mean() > 0.05
+    mesh_module._memory.clear()  # not prepared yet in this process (earlier tests opened it)
     with pytest.raises(PreparationCancelled):  # an upload cancelled keeps the input
         s.set_input((MESHES / "hand_lowres.obj").read_bytes(), "hand.obj", cancel=stop)
     assert s.input_name == "spot_control_mesh.obj"
