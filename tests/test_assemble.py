@@ -178,6 +178,77 @@ def test_old_meta_becomes_canvas_info(astronaut):
     assert bare.kind == "mesh" and bare.bounds is None and bare.box is None
 
 
+def _rasterise_cell_by_cell(xy, half, round_, angle, rect, resolution, colour=None):
+    """The rasteriser's cell test done the long way (the method before the tests were split
+    into per-column and per-row parts): every footprint tests all cells of the largest box,
+    each cell's offsets and rotated coordinates computed from scratch, footprints in order."""
+    (x0, y0), (x1, y1) = rect
+    cell = max(x1 - x0, y1 - y0) / resolution
+    cols, rows = int(round((x1 - x0) / cell)), int(round((y1 - y0) / cell))
+    width = cols + 2
+    mask = np.zeros((rows + 2) * width, bool)
+    painted = np.zeros(((rows + 2) * width, 3), np.float32)
+    xy, angle = np.asarray(xy, np.float32), np.asarray(angle, np.float32)
+    px = ((xy[:, 0] - np.float64(x0)) / cell).astype(np.float32)
+    py = ((np.float64(y1) - xy[:, 1]) / cell).astype(np.float32)
+    hx = (np.asarray(half[:, 0], np.float32) / np.float32(cell)).astype(np.float32)
+    hy = (np.asarray(half[:, 1], np.float32) / np.float32(cell)).astype(np.float32)
+    cos, sin = np.cos(angle), np.sin(angle)
+    ex = np.abs(cos) * hx + np.abs(sin) * hy + np.float32(1e-3)
+    ey = np.abs(sin) * hx + np.abs(cos) * hy + np.float32(1e-3)
+    sx, sy = int((np.floor(2 * ex) + 1).max()), int((np.floor(2 * ey) + 1).max())
+    oy, ox = (g.ravel() for g in np.meshgrid(np.arange(sy), np.arange(sx), indexing="ij"))
+    fx, fy = np.floor(px), np.floor(py)
+    rx = (np.ceil(px - ex - np.float32(0.5)) - fx).astype(np.int32)[:, None] + ox
+    ry = (np.ceil(py - ey - np.float32(0.5)) - fy).astype(np.int32)[:, None] + oy
+    dx = (fx - px + np.float32(0.5))[:, None] + rx.astype(np.float32)
+    dy = (py - fy - np.float32(0.5))[:, None] - ry.astype(np.float32)
+    lx = np.abs(cos[:, None] * dx + sin[:, None] * dy) / hx[:, None]
+    ly = np.abs(cos[:, None] * dy - sin[:, None] * dx) / hy[:, None]
+    inside = np.where(round_[:, None], lx**2 + ly**2 <= 1.0, np.maximum(lx, ly) <= 1.0)
+    ci = np.clip(fx.astype(np.int32)[:, None] + rx, -1, cols)
+    ri = np.clip(fy.astype(np.int32)[:, None] + ry, -1, rows)
+    flat = (ri + 1) * width + ci + 1
+    for i in range(len(px)):
+        mask[flat[i][inside[i]]] = True
+        if colour is not None:
+            painted[flat[i][inside[i]]] = colour[i]
+    grid = (rows + 2, width)
+    return (
+        mask.reshape(grid)[1:-1, 1:-1],
+        painted.reshape(*grid, 3)[1:-1, 1:-1] if colour is not None else None,
+    )
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_rasterise_marks_the_cells_that_testing_each_cell_from_scratch_marks(seed):
+    """The per-column/per-row split of the cell test, the grouping by box shape and the
+    chunking change how much is computed, never which cells are marked or painted."""
+    from assemblage.footprint import rasterise
+
+    rng = np.random.default_rng(100 + seed)
+    k, resolution = int(rng.integers(1, 400)), int(rng.integers(8, 120))
+    xy = rng.uniform(-0.6, 0.6, (k, 2))
+    scale = [0.002, 0.01, 0.05, 0.2][seed % 4]  # from mostly smaller than a cell to many cells
+    half = rng.uniform(0.0, 1.0, (k, 2)) ** 2 * scale + 1e-6
+    round_ = rng.random(k) < [0.0, 0.5, 1.0][seed % 3]
+    angle = rng.uniform(-4, 4, k).astype(np.float32)
+    colour = rng.random((k, 3)).astype(np.float32) if seed % 2 else None
+    rect = ((-0.5, -0.3), (0.5, 0.4))
+    want_mask, want_paint = _rasterise_cell_by_cell(
+        xy, half, round_, angle, rect, resolution, colour
+    )
+    for chunk in (5, 65536):
+        mask, paint = rasterise(
+            xy, half, round_, angle, rect, resolution, colour=colour, chunk=chunk
+        )
+        assert np.array_equal(mask, want_mask)
+        if colour is None:
+            assert paint is None
+        else:
+            assert np.array_equal(paint, want_paint)
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_rasterise_marks_exactly_the_cells_whose_centre_is_in_a_footprint(seed):
     from assemblage.footprint import rasterise

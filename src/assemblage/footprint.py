@@ -60,7 +60,6 @@ def rasterise(
 
 def _draw(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted, colour, chunk):
     """Mark (and paint) the bordered raster's cells of each footprint; see `rasterise`."""
-    width = cols + 2
     xy = np.asarray(xy, dtype=np.float32)
     angle = np.asarray(angle, dtype=np.float32)
     round_ = np.asarray(round_, dtype=bool)
@@ -96,44 +95,82 @@ def _draw(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted, colo
     span_y = np.floor(2 * ey).astype(np.int64) + 1
     if painted is None:
         key = (span_x * (int(span_y.max()) + 1) + span_y) * 2 + round_
+        if key.max() < 1 << 15:  # few box shapes (as always but for huge footprints): the
+            key = key.astype(np.int16)  # stable sort of 16-bit keys is a radix sort
         order = np.argsort(key, kind="stable")
         groups = np.split(order, np.flatnonzero(np.diff(key[order])) + 1)
     else:
         groups = [np.arange(len(px))]  # in the given order: later footprints paint over earlier
     for group in groups:
         sx, sy = int(span_x[group].max()), int(span_y[group].max())
-        oy, ox = (
-            g.ravel()
-            for g in np.meshgrid(
-                np.arange(sy, dtype=np.int32), np.arange(sx, dtype=np.int32), indexing="ij"
-            )
-        )
+        ox = np.arange(sx, dtype=np.int32)
+        oy = np.arange(sy, dtype=np.int32)
         for start in range(0, len(group), chunk):
             idx = group[start : start + chunk]
-            gx, gy = px[idx], py[idx]
-            fx, fy = np.floor(gx), np.floor(gy)
-            # Offsets of the tested cells from the centre's own cell.
-            rx = (np.ceil(gx - ex[idx] - np.float32(0.5)) - fx).astype(np.int32)[:, None] + ox
-            ry = (np.ceil(gy - ey[idx] - np.float32(0.5)) - fy).astype(np.int32)[:, None] + oy
-            dx = (fx - gx + np.float32(0.5))[:, None] + rx.astype(np.float32)
-            dy = (gy - fy - np.float32(0.5))[:, None] - ry.astype(np.float32)  # world y is up
-            c = cos[idx, None]
-            s = sin[idx, None]
-            lx = np.abs(c * dx + s * dy) / hx[idx, None]
-            ly = np.abs(c * dy - s * dx) / hy[idx, None]
-            r = round_[idx]
-            if r.all():
-                inside = (lx**2 + ly**2) <= 1.0
-            else:
-                inside = np.maximum(lx, ly) <= 1.0
-                if r.any():
-                    inside[r] = (lx[r] ** 2 + ly[r] ** 2) <= 1.0
-            ci = np.clip(fx.astype(np.int32)[:, None] + rx, -1, cols)
-            ri = np.clip(fy.astype(np.int32)[:, None] + ry, -1, rows)
-            flat = ((ri + 1) * width + (ci + 1))[inside]
-            mask[flat] = True
-            if painted is not None:
-                painted[flat] = colour[np.broadcast_to(idx[:, None], inside.shape)[inside]]
+            _mark(
+                px[idx],
+                py[idx],
+                ex[idx],
+                ey[idx],
+                hx[idx],
+                hy[idx],
+                cos[idx],
+                sin[idx],
+                round_[idx],
+                ox,
+                oy,
+                rows,
+                cols,
+                mask,
+                painted,
+                None if painted is None else colour[idx],
+            )
+
+
+def _mark(gx, gy, ex, ey, hx, hy, cos, sin, round_, ox, oy, rows, cols, mask, painted, colour):
+    """Test the (sy, sx) cells of each footprint's box and mark (paint) those inside; see
+    `_draw`. A cell's x offset depends only on its column and its y offset only on its row, so
+    what depends on one of them is computed per column (row) and object — (sx, k) and (sy, k)
+    arrays — and only the sums that need both are (sy, sx, k), objects innermost so that each
+    operation runs along them: the same float32 operations on the same values as testing every
+    cell from scratch, so the same cells."""
+    width = cols + 2
+    fx, fy = np.floor(gx), np.floor(gy)
+    # Offsets of the tested columns (rows) from the centre's own cell.
+    rx = ox[:, None] + (np.ceil(gx - ex - np.float32(0.5)) - fx).astype(np.int32)  # (sx, k)
+    ry = oy[:, None] + (np.ceil(gy - ey - np.float32(0.5)) - fy).astype(np.int32)  # (sy, k)
+    dx = rx.astype(np.float32)
+    dx += fx - gx + np.float32(0.5)
+    dy = gy - fy - np.float32(0.5) - ry.astype(np.float32)  # world y is up
+    cdx, sdx = (cos * dx)[None], (sin * dx)[None]  # (1, sx, k)
+    cdy, sdy = (cos * dy)[:, None], (sin * dy)[:, None]  # (sy, 1, k)
+    lx = cdx + sdy
+    np.abs(lx, out=lx)
+    lx /= hx
+    ly = cdy - sdx
+    np.abs(ly, out=ly)
+    ly /= hy
+    if round_.all():
+        inside = np.square(lx, out=lx) + np.square(ly, out=ly) <= 1.0
+    else:
+        disc = None
+        if round_.any():
+            disc = (lx[:, :, round_] ** 2 + ly[:, :, round_] ** 2) <= 1.0
+        inside = np.maximum(lx, ly, out=lx) <= 1.0
+        if disc is not None:
+            inside[:, :, round_] = disc
+    ci = np.clip(rx + fx.astype(np.int32), -1, cols) + 1  # (sx, k)
+    ri = (np.clip(ry + fy.astype(np.int32), -1, rows) + 1) * width  # (sy, k)
+    flat = ri[:, None] + ci[None]
+    if painted is None:
+        mask[flat[inside]] = True
+        return
+    # footprint by footprint, in the given order: later ones paint over earlier ones
+    inside, flat = inside.transpose(2, 0, 1), flat.transpose(2, 0, 1)
+    owner = np.broadcast_to(np.arange(len(gx))[:, None, None], inside.shape)[inside]
+    flat = flat[inside]
+    mask[flat] = True
+    painted[flat] = colour[owner]
 
 
 def footprints(a) -> tuple[np.ndarray, np.ndarray]:
