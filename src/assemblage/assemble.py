@@ -220,11 +220,10 @@ def assemble(
     t = at(maps["type"])[keep]
     r = at(maps["rotation"])[keep]
     u, v, s = u[keep], v[keep], s[keep]
-    placed = canvas.place(u, v)
+    placed = canvas.place(u, v, valid_only=True)  # the rows of the points placed
     valid = placed["valid"]
     if not valid.all():
         u, v, s, t, r = u[valid], v[valid], s[valid], t[valid], r[valid]
-        placed = {k: a[valid] for k, a in placed.items()}
     cell = canvas.unit / n
     k = len(library)
     kind = np.minimum((t * np.float32(k)).astype(np.int32), k - 1)

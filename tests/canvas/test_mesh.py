@@ -586,3 +586,69 @@ def test_mesh_feature_maps_are_made_on_first_use_and_once(canvas):
     np.testing.assert_array_equal(maps["getElliptical"], want)
     assert maps["getHyperbolic"].shape == (24, 24) and maps.deferred == ()
     assert c.feature_maps(24) is maps
+
+
+def _locate_one_by_one(locator, points):
+    """The locator's choice made the long way: per point, every candidate of its cell tested,
+    the deepest one containing it (within the tolerance) kept, the first of equals."""
+    from assemblage.canvas.locate import TOLERANCE
+
+    g, coefficients = locator.cells, locator._coefficients()
+    face = np.full(len(points), -1)
+    bary = np.zeros((len(points), 3))
+    hits = np.zeros(len(points), dtype=np.int64)
+    for k, p in enumerate(points):
+        q = (p - locator.origin) / locator.extent * g
+        if not np.isfinite(q).all():
+            continue
+        ix, iy = (min(int(np.floor(x)), g - 1) if np.floor(x) == g else np.floor(x) for x in q)
+        if not (0 <= ix < g and 0 <= iy < g):
+            continue
+        cell = int(iy) * g + int(ix)
+        best = None
+        for t in locator.cell_tri[locator.cell_start[cell] : locator.cell_start[cell + 1]]:
+            c = coefficients[t]
+            dx, dy = p[0] - c[0], p[1] - c[1]
+            l1, l2 = c[2] * dx + c[3] * dy, c[4] * dx + c[5] * dy
+            l0 = 1.0 - l1 - l2
+            depth = min(min(l0, l1), l2)
+            if depth >= -TOLERANCE:
+                hits[k] += 1
+                if best is None or depth > best[0]:
+                    best = (depth, t, (l0, l1, l2))
+        if best is not None:
+            face[k], bary[k] = best[1], best[2]
+    return face, bary, hits
+
+
+def test_the_locator_keeps_the_deepest_candidate_as_testing_each_point_alone_does():
+    c = MeshCanvas.open(MESHES / "plane_holes.obj", placement="uv")
+    rng = np.random.default_rng(8)
+    tri = c.layout
+    points = np.concatenate(
+        [
+            rng.uniform(-0.05, 1.05, (3000, 2)),
+            tri[:300].reshape(-1, 2),  # corners: shared by several triangles (ties)
+            (tri[:300, 0] + tri[:300, 1]) / 2,  # edge midpoints: two triangles at depth ~0
+            [[np.nan, 0.5], [np.inf, 0.2], [1.0, 1.0], [0.0, 0.0]],
+        ]
+    )
+    got = c.locator.locate(points, count=True)
+    want = _locate_one_by_one(c.locator, points)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(g, w)
+    assert (want[2] > 1).any() and (want[0] < 0).any()  # ties and misses were both tested
+
+
+@pytest.mark.parametrize("mode", ["uv", "surface", "spherical"])
+def test_place_valid_only_gives_the_rows_of_the_valid_points(mode):
+    c = MeshCanvas.open(MESHES / "plane_holes.obj", placement=mode)
+    rng = np.random.default_rng(3)
+    u, v = rng.random(5000, dtype=np.float32), rng.random(5000, dtype=np.float32)
+    every = c.place(u, v)
+    only = c.place(u, v, valid_only=True)
+    valid = every["valid"]
+    np.testing.assert_array_equal(only["valid"], valid)
+    assert mode != "uv" or not valid.all()
+    for name in ("position", "normal", "tangent", "colour"):
+        np.testing.assert_array_equal(only[name], every[name][valid])

@@ -329,3 +329,38 @@ def test_cli_takes_placement_and_up(tmp_path):
     assert r.exit_code == 1
     lines = [line for line in r.output.splitlines() if line.strip()]
     assert len(lines) == 1 and "placement must be one of" in r.output
+
+
+@pytest.mark.parametrize("mode", ["cylindrical", "spherical"])
+def test_ray_queries_clamp_their_own_point_as_clamping_row_by_row_does(mode):
+    c = MeshCanvas.open(MESHES / "hand_lowres.obj", placement=mode)
+    rng = np.random.default_rng(4)
+    u, v = rng.random(20000), rng.random(20000)
+    u[:50], v[:50] = 0.0, 1.0  # the pole: rays along the axis
+    face, bary = c.lookup(u, v)
+    # the same query with the barycentrics of each ray's own point clamped as a (k, 3) array
+    tables, planes = c._tables, c._planes
+    r = tables["ray_face"].shape[0]
+    cell = np.minimum((v * r).astype(np.int64), r - 1) * r + np.minimum(
+        (u % 1.0 * r).astype(np.int64), r - 1
+    )
+    np.testing.assert_array_equal(face, tables["ray_face"].reshape(-1)[cell])
+    (ox, oy, oz), (dx, dy, dz) = placement_module._ray_components(
+        mode, u % 1.0, v, tables["ray_centre"], tables["ray_basis"], tuple(tables["ray_height"])
+    )
+    q = planes[face]
+    denom = q[:, 3] * dx + q[:, 4] * dy + q[:, 5] * dz
+    ok = np.abs(denom) > 1e-9
+    t = (q[:, 3] * (q[:, 0] - ox) + q[:, 4] * (q[:, 1] - oy) + q[:, 5] * (q[:, 2] - oz)) / (
+        np.where(ok, denom, 1.0)
+    )
+    px, py, pz = ox + t * dx - q[:, 0], oy + t * dy - q[:, 1], oz + t * dz - q[:, 2]
+    l1 = q[:, 6] * px + q[:, 7] * py + q[:, 8] * pz
+    l2 = q[:, 9] * px + q[:, 10] * py + q[:, 11] * pz
+    l0 = 1.0 - l1 - l2
+    own = ok & (t > 0) & (np.minimum(np.minimum(l0, l1), l2) > -0.5)
+    own &= tables["ray_hit"].reshape(-1)[cell]
+    want = tables["ray_bary"].reshape(-1, 3)[cell].astype(np.float64)
+    want[own] = placement_module._clamped(np.stack([l0, l1, l2], axis=1)[own])
+    np.testing.assert_array_equal(bary, want)
+    assert own.any() and not own.all()

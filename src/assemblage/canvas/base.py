@@ -168,10 +168,13 @@ class Canvas(Protocol):
         on first use)."""
         ...
 
-    def place(self, u: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
+    def place(
+        self, u: np.ndarray, v: np.ndarray, *, valid_only: bool = False
+    ) -> dict[str, np.ndarray]:
         """For canvas points (u, v), each (k,) float32 in [0, 1]: "position" (k, 3), "normal"
         (k, 3) unit, "tangent" (k, 3) unit ⟂ normal (the zero-angle direction), "colour" (k, 3)
-        in [0, 1] or NaN, "valid" (k,) bool (False where the canvas cannot place a point)."""
+        in [0, 1] or NaN, "valid" (k,) bool (False where the canvas cannot place a point).
+        With `valid_only` the four arrays hold only the valid points' rows, in order."""
         ...
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:

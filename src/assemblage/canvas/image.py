@@ -163,11 +163,14 @@ class ImageCanvas:
         (`footprint.planar_coverage`, a raster whose longer side has `resolution` cells)."""
         return planar_coverage(assemblage, resolution)
 
-    def place(self, u: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
+    def place(
+        self, u: np.ndarray, v: np.ndarray, *, valid_only: bool = False
+    ) -> dict[str, np.ndarray]:
         """World placement of canvas points: the plane z = 0, centred, upright seen from +z.
 
         Returns `position` (k, 3), `normal` (k, 3) = +z, `tangent` (k, 3) = +x (the zero-angle
-        direction), `colour` (k, 3) RGB in [0, 1], and `valid` (k,) bool (all true on an image).
+        direction), `colour` (k, 3) RGB in [0, 1], and `valid` (k,) bool (all true on an image,
+        so `valid_only` changes nothing).
         """
         u = np.asarray(u, dtype=np.float32).ravel()
         v = np.asarray(v, dtype=np.float32).ravel()

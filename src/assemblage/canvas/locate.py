@@ -154,14 +154,17 @@ class TriangleLocator:
         l0 = 1.0 - l1 - l2
         depth = np.minimum(np.minimum(l0, l1), l2)
         ok = depth >= -TOLERANCE
-        if not ok.any():
+        # deepest containing triangle per query: candidates are grouped by query already, so
+        # each query's best depth is a reduction over its own run of candidates (fmax: a NaN
+        # depth, which is not "ok", never wins); where that best is "ok" it is the best of the
+        # "ok" candidates, and its first candidate at that depth is the one kept
+        asked = np.flatnonzero(n)
+        first = (np.cumsum(n) - n)[asked]
+        best = np.fmax.reduceat(depth, first)
+        found = best >= -TOLERANCE
+        if not found.any():
             return
-        query, tri, depth, l0, l1, l2 = query[ok], tri[ok], depth[ok], l0[ok], l1[ok], l2[ok]
-        # deepest containing triangle per query: candidates are grouped by query already
-        first = np.flatnonzero(np.r_[True, query[1:] != query[:-1]])
-        best = np.maximum.reduceat(depth, first)
-        counts = np.diff(np.r_[first, len(query)])
-        is_best = depth == np.repeat(best, counts)
+        is_best = depth == np.repeat(np.where(found, best, np.nan), n[asked])
         pick = np.flatnonzero(is_best)
         keep = pick[np.r_[True, query[pick][1:] != query[pick][:-1]]]
         qi = query[keep]
@@ -169,7 +172,7 @@ class TriangleLocator:
         bary[qi, 0] = l0[keep]
         bary[qi, 1] = l1[keep]
         bary[qi, 2] = l2[keep]
-        hits[query[first]] = counts
+        hits[asked] = np.add.reduceat(ok, first, dtype=np.int64)
 
 
 def _bucket(lo, hi, faces, origin, extent, g):

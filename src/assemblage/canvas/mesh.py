@@ -349,7 +349,9 @@ class MeshCanvas:
         at = np.maximum(face, 0)
         return np.einsum("kc,kcd->kd", bary, self.layout[at]), face
 
-    def place(self, u: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
+    def place(
+        self, u: np.ndarray, v: np.ndarray, *, valid_only: bool = False
+    ) -> dict[str, np.ndarray]:
         """Surface placement of canvas points (u, v), each (k,) in [0, 1].
 
         Returns `position` (k, 3) — the barycentric point on the face, in the model's frame;
@@ -357,6 +359,8 @@ class MeshCanvas:
         `tangent` (k, 3) unit ⟂ normal — ∂p/∂u of the face projected onto the tangent plane;
         `colour` (k, 3) — the texture or vertex colour, NaN where the mesh has neither (then
         `assemble` uses a palette colour per kind); `valid` (k,) bool — False outside the layout.
+        With `valid_only` the four arrays hold only the rows of the valid points (what
+        `assemble` keeps), not zeros where the others were.
         """
         face, bary = self.lookup(u, v)
         valid = face >= 0
@@ -392,7 +396,7 @@ class MeshCanvas:
             )
             tangent = np.where(ok[:, None], around.astype(np.float32), tangent)
         colour = self._colour(f, bary)
-        if everywhere:
+        if everywhere or valid_only:
             return {
                 "position": position.astype(np.float32),
                 "normal": normal.astype(np.float32, copy=False),

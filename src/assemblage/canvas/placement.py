@@ -395,8 +395,15 @@ def locate_rays(kind, tables, planes, u, v) -> tuple[np.ndarray, np.ndarray]:
     own = ok & (t > 0) & (np.minimum(np.minimum(l0, l1), l2) > -0.5)
     own &= tables["ray_hit"].reshape(-1)[cell]
     bary = tables["ray_bary"].reshape(-1, 3)[cell].astype(np.float64)
-    mine = np.flatnonzero(own)
-    bary[mine] = _clamped(np.stack([l0[mine], l1[mine], l2[mine]], axis=1))
+    # `_clamped` of (l0, l1, l2) where the ray keeps its own point, component by component
+    b0, b1, b2 = (np.clip(b, 0.0, None) for b in (l0, l1, l2))
+    total = b0 + b1 + b2
+    total = np.where(own & (total > 0), total, np.nan)  # NaN: the table's, or the centroid
+    centroid = own & ~(total == total)
+    for c, b in enumerate((b0, b1, b2)):
+        b /= total
+        np.copyto(bary[:, c], b, where=own)
+    bary[centroid] = 1.0 / 3.0
     return face, bary
 
 
