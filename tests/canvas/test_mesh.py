@@ -607,7 +607,7 @@ def _locate_one_by_one(locator, points):
         cell = int(iy) * g + int(ix)
         best = None
         for t in locator.cell_tri[locator.cell_start[cell] : locator.cell_start[cell + 1]]:
-            c = coefficients[t]
+            c = coefficients[:, t]
             dx, dy = p[0] - c[0], p[1] - c[1]
             l1, l2 = c[2] * dx + c[3] * dy, c[4] * dx + c[5] * dy
             l0 = 1.0 - l1 - l2

@@ -348,7 +348,7 @@ def test_ray_queries_clamp_their_own_point_as_clamping_row_by_row_does(mode):
     (ox, oy, oz), (dx, dy, dz) = placement_module._ray_components(
         mode, u % 1.0, v, tables["ray_centre"], tables["ray_basis"], tuple(tables["ray_height"])
     )
-    q = planes[face]
+    q = planes[:, face].T
     denom = q[:, 3] * dx + q[:, 4] * dy + q[:, 5] * dz
     ok = np.abs(denom) > 1e-9
     t = (q[:, 3] * (q[:, 0] - ox) + q[:, 4] * (q[:, 1] - oy) + q[:, 5] * (q[:, 2] - oz)) / (

@@ -114,10 +114,11 @@ class TriangleLocator:
         return (face, bary, hits) if count else (face, bary)
 
     def _coefficients(self) -> np.ndarray:
-        """(f, 6) float64 per triangle: its anchor corner and the inverse of its edge matrix, in
-        one row so that a query gathers one contiguous row per candidate."""
+        """(6, f) float64, a column per triangle: its anchor corner and the inverse of its edge
+        matrix, one component a row so that a query's gather (`np.take(..., axis=1)`) gives
+        each component contiguous."""
         if getattr(self, "_packed", None) is None:
-            self._packed = np.ascontiguousarray(np.c_[self.anchor, self.inv.reshape(-1, 4)])
+            self._packed = np.ascontiguousarray(np.c_[self.anchor, self.inv.reshape(-1, 4)].T)
         return self._packed
 
     def _locate(self, p, face, bary, hits):
@@ -146,11 +147,12 @@ class TriangleLocator:
             return
         query = np.repeat(np.arange(len(p)), n)
         tri = self.cell_tri[np.repeat(start - (np.cumsum(n) - n), n) + np.arange(total)]
-        c = self._coefficients()[tri]  # (e, 6): anchor x, y and the inverse's four entries
-        dx = np.repeat(p[:, 0], n) - c[:, 0]
-        dy = np.repeat(p[:, 1], n) - c[:, 1]
-        l1 = c[:, 2] * dx + c[:, 3] * dy
-        l2 = c[:, 4] * dx + c[:, 5] * dy
+        # (6, e): anchor x, y and the inverse's four entries (np.take: faster than [tri])
+        c = np.take(self._coefficients(), tri, axis=1)
+        dx = np.repeat(p[:, 0], n) - c[0]
+        dy = np.repeat(p[:, 1], n) - c[1]
+        l1 = c[2] * dx + c[3] * dy
+        l2 = c[4] * dx + c[5] * dy
         l0 = 1.0 - l1 - l2
         depth = np.minimum(np.minimum(l0, l1), l2)
         ok = depth >= -TOLERANCE

@@ -372,23 +372,24 @@ class MeshCanvas:
             kept = (u, v) if everywhere else (u[at], v[at])
             self._placed = (*kept, f, bary)  # one assignment: safe beside other threads
         tables = self._face_tables()
-        position = np.einsum("kc,kcd->kd", bary, tables["corners"][f])
+        position = np.einsum("kc,kcd->kd", bary, _rows(tables["corners"], f))
         around_axis = self.placement in ("cylindrical", "spherical")
         if self.smooth_normals:
-            corners = self.faces[f]
+            corners = _rows(self.faces, f)
             normal = geometry.unit(
-                np.einsum("kc,kcd->kd", bary, self.vertex_normal[corners]), self.face_normal[f]
+                np.einsum("kc,kcd->kd", bary, _rows(self.vertex_normal, corners)),
+                _rows(self.face_normal, f),
             )
-            t = self.face_tangent[f]
+            t = _rows(self.face_tangent, f)
             tangent = geometry.unit(
                 t - (t * normal).sum(1, keepdims=True) * normal, _any_perpendicular(normal)
             )
         elif around_axis:
-            normal = self.face_normal[f]  # float64: the azimuthal tangent is projected with it
-            tangent = tables["tangent32"][f]
+            normal = _rows(self.face_normal, f)  # float64: the azimuthal tangent uses it
+            tangent = _rows(tables["tangent32"], f)
         else:  # float32 copies of the face tables: the same values as a cast of the gather
-            normal = tables["normal32"][f]
-            tangent = tables["tangent32"][f]
+            normal = _rows(tables["normal32"], f)
+            tangent = _rows(tables["tangent32"], f)
         if around_axis:
             # the zero-angle direction follows x: growing angle around the up axis
             around, ok = _placement.azimuthal_tangent(
@@ -505,7 +506,7 @@ class MeshCanvas:
 
     # -- colour ------------------------------------------------------------------------------
     def _texture_uv(self, f, bary):
-        tex = np.einsum("kc,kcd->kd", bary, self._p["tex_uv"][f])
+        tex = np.einsum("kc,kcd->kd", bary, _rows(self._p["tex_uv"], f))
         return np.mod(tex[:, 0], 1.0), 1.0 - np.mod(tex[:, 1], 1.0)
 
     def _colour(self, f, bary) -> np.ndarray:
@@ -514,7 +515,8 @@ class MeshCanvas:
             return bilinear(self._texture, tu, tv).astype(np.float32)
         colours = self._p.get("corner_colour")
         if colours is not None and colours.size:
-            return np.einsum("kc,kcd->kd", bary, colours[f].astype(np.float64)).astype(np.float32)
+            corner = _rows(colours, f).astype(np.float64)
+            return np.einsum("kc,kcd->kd", bary, corner).astype(np.float32)
         return np.full((len(f), 3), np.nan, dtype=np.float32)
 
     def _luminance(self, f, bary) -> np.ndarray:
@@ -683,6 +685,12 @@ def _remember(key: str, arrays: dict, cache: bool) -> None:
         _memory.popitem(last=False)
 
 
+def _rows(table: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """table[index] for an index array into the first axis: the same rows, gathered by
+    `np.take`, several times faster than fancy indexing for many small rows."""
+    return np.take(table, index, axis=0)
+
+
 def _face_tangents(p: np.ndarray, tri: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """∂p/∂u of each face (from its corner positions p (f, 3, 3) and UVs tri (f, 3, 2)), projected
     onto the face plane and normalised: (f, 3); any perpendicular where the UVs are degenerate."""
@@ -763,9 +771,9 @@ def surface_coverage(
         return 0.0
     obj_face, bary = canvas.landed(a.uv)
     at = np.maximum(obj_face, 0)
-    where = np.einsum("kc,kcd->kd", bary, canvas.layout[at])
+    where = np.einsum("kc,kcd->kd", bary, _rows(canvas.layout, at))
     stretch = np.where(
-        obj_face >= 0, np.sqrt(uvarea[at] / world[at]), 0.0
+        obj_face >= 0, np.sqrt(np.take(uvarea, at) / np.take(world, at)), 0.0
     )  # world > 0 on every face
     half, round_ = footprints(a)
     mask, _ = rasterise(

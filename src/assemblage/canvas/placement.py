@@ -286,7 +286,6 @@ def locate_surface(tables, layout, u, v, derived=None) -> tuple[np.ndarray, np.n
     d = derived if derived is not None else surface_queries(tables, layout)
     face_map = tables["surface_face"]
     col_cdf = tables["surface_column_cdf"]
-    row_cdf = tables["surface_row_cdf"]
     r = face_map.shape[0]
     u = np.clip(np.asarray(u, np.float64), 0.0, 1.0)
     v = np.clip(np.asarray(v, np.float64), 0.0, 1.0)
@@ -295,19 +294,22 @@ def locate_surface(tables, layout, u, v, derived=None) -> tuple[np.ndarray, np.n
     tu = _fraction(u, col_cdf[j], col_cdf[j + 1])
     i = np.searchsorted(d["flat"], j + v, "right") - 1 - j * (r + 1)
     i = np.clip(i, 0, d["last_row"][j])
-    tv = _fraction(v, row_cdf[j, i], row_cdf[j, i + 1])
+    at = j * (r + 1) + i  # row_cdf[j, i] in the flat copy: np.take is faster than [j, i]
+    tv = _fraction(v, np.take(d["rows"], at), np.take(d["rows"], at + 1))
     lu, lv = (j + tu) / r, (i + tv) / r
     # the face at the cell's centre; a point of the cell that lies in a neighbouring triangle
     # is kept on this one's edge (less than a cell away)
-    face = face_map[i, j].astype(np.int64)
-    return face, _clamped_planar(d["faces"][face], lu, lv)
+    face = np.take(face_map, i * r + j).astype(np.int64)
+    return face, _clamped_planar(np.take(d["faces"], face, axis=1), lu, lv)
 
 
 def surface_queries(tables, layout) -> dict[str, np.ndarray]:
     """What `locate_surface` reads besides the tables, derived from them once: "flat" (every
     column's row table shifted by its column, end to end), "last_row" (per column, the last
-    cell with area), "last_column" (the last column with area) and "faces" (f, 7) float64 —
-    each layout triangle's corner a, edges b − a and c − a, and their determinant."""
+    cell with area), "last_column" (the last column with area), "rows" (the row table
+    flattened, C order) and "faces" (7, f) float64 — each layout triangle's corner a, edges
+    b − a and c − a, and their determinant, one component a row (so that a query's gather,
+    `np.take(..., axis=1)`, gives contiguous components)."""
     col_cdf = tables["surface_column_cdf"]
     row_cdf = tables["surface_row_cdf"]
     r = tables["surface_face"].shape[0]
@@ -321,16 +323,17 @@ def surface_queries(tables, layout) -> dict[str, np.ndarray]:
         "flat": (row_cdf + np.arange(r)[:, None]).ravel(),  # column j's table, shifted by j
         "last_row": r - 1 - np.argmax(cells[:, ::-1] > 0, axis=1),
         "last_column": np.int64(np.flatnonzero(column > 0)[-1]),
-        "faces": np.ascontiguousarray(np.concatenate([a, e1, e2, det[:, None]], axis=1)),
+        "rows": np.ascontiguousarray(row_cdf).reshape(-1),
+        "faces": np.ascontiguousarray(np.concatenate([a, e1, e2, det[:, None]], axis=1).T),
     }
 
 
 def _clamped_planar(rows, px, py) -> np.ndarray:
-    """`_clamped(_planar_bary(tri, p))` from the gathered rows of `surface_queries`' "faces"
-    (a, e1, e2, det) and the points' coordinates px, py: the same operations, without (k, 3, 2)
-    gathers and (k, 3) temporaries."""
-    dx, dy = px - rows[:, 0], py - rows[:, 1]
-    e1x, e1y, e2x, e2y, det = rows[:, 2], rows[:, 3], rows[:, 4], rows[:, 5], rows[:, 6]
+    """`_clamped(_planar_bary(tri, p))` from the gathered columns (7, k) of `surface_queries`'
+    "faces" (a, e1, e2, det) and the points' coordinates px, py: the same operations, without
+    (k, 3, 2) gathers and (k, 3) temporaries."""
+    dx, dy = px - rows[0], py - rows[1]
+    e1x, e1y, e2x, e2y, det = rows[2], rows[3], rows[4], rows[5], rows[6]
     l1 = (dx * e2y - dy * e2x) / det
     l2 = (e1x * dy - e1y * dx) / det
     b0 = np.clip(1 - l1 - l2, 0.0, None)
@@ -351,9 +354,10 @@ def _fraction(q, lo, hi) -> np.ndarray:
 
 
 def face_planes(vertices, faces) -> np.ndarray:
-    """Per face, what a ray query needs in one row: (f, 12) float64 — corner a, the unit normal
-    n, and the dual vectors m1, m2 of the edges (b − a, c − a), so that a point p of the plane
-    has barycentrics (1 − l1 − l2, l1, l2) with l1 = m1·(p − a), l2 = m2·(p − a)."""
+    """Per face, what a ray query needs in one column: (12, f) float64 — corner a, the unit
+    normal n, and the dual vectors m1, m2 of the edges (b − a, c − a), so that a point p of the
+    plane has barycentrics (1 − l1 − l2, l1, l2) with l1 = m1·(p − a), l2 = m2·(p − a); one
+    component a row, so that a query's gather (`np.take(..., axis=1)`) is contiguous."""
     p = np.asarray(vertices, np.float64)[faces]
     a, e1, e2 = p[:, 0], p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
     n = np.cross(e1, e2)
@@ -364,7 +368,7 @@ def face_planes(vertices, faces) -> np.ndarray:
     det = np.where(det > 1e-300, det, 1e-300)[:, None]
     m1 = (d11[:, None] * e1 - d01[:, None] * e2) / det
     m2 = (d00[:, None] * e2 - d01[:, None] * e1) / det
-    return np.ascontiguousarray(np.concatenate([a, n, m1, m2], axis=1))
+    return np.ascontiguousarray(np.concatenate([a, n, m1, m2], axis=1).T)
 
 
 def locate_rays(kind, tables, planes, u, v) -> tuple[np.ndarray, np.ndarray]:
@@ -381,20 +385,20 @@ def locate_rays(kind, tables, planes, u, v) -> tuple[np.ndarray, np.ndarray]:
     (ox, oy, oz), (dx, dy, dz) = _ray_components(
         kind, u, v, tables["ray_centre"], tables["ray_basis"], tuple(tables["ray_height"])
     )
-    q = planes[face]  # (k, 12): a, n, m1, m2
-    ax, ay, az = q[:, 0], q[:, 1], q[:, 2]
-    denom = q[:, 3] * dx + q[:, 4] * dy + q[:, 5] * dz
+    q = np.take(planes, face, axis=1)  # (12, k): a, n, m1, m2
+    ax, ay, az = q[0], q[1], q[2]
+    denom = q[3] * dx + q[4] * dy + q[5] * dz
     ok = np.abs(denom) > 1e-9
-    t = (q[:, 3] * (ax - ox) + q[:, 4] * (ay - oy) + q[:, 5] * (az - oz)) / np.where(ok, denom, 1.0)
+    t = (q[3] * (ax - ox) + q[4] * (ay - oy) + q[5] * (az - oz)) / np.where(ok, denom, 1.0)
     px, py, pz = ox + t * dx - ax, oy + t * dy - ay, oz + t * dz - az
-    l1 = q[:, 6] * px + q[:, 7] * py + q[:, 8] * pz
-    l2 = q[:, 9] * px + q[:, 10] * py + q[:, 11] * pz
+    l1 = q[6] * px + q[7] * py + q[8] * pz
+    l2 = q[9] * px + q[10] * py + q[11] * pz
     l0 = 1.0 - l1 - l2
     # a ray that met this face at its cell's centre meets it (or comes close) itself; a ray that
     # missed the model, or runs along the plane, takes the point its cell's ray met
     own = ok & (t > 0) & (np.minimum(np.minimum(l0, l1), l2) > -0.5)
     own &= tables["ray_hit"].reshape(-1)[cell]
-    bary = tables["ray_bary"].reshape(-1, 3)[cell].astype(np.float64)
+    bary = np.take(tables["ray_bary"].reshape(-1, 3), cell, axis=0).astype(np.float64)
     # `_clamped` of (l0, l1, l2) where the ray keeps its own point, component by component
     b0, b1, b2 = (np.clip(b, 0.0, None) for b in (l0, l1, l2))
     total = b0 + b1 + b2
