@@ -234,7 +234,9 @@ def assemble(
         use = has_fixed[kind]
         colour[use] = fixed[kind[use]]
     missing = np.isnan(colour[:, 0])  # a canvas without colour there (a bare mesh)
-    if missing.any():
+    if missing.all():  # a mesh without any colour: every object its kind's
+        colour = np.take(kind_palette(k), kind, axis=0)
+    elif missing.any():
         colour[missing] = kind_palette(k)[kind[missing]]
     a = Assemblage(
         kind=kind,

@@ -455,7 +455,13 @@ def azimuthal_tangent(position, normal, centre, basis) -> tuple[np.ndarray, np.n
     along it)."""
     up = basis[2]
     radial = position - centre
-    t = np.cross(up, radial)  # ⟂ up already: the up part of radial drops out
+    # np.cross(up, radial), component by component (the same products and differences,
+    # without np.cross's (k, 3) temporaries); ⟂ up already: the up part of radial drops out
+    rx, ry, rz = radial[:, 0], radial[:, 1], radial[:, 2]
+    t = np.empty_like(radial)
+    np.subtract(up[1] * rz, up[2] * ry, out=t[:, 0])
+    np.subtract(up[2] * rx, up[0] * rz, out=t[:, 1])
+    np.subtract(up[0] * ry, up[1] * rx, out=t[:, 2])
     t = t - np.einsum("kd,kd->k", t, normal)[:, None] * normal
     length = np.sqrt(np.einsum("kd,kd->k", t, t))
     ok = length > 1e-12
