@@ -220,11 +220,10 @@ def assemble(
     t = at(maps["type"])[keep]
     r = at(maps["rotation"])[keep]
     u, v, s = u[keep], v[keep], s[keep]
-    placed = canvas.place(u, v)
+    placed = canvas.place(u, v, valid_only=True)  # the rows of the points placed
     valid = placed["valid"]
     if not valid.all():
         u, v, s, t, r = u[valid], v[valid], s[valid], t[valid], r[valid]
-        placed = {k: a[valid] for k, a in placed.items()}
     cell = canvas.unit / n
     k = len(library)
     kind = np.minimum((t * np.float32(k)).astype(np.int32), k - 1)
@@ -235,7 +234,9 @@ def assemble(
         use = has_fixed[kind]
         colour[use] = fixed[kind[use]]
     missing = np.isnan(colour[:, 0])  # a canvas without colour there (a bare mesh)
-    if missing.any():
+    if missing.all():  # a mesh without any colour: every object its kind's
+        colour = np.take(kind_palette(k), kind, axis=0)
+    elif missing.any():
         colour[missing] = kind_palette(k)[kind[missing]]
     a = Assemblage(
         kind=kind,

@@ -114,10 +114,11 @@ class TriangleLocator:
         return (face, bary, hits) if count else (face, bary)
 
     def _coefficients(self) -> np.ndarray:
-        """(f, 6) float64 per triangle: its anchor corner and the inverse of its edge matrix, in
-        one row so that a query gathers one contiguous row per candidate."""
+        """(6, f) float64, a column per triangle: its anchor corner and the inverse of its edge
+        matrix, one component a row so that a query's gather (`np.take(..., axis=1)`) gives
+        each component contiguous."""
         if getattr(self, "_packed", None) is None:
-            self._packed = np.ascontiguousarray(np.c_[self.anchor, self.inv.reshape(-1, 4)])
+            self._packed = np.ascontiguousarray(np.c_[self.anchor, self.inv.reshape(-1, 4)].T)
         return self._packed
 
     def _locate(self, p, face, bary, hits):
@@ -146,22 +147,26 @@ class TriangleLocator:
             return
         query = np.repeat(np.arange(len(p)), n)
         tri = self.cell_tri[np.repeat(start - (np.cumsum(n) - n), n) + np.arange(total)]
-        c = self._coefficients()[tri]  # (e, 6): anchor x, y and the inverse's four entries
-        dx = np.repeat(p[:, 0], n) - c[:, 0]
-        dy = np.repeat(p[:, 1], n) - c[:, 1]
-        l1 = c[:, 2] * dx + c[:, 3] * dy
-        l2 = c[:, 4] * dx + c[:, 5] * dy
+        # (6, e): anchor x, y and the inverse's four entries (np.take: faster than [tri])
+        c = np.take(self._coefficients(), tri, axis=1)
+        dx = np.repeat(p[:, 0], n) - c[0]
+        dy = np.repeat(p[:, 1], n) - c[1]
+        l1 = c[2] * dx + c[3] * dy
+        l2 = c[4] * dx + c[5] * dy
         l0 = 1.0 - l1 - l2
         depth = np.minimum(np.minimum(l0, l1), l2)
         ok = depth >= -TOLERANCE
-        if not ok.any():
+        # deepest containing triangle per query: candidates are grouped by query already, so
+        # each query's best depth is a reduction over its own run of candidates (fmax: a NaN
+        # depth, which is not "ok", never wins); where that best is "ok" it is the best of the
+        # "ok" candidates, and its first candidate at that depth is the one kept
+        asked = np.flatnonzero(n)
+        first = (np.cumsum(n) - n)[asked]
+        best = np.fmax.reduceat(depth, first)
+        found = best >= -TOLERANCE
+        if not found.any():
             return
-        query, tri, depth, l0, l1, l2 = query[ok], tri[ok], depth[ok], l0[ok], l1[ok], l2[ok]
-        # deepest containing triangle per query: candidates are grouped by query already
-        first = np.flatnonzero(np.r_[True, query[1:] != query[:-1]])
-        best = np.maximum.reduceat(depth, first)
-        counts = np.diff(np.r_[first, len(query)])
-        is_best = depth == np.repeat(best, counts)
+        is_best = depth == np.repeat(np.where(found, best, np.nan), n[asked])
         pick = np.flatnonzero(is_best)
         keep = pick[np.r_[True, query[pick][1:] != query[pick][:-1]]]
         qi = query[keep]
@@ -169,7 +174,7 @@ class TriangleLocator:
         bary[qi, 0] = l0[keep]
         bary[qi, 1] = l1[keep]
         bary[qi, 2] = l2[keep]
-        hits[query[first]] = counts
+        hits[asked] = np.add.reduceat(ok, first, dtype=np.int64)
 
 
 def _bucket(lo, hi, faces, origin, extent, g):
