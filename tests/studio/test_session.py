@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -475,4 +476,23 @@ def test_placement_is_prepared_before_it_is_the_sessions(tmp_path, monkeypatch):
     with pytest.raises(PreparationCancelled):  # an upload cancelled keeps the input
         s.set_input((MESHES / "hand_lowres.obj").read_bytes(), "hand.obj", cancel=stop)
     assert s.input_name == "spot_control_mesh.obj"
+    store.close()
+
+
+def test_the_preview_pool_waits_while_a_large_view_is_made(tmp_path):
+    store = Store(tmp_path / "data")
+    s = StudioSession.open(store, "pool", settings=StudioSettings(n=32, seed=3, preview=(80, 60)))
+    with s._quiet:
+        s._foreground += 1  # as large_view does while the person waits for it
+    job = s.preview_job(0)
+    assert not job.image.done() and not job.done.done()
+    time.sleep(0.5)
+    assert not job.image.done()  # deferred: the large view has the cores
+    with s._quiet:
+        s._foreground -= 1
+        s._quiet.notify_all()
+    png, stats = job.done.result(timeout=120)
+    assert png.exists() and stats["coverage"] is not None
+    path, large = s.large_view(1)  # made at once, and the counter is back to zero after it
+    assert path.exists() and s._foreground == 0
     store.close()

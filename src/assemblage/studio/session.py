@@ -63,6 +63,8 @@ SUGGEST_AFTER = 2
 #: (the drawing itself is served one at a time by the preview renderer's OpenGL thread); few
 #: enough that the page's own thread stays responsive while nine previews are made.
 PREVIEW_WORKERS = 2
+#: Longest a preview-pool job waits for the person's large views to finish before it goes on.
+FOREGROUND_WAIT = 10.0
 
 
 class ViewJob:
@@ -266,6 +268,10 @@ class StudioSession:
         self._sha: dict[int, str] = {}  # input id -> the input file's sha256
         self._jobs: dict[Path, ViewJob] = {}  # views being made, by their PNG's path
         self._pool: ThreadPoolExecutor | None = None
+        # Large views the person is waiting for: the pool's deferred work (coverage, thumbnails,
+        # previews not yet started) waits while there are any, so a click gets both cores.
+        self._foreground = 0
+        self._quiet = threading.Condition()
         self._breeder: tuple[tuple, Breeder] | None = None  # (what it was built from, the run)
         # Held while the Breeder is built or breeds, taken before `_lock` (never while holding
         # it): building it (`warm`) must not block the person's choices, which take `_lock`.
@@ -936,7 +942,11 @@ class StudioSession:
             done: Future = Future()
             done.set_result(path)
             return done
-        return self._preview_pool().submit(self.generation_thumbnail, generation_id)
+        return self._preview_pool().submit(self._background_thumbnail, generation_id)
+
+    def _background_thumbnail(self, generation_id: int) -> Path:
+        self._yield_to_foreground()
+        return self.generation_thumbnail(generation_id)
 
     def generation_thumbnail(self, generation_id: int, cell: tuple[int, int] = (64, 48)) -> Path:
         """A small sheet of a generation's previews (3 per row, cached), for the history tree;
@@ -961,7 +971,19 @@ class StudioSession:
     def large_view(self, index: int, population: Population | None = None) -> tuple[Path, dict]:
         """The lightbox's large view of `index` (LARGE_VIEW pixels, the preview renderer with
         antialiasing, cached on disk) and its stats."""
-        return self._view(index, population, LARGE_VIEW, "large", msaa=4)
+        with self._quiet:
+            self._foreground += 1
+        try:
+            return self._view(index, population, LARGE_VIEW, "large", msaa=4)
+        finally:
+            with self._quiet:
+                self._foreground -= 1
+                self._quiet.notify_all()
+
+    def _yield_to_foreground(self) -> None:
+        """In the preview pool: wait (at most FOREGROUND_WAIT) while a large view is made."""
+        with self._quiet:
+            self._quiet.wait_for(lambda: self._foreground == 0, timeout=FOREGROUND_WAIT)
 
     def _view_key(self, genome: Genome, size, msaa: int, state: _State | None = None) -> str:
         """The cache key of a view of `genome`: its phenotype's key and the view's look."""
@@ -994,7 +1016,7 @@ class StudioSession:
                 left[0] -= 1
                 last = left[0] == 0
             if last and all(j.done.exception() is None for j in jobs):
-                self._preview_pool().submit(self.generation_thumbnail, gid)
+                self._preview_pool().submit(self._background_thumbnail, gid)
 
         for job in jobs:
             job.done.add_done_callback(one_done)
@@ -1027,7 +1049,7 @@ class StudioSession:
             job = self._jobs[png] = ViewJob()
         work = (job, index, population, tuple(size), msaa, state, png, meta)
         if pool:
-            self._preview_pool().submit(self._make_view, *work)
+            self._preview_pool().submit(self._make_view, *work, background=True)
         else:
             self._make_view(*work)
         return job
@@ -1038,9 +1060,14 @@ class StudioSession:
                 self._pool = ThreadPoolExecutor(PREVIEW_WORKERS, thread_name_prefix="studio-view")
             return self._pool
 
-    def _make_view(self, job: ViewJob, index, population, size, msaa, state, png, meta) -> None:
-        """Render a view to `png`, then measure its stats into `meta`; resolves `job`."""
+    def _make_view(
+        self, job: ViewJob, index, population, size, msaa, state, png, meta, background=False
+    ) -> None:
+        """Render a view to `png`, then measure its stats into `meta`; resolves `job`. A
+        `background` one (the preview pool's) lets the person's large views go first."""
         try:
+            if background:
+                self._yield_to_foreground()
             a = self.assemblage(index, population, state=state, coverage=False)
             background = state.settings.background
             model = None
@@ -1052,6 +1079,8 @@ class StudioSession:
             png.parent.mkdir(parents=True, exist_ok=True)
             write_atomic(png, _png_bytes(image, fast=True))
             job.image.set_result(png)  # shown now; the coverage follows
+            if background:
+                self._yield_to_foreground()
             stats = {"count": a.count, "coverage": self._covered(a, state).coverage}
             write_atomic(meta, json.dumps(stats).encode())
             job.done.set_result((png, stats))
