@@ -5,6 +5,7 @@ up axis are chosen on the setup page, and the comparison shows the model as the 
 from __future__ import annotations
 
 import signal
+import time
 
 import pytest
 
@@ -64,8 +65,14 @@ def test_mesh_preparation_progress_cancel_placement_and_the_model_compared(
         page.wait_for_function(
             f"() => document.querySelector('{STATUS}').textContent.endsWith('ready')"
         )
+        # "ready" was on screen already from the placement: wait for the up axis to land.
         store = Store(studio_data)
-        s = StudioSession(store, "e2e")
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            s = StudioSession(store, "e2e")
+            if (s.settings.placement, s.settings.up) == ("cylindrical", "z"):
+                break
+            time.sleep(0.2)
         assert (s.settings.placement, s.settings.up) == ("cylindrical", "z")
         assert s.input_name == "spot_control_mesh.obj" and s.canvas().placement == "cylindrical"
         store.close()
