@@ -214,12 +214,10 @@ def assemble(
     n = maps["x"].shape[0]
     u = maps["x"].reshape(-1)
     v = maps["y"].reshape(-1)
-    at = Bilinear((n, n), u, v)
-    s = at(maps["size"])
+    s, t, r = Bilinear((n, n), u, v).sample(maps["size"], maps["type"], maps["rotation"])
     keep = s > 0
-    t = at(maps["type"])[keep]
-    r = at(maps["rotation"])[keep]
-    u, v, s = u[keep], v[keep], s[keep]
+    if not keep.all():
+        u, v, s, t, r = u[keep], v[keep], s[keep], t[keep], r[keep]
     placed = canvas.place(u, v, valid_only=True)  # the rows of the points placed
     valid = placed["valid"]
     if not valid.all():

@@ -59,10 +59,35 @@ def rasterise(
 
 
 def _draw(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted, colour, chunk):
-    """Mark (and paint) the bordered raster's cells of each footprint; see `rasterise`."""
+    """Mark (and paint) the bordered raster's cells of each footprint; see `rasterise`.
+
+    The footprints are drawn `chunk` at a time, in their order, each chunk from its coordinates
+    to its cells: its temporaries stay in the processor's cache (a million footprints' whole-array
+    steps stream through memory: ~2x slower), and later chunks paint over earlier ones as later
+    footprints do."""
     xy = np.asarray(xy, dtype=np.float32)
     angle = np.asarray(angle, dtype=np.float32)
     round_ = np.asarray(round_, dtype=bool)
+    for start in range(0, len(xy), chunk):
+        part = slice(start, start + chunk)
+        _draw_part(
+            xy[part],
+            half[part],
+            round_[part],
+            angle[part],
+            x0,
+            y1,
+            cell,
+            rows,
+            cols,
+            mask,
+            painted,
+            None if colour is None else colour[part],
+        )
+
+
+def _draw_part(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted, colour):
+    """`_draw` of one chunk of footprints."""
     # Raster-cell units, float32: centres (float64 scalars, as coverage has always been computed:
     # NumPy 2 promotes with them), half sizes, and the half extents of each turned footprint's
     # axis-aligned box, a hair wider so that rounding can never drop a cell.
@@ -101,30 +126,26 @@ def _draw(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted, colo
         groups = np.split(order, np.flatnonzero(np.diff(key[order])) + 1)
     else:
         groups = [np.arange(len(px))]  # in the given order: later footprints paint over earlier
-    for group in groups:
-        sx, sy = int(span_x[group].max()), int(span_y[group].max())
-        ox = np.arange(sx, dtype=np.int32)
-        oy = np.arange(sy, dtype=np.int32)
-        for start in range(0, len(group), chunk):
-            idx = group[start : start + chunk]
-            _mark(
-                px[idx],
-                py[idx],
-                ex[idx],
-                ey[idx],
-                hx[idx],
-                hy[idx],
-                cos[idx],
-                sin[idx],
-                round_[idx],
-                ox,
-                oy,
-                rows,
-                cols,
-                mask,
-                painted,
-                None if painted is None else colour[idx],
-            )
+    for idx in groups:
+        sx, sy = int(span_x[idx].max()), int(span_y[idx].max())
+        _mark(
+            px[idx],
+            py[idx],
+            ex[idx],
+            ey[idx],
+            hx[idx],
+            hy[idx],
+            cos[idx],
+            sin[idx],
+            round_[idx],
+            np.arange(sx, dtype=np.int32),
+            np.arange(sy, dtype=np.int32),
+            rows,
+            cols,
+            mask,
+            painted,
+            None if painted is None else colour[idx],
+        )
 
 
 def _mark(gx, gy, ex, ey, hx, hy, cos, sin, round_, ox, oy, rows, cols, mask, painted, colour):

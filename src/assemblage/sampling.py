@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+#: Points sampled at a time (their temporaries stay in a core's cache: 32k float32 = 128 KB).
+CHUNK = 32768
+
 
 class Bilinear:
     """Bilinear weights of canvas points (u, v) in [0, 1]² on an (H, W) grid, reusable for many
@@ -11,6 +14,10 @@ class Bilinear:
 
     Cell (col, row) has its centre at ((col + 0.5) / W, (row + 0.5) / H); points beyond the
     outer centres are clamped to the border cells.
+
+    The points are taken `CHUNK` at a time: each chunk's weights and corner values live in the
+    processor's cache while they are combined (whole-array temporaries of a million points
+    stream through memory at every step: ~1.7x slower), and are never stored for all points.
     """
 
     def __init__(self, shape: tuple[int, int], u, v):
@@ -19,32 +26,75 @@ class Bilinear:
         u = np.asarray(u, dtype=np.float32)
         v = np.asarray(v, dtype=np.float32)
         self.out_shape = u.shape
-        fx = np.clip(u.reshape(-1) * np.float32(w) - np.float32(0.5), 0, w - 1)
-        fy = np.clip(v.reshape(-1) * np.float32(h) - np.float32(0.5), 0, h - 1)
-        x0 = np.minimum(fx.astype(np.int32), max(w - 2, 0))
-        y0 = np.minimum(fy.astype(np.int32), max(h - 2, 0))
-        self.tx = fx - x0.astype(np.float32)
-        self.ty = fy - y0.astype(np.float32)
+        self.u = u.reshape(-1)
+        self.v = v.reshape(-1)
+        if self.u.size != self.v.size:
+            raise ValueError(f"{self.u.size} u values but {self.v.size} v values")
+
+    def _chunks(self):
+        """(slice, i00, tx, ty, dx, dy) of each chunk of points: the flat index of each point's
+        upper-left corner cell, its weights, and the index steps to its right / lower corners."""
+        h, w = self.shape
+        fw, fh, half, zero = np.float32(w), np.float32(h), np.float32(0.5), np.float32(0)
+        right, bottom = np.float32(w - 1), np.float32(h - 1)
+        last_x, last_y = max(w - 2, 0), max(h - 2, 0)
         dx = 1 if w > 1 else 0
         dy = w if h > 1 else 0
-        i00 = y0.astype(np.intp) * w + x0
-        self.corners = (i00, i00 + dx, i00 + dy, i00 + dy + dx)
+        for start in range(0, self.u.size, CHUNK):
+            part = slice(start, min(start + CHUNK, self.u.size))
+            fx = self.u[part] * fw
+            fx -= half
+            np.maximum(fx, zero, out=fx)
+            np.minimum(fx, right, out=fx)
+            fy = self.v[part] * fh
+            fy -= half
+            np.maximum(fy, zero, out=fy)
+            np.minimum(fy, bottom, out=fy)
+            x0 = np.minimum(fx.astype(np.int32), last_x)
+            y0 = np.minimum(fy.astype(np.int32), last_y)
+            fx -= x0.astype(np.float32)
+            fy -= y0.astype(np.float32)
+            i00 = y0.astype(np.intp)
+            i00 *= w
+            i00 += x0
+            yield part, i00, fx, fy, dx, dy
+
+    def sample(self, *arrays: np.ndarray) -> list[np.ndarray]:
+        """Sample several (H, W) arrays at the points, one pass over the points for all:
+        float32 arrays of the points' shape, the same values as `self(array)` of each."""
+        flats = []
+        for values in arrays:
+            if values.shape != self.shape:
+                raise ValueError(
+                    f"array of shape {values.shape} does not match the grid {self.shape}"
+                )
+            flats.append(values.reshape(-1).astype(np.float32, copy=False))
+        outs = [np.empty(self.u.size, np.float32) for _ in flats]
+        for part, i00, tx, ty, dx, dy in self._chunks():
+            i01, i10 = i00 + dx, i00 + dy
+            i11 = i10 + dx
+            for flat, out in zip(flats, outs, strict=True):
+                out[part] = _lerp(
+                    flat.take(i00), flat.take(i01), flat.take(i10), flat.take(i11), tx, ty
+                )
+        return [out.reshape(self.out_shape) for out in outs]
 
     def __call__(self, values: np.ndarray) -> np.ndarray:
         """Sample an (H, W) or (H, W, C) array: float32 of the points' shape (+ (C,))."""
         if values.shape[:2] != self.shape:
             raise ValueError(f"array of shape {values.shape} does not match the grid {self.shape}")
         channels = values.shape[2:]
+        if not channels:
+            return self.sample(values)[0]
         flat = values.reshape(self.shape[0] * self.shape[1], *channels).astype(
             np.float32, copy=False
         )
-        tx, ty = self.tx, self.ty
-        if channels:
-            tx, ty = tx[:, None], ty[:, None]
-        a, b, c, d = (np.take(flat, i, axis=0) for i in self.corners)
-        top = a + (b - a) * tx
-        bottom = c + (d - c) * tx
-        out = top + (bottom - top) * ty
+        out = np.empty((self.u.size, *channels), np.float32)
+        extra = (slice(None),) + (None,) * len(channels)
+        for part, i00, tx, ty, dx, dy in self._chunks():
+            i01, i10 = i00 + dx, i00 + dy
+            corners = (np.take(flat, i, axis=0) for i in (i00, i01, i10, i10 + dx))
+            out[part] = _lerp(*corners, tx[extra], ty[extra])
         return out.reshape(*self.out_shape, *channels)
 
     def from_table(self, table: np.ndarray) -> np.ndarray:
@@ -57,15 +107,26 @@ class Bilinear:
         channels, cells = table.shape[0], table.shape[1]
         if cells != h * w:
             raise ValueError(f"corner table of {cells} cells does not match {self.shape}")
-        tx, ty = self.tx, self.ty
-        out = np.zeros((tx.size, channels), np.float32)
-        for ch in range(channels):
-            corners = np.take(table[ch], self.corners[0], axis=0)  # (k, 4)
-            a, b, c, d = corners[:, 0], corners[:, 1], corners[:, 2], corners[:, 3]
-            top = a + (b - a) * tx
-            bottom = c + (d - c) * tx
-            out[:, ch] = top + (bottom - top) * ty
+        out = np.empty((self.u.size, channels), np.float32)
+        for part, i00, tx, ty, _, _ in self._chunks():
+            for ch in range(channels):
+                corners = np.take(table[ch], i00, axis=0)  # (chunk, 4)
+                out[part, ch] = _lerp(*(corners[:, i] for i in range(4)), tx, ty)
         return out.reshape(*self.out_shape, channels)
+
+
+def _lerp(a, b, c, d, tx, ty):
+    """(a + (b − a)·tx) + ((c + (d − c)·tx) − (a + (b − a)·tx))·ty, in place where it can."""
+    top = b - a
+    top *= tx
+    top += a
+    bottom = d - c
+    bottom *= tx
+    bottom += c
+    bottom -= top
+    bottom *= ty
+    bottom += top
+    return bottom
 
 
 def corner_table(values: np.ndarray) -> np.ndarray:
