@@ -134,12 +134,25 @@ def corner_table(values: np.ndarray) -> np.ndarray:
     those of its right, lower and lower-right neighbours (clamped at the border), as `Bilinear`
     reads them."""
     h, w = values.shape[:2]
-    grid = np.asarray(values, np.float32).reshape(h, w, -1)
-    right = np.concatenate([grid[:, 1:], grid[:, -1:]], axis=1) if w > 1 else grid
-    down = np.concatenate([grid[1:], grid[-1:]], axis=0) if h > 1 else grid
-    both = np.concatenate([right[1:], right[-1:]], axis=0) if h > 1 else right
-    stacked = np.stack([grid, right, down, both], axis=-1)  # (H, W, C, 4)
-    return np.ascontiguousarray(stacked.reshape(h * w, grid.shape[2], 4).transpose(1, 0, 2))
+    grid = np.asarray(values).reshape(h, w, -1)
+    channels = grid.shape[2]
+    table = np.empty((channels, h * w, 4), np.float32)
+    for ch in range(channels):
+        plane = grid[:, :, ch]
+        out = table[ch].reshape(h, w, 4)
+        # corner j of each cell: the cell itself (0), its right (1), lower (2), lower-right (3)
+        # neighbour; the last column (row) is its own right (lower) neighbour
+        for j, (down, right) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
+            target = out[:, :, j]
+            rows = slice(down, None) if h > 1 else slice(None)
+            cols = slice(right, None) if w > 1 else slice(None)
+            source = plane[rows, cols]
+            target[: source.shape[0], : source.shape[1]] = source
+            if source.shape[1] < w:
+                target[: source.shape[0], -1] = source[:, -1]
+            if source.shape[0] < h:
+                target[-1] = target[-2]
+    return table
 
 
 def bilinear(values: np.ndarray, u, v) -> np.ndarray:
@@ -181,6 +194,15 @@ def bilinear_grid(values: np.ndarray, u, v) -> np.ndarray:
         txc = tx[None, :]
     a, b = src[:, x0], src[:, x1]
     across = a + (b - a) * txc  # (rows, len(u)) (+ C): "top" and "bottom" of every point
-    top, bottom = across[at[y0]], across[at[y1]]
     tyc = ty.reshape(-1, 1, *([1] * len(channels)))
-    return top + (bottom - top) * tyc
+    out = np.empty((len(v), len(u), *channels), np.float32)
+    step = max(1, CHUNK // max(1, across[0].size))  # output rows whose temporaries fit a cache
+    for r0 in range(0, len(v), step):
+        r1 = min(r0 + step, len(v))
+        top = across[at[y0[r0:r1]]]
+        bottom = across[at[y1[r0:r1]]]
+        bottom -= top
+        bottom *= tyc[r0:r1]
+        bottom += top
+        out[r0:r1] = bottom
+    return out
