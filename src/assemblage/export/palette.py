@@ -145,10 +145,12 @@ def _cells(lab: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
     key += cell[1] - lo[1]
     key *= span[2]
     key += cell[2] - lo[2]
-    table = np.bincount(key, minlength=cells)
-    used = table > 0
-    rank = np.cumsum(used) - 1
-    return rank[key], table[used]
+    used = np.zeros(cells, bool)  # a byte per cell of the range, not an int64 count
+    used[key] = True
+    rank = np.cumsum(used, dtype=np.int32 if cells < 1 << 31 else np.int64)
+    inverse = rank[key]
+    inverse -= 1
+    return inverse, np.bincount(inverse, minlength=int(rank[-1]))
 
 
 def _relabel(label: np.ndarray) -> np.ndarray:

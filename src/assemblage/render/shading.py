@@ -31,6 +31,10 @@ if TYPE_CHECKING:
 #: Faces whose normals differ by more than this (degrees) meet at a sharp edge.
 CREASE_DEGREES = 50.0
 
+#: Colour values converted at a time (a million colours' whole-array temporaries stream through
+#: memory at every step; 96k values' stay in a core's cache).
+COLOUR_CHUNK = 98304
+
 #: The linear → sRGB transfer function in GLSL (`c` linear in [0, 1]); see `linear_to_srgb`.
 LINEAR_TO_SRGB_GLSL = "mix(c * 12.92, 1.055 * pow(c, vec3(1.0 / 2.4)) - 0.055, step(0.0031308, c))"
 
@@ -47,10 +51,19 @@ def srgb_to_linear(rgb) -> np.ndarray:
     -------
     (..., 3) float32.
     """
-    c = np.clip(np.asarray(rgb, dtype=np.float32), 0.0, 1.0)
-    low = c / np.float32(12.92)
-    high = ((c + np.float32(0.055)) / np.float32(1.055)) ** np.float32(2.4)
-    return np.where(c <= 0.04045, low, high).astype(np.float32)
+    rgb = np.asarray(rgb, dtype=np.float32)
+    flat = rgb.reshape(-1)
+    out = np.empty(flat.shape, np.float32)
+    for start in range(0, flat.size, COLOUR_CHUNK):  # each chunk's temporaries stay in cache
+        part = slice(start, start + COLOUR_CHUNK)
+        c = np.clip(flat[part], 0.0, 1.0)
+        high = c + np.float32(0.055)
+        high /= np.float32(1.055)
+        high **= np.float32(2.4)
+        low = c <= 0.04045
+        np.divide(c, np.float32(12.92), out=high, where=low)
+        out[part] = high
+    return out.reshape(rgb.shape)
 
 
 def linear_to_srgb(linear) -> np.ndarray:
