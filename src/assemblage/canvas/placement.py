@@ -280,38 +280,61 @@ def _intersect(o, d, a, b, c, eps: float = 1e-9):
 
 
 # -- queries ---------------------------------------------------------------------------------
+#: Buckets per unit of the surface table's searches (`search.BucketSearch`): columns over u in
+#: [0, 1], rows over j + v in [0, r + 1] (a column's row table shifted by its index j).
+COLUMN_BUCKETS, ROW_BUCKETS = 8192, 512
+
+
 def locate_surface(tables, layout, u, v, derived=None) -> tuple[np.ndarray, np.ndarray]:
     """Face (k,) and barycentrics (k, 3) of canvas points under `surface` placement; `derived`
-    is `surface_queries(tables, layout)`, built once per canvas (built here when not given)."""
+    is `surface_queries(tables, layout)`, built once per canvas (built here when not given).
+
+    x picks the column j whose share of the column table holds it (`surface_column_cdf`, a
+    search "right"), y the row i of column j's table holding it, both searched as
+    `np.searchsorted` would (`BucketSearch`; the row table of every column shifted by its
+    index and searched end to end at j + y); the point is then (j + tu, i + tv) / r in the
+    layout, tu and tv the fractions of the column and row passed, on the face at the cell's
+    centre (clamped to it)."""
     d = derived if derived is not None else surface_queries(tables, layout)
-    face_map = tables["surface_face"]
-    col_cdf = tables["surface_column_cdf"]
-    r = face_map.shape[0]
+    r = d["r"]
     u = np.clip(np.asarray(u, np.float64), 0.0, 1.0)
     v = np.clip(np.asarray(v, np.float64), 0.0, 1.0)
-    j = np.searchsorted(col_cdf, u, "right") - 1
-    j = np.minimum(j, d["last_column"])
-    tu = _fraction(u, col_cdf[j], col_cdf[j + 1])
-    i = np.searchsorted(d["flat"], j + v, "right") - 1 - j * (r + 1)
-    i = np.clip(i, 0, d["last_row"][j])
-    at = j * (r + 1) + i  # row_cdf[j, i] in the flat copy: np.take is faster than [j, i]
-    tv = _fraction(v, np.take(d["rows"], at), np.take(d["rows"], at + 1))
-    lu, lv = (j + tu) / r, (i + tv) / r
+    j = d["column_search"].right(u)
+    j -= 1
+    np.minimum(j, d["last_column"], out=j)
+    tu = _fraction(u, np.take(d["column_lo"], j), np.take(d["column_width"], j))
+    x = j + v
+    i = d["row_search"].right(x)
+    jr = j * (r + 1)
+    i -= 1
+    i -= jr
+    i = np.clip(i, 0, np.take(d["last_row"], j))
+    at = jr + i  # row_cdf[j, i] in the flat copy: np.take is faster than [j, i]
+    tv = _fraction(v, np.take(d["rows"], at), np.take(d["row_width"], at))
+    lu = j + tu
+    lu /= r
+    lv = i + tv
+    lv /= r
     # the face at the cell's centre; a point of the cell that lies in a neighbouring triangle
     # is kept on this one's edge (less than a cell away)
-    face = np.take(face_map, i * r + j).astype(np.int64)
+    face = np.take(d["face"], i * r + j)
     return face, _clamped_planar(np.take(d["faces"], face, axis=1), lu, lv)
 
 
 def surface_queries(tables, layout) -> dict[str, np.ndarray]:
-    """What `locate_surface` reads besides the tables, derived from them once: "flat" (every
-    column's row table shifted by its column, end to end), "last_row" (per column, the last
-    cell with area), "last_column" (the last column with area), "rows" (the row table
-    flattened, C order) and "faces" (7, f) float64 — each layout triangle's corner a, edges
-    b − a and c − a, and their determinant, one component a row (so that a query's gather,
+    """What `locate_surface` reads besides the tables, derived from them once: "column_search"
+    and "row_search" (`BucketSearch` of the column table and of "flat", every column's row
+    table shifted by its column, end to end), "column_lo" / "column_width" (each column's start
+    in the column table and its width, 1 where it has none), "rows" / "row_width" (the row table
+    flattened, C order, and each cell's width, 1 where it has none), "last_row" (per column,
+    the last cell with area), "last_column" (the last column with area), "face" (the face map
+    flattened, int64) and "faces" (7, f) float64 — each layout triangle's corner a, edges b − a
+    and c − a, and their determinant, one component a row (so that a query's gather,
     `np.take(..., axis=1)`, gives contiguous components)."""
-    col_cdf = tables["surface_column_cdf"]
-    row_cdf = tables["surface_row_cdf"]
+    from assemblage.canvas.search import BucketSearch
+
+    col_cdf = np.asarray(tables["surface_column_cdf"], np.float64)
+    row_cdf = np.asarray(tables["surface_row_cdf"], np.float64)
     r = tables["surface_face"].shape[0]
     column = col_cdf[1:] - col_cdf[:-1]
     cells = row_cdf[:, 1:] - row_cdf[:, :-1]
@@ -319,11 +342,20 @@ def surface_queries(tables, layout) -> dict[str, np.ndarray]:
     a, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
     det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
     det = np.where(np.abs(det) > 1e-300, det, 1e-300)
+    flat = (row_cdf + np.arange(r)[:, None]).ravel()  # column j's table, shifted by j
+    rows = np.ascontiguousarray(row_cdf).reshape(-1)
+    lo, hi = rows[:-1], rows[1:]
     return {
-        "flat": (row_cdf + np.arange(r)[:, None]).ravel(),  # column j's table, shifted by j
+        "r": r,
+        "column_search": BucketSearch(col_cdf, 1.0, COLUMN_BUCKETS),
+        "row_search": BucketSearch(flat, r + 1, ROW_BUCKETS),
+        "column_lo": col_cdf[:-1].copy(),
+        "column_width": np.where(column > 0, column, 1.0),
+        "rows": rows,
+        "row_width": np.r_[np.where(hi > lo, hi - lo, 1.0), 1.0],
         "last_row": r - 1 - np.argmax(cells[:, ::-1] > 0, axis=1),
         "last_column": np.int64(np.flatnonzero(column > 0)[-1]),
-        "rows": np.ascontiguousarray(row_cdf).reshape(-1),
+        "face": np.asarray(tables["surface_face"]).reshape(-1).astype(np.int64),
         "faces": np.ascontiguousarray(np.concatenate([a, e1, e2, det[:, None]], axis=1).T),
     }
 
@@ -334,23 +366,38 @@ def _clamped_planar(rows, px, py) -> np.ndarray:
     (k, 3, 2) gathers and (k, 3) temporaries."""
     dx, dy = px - rows[0], py - rows[1]
     e1x, e1y, e2x, e2y, det = rows[2], rows[3], rows[4], rows[5], rows[6]
-    l1 = (dx * e2y - dy * e2x) / det
-    l2 = (e1x * dy - e1y * dx) / det
-    b0 = np.clip(1 - l1 - l2, 0.0, None)
-    b1 = np.clip(l1, 0.0, None)
-    b2 = np.clip(l2, 0.0, None)
-    total = b0 + b1 + b2
-    ok = total > 0
-    safe = np.where(ok, total, 1.0)
+    l1 = dx * e2y
+    l1 -= dy * e2x
+    l1 /= det
+    l2 = e1x * dy
+    l2 -= e1y * dx
+    l2 /= det
+    b0 = 1 - l1
+    b0 -= l2
+    # np.clip(b, 0, None) is np.maximum(b, 0)
+    np.maximum(b0, 0.0, out=b0)
+    b1 = np.maximum(l1, 0.0, out=l1)
+    b2 = np.maximum(l2, 0.0, out=l2)
+    total = b0 + b1
+    total += b2
     out = np.empty((len(total), 3))
+    ok = total > 0
+    if ok.all():
+        for c, b in enumerate((b0, b1, b2)):
+            np.divide(b, total, out=out[:, c])
+        return out
+    safe = np.where(ok, total, 1.0)
     for c, b in enumerate((b0, b1, b2)):
         out[:, c] = np.where(ok, b / safe, 1.0 / 3.0)
     return out
 
 
-def _fraction(q, lo, hi) -> np.ndarray:
-    """Where q lies between lo and hi, in [0, 1]."""
-    return np.clip((q - lo) / np.where(hi > lo, hi - lo, 1.0), 0.0, 1.0)
+def _fraction(q, lo, width) -> np.ndarray:
+    """Where q lies in a cell starting at lo, `width` wide (1 where the cell has none), in
+    [0, 1]."""
+    out = q - lo
+    out /= width
+    return np.clip(out, 0.0, 1.0, out=out)
 
 
 def face_planes(vertices, faces) -> np.ndarray:
@@ -376,12 +423,12 @@ def locate_rays(kind, tables, planes, u, v) -> tuple[np.ndarray, np.ndarray]:
     is `face_planes` of the mesh."""
     face_map = tables["ray_face"]
     r = face_map.shape[0]
-    u = np.asarray(u, np.float64) % 1.0
+    u = _wrapped(np.asarray(u, np.float64))
     v = np.clip(np.asarray(v, np.float64), 0.0, 1.0)
     i = np.minimum((u * r).astype(np.int64), r - 1)
     j = np.minimum((v * r).astype(np.int64), r - 1)
     cell = j * r + i
-    face = face_map.reshape(-1)[cell].astype(np.int64)
+    face = np.take(face_map.reshape(-1), cell).astype(np.int64)
     (ox, oy, oz), (dx, dy, dz) = _ray_components(
         kind, u, v, tables["ray_centre"], tables["ray_basis"], tuple(tables["ray_height"])
     )
@@ -397,7 +444,7 @@ def locate_rays(kind, tables, planes, u, v) -> tuple[np.ndarray, np.ndarray]:
     # a ray that met this face at its cell's centre meets it (or comes close) itself; a ray that
     # missed the model, or runs along the plane, takes the point its cell's ray met
     own = ok & (t > 0) & (np.minimum(np.minimum(l0, l1), l2) > -0.5)
-    own &= tables["ray_hit"].reshape(-1)[cell]
+    own &= np.take(tables["ray_hit"].reshape(-1), cell)
     bary = np.take(tables["ray_bary"].reshape(-1, 3), cell, axis=0).astype(np.float64)
     # `_clamped` of (l0, l1, l2) where the ray keeps its own point, component by component
     b0, b1, b2 = (np.clip(b, 0.0, None) for b in (l0, l1, l2))
@@ -409,6 +456,16 @@ def locate_rays(kind, tables, planes, u, v) -> tuple[np.ndarray, np.ndarray]:
         np.copyto(bary[:, c], b, where=own)
     bary[centroid] = 1.0 / 3.0
     return face, bary
+
+
+def _wrapped(u: np.ndarray) -> np.ndarray:
+    """u % 1.0 (a new array): for u in [0, 1] the same values without np.mod's division
+    (u + 0.0 turns −0.0 into 0.0, as np.mod does, and 1 wraps to 0)."""
+    if len(u) and u.min() >= 0.0 and u.max() <= 1.0:
+        out = u + 0.0
+        out[out == 1.0] = 0.0
+        return out
+    return u % 1.0
 
 
 def _ray_components(kind, u, v, centre, basis, height):
@@ -454,15 +511,21 @@ def azimuthal_tangent(position, normal, centre, basis) -> tuple[np.ndarray, np.n
     ((k, 3) unit, (k,) bool where it is defined — not on the axis, not where the surface faces
     along it)."""
     up = basis[2]
-    radial = position - centre
-    # np.cross(up, radial), component by component (the same products and differences,
-    # without np.cross's (k, 3) temporaries); ⟂ up already: the up part of radial drops out
-    rx, ry, rz = radial[:, 0], radial[:, 1], radial[:, 2]
-    t = np.empty_like(radial)
+    # radial = position − centre and np.cross(up, radial), component by component (the same
+    # products and differences, without (k, 3) temporaries broadcast three long); ⟂ up already:
+    # the up part of radial drops out
+    rx, ry, rz = (position[:, d] - centre[d] for d in range(3))
+    t = np.empty((len(position), 3))
     np.subtract(up[1] * rz, up[2] * ry, out=t[:, 0])
     np.subtract(up[2] * rx, up[0] * rz, out=t[:, 1])
     np.subtract(up[0] * ry, up[1] * rx, out=t[:, 2])
-    t = t - np.einsum("kd,kd->k", t, normal)[:, None] * normal
+    # t − (t·n) n, then t / |t|: one component at a time, the same operations
+    dot = np.einsum("kd,kd->k", t, normal)
+    for d in range(3):
+        t[:, d] -= dot * normal[:, d]
     length = np.sqrt(np.einsum("kd,kd->k", t, t))
     ok = length > 1e-12
-    return t / np.where(ok, length, 1.0)[:, None], ok
+    safe = np.where(ok, length, 1.0)
+    for d in range(3):
+        t[:, d] /= safe
+    return t, ok
