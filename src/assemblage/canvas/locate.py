@@ -4,6 +4,14 @@ A uniform bucket grid over the layout lists, per cell, every triangle whose boun
 the cell; a query tests the triangles of its cell with exact barycentric coordinates (no
 rasterised face-id image, which misses points near edges). A point on an edge shared by two
 triangles goes to the one it lies deeper inside; a point inside no triangle gets -1.
+
+Most queries take a shortcut with the same answer: each cell also keeps the triangle that holds
+its centre (`cell_face`) where that triangle is *separated* from every other candidate of the
+cell (an edge line of one of the two has the other wholly on its far side, so their interiors
+cannot overlap) and every candidate's barycentrics are well conditioned there. A point lying
+deeper than `FAST_MARGIN` inside that triangle then lies outside every other candidate, which
+the full test would find as well (see `_certify`): its triangle and barycentrics are computed
+by the very same operations, without testing the others. The other points are tested in full.
 """
 
 from __future__ import annotations
@@ -21,6 +29,15 @@ MAX_CANDIDATES = 1 << 21
 CELLS_PER_TRIANGLE = 8.0
 #: Queries handled per batch (bounds the memory of the candidate expansion).
 BATCH = 1 << 17
+#: A query whose cell keeps a triangle (`cell_face`) and that lies deeper than this inside it (in
+#: barycentric units) takes that triangle without testing the cell's other candidates (about
+#: 6e-4 of a triangle's area lies closer than this to its edges).
+FAST_MARGIN = 1e-4
+#: Bounds that make the shortcut's reasoning hold with room to spare: the rounding of any
+#: barycentric coordinate the full test computes in the cell stays below SEPARATION (1e-16 ·
+#: CONDITION · SPREAD), and a candidate counts as separated where the other triangle's corners
+#: lie at most SEPARATION beyond its edge line; both are far below FAST_MARGIN.
+CONDITION, SPREAD, SEPARATION = 1e6, 1e4, 1e-6
 
 
 class TriangleLocator:
@@ -61,6 +78,7 @@ class TriangleLocator:
         self.anchor = a
         self.inv = inv
         self.cell_start, self.cell_tri = _bucket(lo, hi, np.flatnonzero(good), origin, extent, g)
+        self.cell_face = self._certify(tri)
 
     # -- persistence -------------------------------------------------------------------------
     def to_arrays(self, prefix: str = "locator_") -> dict[str, np.ndarray]:
@@ -72,6 +90,7 @@ class TriangleLocator:
             f"{prefix}inv": self.inv,
             f"{prefix}cell_start": self.cell_start,
             f"{prefix}cell_tri": self.cell_tri,
+            f"{prefix}cell_face": self.cell_face,
         }
 
     @classmethod
@@ -84,7 +103,16 @@ class TriangleLocator:
         self.inv = np.asarray(arrays[f"{prefix}inv"])
         self.cell_start = np.asarray(arrays[f"{prefix}cell_start"])
         self.cell_tri = np.asarray(arrays[f"{prefix}cell_tri"])
+        # preparations cached before the shortcut existed have no cell_face: `certify` adds it
+        face = arrays.get(f"{prefix}cell_face") if hasattr(arrays, "get") else None
+        self.cell_face = None if face is None else np.asarray(face)
         return self
+
+    def certify(self, tri: np.ndarray) -> None:
+        """Build the shortcut's table (`cell_face`) for a locator read from arrays without it,
+        from the triangles it was built on; a no-op where it has one."""
+        if self.cell_face is None:
+            self.cell_face = self._certify(np.asarray(tri, dtype=np.float64))
 
     # -- queries -----------------------------------------------------------------------------
     def locate(self, points: np.ndarray, *, count: bool = False):
@@ -107,11 +135,64 @@ class TriangleLocator:
         face = np.full(k, -1, dtype=np.int64)
         bary = np.zeros((k, 3), dtype=np.float64)
         hits = np.zeros(k, dtype=np.int64)
-        for s in range(0, k, BATCH):
+        rest = None
+        if not count and self.cell_face is not None and k:
+            rest = self._shortcut(points, face, bary)
+            if not len(rest):
+                return face, bary
+            points = points[rest]
+            face_rest = np.full(len(rest), -1, dtype=np.int64)
+            bary_rest = np.zeros((len(rest), 3), dtype=np.float64)
+            out_face, out_bary = face_rest, bary_rest
+        else:
+            out_face, out_bary = face, bary
+        for s in range(0, len(points), BATCH):
             self._locate(
-                points[s : s + BATCH], face[s : s + BATCH], bary[s : s + BATCH], hits[s : s + BATCH]
+                points[s : s + BATCH],
+                out_face[s : s + BATCH],
+                out_bary[s : s + BATCH],
+                hits[s : s + BATCH] if count else None,
             )
+        if rest is not None:
+            face[rest] = out_face
+            bary[rest] = out_bary
         return (face, bary, hits) if count else (face, bary)
+
+    def _shortcut(self, p, face, bary) -> np.ndarray:
+        """Answer the points that lie deep inside their cell's kept triangle (`cell_face`), or in
+        a cell without candidates, into face and bary; return the indices of the others."""
+        g = self.cells
+        px, py = p[:, 0].copy(), p[:, 1].copy()
+        # the cell exactly as `_locate` finds it: ((p - origin) / extent) * g, per component
+        ix = np.floor((px - self.origin[0]) / self.extent * g)
+        iy = np.floor((py - self.origin[1]) / self.extent * g)
+        lo, hi = min(ix.min(), iy.min()), max(ix.max(), iy.max())  # NaN: neither holds
+        within = None if lo >= 0 and hi < g else (ix >= 0) & (ix < g) & (iy >= 0) & (iy < g)
+        if within is not None:  # points on or beyond the far edges (and NaN): the full test
+            outside = ~within
+            for a in (ix, iy, px, py):
+                a[outside] = 0.0  # finite stand-ins, so that nothing below overflows
+        iy *= g
+        iy += ix
+        kept = np.take(self.cell_face, iy.astype(np.int64))
+        if within is not None:
+            kept[outside] = -2
+        tri = np.maximum(kept, 0)
+        c = np.take(self._coefficients(), tri, axis=1)
+        # the same operations as `_locate`'s on each candidate
+        dx = px - c[0]
+        dy = py - c[1]
+        l1 = c[2] * dx + c[3] * dy
+        l2 = c[4] * dx + c[5] * dy
+        l0 = 1.0 - l1 - l2
+        deep = np.minimum(np.minimum(l0, l1), l2) > FAST_MARGIN
+        deep &= kept >= 0
+        np.copyto(face, kept, where=deep)
+        for column, value in enumerate((l0, l1, l2)):
+            np.copyto(bary[:, column], value, where=deep)
+        # -1: answered, or a cell without candidates (face stays -1)
+        kept[deep] = -1
+        return np.flatnonzero(kept != -1)
 
     def _coefficients(self) -> np.ndarray:
         """(6, f) float64, a column per triangle: its anchor corner and the inverse of its edge
@@ -130,7 +211,8 @@ class TriangleLocator:
         ix = np.where(ix == g, g - 1, ix)
         iy = np.where(iy == g, g - 1, iy)
         inside = (ix >= 0) & (ix < g) & (iy >= 0) & (iy < g) & np.isfinite(q).all(1)
-        cell = np.where(inside, iy * g + ix, 0).astype(np.int64)
+        # (outside points: 0, before any arithmetic, so that inf − inf is never computed)
+        cell = (np.where(inside, iy, 0) * g + np.where(inside, ix, 0)).astype(np.int64)
         start = self.cell_start[cell]
         n = np.where(inside, self.cell_start[cell + 1] - start, 0)
         total = int(n.sum())
@@ -143,7 +225,7 @@ class TriangleLocator:
             cuts = np.searchsorted(ends, np.arange(MAX_CANDIDATES, total, MAX_CANDIDATES))
             bounds = np.unique(np.r_[0, np.clip(cuts, 1, len(p) - 1), len(p)])
             for s, e in zip(bounds[:-1], bounds[1:], strict=True):
-                self._locate(p[s:e], face[s:e], bary[s:e], hits[s:e])
+                self._locate(p[s:e], face[s:e], bary[s:e], None if hits is None else hits[s:e])
             return
         query = np.repeat(np.arange(len(p)), n)
         tri = self.cell_tri[np.repeat(start - (np.cumsum(n) - n), n) + np.arange(total)]
@@ -155,7 +237,6 @@ class TriangleLocator:
         l2 = c[4] * dx + c[5] * dy
         l0 = 1.0 - l1 - l2
         depth = np.minimum(np.minimum(l0, l1), l2)
-        ok = depth >= -TOLERANCE
         # deepest containing triangle per query: candidates are grouped by query already, so
         # each query's best depth is a reduction over its own run of candidates (fmax: a NaN
         # depth, which is not "ok", never wins); where that best is "ok" it is the best of the
@@ -174,7 +255,87 @@ class TriangleLocator:
         bary[qi, 0] = l0[keep]
         bary[qi, 1] = l1[keep]
         bary[qi, 2] = l2[keep]
-        hits[asked] = np.add.reduceat(ok, first, dtype=np.int64)
+        if hits is not None:  # only where asked for (`count`)
+            hits[asked] = np.add.reduceat(depth >= -TOLERANCE, first, dtype=np.int64)
+
+    def _certify(self, tri: np.ndarray) -> np.ndarray:
+        """(g·g,) int32 per cell: the triangle that holds its centre where the shortcut may use it,
+        -1 where the cell has no candidates, -2 where every query is tested in full.
+
+        The kept triangle T is a candidate of the cell (it holds the centre, so its box meets the
+        cell). Every other candidate S must be separated from T: T's barycentric coordinate of
+        one of its edges is ≤ SEPARATION at every corner of S, or S's of one of its edges at
+        every corner of T. Every candidate's conditioning (its inverse's norm times its box's
+        size, and times the spread of the cell's boxes) is bounded so that rounding moves no
+        coordinate computed in the cell by more than SEPARATION. A point p with T's coordinates
+        all > FAST_MARGIN then lies inside T and outside S by a margin that rounding cannot
+        close, so S's depth at p comes out below T's: the full test keeps T too, the deepest.
+        """
+        g = self.cells
+        counts = np.diff(self.cell_start)
+        table = np.where(counts > 0, -2, -1).astype(np.int32)
+        if not len(self.cell_tri):
+            return table
+        c = (np.arange(g, dtype=np.float64) + 0.5) / g * self.extent
+        cu, cv = np.meshgrid(c + self.origin[0], c + self.origin[1])  # [iy, ix]
+        busy = np.flatnonzero(counts > 0)
+        centre = np.stack([cu.reshape(-1)[busy], cv.reshape(-1)[busy]], axis=1)
+        held = np.full(len(busy), -1, dtype=np.int64)
+        bary = np.zeros((len(busy), 3))
+        for s in range(0, len(busy), BATCH):
+            self._locate(
+                centre[s : s + BATCH],
+                held[s : s + BATCH],
+                bary[s : s + BATCH],
+                None,
+            )
+        # every (cell, candidate) entry of the cells whose centre a triangle holds
+        owner = np.full(g * g, -1, dtype=np.int64)
+        owner[busy] = held
+        entry_cell = np.repeat(np.arange(g * g), counts)
+        kept = owner[entry_cell]
+        other = self.cell_tri.astype(np.int64)
+        # conditioning: ‖inverse‖∞ · box size, and ‖inverse‖∞ · the spread of the cell's boxes
+        inv = self.inv
+        norm = np.maximum(np.abs(inv[:, 0]).sum(1), np.abs(inv[:, 1]).sum(1))
+        lo, hi = tri.min(1), tri.max(1)
+        size = (hi - lo).max(1)
+        width = self.extent / g
+        cell_lo = np.stack([entry_cell % g, entry_cell // g], axis=1) * width + self.origin
+        span_lo = np.minimum.reduceat(np.minimum(lo[other], cell_lo), self.cell_start[busy])
+        span_hi = np.maximum.reduceat(np.maximum(hi[other], cell_lo + width), self.cell_start[busy])
+        spread = np.zeros(g * g)
+        spread[busy] = (span_hi - span_lo).max(1)
+        conditioned = (norm[other] * size[other] <= CONDITION) & (
+            norm[other] * spread[entry_cell] <= SPREAD
+        )
+        ok = conditioned & (kept >= 0)
+        pair = np.flatnonzero(ok & (other != kept))
+        for s in range(0, len(pair), BATCH):
+            at = pair[s : s + BATCH]
+            one, two = kept[at], other[at]
+            ok[at] = _separated(tri, self.anchor, inv, one, two) | _separated(
+                tri, self.anchor, inv, two, one
+            )
+        good_cell = np.logical_and.reduceat(ok, self.cell_start[busy])
+        table[busy] = np.where(good_cell & (held >= 0), held, -2)
+        return table
+
+
+def _separated(tri, anchor, inv, t, s) -> np.ndarray:
+    """(p,) bool: triangle s lies on the far side of an edge line of triangle t — t's barycentric
+    coordinate of that edge is ≤ SEPARATION at all three corners of s."""
+    ax, ay = anchor[t, 0], anchor[t, 1]
+    m00, m01, m10, m11 = inv[t, 0, 0], inv[t, 0, 1], inv[t, 1, 0], inv[t, 1, 1]
+    top = [np.full(len(t), -np.inf) for _ in range(3)]  # the largest of each coordinate
+    for corner in range(3):
+        dx = tri[s, corner, 0] - ax
+        dy = tri[s, corner, 1] - ay
+        l1 = m00 * dx + m01 * dy
+        l2 = m10 * dx + m11 * dy
+        for i, value in enumerate((1.0 - l1 - l2, l1, l2)):
+            np.maximum(top[i], value, out=top[i])
+    return (top[0] <= SEPARATION) | (top[1] <= SEPARATION) | (top[2] <= SEPARATION)
 
 
 def _bucket(lo, hi, faces, origin, extent, g):
