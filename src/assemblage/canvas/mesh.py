@@ -309,6 +309,12 @@ class MeshCanvas:
         """Face (k,) and barycentrics (k, 3) where canvas points uv (k, 2) land, as `lookup`,
         taken from the last `place` call when it placed exactly these float32 points (as
         `assemble` does just before it computes the coverage); else looked up."""
+        face, bary, _ = self._landing(uv)
+        return face, bary
+
+    def _landing(self, uv: np.ndarray):
+        """`landed`, and the layout point of each (k, 2) float64 where the last `place` call
+        computed it for these points (else None)."""
         uv = np.asarray(uv)
         last = self._placed
         if (
@@ -318,13 +324,17 @@ class MeshCanvas:
             and np.array_equal(uv[:, 0], last[0])
             and np.array_equal(uv[:, 1], last[1])
         ):
-            return last[2], last[3]
-        return self.lookup(uv[:, 0], uv[:, 1])
+            return last[2], last[3], last[4]
+        face, bary = self.lookup(uv[:, 0], uv[:, 1])
+        return face, bary, None
 
     def locate(self, u, v) -> tuple[np.ndarray, np.ndarray]:
         """Face (k,) int64 (-1 outside the layout) and barycentrics (k, 3) of layout points."""
         u = np.asarray(u, dtype=np.float64).ravel()
         v = np.asarray(v, dtype=np.float64).ravel()
+        if self.locator.cell_face is None:  # a preparation cached before the locator's shortcut
+            self.locator.certify(self.layout)
+            self._p["locator_cell_face"] = self.locator.cell_face  # kept in memory with it
         return self.locator.locate(np.stack([u, v], axis=1))
 
     def lookup(self, u, v) -> tuple[np.ndarray, np.ndarray]:
@@ -368,11 +378,15 @@ class MeshCanvas:
         at = None if everywhere else np.flatnonzero(valid)
         f, bary = (face, bary) if everywhere else (face[at], bary[at])
         u, v = np.asarray(u), np.asarray(v)
+        tables = self._face_tables()
+        # the point in the model and in the layout (what coverage rasterises) in one gather and
+        # one sum: einsum adds each output column's three products alike, whatever the others
+        landing = np.einsum("kc,kcd->kd", bary, _rows(tables["corners"], f))
+        position = landing[:, :3]
         if u.dtype == np.float32 and v.dtype == np.float32 and u.shape == v.shape == face.shape:
             kept = (u, v) if everywhere else (u[at], v[at])
-            self._placed = (*kept, f, bary)  # one assignment: safe beside other threads
-        tables = self._face_tables()
-        position = np.einsum("kc,kcd->kd", bary, _rows(tables["corners"], f))
+            # one assignment: safe beside other threads
+            self._placed = (*kept, f, bary, np.ascontiguousarray(landing[:, 3:]))
         around_axis = self.placement in ("cylindrical", "spherical")
         if self.smooth_normals:
             corners = _rows(self.faces, f)
@@ -395,7 +409,7 @@ class MeshCanvas:
             around, ok = _placement.azimuthal_tangent(
                 position, normal, self._tables["ray_centre"], self._tables["ray_basis"]
             )
-            tangent = np.where(ok[:, None], around.astype(np.float32), tangent)
+            np.copyto(tangent, around, casting="same_kind", where=ok[:, None])  # a fresh gather
         colour = self._colour(f, bary)
         if everywhere or valid_only:
             return {
@@ -423,14 +437,20 @@ class MeshCanvas:
         return out
 
     def _face_tables(self) -> dict[str, np.ndarray]:
-        """Per-face rows that `place` gathers, built on first use: "corners" (f, 3, 3)
-        corner positions, "normal32" and "tangent32" (f, 3) float32 face normal and tangent."""
+        """Per-face rows that `place` and `coverage` gather, built on first use: "corners"
+        (f, 3, 5) each corner's position and layout (u, v), "normal32" and "tangent32" (f, 3)
+        float32 face normal and tangent, "stretch" (f,) the layout's scale per surface length,
+        sqrt(layout area / surface area)."""
         tables = getattr(self, "_per_face", None)
         if tables is None:
+            corners = np.empty((len(self.faces), 3, 5))
+            corners[:, :, :3] = self.vertices[self.faces]
+            corners[:, :, 3:] = self.layout
             tables = {
-                "corners": np.ascontiguousarray(self.vertices[self.faces]),
+                "corners": corners,
                 "normal32": self.face_normal.astype(np.float32),
                 "tangent32": self.face_tangent.astype(np.float32),
+                "stretch": np.sqrt(self._p["uv_area"] / self._p["world_area"]),
             }
             self._per_face = tables
         return tables
@@ -762,23 +782,25 @@ def surface_coverage(
     the rasterisation of the footprints.
     """
     a = assemblage
-    world, uvarea = canvas._p["world_area"], canvas._p["uv_area"]
     weight = canvas.coverage_weights(resolution)
     total = weight.sum()
     if not total > 0:
         return 0.0
     if not len(a):
         return 0.0
-    obj_face, bary = canvas.landed(a.uv)
+    obj_face, bary, where = canvas._landing(a.uv)
     at = np.maximum(obj_face, 0)
-    where = np.einsum("kc,kcd->kd", bary, _rows(canvas.layout, at))
-    stretch = np.where(
-        obj_face >= 0, np.sqrt(np.take(uvarea, at) / np.take(world, at)), 0.0
-    )  # world > 0 on every face
+    if where is None:  # not from the last `place`: the same sum on the layout's corners
+        where = np.einsum("kc,kcd->kd", bary, _rows(canvas.layout, at))
+    # sqrt(uv area / world area) of each face, a table of the canvas (world > 0 on every face)
+    stretch = np.take(canvas._face_tables()["stretch"], at)
+    if not (obj_face >= 0).all():
+        stretch[obj_face < 0] = 0.0
     half, round_ = footprints(a)
-    mask, _ = rasterise(
-        where, half * stretch[:, None], round_, a.angle, ((0.0, 0.0), (1.0, 1.0)), resolution
-    )
+    scaled = np.empty((len(half), 2))
+    for axis in range(2):  # half · stretch, a column at a time (the same products)
+        np.multiply(half[:, axis], stretch, out=scaled[:, axis])
+    mask, _ = rasterise(where, scaled, round_, a.angle, ((0.0, 0.0), (1.0, 1.0)), resolution)
     return float((mask.reshape(-1) * weight).sum() / total)
 
 
