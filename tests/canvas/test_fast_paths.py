@@ -1,0 +1,232 @@
+"""The per-call shortcuts of a prepared mesh give exactly what the general computations give:
+the bucketed sorted-table search, the point locator's kept triangle per cell, the surface
+table's lookup, the ray placement's wrap of the angle, the azimuthal tangent, and the layout
+point that `place` hands to `coverage`."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from assemblage import Genome, MeshCanvas, ObjectLibrary, assemble
+from assemblage.canvas import mesh as mesh_module
+from assemblage.canvas import placement as placement_module
+from assemblage.canvas.locate import FAST_MARGIN, TriangleLocator
+from assemblage.canvas.search import BucketSearch
+from tests.paths import MESHES
+
+EVERY_CELL = {"type": "x", "rotation": "y", "size": "1", "x": "x", "y": "y"}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def cache_folder(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("fast-cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("ASSEMBLAGE_CACHE", str(folder))
+        yield folder
+
+
+def _same(a, b):
+    """Equal values, bit for bit (NaN where NaN, the sign of zeros too)."""
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.dtype == b.dtype and a.shape == b.shape
+    assert a.tobytes() == b.tobytes()
+
+
+# -- BucketSearch ----------------------------------------------------------------------------
+def test_bucket_search_answers_as_searchsorted_does():
+    rng = np.random.default_rng(1)
+    # ties, runs of equal values, clusters of many values inside one bucket, integers
+    table = np.sort(
+        np.concatenate(
+            [
+                rng.random(3000) * 7,
+                np.repeat(rng.random(40) * 7, 25),
+                3.0 + rng.random(500) * 1e-4,
+                np.arange(8.0),
+            ]
+        )
+    )
+    search = BucketSearch(table, 7.0, 64)
+    queries = np.concatenate(
+        [
+            rng.random(20000) * 7,
+            table,  # every table value exactly
+            np.nextafter(table, -np.inf),
+            np.nextafter(table, np.inf),
+            np.arange(0, 7 * 64 + 1) / 64,  # every bucket edge
+            [-1.0, -0.0, 0.0, 7.0, 7.5, 1e300, -np.inf, np.inf, np.nan],
+        ]
+    )
+    np.testing.assert_array_equal(search.right(queries), np.searchsorted(table, queries, "right"))
+    assert search.right(np.zeros(0)).shape == (0,)
+    with pytest.raises(ValueError, match="non-decreasing"):
+        BucketSearch([0.0, 2.0, 1.0], 2.0, 8)
+
+
+# -- the locator's kept triangles ------------------------------------------------------------
+def _general(locator, points):
+    """The locator without its shortcut: every point tested against every candidate."""
+    slow = TriangleLocator.from_arrays(locator.to_arrays())
+    slow.cell_face = None
+    return slow.locate(points)
+
+
+def _hard_points(tri, rng):
+    """Random points, and those where the answer is closest to a tie: corners, edge midpoints,
+    points a hair inside and outside edges, the far edges of the square, non-finite ones."""
+    a, b = tri[:, 0], tri[:, 1]
+    mid = (a + b) / 2
+    inward = mid + (tri.mean(1) - mid) * FAST_MARGIN
+    return np.concatenate(
+        [
+            rng.uniform(-0.05, 1.05, (20000, 2)),
+            tri.reshape(-1, 2),
+            mid,
+            inward,
+            mid - (tri.mean(1) - mid) * 1e-12,
+            tri.mean(1),
+            [[1.0, 1.0], [0.0, 1.0], [1.0, 0.5], [np.nan, 0.5], [np.inf, -np.inf], [0.3, np.inf]],
+        ]
+    )
+
+
+@pytest.mark.parametrize("name", ["plane_holes.obj", "spot_triangulated.obj", "hand_closed.obj"])
+def test_the_locator_shortcut_finds_what_testing_every_candidate_finds(name):
+    c = MeshCanvas.open(MESHES / name, placement="uv")
+    locator = TriangleLocator(c.layout)
+    assert (locator.cell_face >= 0).mean() > 0.2  # the shortcut is taken
+    points = _hard_points(c.layout, np.random.default_rng(2))
+    got, want = locator.locate(points), _general(locator, points)
+    _same(got[0], want[0])
+    _same(got[1], want[1])
+
+
+def test_the_locator_shortcut_leaves_overlapping_and_sliver_triangles_to_the_full_test():
+    rng = np.random.default_rng(3)
+    # a grid of triangles, a second copy of some of them shifted (overlaps), duplicates and
+    # slivers: wherever the kept triangle is not the only one there, the full test decides
+    base = np.array([[[0, 0], [1, 0], [0, 1]], [[1, 0], [1, 1], [0, 1]]], dtype=np.float64)
+    cells = [(base + [i, j]) / 12 for i in range(12) for j in range(12)]
+    tri = np.concatenate(cells)
+    shifted = tri[rng.choice(len(tri), 40, replace=False)] + 0.013
+    duplicate = tri[:20].copy()
+    sliver = np.array([[[0.2, 0.2], [0.8, 0.2 + 1e-9], [0.5, 0.2 + 5e-10]]])
+    layout = np.concatenate([tri, shifted, duplicate, sliver])
+    locator = TriangleLocator(layout)
+    points = _hard_points(layout, rng)
+    got, want = locator.locate(points), _general(locator, points)
+    _same(got[0], want[0])
+    _same(got[1], want[1])
+    # the full test picks between overlapping triangles, and some cells are not kept
+    assert (locator.cell_face == -2).any() and (locator.cell_face >= 0).any()
+
+
+def test_a_preparation_cached_before_the_shortcut_still_opens_and_locates_alike():
+    c = MeshCanvas.open(MESHES / "spot_triangulated.obj", placement="uv")
+    old = {k: v for k, v in c._p.items() if k != "locator_cell_face"}
+    before = MeshCanvas(old, path=c.path, placement="uv")
+    assert before.locator.cell_face is None
+    rng = np.random.default_rng(4)
+    u, v = rng.random(5000), rng.random(5000)
+    got = before.locate(u, v)
+    assert before.locator.cell_face is not None  # built on first use
+    want = c.locate(u, v)
+    _same(got[0], want[0])
+    _same(got[1], want[1])
+
+
+# -- the surface table -----------------------------------------------------------------------
+def _surface_reference(tables, layout, u, v):
+    """`locate_surface` as it was written first: two np.searchsorted per point."""
+    face_map = tables["surface_face"]
+    col_cdf = tables["surface_column_cdf"]
+    row_cdf = tables["surface_row_cdf"]
+    r = face_map.shape[0]
+    flat = (row_cdf + np.arange(r)[:, None]).ravel()
+    rows = np.ascontiguousarray(row_cdf).reshape(-1)
+    column = col_cdf[1:] - col_cdf[:-1]
+    cells = row_cdf[:, 1:] - row_cdf[:, :-1]
+    last_row = r - 1 - np.argmax(cells[:, ::-1] > 0, axis=1)
+
+    def fraction(q, lo, hi):
+        return np.clip((q - lo) / np.where(hi > lo, hi - lo, 1.0), 0.0, 1.0)
+
+    u = np.clip(np.asarray(u, np.float64), 0.0, 1.0)
+    v = np.clip(np.asarray(v, np.float64), 0.0, 1.0)
+    j = np.searchsorted(col_cdf, u, "right") - 1
+    j = np.minimum(j, np.flatnonzero(column > 0)[-1])
+    tu = fraction(u, col_cdf[j], col_cdf[j + 1])
+    i = np.searchsorted(flat, j + v, "right") - 1 - j * (r + 1)
+    i = np.clip(i, 0, last_row[j])
+    at = j * (r + 1) + i
+    tv = fraction(v, rows[at], rows[at + 1])
+    lu, lv = (j + tu) / r, (i + tv) / r
+    face = face_map.reshape(-1)[i * r + j].astype(np.int64)
+    tri = np.asarray(tables.get("surface_layout", layout), np.float64)[face]
+    return face, placement_module._clamped(
+        placement_module._planar_bary(tri, np.stack([lu, lv], axis=1))
+    )
+
+
+@pytest.mark.parametrize("name", ["plane_holes.obj", "hand_lowres.obj", "spot_triangulated.obj"])
+def test_the_surface_lookup_is_the_searchsorted_lookup(name):
+    c = MeshCanvas.open(MESHES / name, placement="surface")
+    rng = np.random.default_rng(5)
+    table_values = c._tables["surface_column_cdf"][:300]
+    u = np.concatenate([rng.random(30000), [0.0, 1.0, -0.5, 2.0], table_values, [0.5] * 513])
+    row_values = c._tables["surface_row_cdf"][rng.integers(0, 512, 300), rng.integers(0, 513, 300)]
+    v = np.concatenate([rng.random(30000), [1.0, 0.0, 0.5, -1.0], row_values, np.arange(513) / 512])
+    got = c.lookup(u, v)
+    want = _surface_reference(c._tables, c.layout, u, v)
+    _same(got[0], want[0])
+    _same(got[1], want[1])
+
+
+# -- rays, tangents, coverage ----------------------------------------------------------------
+def test_the_angle_wraps_as_np_mod_does():
+    u = np.array([0.0, -0.0, 0.25, 1.0, np.nextafter(1.0, 0.0), 5e-324, 0.5])
+    _same(placement_module._wrapped(u), u % 1.0)
+    w = np.array([-0.25, 1.5, 0.5, 3.0])  # outside [0, 1]: np.mod itself
+    _same(placement_module._wrapped(w), w % 1.0)
+
+
+def _azimuthal_reference(position, normal, centre, basis):
+    """The azimuthal tangent as it was first written, on (k, 3) arrays."""
+    up = basis[2]
+    radial = position - centre
+    rx, ry, rz = radial[:, 0], radial[:, 1], radial[:, 2]
+    t = np.empty_like(radial)
+    np.subtract(up[1] * rz, up[2] * ry, out=t[:, 0])
+    np.subtract(up[2] * rx, up[0] * rz, out=t[:, 1])
+    np.subtract(up[0] * ry, up[1] * rx, out=t[:, 2])
+    t = t - np.einsum("kd,kd->k", t, normal)[:, None] * normal
+    length = np.sqrt(np.einsum("kd,kd->k", t, t))
+    ok = length > 1e-12
+    return t / np.where(ok, length, 1.0)[:, None], ok
+
+
+@pytest.mark.parametrize("up", ["y", "z"])
+def test_the_azimuthal_tangent_is_computed_as_before(up):
+    rng = np.random.default_rng(6)
+    position, normal = rng.normal(size=(5000, 3)), rng.normal(size=(5000, 3))
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    basis = placement_module.frame(up)
+    normal[:10] = basis[2]  # facing along the axis
+    centre = np.array([0.1, 0.5, -0.2])
+    position[10:20] = centre + 3.0 * basis[2]  # on the axis
+    got, ok = placement_module.azimuthal_tangent(position, normal, centre, basis)
+    want, want_ok = _azimuthal_reference(position, normal, centre, basis)
+    _same(ok, want_ok)
+    _same(got, want)
+    assert not ok[10:20].any() and ok[20:].all()  # undefined on the axis only
+
+
+@pytest.mark.parametrize("mode", ["uv", "surface", "cylindrical"])
+def test_coverage_from_the_last_placement_is_the_coverage_looked_up_again(mode):
+    c = MeshCanvas.open(MESHES / "hand_lowres.obj", placement=mode)
+    a = assemble(Genome.from_texts(EVERY_CELL), c, ObjectLibrary.default(), 48)
+    assert c._landing(a.uv)[2] is not None  # the layout points came with the placement
+    c._placed = None  # as if something else had been placed since
+    assert c._landing(a.uv)[2] is None
+    assert mesh_module.surface_coverage(a, c) == a.coverage
