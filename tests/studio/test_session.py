@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import threading
 import time
 from pathlib import Path
 
@@ -495,4 +496,34 @@ def test_the_preview_pool_waits_while_a_large_view_is_made(tmp_path):
     assert png.exists() and stats["coverage"] is not None
     path, large = s.large_view(1)  # made at once, and the counter is back to zero after it
     assert path.exists() and s._foreground == 0
+    store.close()
+
+
+def test_a_large_view_never_waits_for_itself_and_previews_come_before_stats(tmp_path, monkeypatch):
+    import assemblage.studio.session as module
+
+    monkeypatch.setattr(module, "FOREGROUND_WAIT", 600.0)  # a wait would outlast the test
+    store = Store(tmp_path / "data")
+    s = StudioSession.open(store, "pool", settings=StudioSettings(n=24, seed=5, preview=(64, 48)))
+    done = []
+    worker = threading.Thread(target=lambda: done.append(s.large_view(2)), daemon=True)
+    worker.start()
+    worker.join(timeout=120)
+    assert done and done[0][0].exists() and done[0][1]["coverage"] is not None
+    assert s._foreground == 0
+    order = []
+    real_draw, real_measure = s._draw_view, s._measure_view
+    monkeypatch.setattr(
+        s, "_draw_view", lambda job, i, *a: (order.append(("image", i)), real_draw(job, i, *a))[1]
+    )
+    monkeypatch.setattr(
+        s, "_measure_view", lambda *a: (order.append(("stats",)), real_measure(*a))[1]
+    )
+    jobs = s.start_previews()
+    for job in jobs:
+        job.done.result(timeout=120)
+    kinds = [o[0] for o in order]
+    # every image is started before the first stats are measured
+    assert kinds.index("stats") == len(jobs)
+    assert sorted(o[1] for o in order if o[0] == "image") == list(range(len(jobs)))
     store.close()

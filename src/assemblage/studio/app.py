@@ -24,6 +24,7 @@ from assemblage.library import (
     primitive,
 )
 from assemblage.store import Store
+from assemblage.studio import trace
 from assemblage.studio.session import (
     MAX_POOL,
     MAX_UPLOAD,
@@ -262,8 +263,9 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
 
     @notify_errors
     def set_keep(i, value):
-        s.set_keep(i, value)
-        refresh_marks()
+        with trace.span("set-keep", index=i):
+            s.set_keep(i, value)
+            refresh_marks()
 
     @notify_errors
     def toggle(i, keep=False):
@@ -340,6 +342,7 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
 
             @notify_errors
             async def next_generation():
+                trace.event("next-generation-click")
                 breed_button.disable()
                 breed_button.props("loading")
                 try:  # in a worker thread: the page stays live while the Breeder screens
@@ -347,10 +350,12 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
                 finally:
                     breed_button.props(remove="loading")
                     breed_button.enable()
-                redraw()  # in place: no page load; the new previews are already being made
+                with trace.span("redraw"):
+                    redraw()  # in place: no page load; the new previews are already being made
 
             @notify_errors
             def undo():
+                trace.event("undo-click")
                 kind = s.undo()
                 if kind == "selection":
                     refresh_marks()
@@ -634,15 +639,21 @@ class Lightbox:
         asyncio.create_task(self._load(i))
 
     async def _load(self, i: int) -> None:
+        """Show the large view as soon as its file is written, its stats when measured."""
         try:
-            path, stats = await run.io_bound(self.s.large_view, i, self.population)
+            job = self.s.large_view_job(i, self.population)
+            path = await asyncio.wrap_future(job.image)
+            if i != self.index:
+                return
+            set_img(self.img, STUDIO.file_url(path))
+            self.img.props("data-large=1")
+            trace.event("large-shown", index=i)
+            path, stats = await asyncio.wrap_future(job.done)
         except AssemblageError as e:
             self.status.set_text(str(e))
             return
         if i != self.index:
             return
-        set_img(self.img, STUDIO.file_url(path))
-        self.img.props("data-large=1")
         self.status.set_text(
             f"{stats['count']:,} objects · coverage {stats['coverage']:.0%} · "
             "scroll to zoom, drag to pan, Esc closes"
@@ -686,9 +697,9 @@ class Lightbox:
                     "height: calc(100vh - 120px)"
                 ).props("fit=contain no-transition data-testid=compare-input")
         self.comparison.open()
-        for i, img in imgs:
-            path, _ = await run.io_bound(self.s.large_view, i, self.population)
-            set_img(img, STUDIO.file_url(path))
+        jobs = [(img, self.s.large_view_job(i, self.population)) for i, img in imgs]
+        for img, job in jobs:
+            set_img(img, STUDIO.file_url(await asyncio.wrap_future(job.image)))
 
 
 async def load_preview(s: StudioSession, i: int, image, stats, population) -> None:
@@ -700,6 +711,7 @@ async def load_preview(s: StudioSession, i: int, image, stats, population) -> No
         url = STUDIO.file_url(path)
         if image._props.get("src") != url:
             image.set_source(url)
+        trace.event("preview-shown", index=i)
         path, info = await asyncio.wrap_future(job.done)
         stats.set_text(f"#{i} · {info['count']:,} objects · {info['coverage']:.0%}")
     except AssemblageError as e:
@@ -1494,6 +1506,8 @@ def serve(
     from assemblage.studio.security import StudioAccess, StudioGuard
 
     register_pages(Studio(Path(folder), session, input_path, scheduler=scheduler))
+    if trace.enabled():
+        app.on_startup(lambda: asyncio.create_task(trace.watch_loop()))
     app.add_middleware(StudioGuard, access=access or StudioAccess.for_listening(host))
     ui.run(
         host=host,

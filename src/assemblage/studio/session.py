@@ -10,13 +10,15 @@ from __future__ import annotations
 import base64
 import binascii
 import hashlib
+import heapq
 import io
+import itertools
 import json
 import secrets
 import tempfile
 import threading
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -37,6 +39,7 @@ from assemblage.fileio import write_atomic
 from assemblage.genome import CHROMOSOMES, Genome, check_chromosome
 from assemblage.library import LibraryError, LibraryObject, ObjectLibrary, load_mesh
 from assemblage.store import GenerationInfo, Store, StoreError
+from assemblage.studio.trace import span
 
 if TYPE_CHECKING:
     from assemblage.render.farm import BackendSpec
@@ -65,6 +68,41 @@ SUGGEST_AFTER = 2
 PREVIEW_WORKERS = 2
 #: Longest a preview-pool job waits for the person's large views to finish before it goes on.
 FOREGROUND_WAIT = 10.0
+#: Priorities of the preview pool's work (lower first; in the order submitted within one):
+#: previews' images, then their stats (coverage), then the history's thumbnails.
+IMAGE, STATS, THUMBNAIL = 0, 1, 2
+
+
+class _ViewPool:
+    """Worker threads that take the most urgent job first (`submit(priority, fn, *args)` ->
+    Future); daemon threads, so a studio stopping does not wait for queued previews."""
+
+    def __init__(self, workers: int, name: str):
+        self._queue: list = []
+        self._ready = threading.Condition()
+        self._order = itertools.count()
+        for k in range(workers):
+            threading.Thread(target=self._work, name=f"{name}_{k}", daemon=True).start()
+
+    def submit(self, priority: int, fn: Callable, *args) -> Future:
+        future: Future = Future()
+        with self._ready:
+            heapq.heappush(self._queue, (priority, next(self._order), future, fn, args))
+            self._ready.notify()
+        return future
+
+    def _work(self) -> None:
+        while True:
+            with self._ready:
+                while not self._queue:
+                    self._ready.wait()
+                _, _, future, fn, args = heapq.heappop(self._queue)
+            if not future.set_running_or_notify_cancel():
+                continue
+            try:
+                future.set_result(fn(*args))
+            except BaseException as e:  # noqa: BLE001 (the Future holds it)
+                future.set_exception(e)
 
 
 class ViewJob:
@@ -267,7 +305,7 @@ class StudioSession:
         self._libraries: dict[str, ObjectLibrary] = {}  # library doc (JSON) -> its objects
         self._sha: dict[int, str] = {}  # input id -> the input file's sha256
         self._jobs: dict[Path, ViewJob] = {}  # views being made, by their PNG's path
-        self._pool: ThreadPoolExecutor | None = None
+        self._pool: _ViewPool | None = None
         # Large views the person is waiting for: the pool's deferred work (coverage, thumbnails,
         # previews not yet started) waits while there are any, so a click gets both cores.
         self._foreground = 0
@@ -606,7 +644,8 @@ class StudioSession:
                     for g in gens
                 ],
             }
-            breeder = Breeder.from_dict(doc, canvas, library)
+            with span("breeder-from-store", generations=len(gens)):
+                breeder = Breeder.from_dict(doc, canvas, library)
             self._breeder = (key, breeder)
             return breeder
 
@@ -615,6 +654,10 @@ class StudioSession:
         and the library, make the OpenGL context, and build the Breeder from the store (its
         generations' features, for an old store). Safe to run in a background thread; errors
         are left for the person's first action to show."""
+        with span("warm"):
+            self._warm()
+
+    def _warm(self) -> None:
         try:
             self.canvas()
             self.library()
@@ -641,7 +684,7 @@ class StudioSession:
     def breed(self, seed: int | None = None) -> int:
         """Make the next generation from the current choices with the Breeder (the paper's
         exact scheme in paper mode); it becomes the current one."""
-        with self._breeder_lock, self._lock:
+        with self._breeder_lock, self._lock, span("breed"):
             sel = self.selection
             seed = secrets.randbits(63) if seed is None else seed
             sel.validate(len(self.population))
@@ -942,7 +985,7 @@ class StudioSession:
             done: Future = Future()
             done.set_result(path)
             return done
-        return self._preview_pool().submit(self._background_thumbnail, generation_id)
+        return self._preview_pool().submit(THUMBNAIL, self._background_thumbnail, generation_id)
 
     def _background_thumbnail(self, generation_id: int) -> Path:
         self._yield_to_foreground()
@@ -971,14 +1014,13 @@ class StudioSession:
     def large_view(self, index: int, population: Population | None = None) -> tuple[Path, dict]:
         """The lightbox's large view of `index` (LARGE_VIEW pixels, the preview renderer with
         antialiasing, cached on disk) and its stats."""
-        with self._quiet:
-            self._foreground += 1
-        try:
-            return self._view(index, population, LARGE_VIEW, "large", msaa=4)
-        finally:
-            with self._quiet:
-                self._foreground -= 1
-                self._quiet.notify_all()
+        return self.large_view_job(index, population).done.result()
+
+    def large_view_job(self, index: int, population: Population | None = None) -> ViewJob:
+        """The large view of `index` as a job, started at once in a thread of its own unless it
+        is on disk or being made: the person waits for it, so the preview pool's deferred work
+        (previews not started, stats, thumbnails) waits while it is made."""
+        return self._view_job(index, population, LARGE_VIEW, "large", 4, False, foreground=True)
 
     def _yield_to_foreground(self) -> None:
         """In the preview pool: wait (at most FOREGROUND_WAIT) while a large view is made."""
@@ -1016,7 +1058,7 @@ class StudioSession:
                 left[0] -= 1
                 last = left[0] == 0
             if last and all(j.done.exception() is None for j in jobs):
-                self._preview_pool().submit(self._background_thumbnail, gid)
+                self._preview_pool().submit(THUMBNAIL, self._background_thumbnail, gid)
 
         for job in jobs:
             job.done.add_done_callback(one_done)
@@ -1029,8 +1071,19 @@ class StudioSession:
         return self._view_job(index, population, size, folder, msaa, pool=False).done.result()
 
     def _view_job(
-        self, index: int, population: Population | None, size, folder: str, msaa: int, pool: bool
+        self,
+        index: int,
+        population: Population | None,
+        size,
+        folder: str,
+        msaa: int,
+        pool: bool,
+        *,
+        foreground: bool = False,
     ) -> ViewJob:
+        """The job of a view: found on disk or being made, else started (`pool`: in the preview
+        pool, image before stats; else in the calling thread, or a thread of its own when the
+        person waits for it, `foreground`)."""
         population = population or self.population
         genome = population[index]
         state = self._state()  # the key and the work it names come from one snapshot
@@ -1049,39 +1102,79 @@ class StudioSession:
             job = self._jobs[png] = ViewJob()
         work = (job, index, population, tuple(size), msaa, state, png, meta)
         if pool:
-            self._preview_pool().submit(self._make_view, *work, background=True)
+            self._preview_pool().submit(IMAGE, self._pool_image, *work)
+        elif foreground:
+            with self._quiet:  # counted before the thread starts: no deferred job slips in
+                self._foreground += 1
+            threading.Thread(
+                target=self._foreground_view, args=work, name="studio-large", daemon=True
+            ).start()
         else:
             self._make_view(*work)
         return job
 
-    def _preview_pool(self) -> ThreadPoolExecutor:
+    def _preview_pool(self) -> _ViewPool:
         with self._lock:
             if self._pool is None:
-                self._pool = ThreadPoolExecutor(PREVIEW_WORKERS, thread_name_prefix="studio-view")
+                self._pool = _ViewPool(PREVIEW_WORKERS, "studio-view")
             return self._pool
 
-    def _make_view(
-        self, job: ViewJob, index, population, size, msaa, state, png, meta, background=False
-    ) -> None:
-        """Render a view to `png`, then measure its stats into `meta`; resolves `job`. A
-        `background` one (the preview pool's) lets the person's large views go first."""
+    def _foreground_view(self, *work) -> None:
         try:
-            if background:
-                self._yield_to_foreground()
-            a = self.assemblage(index, population, state=state, coverage=False)
+            self._make_view(*work)
+        finally:
+            with self._quiet:
+                self._foreground -= 1
+                self._quiet.notify_all()
+
+    def _pool_image(self, job: ViewJob, index, population, size, msaa, state, png, meta) -> None:
+        """The preview pool's first half of a view: its image; the stats are queued behind
+        every image waiting (a person wants to see the nine before their numbers)."""
+        self._yield_to_foreground()
+        a = self._draw_view(job, index, population, size, msaa, state, png)
+        if a is not None:
+            self._preview_pool().submit(STATS, self._pool_stats, job, a, state, png, meta)
+
+    def _pool_stats(self, job: ViewJob, a: Assemblage, state, png, meta) -> None:
+        self._yield_to_foreground()
+        self._measure_view(job, a, state, png, meta)
+
+    def _make_view(self, job: ViewJob, index, population, size, msaa, state, png, meta) -> None:
+        """Render a view to `png`, then measure its stats into `meta`; resolves `job`."""
+        a = self._draw_view(job, index, population, size, msaa, state, png)
+        if a is not None:
+            self._measure_view(job, a, state, png, meta)
+
+    def _draw_view(self, job: ViewJob, index, population, size, msaa, state, png):
+        """Render a view to `png` and resolve `job.image`; returns its assemblage (None after
+        an error, which `job` holds)."""
+        try:
+            with span("assemble", index=index, size=size[0]):
+                a = self.assemblage(index, population, state=state, coverage=False)
             background = state.settings.background
             model = None
             if state.settings.show_model and a.canvas.kind == "mesh":
                 model = self.canvas(state.input_id)  # the source model drawn under the objects
-            image = preview_image(a, size, background=background, msaa=msaa, model=model)
+            with span("draw", index=index, size=size[0], count=a.count):
+                image = preview_image(a, size, background=background, msaa=msaa, model=model)
             if background == "source":
                 image = behind_source(a, image, self.store.input_path(state.input_id))
             png.parent.mkdir(parents=True, exist_ok=True)
-            write_atomic(png, _png_bytes(image, fast=True))
-            job.image.set_result(png)  # shown now; the coverage follows
-            if background:
-                self._yield_to_foreground()
-            stats = {"count": a.count, "coverage": self._covered(a, state).coverage}
+            with span("png", index=index, size=size[0]):
+                write_atomic(png, _png_bytes(image, fast=True))
+            job.image.set_result(png)  # shown now; the stats follow
+            return a
+        except BaseException as e:
+            job.fail(e)
+            with self._lock:
+                self._jobs.pop(png, None)
+            return None
+
+    def _measure_view(self, job: ViewJob, a: Assemblage, state, png, meta) -> None:
+        """Measure a drawn view's stats (count, coverage) into `meta`; resolves `job.done`."""
+        try:
+            with span("coverage", count=a.count):
+                stats = {"count": a.count, "coverage": self._covered(a, state).coverage}
             write_atomic(meta, json.dumps(stats).encode())
             job.done.set_result((png, stats))
         except BaseException as e:
