@@ -154,6 +154,41 @@ void main() {
 
 
 _gl_pid: int | None = None  # the process that set up OpenGL
+_native: object = None  # the process' libGL through ctypes (False: none), see `_native_gl`
+
+
+def _native_gl():
+    """libGL's entry points through ctypes, which releases the GIL for each call, or None.
+
+    moderngl holds the GIL through a draw call and through the wait for the rasteriser
+    (reading pixels back, resolving MSAA): on llvmpipe that is the whole render, and the
+    studio's page (NiceGUI's event loop, in another thread) froze for as long. The same calls
+    made through ctypes let the other threads run meanwhile; the GL state is the one moderngl
+    set up (the context is current on the renderer's worker thread)."""
+    global _native
+    if _native is None:
+        import ctypes
+        import ctypes.util
+
+        try:
+            lib = ctypes.CDLL(ctypes.util.find_library("GL") or "libGL.so.1")
+            for name in ("glFinish", "glUseProgram", "glBindVertexArray"):
+                getattr(lib, name).restype = None
+            lib.glDrawElementsInstanced.restype = None
+            lib.glDrawElementsInstanced.argtypes = [
+                ctypes.c_uint,
+                ctypes.c_int,
+                ctypes.c_uint,
+                ctypes.c_void_p,
+                ctypes.c_int,
+            ]
+            _native = lib
+        except (OSError, AttributeError):
+            _native = False
+    return _native or None
+
+
+_GL_TRIANGLES, _GL_UNSIGNED_INT = 0x0004, 0x1405
 
 
 def create_context():
@@ -773,7 +808,7 @@ class PreviewRenderer:
                         ctx.enable(moderngl.CULL_FACE)
                     else:
                         ctx.disable(moderngl.CULL_FACE)
-                    vao.render(moderngl.TRIANGLES, vertices=n_indices, instances=count)
+                    self._draw_instances(vao, prog, n_indices, count)
                     vao.release()
                     start += count
                 if points is not None:
@@ -781,11 +816,34 @@ class PreviewRenderer:
             finally:
                 instances.release()
                 ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+        self._finish()  # the rasteriser's work, without the GIL
         if samples:
             ctx.copy_framebuffer(read, draw)
+            self._finish()
         pixels = read.read(components=3, alignment=1)
         self.renders += 1
         return np.frombuffer(pixels, np.uint8).reshape(height, width, 3)[::-1].copy()
+
+    def _draw_instances(self, vao, prog, n_indices: int, count: int) -> None:
+        """`vao.render(TRIANGLES, n_indices, instances=count)` (indexed, 32-bit), through
+        `_native_gl` where it can be: the vertex work runs in this thread, without the GIL."""
+        import moderngl
+
+        gl = _native_gl() if self._factory is create_context else None
+        if gl is None:
+            vao.render(moderngl.TRIANGLES, vertices=n_indices, instances=count)
+            return
+        gl.glUseProgram(prog.glo)
+        gl.glBindVertexArray(vao.glo)
+        gl.glDrawElementsInstanced(_GL_TRIANGLES, n_indices, _GL_UNSIGNED_INT, None, count)
+
+    def _finish(self) -> None:
+        """Wait for the queued GL work (without the GIL where `_native_gl` can)."""
+        gl = _native_gl() if self._factory is create_context else None
+        if gl is None:
+            self.ctx.finish()
+        else:
+            gl.glFinish()
 
     def _draw_model(self, source) -> None:
         """Draw the source model (key, arrays or None when the cached buffer is it) two-sided."""
