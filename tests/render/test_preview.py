@@ -442,3 +442,15 @@ def test_cli_sheet(tmp_path):
     assert Image.open(tmp_path / "sheet.png").size == (10 + 3 * 106, 10 + 28 + 3 * (72 + 22 + 10))
     r = cli("sheet", tmp_path / "missing", "--out", tmp_path / "s.png")
     assert r.exit_code == 1 and "no such population folder" in r.output
+
+
+def test_draws_without_the_gil_match_moderngl(wavy, monkeypatch):
+    """The draw calls and rasteriser waits made through ctypes (`_native_gl`, which releases
+    the GIL) give the same pixels as moderngl's own calls, with and without MSAA."""
+    if preview_module._native_gl() is None:
+        pytest.skip("no libGL to call through ctypes")
+    native = [render_preview(wavy, (160, 120)), render_preview(wavy, (640, 480), msaa=4)]
+    monkeypatch.setattr(preview_module, "_native", False)
+    plain = [render_preview(wavy, (160, 120)), render_preview(wavy, (640, 480), msaa=4)]
+    for a, b in zip(native, plain, strict=True):
+        np.testing.assert_array_equal(a, b)
