@@ -221,11 +221,16 @@ async def breeding_page():
 
 
 def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
-    """The nine previews with their toggles and the controls beside them; `redraw` draws them
-    again in place (no page load) when undo changes the generation on screen."""
+    """The nine previews with their toggles and the controls beside them. Another generation
+    of the same size (next generation, undo, a jump) is shown by `show` in these elements: new
+    image sources and texts, no new page or body (which kept the page's event loop and the
+    browser busy for most of a second); `redraw` draws the body again for another size."""
     cards = {}
     then = s.chosen_then()
     population = s.population
+    # what the cards show: its population, a token that outdated preview loads compare with,
+    # and `quiet` while `show` sets controls (their handlers then change nothing)
+    view = {"population": population, "token": 0, "quiet": False}
     title.set_text(f"generation {population.generation}")
 
     def refresh_marks():
@@ -269,12 +274,67 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
 
     @notify_errors
     def toggle(i, keep=False):
-        if i < len(population):
+        if i < len(view["population"]):
             (s.toggle_keep if keep else s.toggle_parent)(i)
             refresh_marks()
 
     lightbox = Lightbox(s, population, on_change=lambda: refresh_marks())
     style = preview_style(s)
+
+    shown = {}  # index -> (image, stats label, box of its "chosen then" badge)
+
+    def then_badge(i: int, then: dict) -> None:
+        if i in then["parents"] or i in then["keep"]:
+            ui.badge(
+                "chosen then" if i in then["parents"] else "kept then",
+                color="grey-7",
+            ).props(f"data-testid=chosen-then-{i}").tooltip(
+                "chosen when this generation was bred from before"
+            )
+
+    def show(population) -> None:
+        """Show `population` (the session's current generation) in the cards drawn."""
+        view["population"] = population
+        view["token"] += 1
+        token = view["token"]
+        title.set_text(f"generation {population.generation}")
+        lightbox.population = population
+        then = s.chosen_then()
+        for i, (image, stats, then_box) in shown.items():
+            cached = s.cached_preview(i, population)
+            image.set_source(STUDIO.file_url(cached) if cached else PLACEHOLDER)
+            stats.set_text(f"#{i} · rendering…")
+            then_box.clear()
+            with then_box:
+                then_badge(i, then)
+            asyncio.create_task(
+                load_preview(
+                    s, i, image, stats, population, current=lambda t=token: view["token"] == t
+                )
+            )
+        controls.clear()
+        with controls:
+            breeding_controls(s, population)
+        about.set_text(about_text())
+        view["quiet"] = True
+        try:
+            for c, box in boxes.items():
+                box.set_value(c not in s.selection.locked)
+            rep = s.selection.replicate
+            rep_from.set_value(rep[0] if rep else -1)
+            rep_chrom.set_value(rep[1] if rep else "rotation")
+        finally:
+            view["quiet"] = False
+        refresh_marks()
+
+    def show_current() -> None:
+        if len(s.population) == len(shown):
+            show(s.population)
+        else:
+            redraw()
+
+    def about_text() -> str:
+        return f"input · {len(s.history())} generations · keys 1–9 parent, shift+1–9 keep, u undo"
 
     with ui.row().classes("w-full items-start no-wrap gap-4"):
         with ui.grid(columns=3).classes("gap-2"):
@@ -309,13 +369,8 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
                             .mark(f"stats-{i}")
                         )
                         ui.space()
-                        if i in then["parents"] or i in then["keep"]:
-                            ui.badge(
-                                "chosen then" if i in then["parents"] else "kept then",
-                                color="grey-7",
-                            ).props(f"data-testid=chosen-then-{i}").tooltip(
-                                "chosen when this generation was bred from before"
-                            )
+                        with ui.element("span") as then_box:
+                            then_badge(i, then)
                         parent_box = (
                             ui.checkbox("parent", on_change=lambda e, i=i: set_parent(i, e.value))
                             .props(f"dense dark size=sm color=amber data-testid=parent-{i}")
@@ -335,6 +390,7 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
                             f"open-{i}"
                         ).tooltip("open: visualiser, 3D view, downloads, final render")
                 cards[i] = (card, parent_box, keep_box)
+                shown[i] = (image, stats, then_box)
                 asyncio.create_task(load_preview(s, i, image, stats, population))
         with ui.column().classes("gap-2 w-72 shrink-0"):
             chosen = ui.label().classes("text-sm").props("data-testid=chosen").mark("chosen")
@@ -350,8 +406,8 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
                 finally:
                     breed_button.props(remove="loading")
                     breed_button.enable()
-                with trace.span("redraw"):
-                    redraw()  # in place: no page load; the new previews are already being made
+                with trace.span("show"):
+                    show_current()  # in place; the new previews are already being made
 
             @notify_errors
             def undo():
@@ -361,7 +417,8 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
                     refresh_marks()
                     ui.notify("selection change undone")
                 elif kind is not None:
-                    redraw()  # the previous generation, its previews cached
+                    with trace.span("show"):
+                        show_current()  # the previous generation, its previews cached
 
             with ui.row().classes("gap-2 items-center"):
                 breed_button = (
@@ -380,12 +437,15 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
                 .props("outline dense data-testid=compare")
                 .tooltip("2–4 parents side by side with the input")
             )
-            breeding_controls(s, population)
+            with ui.column().classes("gap-2 w-full") as controls:
+                breeding_controls(s, population)
             ui.label("chromosomes that evolve (this generation)").classes("font-bold text-sm")
             evolving = [c for c in CHROMOSOMES if c not in s.selection.locked]
 
             @notify_errors
             def set_evolving(_=None):
+                if view["quiet"]:
+                    return
                 s.set_evolving([c for c, box in boxes.items() if box.value])
                 refresh_marks()
 
@@ -417,6 +477,8 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
 
             @notify_errors
             def set_replicate(_=None):
+                if view["quiet"]:
+                    return
                 s.set_replicate(
                     None if rep_from.value in (-1, None) else int(rep_from.value), rep_chrom.value
                 )
@@ -445,10 +507,7 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
                 ui.image(source_url(s)).classes("w-24").props(
                     "fit=contain no-transition data-testid=source"
                 ).tooltip("the input")
-                ui.label(
-                    f"input · {len(s.history())} generations · keys 1–9 parent, "
-                    "shift+1–9 keep, u undo"
-                ).classes("text-xs text-slate-500")
+                about = ui.label(about_text()).classes("text-xs text-slate-500")
     keys.update(toggle=toggle, undo=undo)
     refresh_marks()
 
@@ -702,17 +761,24 @@ class Lightbox:
             set_img(img, STUDIO.file_url(await asyncio.wrap_future(job.image)))
 
 
-async def load_preview(s: StudioSession, i: int, image, stats, population) -> None:
+async def load_preview(
+    s: StudioSession, i: int, image, stats, population, current=lambda: True
+) -> None:
     """Make (or fetch from the cache) one preview in the session's preview pool; show the
-    image as soon as it is written, its stats when they are measured."""
+    image as soon as it is written, its stats when they are measured (unless the card shows
+    another generation by then: `current()` false)."""
     try:
         job = s.preview_job(i, population)
         path = await asyncio.wrap_future(job.image)
+        if not current():
+            return
         url = STUDIO.file_url(path)
         if image._props.get("src") != url:
             image.set_source(url)
         trace.event("preview-shown", index=i)
         path, info = await asyncio.wrap_future(job.done)
+        if not current():
+            return
         stats.set_text(f"#{i} · {info['count']:,} objects · {info['coverage']:.0%}")
     except AssemblageError as e:
         stats.set_text(f"#{i} · {e}")

@@ -66,6 +66,9 @@ SUGGEST_AFTER = 2
 #: (the drawing itself is served one at a time by the preview renderer's OpenGL thread); few
 #: enough that the page's own thread stays responsive while nine previews are made.
 PREVIEW_WORKERS = 2
+#: Assemblages a session keeps in memory (the newest): at most this many, of at most this many
+#: objects in all (~66 bytes each: 64 assemblages of a million objects were 4 GB).
+CACHED_ASSEMBLAGES, CACHED_OBJECTS = 64, 12_000_000
 #: Longest a preview-pool job waits for the person's large views to finish before it goes on.
 FOREGROUND_WAIT = 10.0
 #: Priorities of the preview pool's work (lower first; in the order submitted within one):
@@ -651,9 +654,9 @@ class StudioSession:
 
     def warm(self) -> None:
         """Do now what the first "next generation" would otherwise wait for: open the canvas
-        and the library, make the OpenGL context, and build the Breeder from the store (its
-        generations' features, for an old store). Safe to run in a background thread; errors
-        are left for the person's first action to show."""
+        and the library, assemble once at the session's grid size, make the OpenGL context,
+        and build the Breeder from the store (its generations' features, for an old store).
+        Safe to run in a background thread; errors are left for the person's first action."""
         with span("warm"):
             self._warm()
 
@@ -661,6 +664,10 @@ class StudioSession:
         try:
             self.canvas()
             self.library()
+            # the first assembly at a grid size builds its tables (most of a second at n =
+            # 1024); the first individual's assemblage is kept for its large view
+            if len(self.population):
+                self.assemblage(0, coverage=False)
             from assemblage.render.preview import default_renderer
 
             try:
@@ -933,9 +940,14 @@ class StudioSession:
             coverage=coverage,
         )
         with self._lock:
-            if len(self._assemblages) > 64:
-                self._assemblages.clear()
-            self._assemblages[key] = a
+            self._assemblages.pop(key, None)
+            self._assemblages[key] = a  # the newest last; the oldest go first
+            cached = list(self._assemblages.values())
+            total = sum(x.count for x in cached)
+            for old in list(self._assemblages)[:-1]:
+                if len(self._assemblages) <= CACHED_ASSEMBLAGES and total <= CACHED_OBJECTS:
+                    break
+                total -= self._assemblages.pop(old).count
         return a
 
     def _covered(self, a: Assemblage, state: _State | None = None) -> Assemblage:
@@ -1160,8 +1172,9 @@ class StudioSession:
             if background == "source":
                 image = behind_source(a, image, self.store.input_path(state.input_id))
             png.parent.mkdir(parents=True, exist_ok=True)
-            with span("png", index=index, size=size[0]):
-                write_atomic(png, _png_bytes(image, fast=True))
+            with span("png", index=index, size=size[0]):  # a large view stored: it is waited for
+                level = 0 if tuple(size) == LARGE_VIEW else 1
+                write_atomic(png, _png_bytes(image, level=level))
             job.image.set_result(png)  # shown now; the stats follow
             return a
         except BaseException as e:
@@ -1220,8 +1233,11 @@ class StudioSession:
             genome.save(path)
         elif suffix == ".png":
             last = self.last_render(index, population)
-            src = last["path"] if last is not None else self.large_view(index, population)[0]
-            write_atomic(path, src.read_bytes())
+            if last is not None:
+                write_atomic(path, last["path"].read_bytes())
+            else:  # the large view, kept stored (uncompressed) for the lightbox: compressed
+                with Image.open(self.large_view(index, population)[0]) as im:
+                    write_atomic(path, _png_bytes(np.asarray(im.convert("RGB"))))
         elif suffix == ".gif":
             return self.turntable(index, population)
         elif suffix == ".pov":
@@ -1724,11 +1740,14 @@ def _picks(choices: dict) -> dict | None:
     }
 
 
-def _png_bytes(image: np.ndarray, *, fast: bool = False) -> bytes:
+def _png_bytes(image: np.ndarray, *, fast: bool = False, level: int | None = None) -> bytes:
     """PNG bytes of an (H, W, 3) uint8 image; `fast` (previews, made while a person waits)
-    compresses at zlib level 1, about five times faster for files a third larger."""
+    compresses at zlib level 1, about five times faster for files a third larger; `level`
+    sets the zlib level (0: stored, what a large view is written as: 1280×960 at level 1
+    took 0.4–0.7 s of the lightbox's wait, stored 0.1–0.2 s)."""
     buffer = io.BytesIO()
-    Image.fromarray(image).save(buffer, format="PNG", compress_level=1 if fast else 6)
+    level = (1 if fast else 6) if level is None else int(level)
+    Image.fromarray(image).save(buffer, format="PNG", compress_level=level)
     return buffer.getvalue()
 
 
