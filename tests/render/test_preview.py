@@ -449,7 +449,12 @@ def test_draws_without_the_gil_match_moderngl(wavy, monkeypatch):
     the GIL) give the same pixels as moderngl's own calls, with and without MSAA."""
     if preview_module._native_gl() is None:
         pytest.skip("no libGL to call through ctypes")
+    calls = []
+    real = preview_module._native_gl
+    monkeypatch.setattr(preview_module, "_native_gl", lambda: calls.append(1) or real())
     native = [render_preview(wavy, (160, 120)), render_preview(wavy, (640, 480), msaa=4)]
+    assert calls and default_renderer()._native_ok  # the shared renderer draws through ctypes
+    monkeypatch.setattr(preview_module, "_native_gl", real)
     monkeypatch.setattr(preview_module, "_native", False)
     plain = [render_preview(wavy, (160, 120)), render_preview(wavy, (640, 480), msaa=4)]
     for a, b in zip(native, plain, strict=True):

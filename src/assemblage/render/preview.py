@@ -536,6 +536,7 @@ class PreviewRenderer:
         self._model: tuple | None = None  # (the model object, its vertex buffer, vertex count)
         self.renders = 0
         self.contexts_created = 0
+        self._native_ok = False  # whether `_native_gl` may draw in the context (`_ensure`)
 
     # The public methods hand their work to the worker thread and wait for it.
     def render(
@@ -609,6 +610,10 @@ class PreviewRenderer:
             return
         ctx = self._factory()
         self.contexts_created += 1
+        import moderngl
+
+        # a moderngl context is current on this thread: libGL's calls reach it
+        self._native_ok = isinstance(ctx, moderngl.Context)
         for two_sided in (False, True):
             head = "#version 330\n" + ("#define TWO_SIDED\n" if two_sided else "")
             self._programs[two_sided] = ctx.program(
@@ -829,7 +834,7 @@ class PreviewRenderer:
         `_native_gl` where it can be: the vertex work runs in this thread, without the GIL."""
         import moderngl
 
-        gl = _native_gl() if self._factory is create_context else None
+        gl = _native_gl() if self._native_ok else None
         if gl is None:
             vao.render(moderngl.TRIANGLES, vertices=n_indices, instances=count)
             return
@@ -839,7 +844,7 @@ class PreviewRenderer:
 
     def _finish(self) -> None:
         """Wait for the queued GL work (without the GIL where `_native_gl` can)."""
-        gl = _native_gl() if self._factory is create_context else None
+        gl = _native_gl() if self._native_ok else None
         if gl is None:
             self.ctx.finish()
         else:
