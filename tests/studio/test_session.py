@@ -527,3 +527,24 @@ def test_a_large_view_never_waits_for_itself_and_previews_come_before_stats(tmp_
     assert kinds.index("stats") == len(jobs)
     assert sorted(o[1] for o in order if o[0] == "image") == list(range(len(jobs)))
     store.close()
+
+
+def test_the_trace_is_off_unless_named_and_then_times_each_view(tmp_path, monkeypatch):
+    from assemblage.studio import trace
+
+    monkeypatch.delenv(trace.TRACE_ENV, raising=False)
+    with trace.span("nothing"):
+        pass
+    path = tmp_path / "trace.txt"
+    monkeypatch.setenv(trace.TRACE_ENV, str(path))
+    monkeypatch.setattr(trace, "_file", None)
+    store = Store(tmp_path / "data")
+    s = StudioSession.open(store, "t", settings=StudioSettings(n=16, seed=2, preview=(48, 36)))
+    s.preview_path(0)
+    store.close()
+    trace._file.close()
+    monkeypatch.setattr(trace, "_file", None)
+    lines = path.read_text().splitlines()
+    spans = [line.split()[2] for line in lines]
+    assert spans == ["assemble", "draw", "png", "coverage"]
+    assert all(float(line.split()[3]) >= 0 for line in lines)

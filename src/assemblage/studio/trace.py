@@ -3,8 +3,8 @@
 Off unless `$ASSEMBLAGE_STUDIO_TRACE` names a file: then every `span` (breeding, each view's
 assembly, drawing, PNG encoding, stats) and every stall of the page's event loop longer than
 `LAG` seconds is appended to it as one line, `<unix time> <thread> <what> <seconds> <fields>`,
-so the server's lines can be laid beside the browser's clock (`bench_studio.py --trace`).
-"""
+so the server's lines can be laid beside the browser's clock (the servers `bench_studio.py`
+starts inherit the variable)."""
 
 from __future__ import annotations
 
