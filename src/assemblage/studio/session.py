@@ -674,10 +674,6 @@ class StudioSession:
         try:
             self.canvas()
             self.library()
-            # the first assembly at a grid size builds its tables (most of a second at n =
-            # 1024); the first individual's assemblage is kept for its large view
-            if len(self.population):
-                self.assemblage(0, coverage=False)
             from assemblage.render.preview import default_renderer
 
             try:
@@ -685,7 +681,11 @@ class StudioSession:
             except AssemblageError:  # no OpenGL: previews fall back to POV-Ray drafts
                 pass
             if not self.settings.breeding().is_paper:
-                self.breeder()
+                self.breeder()  # first: the first breed waits for it
+            # the first assembly at a grid size builds its tables (most of a second at n =
+            # 1024); the first individual's assemblage is kept for its large view
+            if len(self.population):
+                self.assemblage(0, coverage=False)
         except Exception:  # noqa: BLE001 (shown by the action that needs it)
             pass
 
