@@ -1522,6 +1522,36 @@ def settings_editor(s: StudioSession) -> None:
     ui.button("new random population", on_click=restart).props("outline")
 
 
+class ImmutableFiles:
+    """ASGI middleware: the store's files fetched by a versioned URL (`Studio.file_url`:
+    `/files/…?v=<mtime>`, a new URL whenever the file changes) may be kept by the browser for
+    good. Without it every undo, jump or reload revalidated each preview (nine requests)."""
+
+    CACHE = b"public, max-age=31536000, immutable"
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        versioned = (
+            scope["type"] == "http"
+            and scope.get("method") == "GET"
+            and scope.get("path", "").startswith("/files/")
+            and b"v=" in scope.get("query_string", b"")
+        )
+        if not versioned:
+            await self.app(scope, receive, send)
+            return
+
+        async def send_cached(message):
+            if message["type"] == "http.response.start" and message.get("status") in (200, 206):
+                headers = [(k, v) for k, v in message.get("headers", []) if k != b"cache-control"]
+                message = {**message, "headers": [*headers, (b"cache-control", self.CACHE)]}
+            await send(message)
+
+        await self.app(scope, receive, send_cached)
+
+
 def register_pages(studio: Studio) -> None:
     """Register the studio's pages and its file route with NiceGUI (no side effects at import)."""
     global STUDIO
@@ -1574,6 +1604,7 @@ def serve(
     register_pages(Studio(Path(folder), session, input_path, scheduler=scheduler))
     if trace.enabled():
         app.on_startup(lambda: asyncio.create_task(trace.watch_loop()))
+    app.add_middleware(ImmutableFiles)
     app.add_middleware(StudioGuard, access=access or StudioAccess.for_listening(host))
     ui.run(
         host=host,
