@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import threading
 import time
 from pathlib import Path
 
@@ -496,3 +497,54 @@ def test_the_preview_pool_waits_while_a_large_view_is_made(tmp_path):
     path, large = s.large_view(1)  # made at once, and the counter is back to zero after it
     assert path.exists() and s._foreground == 0
     store.close()
+
+
+def test_a_large_view_never_waits_for_itself_and_previews_come_before_stats(tmp_path, monkeypatch):
+    import assemblage.studio.session as module
+
+    monkeypatch.setattr(module, "FOREGROUND_WAIT", 600.0)  # a wait would outlast the test
+    store = Store(tmp_path / "data")
+    s = StudioSession.open(store, "pool", settings=StudioSettings(n=24, seed=5, preview=(64, 48)))
+    done = []
+    worker = threading.Thread(target=lambda: done.append(s.large_view(2)), daemon=True)
+    worker.start()
+    worker.join(timeout=120)
+    assert done and done[0][0].exists() and done[0][1]["coverage"] is not None
+    assert s._foreground == 0
+    order = []
+    real_draw, real_measure = s._draw_view, s._measure_view
+    monkeypatch.setattr(
+        s, "_draw_view", lambda job, i, *a: (order.append(("image", i)), real_draw(job, i, *a))[1]
+    )
+    monkeypatch.setattr(
+        s, "_measure_view", lambda *a: (order.append(("stats",)), real_measure(*a))[1]
+    )
+    jobs = s.start_previews()
+    for job in jobs:
+        job.done.result(timeout=120)
+    kinds = [o[0] for o in order]
+    # every image is started before the first stats are measured
+    assert kinds.index("stats") == len(jobs)
+    assert sorted(o[1] for o in order if o[0] == "image") == list(range(len(jobs)))
+    store.close()
+
+
+def test_the_trace_is_off_unless_named_and_then_times_each_view(tmp_path, monkeypatch):
+    from assemblage.studio import trace
+
+    monkeypatch.delenv(trace.TRACE_ENV, raising=False)
+    with trace.span("nothing"):
+        pass
+    path = tmp_path / "trace.txt"
+    monkeypatch.setenv(trace.TRACE_ENV, str(path))
+    monkeypatch.setattr(trace, "_file", None)
+    store = Store(tmp_path / "data")
+    s = StudioSession.open(store, "t", settings=StudioSettings(n=16, seed=2, preview=(48, 36)))
+    s.preview_path(0)
+    store.close()
+    trace._file.close()
+    monkeypatch.setattr(trace, "_file", None)
+    lines = path.read_text().splitlines()
+    spans = [line.split()[2] for line in lines]
+    assert spans == ["assemble", "draw", "png", "coverage"]
+    assert all(float(line.split()[3]) >= 0 for line in lines)
