@@ -339,3 +339,70 @@ def test_screening_on_an_unhashable_canvas(canvas):
     b = Breeder(odd, n=64, settings=FAST, seed=2)
     want = Breeder(canvas, n=64, settings=FAST, seed=2)
     assert b.start() == want.start()
+
+
+def test_kinds_changed_on_the_same_footprints_are_no_near_duplicate(canvas):
+    """Cubes turned to spheres where they stood look different to a person: screening keeps
+    such an offspring (the footprints alone would call it a near-duplicate of its parent)."""
+    from assemblage import Genome
+    from assemblage.breeder import MIX, look_distances
+
+    texts = {"type": "0.1", "rotation": "x", "size": "0.8", "x": "x", "y": "y"}
+    cubes = Genome.from_texts(texts)
+    spheres = Genome.from_texts({**texts, "type": "0.5"})
+    b = Breeder(canvas, n=64, settings=FAST, seed=1)
+    a, c = b._screen([cubes, spheres])
+    assert np.count_nonzero(a.raster != c.raster) / a.raster.size < FAST.distinct
+    assert a.mix[0] == 1.0 and c.mix[1] == 1.0
+    assert look_distances([a], [c])[0, 0] >= MIX
+    assert b._viable(c, [a])
+    assert not b._viable(c, [c])
+
+
+def test_swaps_only_add_to_the_spread(canvas):
+    """The exploration slots' swaps never lower the sum of pairwise distances of the shown."""
+    from assemblage.breeder import Screened, look_distances
+
+    rng = np.random.default_rng(4)
+    b = Breeder(canvas, n=64, settings=FAST, seed=1)
+    for trial in range(5):
+        pool = [
+            Screened(None, 0.5, 100, rng.random(64 * 64) < rng.uniform(0.1, 0.9), None, mix)
+            for mix in rng.dirichlet(np.ones(8), size=30)
+        ]
+        shown = pool[:2]
+        pool = pool[2:]
+        d = look_distances(pool, pool)
+        to_shown = look_distances(pool, shown)
+        start = list(rng.choice(len(pool), 7, replace=False))
+        out = b._swap(start, 1, d, d, to_shown, to_shown)
+        assert out[:1] == start[:1] and len(set(out)) == 7
+
+        def spread(idx, d=d, to_shown=to_shown):
+            return d[np.ix_(idx, idx)].sum() / 2 + to_shown[idx].sum()
+
+        assert spread(out) >= spread(start) - 1e-9
+        assert trial or spread(out) > spread(start)  # random starts leave room to improve
+
+
+def test_offspring_vary_one_chromosome_and_transpose(canvas):
+    """The pool holds offspring that vary a single chromosome of a parent, and wild ones with
+    x and y exchanged; the user's locks still hold for all of them."""
+    from assemblage import CHROMOSOMES
+
+    seen: list = []
+    b = Breeder(canvas, n=64, settings=FAST, seed=6)
+    pop = b.start()
+    original = b._screen
+
+    def spy(genomes, **kw):
+        seen.extend(genomes)
+        return original(genomes, **kw)
+
+    b._screen = spy
+    b.next([0, 1], keep=[0], lock=["rotation"])
+    parents = [pop[0], pop[1]]
+    assert all(g["rotation"] in (p["rotation"] for p in parents) for g in seen)
+    one = [g for g in seen if any(sum(g[c] != p[c] for c in CHROMOSOMES) == 1 for p in parents)]
+    assert one, "no offspring varying one chromosome"
+    assert any("transpose" in g.meta.get("operator", "") for g in seen)

@@ -3,10 +3,14 @@
 A `Breeder` owns the tree of generations of one run. Each step breeds many candidates from the
 person's choices (the paper's operators, `Population.breed`), screens them on a cheap
 low-resolution assembly (enough coverage and objects, no near-duplicate of a parent, a kept
-individual or another candidate), and shows the nine that spread out most over the pool
-(farthest-point on their footprint rasters). Once the person has picked in a few generations, a
-small preference model fitted to the picks (chosen vs shown-but-not-chosen) ranks the pool, and
-the best-ranked are shown beside at least `explore` exploration slots ("suggest").
+individual or another candidate, by footprints and kinds), and shows the nine that spread out
+most over the pool (farthest-point on their footprint rasters, refined by swaps). The pool mixes
+three kinds of offspring: varied in every chromosome, in one chromosome only (a change of one
+aspect a person can judge), and wild ones (stronger variation, half with x and y exchanged), for
+the exploration slots. Once the person has picked in a few generations, a small preference
+model fitted to the picks (chosen vs shown-but-not-chosen) ranks the pool, and those it expects
+to please more than the best kept one are shown beside at least `explore` exploration slots
+("suggest").
 
 Everything is driven by seeded generators and bounded by candidate counts, never by time, so the
 same seed gives the same generation on any machine. With `BreedingSettings.paper()` a Breeder is
@@ -29,7 +33,7 @@ from assemblage.canvas.base import CanvasInfo
 from assemblage.errors import EvolutionError
 from assemblage.evolution import DEFAULT_SIZE, BreedingSettings, Population
 from assemblage.footprint import canvas_rectangle, footprint_raster
-from assemblage.genome import Genome, evaluate_genomes
+from assemblage.genome import CHROMOSOMES, Genome, evaluate_genomes
 from assemblage.library import ObjectLibrary
 from assemblage.sampling import Bilinear
 
@@ -41,7 +45,7 @@ RASTER = 64
 MARGIN = 1.25
 #: Screening stops once the pool holds this many viable candidates per shown slot (or the
 #: pool is full, or the candidate budget is spent): a count, so a seed replays exactly.
-ENOUGH = 2
+ENOUGH = 3
 #: Generation 0 may screen this multiple of `BreedingSettings.candidates`.
 START = 4
 #: Side of the map of UV stretch that mesh screening looks objects up in (cells).
@@ -50,11 +54,25 @@ STRETCH = 256
 #: shown one, counted in full from SPREAD_AT share of differing cells).
 SPREAD = 0.3
 SPREAD_AT = 0.25
+#: Rounds of single swaps (per shown slot) that refine the exploration slots (`_swap`).
+SWAPS = 2
 #: Strength added per consecutive generation in which the person liked only individuals kept
 #: from before (nothing new pleased: vary more), up to wild.
 STALL_STEP = 0.1
+#: Strength added for the wild third of the offspring (`Breeder.next`).
+WILD = 0.4
+#: Share of the wild offspring whose x and y chromosomes trade places (`_transposed`).
+TRANSPOSE = 0.5
+#: Generations whose screenings `Breeder` keeps (parents and kept ones are not measured again).
+CACHED = 3
 #: Largest number of library kinds the type-mix features distinguish.
 KINDS = 8
+#: Weight of the kind mix in how different two candidates look (`look_distances`): all
+#: cubes against all spheres counts as this share of differing footprint cells.
+MIX = 0.25
+#: Weight of the kind mix in the spread of the shown (`Breeder._spread`): none, the nine
+#: spread over their footprints (the kinds count only against near-duplicates).
+SPREAD_MIX = 0.0
 #: Names of the phenotype features, in the order of `Screened.features`.
 FEATURES: tuple[str, ...] = (
     "coverage",
@@ -99,6 +117,8 @@ class Screened:
     raster : (RASTER², ) bool — its footprint cells (UV space on a mesh).
     features : (len(FEATURES),) float64 — its phenotype features, computed on first use (most
         rejected candidates never need them).
+    mix : (KINDS,) float64 — share of its objects of each library kind (what a person sees of
+        the type chromosome, which the footprints barely show), or None.
     """
 
     genome: Genome
@@ -106,6 +126,7 @@ class Screened:
     objects: int
     raster: np.ndarray = field(repr=False)
     measure: Callable[[], np.ndarray] | None = field(default=None, repr=False, compare=False)
+    mix: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @cached_property
     def features(self) -> np.ndarray:
@@ -181,6 +202,7 @@ class Breeder:
         self.avg_window = int(avg_window)
         self.nodes: list[Node] = []
         self._look: dict | None = None
+        self._cache: dict[Genome, Screened] = {}
         self.current: int | None = None
 
     # -- the tree ----------------------------------------------------------------------------
@@ -289,12 +311,14 @@ class Breeder:
             return self.nodes[self._add(Node(pop, self.current, picks))].population
 
         stalled = self._stalled(picks)
-        if s.strength is not None and stalled:
-            vary = strength_settings(
-                replace(s, strength=min(1.0, s.strength + STALL_STEP * stalled))
-            )
-        else:
-            vary = strength_settings(s)
+        level = None if s.strength is None else min(1.0, s.strength + STALL_STEP * stalled)
+        vary = strength_settings(s if level is None else replace(s, strength=level))
+        # the wild third of the offspring (for the exploration slots to spread over)
+        wild = (
+            None
+            if level is None
+            else strength_settings(replace(s, strength=min(1.0, level + WILD)))
+        )
         # The first call checks the choices (and raises their errors) before any screening.
         first = parent.breed(
             select, keep=keep, lock=lock, replicate=replicate, seed=seed, settings=vary
@@ -304,6 +328,23 @@ class Breeder:
         rng = np.random.default_rng(seed)
         seen = set(parent.individuals)
         pending = [g for g in first if g.meta.get("operator") != "keep"]
+
+        free = [c for c in CHROMOSOMES if c not in set(lock)]
+        swap_xy = "x" in free and "y" in free and replicate is None
+        if replicate is not None or len(free) < 2 or not select:
+            free = []  # replication or a single free chromosome: nothing to focus on
+
+        def offspring(count: int, focus: str | None, settings=vary) -> list[Genome]:
+            more = parent.breed(
+                select,
+                keep=keep,
+                lock=list(lock) + [c for c in free if c != focus] if focus else lock,
+                replicate=replicate,
+                seed=int(rng.integers(2**63)),
+                size=len(kept) + max(count, 1),
+                settings=settings,
+            )
+            return [g for g in more if g.meta.get("operator") != "keep"]
 
         def batch(count: int) -> list[Genome]:
             out = []
@@ -316,25 +357,37 @@ class Breeder:
                         out.append(g)
                 if len(out) == count:
                     break
+                need = count - len(out)
+                # a third varies every chromosome at once; a third only one (drawn per call):
+                # an offspring that changes one aspect (the kinds, the sizes, the layout) and
+                # keeps the rest is what a person can judge and the model learn from; a third
+                # varies wildly (WILD stronger), for the exploration slots to spread over
+                focused = need // 3 if free else 0
+                bold = need // 3 if wild is not None else 0
                 try:
-                    more = parent.breed(
-                        select,
-                        keep=keep,
-                        lock=lock,
-                        replicate=replicate,
-                        seed=int(rng.integers(2**63)),
-                        size=len(kept) + max(count, 1),
-                        settings=vary,
-                    )
+                    pending = offspring(need - focused - bold, None)
                 except EvolutionError:
                     break
-                pending = [g for g in more if g.meta.get("operator") != "keep"]
+                try:  # one chromosome alone may not make enough distinct ones: no matter
+                    if focused:
+                        pending += offspring(focused, free[int(rng.integers(len(free)))])
+                    if bold:
+                        pending += [
+                            _transposed(g) if swap_xy and rng.random() < TRANSPOSE else g
+                            for g in offspring(bold, None, wild)
+                        ]
+                except EvolutionError:
+                    pass
             return out
 
         parents = [parent.individuals[i] for i in dict.fromkeys(picks["select"])]
-        kept_seen = self._screen(kept)
+        kept_seen = self._screen(kept, cached=True)
         shown, report, features = self._choose(
-            batch, self._screen(parents) + kept_seen, kept_seen, ranked=True, room=room
+            batch,
+            self._screen(parents, cached=True) + kept_seen,
+            kept_seen,
+            ranked=True,
+            room=room,
         )
         report["stalled"] = stalled
         if s.strength is not None:
@@ -385,14 +438,13 @@ class Breeder:
         pool: list[Screened] = []
         rejected: list[Screened] = []
         screened = 0
-        ref_rasters = [r.raster for r in reference]
         while len(pool) < want and screened < budget:
             genomes = batch(min(max(want - len(pool), room, 9), budget - screened))
             if not genomes:
                 break
             screened += len(genomes)
             for c in self._screen(genomes):
-                if s.screen and not self._viable(c, ref_rasters + [p.raster for p in pool]):
+                if s.screen and not self._viable(c, list(reference) + pool):
                     rejected.append(c)
                 else:
                     pool.append(c)
@@ -415,31 +467,51 @@ class Breeder:
             "learnt": model is not None,
         }
         picked = [pool[i] for i in chosen]
+        self._remember(picked + list(shown_already))
         return [c.genome for c in picked], report, [c.features for c in picked]
+
+    def _remember(self, shown: list[Screened]) -> None:
+        """Keep the screenings of a generation's individuals for the next steps (`_screen`'s
+        cache), those of the last CACHED generations."""
+        for c in shown:  # the newest last: the oldest go first
+            self._cache.pop(c.genome, None)
+            self._cache[c.genome] = c
+        while len(self._cache) > CACHED * self.size:
+            del self._cache[next(iter(self._cache))]
 
     def _viable(self, c: Screened, others: list[np.ndarray]) -> bool:
         s = self.settings
         if c.coverage < s.min_coverage * MARGIN or c.objects < s.min_objects:
             return False
         if others:  # share of differing cells, counted on the booleans (no float matmul)
-            d = np.count_nonzero(np.stack(others) != c.raster, axis=1) / c.raster.size
+            d = np.count_nonzero(np.stack([o.raster for o in others]) != c.raster, axis=1)
+            d = d / c.raster.size
+            if c.mix is not None:
+                mixes = np.stack([_mix_of(o) for o in others])
+                d = d + MIX * 0.5 * np.abs(mixes - c.mix).sum(1)
             if (d < s.distinct).any():
                 return False
         return True
 
     def _spread(self, pool: list[Screened], room: int, shown: list[Screened], model):
-        """Indices of `room` pool members: the model's best first (all but `explore` slots),
-        then farthest-point over the footprints from everything shown so far."""
+        """Indices of `room` pool members: the model's best first (those it expects to please
+        more than the best kept one, at most all but `explore` slots), then farthest-point over
+        the footprints from everything shown so far, refined by swaps (`_swap`). Near-duplicates
+        of a shown one (by `look_distances`: footprints and kinds) come last."""
         if room <= 0 or not pool:
             return []
         if self.settings.pool == 0:
             return list(range(min(room, len(pool))))
-        rasters = np.stack([c.raster for c in pool])
-        d = _distances(rasters, rasters)
+        # near-duplicates by how they look (footprints and kinds); the spread over the
+        # footprints with the kinds weighing SPREAD_MIX
+        cells, kinds = _look_parts(pool, pool)
+        d, look = cells + SPREAD_MIX * kinds, cells + MIX * kinds
         chosen: list[int] = []
+        to_shown = near_shown = None
         if shown:
-            to_shown = _distances(rasters, np.stack([c.raster for c in shown]))
-            near, total = to_shown.min(1), to_shown.sum(1)
+            cells, kinds = _look_parts(pool, shown)
+            to_shown, near_shown = cells + SPREAD_MIX * kinds, cells + MIX * kinds
+            near, total = near_shown.min(1), to_shown.sum(1)
         else:
             near, total = np.full(len(pool), np.inf), np.zeros(len(pool))
         if model is not None:
@@ -448,6 +520,11 @@ class Breeder:
             # exploited slots are not nine variations of one raster
             exploit = min(max(0, room - self.settings.explore), len(pool))
             scores = model(np.stack([c.features for c in pool]))
+            if shown:
+                # suggest only what the model expects to please more than the kept ones (it
+                # ranks them against the pool): the rest of the slots explore
+                best_kept = float(model(np.stack([c.features for c in shown])).max())
+                exploit = min(exploit, int((scores > best_kept).sum()))
             rank = np.zeros(len(pool))
             rank[np.argsort(scores, kind="stable")] = np.arange(len(pool)) / max(len(pool) - 1, 1)
             while len(chosen) < exploit:
@@ -456,27 +533,69 @@ class Breeder:
                 value[chosen] = -np.inf
                 i = int(np.argmax(value))
                 chosen.append(i)
-                near, total = np.minimum(near, d[i]), total + d[i]
+                near, total = np.minimum(near, look[i]), total + d[i]
         elif not shown:
             total = d.mean(1)  # the first: the one farthest from the pool as a whole
         # farthest-point on the rasters for the mean pairwise distance the previews are judged
         # by (sum of distances to all shown), near-duplicates of a shown one last; coverage
         # breaks ties (a black preview is far from the covered ones only by its coverage)
         cover = np.array([c.coverage for c in pool])
+        fixed = len(chosen)
         while len(chosen) < min(room, len(pool)):
             score = total + 1e-3 * cover - 10.0 * (near < 2 * self.settings.distinct)
             score[chosen] = -np.inf
             i = int(np.argmax(score))
             chosen.append(i)
-            near, total = np.minimum(near, d[i]), total + d[i]
+            near, total = np.minimum(near, look[i]), total + d[i]
+        return self._swap(chosen, fixed, d, look, to_shown, near_shown)
+
+    def _swap(self, chosen, fixed: int, d, look, to_shown, near_shown) -> list[int]:
+        """Improve the exploration slots (`chosen[fixed:]`) by single swaps with the rest of
+        the pool while the sum of pairwise distances over everything shown grows (greedy
+        farthest-point leaves a few percent of it; the swaps cost a few vector sums). A swap
+        never brings in a near-duplicate of another shown one."""
+        k = len(d)
+        if fixed >= len(chosen) or len(chosen) >= k:
+            return chosen
+        chosen = list(chosen)
+        base = to_shown.sum(1) if to_shown is not None else np.zeros(k)
+        close = 2 * self.settings.distinct
+        for _ in range(SWAPS * len(chosen)):
+            inside = np.zeros(k, bool)
+            inside[chosen] = True
+            total = base + d[:, chosen].sum(1)  # distance of each to all shown and chosen
+            best, gain = None, 1e-9
+            for slot in range(fixed, len(chosen)):
+                e = chosen[slot]
+                others = [j for j in chosen if j != e]
+                # a candidate's total without e, against e's own
+                value = total - d[:, e] - (total[e] - d[e, e])
+                near = look[:, others].min(1) if others else np.full(k, np.inf)
+                if near_shown is not None:
+                    near = np.minimum(near, near_shown.min(1))
+                value[inside | (near < close)] = -np.inf
+                c = int(np.argmax(value))
+                if value[c] > gain:
+                    best, gain = (slot, c), value[c]
+            if best is None:
+                break
+            chosen[best[0]] = best[1]
         return chosen
 
-    def _screen(self, genomes: list[Genome]) -> list[Screened]:
+    def _screen(self, genomes: list[Genome], *, cached: bool = False) -> list[Screened]:
         """Measure each genome's objects at `screen_n` (one merged evaluation), read straight
         from its maps: no `assemble`, no `canvas.place` (on a mesh the layout's stretch, inside
-        and colour are looked up in maps of the canvas made once, see `_lookups`)."""
+        and colour are looked up in maps of the canvas made once, see `_lookups`). With
+        `cached`, genomes shown in the last generations (parents, kept ones) are not measured
+        again: the same genome on the same canvas measures the same."""
         if not genomes:
             return []
+        if cached:
+            known = [self._cache.get(g) for g in genomes]
+            fresh = iter(
+                self._screen([g for g, k in zip(genomes, known, strict=True) if k is None])
+            )
+            return [k if k is not None else next(fresh) for k in known]
         n = self.settings.screen_n
         maps = evaluate_genomes(genomes, self.canvas, n, avg_window=self.screen_window)
         out = []
@@ -511,6 +630,7 @@ class Breeder:
             len(objects),
             mask.reshape(-1),
             lambda: phenotype_features(objects, mask, weight, cov, n),
+            _kind_mix(objects.kind),
         )
 
     def _objects(self, maps: dict, *, colour: bool) -> _Objects:
@@ -808,6 +928,32 @@ def fit_preference(picks, *, ridge: float = 1.0, iterations: int = 25):
 
 
 # -- rasters ---------------------------------------------------------------------------------
+def _kind_mix(kind: np.ndarray) -> np.ndarray:
+    """(KINDS,) share of the objects of each library kind (zeros without objects)."""
+    counts = np.bincount(np.minimum(kind, KINDS - 1), minlength=KINDS)[:KINDS]
+    return counts / max(len(kind), 1)
+
+
+def look_distances(a: Sequence[Screened], b: Sequence[Screened], mix: float = MIX) -> np.ndarray:
+    """(len(a), len(b)) how different candidates look: the share of differing footprint cells
+    plus `mix` × the total-variation distance of their kind mixes (cubes turned to spheres on
+    the same footprints are a different assemblage to a person, not a near-duplicate)."""
+    cells, kinds = _look_parts(a, b)
+    return cells + mix * kinds
+
+
+def _look_parts(a: Sequence[Screened], b: Sequence[Screened]):
+    """(share of differing footprint cells, total-variation distance of the kind mixes)."""
+    cells = _distances(np.stack([c.raster for c in a]), np.stack([c.raster for c in b]))
+    ma = np.stack([_mix_of(c) for c in a])
+    mb = np.stack([_mix_of(c) for c in b])
+    return cells, 0.5 * np.abs(ma[:, None, :] - mb[None, :, :]).sum(2)
+
+
+def _mix_of(c: Screened) -> np.ndarray:
+    return c.mix if c.mix is not None else np.zeros(KINDS)
+
+
 def _distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(len(a), len(b)) share of differing cells between boolean rasters (rows of a and b)."""
     fa, fb = a.astype(np.float32), b.astype(np.float32)
@@ -1029,6 +1175,13 @@ def _empty_on(canvas, library):
         library=library,
         canvas=canvas.info,
     )
+
+
+def _transposed(g: Genome) -> Genome:
+    """The genome with its x and y chromosomes exchanged: the same structures laid out across
+    instead of down (a crossover between chromosomes, which homologous crossover never makes)."""
+    out = g.with_tree("x", g["y"]).with_tree("y", g["x"])
+    return out.with_meta(operator=f"{g.meta.get('operator', 'mutation')}+transpose")
 
 
 def _picks_doc(picks) -> dict | None:
