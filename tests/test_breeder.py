@@ -375,7 +375,7 @@ def test_swaps_only_add_to_the_spread(canvas):
         d = look_distances(pool, pool)
         to_shown = look_distances(pool, shown)
         start = list(rng.choice(len(pool), 7, replace=False))
-        out = b._swap(start, 1, d, d, to_shown, to_shown)
+        out = b._swap(start, 1, d, to_shown)
         assert out[:1] == start[:1] and len(set(out)) == 7
 
         def spread(idx, d=d, to_shown=to_shown):

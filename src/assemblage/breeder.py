@@ -70,9 +70,6 @@ KINDS = 8
 #: Weight of the kind mix in how different two candidates look (`look_distances`): all
 #: cubes against all spheres counts as this share of differing footprint cells.
 MIX = 0.25
-#: Weight of the kind mix in the spread of the shown (`Breeder._spread`): none, the nine
-#: spread over their footprints (the kinds count only against near-duplicates).
-SPREAD_MIX = 0.0
 #: Names of the phenotype features, in the order of `Screened.features`.
 FEATURES: tuple[str, ...] = (
     "coverage",
@@ -502,16 +499,13 @@ class Breeder:
             return []
         if self.settings.pool == 0:
             return list(range(min(room, len(pool))))
-        # near-duplicates by how they look (footprints and kinds); the spread over the
-        # footprints with the kinds weighing SPREAD_MIX
-        cells, kinds = _look_parts(pool, pool)
-        d, look = cells + SPREAD_MIX * kinds, cells + MIX * kinds
+        # spread and near-duplicates by how they look: footprints and kinds
+        d = look_distances(pool, pool)
         chosen: list[int] = []
-        to_shown = near_shown = None
+        to_shown = None
         if shown:
-            cells, kinds = _look_parts(pool, shown)
-            to_shown, near_shown = cells + SPREAD_MIX * kinds, cells + MIX * kinds
-            near, total = near_shown.min(1), to_shown.sum(1)
+            to_shown = look_distances(pool, shown)
+            near, total = to_shown.min(1), to_shown.sum(1)
         else:
             near, total = np.full(len(pool), np.inf), np.zeros(len(pool))
         if model is not None:
@@ -533,7 +527,7 @@ class Breeder:
                 value[chosen] = -np.inf
                 i = int(np.argmax(value))
                 chosen.append(i)
-                near, total = np.minimum(near, look[i]), total + d[i]
+                near, total = np.minimum(near, d[i]), total + d[i]
         elif not shown:
             total = d.mean(1)  # the first: the one farthest from the pool as a whole
         # farthest-point on the rasters for the mean pairwise distance the previews are judged
@@ -546,10 +540,10 @@ class Breeder:
             score[chosen] = -np.inf
             i = int(np.argmax(score))
             chosen.append(i)
-            near, total = np.minimum(near, look[i]), total + d[i]
-        return self._swap(chosen, fixed, d, look, to_shown, near_shown)
+            near, total = np.minimum(near, d[i]), total + d[i]
+        return self._swap(chosen, fixed, d, to_shown)
 
-    def _swap(self, chosen, fixed: int, d, look, to_shown, near_shown) -> list[int]:
+    def _swap(self, chosen: list[int], fixed: int, d: np.ndarray, to_shown) -> list[int]:
         """Improve the exploration slots (`chosen[fixed:]`) by single swaps with the rest of
         the pool while the sum of pairwise distances over everything shown grows (greedy
         farthest-point leaves a few percent of it; the swaps cost a few vector sums). A swap
@@ -570,9 +564,9 @@ class Breeder:
                 others = [j for j in chosen if j != e]
                 # a candidate's total without e, against e's own
                 value = total - d[:, e] - (total[e] - d[e, e])
-                near = look[:, others].min(1) if others else np.full(k, np.inf)
-                if near_shown is not None:
-                    near = np.minimum(near, near_shown.min(1))
+                near = d[:, others].min(1) if others else np.full(k, np.inf)
+                if to_shown is not None:
+                    near = np.minimum(near, to_shown.min(1))
                 value[inside | (near < close)] = -np.inf
                 c = int(np.argmax(value))
                 if value[c] > gain:
@@ -934,20 +928,14 @@ def _kind_mix(kind: np.ndarray) -> np.ndarray:
     return counts / max(len(kind), 1)
 
 
-def look_distances(a: Sequence[Screened], b: Sequence[Screened], mix: float = MIX) -> np.ndarray:
+def look_distances(a: Sequence[Screened], b: Sequence[Screened]) -> np.ndarray:
     """(len(a), len(b)) how different candidates look: the share of differing footprint cells
-    plus `mix` × the total-variation distance of their kind mixes (cubes turned to spheres on
+    plus `MIX` × the total-variation distance of their kind mixes (cubes turned to spheres on
     the same footprints are a different assemblage to a person, not a near-duplicate)."""
-    cells, kinds = _look_parts(a, b)
-    return cells + mix * kinds
-
-
-def _look_parts(a: Sequence[Screened], b: Sequence[Screened]):
-    """(share of differing footprint cells, total-variation distance of the kind mixes)."""
     cells = _distances(np.stack([c.raster for c in a]), np.stack([c.raster for c in b]))
     ma = np.stack([_mix_of(c) for c in a])
     mb = np.stack([_mix_of(c) for c in b])
-    return cells, 0.5 * np.abs(ma[:, None, :] - mb[None, :, :]).sum(2)
+    return cells + MIX * 0.5 * np.abs(ma[:, None, :] - mb[None, :, :]).sum(2)
 
 
 def _mix_of(c: Screened) -> np.ndarray:
