@@ -200,6 +200,7 @@ class Breeder:
         self.nodes: list[Node] = []
         self._look: dict | None = None
         self._cache: dict[Genome, Screened] = {}
+        self._halves: np.ndarray | None = None
         self.current: int | None = None
 
     # -- the tree ----------------------------------------------------------------------------
@@ -667,7 +668,9 @@ class Breeder:
         """(RASTER, RASTER) bool footprint cells of the objects: on an image the top view of
         axis-aligned squares of each footprint's area; on a mesh the same in UV space, each
         scaled by the layout's UV-per-world stretch where it lies."""
-        halves = _print_halves(self.library)[o.kind] * o.scale
+        if self._halves is None:  # the library's footprints, measured once (vertex extents)
+            self._halves = _print_halves(self.library)
+        halves = self._halves[o.kind] * o.scale
         if o.stretch is None:  # an image: u across, v down its rectangle
             w, h = self.canvas.extent
             cell = max(w, h, 1e-9) / RASTER
