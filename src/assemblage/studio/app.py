@@ -569,7 +569,10 @@ def breeding_controls(s: StudioSession, population) -> None:
     with ui.row().classes("items-center no-wrap gap-1 w-full"):
         ui.switch("suggest", value=st.suggest, on_change=set_suggest).props(
             "dense data-testid=suggest"
-        ).tooltip("show the offspring the breeder expects you to like (two slots explore)")
+        ).tooltip(
+            "show the offspring the breeder expects you to like more than the kept ones "
+            "(at least two slots explore)"
+        )
         suggest_status = (
             ui.label(suggest_text(s))
             .classes("text-xs text-slate-500")
@@ -585,7 +588,7 @@ def suggest_text(s: StudioSession) -> str:
     picked = s.picked_generations()
     if picked < SUGGEST_AFTER:
         return f"learns your taste from {SUGGEST_AFTER} generations of picks ({picked} so far)"
-    return f"on: learnt from {picked} generations of picks, 2 slots explore"
+    return f"on: learnt from {picked} generations of picks, at least 2 slots explore"
 
 
 #: The swatch of a library object without a colour of its own (it takes the input's).
