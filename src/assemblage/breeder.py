@@ -635,11 +635,14 @@ class Breeder:
         n = maps["x"].shape[0]
         u, v = maps["x"].reshape(-1), maps["y"].reshape(-1)
         at = Bilinear((n, n), u, v)
-        s = at(maps["size"])
+        if colour:
+            s, t, r = at.sample(maps["size"], maps["type"], maps["rotation"])
+        else:
+            (s, t), r = at.sample(maps["size"], maps["type"]), None
         ok = s > 0
-        u, v, s = u[ok], v[ok], s[ok]
-        t = at(maps["type"])[ok]
-        r = at(maps["rotation"])[ok] if colour else None
+        if not ok.all():
+            u, v, s, t = u[ok], v[ok], s[ok], t[ok]
+            r = r[ok] if r is not None else None
         stretch = None
         look = self._lookups()
         if "stretch" in look:

@@ -30,10 +30,22 @@ class Bilinear:
         self.v = v.reshape(-1)
         if self.u.size != self.v.size:
             raise ValueError(f"{self.u.size} u values but {self.v.size} v values")
+        self._single: list | None = None  # the one chunk's weights, where there is one chunk
 
     def _chunks(self):
         """(slice, i00, tx, ty, dx, dy) of each chunk of points: the flat index of each point's
-        upper-left corner cell, its weights, and the index steps to its right / lower corners."""
+        upper-left corner cell, its weights, and the index steps to its right / lower corners.
+        Points that fit one chunk keep their weights for the next arrays sampled (read-only)."""
+        if self._single is not None:
+            yield from self._single
+            return
+        if self.u.size <= CHUNK:
+            self._single = list(self._compute())
+            yield from self._single
+            return
+        yield from self._compute()
+
+    def _compute(self):
         h, w = self.shape
         fw, fh, half, zero = np.float32(w), np.float32(h), np.float32(0.5), np.float32(0)
         right, bottom = np.float32(w - 1), np.float32(h - 1)
