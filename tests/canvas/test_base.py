@@ -13,14 +13,6 @@ from assemblage.defaults import bundled_image
 from tests.paths import MESHES
 
 
-@pytest.fixture(scope="module", autouse=True)
-def cache_folder(tmp_path_factory):
-    mp = pytest.MonkeyPatch()
-    mp.setenv("ASSEMBLAGE_CACHE", str(tmp_path_factory.mktemp("cache")))
-    yield
-    mp.undo()
-
-
 def test_open_canvas_picks_the_canvas_by_extension():
     image = open_canvas(bundled_image())
     mesh = open_canvas(MESHES / "spot_triangulated.obj", uv="mesh")

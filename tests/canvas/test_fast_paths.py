@@ -18,14 +18,6 @@ from tests.paths import MESHES
 EVERY_CELL = {"type": "x", "rotation": "y", "size": "1", "x": "x", "y": "y"}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def cache_folder(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("fast-cache")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("ASSEMBLAGE_CACHE", str(folder))
-        yield folder
-
-
 def _same(a, b):
     """Equal values, bit for bit (NaN where NaN, the sign of zeros too)."""
     a, b = np.asarray(a), np.asarray(b)

@@ -21,15 +21,6 @@ from tests.paths import MESHES
 EVERY_CELL = {"type": "x", "rotation": "y", "size": "1", "x": "x", "y": "y"}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def cache_folder(tmp_path_factory):
-    """Every test of this module prepares into its own cache folder, never the user's."""
-    folder = tmp_path_factory.mktemp("mesh-cache")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("ASSEMBLAGE_CACHE", str(folder))
-        yield folder
-
-
 @pytest.fixture(scope="module")
 def canvas():
     opened: dict[str, MeshCanvas] = {}

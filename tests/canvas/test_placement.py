@@ -32,14 +32,6 @@ MESH_FILES = [
 PRIMITIVES = "cube sphere pyramid cylinder cone torus tetrahedron octahedron".split()
 
 
-@pytest.fixture(scope="module", autouse=True)
-def cache_folder(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("placement-cache")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("ASSEMBLAGE_CACHE", str(folder))
-        yield folder
-
-
 @pytest.fixture(scope="module")
 def eight():
     return ObjectLibrary(tuple(primitive(p) for p in PRIMITIVES))
