@@ -73,3 +73,48 @@ def test_fast_lab_agrees_with_linear_to_lab():
 
     colours = np.random.default_rng(2).uniform(0, 1, (5000, 3)) ** 3  # many dark colours
     np.testing.assert_allclose(_lab_columns(colours), linear_to_lab(colours), atol=2e-3)
+
+
+def _median_cut_by_index_lists(points, weights, size):
+    """The median cut as defined: each box a list of point indices, split at the weighted median
+    of its widest axis, the box with the largest weighted squared spread first."""
+    import heapq
+
+    label = np.zeros(len(points), np.int64)
+
+    def entry(members):
+        w, p = weights[members], points[members].T
+        spread = np.square(p - (p @ w / w.sum())[:, None]) @ w
+        return (-float(spread.max()), int(members[0]), members)
+
+    heap, boxes = [entry(np.arange(len(points)))], 1
+    while boxes < size and heap:
+        score, _, members = heapq.heappop(heap)
+        if score == 0 or len(members) < 2:
+            continue
+        p = points[members].T
+        order = members[np.argsort(p[int(np.argmax(p.max(1) - p.min(1)))], kind="stable")]
+        cumulative = np.cumsum(weights[order])
+        cut = min(max(int(np.searchsorted(cumulative, cumulative[-1] / 2)), 1), len(order) - 1)
+        label[order[cut:]] = boxes
+        boxes += 1
+        heapq.heappush(heap, entry(order[:cut]))
+        heapq.heappush(heap, entry(order[cut:]))
+    return label
+
+
+@pytest.mark.parametrize("case", ["spread", "ties", "few"])
+def test_median_cut_on_runs_splits_as_the_index_list_definition(case):
+    """The median cut keeps each box as a run of one reordered array; its boxes are those of
+    the definition (index lists), ties and tiny boxes included."""
+    from assemblage.export.palette import _median_cut
+
+    rng = np.random.default_rng(len(case))
+    m = {"spread": 6000, "ties": 3000, "few": 5}[case]
+    points = rng.uniform(0, 100, (m, 3))
+    if case == "ties":
+        points = np.round(points / 25) * 25  # many equal coordinates and equal spreads
+    weights = rng.integers(1, 50, m).astype(np.float64)
+    for size in (1, 2, 17, 256):
+        expected = _median_cut_by_index_lists(points, weights, size)
+        np.testing.assert_array_equal(_median_cut(points, weights, size), expected)

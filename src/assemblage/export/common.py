@@ -32,7 +32,9 @@ def check_assemblage(assemblage) -> None:
     for name in ("position", "normal", "tangent", "angle", "scale", "colour"):
         values = getattr(a, name)
         with np.errstate(over="ignore", invalid="ignore"):
-            if np.isfinite(np.sum(values, dtype=np.float64)):  # one pass; exact search below
+            # One pass in the arrays' own float32 (a NaN or infinity makes the sum non-finite;
+            # so may an overflow, which only costs the exact search below).
+            if np.isfinite(values.sum()):
                 continue
         bad = ~np.isfinite(values).all(axis=tuple(range(1, values.ndim)))
         if bad.any():

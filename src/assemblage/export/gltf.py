@@ -123,12 +123,28 @@ def gltf_document(
     # Every instance's attributes side by side in one row (translation, rotation, scale, colour),
     # sorted into the nodes' order by one gather of rows: each instance costs one cache line
     # rather than one per attribute (a million instances lie scattered over ~600 nodes).
+    # `np.take` along the rows: indexing a 2-D array with an index array is ~3x slower.
     rows = np.empty((len(a), 11), np.float32)
     rows[:, 0:3] = a.position
     rows[:, 3:7] = instance_quaternions(a)
     rows[:, 7] = a.scale
     rows[:, 8:11] = exact
-    rows = rows[order]
+    rows = np.take(rows, order, axis=0)
+    # Then each attribute of every node at once, contiguous, so that a node's accessors are
+    # views of a run of them (hundreds of nodes: one pass per attribute, not one per node).
+    translation = np.ascontiguousarray(rows[:, 0:3])
+    rotation = np.ascontiguousarray(rows[:, 3:7])
+    scale = np.repeat(rows[:, 7:8], 3, axis=1)
+    instance_colour = np.ascontiguousarray(rows[:, 8:11])
+    del rows
+    if palette:  # the instance's colour over its material's: close to white
+        sorted_group = np.take(group, order)
+        divisor = np.where(colours > 0, np.maximum(colours, np.float32(1e-30)), 1)
+        flat = instance_colour.reshape(-1)
+        flat /= np.take(divisor.astype(np.float32), sorted_group, axis=0).reshape(-1)
+        black = colours <= 0
+        if black.any():
+            instance_colour[np.take(black, sorted_group, axis=0)] = 1.0
 
     doc: dict = {
         "asset": {"version": "2.0", "generator": f"assemblage {__version__}"},
@@ -160,20 +176,15 @@ def gltf_document(
             parent = {"name": obj.name, "children": []}
             nodes.append(parent)
         for c in used:
-            # This node's instances: a run of the sorted rows, each attribute copied out once.
-            these = rows[int(starts[j * p + c]) : int(starts[j * p + c + 1])]
+            # This node's instances: a run of the sorted instances.
+            these = slice(int(starts[j * p + c]), int(starts[j * p + c + 1]))
             material = materials.setdefault(c, len(materials))
             meshes.append({"name": obj.name, "primitives": [{**geometry, "material": material}]})
-            colour = np.ascontiguousarray(these[:, 8:11])
-            if palette:  # the instance's colour over its material's: close to white
-                base = colours[c]
-                colour /= np.where(base > 0, np.maximum(base, np.float32(1e-30)), 1)
-                colour[:, base <= 0] = 1.0
             attributes = {
-                "TRANSLATION": builder.accessor(these[:, 0:3], "VEC3"),
-                "ROTATION": builder.accessor(these[:, 3:7], "VEC4"),
-                "SCALE": builder.accessor(np.repeat(these[:, 7:8], 3, axis=1), "VEC3"),
-                "_COLOR_0": builder.accessor(colour, "VEC3"),
+                "TRANSLATION": builder.accessor(translation[these], "VEC3"),
+                "ROTATION": builder.accessor(rotation[these], "VEC4"),
+                "SCALE": builder.accessor(scale[these], "VEC3"),
+                "_COLOR_0": builder.accessor(instance_colour[these], "VEC3"),
             }
             parent["children"].append(len(nodes))
             nodes.append(

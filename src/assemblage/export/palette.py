@@ -54,7 +54,13 @@ def _lab_columns(rgb: np.ndarray) -> np.ndarray:
     """`linear_to_lab` of (k, 3) colours in [0, 1] in float32, column by column: (k, 3) float32
     (within 1e-4 ΔE of it; a million colours in a fifth of the time)."""
     rgb = np.asarray(rgb, np.float32)
-    r, g, b = (rgb[:, i] for i in range(3))
+    return np.stack(_lab_planes(*(np.ascontiguousarray(rgb[:, i]) for i in range(3))), axis=1)
+
+
+def _lab_planes(r: np.ndarray, g: np.ndarray, b: np.ndarray) -> list[np.ndarray]:
+    """`_lab_columns` of colours given as three contiguous float32 columns: [L, a, b], each (k,)
+    float32 (NumPy runs several times faster along contiguous columns than along (k, 3) rows'
+    strided ones)."""
     eps = np.float32((6 / 29) ** 3)
     f = []
     for row, white in zip(_RGB_TO_XYZ, _WHITE, strict=True):
@@ -64,14 +70,18 @@ def _lab_columns(rgb: np.ndarray) -> np.ndarray:
         xyz += b * m[2]
         low = xyz <= eps
         out = np.cbrt(xyz)
-        if low.any():
-            out[low] = xyz[low] / np.float32(3 * (6 / 29) ** 2) + np.float32(4 / 29)
+        if low.any():  # the linear part, computed everywhere and copied where it applies
+            xyz /= np.float32(3 * (6 / 29) ** 2)
+            xyz += np.float32(4 / 29)
+            np.copyto(out, xyz, where=low)
         f.append(out)
-    lab = np.empty((len(rgb), 3), np.float32)
-    lab[:, 0] = f[1] * np.float32(116) - np.float32(16)
-    lab[:, 1] = (f[0] - f[1]) * np.float32(500)
-    lab[:, 2] = (f[1] - f[2]) * np.float32(200)
-    return lab
+    lightness = f[1] * np.float32(116)
+    lightness -= np.float32(16)
+    green_red = f[0] - f[1]
+    green_red *= np.float32(500)
+    blue_yellow = f[1] - f[2]
+    blue_yellow *= np.float32(200)
+    return [lightness, green_red, blue_yellow]
 
 
 def delta_e(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -97,16 +107,18 @@ def palette(colours: np.ndarray, size: int = DEFAULT_SIZE) -> tuple[np.ndarray, 
     rgb = np.asarray(colours)
     if rgb.dtype not in (np.float32, np.float64):
         rgb = rgb.astype(np.float64)
-    rgb = np.clip(rgb.reshape(-1, 3), 0.0, 1.0)  # float32 stays float32: the sums are float64
+    rgb = rgb.reshape(-1, 3)
     if not len(rgb):
         return np.zeros((0, 3), np.float32), np.zeros(0, np.int32)
+    # One contiguous column per channel (float32 stays float32: the sums are float64).
+    planes = [np.clip(rgb[:, c], 0.0, 1.0) for c in range(3)]
     # Colours that fall into one small CIELAB cell (BIN ΔE wide) are clustered as one, weighted.
-    lab = _lab_columns(rgb)
-    inverse, counts = _cells(lab, BIN)
+    lab = _lab_planes(*(c.astype(np.float32, copy=False) for c in planes))
+    inverse, counts = _cell_planes(lab, BIN)
     if len(counts) <= size:
         label = inverse
     else:
-        cells = _means(lab, None, inverse)
+        cells = _means(lab, None, inverse, counts)
         # Many cells (a million varied colours fill ~70k): the median cut and all but the last
         # k-means step run on cells COARSE ΔE wide, the last step on the fine cells.
         group, _ = _cells(cells, COARSE)
@@ -120,90 +132,117 @@ def palette(colours: np.ndarray, size: int = DEFAULT_SIZE) -> tuple[np.ndarray, 
         for _ in range(steps):
             label = _relabel(label)  # drop emptied clusters
             _, label = cKDTree(_means(points, weight, label)).query(points)
-        label = label[group]
+        label = np.take(label, group)
         for _ in range(REFINE_STEPS - steps):
             label = _relabel(label)
             _, label = cKDTree(_means(cells, counts, label)).query(cells)
-        label = label[inverse]
-    label = _relabel(label)
-    return _means(rgb, None, label).astype(np.float32), label.astype(np.int32)
+        label = np.take(label, inverse)
+    label, members = _relabel(label, counts=True)
+    return _means(planes, None, label, members).astype(np.float32), label.astype(np.int32)
 
 
 def _cells(lab: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
     """(inverse (k,), counts (c,)) of the CIELAB cells `width` wide that the colours fall into: what
     `np.unique(cell key, return_inverse=True, return_counts=True)` returns, cells in (L, a, b)
     order, counted in one pass over a table of the cells' range (no sort of k keys)."""
-    cell = [np.floor(lab[:, i] / width).astype(np.int64) for i in range(3)]
-    lo = [int(c.min()) for c in cell]
-    span = [int(c.max()) - o + 1 for c, o in zip(cell, lo, strict=True)]
+    return _cell_planes([np.ascontiguousarray(lab[:, i]) for i in range(3)], width)
+
+
+def _cell_planes(lab: list[np.ndarray], width: float) -> tuple[np.ndarray, np.ndarray]:
+    """`_cells` of colours given as three contiguous columns L, a, b."""
+    floors = [np.floor(plane / width) for plane in lab]
+    lo = [int(f.min()) for f in floors]
+    span = [int(f.max()) - o + 1 for f, o in zip(floors, lo, strict=True)]
     cells = span[0] * span[1] * span[2]  # a Python int: no overflow
-    if cells > max(4 * len(lab), 1 << 16):  # a sparse range: sort the cells instead
-        rows = np.stack(cell, axis=1)
+    if cells > max(4 * len(lab[0]), 1 << 16):  # a sparse range: sort the cells instead
+        rows = np.stack([f.astype(np.int64) for f in floors], axis=1)
         _, inverse, counts = np.unique(rows, axis=0, return_inverse=True, return_counts=True)
         return inverse.reshape(-1), counts
-    key = (cell[0] - lo[0]) * span[1]
-    key += cell[1] - lo[1]
+    # The key of a cell in its range, in 32 bits where the range allows (half the memory traffic).
+    small = np.int32 if cells < 1 << 31 else np.int64
+    cell = [f.astype(small) for f in floors]
+    key = cell[0]
+    key -= lo[0]
+    key *= span[1]
+    key += cell[1]
+    key -= lo[1]
     key *= span[2]
-    key += cell[2] - lo[2]
+    key += cell[2]
+    key -= lo[2]
     used = np.zeros(cells, bool)  # a byte per cell of the range, not an int64 count
     used[key] = True
-    rank = np.cumsum(used, dtype=np.int32 if cells < 1 << 31 else np.int64)
-    inverse = rank[key]
+    rank = np.cumsum(used, dtype=small)
+    inverse = np.take(rank, key)
     inverse -= 1
     return inverse, np.bincount(inverse, minlength=int(rank[-1]))
 
 
-def _relabel(label: np.ndarray) -> np.ndarray:
-    """Labels renumbered 0 … p−1 in their order, the unused dropped (`np.unique`'s inverse)."""
+def _relabel(label: np.ndarray, *, counts: bool = False):
+    """Labels renumbered 0 … p−1 in their order, the unused dropped (`np.unique`'s inverse);
+    with `counts`, also how many each new label has."""
     label = np.asarray(label).reshape(-1)
     if not len(label):
-        return label.astype(np.int64)
-    used = np.bincount(label) > 0
-    return (np.cumsum(used) - 1)[label]
+        label = label.astype(np.int64)
+        return (label, np.zeros(0, np.int64)) if counts else label
+    members = np.bincount(label)
+    used = members > 0
+    label = np.take(np.cumsum(used) - 1, label)
+    return (label, members[used]) if counts else label
 
 
-def _means(values: np.ndarray, weights: np.ndarray | None, label: np.ndarray) -> np.ndarray:
-    """(p, 3) float64 weighted mean of `values` per label 0 … p−1 (every label used); weights
-    None: each value counts once."""
+def _means(
+    values, weights: np.ndarray | None, label: np.ndarray, counts: np.ndarray | None = None
+) -> np.ndarray:
+    """(p, 3) float64 weighted mean of `values` ((k, 3), or its three columns) per label
+    0 … p−1 (every label used); weights None: each value counts once (`counts`: how many
+    values each label has, if known)."""
+    columns = values if isinstance(values, list) else [values[:, c] for c in range(3)]
     if weights is None:
-        total = np.bincount(label)
-        return np.stack([np.bincount(label, values[:, c]) / total for c in range(3)], axis=1)
+        total = np.bincount(label) if counts is None else counts
+        return np.stack([np.bincount(label, column) / total for column in columns], axis=1)
     total = np.bincount(label, weights=weights)
     return np.stack(
-        [np.bincount(label, weights=weights * values[:, c]) / total for c in range(3)], axis=1
+        [np.bincount(label, weights=weights * column) / total for column in columns], axis=1
     )
 
 
 def _median_cut(points: np.ndarray, weights: np.ndarray, size: int) -> np.ndarray:
     """(n,) label of each point: boxes split at the weighted median of their widest axis, the box
-    with the largest weighted squared spread first, until there are `size` boxes."""
-    label = np.zeros(len(points), np.int64)
-    rows = np.ascontiguousarray(np.asarray(points, np.float64).T)  # (3, n): reductions on rows
+    with the largest weighted squared spread first, until there are `size` boxes.
 
-    def entry(members: np.ndarray) -> tuple:
-        w = weights[members]
-        p = rows[:, members]
-        mean = p @ w / w.sum()
-        p -= mean[:, None]
+    The points are kept in one array ordered so that every box is a contiguous run of it (as a
+    k-d tree is built): a split sorts its box's run along the axis in place, and each box's
+    moments are read from views of its run, not gathered from index lists."""
+    n = len(points)
+    label = np.zeros(n, np.int64)
+    rows = np.array(np.asarray(points, np.float64).T, order="C")  # (3, n): reductions on rows
+    w_all = np.array(weights, np.float64).reshape(-1)
+    perm = np.arange(n)  # the point at each place of the run order
+
+    def entry(lo: int, hi: int) -> tuple:
+        w = w_all[lo:hi]
+        p = rows[:, lo:hi] - (rows[:, lo:hi] @ w / w.sum())[:, None]
         p *= p
         spread = p @ w
-        return (-float(spread.max()), int(members[0]), members)
+        return (-float(spread.max()), int(perm[lo]), lo, hi)
 
-    heap = [entry(np.arange(len(points)))]
+    heap = [entry(0, n)]
     boxes = 1
     while boxes < size and heap:
-        score, _, members = heapq.heappop(heap)
-        if score == 0 or len(members) < 2:
+        score, _, lo, hi = heapq.heappop(heap)
+        if score == 0 or hi - lo < 2:
             continue
-        p = rows[:, members]
+        p = rows[:, lo:hi]
         axis = int(np.argmax(p.max(1) - p.min(1)))
-        order = members[np.argsort(p[axis], kind="stable")]
-        cumulative = np.cumsum(weights[order])
+        order = np.argsort(p[axis], kind="stable")
+        p[:] = p[:, order]
+        w_all[lo:hi] = w_all[lo:hi][order]
+        perm[lo:hi] = perm[lo:hi][order]
+        cumulative = np.cumsum(w_all[lo:hi])
         cut = int(np.searchsorted(cumulative, cumulative[-1] / 2))
-        cut = min(max(cut, 1), len(order) - 1)
-        low, high = order[:cut], order[cut:]
-        label[high] = boxes
+        cut = lo + min(max(cut, 1), hi - lo - 1)
+        label[perm[cut:hi]] = boxes
         boxes += 1
-        heapq.heappush(heap, entry(low))
-        heapq.heappush(heap, entry(high))
+        heapq.heappush(heap, entry(lo, cut))
+        heapq.heappush(heap, entry(cut, hi))
     return label
