@@ -91,10 +91,7 @@ def instance_quaternions(assemblage) -> np.ndarray:
     (k, 4) float32 unit quaternions (x, y, z, w), w >= 0.
     """
     a = assemblage
-    flat = len(a) and (
-        np.abs(a.normal - np.float32([0, 0, 1])).max() < 1e-6
-        and np.abs(a.tangent - np.float32([1, 0, 0])).max() < 1e-6
-    )
+    flat = len(a) and _near(a.normal, (0, 0, 1)) and _near(a.tangent, (1, 0, 0))
     if not flat:
         return quaternions(a.frames())
     half = np.asarray(a.angle, np.float32) * np.float32(0.5)
@@ -103,6 +100,18 @@ def instance_quaternions(assemblage) -> np.ndarray:
     q[:, 2] = np.copysign(sin, cos)  # w = |cos| >= 0: (z, w) negated together where cos < 0
     q[:, 3] = np.abs(cos)
     return q
+
+
+def _near(vectors: np.ndarray, target, tolerance: float = 1e-6) -> bool:
+    """Whether every (k, 3) row is within `tolerance` of `target` in each coordinate: from each
+    column's extremes (float32 subtraction is monotonic, so the extremes' differences are the
+    largest), without a (k, 3) temporary."""
+    for axis, value in enumerate(target):
+        column = vectors[:, axis]
+        value = np.float32(value)
+        if not (column.max() - value < tolerance and value - column.min() < tolerance):
+            return False
+    return True
 
 
 def instance_order(kind: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:

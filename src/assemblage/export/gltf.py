@@ -120,23 +120,23 @@ def gltf_document(
     p = len(colours)
     names = _hexes(colours) if palette else []
     order, starts = instance_order(a.kind.astype(np.int64) * p + group, k * p)
-    # Every instance's attributes side by side in one row (translation, rotation, scale, colour),
-    # sorted into the nodes' order by one gather of rows: each instance costs one cache line
-    # rather than one per attribute (a million instances lie scattered over ~600 nodes).
-    # `np.take` along the rows: indexing a 2-D array with an index array is ~3x slower.
-    rows = np.empty((len(a), 11), np.float32)
-    rows[:, 0:3] = a.position
-    rows[:, 3:7] = instance_quaternions(a)
-    rows[:, 7] = a.scale
-    rows[:, 8:11] = exact
-    rows = np.take(rows, order, axis=0)
-    # Then each attribute of every node at once, contiguous, so that a node's accessors are
-    # views of a run of them (hundreds of nodes: one pass per attribute, not one per node).
-    translation = np.ascontiguousarray(rows[:, 0:3])
-    rotation = np.ascontiguousarray(rows[:, 3:7])
-    scale = np.repeat(rows[:, 7:8], 3, axis=1)
-    instance_colour = np.ascontiguousarray(rows[:, 8:11])
-    del rows
+    # Every instance's attributes side by side in one record (translation, rotation, scale,
+    # colour), sorted into the nodes' order by one gather of records: each instance costs one
+    # cache line rather than one per attribute (a million instances lie scattered over ~600
+    # nodes). Then each attribute of every node at once, contiguous, so that a node's accessors
+    # are views of a run of them. The records' fields are opaque bytes: NumPy copies a field of
+    # (k,) 12-byte items ~2x faster than a (k, 3) float column.
+    records = np.empty(len(a), _RECORD)
+    records["translation"] = _items(a.position)
+    records["rotation"] = _items(instance_quaternions(a))
+    records["scale"] = a.scale
+    records["colour"] = _items(exact)
+    records = np.take(records, order)
+    translation = _floats(records["translation"], 3)
+    rotation = _floats(records["rotation"], 4)
+    scale = np.repeat(records["scale"][:, None], 3, axis=1)
+    instance_colour = _floats(records["colour"], 3)
+    del records
     if palette:  # the instance's colour over its material's: close to white
         sorted_group = np.take(group, order)
         divisor = np.where(colours > 0, np.maximum(colours, np.float32(1e-30)), 1)
@@ -219,6 +219,33 @@ def gltf_document(
     if getattr(a, "coverage", None) is not None:
         doc["asset"]["extras"]["coverage"] = float(a.coverage)
     return doc, builder.chunks
+
+
+#: One instance's attributes: translation (3 floats), rotation (4), scale (1), colour (3).
+_RECORD = np.dtype(
+    {
+        "names": ["translation", "rotation", "scale", "colour"],
+        "formats": [
+            np.dtype((np.void, 12)),
+            np.dtype((np.void, 16)),
+            "<f4",
+            np.dtype((np.void, 12)),
+        ],
+        "offsets": [0, 12, 28, 32],
+        "itemsize": 44,
+    }
+)
+
+
+def _items(values: np.ndarray) -> np.ndarray:
+    """(k, c) float32 rows as (k,) opaque items of 4·c bytes (a view)."""
+    values = np.ascontiguousarray(values, np.float32)
+    return values.view(np.dtype((np.void, 4 * values.shape[1]))).reshape(-1)
+
+
+def _floats(items: np.ndarray, c: int) -> np.ndarray:
+    """(k,) opaque items of 4·c bytes (a field of the records) as a contiguous (k, c) float32."""
+    return np.ascontiguousarray(items).view(np.float32).reshape(-1, c)
 
 
 def _hexes(linear: np.ndarray) -> list[str]:
