@@ -91,13 +91,23 @@ def _draw_part(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted,
     # Raster-cell units, float32: centres (float64 scalars, as coverage has always been computed:
     # NumPy 2 promotes with them), half sizes, and the half extents of each turned footprint's
     # axis-aligned box, a hair wider so that rounding can never drop a cell.
-    px = ((xy[:, 0] - np.float64(x0)) / cell).astype(np.float32)
-    py = ((np.float64(y1) - xy[:, 1]) / cell).astype(np.float32)
-    hx = (np.asarray(half[:, 0], np.float32) / np.float32(cell)).astype(np.float32)
-    hy = (np.asarray(half[:, 1], np.float32) / np.float32(cell)).astype(np.float32)
+    px = np.subtract(xy[:, 0], np.float64(x0))
+    px /= cell
+    px = px.astype(np.float32, copy=False)
+    py = np.subtract(np.float64(y1), xy[:, 1])
+    py /= cell
+    py = py.astype(np.float32, copy=False)
+    hx = np.divide(half[:, 0], np.float32(cell), dtype=np.float32)
+    hy = np.divide(half[:, 1], np.float32(cell), dtype=np.float32)
     cos, sin = np.cos(angle), np.sin(angle)
-    ex = np.abs(cos) * hx + np.abs(sin) * hy + np.float32(1e-3)
-    ey = np.abs(sin) * hx + np.abs(cos) * hy + np.float32(1e-3)
+    abs_cos, abs_sin = np.abs(cos), np.abs(sin)
+    ex = abs_cos * hx
+    ex += abs_sin * hy
+    ex += np.float32(1e-3)
+    ey = abs_sin * hx
+    ey += abs_cos * hy
+    ey += np.float32(1e-3)
+    del abs_cos, abs_sin
     # A footprint whose box holds no cell centre in x or in y marks nothing (objects smaller
     # than a cell mostly fall between centres at large n): leave it out before any cell test.
     # The box is a hair wider than the footprint, so this never drops a cell that is marked.
@@ -116,8 +126,10 @@ def _draw_part(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted,
     # Only the cells whose centres fall in that box are tested: at most floor(2·extent) + 1
     # columns (rows). Without colours the order does not matter, so objects are grouped by
     # their box's size and shape and each group tests only as many cells as it needs.
-    span_x = np.floor(2 * ex).astype(np.int64) + 1
-    span_y = np.floor(2 * ey).astype(np.int64) + 1
+    # 32-bit spans (cheaper to make) where no box is so wide that the group keys below overflow
+    small = np.int32 if max(float(ex.max()), float(ey.max())) < 1 << 13 else np.int64
+    span_x = np.floor(2 * ex).astype(small) + 1
+    span_y = np.floor(2 * ey).astype(small) + 1
     if painted is None:
         key = (span_x * (int(span_y.max()) + 1) + span_y) * 2 + round_
         if key.max() < 1 << 15:  # few box shapes (as always but for huge footprints): the
@@ -201,10 +213,10 @@ def footprints(a) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros((0, 2), np.float32), np.zeros(0, bool)
     # Column by column: a (k, 2) product broadcast from (k, 1) runs NumPy's inner loop 2 long
     # (~50 ms at a million objects, against ~10 for two 1-D products).
-    half = np.zeros((len(a), 2), np.float32)
-    for axis in range(2):
-        np.multiply(prints[:, axis][a.kind], a.scale, out=half[:, axis])
-    return half, prints[:, 2][a.kind] > 0
+    half = np.empty((len(a), 2), np.float32)
+    for axis in range(2):  # np.take: ~1.7x faster than indexing with the kinds
+        np.multiply(np.take(prints[:, axis], a.kind), a.scale, out=half[:, axis])
+    return half, np.take(prints[:, 2] > 0, a.kind)
 
 
 def canvas_rectangle(a) -> tuple[tuple[float, float], tuple[float, float]]:

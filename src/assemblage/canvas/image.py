@@ -176,13 +176,12 @@ class ImageCanvas:
         v = np.asarray(v, dtype=np.float32).ravel()
         w, h = self.extent
         k = u.size
-        position = np.zeros((k, 3), dtype=np.float32)
-        position[:, 0] = (u - 0.5) * w
-        position[:, 1] = (0.5 - v) * h
-        normal = np.zeros((k, 3), dtype=np.float32)
-        normal[:, 2] = 1.0
-        tangent = np.zeros((k, 3), dtype=np.float32)
-        tangent[:, 0] = 1.0
+        position = np.empty((k, 3), dtype=np.float32)
+        np.multiply(u - 0.5, w, out=position[:, 0])
+        np.multiply(0.5 - v, h, out=position[:, 1])
+        position[:, 2] = 0.0
+        normal = _rows((0.0, 0.0, 1.0), k)
+        tangent = _rows((1.0, 0.0, 0.0), k)
         return {
             "position": position,
             "normal": normal,
@@ -303,3 +302,17 @@ def _to_float_rgb(im: Image.Image) -> tuple[np.ndarray, np.ndarray]:
     rgb = np.asarray(im, dtype=np.float32) / 255.0
     lum = np.asarray(im.convert("L"), dtype=np.float32) / 255.0
     return rgb, lum
+
+
+def _rows(row, k: int) -> np.ndarray:
+    """(k, len(row)) float32, every row `row`, C-contiguous: the filled part copied onto the next
+    as often as it fits (log k large copies; ~3x faster than zeros and a strided column)."""
+    out = np.empty((k, len(row)), np.float32)
+    if k:
+        out[0] = row
+    filled = min(k, 1)
+    while filled < k:
+        step = min(filled, k - filled)
+        out[filled : filled + step] = out[:step]
+        filled += step
+    return out
