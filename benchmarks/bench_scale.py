@@ -1,8 +1,9 @@
 """A million objects, from preview to print (issue 17): every step at n = 256, 512, 1024 (and 2048).
 
 Prints, side by side in one run, for an image canvas at each grid size: the first `assemble` at a
-new n (the canvas opened fresh), a warm one, a 320×240 preview, the `.pov` write and the `.glb`
-export, with the ratio of each row to the one before (the cost per object should stay flat:
+new n (the canvas opened fresh), a warm one (and a warm one without the coverage measurement, as
+renders, exports and the studio's previews call it), a 320×240 preview, the `.pov` write and the
+`.glb` export, with the ratio of each row to the one before (the cost per object should stay flat:
 1M/262k ≤ 4.5); the first and warm `assemble` on a prepared mesh (Spot, surface placement: every
 grid point lands; prepared once into a temporary cache, re-opened fresh for the first call) and
 its ratio to the image's (target ≤ 2×); and the peak memory of one process that assembles and
@@ -87,6 +88,10 @@ def steps(n: int, folder: Path) -> dict:
     genome.evaluate(canvas, 64)  # the GP's own first-use costs are not the grid size's
     first = seconds(lambda: assemble(genome, canvas, None, n))
     warm = median([seconds(lambda: assemble(genome, canvas, None, n)) for _ in range(3)])
+    # what renders, exports and the studio's previews call (they measure coverage apart or not)
+    bare = median(
+        [seconds(lambda: assemble(genome, canvas, None, n, coverage=False)) for _ in range(3)]
+    )
     a = assemble(genome, canvas, None, n)
     try:
         render_preview(a, (320, 240), fallback="raise")
@@ -101,6 +106,7 @@ def steps(n: int, folder: Path) -> dict:
         "objects": len(a),
         "first": first,
         "warm": warm,
+        "bare": bare,
         "preview": preview,
         "pov": pov,
         "glb": glb,
@@ -189,7 +195,7 @@ def main(argv: list[str] | None = None) -> list[Check]:
                 os.environ.pop("ASSEMBLAGE_CACHE", None)
             else:
                 os.environ["ASSEMBLAGE_CACHE"] = previous
-        keys = ("first", "warm", "preview", "pov", "glb")
+        keys = ("first", "warm", "bare", "preview", "pov", "glb")
         lines = []
         for i, (n, row) in enumerate(zip(sizes, rows, strict=True)):
             cells = [n, f"{row['objects']:,}"]
@@ -200,7 +206,16 @@ def main(argv: list[str] | None = None) -> list[Check]:
         print("  image canvas, dense genome; (×) = this row / the row before (objects ×4)")
         print(
             table(
-                ["n", "objects", "first assemble", "warm", "preview 320×240", ".pov", ".glb"],
+                [
+                    "n",
+                    "objects",
+                    "first assemble",
+                    "warm",
+                    "warm, no coverage",
+                    "preview 320×240",
+                    ".pov",
+                    ".glb",
+                ],
                 lines,
             )
         )
