@@ -269,3 +269,35 @@ def test_palette_materials_stand_for_the_colours(planar, tmp_path):
     exact, base = np.concatenate(exact), np.concatenate(base)
     assert len(exact) == len(planar)
     assert delta_e(exact, base).mean() < 6
+
+
+def test_channels_that_are_zero_in_a_palette_colour_keep_the_exact_colour(spot_library, tmp_path):
+    """Pure primaries and black: where a material's channel is 0, `_COLOR_0` is 1 there and the
+    product is still the exact colour; elsewhere `_COLOR_0` is the colour over the material's."""
+    from tests.export.conftest import general_assemblage
+
+    a = general_assemblage(spot_library, 300, rng=4)
+    primaries = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 0], [1, 1, 0]], np.float32)
+    a.colour[: len(primaries) * 40] = np.repeat(primaries, 40, axis=0)
+    doc, blob = read_glb(export(a, tmp_path / "a.glb"))
+    zero = [m["pbrMetallicRoughness"]["baseColorFactor"][:3] for m in doc["materials"]]
+    assert (np.array(zero) <= 0).any()  # some material has a channel that is 0
+    for part in doc["nodes"]:
+        ext = part.get("extensions", {}).get("EXT_mesh_gpu_instancing")
+        if ext is None:
+            continue
+        mesh = doc["meshes"][part["mesh"]]
+        base = np.array(
+            doc["materials"][mesh["primitives"][0]["material"]]["pbrMetallicRoughness"][
+                "baseColorFactor"
+            ][:3]
+        )
+        colour = accessor(doc, blob, ext["attributes"]["_COLOR_0"])
+        assert (colour[:, base <= 0] == 1).all()
+    for j, obj in enumerate(a.library):
+        mine = np.flatnonzero(a.kind == j)
+        attrs = instances(doc, blob)[obj.name]
+        attrs = {k: v[by_position(attrs["TRANSLATION"])] for k, v in attrs.items()}
+        mine = mine[by_position(a.position[mine])]
+        exact = srgb_to_linear(a.colour[mine])
+        np.testing.assert_allclose(attrs["colour"], exact, atol=1e-6)
