@@ -120,15 +120,31 @@ def gltf_document(
     p = len(colours)
     names = _hexes(colours) if palette else []
     order, starts = instance_order(a.kind.astype(np.int64) * p + group, k * p)
-    # Every instance's attributes side by side in one row (translation, rotation, scale, colour),
-    # sorted into the nodes' order by one gather of rows: each instance costs one cache line
-    # rather than one per attribute (a million instances lie scattered over ~600 nodes).
-    rows = np.empty((len(a), 11), np.float32)
-    rows[:, 0:3] = a.position
-    rows[:, 3:7] = instance_quaternions(a)
-    rows[:, 7] = a.scale
-    rows[:, 8:11] = exact
-    rows = rows[order]
+    # Every instance's attributes side by side in one record (translation, rotation, scale,
+    # colour), sorted into the nodes' order by one gather of records: each instance costs one
+    # cache line rather than one per attribute (a million instances lie scattered over ~600
+    # nodes). Then each attribute of every node at once, contiguous, so that a node's accessors
+    # are views of a run of them. The records' fields are opaque bytes: NumPy copies a field of
+    # (k,) 12-byte items ~2x faster than a (k, 3) float column.
+    records = np.empty(len(a), _RECORD)
+    records["translation"] = _items(a.position)
+    records["rotation"] = _items(instance_quaternions(a))
+    records["scale"] = a.scale
+    records["colour"] = _items(exact)
+    records = np.take(records, order)
+    translation = _floats(records["translation"], 3)
+    rotation = _floats(records["rotation"], 4)
+    scale = np.repeat(records["scale"][:, None], 3, axis=1)
+    instance_colour = _floats(records["colour"], 3)
+    del records
+    if palette:  # the instance's colour over its material's: close to white
+        sorted_group = np.take(group, order)
+        divisor = np.where(colours > 0, np.maximum(colours, np.float32(1e-30)), 1)
+        flat = instance_colour.reshape(-1)
+        flat /= np.take(divisor.astype(np.float32), sorted_group, axis=0).reshape(-1)
+        black = colours <= 0
+        if black.any():
+            instance_colour[np.take(black, sorted_group, axis=0)] = 1.0
 
     doc: dict = {
         "asset": {"version": "2.0", "generator": f"assemblage {__version__}"},
@@ -160,20 +176,15 @@ def gltf_document(
             parent = {"name": obj.name, "children": []}
             nodes.append(parent)
         for c in used:
-            # This node's instances: a run of the sorted rows, each attribute copied out once.
-            these = rows[int(starts[j * p + c]) : int(starts[j * p + c + 1])]
+            # This node's instances: a run of the sorted instances.
+            these = slice(int(starts[j * p + c]), int(starts[j * p + c + 1]))
             material = materials.setdefault(c, len(materials))
             meshes.append({"name": obj.name, "primitives": [{**geometry, "material": material}]})
-            colour = np.ascontiguousarray(these[:, 8:11])
-            if palette:  # the instance's colour over its material's: close to white
-                base = colours[c]
-                colour /= np.where(base > 0, np.maximum(base, np.float32(1e-30)), 1)
-                colour[:, base <= 0] = 1.0
             attributes = {
-                "TRANSLATION": builder.accessor(these[:, 0:3], "VEC3"),
-                "ROTATION": builder.accessor(these[:, 3:7], "VEC4"),
-                "SCALE": builder.accessor(np.repeat(these[:, 7:8], 3, axis=1), "VEC3"),
-                "_COLOR_0": builder.accessor(colour, "VEC3"),
+                "TRANSLATION": builder.accessor(translation[these], "VEC3"),
+                "ROTATION": builder.accessor(rotation[these], "VEC4"),
+                "SCALE": builder.accessor(scale[these], "VEC3"),
+                "_COLOR_0": builder.accessor(instance_colour[these], "VEC3"),
             }
             parent["children"].append(len(nodes))
             nodes.append(
@@ -208,6 +219,33 @@ def gltf_document(
     if getattr(a, "coverage", None) is not None:
         doc["asset"]["extras"]["coverage"] = float(a.coverage)
     return doc, builder.chunks
+
+
+#: One instance's attributes: translation (3 floats), rotation (4), scale (1), colour (3).
+_RECORD = np.dtype(
+    {
+        "names": ["translation", "rotation", "scale", "colour"],
+        "formats": [
+            np.dtype((np.void, 12)),
+            np.dtype((np.void, 16)),
+            "<f4",
+            np.dtype((np.void, 12)),
+        ],
+        "offsets": [0, 12, 28, 32],
+        "itemsize": 44,
+    }
+)
+
+
+def _items(values: np.ndarray) -> np.ndarray:
+    """(k, c) float32 rows as (k,) opaque items of 4·c bytes (a view)."""
+    values = np.ascontiguousarray(values, np.float32)
+    return values.view(np.dtype((np.void, 4 * values.shape[1]))).reshape(-1)
+
+
+def _floats(items: np.ndarray, c: int) -> np.ndarray:
+    """(k,) opaque items of 4·c bytes (a field of the records) as a contiguous (k, c) float32."""
+    return np.ascontiguousarray(items).view(np.float32).reshape(-1, c)
 
 
 def _hexes(linear: np.ndarray) -> list[str]:
