@@ -122,3 +122,45 @@ def test_variation_is_reproducible():
 def test_config_rejects_unknown_primitives():
     with pytest.raises(ValueError, match="unknown primitives"):
         GPConfig(functions=("sin", "tan"))
+
+
+def _mutation_node_by_node(tree, rng, probability, config):
+    """Per-node subtree mutation written as the plain walk over every node (the reference the
+    faster copy-between-hits loop must equal, draws included)."""
+    from assemblage.gp.generate import _build
+
+    draws = rng.random(tree.size)
+    if not (draws < probability).any():
+        return tree
+    depths, tokens, i = tree.node_depths(), [], 0
+    while i < tree.size:
+        if draws[i] < probability:
+            room = max(0, min(config.mutation_depth, config.max_depth - depths[i]))
+            tokens.extend(_build(rng, config, room, full=False))
+            i = tree.subtree_end(i)
+        else:
+            tokens.append(tree.tokens[i])
+            i += 1
+    return Tree(tokens)
+
+
+@given(seeds, st.sampled_from([0.02, 0.2, 0.9]))
+@settings(max_examples=60, deadline=None)
+def test_mutation_equals_the_node_by_node_walk(seed, p):
+    config = GPConfig()
+    tree = gen_grow(6, rng=seed)
+    a, b = np.random.default_rng(seed + 1), np.random.default_rng(seed + 1)
+    assert mut_subtree(tree, rng=a, probability=p, config=config) == _mutation_node_by_node(
+        tree, b, p, config
+    )
+    assert a.random() == b.random()  # the same draws taken
+
+
+def test_tree_tokens_of_str_subclasses_are_checked_names():
+    tree = Tree([np.str_("+"), np.str_("x"), 1])
+    assert tree == Tree(["+", "x", 1.0]) and all(type(t) in (str, float) for t in tree.tokens)
+    assert tree.subtree_end(0) == 3 and tree.node_depths() == (0, 1, 1)
+    with pytest.raises(ValueError, match="unknown primitive"):
+        Tree([np.str_("nope")])
+    with pytest.raises(ValueError, match="exactly one tree"):
+        Tree(["+", "x"])

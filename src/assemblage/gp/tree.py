@@ -13,6 +13,11 @@ from assemblage.gp.primitives import FUNCTIONS, TERMINALS, arity
 
 Token = str | float
 
+#: Children of each function name (terminals and constants have none), looked up per token.
+_ARITY: dict[str, int] = {name: f.arity for name, f in FUNCTIONS.items()}
+#: Every name a token may be.
+_KNOWN = frozenset(FUNCTIONS) | frozenset(TERMINALS)
+
 
 class Tree:
     """An expression tree in prefix order.
@@ -27,11 +32,11 @@ class Tree:
     __slots__ = ("tokens", "_ends", "_depths", "_hash")
 
     def __init__(self, tokens: Sequence[Token]):
-        tokens = tuple(float(t) if not isinstance(t, str) else t for t in tokens)
+        tokens = tuple(t if type(t) is str else _constant(t) for t in tokens)
         if not tokens:
             raise ValueError("a tree needs at least one token")
         for t in tokens:
-            if isinstance(t, str) and t not in FUNCTIONS and t not in TERMINALS:
+            if type(t) is str and t not in _KNOWN:
                 raise ValueError(f"unknown primitive {t!r}")
         self.tokens: tuple[Token, ...] = tokens
         self._ends: tuple[int, ...] | None = None
@@ -43,19 +48,22 @@ class Tree:
     # -- structure ---------------------------------------------------------------------------
     def _subtree_ends(self) -> tuple[int, ...]:
         if self._ends is None:
-            ends = [0] * len(self.tokens)
+            tokens = self.tokens
+            ends = [0] * len(tokens)
             stack: list[int] = []
-            for i in range(len(self.tokens) - 1, -1, -1):
-                k = arity(self.tokens[i])
+            get = _ARITY.get
+            for i in range(len(tokens) - 1, -1, -1):
+                t = tokens[i]
+                k = get(t, 0) if type(t) is str else 0
                 if k == 0:
-                    ends[i] = i + 1
+                    end = i + 1
                 else:
                     if len(stack) < k:
                         raise ValueError("tokens do not form exactly one tree")
-                    for _ in range(k):
-                        end = stack.pop()
-                    ends[i] = end
-                stack.append(ends[i])
+                    end = stack[-k]  # the last child's end: the deepest of the k popped
+                    del stack[-k:]
+                ends[i] = end
+                stack.append(end)
             if len(stack) != 1:
                 raise ValueError("tokens do not form exactly one tree")
             self._ends = tuple(ends)
@@ -66,16 +74,20 @@ class Tree:
         if self._depths is None:
             depths = [0] * len(self.tokens)
             stack = [0]  # depth of the next node to read
+            get = _ARITY.get
             for i, t in enumerate(self.tokens):
                 d = stack.pop()
                 depths[i] = d
-                stack.extend([d + 1] * arity(t))
+                k = get(t, 0) if type(t) is str else 0
+                if k:
+                    stack.extend([d + 1] * k)
             self._depths = tuple(depths)
         return self._depths
 
     def subtree_end(self, i: int) -> int:
         """Index one past the last token of the subtree rooted at node `i`."""
-        return self._subtree_ends()[i]
+        ends = self._ends
+        return (ends if ends is not None else self._subtree_ends())[i]
 
     def subtree(self, i: int) -> Tree:
         """The subtree rooted at node `i`."""
@@ -129,6 +141,12 @@ class Tree:
 
     def __str__(self) -> str:
         return format_tree(self)
+
+
+def _constant(t) -> Token:
+    """A token that is not a plain str as the tree keeps it: a name given as a str subclass
+    becomes a plain str (equal, same hash), anything else a float."""
+    return str(t) if isinstance(t, str) else float(t)
 
 
 # -- text form (parsing is in gp/text.py) -------------------------------------------------------

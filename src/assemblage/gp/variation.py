@@ -61,16 +61,17 @@ def mut_subtree(
     if not (draws < probability).any():
         return tree
     depths = tree.node_depths()
+    source = tree.tokens
     tokens: list = []
-    i = 0
-    while i < tree.size:
-        if draws[i] < probability:
-            room = max(0, min(config.mutation_depth, config.max_depth - depths[i]))
-            tokens.extend(_build(rng, config, room, full=False))
-            i = tree.subtree_end(i)
-        else:
-            tokens.append(tree.tokens[i])
-            i += 1
+    i = 0  # the next node to copy or replace
+    for hit in np.flatnonzero(draws < probability).tolist():
+        if hit < i:  # inside a subtree replaced already: not visited again
+            continue
+        tokens.extend(source[i:hit])
+        room = max(0, min(config.mutation_depth, config.max_depth - depths[hit]))
+        tokens.extend(_build(rng, config, room, full=False))
+        i = tree.subtree_end(hit)
+    tokens.extend(source[i:])
     return Tree(tokens)
 
 
