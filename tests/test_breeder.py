@@ -406,3 +406,80 @@ def test_offspring_vary_one_chromosome_and_transpose(canvas):
     one = [g for g in seen if any(sum(g[c] != p[c] for c in CHROMOSOMES) == 1 for p in parents)]
     assert one, "no offspring varying one chromosome"
     assert any("transpose" in g.meta.get("operator", "") for g in seen)
+
+
+def test_batched_sampling_equals_bilinear_bit_for_bit():
+    from assemblage.breeder import sample_each
+    from assemblage.sampling import Bilinear
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 7, 48):
+        u = rng.random((5, 300)).astype(np.float32)
+        v = rng.random((5, 300)).astype(np.float32)
+        u[0, :3], v[1, :3] = [0.0, 1.0, 0.5 / n], [1.0, 0.0, 1e-7]  # borders and centres
+        grids = [rng.random((5, n, n)).astype(np.float32) for _ in range(2)]
+        got = sample_each(n, u, v, *grids)
+        for k in range(5):
+            want = Bilinear((n, n), u[k], v[k]).sample(grids[0][k], grids[1][k])
+            for g, w in zip(got, want, strict=True):
+                assert np.array_equal(g[k], w)
+
+
+def test_box_cells_of_many_rasters_equal_each_one_alone():
+    from assemblage.breeder import _box_cells
+
+    rng = np.random.default_rng(4)
+    owner = np.sort(rng.integers(0, 4, 500))
+    px, py = rng.uniform(-3, 40, 500), rng.uniform(-3, 30, 500)
+    half = rng.uniform(0, 4, 500)
+    many = _box_cells(px, py, half, 27, 36, owner, 5)
+    assert many.shape == (5, 27, 36) and not many[4].any()  # the fifth holds no squares
+    for k in range(5):
+        mine = owner == k
+        assert np.array_equal(many[k], _box_cells(px[mine], py[mine], half[mine], 27, 36))
+
+
+@pytest.mark.parametrize("kind", ["image", "mesh"])
+def test_features_of_many_candidates_equal_each_ones(canvas, kind):
+    """Screening measures all candidates of a batch together and their features in one pass:
+    the same as each alone (features up to the order of summation), whatever the batch."""
+    from dataclasses import replace
+
+    from assemblage import Genome, MeshCanvas
+    from assemblage.breeder import phenotype_features
+
+    if kind == "mesh":
+        canvas = MeshCanvas.open(Path(__file__).parent / "data" / "meshes" / "hand_lowres.obj")
+    rng = np.random.default_rng(8)
+    genomes = [Genome.random(rng) for _ in range(12)] + [_grid_genome("0")]  # one places none
+    together = Breeder(canvas, n=96, settings=FAST, seed=1)._screen(genomes)
+    for g, c in zip(genomes, together, strict=True):
+        alone = Breeder(canvas, n=96, settings=FAST, seed=1)._screen([g])[0]
+        assert (alone.coverage, alone.objects) == (c.coverage, c.objects)
+        assert np.array_equal(alone.raster, c.raster) and np.array_equal(alone.mix, c.mix)
+        p = alone.measure
+        o = replace(p.objects, colour=p.colours(p.objects))
+        want = phenotype_features(o, p.mask, p.weight, p.coverage, p.n)
+        np.testing.assert_allclose(c.features, want, rtol=1e-9, atol=1e-6)
+        assert c.measure is None  # the assembly is let go once measured
+    assert together[-1].objects == 0 and not together[-1].raster.any()
+
+
+def test_screening_maps_reused_for_inherited_chromosomes(canvas):
+    """Trees screened before are not evaluated again, and their maps are the ones a fresh
+    evaluation gives (read-only, so no later step can change them)."""
+    from assemblage import Genome
+    from assemblage.genome import evaluate_genomes
+
+    b = Breeder(canvas, n=96, settings=FAST, seed=1)
+    rng = np.random.default_rng(9)
+    first = [Genome.random(rng) for _ in range(4)]
+    b._screen(first)
+    held = len(b._tree_maps)
+    assert held == len({g.trees[c] for g in first for c in g.trees})
+    child = first[0].with_tree("size", first[1]["size"])  # nothing new to evaluate
+    maps = b._maps([child])[0]
+    assert len(b._tree_maps) == held
+    want = evaluate_genomes([child], canvas, FAST.screen_n, avg_window=b.screen_window)[0]
+    for c in want:
+        assert np.array_equal(maps[c], want[c]) and not maps[c].flags.writeable

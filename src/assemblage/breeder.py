@@ -21,6 +21,7 @@ seed=t)` is `population.breed(..., seed=t)`, bit for bit.
 from __future__ import annotations
 
 import weakref
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -33,9 +34,9 @@ from assemblage.canvas.base import CanvasInfo
 from assemblage.errors import EvolutionError
 from assemblage.evolution import DEFAULT_SIZE, BreedingSettings, Population
 from assemblage.footprint import canvas_rectangle, footprint_raster
-from assemblage.genome import CHROMOSOMES, Genome, evaluate_genomes
+from assemblage.genome import CHROMOSOMES, Genome, domain_for
+from assemblage.gp.evaluate import evaluate
 from assemblage.library import ObjectLibrary
-from assemblage.sampling import Bilinear
 
 FORMAT = "assemblage-breeder/1"
 #: Side of the footprint raster that screening, diversity and features use (cells).
@@ -65,6 +66,9 @@ WILD = 0.4
 TRANSPOSE = 0.5
 #: Generations whose screenings `Breeder` keeps (parents and kept ones are not measured again).
 CACHED = 3
+#: Chromosome trees whose screening maps `Breeder` keeps (offspring inherit most of theirs
+#: unchanged; ~9 KB each at `screen_n` 48).
+TREE_MAPS = 2048
 #: Largest number of library kinds the type-mix features distinguish.
 KINDS = 8
 #: Weight of the kind mix in how different two candidates look (`look_distances`): all
@@ -130,6 +134,31 @@ class Screened:
         f = self.measure()
         object.__setattr__(self, "measure", None)  # let the assembly go
         return f
+
+    @property
+    def measured(self) -> bool:
+        """Whether its features are computed (`features` is set)."""
+        return "features" in self.__dict__
+
+    def set_features(self, f: np.ndarray) -> None:
+        """Set the features computed elsewhere (`Breeder._fill_features`, for many at once)."""
+        self.__dict__["features"] = f
+        object.__setattr__(self, "measure", None)
+
+
+@dataclass(frozen=True)
+class _Pending:
+    """What a screened candidate's features are computed from, when first needed."""
+
+    objects: _Objects
+    mask: np.ndarray
+    weight: np.ndarray
+    coverage: float
+    n: int
+    colours: Callable
+
+    def __call__(self) -> np.ndarray:
+        return _features_of([self])[0]
 
 
 @dataclass
@@ -200,6 +229,7 @@ class Breeder:
         self.nodes: list[Node] = []
         self._look: dict | None = None
         self._cache: dict[Genome, Screened] = {}
+        self._tree_maps: OrderedDict[tuple, np.ndarray] = OrderedDict()
         self._halves: np.ndarray | None = None
         self.current: int | None = None
 
@@ -234,7 +264,9 @@ class Breeder:
         make it current; its features are computed when screening is on. Returns its index."""
         features = None
         if self._screening:
-            features = np.stack([s.features for s in self._screen(list(population))])
+            seen = self._screen(list(population))
+            self._fill_features(seen)
+            features = np.stack([s.features for s in seen])
         return self._add(Node(population, parent, _picks_doc(picks), features))
 
     # -- steps -------------------------------------------------------------------------------
@@ -465,6 +497,7 @@ class Breeder:
             "learnt": model is not None,
         }
         picked = [pool[i] for i in chosen]
+        self._fill_features(picked + list(shown_already))
         self._remember(picked + list(shown_already))
         return [c.genome for c in picked], report, [c.features for c in picked]
 
@@ -514,6 +547,7 @@ class Breeder:
             # the distance to the nearest one shown (maximal marginal relevance), so that the
             # exploited slots are not nine variations of one raster
             exploit = min(max(0, room - self.settings.explore), len(pool))
+            self._fill_features(list(pool) + list(shown))
             scores = model(np.stack([c.features for c in pool]))
             if shown:
                 # suggest only what the model expects to please more than the kept ones (it
@@ -578,11 +612,12 @@ class Breeder:
         return chosen
 
     def _screen(self, genomes: list[Genome], *, cached: bool = False) -> list[Screened]:
-        """Measure each genome's objects at `screen_n` (one merged evaluation), read straight
-        from its maps: no `assemble`, no `canvas.place` (on a mesh the layout's stretch, inside
-        and colour are looked up in maps of the canvas made once, see `_lookups`). With
-        `cached`, genomes shown in the last generations (parents, kept ones) are not measured
-        again: the same genome on the same canvas measures the same."""
+        """Measure each genome's objects at `screen_n`, read straight from its maps: no
+        `assemble`, no `canvas.place` (on a mesh the layout's stretch, inside and colour are
+        looked up in maps of the canvas made once, see `_lookups`). All candidates are measured
+        together (`_measure`), and chromosomes met before are not evaluated again (`_maps`).
+        With `cached`, genomes shown in the last generations (parents, kept ones) are not
+        measured again: the same genome on the same canvas measures the same."""
         if not genomes:
             return []
         if cached:
@@ -591,14 +626,33 @@ class Breeder:
                 self._screen([g for g, k in zip(genomes, known, strict=True) if k is None])
             )
             return [k if k is not None else next(fresh) for k in known]
-        n = self.settings.screen_n
-        maps = evaluate_genomes(genomes, self.canvas, n, avg_window=self.screen_window)
-        out = []
-        for g, m in zip(genomes, maps, strict=True):
-            # the same maps every other entry: the assembly at n / 2, for the prediction
-            half = {k: v[::2, ::2] for k, v in m.items()} if self.n > n >= 8 else None
-            out.append(self._measure(g, m, half))
-        return out
+        return self._measure(genomes, self._maps(genomes))
+
+    def _maps(self, genomes: list[Genome]) -> list[dict]:
+        """Each genome's chromosome maps at `screen_n` (as `evaluate_genomes` gives them). Most
+        offspring inherit most chromosomes unchanged from a parent, and the parents' own were
+        evaluated when they were screened: the maps of the last `TREE_MAPS` trees are kept
+        (read-only) and only trees not among them are evaluated, in one merged program."""
+        n, window = self.settings.screen_n, self.screen_window
+        cache = self._tree_maps
+        keys = [(n, window, g.trees[c]) for g in genomes for c in CHROMOSOMES]
+        missing = list(dict.fromkeys(k for k in keys if k not in cache))
+        if missing:
+            domain = domain_for(self.canvas, n, avg_window=window)
+            arrays = evaluate([k[2] for k in missing], domain, clip=(0.0, 1.0))
+            for k, a in zip(missing, arrays, strict=True):
+                a.flags.writeable = False
+                cache[k] = a
+        for k in dict.fromkeys(keys):  # the ones used now are the newest
+            cache.move_to_end(k)
+        values = [cache[k] for k in keys]
+        while len(cache) > TREE_MAPS:  # the oldest go (those in use now are held in values)
+            cache.popitem(last=False)
+        c = len(CHROMOSOMES)
+        return [
+            dict(zip(CHROMOSOMES, values[i * c : (i + 1) * c], strict=True))
+            for i in range(len(genomes))
+        ]
 
     @property
     def screen_window(self) -> int:
@@ -606,43 +660,87 @@ class Breeder:
         n = self.settings.screen_n
         return max(1, int(round(self.avg_window * n / max(self.n, n))))
 
-    def _measure(self, genome: Genome, maps: dict, half: dict | None = None) -> Screened:
-        """Measure a genome on its screening maps; with `half` (the maps every other entry) the
-        coverage is the prediction at the previews' n (see `predict_coverage`)."""
+    def _measure(self, genomes: list[Genome], maps: list[dict]) -> list[Screened]:
+        """Measure genomes on their screening maps, all at once (one pass over all their
+        objects, one raster stack); the coverage is the prediction at the previews' n from the
+        assemblies at `screen_n` and `screen_n / 2` (the maps every other entry, see
+        `predict_coverage`)."""
+        n = self.settings.screen_n
+        k = len(genomes)
         objects = self._objects(maps, colour=True)
-        mask = self._cells(objects)
+        masks = self._cells(objects, k)
         weight = self._lookups()["weights"]
         total = float(weight.sum())
-        cov = float((mask * weight).sum() / total) if total > 0 else 0.0
-        if half is not None and total > 0:
-            coarse_mask = self._cells(self._objects(half, colour=False))
-            cov_half = float((coarse_mask * weight).sum() / total)
-            cov = predict_coverage(cov, cov_half, self.settings.screen_n, self.n)
-        n = self.settings.screen_n
-        return Screened(
-            genome,
-            cov,
-            len(objects),
-            mask.reshape(-1),
-            lambda: phenotype_features(objects, mask, weight, cov, n),
-            _kind_mix(objects.kind),
-        )
-
-    def _objects(self, maps: dict, *, colour: bool) -> _Objects:
-        """The objects `assemble` would place from these maps (kind, angle, scale in world
-        units, colour, canvas (u, v)), without placing them; on a mesh those the layout map
-        says fall outside it are dropped, as `canvas.place` drops them."""
-        n = maps["x"].shape[0]
-        u, v = maps["x"].reshape(-1), maps["y"].reshape(-1)
-        at = Bilinear((n, n), u, v)
-        if colour:
-            s, t, r = at.sample(maps["size"], maps["type"], maps["rotation"])
+        flat = masks.reshape(k, -1)
+        if total > 0:
+            cover = (flat * weight.reshape(-1)).sum(1) / total
         else:
-            (s, t), r = at.sample(maps["size"], maps["type"]), None
-        ok = s > 0
-        if not ok.all():
-            u, v, s, t = u[ok], v[ok], s[ok], t[ok]
-            r = r[ok] if r is not None else None
+            cover = np.zeros(k)
+        predicted = None
+        if self.n > n >= 8 and total > 0:
+            halves = [{c: m[c][::2, ::2] for c in ("x", "y", "size", "type")} for m in maps]
+            coarse = self._cells(self._objects(halves, colour=False), k).reshape(k, -1)
+            predicted = (coarse * weight.reshape(-1)).sum(1) / total
+        kinds = np.minimum(objects.kind, KINDS - 1) + KINDS * objects.owner
+        mixes = np.bincount(kinds, minlength=k * KINDS).reshape(k, KINDS)
+        counts = objects.counts
+        mixes = mixes / np.maximum(counts, 1)[:, None]
+        out = []
+        for i, g in enumerate(genomes):
+            cov = float(cover[i])
+            if predicted is not None:
+                cov = predict_coverage(cov, float(predicted[i]), n, self.n)
+            mine = objects.part(i)
+            mask = masks[i]
+            out.append(
+                Screened(
+                    g,
+                    cov,
+                    int(counts[i]),
+                    flat[i],
+                    _Pending(mine, mask, weight, cov, n, self._colours),
+                    mixes[i],
+                )
+            )
+        return out
+
+    @staticmethod
+    def _fill_features(candidates: Sequence[Screened]) -> None:
+        """Compute the features of those candidates that lack them, all in one pass."""
+        todo = [c for c in {id(c): c for c in candidates}.values() if not c.measured]
+        waiting = [c for c in todo if isinstance(c.measure, _Pending)]
+        if waiting:
+            for c, f in zip(waiting, _features_of([c.measure for c in waiting]), strict=True):
+                c.set_features(f)
+        for c in todo:
+            if not c.measured:
+                _ = c.features
+
+    def _colours(self, o: _Objects) -> np.ndarray:
+        """(k, 3) float32 colours of screened objects, as `assemble` gives them."""
+        look = self._lookups()
+        if o.stretch is None:
+            rgb = np.asarray(self.canvas.colour(o.u, o.v), dtype=np.float32).reshape(-1, 3)
+        else:
+            g = look["stretch"].shape[0]
+            row = np.clip(((1.0 - o.v) * g).astype(np.int64), 0, g - 1)
+            col = np.clip((o.u * g).astype(np.int64), 0, g - 1)
+            rgb = look["colour"][row, col]
+        return _object_colours(self.library, o.kind, rgb)
+
+    def _objects(self, maps: list[dict], *, colour: bool) -> _Objects:
+        """The objects `assemble` would place from each genome's maps (kind, angle, scale in
+        world units, canvas (u, v)), without placing them, all genomes' in one set of arrays
+        (`owner` says whose); on a mesh those the layout map says fall outside it are dropped,
+        as `canvas.place` drops them. With `colour`, angles too (colours: `_colours`)."""
+        k = len(maps)
+        n = maps[0]["x"].shape[0]
+        names = ("size", "type", "rotation") if colour else ("size", "type")
+        u = np.stack([m["x"] for m in maps]).reshape(k, -1)
+        v = np.stack([m["y"] for m in maps]).reshape(k, -1)
+        sampled = sample_each(n, u, v, *(np.stack([m[c] for m in maps]) for c in names))
+        s, t = sampled[0], sampled[1]
+        keep = s > 0
         stretch = None
         look = self._lookups()
         if "stretch" in look:
@@ -650,27 +748,21 @@ class Breeder:
             row = np.clip(((1.0 - v) * g).astype(np.int64), 0, g - 1)
             col = np.clip((u * g).astype(np.int64), 0, g - 1)
             stretch = look["stretch"][row, col]
-            inside = stretch > 0
-            u, v, s, t, stretch, row, col = (x[inside] for x in (u, v, s, t, stretch, row, col))
-            if r is not None:
-                r = r[inside]
-        k = len(self.library)
-        kind = np.minimum((t * np.float32(k)).astype(np.int32), k - 1)
+            keep &= stretch > 0
+            stretch = stretch[keep]
+        counts = keep.sum(1)
+        owner = np.repeat(np.arange(k), counts)
+        u, v, s, t = u[keep], v[keep], s[keep], t[keep]
+        size = len(self.library)
+        kind = np.minimum((t * np.float32(size)).astype(np.int32), size - 1)
         scale = s.astype(np.float64) * (self.size_max * self.canvas.unit / n)
-        rgb = None
-        if colour:
-            if stretch is None:
-                rgb = np.asarray(self.canvas.colour(u, v), dtype=np.float32).reshape(-1, 3)
-            else:
-                rgb = look["colour"][row, col]
-            rgb = _object_colours(self.library, kind, rgb)
-        angle = None if r is None else np.float32(2 * np.pi) * r
-        return _Objects(kind, angle, scale, rgb, u, v, stretch)
+        angle = np.float32(2 * np.pi) * sampled[2][keep] if colour else None
+        return _Objects(kind, angle, scale, None, u, v, stretch, owner, counts)
 
-    def _cells(self, o: _Objects) -> np.ndarray:
-        """(RASTER, RASTER) bool footprint cells of the objects: on an image the top view of
-        axis-aligned squares of each footprint's area; on a mesh the same in UV space, each
-        scaled by the layout's UV-per-world stretch where it lies."""
+    def _cells(self, o: _Objects, k: int) -> np.ndarray:
+        """(k, RASTER, RASTER) bool footprint cells of each genome's objects: on an image the
+        top view of axis-aligned squares of each footprint's area; on a mesh the same in UV
+        space, each scaled by the layout's UV-per-world stretch where it lies."""
         if self._halves is None:  # the library's footprints, measured once (vertex extents)
             self._halves = _print_halves(self.library)
         halves = self._halves[o.kind] * o.scale
@@ -679,9 +771,15 @@ class Breeder:
             cell = max(w, h, 1e-9) / RASTER
             cols, rows = max(1, int(round(w / cell))), max(1, int(round(h / cell)))
             px, py = o.u * (w / cell), o.v * (h / cell)
-            return _square(_box_cells(px, py, halves / cell, rows, cols))
+            cells = _box_cells(px, py, halves / cell, rows, cols, o.owner, k)
+            if cells.shape[1:] == (RASTER, RASTER):
+                return cells
+            out = np.zeros((k, RASTER, RASTER), bool)
+            rr, cc = min(rows, RASTER), min(cols, RASTER)
+            out[:, :rr, :cc] = cells[:, :rr, :cc]
+            return out
         half = halves * o.stretch * RASTER
-        return _box_cells(o.u * RASTER, (1.0 - o.v) * RASTER, half, RASTER, RASTER)
+        return _box_cells(o.u * RASTER, (1.0 - o.v) * RASTER, half, RASTER, RASTER, o.owner, k)
 
     def _lookups(self) -> dict:
         """Maps of this canvas that screening looks objects up in (made once per canvas):
@@ -835,6 +933,115 @@ def predict_coverage(at_n: float, at_half: float, n: int, display_n: int) -> flo
 
 
 # -- phenotype features and the preference model ---------------------------------------------
+def _features_of(pending: Sequence[_Pending]) -> np.ndarray:
+    """(len(pending), len(FEATURES)) float64: `phenotype_features` of screened candidates (all
+    on one canvas, at one n), computed for all at once (one colour lookup, one raster stack,
+    segment sums over their objects); equal to it up to the order of summation."""
+    k = len(pending)
+    first = pending[0]
+    n, weight = first.n, first.weight
+    parts = [p.objects for p in pending]
+    counts = np.array([len(o) for o in parts], dtype=np.int64)
+    owner = np.repeat(np.arange(k), counts)
+    joined = _Objects(
+        np.concatenate([o.kind for o in parts]),
+        np.concatenate([o.angle for o in parts]),
+        np.concatenate([o.scale for o in parts]),
+        None,
+        np.concatenate([o.u for o in parts]),
+        np.concatenate([o.v for o in parts]),
+        None if parts[0].stretch is None else np.concatenate([o.stretch for o in parts]),
+        owner,
+        counts,
+    )
+    colour = first.colours(joined) if len(joined) else np.zeros((0, 3), np.float32)
+    inside = weight > 0
+    m = np.stack([p.mask for p in pending]).astype(np.float64) * inside
+    r = m.shape[1]
+    blocks = _block_means_each(m, inside, 4).reshape(k, -1)
+    unevenness = blocks.std(1) / (blocks.mean(1) + 1e-6)
+    rows = _profile_each(m, inside, 2)
+    cols = _profile_each(m, inside, 1)
+    edges = (np.abs(np.diff(m, axis=1)).sum((1, 2)) + np.abs(np.diff(m, axis=2)).sum((1, 2))) / (
+        2 * r * r
+    )
+    thirds = _block_means_each(m, inside, 3).reshape(k, -1)
+    some = counts > 0
+    per = np.maximum(counts, 1).astype(np.float64)
+    kinds = (
+        np.bincount(
+            np.minimum(joined.kind, KINDS - 1) + KINDS * owner, minlength=k * KINDS
+        ).reshape(k, KINDS)
+        / per[:, None]
+    )
+    logs = np.log(np.where(kinds > 0, kinds, 1.0))
+    entropy = -(kinds * logs).sum(1) / np.log(KINDS)
+    angle = joined.angle
+    order = np.hypot(
+        np.bincount(owner, weights=np.cos(angle), minlength=k) / per,
+        np.bincount(owner, weights=np.sin(angle), minlength=k) / per,
+    )
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    top = np.zeros(k)
+    if some.any():
+        top[some] = np.maximum.reduceat(joined.scale, starts[some])
+    rel = joined.scale / np.maximum(top, 1e-12)[owner]
+    size_mean = np.bincount(owner, weights=rel, minlength=k) / per
+    size_spread = np.sqrt(
+        np.bincount(owner, weights=(rel - size_mean[owner]) ** 2, minlength=k) / per
+    )
+    w = joined.scale.astype(np.float64) ** 2
+    wsum = np.bincount(owner, weights=w, minlength=k)
+    w = np.where((wsum > 0)[owner], w / np.where(wsum > 0, wsum, 1.0)[owner], 1.0 / per[owner])
+    rgb = np.stack(
+        [np.bincount(owner, weights=colour[:, c] * w, minlength=k) for c in range(3)], axis=1
+    )
+    lum = colour @ np.float32([0.299, 0.587, 0.114])
+    mean_lum = np.bincount(owner, weights=w * lum, minlength=k)
+    bright = np.sqrt(np.bincount(owner, weights=w * (lum - mean_lum[owner]) ** 2, minlength=k))
+    objects = np.log1p(counts) / np.log1p(n * n)
+    coverage = np.array([p.coverage for p in pending], dtype=np.float64)
+    out = np.column_stack(
+        [
+            coverage,
+            objects,
+            unevenness,
+            rows,
+            cols,
+            edges,
+            thirds,
+            np.where(some[:, None], kinds, 0.0),
+            np.where(some, entropy, 0.0),
+            np.where(some, order, 0.0),
+            np.where(some, size_mean, 0.0),
+            np.where(some, size_spread, 0.0),
+            np.where(some[:, None], rgb, 0.0),
+            np.where(some, bright, 0.0),
+        ]
+    )
+    return out.astype(np.float64)
+
+
+def _block_means_each(m: np.ndarray, inside: np.ndarray, k: int) -> np.ndarray:
+    """`_block_means` of a stack of rasters (count, R, R): (count, k, k)."""
+    r = m.shape[1] - m.shape[1] % k
+    s = r // k
+    mm = m[:, :r, :r].reshape(-1, k, s, k, s).sum((2, 4))
+    ii = inside[:r, :r].reshape(k, s, k, s).sum((1, 3))
+    return np.where(ii > 0, mm / np.maximum(ii, 1), 0.0)
+
+
+def _profile_each(m: np.ndarray, inside: np.ndarray, axis: int) -> np.ndarray:
+    """`_profile` of a stack of rasters (count, R, R): the spread of each one's row (axis 2)
+    or column (axis 1) coverage profile."""
+    counts = inside.sum(axis - 1)
+    valid = counts > 0
+    if not valid.any():
+        return np.zeros(m.shape[0])
+    prof = m.sum(axis)[:, valid] / counts[valid]
+    return prof.std(1)
+
+
 def phenotype_features(a, mask: np.ndarray, weight: np.ndarray, coverage: float, n: int):
     """(len(FEATURES),) float64 features of an assemblage and its footprint raster.
 
@@ -1049,9 +1256,11 @@ def _print_halves(library) -> np.ndarray:
     return np.where(round_, np.sqrt(np.pi * hx * hy) / 2, np.sqrt(hx * hy))
 
 
-def _box_cells(px, py, half, rows: int, cols: int) -> np.ndarray:
+def _box_cells(px, py, half, rows: int, cols: int, owner=None, count: int = 1) -> np.ndarray:
     """(rows, cols) bool: cells whose centre lies in an axis-aligned square of half side `half`
-    around (px, py), all in cell units (a summed difference image: no per-object loop)."""
+    around (px, py), all in cell units (a summed difference image: no per-object loop). With
+    `owner` (which of `count` rasters each square belongs to): (count, rows, cols), all in one
+    pass."""
     i0 = np.clip(np.ceil(py - half - 0.5), 0, rows).astype(np.int64)
     i1 = np.clip(np.floor(py + half - 0.5) + 1, 0, rows).astype(np.int64)
     j0 = np.clip(np.ceil(px - half - 0.5), 0, cols).astype(np.int64)
@@ -1060,13 +1269,19 @@ def _box_cells(px, py, half, rows: int, cols: int) -> np.ndarray:
     i0, i1, j0, j1 = i0[ok], i1[ok], j0[ok], j1[ok]
     w = cols + 1
     size = (rows + 1) * w
-    diff = (
-        np.bincount(i0 * w + j0, minlength=size)
-        - np.bincount(i0 * w + j1, minlength=size)
-        - np.bincount(i1 * w + j0, minlength=size)
-        + np.bincount(i1 * w + j1, minlength=size)
-    ).reshape(rows + 1, w)
-    return diff.cumsum(0).cumsum(1)[:rows, :cols] > 0
+    k = 1 if owner is None else int(count)
+    if owner is not None:  # each raster's corners in a block of its own
+        base = owner[ok].astype(np.int64) * size
+        i0 = i0 * w + base
+        i1 = i1 * w + base
+    else:
+        i0, i1 = i0 * w, i1 * w
+    # + at the upper-left and lower-right corners, − at the other two: two counts
+    plus = np.bincount(np.concatenate([i0 + j0, i1 + j1]), minlength=k * size)
+    minus = np.bincount(np.concatenate([i0 + j1, i1 + j0]), minlength=k * size)
+    diff = (plus - minus).reshape(k, rows + 1, w)
+    cells = diff.cumsum(1).cumsum(2)[:, :rows, :cols] > 0
+    return cells if owner is not None else cells[0]
 
 
 def _stretch_map(canvas, g: int) -> np.ndarray:
@@ -1119,8 +1334,9 @@ def _uv_raster(a, canvas, weights, exact: bool = True) -> tuple[np.ndarray, np.n
 
 @dataclass(frozen=True)
 class _Objects:
-    """What screening knows of an assembly's objects (see `Breeder._objects`): the arrays
-    `phenotype_features` reads (kind, angle, scale, colour) and where they lie."""
+    """What screening knows of assemblies' objects (see `Breeder._objects`): the arrays
+    `phenotype_features` reads (kind, angle, scale, colour) and where they lie; with `owner`
+    and `counts`, those of several assemblies, each one's in a run of its own."""
 
     kind: np.ndarray
     angle: np.ndarray | None
@@ -1129,9 +1345,73 @@ class _Objects:
     u: np.ndarray
     v: np.ndarray
     stretch: np.ndarray | None
+    owner: np.ndarray | None = None
+    counts: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.kind)
+
+    def part(self, i: int) -> _Objects:
+        """The objects of assembly `i` alone (views)."""
+        start = int(self.counts[:i].sum())
+        at = slice(start, start + int(self.counts[i]))
+
+        def cut(a):
+            return None if a is None else a[at]
+
+        return _Objects(
+            self.kind[at],
+            cut(self.angle),
+            self.scale[at],
+            cut(self.colour),
+            self.u[at],
+            self.v[at],
+            cut(self.stretch),
+        )
+
+
+def sample_each(n: int, u: np.ndarray, v: np.ndarray, *grids: np.ndarray) -> list[np.ndarray]:
+    """Bilinear samples of k (n, n) grids, each at points of its own: u, v (k, P) float32 in
+    [0, 1], grids (k, n, n) → one (k, P) float32 per grid. The arithmetic of
+    `sampling.Bilinear` (pixel centres, clamped to the border cells), bit for bit, in one pass
+    over all k grids' points (screening samples dozens of small assemblies)."""
+    k = u.shape[0]
+    fn, half, zero, top = np.float32(n), np.float32(0.5), np.float32(0), np.float32(n - 1)
+    fx = u.astype(np.float32) * fn
+    fx -= half
+    np.maximum(fx, zero, out=fx)
+    np.minimum(fx, top, out=fx)
+    fy = v.astype(np.float32) * fn
+    fy -= half
+    np.maximum(fy, zero, out=fy)
+    np.minimum(fy, top, out=fy)
+    last = max(n - 2, 0)
+    x0 = np.minimum(fx.astype(np.int32), last)
+    y0 = np.minimum(fy.astype(np.int32), last)
+    fx -= x0.astype(np.float32)
+    fy -= y0.astype(np.float32)
+    i00 = y0.astype(np.intp)
+    i00 *= n
+    i00 += x0
+    i00 += (np.arange(k, dtype=np.intp) * (n * n))[:, None]
+    dx, dy = (1, n) if n > 1 else (0, 0)
+    i01, i10 = i00 + dx, i00 + dy
+    i11 = i10 + dx
+    out = []
+    for grid in grids:
+        flat = grid.reshape(-1).astype(np.float32, copy=False)
+        a, b, c, d = flat.take(i00), flat.take(i01), flat.take(i10), flat.take(i11)
+        top_ = b - a
+        top_ *= fx
+        top_ += a
+        bottom = d - c
+        bottom *= fx
+        bottom += c
+        bottom -= top_
+        bottom *= fy
+        bottom += top_
+        out.append(bottom)
+    return out
 
 
 #: Lookup maps of each canvas that screening uses (`Breeder._lookups`), while it lives.
