@@ -164,3 +164,18 @@ def test_tree_tokens_of_str_subclasses_are_checked_names():
         Tree([np.str_("nope")])
     with pytest.raises(ValueError, match="exactly one tree"):
         Tree(["+", "x"])
+
+
+@given(seeds)
+@settings(max_examples=40, deadline=None)
+def test_cut_and_spliced_trees_equal_checked_ones(seed):
+    # subtree and replace build their trees without walking them again: the same tokens,
+    # subtree ends and depths as a tree built from the tokens and checked
+    rng = np.random.default_rng(seed)
+    a, b = gen_grow(5, rng=rng), gen_grow(4, rng=rng)
+    i, j = int(rng.integers(a.size)), int(rng.integers(b.size))
+    for t in (a.subtree(i), a.replace(i, b.subtree(j))):
+        checked = Tree(t.tokens)
+        assert t == checked and hash(t) == hash(checked)
+        assert t._subtree_ends() == checked._subtree_ends()
+        assert t.node_depths() == checked.node_depths()

@@ -357,9 +357,12 @@ class Program:
         children = list(children)
         alias: dict[int, int] = {}  # node -> the argument node it always equals
         kind = [FULL] * count  # CONSTANT, COLUMN (of x alone), ROW (of y alone) or FULL
+        vector_kind = {"x": COLUMN, "y": ROW}
         for i, token in enumerate(tokens):
-            kids = children[i] = tuple(alias.get(k, k) for k in children[i])
-            f = FUNCTIONS.get(token) if isinstance(token, str) else None
+            kids = children[i]
+            if alias and kids:
+                kids = children[i] = tuple(alias.get(k, k) for k in kids)
+            f = FUNCTIONS.get(token) if type(token) is str else None
             same = None
             if f is not None and f.identity is not None:
                 same = f.identity([bounds[k] for k in kids])
@@ -373,7 +376,7 @@ class Program:
                 constant[i] = v if np.isfinite(v) else np.float32(0.0)
             elif token not in FUNCTIONS:
                 bounds[i] = (0.0, 1.0)  # a terminal map
-                kind[i] = {"x": COLUMN, "y": ROW}.get(token, FULL)
+                kind[i] = vector_kind.get(token, FULL)
                 continue
             elif all(constant[k] is not None for k in kids):
                 v = np.float32(FUNCTIONS[token].apply([constant[k] for k in kids], domain))
@@ -386,7 +389,8 @@ class Program:
                     bounds[i] = (-math.inf, math.inf)
                 special = f.specialise(intervals) if f.specialise is not None else None
                 kernels[i] = special or (f.kernel, f.in_place)
-                kinds = {kind[k] for k in kids} - {CONSTANT}
+                kinds = {kind[k] for k in kids}
+                kinds.discard(CONSTANT)
                 kind[i] = kinds.pop() if len(kinds) == 1 else FULL
                 array_nodes.append(i)
                 for k in kids:
@@ -664,23 +668,33 @@ def _merge(trees: list[Tree]) -> tuple[list, list[tuple[int, ...]], list[int]]:
     tokens: list = []
     children: list[tuple[int, ...]] = []
     roots: list[int] = []
+    arity = _ARITY.get
     for tree in trees:
         stack: list[int] = []
+        pop = stack.pop
         for token in reversed(tree.tokens):
-            f = FUNCTIONS.get(token) if isinstance(token, str) else None
-            if f is None:
+            k = arity(token, 0) if type(token) is str else 0
+            if k == 0:
                 key = (token, ())
+            elif k == 1:
+                key = (token, (pop(),))
+            elif k == 2:
+                first = pop()
+                key = (token, (first, pop()))
             else:
-                kids = tuple(stack.pop() for _ in range(f.arity))
-                key = (token, kids)
+                key = (token, tuple(pop() for _ in range(k)))
             node = index.get(key)
             if node is None:
                 node = index[key] = len(tokens)
                 tokens.append(token)
                 children.append(key[1])
             stack.append(node)
-        roots.append(stack.pop())
+        roots.append(pop())
     return tokens, children, roots
+
+
+#: Children of each function name (terminals and constants have none).
+_ARITY: dict[str, int] = {name: f.arity for name, f in FUNCTIONS.items()}
 
 
 def _mib(nbytes: int) -> str:

@@ -45,6 +45,21 @@ class Tree:
         if self._subtree_ends()[0] != len(tokens):
             raise ValueError("tokens do not form exactly one tree")
 
+    @classmethod
+    def _spliced(cls, tokens: Sequence[Token], *, names: bool = False) -> Tree:
+        """A tree of tokens known to form exactly one tree (cut from trees, spliced of them, or
+        grown by the generator): its structure is not walked until it is asked for. With
+        `names`, the tokens are normalised and their names checked as `Tree(...)` does."""
+        if names:
+            tokens = tuple(t if type(t) is str else _constant(t) for t in tokens)
+            for t in tokens:
+                if type(t) is str and t not in _KNOWN:
+                    raise ValueError(f"unknown primitive {t!r}")
+        tree = object.__new__(cls)
+        tree.tokens = tuple(tokens)
+        tree._ends = tree._depths = tree._hash = None
+        return tree
+
     # -- structure ---------------------------------------------------------------------------
     def _subtree_ends(self) -> tuple[int, ...]:
         if self._ends is None:
@@ -91,11 +106,14 @@ class Tree:
 
     def subtree(self, i: int) -> Tree:
         """The subtree rooted at node `i`."""
-        return Tree(self.tokens[i : self.subtree_end(i)])
+        end = self.subtree_end(i)
+        out = Tree._spliced(self.tokens[i:end])
+        out._ends = tuple(e - i for e in self._ends[i:end])
+        return out
 
     def replace(self, i: int, other: Tree) -> Tree:
         """A new tree with the subtree at node `i` replaced by `other`."""
-        return Tree(self.tokens[:i] + other.tokens + self.tokens[self.subtree_end(i) :])
+        return Tree._spliced(self.tokens[:i] + other.tokens + self.tokens[self.subtree_end(i) :])
 
     def subtree_height(self, i: int) -> int:
         """Height of the subtree rooted at node `i` (0 for a leaf)."""

@@ -57,14 +57,14 @@ def mut_subtree(
     rng = np.random.default_rng(rng)
     if probability <= 0:
         return tree
-    draws = rng.random(tree.size)
-    if not (draws < probability).any():
+    hits = np.flatnonzero(rng.random(tree.size) < probability).tolist()
+    if not hits:
         return tree
     depths = tree.node_depths()
     source = tree.tokens
     tokens: list = []
     i = 0  # the next node to copy or replace
-    for hit in np.flatnonzero(draws < probability).tolist():
+    for hit in hits:
         if hit < i:  # inside a subtree replaced already: not visited again
             continue
         tokens.extend(source[i:hit])
@@ -72,7 +72,7 @@ def mut_subtree(
         tokens.extend(_build(rng, config, room, full=False))
         i = tree.subtree_end(hit)
     tokens.extend(source[i:])
-    return Tree(tokens)
+    return Tree._spliced(tokens, names=True)  # copied runs and grown subtrees: one tree
 
 
 def mut_one(tree: Tree, *, rng=None, config: GPConfig = DEFAULT_CONFIG) -> Tree:
