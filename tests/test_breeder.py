@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -458,7 +459,7 @@ def test_features_of_many_candidates_equal_each_ones(canvas, kind):
         assert (alone.coverage, alone.objects) == (c.coverage, c.objects)
         assert np.array_equal(alone.raster, c.raster) and np.array_equal(alone.mix, c.mix)
         p = alone.measure
-        o = replace(p.objects, colour=p.colours(p.objects))
+        o = replace(p.objects, colour=p.colours(p.objects), angle=p.angles([p]))
         want = phenotype_features(o, p.mask, p.weight, p.coverage, p.n)
         np.testing.assert_allclose(c.features, want, rtol=1e-9, atol=1e-6)
         assert c.measure is None  # the assembly is let go once measured
@@ -469,17 +470,50 @@ def test_screening_maps_reused_for_inherited_chromosomes(canvas):
     """Trees screened before are not evaluated again, and their maps are the ones a fresh
     evaluation gives (read-only, so no later step can change them)."""
     from assemblage import Genome
+    from assemblage.breeder import SHAPE
     from assemblage.genome import evaluate_genomes
 
     b = Breeder(canvas, n=96, settings=FAST, seed=1)
     rng = np.random.default_rng(9)
     first = [Genome.random(rng) for _ in range(4)]
-    b._screen(first)
+    b._screen(first)  # rotation is evaluated only for features
     held = len(b._tree_maps)
-    assert held == len({g.trees[c] for g in first for c in g.trees})
+    assert held == len({g.trees[c] for g in first for c in SHAPE})
     child = first[0].with_tree("size", first[1]["size"])  # nothing new to evaluate
-    maps = b._maps([child])[0]
+    b._maps([child], SHAPE)
     assert len(b._tree_maps) == held
+    maps = b._maps([child])[0]
+    assert len(b._tree_maps) == held + 1  # its rotation now
     want = evaluate_genomes([child], canvas, FAST.screen_n, avg_window=b.screen_window)[0]
     for c in want:
         assert np.array_equal(maps[c], want[c]) and not maps[c].flags.writeable
+
+
+def test_suggestions_are_not_the_kept_one_in_other_speckles(canvas):
+    """The model's favourites are spread by how they look: the kept one's density in other
+    speckles (many differing cells, the same look) counts as close; another shape does not."""
+    from assemblage.breeder import Screened
+
+    rng = np.random.default_rng(12)
+    cells = 64 * 64
+
+    def screened(raster, score):
+        c = Screened(None, float(raster.mean()), 500, raster, None, np.eye(8)[0])
+        c.set_features(np.array([score]))
+        return c
+
+    def speckles():
+        return rng.random(cells) < 0.8
+
+    shape = np.zeros((64, 64), bool)
+    shape[:32] = True  # the top half covered, the bottom empty: another layout
+    kept = screened(speckles(), 0.5)
+    pool = [screened(speckles(), 1.0), screened(speckles(), 0.99), screened(shape.ravel(), 0.98)]
+    pool += [screened(rng.random(cells) < 0.1, 0.1 - 0.01 * i) for i in range(8)]  # disliked
+    b = Breeder(canvas, settings=replace(FAST, explore=2), seed=1)
+
+    def model(features):
+        return features[:, 0]
+
+    chosen = b._spread(pool, 4, [kept], model)
+    assert chosen[:2] == [0, 2]  # the favourite, then the other shape before a speckled copy

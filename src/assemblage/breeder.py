@@ -66,6 +66,8 @@ WILD = 0.4
 TRANSPOSE = 0.5
 #: Generations whose screenings `Breeder` keeps (parents and kept ones are not measured again).
 CACHED = 3
+#: The chromosomes screening reads for coverage, footprints and kinds (rotation: features only).
+SHAPE = ("x", "y", "size", "type")
 #: Chromosome trees whose screening maps `Breeder` keeps (offspring inherit most of theirs
 #: unchanged; ~9 KB each at `screen_n` 48).
 TREE_MAPS = 2048
@@ -74,6 +76,9 @@ KINDS = 8
 #: Weight of the kind mix in how different two candidates look (`look_distances`): all
 #: cubes against all spheres counts as this share of differing footprint cells.
 MIX = 0.25
+#: Side of the blocks (raster cells) whose coverage `look_distances(blocks=True)` compares: two
+#: rasters of the same density in other speckles differ in many cells, yet look alike.
+BLOCK = 4
 #: Names of the phenotype features, in the order of `Screened.features`.
 FEATURES: tuple[str, ...] = (
     "coverage",
@@ -120,6 +125,8 @@ class Screened:
         rejected candidates never need them).
     mix : (KINDS,) float64 — share of its objects of each library kind (what a person sees of
         the type chromosome, which the footprints barely show), or None.
+    blocks : ((RASTER / BLOCK)², ) float32 — covered share of each BLOCK × BLOCK block of the
+        raster (computed from it when None).
     """
 
     genome: Genome
@@ -128,6 +135,7 @@ class Screened:
     raster: np.ndarray = field(repr=False)
     measure: Callable[[], np.ndarray] | None = field(default=None, repr=False, compare=False)
     mix: np.ndarray | None = field(default=None, repr=False, compare=False)
+    blocks: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @cached_property
     def features(self) -> np.ndarray:
@@ -148,14 +156,17 @@ class Screened:
 
 @dataclass(frozen=True)
 class _Pending:
-    """What a screened candidate's features are computed from, when first needed."""
+    """What a screened candidate's features are computed from, when first needed: its objects
+    (their colours and angles are looked up then: `colours(objects)`, `angles(pendings)`)."""
 
+    genome: Genome
     objects: _Objects
     mask: np.ndarray
     weight: np.ndarray
     coverage: float
     n: int
     colours: Callable
+    angles: Callable
 
     def __call__(self) -> np.ndarray:
         return _features_of([self])[0]
@@ -468,16 +479,18 @@ class Breeder:
         pool: list[Screened] = []
         rejected: list[Screened] = []
         screened = 0
+        others = _Stack(list(reference), len(reference) + budget)
         while len(pool) < want and screened < budget:
             genomes = batch(min(max(want - len(pool), room, 9), budget - screened))
             if not genomes:
                 break
             screened += len(genomes)
             for c in self._screen(genomes):
-                if s.screen and not self._viable(c, list(reference) + pool):
+                if s.screen and not self._viable(c, others):
                     rejected.append(c)
                 else:
                     pool.append(c)
+                    others.add(c)
         viable = len(pool)
         if viable < room:  # too few pass: the best of the rest, most covering first
             rejected.sort(
@@ -510,16 +523,17 @@ class Breeder:
         while len(self._cache) > CACHED * self.size:
             del self._cache[next(iter(self._cache))]
 
-    def _viable(self, c: Screened, others: list[np.ndarray]) -> bool:
+    def _viable(self, c: Screened, others: _Stack | Sequence[Screened]) -> bool:
         s = self.settings
+        if not isinstance(others, _Stack):
+            others = _Stack(list(others), len(others))
         if c.coverage < s.min_coverage * MARGIN or c.objects < s.min_objects:
             return False
-        if others:  # share of differing cells, counted on the booleans (no float matmul)
-            d = np.count_nonzero(np.stack([o.raster for o in others]) != c.raster, axis=1)
+        if len(others):  # share of differing cells, counted on the booleans (no float matmul)
+            d = np.count_nonzero(others.rasters != c.raster, axis=1)
             d = d / c.raster.size
             if c.mix is not None:
-                mixes = np.stack([_mix_of(o) for o in others])
-                d = d + MIX * 0.5 * np.abs(mixes - c.mix).sum(1)
+                d = d + MIX * 0.5 * np.abs(others.mixes - c.mix).sum(1)
             if (d < s.distinct).any():
                 return False
         return True
@@ -545,8 +559,16 @@ class Breeder:
         if model is not None:
             # the model's best, spread: its rank in the pool (0 worst, 1 best) plus a bonus for
             # the distance to the nearest one shown (maximal marginal relevance), so that the
-            # exploited slots are not nine variations of one raster
+            # exploited slots are not nine variations of one raster. That distance is by
+            # blocks: the model's favourites are often the kept one in other speckles, which
+            # differ in many cells and look the same
             exploit = min(max(0, room - self.settings.explore), len(pool))
+            seen = look_distances(pool, pool, blocks=True)
+            like = (
+                look_distances(pool, shown, blocks=True).min(1)
+                if shown
+                else np.full(len(pool), np.inf)
+            )
             self._fill_features(list(pool) + list(shown))
             scores = model(np.stack([c.features for c in pool]))
             if shown:
@@ -557,12 +579,15 @@ class Breeder:
             rank = np.zeros(len(pool))
             rank[np.argsort(scores, kind="stable")] = np.arange(len(pool)) / max(len(pool) - 1, 1)
             while len(chosen) < exploit:
-                value = rank + SPREAD * np.minimum(near / SPREAD_AT, 1.0)
-                value -= 10.0 * (near < 2 * self.settings.distinct)
+                value = rank + SPREAD * np.minimum(like / SPREAD_AT, 1.0)
+                value -= 10.0 * (
+                    (near < 2 * self.settings.distinct) | (like < self.settings.distinct)
+                )
                 value[chosen] = -np.inf
                 i = int(np.argmax(value))
                 chosen.append(i)
                 near, total = np.minimum(near, d[i]), total + d[i]
+                like = np.minimum(like, seen[i])
         elif not shown:
             total = d.mean(1)  # the first: the one farthest from the pool as a whole
         # farthest-point on the rasters for the mean pairwise distance the previews are judged
@@ -626,16 +651,16 @@ class Breeder:
                 self._screen([g for g, k in zip(genomes, known, strict=True) if k is None])
             )
             return [k if k is not None else next(fresh) for k in known]
-        return self._measure(genomes, self._maps(genomes))
+        return self._measure(genomes, self._maps(genomes, SHAPE))
 
-    def _maps(self, genomes: list[Genome]) -> list[dict]:
+    def _maps(self, genomes: list[Genome], chromosomes: Sequence[str] = CHROMOSOMES) -> list[dict]:
         """Each genome's chromosome maps at `screen_n` (as `evaluate_genomes` gives them). Most
         offspring inherit most chromosomes unchanged from a parent, and the parents' own were
         evaluated when they were screened: the maps of the last `TREE_MAPS` trees are kept
         (read-only) and only trees not among them are evaluated, in one merged program."""
         n, window = self.settings.screen_n, self.screen_window
         cache = self._tree_maps
-        keys = [(n, window, g.trees[c]) for g in genomes for c in CHROMOSOMES]
+        keys = [(n, window, g.trees[c]) for g in genomes for c in chromosomes]
         missing = list(dict.fromkeys(k for k in keys if k not in cache))
         if missing:
             domain = domain_for(self.canvas, n, avg_window=window)
@@ -648,9 +673,9 @@ class Breeder:
         values = [cache[k] for k in keys]
         while len(cache) > TREE_MAPS:  # the oldest go (those in use now are held in values)
             cache.popitem(last=False)
-        c = len(CHROMOSOMES)
+        c = len(chromosomes)
         return [
-            dict(zip(CHROMOSOMES, values[i * c : (i + 1) * c], strict=True))
+            dict(zip(chromosomes, values[i * c : (i + 1) * c], strict=True))
             for i in range(len(genomes))
         ]
 
@@ -667,7 +692,7 @@ class Breeder:
         `predict_coverage`)."""
         n = self.settings.screen_n
         k = len(genomes)
-        objects = self._objects(maps, colour=True)
+        objects = self._objects(maps)
         masks = self._cells(objects, k)
         weight = self._lookups()["weights"]
         total = float(weight.sum())
@@ -679,12 +704,13 @@ class Breeder:
         predicted = None
         if self.n > n >= 8 and total > 0:
             halves = [{c: m[c][::2, ::2] for c in ("x", "y", "size", "type")} for m in maps]
-            coarse = self._cells(self._objects(halves, colour=False), k).reshape(k, -1)
+            coarse = self._cells(self._objects(halves), k).reshape(k, -1)
             predicted = (coarse * weight.reshape(-1)).sum(1) / total
         kinds = np.minimum(objects.kind, KINDS - 1) + KINDS * objects.owner
         mixes = np.bincount(kinds, minlength=k * KINDS).reshape(k, KINDS)
         counts = objects.counts
         mixes = mixes / np.maximum(counts, 1)[:, None]
+        blocks = _raster_blocks(masks)
         out = []
         for i, g in enumerate(genomes):
             cov = float(cover[i])
@@ -698,8 +724,9 @@ class Breeder:
                     cov,
                     int(counts[i]),
                     flat[i],
-                    _Pending(mine, mask, weight, cov, n, self._colours),
+                    _Pending(g, mine, mask, weight, cov, n, self._colours, self._angles),
                     mixes[i],
+                    blocks[i],
                 )
             )
         return out
@@ -728,14 +755,27 @@ class Breeder:
             rgb = look["colour"][row, col]
         return _object_colours(self.library, o.kind, rgb)
 
-    def _objects(self, maps: list[dict], *, colour: bool) -> _Objects:
-        """The objects `assemble` would place from each genome's maps (kind, angle, scale in
-        world units, canvas (u, v)), without placing them, all genomes' in one set of arrays
-        (`owner` says whose); on a mesh those the layout map says fall outside it are dropped,
-        as `canvas.place` drops them. With `colour`, angles too (colours: `_colours`)."""
+    def _angles(self, pending: Sequence[_Pending]) -> np.ndarray:
+        """The angles of screened candidates' objects (their `objects` joined, in order): their
+        rotation maps (evaluated now: a candidate's rotation is needed only for its features,
+        and most are rejected first) read where the objects lie."""
+        maps = self._maps([p.genome for p in pending], ("rotation",))
+        n = maps[0]["rotation"].shape[0]
+        counts = [len(p.objects) for p in pending]
+        owner = np.repeat(np.arange(len(pending)), counts)
+        u = np.concatenate([p.objects.u for p in pending])
+        v = np.concatenate([p.objects.v for p in pending])
+        grid = np.stack([m["rotation"] for m in maps])
+        return np.float32(2 * np.pi) * sample_flat(n, u, v, owner, grid)[0]
+
+    def _objects(self, maps: list[dict]) -> _Objects:
+        """The objects `assemble` would place from each genome's maps (kind, scale in world
+        units, canvas (u, v)), without placing them, all genomes' in one set of arrays (`owner`
+        says whose); on a mesh those the layout map says fall outside it are dropped, as
+        `canvas.place` drops them. Colours and angles: `_colours`, `_angles`."""
         k = len(maps)
         n = maps[0]["x"].shape[0]
-        names = ("size", "type", "rotation") if colour else ("size", "type")
+        names = ("size", "type")
         u = np.stack([m["x"] for m in maps]).reshape(k, -1)
         v = np.stack([m["y"] for m in maps]).reshape(k, -1)
         sampled = sample_each(n, u, v, *(np.stack([m[c] for m in maps]) for c in names))
@@ -756,8 +796,7 @@ class Breeder:
         size = len(self.library)
         kind = np.minimum((t * np.float32(size)).astype(np.int32), size - 1)
         scale = s.astype(np.float64) * (self.size_max * self.canvas.unit / n)
-        angle = np.float32(2 * np.pi) * sampled[2][keep] if colour else None
-        return _Objects(kind, angle, scale, None, u, v, stretch, owner, counts)
+        return _Objects(kind, None, scale, None, u, v, stretch, owner, counts)
 
     def _cells(self, o: _Objects, k: int) -> np.ndarray:
         """(k, RASTER, RASTER) bool footprint cells of each genome's objects: on an image the
@@ -945,7 +984,7 @@ def _features_of(pending: Sequence[_Pending]) -> np.ndarray:
     owner = np.repeat(np.arange(k), counts)
     joined = _Objects(
         np.concatenate([o.kind for o in parts]),
-        np.concatenate([o.angle for o in parts]),
+        None,
         np.concatenate([o.scale for o in parts]),
         None,
         np.concatenate([o.u for o in parts]),
@@ -955,6 +994,7 @@ def _features_of(pending: Sequence[_Pending]) -> np.ndarray:
         counts,
     )
     colour = first.colours(joined) if len(joined) else np.zeros((0, 3), np.float32)
+    angle = first.angles(pending) if len(joined) else np.zeros(0, np.float32)
     inside = weight > 0
     m = np.stack([p.mask for p in pending]).astype(np.float64) * inside
     r = m.shape[1]
@@ -976,7 +1016,6 @@ def _features_of(pending: Sequence[_Pending]) -> np.ndarray:
     )
     logs = np.log(np.where(kinds > 0, kinds, 1.0))
     entropy = -(kinds * logs).sum(1) / np.log(KINDS)
-    angle = joined.angle
     order = np.hypot(
         np.bincount(owner, weights=np.cos(angle), minlength=k) / per,
         np.bincount(owner, weights=np.sin(angle), minlength=k) / per,
@@ -1141,14 +1180,67 @@ def _kind_mix(kind: np.ndarray) -> np.ndarray:
     return counts / max(len(kind), 1)
 
 
-def look_distances(a: Sequence[Screened], b: Sequence[Screened]) -> np.ndarray:
+def look_distances(
+    a: Sequence[Screened], b: Sequence[Screened], *, blocks: bool = False
+) -> np.ndarray:
     """(len(a), len(b)) how different candidates look: the share of differing footprint cells
     plus `MIX` × the total-variation distance of their kind mixes (cubes turned to spheres on
-    the same footprints are a different assemblage to a person, not a near-duplicate)."""
-    cells = _distances(np.stack([c.raster for c in a]), np.stack([c.raster for c in b]))
+    the same footprints are a different assemblage to a person, not a near-duplicate). With
+    `blocks`, the mean difference of the coverage of BLOCK × BLOCK blocks instead of the cells:
+    the same density in other speckles differs in many cells but looks the same to a person,
+    other shapes differ in both."""
+    if blocks:
+        ba = np.stack([_blocks_of(c) for c in a])
+        bb = np.stack([_blocks_of(c) for c in b])
+        cells = np.abs(ba[:, None, :] - bb[None, :, :]).mean(2, dtype=np.float64)
+    else:
+        cells = _distances(np.stack([c.raster for c in a]), np.stack([c.raster for c in b]))
     ma = np.stack([_mix_of(c) for c in a])
     mb = np.stack([_mix_of(c) for c in b])
     return cells + MIX * 0.5 * np.abs(ma[:, None, :] - mb[None, :, :]).sum(2)
+
+
+def _raster_blocks(masks: np.ndarray) -> np.ndarray:
+    """(k, (RASTER / BLOCK)²) float32 covered share of each block of k rasters (k, RASTER²)."""
+    m = np.asarray(masks, dtype=np.float32).reshape(-1, RASTER, RASTER)
+    g = RASTER // BLOCK
+    return m.reshape(-1, g, BLOCK, g, BLOCK).mean((2, 4)).reshape(len(m), g * g)
+
+
+def _blocks_of(c: Screened) -> np.ndarray:
+    return c.blocks if c.blocks is not None else _raster_blocks(c.raster)[0]
+
+
+class _Stack:
+    """The rasters and kind mixes of screened candidates, stacked as they come (the
+    near-duplicate test compares each new candidate with all of them at once)."""
+
+    def __init__(self, first: Sequence[Screened], capacity: int):
+        cells = len(first[0].raster) if first else RASTER * RASTER
+        self._rasters = np.zeros((max(capacity, len(first), 1), cells), bool)
+        self._mixes = np.zeros((len(self._rasters), KINDS))
+        self._k = 0
+        for c in first:
+            self.add(c)
+
+    def add(self, c: Screened) -> None:
+        if self._k == len(self._rasters):  # more than planned: room for as many again
+            self._rasters = np.concatenate([self._rasters, np.zeros_like(self._rasters)])
+            self._mixes = np.concatenate([self._mixes, np.zeros_like(self._mixes)])
+        self._rasters[self._k] = c.raster
+        self._mixes[self._k] = _mix_of(c)
+        self._k += 1
+
+    def __len__(self) -> int:
+        return self._k
+
+    @property
+    def rasters(self) -> np.ndarray:
+        return self._rasters[: self._k]
+
+    @property
+    def mixes(self) -> np.ndarray:
+        return self._mixes[: self._k]
 
 
 def _mix_of(c: Screened) -> np.ndarray:
@@ -1261,27 +1353,36 @@ def _box_cells(px, py, half, rows: int, cols: int, owner=None, count: int = 1) -
     around (px, py), all in cell units (a summed difference image: no per-object loop). With
     `owner` (which of `count` rasters each square belongs to): (count, rows, cols), all in one
     pass."""
-    i0 = np.clip(np.ceil(py - half - 0.5), 0, rows).astype(np.int64)
-    i1 = np.clip(np.floor(py + half - 0.5) + 1, 0, rows).astype(np.int64)
-    j0 = np.clip(np.ceil(px - half - 0.5), 0, cols).astype(np.int64)
-    j1 = np.clip(np.floor(px + half - 0.5) + 1, 0, cols).astype(np.int64)
-    ok = (i1 > i0) & (j1 > j0)
-    i0, i1, j0, j1 = i0[ok], i1[ok], j0[ok], j1[ok]
     w = cols + 1
     size = (rows + 1) * w
     k = 1 if owner is None else int(count)
+    lo, hi = py - half, py + half
+    lo -= 0.5
+    hi -= 0.5
+    i0 = _clipped(np.ceil(lo, out=lo), 0, rows) * w
+    i1 = _clipped(np.floor(hi, out=hi) + 1, 0, rows) * w
+    lo, hi = px - half, px + half
+    lo -= 0.5
+    hi -= 0.5
+    j0 = _clipped(np.ceil(lo, out=lo), 0, cols)
+    j1 = _clipped(np.floor(hi, out=hi) + 1, 0, cols)
     if owner is not None:  # each raster's corners in a block of its own
-        base = owner[ok].astype(np.int64) * size
-        i0 = i0 * w + base
-        i1 = i1 * w + base
-    else:
-        i0, i1 = i0 * w, i1 * w
-    # + at the upper-left and lower-right corners, − at the other two: two counts
+        base = owner.astype(np.int64) * size
+        i0 += base
+        i1 += base
+    # + at the upper-left and lower-right corners, − at the other two: two counts. An empty
+    # square (i1 = i0 or j1 = j0 once clipped; never less) adds and takes the same corners
     plus = np.bincount(np.concatenate([i0 + j0, i1 + j1]), minlength=k * size)
     minus = np.bincount(np.concatenate([i0 + j1, i1 + j0]), minlength=k * size)
-    diff = (plus - minus).reshape(k, rows + 1, w)
-    cells = diff.cumsum(1).cumsum(2)[:, :rows, :cols] > 0
+    diff = (plus - minus).astype(np.int32).reshape(k, rows + 1, w)
+    cells = diff.cumsum(1, dtype=np.int32).cumsum(2, dtype=np.int32)[:, :rows, :cols] > 0
     return cells if owner is not None else cells[0]
+
+
+def _clipped(a: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    """Whole-number floats clipped to [lo, hi], as int64 (in place where it can)."""
+    np.clip(a, lo, hi, out=a)
+    return a.astype(np.int64)
 
 
 def _stretch_map(canvas, g: int) -> np.ndarray:
@@ -1372,16 +1473,23 @@ class _Objects:
 
 def sample_each(n: int, u: np.ndarray, v: np.ndarray, *grids: np.ndarray) -> list[np.ndarray]:
     """Bilinear samples of k (n, n) grids, each at points of its own: u, v (k, P) float32 in
-    [0, 1], grids (k, n, n) → one (k, P) float32 per grid. The arithmetic of
-    `sampling.Bilinear` (pixel centres, clamped to the border cells), bit for bit, in one pass
-    over all k grids' points (screening samples dozens of small assemblies)."""
-    k = u.shape[0]
+    [0, 1], grids (k, n, n) → one (k, P) float32 per grid (see `sample_flat`)."""
+    k, p = u.shape
+    owner = np.repeat(np.arange(k), p)
+    return [s.reshape(k, p) for s in sample_flat(n, u.reshape(-1), v.reshape(-1), owner, *grids)]
+
+
+def sample_flat(n: int, u, v, owner: np.ndarray, *grids: np.ndarray) -> list[np.ndarray]:
+    """Bilinear samples of k (n, n) grids at points (u[i], v[i]) of grid owner[i]: one (P,)
+    float32 per stack of grids (k, n, n). The arithmetic of `sampling.Bilinear` (pixel
+    centres, clamped to the border cells), bit for bit, in one pass over all the grids' points
+    (screening samples dozens of small assemblies)."""
     fn, half, zero, top = np.float32(n), np.float32(0.5), np.float32(0), np.float32(n - 1)
-    fx = u.astype(np.float32) * fn
+    fx = np.asarray(u, dtype=np.float32) * fn
     fx -= half
     np.maximum(fx, zero, out=fx)
     np.minimum(fx, top, out=fx)
-    fy = v.astype(np.float32) * fn
+    fy = np.asarray(v, dtype=np.float32) * fn
     fy -= half
     np.maximum(fy, zero, out=fy)
     np.minimum(fy, top, out=fy)
@@ -1393,7 +1501,7 @@ def sample_each(n: int, u: np.ndarray, v: np.ndarray, *grids: np.ndarray) -> lis
     i00 = y0.astype(np.intp)
     i00 *= n
     i00 += x0
-    i00 += (np.arange(k, dtype=np.intp) * (n * n))[:, None]
+    i00 += np.asarray(owner, dtype=np.intp) * (n * n)
     dx, dy = (1, n) if n > 1 else (0, 0)
     i01, i10 = i00 + dx, i00 + dy
     i11 = i10 + dx
