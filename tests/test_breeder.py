@@ -517,3 +517,17 @@ def test_suggestions_are_not_the_kept_one_in_other_speckles(canvas):
 
     chosen = b._spread(pool, 4, [kept], model)
     assert chosen[:2] == [0, 2]  # the favourite, then the other shape before a speckled copy
+
+
+def test_screening_maps_kept_within_their_bytes(canvas, monkeypatch):
+    import assemblage.breeder as breeder
+    from assemblage import Genome
+
+    rng = np.random.default_rng(10)
+    genomes = [Genome.random(rng) for _ in range(6)]
+    want = [c.coverage for c in Breeder(canvas, n=96, settings=FAST, seed=1)._screen(genomes)]
+    side = FAST.screen_n
+    monkeypatch.setattr(breeder, "TREE_MAPS_BYTES", 7 * side * side * 4)
+    b = Breeder(canvas, n=96, settings=FAST, seed=1)
+    assert [c.coverage for c in b._screen(genomes)] == want  # a batch larger than the cache
+    assert len(b._tree_maps) == 7

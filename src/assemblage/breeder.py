@@ -10,7 +10,13 @@ aspect a person can judge), and wild ones (stronger variation, half with x and y
 the exploration slots. Once the person has picked in a few generations, a small preference
 model fitted to the picks (chosen vs shown-but-not-chosen) ranks the pool, and those it expects
 to please more than the best kept one are shown beside at least `explore` exploration slots
-("suggest").
+("suggest"), spread by the coverage of small blocks (what a person sees of a density) so that
+they are not the kept one in other speckles.
+
+Screening is the Breeder's cost: all candidates of a batch are measured together (one pass over
+all their objects, one stack of rasters), the maps of chromosomes met before (offspring inherit
+most of theirs) are not evaluated again, and what only the features need (rotations, colours)
+is looked up for the candidates whose features are asked for.
 
 Everything is driven by seeded generators and bounded by candidate counts, never by time, so the
 same seed gives the same generation on any machine. With `BreedingSettings.paper()` a Breeder is
@@ -68,9 +74,9 @@ TRANSPOSE = 0.5
 CACHED = 3
 #: The chromosomes screening reads for coverage, footprints and kinds (rotation: features only).
 SHAPE = ("x", "y", "size", "type")
-#: Chromosome trees whose screening maps `Breeder` keeps (offspring inherit most of theirs
-#: unchanged; ~9 KB each at `screen_n` 48).
-TREE_MAPS = 2048
+#: Bytes of chromosome maps at `screen_n` that `Breeder` keeps (offspring inherit most of their
+#: trees unchanged): 32 MiB, ~3600 trees at `screen_n` 48.
+TREE_MAPS_BYTES = 32 * 2**20
 #: Largest number of library kinds the type-mix features distinguish.
 KINDS = 8
 #: Weight of the kind mix in how different two candidates look (`look_distances`): all
@@ -656,7 +662,7 @@ class Breeder:
     def _maps(self, genomes: list[Genome], chromosomes: Sequence[str] = CHROMOSOMES) -> list[dict]:
         """Each genome's chromosome maps at `screen_n` (as `evaluate_genomes` gives them). Most
         offspring inherit most chromosomes unchanged from a parent, and the parents' own were
-        evaluated when they were screened: the maps of the last `TREE_MAPS` trees are kept
+        evaluated when they were screened: the maps of the last trees are kept (`TREE_MAPS_BYTES`)
         (read-only) and only trees not among them are evaluated, in one merged program."""
         n, window = self.settings.screen_n, self.screen_window
         cache = self._tree_maps
@@ -671,8 +677,10 @@ class Breeder:
         for k in dict.fromkeys(keys):  # the ones used now are the newest
             cache.move_to_end(k)
         values = [cache[k] for k in keys]
-        while len(cache) > TREE_MAPS:  # the oldest go (those in use now are held in values)
+        held = len(cache) * n * n * 4  # float32 maps, all at screen_n
+        while held > TREE_MAPS_BYTES and cache:  # the oldest go (those in use are in values)
             cache.popitem(last=False)
+            held -= n * n * 4
         c = len(chromosomes)
         return [
             dict(zip(chromosomes, values[i * c : (i + 1) * c], strict=True))
