@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -406,3 +407,127 @@ def test_offspring_vary_one_chromosome_and_transpose(canvas):
     one = [g for g in seen if any(sum(g[c] != p[c] for c in CHROMOSOMES) == 1 for p in parents)]
     assert one, "no offspring varying one chromosome"
     assert any("transpose" in g.meta.get("operator", "") for g in seen)
+
+
+def test_batched_sampling_equals_bilinear_bit_for_bit():
+    from assemblage.breeder import sample_each
+    from assemblage.sampling import Bilinear
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 7, 48):
+        u = rng.random((5, 300)).astype(np.float32)
+        v = rng.random((5, 300)).astype(np.float32)
+        u[0, :3], v[1, :3] = [0.0, 1.0, 0.5 / n], [1.0, 0.0, 1e-7]  # borders and centres
+        grids = [rng.random((5, n, n)).astype(np.float32) for _ in range(2)]
+        got = sample_each(n, u, v, *grids)
+        for k in range(5):
+            want = Bilinear((n, n), u[k], v[k]).sample(grids[0][k], grids[1][k])
+            for g, w in zip(got, want, strict=True):
+                assert np.array_equal(g[k], w)
+
+
+def test_box_cells_of_many_rasters_equal_each_one_alone():
+    from assemblage.breeder import _box_cells
+
+    rng = np.random.default_rng(4)
+    owner = np.sort(rng.integers(0, 4, 500))
+    px, py = rng.uniform(-3, 40, 500), rng.uniform(-3, 30, 500)
+    half = rng.uniform(0, 4, 500)
+    many = _box_cells(px, py, half, 27, 36, owner, 5)
+    assert many.shape == (5, 27, 36) and not many[4].any()  # the fifth holds no squares
+    for k in range(5):
+        mine = owner == k
+        assert np.array_equal(many[k], _box_cells(px[mine], py[mine], half[mine], 27, 36))
+
+
+@pytest.mark.parametrize("kind", ["image", "mesh"])
+def test_features_of_many_candidates_equal_each_ones(canvas, kind):
+    """Screening measures all candidates of a batch together and their features in one pass:
+    the same as each alone (features up to the order of summation), whatever the batch."""
+    from dataclasses import replace
+
+    from assemblage import Genome, MeshCanvas
+    from assemblage.breeder import phenotype_features
+
+    if kind == "mesh":
+        canvas = MeshCanvas.open(Path(__file__).parent / "data" / "meshes" / "hand_lowres.obj")
+    rng = np.random.default_rng(8)
+    genomes = [Genome.random(rng) for _ in range(12)] + [_grid_genome("0")]  # one places none
+    together = Breeder(canvas, n=96, settings=FAST, seed=1)._screen(genomes)
+    for g, c in zip(genomes, together, strict=True):
+        alone = Breeder(canvas, n=96, settings=FAST, seed=1)._screen([g])[0]
+        assert (alone.coverage, alone.objects) == (c.coverage, c.objects)
+        assert np.array_equal(alone.raster, c.raster) and np.array_equal(alone.mix, c.mix)
+        p = alone.measure
+        o = replace(p.objects, colour=p.colours(p.objects), angle=p.angles([p]))
+        want = phenotype_features(o, p.mask, p.weight, p.coverage, p.n)
+        np.testing.assert_allclose(c.features, want, rtol=1e-9, atol=1e-6)
+        assert c.measure is None  # the assembly is let go once measured
+    assert together[-1].objects == 0 and not together[-1].raster.any()
+
+
+def test_screening_maps_reused_for_inherited_chromosomes(canvas):
+    """Trees screened before are not evaluated again, and their maps are the ones a fresh
+    evaluation gives (read-only, so no later step can change them)."""
+    from assemblage import Genome
+    from assemblage.breeder import SHAPE
+    from assemblage.genome import evaluate_genomes
+
+    b = Breeder(canvas, n=96, settings=FAST, seed=1)
+    rng = np.random.default_rng(9)
+    first = [Genome.random(rng) for _ in range(4)]
+    b._screen(first)  # rotation is evaluated only for features
+    held = len(b._tree_maps)
+    assert held == len({g.trees[c] for g in first for c in SHAPE})
+    child = first[0].with_tree("size", first[1]["size"])  # nothing new to evaluate
+    b._maps([child], SHAPE)
+    assert len(b._tree_maps) == held
+    maps = b._maps([child])[0]
+    assert len(b._tree_maps) == held + 1  # its rotation now
+    want = evaluate_genomes([child], canvas, FAST.screen_n, avg_window=b.screen_window)[0]
+    for c in want:
+        assert np.array_equal(maps[c], want[c]) and not maps[c].flags.writeable
+
+
+def test_suggestions_are_not_the_kept_one_in_other_speckles(canvas):
+    """The model's favourites are spread by how they look: the kept one's density in other
+    speckles (many differing cells, the same look) counts as close; another shape does not."""
+    from assemblage.breeder import Screened
+
+    rng = np.random.default_rng(12)
+    cells = 64 * 64
+
+    def screened(raster, score):
+        c = Screened(None, float(raster.mean()), 500, raster, None, np.eye(8)[0])
+        c.set_features(np.array([score]))
+        return c
+
+    def speckles():
+        return rng.random(cells) < 0.8
+
+    shape = np.zeros((64, 64), bool)
+    shape[:32] = True  # the top half covered, the bottom empty: another layout
+    kept = screened(speckles(), 0.5)
+    pool = [screened(speckles(), 1.0), screened(speckles(), 0.99), screened(shape.ravel(), 0.98)]
+    pool += [screened(rng.random(cells) < 0.1, 0.1 - 0.01 * i) for i in range(8)]  # disliked
+    b = Breeder(canvas, settings=replace(FAST, explore=2), seed=1)
+
+    def model(features):
+        return features[:, 0]
+
+    chosen = b._spread(pool, 4, [kept], model)
+    assert chosen[:2] == [0, 2]  # the favourite, then the other shape before a speckled copy
+
+
+def test_screening_maps_kept_within_their_bytes(canvas, monkeypatch):
+    import assemblage.breeder as breeder
+    from assemblage import Genome
+
+    rng = np.random.default_rng(10)
+    genomes = [Genome.random(rng) for _ in range(6)]
+    want = [c.coverage for c in Breeder(canvas, n=96, settings=FAST, seed=1)._screen(genomes)]
+    side = FAST.screen_n
+    monkeypatch.setattr(breeder, "TREE_MAPS_BYTES", 7 * side * side * 4)
+    b = Breeder(canvas, n=96, settings=FAST, seed=1)
+    assert [c.coverage for c in b._screen(genomes)] == want  # a batch larger than the cache
+    assert len(b._tree_maps) == 7

@@ -10,7 +10,13 @@ aspect a person can judge), and wild ones (stronger variation, half with x and y
 the exploration slots. Once the person has picked in a few generations, a small preference
 model fitted to the picks (chosen vs shown-but-not-chosen) ranks the pool, and those it expects
 to please more than the best kept one are shown beside at least `explore` exploration slots
-("suggest").
+("suggest"), spread by the coverage of small blocks (what a person sees of a density) so that
+they are not the kept one in other speckles.
+
+Screening is the Breeder's cost: all candidates of a batch are measured together (one pass over
+all their objects, one stack of rasters), the maps of chromosomes met before (offspring inherit
+most of theirs) are not evaluated again, and what only the features need (rotations, colours)
+is looked up for the candidates whose features are asked for.
 
 Everything is driven by seeded generators and bounded by candidate counts, never by time, so the
 same seed gives the same generation on any machine. With `BreedingSettings.paper()` a Breeder is
@@ -21,6 +27,7 @@ seed=t)` is `population.breed(..., seed=t)`, bit for bit.
 from __future__ import annotations
 
 import weakref
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -33,9 +40,9 @@ from assemblage.canvas.base import CanvasInfo
 from assemblage.errors import EvolutionError
 from assemblage.evolution import DEFAULT_SIZE, BreedingSettings, Population
 from assemblage.footprint import canvas_rectangle, footprint_raster
-from assemblage.genome import CHROMOSOMES, Genome, evaluate_genomes
+from assemblage.genome import CHROMOSOMES, Genome, domain_for
+from assemblage.gp.evaluate import evaluate
 from assemblage.library import ObjectLibrary
-from assemblage.sampling import Bilinear
 
 FORMAT = "assemblage-breeder/1"
 #: Side of the footprint raster that screening, diversity and features use (cells).
@@ -65,11 +72,19 @@ WILD = 0.4
 TRANSPOSE = 0.5
 #: Generations whose screenings `Breeder` keeps (parents and kept ones are not measured again).
 CACHED = 3
+#: The chromosomes screening reads for coverage, footprints and kinds (rotation: features only).
+SHAPE = ("x", "y", "size", "type")
+#: Bytes of chromosome maps at `screen_n` that `Breeder` keeps (offspring inherit most of their
+#: trees unchanged): 32 MiB, ~3600 trees at `screen_n` 48.
+TREE_MAPS_BYTES = 32 * 2**20
 #: Largest number of library kinds the type-mix features distinguish.
 KINDS = 8
 #: Weight of the kind mix in how different two candidates look (`look_distances`): all
 #: cubes against all spheres counts as this share of differing footprint cells.
 MIX = 0.25
+#: Side of the blocks (raster cells) whose coverage `look_distances(blocks=True)` compares: two
+#: rasters of the same density in other speckles differ in many cells, yet look alike.
+BLOCK = 4
 #: Names of the phenotype features, in the order of `Screened.features`.
 FEATURES: tuple[str, ...] = (
     "coverage",
@@ -116,6 +131,8 @@ class Screened:
         rejected candidates never need them).
     mix : (KINDS,) float64 — share of its objects of each library kind (what a person sees of
         the type chromosome, which the footprints barely show), or None.
+    blocks : ((RASTER / BLOCK)², ) float32 — covered share of each BLOCK × BLOCK block of the
+        raster (computed from it when None).
     """
 
     genome: Genome
@@ -124,12 +141,41 @@ class Screened:
     raster: np.ndarray = field(repr=False)
     measure: Callable[[], np.ndarray] | None = field(default=None, repr=False, compare=False)
     mix: np.ndarray | None = field(default=None, repr=False, compare=False)
+    blocks: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @cached_property
     def features(self) -> np.ndarray:
         f = self.measure()
         object.__setattr__(self, "measure", None)  # let the assembly go
         return f
+
+    @property
+    def measured(self) -> bool:
+        """Whether its features are computed (`features` is set)."""
+        return "features" in self.__dict__
+
+    def set_features(self, f: np.ndarray) -> None:
+        """Set the features computed elsewhere (`Breeder._fill_features`, for many at once)."""
+        self.__dict__["features"] = f
+        object.__setattr__(self, "measure", None)
+
+
+@dataclass(frozen=True)
+class _Pending:
+    """What a screened candidate's features are computed from, when first needed: its objects
+    (their colours and angles are looked up then: `colours(objects)`, `angles(pendings)`)."""
+
+    genome: Genome
+    objects: _Objects
+    mask: np.ndarray
+    weight: np.ndarray
+    coverage: float
+    n: int
+    colours: Callable
+    angles: Callable
+
+    def __call__(self) -> np.ndarray:
+        return _features_of([self])[0]
 
 
 @dataclass
@@ -200,6 +246,7 @@ class Breeder:
         self.nodes: list[Node] = []
         self._look: dict | None = None
         self._cache: dict[Genome, Screened] = {}
+        self._tree_maps: OrderedDict[tuple, np.ndarray] = OrderedDict()
         self._halves: np.ndarray | None = None
         self.current: int | None = None
 
@@ -234,7 +281,9 @@ class Breeder:
         make it current; its features are computed when screening is on. Returns its index."""
         features = None
         if self._screening:
-            features = np.stack([s.features for s in self._screen(list(population))])
+            seen = self._screen(list(population))
+            self._fill_features(seen)
+            features = np.stack([s.features for s in seen])
         return self._add(Node(population, parent, _picks_doc(picks), features))
 
     # -- steps -------------------------------------------------------------------------------
@@ -436,16 +485,18 @@ class Breeder:
         pool: list[Screened] = []
         rejected: list[Screened] = []
         screened = 0
+        others = _Stack(list(reference), len(reference) + budget)
         while len(pool) < want and screened < budget:
             genomes = batch(min(max(want - len(pool), room, 9), budget - screened))
             if not genomes:
                 break
             screened += len(genomes)
             for c in self._screen(genomes):
-                if s.screen and not self._viable(c, list(reference) + pool):
+                if s.screen and not self._viable(c, others):
                     rejected.append(c)
                 else:
                     pool.append(c)
+                    others.add(c)
         viable = len(pool)
         if viable < room:  # too few pass: the best of the rest, most covering first
             rejected.sort(
@@ -465,6 +516,7 @@ class Breeder:
             "learnt": model is not None,
         }
         picked = [pool[i] for i in chosen]
+        self._fill_features(picked + list(shown_already))
         self._remember(picked + list(shown_already))
         return [c.genome for c in picked], report, [c.features for c in picked]
 
@@ -477,16 +529,17 @@ class Breeder:
         while len(self._cache) > CACHED * self.size:
             del self._cache[next(iter(self._cache))]
 
-    def _viable(self, c: Screened, others: list[np.ndarray]) -> bool:
+    def _viable(self, c: Screened, others: _Stack | Sequence[Screened]) -> bool:
         s = self.settings
+        if not isinstance(others, _Stack):
+            others = _Stack(list(others), len(others))
         if c.coverage < s.min_coverage * MARGIN or c.objects < s.min_objects:
             return False
-        if others:  # share of differing cells, counted on the booleans (no float matmul)
-            d = np.count_nonzero(np.stack([o.raster for o in others]) != c.raster, axis=1)
+        if len(others):  # share of differing cells, counted on the booleans (no float matmul)
+            d = np.count_nonzero(others.rasters != c.raster, axis=1)
             d = d / c.raster.size
             if c.mix is not None:
-                mixes = np.stack([_mix_of(o) for o in others])
-                d = d + MIX * 0.5 * np.abs(mixes - c.mix).sum(1)
+                d = d + MIX * 0.5 * np.abs(others.mixes - c.mix).sum(1)
             if (d < s.distinct).any():
                 return False
         return True
@@ -512,8 +565,17 @@ class Breeder:
         if model is not None:
             # the model's best, spread: its rank in the pool (0 worst, 1 best) plus a bonus for
             # the distance to the nearest one shown (maximal marginal relevance), so that the
-            # exploited slots are not nine variations of one raster
+            # exploited slots are not nine variations of one raster. That distance is by
+            # blocks: the model's favourites are often the kept one in other speckles, which
+            # differ in many cells and look the same
             exploit = min(max(0, room - self.settings.explore), len(pool))
+            seen = look_distances(pool, pool, blocks=True)
+            like = (
+                look_distances(pool, shown, blocks=True).min(1)
+                if shown
+                else np.full(len(pool), np.inf)
+            )
+            self._fill_features(list(pool) + list(shown))
             scores = model(np.stack([c.features for c in pool]))
             if shown:
                 # suggest only what the model expects to please more than the kept ones (it
@@ -523,12 +585,15 @@ class Breeder:
             rank = np.zeros(len(pool))
             rank[np.argsort(scores, kind="stable")] = np.arange(len(pool)) / max(len(pool) - 1, 1)
             while len(chosen) < exploit:
-                value = rank + SPREAD * np.minimum(near / SPREAD_AT, 1.0)
-                value -= 10.0 * (near < 2 * self.settings.distinct)
+                value = rank + SPREAD * np.minimum(like / SPREAD_AT, 1.0)
+                value -= 10.0 * (
+                    (near < 2 * self.settings.distinct) | (like < self.settings.distinct)
+                )
                 value[chosen] = -np.inf
                 i = int(np.argmax(value))
                 chosen.append(i)
                 near, total = np.minimum(near, d[i]), total + d[i]
+                like = np.minimum(like, seen[i])
         elif not shown:
             total = d.mean(1)  # the first: the one farthest from the pool as a whole
         # farthest-point on the rasters for the mean pairwise distance the previews are judged
@@ -578,11 +643,12 @@ class Breeder:
         return chosen
 
     def _screen(self, genomes: list[Genome], *, cached: bool = False) -> list[Screened]:
-        """Measure each genome's objects at `screen_n` (one merged evaluation), read straight
-        from its maps: no `assemble`, no `canvas.place` (on a mesh the layout's stretch, inside
-        and colour are looked up in maps of the canvas made once, see `_lookups`). With
-        `cached`, genomes shown in the last generations (parents, kept ones) are not measured
-        again: the same genome on the same canvas measures the same."""
+        """Measure each genome's objects at `screen_n`, read straight from its maps: no
+        `assemble`, no `canvas.place` (on a mesh the layout's stretch, inside and colour are
+        looked up in maps of the canvas made once, see `_lookups`). All candidates are measured
+        together (`_measure`), and chromosomes met before are not evaluated again (`_maps`).
+        With `cached`, genomes shown in the last generations (parents, kept ones) are not
+        measured again: the same genome on the same canvas measures the same."""
         if not genomes:
             return []
         if cached:
@@ -591,14 +657,35 @@ class Breeder:
                 self._screen([g for g, k in zip(genomes, known, strict=True) if k is None])
             )
             return [k if k is not None else next(fresh) for k in known]
-        n = self.settings.screen_n
-        maps = evaluate_genomes(genomes, self.canvas, n, avg_window=self.screen_window)
-        out = []
-        for g, m in zip(genomes, maps, strict=True):
-            # the same maps every other entry: the assembly at n / 2, for the prediction
-            half = {k: v[::2, ::2] for k, v in m.items()} if self.n > n >= 8 else None
-            out.append(self._measure(g, m, half))
-        return out
+        return self._measure(genomes, self._maps(genomes, SHAPE))
+
+    def _maps(self, genomes: list[Genome], chromosomes: Sequence[str] = CHROMOSOMES) -> list[dict]:
+        """Each genome's chromosome maps at `screen_n` (as `evaluate_genomes` gives them). Most
+        offspring inherit most chromosomes unchanged from a parent, and the parents' own were
+        evaluated when they were screened: the maps of the last trees are kept (`TREE_MAPS_BYTES`)
+        (read-only) and only trees not among them are evaluated, in one merged program."""
+        n, window = self.settings.screen_n, self.screen_window
+        cache = self._tree_maps
+        keys = [(n, window, g.trees[c]) for g in genomes for c in chromosomes]
+        missing = list(dict.fromkeys(k for k in keys if k not in cache))
+        if missing:
+            domain = domain_for(self.canvas, n, avg_window=window)
+            arrays = evaluate([k[2] for k in missing], domain, clip=(0.0, 1.0))
+            for k, a in zip(missing, arrays, strict=True):
+                a.flags.writeable = False
+                cache[k] = a
+        for k in dict.fromkeys(keys):  # the ones used now are the newest
+            cache.move_to_end(k)
+        values = [cache[k] for k in keys]
+        held = len(cache) * n * n * 4  # float32 maps, all at screen_n
+        while held > TREE_MAPS_BYTES and cache:  # the oldest go (those in use are in values)
+            cache.popitem(last=False)
+            held -= n * n * 4
+        c = len(chromosomes)
+        return [
+            dict(zip(chromosomes, values[i * c : (i + 1) * c], strict=True))
+            for i in range(len(genomes))
+        ]
 
     @property
     def screen_window(self) -> int:
@@ -606,43 +693,102 @@ class Breeder:
         n = self.settings.screen_n
         return max(1, int(round(self.avg_window * n / max(self.n, n))))
 
-    def _measure(self, genome: Genome, maps: dict, half: dict | None = None) -> Screened:
-        """Measure a genome on its screening maps; with `half` (the maps every other entry) the
-        coverage is the prediction at the previews' n (see `predict_coverage`)."""
-        objects = self._objects(maps, colour=True)
-        mask = self._cells(objects)
+    def _measure(self, genomes: list[Genome], maps: list[dict]) -> list[Screened]:
+        """Measure genomes on their screening maps, all at once (one pass over all their
+        objects, one raster stack); the coverage is the prediction at the previews' n from the
+        assemblies at `screen_n` and `screen_n / 2` (the maps every other entry, see
+        `predict_coverage`)."""
+        n = self.settings.screen_n
+        k = len(genomes)
+        objects = self._objects(maps)
+        masks = self._cells(objects, k)
         weight = self._lookups()["weights"]
         total = float(weight.sum())
-        cov = float((mask * weight).sum() / total) if total > 0 else 0.0
-        if half is not None and total > 0:
-            coarse_mask = self._cells(self._objects(half, colour=False))
-            cov_half = float((coarse_mask * weight).sum() / total)
-            cov = predict_coverage(cov, cov_half, self.settings.screen_n, self.n)
-        n = self.settings.screen_n
-        return Screened(
-            genome,
-            cov,
-            len(objects),
-            mask.reshape(-1),
-            lambda: phenotype_features(objects, mask, weight, cov, n),
-            _kind_mix(objects.kind),
-        )
-
-    def _objects(self, maps: dict, *, colour: bool) -> _Objects:
-        """The objects `assemble` would place from these maps (kind, angle, scale in world
-        units, colour, canvas (u, v)), without placing them; on a mesh those the layout map
-        says fall outside it are dropped, as `canvas.place` drops them."""
-        n = maps["x"].shape[0]
-        u, v = maps["x"].reshape(-1), maps["y"].reshape(-1)
-        at = Bilinear((n, n), u, v)
-        if colour:
-            s, t, r = at.sample(maps["size"], maps["type"], maps["rotation"])
+        flat = masks.reshape(k, -1)
+        if total > 0:
+            cover = (flat * weight.reshape(-1)).sum(1) / total
         else:
-            (s, t), r = at.sample(maps["size"], maps["type"]), None
-        ok = s > 0
-        if not ok.all():
-            u, v, s, t = u[ok], v[ok], s[ok], t[ok]
-            r = r[ok] if r is not None else None
+            cover = np.zeros(k)
+        predicted = None
+        if self.n > n >= 8 and total > 0:
+            halves = [{c: m[c][::2, ::2] for c in ("x", "y", "size", "type")} for m in maps]
+            coarse = self._cells(self._objects(halves), k).reshape(k, -1)
+            predicted = (coarse * weight.reshape(-1)).sum(1) / total
+        kinds = np.minimum(objects.kind, KINDS - 1) + KINDS * objects.owner
+        mixes = np.bincount(kinds, minlength=k * KINDS).reshape(k, KINDS)
+        counts = objects.counts
+        mixes = mixes / np.maximum(counts, 1)[:, None]
+        blocks = _raster_blocks(masks)
+        out = []
+        for i, g in enumerate(genomes):
+            cov = float(cover[i])
+            if predicted is not None:
+                cov = predict_coverage(cov, float(predicted[i]), n, self.n)
+            mine = objects.part(i)
+            mask = masks[i]
+            out.append(
+                Screened(
+                    g,
+                    cov,
+                    int(counts[i]),
+                    flat[i],
+                    _Pending(g, mine, mask, weight, cov, n, self._colours, self._angles),
+                    mixes[i],
+                    blocks[i],
+                )
+            )
+        return out
+
+    @staticmethod
+    def _fill_features(candidates: Sequence[Screened]) -> None:
+        """Compute the features of those candidates that lack them, all in one pass."""
+        todo = [c for c in {id(c): c for c in candidates}.values() if not c.measured]
+        waiting = [c for c in todo if isinstance(c.measure, _Pending)]
+        if waiting:
+            for c, f in zip(waiting, _features_of([c.measure for c in waiting]), strict=True):
+                c.set_features(f)
+        for c in todo:
+            if not c.measured:
+                _ = c.features
+
+    def _colours(self, o: _Objects) -> np.ndarray:
+        """(k, 3) float32 colours of screened objects, as `assemble` gives them."""
+        look = self._lookups()
+        if o.stretch is None:
+            rgb = np.asarray(self.canvas.colour(o.u, o.v), dtype=np.float32).reshape(-1, 3)
+        else:
+            g = look["stretch"].shape[0]
+            row = np.clip(((1.0 - o.v) * g).astype(np.int64), 0, g - 1)
+            col = np.clip((o.u * g).astype(np.int64), 0, g - 1)
+            rgb = look["colour"][row, col]
+        return _object_colours(self.library, o.kind, rgb)
+
+    def _angles(self, pending: Sequence[_Pending]) -> np.ndarray:
+        """The angles of screened candidates' objects (their `objects` joined, in order): their
+        rotation maps (evaluated now: a candidate's rotation is needed only for its features,
+        and most are rejected first) read where the objects lie."""
+        maps = self._maps([p.genome for p in pending], ("rotation",))
+        n = maps[0]["rotation"].shape[0]
+        counts = [len(p.objects) for p in pending]
+        owner = np.repeat(np.arange(len(pending)), counts)
+        u = np.concatenate([p.objects.u for p in pending])
+        v = np.concatenate([p.objects.v for p in pending])
+        grid = np.stack([m["rotation"] for m in maps])
+        return np.float32(2 * np.pi) * sample_flat(n, u, v, owner, grid)[0]
+
+    def _objects(self, maps: list[dict]) -> _Objects:
+        """The objects `assemble` would place from each genome's maps (kind, scale in world
+        units, canvas (u, v)), without placing them, all genomes' in one set of arrays (`owner`
+        says whose); on a mesh those the layout map says fall outside it are dropped, as
+        `canvas.place` drops them. Colours and angles: `_colours`, `_angles`."""
+        k = len(maps)
+        n = maps[0]["x"].shape[0]
+        names = ("size", "type")
+        u = np.stack([m["x"] for m in maps]).reshape(k, -1)
+        v = np.stack([m["y"] for m in maps]).reshape(k, -1)
+        sampled = sample_each(n, u, v, *(np.stack([m[c] for m in maps]) for c in names))
+        s, t = sampled[0], sampled[1]
+        keep = s > 0
         stretch = None
         look = self._lookups()
         if "stretch" in look:
@@ -650,27 +796,20 @@ class Breeder:
             row = np.clip(((1.0 - v) * g).astype(np.int64), 0, g - 1)
             col = np.clip((u * g).astype(np.int64), 0, g - 1)
             stretch = look["stretch"][row, col]
-            inside = stretch > 0
-            u, v, s, t, stretch, row, col = (x[inside] for x in (u, v, s, t, stretch, row, col))
-            if r is not None:
-                r = r[inside]
-        k = len(self.library)
-        kind = np.minimum((t * np.float32(k)).astype(np.int32), k - 1)
+            keep &= stretch > 0
+            stretch = stretch[keep]
+        counts = keep.sum(1)
+        owner = np.repeat(np.arange(k), counts)
+        u, v, s, t = u[keep], v[keep], s[keep], t[keep]
+        size = len(self.library)
+        kind = np.minimum((t * np.float32(size)).astype(np.int32), size - 1)
         scale = s.astype(np.float64) * (self.size_max * self.canvas.unit / n)
-        rgb = None
-        if colour:
-            if stretch is None:
-                rgb = np.asarray(self.canvas.colour(u, v), dtype=np.float32).reshape(-1, 3)
-            else:
-                rgb = look["colour"][row, col]
-            rgb = _object_colours(self.library, kind, rgb)
-        angle = None if r is None else np.float32(2 * np.pi) * r
-        return _Objects(kind, angle, scale, rgb, u, v, stretch)
+        return _Objects(kind, None, scale, None, u, v, stretch, owner, counts)
 
-    def _cells(self, o: _Objects) -> np.ndarray:
-        """(RASTER, RASTER) bool footprint cells of the objects: on an image the top view of
-        axis-aligned squares of each footprint's area; on a mesh the same in UV space, each
-        scaled by the layout's UV-per-world stretch where it lies."""
+    def _cells(self, o: _Objects, k: int) -> np.ndarray:
+        """(k, RASTER, RASTER) bool footprint cells of each genome's objects: on an image the
+        top view of axis-aligned squares of each footprint's area; on a mesh the same in UV
+        space, each scaled by the layout's UV-per-world stretch where it lies."""
         if self._halves is None:  # the library's footprints, measured once (vertex extents)
             self._halves = _print_halves(self.library)
         halves = self._halves[o.kind] * o.scale
@@ -679,9 +818,15 @@ class Breeder:
             cell = max(w, h, 1e-9) / RASTER
             cols, rows = max(1, int(round(w / cell))), max(1, int(round(h / cell)))
             px, py = o.u * (w / cell), o.v * (h / cell)
-            return _square(_box_cells(px, py, halves / cell, rows, cols))
+            cells = _box_cells(px, py, halves / cell, rows, cols, o.owner, k)
+            if cells.shape[1:] == (RASTER, RASTER):
+                return cells
+            out = np.zeros((k, RASTER, RASTER), bool)
+            rr, cc = min(rows, RASTER), min(cols, RASTER)
+            out[:, :rr, :cc] = cells[:, :rr, :cc]
+            return out
         half = halves * o.stretch * RASTER
-        return _box_cells(o.u * RASTER, (1.0 - o.v) * RASTER, half, RASTER, RASTER)
+        return _box_cells(o.u * RASTER, (1.0 - o.v) * RASTER, half, RASTER, RASTER, o.owner, k)
 
     def _lookups(self) -> dict:
         """Maps of this canvas that screening looks objects up in (made once per canvas):
@@ -835,6 +980,115 @@ def predict_coverage(at_n: float, at_half: float, n: int, display_n: int) -> flo
 
 
 # -- phenotype features and the preference model ---------------------------------------------
+def _features_of(pending: Sequence[_Pending]) -> np.ndarray:
+    """(len(pending), len(FEATURES)) float64: `phenotype_features` of screened candidates (all
+    on one canvas, at one n), computed for all at once (one colour lookup, one raster stack,
+    segment sums over their objects); equal to it up to the order of summation."""
+    k = len(pending)
+    first = pending[0]
+    n, weight = first.n, first.weight
+    parts = [p.objects for p in pending]
+    counts = np.array([len(o) for o in parts], dtype=np.int64)
+    owner = np.repeat(np.arange(k), counts)
+    joined = _Objects(
+        np.concatenate([o.kind for o in parts]),
+        None,
+        np.concatenate([o.scale for o in parts]),
+        None,
+        np.concatenate([o.u for o in parts]),
+        np.concatenate([o.v for o in parts]),
+        None if parts[0].stretch is None else np.concatenate([o.stretch for o in parts]),
+        owner,
+        counts,
+    )
+    colour = first.colours(joined) if len(joined) else np.zeros((0, 3), np.float32)
+    angle = first.angles(pending) if len(joined) else np.zeros(0, np.float32)
+    inside = weight > 0
+    m = np.stack([p.mask for p in pending]).astype(np.float64) * inside
+    r = m.shape[1]
+    blocks = _block_means_each(m, inside, 4).reshape(k, -1)
+    unevenness = blocks.std(1) / (blocks.mean(1) + 1e-6)
+    rows = _profile_each(m, inside, 2)
+    cols = _profile_each(m, inside, 1)
+    edges = (np.abs(np.diff(m, axis=1)).sum((1, 2)) + np.abs(np.diff(m, axis=2)).sum((1, 2))) / (
+        2 * r * r
+    )
+    thirds = _block_means_each(m, inside, 3).reshape(k, -1)
+    some = counts > 0
+    per = np.maximum(counts, 1).astype(np.float64)
+    kinds = (
+        np.bincount(
+            np.minimum(joined.kind, KINDS - 1) + KINDS * owner, minlength=k * KINDS
+        ).reshape(k, KINDS)
+        / per[:, None]
+    )
+    logs = np.log(np.where(kinds > 0, kinds, 1.0))
+    entropy = -(kinds * logs).sum(1) / np.log(KINDS)
+    order = np.hypot(
+        np.bincount(owner, weights=np.cos(angle), minlength=k) / per,
+        np.bincount(owner, weights=np.sin(angle), minlength=k) / per,
+    )
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    top = np.zeros(k)
+    if some.any():
+        top[some] = np.maximum.reduceat(joined.scale, starts[some])
+    rel = joined.scale / np.maximum(top, 1e-12)[owner]
+    size_mean = np.bincount(owner, weights=rel, minlength=k) / per
+    size_spread = np.sqrt(
+        np.bincount(owner, weights=(rel - size_mean[owner]) ** 2, minlength=k) / per
+    )
+    w = joined.scale.astype(np.float64) ** 2
+    wsum = np.bincount(owner, weights=w, minlength=k)
+    w = np.where((wsum > 0)[owner], w / np.where(wsum > 0, wsum, 1.0)[owner], 1.0 / per[owner])
+    rgb = np.stack(
+        [np.bincount(owner, weights=colour[:, c] * w, minlength=k) for c in range(3)], axis=1
+    )
+    lum = colour @ np.float32([0.299, 0.587, 0.114])
+    mean_lum = np.bincount(owner, weights=w * lum, minlength=k)
+    bright = np.sqrt(np.bincount(owner, weights=w * (lum - mean_lum[owner]) ** 2, minlength=k))
+    objects = np.log1p(counts) / np.log1p(n * n)
+    coverage = np.array([p.coverage for p in pending], dtype=np.float64)
+    out = np.column_stack(
+        [
+            coverage,
+            objects,
+            unevenness,
+            rows,
+            cols,
+            edges,
+            thirds,
+            np.where(some[:, None], kinds, 0.0),
+            np.where(some, entropy, 0.0),
+            np.where(some, order, 0.0),
+            np.where(some, size_mean, 0.0),
+            np.where(some, size_spread, 0.0),
+            np.where(some[:, None], rgb, 0.0),
+            np.where(some, bright, 0.0),
+        ]
+    )
+    return out.astype(np.float64)
+
+
+def _block_means_each(m: np.ndarray, inside: np.ndarray, k: int) -> np.ndarray:
+    """`_block_means` of a stack of rasters (count, R, R): (count, k, k)."""
+    r = m.shape[1] - m.shape[1] % k
+    s = r // k
+    mm = m[:, :r, :r].reshape(-1, k, s, k, s).sum((2, 4))
+    ii = inside[:r, :r].reshape(k, s, k, s).sum((1, 3))
+    return np.where(ii > 0, mm / np.maximum(ii, 1), 0.0)
+
+
+def _profile_each(m: np.ndarray, inside: np.ndarray, axis: int) -> np.ndarray:
+    """`_profile` of a stack of rasters (count, R, R): the spread of each one's row (axis 2)
+    or column (axis 1) coverage profile."""
+    counts = inside.sum(axis - 1)
+    valid = counts > 0
+    if not valid.any():
+        return np.zeros(m.shape[0])
+    prof = m.sum(axis)[:, valid] / counts[valid]
+    return prof.std(1)
+
+
 def phenotype_features(a, mask: np.ndarray, weight: np.ndarray, coverage: float, n: int):
     """(len(FEATURES),) float64 features of an assemblage and its footprint raster.
 
@@ -934,14 +1188,67 @@ def _kind_mix(kind: np.ndarray) -> np.ndarray:
     return counts / max(len(kind), 1)
 
 
-def look_distances(a: Sequence[Screened], b: Sequence[Screened]) -> np.ndarray:
+def look_distances(
+    a: Sequence[Screened], b: Sequence[Screened], *, blocks: bool = False
+) -> np.ndarray:
     """(len(a), len(b)) how different candidates look: the share of differing footprint cells
     plus `MIX` × the total-variation distance of their kind mixes (cubes turned to spheres on
-    the same footprints are a different assemblage to a person, not a near-duplicate)."""
-    cells = _distances(np.stack([c.raster for c in a]), np.stack([c.raster for c in b]))
+    the same footprints are a different assemblage to a person, not a near-duplicate). With
+    `blocks`, the mean difference of the coverage of BLOCK × BLOCK blocks instead of the cells:
+    the same density in other speckles differs in many cells but looks the same to a person,
+    other shapes differ in both."""
+    if blocks:
+        ba = np.stack([_blocks_of(c) for c in a])
+        bb = np.stack([_blocks_of(c) for c in b])
+        cells = np.abs(ba[:, None, :] - bb[None, :, :]).mean(2, dtype=np.float64)
+    else:
+        cells = _distances(np.stack([c.raster for c in a]), np.stack([c.raster for c in b]))
     ma = np.stack([_mix_of(c) for c in a])
     mb = np.stack([_mix_of(c) for c in b])
     return cells + MIX * 0.5 * np.abs(ma[:, None, :] - mb[None, :, :]).sum(2)
+
+
+def _raster_blocks(masks: np.ndarray) -> np.ndarray:
+    """(k, (RASTER / BLOCK)²) float32 covered share of each block of k rasters (k, RASTER²)."""
+    m = np.asarray(masks, dtype=np.float32).reshape(-1, RASTER, RASTER)
+    g = RASTER // BLOCK
+    return m.reshape(-1, g, BLOCK, g, BLOCK).mean((2, 4)).reshape(len(m), g * g)
+
+
+def _blocks_of(c: Screened) -> np.ndarray:
+    return c.blocks if c.blocks is not None else _raster_blocks(c.raster)[0]
+
+
+class _Stack:
+    """The rasters and kind mixes of screened candidates, stacked as they come (the
+    near-duplicate test compares each new candidate with all of them at once)."""
+
+    def __init__(self, first: Sequence[Screened], capacity: int):
+        cells = len(first[0].raster) if first else RASTER * RASTER
+        self._rasters = np.zeros((max(capacity, len(first), 1), cells), bool)
+        self._mixes = np.zeros((len(self._rasters), KINDS))
+        self._k = 0
+        for c in first:
+            self.add(c)
+
+    def add(self, c: Screened) -> None:
+        if self._k == len(self._rasters):  # more than planned: room for as many again
+            self._rasters = np.concatenate([self._rasters, np.zeros_like(self._rasters)])
+            self._mixes = np.concatenate([self._mixes, np.zeros_like(self._mixes)])
+        self._rasters[self._k] = c.raster
+        self._mixes[self._k] = _mix_of(c)
+        self._k += 1
+
+    def __len__(self) -> int:
+        return self._k
+
+    @property
+    def rasters(self) -> np.ndarray:
+        return self._rasters[: self._k]
+
+    @property
+    def mixes(self) -> np.ndarray:
+        return self._mixes[: self._k]
 
 
 def _mix_of(c: Screened) -> np.ndarray:
@@ -1049,24 +1356,41 @@ def _print_halves(library) -> np.ndarray:
     return np.where(round_, np.sqrt(np.pi * hx * hy) / 2, np.sqrt(hx * hy))
 
 
-def _box_cells(px, py, half, rows: int, cols: int) -> np.ndarray:
+def _box_cells(px, py, half, rows: int, cols: int, owner=None, count: int = 1) -> np.ndarray:
     """(rows, cols) bool: cells whose centre lies in an axis-aligned square of half side `half`
-    around (px, py), all in cell units (a summed difference image: no per-object loop)."""
-    i0 = np.clip(np.ceil(py - half - 0.5), 0, rows).astype(np.int64)
-    i1 = np.clip(np.floor(py + half - 0.5) + 1, 0, rows).astype(np.int64)
-    j0 = np.clip(np.ceil(px - half - 0.5), 0, cols).astype(np.int64)
-    j1 = np.clip(np.floor(px + half - 0.5) + 1, 0, cols).astype(np.int64)
-    ok = (i1 > i0) & (j1 > j0)
-    i0, i1, j0, j1 = i0[ok], i1[ok], j0[ok], j1[ok]
+    around (px, py), all in cell units (a summed difference image: no per-object loop). With
+    `owner` (which of `count` rasters each square belongs to): (count, rows, cols), all in one
+    pass."""
     w = cols + 1
     size = (rows + 1) * w
-    diff = (
-        np.bincount(i0 * w + j0, minlength=size)
-        - np.bincount(i0 * w + j1, minlength=size)
-        - np.bincount(i1 * w + j0, minlength=size)
-        + np.bincount(i1 * w + j1, minlength=size)
-    ).reshape(rows + 1, w)
-    return diff.cumsum(0).cumsum(1)[:rows, :cols] > 0
+    k = 1 if owner is None else int(count)
+    lo, hi = py - half, py + half
+    lo -= 0.5
+    hi -= 0.5
+    i0 = _clipped(np.ceil(lo, out=lo), 0, rows) * w
+    i1 = _clipped(np.floor(hi, out=hi) + 1, 0, rows) * w
+    lo, hi = px - half, px + half
+    lo -= 0.5
+    hi -= 0.5
+    j0 = _clipped(np.ceil(lo, out=lo), 0, cols)
+    j1 = _clipped(np.floor(hi, out=hi) + 1, 0, cols)
+    if owner is not None:  # each raster's corners in a block of its own
+        base = owner.astype(np.int64) * size
+        i0 += base
+        i1 += base
+    # + at the upper-left and lower-right corners, − at the other two: two counts. An empty
+    # square (i1 = i0 or j1 = j0 once clipped; never less) adds and takes the same corners
+    plus = np.bincount(np.concatenate([i0 + j0, i1 + j1]), minlength=k * size)
+    minus = np.bincount(np.concatenate([i0 + j1, i1 + j0]), minlength=k * size)
+    diff = (plus - minus).astype(np.int32).reshape(k, rows + 1, w)
+    cells = diff.cumsum(1, dtype=np.int32).cumsum(2, dtype=np.int32)[:, :rows, :cols] > 0
+    return cells if owner is not None else cells[0]
+
+
+def _clipped(a: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    """Whole-number floats clipped to [lo, hi], as int64 (in place where it can)."""
+    np.clip(a, lo, hi, out=a)
+    return a.astype(np.int64)
 
 
 def _stretch_map(canvas, g: int) -> np.ndarray:
@@ -1119,8 +1443,9 @@ def _uv_raster(a, canvas, weights, exact: bool = True) -> tuple[np.ndarray, np.n
 
 @dataclass(frozen=True)
 class _Objects:
-    """What screening knows of an assembly's objects (see `Breeder._objects`): the arrays
-    `phenotype_features` reads (kind, angle, scale, colour) and where they lie."""
+    """What screening knows of assemblies' objects (see `Breeder._objects`): the arrays
+    `phenotype_features` reads (kind, angle, scale, colour) and where they lie; with `owner`
+    and `counts`, those of several assemblies, each one's in a run of its own."""
 
     kind: np.ndarray
     angle: np.ndarray | None
@@ -1129,9 +1454,80 @@ class _Objects:
     u: np.ndarray
     v: np.ndarray
     stretch: np.ndarray | None
+    owner: np.ndarray | None = None
+    counts: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.kind)
+
+    def part(self, i: int) -> _Objects:
+        """The objects of assembly `i` alone (views)."""
+        start = int(self.counts[:i].sum())
+        at = slice(start, start + int(self.counts[i]))
+
+        def cut(a):
+            return None if a is None else a[at]
+
+        return _Objects(
+            self.kind[at],
+            cut(self.angle),
+            self.scale[at],
+            cut(self.colour),
+            self.u[at],
+            self.v[at],
+            cut(self.stretch),
+        )
+
+
+def sample_each(n: int, u: np.ndarray, v: np.ndarray, *grids: np.ndarray) -> list[np.ndarray]:
+    """Bilinear samples of k (n, n) grids, each at points of its own: u, v (k, P) float32 in
+    [0, 1], grids (k, n, n) → one (k, P) float32 per grid (see `sample_flat`)."""
+    k, p = u.shape
+    owner = np.repeat(np.arange(k), p)
+    return [s.reshape(k, p) for s in sample_flat(n, u.reshape(-1), v.reshape(-1), owner, *grids)]
+
+
+def sample_flat(n: int, u, v, owner: np.ndarray, *grids: np.ndarray) -> list[np.ndarray]:
+    """Bilinear samples of k (n, n) grids at points (u[i], v[i]) of grid owner[i]: one (P,)
+    float32 per stack of grids (k, n, n). The arithmetic of `sampling.Bilinear` (pixel
+    centres, clamped to the border cells), bit for bit, in one pass over all the grids' points
+    (screening samples dozens of small assemblies)."""
+    fn, half, zero, top = np.float32(n), np.float32(0.5), np.float32(0), np.float32(n - 1)
+    fx = np.asarray(u, dtype=np.float32) * fn
+    fx -= half
+    np.maximum(fx, zero, out=fx)
+    np.minimum(fx, top, out=fx)
+    fy = np.asarray(v, dtype=np.float32) * fn
+    fy -= half
+    np.maximum(fy, zero, out=fy)
+    np.minimum(fy, top, out=fy)
+    last = max(n - 2, 0)
+    x0 = np.minimum(fx.astype(np.int32), last)
+    y0 = np.minimum(fy.astype(np.int32), last)
+    fx -= x0.astype(np.float32)
+    fy -= y0.astype(np.float32)
+    i00 = y0.astype(np.intp)
+    i00 *= n
+    i00 += x0
+    i00 += np.asarray(owner, dtype=np.intp) * (n * n)
+    dx, dy = (1, n) if n > 1 else (0, 0)
+    i01, i10 = i00 + dx, i00 + dy
+    i11 = i10 + dx
+    out = []
+    for grid in grids:
+        flat = grid.reshape(-1).astype(np.float32, copy=False)
+        a, b, c, d = flat.take(i00), flat.take(i01), flat.take(i10), flat.take(i11)
+        top_ = b - a
+        top_ *= fx
+        top_ += a
+        bottom = d - c
+        bottom *= fx
+        bottom += c
+        bottom -= top_
+        bottom *= fy
+        bottom += top_
+        out.append(bottom)
+    return out
 
 
 #: Lookup maps of each canvas that screening uses (`Breeder._lookups`), while it lives.

@@ -57,21 +57,22 @@ def mut_subtree(
     rng = np.random.default_rng(rng)
     if probability <= 0:
         return tree
-    draws = rng.random(tree.size)
-    if not (draws < probability).any():
+    hits = np.flatnonzero(rng.random(tree.size) < probability).tolist()
+    if not hits:
         return tree
     depths = tree.node_depths()
+    source = tree.tokens
     tokens: list = []
-    i = 0
-    while i < tree.size:
-        if draws[i] < probability:
-            room = max(0, min(config.mutation_depth, config.max_depth - depths[i]))
-            tokens.extend(_build(rng, config, room, full=False))
-            i = tree.subtree_end(i)
-        else:
-            tokens.append(tree.tokens[i])
-            i += 1
-    return Tree(tokens)
+    i = 0  # the next node to copy or replace
+    for hit in hits:
+        if hit < i:  # inside a subtree replaced already: not visited again
+            continue
+        tokens.extend(source[i:hit])
+        room = max(0, min(config.mutation_depth, config.max_depth - depths[hit]))
+        tokens.extend(_build(rng, config, room, full=False))
+        i = tree.subtree_end(hit)
+    tokens.extend(source[i:])
+    return Tree._spliced(tokens, names=True)  # copied runs and grown subtrees: one tree
 
 
 def mut_one(tree: Tree, *, rng=None, config: GPConfig = DEFAULT_CONFIG) -> Tree:
