@@ -548,3 +548,6 @@ def test_the_trace_is_off_unless_named_and_then_times_each_view(tmp_path, monkey
     spans = [line.split()[2] for line in lines]
     assert spans == ["assemble", "draw", "png", "coverage"]
     assert all(float(line.split()[3]) >= 0 for line in lines)
+    # each span says how much of its time was its thread's CPU (the rest: waiting)
+    cpu = [float(line.split()[4].removeprefix("cpu=")) for line in lines]
+    assert all(0 <= c for c in cpu) and all(line.split()[4].startswith("cpu=") for line in lines)

@@ -412,7 +412,8 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
             @notify_errors
             def undo():
                 trace.event("undo-click")
-                kind = s.undo()
+                with trace.span("undo"):
+                    kind = s.undo()
                 if kind == "selection":
                     refresh_marks()
                     ui.notify("selection change undone")
@@ -684,6 +685,7 @@ class Lightbox:
             self.panels = ui.row().classes("w-full grow no-wrap gap-2")
 
     def open(self, index: int) -> None:
+        trace.event("lightbox-open", index=index)
         self.dialog.open()
         self.show(index)
 

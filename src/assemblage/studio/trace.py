@@ -2,9 +2,10 @@
 
 Off unless `$ASSEMBLAGE_STUDIO_TRACE` names a file: then every `span` (breeding, each view's
 assembly, drawing, PNG encoding, stats) and every stall of the page's event loop longer than
-`LAG` seconds is appended to it as one line, `<unix time> <thread> <what> <seconds> <fields>`,
-so the server's lines can be laid beside the browser's clock (the servers `bench_studio.py`
-starts inherit the variable)."""
+`LAG` seconds is appended to it as one line, `<unix time> <thread> <what> <seconds> <fields>`
+(a span's first field, `cpu=`, is its thread's CPU seconds in it: the rest of its time it
+waited, for the GIL, the cores or the OpenGL thread), so the server's lines can be laid beside
+the browser's clock (the servers `bench_studio.py` starts inherit the variable)."""
 
 from __future__ import annotations
 
@@ -47,11 +48,11 @@ def span(what: str, **fields):
     if not enabled():
         yield
         return
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.thread_time()
     try:
         yield
     finally:
-        event(what, time.perf_counter() - start, **fields)
+        event(what, time.perf_counter() - start, cpu=f"{time.thread_time() - cpu:.3f}", **fields)
 
 
 async def watch_loop() -> None:
