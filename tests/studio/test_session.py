@@ -551,3 +551,18 @@ def test_the_trace_is_off_unless_named_and_then_times_each_view(tmp_path, monkey
     # each span says how much of its time was its thread's CPU (the rest: waiting)
     cpu = [float(line.split()[4].removeprefix("cpu=")) for line in lines]
     assert all(0 <= c for c in cpu) and all(line.split()[4].startswith("cpu=") for line in lines)
+
+
+def test_the_preview_pool_runs_at_the_studios_own_priority(tmp_path):
+    """The pool's threads are not made nicer than the process: on a busy machine that gave
+    every other process (the browser's busy-work too) three times their share, and the nine
+    previews took twice as long, while a click was handled as fast either way."""
+    import os
+
+    store = Store(tmp_path / "data")
+    s = StudioSession.open(store, "nice", settings=StudioSettings(n=16, seed=3, preview=(48, 36)))
+    pool = s._preview_pool()
+    own = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    seen = pool.submit(0, lambda: os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+    assert seen.result(timeout=30) == own
+    store.close()

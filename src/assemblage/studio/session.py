@@ -14,7 +14,6 @@ import heapq
 import io
 import itertools
 import json
-import os
 import secrets
 import tempfile
 import threading
@@ -72,9 +71,6 @@ PREVIEW_WORKERS = 2
 CACHED_ASSEMBLAGES, CACHED_OBJECTS = 64, 12_000_000
 #: Longest a preview-pool job waits for the person's large views to finish before it goes on.
 FOREGROUND_WAIT = 10.0
-#: Niceness the preview pool's threads add to their own (Linux: per thread): a click on the
-#: page is handled while they draw, and the person's large views (other threads) go first.
-POOL_NICE = 5
 #: Priorities of the preview pool's work (lower first; in the order submitted within one):
 #: previews' images, then their stats (coverage), then the history's thumbnails.
 IMAGE, STATS, THUMBNAIL = 0, 1, 2
@@ -99,12 +95,6 @@ class _ViewPool:
         return future
 
     def _work(self) -> None:
-        try:  # the page's event loop and the browser come first when the cores are busy
-            tid = threading.get_native_id()
-            nice = os.getpriority(os.PRIO_PROCESS, tid)
-            os.setpriority(os.PRIO_PROCESS, tid, min(19, nice + POOL_NICE))
-        except (AttributeError, OSError):  # not on Linux, or not allowed: as it is
-            pass
         while True:
             with self._ready:
                 while not self._queue:
