@@ -553,6 +553,37 @@ def test_the_trace_is_off_unless_named_and_then_times_each_view(tmp_path, monkey
     assert all(0 <= c for c in cpu) and all(line.split()[4].startswith("cpu=") for line in lines)
 
 
+def test_a_large_view_shows_a_draft_first_then_the_antialiased_view(tmp_path, monkeypatch):
+    import assemblage.studio.session as module
+
+    monkeypatch.setattr(module, "DRAFT_KEPT", 0.0)
+    store = Store(tmp_path / "data")
+    s = StudioSession.open(store, "draft", settings=StudioSettings(n=32, seed=3, preview=(80, 60)))
+    job = s.large_view_job(1)
+    draft = job.draft.result(timeout=120)
+    path, _ = job.done.result(timeout=120)
+    assert draft != path and draft.parent == path.parent
+    with Image.open(path) as im:
+        final = np.asarray(im.convert("RGB"))
+    assert final.shape == (960, 1280, 3)
+    for _ in range(100):  # the draft is removed once the view has replaced it on the page
+        if not draft.exists():
+            break
+        time.sleep(0.05)
+    assert not draft.exists()
+    # the draft is the same view without antialiasing: edges differ, the picture does not
+    plain = module.preview_image(s.assemblage(1), module.LARGE_VIEW)
+    assert plain.shape == final.shape and not np.array_equal(plain, final)
+    assert np.abs(plain.astype(int) - final.astype(int)).mean() < 8
+    # a view on disk: its draft is the view itself, at once
+    again = s.large_view_job(1)
+    assert again.draft.result(timeout=1) == again.image.result(timeout=1) == path
+    # previews have no draft (their draft is their image)
+    preview = s.preview_job(0)
+    assert preview.draft.result(timeout=120) == preview.image.result(timeout=120)
+    store.close()
+
+
 def test_the_preview_pool_runs_at_the_studios_own_priority(tmp_path):
     """The pool's threads are not made nicer than the process: on a busy machine that gave
     every other process (the browser's busy-work too) three times their share, and the nine

@@ -703,14 +703,23 @@ class Lightbox:
         asyncio.create_task(self._load(i))
 
     async def _load(self, i: int) -> None:
-        """Show the large view as soon as its file is written, its stats when measured."""
+        """Show the large view's draft as soon as it is written (`data-large=draft`), the view
+        itself when it is (`data-large=final`), its stats when measured."""
         try:
             job = self.s.large_view_job(i, self.population)
+            draft = await asyncio.wrap_future(job.draft)
+            if i != self.index:
+                return
+            if not job.image.done():
+                set_img(self.img, STUDIO.file_url(draft))
+                self.img.props("data-large=draft")
+                self.status.set_text("antialiasing the large view…")
+                trace.event("large-draft-shown", index=i)
             path = await asyncio.wrap_future(job.image)
             if i != self.index:
                 return
             set_img(self.img, STUDIO.file_url(path))
-            self.img.props("data-large=1")
+            self.img.props("data-large=final")
             trace.event("large-shown", index=i)
             path, stats = await asyncio.wrap_future(job.done)
         except AssemblageError as e:
@@ -762,6 +771,10 @@ class Lightbox:
                 ).props("fit=contain no-transition data-testid=compare-input")
         self.comparison.open()
         jobs = [(img, self.s.large_view_job(i, self.population)) for i, img in imgs]
+        for img, job in jobs:  # each draft first (when the view is not there yet), then the view
+            draft = await asyncio.wrap_future(job.draft)
+            if not job.image.done():
+                set_img(img, STUDIO.file_url(draft))
         for img, job in jobs:
             set_img(img, STUDIO.file_url(await asyncio.wrap_future(job.image)))
 

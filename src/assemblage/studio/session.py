@@ -56,6 +56,8 @@ BACKGROUNDS = {
 }
 #: Size of the lightbox's large view, (width, height) pixels.
 LARGE_VIEW = (1280, 960)
+#: Seconds a large view's draft (drawn without antialiasing, shown first) is kept on disk.
+DRAFT_KEPT = 30.0
 #: Slices of a studio render when the person leaves it automatic: enough for progress to move.
 AUTO_SLICES = 8
 #: Largest pool of candidates a person may ask the Breeder for.
@@ -109,26 +111,29 @@ class _ViewPool:
 
 
 class ViewJob:
-    """A view (preview or large view) being made: `image` resolves to its PNG's path as soon as
-    the file is written, `done` to (path, stats) once its stats (count, coverage) are measured;
-    both raise the error that stopped it."""
+    """A view (preview or large view) being made: `draft` resolves to the path of a first PNG
+    of it as soon as one is written (a large view is drawn without antialiasing first, in about
+    half the time; other views' draft is their image), `image` to its PNG's path as soon as the
+    file is written, `done` to (path, stats) once its stats (count, coverage) are measured; all
+    raise the error that stopped it."""
 
     def __init__(self):
+        self.draft: Future = Future()
         self.image: Future = Future()
         self.done: Future = Future()
 
     @classmethod
     def finished(cls, png: Path, stats: dict) -> ViewJob:
         job = cls()
+        job.draft.set_result(png)
         job.image.set_result(png)
         job.done.set_result((png, stats))
         return job
 
     def fail(self, error: BaseException) -> None:
-        if not self.image.done():
-            self.image.set_exception(error)
-        if not self.done.done():
-            self.done.set_exception(error)
+        for future in (self.draft, self.image, self.done):
+            if not future.done():
+                future.set_exception(error)
 
 
 @dataclass(frozen=True)
@@ -1167,15 +1172,30 @@ class StudioSession:
             model = None
             if state.settings.show_model and a.canvas.kind == "mesh":
                 model = self.canvas(state.input_id)  # the source model drawn under the objects
-            with span("draw", index=index, size=size[0], count=a.count):
+            png.parent.mkdir(parents=True, exist_ok=True)
+            large = tuple(size) == LARGE_VIEW  # stored, not compressed: it is waited for
+            draft = None
+            if large and msaa and background != "source":  # ("source" draws without MSAA)
+                # antialiasing doubles a large view's draw: the person sees it without first
+                draft = png.with_name(f"{png.stem}-draft.png")
+                with span("draw", index=index, size=size[0], count=a.count, msaa=0):
+                    image = preview_image(a, size, background=background, model=model)
+                with span("png", index=index, size=size[0], draft=1):
+                    write_atomic(draft, _png_bytes(image, level=0))
+                job.draft.set_result(draft)
+            with span("draw", index=index, size=size[0], count=a.count, msaa=msaa):
                 image = preview_image(a, size, background=background, msaa=msaa, model=model)
             if background == "source":
                 image = behind_source(a, image, self.store.input_path(state.input_id))
-            png.parent.mkdir(parents=True, exist_ok=True)
-            with span("png", index=index, size=size[0]):  # a large view stored: it is waited for
-                level = 0 if tuple(size) == LARGE_VIEW else 1
-                write_atomic(png, _png_bytes(image, level=level))
+            with span("png", index=index, size=size[0]):
+                write_atomic(png, _png_bytes(image, level=0 if large else 1))
+            if not job.draft.done():
+                job.draft.set_result(png)
             job.image.set_result(png)  # shown now; the stats follow
+            if draft is not None:  # replaced on the page by now: gone once surely fetched
+                timer = threading.Timer(DRAFT_KEPT, draft.unlink, kwargs={"missing_ok": True})
+                timer.daemon = True
+                timer.start()
             return a
         except BaseException as e:
             job.fail(e)
