@@ -52,7 +52,7 @@ def main(out: Path, docs: bool = False) -> None:
                     if docs:
                         shutil.copy(out / f"breeding-{w}x{h}.png", "docs/studio.png")
                     page.locator("[data-testid=preview-4]").click()
-                    page.wait_for_selector("[data-testid=lightbox-image] img[data-large]")
+                    page.wait_for_selector("[data-testid=lightbox-image] img[data-large=final]")
                     page.wait_for_timeout(300)
                     page.screenshot(path=str(out / "lightbox.png"))
                     page.keyboard.press("Escape")

@@ -61,6 +61,12 @@ def test_previews_fit_and_the_lightbox_toggles_keys_and_comparison(server, brows
     lightbox = page.locator("[data-testid=lightbox]")
     lightbox.wait_for()
     page.wait_for_selector("[data-testid=lightbox-image] img[data-large]", timeout=60_000)
+    page.wait_for_function(  # the draft first (no antialiasing), then the view itself
+        "() => { const i = document.querySelector("
+        "'[data-testid=lightbox-image] img[data-large=final]');"
+        " return i && i.complete && i.naturalWidth > 0; }",
+        timeout=60_000,
+    )
     size = page.evaluate(
         "() => { const i = document.querySelector('[data-testid=lightbox-image] img');"
         " return [i.naturalWidth, i.naturalHeight]; }"
