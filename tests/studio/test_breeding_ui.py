@@ -66,10 +66,14 @@ def test_strength_and_suggest_steer_the_next_generation_and_undo_stays_on_the_pa
     store.close()
 
     page.evaluate("window.notReloaded = true")
+    page.evaluate("window.slider = document.querySelector('[data-testid=strength]')")
     page.locator("[data-testid=undo]").click()
     page.get_by_text("generation 0").first.wait_for()
     wait_for_previews(page)
     assert page.evaluate("window.notReloaded === true")  # drawn again in place, no page load
+    # controls that look the same are kept, not drawn again (new sliders kept the browser busy)
+    assert page.evaluate("document.querySelector('[data-testid=strength]') === window.slider")
+    assert "off: the nine spread out" in status.text_content()
     assert page.locator("[data-testid=preview-0] img").first.get_attribute("src") == first
     page.get_by_text("parents: 2 ").wait_for()  # with its selection
     page.close()

@@ -312,9 +312,14 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
                     s, i, image, stats, population, current=lambda t=token: view["token"] == t
                 )
             )
-        controls.clear()
-        with controls:
-            breeding_controls(s, population)
+        look = controls_look(s, population)
+        if look != view["controls"]:  # new sliders and switches only when they would differ
+            view["controls"] = look
+            controls.clear()
+            with controls:
+                view["suggest"] = breeding_controls(s, population)
+        elif view["suggest"] is not None:
+            view["suggest"].set_text(suggest_text(s))
         about.set_text(about_text())
         view["quiet"] = True
         try:
@@ -439,7 +444,8 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
                 .tooltip("2–4 parents side by side with the input")
             )
             with ui.column().classes("gap-2 w-full") as controls:
-                breeding_controls(s, population)
+                view["suggest"] = breeding_controls(s, population)
+                view["controls"] = controls_look(s, population)
             ui.label("chromosomes that evolve (this generation)").classes("font-bold text-sm")
             evolving = [c for c in CHROMOSOMES if c not in s.selection.locked]
 
@@ -531,9 +537,20 @@ def short_notice(report: dict, room: int) -> str:
     )
 
 
-def breeding_controls(s: StudioSession, population) -> None:
+def controls_look(s: StudioSession, population) -> tuple:
+    """What `breeding_controls` shows for `population` (but the suggest status, a text set in
+    place): they are drawn again only when it changes."""
+    st = s.settings
+    report = s.report()
+    kept = sum(1 for g in population if g.meta.get("operator") == "keep")
+    notice = short_notice(report, len(population) - kept) if report.get("short") else None
+    return notice, st.paper, st.strength, st.suggest
+
+
+def breeding_controls(s: StudioSession, population):
     """The Breeder's controls: strength (gentle ↔ wild), "suggest" (the learnt taste), and the
-    notice when screening found too few viable candidates."""
+    notice when screening found too few viable candidates; returns the suggest status label
+    (None in paper mode)."""
     st = s.settings
     report = s.report()
     if report.get("short"):
@@ -545,7 +562,7 @@ def breeding_controls(s: StudioSession, population) -> None:
         ui.label("paper mode: the paper's exact scheme (settings)").classes(
             "text-xs text-slate-500"
         ).props("data-testid=paper-mode")
-        return
+        return None
 
     @notify_errors
     def set_strength(e):
@@ -579,6 +596,7 @@ def breeding_controls(s: StudioSession, population) -> None:
             .classes("text-xs text-slate-500")
             .props("data-testid=suggest-status")
         )
+    return suggest_status
 
 
 def suggest_text(s: StudioSession) -> str:
