@@ -115,20 +115,94 @@ class StudioServer:
         self.log.close()
 
 
+#: In every page the bench opens: the time of the newest pointerdown on each data-testid, and
+#: `__when(predicate)`, a Promise of the page's clock (ms) at the first moment the predicate
+#: holds (NaN after two minutes without), checked on every DOM change and image load (and every
+#: 50 ms), so the bench times what
+#: the page shows on the page's own clock instead of Playwright's polling and actionability
+#: round trips (on a loaded machine 0.3–1 s of a click's "latency" was Playwright's).
+PAGE_CLOCK = """
+window.__downs = {};
+document.addEventListener('pointerdown', (e) => {
+  const el = e.target.closest && e.target.closest('[data-testid]');
+  if (el) window.__downs[el.dataset.testid] = e.timeStamp;
+}, true);
+window.__when = (pred, limit = 120000) => new Promise((resolve) => {
+  let over = false, obs = null, timer = null;
+  const start = performance.now();
+  const check = () => {
+    if (over) return;
+    let ok = false;
+    try { ok = pred(); } catch (e) { ok = false; }
+    const late = performance.now() - start > limit;  // never a hang: NaN after `limit` ms
+    if (!ok && !late) return;
+    over = true;
+    const t = ok ? performance.now() : NaN;
+    if (obs) obs.disconnect();
+    clearInterval(timer);
+    document.removeEventListener('load', check, true);
+    resolve(t);
+  };
+  obs = new MutationObserver(check);
+  obs.observe(document, {subtree: true, childList: true, attributes: true, characterData: true});
+  document.addEventListener('load', check, true);
+  timer = setInterval(check, 50);
+  check();
+});
+"""
+
+
+def new_page(browser, width: int = 1400, height: int = 950):
+    page = browser.new_page(viewport={"width": width, "height": height})
+    page.add_init_script(PAGE_CLOCK)
+    return page
+
+
+def timed(page, testid: str, predicate: str, action=None) -> tuple[float, float]:
+    """Click `testid` (or run `action`) and wait until `predicate` (JS source of a function)
+    holds: (seconds on the page's clock from the pointerdown on `testid` to the predicate,
+    seconds Playwright took from the click call to seeing it)."""
+    page.evaluate(f"() => {{ window.__done = window.__when({predicate}); }}")
+    start = time.perf_counter()
+    if action is None:
+        page.locator(f"[data-testid={testid}]").click()
+    else:
+        action()
+    done = page.evaluate("window.__done")
+    outer = time.perf_counter() - start
+    down = page.evaluate(f"window.__downs[{testid!r}]")
+    return (done - down) / 1000.0, outer
+
+
+def titled(generation: int, then: str) -> str:
+    """JS predicate: the page's title says `generation` and `then` (a predicate) holds."""
+    return (
+        "() => { const t = document.querySelector('[data-testid=title]');"
+        f" return !!t && t.textContent.trim() === 'generation {generation}' && ({then})(); }}"
+    )
+
+
+#: The nine previews shown: each card holds one image (a Quasar image keeps the one it showed
+#: before, first, beside the new one until that has loaded: asking for the first image found
+#: the old generation's, at once), a file of the store's, loaded.
 LOADED = (
     "() => [...Array(9).keys()].every(i => { "
-    "const el = document.querySelector(`[data-testid=preview-${i}] img`); "
+    "const all = document.querySelectorAll(`[data-testid=preview-${i}] img`); "
+    "const el = all.length === 1 && all[0]; "
     "return el && el.src.includes('/files/') && el.complete && el.naturalWidth > 0; })"
 )
-LARGE = (
+LARGE = (  # a large view shown: its draft (drawn without antialiasing) or the view itself
     "() => { const i = document.querySelector('[data-testid=lightbox-image] img[data-large]');"
     " return i && i.complete && i.naturalWidth > 0; }"
 )
+#: the antialiased view (any large view but a draft)
+LARGE_FINAL = LARGE.replace("[data-large]", "[data-large]:not([data-large=draft])")
 
 
 def instrument_seconds(folder: Path) -> dict[str, float]:
-    """In the browser, on the 120k session: the lightbox's large view (rendered, then cached),
-    and undo of a breed back to the previous generation's nine previews."""
+    """In the browser, on the 120k session (page clock, from the pointerdown): the lightbox's
+    large view (rendered, then cached), and undo of a breed back to the previous generation's
+    nine previews; "… (playwright)" the same from Playwright's side."""
     from playwright.sync_api import sync_playwright
 
     server = StudioServer(folder)
@@ -136,14 +210,16 @@ def instrument_seconds(folder: Path) -> dict[str, float]:
     try:
         with sync_playwright() as p:
             b = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
-            page = b.new_page(viewport={"width": 1400, "height": 950})
+            page = new_page(b)
             page.goto(server.url)
             page.wait_for_function(LOADED, timeout=120_000)
-            for key, index in (("lightbox", 4), ("lightbox cached", 4)):
-                start = time.perf_counter()
-                page.locator(f"[data-testid=preview-{index}]").click()
-                page.wait_for_function(LARGE, timeout=60_000)
-                out[key] = time.perf_counter() - start
+            for key in ("lightbox", "lightbox cached"):
+                page.evaluate(f"() => {{ window.__final = window.__when({LARGE_FINAL}); }}")
+                out[key], out[f"{key} (playwright)"] = timed(page, "preview-4", LARGE)
+                final = page.evaluate("window.__final")
+                out[f"{key} antialiased"] = (
+                    final - page.evaluate("window.__downs['preview-4']")
+                ) / 1e3
                 page.keyboard.press("Escape")
                 page.locator("[data-testid=lightbox]").wait_for(state="hidden")
             page.locator("[data-testid=parent-0]").click()
@@ -151,11 +227,7 @@ def instrument_seconds(folder: Path) -> dict[str, float]:
             page.locator("[data-testid=next-generation]").click()
             page.get_by_text("generation 1").first.wait_for()
             page.wait_for_function(LOADED, timeout=120_000)
-            start = time.perf_counter()
-            page.locator("[data-testid=undo]").click()
-            page.get_by_text("generation 0").first.wait_for()
-            page.wait_for_function(LOADED, timeout=60_000)
-            out["undo"] = time.perf_counter() - start
+            out["undo"], out["undo (playwright)"] = timed(page, "undo", titled(0, LOADED))
             start = time.perf_counter()  # the same nine by a page load, as undo did before
             page.reload()
             page.get_by_text("generation 0").first.wait_for()
@@ -219,68 +291,45 @@ def turntable_seconds(s: StudioSession) -> tuple[float, int]:
     return time.perf_counter() - start, s.assemblage(0).count
 
 
-def browser_seconds(folder: Path) -> tuple[float, float]:
-    """In Debian's chromium: (seconds from clicking "next generation" to nine previews loaded,
-    seconds for a checkbox click to show while previews render)."""
+def browser_seconds(folder: Path) -> dict[str, float]:
+    """In Debian's chromium, on the page's clock from the pointerdown: "shown", from clicking
+    "next generation" to the nine new previews loaded; "click", from a click on a keep toggle
+    while the previews render to the page showing it; "… (playwright)" the same from
+    Playwright's side (its actionability checks and polling included)."""
     from playwright.sync_api import sync_playwright
 
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTEST", "NICEGUI"))}
-    log = open(folder / "server.log", "w")
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "assemblage",
-            "studio",
-            "--data",
-            str(folder),
-            "--session",
-            "bench",
-            "--port",
-            str(port),
-        ],
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        env=env,
-    )
+    server = StudioServer(folder)
     try:
-        for _ in range(300):
-            try:
-                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-                break
-            except OSError:
-                time.sleep(0.2)
         with sync_playwright() as p:
             b = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
-            page = b.new_page(viewport={"width": 1400, "height": 1000})
-            page.goto(f"http://127.0.0.1:{port}")
-            loaded = (
-                "() => [...Array(9).keys()].every(i => { "
-                "const el = document.querySelector(`[data-testid=preview-${i}] img`); "
-                "return el && el.src.includes('/files/') && el.complete && el.naturalWidth > 0; })"
-            )
-            page.wait_for_function(loaded, timeout=120_000)
+            page = new_page(b, 1400, 1000)
+            page.goto(server.url)
+            page.wait_for_function(LOADED, timeout=120_000)
             page.locator("[data-testid=parent-0]").click()
             page.locator("[data-testid=parent-1]").click()
             page.get_by_text("parents: 0, 1").wait_for()
+            page.evaluate(f"() => {{ window.__nine = window.__when({titled(1, LOADED)}); }}")
             start = time.perf_counter()
             page.locator("[data-testid=next-generation]").click()
             page.get_by_text("generation 1").first.wait_for()
-            click = time.perf_counter()
-            page.locator("[data-testid=keep-4]").click()  # while the previews are still rendering
-            page.get_by_text("keep: 4").wait_for()
-            interaction = time.perf_counter() - click
-            page.wait_for_function(loaded, timeout=120_000)
-            shown = time.perf_counter() - start
+            click, click_outer = timed(  # while the previews are still rendering
+                page,
+                "keep-4",
+                "() => (document.querySelector('[data-testid=chosen]') || {})"
+                ".textContent?.includes('keep: 4')",
+            )
+            nine = page.evaluate("window.__nine")
+            shown_outer = time.perf_counter() - start
+            shown = (nine - page.evaluate("window.__downs['next-generation']")) / 1000.0
             b.close()
-        return shown, interaction
+        return {
+            "shown": shown,
+            "click": click,
+            "shown (playwright)": shown_outer,
+            "click (playwright)": click_outer,
+        }
     finally:
-        os.kill(proc.pid, signal.SIGTERM)
-        proc.wait(timeout=30)
-        log.close()
+        server.stop()
 
 
 def main() -> list[Check]:
@@ -301,7 +350,9 @@ def main() -> list[Check]:
             s.update_settings(paper=True)  # the paper's scheme, side by side with the Breeder
             paper = median([logic_seconds(s, 10 + seed)[0] for seed in range(3)])
             s.update_settings(paper=False)
-            shown, interaction = browser_seconds(folder) if browser else (math.nan, math.nan)
+            timing = browser_seconds(folder) if browser else {}
+            shown, interaction = timing.get("shown", math.nan), timing.get("click", math.nan)
+            outer = [timing.get(f"{k} (playwright)", math.nan) for k in ("shown", "click")]
             if target == TURNTABLE[2]:
                 extra["turntable"], extra["turntable objects"] = turntable_seconds(s)
             if target == 120_000 and browser:
@@ -315,8 +366,8 @@ def main() -> list[Check]:
                 f"~{target // 1000}k (n={n}, mean {count:,} objects)",
                 f"{logic:.2f}",
                 f"{paper:.2f}",
-                f"{shown:.2f}",
-                f"{interaction:.2f}",
+                f"{shown:.2f} ({outer[0]:.2f})",
+                f"{interaction:.2f} ({outer[1]:.2f})",
                 f"{limit:.0f}",
             )
         )
@@ -345,8 +396,8 @@ def main() -> list[Check]:
                 "population",
                 "Breeder logic median s",
                 "paper mode logic s",
-                "browser s (Breeder)",
-                "click during render s",
+                "browser s (Breeder; playwright's)",
+                "click during render s (playwright's)",
                 "target s",
             ),
             rows,
@@ -357,24 +408,34 @@ def main() -> list[Check]:
         extra["history first"], extra["history"] = history_seconds(HISTORY[0])
     nan = math.nan
     limit_large, limit_cached = LIGHTBOX
-    print("\nStudio as an instrument (browser seconds unless noted)")
+    print(
+        "\nStudio as an instrument (browser seconds on the page's clock from the pointerdown, "
+        "Playwright's round trip in brackets, unless noted)"
+    )
     print(
         table(
-            ("what", "seconds", "target s"),
+            ("what", "seconds (playwright's)", "target s"),
             [
                 (
                     "lightbox large view, 120k objects",
-                    f"{extra.get('lightbox', nan):.2f}",
+                    f"{extra.get('lightbox', nan):.2f} "
+                    f"({extra.get('lightbox (playwright)', nan):.2f})",
                     f"{limit_large}",
                 ),
                 (
+                    "lightbox: the antialiased view (after the draft)",
+                    f"{extra.get('lightbox antialiased', nan):.2f}",
+                    "—",
+                ),
+                (
                     "lightbox again (cached)",
-                    f"{extra.get('lightbox cached', nan):.2f}",
+                    f"{extra.get('lightbox cached', nan):.2f} "
+                    f"({extra.get('lightbox cached (playwright)', nan):.2f})",
                     f"{limit_cached}",
                 ),
                 (
                     "undo → previous generation's 9 previews (drawn in place)",
-                    f"{extra.get('undo', nan):.2f}",
+                    f"{extra.get('undo', nan):.2f} ({extra.get('undo (playwright)', nan):.2f})",
                     f"{UNDO}",
                 ),
                 (
