@@ -312,9 +312,14 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
                     s, i, image, stats, population, current=lambda t=token: view["token"] == t
                 )
             )
-        controls.clear()
-        with controls:
-            breeding_controls(s, population)
+        look = controls_look(s, population)
+        if look != view["controls"]:  # new sliders and switches only when they would differ
+            view["controls"] = look
+            controls.clear()
+            with controls:
+                view["suggest"] = breeding_controls(s, population)
+        elif view["suggest"] is not None:
+            view["suggest"].set_text(suggest_text(s))
         about.set_text(about_text())
         view["quiet"] = True
         try:
@@ -412,7 +417,8 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
             @notify_errors
             def undo():
                 trace.event("undo-click")
-                kind = s.undo()
+                with trace.span("undo"):
+                    kind = s.undo()
                 if kind == "selection":
                     refresh_marks()
                     ui.notify("selection change undone")
@@ -438,7 +444,8 @@ def breeding_body(s: StudioSession, keys: dict, title, redraw) -> None:
                 .tooltip("2–4 parents side by side with the input")
             )
             with ui.column().classes("gap-2 w-full") as controls:
-                breeding_controls(s, population)
+                view["suggest"] = breeding_controls(s, population)
+                view["controls"] = controls_look(s, population)
             ui.label("chromosomes that evolve (this generation)").classes("font-bold text-sm")
             evolving = [c for c in CHROMOSOMES if c not in s.selection.locked]
 
@@ -530,9 +537,20 @@ def short_notice(report: dict, room: int) -> str:
     )
 
 
-def breeding_controls(s: StudioSession, population) -> None:
+def controls_look(s: StudioSession, population) -> tuple:
+    """What `breeding_controls` shows for `population` (but the suggest status, a text set in
+    place): they are drawn again only when it changes."""
+    st = s.settings
+    report = s.report()
+    kept = sum(1 for g in population if g.meta.get("operator") == "keep")
+    notice = short_notice(report, len(population) - kept) if report.get("short") else None
+    return notice, st.paper, st.strength, st.suggest
+
+
+def breeding_controls(s: StudioSession, population):
     """The Breeder's controls: strength (gentle ↔ wild), "suggest" (the learnt taste), and the
-    notice when screening found too few viable candidates."""
+    notice when screening found too few viable candidates; returns the suggest status label
+    (None in paper mode)."""
     st = s.settings
     report = s.report()
     if report.get("short"):
@@ -544,7 +562,7 @@ def breeding_controls(s: StudioSession, population) -> None:
         ui.label("paper mode: the paper's exact scheme (settings)").classes(
             "text-xs text-slate-500"
         ).props("data-testid=paper-mode")
-        return
+        return None
 
     @notify_errors
     def set_strength(e):
@@ -578,6 +596,7 @@ def breeding_controls(s: StudioSession, population) -> None:
             .classes("text-xs text-slate-500")
             .props("data-testid=suggest-status")
         )
+    return suggest_status
 
 
 def suggest_text(s: StudioSession) -> str:
@@ -684,6 +703,7 @@ class Lightbox:
             self.panels = ui.row().classes("w-full grow no-wrap gap-2")
 
     def open(self, index: int) -> None:
+        trace.event("lightbox-open", index=index)
         self.dialog.open()
         self.show(index)
 
@@ -701,14 +721,23 @@ class Lightbox:
         asyncio.create_task(self._load(i))
 
     async def _load(self, i: int) -> None:
-        """Show the large view as soon as its file is written, its stats when measured."""
+        """Show the large view's draft as soon as it is written (`data-large=draft`), the view
+        itself when it is (`data-large=final`), its stats when measured."""
         try:
             job = self.s.large_view_job(i, self.population)
+            draft = await asyncio.wrap_future(job.draft)
+            if i != self.index:
+                return
+            if not job.image.done():
+                set_img(self.img, STUDIO.file_url(draft))
+                self.img.props("data-large=draft")
+                self.status.set_text("antialiasing the large view…")
+                trace.event("large-draft-shown", index=i)
             path = await asyncio.wrap_future(job.image)
             if i != self.index:
                 return
             set_img(self.img, STUDIO.file_url(path))
-            self.img.props("data-large=1")
+            self.img.props("data-large=final")
             trace.event("large-shown", index=i)
             path, stats = await asyncio.wrap_future(job.done)
         except AssemblageError as e:
@@ -760,6 +789,10 @@ class Lightbox:
                 ).props("fit=contain no-transition data-testid=compare-input")
         self.comparison.open()
         jobs = [(img, self.s.large_view_job(i, self.population)) for i, img in imgs]
+        for img, job in jobs:  # each draft first (when the view is not there yet), then the view
+            draft = await asyncio.wrap_future(job.draft)
+            if not job.image.done():
+                set_img(img, STUDIO.file_url(draft))
         for img, job in jobs:
             set_img(img, STUDIO.file_url(await asyncio.wrap_future(job.image)))
 

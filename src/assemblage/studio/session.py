@@ -14,7 +14,6 @@ import heapq
 import io
 import itertools
 import json
-import os
 import secrets
 import tempfile
 import threading
@@ -57,6 +56,8 @@ BACKGROUNDS = {
 }
 #: Size of the lightbox's large view, (width, height) pixels.
 LARGE_VIEW = (1280, 960)
+#: Seconds a large view's draft (drawn without antialiasing, shown first) is kept on disk.
+DRAFT_KEPT = 30.0
 #: Slices of a studio render when the person leaves it automatic: enough for progress to move.
 AUTO_SLICES = 8
 #: Largest pool of candidates a person may ask the Breeder for.
@@ -72,9 +73,6 @@ PREVIEW_WORKERS = 2
 CACHED_ASSEMBLAGES, CACHED_OBJECTS = 64, 12_000_000
 #: Longest a preview-pool job waits for the person's large views to finish before it goes on.
 FOREGROUND_WAIT = 10.0
-#: Niceness the preview pool's threads add to their own (Linux: per thread): a click on the
-#: page is handled while they draw, and the person's large views (other threads) go first.
-POOL_NICE = 5
 #: Priorities of the preview pool's work (lower first; in the order submitted within one):
 #: previews' images, then their stats (coverage), then the history's thumbnails.
 IMAGE, STATS, THUMBNAIL = 0, 1, 2
@@ -99,12 +97,6 @@ class _ViewPool:
         return future
 
     def _work(self) -> None:
-        try:  # the page's event loop and the browser come first when the cores are busy
-            tid = threading.get_native_id()
-            nice = os.getpriority(os.PRIO_PROCESS, tid)
-            os.setpriority(os.PRIO_PROCESS, tid, min(19, nice + POOL_NICE))
-        except (AttributeError, OSError):  # not on Linux, or not allowed: as it is
-            pass
         while True:
             with self._ready:
                 while not self._queue:
@@ -119,26 +111,29 @@ class _ViewPool:
 
 
 class ViewJob:
-    """A view (preview or large view) being made: `image` resolves to its PNG's path as soon as
-    the file is written, `done` to (path, stats) once its stats (count, coverage) are measured;
-    both raise the error that stopped it."""
+    """A view (preview or large view) being made: `draft` resolves to the path of a first PNG
+    of it as soon as one is written (a large view is drawn without antialiasing first, in about
+    half the time; other views' draft is their image), `image` to its PNG's path as soon as the
+    file is written, `done` to (path, stats) once its stats (count, coverage) are measured; all
+    raise the error that stopped it."""
 
     def __init__(self):
+        self.draft: Future = Future()
         self.image: Future = Future()
         self.done: Future = Future()
 
     @classmethod
     def finished(cls, png: Path, stats: dict) -> ViewJob:
         job = cls()
+        job.draft.set_result(png)
         job.image.set_result(png)
         job.done.set_result((png, stats))
         return job
 
     def fail(self, error: BaseException) -> None:
-        if not self.image.done():
-            self.image.set_exception(error)
-        if not self.done.done():
-            self.done.set_exception(error)
+        for future in (self.draft, self.image, self.done):
+            if not future.done():
+                future.set_exception(error)
 
 
 @dataclass(frozen=True)
@@ -1177,15 +1172,30 @@ class StudioSession:
             model = None
             if state.settings.show_model and a.canvas.kind == "mesh":
                 model = self.canvas(state.input_id)  # the source model drawn under the objects
-            with span("draw", index=index, size=size[0], count=a.count):
+            png.parent.mkdir(parents=True, exist_ok=True)
+            large = tuple(size) == LARGE_VIEW  # stored, not compressed: it is waited for
+            draft = None
+            if large and msaa and background != "source":  # ("source" draws without MSAA)
+                # antialiasing doubles a large view's draw: the person sees it without first
+                draft = png.with_name(f"{png.stem}-draft.png")
+                with span("draw", index=index, size=size[0], count=a.count, msaa=0):
+                    image = preview_image(a, size, background=background, model=model)
+                with span("png", index=index, size=size[0], draft=1):
+                    write_atomic(draft, _png_bytes(image, level=0))
+                job.draft.set_result(draft)
+            with span("draw", index=index, size=size[0], count=a.count, msaa=msaa):
                 image = preview_image(a, size, background=background, msaa=msaa, model=model)
             if background == "source":
                 image = behind_source(a, image, self.store.input_path(state.input_id))
-            png.parent.mkdir(parents=True, exist_ok=True)
-            with span("png", index=index, size=size[0]):  # a large view stored: it is waited for
-                level = 0 if tuple(size) == LARGE_VIEW else 1
-                write_atomic(png, _png_bytes(image, level=level))
+            with span("png", index=index, size=size[0]):
+                write_atomic(png, _png_bytes(image, level=0 if large else 1))
+            if not job.draft.done():
+                job.draft.set_result(png)
             job.image.set_result(png)  # shown now; the stats follow
+            if draft is not None:  # replaced on the page by now: gone once surely fetched
+                timer = threading.Timer(DRAFT_KEPT, draft.unlink, kwargs={"missing_ok": True})
+                timer.daemon = True
+                timer.start()
             return a
         except BaseException as e:
             job.fail(e)
