@@ -274,3 +274,36 @@ def test_rasterise_marks_exactly_the_cells_whose_centre_is_in_a_footprint(seed):
         want |= (lx**2 + ly**2 <= 1) if r else (np.maximum(lx, ly) <= 1)
     # float32 in the raster: a centre within a hair of an edge may fall either way
     assert (mask != want).sum() <= 2
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_footprints_far_larger_than_the_raster_test_only_its_cells(seed):
+    """Objects thousands of canvas widths across (a large --size-max) test the raster's cells,
+    not their own boxes (which would need terabytes): the same cells as the definition."""
+    from assemblage.footprint import rasterise
+
+    rng = np.random.default_rng(9 + seed)
+    k, resolution = 4, 40
+    half = rng.uniform(500, 5000, (k, 2))
+    angle = rng.uniform(-4, 4, k)
+    # huge footprints whose edge along their own x axis crosses the raster, near its centre
+    edge = half[:, 0] - rng.uniform(-0.3, 0.3, k)
+    xy = -edge[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    half[:3] = [[0.01, 0.01], [4000, 0.05], [0.05, 4000]]  # small, a long bar, a tall bar
+    xy[:3] = 0.0
+    round_ = rng.random(k) < 0.5
+    rect = ((-0.5, -0.3), (0.5, 0.3))
+    colour = rng.random((k, 3)).astype(np.float32) if seed % 2 else None
+    mask, _ = rasterise(xy, half, round_, angle, rect, resolution, colour=colour)
+    cell = 1.0 / resolution
+    cx = -0.5 + (np.arange(40) + 0.5) * cell
+    cy = 0.3 - (np.arange(24) + 0.5) * cell
+    X, Y = np.meshgrid(cx, cy)
+    want = np.zeros_like(mask)
+    for (x, y), (hx, hy), r, t in zip(xy, half, round_, angle, strict=True):
+        dx, dy = X - x, Y - y
+        lx = np.abs(np.cos(t) * dx + np.sin(t) * dy) / hx
+        ly = np.abs(np.cos(t) * dy - np.sin(t) * dx) / hy
+        want |= (lx**2 + ly**2 <= 1) if r else (np.maximum(lx, ly) <= 1)
+    assert want.any() and not want.all()
+    assert (mask != want).sum() <= 2  # float32 in the raster: a hair from an edge either way

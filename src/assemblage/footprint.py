@@ -13,6 +13,8 @@ import numpy as np
 
 #: World box of the canvas rectangle when an assemblage records none: ((x0, y0), (x1, y1)).
 DEFAULT_RECTANGLE = ((-0.5, -0.5), (0.5, 0.5))
+#: Most cells one call of the cell test tests (its temporaries: a few bytes per cell each).
+MARK_CELLS = 1 << 21
 
 
 def rasterise(
@@ -108,28 +110,42 @@ def _draw_part(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted,
     ey += abs_cos * hy
     ey += np.float32(1e-3)
     del abs_cos, abs_sin
+    # The first column (row) whose centre lies in each box, and how many columns (rows) are
+    # tested: floor(2·extent) + 1, cut to the raster (cells beyond it would only be clipped into
+    # its border and cut off, so a footprint larger than the raster tests the raster, not its
+    # own box).
+    half_cell = np.float32(0.5)
+    first_x = np.ceil(px - ex - half_cell)
+    first_y = np.ceil(py - ey - half_cell)
     # A footprint whose box holds no cell centre in x or in y marks nothing (objects smaller
     # than a cell mostly fall between centres at large n): leave it out before any cell test.
     # The box is a hair wider than the footprint, so this never drops a cell that is marked.
-    half_cell = np.float32(0.5)
-    holds = (np.ceil(px - ex - half_cell) + half_cell <= px + ex) & (
-        np.ceil(py - ey - half_cell) + half_cell <= py + ey
-    )
+    holds = (first_x + half_cell <= px + ex) & (first_y + half_cell <= py + ey)
+    span_x = np.floor(2 * ex) + 1
+    span_y = np.floor(2 * ey) + 1
+    wide = not (first_x.min() >= 0 and (first_x + span_x).max() <= cols)
+    tall = not (first_y.min() >= 0 and (first_y + span_y).max() <= rows)
+    if wide or tall:  # some box reaches beyond the raster: test only its cells in the raster
+        last_x = np.minimum(first_x + span_x, np.float32(cols))
+        last_y = np.minimum(first_y + span_y, np.float32(rows))
+        np.maximum(first_x, 0, out=first_x)
+        np.maximum(first_y, 0, out=first_y)
+        span_x = last_x - first_x
+        span_y = last_y - first_y
+        holds &= (span_x > 0) & (span_y > 0)
     if not holds.all():
         keep = np.flatnonzero(holds)
-        px, py, hx, hy, ex, ey = px[keep], py[keep], hx[keep], hy[keep], ex[keep], ey[keep]
+        px, py, hx, hy = px[keep], py[keep], hx[keep], hy[keep]
+        first_x, first_y, span_x, span_y = first_x[keep], first_y[keep], span_x[keep], span_y[keep]
         cos, sin, round_ = cos[keep], sin[keep], round_[keep]
         if colour is not None:
             colour = colour[keep]
         if not len(keep):
             return
-    # Only the cells whose centres fall in that box are tested: at most floor(2·extent) + 1
-    # columns (rows). Without colours the order does not matter, so objects are grouped by
-    # their box's size and shape and each group tests only as many cells as it needs.
-    # 32-bit spans (cheaper to make) where no box is so wide that the group keys below overflow
-    small = np.int32 if max(float(ex.max()), float(ey.max())) < 1 << 13 else np.int64
-    span_x = np.floor(2 * ex).astype(small) + 1
-    span_y = np.floor(2 * ey).astype(small) + 1
+    # Only the cells whose centres fall in that box are tested. Without colours the order does
+    # not matter, so objects are grouped by their box's size and shape and each group tests
+    # only as many cells as it needs.
+    span_x, span_y = span_x.astype(np.int64), span_y.astype(np.int64)
     if painted is None:
         key = (span_x * (int(span_y.max()) + 1) + span_y) * 2 + round_
         if key.max() < 1 << 15:  # few box shapes (as always but for huge footprints): the
@@ -138,40 +154,47 @@ def _draw_part(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted,
         groups = np.split(order, np.flatnonzero(np.diff(key[order])) + 1)
     else:
         groups = [np.arange(len(px))]  # in the given order: later footprints paint over earlier
-    for idx in groups:
-        sx, sy = int(span_x[idx].max()), int(span_y[idx].max())
-        _mark(
-            px[idx],
-            py[idx],
-            ex[idx],
-            ey[idx],
-            hx[idx],
-            hy[idx],
-            cos[idx],
-            sin[idx],
-            round_[idx],
-            np.arange(sx, dtype=np.int32),
-            np.arange(sy, dtype=np.int32),
-            rows,
-            cols,
-            mask,
-            painted,
-            None if painted is None else colour[idx],
-        )
+    for group in groups:
+        sx, sy = int(span_x[group].max()), int(span_y[group].max())
+        # at most MARK_CELLS cells tested per call (footprints of a raster's size: a few at once)
+        step = max(1, MARK_CELLS // (sx * sy))
+        for start in range(0, len(group), step):
+            idx = group[start : start + step]
+            if len(idx) < len(group):
+                sx, sy = int(span_x[idx].max()), int(span_y[idx].max())
+            _mark(
+                px[idx],
+                py[idx],
+                first_x[idx],
+                first_y[idx],
+                hx[idx],
+                hy[idx],
+                cos[idx],
+                sin[idx],
+                round_[idx],
+                np.arange(sx, dtype=np.int32),
+                np.arange(sy, dtype=np.int32),
+                rows,
+                cols,
+                mask,
+                painted,
+                None if painted is None else colour[idx],
+            )
 
 
-def _mark(gx, gy, ex, ey, hx, hy, cos, sin, round_, ox, oy, rows, cols, mask, painted, colour):
-    """Test the (sy, sx) cells of each footprint's box and mark (paint) those inside; see
-    `_draw`. A cell's x offset depends only on its column and its y offset only on its row, so
-    what depends on one of them is computed per column (row) and object — (sx, k) and (sy, k)
-    arrays — and only the sums that need both are (sy, sx, k), objects innermost so that each
-    operation runs along them: the same float32 operations on the same values as testing every
-    cell from scratch, so the same cells."""
+def _mark(gx, gy, x0, y0, hx, hy, cos, sin, round_, ox, oy, rows, cols, mask, painted, colour):
+    """Test the (sy, sx) cells of each footprint's box from its first column x0 and row y0
+    (float32, whole numbers) and mark (paint) those inside; see `_draw`. A cell's x offset
+    depends only on its column and its y offset only on its row, so what depends on one of them
+    is computed per column (row) and object — (sx, k) and (sy, k) arrays — and only the sums
+    that need both are (sy, sx, k), objects innermost so that each operation runs along them:
+    the same float32 operations on the same values as testing every cell from scratch, so the
+    same cells."""
     width = cols + 2
     fx, fy = np.floor(gx), np.floor(gy)
     # Offsets of the tested columns (rows) from the centre's own cell.
-    rx = ox[:, None] + (np.ceil(gx - ex - np.float32(0.5)) - fx).astype(np.int32)  # (sx, k)
-    ry = oy[:, None] + (np.ceil(gy - ey - np.float32(0.5)) - fy).astype(np.int32)  # (sy, k)
+    rx = ox[:, None] + (x0 - fx).astype(np.int32)  # (sx, k)
+    ry = oy[:, None] + (y0 - fy).astype(np.int32)  # (sy, k)
     dx = rx.astype(np.float32)
     dx += fx - gx + np.float32(0.5)
     dy = gy - fy - np.float32(0.5) - ry.astype(np.float32)  # world y is up
