@@ -38,6 +38,10 @@ MEMORY_CACHE = 8
 #: Raster side of `coverage` whose cell weights are part of the preparation (other sides are
 #: built on first use and kept with the canvas).
 COVERAGE_RESOLUTION = 384
+#: Points `place` looks up and places at a time (each block's gathers, sums and temporaries stay
+#: in the processor's cache: the (k, 3, 5) corner gather of 262,144 points alone is 31 MB, and
+#: its sum ~3x slower than in blocks).
+PLACE_CHUNK = 16384
 #: Luminance weights of Pillow's "L" conversion.
 LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
@@ -371,55 +375,83 @@ class MeshCanvas:
         `assemble` uses a palette colour per kind); `valid` (k,) bool — False outside the layout.
         With `valid_only` the four arrays hold only the rows of the valid points (what
         `assemble` keeps), not zeros where the others were.
+
+        The points are looked up and placed `PLACE_CHUNK` at a time, each block from its
+        canvas points to its rows (every step is a function of the point alone, so the rows
+        are those of placing all points at once): the block's gathers and sums stay in the
+        processor's cache.
         """
-        face, bary = self.lookup(u, v)
-        valid = face >= 0
-        everywhere = bool(valid.all())  # every mode but "uv" places every point
-        at = None if everywhere else np.flatnonzero(valid)
-        f, bary = (face, bary) if everywhere else (face[at], bary[at])
         u, v = np.asarray(u), np.asarray(v)
+        uf, vf = u.reshape(-1), v.reshape(-1)
+        k = len(uf)
         tables = self._face_tables()
-        # the point in the model and in the layout (what coverage rasterises) in one gather and
-        # one sum: einsum adds each output column's three products alike, whatever the others
-        landing = np.einsum("kc,kcd->kd", bary, _rows(tables["corners"], f))
-        position = landing[:, :3]
-        if u.dtype == np.float32 and v.dtype == np.float32 and u.shape == v.shape == face.shape:
-            kept = (u, v) if everywhere else (u[at], v[at])
-            # one assignment: safe beside other threads
-            self._placed = (*kept, f, bary, np.ascontiguousarray(landing[:, 3:]))
         around_axis = self.placement in ("cylindrical", "spherical")
-        if self.smooth_normals:
-            corners = _rows(self.faces, f)
-            normal = geometry.unit(
-                np.einsum("kc,kcd->kd", bary, _rows(self.vertex_normal, corners)),
-                _rows(self.face_normal, f),
-            )
-            t = _rows(self.face_tangent, f)
-            tangent = geometry.unit(
-                t - (t * normal).sum(1, keepdims=True) * normal, _any_perpendicular(normal)
-            )
-        elif around_axis:
-            normal = _rows(self.face_normal, f)  # float64: the azimuthal tangent uses it
-            tangent = _rows(tables["tangent32"], f)
-        else:  # float32 copies of the face tables: the same values as a cast of the gather
-            normal = _rows(tables["normal32"], f)
-            tangent = _rows(tables["tangent32"], f)
-        if around_axis:
-            # the zero-angle direction follows x: growing angle around the up axis
-            around, ok = _placement.azimuthal_tangent(
-                position, normal, self._tables["ray_centre"], self._tables["ray_basis"]
-            )
-            np.copyto(tangent, around, casting="same_kind", where=ok[:, None])  # a fresh gather
-        colour = self._colour(f, bary)
+        face = np.empty(k, np.int64)
+        valid = np.empty(k, bool)
+        # the rows of the valid points, in order (m of them once every block is done)
+        f_all = np.empty(k, np.int64)
+        bary_all = np.empty((k, 3))
+        where = np.empty((k, 2))
+        position = np.empty((k, 3), np.float32)
+        normal = np.empty((k, 3), np.float32)
+        tangent = np.empty((k, 3), np.float32)
+        colour = np.empty((k, 3), np.float32)
+        m = 0
+        for start in range(0, k, PLACE_CHUNK):
+            part = slice(start, start + PLACE_CHUNK)
+            fc, bc = self.lookup(uf[part], vf[part])
+            face[part] = fc
+            ok = fc >= 0
+            valid[part] = ok
+            if not ok.all():
+                fc, bc = fc[ok], bc[ok]
+            rows = slice(m, m + len(fc))
+            m += len(fc)
+            f_all[rows] = fc
+            bary_all[rows] = bc
+            # the point in the model and in the layout (what coverage rasterises) in one
+            # gather and one sum: einsum adds each output column's three products alike
+            landing = np.einsum("kc,kcd->kd", bc, _rows(tables["corners"], fc))
+            position[rows] = landing[:, :3]  # float64 → float32 as astype casts
+            where[rows] = landing[:, 3:]
+            if self.smooth_normals:
+                corners = _rows(self.faces, fc)
+                nrm = geometry.unit(
+                    np.einsum("kc,kcd->kd", bc, _rows(self.vertex_normal, corners)),
+                    _rows(self.face_normal, fc),
+                )
+                t = _rows(self.face_tangent, fc)
+                tan = geometry.unit(
+                    t - (t * nrm).sum(1, keepdims=True) * nrm, _any_perpendicular(nrm)
+                )
+                normal[rows] = nrm
+                tangent[rows] = tan
+            else:  # float32 copies of the face tables: the same values as a cast of the gather
+                np.take(tables["normal32"], fc, axis=0, out=normal[rows])
+                np.take(tables["tangent32"], fc, axis=0, out=tangent[rows])
+                if around_axis:
+                    nrm = _rows(self.face_normal, fc)  # float64: the azimuthal tangent uses it
+            if around_axis:
+                # the zero-angle direction follows x: growing angle around the up axis
+                around, ok = _placement.azimuthal_tangent(
+                    landing[:, :3], nrm, self._tables["ray_centre"], self._tables["ray_basis"]
+                )
+                np.copyto(tangent[rows], around, casting="same_kind", where=ok[:, None])
+            colour[rows] = self._colour(fc, bc)
+        everywhere = m == k  # every mode but "uv" places every point
+        if u.dtype == np.float32 and v.dtype == np.float32 and u.shape == v.shape == face.shape:
+            kept = (uf, vf) if everywhere else (uf[valid], vf[valid])
+            # one assignment: safe beside other threads
+            self._placed = (*kept, f_all[:m], bary_all[:m], where[:m])
         if everywhere or valid_only:
             return {
-                "position": position.astype(np.float32),
-                "normal": normal.astype(np.float32, copy=False),
-                "tangent": tangent.astype(np.float32, copy=False),
-                "colour": colour.astype(np.float32, copy=False),
+                "position": position[:m],
+                "normal": normal[:m],
+                "tangent": tangent[:m],
+                "colour": colour[:m],
                 "valid": valid,
             }
-        k = len(face)
+        at = np.flatnonzero(valid)
         out = {
             "position": np.zeros((k, 3), np.float32),
             "normal": np.tile(np.float32([0, 0, 1]), (k, 1)),
@@ -432,7 +464,7 @@ class MeshCanvas:
             ("tangent", tangent),
             ("colour", colour),
         ):
-            out[name][at] = values
+            out[name][at] = values[:m]
         out["valid"] = valid
         return out
 
