@@ -420,37 +420,80 @@ def face_planes(vertices, faces) -> np.ndarray:
 
 def locate_rays(kind, tables, planes, u, v) -> tuple[np.ndarray, np.ndarray]:
     """Face (k,) and barycentrics (k, 3) of canvas points under a ray-cast placement; `planes`
-    is `face_planes` of the mesh."""
+    is `face_planes` of the mesh.
+
+    Each point's ray meets the plane of its cell's face at t = n·(a − o) / n·d; the point's
+    barycentrics there are clamped into the face where the ray keeps its own point, else the
+    cell's are taken. (The products and sums are those of the vector formulas, in their order,
+    a few computed in place.)"""
     face_map = tables["ray_face"]
     r = face_map.shape[0]
     u = _wrapped(np.asarray(u, np.float64))
     v = np.clip(np.asarray(v, np.float64), 0.0, 1.0)
     i = np.minimum((u * r).astype(np.int64), r - 1)
-    j = np.minimum((v * r).astype(np.int64), r - 1)
-    cell = j * r + i
+    cell = np.minimum((v * r).astype(np.int64), r - 1)
+    cell *= r
+    cell += i  # j * r + i
     face = np.take(face_map.reshape(-1), cell).astype(np.int64)
     (ox, oy, oz), (dx, dy, dz) = _ray_components(
         kind, u, v, tables["ray_centre"], tables["ray_basis"], tuple(tables["ray_height"])
     )
     q = np.take(planes, face, axis=1)  # (12, k): a, n, m1, m2
-    ax, ay, az = q[0], q[1], q[2]
-    denom = q[3] * dx + q[4] * dy + q[5] * dz
+    ax, ay, az, nx, ny, nz = (q[c] for c in range(6))
+    denom = nx * dx
+    denom += ny * dy
+    denom += nz * dz
     ok = np.abs(denom) > 1e-9
-    t = (q[3] * (ax - ox) + q[4] * (ay - oy) + q[5] * (az - oz)) / np.where(ok, denom, 1.0)
-    px, py, pz = ox + t * dx - ax, oy + t * dy - ay, oz + t * dz - az
-    l1 = q[6] * px + q[7] * py + q[8] * pz
-    l2 = q[9] * px + q[10] * py + q[11] * pz
-    l0 = 1.0 - l1 - l2
+    # n·(a − o) / n·d, where the ray is not along the plane
+    t = ax - ox
+    t *= nx
+    w = ay - oy
+    w *= ny
+    t += w
+    np.subtract(az, oz, out=w)
+    w *= nz
+    t += w
+    np.copyto(denom, 1.0, where=~ok)
+    t /= denom
+    # p − a = o + t·d − a, and l1 = m1·(p − a), l2 = m2·(p − a)
+    px = t * dx
+    px += ox
+    px -= ax
+    py = t * dy
+    py += oy
+    py -= ay
+    pz = t * dz
+    pz += oz
+    pz -= az
+    l1 = q[6] * px
+    np.multiply(q[7], py, out=w)
+    l1 += w
+    np.multiply(q[8], pz, out=w)
+    l1 += w
+    l2 = q[9] * px
+    np.multiply(q[10], py, out=w)
+    l2 += w
+    np.multiply(q[11], pz, out=w)
+    l2 += w
+    l0 = 1.0 - l1
+    l0 -= l2
     # a ray that met this face at its cell's centre meets it (or comes close) itself; a ray that
     # missed the model, or runs along the plane, takes the point its cell's ray met
-    own = ok & (t > 0) & (np.minimum(np.minimum(l0, l1), l2) > -0.5)
+    np.minimum(l0, l1, out=w)
+    np.minimum(w, l2, out=w)
+    own = w > -0.5
+    own &= ok
+    own &= t > 0
     own &= np.take(tables["ray_hit"].reshape(-1), cell)
     bary = np.take(tables["ray_bary"].reshape(-1, 3), cell, axis=0).astype(np.float64)
     # `_clamped` of (l0, l1, l2) where the ray keeps its own point, component by component
-    b0, b1, b2 = (np.clip(b, 0.0, None) for b in (l0, l1, l2))
-    total = b0 + b1 + b2
-    total = np.where(own & (total > 0), total, np.nan)  # NaN: the table's, or the centroid
-    centroid = own & ~(total == total)
+    # (np.clip(b, 0, None) is np.maximum(b, 0))
+    b0, b1, b2 = (np.maximum(b, 0.0, out=b) for b in (l0, l1, l2))
+    total = b0 + b1
+    total += b2
+    keep = own & (total > 0)
+    np.copyto(total, np.nan, where=~keep)  # NaN: the table's, or the centroid
+    centroid = own & ~keep
     for c, b in enumerate((b0, b1, b2)):
         b /= total
         np.copyto(bary[:, c], b, where=own)
