@@ -343,9 +343,24 @@ class MeshCanvas:
 
     def lookup(self, u, v) -> tuple[np.ndarray, np.ndarray]:
         """Face (k,) int64 and barycentrics (k, 3) where canvas points land under this canvas'
-        placement (face -1: dropped, which only "uv" placement does, outside the layout)."""
+        placement (face -1: dropped, which only "uv" placement does, outside the layout).
+
+        Many points are looked up `PLACE_CHUNK` at a time (each point's answer is its own: the
+        same face and barycentrics), so that each block's temporaries stay in cache."""
         u = np.asarray(u, dtype=np.float64).ravel()
         v = np.asarray(v, dtype=np.float64).ravel()
+        k = len(u)
+        if k > PLACE_CHUNK and len(v) == k:
+            face = np.empty(k, np.int64)
+            bary = np.empty((k, 3))
+            for start in range(0, k, PLACE_CHUNK):
+                part = slice(start, start + PLACE_CHUNK)
+                face[part], bary[part] = self._lookup(u[part], v[part])
+            return face, bary
+        return self._lookup(u, v)
+
+    def _lookup(self, u, v) -> tuple[np.ndarray, np.ndarray]:
+        """`lookup` of (k,) float64 points in one block."""
         if self.placement == "uv":
             return self.locate(u, v)
         if self.placement == "surface":
@@ -399,7 +414,7 @@ class MeshCanvas:
         m = 0
         for start in range(0, k, PLACE_CHUNK):
             part = slice(start, start + PLACE_CHUNK)
-            fc, bc = self.lookup(uf[part], vf[part])
+            fc, bc = self.lookup(uf[part], vf[part])  # one block
             face[part] = fc
             ok = fc >= 0
             valid[part] = ok
@@ -528,6 +543,11 @@ class MeshCanvas:
                 return make
 
             def image() -> np.ndarray:
+                if self._texture_luminance is None and not self._has_corner_colours():
+                    # neither texture nor colours: 0.5 wherever the points land, and the
+                    # cells outside the layout take a neighbour's 0.5 (the landing is not
+                    # needed for it)
+                    return made(np.full((n, n), 0.5, np.float32))
                 inside, f, bary = landing()
                 lum = self._luminance(f, bary)
                 if inside.any() and not inside.all():
@@ -570,6 +590,10 @@ class MeshCanvas:
             corner = _rows(colours, f).astype(np.float64)
             return np.einsum("kc,kcd->kd", bary, corner).astype(np.float32)
         return np.full((len(f), 3), np.nan, dtype=np.float32)
+
+    def _has_corner_colours(self) -> bool:
+        colours = self._p.get("corner_colour")
+        return colours is not None and colours.size > 0
 
     def _luminance(self, f, bary) -> np.ndarray:
         if self._texture_luminance is not None:
