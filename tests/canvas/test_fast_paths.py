@@ -222,3 +222,43 @@ def test_coverage_from_the_last_placement_is_the_coverage_looked_up_again(mode):
     c._placed = None  # as if something else had been placed since
     assert c._landing(a.uv)[2] is None
     assert mesh_module.surface_coverage(a, c) == a.coverage
+
+
+# -- blocks of points ------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "mode, smooth",
+    [("uv", False), ("uv", True), ("surface", False), ("cylindrical", False), ("spherical", True)],
+)
+def test_placing_in_blocks_places_as_all_points_at_once(mode, smooth, monkeypatch):
+    c = MeshCanvas.open(MESHES / "hand_lowres.obj", placement=mode, smooth_normals=smooth)
+    rng = np.random.default_rng(7)
+    u, v = rng.random(6000, dtype=np.float32), rng.random(6000, dtype=np.float32)
+    u[:4], v[:4] = [0.0, 1.0, 1.0, 0.5], [0.0, 1.0, 0.0, 0.5]
+    monkeypatch.setattr(mesh_module, "PLACE_CHUNK", 1 << 30)  # one block: the general path
+    whole = {only: c.place(u, v, valid_only=only) for only in (False, True)}
+    landing = c._placed
+    want = c.lookup(u, v)
+    monkeypatch.setattr(mesh_module, "PLACE_CHUNK", 777)
+    for only in (False, True):
+        got = c.place(u, v, valid_only=only)
+        assert set(got) == set(whole[only])
+        for name in got:
+            _same(got[name], whole[only][name])
+    for mine, theirs in zip(c._placed, landing, strict=True):
+        _same(mine, theirs)
+    got = c.lookup(u, v)
+    _same(got[0], want[0])
+    _same(got[1], want[1])
+    if mode == "uv":  # points dropped in several blocks, rows of the others kept in order
+        assert 0 < whole[False]["valid"].sum() < len(u)
+
+
+@pytest.mark.parametrize("mode", ["uv", "surface", "cylindrical"])
+def test_the_image_map_of_a_mesh_without_colours_is_its_landed_luminance(mode):
+    fast = MeshCanvas.open(MESHES / "hand_lowres.obj", placement=mode)
+    assert fast._texture_luminance is None and not fast._has_corner_colours()
+    general = MeshCanvas.open(MESHES / "hand_lowres.obj", placement=mode)
+    general._has_corner_colours = lambda: True  # as if it had colours: the grid is landed
+    for n in (17, 64):
+        _same(fast.feature_maps(n)["image"], general.feature_maps(n)["image"])
+        _same(fast.feature_maps(n)["getElliptical"], general.feature_maps(n)["getElliptical"])
