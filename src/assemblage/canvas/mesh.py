@@ -401,7 +401,6 @@ class MeshCanvas:
         k = len(uf)
         tables = self._face_tables()
         around_axis = self.placement in ("cylindrical", "spherical")
-        face = np.empty(k, np.int64)
         valid = np.empty(k, bool)
         # the rows of the valid points, in order (m of them once every block is done)
         f_all = np.empty(k, np.int64)
@@ -410,12 +409,13 @@ class MeshCanvas:
         position = np.empty((k, 3), np.float32)
         normal = np.empty((k, 3), np.float32)
         tangent = np.empty((k, 3), np.float32)
-        colour = np.empty((k, 3), np.float32)
+        coloured = self._texture is not None or self._has_corner_colours()
+        # NaN: no colour there (a bare mesh), for every point at once
+        colour = np.empty((k, 3), np.float32) if coloured else np.full((k, 3), np.nan, np.float32)
         m = 0
         for start in range(0, k, PLACE_CHUNK):
             part = slice(start, start + PLACE_CHUNK)
             fc, bc = self.lookup(uf[part], vf[part])  # one block
-            face[part] = fc
             ok = fc >= 0
             valid[part] = ok
             if not ok.all():
@@ -452,9 +452,10 @@ class MeshCanvas:
                     landing[:, :3], nrm, self._tables["ray_centre"], self._tables["ray_basis"]
                 )
                 np.copyto(tangent[rows], around, casting="same_kind", where=ok[:, None])
-            colour[rows] = self._colour(fc, bc)
+            if coloured:
+                colour[rows] = self._colour(fc, bc)
         everywhere = m == k  # every mode but "uv" places every point
-        if u.dtype == np.float32 and v.dtype == np.float32 and u.shape == v.shape == face.shape:
+        if u.dtype == np.float32 and v.dtype == np.float32 and u.shape == v.shape == (k,):
             kept = (uf, vf) if everywhere else (uf[valid], vf[valid])
             # one assignment: safe beside other threads
             self._placed = (*kept, f_all[:m], bary_all[:m], where[:m])
