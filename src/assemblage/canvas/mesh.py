@@ -344,19 +344,9 @@ class MeshCanvas:
     def lookup(self, u, v) -> tuple[np.ndarray, np.ndarray]:
         """Face (k,) int64 and barycentrics (k, 3) where canvas points land under this canvas'
         placement (face -1: dropped, which only "uv" placement does, outside the layout).
-
-        Many points are looked up `PLACE_CHUNK` at a time (each point's answer is its own: the
-        same face and barycentrics), so that each block's temporaries stay in cache."""
+        """
         u = np.asarray(u, dtype=np.float64).ravel()
         v = np.asarray(v, dtype=np.float64).ravel()
-        k = len(u)
-        if k > PLACE_CHUNK and len(v) == k:
-            face = np.empty(k, np.int64)
-            bary = np.empty((k, 3))
-            for start in range(0, k, PLACE_CHUNK):
-                part = slice(start, start + PLACE_CHUNK)
-                face[part], bary[part] = self._lookup(u[part], v[part])
-            return face, bary
         return self._lookup(u, v)
 
     def _lookup(self, u, v) -> tuple[np.ndarray, np.ndarray]:
@@ -391,39 +381,39 @@ class MeshCanvas:
         With `valid_only` the four arrays hold only the rows of the valid points (what
         `assemble` keeps), not zeros where the others were.
 
-        The points are looked up and placed `PLACE_CHUNK` at a time, each block from its
-        canvas points to its rows (every step is a function of the point alone, so the rows
-        are those of placing all points at once): the block's gathers and sums stay in the
-        processor's cache.
+        The points are looked up at once, then placed `PLACE_CHUNK` at a time, each block from
+        its faces and barycentrics to its rows (every step is a function of the point alone,
+        so the rows are those of placing all points at once): the block's gathers and sums
+        stay in the processor's cache.
         """
         u, v = np.asarray(u), np.asarray(v)
         uf, vf = u.reshape(-1), v.reshape(-1)
         k = len(uf)
         tables = self._face_tables()
         around_axis = self.placement in ("cylindrical", "spherical")
-        valid = np.empty(k, bool)
-        # the rows of the valid points, in order (m of them once every block is done)
-        f_all = np.empty(k, np.int64)
-        bary_all = np.empty((k, 3))
-        where = np.empty((k, 2))
-        position = np.empty((k, 3), np.float32)
-        normal = np.empty((k, 3), np.float32)
-        tangent = np.empty((k, 3), np.float32)
+        # the lookup at once (its table gathers keep one table in cache at a time), the rest
+        # in blocks
+        face, bary = self.lookup(uf, vf)
+        valid = face >= 0
+        m = k
+        if not valid.all():
+            at = np.flatnonzero(valid)
+            face, bary = face[at], bary[at]
+            m = len(at)
+        where = np.empty((m, 2))
+        position = np.empty((m, 3), np.float32)
+        if self.smooth_normals:
+            normal = np.empty((m, 3), np.float32)
+            tangent = np.empty((m, 3), np.float32)
+        else:  # float32 copies of the face tables: the same values as a cast of the gather
+            normal = _rows(tables["normal32"], face)
+            tangent = _rows(tables["tangent32"], face)
         coloured = self._texture is not None or self._has_corner_colours()
         # NaN: no colour there (a bare mesh), for every point at once
-        colour = np.empty((k, 3), np.float32) if coloured else np.full((k, 3), np.nan, np.float32)
-        m = 0
-        for start in range(0, k, PLACE_CHUNK):
-            part = slice(start, start + PLACE_CHUNK)
-            fc, bc = self.lookup(uf[part], vf[part])  # one block
-            ok = fc >= 0
-            valid[part] = ok
-            if not ok.all():
-                fc, bc = fc[ok], bc[ok]
-            rows = slice(m, m + len(fc))
-            m += len(fc)
-            f_all[rows] = fc
-            bary_all[rows] = bc
+        colour = np.empty((m, 3), np.float32) if coloured else np.full((m, 3), np.nan, np.float32)
+        for start in range(0, m, PLACE_CHUNK):
+            rows = slice(start, start + PLACE_CHUNK)
+            fc, bc = face[rows], bary[rows]
             # the point in the model and in the layout (what coverage rasterises) in one
             # gather and one sum: einsum adds each output column's three products alike
             landing = np.einsum("kc,kcd->kd", bc, _rows(tables["corners"], fc))
@@ -441,11 +431,8 @@ class MeshCanvas:
                 )
                 normal[rows] = nrm
                 tangent[rows] = tan
-            else:  # float32 copies of the face tables: the same values as a cast of the gather
-                np.take(tables["normal32"], fc, axis=0, out=normal[rows])
-                np.take(tables["tangent32"], fc, axis=0, out=tangent[rows])
-                if around_axis:
-                    nrm = _rows(self.face_normal, fc)  # float64: the azimuthal tangent uses it
+            elif around_axis:
+                nrm = _rows(self.face_normal, fc)  # float64: the azimuthal tangent uses it
             if around_axis:
                 # the zero-angle direction follows x: growing angle around the up axis
                 around, ok = _placement.azimuthal_tangent(
@@ -458,13 +445,13 @@ class MeshCanvas:
         if u.dtype == np.float32 and v.dtype == np.float32 and u.shape == v.shape == (k,):
             kept = (uf, vf) if everywhere else (uf[valid], vf[valid])
             # one assignment: safe beside other threads
-            self._placed = (*kept, f_all[:m], bary_all[:m], where[:m])
+            self._placed = (*kept, face, bary, where)
         if everywhere or valid_only:
             return {
-                "position": position[:m],
-                "normal": normal[:m],
-                "tangent": tangent[:m],
-                "colour": colour[:m],
+                "position": position,
+                "normal": normal,
+                "tangent": tangent,
+                "colour": colour,
                 "valid": valid,
             }
         at = np.flatnonzero(valid)
@@ -480,7 +467,7 @@ class MeshCanvas:
             ("tangent", tangent),
             ("colour", colour),
         ):
-            out[name][at] = values[:m]
+            out[name][at] = values
         out["valid"] = valid
         return out
 
