@@ -14,8 +14,9 @@ Targets (issue 12): the scan ≤ 500 charts, ≥ 50 % of the square used, overla
 prepared ≤ 20 s (≤ 60 s at 500k faces); cached re-open ≤ 0.3 s; `surface`: ≥ 95 % of the grid
 points land on every test mesh for random genomes; `cylindrical` / `spherical` with the 8
 primitives: Spearman ≥ 0.9 between kind and height / elevation (type = y) and angle (type = x);
-assemble() at n = 512 ≤ 200 ms in every mode. The former per-face fallback and plain xatlas
-are timed beside the new charts on the same scan for comparison.
+assemble() at n = 512 ≤ 200 ms in every mode (its table also times the parts: the lookup of
+every grid point, placing them with the lookup, and the coverage). The former per-face fallback
+and plain xatlas are timed beside the new charts on the same scan for comparison.
 """
 
 from __future__ import annotations
@@ -222,14 +223,38 @@ def _assemble_rows(checks, scan) -> None:
                 for _ in range(REPEATS)
             ]
         )
-        rows.append((mode, f"{len(a):,}", f"{ms:.0f}"))
+        # where the time goes: the lookup of every grid point, placing them (lookup included),
+        # and the coverage of the placed objects
+        u, v = maps["x"].reshape(-1), maps["y"].reshape(-1)
+        parts = [
+            median([seconds(lambda f=f: f()) * 1e3 for _ in range(REPEATS)])
+            for f in (
+                lambda c=c, u=u, v=v: c.lookup(u, v),
+                lambda c=c, u=u, v=v: c.place(u, v, valid_only=True),
+                lambda c=c, a=a: c.coverage(a),
+            )
+        ]
+        rows.append((mode, f"{len(a):,}", f"{ms:.0f}", *(f"{p:.0f}" for p in parts)))
         checks.append(
             Check(
                 f"assemble() at n = 512, {mode}: median {ms:.0f} ms ≤ {TARGET_ASSEMBLE_MS:.0f} ms",
                 ms <= TARGET_ASSEMBLE_MS,
             )
         )
-    print(table(("placement on the scan", "objects of 262,144", "assemble ms"), rows, left=1))
+    print(
+        table(
+            (
+                "placement on the scan",
+                "objects of 262,144",
+                "assemble ms",
+                "lookup ms",
+                "place ms",
+                "coverage ms",
+            ),
+            rows,
+            left=1,
+        )
+    )
 
 
 def main() -> list[Check]:
