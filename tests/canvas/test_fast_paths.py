@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from assemblage import Genome, MeshCanvas, ObjectLibrary, assemble
+from assemblage.canvas import locate as locate_module
 from assemblage.canvas import mesh as mesh_module
 from assemblage.canvas import placement as placement_module
 from assemblage.canvas.locate import FAST_MARGIN, TriangleLocator
@@ -92,6 +93,21 @@ def test_the_locator_shortcut_finds_what_testing_every_candidate_finds(name):
     got, want = locator.locate(points), _general(locator, points)
     _same(got[0], want[0])
     _same(got[1], want[1])
+
+
+@pytest.mark.parametrize("compact", [0.0, 2.0])
+def test_the_shortcut_finds_the_same_whether_it_sets_the_empty_cells_aside_or_not(
+    compact, monkeypatch
+):
+    # forced either way: every point tested, or those of cells without candidates set aside
+    monkeypatch.setattr(locate_module, "SHORTCUT_COMPACT", compact)
+    c = MeshCanvas.open(MESHES / "plane_holes.obj", placement="uv")
+    locator = TriangleLocator(c.layout)
+    points = _hard_points(c.layout, np.random.default_rng(8))
+    got, want = locator.locate(points), _general(locator, points)
+    _same(got[0], want[0])
+    _same(got[1], want[1])
+    assert 0 < (got[0] >= 0).mean() < 1  # points in the layout and outside it
 
 
 def test_the_locator_shortcut_leaves_overlapping_and_sliver_triangles_to_the_full_test():

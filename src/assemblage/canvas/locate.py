@@ -38,6 +38,9 @@ FAST_MARGIN = 1e-4
 #: CONDITION · SPREAD), and a candidate counts as separated where the other triangle's corners
 #: lie at most SEPARATION beyond its edge line; both are far below FAST_MARGIN.
 CONDITION, SPREAD, SEPARATION = 1e6, 1e4, 1e-6
+#: Where fewer than this share of the points lie in cells with a kept triangle, the shortcut
+#: tests only those (the others are in cells without candidates, answered -1 at once).
+SHORTCUT_COMPACT = 0.75
 
 
 class TriangleLocator:
@@ -177,7 +180,15 @@ class TriangleLocator:
         kept = np.take(self.cell_face, iy.astype(np.int64))
         if within is not None:
             kept[outside] = -2
-        tri = np.maximum(kept, 0)
+        # points of cells without candidates are answered already (face -1): where they are
+        # many (a layout that leaves much of the square empty), only the others are tested
+        has = kept >= 0
+        at = None
+        if has.sum() < SHORTCUT_COMPACT * len(kept):
+            at = np.flatnonzero(has)
+            px, py, tri = px[at], py[at], kept[at]
+        else:
+            tri = np.maximum(kept, 0)
         c = np.take(self._coefficients(), tri, axis=1)
         # the same operations as `_locate`'s on each candidate
         dx = px - c[0]
@@ -186,12 +197,19 @@ class TriangleLocator:
         l2 = c[4] * dx + c[5] * dy
         l0 = 1.0 - l1 - l2
         deep = np.minimum(np.minimum(l0, l1), l2) > FAST_MARGIN
-        deep &= kept >= 0
-        np.copyto(face, kept, where=deep)
-        for column, value in enumerate((l0, l1, l2)):
-            np.copyto(bary[:, column], value, where=deep)
+        if at is None:
+            deep &= has
+            np.copyto(face, kept, where=deep)
+            for column, value in enumerate((l0, l1, l2)):
+                np.copyto(bary[:, column], value, where=deep)
+            kept[deep] = -1
+        else:
+            done = at[deep]
+            face[done] = tri[deep]
+            for column, value in enumerate((l0, l1, l2)):
+                bary[done, column] = value[deep]
+            kept[done] = -1
         # -1: answered, or a cell without candidates (face stays -1)
-        kept[deep] = -1
         return np.flatnonzero(kept != -1)
 
     def _coefficients(self) -> np.ndarray:
