@@ -165,7 +165,7 @@ class TriangleLocator:
         """Answer the points that lie deep inside their cell's kept triangle (`cell_face`), or in
         a cell without candidates, into face and bary; return the indices of the others."""
         g = self.cells
-        px, py = p[:, 0].copy(), p[:, 1].copy()
+        px, py = p[:, 0], p[:, 1]  # views: copied only where they are changed below
         # the cell exactly as `_locate` finds it: ((p - origin) / extent) * g, per component
         ix = np.floor((px - self.origin[0]) / self.extent * g)
         iy = np.floor((py - self.origin[1]) / self.extent * g)
@@ -173,6 +173,7 @@ class TriangleLocator:
         within = None if lo >= 0 and hi < g else (ix >= 0) & (ix < g) & (iy >= 0) & (iy < g)
         if within is not None:  # points on or beyond the far edges (and NaN): the full test
             outside = ~within
+            px, py = px.copy(), py.copy()
             for a in (ix, iy, px, py):
                 a[outside] = 0.0  # finite stand-ins, so that nothing below overflows
         iy *= g
