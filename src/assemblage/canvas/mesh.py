@@ -38,9 +38,9 @@ MEMORY_CACHE = 8
 #: Raster side of `coverage` whose cell weights are part of the preparation (other sides are
 #: built on first use and kept with the canvas).
 COVERAGE_RESOLUTION = 384
-#: Points `place` looks up and places at a time (each block's gathers, sums and temporaries stay
-#: in the processor's cache: the (k, 3, 5) corner gather of 262,144 points alone is 31 MB, and
-#: its sum ~3x slower than in blocks).
+#: Points `place` places at a time once they are looked up: each block's corner gather, sums and
+#: the azimuthal tangent's temporaries stay small (the (k, 3, 5) corner gather of 262,144 points
+#: at once is 31 MB).
 PLACE_CHUNK = 16384
 #: Luminance weights of Pillow's "L" conversion.
 LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
@@ -343,14 +343,9 @@ class MeshCanvas:
 
     def lookup(self, u, v) -> tuple[np.ndarray, np.ndarray]:
         """Face (k,) int64 and barycentrics (k, 3) where canvas points land under this canvas'
-        placement (face -1: dropped, which only "uv" placement does, outside the layout).
-        """
+        placement (face -1: dropped, which only "uv" placement does, outside the layout)."""
         u = np.asarray(u, dtype=np.float64).ravel()
         v = np.asarray(v, dtype=np.float64).ravel()
-        return self._lookup(u, v)
-
-    def _lookup(self, u, v) -> tuple[np.ndarray, np.ndarray]:
-        """`lookup` of (k,) float64 points in one block."""
         if self.placement == "uv":
             return self.locate(u, v)
         if self.placement == "surface":
@@ -395,7 +390,7 @@ class MeshCanvas:
         # in blocks
         face, bary = self.lookup(uf, vf)
         valid = face >= 0
-        m = k
+        m, at = k, None
         if not valid.all():
             at = np.flatnonzero(valid)
             face, bary = face[at], bary[at]
@@ -454,7 +449,6 @@ class MeshCanvas:
                 "colour": colour,
                 "valid": valid,
             }
-        at = np.flatnonzero(valid)
         out = {
             "position": np.zeros((k, 3), np.float32),
             "normal": np.tile(np.float32([0, 0, 1]), (k, 1)),
