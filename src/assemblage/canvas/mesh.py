@@ -38,6 +38,10 @@ MEMORY_CACHE = 8
 #: Raster side of `coverage` whose cell weights are part of the preparation (other sides are
 #: built on first use and kept with the canvas).
 COVERAGE_RESOLUTION = 384
+#: Points `place` places at a time once they are looked up: each block's corner gather, sums and
+#: the azimuthal tangent's temporaries stay small (the (k, 3, 5) corner gather of 262,144 points
+#: at once is 31 MB).
+PLACE_CHUNK = 16384
 #: Luminance weights of Pillow's "L" conversion.
 LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
@@ -371,55 +375,80 @@ class MeshCanvas:
         `assemble` uses a palette colour per kind); `valid` (k,) bool — False outside the layout.
         With `valid_only` the four arrays hold only the rows of the valid points (what
         `assemble` keeps), not zeros where the others were.
+
+        The points are looked up at once, then placed `PLACE_CHUNK` at a time, each block from
+        its faces and barycentrics to its rows (every step is a function of the point alone,
+        so the rows are those of placing all points at once): the block's gathers and sums
+        stay in the processor's cache.
         """
-        face, bary = self.lookup(u, v)
-        valid = face >= 0
-        everywhere = bool(valid.all())  # every mode but "uv" places every point
-        at = None if everywhere else np.flatnonzero(valid)
-        f, bary = (face, bary) if everywhere else (face[at], bary[at])
         u, v = np.asarray(u), np.asarray(v)
+        uf, vf = u.reshape(-1), v.reshape(-1)
+        k = len(uf)
         tables = self._face_tables()
-        # the point in the model and in the layout (what coverage rasterises) in one gather and
-        # one sum: einsum adds each output column's three products alike, whatever the others
-        landing = np.einsum("kc,kcd->kd", bary, _rows(tables["corners"], f))
-        position = landing[:, :3]
-        if u.dtype == np.float32 and v.dtype == np.float32 and u.shape == v.shape == face.shape:
-            kept = (u, v) if everywhere else (u[at], v[at])
-            # one assignment: safe beside other threads
-            self._placed = (*kept, f, bary, np.ascontiguousarray(landing[:, 3:]))
         around_axis = self.placement in ("cylindrical", "spherical")
+        # the lookup at once (its table gathers keep one table in cache at a time), the rest
+        # in blocks
+        face, bary = self.lookup(uf, vf)
+        valid = face >= 0
+        m, at = k, None
+        if not valid.all():
+            at = np.flatnonzero(valid)
+            face, bary = face[at], bary[at]
+            m = len(at)
+        where = np.empty((m, 2))
+        position = np.empty((m, 3), np.float32)
         if self.smooth_normals:
-            corners = _rows(self.faces, f)
-            normal = geometry.unit(
-                np.einsum("kc,kcd->kd", bary, _rows(self.vertex_normal, corners)),
-                _rows(self.face_normal, f),
-            )
-            t = _rows(self.face_tangent, f)
-            tangent = geometry.unit(
-                t - (t * normal).sum(1, keepdims=True) * normal, _any_perpendicular(normal)
-            )
-        elif around_axis:
-            normal = _rows(self.face_normal, f)  # float64: the azimuthal tangent uses it
-            tangent = _rows(tables["tangent32"], f)
+            normal = np.empty((m, 3), np.float32)
+            tangent = np.empty((m, 3), np.float32)
         else:  # float32 copies of the face tables: the same values as a cast of the gather
-            normal = _rows(tables["normal32"], f)
-            tangent = _rows(tables["tangent32"], f)
-        if around_axis:
-            # the zero-angle direction follows x: growing angle around the up axis
-            around, ok = _placement.azimuthal_tangent(
-                position, normal, self._tables["ray_centre"], self._tables["ray_basis"]
-            )
-            np.copyto(tangent, around, casting="same_kind", where=ok[:, None])  # a fresh gather
-        colour = self._colour(f, bary)
+            normal = _rows(tables["normal32"], face)
+            tangent = _rows(tables["tangent32"], face)
+        coloured = self._texture is not None or self._has_corner_colours()
+        # NaN: no colour there (a bare mesh), for every point at once
+        colour = np.empty((m, 3), np.float32) if coloured else np.full((m, 3), np.nan, np.float32)
+        for start in range(0, m, PLACE_CHUNK):
+            rows = slice(start, start + PLACE_CHUNK)
+            fc, bc = face[rows], bary[rows]
+            # the point in the model and in the layout (what coverage rasterises) in one
+            # gather and one sum: einsum adds each output column's three products alike
+            landing = np.einsum("kc,kcd->kd", bc, _rows(tables["corners"], fc))
+            position[rows] = landing[:, :3]  # float64 → float32 as astype casts
+            where[rows] = landing[:, 3:]
+            if self.smooth_normals:
+                corners = _rows(self.faces, fc)
+                nrm = geometry.unit(
+                    np.einsum("kc,kcd->kd", bc, _rows(self.vertex_normal, corners)),
+                    _rows(self.face_normal, fc),
+                )
+                t = _rows(self.face_tangent, fc)
+                tan = geometry.unit(
+                    t - (t * nrm).sum(1, keepdims=True) * nrm, _any_perpendicular(nrm)
+                )
+                normal[rows] = nrm
+                tangent[rows] = tan
+            elif around_axis:
+                nrm = _rows(self.face_normal, fc)  # float64: the azimuthal tangent uses it
+            if around_axis:
+                # the zero-angle direction follows x: growing angle around the up axis
+                around, ok = _placement.azimuthal_tangent(
+                    landing[:, :3], nrm, self._tables["ray_centre"], self._tables["ray_basis"]
+                )
+                np.copyto(tangent[rows], around, casting="same_kind", where=ok[:, None])
+            if coloured:
+                colour[rows] = self._colour(fc, bc)
+        everywhere = m == k  # every mode but "uv" places every point
+        if u.dtype == np.float32 and v.dtype == np.float32 and u.shape == v.shape == (k,):
+            kept = (uf, vf) if everywhere else (uf[valid], vf[valid])
+            # one assignment: safe beside other threads
+            self._placed = (*kept, face, bary, where)
         if everywhere or valid_only:
             return {
-                "position": position.astype(np.float32),
-                "normal": normal.astype(np.float32, copy=False),
-                "tangent": tangent.astype(np.float32, copy=False),
-                "colour": colour.astype(np.float32, copy=False),
+                "position": position,
+                "normal": normal,
+                "tangent": tangent,
+                "colour": colour,
                 "valid": valid,
             }
-        k = len(face)
         out = {
             "position": np.zeros((k, 3), np.float32),
             "normal": np.tile(np.float32([0, 0, 1]), (k, 1)),
@@ -496,6 +525,11 @@ class MeshCanvas:
                 return make
 
             def image() -> np.ndarray:
+                if self._texture_luminance is None and not self._has_corner_colours():
+                    # neither texture nor colours: 0.5 wherever the points land, and the
+                    # cells outside the layout take a neighbour's 0.5 (the landing is not
+                    # needed for it)
+                    return made(np.full((n, n), 0.5, np.float32))
                 inside, f, bary = landing()
                 lum = self._luminance(f, bary)
                 if inside.any() and not inside.all():
@@ -538,6 +572,10 @@ class MeshCanvas:
             corner = _rows(colours, f).astype(np.float64)
             return np.einsum("kc,kcd->kd", bary, corner).astype(np.float32)
         return np.full((len(f), 3), np.nan, dtype=np.float32)
+
+    def _has_corner_colours(self) -> bool:
+        colours = self._p.get("corner_colour")
+        return colours is not None and colours.size > 0
 
     def _luminance(self, f, bary) -> np.ndarray:
         if self._texture_luminance is not None:
