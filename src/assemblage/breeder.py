@@ -43,6 +43,7 @@ from assemblage.footprint import canvas_rectangle, footprint_raster
 from assemblage.genome import CHROMOSOMES, Genome, domain_for
 from assemblage.gp.evaluate import evaluate
 from assemblage.library import ObjectLibrary
+from assemblage.sampling import lerp
 
 FORMAT = "assemblage-breeder/1"
 #: Side of the footprint raster that screening, diversity and features use (cells).
@@ -1516,17 +1517,7 @@ def sample_flat(n: int, u, v, owner: np.ndarray, *grids: np.ndarray) -> list[np.
     out = []
     for grid in grids:
         flat = grid.reshape(-1).astype(np.float32, copy=False)
-        a, b, c, d = flat.take(i00), flat.take(i01), flat.take(i10), flat.take(i11)
-        top_ = b - a
-        top_ *= fx
-        top_ += a
-        bottom = d - c
-        bottom *= fx
-        bottom += c
-        bottom -= top_
-        bottom *= fy
-        bottom += top_
-        out.append(bottom)
+        out.append(lerp(flat.take(i00), flat.take(i01), flat.take(i10), flat.take(i11), fx, fy))
     return out
 
 

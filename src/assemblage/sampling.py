@@ -84,7 +84,7 @@ class Bilinear:
             i01, i10 = i00 + dx, i00 + dy
             i11 = i10 + dx
             for flat, out in zip(flats, outs, strict=True):
-                out[part] = _lerp(
+                out[part] = lerp(
                     flat.take(i00), flat.take(i01), flat.take(i10), flat.take(i11), tx, ty
                 )
         return [out.reshape(self.out_shape) for out in outs]
@@ -104,7 +104,7 @@ class Bilinear:
         for part, i00, tx, ty, dx, dy in self._chunks():
             i01, i10 = i00 + dx, i00 + dy
             corners = (np.take(flat, i, axis=0) for i in (i00, i01, i10, i10 + dx))
-            out[part] = _lerp(*corners, tx[extra], ty[extra])
+            out[part] = lerp(*corners, tx[extra], ty[extra])
         return out.reshape(*self.out_shape, *channels)
 
     def from_table(self, table: np.ndarray) -> np.ndarray:
@@ -121,11 +121,11 @@ class Bilinear:
         for part, i00, tx, ty, _, _ in self._chunks():
             for ch in range(channels):
                 corners = np.take(table[ch], i00, axis=0)  # (chunk, 4)
-                out[part, ch] = _lerp(*(corners[:, i] for i in range(4)), tx, ty)
+                out[part, ch] = lerp(*(corners[:, i] for i in range(4)), tx, ty)
         return out.reshape(*self.out_shape, channels)
 
 
-def _lerp(a, b, c, d, tx, ty):
+def lerp(a, b, c, d, tx, ty):
     """(a + (b − a)·tx) + ((c + (d − c)·tx) − (a + (b − a)·tx))·ty, in place where it can."""
     top = b - a
     top *= tx
