@@ -43,7 +43,7 @@ from assemblage.footprint import canvas_rectangle, footprint_raster
 from assemblage.genome import CHROMOSOMES, Genome, domain_for
 from assemblage.gp.evaluate import evaluate
 from assemblage.library import ObjectLibrary
-from assemblage.sampling import lerp
+from assemblage.sampling import corner_weights, lerp
 
 FORMAT = "assemblage-breeder/1"
 #: Side of the footprint raster that screening, diversity and features use (cells).
@@ -1493,25 +1493,8 @@ def sample_flat(n: int, u, v, owner: np.ndarray, *grids: np.ndarray) -> list[np.
     float32 per stack of grids (k, n, n). The arithmetic of `sampling.Bilinear` (pixel
     centres, clamped to the border cells), bit for bit, in one pass over all the grids' points
     (screening samples dozens of small assemblies)."""
-    fn, half, zero, top = np.float32(n), np.float32(0.5), np.float32(0), np.float32(n - 1)
-    fx = np.asarray(u, dtype=np.float32) * fn
-    fx -= half
-    np.maximum(fx, zero, out=fx)
-    np.minimum(fx, top, out=fx)
-    fy = np.asarray(v, dtype=np.float32) * fn
-    fy -= half
-    np.maximum(fy, zero, out=fy)
-    np.minimum(fy, top, out=fy)
-    last = max(n - 2, 0)
-    x0 = np.minimum(fx.astype(np.int32), last)
-    y0 = np.minimum(fy.astype(np.int32), last)
-    fx -= x0.astype(np.float32)
-    fy -= y0.astype(np.float32)
-    i00 = y0.astype(np.intp)
-    i00 *= n
-    i00 += x0
+    i00, fx, fy, dx, dy = corner_weights((n, n), u, v)
     i00 += np.asarray(owner, dtype=np.intp) * (n * n)
-    dx, dy = (1, n) if n > 1 else (0, 0)
     i01, i10 = i00 + dx, i00 + dy
     i11 = i10 + dx
     out = []

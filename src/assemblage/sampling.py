@@ -46,28 +46,9 @@ class Bilinear:
         yield from self._compute()
 
     def _compute(self):
-        h, w = self.shape
-        fw, fh, half, zero = np.float32(w), np.float32(h), np.float32(0.5), np.float32(0)
-        right, bottom = np.float32(w - 1), np.float32(h - 1)
-        last_x, last_y = max(w - 2, 0), max(h - 2, 0)
-        dx = 1 if w > 1 else 0
-        dy = w if h > 1 else 0
         for start in range(0, self.u.size, CHUNK):
             part = slice(start, min(start + CHUNK, self.u.size))
-            fx = self.u[part] * fw
-            fx -= half
-            np.clip(fx, zero, right, out=fx)  # one pass: ~2x faster than maximum, minimum
-            fy = self.v[part] * fh
-            fy -= half
-            np.clip(fy, zero, bottom, out=fy)
-            x0 = np.minimum(fx.astype(np.int32), last_x)
-            y0 = np.minimum(fy.astype(np.int32), last_y)
-            fx -= x0.astype(np.float32)
-            fy -= y0.astype(np.float32)
-            i00 = y0.astype(np.intp)
-            i00 *= w
-            i00 += x0
-            yield part, i00, fx, fy, dx, dy
+            yield part, *corner_weights(self.shape, self.u[part], self.v[part])
 
     def sample(self, *arrays: np.ndarray) -> list[np.ndarray]:
         """Sample several (H, W) arrays at the points, one pass over the points for all:
@@ -123,6 +104,27 @@ class Bilinear:
                 corners = np.take(table[ch], i00, axis=0)  # (chunk, 4)
                 out[part, ch] = lerp(*(corners[:, i] for i in range(4)), tx, ty)
         return out.reshape(*self.out_shape, channels)
+
+
+def corner_weights(shape: tuple[int, int], u, v) -> tuple:
+    """Bilinear weights of canvas points (u, v) on an (H, W) grid (see `Bilinear`): (i00, tx,
+    ty, dx, dy), the flat index of each point's upper-left corner cell (intp), its weights
+    along x and y (float32), and the index steps to its right and lower corners."""
+    h, w = int(shape[0]), int(shape[1])
+    fx = np.asarray(u, dtype=np.float32) * np.float32(w)
+    fx -= np.float32(0.5)
+    np.clip(fx, np.float32(0), np.float32(w - 1), out=fx)  # one pass: ~2x faster than two
+    fy = np.asarray(v, dtype=np.float32) * np.float32(h)
+    fy -= np.float32(0.5)
+    np.clip(fy, np.float32(0), np.float32(h - 1), out=fy)
+    x0 = np.minimum(fx.astype(np.int32), max(w - 2, 0))
+    y0 = np.minimum(fy.astype(np.int32), max(h - 2, 0))
+    fx -= x0.astype(np.float32)
+    fy -= y0.astype(np.float32)
+    i00 = y0.astype(np.intp)
+    i00 *= w
+    i00 += x0
+    return i00, fx, fy, 1 if w > 1 else 0, w if h > 1 else 0
 
 
 def lerp(a, b, c, d, tx, ty):
