@@ -531,3 +531,78 @@ def test_screening_maps_kept_within_their_bytes(canvas, monkeypatch):
     b = Breeder(canvas, n=96, settings=FAST, seed=1)
     assert [c.coverage for c in b._screen(genomes)] == want  # a batch larger than the cache
     assert len(b._tree_maps) == 7
+
+
+def test_offspring_never_focus_on_the_rotation_alone_while_screening(canvas, monkeypatch):
+    """An offspring varying only its rotation keeps its parent's footprints and kinds, so
+    screening would reject it as a near-duplicate: the focused offspring vary one chromosome
+    that screening sees (the rotation still varies in the others)."""
+    from assemblage import CHROMOSOMES
+
+    free_sets: list[frozenset] = []
+    original = Population.breed
+
+    def spy(self, *args, **kw):
+        free_sets.append(frozenset(CHROMOSOMES) - set(kw.get("lock") or ()))
+        return original(self, *args, **kw)
+
+    monkeypatch.setattr(Population, "breed", spy)
+    b = Breeder(canvas, n=64, settings=FAST, seed=3)
+    b.start()
+    for _ in range(3):
+        b.next([0, 1], keep=[0])
+    focused = [f for f in free_sets if len(f) == 1]
+    assert focused, "no focused offspring"
+    assert frozenset({"rotation"}) not in focused
+    assert any(len(f) == len(CHROMOSOMES) for f in free_sets)  # the rotation varies elsewhere
+
+    # without screening nothing rejects them: the rotation may be the focus again
+    free_sets.clear()
+    b = Breeder(canvas, n=64, settings=replace(FAST, screen=False), seed=3)
+    b.start()
+    for _ in range(12):
+        b.next([0, 1], keep=[0])
+    assert frozenset({"rotation"}) in free_sets
+
+
+def test_packed_raster_distances_equal_the_boolean_counts():
+    from assemblage.breeder import Screened, _Stack
+
+    rng = np.random.default_rng(5)
+    for cells in (64 * 64, 100, 7):
+        rasters = [rng.random(cells) < rng.uniform(0, 1) for _ in range(20)]
+        stack = _Stack([Screened(None, 0.5, 9, r) for r in rasters[:3]], 4)
+        for r in rasters[3:]:  # grows past its capacity
+            stack.add(Screened(None, 0.5, 9, r))
+        probe = rng.random(cells) < 0.5
+        want = [np.count_nonzero(r != probe) for r in rasters]
+        assert stack.differing(probe).tolist() == want
+        assert len(stack) == 20
+
+
+def test_suggestions_are_only_ones_the_model_prefers_to_the_kept(canvas):
+    """A suggestion is a candidate the model expects to please more than the kept one: one it
+    likes less never takes a suggested slot, however far from the shown ones it lies (it may
+    still come in an exploration slot)."""
+    from assemblage.breeder import Screened
+
+    rng = np.random.default_rng(8)
+    cells = 64 * 64
+
+    def screened(raster, score):
+        c = Screened(None, float(raster.mean()), 500, raster, None, np.eye(8)[0])
+        c.set_features(np.array([score]))
+        return c
+
+    top = np.zeros((64, 64), bool)
+    top[:32] = True
+    kept = screened(top.ravel(), 0.5)
+    a, b = top.copy(), top.copy()
+    a[32:34] = True  # the kept one's layout, a little more of it: liked, close
+    b[30:32] = False
+    pool = [screened(a.ravel(), 1.0), screened(b.ravel(), 0.9), screened(~top.ravel(), 0.45)]
+    pool += [screened(rng.random(cells) < 0.05, 0.05 - 0.001 * i) for i in range(6)]
+    breeder = Breeder(canvas, settings=replace(FAST, explore=2), seed=1)
+    chosen = breeder._spread(pool, 4, [kept], lambda f: f[:, 0])
+    assert chosen[:2] == [0, 1]
+    assert 2 in chosen[2:]  # the far one explores

@@ -4,14 +4,15 @@ A `Breeder` owns the tree of generations of one run. Each step breeds many candi
 person's choices (the paper's operators, `Population.breed`), screens them on a cheap
 low-resolution assembly (enough coverage and objects, no near-duplicate of a parent, a kept
 individual or another candidate, by footprints and kinds), and shows the nine that spread out
-most over the pool (farthest-point on their footprint rasters, refined by swaps). The pool mixes
-three kinds of offspring: varied in every chromosome, in one chromosome only (a change of one
-aspect a person can judge), and wild ones (stronger variation, half with x and y exchanged), for
-the exploration slots. Once the person has picked in a few generations, a small preference
-model fitted to the picks (chosen vs shown-but-not-chosen) ranks the pool, and those it expects
-to please more than the best kept one are shown beside at least `explore` exploration slots
-("suggest"), spread by the coverage of small blocks (what a person sees of a density) so that
-they are not the kept one in other speckles.
+most over the pool (farthest-point on their footprint rasters, refined by swaps). The pool
+mixes three kinds of offspring: varied in every chromosome, in one chromosome only (a change of
+one aspect a person can judge; never the rotation alone while screening, which would reject it
+as its parent's footprints and kinds), and wild ones (stronger variation, half with x and y
+exchanged), for the exploration slots. Once the person has picked in a few generations, a small
+preference model fitted to the picks (chosen vs shown-but-not-chosen) ranks the pool, and those
+it expects to please more than the best kept one are shown beside at least `explore`
+exploration slots ("suggest"), spread by the coverage of small blocks (what a person sees of a
+density) so that they are not the kept one in other speckles.
 
 Screening is the Breeder's cost: all candidates of a batch are measured together (one pass over
 all their objects, one stack of rasters), the maps of chromosomes met before (offspring inherit
@@ -381,6 +382,10 @@ class Breeder:
         swap_xy = "x" in free and "y" in free and replicate is None
         if replicate is not None or len(free) < 2 or not select:
             free = []  # replication or a single free chromosome: nothing to focus on
+        # Focus only on chromosomes screening sees: an offspring that varies the rotation alone
+        # has its parent's footprints and kinds, a near-duplicate screening always rejects (a
+        # wasted breeding and measurement). Rotations still vary in the other offspring.
+        focusable = [c for c in free if c in SHAPE] if s.screen and s.distinct > 0 else free
 
         def offspring(count: int, focus: str | None, settings=vary) -> list[Genome]:
             more = parent.breed(
@@ -410,7 +415,7 @@ class Breeder:
                 # an offspring that changes one aspect (the kinds, the sizes, the layout) and
                 # keeps the rest is what a person can judge and the model learn from; a third
                 # varies wildly (WILD stronger), for the exploration slots to spread over
-                focused = need // 3 if free else 0
+                focused = need // 3 if focusable else 0
                 bold = need // 3 if wild is not None else 0
                 try:
                     pending = offspring(need - focused - bold, None)
@@ -418,7 +423,8 @@ class Breeder:
                     break
                 try:  # one chromosome alone may not make enough distinct ones: no matter
                     if focused:
-                        pending += offspring(focused, free[int(rng.integers(len(free)))])
+                        focus = focusable[int(rng.integers(len(focusable)))]
+                        pending += offspring(focused, focus)
                     if bold:
                         pending += [
                             _transposed(g) if swap_xy and rng.random() < TRANSPOSE else g
@@ -536,9 +542,8 @@ class Breeder:
             others = _Stack(list(others), len(others))
         if c.coverage < s.min_coverage * MARGIN or c.objects < s.min_objects:
             return False
-        if len(others):  # share of differing cells, counted on the booleans (no float matmul)
-            d = np.count_nonzero(others.rasters != c.raster, axis=1)
-            d = d / c.raster.size
+        if len(others):  # share of differing cells, counted on packed bits (no float matmul)
+            d = others.differing(c.raster) / c.raster.size
             if c.mix is not None:
                 d = d + MIX * 0.5 * np.abs(others.mixes - c.mix).sum(1)
             if (d < s.distinct).any():
@@ -547,7 +552,8 @@ class Breeder:
 
     def _spread(self, pool: list[Screened], room: int, shown: list[Screened], model):
         """Indices of `room` pool members: the model's best first (those it expects to please
-        more than the best kept one, at most all but `explore` slots), then farthest-point over
+        more than the best kept one, and only those, at most all but `explore` slots), then
+        farthest-point over
         the footprints from everything shown so far, refined by swaps (`_swap`). Near-duplicates
         of a shown one (by `look_distances`: footprints and kinds) come last."""
         if room <= 0 or not pool:
@@ -578,11 +584,13 @@ class Breeder:
             )
             self._fill_features(list(pool) + list(shown))
             scores = model(np.stack([c.features for c in pool]))
+            liked = np.ones(len(pool), bool)
             if shown:
                 # suggest only what the model expects to please more than the kept ones (it
                 # ranks them against the pool): the rest of the slots explore
                 best_kept = float(model(np.stack([c.features for c in shown])).max())
-                exploit = min(exploit, int((scores > best_kept).sum()))
+                liked = scores > best_kept
+                exploit = min(exploit, int(liked.sum()))
             rank = np.zeros(len(pool))
             rank[np.argsort(scores, kind="stable")] = np.arange(len(pool)) / max(len(pool) - 1, 1)
             while len(chosen) < exploit:
@@ -591,6 +599,7 @@ class Breeder:
                     (near < 2 * self.settings.distinct) | (like < self.settings.distinct)
                 )
                 value[chosen] = -np.inf
+                value[~liked] = -np.inf  # a suggestion is one the model prefers to the kept
                 i = int(np.argmax(value))
                 chosen.append(i)
                 near, total = np.minimum(near, d[i]), total + d[i]
@@ -1222,34 +1231,60 @@ def _blocks_of(c: Screened) -> np.ndarray:
 
 class _Stack:
     """The rasters and kind mixes of screened candidates, stacked as they come (the
-    near-duplicate test compares each new candidate with all of them at once)."""
+    near-duplicate test compares each new candidate with all of them at once). The rasters are
+    kept packed, 64 cells to a word: the cells in which they differ from a new one are the bits
+    of a XOR, counted by `_popcount` (~3× faster than comparing the booleans; a float product
+    would be BLAS's, whose threads cost far more than the product on a busy machine)."""
 
     def __init__(self, first: Sequence[Screened], capacity: int):
         cells = len(first[0].raster) if first else RASTER * RASTER
-        self._rasters = np.zeros((max(capacity, len(first), 1), cells), bool)
-        self._mixes = np.zeros((len(self._rasters), KINDS))
+        words = -(-cells // 64)
+        self._bits = np.zeros((max(capacity, len(first), 1), words), np.uint64)
+        self._mixes = np.zeros((len(self._bits), KINDS))
         self._k = 0
         for c in first:
             self.add(c)
 
     def add(self, c: Screened) -> None:
-        if self._k == len(self._rasters):  # more than planned: room for as many again
-            self._rasters = np.concatenate([self._rasters, np.zeros_like(self._rasters)])
+        if self._k == len(self._bits):  # more than planned: room for as many again
+            self._bits = np.concatenate([self._bits, np.zeros_like(self._bits)])
             self._mixes = np.concatenate([self._mixes, np.zeros_like(self._mixes)])
-        self._rasters[self._k] = c.raster
+        self._bits[self._k] = _packed(c.raster, self._bits.shape[1])
         self._mixes[self._k] = _mix_of(c)
         self._k += 1
 
     def __len__(self) -> int:
         return self._k
 
-    @property
-    def rasters(self) -> np.ndarray:
-        return self._rasters[: self._k]
+    def differing(self, raster: np.ndarray) -> np.ndarray:
+        """(len,) int64 number of cells in which each stacked raster differs from `raster`."""
+        words = _packed(raster, self._bits.shape[1])
+        return _popcount(self._bits[: self._k] ^ words).sum(1, dtype=np.int64)
 
     @property
     def mixes(self) -> np.ndarray:
         return self._mixes[: self._k]
+
+
+def _packed(raster: np.ndarray, words: int) -> np.ndarray:
+    """(words,) uint64: a boolean raster's cells as bits (zeros past its end)."""
+    out = np.zeros(words * 8, np.uint8)
+    bits = np.packbits(raster)
+    out[: len(bits)] = bits
+    return out.view(np.uint64)
+
+
+_M1, _M2, _M4 = (np.uint64(m) for m in (0x5555555555555555, 0x3333333333333333, 0x0F0F0F0F0F0F0F0F))
+_H01 = np.uint64(0x0101010101010101)
+_S1, _S2, _S4, _S56 = (np.uint64(s) for s in (1, 2, 4, 56))
+
+
+def _popcount(x: np.ndarray) -> np.ndarray:
+    """Set bits of each uint64 (the classic SWAR sum of bit pairs, nibbles and bytes)."""
+    x = x - ((x >> _S1) & _M1)
+    x = (x & _M2) + ((x >> _S2) & _M2)
+    x = (x + (x >> _S4)) & _M4
+    return (x * _H01) >> _S56
 
 
 def _mix_of(c: Screened) -> np.ndarray:
