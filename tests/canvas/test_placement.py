@@ -12,7 +12,7 @@ from scipy.stats import spearmanr
 from assemblage import Genome, InputError, MeshCanvas, ObjectLibrary, assemble
 from assemblage.canvas import open_canvas
 from assemblage.canvas import placement as placement_module
-from assemblage.canvas.charts import chart_atlas
+from assemblage.canvas.charts import chart_atlas, pack_charts
 from assemblage.canvas.meshio import read_mesh
 from assemblage.canvas.planar import normalise, overlapping_pairs, signed_areas
 from assemblage.canvas.uvlayout import OVERLAP_AREA_LIMIT, parametrise
@@ -184,6 +184,58 @@ def test_charts_of_scans_are_few_dense_and_without_overlap(scans, which):
     assert len(overlapping_pairs(tri)) == 0
     assert (signed_areas(tri) > 0).all()
     assert np.abs(signed_areas(tri)).sum() >= 0.45
+
+
+def _square(x, y):
+    return [[(x, y), (x + 1, y), (x + 1, y + 1)], [(x, y), (x + 1, y + 1), (x, y + 1)]]
+
+
+def _rigid(before, after, charts):
+    """Whether each chart of `after` is `before`'s moved and turned (distances kept)."""
+    for c in np.unique(charts):
+        a, b = before[charts == c].reshape(-1, 2), after[charts == c].reshape(-1, 2)
+        da = np.linalg.norm(a[:, None] - a[None], axis=-1)
+        db = np.linalg.norm(b[:, None] - b[None], axis=-1)
+        if not np.allclose(da, db, atol=1e-9):
+            return False
+    return True
+
+
+def test_charts_are_packed_by_their_outlines_not_their_boxes():
+    # L-shaped charts (three unit squares in a 2×2 box): packed as boxes they could fill at
+    # most 3/4 of the square; by their outlines they nest into each other
+    ell = _square(0, 0) + _square(1, 0) + _square(0, 1)
+    tri = np.array(ell * 40, dtype=np.float64)
+    charts = np.repeat(np.arange(40), len(ell))
+    packed = pack_charts(tri, charts)
+    assert _rigid(tri, packed, charts)
+    square = normalise(packed)
+    assert len(overlapping_pairs(square)) == 0
+    assert (signed_areas(square) > 0).all()  # turned, never mirrored
+    assert np.abs(signed_areas(square)).sum() > 0.75
+
+
+@pytest.mark.parametrize("thorough", [True, False])
+def test_packed_charts_of_any_shape_never_overlap(monkeypatch, thorough):
+    from assemblage.canvas import charts as charts_module
+
+    if not thorough:  # as for thousands of charts: two turns, no refined widths
+        monkeypatch.setattr(charts_module, "PACK_THOROUGH", 10)
+    rng = np.random.default_rng(5)
+    tri, charts = [], []
+    for c in range(60):  # charts of random size, shape and holes: some of the grid's squares
+        w, h = rng.integers(1, 7, 2)
+        scale = rng.uniform(0.05, 3.0)
+        cells = [(x, y) for x in range(w) for y in range(h) if rng.random() < 0.7] or [(0, 0)]
+        for x, y in cells:
+            tri += (np.array(_square(x, y)) * scale).tolist()
+            charts += [c] * 2
+    tri, charts = np.array(tri), np.array(charts)
+    packed = pack_charts(tri, charts)
+    assert _rigid(tri, packed, charts)
+    square = normalise(packed)
+    assert len(overlapping_pairs(square)) == 0
+    assert (signed_areas(square) > 0).all()
 
 
 def test_a_scan_opens_with_charts_and_reports_its_holes(scans):

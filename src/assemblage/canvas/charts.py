@@ -12,7 +12,7 @@ timed out, or a layout with too much overlap), and it always succeeds:
    that its layout area equals its surface area and turned so that its long axis runs along u.
 3. *Repair*: a chart whose map flips a triangle or overlaps itself is grown again as two charts
    (up to `SPLIT_ROUNDS` times); what is still bad then is laid flat triangle by triangle.
-4. *Packing*: charts on a skyline, tallest first (`uvlayout.pack_charts`).
+4. *Packing*: charts on a skyline by their outlines, largest first (`pack_charts`).
 """
 
 from __future__ import annotations
@@ -32,8 +32,17 @@ MIN_CHART_FACES = 64
 NORMAL_WEIGHT = 3.0
 #: Gap between packed charts, as a fraction of the square root of their total box area.
 PACK_PADDING = 0.001
-#: Skyline widths tried by `pack_charts`, as multiples of the square root of the charts' box area.
-PACK_WIDTHS = (0.85, 0.95, 1.0, 1.05, 1.12, 1.2, 1.3)
+#: Skyline widths tried by `pack_charts`, as multiples of the square root of the charts' area.
+PACK_WIDTHS = (1.05, 1.12, 1.2, 1.28, 1.38, 1.5)
+#: Rounds of halving the step between widths beside the best one (`pack_charts`).
+PACK_REFINE = 2
+#: Orientations `pack_charts` tries for each chart: quarter turns 0, 1, 2, 3.
+TURNS_PACKED = 4
+#: Charts beyond which `pack_charts` tries only turns 0 and 1 and no refined widths (thousands
+#: of single triangles: each costs a few skyline steps per width and turn).
+PACK_THOROUGH = 2000
+#: Columns of the skyline `pack_charts` packs on (a chart's outline is kept at 4× finer).
+PACK_COLUMNS = 512
 #: Rounds of moving seeds to their charts' middles (Lloyd) before flattening.
 LLOYD_ROUNDS = 2
 #: Turns of a chart tried for its smallest bounding box (over a quarter turn).
@@ -77,7 +86,7 @@ def chart_atlas(
         bad = _flatten(v, f, labels, todo, tri, progress, cancelled, round_)
         # charts are packed apart, so only a chart flattened just now can overlap (itself)
         sub = np.flatnonzero(np.isin(labels, todo))
-        overlap = overlapping_pairs(normalise(pack_charts(tri[sub], labels[sub])))
+        overlap = overlapping_pairs(normalise(_apart(tri[sub], labels[sub])))
         if len(overlap):
             bad = np.union1d(bad, np.unique(labels[sub][overlap.ravel()]))
         if not len(bad):
@@ -94,12 +103,16 @@ def chart_atlas(
 
 
 def pack_charts(tri: np.ndarray, charts: np.ndarray, *, padding: float | None = None) -> np.ndarray:
-    """Translate (and perhaps turn a quarter) each chart (faces with one chart id) onto a skyline
+    """Translate (and turn by quarter turns) each chart (faces with one chart id) onto a skyline
     without overlap: (f, 3, 2).
 
-    Charts go largest side first, each where it rests lowest on the skyline of those placed so
-    far (upright or turned, whichever rests lower); the skyline's width is chosen among
-    `PACK_WIDTHS` for the smallest enclosing square.
+    Charts go largest side first, each where it reaches least high on the skyline of those
+    placed so far, in whichever of four quarter turns does (two for more than `PACK_THOROUGH`
+    charts; a turn never mirrors a chart). A chart rests by its own outline, not its box: in
+    each skyline column it spans, its lowest triangle (box) must clear the skyline there, and
+    the skyline rises to its highest one, so charts nest into each other's hollows and columns
+    a chart leaves empty stay open below it (`_Outlines`). The skyline's width is chosen among
+    `PACK_WIDTHS` and halved steps beside the best for the smallest enclosing square.
     """
     ids, inverse = np.unique(charts, return_inverse=True)
     m = len(ids)
@@ -112,52 +125,162 @@ def pack_charts(tri: np.ndarray, charts: np.ndarray, *, padding: float | None = 
         padding = PACK_PADDING * float(np.sqrt((size[:, 0] * size[:, 1]).sum() + 1e-300))
     w, h = size[:, 0] + padding, size[:, 1] + padding
     order = np.argsort(-np.maximum(w, h), kind="stable").tolist()
-    side = float(np.sqrt((w * h).sum()))
-    best = None
-    for factor in PACK_WIDTHS:
-        placed = _skyline(w, h, order, max(float(np.minimum(w, h).max()), side * factor))
-        if best is None or placed[2] < best[2]:
-            best = placed
-    offset, turned, _ = best
     local = tri - lo[inverse][:, None, :]
+    # the square the charts' own area would fill, and the widest chart's narrower side
+    side = float(np.sqrt(np.abs(signed_areas(tri)).sum()))
+    narrowest = float(np.minimum(w, h).max())
+    widths = [max(narrowest, side * factor) for factor in PACK_WIDTHS]
+    fine = min(widths) / PACK_COLUMNS / 4
+    outlines = _Outlines(local, inverse, size, padding, fine if fine > 0 else 1.0)
+    turns = TURNS_PACKED if m <= PACK_THOROUGH else 2
+    tried = {width: _skyline(outlines, w, h, order, width, turns) for width in widths}
+    # The enclosing square is the larger of the width used and the height reached, which falls
+    # as the width grows: close in on the best width by halving the steps beside it.
+    for _ in range(PACK_REFINE if m <= PACK_THOROUGH else 0):
+        ranked = sorted(tried)
+        at = min(range(len(ranked)), key=lambda i: (tried[ranked[i]][2], i))
+        for j in (at - 1, at + 1):
+            if 0 <= j < len(ranked):
+                width = (ranked[at] + ranked[j]) / 2
+                tried.setdefault(width, _skyline(outlines, w, h, order, width, turns))
+    offset, turned, _ = tried[min(sorted(tried), key=lambda width: tried[width][2])]
     turn = turned[inverse]
-    if turn.any():  # a turned chart: (x, y) → (h − y, x), so it spans (h, w) from the origin
-        t = local[turn]
-        local[turn] = np.stack([size[inverse[turn], 1][:, None] - t[..., 1], t[..., 0]], axis=-1)
+    x, y = local[..., 0].copy(), local[..., 1].copy()  # as they were before any turn
+    wide, tall = size[inverse, 0][:, None], size[inverse, 1][:, None]
+    # quarter turns within the box: (x, y) → (h − y, x), (w − x, h − y), (y, w − x)
+    for k, (u, v) in enumerate(((tall - y, x), (wide - x, tall - y), (y, wide - x)), start=1):
+        at = turn == k
+        local[at, :, 0], local[at, :, 1] = u[at], v[at]
     return local + offset[inverse][:, None, :]
 
 
-def _skyline(w: np.ndarray, h: np.ndarray, order: list, width: float, columns: int = 512):
-    """Boxes w × h on a skyline of `width` (in `columns` steps), in `order`, each upright or
-    turned where it rests lowest: ((m, 2) offsets, (m,) bool turned, side of the enclosing
-    square)."""
-    from numpy.lib.stride_tricks import sliding_window_view
+def _apart(tri: np.ndarray, charts: np.ndarray) -> np.ndarray:
+    """Each chart moved into a cell of its own on a grid of cells as large as the largest
+    chart's box (not packed: only for testing each chart for overlaps with itself)."""
+    ids, inverse = np.unique(charts, return_inverse=True)
+    lo = np.full((len(ids), 2), np.inf)
+    hi = np.full((len(ids), 2), -np.inf)
+    np.minimum.at(lo, inverse, tri.min(1))
+    np.maximum.at(hi, inverse, tri.max(1))
+    cell = (hi - lo).max(0) * 1.01 + 1e-12
+    side = int(np.ceil(np.sqrt(len(ids))))
+    place = np.stack([np.arange(len(ids)) % side, np.arange(len(ids)) // side], axis=1) * cell
+    return tri - lo[inverse][:, None, :] + place[inverse][:, None, :]
 
+
+class _Outlines:
+    """Each chart's outline in each of four quarter turns: the lowest bottom and highest top of its
+    triangles' boxes (padded by `padding` right and up) in each column of a fine grid `fine`
+    wide, all charts' columns end to end (a chart has as many as its width needs);
+    `columns(step)` coarsens them to skyline columns `step` wide. A coarse column takes every
+    fine column it touches, so an outline never understates what a chart covers."""
+
+    def __init__(self, local, inverse, size, padding: float, fine: float):
+        self.fine = fine
+        box_lo, box_hi = local.min(1), local.max(1)  # (f, 2) each triangle's box, chart-local
+        (x0, y0), (x1, y1) = box_lo.T, box_hi.T
+        wide, tall = size[inverse, 0], size[inverse, 1]
+        boxes = (  # the boxes in each quarter turn, as `pack_charts` turns the charts
+            ((x0, y0), (x1, y1)),
+            ((tall - y1, x0), (tall - y0, x1)),
+            ((wide - x1, tall - y1), (wide - x0, tall - y0)),
+            ((y0, wide - x1), (y1, wide - x0)),
+        )
+        self.bottom, self.top, self.start, self.count = [], [], [], []
+        for turn, (blo, bhi) in enumerate(boxes):
+            blo, bhi = np.stack(blo, axis=1), np.stack(bhi, axis=1)
+            axis = turn % 2
+            count = np.floor((size[:, axis] + padding) / fine).astype(np.int64) + 2
+            start = np.concatenate([[0], np.cumsum(count)])
+            first = np.maximum(np.floor(blo[:, 0] / fine).astype(np.int64), 0)
+            last = np.floor((bhi[:, 0] + padding) / fine).astype(np.int64)
+            last = np.minimum(last, count[inverse] - 1)
+            n = last - first + 1
+            face = np.repeat(np.arange(len(first)), n)
+            column = first[face] + np.arange(len(face)) - np.repeat(np.cumsum(n) - n, n)
+            cell = start[inverse[face]] + column
+            bottom = np.full(int(start[-1]), np.inf)
+            top = np.full(int(start[-1]), -np.inf)
+            np.minimum.at(bottom, cell, blo[face, 1])
+            np.maximum.at(top, cell, bhi[face, 1] + padding)
+            self.bottom.append(bottom)
+            self.top.append(top)
+            self.start.append(start)
+            self.count.append(count)
+
+    def columns(self, step: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """(bottom, top, start) per orientation for skyline columns `step` wide: each chart's
+        coarse columns end to end from `start[i]`, the lowest bottom / highest top of the fine
+        columns each touches (inf / −inf: empty)."""
+        ratio = step / self.fine
+        out = []
+        for bottom, top, start, count in zip(
+            self.bottom, self.top, self.start, self.count, strict=True
+        ):
+            coarse = np.ceil(count / ratio).astype(np.int64)  # coarse columns starting inside
+            coarse_start = np.concatenate([[0], np.cumsum(coarse)])
+            chart = np.repeat(np.arange(len(count)), coarse)
+            c = np.arange(int(coarse_start[-1])) - coarse_start[chart]
+            first = start[chart] + np.minimum(
+                np.floor(c * ratio).astype(np.int64), count[chart] - 1
+            )
+            last = start[chart] + np.minimum(
+                np.ceil((c + 1) * ratio).astype(np.int64) - 1, count[chart] - 1
+            )
+            # reduceat takes [first[j], first[j + 1]), within one chart (its last coarse
+            # column runs to the chart's end); a fine column straddling an edge is in both
+            b = np.minimum.reduceat(bottom, first)
+            t = np.maximum.reduceat(top, first)
+            np.minimum(b, bottom[last], out=b)
+            np.maximum(t, top[last], out=t)
+            out.append((b, t, coarse_start))
+        return out
+
+
+def _skyline(
+    outlines: _Outlines, w: np.ndarray, h: np.ndarray, order: list, width: float, turns: int
+):
+    """Charts on a skyline of `width` (in `PACK_COLUMNS` steps), in `order`, each in whichever
+    of the first `turns` quarter turns and wherever its outline reaches least high: ((m, 2)
+    offsets, (m,) int8 quarter turns, side of the enclosing square)."""
+    from numpy.lib.stride_tricks import as_strided
+
+    columns = PACK_COLUMNS
     step = width / columns
+    coarse = outlines.columns(step)
     sky = np.zeros(columns)
     offset = np.zeros((len(w), 2))
-    turned = np.zeros(len(w), dtype=bool)
+    turned = np.zeros(len(w), dtype=np.int8)
     right = 0.0
     for i in order:
         choice = None
-        for turn, (bw, bh) in ((False, (w[i], h[i])), (True, (h[i], w[i]))):
+        for turn in range(turns):
+            bw = h[i] if turn % 2 else w[i]
             cols = max(1, int(np.ceil(bw / step - 1e-9)))
             if cols > columns:
                 continue
-            rest = sliding_window_view(sky, cols).max(1)
-            x = int(np.argmin(rest))
-            if choice is None or rest[x] + bh < choice[0] - 1e-12:
-                choice = (rest[x] + bh, x, cols, turn, rest[x], bw)
+            b, t, start = coarse[turn]
+            bottom, top = b[start[i] : start[i] + cols], t[start[i] : start[i] + cols]
+            # where it rests at each x: the lowest base that clears the skyline in every
+            # column it fills (an empty column's bottom is inf: sky − inf drops out of the max)
+            window = as_strided(sky, (columns - cols + 1, cols), (sky.strides[0],) * 2)
+            rest = (window - bottom).max(1)
+            np.maximum(rest, 0.0, out=rest)
+            peak = rest + max(float(top.max()), 0.0)
+            x = int(np.argmin(peak))
+            if choice is None or peak[x] < choice[0] - 1e-12:
+                choice = (peak[x], x, turn, rest[x], bw, top)
         if choice is None:  # wider than the skyline: on top of everything, at the left
-            top = float(sky.max())
-            offset[i] = (0.0, top)
-            sky[:] = top + h[i]
+            base = float(sky.max())
+            offset[i] = (0.0, base)
+            sky[:] = base + h[i]
             right = max(right, w[i])
             continue
-        top, x, cols, turn, base, bw = choice
+        _, x, turn, base, bw, top = choice
         offset[i] = (x * step, base)
         turned[i] = turn
-        sky[x : x + cols] = top
+        under = sky[x : x + len(top)]
+        np.maximum(under, base + top, out=under)  # an empty column's top is −inf: unchanged
         right = max(right, x * step + bw)
     return offset, turned, max(right, float(sky.max()))
 

@@ -31,8 +31,9 @@ from assemblage.errors import InputError, PreparationCancelled
 from assemblage.footprint import footprints, rasterise
 from assemblage.sampling import bilinear
 
-#: Version of the prepared arrays; bump it when their meaning changes (old cache files are ignored).
-PREPARATION_VERSION = 2
+#: Version of the prepared arrays; bump it when their meaning, or what makes them, changes (old
+#: cache files are ignored). 3: the project's charts are packed by their outlines.
+PREPARATION_VERSION = 3
 #: Prepared meshes kept in memory per process (re-opening one of them costs a hash of the file).
 MEMORY_CACHE = 8
 #: Raster side of `coverage` whose cell weights are part of the preparation (other sides are
