@@ -238,6 +238,23 @@ def test_packed_charts_of_any_shape_never_overlap(monkeypatch, thorough):
     assert (signed_areas(square) > 0).all()
 
 
+@pytest.mark.filterwarnings("error")
+@pytest.mark.parametrize(
+    "tri",
+    [
+        np.zeros((5, 3, 2)),  # every triangle a point
+        np.array([[[0, 0], [10, 0], [20, 0]]] * 3, float),  # flat on a line: no area
+        np.array([[[0, 0], [100, 0], [100, 0.1]], [[0, 0], [1, 0], [1, 1]]]),  # a long sliver
+        np.array([[[0, 0], [1e6, 0], [0, 1e6]], [[0, 0], [1e-6, 0], [0, 1e-6]]]),
+    ],
+)
+def test_degenerate_charts_are_packed_without_warnings(tri):
+    charts = np.arange(len(tri))
+    packed = pack_charts(tri, charts)
+    assert np.isfinite(packed).all()
+    assert _rigid(tri, packed, charts)
+
+
 def test_a_scan_opens_with_charts_and_reports_its_holes(scans):
     c = MeshCanvas.open(scans["scan"], placement="surface")
     assert c.report["boundary_loops"] >= 20

@@ -131,7 +131,8 @@ def pack_charts(tri: np.ndarray, charts: np.ndarray, *, padding: float | None = 
     narrowest = float(np.minimum(w, h).max())
     widths = [max(narrowest, side * factor) for factor in PACK_WIDTHS]
     fine = min(widths) / PACK_COLUMNS / 4
-    outlines = _Outlines(local, inverse, size, padding, fine if fine > 0 else 1.0)
+    fine = fine if fine > 0 else 1.0
+    outlines = _Outlines(local, inverse, size, padding, fine, max(widths))
     turns = TURNS_PACKED if m <= PACK_THOROUGH else 2
     tried = {width: _skyline(outlines, w, h, order, width, turns) for width in widths}
     # The enclosing square is the larger of the width used and the height reached, which falls
@@ -169,14 +170,16 @@ def _apart(tri: np.ndarray, charts: np.ndarray) -> np.ndarray:
 
 
 class _Outlines:
-    """Each chart's outline in each of four quarter turns: the lowest bottom and highest top of its
-    triangles' boxes (padded by `padding` right and up) in each column of a fine grid `fine`
-    wide, all charts' columns end to end (a chart has as many as its width needs);
+    """Each chart's outline in each of four quarter turns: the lowest bottom and highest top of
+    its triangles' boxes (padded by `padding` right and up) in each column of a fine grid `fine`
+    wide, all charts' columns end to end (a chart has as many as its width needs, up to the
+    widest skyline `widest`);
     `columns(step)` coarsens them to skyline columns `step` wide. A coarse column takes every
     fine column it touches, so an outline never understates what a chart covers."""
 
-    def __init__(self, local, inverse, size, padding: float, fine: float):
+    def __init__(self, local, inverse, size, padding: float, fine: float, widest: float):
         self.fine = fine
+        widest = np.floor(widest / fine)
         box_lo, box_hi = local.min(1), local.max(1)  # (f, 2) each triangle's box, chart-local
         (x0, y0), (x1, y1) = box_lo.T, box_hi.T
         wide, tall = size[inverse, 0], size[inverse, 1]
@@ -190,11 +193,14 @@ class _Outlines:
         for turn, (blo, bhi) in enumerate(boxes):
             blo, bhi = np.stack(blo, axis=1), np.stack(bhi, axis=1)
             axis = turn % 2
-            count = np.floor((size[:, axis] + padding) / fine).astype(np.int64) + 2
+            # fine columns per chart: as many as its width needs, at most `widest` (a turn
+            # wider than every skyline tried is never used, so it need not be complete)
+            need = np.minimum(np.floor((size[:, axis] + padding) / fine), widest)
+            count = need.astype(np.int64) + 2
             start = np.concatenate([[0], np.cumsum(count)])
-            first = np.maximum(np.floor(blo[:, 0] / fine).astype(np.int64), 0)
-            last = np.floor((bhi[:, 0] + padding) / fine).astype(np.int64)
-            last = np.minimum(last, count[inverse] - 1)
+            most = (count[inverse] - 1).astype(np.float64)
+            first = np.clip(np.floor(blo[:, 0] / fine), 0, most).astype(np.int64)
+            last = np.clip(np.floor((bhi[:, 0] + padding) / fine), first, most).astype(np.int64)
             n = last - first + 1
             face = np.repeat(np.arange(len(first)), n)
             column = first[face] + np.arange(len(face)) - np.repeat(np.cumsum(n) - n, n)
