@@ -553,9 +553,9 @@ class Breeder:
     def _spread(self, pool: list[Screened], room: int, shown: list[Screened], model):
         """Indices of `room` pool members: the model's best first (those it expects to please
         more than the best kept one, and only those, at most all but `explore` slots), then
-        farthest-point over
-        the footprints from everything shown so far, refined by swaps (`_swap`). Near-duplicates
-        of a shown one (by `look_distances`: footprints and kinds) come last."""
+        farthest-point over the footprints from everything shown so far, refined by swaps
+        (`_swap`). Near-duplicates of a shown one (by `look_distances`: footprints and kinds)
+        come last."""
         if room <= 0 or not pool:
             return []
         if self.settings.pool == 0:
