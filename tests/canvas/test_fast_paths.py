@@ -278,3 +278,42 @@ def test_the_image_map_of_a_mesh_without_colours_is_its_landed_luminance(mode):
     for n in (17, 64):
         _same(fast.feature_maps(n)["image"], general.feature_maps(n)["image"])
         _same(fast.feature_maps(n)["getElliptical"], general.feature_maps(n)["getElliptical"])
+
+
+# -- ray placements --------------------------------------------------------------------------
+@pytest.mark.parametrize("mode", ["cylindrical", "spherical"])
+def test_ray_queries_in_blocks_give_the_rows_of_all_points_at_once(mode, monkeypatch):
+    c = MeshCanvas.open(MESHES / "hand_lowres.obj", placement=mode)
+    rng = np.random.default_rng(8)
+    # inside and outside the unit square, the seam of the angle and the poles
+    u = np.r_[rng.uniform(-0.2, 1.2, 5000), 0.0, 1.0, -0.0, 0.5, 1.0]
+    v = np.r_[rng.uniform(-0.2, 1.2, 5000), 0.0, 1.0, 0.5, 1.0, 0.0]
+    monkeypatch.setattr(placement_module, "RAY_CHUNK", 1 << 30)  # one block
+    whole = c.lookup(u, v)
+    placed = c.place(u.astype(np.float32), v.astype(np.float32))
+    monkeypatch.setattr(placement_module, "RAY_CHUNK", 333)
+    got = c.lookup(u, v)
+    _same(got[0], whole[0])
+    _same(got[1], whole[1])
+    again = c.place(u.astype(np.float32), v.astype(np.float32))
+    for name in placed:
+        _same(again[name], placed[name])
+
+
+@pytest.mark.parametrize("mode", ["cylindrical", "spherical"])
+def test_placing_with_the_planes_normals_places_as_with_the_face_normals(mode):
+    fast = MeshCanvas.open(MESHES / "hand_lowres.obj", placement=mode)
+    general = MeshCanvas.open(MESHES / "hand_lowres.obj", placement=mode)
+    assert fast._ray_queries()["plane_normals"]  # the planes' normals are the face normals
+    general._ray_queries()["plane_normals"] = False  # as for a mesh where they are not
+    rng = np.random.default_rng(9)
+    u = rng.random(6000, dtype=np.float32)
+    v = rng.random(6000, dtype=np.float32)
+    v[:200] = 1.0  # straight up from the centre: on the axis, no azimuthal tangent there
+    got, want = fast.place(u, v), general.place(u, v)
+    for name in want:
+        _same(got[name], want[name])
+    face = fast.lookup(u, v)[0]
+    took_face = (got["tangent"] == fast._face_tables()["tangent32"][face]).all(1)
+    if mode == "spherical":
+        assert took_face[:200].any()  # rows of the face tangent where the azimuthal is undefined

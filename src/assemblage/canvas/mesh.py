@@ -352,9 +352,23 @@ class MeshCanvas:
             if getattr(self, "_surface_queries", None) is None:
                 self._surface_queries = _placement.surface_queries(self._tables, self.layout)
             return _placement.locate_surface(self._tables, self.layout, u, v, self._surface_queries)
-        if getattr(self, "_planes", None) is None:
-            self._planes = _placement.face_planes(self.vertices, self.faces)
-        return _placement.locate_rays(self.placement, self._tables, self._planes, u, v)
+        d = self._ray_queries()
+        return _placement.locate_rays(self.placement, self._tables, self._planes, u, v, d)
+
+    def _ray_queries(self) -> dict:
+        """`placement.ray_queries` of this canvas (ray placements), derived on first use."""
+        d = getattr(self, "_rays", None)
+        if d is None:
+            if getattr(self, "_planes", None) is None:
+                self._planes = _placement.face_planes(self.vertices, self.faces)
+            d = _placement.ray_queries(self.placement, self._tables, self._planes)
+            # whether the planes' unit normals are the face normals, value for value (`place`
+            # then takes the normals gathered with the planes)
+            d["plane_normals"] = bool(
+                np.array_equal(self._planes[3:6], self.face_normal.T.astype(np.float64))
+            )
+            self._rays = d
+        return d
 
     def layout_point(self, u, v) -> tuple[np.ndarray, np.ndarray]:
         """Where canvas points land, in the layout: ((k, 2) float64 layout (u, v), (k,) face,
@@ -386,9 +400,19 @@ class MeshCanvas:
         k = len(uf)
         tables = self._face_tables()
         around_axis = self.placement in ("cylindrical", "spherical")
+        coloured = self._texture is not None or self._has_corner_colours()
         # the lookup at once (its table gathers keep one table in cache at a time), the rest
         # in blocks
-        face, bary = self.lookup(uf, vf)
+        planes = None
+        if around_axis:
+            rays = self._ray_queries()
+            face, bary, planes = _placement.ray_landing(
+                self.placement, self._tables, self._planes, uf, vf, rays
+            )
+            if not rays["plane_normals"]:
+                planes = None  # the face normals are not the planes' (degenerate faces)
+        else:
+            face, bary = self.lookup(uf, vf)
         valid = face >= 0
         m, at = k, None
         if not valid.all():
@@ -397,15 +421,18 @@ class MeshCanvas:
             m = len(at)
         where = np.empty((m, 2))
         position = np.empty((m, 3), np.float32)
-        if self.smooth_normals:
+        if self.smooth_normals or planes is not None:
             normal = np.empty((m, 3), np.float32)
             tangent = np.empty((m, 3), np.float32)
         else:  # float32 copies of the face tables: the same values as a cast of the gather
             normal = _rows(tables["normal32"], face)
             tangent = _rows(tables["tangent32"], face)
-        coloured = self._texture is not None or self._has_corner_colours()
         # NaN: no colour there (a bare mesh), for every point at once
         colour = np.empty((m, 3), np.float32) if coloured else np.full((m, 3), np.nan, np.float32)
+        if around_axis:
+            centre, basis = self._tables["ray_centre"], self._tables["ray_basis"]
+            around = np.empty((3, min(m, PLACE_CHUNK)))
+            scratch = np.empty((3, min(m, PLACE_CHUNK)))
         for start in range(0, m, PLACE_CHUNK):
             rows = slice(start, start + PLACE_CHUNK)
             fc, bc = face[rows], bary[rows]
@@ -426,14 +453,27 @@ class MeshCanvas:
                 )
                 normal[rows] = nrm
                 tangent[rows] = tan
+            elif planes is not None:
+                # the face normals as the lookup gathered them with the planes (the same
+                # values, checked once per canvas); float32 as the face table's copy
+                nrm = planes[3:6, rows].T
+                normal[rows] = nrm
             elif around_axis:
                 nrm = _rows(self.face_normal, fc)  # float64: the azimuthal tangent uses it
             if around_axis:
-                # the zero-angle direction follows x: growing angle around the up axis
-                around, ok = _placement.azimuthal_tangent(
-                    landing[:, :3], nrm, self._tables["ray_centre"], self._tables["ray_basis"]
+                # the zero-angle direction follows x: growing angle around the up axis, into
+                # scratch reused block after block
+                n = len(fc)
+                ok = _placement.azimuthal_components(
+                    landing[:, :3].T, nrm.T, centre, basis, around[:, :n], scratch[:, :n]
                 )
-                np.copyto(tangent[rows], around, casting="same_kind", where=ok[:, None])
+                if planes is None or self.smooth_normals:
+                    np.copyto(tangent[rows], around[:, :n].T, where=ok[:, None])
+                else:  # the face tangent only where the azimuthal one is not defined
+                    tangent[rows] = around[:, :n].T
+                    if not ok.all():
+                        off = np.flatnonzero(~ok)
+                        tangent[start + off] = _rows(tables["tangent32"], fc[off])
             if coloured:
                 colour[rows] = self._colour(fc, bc)
         everywhere = m == k  # every mode but "uv" places every point

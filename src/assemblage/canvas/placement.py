@@ -50,6 +50,9 @@ HIT_RESOLUTION = 512
 MISS_ANGLE_COST = {"cylindrical": 4.0, "spherical": 1.0}
 #: Triangles whose candidate cells are tested per batch while casting rays.
 RAY_BATCH = 1 << 21
+#: Points a ray query computes at a time (`locate_rays`): each block's temporaries, some thirty
+#: (k,) float64 arrays, stay in the processor's cache.
+RAY_CHUNK = 16384
 
 
 def check(placement: str, up: str) -> None:
@@ -418,117 +421,211 @@ def face_planes(vertices, faces) -> np.ndarray:
     return np.ascontiguousarray(np.concatenate([a, n, m1, m2], axis=1).T)
 
 
-def locate_rays(kind, tables, planes, u, v) -> tuple[np.ndarray, np.ndarray]:
-    """Face (k,) and barycentrics (k, 3) of canvas points under a ray-cast placement; `planes`
-    is `face_planes` of the mesh.
+def ray_queries(kind, tables, planes) -> dict:
+    """What `locate_rays` reads besides the tables, derived from them once per canvas: "kind",
+    "r" (cells on a side), "face" (the hit map flattened, int64), "hit" (flattened) and "bary"
+    ((r², 3) float64, the table's float32 barycentrics as the queries use them), "planes"
+    (`face_planes` of the mesh), and the rays' "centre", "basis" and "height"."""
+    face_map = np.asarray(tables["ray_face"])
+    return {
+        "kind": kind,
+        "r": face_map.shape[0],
+        "face": face_map.reshape(-1).astype(np.int64),
+        "hit": np.ascontiguousarray(tables["ray_hit"]).reshape(-1),
+        "bary": np.asarray(tables["ray_bary"]).reshape(-1, 3).astype(np.float64),
+        "planes": planes,
+        "centre": np.asarray(tables["ray_centre"], np.float64),
+        "basis": np.asarray(tables["ray_basis"], np.float64),
+        "height": tuple(float(h) for h in tables["ray_height"]),
+    }
+
+
+def locate_rays(kind, tables, planes, u, v, derived=None) -> tuple[np.ndarray, np.ndarray]:
+    """Face (k,) and barycentrics (k, 3) of canvas points under a ray-cast placement (see
+    `ray_landing`, which also gives the gathered face planes)."""
+    face, bary, _ = ray_landing(kind, tables, planes, u, v, derived)
+    return face, bary
+
+
+def ray_landing(kind, tables, planes, u, v, derived=None):
+    """Face (k,) int64, barycentrics (k, 3) and the faces' `face_planes` columns (12, k) of
+    canvas points under a ray-cast placement; `planes` is `face_planes` of the mesh, `derived`
+    is `ray_queries(kind, tables, planes)`, built once per canvas (built here when not given).
 
     Each point's ray meets the plane of its cell's face at t = n·(a − o) / n·d; the point's
     barycentrics there are clamped into the face where the ray keeps its own point, else the
-    cell's are taken. (The products and sums are those of the vector formulas, in their order,
-    a few computed in place.)"""
-    face_map = tables["ray_face"]
-    r = face_map.shape[0]
-    u = _wrapped(np.asarray(u, np.float64))
-    v = np.clip(np.asarray(v, np.float64), 0.0, 1.0)
-    i = np.minimum((u * r).astype(np.int64), r - 1)
-    cell = np.minimum((v * r).astype(np.int64), r - 1)
+    cell's are taken.
+
+    The table gathers are made for all points at once, one table row at a time (a face
+    table's row, 8 bytes a face, stays in cache while it is gathered), the arithmetic
+    `RAY_CHUNK` points at a time into scratch arrays reused block after block (`_ray_block`;
+    every step is a function of the point alone: the same rows as all at once). (The products
+    and sums are those of the vector formulas, in their order.)"""
+    d = derived if derived is not None else ray_queries(kind, tables, planes)
+    u = np.asarray(u, np.float64).reshape(-1)
+    v = np.asarray(v, np.float64).reshape(-1)
+    k = len(u)
+    r = d["r"]
+    uw = _wrapped(u)
+    vc = np.clip(v, 0.0, 1.0)
+    cell = np.empty(k, np.int64)
+    i = np.empty(k, np.int64)
+    x = np.multiply(uw, r)
+    np.copyto(i, x, casting="unsafe")  # as astype(np.int64): toward zero
+    np.minimum(i, r - 1, out=i)
+    np.multiply(vc, r, out=x)
+    np.copyto(cell, x, casting="unsafe")
+    np.minimum(cell, r - 1, out=cell)
     cell *= r
     cell += i  # j * r + i
-    face = np.take(face_map.reshape(-1), cell).astype(np.int64)
+    face = np.take(d["face"], cell)
+    q = np.take(d["planes"], face, axis=1)  # (12, k): a, n, m1, m2
+    hit = np.take(d["hit"], cell)
+    bary = np.take(d["bary"], cell, axis=0)
+    del x, i, cell
+    size = min(k, RAY_CHUNK)
+    real = np.empty((18, size))
+    flag = np.empty((4, size), bool)
+    for start in range(0, k, RAY_CHUNK):
+        rows = slice(start, start + RAY_CHUNK)
+        n = len(uw[rows])
+        _ray_block(
+            d, uw[rows], vc[rows], q[:, rows], hit[rows], bary[rows], real[:, :n], flag[:, :n]
+        )
+    return face, bary, q
+
+
+def _ray_block(d, uw, vc, q, hit, bary, real, flag) -> None:
+    """The arithmetic of `locate_rays` for one block of points: wrapped u and clipped v (k,),
+    their faces' `face_planes` columns q (12, k), whether their cells' rays hit, and their
+    cells' barycentrics bary (k, 3), which it overwrites where the ray keeps its own point;
+    `real` (18, k) float64 and `flag` (4, k) bool are scratch."""
     (ox, oy, oz), (dx, dy, dz) = _ray_components(
-        kind, u, v, tables["ray_centre"], tables["ray_basis"], tuple(tables["ray_height"])
+        d["kind"], uw, vc, d["centre"], d["basis"], d["height"], out=real[:7]
     )
-    q = np.take(planes, face, axis=1)  # (12, k): a, n, m1, m2
     ax, ay, az, nx, ny, nz = (q[c] for c in range(6))
-    denom = nx * dx
-    denom += ny * dy
-    denom += nz * dz
-    ok = np.abs(denom) > 1e-9
+    denom, w, t, px, py, pz, l0, l1, l2, total, x = real[7:18]
+    np.multiply(nx, dx, out=denom)
+    np.multiply(ny, dy, out=w)
+    denom += w
+    np.multiply(nz, dz, out=w)
+    denom += w
+    ok, own, keep, centroid = flag
+    np.abs(denom, out=x)
+    np.greater(x, 1e-9, out=ok)
     # n·(a − o) / n·d, where the ray is not along the plane
-    t = ax - ox
+    np.subtract(ax, ox, out=t)
     t *= nx
-    w = ay - oy
+    np.subtract(ay, oy, out=w)
     w *= ny
     t += w
     np.subtract(az, oz, out=w)
     w *= nz
     t += w
-    np.copyto(denom, 1.0, where=~ok)
+    np.logical_not(ok, out=keep)
+    np.copyto(denom, 1.0, where=keep)
     t /= denom
     # p − a = o + t·d − a, and l1 = m1·(p − a), l2 = m2·(p − a)
-    px = t * dx
-    px += ox
-    px -= ax
-    py = t * dy
-    py += oy
-    py -= ay
-    pz = t * dz
-    pz += oz
-    pz -= az
-    l1 = q[6] * px
+    for p, direction, origin, corner in ((px, dx, ox, ax), (py, dy, oy, ay), (pz, dz, oz, az)):
+        np.multiply(t, direction, out=p)
+        p += origin
+        p -= corner
+    np.multiply(q[6], px, out=l1)
     np.multiply(q[7], py, out=w)
     l1 += w
     np.multiply(q[8], pz, out=w)
     l1 += w
-    l2 = q[9] * px
+    np.multiply(q[9], px, out=l2)
     np.multiply(q[10], py, out=w)
     l2 += w
     np.multiply(q[11], pz, out=w)
     l2 += w
-    l0 = 1.0 - l1
+    np.subtract(1.0, l1, out=l0)
     l0 -= l2
     # a ray that met this face at its cell's centre meets it (or comes close) itself; a ray that
     # missed the model, or runs along the plane, takes the point its cell's ray met
     np.minimum(l0, l1, out=w)
     np.minimum(w, l2, out=w)
-    own = w > -0.5
+    np.greater(w, -0.5, out=own)
     own &= ok
-    own &= t > 0
-    own &= np.take(tables["ray_hit"].reshape(-1), cell)
-    bary = np.take(tables["ray_bary"].reshape(-1, 3), cell, axis=0).astype(np.float64)
+    np.greater(t, 0, out=keep)
+    own &= keep
+    own &= hit
     # `_clamped` of (l0, l1, l2) where the ray keeps its own point, component by component
     # (np.clip(b, 0, None) is np.maximum(b, 0))
-    b0, b1, b2 = (np.maximum(b, 0.0, out=b) for b in (l0, l1, l2))
-    total = b0 + b1
-    total += b2
-    keep = own & (total > 0)
-    np.copyto(total, np.nan, where=~keep)  # NaN: the table's, or the centroid
-    centroid = own & ~keep
-    for c, b in enumerate((b0, b1, b2)):
+    for b in (l0, l1, l2):
+        np.maximum(b, 0.0, out=b)
+    np.add(l0, l1, out=total)
+    total += l2
+    np.greater(total, 0, out=keep)
+    keep &= own
+    np.logical_not(keep, out=centroid)
+    np.copyto(total, np.nan, where=centroid)  # NaN: the table's, or the centroid
+    centroid &= own
+    for c, b in enumerate((l0, l1, l2)):
         b /= total
         np.copyto(bary[:, c], b, where=own)
-    bary[centroid] = 1.0 / 3.0
-    return face, bary
+    if centroid.any():
+        bary[centroid] = 1.0 / 3.0
 
 
-def _wrapped(u: np.ndarray) -> np.ndarray:
-    """u % 1.0 (a new array): for u in [0, 1] the same values without np.mod's division
-    (u + 0.0 turns −0.0 into 0.0, as np.mod does, and 1 wraps to 0)."""
+def _wrapped(u: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """u % 1.0 (into `out`, else a new array): for u in [0, 1] the same values without
+    np.mod's division (u + 0.0 turns −0.0 into 0.0, as np.mod does, and 1 wraps to 0)."""
     if len(u) and u.min() >= 0.0 and u.max() <= 1.0:
-        out = u + 0.0
-        out[out == 1.0] = 0.0
+        out = np.add(u, 0.0, out=out)
+        np.copyto(out, 0.0, where=out == 1.0)
         return out
-    return u % 1.0
+    return np.mod(u, 1.0, out=out)
 
 
-def _ray_components(kind, u, v, centre, basis, height):
-    """`_rays` of canvas points (u, v) as components: ((ox, oy, oz), (dx, dy, dz)), each (k,)
-    float64 (an origin's component may be a scalar, where every ray starts at the centre) —
-    the same values, without (k, 3) temporaries."""
-    theta = 2 * np.pi * np.asarray(u, np.float64)
-    cos, sin = np.cos(theta), np.sin(theta)
-    e1, e2, up = basis
-    radial = [cos * e1[d] + sin * e2[d] for d in range(3)]
+def _sincos(x, shift: float, scale: float, cos_out, sin_out, angle) -> None:
+    """np.cos and np.sin of the angles (x + shift) · scale (x · scale where shift is 0), x (k,)
+    float64, into cos_out and sin_out; `angle` (k,) float64 is scratch."""
+    if shift:
+        np.add(x, shift, out=angle)
+        angle *= scale
+    else:
+        np.multiply(x, scale, out=angle)
+    np.cos(angle, out=cos_out)
+    np.sin(angle, out=sin_out)
+
+
+def _ray_components(kind, u, v, centre, basis, height, out=None):
+    """`_rays` of canvas points (u, v) (u in [0, 1), v in [0, 1]) as components: ((ox, oy, oz),
+    (dx, dy, dz)), each (k,) float64 (an origin's component may be a scalar, where every ray
+    starts at the centre), written into `out` (seven (k,) float64 arrays) where given — the
+    same operations, without (k, 3) temporaries."""
+    u = np.asarray(u, np.float64)
     v = np.asarray(v, np.float64)
+    if out is None:
+        out = np.empty((7, len(u)))
+    cos, sin, e, r0, r1, r2, a = out
+    _sincos(u, 0.0, 2 * np.pi, cos, sin, e)
+    e1, e2, up = basis
+    radial = [r0, r1, r2]
+    for dim in range(3):  # cos · e1 + sin · e2
+        np.multiply(cos, e1[dim], out=radial[dim])
+        np.multiply(sin, e2[dim], out=a)
+        radial[dim] += a
     if kind == "cylindrical":
         lo, hi = height
-        h = lo + v * (hi - lo)
-        lift = h - float(centre @ up)
-        return tuple(centre[d] + lift * up[d] for d in range(3)), tuple(radial)
-    el = (v - 0.5) * np.pi
-    ce, se = np.cos(el), np.sin(el)
-    direction = tuple(ce * radial[d] + se * up[d] for d in range(3))
-    return tuple(np.float64(centre[d]) for d in range(3)), direction
+        h = np.multiply(v, hi - lo, out=a)
+        h += lo
+        h -= float(centre @ up)  # lift
+        origin = [cos, sin, e]
+        for dim in range(3):
+            np.multiply(h, up[dim], out=origin[dim])
+            origin[dim] += centre[dim]
+        return tuple(origin), tuple(radial)
+    # the elevation (v − 0.5) π, its cosine and sine
+    ce, se = cos, sin
+    _sincos(v, -0.5, np.pi, ce, se, e)
+    for dim in range(3):  # ce · radial + se · up
+        radial[dim] *= ce
+        np.multiply(se, up[dim], out=a)
+        radial[dim] += a
+    return tuple(np.float64(centre[dim]) for dim in range(3)), tuple(radial)
 
 
 def _planar_bary(tri, p) -> np.ndarray:
@@ -553,22 +650,56 @@ def azimuthal_tangent(position, normal, centre, basis) -> tuple[np.ndarray, np.n
     """The direction of growing angle around the up axis at each point, in the tangent plane:
     ((k, 3) unit, (k,) bool where it is defined — not on the axis, not where the surface faces
     along it)."""
-    up = basis[2]
-    # radial = position − centre and np.cross(up, radial), component by component (the same
-    # products and differences, without (k, 3) temporaries broadcast three long); ⟂ up already:
-    # the up part of radial drops out
-    rx, ry, rz = (position[:, d] - centre[d] for d in range(3))
     t = np.empty((len(position), 3))
-    np.subtract(up[1] * rz, up[2] * ry, out=t[:, 0])
-    np.subtract(up[2] * rx, up[0] * rz, out=t[:, 1])
-    np.subtract(up[0] * ry, up[1] * rx, out=t[:, 2])
-    # t − (t·n) n, then t / |t|: one component at a time, the same operations
-    dot = np.einsum("kd,kd->k", t, normal)
-    for d in range(3):
-        t[:, d] -= dot * normal[:, d]
-    length = np.sqrt(np.einsum("kd,kd->k", t, t))
-    ok = length > 1e-12
-    safe = np.where(ok, length, 1.0)
-    for d in range(3):
-        t[:, d] /= safe
+    ok = azimuthal_components(position.T, normal.T, centre, basis, t.T)
     return t, ok
+
+
+def azimuthal_components(position, normal, centre, basis, out, scratch=None) -> np.ndarray:
+    """`azimuthal_tangent` of points and normals given as components (three (k,) arrays each,
+    e.g. the rows of a (3, k) array or of the transpose of a (k, 3) one), written into `out`
+    (three (k,) float64 arrays); returns where it is defined, (k,) bool. `scratch`: three (k,)
+    float64 arrays (allocated where None).
+
+    The operations are those of the vector formulas: radial = position − centre, t = up ×
+    radial (⟂ up already: the up part of radial drops out), t − (t·n) n, t / |t|, each dot
+    product summed as einsum sums a row of three, (p0 + p2) + p1 from zero."""
+    up = basis[2]
+    if scratch is None:
+        scratch = np.empty((3, len(out[0])))
+    rx, ry, rz = scratch
+    for dim, radial in enumerate((rx, ry, rz)):
+        np.subtract(position[dim], centre[dim], out=radial)
+    t0, t1, t2 = out
+    # up × radial: (u1 rz − u2 ry, u2 rx − u0 rz, u0 ry − u1 rx)
+    for t, (ua, ra), (ub, rb) in (
+        (t0, (up[1], rz), (up[2], ry)),
+        (t1, (up[2], rx), (up[0], rz)),
+        (t2, (up[0], ry), (up[1], rx)),
+    ):
+        np.multiply(ra, ua, out=t)
+        t -= ub * rb
+    n0, n1, n2 = normal
+    dot = _dot3(t0, t1, t2, n0, n1, n2, rx, ry)
+    for t, n in ((t0, n0), (t1, n1), (t2, n2)):
+        np.multiply(dot, n, out=rz)
+        t -= rz
+    length = _dot3(t0, t1, t2, t0, t1, t2, dot, rz)
+    np.sqrt(length, out=length)
+    ok = length > 1e-12
+    np.copyto(length, 1.0, where=~ok)
+    for t in (t0, t1, t2):
+        t /= length
+    return ok
+
+
+def _dot3(x0, x1, x2, y0, y1, y2, out, scratch) -> np.ndarray:
+    """Row-wise dot products of three components, summed as np.einsum("kd,kd->k") sums a row of
+    three: ((x0 y0 + x2 y2) + x1 y1) + 0 (0 + a sum turns −0 into 0), into `out`."""
+    np.multiply(x0, y0, out=out)
+    np.multiply(x2, y2, out=scratch)
+    out += scratch
+    np.multiply(x1, y1, out=scratch)
+    out += scratch
+    out += 0.0
+    return out
