@@ -162,6 +162,15 @@ def _draw_part(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted,
             idx = group[start : start + step]
             if len(idx) < len(group):
                 sx, sy = int(span_x[idx].max()), int(span_y[idx].max())
+            if sx == sy == 1 and painted is None:  # one cell each (most at large n)
+                _mark_one(
+                    *(a[idx] for a in (px, py, first_x, first_y, hx, hy, cos, sin)),
+                    bool(round_[idx[0]]),
+                    rows,
+                    cols,
+                    mask,
+                )
+                continue
             _mark(
                 px[idx],
                 py[idx],
@@ -227,6 +236,36 @@ def _mark(gx, gy, x0, y0, hx, hy, cos, sin, round_, ox, oy, rows, cols, mask, pa
     flat = flat[inside]
     mask[flat] = True
     painted[flat] = colour[owner]
+
+
+def _mark_one(gx, gy, x0, y0, hx, hy, cos, sin, round_: bool, rows, cols, mask):
+    """`_mark` of footprints whose box holds one cell centre each, all round or all not (a
+    group of `_draw_part` without colours): the same float32 operations on the same values, on
+    1-D arrays."""
+    fx, fy = np.floor(gx), np.floor(gy)
+    rx = (x0 - fx).astype(np.int32)
+    ry = (y0 - fy).astype(np.int32)
+    dx = rx.astype(np.float32)
+    dx += fx - gx + np.float32(0.5)
+    dy = gy - fy - np.float32(0.5) - ry.astype(np.float32)  # world y is up
+    lx = cos * dx
+    lx += sin * dy
+    np.abs(lx, out=lx)
+    lx /= hx
+    ly = cos * dy
+    ly -= sin * dx
+    np.abs(ly, out=ly)
+    ly /= hy
+    if round_:
+        inside = np.square(lx, out=lx) + np.square(ly, out=ly) <= 1.0
+    else:
+        inside = np.maximum(lx, ly, out=lx) <= 1.0
+    rx += fx.astype(np.int32)
+    ry += fy.astype(np.int32)
+    flat = np.clip(ry, -1, rows) + 1
+    flat *= cols + 2
+    flat += np.clip(rx, -1, cols) + 1
+    mask[flat[inside]] = True
 
 
 def footprints(a) -> tuple[np.ndarray, np.ndarray]:
