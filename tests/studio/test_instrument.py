@@ -52,6 +52,16 @@ def test_previews_fit_and_the_lightbox_toggles_keys_and_comparison(server, brows
                 assert box["y"] >= 0 and box["y"] + box["height"] <= h, (w, h, testid, box)
                 assert box["x"] + box["width"] <= w
         assert page.evaluate("document.scrollingElement.scrollHeight") <= h + 1
+        # the utility classes are styled by UnoCSS (the Tailwind play script, which scanned the
+        # page again on every change, is not loaded): sizes, gaps and colours as Tailwind's
+        styled = page.evaluate(
+            "() => { const s = (q) => getComputedStyle(document.querySelector(q));"
+            " return [s('[data-testid=title]').fontSize, s('[data-testid=stats-0]').fontSize,"
+            " s('[data-testid=card-0]').paddingTop, s('.q-header').backgroundColor,"
+            " !!document.querySelector('script[src*=tailwindcss]')]; }"
+        )
+        assert styled[:3] == ["18px", "12px", "4px"], styled
+        assert styled[3] not in ("", "rgba(0, 0, 0, 0)") and not styled[4], styled
         page.close()
 
     page = browser.new_page(viewport={"width": 1400, "height": 950})

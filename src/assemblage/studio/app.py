@@ -1588,6 +1588,13 @@ class ImmutableFiles:
         await self.app(scope, receive, send_cached)
 
 
+#: The page's utility classes (`text-sm`, `gap-2`, …) made in the browser by UnoCSS with its
+#: Tailwind 4 preset instead of NiceGUI's default, the Tailwind "play" script: that one scans
+#: the page again on every DOM change, and a "next generation" (nine new images, texts and
+#: toggles) cost the browser 0.4–0.95 s of script on this machine.
+CSS_ENGINE = "wind4"
+
+
 def register_pages(studio: Studio) -> None:
     """Register the studio's pages and its file route with NiceGUI (no side effects at import)."""
     global STUDIO
@@ -1650,4 +1657,5 @@ def serve(
         show=show,
         favicon="🧩",
         uvicorn_logging_level="warning",
+        unocss=CSS_ENGINE,
     )
