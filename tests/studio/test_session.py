@@ -560,6 +560,13 @@ def test_a_large_view_shows_a_draft_first_then_the_antialiased_view(tmp_path, mo
     store = Store(tmp_path / "data")
     s = StudioSession.open(store, "draft", settings=StudioSettings(n=32, seed=3, preview=(80, 60)))
     job = s.large_view_job(1)
+    seen = []  # the draft as written (read in the view's thread, before the view is drawn)
+
+    def read_draft(future):
+        with Image.open(future.result()) as im:
+            seen.append((im.format, im.size, np.asarray(im.convert("RGB"))))
+
+    job.draft.add_done_callback(read_draft)
     draft = job.draft.result(timeout=120)
     path, _ = job.done.result(timeout=120)
     assert draft != path and draft.parent == path.parent
@@ -575,6 +582,10 @@ def test_a_large_view_shows_a_draft_first_then_the_antialiased_view(tmp_path, mo
     plain = module.preview_image(s.assemblage(1), module.LARGE_VIEW)
     assert plain.shape == final.shape and not np.array_equal(plain, final)
     assert np.abs(plain.astype(int) - final.astype(int)).mean() < 8
+    # the draft is a JPEG (a tenth of a stored PNG's bytes, quick to write) of that picture
+    ((kind, size, shown),) = seen
+    assert kind == "JPEG" and size == (1280, 960)
+    assert np.abs(plain.astype(int) - shown.astype(int)).mean() < 4
     # a view on disk: its draft is the view itself, at once
     again = s.large_view_job(1)
     assert again.draft.result(timeout=1) == again.image.result(timeout=1) == path

@@ -58,6 +58,8 @@ BACKGROUNDS = {
 LARGE_VIEW = (1280, 960)
 #: Seconds a large view's draft (drawn without antialiasing, shown first) is kept on disk.
 DRAFT_KEPT = 30.0
+#: JPEG quality of a large view's draft (it is replaced on the page by the lossless PNG).
+DRAFT_QUALITY = 90
 #: Slices of a studio render when the person leaves it automatic: enough for progress to move.
 AUTO_SLICES = 8
 #: Largest pool of candidates a person may ask the Breeder for.
@@ -111,7 +113,7 @@ class _ViewPool:
 
 
 class ViewJob:
-    """A view (preview or large view) being made: `draft` resolves to the path of a first PNG
+    """A view (preview or large view) being made: `draft` resolves to the path of a first image
     of it as soon as one is written (a large view is drawn without antialiasing first, in about
     half the time; other views' draft is their image), `image` to its PNG's path as soon as the
     file is written, `done` to (path, stats) once its stats (count, coverage) are measured; all
@@ -1177,11 +1179,11 @@ class StudioSession:
             draft = None
             if large and msaa and background != "source":  # ("source" draws without MSAA)
                 # antialiasing doubles a large view's draw: the person sees it without first
-                draft = png.with_name(f"{png.stem}-draft.png")
+                draft = png.with_name(f"{png.stem}-draft.jpg")
                 with span("draw", index=index, size=size[0], count=a.count, msaa=0):
                     image = preview_image(a, size, background=background, model=model)
-                with span("png", index=index, size=size[0], draft=1):
-                    write_atomic(draft, _png_bytes(image, level=0))
+                with span("jpeg", index=index, size=size[0], draft=1):
+                    write_atomic(draft, _jpeg_bytes(image))
                 job.draft.set_result(draft)
             with span("draw", index=index, size=size[0], count=a.count, msaa=msaa):
                 image = preview_image(a, size, background=background, msaa=msaa, model=model)
@@ -1768,6 +1770,14 @@ def _png_bytes(image: np.ndarray, *, fast: bool = False, level: int | None = Non
     buffer = io.BytesIO()
     level = (1 if fast else 6) if level is None else int(level)
     Image.fromarray(image).save(buffer, format="PNG", compress_level=level)
+    return buffer.getvalue()
+
+
+def _jpeg_bytes(image: np.ndarray, quality: int = DRAFT_QUALITY) -> bytes:
+    """JPEG bytes of an (H, W, 3) uint8 image (a large view's draft: 1280×960 in ~10 ms and
+    ~0.35 MB, where a stored PNG took 0.15–0.25 s and 3.7 MB for the browser to fetch)."""
+    buffer = io.BytesIO()
+    Image.fromarray(image).save(buffer, format="JPEG", quality=int(quality))
     return buffer.getvalue()
 
 
