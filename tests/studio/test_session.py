@@ -608,3 +608,39 @@ def test_the_preview_pool_runs_at_the_studios_own_priority(tmp_path):
     seen = pool.submit(0, lambda: os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
     assert seen.result(timeout=30) == own
     store.close()
+
+
+def test_the_preview_pool_starts_no_job_beside_a_more_urgent_one():
+    """While an image is being made the other worker waits rather than measure stats (the last
+    of nine images kept the cores); a more urgent job still starts beside a less urgent one, and
+    a job may wait for a more urgent one without a deadlock."""
+    from assemblage.studio.session import IMAGE, STATS, THUMBNAIL, _ViewPool
+
+    pool = _ViewPool(2, "test-pool")
+    release_image, release_thumb = threading.Event(), threading.Event()
+    started = []
+
+    def job(name, release=None):
+        started.append(name)
+        if release is not None:
+            assert release.wait(30)
+        return name
+
+    image = pool.submit(IMAGE, job, "image", release_image)
+    while "image" not in started:
+        time.sleep(0.01)
+    stats = pool.submit(STATS, job, "stats")
+    time.sleep(0.3)
+    assert started == ["image"] and not stats.done()  # a worker is free, and waits
+    release_image.set()
+    assert image.result(timeout=30) == "image" and stats.result(timeout=30) == "stats"
+
+    thumb = pool.submit(THUMBNAIL, job, "thumb", release_thumb)
+    while "thumb" not in started:
+        time.sleep(0.01)
+    urgent = pool.submit(IMAGE, job, "urgent")  # beside the running thumbnail, at once
+    assert urgent.result(timeout=30) == "urgent" and not thumb.done()
+    # a thumbnail waiting for a preview's stats (as one composed from previews does)
+    waiting = pool.submit(THUMBNAIL, lambda: pool.submit(STATS, job, "inner").result(timeout=30))
+    release_thumb.set()
+    assert thumb.result(timeout=30) == "thumb" and waiting.result(timeout=30) == "inner"

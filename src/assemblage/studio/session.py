@@ -14,6 +14,7 @@ import heapq
 import io
 import itertools
 import json
+import math
 import secrets
 import tempfile
 import threading
@@ -82,10 +83,17 @@ IMAGE, STATS, THUMBNAIL = 0, 1, 2
 
 class _ViewPool:
     """Worker threads that take the most urgent job first (`submit(priority, fn, *args)` ->
-    Future); daemon threads, so a studio stopping does not wait for queued previews."""
+    Future); daemon threads, so a studio stopping does not wait for queued previews.
+
+    A job never starts beside a more urgent one: while the last of nine images is being made,
+    the other worker waits instead of measuring stats or composing a thumbnail, which left the
+    last image (assembling and drawing a million objects is CPU work) and the browser showing
+    the nine one core between them on this 2-core machine. A job can wait for a more urgent
+    one, never the other way round (no deadlock)."""
 
     def __init__(self, workers: int, name: str):
         self._queue: list = []
+        self._running: list[int] = []  # priorities of the jobs being run
         self._ready = threading.Condition()
         self._order = itertools.count()
         for k in range(workers):
@@ -98,18 +106,25 @@ class _ViewPool:
             self._ready.notify()
         return future
 
+    def _startable(self) -> bool:
+        return bool(self._queue) and self._queue[0][0] <= min(self._running, default=math.inf)
+
     def _work(self) -> None:
         while True:
             with self._ready:
-                while not self._queue:
-                    self._ready.wait()
-                _, _, future, fn, args = heapq.heappop(self._queue)
-            if not future.set_running_or_notify_cancel():
-                continue
+                self._ready.wait_for(self._startable)
+                priority, _, future, fn, args = heapq.heappop(self._queue)
+                self._running.append(priority)
             try:
-                future.set_result(fn(*args))
-            except BaseException as e:  # noqa: BLE001 (the Future holds it)
-                future.set_exception(e)
+                if future.set_running_or_notify_cancel():
+                    try:
+                        future.set_result(fn(*args))
+                    except BaseException as e:  # noqa: BLE001 (the Future holds it)
+                        future.set_exception(e)
+            finally:
+                with self._ready:
+                    self._running.remove(priority)
+                    self._ready.notify_all()
 
 
 class ViewJob:
