@@ -612,8 +612,9 @@ def test_the_preview_pool_runs_at_the_studios_own_priority(tmp_path):
 
 def test_the_preview_pool_starts_no_job_beside_a_more_urgent_one():
     """While an image is being made the other worker waits rather than measure stats (the last
-    of nine images kept the cores); a more urgent job still starts beside a less urgent one, and
-    a job may wait for a more urgent one without a deadlock."""
+    of nine images kept the cores); a more urgent job still starts beside a less urgent one, a
+    job may wait for a more urgent one without a deadlock, and deferred jobs of one kind run one
+    at a time (the other core is the page's)."""
     from assemblage.studio.session import IMAGE, STATS, THUMBNAIL, _ViewPool
 
     pool = _ViewPool(2, "test-pool")
@@ -640,7 +641,20 @@ def test_the_preview_pool_starts_no_job_beside_a_more_urgent_one():
         time.sleep(0.01)
     urgent = pool.submit(IMAGE, job, "urgent")  # beside the running thumbnail, at once
     assert urgent.result(timeout=30) == "urgent" and not thumb.done()
-    # a thumbnail waiting for a preview's stats (as one composed from previews does)
+    # a thumbnail waiting for a preview's stats (as one composed from previews does) starts
+    # once the other is done (one deferred job of a kind at a time), and its stats beside it
     waiting = pool.submit(THUMBNAIL, lambda: pool.submit(STATS, job, "inner").result(timeout=30))
+    time.sleep(0.3)
+    assert not waiting.done() and started == ["image", "stats", "thumb", "urgent"]
     release_thumb.set()
     assert thumb.result(timeout=30) == "thumb" and waiting.result(timeout=30) == "inner"
+    # stats one at a time: the second waits for the first, a free worker notwithstanding
+    release_stats = threading.Event()
+    first = pool.submit(STATS, job, "first", release_stats)
+    while "first" not in started:
+        time.sleep(0.01)
+    second = pool.submit(STATS, job, "second")
+    time.sleep(0.3)
+    assert "second" not in started
+    release_stats.set()
+    assert first.result(timeout=30) == "first" and second.result(timeout=30) == "second"

@@ -89,7 +89,8 @@ class _ViewPool:
     the other worker waits instead of measuring stats or composing a thumbnail, which left the
     last image (assembling and drawing a million objects is CPU work) and the browser showing
     the nine one core between them on this 2-core machine. A job can wait for a more urgent
-    one, never the other way round (no deadlock)."""
+    one, never the other way round, and deferred jobs (stats, thumbnails) run one of a
+    priority at a time: none of them waits for one of its own priority (no deadlock)."""
 
     def __init__(self, workers: int, name: str):
         self._queue: list = []
@@ -107,7 +108,14 @@ class _ViewPool:
         return future
 
     def _startable(self) -> bool:
-        return bool(self._queue) and self._queue[0][0] <= min(self._running, default=math.inf)
+        if not self._queue:
+            return False
+        head = self._queue[0][0]
+        if head > min(self._running, default=math.inf):
+            return False
+        # deferred work (stats, thumbnails) one job of a kind at a time: the other core stays
+        # with the page and the browser (an undo right after the nine waited for two stats)
+        return head == IMAGE or head not in self._running
 
     def _work(self) -> None:
         while True:
