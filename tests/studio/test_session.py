@@ -560,6 +560,13 @@ def test_a_large_view_shows_a_draft_first_then_the_antialiased_view(tmp_path, mo
     store = Store(tmp_path / "data")
     s = StudioSession.open(store, "draft", settings=StudioSettings(n=32, seed=3, preview=(80, 60)))
     job = s.large_view_job(1)
+    seen = []  # the draft as written (read in the view's thread, before the view is drawn)
+
+    def read_draft(future):
+        with Image.open(future.result()) as im:
+            seen.append((im.format, im.size, np.asarray(im.convert("RGB"))))
+
+    job.draft.add_done_callback(read_draft)
     draft = job.draft.result(timeout=120)
     path, _ = job.done.result(timeout=120)
     assert draft != path and draft.parent == path.parent
@@ -575,6 +582,10 @@ def test_a_large_view_shows_a_draft_first_then_the_antialiased_view(tmp_path, mo
     plain = module.preview_image(s.assemblage(1), module.LARGE_VIEW)
     assert plain.shape == final.shape and not np.array_equal(plain, final)
     assert np.abs(plain.astype(int) - final.astype(int)).mean() < 8
+    # the draft is a JPEG (a tenth of a stored PNG's bytes, quick to write) of that picture
+    ((kind, size, shown),) = seen
+    assert kind == "JPEG" and size == (1280, 960)
+    assert np.abs(plain.astype(int) - shown.astype(int)).mean() < 4
     # a view on disk: its draft is the view itself, at once
     again = s.large_view_job(1)
     assert again.draft.result(timeout=1) == again.image.result(timeout=1) == path
@@ -597,3 +608,53 @@ def test_the_preview_pool_runs_at_the_studios_own_priority(tmp_path):
     seen = pool.submit(0, lambda: os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
     assert seen.result(timeout=30) == own
     store.close()
+
+
+def test_the_preview_pool_starts_no_job_beside_a_more_urgent_one():
+    """While an image is being made the other worker waits rather than measure stats (the last
+    of nine images kept the cores); a more urgent job still starts beside a less urgent one, a
+    job may wait for a more urgent one without a deadlock, and deferred jobs of one kind run one
+    at a time (the other core is the page's)."""
+    from assemblage.studio.session import IMAGE, STATS, THUMBNAIL, _ViewPool
+
+    pool = _ViewPool(2, "test-pool")
+    release_image, release_thumb = threading.Event(), threading.Event()
+    started = []
+
+    def job(name, release=None):
+        started.append(name)
+        if release is not None:
+            assert release.wait(30)
+        return name
+
+    image = pool.submit(IMAGE, job, "image", release_image)
+    while "image" not in started:
+        time.sleep(0.01)
+    stats = pool.submit(STATS, job, "stats")
+    time.sleep(0.3)
+    assert started == ["image"] and not stats.done()  # a worker is free, and waits
+    release_image.set()
+    assert image.result(timeout=30) == "image" and stats.result(timeout=30) == "stats"
+
+    thumb = pool.submit(THUMBNAIL, job, "thumb", release_thumb)
+    while "thumb" not in started:
+        time.sleep(0.01)
+    urgent = pool.submit(IMAGE, job, "urgent")  # beside the running thumbnail, at once
+    assert urgent.result(timeout=30) == "urgent" and not thumb.done()
+    # a thumbnail waiting for a preview's stats (as one composed from previews does) starts
+    # once the other is done (one deferred job of a kind at a time), and its stats beside it
+    waiting = pool.submit(THUMBNAIL, lambda: pool.submit(STATS, job, "inner").result(timeout=30))
+    time.sleep(0.3)
+    assert not waiting.done() and started == ["image", "stats", "thumb", "urgent"]
+    release_thumb.set()
+    assert thumb.result(timeout=30) == "thumb" and waiting.result(timeout=30) == "inner"
+    # stats one at a time: the second waits for the first, a free worker notwithstanding
+    release_stats = threading.Event()
+    first = pool.submit(STATS, job, "first", release_stats)
+    while "first" not in started:
+        time.sleep(0.01)
+    second = pool.submit(STATS, job, "second")
+    time.sleep(0.3)
+    assert "second" not in started
+    release_stats.set()
+    assert first.result(timeout=30) == "first" and second.result(timeout=30) == "second"

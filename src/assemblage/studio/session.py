@@ -14,6 +14,7 @@ import heapq
 import io
 import itertools
 import json
+import math
 import secrets
 import tempfile
 import threading
@@ -58,6 +59,8 @@ BACKGROUNDS = {
 LARGE_VIEW = (1280, 960)
 #: Seconds a large view's draft (drawn without antialiasing, shown first) is kept on disk.
 DRAFT_KEPT = 30.0
+#: JPEG quality of a large view's draft (it is replaced on the page by the lossless PNG).
+DRAFT_QUALITY = 90
 #: Slices of a studio render when the person leaves it automatic: enough for progress to move.
 AUTO_SLICES = 8
 #: Largest pool of candidates a person may ask the Breeder for.
@@ -80,10 +83,18 @@ IMAGE, STATS, THUMBNAIL = 0, 1, 2
 
 class _ViewPool:
     """Worker threads that take the most urgent job first (`submit(priority, fn, *args)` ->
-    Future); daemon threads, so a studio stopping does not wait for queued previews."""
+    Future); daemon threads, so a studio stopping does not wait for queued previews.
+
+    A job never starts beside a more urgent one: while the last of nine images is being made,
+    the other worker waits instead of measuring stats or composing a thumbnail, which left the
+    last image (assembling and drawing a million objects is CPU work) and the browser showing
+    the nine one core between them on this 2-core machine. A job can wait for a more urgent
+    one, never the other way round, and deferred jobs (stats, thumbnails) run one of a
+    priority at a time: none of them waits for one of its own priority (no deadlock)."""
 
     def __init__(self, workers: int, name: str):
         self._queue: list = []
+        self._running: list[int] = []  # priorities of the jobs being run
         self._ready = threading.Condition()
         self._order = itertools.count()
         for k in range(workers):
@@ -96,22 +107,36 @@ class _ViewPool:
             self._ready.notify()
         return future
 
+    def _startable(self) -> bool:
+        if not self._queue:
+            return False
+        head = self._queue[0][0]
+        if head > min(self._running, default=math.inf):
+            return False
+        # deferred work (stats, thumbnails) one job of a kind at a time: the other core stays
+        # with the page and the browser (an undo right after the nine waited for two stats)
+        return head == IMAGE or head not in self._running
+
     def _work(self) -> None:
         while True:
             with self._ready:
-                while not self._queue:
-                    self._ready.wait()
-                _, _, future, fn, args = heapq.heappop(self._queue)
-            if not future.set_running_or_notify_cancel():
-                continue
+                self._ready.wait_for(self._startable)
+                priority, _, future, fn, args = heapq.heappop(self._queue)
+                self._running.append(priority)
             try:
-                future.set_result(fn(*args))
-            except BaseException as e:  # noqa: BLE001 (the Future holds it)
-                future.set_exception(e)
+                if future.set_running_or_notify_cancel():
+                    try:
+                        future.set_result(fn(*args))
+                    except BaseException as e:  # noqa: BLE001 (the Future holds it)
+                        future.set_exception(e)
+            finally:
+                with self._ready:
+                    self._running.remove(priority)
+                    self._ready.notify_all()
 
 
 class ViewJob:
-    """A view (preview or large view) being made: `draft` resolves to the path of a first PNG
+    """A view (preview or large view) being made: `draft` resolves to the path of a first image
     of it as soon as one is written (a large view is drawn without antialiasing first, in about
     half the time; other views' draft is their image), `image` to its PNG's path as soon as the
     file is written, `done` to (path, stats) once its stats (count, coverage) are measured; all
@@ -1177,11 +1202,11 @@ class StudioSession:
             draft = None
             if large and msaa and background != "source":  # ("source" draws without MSAA)
                 # antialiasing doubles a large view's draw: the person sees it without first
-                draft = png.with_name(f"{png.stem}-draft.png")
+                draft = png.with_name(f"{png.stem}-draft.jpg")
                 with span("draw", index=index, size=size[0], count=a.count, msaa=0):
                     image = preview_image(a, size, background=background, model=model)
-                with span("png", index=index, size=size[0], draft=1):
-                    write_atomic(draft, _png_bytes(image, level=0))
+                with span("jpeg", index=index, size=size[0], draft=1):
+                    write_atomic(draft, _jpeg_bytes(image))
                 job.draft.set_result(draft)
             with span("draw", index=index, size=size[0], count=a.count, msaa=msaa):
                 image = preview_image(a, size, background=background, msaa=msaa, model=model)
@@ -1768,6 +1793,14 @@ def _png_bytes(image: np.ndarray, *, fast: bool = False, level: int | None = Non
     buffer = io.BytesIO()
     level = (1 if fast else 6) if level is None else int(level)
     Image.fromarray(image).save(buffer, format="PNG", compress_level=level)
+    return buffer.getvalue()
+
+
+def _jpeg_bytes(image: np.ndarray, quality: int = DRAFT_QUALITY) -> bytes:
+    """JPEG bytes of an (H, W, 3) uint8 image (a large view's draft: 1280×960 in ~10 ms and
+    ~0.35 MB, where a stored PNG took 0.15–0.25 s and 3.7 MB for the browser to fetch)."""
+    buffer = io.BytesIO()
+    Image.fromarray(image).save(buffer, format="JPEG", quality=int(quality))
     return buffer.getvalue()
 
 
