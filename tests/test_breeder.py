@@ -489,18 +489,20 @@ def test_screening_maps_reused_for_inherited_chromosomes(canvas):
         assert np.array_equal(maps[c], want[c]) and not maps[c].flags.writeable
 
 
+def screened(raster, score):
+    """A screened candidate of the raster, 500 objects of one kind, the model's score `score`."""
+    from assemblage.breeder import Screened
+
+    c = Screened(None, float(raster.mean()), 500, raster, None, np.eye(8)[0])
+    c.set_features(np.array([score]))
+    return c
+
+
 def test_suggestions_are_not_the_kept_one_in_other_speckles(canvas):
     """The model's favourites are spread by how they look: the kept one's density in other
     speckles (many differing cells, the same look) counts as close; another shape does not."""
-    from assemblage.breeder import Screened
-
     rng = np.random.default_rng(12)
     cells = 64 * 64
-
-    def screened(raster, score):
-        c = Screened(None, float(raster.mean()), 500, raster, None, np.eye(8)[0])
-        c.set_features(np.array([score]))
-        return c
 
     def speckles():
         return rng.random(cells) < 0.8
@@ -584,15 +586,8 @@ def test_suggestions_are_only_ones_the_model_prefers_to_the_kept(canvas):
     """A suggestion is a candidate the model expects to please more than the kept one: one it
     likes less never takes a suggested slot, however far from the shown ones it lies (it may
     still come in an exploration slot)."""
-    from assemblage.breeder import Screened
-
     rng = np.random.default_rng(8)
     cells = 64 * 64
-
-    def screened(raster, score):
-        c = Screened(None, float(raster.mean()), 500, raster, None, np.eye(8)[0])
-        c.set_features(np.array([score]))
-        return c
 
     top = np.zeros((64, 64), bool)
     top[:32] = True
