@@ -1,0 +1,114 @@
+"""Compiled loops for the hot paths of large assemblies (numba), loaded on first use.
+
+NumPy runs every array pass through memory; at a million objects the sampling, colour and
+coverage passes are near NumPy's floor. The kernels here do the same arithmetic in one loop over
+the points, with the same float32 operations in the same order, so their results are bit for bit
+those of the NumPy paths they replace (the tests compare both on random inputs).
+
+Importing numba and loading the first cached kernel costs a process about a second here, so a
+kernel runs only on arrays of at least `JIT_MIN` elements (a call below that stays in NumPy and
+never imports numba), and never where numba is missing. `ASSEMBLAGE_JIT=off` turns the kernels off
+for a process, `ASSEMBLAGE_JIT=on` uses them at any size (the tests use `forced`).
+
+    from assemblage import jit
+
+    @jit.kernel
+    def _scale(x, factor, out):  # plain Python on arrays and scalars: numba's nopython subset
+        for i in range(x.shape[0]):
+            out[i] = x[i] * factor
+
+    if jit.wanted(x.size):
+        _scale(x, np.float32(2), out)  # compiled (cached on disk) at its first call
+    else:
+        np.multiply(x, np.float32(2), out=out)
+
+In a kernel, write float32 constants as `np.float32(...)` module globals: a Python float literal
+makes numba compute in float64, and the result would differ from NumPy's float32 pass.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import os
+import threading
+
+__all__ = ["JIT_MIN", "available", "forced", "kernel", "wanted"]
+
+#: Smallest array (elements) that a kernel takes; below it NumPy's passes are as fast.
+JIT_MIN = 1 << 16
+
+_lock = threading.Lock()
+_available: bool | None = None
+_forced: bool | None = None  # set by `forced`; else the environment decides
+
+
+def _setting() -> str:
+    return os.environ.get("ASSEMBLAGE_JIT", "auto").strip().lower()
+
+
+def available() -> bool:
+    """Whether numba can be imported here (imports it at the first call)."""
+    global _available
+    if _available is None:
+        with _lock:
+            if _available is None:
+                try:
+                    import numba  # noqa: F401
+                except Exception:  # missing, or broken against this NumPy: the NumPy paths
+                    _available = False
+                else:
+                    _available = True
+    return _available
+
+
+def wanted(size: int) -> bool:
+    """Whether an array pass over `size` elements should use a kernel."""
+    mode = _forced if _forced is not None else _mode()
+    if mode is False:
+        return False
+    if mode is None and size < JIT_MIN:
+        return False
+    return available()
+
+
+def _mode() -> bool | None:
+    setting = _setting()
+    if setting in ("0", "off", "no", "false"):
+        return False
+    if setting in ("1", "on", "yes", "true"):
+        return True
+    return None
+
+
+@contextlib.contextmanager
+def forced(on: bool):
+    """Within the block, kernels run at every size (True) or never (False): for tests."""
+    global _forced
+    before, _forced = _forced, bool(on)
+    try:
+        yield
+    finally:
+        _forced = before
+
+
+def kernel(fn):
+    """Decorate a loop function as a kernel: compiled by numba (nopython, no GIL, cached on disk,
+    NumPy's error model, no bounds checks) at its first call, which must come after `wanted`."""
+    compiled = None
+
+    @functools.wraps(fn)
+    def call(*args):
+        nonlocal compiled
+        if compiled is None:
+            with _lock:
+                if compiled is None:
+                    import numba
+
+                    compiled = numba.njit(
+                        cache=True, nogil=True, error_model="numpy", boundscheck=False
+                    )(fn)
+        return compiled(*args)
+
+    call.py_func = fn
+    return call
