@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from assemblage import jit
 from assemblage.canvas.base import CanvasInfo
 from assemblage.errors import InputError
 from assemblage.fileio import write_atomic
@@ -224,14 +225,20 @@ def assemble(
         u, v, s, t, r = u[valid], v[valid], s[valid], t[valid], r[valid]
     cell = canvas.unit / n
     k = len(library)
-    kind = np.minimum((t * np.float32(k)).astype(np.int32), k - 1)
     colour = placed["colour"]
     fixed = library.colours()
-    has_fixed = ~np.isnan(fixed[:, 0])
-    if has_fixed.any():
-        use = has_fixed[kind]
-        colour[use] = fixed[kind[use]]
-    missing = np.isnan(colour[:, 0])  # a canvas without colour there (a bare mesh)
+    per_object = _per_object(u, v, s, t, r, k, fixed, np.float32(size_max * cell), colour)
+    if per_object is None:
+        kind = np.minimum((t * np.float32(k)).astype(np.int32), k - 1)
+        has_fixed = ~np.isnan(fixed[:, 0])
+        if has_fixed.any():
+            use = has_fixed[kind]
+            colour[use] = fixed[kind[use]]
+        missing = np.isnan(colour[:, 0])  # a canvas without colour there (a bare mesh)
+        angle, scale = np.float32(2 * np.pi) * r, s * np.float32(size_max * cell)
+        uv = np.stack([u, v], axis=1)
+    else:
+        kind, angle, scale, uv, missing = per_object
     if missing.all():  # a mesh without any colour: every object its kind's
         colour = np.take(kind_palette(k), kind, axis=0)
     elif missing.any():
@@ -241,10 +248,10 @@ def assemble(
         position=placed["position"],
         normal=placed["normal"],
         tangent=placed["tangent"],
-        angle=(np.float32(2 * np.pi) * r),
-        scale=s * np.float32(size_max * cell),
+        angle=angle,
+        scale=scale,
         colour=colour,
-        uv=np.stack([u, v], axis=1),
+        uv=uv,
         library=library,
         meta={"n": n, "size_max_cells": size_max, "genome": getattr(genome, "id", None)},
         canvas=canvas.info,
@@ -252,6 +259,54 @@ def assemble(
     if coverage:
         a.coverage = float(canvas.coverage(a))
     return a
+
+
+_TWO_PI, _MINUS_ONE, _INT32_END = np.float32(2 * np.pi), np.float32(-1), np.float32(2**31)
+
+
+def _per_object(u, v, s, t, r, k: int, fixed, size, colour):
+    """`assemble`'s per-object arrays by one kernel (see `_finish`): (kind, angle, scale, uv,
+    missing), with the library's fixed colours written into `colour`; None where the kernels
+    are not wanted or a kind would fall outside the library (NumPy's path reports it)."""
+    count = len(s)
+    if not jit.wanted(count) or colour.shape != (count, 3) or colour.dtype != np.float32:
+        return None
+    kind = np.empty(count, np.int32)
+    angle, scale = np.empty(count, np.float32), np.empty(count, np.float32)
+    uv, missing = np.empty((count, 2), np.float32), np.empty(count, bool)
+    fixed = np.ascontiguousarray(fixed, dtype=np.float32).reshape(-1, 3)
+    arrays = (np.asarray(x, dtype=np.float32) for x in (u, v, s, t, r))
+    if not _finish(*arrays, k, fixed, size, colour, kind, angle, scale, uv, missing):
+        return None
+    return kind, angle, scale, uv, missing
+
+
+@jit.kernel
+def _finish(u, v, s, t, r, k, fixed, size, colour, kind, angle, scale, uv, missing):
+    """One loop over the objects: kind = min(⌊t·K⌋, K − 1), the kind's fixed colour (where the
+    library has one) over `colour`, angle = 2π·r, scale = s·size, uv = (u, v), and whether the
+    colour is missing (NaN): the float32 operations of `assemble`'s NumPy path. False (the
+    arrays not to be used) where t·K is NaN or outside (−1, 2³¹) or the library is empty:
+    NumPy's path decides there."""
+    count_k = np.float32(k)
+    for i in range(s.shape[0]):
+        x = t[i] * count_k
+        if not (x > _MINUS_ONE and x < _INT32_END):  # NaN too: NumPy's cast is not defined
+            return False
+        at = min(np.int32(x), k - 1)
+        if at < 0:
+            return False
+        kind[i] = at
+        if fixed[at, 0] == fixed[at, 0]:  # not NaN: the library's colour
+            colour[i, 0] = fixed[at, 0]
+            colour[i, 1] = fixed[at, 1]
+            colour[i, 2] = fixed[at, 2]
+        missing[i] = colour[i, 0] != colour[i, 0]
+        angle[i] = _TWO_PI * r[i]
+        scale[i] = s[i] * size
+        uv[i, 0] = u[i]
+        uv[i, 1] = v[i]
+    return True
 
 
 #: Colours of the per-kind palette (used where neither the library nor the canvas has a colour).

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from assemblage import jit
+
 #: World box of the canvas rectangle when an assemblage records none: ((x0, y0), (x1, y1)).
 DEFAULT_RECTANGLE = ((-0.5, -0.5), (0.5, 0.5))
 #: Most cells one call of the cell test tests (its temporaries: a few bytes per cell each).
@@ -44,10 +46,7 @@ def rasterise(
     mask : (H, W) bool — cells whose centre lies in some footprint.
     painted : (H, W, 3) float32, or None without `colour`.
     """
-    (x0, y0), (x1, y1) = ((float(p[0]), float(p[1])) for p in rectangle)
-    w, h = max(x1 - x0, 1e-9), max(y1 - y0, 1e-9)
-    cell = max(w, h) / resolution
-    cols, rows = max(1, int(round(w / cell))), max(1, int(round(h / cell)))
+    x0, y1, cell, rows, cols = _raster_grid(rectangle, resolution)
     # One cell of border all round: cells outside the rectangle are clipped into it, then cut off.
     width = cols + 2
     mask = np.zeros((rows + 2) * width, dtype=bool)
@@ -60,6 +59,52 @@ def rasterise(
     return mask, np.ascontiguousarray(painted.reshape(rows + 2, width, 3)[1:-1, 1:-1])
 
 
+def _raster_grid(rectangle, resolution: int) -> tuple[float, float, float, int, int]:
+    """(x0, y1, cell, rows, cols) of `rasterise`'s raster over a rectangle: its left and top
+    edges, the side of a cell, and its size in cells."""
+    (x0, y0), (x1, y1) = ((float(p[0]), float(p[1])) for p in rectangle)
+    w, h = max(x1 - x0, 1e-9), max(y1 - y0, 1e-9)
+    cell = max(w, h) / resolution
+    cols, rows = max(1, int(round(w / cell))), max(1, int(round(h / cell)))
+    return x0, y1, cell, rows, cols
+
+
+def _kinds_raster(a, resolution: int) -> np.ndarray | None:
+    """`footprint_raster(a, resolution, colours=False)`'s mask by a kernel that reads each
+    object's half sizes and roundness from its kind and scale (`footprints`, the same float32
+    products) as it draws; None where the kernel leaves the drawing to the NumPy path."""
+    x0, y1, cell, rows, cols = _raster_grid(canvas_rectangle(a), resolution)
+    width = cols + 2
+    mask = np.zeros((rows + 2) * width, dtype=bool)
+    prints = np.array([o.footprint for o in a.library], dtype=np.float32).reshape(-1, 3)
+    angle = np.asarray(a.angle, dtype=np.float32)
+    none = np.zeros((0, 3), np.float32)
+    drawn = _draw_kernel(
+        np.asarray(a.position[:, :2], dtype=np.float32),
+        none[:, :2],
+        np.asarray(a.kind, dtype=np.int32),
+        np.asarray(a.scale, dtype=np.float32),
+        prints,
+        np.zeros(0, bool),
+        np.cos(angle),
+        np.sin(angle),
+        x0,
+        y1,
+        cell,
+        _WIDE_CENTRES,
+        rows,
+        cols,
+        mask,
+        none,
+        none,
+        False,
+        True,
+    )
+    if not drawn:
+        return None
+    return np.ascontiguousarray(mask.reshape(rows + 2, width)[1:-1, 1:-1])
+
+
 def _draw(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted, colour, chunk):
     """Mark (and paint) the bordered raster's cells of each footprint; see `rasterise`.
 
@@ -70,6 +115,28 @@ def _draw(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted, colo
     xy = np.asarray(xy, dtype=np.float32)
     angle = np.asarray(angle, dtype=np.float32)
     round_ = np.asarray(round_, dtype=bool)
+    if jit.wanted(len(xy)) and _draw_kernel(
+        xy,
+        np.asarray(half, dtype=np.float32),  # as `_draw_part` divides them: in float32
+        np.zeros(0, np.int32),
+        np.zeros(0, np.float32),
+        np.zeros((0, 3), np.float32),
+        round_,
+        np.cos(angle),  # NumPy's float32 cos and sin (a kernel's own would round otherwise)
+        np.sin(angle),
+        float(x0),
+        float(y1),
+        float(cell),
+        _WIDE_CENTRES,
+        rows,
+        cols,
+        mask,
+        np.zeros((0, 3), np.float32) if painted is None else painted,
+        np.zeros((0, 3), np.float32) if colour is None else np.asarray(colour, np.float32),
+        painted is not None,
+        False,
+    ):
+        return
     for start in range(0, len(xy), chunk):
         part = slice(start, start + chunk)
         _draw_part(
@@ -268,6 +335,125 @@ def _mark_one(gx, gy, x0, y0, hx, hy, cos, sin, round_: bool, rows, cols, mask):
     mask[flat[inside]] = True
 
 
+#: Whether NumPy computes a float32 array minus a float64 scalar in float64 (NumPy 2) or in
+#: float32 (NumPy 1's value-based casting): how `_draw_part` computes the centres.
+_WIDE_CENTRES = np.subtract(np.ones(1, np.float32), np.float64(0.5)).dtype == np.float64
+_ZERO, _HALF, _ONE, _TWO = np.float32(0), np.float32(0.5), np.float32(1), np.float32(2)
+_MARGIN = np.float32(1e-3)
+#: Largest centre (raster cells) a kernel takes: beyond it the cell offsets would not be exact
+#: small integers, and the NumPy path decides.
+_FAR = np.float32(1 << 22)
+
+
+@jit.kernel
+def _draw_kernel(
+    xy,
+    half,
+    kind,
+    scale,
+    prints,
+    round_,
+    cos,
+    sin,
+    x0,
+    y1,
+    cell,
+    wide,
+    rows,
+    cols,
+    mask,
+    painted,
+    colour,
+    paint,
+    by_kind,
+):
+    """`_draw` in one loop over the footprints, in their order: each footprint's box from its
+    coordinates, cut to the raster, then the test of each of its cells — the float32 operations
+    of `_draw_part` and `_mark` on the same values, so the same cells marked (painted, later
+    footprints over earlier ones). With `by_kind` the half sizes and roundness are those of
+    `footprints`: the (K, 3) `prints` of each object's kind, times its scale (`half` and
+    `round_` unused). False where a centre lies beyond `_FAR` or a kind is not in `prints`
+    (the NumPy path then draws them all: marks the kernel made are marks it makes too)."""
+    x0_32, y1_32, cell32 = np.float32(x0), np.float32(y1), np.float32(cell)
+    fcols, frows = np.float32(cols), np.float32(rows)
+    width = cols + 2
+    for i in range(xy.shape[0]):
+        if by_kind:
+            at = kind[i]
+            if not 0 <= at < prints.shape[0]:
+                return False
+            hx = prints[at, 0] * scale[i] / cell32
+            hy = prints[at, 1] * scale[i] / cell32
+            hit = prints[at, 2] > _ZERO
+        else:
+            hx = half[i, 0] / cell32
+            hy = half[i, 1] / cell32
+            hit = round_[i]
+        if wide:
+            px = np.float32((np.float64(xy[i, 0]) - x0) / cell)
+            py = np.float32((y1 - np.float64(xy[i, 1])) / cell)
+        else:
+            px = (xy[i, 0] - x0_32) / cell32
+            py = (y1_32 - xy[i, 1]) / cell32
+        c, s = cos[i], sin[i]
+        ac, as_ = abs(c), abs(s)
+        ex = ac * hx + as_ * hy + _MARGIN
+        ey = as_ * hx + ac * hy + _MARGIN
+        first_x = np.ceil(px - ex - _HALF)
+        first_y = np.ceil(py - ey - _HALF)
+        if not (first_x + _HALF <= px + ex and first_y + _HALF <= py + ey):
+            continue  # no cell centre in its box (NaN too)
+        span_x = np.floor(_TWO * ex) + _ONE
+        span_y = np.floor(_TWO * ey) + _ONE
+        last_x = first_x + span_x
+        last_y = first_y + span_y
+        if not (first_x >= _ZERO and last_x <= fcols and first_y >= _ZERO and last_y <= frows):
+            if last_x > fcols:  # np.minimum / np.maximum, NaN kept
+                last_x = fcols
+            if last_y > frows:
+                last_y = frows
+            if first_x < _ZERO:
+                first_x = _ZERO
+            if first_y < _ZERO:
+                first_y = _ZERO
+            span_x = last_x - first_x
+            span_y = last_y - first_y
+            if not (span_x > _ZERO and span_y > _ZERO):
+                continue
+        if not (abs(px) < _FAR and abs(py) < _FAR):
+            return False
+        fx, fy = np.floor(px), np.floor(py)
+        rx0 = np.int32(first_x - fx)
+        ry0 = np.int32(first_y - fy)
+        ix, iy = np.int32(fx), np.int32(fy)
+        off_x = fx - px + _HALF
+        off_y = py - fy - _HALF
+        for oy in range(np.int64(span_y)):
+            ry = np.int32(oy) + ry0
+            dy = off_y - np.float32(ry)  # world y is up
+            cdy, sdy = c * dy, s * dy
+            row = (min(max(ry + iy, -1), rows) + 1) * width
+            for ox in range(np.int64(span_x)):
+                rx = np.int32(ox) + rx0
+                at = row + min(max(rx + ix, -1), cols) + 1
+                if mask[at] and not paint:
+                    continue  # marked already: testing it again could only mark it again
+                dx = np.float32(rx) + off_x
+                lx = abs(c * dx + sdy) / hx
+                ly = abs(cdy - s * dx) / hy
+                if hit:
+                    inside = lx * lx + ly * ly <= _ONE
+                else:
+                    inside = lx <= _ONE and ly <= _ONE
+                if inside:
+                    mask[at] = True
+                    if paint:
+                        painted[at, 0] = colour[i, 0]
+                        painted[at, 1] = colour[i, 1]
+                        painted[at, 2] = colour[i, 2]
+    return True
+
+
 def footprints(a) -> tuple[np.ndarray, np.ndarray]:
     """Half sizes (k, 2) float32 and roundness (k,) bool of an assemblage's objects."""
     prints = np.array([o.footprint for o in a.library], dtype=np.float32).reshape(-1, 3)
@@ -302,6 +488,10 @@ def footprint_raster(a, resolution: int, *, colours: bool, chunk: int = 65536):
     footprint. Returns (mask (H, W) bool, colour (H, W, 3) float32 or None); with colours, larger
     objects are drawn first so small ones stay visible.
     """
+    if not colours and jit.wanted(len(a)):
+        mask = _kinds_raster(a, resolution)
+        if mask is not None:
+            return mask, None
     half, round_ = footprints(a)
     xy, angle = a.position[:, :2], a.angle
     colour = None

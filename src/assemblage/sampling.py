@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from assemblage import jit
+
 #: Points sampled at a time (their temporaries stay in a core's cache: 32k float32 = 128 KB).
 CHUNK = 32768
 
@@ -61,6 +63,10 @@ class Bilinear:
                 )
             flats.append(values.reshape(-1).astype(np.float32, copy=False))
         outs = [np.empty(self.u.size, np.float32) for _ in flats]
+        if flats and jit.wanted(self.u.size):
+            flats = tuple(np.ascontiguousarray(flat) for flat in flats)
+            if _sample_kernel(*self.shape, self.u, self.v, flats, tuple(outs)):
+                return [out.reshape(self.out_shape) for out in outs]
         for part, i00, tx, ty, dx, dy in self._chunks():
             i01, i10 = i00 + dx, i00 + dy
             i11 = i10 + dx
@@ -99,6 +105,10 @@ class Bilinear:
         if cells != h * w:
             raise ValueError(f"corner table of {cells} cells does not match {self.shape}")
         out = np.empty((self.u.size, channels), np.float32)
+        if jit.wanted(self.u.size) and _table_kernel(
+            h, w, self.u, self.v, np.ascontiguousarray(table, dtype=np.float32), out
+        ):
+            return out.reshape(*self.out_shape, channels)
         for part, i00, tx, ty, _, _ in self._chunks():
             for ch in range(channels):
                 corners = np.take(table[ch], i00, axis=0)  # (chunk, 4)
@@ -139,6 +149,69 @@ def lerp(a, b, c, d, tx, ty):
     bottom *= ty
     bottom += top
     return bottom
+
+
+# -- kernels (see `assemblage.jit`): the arithmetic of `corner_weights` and `lerp` point by point
+
+_ZERO, _HALF = np.float32(0), np.float32(0.5)
+
+
+@jit.kernel
+def _sample_kernel(h, w, u, v, flats, outs):
+    """`Bilinear.sample` of the (H·W,) float32 `flats` into `outs`, one loop over the points;
+    False (nothing to trust in `outs`) where a point is NaN, which the NumPy path reports."""
+    fw, fh = np.float32(w), np.float32(h)
+    right, down = np.float32(w - 1), np.float32(h - 1)
+    last_x, last_y = max(w - 2, 0), max(h - 2, 0)
+    dx = 1 if w > 1 else 0
+    dy = w if h > 1 else 0
+    for i in range(u.shape[0]):
+        fx = u[i] * fw - _HALF
+        fy = v[i] * fh - _HALF
+        if fx != fx or fy != fy:
+            return False
+        fx = min(max(fx, _ZERO), right)
+        fy = min(max(fy, _ZERO), down)
+        x0 = min(np.int32(fx), last_x)
+        y0 = min(np.int32(fy), last_y)
+        tx = fx - np.float32(x0)
+        ty = fy - np.float32(y0)
+        i00 = y0 * w + x0
+        i10 = i00 + dy
+        for k in range(len(flats)):
+            flat = flats[k]
+            a, b, c, d = flat[i00], flat[i00 + dx], flat[i10], flat[i10 + dx]
+            top = (b - a) * tx + a
+            bottom = (d - c) * tx + c
+            outs[k][i] = (bottom - top) * ty + top
+    return True
+
+
+@jit.kernel
+def _table_kernel(h, w, u, v, table, out):
+    """`Bilinear.from_table` of a (C, H·W, 4) float32 table into (k, C) `out`, one loop over the
+    points; False where a point is NaN (see `_sample_kernel`)."""
+    fw, fh = np.float32(w), np.float32(h)
+    right, down = np.float32(w - 1), np.float32(h - 1)
+    last_x, last_y = max(w - 2, 0), max(h - 2, 0)
+    for i in range(u.shape[0]):
+        fx = u[i] * fw - _HALF
+        fy = v[i] * fh - _HALF
+        if fx != fx or fy != fy:
+            return False
+        fx = min(max(fx, _ZERO), right)
+        fy = min(max(fy, _ZERO), down)
+        x0 = min(np.int32(fx), last_x)
+        y0 = min(np.int32(fy), last_y)
+        tx = fx - np.float32(x0)
+        ty = fy - np.float32(y0)
+        i00 = y0 * w + x0
+        for ch in range(table.shape[0]):
+            a, b, c, d = table[ch, i00, 0], table[ch, i00, 1], table[ch, i00, 2], table[ch, i00, 3]
+            top = (b - a) * tx + a
+            bottom = (d - c) * tx + c
+            out[i, ch] = (bottom - top) * ty + top
+    return True
 
 
 def corner_table(values: np.ndarray) -> np.ndarray:

@@ -12,6 +12,7 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 from scipy import ndimage
 
+from assemblage import jit
 from assemblage.canvas.base import CanvasInfo, FeatureMaps
 from assemblage.errors import InputError
 from assemblage.footprint import planar_coverage
@@ -177,15 +178,27 @@ class ImageCanvas:
         w, h = self.extent
         k = u.size
         position = np.empty((k, 3), dtype=np.float32)
+        if jit.wanted(k):  # one loop writes the four (k, 3) arrays
+            normal, tangent = np.empty((k, 3), np.float32), np.empty((k, 3), np.float32)
+            colour = np.empty((k, 3), np.float32)
+            rgb = self.rgb.reshape(-1, 3)
+            if _place_kernel(
+                u, v, *self.rgb.shape[:2], rgb, w, h, position, normal, tangent, colour
+            ):
+                return {
+                    "position": position,
+                    "normal": normal,
+                    "tangent": tangent,
+                    "colour": colour,
+                    "valid": np.ones(k, dtype=bool),
+                }
         np.multiply(u - 0.5, w, out=position[:, 0])
         np.multiply(0.5 - v, h, out=position[:, 1])
         position[:, 2] = 0.0
-        normal = _rows((0.0, 0.0, 1.0), k)
-        tangent = _rows((1.0, 0.0, 0.0), k)
         return {
             "position": position,
-            "normal": normal,
-            "tangent": tangent,
+            "normal": _rows((0.0, 0.0, 1.0), k),
+            "tangent": _rows((1.0, 0.0, 0.0), k),
             "colour": self.colour(u, v),
             "valid": np.ones(k, dtype=bool),
         }
@@ -302,6 +315,51 @@ def _to_float_rgb(im: Image.Image) -> tuple[np.ndarray, np.ndarray]:
     rgb = np.asarray(im, dtype=np.float32) / 255.0
     lum = np.asarray(im.convert("L"), dtype=np.float32) / 255.0
     return rgb, lum
+
+
+_ZERO, _HALF, _ONE = np.float32(0), np.float32(0.5), np.float32(1)
+
+
+@jit.kernel
+def _place_kernel(u, v, rows, cols, rgb, w, h, position, normal, tangent, colour):
+    """`ImageCanvas.place` in one loop over the points: position ((u − 0.5)·w, (0.5 − v)·h, 0),
+    normal +z, tangent +x, and the colour sampled bilinearly from the (rows·cols, 3) pixels —
+    the float32 operations of the NumPy path (`corner_weights`, `lerp`; a corner table holds
+    the same four pixels). False where a point is NaN (the NumPy path reports it)."""
+    fw, fh = np.float32(w), np.float32(h)
+    fcols, frows = np.float32(cols), np.float32(rows)
+    right, down = np.float32(cols - 1), np.float32(rows - 1)
+    last_x, last_y = max(cols - 2, 0), max(rows - 2, 0)
+    dx = 1 if cols > 1 else 0
+    dy = cols if rows > 1 else 0
+    for i in range(u.shape[0]):
+        fx = u[i] * fcols - _HALF
+        fy = v[i] * frows - _HALF
+        if fx != fx or fy != fy:
+            return False
+        position[i, 0] = (u[i] - _HALF) * fw
+        position[i, 1] = (_HALF - v[i]) * fh
+        position[i, 2] = _ZERO
+        normal[i, 0] = _ZERO
+        normal[i, 1] = _ZERO
+        normal[i, 2] = _ONE
+        tangent[i, 0] = _ONE
+        tangent[i, 1] = _ZERO
+        tangent[i, 2] = _ZERO
+        fx = min(max(fx, _ZERO), right)
+        fy = min(max(fy, _ZERO), down)
+        x0 = min(np.int32(fx), last_x)
+        y0 = min(np.int32(fy), last_y)
+        tx = fx - np.float32(x0)
+        ty = fy - np.float32(y0)
+        i00 = y0 * cols + x0
+        i10 = i00 + dy
+        for ch in range(3):
+            a, b, c, d = rgb[i00, ch], rgb[i00 + dx, ch], rgb[i10, ch], rgb[i10 + dx, ch]
+            top = (b - a) * tx + a
+            bottom = (d - c) * tx + c
+            colour[i, ch] = (bottom - top) * ty + top
+    return True
 
 
 def _rows(row, k: int) -> np.ndarray:

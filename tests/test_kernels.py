@@ -1,0 +1,183 @@
+"""The compiled kernels of large assemblies give bit for bit what the NumPy paths give: sampling
+(`Bilinear.sample`, `from_table`), the image canvas' placement and the footprint raster, each
+compared with `jit.forced(True)` against `jit.forced(False)` on random and edge-case inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from assemblage import Genome, ImageCanvas, jit
+from assemblage.assemble import ARRAYS, assemble
+from assemblage.footprint import rasterise
+from assemblage.library import ObjectLibrary
+from assemblage.sampling import Bilinear, corner_table
+
+pytestmark = pytest.mark.skipif(not jit.available(), reason="numba is not installed")
+
+
+def both(fn):
+    """fn() with the kernels (at every size) and without: (kernel's, NumPy's)."""
+    with jit.forced(True):
+        got = fn()
+    with jit.forced(False):
+        want = fn()
+    return got, want
+
+
+def points(rng, count, spread=1.4):
+    """Canvas points, some beyond the square and on its corners and cell centres."""
+    u = rng.random(count, dtype=np.float32) * np.float32(spread) - np.float32((spread - 1) / 2)
+    v = rng.random(count, dtype=np.float32) * np.float32(spread) - np.float32((spread - 1) / 2)
+    edge = np.array([0, 1, 0, 1, 0.5, -0.0, np.inf, -np.inf], np.float32)
+    if count >= len(edge):
+        u[: len(edge)], v[: len(edge)] = edge, edge[::-1]
+    return u, v
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 7), (6, 1), (2, 2), (37, 52), (256, 256)])
+@pytest.mark.parametrize("count", [0, 1, 9, 5000])
+def test_sampling_kernels_are_bit_identical(shape, count):
+    rng = np.random.default_rng(count + sum(shape))
+    u, v = points(rng, count)
+    maps = [rng.random(shape, dtype=np.float32) for _ in range(3)]
+    maps[1] = maps[1].astype(np.float64)  # converted to float32 first, as NumPy's path does
+    maps[2] = np.asfortranarray(maps[2])  # not C-contiguous
+    table = corner_table(rng.random((*shape, 3), dtype=np.float32))
+
+    def sample():
+        at = Bilinear(shape, u, v)
+        return [*at.sample(*maps), *at.sample(maps[0]), at.from_table(table)]
+
+    for got, want in zip(*both(sample), strict=True):
+        assert got.shape == want.shape and got.dtype == want.dtype == np.float32
+        np.testing.assert_array_equal(got, want)
+
+
+def test_sampling_kernels_take_strided_points_and_keep_their_shape():
+    rng = np.random.default_rng(3)
+    uv = rng.random((4000, 2), dtype=np.float32)
+    maps = [rng.random((40, 30), dtype=np.float32)]
+    table = corner_table(rng.random((40, 30, 3), dtype=np.float32))
+    for u, v in ((uv[:, 0], uv[:, 1]), (uv[::2, 0].reshape(40, 50), uv[::2, 1].reshape(40, 50))):
+        got, want = both(lambda u=u, v=v: [*Bilinear((40, 30), u, v).sample(*maps)])
+        np.testing.assert_array_equal(got[0], want[0])
+        assert got[0].shape == np.shape(u)
+        got, want = both(lambda u=u, v=v: Bilinear((40, 30), u, v).from_table(table))
+        np.testing.assert_array_equal(got, want)
+
+
+def test_sampling_a_nan_point_fails_as_numpy_does():
+    u = np.array([0.5, np.nan, 0.2], np.float32)
+    v = np.array([0.5, 0.5, 0.2], np.float32)
+    values = np.ones((8, 8), np.float32)
+    errors = []
+    for on in (True, False):
+        with jit.forced(on):
+            try:
+                Bilinear((8, 8), u, v).sample(values)
+            except Exception as e:  # whatever NumPy's path raises, the kernel's path raises too
+                errors.append(type(e))
+    assert len(errors) == 2 and errors[0] is errors[1]
+
+
+@pytest.mark.parametrize("count", [0, 1, 777])
+def test_image_placement_kernel_is_bit_identical(astronaut, count):
+    rng = np.random.default_rng(count)
+    u, v = points(rng, count)
+    u, v = np.nan_to_num(u, posinf=1.3, neginf=-0.3), np.nan_to_num(v, posinf=1.3, neginf=-0.3)
+    wide = ImageCanvas(rng.random((30, 70, 3), dtype=np.float32))
+    for canvas in (astronaut, wide):
+        got, want = both(lambda canvas=canvas: canvas.place(u, v, valid_only=True))
+        assert got.keys() == want.keys()
+        for name in want:
+            assert got[name].shape == want[name].shape and got[name].dtype == want[name].dtype
+            np.testing.assert_array_equal(got[name], want[name])
+            assert got[name].flags.c_contiguous
+
+
+def _footprints(rng, k, scale):
+    xy = rng.uniform(-0.6, 0.6, (k, 2))
+    half = rng.uniform(0.0, 1.0, (k, 2)) ** 2 * scale + 1e-6
+    round_ = rng.random(k) < 0.5
+    angle = rng.uniform(-4, 4, k).astype(np.float32)
+    return xy, half, round_, angle
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_footprint_kernel_marks_and_paints_the_same_cells(seed):
+    rng = np.random.default_rng(200 + seed)
+    k, resolution = int(rng.integers(1, 3000)), int(rng.integers(8, 400))
+    scale = [0.0005, 0.002, 0.01, 0.05, 0.2, 2.0, 0.002, 0.01][seed]
+    xy, half, round_, angle = _footprints(rng, k, scale)
+    if seed == 6:  # float32 centres and halves, strided views
+        xy, half = xy.astype(np.float32)[::2], half.astype(np.float32)[::2]
+        round_, angle = round_[::2], angle[::2]
+    if seed == 7:  # NaN and zero-sized footprints, all round
+        xy[:2] = [[np.nan, 0], [0.1, 0.1]]
+        half[2:4] = [[0, 0], [np.nan, 0.1]]
+        angle[4] = np.nan
+        round_[:] = True
+    rect = ((-0.5, -0.3), (0.5, 0.4))
+    colour = rng.random((len(xy), 3))  # float64: painted in float32
+    for paint in (None, colour):
+        got, want = both(
+            lambda paint=paint: rasterise(xy, half, round_, angle, rect, resolution, colour=paint)
+        )
+        assert np.array_equal(got[0], want[0])
+        assert want[0].any() or seed == 7
+        if paint is None:
+            assert got[1] is None and want[1] is None
+        else:
+            assert got[1].dtype == want[1].dtype == np.float32
+            assert np.array_equal(got[1], want[1])
+
+
+def test_footprint_kernel_leaves_far_centres_to_numpy():
+    rng = np.random.default_rng(5)
+    xy, half, round_, angle = _footprints(rng, 50, 0.05)
+    xy[7] = [3e7, 0]  # far beyond the raster, and a box reaching back over it
+    half[7] = [3e7, 0.1]
+    rect = ((-0.5, -0.5), (0.5, 0.5))
+    got, want = both(lambda: rasterise(xy, half, round_, angle, rect, 64)[0])
+    assert np.array_equal(got, want)
+
+
+def test_empty_and_single_footprints():
+    rect = ((-0.5, -0.5), (0.5, 0.5))
+    empty = (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, bool), np.zeros(0, np.float32))
+    got, want = both(lambda: rasterise(*empty, rect, 32)[0])
+    assert np.array_equal(got, want) and not got.any()
+    one = (np.zeros((1, 2)), np.full((1, 2), 0.2), np.ones(1, bool), np.ones(1, np.float32))
+    got, want = both(lambda: rasterise(*one, rect, 32)[0])
+    assert np.array_equal(got, want) and got.any()
+
+
+GENOMES = {
+    "dense": {
+        "type": "image",
+        "rotation": "*(x, y)",
+        "size": "+(0.3, *(0.7, image))",
+        "x": "+(x, *(0.01, sin(*(30, y))))",
+        "y": "+(y, *(0.01, cos(*(30, x))))",
+    },
+    "sparse": {"type": "x", "rotation": "0", "size": "-(image, 0.5)", "x": "x", "y": "y"},
+    "varied": {
+        "type": "*(x, y)",
+        "rotation": "sin(*(7, x))",
+        "size": "*(4, *(x, x))",
+        "x": "+(*(1.3, x), -0.15)",
+        "y": "+(y, *(0.2, sin(*(9, x))))",
+    },
+}
+
+
+@pytest.mark.parametrize("name", sorted(GENOMES))
+def test_assemblies_are_bit_identical_with_and_without_kernels(astronaut, name):
+    genome = Genome.from_texts(GENOMES[name])
+    lib = ObjectLibrary.from_names(["cube", "sphere", "pyramid", "cone", "torus"])
+    got, want = both(lambda: assemble(genome, astronaut, lib, 96))
+    assert len(got) == len(want) > 0
+    for array in ARRAYS:
+        np.testing.assert_array_equal(getattr(got, array), getattr(want, array))
+    assert got.coverage == want.coverage
