@@ -58,6 +58,20 @@ except Exception as e:  # no OpenGL here: the assembly's peak alone
 print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
 """
 
+#: One fresh process: its first `assemble` at n = 1024 (after the GP's own first use at n = 64),
+#: in seconds; with the kernels on, it pays numba's import and the first load of each kernel.
+FRESH_SCRIPT = """
+import time
+from assemblage import Genome, ImageCanvas
+from assemblage.assemble import assemble
+from assemblage.defaults import bundled_image
+genome, canvas = Genome.from_texts(DENSE), ImageCanvas.open(bundled_image())
+genome.evaluate(canvas, 64)
+start = time.perf_counter()
+assemble(genome, canvas, None, 1024)
+print(time.perf_counter() - start)
+"""
+
 
 def children_cpu() -> float:
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -137,6 +151,23 @@ def peak_memory() -> int:
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=600
     )
     return int(out.stdout.split()[-1])
+
+
+def fresh_first(jit: str) -> float:
+    """Seconds of the first 1M-object `assemble` in a fresh process, kernels `jit` (on / off)."""
+    import subprocess
+
+    env = {**os.environ, "ASSEMBLAGE_JIT": jit}
+    code = f"DENSE = {DENSE!r}\n{FRESH_SCRIPT}"
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=600,
+        env=env,
+    )
+    return float(out.stdout.split()[-1])
 
 
 def sliced_vs_single(n: int, size: tuple[int, int], quality: str, folder: Path) -> dict:
@@ -241,6 +272,14 @@ def main(argv: list[str] | None = None) -> list[Check]:
                         ratio <= TARGET_MESH_RATIO,
                     )
                 )
+            # numba's import and first kernel loads, paid once per process (the cache on disk)
+            fresh_first("auto")  # compiles the kernels into numba's cache where it has none
+            fresh = {mode: fresh_first(mode) for mode in ("auto", "off")}
+            print(
+                f"\n  first assemble at n = 1024 in a fresh process: {fresh['auto'] * 1000:.0f} ms "
+                f"with the compiled kernels (numba's import and first loads included), "
+                f"{fresh['off'] * 1000:.0f} ms with ASSEMBLAGE_JIT=off"
+            )
             peak = peak_memory()
             print(f"\n  peak memory of assemble + preview at n = 1024: {peak / 2**20:.0f} MiB")
             checks.append(

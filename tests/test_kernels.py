@@ -181,3 +181,36 @@ def test_assemblies_are_bit_identical_with_and_without_kernels(astronaut, name):
     for array in ARRAYS:
         np.testing.assert_array_equal(getattr(got, array), getattr(want, array))
     assert got.coverage == want.coverage
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 7), (6, 1), (5, 8), (300, 200)])
+def test_grid_sampling_kernel_is_bit_identical(shape):
+    from assemblage.sampling import bilinear_grid
+
+    rng = np.random.default_rng(sum(shape))
+    values = rng.random(shape, dtype=np.float32)
+    for n in (1, 3, 64, 301):
+        c = ((np.arange(n, dtype=np.float64) + 0.5) / n).astype(np.float32)
+        got, want = both(lambda c=c: bilinear_grid(values, c, c))
+        assert got.shape == want.shape == (n, n) and got.dtype == np.float32
+        np.testing.assert_array_equal(got, want)
+    u = np.concatenate([rng.random(40, dtype=np.float32) * 1.4 - 0.2, [0, 1]]).astype(np.float32)
+    v = np.concatenate([rng.random(25, dtype=np.float32), [0, 1]]).astype(np.float32)
+    got, want = both(lambda: bilinear_grid(values.astype(np.float64)[:, ::-1], u, v))
+    np.testing.assert_array_equal(got, want)
+
+
+def test_grid_sampling_at_a_nan_point_fails_as_numpy_does():
+    from assemblage.sampling import bilinear_grid
+
+    values = np.ones((300, 300), np.float32)
+    u = np.linspace(0, 1, 300, dtype=np.float32)
+    u[7] = np.nan
+    errors = []
+    for on in (True, False):
+        with jit.forced(on):
+            try:
+                bilinear_grid(values, u, u)
+            except Exception as e:
+                errors.append(type(e))
+    assert len(errors) == 2 and errors[0] is errors[1]

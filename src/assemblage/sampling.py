@@ -214,6 +214,22 @@ def _table_kernel(h, w, u, v, table, out):
     return True
 
 
+@jit.kernel
+def _grid_kernel(values, x0, x1, tx, y0, y1, ty, out):
+    """`bilinear_grid` of an (H, W) float32 array into (len(v), len(u)) `out`, from each
+    column's x0, x1, tx and each row's y0, y1, ty: `lerp`'s operations point by point (a row
+    interpolated along x is the same float32 values wherever it is computed)."""
+    for r in range(out.shape[0]):
+        top_row, bottom_row, t_y = values[y0[r]], values[y1[r]], ty[r]
+        for j in range(out.shape[1]):
+            left, right, t_x = x0[j], x1[j], tx[j]
+            a, b = top_row[left], top_row[right]
+            c, d = bottom_row[left], bottom_row[right]
+            top = (b - a) * t_x + a
+            bottom = (d - c) * t_x + c
+            out[r, j] = (bottom - top) * t_y + top
+
+
 def corner_table(values: np.ndarray) -> np.ndarray:
     """(C, H·W, 4) float32: for each channel of an (H, W, C) array and each cell, its value and
     those of its right, lower and lower-right neighbours (clamped at the border), as `Bilinear`
@@ -268,6 +284,11 @@ def bilinear_grid(values: np.ndarray, u, v) -> np.ndarray:
     x1 = x0 + (1 if w > 1 else 0)
     y1 = y0 + (1 if h > 1 else 0)
     flat = values.astype(np.float32, copy=False)
+    usable = not (np.isnan(fx).any() or np.isnan(fy).any())  # else NumPy's indexing reports it
+    if not channels and usable and jit.wanted(len(u) * len(v)):
+        out = np.empty((len(v), len(u)), np.float32)
+        _grid_kernel(np.ascontiguousarray(flat), x0, x1, tx, y0, y1, ty, out)
+        return out
     # only the source rows some point reads, each interpolated along x at every column
     rows = np.unique(np.concatenate([y0, y1]))
     at = np.full(h, -1, dtype=np.intp)
