@@ -16,8 +16,14 @@ def _scaled(x, out):
 
 def test_small_arrays_stay_in_numpy_and_large_ones_take_kernels(monkeypatch):
     monkeypatch.delenv("ASSEMBLAGE_JIT", raising=False)
+    monkeypatch.setattr(jit, "_available", None)  # a process that has not loaded numba yet
+    assert not jit.wanted(jit.JIT_MIN)
+    assert not jit.wanted(jit.JIT_LOAD_MIN - 1)
+    assert not jit.loaded()
+    assert jit.wanted(jit.JIT_LOAD_MIN) == jit.available()  # loads it
+    assert jit.loaded() == jit.available()
     assert not jit.wanted(jit.JIT_MIN - 1)
-    assert jit.wanted(jit.JIT_MIN) == jit.available()
+    assert jit.wanted(jit.JIT_MIN) == jit.available()  # once loaded, from the smaller size
     with jit.forced(True):
         assert jit.wanted(1) == jit.available()
     with jit.forced(False):
@@ -28,7 +34,7 @@ def test_small_arrays_stay_in_numpy_and_large_ones_take_kernels(monkeypatch):
 def test_environment_turns_kernels_off_or_on(monkeypatch, setting, small, large):
     monkeypatch.setenv("ASSEMBLAGE_JIT", setting)
     assert jit.wanted(1) == (small and jit.available())
-    assert jit.wanted(jit.JIT_MIN) == (large and jit.available())
+    assert jit.wanted(jit.JIT_LOAD_MIN) == (large and jit.available())
 
 
 def test_kernel_computes_in_float32_like_numpy():
@@ -39,3 +45,27 @@ def test_kernel_computes_in_float32_like_numpy():
     np.testing.assert_array_equal(out, x * TWO)
     _scaled.py_func(x, out)  # the plain function is kept for reading and debugging
     np.testing.assert_array_equal(out, x * TWO)
+
+
+def test_a_small_one_shot_command_never_imports_numba(tmp_path):
+    """An export at n = 256 in a fresh process stays in NumPy: numba's import would cost it more
+    than the kernels save."""
+    import subprocess
+    import sys
+
+    script = (
+        "import sys\n"
+        "from assemblage import Genome, ImageCanvas\n"
+        "from assemblage.assemble import assemble\n"
+        "from assemblage.defaults import bundled_image\n"
+        "from assemblage.export import export\n"
+        "g = Genome.from_texts({'type': 'x', 'rotation': 'y', 'size': '1', 'x': 'x', 'y': 'y'})\n"
+        "a = assemble(g, ImageCanvas.open(bundled_image()), None, 256)\n"
+        f"export(a, {str(tmp_path / 'a.glb')!r})\n"
+        "assert len(a) == 65536, len(a)\n"
+        "print('numba' in sys.modules)\n"
+    )
+    env = {k: v for k, v in __import__("os").environ.items() if k != "ASSEMBLAGE_JIT"}
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "False"

@@ -5,10 +5,14 @@ coverage passes are near NumPy's floor. The kernels here do the same arithmetic 
 the points, with the same float32 operations in the same order, so their results are bit for bit
 those of the NumPy paths they replace (the tests compare both on random inputs).
 
-Importing numba and loading the first cached kernel costs a process about a second here, so a
-kernel runs only on arrays of at least `JIT_MIN` elements (a call below that stays in NumPy and
-never imports numba), and never where numba is missing. `ASSEMBLAGE_JIT=off` turns the kernels off
-for a process, `ASSEMBLAGE_JIT=on` uses them at any size (the tests use `forced`).
+Importing numba and loading the first cached kernel costs a process one to two seconds here, more
+than a kernel saves on one assembly below a million objects. So a process loads numba only when an
+array of at least `JIT_LOAD_MIN` elements (a grid of 512 × 512) comes through; from then on kernels
+take arrays from `JIT_MIN` elements. A one-shot command at n ≤ 511 never imports numba, and a
+studio or notebook that has once assembled at n ≥ 512 uses the kernels from n = 256. Kernels never
+run where numba is missing. `ASSEMBLAGE_JIT=off` turns the kernels off for a process,
+`ASSEMBLAGE_JIT=on` uses them at any size (the tests use `forced`). Since the kernels' results are
+the NumPy paths' to the bit, which path ran is visible only in the time taken.
 
     from assemblage import jit
 
@@ -33,10 +37,12 @@ import functools
 import os
 import threading
 
-__all__ = ["JIT_MIN", "available", "forced", "kernel", "wanted"]
+__all__ = ["JIT_LOAD_MIN", "JIT_MIN", "available", "forced", "kernel", "loaded", "wanted"]
 
-#: Smallest array (elements) that a kernel takes; below it NumPy's passes are as fast.
+#: Smallest array (elements) that a kernel takes once numba is loaded; below it NumPy is as fast.
 JIT_MIN = 1 << 16
+#: Smallest array (elements) for which a process that has not loaded numba yet loads it.
+JIT_LOAD_MIN = 1 << 18
 
 _lock = threading.Lock()
 _available: bool | None = None
@@ -62,12 +68,17 @@ def available() -> bool:
     return _available
 
 
+def loaded() -> bool:
+    """Whether this process has imported numba for the kernels already."""
+    return bool(_available)
+
+
 def wanted(size: int) -> bool:
-    """Whether an array pass over `size` elements should use a kernel."""
+    """Whether an array pass over `size` elements should use a kernel (see the module's text)."""
     mode = _forced if _forced is not None else _mode()
     if mode is False:
         return False
-    if mode is None and size < JIT_MIN:
+    if mode is None and size < (JIT_MIN if _available else JIT_LOAD_MIN):
         return False
     return available()
 
