@@ -116,9 +116,11 @@ def kernel(fn):
                 if compiled is None:
                     import numba
 
-                    compiled = numba.njit(
-                        cache=True, nogil=True, error_model="numpy", boundscheck=False
-                    )(fn)
+                    options = dict(nogil=True, error_model="numpy", boundscheck=False)
+                    try:
+                        compiled = numba.njit(cache=True, **options)(fn)
+                    except RuntimeError:  # no writable cache folder: compile in memory only
+                        compiled = numba.njit(cache=False, **options)(fn)
         return compiled(*args)
 
     call.py_func = fn
