@@ -498,9 +498,11 @@ def screened(raster, score):
     return c
 
 
-def test_suggestions_are_not_the_kept_one_in_other_speckles(canvas):
+def test_suggestions_are_not_the_kept_one_in_other_speckles(canvas, monkeypatch):
     """The model's favourites are spread by how they look: the kept one's density in other
     speckles (many differing cells, the same look) counts as close; another shape does not."""
+    import assemblage.breeder as breeder_module
+
     rng = np.random.default_rng(12)
     cells = 64 * 64
 
@@ -518,7 +520,11 @@ def test_suggestions_are_not_the_kept_one_in_other_speckles(canvas):
         return features[:, 0]
 
     chosen = b._spread(pool, 4, [kept], model)
-    assert chosen[:2] == [0, 2]  # the favourite, then the other shape before a speckled copy
+    assert chosen[0] == 0 and 1 not in chosen[: b._suggested]  # no speckled copy suggested
+    # by rank and spread alone (no FAR rule): the other shape before a speckled copy
+    monkeypatch.setattr(breeder_module, "FAR", 0.0)
+    chosen = b._spread(pool, 4, [kept], model)
+    assert chosen[:2] == [0, 2]
 
 
 def test_screening_maps_kept_within_their_bytes(canvas, monkeypatch):
@@ -599,5 +605,36 @@ def test_suggestions_are_only_ones_the_model_prefers_to_the_kept(canvas):
     pool += [screened(rng.random(cells) < 0.05, 0.05 - 0.001 * i) for i in range(6)]
     breeder = Breeder(canvas, settings=replace(FAST, explore=2), seed=1)
     chosen = breeder._spread(pool, 4, [kept], lambda f: f[:, 0])
-    assert chosen[:2] == [0, 1]
-    assert 2 in chosen[2:]  # the far one explores
+    suggested = breeder._suggested
+    assert chosen[0] == 0 and 1 <= suggested <= 2
+    assert set(chosen[:suggested]) <= {0, 1}
+    assert 2 in chosen[suggested:]  # the far one explores
+
+
+def test_a_suggestion_that_adds_little_to_the_spread_explores_instead(canvas, monkeypatch):
+    """After the model's very best, a favourite that is nearly a shown one (here the kept
+    layout with some rows less) gives its slot to exploration; a liked one of another layout,
+    as far from the shown as exploration would go, is suggested."""
+    import assemblage.breeder as breeder_module
+
+    rng = np.random.default_rng(9)
+    cells = 64 * 64
+    top = np.zeros((64, 64), bool)
+    top[:32] = True
+    left = np.zeros((64, 64), bool)
+    left[:, :32] = True
+    kept = screened(top.ravel(), 0.5)
+    more, less = top.copy(), top.copy()
+    more[32:40] = True
+    less[24:32] = False
+    pool = [screened(more.ravel(), 1.0), screened(less.ravel(), 0.95), screened(left.ravel(), 0.9)]
+    pool += [screened(rng.random(cells) < 0.05, 0.05 - 0.001 * i) for i in range(6)]
+    breeder = Breeder(canvas, settings=replace(FAST, explore=1), seed=1)
+    chosen = breeder._spread(pool, 4, [kept], lambda f: f[:, 0])
+    assert breeder._suggested == 2 and chosen[:2] == [0, 2]
+    assert 1 not in chosen  # a near-copy of the kept one: neither suggested nor explored
+
+    # without the rule (FAR 0) the near-copy is suggested, for its rank
+    monkeypatch.setattr(breeder_module, "FAR", 0.0)
+    chosen = breeder._spread(pool, 4, [kept], lambda f: f[:, 0])
+    assert breeder._suggested == 3 and 1 in chosen[:3]

@@ -63,6 +63,13 @@ STRETCH = 256
 #: shown one, counted in full from SPREAD_AT share of differing cells).
 SPREAD = 0.3
 SPREAD_AT = 0.25
+#: Suggestions come from the model's FAVOURITES × (its slots) best candidates (of those it
+#: prefers to the kept ones), its very best first.
+FAVOURITES = 2
+#: After the model's very best, a suggestion must add at least FAR × what the farthest
+#: exploration pick would add to the spread of the shown (sum of look distances); the slots no
+#: favourite can fill so explore.
+FAR = 0.8
 #: Rounds of single swaps (per shown slot) that refine the exploration slots (`_swap`).
 SWAPS = 2
 #: Strength added per consecutive generation in which the person liked only individuals kept
@@ -70,6 +77,10 @@ SWAPS = 2
 STALL_STEP = 0.1
 #: Strength added for the wild third of the offspring (`Breeder.next`).
 WILD = 0.4
+#: Shares of a batch of offspring that vary one chromosome only (focused) and wildly (bold);
+#: the rest vary every chromosome at the step's strength.
+FOCUSED = 1 / 3
+BOLD = 1 / 3
 #: Share of the wild offspring whose x and y chromosomes trade places (`_transposed`).
 TRANSPOSE = 0.5
 #: Generations whose screenings `Breeder` keeps (parents and kept ones are not measured again).
@@ -188,7 +199,7 @@ class Node:
     picks : the choices that made it from the parent: select, keep, lock, replicate.
     features : (size, len(FEATURES)) float64 of its individuals, or None (paper mode).
     report : screening's account: screened, viable, shown_viable, short (fewer viable than
-        shown), learnt (whether the preference model ranked the pool).
+        shown), learnt (whether the preference model ranked the pool), suggested (slots it filled).
     """
 
     population: Population
@@ -250,6 +261,7 @@ class Breeder:
         self._cache: dict[Genome, Screened] = {}
         self._tree_maps: OrderedDict[tuple, np.ndarray] = OrderedDict()
         self._halves: np.ndarray | None = None
+        self._suggested = 0
         self.current: int | None = None
 
     # -- the tree ----------------------------------------------------------------------------
@@ -415,8 +427,8 @@ class Breeder:
                 # an offspring that changes one aspect (the kinds, the sizes, the layout) and
                 # keeps the rest is what a person can judge and the model learn from; a third
                 # varies wildly (WILD stronger), for the exploration slots to spread over
-                focused = need // 3 if focusable else 0
-                bold = need // 3 if wild is not None else 0
+                focused = int(need * FOCUSED) if focusable else 0
+                bold = int(need * BOLD) if wild is not None else 0
                 try:
                     pending = offspring(need - focused - bold, None)
                 except EvolutionError:
@@ -521,6 +533,7 @@ class Breeder:
             "shown_viable": sum(1 for i in chosen if i < viable) if s.screen else len(chosen),
             "short": bool(s.screen and viable < room),
             "learnt": model is not None,
+            "suggested": self._suggested,
         }
         picked = [pool[i] for i in chosen]
         self._fill_features(picked + list(shown_already))
@@ -551,11 +564,13 @@ class Breeder:
         return True
 
     def _spread(self, pool: list[Screened], room: int, shown: list[Screened], model):
-        """Indices of `room` pool members: the model's best first (those it expects to please
-        more than the best kept one, and only those, at most all but `explore` slots), then
-        farthest-point over the footprints from everything shown so far, refined by swaps
-        (`_swap`). Near-duplicates of a shown one (by `look_distances`: footprints and kinds)
-        come last."""
+        """Indices of `room` pool members: the model's suggestions first (only candidates it
+        expects to please more than the best kept one, at most all but `explore` slots, each
+        after its very best adding at least FAR × what the farthest exploration pick would add
+        to the spread), then farthest-point over the footprints from everything shown so far,
+        refined by swaps (`_swap`). Near-duplicates of a shown one (by `look_distances`:
+        footprints and kinds) come last. The number of suggestions is left in `_suggested`."""
+        self._suggested = 0
         if room <= 0 or not pool:
             return []
         if self.settings.pool == 0:
@@ -570,11 +585,12 @@ class Breeder:
         else:
             near, total = np.full(len(pool), np.inf), np.zeros(len(pool))
         if model is not None:
-            # the model's best, spread: its rank in the pool (0 worst, 1 best) plus a bonus for
-            # the distance to the nearest one shown (maximal marginal relevance), so that the
-            # exploited slots are not nine variations of one raster. That distance is by
-            # blocks: the model's favourites are often the kept one in other speckles, which
-            # differ in many cells and look the same
+            # The model's favourites, spread (maximal marginal relevance): each weighs its rank
+            # against its distance from the nearest shown one by blocks (the model's favourites
+            # are often the kept one in other speckles, which differ in many cells and look the
+            # same). The favourites resemble each other and the parents' offspring, so after
+            # the very best a suggestion must also add FAR of what the farthest exploration
+            # pick would add to the spread: a slot none fills explores
             exploit = min(max(0, room - self.settings.explore), len(pool))
             seen = look_distances(pool, pool, blocks=True)
             like = (
@@ -590,17 +606,27 @@ class Breeder:
                 # ranks them against the pool): the rest of the slots explore
                 best_kept = float(model(np.stack([c.features for c in shown])).max())
                 liked = scores > best_kept
-                exploit = min(exploit, int(liked.sum()))
+            order = np.argsort(-scores, kind="stable")
             rank = np.zeros(len(pool))
-            rank[np.argsort(scores, kind="stable")] = np.arange(len(pool)) / max(len(pool) - 1, 1)
+            rank[order] = np.arange(len(pool), 0, -1) / len(pool)  # 1 best … 1/len worst
+            # the FAVOURITES × slots best liked ones, near-duplicates of a shown one last
+            close = (near < 2 * self.settings.distinct) | (like < self.settings.distinct)
+            favourites = [i for i in order if liked[i] and not close[i]]
+            favourites += [i for i in order if liked[i] and close[i]]
+            allowed = np.zeros(len(pool), bool)
+            allowed[favourites[: FAVOURITES * exploit]] = True
             while len(chosen) < exploit:
-                value = rank + SPREAD * np.minimum(like / SPREAD_AT, 1.0)
-                value -= 10.0 * (
-                    (near < 2 * self.settings.distinct) | (like < self.settings.distinct)
-                )
+                dup = (near < 2 * self.settings.distinct) | (like < self.settings.distinct)
+                value = rank + SPREAD * np.minimum(like / SPREAD_AT, 1.0) - 10.0 * dup
+                value[~allowed] = -np.inf
                 value[chosen] = -np.inf
-                value[~liked] = -np.inf  # a suggestion is one the model prefers to the kept
+                if chosen:
+                    farthest = np.where(dup, -np.inf, total)
+                    farthest[chosen] = -np.inf
+                    value[total < FAR * farthest.max()] = -np.inf
                 i = int(np.argmax(value))
+                if not np.isfinite(value[i]):
+                    break
                 chosen.append(i)
                 near, total = np.minimum(near, d[i]), total + d[i]
                 like = np.minimum(like, seen[i])
@@ -617,6 +643,7 @@ class Breeder:
             i = int(np.argmax(score))
             chosen.append(i)
             near, total = np.minimum(near, d[i]), total + d[i]
+        self._suggested = fixed
         return self._swap(chosen, fixed, d, to_shown)
 
     def _swap(self, chosen: list[int], fixed: int, d: np.ndarray, to_shown) -> list[int]:
@@ -767,10 +794,7 @@ class Breeder:
         if o.stretch is None:
             rgb = np.asarray(self.canvas.colour(o.u, o.v), dtype=np.float32).reshape(-1, 3)
         else:
-            g = look["stretch"].shape[0]
-            row = np.clip(((1.0 - o.v) * g).astype(np.int64), 0, g - 1)
-            col = np.clip((o.u * g).astype(np.int64), 0, g - 1)
-            rgb = look["colour"][row, col]
+            rgb = look["colour"].reshape(-1, 3)[_map_cells(look["colour"].shape[0], o.u, o.v)]
         return _object_colours(self.library, o.kind, rgb)
 
     def _angles(self, pending: Sequence[_Pending]) -> np.ndarray:
@@ -802,10 +826,8 @@ class Breeder:
         stretch = None
         look = self._lookups()
         if "stretch" in look:
-            g = look["stretch"].shape[0]
-            row = np.clip(((1.0 - v) * g).astype(np.int64), 0, g - 1)
-            col = np.clip((u * g).astype(np.int64), 0, g - 1)
-            stretch = look["stretch"][row, col]
+            grid = look["stretch"]
+            stretch = grid.reshape(-1).take(_map_cells(grid.shape[0], u, v))
             keep &= stretch > 0
             stretch = stretch[keep]
         counts = keep.sum(1)
@@ -1424,9 +1446,25 @@ def _box_cells(px, py, half, rows: int, cols: int, owner=None, count: int = 1) -
 
 
 def _clipped(a: np.ndarray, lo: int, hi: int) -> np.ndarray:
-    """Whole-number floats clipped to [lo, hi], as int64 (in place where it can)."""
-    np.clip(a, lo, hi, out=a)
+    """Whole-number floats clipped to [lo, hi], as int64 (in place where it can; the two
+    ufuncs, not `np.clip`, whose argument checks cost more than the pass on small arrays)."""
+    np.maximum(a, lo, out=a)
+    np.minimum(a, hi, out=a)
     return a.astype(np.int64)
+
+
+def _map_cells(g: int, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Flat indices into a (g, g) map of the canvas of the cells under points (u, v) in
+    [0, 1] (v up, the map's rows down), clamped to the border cells."""
+    row = ((1.0 - v) * g).astype(np.int64)
+    col = (u * g).astype(np.int64)
+    np.maximum(row, 0, out=row)
+    np.minimum(row, g - 1, out=row)
+    np.maximum(col, 0, out=col)
+    np.minimum(col, g - 1, out=col)
+    row *= g
+    row += col
+    return row
 
 
 def _stretch_map(canvas, g: int) -> np.ndarray:
