@@ -638,3 +638,20 @@ def test_a_suggestion_that_adds_little_to_the_spread_explores_instead(canvas, mo
     monkeypatch.setattr(breeder_module, "FAR", 0.0)
     chosen = breeder._spread(pool, 4, [kept], lambda f: f[:, 0])
     assert breeder._suggested == 3 and 1 in chosen[:3]
+
+
+def test_map_cells_and_clipping_equal_the_two_dimensional_lookup():
+    """The flat map lookups and the two-ufunc clip give what the row/column lookup with
+    `np.clip` gave, at the borders (u, v of 0 and 1) and past them."""
+    from assemblage.breeder import _clipped, _map_cells
+
+    rng = np.random.default_rng(11)
+    g = 16
+    grid = rng.random((g, g))
+    u = np.concatenate([rng.random(200), [0.0, 1.0, 0.0, 1.0, -0.1, 1.1]]).astype(np.float32)
+    v = np.concatenate([rng.random(200), [0.0, 0.0, 1.0, 1.0, 1.2, -0.3]]).astype(np.float32)
+    row = np.clip(((1.0 - v) * g).astype(np.int64), 0, g - 1)
+    col = np.clip((u * g).astype(np.int64), 0, g - 1)
+    assert np.array_equal(grid.reshape(-1).take(_map_cells(g, u, v)), grid[row, col])
+    x = np.floor(rng.normal(5, 10, 300))
+    assert np.array_equal(_clipped(x.copy(), 0, 9), np.clip(x, 0, 9).astype(np.int64))
