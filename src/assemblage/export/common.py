@@ -9,7 +9,7 @@ import os
 
 import numpy as np
 
-from assemblage import fileio
+from assemblage import fileio, jit
 from assemblage.errors import ExportError
 from assemblage.errors import ExportSizeWarning as ExportSizeWarning  # re-exported
 from assemblage.errors import MeshTooLargeError as MeshTooLargeError  # re-exported
@@ -91,25 +91,59 @@ def instance_quaternions(assemblage) -> np.ndarray:
     (k, 4) float32 unit quaternions (x, y, z, w), w >= 0.
     """
     a = assemblage
-    flat = len(a) and _near(a.normal, (0, 0, 1)) and _near(a.tangent, (1, 0, 0))
-    if not flat:
+    half = flat_half_turns(a)
+    if half is None:
         return quaternions(a.frames())
-    half = np.asarray(a.angle, np.float32) * np.float32(0.5)
-    cos, sin = np.cos(half), np.sin(half)
+    cos, sin = half
     q = np.zeros((len(a), 4), np.float32)
     q[:, 2] = np.copysign(sin, cos)  # w = |cos| >= 0: (z, w) negated together where cos < 0
     q[:, 3] = np.abs(cos)
     return q
 
 
+def flat_half_turns(assemblage) -> tuple[np.ndarray, np.ndarray] | None:
+    """(cos, sin) of half of every object's angle, (k,) float32 each, where every object lies
+    flat on the image plane (its quaternion is (0, 0, sin, cos), made w >= 0); None where some
+    object does not (or there are none)."""
+    a = assemblage
+    if not (len(a) and _near(a.normal, (0, 0, 1)) and _near(a.tangent, (1, 0, 0))):
+        return None
+    half = np.asarray(a.angle, np.float32) * np.float32(0.5)
+    return np.cos(half), np.sin(half)
+
+
+@jit.kernel
+def _extremes_kernel(vectors, out):  # pragma: no cover - compiled
+    """out[axis] = (min, max) of each column of (k, 3) vectors (k >= 1), in one pass."""
+    for axis in range(3):
+        out[axis, 0] = vectors[0, axis]
+        out[axis, 1] = vectors[0, axis]
+    for i in range(1, vectors.shape[0]):
+        for axis in range(3):
+            v = vectors[i, axis]
+            if v < out[axis, 0]:
+                out[axis, 0] = v
+            if v > out[axis, 1]:
+                out[axis, 1] = v
+
+
 def _near(vectors: np.ndarray, target, tolerance: float = 1e-6) -> bool:
     """Whether every (k, 3) row is within `tolerance` of `target` in each coordinate: from each
     column's extremes (float32 subtraction is monotonic, so the extremes' differences are the
     largest), without a (k, 3) temporary."""
+    if vectors.dtype == np.float32 and jit.wanted(vectors.size):
+        extremes = np.empty((3, 2), np.float32)  # finite values (`check_assemblage`)
+        _extremes_kernel(vectors, extremes)
+    else:
+        extremes = None
     for axis, value in enumerate(target):
-        column = vectors[:, axis]
+        if extremes is None:
+            column = vectors[:, axis]
+            low, high = column.min(), column.max()
+        else:
+            low, high = extremes[axis]
         value = np.float32(value)
-        if not (column.max() - value < tolerance and value - column.min() < tolerance):
+        if not (high - value < tolerance and value - low < tolerance):
             return False
     return True
 

@@ -23,8 +23,11 @@ shows the same, other viewers white objects.
 
 Coordinates are the assemblage's world coordinates as they are (metres in glTF's terms): an image
 assemblage lies in the plane z = 0 facing +z, which a Y-up viewer shows upright, facing its
-default camera. The file is written directly with NumPy (no glTF library): 120k instances take a
-few tens of ms, the palette about 0.1 s more.
+default camera. The file is written directly (no glTF library). From `jit.JIT_MIN` instances on,
+a compiled pass (`_fill_kernel`) writes every instance's attributes straight into its node's runs
+of one preallocated buffer (a counting sort by node, in instance order as the stable sort of the
+NumPy path), which is written in one piece; below that, or without numba, NumPy sorts records of
+the attributes and the buffer is written array by array. Both give the same bytes.
 """
 
 from __future__ import annotations
@@ -36,10 +39,12 @@ from pathlib import Path
 
 import numpy as np
 
+from assemblage import jit
 from assemblage.export.common import (
     ExportError,
     atomic_path,
     check_assemblage,
+    flat_half_turns,
     instance_order,
     instance_quaternions,
 )
@@ -119,32 +124,16 @@ def gltf_document(
         colours, group = np.ones((1, 3), np.float32), np.zeros(len(a), np.int64)
     p = len(colours)
     names = _hexes(colours) if palette else []
-    order, starts = instance_order(a.kind.astype(np.int64) * p + group, k * p)
-    # Every instance's attributes side by side in one record (translation, rotation, scale,
-    # colour), sorted into the nodes' order by one gather of records: each instance costs one
-    # cache line rather than one per attribute (a million instances lie scattered over ~600
-    # nodes). Then each attribute of every node at once, contiguous, so that a node's accessors
-    # are views of a run of them. The records' fields are opaque bytes: NumPy copies a field of
-    # (k,) 12-byte items ~2x faster than a (k, 3) float column.
-    records = np.empty(len(a), _RECORD)
-    records["translation"] = _items(a.position)
-    records["rotation"] = _items(instance_quaternions(a))
-    records["scale"] = a.scale
-    records["colour"] = _items(exact)
-    records = np.take(records, order)
-    translation = _floats(records["translation"], 3)
-    rotation = _floats(records["rotation"], 4)
-    scale = np.repeat(records["scale"][:, None], 3, axis=1)
-    instance_colour = _floats(records["colour"], 3)
-    del records
-    if palette:  # the instance's colour over its material's: close to white
-        sorted_group = np.take(group, order)
-        divisor = np.where(colours > 0, np.maximum(colours, np.float32(1e-30)), 1)
-        flat = instance_colour.reshape(-1)
-        flat /= np.take(divisor.astype(np.float32), sorted_group, axis=0).reshape(-1)
-        black = colours <= 0
-        if black.any():
-            instance_colour[np.take(black, sorted_group, axis=0)] = 1.0
+    compiled = jit.wanted(len(a))
+    if compiled:  # the nodes' runs counted here, their attributes written by `_fill_kernel`
+        counts = np.zeros(k * p, np.int64)
+        _count_kernel(a.kind, group, p, counts)
+        starts = np.zeros(k * p + 1, np.int64)
+        np.cumsum(counts, out=starts[1:])
+    else:
+        translation, rotation, scale, instance_colour, starts = _sorted_attributes(
+            a, exact, colours if palette else None, group, p
+        )
 
     doc: dict = {
         "asset": {"version": "2.0", "generator": f"assemblage {__version__}"},
@@ -180,12 +169,19 @@ def gltf_document(
             these = slice(int(starts[j * p + c]), int(starts[j * p + c + 1]))
             material = materials.setdefault(c, len(materials))
             meshes.append({"name": obj.name, "primitives": [{**geometry, "material": material}]})
-            attributes = {
-                "TRANSLATION": builder.accessor(translation[these], "VEC3"),
-                "ROTATION": builder.accessor(rotation[these], "VEC4"),
-                "SCALE": builder.accessor(scale[these], "VEC3"),
-                "_COLOR_0": builder.accessor(instance_colour[these], "VEC3"),
-            }
+            if compiled:  # room in the buffer, filled below
+                count = these.stop - these.start
+                attributes = {
+                    name: builder.reserve(j * p + c, count, type_)
+                    for name, type_ in _INSTANCE_ATTRIBUTES
+                }
+            else:
+                attributes = {
+                    "TRANSLATION": builder.accessor(translation[these], "VEC3"),
+                    "ROTATION": builder.accessor(rotation[these], "VEC4"),
+                    "SCALE": builder.accessor(scale[these], "VEC3"),
+                    "_COLOR_0": builder.accessor(instance_colour[these], "VEC3"),
+                }
             parent["children"].append(len(nodes))
             nodes.append(
                 {
@@ -213,12 +209,136 @@ def gltf_document(
         ]
         doc["bufferViews"] = builder.views
         doc["accessors"] = builder.accessors
+        if compiled:
+            _fill(a, exact, colours if palette else None, group, p, builder)
     doc["asset"]["extras"] = {"objects": len(a), "library": library.names, "meta": _plain(a.meta)}
     if getattr(a, "canvas", None) is not None:  # what the meta held before CanvasInfo
         doc["asset"]["extras"]["canvas"] = _plain(a.canvas.to_dict())
     if getattr(a, "coverage", None) is not None:
         doc["asset"]["extras"]["coverage"] = float(a.coverage)
     return doc, builder.chunks
+
+
+def _sorted_attributes(a, exact: np.ndarray, colours: np.ndarray | None, group, p: int):
+    """Every instance's translation, rotation, scale (VEC3) and `_COLOR_0` in the nodes' order
+    (kind, then its colour's `group` of `p`), and where each node's run starts: (k·p + 1,), in
+    NumPy passes. `colours` None: no palette (`_COLOR_0` is the colour)."""
+    order, starts = instance_order(a.kind.astype(np.int64) * p + group, len(a.library) * p)
+    # Every instance's attributes side by side in one record (translation, rotation, scale,
+    # colour), sorted into the nodes' order by one gather of records: each instance costs one
+    # cache line rather than one per attribute (a million instances lie scattered over ~600
+    # nodes). Then each attribute of every node at once, contiguous, so that a node's accessors
+    # are views of a run of them. The records' fields are opaque bytes: NumPy copies a field of
+    # (k,) 12-byte items ~2x faster than a (k, 3) float column.
+    records = np.empty(len(a), _RECORD)
+    records["translation"] = _items(a.position)
+    records["rotation"] = _items(instance_quaternions(a))
+    records["scale"] = a.scale
+    records["colour"] = _items(exact)
+    records = np.take(records, order)
+    translation = _floats(records["translation"], 3)
+    rotation = _floats(records["rotation"], 4)
+    scale = np.repeat(records["scale"][:, None], 3, axis=1)
+    instance_colour = _floats(records["colour"], 3)
+    del records
+    if colours is not None:  # the instance's colour over its material's: close to white
+        sorted_group = np.take(group, order)
+        divisor = np.where(colours > 0, np.maximum(colours, np.float32(1e-30)), 1)
+        flat = instance_colour.reshape(-1)
+        flat /= np.take(divisor.astype(np.float32), sorted_group, axis=0).reshape(-1)
+        black = colours <= 0
+        if black.any():
+            instance_colour[np.take(black, sorted_group, axis=0)] = 1.0
+    return translation, rotation, scale, instance_colour, starts
+
+
+# -- compiled path (numba, `assemblage.jit`) ------------------------------------------------------
+#: The per-instance accessors of a node, in the order the NumPy path adds them.
+_INSTANCE_ATTRIBUTES = (
+    ("TRANSLATION", "VEC3"),
+    ("ROTATION", "VEC4"),
+    ("SCALE", "VEC3"),
+    ("_COLOR_0", "VEC3"),
+)
+_ZERO, _WHITE, _TINY = np.float32(0), np.float32(1), np.float32(1e-30)
+
+
+@jit.kernel
+def _count_kernel(kind, group, p, counts):  # pragma: no cover - compiled
+    """How many instances each node (kind · p + palette colour) has."""
+    for i in range(kind.shape[0]):
+        counts[kind[i] * p + group[i]] += 1
+
+
+@jit.kernel
+def _fill_kernel(
+    kind, group, p, position, cos, sin, quat, scale, exact, divisor, black, slots, out
+):  # pragma: no cover - compiled
+    """Every instance's attributes written into its node's runs of the buffer `out` (float32),
+    in instance order within a node (a counting sort, as `instance_order`'s stable one):
+    `slots[node]` holds the float offsets of its four runs (translation, rotation, scale,
+    colour) and is advanced past each instance written. The rotation is (0, 0, copysign(sin,
+    cos), |cos|) of the half angles where `quat` is empty (flat objects), else `quat[i]`; the
+    colour is exact / divisor of its palette colour (1 where that is black), or exact where
+    `divisor` is empty (no palette)."""
+    flat = quat.shape[0] == 0
+    grouped = divisor.shape[0] > 0
+    for i in range(kind.shape[0]):
+        colour = group[i]
+        node = kind[i] * p + colour
+        o = slots[node, 0]
+        slots[node, 0] = o + 3
+        out[o] = position[i, 0]
+        out[o + 1] = position[i, 1]
+        out[o + 2] = position[i, 2]
+        o = slots[node, 1]
+        slots[node, 1] = o + 4
+        if flat:
+            out[o] = _ZERO
+            out[o + 1] = _ZERO
+            out[o + 2] = np.copysign(sin[i], cos[i])
+            out[o + 3] = np.abs(cos[i])
+        else:
+            out[o] = quat[i, 0]
+            out[o + 1] = quat[i, 1]
+            out[o + 2] = quat[i, 2]
+            out[o + 3] = quat[i, 3]
+        o = slots[node, 2]
+        slots[node, 2] = o + 3
+        s = scale[i]
+        out[o] = s
+        out[o + 1] = s
+        out[o + 2] = s
+        o = slots[node, 3]
+        slots[node, 3] = o + 3
+        for c in range(3):
+            v = exact[i, c]
+            if grouped:
+                v = _WHITE if black[colour, c] else v / divisor[colour, c]
+            out[o + c] = v
+
+
+def _fill(a, exact: np.ndarray, colours: np.ndarray | None, group, p: int, builder) -> None:
+    """The instances' attributes written into the runs `builder.reserve` kept for them, in one
+    pass over the instances (the buffer becomes one chunk)."""
+    slots = np.zeros((len(a.library) * p, 4), np.int64)
+    for node, chunks in builder.reserved.items():
+        slots[node] = [builder.offsets[i] // 4 for i in chunks]
+    out = builder.pack().view(np.float32)
+    half = flat_half_turns(a)
+    if half is None:
+        cos = sin = np.zeros(0, np.float32)
+        quat = np.ascontiguousarray(instance_quaternions(a))
+    else:
+        (cos, sin), quat = half, np.zeros((0, 4), np.float32)
+    if colours is None:
+        divisor, black = np.zeros((0, 3), np.float32), np.zeros((0, 3), bool)
+    else:
+        divisor = np.where(colours > 0, np.maximum(colours, _TINY), 1).astype(np.float32)
+        black = colours <= 0
+    _fill_kernel(
+        a.kind, group, p, a.position, cos, sin, quat, a.scale, exact, divisor, black, slots, out
+    )
 
 
 #: One instance's attributes: translation (3 floats), rotation (4), scale (1), colour (3).
@@ -285,13 +405,46 @@ def _write_glb(f, doc: dict, chunks: list[bytes], length: int) -> None:
 
 
 class _Buffer:
-    """Collects arrays into one binary buffer: one bufferView and one accessor per array."""
+    """Collects arrays into one binary buffer: one bufferView and one accessor per array (or per
+    run of floats kept for later, `reserve`)."""
 
     def __init__(self):
-        self.chunks: list[bytes | memoryview] = []
+        self.chunks: list[bytes | memoryview | None] = []
         self.views: list[dict] = []
         self.accessors: list[dict] = []
         self.offset = 0
+        #: Byte offset of each chunk in the buffer.
+        self.offsets: list[int] = []
+        #: node → the chunks `reserve` kept for it, in order.
+        self.reserved: dict[int, list[int]] = {}
+
+    def reserve(self, node: int, count: int, type_: str) -> int:
+        """An accessor of `count` float `type_` items whose bytes are written later (`pack`)."""
+        width = {"VEC3": 3, "VEC4": 4}[type_]
+        self.views.append({"buffer": 0, "byteOffset": self.offset, "byteLength": 4 * width * count})
+        self.reserved.setdefault(node, []).append(len(self.chunks))
+        self.offsets.append(self.offset)
+        self.chunks.append(None)
+        self.offset += 4 * width * count
+        self.accessors.append(
+            {
+                "bufferView": len(self.views) - 1,
+                "componentType": FLOAT,
+                "count": count,
+                "type": type_,
+            }
+        )
+        return len(self.accessors) - 1
+
+    def pack(self) -> np.ndarray:
+        """The whole buffer as one array (the chunks copied in, the reserved runs not yet
+        written), which becomes the only chunk."""
+        blob = np.empty(self.offset, np.uint8)
+        for start, chunk in zip(self.offsets, self.chunks, strict=True):
+            if chunk is not None:
+                blob[start : start + len(chunk)] = np.frombuffer(chunk, np.uint8)
+        self.chunks, self.offsets = [memoryview(blob)], [0]
+        return blob
 
     def accessor(
         self,
@@ -310,6 +463,7 @@ class _Buffer:
             view["target"] = target
         self.views.append(view)
         pad = -len(raw) % 4
+        self.offsets.append(self.offset)
         self.chunks.append(raw.tobytes() + b"\0" * pad if pad else raw)
         self.offset += len(raw) + pad
         acc = {

@@ -10,6 +10,10 @@ but the last k-means step run on cells `COARSE` ΔE wide (a mean error 0.4 % abo
 in half the time). A palette colour is the mean of its members in linear RGB, the space that
 exports store colours in. Linear RGB itself would spend the palette on light colours and band
 the shadows.
+
+From `jit.JIT_MIN` colours on, the passes over the colours (CIELAB, cells, their means, the labels
+and the palette's means) are compiled loops (`_palette_compiled`) that give the same palette and
+labels bit for bit; the median cut and k-means steps on the cells are shared.
 """
 
 from __future__ import annotations
@@ -18,6 +22,8 @@ import heapq
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+from assemblage import jit
 
 #: Palette size of the exports unless told otherwise.
 DEFAULT_SIZE = 256
@@ -110,6 +116,13 @@ def palette(colours: np.ndarray, size: int = DEFAULT_SIZE) -> tuple[np.ndarray, 
     rgb = rgb.reshape(-1, 3)
     if not len(rgb):
         return np.zeros((0, 3), np.float32), np.zeros(0, np.int32)
+    if rgb.dtype == np.float32 and jit.wanted(len(rgb)):
+        return _palette_compiled(np.ascontiguousarray(rgb), size)
+    return _palette_numpy(rgb, size)
+
+
+def _palette_numpy(rgb: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """`palette` of (k, 3) float colours (k >= 1) in NumPy passes over columns."""
     # One contiguous column per channel (float32 stays float32: the sums are float64).
     planes = [np.clip(rgb[:, c], 0.0, 1.0) for c in range(3)]
     # Colours that fall into one small CIELAB cell (BIN ΔE wide) are clustered as one, weighted.
@@ -118,27 +131,32 @@ def palette(colours: np.ndarray, size: int = DEFAULT_SIZE) -> tuple[np.ndarray, 
     if len(counts) <= size:
         label = inverse
     else:
-        cells = _means(lab, None, inverse, counts)
-        # Many cells (a million varied colours fill ~70k): the median cut and all but the last
-        # k-means step run on cells COARSE ΔE wide, the last step on the fine cells.
-        group, _ = _cells(cells, COARSE)
-        steps = REFINE_STEPS - 1 if group.max() + 1 > 2 * size else 0
-        if steps:
-            weight = np.bincount(group, counts)
-            points = _means(cells, counts, group)
-        else:
-            group, weight, points = np.arange(len(cells)), counts, cells
-        label = _median_cut(points, weight, size)
-        for _ in range(steps):
-            label = _relabel(label)  # drop emptied clusters
-            _, label = cKDTree(_means(points, weight, label)).query(points)
-        label = np.take(label, group)
-        for _ in range(REFINE_STEPS - steps):
-            label = _relabel(label)
-            _, label = cKDTree(_means(cells, counts, label)).query(cells)
-        label = np.take(label, inverse)
+        label = np.take(_cell_labels(_means(lab, None, inverse, counts), counts, size), inverse)
     label, members = _relabel(label, counts=True)
     return _means(planes, None, label, members).astype(np.float32), label.astype(np.int32)
+
+
+def _cell_labels(cells: np.ndarray, counts: np.ndarray, size: int) -> np.ndarray:
+    """(c,) palette label of each fine cell ((c, 3) CIELAB means, `counts` colours each): the
+    median cut and the k-means steps, on the cells (the same for NumPy and compiled paths)."""
+    # Many cells (a million varied colours fill ~70k): the median cut and all but the last
+    # k-means step run on cells COARSE ΔE wide, the last step on the fine cells.
+    group, _ = _cells(cells, COARSE)
+    steps = REFINE_STEPS - 1 if group.max() + 1 > 2 * size else 0
+    if steps:
+        weight = np.bincount(group, counts)
+        points = _means(cells, counts, group)
+    else:
+        group, weight, points = np.arange(len(cells)), counts, cells
+    label = _median_cut(points, weight, size)
+    for _ in range(steps):
+        label = _relabel(label)  # drop emptied clusters
+        _, label = cKDTree(_means(points, weight, label)).query(points)
+    label = np.take(label, group)
+    for _ in range(REFINE_STEPS - steps):
+        label = _relabel(label)
+        _, label = cKDTree(_means(cells, counts, label)).query(cells)
+    return label
 
 
 def _cells(lab: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
@@ -246,3 +264,175 @@ def _median_cut(points: np.ndarray, weights: np.ndarray, size: int) -> np.ndarra
         heapq.heappush(heap, entry(lo, cut))
         heapq.heappush(heap, entry(cut, hi))
     return label
+
+
+# -- compiled path (numba, `assemblage.jit`): the same palette in six passes over the colours ------
+# Each pass does what the NumPy path does to one colour, with the same float32 (and float64 sum)
+# operations in the same order, so the palette and the labels are bit for bit the same; cube
+# roots stay NumPy's (its SIMD cbrt rounds as it rounds). The fine cells are counted in a table
+# of their range (at most ~4M cells of 1 ΔE for colours in [0, 1]) whatever its sparsity.
+
+#: Rows of `_RGB_TO_XYZ` over the white point, in float32 (as `_lab_planes` multiplies).
+_XYZ_ROWS = (_RGB_TO_XYZ / _WHITE[:, None]).astype(np.float32)
+_EPS = np.float32((6 / 29) ** 3)
+_SLOPE = np.float32(3 * (6 / 29) ** 2)
+_OFFSET = np.float32(4 / 29)
+_L_SCALE, _L_OFFSET = np.float32(116), np.float32(16)
+_A_SCALE, _B_SCALE = np.float32(500), np.float32(200)
+_ZERO, _ONE = np.float32(0), np.float32(1)
+#: The largest cell table (cells of the colours' range) the compiled path counts in.
+_TABLE_MAX = 1 << 24
+
+
+@jit.kernel
+def _xyz_kernel(rgb, rows, xyz):  # pragma: no cover - compiled
+    """xyz[j, i] = rows[j] · clip(rgb[i]) as `_lab_planes` sums it; returns the NaN count."""
+    nan = 0
+    for i in range(rgb.shape[0]):
+        r, g, b = rgb[i, 0], rgb[i, 1], rgb[i, 2]
+        if r != r or g != g or b != b:
+            nan += 1
+        # np.clip: max(x, 0) then min(…, 1), the bound where not strictly beyond it
+        r = r if r > _ZERO else _ZERO
+        r = r if r < _ONE else _ONE
+        g = g if g > _ZERO else _ZERO
+        g = g if g < _ONE else _ONE
+        b = b if b > _ZERO else _ZERO
+        b = b if b < _ONE else _ONE
+        for j in range(3):
+            v = r * rows[j, 0]
+            v += g * rows[j, 1]
+            v += b * rows[j, 2]
+            xyz[j, i] = v
+    return nan
+
+
+@jit.kernel
+def _lab_kernel(xyz, roots, width, lab, floors):  # pragma: no cover - compiled
+    """CIELAB of each colour (`_lab_planes`: the cube root or the linear part) into lab (3, k),
+    and the extremes of its cell coordinates floor(lab / width) into floors (3, 2)."""
+    for j in range(3):
+        floors[j, 0] = np.inf
+        floors[j, 1] = -np.inf
+    for i in range(xyz.shape[1]):
+        f0, f1, f2 = roots[0, i], roots[1, i], roots[2, i]
+        v = xyz[0, i]
+        if v <= _EPS:
+            f0 = v / _SLOPE
+            f0 += _OFFSET
+        v = xyz[1, i]
+        if v <= _EPS:
+            f1 = v / _SLOPE
+            f1 += _OFFSET
+        v = xyz[2, i]
+        if v <= _EPS:
+            f2 = v / _SLOPE
+            f2 += _OFFSET
+        lightness = f1 * _L_SCALE
+        lightness -= _L_OFFSET
+        green_red = f0 - f1
+        green_red *= _A_SCALE
+        blue_yellow = f1 - f2
+        blue_yellow *= _B_SCALE
+        lab[0, i] = lightness
+        lab[1, i] = green_red
+        lab[2, i] = blue_yellow
+        for j in range(3):
+            cell = np.floor(lab[j, i] / width)
+            if cell < floors[j, 0]:
+                floors[j, 0] = cell
+            if cell > floors[j, 1]:
+                floors[j, 1] = cell
+
+
+@jit.kernel
+def _mark_kernel(lab, width, lo, span, key, table):  # pragma: no cover - compiled
+    """Each colour's cell key in the range's table (as `_cell_planes` numbers cells), and a 1 in
+    the table for each cell used."""
+    for i in range(lab.shape[1]):
+        c0 = np.int64(np.floor(lab[0, i] / width)) - lo[0]
+        c1 = np.int64(np.floor(lab[1, i] / width)) - lo[1]
+        c2 = np.int64(np.floor(lab[2, i] / width)) - lo[2]
+        k = (c0 * span[1] + c1) * span[2] + c2
+        key[i] = k
+        table[k] = 1
+
+
+@jit.kernel
+def _rank_kernel(table):  # pragma: no cover - compiled
+    """The table's used cells numbered 0, 1, … in key order (the rank of each); returns how many."""
+    used = 0
+    for t in range(table.shape[0]):
+        if table[t]:
+            table[t] = used
+            used += 1
+    return used
+
+
+@jit.kernel
+def _cell_sums_kernel(key, table, lab, inverse, counts, sums):  # pragma: no cover - compiled
+    """Each colour's cell (`inverse`), how many colours each cell has, and the float64 sums of
+    their L, a, b in colour order (what `np.bincount(inverse, weights)` adds)."""
+    for i in range(key.shape[0]):
+        c = table[key[i]]
+        inverse[i] = c
+        counts[c] += 1
+        sums[c, 0] += np.float64(lab[0, i])
+        sums[c, 1] += np.float64(lab[1, i])
+        sums[c, 2] += np.float64(lab[2, i])
+
+
+@jit.kernel
+def _members_kernel(rgb, inverse, cell_label, label, members, sums):  # pragma: no cover - compiled
+    """Each colour's palette label (its cell's), how many colours each label has and the float64
+    sums of their clipped r, g, b in colour order."""
+    for i in range(rgb.shape[0]):
+        c = cell_label[inverse[i]]
+        label[i] = c
+        members[c] += 1
+        for j in range(3):
+            v = rgb[i, j]
+            v = v if v > _ZERO else _ZERO
+            v = v if v < _ONE else _ONE
+            sums[c, j] += np.float64(v)
+
+
+def _palette_compiled(rgb: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """`palette` of (k, 3) contiguous float32 colours (k >= 1) with the kernels above."""
+    k = len(rgb)
+    xyz = np.empty((3, k), np.float32)
+    if _xyz_kernel(rgb, _XYZ_ROWS, xyz):
+        return _palette_numpy(rgb, size)  # NaN: what the NumPy path makes of it
+    roots = np.cbrt(xyz)
+    lab = np.empty((3, k), np.float32)
+    floors = np.empty((3, 2), np.float64)
+    width = np.float32(BIN)
+    _lab_kernel(xyz, roots, width, lab, floors)
+    del xyz, roots
+    lo = floors[:, 0].astype(np.int64)
+    span = (floors[:, 1] - floors[:, 0]).astype(np.int64) + 1
+    cells = int(span[0]) * int(span[1]) * int(span[2])
+    if cells > _TABLE_MAX:  # not for colours in [0, 1]
+        return _palette_numpy(rgb, size)
+    key = np.empty(k, np.int32)
+    table = np.zeros(cells, np.int32)
+    _mark_kernel(lab, width, lo, span, key, table)
+    used = _rank_kernel(table)
+    inverse = np.empty(k, np.int32)
+    counts = np.zeros(used, np.int64)
+    sums = np.zeros((used, 3), np.float64)
+    _cell_sums_kernel(key, table, lab, inverse, counts, sums)
+    del key, table, lab
+    if used <= size:
+        cell_label = np.arange(used)
+    else:
+        cell_label = _cell_labels(sums / counts[:, None], counts, size)
+    # Labels renumbered in order, the unused dropped (`_relabel`), on the cells: every cell has
+    # colours, so a label is used by a colour where it is used by a cell.
+    cell_label = np.take(np.cumsum(np.bincount(cell_label) > 0) - 1, cell_label)
+    p = int(cell_label.max()) + 1
+    label = np.empty(k, np.int32)
+    members = np.zeros(p, np.int64)
+    sums = np.zeros((p, 3), np.float64)
+    _members_kernel(rgb, inverse, cell_label, label, members, sums)
+    return (sums / members[:, None]).astype(np.float32), label

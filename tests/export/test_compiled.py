@@ -1,0 +1,133 @@
+"""The compiled (numba) paths of the exports give bit for bit what the NumPy paths give."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from assemblage import jit
+from assemblage.assemble import Assemblage
+from assemblage.export import common
+from assemblage.export.gltf import gltf_document
+from assemblage.export.palette import palette
+from tests.export.conftest import general_assemblage
+
+pytestmark = pytest.mark.skipif(not jit.available(), reason="numba is not installed")
+
+
+def both(fn, *args, **kwargs):
+    """fn's result with the kernels (at every size) and without them."""
+    with jit.forced(True):
+        compiled = fn(*args, **kwargs)
+    with jit.forced(False):
+        plain = fn(*args, **kwargs)
+    return compiled, plain
+
+
+def same_palette(colours, size):
+    (p, index), (q, plain_index) = both(palette, colours, size)
+    assert p.dtype == q.dtype == np.float32 and index.dtype == plain_index.dtype == np.int32
+    assert p.tobytes() == q.tobytes() and p.shape == q.shape
+    np.testing.assert_array_equal(index, plain_index)
+    return p, index
+
+
+def colour_sets():
+    rng = np.random.default_rng(7)
+    varied = rng.uniform(0, 1, (30000, 3)).astype(np.float32)
+    few = rng.uniform(0, 1, (5, 3)).astype(np.float32)[rng.integers(0, 5, 3000)]
+    borders = rng.choice(np.float32([-0.5, -0.0, 0.0, 1e-7, 0.04, 0.5, 1.0, 1.5]), (2000, 3))
+    return {
+        "varied": varied,
+        "squared": varied**2,  # dark colours crowd the linear part of CIELAB
+        "few": few,
+        "one": varied[:1],
+        "two": varied[:2],
+        "borders": borders.astype(np.float32),
+        "grey": np.repeat(np.linspace(0, 1, 700, dtype=np.float32)[:, None], 3, axis=1),
+        "black": np.zeros((100, 3), np.float32),
+        "view": varied[::3],  # a non-contiguous view
+    }
+
+
+@pytest.mark.parametrize("name", list(colour_sets()))
+@pytest.mark.parametrize("size", [1, 4, 256])
+def test_palette_is_the_same_compiled(name, size):
+    same_palette(colour_sets()[name], size)
+
+
+def test_palette_columns_of_a_wider_array_are_the_same_compiled():
+    rgba = np.random.default_rng(2).uniform(0, 1, (4000, 4)).astype(np.float32)
+    same_palette(rgba[:, :3], 16)
+
+
+def test_palette_with_nan_fails_as_numpy_does():
+    colours = np.random.default_rng(3).uniform(0, 1, (1000, 3)).astype(np.float32)
+    colours[17, 1] = np.nan
+    errors = []
+    for on in (True, False):
+        with jit.forced(on), pytest.raises(ValueError) as e:
+            palette(colours, 8)
+        errors.append(str(e.value))
+    assert errors[0] == errors[1]
+
+
+def test_flat_check_is_the_same_compiled():
+    rng = np.random.default_rng(4)
+    up = np.tile(np.float32([0, 0, 1]), (500, 1))
+    assert both(common._near, up, (0, 0, 1)) == (True, True)
+    tilted = up.copy()
+    tilted[321, 0] = np.float32(2e-6)
+    assert both(common._near, tilted, (0, 0, 1)) == (False, False)
+    tilted[321, 0] = np.float32(5e-7)
+    assert both(common._near, tilted, (0, 0, 1)) == (True, True)
+    noisy = rng.normal(size=(300, 3)).astype(np.float32)
+    assert both(common._near, noisy, (0, 0, 1)) == (False, False)
+    assert both(common._near, up[:1], (0, 0, 1)) == (True, True)
+
+
+def flat_assemblage(k: int, *, colour=None, rng=0) -> Assemblage:
+    """k objects lying flat on the image plane, turned by random angles (both signs of cos)."""
+    rng = np.random.default_rng(rng)
+    return Assemblage(
+        kind=rng.integers(0, 3, k),
+        position=rng.uniform(-1, 1, (k, 3)) * [1, 1, 0],
+        normal=np.tile([0, 0, 1.0], (k, 1)),
+        tangent=np.tile([1.0, 0, 0], (k, 1)),
+        angle=rng.uniform(-7, 7, k),
+        scale=rng.uniform(0.01, 0.1, k),
+        colour=rng.uniform(0, 1, (k, 3)) if colour is None else colour,
+        uv=rng.uniform(0, 1, (k, 2)),
+    )
+
+
+def same_document(a, palette_size):
+    (doc, chunks), (plain_doc, plain_chunks) = both(gltf_document, a, palette=palette_size)
+    assert json.dumps(doc) == json.dumps(plain_doc)
+    assert b"".join(chunks) == b"".join(plain_chunks)
+    assert len(chunks) == 1  # the compiled path writes one buffer
+    return doc
+
+
+@pytest.mark.parametrize("palette_size", [None, 1, 8, 256])
+def test_gltf_of_flat_objects_is_the_same_compiled(palette_size):
+    doc = same_document(flat_assemblage(5000), palette_size)
+    assert doc["asset"]["extras"]["objects"] == 5000
+
+
+@pytest.mark.parametrize("palette_size", [None, 3, 256])
+def test_gltf_of_general_frames_and_library_meshes_is_the_same_compiled(spot_library, palette_size):
+    same_document(general_assemblage(spot_library, 3000, rng=5), palette_size)
+
+
+def test_gltf_with_black_channels_in_the_palette_is_the_same_compiled():
+    rng = np.random.default_rng(6)
+    colours = np.float32([[0, 0, 0], [1, 0, 0.5], [0, 1, 0], [0.3, 0.3, 0.3]])
+    a = flat_assemblage(2000, colour=colours[rng.integers(0, 4, 2000)])
+    same_document(a, 256)
+
+
+def test_gltf_of_one_object_is_the_same_compiled():
+    same_document(flat_assemblage(1), 256)
