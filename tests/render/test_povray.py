@@ -337,3 +337,71 @@ def test_camera_options_frame_the_view(astronaut):
         and px[:, 1].max() <= 300
     )
     assert px[:, 0].min() < 40 or px[:, 1].min() < 30  # and it is not needlessly far
+
+
+def reference_lines(a, forward) -> list[str]:
+    """Each object's SDL line formatted on its own, one %-format per object (what the scene
+    writer's chunks, one format per chunk, must equal)."""
+    from assemblage.render import povray
+    from assemblage.render.camera import object_bounds
+
+    lo, hi = object_bounds(a)
+    extent = float(np.max(hi - lo)) or 1.0
+    decimals = max(0, 4 - int(np.floor(np.log10(extent))))
+    step = povray.TIE_STEP * extent / len(a)
+    fine = max(decimals, int(np.ceil(-np.log10(step))) + 1)
+    pos = ",".join(f"%.{fine}f" if abs(c) > 1e-12 else f"%.{decimals}f" for c in forward)
+    flat = (np.abs(a.normal[:, 2] - 1) < 1e-6) & (np.abs(a.tangent[:, 0] - 1) < 1e-6)
+    matrices = a.matrices().astype(np.float64)
+    lines = []
+    for i in range(len(a)):
+        position = a.position[i].astype(np.float64) + (i + 1) * (step * np.asarray(forward))
+        colour = np.round(np.clip(a.colour[i], 0, 1), 3).astype(np.float64).tolist()
+        chunk = slice(i - i % povray._CHUNK, i - i % povray._CHUNK + povray._CHUNK)
+        if flat[chunk].all():  # a chunk of flat objects uses the short form
+            degrees = float(np.degrees(np.float64(a.angle[i])) % 360.0)
+            head = "object{O%d scale %.4g rotate z*%.2f " % (a.kind[i], a.scale[i], degrees)  # noqa: UP031
+        else:
+            m = matrices[i]
+            head = "object{O%d matrix<%s," % (  # noqa: UP031
+                a.kind[i],
+                ",".join("%.4g" % v for v in [*m[:, 0], *m[:, 1], *m[:, 2]]),  # noqa: UP031
+            )
+        tail = ">pigment{srgb<%.3g,%.3g,%.3g>}}\n" % tuple(colour)  # noqa: UP031
+        translate = "translate<" if flat[chunk].all() else ""
+        lines.append(head + translate + pos % tuple(position.tolist()) + tail)
+    return lines
+
+
+def test_object_lines_are_each_objects_own_format(monkeypatch):
+    """Chunks of flat objects, of general frames and of both (7 objects each): every line is
+    the object's own, and the whole text their concatenation."""
+    from assemblage.assemble import Assemblage
+    from assemblage.render import povray
+
+    monkeypatch.setattr(povray, "_CHUNK", 7)
+    rng = np.random.default_rng(1)
+    k = 40
+    normal = np.tile([0.0, 0.0, 1.0], (k, 1))
+    tangent = np.tile([1.0, 0.0, 0.0], (k, 1))
+    tilted = rng.normal(size=(8, 3))
+    normal[20:28] = tilted / np.linalg.norm(tilted, axis=1, keepdims=True)
+    tangent[20:28] = np.cross(normal[20:28], [0.3, 0.5, 0.8])
+    tangent[20:28] /= np.linalg.norm(tangent[20:28], axis=1, keepdims=True)
+    a = Assemblage(
+        kind=rng.integers(0, 3, k),
+        position=rng.normal(size=(k, 3)),
+        normal=normal,
+        tangent=tangent,
+        angle=rng.uniform(-7, 7, k),
+        scale=rng.random(k) * 0.3 + 0.05,
+        colour=rng.uniform(-0.2, 1.2, (k, 3)),
+        uv=rng.random((k, 2)),
+    )
+    forward = np.array([0.0, 0.0, -1.0])
+    expected = reference_lines(a, forward)
+    chunks = list(povray.object_line_chunks(a, forward))
+    assert [start for start, _ in chunks] == list(range(0, k, 7))
+    assert [line for _, lines in chunks for line in lines] == expected
+    assert "".join(povray.object_lines(a, forward)) == "".join(expected)
+    assert sum(" matrix<" in line for line in expected) == 14  # the chunks holding 20…27

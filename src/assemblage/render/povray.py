@@ -285,8 +285,8 @@ def mesh2_sdl(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | Non
 
 def object_lines(a, forward=None) -> Iterable[str]:
     """The placed objects as SDL text, in chunks of many lines (see `object_line_chunks`)."""
-    for _, lines in object_line_chunks(a, forward):
-        yield "".join(lines)
+    for _, _, text in _object_text_chunks(a, forward):
+        yield text
 
 
 def object_line_chunks(a, forward=None) -> Iterable[tuple[int, list[str]]]:
@@ -303,6 +303,18 @@ def object_line_chunks(a, forward=None) -> Iterable[tuple[int, list[str]]]:
         millionth of the scene; the coordinates along `forward` are written precisely enough
         to keep them.
     """
+    for start, _, text in _object_text_chunks(a, forward):
+        yield start, text.splitlines(keepends=True)
+
+
+def _object_text_chunks(a, forward=None) -> Iterable[tuple[int, int, str]]:
+    """`object_line_chunks` as (first index, objects, their lines as one text) per chunk.
+
+    A chunk's text is one %-format of the line's format repeated once per object over all its
+    numbers (the kind as a float: `%d` writes it as the integer): no tuple or list per object,
+    so the cyclic garbage collector, whose full passes grew faster than the object count (at a
+    million objects a fifth of the time), has nothing to scan.
+    """
     k = len(a)
     if not k:
         return
@@ -315,21 +327,28 @@ def object_line_chunks(a, forward=None) -> Iterable[tuple[int, list[str]]]:
     fmts = [f"%.{fine}f" if abs(c) > 1e-12 else f"%.{decimals}f" for c in axis]
     pos_fmt = ",".join(fmts)
     flat = (np.abs(a.normal[:, 2] - 1) < 1e-6) & (np.abs(a.tangent[:, 0] - 1) < 1e-6)
+    flat_fmt = (
+        "object{O%d scale %.4g rotate z*%.2f translate<"
+        + pos_fmt
+        + ">pigment{srgb<%.3g,%.3g,%.3g>}}\n"
+    )
+    matrix_fmt = (
+        "object{O%d matrix<%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,"
+        + pos_fmt
+        + ">pigment{srgb<%.3g,%.3g,%.3g>}}\n"
+    )
     matrices = None
     for start in range(0, k, _CHUNK):
         sl = slice(start, min(start + _CHUNK, k))
-        kind = a.kind[sl]
+        kind = a.kind[sl].astype(np.float64)
         colour = np.round(np.clip(a.colour[sl], 0, 1), 3)
         shift = np.arange(start + 1, sl.stop + 1, dtype=np.float64)[:, None] * (step * axis)
         position = a.position[sl].astype(np.float64) + shift
         if flat[sl].all():
-            fmt = (
-                "object{O%d scale %.4g rotate z*%.2f translate<"
-                + pos_fmt
-                + ">pigment{srgb<%.3g,%.3g,%.3g>}}\n"
-            )
+            fmt = flat_fmt
             cols = np.column_stack(
                 [
+                    kind,
                     a.scale[sl].astype(np.float64),
                     np.degrees(a.angle[sl].astype(np.float64)) % 360.0,
                     position,
@@ -343,20 +362,11 @@ def object_line_chunks(a, forward=None) -> Iterable[tuple[int, list[str]]]:
             # POV-Ray's matrix <a,b,c, d,e,f, g,h,i, tx,ty,tz> maps p to p·M: rows = images of
             # x, y, z.
             cols = np.column_stack(
-                [m[:, :, 0], m[:, :, 1], m[:, :, 2], position, colour.astype(np.float64)]
+                [kind, m[:, :, 0], m[:, :, 1], m[:, :, 2], position, colour.astype(np.float64)]
             )
-            fmt = (
-                "object{O%d matrix<%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,"
-                + pos_fmt
-                + ">pigment{srgb<%.3g,%.3g,%.3g>}}\n"
-            )
-        yield (
-            start,
-            [
-                fmt % ((kd,) + tuple(row))
-                for kd, row in zip(kind.tolist(), cols.tolist(), strict=True)
-            ],
-        )
+            fmt = matrix_fmt
+        count = sl.stop - start
+        yield start, count, (fmt * count) % tuple(cols.reshape(-1).tolist())
 
 
 def _vec(v, digits: int = 7) -> str:
