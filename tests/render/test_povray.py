@@ -405,3 +405,31 @@ def test_object_lines_are_each_objects_own_format(monkeypatch):
     assert [line for _, lines in chunks for line in lines] == expected
     assert "".join(povray.object_lines(a, forward)) == "".join(expected)
     assert sum(" matrix<" in line for line in expected) == 14  # the chunks holding 20…27
+
+
+def test_colour_channels_not_among_the_levels_are_formatted_as_numbers(monkeypatch):
+    """The channels' text is looked up only where a channel is bit for bit one of the levels; a
+    chunk with another value formats its channels (the same text either way)."""
+    from assemblage.assemble import Assemblage
+    from assemblage.render import povray
+
+    rng = np.random.default_rng(2)
+
+    k = 30
+    a = Assemblage(
+        kind=rng.integers(0, 3, k),
+        position=rng.normal(size=(k, 3)),
+        normal=np.tile([0.0, 0.0, 1.0], (k, 1)),
+        tangent=np.tile([1.0, 0.0, 0.0], (k, 1)),
+        angle=rng.uniform(-7, 7, k),
+        scale=rng.random(k) * 0.3 + 0.05,
+        colour=rng.uniform(0, 1, (k, 3)),
+        uv=rng.random((k, 2)),
+    )
+    forward = np.array([0.0, 0.0, -1.0])
+    looked_up = "".join(povray.object_lines(a, forward))
+    assert looked_up == "".join(reference_lines(a, forward))
+    levels = povray._LEVELS.copy()
+    levels[1:] = np.nextafter(levels[1:], np.float32(2))  # no channel matches a level now
+    monkeypatch.setattr(povray, "_LEVELS", levels)
+    assert "".join(povray.object_lines(a, forward)) == looked_up

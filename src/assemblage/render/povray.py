@@ -61,6 +61,10 @@ INI_KEYS = {
     "render_pattern",
 }
 _CHUNK = 16384
+#: The colour channels a scene can hold (rounded to 3 decimals in float32, as the writer rounds
+#: them) and their text: looked up, where formatting them was a third of the objects' numbers.
+_LEVELS = np.arange(1001, dtype=np.float32) / np.float32(1000)
+_LEVEL_TEXT = np.array(["%.3g" % float(v) for v in _LEVELS], dtype=object)
 #: The largest depth shift that breaks ties between coincident surfaces, in scene extents (see
 #: `object_line_chunks`).
 TIE_STEP = 1e-6
@@ -327,16 +331,11 @@ def _object_text_chunks(a, forward=None) -> Iterable[tuple[int, int, str]]:
     fmts = [f"%.{fine}f" if abs(c) > 1e-12 else f"%.{decimals}f" for c in axis]
     pos_fmt = ",".join(fmts)
     flat = (np.abs(a.normal[:, 2] - 1) < 1e-6) & (np.abs(a.tangent[:, 0] - 1) < 1e-6)
-    flat_fmt = (
-        "object{O%d scale %.4g rotate z*%.2f translate<"
-        + pos_fmt
-        + ">pigment{srgb<%.3g,%.3g,%.3g>}}\n"
-    )
-    matrix_fmt = (
-        "object{O%d matrix<%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,"
-        + pos_fmt
-        + ">pigment{srgb<%.3g,%.3g,%.3g>}}\n"
-    )
+    heads = {
+        True: "object{O%d scale %.4g rotate z*%.2f translate<",
+        False: "object{O%d matrix<%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,%.4g,",
+    }
+    tails = {True: ">pigment{srgb<%s,%s,%s>}}\n", False: ">pigment{srgb<%.3g,%.3g,%.3g>}}\n"}
     matrices = None
     for start in range(0, k, _CHUNK):
         sl = slice(start, min(start + _CHUNK, k))
@@ -344,29 +343,35 @@ def _object_text_chunks(a, forward=None) -> Iterable[tuple[int, int, str]]:
         colour = np.round(np.clip(a.colour[sl], 0, 1), 3)
         shift = np.arange(start + 1, sl.stop + 1, dtype=np.float64)[:, None] * (step * axis)
         position = a.position[sl].astype(np.float64) + shift
-        if flat[sl].all():
-            fmt = flat_fmt
-            cols = np.column_stack(
-                [
-                    kind,
-                    a.scale[sl].astype(np.float64),
-                    np.degrees(a.angle[sl].astype(np.float64)) % 360.0,
-                    position,
-                    colour.astype(np.float64),
-                ]
-            )
+        short = bool(flat[sl].all())
+        if short:
+            cols = [
+                kind,
+                a.scale[sl].astype(np.float64),
+                np.degrees(a.angle[sl].astype(np.float64)) % 360.0,
+                position,
+            ]
         else:
             if matrices is None:
                 matrices = a.matrices()
             m = matrices[sl].astype(np.float64)  # (c, 3, 4): columns are x, y, z axes, position
             # POV-Ray's matrix <a,b,c, d,e,f, g,h,i, tx,ty,tz> maps p to p·M: rows = images of
             # x, y, z.
-            cols = np.column_stack(
-                [kind, m[:, :, 0], m[:, :, 1], m[:, :, 2], position, colour.astype(np.float64)]
-            )
-            fmt = matrix_fmt
+            cols = [kind, m[:, :, 0], m[:, :, 1], m[:, :, 2], position]
+        numbers = np.column_stack(cols)
+        # each channel's text looked up where it is one of the levels, bit for bit (always, for
+        # a float32 rounded as above; else the chunk's channels are formatted as numbers)
+        level = np.clip(np.rint(colour * np.float32(1000)), 0, 1000).astype(np.intp)
+        looked_up = np.array_equal(_LEVELS[level].view(np.uint32), colour.view(np.uint32))
+        if looked_up:
+            values = np.empty((len(numbers), numbers.shape[1] + 3), dtype=object)
+            values[:, :-3] = numbers
+            values[:, -3:] = _LEVEL_TEXT[level]
+        else:
+            values = np.column_stack([numbers, colour.astype(np.float64)])
+        fmt = heads[short] + pos_fmt + tails[looked_up]
         count = sl.stop - start
-        yield start, count, (fmt * count) % tuple(cols.reshape(-1).tolist())
+        yield start, count, (fmt * count) % tuple(values.reshape(-1).tolist())
 
 
 def _vec(v, digits: int = 7) -> str:
