@@ -16,7 +16,8 @@ export, child process included); opened in Blender <= 3 s (open + evaluation of 
 geometry-nodes instancing); the .usdc imported into Blender <= 3 s with colours (its materials
 counted); the .glb palette grouping adds <= 0.3 s (median of palette=256 minus palette=None).
 Palette error: mean CIE76 ΔE between exact and palette colours <= 3 at 256 colours on each
-bundled image.
+bundled image. Also printed: the .glb with its compiled passes (numba, `assemblage.jit`) and with
+NumPy's alone, side by side; the cold column includes numba's first load in the process.
 """
 
 from __future__ import annotations
@@ -135,6 +136,7 @@ def main() -> list[Check]:
                 refused and t_refuse < 0.05,
             )
         )
+        compiled_vs_numpy(a, tmp)
         checks += palette_checks(a, tmp)
         checks += blender_checks(a, tmp)
     print(table(("export", "objects", "cold ms", "median ms", "MB", "Mtri/s"), rows, left=1))
@@ -145,6 +147,26 @@ def main() -> list[Check]:
     for c in checks:
         print(c.line())
     return checks
+
+
+def compiled_vs_numpy(a, tmp: Path) -> None:
+    """The .glb export with its compiled passes (`assemblage.jit`, from 64k instances) and with
+    NumPy's alone, side by side (the same bytes either way; the tests check that)."""
+    from assemblage import jit
+
+    if not jit.available():
+        print("glTF compiled passes not measured: numba is not installed")
+        return
+    path = tmp / "j.glb"
+    times = {True: [], False: []}
+    for _ in range(REPEATS):
+        for on in (True, False):
+            with jit.forced(on):
+                times[on].append(seconds(lambda: export(a, path)))
+    print(
+        f".glb of {len(a):,} instances: {median(times[True]) * 1e3:.0f} ms with the compiled "
+        f"passes, {median(times[False]) * 1e3:.0f} ms with NumPy's alone (median of {REPEATS})"
+    )
 
 
 def palette_checks(a, tmp: Path) -> list[Check]:
