@@ -38,7 +38,9 @@ def colour_sets():
     rng = np.random.default_rng(7)
     varied = rng.uniform(0, 1, (30000, 3)).astype(np.float32)
     few = rng.uniform(0, 1, (5, 3)).astype(np.float32)[rng.integers(0, 5, 3000)]
-    borders = rng.choice(np.float32([-0.5, -0.0, 0.0, 1e-7, 0.04, 0.5, 1.0, 1.5]), (2000, 3))
+    borders = rng.choice(
+        np.float32([-np.inf, -0.5, -0.0, 0.0, 1e-7, 0.04, 0.5, 1.0, 1.5, np.inf]), (2000, 3)
+    )
     return {
         "varied": varied,
         "squared": varied**2,  # dark colours crowd the linear part of CIELAB
@@ -86,6 +88,17 @@ def test_flat_check_is_the_same_compiled():
     noisy = rng.normal(size=(300, 3)).astype(np.float32)
     assert both(common._near, noisy, (0, 0, 1)) == (False, False)
     assert both(common._near, up[:1], (0, 0, 1)) == (True, True)
+    wide = np.concatenate([rng.normal(size=(500, 3)).astype(np.float32), up], axis=1)
+    # non-contiguous views of its columns
+    assert both(common._near, wide[:, :3], (0, 0, 1)) == (False, False)
+    assert both(common._near, wide[:, 3:], (0, 0, 1)) == (True, True)
+    assert both(common._near, wide[::7, 3:], (0, 0, 1)) == (True, True)
+
+
+def test_quaternions_of_flat_objects_are_the_same_compiled():
+    a = flat_assemblage(3000, rng=9)
+    compiled, plain = both(common.instance_quaternions, a)
+    assert compiled.tobytes() == plain.tobytes()
 
 
 def flat_assemblage(k: int, *, colour=None, rng=0) -> Assemblage:
@@ -131,3 +144,8 @@ def test_gltf_with_black_channels_in_the_palette_is_the_same_compiled():
 
 def test_gltf_of_one_object_is_the_same_compiled():
     same_document(flat_assemblage(1), 256)
+
+
+def test_gltf_of_no_objects_is_the_same_compiled():
+    (doc, chunks), (plain_doc, plain_chunks) = both(gltf_document, flat_assemblage(0), palette=256)
+    assert doc == plain_doc and b"".join(chunks) == b"".join(plain_chunks) == b""
