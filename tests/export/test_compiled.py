@@ -149,3 +149,26 @@ def test_gltf_of_one_object_is_the_same_compiled():
 def test_gltf_of_no_objects_is_the_same_compiled():
     (doc, chunks), (plain_doc, plain_chunks) = both(gltf_document, flat_assemblage(0), palette=256)
     assert doc == plain_doc and b"".join(chunks) == b"".join(plain_chunks) == b""
+
+
+@pytest.mark.parametrize("case", ["varied", "lattice", "duplicates", "one", "two", "far"])
+def test_nearest_means_by_the_sweep_are_the_trees(case):
+    """The compiled sweep finds the k-d tree's nearest centre for every point, also where
+    centres tie exactly (a lattice, repeated centres: the tree decides those)."""
+    from assemblage.export.palette import _nearest_compiled, _nearest_tree
+
+    rng = np.random.default_rng(11)
+    points = rng.uniform(-60, 90, (4000, 3))
+    lattice = rng.integers(0, 12, (4000, 3)).astype(np.float64)
+    centres = {
+        "varied": rng.uniform(-60, 90, (256, 3)),
+        "lattice": lattice[:100],
+        "duplicates": np.repeat(points[:40], 2, axis=0),
+        "one": points[:1],
+        "two": points[:2],
+        "far": rng.uniform(1e3, 2e3, (30, 3)),
+    }[case]
+    if case == "lattice":
+        points = lattice
+    expected = _nearest_tree(centres, points)
+    np.testing.assert_array_equal(_nearest_compiled(centres, points), expected)

@@ -136,9 +136,13 @@ def _palette_numpy(rgb: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
     return _means(planes, None, label, members).astype(np.float32), label.astype(np.int32)
 
 
-def _cell_labels(cells: np.ndarray, counts: np.ndarray, size: int) -> np.ndarray:
+def _cell_labels(
+    cells: np.ndarray, counts: np.ndarray, size: int, *, compiled: bool = False
+) -> np.ndarray:
     """(c,) palette label of each fine cell ((c, 3) CIELAB means, `counts` colours each): the
-    median cut and the k-means steps, on the cells (the same for NumPy and compiled paths)."""
+    median cut and the k-means steps, on the cells (the same for NumPy and compiled paths;
+    `compiled`: each step's nearest means found by `_nearest_compiled`)."""
+    nearest = _nearest_compiled if compiled else _nearest_tree
     # Many cells (a million varied colours fill ~70k): the median cut and all but the last
     # k-means step run on cells COARSE ΔE wide, the last step on the fine cells.
     group, _ = _cells(cells, COARSE)
@@ -151,12 +155,17 @@ def _cell_labels(cells: np.ndarray, counts: np.ndarray, size: int) -> np.ndarray
     label = _median_cut(points, weight, size)
     for _ in range(steps):
         label = _relabel(label)  # drop emptied clusters
-        _, label = cKDTree(_means(points, weight, label)).query(points)
+        label = nearest(_means(points, weight, label), points)
     label = np.take(label, group)
     for _ in range(REFINE_STEPS - steps):
         label = _relabel(label)
-        _, label = cKDTree(_means(cells, counts, label)).query(cells)
+        label = nearest(_means(cells, counts, label), cells)
     return label
+
+
+def _nearest_tree(centres: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(m,) index of the nearest of (q, 3) `centres` to each of (m, 3) `points` (a k-d tree)."""
+    return cKDTree(centres).query(points)[1]
 
 
 def _cells(lab: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
@@ -426,7 +435,7 @@ def _palette_compiled(rgb: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarra
     if used <= size:
         cell_label = np.arange(used)
     else:
-        cell_label = _cell_labels(sums / counts[:, None], counts, size)
+        cell_label = _cell_labels(sums / counts[:, None], counts, size, compiled=True)
     # Labels renumbered in order, the unused dropped (`_relabel`), on the cells: every cell has
     # colours, so a label is used by a colour where it is used by a cell.
     cell_label = np.take(np.cumsum(np.bincount(cell_label) > 0) - 1, cell_label)
@@ -436,3 +445,76 @@ def _palette_compiled(rgb: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarra
     sums = np.zeros((p, 3), np.float64)
     _members_kernel(rgb, inverse, cell_label, label, members, sums)
     return (sums / members[:, None]).astype(np.float32), label
+
+
+#: Where the nearest and second nearest centre's squared distances are closer than this
+#: (relative), rounding could order them differently in the k-d tree: it decides for the point.
+_UNSURE = 1e-9
+
+
+@jit.kernel
+def _nearest_kernel(along, order, centres, points, label, unsure):  # pragma: no cover - compiled
+    """label[i] = the centre nearest to points[i] by squared float64 distance, found by sweeping
+    the centres sorted by their first coordinate (`along`, `order`) outward from the point's
+    place until that coordinate's distance alone exceeds the second nearest's (floating-point
+    sums of squares only grow, so no centre left is nearer than either). Points whose nearest
+    two centres are within `_UNSURE` of each other are listed in `unsure` (their count
+    returned)."""
+    q = along.shape[0]
+    count = 0
+    for i in range(points.shape[0]):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        best = np.inf
+        second = np.inf
+        index = -1
+        right = np.searchsorted(along, x)
+        left = right - 1
+        while left >= 0 or right < q:
+            # the side whose next centre is closer along the first coordinate
+            if right >= q or (left >= 0 and x - along[left] <= along[right] - x):
+                t = left
+                left -= 1
+                toward_left = True
+            else:
+                t = right
+                right += 1
+                toward_left = False
+            dx = x - along[t]
+            reach = dx * dx
+            if reach > second:  # every centre further on this side is further still
+                if toward_left:
+                    left = -1
+                else:
+                    right = q
+                continue
+            j = order[t]
+            dy = y - centres[j, 1]
+            dz = z - centres[j, 2]
+            d = reach + dy * dy + dz * dz
+            if d < best:
+                second = best
+                best = d
+                index = j
+            elif d < second:
+                second = d
+        label[i] = index
+        if second != np.inf and not (second - best > _UNSURE * second):
+            unsure[count] = i
+            count += 1
+    return count
+
+
+def _nearest_compiled(centres: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """`_nearest_tree` by a compiled sweep over the centres (`_nearest_kernel`; a few hundred
+    centres), the same indices: where the nearest two are as good as tied, the tree decides."""
+    centres = np.ascontiguousarray(centres, np.float64)
+    points = np.ascontiguousarray(points, np.float64)
+    order = np.argsort(centres[:, 0], kind="stable")
+    along = np.ascontiguousarray(centres[order, 0])
+    label = np.empty(len(points), np.intp)
+    unsure = np.empty(len(points), np.intp)
+    count = _nearest_kernel(along, order, centres, points, label, unsure)
+    if count:
+        unsure = unsure[:count]
+        label[unsure] = _nearest_tree(centres, points[unsure])
+    return label
