@@ -172,3 +172,23 @@ def test_nearest_means_by_the_sweep_are_the_trees(case):
         points = lattice
     expected = _nearest_tree(centres, points)
     np.testing.assert_array_equal(_nearest_compiled(centres, points), expected)
+
+
+@pytest.mark.parametrize("case", ["varied", "ties", "flat", "tiny"])
+def test_median_cut_splits_are_the_same_compiled(case):
+    """Each split compiled (widest axis, stable sort, weighted median) gives NumPy's boxes, also
+    where points share coordinates (the stable order decides) or lie on a plane."""
+    from assemblage.export.palette import _median_cut
+
+    rng = np.random.default_rng(13)
+    points = {
+        "varied": rng.normal(size=(3000, 3)) * [40, 20, 20],
+        "ties": rng.integers(0, 6, (3000, 3)).astype(np.float64),
+        "flat": np.column_stack([rng.normal(size=(800, 2)), np.zeros(800)]),
+        "tiny": rng.normal(size=(3, 3)),
+    }[case]
+    weights = rng.integers(1, 20, len(points)).astype(np.float64)
+    for size in (1, 2, 64, 256):
+        np.testing.assert_array_equal(
+            _median_cut(points, weights, size, compiled=True), _median_cut(points, weights, size)
+        )

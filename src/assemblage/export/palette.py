@@ -152,7 +152,7 @@ def _cell_labels(
         points = _means(cells, counts, group)
     else:
         group, weight, points = np.arange(len(cells)), counts, cells
-    label = _median_cut(points, weight, size)
+    label = _median_cut(points, weight, size, compiled=compiled)
     for _ in range(steps):
         label = _relabel(label)  # drop emptied clusters
         label = nearest(_means(points, weight, label), points)
@@ -233,13 +233,16 @@ def _means(
     )
 
 
-def _median_cut(points: np.ndarray, weights: np.ndarray, size: int) -> np.ndarray:
+def _median_cut(
+    points: np.ndarray, weights: np.ndarray, size: int, *, compiled: bool = False
+) -> np.ndarray:
     """(n,) label of each point: boxes split at the weighted median of their widest axis, the box
     with the largest weighted squared spread first, until there are `size` boxes.
 
     The points are kept in one array ordered so that every box is a contiguous run of it (as a
     k-d tree is built): a split sorts its box's run along the axis in place, and each box's
-    moments are read from views of its run, not gathered from index lists."""
+    moments are read from views of its run, not gathered from index lists. `compiled`: each
+    split in one call of `_split_kernel` (the boxes' moments stay NumPy's, as they round)."""
     n = len(points)
     label = np.zeros(n, np.int64)
     rows = np.array(np.asarray(points, np.float64).T, order="C")  # (3, n): reductions on rows
@@ -258,6 +261,12 @@ def _median_cut(points: np.ndarray, weights: np.ndarray, size: int) -> np.ndarra
     while boxes < size and heap:
         score, _, lo, hi = heapq.heappop(heap)
         if score == 0 or hi - lo < 2:
+            continue
+        if compiled:
+            cut = int(_split_kernel(rows, w_all, perm, label, lo, hi, boxes))
+            boxes += 1
+            heapq.heappush(heap, entry(lo, cut))
+            heapq.heappush(heap, entry(cut, hi))
             continue
         p = rows[:, lo:hi]
         axis = int(np.argmax(p.max(1) - p.min(1)))
@@ -518,3 +527,39 @@ def _nearest_compiled(centres: np.ndarray, points: np.ndarray) -> np.ndarray:
         unsure = unsure[:count]
         label[unsure] = _nearest_tree(centres, points[unsure])
     return label
+
+
+@jit.kernel
+def _split_kernel(rows, w_all, perm, label, lo, hi, box):  # pragma: no cover - compiled
+    """One split of `_median_cut`: the run lo:hi sorted (stably) along its widest axis, in
+    `rows`, `w_all` and `perm`; the points after its weighted median labelled `box`; returns
+    where the second box starts."""
+    axis = 0
+    widest = 0.0
+    for a in range(3):
+        top = rows[a, lo]
+        bottom = rows[a, lo]
+        for t in range(lo + 1, hi):
+            v = rows[a, t]
+            if v > top:
+                top = v
+            if v < bottom:
+                bottom = v
+        if a == 0 or top - bottom > widest:  # np.argmax: the first of the widest
+            widest = top - bottom
+            axis = a
+    order = np.argsort(rows[axis, lo:hi], kind="mergesort")  # stable, as NumPy's
+    for a in range(3):
+        rows[a, lo:hi] = rows[a, lo:hi][order]
+    w_all[lo:hi] = w_all[lo:hi][order]
+    perm[lo:hi] = perm[lo:hi][order]
+    cumulative = np.empty(hi - lo)
+    total = 0.0
+    for t in range(hi - lo):
+        total += w_all[lo + t]
+        cumulative[t] = total
+    cut = np.searchsorted(cumulative, total / 2)
+    cut = lo + min(max(cut, 1), hi - lo - 1)
+    for t in range(cut, hi):
+        label[perm[t]] = box
+    return cut
