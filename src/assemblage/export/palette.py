@@ -459,15 +459,18 @@ def _palette_compiled(rgb: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarra
 #: Where the nearest and second nearest centre's squared distances are closer than this
 #: (relative), rounding could order them differently in the k-d tree: it decides for the point.
 _UNSURE = 1e-9
+#: A sweep passes over the centres further along than the nearest's squared distance times
+#: this: none of them is nearer, nor near enough to be unsure of.
+_BEYOND = 1 + 4 * _UNSURE
 
 
 @jit.kernel
 def _nearest_kernel(along, order, centres, points, label, unsure):  # pragma: no cover - compiled
     """label[i] = the centre nearest to points[i] by squared float64 distance, found by sweeping
     the centres sorted by their first coordinate (`along`, `order`) outward from the point's
-    place until that coordinate's distance alone exceeds the second nearest's (floating-point
-    sums of squares only grow, so no centre left is nearer than either). Points whose nearest
-    two centres are within `_UNSURE` of each other are listed in `unsure` (their count
+    place until that coordinate's distance alone exceeds the nearest's by `_BEYOND` (floating-
+    point sums of squares only grow, so no centre left is nearer, or within `_UNSURE`). Points
+    whose nearest centre has another within `_UNSURE` of it are listed in `unsure` (their count
     returned)."""
     q = along.shape[0]
     count = 0
@@ -490,7 +493,7 @@ def _nearest_kernel(along, order, centres, points, label, unsure):  # pragma: no
                 toward_left = False
             dx = x - along[t]
             reach = dx * dx
-            if reach > second:  # every centre further on this side is further still
+            if reach > best * _BEYOND:  # every centre further on this side is further still
                 if toward_left:
                     left = -1
                 else:
