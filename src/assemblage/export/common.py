@@ -131,7 +131,7 @@ def _near(vectors: np.ndarray, target, tolerance: float = 1e-6) -> bool:
     """Whether every (k, 3) row is within `tolerance` of `target` in each coordinate: from each
     column's extremes (float32 subtraction is monotonic, so the extremes' differences are the
     largest), without a (k, 3) temporary."""
-    if len(vectors) and vectors.dtype == np.float32 and jit.wanted(vectors.size):
+    if len(vectors) and vectors.dtype == np.float32 and jit.wanted(len(vectors)):
         extremes = np.empty((3, 2), np.float32)  # finite values (`check_assemblage`)
         _extremes_kernel(vectors, extremes)
     else:
