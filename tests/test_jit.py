@@ -69,3 +69,20 @@ def test_a_small_one_shot_command_never_imports_numba(tmp_path):
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "False"
+
+
+def test_preload_makes_kernels_ready_and_runs_once(monkeypatch):
+    monkeypatch.delenv("ASSEMBLAGE_JIT", raising=False)
+    assert jit.preload() == jit.available()
+    jit.preload_in_background()
+    first = jit._preloading
+    jit.preload_in_background()  # a second call starts nothing new
+    assert jit._preloading is first
+    if first is not None:
+        first.join(timeout=120)
+        assert not first.is_alive()
+
+
+def test_preload_does_nothing_with_kernels_off(monkeypatch):
+    monkeypatch.setenv("ASSEMBLAGE_JIT", "off")
+    assert jit.preload() is False

@@ -37,7 +37,19 @@ import functools
 import os
 import threading
 
-__all__ = ["JIT_LOAD_MIN", "JIT_MIN", "available", "forced", "kernel", "loaded", "wanted"]
+import numpy as np
+
+__all__ = [
+    "JIT_LOAD_MIN",
+    "JIT_MIN",
+    "available",
+    "forced",
+    "kernel",
+    "loaded",
+    "preload",
+    "preload_in_background",
+    "wanted",
+]
 
 #: Smallest array (elements) that a kernel takes once numba is loaded; below it NumPy is as fast.
 JIT_MIN = 1 << 16
@@ -47,6 +59,7 @@ JIT_LOAD_MIN = 1 << 18
 _lock = threading.Lock()
 _available: bool | None = None
 _forced: bool | None = None  # set by `forced`; else the environment decides
+_preloading: threading.Thread | None = None
 
 
 def _setting() -> str:
@@ -125,3 +138,38 @@ def kernel(fn):
 
     call.py_func = fn
     return call
+
+
+def preload() -> bool:
+    """Import numba and load one cached kernel now (most of a process' one-time cost: the
+    kernels loaded after the first take tens of milliseconds each); whether kernels are usable.
+    Nothing happens where the kernels are off (`ASSEMBLAGE_JIT=off`) or numba is missing."""
+    if _mode() is False or not available():
+        return False
+    out = np.empty(1, np.float32)
+    _first(np.ones(1, np.float32), out)
+    return True
+
+
+def preload_in_background() -> None:
+    """`preload` in a daemon thread, once per process: for a long-lived process (the studio)
+    about to work at n ≥ 512, so that its first large assembly does not wait for numba."""
+    global _preloading
+    with _lock:
+        if _preloading is not None or _mode() is False:
+            return
+        _preloading = threading.Thread(target=_quiet_preload, name="assemblage-jit", daemon=True)
+    _preloading.start()
+
+
+def _quiet_preload() -> None:
+    try:
+        preload()
+    except Exception:  # noqa: BLE001 - a failed warm-up leaves the first real call to report it
+        pass
+
+
+@kernel
+def _first(x, out):
+    for i in range(x.shape[0]):
+        out[i] = x[i]

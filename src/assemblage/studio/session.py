@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from PIL import Image
 
+from assemblage import jit
 from assemblage.assemble import Assemblage, assemble
 from assemblage.breeder import FEATURES, Breeder, Node
 from assemblage.breeder import FORMAT as BREEDER_FORMAT
@@ -405,6 +406,8 @@ class StudioSession:
             row = self.store.session(self.name)
             self.id = row["id"]
             self.settings = StudioSettings.from_dict(row["settings"])
+            if self.settings.n**2 >= jit.JIT_LOAD_MIN:  # large assemblies to come: numba now
+                jit.preload_in_background()
             self.library_doc = row["library"]
             self.input_id = row["input_id"]
             self.generation_id = row["current_generation"]
