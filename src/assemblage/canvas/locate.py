@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from assemblage import jit
+
 #: Barycentric slack: points this far outside a triangle (in barycentric units) still count as in.
 TOLERANCE = 1e-9
 #: Most (point, triangle) pairs one query step tests (~100 MB of temporaries).
@@ -135,6 +137,23 @@ class TriangleLocator:
         """
         points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         k = len(points)
+        if not count and self.cell_face is not None and k and jit.wanted(k):
+            face = np.empty(k, dtype=np.int64)
+            bary = np.empty((k, 3), dtype=np.float64)
+            _locate_kernel(
+                points,
+                float(self.origin[0]),
+                float(self.origin[1]),
+                float(self.extent),
+                int(self.cells),
+                self.cell_start,
+                self.cell_tri,
+                self.cell_face,
+                self._coefficient_rows(),
+                face,
+                bary,
+            )
+            return face, bary
         face = np.full(k, -1, dtype=np.int64)
         bary = np.zeros((k, 3), dtype=np.float64)
         hits = np.zeros(k, dtype=np.int64)
@@ -220,6 +239,13 @@ class TriangleLocator:
         if getattr(self, "_packed", None) is None:
             self._packed = np.ascontiguousarray(np.c_[self.anchor, self.inv.reshape(-1, 4)].T)
         return self._packed
+
+    def _coefficient_rows(self) -> np.ndarray:
+        """`_coefficients` a row per triangle, (f, 6) float64 C order: what the kernel reads of a
+        triangle lies together."""
+        if getattr(self, "_rows", None) is None:
+            self._rows = np.ascontiguousarray(self._coefficients().T)
+        return self._rows
 
     def _locate(self, p, face, bary, hits):
         g = self.cells
@@ -339,6 +365,79 @@ class TriangleLocator:
         good_cell = np.logical_and.reduceat(ok, self.cell_start[busy])
         table[busy] = np.where(good_cell & (held >= 0), held, -2)
         return table
+
+
+@jit.kernel
+def _locate_kernel(p, ox, oy, extent, g, cell_start, cell_tri, cell_face, coef, face, bary):
+    """`TriangleLocator.locate` (without `count`) compiled, a point at a time: the shortcut where
+    the point lies deep inside its cell's kept triangle, else the full test of the cell's
+    candidates — the same float64 operations as `_shortcut` and `_locate`, so the same faces
+    and barycentrics. p (k, 2); coef (f, 6) `_coefficient_rows`; writes face (k,) and bary
+    (k, 3)."""
+    for k in range(p.shape[0]):
+        px = p[k, 0]
+        py = p[k, 1]
+        qx = (px - ox) / extent * g
+        qy = (py - oy) / extent * g
+        ix = np.floor(qx)
+        iy = np.floor(qy)
+        face[k] = -1
+        bary[k, 0] = 0.0
+        bary[k, 1] = 0.0
+        bary[k, 2] = 0.0
+        if ix >= 0 and ix < g and iy >= 0 and iy < g:  # `_shortcut`'s cells
+            cell = int(iy * g + ix)
+            kept = cell_face[cell]
+            if kept == -1:  # no candidates
+                continue
+            if kept >= 0:
+                dx = px - coef[kept, 0]
+                dy = py - coef[kept, 1]
+                l1 = coef[kept, 2] * dx + coef[kept, 3] * dy
+                l2 = coef[kept, 4] * dx + coef[kept, 5] * dy
+                l0 = 1.0 - l1 - l2
+                if l0 > FAST_MARGIN and l1 > FAST_MARGIN and l2 > FAST_MARGIN:
+                    face[k] = kept
+                    bary[k, 0] = l0
+                    bary[k, 1] = l1
+                    bary[k, 2] = l2
+                    continue
+        # the full test, as `_locate`: points on the far edge belong to the last cell
+        if ix == g:
+            ix = g - 1.0
+        if iy == g:
+            iy = g - 1.0
+        if not (ix >= 0 and ix < g and iy >= 0 and iy < g):
+            continue
+        if not (np.isfinite(qx) and np.isfinite(qy)):
+            continue
+        cell = int(iy * g + ix)
+        # the deepest candidate (NaN depths never win), the first at that depth
+        best = -np.inf
+        pick = -1
+        for e in range(cell_start[cell], cell_start[cell + 1]):
+            t = cell_tri[e]
+            dx = px - coef[t, 0]
+            dy = py - coef[t, 1]
+            l1 = coef[t, 2] * dx + coef[t, 3] * dy
+            l2 = coef[t, 4] * dx + coef[t, 5] * dy
+            l0 = 1.0 - l1 - l2
+            if np.isnan(l0) or np.isnan(l1) or np.isnan(l2):
+                continue
+            depth = min(min(l0, l1), l2)
+            if pick < 0 or depth > best:
+                best = depth
+                pick = e
+        if pick >= 0 and best >= -TOLERANCE:
+            t = cell_tri[pick]
+            dx = px - coef[t, 0]
+            dy = py - coef[t, 1]
+            l1 = coef[t, 2] * dx + coef[t, 3] * dy
+            l2 = coef[t, 4] * dx + coef[t, 5] * dy
+            face[k] = t
+            bary[k, 0] = 1.0 - l1 - l2
+            bary[k, 1] = l1
+            bary[k, 2] = l2
 
 
 def _separated(tri, anchor, inv, t, s) -> np.ndarray:

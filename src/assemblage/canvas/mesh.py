@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from assemblage import geometry
+from assemblage import geometry, jit
 from assemblage.canvas import curvature as _curvature
 from assemblage.canvas import placement as _placement
 from assemblage.canvas.base import CanvasInfo, FeatureMaps
@@ -402,6 +402,8 @@ class MeshCanvas:
         tables = self._face_tables()
         around_axis = self.placement in ("cylindrical", "spherical")
         coloured = self._texture is not None or self._has_corner_colours()
+        if not self.smooth_normals and k and jit.wanted(k):
+            return self._place_compiled(u, v, uf, vf, tables, around_axis, coloured, valid_only)
         # the lookup at once (its table gathers keep one table in cache at a time), the rest
         # in blocks
         planes = None
@@ -477,6 +479,15 @@ class MeshCanvas:
                         tangent[start + off] = _rows(tables["tangent32"], fc[off])
             if coloured:
                 colour[rows] = self._colour(fc, bc)
+        return self._placed_rows(
+            u, v, uf, vf, valid, face, bary, where, valid_only, (position, normal, tangent, colour)
+        )
+
+    def _placed_rows(self, u, v, uf, vf, valid, face, bary, where, valid_only, placed):
+        """`place`'s result from the rows of the placed points (and where they landed, kept
+        for `coverage`)."""
+        position, normal, tangent, colour = placed
+        k, m = len(uf), len(face)
         everywhere = m == k  # every mode but "uv" places every point
         if u.dtype == np.float32 and v.dtype == np.float32 and u.shape == v.shape == (k,):
             kept = (uf, vf) if everywhere else (uf[valid], vf[valid])
@@ -496,6 +507,7 @@ class MeshCanvas:
             "tangent": np.tile(np.float32([1, 0, 0]), (k, 1)),
             "colour": np.full((k, 3), np.nan, np.float32),
         }
+        at = np.flatnonzero(valid)
         for name, values in (
             ("position", position),
             ("normal", normal),
@@ -505,6 +517,57 @@ class MeshCanvas:
             out[name][at] = values
         out["valid"] = valid
         return out
+
+    def _place_compiled(self, u, v, uf, vf, tables, around_axis, coloured, valid_only):
+        """`place` by the compiled loops: the lookup's kernel, then `_place_kernel` for every
+        point placed (position, layout point, normal, tangent and corner colours), the same
+        operations as the blocks of `place`; a texture's colours are sampled afterwards, as
+        `place` samples them (face normals only: smooth normals stay in NumPy)."""
+        k = len(uf)
+        face, bary = self.lookup(uf, vf)
+        valid = face >= 0
+        m = k
+        if not valid.all():
+            at = np.flatnonzero(valid)
+            face, bary = face[at], bary[at]
+            m = len(at)
+        where = np.empty((m, 2))
+        position = np.empty((m, 3), np.float32)
+        normal = np.empty((m, 3), np.float32)
+        tangent = np.empty((m, 3), np.float32)
+        corner = self._p.get("corner_colour")
+        by_corner = coloured and self._texture is None
+        colour = np.empty((m, 3), np.float32) if coloured else np.full((m, 3), np.nan, np.float32)
+        if around_axis:
+            centre = np.asarray(self._tables["ray_centre"], np.float64)
+            basis = np.asarray(self._tables["ray_basis"], np.float64)
+        else:
+            centre, basis = np.zeros(3), np.eye(3)
+        _place_kernel(
+            face,
+            bary,
+            tables["corners"],
+            tables["normal32"],
+            tables["tangent32"],
+            self.face_normal,
+            around_axis,
+            centre,
+            basis,
+            by_corner,
+            corner if by_corner else np.zeros((1, 3, 3), np.float32),
+            position,
+            where,
+            normal,
+            tangent,
+            colour,
+        )
+        if coloured and not by_corner:
+            for start in range(0, m, PLACE_CHUNK):
+                rows = slice(start, start + PLACE_CHUNK)
+                colour[rows] = self._colour(face[rows], bary[rows])
+        return self._placed_rows(
+            u, v, uf, vf, valid, face, bary, where, valid_only, (position, normal, tangent, colour)
+        )
 
     def _face_tables(self) -> dict[str, np.ndarray]:
         """Per-face rows that `place` and `coverage` gather, built on first use: "corners"
@@ -801,6 +864,58 @@ def _face_tangents(p: np.ndarray, tri: np.ndarray, normal: np.ndarray) -> np.nda
     dp_du = (e1 * d2[:, 1:2] - e2 * d1[:, 1:2]) / safe[:, None]
     dp_du = dp_du - (dp_du * normal).sum(1, keepdims=True) * normal
     return geometry.unit(np.where(ok[:, None], dp_du, 0.0), _any_perpendicular(normal))
+
+
+@jit.kernel
+def _place_kernel(
+    face, bary, corners, normal32, tangent32, face_normal, around_axis, centre, basis,
+    by_corner, corner_colour, position, where, normal, tangent, colour
+):  # fmt: skip
+    """The blocks of `MeshCanvas.place` (face normals) compiled, a point at a time: the
+    barycentric sums of each corner row (as einsum "kc,kcd->kd" adds them: 0 + p0 + p1 + p2),
+    position float32 and layout point, the face's float32 normal and tangent — around the up
+    axis the azimuthal tangent where it is defined (`placement.azimuthal_components`, the same
+    float64 operations) — and the corner colours' sum where `by_corner`."""
+    ux, uy, uz = basis[2, 0], basis[2, 1], basis[2, 2]
+    for k in range(face.shape[0]):
+        f = face[k]
+        b0 = bary[k, 0]
+        b1 = bary[k, 1]
+        b2 = bary[k, 2]
+        x = 0.0 + b0 * corners[f, 0, 0] + b1 * corners[f, 1, 0] + b2 * corners[f, 2, 0]
+        y = 0.0 + b0 * corners[f, 0, 1] + b1 * corners[f, 1, 1] + b2 * corners[f, 2, 1]
+        z = 0.0 + b0 * corners[f, 0, 2] + b1 * corners[f, 1, 2] + b2 * corners[f, 2, 2]
+        position[k, 0] = np.float32(x)
+        position[k, 1] = np.float32(y)
+        position[k, 2] = np.float32(z)
+        where[k, 0] = 0.0 + b0 * corners[f, 0, 3] + b1 * corners[f, 1, 3] + b2 * corners[f, 2, 3]
+        where[k, 1] = 0.0 + b0 * corners[f, 0, 4] + b1 * corners[f, 1, 4] + b2 * corners[f, 2, 4]
+        for d in range(3):
+            normal[k, d] = normal32[f, d]
+            tangent[k, d] = tangent32[f, d]
+        if around_axis:
+            rx = x - centre[0]
+            ry = y - centre[1]
+            rz = z - centre[2]
+            t0 = rz * uy - uz * ry
+            t1 = rx * uz - ux * rz
+            t2 = ry * ux - uy * rx
+            n0, n1, n2 = face_normal[f, 0], face_normal[f, 1], face_normal[f, 2]
+            dot = t0 * n0 + t2 * n2 + t1 * n1 + 0.0
+            t0 -= dot * n0
+            t1 -= dot * n1
+            t2 -= dot * n2
+            length = np.sqrt(t0 * t0 + t2 * t2 + t1 * t1 + 0.0)
+            if length > 1e-12:
+                tangent[k, 0] = np.float32(t0 / length)
+                tangent[k, 1] = np.float32(t1 / length)
+                tangent[k, 2] = np.float32(t2 / length)
+        if by_corner:
+            for d in range(3):
+                c0 = np.float64(corner_colour[f, 0, d])
+                c1 = np.float64(corner_colour[f, 1, d])
+                c2 = np.float64(corner_colour[f, 2, d])
+                colour[k, d] = np.float32(0.0 + b0 * c0 + b1 * c1 + b2 * c2)
 
 
 def _any_perpendicular(normal: np.ndarray) -> np.ndarray:

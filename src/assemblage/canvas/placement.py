@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from assemblage import jit
 from assemblage.errors import InputError
 
 PLACEMENTS = ("auto", "uv", "surface", "cylindrical", "spherical")
@@ -302,6 +303,28 @@ def locate_surface(tables, layout, u, v, derived=None) -> tuple[np.ndarray, np.n
     r = d["r"]
     u = np.clip(np.asarray(u, np.float64), 0.0, 1.0)
     v = np.clip(np.asarray(v, np.float64), 0.0, 1.0)
+    if len(u) and jit.wanted(len(u)):
+        face = np.empty(len(u), np.int64)
+        bary = np.empty((len(u), 3))
+        columns, rows = d["column_search"], d["row_search"]
+        _surface_kernel(
+            u.reshape(-1),
+            v.reshape(-1),
+            r,
+            *(columns.arrays()),
+            *(rows.arrays()),
+            d["column_lo"],
+            d["column_width"],
+            d["rows"],
+            d["row_width"],
+            d["last_row"],
+            int(d["last_column"]),
+            d["face"],
+            _face_rows(d),
+            face,
+            bary,
+        )
+        return face, bary
     j = d["column_search"].right(u)
     j -= 1
     np.minimum(j, d["last_column"], out=j)
@@ -322,6 +345,151 @@ def locate_surface(tables, layout, u, v, derived=None) -> tuple[np.ndarray, np.n
     # is kept on this one's edge (less than a cell away)
     face = np.take(d["face"], i * r + j)
     return face, _clamped_planar(np.take(d["faces"], face, axis=1), lu, lv)
+
+
+#: The barycentrics of a face's centroid.
+THIRD = 1.0 / 3.0
+
+
+def _face_rows(d: dict) -> np.ndarray:
+    """`d["faces"]` a row per face, (f, 7) float64 C order (the kernel reads a face's row
+    together), made once per derived dict."""
+    rows = d.get("face_rows")
+    if rows is None:
+        rows = d["face_rows"] = np.ascontiguousarray(d["faces"].T)
+    return rows
+
+
+@jit.kernel
+def _surface_kernel(
+    u,
+    v,
+    r,
+    c_scale,
+    c_buckets,
+    c_threshold,
+    c_below,
+    c_above,
+    c_values,
+    r_scale,
+    r_buckets,
+    r_threshold,
+    r_below,
+    r_above,
+    r_values,
+    column_lo,
+    column_width,
+    rows,
+    row_width,
+    last_row,
+    last_column,
+    face_map,
+    faces,
+    face,
+    bary,
+):
+    """`locate_surface` compiled, a point at a time, for clipped u, v (k,): the same float64
+    operations (the searches' answers are `np.searchsorted`'s), into face (k,) and bary (k, 3);
+    faces is `_face_rows`."""
+    for k in range(u.shape[0]):
+        x = u[k]
+        y = v[k]
+        # `BucketSearch.right` of x (c_ arrays): the bucket's answer where it holds at most
+        # one distinct value, else `np.searchsorted(values, x, "right")` (NaN after all)
+        b = np.floor(x * c_scale)
+        j = -1
+        lo, hi = 0, c_values.shape[0]
+        if b >= 0 and b < c_buckets:
+            t = c_threshold[int(b)]
+            if not np.isnan(t):
+                j = c_above[int(b)] if x >= t else c_below[int(b)]
+            else:  # the answer lies between the counts below the bucket's two edges
+                lo = c_below[int(b)]
+                if b + 1 < c_buckets:
+                    hi = c_below[int(b) + 1]
+        if j < 0:
+            if np.isnan(x):
+                j = c_values.shape[0]
+            else:
+                while lo < hi:
+                    mid = (lo + hi) >> 1
+                    if x < c_values[mid]:
+                        hi = mid
+                    else:
+                        lo = mid + 1
+                j = lo
+        j -= 1
+        if j > last_column:
+            j = last_column
+        tu = (x - column_lo[j]) / column_width[j]
+        if tu < 0.0:  # np.clip(tu, 0, 1): NaN stays NaN, −0.0 stays −0.0
+            tu = 0.0
+        elif tu > 1.0:
+            tu = 1.0
+        z = j + y
+        # `BucketSearch.right` of z (r_ arrays): the bucket's answer where it holds at most
+        # one distinct value, else `np.searchsorted(values, z, "right")` (NaN after all)
+        b = np.floor(z * r_scale)
+        i = -1
+        lo, hi = 0, r_values.shape[0]
+        if b >= 0 and b < r_buckets:
+            t = r_threshold[int(b)]
+            if not np.isnan(t):
+                i = r_above[int(b)] if z >= t else r_below[int(b)]
+            else:  # the answer lies between the counts below the bucket's two edges
+                lo = r_below[int(b)]
+                if b + 1 < r_buckets:
+                    hi = r_below[int(b) + 1]
+        if i < 0:
+            if np.isnan(z):
+                i = r_values.shape[0]
+            else:
+                while lo < hi:
+                    mid = (lo + hi) >> 1
+                    if z < r_values[mid]:
+                        hi = mid
+                    else:
+                        lo = mid + 1
+                i = lo
+        jr = j * (r + 1)
+        i = i - 1 - jr
+        top = last_row[j]
+        if i < 0:
+            i = 0
+        if i > top:
+            i = top
+        at = jr + i
+        tv = (y - rows[at]) / row_width[at]
+        if tv < 0.0:
+            tv = 0.0
+        elif tv > 1.0:
+            tv = 1.0
+        lu = (j + tu) / r
+        lv = (i + tv) / r
+        f = face_map[i * r + j]
+        face[k] = f
+        # `_clamped_planar`
+        dx = lu - faces[f, 0]
+        dy = lv - faces[f, 1]
+        det = faces[f, 6]
+        l1 = (dx * faces[f, 5] - dy * faces[f, 4]) / det
+        l2 = (faces[f, 2] * dy - faces[f, 3] * dx) / det
+        b0 = 1 - l1 - l2
+        if b0 < 0:
+            b0 = 0.0
+        if l1 < 0:
+            l1 = 0.0
+        if l2 < 0:
+            l2 = 0.0
+        total = b0 + l1 + l2
+        if total > 0:
+            bary[k, 0] = b0 / total
+            bary[k, 1] = l1 / total
+            bary[k, 2] = l2 / total
+        else:
+            bary[k, 0] = THIRD
+            bary[k, 1] = THIRD
+            bary[k, 2] = THIRD
 
 
 def surface_queries(tables, layout) -> dict[str, np.ndarray]:
@@ -443,11 +611,11 @@ def ray_queries(kind, tables, planes) -> dict:
 def locate_rays(kind, tables, planes, u, v, derived=None) -> tuple[np.ndarray, np.ndarray]:
     """Face (k,) and barycentrics (k, 3) of canvas points under a ray-cast placement (see
     `ray_landing`, which also gives the gathered face planes)."""
-    face, bary, _ = ray_landing(kind, tables, planes, u, v, derived)
+    face, bary, _ = ray_landing(kind, tables, planes, u, v, derived, want_planes=False)
     return face, bary
 
 
-def ray_landing(kind, tables, planes, u, v, derived=None):
+def ray_landing(kind, tables, planes, u, v, derived=None, *, want_planes: bool = True):
     """Face (k,) int64, barycentrics (k, 3) and the faces' `face_planes` columns (12, k) of
     canvas points under a ray-cast placement; `planes` is `face_planes` of the mesh, `derived`
     is `ray_queries(kind, tables, planes)`, built once per canvas (built here when not given).
@@ -460,7 +628,9 @@ def ray_landing(kind, tables, planes, u, v, derived=None):
     table's row, 8 bytes a face, stays in cache while it is gathered), the arithmetic
     `RAY_CHUNK` points at a time into scratch arrays reused block after block (`_ray_block`;
     every step is a function of the point alone: the same rows as all at once). (The products
-    and sums are those of the vector formulas, in their order.)"""
+    and sums are those of the vector formulas, in their order.) Without `want_planes` the
+    planes come back as None, and large queries take the compiled loop (`_ray_kernel`, the same
+    operations)."""
     d = derived if derived is not None else ray_queries(kind, tables, planes)
     u = np.asarray(u, np.float64).reshape(-1)
     v = np.asarray(v, np.float64).reshape(-1)
@@ -468,6 +638,10 @@ def ray_landing(kind, tables, planes, u, v, derived=None):
     r = d["r"]
     uw = _wrapped(u)
     vc = np.clip(v, 0.0, 1.0)
+    if want_planes is False and k and jit.wanted(k):
+        landed = _ray_kernel_landing(d, uw, vc)
+        if landed is not None:
+            return (*landed, None)
     cell = np.empty(k, np.int64)
     i = np.empty(k, np.int64)
     x = np.multiply(uw, r)
@@ -493,6 +667,123 @@ def ray_landing(kind, tables, planes, u, v, derived=None):
             d, uw[rows], vc[rows], q[:, rows], hit[rows], bary[rows], real[:, :n], flag[:, :n]
         )
     return face, bary, q
+
+
+def _ray_kernel_landing(d, uw, vc):
+    """`ray_landing`'s face and barycentrics by `_ray_kernel`, the cosines and sines taken by
+    NumPy first (as `_ray_components` takes them); None where a query is NaN (NumPy's path
+    then answers it as it always has)."""
+    if np.isnan(uw).any() or np.isnan(vc).any():
+        return None
+    k = len(uw)
+    trig = np.empty((4, k))
+    scratch = np.empty(k)
+    _sincos(uw, 0.0, 2 * np.pi, trig[0], trig[1], scratch)
+    spherical = d["kind"] != "cylindrical"
+    if spherical:
+        _sincos(vc, -0.5, np.pi, trig[2], trig[3], scratch)
+    rows = d.get("plane_rows")
+    if rows is None:
+        rows = d["plane_rows"] = np.ascontiguousarray(d["planes"].T)
+    lo, hi = d["height"]
+    centre, basis = d["centre"], d["basis"]
+    face = np.empty(k, np.int64)
+    bary = np.empty((k, 3))
+    _ray_kernel(
+        uw,
+        vc,
+        trig,
+        spherical,
+        d["r"],
+        d["face"],
+        d["hit"],
+        d["bary"],
+        rows,
+        centre,
+        basis,
+        float(hi - lo),
+        float(lo),
+        float(centre @ basis[2]),
+        face,
+        bary,
+    )
+    return face, bary
+
+
+@jit.kernel
+def _ray_kernel(
+    uw, vc, trig, spherical, r, face_map, hit_map, bary_map, planes, centre, basis, span, lo,
+    lift, face, bary
+):  # fmt: skip
+    """`ray_landing` compiled, a point at a time, for wrapped u and clipped v (k,) without
+    NaN: `_ray_components` (cos and sin of the angle, and of the elevation, in trig (4, k))
+    and `_ray_block`, the same float64 operations, into face (k,) and bary (k, 3); planes is
+    `face_planes` a row per face (f, 12)."""
+    e1x, e1y, e1z = basis[0, 0], basis[0, 1], basis[0, 2]
+    e2x, e2y, e2z = basis[1, 0], basis[1, 1], basis[1, 2]
+    upx, upy, upz = basis[2, 0], basis[2, 1], basis[2, 2]
+    for k in range(uw.shape[0]):
+        i = int(uw[k] * r)  # toward zero, as astype
+        if i > r - 1:
+            i = r - 1
+        j = int(vc[k] * r)
+        if j > r - 1:
+            j = r - 1
+        cell = j * r + i
+        f = face_map[cell]
+        face[k] = f
+        b0 = bary_map[cell, 0]
+        b1 = bary_map[cell, 1]
+        b2 = bary_map[cell, 2]
+        # the ray: cos · e1 + sin · e2 (then turned up by the elevation), from the axis or centre
+        cos = trig[0, k]
+        sin = trig[1, k]
+        dx = cos * e1x + sin * e2x
+        dy = cos * e1y + sin * e2y
+        dz = cos * e1z + sin * e2z
+        if spherical:
+            ce = trig[2, k]
+            se = trig[3, k]
+            dx = dx * ce + se * upx
+            dy = dy * ce + se * upy
+            dz = dz * ce + se * upz
+            ox, oy, oz = centre[0], centre[1], centre[2]
+        else:
+            h = vc[k] * span + lo - lift
+            ox = h * upx + centre[0]
+            oy = h * upy + centre[1]
+            oz = h * upz + centre[2]
+        ax, ay, az = planes[f, 0], planes[f, 1], planes[f, 2]
+        nx, ny, nz = planes[f, 3], planes[f, 4], planes[f, 5]
+        denom = nx * dx + ny * dy + nz * dz
+        ok = abs(denom) > 1e-9
+        t = (ax - ox) * nx + (ay - oy) * ny + (az - oz) * nz
+        if not ok:
+            denom = 1.0
+        t /= denom
+        px = t * dx + ox - ax
+        py = t * dy + oy - ay
+        pz = t * dz + oz - az
+        l1 = planes[f, 6] * px + planes[f, 7] * py + planes[f, 8] * pz
+        l2 = planes[f, 9] * px + planes[f, 10] * py + planes[f, 11] * pz
+        l0 = 1.0 - l1 - l2
+        own = l0 > -0.5 and l1 > -0.5 and l2 > -0.5 and ok and t > 0 and hit_map[cell]
+        if own:
+            # `_clamped` (np.maximum(b, 0): NaN stays NaN, −0.0 stays −0.0)
+            if l0 < 0:
+                l0 = 0.0
+            if l1 < 0:
+                l1 = 0.0
+            if l2 < 0:
+                l2 = 0.0
+            total = l0 + l1 + l2
+            if total > 0:
+                b0, b1, b2 = l0 / total, l1 / total, l2 / total
+            else:
+                b0, b1, b2 = THIRD, THIRD, THIRD
+        bary[k, 0] = b0
+        bary[k, 1] = b1
+        bary[k, 2] = b2
 
 
 def _ray_block(d, uw, vc, q, hit, bary, real, flag) -> None:

@@ -47,6 +47,10 @@ class BucketSearch:
         self.below = np.searchsorted(values, edges[:-1], "left").astype(np.int64)
         self.above = np.searchsorted(values, value, "right").astype(np.int64)
 
+    def arrays(self) -> tuple:
+        """What a compiled search reads: (scale, buckets, threshold, below, above, values)."""
+        return (self.scale, self.buckets, self.threshold, self.below, self.above, self.values)
+
     def right(self, x: np.ndarray) -> np.ndarray:
         """(k,) int64: for each query, how many table values are ≤ it."""
         x = np.asarray(x, dtype=np.float64).reshape(-1)
