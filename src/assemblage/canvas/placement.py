@@ -306,21 +306,20 @@ def locate_surface(tables, layout, u, v, derived=None) -> tuple[np.ndarray, np.n
     if len(u) and jit.wanted(len(u)):
         face = np.empty(len(u), np.int64)
         bary = np.empty((len(u), 3))
-        columns, rows = d["column_search"], d["row_search"]
+        kt = _surface_kernel_tables(d)
         _surface_kernel(
             u.reshape(-1),
             v.reshape(-1),
             r,
-            *(columns.arrays()),
-            *(rows.arrays()),
+            *(d["column_search"].arrays()),
+            *kt["row_search"],
             d["column_lo"],
             d["column_width"],
-            d["rows"],
-            d["row_width"],
+            kt["rows"],
             d["last_row"],
             int(d["last_column"]),
             d["face"],
-            _face_rows(d),
+            kt["faces"],
             face,
             bary,
         )
@@ -351,13 +350,36 @@ def locate_surface(tables, layout, u, v, derived=None) -> tuple[np.ndarray, np.n
 THIRD = 1.0 / 3.0
 
 
-def _face_rows(d: dict) -> np.ndarray:
-    """`d["faces"]` a row per face, (f, 7) float64 C order (the kernel reads a face's row
-    together), made once per derived dict."""
-    rows = d.get("face_rows")
-    if rows is None:
-        rows = d["face_rows"] = np.ascontiguousarray(d["faces"].T)
-    return rows
+def _surface_kernel_tables(d: dict) -> dict:
+    """The tables of `surface_queries` as `_surface_kernel` reads them, the same values laid
+    out for a grid's order of queries (made once per derived dict): "faces" (f, 7) a row per
+    face; "rows" (r + 1, r, 2) the row table and each cell's width, [i, j] for column j's row i
+    (neighbouring columns side by side); "row_search" the row search's (scale, per, buckets,
+    threshold, counts, values) with bucket b at (b % per) · q + b // per — the buckets of one
+    offset in every column side by side — and counts (·, 2) below / above."""
+    kt = d.get("kernel_tables")
+    if kt is None:
+        r = d["r"]
+        search = d["row_search"]
+        scale, buckets, threshold, below, above, values = search.arrays()
+        per = int(scale)
+        q = -(-buckets // per)
+        b = np.arange(buckets)
+        at = (b % per) * q + b // per
+        thr = np.full(per * q, np.nan)
+        thr[at] = threshold
+        counts = np.zeros((per * q, 2), np.int64)
+        counts[at, 0] = below
+        counts[at, 1] = above
+        rows = np.empty((r + 1, r, 2))
+        rows[:, :, 0] = d["rows"].reshape(r, r + 1).T
+        rows[:, :, 1] = d["row_width"].reshape(r, r + 1).T
+        kt = d["kernel_tables"] = {
+            "faces": np.ascontiguousarray(d["faces"].T),
+            "rows": rows,
+            "row_search": (scale, per, q, buckets, thr, counts, values),
+        }
+    return kt
 
 
 @jit.kernel
@@ -372,15 +394,15 @@ def _surface_kernel(
     c_above,
     c_values,
     r_scale,
+    r_per,
+    r_q,
     r_buckets,
     r_threshold,
-    r_below,
-    r_above,
+    r_counts,
     r_values,
     column_lo,
     column_width,
     rows,
-    row_width,
     last_row,
     last_column,
     face_map,
@@ -390,7 +412,7 @@ def _surface_kernel(
 ):
     """`locate_surface` compiled, a point at a time, for clipped u, v (k,): the same float64
     operations (the searches' answers are `np.searchsorted`'s), into face (k,) and bary (k, 3);
-    faces is `_face_rows`."""
+    the row search, rows and faces as `_surface_kernel_tables` lays them out."""
     for k in range(u.shape[0]):
         x = u[k]
         y = v[k]
@@ -433,13 +455,12 @@ def _surface_kernel(
         i = -1
         lo, hi = 0, r_values.shape[0]
         if b >= 0 and b < r_buckets:
-            t = r_threshold[int(b)]
+            at = (int(b) % r_per) * r_q + int(b) // r_per  # `_surface_kernel_tables`
+            t = r_threshold[at]
             if not np.isnan(t):
-                i = r_above[int(b)] if z >= t else r_below[int(b)]
-            else:  # the answer lies between the counts below the bucket's two edges
-                lo = r_below[int(b)]
-                if b + 1 < r_buckets:
-                    hi = r_below[int(b) + 1]
+                i = r_counts[at, 1] if z >= t else r_counts[at, 0]
+            else:  # the answer is at least the count below the bucket
+                lo = r_counts[at, 0]
         if i < 0:
             if np.isnan(z):
                 i = r_values.shape[0]
@@ -458,8 +479,7 @@ def _surface_kernel(
             i = 0
         if i > top:
             i = top
-        at = jr + i
-        tv = (y - rows[at]) / row_width[at]
+        tv = (y - rows[i, j, 0]) / rows[i, j, 1]
         if tv < 0.0:
             tv = 0.0
         elif tv > 1.0:

@@ -1,0 +1,169 @@
+"""The compiled loops of a mesh canvas give bit for bit what its NumPy paths give: the layout
+locator, the surface table's lookup, the ray-table lookup and `place` (position, layout point,
+normal, tangent, colour), on random points and on the edge cases (empty, one point, NaN and
+infinite points, the borders of the square, −0.0, non-contiguous views), in every mode."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from assemblage import Genome, MeshCanvas, ObjectLibrary, assemble, jit
+from tests.paths import MESHES
+
+pytestmark = pytest.mark.skipif(not jit.available(), reason="numba is not installed")
+
+MODES = ("uv", "surface", "cylindrical", "spherical")
+
+
+def _same(a, b):
+    """Equal values, bit for bit (NaN where NaN, the sign of zeros too)."""
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.dtype == b.dtype and a.shape == b.shape
+    assert a.tobytes() == b.tobytes()
+
+
+def _both(call):
+    """call() with the kernels and without: (kernels' result, NumPy's result); an exception
+    is a result too (its type)."""
+    out = []
+    for on in (True, False):
+        with jit.forced(on), np.errstate(all="ignore"):
+            try:
+                out.append(call())
+            except Exception as e:  # the same error either way
+                out.append(type(e))
+    return out
+
+
+def _edges(rng, k=5000, dtype=np.float64):
+    """Random canvas points and the borders of the square, −0.0, just inside and outside,
+    beyond it and infinite (no NaN)."""
+    u, v = rng.random(k).astype(dtype), rng.random(k).astype(dtype)
+    edge = np.array(
+        [0.0, -0.0, 1.0, np.nextafter(1.0, 0.0), np.nextafter(0.0, 1.0), 0.5, -0.25, 1.5]
+        + [1e-300, -np.inf, np.inf],
+        dtype=dtype,
+    )
+    eu, ev = np.meshgrid(edge, edge)
+    return np.r_[u, eu.ravel()], np.r_[v, ev.ravel()]
+
+
+@pytest.fixture(scope="module")
+def coloured_mesh(tmp_path_factory):
+    """The low-resolution hand as PLY with a colour per vertex (place's corner colours)."""
+    import trimesh
+
+    from assemblage.canvas.meshio import read_mesh
+
+    m = read_mesh(MESHES / "hand_lowres.obj")
+    rng = np.random.default_rng(5)
+    colours = rng.integers(0, 256, (len(m.vertices), 4), dtype=np.uint8)
+    colours[:, 3] = 255
+    path = tmp_path_factory.mktemp("coloured") / "hand_coloured.ply"
+    trimesh.Trimesh(m.vertices, m.faces, vertex_colors=colours, process=False).export(path)
+    return path
+
+
+def _check_lookup(c, u, v):
+    got, want = _both(lambda: c.lookup(u, v))
+    if isinstance(want, type):
+        assert got is want
+        return
+    _same(got[0], want[0])
+    _same(got[1], want[1])
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("name", ["plane_holes.obj", "hand_closed.obj", "spot_triangulated.obj"])
+def test_the_compiled_lookup_lands_where_numpy_lands(name, mode):
+    c = MeshCanvas.open(MESHES / name, placement=mode)
+    u, v = _edges(np.random.default_rng(1))
+    _check_lookup(c, u, v)
+    _check_lookup(c, u[::3], v[::3])  # non-contiguous views
+    _check_lookup(c, u[:1], v[:1])  # one point
+    _check_lookup(c, u[:0], v[:0])  # none
+    _check_lookup(c, np.r_[u, np.nan, 0.5], np.r_[v, 0.5, np.nan])
+
+
+def test_the_compiled_locator_takes_the_same_triangle_where_they_overlap_or_touch():
+    from assemblage.canvas.locate import TriangleLocator
+    from tests.canvas.test_fast_paths import _hard_points
+
+    rng = np.random.default_rng(3)
+    base = np.array([[[0, 0], [1, 0], [0, 1]], [[1, 0], [1, 1], [0, 1]]], dtype=np.float64)
+    tri = np.concatenate([(base + [i, j]) / 12 for i in range(12) for j in range(12)])
+    sliver = np.array([[[0.2, 0.2], [0.8, 0.2 + 1e-9], [0.5, 0.2 + 5e-10]]])
+    layout = np.concatenate([tri, tri[rng.choice(len(tri), 40, replace=False)] + 0.013, sliver])
+    locator = TriangleLocator(layout)
+    points = _hard_points(layout, rng)
+    got, want = _both(lambda: locator.locate(points))
+    _same(got[0], want[0])
+    _same(got[1], want[1])
+    assert (want[0] >= 0).any() and (want[0] < 0).any()
+
+
+def _check_place(c, u, v):
+    for only in (False, True):
+        got, want = _both(lambda only=only: (c.place(u, v, valid_only=only), c._placed))
+        if isinstance(want, type):  # infinite angles: the same error either way
+            assert got is want
+            continue
+        (got, got_placed), (want, want_placed) = got, want
+        assert set(got) == set(want)
+        for name in want:
+            _same(got[name], want[name])
+        if want_placed is not None:
+            for mine, theirs in zip(got_placed, want_placed, strict=True):
+                _same(mine, theirs)
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize(
+    "name", ["hand_lowres.obj", "spot_triangulated.obj", "demosthenes-low-res.obj", "coloured"]
+)
+def test_compiled_placement_places_as_numpy_places(name, mode, coloured_mesh):
+    path = coloured_mesh if name == "coloured" else MESHES / name
+    c = MeshCanvas.open(path, placement=mode)
+    if name == "coloured":
+        assert c._has_corner_colours() and c._texture is None
+    for dtype in (np.float32, np.float64):
+        u, v = _edges(np.random.default_rng(2), dtype=dtype)
+        c._placed = None
+        _check_place(c, u, v)
+        _check_place(c, u[1::2], v[1::2])
+        _check_place(c, u[:1], v[:1])
+        _check_place(c, u[:0], v[:0])
+
+
+@pytest.mark.parametrize("up", ["y", "z"])
+@pytest.mark.parametrize("mode", ["surface", "cylindrical", "spherical"])
+def test_compiled_assemblies_are_numpy_assemblies(mode, up, coloured_mesh):
+    c = MeshCanvas.open(coloured_mesh, placement=mode, up=up)
+    library = ObjectLibrary.default()
+    every = Genome.from_texts({"type": "x", "rotation": "y", "size": "1", "x": "x", "y": "y"})
+    for genome in (every, Genome.random(11), Genome.random(12)):
+        got, want = _both(lambda genome=genome: assemble(genome, c, library, 96))
+        for name in ("kind", "position", "normal", "tangent", "angle", "scale", "colour", "uv"):
+            _same(getattr(got, name), getattr(want, name))
+        assert got.coverage == want.coverage
+
+
+def test_large_queries_take_the_kernels_and_small_ones_stay_in_numpy(monkeypatch):
+    from assemblage.canvas import locate, mesh, placement
+
+    c = MeshCanvas.open(MESHES / "hand_lowres.obj", placement="cylindrical")
+    calls = []
+    for module, name in ((placement, "_ray_kernel"), (mesh, "_place_kernel")):
+        real = getattr(module, name)
+        monkeypatch.setattr(
+            module, name, lambda *a, real=real, name=name: calls.append(name) or real(*a)
+        )
+    monkeypatch.delenv("ASSEMBLAGE_JIT", raising=False)
+    rng = np.random.default_rng(4)
+    c.place(rng.random(100, dtype=np.float32), rng.random(100, dtype=np.float32))
+    assert calls == []
+    k = jit.JIT_MIN
+    c.place(rng.random(k, dtype=np.float32), rng.random(k, dtype=np.float32))
+    assert calls == ["_ray_kernel", "_place_kernel"]
+    assert locate.TriangleLocator is not None
