@@ -15,7 +15,9 @@ prepared ≤ 20 s (≤ 60 s at 500k faces); cached re-open ≤ 0.3 s; `surface`:
 points land on every test mesh for random genomes; `cylindrical` / `spherical` with the 8
 primitives: Spearman ≥ 0.9 between kind and height / elevation (type = y) and angle (type = x);
 assemble() at n = 512 ≤ 200 ms in every mode (its table also times the parts: the lookup of
-every grid point, placing them with the lookup, and the coverage). The former per-face fallback
+every grid point, placing them with the lookup, and the coverage; and assemble() by the NumPy
+paths, `jit.forced(False)`, call after call with the compiled loops; then the first call in a
+fresh process, numba's import and the cached kernels' load included). The former per-face fallback
 and plain xatlas are timed beside the new charts on the same scan for comparison.
 """
 
@@ -208,7 +210,7 @@ def _placement_rows(checks, scan) -> None:
 
 
 def _assemble_rows(checks, scan) -> None:
-    from assemblage import Genome, MeshCanvas, ObjectLibrary, assemble
+    from assemblage import Genome, MeshCanvas, ObjectLibrary, assemble, jit
 
     genome = Genome.from_texts(EVERY_CELL)
     library = ObjectLibrary.default()
@@ -217,12 +219,17 @@ def _assemble_rows(checks, scan) -> None:
         c = MeshCanvas.open(scan.path, placement=mode)
         maps = genome.evaluate(c, 512)
         a = assemble(genome, c, library, 512, maps=maps, coverage=False)
-        ms = median(
-            [
-                seconds(lambda c=c, maps=maps: assemble(genome, c, library, 512, maps=maps)) * 1e3
-                for _ in range(REPEATS)
-            ]
-        )
+        # the compiled loops and the NumPy paths, call after call (the same load on both)
+        with jit.forced(False):
+            assemble(genome, c, library, 512, maps=maps)
+        times = {True: [], False: []}
+        for _ in range(REPEATS):
+            for on in (True, False):
+                with jit.forced(on if jit.available() else False):
+                    times[on].append(
+                        seconds(lambda c=c, maps=maps: assemble(genome, c, library, 512, maps=maps))
+                    )
+        ms, numpy_ms = median(times[True]) * 1e3, median(times[False]) * 1e3
         # where the time goes: the lookup of every grid point, placing them (lookup included),
         # and the coverage of the placed objects
         u, v = maps["x"].reshape(-1), maps["y"].reshape(-1)
@@ -234,7 +241,9 @@ def _assemble_rows(checks, scan) -> None:
                 lambda c=c, a=a: c.coverage(a),
             )
         ]
-        rows.append((mode, f"{len(a):,}", f"{ms:.0f}", *(f"{p:.0f}" for p in parts)))
+        rows.append(
+            (mode, f"{len(a):,}", f"{ms:.0f}", f"{numpy_ms:.0f}", *(f"{p:.0f}" for p in parts))
+        )
         checks.append(
             Check(
                 f"assemble() at n = 512, {mode}: median {ms:.0f} ms ≤ {TARGET_ASSEMBLE_MS:.0f} ms",
@@ -247,6 +256,7 @@ def _assemble_rows(checks, scan) -> None:
                 "placement on the scan",
                 "objects of 262,144",
                 "assemble ms",
+                "NumPy paths ms",
                 "lookup ms",
                 "place ms",
                 "coverage ms",
@@ -255,6 +265,32 @@ def _assemble_rows(checks, scan) -> None:
             left=1,
         )
     )
+    first = _first_call(scan.path)
+    print(
+        "first assemble() at n = 512 in a fresh process (numba's import and the cached kernels' "
+        f"load included): {first * 1e3:.0f} ms"
+    )
+
+
+def _first_call(path) -> float:
+    """Seconds of the first assemble() at n = 512 on a prepared mesh in a new process (surface
+    placement, maps evaluated before; the kernels compiled and cached by the calls before)."""
+    import subprocess
+
+    code = (
+        "import sys, time\n"
+        "from assemblage import Genome, MeshCanvas, ObjectLibrary, assemble\n"
+        f"g = Genome.from_texts({EVERY_CELL!r})\n"
+        "c = MeshCanvas.open(sys.argv[1], placement='surface')\n"
+        "maps = g.evaluate(c, 512)\n"
+        "t = time.perf_counter()\n"
+        "assemble(g, c, ObjectLibrary.default(), 512, maps=maps)\n"
+        "print(time.perf_counter() - t)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True
+    )
+    return float(out.stdout.strip().splitlines()[-1])
 
 
 def main() -> list[Check]:
