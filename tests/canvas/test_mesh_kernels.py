@@ -136,6 +136,14 @@ def test_compiled_placement_places_as_numpy_places(name, mode, coloured_mesh):
         _check_place(c, u[:0], v[:0])
 
 
+@pytest.mark.parametrize("mode", MODES)
+def test_compiled_smooth_normals_are_numpys(mode, coloured_mesh):
+    c = MeshCanvas.open(coloured_mesh, placement=mode, smooth_normals=True)
+    u, v = _edges(np.random.default_rng(6), dtype=np.float32)
+    _check_place(c, u, v)
+    _check_place(c, u[::2], v[::2])
+
+
 @pytest.mark.parametrize("up", ["y", "z"])
 @pytest.mark.parametrize("mode", ["surface", "cylindrical", "spherical"])
 def test_compiled_assemblies_are_numpy_assemblies(mode, up, coloured_mesh):

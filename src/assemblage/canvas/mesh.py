@@ -43,6 +43,8 @@ COVERAGE_RESOLUTION = 384
 #: the azimuthal tangent's temporaries stay small (the (k, 3, 5) corner gather of 262,144 points
 #: at once is 31 MB).
 PLACE_CHUNK = 16384
+#: Shortest vector `geometry.unit` scales to length 1 (the place kernel's smooth normals).
+TINY = geometry.TINY
 #: Luminance weights of Pillow's "L" conversion.
 LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
@@ -402,7 +404,7 @@ class MeshCanvas:
         tables = self._face_tables()
         around_axis = self.placement in ("cylindrical", "spherical")
         coloured = self._texture is not None or self._has_corner_colours()
-        if not self.smooth_normals and k and jit.wanted(k):
+        if k and jit.wanted(k):
             return self._place_compiled(u, v, uf, vf, tables, around_axis, coloured, valid_only)
         # the lookup at once (its table gathers keep one table in cache at a time), the rest
         # in blocks
@@ -522,7 +524,7 @@ class MeshCanvas:
         """`place` by the compiled loops: the lookup's kernel, then `_place_kernel` for every
         point placed (position, layout point, normal, tangent and corner colours), the same
         operations as the blocks of `place`; a texture's colours are sampled afterwards, as
-        `place` samples them (face normals only: smooth normals stay in NumPy)."""
+        `place` samples them."""
         k = len(uf)
         face, bary = self.lookup(uf, vf)
         valid = face >= 0
@@ -550,6 +552,10 @@ class MeshCanvas:
             tables["normal32"],
             tables["tangent32"],
             self.face_normal,
+            self.smooth_normals,
+            self.faces,
+            self.vertex_normal,
+            self.face_tangent,
             around_axis,
             centre,
             basis,
@@ -868,14 +874,16 @@ def _face_tangents(p: np.ndarray, tri: np.ndarray, normal: np.ndarray) -> np.nda
 
 @jit.kernel
 def _place_kernel(
-    face, bary, corners, normal32, tangent32, face_normal, around_axis, centre, basis,
-    by_corner, corner_colour, position, where, normal, tangent, colour
+    face, bary, corners, normal32, tangent32, face_normal, smooth, faces, vertex_normal,
+    face_tangent, around_axis, centre, basis, by_corner, corner_colour, position, where,
+    normal, tangent, colour
 ):  # fmt: skip
-    """The blocks of `MeshCanvas.place` (face normals) compiled, a point at a time: the
-    barycentric sums of each corner row (as einsum "kc,kcd->kd" adds them: 0 + p0 + p1 + p2),
-    position float32 and layout point, the face's float32 normal and tangent — around the up
-    axis the azimuthal tangent where it is defined (`placement.azimuthal_components`, the same
-    float64 operations) — and the corner colours' sum where `by_corner`."""
+    """The blocks of `MeshCanvas.place` compiled, a point at a time: the barycentric sums of
+    each corner row (as einsum "kc,kcd->kd" adds them: 0 + p0 + p1 + p2), position float32 and
+    layout point, the face's float32 normal and tangent (or, `smooth`, the interpolated vertex
+    normal and the face tangent made ⟂ to it) — around the up axis the azimuthal tangent where
+    it is defined (`placement.azimuthal_components`, the same float64 operations) — and the
+    corner colours' sum where `by_corner`."""
     ux, uy, uz = basis[2, 0], basis[2, 1], basis[2, 2]
     for k in range(face.shape[0]):
         f = face[k]
@@ -890,9 +898,49 @@ def _place_kernel(
         position[k, 2] = np.float32(z)
         where[k, 0] = 0.0 + b0 * corners[f, 0, 3] + b1 * corners[f, 1, 3] + b2 * corners[f, 2, 3]
         where[k, 1] = 0.0 + b0 * corners[f, 0, 4] + b1 * corners[f, 1, 4] + b2 * corners[f, 2, 4]
-        for d in range(3):
-            normal[k, d] = normal32[f, d]
-            tangent[k, d] = tangent32[f, d]
+        if smooth:
+            # geometry.unit of the interpolated vertex normals (the face normal where it is
+            # shorter than TINY), the face tangent made ⟂ to it (`_any_perpendicular` where
+            # that is too short): the same float64 operations as `place`'s NumPy blocks
+            c0, c1, c2 = faces[f, 0], faces[f, 1], faces[f, 2]
+            m0 = 0.0 + b0 * vertex_normal[c0, 0] + b1 * vertex_normal[c1, 0]
+            m0 += b2 * vertex_normal[c2, 0]
+            m1 = 0.0 + b0 * vertex_normal[c0, 1] + b1 * vertex_normal[c1, 1]
+            m1 += b2 * vertex_normal[c2, 1]
+            m2 = 0.0 + b0 * vertex_normal[c0, 2] + b1 * vertex_normal[c1, 2]
+            m2 += b2 * vertex_normal[c2, 2]
+            length = np.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+            if length > TINY:
+                n0, n1, n2 = m0 / length, m1 / length, m2 / length
+            else:
+                n0, n1, n2 = face_normal[f, 0], face_normal[f, 1], face_normal[f, 2]
+            a0, a1, a2 = face_tangent[f, 0], face_tangent[f, 1], face_tangent[f, 2]
+            dot = a0 * n0 + a1 * n1 + a2 * n2
+            a0 = a0 - dot * n0
+            a1 = a1 - dot * n1
+            a2 = a2 - dot * n2
+            length = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+            if length > TINY:
+                a0, a1, a2 = a0 / length, a1 / length, a2 / length
+            else:  # n × (1, 0, 0), or n × (0, 1, 0) where n is near x, as np.cross forms it
+                h0, h1 = (1.0, 0.0) if abs(n0) < 0.9 else (0.0, 1.0)
+                h2 = 0.0
+                a0 = n1 * h2 - n2 * h1
+                a1 = n2 * h0 - n0 * h2
+                a2 = n0 * h1 - n1 * h0
+                length = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+                a0, a1, a2 = a0 / length, a1 / length, a2 / length
+            normal[k, 0] = np.float32(n0)
+            normal[k, 1] = np.float32(n1)
+            normal[k, 2] = np.float32(n2)
+            tangent[k, 0] = np.float32(a0)
+            tangent[k, 1] = np.float32(a1)
+            tangent[k, 2] = np.float32(a2)
+        else:
+            n0, n1, n2 = face_normal[f, 0], face_normal[f, 1], face_normal[f, 2]
+            for d in range(3):
+                normal[k, d] = normal32[f, d]
+                tangent[k, d] = tangent32[f, d]
         if around_axis:
             rx = x - centre[0]
             ry = y - centre[1]
@@ -900,7 +948,6 @@ def _place_kernel(
             t0 = rz * uy - uz * ry
             t1 = rx * uz - ux * rz
             t2 = ry * ux - uy * rx
-            n0, n1, n2 = face_normal[f, 0], face_normal[f, 1], face_normal[f, 2]
             dot = t0 * n0 + t2 * n2 + t1 * n1 + 0.0
             t0 -= dot * n0
             t1 -= dot * n1
