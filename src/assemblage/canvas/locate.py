@@ -12,6 +12,8 @@ cannot overlap) and every candidate's barycentrics are well conditioned there. A
 deeper than `FAST_MARGIN` inside that triangle then lies outside every other candidate, which
 the full test would find as well (see `_certify`): its triangle and barycentrics are computed
 by the very same operations, without testing the others. The other points are tested in full.
+Large queries (`jit.wanted`) take both steps in one compiled loop over the points
+(`_locate_kernel`), with the same operations and answers.
 """
 
 from __future__ import annotations

@@ -396,7 +396,9 @@ class MeshCanvas:
         The points are looked up at once, then placed `PLACE_CHUNK` at a time, each block from
         its faces and barycentrics to its rows (every step is a function of the point alone,
         so the rows are those of placing all points at once): the block's gathers and sums
-        stay in the processor's cache.
+        stay in the processor's cache. Large calls (`jit.wanted`) take compiled loops instead,
+        a pass per point for the lookup and one for the rest (`_place_kernel`), with the same
+        operations: the same rows, bit for bit.
         """
         u, v = np.asarray(u), np.asarray(v)
         uf, vf = u.reshape(-1), v.reshape(-1)

@@ -22,7 +22,9 @@ cells: each cell keeps the face its centre's ray leaves through last (cells whos
 model take the face of the nearest cell that hits, looking first along the same angle). A query
 then intersects its own ray with the plane of its cell's face, and keeps the point on that
 triangle (clamped to it where it falls just outside), so placing 262,144 points costs a few
-array operations.
+array operations. Large queries (`jit.wanted`) of `surface` and of the ray modes run as
+compiled loops, a pass over the points with the same float64 operations (`_surface_kernel`,
+`_ray_kernel`; cosines and sines still taken by NumPy): the same faces and barycentrics.
 
 The up axis (`UPS`) is "y" or "z"; "auto" is z for STL files (CAD and 3D printing are Z-up) and y
 otherwise (glTF is Y-up by definition; OBJ, PLY and OFF are in practice mostly Y-up).
