@@ -175,3 +175,26 @@ def test_large_queries_take_the_kernels_and_small_ones_stay_in_numpy(monkeypatch
     c.place(rng.random(k, dtype=np.float32), rng.random(k, dtype=np.float32))
     assert calls == ["_ray_kernel", "_place_kernel"]
     assert locate.TriangleLocator is not None
+
+
+@pytest.mark.parametrize(
+    ("count", "size"), [(0, 0.01), (1, 2.0), (7, 0.3), (3000, 0.002), (3000, 0.03)]
+)
+def test_the_compiled_coverage_mask_is_the_rasterised_one(count, size):
+    from assemblage.canvas.mesh import UNIT_SQUARE, _footprint_mask
+    from assemblage.footprint import rasterise
+
+    rng = np.random.default_rng(count)
+    xy = rng.uniform(-0.1, 1.1, (count, 2))  # some beyond the square, cut to the raster
+    half = rng.uniform(0, size, (count, 2))
+    round_ = rng.random(count) < 0.5
+    angle = rng.uniform(-7, 7, count).astype(np.float32)
+    if count > 3:
+        xy[:4] = [[0.0, 0.0], [1.0, 1.0], [0.5, np.nan], [-0.0, 0.5]]
+    views = [(xy, half, round_, angle), (xy[::2], half[::2], round_[::2], angle[::2])]
+    for args in views:
+        with np.errstate(all="ignore"):
+            want, _ = rasterise(*args, UNIT_SQUARE, 96)
+            _same(_footprint_mask(*args, 96), want)
+    if count > 100:
+        assert 0 < want.sum() < want.size

@@ -1043,8 +1043,108 @@ def surface_coverage(
     scaled = np.empty((len(half), 2))
     for axis in range(2):  # half · stretch, a column at a time (the same products)
         np.multiply(half[:, axis], stretch, out=scaled[:, axis])
-    mask, _ = rasterise(where, scaled, round_, a.angle, ((0.0, 0.0), (1.0, 1.0)), resolution)
+    if jit.wanted(len(where)):
+        mask = _footprint_mask(where, scaled, round_, a.angle, resolution)
+    else:
+        mask, _ = rasterise(where, scaled, round_, a.angle, UNIT_SQUARE, resolution)
     return float((mask.reshape(-1) * weight).sum() / total)
+
+
+#: The rectangle coverage rasterises: the unit square of the layout.
+UNIT_SQUARE = ((0.0, 0.0), (1.0, 1.0))
+HALF32, MARGIN32, ONE32, TWO32 = np.float32(0.5), np.float32(1e-3), np.float32(1), np.float32(2)
+
+
+def _footprint_mask(xy, half, round_, angle, resolution: int) -> np.ndarray:
+    """`footprint.rasterise(xy, half, round_, angle, UNIT_SQUARE, resolution)`'s mask by a
+    compiled loop over the footprints (`_mask_kernel`): each footprint's raster-cell centre,
+    half sizes, cosine and sine are taken by NumPy as `rasterise` takes them (its promotions
+    are NumPy's), the rest — the box, its cells and their test — in the same float32
+    operations, so the same cells."""
+    (x0, y0), (x1, y1) = UNIT_SQUARE
+    w, h = max(x1 - x0, 1e-9), max(y1 - y0, 1e-9)
+    cell = max(w, h) / resolution
+    cols, rows = max(1, int(round(w / cell))), max(1, int(round(h / cell)))
+    xy = np.asarray(xy, dtype=np.float32)
+    angle = np.asarray(angle, dtype=np.float32)
+    px = np.subtract(xy[:, 0], np.float64(x0))
+    px /= cell
+    px = px.astype(np.float32, copy=False)
+    py = np.subtract(np.float64(y1), xy[:, 1])
+    py /= cell
+    py = py.astype(np.float32, copy=False)
+    hx = np.divide(half[:, 0], np.float32(cell), dtype=np.float32)
+    hy = np.divide(half[:, 1], np.float32(cell), dtype=np.float32)
+    cos, sin = np.cos(angle), np.sin(angle)
+    mask = np.zeros((rows + 2) * (cols + 2), dtype=bool)
+    _mask_kernel(px, py, hx, hy, cos, sin, np.asarray(round_, dtype=bool), rows, cols, mask)
+    return np.ascontiguousarray(mask.reshape(rows + 2, cols + 2)[1:-1, 1:-1])
+
+
+@jit.kernel
+def _mask_kernel(px, py, hx, hy, cos, sin, round_, rows, cols, mask):
+    """`footprint._draw_part` / `_mark` without colours, a footprint at a time, float32 as
+    there: the turned box's half extents (a hair wider), its first column and row and their
+    counts cut to the raster, and each of its cells tested from the offset to the centre's own
+    cell; marks the bordered raster `mask` ((rows + 2)·(cols + 2),)."""
+    width = cols + 2
+    fcols = np.float32(cols)
+    frows = np.float32(rows)
+    for k in range(px.shape[0]):
+        gx, gy, c, s = px[k], py[k], cos[k], sin[k]
+        ac, as_ = abs(c), abs(s)
+        ex = ac * hx[k] + as_ * hy[k] + MARGIN32
+        ey = as_ * hx[k] + ac * hy[k] + MARGIN32
+        first_x = np.ceil(gx - ex - HALF32)
+        first_y = np.ceil(gy - ey - HALF32)
+        if not (first_x + HALF32 <= gx + ex and first_y + HALF32 <= gy + ey):
+            continue  # no cell centre in the box
+        span_x = np.floor(TWO32 * ex) + ONE32
+        span_y = np.floor(TWO32 * ey) + ONE32
+        last_x = min(first_x + span_x, fcols)
+        last_y = min(first_y + span_y, frows)
+        if first_x < 0:
+            first_x = np.float32(0.0)
+        if first_y < 0:
+            first_y = np.float32(0.0)
+        span_x = last_x - first_x
+        span_y = last_y - first_y
+        if not (span_x > 0 and span_y > 0):
+            continue
+        fx, fy = np.floor(gx), np.floor(gy)
+        ix, iy = int(fx), int(fy)
+        bx, by = int(first_x - fx), int(first_y - fy)
+        ox = (fx - gx) + HALF32
+        oy = (gy - fy) - HALF32
+        disc = round_[k]
+        for j in range(int(span_y)):
+            ry = j + by
+            dy = oy - np.float32(ry)
+            row = ry + iy
+            if row < -1:
+                row = -1
+            elif row > rows:
+                row = rows
+            base = (row + 1) * width
+            for i in range(int(span_x)):
+                rx = i + bx
+                col = rx + ix
+                if col < -1:
+                    col = -1
+                elif col > cols:
+                    col = cols
+                at = base + col + 1
+                if mask[at]:  # marked already: its test cannot change it
+                    continue
+                dx = np.float32(rx) + ox
+                lx = abs(c * dx + s * dy) / hx[k]
+                ly = abs(c * dy - s * dx) / hy[k]
+                if disc:
+                    inside = lx * lx + ly * ly <= ONE32
+                else:
+                    inside = lx <= ONE32 and ly <= ONE32
+                if inside:
+                    mask[at] = True
 
 
 __all__ = [
