@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from assemblage import geometry
+from assemblage import geometry, jit
 from assemblage.canvas import curvature as _curvature
 from assemblage.canvas import placement as _placement
 from assemblage.canvas.base import CanvasInfo, FeatureMaps
@@ -43,6 +43,8 @@ COVERAGE_RESOLUTION = 384
 #: the azimuthal tangent's temporaries stay small (the (k, 3, 5) corner gather of 262,144 points
 #: at once is 31 MB).
 PLACE_CHUNK = 16384
+#: Shortest vector `geometry.unit` scales to length 1 (the place kernel's smooth normals).
+TINY = geometry.TINY
 #: Luminance weights of Pillow's "L" conversion.
 LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
@@ -394,7 +396,9 @@ class MeshCanvas:
         The points are looked up at once, then placed `PLACE_CHUNK` at a time, each block from
         its faces and barycentrics to its rows (every step is a function of the point alone,
         so the rows are those of placing all points at once): the block's gathers and sums
-        stay in the processor's cache.
+        stay in the processor's cache. Large calls (`jit.wanted`) take compiled loops instead,
+        a pass per point for the lookup and one for the rest (`_place_kernel`), with the same
+        operations: the same rows, bit for bit.
         """
         u, v = np.asarray(u), np.asarray(v)
         uf, vf = u.reshape(-1), v.reshape(-1)
@@ -402,6 +406,8 @@ class MeshCanvas:
         tables = self._face_tables()
         around_axis = self.placement in ("cylindrical", "spherical")
         coloured = self._texture is not None or self._has_corner_colours()
+        if k and jit.wanted(k):
+            return self._place_compiled(u, v, uf, vf, tables, around_axis, coloured, valid_only)
         # the lookup at once (its table gathers keep one table in cache at a time), the rest
         # in blocks
         planes = None
@@ -477,6 +483,15 @@ class MeshCanvas:
                         tangent[start + off] = _rows(tables["tangent32"], fc[off])
             if coloured:
                 colour[rows] = self._colour(fc, bc)
+        return self._placed_rows(
+            u, v, uf, vf, valid, face, bary, where, valid_only, (position, normal, tangent, colour)
+        )
+
+    def _placed_rows(self, u, v, uf, vf, valid, face, bary, where, valid_only, placed):
+        """`place`'s result from the rows of the placed points (and where they landed, kept
+        for `coverage`)."""
+        position, normal, tangent, colour = placed
+        k, m = len(uf), len(face)
         everywhere = m == k  # every mode but "uv" places every point
         if u.dtype == np.float32 and v.dtype == np.float32 and u.shape == v.shape == (k,):
             kept = (uf, vf) if everywhere else (uf[valid], vf[valid])
@@ -496,6 +511,7 @@ class MeshCanvas:
             "tangent": np.tile(np.float32([1, 0, 0]), (k, 1)),
             "colour": np.full((k, 3), np.nan, np.float32),
         }
+        at = np.flatnonzero(valid)
         for name, values in (
             ("position", position),
             ("normal", normal),
@@ -505,6 +521,61 @@ class MeshCanvas:
             out[name][at] = values
         out["valid"] = valid
         return out
+
+    def _place_compiled(self, u, v, uf, vf, tables, around_axis, coloured, valid_only):
+        """`place` by the compiled loops: the lookup's kernel, then `_place_kernel` for every
+        point placed (position, layout point, normal, tangent and corner colours), the same
+        operations as the blocks of `place`; a texture's colours are sampled afterwards, as
+        `place` samples them."""
+        k = len(uf)
+        face, bary = self.lookup(uf, vf)
+        valid = face >= 0
+        m = k
+        if not valid.all():
+            at = np.flatnonzero(valid)
+            face, bary = face[at], bary[at]
+            m = len(at)
+        where = np.empty((m, 2))
+        position = np.empty((m, 3), np.float32)
+        normal = np.empty((m, 3), np.float32)
+        tangent = np.empty((m, 3), np.float32)
+        corner = self._p.get("corner_colour")
+        by_corner = coloured and self._texture is None
+        colour = np.empty((m, 3), np.float32) if coloured else np.full((m, 3), np.nan, np.float32)
+        if around_axis:
+            centre = np.asarray(self._tables["ray_centre"], np.float64)
+            basis = np.asarray(self._tables["ray_basis"], np.float64)
+        else:
+            centre, basis = np.zeros(3), np.eye(3)
+        _place_kernel(
+            face,
+            bary,
+            tables["corners"],
+            tables["normal32"],
+            tables["tangent32"],
+            self.face_normal,
+            self.smooth_normals,
+            self.faces,
+            self.vertex_normal,
+            self.face_tangent,
+            around_axis,
+            centre,
+            basis,
+            by_corner,
+            corner if by_corner else np.zeros((1, 3, 3), np.float32),
+            position,
+            where,
+            normal,
+            tangent,
+            colour,
+        )
+        if coloured and not by_corner:
+            for start in range(0, m, PLACE_CHUNK):
+                rows = slice(start, start + PLACE_CHUNK)
+                colour[rows] = self._colour(face[rows], bary[rows])
+        return self._placed_rows(
+            u, v, uf, vf, valid, face, bary, where, valid_only, (position, normal, tangent, colour)
+        )
 
     def _face_tables(self) -> dict[str, np.ndarray]:
         """Per-face rows that `place` and `coverage` gather, built on first use: "corners"
@@ -803,6 +874,99 @@ def _face_tangents(p: np.ndarray, tri: np.ndarray, normal: np.ndarray) -> np.nda
     return geometry.unit(np.where(ok[:, None], dp_du, 0.0), _any_perpendicular(normal))
 
 
+@jit.kernel
+def _place_kernel(
+    face, bary, corners, normal32, tangent32, face_normal, smooth, faces, vertex_normal,
+    face_tangent, around_axis, centre, basis, by_corner, corner_colour, position, where,
+    normal, tangent, colour
+):  # fmt: skip
+    """The blocks of `MeshCanvas.place` compiled, a point at a time: the barycentric sums of
+    each corner row (as einsum "kc,kcd->kd" adds them: 0 + p0 + p1 + p2), position float32 and
+    layout point, the face's float32 normal and tangent (or, `smooth`, the interpolated vertex
+    normal and the face tangent made ⟂ to it) — around the up axis the azimuthal tangent where
+    it is defined (`placement.azimuthal_components`, the same float64 operations) — and the
+    corner colours' sum where `by_corner`."""
+    ux, uy, uz = basis[2, 0], basis[2, 1], basis[2, 2]
+    for k in range(face.shape[0]):
+        f = face[k]
+        b0 = bary[k, 0]
+        b1 = bary[k, 1]
+        b2 = bary[k, 2]
+        x = 0.0 + b0 * corners[f, 0, 0] + b1 * corners[f, 1, 0] + b2 * corners[f, 2, 0]
+        y = 0.0 + b0 * corners[f, 0, 1] + b1 * corners[f, 1, 1] + b2 * corners[f, 2, 1]
+        z = 0.0 + b0 * corners[f, 0, 2] + b1 * corners[f, 1, 2] + b2 * corners[f, 2, 2]
+        position[k, 0] = np.float32(x)
+        position[k, 1] = np.float32(y)
+        position[k, 2] = np.float32(z)
+        where[k, 0] = 0.0 + b0 * corners[f, 0, 3] + b1 * corners[f, 1, 3] + b2 * corners[f, 2, 3]
+        where[k, 1] = 0.0 + b0 * corners[f, 0, 4] + b1 * corners[f, 1, 4] + b2 * corners[f, 2, 4]
+        if smooth:
+            # geometry.unit of the interpolated vertex normals (the face normal where it is
+            # shorter than TINY), the face tangent made ⟂ to it (`_any_perpendicular` where
+            # that is too short): the same float64 operations as `place`'s NumPy blocks
+            c0, c1, c2 = faces[f, 0], faces[f, 1], faces[f, 2]
+            m0 = 0.0 + b0 * vertex_normal[c0, 0] + b1 * vertex_normal[c1, 0]
+            m0 += b2 * vertex_normal[c2, 0]
+            m1 = 0.0 + b0 * vertex_normal[c0, 1] + b1 * vertex_normal[c1, 1]
+            m1 += b2 * vertex_normal[c2, 1]
+            m2 = 0.0 + b0 * vertex_normal[c0, 2] + b1 * vertex_normal[c1, 2]
+            m2 += b2 * vertex_normal[c2, 2]
+            length = np.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+            if length > TINY:
+                n0, n1, n2 = m0 / length, m1 / length, m2 / length
+            else:
+                n0, n1, n2 = face_normal[f, 0], face_normal[f, 1], face_normal[f, 2]
+            a0, a1, a2 = face_tangent[f, 0], face_tangent[f, 1], face_tangent[f, 2]
+            dot = a0 * n0 + a1 * n1 + a2 * n2
+            a0 = a0 - dot * n0
+            a1 = a1 - dot * n1
+            a2 = a2 - dot * n2
+            length = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+            if length > TINY:
+                a0, a1, a2 = a0 / length, a1 / length, a2 / length
+            else:  # n × (1, 0, 0), or n × (0, 1, 0) where n is near x, as np.cross forms it
+                h0, h1 = (1.0, 0.0) if abs(n0) < 0.9 else (0.0, 1.0)
+                h2 = 0.0
+                a0 = n1 * h2 - n2 * h1
+                a1 = n2 * h0 - n0 * h2
+                a2 = n0 * h1 - n1 * h0
+                length = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+                a0, a1, a2 = a0 / length, a1 / length, a2 / length
+            normal[k, 0] = np.float32(n0)
+            normal[k, 1] = np.float32(n1)
+            normal[k, 2] = np.float32(n2)
+            tangent[k, 0] = np.float32(a0)
+            tangent[k, 1] = np.float32(a1)
+            tangent[k, 2] = np.float32(a2)
+        else:
+            n0, n1, n2 = face_normal[f, 0], face_normal[f, 1], face_normal[f, 2]
+            for d in range(3):
+                normal[k, d] = normal32[f, d]
+                tangent[k, d] = tangent32[f, d]
+        if around_axis:
+            rx = x - centre[0]
+            ry = y - centre[1]
+            rz = z - centre[2]
+            t0 = rz * uy - uz * ry
+            t1 = rx * uz - ux * rz
+            t2 = ry * ux - uy * rx
+            dot = t0 * n0 + t2 * n2 + t1 * n1 + 0.0
+            t0 -= dot * n0
+            t1 -= dot * n1
+            t2 -= dot * n2
+            length = np.sqrt(t0 * t0 + t2 * t2 + t1 * t1 + 0.0)
+            if length > 1e-12:
+                tangent[k, 0] = np.float32(t0 / length)
+                tangent[k, 1] = np.float32(t1 / length)
+                tangent[k, 2] = np.float32(t2 / length)
+        if by_corner:
+            for d in range(3):
+                c0 = np.float64(corner_colour[f, 0, d])
+                c1 = np.float64(corner_colour[f, 1, d])
+                c2 = np.float64(corner_colour[f, 2, d])
+                colour[k, d] = np.float32(0.0 + b0 * c0 + b1 * c1 + b2 * c2)
+
+
 def _any_perpendicular(normal: np.ndarray) -> np.ndarray:
     """A unit vector ⟂ each unit normal: (k, 3)."""
     helper = np.where((np.abs(normal[:, 0]) < 0.9)[:, None], [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
@@ -879,8 +1043,108 @@ def surface_coverage(
     scaled = np.empty((len(half), 2))
     for axis in range(2):  # half · stretch, a column at a time (the same products)
         np.multiply(half[:, axis], stretch, out=scaled[:, axis])
-    mask, _ = rasterise(where, scaled, round_, a.angle, ((0.0, 0.0), (1.0, 1.0)), resolution)
+    if jit.wanted(len(where)):
+        mask = _footprint_mask(where, scaled, round_, a.angle, resolution)
+    else:
+        mask, _ = rasterise(where, scaled, round_, a.angle, UNIT_SQUARE, resolution)
     return float((mask.reshape(-1) * weight).sum() / total)
+
+
+#: The rectangle coverage rasterises: the unit square of the layout.
+UNIT_SQUARE = ((0.0, 0.0), (1.0, 1.0))
+HALF32, MARGIN32, ONE32, TWO32 = np.float32(0.5), np.float32(1e-3), np.float32(1), np.float32(2)
+
+
+def _footprint_mask(xy, half, round_, angle, resolution: int) -> np.ndarray:
+    """`footprint.rasterise(xy, half, round_, angle, UNIT_SQUARE, resolution)`'s mask by a
+    compiled loop over the footprints (`_mask_kernel`): each footprint's raster-cell centre,
+    half sizes, cosine and sine are taken by NumPy as `rasterise` takes them (its promotions
+    are NumPy's), the rest — the box, its cells and their test — in the same float32
+    operations, so the same cells."""
+    (x0, y0), (x1, y1) = UNIT_SQUARE
+    w, h = max(x1 - x0, 1e-9), max(y1 - y0, 1e-9)
+    cell = max(w, h) / resolution
+    cols, rows = max(1, int(round(w / cell))), max(1, int(round(h / cell)))
+    xy = np.asarray(xy, dtype=np.float32)
+    angle = np.asarray(angle, dtype=np.float32)
+    px = np.subtract(xy[:, 0], np.float64(x0))
+    px /= cell
+    px = px.astype(np.float32, copy=False)
+    py = np.subtract(np.float64(y1), xy[:, 1])
+    py /= cell
+    py = py.astype(np.float32, copy=False)
+    hx = np.divide(half[:, 0], np.float32(cell), dtype=np.float32)
+    hy = np.divide(half[:, 1], np.float32(cell), dtype=np.float32)
+    cos, sin = np.cos(angle), np.sin(angle)
+    mask = np.zeros((rows + 2) * (cols + 2), dtype=bool)
+    _mask_kernel(px, py, hx, hy, cos, sin, np.asarray(round_, dtype=bool), rows, cols, mask)
+    return np.ascontiguousarray(mask.reshape(rows + 2, cols + 2)[1:-1, 1:-1])
+
+
+@jit.kernel
+def _mask_kernel(px, py, hx, hy, cos, sin, round_, rows, cols, mask):
+    """`footprint._draw_part` / `_mark` without colours, a footprint at a time, float32 as
+    there: the turned box's half extents (a hair wider), its first column and row and their
+    counts cut to the raster, and each of its cells tested from the offset to the centre's own
+    cell; marks the bordered raster `mask` ((rows + 2)·(cols + 2),)."""
+    width = cols + 2
+    fcols = np.float32(cols)
+    frows = np.float32(rows)
+    for k in range(px.shape[0]):
+        gx, gy, c, s = px[k], py[k], cos[k], sin[k]
+        ac, as_ = abs(c), abs(s)
+        ex = ac * hx[k] + as_ * hy[k] + MARGIN32
+        ey = as_ * hx[k] + ac * hy[k] + MARGIN32
+        first_x = np.ceil(gx - ex - HALF32)
+        first_y = np.ceil(gy - ey - HALF32)
+        if not (first_x + HALF32 <= gx + ex and first_y + HALF32 <= gy + ey):
+            continue  # no cell centre in the box
+        span_x = np.floor(TWO32 * ex) + ONE32
+        span_y = np.floor(TWO32 * ey) + ONE32
+        last_x = min(first_x + span_x, fcols)
+        last_y = min(first_y + span_y, frows)
+        if first_x < 0:
+            first_x = np.float32(0.0)
+        if first_y < 0:
+            first_y = np.float32(0.0)
+        span_x = last_x - first_x
+        span_y = last_y - first_y
+        if not (span_x > 0 and span_y > 0):
+            continue
+        fx, fy = np.floor(gx), np.floor(gy)
+        ix, iy = int(fx), int(fy)
+        bx, by = int(first_x - fx), int(first_y - fy)
+        ox = (fx - gx) + HALF32
+        oy = (gy - fy) - HALF32
+        disc = round_[k]
+        for j in range(int(span_y)):
+            ry = j + by
+            dy = oy - np.float32(ry)
+            row = ry + iy
+            if row < -1:
+                row = -1
+            elif row > rows:
+                row = rows
+            base = (row + 1) * width
+            for i in range(int(span_x)):
+                rx = i + bx
+                col = rx + ix
+                if col < -1:
+                    col = -1
+                elif col > cols:
+                    col = cols
+                at = base + col + 1
+                if mask[at]:  # marked already: its test cannot change it
+                    continue
+                dx = np.float32(rx) + ox
+                lx = abs(c * dx + s * dy) / hx[k]
+                ly = abs(c * dy - s * dx) / hy[k]
+                if disc:
+                    inside = lx * lx + ly * ly <= ONE32
+                else:
+                    inside = lx <= ONE32 and ly <= ONE32
+                if inside:
+                    mask[at] = True
 
 
 __all__ = [
