@@ -44,6 +44,7 @@ __all__ = [
     "JIT_MIN",
     "available",
     "forced",
+    "helper",
     "kernel",
     "loaded",
     "preload",
@@ -129,15 +130,34 @@ def kernel(fn):
                 if compiled is None:
                     import numba
 
-                    options = dict(nogil=True, error_model="numpy", boundscheck=False)
-                    try:
-                        compiled = numba.njit(cache=True, **options)(fn)
-                    except RuntimeError:  # no writable cache folder: compile in memory only
-                        compiled = numba.njit(cache=False, **options)(fn)
+                    _compile_helpers(numba, fn.__globals__)
+                    compiled = _njit(numba, fn)
         return compiled(*args)
 
     call.py_func = fn
     return call
+
+
+def helper(fn):
+    """Decorate a function that kernels of its module call (one point's arithmetic that several
+    kernels share): it stays plain Python until the first of them compiles, which compiles it
+    too, in its module's namespace (numba resolves a kernel's globals when it compiles it)."""
+    fn._jit_helper = True
+    return fn
+
+
+def _compile_helpers(numba, namespace: dict) -> None:
+    for name, value in list(namespace.items()):
+        if getattr(value, "_jit_helper", False) and not hasattr(value, "py_func"):
+            namespace[name] = _njit(numba, value)
+
+
+def _njit(numba, fn):
+    options = dict(nogil=True, error_model="numpy", boundscheck=False)
+    try:
+        return numba.njit(cache=True, **options)(fn)
+    except RuntimeError:  # no writable cache folder: compile in memory only
+        return numba.njit(cache=False, **options)(fn)
 
 
 def preload() -> bool:

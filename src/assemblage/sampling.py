@@ -156,34 +156,43 @@ def lerp(a, b, c, d, tx, ty):
 _ZERO, _HALF = np.float32(0), np.float32(0.5)
 
 
+@jit.helper
+def point_corner(u, v, w, h):
+    """One point's `corner_weights` on an (H, W) grid, in their float32 operations, for kernels:
+    (i00, tx, ty), with i00 = −1 where the point is NaN (the NumPy path reports it)."""
+    fx = u * np.float32(w) - _HALF
+    fy = v * np.float32(h) - _HALF
+    if fx != fx or fy != fy:
+        return -1, _ZERO, _ZERO
+    fx = min(max(fx, _ZERO), np.float32(w - 1))
+    fy = min(max(fy, _ZERO), np.float32(h - 1))
+    x0 = min(np.int32(fx), max(w - 2, 0))
+    y0 = min(np.int32(fy), max(h - 2, 0))
+    return y0 * w + x0, fx - np.float32(x0), fy - np.float32(y0)
+
+
+@jit.helper
+def point_lerp(a, b, c, d, tx, ty):
+    """`lerp` of one point's four corner values, in its float32 operations, for kernels."""
+    top = (b - a) * tx + a
+    bottom = (d - c) * tx + c
+    return (bottom - top) * ty + top
+
+
 @jit.kernel
 def _sample_kernel(h, w, u, v, flats, outs):
     """`Bilinear.sample` of the (H·W,) float32 `flats` into `outs`, one loop over the points;
     False (nothing to trust in `outs`) where a point is NaN, which the NumPy path reports."""
-    fw, fh = np.float32(w), np.float32(h)
-    right, down = np.float32(w - 1), np.float32(h - 1)
-    last_x, last_y = max(w - 2, 0), max(h - 2, 0)
     dx = 1 if w > 1 else 0
     dy = w if h > 1 else 0
     for i in range(u.shape[0]):
-        fx = u[i] * fw - _HALF
-        fy = v[i] * fh - _HALF
-        if fx != fx or fy != fy:
+        i00, tx, ty = point_corner(u[i], v[i], w, h)
+        if i00 < 0:
             return False
-        fx = min(max(fx, _ZERO), right)
-        fy = min(max(fy, _ZERO), down)
-        x0 = min(np.int32(fx), last_x)
-        y0 = min(np.int32(fy), last_y)
-        tx = fx - np.float32(x0)
-        ty = fy - np.float32(y0)
-        i00 = y0 * w + x0
         i10 = i00 + dy
         for k in range(len(flats)):
             flat = flats[k]
-            a, b, c, d = flat[i00], flat[i00 + dx], flat[i10], flat[i10 + dx]
-            top = (b - a) * tx + a
-            bottom = (d - c) * tx + c
-            outs[k][i] = (bottom - top) * ty + top
+            outs[k][i] = point_lerp(flat[i00], flat[i00 + dx], flat[i10], flat[i10 + dx], tx, ty)
     return True
 
 
@@ -191,26 +200,13 @@ def _sample_kernel(h, w, u, v, flats, outs):
 def _table_kernel(h, w, u, v, table, out):
     """`Bilinear.from_table` of a (C, H·W, 4) float32 table into (k, C) `out`, one loop over the
     points; False where a point is NaN (see `_sample_kernel`)."""
-    fw, fh = np.float32(w), np.float32(h)
-    right, down = np.float32(w - 1), np.float32(h - 1)
-    last_x, last_y = max(w - 2, 0), max(h - 2, 0)
     for i in range(u.shape[0]):
-        fx = u[i] * fw - _HALF
-        fy = v[i] * fh - _HALF
-        if fx != fx or fy != fy:
+        i00, tx, ty = point_corner(u[i], v[i], w, h)
+        if i00 < 0:
             return False
-        fx = min(max(fx, _ZERO), right)
-        fy = min(max(fy, _ZERO), down)
-        x0 = min(np.int32(fx), last_x)
-        y0 = min(np.int32(fy), last_y)
-        tx = fx - np.float32(x0)
-        ty = fy - np.float32(y0)
-        i00 = y0 * w + x0
         for ch in range(table.shape[0]):
-            a, b, c, d = table[ch, i00, 0], table[ch, i00, 1], table[ch, i00, 2], table[ch, i00, 3]
-            top = (b - a) * tx + a
-            bottom = (d - c) * tx + c
-            out[i, ch] = (bottom - top) * ty + top
+            corners = table[ch, i00]
+            out[i, ch] = point_lerp(corners[0], corners[1], corners[2], corners[3], tx, ty)
     return True
 
 

@@ -16,7 +16,14 @@ from assemblage import jit
 from assemblage.canvas.base import CanvasInfo, FeatureMaps
 from assemblage.errors import InputError
 from assemblage.footprint import planar_coverage
-from assemblage.sampling import Bilinear, bilinear, bilinear_grid, corner_table
+from assemblage.sampling import (
+    Bilinear,
+    bilinear,
+    bilinear_grid,
+    corner_table,
+    point_corner,
+    point_lerp,
+)
 
 #: Largest image accepted, in pixels (a guard against decompression bombs and typos).
 MAX_PIXELS = 120_000_000
@@ -327,15 +334,11 @@ def _place_kernel(u, v, rows, cols, rgb, w, h, position, normal, tangent, colour
     the float32 operations of the NumPy path (`corner_weights`, `lerp`; a corner table holds
     the same four pixels). False where a point is NaN (the NumPy path reports it)."""
     fw, fh = np.float32(w), np.float32(h)
-    fcols, frows = np.float32(cols), np.float32(rows)
-    right, down = np.float32(cols - 1), np.float32(rows - 1)
-    last_x, last_y = max(cols - 2, 0), max(rows - 2, 0)
     dx = 1 if cols > 1 else 0
     dy = cols if rows > 1 else 0
     for i in range(u.shape[0]):
-        fx = u[i] * fcols - _HALF
-        fy = v[i] * frows - _HALF
-        if fx != fx or fy != fy:
+        i00, tx, ty = point_corner(u[i], v[i], cols, rows)
+        if i00 < 0:
             return False
         position[i, 0] = (u[i] - _HALF) * fw
         position[i, 1] = (_HALF - v[i]) * fh
@@ -346,19 +349,10 @@ def _place_kernel(u, v, rows, cols, rgb, w, h, position, normal, tangent, colour
         tangent[i, 0] = _ONE
         tangent[i, 1] = _ZERO
         tangent[i, 2] = _ZERO
-        fx = min(max(fx, _ZERO), right)
-        fy = min(max(fy, _ZERO), down)
-        x0 = min(np.int32(fx), last_x)
-        y0 = min(np.int32(fy), last_y)
-        tx = fx - np.float32(x0)
-        ty = fy - np.float32(y0)
-        i00 = y0 * cols + x0
         i10 = i00 + dy
         for ch in range(3):
-            a, b, c, d = rgb[i00, ch], rgb[i00 + dx, ch], rgb[i10, ch], rgb[i10 + dx, ch]
-            top = (b - a) * tx + a
-            bottom = (d - c) * tx + c
-            colour[i, ch] = (bottom - top) * ty + top
+            a, b = rgb[i00, ch], rgb[i00 + dx, ch]
+            colour[i, ch] = point_lerp(a, b, rgb[i10, ch], rgb[i10 + dx, ch], tx, ty)
     return True
 
 
