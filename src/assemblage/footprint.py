@@ -46,7 +46,7 @@ def rasterise(
     mask : (H, W) bool — cells whose centre lies in some footprint.
     painted : (H, W, 3) float32, or None without `colour`.
     """
-    x0, y1, cell, rows, cols = _raster_grid(rectangle, resolution)
+    x0, y1, cell, rows, cols = raster_grid(rectangle, resolution)
     # One cell of border all round: cells outside the rectangle are clipped into it, then cut off.
     width = cols + 2
     mask = np.zeros((rows + 2) * width, dtype=bool)
@@ -59,7 +59,7 @@ def rasterise(
     return mask, np.ascontiguousarray(painted.reshape(rows + 2, width, 3)[1:-1, 1:-1])
 
 
-def _raster_grid(rectangle, resolution: int) -> tuple[float, float, float, int, int]:
+def raster_grid(rectangle, resolution: int) -> tuple[float, float, float, int, int]:
     """(x0, y1, cell, rows, cols) of `rasterise`'s raster over a rectangle: its left and top
     edges, the side of a cell, and its size in cells."""
     (x0, y0), (x1, y1) = ((float(p[0]), float(p[1])) for p in rectangle)
@@ -73,7 +73,7 @@ def _kinds_raster(a, resolution: int) -> np.ndarray | None:
     """`footprint_raster(a, resolution, colours=False)`'s mask by a kernel that reads each
     object's half sizes and roundness from its kind and scale (`footprints`, the same float32
     products) as it draws; None where the kernel leaves the drawing to the NumPy path."""
-    x0, y1, cell, rows, cols = _raster_grid(canvas_rectangle(a), resolution)
+    x0, y1, cell, rows, cols = raster_grid(canvas_rectangle(a), resolution)
     width = cols + 2
     mask = np.zeros((rows + 2) * width, dtype=bool)
     prints = np.array([o.footprint for o in a.library], dtype=np.float32).reshape(-1, 3)
@@ -155,11 +155,10 @@ def _draw(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted, colo
         )
 
 
-def _draw_part(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted, colour):
-    """`_draw` of one chunk of footprints."""
-    # Raster-cell units, float32: centres (float64 scalars, as coverage has always been computed:
-    # NumPy 2 promotes with them), half sizes, and the half extents of each turned footprint's
-    # axis-aligned box, a hair wider so that rounding can never drop a cell.
+def cell_units(xy, half, angle, x0: float, y1: float, cell: float) -> tuple:
+    """Footprints in raster-cell units, float32, as `rasterise` measures them: (px, py, hx, hy,
+    cos, sin), the centres (from float64 scalars, as coverage has always been computed: NumPy 2
+    promotes with them), the half sizes and the turn's cosine and sine."""
     px = np.subtract(xy[:, 0], np.float64(x0))
     px /= cell
     px = px.astype(np.float32, copy=False)
@@ -168,7 +167,14 @@ def _draw_part(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted,
     py = py.astype(np.float32, copy=False)
     hx = np.divide(half[:, 0], np.float32(cell), dtype=np.float32)
     hy = np.divide(half[:, 1], np.float32(cell), dtype=np.float32)
-    cos, sin = np.cos(angle), np.sin(angle)
+    return px, py, hx, hy, np.cos(angle), np.sin(angle)
+
+
+def _draw_part(xy, half, round_, angle, x0, y1, cell, rows, cols, mask, painted, colour):
+    """`_draw` of one chunk of footprints."""
+    # Raster-cell units (`cell_units`), and the half extents of each turned footprint's
+    # axis-aligned box, a hair wider so that rounding can never drop a cell.
+    px, py, hx, hy, cos, sin = cell_units(xy, half, angle, x0, y1, cell)
     abs_cos, abs_sin = np.abs(cos), np.abs(sin)
     ex = abs_cos * hx
     ex += abs_sin * hy

@@ -28,7 +28,7 @@ from assemblage.canvas.locate import TriangleLocator
 from assemblage.canvas.meshio import SUFFIXES, content_hash, read_mesh, topology
 from assemblage.canvas.uvlayout import METHODS, parametrise, signed_areas
 from assemblage.errors import InputError, PreparationCancelled
-from assemblage.footprint import footprints, rasterise
+from assemblage.footprint import cell_units, footprints, raster_grid, rasterise
 from assemblage.sampling import bilinear
 
 #: Version of the prepared arrays; bump it when their meaning, or what makes them, changes (old
@@ -1061,21 +1061,10 @@ def _footprint_mask(xy, half, round_, angle, resolution: int) -> np.ndarray:
     half sizes, cosine and sine are taken by NumPy as `rasterise` takes them (its promotions
     are NumPy's), the rest — the box, its cells and their test — in the same float32
     operations, so the same cells."""
-    (x0, y0), (x1, y1) = UNIT_SQUARE
-    w, h = max(x1 - x0, 1e-9), max(y1 - y0, 1e-9)
-    cell = max(w, h) / resolution
-    cols, rows = max(1, int(round(w / cell))), max(1, int(round(h / cell)))
+    x0, y1, cell, rows, cols = raster_grid(UNIT_SQUARE, resolution)
     xy = np.asarray(xy, dtype=np.float32)
     angle = np.asarray(angle, dtype=np.float32)
-    px = np.subtract(xy[:, 0], np.float64(x0))
-    px /= cell
-    px = px.astype(np.float32, copy=False)
-    py = np.subtract(np.float64(y1), xy[:, 1])
-    py /= cell
-    py = py.astype(np.float32, copy=False)
-    hx = np.divide(half[:, 0], np.float32(cell), dtype=np.float32)
-    hy = np.divide(half[:, 1], np.float32(cell), dtype=np.float32)
-    cos, sin = np.cos(angle), np.sin(angle)
+    px, py, hx, hy, cos, sin = cell_units(xy, half, angle, x0, y1, cell)
     mask = np.zeros((rows + 2) * (cols + 2), dtype=bool)
     _mask_kernel(px, py, hx, hy, cos, sin, np.asarray(round_, dtype=bool), rows, cols, mask)
     return np.ascontiguousarray(mask.reshape(rows + 2, cols + 2)[1:-1, 1:-1])
