@@ -420,12 +420,8 @@ class MeshCanvas:
                 planes = None  # the face normals are not the planes' (degenerate faces)
         else:
             face, bary = self.lookup(uf, vf)
-        valid = face >= 0
-        m, at = k, None
-        if not valid.all():
-            at = np.flatnonzero(valid)
-            face, bary = face[at], bary[at]
-            m = len(at)
+        valid, face, bary, at = _landed(face, bary)
+        m = len(face)
         where = np.empty((m, 2))
         position = np.empty((m, 3), np.float32)
         if self.smooth_normals or planes is not None:
@@ -527,14 +523,8 @@ class MeshCanvas:
         point placed (position, layout point, normal, tangent and corner colours), the same
         operations as the blocks of `place`; a texture's colours are sampled afterwards, as
         `place` samples them."""
-        k = len(uf)
-        face, bary = self.lookup(uf, vf)
-        valid = face >= 0
-        m = k
-        if not valid.all():
-            at = np.flatnonzero(valid)
-            face, bary = face[at], bary[at]
-            m = len(at)
+        valid, face, bary, _ = _landed(*self.lookup(uf, vf))
+        m = len(face)
         where = np.empty((m, 2))
         position = np.empty((m, 3), np.float32)
         normal = np.empty((m, 3), np.float32)
@@ -872,6 +862,16 @@ def _face_tangents(p: np.ndarray, tri: np.ndarray, normal: np.ndarray) -> np.nda
     dp_du = (e1 * d2[:, 1:2] - e2 * d1[:, 1:2]) / safe[:, None]
     dp_du = dp_du - (dp_du * normal).sum(1, keepdims=True) * normal
     return geometry.unit(np.where(ok[:, None], dp_du, 0.0), _any_perpendicular(normal))
+
+
+def _landed(face, bary) -> tuple:
+    """The points a lookup placed: (valid, their faces, their barycentrics, their indices or
+    None where every point landed)."""
+    valid = face >= 0
+    if valid.all():
+        return valid, face, bary, None
+    at = np.flatnonzero(valid)
+    return valid, face[at], bary[at], at
 
 
 @jit.kernel
