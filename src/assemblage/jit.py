@@ -26,6 +26,9 @@ the NumPy paths' to the bit, which path ran is visible only in the time taken.
     else:
         np.multiply(x, np.float32(2), out=out)
 
+Arithmetic that several kernels share (one point's bilinear weights, say) is a `@jit.helper`
+function: plain Python until the first kernel of its module compiles, which compiles it too.
+
 In a kernel, write float32 constants as `np.float32(...)` module globals: a Python float literal
 makes numba compute in float64, and the result would differ from NumPy's float32 pass.
 """
