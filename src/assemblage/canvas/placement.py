@@ -384,6 +384,21 @@ def _surface_kernel_tables(d: dict) -> dict:
     return kt
 
 
+@jit.helper
+def _search_right(values, x, lo, hi):
+    """`np.searchsorted(values, x, "right")` for kernels, knowing the answer lies in [lo, hi]
+    (a bucket's bounds): NaN sorts after every value."""
+    if np.isnan(x):
+        return values.shape[0]
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if x < values[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
 @jit.kernel
 def _surface_kernel(
     u,
@@ -432,16 +447,7 @@ def _surface_kernel(
                 if b + 1 < c_buckets:
                     hi = c_below[int(b) + 1]
         if j < 0:
-            if np.isnan(x):
-                j = c_values.shape[0]
-            else:
-                while lo < hi:
-                    mid = (lo + hi) >> 1
-                    if x < c_values[mid]:
-                        hi = mid
-                    else:
-                        lo = mid + 1
-                j = lo
+            j = _search_right(c_values, x, lo, hi)
         j -= 1
         if j > last_column:
             j = last_column
@@ -464,16 +470,7 @@ def _surface_kernel(
             else:  # the answer is at least the count below the bucket
                 lo = r_counts[at, 0]
         if i < 0:
-            if np.isnan(z):
-                i = r_values.shape[0]
-            else:
-                while lo < hi:
-                    mid = (lo + hi) >> 1
-                    if z < r_values[mid]:
-                        hi = mid
-                    else:
-                        lo = mid + 1
-                i = lo
+            i = _search_right(r_values, z, lo, hi)
         jr = j * (r + 1)
         i = i - 1 - jr
         top = last_row[j]
