@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from assemblage import jit
 from assemblage.errors import PreviewFallbackWarning, PreviewUnavailable
 from assemblage.render.camera import Camera, object_bounds
 from assemblage.render.povray import RenderError
@@ -355,18 +356,19 @@ def splat_points(
     cover, total = np.zeros(cells), np.zeros((3, cells))
     kinds = impostors(a.library)  # (K, 2): footprint, mean cosine
     light, key = key_light(camera, width / height, lighting)
-    for start in range(0, len(a), SPLAT_BATCH):
-        batch = slice(start, start + SPLAT_BATCH)
-        pixel, share, shown = _splat_batch(
-            *(x[batch] for x in (a.position, a.normal, a.scale, a.kind, a.colour)),
-            kinds,
-            camera,
-            size,
-            (light, key, lighting.ambient),
-        )
-        cover += np.bincount(pixel, share, cells)
-        for c in range(3):
-            total[c] += np.bincount(pixel, shown[c], cells)
+    arrays = (a.position, a.normal, a.scale, a.kind, a.colour)
+    if not (
+        jit.wanted(len(a))
+        and _splat_compiled(arrays, kinds, camera, size, light, key, lighting.ambient, cover, total)
+    ):
+        for start in range(0, len(a), SPLAT_BATCH):
+            batch = slice(start, start + SPLAT_BATCH)
+            pixel, share, shown = _splat_batch(
+                *(x[batch] for x in arrays), kinds, camera, size, (light, key, lighting.ambient)
+            )
+            cover += np.bincount(pixel, share, cells)
+            for c in range(3):
+                total[c] += np.bincount(pixel, shown[c], cells)
     empty = cover == 0
     total = total.T / np.where(empty, 1, cover)[:, None]
     total[empty] = np.clip(np.asarray(background, float).reshape(-1)[:3], 0, 1)
@@ -440,6 +442,263 @@ def _splat_batch(position, normal, scale, kind, colour, kinds, camera, size, lig
     shown = _lut(_TO_SRGB, lit)  # blended as encoded, as a pixel's samples are
     shown *= share
     return pixel, share, shown
+
+
+def _splat_compiled(arrays, kinds, camera, size, light, key, ambient, cover, total) -> bool:
+    """`splat_points`' batches by `_splat_kernel` into `cover` (cells,) and `total` (3, cells):
+    the same sums, to the bit; False (nothing added) where the kernel meets input whose NumPy
+    result it cannot promise (a NaN colour or light, kinds outside the library), so that the
+    NumPy path gives its result or its error."""
+    position, normal, scale, kind, colour = (
+        np.asarray(x, np.int32 if k == 3 else np.float32) for k, x in enumerate(arrays)
+    )
+    if not len(kinds):
+        return False
+    width, height = size
+    r, u, f = camera.basis()
+    perspective = camera.projection != "orthographic"
+    if perspective:
+        t = np.float32(2 * np.tan(np.radians(camera.fov) / 2))
+        view = (t, np.float32(width / height))
+        px = np.float32(height / (2 * np.tan(np.radians(camera.fov) / 2)))
+    else:
+        w, h = camera.view_size(width / height)
+        view = (np.float32(w), np.float32(h))
+        px = np.float32(pixels_per_unit(camera, height))
+    done = _splat_kernel(
+        position,
+        normal,
+        scale,
+        kind,
+        colour,
+        kinds,
+        np.float32([r, u, f]),
+        np.float32(camera.position),
+        perspective,
+        *view,
+        px,
+        np.float32(light),
+        np.float32(key),
+        np.float32(ambient),
+        width,
+        height,
+        _TO_LINEAR,
+        _TO_SRGB,
+        SPLAT_BATCH,
+        np.zeros((4, width * height)),
+        cover,
+        total,
+    )
+    if not done:
+        cover[:] = 0
+        total[:] = 0
+    return done
+
+
+_F0, _F_HALF, _F1, _F2, _F_STEPS = (np.float32(x) for x in (0, 0.5, 1, 2, 4096))
+_F_TINY = np.float32(1e-9)
+
+
+@jit.helper
+def _lut_index(value) -> int:
+    """`_lut`'s index of one float32 value (-1 for NaN, which NumPy's cast leaves undefined)."""
+    if value != value:
+        return -1
+    if value < _F0:
+        value = _F0
+    elif value > _F1:
+        value = _F1
+    return int(value * _F_STEPS + _F_HALF)
+
+
+@jit.helper
+def _along(basis, row, rel0, rel1, rel2):
+    """`_dot` of one object's (x, y, z) with the camera vector `basis[row]` (float32): its
+    terms in their order, the zero components skipped."""
+    first = True
+    acc = _F0
+    for c in range(3):
+        v = basis[row, c]
+        if v == _F0:
+            continue
+        rel = rel0 if c == 0 else rel1 if c == 1 else rel2
+        term = rel if v == _F1 else -rel if v == -_F1 else rel * v
+        if first:
+            acc = term
+            first = False
+        else:
+            acc = acc + term
+    return acc
+
+
+@jit.kernel
+def _splat_kernel(
+    position,
+    normal,
+    scale,
+    kind,
+    colour,
+    kinds,
+    basis,
+    eye,
+    perspective,
+    view0,
+    view1,
+    px_unit,
+    light,
+    key,
+    ambient,
+    width,
+    height,
+    to_linear,
+    to_srgb,
+    batch,
+    bins,
+    cover,
+    total,
+):
+    """`splat_points`' loop over its batches of `batch` objects: each batch's sums made in
+    `bins` (4, cells) as `np.bincount` makes them, then added to `cover` and `total` as there.
+    False where an object's kind is outside `kinds` or a colour index is NaN (NumPy's path
+    decides there)."""
+    tilted = np.zeros(3, np.bool_)
+    for start in range(0, kind.shape[0], batch):
+        end = min(start + batch, kind.shape[0])
+        for c in range(3):
+            tilted[c] = False
+        for i in range(start, end):
+            if kind[i] < 0 or kind[i] >= kinds.shape[0]:
+                return False
+            for c in range(3):
+                if normal[i, c] != _F0:
+                    tilted[c] = True
+        bins[:] = 0
+        if not _splat_batch_sums(
+            start,
+            end,
+            position,
+            normal,
+            scale,
+            kind,
+            colour,
+            kinds,
+            tilted,
+            basis,
+            eye,
+            perspective,
+            view0,
+            view1,
+            px_unit,
+            light,
+            key,
+            ambient,
+            width,
+            height,
+            to_linear,
+            to_srgb,
+            bins,
+        ):
+            return False
+        for j in range(bins.shape[1]):
+            cover[j] += bins[0, j]
+            for c in range(3):
+                total[c, j] += bins[1 + c, j]
+    return True
+
+
+@jit.helper
+def _splat_batch_sums(
+    start,
+    end,
+    position,
+    normal,
+    scale,
+    kind,
+    colour,
+    kinds,
+    tilted,
+    basis,
+    eye,
+    perspective,
+    view0,
+    view1,
+    px_unit,
+    light,
+    key,
+    ambient,
+    width,
+    height,
+    to_linear,
+    to_srgb,
+    bins,
+):
+    """One batch of `splat_points` in one loop: `_splat_batch`'s float32 operations in its
+    order (a zero component of the camera's vectors, and a normal component that is zero for
+    every object of the batch, skipped as there), each object's share and lit colour added to
+    `bins` in the objects' order, as `np.bincount` adds them. False where a colour index is
+    NaN."""
+    fw = np.float32(width)
+    fh = np.float32(height)
+    for i in range(start, end):
+        half = _F_HALF * scale[i]
+        t0 = position[i, 0] + half * normal[i, 0] if tilted[0] else position[i, 0]
+        t1 = position[i, 1] + half * normal[i, 1] if tilted[1] else position[i, 1]
+        t2 = position[i, 2] + half * normal[i, 2] if tilted[2] else position[i, 2]
+        rel0 = t0 - eye[0]
+        rel1 = t1 - eye[1]
+        rel2 = t2 - eye[2]
+        d_right = _along(basis, 0, rel0, rel1, rel2)
+        d_up = _along(basis, 1, rel0, rel1, rel2)
+        if perspective:
+            depth = _along(basis, 2, rel0, rel1, rel2)
+            if not depth > _F0:
+                continue
+            x = (_F_HALF + d_right / (depth * view0 * view1)) * fw
+            y = (_F_HALF - d_up / (depth * view0)) * fh
+            px = px_unit / (depth if depth > _F_TINY else _F_TINY)
+        else:
+            x = (_F_HALF + d_right / view0) * fw
+            y = (_F_HALF - d_up / view1) * fh
+            px = px_unit
+        if not (x >= _F0 and x < fw and y >= _F0 and y < fh):
+            continue
+        pixel = int(y) * width + int(x)
+        k = kind[i]
+        share = half * (_F2 * px)
+        share = share * share
+        share = share * kinds[k, 0]
+        d0 = light[0] - t0
+        d1 = light[1] - t1
+        d2 = light[2] - t2
+        first = True
+        facing = _F0
+        for c in range(3):
+            if not tilted[c]:
+                continue
+            d = d0 if c == 0 else d1 if c == 1 else d2
+            term = normal[i, c] * d
+            if first:
+                facing = term
+                first = False
+            else:
+                facing = facing + term
+        if facing < _F0:
+            facing = _F0
+        facing = facing / np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        facing = facing * kinds[k, 1]
+        facing = facing * key
+        facing = facing + ambient
+        bins[0, pixel] += np.float64(share)
+        for c in range(3):
+            at = _lut_index(colour[i, c])
+            if at < 0:
+                return False
+            lit = to_linear[at] * facing
+            at = _lut_index(lit)
+            if at < 0:
+                return False
+            bins[1 + c, pixel] += np.float64(to_srgb[at] * share)
+    return True
 
 
 def _columns(array: np.ndarray) -> tuple[np.ndarray, ...]:
