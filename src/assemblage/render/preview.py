@@ -293,14 +293,44 @@ def instance_data(
     return data, counts, medians
 
 
+def lies_flat(a) -> bool:
+    """Whether every object of `a` lies flat on the image (normal +z, zero angle along +x): its
+    transform is then a turn about +z, scaled, and moved (`_matrices` builds it so)."""
+    return bool(
+        len(a)
+        and np.abs(a.normal - np.float32([0, 0, 1])).max() < 1e-6
+        and np.abs(a.tangent - np.float32([1, 0, 0])).max() < 1e-6
+    )
+
+
+def seen_from_above(a, camera: Camera) -> bool:
+    """Whether `camera` looks straight down (-z, orthographic: the studio's view of an image) on
+    objects that all lie flat. Then no face of a closed object whose own normal points down or
+    sideways (z ≤ 0) can face the camera, whatever the object's turn about +z: its back is turned
+    (culled) or it is seen edge-on (no pixel), so such faces are left out of the triangles drawn
+    (`top_faces`): the same picture from fewer vertices and triangles (a cube's 2 of 12)."""
+    if camera.projection != "orthographic":
+        return False
+    forward = camera.basis()[2]
+    if not np.abs(forward - (0.0, 0.0, -1.0)).max() < 1e-12 or not lies_flat(a):
+        return False
+    return not (a.scale < 0).any()  # a negative scale mirrors an object: its bottom shows
+
+
+def top_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """The faces (F, 3) of a mesh whose normal by their winding (what OpenGL culls by) points up,
+    z > 0, in their order: what can face a camera looking down (`seen_from_above`)."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    up = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    return f[up > 0]
+
+
 def _matrices(a, order: np.ndarray) -> np.ndarray:
     """(k, 12) float32 rows of the objects' 3×4 transforms in `order` (`Assemblage.matrices`),
     built straight from angle, scale and position where every object lies flat on the image."""
-    flat = len(a) and (
-        np.abs(a.normal - np.float32([0, 0, 1])).max() < 1e-6
-        and np.abs(a.tangent - np.float32([1, 0, 0])).max() < 1e-6
-    )
-    if not flat:
+    if not lies_flat(a):
         return a.matrices()[order].reshape(-1, 12)
     angle, scale = a.angle[order], a.scale[order].astype(np.float32)
     cos, sin = np.cos(angle) * scale, np.sin(angle) * scale
@@ -323,6 +353,21 @@ def point_instances(assemblage, camera: Camera, size: tuple[int, int]) -> np.nda
         focal = height / (2 * np.tan(np.radians(camera.fov) / 2))
         pixels = a.scale * np.float32(focal) / np.maximum(depth, 1e-9)
     return pixels < POINT_PIXELS
+
+
+def _points(assemblage, camera: Camera, size: tuple[int, int]) -> np.ndarray:
+    """`point_instances`, from the smallest and largest object alone where they decide it (in
+    an orthographic view an object's size on screen is its scale times one factor, rounded
+    alike: the largest below `POINT_PIXELS` puts every object below, the smallest at or above
+    it none): two reductions instead of a pass that makes two arrays the size of the objects."""
+    a = assemblage
+    if camera.projection == "orthographic" and len(a):
+        factor = np.float32(pixels_per_unit(camera, size[1]))
+        if a.scale.max() * factor < POINT_PIXELS:  # NaN: not decided here
+            return np.ones(len(a), bool)
+        if a.scale.min() * factor >= POINT_PIXELS:
+            return np.zeros(len(a), bool)
+    return point_instances(a, camera, size)
 
 
 def point_data(assemblage, where: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
@@ -791,7 +836,7 @@ class PreviewRenderer:
         self.ctx = None
         self._programs: dict[bool | str, object] = {}  # two_sided (or "points") -> program
         self._framebuffers: dict[tuple[int, int, int], tuple] = {}
-        self._meshes: dict[tuple[int, bool, int], tuple[weakref.ref, object, object, int]] = {}
+        self._meshes: dict[tuple, tuple[weakref.ref, object, object, int]] = {}
         self._model: tuple | None = None  # (the model object, its vertex buffer, vertex count)
         self.renders = 0
         self.contexts_created = 0
@@ -818,7 +863,7 @@ class PreviewRenderer:
         camera = camera or Camera.for_assemblage(assemblage, width / height)
         instances = None
         if len(assemblage):  # in the caller's thread
-            points = point_instances(assemblage, camera, (width, height)) if lod else None
+            points = _points(assemblage, camera, (width, height)) if lod else None
             if points is None or not points.any():
                 instances = (*instance_data(assemblage), None)
             elif points.all() and model is None:  # all below a pixel and no model: no triangles
@@ -958,13 +1003,14 @@ class PreviewRenderer:
         draw, read, *_ = self._framebuffers[key]
         return draw, read
 
-    def _mesh(self, obj, proxy: bool, budget: int):
-        """(vertex buffer, index buffer, index count) of a library object, cached while it lives."""
+    def _mesh(self, obj, proxy: bool, budget: int, top: bool = False):
+        """(vertex buffer, index buffer, index count) of a library object, cached while it lives;
+        `top`: only its faces that point up (`top_faces`)."""
         for key in [k for k, (ref, *_) in self._meshes.items() if ref() is None]:
             _, vbo, ibo, _ = self._meshes.pop(key)
             vbo.release()
             ibo.release()
-        key = (id(obj), proxy, budget if proxy else 0)
+        key = (id(obj), proxy, budget if proxy else 0, top)
         hit = self._meshes.get(key)
         if hit is not None and hit[0]() is obj:
             return hit[1:]
@@ -975,6 +1021,10 @@ class PreviewRenderer:
         else:
             vertices, faces = obj.vertices, obj.faces
         data, index = vertex_arrays(obj, vertices, faces)
+        if top:  # the shading normals are the whole mesh's; only the triangles drawn are fewer
+            index = np.ascontiguousarray(top_faces(data[:, :3], index))
+            if not len(index):
+                index = np.zeros((1, 3), np.int32)  # one degenerate triangle: nothing drawn
         vbo, ibo = self.ctx.buffer(data.tobytes()), self.ctx.buffer(index.tobytes())
         self._meshes[key] = (weakref.ref(obj), vbo, ibo, index.size)
         return vbo, ibo, index.size
@@ -1027,6 +1077,7 @@ class PreviewRenderer:
                 height * camera.projection_matrix(width / height, near, far)[1, 1] / 2
             )
             scale_px = pixels_per_unit(camera, height)
+            above = seen_from_above(a, camera)
             if data is None or not len(data):  # nothing drawn as triangles: a dummy buffer
                 data, counts = np.zeros((1, _FLOATS_PER_INSTANCE), np.float32), np.zeros(0, int)
             instances = ctx.buffer(data)
@@ -1038,10 +1089,11 @@ class PreviewRenderer:
                         continue
                     obj = a.library[kind]
                     budget = proxy_budget(count, float(medians[kind]) * scale_px)
-                    vbo, ibo, n_indices = self._mesh(obj, proxy, budget)
-                    # Primitives are closed and wound outward: skip their back faces. User
-                    # meshes may be open: draw both sides, each lit from its own side.
+                    # Primitives are closed and wound outward: skip their back faces (seen from
+                    # above, leave them out). User meshes may be open: draw both sides, each lit
+                    # from its own side.
                     closed = obj.primitive is not None
+                    vbo, ibo, n_indices = self._mesh(obj, proxy, budget, closed and above)
                     prog = self._programs[not closed]
                     vao = ctx.vertex_array(
                         prog,
