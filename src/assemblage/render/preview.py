@@ -540,6 +540,21 @@ def _splat_compiled(arrays, kinds, camera, size, light, key, ambient, cover, tot
     return done
 
 
+def warm_splat() -> bool:
+    """Load the compiled splat now, where kernels are on (a long-lived process about to preview
+    a million objects: the studio at n ≥ 512), so that its first preview does not wait for it;
+    whether it was loaded."""
+    if not jit.wanted(jit.JIT_LOAD_MIN):
+        return False
+    one = np.zeros((1, 3), np.float32)
+    arrays = (one, one, np.ones(1, np.float32), np.zeros(1, np.int32), one)
+    camera = Camera((0.0, 0.0, 1.0), (0.0, 0.0, 0.0))
+    cover, total = np.zeros(1), np.zeros((3, 1))
+    return _splat_compiled(
+        arrays, np.ones((1, 2), np.float32), camera, (1, 1), (0, 0, 2), 1.0, 0.2, cover, total
+    )
+
+
 _F0, _F_HALF, _F1, _F2, _F_STEPS = (np.float32(x) for x in (0, 0.5, 1, 2, 4096))
 _F_TINY = np.float32(1e-9)
 

@@ -697,12 +697,14 @@ class StudioSession:
         try:
             self.canvas()
             self.library()
-            from assemblage.render.preview import default_renderer
+            from assemblage.render.preview import default_renderer, warm_splat
 
             try:
                 default_renderer()
             except AssemblageError:  # no OpenGL: previews fall back to POV-Ray drafts
                 pass
+            if self.settings.n**2 >= jit.JIT_LOAD_MIN:  # previews of objects below a pixel
+                warm_splat()
             if not self.settings.breeding().is_paper:
                 self.breeder()  # first: the first breed waits for it
             # the first assembly at a grid size builds its tables (most of a second at n =
