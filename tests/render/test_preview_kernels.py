@@ -151,3 +151,10 @@ def test_kinds_outside_the_library_are_numpys(tiny):
     kind[5] = len(a.library) + 2
     a.kind = kind
     same(a, CAMERAS["image from above"](tiny))
+
+
+def test_warm_splat_loads_the_kernel_unless_kernels_are_off():
+    with jit.forced(False):
+        assert not preview.warm_splat()
+    with jit.forced(True):
+        assert preview.warm_splat()

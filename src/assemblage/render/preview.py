@@ -530,7 +530,7 @@ def _splat_compiled(arrays, kinds, camera, size, light, key, ambient, cover, tot
         _TO_LINEAR,
         _TO_SRGB,
         SPLAT_BATCH,
-        np.zeros((4, width * height)),
+        np.zeros((width * height, 4)),
         cover,
         total,
     )
@@ -618,7 +618,8 @@ def _splat_kernel(
     total,
 ):
     """`splat_points`' loop over its batches of `batch` objects: each batch's sums made in
-    `bins` (4, cells) as `np.bincount` makes them, then added to `cover` and `total` as there.
+    `bins` (cells, 4: a pixel's four sums side by side) as `np.bincount` makes them, then added
+    to `cover` and `total` as there.
     False where an object's kind is outside `kinds` or a colour index is NaN (NumPy's path
     decides there)."""
     tilted = np.zeros(3, np.bool_)
@@ -659,10 +660,10 @@ def _splat_kernel(
             bins,
         ):
             return False
-        for j in range(bins.shape[1]):
-            cover[j] += bins[0, j]
+        for j in range(bins.shape[0]):
+            cover[j] += bins[j, 0]
             for c in range(3):
-                total[c, j] += bins[1 + c, j]
+                total[c, j] += bins[j, 1 + c]
     return True
 
 
@@ -748,7 +749,7 @@ def _splat_batch_sums(
         facing = facing * kinds[k, 1]
         facing = facing * key
         facing = facing + ambient
-        bins[0, pixel] += np.float64(share)
+        bins[pixel, 0] += np.float64(share)
         for c in range(3):
             at = _lut_index(colour[i, c])
             if at < 0:
@@ -757,7 +758,7 @@ def _splat_batch_sums(
             at = _lut_index(lit)
             if at < 0:
                 return False
-            bins[1 + c, pixel] += np.float64(to_srgb[at] * share)
+            bins[pixel, 1 + c] += np.float64(to_srgb[at] * share)
     return True
 
 
