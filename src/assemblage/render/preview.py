@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from assemblage import jit
 from assemblage.errors import PreviewFallbackWarning, PreviewUnavailable
 from assemblage.render.camera import Camera, object_bounds
 from assemblage.render.povray import RenderError
@@ -292,14 +293,44 @@ def instance_data(
     return data, counts, medians
 
 
+def lies_flat(a) -> bool:
+    """Whether every object of `a` lies flat on the image (normal +z, zero angle along +x): its
+    transform is then a turn about +z, scaled, and moved (`_matrices` builds it so)."""
+    return bool(
+        len(a)
+        and np.abs(a.normal - np.float32([0, 0, 1])).max() < 1e-6
+        and np.abs(a.tangent - np.float32([1, 0, 0])).max() < 1e-6
+    )
+
+
+def seen_from_above(a, camera: Camera) -> bool:
+    """Whether `camera` looks straight down (-z, orthographic: the studio's view of an image) on
+    objects that all lie flat. Then no face of a closed object whose own normal points down or
+    sideways (z ≤ 0) can face the camera, whatever the object's turn about +z: its back is turned
+    (culled) or it is seen edge-on (no pixel), so such faces are left out of the triangles drawn
+    (`top_faces`): the same picture from fewer vertices and triangles (a cube's 2 of 12)."""
+    if camera.projection != "orthographic":
+        return False
+    forward = camera.basis()[2]
+    if not np.abs(forward - (0.0, 0.0, -1.0)).max() < 1e-12 or not lies_flat(a):
+        return False
+    return not (a.scale < 0).any()  # a negative scale mirrors an object: its bottom shows
+
+
+def top_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """The faces (F, 3) of a mesh whose normal by their winding (what OpenGL culls by) points up,
+    z > 0, in their order: what can face a camera looking down (`seen_from_above`)."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    up = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    return f[up > 0]
+
+
 def _matrices(a, order: np.ndarray) -> np.ndarray:
     """(k, 12) float32 rows of the objects' 3×4 transforms in `order` (`Assemblage.matrices`),
     built straight from angle, scale and position where every object lies flat on the image."""
-    flat = len(a) and (
-        np.abs(a.normal - np.float32([0, 0, 1])).max() < 1e-6
-        and np.abs(a.tangent - np.float32([1, 0, 0])).max() < 1e-6
-    )
-    if not flat:
+    if not lies_flat(a):
         return a.matrices()[order].reshape(-1, 12)
     angle, scale = a.angle[order], a.scale[order].astype(np.float32)
     cos, sin = np.cos(angle) * scale, np.sin(angle) * scale
@@ -322,6 +353,21 @@ def point_instances(assemblage, camera: Camera, size: tuple[int, int]) -> np.nda
         focal = height / (2 * np.tan(np.radians(camera.fov) / 2))
         pixels = a.scale * np.float32(focal) / np.maximum(depth, 1e-9)
     return pixels < POINT_PIXELS
+
+
+def _points(assemblage, camera: Camera, size: tuple[int, int]) -> np.ndarray:
+    """`point_instances`, from the smallest and largest object alone where they decide it (in
+    an orthographic view an object's size on screen is its scale times one factor, rounded
+    alike: the largest below `POINT_PIXELS` puts every object below, the smallest at or above
+    it none): two reductions instead of a pass that makes two arrays the size of the objects."""
+    a = assemblage
+    if camera.projection == "orthographic" and len(a):
+        factor = np.float32(pixels_per_unit(camera, size[1]))
+        if a.scale.max() * factor < POINT_PIXELS:  # NaN: not decided here
+            return np.ones(len(a), bool)
+        if a.scale.min() * factor >= POINT_PIXELS:
+            return np.zeros(len(a), bool)
+    return point_instances(a, camera, size)
 
 
 def point_data(assemblage, where: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
@@ -355,18 +401,19 @@ def splat_points(
     cover, total = np.zeros(cells), np.zeros((3, cells))
     kinds = impostors(a.library)  # (K, 2): footprint, mean cosine
     light, key = key_light(camera, width / height, lighting)
-    for start in range(0, len(a), SPLAT_BATCH):
-        batch = slice(start, start + SPLAT_BATCH)
-        pixel, share, shown = _splat_batch(
-            *(x[batch] for x in (a.position, a.normal, a.scale, a.kind, a.colour)),
-            kinds,
-            camera,
-            size,
-            (light, key, lighting.ambient),
-        )
-        cover += np.bincount(pixel, share, cells)
-        for c in range(3):
-            total[c] += np.bincount(pixel, shown[c], cells)
+    arrays = (a.position, a.normal, a.scale, a.kind, a.colour)
+    if not (
+        jit.wanted(len(a))
+        and _splat_compiled(arrays, kinds, camera, size, light, key, lighting.ambient, cover, total)
+    ):
+        for start in range(0, len(a), SPLAT_BATCH):
+            batch = slice(start, start + SPLAT_BATCH)
+            pixel, share, shown = _splat_batch(
+                *(x[batch] for x in arrays), kinds, camera, size, (light, key, lighting.ambient)
+            )
+            cover += np.bincount(pixel, share, cells)
+            for c in range(3):
+                total[c] += np.bincount(pixel, shown[c], cells)
     empty = cover == 0
     total = total.T / np.where(empty, 1, cover)[:, None]
     total[empty] = np.clip(np.asarray(background, float).reshape(-1)[:3], 0, 1)
@@ -440,6 +487,279 @@ def _splat_batch(position, normal, scale, kind, colour, kinds, camera, size, lig
     shown = _lut(_TO_SRGB, lit)  # blended as encoded, as a pixel's samples are
     shown *= share
     return pixel, share, shown
+
+
+def _splat_compiled(arrays, kinds, camera, size, light, key, ambient, cover, total) -> bool:
+    """`splat_points`' batches by `_splat_kernel` into `cover` (cells,) and `total` (3, cells):
+    the same sums, to the bit; False (nothing added) where the kernel meets input whose NumPy
+    result it cannot promise (a NaN colour or light, kinds outside the library), so that the
+    NumPy path gives its result or its error."""
+    position, normal, scale, kind, colour = (
+        np.asarray(x, np.int32 if k == 3 else np.float32) for k, x in enumerate(arrays)
+    )
+    if not len(kinds):
+        return False
+    width, height = size
+    r, u, f = camera.basis()
+    perspective = camera.projection != "orthographic"
+    if perspective:
+        t = np.float32(2 * np.tan(np.radians(camera.fov) / 2))
+        view = (t, np.float32(width / height))
+        px = np.float32(height / (2 * np.tan(np.radians(camera.fov) / 2)))
+    else:
+        w, h = camera.view_size(width / height)
+        view = (np.float32(w), np.float32(h))
+        px = np.float32(pixels_per_unit(camera, height))
+    done = _splat_kernel(
+        position,
+        normal,
+        scale,
+        kind,
+        colour,
+        kinds,
+        np.float32([r, u, f]),
+        np.float32(camera.position),
+        perspective,
+        *view,
+        px,
+        np.float32(light),
+        np.float32(key),
+        np.float32(ambient),
+        width,
+        height,
+        _TO_LINEAR,
+        _TO_SRGB,
+        SPLAT_BATCH,
+        np.zeros((width * height, 4)),
+        cover,
+        total,
+    )
+    if not done:
+        cover[:] = 0
+        total[:] = 0
+    return done
+
+
+def warm_splat() -> bool:
+    """Load the compiled splat now, where kernels are on (a long-lived process about to preview
+    a million objects: the studio at n ≥ 512), so that its first preview does not wait for it;
+    whether it was loaded."""
+    if not jit.wanted(jit.JIT_LOAD_MIN):
+        return False
+    one = np.zeros((1, 3), np.float32)
+    arrays = (one, one, np.ones(1, np.float32), np.zeros(1, np.int32), one)
+    camera = Camera((0.0, 0.0, 1.0), (0.0, 0.0, 0.0))
+    cover, total = np.zeros(1), np.zeros((3, 1))
+    return _splat_compiled(
+        arrays, np.ones((1, 2), np.float32), camera, (1, 1), (0, 0, 2), 1.0, 0.2, cover, total
+    )
+
+
+_F0, _F_HALF, _F1, _F2, _F_STEPS = (np.float32(x) for x in (0, 0.5, 1, 2, 4096))
+_F_TINY = np.float32(1e-9)
+
+
+@jit.helper
+def _lut_index(value) -> int:
+    """`_lut`'s index of one float32 value (-1 for NaN, which NumPy's cast leaves undefined)."""
+    if value != value:
+        return -1
+    if value < _F0:
+        value = _F0
+    elif value > _F1:
+        value = _F1
+    return int(value * _F_STEPS + _F_HALF)
+
+
+@jit.helper
+def _along(basis, row, rel0, rel1, rel2):
+    """`_dot` of one object's (x, y, z) with the camera vector `basis[row]` (float32): its
+    terms in their order, the zero components skipped."""
+    first = True
+    acc = _F0
+    for c in range(3):
+        v = basis[row, c]
+        if v == _F0:
+            continue
+        rel = rel0 if c == 0 else rel1 if c == 1 else rel2
+        term = rel if v == _F1 else -rel if v == -_F1 else rel * v
+        if first:
+            acc = term
+            first = False
+        else:
+            acc = acc + term
+    return acc
+
+
+@jit.kernel
+def _splat_kernel(
+    position,
+    normal,
+    scale,
+    kind,
+    colour,
+    kinds,
+    basis,
+    eye,
+    perspective,
+    view0,
+    view1,
+    px_unit,
+    light,
+    key,
+    ambient,
+    width,
+    height,
+    to_linear,
+    to_srgb,
+    batch,
+    bins,
+    cover,
+    total,
+):
+    """`splat_points`' loop over its batches of `batch` objects: each batch's sums made in
+    `bins` (cells, 4: a pixel's four sums side by side) as `np.bincount` makes them, then added
+    to `cover` and `total` as there.
+    False where an object's kind is outside `kinds` or a colour index is NaN (NumPy's path
+    decides there)."""
+    tilted = np.zeros(3, np.bool_)
+    for start in range(0, kind.shape[0], batch):
+        end = min(start + batch, kind.shape[0])
+        for c in range(3):
+            tilted[c] = False
+        for i in range(start, end):
+            if kind[i] < 0 or kind[i] >= kinds.shape[0]:
+                return False
+            for c in range(3):
+                if normal[i, c] != _F0:
+                    tilted[c] = True
+        bins[:] = 0
+        if not _splat_batch_sums(
+            start,
+            end,
+            position,
+            normal,
+            scale,
+            kind,
+            colour,
+            kinds,
+            tilted,
+            basis,
+            eye,
+            perspective,
+            view0,
+            view1,
+            px_unit,
+            light,
+            key,
+            ambient,
+            width,
+            height,
+            to_linear,
+            to_srgb,
+            bins,
+        ):
+            return False
+        for j in range(bins.shape[0]):
+            cover[j] += bins[j, 0]
+            for c in range(3):
+                total[c, j] += bins[j, 1 + c]
+    return True
+
+
+@jit.helper
+def _splat_batch_sums(
+    start,
+    end,
+    position,
+    normal,
+    scale,
+    kind,
+    colour,
+    kinds,
+    tilted,
+    basis,
+    eye,
+    perspective,
+    view0,
+    view1,
+    px_unit,
+    light,
+    key,
+    ambient,
+    width,
+    height,
+    to_linear,
+    to_srgb,
+    bins,
+):
+    """One batch of `splat_points` in one loop: `_splat_batch`'s float32 operations in its
+    order (a zero component of the camera's vectors, and a normal component that is zero for
+    every object of the batch, skipped as there), each object's share and lit colour added to
+    `bins` in the objects' order, as `np.bincount` adds them. False where a colour index is
+    NaN."""
+    fw = np.float32(width)
+    fh = np.float32(height)
+    for i in range(start, end):
+        half = _F_HALF * scale[i]
+        t0 = position[i, 0] + half * normal[i, 0] if tilted[0] else position[i, 0]
+        t1 = position[i, 1] + half * normal[i, 1] if tilted[1] else position[i, 1]
+        t2 = position[i, 2] + half * normal[i, 2] if tilted[2] else position[i, 2]
+        rel0 = t0 - eye[0]
+        rel1 = t1 - eye[1]
+        rel2 = t2 - eye[2]
+        d_right = _along(basis, 0, rel0, rel1, rel2)
+        d_up = _along(basis, 1, rel0, rel1, rel2)
+        if perspective:
+            depth = _along(basis, 2, rel0, rel1, rel2)
+            if not depth > _F0:
+                continue
+            x = (_F_HALF + d_right / (depth * view0 * view1)) * fw
+            y = (_F_HALF - d_up / (depth * view0)) * fh
+            px = px_unit / (depth if depth > _F_TINY else _F_TINY)
+        else:
+            x = (_F_HALF + d_right / view0) * fw
+            y = (_F_HALF - d_up / view1) * fh
+            px = px_unit
+        if not (x >= _F0 and x < fw and y >= _F0 and y < fh):
+            continue
+        pixel = int(y) * width + int(x)
+        k = kind[i]
+        share = half * (_F2 * px)
+        share = share * share
+        share = share * kinds[k, 0]
+        d0 = light[0] - t0
+        d1 = light[1] - t1
+        d2 = light[2] - t2
+        first = True
+        facing = _F0
+        for c in range(3):
+            if not tilted[c]:
+                continue
+            d = d0 if c == 0 else d1 if c == 1 else d2
+            term = normal[i, c] * d
+            if first:
+                facing = term
+                first = False
+            else:
+                facing = facing + term
+        if facing < _F0:
+            facing = _F0
+        facing = facing / np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        facing = facing * kinds[k, 1]
+        facing = facing * key
+        facing = facing + ambient
+        bins[pixel, 0] += np.float64(share)
+        for c in range(3):
+            at = _lut_index(colour[i, c])
+            if at < 0:
+                return False
+            lit = to_linear[at] * facing
+            at = _lut_index(lit)
+            if at < 0:
+                return False
+            bins[pixel, 1 + c] += np.float64(to_srgb[at] * share)
+    return True
 
 
 def _columns(array: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -532,7 +852,7 @@ class PreviewRenderer:
         self.ctx = None
         self._programs: dict[bool | str, object] = {}  # two_sided (or "points") -> program
         self._framebuffers: dict[tuple[int, int, int], tuple] = {}
-        self._meshes: dict[tuple[int, bool, int], tuple[weakref.ref, object, object, int]] = {}
+        self._meshes: dict[tuple, tuple[weakref.ref, object, object, int]] = {}
         self._model: tuple | None = None  # (the model object, its vertex buffer, vertex count)
         self.renders = 0
         self.contexts_created = 0
@@ -559,7 +879,7 @@ class PreviewRenderer:
         camera = camera or Camera.for_assemblage(assemblage, width / height)
         instances = None
         if len(assemblage):  # in the caller's thread
-            points = point_instances(assemblage, camera, (width, height)) if lod else None
+            points = _points(assemblage, camera, (width, height)) if lod else None
             if points is None or not points.any():
                 instances = (*instance_data(assemblage), None)
             elif points.all() and model is None:  # all below a pixel and no model: no triangles
@@ -699,13 +1019,14 @@ class PreviewRenderer:
         draw, read, *_ = self._framebuffers[key]
         return draw, read
 
-    def _mesh(self, obj, proxy: bool, budget: int):
-        """(vertex buffer, index buffer, index count) of a library object, cached while it lives."""
+    def _mesh(self, obj, proxy: bool, budget: int, top: bool = False):
+        """(vertex buffer, index buffer, index count) of a library object, cached while it lives;
+        `top`: only its faces that point up (`top_faces`)."""
         for key in [k for k, (ref, *_) in self._meshes.items() if ref() is None]:
             _, vbo, ibo, _ = self._meshes.pop(key)
             vbo.release()
             ibo.release()
-        key = (id(obj), proxy, budget if proxy else 0)
+        key = (id(obj), proxy, budget if proxy else 0, top)
         hit = self._meshes.get(key)
         if hit is not None and hit[0]() is obj:
             return hit[1:]
@@ -716,6 +1037,10 @@ class PreviewRenderer:
         else:
             vertices, faces = obj.vertices, obj.faces
         data, index = vertex_arrays(obj, vertices, faces)
+        if top:  # the shading normals are the whole mesh's; only the triangles drawn are fewer
+            index = np.ascontiguousarray(top_faces(data[:, :3], index))
+            if not len(index):
+                index = np.zeros((1, 3), np.int32)  # one degenerate triangle: nothing drawn
         vbo, ibo = self.ctx.buffer(data.tobytes()), self.ctx.buffer(index.tobytes())
         self._meshes[key] = (weakref.ref(obj), vbo, ibo, index.size)
         return vbo, ibo, index.size
@@ -768,6 +1093,7 @@ class PreviewRenderer:
                 height * camera.projection_matrix(width / height, near, far)[1, 1] / 2
             )
             scale_px = pixels_per_unit(camera, height)
+            above = seen_from_above(a, camera)
             if data is None or not len(data):  # nothing drawn as triangles: a dummy buffer
                 data, counts = np.zeros((1, _FLOATS_PER_INSTANCE), np.float32), np.zeros(0, int)
             instances = ctx.buffer(data)
@@ -779,10 +1105,11 @@ class PreviewRenderer:
                         continue
                     obj = a.library[kind]
                     budget = proxy_budget(count, float(medians[kind]) * scale_px)
-                    vbo, ibo, n_indices = self._mesh(obj, proxy, budget)
-                    # Primitives are closed and wound outward: skip their back faces. User
-                    # meshes may be open: draw both sides, each lit from its own side.
+                    # Primitives are closed and wound outward: skip their back faces (seen from
+                    # above, leave them out). User meshes may be open: draw both sides, each lit
+                    # from its own side.
                     closed = obj.primitive is not None
+                    vbo, ibo, n_indices = self._mesh(obj, proxy, budget, closed and above)
                     prog = self._programs[not closed]
                     vao = ctx.vertex_array(
                         prog,
