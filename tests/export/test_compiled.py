@@ -151,10 +151,12 @@ def test_gltf_of_no_objects_is_the_same_compiled():
     assert doc == plain_doc and b"".join(chunks) == b"".join(plain_chunks) == b""
 
 
-@pytest.mark.parametrize("case", ["varied", "lattice", "duplicates", "one", "two", "far"])
-def test_nearest_means_by_the_sweep_are_the_trees(case):
-    """The compiled sweep finds the k-d tree's nearest centre for every point, also where
-    centres tie exactly (a lattice, repeated centres: the tree decides those)."""
+@pytest.mark.parametrize("hint", ["none", "nearest", "random", "first"])
+@pytest.mark.parametrize("case", ["varied", "lattice", "duplicates", "one", "two", "far", "close"])
+def test_nearest_means_by_the_search_are_the_trees(case, hint):
+    """The compiled search finds the k-d tree's nearest centre for every point, also where
+    centres tie exactly (a lattice, repeated centres: the tree decides those), whatever centre
+    it starts from (the right one, a random one, the same for all, or none given)."""
     from assemblage.export.palette import _nearest_compiled, _nearest_tree
 
     rng = np.random.default_rng(11)
@@ -167,11 +169,21 @@ def test_nearest_means_by_the_sweep_are_the_trees(case):
         "one": points[:1],
         "two": points[:2],
         "far": rng.uniform(1e3, 2e3, (30, 3)),
+        # centres a few ulps apart, points on and between them
+        "close": np.float64([[1, 2, 3]]) + np.arange(20)[:, None] * np.float64([1e-14, 0, 3e-15]),
     }[case]
     if case == "lattice":
         points = lattice
+    if case == "close":
+        points = np.concatenate([centres, (centres[:-1] + centres[1:]) / 2, points[:50]])
     expected = _nearest_tree(centres, points)
-    np.testing.assert_array_equal(_nearest_compiled(centres, points), expected)
+    start = {
+        "none": None,
+        "nearest": expected,
+        "random": rng.integers(0, len(centres), len(points)),
+        "first": np.zeros(len(points), np.intp),
+    }[hint]
+    np.testing.assert_array_equal(_nearest_compiled(centres, points, start), expected)
 
 
 @pytest.mark.parametrize("case", ["varied", "ties", "flat", "tiny"])
@@ -192,3 +204,72 @@ def test_median_cut_splits_are_the_same_compiled(case):
         np.testing.assert_array_equal(
             _median_cut(points, weights, size, compiled=True), _median_cut(points, weights, size)
         )
+
+
+def test_neighbour_tables_never_reach_beyond_the_distances():
+    """Each centre's neighbours in order of distance, the distances rounded down (never above the
+    true ones: the search stops on them), itself among the coincident first."""
+    from assemblage.export.palette import _neighbours
+
+    rng = np.random.default_rng(12)
+    centres = rng.uniform(-60, 90, (300, 3))
+    centres[7] = centres[3]  # coincident centres
+    neighbours, reach = _neighbours(centres)
+    exact = np.linalg.norm(centres[neighbours] - centres[:, None, :], axis=2)
+    assert (np.diff(reach, axis=1) >= 0).all() and (reach <= exact).all()
+    np.testing.assert_allclose(reach, exact, rtol=1e-12)
+    for c in range(len(centres)):
+        assert sorted(neighbours[c]) == list(range(len(centres)))
+        assert c in neighbours[c, : 1 + (c in (3, 7))]
+
+
+def test_nearest_of_many_centres_is_the_trees():
+    """Beyond the neighbour tables' size the tree itself answers."""
+    from assemblage.export.palette import _NEIGHBOURS_MAX, _nearest_compiled, _nearest_tree
+
+    rng = np.random.default_rng(14)
+    centres = rng.uniform(0, 1, (_NEIGHBOURS_MAX + 1, 3))
+    points = rng.uniform(0, 1, (500, 3))
+    np.testing.assert_array_equal(
+        _nearest_compiled(centres, points), _nearest_tree(centres, points)
+    )
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 1000])
+def test_gltf_filled_a_chunk_at_a_time_is_the_same(monkeypatch, spot_library, chunk):
+    """The compiled fill in chunks (their half-turns computed per chunk) gives the NumPy bytes,
+    for flat objects and general frames, whatever the chunk size."""
+    from assemblage.export import gltf
+
+    monkeypatch.setattr(gltf, "FILL_CHUNK", chunk)
+    same_document(flat_assemblage(2500, rng=3), 256)
+    same_document(general_assemblage(spot_library, 1500, rng=4), 8)
+
+
+def test_half_turns_of_runs_are_the_wholes():
+    """cos and sin of half angles are per element: runs of any length and alignment give the
+    whole array's values (the chunked fill relies on it)."""
+    rng = np.random.default_rng(15)
+    angle = np.concatenate(
+        [rng.uniform(-7, 7, 5000), rng.uniform(-1e5, 1e5, 500), [0, -0.0, np.pi, 1e30]]
+    ).astype(np.float32)
+    cos, sin = common.half_turns(angle)
+    for start, stop in [(0, 1), (3, 4000), (17, 5501), (5000, len(angle))]:
+        out = np.empty(stop - start, np.float32), np.empty(stop - start, np.float32)
+        c, s = common.half_turns(angle[start:stop], out)
+        assert c.tobytes() == cos[start:stop].tobytes() and s.tobytes() == sin[start:stop].tobytes()
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 1000])
+def test_palette_in_chunks_is_the_same_compiled(monkeypatch, chunk):
+    """CIELAB computed a chunk of colours at a time (the last one partial) gives the palette
+    and labels of the NumPy path, NaN found in any chunk included."""
+    from assemblage.export import palette as module
+
+    monkeypatch.setattr(module, "LAB_CHUNK", chunk)
+    for name in ("varied", "squared", "borders", "one", "view"):
+        same_palette(colour_sets()[name][:4001], 16)
+    colours = colour_sets()["varied"][:3000].copy()
+    colours[2999, 2] = np.nan
+    with jit.forced(True), pytest.raises(ValueError):
+        palette(colours, 8)

@@ -155,16 +155,17 @@ def _cell_labels(
     label = _median_cut(points, weight, size, compiled=compiled)
     for _ in range(steps):
         label = _relabel(label)  # drop emptied clusters
-        label = nearest(_means(points, weight, label), points)
+        label = nearest(_means(points, weight, label), points, label)
     label = np.take(label, group)
     for _ in range(REFINE_STEPS - steps):
         label = _relabel(label)
-        label = nearest(_means(cells, counts, label), cells)
+        label = nearest(_means(cells, counts, label), cells, label)
     return label
 
 
-def _nearest_tree(centres: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(m,) index of the nearest of (q, 3) `centres` to each of (m, 3) `points` (a k-d tree)."""
+def _nearest_tree(centres: np.ndarray, points: np.ndarray, hint=None) -> np.ndarray:
+    """(m,) index of the nearest of (q, 3) `centres` to each of (m, 3) `points` (a k-d tree;
+    `hint`, a centre near each point, is for `_nearest_compiled`)."""
     return cKDTree(centres).query(points)[1]
 
 
@@ -300,6 +301,8 @@ _A_SCALE, _B_SCALE = np.float32(500), np.float32(200)
 _ZERO, _ONE = np.float32(0), np.float32(1)
 #: The largest cell table (cells of the colours' range) the compiled path counts in.
 _TABLE_MAX = 1 << 24
+#: Colours whose XYZ and cube roots the compiled path computes at a time.
+LAB_CHUNK = 1 << 13
 
 
 @jit.kernel
@@ -326,13 +329,11 @@ def _xyz_kernel(rgb, rows, xyz):  # pragma: no cover - compiled
 
 
 @jit.kernel
-def _lab_kernel(xyz, roots, width, lab, floors):  # pragma: no cover - compiled
-    """CIELAB of each colour (`_lab_planes`: the cube root or the linear part) into lab (3, k),
-    and the extremes of its cell coordinates floor(lab / width) into floors (3, 2)."""
-    for j in range(3):
-        floors[j, 0] = np.inf
-        floors[j, 1] = -np.inf
-    for i in range(xyz.shape[1]):
+def _lab_kernel(xyz, roots, count, width, lab, start, floors):  # pragma: no cover - compiled
+    """CIELAB of `count` colours (`_lab_planes`: the cube root or the linear part) into
+    lab[:, start:start + count], and the extremes of their cell coordinates floor(lab / width)
+    folded into floors (3, 2)."""
+    for i in range(count):
         f0, f1, f2 = roots[0, i], roots[1, i], roots[2, i]
         v = xyz[0, i]
         if v <= _EPS:
@@ -352,11 +353,12 @@ def _lab_kernel(xyz, roots, width, lab, floors):  # pragma: no cover - compiled
         green_red *= _A_SCALE
         blue_yellow = f1 - f2
         blue_yellow *= _B_SCALE
-        lab[0, i] = lightness
-        lab[1, i] = green_red
-        lab[2, i] = blue_yellow
+        t = start + i
+        lab[0, t] = lightness
+        lab[1, t] = green_red
+        lab[2, t] = blue_yellow
         for j in range(3):
-            cell = np.floor(lab[j, i] / width)
+            cell = np.floor(lab[j, t] / width)
             if cell < floors[j, 0]:
                 floors[j, 0] = cell
             if cell > floors[j, 1]:
@@ -389,8 +391,9 @@ def _rank_kernel(table):  # pragma: no cover - compiled
 
 @jit.kernel
 def _cell_sums_kernel(key, table, lab, inverse, counts, sums):  # pragma: no cover - compiled
-    """Each colour's cell (`inverse`), how many colours each cell has, and the float64 sums of
-    their L, a, b in colour order (what `np.bincount(inverse, weights)` adds)."""
+    """Each colour's cell (`inverse`, which may be `key` itself), how many colours each cell has,
+    and the float64 sums of their L, a, b in colour order (what `np.bincount(inverse, weights)`
+    adds)."""
     for i in range(key.shape[0]):
         c = table[key[i]]
         inverse[i] = c
@@ -418,14 +421,20 @@ def _members_kernel(rgb, inverse, cell_label, label, members, sums):  # pragma: 
 def _palette_compiled(rgb: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
     """`palette` of (k, 3) contiguous float32 colours (k >= 1) with the kernels above."""
     k = len(rgb)
-    xyz = np.empty((3, k), np.float32)
-    if _xyz_kernel(rgb, _XYZ_ROWS, xyz):
-        return _palette_numpy(rgb, size)  # NaN: what the NumPy path makes of it
-    roots = np.cbrt(xyz)
     lab = np.empty((3, k), np.float32)
-    floors = np.empty((3, 2), np.float64)
+    floors = np.array([[np.inf, -np.inf]] * 3)
     width = np.float32(BIN)
-    _lab_kernel(xyz, roots, width, lab, floors)
+    # XYZ and its cube roots a chunk at a time, in buffers that stay in the cache; the roots are
+    # NumPy's over a whole contiguous buffer, as over the whole columns (its SIMD cbrt is per
+    # element).
+    xyz = np.empty((3, LAB_CHUNK), np.float32)
+    roots = np.empty((3, LAB_CHUNK), np.float32)
+    for start in range(0, k, LAB_CHUNK):
+        chunk = rgb[start : start + LAB_CHUNK]
+        if _xyz_kernel(chunk, _XYZ_ROWS, xyz):
+            return _palette_numpy(rgb, size)  # NaN: what the NumPy path makes of it
+        np.cbrt(xyz, out=roots)
+        _lab_kernel(xyz, roots, len(chunk), width, lab, start, floors)
     del xyz, roots
     lo = floors[:, 0].astype(np.int64)
     span = (floors[:, 1] - floors[:, 0]).astype(np.int64) + 1
@@ -436,7 +445,7 @@ def _palette_compiled(rgb: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarra
     table = np.zeros(cells, np.int32)
     _mark_kernel(lab, width, lo, span, key, table)
     used = _rank_kernel(table)
-    inverse = np.empty(k, np.int32)
+    inverse = key  # each colour's cell written over its key (read first)
     counts = np.zeros(used, np.int64)
     sums = np.zeros((used, 3), np.float64)
     _cell_sums_kernel(key, table, lab, inverse, counts, sums)
@@ -459,54 +468,51 @@ def _palette_compiled(rgb: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarra
 #: Where the nearest and second nearest centre's squared distances are closer than this
 #: (relative), rounding could order them differently in the k-d tree: it decides for the point.
 _UNSURE = 1e-9
-#: A sweep passes over the centres further along than the nearest's squared distance times
-#: this: none of them is nearer, nor near enough to be unsure of.
-_BEYOND = 1 + 4 * _UNSURE
+#: A search passes over the centres further from the hinted centre than this times its distance
+#: to the point plus the nearest's: none of them is nearer, nor near enough to be unsure of (the
+#: margin is far above float64's rounding of those distances).
+_BEYOND = 1 + 1e-6
+#: Added to that reach: centres closer together than squares of float64 can tell are visited.
+_REACH_FLOOR = 1e-100
 
 
 @jit.kernel
-def _nearest_kernel(along, order, centres, points, label, unsure):  # pragma: no cover - compiled
-    """label[i] = the centre nearest to points[i] by squared float64 distance, found by sweeping
-    the centres sorted by their first coordinate (`along`, `order`) outward from the point's
-    place until that coordinate's distance alone exceeds the nearest's by `_BEYOND` (floating-
-    point sums of squares only grow, so no centre left is nearer, or within `_UNSURE`). Points
-    whose nearest centre has another within `_UNSURE` of it are listed in `unsure` (their count
-    returned)."""
-    q = along.shape[0]
+def _nearest_kernel(centres, neighbours, reach, points, hint, label, unsure):  # pragma: no cover
+    """label[i] = the centre nearest to points[i] by squared float64 distance, searched among the
+    neighbours of its hinted centre h = hint[i] (a centre near it: its label before this k-means
+    step) in order of their distance from h (`_neighbours`: rounded down, so never beyond the
+    true one), until that distance exceeds (|p − h| + |p − nearest|)
+    · `_BEYOND` (by the triangle inequality, no centre left is nearer, or within `_UNSURE`).
+    Points whose nearest centre has another within `_UNSURE` of it are listed in `unsure` (their
+    count returned)."""
+    q = centres.shape[0]
     count = 0
     for i in range(points.shape[0]):
         x, y, z = points[i, 0], points[i, 1], points[i, 2]
-        best = np.inf
+        h = hint[i]
+        dx = x - centres[h, 0]
+        dy = y - centres[h, 1]
+        dz = z - centres[h, 2]
+        best = dx * dx + dy * dy + dz * dz
         second = np.inf
-        index = -1
-        right = np.searchsorted(along, x)
-        left = right - 1
-        while left >= 0 or right < q:
-            # the side whose next centre is closer along the first coordinate
-            if right >= q or (left >= 0 and x - along[left] <= along[right] - x):
-                t = left
-                left -= 1
-                toward_left = True
-            else:
-                t = right
-                right += 1
-                toward_left = False
-            dx = x - along[t]
-            reach = dx * dx
-            if reach > best * _BEYOND:  # every centre further on this side is further still
-                if toward_left:
-                    left = -1
-                else:
-                    right = q
+        index = h
+        near = np.sqrt(best)
+        bound = (near + near) * _BEYOND + _REACH_FLOOR
+        for t in range(q):
+            if reach[h, t] > bound:
+                break
+            j = neighbours[h, t]
+            if j == h:
                 continue
-            j = order[t]
+            dx = x - centres[j, 0]
             dy = y - centres[j, 1]
             dz = z - centres[j, 2]
-            d = reach + dy * dy + dz * dz
+            d = dx * dx + dy * dy + dz * dz
             if d < best:
                 second = best
                 best = d
                 index = j
+                bound = (near + np.sqrt(best)) * _BEYOND + _REACH_FLOOR
             elif d < second:
                 second = d
         label[i] = index
@@ -516,16 +522,54 @@ def _nearest_kernel(along, order, centres, points, label, unsure):  # pragma: no
     return count
 
 
-def _nearest_compiled(centres: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """`_nearest_tree` by a compiled sweep over the centres (`_nearest_kernel`; a few hundred
-    centres), the same indices: where the nearest two are as good as tied, the tree decides."""
+#: The most centres `_nearest_compiled` searches by neighbour tables (q × q of them).
+_NEIGHBOURS_MAX = 2048
+
+
+def _neighbours(centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(q, q) each centre's centres in order of distance from it (itself among the first), and
+    those distances rounded down to a multiple of 2^b ulps (b bits hold a centre's index: each
+    row is one sort of integer keys, several times faster than an argsort)."""
+    q = len(centres)
+    square = np.zeros((q, q))
+    for axis in range(3):
+        column = centres[:, axis]
+        step = column[None, :] - column[:, None]
+        step *= step
+        square += step
+    reach = np.sqrt(square, out=square)
+    low = (1 << max(int(q - 1).bit_length(), 1)) - 1  # the index bits
+    high = np.uint64(((1 << 64) - 1) ^ low)
+    keys = reach.view(np.uint64)  # in the order of the distances (>= 0)
+    keys &= high
+    keys |= np.arange(q, dtype=np.uint64)[None, :]
+    keys.sort(axis=1)
+    neighbours = (keys & np.uint64(low)).astype(np.intp)
+    keys &= high  # `reach`, sorted
+    return neighbours, reach
+
+
+def _nearest_compiled(
+    centres: np.ndarray, points: np.ndarray, hint: np.ndarray | None = None
+) -> np.ndarray:
+    """`_nearest_tree` by a compiled search from each point's hinted centre (`_nearest_kernel`; a
+    few hundred centres), the same indices: where the nearest two are as good as tied, the tree
+    decides. `hint`: (m,) a centre near each point (without it, the nearest in the first
+    coordinate)."""
     centres = np.ascontiguousarray(centres, np.float64)
     points = np.ascontiguousarray(points, np.float64)
-    order = np.argsort(centres[:, 0], kind="stable")
-    along = np.ascontiguousarray(centres[order, 0])
+    q = len(centres)
+    if q > _NEIGHBOURS_MAX:  # a q × q table too large to be worth it
+        return _nearest_tree(centres, points)
+    if hint is None:
+        order = np.argsort(centres[:, 0], kind="stable")
+        place = np.searchsorted(centres[order, 0], points[:, 0]).clip(0, q - 1)
+        hint = order[place]
+    hint = np.ascontiguousarray(hint, np.intp)
+    neighbours, reach = _neighbours(centres)
     label = np.empty(len(points), np.intp)
     unsure = np.empty(len(points), np.intp)
-    count = _nearest_kernel(along, order, centres, points, label, unsure)
+    count = _nearest_kernel(centres, neighbours, reach, points, hint, label, unsure)
     if count:
         unsure = unsure[:count]
         label[unsure] = _nearest_tree(centres, points[unsure])
