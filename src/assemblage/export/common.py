@@ -106,10 +106,25 @@ def flat_half_turns(assemblage) -> tuple[np.ndarray, np.ndarray] | None:
     flat on the image plane (its quaternion is (0, 0, sin, cos), made w >= 0); None where some
     object does not (or there are none)."""
     a = assemblage
-    if not (len(a) and _near(a.normal, (0, 0, 1)) and _near(a.tangent, (1, 0, 0))):
+    if not lies_flat(a):
         return None
-    half = np.asarray(a.angle, np.float32) * np.float32(0.5)
-    return np.cos(half), np.sin(half)
+    return half_turns(a.angle)
+
+
+def lies_flat(assemblage) -> bool:
+    """Whether there are objects and every one lies flat on the image plane: normal +z, zero
+    direction +x (its rotation a turn about z)."""
+    a = assemblage
+    return bool(len(a) and _near(a.normal, (0, 0, 1)) and _near(a.tangent, (1, 0, 0)))
+
+
+def half_turns(angle: np.ndarray, out: tuple[np.ndarray, np.ndarray] | None = None):
+    """(cos, sin) of half of each angle, float32 (into `out`, two arrays of its length, if
+    given): per element, so a run of the angles gives that run of the whole's values."""
+    half = np.asarray(angle, np.float32) * np.float32(0.5)
+    if out is None:
+        return np.cos(half), np.sin(half)
+    return np.cos(half, out=out[0]), np.sin(half, out=out[1])
 
 
 @jit.kernel

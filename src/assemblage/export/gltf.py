@@ -44,9 +44,10 @@ from assemblage.export.common import (
     ExportError,
     atomic_path,
     check_assemblage,
-    flat_half_turns,
+    half_turns,
     instance_order,
     instance_quaternions,
+    lies_flat,
 )
 from assemblage.export.palette import DEFAULT_SIZE
 from assemblage.export.palette import palette as choose_palette
@@ -318,27 +319,49 @@ def _fill_kernel(
             out[o + c] = v
 
 
+#: Instances per call of `_fill_kernel`: their half-turn cosines and sines fit in the cache.
+FILL_CHUNK = 1 << 14
+
+
 def _fill(a, exact: np.ndarray, colours: np.ndarray | None, group, p: int, builder) -> None:
     """The instances' attributes written into the runs `builder.reserve` kept for them, in one
-    pass over the instances (the buffer becomes one chunk)."""
+    pass over the instances, a chunk at a time (the buffer becomes one chunk)."""
     slots = np.zeros((len(a.library) * p, 4), np.int64)
     for node, chunks in builder.reserved.items():
         slots[node] = [builder.offsets[i] // 4 for i in chunks]
     out = builder.pack().view(np.float32)
-    half = flat_half_turns(a)
-    if half is None:
+    flat = lies_flat(a)
+    if flat:  # each chunk's (cos, sin) of the half angles, computed before its kernel call
+        turns = np.empty(FILL_CHUNK, np.float32), np.empty(FILL_CHUNK, np.float32)
+        quat = np.zeros((0, 4), np.float32)
+    else:
         cos = sin = np.zeros(0, np.float32)
         quat = np.ascontiguousarray(instance_quaternions(a))
-    else:
-        (cos, sin), quat = half, np.zeros((0, 4), np.float32)
     if colours is None:
         divisor, black = np.zeros((0, 3), np.float32), np.zeros((0, 3), bool)
     else:
         divisor = np.where(colours > 0, np.maximum(colours, _TINY), 1).astype(np.float32)
         black = colours <= 0
-    _fill_kernel(
-        a.kind, group, p, a.position, cos, sin, quat, a.scale, exact, divisor, black, slots, out
-    )
+    for start in range(0, len(a), FILL_CHUNK):
+        run = slice(start, start + FILL_CHUNK)
+        if flat:
+            size = len(a.angle[run])
+            cos, sin = half_turns(a.angle[run], (turns[0][:size], turns[1][:size]))
+        _fill_kernel(
+            a.kind[run],
+            group[run],
+            p,
+            a.position[run],
+            cos,
+            sin,
+            quat[run] if not flat else quat,
+            a.scale[run],
+            exact[run],
+            divisor,
+            black,
+            slots,
+            out,
+        )
 
 
 #: One instance's attributes: translation (3 floats), rotation (4), scale (1), colour (3).
