@@ -106,3 +106,71 @@ def test_non_finite_values_are_refused_before_writing(planar, tmp_path, suffix, 
     ):
         export(bad, tmp_path / f"a{suffix}")
     assert not (tmp_path / f"a{suffix}").exists()
+
+
+def _join_unlinks():
+    import threading
+
+    for thread in threading.enumerate():
+        if thread.name == "assemblage-unlink":
+            thread.join()
+
+
+def test_a_large_file_replaced_is_removed_in_the_background(planar, tmp_path, monkeypatch):
+    """An export over a large file replaces it at once and removes the old one after (no file
+    left beside it); a small one is replaced as it was."""
+    from assemblage.export import common
+
+    monkeypatch.setattr(common, "SET_ASIDE_MIN", 1000)
+    path = tmp_path / "a.glb"
+    path.write_bytes(b"old" * 1000)
+    export(planar, path)
+    _join_unlinks()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.glb"]
+    first = path.read_bytes()
+    assert first.startswith(b"glTF")
+    export(planar, path)  # a large one replaced: its bytes again
+    _join_unlinks()
+    assert path.read_bytes() == first and sorted(p.name for p in tmp_path.iterdir()) == ["a.glb"]
+    small = tmp_path / "b.glb"
+    small.write_bytes(b"old")
+    monkeypatch.setattr(common, "SET_ASIDE_MIN", 1 << 30)
+    export(planar, small)
+    assert small.read_bytes() == first
+    assert not any(p.name.startswith(".") for p in tmp_path.iterdir())
+
+
+def test_a_failed_export_keeps_the_file_it_would_replace(planar, tmp_path, monkeypatch):
+    from assemblage.export import common
+
+    monkeypatch.setattr(common, "SET_ASIDE_MIN", 1)
+    path = tmp_path / "a.glb"
+    path.write_bytes(b"old" * 1000)
+    with pytest.raises(RuntimeError), common.atomic_path(path) as tmp:
+        tmp.write_bytes(b"new")
+        raise RuntimeError("interrupted")
+    _join_unlinks()
+    assert path.read_bytes() == b"old" * 1000
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.glb"]
+
+
+def test_a_replacement_that_fails_keeps_the_old_file_alone(planar, tmp_path, monkeypatch):
+    """Where the final rename fails, the old file stays, without its second name."""
+    import os
+
+    from assemblage.export import common
+
+    monkeypatch.setattr(common, "SET_ASIDE_MIN", 1)
+    path = tmp_path / "a.glb"
+    path.write_bytes(b"old" * 1000)
+
+    def refuse(src, dst):
+        raise PermissionError("read-only")
+
+    monkeypatch.setattr(os, "replace", refuse)
+    with pytest.raises(OSError), common.atomic_path(path) as tmp:
+        tmp.write_bytes(b"new")
+    monkeypatch.undo()
+    _join_unlinks()
+    assert path.read_bytes() == b"old" * 1000
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.glb"]
