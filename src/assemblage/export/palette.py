@@ -595,11 +595,17 @@ def _split_kernel(rows, w_all, perm, label, lo, hi, box):  # pragma: no cover - 
         if a == 0 or top - bottom > widest:  # np.argmax: the first of the widest
             widest = top - bottom
             axis = a
-    order = np.argsort(rows[axis, lo:hi], kind="mergesort")  # stable, as NumPy's
-    for a in range(3):
-        rows[a, lo:hi] = rows[a, lo:hi][order]
-    w_all[lo:hi] = w_all[lo:hi][order]
-    perm[lo:hi] = perm[lo:hi][order]
+    ordered = True  # a run split along this axis before is in order along it already
+    for t in range(lo + 1, hi):
+        if not rows[axis, t] >= rows[axis, t - 1]:  # NaN: sorted to the end
+            ordered = False
+            break
+    if not ordered:  # (its stable sort would leave it as it is)
+        order = np.argsort(rows[axis, lo:hi], kind="mergesort")  # stable, as NumPy's
+        for a in range(3):
+            rows[a, lo:hi] = rows[a, lo:hi][order]
+        w_all[lo:hi] = w_all[lo:hi][order]
+        perm[lo:hi] = perm[lo:hi][order]
     cumulative = np.empty(hi - lo)
     total = 0.0
     for t in range(hi - lo):
