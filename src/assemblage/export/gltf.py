@@ -26,8 +26,10 @@ assemblage lies in the plane z = 0 facing +z, which a Y-up viewer shows upright,
 default camera. The file is written directly (no glTF library). From `jit.JIT_MIN` instances on,
 a compiled pass (`_fill_kernel`) writes every instance's attributes straight into its node's runs
 of one preallocated buffer (a counting sort by node, in instance order as the stable sort of the
-NumPy path), which is written in one piece; below that, or without numba, NumPy sorts records of
-the attributes and the buffer is written array by array. Both give the same bytes.
+NumPy path), a chunk of instances at a time (their half-turns computed per chunk), and the buffer
+is written in one piece; below that, or without numba, NumPy sorts records of the attributes and
+the buffer is written array by array. Both give the same bytes. A large file replaced is removed
+in the background (`common.atomic_path`).
 """
 
 from __future__ import annotations
@@ -93,12 +95,12 @@ def write_gltf(
         with atomic_path(path) as tmp, open(tmp, "wb") as f:
             _write_glb(f, doc, chunks, length)
         return path
-    blob = b"".join(chunks)
-    if blob:
+    if length:
         bin_path = path.with_suffix(".bin")
         doc["buffers"][0]["uri"] = bin_path.name
-        with atomic_path(bin_path) as tmp:
-            tmp.write_bytes(blob)
+        with atomic_path(bin_path) as tmp, open(tmp, "wb") as f:
+            for chunk in chunks:  # as they are, not joined into a copy first
+                f.write(chunk)
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
     return path
@@ -122,7 +124,7 @@ def gltf_document(
     if palette:
         colours, group = choose_palette(exact, int(palette))
     else:
-        colours, group = np.ones((1, 3), np.float32), np.zeros(len(a), np.int64)
+        colours, group = np.ones((1, 3), np.float32), np.zeros(len(a), np.int32)
     p = len(colours)
     names = _hexes(colours) if palette else []
     compiled = jit.wanted(len(a))
@@ -412,16 +414,18 @@ def glb_bytes(doc: dict, blob: bytes) -> bytes:
 
 
 def _write_glb(f, doc: dict, chunks: list[bytes], length: int) -> None:
-    """Write what `glb_bytes(doc, b"".join(chunks))` returns, chunk by chunk (no copies)."""
+    """Write what `glb_bytes(doc, b"".join(chunks))` returns: the headers and the JSON in one
+    piece, then the chunks as they are (no copies)."""
     text = json.dumps(doc, separators=(",", ":")).encode("utf-8")
     text += b" " * (-len(text) % 4)
     pad = -length % 4
     total = 12 + 8 + len(text) + (8 + length + pad if length else 0)
-    f.write(struct.pack("<4sII", b"glTF", 2, total))
-    f.write(struct.pack("<II", len(text), 0x4E4F534A))
-    f.write(text)
+    head = [struct.pack("<4sII", b"glTF", 2, total), struct.pack("<II", len(text), 0x4E4F534A)]
+    head.append(text)
     if length:
-        f.write(struct.pack("<II", length + pad, 0x004E4942))
+        head.append(struct.pack("<II", length + pad, 0x004E4942))
+    f.write(b"".join(head))
+    if length:
         for chunk in chunks:
             f.write(chunk)
         f.write(b"\0" * pad)
