@@ -273,3 +273,12 @@ def test_palette_in_chunks_is_the_same_compiled(monkeypatch, chunk):
     colours[2999, 2] = np.nan
     with jit.forced(True), pytest.raises(ValueError):
         palette(colours, 8)
+
+
+def test_nearest_refuses_hints_outside_the_centres():
+    from assemblage.export.palette import _nearest_compiled
+
+    centres, points = np.eye(3), np.zeros((4, 3))
+    for hint in ([0, 1, 2, 3], [0, -1, 0, 0], [0, 1]):
+        with pytest.raises(ValueError, match="hints"):
+            _nearest_compiled(centres, points, np.array(hint))

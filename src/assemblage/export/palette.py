@@ -566,6 +566,8 @@ def _nearest_compiled(
         place = np.searchsorted(centres[order, 0], points[:, 0]).clip(0, q - 1)
         hint = order[place]
     hint = np.ascontiguousarray(hint, np.intp)
+    if len(hint) != len(points) or (len(hint) and not 0 <= hint.min() <= hint.max() < q):
+        raise ValueError(f"hints must name one of the {q} centres for each of the points")
     neighbours, reach = _neighbours(centres)
     label = np.empty(len(points), np.intp)
     unsure = np.empty(len(points), np.intp)
