@@ -26,8 +26,10 @@ assemblage lies in the plane z = 0 facing +z, which a Y-up viewer shows upright,
 default camera. The file is written directly (no glTF library). From `jit.JIT_MIN` instances on,
 a compiled pass (`_fill_kernel`) writes every instance's attributes straight into its node's runs
 of one preallocated buffer (a counting sort by node, in instance order as the stable sort of the
-NumPy path), which is written in one piece; below that, or without numba, NumPy sorts records of
-the attributes and the buffer is written array by array. Both give the same bytes.
+NumPy path), a chunk of instances at a time (their half-turns computed per chunk), and the buffer
+is written in one piece; below that, or without numba, NumPy sorts records of the attributes and
+the buffer is written array by array. Both give the same bytes. A large file replaced is removed
+in the background (`common.atomic_path`).
 """
 
 from __future__ import annotations
@@ -44,9 +46,10 @@ from assemblage.export.common import (
     ExportError,
     atomic_path,
     check_assemblage,
-    flat_half_turns,
+    half_turns,
     instance_order,
     instance_quaternions,
+    lies_flat,
 )
 from assemblage.export.palette import DEFAULT_SIZE
 from assemblage.export.palette import palette as choose_palette
@@ -92,12 +95,12 @@ def write_gltf(
         with atomic_path(path) as tmp, open(tmp, "wb") as f:
             _write_glb(f, doc, chunks, length)
         return path
-    blob = b"".join(chunks)
-    if blob:
+    if length:
         bin_path = path.with_suffix(".bin")
         doc["buffers"][0]["uri"] = bin_path.name
-        with atomic_path(bin_path) as tmp:
-            tmp.write_bytes(blob)
+        with atomic_path(bin_path) as tmp, open(tmp, "wb") as f:
+            for chunk in chunks:  # as they are, not joined into a copy first
+                f.write(chunk)
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
     return path
@@ -121,7 +124,7 @@ def gltf_document(
     if palette:
         colours, group = choose_palette(exact, int(palette))
     else:
-        colours, group = np.ones((1, 3), np.float32), np.zeros(len(a), np.int64)
+        colours, group = np.ones((1, 3), np.float32), np.zeros(len(a), np.int32)
     p = len(colours)
     names = _hexes(colours) if palette else []
     compiled = jit.wanted(len(a))
@@ -318,27 +321,49 @@ def _fill_kernel(
             out[o + c] = v
 
 
+#: Instances per call of `_fill_kernel`: their half-turn cosines and sines fit in the cache.
+FILL_CHUNK = 1 << 14
+
+
 def _fill(a, exact: np.ndarray, colours: np.ndarray | None, group, p: int, builder) -> None:
     """The instances' attributes written into the runs `builder.reserve` kept for them, in one
-    pass over the instances (the buffer becomes one chunk)."""
+    pass over the instances, a chunk at a time (the buffer becomes one chunk)."""
     slots = np.zeros((len(a.library) * p, 4), np.int64)
     for node, chunks in builder.reserved.items():
         slots[node] = [builder.offsets[i] // 4 for i in chunks]
     out = builder.pack().view(np.float32)
-    half = flat_half_turns(a)
-    if half is None:
+    flat = lies_flat(a)
+    if flat:  # each chunk's (cos, sin) of the half angles, computed before its kernel call
+        turns = np.empty(FILL_CHUNK, np.float32), np.empty(FILL_CHUNK, np.float32)
+        quat = np.zeros((0, 4), np.float32)
+    else:
         cos = sin = np.zeros(0, np.float32)
         quat = np.ascontiguousarray(instance_quaternions(a))
-    else:
-        (cos, sin), quat = half, np.zeros((0, 4), np.float32)
     if colours is None:
         divisor, black = np.zeros((0, 3), np.float32), np.zeros((0, 3), bool)
     else:
         divisor = np.where(colours > 0, np.maximum(colours, _TINY), 1).astype(np.float32)
         black = colours <= 0
-    _fill_kernel(
-        a.kind, group, p, a.position, cos, sin, quat, a.scale, exact, divisor, black, slots, out
-    )
+    for start in range(0, len(a), FILL_CHUNK):
+        run = slice(start, start + FILL_CHUNK)
+        if flat:
+            size = len(a.angle[run])
+            cos, sin = half_turns(a.angle[run], (turns[0][:size], turns[1][:size]))
+        _fill_kernel(
+            a.kind[run],
+            group[run],
+            p,
+            a.position[run],
+            cos,
+            sin,
+            quat[run] if not flat else quat,
+            a.scale[run],
+            exact[run],
+            divisor,
+            black,
+            slots,
+            out,
+        )
 
 
 #: One instance's attributes: translation (3 floats), rotation (4), scale (1), colour (3).
@@ -389,16 +414,18 @@ def glb_bytes(doc: dict, blob: bytes) -> bytes:
 
 
 def _write_glb(f, doc: dict, chunks: list[bytes], length: int) -> None:
-    """Write what `glb_bytes(doc, b"".join(chunks))` returns, chunk by chunk (no copies)."""
+    """Write what `glb_bytes(doc, b"".join(chunks))` returns: the headers and the JSON in one
+    piece, then the chunks as they are (no copies)."""
     text = json.dumps(doc, separators=(",", ":")).encode("utf-8")
     text += b" " * (-len(text) % 4)
     pad = -length % 4
     total = 12 + 8 + len(text) + (8 + length + pad if length else 0)
-    f.write(struct.pack("<4sII", b"glTF", 2, total))
-    f.write(struct.pack("<II", len(text), 0x4E4F534A))
-    f.write(text)
+    head = [struct.pack("<4sII", b"glTF", 2, total), struct.pack("<II", len(text), 0x4E4F534A)]
+    head.append(text)
     if length:
-        f.write(struct.pack("<II", length + pad, 0x004E4942))
+        head.append(struct.pack("<II", length + pad, 0x004E4942))
+    f.write(b"".join(head))
+    if length:
         for chunk in chunks:
             f.write(chunk)
         f.write(b"\0" * pad)
