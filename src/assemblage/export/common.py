@@ -5,11 +5,7 @@ Shading normals and colour encoding come from `assemblage.render.shading`, as fo
 
 from __future__ import annotations
 
-import contextlib
-import itertools
 import os
-import threading
-from pathlib import Path
 
 import numpy as np
 
@@ -178,46 +174,6 @@ def instance_order(kind: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     return order, starts
 
 
-#: A file this large that an export replaces is removed in the background (freeing its pages
-#: costs ~1 ms per MB here, 45 ms for the .glb of a million objects).
-SET_ASIDE_MIN = 1 << 22
-_asides = itertools.count()
-
-
-@contextlib.contextmanager
 def atomic_path(path: str | os.PathLike):
-    """Yield a temporary path beside `path` (same suffix) that replaces `path` on success.
-
-    A large file it replaces is first hard-linked to a hidden name beside it, so that the
-    replacement itself frees nothing and the export returns at once; a background thread (which
-    the interpreter waits for at exit) then removes the old file."""
-    path = Path(path)
-    aside = None
-    try:
-        with fileio.atomic_path(path, error=ExportError) as tmp:
-            yield tmp
-            aside = _set_aside(path)
-    except BaseException:
-        if aside is not None:  # not replaced: the old file stays, without the extra name
-            _unlink_quietly(aside)
-        raise
-    if aside is not None:
-        threading.Thread(target=_unlink_quietly, args=(aside,), name="assemblage-unlink").start()
-
-
-def _set_aside(path: Path) -> Path | None:
-    """A second name for the regular file at `path` if it is large (None otherwise, or where
-    the file system has no hard links)."""
-    try:
-        if path.is_symlink() or not path.is_file() or path.stat().st_size < SET_ASIDE_MIN:
-            return None
-        aside = path.with_name(f".{path.stem}.old-{os.getpid()}-{next(_asides)}{path.suffix}")
-        os.link(path, aside)
-    except OSError:
-        return None
-    return aside
-
-
-def _unlink_quietly(path: Path) -> None:
-    with contextlib.suppress(OSError):
-        os.unlink(path)
+    """Yield a temporary path beside `path` (same suffix) that replaces `path` on success."""
+    return fileio.atomic_path(path, error=ExportError)
