@@ -10,7 +10,7 @@ import pytest
 from assemblage import Genome, ImageCanvas, jit
 from assemblage.assemble import ARRAYS, assemble
 from assemblage.footprint import rasterise
-from assemblage.library import ObjectLibrary
+from assemblage.library import ObjectLibrary, primitive
 from assemblage.sampling import Bilinear, corner_table
 
 pytestmark = pytest.mark.skipif(not jit.available(), reason="numba is not installed")
@@ -214,3 +214,86 @@ def test_grid_sampling_at_a_nan_point_fails_as_numpy_does():
             except Exception as e:
                 errors.append(type(e))
     assert len(errors) == 2 and errors[0] is errors[1]
+
+
+class _Maps:
+    """A genome stand-in whose maps are given: `assemble` reads them as a genome's."""
+
+    id = "given"
+
+    def __init__(self, maps):
+        self.maps = maps
+
+    def evaluate(self, canvas, n, avg_window=5):
+        return self.maps
+
+
+def _given_maps(rng, n, *, layout="C"):
+    """Maps with sizes ≤ 0 and NaN (dropped), types beyond [0, 1) that clamp to the last kind,
+    points beyond the square; float64 or Fortran-ordered where asked."""
+    grid = (np.arange(n, dtype=np.float32) + np.float32(0.5)) / np.float32(n)
+    x, y = np.meshgrid(grid, grid)
+    maps = {
+        "x": x + rng.normal(0, 0.2, x.shape).astype(np.float32),
+        "y": y + rng.normal(0, 0.2, y.shape).astype(np.float32),
+        "size": rng.uniform(-0.5, 1.5, (n, n)).astype(np.float32),
+        "type": rng.uniform(0, 1.3, (n, n)).astype(np.float32),
+        "rotation": rng.uniform(-3, 3, (n, n)).astype(np.float32),
+    }
+    maps["size"].reshape(-1)[: min(3, n * n)] = [np.nan, 0.0, -0.0][: n * n]
+    if layout == "F":
+        maps = {name: np.asfortranarray(m) for name, m in maps.items()}
+    elif layout == "f8":
+        maps = {name: m.astype(np.float64) for name, m in maps.items()}
+    return maps
+
+
+@pytest.mark.parametrize("layout", ["C", "F", "f8"])
+@pytest.mark.parametrize("n", [1, 2, 3, 33])
+def test_sampled_objects_kernel_is_bit_identical(astronaut, layout, n):
+    rng = np.random.default_rng(n)
+    genome = _Maps(_given_maps(rng, n, layout=layout))
+    canvas_coloured = ObjectLibrary.from_names(["cube", "sphere", "torus"])
+    fixed = ObjectLibrary(
+        (primitive("cube"), primitive("sphere", colour=(0.2, 0.4, 0.6)), primitive("torus"))
+    )
+    for library in (canvas_coloured, fixed):
+        got, want = both(lambda library=library: assemble(genome, astronaut, library, n))
+        assert len(got) == len(want)
+        for array in ARRAYS:
+            assert getattr(got, array).dtype == getattr(want, array).dtype
+            np.testing.assert_array_equal(getattr(got, array), getattr(want, array))
+            assert getattr(got, array).flags.c_contiguous
+        assert got.coverage == want.coverage
+
+
+@pytest.mark.parametrize("bad", ["nan point", "nan type", "negative type"])
+def test_sampled_objects_kernel_leaves_bad_maps_to_numpy(astronaut, bad):
+    rng = np.random.default_rng(9)
+    maps = _given_maps(rng, 16)
+    maps["size"][4, 4] = 1.0
+    if bad == "nan point":
+        maps["x"][4, 4] = np.nan
+    elif bad == "nan type":
+        maps["type"][:] = np.nan
+    else:
+        maps["type"][:] = -5.0
+    outcomes = []
+    for on in (True, False):
+        with jit.forced(on):
+            try:
+                a = assemble(_Maps(maps), astronaut, None, 16)
+            except Exception as e:  # whatever NumPy's path raises, the kernel's path raises too
+                outcomes.append(type(e))
+            else:
+                outcomes.append([getattr(a, name).tobytes() for name in ARRAYS])
+    assert outcomes[0] == outcomes[1]
+
+
+def test_image_placement_takes_strided_columns(astronaut):
+    rng = np.random.default_rng(4)
+    uv = rng.random((3000, 2), dtype=np.float32)
+    got, want = both(lambda: astronaut.place(uv[:, 0], uv[:, 1], valid_only=True))
+    for name in want:
+        np.testing.assert_array_equal(got[name], want[name])
+        assert got[name].flags.c_contiguous

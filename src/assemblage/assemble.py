@@ -17,7 +17,7 @@ from assemblage.errors import InputError
 from assemblage.fileio import write_atomic
 from assemblage.footprint import footprint_raster, planar_coverage, top_view
 from assemblage.library import ObjectLibrary
-from assemblage.sampling import Bilinear
+from assemblage.sampling import Bilinear, point_corner, point_lerp
 
 __all__ = ["Assemblage", "CanvasInfo", "assemble", "footprint_raster", "kind_palette", "top_view"]
 
@@ -213,22 +213,30 @@ def assemble(
     if maps is None:
         maps = genome.evaluate(canvas, n, avg_window=avg_window)
     n = maps["x"].shape[0]
-    u = maps["x"].reshape(-1)
-    v = maps["y"].reshape(-1)
-    s, t, r = Bilinear((n, n), u, v).sample(maps["size"], maps["type"], maps["rotation"])
-    keep = s > 0
-    if not keep.all():
-        u, v, s, t, r = u[keep], v[keep], s[keep], t[keep], r[keep]
-    placed = canvas.place(u, v, valid_only=True)  # the rows of the points placed
-    valid = placed["valid"]
-    if not valid.all():
-        u, v, s, t, r = u[valid], v[valid], s[valid], t[valid], r[valid]
     cell = canvas.unit / n
     k = len(library)
-    colour = placed["colour"]
     fixed = library.colours()
-    per_object = _per_object(u, v, s, t, r, k, fixed, np.float32(size_max * cell), colour)
-    if per_object is None:
+    sampled = _sampled_objects(maps, k, np.float32(size_max * cell))
+    if sampled is not None:  # one loop from the maps to the kept objects' kind, angle, ...
+        kind, angle, scale, uv = sampled
+        placed = canvas.place(uv[:, 0], uv[:, 1], valid_only=True)
+        valid = placed["valid"]
+        if not valid.all():
+            kind, angle, scale, uv = kind[valid], angle[valid], scale[valid], uv[valid]
+        colour = placed["colour"]
+        missing = _colour_by_kind(kind, fixed, colour)
+    else:
+        u = maps["x"].reshape(-1)
+        v = maps["y"].reshape(-1)
+        s, t, r = Bilinear((n, n), u, v).sample(maps["size"], maps["type"], maps["rotation"])
+        keep = s > 0
+        if not keep.all():
+            u, v, s, t, r = u[keep], v[keep], s[keep], t[keep], r[keep]
+        placed = canvas.place(u, v, valid_only=True)  # the rows of the points placed
+        valid = placed["valid"]
+        if not valid.all():
+            u, v, s, t, r = u[valid], v[valid], s[valid], t[valid], r[valid]
+        colour = placed["colour"]
         kind = np.minimum((t * np.float32(k)).astype(np.int32), k - 1)
         has_fixed = ~np.isnan(fixed[:, 0])
         if has_fixed.any():
@@ -237,8 +245,6 @@ def assemble(
         missing = np.isnan(colour[:, 0])  # a canvas without colour there (a bare mesh)
         angle, scale = np.float32(2 * np.pi) * r, s * np.float32(size_max * cell)
         uv = np.stack([u, v], axis=1)
-    else:
-        kind, angle, scale, uv, missing = per_object
     if missing.all():  # a mesh without any colour: every object its kind's
         colour = np.take(kind_palette(k), kind, axis=0)
     elif missing.any():
@@ -262,51 +268,101 @@ def assemble(
 
 
 _TWO_PI, _MINUS_ONE, _INT32_END = np.float32(2 * np.pi), np.float32(-1), np.float32(2**31)
+_ZERO = np.float32(0)
 
 
-def _per_object(u, v, s, t, r, k: int, fixed, size, colour):
-    """`assemble`'s per-object arrays by one kernel (see `_finish`): (kind, angle, scale, uv,
-    missing), with the library's fixed colours written into `colour`; None where the kernels
-    are not wanted or a kind would fall outside the library (NumPy's path reports it)."""
-    count = len(s)
-    if not jit.wanted(count) or colour.shape != (count, 3) or colour.dtype != np.float32:
+def _sampled_objects(maps: dict, k: int, size):
+    """`assemble`'s kept objects by one kernel (`_sample_objects`): (kind, angle, scale, uv) of
+    the grid points whose sampled size is positive, in grid order; None where the kernels are
+    not wanted, or a point is NaN or a kind would fall outside the library (NumPy's path
+    decides, and reports what is wrong)."""
+    n = maps["x"].shape[0]
+    count = n * n
+    names = ("x", "y", "size", "type", "rotation")
+    if not jit.wanted(count) or any(maps[name].shape != (n, n) for name in names):
         return None
+    flats = [np.ascontiguousarray(maps[name].reshape(-1), dtype=np.float32) for name in names]
     kind = np.empty(count, np.int32)
     angle, scale = np.empty(count, np.float32), np.empty(count, np.float32)
-    uv, missing = np.empty((count, 2), np.float32), np.empty(count, bool)
-    fixed = np.ascontiguousarray(fixed, dtype=np.float32).reshape(-1, 3)
-    arrays = (np.asarray(x, dtype=np.float32) for x in (u, v, s, t, r))
-    if not _finish(*arrays, k, fixed, size, colour, kind, angle, scale, uv, missing):
+    uv = np.empty((count, 2), np.float32)
+    kept = _sample_objects(n, n, *flats, k, size, kind, angle, scale, uv)
+    if kept < 0:
         return None
-    return kind, angle, scale, uv, missing
+    if kept < count:  # only the kept objects' rows, in arrays of their own (memory ∝ objects)
+        return kind[:kept].copy(), angle[:kept].copy(), scale[:kept].copy(), uv[:kept].copy()
+    return kind, angle, scale, uv
 
 
 @jit.kernel
-def _finish(u, v, s, t, r, k, fixed, size, colour, kind, angle, scale, uv, missing):
-    """One loop over the objects: kind = min(⌊t·K⌋, K − 1), the kind's fixed colour (where the
-    library has one) over `colour`, angle = 2π·r, scale = s·size, uv = (u, v), and whether the
-    colour is missing (NaN): the float32 operations of `assemble`'s NumPy path. False (the
-    arrays not to be used) where t·K is NaN or outside (−1, 2³¹) or the library is empty:
-    NumPy's path decides there."""
+def _sample_objects(h, w, u, v, size_map, type_map, rotation_map, k, size, kind, angle, scale, uv):
+    """One loop over the grid points: the size, type and rotation maps sampled bilinearly at
+    each point (u, v) (`Bilinear.sample`: `point_corner`, `point_lerp`); a point whose size is
+    positive is kept, in order, with kind = min(⌊type·K⌋, K − 1), angle = 2π·rotation,
+    scale = size·`size` and uv = (u, v) — the float32 operations of `assemble`'s NumPy path.
+    Returns how many were kept; −1 (nothing to trust) where a point is NaN or type·K is NaN or
+    outside (−1, 2³¹) or the library is empty: NumPy's path decides there."""
+    dx = 1 if w > 1 else 0
+    dy = w if h > 1 else 0
     count_k = np.float32(k)
-    for i in range(s.shape[0]):
-        x = t[i] * count_k
+    kept = 0
+    for i in range(u.shape[0]):
+        i00, tx, ty = point_corner(u[i], v[i], w, h)
+        if i00 < 0:
+            return -1
+        i10 = i00 + dy
+        s = point_lerp(size_map[i00], size_map[i00 + dx], size_map[i10], size_map[i10 + dx], tx, ty)
+        if not s > _ZERO:  # dropped (NaN too), as `s > 0` drops it
+            continue
+        t = point_lerp(type_map[i00], type_map[i00 + dx], type_map[i10], type_map[i10 + dx], tx, ty)
+        x = t * count_k
         if not (x > _MINUS_ONE and x < _INT32_END):  # NaN too: NumPy's cast is not defined
-            return False
+            return -1
         at = min(np.int32(x), k - 1)
         if at < 0:
-            return False
-        kind[i] = at
+            return -1
+        r = point_lerp(
+            rotation_map[i00],
+            rotation_map[i00 + dx],
+            rotation_map[i10],
+            rotation_map[i10 + dx],
+            tx,
+            ty,
+        )
+        kind[kept] = at
+        angle[kept] = _TWO_PI * r
+        scale[kept] = s * size
+        uv[kept, 0] = u[i]
+        uv[kept, 1] = v[i]
+        kept += 1
+    return kept
+
+
+def _colour_by_kind(kind, fixed, colour) -> np.ndarray:
+    """Write each object's library colour (where its kind has one) over the canvas' `colour`;
+    returns which objects still have none (NaN): a (k,) bool, one loop (`_fix_colours`) where
+    the kernels are wanted."""
+    fixed = np.ascontiguousarray(fixed, dtype=np.float32).reshape(-1, 3)
+    if jit.wanted(len(kind)) and colour.dtype == np.float32 and colour.shape == (len(kind), 3):
+        missing = np.empty(len(kind), bool)
+        _fix_colours(kind, fixed, colour, missing)
+        return missing
+    has_fixed = ~np.isnan(fixed[:, 0])
+    if has_fixed.any():
+        use = has_fixed[kind]
+        colour[use] = fixed[kind[use]]
+    return np.isnan(colour[:, 0])
+
+
+@jit.kernel
+def _fix_colours(kind, fixed, colour, missing):
+    """`_colour_by_kind` in one loop (kinds are in the library: `_sample_objects` made them)."""
+    for i in range(kind.shape[0]):
+        at = kind[i]
         if fixed[at, 0] == fixed[at, 0]:  # not NaN: the library's colour
             colour[i, 0] = fixed[at, 0]
             colour[i, 1] = fixed[at, 1]
             colour[i, 2] = fixed[at, 2]
         missing[i] = colour[i, 0] != colour[i, 0]
-        angle[i] = _TWO_PI * r[i]
-        scale[i] = s[i] * size
-        uv[i, 0] = u[i]
-        uv[i, 1] = v[i]
-    return True
 
 
 #: Colours of the per-kind palette (used where neither the library nor the canvas has a colour).

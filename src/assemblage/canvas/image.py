@@ -180,14 +180,12 @@ class ImageCanvas:
         direction), `colour` (k, 3) RGB in [0, 1], and `valid` (k,) bool (all true on an image,
         so `valid_only` changes nothing).
         """
-        u = np.asarray(u, dtype=np.float32).ravel()
-        v = np.asarray(v, dtype=np.float32).ravel()
+        u = np.asarray(u, dtype=np.float32).reshape(-1)  # a strided column stays a view
+        v = np.asarray(v, dtype=np.float32).reshape(-1)
         w, h = self.extent
         k = u.size
-        position = np.empty((k, 3), dtype=np.float32)
         if jit.wanted(k):  # one loop writes the four (k, 3) arrays
-            normal, tangent = np.empty((k, 3), np.float32), np.empty((k, 3), np.float32)
-            colour = np.empty((k, 3), np.float32)
+            position, normal, tangent, colour = (np.empty((k, 3), np.float32) for _ in range(4))
             rgb = self.rgb.reshape(-1, 3)
             if _place_kernel(
                 u, v, *self.rgb.shape[:2], rgb, w, h, position, normal, tangent, colour
@@ -199,6 +197,7 @@ class ImageCanvas:
                     "colour": colour,
                     "valid": np.ones(k, dtype=bool),
                 }
+        position = np.empty((k, 3), dtype=np.float32)
         np.multiply(u - 0.5, w, out=position[:, 0])
         np.multiply(0.5 - v, h, out=position[:, 1])
         position[:, 2] = 0.0
