@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from assemblage import jit
+from assemblage.blocks import carve
 from assemblage.canvas.base import CanvasInfo
 from assemblage.errors import InputError
 from assemblage.fileio import write_atomic
@@ -282,9 +283,12 @@ def _sampled_objects(maps: dict, k: int, size):
     if not jit.wanted(count) or any(maps[name].shape != (n, n) for name in names):
         return None
     flats = [np.ascontiguousarray(maps[name].reshape(-1), dtype=np.float32) for name in names]
-    kind = np.empty(count, np.int32)
-    angle, scale = np.empty(count, np.float32), np.empty(count, np.float32)
-    uv = np.empty((count, 2), np.float32)
+    kind, angle, scale, uv = carve(
+        ((count,), np.int32),
+        ((count,), np.float32),
+        ((count,), np.float32),
+        ((count, 2), np.float32),
+    )
     kept = _sample_objects(n, n, *flats, k, size, kind, angle, scale, uv)
     if kept < 0:
         return None

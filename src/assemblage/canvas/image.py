@@ -13,6 +13,7 @@ from PIL import Image, UnidentifiedImageError
 from scipy import ndimage
 
 from assemblage import jit
+from assemblage.blocks import carve
 from assemblage.canvas.base import CanvasInfo, FeatureMaps
 from assemblage.errors import InputError
 from assemblage.footprint import planar_coverage
@@ -184,8 +185,8 @@ class ImageCanvas:
         v = np.asarray(v, dtype=np.float32).reshape(-1)
         w, h = self.extent
         k = u.size
-        if jit.wanted(k):  # one loop writes the four (k, 3) arrays
-            position, normal, tangent, colour = (np.empty((k, 3), np.float32) for _ in range(4))
+        if jit.wanted(k):  # one loop writes the four (k, 3) arrays, carved from one block
+            position, normal, tangent, colour = carve(*[((k, 3), np.float32)] * 4)
             rgb = self.rgb.reshape(-1, 3)
             if _place_kernel(
                 u, v, *self.rgb.shape[:2], rgb, w, h, position, normal, tangent, colour
