@@ -4,10 +4,11 @@ Prints, side by side in one run, for an image canvas at each grid size: the firs
 new n (the canvas opened fresh), a warm one (and a warm one without the coverage measurement, as
 renders, exports and the studio's previews call it), a 320×240 preview, the `.pov` write and the
 `.glb` export, with the ratio of each row to the one before (the cost per object should stay flat:
-1M/262k ≤ 4.5); the first and warm `assemble` on a prepared mesh (Spot, surface placement: every
-grid point lands; prepared once into a temporary cache, re-opened fresh for the first call) and
-its ratio to the image's (target ≤ 2×); and the peak memory of one process that assembles and
-previews at n = 1024 (target ≤ 1 GB). Then POV-Ray renders single vs sliced: the total CPU of
+1M/262k ≤ 4.5), and the minor page faults of a warm `assemble` (the fresh memory it wrote); the
+first and warm `assemble` on a prepared mesh (Spot, surface placement: every grid point lands;
+prepared once into a temporary cache, re-opened fresh for the first call) and its ratio to the
+image's (target ≤ 2×); and the peak memory of one process that assembles and previews at
+n = 1024 (target ≤ 1 GB). Then POV-Ray renders single vs sliced: the total CPU of
 4 slices on 2 workers (per-slice scenes, `render.farm.cull`) against one single run of the same
 scene and settings, at 120k and 1M objects, and whether the merged image is bit-identical.
 
@@ -78,6 +79,13 @@ def children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
+def minor_faults(fn) -> int:
+    """Minor page faults of one call: the fresh memory it wrote, 4 KB or 2 MB a fault."""
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    fn()
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+
 def available_bytes() -> int:
     try:
         for line in Path("/proc/meminfo").read_text().splitlines():
@@ -102,6 +110,7 @@ def steps(n: int, folder: Path) -> dict:
     genome.evaluate(canvas, 64)  # the GP's own first-use costs are not the grid size's
     first = seconds(lambda: assemble(genome, canvas, None, n))
     warm = median([seconds(lambda: assemble(genome, canvas, None, n)) for _ in range(3)])
+    faults = minor_faults(lambda: assemble(genome, canvas, None, n))
     # what renders, exports and the studio's previews call (they measure coverage apart or not)
     bare = median(
         [seconds(lambda: assemble(genome, canvas, None, n, coverage=False)) for _ in range(3)]
@@ -120,6 +129,7 @@ def steps(n: int, folder: Path) -> dict:
         "objects": len(a),
         "first": first,
         "warm": warm,
+        "faults": faults,
         "bare": bare,
         "preview": preview,
         "pov": pov,
@@ -233,7 +243,7 @@ def main(argv: list[str] | None = None) -> list[Check]:
             for key in keys:
                 ratio = "" if i == 0 else f" ({row[key] / rows[i - 1][key]:.2f}×)"
                 cells.append(f"{row[key] * 1000:.0f} ms{ratio}")
-            lines.append(cells)
+            lines.append(cells + [f"{row['faults']:,}"])
         print("  image canvas, dense genome; (×) = this row / the row before (objects ×4)")
         print(
             table(
@@ -246,6 +256,7 @@ def main(argv: list[str] | None = None) -> list[Check]:
                     "preview 320×240",
                     ".pov",
                     ".glb",
+                    "faults (warm)",
                 ],
                 lines,
             )
