@@ -138,6 +138,29 @@ def test_empty_and_save_load_round_trip(astronaut, tmp_path):
     assert Assemblage.load(tmp_path / "empty.npz").count == 0
 
 
+def test_an_images_normals_and_tangents_are_one_shared_row(astronaut, tmp_path):
+    a = assemble(grid_genome(type="x", rotation="y"), astronaut, None, 16)
+    for name, row in (("normal", (0, 0, 1)), ("tangent", (1, 0, 0))):
+        values = getattr(a, name)
+        assert values.shape == (len(a), 3) and values.dtype == np.float32
+        assert values.strides[0] == 0 and not values.flags.writeable  # one row, no k copies
+        assert (values == np.float32(row)).all()
+        with pytest.raises(ValueError):
+            values[0] = 0  # nothing writes into the row all objects share
+    frames = a.frames()
+    np.testing.assert_allclose(frames[:, :, 2], np.tile([0, 0, 1], (len(a), 1)))
+    assert a.matrices().shape == (len(a), 3, 4)
+    keep = a.kind == 0  # subsetting copies: the rows of the objects kept, writable
+    part = Assemblage(**{name: getattr(a, name)[keep] for name in ARRAYS}, library=a.library)
+    assert part.normal.flags.c_contiguous and part.normal.flags.writeable
+    b = Assemblage.load(a.save(tmp_path / "a.npz"))
+    np.testing.assert_array_equal(b.normal, a.normal)
+    np.testing.assert_array_equal(b.tangent, a.tangent)
+    writable = np.lib.stride_tricks.as_strided(np.zeros(3, np.float32), (len(a), 3), (0, 4))
+    mine = Assemblage(**{**{name: getattr(a, name) for name in ARRAYS}, "normal": writable})
+    assert mine.normal.flags.c_contiguous  # a writable stride-0 view is copied: rows of its own
+
+
 def test_png_repr(astronaut):
     a = assemble(grid_genome(type="x"), astronaut, None, 16)
     png = a._repr_png_()

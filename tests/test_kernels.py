@@ -25,6 +25,16 @@ def both(fn):
     return got, want
 
 
+def assert_laid_out(name, got, want):
+    """Both paths lay an image's arrays out alike: C-contiguous, but the normal and tangent,
+    one read-only row seen for every object."""
+    if name in ("normal", "tangent"):
+        assert got.strides[0] == want.strides[0] == 0
+        assert not got.flags.writeable and not want.flags.writeable
+    else:
+        assert got.flags.c_contiguous and want.flags.c_contiguous
+
+
 def points(rng, count, spread=1.4):
     """Canvas points, some beyond the square and on its corners and cell centres."""
     u = rng.random(count, dtype=np.float32) * np.float32(spread) - np.float32((spread - 1) / 2)
@@ -93,7 +103,7 @@ def test_image_placement_kernel_is_bit_identical(astronaut, count):
         for name in want:
             assert got[name].shape == want[name].shape and got[name].dtype == want[name].dtype
             np.testing.assert_array_equal(got[name], want[name])
-            assert got[name].flags.c_contiguous
+            assert_laid_out(name, got[name], want[name])
 
 
 def _footprints(rng, k, scale):
@@ -263,7 +273,7 @@ def test_sampled_objects_kernel_is_bit_identical(astronaut, layout, n):
         for array in ARRAYS:
             assert getattr(got, array).dtype == getattr(want, array).dtype
             np.testing.assert_array_equal(getattr(got, array), getattr(want, array))
-            assert getattr(got, array).flags.c_contiguous
+            assert_laid_out(array, getattr(got, array), getattr(want, array))
         assert got.coverage == want.coverage
 
 
@@ -296,4 +306,4 @@ def test_image_placement_takes_strided_columns(astronaut):
     got, want = both(lambda: astronaut.place(uv[:, 0], uv[:, 1], valid_only=True))
     for name in want:
         np.testing.assert_array_equal(got[name], want[name])
-        assert got[name].flags.c_contiguous
+        assert_laid_out(name, got[name], want[name])

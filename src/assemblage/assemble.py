@@ -35,6 +35,8 @@ class Assemblage:
     position : (k, 3) float32 — centre of the object, world coordinates.
     normal : (k, 3) float32 unit — the object's up axis.
     tangent : (k, 3) float32 unit, ⟂ normal — the zero-angle direction.
+        On an image canvas every object's normal is +z and its tangent +x: each is one
+        read-only row seen k times (stride 0), not k rows in memory; copy before writing.
     angle : (k,) float32 radians about the normal, from the tangent.
     scale : (k,) float32 — the object's longest side, world units.
     colour : (k, 3) float32 RGB in [0, 1].
@@ -67,7 +69,8 @@ class Assemblage:
         for name in ARRAYS:
             a = getattr(self, name)
             dtype = np.int32 if name == "kind" else np.float32
-            setattr(self, name, np.ascontiguousarray(a, dtype=dtype))
+            if not _shared_rows(a, dtype):  # one read-only row seen k times stays so
+                setattr(self, name, np.ascontiguousarray(a, dtype=dtype))
             if len(getattr(self, name)) != k:
                 raise ValueError(f"array {name!r} has {len(a)} entries, expected {k}")
         meta = dict(self.meta)
@@ -183,6 +186,19 @@ class Assemblage:
         covered = "unknown" if self.coverage is None else f"{self.coverage:.1%}"
         on = f" on {self.canvas.kind}" if self.canvas is not None else ""
         return f"<Assemblage of {self.count:,} objects{on}, coverage {covered}>"
+
+
+def _shared_rows(a, dtype) -> bool:
+    """Whether an array is one read-only row seen along its first axis (stride 0) of `dtype`,
+    with contiguous rows: kept as it is by `Assemblage` (a canvas' constant normal, tangent)."""
+    return (
+        isinstance(a, np.ndarray)
+        and a.dtype == dtype
+        and a.ndim == 2
+        and a.strides[0] == 0
+        and a.strides[1] == a.itemsize
+        and not a.flags.writeable
+    )
 
 
 def assemble(

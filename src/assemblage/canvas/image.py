@@ -178,23 +178,22 @@ class ImageCanvas:
         """World placement of canvas points: the plane z = 0, centred, upright seen from +z.
 
         Returns `position` (k, 3), `normal` (k, 3) = +z, `tangent` (k, 3) = +x (the zero-angle
-        direction), `colour` (k, 3) RGB in [0, 1], and `valid` (k,) bool (all true on an image,
-        so `valid_only` changes nothing).
+        direction; both one read-only row seen k times, not k rows in memory), `colour` (k, 3)
+        RGB in [0, 1], and `valid` (k,) bool (all true on an image, so `valid_only` changes
+        nothing).
         """
         u = np.asarray(u, dtype=np.float32).reshape(-1)  # a strided column stays a view
         v = np.asarray(v, dtype=np.float32).reshape(-1)
         w, h = self.extent
         k = u.size
-        if jit.wanted(k):  # one loop writes the four (k, 3) arrays, carved from one block
-            position, normal, tangent, colour = carve(*[((k, 3), np.float32)] * 4)
+        if jit.wanted(k):  # one loop writes position and colour, carved from one block
+            position, colour = carve(((k, 3), np.float32), ((k, 3), np.float32))
             rgb = self.rgb.reshape(-1, 3)
-            if _place_kernel(
-                u, v, *self.rgb.shape[:2], rgb, w, h, position, normal, tangent, colour
-            ):
+            if _place_kernel(u, v, *self.rgb.shape[:2], rgb, w, h, position, colour):
                 return {
                     "position": position,
-                    "normal": normal,
-                    "tangent": tangent,
+                    "normal": _rows((0.0, 0.0, 1.0), k),
+                    "tangent": _rows((1.0, 0.0, 0.0), k),
                     "colour": colour,
                     "valid": np.ones(k, dtype=bool),
                 }
@@ -324,15 +323,15 @@ def _to_float_rgb(im: Image.Image) -> tuple[np.ndarray, np.ndarray]:
     return rgb, lum
 
 
-_ZERO, _HALF, _ONE = np.float32(0), np.float32(0.5), np.float32(1)
+_ZERO, _HALF = np.float32(0), np.float32(0.5)
 
 
 @jit.kernel
-def _place_kernel(u, v, rows, cols, rgb, w, h, position, normal, tangent, colour):
-    """`ImageCanvas.place` in one loop over the points: position ((u − 0.5)·w, (0.5 − v)·h, 0),
-    normal +z, tangent +x, and the colour sampled bilinearly from the (rows·cols, 3) pixels —
-    the float32 operations of the NumPy path (`corner_weights`, `lerp`; a corner table holds
-    the same four pixels). False where a point is NaN (the NumPy path reports it)."""
+def _place_kernel(u, v, rows, cols, rgb, w, h, position, colour):
+    """`ImageCanvas.place` in one loop over the points: position ((u − 0.5)·w, (0.5 − v)·h, 0)
+    and the colour sampled bilinearly from the (rows·cols, 3) pixels — the float32 operations
+    of the NumPy path (`corner_weights`, `lerp`; a corner table holds the same four pixels).
+    False where a point is NaN (the NumPy path reports it)."""
     fw, fh = np.float32(w), np.float32(h)
     dx = 1 if cols > 1 else 0
     dy = cols if rows > 1 else 0
@@ -343,12 +342,6 @@ def _place_kernel(u, v, rows, cols, rgb, w, h, position, normal, tangent, colour
         position[i, 0] = (u[i] - _HALF) * fw
         position[i, 1] = (_HALF - v[i]) * fh
         position[i, 2] = _ZERO
-        normal[i, 0] = _ZERO
-        normal[i, 1] = _ZERO
-        normal[i, 2] = _ONE
-        tangent[i, 0] = _ONE
-        tangent[i, 1] = _ZERO
-        tangent[i, 2] = _ZERO
         i10 = i00 + dy
         for ch in range(3):
             a, b = rgb[i00, ch], rgb[i00 + dx, ch]
@@ -357,14 +350,7 @@ def _place_kernel(u, v, rows, cols, rgb, w, h, position, normal, tangent, colour
 
 
 def _rows(row, k: int) -> np.ndarray:
-    """(k, len(row)) float32, every row `row`, C-contiguous: the filled part copied onto the next
-    as often as it fits (log k large copies; ~3x faster than zeros and a strided column)."""
-    out = np.empty((k, len(row)), np.float32)
-    if k:
-        out[0] = row
-    filled = min(k, 1)
-    while filled < k:
-        step = min(filled, k - filled)
-        out[filled : filled + step] = out[:step]
-        filled += step
-    return out
+    """(k, len(row)) float32, every row `row`: one read-only row seen k times (stride 0), as
+    every object on an image shares its normal and tangent (24 bytes an object less to write;
+    `Assemblage` keeps such a view as it is, and writing into it raises)."""
+    return np.broadcast_to(np.asarray(row, dtype=np.float32), (k, len(row)))
