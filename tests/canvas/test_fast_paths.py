@@ -57,6 +57,78 @@ def test_bucket_search_answers_as_searchsorted_does():
         BucketSearch([0.0, 2.0, 1.0], 2.0, 8)
 
 
+def _bucket_tables(values, top, per_unit):
+    """BucketSearch's per-bucket tables by their definition: `np.unique` and `np.searchsorted`
+    at every bucket edge."""
+    values = np.asarray(values, np.float64)
+    scale = float(2.0 ** int(np.ceil(np.log2(max(per_unit, 1.0)))))
+    buckets = int(np.ceil(max(float(top), 0.0) * scale)) + 1
+    distinct = np.unique(values)
+    edges = np.arange(buckets + 1, dtype=np.float64) / scale
+    first = np.searchsorted(distinct, edges, "left")
+    held = first[1:] - first[:-1]
+    at = np.minimum(first[:-1], max(len(distinct) - 1, 0))
+    value = distinct[at] if len(distinct) else np.zeros(buckets)
+    threshold = np.where(held == 0, np.inf, np.where(held == 1, value, np.nan))
+    below = np.searchsorted(values, edges[:-1], "left").astype(np.int64)
+    above = np.searchsorted(values, value, "right").astype(np.int64)
+    return threshold, below, above
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_bucket_search_builds_the_tables_of_the_searches_it_stands_for(seed):
+    # built in one pass over the sorted table (where it steps, and a count per bucket): the
+    # same tables as the unique values and the searches at every bucket edge
+    rng = np.random.default_rng(seed)
+    tables = [
+        (np.zeros(0), 3.0, 8),
+        (np.zeros(1), 3.0, 8),
+        (np.array([0.5]), 0.0, 1),
+        (np.array([-np.inf, -3.0, 0.0, 0.0, 2.0, 2.0, np.inf, np.inf]), 7.0, 8),
+        (np.array([-1e300, 5e-324, 1e-310, 1.0, 1e300]), 1.0, 8192),
+        (np.arange(9.0) / 8, 1.0, 8),  # every value on a bucket edge
+    ]
+    for _ in range(40):
+        m = int(rng.integers(0, 600))
+        top = float(rng.choice([0.0, 0.7, 1.0, 7.0, 513.0]))
+        grain = float(rng.choice([4, 64, 1e6]))  # coarse: many ties and values on edges
+        v = np.sort(np.round(rng.uniform(-1.0, top + 1.0, m) * grain) / grain)
+        tables.append((v, top, float(rng.choice([1, 3, 8, 64, 512, 8192]))))
+    for values, top, per_unit in tables:
+        search = BucketSearch(values, top, per_unit)
+        for got, want in zip(
+            (search.threshold, search.below, search.above),
+            _bucket_tables(values, top, per_unit),
+            strict=True,
+        ):
+            assert got.dtype == want.dtype and got.shape == want.shape
+            np.testing.assert_array_equal(got, want)  # (a zero threshold may be −0.0 or 0.0)
+        queries = np.concatenate([values, np.nextafter(values, np.inf), rng.uniform(-2, 9, 300)])
+        queries = queries[~(np.abs(queries) > 1e290)]  # (`right` scales its queries)
+        np.testing.assert_array_equal(
+            search.right(queries), np.searchsorted(values, queries, "right")
+        )
+
+
+def test_the_surface_tables_searches_are_built_as_before():
+    # the two searches of a surface table (its columns, its rows end to end)
+    c = MeshCanvas.open(MESHES / "spot_triangulated.obj", placement="surface")
+    t = c._tables
+    r = t["surface_face"].shape[0]
+    flat = (np.asarray(t["surface_row_cdf"]) + np.arange(r)[:, None]).ravel()
+    for values, top, per_unit in (
+        (flat, r + 1, placement_module.ROW_BUCKETS),
+        (t["surface_column_cdf"], 1.0, placement_module.COLUMN_BUCKETS),
+    ):
+        search = BucketSearch(values, top, per_unit)
+        for got, want in zip(
+            (search.threshold, search.below, search.above),
+            _bucket_tables(values, top, per_unit),
+            strict=True,
+        ):
+            _same(got, want)
+
+
 # -- the locator's kept triangles ------------------------------------------------------------
 def _general(locator, points):
     """The locator without its shortcut: every point tested against every candidate."""

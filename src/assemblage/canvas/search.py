@@ -35,17 +35,30 @@ class BucketSearch:
         self.values = values
         self.scale = float(2.0 ** int(np.ceil(np.log2(max(per_unit, 1.0)))))
         self.buckets = int(np.ceil(max(float(top), 0.0) * self.scale)) + 1
-        distinct = np.unique(values)
-        edges = np.arange(self.buckets + 1, dtype=np.float64) / self.scale  # exact
-        first = np.searchsorted(distinct, edges, "left")  # first distinct value ≥ each edge
+        # the table is sorted: its distinct values are where it steps (as `np.unique` finds
+        # them), and how many table values are ≤ each is where the next one starts
+        m = len(values)
+        step = np.ones(m, dtype=bool)
+        np.not_equal(values[1:], values[:-1], out=step[1:])
+        starts = np.flatnonzero(step)
+        distinct = values[starts]
+        # the distinct values below each bucket edge b / scale (`np.searchsorted(distinct,
+        # edges, "left")`): the bucket of a value is floor(value · scale), exact for a power of
+        # two, and value < b / scale where it is below b (−1 before the first bucket,
+        # `buckets` past the last; clipped first, so that no product overflows)
+        near = np.clip(distinct, -1.0, self.buckets / self.scale)
+        bucket = np.clip(np.floor(near * self.scale), -1, self.buckets).astype(np.int64)
+        first = np.cumsum(np.bincount(bucket + 1, minlength=self.buckets + 2))[: self.buckets + 1]
         held = first[1:] - first[:-1]  # distinct values in each bucket
         at = np.minimum(first[:-1], max(len(distinct) - 1, 0))
         value = distinct[at] if len(distinct) else np.zeros(self.buckets)
         #: per bucket: its one distinct value (+inf where it holds none, NaN where several), and
         #: how many table values are ≤ any query of the bucket below / at or above that value
         self.threshold = np.where(held == 0, np.inf, np.where(held == 1, value, np.nan))
-        self.below = np.searchsorted(values, edges[:-1], "left").astype(np.int64)
-        self.above = np.searchsorted(values, value, "right").astype(np.int64)
+        self.below = np.append(starts, m)[first[:-1]]
+        self.above = (
+            np.append(starts[1:], m)[at] if len(distinct) else np.zeros(self.buckets, np.int64)
+        )
 
     def arrays(self) -> tuple:
         """What a compiled search reads: (scale, buckets, threshold, below, above, values)."""
