@@ -366,13 +366,15 @@ def _surface_kernel_tables(d: dict) -> dict:
         scale, buckets, threshold, below, above, values = search.arrays()
         per = int(scale)
         q = -(-buckets // per)
-        b = np.arange(buckets)
-        at = (b % per) * q + b // per
+        # bucket b = p · per + o goes to o · q + p: the buckets as a (q, per) table, transposed
+        # (padded past the last bucket: NaN, no counts)
         thr = np.full(per * q, np.nan)
-        thr[at] = threshold
-        counts = np.zeros((per * q, 2), np.int64)
-        counts[at, 0] = below
-        counts[at, 1] = above
+        thr[:buckets] = threshold
+        thr = np.ascontiguousarray(thr.reshape(q, per).T).reshape(-1)
+        counts = np.zeros((q, per, 2), np.int64)
+        counts.reshape(-1, 2)[:buckets, 0] = below
+        counts.reshape(-1, 2)[:buckets, 1] = above
+        counts = np.ascontiguousarray(counts.transpose(1, 0, 2)).reshape(-1, 2)
         rows = np.empty((r + 1, r, 2))
         rows[:, :, 0] = d["rows"].reshape(r, r + 1).T
         rows[:, :, 1] = d["row_width"].reshape(r, r + 1).T
