@@ -431,6 +431,40 @@ def test_a_changed_file_is_prepared_again(tmp_path, monkeypatch):
     assert len(list((tmp_path / "cache" / "meshes").glob("*.npz"))) == 2
 
 
+@pytest.mark.parametrize("mode", ["surface", "spherical"])
+def test_a_canvas_reopened_from_memory_finds_what_the_one_before_derived(
+    tmp_path, monkeypatch, mode
+):
+    # the search structures and per-face rows are made once per prepared mesh (for every n);
+    # a canvas whose arrays the memory cache no longer holds (or never did) makes its own
+    monkeypatch.setenv("ASSEMBLAGE_CACHE", str(tmp_path / "cache"))
+    mesh_module._memory.clear()
+    rng = np.random.default_rng(3)
+    u, v = rng.random(3000), rng.random(3000)
+    first = MeshCanvas.open(MESHES / "hand_lowres.obj", placement=mode)
+    placed = first.place(u.astype(np.float32), v.astype(np.float32))
+    again = MeshCanvas.open(MESHES / "hand_lowres.obj", placement=mode)
+    got = again.place(u.astype(np.float32), v.astype(np.float32))
+    assert again._face_tables() is first._face_tables()
+    if mode == "surface":
+        assert again._surface_queries is first._surface_queries
+    else:  # the same arrays in a dict of its own (what a canvas notes in it stays its own)
+        mine, theirs = again._ray_queries(), first._ray_queries()
+        assert mine is not theirs and mine["face"] is theirs["face"]
+        assert again._planes is first._planes
+    for name in placed:
+        assert np.array_equal(got[name], placed[name], equal_nan=True)
+    mesh_module._memory.clear()  # as in a new process
+    fresh = MeshCanvas.open(MESHES / "hand_lowres.obj", placement=mode)
+    alone = MeshCanvas.open(MESHES / "hand_lowres.obj", placement=mode, cache=False)
+    for c in (fresh, alone):
+        again_placed = c.place(u.astype(np.float32), v.astype(np.float32))
+        assert c._face_tables() is not first._face_tables()
+        for name in placed:
+            assert np.array_equal(again_placed[name], placed[name], equal_nan=True)
+    assert not any(held is first._p for held, _ in mesh_module._derived.values())
+
+
 def test_cache_folder_defaults(monkeypatch, tmp_path):
     monkeypatch.delenv("ASSEMBLAGE_CACHE", raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))

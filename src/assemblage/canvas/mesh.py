@@ -49,6 +49,9 @@ TINY = geometry.TINY
 LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
 _memory: OrderedDict[str, dict] = OrderedDict()
+#: What canvases derive on first use from the arrays that `_memory` holds (`_shared`): by the id
+#: of those arrays' dict, (that dict, {name: what was derived from it}).
+_derived: dict[int, tuple[dict, dict]] = {}
 
 
 def cache_dir() -> Path:
@@ -352,25 +355,38 @@ class MeshCanvas:
         if self.placement == "uv":
             return self.locate(u, v)
         if self.placement == "surface":
-            if getattr(self, "_surface_queries", None) is None:
-                self._surface_queries = _placement.surface_queries(self._tables, self.layout)
-            return _placement.locate_surface(self._tables, self.layout, u, v, self._surface_queries)
+            d = getattr(self, "_surface_queries", None)
+            if d is None:
+                # the search structures of the table, once per prepared mesh (not per n)
+                d = self._surface_queries = _shared(
+                    self._tables,
+                    "surface queries",
+                    lambda: _placement.surface_queries(self._tables, self.layout),
+                )
+            return _placement.locate_surface(self._tables, self.layout, u, v, d)
         d = self._ray_queries()
         return _placement.locate_rays(self.placement, self._tables, self._planes, u, v, d)
 
     def _ray_queries(self) -> dict:
-        """`placement.ray_queries` of this canvas (ray placements), derived on first use."""
+        """`placement.ray_queries` of this canvas (ray placements), derived on first use (once
+        per prepared mesh, `_shared`; the dict is this canvas' own)."""
         d = getattr(self, "_rays", None)
         if d is None:
             if getattr(self, "_planes", None) is None:
-                self._planes = _placement.face_planes(self.vertices, self.faces)
-            d = _placement.ray_queries(self.placement, self._tables, self._planes)
-            # whether the planes' unit normals are the face normals, value for value (`place`
-            # then takes the normals gathered with the planes)
-            d["plane_normals"] = bool(
-                np.array_equal(self._planes[3:6], self.face_normal.T.astype(np.float64))
-            )
-            self._rays = d
+                self._planes = _shared(
+                    self._p, "planes", lambda: _placement.face_planes(self.vertices, self.faces)
+                )
+
+            def make() -> dict:
+                made = _placement.ray_queries(self.placement, self._tables, self._planes)
+                # whether the planes' unit normals are the face normals, value for value
+                # (`place` then takes the normals gathered with the planes)
+                made["plane_normals"] = bool(
+                    np.array_equal(self._planes[3:6], self.face_normal.T.astype(np.float64))
+                )
+                return made
+
+            d = self._rays = dict(_shared(self._tables, "ray queries", make))
         return d
 
     def layout_point(self, u, v) -> tuple[np.ndarray, np.ndarray]:
@@ -571,19 +587,22 @@ class MeshCanvas:
         """Per-face rows that `place` and `coverage` gather, built on first use: "corners"
         (f, 3, 5) each corner's position and layout (u, v), "normal32" and "tangent32" (f, 3)
         float32 face normal and tangent, "stretch" (f,) the layout's scale per surface length,
-        sqrt(layout area / surface area)."""
+        sqrt(layout area / surface area); once per prepared mesh (`_shared`)."""
         tables = getattr(self, "_per_face", None)
         if tables is None:
-            corners = np.empty((len(self.faces), 3, 5))
-            corners[:, :, :3] = self.vertices[self.faces]
-            corners[:, :, 3:] = self.layout
-            tables = {
-                "corners": corners,
-                "normal32": self.face_normal.astype(np.float32),
-                "tangent32": self.face_tangent.astype(np.float32),
-                "stretch": np.sqrt(self._p["uv_area"] / self._p["world_area"]),
-            }
-            self._per_face = tables
+
+            def make() -> dict:
+                corners = np.empty((len(self.faces), 3, 5))
+                corners[:, :, :3] = self.vertices[self.faces]
+                corners[:, :, 3:] = self.layout
+                return {
+                    "corners": corners,
+                    "normal32": self.face_normal.astype(np.float32),
+                    "tangent32": self.face_tangent.astype(np.float32),
+                    "stretch": np.sqrt(self._p["uv_area"] / self._p["world_area"]),
+                }
+
+            tables = self._per_face = _shared(self._p, "face tables", make)
         return tables
 
     # -- maps --------------------------------------------------------------------------------
@@ -843,6 +862,33 @@ def _remember(key: str, arrays: dict, cache: bool) -> None:
     _memory.move_to_end(key)
     while len(_memory) > MEMORY_CACHE:
         _memory.popitem(last=False)
+    _forget_derived()
+
+
+def _shared(source: dict, name: str, make):
+    """`make()`, made once per prepared mesh (or placement table) in a process: while the
+    memory cache holds `source`, what `make` gave for it before (any canvas opened from it made
+    it the same: a function of those arrays alone), else made now and kept with it; `make()`
+    alone where the cache does not hold it. So a canvas re-opened from memory finds the
+    search structures, per-face rows and planes of the canvases before it, for every n."""
+    if not any(held is source for held in list(_memory.values())):
+        return make()
+    entry = _derived.get(id(source))
+    if entry is None or entry[0] is not source:
+        _forget_derived()
+        entry = _derived[id(source)] = (source, {})
+    made = entry[1].get(name)
+    if made is None:
+        made = entry[1][name] = make()  # two threads at once make the same: either is kept
+    return made
+
+
+def _forget_derived() -> None:
+    """Drop what was derived from arrays the memory cache no longer holds."""
+    held = {id(arrays) for arrays in list(_memory.values())}
+    for at in list(_derived):
+        if at not in held:  # (an entry keeps its arrays alive: no other dict has that id)
+            _derived.pop(at, None)
 
 
 def _rows(table: np.ndarray, index: np.ndarray) -> np.ndarray:
