@@ -463,6 +463,7 @@ def test_a_canvas_reopened_from_memory_finds_what_the_one_before_derived(
         for name in placed:
             assert np.array_equal(again_placed[name], placed[name], equal_nan=True)
     assert not any(held is first._p for held, _ in mesh_module._derived.values())
+    assert len(mesh_module._derived) <= mesh_module.DERIVED_CACHE
 
 
 def test_cache_folder_defaults(monkeypatch, tmp_path):

@@ -12,6 +12,7 @@ without dropping points (see `placement`). The terminals are sampled where each 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -50,8 +51,12 @@ LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
 _memory: OrderedDict[str, dict] = OrderedDict()
 #: What canvases derive on first use from the arrays that `_memory` holds (`_shared`): by the id
-#: of those arrays' dict, (that dict, {name: what was derived from it}).
-_derived: dict[int, tuple[dict, dict]] = {}
+#: of those arrays' dict, (that dict, {name: what was derived from it}), the last used last.
+_derived: OrderedDict[int, tuple[dict, dict]] = OrderedDict()
+#: Dicts of arrays whose derived structures are kept (a mesh's prepared arrays and its placement
+#: table are two): search structures and per-face rows are ~250 bytes per face, so they are kept
+#: for the meshes in use, not for all `MEMORY_CACHE`.
+DERIVED_CACHE = 4
 
 
 def cache_dir() -> Path:
@@ -877,6 +882,11 @@ def _shared(source: dict, name: str, make):
     if entry is None or entry[0] is not source:
         _forget_derived()
         entry = _derived[id(source)] = (source, {})
+        while len(_derived) > DERIVED_CACHE:
+            _derived.popitem(last=False)
+    else:
+        with contextlib.suppress(KeyError):  # dropped by another thread meanwhile
+            _derived.move_to_end(id(source))
     made = entry[1].get(name)
     if made is None:
         made = entry[1][name] = make()  # two threads at once make the same: either is kept
