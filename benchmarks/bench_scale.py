@@ -140,8 +140,9 @@ def steps(n: int, folder: Path) -> dict:
 
 
 def mesh_steps(n: int, genome) -> tuple[float, float]:
-    """Seconds of the first and a warm `assemble` at n on a prepared mesh (opened fresh: the
-    first call pays its feature maps at n; the preparation is cached before)."""
+    """Seconds of the first and a warm `assemble` at n on a prepared mesh, re-opened from the
+    cache (the first call at n pays its feature maps and fresh memory at n; the search
+    structures derived once per mesh and process are built at the first row's first call)."""
     from assemblage import MeshCanvas
     from assemblage.assemble import assemble
 
