@@ -316,3 +316,71 @@ def test_a_domain_reads_lazy_maps_only_for_the_terminals_its_trees_read():
     evaluate(second, d)
     assert made == ["image", "getHyperbolic"]  # made once
     assert np.array_equal(d.terminal("getelliptical"), eager.terminal("getelliptical"))
+
+
+# -- the subtree memo: values kept across calls, the same results bit for bit ---------------------
+def _memo_corpus():
+    ts = [parse(t) for t in EDGE_CASES]
+    pop = Population.random(9, seed=1)
+    for k in range(4):
+        pop = pop.breed([0, 1], seed=k)
+        ts += [g.trees[c] for g in pop for c in CHROMOSOMES]
+    return ts + gen_ramped(20, rng=2, depth=(6, 10))
+
+
+@pytest.mark.parametrize("clip", [None, (0.0, 1.0)])
+def test_memo_gives_the_engines_results_bit_for_bit(photo_domain, clip):
+    ts = _memo_corpus()
+    want = evaluate(ts, photo_domain, clip=clip)
+    memo = ENGINE.SubtreeMemo(photo_domain)
+    first = evaluate(ts[: len(ts) // 2], photo_domain, clip=clip, memo=memo)
+    again = evaluate(ts, photo_domain, clip=clip, memo=memo)  # half of them held already
+    for t, a, b in zip(ts, want, first + again[len(first) :], strict=True):
+        assert a.tobytes() == b.tobytes(), str(t)
+    for a, b in zip(want, again, strict=True):
+        assert a.tobytes() == b.tobytes()
+        assert b.flags.writeable  # the caller's own array, not the memo's
+
+
+def test_memo_computes_only_subtrees_it_does_not_hold(photo_domain):
+    memo = ENGINE.SubtreeMemo(photo_domain)
+    evaluate(parse("sin(*(x, image))"), photo_domain, memo=memo)
+    held = len(memo._values)
+    assert held == 2  # *(x, image) and sin of it; terminals are the domain's
+    evaluate(parse("+(sin(*(x, image)), y)"), photo_domain, memo=memo)
+    assert len(memo._values) == held + 1  # only the new root
+
+
+def test_memo_recomputes_what_its_budget_dropped(photo_domain):
+    ts = _memo_corpus()[:60]
+    memo = ENGINE.SubtreeMemo(photo_domain, budget=photo_domain.n**2 * 4 * 5)
+    want = evaluate(ts, photo_domain)
+    for _ in range(2):
+        got = evaluate(ts, photo_domain, memo=memo)
+        assert memo._held <= memo.budget
+        assert all(a.tobytes() == b.tobytes() for a, b in zip(want, got, strict=True))
+    small = ENGINE.SubtreeMemo(photo_domain, nodes=10)  # its DAG cleared as it grows
+    for t in ts[:10]:
+        got = evaluate(t, photo_domain, memo=small)
+        assert got.tobytes() == evaluate(t, photo_domain).tobytes()
+
+
+def test_memo_refuses_another_domain(photo_domain):
+    memo = ENGINE.SubtreeMemo(photo_domain)
+    with pytest.raises(ValueError, match="another domain"):
+        evaluate(parse("x"), Domain(8), memo=memo)
+
+
+@given(st.lists(trees, min_size=1, max_size=4))
+@settings(max_examples=100, deadline=None)
+def test_any_trees_through_the_memo_match_the_engine(ts):
+    rng = np.random.default_rng(5)
+    n = 6
+    d = Domain(n, {"image": rng.random((n, n)), "getHyperbolic": rng.random((n, n)) < 0.5})
+    memo = ENGINE.SubtreeMemo(d)
+    for clip in (None, (0.0, 1.0)):
+        want = evaluate(ts, d, clip=clip)
+        for _ in range(2):
+            got = evaluate(ts, d, clip=clip, memo=memo)
+            for t, a, b in zip(ts, want, got, strict=True):
+                assert a.tobytes() == b.tobytes(), str(t)
