@@ -679,3 +679,28 @@ def test_map_cells_and_clipping_equal_the_two_dimensional_lookup():
     assert np.array_equal(grid.reshape(-1).take(_map_cells(g, u, v)), grid[row, col])
     x = np.floor(rng.normal(5, 10, 300))
     assert np.array_equal(_clipped(x.copy(), 0, 9), np.clip(x, 0, 9).astype(np.int64))
+
+
+def test_a_copy_of_a_shown_ones_shape_is_dropped_unmeasured(canvas, monkeypatch):
+    """A candidate whose footprint and kind chromosomes are a parent's (its rotation varied)
+    is its parent's near-duplicate: counted as screened, rejected without being measured."""
+    from assemblage.gp import mut_one
+
+    b = Breeder(canvas, n=96, settings=FAST, seed=1)
+    b.start()
+    parent = b.population[0]
+    copy = parent.with_tree("rotation", mut_one(parent["rotation"], rng=np.random.default_rng(1)))
+    other = b.population[1].with_tree("rotation", parent["rotation"])
+    measured = []
+    measure = Breeder._measure
+
+    def recording(self, genomes, maps):
+        measured.extend(genomes)
+        return measure(self, genomes, maps)
+
+    monkeypatch.setattr(Breeder, "_measure", recording)
+    reference = b._screen([parent], cached=True)
+    batches = iter([[copy, other]])
+    shown, report, _ = b._choose(lambda count: next(batches, []), reference, [], ranked=False)
+    assert copy not in measured and other in measured
+    assert report["screened"] == 2 and copy not in shown

@@ -505,22 +505,30 @@ class Breeder:
         room = self.size if room is None else room
         budget = s.candidates if budget is None else budget
         # everything kept: nothing to screen; else stop early once enough passed (adaptive)
-        want = max(min(s.pool, ENOUGH * room), room) if room > 0 else 0
+        want = max(min(s.pool, int(ENOUGH * room)), room) if room > 0 else 0
         pool: list[Screened] = []
         rejected: list[Screened] = []
         screened = 0
         others = _Stack(list(reference), len(reference) + budget)
+        # A candidate with the shape chromosomes of one met already has its footprints and
+        # kinds: a near-duplicate, dropped unmeasured (an offspring whose variation fell in its
+        # rotation, or whose crossover exchanged equal subtrees)
+        copies = s.screen and s.distinct > 0
+        shapes = {_shape_of(c.genome) for c in reference if c.genome is not None}
         while len(pool) < want and screened < budget:
             genomes = batch(min(max(want - len(pool), room, 9), budget - screened))
             if not genomes:
                 break
             screened += len(genomes)
+            if copies:
+                genomes = [g for g in genomes if _shape_of(g) not in shapes]
             for c in self._screen(genomes):
                 if s.screen and not self._viable(c, others):
                     rejected.append(c)
                 else:
                     pool.append(c)
                     others.add(c)
+                    shapes.add(_shape_of(c.genome))
         viable = len(pool)
         if viable < room:  # too few pass: the best of the rest, most covering first
             rejected.sort(
@@ -1256,6 +1264,11 @@ def _raster_blocks(masks: np.ndarray) -> np.ndarray:
 
 def _blocks_of(c: Screened) -> np.ndarray:
     return c.blocks if c.blocks is not None else _raster_blocks(c.raster)[0]
+
+
+def _shape_of(genome: Genome) -> tuple:
+    """The chromosomes a genome's footprints and kinds follow from (`SHAPE`)."""
+    return tuple(genome.trees[c] for c in SHAPE)
 
 
 class _Stack:
