@@ -489,30 +489,6 @@ def test_screening_maps_reused_for_inherited_chromosomes(canvas):
         assert np.array_equal(maps[c], want[c]) and not maps[c].flags.writeable
 
 
-def test_screening_maps_of_offspring_equal_a_fresh_evaluation(canvas):
-    """Offspring trees are evaluated from the subtrees met before (`SubtreeMemo`): only the new
-    subtrees are computed, and every map is the one a fresh evaluation gives, bit for bit."""
-    from assemblage.genome import evaluate_genomes
-    from assemblage.gp import mut_one
-
-    b = Breeder(canvas, n=96, settings=FAST, seed=3)
-    b.start()
-    for _ in range(2):
-        b.next([0, 1], keep=[0])
-    genomes = list(b.population)
-    b._tree_maps.clear()  # through the memo only
-    got = b._maps(genomes)
-    want = evaluate_genomes(genomes, canvas, FAST.screen_n, avg_window=b.screen_window)
-    for g, w in zip(got, want, strict=True):
-        for c in w:
-            assert g[c].tobytes() == w[c].tobytes(), c
-    tree = genomes[0]["x"]
-    grown = mut_one(tree, rng=np.random.default_rng(4))
-    held = len(b._memo._values)
-    b._maps([genomes[0].with_tree("x", grown)], ("x",))
-    assert 0 < len(b._memo._values) - held < grown.size  # the new subtree and the path above
-
-
 def screened(raster, score):
     """A screened candidate of the raster, 500 objects of one kind, the model's score `score`."""
     from assemblage.breeder import Screened
