@@ -16,9 +16,8 @@ density) so that they are not the kept one in other speckles.
 
 Screening is the Breeder's cost: all candidates of a batch are measured together (one pass over
 all their objects, one stack of rasters), the maps of chromosomes met before (offspring inherit
-most of theirs) are not evaluated again, nor the subtrees of the new ones met before (an
-offspring's tree is mostly its parents' subtrees: `SubtreeMemo`), and what only the features
-need (rotations, colours) is looked up for the candidates whose features are asked for.
+most of theirs) are not evaluated again, and what only the features need (rotations, colours)
+is looked up for the candidates whose features are asked for.
 
 Everything is driven by seeded generators and bounded by candidate counts, never by time, so the
 same seed gives the same generation on any machine. With `BreedingSettings.paper()` a Breeder is
@@ -43,7 +42,7 @@ from assemblage.errors import EvolutionError
 from assemblage.evolution import DEFAULT_SIZE, BreedingSettings, Population
 from assemblage.footprint import canvas_rectangle, footprint_raster
 from assemblage.genome import CHROMOSOMES, Genome, domain_for
-from assemblage.gp.evaluate import SubtreeMemo, evaluate
+from assemblage.gp.evaluate import evaluate
 from assemblage.library import ObjectLibrary
 from assemblage.sampling import corner_weights, lerp
 
@@ -91,9 +90,6 @@ SHAPE = ("x", "y", "size", "type")
 #: Bytes of chromosome maps at `screen_n` that `Breeder` keeps (offspring inherit most of their
 #: trees unchanged): 32 MiB, ~3600 trees at `screen_n` 48.
 TREE_MAPS_BYTES = 32 * 2**20
-#: Bytes of the values of subtrees at `screen_n` that `Breeder` keeps (`SubtreeMemo`): an
-#: offspring's tree is mostly its parents' subtrees, so only the new ones are computed.
-SUBTREE_BYTES = 32 * 2**20
 #: Largest number of library kinds the type-mix features distinguish.
 KINDS = 8
 #: Weight of the kind mix in how different two candidates look (`look_distances`): all
@@ -264,7 +260,6 @@ class Breeder:
         self._look: dict | None = None
         self._cache: dict[Genome, Screened] = {}
         self._tree_maps: OrderedDict[tuple, np.ndarray] = OrderedDict()
-        self._memo: SubtreeMemo | None = None
         self._halves: np.ndarray | None = None
         self._suggested = 0
         self.current: int | None = None
@@ -720,9 +715,7 @@ class Breeder:
         missing = list(dict.fromkeys(k for k in keys if k not in cache))
         if missing:
             domain = domain_for(self.canvas, n, avg_window=window)
-            if self._memo is None or self._memo.domain is not domain:
-                self._memo = SubtreeMemo(domain, budget=SUBTREE_BYTES)
-            arrays = evaluate([k[2] for k in missing], domain, clip=(0.0, 1.0), memo=self._memo)
+            arrays = evaluate([k[2] for k in missing], domain, clip=(0.0, 1.0))
             for k, a in zip(missing, arrays, strict=True):
                 a.flags.writeable = False
                 cache[k] = a

@@ -11,10 +11,7 @@ of grid rows: a block's buffers stay in the processor's cache, and the peak memo
 before evaluating, stays within a budget (`default_memory_budget()`, or
 `$ASSEMBLAGE_GP_MEMORY_MB`): a genome that would need more is refused with a `GenomeError`.
 Results are those of a plain walker (one NumPy call per node, non-finite values zeroed after
-each): bit for bit on the tests' corpus of random, bred and edge-value trees. A `SubtreeMemo`
-keeps subtree values on one small grid across calls (breeding screens offspring that are
-mostly their parents' subtrees): only the subtrees it does not hold are computed, with the
-same results bit for bit.
+each): bit for bit on the tests' corpus of random, bred and edge-value trees.
 """
 
 from __future__ import annotations
@@ -33,8 +30,6 @@ from assemblage.gp.tree import Tree
 
 #: What a value varies with: nothing (a constant), x alone, y alone, or both (the whole grid).
 CONSTANT, COLUMN, ROW, FULL = range(4)
-#: What each terminal varies with (the others: the whole grid).
-VECTOR_KIND = {"x": COLUMN, "y": ROW}
 
 #: Values of the feature maps on a domain that was given none (no texture or curvature).
 DEFAULT_MAP_VALUES = {"image": 0.5, "getelliptical": 0.0, "gethyperbolic": 0.0}
@@ -237,7 +232,6 @@ def evaluate(
     memory_budget: int | None = None,
     clip: tuple[float, float] | None = None,
     stats: dict | None = None,
-    memo: SubtreeMemo | None = None,
 ):
     """Evaluate one tree or many over `domain`.
 
@@ -258,9 +252,6 @@ def evaluate(
         subtrees after merging), `computed` (array operations, each over the whole grid),
         `buffers` (row-block buffers live at once), `block_rows` (rows per block) and
         `estimate` (bytes).
-    memo : a `SubtreeMemo` of `domain`: subtrees whose values it holds are not computed again
-        (the same results; no memory estimate, no `stats`: for small grids such as
-        screening's).
 
     Returns
     -------
@@ -269,11 +260,6 @@ def evaluate(
     """
     single = isinstance(trees, Tree)
     tree_list = [trees] if single else list(trees)
-    if memo is not None:
-        if memo.domain is not domain:
-            raise ValueError("the memo holds values of another domain")
-        results = memo.evaluate(tree_list, clip)
-        return results[0] if single else results
     with np.errstate(all="ignore"):
         program = Program(tree_list, domain)
         budget = default_memory_budget() if memory_budget is None else int(memory_budget)
@@ -707,220 +693,6 @@ def _merge(trees: list[Tree]) -> tuple[list, list[tuple[int, ...]], list[int]]:
     return tokens, children, roots
 
 
-class SubtreeMemo:
-    """Values of subtrees on one domain, kept across `evaluate` calls (`evaluate(..., memo=)`).
-
-    Offspring are their parents' trees with one subtree exchanged or regrown: most of an
-    offspring's subtrees were computed when its parents were. The memo hash-conses every subtree
-    it meets into one DAG that lives as long as the memo (a node's id is fixed, its children's
-    ids come first), keeps what the compiler derives for each node (folded constant, bounds,
-    the argument it always equals, the kernel, whether its non-finite values are zeroed, what
-    it varies with) and the values of the last computed array nodes (`budget` bytes, the oldest
-    dropped first; a dropped value is computed again from its arguments when needed). A call
-    computes only the nodes whose values it does not hold, one NumPy call per node over the
-    whole grid (values of x alone or y alone on one row or column, as `Program` does), so its
-    results equal `evaluate`'s without a memo bit for bit.
-
-    Parameters
-    ----------
-    domain : the grid and maps every call uses (another domain is refused).
-    budget : bytes of node values kept.
-    nodes : the DAG is cleared once it holds this many nodes (its bookkeeping stays bounded).
-    """
-
-    def __init__(self, domain: Domain, *, budget: int = 32 * 2**20, nodes: int = 200_000):
-        self.domain = domain
-        self.budget = int(budget)
-        self.max_nodes = int(nodes)
-        self.clear()
-
-    def clear(self) -> None:
-        """Forget every node and value."""
-        self._index: dict[tuple, int] = {}
-        self._roots: dict[Tree, int] = {}
-        self._kids: list[tuple[int, ...]] = []  # arguments, each the node it always equals
-        self._same: list[int] = []  # the node each one always equals (itself if none)
-        self._constant: list = []  # float32 value of a folded node, else None
-        self._bounds: list = []
-        self._kernel: list = []  # kernel of an array node, else None
-        self._checked: list[bool] = []
-        self._kind: list[int] = []
-        self._token: list = []
-        self._values: OrderedDict[int, np.ndarray] = OrderedDict()
-        self._held = 0
-        self._works: dict[int, tuple] = {}  # kind -> (shape, scratch of that shape)
-
-    def __len__(self) -> int:
-        return len(self._token)
-
-    # -- the DAG -------------------------------------------------------------------------------
-    def _root(self, tree: Tree) -> int:
-        """The node of `tree`, its subtrees added to the DAG (and compiled) where new."""
-        node = self._roots.get(tree)
-        if node is not None:
-            return node
-        index, arity = self._index, _ARITY.get
-        stack: list[int] = []
-        pop = stack.pop
-        for token in reversed(tree.tokens):
-            k = arity(token, 0) if type(token) is str else 0
-            if k == 0:
-                # constants by their bits (0.0 and -0.0 are other values)
-                key = (token, ()) if type(token) is str else (token.hex(), (), float)
-            elif k == 1:
-                key = (token, (pop(),))
-            elif k == 2:
-                first = pop()
-                key = (token, (first, pop()))
-            else:
-                key = (token, tuple(pop() for _ in range(k)))
-            node = index.get(key)
-            if node is None:
-                node = index[key] = self._compile(token, key[1])
-            stack.append(node)
-        node = pop()
-        self._roots[tree] = node
-        return node
-
-    def _compile(self, token, kids: tuple[int, ...]) -> int:
-        """Add one node (its arguments added before), derived as `Program` derives it."""
-        i = len(self._token)
-        same, constants, all_bounds = self._same, self._constant, self._bounds
-        kids = tuple([same[k] for k in kids])
-        constant = bounds = kernel = None
-        checked, kind, alias = False, FULL, i
-        f = FUNCTIONS.get(token) if type(token) is str else None
-        identity = None
-        if f is not None:
-            intervals = [all_bounds[k] for k in kids]
-            if f.identity is not None:
-                identity = f.identity(intervals)
-        if identity is not None:
-            alias = kids[identity]
-            constant, bounds, kind = constants[alias], all_bounds[alias], self._kind[alias]
-        elif f is None and type(token) is str:  # a terminal map
-            bounds, kind = (0.0, 1.0), VECTOR_KIND.get(token, FULL)
-        elif f is not None and any(constants[k] is None for k in kids):
-            bounds = f.bounds(intervals)
-            if not is_bounded_finite(bounds):
-                checked, bounds = True, (-math.inf, math.inf)
-            special = f.specialise(intervals) if f.specialise is not None else None
-            kernel = special[0] if special else f.kernel
-            kind = CONSTANT
-            for k in kids:  # one of x alone or y alone if all its varying arguments are
-                kk = self._kind[k]
-                if kk != CONSTANT and kk != kind:
-                    kind = kk if kind == CONSTANT else FULL
-        else:
-            if f is None:  # a constant
-                v = np.float32(token)
-            else:
-                v = np.float32(f.apply([constants[k] for k in kids], self.domain))
-            constant = v if np.isfinite(v) else np.float32(0.0)
-            bounds, kind = (float(constant), float(constant)), CONSTANT
-        self._token.append(token)
-        self._kids.append(kids)
-        same.append(alias)
-        constants.append(constant)
-        all_bounds.append(bounds)
-        self._kernel.append(kernel)
-        self._checked.append(checked)
-        self._kind.append(kind)
-        return i
-
-    # -- values --------------------------------------------------------------------------------
-    def evaluate(self, trees: Sequence[Tree], clip: tuple[float, float] | None = None):
-        """One fresh (n, n) float32 array per tree, as `evaluate(trees, domain, clip=clip)`."""
-        with np.errstate(all="ignore"):
-            return self._evaluate(trees, clip)
-
-    def _evaluate(self, trees: Sequence[Tree], clip) -> list[np.ndarray]:
-        if len(self._token) > self.max_nodes:
-            self.clear()
-        roots = [self._same[self._root(t)] for t in trees]
-        values = self._values
-        todo: list[int] = []
-        stack = [r for r in roots if self._kernel[r] is not None]
-        marked: set[int] = set()
-        while stack:  # the array nodes whose values are not held, and their arguments'
-            i = stack.pop()
-            if i in marked or i in values:
-                continue
-            marked.add(i)
-            todo.append(i)
-            stack.extend(k for k in self._kids[i] if self._kernel[k] is not None)
-        todo.sort()  # ids are topological: arguments first
-        held = {i: values[i] for i in dict.fromkeys(roots) if i in values}
-        if todo:
-            self._compute(todo, held)
-        for i in held:
-            if i in values:
-                values.move_to_end(i)
-        while self._held > self.budget and values:
-            _, a = values.popitem(last=False)
-            self._held -= a.nbytes
-        return [self._result(r, held, clip) for r in roots]
-
-    def _compute(self, todo: list[int], held: dict) -> None:
-        """Compute the array nodes `todo` (arguments first) into `held` and the memo."""
-        n, domain = self.domain.n, self.domain
-        constant, kernel, kids_of, kind_of = self._constant, self._kernel, self._kids, self._kind
-        checked, token, values = self._checked, self._token, self._values
-        works = self._works
-        if not works:
-            for k, shape in ((COLUMN, (1, n)), (ROW, (n, 1)), (FULL, (n, n))):
-                works[k] = (shape, Work(domain, shape))
-        terminals: dict[int, np.ndarray] = {}
-        nbytes = 0
-        for i in todo:
-            args = []
-            for k in kids_of[i]:
-                if constant[k] is not None:
-                    args.append(constant[k])
-                elif kernel[k] is not None:
-                    a = held.get(k)
-                    args.append(a if a is not None else values[k])
-                else:
-                    a = terminals.get(k)
-                    if a is None:
-                        grid = domain.terminal(token[k])
-                        kk = kind_of[k]
-                        a = grid[:1] if kk == COLUMN else grid[:, :1] if kk == ROW else grid
-                        terminals[k] = a
-                    args.append(a)
-            shape, work = works[kind_of[i]]
-            out = np.zeros(shape, dtype=np.float32)
-            kernel[i](args, out, work)
-            if checked[i]:
-                _zero_non_finite(out, work.mask)
-            out.flags.writeable = False
-            held[i] = values[i] = out
-            nbytes += out.nbytes
-        self._held += nbytes
-
-    def _result(self, r: int, held: dict, clip) -> np.ndarray:
-        """A root's value as `Program.run` gives it (clipped the same way)."""
-        n = self.domain.n
-        if self._constant[r] is not None:
-            a = np.full((n, n), self._constant[r], dtype=np.float32)
-        elif self._kernel[r] is None:  # a terminal map
-            a = np.array(self.domain.terminal(self._token[r]), dtype=np.float32, copy=True)
-        elif self._kind[r] != FULL:
-            a = np.array(np.broadcast_to(held[r], (n, n)), dtype=np.float32)
-        else:
-            a = held[r].copy()
-            if clip is not None:
-                lo, hi = self._bounds[r]
-                if lo < clip[0]:
-                    np.maximum(a, clip[0], out=a)
-                if hi > clip[1]:
-                    np.minimum(a, clip[1], out=a)
-            return a
-        if clip is not None:
-            np.clip(a, clip[0], clip[1], out=a)
-        return a
-
-
 #: Children of each function name (terminals and constants have none).
 _ARITY: dict[str, int] = {name: f.arity for name, f in FUNCTIONS.items()}
 
@@ -930,4 +702,4 @@ def _mib(nbytes: int) -> str:
     return f"{mib:.1f} MiB" if mib < 10 else f"{mib:,.0f} MiB"
 
 
-__all__ = ["Domain", "Program", "SubtreeMemo", "evaluate", "TERMINALS"]
+__all__ = ["Domain", "Program", "evaluate", "TERMINALS"]
