@@ -15,8 +15,6 @@ from assemblage.library import ObjectLibrary, load_mesh, primitive
 from assemblage.render import Camera, render_preview
 from assemblage.render import preview as preview_module
 from assemblage.render.preview import (
-    PreviewUnavailable,
-    default_renderer,
     point_instances,
     seen_from_above,
     top_faces,
@@ -31,14 +29,6 @@ GENOME = {
     "y": "+(y, *(0.01, cos(*(30, x))))",
 }
 PRIMITIVES = ("cube", "sphere", "pyramid", "cylinder", "cone", "torus")
-
-
-@pytest.fixture(scope="module")
-def renderer():
-    try:
-        return default_renderer()
-    except PreviewUnavailable as e:
-        pytest.skip(f"no OpenGL: {e}")
 
 
 @pytest.fixture(scope="module")

@@ -13,16 +13,9 @@ from assemblage.defaults import bundled_image
 from assemblage.render import Camera, preview
 from assemblage.render.preview import splat_points
 from assemblage.render.shading import Lighting
+from tests.render.scenes import DOTS as GENOME
 
 pytestmark = pytest.mark.skipif(not jit.available(), reason="numba is not installed")
-
-GENOME = {
-    "type": "image",
-    "rotation": "*(x, y)",
-    "size": "+(0.3, *(0.7, image))",
-    "x": "+(x, *(0.01, sin(*(30, y))))",
-    "y": "+(y, *(0.01, cos(*(30, x))))",
-}
 
 
 @pytest.fixture(scope="module")

@@ -11,30 +11,13 @@ from assemblage.defaults import bundled_image
 from assemblage.render import Camera, render_preview
 from assemblage.render.camera import object_bounds
 from assemblage.render.preview import (
-    PreviewUnavailable,
-    default_renderer,
     impostors,
     point_data,
     point_instances,
     splat_points,
 )
 from assemblage.render.shading import Lighting, key_light, linear_to_srgb, srgb_to_linear
-
-GENOME = {
-    "type": "image",
-    "rotation": "*(x, y)",
-    "size": "+(0.3, *(0.7, image))",
-    "x": "+(x, *(0.01, sin(*(30, y))))",
-    "y": "+(y, *(0.01, cos(*(30, x))))",
-}
-
-
-@pytest.fixture(scope="module")
-def renderer():
-    try:
-        return default_renderer()
-    except PreviewUnavailable as e:
-        pytest.skip(f"no OpenGL: {e}")
+from tests.render.scenes import DOTS as GENOME
 
 
 @pytest.fixture(scope="module")
