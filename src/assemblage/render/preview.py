@@ -622,6 +622,8 @@ def _splat_kernel(
     to `cover` and `total` as there.
     False where an object's kind is outside `kinds` or a colour index is NaN (NumPy's path
     decides there)."""
+    fw = np.float32(width)
+    fh = np.float32(height)
     tilted = np.zeros(3, np.bool_)
     for start in range(0, kind.shape[0], batch):
         end = min(start + batch, kind.shape[0])
@@ -634,131 +636,73 @@ def _splat_kernel(
                 if normal[i, c] != _F0:
                     tilted[c] = True
         bins[:] = 0
-        if not _splat_batch_sums(
-            start,
-            end,
-            position,
-            normal,
-            scale,
-            kind,
-            colour,
-            kinds,
-            tilted,
-            basis,
-            eye,
-            perspective,
-            view0,
-            view1,
-            px_unit,
-            light,
-            key,
-            ambient,
-            width,
-            height,
-            to_linear,
-            to_srgb,
-            bins,
-        ):
-            return False
+        # the batch in one loop: `_splat_batch`'s float32 operations in its order (a zero
+        # component of the camera's vectors, and a normal component that is zero for every
+        # object of the batch, skipped as there), each object's share and lit colour added
+        # to `bins` in the objects' order, as `np.bincount` adds them
+        for i in range(start, end):
+            half = _F_HALF * scale[i]
+            t0 = position[i, 0] + half * normal[i, 0] if tilted[0] else position[i, 0]
+            t1 = position[i, 1] + half * normal[i, 1] if tilted[1] else position[i, 1]
+            t2 = position[i, 2] + half * normal[i, 2] if tilted[2] else position[i, 2]
+            rel0 = t0 - eye[0]
+            rel1 = t1 - eye[1]
+            rel2 = t2 - eye[2]
+            d_right = _along(basis, 0, rel0, rel1, rel2)
+            d_up = _along(basis, 1, rel0, rel1, rel2)
+            if perspective:
+                depth = _along(basis, 2, rel0, rel1, rel2)
+                if not depth > _F0:
+                    continue
+                x = (_F_HALF + d_right / (depth * view0 * view1)) * fw
+                y = (_F_HALF - d_up / (depth * view0)) * fh
+                px = px_unit / (depth if depth > _F_TINY else _F_TINY)
+            else:
+                x = (_F_HALF + d_right / view0) * fw
+                y = (_F_HALF - d_up / view1) * fh
+                px = px_unit
+            if not (x >= _F0 and x < fw and y >= _F0 and y < fh):
+                continue
+            pixel = int(y) * width + int(x)
+            k = kind[i]
+            share = half * (_F2 * px)
+            share = share * share
+            share = share * kinds[k, 0]
+            d0 = light[0] - t0
+            d1 = light[1] - t1
+            d2 = light[2] - t2
+            first = True
+            facing = _F0
+            for c in range(3):
+                if not tilted[c]:
+                    continue
+                d = d0 if c == 0 else d1 if c == 1 else d2
+                term = normal[i, c] * d
+                if first:
+                    facing = term
+                    first = False
+                else:
+                    facing = facing + term
+            if facing < _F0:
+                facing = _F0
+            facing = facing / np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            facing = facing * kinds[k, 1]
+            facing = facing * key
+            facing = facing + ambient
+            bins[pixel, 0] += np.float64(share)
+            for c in range(3):
+                at = _lut_index(colour[i, c])
+                if at < 0:
+                    return False
+                lit = to_linear[at] * facing
+                at = _lut_index(lit)
+                if at < 0:
+                    return False
+                bins[pixel, 1 + c] += np.float64(to_srgb[at] * share)
         for j in range(bins.shape[0]):
             cover[j] += bins[j, 0]
             for c in range(3):
                 total[c, j] += bins[j, 1 + c]
-    return True
-
-
-@jit.helper
-def _splat_batch_sums(
-    start,
-    end,
-    position,
-    normal,
-    scale,
-    kind,
-    colour,
-    kinds,
-    tilted,
-    basis,
-    eye,
-    perspective,
-    view0,
-    view1,
-    px_unit,
-    light,
-    key,
-    ambient,
-    width,
-    height,
-    to_linear,
-    to_srgb,
-    bins,
-):
-    """One batch of `splat_points` in one loop: `_splat_batch`'s float32 operations in its
-    order (a zero component of the camera's vectors, and a normal component that is zero for
-    every object of the batch, skipped as there), each object's share and lit colour added to
-    `bins` in the objects' order, as `np.bincount` adds them. False where a colour index is
-    NaN."""
-    fw = np.float32(width)
-    fh = np.float32(height)
-    for i in range(start, end):
-        half = _F_HALF * scale[i]
-        t0 = position[i, 0] + half * normal[i, 0] if tilted[0] else position[i, 0]
-        t1 = position[i, 1] + half * normal[i, 1] if tilted[1] else position[i, 1]
-        t2 = position[i, 2] + half * normal[i, 2] if tilted[2] else position[i, 2]
-        rel0 = t0 - eye[0]
-        rel1 = t1 - eye[1]
-        rel2 = t2 - eye[2]
-        d_right = _along(basis, 0, rel0, rel1, rel2)
-        d_up = _along(basis, 1, rel0, rel1, rel2)
-        if perspective:
-            depth = _along(basis, 2, rel0, rel1, rel2)
-            if not depth > _F0:
-                continue
-            x = (_F_HALF + d_right / (depth * view0 * view1)) * fw
-            y = (_F_HALF - d_up / (depth * view0)) * fh
-            px = px_unit / (depth if depth > _F_TINY else _F_TINY)
-        else:
-            x = (_F_HALF + d_right / view0) * fw
-            y = (_F_HALF - d_up / view1) * fh
-            px = px_unit
-        if not (x >= _F0 and x < fw and y >= _F0 and y < fh):
-            continue
-        pixel = int(y) * width + int(x)
-        k = kind[i]
-        share = half * (_F2 * px)
-        share = share * share
-        share = share * kinds[k, 0]
-        d0 = light[0] - t0
-        d1 = light[1] - t1
-        d2 = light[2] - t2
-        first = True
-        facing = _F0
-        for c in range(3):
-            if not tilted[c]:
-                continue
-            d = d0 if c == 0 else d1 if c == 1 else d2
-            term = normal[i, c] * d
-            if first:
-                facing = term
-                first = False
-            else:
-                facing = facing + term
-        if facing < _F0:
-            facing = _F0
-        facing = facing / np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        facing = facing * kinds[k, 1]
-        facing = facing * key
-        facing = facing + ambient
-        bins[pixel, 0] += np.float64(share)
-        for c in range(3):
-            at = _lut_index(colour[i, c])
-            if at < 0:
-                return False
-            lit = to_linear[at] * facing
-            at = _lut_index(lit)
-            if at < 0:
-                return False
-            bins[pixel, 1 + c] += np.float64(to_srgb[at] * share)
     return True
 
 
