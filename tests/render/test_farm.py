@@ -14,6 +14,7 @@ import sys
 import tempfile
 import threading
 import time
+from multiprocessing import resource_tracker
 from pathlib import Path
 
 import numpy as np
@@ -537,6 +538,10 @@ def test_cancel_kills_every_povray_on_the_workers(dask_cluster, scenes, tmp_path
 
 # -- LocalCluster back end (the default once slices are asked for) ----------------------------
 def test_local_cluster_backend(assemblage_small, tmp_path):
+    # multiprocessing's resource tracker, which the cluster's start launches once per process,
+    # is this process's own helper and outlives the cluster: started first, it is not ended here
+    # (ending it made a later test's multiprocessing warn that it had died and relaunch it).
+    resource_tracker.ensure_running()
     me = psutil.Process()
     before = {p.pid for p in me.children(recursive=True)}
     try:
