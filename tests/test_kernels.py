@@ -307,3 +307,83 @@ def test_image_placement_takes_strided_columns(astronaut):
     for name in want:
         np.testing.assert_array_equal(got[name], want[name])
         assert_laid_out(name, got[name], want[name])
+
+
+class _NotAnImage:
+    """An image canvas seen through another class: `assemble` places its objects through
+    `place`, as on any canvas (the kernel `_sample_objects`, not the image's one loop)."""
+
+    def __init__(self, canvas):
+        self._canvas = canvas
+
+    def __getattr__(self, name):
+        return getattr(self._canvas, name)
+
+
+@pytest.mark.parametrize("n", [1, 2, 33])
+def test_sampled_objects_kernel_on_other_canvases_is_bit_identical(astronaut, n):
+    import importlib
+
+    assemble_module = importlib.import_module("assemblage.assemble")
+    rng = np.random.default_rng(40 + n)
+    genome = _Maps(_given_maps(rng, n))
+    canvas = _NotAnImage(astronaut)
+    calls = []
+    kernel = assemble_module._sample_objects
+
+    def counted(*args):
+        calls.append(True)
+        return kernel(*args)
+
+    lib = ObjectLibrary((primitive("cube"), primitive("sphere", colour=(0.2, 0.4, 0.6))))
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(assemble_module, "_sample_objects", counted)
+        got, want = both(lambda: assemble(genome, canvas, lib, n))
+    assert calls  # the kernel ran, for the canvas that is not an ImageCanvas
+    on_image = assemble(genome, astronaut, lib, n)
+    for array in ARRAYS:
+        np.testing.assert_array_equal(getattr(got, array), getattr(want, array))
+        np.testing.assert_array_equal(getattr(got, array), getattr(on_image, array))
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 7), (6, 1), (5, 8)])
+def test_objects_on_an_image_are_bit_identical(shape):
+    """The image's one loop (maps → placed, coloured objects) on small and one-pixel images,
+    with pixels of NaN colour (their objects take the palette's), a library with and without
+    colours, as NumPy's path places them."""
+    rng = np.random.default_rng(sum(shape))
+    rgb = rng.random((*shape, 3), dtype=np.float32)
+    rgb.reshape(-1, 3)[::3] = np.nan
+    canvas = ImageCanvas(rgb, rng.random(shape, dtype=np.float32))
+    genome = _Maps(_given_maps(rng, 24))
+    libraries = (
+        ObjectLibrary.from_names(["cube", "sphere", "torus"]),
+        ObjectLibrary((primitive("cube", colour=(1.0, 0.5, 0.0)), primitive("cylinder"))),
+    )
+    for library in libraries:
+        got, want = both(lambda library=library: assemble(genome, canvas, library, 24))
+        assert len(got) == len(want) > 0
+        for array in ARRAYS:
+            assert getattr(got, array).dtype == getattr(want, array).dtype
+            np.testing.assert_array_equal(getattr(got, array), getattr(want, array))
+            assert_laid_out(array, getattr(got, array), getattr(want, array))
+        assert got.coverage == want.coverage
+        assert not np.isnan(got.colour).any()  # NaN pixels: the palette's colour
+
+
+def test_objects_on_an_image_keep_every_point_in_order(astronaut):
+    """A grid whose every point is kept gives arrays of every point, in grid order, with the
+    image's `kernel_plane` placing them as `place` does."""
+    n = 40
+    grid = (np.arange(n, dtype=np.float32) + np.float32(0.5)) / np.float32(n)
+    x, y = np.meshgrid(grid, grid)
+    ones = np.ones((n, n), np.float32)
+    maps = {"x": x, "y": y, "size": ones, "type": ones * 0.5, "rotation": ones * 0.25}
+    with jit.forced(True):
+        a = assemble(_Maps(maps), astronaut, None, n)
+        placed = astronaut.place(x.reshape(-1), y.reshape(-1))
+    assert len(a) == n * n
+    np.testing.assert_array_equal(a.uv, np.stack([x.reshape(-1), y.reshape(-1)], axis=1))
+    np.testing.assert_array_equal(a.position, placed["position"])
+    np.testing.assert_array_equal(a.colour, placed["colour"])
+    assert (a.kind == 1).all()

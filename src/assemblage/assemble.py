@@ -14,6 +14,7 @@ import numpy as np
 from assemblage import jit
 from assemblage.blocks import carve
 from assemblage.canvas.base import CanvasInfo
+from assemblage.canvas.image import ImageCanvas, upright
 from assemblage.errors import InputError
 from assemblage.fileio import write_atomic
 from assemblage.footprint import footprint_raster, planar_coverage, top_view
@@ -233,8 +234,14 @@ def assemble(
     cell = canvas.unit / n
     k = len(library)
     fixed = library.colours()
-    sampled = _sampled_objects(maps, k, np.float32(size_max * cell))
-    if sampled is not None:  # one loop from the maps to the kept objects' kind, angle, ...
+    size = np.float32(size_max * cell)
+    on_plane = _objects_on_plane(maps, k, size, canvas, fixed)
+    sampled = None if on_plane is not None else _sampled_objects(maps, k, size)
+    if on_plane is not None:  # one loop from the maps to the objects placed and coloured
+        kind, angle, scale, uv, placed = on_plane
+        colour = placed["colour"]
+        missing = placed["missing"]
+    elif sampled is not None:  # one loop from the maps to the kept objects' kind, angle, ...
         kind, angle, scale, uv = sampled
         placed = canvas.place(uv[:, 0], uv[:, 1], valid_only=True)
         valid = placed["valid"]
@@ -293,12 +300,11 @@ def _sampled_objects(maps: dict, k: int, size):
     the grid points whose sampled size is positive, in grid order; None where the kernels are
     not wanted, or a point is NaN or a kind would fall outside the library (NumPy's path
     decides, and reports what is wrong)."""
+    flats = _flat_maps(maps)
+    if flats is None:
+        return None
     n = maps["x"].shape[0]
     count = n * n
-    names = ("x", "y", "size", "type", "rotation")
-    if not jit.wanted(count) or any(maps[name].shape != (n, n) for name in names):
-        return None
-    flats = [np.ascontiguousarray(maps[name].reshape(-1), dtype=np.float32) for name in names]
     kind, angle, scale, uv = carve(
         ((count,), np.int32),
         ((count,), np.float32),
@@ -355,6 +361,193 @@ def _sample_objects(h, w, u, v, size_map, type_map, rotation_map, k, size, kind,
         uv[kept, 1] = v[i]
         kept += 1
     return kept
+
+
+def _objects_on_plane(maps: dict, k: int, size, canvas, fixed):
+    """`assemble`'s objects on an image canvas by one kernel (`_plane_objects`), from the maps
+    to each kept object's kind, angle, scale, uv and its placement (position, normal, tangent,
+    colour: the library's where its kind has one, else the image's, and `missing`, which have
+    none): what `_sampled_objects`, `ImageCanvas.place` and `_colour_by_kind` give, in one pass
+    over the points instead of three. None where the canvas is not an image or the kernels are
+    not wanted or leave the points to NumPy's path (see `_sampled_objects`)."""
+    if not isinstance(canvas, ImageCanvas):
+        return None
+    flats = _flat_maps(maps)
+    if flats is None:
+        return None
+    n = maps["x"].shape[0]
+    count = n * n
+    plane = canvas.kernel_plane()
+    kind, angle, scale, uv, position, colour = carve(
+        ((count,), np.int32),
+        ((count,), np.float32),
+        ((count,), np.float32),
+        ((count, 2), np.float32),
+        ((count, 3), np.float32),
+        ((count, 3), np.float32),
+    )
+    kept, unfilled = _plane_objects(
+        n,
+        n,
+        *flats,
+        k,
+        size,
+        np.ascontiguousarray(fixed, dtype=np.float32).reshape(-1),
+        *plane,
+        kind,
+        angle,
+        scale,
+        uv.reshape(-1),
+        position.reshape(-1),
+        colour.reshape(-1),
+    )
+    if kept < 0:
+        return None
+    arrays = [kind, angle, scale, uv, position, colour]
+    if kept < count:  # only the kept objects' rows, in arrays of their own (memory ∝ objects)
+        arrays = [a[:kept].copy() for a in arrays]
+    kind, angle, scale, uv, position, colour = arrays
+    missing = np.isnan(colour[:, 0]) if unfilled else np.zeros(kept, bool)
+    normal, tangent = upright(kept)
+    placed = {
+        "position": position,
+        "normal": normal,
+        "tangent": tangent,
+        "colour": colour,
+        "missing": missing,
+    }
+    return kind, angle, scale, uv, placed
+
+
+_ONE, _NONE = np.uint64(1), np.uint64(0)
+_HALF = np.float32(0.5)
+
+
+@jit.kernel
+def _plane_objects(
+    h,
+    w,
+    u,
+    v,
+    size_map,
+    type_map,
+    rotation_map,
+    k,
+    size,
+    fixed,
+    pixels,
+    rows,
+    cols,
+    width,
+    height,
+    kind,
+    angle,
+    scale,
+    uv,
+    position,
+    colour,
+):
+    """`_sample_objects`, `ImageCanvas.place` (`_place_kernel`) and `_fix_colours` in one loop
+    over the grid points, their float32 operations in their order: each point's corner and
+    weights on the (H, W) maps and on the (rows, cols) image (`point_corner`), the maps' and
+    the pixels' bilinear samples (`point_lerp`), written out here with unsigned indices (numba
+    then emits no code for negative ones). `fixed` is the (K · 3,) library colours (NaN: the
+    image's), `pixels` the image's (rows · cols · 3,) RGB; `uv`, `position` and `colour` are
+    the flat (k · 2,), (k · 3,), (k · 3,) outputs. Returns (kept, how many kept objects have a
+    NaN colour); kept = −1 (nothing to trust) where `_sample_objects` returns −1."""
+    dx = _ONE if w > 1 else _NONE
+    dy = np.uint64(w) if h > 1 else _NONE
+    map_w, map_h = np.float32(w), np.float32(h)
+    map_x1, map_y1 = np.float32(w - 1), np.float32(h - 1)
+    map_x2, map_y2 = max(w - 2, 0), max(h - 2, 0)
+    px = np.uint64(3) if cols > 1 else _NONE
+    py = np.uint64(3 * cols) if rows > 1 else _NONE
+    image_w, image_h = np.float32(cols), np.float32(rows)
+    image_x1, image_y1 = np.float32(cols - 1), np.float32(rows - 1)
+    image_x2, image_y2 = max(cols - 2, 0), max(rows - 2, 0)
+    count_k = np.float32(k)
+    kept = _NONE
+    unfilled = 0
+    for i in range(u.shape[0]):
+        ui, vi = u[i], v[i]
+        fx = ui * map_w - _HALF
+        fy = vi * map_h - _HALF
+        if fx != fx or fy != fy:
+            return -1, 0
+        fx = min(max(fx, _ZERO), map_x1)
+        fy = min(max(fy, _ZERO), map_y1)
+        x0 = min(np.int32(fx), map_x2)
+        y0 = min(np.int32(fy), map_y2)
+        tx = fx - np.float32(x0)
+        ty = fy - np.float32(y0)
+        i00 = np.uint64(y0) * np.uint64(w) + np.uint64(x0)
+        i10 = i00 + dy
+        s = point_lerp(size_map[i00], size_map[i00 + dx], size_map[i10], size_map[i10 + dx], tx, ty)
+        if not s > _ZERO:  # dropped (NaN too), as `s > 0` drops it
+            continue
+        t = point_lerp(type_map[i00], type_map[i00 + dx], type_map[i10], type_map[i10 + dx], tx, ty)
+        x = t * count_k
+        if not (x > _MINUS_ONE and x < _INT32_END):  # NaN too: NumPy's cast is not defined
+            return -1, 0
+        at = min(np.int32(x), k - 1)
+        if at < 0:
+            return -1, 0
+        r = point_lerp(
+            rotation_map[i00],
+            rotation_map[i00 + dx],
+            rotation_map[i10],
+            rotation_map[i10 + dx],
+            tx,
+            ty,
+        )
+        kind[kept] = at
+        angle[kept] = _TWO_PI * r
+        scale[kept] = s * size
+        at2, at3 = kept * np.uint64(2), kept * np.uint64(3)
+        uv[at2] = ui
+        uv[at2 + _ONE] = vi
+        position[at3] = (ui - _HALF) * width
+        position[at3 + _ONE] = (_HALF - vi) * height
+        position[at3 + np.uint64(2)] = _ZERO
+        kept += _ONE
+        own = np.uint64(at) * np.uint64(3)
+        if fixed[own] == fixed[own]:  # not NaN: the library's colour
+            for ch in range(3):
+                colour[at3 + np.uint64(ch)] = fixed[own + np.uint64(ch)]
+            continue
+        fx = ui * image_w - _HALF
+        fy = vi * image_h - _HALF
+        fx = min(max(fx, _ZERO), image_x1)
+        fy = min(max(fy, _ZERO), image_y1)
+        x0 = min(np.int32(fx), image_x2)
+        y0 = min(np.int32(fy), image_y2)
+        tx = fx - np.float32(x0)
+        ty = fy - np.float32(y0)
+        j00 = (np.uint64(y0) * np.uint64(cols) + np.uint64(x0)) * np.uint64(3)
+        j10 = j00 + py
+        for ch in range(3):
+            c = np.uint64(ch)
+            colour[at3 + c] = point_lerp(
+                pixels[j00 + c],
+                pixels[j00 + px + c],
+                pixels[j10 + c],
+                pixels[j10 + px + c],
+                tx,
+                ty,
+            )
+        if colour[at3] != colour[at3]:
+            unfilled += 1
+    return np.int64(kept), unfilled
+
+
+def _flat_maps(maps: dict):
+    """The five (n, n) maps `_sample_objects` reads, flat, C-contiguous float32; None where the
+    kernels are not wanted or a map is not (n, n)."""
+    n = maps["x"].shape[0]
+    names = ("x", "y", "size", "type", "rotation")
+    if not jit.wanted(n * n) or any(maps[name].shape != (n, n) for name in names):
+        return None
+    return [np.ascontiguousarray(maps[name].reshape(-1), dtype=np.float32) for name in names]
 
 
 def _colour_by_kind(kind, fixed, colour) -> np.ndarray:

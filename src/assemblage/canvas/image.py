@@ -7,6 +7,7 @@ import os
 import re
 import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
@@ -186,14 +187,15 @@ class ImageCanvas:
         v = np.asarray(v, dtype=np.float32).reshape(-1)
         w, h = self.extent
         k = u.size
+        normal, tangent = upright(k)
         if jit.wanted(k):  # one loop writes position and colour, carved from one block
             position, colour = carve(((k, 3), np.float32), ((k, 3), np.float32))
             rgb = self.rgb.reshape(-1, 3)
             if _place_kernel(u, v, *self.rgb.shape[:2], rgb, w, h, position, colour):
                 return {
                     "position": position,
-                    "normal": _rows((0.0, 0.0, 1.0), k),
-                    "tangent": _rows((1.0, 0.0, 0.0), k),
+                    "normal": normal,
+                    "tangent": tangent,
                     "colour": colour,
                     "valid": np.ones(k, dtype=bool),
                 }
@@ -203,11 +205,21 @@ class ImageCanvas:
         position[:, 2] = 0.0
         return {
             "position": position,
-            "normal": _rows((0.0, 0.0, 1.0), k),
-            "tangent": _rows((1.0, 0.0, 0.0), k),
+            "normal": normal,
+            "tangent": tangent,
             "colour": self.colour(u, v),
             "valid": np.ones(k, dtype=bool),
         }
+
+    def kernel_plane(self) -> KernelPlane:
+        """This canvas' `place` as data for a compiled loop that places points itself (the
+        image path of `assemble`, which samples the genome's maps and places each object in one
+        loop): the pixels and the plane's size. A loop given it must compute what `place` does,
+        in its float32 operations (`_place_kernel`'s)."""
+        rows, cols = self.rgb.shape[:2]
+        w, h = self.extent
+        pixels = np.ascontiguousarray(self.rgb, dtype=np.float32).reshape(-1)
+        return KernelPlane(pixels, rows, cols, np.float32(w), np.float32(h))
 
     # -- lookups -----------------------------------------------------------------------------
     def sample(self, channels: np.ndarray, u, v) -> np.ndarray:
@@ -347,6 +359,29 @@ def _place_kernel(u, v, rows, cols, rgb, w, h, position, colour):
             a, b = rgb[i00, ch], rgb[i00 + dx, ch]
             colour[i, ch] = point_lerp(a, b, rgb[i10, ch], rgb[i10 + dx, ch], tx, ty)
     return True
+
+
+class KernelPlane(NamedTuple):
+    """An image canvas' `place` as data for compiled loops (`ImageCanvas.kernel_plane`).
+
+    pixels : (rows · cols · 3,) float32 — the RGB pixels, row by row (`ImageCanvas.rgb`).
+    rows, cols : the image's size in pixels.
+    width, height : float32 world size of the plane (`ImageCanvas.extent`): a point (u, v) lies
+        at ((u − 0.5) · width, (0.5 − v) · height, 0); its colour is the pixels' bilinear
+        sample at (u, v), as `ImageCanvas.colour` gives it.
+    """
+
+    pixels: np.ndarray
+    rows: int
+    cols: int
+    width: np.float32
+    height: np.float32
+
+
+def upright(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The normal (+z) and tangent (+x) of k objects on an image: (k, 3) float32 each, one
+    read-only row seen k times (see `_rows`)."""
+    return _rows((0.0, 0.0, 1.0), k), _rows((1.0, 0.0, 0.0), k)
 
 
 def _rows(row, k: int) -> np.ndarray:
