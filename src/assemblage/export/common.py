@@ -13,6 +13,7 @@ from assemblage import fileio, jit
 from assemblage.errors import ExportError
 from assemblage.errors import ExportSizeWarning as ExportSizeWarning  # re-exported
 from assemblage.errors import MeshTooLargeError as MeshTooLargeError  # re-exported
+from assemblage.render.shading import COLOUR_CHUNK, srgb_to_linear
 
 
 def check_assemblage(assemblage) -> None:
@@ -33,8 +34,9 @@ def check_assemblage(assemblage) -> None:
         values = getattr(a, name)
         with np.errstate(over="ignore", invalid="ignore"):
             # One pass in the arrays' own float32 (a NaN or infinity makes the sum non-finite;
-            # so may an overflow, which only costs the exact search below).
-            if np.isfinite(values.sum()):
+            # so may an overflow, which only costs the exact search below), over the distinct
+            # values of a broadcast array (an image's normals: one row for every object).
+            if np.isfinite(distinct(values).sum()):
                 continue
         bad = ~np.isfinite(values).all(axis=tuple(range(1, values.ndim)))
         if bad.any():
@@ -142,10 +144,24 @@ def _extremes_kernel(vectors, out):  # pragma: no cover - compiled
                 out[axis, 1] = v
 
 
+def distinct(values: np.ndarray) -> np.ndarray:
+    """`values` with each axis along which it repeats itself (stride 0: a broadcast array, as an
+    image assemblage's normals and tangents) cut to its first element: a view holding every
+    distinct element of `values`, so that a check of each element checks it once."""
+    values = np.asarray(values)
+    cut = tuple(
+        slice(0, 1) if stride == 0 and length > 1 else slice(None)
+        for stride, length in zip(values.strides, values.shape, strict=True)
+    )
+    return values[cut]
+
+
 def _near(vectors: np.ndarray, target, tolerance: float = 1e-6) -> bool:
     """Whether every (k, 3) row is within `tolerance` of `target` in each coordinate: from each
     column's extremes (float32 subtraction is monotonic, so the extremes' differences are the
-    largest), without a (k, 3) temporary."""
+    largest), without a (k, 3) temporary; of a broadcast row (stride 0), that row alone."""
+    if len(vectors) > 1 and vectors.strides[0] == 0:
+        vectors = vectors[:1]
     if len(vectors) and vectors.dtype == np.float32 and jit.wanted(len(vectors)):
         extremes = np.empty((3, 2), np.float32)  # finite values (`check_assemblage`)
         _extremes_kernel(vectors, extremes)
@@ -161,6 +177,62 @@ def _near(vectors: np.ndarray, target, tolerance: float = 1e-6) -> bool:
         if not (high - value < tolerance and value - low < tolerance):
             return False
     return True
+
+
+def linear_colours(rgb) -> np.ndarray:
+    """`render.shading.srgb_to_linear` of the objects' colours, bit for bit: from `jit.JIT_MIN`
+    values on, the clip, the offset and the choice of the linear part in two compiled passes
+    per chunk of `COLOUR_CHUNK` values around NumPy's power (its SIMD power rounds as it rounds;
+    the chunks are `srgb_to_linear`'s), instead of seven NumPy passes.
+
+    Returns
+    -------
+    (..., 3) float32 linear colours.
+    """
+    rgb = np.asarray(rgb, np.float32)
+    if not jit.wanted(rgb.size):
+        return srgb_to_linear(rgb)
+    flat = np.ascontiguousarray(rgb).reshape(-1)
+    out = np.empty(flat.shape, np.float32)
+    high = np.empty(min(COLOUR_CHUNK, flat.size), np.float32)
+    for start in range(0, flat.size, COLOUR_CHUNK):
+        part = flat[start : start + COLOUR_CHUNK]
+        run = high[: len(part)]
+        _srgb_high_kernel(part, run)
+        np.power(run, _GAMMA, out=run)
+        _srgb_choose_kernel(part, run, out[start : start + COLOUR_CHUNK])
+    return out.reshape(rgb.shape)
+
+
+_ZERO, _ONE = np.float32(0), np.float32(1)
+_SRGB_OFFSET, _SRGB_SCALE = np.float32(0.055), np.float32(1.055)
+_SRGB_KNEE, _SRGB_SLOPE, _GAMMA = np.float32(0.04045), np.float32(12.92), np.float32(2.4)
+
+
+@jit.helper
+def _clip01(x):  # pragma: no cover - compiled
+    """np.clip(x, 0, 1) of a float32: NaN kept, -0 made +0 (as NumPy's clip makes it)."""
+    if x != x:
+        return x
+    c = x if x > _ZERO else _ZERO
+    return c if c < _ONE else _ONE
+
+
+@jit.kernel
+def _srgb_high_kernel(x, high):  # pragma: no cover - compiled
+    """high[i] = (clip(x[i]) + 0.055) / 1.055, the power's base (float32, as NumPy's passes)."""
+    for i in range(x.shape[0]):
+        v = _clip01(x[i]) + _SRGB_OFFSET
+        v /= _SRGB_SCALE
+        high[i] = v
+
+
+@jit.kernel
+def _srgb_choose_kernel(x, high, out):  # pragma: no cover - compiled
+    """out[i] = clip(x[i]) / 12.92 where that is <= 0.04045 (the linear part), else high[i]."""
+    for i in range(x.shape[0]):
+        c = _clip01(x[i])
+        out[i] = c / _SRGB_SLOPE if c <= _SRGB_KNEE else high[i]
 
 
 def instance_order(kind: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:

@@ -50,10 +50,11 @@ from assemblage.export.common import (
     instance_order,
     instance_quaternions,
     lies_flat,
+    linear_colours,
 )
 from assemblage.export.palette import DEFAULT_SIZE
 from assemblage.export.palette import palette as choose_palette
-from assemblage.render.shading import object_mesh, srgb_to_linear
+from assemblage.render.shading import object_mesh
 
 EXTENSION = "EXT_mesh_gpu_instancing"
 FLOAT, UNSIGNED_SHORT, UNSIGNED_INT = 5126, 5123, 5125
@@ -120,7 +121,7 @@ def gltf_document(
     if palette is not None and (int(palette) != palette or palette < 0):
         raise ExportError(f"palette must be a number of colours >= 0, not {palette!r}")
     builder = _Buffer()
-    exact = srgb_to_linear(a.colour)
+    exact = linear_colours(a.colour)
     if palette:
         colours, group = choose_palette(exact, int(palette))
     else:
