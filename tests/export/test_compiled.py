@@ -282,3 +282,62 @@ def test_nearest_refuses_hints_outside_the_centres():
     for hint in ([0, 1, 2, 3], [0, -1, 0, 0], [0, 1]):
         with pytest.raises(ValueError, match="hints"):
             _nearest_compiled(centres, points, np.array(hint))
+
+
+def test_palette_of_every_gamut_cell_is_the_same_compiled():
+    """Colours spread over the whole RGB cube (its corners and edges: the gamut's extreme cells)
+    and crowded in one cell: the cells numbered as first used, put in key order, are NumPy's."""
+    grid = np.linspace(0, 1, 33, dtype=np.float32)
+    cube = np.stack(np.meshgrid(grid, grid, grid, indexing="ij"), axis=-1).reshape(-1, 3)
+    rng = np.random.default_rng(11)
+    same_palette(cube[rng.permutation(len(cube))], 256)
+    same_palette(cube[::-1].copy(), 64)
+    crowded = np.float32(0.5) + rng.uniform(0, 1e-4, (5000, 3)).astype(np.float32)
+    same_palette(crowded, 8)
+
+
+def test_palette_beyond_the_cells_range_falls_back_to_numpy(monkeypatch):
+    """A cell outside the range the compiled path numbers (none for clipped colours: here the
+    range is narrowed) sends the colours to the NumPy path, the same palette."""
+    from assemblage.export import palette as module
+
+    monkeypatch.setattr(module, "_CELL_LOW", np.array([10, -89, -110], np.int64))
+    calls = []
+    numpy_path = module._palette_numpy
+    monkeypatch.setattr(module, "_palette_numpy", lambda *a: calls.append(1) or numpy_path(*a))
+    same_palette(colour_sets()["varied"], 16)
+    assert calls  # the compiled call went to the NumPy path
+
+
+@pytest.mark.parametrize(
+    "shape", [(0, 3), (1, 3), (3,), (2001, 3), (common.COLOUR_CHUNK // 3 + 5, 3)]
+)
+def test_linear_colours_are_srgb_to_linear(shape):
+    from assemblage.render.shading import srgb_to_linear
+
+    rng = np.random.default_rng(12)
+    knee = np.float32(0.04045)
+    edges = np.float32(
+        [-0.0, 0.0, np.nan, -np.nan, -1, 2, np.inf, -np.inf, 5e-45, 1.0, 0.04045, 1e-3]
+        + [np.nextafter(knee, 0), knee, np.nextafter(knee, 1), np.nextafter(1, 0)]
+    )
+    values = rng.uniform(-0.2, 1.2, shape).astype(np.float32)
+    values.reshape(-1)[: len(edges)] = edges[: values.size]
+    for rgb in (values, np.repeat(values, 2, axis=-1)[..., ::2]):  # contiguous and a view
+        (compiled, plain), expected = both(common.linear_colours, rgb), srgb_to_linear(rgb)
+        assert compiled.dtype == plain.dtype == np.float32 and compiled.shape == rgb.shape
+        assert compiled.tobytes() == plain.tobytes() == expected.tobytes()
+
+
+def test_broadcast_rows_are_checked_once():
+    """An image assemblage's normals and tangents are one row broadcast to every object: the
+    checks read that row; a non-finite one is still refused, with the count of objects."""
+    row = np.broadcast_to(np.float32([0, 0, 1]), (100_000, 3))
+    assert common.distinct(row).shape == (1, 3)
+    assert common.distinct(np.zeros((4, 3), np.float32)).shape == (4, 3)
+    assert both(common._near, row, (0, 0, 1)) == (True, True)
+    assert both(common._near, row, (1, 0, 0)) == (False, False)
+    a = flat_assemblage(10)
+    a.normal = np.broadcast_to(np.float32([0, np.nan, 1]), (10, 3))
+    with pytest.raises(common.ExportError, match="10 of 10 objects have a non-finite normal"):
+        common.check_assemblage(a)

@@ -24,6 +24,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from assemblage import jit
+from assemblage.blocks import carve
 
 #: Palette size of the exports unless told otherwise.
 DEFAULT_SIZE = 256
@@ -285,11 +286,14 @@ def _median_cut(
     return label
 
 
-# -- compiled path (numba, `assemblage.jit`): the same palette in six passes over the colours ------
+# -- compiled path (numba, `assemblage.jit`): the same palette in two passes over the colours ------
 # Each pass does what the NumPy path does to one colour, with the same float32 (and float64 sum)
 # operations in the same order, so the palette and the labels are bit for bit the same; cube
-# roots stay NumPy's (its SIMD cbrt rounds as it rounds). The fine cells are counted in a table
-# of their range (at most ~4M cells of 1 ΔE for colours in [0, 1]) whatever its sparsity.
+# roots stay NumPy's (its SIMD cbrt rounds as it rounds). The first pass takes each colour to
+# CIELAB and its fine cell, numbered in a table of all the cells the gamut can use (~4M of 1 ΔE)
+# in the order the colours first use them, and sums each cell's colours as it goes; the cells
+# are put in key order after it (on the cells, not the colours). The second labels the colours
+# and sums each palette colour's members.
 
 #: Rows of `_RGB_TO_XYZ` over the white point, in float32 (as `_lab_planes` multiplies).
 _XYZ_ROWS = (_RGB_TO_XYZ / _WHITE[:, None]).astype(np.float32)
@@ -299,8 +303,6 @@ _OFFSET = np.float32(4 / 29)
 _L_SCALE, _L_OFFSET = np.float32(116), np.float32(16)
 _A_SCALE, _B_SCALE = np.float32(500), np.float32(200)
 _ZERO, _ONE = np.float32(0), np.float32(1)
-#: The largest cell table (cells of the colours' range) the compiled path counts in.
-_TABLE_MAX = 1 << 24
 #: Colours whose XYZ and cube roots the compiled path computes at a time.
 LAB_CHUNK = 1 << 13
 
@@ -328,11 +330,28 @@ def _xyz_kernel(rgb, rows, xyz):  # pragma: no cover - compiled
     return nan
 
 
+#: The cells (floor of L, a, b over `BIN`) that CIELAB colours of clipped linear RGB can fall
+#: into: from `_CELL_LOW` on, `_CELL_SPAN` of them along each axis (the gamut spans cells
+#: (0, -87, -108) to (100, 98, 94); two cells of margin each side).
+_CELL_LOW = np.array([-2, -89, -110], np.int64)
+_CELL_SPAN = np.array([105, 190, 207], np.int64)
+
+
 @jit.kernel
-def _lab_kernel(xyz, roots, count, width, lab, start, floors):  # pragma: no cover - compiled
-    """CIELAB of `count` colours (`_lab_planes`: the cube root or the linear part) into
-    lab[:, start:start + count], and the extremes of their cell coordinates floor(lab / width)
-    folded into floors (3, 2)."""
+def _lab_cells_kernel(
+    xyz, roots, count, width, lo, span, rows, pool, start, cell, sums, state
+):  # pragma: no cover - compiled
+    """CIELAB of `count` colours (`_lab_planes`: the cube root or the linear part) and the cell
+    of each: cell[start + i], the cells numbered in the order the colours first use them; the
+    float64 sums of their L, a, b in colour order (what `np.bincount(inverse, weights)` adds)
+    and how many colours each cell has, side by side in sums[c] (one cache line a colour). A
+    cell (c0, c1, c2) of the range lo, span is found in two steps: rows[c0 · span1 + c1] is the
+    block of `pool` that holds the numbers of the row's span2 cells (-1: none yet), given out as
+    the colours reach the row. state: [cells numbered, blocks given out]; returns False where a
+    cell lies outside the range."""
+    used = state[0]
+    blocks = state[1]
+    width2 = span[2]
     for i in range(count):
         f0, f1, f2 = roots[0, i], roots[1, i], roots[2, i]
         v = xyz[0, i]
@@ -353,54 +372,54 @@ def _lab_kernel(xyz, roots, count, width, lab, start, floors):  # pragma: no cov
         green_red *= _A_SCALE
         blue_yellow = f1 - f2
         blue_yellow *= _B_SCALE
-        t = start + i
-        lab[0, t] = lightness
-        lab[1, t] = green_red
-        lab[2, t] = blue_yellow
-        for j in range(3):
-            cell = np.floor(lab[j, t] / width)
-            if cell < floors[j, 0]:
-                floors[j, 0] = cell
-            if cell > floors[j, 1]:
-                floors[j, 1] = cell
-
-
-@jit.kernel
-def _mark_kernel(lab, width, lo, span, key, table):  # pragma: no cover - compiled
-    """Each colour's cell key in the range's table (as `_cell_planes` numbers cells), and a 1 in
-    the table for each cell used."""
-    for i in range(lab.shape[1]):
-        c0 = np.int64(np.floor(lab[0, i] / width)) - lo[0]
-        c1 = np.int64(np.floor(lab[1, i] / width)) - lo[1]
-        c2 = np.int64(np.floor(lab[2, i] / width)) - lo[2]
-        k = (c0 * span[1] + c1) * span[2] + c2
-        key[i] = k
-        table[k] = 1
-
-
-@jit.kernel
-def _rank_kernel(table):  # pragma: no cover - compiled
-    """The table's used cells numbered 0, 1, … in key order (the rank of each); returns how many."""
-    used = 0
-    for t in range(table.shape[0]):
-        if table[t]:
-            table[t] = used
+        c0 = np.int64(np.floor(lightness / width)) - lo[0]
+        c1 = np.int64(np.floor(green_red / width)) - lo[1]
+        c2 = np.int64(np.floor(blue_yellow / width)) - lo[2]
+        if not (0 <= c0 < span[0] and 0 <= c1 < span[1] and 0 <= c2 < width2):
+            state[0] = used
+            state[1] = blocks
+            return False
+        row = c0 * span[1] + c1
+        block = rows[row]
+        if block < 0:
+            block = blocks
+            blocks += 1
+            rows[row] = block
+            for t in range(block * width2, (block + 1) * width2):
+                pool[t] = -1
+        at = block * width2 + c2
+        c = pool[at]
+        if c < 0:
+            c = used
             used += 1
-    return used
+            pool[at] = c
+            sums[c, 0] = 0.0
+            sums[c, 1] = 0.0
+            sums[c, 2] = 0.0
+            sums[c, 3] = 0.0
+        cell[start + i] = c
+        sums[c, 3] += 1.0  # exact to 2^53
+        sums[c, 0] += np.float64(lightness)
+        sums[c, 1] += np.float64(green_red)
+        sums[c, 2] += np.float64(blue_yellow)
+    state[0] = used
+    state[1] = blocks
+    return True
 
 
 @jit.kernel
-def _cell_sums_kernel(key, table, lab, inverse, counts, sums):  # pragma: no cover - compiled
-    """Each colour's cell (`inverse`, which may be `key` itself), how many colours each cell has,
-    and the float64 sums of their L, a, b in colour order (what `np.bincount(inverse, weights)`
-    adds)."""
-    for i in range(key.shape[0]):
-        c = table[key[i]]
-        inverse[i] = c
-        counts[c] += 1
-        sums[c, 0] += np.float64(lab[0, i])
-        sums[c, 1] += np.float64(lab[1, i])
-        sums[c, 2] += np.float64(lab[2, i])
+def _rank_kernel(rows, pool, width2, rank):  # pragma: no cover - compiled
+    """rank[c] = the place of cell c (`_lab_cells_kernel`'s numbering) among the cells used in
+    (L, a, b) order: `_cell_planes`' numbering."""
+    used = 0
+    for row in range(rows.shape[0]):
+        block = rows[row]
+        if block >= 0:
+            for t in range(block * width2, (block + 1) * width2):
+                c = pool[t]
+                if c >= 0:
+                    rank[c] = used
+                    used += 1
 
 
 @jit.kernel
@@ -421,9 +440,17 @@ def _members_kernel(rgb, inverse, cell_label, label, members, sums):  # pragma: 
 def _palette_compiled(rgb: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
     """`palette` of (k, 3) contiguous float32 colours (k >= 1) with the kernels above."""
     k = len(rgb)
-    lab = np.empty((3, k), np.float32)
-    floors = np.array([[np.inf, -np.inf]] * 3)
     width = np.float32(BIN)
+    lines = int(_CELL_SPAN[0] * _CELL_SPAN[1])
+    capacity = min(k, lines * int(_CELL_SPAN[2]))  # cells: one per colour at most
+    # One block, written only as far as the cells reach (untouched pages cost nothing).
+    pool, cell, sums = carve(
+        ((lines * int(_CELL_SPAN[2]),), np.int32),
+        ((k,), np.int32),
+        ((capacity, 4), np.float64),  # L, a, b sums and the count of each cell
+    )
+    rows = np.full(lines, -1, np.int32)
+    state = np.zeros(2, np.int64)
     # XYZ and its cube roots a chunk at a time, in buffers that stay in the cache; the roots are
     # NumPy's over a whole contiguous buffer, as over the whole columns (its SIMD cbrt is per
     # element).
@@ -434,22 +461,32 @@ def _palette_compiled(rgb: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarra
         if _xyz_kernel(chunk, _XYZ_ROWS, xyz):
             return _palette_numpy(rgb, size)  # NaN: what the NumPy path makes of it
         np.cbrt(xyz, out=roots)
-        _lab_kernel(xyz, roots, len(chunk), width, lab, start, floors)
+        if not _lab_cells_kernel(
+            xyz,
+            roots,
+            len(chunk),
+            width,
+            _CELL_LOW,
+            _CELL_SPAN,
+            rows,
+            pool,
+            start,
+            cell,
+            sums,
+            state,
+        ):
+            return _palette_numpy(rgb, size)  # beyond the gamut's cells (not for [0, 1])
     del xyz, roots
-    lo = floors[:, 0].astype(np.int64)
-    span = (floors[:, 1] - floors[:, 0]).astype(np.int64) + 1
-    cells = int(span[0]) * int(span[1]) * int(span[2])
-    if cells > _TABLE_MAX:  # not for colours in [0, 1]
-        return _palette_numpy(rgb, size)
-    key = np.empty(k, np.int32)
-    table = np.zeros(cells, np.int32)
-    _mark_kernel(lab, width, lo, span, key, table)
-    used = _rank_kernel(table)
-    inverse = key  # each colour's cell written over its key (read first)
-    counts = np.zeros(used, np.int64)
-    sums = np.zeros((used, 3), np.float64)
-    _cell_sums_kernel(key, table, lab, inverse, counts, sums)
-    del key, table, lab
+    used = int(state[0])
+    rank = np.empty(used, np.intp)
+    _rank_kernel(rows, pool, _CELL_SPAN[2], rank)
+    del rows, pool
+    # The cells in key order (`_cell_planes`' numbering): their counts and sums moved there.
+    order = np.empty(used, np.intp)
+    order[rank] = np.arange(used)
+    sums = np.take(sums, order, axis=0)
+    counts = sums[:, 3].astype(np.int64)
+    sums = sums[:, :3]
     if used <= size:
         cell_label = np.arange(used)
     else:
@@ -461,7 +498,8 @@ def _palette_compiled(rgb: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarra
     label = np.empty(k, np.int32)
     members = np.zeros(p, np.int64)
     sums = np.zeros((p, 3), np.float64)
-    _members_kernel(rgb, inverse, cell_label, label, members, sums)
+    # each colour's label by its cell's number in the order of first use
+    _members_kernel(rgb, cell, np.take(cell_label, rank), label, members, sums)
     return (sums / members[:, None]).astype(np.float32), label
 
 
