@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from assemblage import jit
+from assemblage.blocks import carve
 from assemblage.export.common import (
     ExportError,
     atomic_path,
@@ -466,8 +467,9 @@ class _Buffer:
 
     def pack(self) -> np.ndarray:
         """The whole buffer as one array (the chunks copied in, the reserved runs not yet
-        written), which becomes the only chunk."""
-        blob = np.empty(self.offset, np.uint8)
+        written), which becomes the only chunk: fresh memory from a huge-page-aligned block
+        (`blocks.carve`), faulted in 2 MB at a time rather than partly 4 KB at a time."""
+        (blob,) = carve(((self.offset,), np.uint8))
         for start, chunk in zip(self.offsets, self.chunks, strict=True):
             if chunk is not None:
                 blob[start : start + len(chunk)] = np.frombuffer(chunk, np.uint8)
