@@ -26,10 +26,11 @@ assemblage lies in the plane z = 0 facing +z, which a Y-up viewer shows upright,
 default camera. The file is written directly (no glTF library). From `jit.JIT_MIN` instances on,
 a compiled pass (`_fill_kernel`) writes every instance's attributes straight into its node's runs
 of one preallocated buffer (a counting sort by node, in instance order as the stable sort of the
-NumPy path), a chunk of instances at a time (their half-turns computed per chunk), and the buffer
-is written in one piece; below that, or without numba, NumPy sorts records of the attributes and
-the buffer is written array by array. Both give the same bytes. A large file replaced is removed
-in the background (`common.atomic_path`).
+NumPy path), a chunk of instances at a time (their half-turns computed per chunk), into one
+huge-page-aligned block (`blocks.carve`), and the buffer is written in one piece; the colours'
+linear values are `common.linear_colours` (compiled, bit for bit `srgb_to_linear`). Below that,
+or without numba, NumPy sorts records of the attributes and the buffer is written array by
+array. Both give the same bytes.
 """
 
 from __future__ import annotations
