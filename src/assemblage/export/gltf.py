@@ -26,10 +26,11 @@ assemblage lies in the plane z = 0 facing +z, which a Y-up viewer shows upright,
 default camera. The file is written directly (no glTF library). From `jit.JIT_MIN` instances on,
 a compiled pass (`_fill_kernel`) writes every instance's attributes straight into its node's runs
 of one preallocated buffer (a counting sort by node, in instance order as the stable sort of the
-NumPy path), a chunk of instances at a time (their half-turns computed per chunk), and the buffer
-is written in one piece; below that, or without numba, NumPy sorts records of the attributes and
-the buffer is written array by array. Both give the same bytes. A large file replaced is removed
-in the background (`common.atomic_path`).
+NumPy path), a chunk of instances at a time (their half-turns computed per chunk), into one
+huge-page-aligned block (`blocks.carve`), and the buffer is written in one piece; the colours'
+linear values are `common.linear_colours` (compiled, bit for bit `srgb_to_linear`). Below that,
+or without numba, NumPy sorts records of the attributes and the buffer is written array by
+array. Both give the same bytes.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from assemblage import jit
+from assemblage.blocks import carve
 from assemblage.export.common import (
     ExportError,
     atomic_path,
@@ -50,10 +52,11 @@ from assemblage.export.common import (
     instance_order,
     instance_quaternions,
     lies_flat,
+    linear_colours,
 )
 from assemblage.export.palette import DEFAULT_SIZE
 from assemblage.export.palette import palette as choose_palette
-from assemblage.render.shading import object_mesh, srgb_to_linear
+from assemblage.render.shading import object_mesh
 
 EXTENSION = "EXT_mesh_gpu_instancing"
 FLOAT, UNSIGNED_SHORT, UNSIGNED_INT = 5126, 5123, 5125
@@ -120,7 +123,7 @@ def gltf_document(
     if palette is not None and (int(palette) != palette or palette < 0):
         raise ExportError(f"palette must be a number of colours >= 0, not {palette!r}")
     builder = _Buffer()
-    exact = srgb_to_linear(a.colour)
+    exact = linear_colours(a.colour)
     if palette:
         colours, group = choose_palette(exact, int(palette))
     else:
@@ -465,8 +468,9 @@ class _Buffer:
 
     def pack(self) -> np.ndarray:
         """The whole buffer as one array (the chunks copied in, the reserved runs not yet
-        written), which becomes the only chunk."""
-        blob = np.empty(self.offset, np.uint8)
+        written), which becomes the only chunk: fresh memory from a huge-page-aligned block
+        (`blocks.carve`), faulted in 2 MB at a time rather than partly 4 KB at a time."""
+        (blob,) = carve(((self.offset,), np.uint8))
         for start, chunk in zip(self.offsets, self.chunks, strict=True):
             if chunk is not None:
                 blob[start : start + len(chunk)] = np.frombuffer(chunk, np.uint8)
