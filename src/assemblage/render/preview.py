@@ -62,17 +62,36 @@ FALLBACK_TIMEOUT = 120.0
 NO_GL_ENV = "ASSEMBLAGE_NO_GL"
 #: sRGB colour of a source model without colours of its own.
 MODEL_GREY = (0.8, 0.8, 0.8)
+#: Largest number of corners (3 per triangle drawn) of a library object whose instances are drawn
+#: in one plain draw call, each vertex fetching its instance's transform and colour from a
+#: texture (`_VERTEX`'s FETCHED): llvmpipe runs its vertex pipeline once per instance of an
+#: instanced draw (an allocation and a pass for a few vertices each), which cost a preview of
+#: 30k small objects about as much as the triangles' own setup and rasterisation. The vertex
+#: shader does the same arithmetic on the same numbers: the same picture, bit for bit. Objects
+#: with more corners (full meshes) stay instanced; 0 instances every object.
+FETCH_CORNERS = 96
+#: Instances per row of the instance texture (four RGBA float texels each).
+FETCH_ROW = 1024
 _FLOATS_PER_INSTANCE = 15  # three rows of the 3×4 transform, then linear RGB
+_STRIDE = 16  # floats per instance as uploaded: a 16th pads it to four texels
 _FRAMEBUFFERS = 4  # sizes whose framebuffers are kept
 
 _VERTEX = """
 uniform mat4 u_view_proj;
+#ifdef FETCHED
+uniform sampler2D u_instances;
+uniform int u_corners;
+uniform int u_first;
+uniform vec3 u_corner_pos[FETCH_CORNERS];
+uniform vec3 u_corner_normal[FETCH_CORNERS];
+#else
 in vec3 in_pos;
 in vec3 in_normal;
 in vec4 i_r0;
 in vec4 i_r1;
 in vec4 i_r2;
 in vec3 i_colour;
+#endif
 uniform vec3 u_light;
 uniform float u_key;
 uniform float u_ambient;
@@ -81,6 +100,20 @@ out vec3 v_front;
 out vec3 v_back;
 #endif
 void main() {
+#ifdef FETCHED
+    // Vertex `gl_VertexID` is corner `corner` of instance `u_first + k`: its transform rows
+    // and colour are four texels of a row of `u_instances`, its corner a uniform.
+    int k = gl_VertexID / u_corners;
+    int corner = gl_VertexID - k * u_corners;
+    int at = u_first + k;
+    ivec2 texel = ivec2((at % FETCH_ROW) * 4, at / FETCH_ROW);
+    vec4 i_r0 = texelFetch(u_instances, texel, 0);
+    vec4 i_r1 = texelFetch(u_instances, texel + ivec2(1, 0), 0);
+    vec4 i_r2 = texelFetch(u_instances, texel + ivec2(2, 0), 0);
+    vec3 i_colour = texelFetch(u_instances, texel + ivec2(3, 0), 0).rgb;
+    vec3 in_pos = u_corner_pos[corner];
+    vec3 in_normal = u_corner_normal[corner];
+#endif
     vec4 p = vec4(in_pos, 1.0);
     vec3 world = vec3(dot(i_r0, p), dot(i_r1, p), dot(i_r2, p));
     vec3 n = normalize(vec3(
@@ -176,6 +209,8 @@ def _native_gl():
             for name in ("glFinish", "glUseProgram", "glBindVertexArray"):
                 getattr(lib, name).restype = None
             lib.glDrawElementsInstanced.restype = None
+            lib.glDrawArrays.restype = None
+            lib.glDrawArrays.argtypes = [ctypes.c_uint, ctypes.c_int, ctypes.c_int]
             lib.glDrawElementsInstanced.argtypes = [
                 ctypes.c_uint,
                 ctypes.c_int,
@@ -270,6 +305,12 @@ def instance_data(
 
     keep : (m,) int, only these objects (in this order before sorting by kind); default all.
     """
+    rows, counts, medians = _instance_rows(assemblage, keep)
+    return rows[:, :_FLOATS_PER_INSTANCE], counts, medians
+
+
+def _instance_rows(assemblage, keep: np.ndarray | None = None):
+    """`instance_data` with rows of `_STRIDE` floats (the 16th zero), as they are uploaded."""
     a = assemblage
     kinds = len(a.library)
     kind = a.kind if keep is None else a.kind[keep]
@@ -277,10 +318,10 @@ def instance_data(
     order = np.argsort(kind.astype(small) if small else kind, kind="stable")  # radix: linear
     if keep is not None:
         order = keep[order]
-    data = np.zeros((len(order), _FLOATS_PER_INSTANCE), np.float32)
+    data = np.zeros((len(order), _STRIDE), np.float32)
     data[:, :12] = _matrices(a, order)
     # Colours are sRGB (as POV-Ray's `srgb` and the exports'); light them in linear space.
-    data[:, 12:] = srgb_to_linear(a.colour[order])
+    data[:, 12:15] = srgb_to_linear(a.colour[order])
     counts = np.bincount(kind, minlength=kinds)
     scale = a.scale[order]
     ends = np.cumsum(counts)
@@ -796,7 +837,11 @@ class PreviewRenderer:
         self.ctx = None
         self._programs: dict[bool | str, object] = {}  # two_sided (or "points") -> program
         self._framebuffers: dict[tuple[int, int, int], tuple] = {}
-        self._meshes: dict[tuple, tuple[weakref.ref, object, object, int]] = {}
+        # (id, proxy, budget, top) -> (object, vertex buffer, index buffer, index count, its
+        # corners' positions and normals as `_VERTEX`'s FETCHED uniforms, or None)
+        self._meshes: dict[tuple, tuple[weakref.ref, object, object, int, tuple | None]] = {}
+        self._fetch: tuple[int, int] = (0, 0)  # corners and texture rows the context fetches
+        self._empty_vaos: dict = {}  # fetched program -> a vertex array without attributes
         self._model: tuple | None = None  # (the model object, its vertex buffer, vertex count)
         self.renders = 0
         self.contexts_created = 0
@@ -825,12 +870,12 @@ class PreviewRenderer:
         if len(assemblage):  # in the caller's thread
             points = _points(assemblage, camera, (width, height)) if lod else None
             if points is None or not points.any():
-                instances = (*instance_data(assemblage), None)
+                instances = (*_instance_rows(assemblage), None)
             elif points.all() and model is None:  # all below a pixel and no model: no triangles
                 return splat_points(assemblage, camera, (width, height), background, lighting)
             else:
                 instances = (
-                    *instance_data(assemblage, np.flatnonzero(~points)),
+                    *_instance_rows(assemblage, np.flatnonzero(~points)),
                     point_data(assemblage, points),
                 )
         source = None
@@ -883,6 +928,18 @@ class PreviewRenderer:
             self._programs[two_sided] = ctx.program(
                 vertex_shader=head + _VERTEX, fragment_shader=head + _FRAGMENT
             )
+            if FETCH_CORNERS > 0:
+                fetched = (
+                    f"{head}#define FETCHED\n#define FETCH_CORNERS {FETCH_CORNERS}\n"
+                    f"#define FETCH_ROW {FETCH_ROW}\n"
+                )
+                prog = ctx.program(
+                    vertex_shader=fetched + _VERTEX, fragment_shader=head + _FRAGMENT
+                )
+                prog["u_instances"].value = 0  # texture unit 0
+                self._programs["fetched", two_sided] = prog
+        if FETCH_CORNERS > 0:
+            self._fetch = (FETCH_CORNERS, int(ctx.info["GL_MAX_TEXTURE_SIZE"]))
         head = "#version 330\n#define TWO_SIDED\n"
         self._programs["model"] = ctx.program(
             vertex_shader=head + _MODEL_VERTEX, fragment_shader=head + _FRAGMENT
@@ -901,9 +958,12 @@ class PreviewRenderer:
         for fbos in self._framebuffers.values():
             for obj in fbos[2:]:
                 obj.release()
-        for _, vbo, ibo, _ in self._meshes.values():
+        for _, vbo, ibo, *_ in self._meshes.values():
             vbo.release()
             ibo.release()
+        for vao in self._empty_vaos.values():
+            vao.release()
+        self._empty_vaos.clear()
         if self._model is not None:
             self._model[1].release()
             self._model = None
@@ -964,10 +1024,11 @@ class PreviewRenderer:
         return draw, read
 
     def _mesh(self, obj, proxy: bool, budget: int, top: bool = False):
-        """(vertex buffer, index buffer, index count) of a library object, cached while it lives;
-        `top`: only its faces that point up (`top_faces`)."""
+        """(vertex buffer, index buffer, index count, corners) of a library object, cached while
+        it lives (corners: the uniforms of its instances drawn fetched, None where it has more
+        than the context's `FETCH_CORNERS`); `top`: only its faces that point up (`top_faces`)."""
         for key in [k for k, (ref, *_) in self._meshes.items() if ref() is None]:
-            _, vbo, ibo, _ = self._meshes.pop(key)
+            _, vbo, ibo, *_ = self._meshes.pop(key)
             vbo.release()
             ibo.release()
         key = (id(obj), proxy, budget if proxy else 0, top)
@@ -986,8 +1047,13 @@ class PreviewRenderer:
             if not len(index):
                 index = np.zeros((1, 3), np.int32)  # one degenerate triangle: nothing drawn
         vbo, ibo = self.ctx.buffer(data.tobytes()), self.ctx.buffer(index.tobytes())
-        self._meshes[key] = (weakref.ref(obj), vbo, ibo, index.size)
-        return vbo, ibo, index.size
+        corners = None
+        if index.size <= self._fetch[0]:  # padded to the uniform arrays' length
+            table = np.zeros((2, self._fetch[0], 3), np.float32)
+            table[:, : index.size] = data[index.reshape(-1)].reshape(-1, 2, 3).transpose(1, 0, 2)
+            corners = (table[0].tobytes(), table[1].tobytes())
+        self._meshes[key] = (weakref.ref(obj), vbo, ibo, index.size, corners)
+        return vbo, ibo, index.size, corners
 
     def _render(
         self,
@@ -1038,59 +1104,45 @@ class PreviewRenderer:
             )
             scale_px = pixels_per_unit(camera, height)
             above = seen_from_above(a, camera)
-            if data is None or not len(data):  # nothing drawn as triangles: a dummy buffer
-                data, counts = np.zeros((1, _FLOATS_PER_INSTANCE), np.float32), np.zeros(0, int)
-            instances = ctx.buffer(data)
-            stride = 4 * _FLOATS_PER_INSTANCE
-            start = 0
-            try:
-                for kind, count in enumerate(counts.tolist()):
-                    if not count:
-                        continue
+            if data is None or not len(data):  # nothing drawn as triangles
+                data, counts = np.zeros((0, _STRIDE), np.float32), np.zeros(0, int)
+            # every kind's mesh first: whether its instances are drawn fetched or instanced
+            draws, start = [], 0
+            for kind, count in enumerate(counts.tolist()):
+                if count:
                     obj = a.library[kind]
                     budget = proxy_budget(count, float(medians[kind]) * scale_px)
                     # Primitives are closed and wound outward: skip their back faces (seen from
                     # above, leave them out). User meshes may be open: draw both sides, each lit
                     # from its own side.
                     closed = obj.primitive is not None
-                    vbo, ibo, n_indices = self._mesh(obj, proxy, budget, closed and above)
-                    prog = self._programs[not closed]
-                    vao = ctx.vertex_array(
-                        prog,
-                        [(vbo, "3f 3f", "in_pos", "in_normal")],
-                        index_buffer=ibo,
-                        index_element_size=4,
-                    )
-                    for row, name in enumerate(("i_r0", "i_r1", "i_r2")):
-                        vao.bind(
-                            prog[name].location,
-                            "f",
-                            instances,
-                            "4f",
-                            offset=start * stride + 16 * row,
-                            stride=stride,
-                            divisor=1,
-                        )
-                    vao.bind(
-                        prog["i_colour"].location,
-                        "f",
-                        instances,
-                        "3f",
-                        offset=start * stride + 48,
-                        stride=stride,
-                        divisor=1,
-                    )
+                    mesh = self._mesh(obj, proxy, budget, closed and above)
+                    draws.append((start, count, closed, mesh))
+                start += count
+            fits = self._fetch_fits(len(data))
+            fetched = [fits and m[3] is not None and m[2] <= FETCH_CORNERS for *_, m in draws]
+            texture = self._instance_texture(data) if any(fetched) else None
+            instances = ctx.buffer(data) if not all(fetched) else None
+            try:
+                for (start, count, closed, mesh), fetch in zip(draws, fetched, strict=True):
+                    vbo, ibo, n_indices, corners = mesh
                     if closed:
                         ctx.enable(moderngl.CULL_FACE)
                     else:
                         ctx.disable(moderngl.CULL_FACE)
-                    self._draw_instances(vao, prog, n_indices, count)
-                    vao.release()
-                    start += count
+                    if fetch:
+                        texture.use(0)
+                        self._draw_fetched(not closed, corners, n_indices, start, count)
+                    else:
+                        self._draw_instanced(
+                            not closed, instances, vbo, ibo, n_indices, start, count
+                        )
                 if points is not None:
                     self._draw_points(points)
             finally:
-                instances.release()
+                for obj in (instances, texture):
+                    if obj is not None:
+                        obj.release()
                 ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         self._finish()  # the rasteriser's work, without the GIL
         if samples:
@@ -1099,6 +1151,67 @@ class PreviewRenderer:
         pixels = read.read(components=3, alignment=1)
         self.renders += 1
         return np.frombuffer(pixels, np.uint8).reshape(height, width, 3)[::-1].copy()
+
+    def _fetch_fits(self, instances: int) -> bool:
+        """Whether `instances` fit in an instance texture of this context (`_instance_texture`)."""
+        return 0 < -(-instances // FETCH_ROW) <= self._fetch[1]
+
+    def _instance_texture(self, data: np.ndarray):
+        """The instance rows (k, 16) as a float texture, FETCH_ROW instances of four texels a row
+        (the last row as long as it is needed), for `_VERTEX`'s FETCHED."""
+        count = len(data)
+        full, rest = divmod(count, FETCH_ROW)
+        width = 4 * min(count, FETCH_ROW)
+        texture = self.ctx.texture((width, full + (rest > 0)), 4, dtype="f4")
+        if full:
+            texture.write(data[: full * FETCH_ROW], viewport=(0, 0, width, full))
+        if rest:
+            texture.write(data[full * FETCH_ROW :], viewport=(0, full, 4 * rest, 1))
+        return texture
+
+    def _draw_fetched(self, two_sided: bool, corners, n_corners: int, start: int, count: int):
+        """Draw instances `start` … `start + count` of the bound instance texture, `n_corners`
+        corners each (`corners`: their positions and normals), in one plain draw call."""
+        import moderngl
+
+        prog = self._programs["fetched", two_sided]
+        prog["u_corners"].value = n_corners
+        prog["u_first"].value = start
+        prog["u_corner_pos"].write(corners[0])
+        prog["u_corner_normal"].write(corners[1])
+        vao = self._empty_vaos.get(two_sided)
+        if vao is None:
+            vao = self._empty_vaos[two_sided] = self.ctx.vertex_array(prog, [])
+        gl = _native_gl() if self._native_ok else None
+        if gl is None:
+            vao.render(moderngl.TRIANGLES, vertices=n_corners * count)
+            return
+        gl.glUseProgram(prog.glo)
+        gl.glBindVertexArray(vao.glo)
+        gl.glDrawArrays(_GL_TRIANGLES, 0, n_corners * count)
+
+    def _draw_instanced(self, two_sided, instances, vbo, ibo, n_indices, start, count) -> None:
+        """Draw instances `start` … `start + count` of the instance buffer, each the indexed
+        mesh (`vbo`, `ibo`), in one instanced draw call."""
+        prog = self._programs[two_sided]
+        vao = self.ctx.vertex_array(
+            prog, [(vbo, "3f 3f", "in_pos", "in_normal")], index_buffer=ibo, index_element_size=4
+        )
+        stride = 4 * _STRIDE
+        for row, name in enumerate(("i_r0", "i_r1", "i_r2", "i_colour")):
+            vao.bind(
+                prog[name].location,
+                "f",
+                instances,
+                "3f" if name == "i_colour" else "4f",
+                offset=start * stride + 16 * row,
+                stride=stride,
+                divisor=1,
+            )
+        try:
+            self._draw_instances(vao, prog, n_indices, count)
+        finally:
+            vao.release()
 
     def _draw_instances(self, vao, prog, n_indices: int, count: int) -> None:
         """`vao.render(TRIANGLES, n_indices, instances=count)` (indexed, 32-bit), through
