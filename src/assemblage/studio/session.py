@@ -16,8 +16,10 @@ import itertools
 import json
 import math
 import secrets
+import struct
 import tempfile
 import threading
+import zlib
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import asdict, dataclass, replace
@@ -1794,11 +1796,35 @@ def _png_bytes(image: np.ndarray, *, fast: bool = False, level: int | None = Non
     """PNG bytes of an (H, W, 3) uint8 image; `fast` (previews, made while a person waits)
     compresses at zlib level 1, about five times faster for files a third larger; `level`
     sets the zlib level (0: stored, what a large view is written as: 1280×960 at level 1
-    took 0.4–0.7 s of the lightbox's wait, stored 0.1–0.2 s)."""
-    buffer = io.BytesIO()
+    took 0.4–0.7 s of the lightbox's wait, stored 0.1–0.2 s). Levels 0 and 1 are written here
+    without row filters (`_plain_png`), higher ones by Pillow (which picks a filter per row)."""
     level = (1 if fast else 6) if level is None else int(level)
+    image = np.asarray(image)
+    if level <= 1 and image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3:
+        return _plain_png(image, level)
+    buffer = io.BytesIO()
     Image.fromarray(image).save(buffer, format="PNG", compress_level=level)
     return buffer.getvalue()
+
+
+def _plain_png(image: np.ndarray, level: int) -> bytes:
+    """An 8-bit RGB PNG of `image` (H, W, 3) uint8, every row unfiltered, deflated at zlib
+    `level`: a 320×240 preview in ~3 ms where Pillow's encoder took ~11 ms (its per-row filter
+    search; the files are as large for the studio's previews) — nine a generation."""
+    height, width = image.shape[:2]
+    rows = np.zeros((height, 1 + 3 * width), np.uint8)  # each row: filter type 0, its pixels
+    rows[:, 1:] = image.reshape(height, -1)
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (
+            struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+        )
+
+    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)  # 8-bit RGB, no interlace
+    idat = zlib.compress(rows.data, level)
+    return (
+        b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
+    )
 
 
 def _jpeg_bytes(image: np.ndarray, quality: int = DRAFT_QUALITY) -> bytes:
