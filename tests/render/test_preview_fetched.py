@@ -95,3 +95,19 @@ def test_instance_data_keeps_its_rows(canvas):
     assert data.shape == (len(a), 15) and counts.sum() == len(a)
     assert rows.shape == (len(a), 16) and not rows[:, 15].any()
     np.testing.assert_array_equal(rows[:, :15], data)
+
+
+def test_lies_flat_reads_a_shared_row_once(canvas):
+    """An image canvas' normal and tangent are one row broadcast to every object: `lies_flat`
+    decides from that row, as from a copy of every row."""
+    import dataclasses
+
+    a = assemble(Genome.from_texts(DOTS), canvas, None, 24)
+    assert a.normal.strides[0] == 0 and preview_module.lies_flat(a)
+    copied = dataclasses.replace(a, normal=a.normal.copy(), tangent=a.tangent.copy())
+    assert preview_module.lies_flat(copied)
+    tilted = a.normal.copy()
+    tilted[-1] = (0.0, 0.6, 0.8)
+    assert not preview_module.lies_flat(dataclasses.replace(a, normal=tilted))
+    shared = np.broadcast_to(np.float32([0, 0.6, 0.8]), a.normal.shape)
+    assert not preview_module.lies_flat(dataclasses.replace(a, normal=shared))

@@ -339,9 +339,18 @@ def lies_flat(a) -> bool:
     transform is then a turn about +z, scaled, and moved (`_matrices` builds it so)."""
     return bool(
         len(a)
-        and np.abs(a.normal - np.float32([0, 0, 1])).max() < 1e-6
-        and np.abs(a.tangent - np.float32([1, 0, 0])).max() < 1e-6
+        and _all_near(a.normal, np.float32([0, 0, 1]))
+        and _all_near(a.tangent, np.float32([1, 0, 0]))
     )
+
+
+def _all_near(rows: np.ndarray, row: np.ndarray) -> bool:
+    """Whether every row of `rows` (k, 3) is within 1e-6 of `row`: its first row alone where all
+    are that one broadcast (stride 0: an image canvas' shared normal and tangent)."""
+    rows = np.asarray(rows)
+    if rows.ndim == 2 and rows.strides[0] == 0:
+        rows = rows[:1]
+    return bool(np.abs(rows - row).max() < 1e-6)
 
 
 def seen_from_above(a, camera: Camera) -> bool:
