@@ -1260,21 +1260,11 @@ class PreviewRenderer:
         vao.release()
 
 
-# -- the module-level renderers ---------------------------------------------------------------
-#: OpenGL contexts the process' shared previews may draw in at once, each a renderer with its own
-#: worker thread: the studio's preview workers ask for previews side by side, and one context
-#: drew them one at a time (its thread sets up every triangle while the rasteriser's threads wait
-#: for the scene, then waits for them). Previews asked for one at a time use the first.
-SHARED_CONTEXTS = 2
-
+# -- the module-level renderer ----------------------------------------------------------------
 _default: PreviewRenderer | None = None
 _default_error: PreviewUnavailable | None = None
 _default_lock = threading.Lock()
 _default_pid = os.getpid()
-_shared: list[PreviewRenderer] = []  # the first is `_default`
-_busy: set[int] = set()  # indices into `_shared` drawing now
-_shared_state = {"growing": False, "limit": SHARED_CONTEXTS}
-_shared_ready = threading.Condition(threading.Lock())
 
 
 def default_renderer() -> PreviewRenderer:
@@ -1287,10 +1277,6 @@ def default_renderer() -> PreviewRenderer:
     with _default_lock:
         if _default_pid != os.getpid():
             _default, _default_error, _default_pid = None, None, os.getpid()
-            with _shared_ready:
-                _shared.clear()
-                _busy.clear()
-                _shared_state.update(growing=False, limit=SHARED_CONTEXTS)
         if _default_error is not None:
             raise _default_error
         if _default is None:
@@ -1302,86 +1288,7 @@ def default_renderer() -> PreviewRenderer:
                 _default_error = e
                 raise
             _default = renderer
-            with _shared_ready:
-                _shared[:] = [renderer]
-                _busy.clear()
         return _default
-
-
-def shared_renderers(count: int | None = None) -> int:
-    """Make the shared renderers now, up to `count` (default `SHARED_CONTEXTS`), so that the first
-    previews asked for side by side do not wait for a context; how many there are. Raises
-    PreviewUnavailable where not even the first can be made."""
-    default_renderer()
-    want = min(SHARED_CONTEXTS if count is None else int(count), SHARED_CONTEXTS)
-    while True:
-        with _shared_ready:
-            if len(_shared) >= min(want, _shared_state["limit"]) or _shared_state["growing"]:
-                return len(_shared)
-            _shared_state["growing"] = True
-        _grow()
-
-
-def _grow() -> int | None:
-    """Make one more shared renderer (its index), or None where its context cannot be made (then
-    no more are tried); the caller has set `growing`."""
-    renderer = PreviewRenderer(lambda: _context_factory())
-    try:
-        renderer.ensure_context()
-    except Exception:  # noqa: BLE001 - the first context draws on alone
-        renderer.close()
-        renderer = None
-    with _shared_ready:
-        _shared_state["growing"] = False
-        index = None
-        if renderer is None:  # no more are tried
-            _shared_state["limit"] = len(_shared)
-        elif _shared:  # (else reset meanwhile: closed below)
-            _shared.append(renderer)
-            index = len(_shared) - 1
-        _shared_ready.notify_all()
-    if renderer is not None and index is None:
-        renderer.close()
-    return index
-
-
-class _Lease:
-    """One of the shared renderers, not used by another thread until the block ends: the first
-    idle one, else a new one while fewer than `SHARED_CONTEXTS` are made, else the first to be
-    done."""
-
-    def __enter__(self) -> PreviewRenderer:
-        first = default_renderer()
-        while True:
-            with _shared_ready:
-                if not _shared:  # reset meanwhile: the one just made
-                    self.index = None
-                    return first
-                idle = [i for i in range(len(_shared)) if i not in _busy]
-                if idle:
-                    self.index = idle[0]
-                    _busy.add(self.index)
-                    return _shared[self.index]
-                grow = not _shared_state["growing"] and len(_shared) < min(
-                    SHARED_CONTEXTS, _shared_state["limit"]
-                )
-                if not grow:
-                    _shared_ready.wait()
-                    continue
-                _shared_state["growing"] = True
-            index = _grow()
-            if index is not None:
-                with _shared_ready:
-                    if index < len(_shared) and index not in _busy:
-                        _busy.add(index)
-                        self.index = index
-                        return _shared[index]
-
-    def __exit__(self, *exc) -> None:
-        if self.index is not None:
-            with _shared_ready:
-                _busy.discard(self.index)
-                _shared_ready.notify_all()
 
 
 def _context_factory():
@@ -1389,17 +1296,11 @@ def _context_factory():
 
 
 def reset_default_renderer() -> None:
-    """Close the shared renderers and forget a remembered failure (tests; after installing EGL)."""
+    """Close the shared renderer and forget a remembered failure (tests; after installing EGL)."""
     global _default, _default_error
     with _default_lock:
-        with _shared_ready:
-            renderers = list(_shared) or ([_default] if _default is not None else [])
-            _shared.clear()
-            _busy.clear()
-            _shared_state.update(growing=False, limit=SHARED_CONTEXTS)
-            _shared_ready.notify_all()
-        for renderer in renderers:
-            renderer.close()
+        if _default is not None:
+            _default.close()
         _default, _default_error = None, None
 
 
@@ -1436,8 +1337,7 @@ def render_preview(
     if fallback not in ("povray", "footprint", "raise"):
         raise ValueError(f"fallback must be 'povray', 'footprint' or 'raise', not {fallback!r}")
     try:
-        lease = _Lease()
-        renderer = lease.__enter__()
+        renderer = default_renderer()
     except PreviewUnavailable as e:
         if fallback == "raise":
             raise
@@ -1453,20 +1353,17 @@ def render_preview(
             f"preview: {e}; rendering a POV-Ray draft instead", PreviewFallbackWarning, stacklevel=2
         )
         return _povray_draft(assemblage, size, camera, background, lighting, model)
-    try:
-        return renderer.render(
-            assemblage,
-            size,
-            camera=camera,
-            background=background,
-            msaa=msaa,
-            proxy=proxy,
-            lighting=lighting,
-            model=model,
-            lod=lod,
-        )
-    finally:
-        lease.__exit__(None, None, None)
+    return renderer.render(
+        assemblage,
+        size,
+        camera=camera,
+        background=background,
+        msaa=msaa,
+        proxy=proxy,
+        lighting=lighting,
+        model=model,
+        lod=lod,
+    )
 
 
 def _povray_draft(assemblage, size, camera, background, lighting, model=None) -> np.ndarray:

@@ -70,9 +70,9 @@ AUTO_SLICES = 8
 MAX_POOL = 512
 #: Generations of picks after which "suggest" ranks the pool by the learnt taste.
 SUGGEST_AFTER = 2
-#: Worker threads that make a session's previews: one assembles while another's image is drawn,
-#: or both draw, each in an OpenGL context of its own (`preview.SHARED_CONTEXTS`); few enough
-#: that the page's own thread stays responsive while nine previews are made.
+#: Worker threads that make a session's previews: one assembles while another's image is drawn
+#: (the drawing itself is served one at a time by the preview renderer's OpenGL thread); few
+#: enough that the page's own thread stays responsive while nine previews are made.
 PREVIEW_WORKERS = 2
 #: Assemblages a session keeps in memory (the newest): at most this many, of at most this many
 #: objects in all (~66 bytes each: 64 assemblages of a million objects were 4 GB).
@@ -699,10 +699,10 @@ class StudioSession:
         try:
             self.canvas()
             self.library()
-            from assemblage.render.preview import shared_renderers, warm_splat
+            from assemblage.render.preview import default_renderer, warm_splat
 
-            try:  # the contexts the preview workers draw in side by side
-                shared_renderers(PREVIEW_WORKERS)
+            try:
+                default_renderer()
             except AssemblageError:  # no OpenGL: previews fall back to POV-Ray drafts
                 pass
             if self.settings.n**2 >= jit.JIT_LOAD_MIN:  # previews of objects below a pixel
