@@ -5,6 +5,8 @@ infinite points, the borders of the square, −0.0, non-contiguous views), in ev
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -78,12 +80,17 @@ def _check_lookup(c, u, v):
 @pytest.mark.parametrize("name", ["plane_holes.obj", "hand_closed.obj", "spot_triangulated.obj"])
 def test_the_compiled_lookup_lands_where_numpy_lands(name, mode):
     c = MeshCanvas.open(MESHES / name, placement=mode)
-    u, v = _edges(np.random.default_rng(1))
-    _check_lookup(c, u, v)
-    _check_lookup(c, u[::3], v[::3])  # non-contiguous views
-    _check_lookup(c, u[:1], v[:1])  # one point
-    _check_lookup(c, u[:0], v[:0])  # none
-    _check_lookup(c, np.r_[u, np.nan, 0.5], np.r_[v, 0.5, np.nan])
+    for dtype in (np.float64, np.float32):  # (the surface kernel reads float32 as it comes)
+        u, v = _edges(np.random.default_rng(1), dtype=dtype)
+        _check_lookup(c, u, v)
+        _check_lookup(c, u[::3], v[::3])  # non-contiguous views
+        _check_lookup(c, u[:1], v[:1])  # one point
+        _check_lookup(c, u[:0], v[:0])  # none
+        nan = np.array([np.nan, 0.5], dtype=dtype)
+        _check_lookup(c, np.r_[u, nan], np.r_[v, nan[::-1]])
+    grid = np.arange(12).reshape(3, 4) / 11  # two-dimensional and integer-valued queries
+    _check_lookup(c, grid, grid.T.reshape(3, 4))
+    _check_lookup(c, np.arange(2), np.zeros(2, np.int64))
 
 
 def test_the_compiled_locator_takes_the_same_triangle_where_they_overlap_or_touch():
@@ -177,24 +184,79 @@ def test_large_queries_take_the_kernels_and_small_ones_stay_in_numpy(monkeypatch
     assert locate.TriangleLocator is not None
 
 
+class _Objects(SimpleNamespace):
+    """An assemblage's objects as coverage reads them: library, kind, scale, angle."""
+
+    def __len__(self) -> int:
+        return len(self.kind)
+
+
 @pytest.mark.parametrize(
     ("count", "size"), [(0, 0.01), (1, 2.0), (7, 0.3), (3000, 0.002), (3000, 0.03)]
 )
-def test_the_compiled_coverage_mask_is_the_rasterised_one(count, size):
-    from assemblage.canvas.mesh import UNIT_SQUARE, _footprint_mask
-    from assemblage.footprint import rasterise
+@pytest.mark.parametrize("scale_type", [np.float32, np.float64])
+def test_the_compiled_coverage_mask_is_the_rasterised_one(count, size, scale_type):
+    """`_coverage_mask` (footprints from kinds, scales and face stretches, one loop) marks the
+    cells `rasterise` marks for `surface_coverage`'s half sizes, faces outside (−1) included."""
+    from assemblage.canvas.mesh import UNIT_SQUARE, _coverage_mask
+    from assemblage.footprint import footprints, rasterise
 
+    library = ObjectLibrary.default()
     rng = np.random.default_rng(count)
-    xy = rng.uniform(-0.1, 1.1, (count, 2))  # some beyond the square, cut to the raster
-    half = rng.uniform(0, size, (count, 2))
-    round_ = rng.random(count) < 0.5
+    where = rng.uniform(-0.1, 1.1, (count, 2))  # some beyond the square, cut to the raster
+    face = rng.integers(-1, 40, count)
+    stretch = rng.uniform(0.2, 3.0, 40)
+    kind = rng.integers(0, len(library), count).astype(np.int32)
+    scale = rng.uniform(0, size, count).astype(scale_type)
     angle = rng.uniform(-7, 7, count).astype(np.float32)
     if count > 3:
-        xy[:4] = [[0.0, 0.0], [1.0, 1.0], [0.5, np.nan], [-0.0, 0.5]]
-    views = [(xy, half, round_, angle), (xy[::2], half[::2], round_[::2], angle[::2])]
-    for args in views:
+        where[:4] = [[0.0, 0.0], [1.0, 1.0], [0.5, np.nan], [-0.0, 0.5]]
+    for at in (slice(None), slice(None, None, 2)):  # and non-contiguous views
+        a = _Objects(library=library, kind=kind[at], scale=scale[at], angle=angle[at])
+        half, round_ = footprints(a)
+        st = np.where(face[at] >= 0, stretch[np.maximum(face[at], 0)], 0.0)
+        scaled = half * st[:, None]  # float32 · float64: the products `surface_coverage` takes
         with np.errstate(all="ignore"):
-            want, _ = rasterise(*args, UNIT_SQUARE, 96)
-            _same(_footprint_mask(*args, 96), want)
+            want, _ = rasterise(where[at], scaled, round_, a.angle, UNIT_SQUARE, 96)
+            _same(_coverage_mask(where[at], face[at], stretch, a, 96), want)
     if count > 100:
         assert 0 < want.sum() < want.size
+    bad = _Objects(library=library, kind=kind + len(library), scale=scale, angle=angle)
+    if count:  # a kind outside the library: left to the NumPy path
+        assert _coverage_mask(where, face, stretch, bad, 96) is None
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("name", ["spot_triangulated.obj", "plane_holes.obj"])
+def test_the_compiled_curvature_maps_are_numpys(name, mode):
+    c = MeshCanvas.open(MESHES / name, placement=mode)
+    for n in (1, 37, 130):
+        got, want = _both(
+            lambda n=n: (
+                c._maps.clear()
+                or [c.feature_maps(n)[m].copy() for m in ("getElliptical", "getHyperbolic")]
+            )
+        )
+        for mine, theirs in zip(got, want, strict=True):
+            _same(mine, theirs)
+        assert want[0].any() or want[1].any()
+
+
+def test_the_vertex_map_kernel_sums_and_clips_as_numpy():
+    from assemblage.canvas.mesh import _vertex_map_kernel
+
+    rng = np.random.default_rng(8)
+    k, vertices = 20000, 50
+    faces = rng.integers(0, vertices, (30, 3))
+    values = rng.normal(0.5, 0.6, vertices)
+    values[:3] = [np.nan, -0.0, 1.0]
+    face = rng.integers(0, 30, k)
+    bary = rng.dirichlet([1, 1, 1], k) * rng.choice([1.0, -1.0, 0.0], (k, 1))
+    inside = rng.random(k) < 0.9
+    for at in (slice(None), slice(None, None, 3), slice(0, 1), slice(0, 0)):
+        with np.errstate(all="ignore"):
+            summed = np.einsum("kc,kc->k", bary[at], values[faces[face[at]]])
+            want = np.where(inside[at], np.clip(summed, 0.0, 1.0), 0.0).astype(np.float32)
+        got = np.empty(len(want), np.float32)
+        _vertex_map_kernel(inside[at], face[at], bary[at], faces, values, got)
+        _same(got, want)

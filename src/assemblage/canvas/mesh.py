@@ -29,7 +29,7 @@ from assemblage.canvas.locate import TriangleLocator
 from assemblage.canvas.meshio import SUFFIXES, content_hash, read_mesh, topology
 from assemblage.canvas.uvlayout import METHODS, parametrise, signed_areas
 from assemblage.errors import InputError, PreparationCancelled
-from assemblage.footprint import cell_units, footprints, raster_grid, rasterise
+from assemblage.footprint import footprints, raster_grid, rasterise
 from assemblage.sampling import bilinear
 
 #: Version of the prepared arrays; bump it when their meaning, or what makes them, changes (old
@@ -355,22 +355,27 @@ class MeshCanvas:
     def lookup(self, u, v) -> tuple[np.ndarray, np.ndarray]:
         """Face (k,) int64 and barycentrics (k, 3) where canvas points land under this canvas'
         placement (face -1: dropped, which only "uv" placement does, outside the layout)."""
+        if self.placement == "surface":  # (a large query is read as it comes, not copied)
+            u, v = np.asarray(u).ravel(), np.asarray(v).ravel()
+            return _placement.locate_surface(self._tables, self.layout, u, v, self._surface())
         u = np.asarray(u, dtype=np.float64).ravel()
         v = np.asarray(v, dtype=np.float64).ravel()
         if self.placement == "uv":
             return self.locate(u, v)
-        if self.placement == "surface":
-            d = getattr(self, "_surface_queries", None)
-            if d is None:
-                # the search structures of the table, once per prepared mesh (not per n)
-                d = self._surface_queries = _shared(
-                    self._tables,
-                    "surface queries",
-                    lambda: _placement.surface_queries(self._tables, self.layout),
-                )
-            return _placement.locate_surface(self._tables, self.layout, u, v, d)
         d = self._ray_queries()
         return _placement.locate_rays(self.placement, self._tables, self._planes, u, v, d)
+
+    def _surface(self) -> dict:
+        """`placement.surface_queries` of this canvas ("surface" placement): the search
+        structures of its table, derived on first use (once per prepared mesh, `_shared`)."""
+        d = getattr(self, "_surface_queries", None)
+        if d is None:
+            d = self._surface_queries = _shared(
+                self._tables,
+                "surface queries",
+                lambda: _placement.surface_queries(self._tables, self.layout),
+            )
+        return d
 
     def _ray_queries(self) -> dict:
         """`placement.ray_queries` of this canvas (ray placements), derived on first use (once
@@ -643,6 +648,10 @@ class MeshCanvas:
             def vertex_map(name: str):
                 def make() -> np.ndarray:
                     inside, f, bary = landing()
+                    if jit.wanted(len(f)):
+                        out = np.empty(len(f), np.float32)
+                        _vertex_map_kernel(inside, f, bary, self.faces, self._p[name], out)
+                        return made(out.reshape(n, n))
                     values = self._p[name][self.faces[f]].astype(np.float64)
                     out = np.einsum("kc,kc->k", bary, values)
                     clipped = np.where(inside, np.clip(out, 0.0, 1.0), 0.0)
@@ -1023,6 +1032,26 @@ def _place_kernel(
                 colour[k, d] = np.float32(0.0 + b0 * c0 + b1 * c1 + b2 * c2)
 
 
+@jit.kernel
+def _vertex_map_kernel(inside, face, bary, faces, values, out):
+    """A per-vertex map (`feature_maps`' curvature maps) at landed points, a point at a time:
+    the barycentric sum of its face's corner values in float64 (as einsum "kc,kc->k" adds
+    them: 0 + v0 + v1 + v2), clipped to [0, 1] as np.clip clips (NaN stays, −0.0 becomes 0),
+    0 where the point is not inside; into out (k,) float32."""
+    for k in range(face.shape[0]):
+        if not inside[k]:
+            out[k] = np.float32(0.0)
+            continue
+        f = face[k]
+        x = 0.0 + bary[k, 0] * np.float64(values[faces[f, 0]])
+        x += bary[k, 1] * np.float64(values[faces[f, 1]])
+        x += bary[k, 2] * np.float64(values[faces[f, 2]])
+        if not np.isnan(x):
+            x = x if x > 0.0 else 0.0
+            x = x if x < 1.0 else 1.0
+        out[k] = np.float32(x)
+
+
 def _any_perpendicular(normal: np.ndarray) -> np.ndarray:
     """A unit vector ⟂ each unit normal: (k, 3)."""
     helper = np.where((np.abs(normal[:, 0]) < 0.9)[:, None], [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
@@ -1092,54 +1121,102 @@ def surface_coverage(
     if where is None:  # not from the last `place`: the same sum on the layout's corners
         where = np.einsum("kc,kcd->kd", bary, _rows(canvas.layout, at))
     # sqrt(uv area / world area) of each face, a table of the canvas (world > 0 on every face)
-    stretch = np.take(canvas._face_tables()["stretch"], at)
+    stretch = canvas._face_tables()["stretch"]
+    if jit.wanted(len(where)):
+        mask = _coverage_mask(where, obj_face, stretch, a, resolution)
+        if mask is not None:
+            return float((mask.reshape(-1) * weight).sum() / total)
+    stretch = np.take(stretch, at)
     if not (obj_face >= 0).all():
         stretch[obj_face < 0] = 0.0
     half, round_ = footprints(a)
     scaled = np.empty((len(half), 2))
     for axis in range(2):  # half · stretch, a column at a time (the same products)
         np.multiply(half[:, axis], stretch, out=scaled[:, axis])
-    if jit.wanted(len(where)):
-        mask = _footprint_mask(where, scaled, round_, a.angle, resolution)
-    else:
-        mask, _ = rasterise(where, scaled, round_, a.angle, UNIT_SQUARE, resolution)
+    mask, _ = rasterise(where, scaled, round_, a.angle, UNIT_SQUARE, resolution)
     return float((mask.reshape(-1) * weight).sum() / total)
 
 
 #: The rectangle coverage rasterises: the unit square of the layout.
 UNIT_SQUARE = ((0.0, 0.0), (1.0, 1.0))
 HALF32, MARGIN32, ONE32, TWO32 = np.float32(0.5), np.float32(1e-3), np.float32(1), np.float32(2)
+#: Whether NumPy computes a float32 array minus a float64 scalar in float64 (NumPy 2), as
+#: `footprint.cell_units` then measures the centres, or in float32 (NumPy 1's value-based
+#: casting).
+WIDE_CENTRES = np.subtract(np.ones(1, np.float32), np.float64(0.5)).dtype == np.float64
 
 
-def _footprint_mask(xy, half, round_, angle, resolution: int) -> np.ndarray:
-    """`footprint.rasterise(xy, half, round_, angle, UNIT_SQUARE, resolution)`'s mask by a
-    compiled loop over the footprints (`_mask_kernel`): each footprint's raster-cell centre,
-    half sizes, cosine and sine are taken by NumPy as `rasterise` takes them (its promotions
-    are NumPy's), the rest — the box, its cells and their test — in the same float32
-    operations, so the same cells."""
+def _coverage_mask(where, face, stretch, a, resolution: int) -> np.ndarray | None:
+    """`surface_coverage`'s raster mask of the footprints by one compiled loop over the
+    objects (`_coverage_kernel`): each footprint's half sizes (`footprints`: its kind's
+    footprint times its scale, float32) times the stretch of its face (0 where it has none),
+    its centre at its layout point `where` (k, 2), measured in raster cells as
+    `footprint.cell_units` measures them, and its cells marked as `footprint.rasterise` marks
+    them over `UNIT_SQUARE` — the same operations, so the same cells; the cosines and sines are
+    NumPy's. None where a kind is not in the library (the NumPy path then says so)."""
     x0, y1, cell, rows, cols = raster_grid(UNIT_SQUARE, resolution)
-    xy = np.asarray(xy, dtype=np.float32)
-    angle = np.asarray(angle, dtype=np.float32)
-    px, py, hx, hy, cos, sin = cell_units(xy, half, angle, x0, y1, cell)
+    prints = np.array([o.footprint for o in a.library], dtype=np.float32).reshape(-1, 3)
+    angle = np.asarray(a.angle, dtype=np.float32)
     mask = np.zeros((rows + 2) * (cols + 2), dtype=bool)
-    _mask_kernel(px, py, hx, hy, cos, sin, np.asarray(round_, dtype=bool), rows, cols, mask)
+    done = _coverage_kernel(
+        where,
+        face,
+        np.asarray(stretch, np.float64),
+        np.asarray(a.kind),
+        np.asarray(a.scale),
+        prints,
+        np.cos(angle),  # NumPy's float32 cos and sin (a kernel's own would round otherwise)
+        np.sin(angle),
+        WIDE_CENTRES,
+        float(x0),
+        float(y1),
+        float(cell),
+        rows,
+        cols,
+        mask,
+    )
+    if not done:
+        return None
     return np.ascontiguousarray(mask.reshape(rows + 2, cols + 2)[1:-1, 1:-1])
 
 
 @jit.kernel
-def _mask_kernel(px, py, hx, hy, cos, sin, round_, rows, cols, mask):
-    """`footprint._draw_part` / `_mark` without colours, a footprint at a time, float32 as
-    there: the turned box's half extents (a hair wider), its first column and row and their
-    counts cut to the raster, and each of its cells tested from the offset to the centre's own
-    cell; marks the bordered raster `mask` ((rows + 2)·(cols + 2),)."""
+def _coverage_kernel(
+    where, face, stretch, kind, scale, prints, cos, sin, wide, x0, y1, cell, rows, cols, mask
+):
+    """`footprint._draw_part` / `_mark` without colours, a footprint at a time, from the
+    object's layout point, face, kind and scale, float32 as there: the centre and half sizes
+    in raster cells (`cell_units` of `footprints` times the face's stretch), the turned box's
+    half extents (a hair wider), its first column and row and their counts cut to the raster,
+    and each of its cells tested from the offset to the centre's own cell; marks the bordered
+    raster `mask` ((rows + 2)·(cols + 2),). False (at once) where a kind is not in `prints`."""
+    x0_32, y1_32, cell32 = np.float32(x0), np.float32(y1), np.float32(cell)
     width = cols + 2
     fcols = np.float32(cols)
     frows = np.float32(rows)
-    for k in range(px.shape[0]):
-        gx, gy, c, s = px[k], py[k], cos[k], sin[k]
+    for k in range(where.shape[0]):
+        which = kind[k]
+        if not 0 <= which < prints.shape[0]:
+            return False
+        f = face[k]
+        st = stretch[f] if f >= 0 else 0.0
+        # `footprints`' float32 half sizes (the product in the scale's type, as np.multiply
+        # into float32 takes it), times the stretch in float64, then divided as `cell_units`
+        # divides them: in float32
+        hxk = np.float32(np.float64(np.float32(prints[which, 0] * scale[k])) * st) / cell32
+        hyk = np.float32(np.float64(np.float32(prints[which, 1] * scale[k])) * st) / cell32
+        cx = np.float32(where[k, 0])  # `cell_units` takes the centres as float32
+        cy = np.float32(where[k, 1])
+        if wide:
+            gx = np.float32((np.float64(cx) - x0) / cell)
+            gy = np.float32((y1 - np.float64(cy)) / cell)
+        else:
+            gx = (cx - x0_32) / cell32
+            gy = (y1_32 - cy) / cell32
+        c, s = cos[k], sin[k]
         ac, as_ = abs(c), abs(s)
-        ex = ac * hx[k] + as_ * hy[k] + MARGIN32
-        ey = as_ * hx[k] + ac * hy[k] + MARGIN32
+        ex = ac * hxk + as_ * hyk + MARGIN32
+        ey = as_ * hxk + ac * hyk + MARGIN32
         first_x = np.ceil(gx - ex - HALF32)
         first_y = np.ceil(gy - ey - HALF32)
         if not (first_x + HALF32 <= gx + ex and first_y + HALF32 <= gy + ey):
@@ -1161,7 +1238,7 @@ def _mask_kernel(px, py, hx, hy, cos, sin, round_, rows, cols, mask):
         bx, by = int(first_x - fx), int(first_y - fy)
         ox = (fx - gx) + HALF32
         oy = (gy - fy) - HALF32
-        disc = round_[k]
+        disc = prints[which, 2] > 0
         for j in range(int(span_y)):
             ry = j + by
             dy = oy - np.float32(ry)
@@ -1182,14 +1259,15 @@ def _mask_kernel(px, py, hx, hy, cos, sin, round_, rows, cols, mask):
                 if mask[at]:  # marked already: its test cannot change it
                     continue
                 dx = np.float32(rx) + ox
-                lx = abs(c * dx + s * dy) / hx[k]
-                ly = abs(c * dy - s * dx) / hy[k]
+                lx = abs(c * dx + s * dy) / hxk
+                ly = abs(c * dy - s * dx) / hyk
                 if disc:
                     inside = lx * lx + ly * ly <= ONE32
                 else:
                     inside = lx <= ONE32 and ly <= ONE32
                 if inside:
                     mask[at] = True
+    return True
 
 
 __all__ = [

@@ -303,29 +303,14 @@ def locate_surface(tables, layout, u, v, derived=None) -> tuple[np.ndarray, np.n
     centre (clamped to it)."""
     d = derived if derived is not None else surface_queries(tables, layout)
     r = d["r"]
+    k = np.size(u)
+    if k and jit.wanted(k):  # the kernel clips as np.clip does, reading u and v as they come
+        face = np.empty(k, np.int64)
+        bary = np.empty((k, 3))
+        _surface_kernel(_flat(u), _flat(v), surface_kernel_arguments(d), face, bary)
+        return face, bary
     u = np.clip(np.asarray(u, np.float64), 0.0, 1.0)
     v = np.clip(np.asarray(v, np.float64), 0.0, 1.0)
-    if len(u) and jit.wanted(len(u)):
-        face = np.empty(len(u), np.int64)
-        bary = np.empty((len(u), 3))
-        kt = _surface_kernel_tables(d)
-        _surface_kernel(
-            u.reshape(-1),
-            v.reshape(-1),
-            r,
-            *(d["column_search"].arrays()),
-            *kt["row_search"],
-            d["column_lo"],
-            d["column_width"],
-            kt["rows"],
-            d["last_row"],
-            int(d["last_column"]),
-            d["face"],
-            kt["faces"],
-            face,
-            bary,
-        )
-        return face, bary
     j = d["column_search"].right(u)
     j -= 1
     np.minimum(j, d["last_column"], out=j)
@@ -348,6 +333,15 @@ def locate_surface(tables, layout, u, v, derived=None) -> tuple[np.ndarray, np.n
     return face, _clamped_planar(np.take(d["faces"], face, axis=1), lu, lv)
 
 
+def _flat(x) -> np.ndarray:
+    """x as a 1-D array of floats (its own float type, float64 for any other), a view where
+    it is one already."""
+    x = np.asarray(x)
+    if x.dtype not in (np.float32, np.float64):
+        x = x.astype(np.float64)
+    return x.reshape(-1)
+
+
 #: The barycentrics of a face's centroid.
 THIRD = 1.0 / 3.0
 
@@ -356,15 +350,18 @@ def _surface_kernel_tables(d: dict) -> dict:
     """The tables of `surface_queries` as `_surface_kernel` reads them, the same values laid
     out for a grid's order of queries (made once per derived dict): "faces" (f, 7) a row per
     face; "rows" (r + 1, r, 2) the row table and each cell's width, [i, j] for column j's row i
-    (neighbouring columns side by side); "row_search" the row search's (scale, per, buckets,
-    threshold, counts, values) with bucket b at (b % per) · q + b // per — the buckets of one
-    offset in every column side by side — and counts (·, 2) below / above."""
+    (neighbouring columns side by side); "row_search" the row search's (scale, shift, q,
+    buckets, threshold, counts, values) with bucket b at (b % per) · q + b // per, per =
+    2^shift (the search's scale, a power of two: a mask and a shift, not two divisions) — the
+    buckets of one offset in every column side by side — and counts (·, 2) below / above."""
     kt = d.get("kernel_tables")
     if kt is None:
         r = d["r"]
         search = d["row_search"]
         scale, buckets, threshold, below, above, values = search.arrays()
         per = int(scale)
+        shift = per.bit_length() - 1
+        assert per == 1 << shift  # `BucketSearch.scale` is a power of two
         q = -(-buckets // per)
         # bucket b = p · per + o goes to o · q + p: the buckets as a (q, per) table, transposed
         # (padded past the last bucket: NaN, no counts)
@@ -381,9 +378,30 @@ def _surface_kernel_tables(d: dict) -> dict:
         kt = d["kernel_tables"] = {
             "faces": np.ascontiguousarray(d["faces"].T),
             "rows": rows,
-            "row_search": (scale, per, q, buckets, thr, counts, values),
+            "row_search": (scale, shift, q, buckets, thr, counts, values),
         }
     return kt
+
+
+def surface_kernel_arguments(d: dict) -> tuple:
+    """The tables `_surface_kernel` reads, in its order after the queries: r, 1 / r where r is
+    a power of two (else 0), the column search, the row search, column starts and widths, rows,
+    last rows, last column, face map, faces."""
+    kt = _surface_kernel_tables(d)
+    r = int(d["r"])
+    return (
+        r,
+        1.0 / r if r & (r - 1) == 0 else 0.0,  # a power of two: x / r is x · (1 / r) exactly
+        *(d["column_search"].arrays()),
+        *kt["row_search"],
+        d["column_lo"],
+        d["column_width"],
+        kt["rows"],
+        d["last_row"],
+        int(d["last_column"]),
+        d["face"],
+        kt["faces"],
+    )
 
 
 @jit.helper
@@ -402,39 +420,26 @@ def _search_right(values, x, lo, hi):
 
 
 @jit.kernel
-def _surface_kernel(
-    u,
-    v,
-    r,
-    c_scale,
-    c_buckets,
-    c_threshold,
-    c_below,
-    c_above,
-    c_values,
-    r_scale,
-    r_per,
-    r_q,
-    r_buckets,
-    r_threshold,
-    r_counts,
-    r_values,
-    column_lo,
-    column_width,
-    rows,
-    last_row,
-    last_column,
-    face_map,
-    faces,
-    face,
-    bary,
-):
-    """`locate_surface` compiled, a point at a time, for clipped u, v (k,): the same float64
-    operations (the searches' answers are `np.searchsorted`'s), into face (k,) and bary (k, 3);
-    the row search, rows and faces as `_surface_kernel_tables` lays them out."""
+def _surface_kernel(u, v, tables, face, bary):
+    """`locate_surface` compiled, a point at a time, for u, v (k,) of either float type (read
+    as float64 and clipped here as np.clip clips: NaN stays NaN, −0.0 becomes 0.0): the same
+    float64 operations (the searches' answers are `np.searchsorted`'s), into face (k,) and
+    bary (k, 3); `tables` is `surface_kernel_arguments` (the row search, rows and faces as
+    `_surface_kernel_tables` lays them out)."""
+    (
+        r, inverse, c_scale, c_buckets, c_threshold, c_below, c_above, c_values, r_scale,
+        r_shift, r_q, r_buckets, r_threshold, r_counts, r_values, column_lo, column_width, rows,
+        last_row, last_column, face_map, faces
+    ) = tables  # fmt: skip
     for k in range(u.shape[0]):
-        x = u[k]
-        y = v[k]
+        x = np.float64(u[k])
+        y = np.float64(v[k])
+        if not np.isnan(x):  # np.clip: np.minimum(np.maximum(x, 0), 1), NaN passed on
+            x = x if x > 0.0 else 0.0
+            x = x if x < 1.0 else 1.0
+        if not np.isnan(y):
+            y = y if y > 0.0 else 0.0
+            y = y if y < 1.0 else 1.0
         # `BucketSearch.right` of x (c_ arrays): the bucket's answer where it holds at most
         # one distinct value, else `np.searchsorted(values, x, "right")` (NaN after all)
         b = np.floor(x * c_scale)
@@ -454,7 +459,7 @@ def _surface_kernel(
         if j > last_column:
             j = last_column
         tu = (x - column_lo[j]) / column_width[j]
-        if tu < 0.0:  # np.clip(tu, 0, 1): NaN stays NaN, −0.0 stays −0.0
+        if tu < 0.0:  # np.clip(tu, 0, 1) but for a zero's sign, which j + tu drops: NaN stays
             tu = 0.0
         elif tu > 1.0:
             tu = 1.0
@@ -465,7 +470,8 @@ def _surface_kernel(
         i = -1
         lo, hi = 0, r_values.shape[0]
         if b >= 0 and b < r_buckets:
-            at = (int(b) % r_per) * r_q + int(b) // r_per  # `_surface_kernel_tables`
+            bucket = int(b)  # ≥ 0: % per and // per as a mask and a shift
+            at = (bucket & ((1 << r_shift) - 1)) * r_q + (bucket >> r_shift)
             t = r_threshold[at]
             if not np.isnan(t):
                 i = r_counts[at, 1] if z >= t else r_counts[at, 0]
@@ -485,8 +491,12 @@ def _surface_kernel(
             tv = 0.0
         elif tv > 1.0:
             tv = 1.0
-        lu = (j + tu) / r
-        lv = (i + tv) / r
+        if inverse > 0.0:  # the same quotients (r a power of two), without dividing
+            lu = (j + tu) * inverse
+            lv = (i + tv) * inverse
+        else:
+            lu = (j + tu) / r
+            lv = (i + tv) / r
         f = face_map[i * r + j]
         face[k] = f
         # `_clamped_planar`
