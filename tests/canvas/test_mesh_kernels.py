@@ -111,18 +111,29 @@ def test_the_compiled_locator_takes_the_same_triangle_where_they_overlap_or_touc
 
 
 def _check_place(c, u, v):
+    def placed(only):
+        rows = c.place(u, v, valid_only=only)
+        kept = c._placed
+        if kept is None:
+            return rows, None, None
+        return rows, kept, c.landed(np.stack([kept[0], kept[1]], axis=1))
+
     for only in (False, True):
-        got, want = _both(lambda only=only: (c.place(u, v, valid_only=only), c._placed))
+        got, want = _both(lambda only=only: placed(only))
         if isinstance(want, type):  # infinite angles: the same error either way
             assert got is want
             continue
-        (got, got_placed), (want, want_placed) = got, want
+        (got, got_placed, got_landed), (want, want_placed, want_landed) = got, want
         assert set(got) == set(want)
         for name in want:
             _same(got[name], want[name])
         if want_placed is not None:
             for mine, theirs in zip(got_placed, want_placed, strict=True):
-                _same(mine, theirs)
+                if mine is not None:  # (a compiled "surface" placement keeps no barycentrics)
+                    _same(mine, theirs)
+            # what `landed` answers for them, kept or looked up again
+            _same(got_landed[0], want_landed[0])
+            _same(got_landed[1], want_landed[1])
 
 
 @pytest.mark.parametrize("mode", MODES)
@@ -141,6 +152,22 @@ def test_compiled_placement_places_as_numpy_places(name, mode, coloured_mesh):
         _check_place(c, u[1::2], v[1::2])
         _check_place(c, u[:1], v[:1])
         _check_place(c, u[:0], v[:0])
+
+
+@pytest.mark.parametrize("smooth", [False, True])
+@pytest.mark.parametrize("name", ["spot_triangulated.obj", "coloured"])
+def test_compiled_surface_placement_in_blocks_places_as_numpy_places(
+    name, smooth, coloured_mesh, monkeypatch
+):
+    from assemblage.canvas import mesh as mesh_module
+
+    path = coloured_mesh if name == "coloured" else MESHES / name
+    c = MeshCanvas.open(path, placement="surface", smooth_normals=smooth)
+    monkeypatch.setattr(mesh_module, "LOOKUP_CHUNK", 777)  # many blocks, the last one short
+    u, v = _edges(np.random.default_rng(9), dtype=np.float32)
+    _check_place(c, u, v)
+    _check_place(c, u[::2], v[::2])
+    _check_place(c, u[:777], v[:777])  # one whole block
 
 
 @pytest.mark.parametrize("mode", MODES)

@@ -44,6 +44,9 @@ COVERAGE_RESOLUTION = 384
 #: the azimuthal tangent's temporaries stay small (the (k, 3, 5) corner gather of 262,144 points
 #: at once is 31 MB).
 PLACE_CHUNK = 16384
+#: Points the compiled "surface" placement looks up and places at a time (its barycentrics
+#: are a scratch block of this many rows, 1.5 MB, reused block after block).
+LOOKUP_CHUNK = 1 << 16
 #: Shortest vector `geometry.unit` scales to length 1 (the place kernel's smooth normals).
 TINY = geometry.TINY
 #: Luminance weights of Pillow's "L" conversion.
@@ -324,12 +327,16 @@ class MeshCanvas:
         """Face (k,) and barycentrics (k, 3) where canvas points uv (k, 2) land, as `lookup`,
         taken from the last `place` call when it placed exactly these float32 points (as
         `assemble` does just before it computes the coverage); else looked up."""
+        uv = np.asarray(uv)
         face, bary, _ = self._landing(uv)
+        if bary is None:  # the last `place` kept no barycentrics: the same lookup again
+            return self.lookup(uv[:, 0], uv[:, 1])
         return face, bary
 
     def _landing(self, uv: np.ndarray):
-        """`landed`, and the layout point of each (k, 2) float64 where the last `place` call
-        computed it for these points (else None)."""
+        """`landed`, and the layout point of each (k, 2) float32 (the float64 sum rounded,
+        as coverage rasterises it) where the last `place` call computed it for these points
+        (else None); the barycentrics are None where the last `place` did not keep them."""
         uv = np.asarray(uv)
         last = self._placed
         if (
@@ -448,7 +455,7 @@ class MeshCanvas:
             face, bary = self.lookup(uf, vf)
         valid, face, bary, at = _landed(face, bary)
         m = len(face)
-        where = np.empty((m, 2))
+        where = np.empty((m, 2), np.float32)  # as coverage rasterises them
         position = np.empty((m, 3), np.float32)
         if self.smooth_normals or planes is not None:
             normal = np.empty((m, 3), np.float32)
@@ -547,48 +554,68 @@ class MeshCanvas:
     def _place_compiled(self, u, v, uf, vf, tables, around_axis, coloured, valid_only):
         """`place` by the compiled loops: the lookup's kernel, then `_place_kernel` for every
         point placed (position, layout point, normal, tangent and corner colours), the same
-        operations as the blocks of `place`; a texture's colours are sampled afterwards, as
-        `place` samples them."""
-        valid, face, bary, _ = _landed(*self.lookup(uf, vf))
-        m = len(face)
-        where = np.empty((m, 2))
-        position = np.empty((m, 3), np.float32)
-        normal = np.empty((m, 3), np.float32)
-        tangent = np.empty((m, 3), np.float32)
+        operations as the blocks of `place` — under "surface" placement both a block of
+        `LOOKUP_CHUNK` points at a time; a texture's colours are sampled afterwards, as `place`
+        samples them."""
         corner = self._p.get("corner_colour")
         by_corner = coloured and self._texture is None
-        colour = np.empty((m, 3), np.float32) if coloured else np.full((m, 3), np.nan, np.float32)
         if around_axis:
             centre = np.asarray(self._tables["ray_centre"], np.float64)
             basis = np.asarray(self._tables["ray_basis"], np.float64)
         else:
             centre, basis = np.zeros(3), np.eye(3)
-        _place_kernel(
-            face,
-            bary,
-            tables["corners"],
-            tables["normal32"],
-            tables["tangent32"],
-            self.face_normal,
-            self.smooth_normals,
-            self.faces,
-            self.vertex_normal,
-            self.face_tangent,
-            around_axis,
-            centre,
-            basis,
-            by_corner,
-            corner if by_corner else np.zeros((1, 3, 3), np.float32),
-            position,
-            where,
-            normal,
-            tangent,
-            colour,
-        )
+
+        def place(face, bary, position, where, normal, tangent, colour):
+            _place_kernel(
+                face,
+                bary,
+                tables["corners"],
+                tables["normal32"],
+                tables["tangent32"],
+                self.face_normal,
+                self.smooth_normals,
+                self.faces,
+                self.vertex_normal,
+                self.face_tangent,
+                around_axis,
+                centre,
+                basis,
+                by_corner,
+                corner if by_corner else np.zeros((1, 3, 3), np.float32),
+                position,
+                where,
+                normal,
+                tangent,
+                colour,
+            )
+
+        if self.placement == "surface" and not (coloured and not by_corner):
+            # looked up and placed a block at a time, the block's barycentrics in one scratch
+            # array (kept in cache, not 24 bytes a point of fresh memory; `landed` looks them
+            # up again where asked)
+            k = len(uf)
+            face = np.empty(k, np.int64)
+            rows = _place_rows(k, coloured)
+            search = _placement.surface_kernel_arguments(self._surface())
+            uq, vq = _placement._flat(uf), _placement._flat(vf)
+            scratch = np.empty((min(k, LOOKUP_CHUNK), 3))
+            for start in range(0, k, LOOKUP_CHUNK):
+                block = slice(start, start + LOOKUP_CHUNK)
+                b = scratch[: len(face[block])]
+                _placement._surface_kernel(uq[block], vq[block], search, face[block], b)
+                place(face[block], b, *(out[block] for out in rows))
+            valid, face, bary, at = _landed(face, None)
+            if at is not None:  # points the table does not place (none, on a sound table)
+                rows = tuple(out[at] for out in rows)
+        else:
+            valid, face, bary, _ = _landed(*self.lookup(uf, vf))
+            rows = _place_rows(len(face), coloured)
+            place(face, bary, *rows)
+        position, where, normal, tangent, colour = rows
         if coloured and not by_corner:
-            for start in range(0, m, PLACE_CHUNK):
-                rows = slice(start, start + PLACE_CHUNK)
-                colour[rows] = self._colour(face[rows], bary[rows])
+            for start in range(0, len(face), PLACE_CHUNK):
+                block = slice(start, start + PLACE_CHUNK)
+                colour[block] = self._colour(face[block], bary[block])
         return self._placed_rows(
             u, v, uf, vf, valid, face, bary, where, valid_only, (position, normal, tangent, colour)
         )
@@ -930,13 +957,27 @@ def _face_tangents(p: np.ndarray, tri: np.ndarray, normal: np.ndarray) -> np.nda
 
 
 def _landed(face, bary) -> tuple:
-    """The points a lookup placed: (valid, their faces, their barycentrics, their indices or
-    None where every point landed)."""
+    """The points a lookup placed: (valid, their faces, their barycentrics (None where bary
+    is), their indices or None where every point landed)."""
     valid = face >= 0
     if valid.all():
         return valid, face, bary, None
     at = np.flatnonzero(valid)
-    return valid, face[at], bary[at], at
+    return valid, face[at], None if bary is None else bary[at], at
+
+
+def _place_rows(k: int, coloured: bool) -> tuple:
+    """The rows `_place_kernel` writes for k points: position (k, 3) float32, layout point
+    (k, 2) float32, normal and tangent (k, 3) float32, colour (k, 3) float32 (NaN where the
+    mesh has no colours to place)."""
+    colour = np.empty((k, 3), np.float32) if coloured else np.full((k, 3), np.nan, np.float32)
+    return (
+        np.empty((k, 3), np.float32),
+        np.empty((k, 2), np.float32),
+        np.empty((k, 3), np.float32),
+        np.empty((k, 3), np.float32),
+        colour,
+    )
 
 
 @jit.kernel
