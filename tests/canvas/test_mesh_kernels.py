@@ -266,7 +266,7 @@ def test_the_compiled_curvature_maps_are_numpys(name, mode):
         )
         for mine, theirs in zip(got, want, strict=True):
             _same(mine, theirs)
-        assert want[0].any() or want[1].any()
+    assert want[0].any() or want[1].any()  # (at n = 130: a point or two lands with curvature)
 
 
 def test_the_vertex_map_kernel_sums_and_clips_as_numpy():
