@@ -29,7 +29,7 @@ from assemblage.canvas.locate import TriangleLocator
 from assemblage.canvas.meshio import SUFFIXES, content_hash, read_mesh, topology
 from assemblage.canvas.uvlayout import METHODS, parametrise, signed_areas
 from assemblage.errors import InputError, PreparationCancelled
-from assemblage.footprint import cell_units, footprints, raster_grid, rasterise
+from assemblage.footprint import footprints, raster_grid, rasterise
 from assemblage.sampling import bilinear
 
 #: Version of the prepared arrays; bump it when their meaning, or what makes them, changes (old
@@ -44,6 +44,9 @@ COVERAGE_RESOLUTION = 384
 #: the azimuthal tangent's temporaries stay small (the (k, 3, 5) corner gather of 262,144 points
 #: at once is 31 MB).
 PLACE_CHUNK = 16384
+#: Points the compiled "surface" placement looks up and places at a time (its barycentrics
+#: are a scratch block of this many rows, 1.5 MB, reused block after block).
+LOOKUP_CHUNK = 1 << 16
 #: Shortest vector `geometry.unit` scales to length 1 (the place kernel's smooth normals).
 TINY = geometry.TINY
 #: Luminance weights of Pillow's "L" conversion.
@@ -324,12 +327,16 @@ class MeshCanvas:
         """Face (k,) and barycentrics (k, 3) where canvas points uv (k, 2) land, as `lookup`,
         taken from the last `place` call when it placed exactly these float32 points (as
         `assemble` does just before it computes the coverage); else looked up."""
+        uv = np.asarray(uv)
         face, bary, _ = self._landing(uv)
+        if bary is None:  # the last `place` kept no barycentrics: the same lookup again
+            return self.lookup(uv[:, 0], uv[:, 1])
         return face, bary
 
     def _landing(self, uv: np.ndarray):
-        """`landed`, and the layout point of each (k, 2) float64 where the last `place` call
-        computed it for these points (else None)."""
+        """`landed`, and the layout point of each (k, 2) float32 (the float64 sum rounded,
+        as coverage rasterises it) where the last `place` call computed it for these points
+        (else None); the barycentrics are None where the last `place` did not keep them."""
         uv = np.asarray(uv)
         last = self._placed
         if (
@@ -355,22 +362,27 @@ class MeshCanvas:
     def lookup(self, u, v) -> tuple[np.ndarray, np.ndarray]:
         """Face (k,) int64 and barycentrics (k, 3) where canvas points land under this canvas'
         placement (face -1: dropped, which only "uv" placement does, outside the layout)."""
+        if self.placement == "surface":  # (a large query is read as it comes, not copied)
+            u, v = np.asarray(u).ravel(), np.asarray(v).ravel()
+            return _placement.locate_surface(self._tables, self.layout, u, v, self._surface())
         u = np.asarray(u, dtype=np.float64).ravel()
         v = np.asarray(v, dtype=np.float64).ravel()
         if self.placement == "uv":
             return self.locate(u, v)
-        if self.placement == "surface":
-            d = getattr(self, "_surface_queries", None)
-            if d is None:
-                # the search structures of the table, once per prepared mesh (not per n)
-                d = self._surface_queries = _shared(
-                    self._tables,
-                    "surface queries",
-                    lambda: _placement.surface_queries(self._tables, self.layout),
-                )
-            return _placement.locate_surface(self._tables, self.layout, u, v, d)
         d = self._ray_queries()
         return _placement.locate_rays(self.placement, self._tables, self._planes, u, v, d)
+
+    def _surface(self) -> dict:
+        """`placement.surface_queries` of this canvas ("surface" placement): the search
+        structures of its table, derived on first use (once per prepared mesh, `_shared`)."""
+        d = getattr(self, "_surface_queries", None)
+        if d is None:
+            d = self._surface_queries = _shared(
+                self._tables,
+                "surface queries",
+                lambda: _placement.surface_queries(self._tables, self.layout),
+            )
+        return d
 
     def _ray_queries(self) -> dict:
         """`placement.ray_queries` of this canvas (ray placements), derived on first use (once
@@ -443,7 +455,7 @@ class MeshCanvas:
             face, bary = self.lookup(uf, vf)
         valid, face, bary, at = _landed(face, bary)
         m = len(face)
-        where = np.empty((m, 2))
+        where = np.empty((m, 2), np.float32)  # as coverage rasterises them
         position = np.empty((m, 3), np.float32)
         if self.smooth_normals or planes is not None:
             normal = np.empty((m, 3), np.float32)
@@ -542,48 +554,68 @@ class MeshCanvas:
     def _place_compiled(self, u, v, uf, vf, tables, around_axis, coloured, valid_only):
         """`place` by the compiled loops: the lookup's kernel, then `_place_kernel` for every
         point placed (position, layout point, normal, tangent and corner colours), the same
-        operations as the blocks of `place`; a texture's colours are sampled afterwards, as
-        `place` samples them."""
-        valid, face, bary, _ = _landed(*self.lookup(uf, vf))
-        m = len(face)
-        where = np.empty((m, 2))
-        position = np.empty((m, 3), np.float32)
-        normal = np.empty((m, 3), np.float32)
-        tangent = np.empty((m, 3), np.float32)
+        operations as the blocks of `place` — under "surface" placement both a block of
+        `LOOKUP_CHUNK` points at a time; a texture's colours are sampled afterwards, as `place`
+        samples them."""
         corner = self._p.get("corner_colour")
         by_corner = coloured and self._texture is None
-        colour = np.empty((m, 3), np.float32) if coloured else np.full((m, 3), np.nan, np.float32)
         if around_axis:
             centre = np.asarray(self._tables["ray_centre"], np.float64)
             basis = np.asarray(self._tables["ray_basis"], np.float64)
         else:
             centre, basis = np.zeros(3), np.eye(3)
-        _place_kernel(
-            face,
-            bary,
-            tables["corners"],
-            tables["normal32"],
-            tables["tangent32"],
-            self.face_normal,
-            self.smooth_normals,
-            self.faces,
-            self.vertex_normal,
-            self.face_tangent,
-            around_axis,
-            centre,
-            basis,
-            by_corner,
-            corner if by_corner else np.zeros((1, 3, 3), np.float32),
-            position,
-            where,
-            normal,
-            tangent,
-            colour,
-        )
+
+        def place(face, bary, position, where, normal, tangent, colour):
+            _place_kernel(
+                face,
+                bary,
+                tables["corners"],
+                tables["normal32"],
+                tables["tangent32"],
+                self.face_normal,
+                self.smooth_normals,
+                self.faces,
+                self.vertex_normal,
+                self.face_tangent,
+                around_axis,
+                centre,
+                basis,
+                by_corner,
+                corner if by_corner else np.zeros((1, 3, 3), np.float32),
+                position,
+                where,
+                normal,
+                tangent,
+                colour,
+            )
+
+        if self.placement == "surface" and not (coloured and not by_corner):
+            # looked up and placed a block at a time, the block's barycentrics in one scratch
+            # array (kept in cache, not 24 bytes a point of fresh memory; `landed` looks them
+            # up again where asked)
+            k = len(uf)
+            face = np.empty(k, np.int64)
+            rows = _place_rows(k, coloured)
+            search = _placement.surface_kernel_arguments(self._surface())
+            uq, vq = _placement._flat(uf), _placement._flat(vf)
+            scratch = np.empty((min(k, LOOKUP_CHUNK), 3))
+            for start in range(0, k, LOOKUP_CHUNK):
+                block = slice(start, start + LOOKUP_CHUNK)
+                b = scratch[: len(face[block])]
+                _placement._surface_kernel(uq[block], vq[block], search, face[block], b)
+                place(face[block], b, *(out[block] for out in rows))
+            valid, face, bary, at = _landed(face, None)
+            if at is not None:  # points the table does not place (none, on a sound table)
+                rows = tuple(out[at] for out in rows)
+        else:
+            valid, face, bary, _ = _landed(*self.lookup(uf, vf))
+            rows = _place_rows(len(face), coloured)
+            place(face, bary, *rows)
+        position, where, normal, tangent, colour = rows
         if coloured and not by_corner:
-            for start in range(0, m, PLACE_CHUNK):
-                rows = slice(start, start + PLACE_CHUNK)
-                colour[rows] = self._colour(face[rows], bary[rows])
+            for start in range(0, len(face), PLACE_CHUNK):
+                block = slice(start, start + PLACE_CHUNK)
+                colour[block] = self._colour(face[block], bary[block])
         return self._placed_rows(
             u, v, uf, vf, valid, face, bary, where, valid_only, (position, normal, tangent, colour)
         )
@@ -643,6 +675,10 @@ class MeshCanvas:
             def vertex_map(name: str):
                 def make() -> np.ndarray:
                     inside, f, bary = landing()
+                    if jit.wanted(len(f)):
+                        out = np.empty(len(f), np.float32)
+                        _vertex_map_kernel(inside, f, bary, self.faces, self._p[name], out)
+                        return made(out.reshape(n, n))
                     values = self._p[name][self.faces[f]].astype(np.float64)
                     out = np.einsum("kc,kc->k", bary, values)
                     clipped = np.where(inside, np.clip(out, 0.0, 1.0), 0.0)
@@ -921,13 +957,27 @@ def _face_tangents(p: np.ndarray, tri: np.ndarray, normal: np.ndarray) -> np.nda
 
 
 def _landed(face, bary) -> tuple:
-    """The points a lookup placed: (valid, their faces, their barycentrics, their indices or
-    None where every point landed)."""
+    """The points a lookup placed: (valid, their faces, their barycentrics (None where bary
+    is), their indices or None where every point landed)."""
     valid = face >= 0
     if valid.all():
         return valid, face, bary, None
     at = np.flatnonzero(valid)
-    return valid, face[at], bary[at], at
+    return valid, face[at], None if bary is None else bary[at], at
+
+
+def _place_rows(k: int, coloured: bool) -> tuple:
+    """The rows `_place_kernel` writes for k points: position (k, 3) float32, layout point
+    (k, 2) float32, normal and tangent (k, 3) float32, colour (k, 3) float32 (NaN where the
+    mesh has no colours to place)."""
+    colour = np.empty((k, 3), np.float32) if coloured else np.full((k, 3), np.nan, np.float32)
+    return (
+        np.empty((k, 3), np.float32),
+        np.empty((k, 2), np.float32),
+        np.empty((k, 3), np.float32),
+        np.empty((k, 3), np.float32),
+        colour,
+    )
 
 
 @jit.kernel
@@ -1023,6 +1073,26 @@ def _place_kernel(
                 colour[k, d] = np.float32(0.0 + b0 * c0 + b1 * c1 + b2 * c2)
 
 
+@jit.kernel
+def _vertex_map_kernel(inside, face, bary, faces, values, out):
+    """A per-vertex map (`feature_maps`' curvature maps) at landed points, a point at a time:
+    the barycentric sum of its face's corner values in float64 (as einsum "kc,kc->k" adds
+    them: 0 + v0 + v1 + v2), clipped to [0, 1] as np.clip clips (NaN stays, −0.0 becomes 0),
+    0 where the point is not inside; into out (k,) float32."""
+    for k in range(face.shape[0]):
+        if not inside[k]:
+            out[k] = np.float32(0.0)
+            continue
+        f = face[k]
+        x = 0.0 + bary[k, 0] * np.float64(values[faces[f, 0]])
+        x += bary[k, 1] * np.float64(values[faces[f, 1]])
+        x += bary[k, 2] * np.float64(values[faces[f, 2]])
+        if not np.isnan(x):
+            x = x if x > 0.0 else 0.0
+            x = x if x < 1.0 else 1.0
+        out[k] = np.float32(x)
+
+
 def _any_perpendicular(normal: np.ndarray) -> np.ndarray:
     """A unit vector ⟂ each unit normal: (k, 3)."""
     helper = np.where((np.abs(normal[:, 0]) < 0.9)[:, None], [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
@@ -1092,54 +1162,102 @@ def surface_coverage(
     if where is None:  # not from the last `place`: the same sum on the layout's corners
         where = np.einsum("kc,kcd->kd", bary, _rows(canvas.layout, at))
     # sqrt(uv area / world area) of each face, a table of the canvas (world > 0 on every face)
-    stretch = np.take(canvas._face_tables()["stretch"], at)
+    stretch = canvas._face_tables()["stretch"]
+    if jit.wanted(len(where)):
+        mask = _coverage_mask(where, obj_face, stretch, a, resolution)
+        if mask is not None:
+            return float((mask.reshape(-1) * weight).sum() / total)
+    stretch = np.take(stretch, at)
     if not (obj_face >= 0).all():
         stretch[obj_face < 0] = 0.0
     half, round_ = footprints(a)
     scaled = np.empty((len(half), 2))
     for axis in range(2):  # half · stretch, a column at a time (the same products)
         np.multiply(half[:, axis], stretch, out=scaled[:, axis])
-    if jit.wanted(len(where)):
-        mask = _footprint_mask(where, scaled, round_, a.angle, resolution)
-    else:
-        mask, _ = rasterise(where, scaled, round_, a.angle, UNIT_SQUARE, resolution)
+    mask, _ = rasterise(where, scaled, round_, a.angle, UNIT_SQUARE, resolution)
     return float((mask.reshape(-1) * weight).sum() / total)
 
 
 #: The rectangle coverage rasterises: the unit square of the layout.
 UNIT_SQUARE = ((0.0, 0.0), (1.0, 1.0))
 HALF32, MARGIN32, ONE32, TWO32 = np.float32(0.5), np.float32(1e-3), np.float32(1), np.float32(2)
+#: Whether NumPy computes a float32 array minus a float64 scalar in float64 (NumPy 2), as
+#: `footprint.cell_units` then measures the centres, or in float32 (NumPy 1's value-based
+#: casting).
+WIDE_CENTRES = np.subtract(np.ones(1, np.float32), np.float64(0.5)).dtype == np.float64
 
 
-def _footprint_mask(xy, half, round_, angle, resolution: int) -> np.ndarray:
-    """`footprint.rasterise(xy, half, round_, angle, UNIT_SQUARE, resolution)`'s mask by a
-    compiled loop over the footprints (`_mask_kernel`): each footprint's raster-cell centre,
-    half sizes, cosine and sine are taken by NumPy as `rasterise` takes them (its promotions
-    are NumPy's), the rest — the box, its cells and their test — in the same float32
-    operations, so the same cells."""
+def _coverage_mask(where, face, stretch, a, resolution: int) -> np.ndarray | None:
+    """`surface_coverage`'s raster mask of the footprints by one compiled loop over the
+    objects (`_coverage_kernel`): each footprint's half sizes (`footprints`: its kind's
+    footprint times its scale, float32) times the stretch of its face (0 where it has none),
+    its centre at its layout point `where` (k, 2), measured in raster cells as
+    `footprint.cell_units` measures them, and its cells marked as `footprint.rasterise` marks
+    them over `UNIT_SQUARE` — the same operations, so the same cells; the cosines and sines are
+    NumPy's. None where a kind is not in the library (the NumPy path then says so)."""
     x0, y1, cell, rows, cols = raster_grid(UNIT_SQUARE, resolution)
-    xy = np.asarray(xy, dtype=np.float32)
-    angle = np.asarray(angle, dtype=np.float32)
-    px, py, hx, hy, cos, sin = cell_units(xy, half, angle, x0, y1, cell)
+    prints = np.array([o.footprint for o in a.library], dtype=np.float32).reshape(-1, 3)
+    angle = np.asarray(a.angle, dtype=np.float32)
     mask = np.zeros((rows + 2) * (cols + 2), dtype=bool)
-    _mask_kernel(px, py, hx, hy, cos, sin, np.asarray(round_, dtype=bool), rows, cols, mask)
+    done = _coverage_kernel(
+        where,
+        face,
+        np.asarray(stretch, np.float64),
+        np.asarray(a.kind),
+        np.asarray(a.scale),
+        prints,
+        np.cos(angle),  # NumPy's float32 cos and sin (a kernel's own would round otherwise)
+        np.sin(angle),
+        WIDE_CENTRES,
+        float(x0),
+        float(y1),
+        float(cell),
+        rows,
+        cols,
+        mask,
+    )
+    if not done:
+        return None
     return np.ascontiguousarray(mask.reshape(rows + 2, cols + 2)[1:-1, 1:-1])
 
 
 @jit.kernel
-def _mask_kernel(px, py, hx, hy, cos, sin, round_, rows, cols, mask):
-    """`footprint._draw_part` / `_mark` without colours, a footprint at a time, float32 as
-    there: the turned box's half extents (a hair wider), its first column and row and their
-    counts cut to the raster, and each of its cells tested from the offset to the centre's own
-    cell; marks the bordered raster `mask` ((rows + 2)·(cols + 2),)."""
+def _coverage_kernel(
+    where, face, stretch, kind, scale, prints, cos, sin, wide, x0, y1, cell, rows, cols, mask
+):
+    """`footprint._draw_part` / `_mark` without colours, a footprint at a time, from the
+    object's layout point, face, kind and scale, float32 as there: the centre and half sizes
+    in raster cells (`cell_units` of `footprints` times the face's stretch), the turned box's
+    half extents (a hair wider), its first column and row and their counts cut to the raster,
+    and each of its cells tested from the offset to the centre's own cell; marks the bordered
+    raster `mask` ((rows + 2)·(cols + 2),). False (at once) where a kind is not in `prints`."""
+    x0_32, y1_32, cell32 = np.float32(x0), np.float32(y1), np.float32(cell)
     width = cols + 2
     fcols = np.float32(cols)
     frows = np.float32(rows)
-    for k in range(px.shape[0]):
-        gx, gy, c, s = px[k], py[k], cos[k], sin[k]
+    for k in range(where.shape[0]):
+        which = kind[k]
+        if not 0 <= which < prints.shape[0]:
+            return False
+        f = face[k]
+        st = stretch[f] if f >= 0 else 0.0
+        # `footprints`' float32 half sizes (the product in the scale's type, as np.multiply
+        # into float32 takes it), times the stretch in float64, then divided as `cell_units`
+        # divides them: in float32
+        hxk = np.float32(np.float64(np.float32(prints[which, 0] * scale[k])) * st) / cell32
+        hyk = np.float32(np.float64(np.float32(prints[which, 1] * scale[k])) * st) / cell32
+        cx = np.float32(where[k, 0])  # `cell_units` takes the centres as float32
+        cy = np.float32(where[k, 1])
+        if wide:
+            gx = np.float32((np.float64(cx) - x0) / cell)
+            gy = np.float32((y1 - np.float64(cy)) / cell)
+        else:
+            gx = (cx - x0_32) / cell32
+            gy = (y1_32 - cy) / cell32
+        c, s = cos[k], sin[k]
         ac, as_ = abs(c), abs(s)
-        ex = ac * hx[k] + as_ * hy[k] + MARGIN32
-        ey = as_ * hx[k] + ac * hy[k] + MARGIN32
+        ex = ac * hxk + as_ * hyk + MARGIN32
+        ey = as_ * hxk + ac * hyk + MARGIN32
         first_x = np.ceil(gx - ex - HALF32)
         first_y = np.ceil(gy - ey - HALF32)
         if not (first_x + HALF32 <= gx + ex and first_y + HALF32 <= gy + ey):
@@ -1161,7 +1279,7 @@ def _mask_kernel(px, py, hx, hy, cos, sin, round_, rows, cols, mask):
         bx, by = int(first_x - fx), int(first_y - fy)
         ox = (fx - gx) + HALF32
         oy = (gy - fy) - HALF32
-        disc = round_[k]
+        disc = prints[which, 2] > 0
         for j in range(int(span_y)):
             ry = j + by
             dy = oy - np.float32(ry)
@@ -1182,14 +1300,15 @@ def _mask_kernel(px, py, hx, hy, cos, sin, round_, rows, cols, mask):
                 if mask[at]:  # marked already: its test cannot change it
                     continue
                 dx = np.float32(rx) + ox
-                lx = abs(c * dx + s * dy) / hx[k]
-                ly = abs(c * dy - s * dx) / hy[k]
+                lx = abs(c * dx + s * dy) / hxk
+                ly = abs(c * dy - s * dx) / hyk
                 if disc:
                     inside = lx * lx + ly * ly <= ONE32
                 else:
                     inside = lx <= ONE32 and ly <= ONE32
                 if inside:
                     mask[at] = True
+    return True
 
 
 __all__ = [
