@@ -19,7 +19,7 @@ import numpy as np
 
 from assemblage.errors import EvolutionError, GenomeError
 from assemblage.genome import CHROMOSOMES, Genome, check_chromosome
-from assemblage.gp.generate import DEFAULT_CONFIG, GPConfig
+from assemblage.gp.generate import DEFAULT_CONFIG, GPConfig, fast
 from assemblage.gp.variation import cx_subtree, mut_one, mut_subtree
 
 #: Population size of the paper.
@@ -271,7 +271,7 @@ class Population:
             raise EvolutionError(f"population size must be at least 1, got {size}")
         settings = settings or BreedingSettings()
         seed = new_seed() if seed is None else int(seed)
-        rng = np.random.default_rng(seed)
+        rng = fast(np.random.default_rng(seed))  # local: its scalar draws the quick way
         seen: set[Genome] = set()
         out: list[Genome] = []
         while len(out) < size:
@@ -345,7 +345,7 @@ class Population:
                     "every chromosome is locked: nothing can vary to make new individuals"
                 )
         seed = new_seed() if seed is None else int(seed)
-        rng = np.random.default_rng(seed)
+        rng = fast(np.random.default_rng(seed))  # local: its scalar draws the quick way
         generation = self.generation + 1
 
         out: list[Genome] = []

@@ -14,7 +14,7 @@ import numpy as np
 
 from assemblage.errors import GenomeError, ParseError
 from assemblage.gp.evaluate import Domain, evaluate, shared_domain
-from assemblage.gp.generate import DEFAULT_CONFIG, GPConfig, random_tree
+from assemblage.gp.generate import DEFAULT_CONFIG, GPConfig, generator, random_tree
 from assemblage.gp.text import format_tree, parse
 from assemblage.gp.tree import Tree
 
@@ -84,7 +84,7 @@ class Genome:
     @classmethod
     def random(cls, rng=None, *, config: GPConfig = DEFAULT_CONFIG) -> Genome:
         """Five random trees by half-and-half (the paper's initial population)."""
-        rng = np.random.default_rng(rng)
+        rng = generator(rng)
         return cls({c: random_tree(rng, config) for c in CHROMOSOMES}, {"operator": "random"})
 
     def with_tree(self, name: str, tree: Tree, **meta) -> Genome:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -10,6 +11,106 @@ from assemblage.gp.primitives import FUNCTIONS, TERMINALS
 from assemblage.gp.tree import Token, Tree
 
 CONSTANT = "<constant>"
+#: Largest `high - low - 1` that NumPy draws from one 32-bit output (Lemire's method).
+_SPAN_32 = 0xFFFFFFFF
+
+
+class FastGenerator:
+    """A NumPy `Generator` on PCG64 whose scalar `integers` take the same draws without NumPy's
+    per-call argument handling (~12 µs a call here, ~1 µs this way; building a tree draws one
+    integer per node, breeding thousands a generation).
+
+    NumPy draws an integer below 2**32 from a 32-bit output of the bit generator by Lemire's
+    method, and PCG64 hands out each 64-bit output as two 32-bit halves, the low one first,
+    keeping the high one for the next 32-bit draw. This class does the same on the raw 64-bit
+    outputs and keeps the pending half itself, so its draws equal the generator's bit for bit.
+    `random` and `uniform` are the generator's own (they take whole 64-bit outputs and leave
+    the pending half alone). A wrapped generator must be drawn from through this class only
+    while it is in use (the pending half lives here); larger ranges go to the generator, the
+    half handed over and back.
+    """
+
+    __slots__ = ("generator", "random", "uniform", "_raw", "_has_half", "_half")
+
+    def __init__(self, generator: np.random.Generator):
+        self.generator = generator
+        self.random = generator.random
+        self.uniform = generator.uniform
+        state = generator.bit_generator.state
+        if state.get("bit_generator") != "PCG64":
+            raise TypeError("FastGenerator draws as PCG64 does; got another bit generator")
+        self._raw = generator.bit_generator.random_raw
+        self._has_half = bool(state["has_uint32"])
+        self._half = int(state["uinteger"])
+
+    def _next32(self) -> int:
+        if self._has_half:
+            self._has_half = False
+            return self._half
+        word = self._raw()
+        self._has_half = True
+        self._half = word >> 32
+        return word & 0xFFFFFFFF
+
+    def integers(self, low, high=None) -> int:
+        """One integer in [low, high) (or [0, low)), as `Generator.integers(low, high)`."""
+        if high is None:
+            low, high = 0, low
+        if type(low) is not int or type(high) is not int:
+            low, high = operator.index(low), operator.index(high)
+        excl = high - low
+        if not 1 < excl <= _SPAN_32:
+            if excl == 1:
+                return low  # NumPy takes no draw for a range of one
+            if excl < 1:
+                raise ValueError(f"high <= low ({high} <= {low})")
+            return self._from_generator(low, high)
+        if self._has_half:  # `_next32`, written out: this is the hot path
+            self._has_half = False
+            m = self._half * excl
+        else:
+            word = self._raw()
+            self._has_half = True
+            self._half = word >> 32
+            m = (word & 0xFFFFFFFF) * excl
+        leftover = m & 0xFFFFFFFF
+        if leftover < excl:
+            threshold = (_SPAN_32 + 1 - excl) % excl
+            while leftover < threshold:
+                m = self._next32() * excl
+                leftover = m & 0xFFFFFFFF
+        return low + (m >> 32)
+
+    def _from_generator(self, low: int, high: int) -> int:
+        bits = self.generator.bit_generator
+        state = bits.state
+        state["has_uint32"], state["uinteger"] = int(self._has_half), self._half
+        bits.state = state
+        value = int(self.generator.integers(low, high))
+        state = bits.state
+        self._has_half, self._half = bool(state["has_uint32"]), int(state["uinteger"])
+        return value
+
+
+def generator(rng=None):
+    """The generator to draw from: a `FastGenerator` or a NumPy `Generator` given is used as it
+    is (a Generator the caller keeps drawing from must not be wrapped); a seed or None makes a
+    fresh one, wrapped (its draws are `np.random.default_rng(rng)`'s)."""
+    if isinstance(rng, (FastGenerator, np.random.Generator)):
+        return rng
+    if isinstance(rng, np.random.BitGenerator):  # the caller may draw from it too
+        return np.random.default_rng(rng)
+    return fast(np.random.default_rng(rng))
+
+
+def fast(rng: np.random.Generator) -> FastGenerator | np.random.Generator:
+    """`rng` wrapped in a `FastGenerator` where it runs on PCG64 (else as it is). Wrap only a
+    generator drawn from through the wrapper alone from then on (a local one)."""
+    if isinstance(rng, FastGenerator):
+        return rng
+    if type(rng.bit_generator) is np.random.PCG64:
+        return FastGenerator(rng)
+    return rng
 
 
 @dataclass(frozen=True)
@@ -72,12 +173,12 @@ DEFAULT_CONFIG = GPConfig()
 
 def gen_full(depth: int, *, rng=None, config: GPConfig = DEFAULT_CONFIG) -> Tree:
     """A tree whose every leaf lies at exactly `depth`."""
-    return Tree(_build(np.random.default_rng(rng), config, depth, full=True))
+    return Tree(_build(generator(rng), config, depth, full=True))
 
 
 def gen_grow(depth: int, *, rng=None, config: GPConfig = DEFAULT_CONFIG) -> Tree:
     """A tree of depth at most `depth`; each node a function or a leaf by their counts."""
-    return Tree(_build(np.random.default_rng(rng), config, depth, full=False))
+    return Tree(_build(generator(rng), config, depth, full=False))
 
 
 def gen_ramped(
@@ -87,7 +188,7 @@ def gen_ramped(
 
     Depths cycle through the range; alternate trees are full and grown.
     """
-    rng = np.random.default_rng(rng)
+    rng = generator(rng)
     lo, hi = depth if depth is not None else config.init_depth
     trees = []
     for i in range(count):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from assemblage.gp.generate import DEFAULT_CONFIG, GPConfig, _build
+from assemblage.gp.generate import DEFAULT_CONFIG, GPConfig, _build, generator
 from assemblage.gp.tree import Tree
 
 #: Probability of choosing an internal node as crossover point when the tree has one (Koza).
@@ -35,7 +35,7 @@ def cx_subtree(
     Crossover points are re-drawn (a few times) until both offspring respect the limit; an
     offspring that still exceeds it is replaced by a copy of its parent.
     """
-    rng = np.random.default_rng(rng)
+    rng = generator(rng)
     for _ in range(_ATTEMPTS):
         i = _pick_node(a, rng, internal_bias)
         j = _pick_node(b, rng, internal_bias)
@@ -54,7 +54,7 @@ def mut_subtree(
     Replacements are grown up to `config.mutation_depth` and never push the tree past
     `config.max_depth`. The nodes of a replaced subtree are not visited again.
     """
-    rng = np.random.default_rng(rng)
+    rng = generator(rng)
     if probability <= 0:
         return tree
     hits = np.flatnonzero(rng.random(tree.size) < probability).tolist()
@@ -82,7 +82,7 @@ def mut_one(tree: Tree, *, rng=None, config: GPConfig = DEFAULT_CONFIG) -> Tree:
     variation of the copied expression, so the root is kept unless the tree is a single node),
     and what breeding uses to make a duplicate offspring distinct.
     """
-    rng = np.random.default_rng(rng)
+    rng = generator(rng)
     depths = tree.node_depths()
     first = 1 if tree.size > 1 else 0
     for _ in range(_ATTEMPTS * 5):
