@@ -43,6 +43,7 @@ from assemblage.evolution import DEFAULT_SIZE, BreedingSettings, Population
 from assemblage.footprint import canvas_rectangle, footprint_raster
 from assemblage.genome import CHROMOSOMES, Genome, domain_for
 from assemblage.gp.evaluate import evaluate
+from assemblage.gp.generate import fast
 from assemblage.library import ObjectLibrary
 from assemblage.sampling import corner_weights, lerp
 
@@ -146,6 +147,9 @@ class Screened:
         the type chromosome, which the footprints barely show), or None.
     blocks : ((RASTER / BLOCK)², ) float32 — covered share of each BLOCK × BLOCK block of the
         raster (computed from it when None).
+    halves : the maps every other entry that the coverage predicted at the previews' n is
+        measured on, while that prediction is pending (`Breeder._predict`); `coverage` is
+        meanwhile the coverage at `screen_n`, which the prediction never exceeds.
     """
 
     genome: Genome
@@ -155,6 +159,7 @@ class Screened:
     measure: Callable[[], np.ndarray] | None = field(default=None, repr=False, compare=False)
     mix: np.ndarray | None = field(default=None, repr=False, compare=False)
     blocks: np.ndarray | None = field(default=None, repr=False, compare=False)
+    halves: dict | None = field(default=None, repr=False, compare=False)
 
     @cached_property
     def features(self) -> np.ndarray:
@@ -307,7 +312,7 @@ class Breeder:
         if s.is_paper:
             pop = Population.random(self.size, seed=self.seed, settings=s)
             return self.nodes[self._add(Node(pop))].population
-        rng = np.random.default_rng(self.seed)
+        rng = fast(np.random.default_rng(self.seed))  # local: drawn from through it only
         seen: set[Genome] = set()
 
         def batch(count: int) -> list[Genome]:
@@ -517,7 +522,7 @@ class Breeder:
             screened += len(genomes)
             if copies:
                 genomes = [g for g in genomes if _shape_of(g) not in shapes]
-            for c in self._screen(genomes):
+            for c in self._screen(genomes, lazy=True):
                 if s.screen and not self._viable(c, others):
                     rejected.append(c)
                 else:
@@ -526,6 +531,7 @@ class Breeder:
                     shapes.add(_shape_of(c.genome))
         viable = len(pool)
         if viable < room:  # too few pass: the best of the rest, most covering first
+            self._predict(rejected)
             rejected.sort(
                 key=lambda c: (
                     -min(c.coverage / max(s.min_coverage * MARGIN, 1e-9), 1.0),
@@ -551,6 +557,7 @@ class Breeder:
     def _remember(self, shown: list[Screened]) -> None:
         """Keep the screenings of a generation's individuals for the next steps (`_screen`'s
         cache), those of the last CACHED generations."""
+        self._predict(shown)
         for c in shown:  # the newest last: the oldest go first
             self._cache.pop(c.genome, None)
             self._cache[c.genome] = c
@@ -687,13 +694,17 @@ class Breeder:
             chosen[best[0]] = best[1]
         return chosen
 
-    def _screen(self, genomes: list[Genome], *, cached: bool = False) -> list[Screened]:
+    def _screen(
+        self, genomes: list[Genome], *, cached: bool = False, lazy: bool = False
+    ) -> list[Screened]:
         """Measure each genome's objects at `screen_n`, read straight from its maps: no
         `assemble`, no `canvas.place` (on a mesh the layout's stretch, inside and colour are
         looked up in maps of the canvas made once, see `_lookups`). All candidates are measured
         together (`_measure`), and chromosomes met before are not evaluated again (`_maps`).
         With `cached`, genomes shown in the last generations (parents, kept ones) are not
-        measured again: the same genome on the same canvas measures the same."""
+        measured again: the same genome on the same canvas measures the same. With `lazy`,
+        the coverage at the previews' n is predicted only for candidates that may pass screening
+        (see `_measure`)."""
         if not genomes:
             return []
         if cached:
@@ -702,7 +713,7 @@ class Breeder:
                 self._screen([g for g, k in zip(genomes, known, strict=True) if k is None])
             )
             return [k if k is not None else next(fresh) for k in known]
-        return self._measure(genomes, self._maps(genomes, SHAPE))
+        return self._measure(genomes, self._maps(genomes, SHAPE), lazy=lazy)
 
     def _maps(self, genomes: list[Genome], chromosomes: Sequence[str] = CHROMOSOMES) -> list[dict]:
         """Each genome's chromosome maps at `screen_n` (as `evaluate_genomes` gives them). Most
@@ -738,56 +749,92 @@ class Breeder:
         n = self.settings.screen_n
         return max(1, int(round(self.avg_window * n / max(self.n, n))))
 
-    def _measure(self, genomes: list[Genome], maps: list[dict]) -> list[Screened]:
+    def _measure(
+        self, genomes: list[Genome], maps: list[dict], *, lazy: bool = False
+    ) -> list[Screened]:
         """Measure genomes on their screening maps, all at once (one pass over all their
         objects, one raster stack); the coverage is the prediction at the previews' n from the
         assemblies at `screen_n` and `screen_n / 2` (the maps every other entry, see
-        `predict_coverage`)."""
+        `predict_coverage`). With `lazy` (screening on), the prediction waits for candidates
+        that fail screening whatever it says (a coverage at `screen_n` below the least,
+        which the prediction never exceeds, or too few objects): `_predict` makes it when it
+        is needed after all (too few passed)."""
         n = self.settings.screen_n
         k = len(genomes)
         objects = self._objects(maps)
         masks = self._cells(objects, k)
-        weight = self._lookups()["weights"]
+        weight = self._lookups()["weight_flat"]
         total = float(weight.sum())
         flat = masks.reshape(k, -1)
         if total > 0:
-            cover = (flat * weight.reshape(-1)).sum(1) / total
+            cover = (flat * weight).sum(1) / total
         else:
             cover = np.zeros(k)
-        predicted = None
+        counts = objects.counts
+        halves = None
         if self.n > n >= 8 and total > 0:
-            halves = [{c: m[c][::2, ::2] for c in ("x", "y", "size", "type")} for m in maps]
-            coarse = self._cells(self._objects(halves), k).reshape(k, -1)
-            predicted = (coarse * weight.reshape(-1)).sum(1) / total
+            halves = [{c: m[c][::2, ::2] for c in SHAPE} for m in maps]
+            s = self.settings
+            now = np.ones(k, bool)
+            if lazy and s.screen:  # those that may pass: the rest wait (`_predict`)
+                now = (cover >= s.min_coverage * MARGIN) & (counts >= s.min_objects)
+            predicted = self._coarse_coverage([h for h, w in zip(halves, now, strict=True) if w])
+            at = np.cumsum(now) - 1
         kinds = np.minimum(objects.kind, KINDS - 1) + KINDS * objects.owner
         mixes = np.bincount(kinds, minlength=k * KINDS).reshape(k, KINDS)
-        counts = objects.counts
         mixes = mixes / np.maximum(counts, 1)[:, None]
         blocks = _raster_blocks(masks)
+        grid = weight.reshape(RASTER, RASTER)
         out = []
         for i, g in enumerate(genomes):
-            cov = float(cover[i])
-            if predicted is not None:
-                cov = predict_coverage(cov, float(predicted[i]), n, self.n)
-            mine = objects.part(i)
-            mask = masks[i]
+            cov, pending = float(cover[i]), None
+            if halves is not None:
+                if now[i]:
+                    cov = predict_coverage(cov, float(predicted[at[i]]), n, self.n)
+                else:
+                    pending = halves[i]
             out.append(
                 Screened(
                     g,
                     cov,
                     int(counts[i]),
                     flat[i],
-                    _Pending(g, mine, mask, weight, cov, n, self._colours, self._angles),
+                    _Pending(
+                        g, objects.part(i), masks[i], grid, cov, n, self._colours, self._angles
+                    ),
                     mixes[i],
                     blocks[i],
+                    pending,
                 )
             )
         return out
 
-    @staticmethod
-    def _fill_features(candidates: Sequence[Screened]) -> None:
+    def _coarse_coverage(self, halves: list[dict]) -> np.ndarray:
+        """(len(halves),) coverage of the assemblies from maps at `screen_n / 2`."""
+        if not halves:
+            return np.zeros(0)
+        weight = self._lookups()["weight_flat"]
+        coarse = self._cells(self._objects(halves), len(halves)).reshape(len(halves), -1)
+        return (coarse * weight).sum(1) / float(weight.sum())
+
+    def _predict(self, candidates: Sequence[Screened]) -> None:
+        """Make the coverage predictions that `_measure(lazy=True)` left pending, at once."""
+        todo = [c for c in {id(c): c for c in candidates}.values() if c.halves is not None]
+        if not todo:
+            return
+        n = self.settings.screen_n
+        coarse = self._coarse_coverage([c.halves for c in todo])
+        for c, at_half in zip(todo, coarse, strict=True):
+            cov = predict_coverage(c.coverage, float(at_half), n, self.n)
+            object.__setattr__(c, "coverage", cov)
+            object.__setattr__(c, "halves", None)
+            if isinstance(c.measure, _Pending):
+                object.__setattr__(c, "measure", replace(c.measure, coverage=cov))
+
+    def _fill_features(self, candidates: Sequence[Screened]) -> None:
         """Compute the features of those candidates that lack them, all in one pass."""
         todo = [c for c in {id(c): c for c in candidates}.values() if not c.measured]
+        self._predict(todo)  # the coverage is a feature
         waiting = [c for c in todo if isinstance(c.measure, _Pending)]
         if waiting:
             for c, f in zip(waiting, _features_of([c.measure for c in waiting]), strict=True):
@@ -897,6 +944,7 @@ class Breeder:
                 inside = placed["valid"].reshape(STRETCH, STRETCH)
                 stretch = np.where(inside, 1.0 / self.canvas.unit, 0.0)
             look = {"weights": weights, "stretch": stretch, "colour": colour}
+        look["weight_flat"] = look["weights"].reshape(-1)
         try:
             _LOOKUPS[self.canvas] = look
         except TypeError:  # kept by this Breeder only
