@@ -52,6 +52,10 @@ BOOKKEEPING_BYTES = 1024
 EXACT_INDEX_LIMIT = 1 << 24
 #: Domains kept by `shared_domain` (each holds a few n×n maps and the window-mean table).
 DOMAIN_CACHE_SIZE = 4
+#: Distinct constants whose float32 value `Program` keeps (trees draw constants of three
+#: decimals, a thousand values; the limit bounds what parsed trees may add).
+FOLDED_CONSTANTS = 1 << 16
+_FOLDED: dict[float, np.float32] = {}
 
 
 def default_memory_budget() -> int:
@@ -358,46 +362,68 @@ class Program:
         alias: dict[int, int] = {}  # node -> the argument node it always equals
         kind = [FULL] * count  # CONSTANT, COLUMN (of x alone), ROW (of y alone) or FULL
         vector_kind = {"x": COLUMN, "y": ROW}
+        xy_nodes = []  # the terminals x and y (vectors)
+        folded_constants = _FOLDED
+        functions = FUNCTIONS
+        # One pass in topological order; loops written out (a node's arguments are one to
+        # three: generator expressions cost more than the work here).
         for i, token in enumerate(tokens):
             kids = children[i]
+            if type(token) is not str:  # a constant
+                v = folded_constants.get(token) if token else None
+                if v is None:
+                    v = np.float32(token)  # beyond float32's range -> inf -> 0, as any non-finite
+                    v = v if np.isfinite(v) else np.float32(0.0)
+                    if token and len(folded_constants) < FOLDED_CONSTANTS:
+                        folded_constants[token] = v  # (zeros of either sign are not kept)
+                constant[i] = v
+                bounds[i] = (float(v), float(v))
+                kind[i] = CONSTANT
+                continue
+            f = functions.get(token)
+            if f is None:  # a terminal map
+                bounds[i] = (0.0, 1.0)
+                k = vector_kind.get(token, FULL)
+                kind[i] = k
+                if k != FULL:
+                    xy_nodes.append(i)
+                continue
             if alias and kids:
-                kids = children[i] = tuple(alias.get(k, k) for k in kids)
-            f = FUNCTIONS.get(token) if type(token) is str else None
-            same = None
-            if f is not None and f.identity is not None:
-                same = f.identity([bounds[k] for k in kids])
-            if same is not None:
-                alias[i] = kids[same]
-                constant[i], bounds[i] = constant[kids[same]], bounds[kids[same]]
-                kind[i] = kind[kids[same]]
+                kids = children[i] = tuple([alias.get(k, k) for k in kids])
+            intervals = [bounds[k] for k in kids]
+            if f.identity is not None:
+                same = f.identity(intervals)
+                if same is not None:
+                    alias[i] = at = kids[same]
+                    constant[i], bounds[i], kind[i] = constant[at], bounds[at], kind[at]
+                    continue
+            folded = True
+            for k in kids:
+                if constant[k] is None:
+                    folded = False
+                    break
+            if folded:
+                v = np.float32(f.apply([constant[k] for k in kids], domain))
+                v = v if np.isfinite(v) else np.float32(0.0)
+                constant[i] = v
+                bounds[i] = (float(v), float(v))
+                kind[i] = CONSTANT
                 continue
-            if not isinstance(token, str):
-                v = np.float32(token)  # beyond float32's range -> inf -> 0, as any non-finite
-                constant[i] = v if np.isfinite(v) else np.float32(0.0)
-            elif token not in FUNCTIONS:
-                bounds[i] = (0.0, 1.0)  # a terminal map
-                kind[i] = vector_kind.get(token, FULL)
-                continue
-            elif all(constant[k] is not None for k in kids):
-                v = np.float32(FUNCTIONS[token].apply([constant[k] for k in kids], domain))
-                constant[i] = v if np.isfinite(v) else np.float32(0.0)
-            else:
-                intervals = [bounds[k] for k in kids]
-                bounds[i] = f.bounds(intervals)
-                if not is_bounded_finite(bounds[i]):
-                    checked.add(i)  # non-finite values become 0, which may lie outside
-                    bounds[i] = (-math.inf, math.inf)
-                special = f.specialise(intervals) if f.specialise is not None else None
-                kernels[i] = special or (f.kernel, f.in_place)
-                kinds = {kind[k] for k in kids}
-                kinds.discard(CONSTANT)
-                kind[i] = kinds.pop() if len(kinds) == 1 else FULL
-                array_nodes.append(i)
-                for k in kids:
-                    uses[k] += 1
-                continue
-            bounds[i] = (float(constant[i]), float(constant[i]))
-            kind[i] = CONSTANT
+            b = f.bounds(intervals)
+            if not is_bounded_finite(b):
+                checked.add(i)  # non-finite values become 0, which may lie outside
+                b = (-math.inf, math.inf)
+            bounds[i] = b
+            special = f.specialise(intervals) if f.specialise is not None else None
+            kernels[i] = special or (f.kernel, f.in_place)
+            varies = CONSTANT  # x alone, y alone, or the whole grid (two kinds: FULL)
+            for k in kids:
+                uses[k] += 1
+                kk = kind[k]
+                if kk != CONSTANT and kk != varies:
+                    varies = kk if varies == CONSTANT else FULL
+            kind[i] = varies
+            array_nodes.append(i)
 
         # Values of x alone or y alone are one row or column, computed once before the blocks.
         vector_nodes = [i for i in array_nodes if kind[i] != FULL]
@@ -454,12 +480,7 @@ class Program:
         constant += [None] * (count - len(constant))
 
         # Locations: buffers, results, terminals, constants, then the vectors that blocks read.
-        computed_vectors = set(vector_nodes)
-        vectors = [
-            i
-            for i in range(count)
-            if i not in alias and (i in computed_vectors or tokens[i] in ("x", "y"))
-        ]
+        vectors = sorted(vector_nodes + xy_nodes)  # array nodes are never aliases
         self.vectors = [(i, kind[i], tokens[i]) for i in vectors]
         read = {k for i in order for k in children[i]}
         #: terminal maps the row blocks read (the others are not fetched, nor made)
@@ -488,7 +509,7 @@ class Program:
         self.kind = kind
         self.uses_avg = any(tokens[i] == "avg" for i in order + vector_nodes)
         self.steps = [
-            (kernel, tuple(location[k] for k in kids), location[i], check)
+            (kernel, tuple([location[k] for k in kids]), location[i], check)
             for kernel, kids, i, check in plan
         ]
         # The vector pass: its locations are the constants, then the vectors.

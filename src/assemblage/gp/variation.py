@@ -13,12 +13,11 @@ _ATTEMPTS = 20
 
 
 def _pick_node(tree: Tree, rng: np.random.Generator, internal_bias: float) -> int:
-    internal = [
-        i for i, t in enumerate(tree.tokens) if isinstance(t, str) and tree.subtree_end(i) > i + 1
-    ]
+    ends = tree._subtree_ends()  # a node with children ends past its first child
+    internal = [i for i, end in enumerate(ends) if end > i + 1]
     if internal and rng.random() < internal_bias:
         return internal[rng.integers(len(internal))]
-    leaves = [i for i in range(tree.size) if tree.subtree_end(i) == i + 1]
+    leaves = [i for i, end in enumerate(ends) if end == i + 1]
     return leaves[rng.integers(len(leaves))]
 
 
