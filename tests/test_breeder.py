@@ -680,3 +680,64 @@ def test_a_copy_of_a_shown_ones_shape_is_dropped_unmeasured(canvas, monkeypatch)
     shown, report, _ = b._choose(lambda count: next(batches, []), reference, [], ranked=False)
     assert copy not in measured and other in measured
     assert report["screened"] == 2 and copy not in shown
+
+
+def _painted_squares(px, py, half, rows, cols):
+    """The box raster painted square by square: cells whose centre lies in a square."""
+    out = np.zeros((rows, cols), bool)
+    cy, cx = np.arange(rows) + 0.5, np.arange(cols) + 0.5
+    for x, y, h in zip(px, py, half, strict=True):
+        out |= (np.abs(cy - y) <= h)[:, None] & (np.abs(cx - x) <= h)[None, :]
+    return out
+
+
+@pytest.mark.parametrize("count", [0, 1, 7, 300])
+def test_box_cells_equal_squares_painted_one_by_one(count):
+    """The summed-difference raster (one count of corners, sums in place) paints what a loop
+    over the squares paints: at the borders, past them, with empty squares, none at all."""
+    from assemblage.breeder import _box_cells
+
+    rng = np.random.default_rng(count)
+    rows, cols = 23, 31
+    px, py = rng.uniform(-4, cols + 4, count), rng.uniform(-4, rows + 4, count)
+    half = rng.uniform(0, 3, count) * (rng.random(count) < 0.8)  # some empty
+    px[: count // 4] = np.round(px[: count // 4]) + 0.5  # edges on cell centres
+    half[: count // 8] = 0.5
+    got = _box_cells(px.copy(), py.copy(), half.copy(), rows, cols)
+    assert got.dtype == bool and np.array_equal(got, _painted_squares(px, py, half, rows, cols))
+
+
+@pytest.mark.parametrize("mesh", [False, True])
+def test_lazy_coverage_prediction_equals_the_eager_one(canvas, mesh):
+    """Screening predicts the coverage at the previews' n only for candidates that may pass;
+    the others keep their coverage at screen_n (never below the prediction) and fail whatever
+    it says, and get the same prediction as eager screening when it is asked for."""
+    from assemblage import Genome, MeshCanvas
+
+    if mesh:
+        canvas = MeshCanvas.open(
+            Path(__file__).parent / "data" / "meshes" / "hand_lowres.obj", placement="uv"
+        )
+    settings = BreedingSettings(min_coverage=0.15)
+    rng = np.random.default_rng(11)
+    genomes = [Genome.random(rng) for _ in range(40)]
+    eager = Breeder(canvas, n=128, settings=settings, seed=1)._screen(genomes)
+    b = Breeder(canvas, n=128, settings=settings, seed=1)
+    lazy = b._screen(genomes, lazy=True)
+    pending = [c for c in lazy if c.halves is not None]
+    assert 0 < len(pending) < len(lazy)
+    least = settings.min_coverage * 1.25
+    for c, e in zip(lazy, eager, strict=True):
+        if c.halves is None:
+            assert c.coverage == e.coverage
+        else:
+            assert c.coverage >= e.coverage
+            assert c.coverage < least or c.objects < settings.min_objects
+            assert not b._viable(c, [])
+    b._predict(pending[:2])
+    assert all(c.halves is None for c in pending[:2]) and pending[2].halves is not None
+    b._fill_features(lazy)  # the coverage is a feature: predicted first
+    assert [c.coverage for c in lazy] == [e.coverage for e in eager]
+    assert all(c.halves is None for c in lazy)
+    b._fill_features(eager)
+    assert all(np.array_equal(c.features, e.features) for c, e in zip(lazy, eager, strict=True))

@@ -1494,15 +1494,24 @@ def _box_cells(px, py, half, rows: int, cols: int, owner=None, count: int = 1) -
     j0 = _clipped(np.ceil(lo, out=lo), 0, cols)
     j1 = _clipped(np.floor(hi, out=hi) + 1, 0, cols)
     if owner is not None:  # each raster's corners in a block of its own
-        base = owner.astype(np.int64) * size
+        base = owner.astype(np.int64)
+        base *= size
         i0 += base
         i1 += base
     # + at the upper-left and lower-right corners, − at the other two: two counts. An empty
     # square (i1 = i0 or j1 = j0 once clipped; never less) adds and takes the same corners
-    plus = np.bincount(np.concatenate([i0 + j0, i1 + j1]), minlength=k * size)
-    minus = np.bincount(np.concatenate([i0 + j1, i1 + j0]), minlength=k * size)
-    diff = (plus - minus).astype(np.int32).reshape(k, rows + 1, w)
-    cells = diff.cumsum(1, dtype=np.int32).cumsum(2, dtype=np.int32)[:, :rows, :cols] > 0
+    p = len(i0)
+    corners = np.empty(2 * p, np.int64)
+    np.add(i0, j0, out=corners[:p])
+    np.add(i1, j1, out=corners[p:])
+    diff = np.bincount(corners, minlength=k * size)
+    np.add(i0, j1, out=corners[:p])
+    np.add(i1, j0, out=corners[p:])
+    diff -= np.bincount(corners, minlength=k * size)
+    diff = diff.astype(np.int32).reshape(k, rows + 1, w)
+    # summed in place (a cumsum told dtype=int32 runs ~10× slower, buffered), the same sums
+    np.cumsum(diff, 1, out=diff)
+    cells = np.cumsum(diff, 2, out=diff)[:, :rows, :cols] > 0
     return cells if owner is not None else cells[0]
 
 
