@@ -54,8 +54,10 @@ RASTER = 64
 #: n (`predict_coverage`): the box raster it measures on errs by about a fifth either way.
 MARGIN = 1.25
 #: Screening stops once the pool holds this many viable candidates per shown slot (or the
-#: pool is full, or the candidate budget is spent): a count, so a seed replays exactly.
-ENOUGH = 3
+#: pool is full, or the candidate budget is spent): a count, so a seed replays exactly. Four
+#: per slot spread the nine further than three (the farthest of more candidates lie farther
+#: out), paid for by cheaper candidates.
+ENOUGH = 4
 #: Generation 0 may screen this multiple of `BreedingSettings.candidates`.
 START = 4
 #: Side of the map of UV stretch that mesh screening looks objects up in (cells).
