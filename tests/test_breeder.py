@@ -741,3 +741,28 @@ def test_lazy_coverage_prediction_equals_the_eager_one(canvas, mesh):
     assert all(c.halves is None for c in lazy)
     b._fill_features(eager)
     assert all(np.array_equal(c.features, e.features) for c, e in zip(lazy, eager, strict=True))
+
+
+def test_object_colours_as_assemble_gives_them():
+    """A fixed kind's library colour, else the canvas colour, else (NaN, or a mesh without
+    colours: None) the kind's palette colour; the result a fresh array."""
+    from assemblage.assemble import kind_palette
+    from assemblage.breeder import _object_colours
+    from assemblage.library import primitive
+
+    library = ObjectLibrary([primitive("cube"), primitive("sphere", colour=(0.9, 0.1, 0.2))])
+    rng = np.random.default_rng(2)
+    kind = rng.integers(0, 2, 200)
+    rgb = rng.random((200, 3), dtype=np.float32)
+    rgb[rng.random(200) < 0.3] = np.nan
+    want = rgb.copy()
+    want[kind == 1] = np.float32([0.9, 0.1, 0.2])
+    gone = np.isnan(want[:, 0])
+    want[gone] = kind_palette(2)[kind[gone]]
+    got = _object_colours(library, kind, rgb)
+    assert got.dtype == np.float32 and np.array_equal(got, want)
+    assert got is not rgb and np.isnan(rgb).any()  # the canvas colours untouched
+    palette = np.where(kind[:, None] == 1, np.float32([0.9, 0.1, 0.2]), kind_palette(2)[kind])
+    assert np.array_equal(_object_colours(library, kind, None), palette)
+    assert np.array_equal(_object_colours(library, kind, np.full((200, 3), np.nan)), palette)
+    assert _object_colours(library, kind[:0], None).shape == (0, 3)

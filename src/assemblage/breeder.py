@@ -850,6 +850,8 @@ class Breeder:
         look = self._lookups()
         if o.stretch is None:
             rgb = np.asarray(self.canvas.colour(o.u, o.v), dtype=np.float32).reshape(-1, 3)
+        elif look["colourless"]:  # a mesh without colours: every object its kind's
+            rgb = None
         else:
             rgb = look["colour"].reshape(-1, 3)[_map_cells(look["colour"].shape[0], o.u, o.v)]
         return _object_colours(self.library, o.kind, rgb)
@@ -947,6 +949,7 @@ class Breeder:
                 stretch = np.where(inside, 1.0 / self.canvas.unit, 0.0)
             look = {"weights": weights, "stretch": stretch, "colour": colour}
         look["weight_flat"] = look["weights"].reshape(-1)
+        look["colourless"] = "colour" in look and bool(np.isnan(look["colour"][..., 0]).all())
         try:
             _LOOKUPS[self.canvas] = look
         except TypeError:  # kept by this Breeder only
@@ -1653,20 +1656,23 @@ def sample_flat(n: int, u, v, owner: np.ndarray, *grids: np.ndarray) -> list[np.
 _LOOKUPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def _object_colours(library, kind: np.ndarray, rgb: np.ndarray) -> np.ndarray:
+def _object_colours(library, kind: np.ndarray, rgb: np.ndarray | None) -> np.ndarray:
     """Colours as `assemble` gives them: the library's fixed colour of a kind where it has one,
-    the kind's palette colour where the canvas has none (NaN)."""
+    the kind's palette colour where the canvas has none (NaN; `rgb` None: none anywhere)."""
     from assemblage.assemble import kind_palette
 
-    rgb = np.array(rgb, dtype=np.float32)
     fixed = library.colours()
     has_fixed = ~np.isnan(fixed[:, 0])
-    if has_fixed.any():
-        use = has_fixed[kind]
-        rgb[use] = fixed[kind[use]]
-    missing = np.isnan(rgb[:, 0])
-    if missing.any():
-        rgb[missing] = kind_palette(len(library))[kind[missing]]
+    table = np.where(has_fixed[:, None], fixed, kind_palette(len(library)))  # per kind
+    if rgb is None:
+        return table.take(kind, axis=0)
+    rgb = np.asarray(rgb, dtype=np.float32)
+    other = has_fixed[kind] | np.isnan(rgb[:, 0])  # a fixed kind, or no canvas colour
+    if other.all():
+        return table.take(kind, axis=0)
+    rgb = rgb.copy()
+    if other.any():
+        rgb[other] = table[kind[other]]
     return rgb
 
 
