@@ -207,17 +207,32 @@ def random_tree(
 
 
 def _build(rng: np.random.Generator, config: GPConfig, depth: int, *, full: bool) -> list[Token]:
+    """Prefix tokens of a grown (or full) tree of depth at most `depth`: each node below the
+    root a leaf with the leaves' share of the primitives (grow), then a leaf or function drawn
+    uniformly (`GPConfig.random_leaf`, `random_function`, written out here: one draw a node)."""
     tokens: list[Token] = []
-    n_leaves = len(config._leaves)
-    n_functions = len(config.functions)
+    leaves, functions = config._leaves, config.functions
+    n_leaves = len(leaves)
+    n_functions = len(functions)
     leaf_probability = n_leaves / (n_leaves + n_functions)
+    draw, random, uniform = rng.integers, rng.random, rng.uniform
+    lo, hi = config.constant_range
+    decimals = config.constant_decimals
+    arity = _ARITY
     pending = [0]  # depths of nodes still to create, in prefix order (a stack)
     while pending:
         d = pending.pop()
-        if d >= depth or (not full and d > 0 and rng.random() < leaf_probability):
-            tokens.append(config.random_leaf(rng))
+        if d >= depth or (not full and d > 0 and random() < leaf_probability):
+            leaf = leaves[draw(n_leaves)]
+            if leaf == CONSTANT:
+                leaf = round(float(uniform(lo, hi)), decimals)
+            tokens.append(leaf)
         else:
-            name = config.random_function(rng)
+            name = functions[draw(n_functions)]
             tokens.append(name)
-            pending.extend([d + 1] * FUNCTIONS[name].arity)
+            pending.extend([d + 1] * arity[name])
     return tokens
+
+
+#: Children of each function name.
+_ARITY: dict[str, int] = {name: f.arity for name, f in FUNCTIONS.items()}

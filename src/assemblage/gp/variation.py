@@ -56,7 +56,7 @@ def mut_subtree(
     rng = generator(rng)
     if probability <= 0:
         return tree
-    hits = np.flatnonzero(rng.random(tree.size) < probability).tolist()
+    hits = (rng.random(tree.size) < probability).nonzero()[0].tolist()
     if not hits:
         return tree
     depths = tree.node_depths()
