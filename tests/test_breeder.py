@@ -670,9 +670,9 @@ def test_a_copy_of_a_shown_ones_shape_is_dropped_unmeasured(canvas, monkeypatch)
     measured = []
     measure = Breeder._measure
 
-    def recording(self, genomes, maps):
+    def recording(self, genomes, maps, **options):
         measured.extend(genomes)
-        return measure(self, genomes, maps)
+        return measure(self, genomes, maps, **options)
 
     monkeypatch.setattr(Breeder, "_measure", recording)
     reference = b._screen([parent], cached=True)
@@ -766,3 +766,34 @@ def test_object_colours_as_assemble_gives_them():
     assert np.array_equal(_object_colours(library, kind, None), palette)
     assert np.array_equal(_object_colours(library, kind, np.full((200, 3), np.nan)), palette)
     assert _object_colours(library, kind[:0], None).shape == (0, 3)
+
+
+@pytest.mark.parametrize("mesh", [False, True])
+def test_screened_objects_equal_sampling_every_point_then_dropping(canvas, mesh):
+    """Screening samples the types only where a size places an object (inside a mesh's
+    layout): the same objects as sampling every point and dropping the empty ones."""
+    from assemblage import Genome, MeshCanvas
+    from assemblage.breeder import _map_cells, sample_each
+
+    if mesh:
+        canvas = MeshCanvas.open(
+            Path(__file__).parent / "data" / "meshes" / "hand_lowres.obj", placement="uv"
+        )
+    b = Breeder(canvas, n=128, seed=1)
+    rng = np.random.default_rng(3)
+    genomes = [Genome.random(rng) for _ in range(12)]
+    maps = b._maps(genomes, ("x", "y", "size", "type"))
+    got = b._objects(maps)
+    n = maps[0]["x"].shape[0]
+    u = np.stack([m["x"] for m in maps]).reshape(12, -1)
+    v = np.stack([m["y"] for m in maps]).reshape(12, -1)
+    s, t = sample_each(n, u, v, *(np.stack([m[c] for m in maps]) for c in ("size", "type")))
+    keep = s > 0
+    if mesh:
+        grid = b._lookups()["stretch"]
+        keep &= grid.reshape(-1).take(_map_cells(grid.shape[0], u, v)) > 0
+    assert np.array_equal(got.counts, keep.sum(1)) and 0 < len(got) < keep.size
+    assert np.array_equal(got.u, u[keep]) and np.array_equal(got.v, v[keep])
+    kind = np.minimum((t[keep] * np.float32(3)).astype(np.int32), 2)
+    assert np.array_equal(got.kind, kind)
+    assert np.array_equal(got.owner, np.repeat(np.arange(12), keep.sum(1)))

@@ -876,22 +876,23 @@ class Breeder:
         `canvas.place` drops them. Colours and angles: `_colours`, `_angles`."""
         k = len(maps)
         n = maps[0]["x"].shape[0]
-        names = ("size", "type")
-        u = np.stack([m["x"] for m in maps]).reshape(k, -1)
-        v = np.stack([m["y"] for m in maps]).reshape(k, -1)
-        sampled = sample_each(n, u, v, *(np.stack([m[c] for m in maps]) for c in names))
-        s, t = sampled[0], sampled[1]
-        keep = s > 0
+        u = np.stack([m["x"] for m in maps]).reshape(-1)
+        v = np.stack([m["y"] for m in maps]).reshape(-1)
+        owner = np.repeat(np.arange(k), n * n)
+        # the sizes first: where nothing is placed (size 0, or outside a mesh's layout) the
+        # types are not sampled (each point's sample is its own: the same values)
+        s = sample_flat(n, u, v, owner, np.stack([m["size"] for m in maps]))[0]
+        at = (s > 0).nonzero()[0]
+        u, v, s, owner = u[at], v[at], s[at], owner[at]
         stretch = None
         look = self._lookups()
         if "stretch" in look:
             grid = look["stretch"]
             stretch = grid.reshape(-1).take(_map_cells(grid.shape[0], u, v))
-            keep &= stretch > 0
-            stretch = stretch[keep]
-        counts = keep.sum(1)
-        owner = np.repeat(np.arange(k), counts)
-        u, v, s, t = u[keep], v[keep], s[keep], t[keep]
+            at = (stretch > 0).nonzero()[0]
+            u, v, s, owner, stretch = u[at], v[at], s[at], owner[at], stretch[at]
+        t = sample_flat(n, u, v, owner, np.stack([m["type"] for m in maps]))[0]
+        counts = np.bincount(owner, minlength=k)
         size = len(self.library)
         kind = np.minimum((t * np.float32(size)).astype(np.int32), size - 1)
         scale = s.astype(np.float64) * (self.size_max * self.canvas.unit / n)
