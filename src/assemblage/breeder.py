@@ -16,8 +16,11 @@ density) so that they are not the kept one in other speckles.
 
 Screening is the Breeder's cost: all candidates of a batch are measured together (one pass over
 all their objects, one stack of rasters), the maps of chromosomes met before (offspring inherit
-most of theirs) are not evaluated again, and what only the features need (rotations, colours)
-is looked up for the candidates whose features are asked for.
+most of theirs) are not evaluated again, the types only where a size places an object, the
+coverage at the previews' n predicted only for candidates that may still pass, and what only
+the features need (rotations, colours) is looked up for the candidates whose features are asked
+for. Candidates' trees are grown through `gp.generate.FastGenerator` (NumPy's scalar draws
+without its per-call overhead). The saving pays for a pool of four viable candidates per slot.
 
 Everything is driven by seeded generators and bounded by candidate counts, never by time, so the
 same seed gives the same generation on any machine. With `BreedingSettings.paper()` a Breeder is
