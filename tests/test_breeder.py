@@ -670,9 +670,9 @@ def test_a_copy_of_a_shown_ones_shape_is_dropped_unmeasured(canvas, monkeypatch)
     measured = []
     measure = Breeder._measure
 
-    def recording(self, genomes, maps):
+    def recording(self, genomes, maps, **options):
         measured.extend(genomes)
-        return measure(self, genomes, maps)
+        return measure(self, genomes, maps, **options)
 
     monkeypatch.setattr(Breeder, "_measure", recording)
     reference = b._screen([parent], cached=True)
@@ -680,3 +680,120 @@ def test_a_copy_of_a_shown_ones_shape_is_dropped_unmeasured(canvas, monkeypatch)
     shown, report, _ = b._choose(lambda count: next(batches, []), reference, [], ranked=False)
     assert copy not in measured and other in measured
     assert report["screened"] == 2 and copy not in shown
+
+
+def _painted_squares(px, py, half, rows, cols):
+    """The box raster painted square by square: cells whose centre lies in a square."""
+    out = np.zeros((rows, cols), bool)
+    cy, cx = np.arange(rows) + 0.5, np.arange(cols) + 0.5
+    for x, y, h in zip(px, py, half, strict=True):
+        out |= (np.abs(cy - y) <= h)[:, None] & (np.abs(cx - x) <= h)[None, :]
+    return out
+
+
+@pytest.mark.parametrize("count", [0, 1, 7, 300])
+def test_box_cells_equal_squares_painted_one_by_one(count):
+    """The summed-difference raster (one count of corners, sums in place) paints what a loop
+    over the squares paints: at the borders, past them, with empty squares, none at all."""
+    from assemblage.breeder import _box_cells
+
+    rng = np.random.default_rng(count)
+    rows, cols = 23, 31
+    px, py = rng.uniform(-4, cols + 4, count), rng.uniform(-4, rows + 4, count)
+    half = rng.uniform(0, 3, count) * (rng.random(count) < 0.8)  # some empty
+    px[: count // 4] = np.round(px[: count // 4]) + 0.5  # edges on cell centres
+    half[: count // 8] = 0.5
+    got = _box_cells(px.copy(), py.copy(), half.copy(), rows, cols)
+    assert got.dtype == bool and np.array_equal(got, _painted_squares(px, py, half, rows, cols))
+
+
+@pytest.mark.parametrize("mesh", [False, True])
+def test_lazy_coverage_prediction_equals_the_eager_one(canvas, mesh):
+    """Screening predicts the coverage at the previews' n only for candidates that may pass;
+    the others keep their coverage at screen_n (never below the prediction) and fail whatever
+    it says, and get the same prediction as eager screening when it is asked for."""
+    from assemblage import Genome, MeshCanvas
+
+    if mesh:
+        canvas = MeshCanvas.open(
+            Path(__file__).parent / "data" / "meshes" / "hand_lowres.obj", placement="uv"
+        )
+    settings = BreedingSettings(min_coverage=0.15)
+    rng = np.random.default_rng(11)
+    genomes = [Genome.random(rng) for _ in range(40)]
+    eager = Breeder(canvas, n=128, settings=settings, seed=1)._screen(genomes)
+    b = Breeder(canvas, n=128, settings=settings, seed=1)
+    lazy = b._screen(genomes, lazy=True)
+    pending = [c for c in lazy if c.halves is not None]
+    assert 0 < len(pending) < len(lazy)
+    least = settings.min_coverage * 1.25
+    for c, e in zip(lazy, eager, strict=True):
+        if c.halves is None:
+            assert c.coverage == e.coverage
+        else:
+            assert c.coverage >= e.coverage
+            assert c.coverage < least or c.objects < settings.min_objects
+            assert not b._viable(c, [])
+    b._predict(pending[:2])
+    assert all(c.halves is None for c in pending[:2]) and pending[2].halves is not None
+    b._fill_features(lazy)  # the coverage is a feature: predicted first
+    assert [c.coverage for c in lazy] == [e.coverage for e in eager]
+    assert all(c.halves is None for c in lazy)
+    b._fill_features(eager)
+    assert all(np.array_equal(c.features, e.features) for c, e in zip(lazy, eager, strict=True))
+
+
+def test_object_colours_as_assemble_gives_them():
+    """A fixed kind's library colour, else the canvas colour, else (NaN, or a mesh without
+    colours: None) the kind's palette colour; the result a fresh array."""
+    from assemblage.assemble import kind_palette
+    from assemblage.breeder import _object_colours
+    from assemblage.library import primitive
+
+    library = ObjectLibrary([primitive("cube"), primitive("sphere", colour=(0.9, 0.1, 0.2))])
+    rng = np.random.default_rng(2)
+    kind = rng.integers(0, 2, 200)
+    rgb = rng.random((200, 3), dtype=np.float32)
+    rgb[rng.random(200) < 0.3] = np.nan
+    want = rgb.copy()
+    want[kind == 1] = np.float32([0.9, 0.1, 0.2])
+    gone = np.isnan(want[:, 0])
+    want[gone] = kind_palette(2)[kind[gone]]
+    got = _object_colours(library, kind, rgb)
+    assert got.dtype == np.float32 and np.array_equal(got, want)
+    assert got is not rgb and np.isnan(rgb).any()  # the canvas colours untouched
+    palette = np.where(kind[:, None] == 1, np.float32([0.9, 0.1, 0.2]), kind_palette(2)[kind])
+    assert np.array_equal(_object_colours(library, kind, None), palette)
+    assert np.array_equal(_object_colours(library, kind, np.full((200, 3), np.nan)), palette)
+    assert _object_colours(library, kind[:0], None).shape == (0, 3)
+
+
+@pytest.mark.parametrize("mesh", [False, True])
+def test_screened_objects_equal_sampling_every_point_then_dropping(canvas, mesh):
+    """Screening samples the types only where a size places an object (inside a mesh's
+    layout): the same objects as sampling every point and dropping the empty ones."""
+    from assemblage import Genome, MeshCanvas
+    from assemblage.breeder import _map_cells, sample_each
+
+    if mesh:
+        canvas = MeshCanvas.open(
+            Path(__file__).parent / "data" / "meshes" / "hand_lowres.obj", placement="uv"
+        )
+    b = Breeder(canvas, n=128, seed=1)
+    rng = np.random.default_rng(3)
+    genomes = [Genome.random(rng) for _ in range(12)]
+    maps = b._maps(genomes, ("x", "y", "size", "type"))
+    got = b._objects(maps)
+    n = maps[0]["x"].shape[0]
+    u = np.stack([m["x"] for m in maps]).reshape(12, -1)
+    v = np.stack([m["y"] for m in maps]).reshape(12, -1)
+    s, t = sample_each(n, u, v, *(np.stack([m[c] for m in maps]) for c in ("size", "type")))
+    keep = s > 0
+    if mesh:
+        grid = b._lookups()["stretch"]
+        keep &= grid.reshape(-1).take(_map_cells(grid.shape[0], u, v)) > 0
+    assert np.array_equal(got.counts, keep.sum(1)) and 0 < len(got) < keep.size
+    assert np.array_equal(got.u, u[keep]) and np.array_equal(got.v, v[keep])
+    kind = np.minimum((t[keep] * np.float32(3)).astype(np.int32), 2)
+    assert np.array_equal(got.kind, kind)
+    assert np.array_equal(got.owner, np.repeat(np.arange(12), keep.sum(1)))

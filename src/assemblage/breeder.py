@@ -16,8 +16,11 @@ density) so that they are not the kept one in other speckles.
 
 Screening is the Breeder's cost: all candidates of a batch are measured together (one pass over
 all their objects, one stack of rasters), the maps of chromosomes met before (offspring inherit
-most of theirs) are not evaluated again, and what only the features need (rotations, colours)
-is looked up for the candidates whose features are asked for.
+most of theirs) are not evaluated again, the types only where a size places an object, the
+coverage at the previews' n predicted only for candidates that may still pass, and what only
+the features need (rotations, colours) is looked up for the candidates whose features are asked
+for. Candidates' trees are grown through `gp.generate.FastGenerator` (NumPy's scalar draws
+without its per-call overhead). The saving pays for a pool of four viable candidates per slot.
 
 Everything is driven by seeded generators and bounded by candidate counts, never by time, so the
 same seed gives the same generation on any machine. With `BreedingSettings.paper()` a Breeder is
@@ -43,6 +46,7 @@ from assemblage.evolution import DEFAULT_SIZE, BreedingSettings, Population
 from assemblage.footprint import canvas_rectangle, footprint_raster
 from assemblage.genome import CHROMOSOMES, Genome, domain_for
 from assemblage.gp.evaluate import evaluate
+from assemblage.gp.generate import fast
 from assemblage.library import ObjectLibrary
 from assemblage.sampling import corner_weights, lerp
 
@@ -53,8 +57,10 @@ RASTER = 64
 #: n (`predict_coverage`): the box raster it measures on errs by about a fifth either way.
 MARGIN = 1.25
 #: Screening stops once the pool holds this many viable candidates per shown slot (or the
-#: pool is full, or the candidate budget is spent): a count, so a seed replays exactly.
-ENOUGH = 3
+#: pool is full, or the candidate budget is spent): a count, so a seed replays exactly. Four
+#: per slot spread the nine further than three (the farthest of more candidates lie farther
+#: out), paid for by cheaper candidates.
+ENOUGH = 4
 #: Generation 0 may screen this multiple of `BreedingSettings.candidates`.
 START = 4
 #: Side of the map of UV stretch that mesh screening looks objects up in (cells).
@@ -146,6 +152,9 @@ class Screened:
         the type chromosome, which the footprints barely show), or None.
     blocks : ((RASTER / BLOCK)², ) float32 — covered share of each BLOCK × BLOCK block of the
         raster (computed from it when None).
+    halves : the maps every other entry that the coverage predicted at the previews' n is
+        measured on, while that prediction is pending (`Breeder._predict`); `coverage` is
+        meanwhile the coverage at `screen_n`, which the prediction never exceeds.
     """
 
     genome: Genome
@@ -155,6 +164,7 @@ class Screened:
     measure: Callable[[], np.ndarray] | None = field(default=None, repr=False, compare=False)
     mix: np.ndarray | None = field(default=None, repr=False, compare=False)
     blocks: np.ndarray | None = field(default=None, repr=False, compare=False)
+    halves: dict | None = field(default=None, repr=False, compare=False)
 
     @cached_property
     def features(self) -> np.ndarray:
@@ -307,7 +317,7 @@ class Breeder:
         if s.is_paper:
             pop = Population.random(self.size, seed=self.seed, settings=s)
             return self.nodes[self._add(Node(pop))].population
-        rng = np.random.default_rng(self.seed)
+        rng = fast(np.random.default_rng(self.seed))  # local: drawn from through it only
         seen: set[Genome] = set()
 
         def batch(count: int) -> list[Genome]:
@@ -517,7 +527,7 @@ class Breeder:
             screened += len(genomes)
             if copies:
                 genomes = [g for g in genomes if _shape_of(g) not in shapes]
-            for c in self._screen(genomes):
+            for c in self._screen(genomes, lazy=True):
                 if s.screen and not self._viable(c, others):
                     rejected.append(c)
                 else:
@@ -526,6 +536,7 @@ class Breeder:
                     shapes.add(_shape_of(c.genome))
         viable = len(pool)
         if viable < room:  # too few pass: the best of the rest, most covering first
+            self._predict(rejected)
             rejected.sort(
                 key=lambda c: (
                     -min(c.coverage / max(s.min_coverage * MARGIN, 1e-9), 1.0),
@@ -551,6 +562,7 @@ class Breeder:
     def _remember(self, shown: list[Screened]) -> None:
         """Keep the screenings of a generation's individuals for the next steps (`_screen`'s
         cache), those of the last CACHED generations."""
+        self._predict(shown)
         for c in shown:  # the newest last: the oldest go first
             self._cache.pop(c.genome, None)
             self._cache[c.genome] = c
@@ -687,13 +699,17 @@ class Breeder:
             chosen[best[0]] = best[1]
         return chosen
 
-    def _screen(self, genomes: list[Genome], *, cached: bool = False) -> list[Screened]:
+    def _screen(
+        self, genomes: list[Genome], *, cached: bool = False, lazy: bool = False
+    ) -> list[Screened]:
         """Measure each genome's objects at `screen_n`, read straight from its maps: no
         `assemble`, no `canvas.place` (on a mesh the layout's stretch, inside and colour are
         looked up in maps of the canvas made once, see `_lookups`). All candidates are measured
         together (`_measure`), and chromosomes met before are not evaluated again (`_maps`).
         With `cached`, genomes shown in the last generations (parents, kept ones) are not
-        measured again: the same genome on the same canvas measures the same."""
+        measured again: the same genome on the same canvas measures the same. With `lazy`,
+        the coverage at the previews' n is predicted only for candidates that may pass screening
+        (see `_measure`)."""
         if not genomes:
             return []
         if cached:
@@ -702,7 +718,7 @@ class Breeder:
                 self._screen([g for g, k in zip(genomes, known, strict=True) if k is None])
             )
             return [k if k is not None else next(fresh) for k in known]
-        return self._measure(genomes, self._maps(genomes, SHAPE))
+        return self._measure(genomes, self._maps(genomes, SHAPE), lazy=lazy)
 
     def _maps(self, genomes: list[Genome], chromosomes: Sequence[str] = CHROMOSOMES) -> list[dict]:
         """Each genome's chromosome maps at `screen_n` (as `evaluate_genomes` gives them). Most
@@ -738,56 +754,92 @@ class Breeder:
         n = self.settings.screen_n
         return max(1, int(round(self.avg_window * n / max(self.n, n))))
 
-    def _measure(self, genomes: list[Genome], maps: list[dict]) -> list[Screened]:
+    def _measure(
+        self, genomes: list[Genome], maps: list[dict], *, lazy: bool = False
+    ) -> list[Screened]:
         """Measure genomes on their screening maps, all at once (one pass over all their
         objects, one raster stack); the coverage is the prediction at the previews' n from the
         assemblies at `screen_n` and `screen_n / 2` (the maps every other entry, see
-        `predict_coverage`)."""
+        `predict_coverage`). With `lazy` (screening on), the prediction waits for candidates
+        that fail screening whatever it says (a coverage at `screen_n` below the least,
+        which the prediction never exceeds, or too few objects): `_predict` makes it when it
+        is needed after all (too few passed)."""
         n = self.settings.screen_n
         k = len(genomes)
         objects = self._objects(maps)
         masks = self._cells(objects, k)
-        weight = self._lookups()["weights"]
+        weight = self._lookups()["weight_flat"]
         total = float(weight.sum())
         flat = masks.reshape(k, -1)
         if total > 0:
-            cover = (flat * weight.reshape(-1)).sum(1) / total
+            cover = (flat * weight).sum(1) / total
         else:
             cover = np.zeros(k)
-        predicted = None
+        counts = objects.counts
+        halves = None
         if self.n > n >= 8 and total > 0:
-            halves = [{c: m[c][::2, ::2] for c in ("x", "y", "size", "type")} for m in maps]
-            coarse = self._cells(self._objects(halves), k).reshape(k, -1)
-            predicted = (coarse * weight.reshape(-1)).sum(1) / total
+            halves = [{c: m[c][::2, ::2] for c in SHAPE} for m in maps]
+            s = self.settings
+            now = np.ones(k, bool)
+            if lazy and s.screen:  # those that may pass: the rest wait (`_predict`)
+                now = (cover >= s.min_coverage * MARGIN) & (counts >= s.min_objects)
+            predicted = self._coarse_coverage([h for h, w in zip(halves, now, strict=True) if w])
+            at = np.cumsum(now) - 1
         kinds = np.minimum(objects.kind, KINDS - 1) + KINDS * objects.owner
         mixes = np.bincount(kinds, minlength=k * KINDS).reshape(k, KINDS)
-        counts = objects.counts
         mixes = mixes / np.maximum(counts, 1)[:, None]
         blocks = _raster_blocks(masks)
+        grid = weight.reshape(RASTER, RASTER)
         out = []
         for i, g in enumerate(genomes):
-            cov = float(cover[i])
-            if predicted is not None:
-                cov = predict_coverage(cov, float(predicted[i]), n, self.n)
-            mine = objects.part(i)
-            mask = masks[i]
+            cov, pending = float(cover[i]), None
+            if halves is not None:
+                if now[i]:
+                    cov = predict_coverage(cov, float(predicted[at[i]]), n, self.n)
+                else:
+                    pending = halves[i]
             out.append(
                 Screened(
                     g,
                     cov,
                     int(counts[i]),
                     flat[i],
-                    _Pending(g, mine, mask, weight, cov, n, self._colours, self._angles),
+                    _Pending(
+                        g, objects.part(i), masks[i], grid, cov, n, self._colours, self._angles
+                    ),
                     mixes[i],
                     blocks[i],
+                    pending,
                 )
             )
         return out
 
-    @staticmethod
-    def _fill_features(candidates: Sequence[Screened]) -> None:
+    def _coarse_coverage(self, halves: list[dict]) -> np.ndarray:
+        """(len(halves),) coverage of the assemblies from maps at `screen_n / 2`."""
+        if not halves:
+            return np.zeros(0)
+        weight = self._lookups()["weight_flat"]
+        coarse = self._cells(self._objects(halves), len(halves)).reshape(len(halves), -1)
+        return (coarse * weight).sum(1) / float(weight.sum())
+
+    def _predict(self, candidates: Sequence[Screened]) -> None:
+        """Make the coverage predictions that `_measure(lazy=True)` left pending, at once."""
+        todo = [c for c in {id(c): c for c in candidates}.values() if c.halves is not None]
+        if not todo:
+            return
+        n = self.settings.screen_n
+        coarse = self._coarse_coverage([c.halves for c in todo])
+        for c, at_half in zip(todo, coarse, strict=True):
+            cov = predict_coverage(c.coverage, float(at_half), n, self.n)
+            object.__setattr__(c, "coverage", cov)
+            object.__setattr__(c, "halves", None)
+            if isinstance(c.measure, _Pending):
+                object.__setattr__(c, "measure", replace(c.measure, coverage=cov))
+
+    def _fill_features(self, candidates: Sequence[Screened]) -> None:
         """Compute the features of those candidates that lack them, all in one pass."""
         todo = [c for c in {id(c): c for c in candidates}.values() if not c.measured]
+        self._predict(todo)  # the coverage is a feature
         waiting = [c for c in todo if isinstance(c.measure, _Pending)]
         if waiting:
             for c, f in zip(waiting, _features_of([c.measure for c in waiting]), strict=True):
@@ -801,6 +853,8 @@ class Breeder:
         look = self._lookups()
         if o.stretch is None:
             rgb = np.asarray(self.canvas.colour(o.u, o.v), dtype=np.float32).reshape(-1, 3)
+        elif look["colourless"]:  # a mesh without colours: every object its kind's
+            rgb = None
         else:
             rgb = look["colour"].reshape(-1, 3)[_map_cells(look["colour"].shape[0], o.u, o.v)]
         return _object_colours(self.library, o.kind, rgb)
@@ -825,22 +879,23 @@ class Breeder:
         `canvas.place` drops them. Colours and angles: `_colours`, `_angles`."""
         k = len(maps)
         n = maps[0]["x"].shape[0]
-        names = ("size", "type")
-        u = np.stack([m["x"] for m in maps]).reshape(k, -1)
-        v = np.stack([m["y"] for m in maps]).reshape(k, -1)
-        sampled = sample_each(n, u, v, *(np.stack([m[c] for m in maps]) for c in names))
-        s, t = sampled[0], sampled[1]
-        keep = s > 0
+        u = np.stack([m["x"] for m in maps]).reshape(-1)
+        v = np.stack([m["y"] for m in maps]).reshape(-1)
+        owner = np.repeat(np.arange(k), n * n)
+        # the sizes first: where nothing is placed (size 0, or outside a mesh's layout) the
+        # types are not sampled (each point's sample is its own: the same values)
+        s = sample_flat(n, u, v, owner, np.stack([m["size"] for m in maps]))[0]
+        at = (s > 0).nonzero()[0]
+        u, v, s, owner = u[at], v[at], s[at], owner[at]
         stretch = None
         look = self._lookups()
         if "stretch" in look:
             grid = look["stretch"]
             stretch = grid.reshape(-1).take(_map_cells(grid.shape[0], u, v))
-            keep &= stretch > 0
-            stretch = stretch[keep]
-        counts = keep.sum(1)
-        owner = np.repeat(np.arange(k), counts)
-        u, v, s, t = u[keep], v[keep], s[keep], t[keep]
+            at = (stretch > 0).nonzero()[0]
+            u, v, s, owner, stretch = u[at], v[at], s[at], owner[at], stretch[at]
+        t = sample_flat(n, u, v, owner, np.stack([m["type"] for m in maps]))[0]
+        counts = np.bincount(owner, minlength=k)
         size = len(self.library)
         kind = np.minimum((t * np.float32(size)).astype(np.int32), size - 1)
         scale = s.astype(np.float64) * (self.size_max * self.canvas.unit / n)
@@ -897,6 +952,8 @@ class Breeder:
                 inside = placed["valid"].reshape(STRETCH, STRETCH)
                 stretch = np.where(inside, 1.0 / self.canvas.unit, 0.0)
             look = {"weights": weights, "stretch": stretch, "colour": colour}
+        look["weight_flat"] = look["weights"].reshape(-1)
+        look["colourless"] = "colour" in look and bool(np.isnan(look["colour"][..., 0]).all())
         try:
             _LOOKUPS[self.canvas] = look
         except TypeError:  # kept by this Breeder only
@@ -1446,15 +1503,24 @@ def _box_cells(px, py, half, rows: int, cols: int, owner=None, count: int = 1) -
     j0 = _clipped(np.ceil(lo, out=lo), 0, cols)
     j1 = _clipped(np.floor(hi, out=hi) + 1, 0, cols)
     if owner is not None:  # each raster's corners in a block of its own
-        base = owner.astype(np.int64) * size
+        base = owner.astype(np.int64)
+        base *= size
         i0 += base
         i1 += base
     # + at the upper-left and lower-right corners, − at the other two: two counts. An empty
     # square (i1 = i0 or j1 = j0 once clipped; never less) adds and takes the same corners
-    plus = np.bincount(np.concatenate([i0 + j0, i1 + j1]), minlength=k * size)
-    minus = np.bincount(np.concatenate([i0 + j1, i1 + j0]), minlength=k * size)
-    diff = (plus - minus).astype(np.int32).reshape(k, rows + 1, w)
-    cells = diff.cumsum(1, dtype=np.int32).cumsum(2, dtype=np.int32)[:, :rows, :cols] > 0
+    p = len(i0)
+    corners = np.empty(2 * p, np.int64)
+    np.add(i0, j0, out=corners[:p])
+    np.add(i1, j1, out=corners[p:])
+    diff = np.bincount(corners, minlength=k * size)
+    np.add(i0, j1, out=corners[:p])
+    np.add(i1, j0, out=corners[p:])
+    diff -= np.bincount(corners, minlength=k * size)
+    diff = diff.astype(np.int32).reshape(k, rows + 1, w)
+    # summed in place (a cumsum told dtype=int32 runs ~10× slower, buffered), the same sums
+    np.cumsum(diff, 1, out=diff)
+    cells = np.cumsum(diff, 2, out=diff)[:, :rows, :cols] > 0
     return cells if owner is not None else cells[0]
 
 
@@ -1594,20 +1660,23 @@ def sample_flat(n: int, u, v, owner: np.ndarray, *grids: np.ndarray) -> list[np.
 _LOOKUPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def _object_colours(library, kind: np.ndarray, rgb: np.ndarray) -> np.ndarray:
+def _object_colours(library, kind: np.ndarray, rgb: np.ndarray | None) -> np.ndarray:
     """Colours as `assemble` gives them: the library's fixed colour of a kind where it has one,
-    the kind's palette colour where the canvas has none (NaN)."""
+    the kind's palette colour where the canvas has none (NaN; `rgb` None: none anywhere)."""
     from assemblage.assemble import kind_palette
 
-    rgb = np.array(rgb, dtype=np.float32)
     fixed = library.colours()
     has_fixed = ~np.isnan(fixed[:, 0])
-    if has_fixed.any():
-        use = has_fixed[kind]
-        rgb[use] = fixed[kind[use]]
-    missing = np.isnan(rgb[:, 0])
-    if missing.any():
-        rgb[missing] = kind_palette(len(library))[kind[missing]]
+    table = np.where(has_fixed[:, None], fixed, kind_palette(len(library)))  # per kind
+    if rgb is None:
+        return table.take(kind, axis=0)
+    rgb = np.asarray(rgb, dtype=np.float32)
+    other = has_fixed[kind] | np.isnan(rgb[:, 0])  # a fixed kind, or no canvas colour
+    if other.all():
+        return table.take(kind, axis=0)
+    rgb = rgb.copy()
+    if other.any():
+        rgb[other] = table[kind[other]]
     return rgb
 
 
