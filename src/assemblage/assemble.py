@@ -247,8 +247,8 @@ def assemble(
         valid = placed["valid"]
         if not valid.all():
             kind, angle, scale, uv = kind[valid], angle[valid], scale[valid], uv[valid]
-        colour = placed["colour"]
-        missing = _colour_by_kind(kind, fixed, colour)
+        colour = _colour_by_kind(kind, fixed, placed["colour"], kind_palette(k))
+        missing = None  # every object coloured: the library's, the canvas' or its kind's
     else:
         u = maps["x"].reshape(-1)
         v = maps["y"].reshape(-1)
@@ -269,7 +269,9 @@ def assemble(
         missing = np.isnan(colour[:, 0])  # a canvas without colour there (a bare mesh)
         angle, scale = np.float32(2 * np.pi) * r, s * np.float32(size_max * cell)
         uv = np.stack([u, v], axis=1)
-    if missing.all():  # a mesh without any colour: every object its kind's
+    if missing is None:
+        pass
+    elif missing.all():  # a mesh without any colour: every object its kind's
         colour = np.take(kind_palette(k), kind, axis=0)
     elif missing.any():
         colour[missing] = kind_palette(k)[kind[missing]]
@@ -550,24 +552,30 @@ def _flat_maps(maps: dict):
     return [np.ascontiguousarray(maps[name].reshape(-1), dtype=np.float32) for name in names]
 
 
-def _colour_by_kind(kind, fixed, colour) -> np.ndarray:
-    """Write each object's library colour (where its kind has one) over the canvas' `colour`;
-    returns which objects still have none (NaN): a (k,) bool, one loop (`_fix_colours`) where
-    the kernels are wanted."""
+def _colour_by_kind(kind, fixed, colour, palette) -> np.ndarray:
+    """The objects' colours: each one's library colour where its kind has one, else the
+    canvas' `colour`, else (NaN: a bare mesh) its kind's `palette` colour; written into
+    `colour` (copied first if it is read-only) in one loop (`_fix_colours`) where the kernels
+    are wanted, and returned."""
     fixed = np.ascontiguousarray(fixed, dtype=np.float32).reshape(-1, 3)
+    palette = np.ascontiguousarray(palette, dtype=np.float32).reshape(-1, 3)
+    if not colour.flags.writeable:
+        colour = colour.copy()
     if jit.wanted(len(kind)) and colour.dtype == np.float32 and colour.shape == (len(kind), 3):
-        missing = np.empty(len(kind), bool)
-        _fix_colours(kind, fixed, colour, missing)
-        return missing
+        _fix_colours(kind, fixed, palette, colour)
+        return colour
     has_fixed = ~np.isnan(fixed[:, 0])
     if has_fixed.any():
         use = has_fixed[kind]
         colour[use] = fixed[kind[use]]
-    return np.isnan(colour[:, 0])
+    missing = np.isnan(colour[:, 0])
+    if missing.any():
+        colour[missing] = palette[kind[missing]]
+    return colour
 
 
 @jit.kernel
-def _fix_colours(kind, fixed, colour, missing):
+def _fix_colours(kind, fixed, palette, colour):
     """`_colour_by_kind` in one loop (kinds are in the library: `_sample_objects` made them)."""
     for i in range(kind.shape[0]):
         at = kind[i]
@@ -575,7 +583,10 @@ def _fix_colours(kind, fixed, colour, missing):
             colour[i, 0] = fixed[at, 0]
             colour[i, 1] = fixed[at, 1]
             colour[i, 2] = fixed[at, 2]
-        missing[i] = colour[i, 0] != colour[i, 0]
+        elif colour[i, 0] != colour[i, 0]:  # NaN: no colour on the canvas there
+            colour[i, 0] = palette[at, 0]
+            colour[i, 1] = palette[at, 1]
+            colour[i, 2] = palette[at, 2]
 
 
 #: Colours of the per-kind palette (used where neither the library nor the canvas has a colour).
