@@ -321,6 +321,29 @@ def _sampled_objects(maps: dict, k: int, size):
     return kind, angle, scale, uv
 
 
+@jit.helper
+def _map_sample(size_map, type_map, rotation_map, i00, i10, dx, tx, ty, k):
+    """One grid point's sample of the size, type and rotation maps at its corner i00 (the row
+    below: i10, the next column: + dx) and weights (tx, ty), in `assemble`'s NumPy path's
+    float32 operations: (state, kind, size, rotation), state 1 where the point is kept, 0 where
+    its size is not positive (NaN too, as `s > 0` drops it), −1 where type·K is NaN or outside
+    (−1, 2³¹) or the library is empty (NumPy's cast is not defined: its path decides)."""
+    s = point_lerp(size_map[i00], size_map[i00 + dx], size_map[i10], size_map[i10 + dx], tx, ty)
+    if not s > _ZERO:
+        return 0, np.int32(0), s, s
+    t = point_lerp(type_map[i00], type_map[i00 + dx], type_map[i10], type_map[i10 + dx], tx, ty)
+    x = t * np.float32(k)
+    if not (x > _MINUS_ONE and x < _INT32_END):
+        return -1, np.int32(0), s, s
+    at = min(np.int32(x), np.int32(k - 1))
+    if at < 0:
+        return -1, at, s, s
+    r = point_lerp(
+        rotation_map[i00], rotation_map[i00 + dx], rotation_map[i10], rotation_map[i10 + dx], tx, ty
+    )
+    return 1, at, s, r
+
+
 @jit.kernel
 def _sample_objects(h, w, u, v, size_map, type_map, rotation_map, k, size, kind, angle, scale, uv):
     """One loop over the grid points: the size, type and rotation maps sampled bilinearly at
@@ -331,31 +354,17 @@ def _sample_objects(h, w, u, v, size_map, type_map, rotation_map, k, size, kind,
     outside (−1, 2³¹) or the library is empty: NumPy's path decides there."""
     dx = 1 if w > 1 else 0
     dy = w if h > 1 else 0
-    count_k = np.float32(k)
     kept = 0
     for i in range(u.shape[0]):
         i00, tx, ty = point_corner(u[i], v[i], w, h)
         if i00 < 0:
             return -1
         i10 = i00 + dy
-        s = point_lerp(size_map[i00], size_map[i00 + dx], size_map[i10], size_map[i10 + dx], tx, ty)
-        if not s > _ZERO:  # dropped (NaN too), as `s > 0` drops it
+        state, at, s, r = _map_sample(size_map, type_map, rotation_map, i00, i10, dx, tx, ty, k)
+        if state < 0:
+            return -1
+        if state == 0:
             continue
-        t = point_lerp(type_map[i00], type_map[i00 + dx], type_map[i10], type_map[i10 + dx], tx, ty)
-        x = t * count_k
-        if not (x > _MINUS_ONE and x < _INT32_END):  # NaN too: NumPy's cast is not defined
-            return -1
-        at = min(np.int32(x), k - 1)
-        if at < 0:
-            return -1
-        r = point_lerp(
-            rotation_map[i00],
-            rotation_map[i00 + dx],
-            rotation_map[i10],
-            rotation_map[i10 + dx],
-            tx,
-            ty,
-        )
         kind[kept] = at
         angle[kept] = _TWO_PI * r
         scale[kept] = s * size
@@ -467,7 +476,6 @@ def _plane_objects(
     image_w, image_h = np.float32(cols), np.float32(rows)
     image_x1, image_y1 = np.float32(cols - 1), np.float32(rows - 1)
     image_x2, image_y2 = max(cols - 2, 0), max(rows - 2, 0)
-    count_k = np.float32(k)
     kept = _NONE
     unfilled = 0
     for i in range(u.shape[0]):
@@ -484,24 +492,11 @@ def _plane_objects(
         ty = fy - np.float32(y0)
         i00 = np.uint64(y0) * np.uint64(w) + np.uint64(x0)
         i10 = i00 + dy
-        s = point_lerp(size_map[i00], size_map[i00 + dx], size_map[i10], size_map[i10 + dx], tx, ty)
-        if not s > _ZERO:  # dropped (NaN too), as `s > 0` drops it
+        state, at, s, r = _map_sample(size_map, type_map, rotation_map, i00, i10, dx, tx, ty, k)
+        if state < 0:
+            return -1, 0
+        if state == 0:
             continue
-        t = point_lerp(type_map[i00], type_map[i00 + dx], type_map[i10], type_map[i10 + dx], tx, ty)
-        x = t * count_k
-        if not (x > _MINUS_ONE and x < _INT32_END):  # NaN too: NumPy's cast is not defined
-            return -1, 0
-        at = min(np.int32(x), k - 1)
-        if at < 0:
-            return -1, 0
-        r = point_lerp(
-            rotation_map[i00],
-            rotation_map[i00 + dx],
-            rotation_map[i10],
-            rotation_map[i10 + dx],
-            tx,
-            ty,
-        )
         kind[kept] = at
         angle[kept] = _TWO_PI * r
         scale[kept] = s * size
