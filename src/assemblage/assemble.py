@@ -484,12 +484,7 @@ def _plane_objects(
         fy = vi * map_h - _HALF
         if fx != fx or fy != fy:
             return -1, 0
-        fx = min(max(fx, _ZERO), map_x1)
-        fy = min(max(fy, _ZERO), map_y1)
-        x0 = min(np.int32(fx), map_x2)
-        y0 = min(np.int32(fy), map_y2)
-        tx = fx - np.float32(x0)
-        ty = fy - np.float32(y0)
+        x0, y0, tx, ty = _clamped_corner(fx, fy, map_x1, map_y1, map_x2, map_y2)
         i00 = np.uint64(y0) * np.uint64(w) + np.uint64(x0)
         i10 = i00 + dy
         state, at, s, r = _map_sample(size_map, type_map, rotation_map, i00, i10, dx, tx, ty, k)
@@ -514,12 +509,7 @@ def _plane_objects(
             continue
         fx = ui * image_w - _HALF
         fy = vi * image_h - _HALF
-        fx = min(max(fx, _ZERO), image_x1)
-        fy = min(max(fy, _ZERO), image_y1)
-        x0 = min(np.int32(fx), image_x2)
-        y0 = min(np.int32(fy), image_y2)
-        tx = fx - np.float32(x0)
-        ty = fy - np.float32(y0)
+        x0, y0, tx, ty = _clamped_corner(fx, fy, image_x1, image_y1, image_x2, image_y2)
         j00 = (np.uint64(y0) * np.uint64(cols) + np.uint64(x0)) * np.uint64(3)
         j10 = j00 + py
         for ch in range(3):
@@ -535,6 +525,18 @@ def _plane_objects(
         if colour[at3] != colour[at3]:
             unfilled += 1
     return np.int64(kept), unfilled
+
+
+@jit.helper
+def _clamped_corner(fx, fy, x1, y1, x2, y2):
+    """`point_corner`'s corner and weights of a grid position (fx, fy) (not NaN): clamped to
+    [0, x1] × [0, y1], the corner (x0, y0) at most (x2, y2), and the weights (tx, ty) from it,
+    in its float32 operations."""
+    fx = min(max(fx, _ZERO), x1)
+    fy = min(max(fy, _ZERO), y1)
+    x0 = min(np.int32(fx), x2)
+    y0 = min(np.int32(fy), y2)
+    return x0, y0, fx - np.float32(x0), fy - np.float32(y0)
 
 
 def _flat_maps(maps: dict):
