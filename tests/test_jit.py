@@ -86,3 +86,78 @@ def test_preload_makes_kernels_ready_and_runs_once(monkeypatch):
 def test_preload_does_nothing_with_kernels_off(monkeypatch):
     monkeypatch.setenv("ASSEMBLAGE_JIT", "off")
     assert jit.preload() is False
+
+
+def test_parts_cover_the_range_in_order_one_per_worthwhile_thread():
+    with jit.threads_forced(3):
+        assert jit.parts(0) == []
+        assert jit.parts(10, minimum=100) == [(0, 10)]
+        assert jit.parts(250, minimum=100) == [(0, 125), (125, 250)]
+        ranges = jit.parts(1000, minimum=100)
+        assert ranges == [(0, 333), (333, 666), (666, 1000)]
+    with jit.threads_forced(1):
+        assert jit.parts(10**7) == [(0, 10**7)]
+
+
+def test_threads_from_the_environment(monkeypatch):
+    monkeypatch.setenv("ASSEMBLAGE_THREADS", "3")
+    assert jit.threads() == 3
+    monkeypatch.setenv("ASSEMBLAGE_THREADS", "1000")
+    assert jit.threads() == jit.MAX_THREADS
+    for bad in ("0", "-2", "many", ""):
+        monkeypatch.setenv("ASSEMBLAGE_THREADS", bad)
+        assert 1 <= jit.threads() <= jit.MAX_THREADS  # the machine's own count
+    with pytest.raises(ValueError, match="at least 1"):
+        with jit.threads_forced(0):
+            pass
+
+
+def test_split_runs_every_part_at_once_and_keeps_their_order():
+    import threading
+
+    x = np.random.default_rng(1).random(300_001, dtype=np.float32)
+    out = np.zeros_like(x)
+    seen = set()
+
+    def half(start, stop):
+        seen.add(threading.get_ident())
+        _scaled(x[start:stop], out[start:stop])
+        return start, stop
+
+    with jit.threads_forced(4):
+        ranges = jit.parts(x.size, minimum=1000)
+        assert jit.split(half, ranges) == ranges
+    np.testing.assert_array_equal(out, x * TWO)
+    assert len(seen) > 1 and threading.get_ident() in seen  # the caller takes the first part
+
+
+def test_split_raises_the_first_error_after_every_part_is_done():
+    import time
+
+    finished = []
+
+    def part(start, stop):
+        if start == 0:
+            raise ValueError("the first part failed")
+        time.sleep(0.05)
+        finished.append(start)
+
+    with pytest.raises(ValueError, match="the first part failed"):
+        jit.split(part, [(0, 1), (1, 2), (2, 3)])
+    assert sorted(finished) == [1, 2]
+
+
+def test_a_forked_child_splits_in_a_pool_of_its_own():
+    """A process forked after the pool started (a render worker, say) must not wait on the
+    parent's threads, which it does not have."""
+    import multiprocessing
+
+    jit.split(lambda a, b: None, [(0, 1), (1, 2)])  # the parent's pool exists
+    context = multiprocessing.get_context("fork")
+    with context.Pool(1) as pool:
+        result = pool.apply_async(_split_in_child).get(timeout=60)
+    assert result == [0, 1, 2]
+
+
+def _split_in_child():
+    return jit.split(lambda a, b: a, [(0, 1), (1, 2), (2, 3)])

@@ -31,10 +31,23 @@ function: plain Python until the first kernel of its module compiles, which comp
 
 In a kernel, write float32 constants as `np.float32(...)` module globals: a Python float literal
 makes numba compute in float64, and the result would differ from NumPy's float32 pass.
+
+Kernels release the GIL, so a pass whose points are independent can run in threads: `parts`
+cuts its range into one contiguous part per thread that is worth it (at least `SPLIT_MIN`
+elements each), and `split` runs a function on each part at once, the first in the calling
+thread. Each point is computed as it would be in one pass, so the results do not depend on the
+number of threads. `ASSEMBLAGE_THREADS` sets that number (default: the CPUs the process may run
+on, at most `MAX_THREADS`; 1 runs every pass in the calling thread).
+
+    def _half(start, stop):
+        _scale(x[start:stop], np.float32(0.5), out[start:stop])
+
+    jit.split(_half, jit.parts(len(x)))
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import functools
 import os
@@ -45,13 +58,19 @@ import numpy as np
 __all__ = [
     "JIT_LOAD_MIN",
     "JIT_MIN",
+    "MAX_THREADS",
+    "SPLIT_MIN",
     "available",
     "forced",
     "helper",
     "kernel",
     "loaded",
+    "parts",
     "preload",
     "preload_in_background",
+    "split",
+    "threads",
+    "threads_forced",
     "wanted",
 ]
 
@@ -60,10 +79,18 @@ JIT_MIN = 1 << 16
 #: Smallest array (elements) for which a process that has not loaded numba yet loads it.
 JIT_LOAD_MIN = 1 << 18
 
+#: Fewest elements of a pass that `parts` gives a thread of its own.
+SPLIT_MIN = 1 << 17
+#: Most threads that one pass is split over.
+MAX_THREADS = 8
+
 _lock = threading.Lock()
 _available: bool | None = None
 _forced: bool | None = None  # set by `forced`; else the environment decides
 _preloading: threading.Thread | None = None
+_threads_forced: int | None = None  # set by `threads_forced`; else the environment decides
+_pool: concurrent.futures.ThreadPoolExecutor | None = None
+_pool_pid: int | None = None  # the process that made `_pool` (a forked child makes its own)
 
 
 def _setting() -> str:
@@ -118,6 +145,93 @@ def forced(on: bool):
         yield
     finally:
         _forced = before
+
+
+def threads() -> int:
+    """How many threads a pass may be split over: `ASSEMBLAGE_THREADS` (a whole number ≥ 1),
+    else the CPUs this process may run on; at most `MAX_THREADS`."""
+    if _threads_forced is not None:
+        return _threads_forced
+    setting = os.environ.get("ASSEMBLAGE_THREADS", "").strip()
+    if setting:
+        try:
+            wanted_threads = int(setting)
+        except ValueError:
+            wanted_threads = 0
+        if wanted_threads >= 1:
+            return min(wanted_threads, MAX_THREADS)
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on Linux
+        cpus = os.cpu_count() or 1
+    return max(1, min(cpus, MAX_THREADS))
+
+
+@contextlib.contextmanager
+def threads_forced(count: int):
+    """Within the block, passes are split over at most `count` threads: for tests."""
+    global _threads_forced
+    if count < 1:
+        raise ValueError(f"threads_forced needs a count of at least 1, not {count}")
+    before, _threads_forced = _threads_forced, int(count)
+    try:
+        yield
+    finally:
+        _threads_forced = before
+
+
+def parts(size: int, minimum: int = SPLIT_MIN) -> list[tuple[int, int]]:
+    """`range(size)` cut into contiguous (start, stop) parts, in order: one per thread
+    (`threads`), as few as leave each at least `minimum` elements; one part (or none, for an
+    empty range) where the range is smaller."""
+    if size <= 0:
+        return []
+    count = max(1, min(threads(), size // max(1, minimum)))
+    bounds = [size * i // count for i in range(count + 1)]
+    return [(bounds[i], bounds[i + 1]) for i in range(count)]
+
+
+def split(fn, ranges) -> list:
+    """`fn(start, stop)` for each of `ranges` (from `parts`), at once: the first in the calling
+    thread, the others in a shared pool of threads (`fn` should spend its time in kernels,
+    which release the GIL). Returns their results in order; the first exception raised is
+    raised here, after every part has finished."""
+    ranges = list(ranges)
+    if len(ranges) <= 1:
+        return [fn(*r) for r in ranges]
+    pool = _the_pool()
+    try:
+        futures = [pool.submit(fn, *r) for r in ranges[1:]]
+    except RuntimeError:  # the interpreter is shutting down: no new threads
+        return [fn(*r) for r in ranges]
+    error = None
+    try:
+        first = [fn(*ranges[0])]
+    except BaseException as exc:  # noqa: BLE001 - raised below, once the others are done
+        error, first = exc, [None]
+    results = first
+    for future in futures:
+        try:
+            results.append(future.result())
+        except BaseException as exc:  # noqa: BLE001 - the first one is raised
+            error = error or exc
+            results.append(None)
+    if error is not None:
+        raise error
+    return results
+
+
+def _the_pool() -> concurrent.futures.ThreadPoolExecutor:
+    global _pool, _pool_pid
+    pid = os.getpid()
+    if _pool is None or _pool_pid != pid:
+        with _lock:
+            if _pool is None or _pool_pid != pid:
+                _pool = concurrent.futures.ThreadPoolExecutor(
+                    max_workers=MAX_THREADS - 1, thread_name_prefix="assemblage-split"
+                )
+                _pool_pid = pid
+    return _pool
 
 
 def kernel(fn):
