@@ -387,3 +387,57 @@ def test_objects_on_an_image_keep_every_point_in_order(astronaut):
     np.testing.assert_array_equal(a.position, placed["position"])
     np.testing.assert_array_equal(a.colour, placed["colour"])
     assert (a.kind == 1).all()
+
+
+@pytest.mark.parametrize("threads", [2, 3])
+@pytest.mark.parametrize("name", sorted(GENOMES))
+def test_assemblies_split_over_threads_are_those_of_one(astronaut, name, threads, monkeypatch):
+    """The image's one loop, `_sample_objects` (another canvas) and the coverage raster, cut into
+    parts that run at once: each part's kept rows close up in order and the marks are a union,
+    so every array and the coverage are those of one thread."""
+    monkeypatch.setattr(jit, "SPLIT_MIN", 500)
+    genome = Genome.from_texts(GENOMES[name])
+    lib = ObjectLibrary((primitive("cube"), primitive("sphere", colour=(0.2, 0.4, 0.6))))
+    for canvas in (astronaut, _NotAnImage(astronaut)):
+        with jit.forced(True):
+            with jit.threads_forced(1):
+                want = assemble(genome, canvas, lib, 61)
+            with jit.threads_forced(threads):
+                assert len(jit.parts(61 * 61)) == threads
+                got = assemble(genome, canvas, lib, 61)
+        assert len(got) == len(want) > 0
+        for array in ARRAYS:
+            np.testing.assert_array_equal(getattr(got, array), getattr(want, array))
+            assert_laid_out(array, getattr(got, array), getattr(want, array))
+        assert got.coverage == want.coverage
+
+
+@pytest.mark.parametrize("bad", [None, "nan point", "nan type"])
+def test_a_part_that_leaves_its_points_to_numpy_leaves_them_all(astronaut, bad, monkeypatch):
+    """Dropped points in every part, and a bad point only in the last part: the whole pass
+    goes to NumPy's path, as one thread's does."""
+    monkeypatch.setattr(jit, "SPLIT_MIN", 100)
+    rng = np.random.default_rng(12)
+    maps = _given_maps(rng, 30)
+    if bad == "nan point":
+        maps["x"][-1, -1], maps["size"][-1, -1] = np.nan, 1.0
+    elif bad == "nan type":
+        maps["type"][-1, -1], maps["size"][-1, -1] = np.nan, 1.0
+    outcomes = []
+    for canvas in (astronaut, _NotAnImage(astronaut)):
+        for threads in (1, 3):
+            with jit.forced(True), jit.threads_forced(threads):
+                try:
+                    a = assemble(_Maps(maps), canvas, None, 30)
+                except Exception as e:  # noqa: BLE001 - compared below
+                    outcomes.append(type(e))
+                else:
+                    outcomes.append([getattr(a, name).tobytes() for name in ARRAYS])
+    with jit.forced(False):
+        try:
+            a = assemble(_Maps(maps), astronaut, None, 30)
+        except Exception as e:  # noqa: BLE001
+            outcomes.append(type(e))
+        else:
+            outcomes.append([getattr(a, name).tobytes() for name in ARRAYS])
+    assert all(o == outcomes[-1] for o in outcomes)

@@ -313,12 +313,38 @@ def _sampled_objects(maps: dict, k: int, size):
         ((count,), np.float32),
         ((count, 2), np.float32),
     )
-    kept = _sample_objects(n, n, *flats, k, size, kind, angle, scale, uv)
+
+    def part(start, stop):
+        u, v = flats[0][start:stop], flats[1][start:stop]
+        out = (kind[start:], angle[start:], scale[start:], uv[start:])
+        return (_sample_objects(n, n, u, v, *flats[2:], k, size, *out),)
+
+    kept, _ = _kept_in_parts(count, part, (kind, angle, scale, uv))
     if kept < 0:
         return None
     if kept < count:  # only the kept objects' rows, in arrays of their own (memory ∝ objects)
         return kind[:kept].copy(), angle[:kept].copy(), scale[:kept].copy(), uv[:kept].copy()
     return kind, angle, scale, uv
+
+
+def _kept_in_parts(count: int, run, arrays) -> tuple[int, list]:
+    """A kernel that keeps some of `count` points, in order, run on parts of them at once
+    (`jit.split`): `run(start, stop)` writes the objects it keeps of points start:stop from row
+    `start` of `arrays` on and returns (kept, ...), kept −1 where its points are left to NumPy's
+    path. The parts' rows then close up in order, so `arrays` hold what one pass over all the
+    points writes. Returns (how many kept, or −1, each part's result)."""
+    ranges = jit.parts(count)
+    results = jit.split(run, ranges)
+    if any(r[0] < 0 for r in results):
+        return -1, results
+    at = 0
+    for (start, _), result in zip(ranges, results, strict=True):
+        kept = int(result[0])
+        if kept and at != start:
+            for a in arrays:
+                a[at : at + kept] = a[start : start + kept]
+        at += kept
+    return at, results
 
 
 @jit.helper
@@ -397,23 +423,31 @@ def _objects_on_plane(maps: dict, k: int, size, canvas, fixed):
         ((count, 3), np.float32),
         ((count, 3), np.float32),
     )
-    kept, unfilled = _plane_objects(
-        n,
-        n,
-        *flats,
-        k,
-        size,
-        np.ascontiguousarray(fixed, dtype=np.float32).reshape(-1),
-        *plane,
-        kind,
-        angle,
-        scale,
-        uv.reshape(-1),
-        position.reshape(-1),
-        colour.reshape(-1),
-    )
+    fixed = np.ascontiguousarray(fixed, dtype=np.float32).reshape(-1)
+
+    def part(start, stop):
+        return _plane_objects(
+            n,
+            n,
+            flats[0][start:stop],
+            flats[1][start:stop],
+            *flats[2:],
+            k,
+            size,
+            fixed,
+            *plane,
+            kind[start:],
+            angle[start:],
+            scale[start:],
+            uv[start:].reshape(-1),
+            position[start:].reshape(-1),
+            colour[start:].reshape(-1),
+        )
+
+    kept, results = _kept_in_parts(count, part, (kind, angle, scale, uv, position, colour))
     if kept < 0:
         return None
+    unfilled = sum(r[1] for r in results)
     arrays = [kind, angle, scale, uv, position, colour]
     if kept < count:  # only the kept objects' rows, in arrays of their own (memory ∝ objects)
         arrays = [a[:kept].copy() for a in arrays]

@@ -75,33 +75,45 @@ def _kinds_raster(a, resolution: int) -> np.ndarray | None:
     products) as it draws; None where the kernel leaves the drawing to the NumPy path."""
     x0, y1, cell, rows, cols = raster_grid(canvas_rectangle(a), resolution)
     width = cols + 2
-    mask = np.zeros((rows + 2) * width, dtype=bool)
     prints = np.array([o.footprint for o in a.library], dtype=np.float32).reshape(-1, 3)
+    xy = np.asarray(a.position[:, :2], dtype=np.float32)
+    kind = np.asarray(a.kind, dtype=np.int32)
+    scale = np.asarray(a.scale, dtype=np.float32)
     angle = np.asarray(a.angle, dtype=np.float32)
     none = np.zeros((0, 3), np.float32)
-    drawn = _draw_kernel(
-        np.asarray(a.position[:, :2], dtype=np.float32),
-        none[:, :2],
-        np.asarray(a.kind, dtype=np.int32),
-        np.asarray(a.scale, dtype=np.float32),
-        prints,
-        np.zeros(0, bool),
-        np.cos(angle),
-        np.sin(angle),
-        x0,
-        y1,
-        cell,
-        _WIDE_CENTRES,
-        rows,
-        cols,
-        mask,
-        none,
-        none,
-        False,
-        True,
-    )
-    if not drawn:
+
+    def part(start, stop):  # a mask of its own: marks are a union, whatever their order
+        mask = np.zeros((rows + 2) * width, dtype=bool)
+        turn = angle[start:stop]
+        drawn = _draw_kernel(
+            xy[start:stop],
+            none[:, :2],
+            kind[start:stop],
+            scale[start:stop],
+            prints,
+            np.zeros(0, bool),
+            np.cos(turn),
+            np.sin(turn),
+            x0,
+            y1,
+            cell,
+            _WIDE_CENTRES,
+            rows,
+            cols,
+            mask,
+            none,
+            none,
+            False,
+            True,
+        )
+        return mask if drawn else None
+
+    masks = jit.split(part, jit.parts(len(xy)) or [(0, 0)])
+    if any(mask is None for mask in masks):
         return None
+    mask = masks[0]
+    for other in masks[1:]:
+        np.logical_or(mask, other, out=mask)
     return np.ascontiguousarray(mask.reshape(rows + 2, width)[1:-1, 1:-1])
 
 

@@ -180,12 +180,13 @@ def threads_forced(count: int):
         _threads_forced = before
 
 
-def parts(size: int, minimum: int = SPLIT_MIN) -> list[tuple[int, int]]:
+def parts(size: int, minimum: int | None = None) -> list[tuple[int, int]]:
     """`range(size)` cut into contiguous (start, stop) parts, in order: one per thread
-    (`threads`), as few as leave each at least `minimum` elements; one part (or none, for an
-    empty range) where the range is smaller."""
+    (`threads`), as few as leave each at least `minimum` elements (default `SPLIT_MIN`); one
+    part (or none, for an empty range) where the range is smaller."""
     if size <= 0:
         return []
+    minimum = SPLIT_MIN if minimum is None else minimum
     count = max(1, min(threads(), size // max(1, minimum)))
     bounds = [size * i // count for i in range(count + 1)]
     return [(bounds[i], bounds[i + 1]) for i in range(count)]

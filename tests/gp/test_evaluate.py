@@ -170,3 +170,41 @@ def test_window_means_stay_in_range_on_black_areas():
     assert d.window_means.min() >= 0.0 and d.window_means.max() <= 1.0
     out = evaluate(parse("pow(0, avg(x, y))"), d)  # 0 ** tiny negative would be inf
     assert np.all(np.isfinite(out))
+
+
+@pytest.mark.parametrize("threads", [2, 3])
+def test_row_blocks_run_at_once_give_the_values_of_one_run(threads, monkeypatch):
+    """The grid's row blocks split into runs on several threads (each with buffers of its own,
+    avg and protected operations included, a tight budget that leaves room for fewer runs):
+    every value is the one-thread value."""
+    import importlib
+
+    from assemblage import jit
+
+    evaluate_module = importlib.import_module("assemblage.gp.evaluate")
+    monkeypatch.setattr(jit, "SPLIT_MIN", 64)
+    monkeypatch.setattr(evaluate_module, "BLOCK_BYTES", 4096)  # many blocks at n = 96
+    monkeypatch.setattr(evaluate_module, "MIN_BLOCK_CELLS", 96)
+    rng = np.random.default_rng(11)
+    n = 96
+    d = Domain(n, {"image": rng.random((n, n)), "getElliptical": rng.random((n, n))})
+    ts = gen_ramped(16, rng=5, depth=(2, 7))
+    ts += [parse("avg(*(x, 3), sin(y))"), parse("/(x, -(y, y))"), parse("pow(x, *(y, 40))")]
+    split, runs = jit.split, []
+
+    def counted(fn, ranges):
+        runs.append(len(ranges))
+        return split(fn, ranges)
+
+    monkeypatch.setattr(jit, "split", counted)
+    with jit.threads_forced(1):
+        want = evaluate(ts, d, clip=(0.0, 1.0))
+    with jit.threads_forced(threads):
+        got = evaluate(ts, d, clip=(0.0, 1.0))
+        stats = {}
+        evaluate(ts, d, stats=stats)
+        tight = evaluate(ts, d, clip=(0.0, 1.0), memory_budget=stats["estimate"] + 1)
+    assert runs == [1, threads, threads, 1]  # no room in the budget for a second run
+    for a, b, c in zip(want, got, tight, strict=True):
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, c)

@@ -24,6 +24,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from assemblage import jit
 from assemblage.errors import GenomeError
 from assemblage.gp.primitives import FUNCTIONS, TERMINALS, is_bounded_finite
 from assemblage.gp.tree import Tree
@@ -268,7 +269,7 @@ def evaluate(
         program = Program(tree_list, domain)
         budget = default_memory_budget() if memory_budget is None else int(memory_budget)
         rows = program.block_rows(budget)
-        results = program.run(rows, clip)
+        results = program.run(rows, clip, budget=budget)
     if stats is not None:
         stats["nodes"] = sum(t.size for t in tree_list)
         stats["unique"] = program.unique
@@ -562,33 +563,34 @@ class Program:
         return int(rows)
 
     # -- running -------------------------------------------------------------------------------
-    def run(self, rows: int, clip: tuple[float, float] | None = None) -> list[np.ndarray]:
-        """Evaluate in blocks of `rows` rows; one fresh (n, n) float32 array per tree."""
+    def run(
+        self, rows: int, clip: tuple[float, float] | None = None, *, budget: int | None = None
+    ) -> list[np.ndarray]:
+        """Evaluate in blocks of `rows` rows; one fresh (n, n) float32 array per tree.
+
+        Large grids run their row blocks in runs at once (`jit.split`), each run with its block
+        buffers and scratch of its own, as many runs as threads and as `budget` (bytes, if
+        given) has room for; every cell is computed as in one run, so the values are the same.
+        """
         n, domain = self.n, self.domain
         results = [np.zeros((n, n), dtype=np.float32) for _ in self.result_nodes]
         vectors = self.run_vectors()
         if self.steps:
-            blocks = [np.zeros((rows, n), dtype=np.float32) for _ in range(self.buffers)]
-            work = Work(domain, (rows, n), means=self.uses_avg)
-            for r0 in range(0, n, rows):
-                r1 = min(n, r0 + rows)
-                if r1 - r0 == rows:
-                    loc = self.locations(blocks, results, vectors, r0, r1)
-                    tile = work
-                else:
-                    loc = self.locations([b[: r1 - r0] for b in blocks], results, vectors, r0, r1)
-                    tile = work.head(r1 - r0)
-                for kernel, args, out, check in self.steps:
-                    target = loc[out]
-                    kernel([loc[a] for a in args], target, tile)
-                    if check:
-                        _zero_non_finite(target, tile.mask)
-                if clip is not None:
-                    for res, (lo, hi) in zip(results, self.result_bounds, strict=True):
-                        if lo < clip[0]:
-                            np.maximum(res[r0:r1], clip[0], out=res[r0:r1])
-                        if hi > clip[1]:
-                            np.minimum(res[r0:r1], clip[1], out=res[r0:r1])
+            starts = list(range(0, n, rows))
+            count = min(len(jit.parts(n * n)), len(starts))
+            if budget is not None and count > 1:
+                spare = budget - self.estimate(rows)
+                count = max(1, min(count, 1 + spare // self._block_bytes(rows)))
+            runs = [
+                (starts[len(starts) * i // count : len(starts) * (i + 1) // count], *scratch)
+                for i, scratch in enumerate(self._scratch(rows) for _ in range(count))
+            ]
+
+            def run_blocks(first: int, last: int) -> None:
+                with np.errstate(all="ignore"):  # a thread's own error state
+                    self._run_blocks(*runs[first], rows, results, vectors, clip)
+
+            jit.split(run_blocks, [(i, i + 1) for i in range(count)])
 
         out = []
         claimed: set[int] = set()
@@ -610,6 +612,40 @@ class Program:
                 np.clip(a, clip[0], clip[1], out=a)
             out.append(a)
         return out
+
+    def _block_bytes(self, rows: int) -> int:
+        """Bytes of one run's block buffers and scratch."""
+        return rows * (self.buffers * self.n * 4 + Work.bytes_per_row(self.n))
+
+    def _scratch(self, rows: int) -> tuple[list[np.ndarray], Work]:
+        """One run's block buffers and scratch (made in the calling thread, which also builds
+        the domain's window means once for them all)."""
+        n = self.n
+        blocks = [np.zeros((rows, n), dtype=np.float32) for _ in range(self.buffers)]
+        return blocks, Work(self.domain, (rows, n), means=self.uses_avg)
+
+    def _run_blocks(self, starts, blocks, work, rows: int, results, vectors, clip) -> None:
+        """The steps over the row blocks that begin at `starts`, in `blocks` and `work`."""
+        n = self.n
+        for r0 in starts:
+            r1 = min(n, r0 + rows)
+            if r1 - r0 == rows:
+                loc = self.locations(blocks, results, vectors, r0, r1)
+                tile = work
+            else:
+                loc = self.locations([b[: r1 - r0] for b in blocks], results, vectors, r0, r1)
+                tile = work.head(r1 - r0)
+            for kernel, args, out, check in self.steps:
+                target = loc[out]
+                kernel([loc[a] for a in args], target, tile)
+                if check:
+                    _zero_non_finite(target, tile.mask)
+            if clip is not None:
+                for res, (lo, hi) in zip(results, self.result_bounds, strict=True):
+                    if lo < clip[0]:
+                        np.maximum(res[r0:r1], clip[0], out=res[r0:r1])
+                    if hi > clip[1]:
+                        np.minimum(res[r0:r1], clip[1], out=res[r0:r1])
 
     def run_vectors(self) -> list[np.ndarray]:
         """The values of x alone ((1, n) float32) or y alone ((n, 1) float32), once."""
