@@ -96,9 +96,16 @@ def available_bytes() -> int:
     return 0
 
 
+def cpu_seconds(fn) -> float:
+    """CPU seconds of one call of `fn`, summed over this process' threads."""
+    start = time.process_time()
+    fn()
+    return time.process_time() - start
+
+
 def steps(n: int, folder: Path) -> dict:
     """Seconds of each step at grid size n (a fresh canvas: the first call pays its tables)."""
-    from assemblage import Genome, ImageCanvas
+    from assemblage import Genome, ImageCanvas, jit
     from assemblage.assemble import assemble
     from assemblage.defaults import bundled_image
     from assemblage.export.gltf import write_gltf
@@ -110,6 +117,9 @@ def steps(n: int, folder: Path) -> dict:
     genome.evaluate(canvas, 64)  # the GP's own first-use costs are not the grid size's
     first = seconds(lambda: assemble(genome, canvas, None, n))
     warm = median([seconds(lambda: assemble(genome, canvas, None, n)) for _ in range(3)])
+    warm_cpu = median([cpu_seconds(lambda: assemble(genome, canvas, None, n)) for _ in range(3)])
+    with jit.threads_forced(1):  # the same calls in one thread, side by side
+        warm_one = median([seconds(lambda: assemble(genome, canvas, None, n)) for _ in range(3)])
     faults = minor_faults(lambda: assemble(genome, canvas, None, n))
     # what renders, exports and the studio's previews call (they measure coverage apart or not)
     bare = median(
@@ -129,6 +139,8 @@ def steps(n: int, folder: Path) -> dict:
         "objects": len(a),
         "first": first,
         "warm": warm,
+        "warm cpu": warm_cpu,
+        "warm one thread": warm_one,
         "faults": faults,
         "bare": bare,
         "preview": preview,
@@ -262,6 +274,20 @@ def main(argv: list[str] | None = None) -> list[Check]:
                 lines,
             )
         )
+        from assemblage import jit
+
+        lines = [
+            [
+                n,
+                f"{row['warm'] * 1000:.0f} ms",
+                f"{row['warm cpu'] * 1000:.0f} ms",
+                f"{row['warm one thread'] * 1000:.0f} ms",
+                f"{row['warm one thread'] / row['warm']:.2f}×",
+            ]
+            for n, row in zip(sizes, rows, strict=True)
+        ]
+        print(f"\n  warm assemble split over {jit.threads()} thread(s) (ASSEMBLAGE_THREADS) vs one")
+        print(table(["n", "warm (wall)", "its CPU, all threads", "one thread", "speed-up"], lines))
         lines = []
         for n, row in zip(sizes, rows, strict=True):
             ratio = row["mesh warm"] / row["warm"]
