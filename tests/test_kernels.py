@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from assemblage import Genome, ImageCanvas, jit
-from assemblage.assemble import ARRAYS, assemble
+from assemblage.assemble import ARRAYS, Assemblage, assemble
 from assemblage.footprint import rasterise
 from assemblage.library import ObjectLibrary, primitive
 from assemblage.sampling import Bilinear, corner_table
@@ -441,3 +441,31 @@ def test_a_part_that_leaves_its_points_to_numpy_leaves_them_all(astronaut, bad, 
         else:
             outcomes.append([getattr(a, name).tobytes() for name in ARRAYS])
     assert all(o == outcomes[-1] for o in outcomes)
+
+
+@pytest.mark.parametrize("threads", [1, 3])
+@pytest.mark.parametrize("case", ["random", "nan", "one", "strided"])
+def test_bounds_kernel_is_bit_identical(astronaut, case, threads, monkeypatch):
+    """`Assemblage.bounds` in one loop (in parts at once): NumPy's float32 box, NaN where a
+    position or scale is NaN (on that axis' side only), for strided positions too."""
+    monkeypatch.setattr(jit, "SPLIT_MIN", 100)
+    rng = np.random.default_rng(len(case))
+    a = assemble(Genome.from_texts(GENOMES["varied"]), astronaut, None, 40)
+    k = 1 if case == "one" else len(a)
+    position = rng.normal(0, 3, (k, 3)).astype(np.float32)
+    scale = rng.random(k, dtype=np.float32)
+    if case == "nan":
+        position[k // 2, 1] = np.nan
+        scale[-1] = np.nan
+    if case == "strided":
+        position = rng.normal(0, 3, (k, 6)).astype(np.float32)[:, ::2]
+    fields = {name: getattr(a, name)[:k] for name in ARRAYS}
+    fields.update(position=position, scale=scale)
+    b = Assemblage(**fields, library=a.library, meta=dict(a.meta), canvas=a.canvas)
+    with jit.threads_forced(threads):
+        got, want = both(b.bounds)
+    for g, w in zip(got, want, strict=True):
+        assert g.dtype == w.dtype
+        np.testing.assert_array_equal(g, w)
+    if case == "nan":
+        assert np.isnan(got[0]).all() and np.isnan(got[1]).all()

@@ -99,10 +99,26 @@ class Assemblage:
             if self.canvas is not None and self.canvas.bounds is not None:
                 return self.canvas.box
             return np.array([-0.5, -0.5, 0.0]), np.array([0.5, 0.5, 0.0])
+        reach = np.float32(np.sqrt(3) / 2)
+        lo, hi = np.zeros(3), np.zeros(3)
+        position, scale = self.position, self.scale
+        if (
+            jit.wanted(len(self))
+            and position.dtype == scale.dtype == np.float32
+            and position.ndim == 2
+            and position.shape[1] == 3
+        ):  # one pass over the objects (the points in parts at once), where NumPy takes six
+            ranges = jit.parts(len(self))
+            boxes = jit.split(lambda i, j: _box_kernel(position[i:j], scale[i:j], reach), ranges)
+            box = np.asarray(boxes, np.float32)  # (parts, 6): each part's lows, then highs
+            for axis in range(3):
+                low, high = box[:, axis], box[:, 3 + axis]
+                lo[axis] = np.nan if np.isnan(low).any() else low.min()
+                hi[axis] = np.nan if np.isnan(high).any() else high.max()
+            return lo, hi
         # One axis at a time: NumPy reduces a (k, 3) array over its first axis ~9x slower than
         # its three columns (445 against 50 ms at a million objects).
-        reach = self.scale * np.float32(np.sqrt(3) / 2)
-        lo, hi = np.zeros(3), np.zeros(3)
+        reach = scale * reach
         for axis in range(3):
             column = self.position[:, axis]
             lo[axis], hi[axis] = (column - reach).min(), (column + reach).max()
@@ -187,6 +203,36 @@ class Assemblage:
         covered = "unknown" if self.coverage is None else f"{self.coverage:.1%}"
         on = f" on {self.canvas.kind}" if self.canvas is not None else ""
         return f"<Assemblage of {self.count:,} objects{on}, coverage {covered}>"
+
+
+@jit.kernel
+def _box_kernel(position, scale, reach):
+    """`Assemblage.bounds` of (k, 3) float32 positions and (k,) scales in one loop: the
+    smallest position − scale·reach and largest position + scale·reach per axis, float32 as
+    NumPy's (NaN where any is NaN, as NumPy's min and max); a tuple of the three lows, then the
+    three highs (±inf for no objects)."""
+    lo = np.full(3, np.inf, np.float32)
+    hi = np.full(3, -np.inf, np.float32)
+    nan = np.zeros(6, np.bool_)
+    for i in range(position.shape[0]):
+        r = scale[i] * reach
+        for axis in range(3):
+            low = position[i, axis] - r
+            high = position[i, axis] + r
+            if low < lo[axis]:
+                lo[axis] = low
+            elif low != low:
+                nan[axis] = True
+            if high > hi[axis]:
+                hi[axis] = high
+            elif high != high:
+                nan[3 + axis] = True
+    for axis in range(3):
+        if nan[axis]:
+            lo[axis] = np.nan
+        if nan[3 + axis]:
+            hi[axis] = np.nan
+    return lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
 
 
 def _shared_rows(a, dtype) -> bool:
