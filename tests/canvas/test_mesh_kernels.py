@@ -77,7 +77,9 @@ def _check_lookup(c, u, v):
 
 
 @pytest.mark.parametrize("mode", MODES)
-@pytest.mark.parametrize("name", ["plane_holes.obj", "hand_closed.obj", "spot_triangulated.obj"])
+@pytest.mark.parametrize(
+    "name", ["plane_holes.obj", "hand_closed.obj", "spot_triangulated.obj", "cube_no_bottom.obj"]
+)
 def test_the_compiled_lookup_lands_where_numpy_lands(name, mode):
     c = MeshCanvas.open(MESHES / name, placement=mode)
     for dtype in (np.float64, np.float32):  # (the surface kernel reads float32 as it comes)

@@ -506,11 +506,12 @@ def _surface_kernel(u, v, tables, face, bary):
         l1 = (dx * faces[f, 5] - dy * faces[f, 4]) / det
         l2 = (faces[f, 2] * dy - faces[f, 3] * dx) / det
         b0 = 1 - l1 - l2
-        if b0 < 0:
+        # np.maximum(b, 0.0): NaN stays NaN, −0.0 becomes 0.0 (the second of two equals)
+        if b0 <= 0.0:
             b0 = 0.0
-        if l1 < 0:
+        if l1 <= 0.0:
             l1 = 0.0
-        if l2 < 0:
+        if l2 <= 0.0:
             l2 = 0.0
         total = b0 + l1 + l2
         if total > 0:
@@ -800,12 +801,13 @@ def _ray_kernel(
         l0 = 1.0 - l1 - l2
         own = l0 > -0.5 and l1 > -0.5 and l2 > -0.5 and ok and t > 0 and hit_map[cell]
         if own:
-            # `_clamped` (np.maximum(b, 0): NaN stays NaN, −0.0 stays −0.0)
-            if l0 < 0:
+            # `_clamped` (np.maximum(b, 0): NaN stays NaN, −0.0 becomes 0.0, the second of
+            # two equals)
+            if l0 <= 0.0:
                 l0 = 0.0
-            if l1 < 0:
+            if l1 <= 0.0:
                 l1 = 0.0
-            if l2 < 0:
+            if l2 <= 0.0:
                 l2 = 0.0
             total = l0 + l1 + l2
             if total > 0:
