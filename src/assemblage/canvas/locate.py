@@ -13,7 +13,8 @@ deeper than `FAST_MARGIN` inside that triangle then lies outside every other can
 the full test would find as well (see `_certify`): its triangle and barycentrics are computed
 by the very same operations, without testing the others. The other points are tested in full.
 Large queries (`jit.wanted`) take both steps in one compiled loop over the points
-(`_locate_kernel`), with the same operations and answers.
+(`_locate_kernel`), with the same operations and answers, a contiguous part of the points per
+thread (`jit.split`: each point is answered alone, so the answers do not depend on the number).
 """
 
 from __future__ import annotations
@@ -142,19 +143,24 @@ class TriangleLocator:
         if not count and self.cell_face is not None and k and jit.wanted(k):
             face = np.empty(k, dtype=np.int64)
             bary = np.empty((k, 3), dtype=np.float64)
-            _locate_kernel(
-                points,
-                float(self.origin[0]),
-                float(self.origin[1]),
-                float(self.extent),
-                int(self.cells),
-                self.cell_start,
-                self.cell_tri,
-                self.cell_face,
-                self._coefficient_rows(),
-                face,
-                bary,
-            )
+            coef = self._coefficient_rows()
+
+            def run(start, stop):  # each point as in one pass: a part per thread
+                _locate_kernel(
+                    points[start:stop],
+                    float(self.origin[0]),
+                    float(self.origin[1]),
+                    float(self.extent),
+                    int(self.cells),
+                    self.cell_start,
+                    self.cell_tri,
+                    self.cell_face,
+                    coef,
+                    face[start:stop],
+                    bary[start:stop],
+                )
+
+            jit.split(run, jit.parts(k))
             return face, bary
         face = np.full(k, -1, dtype=np.int64)
         bary = np.zeros((k, 3), dtype=np.float64)

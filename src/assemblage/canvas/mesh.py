@@ -49,6 +49,8 @@ PLACE_CHUNK = 16384
 LOOKUP_CHUNK = 1 << 16
 #: Shortest vector `geometry.unit` scales to length 1 (the place kernel's smooth normals).
 TINY = geometry.TINY
+#: The colour `place` gives a point where the mesh has none (`assemble` then colours it by kind).
+NAN32 = np.float32(np.nan)
 #: Luminance weights of Pillow's "L" conversion.
 LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
@@ -343,8 +345,7 @@ class MeshCanvas:
             last is not None
             and uv.dtype == np.float32
             and uv.shape == (len(last[0]), 2)
-            and np.array_equal(uv[:, 0], last[0])
-            and np.array_equal(uv[:, 1], last[1])
+            and _same_points(uv, last[0], last[1])
         ):
             return last[2], last[3], last[4]
         face, bary = self.lookup(uv[:, 0], uv[:, 1])
@@ -431,7 +432,7 @@ class MeshCanvas:
         so the rows are those of placing all points at once): the block's gathers and sums
         stay in the processor's cache. Large calls (`jit.wanted`) take compiled loops instead,
         a pass per point for the lookup and one for the rest (`_place_kernel`), with the same
-        operations: the same rows, bit for bit.
+        operations: the same rows, bit for bit, on any number of threads (`jit.split`).
         """
         u, v = np.asarray(u), np.asarray(v)
         uf, vf = u.reshape(-1), v.reshape(-1)
@@ -556,7 +557,9 @@ class MeshCanvas:
         point placed (position, layout point, normal, tangent and corner colours), the same
         operations as the blocks of `place` — under "surface" placement both a block of
         `LOOKUP_CHUNK` points at a time; a texture's colours are sampled afterwards, as `place`
-        samples them."""
+        samples them. Each pass is split over the threads (`jit.split`), a contiguous run of
+        points (of blocks) per thread with its own scratch: every point is placed as in one
+        pass, so the rows do not depend on the number of threads."""
         corner = self._p.get("corner_colour")
         by_corner = coloured and self._texture is None
         if around_axis:
@@ -564,6 +567,7 @@ class MeshCanvas:
             basis = np.asarray(self._tables["ray_basis"], np.float64)
         else:
             centre, basis = np.zeros(3), np.eye(3)
+        no_corners = np.zeros((1, 3, 3), np.float32)
 
         def place(face, bary, position, where, normal, tangent, colour):
             _place_kernel(
@@ -581,7 +585,8 @@ class MeshCanvas:
                 centre,
                 basis,
                 by_corner,
-                corner if by_corner else np.zeros((1, 3, 3), np.float32),
+                not coloured,  # NaN: no colour there (a bare mesh)
+                corner if by_corner else no_corners,
                 position,
                 where,
                 normal,
@@ -591,31 +596,44 @@ class MeshCanvas:
 
         if self.placement == "surface" and not (coloured and not by_corner):
             # looked up and placed a block at a time, the block's barycentrics in one scratch
-            # array (kept in cache, not 24 bytes a point of fresh memory; `landed` looks them
-            # up again where asked)
+            # array per thread (kept in cache, not 24 bytes a point of fresh memory; `landed`
+            # looks them up again where asked)
             k = len(uf)
             face = np.empty(k, np.int64)
-            rows = _place_rows(k, coloured)
+            rows = _place_rows(k)
             search = _placement.surface_kernel_arguments(self._surface())
             uq, vq = _placement._flat(uf), _placement._flat(vf)
-            scratch = np.empty((min(k, LOOKUP_CHUNK), 3))
-            for start in range(0, k, LOOKUP_CHUNK):
-                block = slice(start, start + LOOKUP_CHUNK)
-                b = scratch[: len(face[block])]
-                _placement._surface_kernel(uq[block], vq[block], search, face[block], b)
-                place(face[block], b, *(out[block] for out in rows))
+
+            def run(first, last):  # this thread's run of blocks, with its own scratch
+                scratch = np.empty((min(last - first, LOOKUP_CHUNK), 3))
+                for start in range(first, last, LOOKUP_CHUNK):
+                    block = slice(start, min(start + LOOKUP_CHUNK, last))
+                    b = scratch[: block.stop - start]
+                    _placement._surface_kernel(uq[block], vq[block], search, face[block], b)
+                    place(face[block], b, *(out[block] for out in rows))
+
+            jit.split(run, jit.parts(k))
             valid, face, bary, at = _landed(face, None)
             if at is not None:  # points the table does not place (none, on a sound table)
                 rows = tuple(out[at] for out in rows)
         else:
             valid, face, bary, _ = _landed(*self.lookup(uf, vf))
-            rows = _place_rows(len(face), coloured)
-            place(face, bary, *rows)
+            rows = _place_rows(len(face))
+
+            def run(first, last):
+                block = slice(first, last)
+                place(face[block], bary[block], *(out[block] for out in rows))
+
+            jit.split(run, jit.parts(len(face)))
         position, where, normal, tangent, colour = rows
         if coloured and not by_corner:
-            for start in range(0, len(face), PLACE_CHUNK):
-                block = slice(start, start + PLACE_CHUNK)
-                colour[block] = self._colour(face[block], bary[block])
+
+            def sample(first, last):  # a texture's colours, a block at a time (NumPy's)
+                for start in range(first, last, PLACE_CHUNK):
+                    block = slice(start, min(start + PLACE_CHUNK, last))
+                    colour[block] = self._colour(face[block], bary[block])
+
+            jit.split(sample, jit.parts(len(face)))
         return self._placed_rows(
             u, v, uf, vf, valid, face, bary, where, valid_only, (position, normal, tangent, colour)
         )
@@ -677,7 +695,15 @@ class MeshCanvas:
                     inside, f, bary = landing()
                     if jit.wanted(len(f)):
                         out = np.empty(len(f), np.float32)
-                        _vertex_map_kernel(inside, f, bary, self.faces, self._p[name], out)
+                        values = self._p[name]
+
+                        def run(start, stop):  # a part of the grid per thread
+                            at = slice(start, stop)
+                            _vertex_map_kernel(
+                                inside[at], f[at], bary[at], self.faces, values, out[at]
+                            )
+
+                        jit.split(run, jit.parts(len(f)))
                         return made(out.reshape(n, n))
                     values = self._p[name][self.faces[f]].astype(np.float64)
                     out = np.einsum("kc,kc->k", bary, values)
@@ -966,24 +992,17 @@ def _landed(face, bary) -> tuple:
     return valid, face[at], None if bary is None else bary[at], at
 
 
-def _place_rows(k: int, coloured: bool) -> tuple:
-    """The rows `_place_kernel` writes for k points: position (k, 3) float32, layout point
-    (k, 2) float32, normal and tangent (k, 3) float32, colour (k, 3) float32 (NaN where the
-    mesh has no colours to place)."""
-    colour = np.empty((k, 3), np.float32) if coloured else np.full((k, 3), np.nan, np.float32)
-    return (
-        np.empty((k, 3), np.float32),
-        np.empty((k, 2), np.float32),
-        np.empty((k, 3), np.float32),
-        np.empty((k, 3), np.float32),
-        colour,
-    )
+def _place_rows(k: int) -> tuple:
+    """The rows `_place_kernel` writes for k points, uninitialised (the kernel writes every
+    row, but a texture's colours, sampled into theirs afterwards): position (k, 3) float32,
+    layout point (k, 2) float32, normal and tangent (k, 3) float32, colour (k, 3) float32."""
+    return tuple(np.empty((k, width), np.float32) for width in (3, 2, 3, 3, 3))
 
 
 @jit.kernel
 def _place_kernel(
     face, bary, corners, normal32, tangent32, face_normal, smooth, faces, vertex_normal,
-    face_tangent, around_axis, centre, basis, by_corner, corner_colour, position, where,
+    face_tangent, around_axis, centre, basis, by_corner, bare, corner_colour, position, where,
     normal, tangent, colour
 ):  # fmt: skip
     """The blocks of `MeshCanvas.place` compiled, a point at a time: the barycentric sums of
@@ -991,7 +1010,7 @@ def _place_kernel(
     layout point, the face's float32 normal and tangent (or, `smooth`, the interpolated vertex
     normal and the face tangent made ⟂ to it) — around the up axis the azimuthal tangent where
     it is defined (`placement.azimuthal_components`, the same float64 operations) — and the
-    corner colours' sum where `by_corner`."""
+    corner colours' sum where `by_corner`, NaN where `bare` (no colour there)."""
     ux, uy, uz = basis[2, 0], basis[2, 1], basis[2, 2]
     for k in range(face.shape[0]):
         f = face[k]
@@ -1071,6 +1090,9 @@ def _place_kernel(
                 c1 = np.float64(corner_colour[f, 1, d])
                 c2 = np.float64(corner_colour[f, 2, d])
                 colour[k, d] = np.float32(0.0 + b0 * c0 + b1 * c1 + b2 * c2)
+        elif bare:
+            for d in range(3):
+                colour[k, d] = NAN32
 
 
 @jit.kernel
@@ -1091,6 +1113,28 @@ def _vertex_map_kernel(inside, face, bary, faces, values, out):
             x = x if x > 0.0 else 0.0
             x = x if x < 1.0 else 1.0
         out[k] = np.float32(x)
+
+
+def _same_points(uv: np.ndarray, u: np.ndarray, v: np.ndarray) -> bool:
+    """Whether the columns of uv (k, 2) equal u and v (k,) value for value, as np.array_equal
+    compares them (NaN equals nothing); large ones by `_same_points_kernel`, a part of the
+    points per thread."""
+    if not jit.wanted(len(u)):
+        return bool(np.array_equal(uv[:, 0], u) and np.array_equal(uv[:, 1], v))
+
+    def run(start, stop) -> bool:
+        return bool(_same_points_kernel(uv[start:stop], u[start:stop], v[start:stop]))
+
+    return all(jit.split(run, jit.parts(len(u))))
+
+
+@jit.kernel
+def _same_points_kernel(uv, u, v):
+    """`_same_points` compiled: False at the first point that differs (or is NaN)."""
+    for k in range(u.shape[0]):
+        if not (uv[k, 0] == u[k] and uv[k, 1] == v[k]):
+            return False
+    return True
 
 
 def _any_perpendicular(normal: np.ndarray) -> np.ndarray:
@@ -1158,8 +1202,8 @@ def surface_coverage(
     if not len(a):
         return 0.0
     obj_face, bary, where = canvas._landing(a.uv)
-    at = np.maximum(obj_face, 0)
     if where is None:  # not from the last `place`: the same sum on the layout's corners
+        at = np.maximum(obj_face, 0)
         where = np.einsum("kc,kcd->kd", bary, _rows(canvas.layout, at))
     # sqrt(uv area / world area) of each face, a table of the canvas (world > 0 on every face)
     stretch = canvas._face_tables()["stretch"]
@@ -1167,7 +1211,7 @@ def surface_coverage(
         mask = _coverage_mask(where, obj_face, stretch, a, resolution)
         if mask is not None:
             return float((mask.reshape(-1) * weight).sum() / total)
-    stretch = np.take(stretch, at)
+    stretch = np.take(stretch, np.maximum(obj_face, 0))
     if not (obj_face >= 0).all():
         stretch[obj_face < 0] = 0.0
     half, round_ = footprints(a)
@@ -1194,30 +1238,46 @@ def _coverage_mask(where, face, stretch, a, resolution: int) -> np.ndarray | Non
     its centre at its layout point `where` (k, 2), measured in raster cells as
     `footprint.cell_units` measures them, and its cells marked as `footprint.rasterise` marks
     them over `UNIT_SQUARE` — the same operations, so the same cells; the cosines and sines are
-    NumPy's. None where a kind is not in the library (the NumPy path then says so)."""
+    NumPy's. None where a kind is not in the library (the NumPy path then says so).
+
+    The objects are split over the threads (`jit.split`), a contiguous part each marking a
+    mask of its own; a cell is covered where any footprint covers it, so the parts' masks
+    OR'ed are the mask of one pass, whatever the number of threads."""
     x0, y1, cell, rows, cols = raster_grid(UNIT_SQUARE, resolution)
     prints = np.array([o.footprint for o in a.library], dtype=np.float32).reshape(-1, 3)
     angle = np.asarray(a.angle, dtype=np.float32)
-    mask = np.zeros((rows + 2) * (cols + 2), dtype=bool)
-    done = _coverage_kernel(
-        where,
-        face,
-        np.asarray(stretch, np.float64),
-        np.asarray(a.kind),
-        np.asarray(a.scale),
-        prints,
-        np.cos(angle),  # NumPy's float32 cos and sin (a kernel's own would round otherwise)
-        np.sin(angle),
-        WIDE_CENTRES,
-        float(x0),
-        float(y1),
-        float(cell),
-        rows,
-        cols,
-        mask,
-    )
-    if not done:
+    kind, scale = np.asarray(a.kind), np.asarray(a.scale)
+    stretch = np.asarray(stretch, np.float64)
+    size = (rows + 2) * (cols + 2)
+
+    def run(start, stop) -> np.ndarray | None:
+        at = slice(start, stop)
+        mask = np.zeros(size, dtype=bool)
+        done = _coverage_kernel(
+            where[at],
+            face[at],
+            stretch,
+            kind[at],
+            scale[at],
+            prints,
+            np.cos(angle[at]),  # NumPy's float32 cos and sin (a kernel's would round otherwise)
+            np.sin(angle[at]),
+            WIDE_CENTRES,
+            float(x0),
+            float(y1),
+            float(cell),
+            rows,
+            cols,
+            mask,
+        )
+        return mask if done else None
+
+    masks = jit.split(run, jit.parts(len(where)) or [(0, 0)])  # (no objects: an empty mask)
+    if any(mask is None for mask in masks):
         return None
+    mask = masks[0]
+    for other in masks[1:]:
+        mask |= other
     return np.ascontiguousarray(mask.reshape(rows + 2, cols + 2)[1:-1, 1:-1])
 
 

@@ -24,7 +24,9 @@ then intersects its own ray with the plane of its cell's face, and keeps the poi
 triangle (clamped to it where it falls just outside), so placing 262,144 points costs a few
 array operations. Large queries (`jit.wanted`) of `surface` and of the ray modes run as
 compiled loops, a pass over the points with the same float64 operations (`_surface_kernel`,
-`_ray_kernel`; cosines and sines still taken by NumPy): the same faces and barycentrics.
+`_ray_kernel`; cosines and sines still taken by NumPy): the same faces and barycentrics. Those
+passes are split over the threads (`jit.split`), a contiguous part of the points each: every
+point is answered alone, so the answers do not depend on the number of threads.
 
 The up axis (`UPS`) is "y" or "z"; "auto" is z for STL files (CAD and 3D printing are Z-up) and y
 otherwise (glTF is Y-up by definition; OBJ, PLY and OFF are in practice mostly Y-up).
@@ -307,7 +309,13 @@ def locate_surface(tables, layout, u, v, derived=None) -> tuple[np.ndarray, np.n
     if k and jit.wanted(k):  # the kernel clips as np.clip does, reading u and v as they come
         face = np.empty(k, np.int64)
         bary = np.empty((k, 3))
-        _surface_kernel(_flat(u), _flat(v), surface_kernel_arguments(d), face, bary)
+        uq, vq, tables = _flat(u), _flat(v), surface_kernel_arguments(d)
+
+        def run(start, stop):  # each point as in one pass: a part per thread (`jit.split`)
+            rows = slice(start, stop)
+            _surface_kernel(uq[rows], vq[rows], tables, face[rows], bary[rows])
+
+        jit.split(run, jit.parts(k))
         return face, bary
     u = np.clip(np.asarray(u, np.float64), 0.0, 1.0)
     v = np.clip(np.asarray(v, np.float64), 0.0, 1.0)
@@ -703,17 +711,13 @@ def ray_landing(kind, tables, planes, u, v, derived=None, *, want_planes: bool =
 
 def _ray_kernel_landing(d, uw, vc):
     """`ray_landing`'s face and barycentrics by `_ray_kernel`, the cosines and sines taken by
-    NumPy first (as `_ray_components` takes them); None where a query is NaN (NumPy's path
-    then answers it as it always has)."""
+    NumPy first (as `_ray_components` takes them, an element's the same in any slice); None
+    where a query is NaN (NumPy's path then answers it as it always has). A contiguous part of
+    the points per thread (`jit.split`), each with its own cosines and sines."""
     if np.isnan(uw).any() or np.isnan(vc).any():
         return None
     k = len(uw)
-    trig = np.empty((4, k))
-    scratch = np.empty(k)
-    _sincos(uw, 0.0, 2 * np.pi, trig[0], trig[1], scratch)
     spherical = d["kind"] != "cylindrical"
-    if spherical:
-        _sincos(vc, -0.5, np.pi, trig[2], trig[3], scratch)
     rows = d.get("plane_rows")
     if rows is None:
         rows = d["plane_rows"] = np.ascontiguousarray(d["planes"].T)
@@ -721,24 +725,34 @@ def _ray_kernel_landing(d, uw, vc):
     centre, basis = d["centre"], d["basis"]
     face = np.empty(k, np.int64)
     bary = np.empty((k, 3))
-    _ray_kernel(
-        uw,
-        vc,
-        trig,
-        spherical,
-        d["r"],
-        d["face"],
-        d["hit"],
-        d["bary"],
-        rows,
-        centre,
-        basis,
-        float(hi - lo),
-        float(lo),
-        float(centre @ basis[2]),
-        face,
-        bary,
-    )
+
+    def run(start, stop):  # each point as in one pass: a part per thread
+        at = slice(start, stop)
+        trig = np.empty((4, stop - start))
+        scratch = np.empty(stop - start)
+        _sincos(uw[at], 0.0, 2 * np.pi, trig[0], trig[1], scratch)
+        if spherical:
+            _sincos(vc[at], -0.5, np.pi, trig[2], trig[3], scratch)
+        _ray_kernel(
+            uw[at],
+            vc[at],
+            trig,
+            spherical,
+            d["r"],
+            d["face"],
+            d["hit"],
+            d["bary"],
+            rows,
+            centre,
+            basis,
+            float(hi - lo),
+            float(lo),
+            float(centre @ basis[2]),
+            face[at],
+            bary[at],
+        )
+
+    jit.split(run, jit.parts(k))
     return face, bary
 
 
