@@ -51,22 +51,6 @@ def _edges(rng, k=5000, dtype=np.float64):
     return np.r_[u, eu.ravel()], np.r_[v, ev.ravel()]
 
 
-@pytest.fixture(scope="module")
-def coloured_mesh(tmp_path_factory):
-    """The low-resolution hand as PLY with a colour per vertex (place's corner colours)."""
-    import trimesh
-
-    from assemblage.canvas.meshio import read_mesh
-
-    m = read_mesh(MESHES / "hand_lowres.obj")
-    rng = np.random.default_rng(5)
-    colours = rng.integers(0, 256, (len(m.vertices), 4), dtype=np.uint8)
-    colours[:, 3] = 255
-    path = tmp_path_factory.mktemp("coloured") / "hand_coloured.ply"
-    trimesh.Trimesh(m.vertices, m.faces, vertex_colors=colours, process=False).export(path)
-    return path
-
-
 def _check_lookup(c, u, v):
     got, want = _both(lambda: c.lookup(u, v))
     if isinstance(want, type):
