@@ -15,17 +15,21 @@ prepared ≤ 20 s (≤ 60 s at 500k faces); cached re-open ≤ 0.3 s; `surface`:
 points land on every test mesh for random genomes; `cylindrical` / `spherical` with the 8
 primitives: Spearman ≥ 0.9 between kind and height / elevation (type = y) and angle (type = x);
 assemble() at n = 512 ≤ 200 ms in every mode (its table also times the parts: the lookup of
-every grid point, placing them with the lookup, and the coverage; and assemble() by the NumPy
-paths, `jit.forced(False)`, call after call with the compiled loops; then the first call in a
-fresh process, numba's import and the cached kernels' load included). The former per-face fallback
-and plain xatlas are timed beside the new charts on the same scan for comparison.
+every grid point, placing them with the lookup, and the coverage; and assemble() by the compiled
+loops in one thread, `jit.threads_forced(1)`, and by the NumPy paths, `jit.forced(False)`,
+call after call with the compiled loops split over the threads, wall and CPU time; then the
+first call in a fresh process, numba's import and the cached kernels' load included). The
+former per-face fallback and plain xatlas are timed beside the new charts on the same scan for
+comparison.
 """
 
 from __future__ import annotations
 
+import gc
 import os
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -219,17 +223,26 @@ def _assemble_rows(checks, scan) -> None:
         c = MeshCanvas.open(scan.path, placement=mode)
         maps = genome.evaluate(c, 512)
         a = assemble(genome, c, library, 512, maps=maps, coverage=False)
-        # the compiled loops and the NumPy paths, call after call (the same load on both)
+        # the compiled loops (split over the threads, and in one), and the NumPy paths, call
+        # after call (the same load on each)
         with jit.forced(False):
             assemble(genome, c, library, 512, maps=maps)
-        times = {True: [], False: []}
+        times = {"split": [], "one": [], "numpy": []}
+        cpu = {"split": [], "one": []}
         for _ in range(REPEATS):
-            for on in (True, False):
-                with jit.forced(on if jit.available() else False):
-                    times[on].append(
-                        seconds(lambda c=c, maps=maps: assemble(genome, c, library, 512, maps=maps))
+            for way in times:
+                on = way != "numpy" and jit.available()
+                count = 1 if way == "one" else jit.threads()
+                with jit.forced(on), jit.threads_forced(count):
+                    wall, used = _wall_cpu(
+                        lambda c=c, maps=maps: assemble(genome, c, library, 512, maps=maps)
                     )
-        ms, numpy_ms = median(times[True]) * 1e3, median(times[False]) * 1e3
+                times[way].append(wall)
+                if way in cpu:
+                    cpu[way].append(used)
+        ms, numpy_ms = median(times["split"]) * 1e3, median(times["numpy"]) * 1e3
+        one_ms = median(times["one"]) * 1e3
+        cpu_ms = median(cpu["split"]) * 1e3, median(cpu["one"]) * 1e3
         # where the time goes: the lookup of every grid point, placing them (lookup included),
         # and the coverage of the placed objects
         u, v = maps["x"].reshape(-1), maps["y"].reshape(-1)
@@ -242,7 +255,15 @@ def _assemble_rows(checks, scan) -> None:
             )
         ]
         rows.append(
-            (mode, f"{len(a):,}", f"{ms:.0f}", f"{numpy_ms:.0f}", *(f"{p:.0f}" for p in parts))
+            (
+                mode,
+                f"{len(a):,}",
+                f"{ms:.0f} ({cpu_ms[0]:.0f})",
+                f"{one_ms:.0f} ({cpu_ms[1]:.0f})",
+                f"{ms / one_ms:.2f}×",
+                f"{numpy_ms:.0f}",
+                *(f"{p:.0f}" for p in parts),
+            )
         )
         checks.append(
             Check(
@@ -255,7 +276,9 @@ def _assemble_rows(checks, scan) -> None:
             (
                 "placement on the scan",
                 "objects of 262,144",
-                "assemble ms",
+                f"assemble ms (CPU), {jit.threads()} threads",
+                "1 thread ms (CPU)",
+                "threads / 1",
                 "NumPy paths ms",
                 "lookup ms",
                 "place ms",
@@ -270,6 +293,15 @@ def _assemble_rows(checks, scan) -> None:
         "first assemble() at n = 512 in a fresh process (numba's import and the cached kernels' "
         f"load included): {first * 1e3:.0f} ms"
     )
+
+
+def _wall_cpu(fn) -> tuple[float, float]:
+    """Wall-clock and CPU seconds (every thread of the process) of one call of `fn`, after a
+    garbage collection."""
+    gc.collect()
+    wall, cpu = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - wall, time.process_time() - cpu
 
 
 def _first_call(path) -> float:

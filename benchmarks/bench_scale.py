@@ -7,10 +7,11 @@ renders, exports and the studio's previews call it), a 320×240 preview, the `.p
 1M/262k ≤ 4.5), and the minor page faults of a warm `assemble` (the fresh memory it wrote); the
 first and warm `assemble` on a prepared mesh (Spot, surface placement: every grid point lands;
 prepared once into a temporary cache, re-opened fresh for the first call) and its ratio to the
-image's (target ≤ 2×); and the peak memory of one process that assembles and previews at
-n = 1024 (target ≤ 1 GB). Then POV-Ray renders single vs sliced: the total CPU of
-4 slices on 2 workers (per-slice scenes, `render.farm.cull`) against one single run of the same
-scene and settings, at 120k and 1M objects, and whether the merged image is bit-identical.
+image's (target ≤ 2×), and the warm one with its passes in one thread (`jit.threads_forced(1)`);
+and the peak memory of one process that assembles and previews at n = 1024 (target ≤ 1 GB).
+Then POV-Ray renders single vs sliced: the total CPU of 4 slices on 2 workers (per-slice scenes,
+`render.farm.cull`) against one single run of the same scene and settings, at 120k and 1M
+objects, and whether the merged image is bit-identical.
 
     .venv/bin/python benchmarks/bench_scale.py                   # 65k, 262k, 1M; renders 1280×720
     .venv/bin/python benchmarks/bench_scale.py --big             # also 4M objects (~8 GB free)
@@ -134,7 +135,7 @@ def steps(n: int, folder: Path) -> dict:
     pov = seconds(lambda: write_scene(a, folder / "s.pov", size=(1280, 720)))
     glb = median([seconds(lambda: write_gltf(a, folder / "a.glb")) for _ in range(3)])
     (folder / "s.pov").unlink(missing_ok=True)
-    mesh_first, mesh_warm = mesh_steps(n, genome)
+    mesh_first, mesh_warm, mesh_one = mesh_steps(n, genome)
     return {
         "objects": len(a),
         "first": first,
@@ -148,21 +149,28 @@ def steps(n: int, folder: Path) -> dict:
         "glb": glb,
         "mesh first": mesh_first,
         "mesh warm": mesh_warm,
+        "mesh warm, 1 thread": mesh_one,
     }
 
 
-def mesh_steps(n: int, genome) -> tuple[float, float]:
+def mesh_steps(n: int, genome) -> tuple[float, float, float]:
     """Seconds of the first and a warm `assemble` at n on a prepared mesh, re-opened from the
     cache (the first call at n pays its feature maps and fresh memory at n; the search
-    structures derived once per mesh and process are built at the first row's first call)."""
-    from assemblage import MeshCanvas
+    structures derived once per mesh and process are built at the first row's first call),
+    and of a warm one with its passes in one thread (`jit.threads_forced(1)`, call after call
+    with the split ones)."""
+    from assemblage import MeshCanvas, jit
     from assemblage.assemble import assemble
 
     canvas = MeshCanvas.open(MESH, placement="surface")  # from the cache `main` set up
     genome.evaluate(canvas, 64)
     first = seconds(lambda: assemble(genome, canvas, None, n))
-    warm = median([seconds(lambda: assemble(genome, canvas, None, n)) for _ in range(3)])
-    return first, warm
+    warm, one = [], []
+    for _ in range(3):
+        warm.append(seconds(lambda: assemble(genome, canvas, None, n)))
+        with jit.threads_forced(1):
+            one.append(seconds(lambda: assemble(genome, canvas, None, n)))
+    return first, median(warm), median(one)
 
 
 def peak_memory() -> int:
@@ -293,10 +301,10 @@ def main(argv: list[str] | None = None) -> list[Check]:
             ratio = row["mesh warm"] / row["warm"]
             lines.append(
                 [n, f"{row['mesh first'] * 1000:.0f} ms", f"{row['mesh warm'] * 1000:.0f} ms"]
-                + [f"{ratio:.2f}×"]
+                + [f"{ratio:.2f}×", f"{row['mesh warm, 1 thread'] * 1000:.0f} ms"]
             )
         print(f"\n  prepared mesh ({MESH.name}, surface placement), the same genome")
-        print(table(["n", "first assemble", "warm", "warm / image's"], lines))
+        print(table(["n", "first assemble", "warm", "warm / image's", "warm, 1 thread"], lines))
         at = {n: row for n, row in zip(sizes, rows, strict=True)}
         if 1024 in at:
             big = at[1024]
