@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from assemblage import geometry, jit
+from assemblage.blocks import carve
 from assemblage.canvas import curvature as _curvature
 from assemblage.canvas import placement as _placement
 from assemblage.canvas.base import CanvasInfo, FeatureMaps
@@ -599,8 +600,7 @@ class MeshCanvas:
             # array per thread (kept in cache, not 24 bytes a point of fresh memory; `landed`
             # looks them up again where asked)
             k = len(uf)
-            face = np.empty(k, np.int64)
-            rows = _place_rows(k)
+            *rows, face = _place_rows(k, ((k,), np.int64))
             search = _placement.surface_kernel_arguments(self._surface())
             uq, vq = _placement._flat(uf), _placement._flat(vf)
 
@@ -992,11 +992,15 @@ def _landed(face, bary) -> tuple:
     return valid, face[at], None if bary is None else bary[at], at
 
 
-def _place_rows(k: int) -> tuple:
+def _place_rows(k: int, *extra) -> tuple:
     """The rows `_place_kernel` writes for k points, uninitialised (the kernel writes every
     row, but a texture's colours, sampled into theirs afterwards): position (k, 3) float32,
-    layout point (k, 2) float32, normal and tangent (k, 3) float32, colour (k, 3) float32."""
-    return tuple(np.empty((k, width), np.float32) for width in (3, 2, 3, 3, 3))
+    layout point (k, 2) float32, normal and tangent (k, 3) float32, colour (k, 3) float32;
+    then an array of each (shape, dtype) in `extra`. Carved from one huge-page-aligned block
+    (`blocks.carve`): at 1M points 56 MB of fresh memory, faulted in 2 MB at a time rather
+    than 4 KB at a time."""
+    rows = tuple(((k, width), np.float32) for width in (3, 2, 3, 3, 3))
+    return tuple(carve(*rows, *extra))
 
 
 @jit.kernel
