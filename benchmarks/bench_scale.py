@@ -149,7 +149,7 @@ def steps(n: int, folder: Path) -> dict:
         "glb": glb,
         "mesh first": mesh_first,
         "mesh warm": mesh_warm,
-        "mesh warm, 1 thread": mesh_one,
+        "mesh warm one thread": mesh_one,
     }
 
 
@@ -301,10 +301,10 @@ def main(argv: list[str] | None = None) -> list[Check]:
             ratio = row["mesh warm"] / row["warm"]
             lines.append(
                 [n, f"{row['mesh first'] * 1000:.0f} ms", f"{row['mesh warm'] * 1000:.0f} ms"]
-                + [f"{ratio:.2f}×", f"{row['mesh warm, 1 thread'] * 1000:.0f} ms"]
+                + [f"{ratio:.2f}×", f"{row['mesh warm one thread'] * 1000:.0f} ms"]
             )
         print(f"\n  prepared mesh ({MESH.name}, surface placement), the same genome")
-        print(table(["n", "first assemble", "warm", "warm / image's", "warm, 1 thread"], lines))
+        print(table(["n", "first assemble", "warm", "warm / image's", "one thread"], lines))
         at = {n: row for n, row in zip(sizes, rows, strict=True)}
         if 1024 in at:
             big = at[1024]
