@@ -51,22 +51,6 @@ def _edges(rng, k=5000, dtype=np.float64):
     return np.r_[u, eu.ravel()], np.r_[v, ev.ravel()]
 
 
-@pytest.fixture(scope="module")
-def coloured_mesh(tmp_path_factory):
-    """The low-resolution hand as PLY with a colour per vertex (place's corner colours)."""
-    import trimesh
-
-    from assemblage.canvas.meshio import read_mesh
-
-    m = read_mesh(MESHES / "hand_lowres.obj")
-    rng = np.random.default_rng(5)
-    colours = rng.integers(0, 256, (len(m.vertices), 4), dtype=np.uint8)
-    colours[:, 3] = 255
-    path = tmp_path_factory.mktemp("coloured") / "hand_coloured.ply"
-    trimesh.Trimesh(m.vertices, m.faces, vertex_colors=colours, process=False).export(path)
-    return path
-
-
 def _check_lookup(c, u, v):
     got, want = _both(lambda: c.lookup(u, v))
     if isinstance(want, type):
@@ -77,7 +61,9 @@ def _check_lookup(c, u, v):
 
 
 @pytest.mark.parametrize("mode", MODES)
-@pytest.mark.parametrize("name", ["plane_holes.obj", "hand_closed.obj", "spot_triangulated.obj"])
+@pytest.mark.parametrize(
+    "name", ["plane_holes.obj", "hand_closed.obj", "spot_triangulated.obj", "cube_no_bottom.obj"]
+)
 def test_the_compiled_lookup_lands_where_numpy_lands(name, mode):
     c = MeshCanvas.open(MESHES / name, placement=mode)
     for dtype in (np.float64, np.float32):  # (the surface kernel reads float32 as it comes)
