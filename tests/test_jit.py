@@ -88,13 +88,16 @@ def test_preload_does_nothing_with_kernels_off(monkeypatch):
     assert jit.preload() is False
 
 
-def test_parts_cover_the_range_in_order_one_per_worthwhile_thread():
+def test_parts_cover_the_range_in_order_a_few_per_thread():
     with jit.threads_forced(3):
         assert jit.parts(0) == []
         assert jit.parts(10, minimum=100) == [(0, 10)]
         assert jit.parts(250, minimum=100) == [(0, 125), (125, 250)]
-        ranges = jit.parts(1000, minimum=100)
-        assert ranges == [(0, 333), (333, 666), (666, 1000)]
+        ranges = jit.parts(10**6, minimum=100)
+        assert len(ranges) == 3 * jit.PARTS_PER_THREAD
+        assert ranges[0][0] == 0 and ranges[-1][1] == 10**6
+        assert all(a[1] == b[0] for a, b in zip(ranges, ranges[1:], strict=False))
+        assert max(b - a for a, b in ranges) - min(b - a for a, b in ranges) <= 1
     with jit.threads_forced(1):
         assert jit.parts(10**7) == [(0, 10**7)]
 
@@ -114,6 +117,7 @@ def test_threads_from_the_environment(monkeypatch):
 
 def test_split_runs_every_part_at_once_and_keeps_their_order():
     import threading
+    import time
 
     x = np.random.default_rng(1).random(300_001, dtype=np.float32)
     out = np.zeros_like(x)
@@ -122,29 +126,34 @@ def test_split_runs_every_part_at_once_and_keeps_their_order():
     def half(start, stop):
         seen.add(threading.get_ident())
         _scaled(x[start:stop], out[start:stop])
+        time.sleep(0.01)  # long enough for the pool's threads to take parts too
         return start, stop
 
     with jit.threads_forced(4):
         ranges = jit.parts(x.size, minimum=1000)
         assert jit.split(half, ranges) == ranges
     np.testing.assert_array_equal(out, x * TWO)
-    assert len(seen) > 1 and threading.get_ident() in seen  # the caller takes the first part
+    assert len(seen) > 1 and threading.get_ident() in seen  # the caller takes parts too
 
 
-def test_split_raises_the_first_error_after_every_part_is_done():
+def test_split_raises_the_first_error_once_the_parts_under_way_are_done():
     import time
 
-    finished = []
+    started, finished = [], []
 
     def part(start, stop):
-        if start == 0:
-            raise ValueError("the first part failed")
+        started.append(start)
+        if start in (0, 3):
+            time.sleep(0.02)
+            raise ValueError(f"part {start} failed")
         time.sleep(0.05)
         finished.append(start)
 
-    with pytest.raises(ValueError, match="the first part failed"):
-        jit.split(part, [(0, 1), (1, 2), (2, 3)])
-    assert sorted(finished) == [1, 2]
+    with jit.threads_forced(2):
+        with pytest.raises(ValueError, match="part 0 failed"):
+            jit.split(part, [(i, i + 1) for i in range(40)])
+    assert sorted(finished) == sorted(s for s in started if s not in (0, 3))
+    assert len(started) < 40  # no new part once one has failed
 
 
 def test_a_forked_child_splits_in_a_pool_of_its_own():
@@ -161,3 +170,44 @@ def test_a_forked_child_splits_in_a_pool_of_its_own():
 
 def _split_in_child():
     return jit.split(lambda a, b: a, [(0, 1), (1, 2), (2, 3)])
+
+
+def test_a_slow_thread_takes_fewer_parts():
+    """Parts go to whichever thread is free: where one thread is held up, the others take the
+    rest instead of waiting for it."""
+    import threading
+    import time
+
+    taken: dict[int, int] = {}
+    first = threading.Event()
+
+    def part(start, stop):
+        me = threading.get_ident()
+        taken[me] = taken.get(me, 0) + 1
+        if start == 0:
+            first.set()
+            time.sleep(0.5)  # held up
+        else:
+            first.wait()
+        return start
+
+    with jit.threads_forced(2):
+        ranges = [(i, i + 1) for i in range(20)]
+        assert jit.split(part, ranges) == list(range(20))
+    assert sorted(taken.values()) == [1, 19]
+
+
+def test_split_gives_each_thread_one_scratch():
+    import threading
+
+    def part(start, stop, scratch):
+        scratch.append((start, threading.get_ident()))
+        return start
+
+    with jit.threads_forced(3):
+        results, scratches = jit.split(part, [(i, i + 1) for i in range(30)], scratch=list)
+    assert results == list(range(30))
+    assert 1 <= len(scratches) <= 3
+    assert sorted(s for scratch in scratches for s, _ in scratch) == list(range(30))
+    for scratch in scratches:  # one thread's parts each
+        assert len({thread for _, thread in scratch}) == 1

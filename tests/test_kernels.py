@@ -395,7 +395,7 @@ def test_assemblies_split_over_threads_are_those_of_one(astronaut, name, threads
     """The image's one loop, `_sample_objects` (another canvas) and the coverage raster, cut into
     parts that run at once: each part's kept rows close up in order and the marks are a union,
     so every array and the coverage are those of one thread."""
-    monkeypatch.setattr(jit, "SPLIT_MIN", 500)
+    monkeypatch.setattr(jit, "SPLIT_MIN", 300)
     genome = Genome.from_texts(GENOMES[name])
     lib = ObjectLibrary((primitive("cube"), primitive("sphere", colour=(0.2, 0.4, 0.6))))
     for canvas in (astronaut, _NotAnImage(astronaut)):
@@ -403,7 +403,7 @@ def test_assemblies_split_over_threads_are_those_of_one(astronaut, name, threads
             with jit.threads_forced(1):
                 want = assemble(genome, canvas, lib, 61)
             with jit.threads_forced(threads):
-                assert len(jit.parts(61 * 61)) == threads
+                assert len(jit.parts(61 * 61)) == threads * jit.PARTS_PER_THREAD
                 got = assemble(genome, canvas, lib, 61)
         assert len(got) == len(want) > 0
         for array in ARRAYS:

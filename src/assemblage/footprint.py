@@ -82,8 +82,7 @@ def _kinds_raster(a, resolution: int) -> np.ndarray | None:
     angle = np.asarray(a.angle, dtype=np.float32)
     none = np.zeros((0, 3), np.float32)
 
-    def part(start, stop):  # a mask of its own: marks are a union, whatever their order
-        mask = np.zeros((rows + 2) * width, dtype=bool)
+    def part(start, stop, mask):  # a mask per thread: marks are a union, whatever their order
         turn = angle[start:stop]
         drawn = _draw_kernel(
             xy[start:stop],
@@ -106,10 +105,13 @@ def _kinds_raster(a, resolution: int) -> np.ndarray | None:
             False,
             True,
         )
-        return mask if drawn else None
+        return drawn
 
-    masks = jit.split(part, jit.parts(len(xy)) or [(0, 0)])
-    if any(mask is None for mask in masks):
+    def blank():
+        return np.zeros((rows + 2) * width, dtype=bool)
+
+    drawn, masks = jit.split(part, jit.parts(len(xy)) or [(0, 0)], scratch=blank)
+    if not all(drawn):
         return None
     mask = masks[0]
     for other in masks[1:]:

@@ -33,11 +33,12 @@ In a kernel, write float32 constants as `np.float32(...)` module globals: a Pyth
 makes numba compute in float64, and the result would differ from NumPy's float32 pass.
 
 Kernels release the GIL, so a pass whose points are independent can run in threads: `parts`
-cuts its range into one contiguous part per thread that is worth it (at least `SPLIT_MIN`
-elements each), and `split` runs a function on each part at once, the first in the calling
-thread. Each point is computed as it would be in one pass, so the results do not depend on the
-number of threads. `ASSEMBLAGE_THREADS` sets that number (default: the CPUs the process may run
-on, at most `MAX_THREADS`; 1 runs every pass in the calling thread).
+cuts its range into contiguous parts (a few per thread, at least `SPLIT_MIN` elements each),
+and `split` runs a function on them at once, the calling thread and the pool's each taking the
+next part as it finishes one (a thread the machine runs slower takes fewer). Each point is
+computed as it would be in one pass, so the results do not depend on the number of threads.
+`ASSEMBLAGE_THREADS` sets that number (default: the CPUs the process may run on, at most
+`MAX_THREADS`; 1 runs every pass in the calling thread).
 
     def _half(start, stop):
         _scale(x[start:stop], np.float32(0.5), out[start:stop])
@@ -50,6 +51,7 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import functools
+import itertools
 import os
 import threading
 
@@ -59,6 +61,7 @@ __all__ = [
     "JIT_LOAD_MIN",
     "JIT_MIN",
     "MAX_THREADS",
+    "PARTS_PER_THREAD",
     "SPLIT_MIN",
     "available",
     "forced",
@@ -79,8 +82,10 @@ JIT_MIN = 1 << 16
 #: Smallest array (elements) for which a process that has not loaded numba yet loads it.
 JIT_LOAD_MIN = 1 << 18
 
-#: Fewest elements of a pass that `parts` gives a thread of its own.
-SPLIT_MIN = 1 << 17
+#: Fewest elements of a part that `parts` cuts.
+SPLIT_MIN = 1 << 15
+#: Parts `parts` cuts for each thread (where the range is long enough).
+PARTS_PER_THREAD = 4
 #: Most threads that one pass is split over.
 MAX_THREADS = 8
 
@@ -181,45 +186,75 @@ def threads_forced(count: int):
 
 
 def parts(size: int, minimum: int | None = None) -> list[tuple[int, int]]:
-    """`range(size)` cut into contiguous (start, stop) parts, in order: one per thread
-    (`threads`), as few as leave each at least `minimum` elements (default `SPLIT_MIN`); one
-    part (or none, for an empty range) where the range is smaller."""
+    """`range(size)` cut into contiguous (start, stop) parts, in order, for `split`: with more
+    than one thread (`threads`), `PARTS_PER_THREAD` a thread, as few as leave each at least
+    `minimum` elements (default `SPLIT_MIN`); one part (or none, for an empty range) otherwise.
+    Several parts a thread let a thread that the machine runs slower take fewer of them."""
     if size <= 0:
         return []
     minimum = SPLIT_MIN if minimum is None else minimum
-    count = max(1, min(threads(), size // max(1, minimum)))
+    count = threads()
+    if count > 1:
+        count = max(1, min(count * PARTS_PER_THREAD, size // max(1, minimum)))
     bounds = [size * i // count for i in range(count + 1)]
     return [(bounds[i], bounds[i + 1]) for i in range(count)]
 
 
-def split(fn, ranges) -> list:
-    """`fn(start, stop)` for each of `ranges` (from `parts`), at once: the first in the calling
-    thread, the others in a shared pool of threads (`fn` should spend its time in kernels,
-    which release the GIL). Returns their results in order; the first exception raised is
-    raised here, after every part has finished."""
+def split(fn, ranges, *, scratch=None) -> list:
+    """`fn(start, stop)` for each of `ranges` (from `parts`), at once: the calling thread and up
+    to `threads() − 1` threads of a shared pool take the next part as each finishes one (`fn`
+    should spend its time in kernels, which release the GIL). Returns their results in the
+    parts' order; the exception of the first part that raised one is raised here, after the
+    parts under way have finished (no new part starts once one has failed).
+
+    With `scratch` (a function of no arguments), each thread makes one scratch with it at its
+    first part and calls `fn(start, stop, its scratch)` for every part it takes; the result is
+    then (the parts' results, the scratches made, in no particular order). A part must not
+    depend on which thread, or which scratch's earlier parts, it runs after."""
     ranges = list(ranges)
-    if len(ranges) <= 1:
-        return [fn(*r) for r in ranges]
-    pool = _the_pool()
-    try:
-        futures = [pool.submit(fn, *r) for r in ranges[1:]]
-    except RuntimeError:  # the interpreter is shutting down: no new threads
-        return [fn(*r) for r in ranges]
-    error = None
-    try:
-        first = [fn(*ranges[0])]
-    except BaseException as exc:  # noqa: BLE001 - raised below, once the others are done
-        error, first = exc, [None]
-    results = first
-    for future in futures:
+    scratches: list = []
+    made = threading.local()
+
+    def run(i: int):
+        if scratch is None:
+            return fn(*ranges[i])
+        own = getattr(made, "scratch", None)
+        if own is None:
+            own = made.scratch = scratch()
+            scratches.append(own)
+        return fn(*ranges[i], own)
+
+    results: list = [None] * len(ranges)
+    errors: list = []
+    taken = itertools.count()  # next() on it is atomic: each part is taken once
+
+    def work() -> None:
+        while not errors:
+            i = next(taken)
+            if i >= len(ranges):
+                return
+            try:
+                results[i] = run(i)
+            except BaseException as exc:  # noqa: BLE001 - raised in the caller
+                errors.append((i, exc))
+                return
+
+    helpers = min(threads(), len(ranges)) - 1
+    futures = []
+    if helpers > 0:
+        pool = _the_pool()
         try:
-            results.append(future.result())
-        except BaseException as exc:  # noqa: BLE001 - the first one is raised
-            error = error or exc
-            results.append(None)
-    if error is not None:
-        raise error
-    return results
+            futures = [pool.submit(work) for _ in range(helpers)]
+        except RuntimeError:  # the interpreter is shutting down: no new threads
+            futures = []
+    try:
+        work()
+    finally:
+        for future in futures:
+            future.result()
+    if errors:
+        raise min(errors, key=lambda e: e[0])[1]
+    return results if scratch is None else (results, scratches)
 
 
 def _the_pool() -> concurrent.futures.ThreadPoolExecutor:

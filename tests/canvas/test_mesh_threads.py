@@ -51,7 +51,7 @@ def _digest(*arrays) -> str:
 @pytest.fixture
 def small_parts(monkeypatch):
     """`jit.parts` with parts of at least `SMALL_PART` elements: inputs of a few thousand
-    points are cut into as many parts as threads."""
+    points are cut into several parts a thread."""
     real = jit.parts
     monkeypatch.setattr(jit, "parts", lambda size, minimum=SMALL_PART: real(size, SMALL_PART))
 
@@ -232,7 +232,7 @@ def test_a_million_objects_on_any_number_of_threads(mode, name):
     answers_by_count = []
     for count in THREADS:
         with jit.threads_forced(count):
-            assert len(jit.parts(1 << 20)) == count
+            assert len(jit.parts(1 << 20)) == (1 if count == 1 else count * jit.PARTS_PER_THREAD)
             answers_by_count.append(answers())
     _all_same(answers_by_count)
 

@@ -192,9 +192,9 @@ def test_row_blocks_run_at_once_give_the_values_of_one_run(threads, monkeypatch)
     ts += [parse("avg(*(x, 3), sin(y))"), parse("/(x, -(y, y))"), parse("pow(x, *(y, 40))")]
     split, runs = jit.split, []
 
-    def counted(fn, ranges):
+    def counted(fn, ranges, **options):
         runs.append(len(ranges))
-        return split(fn, ranges)
+        return split(fn, ranges, **options)
 
     monkeypatch.setattr(jit, "split", counted)
     with jit.threads_forced(1):
@@ -204,7 +204,8 @@ def test_row_blocks_run_at_once_give_the_values_of_one_run(threads, monkeypatch)
         stats = {}
         evaluate(ts, d, stats=stats)
         tight = evaluate(ts, d, clip=(0.0, 1.0), memory_budget=stats["estimate"] + 1)
-    assert runs == [1, threads, threads, 1]  # no room in the budget for a second run
+    assert runs[0] == runs[3] == 1  # one thread; no room in the budget for a second scratch
+    assert runs[1] == runs[2] >= threads
     for a, b, c in zip(want, got, tight, strict=True):
         np.testing.assert_array_equal(a, b)
         np.testing.assert_array_equal(a, c)

@@ -604,15 +604,14 @@ class MeshCanvas:
             search = _placement.surface_kernel_arguments(self._surface())
             uq, vq = _placement._flat(uf), _placement._flat(vf)
 
-            def run(first, last):  # this thread's run of blocks, with its own scratch
-                scratch = np.empty((min(last - first, LOOKUP_CHUNK), 3))
+            def run(first, last, scratch):  # a part's blocks, in its thread's scratch
                 for start in range(first, last, LOOKUP_CHUNK):
                     block = slice(start, min(start + LOOKUP_CHUNK, last))
                     b = scratch[: block.stop - start]
                     _placement._surface_kernel(uq[block], vq[block], search, face[block], b)
                     place(face[block], b, *(out[block] for out in rows))
 
-            jit.split(run, jit.parts(k))
+            jit.split(run, jit.parts(k), scratch=lambda: np.empty((LOOKUP_CHUNK, 3)))
             valid, face, bary, at = _landed(face, None)
             if at is not None:  # points the table does not place (none, on a sound table)
                 rows = tuple(out[at] for out in rows)
@@ -1244,9 +1243,9 @@ def _coverage_mask(where, face, stretch, a, resolution: int) -> np.ndarray | Non
     them over `UNIT_SQUARE` — the same operations, so the same cells; the cosines and sines are
     NumPy's. None where a kind is not in the library (the NumPy path then says so).
 
-    The objects are split over the threads (`jit.split`), a contiguous part each marking a
-    mask of its own; a cell is covered where any footprint covers it, so the parts' masks
-    OR'ed are the mask of one pass, whatever the number of threads."""
+    The objects are split over the threads (`jit.split`), contiguous parts each marking the
+    mask of the thread that takes it; a cell is covered where any footprint covers it, so the
+    threads' masks OR'ed are the mask of one pass, whatever the number of threads."""
     x0, y1, cell, rows, cols = raster_grid(UNIT_SQUARE, resolution)
     prints = np.array([o.footprint for o in a.library], dtype=np.float32).reshape(-1, 3)
     angle = np.asarray(a.angle, dtype=np.float32)
@@ -1254,10 +1253,9 @@ def _coverage_mask(where, face, stretch, a, resolution: int) -> np.ndarray | Non
     stretch = np.asarray(stretch, np.float64)
     size = (rows + 2) * (cols + 2)
 
-    def run(start, stop) -> np.ndarray | None:
+    def run(start, stop, mask) -> bool:
         at = slice(start, stop)
-        mask = np.zeros(size, dtype=bool)
-        done = _coverage_kernel(
+        return _coverage_kernel(
             where[at],
             face[at],
             stretch,
@@ -1274,10 +1272,13 @@ def _coverage_mask(where, face, stretch, a, resolution: int) -> np.ndarray | Non
             cols,
             mask,
         )
-        return mask if done else None
 
-    masks = jit.split(run, jit.parts(len(where)) or [(0, 0)])  # (no objects: an empty mask)
-    if any(mask is None for mask in masks):
+    def blank():
+        return np.zeros(size, dtype=bool)
+
+    parts = jit.parts(len(where)) or [(0, 0)]  # (no objects: an empty mask)
+    done, masks = jit.split(run, parts, scratch=blank)
+    if not all(done):
         return None
     mask = masks[0]
     for other in masks[1:]:

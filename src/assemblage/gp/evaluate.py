@@ -568,29 +568,30 @@ class Program:
     ) -> list[np.ndarray]:
         """Evaluate in blocks of `rows` rows; one fresh (n, n) float32 array per tree.
 
-        Large grids run their row blocks in runs at once (`jit.split`), each run with its block
-        buffers and scratch of its own, as many runs as threads and as `budget` (bytes, if
-        given) has room for; every cell is computed as in one run, so the values are the same.
+        Large grids run their row blocks in runs at once (`jit.split`), each thread with block
+        buffers and scratch of its own where `budget` (bytes, if given) has room for them all;
+        every cell is computed as in one run, so the values are the same.
         """
         n, domain = self.n, self.domain
         results = [np.zeros((n, n), dtype=np.float32) for _ in self.result_nodes]
         vectors = self.run_vectors()
         if self.steps:
             starts = list(range(0, n, rows))
-            count = min(len(jit.parts(n * n)), len(starts))
-            if budget is not None and count > 1:
+            cells = -(-jit.SPLIT_MIN // (rows * n))  # blocks a run takes at the least
+            runs = jit.parts(len(starts), minimum=cells)
+            threads = min(jit.threads(), len(runs))
+            if budget is not None and threads > 1:
                 spare = budget - self.estimate(rows)
-                count = max(1, min(count, 1 + spare // self._block_bytes(rows)))
-            runs = [
-                (starts[len(starts) * i // count : len(starts) * (i + 1) // count], *scratch)
-                for i, scratch in enumerate(self._scratch(rows) for _ in range(count))
-            ]
+                if spare < (threads - 1) * self._block_bytes(rows):
+                    runs = [(0, len(starts))]  # no room for a scratch per thread
+            if self.uses_avg:
+                Work(domain, (1, n), means=True)  # the domain's window means, made once here
 
-            def run_blocks(first: int, last: int) -> None:
+            def run_blocks(first: int, last: int, scratch) -> None:
                 with np.errstate(all="ignore"):  # a thread's own error state
-                    self._run_blocks(*runs[first], rows, results, vectors, clip)
+                    self._run_blocks(starts[first:last], *scratch, rows, results, vectors, clip)
 
-            jit.split(run_blocks, [(i, i + 1) for i in range(count)])
+            jit.split(run_blocks, runs, scratch=lambda: self._scratch(rows))
 
         out = []
         claimed: set[int] = set()
@@ -614,12 +615,11 @@ class Program:
         return out
 
     def _block_bytes(self, rows: int) -> int:
-        """Bytes of one run's block buffers and scratch."""
+        """Bytes of one thread's block buffers and scratch."""
         return rows * (self.buffers * self.n * 4 + Work.bytes_per_row(self.n))
 
     def _scratch(self, rows: int) -> tuple[list[np.ndarray], Work]:
-        """One run's block buffers and scratch (made in the calling thread, which also builds
-        the domain's window means once for them all)."""
+        """One thread's block buffers and scratch."""
         n = self.n
         blocks = [np.zeros((rows, n), dtype=np.float32) for _ in range(self.buffers)]
         return blocks, Work(self.domain, (rows, n), means=self.uses_avg)
