@@ -527,7 +527,9 @@ class Breeder:
             screened += len(genomes)
             if copies:
                 genomes = [g for g in genomes if _shape_of(g) not in shapes]
-            for c in self._screen(genomes, lazy=True):
+            for c in self._screen(genomes, lazy=True, against=others):
+                if s.screen and c.halves is not None and self._viable(c, others):
+                    self._predict([c])  # passes on its coverage at screen_n: judge it on n's
                 if s.screen and not self._viable(c, others):
                     rejected.append(c)
                 else:
@@ -700,7 +702,12 @@ class Breeder:
         return chosen
 
     def _screen(
-        self, genomes: list[Genome], *, cached: bool = False, lazy: bool = False
+        self,
+        genomes: list[Genome],
+        *,
+        cached: bool = False,
+        lazy: bool = False,
+        against: _Stack | None = None,
     ) -> list[Screened]:
         """Measure each genome's objects at `screen_n`, read straight from its maps: no
         `assemble`, no `canvas.place` (on a mesh the layout's stretch, inside and colour are
@@ -709,7 +716,7 @@ class Breeder:
         With `cached`, genomes shown in the last generations (parents, kept ones) are not
         measured again: the same genome on the same canvas measures the same. With `lazy`,
         the coverage at the previews' n is predicted only for candidates that may pass screening
-        (see `_measure`)."""
+        (see `_measure`), and with `against`, not for near-duplicates of those stacked there."""
         if not genomes:
             return []
         if cached:
@@ -718,7 +725,7 @@ class Breeder:
                 self._screen([g for g, k in zip(genomes, known, strict=True) if k is None])
             )
             return [k if k is not None else next(fresh) for k in known]
-        return self._measure(genomes, self._maps(genomes, SHAPE), lazy=lazy)
+        return self._measure(genomes, self._maps(genomes, SHAPE), lazy=lazy, against=against)
 
     def _maps(self, genomes: list[Genome], chromosomes: Sequence[str] = CHROMOSOMES) -> list[dict]:
         """Each genome's chromosome maps at `screen_n` (as `evaluate_genomes` gives them). Most
@@ -755,15 +762,21 @@ class Breeder:
         return max(1, int(round(self.avg_window * n / max(self.n, n))))
 
     def _measure(
-        self, genomes: list[Genome], maps: list[dict], *, lazy: bool = False
+        self,
+        genomes: list[Genome],
+        maps: list[dict],
+        *,
+        lazy: bool = False,
+        against: _Stack | None = None,
     ) -> list[Screened]:
         """Measure genomes on their screening maps, all at once (one pass over all their
         objects, one raster stack); the coverage is the prediction at the previews' n from the
         assemblies at `screen_n` and `screen_n / 2` (the maps every other entry, see
         `predict_coverage`). With `lazy` (screening on), the prediction waits for candidates
         that fail screening whatever it says (a coverage at `screen_n` below the least,
-        which the prediction never exceeds, or too few objects): `_predict` makes it when it
-        is needed after all (too few passed)."""
+        which the prediction never exceeds, or too few objects, or with `against` a
+        near-duplicate of a candidate stacked there, which screening compares every candidate
+        with): `_predict` makes it when it is needed after all (too few passed)."""
         n = self.settings.screen_n
         k = len(genomes)
         objects = self._objects(maps)
@@ -776,6 +789,9 @@ class Breeder:
         else:
             cover = np.zeros(k)
         counts = objects.counts
+        kinds = np.minimum(objects.kind, KINDS - 1) + KINDS * objects.owner
+        mixes = np.bincount(kinds, minlength=k * KINDS).reshape(k, KINDS)
+        mixes = mixes / np.maximum(counts, 1)[:, None]
         halves = None
         if self.n > n >= 8 and total > 0:
             halves = [{c: m[c][::2, ::2] for c in SHAPE} for m in maps]
@@ -783,11 +799,11 @@ class Breeder:
             now = np.ones(k, bool)
             if lazy and s.screen:  # those that may pass: the rest wait (`_predict`)
                 now = (cover >= s.min_coverage * MARGIN) & (counts >= s.min_objects)
+                if against is not None and len(against) and s.distinct > 0 and now.any():
+                    at = now.nonzero()[0]
+                    now[at[against.near(flat[at], mixes[at], s.distinct)]] = False
             predicted = self._coarse_coverage([h for h, w in zip(halves, now, strict=True) if w])
             at = np.cumsum(now) - 1
-        kinds = np.minimum(objects.kind, KINDS - 1) + KINDS * objects.owner
-        mixes = np.bincount(kinds, minlength=k * KINDS).reshape(k, KINDS)
-        mixes = mixes / np.maximum(counts, 1)[:, None]
         blocks = _raster_blocks(masks)
         grid = weight.reshape(RASTER, RASTER)
         out = []
@@ -862,44 +878,51 @@ class Breeder:
     def _angles(self, pending: Sequence[_Pending]) -> np.ndarray:
         """The angles of screened candidates' objects (their `objects` joined, in order): their
         rotation maps (evaluated now: a candidate's rotation is needed only for its features,
-        and most are rejected first) read where the objects lie."""
+        and most are rejected first) read where the objects lie, with the bilinear weights
+        screening computed for their sizes and types."""
         maps = self._maps([p.genome for p in pending], ("rotation",))
         n = maps[0]["rotation"].shape[0]
         counts = [len(p.objects) for p in pending]
         owner = np.repeat(np.arange(len(pending)), counts)
+        grid = np.stack([m["rotation"] for m in maps])
+        if all(p.objects.weights is not None for p in pending):
+            w = _Weights.joined([p.objects.weights for p in pending], owner)
+            return np.float32(2 * np.pi) * w.sample(grid)
         u = np.concatenate([p.objects.u for p in pending])
         v = np.concatenate([p.objects.v for p in pending])
-        grid = np.stack([m["rotation"] for m in maps])
         return np.float32(2 * np.pi) * sample_flat(n, u, v, owner, grid)[0]
 
     def _objects(self, maps: list[dict]) -> _Objects:
         """The objects `assemble` would place from each genome's maps (kind, scale in world
         units, canvas (u, v)), without placing them, all genomes' in one set of arrays (`owner`
         says whose); on a mesh those the layout map says fall outside it are dropped, as
-        `canvas.place` drops them. Colours and angles: `_colours`, `_angles`."""
+        `canvas.place` drops them. Colours and angles: `_colours`, `_angles`. Each point's
+        bilinear weights are computed once: the sizes, the types and (for the features) the
+        rotations are all sampled at the same points."""
         k = len(maps)
         n = maps[0]["x"].shape[0]
         u = np.stack([m["x"] for m in maps]).reshape(-1)
         v = np.stack([m["y"] for m in maps]).reshape(-1)
-        owner = np.repeat(np.arange(k), n * n)
+        w = _Weights.at(n, u, v, np.repeat(np.arange(k), n * n))
         # the sizes first: where nothing is placed (size 0, or outside a mesh's layout) the
         # types are not sampled (each point's sample is its own: the same values)
-        s = sample_flat(n, u, v, owner, np.stack([m["size"] for m in maps]))[0]
+        s = w.sample(np.stack([m["size"] for m in maps]))
         at = (s > 0).nonzero()[0]
-        u, v, s, owner = u[at], v[at], s[at], owner[at]
+        u, v, s, w = u[at], v[at], s[at], w.cut(at)
+        owner = at // (n * n)
         stretch = None
         look = self._lookups()
         if "stretch" in look:
             grid = look["stretch"]
             stretch = grid.reshape(-1).take(_map_cells(grid.shape[0], u, v))
             at = (stretch > 0).nonzero()[0]
-            u, v, s, owner, stretch = u[at], v[at], s[at], owner[at], stretch[at]
-        t = sample_flat(n, u, v, owner, np.stack([m["type"] for m in maps]))[0]
+            u, v, s, owner, stretch, w = u[at], v[at], s[at], owner[at], stretch[at], w.cut(at)
+        t = w.sample(np.stack([m["type"] for m in maps]))
         counts = np.bincount(owner, minlength=k)
         size = len(self.library)
         kind = np.minimum((t * np.float32(size)).astype(np.int32), size - 1)
         scale = s.astype(np.float64) * (self.size_max * self.canvas.unit / n)
-        return _Objects(kind, None, scale, None, u, v, stretch, owner, counts)
+        return _Objects(kind, None, scale, None, u, v, stretch, owner, counts, w)
 
     def _cells(self, o: _Objects, k: int) -> np.ndarray:
         """(k, RASTER, RASTER) bool footprint cells of each genome's objects: on an image the
@@ -1348,6 +1371,21 @@ class _Stack:
     def __len__(self) -> int:
         return self._k
 
+    def near(self, rasters: np.ndarray, mixes: np.ndarray, distinct: float) -> np.ndarray:
+        """(m,) bool: whether each of m rasters (m, cells) with kind mixes (m, KINDS) is a
+        near-duplicate of a stacked one (`Breeder._viable`'s test, for many at once)."""
+        words = self._bits.shape[1]
+        packed = np.zeros((len(rasters), words * 8), np.uint8)
+        bits = np.packbits(rasters, axis=1)
+        packed[:, : bits.shape[1]] = bits
+        packed = packed.view(np.uint64)
+        out = np.zeros(len(rasters), bool)
+        for i in range(len(rasters)):  # row by row: no (m, len, words) temporary
+            d = _popcount(self._bits[: self._k] ^ packed[i]).sum(1, dtype=np.int64)
+            d = d / rasters.shape[1] + MIX * 0.5 * np.abs(self.mixes - mixes[i]).sum(1)
+            out[i] = (d < distinct).any()
+        return out
+
     def differing(self, raster: np.ndarray) -> np.ndarray:
         """(len,) int64 number of cells in which each stacked raster differs from `raster`."""
         words = _packed(raster, self._bits.shape[1])
@@ -1609,6 +1647,8 @@ class _Objects:
     stretch: np.ndarray | None
     owner: np.ndarray | None = None
     counts: np.ndarray | None = None
+    #: the points' bilinear weights on the stack of the assemblies' maps (`part`: on its own)
+    weights: _Weights | None = None
 
     def __len__(self) -> int:
         return len(self.kind)
@@ -1629,7 +1669,60 @@ class _Objects:
             self.u[at],
             self.v[at],
             cut(self.stretch),
+            weights=None if self.weights is None else self.weights.cut(at).moved(-i),
         )
+
+
+@dataclass(frozen=True)
+class _Weights:
+    """Bilinear weights of points on a stack of (n, n) grids (`sampling.corner_weights`):
+    each point's upper-left corner as a flat index into the stack (`i00`: its own grid's
+    block of `cells` entries included), its weights along x and y, and the steps to its
+    right and lower corners. Sampling through them is `sample_flat`'s arithmetic, bit for bit.
+    """
+
+    i00: np.ndarray
+    fx: np.ndarray
+    fy: np.ndarray
+    dx: int
+    dy: int
+    cells: int
+
+    @classmethod
+    def at(cls, n: int, u, v, owner: np.ndarray | None = None) -> _Weights:
+        """Weights of points (u, v) on (n, n) grids, point i on grid `owner[i]` of a stack
+        (all on the first without `owner`)."""
+        i00, fx, fy, dx, dy = corner_weights((n, n), u, v)
+        if owner is not None:
+            i00 += np.asarray(owner, dtype=np.intp) * (n * n)
+        return cls(i00, fx, fy, dx, dy, n * n)
+
+    def cut(self, at) -> _Weights:
+        """The weights of the points `at` (indices or a slice)."""
+        return replace(self, i00=self.i00[at], fx=self.fx[at], fy=self.fy[at])
+
+    def moved(self, grids: int) -> _Weights:
+        """The same points on the grid `grids` further along the stack (back where < 0)."""
+        return replace(self, i00=self.i00 + grids * self.cells)
+
+    @classmethod
+    def joined(cls, parts: Sequence[_Weights], owner: np.ndarray) -> _Weights:
+        """Points on the first grid of a stack each (`parts`), part i's on grid `owner` of
+        part i's points (`owner`: one entry per point)."""
+        first = parts[0]
+        i00 = np.concatenate([p.i00 for p in parts])
+        i00 += np.asarray(owner, dtype=np.intp) * first.cells
+        fx = np.concatenate([p.fx for p in parts])
+        fy = np.concatenate([p.fy for p in parts])
+        return replace(first, i00=i00, fx=fx, fy=fy)
+
+    def sample(self, grids: np.ndarray) -> np.ndarray:
+        """(P,) float32 samples of a stack of grids (k, n, n) at the points."""
+        flat = grids.reshape(-1).astype(np.float32, copy=False)
+        i00, dx = self.i00, self.dx
+        i10 = i00 + self.dy
+        a, b = flat.take(i00), flat.take(i00 + dx)
+        return lerp(a, b, flat.take(i10), flat.take(i10 + dx), self.fx, self.fy)
 
 
 def sample_each(n: int, u: np.ndarray, v: np.ndarray, *grids: np.ndarray) -> list[np.ndarray]:
@@ -1645,15 +1738,8 @@ def sample_flat(n: int, u, v, owner: np.ndarray, *grids: np.ndarray) -> list[np.
     float32 per stack of grids (k, n, n). The arithmetic of `sampling.Bilinear` (pixel
     centres, clamped to the border cells), bit for bit, in one pass over all the grids' points
     (screening samples dozens of small assemblies)."""
-    i00, fx, fy, dx, dy = corner_weights((n, n), u, v)
-    i00 += np.asarray(owner, dtype=np.intp) * (n * n)
-    i01, i10 = i00 + dx, i00 + dy
-    i11 = i10 + dx
-    out = []
-    for grid in grids:
-        flat = grid.reshape(-1).astype(np.float32, copy=False)
-        out.append(lerp(flat.take(i00), flat.take(i01), flat.take(i10), flat.take(i11), fx, fy))
-    return out
+    w = _Weights.at(n, u, v, owner)
+    return [w.sample(grid) for grid in grids]
 
 
 #: Lookup maps of each canvas that screening uses (`Breeder._lookups`), while it lives.

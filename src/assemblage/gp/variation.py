@@ -71,7 +71,9 @@ def mut_subtree(
         tokens.extend(_build(rng, config, room, full=False))
         i = tree.subtree_end(hit)
     tokens.extend(source[i:])
-    return Tree._spliced(tokens, names=True)  # copied runs and grown subtrees: one tree
+    # copied runs of a checked tree and subtrees grown from a checked config (names, float
+    # constants): one tree, as it is
+    return Tree._spliced(tokens)
 
 
 def mut_one(tree: Tree, *, rng=None, config: GPConfig = DEFAULT_CONFIG) -> Tree:
