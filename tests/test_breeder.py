@@ -682,6 +682,80 @@ def test_a_copy_of_a_shown_ones_shape_is_dropped_unmeasured(canvas, monkeypatch)
     assert report["screened"] == 2 and copy not in shown
 
 
+def test_a_candidate_with_the_maps_of_one_met_before_is_dropped_unmeasured(canvas, monkeypatch):
+    """Other trees with the same screening maps measure the same: a candidate whose maps are a
+    shown one's (or an earlier candidate's) is counted as screened and dropped unmeasured."""
+    from assemblage.gp import Tree
+
+    b = Breeder(canvas, n=96, settings=FAST, seed=1)
+    b.start()
+    parent = b.population[0]
+
+    def same_x(g, bound):  # min(x, bound) with x in [0, 1] once clipped: the same map
+        return g.with_tree("x", Tree(["min", *g["x"].tokens, bound]))
+
+    first, again = same_x(b.population[1], 1.5), same_x(b.population[1], 2.5)
+    copy = same_x(parent, 1.5)
+    measured = []
+    measure = Breeder._measure
+
+    def recording(self, genomes, maps, **options):
+        measured.extend(genomes)
+        return measure(self, genomes, maps, **options)
+
+    monkeypatch.setattr(Breeder, "_measure", recording)
+    reference = b._screen([parent], cached=True)
+    batches = iter([[copy, first], [again]])
+    shown, report, _ = b._choose(lambda count: next(batches, []), reference, [], ranked=False)
+    assert copy not in measured and first in measured and again not in measured
+    assert report["screened"] == 3 and copy not in shown and again not in shown
+
+
+def test_a_batch_is_judged_as_one_candidate_after_another(canvas):
+    """`_judge` gives each candidate of a batch `_viable`'s verdict against the stacked ones
+    and the batch's earlier passes, with the coverage predicted as eager screening does."""
+    from assemblage import Genome
+    from assemblage.breeder import _Stack
+
+    settings = replace(FAST, distinct=0.2)
+    rng = np.random.default_rng(4)
+    genomes = [Genome.random(rng) for _ in range(24)]
+    genomes += [g.with_tree("rotation", genomes[0]["rotation"]) for g in genomes[1:4]]
+    b = Breeder(canvas, n=96, settings=settings, seed=1)
+    first = b._screen(genomes[:6])
+    lazy = b._screen(genomes[6:], lazy=True, defer=True)
+    assert all(c.halves is not None for c in lazy)  # every prediction waits for _judge
+    stack = _Stack(first, 40)
+    got = b._judge(lazy, stack)
+    eager = Breeder(canvas, n=96, settings=settings, seed=1)._screen(genomes[6:])
+    others = _Stack(first, 40)
+    want = []
+    for c in eager:
+        want.append(b._viable(c, others))
+        if want[-1]:
+            others.add(c)
+    assert got == want and 0 < sum(got) < len(got)
+    for c, e, ok in zip(lazy, eager, got, strict=True):
+        if ok:
+            assert c.halves is None and c.coverage == e.coverage
+
+
+def test_stack_distances_equal_each_rows_measure():
+    from assemblage.breeder import MIX, Screened, _Stack
+
+    rng = np.random.default_rng(6)
+    for cells in (64 * 64, 100, 7):
+        rasters = rng.random((15, cells)) < rng.uniform(0, 1, (15, 1))
+        mixes = rng.dirichlet(np.ones(8), 15)
+        first = [Screened(None, 0.5, 9, r, mix=m) for r, m in zip(rasters, mixes, strict=True)]
+        stack = _Stack(first, 15)
+        probes, probe_mixes = rasters[[2, 3]] ^ (rng.random((2, cells)) < 0.1), mixes[[5, 6]]
+        got = stack.distances(probes, probe_mixes)
+        for row, p, m in zip(got, probes, probe_mixes, strict=True):
+            want = stack.differing(p) / cells + MIX * 0.5 * np.abs(stack.mixes - m).sum(1)
+            assert np.array_equal(row, want)
+
+
 def _painted_squares(px, py, half, rows, cols):
     """The box raster painted square by square: cells whose centre lies in a square."""
     out = np.zeros((rows, cols), bool)

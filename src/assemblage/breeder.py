@@ -186,16 +186,23 @@ class Screened:
 @dataclass(frozen=True)
 class _Pending:
     """What a screened candidate's features are computed from, when first needed: its objects
-    (their colours and angles are looked up then: `colours(objects)`, `angles(pendings)`)."""
+    (assembly `index` of its batch's; their colours and angles are looked up then:
+    `colours(objects)`, `angles(pendings)`)."""
 
     genome: Genome
-    objects: _Objects
+    batch: _Objects
+    index: int
     mask: np.ndarray
     weight: np.ndarray
     coverage: float
     n: int
     colours: Callable
     angles: Callable
+
+    @cached_property
+    def objects(self) -> _Objects:
+        """Its own objects, cut from its batch's when first asked for."""
+        return self.batch.part(self.index)
 
     def __call__(self) -> np.ndarray:
         return _features_of([self])[0]
@@ -520,6 +527,15 @@ class Breeder:
         # rotation, or whose crossover exchanged equal subtrees)
         copies = s.screen and s.distinct > 0
         shapes = {_shape_of(c.genome) for c in reference if c.genome is not None}
+        # Other trees may give the same maps (a mutation under a branch that never wins, an
+        # equivalent expression): the same maps measure the same, so a candidate whose maps
+        # are those of one met before (shown, or screened in this step) fails as that one
+        # did or is its exact copy: dropped unmeasured too
+        met = _MapsMet()
+        if copies:
+            known = [c.genome for c in reference if c.genome is not None]
+            for maps in self._maps(known, SHAPE) if known else []:
+                met.add(maps)
         while len(pool) < want and screened < budget:
             genomes = batch(min(max(want - len(pool), room, 9), budget - screened))
             if not genomes:
@@ -527,10 +543,19 @@ class Breeder:
             screened += len(genomes)
             if copies:
                 genomes = [g for g in genomes if _shape_of(g) not in shapes]
-            for c in self._screen(genomes, lazy=True, against=others):
-                if s.screen and c.halves is not None and self._viable(c, others):
-                    self._predict([c])  # passes on its coverage at screen_n: judge it on n's
-                if s.screen and not self._viable(c, others):
+            if not genomes:
+                continue
+            maps = self._maps(genomes, SHAPE)
+            if copies:
+                fresh = [met.add(m) for m in maps]
+                genomes = [g for g, f in zip(genomes, fresh, strict=True) if f]
+                maps = [m for m, f in zip(maps, fresh, strict=True) if f]
+                if not genomes:
+                    continue
+            screened_now = self._measure(genomes, maps, lazy=True, defer=s.screen)
+            passed = self._judge(screened_now, others) if s.screen else None
+            for i, c in enumerate(screened_now):
+                if passed is not None and not passed[i]:
                     rejected.append(c)
                 else:
                     pool.append(c)
@@ -570,6 +595,42 @@ class Breeder:
             self._cache[c.genome] = c
         while len(self._cache) > CACHED * self.size:
             del self._cache[next(iter(self._cache))]
+
+    def _judge(self, batch: list[Screened], others: _Stack) -> list[bool]:
+        """Which of a batch pass screening, in order (`_viable` of each against `others` and
+        the batch's candidates before it that passed, as one step after another would judge
+        them), with the near-duplicate distances of the whole batch computed at once."""
+        s = self.settings
+        least = s.min_coverage * MARGIN
+        out = [False] * len(batch)
+        # a coverage not yet predicted is never below the prediction: those below `least`
+        # fail whatever it says
+        idx = [j for j, c in enumerate(batch) if c.coverage >= least and c.objects >= s.min_objects]
+        if not idx:
+            return out
+        close = s.distinct > 0
+        rasters = np.stack([batch[j].raster for j in idx])
+        mixes = np.stack([_mix_of(batch[j]) for j in idx])
+        start = (
+            others.distances(rasters, mixes).min(1) < s.distinct
+            if close and len(others)
+            else np.zeros(len(idx), bool)
+        )
+        # those left unpredicted that may pass after all: predicted now, judged on it
+        self._predict([batch[j] for j, near in zip(idx, start, strict=True) if not near])
+        among = (
+            _Stack([batch[j] for j in idx], len(idx)).distances(rasters, mixes) if close else None
+        )
+        passed: list[int] = []
+        for a, j in enumerate(idx):
+            c = batch[j]
+            if start[a] or c.coverage < least:
+                continue
+            if passed and (among[a, passed] < s.distinct).any():
+                continue
+            passed.append(a)
+            out[j] = True
+        return out
 
     def _viable(self, c: Screened, others: _Stack | Sequence[Screened]) -> bool:
         s = self.settings
@@ -707,7 +768,7 @@ class Breeder:
         *,
         cached: bool = False,
         lazy: bool = False,
-        against: _Stack | None = None,
+        defer: bool = False,
     ) -> list[Screened]:
         """Measure each genome's objects at `screen_n`, read straight from its maps: no
         `assemble`, no `canvas.place` (on a mesh the layout's stretch, inside and colour are
@@ -716,7 +777,7 @@ class Breeder:
         With `cached`, genomes shown in the last generations (parents, kept ones) are not
         measured again: the same genome on the same canvas measures the same. With `lazy`,
         the coverage at the previews' n is predicted only for candidates that may pass screening
-        (see `_measure`), and with `against`, not for near-duplicates of those stacked there."""
+        (see `_measure`); with `defer` too, for none (`_judge` predicts what it needs)."""
         if not genomes:
             return []
         if cached:
@@ -725,7 +786,7 @@ class Breeder:
                 self._screen([g for g, k in zip(genomes, known, strict=True) if k is None])
             )
             return [k if k is not None else next(fresh) for k in known]
-        return self._measure(genomes, self._maps(genomes, SHAPE), lazy=lazy, against=against)
+        return self._measure(genomes, self._maps(genomes, SHAPE), lazy=lazy, defer=defer)
 
     def _maps(self, genomes: list[Genome], chromosomes: Sequence[str] = CHROMOSOMES) -> list[dict]:
         """Each genome's chromosome maps at `screen_n` (as `evaluate_genomes` gives them). Most
@@ -767,16 +828,16 @@ class Breeder:
         maps: list[dict],
         *,
         lazy: bool = False,
-        against: _Stack | None = None,
+        defer: bool = False,
     ) -> list[Screened]:
         """Measure genomes on their screening maps, all at once (one pass over all their
         objects, one raster stack); the coverage is the prediction at the previews' n from the
         assemblies at `screen_n` and `screen_n / 2` (the maps every other entry, see
         `predict_coverage`). With `lazy` (screening on), the prediction waits for candidates
         that fail screening whatever it says (a coverage at `screen_n` below the least,
-        which the prediction never exceeds, or too few objects, or with `against` a
-        near-duplicate of a candidate stacked there, which screening compares every candidate
-        with): `_predict` makes it when it is needed after all (too few passed)."""
+        which the prediction never exceeds, or too few objects): `_predict` makes it when it
+        is needed after all (too few passed). With `defer` too, every prediction waits: the
+        caller (`_judge`) makes those it needs once it has found the near-duplicates."""
         n = self.settings.screen_n
         k = len(genomes)
         objects = self._objects(maps)
@@ -799,9 +860,8 @@ class Breeder:
             now = np.ones(k, bool)
             if lazy and s.screen:  # those that may pass: the rest wait (`_predict`)
                 now = (cover >= s.min_coverage * MARGIN) & (counts >= s.min_objects)
-                if against is not None and len(against) and s.distinct > 0 and now.any():
-                    at = now.nonzero()[0]
-                    now[at[against.near(flat[at], mixes[at], s.distinct)]] = False
+                if defer:
+                    now[:] = False
             predicted = self._coarse_coverage([h for h, w in zip(halves, now, strict=True) if w])
             at = np.cumsum(now) - 1
         blocks = _raster_blocks(masks)
@@ -820,9 +880,7 @@ class Breeder:
                     cov,
                     int(counts[i]),
                     flat[i],
-                    _Pending(
-                        g, objects.part(i), masks[i], grid, cov, n, self._colours, self._angles
-                    ),
+                    _Pending(g, objects, i, masks[i], grid, cov, n, self._colours, self._angles),
                     mixes[i],
                     blocks[i],
                     pending,
@@ -1344,6 +1402,27 @@ def _shape_of(genome: Genome) -> tuple:
     return tuple(genome.trees[c] for c in SHAPE)
 
 
+class _MapsMet:
+    """The screening maps (`SHAPE`) of the candidates met in one step, by their contents."""
+
+    def __init__(self):
+        self._by_hash: dict[int, list[dict]] = {}
+
+    def add(self, maps: dict) -> bool:
+        """Record a candidate's maps; False when equal maps were met before."""
+        key = hash(tuple(maps[c].tobytes() for c in SHAPE))
+        same = self._by_hash.setdefault(key, [])
+        for other in same:
+            if all(np.array_equal(other[c], maps[c]) for c in SHAPE):
+                return False
+        same.append(maps)
+        return True
+
+
+#: Most words of packed rasters that `_Stack.distances` XORs at once.
+STACK_CHUNK = 1 << 18
+
+
 class _Stack:
     """The rasters and kind mixes of screened candidates, stacked as they come (the
     near-duplicate test compares each new candidate with all of them at once). The rasters are
@@ -1371,20 +1450,22 @@ class _Stack:
     def __len__(self) -> int:
         return self._k
 
-    def near(self, rasters: np.ndarray, mixes: np.ndarray, distinct: float) -> np.ndarray:
-        """(m,) bool: whether each of m rasters (m, cells) with kind mixes (m, KINDS) is a
-        near-duplicate of a stacked one (`Breeder._viable`'s test, for many at once)."""
-        words = self._bits.shape[1]
-        packed = np.zeros((len(rasters), words * 8), np.uint8)
+    def distances(self, rasters: np.ndarray, mixes: np.ndarray) -> np.ndarray:
+        """(m, len) how different m rasters (m, cells) with kind mixes (m, KINDS) look from
+        each stacked one: the share of differing cells plus MIX × half the L1 distance of the
+        mixes (`Breeder._viable`'s measure, the same numbers, for many at once)."""
+        m, k, words = len(rasters), self._k, self._bits.shape[1]
+        packed = np.zeros((m, words * 8), np.uint8)
         bits = np.packbits(rasters, axis=1)
         packed[:, : bits.shape[1]] = bits
         packed = packed.view(np.uint64)
-        out = np.zeros(len(rasters), bool)
-        for i in range(len(rasters)):  # row by row: no (m, len, words) temporary
-            d = _popcount(self._bits[: self._k] ^ packed[i]).sum(1, dtype=np.int64)
-            d = d / rasters.shape[1] + MIX * 0.5 * np.abs(self.mixes - mixes[i]).sum(1)
-            out[i] = (d < distinct).any()
-        return out
+        counts = np.empty((m, k), np.int64)
+        step = max(1, STACK_CHUNK // max(k * words, 1))  # rows at a time: bounded temporaries
+        for r in range(0, m, step):
+            x = self._bits[None, :k] ^ packed[r : r + step, None, :]
+            counts[r : r + step] = _popcount(x).sum(2, dtype=np.int64)
+        kinds = np.abs(mixes[:, None, :] - self.mixes[None, :, :]).sum(2)
+        return counts / rasters.shape[1] + MIX * 0.5 * kinds
 
     def differing(self, raster: np.ndarray) -> np.ndarray:
         """(len,) int64 number of cells in which each stacked raster differs from `raster`."""

@@ -179,3 +179,17 @@ def test_cut_and_spliced_trees_equal_checked_ones(seed):
         assert t == checked and hash(t) == hash(checked)
         assert t._subtree_ends() == checked._subtree_ends()
         assert t.node_depths() == checked.node_depths()
+
+
+@given(seeds, st.sampled_from([0.05, 0.3, 0.9]))
+@settings(max_examples=40, deadline=None)
+def test_mutated_trees_equal_checked_ones(seed, p):
+    # mutation splices copied runs and grown subtrees without checking the tokens again: the
+    # same tokens (names and float constants), hash, ends and depths as a checked tree
+    tree = gen_grow(6, rng=seed)
+    t = mut_subtree(tree, rng=seed + 1, probability=p)
+    checked = Tree(t.tokens)
+    assert t == checked and hash(t) == hash(checked)
+    assert all(type(x) in (str, float) for x in t.tokens)
+    assert t._subtree_ends() == checked._subtree_ends()
+    assert t.node_depths() == checked.node_depths()
