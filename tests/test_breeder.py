@@ -394,13 +394,13 @@ def test_offspring_vary_one_chromosome_and_transpose(canvas):
     seen: list = []
     b = Breeder(canvas, n=64, settings=FAST, seed=6)
     pop = b.start()
-    original = b._screen
+    original = b._maps
 
-    def spy(genomes, **kw):
+    def spy(genomes, chromosomes=CHROMOSOMES):
         seen.extend(genomes)
-        return original(genomes, **kw)
+        return original(genomes, chromosomes)
 
-    b._screen = spy
+    b._maps = spy
     b.next([0, 1], keep=[0], lock=["rotation"])
     parents = [pop[0], pop[1]]
     assert all(g["rotation"] in (p["rotation"] for p in parents) for g in seen)
