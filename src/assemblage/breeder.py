@@ -15,10 +15,13 @@ exploration slots ("suggest"), spread by the coverage of small blocks (what a pe
 density) so that they are not the kept one in other speckles.
 
 Screening is the Breeder's cost: all candidates of a batch are measured together (one pass over
-all their objects, one stack of rasters), the maps of chromosomes met before (offspring inherit
-most of theirs) are not evaluated again, the types only where a size places an object, the
-coverage at the previews' n predicted only for candidates that may still pass, and what only
-the features need (rotations, colours) is looked up for the candidates whose features are asked
+all their objects, one stack of rasters, each point's bilinear weights computed once for its
+size, type and rotation) and judged together (their near-duplicate distances in two passes),
+the maps of chromosomes met before (offspring inherit most of theirs) are not evaluated again, a
+candidate whose maps equal those of one met before (other trees, the same values) is not
+measured, the types only where a size places an object, the coverage at the previews' n
+predicted only for candidates that may still pass (not near-duplicates), and what only the
+features need (rotations, colours) is looked up for the candidates whose features are asked
 for. Candidates' trees are grown through `gp.generate.FastGenerator` (NumPy's scalar draws
 without its per-call overhead). The saving pays for a pool of four viable candidates per slot.
 
