@@ -7,7 +7,7 @@ individual or another candidate, by footprints and kinds), and shows the nine th
 most over the pool (farthest-point on their footprint rasters, refined by swaps). The pool
 mixes three kinds of offspring: varied in every chromosome, in one chromosome only (a change of
 one aspect a person can judge; never the rotation alone while screening, which would reject it
-as its parent's footprints and kinds), and wild ones (stronger variation, half with x and y
+as its parent's footprints and kinds), and wild ones (stronger variation, with x and y
 exchanged), for the exploration slots. Once the person has picked in a few generations, a small
 preference model fitted to the picks (chosen vs shown-but-not-chosen) ranks the pool, and those
 it expects to please more than the best kept one are shown beside at least `explore`
@@ -90,8 +90,10 @@ WILD = 0.4
 #: the rest vary every chromosome at the step's strength.
 FOCUSED = 1 / 3
 BOLD = 1 / 3
-#: Share of the wild offspring whose x and y chromosomes trade places (`_transposed`).
-TRANSPOSE = 0.5
+#: Share of the wild offspring whose x and y chromosomes trade places (`_transposed`): all of
+#: them (half did): a wild one laid out across instead of down spreads the exploration slots
+#: further, and costs no more trees to evaluate than one left as it was.
+TRANSPOSE = 1.0
 #: Generations whose screenings `Breeder` keeps (parents and kept ones are not measured again).
 CACHED = 3
 #: The chromosomes screening reads for coverage, footprints and kinds (rotation: features only).
