@@ -740,6 +740,14 @@ def test_a_batch_is_judged_as_one_candidate_after_another(canvas):
             assert c.halves is None and c.coverage == e.coverage
 
 
+def test_screening_without_a_near_duplicate_threshold(canvas):
+    """With `distinct` 0 nothing is a near-duplicate (copies of the same maps pass too)."""
+    b = Breeder(canvas, n=64, settings=replace(FAST, distinct=0.0), seed=2)
+    b.start()
+    pop = b.next([0, 1], keep=[0])
+    assert len(pop) == 9 and b.report["viable"] >= 1
+
+
 def test_stack_distances_equal_each_rows_measure():
     from assemblage.breeder import MIX, Screened, _Stack
 

@@ -631,7 +631,7 @@ class Breeder:
             c = batch[j]
             if start[a] or c.coverage < least:
                 continue
-            if passed and (among[a, passed] < s.distinct).any():
+            if among is not None and passed and (among[a, passed] < s.distinct).any():
                 continue
             passed.append(a)
             out[j] = True
