@@ -7,7 +7,7 @@ individual or another candidate, by footprints and kinds), and shows the nine th
 most over the pool (farthest-point on their footprint rasters, refined by swaps). The pool
 mixes three kinds of offspring: varied in every chromosome, in one chromosome only (a change of
 one aspect a person can judge; never the rotation alone while screening, which would reject it
-as its parent's footprints and kinds), and wild ones (stronger variation, half with x and y
+as its parent's footprints and kinds), and wild ones (stronger variation, with x and y
 exchanged), for the exploration slots. Once the person has picked in a few generations, a small
 preference model fitted to the picks (chosen vs shown-but-not-chosen) ranks the pool, and those
 it expects to please more than the best kept one are shown beside at least `explore`
@@ -15,10 +15,13 @@ exploration slots ("suggest"), spread by the coverage of small blocks (what a pe
 density) so that they are not the kept one in other speckles.
 
 Screening is the Breeder's cost: all candidates of a batch are measured together (one pass over
-all their objects, one stack of rasters), the maps of chromosomes met before (offspring inherit
-most of theirs) are not evaluated again, the types only where a size places an object, the
-coverage at the previews' n predicted only for candidates that may still pass, and what only
-the features need (rotations, colours) is looked up for the candidates whose features are asked
+all their objects, one stack of rasters, each point's bilinear weights computed once for its
+size, type and rotation) and judged together (their near-duplicate distances in two passes),
+the maps of chromosomes met before (offspring inherit most of theirs) are not evaluated again, a
+candidate whose maps equal those of one met before (other trees, the same values) is not
+measured, the types only where a size places an object, the coverage at the previews' n
+predicted only for candidates that may still pass (not near-duplicates), and what only the
+features need (rotations, colours) is looked up for the candidates whose features are asked
 for. Candidates' trees are grown through `gp.generate.FastGenerator` (NumPy's scalar draws
 without its per-call overhead). The saving pays for a pool of four viable candidates per slot.
 
@@ -87,8 +90,10 @@ WILD = 0.4
 #: the rest vary every chromosome at the step's strength.
 FOCUSED = 1 / 3
 BOLD = 1 / 3
-#: Share of the wild offspring whose x and y chromosomes trade places (`_transposed`).
-TRANSPOSE = 0.5
+#: Share of the wild offspring whose x and y chromosomes trade places (`_transposed`): all of
+#: them (half did): a wild one laid out across instead of down spreads the exploration slots
+#: further, and costs no more trees to evaluate than one left as it was.
+TRANSPOSE = 1.0
 #: Generations whose screenings `Breeder` keeps (parents and kept ones are not measured again).
 CACHED = 3
 #: The chromosomes screening reads for coverage, footprints and kinds (rotation: features only).
@@ -186,16 +191,23 @@ class Screened:
 @dataclass(frozen=True)
 class _Pending:
     """What a screened candidate's features are computed from, when first needed: its objects
-    (their colours and angles are looked up then: `colours(objects)`, `angles(pendings)`)."""
+    (assembly `index` of its batch's; their colours and angles are looked up then:
+    `colours(objects)`, `angles(pendings)`)."""
 
     genome: Genome
-    objects: _Objects
+    batch: _Objects
+    index: int
     mask: np.ndarray
     weight: np.ndarray
     coverage: float
     n: int
     colours: Callable
     angles: Callable
+
+    @cached_property
+    def objects(self) -> _Objects:
+        """Its own objects, cut from its batch's when first asked for."""
+        return self.batch.part(self.index)
 
     def __call__(self) -> np.ndarray:
         return _features_of([self])[0]
@@ -520,6 +532,15 @@ class Breeder:
         # rotation, or whose crossover exchanged equal subtrees)
         copies = s.screen and s.distinct > 0
         shapes = {_shape_of(c.genome) for c in reference if c.genome is not None}
+        # Other trees may give the same maps (a mutation under a branch that never wins, an
+        # equivalent expression): the same maps measure the same, so a candidate whose maps
+        # are those of one met before (shown, or screened in this step) fails as that one
+        # did or is its exact copy: dropped unmeasured too
+        met = _MapsMet()
+        if copies:
+            known = [c.genome for c in reference if c.genome is not None]
+            for maps in self._maps(known, SHAPE) if known else []:
+                met.add(maps)
         while len(pool) < want and screened < budget:
             genomes = batch(min(max(want - len(pool), room, 9), budget - screened))
             if not genomes:
@@ -527,8 +548,19 @@ class Breeder:
             screened += len(genomes)
             if copies:
                 genomes = [g for g in genomes if _shape_of(g) not in shapes]
-            for c in self._screen(genomes, lazy=True):
-                if s.screen and not self._viable(c, others):
+            if not genomes:
+                continue
+            maps = self._maps(genomes, SHAPE)
+            if copies:
+                fresh = [met.add(m) for m in maps]
+                genomes = [g for g, f in zip(genomes, fresh, strict=True) if f]
+                maps = [m for m, f in zip(maps, fresh, strict=True) if f]
+                if not genomes:
+                    continue
+            screened_now = self._measure(genomes, maps, lazy=True, defer=s.screen)
+            passed = self._judge(screened_now, others) if s.screen else None
+            for i, c in enumerate(screened_now):
+                if passed is not None and not passed[i]:
                     rejected.append(c)
                 else:
                     pool.append(c)
@@ -568,6 +600,42 @@ class Breeder:
             self._cache[c.genome] = c
         while len(self._cache) > CACHED * self.size:
             del self._cache[next(iter(self._cache))]
+
+    def _judge(self, batch: list[Screened], others: _Stack) -> list[bool]:
+        """Which of a batch pass screening, in order (`_viable` of each against `others` and
+        the batch's candidates before it that passed, as one step after another would judge
+        them), with the near-duplicate distances of the whole batch computed at once."""
+        s = self.settings
+        least = s.min_coverage * MARGIN
+        out = [False] * len(batch)
+        # a coverage not yet predicted is never below the prediction: those below `least`
+        # fail whatever it says
+        idx = [j for j, c in enumerate(batch) if c.coverage >= least and c.objects >= s.min_objects]
+        if not idx:
+            return out
+        close = s.distinct > 0
+        rasters = np.stack([batch[j].raster for j in idx])
+        mixes = np.stack([_mix_of(batch[j]) for j in idx])
+        start = (
+            others.distances(rasters, mixes).min(1) < s.distinct
+            if close and len(others)
+            else np.zeros(len(idx), bool)
+        )
+        # those left unpredicted that may pass after all: predicted now, judged on it
+        self._predict([batch[j] for j, near in zip(idx, start, strict=True) if not near])
+        among = (
+            _Stack([batch[j] for j in idx], len(idx)).distances(rasters, mixes) if close else None
+        )
+        passed: list[int] = []
+        for a, j in enumerate(idx):
+            c = batch[j]
+            if start[a] or c.coverage < least:
+                continue
+            if among is not None and passed and (among[a, passed] < s.distinct).any():
+                continue
+            passed.append(a)
+            out[j] = True
+        return out
 
     def _viable(self, c: Screened, others: _Stack | Sequence[Screened]) -> bool:
         s = self.settings
@@ -700,7 +768,12 @@ class Breeder:
         return chosen
 
     def _screen(
-        self, genomes: list[Genome], *, cached: bool = False, lazy: bool = False
+        self,
+        genomes: list[Genome],
+        *,
+        cached: bool = False,
+        lazy: bool = False,
+        defer: bool = False,
     ) -> list[Screened]:
         """Measure each genome's objects at `screen_n`, read straight from its maps: no
         `assemble`, no `canvas.place` (on a mesh the layout's stretch, inside and colour are
@@ -709,7 +782,7 @@ class Breeder:
         With `cached`, genomes shown in the last generations (parents, kept ones) are not
         measured again: the same genome on the same canvas measures the same. With `lazy`,
         the coverage at the previews' n is predicted only for candidates that may pass screening
-        (see `_measure`)."""
+        (see `_measure`); with `defer` too, for none (`_judge` predicts what it needs)."""
         if not genomes:
             return []
         if cached:
@@ -718,7 +791,7 @@ class Breeder:
                 self._screen([g for g, k in zip(genomes, known, strict=True) if k is None])
             )
             return [k if k is not None else next(fresh) for k in known]
-        return self._measure(genomes, self._maps(genomes, SHAPE), lazy=lazy)
+        return self._measure(genomes, self._maps(genomes, SHAPE), lazy=lazy, defer=defer)
 
     def _maps(self, genomes: list[Genome], chromosomes: Sequence[str] = CHROMOSOMES) -> list[dict]:
         """Each genome's chromosome maps at `screen_n` (as `evaluate_genomes` gives them). Most
@@ -755,7 +828,12 @@ class Breeder:
         return max(1, int(round(self.avg_window * n / max(self.n, n))))
 
     def _measure(
-        self, genomes: list[Genome], maps: list[dict], *, lazy: bool = False
+        self,
+        genomes: list[Genome],
+        maps: list[dict],
+        *,
+        lazy: bool = False,
+        defer: bool = False,
     ) -> list[Screened]:
         """Measure genomes on their screening maps, all at once (one pass over all their
         objects, one raster stack); the coverage is the prediction at the previews' n from the
@@ -763,7 +841,8 @@ class Breeder:
         `predict_coverage`). With `lazy` (screening on), the prediction waits for candidates
         that fail screening whatever it says (a coverage at `screen_n` below the least,
         which the prediction never exceeds, or too few objects): `_predict` makes it when it
-        is needed after all (too few passed)."""
+        is needed after all (too few passed). With `defer` too, every prediction waits: the
+        caller (`_judge`) makes those it needs once it has found the near-duplicates."""
         n = self.settings.screen_n
         k = len(genomes)
         objects = self._objects(maps)
@@ -776,6 +855,9 @@ class Breeder:
         else:
             cover = np.zeros(k)
         counts = objects.counts
+        kinds = np.minimum(objects.kind, KINDS - 1) + KINDS * objects.owner
+        mixes = np.bincount(kinds, minlength=k * KINDS).reshape(k, KINDS)
+        mixes = mixes / np.maximum(counts, 1)[:, None]
         halves = None
         if self.n > n >= 8 and total > 0:
             halves = [{c: m[c][::2, ::2] for c in SHAPE} for m in maps]
@@ -783,11 +865,10 @@ class Breeder:
             now = np.ones(k, bool)
             if lazy and s.screen:  # those that may pass: the rest wait (`_predict`)
                 now = (cover >= s.min_coverage * MARGIN) & (counts >= s.min_objects)
+                if defer:
+                    now[:] = False
             predicted = self._coarse_coverage([h for h, w in zip(halves, now, strict=True) if w])
             at = np.cumsum(now) - 1
-        kinds = np.minimum(objects.kind, KINDS - 1) + KINDS * objects.owner
-        mixes = np.bincount(kinds, minlength=k * KINDS).reshape(k, KINDS)
-        mixes = mixes / np.maximum(counts, 1)[:, None]
         blocks = _raster_blocks(masks)
         grid = weight.reshape(RASTER, RASTER)
         out = []
@@ -804,9 +885,7 @@ class Breeder:
                     cov,
                     int(counts[i]),
                     flat[i],
-                    _Pending(
-                        g, objects.part(i), masks[i], grid, cov, n, self._colours, self._angles
-                    ),
+                    _Pending(g, objects, i, masks[i], grid, cov, n, self._colours, self._angles),
                     mixes[i],
                     blocks[i],
                     pending,
@@ -862,44 +941,51 @@ class Breeder:
     def _angles(self, pending: Sequence[_Pending]) -> np.ndarray:
         """The angles of screened candidates' objects (their `objects` joined, in order): their
         rotation maps (evaluated now: a candidate's rotation is needed only for its features,
-        and most are rejected first) read where the objects lie."""
+        and most are rejected first) read where the objects lie, with the bilinear weights
+        screening computed for their sizes and types."""
         maps = self._maps([p.genome for p in pending], ("rotation",))
         n = maps[0]["rotation"].shape[0]
         counts = [len(p.objects) for p in pending]
         owner = np.repeat(np.arange(len(pending)), counts)
+        grid = np.stack([m["rotation"] for m in maps])
+        if all(p.objects.weights is not None for p in pending):
+            w = _Weights.joined([p.objects.weights for p in pending], owner)
+            return np.float32(2 * np.pi) * w.sample(grid)
         u = np.concatenate([p.objects.u for p in pending])
         v = np.concatenate([p.objects.v for p in pending])
-        grid = np.stack([m["rotation"] for m in maps])
         return np.float32(2 * np.pi) * sample_flat(n, u, v, owner, grid)[0]
 
     def _objects(self, maps: list[dict]) -> _Objects:
         """The objects `assemble` would place from each genome's maps (kind, scale in world
         units, canvas (u, v)), without placing them, all genomes' in one set of arrays (`owner`
         says whose); on a mesh those the layout map says fall outside it are dropped, as
-        `canvas.place` drops them. Colours and angles: `_colours`, `_angles`."""
+        `canvas.place` drops them. Colours and angles: `_colours`, `_angles`. Each point's
+        bilinear weights are computed once: the sizes, the types and (for the features) the
+        rotations are all sampled at the same points."""
         k = len(maps)
         n = maps[0]["x"].shape[0]
         u = np.stack([m["x"] for m in maps]).reshape(-1)
         v = np.stack([m["y"] for m in maps]).reshape(-1)
-        owner = np.repeat(np.arange(k), n * n)
+        w = _Weights.at(n, u, v, np.repeat(np.arange(k), n * n))
         # the sizes first: where nothing is placed (size 0, or outside a mesh's layout) the
         # types are not sampled (each point's sample is its own: the same values)
-        s = sample_flat(n, u, v, owner, np.stack([m["size"] for m in maps]))[0]
+        s = w.sample(np.stack([m["size"] for m in maps]))
         at = (s > 0).nonzero()[0]
-        u, v, s, owner = u[at], v[at], s[at], owner[at]
+        u, v, s, w = u[at], v[at], s[at], w.cut(at)
+        owner = at // (n * n)
         stretch = None
         look = self._lookups()
         if "stretch" in look:
             grid = look["stretch"]
             stretch = grid.reshape(-1).take(_map_cells(grid.shape[0], u, v))
             at = (stretch > 0).nonzero()[0]
-            u, v, s, owner, stretch = u[at], v[at], s[at], owner[at], stretch[at]
-        t = sample_flat(n, u, v, owner, np.stack([m["type"] for m in maps]))[0]
+            u, v, s, owner, stretch, w = u[at], v[at], s[at], owner[at], stretch[at], w.cut(at)
+        t = w.sample(np.stack([m["type"] for m in maps]))
         counts = np.bincount(owner, minlength=k)
         size = len(self.library)
         kind = np.minimum((t * np.float32(size)).astype(np.int32), size - 1)
         scale = s.astype(np.float64) * (self.size_max * self.canvas.unit / n)
-        return _Objects(kind, None, scale, None, u, v, stretch, owner, counts)
+        return _Objects(kind, None, scale, None, u, v, stretch, owner, counts, w)
 
     def _cells(self, o: _Objects, k: int) -> np.ndarray:
         """(k, RASTER, RASTER) bool footprint cells of each genome's objects: on an image the
@@ -1321,6 +1407,27 @@ def _shape_of(genome: Genome) -> tuple:
     return tuple(genome.trees[c] for c in SHAPE)
 
 
+class _MapsMet:
+    """The screening maps (`SHAPE`) of the candidates met in one step, by their contents."""
+
+    def __init__(self):
+        self._by_hash: dict[int, list[dict]] = {}
+
+    def add(self, maps: dict) -> bool:
+        """Record a candidate's maps; False when equal maps were met before."""
+        key = hash(tuple(maps[c].tobytes() for c in SHAPE))
+        same = self._by_hash.setdefault(key, [])
+        for other in same:
+            if all(np.array_equal(other[c], maps[c]) for c in SHAPE):
+                return False
+        same.append(maps)
+        return True
+
+
+#: Most words of packed rasters that `_Stack.distances` XORs at once.
+STACK_CHUNK = 1 << 18
+
+
 class _Stack:
     """The rasters and kind mixes of screened candidates, stacked as they come (the
     near-duplicate test compares each new candidate with all of them at once). The rasters are
@@ -1347,6 +1454,23 @@ class _Stack:
 
     def __len__(self) -> int:
         return self._k
+
+    def distances(self, rasters: np.ndarray, mixes: np.ndarray) -> np.ndarray:
+        """(m, len) how different m rasters (m, cells) with kind mixes (m, KINDS) look from
+        each stacked one: the share of differing cells plus MIX × half the L1 distance of the
+        mixes (`Breeder._viable`'s measure, the same numbers, for many at once)."""
+        m, k, words = len(rasters), self._k, self._bits.shape[1]
+        packed = np.zeros((m, words * 8), np.uint8)
+        bits = np.packbits(rasters, axis=1)
+        packed[:, : bits.shape[1]] = bits
+        packed = packed.view(np.uint64)
+        counts = np.empty((m, k), np.int64)
+        step = max(1, STACK_CHUNK // max(k * words, 1))  # rows at a time: bounded temporaries
+        for r in range(0, m, step):
+            x = self._bits[None, :k] ^ packed[r : r + step, None, :]
+            counts[r : r + step] = _popcount(x).sum(2, dtype=np.int64)
+        kinds = np.abs(mixes[:, None, :] - self.mixes[None, :, :]).sum(2)
+        return counts / rasters.shape[1] + MIX * 0.5 * kinds
 
     def differing(self, raster: np.ndarray) -> np.ndarray:
         """(len,) int64 number of cells in which each stacked raster differs from `raster`."""
@@ -1609,6 +1733,8 @@ class _Objects:
     stretch: np.ndarray | None
     owner: np.ndarray | None = None
     counts: np.ndarray | None = None
+    #: the points' bilinear weights on the stack of the assemblies' maps (`part`: on its own)
+    weights: _Weights | None = None
 
     def __len__(self) -> int:
         return len(self.kind)
@@ -1629,7 +1755,60 @@ class _Objects:
             self.u[at],
             self.v[at],
             cut(self.stretch),
+            weights=None if self.weights is None else self.weights.cut(at).moved(-i),
         )
+
+
+@dataclass(frozen=True)
+class _Weights:
+    """Bilinear weights of points on a stack of (n, n) grids (`sampling.corner_weights`):
+    each point's upper-left corner as a flat index into the stack (`i00`: its own grid's
+    block of `cells` entries included), its weights along x and y, and the steps to its
+    right and lower corners. Sampling through them is `sample_flat`'s arithmetic, bit for bit.
+    """
+
+    i00: np.ndarray
+    fx: np.ndarray
+    fy: np.ndarray
+    dx: int
+    dy: int
+    cells: int
+
+    @classmethod
+    def at(cls, n: int, u, v, owner: np.ndarray | None = None) -> _Weights:
+        """Weights of points (u, v) on (n, n) grids, point i on grid `owner[i]` of a stack
+        (all on the first without `owner`)."""
+        i00, fx, fy, dx, dy = corner_weights((n, n), u, v)
+        if owner is not None:
+            i00 += np.asarray(owner, dtype=np.intp) * (n * n)
+        return cls(i00, fx, fy, dx, dy, n * n)
+
+    def cut(self, at) -> _Weights:
+        """The weights of the points `at` (indices or a slice)."""
+        return replace(self, i00=self.i00[at], fx=self.fx[at], fy=self.fy[at])
+
+    def moved(self, grids: int) -> _Weights:
+        """The same points on the grid `grids` further along the stack (back where < 0)."""
+        return replace(self, i00=self.i00 + grids * self.cells)
+
+    @classmethod
+    def joined(cls, parts: Sequence[_Weights], owner: np.ndarray) -> _Weights:
+        """Points on the first grid of a stack each (`parts`), part i's on grid `owner` of
+        part i's points (`owner`: one entry per point)."""
+        first = parts[0]
+        i00 = np.concatenate([p.i00 for p in parts])
+        i00 += np.asarray(owner, dtype=np.intp) * first.cells
+        fx = np.concatenate([p.fx for p in parts])
+        fy = np.concatenate([p.fy for p in parts])
+        return replace(first, i00=i00, fx=fx, fy=fy)
+
+    def sample(self, grids: np.ndarray) -> np.ndarray:
+        """(P,) float32 samples of a stack of grids (k, n, n) at the points."""
+        flat = grids.reshape(-1).astype(np.float32, copy=False)
+        i00, dx = self.i00, self.dx
+        i10 = i00 + self.dy
+        a, b = flat.take(i00), flat.take(i00 + dx)
+        return lerp(a, b, flat.take(i10), flat.take(i10 + dx), self.fx, self.fy)
 
 
 def sample_each(n: int, u: np.ndarray, v: np.ndarray, *grids: np.ndarray) -> list[np.ndarray]:
@@ -1645,15 +1824,8 @@ def sample_flat(n: int, u, v, owner: np.ndarray, *grids: np.ndarray) -> list[np.
     float32 per stack of grids (k, n, n). The arithmetic of `sampling.Bilinear` (pixel
     centres, clamped to the border cells), bit for bit, in one pass over all the grids' points
     (screening samples dozens of small assemblies)."""
-    i00, fx, fy, dx, dy = corner_weights((n, n), u, v)
-    i00 += np.asarray(owner, dtype=np.intp) * (n * n)
-    i01, i10 = i00 + dx, i00 + dy
-    i11 = i10 + dx
-    out = []
-    for grid in grids:
-        flat = grid.reshape(-1).astype(np.float32, copy=False)
-        out.append(lerp(flat.take(i00), flat.take(i01), flat.take(i10), flat.take(i11), fx, fy))
-    return out
+    w = _Weights.at(n, u, v, owner)
+    return [w.sample(grid) for grid in grids]
 
 
 #: Lookup maps of each canvas that screening uses (`Breeder._lookups`), while it lives.
