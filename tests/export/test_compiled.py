@@ -341,3 +341,107 @@ def test_broadcast_rows_are_checked_once():
     a.normal = np.broadcast_to(np.float32([0, np.nan, 1]), (10, 3))
     with pytest.raises(common.ExportError, match="10 of 10 objects have a non-finite normal"):
         common.check_assemblage(a)
+
+
+# -- passes split over threads (`jit.split`): the same bytes for every thread count -------------
+THREAD_COUNTS = (1, 2, 3)
+
+
+def for_each_thread_count(fn, *args, **kwargs) -> list:
+    """fn's result with the kernels on, its passes split over 1, 2 and 3 threads."""
+    results = []
+    for count in THREAD_COUNTS:
+        with jit.forced(True), jit.threads_forced(count):
+            results.append(fn(*args, **kwargs))
+    return results
+
+
+@pytest.mark.parametrize("chunk", [5, 1 << 14])
+def test_gltf_filled_in_threads_is_the_same(monkeypatch, spot_library, chunk):
+    """The count and fill split over threads (parts of 97 instances and more, cut inside and
+    across chunks, nodes whose instances span parts) give the NumPy bytes for any thread count."""
+    from assemblage.export import gltf
+
+    monkeypatch.setattr(gltf, "FILL_SPLIT_MIN", 97)
+    monkeypatch.setattr(gltf, "FILL_CHUNK", chunk)
+    for a, size in (
+        (flat_assemblage(2500, rng=21), 256),
+        (general_assemblage(spot_library, 700, rng=22), 8),
+        (flat_assemblage(300, rng=23), None),
+    ):
+        with jit.forced(False):
+            plain_doc, plain_chunks = gltf_document(a, palette=size)
+        for doc, chunks in for_each_thread_count(gltf_document, a, palette=size):
+            assert json.dumps(doc) == json.dumps(plain_doc)
+            assert b"".join(chunks) == b"".join(plain_chunks)
+
+
+def test_linear_colours_in_threads_are_srgb_to_linear(monkeypatch):
+    from assemblage.render.shading import srgb_to_linear
+
+    monkeypatch.setattr(common, "COLOUR_CHUNK", 1000)
+    monkeypatch.setattr(common, "COLOUR_SPLIT_MIN", 2500)
+    rgb = np.random.default_rng(24).uniform(-0.2, 1.2, (7001, 3)).astype(np.float32)
+    rgb[4321] = np.nan
+    for view in (rgb, rgb[::2]):
+        expected = srgb_to_linear(view).tobytes()
+        for result in for_each_thread_count(common.linear_colours, view):
+            assert result.tobytes() == expected
+
+
+@pytest.mark.parametrize("name", ["varied", "squared", "borders", "view", "one"])
+def test_palette_in_threads_is_the_same_compiled(monkeypatch, name):
+    """CIELAB and cells split over threads (and the k-means searches) give the NumPy path's
+    palette and labels, a NaN or a cell beyond the range in any part included."""
+    from assemblage.export import palette as module
+
+    monkeypatch.setattr(module, "LAB_SPLIT_MIN", 1000)
+    monkeypatch.setattr(module, "LAB_CHUNK", 300)
+    monkeypatch.setattr(module, "NEAREST_SPLIT_MIN", 50)
+    colours = colour_sets()[name]
+    with jit.forced(False):
+        expected = palette(colours, 16)
+    for p, index in for_each_thread_count(palette, colours, 16):
+        assert p.tobytes() == expected[0].tobytes()
+        np.testing.assert_array_equal(index, expected[1])
+    broken = colour_sets()["varied"][:5000].copy()
+    broken[4999, 0] = np.nan
+    for count in THREAD_COUNTS:
+        with jit.forced(True), jit.threads_forced(count), pytest.raises(ValueError):
+            palette(broken, 8)
+
+
+def test_nearest_in_threads_is_the_trees(monkeypatch):
+    """The search split over threads finds the tree's nearest centres, the unsure points of
+    every part decided by the tree (a lattice of ties)."""
+    from assemblage.export import palette as module
+
+    monkeypatch.setattr(module, "NEAREST_SPLIT_MIN", 40)
+    grid = np.arange(4.0)
+    centres = np.stack(np.meshgrid(grid, grid, grid, indexing="ij"), axis=-1).reshape(-1, 3)
+    points = np.concatenate([centres + 0.5, np.random.default_rng(25).uniform(0, 3, (300, 3))])
+    expected = module._nearest_tree(centres, points)
+    for label in for_each_thread_count(module._nearest_compiled, centres, points):
+        np.testing.assert_array_equal(label, expected)
+
+
+def test_checks_in_threads_find_every_non_finite_value(monkeypatch):
+    """The checks' sums in parts: a NaN in any part, or in a broadcast row, is still refused,
+    with the count of objects."""
+    monkeypatch.setattr(common, "CHECK_SPLIT_MIN", 30)
+    for count in THREAD_COUNTS:
+        with jit.threads_forced(count):
+            common.check_assemblage(flat_assemblage(100))
+            for at in (0, 49, 99):
+                a = flat_assemblage(100)
+                a.scale[at] = np.inf
+                with pytest.raises(
+                    common.ExportError, match="1 of 100 objects have a non-finite scale"
+                ):
+                    common.check_assemblage(a)
+            a = flat_assemblage(100)
+            a.tangent = np.broadcast_to(np.float32([np.nan, 0, 0]), (100, 3))
+            with pytest.raises(
+                common.ExportError, match="100 of 100 objects have a non-finite tangent"
+            ):
+                common.check_assemblage(a)

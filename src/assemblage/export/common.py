@@ -30,20 +30,44 @@ def check_assemblage(assemblage) -> None:
         raise ExportError(
             f"the assemblage refers to object kinds outside its library of {k} objects"
         )
-    for name in ("position", "normal", "tangent", "angle", "scale", "colour"):
+    names = ("position", "normal", "tangent", "angle", "scale", "colour")
+    for name, finite in zip(names, _finite_sums([getattr(a, n) for n in names]), strict=True):
+        if finite:
+            continue
         values = getattr(a, name)
-        with np.errstate(over="ignore", invalid="ignore"):
-            # One pass in the arrays' own float32 (a NaN or infinity makes the sum non-finite;
-            # so may an overflow, which only costs the exact search below), over the distinct
-            # values of a broadcast array (an image's normals: one row for every object).
-            if np.isfinite(distinct(values).sum()):
-                continue
         bad = ~np.isfinite(values).all(axis=tuple(range(1, values.ndim)))
         if bad.any():
             raise ExportError(
                 f"{int(bad.sum()):,} of {len(a):,} objects have a non-finite {name} "
                 f"(first: object {int(np.flatnonzero(bad)[0])}); nothing was written"
             )
+
+
+def _finite_sums(arrays: list[np.ndarray]) -> list[bool]:
+    """Whether each array's sum is finite: one pass in the arrays' own float32 (a NaN or
+    infinity makes it non-finite; so may an overflow, which only costs `check_assemblage` its
+    exact search), over the distinct values of a broadcast array (an image's normals: one row
+    for every object); the rows in parts, in threads at once (NumPy's sums release the GIL)."""
+    arrays = [distinct(values) for values in arrays]
+    size = max((len(values) for values in arrays), default=0)
+
+    def finite(start: int, stop: int) -> list[bool]:
+        found = []
+        with np.errstate(over="ignore", invalid="ignore"):
+            for values in arrays:
+                if len(values) < size:  # a broadcast row cut to one: the first part checks it
+                    values = values if start == 0 else values[:0]
+                else:
+                    values = values[start:stop]
+                found.append(bool(np.isfinite(values.sum())))
+        return found
+
+    results = jit.split(finite, jit.parts(size, CHECK_SPLIT_MIN))
+    return [all(result[i] for result in results) for i in range(len(arrays))]
+
+
+#: Fewest objects a thread of the checks' sums is given.
+CHECK_SPLIT_MIN = jit.SPLIT_MIN
 
 
 def quaternions(frames: np.ndarray) -> np.ndarray:
@@ -179,11 +203,16 @@ def _near(vectors: np.ndarray, target, tolerance: float = 1e-6) -> bool:
     return True
 
 
+#: Fewest colour values (three a colour) a thread of `linear_colours` is given.
+COLOUR_SPLIT_MIN = 3 * jit.SPLIT_MIN
+
+
 def linear_colours(rgb) -> np.ndarray:
     """`render.shading.srgb_to_linear` of the objects' colours, bit for bit: from `jit.JIT_MIN`
     values on, the clip, the offset and the choice of the linear part in two compiled passes
     per chunk of `COLOUR_CHUNK` values around NumPy's power (its SIMD power rounds as it rounds;
-    the chunks are `srgb_to_linear`'s), instead of seven NumPy passes.
+    the chunks are `srgb_to_linear`'s), instead of seven NumPy passes; runs of chunks in threads
+    at once (`jit.split`, from `COLOUR_SPLIT_MIN` values a thread).
 
     Returns
     -------
@@ -194,13 +223,19 @@ def linear_colours(rgb) -> np.ndarray:
         return srgb_to_linear(rgb)
     flat = np.ascontiguousarray(rgb).reshape(-1)
     out = np.empty(flat.shape, np.float32)
-    high = np.empty(min(COLOUR_CHUNK, flat.size), np.float32)
-    for start in range(0, flat.size, COLOUR_CHUNK):
-        part = flat[start : start + COLOUR_CHUNK]
-        run = high[: len(part)]
-        _srgb_high_kernel(part, run)
-        np.power(run, _GAMMA, out=run)
-        _srgb_choose_kernel(part, run, out[start : start + COLOUR_CHUNK])
+
+    def convert(first: int, last: int) -> None:  # chunks first … last - 1
+        high = np.empty(min(COLOUR_CHUNK, flat.size), np.float32)
+        for start in range(first * COLOUR_CHUNK, min(last * COLOUR_CHUNK, flat.size), COLOUR_CHUNK):
+            part = flat[start : start + COLOUR_CHUNK]
+            run = high[: len(part)]
+            _srgb_high_kernel(part, run)
+            np.power(run, _GAMMA, out=run)
+            _srgb_choose_kernel(part, run, out[start : start + COLOUR_CHUNK])
+
+    # Runs of whole chunks in threads at once (each value converted as in one pass).
+    chunks = -(-flat.size // COLOUR_CHUNK)
+    jit.split(convert, jit.parts(chunks, max(1, -(-COLOUR_SPLIT_MIN // COLOUR_CHUNK))))
     return out.reshape(rgb.shape)
 
 

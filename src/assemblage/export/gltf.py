@@ -132,10 +132,10 @@ def gltf_document(
     names = _hexes(colours) if palette else []
     compiled = jit.wanted(len(a))
     if compiled:  # the nodes' runs counted here, their attributes written by `_fill_kernel`
-        counts = np.zeros(k * p, np.int64)
-        _count_kernel(a.kind, group, p, counts)
+        parts = jit.parts(len(a), FILL_SPLIT_MIN)
+        counts = _counts(a.kind, group, p, k * p, parts)
         starts = np.zeros(k * p + 1, np.int64)
-        np.cumsum(counts, out=starts[1:])
+        np.cumsum(counts.sum(axis=0), out=starts[1:])
     else:
         translation, rotation, scale, instance_colour, starts = _sorted_attributes(
             a, exact, colours if palette else None, group, p
@@ -216,7 +216,7 @@ def gltf_document(
         doc["bufferViews"] = builder.views
         doc["accessors"] = builder.accessors
         if compiled:
-            _fill(a, exact, colours if palette else None, group, p, builder)
+            _fill(a, exact, colours if palette else None, group, p, builder, parts, counts)
     doc["asset"]["extras"] = {"objects": len(a), "library": library.names, "meta": _plain(a.meta)}
     if getattr(a, "canvas", None) is not None:  # what the meta held before CanvasInfo
         doc["asset"]["extras"]["canvas"] = _plain(a.canvas.to_dict())
@@ -326,47 +326,76 @@ def _fill_kernel(
 
 #: Instances per call of `_fill_kernel`: their half-turn cosines and sines fit in the cache.
 FILL_CHUNK = 1 << 14
+#: Fewest instances a thread of the compiled count and fill is given (`jit.parts`).
+FILL_SPLIT_MIN = jit.SPLIT_MIN
 
 
-def _fill(a, exact: np.ndarray, colours: np.ndarray | None, group, p: int, builder) -> None:
+def _counts(kind, group, p: int, nodes: int, parts) -> np.ndarray:
+    """(len(parts), nodes) how many instances of each part of the instances each node has (one
+    row per part, counted at once in threads)."""
+    counts = np.zeros((max(len(parts), 1), nodes), np.int64)
+
+    row = {start: i for i, (start, _) in enumerate(parts)}
+
+    def count(start: int, stop: int) -> None:
+        _count_kernel(kind[start:stop], group[start:stop], p, counts[row[start]])
+
+    jit.split(count, parts)
+    return counts
+
+
+def _fill(
+    a, exact: np.ndarray, colours: np.ndarray | None, group, p: int, builder, parts, counts
+) -> None:
     """The instances' attributes written into the runs `builder.reserve` kept for them, in one
-    pass over the instances, a chunk at a time (the buffer becomes one chunk)."""
-    slots = np.zeros((len(a.library) * p, 4), np.int64)
+    pass over the instances, a chunk at a time (the buffer becomes one chunk). The passes over
+    `parts` of the instances run at once in threads, each from its own slots: a node's run for
+    a part starts after its instances of the parts before (`counts`, one row per part), so each
+    instance lands where one pass would put it."""
+    base = np.zeros((len(a.library) * p, 4), np.int64)
     for node, chunks in builder.reserved.items():
-        slots[node] = [builder.offsets[i] // 4 for i in chunks]
+        base[node] = [builder.offsets[i] // 4 for i in chunks]
     out = builder.pack().view(np.float32)
     flat = lies_flat(a)
-    if flat:  # each chunk's (cos, sin) of the half angles, computed before its kernel call
-        turns = np.empty(FILL_CHUNK, np.float32), np.empty(FILL_CHUNK, np.float32)
-        quat = np.zeros((0, 4), np.float32)
-    else:
-        cos = sin = np.zeros(0, np.float32)
-        quat = np.ascontiguousarray(instance_quaternions(a))
+    quat = np.zeros((0, 4), np.float32) if flat else np.ascontiguousarray(instance_quaternions(a))
     if colours is None:
         divisor, black = np.zeros((0, 3), np.float32), np.zeros((0, 3), bool)
     else:
         divisor = np.where(colours > 0, np.maximum(colours, _TINY), 1).astype(np.float32)
         black = colours <= 0
-    for start in range(0, len(a), FILL_CHUNK):
-        run = slice(start, start + FILL_CHUNK)
-        if flat:
-            size = len(a.angle[run])
-            cos, sin = half_turns(a.angle[run], (turns[0][:size], turns[1][:size]))
-        _fill_kernel(
-            a.kind[run],
-            group[run],
-            p,
-            a.position[run],
-            cos,
-            sin,
-            quat[run] if not flat else quat,
-            a.scale[run],
-            exact[run],
-            divisor,
-            black,
-            slots,
-            out,
-        )
+    # Floats per instance in each of a node's four runs (translation, rotation, scale, colour).
+    widths = np.array([3, 4, 3, 3], np.int64)
+    before = np.cumsum(counts, axis=0) - counts  # each node's instances in the parts before
+    row = {start: i for i, (start, _) in enumerate(parts)}
+
+    def fill(start: int, stop: int) -> None:
+        slots = base + before[row[start]][:, None] * widths
+        if flat:  # each chunk's (cos, sin) of the half angles, computed before its kernel call
+            turns = np.empty(FILL_CHUNK, np.float32), np.empty(FILL_CHUNK, np.float32)
+        else:
+            cos = sin = np.zeros(0, np.float32)
+        for at in range(start, stop, FILL_CHUNK):
+            run = slice(at, min(at + FILL_CHUNK, stop))
+            if flat:
+                size = run.stop - run.start
+                cos, sin = half_turns(a.angle[run], (turns[0][:size], turns[1][:size]))
+            _fill_kernel(
+                a.kind[run],
+                group[run],
+                p,
+                a.position[run],
+                cos,
+                sin,
+                quat[run] if not flat else quat,
+                a.scale[run],
+                exact[run],
+                divisor,
+                black,
+                slots,
+                out,
+            )
+
+    jit.split(fill, parts)
 
 
 #: One instance's attributes: translation (3 floats), rotation (4), scale (1), colour (3).

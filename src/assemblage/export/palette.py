@@ -305,6 +305,8 @@ _A_SCALE, _B_SCALE = np.float32(500), np.float32(200)
 _ZERO, _ONE = np.float32(0), np.float32(1)
 #: Colours whose XYZ and cube roots the compiled path computes at a time.
 LAB_CHUNK = 1 << 13
+#: Fewest colours a thread of the compiled CIELAB pass is given.
+LAB_SPLIT_MIN = jit.SPLIT_MIN
 
 
 @jit.kernel
@@ -339,19 +341,11 @@ _CELL_SPAN = np.array([105, 190, 207], np.int64)
 
 @jit.kernel
 def _lab_cells_kernel(
-    xyz, roots, count, width, lo, span, rows, pool, start, cell, sums, state
+    xyz, roots, count, width, lo, span, start, lab, line, place
 ):  # pragma: no cover - compiled
-    """CIELAB of `count` colours (`_lab_planes`: the cube root or the linear part) and the cell
-    of each: cell[start + i], the cells numbered in the order the colours first use them; the
-    float64 sums of their L, a, b in colour order (what `np.bincount(inverse, weights)` adds)
-    and how many colours each cell has, side by side in sums[c] (one cache line a colour). A
-    cell (c0, c1, c2) of the range lo, span is found in two steps: rows[c0 · span1 + c1] is the
-    block of `pool` that holds the numbers of the row's span2 cells (-1: none yet), given out as
-    the colours reach the row. state: [cells numbered, blocks given out]; returns False where a
-    cell lies outside the range."""
-    used = state[0]
-    blocks = state[1]
-    width2 = span[2]
+    """CIELAB of `count` colours (`_lab_planes`: the cube root or the linear part), into
+    lab[start + i], and the cell (c0, c1, c2) of each in the range lo, span: its line
+    c0 · span1 + c1 and its place c2 on it; returns False where a cell lies outside the range."""
     for i in range(count):
         f0, f1, f2 = roots[0, i], roots[1, i], roots[2, i]
         v = xyz[0, i]
@@ -375,19 +369,36 @@ def _lab_cells_kernel(
         c0 = np.int64(np.floor(lightness / width)) - lo[0]
         c1 = np.int64(np.floor(green_red / width)) - lo[1]
         c2 = np.int64(np.floor(blue_yellow / width)) - lo[2]
-        if not (0 <= c0 < span[0] and 0 <= c1 < span[1] and 0 <= c2 < width2):
-            state[0] = used
-            state[1] = blocks
+        if not (0 <= c0 < span[0] and 0 <= c1 < span[1] and 0 <= c2 < span[2]):
             return False
-        row = c0 * span[1] + c1
-        block = rows[row]
+        j = start + i
+        lab[j, 0] = lightness
+        lab[j, 1] = green_red
+        lab[j, 2] = blue_yellow
+        line[j] = c0 * span[1] + c1
+        place[j] = c2
+    return True
+
+
+@jit.kernel
+def _number_kernel(lab, line, place, width2, rows, pool, cell, sums):  # pragma: no cover
+    """Each colour's cell (`_lab_cells_kernel`'s line and place) numbered in the order the
+    colours first use them, into cell[i]; the float64 sums of their L, a, b in colour order
+    (what `np.bincount(inverse, weights)` adds) and how many colours each cell has, side by side
+    in sums[c] (one cache line a colour). rows[line] is the block of `pool` that holds the
+    numbers of the line's width2 cells (-1: none yet), given out as the colours reach the line.
+    Returns the number of cells."""
+    used = 0
+    blocks = 0
+    for i in range(lab.shape[0]):
+        block = rows[line[i]]
         if block < 0:
             block = blocks
             blocks += 1
-            rows[row] = block
+            rows[line[i]] = block
             for t in range(block * width2, (block + 1) * width2):
                 pool[t] = -1
-        at = block * width2 + c2
+        at = block * width2 + place[i]
         c = pool[at]
         if c < 0:
             c = used
@@ -397,14 +408,12 @@ def _lab_cells_kernel(
             sums[c, 1] = 0.0
             sums[c, 2] = 0.0
             sums[c, 3] = 0.0
-        cell[start + i] = c
+        cell[i] = c
         sums[c, 3] += 1.0  # exact to 2^53
-        sums[c, 0] += np.float64(lightness)
-        sums[c, 1] += np.float64(green_red)
-        sums[c, 2] += np.float64(blue_yellow)
-    state[0] = used
-    state[1] = blocks
-    return True
+        sums[c, 0] += np.float64(lab[i, 0])
+        sums[c, 1] += np.float64(lab[i, 1])
+        sums[c, 2] += np.float64(lab[i, 2])
+    return used
 
 
 @jit.kernel
@@ -444,40 +453,39 @@ def _palette_compiled(rgb: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarra
     lines = int(_CELL_SPAN[0] * _CELL_SPAN[1])
     capacity = min(k, lines * int(_CELL_SPAN[2]))  # cells: one per colour at most
     # One block, written only as far as the cells reach (untouched pages cost nothing).
-    pool, cell, sums = carve(
+    pool, cell, sums, lab, line, place = carve(
         ((lines * int(_CELL_SPAN[2]),), np.int32),
         ((k,), np.int32),
         ((capacity, 4), np.float64),  # L, a, b sums and the count of each cell
+        ((k, 3), np.float32),
+        ((k,), np.int32),
+        ((k,), np.int16),
     )
+
+    def lab_cells(first: int, stop: int) -> bool:
+        """CIELAB and cells of colours first … stop - 1: False for NaN or beyond the range."""
+        # XYZ and its cube roots a chunk at a time, in buffers that stay in the cache; the roots
+        # are NumPy's over a whole contiguous buffer, as over the whole columns (its SIMD cbrt
+        # is per element).
+        xyz = np.empty((3, LAB_CHUNK), np.float32)
+        roots = np.empty((3, LAB_CHUNK), np.float32)
+        for start in range(first, stop, LAB_CHUNK):
+            chunk = rgb[start : min(start + LAB_CHUNK, stop)]
+            if _xyz_kernel(chunk, _XYZ_ROWS, xyz):
+                return False  # NaN
+            np.cbrt(xyz, out=roots)
+            if not _lab_cells_kernel(
+                xyz, roots, len(chunk), width, _CELL_LOW, _CELL_SPAN, start, lab, line, place
+            ):
+                return False  # beyond the gamut's cells (not for [0, 1])
+        return True
+
+    # Each colour's CIELAB and cell, in parts at once (threads); then the cells numbered and
+    # summed in one pass in colour order.
+    if not all(jit.split(lab_cells, jit.parts(k, LAB_SPLIT_MIN))):
+        return _palette_numpy(rgb, size)  # what the NumPy path makes of it
     rows = np.full(lines, -1, np.int32)
-    state = np.zeros(2, np.int64)
-    # XYZ and its cube roots a chunk at a time, in buffers that stay in the cache; the roots are
-    # NumPy's over a whole contiguous buffer, as over the whole columns (its SIMD cbrt is per
-    # element).
-    xyz = np.empty((3, LAB_CHUNK), np.float32)
-    roots = np.empty((3, LAB_CHUNK), np.float32)
-    for start in range(0, k, LAB_CHUNK):
-        chunk = rgb[start : start + LAB_CHUNK]
-        if _xyz_kernel(chunk, _XYZ_ROWS, xyz):
-            return _palette_numpy(rgb, size)  # NaN: what the NumPy path makes of it
-        np.cbrt(xyz, out=roots)
-        if not _lab_cells_kernel(
-            xyz,
-            roots,
-            len(chunk),
-            width,
-            _CELL_LOW,
-            _CELL_SPAN,
-            rows,
-            pool,
-            start,
-            cell,
-            sums,
-            state,
-        ):
-            return _palette_numpy(rgb, size)  # beyond the gamut's cells (not for [0, 1])
-    del xyz, roots
-    used = int(state[0])
+    used = _number_kernel(lab, line, place, _CELL_SPAN[2], rows, pool, cell, sums)
     rank = np.empty(used, np.intp)
     _rank_kernel(rows, pool, _CELL_SPAN[2], rank)
     del rows, pool
@@ -609,11 +617,29 @@ def _nearest_compiled(
     neighbours, reach = _neighbours(centres)
     label = np.empty(len(points), np.intp)
     unsure = np.empty(len(points), np.intp)
-    count = _nearest_kernel(centres, neighbours, reach, points, hint, label, unsure)
-    if count:
-        unsure = unsure[:count]
+
+    def search(start: int, stop: int) -> np.ndarray:  # a part's unsure points, numbered
+        found = _nearest_kernel(
+            centres,
+            neighbours,
+            reach,
+            points[start:stop],
+            hint[start:stop],
+            label[start:stop],
+            unsure[start:stop],
+        )
+        return unsure[start : start + found] + start
+
+    # Parts of the points searched in threads at once; their unsure points in order.
+    found = jit.split(search, jit.parts(len(points), NEAREST_SPLIT_MIN))
+    unsure = np.concatenate(found) if found else unsure[:0]
+    if len(unsure):
         label[unsure] = _nearest_tree(centres, points[unsure])
     return label
+
+
+#: Fewest points a thread of `_nearest_compiled` searches from (a point costs ~0.5 µs).
+NEAREST_SPLIT_MIN = 1 << 13
 
 
 @jit.kernel
