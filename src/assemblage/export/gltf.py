@@ -28,7 +28,10 @@ a compiled pass (`_fill_kernel`) writes every instance's attributes straight int
 of one preallocated buffer (a counting sort by node, in instance order as the stable sort of the
 NumPy path), a chunk of instances at a time (their half-turns computed per chunk), into one
 huge-page-aligned block (`blocks.carve`), and the buffer is written in one piece; the colours'
-linear values are `common.linear_colours` (compiled, bit for bit `srgb_to_linear`). Below that,
+linear values are `common.linear_colours` (compiled, bit for bit `srgb_to_linear`). The count and
+the fill run over parts of the instances at once, in threads (`jit.split`): each part counts its
+instances per node, and writes them from where the parts before it end in each node's runs, so
+the bytes are those of one pass whatever the number of threads. Below that,
 or without numba, NumPy sorts records of the attributes and the buffer is written array by
 array. Both give the same bytes.
 """

@@ -13,7 +13,9 @@ the shadows.
 
 From `jit.JIT_MIN` colours on, the passes over the colours (CIELAB, cells, their means, the labels
 and the palette's means) are compiled loops (`_palette_compiled`) that give the same palette and
-labels bit for bit; the median cut and k-means steps on the cells are shared.
+labels bit for bit; the median cut and k-means steps on the cells are shared. The passes whose
+colours (or cells) are independent run in parts at once, in threads (`jit.split`); the sums stay
+in colour order, so the palette does not depend on the number of threads.
 """
 
 from __future__ import annotations
@@ -286,14 +288,16 @@ def _median_cut(
     return label
 
 
-# -- compiled path (numba, `assemblage.jit`): the same palette in two passes over the colours ------
+# -- compiled path (numba, `assemblage.jit`): the same palette in three passes over the colours ----
 # Each pass does what the NumPy path does to one colour, with the same float32 (and float64 sum)
 # operations in the same order, so the palette and the labels are bit for bit the same; cube
 # roots stay NumPy's (its SIMD cbrt rounds as it rounds). The first pass takes each colour to
-# CIELAB and its fine cell, numbered in a table of all the cells the gamut can use (~4M of 1 ΔE)
-# in the order the colours first use them, and sums each cell's colours as it goes; the cells
-# are put in key order after it (on the cells, not the colours). The second labels the colours
-# and sums each palette colour's members.
+# CIELAB and its fine cell, in parts of the colours at once (`jit.split`: each colour on its
+# own). The second, in colour order, numbers the cells in a table of all the cells the gamut can
+# use (~4M of 1 ΔE) in the order the colours first use them, and sums each cell's colours as it
+# goes (the sums' order is the NumPy path's, so it stays one pass); the cells are put in key
+# order after it (on the cells, not the colours). The third labels the colours and sums each
+# palette colour's members. The k-means steps' nearest means are searched in parts at once.
 
 #: Rows of `_RGB_TO_XYZ` over the white point, in float32 (as `_lab_planes` multiplies).
 _XYZ_ROWS = (_RGB_TO_XYZ / _WHITE[:, None]).astype(np.float32)
