@@ -657,6 +657,19 @@ def test_map_cells_and_clipping_equal_the_two_dimensional_lookup():
     assert np.array_equal(_clipped(x.copy(), 0, 9), np.clip(x, 0, 9).astype(np.int64))
 
 
+def _record_measures(monkeypatch) -> list:
+    """The genomes the Breeder measures from now on, in order (a list that fills)."""
+    measured = []
+    measure = Breeder._measure
+
+    def recording(self, genomes, maps, **options):
+        measured.extend(genomes)
+        return measure(self, genomes, maps, **options)
+
+    monkeypatch.setattr(Breeder, "_measure", recording)
+    return measured
+
+
 def test_a_copy_of_a_shown_ones_shape_is_dropped_unmeasured(canvas, monkeypatch):
     """A candidate whose footprint and kind chromosomes are a parent's (its rotation varied)
     is its parent's near-duplicate: counted as screened, rejected without being measured."""
@@ -667,14 +680,7 @@ def test_a_copy_of_a_shown_ones_shape_is_dropped_unmeasured(canvas, monkeypatch)
     parent = b.population[0]
     copy = parent.with_tree("rotation", mut_one(parent["rotation"], rng=np.random.default_rng(1)))
     other = b.population[1].with_tree("rotation", parent["rotation"])
-    measured = []
-    measure = Breeder._measure
-
-    def recording(self, genomes, maps, **options):
-        measured.extend(genomes)
-        return measure(self, genomes, maps, **options)
-
-    monkeypatch.setattr(Breeder, "_measure", recording)
+    measured = _record_measures(monkeypatch)
     reference = b._screen([parent], cached=True)
     batches = iter([[copy, other]])
     shown, report, _ = b._choose(lambda count: next(batches, []), reference, [], ranked=False)
@@ -696,14 +702,7 @@ def test_a_candidate_with_the_maps_of_one_met_before_is_dropped_unmeasured(canva
 
     first, again = same_x(b.population[1], 1.5), same_x(b.population[1], 2.5)
     copy = same_x(parent, 1.5)
-    measured = []
-    measure = Breeder._measure
-
-    def recording(self, genomes, maps, **options):
-        measured.extend(genomes)
-        return measure(self, genomes, maps, **options)
-
-    monkeypatch.setattr(Breeder, "_measure", recording)
+    measured = _record_measures(monkeypatch)
     reference = b._screen([parent], cached=True)
     batches = iter([[copy, first], [again]])
     shown, report, _ = b._choose(lambda count: next(batches, []), reference, [], ranked=False)

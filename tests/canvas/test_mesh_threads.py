@@ -15,6 +15,7 @@ import pytest
 
 from assemblage import Genome, MeshCanvas, ObjectLibrary, assemble, jit
 from tests.paths import MESHES
+from tests.test_kernels import GENOMES
 
 pytestmark = pytest.mark.skipif(not jit.available(), reason="numba is not installed")
 
@@ -22,13 +23,7 @@ MODES = ("uv", "surface", "cylindrical", "spherical")
 THREADS = (1, 2, 3)
 #: The scale benchmark's dense genome (every grid point places an object) and one object on
 #: every grid centre.
-DENSE = {
-    "type": "image",
-    "rotation": "*(x, y)",
-    "size": "+(0.3, *(0.7, image))",
-    "x": "+(x, *(0.01, sin(*(30, y))))",
-    "y": "+(y, *(0.01, cos(*(30, x))))",
-}
+DENSE = GENOMES["dense"]
 EVERY_CELL = {"type": "x", "rotation": "y", "size": "1", "x": "x", "y": "y"}
 #: Smallest part `jit.parts` gives a thread in the tests that cut small inputs (odd: parts
 #: and blocks end at odd places).
