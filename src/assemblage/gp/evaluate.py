@@ -577,8 +577,8 @@ class Program:
         vectors = self.run_vectors()
         if self.steps:
             starts = list(range(0, n, rows))
-            cells = -(-jit.SPLIT_MIN // (rows * n))  # blocks a run takes at the least
-            runs = jit.parts(len(starts), minimum=cells)
+            least = -(-jit.SPLIT_MIN // (rows * n))  # blocks of a run, at the least
+            runs = jit.parts(len(starts), minimum=least)
             threads = min(jit.threads(), len(runs))
             if budget is not None and threads > 1:
                 spare = budget - self.estimate(rows)
