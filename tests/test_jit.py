@@ -211,3 +211,33 @@ def test_split_gives_each_thread_one_scratch():
     assert sorted(s for scratch in scratches for s, _ in scratch) == list(range(30))
     for scratch in scratches:  # one thread's parts each
         assert len({thread for _, thread in scratch}) == 1
+
+
+def test_a_split_does_not_wait_for_pool_threads_busy_elsewhere():
+    """Where the pool's threads are all taken by other splits' long parts, a split whose own
+    parts the caller has done returns before them."""
+    import threading
+    import time
+
+    release, done = threading.Event(), []
+
+    def hold(start, stop):
+        release.wait(60)
+        done.append(start)
+
+    with jit.threads_forced(jit.MAX_THREADS):
+        busy = threading.Thread(target=jit.split, args=(hold, [(i, i + 1) for i in range(40)]))
+        busy.start()
+        time.sleep(0.2)  # the pool's threads now wait in `hold`
+        ours: list = []
+        parts = [(0, 1), (1, 2), (2, 3)]
+        mine = threading.Thread(target=lambda: ours.append(jit.split(lambda a, b: a, parts)))
+        try:
+            mine.start()
+            mine.join(20)
+            assert ours == [[0, 1, 2]]  # returned while the other split's parts hold the pool
+            assert not done
+        finally:
+            release.set()
+            busy.join()
+            mine.join()

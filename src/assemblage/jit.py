@@ -250,8 +250,9 @@ def split(fn, ranges, *, scratch=None) -> list:
     try:
         work()
     finally:
-        for future in futures:
-            future.result()
+        for future in futures:  # one not started yet has no part left: it need not run
+            if not future.cancel():
+                future.result()
     if errors:
         raise min(errors, key=lambda e: e[0])[1]
     return results if scratch is None else (results, scratches)
