@@ -132,7 +132,9 @@ def steps(n: int, folder: Path) -> dict:
         preview = median([seconds(lambda: render_preview(a, (320, 240))) for _ in range(3)])
     except PreviewUnavailable:
         preview = float("nan")
-    pov = seconds(lambda: write_scene(a, folder / "s.pov", size=(1280, 720)))
+    pov = median(
+        [seconds(lambda: write_scene(a, folder / "s.pov", size=(1280, 720))) for _ in range(3)]
+    )
     glb = median([seconds(lambda: write_gltf(a, folder / "a.glb")) for _ in range(3)])
     (folder / "s.pov").unlink(missing_ok=True)
     mesh_first, mesh_warm, mesh_one = mesh_steps(n, genome)
