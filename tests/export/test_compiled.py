@@ -275,6 +275,34 @@ def test_palette_in_chunks_is_the_same_compiled(monkeypatch, chunk):
         palette(colours, 8)
 
 
+def test_palette_reads_no_buffer_past_a_short_chunk(monkeypatch):
+    """A fresh buffer holds whatever its memory held, perhaps a signalling NaN, which raises
+    in any ufunc under np.errstate(invalid="raise"): the CIELAB chunks compute only their own
+    colours, so a short last chunk raises nothing and the palette is NumPy's."""
+    from assemblage.export import palette as module
+
+    empty = np.empty
+    signalling = {
+        np.dtype(np.float32): np.uint32(0x7FA00000),
+        np.dtype(np.float64): np.uint64(0x7FF4 << 48),
+    }
+
+    def poisoned(shape, dtype=float, *args, **kwargs):
+        out = empty(shape, dtype, *args, **kwargs)
+        if out.dtype in signalling:
+            out.view(signalling[out.dtype].dtype).fill(signalling[out.dtype])
+        return out
+
+    colours = colour_sets()["varied"][: module.LAB_CHUNK // 2 + 7]  # one chunk, short
+    with jit.forced(False):
+        expected = palette(colours, 16)
+    monkeypatch.setattr(module.np, "empty", poisoned)
+    with jit.forced(True), np.errstate(all="raise"):
+        p, index = palette(colours, 16)
+    assert p.tobytes() == expected[0].tobytes()
+    np.testing.assert_array_equal(index, expected[1])
+
+
 def test_nearest_refuses_hints_outside_the_centres():
     from assemblage.export.palette import _nearest_compiled
 

@@ -469,15 +469,16 @@ def _palette_compiled(rgb: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarra
     def lab_cells(first: int, stop: int) -> bool:
         """CIELAB and cells of colours first … stop - 1: False for NaN or beyond the range."""
         # XYZ and its cube roots a chunk at a time, in buffers that stay in the cache; the roots
-        # are NumPy's over a whole contiguous buffer, as over the whole columns (its SIMD cbrt
-        # is per element).
+        # are NumPy's over the chunk's columns, as over the whole columns (its SIMD cbrt is per
+        # element). Only the chunk's columns: past a short first chunk the buffer holds what its
+        # memory held, perhaps a signalling NaN, which raises under np.errstate(invalid="raise").
         xyz = np.empty((3, LAB_CHUNK), np.float32)
         roots = np.empty((3, LAB_CHUNK), np.float32)
         for start in range(first, stop, LAB_CHUNK):
             chunk = rgb[start : min(start + LAB_CHUNK, stop)]
             if _xyz_kernel(chunk, _XYZ_ROWS, xyz):
                 return False  # NaN
-            np.cbrt(xyz, out=roots)
+            np.cbrt(xyz[:, : len(chunk)], out=roots[:, : len(chunk)])
             if not _lab_cells_kernel(
                 xyz, roots, len(chunk), width, _CELL_LOW, _CELL_SPAN, start, lab, line, place
             ):
