@@ -192,7 +192,8 @@ def test_large_queries_take_the_kernels_and_small_ones_stay_in_numpy(monkeypatch
     c.place(rng.random(100, dtype=np.float32), rng.random(100, dtype=np.float32))
     assert calls == []
     k = jit.JIT_MIN
-    c.place(rng.random(k, dtype=np.float32), rng.random(k, dtype=np.float32))
+    with jit.threads_forced(1):  # one part each (in threads, a call per part)
+        c.place(rng.random(k, dtype=np.float32), rng.random(k, dtype=np.float32))
     assert calls == ["_ray_kernel", "_place_kernel"]
     assert locate.TriangleLocator is not None
 
