@@ -34,8 +34,13 @@ def test_npz_opens_and_the_genome_still_makes_it():
     again = assemble(
         genome, ImageCanvas.open(ROUND1 / "input.png"), ObjectLibrary.default(), n=want["n"]
     )
-    for name in ("kind", "position", "normal", "angle", "scale", "colour", "uv"):
+    for name in ("kind", "position", "normal", "angle", "scale", "uv"):
         np.testing.assert_allclose(getattr(again, name), getattr(a, name), atol=1e-6, err_msg=name)
+    # NumPy's float32 sin, exp, log… differ by an ulp between processors (AVX-512's SVML
+    # against AVX2: the .npz was made on the one, CI may run on the other), and a uv one ulp off
+    # moves the bilinear colour by the image's gradient times 6e-8 (1.1e-6 on an AVX2 EPYC):
+    # still well under an 8-bit level (3.9e-3)
+    np.testing.assert_allclose(again.colour, a.colour, atol=1e-4, err_msg="colour")
 
 
 @pytest.fixture
